@@ -1,0 +1,409 @@
+"""Reference policies of the cc_rl benchmark with the Stable-Baselines3 ``predict`` interface.
+
+Every policy maps an observation (``(obs_dim,)`` or a batch ``(n, obs_dim)``, layout
+:func:`cc_rl.envs.core.obs_layout`) to actions in ``[-1, 1]^3`` = planner tendon speeds (m/s) divided
+by ``ArmConfig.max_tendon_speed_m_s``. Use them on the DIRECT env ``cc_rl/TendonArmAvoid-v0`` (on the
+residual env their output would be a residual on top of the planner).
+
+==========  ==========  ==========================================================================
+name        privileged  what it is
+==========  ==========  ==========================================================================
+paper       no          the paper's whole-body potential field, Table I (``PlannerConfig()``), on
+                        the EKF estimate and tracked obstacles in the observation
+tip-only    no          the same with repulsion at the tip only (``whole_body=False``)
+tuned       no          the same planner with parameters from ``configs/tuned_planner.yaml``, found
+                        by :func:`tune_planner` (seeded random search on TRAINING seeds only)
+oracle      YES         the paper planner on the TRUE tendon lengths and TRUE obstacle centres,
+                        read through the env's privileged accessor; an upper reference, not a
+                        deployable controller
+zero        no          all-zero action (the arm stays put): a floor for the metrics
+==========  ==========  ==========================================================================
+
+``make_policy(name, env=None)`` builds one; unknown names raise ``ValueError`` listing valid names.
+``python -m cc_rl.policies tune ...`` reruns the search and rewrites the YAML.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, from_dict
+
+ROOT = Path(__file__).resolve().parent.parent
+TUNED_PLANNER_PATH = ROOT / "configs" / "tuned_planner.yaml"
+
+#: Training-seed range (episode reset seeds) used by tuning and training; evaluation seeds are
+#: >= EVAL_SEED_BASE, validation seeds (periodic eval during training) in [VALID_SEED_BASE, EVAL_SEED_BASE).
+TRAIN_SEED_LIMIT = 1_000_000
+VALID_SEED_BASE = 5_000_000
+EVAL_SEED_BASE = 10_000_000
+
+
+def eval_seeds(seed: int, n: int) -> List[int]:
+    """Reset seeds of the ``n`` test episodes of evaluation seed ``seed``: 10_000_000 + 100_000 seed + i."""
+    if not (0 <= seed and 0 <= n <= 100_000):
+        raise ValueError(f"evaluation needs seed >= 0 and 0 <= episodes <= 100000, got {seed}, {n}")
+    s = [EVAL_SEED_BASE + 100_000 * seed + i for i in range(n)]
+    assert all(x >= EVAL_SEED_BASE for x in s)
+    return s
+
+
+def validation_seeds(seed: int, n: int) -> List[int]:
+    """Reset seeds of periodic evaluation during training: 5_000_000 + 10_000 (seed % 500) + i."""
+    if not 0 <= n <= 10_000:
+        raise ValueError(f"validation episodes must be in [0, 10000], got {n}")
+    s = [VALID_SEED_BASE + 10_000 * (seed % 500) + i for i in range(n)]
+    assert all(VALID_SEED_BASE <= x < EVAL_SEED_BASE for x in s)
+    return s
+
+
+def check_train_seed(seed: int) -> int:
+    """Training / tuning seeds must lie in [0, TRAIN_SEED_LIMIT) so they never meet eval seeds."""
+    if not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < TRAIN_SEED_LIMIT:
+        raise ValueError(f"training seed must be an int in [0, {TRAIN_SEED_LIMIT}), got {seed!r}")
+    return int(seed)
+
+
+# --------------------------------------------------------------------------------------------------
+# What a policy needs to know about the env
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvInfo:
+    """The parts of an env a reference policy or the evaluator needs (read once from the env)."""
+
+    arm: ArmConfig
+    task: TaskConfig
+    obs_n_psp: int  # number of PSPs in the observation's psp_hat block
+    max_obstacles: int
+    obs_dim: int
+    residual: bool
+
+
+def env_info(env: Any) -> EnvInfo:
+    """Read :class:`EnvInfo` from a cc_rl env (any wrapper depth)."""
+    u = getattr(env, "unwrapped", env)
+    src = [u, getattr(u, "sim", None), getattr(u, "config", None)]
+
+    def first(name: str, default: Any) -> Any:
+        for o in src:
+            v = getattr(o, name, None) if o is not None else None
+            if v is not None:
+                return v
+        return default
+
+    arm = first("arm", ArmConfig())
+    task = first("task", TaskConfig())
+    planner = first("planner", PlannerConfig())
+    n_psp = int(planner.n_psp)
+    obs_dim = int(np.prod(env.observation_space.shape))
+    k = first("max_obstacles", None)
+    if k is None:
+        k = (obs_dim - 16 - 3 * n_psp) // 8
+    residual = bool(first("residual", False))
+    return EnvInfo(arm=arm, task=task, obs_n_psp=n_psp, max_obstacles=int(k), obs_dim=obs_dim, residual=residual)
+
+
+def _layout(n_psp: int, k: int) -> Dict[str, slice]:
+    from cc_rl.envs.core import obs_layout
+
+    return obs_layout(n_psp, k)
+
+
+def _as_batch(obs: np.ndarray, obs_dim: int) -> Tuple[np.ndarray, bool]:
+    o = np.asarray(obs, dtype=np.float64)
+    single = o.ndim == 1
+    if single:
+        o = o[None]
+    if o.ndim != 2 or o.shape[1] != obs_dim:
+        raise ValueError(f"observation must have shape ({obs_dim},) or (n, {obs_dim}), got {np.shape(obs)}")
+    return o, single
+
+
+class PlannerPolicy:
+    """The potential-field planner on the EKF estimate in the observation (not privileged).
+
+    ``planner``/``arm``: the planner's parameters and the arm model it assumes; ``obs_n_psp`` and
+    ``max_obstacles`` describe the observation layout of the env it runs on.
+    """
+
+    privileged = False
+
+    def __init__(self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), obs_n_psp: int = 3, max_obstacles: int = 1, name: str = "planner") -> None:
+        self.planner = planner
+        self.arm = arm
+        self.name = name
+        self.layout = _layout(obs_n_psp, max_obstacles)
+        self.obs_dim = max(s.stop for s in self.layout.values())
+        self.max_obstacles = max_obstacles
+
+    def _parse(self, o: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        L = self.layout
+        q_hat = o[:, L["q_hat"]]
+        goal = o[:, L["goal"]]
+        obs_blk = o[:, L["obstacles"]].reshape(len(o), self.max_obstacles, 8)
+        return q_hat, goal, obs_blk[..., 0:3], obs_blk[..., 7] > 0.5
+
+    def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
+        from cc_rl.planner import planner_action
+
+        u = planner_action(q, goal, obs_pos, present, self.planner, self.arm)
+        return np.clip(u / self.arm.max_tendon_speed_m_s, -1.0, 1.0).astype(np.float32)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+        """Actions in [-1, 1]^3 for one observation or a batch; SB3 signature (state is ignored)."""
+        o, single = _as_batch(observation, self.obs_dim)
+        a = self._act(*self._parse(o))
+        return (a[0] if single else a), None
+
+
+def _privileged_state(env: Any) -> Dict[str, np.ndarray]:
+    """PRIVILEGED: true tendon lengths (3,) and true obstacle centres (K, 3) of a single cc_rl env.
+
+    Uses ``env.unwrapped.privileged_state()`` if the env defines it, else the read-only hidden-truth
+    properties of its :class:`cc_rl.envs.core.BatchSim` (``sim.true_q``, ``sim.true_obstacle_pos``).
+    """
+    u = getattr(env, "unwrapped", env)
+    fn = getattr(u, "privileged_state", None)
+    if callable(fn):
+        st = fn()
+        return {"q_true": np.asarray(st["q_true"], dtype=np.float64), "obstacle_pos": np.asarray(st["obstacle_pos"], dtype=np.float64)}
+    sim = getattr(u, "sim", None)
+    if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
+        raise ValueError("oracle policy needs single cc_rl envs exposing their hidden state (cc_rl/TendonArmAvoid-v0)")
+    return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "obstacle_pos": np.array(sim.true_obstacle_pos[0], dtype=np.float64)}
+
+
+class OraclePolicy(PlannerPolicy):
+    """PRIVILEGED: the planner on the TRUE tendon lengths and TRUE obstacle centres.
+
+    Constructed with the env(s) it controls (a single env or a list, one per batch row, any wrapper
+    depth); reads the hidden truth through :func:`_privileged_state` each step. Goal and obstacle presence come from
+    the observation. Uses the nominal arm model (under model mismatch only the state is exact).
+    """
+
+    privileged = True
+
+    def __init__(self, envs: Union[Any, Sequence[Any]], planner: PlannerConfig = PlannerConfig(), arm: ArmConfig = ArmConfig(), obs_n_psp: int = 3, max_obstacles: int = 1, name: str = "oracle") -> None:
+        super().__init__(planner, arm, obs_n_psp, max_obstacles, name)
+        self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
+        for e in self.envs:
+            _privileged_state(e)  # fails early with a clear message
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+        o, single = _as_batch(observation, self.obs_dim)
+        if len(o) > len(self.envs):
+            raise ValueError(f"oracle got {len(o)} observations but controls {len(self.envs)} env(s)")
+        _, goal, obs_pos, present = self._parse(o)
+        q = np.empty((len(o), 3))
+        pos = obs_pos.copy()
+        for i in range(len(o)):
+            st = _privileged_state(self.envs[i])
+            q[i] = st["q_true"]
+            pos[i] = np.asarray(st["obstacle_pos"], dtype=np.float64).reshape(self.max_obstacles, 3)
+        a = self._act(q, goal, pos, present)
+        return (a[0] if single else a), None
+
+
+class ZeroPolicy:
+    """All-zero action: the arm does not move."""
+
+    privileged = False
+    name = "zero"
+
+    def __init__(self, obs_dim: int) -> None:
+        self.obs_dim = obs_dim
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+        o, single = _as_batch(observation, self.obs_dim)
+        a = np.zeros((len(o), 3), dtype=np.float32)
+        return (a[0] if single else a), None
+
+
+# --------------------------------------------------------------------------------------------------
+# Tuned planner parameters
+
+
+def load_tuned_planner(path: Union[str, Path] = TUNED_PLANNER_PATH) -> PlannerConfig:
+    """PlannerConfig from the ``planner:`` mapping of the tuned-planner YAML (ValueError if absent/bad)."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"tuned planner file {p} not found; run: python -m cc_rl.policies tune")
+    try:
+        data = yaml.safe_load(p.read_text())
+        return from_dict(PlannerConfig, data["planner"])
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        raise ValueError(f"tuned planner file {p} is invalid: {e}") from None
+
+
+BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "zero")
+#: Baselines evaluated by default (``zero`` is only a floor, available on request).
+DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle")
+
+
+def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None) -> Any:
+    """Build baseline ``name`` for ``env`` (its observation layout and arm); ``oracle`` needs ``env``.
+
+    ``envs`` (optional): the batch of envs an oracle controls row by row (defaults to ``[env]``).
+    Without an env the defaults (ArmConfig(), 3 PSPs, 1 obstacle slot) are assumed.
+    """
+    if name not in BASELINES:
+        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)}")
+    if env is not None:
+        info = env_info(env)
+        arm, n_psp, k, dim = info.arm, info.obs_n_psp, info.max_obstacles, info.obs_dim
+    else:
+        arm, n_psp, k = ArmConfig(), PlannerConfig().n_psp, 1
+        dim = max(s.stop for s in _layout(n_psp, k).values())
+    if name == "paper":
+        return PlannerPolicy(PlannerConfig(), arm, n_psp, k, name)
+    if name == "tip-only":
+        return PlannerPolicy(PlannerConfig(whole_body=False), arm, n_psp, k, name)
+    if name == "tuned":
+        return PlannerPolicy(load_tuned_planner(), arm, n_psp, k, name)
+    if name == "zero":
+        return ZeroPolicy(dim)
+    if env is None and not envs:
+        raise ValueError("policy 'oracle' is privileged and needs the env it controls: make_policy('oracle', env)")
+    return OraclePolicy(list(envs) if envs else [env], PlannerConfig(), arm, n_psp, k, name)
+
+
+# --------------------------------------------------------------------------------------------------
+# Tuning: seeded random search on training seeds
+
+
+#: Search space of :func:`tune_planner` (log-uniform for eta, uniform otherwise; n_psp integer).
+SEARCH_SPACE: Dict[str, Tuple[float, float]] = {
+    "repulsion_gain": (1e-9, 1e-5),  # eta, m^3/s (log-uniform)
+    "influence_distance_m": (0.02, 0.12),  # rho0
+    "attraction_gain_1_s": (0.5, 5.0),  # c
+    "n_psp": (1, 6),
+}
+
+
+def sample_candidates(n: int, seed: int) -> List[PlannerConfig]:
+    """``n`` planner configs: Table I first, then ``n - 1`` seeded random draws from SEARCH_SPACE."""
+    rng = np.random.default_rng(seed)
+    out = [PlannerConfig()]
+    for _ in range(max(0, n - 1)):
+        lo, hi = SEARCH_SPACE["repulsion_gain"]
+        eta = float(10 ** rng.uniform(math.log10(lo), math.log10(hi)))
+        rho0 = float(rng.uniform(*SEARCH_SPACE["influence_distance_m"]))
+        c = float(rng.uniform(*SEARCH_SPACE["attraction_gain_1_s"]))
+        n_psp = int(rng.integers(SEARCH_SPACE["n_psp"][0], SEARCH_SPACE["n_psp"][1] + 1))
+        out.append(PlannerConfig(attraction_gain_1_s=c, repulsion_gain=eta, influence_distance_m=rho0, n_psp=n_psp))
+    return out
+
+
+def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int = 16, seed: int = 0, n_envs: int = 8, verbose: bool = True) -> Dict[str, Any]:
+    """Seeded random search of planner parameters on TRAINING seeds (reset seeds 100_000 seed + i).
+
+    Score of a candidate = mean over ``scenarios`` of (success rate - collision rate) over
+    ``episodes`` episodes each on the direct env; ties broken by mean min clearance. Returns a dict
+    with the best parameters, its score and the full leaderboard (for the YAML).
+    """
+    import gymnasium as gym
+
+    import cc_rl  # noqa: F401  (registers the envs)
+    from cc_rl.metrics import run_episodes
+
+    check_train_seed(seed)
+    seeds = [100_000 * (seed % 10) + i for i in range(episodes)]
+    for s in seeds:
+        check_train_seed(s)
+    cands = sample_candidates(n_candidates, seed)
+    envs = {sc: [gym.make("cc_rl/TendonArmAvoid-v0", scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
+    board = []
+    t0 = time.time()
+    for ci, cand in enumerate(cands):
+        per = {}
+        for sc in scenarios:
+            info = env_info(envs[sc][0])
+            pol = PlannerPolicy(cand, info.arm, info.obs_n_psp, info.max_obstacles, "candidate")
+            recs = run_episodes(envs[sc], pol, seeds)
+            per[sc] = {
+                "success_rate": float(np.mean([r["success"] for r in recs])),
+                "collision_rate": float(np.mean([r["collided"] for r in recs])),
+                "mean_min_clearance_m": float(np.mean([r["min_clearance_m"] for r in recs])),
+            }
+        score = float(np.mean([v["success_rate"] - v["collision_rate"] for v in per.values()]))
+        clear = float(np.mean([v["mean_min_clearance_m"] for v in per.values()]))
+        board.append({"index": ci, "score": score, "mean_min_clearance_m": clear, "planner": dataclasses.asdict(cand), "per_scenario": per})
+        if verbose:
+            print(f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} ({time.time() - t0:.0f}s)", flush=True)
+    for es in envs.values():
+        for e in es:
+            e.close()
+    best = max(board, key=lambda b: (b["score"], b["mean_min_clearance_m"], -b["index"]))
+    return {"planner": best["planner"], "score": best["score"], "leaderboard": sorted(board, key=lambda b: -b["score"])}
+
+
+def write_yaml_atomic(path: Union[str, Path], data: Mapping[str, Any], header: str = "") -> None:
+    """Write ``data`` as YAML to ``path`` via a temporary file and ``os.replace``."""
+    import yaml
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + f".tmp{os.getpid()}")
+    tmp.write_text(header + yaml.safe_dump(json.loads(json.dumps(data)), sort_keys=False))
+    os.replace(tmp, p)
+
+
+def _main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.policies", description="Reference policies: tune the planner.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("tune", help="seeded random search of planner parameters on training seeds")
+    t.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
+    t.add_argument("--candidates", type=int, default=24)
+    t.add_argument("--episodes", type=int, default=16, help="training episodes per scenario and candidate")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--n-envs", type=int, default=8)
+    t.add_argument("--out", default=str(TUNED_PLANNER_PATH))
+    args = ap.parse_args(argv)
+    try:
+        from cc_rl.scenarios import SCENARIOS
+
+        names = list(SCENARIOS) if args.scenario == "all" else [s for s in args.scenario.split(",") if s]
+        bad = [s for s in names if s not in SCENARIOS]
+        if bad:
+            raise ValueError(f"unknown scenario(s) {bad}; valid: {list(SCENARIOS)}")
+        if args.candidates < 1 or args.episodes < 1:
+            raise ValueError("--candidates and --episodes must be >= 1")
+        res = tune_planner(names, args.candidates, args.episodes, args.seed, args.n_envs)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    cmd = "python -m cc_rl.policies tune " + " ".join(sys.argv[1:] if argv is None else argv)
+    data = {
+        "planner": res["planner"],
+        "found_by": {
+            "command": cmd.strip(),
+            "method": "seeded random search (Table I + candidates-1 draws), direct env, training seeds only",
+            "search_space": {k: list(v) for k, v in SEARCH_SPACE.items()},
+            "scenarios": names,
+            "episodes_per_scenario": args.episodes,
+            "train_reset_seeds": f"100000*({args.seed} % 10) + [0, {args.episodes})",
+            "score": "mean over scenarios of success_rate - collision_rate; ties by mean min clearance",
+            "best_score": res["score"],
+        },
+        "leaderboard_top5": res["leaderboard"][:5],
+    }
+    write_yaml_atomic(args.out, data, header="# Tuned potential-field planner (the 'tuned' baseline). Generated; do not edit by hand.\n")
+    print(f"wrote {args.out}: {res['planner']} score={res['score']:+.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())

@@ -1,0 +1,199 @@
+"""Stable-Baselines3 glue for cc_rl: the benchmark's evaluation callback, residual-learning helpers.
+
+* :class:`BenchmarkEvalCallback` — every ``eval_freq`` environment steps, runs ``n_eval_episodes``
+  held-out VALIDATION episodes (reset seeds from :func:`cc_rl.policies.validation_seeds`, disjoint
+  from training and test seeds) and logs the benchmark's metrics to the SB3 logger / tensorboard:
+  ``eval/success_rate``, ``eval/collision_rate``, ``eval/mean_min_clearance_m``, ``eval/mean_reward``,
+  ``eval/mean_cost``, ``eval/mean_ep_length``. Saves ``best_model.zip`` on the best
+  (success rate - collision rate, then mean return) and appends to ``evaluations.json``.
+* :class:`WarmupSAC`, :class:`WarmupTD3` — SAC / TD3 whose warm-up (``learning_starts``) steps use the
+  policy's own exploratory actions instead of uniform random ones when ``policy_warmup=True``.
+  On the residual env uniform actions in [-1, 1] would swamp the planner for the whole warm-up; with a
+  zero-initialised actor (:func:`zero_init_actor`) the policy's own actions are "planner + small
+  noise", so the replay buffer starts with sensible data. Saved models load with plain ``SAC.load`` /
+  ``TD3.load``.
+* :func:`zero_init_actor` — zero the actor's output layer (mean action 0 = pure planner on the residual
+  env) and optionally set the initial log-std (SAC) so that exploration noise starts small.
+* :func:`save_atomic` — ``model.save`` (and replay buffer) through a temporary file + ``os.replace``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.callbacks import BaseCallback
+
+from cc_rl.metrics import records_summary, run_episodes
+
+
+class _PolicyWarmup:
+    """Mixin: during warm-up, act with the policy (+ action noise) instead of uniform samples."""
+
+    policy_warmup: bool = False
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> Any:
+        return super()._sample_action(0 if self.policy_warmup else learning_starts, action_noise, n_envs)  # type: ignore[misc]
+
+
+class WarmupSAC(_PolicyWarmup, SAC):
+    """SAC with ``policy_warmup`` (see module docstring)."""
+
+    def __init__(self, *args: Any, policy_warmup: bool = False, **kwargs: Any) -> None:
+        self.policy_warmup = bool(policy_warmup)
+        super().__init__(*args, **kwargs)
+
+
+class WarmupTD3(_PolicyWarmup, TD3):
+    """TD3 with ``policy_warmup`` (see module docstring)."""
+
+    def __init__(self, *args: Any, policy_warmup: bool = False, **kwargs: Any) -> None:
+        self.policy_warmup = bool(policy_warmup)
+        super().__init__(*args, **kwargs)
+
+
+def zero_init_actor(model: Any, log_std: Optional[float] = None) -> None:
+    """Zero the output layer of the actor of a SAC/TD3/PPO ``model`` (mean action 0).
+
+    SAC: ``actor.mu`` (and, if ``log_std`` is given, ``actor.log_std`` weight 0 / bias ``log_std``);
+    TD3: the last Linear of ``actor.mu`` and of ``actor_target.mu``; PPO: ``action_net`` (its initial
+    log-std is the ``log_std_init`` policy kwarg).
+    """
+    pol = model.policy
+    with th.no_grad():
+        if hasattr(pol, "action_net"):  # PPO / A2C
+            pol.action_net.weight.zero_()
+            pol.action_net.bias.zero_()
+            return
+        actor = pol.actor
+        if isinstance(actor.mu, th.nn.Linear):  # SAC
+            actor.mu.weight.zero_()
+            actor.mu.bias.zero_()
+            if log_std is not None and isinstance(getattr(actor, "log_std", None), th.nn.Linear):
+                actor.log_std.weight.zero_()
+                actor.log_std.bias.fill_(float(log_std))
+            return
+        for a in (actor, getattr(pol, "actor_target", None)):  # TD3: mu is Sequential(..., Linear, Tanh)
+            if a is None:
+                continue
+            last = [m for m in a.mu if isinstance(m, th.nn.Linear)][-1]
+            last.weight.zero_()
+            last.bias.zero_()
+
+
+def save_atomic(model: Any, path: str | Path, replay_buffer_path: str | Path | None = None) -> None:
+    """Save ``model`` to ``path`` (.zip) and optionally its replay buffer, each via tmp + os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    model.save(str(tmp))
+    os.replace(tmp, path)
+    if replay_buffer_path is not None and getattr(model, "replay_buffer", None) is not None:
+        rb = Path(replay_buffer_path)
+        tmp_rb = rb.with_name(f".tmp{os.getpid()}_{rb.name}")
+        model.save_replay_buffer(str(tmp_rb))
+        os.replace(tmp_rb, rb)
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """``json.dump`` to ``path`` via a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    tmp.write_text(json.dumps(data, indent=2, default=float))
+    os.replace(tmp, path)
+
+
+class BenchmarkEvalCallback(BaseCallback):
+    """Periodic evaluation on held-out validation seeds with the benchmark's metrics (see module doc).
+
+    ``make_eval_envs()`` returns a list of single envs (stepped in lockstep); ``seeds`` are the reset
+    seeds (the same every evaluation, so curves are comparable). ``eval_freq`` is in environment steps
+    (summed over the training envs).
+    """
+
+    def __init__(
+        self,
+        make_eval_envs: Callable[[], List[Any]],
+        seeds: Sequence[int],
+        eval_freq: int,
+        best_model_save_path: Optional[str] = None,
+        log_path: Optional[str] = None,
+        deterministic: bool = True,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose)
+        if eval_freq <= 0:
+            raise ValueError(f"eval_freq must be > 0, got {eval_freq}")
+        self.make_eval_envs = make_eval_envs
+        self.seeds = list(seeds)
+        self.eval_freq = int(eval_freq)
+        self.best_model_save_path = best_model_save_path
+        self.log_path = log_path
+        self.deterministic = deterministic
+        self.envs: Optional[List[Any]] = None
+        self.last_eval_step = 0
+        self.best_score: Optional[tuple] = None
+        self.history: List[Dict[str, float]] = []
+
+    def _init_callback(self) -> None:
+        self.envs = self.make_eval_envs()
+        # On resume, continue the schedule and keep the best score from the previous run.
+        self.last_eval_step = self.num_timesteps - (self.num_timesteps % self.eval_freq)
+        if self.log_path and Path(self.log_path, "evaluations.json").is_file():
+            try:
+                self.history = json.loads(Path(self.log_path, "evaluations.json").read_text())
+                self.history = [h for h in self.history if h["timesteps"] <= self.num_timesteps]
+                if self.history:
+                    self.best_score = max((h["success_rate"] - h["collision_rate"], h["mean_reward"]) for h in self.history)
+            except (ValueError, KeyError, TypeError):
+                self.history = []
+
+    def evaluate(self) -> Dict[str, float]:
+        """Run the validation episodes now and return the summary (also logged)."""
+        assert self.envs is not None
+        recs = run_episodes(self.envs, self.model, self.seeds, deterministic=self.deterministic)
+        summ = records_summary(recs)
+        summ.update(
+            timesteps=int(self.num_timesteps),
+            mean_reward=float(np.mean([r["return"] for r in recs])),
+            mean_cost=float(np.mean([r["cost"] for r in recs])),
+            mean_ep_length=float(np.mean([r["length"] for r in recs])),
+        )
+        return summ
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self.last_eval_step < self.eval_freq:
+            return True
+        self.last_eval_step = self.num_timesteps - (self.num_timesteps % self.eval_freq)
+        s = self.evaluate()
+        for k in ("success_rate", "collision_rate", "mean_min_clearance_m", "mean_reward", "mean_cost", "mean_ep_length"):
+            self.logger.record(f"eval/{k}", s[k])
+        self.history.append(s)
+        score = (s["success_rate"] - s["collision_rate"], s["mean_reward"])
+        if self.best_score is None or score > self.best_score:
+            self.best_score = score
+            if self.best_model_save_path:
+                save_atomic(self.model, Path(self.best_model_save_path) / "best_model.zip")
+                self.logger.record("eval/best_saved", 1.0)
+        if self.log_path:
+            write_json_atomic(Path(self.log_path) / "evaluations.json", self.history)
+        if self.verbose:
+            print(
+                f"[eval] t={self.num_timesteps} success={s['success_rate']:.2f} collision={s['collision_rate']:.2f} "
+                f"min_clearance={s['mean_min_clearance_m'] * 1000:.1f}mm return={s['mean_reward']:.1f}",
+                flush=True,
+            )
+        self.logger.dump(self.num_timesteps)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.envs:
+            for e in self.envs:
+                e.close()
+            self.envs = None
