@@ -1,0 +1,560 @@
+"""Scenarios: YAML (``configs/scenarios/<name>.yaml``) -> validated :class:`Scenario` -> :func:`sample_episode`.
+
+=============  =======================================================================================
+scenario       what it tests
+=============  =======================================================================================
+paper-tip      the paper's Fig. 6: fixed start/goal (mm jitter), one 5 mm sphere at 0.04 m/s crossing
+               near the tip's height next to the goal; random initial EKF estimate, obstacle starts far
+paper-body     the paper's Fig. 7 (main claim): as paper-tip but crossing near mid-body, so the body,
+               not only the tip, must evade
+random         random start and reachable goal, 1-3 spheres (3-8 mm) at 0.02-0.08 m/s crossing near the
+               body along the start->goal motion (some bouncing in a box)
+transient      the filter starts several mm per tendon off while a sphere is already near the body:
+               avoidance before the EKF has converged
+mismatch       true arm's d and length scale off by up to 10 %, 8 mm sensor noise, 10 % missing
+               readings, noisy obstacle tracker
+=============  =======================================================================================
+
+Geometry of a crossing (all scenarios): a reference configuration ``q_ref = (1 - lam) q_start + lam
+q_goal`` and a backbone point ``r = p_true(q_ref, xi)``; the sphere moves on a straight line with
+random azimuth (and optional elevation) whose closest approach to ``r`` is ``offset`` (perpendicular,
+horizontal), reached at ``crossing_time``. The offset keeps crossings avoidable (the mid-body only
+moves ~2 cm sideways) while an arm that ignores the obstacle collides or comes close.
+
+Every episode is re-drawn (bounded, deterministic under the rng) until: the initial true body's
+clearance to each obstacle lies in ``obstacles.initial_clearance_m``; no obstacle comes within
+``radius + body_radius + avoid_margin_m`` of the base column (origin to ``z = base_keepout_m``); and
+:func:`is_avoidable` holds.
+
+Precedence of sensor settings
+-----------------------------
+``SensorConfig`` defaults < the scenario YAML ``sensor:`` block < explicit env kwargs. Build the
+sensor with :func:`resolve_sensor` (``resolve_sensor(scenario, {"tip_noise_std_m": 0.002})``) and
+pass it to :func:`sample_episode`, which uses it verbatim (``sensor=None`` -> the scenario's).
+Model mismatch (true ``d``, length scale) comes from the scenario only; change it with
+:meth:`Scenario.with_overrides`.
+
+True (mismatched) kinematics: the true backbone point is ``kinematics.position(scale * q, xi,
+d_true)`` -- same curvature and bending plane as the nominal model with ``d_true``, arc length
+``scale * mean(q)`` (see :func:`true_position`).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from pathlib import Path as FsPath
+from typing import Any, Dict, Mapping, Optional, Tuple, Union
+
+import numpy as np
+import yaml
+
+from cc_rl import kinematics
+from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
+from cc_rl.obstacles import BouncePath, LinearPath, polyline_distance, trajectory
+
+SCENARIO_DIR = FsPath(__file__).resolve().parent.parent / "configs" / "scenarios"
+#: Names of the bundled scenarios (files ``configs/scenarios/<name>.yaml``).
+SCENARIOS: Tuple[str, ...] = ("paper-tip", "paper-body", "random", "transient", "mismatch")
+#: Where empty obstacle slots are parked (m): 1 m below the base, beyond any influence distance.
+PARKED_POSITION_M = np.array([0.0, 0.0, -1.0])
+#: Backbone points used for collision/avoidability checks (polyline, base first).
+N_BODY_POINTS = 21
+
+
+# --------------------------------------------------------------------------------------------------
+# Validation helpers
+# --------------------------------------------------------------------------------------------------
+def _fail(path: str, what: str, value: Any) -> None:
+    raise ValueError(f"scenario field {path} {what}, got {value!r}")
+
+
+def _num(path: str, v: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+        _fail(path, f"must be a finite number in [{lo}, {hi}]", v)
+    return float(v)
+
+
+def _range(path: str, v: Any, lo: float = -math.inf, hi: float = math.inf) -> Tuple[float, float]:
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        _fail(path, "must be a [min, max] pair", v)
+    a, b = _num(f"{path}[0]", v[0], lo, hi), _num(f"{path}[1]", v[1], lo, hi)
+    if a > b:
+        _fail(path, "must have min <= max", v)
+    return (a, b)
+
+
+def _choice(path: str, v: Any, options: Tuple[str, ...]) -> str:
+    if v not in options:
+        _fail(path, f"must be one of {list(options)}", v)
+    return v
+
+
+def _vec(path: str, v: Any, n: int = 3) -> Tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        _fail(path, f"must be a list of {n} numbers", v)
+    return tuple(_num(f"{path}[{i}]", x) for i, x in enumerate(v))
+
+
+def _build(cls: type, path: str, values: Any) -> Any:
+    if values is None:
+        values = {}
+    if not isinstance(values, Mapping):
+        _fail(path, "must be a mapping", values)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"unknown scenario field(s) {[f'{path}.{u}' for u in unknown]}; valid fields of {path}: {sorted(names)}")
+    return cls(**values)
+
+
+# --------------------------------------------------------------------------------------------------
+# Scenario
+# --------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class StartSpec:
+    """Initial true tendon lengths: ``fixed`` (``q_m`` +- uniform ``jitter_m`` per tendon) or ``random``
+    (uniform within the limits shrunk by ``limit_margin_m``)."""
+
+    mode: str = "random"
+    q_m: Optional[Tuple[float, float, float]] = None
+    jitter_m: float = 0.0
+    limit_margin_m: float = 0.002
+
+    def __post_init__(self) -> None:
+        _choice("start.mode", self.mode, ("fixed", "random"))
+        if self.mode == "fixed":
+            if self.q_m is None:
+                _fail("start.q_m", "is required when start.mode is 'fixed'", None)
+            object.__setattr__(self, "q_m", _vec("start.q_m", self.q_m))
+        _num("start.jitter_m", self.jitter_m, 0.0, 0.01)
+        _num("start.limit_margin_m", self.limit_margin_m, 0.0, 0.01)
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalSpec:
+    """Goal = true tip of a goal configuration: ``fixed`` (``q_m`` +- ``jitter_m``) or ``random``
+    (uniform within the limits), at least ``min_distance_m`` from the initial tip (random mode)."""
+
+    mode: str = "random"
+    q_m: Optional[Tuple[float, float, float]] = None
+    jitter_m: float = 0.0
+    min_distance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        _choice("goal.mode", self.mode, ("fixed", "random"))
+        if self.mode == "fixed":
+            if self.q_m is None:
+                _fail("goal.q_m", "is required when goal.mode is 'fixed'", None)
+            object.__setattr__(self, "q_m", _vec("goal.q_m", self.q_m))
+        _num("goal.jitter_m", self.jitter_m, 0.0, 0.01)
+        _num("goal.min_distance_m", self.min_distance_m, 0.0, 0.1)
+
+
+@dataclasses.dataclass(frozen=True)
+class EstimateSpec:
+    """Initial EKF estimate: ``random`` (uniform within the limits, the paper), ``true`` (= q_true0) or
+    ``offset`` (q_true0 + random sign * uniform ``offset_m`` per tendon, clipped to the limits)."""
+
+    mode: str = "random"
+    offset_m: Tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        _choice("estimate.mode", self.mode, ("random", "true", "offset"))
+        object.__setattr__(self, "offset_m", _range("estimate.offset_m", self.offset_m, 0.0, 0.03))
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleSpec:
+    """How the spheres are drawn (see the module docstring for the crossing geometry)."""
+
+    count: Tuple[int, int] = (1, 1)
+    radius_m: Tuple[float, float] = (0.005, 0.005)
+    speed_m_s: Tuple[float, float] = (0.04, 0.04)
+    bounce_prob: float = 0.0  # probability that a sphere bounces in the box instead of flying straight
+    box_min_m: Tuple[float, float, float] = (-0.15, -0.15, 0.0)
+    box_max_m: Tuple[float, float, float] = (0.15, 0.15, 0.2)
+    ref_lambda: Tuple[float, float] = (0.0, 1.0)
+    ref_xi: Tuple[float, float] = (0.3, 1.0)
+    offset_m: Tuple[float, float] = (0.0, 0.015)
+    elevation_rad: Tuple[float, float] = (0.0, 0.0)
+    crossing_time_s: Tuple[float, float] = (2.0, 6.0)
+    initial_clearance_m: Tuple[float, Optional[float]] = (0.03, None)  # max None = unbounded
+
+    def __post_init__(self) -> None:
+        c = self.count
+        if not isinstance(c, (list, tuple)) or len(c) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in c) or not 0 <= c[0] <= c[1]:
+            _fail("obstacles.count", "must be a [min, max] pair of ints with 0 <= min <= max", c)
+        object.__setattr__(self, "count", (int(c[0]), int(c[1])))
+        object.__setattr__(self, "radius_m", _range("obstacles.radius_m", self.radius_m, 1e-4, 0.05))
+        object.__setattr__(self, "speed_m_s", _range("obstacles.speed_m_s", self.speed_m_s, 0.0, 1.0))
+        _num("obstacles.bounce_prob", self.bounce_prob, 0.0, 1.0)
+        lo, hi = _vec("obstacles.box_min_m", self.box_min_m), _vec("obstacles.box_max_m", self.box_max_m)
+        if any(h <= l for l, h in zip(lo, hi)):
+            _fail("obstacles.box_max_m", "must exceed obstacles.box_min_m on every axis", hi)
+        object.__setattr__(self, "box_min_m", lo)
+        object.__setattr__(self, "box_max_m", hi)
+        object.__setattr__(self, "ref_lambda", _range("obstacles.ref_lambda", self.ref_lambda, 0.0, 1.0))
+        object.__setattr__(self, "ref_xi", _range("obstacles.ref_xi", self.ref_xi, 0.0, 1.0))
+        object.__setattr__(self, "offset_m", _range("obstacles.offset_m", self.offset_m, 0.0, 0.2))
+        object.__setattr__(self, "elevation_rad", _range("obstacles.elevation_rad", self.elevation_rad, 0.0, math.pi / 2))
+        object.__setattr__(self, "crossing_time_s", _range("obstacles.crossing_time_s", self.crossing_time_s, 0.0, 1e4))
+        ic = self.initial_clearance_m
+        if not isinstance(ic, (list, tuple)) or len(ic) != 2:
+            _fail("obstacles.initial_clearance_m", "must be a [min, max-or-null] pair", ic)
+        a = _num("obstacles.initial_clearance_m[0]", ic[0], 0.0, 1.0)
+        b = math.inf if ic[1] is None else _num("obstacles.initial_clearance_m[1]", ic[1], a, 1.0)
+        object.__setattr__(self, "initial_clearance_m", (a, None if b == math.inf else b))
+
+
+@dataclasses.dataclass(frozen=True)
+class MismatchSpec:
+    """True arm vs model: ``d_true = d * U(tendon_distance_scale)``, ``s_true = U(length_scale) * mean(q)``."""
+
+    tendon_distance_scale: Tuple[float, float] = (1.0, 1.0)
+    length_scale: Tuple[float, float] = (1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tendon_distance_scale", _range("mismatch.tendon_distance_scale", self.tendon_distance_scale, 0.5, 1.5))
+        object.__setattr__(self, "length_scale", _range("mismatch.length_scale", self.length_scale, 0.5, 1.5))
+
+
+_SENSOR_FIELDS = tuple(f.name for f in dataclasses.fields(SensorConfig))
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Build with :func:`load_scenario` or :meth:`from_dict`; never mutate."""
+
+    name: str
+    description: str = ""
+    start: StartSpec = dataclasses.field(default_factory=StartSpec)
+    goal: GoalSpec = dataclasses.field(default_factory=GoalSpec)
+    estimate: EstimateSpec = dataclasses.field(default_factory=EstimateSpec)
+    obstacles: ObstacleSpec = dataclasses.field(default_factory=ObstacleSpec)
+    mismatch: MismatchSpec = dataclasses.field(default_factory=MismatchSpec)
+    sensor: Mapping[str, Any] = dataclasses.field(default_factory=dict)  # SensorConfig overrides
+    avoid_margin_m: float = 0.003
+    base_keepout_m: float = 0.02
+    max_retries: int = 200
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            _fail("name", "must be a non-empty string", self.name)
+        if not isinstance(self.description, str):
+            _fail("description", "must be a string", self.description)
+        for f, cls in (("start", StartSpec), ("goal", GoalSpec), ("estimate", EstimateSpec), ("obstacles", ObstacleSpec), ("mismatch", MismatchSpec)):
+            v = getattr(self, f)
+            if not isinstance(v, cls):
+                object.__setattr__(self, f, _build(cls, f, v))
+        if not isinstance(self.sensor, Mapping):
+            _fail("sensor", "must be a mapping of SensorConfig fields", self.sensor)
+        unknown = sorted(set(self.sensor) - set(_SENSOR_FIELDS))
+        if unknown:
+            raise ValueError(f"unknown scenario field(s) {[f'sensor.{u}' for u in unknown]}; valid fields of sensor: {sorted(_SENSOR_FIELDS)}")
+        try:
+            from_dict(SensorConfig, self.sensor)
+        except ValueError as e:
+            raise ValueError(f"scenario field sensor: {e}") from None
+        object.__setattr__(self, "sensor", dict(self.sensor))
+        _num("avoid_margin_m", self.avoid_margin_m, 0.0, 0.05)
+        _num("base_keepout_m", self.base_keepout_m, 0.0, 0.1)
+        m = self.max_retries
+        if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+            _fail("max_retries", "must be an int >= 1", m)
+        lo = self.obstacles.initial_clearance_m[0]
+        if lo < self.avoid_margin_m and self.obstacles.count[1] > 0:
+            _fail("obstacles.initial_clearance_m", "min must be >= avoid_margin_m (the initial body must be clear)", self.obstacles.initial_clearance_m)
+
+    # -- construction ----------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "Scenario":
+        """Build from a (YAML) mapping; unknown keys raise a ValueError naming them."""
+        return _build(cls, "scenario", values)
+
+    def to_dict(self) -> Dict[str, Any]:
+        """Plain nested dict (round-trips through :meth:`from_dict`)."""
+        d = dataclasses.asdict(self)
+        d["sensor"] = dict(self.sensor)
+        return d
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Scenario":
+        """A new scenario with nested ``overrides`` merged in, e.g. ``{"obstacles": {"speed_m_s": [0.06, 0.06]}}``
+        or dotted keys ``{"obstacles.speed_m_s": [0.06, 0.06]}``; re-validated."""
+        d = self.to_dict()
+        for key, val in dict(overrides).items():
+            parts = str(key).split(".")
+            tgt = d
+            for p in parts[:-1]:
+                if not isinstance(tgt.get(p), dict):
+                    raise ValueError(f"unknown scenario field {key!r}: {p!r} is not a section; sections: {sorted(k for k, v in d.items() if isinstance(v, dict))}")
+                tgt = tgt[p]
+            if isinstance(val, Mapping) and isinstance(tgt.get(parts[-1]), dict):
+                tgt[parts[-1]] = _deep_merge(tgt[parts[-1]], val)
+            else:
+                tgt[parts[-1]] = copy.deepcopy(val)
+        return Scenario.from_dict(d)
+
+
+def _deep_merge(base: Dict[str, Any], new: Mapping[str, Any]) -> Dict[str, Any]:
+    out = dict(base)
+    for k, v in new.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def load_scenario(name_or_path: Union[str, FsPath], overrides: Optional[Mapping[str, Any]] = None) -> Scenario:
+    """Load a bundled scenario by name (one of :data:`SCENARIOS`) or a YAML file by path."""
+    s = str(name_or_path)
+    if s in SCENARIOS:
+        path = SCENARIO_DIR / f"{s}.yaml"
+    elif s.endswith((".yaml", ".yml")) and FsPath(s).is_file():
+        path = FsPath(s)
+    else:
+        raise ValueError(f"unknown scenario {s!r}; valid names: {list(SCENARIOS)} (or a path to a .yaml file)")
+    with open(path, "r", encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    if not isinstance(data, Mapping):
+        raise ValueError(f"scenario file {path} must hold a mapping, got {type(data).__name__}")
+    sc = Scenario.from_dict(data)
+    return sc.with_overrides(overrides) if overrides else sc
+
+
+def resolve_sensor(scenario: Scenario, overrides: Optional[Mapping[str, Any]] = None, base: Optional[SensorConfig] = None) -> SensorConfig:
+    """SensorConfig with precedence ``base`` (default ``SensorConfig()``) < ``scenario.sensor`` < ``overrides``
+    (explicit env kwargs)."""
+    values = dataclasses.asdict(base or SensorConfig())
+    values.update(scenario.sensor)
+    values.update(dict(overrides or {}))
+    return from_dict(SensorConfig, values)
+
+
+# --------------------------------------------------------------------------------------------------
+# Episode
+# --------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class EpisodeSpec:
+    """Everything random in one episode (docs/architecture.md). float64 unless noted; T steps, K slots."""
+
+    q_true0: np.ndarray  # (3,) m
+    q_hat0: np.ndarray  # (3,) m
+    goal: np.ndarray  # (3,) m
+    obstacle_radius: np.ndarray  # (K,) m, 0 where absent
+    obstacle_present: np.ndarray  # (K,) bool
+    obstacle_pos: np.ndarray  # (T+1, K, 3) m
+    obstacle_vel: np.ndarray  # (T+1, K, 3) m/s
+    tip_noise: np.ndarray  # (T, 3) m, steps 1..T
+    reading_missing: np.ndarray  # (T,) bool, steps 1..T
+    obstacle_pos_noise: np.ndarray  # (T+1, K, 3) m
+    obstacle_vel_noise: np.ndarray  # (T+1, K, 3) m/s
+    true_tendon_distance_m: float
+    true_length_scale: float
+
+
+def true_position(q: np.ndarray, xi: Any, d_true: float, length_scale: float) -> np.ndarray:
+    """True backbone points (m): ``kinematics.position(length_scale * q, xi, d_true)``.
+
+    Scaling all tendons leaves curvature and bending plane unchanged and scales the arc length, so
+    this is the arm of the model with ``d = d_true`` and ``s = length_scale * mean(q)``.
+    """
+    return kinematics.position(np.asarray(q) * length_scale, xi, d_true)
+
+
+def _body(q: np.ndarray, d_true: float, scale: float, n: int = N_BODY_POINTS) -> np.ndarray:
+    """Dense backbone polylines (C, n, 3) of configurations q (C, 3)."""
+    return true_position(np.asarray(q)[:, None, :], np.linspace(0.0, 1.0, n), d_true, scale)
+
+
+def _clearance(bodies: np.ndarray, pos: np.ndarray, radius: np.ndarray, body_radius: float) -> np.ndarray:
+    """Clearance (m), (C, N) for bodies (C, M, 3) and obstacle centres pos (N, 3) with radii (N,)."""
+    return polyline_distance(bodies, pos) - radius[None, :] - body_radius
+
+
+_GRID_CACHE: Dict[Tuple[float, float, int], np.ndarray] = {}
+
+
+def _candidates(arm: ArmConfig, n_samples: int) -> np.ndarray:
+    """A fixed tendon grid (deterministic, independent of any rng), n_per_axis = round(cbrt(n))."""
+    k = max(2, int(round(n_samples ** (1.0 / 3.0))))
+    key = (arm.tendon_min_m, arm.tendon_max_m, k)
+    if key not in _GRID_CACHE:
+        g = np.linspace(arm.tendon_min_m, arm.tendon_max_m, k)
+        _GRID_CACHE[key] = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    return _GRID_CACHE[key]
+
+
+def is_avoidable(spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 343, margin_m: float = 0.003, chunk: int = 64) -> bool:
+    """True if some tendon configuration within the limits (a fixed grid of ~``n_samples``, plus
+    ``q_true0``) keeps its whole TRUE body (polyline of backbone points, ``arm.body_radius_m``) at
+    least ``margin_m`` (m) from every present obstacle at every step 0..T.
+
+    A static witness is sufficient, not necessary: a moving arm may avoid more.
+    """
+    present = np.asarray(spec.obstacle_present, dtype=bool)
+    if not present.any():
+        return True
+    pos = spec.obstacle_pos[:, present, :].reshape(-1, 3)
+    rad = np.tile(spec.obstacle_radius[present], spec.obstacle_pos.shape[0])
+    cands = np.vstack([spec.q_true0[None, :], _candidates(arm, n_samples)])
+    for i in range(0, len(cands), chunk):
+        bodies = _body(cands[i : i + chunk], spec.true_tendon_distance_m, spec.true_length_scale)
+        c = _clearance(bodies, pos, rad, arm.body_radius_m).min(axis=1)
+        if np.any(c >= margin_m):
+            return True
+    return False
+
+
+def _uniform(rng: np.random.Generator, r: Tuple[float, float], size: Any = None) -> Any:
+    return rng.uniform(r[0], r[1], size)
+
+
+def _sample_once(
+    rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: SensorConfig, T: int, K: int
+) -> Tuple[EpisodeSpec, Dict[str, Any]]:
+    """One draw (always the same sequence of rng calls for a given scenario). Returns (spec, extras)."""
+    lo, hi = arm.tendon_min_m, arm.tendon_max_m
+    mm = sc.mismatch
+    d_true = arm.tendon_distance_m * float(_uniform(rng, mm.tendon_distance_scale))
+    scale = float(_uniform(rng, mm.length_scale))
+
+    st = sc.start
+    if st.mode == "fixed":
+        q0 = np.asarray(st.q_m) + rng.uniform(-st.jitter_m, st.jitter_m, 3)
+    else:
+        q0 = rng.uniform(lo + st.limit_margin_m, hi - st.limit_margin_m, 3)
+    q0 = np.clip(q0, lo, hi)
+    tip0 = true_position(q0, 1.0, d_true, scale)
+
+    gs = sc.goal
+    if gs.mode == "fixed":
+        qg = np.clip(np.asarray(gs.q_m) + rng.uniform(-gs.jitter_m, gs.jitter_m, 3), lo, hi)
+    else:
+        # Redraw (bounded) until the goal is far enough from the start tip; 64 draws always consumed.
+        qgs = rng.uniform(lo, hi, (64, 3))
+        ok = np.linalg.norm(true_position(qgs, 1.0, d_true, scale) - tip0, axis=1) >= gs.min_distance_m
+        qg = qgs[int(np.argmax(ok))]
+    goal = true_position(qg, 1.0, d_true, scale)
+
+    es = sc.estimate
+    sign = rng.choice([-1.0, 1.0], 3)
+    off = _uniform(rng, es.offset_m, 3)
+    qr = rng.uniform(lo, hi, 3)
+    q_hat0 = {"random": qr, "true": q0.copy(), "offset": np.clip(q0 + sign * off, lo, hi)}[es.mode]
+
+    ob = sc.obstacles
+    n_obs = int(rng.integers(ob.count[0], ob.count[1] + 1))
+    radius = np.zeros(K)
+    present = np.zeros(K, dtype=bool)
+    pos = np.tile(PARKED_POSITION_M, (T + 1, K, 1))
+    vel = np.zeros((T + 1, K, 3))
+    bad_bounce = False
+    for k in range(K):
+        # Draw every slot's parameters even when unused, so the rng stream does not depend on n_obs.
+        lam, xi = _uniform(rng, ob.ref_lambda), _uniform(rng, ob.ref_xi)
+        psi = rng.uniform(0.0, 2.0 * np.pi)
+        elev = _uniform(rng, ob.elevation_rad) * rng.choice([-1.0, 1.0])
+        side = rng.choice([-1.0, 1.0])
+        offset, speed = _uniform(rng, ob.offset_m), _uniform(rng, ob.speed_m_s)
+        tc, r = _uniform(rng, ob.crossing_time_s), _uniform(rng, ob.radius_m)
+        bounce = rng.random() < ob.bounce_prob
+        if k >= n_obs:
+            continue
+        ref = true_position((1.0 - lam) * q0 + lam * qg, xi, d_true, scale)
+        direction = np.array([np.cos(elev) * np.cos(psi), np.cos(elev) * np.sin(psi), np.sin(elev)])
+        normal = side * np.array([-np.sin(psi), np.cos(psi), 0.0])
+        closest = ref + offset * normal
+        start = closest - direction * speed * tc
+        v = direction * speed
+        if bounce:
+            blo, bhi = np.asarray(ob.box_min_m) + r, np.asarray(ob.box_max_m) - r
+            if np.any(start < blo) or np.any(start > bhi):
+                bad_bounce = True
+                continue
+            path: Any = BouncePath(start, v, ob.box_min_m, ob.box_max_m)
+        else:
+            path = LinearPath(start, v)
+        pos[:, k], vel[:, k] = trajectory(path, r, T, arm.dt_s)
+        radius[k], present[k] = r, True
+
+    tip_noise = rng.standard_normal((T, 3)) * sensor.tip_noise_std_m
+    missing = rng.random(T) < sensor.missing_reading_prob
+    pn = rng.standard_normal((T + 1, K, 3)) * sensor.obstacle_position_noise_std_m
+    vn = rng.standard_normal((T + 1, K, 3)) * sensor.obstacle_velocity_noise_std_m_s
+    pn[:, ~present] = 0.0
+    vn[:, ~present] = 0.0
+    spec = EpisodeSpec(
+        q_true0=q0, q_hat0=q_hat0, goal=goal, obstacle_radius=radius, obstacle_present=present,
+        obstacle_pos=pos, obstacle_vel=vel, tip_noise=tip_noise, reading_missing=missing,
+        obstacle_pos_noise=pn, obstacle_vel_noise=vn, true_tendon_distance_m=float(d_true), true_length_scale=scale,
+    )
+    return spec, {"q_goal": qg, "bad_bounce": bad_bounce}
+
+
+def _reject_reason(spec: EpisodeSpec, sc: Scenario, arm: ArmConfig, extras: Mapping[str, Any]) -> Optional[str]:
+    """Why a draw is rejected (None = accepted)."""
+    if extras["bad_bounce"]:
+        return "bounce_start_outside_box"
+    p = spec.obstacle_present
+    if not p.any():
+        return None
+    rad = spec.obstacle_radius[p]
+    body0 = _body(spec.q_true0[None], spec.true_tendon_distance_m, spec.true_length_scale)
+    c0 = _clearance(body0, spec.obstacle_pos[0, p], rad, arm.body_radius_m)[0]
+    lo, hi = sc.obstacles.initial_clearance_m
+    if np.any(c0 < lo) or (hi is not None and np.any(c0 > hi)):
+        return "initial_clearance"
+    column = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, sc.base_keepout_m + 1e-12]]])
+    allpos = spec.obstacle_pos[:, p].reshape(-1, 3)
+    allrad = np.tile(rad, spec.obstacle_pos.shape[0])
+    if np.any(_clearance(column, allpos, allrad, arm.body_radius_m) < sc.avoid_margin_m):
+        return "base_keepout"
+    if not is_avoidable(spec, arm, margin_m=sc.avoid_margin_m):
+        return "not_avoidable"
+    return None
+
+
+def sample_episode_with_stats(
+    rng: np.random.Generator, scenario: Scenario, arm: ArmConfig, sensor: Optional[SensorConfig] = None,
+    ekf: Optional[EKFConfig] = None, max_steps: Optional[int] = None, max_obstacles: int = 3,
+) -> Tuple[EpisodeSpec, Dict[str, Any]]:
+    """As :func:`sample_episode`, also returning ``{"rejections": {reason: count}, "q_goal": (3,)}``."""
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario (use load_scenario(name)), got {type(scenario).__name__}")
+    if not isinstance(arm, ArmConfig):
+        raise ValueError(f"arm must be an ArmConfig, got {type(arm).__name__}")
+    if ekf is not None and not isinstance(ekf, EKFConfig):
+        raise ValueError(f"ekf must be an EKFConfig or None (pass max_steps by keyword), got {type(ekf).__name__}")
+    if max_steps is None or isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+    if isinstance(max_obstacles, bool) or not isinstance(max_obstacles, (int, np.integer)) or max_obstacles < 0:
+        raise ValueError(f"max_obstacles must be an int >= 0, got {max_obstacles!r}")
+    if scenario.obstacles.count[1] > max_obstacles:
+        raise ValueError(f"scenario {scenario.name!r} obstacles.count max {scenario.obstacles.count[1]} exceeds max_obstacles={max_obstacles}")
+    sensor = resolve_sensor(scenario) if sensor is None else sensor
+    if not isinstance(sensor, SensorConfig):
+        raise ValueError(f"sensor must be a SensorConfig or None, got {type(sensor).__name__}")
+    rejections: Dict[str, int] = {}
+    for _ in range(scenario.max_retries):
+        spec, extras = _sample_once(rng, scenario, arm, sensor, int(max_steps), int(max_obstacles))
+        reason = _reject_reason(spec, scenario, arm, extras)
+        if reason is None:
+            return spec, {"rejections": rejections, "q_goal": extras["q_goal"]}
+        rejections[reason] = rejections.get(reason, 0) + 1
+    raise RuntimeError(f"scenario {scenario.name!r}: no acceptable episode in {scenario.max_retries} draws; rejections {rejections}")
+
+
+def sample_episode(
+    rng: np.random.Generator, scenario: Scenario, arm: ArmConfig, sensor: Optional[SensorConfig] = None,
+    ekf: Optional[EKFConfig] = None, max_steps: Optional[int] = None, max_obstacles: int = 3,
+) -> EpisodeSpec:
+    """Draw one episode from ``rng`` (all randomness; deterministic) -> :class:`EpisodeSpec`.
+
+    ``sensor`` is used verbatim (build it with :func:`resolve_sensor`; None -> the scenario's);
+    ``ekf`` is accepted for the contract but unused (the initial estimate follows ``scenario.estimate``);
+    ``max_steps`` = T (required, pass by keyword), ``max_obstacles`` = K slots. Rejected draws are
+    redrawn up to ``scenario.max_retries`` times, then RuntimeError.
+    """
+    return sample_episode_with_stats(rng, scenario, arm, sensor, ekf, max_steps, max_obstacles)[0]
