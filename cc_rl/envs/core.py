@@ -1,0 +1,871 @@
+"""The ONE simulation step of cc_rl: scalar numba kernels looped over N arms (:class:`BatchSim`).
+
+The single env (:mod:`cc_rl.envs.tendon_arm_avoid`) and the batched VectorEnv both drive a
+:class:`BatchSim`; nothing else in the project advances an arm. The maths mirrors the readable numpy
+references, and ``tests/test_core.py`` holds every kernel equal to them:
+
+* kinematics (model.md §1) -> :mod:`cc_rl.kinematics` (the stable bending-vector form ``u, v``,
+  even functions ``g1, g2`` with a series below ``w < 1e-2``), to 1e-12;
+* EKF step (model.md §4, eq. 13) -> :mod:`cc_rl.estimation`, to 1e-9 over whole trajectories;
+* potential-field planner (model.md §5) -> :mod:`cc_rl.planner`, to 1e-9.
+
+Kernels are ``@njit(cache=True)`` with fastmath OFF (results match numpy to ~1e-12) and
+``error_model="numpy"`` (a division by zero gives inf/nan like numpy instead of raising). Nothing is
+compiled at import: numba compiles (or loads its on-disk cache) at the first call, i.e. when the
+first :class:`BatchSim` is built.
+
+Step semantics (docs/architecture.md), for each arm ``i`` at step ``t -> t+1``:
+
+1. Action ``a`` (N, 3): finite values are clipped to [-1, 1]. Residual variant
+   (``residual_scale`` not None): ``a = clip(base + residual_scale * clip(r, -1, 1), -1, 1)`` where
+   ``base`` is the planner on the current observation's quantities (EKF estimate, goal, tracked
+   obstacles) divided by the motor limit, computed here in float64.
+2. Commanded tendon speeds ``u = a * max_tendon_speed_m_s``; the TRUE arm moves
+   ``q <- clip(q + dt u, tendon_min_m, tendon_max_m)`` per tendon (end stops).
+3. Obstacles advance to step ``t+1``. Clearance on the TRUE body: ``n_body_points`` backbone points
+   at ``xi = linspace(0, 1, n)`` of the true arm form a polyline; for each present obstacle the
+   point-to-segment distance from its true centre, minus its radius, minus ``body_radius_m``;
+   ``clearance_m`` is the minimum over obstacles, and :data:`CLEARANCE_NO_OBSTACLE` (1.0 m) when no
+   obstacle is present. ``collided = clearance_m < 0``.
+   The true arm has ``d = spec.true_tendon_distance_m`` and arc length
+   ``s = spec.true_length_scale * mean(q)``; since the bending vector is homogeneous of degree 0 in
+   ``q`` this is exactly ``kinematics.position(true_length_scale * q, xi, true_tendon_distance_m)``.
+4. Tip reading ``y = p_true(q, 1) + tip_noise[t+1]`` unless ``reading_missing[t+1]``; the EKF predicts
+   with the COMMANDED ``u`` (it does not know about end stops) and updates with ``y`` when present
+   (predict only otherwise).
+5. Observation (float32, clipped to :attr:`BatchSim.obs_low`/``obs_high``), reward, flags, info;
+   the residual variant computes the next ``base``.
+
+Reward (TaskConfig): ``r = -distance_weight_1_m * |p_tip_true - goal| - collision_penalty * collided
+- effort_weight * mean(a^2)`` with ``a`` the applied action. ``is_success`` is evaluated at every step
+as (no collision so far in the episode) and (true tip error < goal_tolerance_m); it is meaningful at
+the episode's last step. ``terminated = collided and terminate_on_collision``; ``truncated`` = the step
+count reached ``max_episode_steps`` and not terminated. Stepping an arm past its last step keeps the
+last obstacle/noise row (no out-of-bounds read); auto-reset is the caller's job (``load_episode``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Dict
+
+import numpy as np
+from numba import njit
+
+from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
+
+__all__ = ["BatchSim", "obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_SQRT3 = math.sqrt(3.0)
+_SERIES_W = 1e-2
+
+#: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
+CLEARANCE_NO_OBSTACLE = 1.0
+
+# Observation bounds (documented in the env's docstring).
+POS_BOUND_M = 0.5  # every position (tendon lengths, readings, PSPs, goal, obstacle centres), +-
+VEL_BOUND_M_S = 1.0  # obstacle velocities, +-
+STD_BOUND_M = 10.0  # q_std in [0, 10]
+RADIUS_BOUND_M = 0.5  # obstacle radius in [0, 0.5]
+
+# --------------------------------------------------------------------------------------------------
+# Packed layouts (module constants are compile-time constants in numba)
+# --------------------------------------------------------------------------------------------------
+# params (1-D float64)
+P_D, P_DT, P_QMIN, P_QMAX, P_VMAX, P_BODY_R = 0, 1, 2, 3, 4, 5
+P_Q, P_R = 6, 7
+P_C, P_ETA, P_RHO0, P_DAMP, P_WHOLE, P_NPSP = 8, 9, 10, 11, 12, 13
+P_TOL, P_TERM, P_WD, P_WC, P_WE = 14, 15, 16, 17, 18
+P_RES, P_RESSCALE, P_T, P_K, P_NBODY, P_P0 = 19, 20, 21, 22, 23, 24
+N_PARAMS = 25
+# state (N, S) float64
+S_Q, S_X, S_P, S_PREV, S_BASE, S_Y, S_YVALID = 0, 3, 6, 15, 18, 21, 24
+N_STATE = 25
+# info (N, M) float64
+I_CLEAR, I_COLL, I_EVER, I_COST, I_SUCC, I_TIPERR, I_ESTQ, I_ESTTIP = 0, 1, 2, 3, 4, 5, 6, 7
+I_ACT, I_BASE, I_RESID = 8, 11, 14
+N_INFO = 17
+# episode static (N, E) float64: goal 3, true d, true length scale, radius K, present K
+E_GOAL, E_TRUED, E_TRUES, E_RAD = 0, 3, 4, 5
+# episode rows (N, T+1, W) float64, row = step number: true centre 3K, tracked centre 3K,
+# tracked velocity 3K, tip noise 3, reading missing 1 (row 0 of the last two is unused)
+
+#: info keys exposed per step (see :meth:`BatchSim.info_dict`).
+INFO_KEYS = (
+    "cost",
+    "is_success",
+    "clearance_m",
+    "collided",
+    "ever_collided",
+    "tip_error_m",
+    "est_tendon_error_m",
+    "est_tip_error_m",
+    "action",
+)
+
+
+def obs_layout(n_psp: int, max_obstacles: int) -> Dict[str, slice]:
+    """Slices of the observation vector (docs/architecture.md), in order."""
+    sizes = [
+        ("q_hat", 3),
+        ("q_std", 3),
+        ("tip_reading", 3),
+        ("tip_reading_valid", 1),
+        ("psp_hat", 3 * n_psp),
+        ("goal", 3),
+        ("obstacles", 8 * max_obstacles),
+        ("prev_action", 3),
+    ]
+    out, i = {}, 0
+    for name, n in sizes:
+        out[name] = slice(i, i + n)
+        i += n
+    return out
+
+
+def obs_bounds(n_psp: int, max_obstacles: int):
+    """Finite ``(low, high)`` float32 bounds of the observation; values are clipped to them.
+
+    Positions (q_hat, tip_reading, psp_hat, goal, obstacle centres) in +-0.5 m; q_std in [0, 10] m;
+    flags in [0, 1]; obstacle velocities in +-1 m/s; obstacle radius in [0, 0.5] m; prev_action in [-1, 1].
+    """
+    lay = obs_layout(n_psp, max_obstacles)
+    n = lay["prev_action"].stop
+    lo = np.full(n, -POS_BOUND_M, dtype=np.float64)
+    hi = np.full(n, POS_BOUND_M, dtype=np.float64)
+    lo[lay["q_std"]], hi[lay["q_std"]] = 0.0, STD_BOUND_M
+    lo[lay["tip_reading_valid"]], hi[lay["tip_reading_valid"]] = 0.0, 1.0
+    o0 = lay["obstacles"].start
+    for j in range(max_obstacles):
+        b = o0 + 8 * j
+        lo[b + 3 : b + 6], hi[b + 3 : b + 6] = -VEL_BOUND_M_S, VEL_BOUND_M_S
+        lo[b + 6], hi[b + 6] = 0.0, RADIUS_BOUND_M
+        lo[b + 7], hi[b + 7] = 0.0, 1.0
+    lo[lay["prev_action"]], hi[lay["prev_action"]] = -1.0, 1.0
+    return lo.astype(np.float32), hi.astype(np.float32)
+
+
+# ==================================================================================================
+# Scalar kernels
+# ==================================================================================================
+@njit(**_JIT)
+def _g(w):
+    """g1 = (1 - cos th)/th^2, g2 = sin th/th and their w-derivatives, w = th^2 (as kinematics._g)."""
+    if w < _SERIES_W:
+        g1 = 0.5 - w / 24.0 + w**2 / 720.0 - w**3 / 40320.0
+        g2 = 1.0 - w / 6.0 + w**2 / 120.0 - w**3 / 5040.0
+        dg1 = -1.0 / 24.0 + w / 360.0 - w**2 / 13440.0 + w**3 / 907200.0
+        dg2 = -1.0 / 6.0 + w / 60.0 - w**2 / 1680.0 + w**3 / 90720.0
+    else:
+        th = math.sqrt(w)
+        st, ct = math.sin(th), math.cos(th)
+        h = 0.5 * th
+        sh = math.sin(h) / h
+        g1 = 0.5 * sh * sh
+        g2 = st / th
+        dg1 = (th * st - 2.0 * (1.0 - ct)) / (2.0 * th**4)
+        dg2 = (th * ct - st) / (2.0 * th**3)
+    return g1, g2, dg1, dg2
+
+
+@njit(**_JIT)
+def position_point(l1, l2, l3, xi, d, scale):
+    """Backbone point ``p(q, xi)`` (m) of an arm with tendon distance ``d`` and arc length
+    ``scale * mean(q)``; equals ``kinematics.position(scale * q, xi, d)``."""
+    lp = l1 + l2 + l3
+    u = _SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = xi * (scale * lp) / 3.0
+    g1, g2, _, _ = _g((u * u + v * v) * L * L)
+    lat = L * L * g1
+    return u * lat, v * lat, L * g2
+
+
+@njit(**_JIT)
+def jacobian_point(l1, l2, l3, xi, d, J):
+    """``J(q, xi) = dp/dq`` (3, 3) written into ``J``; mirrors ``kinematics.jacobian``."""
+    lp = l1 + l2 + l3
+    u = _SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = xi * lp / 3.0
+    k2 = u * u + v * v
+    g1, g2, dg1, dg2 = _g(k2 * L * L)
+    L2 = L * L
+    c_uv = 2.0 * L2 * L2 * dg1
+    a00 = L2 * g1 + u * u * c_uv
+    a10 = u * v * c_uv
+    a20 = 2.0 * u * L2 * L * dg2
+    a01 = u * v * c_uv
+    a11 = L2 * g1 + v * v * c_uv
+    a21 = 2.0 * v * L2 * L * dg2
+    lat_L = 2.0 * L * g1 + 2.0 * k2 * L2 * L * dg1
+    a02 = u * lat_L
+    a12 = v * lat_L
+    a22 = g2 + 2.0 * k2 * L2 * dg2
+    inv = 1.0 / lp
+    cu = (_SQRT3 / d) * inv
+    cv = (1.0 / d) * inv
+    # rows of d(u, v, L)/dq
+    du0, du1, du2 = -u * inv, cu - u * inv, -cu - u * inv
+    dv0, dv1, dv2 = -2.0 * cv - v * inv, cv - v * inv, cv - v * inv
+    dL = xi / 3.0
+    J[0, 0] = a00 * du0 + a01 * dv0 + a02 * dL
+    J[0, 1] = a00 * du1 + a01 * dv1 + a02 * dL
+    J[0, 2] = a00 * du2 + a01 * dv2 + a02 * dL
+    J[1, 0] = a10 * du0 + a11 * dv0 + a12 * dL
+    J[1, 1] = a10 * du1 + a11 * dv1 + a12 * dL
+    J[1, 2] = a10 * du2 + a11 * dv2 + a12 * dL
+    J[2, 0] = a20 * du0 + a21 * dv0 + a22 * dL
+    J[2, 1] = a20 * du1 + a21 * dv1 + a22 * dL
+    J[2, 2] = a20 * du2 + a21 * dv2 + a22 * dL
+
+
+@njit(**_JIT)
+def solve3(A, B, X, W):
+    """Solve ``A X = B`` for 3x3 ``A`` and 3xm ``B`` by LU with partial pivoting (as LAPACK gesv).
+
+    ``W`` is a (3, 3 + m) scratch array; ``A`` and ``B`` are not modified.
+    """
+    m = B.shape[1]
+    for r in range(3):
+        for c in range(3):
+            W[r, c] = A[r, c]
+        for c in range(m):
+            W[r, 3 + c] = B[r, c]
+    for col in range(3):
+        p = col
+        best = abs(W[col, col])
+        for r in range(col + 1, 3):
+            if abs(W[r, col]) > best:
+                best = abs(W[r, col])
+                p = r
+        if p != col:
+            for c in range(3 + m):
+                tmp = W[col, c]
+                W[col, c] = W[p, c]
+                W[p, c] = tmp
+        piv = W[col, col]
+        for r in range(col + 1, 3):
+            f = W[r, col] / piv
+            W[r, col] = f
+            for c in range(col + 1, 3 + m):
+                W[r, c] -= f * W[col, c]
+    for c in range(m):
+        for r in range(2, -1, -1):
+            s = W[r, 3 + c]
+            for k in range(r + 1, 3):
+                s -= W[r, k] * X[k, c]
+            X[r, c] = s / W[r, r]
+
+
+@njit(**_JIT)
+def dls_apply(J, vx, vy, vz, M, b, y, W):
+    """Damped least squares ``J^T (J J^T + damping^2 I)^-1 v`` with ``M`` already = J J^T + l^2 I.
+
+    Returns the 3 components; ``b``/``y`` are (3, 1) scratch, ``W`` (3, 4) scratch.
+    """
+    b[0, 0], b[1, 0], b[2, 0] = vx, vy, vz
+    solve3(M, b, y, W)
+    o0 = J[0, 0] * y[0, 0] + J[1, 0] * y[1, 0] + J[2, 0] * y[2, 0]
+    o1 = J[0, 1] * y[0, 0] + J[1, 1] * y[1, 0] + J[2, 1] * y[2, 0]
+    o2 = J[0, 2] * y[0, 0] + J[1, 2] * y[1, 0] + J[2, 2] * y[2, 0]
+    return o0, o1, o2
+
+
+@njit(**_JIT)
+def _jjt_damped(J, lam2, M):
+    for r in range(3):
+        for c in range(3):
+            M[r, c] = J[r, 0] * J[c, 0] + J[r, 1] * J[c, 1] + J[r, 2] * J[c, 2]
+        M[r, r] += lam2
+
+
+@njit(**_JIT)
+def planner_point(x, goal, opos, present, K, prm, psp_xi, J, M, b, y, W, out):
+    """The potential-field command ``u`` (m/s), written into ``out`` (3,); mirrors planner.planner_action.
+
+    ``x`` (3,) EKF estimate, ``goal`` (3,), ``opos`` (3K,) tracked centres, ``present`` (K,) 0/1.
+    """
+    d = prm[P_D]
+    c = prm[P_C]
+    eta = prm[P_ETA]
+    rho0 = prm[P_RHO0]
+    lam = prm[P_DAMP]
+    lam2 = lam * lam
+    vmax = prm[P_VMAX]
+    whole = prm[P_WHOLE] > 0.5
+    n_psp = psp_xi.shape[0] if whole else 1
+    l1, l2, l3 = x[0], x[1], x[2]
+    px, py, pz = position_point(l1, l2, l3, 1.0, d, 1.0)
+    vax = -c * (px - goal[0])
+    vay = -c * (py - goal[1])
+    vaz = -c * (pz - goal[2])
+    jacobian_point(l1, l2, l3, 1.0, d, J)
+    _jjt_damped(J, lam2, M)
+    u0, u1, u2 = dls_apply(J, vax, vay, vaz, M, b, y, W)
+    for j in range(K):
+        if present[j] < 0.5:
+            continue
+        ox, oy, oz = opos[3 * j], opos[3 * j + 1], opos[3 * j + 2]
+        best = np.inf
+        kbest = 0
+        bx, by, bz = 0.0, 0.0, 0.0
+        for k in range(n_psp):
+            xi = psp_xi[k] if whole else 1.0
+            qx, qy, qz = position_point(l1, l2, l3, xi, d, 1.0)
+            rho = math.sqrt((qx - ox) ** 2 + (qy - oy) ** 2 + (qz - oz) ** 2)
+            if rho < best:
+                best, kbest = rho, k
+                bx, by, bz = qx, qy, qz
+        rho = best
+        if rho < rho0:
+            f = eta * (1.0 / rho - 1.0 / rho0) * (1.0 / rho**2) / rho
+            xi = psp_xi[kbest] if whole else 1.0
+            jacobian_point(l1, l2, l3, xi, d, J)
+            _jjt_damped(J, lam2, M)
+            r0, r1, r2 = dls_apply(J, f * (bx - ox), f * (by - oy), f * (bz - oz), M, b, y, W)
+            u0 += r0
+            u1 += r1
+            u2 += r2
+    m = max(abs(u0), abs(u1), abs(u2))
+    if m > vmax:
+        s = vmax / m
+        u0 *= s
+        u1 *= s
+        u2 *= s
+    out[0], out[1], out[2] = u0, u1, u2
+
+
+@njit(**_JIT)
+def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d, J, PHT, S, Sinv, eye, W):
+    """One EKF step (eq. 13) in place on ``x`` (3,) and ``P`` (3, 3); predict only if not ``has_y``.
+
+    Predict ``x- = x + dt u``, ``P- = P + q I``; update with ``C = J(x-, 1)``:
+    ``K = P- C^T (C P- C^T + r I)^-1``, ``x = x- + K (y - p(x-, 1))``, ``P = (I - K C) P-``,
+    the last evaluated in the algebraically equal Joseph form ``(I-KC) P- (I-KC)^T + K R K^T`` exactly
+    as filterpy (the reference :class:`cc_rl.estimation.PaperEKF`) does, which keeps P symmetric.
+    """
+    x[0] += dt * u0
+    x[1] += dt * u1
+    x[2] += dt * u2
+    P[0, 0] += q
+    P[1, 1] += q
+    P[2, 2] += q
+    if not has_y:
+        return
+    l1, l2, l3 = x[0], x[1], x[2]
+    hx, hy, hz = position_point(l1, l2, l3, 1.0, d, 1.0)
+    jacobian_point(l1, l2, l3, 1.0, d, J)
+    # PHT = P C^T
+    for rr in range(3):
+        for cc in range(3):
+            PHT[rr, cc] = P[rr, 0] * J[cc, 0] + P[rr, 1] * J[cc, 1] + P[rr, 2] * J[cc, 2]
+    # S = C PHT + r I
+    for rr in range(3):
+        for cc in range(3):
+            S[rr, cc] = J[rr, 0] * PHT[0, cc] + J[rr, 1] * PHT[1, cc] + J[rr, 2] * PHT[2, cc]
+        S[rr, rr] += r
+    solve3(S, eye, Sinv, W)
+    # K = PHT Sinv  (stored in S, no longer needed)
+    for rr in range(3):
+        for cc in range(3):
+            S[rr, cc] = PHT[rr, 0] * Sinv[0, cc] + PHT[rr, 1] * Sinv[1, cc] + PHT[rr, 2] * Sinv[2, cc]
+    e0, e1, e2 = y0 - hx, y1 - hy, y2 - hz
+    x[0] = l1 + S[0, 0] * e0 + S[0, 1] * e1 + S[0, 2] * e2
+    x[1] = l2 + S[1, 0] * e0 + S[1, 1] * e1 + S[1, 2] * e2
+    x[2] = l3 + S[2, 0] * e0 + S[2, 1] * e1 + S[2, 2] * e2
+    # Joseph form, as filterpy: IKC = I - K C (in PHT); P = IKC P- IKC^T + r K K^T
+    for rr in range(3):
+        for cc in range(3):
+            PHT[rr, cc] = eye[rr, cc] - (S[rr, 0] * J[0, cc] + S[rr, 1] * J[1, cc] + S[rr, 2] * J[2, cc])
+    for rr in range(3):  # Sinv <- IKC P-
+        for cc in range(3):
+            Sinv[rr, cc] = PHT[rr, 0] * P[0, cc] + PHT[rr, 1] * P[1, cc] + PHT[rr, 2] * P[2, cc]
+    for rr in range(3):  # J <- (IKC P-) IKC^T
+        for cc in range(3):
+            J[rr, cc] = Sinv[rr, 0] * PHT[cc, 0] + Sinv[rr, 1] * PHT[cc, 1] + Sinv[rr, 2] * PHT[cc, 2]
+    for rr in range(3):
+        for cc in range(3):
+            P[rr, cc] = J[rr, cc] + r * (S[rr, 0] * S[cc, 0] + S[rr, 1] * S[cc, 1] + S[rr, 2] * S[cc, 2])
+
+
+@njit(**_JIT)
+def segment_distance(ax, ay, az, bx, by, bz, px, py, pz):
+    """Distance (m) from point p to the segment [a, b]."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    wx, wy, wz = px - ax, py - ay, pz - az
+    ee = ex * ex + ey * ey + ez * ez
+    t = 0.0
+    if ee > 0.0:
+        t = (wx * ex + wy * ey + wz * ez) / ee
+        if t < 0.0:
+            t = 0.0
+        elif t > 1.0:
+            t = 1.0
+    dx, dy, dz = wx - t * ex, wy - t * ey, wz - t * ez
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(**_JIT)
+def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
+    """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
+
+    The polyline joins ``n_body`` backbone points at ``xi = j / (n_body - 1)`` of the arm with tendon
+    distance ``d`` and arc length ``scale * mean(q)``. :data:`CLEARANCE_NO_OBSTACLE` if none present.
+    """
+    any_present = False
+    for j in range(K):
+        if present[j] > 0.5:
+            any_present = True
+    if not any_present:
+        return CLEARANCE_NO_OBSTACLE
+    best = np.inf
+    ax, ay, az = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
+    for m in range(1, n_body):
+        bx, by, bz = position_point(l1, l2, l3, m / (n_body - 1), d, scale)
+        for j in range(K):
+            if present[j] > 0.5:
+                dist = segment_distance(ax, ay, az, bx, by, bz, opos[3 * j], opos[3 * j + 1], opos[3 * j + 2])
+                c = dist - radius[j] - body_r
+                if c < best:
+                    best = c
+        ax, ay, az = bx, by, bz
+    return best
+
+
+@njit(**_JIT)
+def _clip(v, lo, hi):
+    if v != v:  # NaN -> 0 (then clipped); never reached in a healthy run
+        v = 0.0
+    if v < lo:
+        return lo
+    if v > hi:
+        return hi
+    return v
+
+
+# ==================================================================================================
+# Per-arm step and batch loop
+# ==================================================================================================
+@njit(**_JIT)
+def _measure(i, row, prm, ep, es, st, info):
+    """Clearance, collision flags and error metrics of arm ``i`` at episode row ``row``."""
+    K = int(prm[P_K])
+    q = st[i, S_Q : S_Q + 3]
+    td, ts = es[i, E_TRUED], es[i, E_TRUES]
+    rad = es[i, E_RAD : E_RAD + K]
+    pres = es[i, E_RAD + K : E_RAD + 2 * K]
+    clear = body_clearance(q[0], q[1], q[2], td, ts, int(prm[P_NBODY]), ep[i, row, 0 : 3 * K], rad, pres, K, prm[P_BODY_R])
+    info[i, I_CLEAR] = clear
+    coll = clear < 0.0
+    info[i, I_COLL] = 1.0 if coll else 0.0
+    info[i, I_COST] = info[i, I_COLL]
+    tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, td, ts)
+    g = es[i, E_GOAL : E_GOAL + 3]
+    info[i, I_TIPERR] = math.sqrt((tx - g[0]) ** 2 + (ty - g[1]) ** 2 + (tz - g[2]) ** 2)
+    x = st[i, S_X : S_X + 3]
+    info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
+    hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
+    info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
+    return coll
+
+
+@njit(**_JIT)
+def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf):
+    """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only."""
+    K = int(prm[P_K])
+    n_psp = psp_xi.shape[0]
+    d = prm[P_D]
+    x = st[i, S_X : S_X + 3]
+    o = 0
+    for k in range(3):
+        obs[i, o + k] = _clip(x[k], lo[o + k], hi[o + k])
+    o = 3
+    for k in range(3):
+        pk = st[i, S_P + 4 * k]
+        obs[i, o + k] = _clip(math.sqrt(pk) if pk > 0.0 else 0.0, lo[o + k], hi[o + k])
+    o = 6
+    for k in range(4):
+        obs[i, o + k] = _clip(st[i, S_Y + k], lo[o + k], hi[o + k])
+    o = 10
+    for k in range(n_psp):
+        px, py, pz = position_point(x[0], x[1], x[2], psp_xi[k], d, 1.0)
+        obs[i, o] = _clip(px, lo[o], hi[o])
+        obs[i, o + 1] = _clip(py, lo[o + 1], hi[o + 1])
+        obs[i, o + 2] = _clip(pz, lo[o + 2], hi[o + 2])
+        o += 3
+    for k in range(3):
+        obs[i, o + k] = _clip(es[i, E_GOAL + k], lo[o + k], hi[o + k])
+    o += 3
+    for j in range(K):
+        pres = es[i, E_RAD + K + j]
+        if pres > 0.5:
+            for k in range(3):
+                obs[i, o + k] = _clip(ep[i, row, 3 * K + 3 * j + k], lo[o + k], hi[o + k])
+                obs[i, o + 3 + k] = _clip(ep[i, row, 6 * K + 3 * j + k], lo[o + 3 + k], hi[o + 3 + k])
+            obs[i, o + 6] = _clip(es[i, E_RAD + j], lo[o + 6], hi[o + 6])
+            obs[i, o + 7] = 1.0
+        else:
+            for k in range(8):
+                obs[i, o + k] = 0.0
+        o += 8
+    for k in range(3):
+        obs[i, o + k] = _clip(st[i, S_PREV + k], lo[o + k], hi[o + k])
+    if prm[P_RES] > 0.5:
+        planner_point(
+            x, es[i, E_GOAL : E_GOAL + 3], ep[i, row, 3 * K : 6 * K], es[i, E_RAD + K : E_RAD + 2 * K], K, prm, psp_xi,
+            scr[0], scr[1], scr[2], scr[3], scr[4], ubuf,
+        )
+        vmax = prm[P_VMAX]
+        for k in range(3):
+            st[i, S_BASE + k] = ubuf[k] / vmax
+
+
+@njit(**_JIT)
+def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
+    """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
+    scr = np.zeros((5, 3, 4))
+    sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
+    ubuf = np.zeros(3)
+    t[i] = 0
+    coll = _measure(i, 0, prm, ep, es, st, info)
+    info[i, I_EVER] = 1.0 if coll else 0.0
+    info[i, I_SUCC] = 0.0
+    for k in range(9):
+        info[i, I_ACT + k] = 0.0
+    _observe(i, 0, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf)
+    if prm[P_RES] > 0.5:
+        for k in range(3):
+            info[i, I_BASE + k] = st[i, S_BASE + k]
+
+
+@njit(**_JIT)
+def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info):
+    """Advance all N arms one step. Returns -1, or the index of the first arm whose action is not
+    finite (then nothing at all was modified). ``flags`` (N, 2) bool: terminated, truncated."""
+    N = actions.shape[0]
+    for i in range(N):
+        for k in range(3):
+            if not math.isfinite(actions[i, k]):
+                return i
+    scr = np.zeros((5, 3, 4))
+    sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
+    ek = np.zeros((5, 3, 3))
+    eye = ek[4]
+    eye[0, 0] = eye[1, 1] = eye[2, 2] = 1.0
+    W3 = np.zeros((3, 6))
+    ubuf = np.zeros(3)
+    T = int(prm[P_T])
+    K = int(prm[P_K])
+    vmax, dt = prm[P_VMAX], prm[P_DT]
+    qmin, qmax = prm[P_QMIN], prm[P_QMAX]
+    residual = prm[P_RES] > 0.5
+    rs = prm[P_RESSCALE]
+    for i in range(N):
+        # 1. action
+        msq = 0.0
+        for k in range(3):
+            ak = min(1.0, max(-1.0, actions[i, k]))
+            if residual:
+                bk = st[i, S_BASE + k]
+                info[i, I_BASE + k] = bk
+                info[i, I_RESID + k] = ak
+                ak = min(1.0, max(-1.0, bk + rs * ak))
+            info[i, I_ACT + k] = ak
+            st[i, S_PREV + k] = ak
+            msq += ak * ak
+        # 2. true arm, end stops
+        for k in range(3):
+            qk = st[i, S_Q + k] + dt * (info[i, I_ACT + k] * vmax)
+            st[i, S_Q + k] = min(qmax, max(qmin, qk))
+        # 3. obstacles at t+1, clearance on the true body
+        t1 = t[i] + 1
+        t[i] = t1
+        row = t1 if t1 <= T else T
+        coll = _measure(i, row, prm, ep, es, st, info)
+        ever = coll or info[i, I_EVER] > 0.5
+        info[i, I_EVER] = 1.0 if ever else 0.0
+        # 4. tip reading, EKF
+        nrow = row if row >= 1 else 1
+        missing = ep[i, nrow, 9 * K + 3] > 0.5
+        if missing:
+            for k in range(4):
+                st[i, S_Y + k] = 0.0
+        else:
+            q = st[i, S_Q : S_Q + 3]
+            tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, es[i, E_TRUED], es[i, E_TRUES])
+            st[i, S_Y] = tx + ep[i, nrow, 9 * K]
+            st[i, S_Y + 1] = ty + ep[i, nrow, 9 * K + 1]
+            st[i, S_Y + 2] = tz + ep[i, nrow, 9 * K + 2]
+            st[i, S_YVALID] = 1.0
+        P = st[i, S_P : S_P + 9].reshape((3, 3))
+        ekf_point(
+            st[i, S_X : S_X + 3], P,
+            info[i, I_ACT] * vmax, info[i, I_ACT + 1] * vmax, info[i, I_ACT + 2] * vmax,
+            not missing, st[i, S_Y], st[i, S_Y + 1], st[i, S_Y + 2],
+            dt, prm[P_Q], prm[P_R], prm[P_D], ek[0], ek[1], ek[2], ek[3], eye, W3,
+        )
+        # recompute estimate errors after the EKF update
+        q = st[i, S_Q : S_Q + 3]
+        x = st[i, S_X : S_X + 3]
+        info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
+        tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, es[i, E_TRUED], es[i, E_TRUES])
+        hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
+        info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
+        # 5. reward, flags, observation, next base
+        tip_err = info[i, I_TIPERR]
+        rew[i] = -prm[P_WD] * tip_err - prm[P_WC] * (1.0 if coll else 0.0) - prm[P_WE] * (msq / 3.0)
+        term = coll and prm[P_TERM] > 0.5
+        flags[i, 0] = term
+        flags[i, 1] = (t1 >= T) and not term
+        info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
+        _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf)
+    return -1
+
+
+# ==================================================================================================
+# Python-side holder
+# ==================================================================================================
+class BatchSim:
+    """State of N arms in preallocated arrays, advanced by one numba kernel call per :meth:`step`.
+
+    Observation-side quantities (``obs``, ``q_hat``, ``P``) come only from the EKF, the tip sensor and
+    the obstacle tracker. The hidden truth (``true_q``, ``true_obstacle_pos``, true model mismatch) is
+    exposed read-only for the oracle baseline and for rendering, never written into ``obs``.
+
+    Attributes (N = ``num_envs``; arrays are live views, updated in place by each step):
+        obs (N, obs_dim) float32, reward (N,) float64, terminated / truncated (N,) bool,
+        step_count (N,) int64, clearance_m, collided, ever_collided, cost, is_success, tip_error_m,
+        est_tendon_error_m, est_tip_error_m (N,) float64 (flags as 0.0/1.0), action, base_action,
+        residual_action (N, 3) float64, q_hat (N, 3), P (N, 3, 3), true_q (N, 3) read-only,
+        goal (N, 3), obstacle_radius (N, K), obstacle_present (N, K) bool, layout, obs_low, obs_high.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        arm: ArmConfig,
+        sensor: SensorConfig,
+        ekf: EKFConfig,
+        planner: PlannerConfig,
+        task: TaskConfig,
+        max_obstacles: int = 3,
+        n_body_points: int = 33,
+        residual_scale: float | None = None,
+    ) -> None:
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if not (isinstance(max_obstacles, (int, np.integer)) and max_obstacles >= 0):
+            raise ValueError(f"max_obstacles must be an int >= 0, got {max_obstacles!r}")
+        if not (isinstance(n_body_points, (int, np.integer)) and n_body_points >= 2):
+            raise ValueError(f"n_body_points must be an int >= 2, got {n_body_points!r}")
+        if residual_scale is not None and not (math.isfinite(residual_scale) and residual_scale > 0):
+            raise ValueError(f"residual_scale must be None or a finite number > 0, got {residual_scale!r}")
+        self.num_envs = N = int(num_envs)
+        self.arm, self.sensor, self.ekf, self.planner, self.task = arm, sensor, ekf, planner, task
+        self.max_obstacles = K = int(max_obstacles)
+        self.n_body_points = int(n_body_points)
+        self.residual_scale = residual_scale
+        self.residual = residual_scale is not None
+        T = task.max_episode_steps
+        self.max_episode_steps = T
+
+        prm = np.zeros(N_PARAMS)
+        prm[P_D], prm[P_DT] = arm.tendon_distance_m, arm.dt_s
+        prm[P_QMIN], prm[P_QMAX], prm[P_VMAX] = arm.tendon_min_m, arm.tendon_max_m, arm.max_tendon_speed_m_s
+        prm[P_BODY_R] = arm.body_radius_m
+        prm[P_P0], prm[P_Q], prm[P_R] = ekf.p0_m2, ekf.q_m2, ekf.r_m2
+        prm[P_C], prm[P_ETA], prm[P_RHO0] = planner.attraction_gain_1_s, planner.repulsion_gain, planner.influence_distance_m
+        prm[P_DAMP], prm[P_WHOLE], prm[P_NPSP] = planner.damping, float(planner.whole_body), planner.n_psp
+        prm[P_TOL], prm[P_TERM] = task.goal_tolerance_m, float(task.terminate_on_collision)
+        prm[P_WD], prm[P_WC], prm[P_WE] = task.distance_weight_1_m, task.collision_penalty, task.effort_weight
+        prm[P_RES] = float(self.residual)
+        prm[P_RESSCALE] = 0.0 if residual_scale is None else float(residual_scale)
+        prm[P_T], prm[P_K], prm[P_NBODY] = T, K, self.n_body_points
+        self._prm = prm
+        self._psp_xi = np.asarray(planner.psp_xi, dtype=np.float64)
+
+        self.layout = obs_layout(planner.n_psp, K)
+        self.obs_low, self.obs_high = obs_bounds(planner.n_psp, K)
+        self.obs_dim = int(self.obs_low.shape[0])
+        self._lo = self.obs_low.astype(np.float64)
+        self._hi = self.obs_high.astype(np.float64)
+
+        self._ep = np.zeros((N, T + 1, 9 * K + 4))
+        self._es = np.zeros((N, 5 + 2 * K))
+        self._es[:, E_TRUED] = arm.tendon_distance_m
+        self._es[:, E_TRUES] = 1.0
+        self._st = np.zeros((N, N_STATE))
+        self._st[:, S_Q : S_Q + 3] = arm.rest_length_m
+        self._st[:, S_X : S_X + 3] = arm.rest_length_m
+        self._st[:, S_P : S_P + 9] = (ekf.p0_m2 * np.eye(3)).ravel()
+        self._t = np.zeros(N, dtype=np.int64)
+        self.obs = np.zeros((N, self.obs_dim), dtype=np.float32)
+        self.reward = np.zeros(N)
+        self._flags = np.zeros((N, 2), dtype=bool)
+        self._info = np.zeros((N, N_INFO))
+        self._actions = np.zeros((N, 3))
+        self._loaded = np.zeros(N, dtype=bool)
+
+        # live views
+        self.terminated = self._flags[:, 0]
+        self.truncated = self._flags[:, 1]
+        self.step_count = self._ro(self._t)
+        inf = self._info
+        self.clearance_m = self._ro(inf[:, I_CLEAR])
+        self.collided = self._ro(inf[:, I_COLL])
+        self.ever_collided = self._ro(inf[:, I_EVER])
+        self.cost = self._ro(inf[:, I_COST])
+        self.is_success = self._ro(inf[:, I_SUCC])
+        self.tip_error_m = self._ro(inf[:, I_TIPERR])
+        self.est_tendon_error_m = self._ro(inf[:, I_ESTQ])
+        self.est_tip_error_m = self._ro(inf[:, I_ESTTIP])
+        self.action = self._ro(inf[:, I_ACT : I_ACT + 3])
+        self.base_action = self._ro(inf[:, I_BASE : I_BASE + 3])
+        self.residual_action = self._ro(inf[:, I_RESID : I_RESID + 3])
+        self.q_hat = self._ro(self._st[:, S_X : S_X + 3])
+        self.P = self._ro(self._st[:, S_P : S_P + 9].reshape(N, 3, 3))
+        self.goal = self._ro(self._es[:, E_GOAL : E_GOAL + 3])
+        self.obstacle_radius = self._ro(self._es[:, E_RAD : E_RAD + K])
+        self._true_q = self._ro(self._st[:, S_Q : S_Q + 3])
+        self._pending_base = self._ro(self._st[:, S_BASE : S_BASE + 3])
+
+    @staticmethod
+    def _ro(a: np.ndarray) -> np.ndarray:
+        v = a.view()
+        v.flags.writeable = False
+        return v
+
+    # ------------------------------------------------------------------ hidden truth (read-only)
+    @property
+    def true_q(self) -> np.ndarray:
+        """TRUE tendon lengths (N, 3), m — hidden state, read-only; for the oracle and rendering only."""
+        return self._true_q
+
+    @property
+    def true_tendon_distance_m(self) -> np.ndarray:
+        return self._es[:, E_TRUED].copy()
+
+    @property
+    def true_length_scale(self) -> np.ndarray:
+        return self._es[:, E_TRUES].copy()
+
+    @property
+    def true_obstacle_pos(self) -> np.ndarray:
+        """TRUE obstacle centres (N, K, 3) at each arm's current step (m); hidden, a copy."""
+        K = self.max_obstacles
+        rows = np.minimum(self._t, self.max_episode_steps)
+        return self._ep[np.arange(self.num_envs), rows, : 3 * K].reshape(self.num_envs, K, 3).copy()
+
+    @property
+    def obstacle_present(self) -> np.ndarray:
+        K = self.max_obstacles
+        return self._es[:, E_RAD + K : E_RAD + 2 * K] > 0.5
+
+    @property
+    def next_base_action(self) -> np.ndarray:
+        """Residual variant: the planner's action (in [-1, 1]) for the next step, from the current obs."""
+        return self._pending_base
+
+    def true_body_points(self, i: int, n: int | None = None) -> np.ndarray:
+        """TRUE backbone points (n, 3) of arm ``i`` (m), for rendering; hidden truth."""
+        from cc_rl import kinematics
+
+        n = self.n_body_points if n is None else n
+        xi = np.linspace(0.0, 1.0, n)
+        q = self._es[i, E_TRUES] * self._st[i, S_Q : S_Q + 3]
+        return kinematics.position(q[None, :], xi, self._es[i, E_TRUED])
+
+    # ------------------------------------------------------------------ episodes
+    def load_episode(self, i: int, spec: Any) -> None:
+        """Write arm ``i``'s episode from an ``EpisodeSpec`` and compute its first observation (and,
+        residual variant, its first base action). Tendon lengths are clipped to the arm's limits."""
+        N, K, T = self.num_envs, self.max_obstacles, self.max_episode_steps
+        if not 0 <= i < N:
+            raise IndexError(f"env index {i} out of range [0, {N})")
+        f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731
+        q0, x0, goal = f64(spec.q_true0), f64(spec.q_hat0), f64(spec.goal)
+        for name, a in (("q_true0", q0), ("q_hat0", x0), ("goal", goal)):
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"EpisodeSpec.{name} must be 3 finite floats, got {a!r}")
+        rad = f64(spec.obstacle_radius).reshape(-1)
+        pres = np.asarray(spec.obstacle_present, dtype=bool).reshape(-1)
+        k = rad.shape[0]
+        if k > K or pres.shape[0] != k:
+            raise ValueError(f"EpisodeSpec has {k} obstacle slots (present: {pres.shape[0]}), BatchSim holds max_obstacles={K}")
+        opos = f64(spec.obstacle_pos)
+        if opos.shape[0] < T + 1 or opos.shape[1:] != (k, 3):
+            raise ValueError(f"EpisodeSpec.obstacle_pos must have shape ({T + 1}, {k}, 3), got {opos.shape}")
+        ovel = f64(spec.obstacle_vel)
+        pn = _get(spec, "obstacle_pos_noise", (T + 1, k, 3))
+        vn = _get(spec, "obstacle_vel_noise", (T + 1, k, 3))
+        tn = f64(spec.tip_noise)
+        if tn.shape[0] < T or tn.shape[1:] != (3,):
+            raise ValueError(f"EpisodeSpec.tip_noise must have shape ({T}, 3), got {tn.shape}")
+        miss = np.asarray(_get(spec, "reading_missing", (T,), dtype=bool), dtype=bool)
+
+        ep = self._ep[i]
+        ep[:] = 0.0
+        for j in range(k):
+            if pres[j]:
+                ep[:, 3 * j : 3 * j + 3] = opos[: T + 1, j]
+                ep[:, 3 * K + 3 * j : 3 * K + 3 * j + 3] = opos[: T + 1, j] + pn[: T + 1, j]
+                ep[:, 6 * K + 3 * j : 6 * K + 3 * j + 3] = ovel[: T + 1, j] + vn[: T + 1, j]
+        ep[1:, 9 * K : 9 * K + 3] = tn[:T]
+        ep[1:, 9 * K + 3] = miss[:T]
+        es = self._es[i]
+        es[:] = 0.0
+        es[E_GOAL : E_GOAL + 3] = goal
+        es[E_TRUED] = float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m))
+        es[E_TRUES] = float(getattr(spec, "true_length_scale", 1.0))
+        es[E_RAD : E_RAD + k] = np.where(pres, rad, 0.0)
+        es[E_RAD + K : E_RAD + K + k] = pres
+        st = self._st[i]
+        st[:] = 0.0
+        st[S_Q : S_Q + 3] = np.clip(q0, self.arm.tendon_min_m, self.arm.tendon_max_m)
+        st[S_X : S_X + 3] = x0
+        st[S_P : S_P + 9] = (self.ekf.p0_m2 * np.eye(3)).ravel()
+        self._flags[i] = False
+        self.reward[i] = 0.0
+        _init_env(i, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self._info)
+        self._loaded[i] = True
+
+    def step(self, actions: np.ndarray) -> None:
+        """Advance all arms one step with ``actions`` (N, 3) in [-1, 1] (residuals in the residual
+        variant). Non-finite actions raise ``ValueError`` and leave every arm untouched."""
+        a = actions
+        if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
+            a = np.ascontiguousarray(a, dtype=np.float64)
+        if a.shape != (self.num_envs, 3):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info)
+        if bad >= 0:
+            raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
+
+    def info_dict(self, i: int) -> Dict[str, Any]:
+        """Per-step info of arm ``i`` with Python types (floats, bools, 3-float numpy arrays for actions)."""
+        v = self._info[i].tolist()
+        d = {
+            "cost": v[I_COST],
+            "is_success": v[I_SUCC] > 0.5,
+            "clearance_m": v[I_CLEAR],
+            "collided": v[I_COLL] > 0.5,
+            "ever_collided": v[I_EVER] > 0.5,
+            "tip_error_m": v[I_TIPERR],
+            "est_tendon_error_m": v[I_ESTQ],
+            "est_tip_error_m": v[I_ESTTIP],
+            "action": np.array(v[I_ACT : I_ACT + 3]),
+        }
+        if self.residual:
+            d["base_action"] = np.array(v[I_BASE : I_BASE + 3])
+            d["residual_action"] = np.array(v[I_RESID : I_RESID + 3])
+        return d
+
+
+def _get(spec: Any, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
+    """Optional EpisodeSpec field (zeros if absent)."""
+    a = getattr(spec, name, None)
+    if a is None:
+        return np.zeros(shape, dtype=dtype)
+    return np.asarray(a)

@@ -1,0 +1,393 @@
+"""cc_rl.envs.core: every numba kernel equals its numpy reference; BatchSim step semantics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cc_rl import kinematics, planner
+from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
+from cc_rl.envs import core
+from cc_rl.estimation import PaperEKF
+from cc_rl.scenarios import EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
+
+ARM = ArmConfig()
+D = ARM.tendon_distance_m
+
+
+def random_q(rng, n, lo=ARM.tendon_min_m, hi=ARM.tendon_max_m):
+    return rng.uniform(lo, hi, size=(n, 3))
+
+
+def test_obs_layout_matches_architecture():
+    lay = core.obs_layout(3, 3)
+    assert list(lay) == ["q_hat", "q_std", "tip_reading", "tip_reading_valid", "psp_hat", "goal", "obstacles", "prev_action"]
+    sizes = [s.stop - s.start for s in lay.values()]
+    assert sizes == [3, 3, 3, 1, 9, 3, 24, 3]
+    assert lay["q_hat"].start == 0 and lay["prev_action"].stop == 49
+    lo, hi = core.obs_bounds(3, 3)
+    assert lo.dtype == hi.dtype == np.float32 and np.all(np.isfinite(lo)) and np.all(lo < hi)
+
+
+# ------------------------------------------------------------------------------------- kinematics
+@pytest.mark.parametrize("kind", ["random", "straight", "near_straight", "wide"])
+def test_position_and_jacobian_equal_numpy(kind):
+    rng = np.random.default_rng(1)
+    if kind == "random":
+        qs = random_q(rng, 200)
+    elif kind == "straight":
+        qs = np.repeat(rng.uniform(0.085, 0.115, size=(50, 1)), 3, axis=1)
+    elif kind == "near_straight":
+        qs = np.repeat(rng.uniform(0.085, 0.115, size=(50, 1)), 3, axis=1) + rng.normal(0, 1e-7, size=(50, 3))
+    else:
+        qs = random_q(rng, 200, 0.06, 0.14)
+    J = np.zeros((3, 3))
+    for q in qs:
+        for xi in (0.0, 1.0 / 3.0, 0.5, 2.0 / 3.0, 1.0, rng.uniform()):
+            p = np.array(core.position_point(q[0], q[1], q[2], xi, D, 1.0))
+            np.testing.assert_allclose(p, kinematics.position(q, xi, D), rtol=0, atol=1e-12)
+            core.jacobian_point(q[0], q[1], q[2], xi, D, J)
+            np.testing.assert_allclose(J, kinematics.jacobian(q, xi, D), rtol=1e-12, atol=1e-12)
+            assert np.all(np.isfinite(J))
+
+
+def test_true_arm_position_is_scaled_tendons_with_true_d():
+    rng = np.random.default_rng(2)
+    for q in random_q(rng, 100):
+        d_true, scale, xi = rng.uniform(0.012, 0.015), rng.uniform(0.9, 1.1), rng.uniform()
+        p = np.array(core.position_point(q[0], q[1], q[2], xi, d_true, scale))
+        np.testing.assert_allclose(p, true_position(q, xi, d_true, scale), rtol=0, atol=1e-12)
+
+
+def test_solve3_equals_numpy():
+    rng = np.random.default_rng(3)
+    X, W = np.zeros((3, 3)), np.zeros((3, 6))
+    for _ in range(200):
+        A = rng.normal(size=(3, 3))
+        B = rng.normal(size=(3, 3))
+        core.solve3(A, B, X, W)
+        np.testing.assert_allclose(X, np.linalg.solve(A, B), rtol=1e-10, atol=1e-10)
+
+
+# ------------------------------------------------------------------------------------------- EKF
+def _ekf_kernel_run(x0, us, ys, ekf, arm):
+    x, P = np.array(x0, dtype=float), ekf.p0_m2 * np.eye(3)
+    scr = np.zeros((4, 3, 3))
+    eye, W = np.eye(3), np.zeros((3, 6))
+    out = []
+    for u, y in zip(us, ys):
+        has = y is not None
+        yy = y if has else np.zeros(3)
+        core.ekf_point(x, P, u[0], u[1], u[2], has, yy[0], yy[1], yy[2], arm.dt_s, ekf.q_m2, ekf.r_m2, arm.tendon_distance_m, scr[0], scr[1], scr[2], scr[3], eye, W)
+        out.append((x.copy(), P.copy()))
+    return out
+
+
+@pytest.mark.parametrize("missing_prob", [0.0, 0.3])
+def test_ekf_step_equals_paper_ekf_over_trajectory(missing_prob):
+    rng = np.random.default_rng(4)
+    ekf = EKFConfig()
+    q = np.array([0.1, 0.095, 0.105])
+    x0 = q + rng.normal(0, 3e-3, 3)
+    us, ys = [], []
+    for _ in range(400):
+        u = rng.uniform(-ARM.max_tendon_speed_m_s, ARM.max_tendon_speed_m_s, 3)
+        q = np.clip(q + ARM.dt_s * u, ARM.tendon_min_m, ARM.tendon_max_m)
+        y = kinematics.position(q, 1.0) + rng.normal(0, 5e-3, 3)
+        us.append(u)
+        ys.append(None if rng.uniform() < missing_prob else y)
+    ref = PaperEKF(x0, ekf, ARM.dt_s, D)
+    got = _ekf_kernel_run(x0, us, ys, ekf, ARM)
+    for (x, P), u, y in zip(got, us, ys):
+        ref.predict(u)
+        ref.update(y)
+        np.testing.assert_allclose(x, ref.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(P, ref.P, rtol=1e-9, atol=1e-15)
+
+
+# --------------------------------------------------------------------------------------- planner
+def _planner_kernel(q_hat, goal, opos, present, pl, arm):
+    prm = core.BatchSim(1, arm, SensorConfig(), EKFConfig(), pl, TaskConfig())._prm
+    scr = np.zeros((5, 3, 4))
+    out = np.zeros(3)
+    K = opos.shape[0]
+    core.planner_point(
+        np.asarray(q_hat, float), np.asarray(goal, float), opos.reshape(-1).copy(), present.astype(float), K, prm,
+        np.asarray(pl.psp_xi, float), scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4], out,
+    )
+    return out
+
+
+@pytest.mark.parametrize(
+    "pl",
+    [
+        PlannerConfig(),
+        PlannerConfig(repulsion_gain=2e-6),
+        PlannerConfig(repulsion_gain=2e-6, whole_body=False),
+        PlannerConfig(repulsion_gain=1e-5, n_psp=5, damping=1e-2),
+    ],
+    ids=["paper", "tuned", "tip_only", "five_psp"],
+)
+def test_planner_equals_reference(pl):
+    rng = np.random.default_rng(5)
+    n_active = 0
+    n_sat = 0
+    for trial in range(300):
+        q = random_q(rng, 1)[0]
+        goal = kinematics.position(random_q(rng, 1)[0], 1.0)
+        K = 3
+        xi = rng.uniform(0.2, 1.0, K)
+        body = kinematics.position(q, xi)
+        near = rng.uniform() < 0.7
+        dist = rng.uniform(0.003, 0.07, K) if near else rng.uniform(0.1, 0.3, K)
+        dirs = rng.normal(size=(K, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        opos = body + dist[:, None] * dirs
+        present = rng.uniform(size=K) < 0.8
+        ref = planner.planner_action(q, goal, opos, present, pl, ARM)
+        got = _planner_kernel(q, goal, opos, present, pl, ARM)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+        n_active += bool(near and present.any())
+        n_sat += np.isclose(np.abs(ref).max(), ARM.max_tendon_speed_m_s)
+    assert n_active > 50 and n_sat > 10  # both branches exercised
+
+
+# ------------------------------------------------------------------------------------- collision
+def test_clearance_equals_brute_force_on_dense_points():
+    rng = np.random.default_rng(6)
+    r_body = ARM.body_radius_m
+    for trial in range(60):
+        q = random_q(rng, 1)[0]
+        d_true, scale = rng.uniform(0.012, 0.015), rng.uniform(0.9, 1.1)
+        K = 3
+        pos = true_position(q, rng.uniform(0, 1, K), d_true, scale) + rng.normal(0, 0.02, (K, 3))
+        rad = rng.uniform(0.003, 0.008, K)
+        present = np.array([1.0, 1.0, float(rng.uniform() < 0.5)])
+        # (a) the kernel's polyline (33 points) vs 10,001 points dense ALONG that polyline
+        n = 33
+        knots = true_position(q, np.linspace(0, 1, n), d_true, scale)
+        s = np.linspace(0, n - 1, 10001)
+        idx = np.minimum(s.astype(int), n - 2)
+        frac = (s - idx)[:, None]
+        dense_poly = knots[idx] * (1 - frac) + knots[idx + 1] * frac
+        # (b) 10,001 points dense along the TRUE arc
+        dense_arc = true_position(q, np.linspace(0, 1, 10001), d_true, scale)
+
+        def brute(pts):
+            c = [np.linalg.norm(pts - pos[j], axis=1).min() - rad[j] - r_body for j in range(K) if present[j] > 0.5]
+            return min(c)
+
+        got33 = core.body_clearance(q[0], q[1], q[2], d_true, scale, 33, pos.reshape(-1), rad, present, K, r_body)
+        assert abs(got33 - brute(dense_poly)) < 1e-5
+        # against the true arc the 33-point polyline is off by at most its sagitta (<= ~2e-5 m at max bend)
+        kappa = kinematics.tendons_to_config(q * scale, d_true)[0]
+        seg = scale * q.mean() / (n - 1)
+        sagitta = (1 - np.cos(kappa * seg / 2)) / max(kappa, 1e-12)
+        assert abs(got33 - brute(dense_arc)) <= sagitta + 1e-9
+        got129 = core.body_clearance(q[0], q[1], q[2], d_true, scale, 129, pos.reshape(-1), rad, present, K, r_body)
+        assert abs(got129 - brute(dense_arc)) < 1e-5
+
+
+def test_no_obstacle_clearance_is_documented_constant():
+    q = np.array([0.1, 0.1, 0.1])
+    c = core.body_clearance(q[0], q[1], q[2], D, 1.0, 33, np.zeros(9), np.zeros(3), np.zeros(3), 3, ARM.body_radius_m)
+    assert c == core.CLEARANCE_NO_OBSTACLE == 1.0
+
+
+# ------------------------------------------------------------------------------------- BatchSim
+def make_spec(T, K=3, q_true0=(0.1, 0.095, 0.105), q_hat0=None, goal=(0.01, 0.0, 0.09), obstacles=(), d_true=D, scale=1.0, missing=None, noise=None):
+    """obstacles: list of (pos (3,), radius) static spheres."""
+    opos = np.zeros((T + 1, K, 3))
+    rad = np.zeros(K)
+    present = np.zeros(K, dtype=bool)
+    for j, (p, r) in enumerate(obstacles):
+        opos[:, j] = p
+        rad[j] = r
+        present[j] = True
+    q_true0 = np.asarray(q_true0, float)
+    return EpisodeSpec(
+        q_true0=q_true0,
+        q_hat0=q_true0.copy() if q_hat0 is None else np.asarray(q_hat0, float),
+        goal=np.asarray(goal, float),
+        obstacle_radius=rad,
+        obstacle_present=present,
+        obstacle_pos=opos,
+        obstacle_vel=np.zeros((T + 1, K, 3)),
+        tip_noise=np.zeros((T, 3)) if noise is None else noise,
+        reading_missing=np.zeros(T, dtype=bool) if missing is None else missing,
+        obstacle_pos_noise=np.zeros((T + 1, K, 3)),
+        obstacle_vel_noise=np.zeros((T + 1, K, 3)),
+        true_tendon_distance_m=d_true,
+        true_length_scale=scale,
+    )
+
+
+def new_sim(n=1, task=TaskConfig(), pl=PlannerConfig(), residual_scale=None, **kw):
+    return core.BatchSim(n, ARM, SensorConfig(), EKFConfig(), pl, task, residual_scale=residual_scale, **kw)
+
+
+def sampled_spec(rng, name="random", T=400):
+    sc = load_scenario(name)
+    return sample_episode(rng, sc, ARM, resolve_sensor(sc), max_steps=T, max_obstacles=3)
+
+
+def test_tendon_limits_hold_under_saturating_actions():
+    rng = np.random.default_rng(7)
+    sim = new_sim(4, task=TaskConfig(terminate_on_collision=False))
+    for i in range(4):
+        sim.load_episode(i, make_spec(400))
+    for t in range(400):
+        a = np.sign(rng.normal(size=(4, 3))) * rng.uniform(0.5, 3.0, size=(4, 3))  # out-of-range too
+        sim.step(a)
+        assert np.all(sim.true_q >= ARM.tendon_min_m) and np.all(sim.true_q <= ARM.tendon_max_m)
+        assert np.all(np.abs(sim.action) <= 1.0)
+    assert np.isclose(sim.true_q, ARM.tendon_min_m).any() or np.isclose(sim.true_q, ARM.tendon_max_m).any()
+
+
+def test_ekf_in_sim_equals_paper_ekf_with_commanded_speeds():
+    rng = np.random.default_rng(8)
+    spec = sampled_spec(rng, "mismatch")
+    sim = new_sim()
+    sim.load_episode(0, spec)
+    ref = PaperEKF(spec.q_hat0, EKFConfig(), ARM.dt_s, D)
+    for t in range(1, 401):
+        sim.step(rng.uniform(-1, 1, (1, 3)))
+        u = sim.action[0] * ARM.max_tendon_speed_m_s  # commanded, even where the end stop clipped the arm
+        ref.predict(u)
+        if spec.reading_missing[t - 1]:
+            ref.update(None)
+            assert sim.obs[0, 9] == 0.0
+        else:
+            y = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale) + spec.tip_noise[t - 1]
+            ref.update(y)
+            np.testing.assert_allclose(sim.obs[0, 6:9], y, atol=1e-7)
+        np.testing.assert_allclose(sim.q_hat[0], ref.x, rtol=0, atol=1e-9)
+        if sim.truncated[0]:
+            break
+    assert t == 400 and sim.truncated[0]
+
+
+def test_clearance_is_on_the_true_arm_not_the_estimate():
+    T = 20
+    q_true = np.array([0.1, 0.1, 0.1])  # straight, true tip at (0, 0, 0.1)
+    q_hat = np.array([0.09, 0.11, 0.11])  # estimate bent far away
+    p_hat_mid = kinematics.position(q_hat, 1.0)  # estimated tip, ~47 mm beside the true body
+    # obstacle ON the estimated body but 5 cm from the true one: no collision
+    sim = new_sim(task=TaskConfig(max_episode_steps=T))
+    sim.load_episode(0, make_spec(T, q_true0=q_true, q_hat0=q_hat, obstacles=[(p_hat_mid, 0.005)]))
+    sim.step(np.zeros((1, 3)))
+    assert sim.collided[0] == 0.0 and sim.clearance_m[0] > 0.02
+    # obstacle on the TRUE body, far from the estimate: collision, termination
+    sim.load_episode(0, make_spec(T, q_true0=q_true, q_hat0=q_hat, obstacles=[(np.array([0.0, 0.01, 0.06]), 0.005)]))
+    sim.step(np.zeros((1, 3)))
+    assert sim.collided[0] == 1.0 and sim.terminated[0] and sim.cost[0] == 1.0
+    np.testing.assert_allclose(sim.clearance_m[0], 0.01 - 0.005 - ARM.body_radius_m, atol=1e-12)
+    # with model mismatch the true (scaled) arm decides: obstacle just above the nominal tip
+    tip_nominal = kinematics.position(q_true, 1.0)
+    obst = tip_nominal + np.array([0, 0, 0.02 + ARM.body_radius_m])  # 20 mm above, radius 5 mm
+    sim.load_episode(0, make_spec(T, q_true0=q_true, obstacles=[(obst, 0.005)], scale=1.0))
+    sim.step(np.zeros((1, 3)))
+    assert abs(sim.clearance_m[0] - 0.015) < 1e-12
+    sim.load_episode(0, make_spec(T, q_true0=q_true, obstacles=[(obst, 0.005)], scale=1.1))  # true arm 1 cm longer
+    sim.step(np.zeros((1, 3)))
+    assert abs(sim.clearance_m[0] - 0.005) < 1e-12
+
+
+def test_collision_does_not_terminate_when_configured_and_success_needs_no_collision():
+    T = 10
+    q = np.array([0.1, 0.1, 0.1])
+    tip = kinematics.position(q, 1.0)
+    sim = new_sim(task=TaskConfig(max_episode_steps=T, terminate_on_collision=False))
+    sim.load_episode(0, make_spec(T, q_true0=q, goal=tip, obstacles=[(np.array([0.0, 0.0, 0.05]), 0.005)]))
+    for t in range(T):
+        sim.step(np.zeros((1, 3)))
+        assert not sim.terminated[0] and sim.collided[0] == 1.0
+        assert sim.is_success[0] == 0.0  # at the goal, but collided
+        np.testing.assert_allclose(sim.reward[0], -TaskConfig().collision_penalty, atol=1e-9)
+    assert sim.truncated[0] and sim.step_count[0] == T
+    # no obstacle: at the goal -> success at the last step
+    sim.load_episode(0, make_spec(T, q_true0=q, goal=tip))
+    for t in range(T):
+        sim.step(np.zeros((1, 3)))
+    assert sim.is_success[0] == 1.0 and sim.clearance_m[0] == core.CLEARANCE_NO_OBSTACLE
+
+
+def test_reward_formula():
+    rng = np.random.default_rng(9)
+    task = TaskConfig(terminate_on_collision=False)
+    sim = new_sim(task=task)
+    spec = sampled_spec(rng)
+    sim.load_episode(0, spec)
+    for _ in range(50):
+        a = rng.uniform(-1, 1, (1, 3))
+        sim.step(a)
+        tip = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale)
+        err = np.linalg.norm(tip - spec.goal)
+        expect = -task.distance_weight_1_m * err - task.collision_penalty * sim.collided[0] - task.effort_weight * np.mean(a**2)
+        np.testing.assert_allclose(sim.reward[0], expect, atol=1e-12)
+        np.testing.assert_allclose(sim.tip_error_m[0], err, atol=1e-12)
+
+
+def test_non_finite_action_raises_and_leaves_every_arm_untouched():
+    rng = np.random.default_rng(10)
+    sim = new_sim(3)
+    for i in range(3):
+        sim.load_episode(i, sampled_spec(rng))
+    sim.step(rng.uniform(-1, 1, (3, 3)))
+    before = (sim._st.copy(), sim.obs.copy(), sim._info.copy(), sim._t.copy(), sim.reward.copy())
+    for bad in (np.nan, np.inf, -np.inf):
+        a = rng.uniform(-1, 1, (3, 3))
+        a[2, 1] = bad
+        with pytest.raises(ValueError, match="env 2"):
+            sim.step(a)
+        after = (sim._st, sim.obs, sim._info, sim._t, sim.reward)
+        for x, y in zip(before, after):
+            np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="shape"):
+        sim.step(np.zeros((2, 3)))
+
+
+def test_residual_zero_reproduces_planner_from_observed_quantities():
+    rng = np.random.default_rng(11)
+    pl = PlannerConfig(repulsion_gain=2e-6)
+    sim = new_sim(pl=pl, residual_scale=0.5)
+    spec = sampled_spec(rng)
+    sim.load_episode(0, spec)
+    lay = sim.layout
+    K = 3
+    for t in range(400):
+        # planner on the estimate and the TRACKED obstacles (true + tracker noise): what the obs shows
+        opos = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
+        u = planner.planner_action(sim.q_hat[0], spec.goal, opos, spec.obstacle_present, pl, ARM)
+        np.testing.assert_allclose(sim.next_base_action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
+        ob = sim.obs[0, lay["obstacles"]].reshape(K, 8)
+        np.testing.assert_allclose(ob[spec.obstacle_present, :3], opos[spec.obstacle_present], atol=1e-7)
+        sim.step(np.zeros((1, 3)))
+        np.testing.assert_allclose(sim.action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
+        if sim.terminated[0] or sim.truncated[0]:
+            break
+
+
+def test_batch_equals_single():
+    rng = np.random.default_rng(12)
+    specs = [sampled_spec(rng) for _ in range(3)]
+    acts = rng.uniform(-1, 1, (100, 3, 3))
+    batch = new_sim(3, task=TaskConfig(terminate_on_collision=False))
+    for i, s in enumerate(specs):
+        batch.load_episode(i, s)
+    singles = [new_sim(1, task=TaskConfig(terminate_on_collision=False)) for _ in range(3)]
+    for s, sp in zip(singles, specs):
+        s.load_episode(0, sp)
+    for t in range(100):
+        batch.step(acts[t])
+        for i, s in enumerate(singles):
+            s.step(acts[t, i : i + 1])
+            np.testing.assert_array_equal(batch.obs[i], s.obs[0])
+            assert batch.reward[i] == s.reward[0]
+
+
+def test_true_state_is_read_only():
+    sim = new_sim(task=TaskConfig(max_episode_steps=10))
+    sim.load_episode(0, make_spec(10))
+    with pytest.raises(ValueError):
+        sim.true_q[0, 0] = 0.0
