@@ -53,7 +53,7 @@ import numpy as np  # noqa: E402
 
 from cc_rl import kinematics as kin  # noqa: E402
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig  # noqa: E402
-from cc_rl.estimation import PaperEKF  # noqa: E402
+from cc_rl.estimation import PaperEKF, config_jacobian, observability_rank  # noqa: E402
 from cc_rl.planner import dls_solve, planner_action  # noqa: E402
 
 ARM = ArmConfig()
@@ -75,6 +75,7 @@ def _atomic_write_text(path: str, text: str) -> None:
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are meant to be shared
     os.replace(tmp, path)
 
 
@@ -83,6 +84,7 @@ def _atomic_savefig(fig: plt.Figure, path: str) -> None:
     os.close(fd)
     fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, path)
 
 
@@ -430,6 +432,20 @@ def _results_markdown(s4: Dict[str, float], s5: Dict[str, float], table: Dict[st
                 f"| {setup} | {v} | {r['eta']:.0e} ({e}) | {_mm(r['min_clearance_m'])} | {_mm(r['min_centre_dist_m'])} | "
                 f"{_mm(r['final_tip_err_m'])} | {r['clipped_steps']} |"
             )
+    q_s = np.full(3, ARM.rest_length_m)
+    sv = np.linalg.svd(kin.jacobian(q_s, 1.0, D), compute_uv=False)
+    L += [
+        "",
+        "## Observability at the straight arm (paper Proposition 1)",
+        "",
+        f"- rank of O = [J; J; J] with J = dp/dq at l1 = l2 = l3 = {ARM.rest_length_m * 1e3:.0f} mm: "
+        f"{observability_rank(q_s, D)} (singular values of J: {', '.join(f'{x:.4f}' for x in sv)}).",
+        f"- rank of the configuration-space factor Jk (eq. 10) at kappa = 0: "
+        f"{np.linalg.matrix_rank(config_jacobian(0.0, 0.0, ARM.rest_length_m))} (dp/dphi = 0), "
+        f"and {np.linalg.matrix_rank(config_jacobian(5.0, 0.0, ARM.rest_length_m))} at kappa = 5 /m.",
+        "- So the rank loss claimed by Proposition 1 belongs to the (kappa, phi, s) parametrisation, whose Jq is "
+        "unbounded at kappa = 0; the tendon-space model the EKF uses stays observable there.",
+    ]
     L += ["", "## Findings (computed from the table above)", ""]
     for setup, rows in table.items():
         base = rows["a_none|paper"]["min_clearance_m"]
