@@ -61,6 +61,9 @@ SCENARIOS: Tuple[str, ...] = ("paper-tip", "paper-body", "random", "transient", 
 PARKED_POSITION_M = np.array([0.0, 0.0, -1.0])
 #: Backbone points used for collision/avoidability checks (polyline, base first).
 N_BODY_POINTS = 21
+#: Coarser polyline for the avoidability search: 10 mm chords, whose sagitta (kappa L^2 / 8 <= 0.2 mm)
+#: is far below the margin.
+N_AVOID_POINTS = 11
 
 
 # --------------------------------------------------------------------------------------------------
@@ -384,21 +387,40 @@ def _candidates(arm: ArmConfig, n_samples: int) -> np.ndarray:
     return _GRID_CACHE[key]
 
 
-def is_avoidable(spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 343, margin_m: float = 0.003, chunk: int = 64) -> bool:
+def is_avoidable(
+    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002, chunk: int = 64
+) -> bool:
     """True if some tendon configuration within the limits (a fixed grid of ~``n_samples``, plus
     ``q_true0``) keeps its whole TRUE body (polyline of backbone points, ``arm.body_radius_m``) at
-    least ``margin_m`` (m) from every present obstacle at every step 0..T.
+    least ``margin_m`` (m) from every present obstacle at every step 0..T. Steps are checked with a
+    stride keeping checked centres <= ``spacing_m`` apart and the margin raised by half that spacing
+    (exact bound, see code); ``spacing_m=0`` checks every step.
 
     A static witness is sufficient, not necessary: a moving arm may avoid more.
     """
     present = np.asarray(spec.obstacle_present, dtype=bool)
     if not present.any():
         return True
-    pos = spec.obstacle_pos[:, present, :].reshape(-1, 3)
-    rad = np.tile(spec.obstacle_radius[present], spec.obstacle_pos.shape[0])
+    # Check every `stride`-th step, chosen so that consecutive checked centres are <= spacing_m apart;
+    # clearance is 1-Lipschitz in the centre, so requiring margin + spacing/2 at the checked steps
+    # guarantees margin at every step (conservative: may only reject more).
+    pos_all = spec.obstacle_pos[:, present, :]
+    step = np.linalg.norm(np.diff(pos_all, axis=0), axis=-1).max() if pos_all.shape[0] > 1 else 0.0
+    stride = max(1, int(spacing_m // step)) if step > 0 else pos_all.shape[0]
+    idx = np.unique(np.r_[np.arange(0, pos_all.shape[0], stride), pos_all.shape[0] - 1])
+    margin_m = margin_m + 0.5 * step * stride if stride > 1 else margin_m
+    pos = pos_all[idx].reshape(-1, 3)
+    rad = np.tile(spec.obstacle_radius[present], len(idx))
+    # Every body point lies within the arc length of the base, so centres farther than the longest
+    # arc + radius + body radius + margin are clear for every configuration: drop them (speed).
+    s_max = arm.tendon_max_m * spec.true_length_scale
+    near = np.linalg.norm(pos, axis=1) - rad < s_max + arm.body_radius_m + margin_m
+    if not near.any():
+        return True
+    pos, rad = pos[near], rad[near]
     cands = np.vstack([spec.q_true0[None, :], _candidates(arm, n_samples)])
     for i in range(0, len(cands), chunk):
-        bodies = _body(cands[i : i + chunk], spec.true_tendon_distance_m, spec.true_length_scale)
+        bodies = _body(cands[i : i + chunk], spec.true_tendon_distance_m, spec.true_length_scale, N_AVOID_POINTS)
         c = _clearance(bodies, pos, rad, arm.body_radius_m).min(axis=1)
         if np.any(c >= margin_m):
             return True
