@@ -1,0 +1,414 @@
+#!/usr/bin/env python
+"""Evaluate baselines and trained SB3 models on the cc_rl scenarios; write CSV, JSON, Markdown, plots.
+
+    python evaluate.py                                   # shipped baselines + baselines/models/**/*.zip, all scenarios
+    python evaluate.py --policy paper,tuned --scenario paper-body --episodes 200 --seed 0 --out results/x
+    python evaluate.py --policy logs/sac/paper-body_residual_seed0/best_model.zip --scenario all
+
+``--policy``: a baseline name (``cc_rl.policies.BASELINES``) or the path of a model saved by
+``train.py`` (repeatable or comma list). A model runs on the env variant it was trained on (residual
+or direct, and its env kwargs), read from ``<model>.json`` or ``config.json`` beside it (or one folder
+up, for checkpoints). Baselines run on the direct env.
+
+Seeds: episode ``i`` of ``--seed s`` uses reset seed ``10_000_000 + 100_000 s + i`` — disjoint from
+training (< 1_000_000) and validation (5_000_000 ...) seeds. Same command -> same numbers.
+
+Outputs in ``--out`` (each written atomically): ``episodes.csv`` (one row per episode: policy,
+scenario, episode, seed and the fields of :mod:`cc_rl.metrics`), ``aggregate.json`` (per policy and
+scenario, every aggregate metric as mean / 95 % bootstrap CI / n, plus the run's metadata),
+``results.md`` (the comparison table, also printed), ``success_collision.png``, ``clearance.png``,
+``trajectory.png`` (episode 0 of each policy on one scenario) and, with ``--video``, one MP4 per policy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+ROOT = Path(__file__).resolve().parent
+MODELS_DIR = ROOT / "baselines" / "models"
+DEFAULT_OUT = ROOT / "baselines" / "results"
+DEFAULT_EPISODES = 30
+ENV_DIRECT = "cc_rl/TendonArmAvoid-v0"
+ENV_RESIDUAL = "cc_rl/TendonArmAvoidResidual-v0"
+
+
+class UserError(Exception):
+    """Bad input: printed as one line, exit code 2."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Policy specs
+
+
+class PolicySpec:
+    """A policy to evaluate: a baseline name or a saved model with the env it was trained on."""
+
+    def __init__(self, label: str, kind: str, env_id: str, env_kwargs: Dict[str, Any], name: str = "", path: Optional[Path] = None, meta: Optional[Dict[str, Any]] = None) -> None:
+        self.label, self.kind, self.env_id, self.env_kwargs = label, kind, env_id, env_kwargs
+        self.name, self.path, self.meta = name, path, meta or {}
+        self.model: Any = None
+
+
+def find_metadata(zip_path: Path) -> Optional[Path]:
+    """``<model>.json``, else ``config.json`` in the model's folder or its parent."""
+    for c in (zip_path.with_suffix(".json"), zip_path.parent / "config.json", zip_path.parent.parent / "config.json"):
+        if c.is_file():
+            return c
+    return None
+
+
+def model_spec(path_str: str) -> PolicySpec:
+    """Spec of a saved model; UserError if the file or its metadata is missing or unreadable."""
+    p = Path(path_str)
+    if not p.is_file():
+        raise UserError(f"model file {p} not found")
+    mp = find_metadata(p)
+    if mp is None:
+        raise UserError(f"model {p} has no metadata ({p.with_suffix('.json').name} or config.json beside it); was it saved by train.py?")
+    try:
+        meta = json.loads(mp.read_text())
+        algo, residual = str(meta["algo"]).lower(), bool(meta["residual"])
+    except (ValueError, KeyError, TypeError):
+        raise UserError(f"model metadata {mp} is corrupt or lacks algo/residual") from None
+    if algo not in ("sac", "td3", "ppo"):
+        raise UserError(f"model metadata {mp}: unknown algo {algo!r}")
+    env_id = meta.get("env_id") or (ENV_RESIDUAL if residual else ENV_DIRECT)
+    label = f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},s{meta.get('seed', '?')},{p.stem}]"
+    return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
+
+
+def load_model(spec: PolicySpec) -> Any:
+    """Load the SB3 model of ``spec`` (CPU); UserError on a corrupt or foreign file."""
+    from stable_baselines3 import PPO, SAC, TD3
+
+    cls = {"sac": SAC, "td3": TD3, "ppo": PPO}[spec.name]
+    try:
+        return cls.load(str(spec.path), device="cpu")
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UserError(f"cannot load model {spec.path} as {spec.name.upper()}: {msg[:200]}") from None
+
+
+def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
+    """Specs for ``--policy`` values (comma lists allowed); default baselines + shipped models."""
+    from cc_rl.policies import BASELINES, DEFAULT_BASELINES
+
+    names: List[str] = []
+    for it in items or []:
+        names += [s.strip() for s in it.split(",") if s.strip()]
+    if not names:
+        names = list(DEFAULT_BASELINES) + [str(p) for p in sorted(MODELS_DIR.glob("**/*.zip"))]
+    specs = []
+    for n in names:
+        if n in BASELINES:
+            specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
+        elif n.endswith(".zip") or os.sep in n or "/" in n:
+            specs.append(model_spec(n))
+        else:
+            raise UserError(f"unknown policy {n!r}; valid: {list(BASELINES)} or a path to a model .zip saved by train.py")
+    labels = [s.label for s in specs]
+    if len(set(labels)) != len(labels):
+        raise UserError(f"duplicate policies in --policy: {labels}")
+    return specs
+
+
+def parse_scenarios(value: str) -> List[str]:
+    from cc_rl.scenarios import SCENARIOS
+
+    names = list(SCENARIOS) if value == "all" else [s.strip() for s in value.split(",") if s.strip()]
+    bad = [s for s in names if s not in SCENARIOS]
+    if bad or not names:
+        raise UserError(f"unknown scenario(s) {bad or [value]}; valid: {list(SCENARIOS)} or 'all'")
+    return names
+
+
+# --------------------------------------------------------------------------------------------------
+# Running
+
+
+def make_envs(spec: PolicySpec, scenario: str, n: int, render_mode: Optional[str] = None) -> List[Any]:
+    import gymnasium as gym
+
+    import cc_rl  # noqa: F401  (registers the env ids)
+
+    kw = dict(spec.env_kwargs)
+    if render_mode:
+        kw["render_mode"] = render_mode
+    try:
+        return [gym.make(spec.env_id, scenario=scenario, **kw) for _ in range(n)]
+    except Exception as e:  # noqa: BLE001
+        raise UserError(f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+
+
+def policy_for(spec: PolicySpec, envs: List[Any]) -> Any:
+    """The object with ``predict`` for ``spec`` on ``envs`` (checks a model's observation space)."""
+    from cc_rl.policies import make_policy
+
+    if spec.kind == "baseline":
+        return make_policy(spec.name, env=envs[0], envs=envs)
+    if spec.model is None:
+        spec.model = load_model(spec)
+    want, got = tuple(spec.model.observation_space.shape), tuple(envs[0].observation_space.shape)
+    if want != got:
+        raise UserError(f"model {spec.path} expects observations of shape {want} but {spec.env_id} gives {got}: incompatible model")
+    wa, ga = tuple(spec.model.action_space.shape), tuple(envs[0].action_space.shape)
+    if wa != ga:
+        raise UserError(f"model {spec.path} has actions of shape {wa} but {spec.env_id} expects {ga}: incompatible model")
+    return spec.model
+
+
+def evaluate(specs: List[PolicySpec], scenarios: List[str], episodes: int, seed: int, n_envs: int = 8, verbose: bool = True) -> Tuple[List[Dict[str, Any]], Dict[str, Dict[str, Any]]]:
+    """Run every (policy, scenario); return the per-episode rows and example trajectories."""
+    from cc_rl.metrics import run_episodes
+    from cc_rl.policies import eval_seeds
+
+    seeds = eval_seeds(seed, episodes)
+    rows: List[Dict[str, Any]] = []
+    trajs: Dict[str, Dict[str, Any]] = {}
+    for sc in scenarios:
+        for spec in specs:
+            t0 = time.time()
+            envs = make_envs(spec, sc, min(n_envs, episodes))
+            pol = policy_for(spec, envs)
+            recs = run_episodes(envs, pol, seeds, deterministic=True, trajectory_for=0)
+            for e in envs:
+                e.close()
+            for i, r in enumerate(recs):
+                if "trajectory" in r:
+                    trajs[f"{spec.label}|{sc}"] = r.pop("trajectory")
+                rows.append({"policy": spec.label, "scenario": sc, "episode": i, **r})
+            if verbose:
+                sr = sum(r["success"] for r in recs) / len(recs)
+                cr = sum(r["collided"] for r in recs) / len(recs)
+                print(f"[{sc:>10}] {spec.label:<40} success={sr:.2f} collision={cr:.2f} ({time.time() - t0:.1f}s)", file=sys.stderr, flush=True)
+    return rows, trajs
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_csv(path: Path, rows: List[Dict[str, Any]]) -> None:
+    from cc_rl.metrics import EPISODE_FIELDS
+
+    cols = ["policy", "scenario", "episode", "seed", *EPISODE_FIELDS]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (repr(float(r[k])) if isinstance(r[k], float) else r[k]) for k in cols})
+    _atomic_text(path, buf.getvalue())
+
+
+def aggregate_rows(rows: List[Dict[str, Any]], labels: List[str], scenarios: List[str], n_resamples: int, seed: int) -> Dict[str, Dict[str, Any]]:
+    from cc_rl.metrics import aggregate
+
+    out: Dict[str, Dict[str, Any]] = {}
+    for lab in labels:
+        out[lab] = {}
+        for sc in scenarios:
+            recs = [r for r in rows if r["policy"] == lab and r["scenario"] == sc]
+            out[lab][sc] = aggregate(recs, n_resamples=n_resamples, seed=seed)
+    return out
+
+
+TABLE_COLUMNS = [
+    ("success_rate", "success", "{:.2f}", 1.0),
+    ("collision_rate", "collision", "{:.2f}", 1.0),
+    ("min_clearance_m", "min clearance (mm)", "{:.1f}", 1000.0),
+    ("min_clearance_cvar10_m", "worst-10% clearance (mm)", "{:.1f}", 1000.0),
+    ("time_to_goal_s", "time to goal (s)", "{:.2f}", 1.0),
+    ("final_tip_error_m", "final tip error (mm)", "{:.1f}", 1000.0),
+    ("effort", "effort", "{:.3f}", 1.0),
+    ("est_tip_error_m", "est. tip error (mm)", "{:.1f}", 1000.0),
+    ("return", "return", "{:.1f}", 1.0),
+]
+
+
+def markdown_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes: int, seed: int) -> str:
+    """The comparison table: mean [95 % bootstrap CI] per policy and scenario."""
+    from cc_rl.metrics import format_ci
+
+    head = "| scenario | policy | " + " | ".join(c[1] for c in TABLE_COLUMNS) + " |"
+    sep = "|" + "---|" * (2 + len(TABLE_COLUMNS))
+    lines = [
+        f"Evaluation: {episodes} episodes per cell, eval seed {seed} (reset seeds {10_000_000 + 100_000 * seed}..), "
+        "mean [95% percentile-bootstrap CI]. time to goal: over episodes that reached the goal.",
+        "",
+        head,
+        sep,
+    ]
+    for sc in scenarios:
+        for lab in agg:
+            a = agg[lab][sc]
+            cells = [format_ci(a[m], f, s) for m, _, f, s in TABLE_COLUMNS]
+            if a["time_to_goal_s"]["n"] < a["episodes"]["n"]:
+                cells[4] += f" (n={a['time_to_goal_s']['n']})"
+            lines.append(f"| {sc} | {lab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _savefig(fig: Any, path: Path) -> None:
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def write_plots(out: Path, rows: List[Dict[str, Any]], agg: Dict[str, Dict[str, Any]], trajs: Dict[str, Dict[str, Any]], scenarios: List[str]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    labels = list(agg)
+    x = np.arange(len(scenarios))
+    w = 0.8 / max(1, len(labels))
+    fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.6 * len(scenarios) + 2), 6), sharex=True)
+    for ax, m, title in ((axes[0], "success_rate", "success rate"), (axes[1], "collision_rate", "collision rate")):
+        for j, lab in enumerate(labels):
+            mean = np.array([agg[lab][sc][m]["mean"] for sc in scenarios])
+            lo = np.array([agg[lab][sc][m]["ci_low"] for sc in scenarios])
+            hi = np.array([agg[lab][sc][m]["ci_high"] for sc in scenarios])
+            ax.bar(x + (j - (len(labels) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=2, label=lab)
+        ax.set_ylabel(title)
+        ax.set_ylim(0, 1.05)
+    axes[1].set_xticks(x, scenarios)
+    axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    axes[0].set_title("95% bootstrap CIs")
+    _savefig(fig, out / "success_collision.png")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(3.2 * len(scenarios), 3.6), squeeze=False, sharey=True)
+    for ax, sc in zip(axes[0], scenarios):
+        data = [[1000 * r["min_clearance_m"] for r in rows if r["policy"] == lab and r["scenario"] == sc] for lab in labels]
+        ax.boxplot(data, showfliers=True)
+        ax.set_xticks(range(1, len(labels) + 1), [str(i) for i in range(len(labels))])
+        ax.axhline(0.0, color="r", lw=0.8)
+        ax.set_title(sc)
+    axes[0][0].set_ylabel("min clearance per episode (mm)")
+    fig.text(0.5, -0.02, "  ".join(f"{i}: {lab}" for i, lab in enumerate(labels)), ha="center", fontsize=7, wrap=True)
+    _savefig(fig, out / "clearance.png")
+    plt.close(fig)
+
+    sc = "paper-body" if "paper-body" in scenarios else scenarios[0]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for lab in labels:
+        t = trajs.get(f"{lab}|{sc}")
+        if t is None or len(t.get("tip_error_m", [])) == 0:
+            continue
+        steps = np.arange(1, len(t["tip_error_m"]) + 1)
+        axes[0].plot(steps, 1000 * np.asarray(t["tip_error_m"]), label=lab)
+        axes[1].plot(steps, 1000 * np.asarray(t["clearance_m"]), label=lab)
+    axes[0].set_ylabel("true tip error (mm)")
+    axes[1].set_ylabel("true body clearance (mm)")
+    axes[1].axhline(0.0, color="r", lw=0.8)
+    for ax in axes:
+        ax.set_xlabel("step (dt = 25 ms)")
+    axes[1].legend(fontsize=7)
+    fig.suptitle(f"example trajectory: {sc}, episode 0")
+    _savefig(fig, out / "trajectory.png")
+    plt.close(fig)
+
+
+def write_videos(out: Path, specs: List[PolicySpec], scenario: str, seed: int) -> None:
+    """One MP4 per policy of episode 0 on ``scenario`` (needs the env's rgb_array render + moviepy)."""
+    try:
+        import moviepy  # noqa: F401
+    except ImportError:
+        raise UserError("--video needs moviepy (pip install 'cc_rl[video]')") from None
+    from gymnasium.wrappers import RecordVideo
+
+    from cc_rl.metrics import run_episodes
+    from cc_rl.policies import eval_seeds
+
+    for spec in specs:
+        env = make_envs(spec, scenario, 1, render_mode="rgb_array")[0]
+        name = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in spec.label)
+        env = RecordVideo(env, str(out / "videos"), name_prefix=f"{name}_{scenario}", episode_trigger=lambda i: i == 0, disable_logger=True)
+        run_episodes([env], policy_for(spec, [env]), eval_seeds(seed, 1))
+        env.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description="Evaluate cc_rl baselines and trained models (no arguments: the shipped comparison).")
+    ap.add_argument("--policy", action="append", default=None, help="baseline name or model .zip; repeatable or comma list")
+    ap.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
+    ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per policy and scenario")
+    ap.add_argument("--seed", type=int, default=0, help="evaluation seed (reset seeds 10_000_000 + 100_000 seed + i)")
+    ap.add_argument("--out", default=str(DEFAULT_OUT), help="output folder")
+    ap.add_argument("--video", action="store_true", help="also record episode 0 of each policy (first scenario) as MP4")
+    ap.add_argument("--n-envs", type=int, default=8, help="envs stepped in lockstep per (policy, scenario)")
+    ap.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs")
+    ap.add_argument("--no-plots", action="store_true")
+    return ap
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args, list(sys.argv[1:] if argv is None else argv))
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    if args.episodes < 1 or args.episodes > 100_000:
+        raise UserError(f"--episodes must be in [1, 100000], got {args.episodes}")
+    if args.seed < 0:
+        raise UserError(f"--seed must be >= 0, got {args.seed}")
+    if args.n_envs < 1 or args.bootstrap < 1:
+        raise UserError("--n-envs and --bootstrap must be >= 1")
+    import torch as th
+
+    th.set_num_threads(1)
+    scenarios = parse_scenarios(args.scenario)
+    specs = parse_policies(args.policy)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    rows, trajs = evaluate(specs, scenarios, args.episodes, args.seed, args.n_envs)
+    labels = [s.label for s in specs]
+    agg = aggregate_rows(rows, labels, scenarios, args.bootstrap, args.seed)
+    write_csv(out / "episodes.csv", rows)
+    meta = {
+        "command": "python evaluate.py " + " ".join(argv),
+        "episodes": args.episodes,
+        "eval_seed": args.seed,
+        "reset_seeds": [10_000_000 + 100_000 * args.seed, 10_000_000 + 100_000 * args.seed + args.episodes - 1],
+        "bootstrap_resamples": args.bootstrap,
+        "confidence": 0.95,
+        "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": str(s.path)} if s.path else {})} for s in specs},
+        "scenarios": scenarios,
+        "wall_time_s": round(time.time() - t0, 1),
+    }
+    _atomic_text(out / "aggregate.json", json.dumps({"meta": meta, "results": agg}, indent=1, default=float))
+    table = markdown_table(agg, scenarios, args.episodes, args.seed)
+    _atomic_text(out / "results.md", table)
+    if not args.no_plots:
+        write_plots(out, rows, agg, trajs, scenarios)
+    if args.video:
+        write_videos(out, specs, scenarios[0], args.seed)
+    print(table)
+    print(f"wrote {out}/episodes.csv, aggregate.json, results.md{'' if args.no_plots else ', *.png'} in {time.time() - t0:.0f}s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
