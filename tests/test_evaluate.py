@@ -1,0 +1,100 @@
+"""evaluate.py: output schema, seeded reproducibility, metrics vs the raw episode, bad-input CLI cases."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+import evaluate  # noqa: E402
+
+from cc_rl import metrics, policies  # noqa: E402
+
+
+def test_baseline_run_writes_documented_schema(tmp_path):
+    out = tmp_path / "ev"
+    rc = evaluate.main(["--policy", "paper,zero", "--scenario", "paper-tip,transient", "--episodes", "3", "--out", str(out), "--bootstrap", "200"])
+    assert rc == 0
+    for f in ("episodes.csv", "aggregate.json", "results.md", "success_collision.png", "clearance.png", "trajectory.png"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert len(rows) == 2 * 2 * 3
+    assert list(rows[0]) == ["policy", "scenario", "episode", "seed", *metrics.EPISODE_FIELDS]
+    assert {r["seed"] for r in rows} == {str(s) for s in policies.eval_seeds(0, 3)}
+    agg = json.loads((out / "aggregate.json").read_text())
+    assert set(agg["results"]) == {"paper", "zero"}
+    cell = agg["results"]["paper"]["paper-tip"]
+    assert set(metrics.AGGREGATE_METRICS) <= set(cell)
+    assert set(cell["success_rate"]) == {"mean", "ci_low", "ci_high", "n"}
+    assert agg["meta"]["reset_seeds"] == [10_000_000, 10_000_002]
+    md = (out / "results.md").read_text()
+    assert md.count("| paper-tip |") == 2 and "success" in md
+
+
+def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for o in (a, b):
+        assert evaluate.main(["--policy", "paper", "--scenario", "paper-body", "--episodes", "2", "--out", str(o), "--no-plots", "--n-envs", "2"]) == 0
+    assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
+    assert json.loads((a / "aggregate.json").read_text())["results"] == json.loads((b / "aggregate.json").read_text())["results"]
+    # episode 1 by hand with a single env: same record
+    env = gym.make("cc_rl/TendonArmAvoid-v0", scenario="paper-body")
+    pol = policies.make_policy("paper", env)
+    obs, _ = env.reset(seed=policies.eval_seeds(0, 2)[1])
+    infos, rews, done = [], [], False
+    while not done:
+        obs, r, term, trunc, info = env.step(pol.predict(obs)[0])
+        infos.append(info)
+        rews.append(r)
+        done = term or trunc
+    rec = metrics.episode_record(infos, rews, env.unwrapped.arm.dt_s, env.unwrapped.task.goal_tolerance_m)
+    row = list(csv.DictReader((a / "episodes.csv").open()))[1]
+    for k in metrics.EPISODE_FIELDS:
+        assert float(row[k]) == pytest.approx(rec[k], nan_ok=True), k
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "evaluate.py"), *args], capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+def _bad_models(tmp: Path) -> dict:
+    """A corrupt zip with valid metadata, a model without metadata, a model with the wrong obs space."""
+    from stable_baselines3 import SAC
+
+    corrupt = tmp / "corrupt" / "best_model.zip"
+    corrupt.parent.mkdir()
+    corrupt.write_bytes(b"not a zip")
+    (corrupt.parent / "config.json").write_text(json.dumps({"algo": "sac", "residual": True, "scenario": "paper-tip"}))
+    nometa = tmp / "nometa" / "m.zip"
+    nometa.parent.mkdir()
+    nometa.write_bytes(b"PK")
+    wrong = tmp / "wrong" / "m.zip"
+    wrong.parent.mkdir()
+    m = SAC("MlpPolicy", gym.make("Pendulum-v1"), buffer_size=10, learning_starts=0, device="cpu")
+    m.save(str(wrong))
+    (wrong.parent / "m.json").write_text(json.dumps({"algo": "sac", "residual": False, "scenario": "paper-tip"}))
+    return {"corrupt": corrupt, "nometa": nometa, "wrong": wrong}
+
+
+def test_cli_bad_inputs_one_line(tmp_path):
+    bad = _bad_models(tmp_path)
+    cases = [
+        (["--policy", "nope"], "unknown policy"),
+        (["--scenario", "moon", "--policy", "paper"], "unknown scenario"),
+        (["--policy", str(tmp_path / "missing.zip")], "not found"),
+        (["--policy", str(bad["nometa"]), "--scenario", "paper-tip"], "no metadata"),
+        (["--policy", str(bad["corrupt"]), "--scenario", "paper-tip", "--episodes", "1"], "cannot load model"),
+        (["--policy", str(bad["wrong"]), "--scenario", "paper-tip", "--episodes", "1"], "incompatible"),
+        (["--policy", "paper", "--episodes", "0"], "--episodes"),
+    ]
+    for args, needle in cases:
+        r = _cli(*args, "--out", str(tmp_path / "o"))
+        assert r.returncode != 0, args
+        assert needle in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)

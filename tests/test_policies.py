@@ -1,0 +1,123 @@
+"""cc_rl.policies: registry, obs parsing vs the planner, residual consistency, oracle privilege, seeds."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cc_rl  # noqa: F401
+from cc_rl import policies
+from cc_rl.config import PlannerConfig
+from cc_rl.planner import planner_action
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = gym.make("cc_rl/TendonArmAvoid-v0", scenario="paper-body")
+    yield e
+    e.close()
+
+
+def test_unknown_name_lists_valid_names():
+    with pytest.raises(ValueError, match="valid names") as ei:
+        policies.make_policy("nope")
+    for n in policies.BASELINES:
+        assert n in str(ei.value)
+
+
+def test_oracle_needs_env():
+    with pytest.raises(ValueError, match="privileged"):
+        policies.make_policy("oracle")
+
+
+def test_paper_matches_planner_on_parsed_observation(env):
+    pol = policies.make_policy("paper", env)
+    obs, _ = env.reset(seed=3)
+    lay = env.unwrapped.sim.layout
+    K = env.unwrapped.sim.max_obstacles
+    for _ in range(30):
+        a, state = pol.predict(obs)
+        assert state is None and a.shape == (3,) and a.dtype == np.float32
+        assert np.all(np.abs(a) <= 1.0)
+        o = obs.astype(np.float64)
+        blk = o[lay["obstacles"]].reshape(K, 8)
+        u = planner_action(o[lay["q_hat"]], o[lay["goal"]], blk[:, :3], blk[:, 7] > 0.5, PlannerConfig(), env.unwrapped.arm)
+        np.testing.assert_allclose(a, np.clip(u / env.unwrapped.arm.max_tendon_speed_m_s, -1, 1), atol=1e-6)
+        obs, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            break
+
+
+def test_batch_equals_single(env):
+    pol = policies.make_policy("tip-only", env)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(4)])
+    batch, _ = pol.predict(obs)
+    assert batch.shape == (4, 3)
+    for i in range(4):
+        np.testing.assert_array_equal(batch[i], pol.predict(obs[i])[0])
+    with pytest.raises(ValueError, match="observation must have shape"):
+        pol.predict(np.zeros(7))
+
+
+def test_zero_residual_reproduces_paper_policy():
+    """The residual env with r = 0 applies the planner; the paper policy on the obs gives the same."""
+    e = gym.make("cc_rl/TendonArmAvoidResidual-v0", scenario="paper-tip")
+    pol = policies.make_policy("paper", e)
+    obs, _ = e.reset(seed=5)
+    for _ in range(20):
+        expect, _ = pol.predict(obs)
+        obs, _, term, trunc, info = e.step(np.zeros(3, dtype=np.float32))
+        # the env plans on float64 internals, the policy on the float32 observation
+        np.testing.assert_allclose(info["base_action"], expect, atol=2e-3)
+        np.testing.assert_allclose(info["action"], info["base_action"], atol=1e-12)
+        if term or trunc:
+            break
+    e.close()
+
+
+def test_oracle_uses_true_state(env):
+    pol = policies.make_policy("oracle", env)
+    assert pol.privileged and not policies.make_policy("paper", env).privileged
+    obs, _ = env.reset(seed=11)
+    sim = env.unwrapped.sim
+    a, _ = pol.predict(obs)
+    lay, K = sim.layout, sim.max_obstacles
+    present = obs[lay["obstacles"]].reshape(K, 8)[:, 7] > 0.5
+    u = planner_action(sim.true_q[0], obs[lay["goal"]].astype(np.float64), sim.true_obstacle_pos[0], present, PlannerConfig(), env.unwrapped.arm)
+    np.testing.assert_allclose(a, np.clip(u / env.unwrapped.arm.max_tendon_speed_m_s, -1, 1), atol=1e-6)
+    # differs from the estimate-based planner when the estimate is off
+    assert not np.allclose(a, policies.make_policy("paper", env).predict(obs)[0])
+
+
+def test_tuned_config_loads_and_is_documented():
+    cfg = policies.load_tuned_planner()
+    assert isinstance(cfg, PlannerConfig)
+    import yaml
+
+    data = yaml.safe_load(policies.TUNED_PLANNER_PATH.read_text())
+    assert "command" in data["found_by"] and "training seeds" in data["found_by"]["method"]
+
+
+def test_tuned_bad_file(tmp_path):
+    p = tmp_path / "t.yaml"
+    p.write_text("planner: {bogus: 1}\n")
+    with pytest.raises(ValueError, match="invalid"):
+        policies.load_tuned_planner(p)
+    with pytest.raises(ValueError, match="not found"):
+        policies.load_tuned_planner(tmp_path / "missing.yaml")
+
+
+def test_seed_ranges_disjoint():
+    ev = policies.eval_seeds(0, 1000) + policies.eval_seeds(3, 10)
+    va = policies.validation_seeds(499, 10_000) + policies.validation_seeds(0, 10)
+    assert min(ev) >= policies.EVAL_SEED_BASE > max(va) and min(va) >= policies.VALID_SEED_BASE > policies.TRAIN_SEED_LIMIT
+    assert len(set(policies.eval_seeds(0, 100_000)) & set(policies.eval_seeds(1, 100_000))) == 0
+    with pytest.raises(ValueError):
+        policies.check_train_seed(policies.TRAIN_SEED_LIMIT)
+    with pytest.raises(ValueError):
+        policies.check_train_seed(-1)
+
+
+def test_candidates_seeded_and_include_table1():
+    a, b = policies.sample_candidates(5, 1), policies.sample_candidates(5, 1)
+    assert a == b and a[0] == PlannerConfig()
+    assert policies.sample_candidates(5, 2)[1:] != a[1:]

@@ -1,0 +1,128 @@
+"""train.py: smoke training of each algo, checkpoint/tensorboard files, resume, reload determinism, CLI errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+import train  # noqa: E402
+
+FAST = {
+    "sac": ["learning_starts:64", "batch_size:32", "buffer_size:2000", "policy_kwargs:{net_arch: [32, 32]}"],
+    "td3": ["learning_starts:64", "batch_size:32", "buffer_size:2000", "policy_kwargs:{net_arch: [32, 32]}"],
+    "ppo": ["n_steps:64", "batch_size:64", "n_epochs:2", "policy_kwargs:{net_arch: [32, 32], log_std_init: -1.6}"],
+}
+
+
+def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False) -> int:
+    argv = ["--algo", algo, "--scenario", "paper-tip", "-n", str(n), "--seed", "1", "-f", str(tmp), "--eval-freq", "128",
+            "--eval-episodes", "2", "--save-freq", "128", "--env-kwargs", "max_episode_steps:100", "-v", "0", *extra]
+    if algo == "ppo":
+        argv += ["--n-envs", "2"]
+    argv += ["-params", *FAST[algo]]
+    if resume:
+        argv.append("--resume")
+    return train.main(argv)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_smoke_train_writes_artifacts(tmp_path, algo):
+    assert _train(tmp_path, algo, 256) == 0
+    run = tmp_path / algo / "paper-tip_residual_seed1"
+    for f in ("final_model.zip", "best_model.zip", "config.json", "evaluations.json"):
+        assert (run / f).is_file(), f
+    assert any(run.glob("checkpoints/rl_model_*_steps.zip"))
+    if algo != "ppo":
+        assert any(run.glob("checkpoints/rl_model_replay_buffer_*_steps.pkl"))
+    assert list(run.glob("tb/*/events.out.tfevents.*"))
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["algo"] == algo and cfg["residual"] is True and cfg["env_id"] == train.ENV_RESIDUAL
+    assert cfg["final_num_timesteps"] >= 256 and cfg["commands"][0].startswith("python train.py")
+    ev = json.loads((run / "evaluations.json").read_text())
+    assert {"success_rate", "collision_rate", "mean_min_clearance_m", "timesteps"} <= set(ev[0])
+
+
+def test_tensorboard_has_benchmark_scalars(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    assert _train(tmp_path, "sac", 256) == 0
+    ev = next((tmp_path / "sac" / "paper-tip_residual_seed1" / "tb").glob("*"))
+    acc = EventAccumulator(str(ev))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"eval/success_rate", "eval/collision_rate", "eval/mean_min_clearance_m"} <= tags
+
+
+def test_resume_continues_step_count_and_buffer(tmp_path):
+    from stable_baselines3 import SAC
+
+    assert _train(tmp_path, "sac", 256) == 0
+    run = tmp_path / "sac" / "paper-tip_residual_seed1"
+    assert _train(tmp_path, "sac", 384, resume=True) == 0
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["final_num_timesteps"] == 384 and len(cfg["commands"]) == 2
+    m = SAC.load(str(run / "final_model.zip"), device="cpu")
+    assert m.num_timesteps == 384
+    m.load_replay_buffer(str(run / "checkpoints" / "rl_model_replay_buffer_384_steps.pkl"))
+    assert m.replay_buffer.size() == 384  # 256 from the first session + 128 new: the buffer was resumed
+    # without --resume the existing run is refused
+    assert _train(tmp_path, "sac", 384) == 2
+
+
+def test_reloaded_model_gives_identical_actions(tmp_path):
+    from stable_baselines3 import TD3
+
+    assert _train(tmp_path, "td3", 192) == 0
+    run = tmp_path / "td3" / "paper-tip_residual_seed1"
+    a = TD3.load(str(run / "final_model.zip"), device="cpu")
+    b = TD3.load(str(run / "checkpoints" / "rl_model_192_steps.zip"), device="cpu")
+    obs = np.random.default_rng(0).uniform(-0.1, 0.1, size=(16, a.observation_space.shape[0])).astype(np.float32)
+    np.testing.assert_array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
+    a.save(str(tmp_path / "again.zip"))
+    c = TD3.load(str(tmp_path / "again.zip"), device="cpu")
+    np.testing.assert_array_equal(a.predict(obs, deterministic=True)[0], c.predict(obs, deterministic=True)[0])
+
+
+def test_residual_traps_zero_init_and_policy_warmup():
+    """Untrained residual agent = planner (zero residual); warm-up actions are small, not uniform."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    args = train.build_parser().parse_args(["--algo", "sac", "--scenario", "paper-tip"])
+    cfg = train.resolve(args)
+    cfg["hyperparams"].update(buffer_size=1000)
+    vec = make_vec_env(train.make_env_fn(cfg["env_id"], "paper-tip", {}), n_envs=1, seed=0)
+    model = train.build_model(cfg, vec, Path("/tmp/unused_tb"), 0)
+    obs = vec.reset()
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], np.zeros((1, 3), dtype=np.float32))
+    model._last_obs = obs
+    assert model.num_timesteps < model.learning_starts
+    acts = np.array([model._sample_action(model.learning_starts, None, 1)[0][0] for _ in range(200)])
+    assert np.abs(acts).mean() < 0.3  # uniform on [-1, 1] would give 0.5
+    vec.close()
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--algo", "dqn"], "unknown algo"),
+        (["--algo", "sac", "--scenario", "moon"], "unknown scenario"),
+        (["--algo", "sac", "--seed", "20000000"], "training seed"),
+        (["--algo", "sac", "-conf", "/nonexistent.yml"], "not found"),
+        (["--algo", "sac", "-params", "learning_startz"], "key:value"),
+        (["--algo", "sac", "--resume", "-f", "/tmp/cc_rl_no_such_run"], "no run to resume"),
+    ],
+)
+def test_cli_bad_input_one_line(args, needle):
+    r = _cli(*args)
+    assert r.returncode != 0
+    assert needle in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
