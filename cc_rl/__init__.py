@@ -1,1 +1,50 @@
-"""cc_rl."""
+"""cc_rl: an open Gymnasium benchmark for safe control of a tendon-driven continuum arm.
+
+Importing ``cc_rl`` only registers the environment ids (string entry points; numba compiles lazily
+at the first env creation):
+
+* ``cc_rl/TendonArmAvoid-v0`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidEnv`
+* ``cc_rl/TendonArmAvoidResidual-v0`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidResidualEnv`
+
+``gymnasium.make("cc_rl:cc_rl/TendonArmAvoid-v0", scenario="random")`` works from a fresh process.
+The envs truncate themselves at ``task.max_episode_steps`` (configurable), so the registry sets no
+``max_episode_steps`` and gymnasium adds no second TimeLimit.
+
+Vector hook: when ``cc_rl/envs/vector.py`` exists, the ids also get the ``vector_entry_point``
+named in :data:`VECTOR_ENTRY_POINTS` (used by ``gymnasium.make_vec``); otherwise gymnasium falls back
+to its own sync/async vectorisation.
+"""
+
+from __future__ import annotations
+
+import os as _os
+
+__version__ = "0.1.0"
+
+ENTRY_POINTS = {
+    "cc_rl/TendonArmAvoid-v0": "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidEnv",
+    "cc_rl/TendonArmAvoidResidual-v0": "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidResidualEnv",
+}
+#: Entry points of the batched VectorEnv (cc_rl/envs/vector.py, added separately).
+VECTOR_ENTRY_POINTS = {
+    "cc_rl/TendonArmAvoid-v0": "cc_rl.envs.vector:TendonArmAvoidVectorEnv",
+    "cc_rl/TendonArmAvoidResidual-v0": "cc_rl.envs.vector:TendonArmAvoidResidualVectorEnv",
+}
+
+
+def _register() -> None:
+    from gymnasium.envs.registration import register, registry
+
+    has_vector = _os.path.isfile(_os.path.join(_os.path.dirname(__file__), "envs", "vector.py"))
+    for env_id, entry in ENTRY_POINTS.items():
+        if env_id in registry:
+            continue
+        register(
+            id=env_id,
+            entry_point=entry,
+            vector_entry_point=VECTOR_ENTRY_POINTS[env_id] if has_vector else None,
+            max_episode_steps=None,  # the env truncates itself (task.max_episode_steps)
+        )
+
+
+_register()

@@ -391,3 +391,22 @@ def test_true_state_is_read_only():
     sim.load_episode(0, make_spec(10))
     with pytest.raises(ValueError):
         sim.true_q[0, 0] = 0.0
+
+
+def test_pickle_round_trip_keeps_views_live():
+    import pickle
+
+    rng = np.random.default_rng(13)
+    sim = new_sim(2)
+    for i in range(2):
+        sim.load_episode(i, sampled_spec(rng))
+    sim.step(rng.uniform(-1, 1, (2, 3)))
+    sim2 = pickle.loads(pickle.dumps(sim))
+    for _ in range(20):
+        a = rng.uniform(-1, 1, (2, 3))
+        sim.step(a)
+        sim2.step(a)
+        np.testing.assert_array_equal(sim.obs, sim2.obs)
+        np.testing.assert_array_equal(sim.clearance_m, sim2.clearance_m)
+        np.testing.assert_array_equal(sim2.clearance_m, sim2._info[:, core.I_CLEAR])
+        np.testing.assert_array_equal(sim2.true_q, sim2._st[:, :3])

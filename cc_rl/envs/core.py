@@ -708,7 +708,24 @@ class BatchSim:
         self._actions = np.zeros((N, 3))
         self._loaded = np.zeros(N, dtype=bool)
 
-        # live views
+        self._make_views()
+
+    # Views alias the packed buffers; pickling keeps only the buffers and rebuilds the views.
+    _VIEW_NAMES = (
+        "terminated", "truncated", "step_count", "clearance_m", "collided", "ever_collided", "cost", "is_success",
+        "tip_error_m", "est_tendon_error_m", "est_tip_error_m", "action", "base_action", "residual_action", "q_hat",
+        "P", "goal", "obstacle_radius", "_true_q", "_pending_base",
+    )
+
+    def __getstate__(self) -> Dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEW_NAMES}
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._make_views()
+
+    def _make_views(self) -> None:
+        N, K = self.num_envs, self.max_obstacles
         self.terminated = self._flags[:, 0]
         self.truncated = self._flags[:, 1]
         self.step_count = self._ro(self._t)

@@ -1,0 +1,337 @@
+"""Safe control of a tendon-driven continuum arm among moving spheres (Ataka et al. 2016).
+
+## Description
+
+A single constant-curvature segment (model.md §1) is driven by three tendons. The agent commands
+normalised tendon speeds; it never sees the arm's true state, only what the paper's pipeline sees:
+the Extended Kalman Filter estimate (eq. 13) fed by a noisy electromagnetic tracker at the tip, the
+whole body estimated from that one sensor, and a tracker of the obstacles. The tip must reach a goal
+while the TRUE body (a polyline of ``n_body_points`` backbone points with radius ``arm.body_radius_m``)
+stays clear of the spheres. The true arm may differ from the model (``mismatch`` scenario).
+Everything advances in :mod:`cc_rl.envs.core` (the same step as the batched VectorEnv).
+
+Two ids: ``cc_rl/TendonArmAvoid-v0`` (the action is the command) and
+``cc_rl/TendonArmAvoidResidual-v0`` (the action is a residual on the paper's potential-field planner;
+a zero residual reproduces the planner exactly).
+
+## Action Space
+
+``Box(-1, 1, (3,), float32)``; finite values outside [-1, 1] are clipped, NaN/inf or a wrong shape
+raise ``ValueError`` and leave the state untouched.
+
+| index | name | unit | meaning |
+|-------|------|------|---------|
+| 0 | a1 | - | speed of tendon 1 (at 90°) as a fraction of ``arm.max_tendon_speed_m_s`` |
+| 1 | a2 | - | tendon 2 (210°) |
+| 2 | a3 | - | tendon 3 (330°) |
+
+Residual variant: applied ``a = clip(base + residual_scale * clip(r, -1, 1), -1, 1)`` with ``base``
+= the planner (``planner`` config) on the current observation's EKF estimate, goal and tracked
+obstacles, divided by the motor limit. Tendon speed ``u = a * max_tendon_speed_m_s``; each tendon
+stops at ``[tendon_min_m, tendon_max_m]``.
+
+## Observation Space
+
+``Box(low, high, (16 + 3 n_psp + 8 max_obstacles,), float32)``; 49 entries with the defaults
+(``n_psp = 3``, ``max_obstacles = 3``). Values are clipped to the bounds. Layout:
+:func:`cc_rl.envs.core.obs_layout`.
+
+| index | name | unit | bounds | meaning |
+|-------|------|------|--------|---------|
+| 0-2 | q_hat | m | ±0.5 | EKF estimate of the tendon lengths |
+| 3-5 | q_std | m | [0, 10] | sqrt of the EKF covariance diagonal |
+| 6-8 | tip_reading | m | ±0.5 | latest tip tracker reading (zeros when missing, and at reset) |
+| 9 | tip_reading_valid | - | [0, 1] | 1 if a reading arrived this step |
+| 10-18 | psp_hat | m | ±0.5 | estimated points subjected to potential at ``xi = 1, 2/3, 1/3`` (tip first) |
+| 19-21 | goal | m | ±0.5 | goal of the tip (base frame) |
+| 22-45 | obstacles | m, m/s | see right | per slot (8): tracked centre (3, ±0.5 m), tracked velocity (3, ±1 m/s), radius (1, [0, 0.5] m), present flag (1, [0, 1]); all zeros for an empty slot |
+| 46-48 | prev_action | - | ±1 | previous applied action |
+
+No entry is computed from the hidden true state: the true tendon lengths, the true obstacle centres
+and the model mismatch only enter through the sensor readings and the tracker (which adds the
+episode's tracker noise).
+
+## Rewards
+
+Per step, on the TRUE arm (``task`` config):
+``r = -distance_weight_1_m * |p_tip - goal| - collision_penalty * collided - effort_weight * mean(a²)``
+with ``a`` the applied action (defaults 10, 10, 0.01).
+
+## Starting State
+
+Drawn by ``scenarios.sample_episode(self.np_random, ...)`` at ``reset(seed=...)``: true tendon lengths,
+initial EKF estimate (``P0 = ekf.p0_m2 I``), goal, obstacle paths and every noise sample of the episode.
+
+## Episode End
+
+* ``terminated``: the true body collides (clearance < 0) and ``task.terminate_on_collision`` (default).
+* ``truncated``: ``task.max_episode_steps`` steps (default 400 = 10 s at 40 Hz) and not terminated.
+  The env truncates itself; the registered ids set no ``max_episode_steps`` (no second TimeLimit).
+  Note: ``gymnasium.make(id, max_episode_steps=N)`` is consumed by gymnasium itself (it adds its own
+  TimeLimit and does not reach the env); set the episode length with
+  ``gymnasium.make(id, config={"task": {"max_episode_steps": N}})`` instead.
+
+## Info
+
+| key | type | meaning |
+|-----|------|---------|
+| cost | float | 1.0 in collision this step, else 0.0 (safe-RL cost) |
+| is_success | bool | no collision so far and true tip within ``task.goal_tolerance_m``; meaningful at the last step |
+| clearance_m | float | min over obstacles of body-to-sphere distance (m); 1.0 when no obstacle is present |
+| collided | bool | clearance < 0 this step |
+| ever_collided | bool | a collision happened in this episode |
+| tip_error_m | float | true tip to goal (m) |
+| est_tendon_error_m | float | ``|q_hat - q_true|`` (m) |
+| est_tip_error_m | float | estimated tip (model) to true tip (m) |
+| action | ndarray (3,) | applied action in [-1, 1] |
+| base_action, residual_action | ndarray (3,) | residual variant only: the planner's action, the clipped residual |
+
+## Scenarios
+
+``scenario`` = one of :data:`cc_rl.scenarios.SCENARIOS` or a path to a YAML file:
+``paper-tip`` (paper Fig. 6: sphere crossing near the tip), ``paper-body`` (Fig. 7: crossing mid-body),
+``random`` (random start/goal, 1-3 spheres), ``transient`` (EKF far off while a sphere is near),
+``mismatch`` (true d and length off by up to 10 %, 8 mm noise, missing readings, noisy tracker).
+See :mod:`cc_rl.scenarios` and ``configs/scenarios/``.
+
+## Arguments
+
+``gymnasium.make("cc_rl/TendonArmAvoid-v0", render_mode=None, config=None, **kwargs)``. The
+configuration starts from :func:`default_config`; ``config`` (nested by section, or flat field names)
+overrides it, then ``kwargs`` (same rules) override that. Any field of a section may be given flat,
+e.g. ``tip_noise_std_m=0.002``, ``max_episode_steps=200``, ``repulsion_gain=2e-6``. Unknown keys raise
+``ValueError`` naming them; invalid values raise the config dataclass's ``ValueError`` naming the field.
+Sensor precedence: ``SensorConfig`` defaults < the scenario's ``sensor:`` block < explicit values here.
+
+``reset(seed=None, options=None)``; ``options={"episode": EpisodeSpec}`` replays a given episode.
+
+## Version History
+
+* v0: initial release.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from cc_rl import scenarios as _scenarios
+from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, from_dict
+from cc_rl.envs import core
+
+__all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config"]
+
+_SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
+_TOP = ("scenario", "max_obstacles", "n_body_points", "residual_scale")
+# flat field name -> section (field names are unique across the sections)
+_FLAT: Dict[str, str] = {}
+for _sec, _cls in _SECTIONS.items():
+    for _f in dataclasses.fields(_cls):
+        assert _f.name not in _FLAT and _f.name not in _TOP, f"ambiguous config field {_f.name}"
+        _FLAT[_f.name] = _sec
+
+
+def default_config() -> Dict[str, Any]:
+    """Every knob of the env, once, nested by concern (units in the names; see cc_rl.config).
+
+    * ``scenario`` (str): bundled scenario name (:data:`cc_rl.scenarios.SCENARIOS`) or YAML path.
+    * ``max_obstacles`` (int): obstacle slots K in the observation (scenarios use up to 3).
+    * ``n_body_points`` (int): backbone points of the true-body polyline for collision checks.
+    * ``residual_scale`` (float or None): None = the action is the command; a number = residual
+      variant, ``a = clip(base + residual_scale * r, -1, 1)``.
+    * ``arm`` (ArmConfig): segment, tendon limits, motor limit, body radius, dt.
+    * ``sensor`` (SensorConfig): tip noise, missing readings, obstacle tracker noise. ``None`` values
+      are inherited from the scenario's ``sensor:`` block, else from SensorConfig's defaults.
+    * ``ekf`` (EKFConfig): P0, Q, R of eq. 13 (Table I).
+    * ``planner`` (PlannerConfig): potential field of the residual variant's base (Table I).
+    * ``task`` (TaskConfig): episode length, goal tolerance, termination, reward weights.
+    """
+    cfg: Dict[str, Any] = {"scenario": "random", "max_obstacles": 3, "n_body_points": 33, "residual_scale": None}
+    for sec, cls in _SECTIONS.items():
+        cfg[sec] = dataclasses.asdict(cls())
+    cfg["sensor"] = {k: None for k in cfg["sensor"]}
+    return cfg
+
+
+def _merge(cfg: Dict[str, Any], over: Optional[Mapping[str, Any]], where: str) -> None:
+    if over is None:
+        return
+    if not isinstance(over, Mapping):
+        raise ValueError(f"{where} must be a mapping, got {type(over).__name__}")
+    unknown = []
+    for k, v in over.items():
+        if k in _TOP:
+            cfg[k] = v
+        elif k in _SECTIONS:
+            if not isinstance(v, Mapping):
+                raise ValueError(f"{where}[{k!r}] must be a mapping of {_SECTIONS[k].__name__} fields, got {type(v).__name__}")
+            bad = sorted(set(v) - set(cfg[k]))
+            if bad:
+                unknown += [f"{k}.{b}" for b in bad]
+            cfg[k].update({kk: vv for kk, vv in v.items() if kk in cfg[k]})
+        elif k in _FLAT:
+            cfg[_FLAT[k]][k] = v
+        else:
+            unknown.append(k)
+    if unknown:
+        raise ValueError(
+            f"unknown config key(s) {sorted(unknown)} in {where}; valid keys: {list(_TOP) + list(_SECTIONS)} "
+            f"or any field name of those sections (e.g. tip_noise_std_m, max_episode_steps)"
+        )
+
+
+def resolve_config(config: Optional[Mapping[str, Any]] = None, **kwargs: Any) -> Dict[str, Any]:
+    """``default_config()`` updated by ``config`` then by ``kwargs`` (nested or flat keys)."""
+    cfg = default_config()
+    _merge(cfg, config, "config")
+    _merge(cfg, kwargs, "keyword arguments")
+    return cfg
+
+
+class TendonArmAvoidEnv(gym.Env):
+    """Tendon-driven continuum arm reaching a goal among moving spheres, from EKF estimates only.
+
+    See the module docstring for the observation, action, reward, termination, info and scenarios.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
+    _default_residual_scale: Optional[float] = None
+
+    def __init__(self, render_mode: Optional[str] = None, config: Optional[Mapping[str, Any]] = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        cfg = default_config()
+        cfg["residual_scale"] = self._default_residual_scale
+        _merge(cfg, config, "config")
+        _merge(cfg, kwargs, "keyword arguments")
+        self._check_variant(cfg)
+        self.config = cfg
+        sc = cfg["scenario"]
+        self.scenario = sc if isinstance(sc, _scenarios.Scenario) else _scenarios.load_scenario(sc)
+        self.arm = from_dict(ArmConfig, cfg["arm"])
+        explicit_sensor = {k: v for k, v in cfg["sensor"].items() if v is not None}
+        self.sensor = _scenarios.resolve_sensor(self.scenario, explicit_sensor)
+        self.ekf = from_dict(EKFConfig, cfg["ekf"])
+        self.planner = from_dict(PlannerConfig, cfg["planner"])
+        self.task = from_dict(TaskConfig, cfg["task"])
+        self.sim = core.BatchSim(
+            1, self.arm, self.sensor, self.ekf, self.planner, self.task,
+            max_obstacles=cfg["max_obstacles"], n_body_points=cfg["n_body_points"], residual_scale=cfg["residual_scale"],
+        )
+        self.observation_space = spaces.Box(self.sim.obs_low, self.sim.obs_high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.episode: Optional[Any] = None  # the current EpisodeSpec (hidden truth: for oracles/analysis only)
+        self._abuf = np.zeros((1, 3))
+        self._renderer: Any = None
+        self._viewer: Any = None
+
+    @staticmethod
+    def _check_variant(cfg: Dict[str, Any]) -> None:
+        rs = cfg["residual_scale"]
+        if rs is not None and (isinstance(rs, bool) or not isinstance(rs, (int, float)) or not np.isfinite(rs) or rs <= 0):
+            raise ValueError(f"residual_scale must be None or a finite number > 0, got {rs!r}")
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
+        super().reset(seed=seed)
+        spec = (options or {}).get("episode")
+        if spec is None:
+            spec = _scenarios.sample_episode(
+                self.np_random, self.scenario, self.arm, self.sensor, self.ekf,
+                max_steps=self.task.max_episode_steps, max_obstacles=self.sim.max_obstacles,
+            )
+        self.sim.load_episode(0, spec)
+        self.episode = spec
+        if self.render_mode == "human":
+            self.render()
+        return self.sim.obs[0].copy(), self.sim.info_dict(0)
+
+    def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        a = action if type(action) is np.ndarray else np.asarray(action, dtype=np.float64)
+        if a.shape != (3,):
+            raise ValueError(f"action must have shape (3,), got shape {a.shape}")
+        buf = self._abuf
+        try:
+            buf[0] = a
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be 3 real numbers, got {action!r}") from None
+        sim = self.sim
+        try:
+            sim.step(buf)
+        except ValueError:
+            raise ValueError(f"action must be finite, got {np.asarray(action).tolist()}; the state is unchanged") from None
+        if self.render_mode == "human":
+            self.render()
+        flags = sim._flags[0]
+        return sim.obs[0].copy(), float(sim.reward[0]), bool(flags[0]), bool(flags[1]), sim.info_dict(0)
+
+    # ------------------------------------------------------------------ rendering
+    def _frame(self) -> np.ndarray:
+        if self._renderer is None:
+            from cc_rl.envs.render import Renderer  # lazy: matplotlib only when rendering
+
+            self._renderer = Renderer(self.arm)
+        sim = self.sim
+        return self._renderer.render(
+            q_true=sim.true_q[0].copy(),
+            q_hat=sim.q_hat[0].copy(),
+            psp_hat=sim.obs[0, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64),
+            obstacle_pos=sim.true_obstacle_pos[0],
+            obstacle_radius=sim.obstacle_radius[0].copy(),
+            obstacle_present=sim.obstacle_present[0].copy(),
+            goal=sim.goal[0].copy(),
+            true_tendon_distance_m=float(sim.true_tendon_distance_m[0]),
+            true_length_scale=float(sim.true_length_scale[0]),
+        )
+
+    def render(self) -> Optional[np.ndarray]:
+        """``rgb_array``: the frame (H, W, 3) uint8 (true body, estimate, PSPs, true obstacles, goal);
+        ``human``: show it in a matplotlib window (a warning, no failure, when headless)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' or 'human' to make()")
+            return None
+        frame = self._frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._viewer is None:
+            from cc_rl.envs.render import HumanViewer
+
+            self._viewer = HumanViewer(pause_s=1.0 / self.metadata["render_fps"])
+        self._viewer.show(frame)
+        return None
+
+    def close(self) -> None:
+        for name in ("_renderer", "_viewer"):
+            obj = getattr(self, name, None)
+            if obj is not None and hasattr(obj, "close"):
+                obj.close()
+            setattr(self, name, None)
+
+    # ------------------------------------------------------------------ pickling (SubprocVecEnv)
+    def __getstate__(self) -> Dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        state["_viewer"] = None
+        return state
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+
+class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
+    """Residual variant: the action is a residual ``r`` on the paper's potential-field planner,
+    applied ``a = clip(base + residual_scale * r, -1, 1)`` (default ``residual_scale = 0.5``)."""
+
+    _default_residual_scale = 0.5
+
+    @staticmethod
+    def _check_variant(cfg: Dict[str, Any]) -> None:
+        if cfg["residual_scale"] is None:
+            raise ValueError("residual_scale must be a finite number > 0 for the residual variant, got None")
+        TendonArmAvoidEnv._check_variant(cfg)

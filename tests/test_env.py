@@ -1,0 +1,394 @@
+"""TendonArmAvoid-v0 / TendonArmAvoidResidual-v0: the Gymnasium contract, read as a spec."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cc_rl  # noqa: F401  (registers the ids)
+from cc_rl import kinematics, planner
+from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, default_config, resolve_config
+from cc_rl.scenarios import SCENARIOS, true_position
+
+ENV_ID = "cc_rl/TendonArmAvoid-v0"
+RES_ID = "cc_rl/TendonArmAvoidResidual-v0"
+
+
+def rollout(env, actions, seed):
+    obs, info = env.reset(seed=seed)
+    out = [(obs, 0.0, False, False, info)]
+    for a in actions:
+        out.append(env.step(a))
+        if out[-1][2] or out[-1][3]:
+            break
+    return out
+
+
+def assert_same(r1, r2):
+    assert len(r1) == len(r2)
+    for a, b in zip(r1, r2):
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:4] == b[1:4]
+        assert a[4].keys() == b[4].keys()
+        for k in a[4]:
+            np.testing.assert_array_equal(a[4][k], b[4][k])
+
+
+# ------------------------------------------------------------------------------- checkers
+@pytest.mark.parametrize("cls", [TendonArmAvoidEnv, TendonArmAvoidResidualEnv])
+def test_gymnasium_env_checker_passes_without_warnings(cls):
+    from gymnasium.utils.env_checker import check_env
+
+    env = cls(scenario="random")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, skip_render_check=True)
+
+
+def test_gymnasium_env_checker_with_rgb_array_render():
+    pytest.importorskip("cc_rl.envs.render")
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(ENV_ID, render_mode="rgb_array").unwrapped  # with a spec: also tries "human"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", message="human rendering unavailable")  # headless CI
+        check_env(env)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3
+    env.close()
+
+
+@pytest.mark.parametrize("cls", [TendonArmAvoidEnv, TendonArmAvoidResidualEnv])
+def test_sb3_env_checker_passes_without_warnings(cls):
+    from stable_baselines3.common.env_checker import check_env
+
+    env = cls(scenario="paper-body")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, warn=True)
+
+
+def test_spaces():
+    env = TendonArmAvoidEnv()
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    assert env.observation_space.dtype == np.float32 and env.observation_space.shape == (49,)
+    assert np.all(np.isfinite(env.observation_space.low)) and np.all(np.isfinite(env.observation_space.high))
+    assert env.metadata["render_fps"] == 40 and set(env.metadata["render_modes"]) == {"human", "rgb_array"}
+
+
+# ------------------------------------------------------------------------------- registration
+def test_make_from_fresh_process_with_only_gymnasium_imported():
+    code = (
+        "import gymnasium, sys\n"
+        "env = gymnasium.make('cc_rl:cc_rl/TendonArmAvoid-v0', scenario='random')\n"
+        "obs, info = env.reset(seed=0)\n"
+        "obs, r, te, tr, info = env.step(env.action_space.sample())\n"
+        "assert obs.shape == (49,) and isinstance(r, float)\n"
+        "names = [type(w).__name__ for w in [env] + [env.env, env.env.env]]\n"
+        "assert 'TimeLimit' not in str(env), str(env)\n"
+        "env2 = gymnasium.make('cc_rl/TendonArmAvoidResidual-v0')\n"
+        "env2.reset(seed=1); env2.step([0, 0, 0])\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("ok")
+
+
+def test_importing_cc_rl_compiles_nothing():
+    code = "import sys, cc_rl; assert 'numba' not in sys.modules and 'cc_rl.envs.core' not in sys.modules; print('ok')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+def test_env_truncates_itself_no_registry_time_limit():
+    # gymnasium.make consumes its own ``max_episode_steps`` (adds a TimeLimit); the env's episode length
+    # is task.max_episode_steps, set through config (or the flat kwarg when constructing the class)
+    assert gym.spec(ENV_ID).max_episode_steps is None and gym.spec(RES_ID).max_episode_steps is None
+    env = gym.make(ENV_ID, config={"task": {"max_episode_steps": 25}}, scenario="paper-tip")
+    assert env.spec.max_episode_steps is None and "TimeLimit" not in str(env)
+    assert TendonArmAvoidEnv(max_episode_steps=25).task.max_episode_steps == 25
+    obs, _ = env.reset(seed=3)
+    for t in range(1, 26):
+        obs, r, te, tr, info = env.step(np.zeros(3))
+        if te:
+            break
+        assert tr == (t == 25)
+
+
+# ------------------------------------------------------------------------------- determinism, pickling
+def test_determinism_under_reset_seed():
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (150, 3)).astype(np.float32)
+    for cls in (TendonArmAvoidEnv, TendonArmAvoidResidualEnv):
+        assert_same(rollout(cls(scenario="mismatch"), acts, 7), rollout(cls(scenario="mismatch"), acts, 7))
+    o1, _ = TendonArmAvoidEnv().reset(seed=1)
+    o2, _ = TendonArmAvoidEnv().reset(seed=2)
+    assert not np.array_equal(o1, o2)
+
+
+def test_pickle_round_trip_steps_identically():
+    rng = np.random.default_rng(1)
+    env = TendonArmAvoidResidualEnv(scenario="random", terminate_on_collision=False)
+    env.reset(seed=5)
+    for _ in range(10):
+        env.step(rng.uniform(-1, 1, 3))
+    env2 = pickle.loads(pickle.dumps(env))
+    for _ in range(100):
+        a = rng.uniform(-1, 1, 3)
+        r1, r2 = env.step(a), env2.step(a)
+        assert_same([r1], [r2])
+    # the restored env also resets identically (np_random state travelled)
+    assert_same(rollout(env, [], None), rollout(env2, [], None))
+
+
+# ------------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("bad", [[np.nan, 0, 0], [0, np.inf, 0], [0, 0, -np.inf], [0, 0], [[0, 0, 0]], np.zeros(4), "abc"])
+def test_bad_actions_raise_and_leave_state_untouched(bad):
+    env = TendonArmAvoidEnv(scenario="random")
+    env.reset(seed=0)
+    env.step(np.full(3, 0.3))
+    sim = env.sim
+    before = [a.copy() for a in (sim._st, sim.obs, sim._info, sim._t, sim.reward, sim._flags)]
+    with pytest.raises(ValueError):
+        env.step(bad)
+    for x, y in zip(before, (sim._st, sim.obs, sim._info, sim._t, sim.reward, sim._flags)):
+        np.testing.assert_array_equal(x, y)
+    env.step(np.zeros(3))  # still usable
+
+
+def test_out_of_range_finite_actions_are_clipped():
+    env = TendonArmAvoidEnv(scenario="random")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([5.0, -7.0, 0.5]))
+    np.testing.assert_array_equal(info["action"], [1.0, -1.0, 0.5])
+
+
+def test_unknown_scenario_lists_valid_names():
+    with pytest.raises(ValueError) as e:
+        TendonArmAvoidEnv(scenario="nope")
+    for name in SCENARIOS:
+        assert name in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"dt_s": -1.0}, "ArmConfig.dt_s"),
+        ({"arm": {"tendon_min_m": 0.2}}, "ArmConfig.tendon_max_m"),
+        ({"tip_noise_std_m": -0.001}, "SensorConfig.tip_noise_std_m"),
+        ({"config": {"ekf": {"r_m2": 0.0}}}, "EKFConfig.r_m2"),
+        ({"n_psp": 0}, "PlannerConfig.n_psp"),
+        ({"max_episode_steps": 0}, "TaskConfig.max_episode_steps"),
+    ],
+)
+def test_invalid_physical_parameter_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        TendonArmAvoidEnv(**kwargs)
+
+
+def test_unknown_config_keys_are_named():
+    with pytest.raises(ValueError, match="bogus_knob"):
+        TendonArmAvoidEnv(bogus_knob=1)
+    with pytest.raises(ValueError, match=r"arm\.nope"):
+        TendonArmAvoidEnv(config={"arm": {"nope": 1}})
+    with pytest.raises(ValueError, match="residual_scale"):
+        TendonArmAvoidResidualEnv(residual_scale=None)
+
+
+def test_config_precedence_default_config_kwargs():
+    cfg = default_config()
+    assert set(cfg) == {"scenario", "max_obstacles", "n_body_points", "residual_scale", "arm", "sensor", "ekf", "planner", "task"}
+    env = TendonArmAvoidEnv(config={"task": {"max_episode_steps": 50}, "tip_noise_std_m": 0.004}, max_episode_steps=60)
+    assert env.task.max_episode_steps == 60 and env.sensor.tip_noise_std_m == 0.004
+    # scenario's sensor block applies unless the user sets the field explicitly
+    env = TendonArmAvoidEnv(scenario="mismatch")
+    assert env.sensor.tip_noise_std_m == pytest.approx(0.008)
+    env = TendonArmAvoidEnv(scenario="mismatch", tip_noise_std_m=0.001)
+    assert env.sensor.tip_noise_std_m == 0.001
+    assert resolve_config(repulsion_gain=2e-6)["planner"]["repulsion_gain"] == 2e-6
+
+
+# ------------------------------------------------------------------------------- residual == planner
+def test_zero_residual_reproduces_the_planner_over_an_episode():
+    pl_kw = {"repulsion_gain": 2e-6}
+    env = gym.make(RES_ID, scenario="random", **pl_kw)
+    base = env.unwrapped
+    vmax = base.arm.max_tendon_speed_m_s
+    lay = base.sim.layout
+    K = base.sim.max_obstacles
+    obs, info = env.reset(seed=11)
+    spec = base.episode
+    n = 0
+    while True:
+        # the planner called directly on what the observation shows (float32 -> tolerance)
+        ob = obs[lay["obstacles"]].reshape(K, 8).astype(np.float64)
+        u_obs = planner.planner_action(obs[lay["q_hat"]].astype(np.float64), obs[lay["goal"]].astype(np.float64), ob[:, :3], ob[:, 7] > 0.5, base.planner, base.arm)
+        # ... and on the same quantities in float64 (the EKF estimate, the tracked obstacles): exact
+        t = base.sim.step_count[0]
+        tracked = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
+        u_exact = planner.planner_action(base.sim.q_hat[0], spec.goal, tracked, spec.obstacle_present, base.planner, base.arm)
+        obs, r, te, tr, info = env.step(np.zeros(3, np.float32))
+        np.testing.assert_allclose(info["base_action"], u_exact / vmax, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info["action"], u_exact / vmax, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info["action"], u_obs / vmax, rtol=0, atol=1e-3)
+        np.testing.assert_array_equal(info["residual_action"], 0.0)
+        n += 1
+        if te or tr:
+            break
+    assert n > 50
+
+
+def test_zero_residual_env_equals_plain_env_driven_by_the_planner():
+    kw = dict(scenario="paper-body", repulsion_gain=2e-6, terminate_on_collision=False)
+    res, plain = TendonArmAvoidResidualEnv(**kw), TendonArmAvoidEnv(**kw)
+    res.reset(seed=4)
+    plain.reset(seed=4)
+    spec = plain.episode
+    vmax = plain.arm.max_tendon_speed_m_s
+    for t in range(plain.task.max_episode_steps):
+        tracked = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
+        u = planner.planner_action(plain.sim.q_hat[0], spec.goal, tracked, spec.obstacle_present, plain.planner, plain.arm)
+        o1, r1, _, tr1, i1 = res.step(np.zeros(3))
+        o2, r2, _, tr2, i2 = plain.step(u / vmax)
+        np.testing.assert_allclose(o1, o2, atol=1e-6)
+        np.testing.assert_allclose(r1, r2, atol=1e-9)
+        np.testing.assert_allclose(res.sim.true_q, plain.sim.true_q, atol=1e-12)
+    assert tr1 and tr2
+
+
+# ------------------------------------------------------------------------------- hidden truth
+def test_observation_is_blind_to_the_hidden_truth():
+    """Change the true arm, its mismatch and the true obstacles but compensate the sensor and tracker
+    noise so that every reading is the same: the observations must not change."""
+    env = TendonArmAvoidEnv(scenario="random", terminate_on_collision=False)
+    env.reset(seed=21)
+    spec = env.episode
+    arm = env.arm
+    T = env.task.max_episode_steps
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (T, 3))
+
+    def true_tips(q0, d, s):
+        q, tips = np.array(q0), [None]
+        for a in acts:
+            q = np.clip(q + arm.dt_s * a * arm.max_tendon_speed_m_s, arm.tendon_min_m, arm.tendon_max_m)
+            tips.append(true_position(q, 1.0, d, s))
+        return np.array(tips[1:])
+
+    q2 = np.clip(spec.q_true0 + 0.004 * np.array([1, -1, 0.5]), arm.tendon_min_m + 1e-3, arm.tendon_max_m - 1e-3)
+    d2, s2 = 0.9 * spec.true_tendon_distance_m, 1.05
+    shift = rng.normal(0, 0.01, spec.obstacle_pos.shape)
+    spec2 = dataclasses.replace(
+        spec,
+        q_true0=q2,
+        true_tendon_distance_m=d2,
+        true_length_scale=s2,
+        tip_noise=spec.tip_noise + true_tips(spec.q_true0, spec.true_tendon_distance_m, spec.true_length_scale) - true_tips(q2, d2, s2),
+        obstacle_pos=spec.obstacle_pos + shift,
+        obstacle_pos_noise=spec.obstacle_pos_noise - shift,
+    )
+    o1, i1 = env.reset(options={"episode": spec})
+    env2 = TendonArmAvoidEnv(scenario="random", terminate_on_collision=False)
+    o2, i2 = env2.reset(options={"episode": spec2})
+    np.testing.assert_array_equal(o1, o2)
+    differs = 0
+    for a in acts:
+        o1, r1, *_ = env.step(a)
+        o2, r2, *_ = env2.step(a)
+        np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-6)
+        differs += r1 != r2
+    assert differs > T // 2  # the hidden truth did change what is paid
+
+
+# ------------------------------------------------------------------------------- physics through the env
+def test_tendon_limits_respected():
+    env = TendonArmAvoidEnv(scenario="random", terminate_on_collision=False)
+    env.reset(seed=2)
+    for t in range(400):
+        env.step(np.array([1.0, -1.0, 1.0]) if t < 200 else np.array([-1.0, 1.0, -1.0]))
+        q = env.sim.true_q[0]
+        assert np.all(q >= env.arm.tendon_min_m) and np.all(q <= env.arm.tendon_max_m)
+    assert np.isclose(env.sim.true_q[0], env.arm.tendon_min_m).any()
+
+
+def _spec_with_obstacle_on_body(env, seed=0):
+    env.reset(seed=seed)
+    spec = env.episode
+    p = true_position(spec.q_true0, 0.5, spec.true_tendon_distance_m, spec.true_length_scale)
+    pos = spec.obstacle_pos.copy()
+    pos[:, 0] = p
+    present = spec.obstacle_present.copy()
+    present[0] = True
+    rad = spec.obstacle_radius.copy()
+    rad[0] = 0.005
+    return dataclasses.replace(spec, obstacle_pos=pos, obstacle_present=present, obstacle_radius=rad)
+
+
+@pytest.mark.parametrize("terminate", [True, False])
+def test_collision_terminates_when_configured(terminate):
+    env = TendonArmAvoidEnv(scenario="random", terminate_on_collision=terminate)
+    spec = _spec_with_obstacle_on_body(env)
+    env.reset(options={"episode": spec})
+    obs, r, te, tr, info = env.step(np.zeros(3))
+    assert info["collided"] and info["ever_collided"] and info["cost"] == 1.0 and info["clearance_m"] < 0
+    assert te is terminate and tr is False
+    assert r <= -env.task.collision_penalty
+
+
+def test_info_keys_and_python_types():
+    for cls, extra in ((TendonArmAvoidEnv, set()), (TendonArmAvoidResidualEnv, {"base_action", "residual_action"})):
+        env = cls()
+        obs, info = env.reset(seed=0)
+        obs, r, te, tr, info2 = env.step(env.action_space.sample())
+        keys = {"cost", "is_success", "clearance_m", "collided", "ever_collided", "tip_error_m", "est_tendon_error_m", "est_tip_error_m", "action"} | extra
+        for inf in (info, info2):
+            assert set(inf) == keys
+            for k in ("cost", "clearance_m", "tip_error_m", "est_tendon_error_m", "est_tip_error_m"):
+                assert type(inf[k]) is float
+            for k in ("is_success", "collided", "ever_collided"):
+                assert type(inf[k]) is bool
+            for k in {"action"} | extra:
+                assert inf[k].shape == (3,) and inf[k].dtype == np.float64
+        assert type(r) is float and type(te) is bool and type(tr) is bool
+        assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+
+
+def test_success_at_the_goal_without_collision():
+    env = TendonArmAvoidEnv(scenario="random", max_episode_steps=5)
+    env.reset(seed=0)
+    spec = env.episode
+    goal = true_position(spec.q_true0, 1.0, spec.true_tendon_distance_m, spec.true_length_scale)
+    spec = dataclasses.replace(spec, goal=goal, obstacle_present=np.zeros_like(spec.obstacle_present))
+    env.reset(options={"episode": spec})
+    for _ in range(5):
+        obs, r, te, tr, info = env.step(np.zeros(3))
+    assert tr and info["is_success"] and info["clearance_m"] == 1.0 and info["tip_error_m"] < 1e-12
+
+
+# ------------------------------------------------------------------------------- rendering
+def test_record_video_with_rgb_array(tmp_path):
+    pytest.importorskip("moviepy")
+    pytest.importorskip("cc_rl.envs.render")
+    from gymnasium.wrappers import RecordVideo
+
+    env = gym.make(ENV_ID, render_mode="rgb_array", config={"task": {"max_episode_steps": 20}})
+    frame = None
+    env = RecordVideo(env, str(tmp_path / "videos"), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    for _ in range(20):
+        _, _, te, tr, _ = env.step(env.action_space.sample())
+        if te or tr:
+            break
+    frame = env.render()
+    env.close()
+    assert frame is not None and frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert list((tmp_path / "videos").glob("*.mp4"))
