@@ -23,6 +23,7 @@ import dataclasses
 from typing import Any, Mapping, Tuple, Union
 
 import numpy as np
+from numba import njit
 
 PATH_TYPES: Tuple[str, ...] = ("linear", "bounce", "waypoints")
 
@@ -178,3 +179,47 @@ def polyline_distance(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     h = np.clip(np.sum(ap * ab, axis=-1) / denom, 0.0, 1.0)
     diff = ap - h[..., None] * ab
     return np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=1))
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _first_clear_polyline(points: np.ndarray, centres: np.ndarray, thresholds: np.ndarray) -> int:
+    C, M = points.shape[0], points.shape[1]
+    for c in range(C):
+        clear = True
+        for n in range(centres.shape[0]):
+            px, py, pz = centres[n, 0], centres[n, 1], centres[n, 2]
+            t2 = thresholds[n] * thresholds[n]
+            for m in range(M - 1):
+                ax, ay, az = points[c, m, 0], points[c, m, 1], points[c, m, 2]
+                bx, by, bz = points[c, m + 1, 0] - ax, points[c, m + 1, 1] - ay, points[c, m + 1, 2] - az
+                wx, wy, wz = px - ax, py - ay, pz - az
+                h = (wx * bx + wy * by + wz * bz) / max(bx * bx + by * by + bz * bz, 1e-300)
+                h = min(1.0, max(0.0, h))
+                dx, dy, dz = wx - h * bx, wy - h * by, wz - h * bz
+                if dx * dx + dy * dy + dz * dz < t2:
+                    clear = False
+                    break
+            if not clear:
+                break
+        if clear:
+            return c
+    return -1
+
+
+def first_clear_polyline(points: np.ndarray, centres: np.ndarray, thresholds: np.ndarray) -> int:
+    """Index of the first polyline that keeps every centre at least its threshold away, else -1.
+
+    ``points`` (C, M, 3), ``centres`` (N, 3), ``thresholds`` (N,) in m. Equivalent to
+    ``np.flatnonzero((polyline_distance(points, centres) >= thresholds).all(axis=1))[0]`` but compiled
+    and stopping at the first violation, which makes rejection sampling of scenarios cheap.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    thresholds = np.ascontiguousarray(thresholds, dtype=np.float64)
+    if points.ndim != 3 or points.shape[1] < 2 or points.shape[2] != 3:
+        raise ValueError(f"points must have shape (C, M>=2, 3), got {points.shape}")
+    if centres.ndim != 2 or centres.shape[1] != 3:
+        raise ValueError(f"centres must have shape (N, 3), got {centres.shape}")
+    if thresholds.shape != (centres.shape[0],):
+        raise ValueError(f"thresholds must have shape ({centres.shape[0]},), got {thresholds.shape}")
+    return int(_first_clear_polyline(points, centres, thresholds))

@@ -52,7 +52,7 @@ import yaml
 
 from cc_rl import kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
-from cc_rl.obstacles import BouncePath, LinearPath, polyline_distance, trajectory
+from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_distance, trajectory
 
 SCENARIO_DIR = FsPath(__file__).resolve().parent.parent / "configs" / "scenarios"
 #: Names of the bundled scenarios (files ``configs/scenarios/<name>.yaml``).
@@ -388,7 +388,7 @@ def _candidates(arm: ArmConfig, n_samples: int) -> np.ndarray:
 
 
 def is_avoidable(
-    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002, chunk: int = 64
+    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
 ) -> bool:
     """True if some tendon configuration within the limits (a fixed grid of ~``n_samples``, plus
     ``q_true0``) keeps its whole TRUE body (polyline of backbone points, ``arm.body_radius_m``) at
@@ -419,12 +419,8 @@ def is_avoidable(
         return True
     pos, rad = pos[near], rad[near]
     cands = np.vstack([spec.q_true0[None, :], _candidates(arm, n_samples)])
-    for i in range(0, len(cands), chunk):
-        bodies = _body(cands[i : i + chunk], spec.true_tendon_distance_m, spec.true_length_scale, N_AVOID_POINTS)
-        c = _clearance(bodies, pos, rad, arm.body_radius_m).min(axis=1)
-        if np.any(c >= margin_m):
-            return True
-    return False
+    bodies = _body(cands, spec.true_tendon_distance_m, spec.true_length_scale, N_AVOID_POINTS)
+    return first_clear_polyline(bodies, pos, rad + arm.body_radius_m + margin_m) >= 0
 
 
 def _uniform(rng: np.random.Generator, r: Tuple[float, float], size: Any = None) -> Any:

@@ -112,3 +112,27 @@ def test_polyline_distance_against_brute_force():
     brute = np.linalg.norm(dense[:, :, None] - c[None, None], axis=-1).min(axis=1)
     np.testing.assert_allclose(d, brute, atol=1e-6)
     assert np.all(d <= brute + 1e-15)
+
+
+def test_first_clear_polyline_matches_the_numpy_reference():
+    """The compiled early-exit search picks exactly the first polyline the dense reference clears."""
+    from cc_rl.obstacles import first_clear_polyline
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        C, M, N = rng.integers(1, 12), rng.integers(2, 9), rng.integers(1, 15)
+        points = np.cumsum(rng.normal(0, 0.01, (C, M, 3)), axis=1)
+        centres = rng.normal(0, 0.03, (N, 3))
+        thresholds = rng.uniform(0.0, 0.04, N)
+        ok = (polyline_distance(points, centres) >= thresholds).all(axis=1)
+        expected = int(np.flatnonzero(ok)[0]) if ok.any() else -1
+        assert first_clear_polyline(points, centres, thresholds) == expected
+
+
+def test_first_clear_polyline_rejects_bad_shapes():
+    from cc_rl.obstacles import first_clear_polyline
+
+    with pytest.raises(ValueError, match="thresholds"):
+        first_clear_polyline(np.zeros((2, 3, 3)), np.zeros((4, 3)), np.zeros(3))
+    with pytest.raises(ValueError, match="points"):
+        first_clear_polyline(np.zeros((2, 1, 3)), np.zeros((4, 3)), np.zeros(4))
