@@ -52,9 +52,10 @@ import yaml
 
 from cc_rl import kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
+from cc_rl.resources import config_dir
 from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_distance, trajectory
 
-SCENARIO_DIR = FsPath(__file__).resolve().parent.parent / "configs" / "scenarios"
+SCENARIO_DIR = config_dir() / "scenarios"
 #: Names of the bundled scenarios (files ``configs/scenarios/<name>.yaml``).
 SCENARIOS: Tuple[str, ...] = ("paper-tip", "paper-body", "random", "transient", "mismatch")
 #: Where empty obstacle slots are parked (m): 1 m below the base, beyond any influence distance.
