@@ -385,7 +385,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    cmd = "python -m cc_rl.policies tune " + " ".join(sys.argv[1:] if argv is None else argv)
+    cmd = "python -m cc_rl.policies " + " ".join(sys.argv[1:] if argv is None else argv)
     data = {
         "planner": res["planner"],
         "found_by": {
