@@ -299,7 +299,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import numpy as np
     import torch as th
     import stable_baselines3
-    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv

@@ -39,8 +39,17 @@ import numpy as np
 
 from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, from_dict
 
-ROOT = Path(__file__).resolve().parent.parent
-TUNED_PLANNER_PATH = ROOT / "configs" / "tuned_planner.yaml"
+def _config_dir() -> Path:
+    try:
+        from cc_rl.resources import config_dir
+
+        return config_dir()
+    except (ImportError, FileNotFoundError):
+        return Path(__file__).resolve().parent.parent / "configs"
+
+
+#: The tuned planner's parameters (source checkout: configs/; installed: cc_rl/_configs/).
+TUNED_PLANNER_PATH = _config_dir() / "tuned_planner.yaml"
 
 #: Training-seed range (episode reset seeds) used by tuning and training; evaluation seeds are
 #: >= EVAL_SEED_BASE, validation seeds (periodic eval during training) in [VALID_SEED_BASE, EVAL_SEED_BASE).
