@@ -356,12 +356,14 @@ def test_residual_zero_reproduces_planner_from_observed_quantities():
     lay = sim.layout
     K = 3
     for t in range(400):
-        # planner on the estimate and the TRACKED obstacles (true + tracker noise): what the obs shows
+        # the obs shows the estimate and the TRACKED obstacles (true + tracker noise) ...
         opos = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
-        u = planner.planner_action(sim.q_hat[0], spec.goal, opos, spec.obstacle_present, pl, ARM)
-        np.testing.assert_allclose(sim.next_base_action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
-        ob = sim.obs[0, lay["obstacles"]].reshape(K, 8)
+        ob = sim.obs[0, lay["obstacles"]].reshape(K, 8).astype(np.float64)
         np.testing.assert_allclose(ob[spec.obstacle_present, :3], opos[spec.obstacle_present], atol=1e-7)
+        # ... and the base action is the planner on exactly those (float32) observed values
+        q_seen, goal_seen = sim.obs[0, lay["q_hat"]].astype(np.float64), sim.obs[0, lay["goal"]].astype(np.float64)
+        u = planner.planner_action(q_seen, goal_seen, ob[:, :3], ob[:, 7] > 0.5, pl, ARM)
+        np.testing.assert_allclose(sim.next_base_action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
         sim.step(np.zeros((1, 3)))
         np.testing.assert_allclose(sim.action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
         if sim.terminated[0] or sim.truncated[0]:

@@ -226,20 +226,14 @@ def test_zero_residual_reproduces_the_planner_over_an_episode():
     lay = base.sim.layout
     K = base.sim.max_obstacles
     obs, info = env.reset(seed=11)
-    spec = base.episode
     n = 0
     while True:
-        # the planner called directly on what the observation shows (float32 -> tolerance)
+        # the planner called directly on what the observation shows: the env plans on exactly this
         ob = obs[lay["obstacles"]].reshape(K, 8).astype(np.float64)
         u_obs = planner.planner_action(obs[lay["q_hat"]].astype(np.float64), obs[lay["goal"]].astype(np.float64), ob[:, :3], ob[:, 7] > 0.5, base.planner, base.arm)
-        # ... and on the same quantities in float64 (the EKF estimate, the tracked obstacles): exact
-        t = base.sim.step_count[0]
-        tracked = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
-        u_exact = planner.planner_action(base.sim.q_hat[0], spec.goal, tracked, spec.obstacle_present, base.planner, base.arm)
         obs, r, te, tr, info = env.step(np.zeros(3, np.float32))
-        np.testing.assert_allclose(info["base_action"], u_exact / vmax, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(info["action"], u_exact / vmax, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(info["action"], u_obs / vmax, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(info["base_action"], u_obs / vmax, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info["action"], u_obs / vmax, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(info["residual_action"], 0.0)
         n += 1
         if te or tr:
@@ -251,12 +245,12 @@ def test_zero_residual_env_equals_plain_env_driven_by_the_planner():
     kw = dict(scenario="paper-body", repulsion_gain=2e-6, terminate_on_collision=False)
     res, plain = TendonArmAvoidResidualEnv(**kw), TendonArmAvoidEnv(**kw)
     res.reset(seed=4)
-    plain.reset(seed=4)
-    spec = plain.episode
+    o2, _ = plain.reset(seed=4)
     vmax = plain.arm.max_tendon_speed_m_s
+    lay, K = plain.sim.layout, plain.sim.max_obstacles
     for t in range(plain.task.max_episode_steps):
-        tracked = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
-        u = planner.planner_action(plain.sim.q_hat[0], spec.goal, tracked, spec.obstacle_present, plain.planner, plain.arm)
+        ob = o2[lay["obstacles"]].reshape(K, 8).astype(np.float64)
+        u = planner.planner_action(o2[lay["q_hat"]].astype(np.float64), o2[lay["goal"]].astype(np.float64), ob[:, :3], ob[:, 7] > 0.5, plain.planner, plain.arm)
         o1, r1, _, tr1, i1 = res.step(np.zeros(3))
         o2, r2, _, tr2, i2 = plain.step(u / vmax)
         np.testing.assert_allclose(o1, o2, atol=1e-6)

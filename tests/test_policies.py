@@ -66,8 +66,8 @@ def test_zero_residual_reproduces_paper_policy():
     for _ in range(20):
         expect, _ = pol.predict(obs)
         obs, _, term, trunc, info = e.step(np.zeros(3, dtype=np.float32))
-        # the env plans on float64 internals, the policy on the float32 observation
-        np.testing.assert_allclose(info["base_action"], expect, atol=2e-3)
+        # the env plans on the same float32 observation the policy sees
+        np.testing.assert_allclose(info["base_action"], expect, atol=1e-9)
         np.testing.assert_allclose(info["action"], info["base_action"], atol=1e-12)
         if term or trunc:
             break

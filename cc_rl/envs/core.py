@@ -513,8 +513,19 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf):
     for k in range(3):
         obs[i, o + k] = _clip(st[i, S_PREV + k], lo[o + k], hi[o + k])
     if prm[P_RES] > 0.5:
+        # The base action is the planner on the float32 OBSERVATION (not on the float64 internals), so
+        # that cc_rl.policies' `paper` policy fed the same observation reproduces it exactly.
+        seen = np.empty(6 + 4 * K)
+        for k in range(3):
+            seen[k] = obs[i, k]  # q_hat
+            seen[3 + k] = obs[i, 10 + 3 * n_psp + k]  # goal
+        o = 13 + 3 * n_psp
+        for j in range(K):
+            for k in range(3):
+                seen[6 + 3 * j + k] = obs[i, o + 8 * j + k]  # tracked centre
+            seen[6 + 3 * K + j] = obs[i, o + 8 * j + 7]  # present flag
         planner_point(
-            x, es[i, E_GOAL : E_GOAL + 3], ep[i, row, 3 * K : 6 * K], es[i, E_RAD + K : E_RAD + 2 * K], K, prm, psp_xi,
+            seen[0:3], seen[3:6], seen[6 : 6 + 3 * K], seen[6 + 3 * K : 6 + 4 * K], K, prm, psp_xi,
             scr[0], scr[1], scr[2], scr[3], scr[4], ubuf,
         )
         vmax = prm[P_VMAX]
