@@ -664,6 +664,7 @@ class BatchSim:
         max_obstacles: int = 3,
         n_body_points: int = 33,
         residual_scale: float | None = None,
+        parallel: bool | None = None,
     ) -> None:
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
@@ -674,6 +675,9 @@ class BatchSim:
         if residual_scale is not None and not (math.isfinite(residual_scale) and residual_scale > 0):
             raise ValueError(f"residual_scale must be None or a finite number > 0, got {residual_scale!r}")
         self.num_envs = N = int(num_envs)
+        if parallel is not None and not isinstance(parallel, (bool, np.bool_)):
+            raise ValueError(f"parallel must be None, True or False, got {parallel!r}")
+        self.parallel = parallel
         self.arm, self.sensor, self.ekf, self.planner, self.task = arm, sensor, ekf, planner, task
         self.max_obstacles = K = int(max_obstacles)
         self.n_body_points = int(n_body_points)

@@ -124,7 +124,7 @@ from cc_rl import scenarios as _scenarios
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, from_dict
 from cc_rl.envs import core
 
-__all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config"]
+__all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
 
 _SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
 _TOP = ("scenario", "max_obstacles", "n_body_points", "residual_scale")
@@ -193,6 +193,69 @@ def resolve_config(config: Optional[Mapping[str, Any]] = None, **kwargs: Any) ->
     return cfg
 
 
+class SimSetup:
+    """A resolved configuration and the :class:`~cc_rl.envs.core.BatchSim` built from it.
+
+    The ONE config -> BatchSim builder shared by the single env and the batched VectorEnv
+    (:func:`build_sim`). Attributes: ``config`` (resolved dict), ``scenario``, ``arm``, ``sensor``,
+    ``ekf``, ``planner``, ``task``, ``sim``.
+    """
+
+    __slots__ = ("config", "scenario", "arm", "sensor", "ekf", "planner", "task", "sim")
+
+    def __init__(self, config, scenario, arm, sensor, ekf, planner, task, sim) -> None:
+        self.config, self.scenario, self.arm, self.sensor = config, scenario, arm, sensor
+        self.ekf, self.planner, self.task, self.sim = ekf, planner, task, sim
+
+    def sample_episode(self, rng: np.random.Generator) -> Any:
+        """Draw one episode from ``rng`` exactly as the single env's ``reset`` does."""
+        return _scenarios.sample_episode(
+            rng, self.scenario, self.arm, self.sensor, self.ekf,
+            max_steps=self.task.max_episode_steps, max_obstacles=self.sim.max_obstacles,
+        )
+
+    def __getstate__(self) -> Dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__slots__}
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        for k, v in state.items():
+            setattr(self, k, v)
+
+
+def build_sim(
+    num_envs: int,
+    config: Optional[Mapping[str, Any]] = None,
+    kwargs: Optional[Mapping[str, Any]] = None,
+    *,
+    variant: Optional[type] = None,
+    **sim_kwargs: Any,
+) -> SimSetup:
+    """Resolve ``config`` then ``kwargs`` over :func:`default_config` (with the variant's default
+    ``residual_scale``; ``variant`` = :class:`TendonArmAvoidEnv` (default) or
+    :class:`TendonArmAvoidResidualEnv`), validate, and build a ``BatchSim(num_envs)``.
+    ``sim_kwargs`` go to :class:`~cc_rl.envs.core.BatchSim` (e.g. ``parallel``)."""
+    variant = TendonArmAvoidEnv if variant is None else variant
+    cfg = default_config()
+    cfg["residual_scale"] = variant._default_residual_scale
+    _merge(cfg, config, "config")
+    _merge(cfg, kwargs, "keyword arguments")
+    variant._check_variant(cfg)
+    sc = cfg["scenario"]
+    scenario = sc if isinstance(sc, _scenarios.Scenario) else _scenarios.load_scenario(sc)
+    arm = from_dict(ArmConfig, cfg["arm"])
+    explicit_sensor = {k: v for k, v in cfg["sensor"].items() if v is not None}
+    sensor = _scenarios.resolve_sensor(scenario, explicit_sensor)
+    ekf = from_dict(EKFConfig, cfg["ekf"])
+    planner = from_dict(PlannerConfig, cfg["planner"])
+    task = from_dict(TaskConfig, cfg["task"])
+    sim = core.BatchSim(
+        num_envs, arm, sensor, ekf, planner, task,
+        max_obstacles=cfg["max_obstacles"], n_body_points=cfg["n_body_points"], residual_scale=cfg["residual_scale"],
+        **sim_kwargs,
+    )
+    return SimSetup(cfg, scenario, arm, sensor, ekf, planner, task, sim)
+
+
 class TendonArmAvoidEnv(gym.Env):
     """Tendon-driven continuum arm reaching a goal among moving spheres, from EKF estimates only.
 
@@ -206,24 +269,11 @@ class TendonArmAvoidEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
-        cfg = default_config()
-        cfg["residual_scale"] = self._default_residual_scale
-        _merge(cfg, config, "config")
-        _merge(cfg, kwargs, "keyword arguments")
-        self._check_variant(cfg)
-        self.config = cfg
-        sc = cfg["scenario"]
-        self.scenario = sc if isinstance(sc, _scenarios.Scenario) else _scenarios.load_scenario(sc)
-        self.arm = from_dict(ArmConfig, cfg["arm"])
-        explicit_sensor = {k: v for k, v in cfg["sensor"].items() if v is not None}
-        self.sensor = _scenarios.resolve_sensor(self.scenario, explicit_sensor)
-        self.ekf = from_dict(EKFConfig, cfg["ekf"])
-        self.planner = from_dict(PlannerConfig, cfg["planner"])
-        self.task = from_dict(TaskConfig, cfg["task"])
-        self.sim = core.BatchSim(
-            1, self.arm, self.sensor, self.ekf, self.planner, self.task,
-            max_obstacles=cfg["max_obstacles"], n_body_points=cfg["n_body_points"], residual_scale=cfg["residual_scale"],
-        )
+        setup = build_sim(1, config, kwargs, variant=type(self))
+        self.config = setup.config
+        self.scenario, self.arm, self.sensor, self.ekf = setup.scenario, setup.arm, setup.sensor, setup.ekf
+        self.planner, self.task, self.sim = setup.planner, setup.task, setup.sim
+        self._setup = setup
         self.observation_space = spaces.Box(self.sim.obs_low, self.sim.obs_high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.episode: Optional[Any] = None  # the current EpisodeSpec (hidden truth: for oracles/analysis only)
@@ -242,10 +292,7 @@ class TendonArmAvoidEnv(gym.Env):
         super().reset(seed=seed)
         spec = (options or {}).get("episode")
         if spec is None:
-            spec = _scenarios.sample_episode(
-                self.np_random, self.scenario, self.arm, self.sensor, self.ekf,
-                max_steps=self.task.max_episode_steps, max_obstacles=self.sim.max_obstacles,
-            )
+            spec = self._setup.sample_episode(self.np_random)
         self.sim.load_episode(0, spec)
         self.episode = spec
         if self.render_mode == "human":

@@ -1,0 +1,296 @@
+"""Batched ``gymnasium.vector.VectorEnv`` of TendonArmAvoid over ONE :class:`~cc_rl.envs.core.BatchSim`.
+
+``gymnasium.make_vec("cc_rl/TendonArmAvoid-v0", num_envs=N, **env_kwargs)`` returns
+:class:`TendonArmAvoidVectorEnv` (``...Residual-v0`` -> :class:`TendonArmAvoidResidualVectorEnv`);
+they take exactly the single env's configuration (``config=...`` and flat/nested kwargs, resolved by
+the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
+
+* ``num_envs`` (int >= 1);
+* ``autoreset_mode``: :attr:`gymnasium.vector.AutoresetMode.NEXT_STEP` (default, Gymnasium 1.x's
+  default) or ``SAME_STEP`` (or their string values ``"NextStep"`` / ``"SameStep"``). ``DISABLED`` is
+  not supported (reset ended envs yourself with ``reset(options={"reset_mask": mask})``);
+* ``copy`` (default True): return copies of the observation/reward/flag buffers; ``False`` returns the
+  live BatchSim arrays (overwritten by the next step; faster);
+* ``parallel``: forwarded to :class:`~cc_rl.envs.core.BatchSim` (None = automatic by N; see there).
+
+Step: ONE numba kernel call advances all N arms (true arm, sensor, EKF, planner base action of the
+residual variant, true-body collision check, reward, flags, info) - no Python loop over envs. Only
+the envs whose episode ends are reset, in a Python loop over just those: each draws its next episode
+with ``scenarios.sample_episode(rng_i, ...)`` (~1-4 ms each, rejection sampling for avoidability) and
+is written into the BatchSim by ``load_episode``. With 400-step episodes that is 1/400 of the envs per
+step, but it dominates the cost per env-step at large N (see ``python -m cc_rl.bench``).
+
+Autoreset (Gymnasium 1.x semantics, ``metadata["autoreset_mode"]``):
+
+* ``NEXT_STEP``: the step on which env i ends returns its last observation with terminated/truncated;
+  the NEXT ``step`` ignores env i's action, resets it and returns its first observation, reward 0,
+  terminated = truncated = False and the reset info.
+* ``SAME_STEP``: the ending step resets env i at once and returns the new first observation; the last
+  observation/info are in ``infos["final_obs"]`` (object array) and ``infos["final_info"]`` (dict of
+  arrays), masked by ``infos["_final_obs"]`` / ``infos["_final_info"]`` (as SyncVectorEnv).
+
+Seeding (as SyncVectorEnv): ``reset(seed=s)`` seeds env i with ``s + i``; a list gives one seed per
+env; ``None`` keeps each env's generator (creating an unseeded one the first time). Each env has its
+own ``numpy.random.Generator`` made exactly like ``gymnasium.Env.reset`` does and draws its episodes
+in the same order as a single env, so N single envs seeded ``s + i`` and this env reset with ``seed=s``
+produce the same observations, rewards, flags and infos over whole episodes, autoresets included
+(``tests/test_vector.py``).
+
+Infos: dict of arrays, one entry per env, each key ``k`` with its mask ``"_k"`` (all True: every env
+reports every key every step), with the single env's keys and dtypes (floats as float64, flags as
+bool, actions as (N, 3) float64).
+
+``reset(options=...)``: ``{"reset_mask": (N,) bool}`` resets only those envs (the others keep their
+state; the returned obs holds every env's current observation); ``{"episodes": [EpisodeSpec or None]
+* N}`` replays given episodes.
+
+Render (``render_mode="rgb_array"``): a tuple of one frame per env (like SyncVectorEnv), or with
+``render_env_indices=[...]`` (attribute) only those envs. ``"human"`` is not supported here.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from cc_rl.envs import core
+from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
+
+__all__ = ["TendonArmAvoidVectorEnv", "TendonArmAvoidResidualVectorEnv", "info_arrays"]
+
+# (key, first column in BatchSim._info, width, as bool)
+_INFO_COLS = (
+    ("cost", core.I_COST, 1, False),
+    ("is_success", core.I_SUCC, 1, True),
+    ("clearance_m", core.I_CLEAR, 1, False),
+    ("collided", core.I_COLL, 1, True),
+    ("ever_collided", core.I_EVER, 1, True),
+    ("tip_error_m", core.I_TIPERR, 1, False),
+    ("est_tendon_error_m", core.I_ESTQ, 1, False),
+    ("est_tip_error_m", core.I_ESTTIP, 1, False),
+    ("action", core.I_ACT, 3, False),
+)
+_RESIDUAL_COLS = (("base_action", core.I_BASE, 3, False), ("residual_action", core.I_RESID, 3, False))
+
+
+def info_arrays(sim: core.BatchSim, rows: Optional[np.ndarray] = None, mask: Optional[np.ndarray] = None) -> Dict[str, Any]:
+    """Gymnasium vector infos (dict of arrays + ``_key`` masks) from ``sim``'s info buffer.
+
+    ``rows``: env indices to take (default all); ``mask``: the ``_key`` mask (default all True; rows
+    outside it are zero/False)."""
+    info = sim._info if rows is None else sim._info[rows]
+    n = info.shape[0]
+    if mask is None:
+        m = np.ones(n, dtype=bool)
+    else:  # entries outside the mask are zeros/False, as gymnasium's vector envs leave them
+        m = mask
+        info = np.where(mask[:, None], info, 0.0)
+    out: Dict[str, Any] = {}
+    cols = _INFO_COLS + (_RESIDUAL_COLS if sim.residual else ())
+    for key, c, w, as_bool in cols:
+        if w == 1:
+            out[key] = info[:, c] > 0.5 if as_bool else info[:, c].copy()
+        else:
+            out[key] = info[:, c : c + w].copy()
+        out["_" + key] = m
+    return out
+
+
+class TendonArmAvoidVectorEnv(VectorEnv):
+    """N TendonArmAvoid-v0 envs simulated at once by one BatchSim (see the module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 40, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    _variant: type = TendonArmAvoidEnv
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        render_mode: Optional[str] = None,
+        config: Optional[Dict[str, Any]] = None,
+        autoreset_mode: Union[AutoresetMode, str] = AutoresetMode.NEXT_STEP,
+        copy: bool = True,
+        parallel: Optional[bool] = None,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}") from None
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {mode}")
+        self.metadata = dict(self.metadata, autoreset_mode=mode)
+        self.autoreset_mode = mode
+        self.render_mode = render_mode
+        self.copy = bool(copy)
+        self.num_envs = N = int(num_envs)
+        setup = build_sim(N, config, kwargs, variant=self._variant, parallel=parallel)
+        self._setup = setup
+        self.config = setup.config
+        self.scenario, self.arm, self.sensor, self.ekf = setup.scenario, setup.arm, setup.sensor, setup.ekf
+        self.planner, self.task, self.sim = setup.planner, setup.task, setup.sim
+        self.single_observation_space = spaces.Box(self.sim.obs_low, self.sim.obs_high, dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, N)
+        self.action_space = batch_space(self.single_action_space, N)
+        self._rngs: List[Optional[np.random.Generator]] = [None] * N
+        self.episodes: List[Any] = [None] * N  # current EpisodeSpec per env (hidden truth)
+        self._autoreset = np.zeros(N, dtype=bool)
+        self._any_autoreset = False
+        self._abuf = np.zeros((N, 3))
+        self._renderer: Any = None
+        self.render_env_indices: Optional[Sequence[int]] = None
+
+    # ------------------------------------------------------------------ seeding / resets
+    @property
+    def env_np_randoms(self) -> List[Optional[np.random.Generator]]:
+        """Each sub-env's episode generator (None before its first reset)."""
+        return list(self._rngs)
+
+    def _reset_index(self, i: int, spec: Any = None) -> None:
+        """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only."""
+        if spec is None:
+            rng = self._rngs[i]
+            if rng is None:
+                rng, _ = seeding.np_random(None)
+                self._rngs[i] = rng
+            spec = self._setup.sample_episode(rng)
+        self.sim.load_episode(i, spec)
+        self.episodes[i] = spec
+
+    def reset(
+        self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None
+    ) -> Tuple[np.ndarray, Dict[str, Any]]:
+        N = self.num_envs
+        if seed is None:
+            seeds: List[Optional[int]] = [None] * N
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(N)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != N:
+                raise ValueError(f"seed must be None, an int or a sequence of {N} seeds, got {len(seeds)} seeds")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        episodes = options.pop("episodes", None)
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: reset_mask, episodes")
+        if mask is None:
+            mask = np.ones(N, dtype=bool)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (N,) or mask.dtype != bool:
+                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
+        if episodes is not None and len(episodes) != N:
+            raise ValueError(f"options['episodes'] must hold {N} EpisodeSpec (or None) entries, got {len(episodes)}")
+        for i in np.flatnonzero(mask).tolist():
+            if seeds[i] is not None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+            self._reset_index(i, None if episodes is None else episodes[i])
+        self._autoreset[mask] = False
+        self._any_autoreset = bool(self._autoreset.any())
+        self._np_random = self._rngs[0]  # VectorEnv.np_random: env 0's generator
+        sim = self.sim
+        obs = sim.obs.copy() if self.copy else sim.obs
+        return obs, info_arrays(sim)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: Any) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
+        sim = self.sim
+        a = actions
+        if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
+            a = np.ascontiguousarray(a, dtype=np.float64)
+        if a.shape != (self.num_envs, 3):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        if self._any_autoreset:
+            # NEXT_STEP: these envs ended last step; their actions are ignored (may even be NaN)
+            idx = np.flatnonzero(self._autoreset)
+            buf = self._abuf
+            buf[:] = a
+            buf[idx] = 0.0
+            sim.step(buf)
+            for i in idx.tolist():
+                self._reset_index(i)
+        else:
+            sim.step(a)
+        done = sim._flags.any(axis=1)
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            obs, rew, term, trunc = sim.obs.copy(), sim.reward.copy(), sim.terminated.copy(), sim.truncated.copy()
+            if done.any():
+                idx = np.flatnonzero(done)
+                final_obs = np.full(self.num_envs, None, dtype=object)
+                for i in idx.tolist():
+                    final_obs[i] = obs[i].copy()
+                final_info = info_arrays(sim, mask=done)
+                for i in idx.tolist():
+                    self._reset_index(i)
+                obs[idx] = sim.obs[idx]
+                infos = info_arrays(sim)
+                infos["final_obs"], infos["_final_obs"] = final_obs, done
+                infos["final_info"], infos["_final_info"] = final_info, done.copy()
+            else:
+                infos = info_arrays(sim)
+            return obs, rew, term, trunc, infos
+        self._autoreset = done
+        self._any_autoreset = bool(done.any())
+        infos = info_arrays(sim)
+        if self.copy:
+            return sim.obs.copy(), sim.reward.copy(), sim.terminated.copy(), sim.truncated.copy(), infos
+        return sim.obs, sim.reward, sim.terminated, sim.truncated, infos
+
+    # ------------------------------------------------------------------ render / close
+    def _frame(self, i: int) -> np.ndarray:
+        if self._renderer is None:
+            from cc_rl.envs.render import Renderer  # lazy: matplotlib only when rendering
+
+            self._renderer = Renderer(self.arm)
+        sim = self.sim
+        K = sim.max_obstacles
+        row = min(int(sim._t[i]), sim.max_episode_steps)
+        return self._renderer.render(
+            q_true=sim.true_q[i].copy(),
+            q_hat=sim.q_hat[i].copy(),
+            psp_hat=sim.obs[i, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64),
+            obstacle_pos=sim._ep[i, row, : 3 * K].reshape(K, 3).copy(),
+            obstacle_radius=sim.obstacle_radius[i].copy(),
+            obstacle_present=sim.obstacle_present[i].copy(),
+            goal=sim.goal[i].copy(),
+            true_tendon_distance_m=float(sim._es[i, core.E_TRUED]),
+            true_length_scale=float(sim._es[i, core.E_TRUES]),
+        )
+
+    def render(self) -> Optional[Tuple[np.ndarray, ...]]:
+        """``rgb_array``: a tuple of (H, W, 3) uint8 frames, one per env (or per ``render_env_indices``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array'")
+            return None
+        idx = range(self.num_envs) if self.render_env_indices is None else self.render_env_indices
+        return tuple(self._frame(int(i)) for i in idx)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._renderer is not None and hasattr(self._renderer, "close"):
+            self._renderer.close()
+        self._renderer = None
+
+    def __getstate__(self) -> Dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+
+class TendonArmAvoidResidualVectorEnv(TendonArmAvoidVectorEnv):
+    """N TendonArmAvoidResidual-v0 envs (action = residual on the planner) at once."""
+
+    _variant = TendonArmAvoidResidualEnv

@@ -1,0 +1,202 @@
+"""Stable-Baselines3 ``VecEnv`` over the batched TendonArmAvoid env (one BatchSim, no per-env Python step).
+
+SB3 does not accept Gymnasium's ``VectorEnv``; :class:`CCRLVecEnv` speaks SB3's ``VecEnv`` protocol
+directly over a :class:`cc_rl.envs.vector.TendonArmAvoidVectorEnv` (which it owns)::
+
+    from cc_rl.sb3_vec_env import make_sb3_vec_env
+    vec = make_sb3_vec_env("cc_rl/TendonArmAvoid-v0", n_envs=16, seed=0, scenario="random")
+    model = PPO("MlpPolicy", vec)
+
+Semantics (as SB3's ``DummyVecEnv`` over ``Monitor``-wrapped single envs):
+
+* ``step_wait`` returns ``(obs, rewards float32, dones bool, infos list[dict])``. An env whose episode
+  ends is reset at once (SB3's same-step autoreset): ``obs[i]`` is the new episode's first
+  observation, ``infos[i]["terminal_observation"]`` the last one, and
+  ``infos[i]["TimeLimit.truncated"] = truncated and not terminated``.
+* Each info dict has Python types: ``cost`` (float), ``is_success`` (bool) and, with
+  ``info_keys="all"``, every key of the single env (actions as numpy arrays). Building the list is
+  the one per-env Python loop SB3's API forces (a dict per env per step); keep ``info_keys`` small.
+* ``monitor=True`` (default) adds ``info["episode"] = {"r": return, "l": length, "t": seconds since
+  construction}`` at each episode end, like ``VecMonitor``; with ``monitor=False`` wrap it in
+  ``stable_baselines3.common.vec_env.VecMonitor`` instead (tested; do not do both).
+* Seeding: ``seed(s)`` (or ``make_sb3_vec_env(seed=s)``) makes the next ``reset()`` seed env i with
+  ``s + i`` - the same episodes as ``make_vec_env(env_fn, n_envs, seed=s)`` over single envs.
+* ``get_attr``/``set_attr``/``env_method`` act on the underlying vector env (one object shared by all
+  indices): ``get_attr(name)`` returns ``[value] * len(indices)``; ``env_method`` calls it once per
+  index. ``env_is_wrapped`` is always False. ``render`` / ``get_images`` give rgb frames (with
+  ``render_mode="rgb_array"``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Dict, List, Optional, Sequence, Union
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from cc_rl.envs import core
+from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
+
+__all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
+
+_ENV_IDS = {
+    "cc_rl/TendonArmAvoid-v0": TendonArmAvoidVectorEnv,
+    "cc_rl/TendonArmAvoidResidual-v0": TendonArmAvoidResidualVectorEnv,
+}
+# key -> (column in BatchSim._info, width, as bool)
+_COLS = {
+    "cost": (core.I_COST, 1, False),
+    "is_success": (core.I_SUCC, 1, True),
+    "clearance_m": (core.I_CLEAR, 1, False),
+    "collided": (core.I_COLL, 1, True),
+    "ever_collided": (core.I_EVER, 1, True),
+    "tip_error_m": (core.I_TIPERR, 1, False),
+    "est_tendon_error_m": (core.I_ESTQ, 1, False),
+    "est_tip_error_m": (core.I_ESTTIP, 1, False),
+    "action": (core.I_ACT, 3, False),
+    "base_action": (core.I_BASE, 3, False),
+    "residual_action": (core.I_RESID, 3, False),
+}
+
+
+def make_sb3_vec_env(
+    env_id: str = "cc_rl/TendonArmAvoid-v0",
+    n_envs: int = 1,
+    seed: Optional[int] = None,
+    *,
+    info_keys: Union[str, Sequence[str]] = ("cost", "is_success"),
+    monitor: bool = True,
+    **env_kwargs: Any,
+) -> "CCRLVecEnv":
+    """A :class:`CCRLVecEnv` of ``n_envs`` envs of ``env_id`` (either cc_rl id; with or without the
+    ``cc_rl:`` prefix); ``env_kwargs`` = the single env's config kwargs (``scenario``, ``config``, ...)."""
+    key = env_id.split(":", 1)[1] if env_id.startswith("cc_rl:") else env_id
+    if key not in _ENV_IDS:
+        raise ValueError(f"env_id must be one of {sorted(_ENV_IDS)}, got {env_id!r}")
+    venv = _ENV_IDS[key](num_envs=n_envs, **env_kwargs)
+    vec = CCRLVecEnv(venv, info_keys=info_keys, monitor=monitor)
+    if seed is not None:
+        vec.seed(seed)
+    return vec
+
+
+class CCRLVecEnv(VecEnv):
+    """SB3 ``VecEnv`` over a :class:`~cc_rl.envs.vector.TendonArmAvoidVectorEnv` (see module docstring)."""
+
+    def __init__(
+        self,
+        venv: TendonArmAvoidVectorEnv,
+        info_keys: Union[str, Sequence[str]] = ("cost", "is_success"),
+        monitor: bool = True,
+    ) -> None:
+        if not isinstance(venv, TendonArmAvoidVectorEnv):
+            raise ValueError(f"venv must be a TendonArmAvoidVectorEnv, got {type(venv).__name__}")
+        self.venv = venv
+        self.sim = venv.sim
+        valid = [k for k in _COLS if self.sim.residual or k not in ("base_action", "residual_action")]
+        keys = valid if info_keys == "all" else list(info_keys)
+        bad = [k for k in keys if k not in valid]
+        if bad:
+            raise ValueError(f"unknown info key(s) {bad}; valid: {valid} or 'all'")
+        self.info_keys = tuple(keys)
+        self.monitor = bool(monitor)
+        super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
+        n = self.num_envs
+        self._actions = np.zeros((n, 3))
+        self._ep_ret = np.zeros(n)
+        self._ep_len = np.zeros(n, dtype=np.int64)
+        self._t0 = time.time()
+        self._needs_reset = True
+
+    # ------------------------------------------------------------------ core protocol
+    def reset(self) -> VecEnvObs:
+        seeds = self._seeds
+        seed_arg: Any = None if all(s is None for s in seeds) else list(seeds)
+        obs, _ = self.venv.reset(seed=seed_arg)
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = self._infos(np.arange(self.num_envs))
+        self._ep_ret[:] = 0.0
+        self._ep_len[:] = 0
+        self._needs_reset = False
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs, 3):
+            a = a.reshape(self.num_envs, 3)
+        self._actions[:] = a
+
+    def _infos(self, rows: Optional[np.ndarray] = None) -> List[Dict[str, Any]]:
+        info = self.sim._info if rows is None else self.sim._info[rows]
+        cols = []
+        for k in self.info_keys:
+            c, w, as_bool = _COLS[k]
+            if w == 1:
+                cols.append((info[:, c] > 0.5).tolist() if as_bool else info[:, c].tolist())
+            else:
+                cols.append(list(info[:, c : c + w].copy()))
+        keys = self.info_keys
+        return [dict(zip(keys, vals)) for vals in zip(*cols)] if cols else [{} for _ in range(info.shape[0])]
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        sim = self.sim
+        sim.step(self._actions)
+        obs = sim.obs.copy()
+        rew64 = sim.reward
+        flags = sim._flags
+        dones = flags[:, 0] | flags[:, 1]
+        rews = rew64.astype(np.float32)  # before any reset zeroes an ended env's reward
+        infos = self._infos()
+        self._ep_ret += rew64
+        self._ep_len += 1
+        if dones.any():
+            venv = self.venv
+            for i in np.flatnonzero(dones).tolist():  # only the envs that ended
+                term, trunc = bool(flags[i, 0]), bool(flags[i, 1])
+                info = infos[i]
+                info["terminal_observation"] = obs[i].copy()
+                info["TimeLimit.truncated"] = trunc and not term
+                if self.monitor:
+                    info["episode"] = {"r": float(self._ep_ret[i]), "l": int(self._ep_len[i]), "t": round(time.time() - self._t0, 6)}
+                self._ep_ret[i] = 0.0
+                self._ep_len[i] = 0
+                venv._reset_index(i)
+                obs[i] = sim.obs[i]
+        return obs, rews, dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # ------------------------------------------------------------------ attributes / methods
+    def _n(self, indices: VecEnvIndices) -> int:
+        return len(list(self._get_indices(indices)))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> List[Any]:
+        if attr_name == "render_mode":
+            return [self.venv.render_mode] * self._n(indices)
+        return [getattr(self.venv, attr_name)] * self._n(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> List[Any]:
+        fn = getattr(self.venv, method_name)
+        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> List[bool]:
+        return [False] * self._n(indices)
+
+    def get_images(self) -> Sequence[Optional[np.ndarray]]:
+        if self.venv.render_mode != "rgb_array":
+            return [None] * self.num_envs
+        return list(self.venv.render())
+
+    def __getstate__(self) -> Dict[str, Any]:
+        return self.__dict__.copy()
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        self.__dict__.update(state)

@@ -1,0 +1,200 @@
+"""cc_rl.envs.vector: the batched VectorEnv equals N single envs; autoreset; make_vec; bench smoke."""
+
+from __future__ import annotations
+
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import cc_rl  # noqa: F401  (registers the ids)
+from cc_rl.config import EKFConfig
+from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
+from cc_rl.estimation import PaperEKF
+from cc_rl.scenarios import true_position
+
+ENV_ID = "cc_rl/TendonArmAvoid-v0"
+RES_ID = "cc_rl/TendonArmAvoidResidual-v0"
+TOL = 1e-9
+
+
+def _singles(env_id, n, mode, **kw):
+    return SyncVectorEnv([lambda: gym.make(env_id, **kw) for _ in range(n)], autoreset_mode=mode)
+
+
+def _assert_infos_equal(a, b, where):
+    assert set(a) == set(b), (where, sorted(set(a) ^ set(b)))
+    for k in a:
+        if k in ("final_obs",):
+            for x, y in zip(a[k], b[k]):
+                assert (x is None) == (y is None), where
+                if x is not None:
+                    np.testing.assert_allclose(x, y, rtol=0, atol=TOL, err_msg=f"{where} {k}")
+        elif isinstance(a[k], dict):
+            _assert_infos_equal(a[k], b[k], f"{where}/{k}")
+        else:
+            assert np.asarray(a[k]).dtype == np.asarray(b[k]).dtype, (where, k, a[k].dtype, b[k].dtype)
+            if a[k].dtype == bool:
+                np.testing.assert_array_equal(a[k], b[k], err_msg=f"{where} {k}")
+            else:
+                np.testing.assert_allclose(a[k], b[k], rtol=0, atol=TOL, err_msg=f"{where} {k}")
+
+
+def _compare(env_id, n, steps, mode, seed, scale=1.5, **kw):
+    ref = _singles(env_id, n, mode, **kw)
+    vec = gym.make_vec(env_id, num_envs=n, autoreset_mode=mode, **kw)
+    assert isinstance(vec.unwrapped, TendonArmAvoidVectorEnv)
+    rng = np.random.default_rng(seed)
+    o1, i1 = ref.reset(seed=seed)
+    o2, i2 = vec.reset(seed=seed)
+    np.testing.assert_allclose(o1, o2, rtol=0, atol=TOL)
+    _assert_infos_equal(i1, i2, "reset")
+    n_term = n_trunc = 0
+    for t in range(steps):
+        a = rng.uniform(-scale, scale, (n, 3)).astype(np.float32)
+        r1 = ref.step(a)
+        r2 = vec.step(a)
+        for k, name in enumerate(("obs", "reward", "terminated", "truncated")):
+            assert r1[k].shape == r2[k].shape, (t, name)
+            np.testing.assert_allclose(r1[k], r2[k], rtol=0, atol=TOL, err_msg=f"step {t} {name}")
+        _assert_infos_equal(r1[4], r2[4], f"step {t}")
+        n_term += int(np.sum(r1[2]))
+        n_trunc += int(np.sum(r1[3]))
+    ref.close()
+    vec.close()
+    return n_term, n_trunc
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])
+def test_batched_equals_single_envs_over_episodes_and_autoresets(env_id, mode):
+    # short episodes: truncations AND collisions (terminations) at different steps in different envs
+    n_term, n_trunc = _compare(env_id, 5, 300, mode, seed=1, scenario="random", config={"task": {"max_episode_steps": 100}}, scale=1.0)
+    assert n_term >= 1 and n_trunc >= 5  # autoresets after both kinds of episode end
+
+
+@pytest.mark.parametrize("scenario", ["transient", "mismatch"])
+def test_batched_equals_single_envs_collisions_and_mismatch(scenario):
+    n_term, n_trunc = _compare(ENV_ID, 4, 90, AutoresetMode.NEXT_STEP, seed=3, scenario=scenario, config={"task": {"max_episode_steps": 30}}, scale=3.0)
+    assert n_term + n_trunc >= 8
+
+
+def test_make_vec_returns_batched_env_with_spaces_and_mode():
+    vec = gym.make_vec(ENV_ID, num_envs=7)
+    assert type(vec) is TendonArmAvoidVectorEnv
+    assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    single = gym.make(ENV_ID)
+    assert vec.single_observation_space == single.observation_space
+    assert vec.single_action_space == single.action_space
+    assert vec.observation_space.shape == (7, single.observation_space.shape[0])
+    assert vec.action_space.shape == (7, 3)
+    res = gym.make_vec(RES_ID, num_envs=2, autoreset_mode="SameStep")
+    assert type(res) is TendonArmAvoidResidualVectorEnv and res.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    obs, info = vec.reset(seed=0)
+    assert vec.observation_space.contains(obs) and "_cost" in info and info["action"].shape == (7, 3)
+
+
+def test_next_step_autoreset_semantics():
+    vec = TendonArmAvoidVectorEnv(num_envs=3, max_episode_steps=5)
+    obs, _ = vec.reset(seed=0)
+    for t in range(5):
+        obs, rew, term, trunc, info = vec.step(np.zeros((3, 3)))
+    assert trunc.all() and not term.any()
+    last = obs.copy()
+    # the next step ignores the actions (even NaN) of ended envs, resets them: reward 0, flags False
+    obs, rew, term, trunc, info = vec.step(np.full((3, 3), np.nan))
+    assert not (term.any() or trunc.any()) and np.all(rew == 0.0)
+    assert np.all(vec.sim.step_count == 0) and not np.array_equal(obs, last)
+    np.testing.assert_array_equal(info["action"], 0.0)
+    obs, rew, term, trunc, info = vec.step(np.zeros((3, 3)))
+    assert np.all(vec.sim.step_count == 1) and np.all(rew < 0)
+    with pytest.raises(ValueError):
+        vec.step(np.full((3, 3), np.nan))  # not ended: non-finite actions are refused
+
+
+def test_same_step_autoreset_semantics():
+    vec = TendonArmAvoidVectorEnv(num_envs=2, max_episode_steps=4, autoreset_mode=AutoresetMode.SAME_STEP)
+    vec.reset(seed=1)
+    for t in range(3):
+        vec.step(np.zeros((2, 3)))
+    before = vec.sim.obs.copy()
+    obs, rew, term, trunc, info = vec.step(np.zeros((2, 3)))
+    assert trunc.all()
+    assert info["_final_obs"].all() and info["_final_info"].all()
+    assert np.all(vec.sim.step_count == 0)  # already reset: obs is the new episode's first obs
+    np.testing.assert_array_equal(obs, vec.sim.obs)
+    assert not np.array_equal(info["final_obs"][0], before[0])  # the last obs of the old episode
+    assert info["final_info"]["action"].shape == (2, 3)
+
+
+def test_seeding_conventions_and_reset_mask():
+    a = TendonArmAvoidVectorEnv(num_envs=3)
+    b = TendonArmAvoidVectorEnv(num_envs=3)
+    oa, _ = a.reset(seed=5)
+    ob, _ = b.reset(seed=[5, 6, 7])
+    np.testing.assert_array_equal(oa, ob)
+    single = gym.make(ENV_ID)
+    o1, _ = single.reset(seed=6)
+    np.testing.assert_array_equal(oa[1], o1)
+    a.step(np.zeros((3, 3)))
+    keep = a.sim.obs[[0, 2]].copy()
+    obs, _ = a.reset(options={"reset_mask": np.array([False, True, False])})
+    np.testing.assert_array_equal(obs[[0, 2]], keep)
+    o2, _ = single.reset()  # the second episode of env seed 6
+    np.testing.assert_array_equal(obs[1], o2)
+    with pytest.raises(ValueError):
+        a.reset(seed=[1, 2])
+    with pytest.raises(ValueError):
+        a.reset(options={"bogus": 1})
+
+
+def test_batched_ekf_equals_filterpy_reference():
+    vec = TendonArmAvoidVectorEnv(num_envs=3, scenario="mismatch", terminate_on_collision=False, max_episode_steps=150)
+    vec.reset(seed=2)
+    specs = list(vec.episodes)
+    refs = [PaperEKF(s.q_hat0, EKFConfig(), vec.arm.dt_s, vec.arm.tendon_distance_m) for s in specs]
+    rng = np.random.default_rng(0)
+    for t in range(1, 151):
+        vec.step(rng.uniform(-1, 1, (3, 3)))
+        for i, (s, ref) in enumerate(zip(specs, refs)):
+            ref.predict(vec.sim.action[i] * vec.arm.max_tendon_speed_m_s)
+            if s.reading_missing[t - 1]:
+                ref.update(None)
+            else:
+                ref.update(true_position(vec.sim.true_q[i], 1.0, s.true_tendon_distance_m, s.true_length_scale) + s.tip_noise[t - 1])
+            np.testing.assert_allclose(vec.sim.q_hat[i], ref.x, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(vec.sim.P[i], ref.P, rtol=1e-9, atol=1e-15)
+
+
+def test_bad_arguments_and_pickle():
+    with pytest.raises(ValueError):
+        TendonArmAvoidVectorEnv(num_envs=0)
+    with pytest.raises(ValueError):
+        TendonArmAvoidVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED)
+    with pytest.raises(ValueError, match="unknown config"):
+        TendonArmAvoidVectorEnv(num_envs=2, bogus_key=1)
+    vec = TendonArmAvoidVectorEnv(num_envs=2)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError):
+        vec.step(np.zeros((3, 3)))
+    vec2 = pickle.loads(pickle.dumps(vec))
+    a = np.full((2, 3), 0.3)
+    np.testing.assert_array_equal(vec.step(a)[0], vec2.step(a)[0])
+
+
+def test_render_rgb_array_one_frame_per_env():
+    pytest.importorskip("matplotlib")
+    vec = TendonArmAvoidVectorEnv(num_envs=2, render_mode="rgb_array")
+    vec.reset(seed=0)
+    frames = vec.render()
+    assert len(frames) == 2 and frames[0].ndim == 3 and frames[0].dtype == np.uint8
+    vec.close()
+
+
+def test_bench_quick_runs(capsys):
+    bench = pytest.importorskip("cc_rl.bench")
+    bench.main(["--quick", "--tiny"])
+    out = capsys.readouterr().out
+    assert "batched" in out and "PASS" in out or "MISS" in out
