@@ -198,3 +198,22 @@ def test_bench_quick_runs(capsys):
     bench.main(["--quick", "--tiny"])
     out = capsys.readouterr().out
     assert "batched" in out and "PASS" in out or "MISS" in out
+
+
+@pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])
+def test_parallel_kernel_is_bit_identical_to_serial(env_id):
+    kw = dict(scenario="random", config={"task": {"max_episode_steps": 50}})
+    cls = TendonArmAvoidVectorEnv if env_id == ENV_ID else TendonArmAvoidResidualVectorEnv
+    ser, par = cls(num_envs=37, parallel=False, **kw), cls(num_envs=37, parallel=True, **kw)
+    ser.reset(seed=4)
+    par.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for t in range(120):
+        a = rng.uniform(-1.2, 1.2, (37, 3))
+        r1, r2 = ser.step(a), par.step(a)
+        for x, y in zip(r1[:4], r2[:4]):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(ser.sim._info, par.sim._info)
+        np.testing.assert_array_equal(ser.sim._st, par.sim._st)
+    with pytest.raises(ValueError):
+        par.step(np.full((37, 3), np.inf))

@@ -50,7 +50,8 @@ import math
 from typing import Any, Dict
 
 import numpy as np
-from numba import njit
+import numba
+from numba import njit, prange
 
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
 
@@ -59,6 +60,9 @@ __all__ = ["BatchSim", "obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INF
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _SQRT3 = math.sqrt(3.0)
 _SERIES_W = 1e-2
+
+#: :class:`BatchSim` with ``parallel=None`` runs the multi-threaded kernel from this many arms on.
+PARALLEL_MIN_ENVS = 256
 
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
 CLEARANCE_NO_OBSTACLE = 1.0
@@ -408,29 +412,106 @@ def segment_distance(ax, ay, az, bx, by, bz, px, py, pz):
 
 
 @njit(**_JIT)
+def segment_distance2(ax, ay, az, bx, by, bz, px, py, pz):
+    """Squared distance (m^2) from point p to the segment [a, b] (``segment_distance`` squared)."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    wx, wy, wz = px - ax, py - ay, pz - az
+    dot = wx * ex + wy * ey + wz * ez
+    if dot <= 0.0:  # closest to a (also a degenerate segment)
+        return wx * wx + wy * wy + wz * wz
+    ee = ex * ex + ey * ey + ez * ez
+    if dot >= ee:  # closest to b
+        dx, dy, dz = wx - ex, wy - ey, wz - ez
+        return dx * dx + dy * dy + dz * dz
+    t = dot / ee  # interior: the only case that needs a division
+    dx, dy, dz = wx - t * ex, wy - t * ey, wz - t * ez
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(**_JIT)
 def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
 
     The polyline joins ``n_body`` backbone points at ``xi = j / (n_body - 1)`` of the arm with tendon
     distance ``d`` and arc length ``scale * mean(q)``. :data:`CLEARANCE_NO_OBSTACLE` if none present.
+
+    Fast form (same points as :func:`position_point` to rounding, ~1e-17 m): with bending vector
+    ``(u, v)``, curvature ``k = |(u, v)|`` and half bend angle ``phi_j = k L_j / 2`` at point j,
+    ``p_j = (u, v) 2 sin^2(phi_j) / k^2, 2 sin(phi_j) cos(phi_j) / k``; ``phi_j = j phi_1``, so the
+    sines/cosines follow by complex multiplication (one sin/cos per call, not per point). Distances
+    are compared squared, one sqrt per obstacle (sqrt is monotone: the same minimum).
     """
-    any_present = False
+    n_pres = 0
     for j in range(K):
         if present[j] > 0.5:
-            any_present = True
-    if not any_present:
+            n_pres += 1
+    if n_pres == 0:
         return CLEARANCE_NO_OBSTACLE
+    lp = l1 + l2 + l3
+    u = _SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    S = (scale * lp) / 3.0  # arc length
+    k2 = u * u + v * v
+    straight = not (k2 > 1e-30)
+    h = 0.0
+    ik = 0.0
+    ik2 = 0.0
+    if not straight:
+        k = math.sqrt(k2)
+        h = 0.5 * k * S / (n_body - 1)
+        ik = 2.0 / k
+        ik2 = 2.0 / k2
+    ch, sh = math.cos(h), math.sin(h)
+    inv = 1.0 / (n_body - 1)
     best = np.inf
-    ax, ay, az = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
-    for m in range(1, n_body):
-        bx, by, bz = position_point(l1, l2, l3, m / (n_body - 1), d, scale)
-        for j in range(K):
-            if present[j] > 0.5:
-                dist = segment_distance(ax, ay, az, bx, by, bz, opos[3 * j], opos[3 * j + 1], opos[3 * j + 2])
-                c = dist - radius[j] - body_r
-                if c < best:
-                    best = c
-        ax, ay, az = bx, by, bz
+    for g in range(0, K, 4):  # obstacles in groups of 4: each group walks the polyline once
+        p0 = present[g] > 0.5
+        p1 = g + 1 < K and present[g + 1] > 0.5
+        p2 = g + 2 < K and present[g + 2] > 0.5
+        p3 = g + 3 < K and present[g + 3] > 0.5
+        if not (p0 or p1 or p2 or p3):
+            continue
+        o0x, o0y, o0z = (opos[3 * g], opos[3 * g + 1], opos[3 * g + 2]) if p0 else (0.0, 0.0, 0.0)
+        o1x, o1y, o1z = (opos[3 * g + 3], opos[3 * g + 4], opos[3 * g + 5]) if p1 else (0.0, 0.0, 0.0)
+        o2x, o2y, o2z = (opos[3 * g + 6], opos[3 * g + 7], opos[3 * g + 8]) if p2 else (0.0, 0.0, 0.0)
+        o3x, o3y, o3z = (opos[3 * g + 9], opos[3 * g + 10], opos[3 * g + 11]) if p3 else (0.0, 0.0, 0.0)
+        d0 = d1 = d2 = d3 = np.inf
+        cm, sm = 1.0, 0.0
+        ax, ay, az = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
+        for m in range(1, n_body):
+            if straight:
+                bx, by, bz = 0.0, 0.0, S * (m * inv)
+            else:
+                c_new = cm * ch - sm * sh
+                sm = sm * ch + cm * sh
+                cm = c_new
+                lat = sm * sm * ik2
+                bx, by, bz = u * lat, v * lat, sm * cm * ik
+            if p0:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o0x, o0y, o0z)
+                if e < d0:
+                    d0 = e
+            if p1:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o1x, o1y, o1z)
+                if e < d1:
+                    d1 = e
+            if p2:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o2x, o2y, o2z)
+                if e < d2:
+                    d2 = e
+            if p3:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o3x, o3y, o3z)
+                if e < d3:
+                    d3 = e
+            ax, ay, az = bx, by, bz
+        if p0:
+            best = min(best, math.sqrt(d0) - radius[g] - body_r)
+        if p1:
+            best = min(best, math.sqrt(d1) - radius[g + 1] - body_r)
+        if p2:
+            best = min(best, math.sqrt(d2) - radius[g + 2] - body_r)
+        if p3:
+            best = min(best, math.sqrt(d3) - radius[g + 3] - body_r)
     return best
 
 
@@ -473,7 +554,9 @@ def _measure(i, row, prm, ep, es, st, info):
 
 @njit(**_JIT)
 def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf):
-    """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only."""
+    """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only.
+
+    ``ubuf`` is float64 scratch of length >= 9 + 4 K (planner output 3, then the planner's inputs)."""
     K = int(prm[P_K])
     n_psp = psp_xi.shape[0]
     d = prm[P_D]
@@ -515,7 +598,7 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf):
     if prm[P_RES] > 0.5:
         # The base action is the planner on the float32 OBSERVATION (not on the float64 internals), so
         # that cc_rl.policies' `paper` policy fed the same observation reproduces it exactly.
-        seen = np.empty(6 + 4 * K)
+        seen = ubuf[3 : 9 + 4 * K]  # scratch after the 3 planner outputs (no allocation per step)
         for k in range(3):
             seen[k] = obs[i, k]  # q_hat
             seen[3 + k] = obs[i, 10 + 3 * n_psp + k]  # goal
@@ -538,7 +621,7 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
     scr = np.zeros((5, 3, 4))
     sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
-    ubuf = np.zeros(3)
+    ubuf = np.zeros(9 + 4 * int(prm[P_K]))
     t[i] = 0
     coll = _measure(i, 0, prm, ep, es, st, info)
     info[i, I_EVER] = 1.0 if coll else 0.0
@@ -552,28 +635,67 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
 
 
 @njit(**_JIT)
-def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info):
-    """Advance all N arms one step. Returns -1, or the index of the first arm whose action is not
-    finite (then nothing at all was modified). ``flags`` (N, 2) bool: terminated, truncated."""
-    N = actions.shape[0]
-    for i in range(N):
+def _first_bad(actions):
+    """Index of the first arm whose action is not finite, or -1."""
+    for i in range(actions.shape[0]):
         for k in range(3):
             if not math.isfinite(actions[i, k]):
                 return i
-    scr = np.zeros((5, 3, 4))
+    return -1
+
+
+def new_scratch(K: int) -> np.ndarray:
+    """Per-thread float64 scratch of the step kernel (see :func:`_step_range`)."""
+    return np.zeros(60 + 45 + 18 + 9 + 4 * K)
+
+
+@njit(**_JIT)
+def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work):
+    """Advance all N arms one step (serial; ``work`` = :func:`new_scratch`, reused: no allocation).
+    Returns -1, or the index of the first arm whose action is not finite (then nothing at all was
+    modified). ``flags`` (N, 2) bool: terminated, truncated."""
+    bad = _first_bad(actions)
+    if bad >= 0:
+        return bad
+    _step_range(0, actions.shape[0], actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work)
+    return -1
+
+
+@njit(parallel=True, **_JIT)
+def _step_all_par(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, n_chunks):
+    """As :func:`_step_all`, the arms split into ``n_chunks`` contiguous chunks run by numba threads
+    (``prange``). Each arm's arithmetic is the same code on its own rows, so the results are
+    identical to the serial kernel (bit for bit) whatever the thread count."""
+    bad = _first_bad(actions)
+    if bad >= 0:
+        return bad
+    N = actions.shape[0]
+    K = int(prm[P_K])
+    for c in prange(n_chunks):
+        work = np.zeros(60 + 45 + 18 + 9 + 4 * K)
+        _step_range((c * N) // n_chunks, ((c + 1) * N) // n_chunks, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work)
+    return -1
+
+
+@njit(**_JIT)
+def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work):
+    """Advance arms ``a0 .. a1-1`` one step (actions already checked finite); ``work`` scratch."""
+    scr = work[0:60].reshape((5, 3, 4))
     sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
-    ek = np.zeros((5, 3, 3))
+    ek = work[60:105].reshape((5, 3, 3))
     eye = ek[4]
-    eye[0, 0] = eye[1, 1] = eye[2, 2] = 1.0
-    W3 = np.zeros((3, 6))
-    ubuf = np.zeros(3)
+    for r in range(3):
+        for c in range(3):
+            eye[r, c] = 1.0 if r == c else 0.0
+    W3 = work[105:123].reshape((3, 6))
+    ubuf = work[123:]
     T = int(prm[P_T])
     K = int(prm[P_K])
     vmax, dt = prm[P_VMAX], prm[P_DT]
     qmin, qmax = prm[P_QMIN], prm[P_QMAX]
     residual = prm[P_RES] > 0.5
     rs = prm[P_RESSCALE]
-    for i in range(N):
+    for i in range(a0, a1):
         # 1. action
         msq = 0.0
         for k in range(3):
@@ -632,7 +754,6 @@ def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info
         flags[i, 1] = (t1 >= T) and not term
         info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
         _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf)
-    return -1
 
 
 # ==================================================================================================
@@ -722,6 +843,7 @@ class BatchSim:
         self._info = np.zeros((N, N_INFO))
         self._actions = np.zeros((N, 3))
         self._loaded = np.zeros(N, dtype=bool)
+        self._work = new_scratch(K)
 
         self._make_views()
 
@@ -871,7 +993,13 @@ class BatchSim:
             a = np.ascontiguousarray(a, dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
-        bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info)
+        par = self.parallel
+        if par is None:
+            par = self.num_envs >= PARALLEL_MIN_ENVS
+        if par and numba.get_num_threads() > 1:
+            bad = _step_all_par(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, min(self.num_envs, numba.get_num_threads()))
+        else:
+            bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._work)
         if bad >= 0:
             raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
 

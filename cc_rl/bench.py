@@ -1,0 +1,280 @@
+"""Speed benchmark of cc_rl: ``python -m cc_rl.bench [--quick]``.
+
+Everything is measured in the same run, on this machine, in one process (except SubprocVecEnv's
+workers), wall-clock, after a warm-up (numba compiled/loaded from cache before timing):
+
+1. single env through ``gymnasium.make`` (random actions, resets included) vs Gymnasium's
+   ``Pendulum-v1`` stepped the same way -> ratio (target >= 0.7);
+2. the batched VectorEnv at N = 1, 64, 1024, 4096: env-steps/s over one whole episode cycle WITH
+   autoreset (every env samples its next episode once: ``scenarios.sample_episode`` included) and the
+   step kernel alone (``BatchSim.step``, serial and parallel), plus BatchSim buffer bytes per env
+   (target >= 1,000,000 env-steps/s at N = 4096, reported for both);
+3. one EKF update (predict + update with a reading): ours (numba ``core.ekf_point`` in a compiled loop)
+   vs filterpy's ``ExtendedKalmanFilter`` (:class:`cc_rl.estimation.PaperEKF`);
+4. stepping through SB3's ``VecEnv`` at ``n_envs`` = 16: :class:`cc_rl.sb3_vec_env.CCRLVecEnv` vs
+   ``DummyVecEnv`` and ``SubprocVecEnv`` over single envs (``make_vec_env``, Monitor-wrapped), and
+   SB3 PPO's whole training throughput (timesteps/s) with each (target: adapter >= 10x DummyVecEnv).
+
+``--quick``: shorter timings and N up to 1024 (a smoke test; figures are noisier). ``--tiny``: tiny
+sizes, only to check that the script runs (used by the tests; no figure means anything).
+Absolute numbers vary by machine; the README quotes ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+ENV_ID = "cc_rl/TendonArmAvoid-v0"
+
+
+def _rate(fn: Callable[[], int], min_time: float, min_calls: int = 3) -> float:
+    """Calls ``fn`` (returning the number of steps it did) for >= min_time s; steps per second."""
+    n = calls = 0
+    t0 = time.perf_counter()
+    while True:
+        n += fn()
+        calls += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_time and calls >= min_calls:
+            return n / dt
+
+
+def _fmt(x: float) -> str:
+    if x >= 1e6:
+        return f"{x / 1e6:.2f} M"
+    if x >= 1e3:
+        return f"{x / 1e3:.1f} k"
+    return f"{x:.1f} "
+
+
+# --------------------------------------------------------------------------------------- 1. single
+def bench_single(env_id: str, min_time: float, chunk: int = 500) -> float:
+    import gymnasium as gym
+
+    import cc_rl  # noqa: F401
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    lo, hi = env.action_space.low, env.action_space.high
+    acts = rng.uniform(lo, hi, (chunk,) + env.action_space.shape).astype(env.action_space.dtype)
+
+    def run() -> int:
+        step, reset = env.step, env.reset
+        for a in acts:
+            _, _, term, trunc, _ = step(a)
+            if term or trunc:
+                reset()
+        return chunk
+
+    run()  # warm-up
+    r = _rate(run, min_time)
+    env.close()
+    return r
+
+
+# --------------------------------------------------------------------------------------- 2. batched
+def sim_bytes(sim: Any) -> int:
+    return sum(v.nbytes for v in vars(sim).values() if isinstance(v, np.ndarray) and v.base is None)
+
+
+def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "random") -> Dict[str, float]:
+    from cc_rl.envs.vector import TendonArmAvoidVectorEnv
+
+    out: Dict[str, float] = {}
+    venv = TendonArmAvoidVectorEnv(num_envs=n, scenario=scenario, config={"task": {"max_episode_steps": episode_steps}}, copy=False)
+    t0 = time.perf_counter()
+    venv.reset(seed=0)
+    out["reset_ms_per_env"] = 1e3 * (time.perf_counter() - t0) / n
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (8, n, 3))
+    # (a) a whole episode cycle with autoreset: T + 1 steps, every env ends and samples a new episode
+    t0 = time.perf_counter()
+    for t in range(episode_steps + 1):
+        venv.step(acts[t % 8])
+    out["autoreset"] = n * (episode_steps + 1) / (time.perf_counter() - t0)
+    # (b) the step kernel alone (no resets, no infos), serial and parallel
+    sim = venv.sim
+
+    def kern() -> int:
+        for k in range(8):
+            sim.step(acts[k])
+        return 8 * n
+
+    for name, par in (("kernel_serial", False), ("kernel_parallel", True)):
+        sim.parallel = par
+        kern()
+        out[name] = _rate(kern, min_time)
+    sim.parallel = None
+    out["bytes_per_env"] = sim_bytes(sim) / n
+    venv.close()
+    return out
+
+
+# --------------------------------------------------------------------------------------- 3. EKF
+def bench_ekf(n_updates: int) -> Tuple[float, float]:
+    from numba import njit
+
+    from cc_rl import kinematics
+    from cc_rl.config import ArmConfig, EKFConfig
+    from cc_rl.envs import core
+    from cc_rl.estimation import PaperEKF
+
+    arm, ekf = ArmConfig(), EKFConfig()
+    rng = np.random.default_rng(0)
+    q = np.array([0.1, 0.095, 0.105])
+    us = rng.uniform(-arm.max_tendon_speed_m_s, arm.max_tendon_speed_m_s, (n_updates, 3)) * 0.1
+    ys = kinematics.position(q, 1.0, arm.tendon_distance_m) + rng.normal(0, 5e-3, (n_updates, 3))
+
+    @njit(cache=False)
+    def loop(x, P, us, ys, dt, qq, r, d):  # pragma: no cover - compiled
+        scr = np.zeros((5, 3, 3))
+        eye = np.eye(3)
+        W = np.zeros((3, 6))
+        for t in range(us.shape[0]):
+            core.ekf_point(x, P, us[t, 0], us[t, 1], us[t, 2], True, ys[t, 0], ys[t, 1], ys[t, 2], dt, qq, r, d,
+                           scr[0], scr[1], scr[2], scr[3], eye, W)
+
+    def ours() -> float:
+        x, P = q.copy(), np.eye(3) * ekf.p0_m2
+        t0 = time.perf_counter()
+        loop(x, P, us, ys, arm.dt_s, ekf.q_m2, ekf.r_m2, arm.tendon_distance_m)
+        return time.perf_counter() - t0
+
+    ours()
+    t_ours = min(ours() for _ in range(5)) / n_updates
+    ref = PaperEKF(q.copy(), ekf, arm.dt_s, arm.tendon_distance_m)
+    m = max(1, n_updates // 20)
+    t0 = time.perf_counter()
+    for t in range(m):
+        ref.predict(us[t])
+        ref.update(ys[t])
+    t_ref = (time.perf_counter() - t0) / m
+    return t_ours, t_ref
+
+
+# --------------------------------------------------------------------------------------- 4. SB3
+def _sb3_vecs(n_envs: int, with_subproc: bool) -> List[Tuple[str, Callable[[], Any]]]:
+    import gymnasium as gym
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    import cc_rl  # noqa: F401
+    from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+    def env_fn() -> Any:
+        return gym.make(ENV_ID)
+
+    out = [
+        ("CCRLVecEnv (batched)", lambda: make_sb3_vec_env(ENV_ID, n_envs=n_envs, seed=0)),
+        ("DummyVecEnv", lambda: make_vec_env(env_fn, n_envs=n_envs, seed=0, vec_env_cls=DummyVecEnv)),
+    ]
+    if with_subproc:
+        out.append(("SubprocVecEnv", lambda: make_vec_env(env_fn, n_envs=n_envs, seed=0, vec_env_cls=SubprocVecEnv)))
+    return out
+
+
+def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool) -> List[Tuple[str, float, float]]:
+    import torch as th
+    from stable_baselines3 import PPO
+
+    rows = []
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, (16, n_envs, 3)).astype(np.float32)
+    for name, make in _sb3_vecs(n_envs, with_subproc):
+        vec = make()
+        vec.reset()
+
+        def run() -> int:
+            for a in acts:
+                vec.step(a)
+            return 16 * n_envs
+
+        run()
+        step_rate = _rate(run, min_time)
+        th.manual_seed(0)
+        model = PPO("MlpPolicy", vec, n_steps=max(8, 1024 // n_envs), batch_size=256, n_epochs=4, seed=0, device="cpu", verbose=0)
+        model.learn(total_timesteps=min(ppo_steps, 2 * model.n_steps * n_envs))  # warm-up (torch, first rollout)
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=ppo_steps, reset_num_timesteps=True)
+        ppo_rate = model.num_timesteps / (time.perf_counter() - t0)
+        vec.close()
+        rows.append((name, step_rate, ppo_rate))
+    return rows
+
+
+# --------------------------------------------------------------------------------------- main
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="shorter timings, N <= 1024 (smoke test)")
+    ap.add_argument("--tiny", action="store_true", help="tiny sizes: only checks that the script runs")
+    args = ap.parse_args(argv)
+    if args.tiny:
+        t_min, sizes, ep_steps, ekf_n, sb3_n, ppo_steps, subproc = 0.05, [1, 8], 20, 200, 4, 256, False
+    elif args.quick:
+        t_min, sizes, ep_steps, ekf_n, sb3_n, ppo_steps, subproc = 0.3, [1, 64, 1024], 400, 20000, 16, 4096, True
+    else:
+        t_min, sizes, ep_steps, ekf_n, sb3_n, ppo_steps, subproc = 1.5, [1, 64, 1024, 4096], 400, 100000, 16, 16384, True
+
+    import numba
+
+    import cc_rl  # noqa: F401
+
+    results: List[Tuple[str, bool, str]] = []
+    print(f"cc_rl.bench  ({'tiny' if args.tiny else 'quick' if args.quick else 'full'}; python {sys.version.split()[0]}, "
+          f"numba {numba.__version__}, {os.cpu_count()} CPUs, numba threads {numba.get_num_threads()})")
+    print()
+    print("1. single env through gymnasium.make (random actions, resets included)")
+    ours = bench_single(ENV_ID, t_min)
+    pend = bench_single("Pendulum-v1", t_min)
+    ratio = ours / pend
+    print(f"   {'cc_rl/TendonArmAvoid-v0':28s} {_fmt(ours):>10s}steps/s")
+    print(f"   {'Pendulum-v1':28s} {_fmt(pend):>10s}steps/s")
+    print(f"   ratio ours / Pendulum-v1      {ratio:.2f}x   (target >= 0.7x)  {'PASS' if ratio >= 0.7 else 'MISS'}")
+    results.append(("single env >= 0.7x Pendulum-v1", ratio >= 0.7, f"{ratio:.2f}x"))
+    print()
+    print(f"2. batched VectorEnv ({ep_steps}-step episodes, random scenario, random actions), env-steps/s")
+    print(f"   {'N':>5s} {'autoreset':>12s} {'kernel serial':>14s} {'kernel par.':>12s} {'reset ms/env':>13s} {'buffer KB/env':>14s}")
+    big: Dict[str, float] = {}
+    for n in sizes:
+        b = bench_batched(n, ep_steps, t_min)
+        big = b
+        print(f"   {n:5d} {_fmt(b['autoreset']):>12s} {_fmt(b['kernel_serial']):>14s} {_fmt(b['kernel_parallel']):>12s} "
+              f"{b['reset_ms_per_env']:13.2f} {b['bytes_per_env'] / 1024:14.1f}")
+    nb = sizes[-1]
+    best_kernel = max(big["kernel_serial"], big["kernel_parallel"])
+    for label, val in (("autoreset", big["autoreset"]), ("kernel alone", best_kernel)):
+        ok = val >= 1e6
+        note = "" if nb == 4096 else f" (measured at N={nb}, not 4096)"
+        print(f"   N={nb} {label:13s} {val / 1e6:.2f} M env-steps/s = {val / 1e6:.2f}x target 1 M  {'PASS' if ok else 'MISS'}{note}")
+        results.append((f"batched >= 1M env-steps/s at N=4096, {label}", ok, f"{val / 1e6:.2f}M{note}"))
+    print()
+    print("3. EKF update (predict + update with a reading)")
+    t_ours, t_ref = bench_ekf(ekf_n)
+    print(f"   ours (numba kernel)           {t_ours * 1e9:10.0f} ns")
+    print(f"   filterpy ExtendedKalmanFilter {t_ref * 1e9:10.0f} ns   -> ours is {t_ref / t_ours:.0f}x faster")
+    print()
+    print(f"4. SB3 VecEnv interface, n_envs = {sb3_n} (random actions; PPO MlpPolicy, {ppo_steps} timesteps, CPU)")
+    rows = bench_sb3(sb3_n, t_min, ppo_steps, subproc)
+    dummy = next(r for r in rows if r[0] == "DummyVecEnv")
+    print(f"   {'VecEnv':24s} {'env-steps/s':>12s} {'vs Dummy':>9s} {'PPO timesteps/s':>16s} {'vs Dummy':>9s} {'env share of PPO':>17s}")
+    for name, sr, pr in rows:
+        print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy[1]:8.1f}x {_fmt(pr):>16s} {pr / dummy[2]:8.2f}x {100 * pr / sr:16.0f}%")
+    ad = rows[0][1] / dummy[1]
+    print(f"   adapter / DummyVecEnv stepping {ad:.1f}x   (target >= 10x)  {'PASS' if ad >= 10 else 'MISS'}")
+    results.append((f"SB3 adapter >= 10x DummyVecEnv at n_envs={sb3_n}", ad >= 10, f"{ad:.1f}x"))
+    print()
+    print("targets")
+    for name, ok, val in results:
+        print(f"   {'PASS' if ok else 'MISS'}  {name}: {val}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
