@@ -54,7 +54,8 @@ def _fmt(x: float) -> str:
 
 
 # --------------------------------------------------------------------------------------- 1. single
-def bench_single(env_id: str, min_time: float, chunk: int = 500) -> float:
+def bench_single(env_id: str, min_time: float, chunk: int = 500) -> Dict[str, float]:
+    """steps/s with resets included, steps/s of the steps alone (reset time taken out), mean episode length."""
     import gymnasium as gym
 
     import cc_rl  # noqa: F401
@@ -64,19 +65,35 @@ def bench_single(env_id: str, min_time: float, chunk: int = 500) -> float:
     rng = np.random.default_rng(0)
     lo, hi = env.action_space.low, env.action_space.high
     acts = rng.uniform(lo, hi, (chunk,) + env.action_space.shape).astype(env.action_space.dtype)
+    acc = {"reset_s": 0.0, "episodes": 0}
+    clock = time.perf_counter
 
     def run() -> int:
         step, reset = env.step, env.reset
+        tr, ne = 0.0, 0
         for a in acts:
             _, _, term, trunc, _ = step(a)
             if term or trunc:
+                t0 = clock()
                 reset()
+                tr += clock() - t0
+                ne += 1
+        acc["reset_s"] += tr
+        acc["episodes"] += ne
         return chunk
 
     run()  # warm-up
-    r = _rate(run, min_time)
+    acc["reset_s"], acc["episodes"] = 0.0, 0
+    n = 0
+    t0 = clock()
+    while True:
+        n += run()
+        dt = clock() - t0
+        if dt >= min_time:
+            break
     env.close()
-    return r
+    return {"with_resets": n / dt, "steps_only": n / (dt - acc["reset_s"]), "ep_len": n / max(1, acc["episodes"]),
+            "reset_ms": 1e3 * acc["reset_s"] / max(1, acc["episodes"])}
 
 
 # --------------------------------------------------------------------------------------- 2. batched
@@ -89,6 +106,7 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
 
     out: Dict[str, float] = {}
     venv = TendonArmAvoidVectorEnv(num_envs=n, scenario=scenario, config={"task": {"max_episode_steps": episode_steps}}, copy=False)
+    venv.reset(seed=12345, options={"reset_mask": np.arange(n) == 0})  # warm-up (numba cache load)
     t0 = time.perf_counter()
     venv.reset(seed=0)
     out["reset_ms_per_env"] = 1e3 * (time.perf_counter() - t0) / n
@@ -160,7 +178,7 @@ def bench_ekf(n_updates: int) -> Tuple[float, float]:
 
 
 # --------------------------------------------------------------------------------------- 4. SB3
-def _sb3_vecs(n_envs: int, with_subproc: bool) -> List[Tuple[str, Callable[[], Any]]]:
+def _sb3_vecs(n_envs: int, with_subproc: bool, env_kwargs: Dict[str, Any]) -> List[Tuple[str, Callable[[], Any]]]:
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -169,10 +187,10 @@ def _sb3_vecs(n_envs: int, with_subproc: bool) -> List[Tuple[str, Callable[[], A
     from cc_rl.sb3_vec_env import make_sb3_vec_env
 
     def env_fn() -> Any:
-        return gym.make(ENV_ID)
+        return gym.make(ENV_ID, **env_kwargs)
 
     out = [
-        ("CCRLVecEnv (batched)", lambda: make_sb3_vec_env(ENV_ID, n_envs=n_envs, seed=0)),
+        ("CCRLVecEnv (batched)", lambda: make_sb3_vec_env(ENV_ID, n_envs=n_envs, seed=0, **env_kwargs)),
         ("DummyVecEnv", lambda: make_vec_env(env_fn, n_envs=n_envs, seed=0, vec_env_cls=DummyVecEnv)),
     ]
     if with_subproc:
@@ -180,14 +198,15 @@ def _sb3_vecs(n_envs: int, with_subproc: bool) -> List[Tuple[str, Callable[[], A
     return out
 
 
-def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool) -> List[Tuple[str, float, float]]:
+def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool, env_kwargs: Optional[Dict[str, Any]] = None) -> List[Tuple[str, float, float]]:
+    """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0)."""
     import torch as th
     from stable_baselines3 import PPO
 
     rows = []
     rng = np.random.default_rng(0)
     acts = rng.uniform(-1, 1, (16, n_envs, 3)).astype(np.float32)
-    for name, make in _sb3_vecs(n_envs, with_subproc):
+    for name, make in _sb3_vecs(n_envs, with_subproc, env_kwargs or {}):
         vec = make()
         vec.reset()
 
@@ -198,6 +217,10 @@ def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool) 
 
         run()
         step_rate = _rate(run, min_time)
+        if ppo_steps <= 0:
+            vec.close()
+            rows.append((name, step_rate, float("nan")))
+            continue
         th.manual_seed(0)
         model = PPO("MlpPolicy", vec, n_steps=max(8, 1024 // n_envs), batch_size=256, n_epochs=4, seed=0, device="cpu", verbose=0)
         model.learn(total_timesteps=min(ppo_steps, 2 * model.n_steps * n_envs))  # warm-up (torch, first rollout)
@@ -230,14 +253,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"cc_rl.bench  ({'tiny' if args.tiny else 'quick' if args.quick else 'full'}; python {sys.version.split()[0]}, "
           f"numba {numba.__version__}, {os.cpu_count()} CPUs, numba threads {numba.get_num_threads()})")
     print()
-    print("1. single env through gymnasium.make (random actions, resets included)")
+    print("1. single env through gymnasium.make (uniform random actions; resets included, and the steps alone)")
     ours = bench_single(ENV_ID, t_min)
     pend = bench_single("Pendulum-v1", t_min)
-    ratio = ours / pend
-    print(f"   {'cc_rl/TendonArmAvoid-v0':28s} {_fmt(ours):>10s}steps/s")
-    print(f"   {'Pendulum-v1':28s} {_fmt(pend):>10s}steps/s")
-    print(f"   ratio ours / Pendulum-v1      {ratio:.2f}x   (target >= 0.7x)  {'PASS' if ratio >= 0.7 else 'MISS'}")
-    results.append(("single env >= 0.7x Pendulum-v1", ratio >= 0.7, f"{ratio:.2f}x"))
+    ratio = ours["with_resets"] / pend["with_resets"]
+    ratio_s = ours["steps_only"] / pend["steps_only"]
+    print(f"   {'':24s} {'with resets':>12s} {'steps only':>11s} {'mean ep len':>12s} {'reset ms':>9s}")
+    for name, r in (("cc_rl/TendonArmAvoid-v0", ours), ("Pendulum-v1", pend)):
+        print(f"   {name:24s} {_fmt(r['with_resets']):>12s} {_fmt(r['steps_only']):>11s} {r['ep_len']:12.0f} {r['reset_ms']:9.3f}")
+    print(f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  {'PASS' if ratio >= 0.7 else 'MISS'}")
+    results.append(("single env >= 0.7x Pendulum-v1 (resets included)", ratio >= 0.7, f"{ratio:.2f}x (steps alone {ratio_s:.2f}x)"))
     print()
     print(f"2. batched VectorEnv ({ep_steps}-step episodes, random scenario, random actions), env-steps/s")
     print(f"   {'N':>5s} {'autoreset':>12s} {'kernel serial':>14s} {'kernel par.':>12s} {'reset ms/env':>13s} {'buffer KB/env':>14s}")
@@ -260,15 +285,26 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"   ours (numba kernel)           {t_ours * 1e9:10.0f} ns")
     print(f"   filterpy ExtendedKalmanFilter {t_ref * 1e9:10.0f} ns   -> ours is {t_ref / t_ours:.0f}x faster")
     print()
-    print(f"4. SB3 VecEnv interface, n_envs = {sb3_n} (random actions; PPO MlpPolicy, {ppo_steps} timesteps, CPU)")
+    print(f"4. SB3 VecEnv interface, n_envs = {sb3_n} (random actions; PPO MlpPolicy n_steps={max(8, 1024 // sb3_n)}, "
+          f"batch 256, 4 epochs, {ppo_steps} timesteps, CPU)")
+    print("   (a) default env: episodes end on collision or at 400 steps; resets (episode sampling) included")
     rows = bench_sb3(sb3_n, t_min, ppo_steps, subproc)
     dummy = next(r for r in rows if r[0] == "DummyVecEnv")
-    print(f"   {'VecEnv':24s} {'env-steps/s':>12s} {'vs Dummy':>9s} {'PPO timesteps/s':>16s} {'vs Dummy':>9s} {'env share of PPO':>17s}")
+    print(f"   {'VecEnv':24s} {'env-steps/s':>12s} {'vs Dummy':>9s} {'PPO timesteps/s':>16s} {'vs Dummy':>9s} {'PPO time in env':>16s}")
     for name, sr, pr in rows:
-        print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy[1]:8.1f}x {_fmt(pr):>16s} {pr / dummy[2]:8.2f}x {100 * pr / sr:16.0f}%")
+        print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy[1]:8.1f}x {_fmt(pr):>16s} {pr / dummy[2]:8.2f}x {100 * pr / sr:15.0f}%")
     ad = rows[0][1] / dummy[1]
-    print(f"   adapter / DummyVecEnv stepping {ad:.1f}x   (target >= 10x)  {'PASS' if ad >= 10 else 'MISS'}")
-    results.append((f"SB3 adapter >= 10x DummyVecEnv at n_envs={sb3_n}", ad >= 10, f"{ad:.1f}x"))
+    long_ep = {"config": {"task": {"max_episode_steps": 4000, "terminate_on_collision": False}}}
+    print("   (b) stepping alone: no episode ends while timing (terminate_on_collision=False, 4000-step episodes)")
+    rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep)
+    dummy_b = next(r for r in rows_b if r[0] == "DummyVecEnv")
+    for name, sr, _ in rows_b:
+        print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy_b[1]:8.1f}x")
+    ad_b = rows_b[0][1] / dummy_b[1]
+    print(f"   adapter / DummyVecEnv stepping: (a) {ad:.1f}x, (b) {ad_b:.1f}x   (target >= 10x)  "
+          f"{'PASS' if ad >= 10 else 'MISS'} / {'PASS' if ad_b >= 10 else 'MISS'}")
+    results.append((f"SB3 adapter >= 10x DummyVecEnv at n_envs={sb3_n}, resets included", ad >= 10, f"{ad:.1f}x"))
+    results.append((f"SB3 adapter >= 10x DummyVecEnv at n_envs={sb3_n}, stepping alone", ad_b >= 10, f"{ad_b:.1f}x"))
     print()
     print("targets")
     for name, ok, val in results:

@@ -61,9 +61,6 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _SQRT3 = math.sqrt(3.0)
 _SERIES_W = 1e-2
 
-#: :class:`BatchSim` with ``parallel=None`` runs the multi-threaded kernel from this many arms on.
-PARALLEL_MIN_ENVS = 256
-
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
 CLEARANCE_NO_OBSTACLE = 1.0
 
@@ -530,8 +527,9 @@ def _clip(v, lo, hi):
 # Per-arm step and batch loop
 # ==================================================================================================
 @njit(**_JIT)
-def _measure(i, row, prm, ep, es, st, info):
-    """Clearance, collision flags and error metrics of arm ``i`` at episode row ``row``."""
+def _measure(i, row, prm, ep, es, st, info, with_est=True):
+    """Clearance, collision flags and error metrics of arm ``i`` at episode row ``row`` (the estimate
+    errors only ``with_est``: the step computes them after its EKF update)."""
     K = int(prm[P_K])
     q = st[i, S_Q : S_Q + 3]
     td, ts = es[i, E_TRUED], es[i, E_TRUES]
@@ -545,6 +543,8 @@ def _measure(i, row, prm, ep, es, st, info):
     tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, td, ts)
     g = es[i, E_GOAL : E_GOAL + 3]
     info[i, I_TIPERR] = math.sqrt((tx - g[0]) ** 2 + (ty - g[1]) ** 2 + (tz - g[2]) ** 2)
+    if not with_est:
+        return coll
     x = st[i, S_X : S_X + 3]
     info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
     hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
@@ -716,18 +716,18 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
         t1 = t[i] + 1
         t[i] = t1
         row = t1 if t1 <= T else T
-        coll = _measure(i, row, prm, ep, es, st, info)
+        coll = _measure(i, row, prm, ep, es, st, info, False)
         ever = coll or info[i, I_EVER] > 0.5
         info[i, I_EVER] = 1.0 if ever else 0.0
         # 4. tip reading, EKF
         nrow = row if row >= 1 else 1
         missing = ep[i, nrow, 9 * K + 3] > 0.5
+        q = st[i, S_Q : S_Q + 3]
+        tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, es[i, E_TRUED], es[i, E_TRUES])  # true tip (once)
         if missing:
             for k in range(4):
                 st[i, S_Y + k] = 0.0
         else:
-            q = st[i, S_Q : S_Q + 3]
-            tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, es[i, E_TRUED], es[i, E_TRUES])
             st[i, S_Y] = tx + ep[i, nrow, 9 * K]
             st[i, S_Y + 1] = ty + ep[i, nrow, 9 * K + 1]
             st[i, S_Y + 2] = tz + ep[i, nrow, 9 * K + 2]
@@ -739,11 +739,9 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
             not missing, st[i, S_Y], st[i, S_Y + 1], st[i, S_Y + 2],
             dt, prm[P_Q], prm[P_R], prm[P_D], ek[0], ek[1], ek[2], ek[3], eye, W3,
         )
-        # recompute estimate errors after the EKF update
-        q = st[i, S_Q : S_Q + 3]
+        # estimate errors after the EKF update
         x = st[i, S_X : S_X + 3]
         info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
-        tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, es[i, E_TRUED], es[i, E_TRUES])
         hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
         info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
         # 5. reward, flags, observation, next base
@@ -772,6 +770,11 @@ class BatchSim:
         est_tendon_error_m, est_tip_error_m (N,) float64 (flags as 0.0/1.0), action, base_action,
         residual_action (N, 3) float64, q_hat (N, 3), P (N, 3, 3), true_q (N, 3) read-only,
         goal (N, 3), obstacle_radius (N, K), obstacle_present (N, K) bool, layout, obs_low, obs_high.
+
+    ``parallel`` (attribute, settable): False/None (default) = the serial kernel; True = the arms split
+    over numba's threads (``prange``), bit-identical results. Opt-in because with numba's OpenMP layer
+    on a machine whose cores are busy with other processes the threads' spin-waits can make it far
+    slower than serial; measure with ``python -m cc_rl.bench``.
     """
 
     def __init__(
@@ -993,10 +996,7 @@ class BatchSim:
             a = np.ascontiguousarray(a, dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
-        par = self.parallel
-        if par is None:
-            par = self.num_envs >= PARALLEL_MIN_ENVS
-        if par and numba.get_num_threads() > 1:
+        if self.parallel and numba.get_num_threads() > 1:
             bad = _step_all_par(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, min(self.num_envs, numba.get_num_threads()))
         else:
             bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._work)

@@ -11,7 +11,8 @@ the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
   not supported (reset ended envs yourself with ``reset(options={"reset_mask": mask})``);
 * ``copy`` (default True): return copies of the observation/reward/flag buffers; ``False`` returns the
   live BatchSim arrays (overwritten by the next step; faster);
-* ``parallel``: forwarded to :class:`~cc_rl.envs.core.BatchSim` (None = automatic by N; see there).
+* ``parallel``: forwarded to :class:`~cc_rl.envs.core.BatchSim` (default off: serial kernel; True =
+  numba threads over the arms, bit-identical results; see there).
 
 Step: ONE numba kernel call advances all N arms (true arm, sensor, EKF, planner base action of the
 residual variant, true-body collision check, reward, flags, info) - no Python loop over envs. Only
