@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The published comparison (README, baselines/results/) in one command, exactly as it was run:
-# residual SAC, TD3, PPO and direct SAC (ablation), 3 training seeds each, all trained on the `random`
-# scenario, then every baseline and every model evaluated on every scenario with held-out seeds.
+# residual SAC, TD3 and PPO with 3 training seeds each and direct SAC (the ablation) with one seed, all
+# trained on the `random` scenario, then every baseline and every model evaluated on every scenario
+# with held-out seeds.
 #
-#   baselines/publish.sh            # ~2 h on 2 cores (JOBS=2 parallel runs, 1 torch thread each)
+#   baselines/publish.sh            # ~1.5 h on 2 cores (JOBS=2 parallel runs, 1 torch thread each)
 #
 # Rerunning resumes unfinished runs from their last checkpoint and skips finished ones.
 set -euo pipefail
@@ -29,9 +30,8 @@ run() {  # algo variant n_timesteps seed
 export -f run
 export PY LOG
 {
-  for k in $SEEDS; do
-    echo "sac residual 60000 $k"; echo "td3 residual 60000 $k"; echo "sac direct 60000 $k"
-  done
+  echo "sac residual 60000 0"; echo "td3 residual 60000 0"; echo "sac direct 60000 0"
+  for k in 1 2; do echo "sac residual 60000 $k"; echo "td3 residual 60000 $k"; done
   for k in $SEEDS; do echo "ppo residual 300000 $k"; done
 } | xargs -P "$JOBS" -L 1 bash -c 'run $0 $1 $2 $3'
 
