@@ -203,6 +203,7 @@ def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool, 
     import torch as th
     from stable_baselines3 import PPO
 
+    th.set_num_threads(1)  # one torch thread: stable figures on a shared 2-core machine
     rows = []
     rng = np.random.default_rng(0)
     acts = rng.uniform(-1, 1, (16, n_envs, 3)).astype(np.float32)
@@ -286,7 +287,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"   filterpy ExtendedKalmanFilter {t_ref * 1e9:10.0f} ns   -> ours is {t_ref / t_ours:.0f}x faster")
     print()
     print(f"4. SB3 VecEnv interface, n_envs = {sb3_n} (random actions; PPO MlpPolicy n_steps={max(8, 1024 // sb3_n)}, "
-          f"batch 256, 4 epochs, {ppo_steps} timesteps, CPU)")
+          f"batch 256, 4 epochs, {ppo_steps} timesteps, CPU, 1 torch thread)")
     print("   (a) default env: episodes end on collision or at 400 steps; resets (episode sampling) included")
     rows = bench_sb3(sb3_n, t_min, ppo_steps, subproc)
     dummy = next(r for r in rows if r[0] == "DummyVecEnv")

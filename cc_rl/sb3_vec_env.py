@@ -130,6 +130,9 @@ class CCRLVecEnv(VecEnv):
 
     def _infos(self, rows: Optional[np.ndarray] = None) -> List[Dict[str, Any]]:
         info = self.sim._info if rows is None else self.sim._info[rows]
+        if self.info_keys == ("cost", "is_success"):  # the default: one comprehension, no zip(*)
+            succ = (info[:, core.I_SUCC] > 0.5).tolist()
+            return [{"cost": c, "is_success": s} for c, s in zip(info[:, core.I_COST].tolist(), succ)]
         cols = []
         for k in self.info_keys:
             c, w, as_bool = _COLS[k]

@@ -261,6 +261,28 @@ def solve3(A, B, X, W):
 
 
 @njit(**_JIT)
+def inv3(A, X):
+    """``X = A^-1`` for a 3x3 ``A`` by the adjugate (closed form; used for the EKF's innovation
+    covariance ``S = C P C^T + r I``, symmetric positive definite with eigenvalues >= r > 0)."""
+    a, b, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 0], A[1, 1], A[1, 2]
+    g, h, k = A[2, 0], A[2, 1], A[2, 2]
+    c00 = e * k - f * h
+    c01 = f * g - d * k
+    c02 = d * h - e * g
+    idet = 1.0 / (a * c00 + b * c01 + c * c02)
+    X[0, 0] = c00 * idet
+    X[1, 0] = c01 * idet
+    X[2, 0] = c02 * idet
+    X[0, 1] = (c * h - b * k) * idet
+    X[1, 1] = (a * k - c * g) * idet
+    X[2, 1] = (b * g - a * h) * idet
+    X[0, 2] = (b * f - c * e) * idet
+    X[1, 2] = (c * d - a * f) * idet
+    X[2, 2] = (a * e - b * d) * idet
+
+
+@njit(**_JIT)
 def dls_apply(J, vx, vy, vz, M, b, y, W):
     """Damped least squares ``J^T (J J^T + damping^2 I)^-1 v`` with ``M`` already = J J^T + l^2 I.
 
@@ -367,7 +389,7 @@ def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d, J, PHT, S, Sinv,
         for cc in range(3):
             S[rr, cc] = J[rr, 0] * PHT[0, cc] + J[rr, 1] * PHT[1, cc] + J[rr, 2] * PHT[2, cc]
         S[rr, rr] += r
-    solve3(S, eye, Sinv, W)
+    inv3(S, Sinv)
     # K = PHT Sinv  (stored in S, no longer needed)
     for rr in range(3):
         for cc in range(3):
