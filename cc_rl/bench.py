@@ -198,8 +198,13 @@ def _sb3_vecs(n_envs: int, with_subproc: bool, env_kwargs: Dict[str, Any]) -> Li
     return out
 
 
-def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool, env_kwargs: Optional[Dict[str, Any]] = None) -> List[Tuple[str, float, float]]:
-    """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0)."""
+def bench_sb3(
+    n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool, env_kwargs: Optional[Dict[str, Any]] = None,
+    fixed_steps: Optional[Dict[str, int]] = None,
+) -> List[Tuple[str, float, float]]:
+    """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0).
+
+    ``fixed_steps`` {name: k}: time exactly k ``step`` calls after one warm-up call instead of >= min_time."""
     import torch as th
     from stable_baselines3 import PPO
 
@@ -216,8 +221,17 @@ def bench_sb3(n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool, 
                 vec.step(a)
             return 16 * n_envs
 
-        run()
-        step_rate = _rate(run, min_time)
+        if fixed_steps is not None:
+            k = fixed_steps[name]
+            a0 = acts[0]
+            vec.step(a0)
+            t0 = time.perf_counter()
+            for j in range(k):
+                vec.step(acts[j & 15])
+            step_rate = k * n_envs / (time.perf_counter() - t0)
+        else:
+            run()
+            step_rate = _rate(run, min_time)
         if ppo_steps <= 0:
             vec.close()
             rows.append((name, step_rate, float("nan")))
@@ -295,9 +309,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for name, sr, pr in rows:
         print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy[1]:8.1f}x {_fmt(pr):>16s} {pr / dummy[2]:8.2f}x {100 * pr / sr:15.0f}%")
     ad = rows[0][1] / dummy[1]
-    long_ep = {"config": {"task": {"max_episode_steps": 4000, "terminate_on_collision": False}}}
-    print("   (b) stepping alone: no episode ends while timing (terminate_on_collision=False, 4000-step episodes)")
-    rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep)
+    T_b = 40 if args.tiny else 4000
+    long_ep = {"config": {"task": {"max_episode_steps": T_b, "terminate_on_collision": False}}}
+    k_b = {"CCRLVecEnv (batched)": T_b - 10, "DummyVecEnv": T_b - 10, "SubprocVecEnv": min(T_b - 10, 600)}
+    print(f"   (b) stepping alone: no episode ends while timing (terminate_on_collision=False, {T_b}-step episodes; "
+          f"{k_b['DummyVecEnv']} steps timed, SubprocVecEnv {k_b['SubprocVecEnv']})")
+    rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep, fixed_steps=k_b)
     dummy_b = next(r for r in rows_b if r[0] == "DummyVecEnv")
     for name, sr, _ in rows_b:
         print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy_b[1]:8.1f}x")
