@@ -155,6 +155,20 @@ def make_env_fn(env_id: str, scenario: str, env_kwargs: Dict[str, Any]):
     return _make
 
 
+def make_training_vec_env(cfg: Dict[str, Any], env_fn: Any) -> Any:
+    """SB3 VecEnv of the training envs: ``n_envs > 1`` -> one batched simulator
+    (:class:`cc_rl.sb3_vec_env.CCRLVecEnv`, the same episodes as DummyVecEnv over single envs seeded
+    ``seed + i``, with VecMonitor-style episode statistics); ``n_envs == 1`` -> DummyVecEnv + Monitor."""
+    if cfg["n_envs"] > 1:
+        from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+        return make_sb3_vec_env(cfg["env_id"], n_envs=cfg["n_envs"], seed=cfg["seed"], scenario=cfg["scenario"], **cfg["env_kwargs"])
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return make_vec_env(env_fn, n_envs=1, seed=cfg["seed"], vec_env_cls=DummyVecEnv)
+
+
 def latest_checkpoint(ckpt_dir: Path) -> List[Tuple[int, Path]]:
     """Checkpoints ``rl_model_<N>_steps.zip`` in ``ckpt_dir``, newest first."""
     out = []
@@ -301,9 +315,6 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import stable_baselines3
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
     from cc_rl.policies import validation_seeds
     from cc_rl.sb3 import BenchmarkEvalCallback, WarmupSAC, WarmupTD3, save_atomic, write_json_atomic
 
@@ -340,7 +351,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     cfg["observation_shape"] = list(probe.observation_space.shape)
     cfg["action_shape"] = list(probe.action_space.shape)
     probe.close()
-    vec = make_vec_env(env_fn, n_envs=cfg["n_envs"], seed=cfg["seed"], vec_env_cls=DummyVecEnv)
+    vec = make_training_vec_env(cfg, env_fn)
 
     algo_cls = {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO}[cfg["algo"]]
     model = None

@@ -126,3 +126,18 @@ def test_cli_bad_input_one_line(args, needle):
     assert r.returncode != 0
     assert needle in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_training_envs_use_the_batched_adapter_for_several_envs():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from cc_rl.sb3_vec_env import CCRLVecEnv
+
+    cfg = {"env_id": train.ENV_RESIDUAL, "scenario": "paper-tip", "env_kwargs": {}, "seed": 3}
+    fn = train.make_env_fn(cfg["env_id"], cfg["scenario"], {})
+    many = train.make_training_vec_env({**cfg, "n_envs": 4}, fn)
+    one = train.make_training_vec_env({**cfg, "n_envs": 1}, fn)
+    assert isinstance(many, CCRLVecEnv) and many.num_envs == 4
+    assert isinstance(one, DummyVecEnv) and one.num_envs == 1
+    # the first env of the batch sees the same episode as the single training env (both seeded 3)
+    np.testing.assert_allclose(many.reset()[0], one.reset()[0], rtol=0, atol=0)
