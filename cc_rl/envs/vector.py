@@ -6,6 +6,9 @@ they take exactly the single env's configuration (``config=...`` and flat/nested
 the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
 
 * ``num_envs`` (int >= 1);
+* note: ``gymnasium.make_vec(id, max_episode_steps=T)`` reaches this class as the flat config key
+  (the episode length T), whereas ``gymnasium.make(id, max_episode_steps=T)`` is consumed by
+  gymnasium's own TimeLimit; ``config={"task": {"max_episode_steps": T}}`` means T for both;
 * ``autoreset_mode``: :attr:`gymnasium.vector.AutoresetMode.NEXT_STEP` (default, Gymnasium 1.x's
   default) or ``SAME_STEP`` (or their string values ``"NextStep"`` / ``"SameStep"``). ``DISABLED`` is
   not supported (reset ended envs yourself with ``reset(options={"reset_mask": mask})``);
