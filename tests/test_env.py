@@ -386,3 +386,31 @@ def test_record_video_with_rgb_array(tmp_path):
     env.close()
     assert frame is not None and frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert list((tmp_path / "videos").glob("*.mp4"))
+
+
+def _make_residual_paper_tip():
+    return gym.make(RES_ID, scenario="paper-tip")
+
+
+def test_subproc_vec_env_steps_like_dummy_vec_env():
+    """The env pickles into SB3's SubprocVecEnv workers and behaves there as in-process."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    sub = SubprocVecEnv([_make_residual_paper_tip] * 2, start_method="spawn")
+    dummy = DummyVecEnv([_make_residual_paper_tip] * 2)
+    try:
+        for v in (sub, dummy):
+            v.seed(21)
+        o_sub, o_dummy = sub.reset(), dummy.reset()
+        np.testing.assert_array_equal(o_sub, o_dummy)
+        actions = np.random.default_rng(0).uniform(-1, 1, (20, 2, 3)).astype(np.float32)
+        for a in actions:
+            o_sub, r_sub, d_sub, _ = sub.step(a)
+            o_dummy, r_dummy, d_dummy, _ = dummy.step(a)
+            np.testing.assert_array_equal(o_sub, o_dummy)
+            # DummyVecEnv keeps rewards in a float32 buffer, SubprocVecEnv returns the float64 values
+            np.testing.assert_array_equal(r_sub.astype(np.float32), r_dummy)
+            np.testing.assert_array_equal(d_sub, d_dummy)
+    finally:
+        sub.close()
+        dummy.close()
