@@ -49,11 +49,25 @@ from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
 import numpy as np
 import yaml
+from numba import njit
 
 from cc_rl import kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
 from cc_rl.resources import config_dir
 from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_distance, trajectory
+
+# How :func:`sample_episode` is fast (it returns exactly what the plain reference code
+# :func:`_sample_once` + :func:`_reject_reason` returns -- same specs bit for bit, same rng use):
+# * the rng calls are the reference's, in the same order;
+# * every STORED value (start line, trajectories, goal) is computed with the same numpy operations on
+#   the same types as the reference (:func:`_position_exact` is kinematics.position minus validation
+#   and the unused derivatives), so it is bit-identical;
+# * the accept/reject DECISIONS (goal distance, initial clearance, base keep-out, avoidability) use
+#   compiled kernels (:func:`_true_points_nb`, ...) whose distances agree with the numpy reference to
+#   ~1e-16 m (ulps of 0.1 m values) but are not guaranteed bit-identical; a decision is taken from them
+#   only if every compared value is more than ``_GUARD_M`` (1e-10 m) from its threshold, otherwise the
+#   draw is re-judged with the reference code. So decisions are those of the reference code exactly.
+_GUARD_M = 1e-10
 
 SCENARIO_DIR = config_dir() / "scenarios"
 #: Names of the bundled scenarios (files ``configs/scenarios/<name>.yaml``).
@@ -388,7 +402,7 @@ def _candidates(arm: ArmConfig, n_samples: int) -> np.ndarray:
     return _GRID_CACHE[key]
 
 
-def is_avoidable(
+def _is_avoidable_reference(
     spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
 ) -> bool:
     """True if some tendon configuration within the limits (a fixed grid of ~``n_samples``, plus
@@ -422,6 +436,19 @@ def is_avoidable(
     cands = np.vstack([spec.q_true0[None, :], _candidates(arm, n_samples)])
     bodies = _body(cands, spec.true_tendon_distance_m, spec.true_length_scale, N_AVOID_POINTS)
     return first_clear_polyline(bodies, pos, rad + arm.body_radius_m + margin_m) >= 0
+
+
+def is_avoidable(
+    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
+) -> bool:
+    fast = _is_avoidable_fast(spec, arm, margin_m, n_samples, spacing_m)
+    return _is_avoidable_reference(spec, arm, n_samples, margin_m, spacing_m) if fast is None else fast
+
+
+is_avoidable.__doc__ = (_is_avoidable_reference.__doc__ or "") + """
+    Evaluated with compiled kernels; a value within 1e-10 m of a threshold falls back to the plain
+    numpy reference, so the answer is the reference's exactly.
+    """
 
 
 def _uniform(rng: np.random.Generator, r: Tuple[float, float], size: Any = None) -> Any:
@@ -528,9 +555,443 @@ def _reject_reason(spec: EpisodeSpec, sc: Scenario, arm: ArmConfig, extras: Mapp
     allrad = np.tile(rad, spec.obstacle_pos.shape[0])
     if np.any(_clearance(column, allpos, allrad, arm.body_radius_m) < sc.avoid_margin_m):
         return "base_keepout"
-    if not is_avoidable(spec, arm, margin_m=sc.avoid_margin_m):
+    if not _is_avoidable_reference(spec, arm, margin_m=sc.avoid_margin_m):
         return "not_avoidable"
     return None
+
+
+# --------------------------------------------------------------------------------------------------
+# Fast path of sample_episode (same results as _sample_once + _reject_reason; see the note at the top)
+# --------------------------------------------------------------------------------------------------
+_SQRT3 = float(np.sqrt(3.0))
+_TWO_PI = 2.0 * np.pi
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _true_points_nb(q, xi, d, scale, out):
+    """``out[c, m] = kinematics.position(scale * q[c], xi[m], d)`` (to ~1e-16 m; for decisions only)."""
+    for c in range(q.shape[0]):
+        l1, l2, l3 = q[c, 0] * scale, q[c, 1] * scale, q[c, 2] * scale
+        lp = l1 + l2 + l3
+        u = _SQRT3 * (l2 - l3) / (d * lp)
+        v = (l2 + l3 - 2.0 * l1) / (d * lp)
+        k2 = u * u + v * v
+        for m in range(xi.shape[0]):
+            L = xi[m] * lp / 3.0
+            w = k2 * L * L
+            if w < 1e-2:
+                g1 = 0.5 - w / 24.0 + w * w / 720.0 - w * w * w / 40320.0
+                g2 = 1.0 - w / 6.0 + w * w / 120.0 - w * w * w / 5040.0
+            else:
+                th = math.sqrt(w)
+                y1 = np.pi * (th / (2.0 * np.pi))
+                s1 = math.sin(y1) / y1
+                g1 = 0.5 * s1 * s1
+                y2 = np.pi * (th / np.pi)
+                g2 = math.sin(y2) / y2
+            lat = L * L * g1
+            out[c, m, 0] = u * lat
+            out[c, m, 1] = v * lat
+            out[c, m, 2] = L * g2
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _seg_dist2(points, c, px, py, pz):
+    """Squared distance from a point to polyline ``points[c]`` (the operations of polyline_distance)."""
+    best = np.inf
+    for m in range(points.shape[1] - 1):
+        ax, ay, az = points[c, m, 0], points[c, m, 1], points[c, m, 2]
+        bx, by, bz = points[c, m + 1, 0] - ax, points[c, m + 1, 1] - ay, points[c, m + 1, 2] - az
+        wx, wy, wz = px - ax, py - ay, pz - az
+        h = (wx * bx + wy * by + wz * bz) / max(bx * bx + by * by + bz * bz, 1e-300)
+        h = min(max(h, 0.0), 1.0)
+        dx, dy, dz = wx - h * bx, wy - h * by, wz - h * bz
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best = d2
+    return best
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _clearance_check_nb(points, centres, offsets, lo, hi, guard):
+    """Decision ``any(dist(points[0], centres[n]) - offsets[n] < lo or > hi)`` for one polyline:
+    1 = surely yes, -1 = surely no, 0 = undecided (no sure 'yes' and some value within ``guard`` of
+    a bound)."""
+    undecided = False
+    for n in range(centres.shape[0]):
+        c = math.sqrt(_seg_dist2(points, 0, centres[n, 0], centres[n, 1], centres[n, 2])) - offsets[n]
+        if c < lo - guard or c > hi + guard:
+            return 1
+        if c < lo + guard or c > hi - guard:
+            undecided = True
+    return 0 if undecided else -1
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _spheres_nb(points):
+    """Bounding spheres (C, 4) = (centre xyz, radius) of the polylines ``points`` (C, M, 3)."""
+    C, M = points.shape[0], points.shape[1]
+    out = np.empty((C, 4))
+    for c in range(C):
+        ox, oy, oz = 0.0, 0.0, 0.0
+        for m in range(M):
+            ox += points[c, m, 0]
+            oy += points[c, m, 1]
+            oz += points[c, m, 2]
+        ox, oy, oz = ox / M, oy / M, oz / M
+        r2 = 0.0
+        for m in range(M):
+            dx, dy, dz = points[c, m, 0] - ox, points[c, m, 1] - oy, points[c, m, 2] - oz
+            r2 = max(r2, dx * dx + dy * dy + dz * dz)
+        out[c, 0], out[c, 1], out[c, 2], out[c, 3] = ox, oy, oz, math.sqrt(r2)
+    return out
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _any_clear_nb(points, spheres, centres, thresholds, guard):
+    """Does some polyline ``points[c]`` keep every centre at least its threshold away (as
+    first_clear_polyline >= 0)? 1 = surely, -1 = surely not, 0 = undecided within ``guard``.
+
+    Speed-ups that do not change the answer: a centre at least ``threshold + 2 guard`` outside the
+    polyline's bounding sphere ``spheres[c]`` is clear of every segment (skipped); the centre that
+    blocked the previous polyline is tried first."""
+    undecided = False
+    last = -1
+    N = centres.shape[0]
+    for c in range(points.shape[0]):
+        ox, oy, oz, R = spheres[c, 0], spheres[c, 1], spheres[c, 2], spheres[c, 3]
+        blocked = False
+        close = False
+        for j in range(-1, N):
+            n = last if j < 0 else j
+            if n < 0:
+                continue
+            t = thresholds[n]
+            px, py, pz = centres[n, 0], centres[n, 1], centres[n, 2]
+            ex, ey, ez = px - ox, py - oy, pz - oz
+            far = R + t + 2.0 * guard
+            if ex * ex + ey * ey + ez * ez >= far * far:
+                continue
+            d2 = _seg_dist2(points, c, px, py, pz)
+            if d2 < (t - guard) * (t - guard):
+                blocked = True
+                last = n
+                break
+            if d2 < (t + guard) * (t + guard):
+                close = True
+        if not blocked:
+            if not close:
+                return 1
+            undecided = True
+    return 0 if undecided else -1
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _initial_check_nb(q0, d, scale, xi, centres, offsets, lo, hi, guard):
+    """_clearance_check_nb on the true body of q0 at backbone points xi."""
+    body = np.empty((1, xi.shape[0], 3))
+    _true_points_nb(q0.reshape(1, 3), xi, d, scale, body)
+    return _clearance_check_nb(body, centres, offsets, lo, hi, guard)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
+    """Does some present obstacle, at some step, have clearance (centre distance to the segment
+    (0,0,0)-(0,0,top), minus radius, minus body_radius) < margin? 1 / -1 / 0 as _clearance_check_nb."""
+    column = np.zeros((1, 2, 3))
+    column[0, 1, 2] = top
+    undecided = False
+    for k in range(pos.shape[1]):
+        if not present[k]:
+            continue
+        off = radius[k] + body_radius
+        for i in range(pos.shape[0]):
+            c = math.sqrt(_seg_dist2(column, 0, pos[i, k, 0], pos[i, k, 1], pos[i, k, 2])) - off
+            if c < margin - guard:
+                return 1
+            if c < margin + guard:
+                undecided = True
+    return 0 if undecided else -1
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _avoid_search_nb(q0, d, scale, xi, grid_bodies, grid_spheres, centres, thresholds, guard):
+    """_any_clear_nb over the true body of q0 (first), then the cached grid bodies."""
+    body0 = np.empty((1, xi.shape[0], 3))
+    _true_points_nb(q0.reshape(1, 3), xi, d, scale, body0)
+    r = _any_clear_nb(body0, _spheres_nb(body0), centres, thresholds, guard)
+    if r == 1:
+        return 1
+    r2 = _any_clear_nb(grid_bodies, grid_spheres, centres, thresholds, guard)
+    if r2 == 1:
+        return 1
+    if r == 0 or r2 == 0:
+        return 0
+    return -1
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _goal_ok_nb(q0, qgs, d, scale, min_dist, guard):
+    """Index of the first goal configuration whose true tip is >= min_dist from q0's true tip (0 if
+    none, as argmax of an all-False mask), or -1 if undecided within ``guard``."""
+    xi = np.ones(1)
+    t0 = np.empty((1, 1, 3))
+    _true_points_nb(q0.reshape(1, 3), xi, d, scale, t0)
+    tips = np.empty((qgs.shape[0], 1, 3))
+    _true_points_nb(qgs, xi, d, scale, tips)
+    for i in range(qgs.shape[0]):
+        dx, dy, dz = tips[i, 0, 0] - t0[0, 0, 0], tips[i, 0, 1] - t0[0, 0, 1], tips[i, 0, 2] - t0[0, 0, 2]
+        dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if abs(dist - min_dist) <= guard:
+            return -1
+        if dist >= min_dist:
+            return i
+    return 0
+
+
+def _position_exact(q: np.ndarray, xi: float, d: float) -> np.ndarray:
+    """``kinematics.position(q, xi, d)`` for ONE configuration q (3,) and a scalar xi, without the
+    validation and the unused derivatives: the same numpy operations on the same (scalar) types, so
+    bit-identical (tests/test_scenarios.py checks it)."""
+    q = np.asarray(q, dtype=np.float64)
+    xi = np.asarray(xi, dtype=np.float64)
+    u, v, lp = kinematics._bending(q, float(d))
+    L = xi * lp / 3.0
+    w = (u * u + v * v) * L * L
+    if w < kinematics._SERIES_W:
+        g1 = 0.5 - w / 24.0 + w**2 / 720.0 - w**3 / 40320.0
+        g2 = 1.0 - w / 6.0 + w**2 / 120.0 - w**3 / 5040.0
+    else:
+        ts = np.sqrt(w)
+        y = np.pi * (ts / _TWO_PI)  # np.sinc(x) = sin(pi x) / (pi x)
+        g1 = 0.5 * (np.sin(y) / y) ** 2
+        y = np.pi * (ts / np.pi)
+        g2 = np.sin(y) / y
+    lat = L * L * g1
+    return np.array([u * lat, v * lat, L * g2])
+
+
+_XI_CACHE: Dict[int, np.ndarray] = {}
+_T_CACHE: Dict[Tuple[int, float], np.ndarray] = {}
+_BODY_CACHE: Dict[Tuple[float, ...], Tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _xi(n: int) -> np.ndarray:
+    if n not in _XI_CACHE:
+        _XI_CACHE[n] = np.linspace(0.0, 1.0, n)
+    return _XI_CACHE[n]
+
+
+def _grid_bodies(arm: ArmConfig, d_true: float, scale: float, n_samples: int = 125) -> Tuple[np.ndarray, np.ndarray]:
+    """Approximate (decision-only) bodies (C, N_AVOID_POINTS, 3) of the fixed candidate grid and their
+    bounding spheres (C, 4), cached
+    per (d_true, scale, limits): constant for scenarios without model mismatch."""
+    grid = _candidates(arm, n_samples)
+    key = (d_true, scale, arm.tendon_min_m, arm.tendon_max_m, float(grid.shape[0]))
+    b = _BODY_CACHE.get(key)
+    if b is None:
+        bodies = np.empty((grid.shape[0], N_AVOID_POINTS, 3))
+        _true_points_nb(grid, _xi(N_AVOID_POINTS), d_true, scale, bodies)
+        b = (bodies, _spheres_nb(bodies))
+        if len(_BODY_CACHE) >= 16:  # mismatch scenarios draw a new (d_true, scale) every episode
+            _BODY_CACHE.clear()
+        _BODY_CACHE[key] = b
+    return b
+
+
+def _is_avoidable_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples: int = 125, spacing_m: float = 0.002) -> Optional[bool]:
+    """:func:`is_avoidable` from compiled kernels; None if undecided (then use the reference)."""
+    present = np.asarray(spec.obstacle_present, dtype=bool)
+    if not present.any():
+        return True
+    # Identical to _is_avoidable_reference up to the candidate search.
+    pos_all = spec.obstacle_pos[:, present, :]
+    step = np.linalg.norm(np.diff(pos_all, axis=0), axis=-1).max() if pos_all.shape[0] > 1 else 0.0
+    stride = max(1, int(spacing_m // step)) if step > 0 else pos_all.shape[0]
+    # = np.unique(np.r_[np.arange(0, n, stride), n - 1]) (arange is sorted; n - 1 >= its last)
+    idx = np.arange(0, pos_all.shape[0], stride)
+    if idx[-1] != pos_all.shape[0] - 1:
+        idx = np.append(idx, pos_all.shape[0] - 1)
+    margin_m = margin_m + 0.5 * step * stride if stride > 1 else margin_m
+    pos = pos_all[idx].reshape(-1, 3)
+    rad = np.tile(spec.obstacle_radius[present], len(idx))
+    s_max = arm.tendon_max_m * spec.true_length_scale
+    near = np.linalg.norm(pos, axis=1) - rad < s_max + arm.body_radius_m + margin_m
+    if not near.any():
+        return True
+    pos, rad = pos[near], rad[near]
+    d, s = spec.true_tendon_distance_m, spec.true_length_scale
+    thr = rad + arm.body_radius_m + margin_m
+    q0 = np.ascontiguousarray(spec.q_true0, dtype=np.float64)
+    r = _avoid_search_nb(q0, d, s, _xi(N_AVOID_POINTS), *_grid_bodies(arm, d, s, n_samples), pos, thr, _GUARD_M)
+    return None if r == 0 else r == 1
+
+
+_SIGNS = np.array([-1.0, 1.0])
+_SIGN_VALUES = (-1.0, 1.0)
+
+
+def _sign(rng: np.random.Generator) -> float:
+    """= ``rng.choice([-1.0, 1.0])``: Generator.choice (replace=True, p=None, size=None) draws
+    ``integers(0, 2, size=(), dtype=np.int64)`` -- one bounded draw, as ``integers(0, 2)`` (default
+    dtype int64, size None) -- and takes that element: same rng use, same value, 5x cheaper."""
+    return _SIGN_VALUES[rng.integers(0, 2)]
+
+
+def _draw(rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: SensorConfig, T: int, K: int) -> Dict[str, Any]:
+    """The rng calls of :func:`_sample_once`, in its order, and its stored values (bit-identical),
+    except that the goal point is left to :func:`_finish` (it is not needed to judge the draw)."""
+    lo, hi = arm.tendon_min_m, arm.tendon_max_m
+    mm = sc.mismatch
+    d_true = arm.tendon_distance_m * float(_uniform(rng, mm.tendon_distance_scale))
+    scale = float(_uniform(rng, mm.length_scale))
+
+    st = sc.start
+    if st.mode == "fixed":
+        q0 = np.asarray(st.q_m) + rng.uniform(-st.jitter_m, st.jitter_m, 3)
+    else:
+        q0 = rng.uniform(lo + st.limit_margin_m, hi - st.limit_margin_m, 3)
+    q0 = np.clip(q0, lo, hi)
+
+    gs = sc.goal
+    if gs.mode == "fixed":
+        qg = np.clip(np.asarray(gs.q_m) + rng.uniform(-gs.jitter_m, gs.jitter_m, 3), lo, hi)
+    else:
+        qgs = rng.uniform(lo, hi, (64, 3))
+        i = int(_goal_ok_nb(q0, qgs, d_true, scale, gs.min_distance_m, _GUARD_M))
+        if i < 0:  # undecided: the reference computation
+            tip0 = true_position(q0, 1.0, d_true, scale)
+            ok = np.linalg.norm(true_position(qgs, 1.0, d_true, scale) - tip0, axis=1) >= gs.min_distance_m
+            i = int(np.argmax(ok))
+        qg = qgs[i]
+
+    es = sc.estimate
+    sign = _SIGNS[rng.integers(0, 2, size=3)]  # = rng.choice([-1.0, 1.0], 3), see _sign
+    off = _uniform(rng, es.offset_m, 3)
+    qr = rng.uniform(lo, hi, 3)
+    q_hat0 = {"random": qr, "true": q0.copy(), "offset": np.clip(q0 + sign * off, lo, hi)}[es.mode]
+
+    ob = sc.obstacles
+    n_obs = int(rng.integers(ob.count[0], ob.count[1] + 1))
+    draws = []
+    for k in range(K):
+        lam, xi = _uniform(rng, ob.ref_lambda), _uniform(rng, ob.ref_xi)
+        psi = rng.uniform(0.0, 2.0 * np.pi)
+        elev = _uniform(rng, ob.elevation_rad) * _sign(rng)
+        side = _sign(rng)
+        offset, speed = _uniform(rng, ob.offset_m), _uniform(rng, ob.speed_m_s)
+        tc, r = _uniform(rng, ob.crossing_time_s), _uniform(rng, ob.radius_m)
+        bounce = rng.random() < ob.bounce_prob
+        if k < n_obs:
+            draws.append((k, lam, xi, psi, elev, side, offset, speed, tc, r, bounce))
+
+    radius = np.zeros(K)
+    present = np.zeros(K, dtype=bool)
+    pos = np.empty((T + 1, K, 3))
+    pos[...] = PARKED_POSITION_M  # = np.tile(PARKED_POSITION_M, (T + 1, K, 1))
+    vel = np.zeros((T + 1, K, 3))
+    bad_bounce = False
+    tkey = (T, arm.dt_s)
+    t = _T_CACHE.get(tkey)
+    if t is None:
+        t = _T_CACHE.setdefault(tkey, np.arange(T + 1, dtype=np.float64) * arm.dt_s)
+    for k, lam, xi, psi, elev, side, offset, speed, tc, r, bounce in draws:
+        ref = _position_exact(((1.0 - lam) * q0 + lam * qg) * scale, xi, d_true)
+        direction = np.array([np.cos(elev) * np.cos(psi), np.cos(elev) * np.sin(psi), np.sin(elev)])
+        normal = side * np.array([-np.sin(psi), np.cos(psi), 0.0])
+        closest = ref + offset * normal
+        start = closest - direction * speed * tc
+        v = direction * speed
+        if bounce:
+            blo, bhi = np.asarray(ob.box_min_m) + r, np.asarray(ob.box_max_m) - r
+            if np.any(start < blo) or np.any(start > bhi):
+                bad_bounce = True
+                continue
+            # obstacles.trajectory of a BouncePath, same operations (start is inside the shrunk box).
+            if np.any(bhi <= blo):
+                raise ValueError(f"bounce box {ob.box_min_m}..{ob.box_max_m} is too small for radius {r} m")
+            W = bhi - blo
+            m = np.mod(start - blo + t[:, None] * v, 2.0 * W)
+            pos[:, k] = blo + W - np.abs(m - W)
+            vel[:, k] = np.where(m < W, 1.0, -1.0) * v
+        else:
+            # obstacles.trajectory of a LinearPath, same operations.
+            pos[:, k] = start + t[:, None] * v
+            vel[:, k] = v
+        radius[k], present[k] = r, True
+
+    # Raw draws; scaled (same operations) by _finish, only for the returned draw.
+    raw_noise = (rng.standard_normal((T, 3)), rng.random(T), rng.standard_normal((T + 1, K, 3)), rng.standard_normal((T + 1, K, 3)))
+    return dict(
+        q_true0=q0, q_hat0=q_hat0, q_goal=qg, obstacle_radius=radius, obstacle_present=present,
+        obstacle_pos=pos, obstacle_vel=vel, true_tendon_distance_m=float(d_true), true_length_scale=scale,
+        bad_bounce=bad_bounce, raw_noise=raw_noise, sensor=sensor,
+    )
+
+
+def _finish(dr: Mapping[str, Any]) -> Tuple[EpisodeSpec, Dict[str, Any]]:
+    """(spec, extras) exactly as _sample_once returns them for the same draw."""
+    sensor, (tn, mr, pn, vn), present = dr["sensor"], dr["raw_noise"], dr["obstacle_present"]
+    tip_noise = tn * sensor.tip_noise_std_m
+    missing = mr < sensor.missing_reading_prob
+    pn = pn * sensor.obstacle_position_noise_std_m
+    vn = vn * sensor.obstacle_velocity_noise_std_m_s
+    pn[:, ~present] = 0.0
+    vn[:, ~present] = 0.0
+    qg = dr["q_goal"]
+    # = true_position(qg, 1.0, d_true, scale), bit for bit
+    goal = _position_exact(np.asarray(qg) * dr["true_length_scale"], 1.0, dr["true_tendon_distance_m"])
+    spec = EpisodeSpec(
+        q_true0=dr["q_true0"], q_hat0=dr["q_hat0"], goal=goal, obstacle_radius=dr["obstacle_radius"],
+        obstacle_present=present, obstacle_pos=dr["obstacle_pos"], obstacle_vel=dr["obstacle_vel"],
+        tip_noise=tip_noise, reading_missing=missing, obstacle_pos_noise=pn, obstacle_vel_noise=vn,
+        true_tendon_distance_m=dr["true_tendon_distance_m"], true_length_scale=dr["true_length_scale"],
+    )
+    return spec, {"q_goal": qg, "bad_bounce": dr["bad_bounce"]}
+
+
+def _fast_reject_reason(dr: Mapping[str, Any], sc: Scenario, arm: ArmConfig) -> Tuple[Optional[str], bool]:
+    """(reason, decided): :func:`_reject_reason` of the draw from compiled kernels; decided=False means
+    some value was within _GUARD_M of its threshold and the reference must judge."""
+    if dr["bad_bounce"]:
+        return "bounce_start_outside_box", True
+    p = dr["obstacle_present"]
+    if not p.any():
+        return None, True
+    rad = dr["obstacle_radius"][p]
+    d, s = dr["true_tendon_distance_m"], dr["true_length_scale"]
+    br = arm.body_radius_m
+    # Initial clearance of the true body (N_BODY_POINTS polyline).
+    lo, hi = sc.obstacles.initial_clearance_m
+    r = _initial_check_nb(dr["q_true0"], d, s, _xi(N_BODY_POINTS), np.ascontiguousarray(dr["obstacle_pos"][0, p]), rad + br, lo, np.inf if hi is None else hi, _GUARD_M)
+    if r == 0:
+        return None, False
+    if r == 1:
+        return "initial_clearance", True
+    # Base column (origin to base_keepout_m + 1e-12, as in _reject_reason).
+    r = _keepout_check_nb(dr["obstacle_pos"], p, dr["obstacle_radius"], sc.base_keepout_m + 1e-12, br, sc.avoid_margin_m, _GUARD_M)
+    if r == 0:
+        return None, False
+    if r == 1:
+        return "base_keepout", True
+    spec = _SpecView(dr)
+    a = _is_avoidable_fast(spec, arm, sc.avoid_margin_m)  # type: ignore[arg-type]
+    if a is None:
+        return None, False
+    return (None if a else "not_avoidable"), True
+
+
+class _SpecView:
+    """Attribute access to a draw dict (what is_avoidable reads of an EpisodeSpec)."""
+
+    __slots__ = ("_d",)
+
+    def __init__(self, d: Mapping[str, Any]) -> None:
+        self._d = d
+
+    def __getattr__(self, name: str) -> Any:
+        return self._d[name]
+
 
 
 def sample_episode_with_stats(
@@ -557,10 +1018,15 @@ def sample_episode_with_stats(
         raise ValueError(f"sensor must be a SensorConfig or None, got {type(sensor).__name__}")
     rejections: Dict[str, int] = {}
     for _ in range(scenario.max_retries):
-        spec, extras = _sample_once(rng, scenario, arm, sensor, int(max_steps), int(max_obstacles))
-        reason = _reject_reason(spec, scenario, arm, extras)
-        if reason is None:
-            return spec, {"rejections": rejections, "q_goal": extras["q_goal"]}
+        # = _sample_once + _reject_reason, faster (see the note at the top of the module).
+        draw = _draw(rng, scenario, arm, sensor, int(max_steps), int(max_obstacles))
+        reason, decided = _fast_reject_reason(draw, scenario, arm)
+        if not decided or reason is None:
+            spec, extras = _finish(draw)
+            if not decided:
+                reason = _reject_reason(spec, scenario, arm, extras)
+            if reason is None:
+                return spec, {"rejections": rejections, "q_goal": extras["q_goal"]}
         rejections[reason] = rejections.get(reason, 0) + 1
     raise RuntimeError(f"scenario {scenario.name!r}: no acceptable episode in {scenario.max_retries} draws; rejections {rejections}")
 

@@ -163,3 +163,104 @@ def test_overrides_work():
     s = sample_episode(np.random.default_rng(0), o, ARM, max_steps=50)
     np.testing.assert_allclose(np.linalg.norm(s.obstacle_vel[:, 0], axis=1), 0.06)
     assert Scenario.from_dict(base.to_dict()) == base
+
+
+# --------------------------------------------------------------------------------------------------
+# The fast sampling path equals the plain reference code (_sample_once + _reject_reason) bit for bit
+# --------------------------------------------------------------------------------------------------
+from cc_rl import scenarios as _S  # noqa: E402
+from cc_rl.obstacles import polyline_distance  # noqa: E402
+
+
+def _reference_sample(rng, sc, arm, T, K):
+    sensor = resolve_sensor(sc)
+    rejections = {}
+    for _ in range(sc.max_retries):
+        spec, extras = _S._sample_once(rng, sc, arm, sensor, T, K)
+        reason = _S._reject_reason(spec, sc, arm, extras)
+        if reason is None:
+            return spec, rejections, extras["q_goal"]
+        rejections[reason] = rejections.get(reason, 0) + 1
+    raise AssertionError("reference sampler gave up")
+
+
+_VARIANTS = [(n, None) for n in SCENARIOS] + [
+    ("random", {"obstacles.bounce_prob": 1.0}),  # every sphere bounces (many bad bounce starts)
+    ("mismatch", {"obstacles.count": [0, 2]}),  # episodes without obstacles too
+]
+
+
+@pytest.mark.parametrize("name,overrides", _VARIANTS)
+def test_fast_sampler_is_bit_identical_to_the_reference(name, overrides):
+    sc = load_scenario(name, overrides)
+    arm2 = ArmConfig(body_radius_m=0.01, tendon_min_m=0.08, tendon_max_m=0.12, dt_s=0.02)
+    for arm, T, seeds in ((ARM, 400, range(6)), (arm2, 90, range(2))):
+        for seed in seeds:
+            # two consecutive episodes from one rng: the rng is left in the same state too
+            ra, rb = np.random.default_rng(seed), np.random.default_rng(seed)
+            for _ in range(2):
+                a, stats = _S.sample_episode_with_stats(ra, sc, arm, max_steps=T, max_obstacles=K)
+                b, rej, q_goal = _reference_sample(rb, sc, arm, T, K)
+                for f in dataclasses.fields(EpisodeSpec):
+                    va, vb = np.asarray(getattr(a, f.name)), np.asarray(getattr(b, f.name))
+                    assert va.dtype == vb.dtype and np.array_equal(va, vb), (name, seed, f.name)
+                assert stats["rejections"] == rej and np.array_equal(stats["q_goal"], q_goal)
+                assert ra.bit_generator.state == rb.bit_generator.state
+
+
+def test_position_exact_is_kinematics_position_bitwise():
+    rng = np.random.default_rng(0)
+    q = rng.uniform(0.08, 0.12, (300, 3))
+    q[:40] = 0.1 + rng.uniform(-2e-4, 2e-4, (40, 3))  # nearly straight: the series branch
+    q[40] = 0.1  # straight
+    for i, qi in enumerate(q):
+        xi = float(rng.uniform(0.0, 1.0)) if i % 3 else 1.0
+        d = float(rng.uniform(0.012, 0.015))
+        assert np.array_equal(_S._position_exact(qi, xi, d), kinematics.position(qi, xi, d)), i
+
+
+def test_sign_draw_is_rng_choice():
+    ra, rb = np.random.default_rng(3), np.random.default_rng(3)
+    for i in range(200):
+        if i % 7 == 0:  # interleave with other draws
+            assert ra.uniform(0, 1) == rb.uniform(0, 1)
+        assert _S._sign(ra) == rb.choice([-1.0, 1.0])
+        if i % 5 == 0:
+            assert np.array_equal(_S._SIGNS[ra.integers(0, 2, size=3)], rb.choice([-1.0, 1.0], 3))
+    assert ra.bit_generator.state == rb.bit_generator.state
+
+
+def test_decision_kernels_agree_with_numpy_far_below_the_guard():
+    # The compiled bodies/distances only decide accept/reject, and only when every value is more than
+    # _GUARD_M from its threshold; they must therefore agree with the numpy reference far closer.
+    rng = np.random.default_rng(1)
+    q = rng.uniform(0.085, 0.115, (60, 3))
+    q[0] = 0.1
+    for d, s in ((ARM.tendon_distance_m, 1.0), (0.0125, 0.93)):
+        xi = np.linspace(0.0, 1.0, 21)
+        fast = np.empty((len(q), len(xi), 3))
+        _S._true_points_nb(q, xi, d, s, fast)
+        ref = true_position(q[:, None, :], xi, d, s)
+        assert np.max(np.abs(fast - ref)) < 1e-15
+        centres = rng.uniform(-0.1, 0.1, (50, 3)) + [0, 0, 0.05]
+        dist = np.sqrt([[_S._seg_dist2(ref, c, *p) for p in centres] for c in range(len(q))])
+        assert np.max(np.abs(dist - polyline_distance(ref, centres))) < 1e-15
+    assert _S._GUARD_M >= 1e4 * 1e-15
+
+
+def test_fast_is_avoidable_matches_the_reference_on_perturbed_specs():
+    rng = np.random.default_rng(2)
+    n_false = 0
+    for name in ("random", "mismatch", "paper-body"):
+        sc = load_scenario(name)
+        for seed in range(4):
+            spec = _spec(name, seed, T=400)
+            for _ in range(6):
+                # shift the obstacles towards the base: sometimes still avoidable, sometimes not
+                pos = spec.obstacle_pos * rng.uniform(0.2, 1.0) + rng.normal(0, 0.01, 3)
+                s2 = dataclasses.replace(spec, obstacle_pos=pos)
+                for m in (0.0, sc.avoid_margin_m, 0.01):
+                    got = is_avoidable(s2, ARM, margin_m=m)
+                    assert got == _S._is_avoidable_reference(s2, ARM, margin_m=m)
+                    n_false += not got
+    assert n_false > 0
