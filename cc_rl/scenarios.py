@@ -731,6 +731,41 @@ def _avoid_search_nb(q0, d, scale, xi, grid_bodies, grid_spheres, centres, thres
 
 
 @njit(cache=True, fastmath=False, nogil=True)
+def _avoidable_nb(obs_pos, present, radius, stride, margin, q0, d, scale, xi, grid_bodies, grid_spheres, s_max, body_radius, guard):
+    """_is_avoidable_reference after its stride/margin computation ('near' filter of the checked
+    steps, candidate search) as one kernel: 1 = avoidable, -1 = not, 0 = undecided (a value within
+    ``guard`` of a threshold)."""
+    n, K = obs_pos.shape[0], obs_pos.shape[1]
+    cut = s_max + body_radius + margin
+    n_idx = (n + stride - 1) // stride
+    last_extra = (n_idx - 1) * stride != n - 1
+    m_max = (n_idx + 1) * K
+    centres = np.empty((m_max, 3))
+    thr = np.empty(m_max)
+    m = 0
+    for j in range(n_idx + 1):
+        if j < n_idx:
+            i = j * stride
+        elif last_extra:
+            i = n - 1
+        else:
+            break
+        for k in range(K):
+            if present[k]:
+                px, py, pz = obs_pos[i, k, 0], obs_pos[i, k, 1], obs_pos[i, k, 2]
+                e = math.sqrt(px * px + py * py + pz * pz) - radius[k]
+                if e < cut - guard:
+                    centres[m, 0], centres[m, 1], centres[m, 2] = px, py, pz
+                    thr[m] = radius[k] + body_radius + margin
+                    m += 1
+                elif e < cut + guard:
+                    return 0
+    if m == 0:
+        return 1
+    return _avoid_search_nb(q0, d, scale, xi, grid_bodies, grid_spheres, centres[:m], thr[:m], guard)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
 def _goal_ok_nb(q0, qgs, d, scale, min_dist, guard):
     """Index of the first goal configuration whose true tip is >= min_dist from q0's true tip (0 if
     none, as argmax of an all-False mask), or -1 if undecided within ``guard``."""
@@ -804,26 +839,18 @@ def _is_avoidable_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_sam
     present = np.asarray(spec.obstacle_present, dtype=bool)
     if not present.any():
         return True
-    # Identical to _is_avoidable_reference up to the candidate search.
+    # Stride and margin exactly as _is_avoidable_reference (numpy: spacing // step can sit on an
+    # integer, e.g. 0.04 m/s * 25 ms = 1 mm steps for 2 mm spacing, so its rounding must be numpy's).
     pos_all = spec.obstacle_pos[:, present, :]
     step = np.linalg.norm(np.diff(pos_all, axis=0), axis=-1).max() if pos_all.shape[0] > 1 else 0.0
     stride = max(1, int(spacing_m // step)) if step > 0 else pos_all.shape[0]
-    # = np.unique(np.r_[np.arange(0, n, stride), n - 1]) (arange is sorted; n - 1 >= its last)
-    idx = np.arange(0, pos_all.shape[0], stride)
-    if idx[-1] != pos_all.shape[0] - 1:
-        idx = np.append(idx, pos_all.shape[0] - 1)
     margin_m = margin_m + 0.5 * step * stride if stride > 1 else margin_m
-    pos = pos_all[idx].reshape(-1, 3)
-    rad = np.tile(spec.obstacle_radius[present], len(idx))
-    s_max = arm.tendon_max_m * spec.true_length_scale
-    near = np.linalg.norm(pos, axis=1) - rad < s_max + arm.body_radius_m + margin_m
-    if not near.any():
-        return True
-    pos, rad = pos[near], rad[near]
     d, s = spec.true_tendon_distance_m, spec.true_length_scale
-    thr = rad + arm.body_radius_m + margin_m
-    q0 = np.ascontiguousarray(spec.q_true0, dtype=np.float64)
-    r = _avoid_search_nb(q0, d, s, _xi(N_AVOID_POINTS), *_grid_bodies(arm, d, s, n_samples), pos, thr, _GUARD_M)
+    r = _avoidable_nb(
+        np.ascontiguousarray(spec.obstacle_pos, dtype=np.float64), present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64),
+        stride, float(margin_m), np.ascontiguousarray(spec.q_true0, dtype=np.float64), d, s, _xi(N_AVOID_POINTS),
+        *_grid_bodies(arm, d, s, n_samples), arm.tendon_max_m * s, arm.body_radius_m, _GUARD_M,
+    )
     return None if r == 0 else r == 1
 
 

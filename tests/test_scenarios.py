@@ -264,3 +264,17 @@ def test_fast_is_avoidable_matches_the_reference_on_perturbed_specs():
                     assert got == _S._is_avoidable_reference(s2, ARM, margin_m=m)
                     n_false += not got
     assert n_false > 0
+
+
+@pytest.mark.parametrize("name", ["random", "mismatch", "transient"])
+def test_undecided_draws_fall_back_to_the_reference(name, monkeypatch):
+    # With a huge guard every compiled decision is 'undecided': the reference judges every draw.
+    monkeypatch.setattr(_S, "_GUARD_M", 0.05)
+    sc = load_scenario(name)
+    for seed in range(3):
+        a, stats = _S.sample_episode_with_stats(np.random.default_rng(seed), sc, ARM, max_steps=200, max_obstacles=K)
+        b, rej, _ = _reference_sample(np.random.default_rng(seed), sc, ARM, 200, K)
+        assert stats["rejections"] == rej
+        for f in dataclasses.fields(EpisodeSpec):
+            assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
+        assert is_avoidable(a, ARM) == _S._is_avoidable_reference(a, ARM)
