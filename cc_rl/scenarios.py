@@ -901,14 +901,19 @@ def _draw(rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: Sensor
     ob = sc.obstacles
     n_obs = int(rng.integers(ob.count[0], ob.count[1] + 1))
     draws = []
+    uniform, integers, random = rng.uniform, rng.integers, rng.random
+    (l0, l1), (x0, x1), (e0, e1) = ob.ref_lambda, ob.ref_xi, ob.elevation_rad
+    (o0, o1), (s0, s1), (c0, c1), (r0, r1) = ob.offset_m, ob.speed_m_s, ob.crossing_time_s, ob.radius_m
+    two_pi, bounce_prob = 2.0 * np.pi, ob.bounce_prob
     for k in range(K):
-        lam, xi = _uniform(rng, ob.ref_lambda), _uniform(rng, ob.ref_xi)
-        psi = rng.uniform(0.0, 2.0 * np.pi)
-        elev = _uniform(rng, ob.elevation_rad) * _sign(rng)
-        side = _sign(rng)
-        offset, speed = _uniform(rng, ob.offset_m), _uniform(rng, ob.speed_m_s)
-        tc, r = _uniform(rng, ob.crossing_time_s), _uniform(rng, ob.radius_m)
-        bounce = rng.random() < ob.bounce_prob
+        # the calls of _sample_once (_uniform(rng, r) = rng.uniform(r[0], r[1]); _sign: see there)
+        lam, xi = uniform(l0, l1), uniform(x0, x1)
+        psi = uniform(0.0, two_pi)
+        elev = uniform(e0, e1) * _SIGN_VALUES[integers(0, 2)]
+        side = _SIGN_VALUES[integers(0, 2)]
+        offset, speed = uniform(o0, o1), uniform(s0, s1)
+        tc, r = uniform(c0, c1), uniform(r0, r1)
+        bounce = random() < bounce_prob
         if k < n_obs:
             draws.append((k, lam, xi, psi, elev, side, offset, speed, tc, r, bounce))
 
@@ -1018,7 +1023,6 @@ class _SpecView:
 
     def __getattr__(self, name: str) -> Any:
         return self._d[name]
-
 
 
 def sample_episode_with_stats(
