@@ -1,0 +1,39 @@
+#!/usr/bin/env python
+"""Print the training cost of every shipped model (baselines/models/*/config.json) as a Markdown table.
+
+    python baselines/training_summary.py > baselines/training.md
+
+Wall time is the run's environment steps divided by the throughput train.py measured and recorded in
+config.json (``throughput_steps_per_s``, one entry per session of a resumed run).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+MODELS = Path(__file__).resolve().parent / "models"
+
+
+def main() -> int:
+    rows = []
+    for cfg_path in sorted(MODELS.glob("*/config.json")):
+        c = json.loads(cfg_path.read_text())
+        steps = int(c.get("final_num_timesteps", 0))
+        rates = [float(r) for r in c.get("throughput_steps_per_s", []) if r]
+        rate = sum(rates) / len(rates) if rates else float("nan")
+        variant = "residual" if c["residual"] else "direct"
+        rows.append((cfg_path.parent.name, c["algo"].upper(), variant, c["scenario"], c["seed"], c["n_envs"], steps, rate, steps / rate / 60.0))
+    if not rows:
+        print("no shipped models under baselines/models/", file=sys.stderr)
+        return 1
+    print("| model | algo | variant | trained on | seed | n_envs | env steps | steps/s | wall time (min) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| `{r[0]}` | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[5]} | {r[6]:,} | {r[7]:.0f} | {r[8]:.1f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
