@@ -16,7 +16,8 @@ training (< 1_000_000) and validation (5_000_000 ...) seeds. Same command -> sam
 Outputs in ``--out`` (each written atomically): ``episodes.csv`` (one row per episode: policy,
 scenario, episode, seed and the fields of :mod:`cc_rl.metrics`), ``aggregate.json`` (per policy and
 scenario, every aggregate metric as mean / 95 % bootstrap CI / n, plus the run's metadata),
-``results.md`` (the comparison table, also printed), ``success_collision.png``, ``clearance.png``,
+``results.md`` (the comparison table, also printed), ``summary.md`` (success / collision per
+policy and scenario, training seeds of an agent pooled), ``success_collision.png``, ``clearance.png``,
 ``trajectory.png`` (episode 0 of each policy on one scenario) and, with ``--video``, one MP4 per policy.
 """
 
@@ -36,7 +37,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
 DEFAULT_OUT = ROOT / "baselines" / "results"
-DEFAULT_EPISODES = 30
+DEFAULT_EPISODES = 100
 ENV_DIRECT = "cc_rl/TendonArmAvoid-v0"
 ENV_RESIDUAL = "cc_rl/TendonArmAvoidResidual-v0"
 
@@ -240,6 +241,37 @@ TABLE_COLUMNS = [
 ]
 
 
+def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes: int) -> str:
+    """Success and collision rates per policy and scenario, with the seeds of a trained agent pooled
+    into one row: the mean over seeds and, in brackets, the lowest and highest seed."""
+    import re
+
+    groups: Dict[str, List[str]] = {}
+    for lab in agg:
+        groups.setdefault(re.sub(r",s\d+(?=[,\]])", "", lab), []).append(lab)
+    lines = [
+        f"Success / collision rate per scenario ({episodes} evaluation episodes per policy and scenario). "
+        "Baselines: mean [95% bootstrap CI]. Trained agents: mean over training seeds [lowest, highest seed].",
+        "",
+        "| policy | seeds | " + " | ".join(scenarios) + " |",
+        "|" + "---|" * (2 + len(scenarios)),
+    ]
+    for name, labs in groups.items():
+        cells = []
+        for sc in scenarios:
+            parts = []
+            for metric in ("success_rate", "collision_rate"):
+                vals = [agg[lab][sc][metric]["mean"] for lab in labs]
+                if len(labs) == 1:
+                    a = agg[labs[0]][sc][metric]
+                    parts.append(f"{a['mean']:.2f} [{a['ci_low']:.2f}, {a['ci_high']:.2f}]")
+                else:
+                    parts.append(f"{sum(vals) / len(vals):.2f} [{min(vals):.2f}, {max(vals):.2f}]")
+            cells.append(" / ".join(parts))
+        lines.append(f"| {name} | {len(labs)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes: int, seed: int) -> str:
     """The comparison table: mean [95 % bootstrap CI] per policy and scenario."""
     from cc_rl.metrics import format_ci
@@ -401,6 +433,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     _atomic_text(out / "aggregate.json", json.dumps({"meta": meta, "results": agg}, indent=1, default=float))
     table = markdown_table(agg, scenarios, args.episodes, args.seed)
     _atomic_text(out / "results.md", table)
+    _atomic_text(out / "summary.md", summary_table(agg, scenarios, args.episodes))
     if not args.no_plots:
         write_plots(out, rows, agg, trajs, scenarios)
     if args.video:

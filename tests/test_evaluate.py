@@ -35,6 +35,25 @@ def test_baseline_run_writes_documented_schema(tmp_path):
     assert agg["meta"]["reset_seeds"] == [10_000_000, 10_000_002]
     md = (out / "results.md").read_text()
     assert md.count("| paper-tip |") == 2 and "success" in md
+    summary = (out / "summary.md").read_text()
+    assert "| paper | 1 |" in summary and "| zero | 1 |" in summary
+
+
+def test_summary_pools_training_seeds_into_one_row():
+    def cell(success, collision):
+        return {"success_rate": {"mean": success, "ci_low": 0.0, "ci_high": 1.0, "n": 10},
+                "collision_rate": {"mean": collision, "ci_low": 0.0, "ci_high": 1.0, "n": 10}}
+
+    agg = {
+        "paper": {"s1": cell(0.1, 0.9)},
+        "sac-residual[random,s0,model]": {"s1": cell(0.2, 0.8)},
+        "sac-residual[random,s1,model]": {"s1": cell(0.4, 0.5)},
+        "sac-residual[random,s2,model]": {"s1": cell(0.3, 0.6)},
+    }
+    rows = [line for line in evaluate.summary_table(agg, ["s1"], 10).splitlines() if line.startswith("| ") and "---" not in line]
+    assert rows[1] == "| paper | 1 | 0.10 [0.00, 1.00] / 0.90 [0.00, 1.00] |"
+    # mean over the three seeds [lowest, highest]
+    assert rows[2] == "| sac-residual[random,model] | 3 | 0.30 [0.20, 0.40] / 0.63 [0.50, 0.80] |"
 
 
 def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
