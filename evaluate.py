@@ -34,16 +34,14 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from cc_rl.cli import UserError, run_cli
+
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
 DEFAULT_OUT = ROOT / "baselines" / "results"
 DEFAULT_EPISODES = 100
 ENV_DIRECT = "cc_rl/TendonArmAvoid-v0"
 ENV_RESIDUAL = "cc_rl/TendonArmAvoidResidual-v0"
-
-
-class UserError(Exception):
-    """Bad input: printed as one line, exit code 2."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -392,12 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return _run(args, list(sys.argv[1:] if argv is None else argv))
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return run_cli(build_parser(), _run, argv)
 
 
 def _run(args: argparse.Namespace, argv: List[str]) -> int:

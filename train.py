@@ -42,6 +42,8 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from cc_rl.cli import UserError, run_cli
+
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CONF_DIR = ROOT / "configs" / "hyperparams"
 ALGOS = ("sac", "td3", "ppo")
@@ -49,10 +51,6 @@ ENV_DIRECT = "cc_rl/TendonArmAvoid-v0"
 ENV_RESIDUAL = "cc_rl/TendonArmAvoidResidual-v0"
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std", "env_kwargs", "zero_init_actor", "actor_log_std_init", "policy_warmup")
-
-
-class UserError(Exception):
-    """A problem with the user's input: printed as one line, exit code 2."""
 
 
 def env_id_for(residual: bool) -> str:
@@ -300,12 +298,7 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return _run(args, list(sys.argv[1:] if argv is None else argv))
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return run_cli(build_parser(), _run, argv)
 
 
 def _run(args: argparse.Namespace, argv: List[str]) -> int:
