@@ -196,6 +196,12 @@ def evaluate(specs: List[PolicySpec], scenarios: List[str], episodes: int, seed:
 # Writing
 
 
+def _display_path(path: Path) -> str:
+    """``path`` relative to the repository when inside it (results stay identical across clones)."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+
 def _atomic_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
     tmp.write_text(text)
@@ -419,7 +425,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         "reset_seeds": [10_000_000 + 100_000 * args.seed, 10_000_000 + 100_000 * args.seed + args.episodes - 1],
         "bootstrap_resamples": args.bootstrap,
         "confidence": 0.95,
-        "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": str(s.path)} if s.path else {})} for s in specs},
+        "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})} for s in specs},
         "scenarios": scenarios,
         "wall_time_s": round(time.time() - t0, 1),
     }
