@@ -315,13 +315,15 @@ def write_plots(out: Path, rows: List[Dict[str, Any]], agg: Dict[str, Dict[str, 
     labels = list(agg)
     x = np.arange(len(scenarios))
     w = 0.8 / max(1, len(labels))
+    # one distinct colour per policy (the default cycle repeats after 10)
+    colours = plt.get_cmap("tab20" if len(labels) > 10 else "tab10")(np.arange(len(labels)) % 20)
     fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.6 * len(scenarios) + 2), 6), sharex=True)
     for ax, m, title in ((axes[0], "success_rate", "success rate"), (axes[1], "collision_rate", "collision rate")):
         for j, lab in enumerate(labels):
             mean = np.array([agg[lab][sc][m]["mean"] for sc in scenarios])
             lo = np.array([agg[lab][sc][m]["ci_low"] for sc in scenarios])
             hi = np.array([agg[lab][sc][m]["ci_high"] for sc in scenarios])
-            ax.bar(x + (j - (len(labels) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=2, label=lab)
+            ax.bar(x + (j - (len(labels) - 1) / 2) * w, mean, w, yerr=[mean - lo, hi - mean], capsize=2, label=lab, color=colours[j])
         ax.set_ylabel(title)
         ax.set_ylim(0, 1.05)
     axes[1].set_xticks(x, scenarios)
