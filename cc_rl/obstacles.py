@@ -160,18 +160,24 @@ def trajectory(path: Path, radius_m: float, T: int, dt: float) -> Tuple[np.ndarr
     raise ValueError(f"path must be one of LinearPath, BouncePath, WaypointPath ({list(PATH_TYPES)}), got {type(path).__name__}")
 
 
+def _check_polylines(points: np.ndarray, centres: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Polylines (C, M>=2, 3) and centres (N, 3) as C-contiguous float64, or a ValueError naming the shape."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    if points.ndim != 3 or points.shape[1] < 2 or points.shape[2] != 3:
+        raise ValueError(f"points must have shape (C, M>=2, 3), got {points.shape}")
+    if centres.ndim != 2 or centres.shape[1] != 3:
+        raise ValueError(f"centres must have shape (N, 3), got {centres.shape}")
+    return points, centres
+
+
 def polyline_distance(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Distance (m) from each centre to each polyline.
 
     ``points`` (C, M, 3): C polylines of M >= 2 vertices (e.g. dense backbone points, base first);
     ``centres`` (N, 3). Returns (C, N): the point-to-segment distance minimised over the segments.
     """
-    points = np.asarray(points, dtype=np.float64)
-    centres = np.asarray(centres, dtype=np.float64)
-    if points.ndim != 3 or points.shape[1] < 2 or points.shape[2] != 3:
-        raise ValueError(f"points must have shape (C, M>=2, 3), got {points.shape}")
-    if centres.ndim != 2 or centres.shape[1] != 3:
-        raise ValueError(f"centres must have shape (N, 3), got {centres.shape}")
+    points, centres = _check_polylines(points, centres)
     a = points[:, :-1, None, :]  # (C, S, 1, 3)
     ab = (points[:, 1:] - points[:, :-1])[:, :, None, :]
     ap = centres[None, None, :, :] - a  # (C, S, N, 3)
@@ -213,13 +219,8 @@ def first_clear_polyline(points: np.ndarray, centres: np.ndarray, thresholds: np
     ``np.flatnonzero((polyline_distance(points, centres) >= thresholds).all(axis=1))[0]`` but compiled
     and stopping at the first violation, which makes rejection sampling of scenarios cheap.
     """
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    points, centres = _check_polylines(points, centres)
     thresholds = np.ascontiguousarray(thresholds, dtype=np.float64)
-    if points.ndim != 3 or points.shape[1] < 2 or points.shape[2] != 3:
-        raise ValueError(f"points must have shape (C, M>=2, 3), got {points.shape}")
-    if centres.ndim != 2 or centres.shape[1] != 3:
-        raise ValueError(f"centres must have shape (N, 3), got {centres.shape}")
     if thresholds.shape != (centres.shape[0],):
         raise ValueError(f"thresholds must have shape ({centres.shape[0]},), got {thresholds.shape}")
     return int(_first_clear_polyline(points, centres, thresholds))
