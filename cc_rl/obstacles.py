@@ -188,24 +188,30 @@ def polyline_distance(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, fastmath=False, nogil=True)
+def polyline_dist2_point(points: np.ndarray, c: int, px: float, py: float, pz: float) -> float:
+    """Squared distance (m^2) from point p to polyline ``points[c]`` (compiled; the operations of
+    :func:`polyline_distance`)."""
+    best = np.inf
+    for m in range(points.shape[1] - 1):
+        ax, ay, az = points[c, m, 0], points[c, m, 1], points[c, m, 2]
+        bx, by, bz = points[c, m + 1, 0] - ax, points[c, m + 1, 1] - ay, points[c, m + 1, 2] - az
+        wx, wy, wz = px - ax, py - ay, pz - az
+        h = (wx * bx + wy * by + wz * bz) / max(bx * bx + by * by + bz * bz, 1e-300)
+        h = min(max(h, 0.0), 1.0)
+        dx, dy, dz = wx - h * bx, wy - h * by, wz - h * bz
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best = d2
+    return best
+
+
+@njit(cache=True, fastmath=False, nogil=True)
 def _first_clear_polyline(points: np.ndarray, centres: np.ndarray, thresholds: np.ndarray) -> int:
-    C, M = points.shape[0], points.shape[1]
-    for c in range(C):
+    for c in range(points.shape[0]):
         clear = True
         for n in range(centres.shape[0]):
-            px, py, pz = centres[n, 0], centres[n, 1], centres[n, 2]
-            t2 = thresholds[n] * thresholds[n]
-            for m in range(M - 1):
-                ax, ay, az = points[c, m, 0], points[c, m, 1], points[c, m, 2]
-                bx, by, bz = points[c, m + 1, 0] - ax, points[c, m + 1, 1] - ay, points[c, m + 1, 2] - az
-                wx, wy, wz = px - ax, py - ay, pz - az
-                h = (wx * bx + wy * by + wz * bz) / max(bx * bx + by * by + bz * bz, 1e-300)
-                h = min(1.0, max(0.0, h))
-                dx, dy, dz = wx - h * bx, wy - h * by, wz - h * bz
-                if dx * dx + dy * dy + dz * dz < t2:
-                    clear = False
-                    break
-            if not clear:
+            if polyline_dist2_point(points, c, centres[n, 0], centres[n, 1], centres[n, 2]) < thresholds[n] * thresholds[n]:
+                clear = False
                 break
         if clear:
             return c

@@ -54,7 +54,7 @@ from numba import njit
 from cc_rl import kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
 from cc_rl.resources import config_dir
-from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_distance, trajectory
+from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance, trajectory
 
 # How :func:`sample_episode` is fast (it returns exactly what the plain reference code
 # :func:`_sample_once` + :func:`_reject_reason` returns -- same specs bit for bit, same rng use):
@@ -596,30 +596,13 @@ def _true_points_nb(q, xi, d, scale, out):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _seg_dist2(points, c, px, py, pz):
-    """Squared distance from a point to polyline ``points[c]`` (the operations of polyline_distance)."""
-    best = np.inf
-    for m in range(points.shape[1] - 1):
-        ax, ay, az = points[c, m, 0], points[c, m, 1], points[c, m, 2]
-        bx, by, bz = points[c, m + 1, 0] - ax, points[c, m + 1, 1] - ay, points[c, m + 1, 2] - az
-        wx, wy, wz = px - ax, py - ay, pz - az
-        h = (wx * bx + wy * by + wz * bz) / max(bx * bx + by * by + bz * bz, 1e-300)
-        h = min(max(h, 0.0), 1.0)
-        dx, dy, dz = wx - h * bx, wy - h * by, wz - h * bz
-        d2 = dx * dx + dy * dy + dz * dz
-        if d2 < best:
-            best = d2
-    return best
-
-
-@njit(cache=True, fastmath=False, nogil=True)
 def _clearance_check_nb(points, centres, offsets, lo, hi, guard):
     """Decision ``any(dist(points[0], centres[n]) - offsets[n] < lo or > hi)`` for one polyline:
     1 = surely yes, -1 = surely no, 0 = undecided (no sure 'yes' and some value within ``guard`` of
     a bound)."""
     undecided = False
     for n in range(centres.shape[0]):
-        c = math.sqrt(_seg_dist2(points, 0, centres[n, 0], centres[n, 1], centres[n, 2])) - offsets[n]
+        c = math.sqrt(polyline_dist2_point(points, 0, centres[n, 0], centres[n, 1], centres[n, 2])) - offsets[n]
         if c < lo - guard or c > hi + guard:
             return 1
         if c < lo + guard or c > hi - guard:
@@ -672,7 +655,7 @@ def _any_clear_nb(points, spheres, centres, thresholds, guard):
             far = R + t + 2.0 * guard
             if ex * ex + ey * ey + ez * ez >= far * far:
                 continue
-            d2 = _seg_dist2(points, c, px, py, pz)
+            d2 = polyline_dist2_point(points, c, px, py, pz)
             if d2 < (t - guard) * (t - guard):
                 blocked = True
                 last = n
@@ -706,7 +689,7 @@ def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
             continue
         off = radius[k] + body_radius
         for i in range(pos.shape[0]):
-            c = math.sqrt(_seg_dist2(column, 0, pos[i, k, 0], pos[i, k, 1], pos[i, k, 2])) - off
+            c = math.sqrt(polyline_dist2_point(column, 0, pos[i, k, 0], pos[i, k, 1], pos[i, k, 2])) - off
             if c < margin - guard:
                 return 1
             if c < margin + guard:

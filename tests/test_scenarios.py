@@ -169,7 +169,7 @@ def test_overrides_work():
 # The fast sampling path equals the plain reference code (_sample_once + _reject_reason) bit for bit
 # --------------------------------------------------------------------------------------------------
 from cc_rl import scenarios as _S  # noqa: E402
-from cc_rl.obstacles import polyline_distance  # noqa: E402
+from cc_rl.obstacles import polyline_dist2_point, polyline_distance  # noqa: E402
 
 
 def _reference_sample(rng, sc, arm, T, K):
@@ -243,7 +243,7 @@ def test_decision_kernels_agree_with_numpy_far_below_the_guard():
         ref = true_position(q[:, None, :], xi, d, s)
         assert np.max(np.abs(fast - ref)) < 1e-15
         centres = rng.uniform(-0.1, 0.1, (50, 3)) + [0, 0, 0.05]
-        dist = np.sqrt([[_S._seg_dist2(ref, c, *p) for p in centres] for c in range(len(q))])
+        dist = np.sqrt([[polyline_dist2_point(ref, c, *p) for p in centres] for c in range(len(q))])
         assert np.max(np.abs(dist - polyline_distance(ref, centres))) < 1e-15
     assert _S._GUARD_M >= 1e4 * 1e-15
 

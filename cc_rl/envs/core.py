@@ -414,25 +414,8 @@ def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d, J, PHT, S, Sinv,
 
 
 @njit(**_JIT)
-def segment_distance(ax, ay, az, bx, by, bz, px, py, pz):
-    """Distance (m) from point p to the segment [a, b]."""
-    ex, ey, ez = bx - ax, by - ay, bz - az
-    wx, wy, wz = px - ax, py - ay, pz - az
-    ee = ex * ex + ey * ey + ez * ez
-    t = 0.0
-    if ee > 0.0:
-        t = (wx * ex + wy * ey + wz * ez) / ee
-        if t < 0.0:
-            t = 0.0
-        elif t > 1.0:
-            t = 1.0
-    dx, dy, dz = wx - t * ex, wy - t * ey, wz - t * ez
-    return math.sqrt(dx * dx + dy * dy + dz * dz)
-
-
-@njit(**_JIT)
 def segment_distance2(ax, ay, az, bx, by, bz, px, py, pz):
-    """Squared distance (m^2) from point p to the segment [a, b] (``segment_distance`` squared)."""
+    """Squared distance (m^2) from point p to the segment [a, b]."""
     ex, ey, ez = bx - ax, by - ay, bz - az
     wx, wy, wz = px - ax, py - ay, pz - az
     dot = wx * ex + wy * ey + wz * ez
