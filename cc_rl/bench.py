@@ -98,7 +98,14 @@ def bench_single(env_id: str, min_time: float, chunk: int = 500) -> Dict[str, fl
 
 # --------------------------------------------------------------------------------------- 2. batched
 def sim_bytes(sim: Any) -> int:
-    return sum(v.nbytes for v in vars(sim).values() if isinstance(v, np.ndarray) and v.base is None)
+    """Bytes of the distinct buffers behind the sim's arrays (views counted once, at their owner)."""
+    owners = {}
+    for v in vars(sim).values():
+        if isinstance(v, np.ndarray):
+            while isinstance(v.base, np.ndarray):
+                v = v.base
+            owners[id(v)] = v.nbytes
+    return sum(owners.values())
 
 
 def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "random") -> Dict[str, float]:

@@ -58,15 +58,17 @@ from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyli
 
 # How :func:`sample_episode` is fast (it returns exactly what the plain reference code
 # :func:`_sample_once` + :func:`_reject_reason` returns -- same specs bit for bit, same rng use):
-# * the rng calls are the reference's, in the same order;
-# * every STORED value (start line, trajectories, goal) is computed with the same numpy operations on
-#   the same types as the reference (:func:`_position_exact` is kinematics.position minus validation
-#   and the unused derivatives), so it is bit-identical;
+# * one compiled kernel, :func:`_sample_nb`, draws and judges every attempt; numba's Generator methods
+#   are numpy's, so its rng calls (the reference's, in the same order) give the same numbers;
+# * every STORED value (start line, trajectories, goal) is computed with the reference's float
+#   operations in the reference's order (:func:`_position_exact_nb` = kinematics.position), so it is
+#   bit-identical;
 # * the accept/reject DECISIONS (goal distance, initial clearance, base keep-out, avoidability) use
 #   compiled kernels (:func:`_true_points_nb`, ...) whose distances agree with the numpy reference to
 #   ~1e-16 m (ulps of 0.1 m values) but are not guaranteed bit-identical; a decision is taken from them
 #   only if every compared value is more than ``_GUARD_M`` (1e-10 m) from its threshold, otherwise the
-#   draw is re-judged with the reference code. So decisions are those of the reference code exactly.
+#   whole episode is redrawn by the reference code from the rng's saved state. So decisions are those
+#   of the reference code exactly.
 _GUARD_M = 1e-10
 
 SCENARIO_DIR = config_dir() / "scenarios"
@@ -767,30 +769,7 @@ def _goal_ok_nb(q0, qgs, d, scale, min_dist, guard):
     return 0
 
 
-def _position_exact(q: np.ndarray, xi: float, d: float) -> np.ndarray:
-    """``kinematics.position(q, xi, d)`` for ONE configuration q (3,) and a scalar xi, without the
-    validation and the unused derivatives: the same numpy operations on the same (scalar) types, so
-    bit-identical (tests/test_scenarios.py checks it)."""
-    q = np.asarray(q, dtype=np.float64)
-    xi = np.asarray(xi, dtype=np.float64)
-    u, v, lp = kinematics._bending(q, float(d))
-    L = xi * lp / 3.0
-    w = (u * u + v * v) * L * L
-    if w < kinematics._SERIES_W:
-        g1 = 0.5 - w / 24.0 + w**2 / 720.0 - w**3 / 40320.0
-        g2 = 1.0 - w / 6.0 + w**2 / 120.0 - w**3 / 5040.0
-    else:
-        ts = np.sqrt(w)
-        y = np.pi * (ts / _TWO_PI)  # np.sinc(x) = sin(pi x) / (pi x)
-        g1 = 0.5 * (np.sin(y) / y) ** 2
-        y = np.pi * (ts / np.pi)
-        g2 = np.sin(y) / y
-    lat = L * L * g1
-    return np.array([u * lat, v * lat, L * g2])
-
-
 _XI_CACHE: Dict[int, np.ndarray] = {}
-_T_CACHE: Dict[Tuple[int, float], np.ndarray] = {}
 _BODY_CACHE: Dict[Tuple[float, ...], Tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -822,190 +801,355 @@ def _is_avoidable_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_sam
     present = np.asarray(spec.obstacle_present, dtype=bool)
     if not present.any():
         return True
-    # Stride and margin exactly as _is_avoidable_reference (numpy: spacing // step can sit on an
-    # integer, e.g. 0.04 m/s * 25 ms = 1 mm steps for 2 mm spacing, so its rounding must be numpy's).
-    pos_all = spec.obstacle_pos[:, present, :]
-    step = np.linalg.norm(np.diff(pos_all, axis=0), axis=-1).max() if pos_all.shape[0] > 1 else 0.0
-    stride = max(1, int(spacing_m // step)) if step > 0 else pos_all.shape[0]
-    margin_m = margin_m + 0.5 * step * stride if stride > 1 else margin_m
+    pos = np.ascontiguousarray(spec.obstacle_pos, dtype=np.float64)
+    stride, margin_m = _stride_margin_nb(pos, present, spacing_m, margin_m)
     d, s = spec.true_tendon_distance_m, spec.true_length_scale
     r = _avoidable_nb(
-        np.ascontiguousarray(spec.obstacle_pos, dtype=np.float64), present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64),
+        pos, present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64),
         stride, float(margin_m), np.ascontiguousarray(spec.q_true0, dtype=np.float64), d, s, _xi(N_AVOID_POINTS),
         *_grid_bodies(arm, d, s, n_samples), arm.tendon_max_m * s, arm.body_radius_m, _GUARD_M,
     )
     return None if r == 0 else r == 1
 
 
-_SIGNS = np.array([-1.0, 1.0])
-_SIGN_VALUES = (-1.0, 1.0)
+# --------------------------------------------------------------------------------------------------
+# The compiled sampler: _sample_once + _reject_reason as one numba kernel
+# --------------------------------------------------------------------------------------------------
+# numba's np.random.Generator methods (uniform, integers, random, standard_normal) are ports of
+# numpy's and advance the same bit generator, so the kernel makes the reference's rng calls in the
+# reference's order and gets the same numbers (tests/test_scenarios.py checks the methods and whole
+# episodes). Stored values use the reference's operations in its order; sin/cos/sqrt/mod are libm's
+# in both. One trap: numba folds ``pow(w, 2.0)`` into ``w * w``, numpy scalars call libm ``pow``
+# (they differ in ~1e-3 of cases), so the exponents come from the parameter vector at run time.
+
+# Indices of the scenario parameter vector (see EpisodeSampler._params).
+(_SP_QLO, _SP_QHI, _SP_D, _SP_DS0, _SP_DS1, _SP_LS0, _SP_LS1, _SP_ST_FIXED, _SP_ST_Q, _SP_ST_JIT, _SP_ST_MARGIN,
+ _SP_GO_FIXED, _SP_GO_Q, _SP_GO_JIT, _SP_GO_MIN, _SP_ES_MODE, _SP_ES_OFF0, _SP_ES_OFF1, _SP_N0, _SP_N1,
+ _SP_LAM0, _SP_LAM1, _SP_XI0, _SP_XI1, _SP_EL0, _SP_EL1, _SP_OFF0, _SP_OFF1, _SP_SPD0, _SP_SPD1, _SP_TC0,
+ _SP_TC1, _SP_R0, _SP_R1, _SP_BOUNCE, _SP_BOX_LO, _SP_BOX_HI, _SP_TIP_STD, _SP_MISS_P, _SP_OPOS_STD,
+ _SP_OVEL_STD, _SP_IC_LO, _SP_IC_HI, _SP_KEEPOUT_TOP, _SP_BODY_R, _SP_MARGIN, _SP_RETRIES, _SP_GRID_D,
+ _SP_GRID_S, _SP_SPACING, _SP_TWO, _SP_THREE) = (
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 12, 13, 14, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32,
+    33, 34, 35, 36, 37, 38, 39, 42, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59)
+_N_SP = 60
+_ESTIMATE_MODES = ("random", "true", "offset")
+#: Rejection reasons, in the order of the kernel's counts.
+_REASONS = ("bounce_start_outside_box", "initial_clearance", "base_keepout", "not_avoidable")
+#: Kernel status: accepted / a value within the guard of its threshold (the reference must judge) /
+#: max_retries exhausted / a bouncing sphere larger than its box.
+_OK, _UNDECIDED, _EXHAUSTED, _BOX_TOO_SMALL = 0, 1, 2, 3
+#: Layout of the kernel's float output: q_true0, q_hat0, q_goal, goal (3 each), d_true, scale, then
+#: radius (K) and present (K, 0/1).
+_F_Q0, _F_QHAT0, _F_QGOAL, _F_GOAL, _F_D, _F_S, _F_RAD = 0, 3, 6, 9, 12, 13, 14
 
 
-def _sign(rng: np.random.Generator) -> float:
-    """= ``rng.choice([-1.0, 1.0])``: Generator.choice (replace=True, p=None, size=None) draws
-    ``integers(0, 2, size=(), dtype=np.int64)`` -- one bounded draw, as ``integers(0, 2)`` (default
-    dtype int64, size None) -- and takes that element: same rng use, same value, 5x cheaper."""
-    return _SIGN_VALUES[rng.integers(0, 2)]
-
-
-def _draw(rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: SensorConfig, T: int, K: int) -> Dict[str, Any]:
-    """The rng calls of :func:`_sample_once`, in its order, and its stored values (bit-identical),
-    except that the goal point is left to :func:`_finish` (it is not needed to judge the draw)."""
-    lo, hi = arm.tendon_min_m, arm.tendon_max_m
-    mm = sc.mismatch
-    d_true = arm.tendon_distance_m * float(_uniform(rng, mm.tendon_distance_scale))
-    scale = float(_uniform(rng, mm.length_scale))
-
-    st = sc.start
-    if st.mode == "fixed":
-        q0 = np.asarray(st.q_m) + rng.uniform(-st.jitter_m, st.jitter_m, 3)
+@njit(cache=True, fastmath=False, nogil=True)
+def _position_exact_nb(l1, l2, l3, xi, d, two, three, out):
+    """``kinematics.position((l1, l2, l3), xi, d)`` for one configuration and a scalar xi, with the same
+    float operations as its numpy scalar path, so bit for bit; ``two, three`` = 2.0, 3.0 passed at run
+    time (see the note above)."""
+    lp = l1 + l2 + l3
+    u = _SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = xi * lp / 3.0
+    w = (u * u + v * v) * L * L
+    if w < kinematics._SERIES_W:
+        w2, w3 = math.pow(w, two), math.pow(w, three)
+        g1 = 0.5 - w / 24.0 + w2 / 720.0 - w3 / 40320.0
+        g2 = 1.0 - w / 6.0 + w2 / 120.0 - w3 / 5040.0
     else:
-        q0 = rng.uniform(lo + st.limit_margin_m, hi - st.limit_margin_m, 3)
-    q0 = np.clip(q0, lo, hi)
+        ts = math.sqrt(w)
+        y = np.pi * (ts / _TWO_PI)
+        g1 = 0.5 * math.pow(math.sin(y) / y, two)
+        y = np.pi * (ts / np.pi)
+        g2 = math.sin(y) / y
+    lat = L * L * g1
+    out[0], out[1], out[2] = u * lat, v * lat, L * g2
 
-    gs = sc.goal
-    if gs.mode == "fixed":
-        qg = np.clip(np.asarray(gs.q_m) + rng.uniform(-gs.jitter_m, gs.jitter_m, 3), lo, hi)
-    else:
-        qgs = rng.uniform(lo, hi, (64, 3))
-        i = int(_goal_ok_nb(q0, qgs, d_true, scale, gs.min_distance_m, _GUARD_M))
-        if i < 0:  # undecided: the reference computation
-            tip0 = true_position(q0, 1.0, d_true, scale)
-            ok = np.linalg.norm(true_position(qgs, 1.0, d_true, scale) - tip0, axis=1) >= gs.min_distance_m
-            i = int(np.argmax(ok))
-        qg = qgs[i]
 
-    es = sc.estimate
-    sign = _SIGNS[rng.integers(0, 2, size=3)]  # = rng.choice([-1.0, 1.0], 3), see _sign
-    off = _uniform(rng, es.offset_m, 3)
-    qr = rng.uniform(lo, hi, 3)
-    q_hat0 = {"random": qr, "true": q0.copy(), "offset": np.clip(q0 + sign * off, lo, hi)}[es.mode]
+@njit(cache=True, fastmath=False, nogil=True)
+def _stride_margin_nb(pos, present, spacing, margin):
+    """Stride and raised margin of :func:`_is_avoidable_reference` (the same float operations: the
+    norm as numpy's ``(x0^2 + x1^2) + x2^2``, ``//`` as numpy's floor_divide)."""
+    n = pos.shape[0]
+    step = 0.0
+    for k in range(pos.shape[1]):
+        if present[k]:
+            for i in range(n - 1):
+                dx, dy, dz = pos[i + 1, k, 0] - pos[i, k, 0], pos[i + 1, k, 1] - pos[i, k, 1], pos[i + 1, k, 2] - pos[i, k, 2]
+                step = max(step, math.sqrt(dx * dx + dy * dy + dz * dz))
+    stride = max(1, int(spacing // step)) if step > 0 else n
+    return stride, (margin + 0.5 * step * stride if stride > 1 else margin)
 
-    ob = sc.obstacles
-    n_obs = int(rng.integers(ob.count[0], ob.count[1] + 1))
-    draws = []
-    uniform, integers, random = rng.uniform, rng.integers, rng.random
-    (l0, l1), (x0, x1), (e0, e1) = ob.ref_lambda, ob.ref_xi, ob.elevation_rad
-    (o0, o1), (s0, s1), (c0, c1), (r0, r1) = ob.offset_m, ob.speed_m_s, ob.crossing_time_s, ob.radius_m
-    two_pi, bounce_prob = 2.0 * np.pi, ob.bounce_prob
-    for k in range(K):
-        # the calls of _sample_once (_uniform(rng, r) = rng.uniform(r[0], r[1]); _sign: see there)
-        lam, xi = uniform(l0, l1), uniform(x0, x1)
-        psi = uniform(0.0, two_pi)
-        elev = uniform(e0, e1) * _SIGN_VALUES[integers(0, 2)]
-        side = _SIGN_VALUES[integers(0, 2)]
-        offset, speed = uniform(o0, o1), uniform(s0, s1)
-        tc, r = uniform(c0, c1), uniform(r0, r1)
-        bounce = random() < bounce_prob
-        if k < n_obs:
-            draws.append((k, lam, xi, psi, elev, side, offset, speed, tc, r, bounce))
 
-    radius = np.zeros(K)
-    present = np.zeros(K, dtype=bool)
-    pos = np.empty((T + 1, K, 3))
-    pos[...] = PARKED_POSITION_M  # = np.tile(PARKED_POSITION_M, (T + 1, K, 1))
-    vel = np.zeros((T + 1, K, 3))
-    bad_bounce = False
-    tkey = (T, arm.dt_s)
-    t = _T_CACHE.get(tkey)
-    if t is None:
-        t = _T_CACHE.setdefault(tkey, np.arange(T + 1, dtype=np.float64) * arm.dt_s)
-    for k, lam, xi, psi, elev, side, offset, speed, tc, r, bounce in draws:
-        ref = _position_exact(((1.0 - lam) * q0 + lam * qg) * scale, xi, d_true)
-        direction = np.array([np.cos(elev) * np.cos(psi), np.cos(elev) * np.sin(psi), np.sin(elev)])
-        normal = side * np.array([-np.sin(psi), np.cos(psi), 0.0])
-        closest = ref + offset * normal
-        start = closest - direction * speed * tc
-        v = direction * speed
-        if bounce:
-            blo, bhi = np.asarray(ob.box_min_m) + r, np.asarray(ob.box_max_m) - r
-            if np.any(start < blo) or np.any(start > bhi):
-                bad_bounce = True
-                continue
-            # obstacles.trajectory of a BouncePath, same operations (start is inside the shrunk box).
-            if np.any(bhi <= blo):
-                raise ValueError(f"bounce box {ob.box_min_m}..{ob.box_max_m} is too small for radius {r} m")
-            W = bhi - blo
-            m = np.mod(start - blo + t[:, None] * v, 2.0 * W)
-            pos[:, k] = blo + W - np.abs(m - W)
-            vel[:, k] = np.where(m < W, 1.0, -1.0) * v
+@njit(cache=True, fastmath=False, nogil=True)
+def _clip3(a, lo, hi, out):
+    for j in range(3):
+        out[j] = min(max(a[j], lo), hi)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _sign_of(i):
+    """``rng.choice([-1.0, 1.0])`` given its draw ``i = rng.integers(0, 2)``."""
+    return 1.0 if i == 1 else -1.0
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard):
+    """Draw until accepted: the reference's rng calls and values (module note). Returns
+    ``(status, f, pos, vel, tip_noise, reading_missing, pos_noise, vel_noise, counts)`` with ``f``
+    laid out as _F_*, noises already scaled (absent slots zero), ``counts`` the rejections per
+    _REASONS. On _UNDECIDED the rng is mid-draw: the caller restores it and runs the reference."""
+    lo, hi, two, three = sp[_SP_QLO], sp[_SP_QHI], sp[_SP_TWO], sp[_SP_THREE]
+    f = np.zeros(_F_RAD + 2 * K)
+    q0, qg, qh, ref = f[_F_Q0 : _F_Q0 + 3], f[_F_QGOAL : _F_QGOAL + 3], f[_F_QHAT0 : _F_QHAT0 + 3], np.empty(3)
+    radius, present = np.zeros(K), np.zeros(K, dtype=np.bool_)
+    pos, vel = np.empty((T + 1, K, 3)), np.empty((T + 1, K, 3))
+    counts = np.zeros(4, dtype=np.int64)
+    bodies, spheres = grid_bodies, grid_spheres
+    start, v = np.empty(3), np.empty(3)
+    e1, e2, e3 = np.empty(0, dtype=np.bool_), np.empty((0, 3)), np.empty((0, K, 3))  # returned on failure
+    for _ in range(int(sp[_SP_RETRIES])):
+        d_true = sp[_SP_D] * rng.uniform(sp[_SP_DS0], sp[_SP_DS1])
+        scale = rng.uniform(sp[_SP_LS0], sp[_SP_LS1])
+        if sp[_SP_ST_FIXED] > 0.5:
+            jit = sp[_SP_ST_JIT]
+            u = rng.uniform(-jit, jit, 3)
+            for j in range(3):
+                u[j] = sp[_SP_ST_Q + j] + u[j]
         else:
-            # obstacles.trajectory of a LinearPath, same operations.
-            pos[:, k] = start + t[:, None] * v
-            vel[:, k] = v
-        radius[k], present[k] = r, True
+            u = rng.uniform(lo + sp[_SP_ST_MARGIN], hi - sp[_SP_ST_MARGIN], 3)
+        _clip3(u, lo, hi, q0)
+        if sp[_SP_GO_FIXED] > 0.5:
+            jit = sp[_SP_GO_JIT]
+            u = rng.uniform(-jit, jit, 3)
+            for j in range(3):
+                u[j] = sp[_SP_GO_Q + j] + u[j]
+            _clip3(u, lo, hi, qg)
+        else:
+            qgs = rng.uniform(lo, hi, (64, 3))
+            gi = _goal_ok_nb(q0, qgs, d_true, scale, sp[_SP_GO_MIN], guard)
+            if gi < 0:
+                return _UNDECIDED, f, pos, vel, e2, e1, e3, e3, counts
+            qg[:] = qgs[gi]
+        sign = rng.integers(0, 2, 3)
+        off = rng.uniform(sp[_SP_ES_OFF0], sp[_SP_ES_OFF1], 3)
+        qr = rng.uniform(lo, hi, 3)
+        mode = int(sp[_SP_ES_MODE])
+        if mode == 0:
+            qh[:] = qr
+        elif mode == 1:
+            qh[:] = q0
+        else:
+            for j in range(3):
+                u[j] = q0[j] + _sign_of(sign[j]) * off[j]
+            _clip3(u, lo, hi, qh)
 
-    # Raw draws; scaled (same operations) by _finish, only for the returned draw.
-    raw_noise = (rng.standard_normal((T, 3)), rng.random(T), rng.standard_normal((T + 1, K, 3)), rng.standard_normal((T + 1, K, 3)))
-    return dict(
-        q_true0=q0, q_hat0=q_hat0, q_goal=qg, obstacle_radius=radius, obstacle_present=present,
-        obstacle_pos=pos, obstacle_vel=vel, true_tendon_distance_m=float(d_true), true_length_scale=scale,
-        bad_bounce=bad_bounce, raw_noise=raw_noise, sensor=sensor,
-    )
+        n_obs = rng.integers(int(sp[_SP_N0]), int(sp[_SP_N1]) + 1)
+        radius[:] = 0.0
+        present[:] = False
+        pos[:, :, 0], pos[:, :, 1], pos[:, :, 2] = PARKED_POSITION_M[0], PARKED_POSITION_M[1], PARKED_POSITION_M[2]
+        vel[:] = 0.0
+        bad_bounce = False
+        for k in range(K):
+            lam, xi = rng.uniform(sp[_SP_LAM0], sp[_SP_LAM1]), rng.uniform(sp[_SP_XI0], sp[_SP_XI1])
+            psi = rng.uniform(0.0, _TWO_PI)
+            elev = rng.uniform(sp[_SP_EL0], sp[_SP_EL1]) * _sign_of(rng.integers(0, 2))
+            side = _sign_of(rng.integers(0, 2))
+            offset, speed = rng.uniform(sp[_SP_OFF0], sp[_SP_OFF1]), rng.uniform(sp[_SP_SPD0], sp[_SP_SPD1])
+            tc, r = rng.uniform(sp[_SP_TC0], sp[_SP_TC1]), rng.uniform(sp[_SP_R0], sp[_SP_R1])
+            bounce = rng.random() < sp[_SP_BOUNCE]
+            if k >= n_obs:
+                continue
+            _position_exact_nb(((1.0 - lam) * q0[0] + lam * qg[0]) * scale, ((1.0 - lam) * q0[1] + lam * qg[1]) * scale,
+                               ((1.0 - lam) * q0[2] + lam * qg[2]) * scale, xi, d_true, two, three, ref)
+            ce, cp, sps = math.cos(elev), math.cos(psi), math.sin(psi)
+            direction = (ce * cp, ce * sps, math.sin(elev))
+            normal = (side * -sps, side * cp, side * 0.0)
+            for j in range(3):
+                start[j] = (ref[j] + offset * normal[j]) - direction[j] * speed * tc
+                v[j] = direction[j] * speed
+            if bounce:
+                outside = False
+                for j in range(3):
+                    blo, bhi = sp[_SP_BOX_LO + j] + r, sp[_SP_BOX_HI + j] - r
+                    outside = outside or start[j] < blo or start[j] > bhi
+                if outside:
+                    bad_bounce = True
+                    continue
+                for j in range(3):
+                    blo, bhi = sp[_SP_BOX_LO + j] + r, sp[_SP_BOX_HI + j] - r
+                    if bhi <= blo:
+                        return _BOX_TOO_SMALL, f, pos, vel, e2, e1, e3, e3, counts
+                    W = bhi - blo
+                    for i in range(T + 1):
+                        m = np.mod(start[j] - blo + t[i] * v[j], 2.0 * W)
+                        pos[i, k, j] = blo + W - abs(m - W)
+                        vel[i, k, j] = (1.0 if m < W else -1.0) * v[j]
+            else:
+                for i in range(T + 1):
+                    for j in range(3):
+                        pos[i, k, j] = start[j] + t[i] * v[j]
+                        vel[i, k, j] = v[j]
+            radius[k], present[k] = r, True
+        tip_noise = rng.standard_normal((T, 3))
+        missing_draw = rng.random(T)
+        pos_noise = rng.standard_normal((T + 1, K, 3))
+        vel_noise = rng.standard_normal((T + 1, K, 3))
+
+        # _reject_reason, from compiled decisions (each 1 = surely yes, -1 = surely no, 0 = undecided)
+        reason = -1
+        n_present = 0
+        for k in range(K):
+            n_present += present[k]
+        if bad_bounce:
+            reason = 0
+        elif n_present > 0:
+            centres, offsets = np.empty((n_present, 3)), np.empty(n_present)
+            m = 0
+            for k in range(K):
+                if present[k]:
+                    centres[m] = pos[0, k]
+                    offsets[m] = radius[k] + sp[_SP_BODY_R]
+                    m += 1
+            dec = _initial_check_nb(q0, d_true, scale, xi_body, centres, offsets, sp[_SP_IC_LO], sp[_SP_IC_HI], guard)
+            if dec == 1:
+                reason = 1
+            elif dec == -1:
+                dec = _keepout_check_nb(pos, present, radius, sp[_SP_KEEPOUT_TOP], sp[_SP_BODY_R], sp[_SP_MARGIN], guard)
+                if dec == 1:
+                    reason = 2
+                elif dec == -1:
+                    stride, margin = _stride_margin_nb(pos, present, sp[_SP_SPACING], sp[_SP_MARGIN])
+                    if d_true != sp[_SP_GRID_D] or scale != sp[_SP_GRID_S]:  # mismatch: this draw's own bodies
+                        bodies = np.empty(grid_bodies.shape)
+                        _true_points_nb(grid, xi_avoid, d_true, scale, bodies)
+                        spheres = _spheres_nb(bodies)
+                    dec = _avoidable_nb(pos, present, radius, stride, margin, q0, d_true, scale, xi_avoid, bodies, spheres,
+                                        sp[_SP_QHI] * scale, sp[_SP_BODY_R], guard)
+                    if dec == -1:
+                        reason = 3
+            if dec == 0:
+                return _UNDECIDED, f, pos, vel, e2, e1, e3, e3, counts
+        if reason >= 0:
+            counts[reason] += 1
+            continue
+
+        # accepted: _finish's scaling and the goal point
+        tip_noise *= sp[_SP_TIP_STD]
+        missing = missing_draw < sp[_SP_MISS_P]
+        for i in range(T + 1):
+            for k in range(K):
+                for j in range(3):
+                    if present[k]:
+                        pos_noise[i, k, j] *= sp[_SP_OPOS_STD]
+                        vel_noise[i, k, j] *= sp[_SP_OVEL_STD]
+                    else:
+                        pos_noise[i, k, j] = 0.0
+                        vel_noise[i, k, j] = 0.0
+        _position_exact_nb(qg[0] * scale, qg[1] * scale, qg[2] * scale, 1.0, d_true, two, three, f[_F_GOAL : _F_GOAL + 3])
+        f[_F_D], f[_F_S] = d_true, scale
+        f[_F_RAD : _F_RAD + K] = radius
+        for k in range(K):
+            f[_F_RAD + K + k] = 1.0 if present[k] else 0.0
+        return _OK, f, pos, vel, tip_noise, missing, pos_noise, vel_noise, counts
+    return _EXHAUSTED, f, pos, vel, e2, e1, e3, e3, counts
 
 
-def _finish(dr: Mapping[str, Any]) -> Tuple[EpisodeSpec, Dict[str, Any]]:
-    """(spec, extras) exactly as _sample_once returns them for the same draw."""
-    sensor, (tn, mr, pn, vn), present = dr["sensor"], dr["raw_noise"], dr["obstacle_present"]
-    tip_noise = tn * sensor.tip_noise_std_m
-    missing = mr < sensor.missing_reading_prob
-    pn = pn * sensor.obstacle_position_noise_std_m
-    vn = vn * sensor.obstacle_velocity_noise_std_m_s
-    pn[:, ~present] = 0.0
-    vn[:, ~present] = 0.0
-    qg = dr["q_goal"]
-    # = true_position(qg, 1.0, d_true, scale), bit for bit
-    goal = _position_exact(np.asarray(qg) * dr["true_length_scale"], 1.0, dr["true_tendon_distance_m"])
-    spec = EpisodeSpec(
-        q_true0=dr["q_true0"], q_hat0=dr["q_hat0"], goal=goal, obstacle_radius=dr["obstacle_radius"],
-        obstacle_present=present, obstacle_pos=dr["obstacle_pos"], obstacle_vel=dr["obstacle_vel"],
-        tip_noise=tip_noise, reading_missing=missing, obstacle_pos_noise=pn, obstacle_vel_noise=vn,
-        true_tendon_distance_m=dr["true_tendon_distance_m"], true_length_scale=dr["true_length_scale"],
-    )
-    return spec, {"q_goal": qg, "bad_bounce": dr["bad_bounce"]}
+class EpisodeSampler:
+    """One scenario compiled for the sampling kernel, for fixed arm, sensor, T and K.
+
+    ``sample(rng)`` is :func:`sample_episode` (same episode, same rng state afterwards) without the
+    per-call set-up; :meth:`draw` gives the kernel's raw arrays (what BatchSim loads directly)."""
+
+    def __init__(self, scenario: Scenario, arm: ArmConfig, sensor: Optional[SensorConfig], max_steps: int, max_obstacles: int = 3) -> None:
+        sensor = _check_sampler_args(scenario, arm, sensor, max_steps, max_obstacles)
+        self.scenario, self.arm, self.sensor = scenario, arm, sensor
+        self.T, self.K = int(max_steps), int(max_obstacles)
+        self.params = self._params()
+        self.grid = np.ascontiguousarray(_candidates(arm, 125))
+        self.grid_bodies, self.grid_spheres = _grid_bodies(arm, arm.tendon_distance_m, 1.0)
+        self.xi_body, self.xi_avoid = _xi(N_BODY_POINTS), _xi(N_AVOID_POINTS)
+        self.t = np.arange(self.T + 1, dtype=np.float64) * arm.dt_s
+
+    def _params(self) -> np.ndarray:
+        sc, arm, sensor = self.scenario, self.arm, self.sensor
+        sp = np.zeros(_N_SP)
+        st, gs, es, ob, mm = sc.start, sc.goal, sc.estimate, sc.obstacles, sc.mismatch
+        sp[_SP_QLO], sp[_SP_QHI], sp[_SP_D] = arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
+        sp[_SP_DS0], sp[_SP_DS1] = mm.tendon_distance_scale
+        sp[_SP_LS0], sp[_SP_LS1] = mm.length_scale
+        sp[_SP_ST_FIXED], sp[_SP_ST_JIT], sp[_SP_ST_MARGIN] = st.mode == "fixed", st.jitter_m, st.limit_margin_m
+        if st.mode == "fixed":
+            sp[_SP_ST_Q : _SP_ST_Q + 3] = st.q_m
+        sp[_SP_GO_FIXED], sp[_SP_GO_JIT], sp[_SP_GO_MIN] = gs.mode == "fixed", gs.jitter_m, gs.min_distance_m
+        if gs.mode == "fixed":
+            sp[_SP_GO_Q : _SP_GO_Q + 3] = gs.q_m
+        sp[_SP_ES_MODE] = _ESTIMATE_MODES.index(es.mode)
+        sp[_SP_ES_OFF0], sp[_SP_ES_OFF1] = es.offset_m
+        sp[_SP_N0], sp[_SP_N1] = ob.count
+        sp[_SP_LAM0], sp[_SP_LAM1] = ob.ref_lambda
+        sp[_SP_XI0], sp[_SP_XI1] = ob.ref_xi
+        sp[_SP_EL0], sp[_SP_EL1] = ob.elevation_rad
+        sp[_SP_OFF0], sp[_SP_OFF1] = ob.offset_m
+        sp[_SP_SPD0], sp[_SP_SPD1] = ob.speed_m_s
+        sp[_SP_TC0], sp[_SP_TC1] = ob.crossing_time_s
+        sp[_SP_R0], sp[_SP_R1] = ob.radius_m
+        sp[_SP_BOUNCE] = ob.bounce_prob
+        sp[_SP_BOX_LO : _SP_BOX_LO + 3], sp[_SP_BOX_HI : _SP_BOX_HI + 3] = ob.box_min_m, ob.box_max_m
+        sp[_SP_TIP_STD], sp[_SP_MISS_P] = sensor.tip_noise_std_m, sensor.missing_reading_prob
+        sp[_SP_OPOS_STD], sp[_SP_OVEL_STD] = sensor.obstacle_position_noise_std_m, sensor.obstacle_velocity_noise_std_m_s
+        lo, hi = ob.initial_clearance_m
+        sp[_SP_IC_LO], sp[_SP_IC_HI] = lo, np.inf if hi is None else hi
+        sp[_SP_KEEPOUT_TOP] = sc.base_keepout_m + 1e-12  # as _reject_reason's column
+        sp[_SP_BODY_R], sp[_SP_MARGIN], sp[_SP_RETRIES] = arm.body_radius_m, sc.avoid_margin_m, sc.max_retries
+        sp[_SP_GRID_D], sp[_SP_GRID_S] = arm.tendon_distance_m, 1.0
+        sp[_SP_SPACING], sp[_SP_TWO], sp[_SP_THREE] = 0.002, 2.0, 3.0  # _is_avoidable_reference's spacing_m
+        return sp
+
+    def draw(self, rng: np.random.Generator) -> Tuple[int, Tuple[np.ndarray, ...]]:
+        """The kernel's ``(status, (f, pos, vel, tip_noise, missing, pos_noise, vel_noise, counts))``."""
+        out = _sample_nb(rng, self.params, self.T, self.K, self.grid, self.grid_bodies, self.grid_spheres,
+                         self.xi_body, self.xi_avoid, self.t, _GUARD_M)
+        return out[0], out[1:]
+
+    def sample_with_stats(self, rng: np.random.Generator) -> Tuple[EpisodeSpec, Dict[str, Any]]:
+        """As :func:`sample_episode_with_stats`."""
+        state = rng.bit_generator.state
+        status, (f, pos, vel, tn, miss, pn, vn, counts) = self.draw(rng)
+        if status == _OK:
+            rejections = {_REASONS[j]: int(c) for j, c in enumerate(counts) if c}
+            K = self.K
+            spec = EpisodeSpec(
+                q_true0=f[_F_Q0 : _F_Q0 + 3].copy(), q_hat0=f[_F_QHAT0 : _F_QHAT0 + 3].copy(), goal=f[_F_GOAL : _F_GOAL + 3].copy(),
+                obstacle_radius=f[_F_RAD : _F_RAD + K].copy(), obstacle_present=f[_F_RAD + K : _F_RAD + 2 * K] > 0.5,
+                obstacle_pos=pos, obstacle_vel=vel, tip_noise=tn, reading_missing=miss, obstacle_pos_noise=pn,
+                obstacle_vel_noise=vn, true_tendon_distance_m=float(f[_F_D]), true_length_scale=float(f[_F_S]),
+            )
+            return spec, {"rejections": rejections, "q_goal": f[_F_QGOAL : _F_QGOAL + 3].copy()}
+        if status == _BOX_TOO_SMALL:
+            ob = self.scenario.obstacles
+            raise ValueError(f"bounce box {ob.box_min_m}..{ob.box_max_m} is too small for radius up to {ob.radius_m[1]} m")
+        if status == _UNDECIDED:  # rare: replay this episode's draws with the reference code
+            rng.bit_generator.state = state
+            return _reference_sample(rng, self.scenario, self.arm, self.sensor, self.T, self.K)
+        rejections = {_REASONS[j]: int(c) for j, c in enumerate(counts) if c}
+        raise RuntimeError(f"scenario {self.scenario.name!r}: no acceptable episode in {self.scenario.max_retries} draws; rejections {rejections}")
+
+    def sample(self, rng: np.random.Generator) -> EpisodeSpec:
+        return self.sample_with_stats(rng)[0]
 
 
-def _fast_reject_reason(dr: Mapping[str, Any], sc: Scenario, arm: ArmConfig) -> Tuple[Optional[str], bool]:
-    """(reason, decided): :func:`_reject_reason` of the draw from compiled kernels; decided=False means
-    some value was within _GUARD_M of its threshold and the reference must judge."""
-    if dr["bad_bounce"]:
-        return "bounce_start_outside_box", True
-    p = dr["obstacle_present"]
-    if not p.any():
-        return None, True
-    rad = dr["obstacle_radius"][p]
-    d, s = dr["true_tendon_distance_m"], dr["true_length_scale"]
-    br = arm.body_radius_m
-    # Initial clearance of the true body (N_BODY_POINTS polyline).
-    lo, hi = sc.obstacles.initial_clearance_m
-    r = _initial_check_nb(dr["q_true0"], d, s, _xi(N_BODY_POINTS), np.ascontiguousarray(dr["obstacle_pos"][0, p]), rad + br, lo, np.inf if hi is None else hi, _GUARD_M)
-    if r == 0:
-        return None, False
-    if r == 1:
-        return "initial_clearance", True
-    # Base column (origin to base_keepout_m + 1e-12, as in _reject_reason).
-    r = _keepout_check_nb(dr["obstacle_pos"], p, dr["obstacle_radius"], sc.base_keepout_m + 1e-12, br, sc.avoid_margin_m, _GUARD_M)
-    if r == 0:
-        return None, False
-    if r == 1:
-        return "base_keepout", True
-    spec = _SpecView(dr)
-    a = _is_avoidable_fast(spec, arm, sc.avoid_margin_m)  # type: ignore[arg-type]
-    if a is None:
-        return None, False
-    return (None if a else "not_avoidable"), True
-
-
-class _SpecView:
-    """Attribute access to a draw dict (what is_avoidable reads of an EpisodeSpec)."""
-
-    __slots__ = ("_d",)
-
-    def __init__(self, d: Mapping[str, Any]) -> None:
-        self._d = d
-
-    def __getattr__(self, name: str) -> Any:
-        return self._d[name]
+def _reference_sample(rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: SensorConfig, T: int, K: int) -> Tuple[EpisodeSpec, Dict[str, Any]]:
+    """The plain numpy definition of sample_episode_with_stats (what the kernel reproduces)."""
+    rejections: Dict[str, int] = {}
+    for _ in range(sc.max_retries):
+        spec, extras = _sample_once(rng, sc, arm, sensor, T, K)
+        reason = _reject_reason(spec, sc, arm, extras)
+        if reason is None:
+            return spec, {"rejections": rejections, "q_goal": extras["q_goal"]}
+        rejections[reason] = rejections.get(reason, 0) + 1
+    raise RuntimeError(f"scenario {sc.name!r}: no acceptable episode in {sc.max_retries} draws; rejections {rejections}")
 
 
 def sample_episode_with_stats(
@@ -1015,12 +1159,17 @@ def sample_episode_with_stats(
     """As :func:`sample_episode`, also returning ``{"rejections": {reason: count}, "q_goal": (3,)}``."""
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if ekf is not None and not isinstance(ekf, EKFConfig):
+        raise ValueError(f"ekf must be an EKFConfig or None (pass max_steps by keyword), got {type(ekf).__name__}")
+    return EpisodeSampler(scenario, arm, sensor, max_steps, max_obstacles).sample_with_stats(rng)
+
+
+def _check_sampler_args(scenario: Any, arm: Any, sensor: Any, max_steps: Any, max_obstacles: Any) -> SensorConfig:
+    """Validate EpisodeSampler's arguments; returns the sensor (None -> the scenario's)."""
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario (use load_scenario(name)), got {type(scenario).__name__}")
     if not isinstance(arm, ArmConfig):
         raise ValueError(f"arm must be an ArmConfig, got {type(arm).__name__}")
-    if ekf is not None and not isinstance(ekf, EKFConfig):
-        raise ValueError(f"ekf must be an EKFConfig or None (pass max_steps by keyword), got {type(ekf).__name__}")
     if max_steps is None or isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
     if isinstance(max_obstacles, bool) or not isinstance(max_obstacles, (int, np.integer)) or max_obstacles < 0:
@@ -1030,19 +1179,7 @@ def sample_episode_with_stats(
     sensor = resolve_sensor(scenario) if sensor is None else sensor
     if not isinstance(sensor, SensorConfig):
         raise ValueError(f"sensor must be a SensorConfig or None, got {type(sensor).__name__}")
-    rejections: Dict[str, int] = {}
-    for _ in range(scenario.max_retries):
-        # = _sample_once + _reject_reason, faster (see the note at the top of the module).
-        draw = _draw(rng, scenario, arm, sensor, int(max_steps), int(max_obstacles))
-        reason, decided = _fast_reject_reason(draw, scenario, arm)
-        if not decided or reason is None:
-            spec, extras = _finish(draw)
-            if not decided:
-                reason = _reject_reason(spec, scenario, arm, extras)
-            if reason is None:
-                return spec, {"rejections": rejections, "q_goal": extras["q_goal"]}
-        rejections[reason] = rejections.get(reason, 0) + 1
-    raise RuntimeError(f"scenario {scenario.name!r}: no acceptable episode in {scenario.max_retries} draws; rejections {rejections}")
+    return sensor
 
 
 def sample_episode(

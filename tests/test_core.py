@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,7 @@ from cc_rl import kinematics, planner
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
 from cc_rl.envs import core
 from cc_rl.estimation import PaperEKF
-from cc_rl.scenarios import EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
+from cc_rl.scenarios import EpisodeSampler, EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
 
 ARM = ArmConfig()
 D = ARM.tendon_distance_m
@@ -412,3 +414,47 @@ def test_pickle_round_trip_keeps_views_live():
         np.testing.assert_array_equal(sim.clearance_m, sim2.clearance_m)
         np.testing.assert_array_equal(sim2.clearance_m, sim2._info[:, core.I_CLEAR])
         np.testing.assert_array_equal(sim2.true_q, sim2._st[:, :3])
+
+
+def test_load_sampled_equals_sampling_a_spec_then_loading_it():
+    # The fused compiled path (draw straight into the buffers) is load_episode(sample_episode(rng)).
+    sc = load_scenario("mismatch")
+    sampler = EpisodeSampler(sc, ARM, resolve_sensor(sc), 400, 3)
+    fused, plain = new_sim(2, parallel=False), new_sim(2, parallel=False)
+    for i, seed in enumerate((3, 4)):
+        ra, rb = np.random.default_rng(seed), np.random.default_rng(seed)
+        assert fused.load_sampled(i, ra, sampler) == 0
+        plain.load_episode(i, sampler.sample(rb))
+        assert ra.bit_generator.state == rb.bit_generator.state
+    for a, b in ((fused._ep, plain._ep), (fused._es, plain._es), (fused._st, plain._st), (fused.obs, plain.obs), (fused._info, plain._info)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_load_sampled_and_load_episode_refuse_what_would_overrun_the_buffers():
+    sc = load_scenario("random")
+    sim = new_sim(2)
+    with pytest.raises(IndexError):
+        sim.load_sampled(2, np.random.default_rng(0), EpisodeSampler(sc, ARM, None, 400, 3))
+    with pytest.raises(ValueError, match="T=50"):
+        sim.load_sampled(0, np.random.default_rng(0), EpisodeSampler(sc, ARM, None, 50, 3))
+    spec = sampled_spec(np.random.default_rng(0))
+    for field, bad in (("obstacle_vel", spec.obstacle_vel[:10]), ("obstacle_pos_noise", spec.obstacle_pos_noise[:, :2]),
+                       ("reading_missing", spec.reading_missing[:5])):
+        with pytest.raises(ValueError, match=field):
+            sim.load_episode(0, dataclasses.replace(spec, **{field: bad}))
+
+
+def test_episode_buffer_on_huge_pages_is_zeroed_writable_and_pickles():
+    import pickle
+
+    a = core._zeros_huge_pages((64, 401, 31))  # 6 MB: the mmap path where the OS has it
+    assert a.shape == (64, 401, 31) and a.dtype == np.float64 and a.flags.writeable and not a.any()
+    a[3, 4, 5] = 1.5
+    b = pickle.loads(pickle.dumps(a))
+    assert b[3, 4, 5] == 1.5 and b.sum() == 1.5
+
+
+def test_parallel_none_threads_only_large_batches():
+    assert new_sim(core.AUTO_PARALLEL_MIN_ENVS - 1).n_threads() == 1
+    assert new_sim(4, parallel=True).n_threads() == min(4, core.available_cores())
+    assert new_sim(core.AUTO_PARALLEL_MIN_ENVS, parallel=False).n_threads() == 1

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from numba import njit
 
 from cc_rl import kinematics
 from cc_rl.config import ArmConfig, SensorConfig
@@ -208,25 +209,43 @@ def test_fast_sampler_is_bit_identical_to_the_reference(name, overrides):
                 assert ra.bit_generator.state == rb.bit_generator.state
 
 
-def test_position_exact_is_kinematics_position_bitwise():
+def test_compiled_position_is_kinematics_position_bitwise():
     rng = np.random.default_rng(0)
     q = rng.uniform(0.08, 0.12, (300, 3))
     q[:40] = 0.1 + rng.uniform(-2e-4, 2e-4, (40, 3))  # nearly straight: the series branch
     q[40] = 0.1  # straight
+    out = np.empty(3)
     for i, qi in enumerate(q):
         xi = float(rng.uniform(0.0, 1.0)) if i % 3 else 1.0
         d = float(rng.uniform(0.012, 0.015))
-        assert np.array_equal(_S._position_exact(qi, xi, d), kinematics.position(qi, xi, d)), i
+        _S._position_exact_nb(qi[0], qi[1], qi[2], xi, d, 2.0, 3.0, out)
+        assert np.array_equal(out, kinematics.position(qi, xi, d)), i
 
 
-def test_sign_draw_is_rng_choice():
-    ra, rb = np.random.default_rng(3), np.random.default_rng(3)
-    for i in range(200):
-        if i % 7 == 0:  # interleave with other draws
-            assert ra.uniform(0, 1) == rb.uniform(0, 1)
-        assert _S._sign(ra) == rb.choice([-1.0, 1.0])
-        if i % 5 == 0:
-            assert np.array_equal(_S._SIGNS[ra.integers(0, 2, size=3)], rb.choice([-1.0, 1.0], 3))
+@njit
+def _numba_draws(rng, n):
+    out = np.empty((n, 12))
+    for i in range(n):
+        out[i, 0] = rng.uniform(0.2, 0.7)
+        out[i, 1] = rng.integers(0, 2)
+        out[i, 2] = rng.integers(1, 2)  # a one-value range: no draw at all
+        out[i, 3] = rng.integers(1, 4)
+        out[i, 4] = rng.random()
+        out[i, 5:8] = rng.uniform(-1e-3, 1e-3, 3)
+        out[i, 8:10] = rng.integers(0, 2, 3)[:2]
+        out[i, 10] = rng.standard_normal((2, 1))[1, 0]
+        out[i, 11] = rng.uniform(0.0, 0.0)  # a zero-width range still consumes a draw
+    return out
+
+
+def test_numba_generator_draws_are_numpys():
+    # The compiled sampler rests on this: numba's Generator methods give numpy's numbers, in order.
+    ra, rb = np.random.default_rng(11), np.random.default_rng(11)
+    got = _numba_draws(ra, 3000)
+    want = np.array([[rb.uniform(0.2, 0.7), rb.integers(0, 2), rb.integers(1, 2), rb.integers(1, 4), rb.random(),
+                      *rb.uniform(-1e-3, 1e-3, 3), *rb.integers(0, 2, 3)[:2], rb.standard_normal((2, 1))[1, 0],
+                      rb.uniform(0.0, 0.0)] for _ in range(3000)])
+    assert np.array_equal(got, want)
     assert ra.bit_generator.state == rb.bit_generator.state
 
 

@@ -217,3 +217,32 @@ def test_parallel_kernel_is_bit_identical_to_serial(env_id):
         np.testing.assert_array_equal(ser.sim._st, par.sim._st)
     with pytest.raises(ValueError):
         par.step(np.full((37, 3), np.inf))
+
+
+def test_undecided_draws_fall_back_to_the_reference_inside_the_vector_env(monkeypatch):
+    # With a huge guard every compiled decision is undecided: each reset restores the env's generator
+    # and redraws with the reference code. The episodes must be the same as without the fallback.
+    from cc_rl import scenarios
+
+    kw = dict(scenario="transient", config={"task": {"max_episode_steps": 30}})
+    a = TendonArmAvoidVectorEnv(num_envs=3, **kw)
+    a.reset(seed=9)
+    acts = np.random.default_rng(0).uniform(-1, 1, (70, 3, 3))
+    ref = [a.step(x)[0] for x in acts]
+    monkeypatch.setattr(scenarios, "_GUARD_M", 0.05)
+    b = TendonArmAvoidVectorEnv(num_envs=3, **kw)
+    b.reset(seed=9)
+    for x, o in zip(acts, ref):
+        np.testing.assert_array_equal(b.step(x)[0], o)
+    assert all(not isinstance(src, tuple) for src in b._episode_src)  # reference specs, kept as specs
+
+
+def test_episodes_are_redrawn_exactly_on_access():
+    vec = TendonArmAvoidVectorEnv(num_envs=2, scenario="random", config={"task": {"max_episode_steps": 40}})
+    vec.reset(seed=5)
+    single = gym.make(ENV_ID, scenario="random", config={"task": {"max_episode_steps": 40}}).unwrapped
+    single.reset(seed=6)
+    spec = vec.episodes[1]
+    for f in ("q_true0", "q_hat0", "goal", "obstacle_pos", "tip_noise", "obstacle_vel_noise"):
+        np.testing.assert_array_equal(getattr(spec, f), getattr(single.episode, f))
+    assert vec.episodes[1] is spec  # rebuilt once, then kept

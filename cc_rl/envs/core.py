@@ -47,12 +47,16 @@ last obstacle/noise row (no out-of-bounds read); auto-reset is the caller's job 
 from __future__ import annotations
 
 import math
-from typing import Any, Dict
+import mmap
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Dict, Optional
 
 import numpy as np
-import numba
-from numba import njit, prange
+from numba import njit
 
+from cc_rl import scenarios as _scenarios
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
 
 __all__ = ["BatchSim", "obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
@@ -640,6 +644,63 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
 
 
 @njit(**_JIT)
+def _load_nb(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, info, flags, reward):
+    """Write arm ``i``'s episode (the fields of an EpisodeSpec, ``k <= K`` slots, at least T+1 rows)
+    into the buffers and compute its first observation (:meth:`BatchSim.load_episode`)."""
+    K, T = int(prm[P_K]), int(prm[P_T])
+    k_in = rad.shape[0]
+    for j in range(K):
+        here = j < k_in and pres[j]
+        for r in range(T + 1):
+            for c in range(3):
+                if here:
+                    ep[i, r, 3 * j + c] = opos[r, j, c]
+                    ep[i, r, 3 * K + 3 * j + c] = opos[r, j, c] + pn[r, j, c]
+                    ep[i, r, 6 * K + 3 * j + c] = ovel[r, j, c] + vn[r, j, c]
+                else:
+                    ep[i, r, 3 * j + c] = 0.0
+                    ep[i, r, 3 * K + 3 * j + c] = 0.0
+                    ep[i, r, 6 * K + 3 * j + c] = 0.0
+    for c in range(4):
+        ep[i, 0, 9 * K + c] = 0.0
+    for r in range(T):
+        for c in range(3):
+            ep[i, r + 1, 9 * K + c] = tn[r, c]
+        ep[i, r + 1, 9 * K + 3] = 1.0 if miss[r] else 0.0
+    es[i, :] = 0.0
+    for c in range(3):
+        es[i, E_GOAL + c] = goal[c]
+    es[i, E_TRUED], es[i, E_TRUES] = d_true, scale
+    for j in range(k_in):
+        es[i, E_RAD + j] = rad[j] if pres[j] else 0.0
+        es[i, E_RAD + K + j] = 1.0 if pres[j] else 0.0
+    st[i, :] = 0.0
+    for c in range(3):
+        st[i, S_Q + c] = min(max(q0[c], prm[P_QMIN]), prm[P_QMAX])
+        st[i, S_X + c] = qh0[c]
+        st[i, S_P + 4 * c] = prm[P_P0]
+    flags[i, 0], flags[i, 1] = False, False
+    reward[i] = 0.0
+    _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info)
+
+
+@njit(**_JIT)
+def _sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard,
+                     prm, psp_xi, ep, es, st, t, obs, lo, hi, info, flags, reward):
+    """Draw arm ``i``'s next episode from its generator (:class:`cc_rl.scenarios.EpisodeSampler`) and
+    load it, in one compiled call without the GIL. Returns the sampler's status (0 = loaded)."""
+    K, T = int(prm[P_K]), int(prm[P_T])
+    status, f, pos, vel, tn, miss, pn, vn, _ = _scenarios._sample_nb(
+        rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard)
+    if status != 0:
+        return status
+    R = _scenarios._F_RAD
+    _load_nb(i, f[0:3], f[3:6], f[9:12], f[R : R + K], f[R + K : R + 2 * K] > 0.5, pos, vel, pn, vn, tn, miss,
+             f[_scenarios._F_D], f[_scenarios._F_S], prm, psp_xi, ep, es, st, t, obs, lo, hi, info, flags, reward)
+    return 0
+
+
+@njit(**_JIT)
 def _first_bad(actions):
     """Index of the first arm whose action is not finite, or -1."""
     for i in range(actions.shape[0]):
@@ -647,6 +708,46 @@ def _first_bad(actions):
             if not math.isfinite(actions[i, k]):
                 return i
     return -1
+
+
+#: ``parallel=None`` uses threads from this many arms on (below it a step is too short to split).
+AUTO_PARALLEL_MIN_ENVS = 256
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _zeros_huge_pages(shape: tuple) -> np.ndarray:
+    """float64 zeros, backed where the OS allows by transparent huge pages: the episode buffer is
+    ~100 KB per arm and each step reads one row per arm, so 4 KB pages cost a TLB miss per arm per
+    step and a page fault per 4 KB on first use (~1 ms per arm on a VM)."""
+    n = int(np.prod(shape))
+    if n * 8 < (4 << 20) or not hasattr(mmap, "MADV_HUGEPAGE"):
+        return np.zeros(shape)
+    buf = mmap.mmap(-1, n * 8, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)  # zero-filled
+    try:
+        buf.madvise(mmap.MADV_HUGEPAGE)
+    except OSError:  # THP disabled: ordinary pages
+        pass
+    return np.frombuffer(buf, dtype=np.float64, count=n).reshape(shape)
+
+
+_POOL: Optional[ThreadPoolExecutor] = None
+_POOL_LOCK = threading.Lock()
+
+
+def _thread_pool() -> ThreadPoolExecutor:
+    """One process-wide pool for the parallel step and resets (created on first use)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=max(1, available_cores() - 1), thread_name_prefix="cc_rl")
+        return _POOL
 
 
 def new_scratch(K: int) -> np.ndarray:
@@ -663,22 +764,6 @@ def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info
     if bad >= 0:
         return bad
     _step_range(0, actions.shape[0], actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work)
-    return -1
-
-
-@njit(parallel=True, **_JIT)
-def _step_all_par(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, n_chunks):
-    """As :func:`_step_all`, the arms split into ``n_chunks`` contiguous chunks run by numba threads
-    (``prange``). Each arm's arithmetic is the same code on its own rows, so the results are
-    identical to the serial kernel (bit for bit) whatever the thread count."""
-    bad = _first_bad(actions)
-    if bad >= 0:
-        return bad
-    N = actions.shape[0]
-    K = int(prm[P_K])
-    for c in prange(n_chunks):
-        work = np.zeros(60 + 45 + 18 + 9 + 4 * K)
-        _step_range((c * N) // n_chunks, ((c + 1) * N) // n_chunks, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work)
     return -1
 
 
@@ -776,10 +861,12 @@ class BatchSim:
         residual_action (N, 3) float64, q_hat (N, 3), P (N, 3, 3), true_q (N, 3) read-only,
         goal (N, 3), obstacle_radius (N, K), obstacle_present (N, K) bool, layout, obs_low, obs_high.
 
-    ``parallel`` (attribute, settable): False/None (default) = the serial kernel; True = the arms split
-    over numba's threads (``prange``), bit-identical results. Opt-in because with numba's OpenMP layer
-    on a machine whose cores are busy with other processes the threads' spin-waits can make it far
-    slower than serial; measure with ``python -m cc_rl.bench``.
+    ``parallel`` (attribute, settable): None (default) = automatic: threads when ``num_envs >=``
+    :data:`AUTO_PARALLEL_MIN_ENVS` and more than one core is usable, else serial; True = threads;
+    False = serial. Threads split the arms into contiguous chunks, one per usable core, each run by the
+    compiled kernel without the GIL on its own rows: bit-identical results whatever the split (the
+    batched VectorEnv also shares out its episode draws over them). Measure with
+    ``python -m cc_rl.bench``.
     """
 
     def __init__(
@@ -836,7 +923,7 @@ class BatchSim:
         self._lo = self.obs_low.astype(np.float64)
         self._hi = self.obs_high.astype(np.float64)
 
-        self._ep = np.zeros((N, T + 1, 9 * K + 4))
+        self._ep = _zeros_huge_pages((N, T + 1, 9 * K + 4))
         self._es = np.zeros((N, 5 + 2 * K))
         self._es[:, E_TRUED] = arm.tendon_distance_m
         self._es[:, E_TRUES] = 1.0
@@ -852,6 +939,7 @@ class BatchSim:
         self._actions = np.zeros((N, 3))
         self._loaded = np.zeros(N, dtype=bool)
         self._work = new_scratch(K)
+        self._works = [self._work]  # per-thread scratch of run_chunks
 
         self._make_views()
 
@@ -960,38 +1048,39 @@ class BatchSim:
         if opos.shape[0] < T + 1 or opos.shape[1:] != (k, 3):
             raise ValueError(f"EpisodeSpec.obstacle_pos must have shape ({T + 1}, {k}, 3), got {opos.shape}")
         ovel = f64(spec.obstacle_vel)
-        pn = _get(spec, "obstacle_pos_noise", (T + 1, k, 3))
-        vn = _get(spec, "obstacle_vel_noise", (T + 1, k, 3))
+        pn = f64(_get(spec, "obstacle_pos_noise", (T + 1, k, 3)))
+        vn = f64(_get(spec, "obstacle_vel_noise", (T + 1, k, 3)))
+        for name, a in (("obstacle_vel", ovel), ("obstacle_pos_noise", pn), ("obstacle_vel_noise", vn)):
+            if a.shape[0] < T + 1 or a.shape[1:] != (k, 3):  # the compiled loader does not check bounds
+                raise ValueError(f"EpisodeSpec.{name} must have shape ({T + 1}, {k}, 3), got {a.shape}")
         tn = f64(spec.tip_noise)
         if tn.shape[0] < T or tn.shape[1:] != (3,):
             raise ValueError(f"EpisodeSpec.tip_noise must have shape ({T}, 3), got {tn.shape}")
-        miss = np.asarray(_get(spec, "reading_missing", (T,), dtype=bool), dtype=bool)
+        miss = np.asarray(_get(spec, "reading_missing", (T,), dtype=bool), dtype=bool).reshape(-1)
+        if miss.shape[0] < T:
+            raise ValueError(f"EpisodeSpec.reading_missing must have shape ({T},), got {miss.shape}")
 
-        ep = self._ep[i]
-        ep[:] = 0.0
-        for j in range(k):
-            if pres[j]:
-                ep[:, 3 * j : 3 * j + 3] = opos[: T + 1, j]
-                ep[:, 3 * K + 3 * j : 3 * K + 3 * j + 3] = opos[: T + 1, j] + pn[: T + 1, j]
-                ep[:, 6 * K + 3 * j : 6 * K + 3 * j + 3] = ovel[: T + 1, j] + vn[: T + 1, j]
-        ep[1:, 9 * K : 9 * K + 3] = tn[:T]
-        ep[1:, 9 * K + 3] = miss[:T]
-        es = self._es[i]
-        es[:] = 0.0
-        es[E_GOAL : E_GOAL + 3] = goal
-        es[E_TRUED] = float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m))
-        es[E_TRUES] = float(getattr(spec, "true_length_scale", 1.0))
-        es[E_RAD : E_RAD + k] = np.where(pres, rad, 0.0)
-        es[E_RAD + K : E_RAD + K + k] = pres
-        st = self._st[i]
-        st[:] = 0.0
-        st[S_Q : S_Q + 3] = np.clip(q0, self.arm.tendon_min_m, self.arm.tendon_max_m)
-        st[S_X : S_X + 3] = x0
-        st[S_P : S_P + 9] = (self.ekf.p0_m2 * np.eye(3)).ravel()
-        self._flags[i] = False
-        self.reward[i] = 0.0
-        _init_env(i, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self._info)
+        _load_nb(i, q0, x0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m)),
+                 float(getattr(spec, "true_length_scale", 1.0)), self._prm, self._psp_xi, self._ep, self._es, self._st,
+                 self._t, self.obs, self._lo, self._hi, self._info, self._flags, self.reward)
         self._loaded[i] = True
+
+    def load_sampled(self, i: int, rng: np.random.Generator, sampler: Any) -> int:
+        """Draw arm ``i``'s next episode from ``rng`` with ``sampler`` (a
+        :class:`cc_rl.scenarios.EpisodeSampler` for this sim's T and K) and load it in one compiled
+        call that releases the GIL. Returns 0, or the sampler's nonzero status (nothing was loaded:
+        the caller must redraw with ``sampler.sample`` from the rng's state before this call)."""
+        if not 0 <= i < self.num_envs:
+            raise IndexError(f"env index {i} out of range [0, {self.num_envs})")
+        if sampler.T != self.max_episode_steps or sampler.K != self.max_obstacles:
+            raise ValueError(f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}")
+        status = _sample_and_load(
+            rng, i, sampler.params, sampler.grid, sampler.grid_bodies, sampler.grid_spheres, sampler.xi_body,
+            sampler.xi_avoid, sampler.t, _scenarios._GUARD_M, self._prm, self._psp_xi, self._ep, self._es,
+            self._st, self._t, self.obs, self._lo, self._hi, self._info, self._flags, self.reward)
+        if status == 0:
+            self._loaded[i] = True
+        return status
 
     def step(self, actions: np.ndarray) -> None:
         """Advance all arms one step with ``actions`` (N, 3) in [-1, 1] (residuals in the residual
@@ -1001,12 +1090,36 @@ class BatchSim:
             a = np.ascontiguousarray(a, dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
-        if self.parallel and numba.get_num_threads() > 1:
-            bad = _step_all_par(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, min(self.num_envs, numba.get_num_threads()))
-        else:
+        n = self.n_threads()
+        if n < 2:
             bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._work)
+        else:
+            bad = _first_bad(a)
+            if bad < 0:
+                self.run_chunks(self._step_chunk, n, a)
         if bad >= 0:
             raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
+
+    def _step_chunk(self, a0: int, a1: int, k: int, actions: np.ndarray) -> None:
+        _step_range(a0, a1, actions, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._works[k])
+
+    def n_threads(self) -> int:
+        """Threads a step uses (see ``parallel`` in the class docstring)."""
+        if self.parallel is False or (self.parallel is None and self.num_envs < AUTO_PARALLEL_MIN_ENVS):
+            return 1
+        return min(self.num_envs, available_cores())
+
+    def run_chunks(self, fn: Any, n: int, *args: Any) -> None:
+        """Run ``fn(a0, a1, k, *args)`` for the arms split into ``n`` contiguous chunks ``[a0, a1)``,
+        chunk ``k`` on thread ``k`` of the shared pool; compiled work releases the GIL, so the
+        chunks run in parallel. Re-raises the first exception of a chunk."""
+        N = self.num_envs
+        while len(self._works) < n:
+            self._works.append(new_scratch(self.max_obstacles))
+        futs = [_thread_pool().submit(fn, (k * N) // n, ((k + 1) * N) // n, k, *args) for k in range(1, n)]
+        fn(0, N // n, 0, *args)  # chunk 0 on the calling thread
+        for f in futs:
+            f.result()
 
     def info_dict(self, i: int) -> Dict[str, Any]:
         """Per-step info of arm ``i`` with Python types (floats, bools, 3-float numpy arrays for actions)."""

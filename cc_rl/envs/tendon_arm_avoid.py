@@ -201,18 +201,17 @@ class SimSetup:
     ``ekf``, ``planner``, ``task``, ``sim``.
     """
 
-    __slots__ = ("config", "scenario", "arm", "sensor", "ekf", "planner", "task", "sim")
+    __slots__ = ("config", "scenario", "arm", "sensor", "ekf", "planner", "task", "sim", "sampler")
 
     def __init__(self, config, scenario, arm, sensor, ekf, planner, task, sim) -> None:
         self.config, self.scenario, self.arm, self.sensor = config, scenario, arm, sensor
         self.ekf, self.planner, self.task, self.sim = ekf, planner, task, sim
+        self.sampler = _scenarios.EpisodeSampler(scenario, arm, sensor, task.max_episode_steps, sim.max_obstacles)
 
     def sample_episode(self, rng: np.random.Generator) -> Any:
-        """Draw one episode from ``rng`` exactly as the single env's ``reset`` does."""
-        return _scenarios.sample_episode(
-            rng, self.scenario, self.arm, self.sensor, self.ekf,
-            max_steps=self.task.max_episode_steps, max_obstacles=self.sim.max_obstacles,
-        )
+        """Draw one episode from ``rng`` exactly as the single env's ``reset`` does
+        (= ``scenarios.sample_episode(rng, scenario, arm, sensor, max_steps=T, max_obstacles=K)``)."""
+        return self.sampler.sample(rng)
 
     def __getstate__(self) -> Dict[str, Any]:
         return {k: getattr(self, k) for k in self.__slots__}

@@ -14,15 +14,18 @@ the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
   not supported (reset ended envs yourself with ``reset(options={"reset_mask": mask})``);
 * ``copy`` (default True): return copies of the observation/reward/flag buffers; ``False`` returns the
   live BatchSim arrays (overwritten by the next step; faster);
-* ``parallel``: forwarded to :class:`~cc_rl.envs.core.BatchSim` (default off: serial kernel; True =
-  numba threads over the arms, bit-identical results; see there).
+* ``parallel``: forwarded to :class:`~cc_rl.envs.core.BatchSim` (None = automatic: threads from
+  :data:`~cc_rl.envs.core.AUTO_PARALLEL_MIN_ENVS` envs on; True / False force threads / serial);
+  the threads run the step kernel and share out the episode draws of ended envs; results are
+  bit-identical either way.
 
 Step: ONE numba kernel call advances all N arms (true arm, sensor, EKF, planner base action of the
 residual variant, true-body collision check, reward, flags, info) - no Python loop over envs. Only
-the envs whose episode ends are reset, in a Python loop over just those: each draws its next episode
-with ``scenarios.sample_episode(rng_i, ...)`` (~1-4 ms each, rejection sampling for avoidability) and
-is written into the BatchSim by ``load_episode``. With 400-step episodes that is 1/400 of the envs per
-step, but it dominates the cost per env-step at large N (see ``python -m cc_rl.bench``).
+the envs whose episode ends are reset: each draws its next episode from its own generator with the
+compiled sampler (:class:`cc_rl.scenarios.EpisodeSampler`, ~0.2 ms: rejection sampling for
+avoidability and ~9,000 noise draws per attempt) straight into the BatchSim's buffers
+(:meth:`~cc_rl.envs.core.BatchSim.load_sampled`). At large N these draws cost about as much as the
+steps themselves (see ``python -m cc_rl.bench``).
 
 Autoreset (Gymnasium 1.x semantics, ``metadata["autoreset_mode"]``):
 
@@ -54,6 +57,7 @@ Render (``render_mode="rgb_array"``): a tuple of one frame per env (like SyncVec
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
@@ -147,7 +151,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, N)
         self.action_space = batch_space(self.single_action_space, N)
         self._rngs: List[Optional[np.random.Generator]] = [None] * N
-        self.episodes: List[Any] = [None] * N  # current EpisodeSpec per env (hidden truth)
+        # Per env: its current EpisodeSpec, or the (bit generator type, state) it was drawn from (the
+        # spec is rebuilt from that on demand: see `episodes`), or None before the first reset.
+        self._episode_src: List[Any] = [None] * N
         self._autoreset = np.zeros(N, dtype=bool)
         self._any_autoreset = False
         self._abuf = np.zeros((N, 3))
@@ -160,6 +166,21 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         """Each sub-env's episode generator (None before its first reset)."""
         return list(self._rngs)
 
+    @property
+    def episodes(self) -> List[Any]:
+        """Each env's current ``EpisodeSpec`` (hidden truth; None before its first reset). Sampled
+        episodes go straight into the simulator's buffers; their specs are redrawn here, on access,
+        from the generator state each was drawn from (deterministic: the same spec)."""
+        out = []
+        for i, src in enumerate(self._episode_src):
+            if isinstance(src, tuple):
+                bitgen_type, state = src
+                g = np.random.Generator(bitgen_type())
+                g.bit_generator.state = state
+                src = self._episode_src[i] = self._setup.sampler.sample(g)
+            out.append(src)
+        return out
+
     def _reset_index(self, i: int, spec: Any = None) -> None:
         """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only."""
         if spec is None:
@@ -167,9 +188,37 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             if rng is None:
                 rng, _ = seeding.np_random(None)
                 self._rngs[i] = rng
+            bitgen = rng.bit_generator
+            src = (type(bitgen), bitgen.state)
+            if self.sim.load_sampled(i, rng, self._setup.sampler) == 0:
+                self._episode_src[i] = src
+                return
+            bitgen.state = src[1]  # the kernel could not decide alone: the sampler's exact fallback
             spec = self._setup.sample_episode(rng)
         self.sim.load_episode(i, spec)
-        self.episodes[i] = spec
+        self._episode_src[i] = spec
+
+    def _reset_indices(self, idx: List[int]) -> None:
+        """Reset envs ``idx`` from their generators; with ``parallel`` the draws are shared out over
+        the step's threads as they free up (the compiled sampler releases the GIL, and each env has
+        its own generator, so the episodes do not depend on which thread drew them)."""
+        n = min(len(idx), self.sim.n_threads())
+        if n < 2:
+            for i in idx:
+                self._reset_index(i)
+            return
+        ticket = itertools.count()  # next() is atomic under the GIL: a shared work queue
+
+        def work() -> None:
+            for j in iter(ticket.__next__, None):
+                if j >= len(idx):
+                    return
+                self._reset_index(idx[j])
+
+        futs = [core._thread_pool().submit(work) for _ in range(n - 1)]
+        work()
+        for fut in futs:
+            fut.result()  # re-raises a worker's exception
 
     def reset(
         self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None
@@ -196,10 +245,15 @@ class TendonArmAvoidVectorEnv(VectorEnv):
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
         if episodes is not None and len(episodes) != N:
             raise ValueError(f"options['episodes'] must hold {N} EpisodeSpec (or None) entries, got {len(episodes)}")
+        drawn = []
         for i in np.flatnonzero(mask).tolist():
             if seeds[i] is not None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
-            self._reset_index(i, None if episodes is None else episodes[i])
+            if episodes is not None and episodes[i] is not None:
+                self._reset_index(i, episodes[i])
+            else:
+                drawn.append(i)
+        self._reset_indices(drawn)
         self._autoreset[mask] = False
         self._any_autoreset = bool(self._autoreset.any())
         self._np_random = self._rngs[0]  # VectorEnv.np_random: env 0's generator
@@ -222,8 +276,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             buf[:] = a
             buf[idx] = 0.0
             sim.step(buf)
-            for i in idx.tolist():
-                self._reset_index(i)
+            self._reset_indices(idx.tolist())
         else:
             sim.step(a)
         done = sim._flags.any(axis=1)
@@ -235,8 +288,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
                 for i in idx.tolist():
                     final_obs[i] = obs[i].copy()
                 final_info = info_arrays(sim, mask=done)
-                for i in idx.tolist():
-                    self._reset_index(i)
+                self._reset_indices(idx.tolist())
                 obs[idx] = sim.obs[idx]
                 infos = info_arrays(sim)
                 infos["final_obs"], infos["_final_obs"] = final_obs, done
