@@ -33,6 +33,7 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, Union
 
 import numpy as np
+from numba import njit
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from cc_rl.envs import core
@@ -58,6 +59,21 @@ _COLS = {
     "base_action": (core.I_BASE, 3, False),
     "residual_action": (core.I_RESID, 3, False),
 }
+
+
+@njit(cache=True, nogil=True)
+def _after_step(reward, flags, ep_ret, ep_len, rews, dones):  # pragma: no cover - compiled
+    """rews = float32(reward), dones = terminated | truncated, episode return/length sums; returns
+    the number of envs done."""
+    n_done = 0
+    for i in range(reward.shape[0]):
+        rews[i] = reward[i]
+        ep_ret[i] += reward[i]
+        ep_len[i] += 1
+        d = flags[i, 0] or flags[i, 1]
+        dones[i] = d
+        n_done += d
+    return n_done
 
 
 def make_sb3_vec_env(
@@ -100,10 +116,13 @@ class CCRLVecEnv(VecEnv):
         if bad:
             raise ValueError(f"unknown info key(s) {bad}; valid: {valid} or 'all'")
         self.info_keys = tuple(keys)
+        self._default_keys = self.info_keys == ("cost", "is_success")
         self.monitor = bool(monitor)
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         n = self.num_envs
         self._actions = np.zeros((n, 3))
+        self._rews = np.zeros(n, dtype=np.float32)
+        self._dones = np.zeros(n, dtype=bool)
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
         self._t0 = time.time()
@@ -123,14 +142,17 @@ class CCRLVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions)
-        if a.shape != (self.num_envs, 3):
-            a = a.reshape(self.num_envs, 3)
-        self._actions[:] = a
+        if getattr(actions, "shape", None) == self._actions.shape:
+            self._actions[:] = actions  # float32 (N, 3) from SB3's policies: one converting copy
+            return
+        a = np.asarray(actions, dtype=np.float64)
+        if a.size != self._actions.size:
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        self._actions[:] = a.reshape(self._actions.shape)
 
     def _infos(self, rows: Optional[np.ndarray] = None) -> List[Dict[str, Any]]:
         info = self.sim._info if rows is None else self.sim._info[rows]
-        if self.info_keys == ("cost", "is_success"):  # the default: one comprehension, no zip(*)
+        if self._default_keys:  # one comprehension, no zip(*)
             succ = (info[:, core.I_SUCC] > 0.5).tolist()
             return [{"cost": c, "is_success": s} for c, s in zip(info[:, core.I_COST].tolist(), succ)]
         cols = []
@@ -147,16 +169,15 @@ class CCRLVecEnv(VecEnv):
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         sim = self.sim
-        sim.step(self._actions)
+        sim._advance(self._actions)  # step_async filled this float64 (N, 3) buffer
         obs = sim.obs.copy()
-        rew64 = sim.reward
         flags = sim._flags
-        dones = flags[:, 0] | flags[:, 1]
-        rews = rew64.astype(np.float32)  # before any reset zeroes an ended env's reward
+        rews, dones = self._rews, self._dones
+        # rewards as float32 (before any reset zeroes an ended env's), dones, Monitor's sums: one call
+        n_done = _after_step(sim.reward, flags, self._ep_ret, self._ep_len, rews, dones)
         infos = self._infos()
-        self._ep_ret += rew64
-        self._ep_len += 1
-        if dones.any():
+        rews, dones = rews.copy(), dones.copy()
+        if n_done:
             venv = self.venv
             for i in np.flatnonzero(dones).tolist():  # only the envs that ended
                 term, trunc = bool(flags[i, 0]), bool(flags[i, 1])

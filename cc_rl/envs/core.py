@@ -1090,6 +1090,11 @@ class BatchSim:
             a = np.ascontiguousarray(a, dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        self._advance(a)
+
+    def _advance(self, a: np.ndarray) -> None:
+        """:meth:`step` for ``a`` already float64, C-contiguous, (N, 3) (callers owning such a buffer
+        skip the conversion checks)."""
         n = self.n_threads()
         if n < 2:
             bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._work)
