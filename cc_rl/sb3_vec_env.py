@@ -62,9 +62,9 @@ _COLS = {
 
 
 @njit(cache=True, nogil=True)
-def _after_step(reward, flags, ep_ret, ep_len, rews, dones):  # pragma: no cover - compiled
-    """rews = float32(reward), dones = terminated | truncated, episode return/length sums; returns
-    the number of envs done."""
+def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
+    """rews = float32(reward), dones = terminated | truncated, the episode return/length sums, and the
+    default info values (cost, is_success) in contiguous buffers; returns the number of envs done."""
     n_done = 0
     for i in range(reward.shape[0]):
         rews[i] = reward[i]
@@ -73,6 +73,8 @@ def _after_step(reward, flags, ep_ret, ep_len, rews, dones):  # pragma: no cover
         d = flags[i, 0] or flags[i, 1]
         dones[i] = d
         n_done += d
+        cost[i] = info[i, core.I_COST]
+        success[i] = info[i, core.I_SUCC] > 0.5
     return n_done
 
 
@@ -123,6 +125,8 @@ class CCRLVecEnv(VecEnv):
         self._actions = np.zeros((n, 3))
         self._rews = np.zeros(n, dtype=np.float32)
         self._dones = np.zeros(n, dtype=bool)
+        self._cost = np.zeros(n)
+        self._succ = np.zeros(n, dtype=bool)
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
         self._t0 = time.time()
@@ -170,12 +174,15 @@ class CCRLVecEnv(VecEnv):
             raise RuntimeError("call reset() before step()")
         sim = self.sim
         sim._advance(self._actions)  # step_async filled this float64 (N, 3) buffer
-        obs = sim.obs.copy()
         flags = sim._flags
-        rews, dones = self._rews, self._dones
+        rews, dones, cost, succ = self._rews, self._dones, self._cost, self._succ
         # rewards as float32 (before any reset zeroes an ended env's), dones, Monitor's sums: one call
-        n_done = _after_step(sim.reward, flags, self._ep_ret, self._ep_len, rews, dones)
-        infos = self._infos()
+        n_done = _after_step(sim.reward, flags, sim._info, self._ep_ret, self._ep_len, rews, dones, cost, succ)
+        obs = sim.obs.copy()
+        if self._default_keys:  # a dict per env is SB3's API; this is its cheapest form
+            infos = [{"cost": c, "is_success": s} for c, s in zip(cost.tolist(), succ.tolist())]
+        else:
+            infos = self._infos()
         rews, dones = rews.copy(), dones.copy()
         if n_done:
             venv = self.venv
