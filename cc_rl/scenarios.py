@@ -637,20 +637,21 @@ def _any_clear_nb(points, spheres, centres, thresholds, guard):
     """Does some polyline ``points[c]`` keep every centre at least its threshold away (as
     first_clear_polyline >= 0)? 1 = surely, -1 = surely not, 0 = undecided within ``guard``.
 
-    Speed-ups that do not change the answer: a centre at least ``threshold + 2 guard`` outside the
-    polyline's bounding sphere ``spheres[c]`` is clear of every segment (skipped); the centre that
-    blocked the previous polyline is tried first."""
+    Speed-ups that do not change the answer (it does not depend on the order in which polylines or
+    centres are tried): a centre at least ``threshold + 2 guard`` outside the polyline's bounding
+    sphere ``spheres[c]`` is clear of every segment (skipped); the last 16 distinct centres that
+    blocked a polyline are tried first, most recent first (neighbouring grid bodies tend to be blocked
+    by the same few centres)."""
     undecided = False
-    last = -1
     N = centres.shape[0]
+    recent = np.empty(16, dtype=np.int64)
+    n_recent = 0
     for c in range(points.shape[0]):
         ox, oy, oz, R = spheres[c, 0], spheres[c, 1], spheres[c, 2], spheres[c, 3]
         blocked = False
         close = False
-        for j in range(-1, N):
-            n = last if j < 0 else j
-            if n < 0:
-                continue
+        for j in range(-n_recent, N):
+            n = recent[n_recent + j] if j < 0 else j
             t = thresholds[n]
             px, py, pz = centres[n, 0], centres[n, 1], centres[n, 2]
             ex, ey, ez = px - ox, py - oy, pz - oz
@@ -660,7 +661,11 @@ def _any_clear_nb(points, spheres, centres, thresholds, guard):
             d2 = polyline_dist2_point(points, c, px, py, pz)
             if d2 < (t - guard) * (t - guard):
                 blocked = True
-                last = n
+                if j >= 0:  # a new blocker goes to the front of the list
+                    n_recent = min(n_recent + 1, 16)
+                    for q in range(n_recent - 1, 0, -1):
+                        recent[q] = recent[q - 1]
+                    recent[0] = n
                 break
             if d2 < (t + guard) * (t + guard):
                 close = True
