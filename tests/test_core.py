@@ -458,3 +458,24 @@ def test_parallel_none_threads_only_large_batches():
     assert new_sim(core.AUTO_PARALLEL_MIN_ENVS - 1).n_threads() == 1
     assert new_sim(4, parallel=True).n_threads() == min(4, core.available_cores())
     assert new_sim(core.AUTO_PARALLEL_MIN_ENVS, parallel=False).n_threads() == 1
+
+
+def test_skipped_arms_are_untouched_and_the_others_step_as_usual():
+    rng = np.random.default_rng(21)
+    specs = [sampled_spec(rng) for _ in range(4)]
+    a, b = new_sim(4), new_sim(4)
+    for i, s in enumerate(specs):
+        a.load_episode(i, s)
+        b.load_episode(i, s)
+    skip = np.array([False, True, False, True])
+    before = [x.copy() for x in (b._st, b._info, b.obs, b._t)]
+    act = rng.uniform(-1, 1, (4, 3))
+    act_nan = act.copy()
+    act_nan[3] = np.nan  # a skipped arm's action is not read
+    a.step(act)
+    b.step(act_nan, skip=skip)
+    for x, y, y0 in zip((a._st, a._info, a.obs, a._t), (b._st, b._info, b.obs, b._t), before):
+        np.testing.assert_array_equal(x[~skip], y[~skip])
+        np.testing.assert_array_equal(y[skip], y0[skip])
+    with pytest.raises(ValueError, match="skip"):
+        b.step(act, skip=np.ones(3, dtype=bool))

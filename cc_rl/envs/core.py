@@ -46,15 +46,20 @@ last obstacle/noise row (no out-of-bounds read); auto-reset is the caller's job 
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 import mmap
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Sequence
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from cc_rl import scenarios as _scenarios
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
@@ -154,6 +159,18 @@ def obs_bounds(n_psp: int, max_obstacles: int):
 # ==================================================================================================
 # Scalar kernels
 # ==================================================================================================
+@intrinsic
+def _prefetch(typingctx, addr):
+    """LLVM's prefetch (read, keep in all cache levels) of the byte at address ``addr``."""
+    def codegen(context, builder, signature, args):
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]), "llvm.prefetch.p0")
+        builder.call(fn, [builder.inttoptr(args[0], i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return types.void(types.intp), codegen
+
+
 @njit(**_JIT)
 def _g(w):
     """g1 = (1 - cos th)/th^2, g2 = sin th/th and their w-derivatives, w = th^2 (as kinematics._g)."""
@@ -711,7 +728,7 @@ def _first_bad(actions):
 
 
 #: ``parallel=None`` uses threads from this many arms on (below it a step is too short to split).
-AUTO_PARALLEL_MIN_ENVS = 256
+AUTO_PARALLEL_MIN_ENVS = 1024
 
 
 def available_cores() -> int:
@@ -750,26 +767,48 @@ def _thread_pool() -> ThreadPoolExecutor:
         return _POOL
 
 
+def run_tasks(tasks: Sequence[Callable[[], Any]], n_threads: int) -> None:
+    """Run ``tasks`` on ``n_threads`` threads (the caller's and the shared pool's), each thread taking
+    the next task as it frees up; compiled work releases the GIL, so they run in parallel. Re-raises
+    the first exception of a task."""
+    ticket = itertools.count()  # next() is atomic under the GIL: a shared work queue
+    n_tasks = len(tasks)
+
+    def work() -> None:
+        for j in iter(ticket.__next__, None):
+            if j >= n_tasks:
+                return
+            tasks[j]()
+
+    futs = [_thread_pool().submit(work) for _ in range(min(n_threads, n_tasks) - 1)]
+    try:
+        work()
+    finally:
+        for f in futs:
+            f.result()
+
+
 def new_scratch(K: int) -> np.ndarray:
     """Per-thread float64 scratch of the step kernel (see :func:`_step_range`)."""
     return np.zeros(60 + 45 + 18 + 9 + 4 * K)
 
 
 @njit(**_JIT)
-def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work):
+def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
     """Advance all N arms one step (serial; ``work`` = :func:`new_scratch`, reused: no allocation).
     Returns -1, or the index of the first arm whose action is not finite (then nothing at all was
     modified). ``flags`` (N, 2) bool: terminated, truncated."""
     bad = _first_bad(actions)
     if bad >= 0:
         return bad
-    _step_range(0, actions.shape[0], actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work)
+    _step_range(0, actions.shape[0], actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work)
     return -1
 
 
 @njit(**_JIT)
-def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, work):
-    """Advance arms ``a0 .. a1-1`` one step (actions already checked finite); ``work`` scratch."""
+def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
+    """Advance arms ``a0 .. a1-1`` one step (actions already checked finite), except those with
+    ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""
     scr = work[0:60].reshape((5, 3, 4))
     sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
     ek = work[60:105].reshape((5, 3, 3))
@@ -785,7 +824,19 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
     qmin, qmax = prm[P_QMIN], prm[P_QMAX]
     residual = prm[P_RES] > 0.5
     rs = prm[P_RESSCALE]
+    ep_addr, W = ep.ctypes.data, ep.shape[2]
+    skipping = skip.shape[0] > 0
     for i in range(a0, a1):
+        # The episode rows of successive arms lie ~100 KB apart, beyond the hardware prefetcher's
+        # reach: ask for arm i+3's row now (a hint, no effect on results; +25 % at N = 4096).
+        ip = i + 3
+        if ip < a1:
+            rp = t[ip] + 1
+            addr = ep_addr + ((ip * (T + 1) + (rp if rp <= T else T)) * W) * 8
+            for off in range(0, W * 8 + 63, 64):
+                _prefetch(addr + min(off, W * 8 - 1))
+        if skipping and skip[i]:
+            continue
         # 1. action
         msq = 0.0
         for k in range(3):
@@ -939,7 +990,8 @@ class BatchSim:
         self._actions = np.zeros((N, 3))
         self._loaded = np.zeros(N, dtype=bool)
         self._work = new_scratch(K)
-        self._works = [self._work]  # per-thread scratch of run_chunks
+        self._works = [self._work]  # scratch per chunk of a threaded step
+        self._no_skip = np.zeros(0, dtype=bool)
 
         self._make_views()
 
@@ -1082,49 +1134,53 @@ class BatchSim:
             self._loaded[i] = True
         return status
 
-    def step(self, actions: np.ndarray) -> None:
+    def step(self, actions: np.ndarray, skip: Optional[np.ndarray] = None) -> None:
         """Advance all arms one step with ``actions`` (N, 3) in [-1, 1] (residuals in the residual
-        variant). Non-finite actions raise ``ValueError`` and leave every arm untouched."""
+        variant), except arms with ``skip[i]`` (``skip`` (N,) bool; their action is not read and
+        their state is untouched). Non-finite actions raise ``ValueError`` and leave every arm
+        untouched."""
         a = actions
         if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
             a = np.ascontiguousarray(a, dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
-        self._advance(a)
+        if skip is not None:
+            skip = np.asarray(skip)
+            if skip.shape != (self.num_envs,) or skip.dtype != bool:
+                raise ValueError(f"skip must be a bool array of shape ({self.num_envs},), got {skip!r}")
+            a = np.where(skip[:, None], 0.0, a)  # a skipped arm's action may be anything, even NaN
+        self._advance(a, skip)
 
-    def _advance(self, a: np.ndarray) -> None:
+    def _advance(self, a: np.ndarray, skip: Optional[np.ndarray] = None, extra: Sequence[Callable[[], Any]] = ()) -> None:
         """:meth:`step` for ``a`` already float64, C-contiguous, (N, 3) (callers owning such a buffer
-        skip the conversion checks)."""
+        skip the conversion checks). ``extra``: more tasks (e.g. resets of skipped arms) run on the
+        step's threads once they are free; serially after the step without threads."""
+        sk = self._no_skip if skip is None else skip
         n = self.n_threads()
         if n < 2:
-            bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._work)
-        else:
-            bad = _first_bad(a)
-            if bad < 0:
-                self.run_chunks(self._step_chunk, n, a)
+            bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, sk, self._work)
+            if bad >= 0:
+                raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
+            for task in extra:
+                task()
+            return
+        bad = _first_bad(a)
         if bad >= 0:
             raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
+        while len(self._works) < n:
+            self._works.append(new_scratch(self.max_obstacles))
+        N = self.num_envs
+        chunks = [functools.partial(self._step_chunk, (k * N) // n, ((k + 1) * N) // n, k, a, sk) for k in range(n)]
+        run_tasks(chunks + list(extra), n)  # the long chunks first, the short extras fill in
 
-    def _step_chunk(self, a0: int, a1: int, k: int, actions: np.ndarray) -> None:
-        _step_range(a0, a1, actions, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, self._works[k])
+    def _step_chunk(self, a0: int, a1: int, k: int, actions: np.ndarray, skip: np.ndarray) -> None:
+        _step_range(a0, a1, actions, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, skip, self._works[k])
 
     def n_threads(self) -> int:
         """Threads a step uses (see ``parallel`` in the class docstring)."""
         if self.parallel is False or (self.parallel is None and self.num_envs < AUTO_PARALLEL_MIN_ENVS):
             return 1
         return min(self.num_envs, available_cores())
-
-    def run_chunks(self, fn: Any, n: int, *args: Any) -> None:
-        """Run ``fn(a0, a1, k, *args)`` for the arms split into ``n`` contiguous chunks ``[a0, a1)``,
-        chunk ``k`` on thread ``k`` of the shared pool; compiled work releases the GIL, so the
-        chunks run in parallel. Re-raises the first exception of a chunk."""
-        N = self.num_envs
-        while len(self._works) < n:
-            self._works.append(new_scratch(self.max_obstacles))
-        futs = [_thread_pool().submit(fn, (k * N) // n, ((k + 1) * N) // n, k, *args) for k in range(1, n)]
-        fn(0, N // n, 0, *args)  # chunk 0 on the calling thread
-        for f in futs:
-            f.result()
 
     def info_dict(self, i: int) -> Dict[str, Any]:
         """Per-step info of arm ``i`` with Python types (floats, bools, 3-float numpy arrays for actions)."""

@@ -57,7 +57,7 @@ Render (``render_mode="rgb_array"``): a tuple of one frame per env (like SyncVec
 
 from __future__ import annotations
 
-import itertools
+import functools
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
@@ -199,26 +199,15 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._episode_src[i] = spec
 
     def _reset_indices(self, idx: List[int]) -> None:
-        """Reset envs ``idx`` from their generators; with ``parallel`` the draws are shared out over
-        the step's threads as they free up (the compiled sampler releases the GIL, and each env has
-        its own generator, so the episodes do not depend on which thread drew them)."""
+        """Reset envs ``idx`` from their generators; with threads the draws are shared out over them
+        as they free up (the compiled sampler releases the GIL, and each env has its own generator,
+        so the episodes do not depend on which thread drew them)."""
         n = min(len(idx), self.sim.n_threads())
         if n < 2:
             for i in idx:
                 self._reset_index(i)
-            return
-        ticket = itertools.count()  # next() is atomic under the GIL: a shared work queue
-
-        def work() -> None:
-            for j in iter(ticket.__next__, None):
-                if j >= len(idx):
-                    return
-                self._reset_index(idx[j])
-
-        futs = [core._thread_pool().submit(work) for _ in range(n - 1)]
-        work()
-        for fut in futs:
-            fut.result()  # re-raises a worker's exception
+        else:
+            core.run_tasks([functools.partial(self._reset_index, i) for i in idx], n)
 
     def reset(
         self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None
@@ -270,13 +259,13 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         if self._any_autoreset:
-            # NEXT_STEP: these envs ended last step; their actions are ignored (may even be NaN)
-            idx = np.flatnonzero(self._autoreset)
+            # NEXT_STEP: these envs ended last step; their actions are ignored (may even be NaN). The
+            # step skips them and their resets run beside it (on the step's threads, if it has any).
+            mask = self._autoreset
             buf = self._abuf
             buf[:] = a
-            buf[idx] = 0.0
-            sim.step(buf)
-            self._reset_indices(idx.tolist())
+            buf[mask] = 0.0
+            sim._advance(buf, mask, [functools.partial(self._reset_index, i) for i in np.flatnonzero(mask).tolist()])
         else:
             sim.step(a)
         done = sim._flags.any(axis=1)
