@@ -213,6 +213,28 @@ class SimSetup:
         (= ``scenarios.sample_episode(rng, scenario, arm, sensor, max_steps=T, max_obstacles=K)``)."""
         return self.sampler.sample(rng)
 
+    def draw_into_sim(self, i: int, rng: np.random.Generator) -> Any:
+        """Draw arm ``i``'s next episode from ``rng`` straight into the sim (the compiled path; the
+        same episode as :meth:`sample_episode`). Returns the episode's source for :meth:`episode_spec`:
+        the generator state it was drawn from (or the spec itself after the exact fallback)."""
+        bitgen = rng.bit_generator
+        src = (type(bitgen), bitgen.state)
+        if self.sim.load_sampled(i, rng, self.sampler) == 0:
+            return src
+        bitgen.state = src[1]  # the kernel could not decide alone: the sampler's exact fallback
+        spec = self.sampler.sample(rng)
+        self.sim.load_episode(i, spec)
+        return spec
+
+    def episode_spec(self, src: Any) -> Any:
+        """The EpisodeSpec of a :meth:`draw_into_sim` source (redrawn from its generator state)."""
+        if isinstance(src, tuple):
+            bitgen_type, state = src
+            g = np.random.Generator(bitgen_type())
+            g.bit_generator.state = state
+            return self.sampler.sample(g)
+        return src
+
     def __getstate__(self) -> Dict[str, Any]:
         return {k: getattr(self, k) for k in self.__slots__}
 
@@ -275,10 +297,19 @@ class TendonArmAvoidEnv(gym.Env):
         self._setup = setup
         self.observation_space = spaces.Box(self.sim.obs_low, self.sim.obs_high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-        self.episode: Optional[Any] = None  # the current EpisodeSpec (hidden truth: for oracles/analysis only)
+        self._episode_src: Any = None  # see the `episode` property
         self._abuf = np.zeros((1, 3))
         self._renderer: Any = None
         self._viewer: Any = None
+
+    @property
+    def episode(self) -> Optional[Any]:
+        """The current episode's ``EpisodeSpec`` (hidden truth: for oracles and analysis only; None
+        before the first reset). Sampled episodes go straight into the simulator; the spec is redrawn
+        on first access from the generator state the episode was drawn from (the same spec)."""
+        if isinstance(self._episode_src, tuple):
+            self._episode_src = self._setup.episode_spec(self._episode_src)
+        return self._episode_src
 
     @staticmethod
     def _check_variant(cfg: Dict[str, Any]) -> None:
@@ -291,9 +322,10 @@ class TendonArmAvoidEnv(gym.Env):
         super().reset(seed=seed)
         spec = (options or {}).get("episode")
         if spec is None:
-            spec = self._setup.sample_episode(self.np_random)
-        self.sim.load_episode(0, spec)
-        self.episode = spec
+            self._episode_src = self._setup.draw_into_sim(0, self.np_random)
+        else:
+            self.sim.load_episode(0, spec)
+            self._episode_src = spec
         if self.render_mode == "human":
             self.render()
         return self.sim.obs[0].copy(), self.sim.info_dict(0)

@@ -171,15 +171,10 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         """Each env's current ``EpisodeSpec`` (hidden truth; None before its first reset). Sampled
         episodes go straight into the simulator's buffers; their specs are redrawn here, on access,
         from the generator state each was drawn from (deterministic: the same spec)."""
-        out = []
         for i, src in enumerate(self._episode_src):
             if isinstance(src, tuple):
-                bitgen_type, state = src
-                g = np.random.Generator(bitgen_type())
-                g.bit_generator.state = state
-                src = self._episode_src[i] = self._setup.sampler.sample(g)
-            out.append(src)
-        return out
+                self._episode_src[i] = self._setup.episode_spec(src)
+        return list(self._episode_src)
 
     def _reset_index(self, i: int, spec: Any = None) -> None:
         """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only."""
@@ -188,13 +183,8 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             if rng is None:
                 rng, _ = seeding.np_random(None)
                 self._rngs[i] = rng
-            bitgen = rng.bit_generator
-            src = (type(bitgen), bitgen.state)
-            if self.sim.load_sampled(i, rng, self._setup.sampler) == 0:
-                self._episode_src[i] = src
-                return
-            bitgen.state = src[1]  # the kernel could not decide alone: the sampler's exact fallback
-            spec = self._setup.sample_episode(rng)
+            self._episode_src[i] = self._setup.draw_into_sim(i, rng)
+            return
         self.sim.load_episode(i, spec)
         self._episode_src[i] = spec
 
