@@ -6,9 +6,10 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
 1. single env through ``gymnasium.make`` (random actions, resets included) vs Gymnasium's
    ``Pendulum-v1`` stepped the same way -> ratio (target >= 0.7);
 2. the batched VectorEnv at N = 1, 64, 1024, 4096: env-steps/s over one whole episode cycle WITH
-   autoreset (every env samples its next episode once: ``scenarios.sample_episode`` included) and the
-   step kernel alone (``BatchSim.step``, serial and parallel), plus BatchSim buffer bytes per env
-   (target >= 1,000,000 env-steps/s at N = 4096, reported for both);
+   autoreset (every ended env draws its next episode: the compiled sampler included; default
+   ``parallel``, i.e. threads from 1024 envs on) and the step kernel alone (``BatchSim.step``, serial
+   and on threads), plus BatchSim buffer bytes per env (target >= 1,000,000 env-steps/s at N = 4096,
+   reported for both);
 3. one EKF update (predict + update with a reading): ours (numba ``core.ekf_point`` in a compiled loop)
    vs filterpy's ``ExtendedKalmanFilter`` (:class:`cc_rl.estimation.PaperEKF`);
 4. stepping through SB3's ``VecEnv`` at ``n_envs`` = 16: :class:`cc_rl.sb3_vec_env.CCRLVecEnv` vs
@@ -287,7 +288,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     results.append(("single env >= 0.7x Pendulum-v1 (resets included)", ratio >= 0.7, f"{ratio:.2f}x (steps alone {ratio_s:.2f}x)"))
     print()
     print(f"2. batched VectorEnv ({ep_steps}-step episodes, random scenario, random actions), env-steps/s")
-    print(f"   {'N':>5s} {'autoreset':>12s} {'kernel serial':>14s} {'kernel par.':>12s} {'reset ms/env':>13s} {'buffer KB/env':>14s}")
+    print(f"   {'N':>5s} {'autoreset':>12s} {'kernel serial':>14s} {'kernel thr.':>12s} {'reset ms/env':>13s} {'buffer KB/env':>14s}")
     big: Dict[str, float] = {}
     for n in sizes:
         b = bench_batched(n, ep_steps, t_min)
@@ -316,6 +317,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for name, sr, pr in rows:
         print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy[1]:8.1f}x {_fmt(pr):>16s} {pr / dummy[2]:8.2f}x {100 * pr / sr:15.0f}%")
     ad = rows[0][1] / dummy[1]
+    # Both draw the same episodes with the same sampler: even at zero cost of its own per step, the
+    # adapter could be at most (Dummy's time per env-step) / (sampling time per env-step) faster.
+    bound = (1.0 / dummy[1]) / (1e-3 * ours["reset_ms"] / ours["ep_len"])
+    print(f"   (a) is bounded by the episode sampling both pay ({ours['reset_ms']:.3f} ms per {ours['ep_len']:.0f}-step episode, "
+          f"section 1): at most {bound:.1f}x even for a free adapter")
     T_b = 40 if args.tiny else 4000
     long_ep = {"config": {"task": {"max_episode_steps": T_b, "terminate_on_collision": False}}}
     k_b = {"CCRLVecEnv (batched)": T_b - 10, "DummyVecEnv": T_b - 10, "SubprocVecEnv": min(T_b - 10, 600)}

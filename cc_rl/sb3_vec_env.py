@@ -78,6 +78,16 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
     return n_done
 
 
+@njit(cache=True, nogil=True)
+def _step_collect(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work,
+                  ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
+    """The serial step kernel then :func:`_after_step`, in one call: ``(bad action index or -1, n_done)``."""
+    bad = core._step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work)
+    if bad >= 0:
+        return bad, 0
+    return -1, _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
+
+
 def make_sb3_vec_env(
     env_id: str = "cc_rl/TendonArmAvoid-v0",
     n_envs: int = 1,
@@ -173,11 +183,19 @@ class CCRLVecEnv(VecEnv):
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         sim = self.sim
-        sim._advance(self._actions)  # step_async filled this float64 (N, 3) buffer
         flags = sim._flags
         rews, dones, cost, succ = self._rews, self._dones, self._cost, self._succ
-        # rewards as float32 (before any reset zeroes an ended env's), dones, Monitor's sums: one call
-        n_done = _after_step(sim.reward, flags, sim._info, self._ep_ret, self._ep_len, rews, dones, cost, succ)
+        # step_async filled self._actions (float64, (N, 3)). Then: rewards as float32 (before any reset
+        # zeroes an ended env's), dones, Monitor's sums, the default infos' values.
+        if sim.n_threads() < 2:  # the usual case: one compiled call does it all
+            bad, n_done = _step_collect(self._actions, sim._prm, sim._psp_xi, sim._ep, sim._es, sim._st, sim._t, sim.obs,
+                                        sim._lo, sim._hi, sim.reward, flags, sim._info, sim._no_skip, sim._work,
+                                        self._ep_ret, self._ep_len, rews, dones, cost, succ)
+            if bad >= 0:
+                raise ValueError(f"action of env {bad} is not finite: {self._actions[bad].tolist()}")
+        else:
+            sim._advance(self._actions)
+            n_done = _after_step(sim.reward, flags, sim._info, self._ep_ret, self._ep_len, rews, dones, cost, succ)
         obs = sim.obs.copy()
         if self._default_keys:  # a dict per env is SB3's API; this is its cheapest form
             infos = [{"cost": c, "is_success": s} for c, s in zip(cost.tolist(), succ.tolist())]

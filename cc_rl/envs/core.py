@@ -555,7 +555,8 @@ def _clip(v, lo, hi):
 @njit(**_JIT)
 def _measure(i, row, prm, ep, es, st, info, with_est=True):
     """Clearance, collision flags and error metrics of arm ``i`` at episode row ``row`` (the estimate
-    errors only ``with_est``: the step computes them after its EKF update)."""
+    errors only ``with_est``: the step computes them after its EKF update). Returns ``(collided,
+    true tip x, y, z)``."""
     K = int(prm[P_K])
     q = st[i, S_Q : S_Q + 3]
     td, ts = es[i, E_TRUED], es[i, E_TRUES]
@@ -570,19 +571,21 @@ def _measure(i, row, prm, ep, es, st, info, with_est=True):
     g = es[i, E_GOAL : E_GOAL + 3]
     info[i, I_TIPERR] = math.sqrt((tx - g[0]) ** 2 + (ty - g[1]) ** 2 + (tz - g[2]) ** 2)
     if not with_est:
-        return coll
+        return coll, tx, ty, tz
     x = st[i, S_X : S_X + 3]
     info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
     hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
     info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
-    return coll
+    return coll, tx, ty, tz
 
 
 @njit(**_JIT)
-def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf):
+def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf, tip_hat=None):
     """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only.
 
-    ``ubuf`` is float64 scratch of length >= 9 + 4 K (planner output 3, then the planner's inputs)."""
+    ``ubuf`` is float64 scratch of length >= 9 + 4 K (planner output 3, then the planner's inputs).
+    ``tip_hat``: the estimate's tip ``position_point(x, 1.0, d, 1.0)`` if the caller has it (reused
+    for a PSP at xi = 1: the same call, the same value)."""
     K = int(prm[P_K])
     n_psp = psp_xi.shape[0]
     d = prm[P_D]
@@ -599,7 +602,10 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf):
         obs[i, o + k] = _clip(st[i, S_Y + k], lo[o + k], hi[o + k])
     o = 10
     for k in range(n_psp):
-        px, py, pz = position_point(x[0], x[1], x[2], psp_xi[k], d, 1.0)
+        if tip_hat is not None and psp_xi[k] == 1.0:
+            px, py, pz = tip_hat
+        else:
+            px, py, pz = position_point(x[0], x[1], x[2], psp_xi[k], d, 1.0)
         obs[i, o] = _clip(px, lo[o], hi[o])
         obs[i, o + 1] = _clip(py, lo[o + 1], hi[o + 1])
         obs[i, o + 2] = _clip(pz, lo[o + 2], hi[o + 2])
@@ -649,7 +655,7 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
     ubuf = np.zeros(9 + 4 * int(prm[P_K]))
     t[i] = 0
-    coll = _measure(i, 0, prm, ep, es, st, info)
+    coll = _measure(i, 0, prm, ep, es, st, info)[0]
     info[i, I_EVER] = 1.0 if coll else 0.0
     info[i, I_SUCC] = 0.0
     for k in range(9):
@@ -857,14 +863,13 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
         t1 = t[i] + 1
         t[i] = t1
         row = t1 if t1 <= T else T
-        coll = _measure(i, row, prm, ep, es, st, info, False)
+        coll, tx, ty, tz = _measure(i, row, prm, ep, es, st, info, False)  # also the true tip
         ever = coll or info[i, I_EVER] > 0.5
         info[i, I_EVER] = 1.0 if ever else 0.0
         # 4. tip reading, EKF
         nrow = row if row >= 1 else 1
         missing = ep[i, nrow, 9 * K + 3] > 0.5
         q = st[i, S_Q : S_Q + 3]
-        tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, es[i, E_TRUED], es[i, E_TRUES])  # true tip (once)
         if missing:
             for k in range(4):
                 st[i, S_Y + k] = 0.0
@@ -892,7 +897,7 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
         flags[i, 0] = term
         flags[i, 1] = (t1 >= T) and not term
         info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
-        _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf)
+        _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf, (hx, hy, hz))
 
 
 # ==================================================================================================
