@@ -139,6 +139,12 @@ class CCRLVecEnv(VecEnv):
         self._succ = np.zeros(n, dtype=bool)
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
+        sim = self.sim  # the buffers live as long as the sim (pickling keeps them shared)
+        self._collect_args = (
+            self._actions, sim._prm, sim._psp_xi, sim._ep, sim._es, sim._st, sim._t, sim.obs, sim._lo, sim._hi,
+            sim.reward, sim._flags, sim._info, sim._no_skip, sim._work,
+            self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ,
+        )
         self._t0 = time.time()
         self._needs_reset = True
 
@@ -188,9 +194,7 @@ class CCRLVecEnv(VecEnv):
         # step_async filled self._actions (float64, (N, 3)). Then: rewards as float32 (before any reset
         # zeroes an ended env's), dones, Monitor's sums, the default infos' values.
         if sim.n_threads() < 2:  # the usual case: one compiled call does it all
-            bad, n_done = _step_collect(self._actions, sim._prm, sim._psp_xi, sim._ep, sim._es, sim._st, sim._t, sim.obs,
-                                        sim._lo, sim._hi, sim.reward, flags, sim._info, sim._no_skip, sim._work,
-                                        self._ep_ret, self._ep_len, rews, dones, cost, succ)
+            bad, n_done = _step_collect(*self._collect_args)
             if bad >= 0:
                 raise ValueError(f"action of env {bad} is not finite: {self._actions[bad].tolist()}")
         else:

@@ -88,3 +88,23 @@ def test_minimal_vec_env_api():
     a = make_sb3_vec_env(ENV_ID, n_envs=2, seed=5, **KW).reset()
     b = make_sb3_vec_env(ENV_ID, n_envs=2, seed=5, **KW).reset()
     np.testing.assert_array_equal(a, b)
+
+
+def test_pickled_adapter_steps_like_the_original_on_its_own_buffers():
+    import pickle
+
+    a = make_sb3_vec_env("cc_rl/TendonArmAvoid-v0", n_envs=3, seed=2, scenario="random", max_episode_steps=25)
+    a.reset()
+    a.step(np.zeros((3, 3), dtype=np.float32))
+    b = pickle.loads(pickle.dumps(a))
+    assert b._collect_args[7] is b.sim.obs and b._collect_args[0] is b._actions  # not the original's
+    rng = np.random.default_rng(0)
+    for _ in range(40):  # through episode ends and resets
+        act = rng.uniform(-1, 1, (3, 3)).astype(np.float32)
+        ra, rb = a.step(act), b.step(act)
+        for x, y in zip(ra[:3], rb[:3]):
+            np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="not finite"):
+        b.step(np.full((3, 3), np.nan, dtype=np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        b.step(np.zeros((2, 3), dtype=np.float32))
