@@ -5,8 +5,9 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
 
 1. single env through ``gymnasium.make`` (random actions, resets included) vs Gymnasium's
    ``Pendulum-v1`` stepped the same way -> ratio (target >= 0.7);
-2. the batched VectorEnv at N = 1, 64, 1024, 4096: env-steps/s over one whole episode cycle WITH
-   autoreset (every ended env draws its next episode: the compiled sampler included; default
+2. the batched VectorEnv at N = 1, 64, 1024, 4096: env-steps/s over a whole episode cycle WITH
+   autoreset (best of two cycles after a warm-up cycle; every ended env draws its next episode: the
+   compiled sampler included; default
    ``parallel``, i.e. threads from 1024 envs on) and the step kernel alone (``BatchSim.step``, serial
    and on threads), plus BatchSim buffer bytes per env (target >= 1,000,000 env-steps/s at N = 4096,
    reported for both);
@@ -120,11 +121,18 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
     out["reset_ms_per_env"] = 1e3 * (time.perf_counter() - t0) / n
     rng = np.random.default_rng(0)
     acts = rng.uniform(-1, 1, (8, n, 3))
-    # (a) a whole episode cycle with autoreset: T + 1 steps, every env ends and samples a new episode
-    t0 = time.perf_counter()
-    for t in range(episode_steps + 1):
-        venv.step(acts[t % 8])
-    out["autoreset"] = n * (episode_steps + 1) / (time.perf_counter() - t0)
+    # (a) whole episode cycles with autoreset: T + 1 steps, in which every env ends at least once and
+    # draws its next episode. The first cycle (all envs starting together) is a warm-up; then the
+    # best of two (the least disturbed by other load on the machine).
+    cycle = episode_steps + 1
+    best = 0.0
+    for rep in range(3):
+        t0 = time.perf_counter()
+        for t in range(cycle):
+            venv.step(acts[t % 8])
+        if rep:
+            best = max(best, n * cycle / (time.perf_counter() - t0))
+    out["autoreset"] = best
     # (b) the step kernel alone (no resets, no infos), serial and parallel
     sim = venv.sim
 
@@ -212,7 +220,8 @@ def bench_sb3(
 ) -> List[Tuple[str, float, float]]:
     """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0).
 
-    ``fixed_steps`` {name: k}: time exactly k ``step`` calls after one warm-up call instead of >= min_time."""
+    ``fixed_steps`` {name: k}: after one warm-up call, time k ``step`` calls in three chunks and keep the
+    fastest chunk (instead of >= min_time)."""
     import torch as th
     from stable_baselines3 import PPO
 
@@ -233,10 +242,12 @@ def bench_sb3(
             k = fixed_steps[name]
             a0 = acts[0]
             vec.step(a0)
-            t0 = time.perf_counter()
-            for j in range(k):
-                vec.step(acts[j & 15])
-            step_rate = k * n_envs / (time.perf_counter() - t0)
+            step_rate = 0.0
+            for c in range(3):  # the best of three chunks of k // 3 steps (least disturbed by other load)
+                t0 = time.perf_counter()
+                for j in range(k // 3):
+                    vec.step(acts[j & 15])
+                step_rate = max(step_rate, (k // 3) * n_envs / (time.perf_counter() - t0))
         else:
             run()
             step_rate = _rate(run, min_time)
@@ -326,7 +337,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     long_ep = {"config": {"task": {"max_episode_steps": T_b, "terminate_on_collision": False}}}
     k_b = {"CCRLVecEnv (batched)": T_b - 10, "DummyVecEnv": T_b - 10, "SubprocVecEnv": min(T_b - 10, 600)}
     print(f"   (b) stepping alone: no episode ends while timing (terminate_on_collision=False, {T_b}-step episodes; "
-          f"{k_b['DummyVecEnv']} steps timed, SubprocVecEnv {k_b['SubprocVecEnv']})")
+          f"{k_b['DummyVecEnv']} steps timed in 3 chunks, the fastest kept; SubprocVecEnv {k_b['SubprocVecEnv']})")
     rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep, fixed_steps=k_b)
     dummy_b = next(r for r in rows_b if r[0] == "DummyVecEnv")
     for name, sr, _ in rows_b:
