@@ -246,3 +246,26 @@ def test_episodes_are_redrawn_exactly_on_access():
     for f in ("q_true0", "q_hat0", "goal", "obstacle_pos", "tip_noise", "obstacle_vel_noise"):
         np.testing.assert_array_equal(getattr(spec, f), getattr(single.episode, f))
     assert vec.episodes[1] is spec  # rebuilt once, then kept
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "fork"), reason="needs os.fork")
+def test_threaded_env_still_steps_in_a_forked_child():
+    # The thread pool does not survive fork; a child must build its own instead of waiting forever.
+    import multiprocessing as mp
+
+    kw = dict(scenario="random", config={"task": {"max_episode_steps": 20}}, parallel=True)
+    TendonArmAvoidVectorEnv(num_envs=8, **kw).reset(seed=0)  # the parent's pool exists now
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        res = pool.apply_async(_child_steps, (kw,))
+        total = res.get(timeout=120)
+    assert np.isfinite(total)
+
+
+def _child_steps(kw):
+    vec = TendonArmAvoidVectorEnv(num_envs=8, **kw)
+    vec.reset(seed=1)
+    total = 0.0
+    for _ in range(45):  # through resets
+        total += float(vec.step(np.zeros((8, 3)))[1].sum())
+    return total

@@ -764,6 +764,16 @@ _POOL: Optional[ThreadPoolExecutor] = None
 _POOL_LOCK = threading.Lock()
 
 
+def _forget_pool_in_child() -> None:
+    """A forked child inherits the pool object but not its threads: start afresh (else it hangs)."""
+    global _POOL, _POOL_LOCK
+    _POOL, _POOL_LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
 def _thread_pool() -> ThreadPoolExecutor:
     """One process-wide pool for the parallel step and resets (created on first use)."""
     global _POOL
