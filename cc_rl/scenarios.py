@@ -34,6 +34,10 @@ pass it to :func:`sample_episode`, which uses it verbatim (``sensor=None`` -> th
 Model mismatch (true ``d``, length scale) comes from the scenario only; change it with
 :meth:`Scenario.with_overrides`.
 
+Sampling many episodes of one scenario: ``EpisodeSampler(scenario, arm, sensor, T, K).sample(rng)`` is
+:func:`sample_episode` (the same episode, the same generator state afterwards) without its per-call
+set-up; the envs use it.
+
 True (mismatched) kinematics: the true backbone point is ``kinematics.position(scale * q, xi,
 d_true)`` -- same curvature and bending plane as the nominal model with ``d_true``, arc length
 ``scale * mean(q)`` (see :func:`true_position`).
