@@ -88,6 +88,12 @@ def _step_collect(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flag
     return -1, _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
 
 
+def _cost_success_infos(cost: np.ndarray, success: np.ndarray) -> List[Dict[str, Any]]:
+    """The default infos, ``[{"cost": float, "is_success": bool}]`` per env: a dict per env is SB3's
+    API; one comprehension over two lists is its cheapest form."""
+    return [{"cost": c, "is_success": s} for c, s in zip(cost.tolist(), success.tolist())]
+
+
 def make_sb3_vec_env(
     env_id: str = "cc_rl/TendonArmAvoid-v0",
     n_envs: int = 1,
@@ -140,11 +146,8 @@ class CCRLVecEnv(VecEnv):
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
         sim = self.sim  # the buffers live as long as the sim (pickling keeps them shared)
-        self._collect_args = (
-            self._actions, sim._prm, sim._psp_xi, sim._ep, sim._es, sim._st, sim._t, sim.obs, sim._lo, sim._hi,
-            sim.reward, sim._flags, sim._info, sim._no_skip, sim._work,
-            self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ,
-        )
+        self._collect_args = (self._actions, *sim._bufs, sim._no_skip, sim._work,
+                              self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ)
         self._t0 = time.time()
         self._needs_reset = True
 
@@ -172,9 +175,8 @@ class CCRLVecEnv(VecEnv):
 
     def _infos(self, rows: Optional[np.ndarray] = None) -> List[Dict[str, Any]]:
         info = self.sim._info if rows is None else self.sim._info[rows]
-        if self._default_keys:  # one comprehension, no zip(*)
-            succ = (info[:, core.I_SUCC] > 0.5).tolist()
-            return [{"cost": c, "is_success": s} for c, s in zip(info[:, core.I_COST].tolist(), succ)]
+        if self._default_keys:
+            return _cost_success_infos(info[:, core.I_COST], info[:, core.I_SUCC] > 0.5)
         cols = []
         for k in self.info_keys:
             c, w, as_bool = _COLS[k]
@@ -201,10 +203,7 @@ class CCRLVecEnv(VecEnv):
             sim._advance(self._actions)
             n_done = _after_step(sim.reward, flags, sim._info, self._ep_ret, self._ep_len, rews, dones, cost, succ)
         obs = sim.obs.copy()
-        if self._default_keys:  # a dict per env is SB3's API; this is its cheapest form
-            infos = [{"cost": c, "is_success": s} for c, s in zip(cost.tolist(), succ.tolist())]
-        else:
-            infos = self._infos()
+        infos = _cost_success_infos(cost, succ) if self._default_keys else self._infos()
         rews, dones = rews.copy(), dones.copy()
         if n_done:
             venv = self.venv

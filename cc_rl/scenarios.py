@@ -1126,8 +1126,8 @@ class EpisodeSampler:
         """As :func:`sample_episode_with_stats`."""
         state = rng.bit_generator.state
         status, (f, pos, vel, tn, miss, pn, vn, counts) = self.draw(rng)
+        rejections = {_REASONS[j]: int(c) for j, c in enumerate(counts) if c}
         if status == _OK:
-            rejections = {_REASONS[j]: int(c) for j, c in enumerate(counts) if c}
             K = self.K
             spec = EpisodeSpec(
                 q_true0=f[_F_Q0 : _F_Q0 + 3].copy(), q_hat0=f[_F_QHAT0 : _F_QHAT0 + 3].copy(), goal=f[_F_GOAL : _F_GOAL + 3].copy(),
@@ -1142,7 +1142,6 @@ class EpisodeSampler:
         if status == _UNDECIDED:  # rare: replay this episode's draws with the reference code
             rng.bit_generator.state = state
             return _reference_sample(rng, self.scenario, self.arm, self.sensor, self.T, self.K)
-        rejections = {_REASONS[j]: int(c) for j, c in enumerate(counts) if c}
         raise RuntimeError(f"scenario {self.scenario.name!r}: no acceptable episode in {self.scenario.max_retries} draws; rejections {rejections}")
 
     def sample(self, rng: np.random.Generator) -> EpisodeSpec:

@@ -667,7 +667,7 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
 
 
 @njit(**_JIT)
-def _load_nb(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, info, flags, reward):
+def _load_nb(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
     """Write arm ``i``'s episode (the fields of an EpisodeSpec, ``k <= K`` slots, at least T+1 rows)
     into the buffers and compute its first observation (:meth:`BatchSim.load_episode`)."""
     K, T = int(prm[P_K]), int(prm[P_T])
@@ -709,7 +709,7 @@ def _load_nb(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, 
 
 @njit(**_JIT)
 def _sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard,
-                     prm, psp_xi, ep, es, st, t, obs, lo, hi, info, flags, reward):
+                     prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
     """Draw arm ``i``'s next episode from its generator (:class:`cc_rl.scenarios.EpisodeSampler`) and
     load it, in one compiled call without the GIL. Returns the sampler's status (0 = loaded)."""
     K, T = int(prm[P_K]), int(prm[P_T])
@@ -717,9 +717,10 @@ def _sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_av
         rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard)
     if status != 0:
         return status
-    R = _scenarios._F_RAD
-    _load_nb(i, f[0:3], f[3:6], f[9:12], f[R : R + K], f[R + K : R + 2 * K] > 0.5, pos, vel, pn, vn, tn, miss,
-             f[_scenarios._F_D], f[_scenarios._F_S], prm, psp_xi, ep, es, st, t, obs, lo, hi, info, flags, reward)
+    S = _scenarios
+    _load_nb(i, f[S._F_Q0 : S._F_Q0 + 3], f[S._F_QHAT0 : S._F_QHAT0 + 3], f[S._F_GOAL : S._F_GOAL + 3],
+             f[S._F_RAD : S._F_RAD + K], f[S._F_RAD + K : S._F_RAD + 2 * K] > 0.5, pos, vel, pn, vn, tn, miss,
+             f[S._F_D], f[S._F_S], prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info)
     return 0
 
 
@@ -1014,7 +1015,7 @@ class BatchSim:
     _VIEW_NAMES = (
         "terminated", "truncated", "step_count", "clearance_m", "collided", "ever_collided", "cost", "is_success",
         "tip_error_m", "est_tendon_error_m", "est_tip_error_m", "action", "base_action", "residual_action", "q_hat",
-        "P", "goal", "obstacle_radius", "_true_q", "_pending_base",
+        "P", "goal", "obstacle_radius", "_true_q", "_pending_base", "_bufs",
     )
 
     def __getstate__(self) -> Dict[str, Any]:
@@ -1026,6 +1027,9 @@ class BatchSim:
 
     def _make_views(self) -> None:
         N, K = self.num_envs, self.max_obstacles
+        # The buffers every kernel takes, in its argument order (prm ... info)
+        self._bufs = (self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi,
+                      self.reward, self._flags, self._info)
         self.terminated = self._flags[:, 0]
         self.truncated = self._flags[:, 1]
         self.step_count = self._ro(self._t)
@@ -1128,8 +1132,7 @@ class BatchSim:
             raise ValueError(f"EpisodeSpec.reading_missing must have shape ({T},), got {miss.shape}")
 
         _load_nb(i, q0, x0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m)),
-                 float(getattr(spec, "true_length_scale", 1.0)), self._prm, self._psp_xi, self._ep, self._es, self._st,
-                 self._t, self.obs, self._lo, self._hi, self._info, self._flags, self.reward)
+                 float(getattr(spec, "true_length_scale", 1.0)), *self._bufs)
         self._loaded[i] = True
 
     def load_sampled(self, i: int, rng: np.random.Generator, sampler: Any) -> int:
@@ -1143,8 +1146,7 @@ class BatchSim:
             raise ValueError(f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}")
         status = _sample_and_load(
             rng, i, sampler.params, sampler.grid, sampler.grid_bodies, sampler.grid_spheres, sampler.xi_body,
-            sampler.xi_avoid, sampler.t, _scenarios._GUARD_M, self._prm, self._psp_xi, self._ep, self._es,
-            self._st, self._t, self.obs, self._lo, self._hi, self._info, self._flags, self.reward)
+            sampler.xi_avoid, sampler.t, _scenarios._GUARD_M, *self._bufs)
         if status == 0:
             self._loaded[i] = True
         return status
@@ -1173,7 +1175,7 @@ class BatchSim:
         sk = self._no_skip if skip is None else skip
         n = self.n_threads()
         if n < 2:
-            bad = _step_all(a, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, sk, self._work)
+            bad = _step_all(a, *self._bufs, sk, self._work)
             if bad >= 0:
                 raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
             for task in extra:
@@ -1189,7 +1191,7 @@ class BatchSim:
         run_tasks(chunks + list(extra), n)  # the long chunks first, the short extras fill in
 
     def _step_chunk(self, a0: int, a1: int, k: int, actions: np.ndarray, skip: np.ndarray) -> None:
-        _step_range(a0, a1, actions, self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi, self.reward, self._flags, self._info, skip, self._works[k])
+        _step_range(a0, a1, actions, *self._bufs, skip, self._works[k])
 
     def n_threads(self) -> int:
         """Threads a step uses (see ``parallel`` in the class docstring)."""

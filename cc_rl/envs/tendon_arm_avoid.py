@@ -222,7 +222,7 @@ class SimSetup:
         if self.sim.load_sampled(i, rng, self.sampler) == 0:
             return src
         bitgen.state = src[1]  # the kernel could not decide alone: the sampler's exact fallback
-        spec = self.sampler.sample(rng)
+        spec = self.sample_episode(rng)
         self.sim.load_episode(i, spec)
         return spec
 
@@ -232,7 +232,7 @@ class SimSetup:
             bitgen_type, state = src
             g = np.random.Generator(bitgen_type())
             g.bit_generator.state = state
-            return self.sampler.sample(g)
+            return self.sample_episode(g)
         return src
 
     def __getstate__(self) -> Dict[str, Any]:
