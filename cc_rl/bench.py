@@ -10,7 +10,7 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
    compiled sampler included; default
    ``parallel``, i.e. threads from 1024 envs on) and the step kernel alone (``BatchSim.step``, serial
    and on threads), plus BatchSim buffer bytes per env (target >= 1,000,000 env-steps/s at N = 4096,
-   reported for both);
+   reported for both), and one episode draw: the compiled sampler vs its numpy reference;
 3. one EKF update (predict + update with a reading): ours (numba ``core.ekf_point`` in a compiled loop)
    vs filterpy's ``ExtendedKalmanFilter`` (:class:`cc_rl.estimation.PaperEKF`);
 4. stepping through SB3's ``VecEnv`` at ``n_envs`` = 16: :class:`cc_rl.sb3_vec_env.CCRLVecEnv` vs
@@ -149,6 +149,32 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
     out["bytes_per_env"] = sim_bytes(sim) / n
     venv.close()
     return out
+
+
+def bench_sampling(n_episodes: int, episode_steps: int, scenario: str = "random") -> Dict[str, float]:
+    """The compiled episode sampler vs the plain numpy reference it reproduces (same seeds, same
+    episodes): ms per episode of each, and candidate episodes drawn per accepted one."""
+    from cc_rl import scenarios
+    from cc_rl.config import ArmConfig
+
+    arm = ArmConfig()
+    sc = scenarios.load_scenario(scenario)
+    sensor = scenarios.resolve_sensor(sc)
+    sampler = scenarios.EpisodeSampler(sc, arm, sensor, episode_steps, 3)
+    sampler.sample(np.random.default_rng(12345))  # warm-up (numba cache load)
+    rng = np.random.default_rng(0)
+    rejected = 0
+    t0 = time.perf_counter()
+    for _ in range(n_episodes):
+        rejected += sum(sampler.sample_with_stats(rng)[1]["rejections"].values())
+    t_fast = (time.perf_counter() - t0) / n_episodes
+    m = max(1, n_episodes // 10)
+    rng = np.random.default_rng(0)
+    t0 = time.perf_counter()
+    for _ in range(m):
+        scenarios._reference_sample(rng, sc, arm, sensor, episode_steps, 3)
+    t_ref = (time.perf_counter() - t0) / m
+    return {"ms_fast": 1e3 * t_fast, "ms_ref": 1e3 * t_ref, "candidates": 1.0 + rejected / n_episodes}
 
 
 # --------------------------------------------------------------------------------------- 3. EKF
@@ -313,6 +339,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         note = "" if nb == 4096 else f" (measured at N={nb}, not 4096)"
         print(f"   N={nb} {label:13s} {val / 1e6:.2f} M env-steps/s = {val / 1e6:.2f}x target 1 M  {'PASS' if ok else 'MISS'}{note}")
         results.append((f"batched >= 1M env-steps/s at N=4096, {label}", ok, f"{val / 1e6:.2f}M{note}"))
+    smp = bench_sampling(20 if args.tiny else 300 if args.quick else 1000, ep_steps)
+    print(f"   episode sampling ({ep_steps} steps, random): compiled {smp['ms_fast']:.3f} ms/episode, numpy reference "
+          f"{smp['ms_ref']:.3f} ms -> {smp['ms_ref'] / smp['ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode")
     print()
     print("3. EKF update (predict + update with a reading)")
     t_ours, t_ref = bench_ekf(ekf_n)
