@@ -194,12 +194,8 @@ def bench_ekf(n_updates: int) -> Tuple[float, float]:
 
     @njit(cache=False)
     def loop(x, P, us, ys, dt, qq, r, d):  # pragma: no cover - compiled
-        scr = np.zeros((5, 3, 3))
-        eye = np.eye(3)
-        W = np.zeros((3, 6))
         for t in range(us.shape[0]):
-            core.ekf_point(x, P, us[t, 0], us[t, 1], us[t, 2], True, ys[t, 0], ys[t, 1], ys[t, 2], dt, qq, r, d,
-                           scr[0], scr[1], scr[2], scr[3], eye, W)
+            core.ekf_point(x, P, us[t, 0], us[t, 1], us[t, 2], True, ys[t, 0], ys[t, 1], ys[t, 2], dt, qq, r, d)
 
     def ours() -> float:
         x, P = q.copy(), np.eye(3) * ekf.p0_m2

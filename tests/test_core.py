@@ -74,13 +74,11 @@ def test_solve3_equals_numpy():
 # ------------------------------------------------------------------------------------------- EKF
 def _ekf_kernel_run(x0, us, ys, ekf, arm):
     x, P = np.array(x0, dtype=float), ekf.p0_m2 * np.eye(3)
-    scr = np.zeros((4, 3, 3))
-    eye, W = np.eye(3), np.zeros((3, 6))
     out = []
     for u, y in zip(us, ys):
         has = y is not None
         yy = y if has else np.zeros(3)
-        core.ekf_point(x, P, u[0], u[1], u[2], has, yy[0], yy[1], yy[2], arm.dt_s, ekf.q_m2, ekf.r_m2, arm.tendon_distance_m, scr[0], scr[1], scr[2], scr[3], eye, W)
+        core.ekf_point(x, P, u[0], u[1], u[2], has, yy[0], yy[1], yy[2], arm.dt_s, ekf.q_m2, ekf.r_m2, arm.tendon_distance_m)
         out.append((x.copy(), P.copy()))
     return out
 

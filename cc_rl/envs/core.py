@@ -207,6 +207,14 @@ def position_point(l1, l2, l3, xi, d, scale):
 @njit(**_JIT)
 def jacobian_point(l1, l2, l3, xi, d, J):
     """``J(q, xi) = dp/dq`` (3, 3) written into ``J``; mirrors ``kinematics.jacobian``."""
+    j = jacobian_tuple(l1, l2, l3, xi, d)
+    for k in range(9):
+        J[k // 3, k % 3] = j[k]
+
+
+@njit(**_JIT)
+def jacobian_tuple(l1, l2, l3, xi, d):
+    """:func:`jacobian_point` as a row-major 9-tuple (kept in registers by callers)."""
     lp = l1 + l2 + l3
     u = _SQRT3 * (l2 - l3) / (d * lp)
     v = (l2 + l3 - 2.0 * l1) / (d * lp)
@@ -232,15 +240,11 @@ def jacobian_point(l1, l2, l3, xi, d, J):
     du0, du1, du2 = -u * inv, cu - u * inv, -cu - u * inv
     dv0, dv1, dv2 = -2.0 * cv - v * inv, cv - v * inv, cv - v * inv
     dL = xi / 3.0
-    J[0, 0] = a00 * du0 + a01 * dv0 + a02 * dL
-    J[0, 1] = a00 * du1 + a01 * dv1 + a02 * dL
-    J[0, 2] = a00 * du2 + a01 * dv2 + a02 * dL
-    J[1, 0] = a10 * du0 + a11 * dv0 + a12 * dL
-    J[1, 1] = a10 * du1 + a11 * dv1 + a12 * dL
-    J[1, 2] = a10 * du2 + a11 * dv2 + a12 * dL
-    J[2, 0] = a20 * du0 + a21 * dv0 + a22 * dL
-    J[2, 1] = a20 * du1 + a21 * dv1 + a22 * dL
-    J[2, 2] = a20 * du2 + a21 * dv2 + a22 * dL
+    return (
+        a00 * du0 + a01 * dv0 + a02 * dL, a00 * du1 + a01 * dv1 + a02 * dL, a00 * du2 + a01 * dv2 + a02 * dL,
+        a10 * du0 + a11 * dv0 + a12 * dL, a10 * du1 + a11 * dv1 + a12 * dL, a10 * du2 + a11 * dv2 + a12 * dL,
+        a20 * du0 + a21 * dv0 + a22 * dL, a20 * du1 + a21 * dv1 + a22 * dL, a20 * du2 + a21 * dv2 + a22 * dL,
+    )
 
 
 @njit(**_JIT)
@@ -279,28 +283,6 @@ def solve3(A, B, X, W):
             for k in range(r + 1, 3):
                 s -= W[r, k] * X[k, c]
             X[r, c] = s / W[r, r]
-
-
-@njit(**_JIT)
-def inv3(A, X):
-    """``X = A^-1`` for a 3x3 ``A`` by the adjugate (closed form; used for the EKF's innovation
-    covariance ``S = C P C^T + r I``, symmetric positive definite with eigenvalues >= r > 0)."""
-    a, b, c = A[0, 0], A[0, 1], A[0, 2]
-    d, e, f = A[1, 0], A[1, 1], A[1, 2]
-    g, h, k = A[2, 0], A[2, 1], A[2, 2]
-    c00 = e * k - f * h
-    c01 = f * g - d * k
-    c02 = d * h - e * g
-    idet = 1.0 / (a * c00 + b * c01 + c * c02)
-    X[0, 0] = c00 * idet
-    X[1, 0] = c01 * idet
-    X[2, 0] = c02 * idet
-    X[0, 1] = (c * h - b * k) * idet
-    X[1, 1] = (a * k - c * g) * idet
-    X[2, 1] = (b * g - a * h) * idet
-    X[0, 2] = (b * f - c * e) * idet
-    X[1, 2] = (c * d - a * f) * idet
-    X[2, 2] = (a * e - b * d) * idet
 
 
 @njit(**_JIT)
@@ -381,8 +363,46 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, J, M, b, y, W, out):
     out[0], out[1], out[2] = u0, u1, u2
 
 
+# 3x3 products on row-major 9-tuples, each entry summed left to right (a0 b0 + a1 b1) + a2 b2 as the
+# loops they replace: local scalars stay in registers (array scratch made every store a possible alias).
 @njit(**_JIT)
-def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d, J, PHT, S, Sinv, eye, W):
+def _mm(A, B):
+    """A @ B."""
+    return (
+        A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7], A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+        A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7], A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+        A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7], A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
+    )
+
+
+@njit(**_JIT)
+def _mm_t(A, B):
+    """A @ B^T."""
+    return (
+        A[0] * B[0] + A[1] * B[1] + A[2] * B[2], A[0] * B[3] + A[1] * B[4] + A[2] * B[5], A[0] * B[6] + A[1] * B[7] + A[2] * B[8],
+        A[3] * B[0] + A[4] * B[1] + A[5] * B[2], A[3] * B[3] + A[4] * B[4] + A[5] * B[5], A[3] * B[6] + A[4] * B[7] + A[5] * B[8],
+        A[6] * B[0] + A[7] * B[1] + A[8] * B[2], A[6] * B[3] + A[7] * B[4] + A[8] * B[5], A[6] * B[6] + A[7] * B[7] + A[8] * B[8],
+    )
+
+
+@njit(**_JIT)
+def inv3_tuple(A):
+    """``A^-1`` of a row-major 9-tuple by the adjugate (closed form; used for the EKF's innovation
+    covariance ``S = C P C^T + r I``, symmetric positive definite with eigenvalues >= r > 0)."""
+    a, b, c, d, e, f, g, h, k = A
+    c00 = e * k - f * h
+    c01 = f * g - d * k
+    c02 = d * h - e * g
+    idet = 1.0 / (a * c00 + b * c01 + c * c02)
+    return (
+        c00 * idet, (c * h - b * k) * idet, (b * f - c * e) * idet,
+        c01 * idet, (a * k - c * g) * idet, (c * d - a * f) * idet,
+        c02 * idet, (b * g - a * h) * idet, (a * e - b * d) * idet,
+    )
+
+
+@njit(**_JIT)
+def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d):
     """One EKF step (eq. 13) in place on ``x`` (3,) and ``P`` (3, 3); predict only if not ``has_y``.
 
     Predict ``x- = x + dt u``, ``P- = P + q I``; update with ``C = J(x-, 1)``:
@@ -400,38 +420,23 @@ def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d, J, PHT, S, Sinv,
         return
     l1, l2, l3 = x[0], x[1], x[2]
     hx, hy, hz = position_point(l1, l2, l3, 1.0, d, 1.0)
-    jacobian_point(l1, l2, l3, 1.0, d, J)
-    # PHT = P C^T
-    for rr in range(3):
-        for cc in range(3):
-            PHT[rr, cc] = P[rr, 0] * J[cc, 0] + P[rr, 1] * J[cc, 1] + P[rr, 2] * J[cc, 2]
-    # S = C PHT + r I
-    for rr in range(3):
-        for cc in range(3):
-            S[rr, cc] = J[rr, 0] * PHT[0, cc] + J[rr, 1] * PHT[1, cc] + J[rr, 2] * PHT[2, cc]
-        S[rr, rr] += r
-    inv3(S, Sinv)
-    # K = PHT Sinv  (stored in S, no longer needed)
-    for rr in range(3):
-        for cc in range(3):
-            S[rr, cc] = PHT[rr, 0] * Sinv[0, cc] + PHT[rr, 1] * Sinv[1, cc] + PHT[rr, 2] * Sinv[2, cc]
+    C = jacobian_tuple(l1, l2, l3, 1.0, d)
+    Pm = (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2])
+    PHT = _mm_t(Pm, C)  # P C^T
+    S = _mm(C, PHT)
+    S = (S[0] + r, S[1], S[2], S[3], S[4] + r, S[5], S[6], S[7], S[8] + r)
+    K = _mm(PHT, inv3_tuple(S))
     e0, e1, e2 = y0 - hx, y1 - hy, y2 - hz
-    x[0] = l1 + S[0, 0] * e0 + S[0, 1] * e1 + S[0, 2] * e2
-    x[1] = l2 + S[1, 0] * e0 + S[1, 1] * e1 + S[1, 2] * e2
-    x[2] = l3 + S[2, 0] * e0 + S[2, 1] * e1 + S[2, 2] * e2
-    # Joseph form, as filterpy: IKC = I - K C (in PHT); P = IKC P- IKC^T + r K K^T
-    for rr in range(3):
-        for cc in range(3):
-            PHT[rr, cc] = eye[rr, cc] - (S[rr, 0] * J[0, cc] + S[rr, 1] * J[1, cc] + S[rr, 2] * J[2, cc])
-    for rr in range(3):  # Sinv <- IKC P-
-        for cc in range(3):
-            Sinv[rr, cc] = PHT[rr, 0] * P[0, cc] + PHT[rr, 1] * P[1, cc] + PHT[rr, 2] * P[2, cc]
-    for rr in range(3):  # J <- (IKC P-) IKC^T
-        for cc in range(3):
-            J[rr, cc] = Sinv[rr, 0] * PHT[cc, 0] + Sinv[rr, 1] * PHT[cc, 1] + Sinv[rr, 2] * PHT[cc, 2]
-    for rr in range(3):
-        for cc in range(3):
-            P[rr, cc] = J[rr, cc] + r * (S[rr, 0] * S[cc, 0] + S[rr, 1] * S[cc, 1] + S[rr, 2] * S[cc, 2])
+    x[0] = l1 + K[0] * e0 + K[1] * e1 + K[2] * e2
+    x[1] = l2 + K[3] * e0 + K[4] * e1 + K[5] * e2
+    x[2] = l3 + K[6] * e0 + K[7] * e1 + K[8] * e2
+    # Joseph form, as filterpy: IKC = I - K C; P = IKC P- IKC^T + r K K^T
+    KC = _mm(K, C)
+    IKC = (1.0 - KC[0], 0.0 - KC[1], 0.0 - KC[2], 0.0 - KC[3], 1.0 - KC[4], 0.0 - KC[5], 0.0 - KC[6], 0.0 - KC[7], 1.0 - KC[8])
+    B = _mm_t(_mm(IKC, Pm), IKC)
+    KK = _mm_t(K, K)
+    for k in range(9):
+        P[k // 3, k % 3] = B[k] + r * KK[k]
 
 
 @njit(**_JIT)
@@ -807,7 +812,7 @@ def run_tasks(tasks: Sequence[Callable[[], Any]], n_threads: int) -> None:
 
 def new_scratch(K: int) -> np.ndarray:
     """Per-thread float64 scratch of the step kernel (see :func:`_step_range`)."""
-    return np.zeros(60 + 45 + 18 + 9 + 4 * K)
+    return np.zeros(60 + 9 + 4 * K)  # planner scratch (5, 3, 4), then _observe's ubuf
 
 
 @njit(**_JIT)
@@ -828,13 +833,7 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
     ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""
     scr = work[0:60].reshape((5, 3, 4))
     sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
-    ek = work[60:105].reshape((5, 3, 3))
-    eye = ek[4]
-    for r in range(3):
-        for c in range(3):
-            eye[r, c] = 1.0 if r == c else 0.0
-    W3 = work[105:123].reshape((3, 6))
-    ubuf = work[123:]
+    ubuf = work[60:]
     T = int(prm[P_T])
     K = int(prm[P_K])
     vmax, dt = prm[P_VMAX], prm[P_DT]
@@ -894,7 +893,7 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
             st[i, S_X : S_X + 3], P,
             info[i, I_ACT] * vmax, info[i, I_ACT + 1] * vmax, info[i, I_ACT + 2] * vmax,
             not missing, st[i, S_Y], st[i, S_Y + 1], st[i, S_Y + 2],
-            dt, prm[P_Q], prm[P_R], prm[P_D], ek[0], ek[1], ek[2], ek[3], eye, W3,
+            dt, prm[P_Q], prm[P_R], prm[P_D],
         )
         # estimate errors after the EKF update
         x = st[i, S_X : S_X + 3]
