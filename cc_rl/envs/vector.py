@@ -258,7 +258,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             sim._advance(buf, mask, [functools.partial(self._reset_index, i) for i in np.flatnonzero(mask).tolist()])
         else:
             sim.step(a)
-        done = sim._flags.any(axis=1)
+        done = sim.terminated | sim.truncated  # (not _flags.any(axis=1): ~20x slower at N = 4096)
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             obs, rew, term, trunc = sim.obs.copy(), sim.reward.copy(), sim.terminated.copy(), sim.truncated.copy()
             if done.any():
