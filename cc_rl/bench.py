@@ -126,13 +126,17 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
     # best of two (the least disturbed by other load on the machine).
     cycle = episode_steps + 1
     best = 0.0
+    ended = 0
     for rep in range(3):
         t0 = time.perf_counter()
         for t in range(cycle):
-            venv.step(acts[t % 8])
+            _, _, term, trunc, _ = venv.step(acts[t % 8])
+            if rep:
+                ended += int(np.count_nonzero(term | trunc))
         if rep:
             best = max(best, n * cycle / (time.perf_counter() - t0))
     out["autoreset"] = best
+    out["ep_len"] = 2 * n * cycle / max(1, ended)  # mean episode length in the timed cycles
     # (b) the step kernel alone (no resets, no infos), serial and parallel
     sim = venv.sim
 
@@ -338,6 +342,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     smp = bench_sampling(20 if args.tiny else 300 if args.quick else 1000, ep_steps)
     print(f"   episode sampling ({ep_steps} steps, random): compiled {smp['ms_fast']:.3f} ms/episode, numpy reference "
           f"{smp['ms_ref']:.3f} ms -> {smp['ms_ref'] / smp['ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode")
+    # What the hardware allows with autoreset: every env-step costs its kernel step plus its share of
+    # an episode draw; even with no other overhead and the draws split over the threads as well as the
+    # kernel is, the rate is at most speedup / (kernel + sampling) per env-step.
+    t_kernel = 1.0 / big["kernel_serial"]
+    t_draw = 1e-3 * smp["ms_fast"] / big["ep_len"]
+    speedup = max(1.0, big["kernel_parallel"] / big["kernel_serial"])
+    print(f"   N={nb} autoreset, what kernel + sampling allow: {1e6 * t_kernel:.2f} us kernel + {1e6 * t_draw:.2f} us sampling "
+          f"({smp['ms_fast']:.3f} ms per {big['ep_len']:.0f}-step episode) per env-step, x{speedup:.2f} on threads (the "
+          f"kernel's speedup) -> at most {speedup / (t_kernel + t_draw) / 1e6:.2f} M env-steps/s with zero other overhead")
     print()
     print("3. EKF update (predict + update with a reading)")
     t_ours, t_ref = bench_ekf(ekf_n)
