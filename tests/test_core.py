@@ -61,14 +61,17 @@ def test_true_arm_position_is_scaled_tendons_with_true_d():
         np.testing.assert_allclose(p, true_position(q, xi, d_true, scale), rtol=0, atol=1e-12)
 
 
-def test_solve3_equals_numpy():
+def test_solve3_equals_numpy_and_pivots():
     rng = np.random.default_rng(3)
-    X, W = np.zeros((3, 3)), np.zeros((3, 6))
-    for _ in range(200):
+    for trial in range(300):
         A = rng.normal(size=(3, 3))
-        B = rng.normal(size=(3, 3))
-        core.solve3(A, B, X, W)
-        np.testing.assert_allclose(X, np.linalg.solve(A, B), rtol=1e-10, atol=1e-10)
+        if trial % 3 == 0:  # a zero leading entry: needs a row swap (then a tiny one: needs the larger pivot)
+            A[0, 0] = 0.0 if trial % 2 else 1e-14
+        if trial % 5 == 0:
+            A[1, 1] = A[0, 1] * A[1, 0] / A[0, 0] if A[0, 0] else 0.0  # a zero second pivot without a swap
+        b = rng.normal(size=3)
+        x = np.array(core.solve3(tuple(A.ravel()), *b))
+        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-9)
 
 
 # ------------------------------------------------------------------------------------------- EKF
@@ -108,12 +111,11 @@ def test_ekf_step_equals_paper_ekf_over_trajectory(missing_prob):
 # --------------------------------------------------------------------------------------- planner
 def _planner_kernel(q_hat, goal, opos, present, pl, arm):
     prm = core.BatchSim(1, arm, SensorConfig(), EKFConfig(), pl, TaskConfig())._prm
-    scr = np.zeros((5, 3, 4))
     out = np.zeros(3)
     K = opos.shape[0]
     core.planner_point(
         np.asarray(q_hat, float), np.asarray(goal, float), opos.reshape(-1).copy(), present.astype(float), K, prm,
-        np.asarray(pl.psp_xi, float), scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4], out,
+        np.asarray(pl.psp_xi, float), out,
     )
     return out
 

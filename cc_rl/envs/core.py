@@ -248,67 +248,44 @@ def jacobian_tuple(l1, l2, l3, xi, d):
 
 
 @njit(**_JIT)
-def solve3(A, B, X, W):
-    """Solve ``A X = B`` for 3x3 ``A`` and 3xm ``B`` by LU with partial pivoting (as LAPACK gesv).
-
-    ``W`` is a (3, 3 + m) scratch array; ``A`` and ``B`` are not modified.
-    """
-    m = B.shape[1]
-    for r in range(3):
-        for c in range(3):
-            W[r, c] = A[r, c]
-        for c in range(m):
-            W[r, 3 + c] = B[r, c]
-    for col in range(3):
-        p = col
-        best = abs(W[col, col])
-        for r in range(col + 1, 3):
-            if abs(W[r, col]) > best:
-                best = abs(W[r, col])
-                p = r
-        if p != col:
-            for c in range(3 + m):
-                tmp = W[col, c]
-                W[col, c] = W[p, c]
-                W[p, c] = tmp
-        piv = W[col, col]
-        for r in range(col + 1, 3):
-            f = W[r, col] / piv
-            W[r, col] = f
-            for c in range(col + 1, 3 + m):
-                W[r, c] -= f * W[col, c]
-    for c in range(m):
-        for r in range(2, -1, -1):
-            s = W[r, 3 + c]
-            for k in range(r + 1, 3):
-                s -= W[r, k] * X[k, c]
-            X[r, c] = s / W[r, r]
+def solve3(M, b0, b1, b2):
+    """Solve ``M x = b`` for a 3x3 ``M`` (row-major 9-tuple) by LU with partial pivoting (as LAPACK
+    gesv: the largest pivot, the first one on ties); returns ``x`` as 3 floats."""
+    r0, r1, r2 = (M[0], M[1], M[2], b0), (M[3], M[4], M[5], b1), (M[6], M[7], M[8], b2)
+    p, best = 0, abs(r0[0])
+    if abs(r1[0]) > best:
+        p, best = 1, abs(r1[0])
+    if abs(r2[0]) > best:
+        p = 2
+    if p == 1:
+        r0, r1 = r1, r0
+    elif p == 2:
+        r0, r2 = r2, r0
+    f = r1[0] / r0[0]
+    r1 = (f, r1[1] - f * r0[1], r1[2] - f * r0[2], r1[3] - f * r0[3])
+    f = r2[0] / r0[0]
+    r2 = (f, r2[1] - f * r0[1], r2[2] - f * r0[2], r2[3] - f * r0[3])
+    if abs(r2[1]) > abs(r1[1]):
+        r1, r2 = r2, r1
+    f = r2[1] / r1[1]
+    r2 = (r2[0], f, r2[2] - f * r1[2], r2[3] - f * r1[3])
+    x2 = r2[3] / r2[2]
+    x1 = (r1[3] - r1[2] * x2) / r1[1]
+    x0 = ((r0[3] - r0[1] * x1) - r0[2] * x2) / r0[0]
+    return x0, x1, x2
 
 
 @njit(**_JIT)
-def dls_apply(J, vx, vy, vz, M, b, y, W):
-    """Damped least squares ``J^T (J J^T + damping^2 I)^-1 v`` with ``M`` already = J J^T + l^2 I.
-
-    Returns the 3 components; ``b``/``y`` are (3, 1) scratch, ``W`` (3, 4) scratch.
-    """
-    b[0, 0], b[1, 0], b[2, 0] = vx, vy, vz
-    solve3(M, b, y, W)
-    o0 = J[0, 0] * y[0, 0] + J[1, 0] * y[1, 0] + J[2, 0] * y[2, 0]
-    o1 = J[0, 1] * y[0, 0] + J[1, 1] * y[1, 0] + J[2, 1] * y[2, 0]
-    o2 = J[0, 2] * y[0, 0] + J[1, 2] * y[1, 0] + J[2, 2] * y[2, 0]
-    return o0, o1, o2
+def dls_apply(J, lam2, vx, vy, vz):
+    """Damped least squares ``J^T (J J^T + lam2 I)^-1 v`` for ``J`` a row-major 9-tuple; 3 floats."""
+    M = _mm_t(J, J)
+    M = (M[0] + lam2, M[1], M[2], M[3], M[4] + lam2, M[5], M[6], M[7], M[8] + lam2)
+    y0, y1, y2 = solve3(M, vx, vy, vz)
+    return J[0] * y0 + J[3] * y1 + J[6] * y2, J[1] * y0 + J[4] * y1 + J[7] * y2, J[2] * y0 + J[5] * y1 + J[8] * y2
 
 
 @njit(**_JIT)
-def _jjt_damped(J, lam2, M):
-    for r in range(3):
-        for c in range(3):
-            M[r, c] = J[r, 0] * J[c, 0] + J[r, 1] * J[c, 1] + J[r, 2] * J[c, 2]
-        M[r, r] += lam2
-
-
-@njit(**_JIT)
-def planner_point(x, goal, opos, present, K, prm, psp_xi, J, M, b, y, W, out):
+def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
     """The potential-field command ``u`` (m/s), written into ``out`` (3,); mirrors planner.planner_action.
 
     ``x`` (3,) EKF estimate, ``goal`` (3,), ``opos`` (3K,) tracked centres, ``present`` (K,) 0/1.
@@ -327,9 +304,7 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, J, M, b, y, W, out):
     vax = -c * (px - goal[0])
     vay = -c * (py - goal[1])
     vaz = -c * (pz - goal[2])
-    jacobian_point(l1, l2, l3, 1.0, d, J)
-    _jjt_damped(J, lam2, M)
-    u0, u1, u2 = dls_apply(J, vax, vay, vaz, M, b, y, W)
+    u0, u1, u2 = dls_apply(jacobian_tuple(l1, l2, l3, 1.0, d), lam2, vax, vay, vaz)
     for j in range(K):
         if present[j] < 0.5:
             continue
@@ -348,9 +323,7 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, J, M, b, y, W, out):
         if rho < rho0:
             f = eta * (1.0 / rho - 1.0 / rho0) * (1.0 / rho**2) / rho
             xi = psp_xi[kbest] if whole else 1.0
-            jacobian_point(l1, l2, l3, xi, d, J)
-            _jjt_damped(J, lam2, M)
-            r0, r1, r2 = dls_apply(J, f * (bx - ox), f * (by - oy), f * (bz - oz), M, b, y, W)
+            r0, r1, r2 = dls_apply(jacobian_tuple(l1, l2, l3, xi, d), lam2, f * (bx - ox), f * (by - oy), f * (bz - oz))
             u0 += r0
             u1 += r1
             u2 += r2
@@ -585,7 +558,7 @@ def _measure(i, row, prm, ep, es, st, info, with_est=True):
 
 
 @njit(**_JIT)
-def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf, tip_hat=None):
+def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat=None):
     """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only.
 
     ``ubuf`` is float64 scratch of length >= 9 + 4 K (planner output 3, then the planner's inputs).
@@ -645,8 +618,7 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf, tip_hat=No
                 seen[6 + 3 * j + k] = obs[i, o + 8 * j + k]  # tracked centre
             seen[6 + 3 * K + j] = obs[i, o + 8 * j + 7]  # present flag
         planner_point(
-            seen[0:3], seen[3:6], seen[6 : 6 + 3 * K], seen[6 + 3 * K : 6 + 4 * K], K, prm, psp_xi,
-            scr[0], scr[1], scr[2], scr[3], scr[4], ubuf,
+            seen[0:3], seen[3:6], seen[6 : 6 + 3 * K], seen[6 + 3 * K : 6 + 4 * K], K, prm, psp_xi, ubuf,
         )
         vmax = prm[P_VMAX]
         for k in range(3):
@@ -656,8 +628,6 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, scr, ubuf, tip_hat=No
 @njit(**_JIT)
 def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
-    scr = np.zeros((5, 3, 4))
-    sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
     ubuf = np.zeros(9 + 4 * int(prm[P_K]))
     t[i] = 0
     coll = _measure(i, 0, prm, ep, es, st, info)[0]
@@ -665,7 +635,7 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     info[i, I_SUCC] = 0.0
     for k in range(9):
         info[i, I_ACT + k] = 0.0
-    _observe(i, 0, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf)
+    _observe(i, 0, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf)
     if prm[P_RES] > 0.5:
         for k in range(3):
             info[i, I_BASE + k] = st[i, S_BASE + k]
@@ -812,7 +782,7 @@ def run_tasks(tasks: Sequence[Callable[[], Any]], n_threads: int) -> None:
 
 def new_scratch(K: int) -> np.ndarray:
     """Per-thread float64 scratch of the step kernel (see :func:`_step_range`)."""
-    return np.zeros(60 + 9 + 4 * K)  # planner scratch (5, 3, 4), then _observe's ubuf
+    return np.zeros(9 + 4 * K)  # _observe's ubuf
 
 
 @njit(**_JIT)
@@ -831,9 +801,7 @@ def _step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info
 def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
     """Advance arms ``a0 .. a1-1`` one step (actions already checked finite), except those with
     ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""
-    scr = work[0:60].reshape((5, 3, 4))
-    sc = (scr[0, :, :3], scr[1, :, :3], scr[2, :, :1], scr[3, :, :1], scr[4])
-    ubuf = work[60:]
+    ubuf = work
     T = int(prm[P_T])
     K = int(prm[P_K])
     vmax, dt = prm[P_VMAX], prm[P_DT]
@@ -907,7 +875,7 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
         flags[i, 0] = term
         flags[i, 1] = (t1 >= T) and not term
         info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
-        _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, sc, ubuf, (hx, hy, hz))
+        _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, (hx, hy, hz))
 
 
 # ==================================================================================================
