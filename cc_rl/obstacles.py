@@ -25,6 +25,10 @@ from typing import Any, Mapping, Tuple, Union
 import numpy as np
 from numba import njit
 
+from cc_rl import _numba_cache
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
+
 PATH_TYPES: Tuple[str, ...] = ("linear", "bounce", "waypoints")
 
 

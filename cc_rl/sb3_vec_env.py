@@ -36,8 +36,11 @@ import numpy as np
 from numba import njit
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
+from cc_rl import _numba_cache
 from cc_rl.envs import core
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
 
 __all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
 

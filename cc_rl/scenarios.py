@@ -55,10 +55,12 @@ import numpy as np
 import yaml
 from numba import njit
 
-from cc_rl import kinematics
+from cc_rl import _numba_cache, kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
 from cc_rl.resources import config_dir
 from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance, trajectory
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
 
 # How :func:`sample_episode` is fast (it returns exactly what the plain reference code
 # :func:`_sample_once` + :func:`_reject_reason` returns -- same specs bit for bit, same rng use):

@@ -61,6 +61,17 @@ def test_true_arm_position_is_scaled_tendons_with_true_d():
         np.testing.assert_allclose(p, true_position(q, xi, d_true, scale), rtol=0, atol=1e-12)
 
 
+def test_3x3_tuple_products_and_inverse_equal_numpy():
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        ta, tb = tuple(A.ravel()), tuple(B.ravel())
+        np.testing.assert_allclose(np.reshape(core._mm(ta, tb), (3, 3)), A @ B, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(np.reshape(core._mm_t(ta, tb), (3, 3)), A @ B.T, rtol=1e-13, atol=1e-14)
+        S = A @ A.T + 0.1 * np.eye(3)  # the EKF's innovation covariance is SPD
+        np.testing.assert_allclose(np.reshape(core.inv3_tuple(tuple(S.ravel())), (3, 3)), np.linalg.inv(S), rtol=1e-9)
+
+
 def test_solve3_equals_numpy_and_pivots():
     rng = np.random.default_rng(3)
     for trial in range(300):

@@ -61,8 +61,11 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from cc_rl import _numba_cache
 from cc_rl import scenarios as _scenarios
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
 
 __all__ = ["BatchSim", "obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
 
@@ -349,13 +352,15 @@ def _mm(A, B):
 
 
 @njit(**_JIT)
+def _t(A):
+    """A^T."""
+    return A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8]
+
+
+@njit(**_JIT)
 def _mm_t(A, B):
-    """A @ B^T."""
-    return (
-        A[0] * B[0] + A[1] * B[1] + A[2] * B[2], A[0] * B[3] + A[1] * B[4] + A[2] * B[5], A[0] * B[6] + A[1] * B[7] + A[2] * B[8],
-        A[3] * B[0] + A[4] * B[1] + A[5] * B[2], A[3] * B[3] + A[4] * B[4] + A[5] * B[5], A[3] * B[6] + A[4] * B[7] + A[5] * B[8],
-        A[6] * B[0] + A[7] * B[1] + A[8] * B[2], A[6] * B[3] + A[7] * B[4] + A[8] * B[5], A[6] * B[6] + A[7] * B[7] + A[8] * B[8],
-    )
+    """A @ B^T (the same sums as _mm: entry (r, c) = (A[r,0] B[c,0] + A[r,1] B[c,1]) + A[r,2] B[c,2])."""
+    return _mm(A, _t(B))
 
 
 @njit(**_JIT)
