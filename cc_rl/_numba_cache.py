@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import warnings
 from typing import Any, Optional, Tuple
 
 from numba.core import caching
@@ -79,7 +80,13 @@ class PackageStampLocator(caching._CacheLocator):
 
 
 def install() -> None:
-    """Put :class:`PackageStampLocator` first in numba's locator list (idempotent)."""
-    classes = caching.CacheImpl._locator_classes
+    """Put :class:`PackageStampLocator` first in numba's locator list (idempotent). The list is numba's
+    internal (``CacheImpl._locator_classes``, numba pinned in constraints.txt); should a numba release
+    move it, cc_rl warns and keeps numba's per-file stamps."""
+    classes = getattr(getattr(caching, "CacheImpl", None), "_locator_classes", None)
+    if not isinstance(classes, list):
+        warnings.warn("cc_rl: this numba has no CacheImpl._locator_classes; cached kernels are checked "
+                      "against their own file only (delete __pycache__/*.nbi after editing cc_rl)", RuntimeWarning)
+        return
     if PackageStampLocator not in classes:
         classes.insert(0, PackageStampLocator)
