@@ -308,6 +308,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import numba
 
     import cc_rl  # noqa: F401
+    from cc_rl.envs import core
 
     results: List[Tuple[str, bool, str]] = []
     print(f"cc_rl.bench  ({'tiny' if args.tiny else 'quick' if args.quick else 'full'}; python {sys.version.split()[0]}, "
@@ -342,15 +343,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     smp = bench_sampling(20 if args.tiny else 300 if args.quick else 1000, ep_steps)
     print(f"   episode sampling ({ep_steps} steps, random): compiled {smp['ms_fast']:.3f} ms/episode, numpy reference "
           f"{smp['ms_ref']:.3f} ms -> {smp['ms_ref'] / smp['ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode")
-    # What the hardware allows with autoreset: every env-step costs its kernel step plus its share of
-    # an episode draw; even with no other overhead and the draws split over the threads as well as the
-    # kernel is, the rate is at most speedup / (kernel + sampling) per env-step.
+    # The ceiling with autoreset: every env-step costs its kernel step plus its share of an episode
+    # draw; split perfectly over the threads with no other overhead, the rate is n / (kernel + sampling).
     t_kernel = 1.0 / big["kernel_serial"]
     t_draw = 1e-3 * smp["ms_fast"] / big["ep_len"]
-    speedup = max(1.0, big["kernel_parallel"] / big["kernel_serial"])
-    print(f"   N={nb} autoreset, what kernel + sampling allow: {1e6 * t_kernel:.2f} us kernel + {1e6 * t_draw:.2f} us sampling "
-          f"({smp['ms_fast']:.3f} ms per {big['ep_len']:.0f}-step episode) per env-step, x{speedup:.2f} on threads (the "
-          f"kernel's speedup) -> at most {speedup / (t_kernel + t_draw) / 1e6:.2f} M env-steps/s with zero other overhead")
+    n_thr = core.available_cores() if nb >= core.AUTO_PARALLEL_MIN_ENVS else 1
+    print(f"   N={nb} autoreset ceiling: {1e6 * t_kernel:.2f} us kernel + {1e6 * t_draw:.2f} us sampling ({smp['ms_fast']:.3f} ms "
+          f"per {big['ep_len']:.0f}-step episode) per env-step, on {n_thr} thread(s) with perfect scaling and no other "
+          f"overhead: {n_thr / (t_kernel + t_draw) / 1e6:.2f} M env-steps/s (the kernel alone scaled "
+          f"{big['kernel_parallel'] / big['kernel_serial']:.2f}x on threads here)")
     print()
     print("3. EKF update (predict + update with a reading)")
     t_ours, t_ref = bench_ekf(ekf_n)
