@@ -55,6 +55,9 @@ class PackageStampLocator(caching._CacheLocator):
     def __init__(self, inner: Any) -> None:
         self._inner = inner
 
+    def __getattr__(self, name: str) -> Any:  # anything else numba asks of a locator (e.g. _py_file)
+        return getattr(self._inner, name)
+
     def ensure_cache_path(self) -> None:
         self._inner.ensure_cache_path()
 

@@ -55,7 +55,7 @@ import numpy as np
 import yaml
 from numba import njit
 
-from cc_rl import _numba_cache, kinematics
+from cc_rl import _numba_cache, _pcg64, kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
 from cc_rl.resources import config_dir
 from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance, trajectory
@@ -906,11 +906,46 @@ def _sign_of(i):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard):
+def _draw_noise(rng, native, state_addr, T, K):
+    """One candidate's noise as the reference draws it: tip (T, 3) normals, T uniforms (missing
+    readings), obstacle position then velocity (T+1, K, 3) normals; ``native``: by :mod:`cc_rl._pcg64`
+    from the PCG64 state at ``state_addr`` (the same numbers)."""
+    if not native:
+        return rng.standard_normal((T, 3)), rng.random(T), rng.standard_normal((T + 1, K, 3)), rng.standard_normal((T + 1, K, 3))
+    n_tip, n_obs = 3 * T, 3 * (T + 1) * K
+    buf = np.empty(n_tip + T + 2 * n_obs)
+    _pcg64.fill(state_addr, buf, n_tip, T, False)
+    _pcg64.fill(state_addr, buf[n_tip + T :], 2 * n_obs, 0, False)
+    o = n_tip + T
+    return (buf[:n_tip].reshape((T, 3)), buf[n_tip:o], buf[o : o + n_obs].reshape((T + 1, K, 3)),
+            buf[o + n_obs :].reshape((T + 1, K, 3)))
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _skip_noise(rng, native, state_addr, T, K):
+    """Advance ``rng`` past one candidate's noise exactly as :func:`_draw_noise` would (natively: counted,
+    not computed)."""
+    if not native:
+        _draw_noise(rng, False, state_addr, T, K)
+        return
+    n_tip, n_obs = 3 * T, 3 * (T + 1) * K
+    empty = np.empty(0)
+    _pcg64.fill(state_addr, empty, n_tip, T, True)
+    _pcg64.fill(state_addr, empty, 2 * n_obs, 0, True)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard, native_next64):
     """Draw until accepted: the reference's rng calls and values (module note). Returns
     ``(status, f, pos, vel, tip_noise, reading_missing, pos_noise, vel_noise, counts)`` with ``f``
     laid out as _F_*, noises already scaled (absent slots zero), ``counts`` the rejections per
-    _REASONS. On _UNDECIDED the rng is mid-draw: the caller restores it and runs the reference."""
+    _REASONS. On _UNDECIDED the rng is mid-draw: the caller restores it and runs the reference.
+    ``native_next64``: :func:`cc_rl._pcg64.native_next64_address` (0 = numba's Generator methods only).
+
+    A candidate's noise follows its obstacles in the stream, as in the reference, but is drawn after
+    the decisions, which do not use it: a rejected candidate's is only skipped (the same stream)."""
+    state_addr, next64 = _pcg64.bitgen_pointers(rng.bit_generator)
+    native = native_next64 != 0 and next64 == native_next64
     lo, hi, two, three = sp[_SP_QLO], sp[_SP_QHI], sp[_SP_TWO], sp[_SP_THREE]
     f = np.zeros(_F_RAD + 2 * K)
     q0, qg, qh, ref = f[_F_Q0 : _F_Q0 + 3], f[_F_QGOAL : _F_QGOAL + 3], f[_F_QHAT0 : _F_QHAT0 + 3], np.empty(3)
@@ -1003,11 +1038,6 @@ def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid
                         pos[i, k, j] = start[j] + t[i] * v[j]
                         vel[i, k, j] = v[j]
             radius[k], present[k] = r, True
-        tip_noise = rng.standard_normal((T, 3))
-        missing_draw = rng.random(T)
-        pos_noise = rng.standard_normal((T + 1, K, 3))
-        vel_noise = rng.standard_normal((T + 1, K, 3))
-
         # _reject_reason, from compiled decisions (each 1 = surely yes, -1 = surely no, 0 = undecided)
         reason = -1
         n_present = 0
@@ -1044,9 +1074,11 @@ def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid
                 return _UNDECIDED, f, pos, vel, e2, e1, e3, e3, counts
         if reason >= 0:
             counts[reason] += 1
+            _skip_noise(rng, native, state_addr, T, K)
             continue
 
-        # accepted: _finish's scaling and the goal point
+        # accepted: its noise, _finish's scaling and the goal point
+        tip_noise, missing_draw, pos_noise, vel_noise = _draw_noise(rng, native, state_addr, T, K)
         tip_noise *= sp[_SP_TIP_STD]
         missing = missing_draw < sp[_SP_MISS_P]
         for i in range(T + 1):
@@ -1082,6 +1114,7 @@ class EpisodeSampler:
         self.grid_bodies, self.grid_spheres = _grid_bodies(arm, arm.tendon_distance_m, 1.0)
         self.xi_body, self.xi_avoid = _xi(N_BODY_POINTS), _xi(N_AVOID_POINTS)
         self.t = np.arange(self.T + 1, dtype=np.float64) * arm.dt_s
+        self.native_next64 = _pcg64.native_next64_address()  # 0: numba's own (same numbers, slower)
 
     def _params(self) -> np.ndarray:
         sc, arm, sensor = self.scenario, self.arm, self.sensor
@@ -1121,7 +1154,7 @@ class EpisodeSampler:
     def draw(self, rng: np.random.Generator) -> Tuple[int, Tuple[np.ndarray, ...]]:
         """The kernel's ``(status, (f, pos, vel, tip_noise, missing, pos_noise, vel_noise, counts))``."""
         out = _sample_nb(rng, self.params, self.T, self.K, self.grid, self.grid_bodies, self.grid_spheres,
-                         self.xi_body, self.xi_avoid, self.t, _GUARD_M)
+                         self.xi_body, self.xi_avoid, self.t, _GUARD_M, self.native_next64)
         return out[0], out[1:]
 
     def sample_with_stats(self, rng: np.random.Generator) -> Tuple[EpisodeSpec, Dict[str, Any]]:

@@ -688,13 +688,13 @@ def _load_nb(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, 
 
 
 @njit(**_JIT)
-def _sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard,
+def _sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64,
                      prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
     """Draw arm ``i``'s next episode from its generator (:class:`cc_rl.scenarios.EpisodeSampler`) and
     load it, in one compiled call without the GIL. Returns the sampler's status (0 = loaded)."""
     K, T = int(prm[P_K]), int(prm[P_T])
     status, f, pos, vel, tn, miss, pn, vn, _ = _scenarios._sample_nb(
-        rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard)
+        rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64)
     if status != 0:
         return status
     S = _scenarios
@@ -1118,7 +1118,7 @@ class BatchSim:
             raise ValueError(f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}")
         status = _sample_and_load(
             rng, i, sampler.params, sampler.grid, sampler.grid_bodies, sampler.grid_spheres, sampler.xi_body,
-            sampler.xi_avoid, sampler.t, _scenarios._GUARD_M, *self._bufs)
+            sampler.xi_avoid, sampler.t, _scenarios._GUARD_M, sampler.native_next64, *self._bufs)
         if status == 0:
             self._loaded[i] = True
         return status
