@@ -168,6 +168,21 @@ def test_batched_ekf_equals_filterpy_reference():
             np.testing.assert_allclose(vec.sim.P[i], ref.P, rtol=1e-9, atol=1e-15)
 
 
+def test_the_kernels_typed_list_of_generators_follows_every_reseed_and_unpickling():
+    vec = TendonArmAvoidVectorEnv(num_envs=3)
+    vec.reset(seed=5)
+    same = lambda v: all(v._rng_list[i] is v._rngs[i] for i in range(v.num_envs))  # noqa: E731
+    assert same(vec)
+    old = vec._rngs[1]
+    vec.reset(seed=[None, 9, None], options={"reset_mask": np.array([False, True, False])})
+    assert vec._rngs[1] is not old and same(vec)
+    vec2 = pickle.loads(pickle.dumps(vec))
+    assert same(vec2)
+    a = np.full((3, 3), 0.3)
+    for _ in range(3):  # autoresets drawn through the list give the copy the same episodes
+        np.testing.assert_array_equal(vec.step(a)[0], vec2.step(a)[0])
+
+
 def test_bad_arguments_and_pickle():
     with pytest.raises(ValueError):
         TendonArmAvoidVectorEnv(num_envs=0)

@@ -57,7 +57,7 @@ from typing import Any, Callable, Dict, Optional, Sequence
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import njit, typed, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -705,6 +705,15 @@ def _sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_av
 
 
 @njit(**_JIT)
+def _sample_and_load_listed(rngs, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64,
+                            prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
+    """:func:`_sample_and_load` with arm ``i``'s generator ``rngs[i]`` from a numba typed List (passing
+    a numpy Generator to numba costs ~20 us of typing and unboxing per call; a typed List ~1 us)."""
+    return _sample_and_load(rngs[i], i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64,
+                            prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info)
+
+
+@njit(**_JIT)
 def _first_bad(actions):
     """Index of the first arm whose action is not finite, or -1."""
     for i in range(actions.shape[0]):
@@ -1107,16 +1116,18 @@ class BatchSim:
                  float(getattr(spec, "true_length_scale", 1.0)), *self._bufs)
         self._loaded[i] = True
 
-    def load_sampled(self, i: int, rng: np.random.Generator, sampler: Any) -> int:
+    def load_sampled(self, i: int, rng: Any, sampler: Any) -> int:
         """Draw arm ``i``'s next episode from ``rng`` with ``sampler`` (a
         :class:`cc_rl.scenarios.EpisodeSampler` for this sim's T and K) and load it in one compiled
-        call that releases the GIL. Returns 0, or the sampler's nonzero status (nothing was loaded:
-        the caller must redraw with ``sampler.sample`` from the rng's state before this call)."""
+        call that releases the GIL. ``rng``: a ``numpy.random.Generator``, or a numba typed List of
+        one per arm (its item ``i`` is used; cheaper to pass). Returns 0, or the sampler's nonzero
+        status (nothing was loaded: the caller must redraw with ``sampler.sample`` from the rng's
+        state before this call)."""
         if not 0 <= i < self.num_envs:
             raise IndexError(f"env index {i} out of range [0, {self.num_envs})")
         if sampler.T != self.max_episode_steps or sampler.K != self.max_obstacles:
             raise ValueError(f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}")
-        status = _sample_and_load(
+        status = (_sample_and_load_listed if isinstance(rng, typed.List) else _sample_and_load)(
             rng, i, sampler.params, sampler.grid, sampler.grid_bodies, sampler.grid_spheres, sampler.xi_body,
             sampler.xi_avoid, sampler.t, _scenarios._GUARD_M, sampler.native_next64, *self._bufs)
         if status == 0:

@@ -213,13 +213,15 @@ class SimSetup:
         (= ``scenarios.sample_episode(rng, scenario, arm, sensor, max_steps=T, max_obstacles=K)``)."""
         return self.sampler.sample(rng)
 
-    def draw_into_sim(self, i: int, rng: np.random.Generator) -> Any:
+    def draw_into_sim(self, i: int, rng: np.random.Generator, rngs: Any = None) -> Any:
         """Draw arm ``i``'s next episode from ``rng`` straight into the sim (the compiled path; the
-        same episode as :meth:`sample_episode`). Returns the episode's source for :meth:`episode_spec`:
-        the generator state it was drawn from (or the spec itself after the exact fallback)."""
+        same episode as :meth:`sample_episode`). ``rngs``: optionally a numba typed List holding
+        ``rng`` at index ``i`` (cheaper to hand to the kernel). Returns the episode's source for
+        :meth:`episode_spec`: the generator state it was drawn from (or the spec itself after the
+        exact fallback)."""
         bitgen = rng.bit_generator
         src = (type(bitgen), bitgen.state)
-        if self.sim.load_sampled(i, rng, self.sampler) == 0:
+        if self.sim.load_sampled(i, rng if rngs is None else rngs, self.sampler) == 0:
             return src
         bitgen.state = src[1]  # the kernel could not decide alone: the sampler's exact fallback
         spec = self.sample_episode(rng)

@@ -66,6 +66,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numba import typed
 
 from cc_rl.envs import core
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
@@ -151,6 +152,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, N)
         self.action_space = batch_space(self.single_action_space, N)
         self._rngs: List[Optional[np.random.Generator]] = [None] * N
+        # The same generators in a numba typed List, once every env has one: the kernel takes it ~20x
+        # cheaper than a Generator per call (see core._sample_and_load_listed). Main thread only.
+        self._rng_list: Any = None
         # Per env: its current EpisodeSpec, or the (bit generator type, state) it was drawn from (the
         # spec is rebuilt from that on demand: see `episodes`), or None before the first reset.
         self._episode_src: List[Any] = [None] * N
@@ -183,10 +187,24 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             if rng is None:
                 rng, _ = seeding.np_random(None)
                 self._rngs[i] = rng
-            self._episode_src[i] = self._setup.draw_into_sim(i, rng)
+                self._rng_list = None  # (not reached from reset/step: they create generators first)
+            self._episode_src[i] = self._setup.draw_into_sim(i, rng, self._rng_list)
             return
         self.sim.load_episode(i, spec)
         self._episode_src[i] = spec
+
+    def _sync_rng_list(self, changed: List[int]) -> None:
+        """Keep :attr:`_rng_list` equal to :attr:`_rngs` (built once all envs have a generator)."""
+        if self._rng_list is None:
+            if any(r is None for r in self._rngs):
+                return
+            lst = typed.List()
+            for r in self._rngs:
+                lst.append(r)
+            self._rng_list = lst
+        else:
+            for i in changed:
+                self._rng_list[i] = self._rngs[i]
 
     def _reset_indices(self, idx: List[int]) -> None:
         """Reset envs ``idx`` from their generators; with threads the draws are shared out over them
@@ -224,14 +242,16 @@ class TendonArmAvoidVectorEnv(VectorEnv):
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
         if episodes is not None and len(episodes) != N:
             raise ValueError(f"options['episodes'] must hold {N} EpisodeSpec (or None) entries, got {len(episodes)}")
-        drawn = []
+        drawn, new_rng = [], []
         for i in np.flatnonzero(mask).tolist():
-            if seeds[i] is not None:
+            if seeds[i] is not None or self._rngs[i] is None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
+                new_rng.append(i)
             if episodes is not None and episodes[i] is not None:
                 self._reset_index(i, episodes[i])
             else:
                 drawn.append(i)
+        self._sync_rng_list(new_rng)
         self._reset_indices(drawn)
         self._autoreset[mask] = False
         self._any_autoreset = bool(self._autoreset.any())
@@ -319,10 +339,12 @@ class TendonArmAvoidVectorEnv(VectorEnv):
     def __getstate__(self) -> Dict[str, Any]:
         state = self.__dict__.copy()
         state["_renderer"] = None
+        state["_rng_list"] = None  # numba's typed List does not pickle; rebuilt from _rngs
         return state
 
     def __setstate__(self, state: Dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self._sync_rng_list([])
 
 
 class TendonArmAvoidResidualVectorEnv(TendonArmAvoidVectorEnv):
