@@ -11,6 +11,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import cc_rl  # noqa: F401  (registers the ids)
 from cc_rl.config import EKFConfig
+from cc_rl.envs import core
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 from cc_rl.estimation import PaperEKF
 from cc_rl.scenarios import true_position
@@ -168,7 +169,11 @@ def test_batched_ekf_equals_filterpy_reference():
             np.testing.assert_allclose(vec.sim.P[i], ref.P, rtol=1e-9, atol=1e-15)
 
 
-def test_the_kernels_typed_list_of_generators_follows_every_reseed_and_unpickling():
+def test_the_kernels_typed_list_of_generators_follows_every_reseed_and_unpickling(monkeypatch):
+    monkeypatch.setattr(core, "AUTO_PARALLEL_MIN_ENVS", 3)  # the list is kept from this many envs on
+    small = TendonArmAvoidVectorEnv(num_envs=2)
+    small.reset(seed=5)
+    assert small._rng_list is None  # fewer envs: the Generators themselves (no compilation)
     vec = TendonArmAvoidVectorEnv(num_envs=3)
     vec.reset(seed=5)
     same = lambda v: all(v._rng_list[i] is v._rngs[i] for i in range(v.num_envs))  # noqa: E731

@@ -152,8 +152,10 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, N)
         self.action_space = batch_space(self.single_action_space, N)
         self._rngs: List[Optional[np.random.Generator]] = [None] * N
-        # The same generators in a numba typed List, once every env has one: the kernel takes it ~20x
-        # cheaper than a Generator per call (see core._sample_and_load_listed). Main thread only.
+        # From AUTO_PARALLEL_MIN_ENVS envs on (many resets per step), the same generators also in a
+        # numba typed List once every env has one: the kernel takes it ~20x cheaper than a Generator
+        # per call (core._sample_and_load_listed), for ~0.5 s of numba compilation once per process.
+        # Main thread only.
         self._rng_list: Any = None
         # Per env: its current EpisodeSpec, or the (bit generator type, state) it was drawn from (the
         # spec is rebuilt from that on demand: see `episodes`), or None before the first reset.
@@ -194,17 +196,15 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._episode_src[i] = spec
 
     def _sync_rng_list(self, changed: List[int]) -> None:
-        """Keep :attr:`_rng_list` equal to :attr:`_rngs` (built once all envs have a generator)."""
-        if self._rng_list is None:
-            if any(r is None for r in self._rngs):
-                return
+        """Keep :attr:`_rng_list` equal to :attr:`_rngs`: rebuilt (~10 us per env) when a generator
+        changed, once all envs have one, from AUTO_PARALLEL_MIN_ENVS envs on (else None)."""
+        if self.num_envs < core.AUTO_PARALLEL_MIN_ENVS or any(r is None for r in self._rngs):
+            self._rng_list = None
+        elif self._rng_list is None or changed:
             lst = typed.List()
             for r in self._rngs:
                 lst.append(r)
             self._rng_list = lst
-        else:
-            for i in changed:
-                self._rng_list[i] = self._rngs[i]
 
     def _reset_indices(self, idx: List[int]) -> None:
         """Reset envs ``idx`` from their generators; with threads the draws are shared out over them
