@@ -115,7 +115,7 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
 
     out: Dict[str, float] = {}
     venv = TendonArmAvoidVectorEnv(num_envs=n, scenario=scenario, config={"task": {"max_episode_steps": episode_steps}}, copy=False)
-    venv.reset(seed=12345, options={"reset_mask": np.arange(n) == 0})  # warm-up (numba cache load)
+    venv.reset(seed=12345)  # warm-up: numba's cache load, and its one-off compile of the generators' typed List
     t0 = time.perf_counter()
     venv.reset(seed=0)
     out["reset_ms_per_env"] = 1e3 * (time.perf_counter() - t0) / n
