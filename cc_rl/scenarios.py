@@ -65,7 +65,9 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 # How :func:`sample_episode` is fast (it returns exactly what the plain reference code
 # :func:`_sample_once` + :func:`_reject_reason` returns -- same specs bit for bit, same rng use):
 # * one compiled kernel, :func:`_sample_nb`, draws and judges every attempt; numba's Generator methods
-#   are numpy's, so its rng calls (the reference's, in the same order) give the same numbers;
+#   are numpy's, so its rng calls (the reference's, in the same order) give the same numbers; the
+#   noise, last in each attempt, comes from :mod:`cc_rl._pcg64` (numpy's PCG64 and ziggurat, the same
+#   numbers) after the attempt is judged: a rejected attempt's noise is only counted;
 # * every STORED value (start line, trajectories, goal) is computed with the reference's float
 #   operations in the reference's order (:func:`_position_exact_nb` = kinematics.position), so it is
 #   bit-identical;

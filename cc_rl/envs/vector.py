@@ -22,8 +22,8 @@ the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
 Step: ONE numba kernel call advances all N arms (true arm, sensor, EKF, planner base action of the
 residual variant, true-body collision check, reward, flags, info) - no Python loop over envs. Only
 the envs whose episode ends are reset: each draws its next episode from its own generator with the
-compiled sampler (:class:`cc_rl.scenarios.EpisodeSampler`, ~0.2 ms: rejection sampling for
-avoidability and ~9,000 noise draws per attempt) straight into the BatchSim's buffers
+compiled sampler (:class:`cc_rl.scenarios.EpisodeSampler`, ~0.15 ms: rejection sampling for
+avoidability and ~9,000 noise values per attempt) straight into the BatchSim's buffers
 (:meth:`~cc_rl.envs.core.BatchSim.load_sampled`). At large N these draws cost about as much as the
 steps themselves (see ``python -m cc_rl.bench``).
 
