@@ -1,10 +1,11 @@
-"""numpy's PCG64 stepped in compiled code: the episode sampler's noise, the same numbers, ~2x faster.
+"""numpy's PCG64 stepped in compiled code: the episode sampler's noise, the same numbers, faster.
 
 An episode draws ~9,000 noise values per candidate, and rejected candidates draw theirs too (so that
 the generator stream, and hence every episode of a seed, stays what it is). Through numba's
 ``np.random.Generator`` each value costs an indirect call into numpy with the 128-bit state in memory;
-here the state is loaded once, stepped in registers and stored back, and a rejected candidate's
-noise is only counted (the generator advanced exactly as drawing it would), not stored.
+here the state is loaded once and stepped in registers by two interleaved LCG lanes (see ``_next``),
+then stored back, and a rejected candidate's noise is only counted (the generator advanced exactly as
+drawing it would), not computed. ``python -m cc_rl.bench`` times the whole episode draw.
 
 Bit for bit numpy's algorithms (``numpy/random/src``): PCG64 is the 128-bit LCG with XSL-RR output
 (``pcg64_next64``), ``next_double`` = ``(next64 >> 11) * 2**-53``, the normal is numpy's ziggurat
