@@ -685,11 +685,17 @@ def _any_clear_nb(points, spheres, centres, thresholds, guard):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _initial_check_nb(q0, d, scale, xi, centres, offsets, lo, hi, guard):
-    """_clearance_check_nb on the true body of q0 at backbone points xi."""
+def _body_of_nb(q0, d, scale, xi):
+    """The true body (1, len(xi), 3) of the one configuration q0 (:func:`_true_points_nb`)."""
     body = np.empty((1, xi.shape[0], 3))
     _true_points_nb(q0.reshape(1, 3), xi, d, scale, body)
-    return _clearance_check_nb(body, centres, offsets, lo, hi, guard)
+    return body
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _initial_check_nb(q0, d, scale, xi, centres, offsets, lo, hi, guard):
+    """_clearance_check_nb on the true body of q0 at backbone points xi."""
+    return _clearance_check_nb(_body_of_nb(q0, d, scale, xi), centres, offsets, lo, hi, guard)
 
 
 @njit(cache=True, fastmath=False, nogil=True)
@@ -715,8 +721,7 @@ def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
 @njit(cache=True, fastmath=False, nogil=True)
 def _avoid_search_nb(q0, d, scale, xi, grid_bodies, grid_spheres, centres, thresholds, guard):
     """_any_clear_nb over the true body of q0 (first), then the cached grid bodies."""
-    body0 = np.empty((1, xi.shape[0], 3))
-    _true_points_nb(q0.reshape(1, 3), xi, d, scale, body0)
+    body0 = _body_of_nb(q0, d, scale, xi)
     r = _any_clear_nb(body0, _spheres_nb(body0), centres, thresholds, guard)
     if r == 1:
         return 1
@@ -908,16 +913,24 @@ def _sign_of(i):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
+def _noise_fill(state_addr, buf, T, K, count_only):
+    """:func:`cc_rl._pcg64.fill` in the reference's order of one candidate's noise: tip (T, 3)
+    normals, T uniforms (missing readings), obstacle position then velocity (T+1, K, 3) normals, into
+    ``buf`` (length 3 T + T + 6 (T+1) K; unused when ``count_only``)."""
+    n_tip, n_obs = 3 * T, 3 * (T + 1) * K
+    _pcg64.fill(state_addr, buf, n_tip, T, count_only)
+    _pcg64.fill(state_addr, buf if count_only else buf[n_tip + T :], 2 * n_obs, 0, count_only)
+
+
+@njit(cache=True, fastmath=False, nogil=True)
 def _draw_noise(rng, native, state_addr, T, K):
-    """One candidate's noise as the reference draws it: tip (T, 3) normals, T uniforms (missing
-    readings), obstacle position then velocity (T+1, K, 3) normals; ``native``: by :mod:`cc_rl._pcg64`
-    from the PCG64 state at ``state_addr`` (the same numbers)."""
+    """One candidate's noise as the reference draws it (see :func:`_noise_fill`); ``native``: by
+    :mod:`cc_rl._pcg64` from the PCG64 state at ``state_addr`` (the same numbers)."""
     if not native:
         return rng.standard_normal((T, 3)), rng.random(T), rng.standard_normal((T + 1, K, 3)), rng.standard_normal((T + 1, K, 3))
     n_tip, n_obs = 3 * T, 3 * (T + 1) * K
     buf = np.empty(n_tip + T + 2 * n_obs)
-    _pcg64.fill(state_addr, buf, n_tip, T, False)
-    _pcg64.fill(state_addr, buf[n_tip + T :], 2 * n_obs, 0, False)
+    _noise_fill(state_addr, buf, T, K, False)
     o = n_tip + T
     return (buf[:n_tip].reshape((T, 3)), buf[n_tip:o], buf[o : o + n_obs].reshape((T + 1, K, 3)),
             buf[o + n_obs :].reshape((T + 1, K, 3)))
@@ -927,13 +940,10 @@ def _draw_noise(rng, native, state_addr, T, K):
 def _skip_noise(rng, native, state_addr, T, K):
     """Advance ``rng`` past one candidate's noise exactly as :func:`_draw_noise` would (natively: counted,
     not computed)."""
-    if not native:
+    if native:
+        _noise_fill(state_addr, np.empty(0), T, K, True)
+    else:
         _draw_noise(rng, False, state_addr, T, K)
-        return
-    n_tip, n_obs = 3 * T, 3 * (T + 1) * K
-    empty = np.empty(0)
-    _pcg64.fill(state_addr, empty, n_tip, T, True)
-    _pcg64.fill(state_addr, empty, 2 * n_obs, 0, True)
 
 
 @njit(cache=True, fastmath=False, nogil=True)

@@ -43,12 +43,11 @@ def test_position_and_jacobian_equal_numpy(kind):
         qs = np.repeat(rng.uniform(0.085, 0.115, size=(50, 1)), 3, axis=1) + rng.normal(0, 1e-7, size=(50, 3))
     else:
         qs = random_q(rng, 200, 0.06, 0.14)
-    J = np.zeros((3, 3))
     for q in qs:
         for xi in (0.0, 1.0 / 3.0, 0.5, 2.0 / 3.0, 1.0, rng.uniform()):
             p = np.array(core.position_point(q[0], q[1], q[2], xi, D, 1.0))
             np.testing.assert_allclose(p, kinematics.position(q, xi, D), rtol=0, atol=1e-12)
-            core.jacobian_point(q[0], q[1], q[2], xi, D, J)
+            J = np.reshape(core.jacobian_tuple(q[0], q[1], q[2], xi, D), (3, 3))
             np.testing.assert_allclose(J, kinematics.jacobian(q, xi, D), rtol=1e-12, atol=1e-12)
             assert np.all(np.isfinite(J))
 

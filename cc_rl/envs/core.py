@@ -208,16 +208,9 @@ def position_point(l1, l2, l3, xi, d, scale):
 
 
 @njit(**_JIT)
-def jacobian_point(l1, l2, l3, xi, d, J):
-    """``J(q, xi) = dp/dq`` (3, 3) written into ``J``; mirrors ``kinematics.jacobian``."""
-    j = jacobian_tuple(l1, l2, l3, xi, d)
-    for k in range(9):
-        J[k // 3, k % 3] = j[k]
-
-
-@njit(**_JIT)
 def jacobian_tuple(l1, l2, l3, xi, d):
-    """:func:`jacobian_point` as a row-major 9-tuple (kept in registers by callers)."""
+    """``J(q, xi) = dp/dq`` as a row-major 9-tuple (kept in registers by callers); mirrors
+    ``kinematics.jacobian``."""
     lp = l1 + l2 + l3
     u = _SQRT3 * (l2 - l3) / (d * lp)
     v = (l2 + l3 - 2.0 * l1) / (d * lp)

@@ -183,14 +183,10 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         return list(self._episode_src)
 
     def _reset_index(self, i: int, spec: Any = None) -> None:
-        """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only."""
+        """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only.
+        :meth:`reset` gives every env it resets a generator first, so every later reset has one."""
         if spec is None:
-            rng = self._rngs[i]
-            if rng is None:
-                rng, _ = seeding.np_random(None)
-                self._rngs[i] = rng
-                self._rng_list = None  # (not reached from reset/step: they create generators first)
-            self._episode_src[i] = self._setup.draw_into_sim(i, rng, self._rng_list)
+            self._episode_src[i] = self._setup.draw_into_sim(i, self._rngs[i], self._rng_list)
             return
         self.sim.load_episode(i, spec)
         self._episode_src[i] = spec
