@@ -34,14 +34,14 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from cc_rl import ENV_ID as ENV_DIRECT
+from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, run_cli
 
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
 DEFAULT_OUT = ROOT / "baselines" / "results"
 DEFAULT_EPISODES = 100
-ENV_DIRECT = "cc_rl/TendonArmAvoid-v0"
-ENV_RESIDUAL = "cc_rl/TendonArmAvoidResidual-v0"
 
 
 # --------------------------------------------------------------------------------------------------

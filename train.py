@@ -19,9 +19,9 @@ Seeds: ``--seed k`` (0 <= k < 1e6) seeds SB3 and the training envs (env i: reset
 rng); validation uses reset seeds 5_000_000 + 10_000 (k % 500) + i; ``evaluate.py`` uses
 10_000_000 + 100_000 seed + i. The three ranges never meet (asserted in ``cc_rl.policies``).
 
-Residual learning (default, env ``cc_rl/TendonArmAvoidResidual-v0``): the agent outputs a residual
+Residual learning (default, env ``cc_rl/TendonArmAvoidResidual-v1``): the agent outputs a residual
 ``r`` and the env applies ``clip(planner + residual_scale * r)``. Two traps are handled by the YAML
-defaults (``configs/hyperparams/*.yml``, key ``cc_rl/TendonArmAvoidResidual-v0``):
+defaults (``configs/hyperparams/*.yml``, key ``cc_rl/TendonArmAvoidResidual-v1``):
 ``zero_init_actor: true`` zeroes the actor's output layer, so the untrained agent IS the planner; and
 ``policy_warmup: true`` makes SAC/TD3 use the policy's own (near-zero + noise) actions during the
 ``learning_starts`` warm-up instead of uniform random actions, which would swamp the planner and
@@ -42,13 +42,13 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
+from cc_rl import ENV_ID as ENV_DIRECT
+from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, run_cli
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CONF_DIR = ROOT / "configs" / "hyperparams"
 ALGOS = ("sac", "td3", "ppo")
-ENV_DIRECT = "cc_rl/TendonArmAvoid-v0"
-ENV_RESIDUAL = "cc_rl/TendonArmAvoidResidual-v0"
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std", "env_kwargs", "zero_init_actor", "actor_log_std_init", "policy_warmup")
 

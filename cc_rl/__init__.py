@@ -3,10 +3,10 @@
 Importing ``cc_rl`` only registers the environment ids (string entry points; numba compiles lazily
 at the first env creation):
 
-* ``cc_rl/TendonArmAvoid-v0`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidEnv`
-* ``cc_rl/TendonArmAvoidResidual-v0`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidResidualEnv`
+* ``cc_rl/TendonArmAvoid-v1`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidEnv`
+* ``cc_rl/TendonArmAvoidResidual-v1`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidResidualEnv`
 
-``gymnasium.make("cc_rl:cc_rl/TendonArmAvoid-v0", scenario="random")`` works from a fresh process.
+``gymnasium.make("cc_rl:cc_rl/TendonArmAvoid-v1", scenario="random")`` works from a fresh process.
 The envs truncate themselves at ``task.max_episode_steps`` (configurable), so the registry sets no
 ``max_episode_steps`` and gymnasium adds no second TimeLimit.
 
@@ -19,16 +19,20 @@ from __future__ import annotations
 
 import os as _os
 
-__version__ = "0.1.0"
+__version__ = "1.0.0"
+
+#: The registered ids, defined here once: the direct task and its residual variant.
+ENV_ID = "cc_rl/TendonArmAvoid-v1"
+RESIDUAL_ENV_ID = "cc_rl/TendonArmAvoidResidual-v1"
 
 ENTRY_POINTS = {
-    "cc_rl/TendonArmAvoid-v0": "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidEnv",
-    "cc_rl/TendonArmAvoidResidual-v0": "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidResidualEnv",
+    ENV_ID: "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidEnv",
+    RESIDUAL_ENV_ID: "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidResidualEnv",
 }
 #: Entry points of the batched VectorEnv (cc_rl/envs/vector.py, added separately).
 VECTOR_ENTRY_POINTS = {
-    "cc_rl/TendonArmAvoid-v0": "cc_rl.envs.vector:TendonArmAvoidVectorEnv",
-    "cc_rl/TendonArmAvoidResidual-v0": "cc_rl.envs.vector:TendonArmAvoidResidualVectorEnv",
+    ENV_ID: "cc_rl.envs.vector:TendonArmAvoidVectorEnv",
+    RESIDUAL_ENV_ID: "cc_rl.envs.vector:TendonArmAvoidResidualVectorEnv",
 }
 
 

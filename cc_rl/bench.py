@@ -35,7 +35,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-ENV_ID = "cc_rl/TendonArmAvoid-v0"
+ENV_ID = "cc_rl/TendonArmAvoid-v1"
 
 
 def _rate(fn: Callable[[], int], min_time: float, min_calls: int = 3) -> float:
@@ -323,7 +323,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ratio = ours["with_resets"] / pend["with_resets"]
     ratio_s = ours["steps_only"] / pend["steps_only"]
     print(f"   {'':24s} {'with resets':>12s} {'steps only':>11s} {'mean ep len':>12s} {'reset ms':>9s}")
-    for name, r in (("cc_rl/TendonArmAvoid-v0", ours), ("Pendulum-v1", pend)):
+    for name, r in (("cc_rl/TendonArmAvoid-v1", ours), ("Pendulum-v1", pend)):
         print(f"   {name:24s} {_fmt(r['with_resets']):>12s} {_fmt(r['steps_only']):>11s} {r['ep_len']:12.0f} {r['reset_ms']:9.3f}")
     print(f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  {'PASS' if ratio >= 0.7 else 'MISS'}")
     results.append(("single env >= 0.7x Pendulum-v1 (resets included)", ratio >= 0.7, f"{ratio:.2f}x (steps alone {ratio_s:.2f}x)"))
@@ -378,9 +378,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"   (a) is bounded by the episode sampling both pay ({ours['reset_ms']:.3f} ms per {ours['ep_len']:.0f}-step episode, "
           f"section 1): at most {bound:.1f}x even for a free adapter")
     T_b = 40 if args.tiny else 4000
-    long_ep = {"config": {"task": {"max_episode_steps": T_b, "terminate_on_collision": False}}}
+    long_ep = {"config": {"task": {"max_episode_steps": T_b, "reward_mode": "constrained"}}}
     k_b = {"CCRLVecEnv (batched)": T_b - 10, "DummyVecEnv": T_b - 10, "SubprocVecEnv": min(T_b - 10, 600)}
-    print(f"   (b) stepping alone: no episode ends while timing (terminate_on_collision=False, {T_b}-step episodes; "
+    print(f"   (b) stepping alone: no episode ends while timing (reward_mode='constrained', {T_b}-step episodes; "
           f"{k_b['DummyVecEnv']} steps timed in 3 chunks, the fastest kept; SubprocVecEnv {k_b['SubprocVecEnv']})")
     rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep, fixed_steps=k_b)
     dummy_b = next(r for r in rows_b if r[0] == "DummyVecEnv")

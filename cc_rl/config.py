@@ -128,29 +128,101 @@ class PlannerConfig:
         return tuple((self.n_psp - k) / self.n_psp for k in range(self.n_psp))
 
 
+#: Reward modes of :class:`TaskConfig` (see there).
+REWARD_MODES = ("penalty", "constrained")
+
+
 @dataclasses.dataclass(frozen=True)
 class TaskConfig:
-    """What the benchmark asks and how it pays (per step ``r``, all terms documented in the env).
+    """What the benchmark asks and how it pays, judged on the TRUE arm.
 
-    ``r = - distance_weight_1_m * |p_tip - p_goal| - collision_penalty * collided
-          - effort_weight * mean(action^2)``, judged on the true arm. Success: the true tip within
-    ``goal_tolerance_m`` of the goal at the last step of the episode and no collision in the episode.
+    Per step, with ``e`` the true tip-to-goal distance and ``a`` the applied action in [-1, 1]^3:
+
+    ``cost_t = min(e / distance_scale_m, 1) + effort_weight * mean(a^2)``, in ``[0, c_max]`` with
+    ``c_max = 1 + effort_weight``; the reward is ``r_t = -cost_t``.
+
+    ``reward_mode``:
+
+    * ``"penalty"`` (default): a collision ends the episode (``terminated``) and its step also pays
+      :attr:`collision_penalty` ``= (max_episode_steps + 1) * c_max``. Every collision-free episode
+      returns at least ``-max_episode_steps * c_max``, every collided one at most
+      ``-(max_episode_steps + 1) * c_max``: colliding never pays, whatever the history.
+    * ``"constrained"`` (Safety-Gymnasium style): collisions do not end the episode and pay no
+      penalty; ``info["cost"]`` is 1.0 on every colliding step, for a constrained learner.
+
+    Success: the true tip within ``goal_tolerance_m`` of the goal at the last step of the episode and
+    no collision in the episode.
     """
 
     max_episode_steps: int = 400  # 10 s at 40 Hz
     goal_tolerance_m: float = 0.01
-    terminate_on_collision: bool = True  # False: carry on and pay cost
-    distance_weight_1_m: float = 10.0
-    collision_penalty: float = 10.0
-    effort_weight: float = 0.01
+    reward_mode: str = "penalty"
+    distance_scale_m: float = 0.1  # tip error at which the distance cost saturates at 1 (~ the arm's length)
+    effort_weight: float = 0.05
 
     def __post_init__(self) -> None:
         n = type(self).__name__
         m = self.max_episode_steps
         _require(n, "max_episode_steps", isinstance(m, int) and not isinstance(m, bool) and m >= 1, "must be an int >= 1", m)
-        _finite_positive(self, "goal_tolerance_m")
-        _finite_nonneg(self, "distance_weight_1_m", "collision_penalty", "effort_weight")
-        _require(n, "terminate_on_collision", isinstance(self.terminate_on_collision, bool), "must be a bool", self.terminate_on_collision)
+        _finite_positive(self, "goal_tolerance_m", "distance_scale_m")
+        _finite_nonneg(self, "effort_weight")
+        _require(n, "reward_mode", self.reward_mode in REWARD_MODES, f"must be one of {list(REWARD_MODES)}", self.reward_mode)
+
+    @property
+    def terminate_on_collision(self) -> bool:
+        """A collision ends the episode (``reward_mode == "penalty"``)."""
+        return self.reward_mode == "penalty"
+
+    @property
+    def max_step_cost(self) -> float:
+        """``c_max``: the largest cost one step can incur (``1 + effort_weight``)."""
+        return 1.0 + self.effort_weight
+
+    @property
+    def collision_penalty(self) -> float:
+        """Paid once, on the colliding step, in ``"penalty"`` mode (0 in ``"constrained"`` mode):
+        ``(max_episode_steps + 1) * c_max``, more than the worst cost of a whole episode."""
+        return (self.max_episode_steps + 1) * self.max_step_cost if self.terminate_on_collision else 0.0
+
+
+#: Named base planners of the residual env (see :func:`base_planner_config`).
+BASE_PLANNERS = ("paper", "tuned", "tip-only")
+
+
+def load_tuned_planner(path: Any = None) -> "PlannerConfig":
+    """PlannerConfig from the ``planner:`` mapping of the tuned-planner YAML (default
+    ``configs/tuned_planner.yaml``); ValueError naming the file if it is absent or invalid."""
+    from pathlib import Path
+
+    import yaml
+
+    from cc_rl.resources import config_dir
+
+    p = Path(config_dir() / "tuned_planner.yaml" if path is None else path)
+    if not p.is_file():
+        raise ValueError(f"tuned planner file {p} not found; run: python -m cc_rl.policies tune")
+    try:
+        data = yaml.safe_load(p.read_text())
+        return from_dict(PlannerConfig, data["planner"])
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        raise ValueError(f"tuned planner file {p} is invalid: {e}") from None
+
+
+def base_planner_config(spec: Any) -> "PlannerConfig":
+    """The PlannerConfig named by ``spec``: ``"paper"`` (Table I), ``"tuned"``
+    (``configs/tuned_planner.yaml``), ``"tip-only"`` (Table I, repulsion at the tip only), or a mapping
+    of PlannerConfig fields over Table I. Anything else is a ValueError naming the value and the choices."""
+    if isinstance(spec, PlannerConfig):
+        return spec
+    if isinstance(spec, Mapping):
+        return from_dict(PlannerConfig, spec)
+    if spec == "paper":
+        return PlannerConfig()
+    if spec == "tip-only":
+        return PlannerConfig(whole_body=False)
+    if spec == "tuned":
+        return load_tuned_planner()
+    raise ValueError(f"base_planner must be one of {list(BASE_PLANNERS)} or a mapping of PlannerConfig fields, got {spec!r}")
 
 
 def from_dict(cls: Type[T], values: Mapping[str, Any] | None = None) -> T:

@@ -1,8 +1,8 @@
 """Reference policies of the cc_rl benchmark with the Stable-Baselines3 ``predict`` interface.
 
 Every policy maps an observation (``(obs_dim,)`` or a batch ``(n, obs_dim)``, layout
-:func:`cc_rl.envs.core.obs_layout`) to actions in ``[-1, 1]^3`` = planner tendon speeds (m/s) divided
-by ``ArmConfig.max_tendon_speed_m_s``. Use them on the DIRECT env ``cc_rl/TendonArmAvoid-v0`` (on the
+:func:`cc_rl.envs.core.obs_layout`, decoded by :func:`cc_rl.envs.core.decode_observation`) to actions in ``[-1, 1]^3`` = planner tendon speeds (m/s) divided
+by ``ArmConfig.max_tendon_speed_m_s``. Use them on the DIRECT env ``cc_rl/TendonArmAvoid-v1`` (on the
 residual env their output would be a residual on top of the planner).
 
 ==========  ==========  ==========================================================================
@@ -37,19 +37,11 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, from_dict
+from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, base_planner_config, from_dict, load_tuned_planner
+from cc_rl.resources import config_dir
 
-def _config_dir() -> Path:
-    try:
-        from cc_rl.resources import config_dir
-
-        return config_dir()
-    except (ImportError, FileNotFoundError):
-        return Path(__file__).resolve().parent.parent / "configs"
-
-
-#: The tuned planner's parameters (source checkout: configs/; installed: cc_rl/_configs/).
-TUNED_PLANNER_PATH = _config_dir() / "tuned_planner.yaml"
+#: The tuned planner's parameters.
+TUNED_PLANNER_PATH = config_dir() / "tuned_planner.yaml"
 
 #: Training-seed range (episode reset seeds) used by tuning and training; evaluation seeds are
 #: >= EVAL_SEED_BASE, validation seeds (periodic eval during training) in [VALID_SEED_BASE, EVAL_SEED_BASE).
@@ -93,40 +85,19 @@ class EnvInfo:
 
     arm: ArmConfig
     task: TaskConfig
-    obs_n_psp: int  # number of PSPs in the observation's psp_hat block
     max_obstacles: int
     obs_dim: int
     residual: bool
 
 
 def env_info(env: Any) -> EnvInfo:
-    """Read :class:`EnvInfo` from a cc_rl env (any wrapper depth)."""
+    """Read :class:`EnvInfo` from a cc_rl env (any wrapper depth); ValueError if it is not one."""
     u = getattr(env, "unwrapped", env)
-    src = [u, getattr(u, "sim", None), getattr(u, "config", None)]
-
-    def first(name: str, default: Any) -> Any:
-        for o in src:
-            v = getattr(o, name, None) if o is not None else None
-            if v is not None:
-                return v
-        return default
-
-    arm = first("arm", ArmConfig())
-    task = first("task", TaskConfig())
-    planner = first("planner", PlannerConfig())
-    n_psp = int(planner.n_psp)
-    obs_dim = int(np.prod(env.observation_space.shape))
-    k = first("max_obstacles", None)
-    if k is None:
-        k = (obs_dim - 16 - 3 * n_psp) // 8
-    residual = bool(first("residual", False))
-    return EnvInfo(arm=arm, task=task, obs_n_psp=n_psp, max_obstacles=int(k), obs_dim=obs_dim, residual=residual)
-
-
-def _layout(n_psp: int, k: int) -> Dict[str, slice]:
-    from cc_rl.envs.core import obs_layout
-
-    return obs_layout(n_psp, k)
+    sim = getattr(u, "sim", None)
+    if sim is None or not hasattr(sim, "layout"):
+        raise ValueError(f"expected a cc_rl env (cc_rl/TendonArmAvoid-v1 or its residual variant), got {type(u).__name__}")
+    obs_dim = int(np.prod(env.observation_space.shape[-1:]))
+    return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=bool(sim.residual))
 
 
 def _as_batch(obs: np.ndarray, obs_dim: int) -> Tuple[np.ndarray, bool]:
@@ -142,26 +113,28 @@ def _as_batch(obs: np.ndarray, obs_dim: int) -> Tuple[np.ndarray, bool]:
 class PlannerPolicy:
     """The potential-field planner on the EKF estimate in the observation (not privileged).
 
-    ``planner``/``arm``: the planner's parameters and the arm model it assumes; ``obs_n_psp`` and
-    ``max_obstacles`` describe the observation layout of the env it runs on.
+    ``planner``/``arm``: the planner's parameters and the arm model it assumes; ``max_obstacles`` and
+    ``residual`` describe the observation layout of the env it reads (on the residual env its output
+    is still the planner's action, e.g. to compare with ``info["base_action"]``).
     """
 
     privileged = False
 
-    def __init__(self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), obs_n_psp: int = 3, max_obstacles: int = 1, name: str = "planner") -> None:
+    def __init__(self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "planner") -> None:
+        from cc_rl.envs.core import obs_layout
+
         self.planner = planner
         self.arm = arm
         self.name = name
-        self.layout = _layout(obs_n_psp, max_obstacles)
-        self.obs_dim = max(s.stop for s in self.layout.values())
+        self.residual = residual
+        self.obs_dim = max(s.stop for s in obs_layout(max_obstacles, residual).values())
         self.max_obstacles = max_obstacles
 
     def _parse(self, o: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        L = self.layout
-        q_hat = o[:, L["q_hat"]]
-        goal = o[:, L["goal"]]
-        obs_blk = o[:, L["obstacles"]].reshape(len(o), self.max_obstacles, 8)
-        return q_hat, goal, obs_blk[..., 0:3], obs_blk[..., 7] > 0.5
+        from cc_rl.envs.core import decode_observation
+
+        d = decode_observation(o, self.arm, self.max_obstacles, self.residual)
+        return d["q_hat"], d["goal"], d["obstacle_pos"], d["obstacle_present"]
 
     def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
         from cc_rl.planner import planner_action
@@ -189,7 +162,7 @@ def _privileged_state(env: Any) -> Dict[str, np.ndarray]:
         return {"q_true": np.asarray(st["q_true"], dtype=np.float64), "obstacle_pos": np.asarray(st["obstacle_pos"], dtype=np.float64)}
     sim = getattr(u, "sim", None)
     if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
-        raise ValueError("oracle policy needs single cc_rl envs exposing their hidden state (cc_rl/TendonArmAvoid-v0)")
+        raise ValueError("oracle policy needs single cc_rl envs exposing their hidden state (cc_rl/TendonArmAvoid-v1)")
     return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "obstacle_pos": np.array(sim.true_obstacle_pos[0], dtype=np.float64)}
 
 
@@ -203,8 +176,8 @@ class OraclePolicy(PlannerPolicy):
 
     privileged = True
 
-    def __init__(self, envs: Union[Any, Sequence[Any]], planner: PlannerConfig = PlannerConfig(), arm: ArmConfig = ArmConfig(), obs_n_psp: int = 3, max_obstacles: int = 1, name: str = "oracle") -> None:
-        super().__init__(planner, arm, obs_n_psp, max_obstacles, name)
+    def __init__(self, envs: Union[Any, Sequence[Any]], planner: PlannerConfig = PlannerConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "oracle") -> None:
+        super().__init__(planner, arm, max_obstacles, residual, name)
         self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
         for e in self.envs:
             _privileged_state(e)  # fails early with a clear message
@@ -243,20 +216,6 @@ class ZeroPolicy:
 # Tuned planner parameters
 
 
-def load_tuned_planner(path: Union[str, Path] = TUNED_PLANNER_PATH) -> PlannerConfig:
-    """PlannerConfig from the ``planner:`` mapping of the tuned-planner YAML (ValueError if absent/bad)."""
-    import yaml
-
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"tuned planner file {p} not found; run: python -m cc_rl.policies tune")
-    try:
-        data = yaml.safe_load(p.read_text())
-        return from_dict(PlannerConfig, data["planner"])
-    except Exception as e:  # noqa: BLE001 - one line for the user
-        raise ValueError(f"tuned planner file {p} is invalid: {e}") from None
-
-
 BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "zero")
 #: Baselines evaluated by default (``zero`` is only a floor, available on request).
 DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle")
@@ -272,21 +231,19 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
         raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)}")
     if env is not None:
         info = env_info(env)
-        arm, n_psp, k, dim = info.arm, info.obs_n_psp, info.max_obstacles, info.obs_dim
+        arm, k, dim, residual = info.arm, info.max_obstacles, info.obs_dim, info.residual
     else:
-        arm, n_psp, k = ArmConfig(), PlannerConfig().n_psp, 1
-        dim = max(s.stop for s in _layout(n_psp, k).values())
-    if name == "paper":
-        return PlannerPolicy(PlannerConfig(), arm, n_psp, k, name)
-    if name == "tip-only":
-        return PlannerPolicy(PlannerConfig(whole_body=False), arm, n_psp, k, name)
-    if name == "tuned":
-        return PlannerPolicy(load_tuned_planner(), arm, n_psp, k, name)
+        from cc_rl.envs.core import obs_layout
+
+        arm, k, residual = ArmConfig(), 1, False
+        dim = max(s.stop for s in obs_layout(k).values())
+    if name in ("paper", "tip-only", "tuned"):
+        return PlannerPolicy(base_planner_config(name), arm, k, residual, name)
     if name == "zero":
         return ZeroPolicy(dim)
     if env is None and not envs:
         raise ValueError("policy 'oracle' is privileged and needs the env it controls: make_policy('oracle', env)")
-    return OraclePolicy(list(envs) if envs else [env], PlannerConfig(), arm, n_psp, k, name)
+    return OraclePolicy(list(envs) if envs else [env], PlannerConfig(), arm, k, residual, name)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -333,14 +290,14 @@ def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int
     for s in seeds:
         check_train_seed(s)
     cands = sample_candidates(n_candidates, seed)
-    envs = {sc: [gym.make("cc_rl/TendonArmAvoid-v0", scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
+    envs = {sc: [gym.make("cc_rl/TendonArmAvoid-v1", scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
     board = []
     t0 = time.time()
     for ci, cand in enumerate(cands):
         per = {}
         for sc in scenarios:
             info = env_info(envs[sc][0])
-            pol = PlannerPolicy(cand, info.arm, info.obs_n_psp, info.max_obstacles, "candidate")
+            pol = PlannerPolicy(cand, info.arm, info.max_obstacles, info.residual, "candidate")
             recs = run_episodes(envs[sc], pol, seeds)
             per[sc] = {
                 "success_rate": float(np.mean([r["success"] for r in recs])),

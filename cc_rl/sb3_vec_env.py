@@ -4,7 +4,7 @@ SB3 does not accept Gymnasium's ``VectorEnv``; :class:`CCRLVecEnv` speaks SB3's 
 directly over a :class:`cc_rl.envs.vector.TendonArmAvoidVectorEnv` (which it owns)::
 
     from cc_rl.sb3_vec_env import make_sb3_vec_env
-    vec = make_sb3_vec_env("cc_rl/TendonArmAvoid-v0", n_envs=16, seed=0, scenario="random")
+    vec = make_sb3_vec_env("cc_rl/TendonArmAvoid-v1", n_envs=16, seed=0, scenario="random")
     model = PPO("MlpPolicy", vec)
 
 Semantics (as SB3's ``DummyVecEnv`` over ``Monitor``-wrapped single envs):
@@ -37,6 +37,7 @@ from numba import njit
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from cc_rl import _numba_cache
+from cc_rl import ENV_ID, RESIDUAL_ENV_ID
 from cc_rl.envs import core
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 
@@ -44,10 +45,7 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 
 __all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
 
-_ENV_IDS = {
-    "cc_rl/TendonArmAvoid-v0": TendonArmAvoidVectorEnv,
-    "cc_rl/TendonArmAvoidResidual-v0": TendonArmAvoidResidualVectorEnv,
-}
+_ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
 # key -> (column in BatchSim._info, width, as bool)
 _COLS = {
     "cost": (core.I_COST, 1, False),
@@ -98,7 +96,7 @@ def _cost_success_infos(cost: np.ndarray, success: np.ndarray) -> List[Dict[str,
 
 
 def make_sb3_vec_env(
-    env_id: str = "cc_rl/TendonArmAvoid-v0",
+    env_id: str = ENV_ID,
     n_envs: int = 1,
     seed: Optional[int] = None,
     *,

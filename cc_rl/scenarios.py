@@ -378,6 +378,10 @@ class EpisodeSpec:
     obstacle_vel_noise: np.ndarray  # (T+1, K, 3) m/s
     true_tendon_distance_m: float
     true_length_scale: float
+    #: (3,) m, the avoidability certificate (:func:`avoidance_certificate`): moving each tendon
+    #: towards it at the motor limit, then holding it, keeps the whole true body clear of every sphere
+    #: for the whole episode. None for hand-made specs.
+    certificate_q: Optional[np.ndarray] = None
 
 
 def true_position(q: np.ndarray, xi: Any, d_true: float, length_scale: float) -> np.ndarray:
@@ -412,53 +416,89 @@ def _candidates(arm: ArmConfig, n_samples: int) -> np.ndarray:
     return _GRID_CACHE[key]
 
 
-def _is_avoidable_reference(
-    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
-) -> bool:
-    """True if some tendon configuration within the limits (a fixed grid of ~``n_samples``, plus
-    ``q_true0``) keeps its whole TRUE body (polyline of backbone points, ``arm.body_radius_m``) at
-    least ``margin_m`` (m) from every present obstacle at every step 0..T. Steps are checked with a
-    stride keeping checked centres <= ``spacing_m`` apart and the margin raised by half that spacing
-    (exact bound, see code); ``spacing_m=0`` checks every step.
+def move_and_hold(q0: np.ndarray, q_target: np.ndarray, arm: ArmConfig, T: int) -> np.ndarray:
+    """Tendon lengths (T+1, 3) at steps 0..T when every tendon moves from ``q0`` towards ``q_target``
+    at the motor limit (``max_tendon_speed_m_s * dt_s`` per step) and then holds it: the trajectory of
+    an avoidability certificate."""
+    dq = np.asarray(q_target, dtype=np.float64) - np.asarray(q0, dtype=np.float64)
+    lim = (arm.max_tendon_speed_m_s * arm.dt_s) * np.arange(T + 1, dtype=np.float64)[:, None]
+    return np.asarray(q0, dtype=np.float64) + np.clip(dq, -lim, lim)
 
-    A static witness is sufficient, not necessary: a moving arm may avoid more.
+
+def _arrival_step(dq_max: float, vstep: float) -> int:
+    """First step at which a move of ``dq_max`` (m, the largest tendon change) at ``vstep`` m per step
+    has arrived (the compiled search computes it with the same operations)."""
+    return int(math.ceil(dq_max / vstep))
+
+
+def _certificate_reference(
+    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
+) -> Optional[np.ndarray]:
+    """The avoidability certificate of ``spec``: the first candidate target (``q_true0`` itself, i.e.
+    stay put, then a fixed grid of ~``n_samples`` configurations within the tendon limits) whose
+    :func:`move_and_hold` trajectory keeps the whole TRUE body (polyline of backbone points,
+    ``arm.body_radius_m``) at least ``margin_m`` (m) from every present obstacle at every step 0..T;
+    None if there is none.
+
+    While moving (steps before arrival) every step is checked. While holding, steps are checked with a
+    stride keeping checked centres <= ``spacing_m`` apart and the margin raised by half that spacing:
+    clearance is 1-Lipschitz in the centre, so this guarantees the margin at every step (conservative:
+    may only reject more). A move-and-hold witness is sufficient, not necessary: a cleverer trajectory
+    may avoid more.
     """
     present = np.asarray(spec.obstacle_present, dtype=bool)
+    q0 = np.asarray(spec.q_true0, dtype=np.float64)
     if not present.any():
-        return True
-    # Check every `stride`-th step, chosen so that consecutive checked centres are <= spacing_m apart;
-    # clearance is 1-Lipschitz in the centre, so requiring margin + spacing/2 at the checked steps
-    # guarantees margin at every step (conservative: may only reject more).
+        return q0.copy()
     pos_all = spec.obstacle_pos[:, present, :]
-    step = np.linalg.norm(np.diff(pos_all, axis=0), axis=-1).max() if pos_all.shape[0] > 1 else 0.0
-    stride = max(1, int(spacing_m // step)) if step > 0 else pos_all.shape[0]
-    idx = np.unique(np.r_[np.arange(0, pos_all.shape[0], stride), pos_all.shape[0] - 1])
-    margin_m = margin_m + 0.5 * step * stride if stride > 1 else margin_m
-    pos = pos_all[idx].reshape(-1, 3)
-    rad = np.tile(spec.obstacle_radius[present], len(idx))
-    # Every body point lies within the arc length of the base, so centres farther than the longest
-    # arc + radius + body radius + margin are clear for every configuration: drop them (speed).
-    s_max = arm.tendon_max_m * spec.true_length_scale
-    near = np.linalg.norm(pos, axis=1) - rad < s_max + arm.body_radius_m + margin_m
-    if not near.any():
-        return True
-    pos, rad = pos[near], rad[near]
-    cands = np.vstack([spec.q_true0[None, :], _candidates(arm, n_samples)])
-    bodies = _body(cands, spec.true_tendon_distance_m, spec.true_length_scale, N_AVOID_POINTS)
-    return first_clear_polyline(bodies, pos, rad + arm.body_radius_m + margin_m) >= 0
+    n = pos_all.shape[0]
+    rad = spec.obstacle_radius[present]
+    step = np.linalg.norm(np.diff(pos_all, axis=0), axis=-1).max() if n > 1 else 0.0
+    stride = max(1, int(spacing_m // step)) if step > 0 else n
+    idx = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    margin_hold = margin_m + 0.5 * step * stride if stride > 1 else margin_m
+    d, s = spec.true_tendon_distance_m, spec.true_length_scale
+    vstep = arm.max_tendon_speed_m_s * arm.dt_s
+    cands = np.vstack([q0[None, :], _candidates(arm, n_samples)])
+    bodies = _body(cands, d, s, N_AVOID_POINTS)
+    for c in range(cands.shape[0]):
+        dq = cands[c] - q0
+        n_arr = _arrival_step(float(np.max(np.abs(dq))), vstep)
+        held = idx[idx >= n_arr - stride]
+        if held.size:
+            dist = polyline_distance(bodies[c : c + 1], pos_all[held].reshape(-1, 3))[0]
+            if np.any(dist < np.tile(rad, held.size) + arm.body_radius_m + margin_hold):
+                continue
+        n_move = min(n_arr, n)  # steps 0..n_move-1 are spent moving (all of them in a short episode)
+        if n_move > 0:
+            moving = _body(move_and_hold(q0, cands[c], arm, n_move - 1), d, s, N_AVOID_POINTS)
+            dist = np.stack([polyline_distance(moving[t : t + 1], pos_all[t])[0] for t in range(n_move)])
+            if np.any(dist < rad[None, :] + arm.body_radius_m + margin_m):
+                continue
+        return cands[c].copy()
+    return None
+
+
+def avoidance_certificate(
+    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
+) -> Optional[np.ndarray]:
+    fast = _certificate_fast(spec, arm, margin_m, n_samples, spacing_m)
+    if fast is _UNDECIDED_CERT:
+        return _certificate_reference(spec, arm, n_samples, margin_m, spacing_m)
+    return fast
+
+
+avoidance_certificate.__doc__ = (_certificate_reference.__doc__ or "") + """
+    Evaluated with compiled kernels; a value within 1e-10 m of a threshold falls back to the plain
+    numpy reference, so the answer is the reference's exactly.
+    """
 
 
 def is_avoidable(
     spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
 ) -> bool:
-    fast = _is_avoidable_fast(spec, arm, margin_m, n_samples, spacing_m)
-    return _is_avoidable_reference(spec, arm, n_samples, margin_m, spacing_m) if fast is None else fast
-
-
-is_avoidable.__doc__ = (_is_avoidable_reference.__doc__ or "") + """
-    Evaluated with compiled kernels; a value within 1e-10 m of a threshold falls back to the plain
-    numpy reference, so the answer is the reference's exactly.
-    """
+    """True if ``spec`` has an avoidability certificate (:func:`avoidance_certificate`)."""
+    return avoidance_certificate(spec, arm, n_samples, margin_m, spacing_m) is not None
 
 
 def _uniform(rng: np.random.Generator, r: Tuple[float, float], size: Any = None) -> Any:
@@ -547,12 +587,13 @@ def _sample_once(
     return spec, {"q_goal": qg, "bad_bounce": bad_bounce}
 
 
-def _reject_reason(spec: EpisodeSpec, sc: Scenario, arm: ArmConfig, extras: Mapping[str, Any]) -> Optional[str]:
-    """Why a draw is rejected (None = accepted)."""
+def _reject_reason(spec: EpisodeSpec, sc: Scenario, arm: ArmConfig, extras: Dict[str, Any]) -> Optional[str]:
+    """Why a draw is rejected (None = accepted; then ``extras["certificate_q"]`` is its certificate)."""
     if extras["bad_bounce"]:
         return "bounce_start_outside_box"
     p = spec.obstacle_present
     if not p.any():
+        extras["certificate_q"] = spec.q_true0.copy()
         return None
     rad = spec.obstacle_radius[p]
     body0 = _body(spec.q_true0[None], spec.true_tendon_distance_m, spec.true_length_scale)
@@ -565,8 +606,10 @@ def _reject_reason(spec: EpisodeSpec, sc: Scenario, arm: ArmConfig, extras: Mapp
     allrad = np.tile(rad, spec.obstacle_pos.shape[0])
     if np.any(_clearance(column, allpos, allrad, arm.body_radius_m) < sc.avoid_margin_m):
         return "base_keepout"
-    if not _is_avoidable_reference(spec, arm, margin_m=sc.avoid_margin_m):
+    cert = _certificate_reference(spec, arm, margin_m=sc.avoid_margin_m)
+    if cert is None:
         return "not_avoidable"
+    extras["certificate_q"] = cert
     return None
 
 
@@ -641,50 +684,6 @@ def _spheres_nb(points):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _any_clear_nb(points, spheres, centres, thresholds, guard):
-    """Does some polyline ``points[c]`` keep every centre at least its threshold away (as
-    first_clear_polyline >= 0)? 1 = surely, -1 = surely not, 0 = undecided within ``guard``.
-
-    Speed-ups that do not change the answer (it does not depend on the order in which polylines or
-    centres are tried): a centre at least ``threshold + 2 guard`` outside the polyline's bounding
-    sphere ``spheres[c]`` is clear of every segment (skipped); the last 16 distinct centres that
-    blocked a polyline are tried first, most recent first (neighbouring grid bodies tend to be blocked
-    by the same few centres)."""
-    undecided = False
-    N = centres.shape[0]
-    recent = np.empty(16, dtype=np.int64)
-    n_recent = 0
-    for c in range(points.shape[0]):
-        ox, oy, oz, R = spheres[c, 0], spheres[c, 1], spheres[c, 2], spheres[c, 3]
-        blocked = False
-        close = False
-        for j in range(-n_recent, N):
-            n = recent[n_recent + j] if j < 0 else j
-            t = thresholds[n]
-            px, py, pz = centres[n, 0], centres[n, 1], centres[n, 2]
-            ex, ey, ez = px - ox, py - oy, pz - oz
-            far = R + t + 2.0 * guard
-            if ex * ex + ey * ey + ez * ez >= far * far:
-                continue
-            d2 = polyline_dist2_point(points, c, px, py, pz)
-            if d2 < (t - guard) * (t - guard):
-                blocked = True
-                if j >= 0:  # a new blocker goes to the front of the list
-                    n_recent = min(n_recent + 1, 16)
-                    for q in range(n_recent - 1, 0, -1):
-                        recent[q] = recent[q - 1]
-                    recent[0] = n
-                break
-            if d2 < (t + guard) * (t + guard):
-                close = True
-        if not blocked:
-            if not close:
-                return 1
-            undecided = True
-    return 0 if undecided else -1
-
-
-@njit(cache=True, fastmath=False, nogil=True)
 def _body_of_nb(q0, d, scale, xi):
     """The true body (1, len(xi), 3) of the one configuration q0 (:func:`_true_points_nb`)."""
     body = np.empty((1, xi.shape[0], 3))
@@ -719,32 +718,40 @@ def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _avoid_search_nb(q0, d, scale, xi, grid_bodies, grid_spheres, centres, thresholds, guard):
-    """_any_clear_nb over the true body of q0 (first), then the cached grid bodies."""
-    body0 = _body_of_nb(q0, d, scale, xi)
-    r = _any_clear_nb(body0, _spheres_nb(body0), centres, thresholds, guard)
-    if r == 1:
+def _polyline_check_nb(points, c, sphere, px, py, pz, t, guard):
+    """Is centre p at least ``t`` from polyline ``points[c]`` (bounding sphere ``sphere`` = centre xyz,
+    radius)? 1 = surely, -1 = surely not, 0 = within ``guard`` of ``t``. A centre at least
+    ``t + 2 guard`` outside the bounding sphere is surely clear of every segment."""
+    ex, ey, ez = px - sphere[0], py - sphere[1], pz - sphere[2]
+    far = sphere[3] + t + 2.0 * guard
+    if ex * ex + ey * ey + ez * ez >= far * far:
         return 1
-    r2 = _any_clear_nb(grid_bodies, grid_spheres, centres, thresholds, guard)
-    if r2 == 1:
-        return 1
-    if r == 0 or r2 == 0:
+    d2 = polyline_dist2_point(points, c, px, py, pz)
+    if d2 < (t - guard) * (t - guard):
+        return -1
+    if d2 < (t + guard) * (t + guard):
         return 0
-    return -1
+    return 1
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _avoidable_nb(obs_pos, present, radius, stride, margin, q0, d, scale, xi, grid_bodies, grid_spheres, s_max, body_radius, guard):
-    """_is_avoidable_reference after its stride/margin computation ('near' filter of the checked
-    steps, candidate search) as one kernel: 1 = avoidable, -1 = not, 0 = undecided (a value within
-    ``guard`` of a threshold)."""
+def _certify_nb(obs_pos, present, radius, stride, margin_hold, margin, q0, grid, d, scale, xi, grid_bodies, grid_spheres,
+                s_max, body_radius, vstep, guard):
+    """:func:`_certificate_reference` after its stride/margin computation, compiled: returns
+    ``(status, c)`` with status 1 = candidate ``c`` (0 = q0, else grid row c - 1) is the first whose
+    move-and-hold trajectory is clear, -1 = none is, 0 = undecided (a value within ``guard`` of its
+    threshold before the first sure answer: the reference must judge).
+
+    Speed-ups that do not change the answer: held-phase centres farther from the base than any body
+    point can reach are dropped; a centre well outside a polyline's bounding sphere is clear."""
     n, K = obs_pos.shape[0], obs_pos.shape[1]
-    cut = s_max + body_radius + margin
+    cut = s_max + body_radius + margin_hold
     n_idx = (n + stride - 1) // stride
     last_extra = (n_idx - 1) * stride != n - 1
     m_max = (n_idx + 1) * K
     centres = np.empty((m_max, 3))
     thr = np.empty(m_max)
+    when = np.empty(m_max, dtype=np.int64)
     m = 0
     for j in range(n_idx + 1):
         if j < n_idx:
@@ -759,13 +766,60 @@ def _avoidable_nb(obs_pos, present, radius, stride, margin, q0, d, scale, xi, gr
                 e = math.sqrt(px * px + py * py + pz * pz) - radius[k]
                 if e < cut - guard:
                     centres[m, 0], centres[m, 1], centres[m, 2] = px, py, pz
-                    thr[m] = radius[k] + body_radius + margin
+                    thr[m] = radius[k] + body_radius + margin_hold
+                    when[m] = i
                     m += 1
                 elif e < cut + guard:
-                    return 0
-    if m == 0:
-        return 1
-    return _avoid_search_nb(q0, d, scale, xi, grid_bodies, grid_spheres, centres[:m], thr[:m], guard)
+                    return 0, -1
+    q0 = q0.copy()  # one array layout for the candidate targets below
+    body0 = _body_of_nb(q0, d, scale, xi)
+    sphere0 = _spheres_nb(body0)
+    moving = np.empty((1, xi.shape[0], 3))
+    qt = np.empty((1, 3))
+    msphere = np.empty(4)
+    msphere[3] = np.inf  # no bounding sphere for the moving body: always measure
+    C = grid.shape[0] + 1
+    for c in range(C):
+        if c == 0:
+            pts, pc, sph, target = body0, 0, sphere0[0], q0
+        else:
+            pts, pc, sph, target = grid_bodies, c - 1, grid_spheres[c - 1], grid[c - 1]
+        dq_max = 0.0
+        for j in range(3):
+            dq_max = max(dq_max, abs(target[j] - q0[j]))
+        n_arr = int(math.ceil(dq_max / vstep))
+        verdict = 1
+        for r in range(m):  # holding the target
+            if when[r] < n_arr - stride:
+                continue
+            v = _polyline_check_nb(pts, pc, sph, centres[r, 0], centres[r, 1], centres[r, 2], thr[r], guard)
+            if v == -1:
+                verdict = -1
+                break
+            if v == 0:
+                verdict = 0
+        if verdict == -1:
+            continue
+        for t in range(min(n_arr, n)):  # moving towards it, every step
+            lim = vstep * t
+            for j in range(3):
+                qt[0, j] = q0[j] + min(max(target[j] - q0[j], -lim), lim)
+            _true_points_nb(qt, xi, d, scale, moving)
+            for k in range(K):
+                if present[k]:
+                    v = _polyline_check_nb(moving, 0, msphere, obs_pos[t, k, 0], obs_pos[t, k, 1], obs_pos[t, k, 2],
+                                           radius[k] + body_radius + margin, guard)
+                    if v == -1:
+                        verdict = -1
+                        break
+                    if v == 0:
+                        verdict = 0
+            if verdict == -1:
+                break
+        if verdict == -1:
+            continue
+        return (1, c) if verdict == 1 else (0, -1)
+    return -1, -1
 
 
 @njit(cache=True, fastmath=False, nogil=True)
@@ -814,20 +868,33 @@ def _grid_bodies(arm: ArmConfig, d_true: float, scale: float, n_samples: int = 1
     return b
 
 
-def _is_avoidable_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples: int = 125, spacing_m: float = 0.002) -> Optional[bool]:
-    """:func:`is_avoidable` from compiled kernels; None if undecided (then use the reference)."""
+_UNDECIDED_CERT = object()  # _certificate_fast's "the reference must judge"
+
+
+def _certify_spec(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples: int, spacing_m: float) -> Tuple[int, int]:
+    """:func:`_certify_nb` on an EpisodeSpec (its own true bodies)."""
     present = np.asarray(spec.obstacle_present, dtype=bool)
-    if not present.any():
-        return True
     pos = np.ascontiguousarray(spec.obstacle_pos, dtype=np.float64)
-    stride, margin_m = _stride_margin_nb(pos, present, spacing_m, margin_m)
+    stride, margin_hold = _stride_margin_nb(pos, present, spacing_m, margin_m)
     d, s = spec.true_tendon_distance_m, spec.true_length_scale
-    r = _avoidable_nb(
-        pos, present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64),
-        stride, float(margin_m), np.ascontiguousarray(spec.q_true0, dtype=np.float64), d, s, _xi(N_AVOID_POINTS),
-        *_grid_bodies(arm, d, s, n_samples), arm.tendon_max_m * s, arm.body_radius_m, _GUARD_M,
+    return _certify_nb(
+        pos, present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64), stride, float(margin_hold), float(margin_m),
+        np.ascontiguousarray(spec.q_true0, dtype=np.float64), np.ascontiguousarray(_candidates(arm, n_samples)), d, s,
+        _xi(N_AVOID_POINTS), *_grid_bodies(arm, d, s, n_samples), arm.tendon_max_m * s, arm.body_radius_m,
+        arm.max_tendon_speed_m_s * arm.dt_s, _GUARD_M,
     )
-    return None if r == 0 else r == 1
+
+
+def _certificate_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples: int = 125, spacing_m: float = 0.002) -> Any:
+    """:func:`avoidance_certificate` from compiled kernels; ``_UNDECIDED_CERT`` if undecided."""
+    if not np.asarray(spec.obstacle_present, dtype=bool).any():
+        return np.array(spec.q_true0, dtype=np.float64)
+    status, c = _certify_spec(spec, arm, margin_m, n_samples, spacing_m)
+    if status == 0:
+        return _UNDECIDED_CERT
+    if status == -1:
+        return None
+    return np.array(spec.q_true0, dtype=np.float64) if c == 0 else _candidates(arm, n_samples)[c - 1].copy()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -846,10 +913,10 @@ def _is_avoidable_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_sam
  _SP_LAM0, _SP_LAM1, _SP_XI0, _SP_XI1, _SP_EL0, _SP_EL1, _SP_OFF0, _SP_OFF1, _SP_SPD0, _SP_SPD1, _SP_TC0,
  _SP_TC1, _SP_R0, _SP_R1, _SP_BOUNCE, _SP_BOX_LO, _SP_BOX_HI, _SP_TIP_STD, _SP_MISS_P, _SP_OPOS_STD,
  _SP_OVEL_STD, _SP_IC_LO, _SP_IC_HI, _SP_KEEPOUT_TOP, _SP_BODY_R, _SP_MARGIN, _SP_RETRIES, _SP_GRID_D,
- _SP_GRID_S, _SP_SPACING, _SP_TWO, _SP_THREE) = (
+ _SP_GRID_S, _SP_SPACING, _SP_TWO, _SP_THREE, _SP_VSTEP) = (
     0, 1, 2, 3, 4, 5, 6, 7, 8, 11, 12, 13, 14, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32,
-    33, 34, 35, 36, 37, 38, 39, 42, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59)
-_N_SP = 60
+    33, 34, 35, 36, 37, 38, 39, 42, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60)
+_N_SP = 61
 _ESTIMATE_MODES = ("random", "true", "offset")
 #: Rejection reasons, in the order of the kernel's counts.
 _REASONS = ("bounce_start_outside_box", "initial_clearance", "base_keepout", "not_avoidable")
@@ -857,7 +924,7 @@ _REASONS = ("bounce_start_outside_box", "initial_clearance", "base_keepout", "no
 #: max_retries exhausted / a bouncing sphere larger than its box.
 _OK, _UNDECIDED, _EXHAUSTED, _BOX_TOO_SMALL = 0, 1, 2, 3
 #: Layout of the kernel's float output: q_true0, q_hat0, q_goal, goal (3 each), d_true, scale, then
-#: radius (K) and present (K, 0/1).
+#: radius (K), present (K, 0/1) and the certificate (3) at _F_RAD + 2 K.
 _F_Q0, _F_QHAT0, _F_QGOAL, _F_GOAL, _F_D, _F_S, _F_RAD = 0, 3, 6, 9, 12, 13, 14
 
 
@@ -887,7 +954,7 @@ def _position_exact_nb(l1, l2, l3, xi, d, two, three, out):
 
 @njit(cache=True, fastmath=False, nogil=True)
 def _stride_margin_nb(pos, present, spacing, margin):
-    """Stride and raised margin of :func:`_is_avoidable_reference` (the same float operations: the
+    """Stride and raised margin of :func:`_certificate_reference` (the same float operations: the
     norm as numpy's ``(x0^2 + x1^2) + x2^2``, ``//`` as numpy's floor_divide)."""
     n = pos.shape[0]
     step = 0.0
@@ -959,7 +1026,8 @@ def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid
     state_addr, next64 = _pcg64.bitgen_pointers(rng.bit_generator)
     native = native_next64 != 0 and next64 == native_next64
     lo, hi, two, three = sp[_SP_QLO], sp[_SP_QHI], sp[_SP_TWO], sp[_SP_THREE]
-    f = np.zeros(_F_RAD + 2 * K)
+    f = np.zeros(_F_RAD + 2 * K + 3)
+    cert = f[_F_RAD + 2 * K : _F_RAD + 2 * K + 3]
     q0, qg, qh, ref = f[_F_Q0 : _F_Q0 + 3], f[_F_QGOAL : _F_QGOAL + 3], f[_F_QHAT0 : _F_QHAT0 + 3], np.empty(3)
     radius, present = np.zeros(K), np.zeros(K, dtype=np.bool_)
     pos, vel = np.empty((T + 1, K, 3)), np.empty((T + 1, K, 3))
@@ -1057,7 +1125,9 @@ def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid
             n_present += present[k]
         if bad_bounce:
             reason = 0
-        elif n_present > 0:
+        elif n_present == 0:
+            cert[:] = q0
+        else:
             centres, offsets = np.empty((n_present, 3)), np.empty(n_present)
             m = 0
             for k in range(K):
@@ -1078,10 +1148,14 @@ def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid
                         bodies = np.empty(grid_bodies.shape)
                         _true_points_nb(grid, xi_avoid, d_true, scale, bodies)
                         spheres = _spheres_nb(bodies)
-                    dec = _avoidable_nb(pos, present, radius, stride, margin, q0, d_true, scale, xi_avoid, bodies, spheres,
-                                        sp[_SP_QHI] * scale, sp[_SP_BODY_R], guard)
+                    dec, ci = _certify_nb(pos, present, radius, stride, margin, sp[_SP_MARGIN], q0, grid, d_true, scale,
+                                          xi_avoid, bodies, spheres, sp[_SP_QHI] * scale, sp[_SP_BODY_R], sp[_SP_VSTEP], guard)
                     if dec == -1:
                         reason = 3
+                    elif dec == 1 and ci == 0:
+                        cert[:] = q0
+                    elif dec == 1:
+                        cert[:] = grid[ci - 1]
             if dec == 0:
                 return _UNDECIDED, f, pos, vel, e2, e1, e3, e3, counts
         if reason >= 0:
@@ -1160,7 +1234,8 @@ class EpisodeSampler:
         sp[_SP_KEEPOUT_TOP] = sc.base_keepout_m + 1e-12  # as _reject_reason's column
         sp[_SP_BODY_R], sp[_SP_MARGIN], sp[_SP_RETRIES] = arm.body_radius_m, sc.avoid_margin_m, sc.max_retries
         sp[_SP_GRID_D], sp[_SP_GRID_S] = arm.tendon_distance_m, 1.0
-        sp[_SP_SPACING], sp[_SP_TWO], sp[_SP_THREE] = 0.002, 2.0, 3.0  # _is_avoidable_reference's spacing_m
+        sp[_SP_SPACING], sp[_SP_TWO], sp[_SP_THREE] = 0.002, 2.0, 3.0  # _certificate_reference's spacing_m
+        sp[_SP_VSTEP] = arm.max_tendon_speed_m_s * arm.dt_s  # as _certificate_reference's
         return sp
 
     def draw(self, rng: np.random.Generator) -> Tuple[int, Tuple[np.ndarray, ...]]:
@@ -1181,6 +1256,7 @@ class EpisodeSampler:
                 obstacle_radius=f[_F_RAD : _F_RAD + K].copy(), obstacle_present=f[_F_RAD + K : _F_RAD + 2 * K] > 0.5,
                 obstacle_pos=pos, obstacle_vel=vel, tip_noise=tn, reading_missing=miss, obstacle_pos_noise=pn,
                 obstacle_vel_noise=vn, true_tendon_distance_m=float(f[_F_D]), true_length_scale=float(f[_F_S]),
+                certificate_q=f[_F_RAD + 2 * K : _F_RAD + 2 * K + 3].copy(),
             )
             return spec, {"rejections": rejections, "q_goal": f[_F_QGOAL : _F_QGOAL + 3].copy()}
         if status == _BOX_TOO_SMALL:
@@ -1202,6 +1278,7 @@ def _reference_sample(rng: np.random.Generator, sc: Scenario, arm: ArmConfig, se
         spec, extras = _sample_once(rng, sc, arm, sensor, T, K)
         reason = _reject_reason(spec, sc, arm, extras)
         if reason is None:
+            spec = dataclasses.replace(spec, certificate_q=extras["certificate_q"])
             return spec, {"rejections": rejections, "q_goal": extras["q_goal"]}
         rejections[reason] = rejections.get(reason, 0) + 1
     raise RuntimeError(f"scenario {sc.name!r}: no acceptable episode in {sc.max_retries} draws; rejections {rejections}")

@@ -21,14 +21,17 @@ def random_q(rng, n, lo=ARM.tendon_min_m, hi=ARM.tendon_max_m):
     return rng.uniform(lo, hi, size=(n, 3))
 
 
-def test_obs_layout_matches_architecture():
-    lay = core.obs_layout(3, 3)
-    assert list(lay) == ["q_hat", "q_std", "tip_reading", "tip_reading_valid", "psp_hat", "goal", "obstacles", "prev_action"]
-    sizes = [s.stop - s.start for s in lay.values()]
-    assert sizes == [3, 3, 3, 1, 9, 3, 24, 3]
-    assert lay["q_hat"].start == 0 and lay["prev_action"].stop == 49
-    lo, hi = core.obs_bounds(3, 3)
-    assert lo.dtype == hi.dtype == np.float32 and np.all(np.isfinite(lo)) and np.all(lo < hi)
+def test_obs_layout_matches_the_documented_table():
+    lay = core.obs_layout(3)
+    assert list(lay) == ["q_hat", "q_std_log", "tip_reading", "tip_reading_valid", "psp_hat", "goal", "goal_error_hat", "obstacles", "prev_action"]
+    assert [s.stop - s.start for s in lay.values()] == [3, 3, 3, 1, 9, 3, 3, 36, 3]
+    assert lay["q_hat"].start == 0 and lay["prev_action"].stop == 64
+    res = core.obs_layout(3, residual=True)
+    assert list(res)[-1] == "base_action" and res["base_action"] == slice(64, 67)
+    for K, residual in ((0, False), (3, False), (3, True), (5, True)):
+        lo, hi = core.obs_bounds(K, residual)
+        assert lo.dtype == hi.dtype == np.float32 and np.all(np.isfinite(lo)) and np.all(lo < hi)
+        assert lo.shape[0] == max(s.stop for s in core.obs_layout(K, residual).values()) == 28 + 12 * K + 3 * residual
 
 
 # ------------------------------------------------------------------------------------- kinematics
@@ -245,7 +248,7 @@ def sampled_spec(rng, name="random", T=400):
 
 def test_tendon_limits_hold_under_saturating_actions():
     rng = np.random.default_rng(7)
-    sim = new_sim(4, task=TaskConfig(terminate_on_collision=False))
+    sim = new_sim(4, task=TaskConfig(reward_mode="constrained"))
     for i in range(4):
         sim.load_episode(i, make_spec(400))
     for t in range(400):
@@ -272,7 +275,7 @@ def test_ekf_in_sim_equals_paper_ekf_with_commanded_speeds():
         else:
             y = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale) + spec.tip_noise[t - 1]
             ref.update(y)
-            np.testing.assert_allclose(sim.obs[0, 6:9], y, atol=1e-7)
+            np.testing.assert_allclose(sim.obs[0, 6:9] * core.POS_SCALE_M, y, atol=1e-8)
         np.testing.assert_allclose(sim.q_hat[0], ref.x, rtol=0, atol=1e-9)
         if sim.truncated[0]:
             break
@@ -309,13 +312,14 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     T = 10
     q = np.array([0.1, 0.1, 0.1])
     tip = kinematics.position(q, 1.0)
-    sim = new_sim(task=TaskConfig(max_episode_steps=T, terminate_on_collision=False))
+    sim = new_sim(task=TaskConfig(max_episode_steps=T, reward_mode="constrained"))
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip, obstacles=[(np.array([0.0, 0.0, 0.05]), 0.005)]))
     for t in range(T):
         sim.step(np.zeros((1, 3)))
         assert not sim.terminated[0] and sim.collided[0] == 1.0
         assert sim.is_success[0] == 0.0  # at the goal, but collided
-        np.testing.assert_allclose(sim.reward[0], -TaskConfig().collision_penalty, atol=1e-9)
+        np.testing.assert_allclose(sim.reward[0], 0.0, atol=1e-9)  # constrained: no penalty (the cost is info["cost"])
+        assert sim.cost[0] == 1.0
     assert sim.truncated[0] and sim.step_count[0] == T
     # no obstacle: at the goal -> success at the last step
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip))
@@ -324,20 +328,38 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     assert sim.is_success[0] == 1.0 and sim.clearance_m[0] == core.CLEARANCE_NO_OBSTACLE
 
 
-def test_reward_formula():
+@pytest.mark.parametrize("mode", ["penalty", "constrained"])
+def test_reward_formula(mode):
     rng = np.random.default_rng(9)
-    task = TaskConfig(terminate_on_collision=False)
+    task = TaskConfig(reward_mode=mode)
     sim = new_sim(task=task)
     spec = sampled_spec(rng)
     sim.load_episode(0, spec)
     for _ in range(50):
-        a = rng.uniform(-1, 1, (1, 3))
+        a = rng.uniform(-1.5, 1.5, (1, 3))
         sim.step(a)
         tip = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale)
         err = np.linalg.norm(tip - spec.goal)
-        expect = -task.distance_weight_1_m * err - task.collision_penalty * sim.collided[0] - task.effort_weight * np.mean(a**2)
+        applied = np.clip(a, -1, 1)
+        expect = -min(err / task.distance_scale_m, 1.0) - task.effort_weight * np.mean(applied**2)
+        if mode == "penalty":
+            expect -= (task.max_episode_steps + 1) * (1.0 + task.effort_weight) * sim.collided[0]
         np.testing.assert_allclose(sim.reward[0], expect, atol=1e-12)
         np.testing.assert_allclose(sim.tip_error_m[0], err, atol=1e-12)
+        assert -1.0 - task.effort_weight <= expect + (task.collision_penalty * sim.collided[0]) <= 0.0
+        if sim.terminated[0]:
+            break
+
+
+def test_penalty_exceeds_the_worst_collision_free_episode():
+    for T, w in ((400, 0.05), (1, 0.0), (37, 2.0)):
+        task = TaskConfig(max_episode_steps=T, effort_weight=w)
+        worst_free = -T * (1.0 + w)  # every step at the largest cost
+        best_collided = -task.collision_penalty  # a collision on the first step at zero cost
+        assert best_collided < worst_free and task.max_step_cost == 1.0 + w
+    assert TaskConfig(reward_mode="constrained").collision_penalty == 0.0
+    with pytest.raises(ValueError, match="reward_mode"):
+        TaskConfig(reward_mode="lagrangian")
 
 
 def test_non_finite_action_raises_and_leaves_every_arm_untouched():
@@ -362,34 +384,78 @@ def test_non_finite_action_raises_and_leaves_every_arm_untouched():
 def test_residual_zero_reproduces_planner_from_observed_quantities():
     rng = np.random.default_rng(11)
     pl = PlannerConfig(repulsion_gain=2e-6)
-    sim = new_sim(pl=pl, residual_scale=0.5)
+    sim = new_sim(pl=pl, residual_scale=2.0)
     spec = sampled_spec(rng)
     sim.load_episode(0, spec)
     lay = sim.layout
-    K = 3
     for t in range(400):
         # the obs shows the estimate and the TRACKED obstacles (true + tracker noise) ...
+        seen = core.decode_observation(sim.obs[:1], ARM, 3, residual=True)
         opos = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
-        ob = sim.obs[0, lay["obstacles"]].reshape(K, 8).astype(np.float64)
-        np.testing.assert_allclose(ob[spec.obstacle_present, :3], opos[spec.obstacle_present], atol=1e-7)
+        np.testing.assert_allclose(seen["obstacle_pos"][0, spec.obstacle_present], opos[spec.obstacle_present], atol=1e-8)
+        np.testing.assert_allclose(seen["q_hat"][0], sim.q_hat[0], atol=1e-8)
         # ... and the base action is the planner on exactly those (float32) observed values
-        q_seen, goal_seen = sim.obs[0, lay["q_hat"]].astype(np.float64), sim.obs[0, lay["goal"]].astype(np.float64)
-        u = planner.planner_action(q_seen, goal_seen, ob[:, :3], ob[:, 7] > 0.5, pl, ARM)
+        u = planner.planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], pl, ARM)
         np.testing.assert_allclose(sim.next_base_action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
+        np.testing.assert_allclose(sim.obs[0, lay["base_action"]], u / ARM.max_tendon_speed_m_s, atol=1e-6)
         sim.step(np.zeros((1, 3)))
         np.testing.assert_allclose(sim.action[0], u / ARM.max_tendon_speed_m_s, atol=1e-9)
         if sim.terminated[0] or sim.truncated[0]:
             break
 
 
+def test_observation_features_equal_a_numpy_computation_on_the_estimate():
+    """The scaled entries and the derived clearance features, recomputed here from the EKF estimate
+    and the tracked obstacles with kinematics.position and a dense brute-force distance."""
+    rng = np.random.default_rng(13)
+    sim = new_sim(task=TaskConfig(reward_mode="constrained"))
+    spec = sampled_spec(rng)
+    sim.load_episode(0, spec)
+    lay = sim.layout
+    c, h = 0.5 * (ARM.tendon_min_m + ARM.tendon_max_m), 0.5 * (ARM.tendon_max_m - ARM.tendon_min_m)
+    checked = 0
+    for t in range(120):
+        sim.step(rng.uniform(-1, 1, (1, 3)))
+        o = sim.obs[0].astype(np.float64)
+        x = sim.q_hat[0]
+        np.testing.assert_allclose(o[lay["q_hat"]], (x - c) / h, atol=1e-6)
+        np.testing.assert_allclose(o[lay["q_std_log"]], np.clip(np.log10(np.sqrt(np.diag(sim.P[0])) / 1e-3), -3, 3), atol=1e-6)
+        tip_hat = kinematics.position(x, 1.0, D)
+        np.testing.assert_allclose(o[lay["psp_hat"]].reshape(3, 3) * 0.1, kinematics.position(x, np.array([1, 2 / 3, 1 / 3]), D), atol=1e-8)
+        np.testing.assert_allclose(o[lay["goal_error_hat"]] * 0.05, spec.goal - tip_hat, atol=1e-8)
+        slots = o[lay["obstacles"]].reshape(3, 12)
+        row = t + 1
+        dense = kinematics.position(x, np.linspace(0, 1, 11), D)  # the estimated 11-point polyline, densified
+        seg = dense[:-1, None, :] + np.linspace(0, 1, 2001)[None, :, None] * (dense[1:] - dense[:-1])[:, None, :]
+        seg = seg.reshape(-1, 3)
+        for j in range(3):
+            if not spec.obstacle_present[j]:
+                assert np.all(slots[j, :8] == 0) and slots[j, 8] == core.CLEARANCE_OBS_MAX and np.all(slots[j, 9:] == 0)
+                continue
+            centre = spec.obstacle_pos[row, j] + spec.obstacle_pos_noise[row, j]
+            np.testing.assert_allclose(slots[j, 0:3] * 0.1, centre, atol=1e-8)
+            np.testing.assert_allclose(slots[j, 3:6] * 0.05, spec.obstacle_vel[row, j] + spec.obstacle_vel_noise[row, j], atol=1e-8)
+            np.testing.assert_allclose(slots[j, 6] * 0.01, spec.obstacle_radius[j], atol=1e-9)
+            dist = np.linalg.norm(seg - centre, axis=1)
+            k = np.argmin(dist)
+            clear = (dist[k] - spec.obstacle_radius[j] - ARM.body_radius_m) / 0.05
+            if -1 < clear < 4:
+                np.testing.assert_allclose(slots[j, 8], clear, atol=1e-4)
+                unit = (centre - seg[k]) / dist[k]
+                np.testing.assert_allclose(slots[j, 9:12], unit, atol=2e-3)
+                assert abs(np.linalg.norm(slots[j, 9:12]) - 1) < 1e-6
+                checked += 1
+    assert checked > 50
+
+
 def test_batch_equals_single():
     rng = np.random.default_rng(12)
     specs = [sampled_spec(rng) for _ in range(3)]
     acts = rng.uniform(-1, 1, (100, 3, 3))
-    batch = new_sim(3, task=TaskConfig(terminate_on_collision=False))
+    batch = new_sim(3, task=TaskConfig(reward_mode="constrained"))
     for i, s in enumerate(specs):
         batch.load_episode(i, s)
-    singles = [new_sim(1, task=TaskConfig(terminate_on_collision=False)) for _ in range(3)]
+    singles = [new_sim(1, task=TaskConfig(reward_mode="constrained")) for _ in range(3)]
     for s, sp in zip(singles, specs):
         s.load_episode(0, sp)
     for t in range(100):

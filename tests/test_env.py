@@ -1,4 +1,4 @@
-"""TendonArmAvoid-v0 / TendonArmAvoidResidual-v0: the Gymnasium contract, read as a spec."""
+"""TendonArmAvoid-v1 / TendonArmAvoidResidual-v1: the Gymnasium contract, read as a spec."""
 
 from __future__ import annotations
 
@@ -14,11 +14,13 @@ import pytest
 
 import cc_rl  # noqa: F401  (registers the ids)
 from cc_rl import kinematics, planner
+from cc_rl.config import PlannerConfig, load_tuned_planner
+from cc_rl.envs.core import decode_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, default_config, resolve_config
 from cc_rl.scenarios import SCENARIOS, true_position
 
-ENV_ID = "cc_rl/TendonArmAvoid-v0"
-RES_ID = "cc_rl/TendonArmAvoidResidual-v0"
+ENV_ID = "cc_rl/TendonArmAvoid-v1"
+RES_ID = "cc_rl/TendonArmAvoidResidual-v1"
 
 
 def rollout(env, actions, seed):
@@ -79,7 +81,8 @@ def test_sb3_env_checker_passes_without_warnings(cls):
 def test_spaces():
     env = TendonArmAvoidEnv()
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
-    assert env.observation_space.dtype == np.float32 and env.observation_space.shape == (49,)
+    assert env.observation_space.dtype == np.float32 and env.observation_space.shape == (64,)
+    assert TendonArmAvoidResidualEnv().observation_space.shape == (67,)  # + the base action
     assert np.all(np.isfinite(env.observation_space.low)) and np.all(np.isfinite(env.observation_space.high))
     assert env.metadata["render_fps"] == 40 and set(env.metadata["render_modes"]) == {"human", "rgb_array"}
 
@@ -88,13 +91,13 @@ def test_spaces():
 def test_make_from_fresh_process_with_only_gymnasium_imported():
     code = (
         "import gymnasium, sys\n"
-        "env = gymnasium.make('cc_rl:cc_rl/TendonArmAvoid-v0', scenario='random')\n"
+        "env = gymnasium.make('cc_rl:cc_rl/TendonArmAvoid-v1', scenario='random')\n"
         "obs, info = env.reset(seed=0)\n"
         "obs, r, te, tr, info = env.step(env.action_space.sample())\n"
-        "assert obs.shape == (49,) and isinstance(r, float)\n"
+        "assert obs.shape == (64,) and isinstance(r, float)\n"
         "names = [type(w).__name__ for w in [env] + [env.env, env.env.env]]\n"
         "assert 'TimeLimit' not in str(env), str(env)\n"
-        "env2 = gymnasium.make('cc_rl/TendonArmAvoidResidual-v0')\n"
+        "env2 = gymnasium.make('cc_rl/TendonArmAvoidResidual-v1')\n"
         "env2.reset(seed=1); env2.step([0, 0, 0])\n"
         "print('ok')\n"
     )
@@ -137,7 +140,7 @@ def test_determinism_under_reset_seed():
 
 def test_pickle_round_trip_steps_identically():
     rng = np.random.default_rng(1)
-    env = TendonArmAvoidResidualEnv(scenario="random", terminate_on_collision=False)
+    env = TendonArmAvoidResidualEnv(scenario="random", reward_mode="constrained")
     env.reset(seed=5)
     for _ in range(10):
         env.step(rng.uniform(-1, 1, 3))
@@ -206,7 +209,7 @@ def test_unknown_config_keys_are_named():
 
 def test_config_precedence_default_config_kwargs():
     cfg = default_config()
-    assert set(cfg) == {"scenario", "max_obstacles", "n_body_points", "residual_scale", "arm", "sensor", "ekf", "planner", "task"}
+    assert set(cfg) == {"scenario", "max_obstacles", "n_body_points", "residual_scale", "base_planner", "arm", "sensor", "ekf", "planner", "task"}
     env = TendonArmAvoidEnv(config={"task": {"max_episode_steps": 50}, "tip_noise_std_m": 0.004}, max_episode_steps=60)
     assert env.task.max_episode_steps == 60 and env.sensor.tip_noise_std_m == 0.004
     # scenario's sensor block applies unless the user sets the field explicitly
@@ -215,22 +218,35 @@ def test_config_precedence_default_config_kwargs():
     env = TendonArmAvoidEnv(scenario="mismatch", tip_noise_std_m=0.001)
     assert env.sensor.tip_noise_std_m == 0.001
     assert resolve_config(repulsion_gain=2e-6)["planner"]["repulsion_gain"] == 2e-6
+    # planner: the base_planner preset < explicit planner fields
+    tuned = load_tuned_planner()
+    assert TendonArmAvoidResidualEnv().planner == tuned  # the default base
+    assert TendonArmAvoidResidualEnv(base_planner="paper").planner == PlannerConfig()
+    assert TendonArmAvoidResidualEnv(base_planner="tip-only").planner == PlannerConfig(whole_body=False)
+    env = TendonArmAvoidResidualEnv(base_planner="tuned", repulsion_gain=1e-6)
+    assert env.planner == dataclasses.replace(tuned, repulsion_gain=1e-6)
+    env = TendonArmAvoidResidualEnv(base_planner={"repulsion_gain": 3e-6, "n_psp": 4})
+    assert env.planner == PlannerConfig(repulsion_gain=3e-6, n_psp=4)
+    assert env.observation_space.shape == (67,)  # the observation's PSPs do not follow the base's n_psp
 
 
 # ------------------------------------------------------------------------------- residual == planner
-def test_zero_residual_reproduces_the_planner_over_an_episode():
-    pl_kw = {"repulsion_gain": 2e-6}
-    env = gym.make(RES_ID, scenario="random", **pl_kw)
-    base = env.unwrapped
-    vmax = base.arm.max_tendon_speed_m_s
-    lay = base.sim.layout
-    K = base.sim.max_obstacles
+def _planner_on_obs(obs, env):
+    """The env's base planner called directly on what the observation shows (SI units decoded)."""
+    u = env.unwrapped
+    seen = decode_observation(np.asarray(obs)[None], u.arm, u.sim.max_obstacles, u.sim.residual)
+    return planner.planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], u.planner, u.arm)
+
+
+@pytest.mark.parametrize("base", ["tuned", "paper"])
+def test_zero_residual_reproduces_the_planner_over_an_episode(base):
+    env = gym.make(RES_ID, scenario="random", base_planner=base)
+    vmax = env.unwrapped.arm.max_tendon_speed_m_s
     obs, info = env.reset(seed=11)
     n = 0
     while True:
-        # the planner called directly on what the observation shows: the env plans on exactly this
-        ob = obs[lay["obstacles"]].reshape(K, 8).astype(np.float64)
-        u_obs = planner.planner_action(obs[lay["q_hat"]].astype(np.float64), obs[lay["goal"]].astype(np.float64), ob[:, :3], ob[:, 7] > 0.5, base.planner, base.arm)
+        u_obs = _planner_on_obs(obs, env)  # the env plans on exactly this
+        np.testing.assert_allclose(obs[env.unwrapped.sim.layout["base_action"]], u_obs / vmax, atol=1e-6)
         obs, r, te, tr, info = env.step(np.zeros(3, np.float32))
         np.testing.assert_allclose(info["base_action"], u_obs / vmax, rtol=0, atol=1e-9)
         np.testing.assert_allclose(info["action"], u_obs / vmax, rtol=0, atol=1e-9)
@@ -242,28 +258,68 @@ def test_zero_residual_reproduces_the_planner_over_an_episode():
 
 
 def test_zero_residual_env_equals_plain_env_driven_by_the_planner():
-    kw = dict(scenario="paper-body", repulsion_gain=2e-6, terminate_on_collision=False)
+    kw = dict(scenario="paper-body", base_planner="tuned", reward_mode="constrained")
     res, plain = TendonArmAvoidResidualEnv(**kw), TendonArmAvoidEnv(**kw)
     res.reset(seed=4)
     o2, _ = plain.reset(seed=4)
     vmax = plain.arm.max_tendon_speed_m_s
-    lay, K = plain.sim.layout, plain.sim.max_obstacles
+    direct = plain.sim.layout["prev_action"].stop
     for t in range(plain.task.max_episode_steps):
-        ob = o2[lay["obstacles"]].reshape(K, 8).astype(np.float64)
-        u = planner.planner_action(o2[lay["q_hat"]].astype(np.float64), o2[lay["goal"]].astype(np.float64), ob[:, :3], ob[:, 7] > 0.5, plain.planner, plain.arm)
+        u = _planner_on_obs(o2, plain)
         o1, r1, _, tr1, i1 = res.step(np.zeros(3))
         o2, r2, _, tr2, i2 = plain.step(u / vmax)
-        np.testing.assert_allclose(o1, o2, atol=1e-6)
+        np.testing.assert_allclose(o1[:direct], o2, atol=1e-6)  # the residual obs adds the next base action
         np.testing.assert_allclose(r1, r2, atol=1e-9)
         np.testing.assert_allclose(res.sim.true_q, plain.sim.true_q, atol=1e-12)
     assert tr1 and tr2
+
+
+@pytest.mark.parametrize("base", ["paper", "tuned", "tip-only"])
+def test_the_residual_reaches_any_target_action_from_any_base(base):
+    """Full authority: with the default residual_scale, r = (target - base) / scale lies in [-1, 1] and
+    the applied action equals the target, whatever the base."""
+    env = TendonArmAvoidResidualEnv(scenario="random", base_planner=base, reward_mode="constrained")
+    assert env.sim.residual_scale == 2.0
+    rng = np.random.default_rng(5)
+    env.reset(seed=3)
+    corners = 0
+    for t in range(300):
+        target = rng.choice([-1.0, 1.0], 3) if t % 3 == 0 else rng.uniform(-1, 1, 3)
+        b = env.sim.next_base_action[0].copy()
+        r = (target - b) / env.sim.residual_scale
+        assert np.all(np.abs(r) <= 1.0)
+        obs, _, te, tr, info = env.step(r)
+        np.testing.assert_allclose(info["action"], target, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["base_action"], b, rtol=0, atol=0)
+        corners += bool(np.all(np.abs(target) == 1.0) and np.any(np.sign(target) != np.sign(b)))
+        if te or tr:
+            env.reset()
+    assert corners > 20  # targets opposite to the base were reached too
+
+
+def test_bad_base_planner_reward_mode_and_residual_scale_name_the_value_and_the_choices():
+    with pytest.raises(ValueError, match=r"base_planner.*\['paper', 'tuned', 'tip-only'\].*'lqr'"):
+        TendonArmAvoidResidualEnv(base_planner="lqr")
+    with pytest.raises(ValueError, match=r"repulsion"):
+        TendonArmAvoidResidualEnv(base_planner={"repulsion": 1.0})
+    with pytest.raises(ValueError, match=r"reward_mode.*\['penalty', 'constrained'\].*'lagrange'"):
+        TendonArmAvoidEnv(reward_mode="lagrange")
+    for bad in (0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"residual_scale must be .*> 0, got"):
+            TendonArmAvoidResidualEnv(residual_scale=bad)
+    env = TendonArmAvoidResidualEnv()
+    env.reset(seed=0)
+    before = env.sim.obs.copy()
+    with pytest.raises(ValueError):
+        gym.make(RES_ID, base_planner="nope")
+    np.testing.assert_array_equal(env.sim.obs, before)  # an error elsewhere changes nothing here
 
 
 # ------------------------------------------------------------------------------- hidden truth
 def test_observation_is_blind_to_the_hidden_truth():
     """Change the true arm, its mismatch and the true obstacles but compensate the sensor and tracker
     noise so that every reading is the same: the observations must not change."""
-    env = TendonArmAvoidEnv(scenario="random", terminate_on_collision=False)
+    env = TendonArmAvoidEnv(scenario="random", reward_mode="constrained")
     env.reset(seed=21)
     spec = env.episode
     arm = env.arm
@@ -291,7 +347,7 @@ def test_observation_is_blind_to_the_hidden_truth():
         obstacle_pos_noise=spec.obstacle_pos_noise - shift,
     )
     o1, i1 = env.reset(options={"episode": spec})
-    env2 = TendonArmAvoidEnv(scenario="random", terminate_on_collision=False)
+    env2 = TendonArmAvoidEnv(scenario="random", reward_mode="constrained")
     o2, i2 = env2.reset(options={"episode": spec2})
     np.testing.assert_array_equal(o1, o2)
     differs = 0
@@ -305,7 +361,7 @@ def test_observation_is_blind_to_the_hidden_truth():
 
 # ------------------------------------------------------------------------------- physics through the env
 def test_tendon_limits_respected():
-    env = TendonArmAvoidEnv(scenario="random", terminate_on_collision=False)
+    env = TendonArmAvoidEnv(scenario="random", reward_mode="constrained")
     env.reset(seed=2)
     for t in range(400):
         env.step(np.array([1.0, -1.0, 1.0]) if t < 200 else np.array([-1.0, 1.0, -1.0]))
@@ -327,15 +383,18 @@ def _spec_with_obstacle_on_body(env, seed=0):
     return dataclasses.replace(spec, obstacle_pos=pos, obstacle_present=present, obstacle_radius=rad)
 
 
-@pytest.mark.parametrize("terminate", [True, False])
-def test_collision_terminates_when_configured(terminate):
-    env = TendonArmAvoidEnv(scenario="random", terminate_on_collision=terminate)
+@pytest.mark.parametrize("mode", ["penalty", "constrained"])
+def test_collision_terminates_and_pays_the_penalty_only_in_penalty_mode(mode):
+    env = TendonArmAvoidEnv(scenario="random", reward_mode=mode)
     spec = _spec_with_obstacle_on_body(env)
     env.reset(options={"episode": spec})
     obs, r, te, tr, info = env.step(np.zeros(3))
     assert info["collided"] and info["ever_collided"] and info["cost"] == 1.0 and info["clearance_m"] < 0
-    assert te is terminate and tr is False
-    assert r <= -env.task.collision_penalty
+    assert te is (mode == "penalty") and tr is False
+    if mode == "penalty":
+        assert r <= -env.task.collision_penalty == -(env.task.max_episode_steps + 1) * (1 + env.task.effort_weight)
+    else:
+        assert -1.0 - env.task.effort_weight <= r <= 0.0
 
 
 def test_info_keys_and_python_types():

@@ -63,7 +63,7 @@ def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
     assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
     assert json.loads((a / "aggregate.json").read_text())["results"] == json.loads((b / "aggregate.json").read_text())["results"]
     # episode 1 by hand with a single env: same record
-    env = gym.make("cc_rl/TendonArmAvoid-v0", scenario="paper-body")
+    env = gym.make("cc_rl/TendonArmAvoid-v1", scenario="paper-body")
     pol = policies.make_policy("paper", env)
     obs, _ = env.reset(seed=policies.eval_seeds(0, 2)[1])
     infos, rews, done = [], [], False

@@ -7,12 +7,13 @@ import pytest
 import cc_rl  # noqa: F401
 from cc_rl import policies
 from cc_rl.config import PlannerConfig
+from cc_rl.envs.core import decode_observation
 from cc_rl.planner import planner_action
 
 
 @pytest.fixture(scope="module")
 def env():
-    e = gym.make("cc_rl/TendonArmAvoid-v0", scenario="paper-body")
+    e = gym.make("cc_rl/TendonArmAvoid-v1", scenario="paper-body")
     yield e
     e.close()
 
@@ -32,15 +33,13 @@ def test_oracle_needs_env():
 def test_paper_matches_planner_on_parsed_observation(env):
     pol = policies.make_policy("paper", env)
     obs, _ = env.reset(seed=3)
-    lay = env.unwrapped.sim.layout
     K = env.unwrapped.sim.max_obstacles
     for _ in range(30):
         a, state = pol.predict(obs)
         assert state is None and a.shape == (3,) and a.dtype == np.float32
         assert np.all(np.abs(a) <= 1.0)
-        o = obs.astype(np.float64)
-        blk = o[lay["obstacles"]].reshape(K, 8)
-        u = planner_action(o[lay["q_hat"]], o[lay["goal"]], blk[:, :3], blk[:, 7] > 0.5, PlannerConfig(), env.unwrapped.arm)
+        seen = decode_observation(obs[None], env.unwrapped.arm, K)
+        u = planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], PlannerConfig(), env.unwrapped.arm)
         np.testing.assert_allclose(a, np.clip(u / env.unwrapped.arm.max_tendon_speed_m_s, -1, 1), atol=1e-6)
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
@@ -60,14 +59,14 @@ def test_batch_equals_single(env):
 
 def test_zero_residual_reproduces_paper_policy():
     """The residual env with r = 0 applies the planner; the paper policy on the obs gives the same."""
-    e = gym.make("cc_rl/TendonArmAvoidResidual-v0", scenario="paper-tip")
+    e = gym.make("cc_rl/TendonArmAvoidResidual-v1", scenario="paper-tip", base_planner="paper")
     pol = policies.make_policy("paper", e)
     obs, _ = e.reset(seed=5)
     for _ in range(20):
         expect, _ = pol.predict(obs)
         obs, _, term, trunc, info = e.step(np.zeros(3, dtype=np.float32))
         # the env plans on the same float32 observation the policy sees
-        np.testing.assert_allclose(info["base_action"], expect, atol=1e-9)
+        np.testing.assert_allclose(info["base_action"], expect, atol=1e-6)  # expect is float32
         np.testing.assert_allclose(info["action"], info["base_action"], atol=1e-12)
         if term or trunc:
             break
@@ -80,9 +79,8 @@ def test_oracle_uses_true_state(env):
     obs, _ = env.reset(seed=11)
     sim = env.unwrapped.sim
     a, _ = pol.predict(obs)
-    lay, K = sim.layout, sim.max_obstacles
-    present = obs[lay["obstacles"]].reshape(K, 8)[:, 7] > 0.5
-    u = planner_action(sim.true_q[0], obs[lay["goal"]].astype(np.float64), sim.true_obstacle_pos[0], present, PlannerConfig(), env.unwrapped.arm)
+    seen = decode_observation(obs[None], env.unwrapped.arm, sim.max_obstacles)
+    u = planner_action(sim.true_q[0], seen["goal"][0], sim.true_obstacle_pos[0], seen["obstacle_present"][0], PlannerConfig(), env.unwrapped.arm)
     np.testing.assert_allclose(a, np.clip(u / env.unwrapped.arm.max_tendon_speed_m_s, -1, 1), atol=1e-6)
     # differs from the estimate-based planner when the estimate is off
     assert not np.allclose(a, policies.make_policy("paper", env).predict(obs)[0])

@@ -12,8 +12,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 import cc_rl  # noqa: F401
 from cc_rl.sb3_vec_env import CCRLVecEnv, make_sb3_vec_env
 
-ENV_ID = "cc_rl/TendonArmAvoid-v0"
-RES_ID = "cc_rl/TendonArmAvoidResidual-v0"
+ENV_ID = "cc_rl/TendonArmAvoid-v1"
+RES_ID = "cc_rl/TendonArmAvoidResidual-v1"
 KW = dict(scenario="random", config={"task": {"max_episode_steps": 60}})
 
 
@@ -93,7 +93,7 @@ def test_minimal_vec_env_api():
 def test_pickled_adapter_steps_like_the_original_on_its_own_buffers():
     import pickle
 
-    a = make_sb3_vec_env("cc_rl/TendonArmAvoid-v0", n_envs=3, seed=2, scenario="random", max_episode_steps=25)
+    a = make_sb3_vec_env("cc_rl/TendonArmAvoid-v1", n_envs=3, seed=2, scenario="random", max_episode_steps=25)
     a.reset()
     a.step(np.zeros((3, 3), dtype=np.float32))
     b = pickle.loads(pickle.dumps(a))

@@ -33,6 +33,7 @@ CONTRACT = {
     "reading_missing": ((T,), np.bool_),
     "obstacle_pos_noise": ((T + 1, K, 3), np.float64),
     "obstacle_vel_noise": ((T + 1, K, 3), np.float64),
+    "certificate_q": ((3,), np.float64),
 }
 
 
@@ -65,25 +66,35 @@ def test_shapes_dtypes_limits_determinism(name):
     np.testing.assert_allclose(fd[same], a.obstacle_vel[:-1, p][same], atol=1e-9)
 
 
-def _clearance_all_steps(spec, q, n=101):
-    body = true_position(q, np.linspace(0, 1, n), spec.true_tendon_distance_m, spec.true_length_scale)  # (n, 3)
+def _certificate_clearance(spec, arm=ARM, n=101):
+    """Clearance (m) of the certificate's move-and-hold trajectory over every step, recomputed here with
+    a dense true body (n points) and the tendons stepped as the env steps them."""
+    q, target = spec.q_true0.copy(), spec.certificate_q
+    vstep = arm.max_tendon_speed_m_s * arm.dt_s
     out = np.inf
-    for k in np.where(spec.obstacle_present)[0]:
-        d = np.linalg.norm(spec.obstacle_pos[:, k, None, :] - body[None], axis=-1).min(axis=1)
-        out = min(out, (d - spec.obstacle_radius[k] - ARM.body_radius_m).min())
+    xi = np.linspace(0, 1, n)
+    for t in range(spec.obstacle_pos.shape[0]):
+        assert np.all(q >= arm.tendon_min_m - 1e-15) and np.all(q <= arm.tendon_max_m + 1e-15)
+        body = true_position(q, xi, spec.true_tendon_distance_m, spec.true_length_scale)
+        for k in np.where(spec.obstacle_present)[0]:
+            d = np.linalg.norm(body - spec.obstacle_pos[t, k], axis=1).min()
+            out = min(out, d - spec.obstacle_radius[k] - arm.body_radius_m)
+        q = q + np.clip(target - q, -vstep, vstep)  # at most the motor limit per step
     return out
 
 
-@pytest.mark.parametrize("name", SCENARIOS)
-def test_avoidable_and_initially_clear_many_seeds(name):
-    sc = load_scenario(name)
-    grid = np.stack(np.meshgrid(*[np.linspace(ARM.tendon_min_m, ARM.tendon_max_m, 5)] * 3, indexing="ij"), -1).reshape(-1, 3)
+#: A scenario of this test's own with spheres far faster than the arm (0.2-0.3 m/s).
+FAST = ("random", {"obstacles.speed_m_s": [0.2, 0.3], "obstacles.crossing_time_s": [0.3, 2.0]})
+
+
+@pytest.mark.parametrize("name,overrides", [(n, None) for n in SCENARIOS] + [FAST])
+def test_every_episode_carries_a_certificate_that_replays_clear(name, overrides):
+    sc = load_scenario(name, overrides)
     for seed in range(12):
         spec = sample_episode(np.random.default_rng(seed), sc, ARM, max_steps=400, max_obstacles=K)
         assert is_avoidable(spec, ARM, margin_m=sc.avoid_margin_m)
-        # Independent check with dense point sampling (101 points), every step, same grid + start.
-        best = max(_clearance_all_steps(spec, q) for q in np.vstack([spec.q_true0, grid]))
-        assert best >= sc.avoid_margin_m - 1e-9
+        # the 11-point polyline of the search lies within 0.2 mm (its sagitta) of the dense arc
+        assert _certificate_clearance(spec) >= sc.avoid_margin_m - 3e-4
         # Initial true body clear; the base (origin) never approached.
         body0 = true_position(spec.q_true0, np.linspace(0, 1, 101), spec.true_tendon_distance_m, spec.true_length_scale)
         for k in np.where(spec.obstacle_present)[0]:
@@ -91,6 +102,22 @@ def test_avoidable_and_initially_clear_many_seeds(name):
             assert d0 - spec.obstacle_radius[k] - ARM.body_radius_m >= sc.obstacles.initial_clearance_m[0] - 1e-9
             dbase = np.linalg.norm(spec.obstacle_pos[:, k], axis=1).min()
             assert dbase >= spec.obstacle_radius[k] + ARM.body_radius_m + sc.avoid_margin_m
+
+
+def test_a_static_safe_configuration_is_not_enough_when_spheres_outrun_the_motors():
+    """The certificate respects the motor limit: a sphere that sweeps the start body before the arm can
+    leave it makes the episode unavoidable although a safe configuration exists for the rest."""
+    spec = _spec("paper-tip", 0, T=400)
+    body0 = true_position(spec.q_true0, np.linspace(0, 1, 21), spec.true_tendon_distance_m, spec.true_length_scale)
+    pos = np.tile([0.0, 0.0, -1.0], (401, 1, 1)).astype(float)
+    pos[:, 0] = body0[12] + np.array([1.0, 0.0, 0.0])  # far away ...
+    pos[2:6, 0] = body0[12]  # ... except that at steps 2-5 it sits on the start body
+    s2 = dataclasses.replace(spec, obstacle_pos=pos)
+    assert not is_avoidable(s2, ARM)
+    # with motors 100x faster the arm leaves in one step: avoidable
+    fast_arm = dataclasses.replace(ARM, max_tendon_speed_m_s=2.0)
+    cert = _S.avoidance_certificate(s2, fast_arm)
+    assert cert is not None and not np.array_equal(cert, spec.q_true0)
 
 
 def test_is_avoidable_detects_unavoidable():
@@ -180,7 +207,7 @@ def _reference_sample(rng, sc, arm, T, K):
         spec, extras = _S._sample_once(rng, sc, arm, sensor, T, K)
         reason = _S._reject_reason(spec, sc, arm, extras)
         if reason is None:
-            return spec, rejections, extras["q_goal"]
+            return dataclasses.replace(spec, certificate_q=extras["certificate_q"]), rejections, extras["q_goal"]
         rejections[reason] = rejections.get(reason, 0) + 1
     raise AssertionError("reference sampler gave up")
 
@@ -267,7 +294,11 @@ def test_decision_kernels_agree_with_numpy_far_below_the_guard():
     assert _S._GUARD_M >= 1e4 * 1e-15
 
 
-def test_fast_is_avoidable_matches_the_reference_on_perturbed_specs():
+def _same_certificate(a, b):
+    return (a is None and b is None) or (a is not None and b is not None and np.array_equal(a, b))
+
+
+def test_fast_certificate_matches_the_reference_on_perturbed_specs():
     rng = np.random.default_rng(2)
     n_false = 0
     for name in ("random", "mismatch", "paper-body"):
@@ -279,9 +310,9 @@ def test_fast_is_avoidable_matches_the_reference_on_perturbed_specs():
                 pos = spec.obstacle_pos * rng.uniform(0.2, 1.0) + rng.normal(0, 0.01, 3)
                 s2 = dataclasses.replace(spec, obstacle_pos=pos)
                 for m in (0.0, sc.avoid_margin_m, 0.01):
-                    got = is_avoidable(s2, ARM, margin_m=m)
-                    assert got == _S._is_avoidable_reference(s2, ARM, margin_m=m)
-                    n_false += not got
+                    got = _S.avoidance_certificate(s2, ARM, margin_m=m)
+                    assert _same_certificate(got, _S._certificate_reference(s2, ARM, margin_m=m))
+                    n_false += got is None
     assert n_false > 0
 
 
@@ -296,4 +327,4 @@ def test_undecided_draws_fall_back_to_the_reference(name, monkeypatch):
         assert stats["rejections"] == rej
         for f in dataclasses.fields(EpisodeSpec):
             assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
-        assert is_avoidable(a, ARM) == _S._is_avoidable_reference(a, ARM)
+        assert _same_certificate(_S.avoidance_certificate(a, ARM), _S._certificate_reference(a, ARM))

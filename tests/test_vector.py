@@ -16,8 +16,8 @@ from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVec
 from cc_rl.estimation import PaperEKF
 from cc_rl.scenarios import true_position
 
-ENV_ID = "cc_rl/TendonArmAvoid-v0"
-RES_ID = "cc_rl/TendonArmAvoidResidual-v0"
+ENV_ID = "cc_rl/TendonArmAvoid-v1"
+RES_ID = "cc_rl/TendonArmAvoidResidual-v1"
 TOL = 1e-9
 
 
@@ -152,7 +152,7 @@ def test_seeding_conventions_and_reset_mask():
 
 
 def test_batched_ekf_equals_filterpy_reference():
-    vec = TendonArmAvoidVectorEnv(num_envs=3, scenario="mismatch", terminate_on_collision=False, max_episode_steps=150)
+    vec = TendonArmAvoidVectorEnv(num_envs=3, scenario="mismatch", reward_mode="constrained", max_episode_steps=150)
     vec.reset(seed=2)
     specs = list(vec.episodes)
     refs = [PaperEKF(s.q_hat0, EKFConfig(), vec.arm.dt_s, vec.arm.tendon_distance_m) for s in specs]

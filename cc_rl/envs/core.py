@@ -76,12 +76,6 @@ _SERIES_W = 1e-2
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
 CLEARANCE_NO_OBSTACLE = 1.0
 
-# Observation bounds (documented in the env's docstring).
-POS_BOUND_M = 0.5  # every position (tendon lengths, readings, PSPs, goal, obstacle centres), +-
-VEL_BOUND_M_S = 1.0  # obstacle velocities, +-
-STD_BOUND_M = 10.0  # q_std in [0, 10]
-RADIUS_BOUND_M = 0.5  # obstacle radius in [0, 0.5]
-
 # --------------------------------------------------------------------------------------------------
 # Packed layouts (module constants are compile-time constants in numba)
 # --------------------------------------------------------------------------------------------------
@@ -89,9 +83,10 @@ RADIUS_BOUND_M = 0.5  # obstacle radius in [0, 0.5]
 P_D, P_DT, P_QMIN, P_QMAX, P_VMAX, P_BODY_R = 0, 1, 2, 3, 4, 5
 P_Q, P_R = 6, 7
 P_C, P_ETA, P_RHO0, P_DAMP, P_WHOLE, P_NPSP = 8, 9, 10, 11, 12, 13
-P_TOL, P_TERM, P_WD, P_WC, P_WE = 14, 15, 16, 17, 18
+P_TOL, P_TERM, P_DSCALE, P_PEN, P_WE = 14, 15, 16, 17, 18
 P_RES, P_RESSCALE, P_T, P_K, P_NBODY, P_P0 = 19, 20, 21, 22, 23, 24
-N_PARAMS = 25
+P_QC, P_QH = 25, 26  # centre and half-width of the tendon range (the q_hat scale)
+N_PARAMS = 27
 # state (N, S) float64
 S_Q, S_X, S_P, S_PREV, S_BASE, S_Y, S_YVALID = 0, 3, 6, 15, 18, 21, 24
 N_STATE = 25
@@ -118,45 +113,96 @@ INFO_KEYS = (
 )
 
 
-def obs_layout(n_psp: int, max_obstacles: int) -> Dict[str, slice]:
-    """Slices of the observation vector (docs/architecture.md), in order."""
-    sizes = [
-        ("q_hat", 3),
-        ("q_std", 3),
-        ("tip_reading", 3),
-        ("tip_reading_valid", 1),
-        ("psp_hat", 3 * n_psp),
-        ("goal", 3),
-        ("obstacles", 8 * max_obstacles),
-        ("prev_action", 3),
-    ]
+# --------------------------------------------------------------------------------------------------
+# Observation (v1): every entry of order 1 through a FIXED scale (a registered env must be stationary:
+# no running statistics). One table, read by obs_layout, obs_bounds, decode_observation and the docs.
+# --------------------------------------------------------------------------------------------------
+#: Backbone coordinates of the PSPs in the observation (the paper's three, tip first), whatever the
+#: base planner uses.
+OBS_PSP_XI = (1.0, 2.0 / 3.0, 1.0 / 3.0)
+#: Points of the ESTIMATED body polyline behind the per-obstacle clearance features (10 mm chords).
+N_EST_BODY_POINTS = 11
+POS_SCALE_M = 0.1  # positions (tip reading, PSPs, goal, obstacle centres) / 0.1 m (~ the arm's length)
+GOAL_ERROR_SCALE_M = 0.05  # goal - estimated tip
+VEL_SCALE_M_S = 0.05  # tracked obstacle velocities
+RADIUS_SCALE_M = 0.01  # obstacle radii
+CLEARANCE_SCALE_M = 0.05  # estimated body-to-sphere clearance
+STD_REF_M = 1e-3  # q_std_log = log10(std / 1 mm)
+CLEARANCE_OBS_MAX = 4.0  # clearance feature's upper bound (0.2 m), also its value for an empty slot
+#: Entries per obstacle slot: tracked centre 3, tracked velocity 3, radius 1, present 1,
+#: estimated clearance 1, unit vector from the closest estimated body point to the centre 3.
+OBSTACLE_SLOT = 12
+
+#: (name, width, low, high) of the observation blocks in order; ``per_slot`` blocks repeat per obstacle
+#: slot inside ``obstacles``. See the env docstring for meaning and scale of each entry.
+_OBS_BLOCKS = (
+    ("q_hat", 3, -2.0, 2.0),
+    ("q_std_log", 3, -3.0, 3.0),
+    ("tip_reading", 3, -5.0, 5.0),
+    ("tip_reading_valid", 1, 0.0, 1.0),
+    ("psp_hat", 3 * len(OBS_PSP_XI), -5.0, 5.0),
+    ("goal", 3, -5.0, 5.0),
+    ("goal_error_hat", 3, -5.0, 5.0),
+    ("obstacles", None, None, None),
+    ("prev_action", 3, -1.0, 1.0),
+    ("base_action", 3, -1.0, 1.0),  # residual variant only
+)
+_SLOT_BOUNDS = (
+    (3, -5.0, 5.0),  # centre / POS_SCALE_M
+    (3, -20.0, 20.0),  # velocity / VEL_SCALE_M_S (1 m/s)
+    (1, 0.0, 50.0),  # radius / RADIUS_SCALE_M (0.5 m)
+    (1, 0.0, 1.0),  # present
+    (1, -1.0, CLEARANCE_OBS_MAX),  # estimated clearance / CLEARANCE_SCALE_M
+    (3, -1.0, 1.0),  # unit vector
+)
+
+
+def obs_layout(max_obstacles: int, residual: bool = False) -> Dict[str, slice]:
+    """Slices of the observation vector, in order (``base_action`` only for the residual variant)."""
     out, i = {}, 0
-    for name, n in sizes:
+    for name, n, _, _ in _OBS_BLOCKS:
+        if name == "base_action" and not residual:
+            continue
+        n = OBSTACLE_SLOT * max_obstacles if n is None else n
         out[name] = slice(i, i + n)
         i += n
     return out
 
 
-def obs_bounds(n_psp: int, max_obstacles: int):
-    """Finite ``(low, high)`` float32 bounds of the observation; values are clipped to them.
-
-    Positions (q_hat, tip_reading, psp_hat, goal, obstacle centres) in +-0.5 m; q_std in [0, 10] m;
-    flags in [0, 1]; obstacle velocities in +-1 m/s; obstacle radius in [0, 0.5] m; prev_action in [-1, 1].
-    """
-    lay = obs_layout(n_psp, max_obstacles)
-    n = lay["prev_action"].stop
-    lo = np.full(n, -POS_BOUND_M, dtype=np.float64)
-    hi = np.full(n, POS_BOUND_M, dtype=np.float64)
-    lo[lay["q_std"]], hi[lay["q_std"]] = 0.0, STD_BOUND_M
-    lo[lay["tip_reading_valid"]], hi[lay["tip_reading_valid"]] = 0.0, 1.0
-    o0 = lay["obstacles"].start
-    for j in range(max_obstacles):
-        b = o0 + 8 * j
-        lo[b + 3 : b + 6], hi[b + 3 : b + 6] = -VEL_BOUND_M_S, VEL_BOUND_M_S
-        lo[b + 6], hi[b + 6] = 0.0, RADIUS_BOUND_M
-        lo[b + 7], hi[b + 7] = 0.0, 1.0
-    lo[lay["prev_action"]], hi[lay["prev_action"]] = -1.0, 1.0
+def obs_bounds(max_obstacles: int, residual: bool = False):
+    """Finite ``(low, high)`` float32 bounds of the observation; values are clipped to them."""
+    lay = obs_layout(max_obstacles, residual)
+    n = max(s.stop for s in lay.values())
+    lo, hi = np.zeros(n), np.zeros(n)
+    for name, _, blo, bhi in _OBS_BLOCKS:
+        if name in lay and blo is not None:
+            lo[lay[name]], hi[lay[name]] = blo, bhi
+    o = lay["obstacles"].start
+    for _ in range(max_obstacles):
+        for w, blo, bhi in _SLOT_BOUNDS:
+            lo[o : o + w], hi[o : o + w] = blo, bhi
+            o += w
     return lo.astype(np.float32), hi.astype(np.float32)
+
+
+def decode_observation(obs: np.ndarray, arm: ArmConfig, max_obstacles: int, residual: bool = False) -> Dict[str, np.ndarray]:
+    """The physical quantities (SI units, float64) a planner reads from observations ``obs`` (n, dim):
+    ``q_hat`` (n, 3) m, ``goal`` (n, 3) m, ``obstacle_pos`` (n, K, 3) m, ``obstacle_present`` (n, K)
+    bool, ``obstacle_vel`` (n, K, 3) m/s, ``obstacle_radius`` (n, K) m, ``q_std`` (n, 3) m. The same
+    float operations as the step kernel's base planner, so a planner on them reproduces its base."""
+    o = np.asarray(obs, dtype=np.float64)
+    lay = obs_layout(max_obstacles, residual)
+    centre, half = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
+    slots = o[:, lay["obstacles"]].reshape(len(o), max_obstacles, OBSTACLE_SLOT)
+    return {
+        "q_hat": o[:, lay["q_hat"]] * half + centre,
+        "q_std": STD_REF_M * 10.0 ** o[:, lay["q_std_log"]],
+        "goal": o[:, lay["goal"]] * POS_SCALE_M,
+        "obstacle_pos": slots[..., 0:3] * POS_SCALE_M,
+        "obstacle_vel": slots[..., 3:6] * VEL_SCALE_M_S,
+        "obstacle_radius": slots[..., 6] * RADIUS_SCALE_M,
+        "obstacle_present": slots[..., 7] > 0.5,
+    }
 
 
 # ==================================================================================================
@@ -556,84 +602,136 @@ def _measure(i, row, prm, ep, es, st, info, with_est=True):
 
 
 @njit(**_JIT)
-def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat=None):
+def segment_closest(ax, ay, az, bx, by, bz, px, py, pz):
+    """Squared distance (m^2) from point p to the segment [a, b] and the closest point of the segment."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    wx, wy, wz = px - ax, py - ay, pz - az
+    dot = wx * ex + wy * ey + wz * ez
+    ee = ex * ex + ey * ey + ez * ez
+    t = 0.0
+    if dot >= ee:
+        t = 1.0
+    elif dot > 0.0:
+        t = dot / ee
+    cx, cy, cz = ax + t * ex, ay + t * ey, az + t * ez
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    return dx * dx + dy * dy + dz * dz, cx, cy, cz
+
+
+@njit(**_JIT)
+def _obs_put(obs, i, o, v, lo, hi):
+    obs[i, o] = _clip(v, lo[o], hi[o])
+
+
+@njit(**_JIT)
+def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
     """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only.
 
-    ``ubuf`` is float64 scratch of length >= 9 + 4 K (planner output 3, then the planner's inputs).
-    ``tip_hat``: the estimate's tip ``position_point(x, 1.0, d, 1.0)`` if the caller has it (reused
-    for a PSP at xi = 1: the same call, the same value)."""
+    The layout and scales are those of :func:`obs_layout` (the module's observation table).
+    ``ubuf`` is float64 scratch of :func:`new_scratch`'s length (planner output 3, the planner's
+    inputs 6 + 4 K, the estimated body 3 N_EST_BODY_POINTS). ``tip_hat``: the estimate's tip
+    ``position_point(x, 1.0, d, 1.0)``, which the step has already computed."""
     K = int(prm[P_K])
-    n_psp = psp_xi.shape[0]
     d = prm[P_D]
+    qc, qh = prm[P_QC], prm[P_QH]
     x = st[i, S_X : S_X + 3]
-    o = 0
-    for k in range(3):
-        obs[i, o + k] = _clip(x[k], lo[o + k], hi[o + k])
-    o = 3
-    for k in range(3):
+    for k in range(3):  # q_hat
+        _obs_put(obs, i, k, (x[k] - qc) / qh, lo, hi)
+    for k in range(3):  # q_std_log
         pk = st[i, S_P + 4 * k]
-        obs[i, o + k] = _clip(math.sqrt(pk) if pk > 0.0 else 0.0, lo[o + k], hi[o + k])
-    o = 6
-    for k in range(4):
-        obs[i, o + k] = _clip(st[i, S_Y + k], lo[o + k], hi[o + k])
+        sd = math.sqrt(pk) if pk > 1e-12 else 1e-6
+        _obs_put(obs, i, 3 + k, math.log10(sd / STD_REF_M), lo, hi)
+    for k in range(3):  # tip_reading
+        _obs_put(obs, i, 6 + k, st[i, S_Y + k] / POS_SCALE_M, lo, hi)
+    _obs_put(obs, i, 9, st[i, S_YVALID], lo, hi)
     o = 10
-    for k in range(n_psp):
-        if tip_hat is not None and psp_xi[k] == 1.0:
+    for k in range(len(OBS_PSP_XI)):  # psp_hat
+        if OBS_PSP_XI[k] == 1.0:
             px, py, pz = tip_hat
         else:
-            px, py, pz = position_point(x[0], x[1], x[2], psp_xi[k], d, 1.0)
-        obs[i, o] = _clip(px, lo[o], hi[o])
-        obs[i, o + 1] = _clip(py, lo[o + 1], hi[o + 1])
-        obs[i, o + 2] = _clip(pz, lo[o + 2], hi[o + 2])
+            px, py, pz = position_point(x[0], x[1], x[2], OBS_PSP_XI[k], d, 1.0)
+        _obs_put(obs, i, o, px / POS_SCALE_M, lo, hi)
+        _obs_put(obs, i, o + 1, py / POS_SCALE_M, lo, hi)
+        _obs_put(obs, i, o + 2, pz / POS_SCALE_M, lo, hi)
         o += 3
-    for k in range(3):
-        obs[i, o + k] = _clip(es[i, E_GOAL + k], lo[o + k], hi[o + k])
+    for k in range(3):  # goal
+        _obs_put(obs, i, o + k, es[i, E_GOAL + k] / POS_SCALE_M, lo, hi)
     o += 3
-    for j in range(K):
-        pres = es[i, E_RAD + K + j]
-        if pres > 0.5:
+    for k in range(3):  # goal_error_hat
+        _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - tip_hat[k]) / GOAL_ERROR_SCALE_M, lo, hi)
+    o += 3
+    # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
+    nb = N_EST_BODY_POINTS
+    body = ubuf[9 + 4 * K : 9 + 4 * K + 3 * nb]
+    for m in range(nb):
+        bx, by, bz = position_point(x[0], x[1], x[2], m / (nb - 1), d, 1.0)
+        body[3 * m], body[3 * m + 1], body[3 * m + 2] = bx, by, bz
+    body_r = prm[P_BODY_R]
+    for j in range(K):  # obstacle slots
+        if es[i, E_RAD + K + j] > 0.5:
+            ox, oy, oz = ep[i, row, 3 * K + 3 * j], ep[i, row, 3 * K + 3 * j + 1], ep[i, row, 3 * K + 3 * j + 2]
             for k in range(3):
-                obs[i, o + k] = _clip(ep[i, row, 3 * K + 3 * j + k], lo[o + k], hi[o + k])
-                obs[i, o + 3 + k] = _clip(ep[i, row, 6 * K + 3 * j + k], lo[o + 3 + k], hi[o + 3 + k])
-            obs[i, o + 6] = _clip(es[i, E_RAD + j], lo[o + 6], hi[o + 6])
+                _obs_put(obs, i, o + k, ep[i, row, 3 * K + 3 * j + k] / POS_SCALE_M, lo, hi)
+                _obs_put(obs, i, o + 3 + k, ep[i, row, 6 * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
+            rad = es[i, E_RAD + j]
+            _obs_put(obs, i, o + 6, rad / RADIUS_SCALE_M, lo, hi)
             obs[i, o + 7] = 1.0
+            best, cx, cy, cz = np.inf, 0.0, 0.0, 0.0
+            for m in range(nb - 1):
+                e2, qx, qy, qz = segment_closest(body[3 * m], body[3 * m + 1], body[3 * m + 2],
+                                                 body[3 * m + 3], body[3 * m + 4], body[3 * m + 5], ox, oy, oz)
+                if e2 < best:
+                    best, cx, cy, cz = e2, qx, qy, qz
+            dist = math.sqrt(best)
+            _obs_put(obs, i, o + 8, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
+            inv = 1.0 / dist if dist > 0.0 else 0.0
+            _obs_put(obs, i, o + 9, (ox - cx) * inv, lo, hi)
+            _obs_put(obs, i, o + 10, (oy - cy) * inv, lo, hi)
+            _obs_put(obs, i, o + 11, (oz - cz) * inv, lo, hi)
         else:
-            for k in range(8):
+            for k in range(OBSTACLE_SLOT):
                 obs[i, o + k] = 0.0
-        o += 8
-    for k in range(3):
-        obs[i, o + k] = _clip(st[i, S_PREV + k], lo[o + k], hi[o + k])
+            obs[i, o + 8] = CLEARANCE_OBS_MAX
+        o += OBSTACLE_SLOT
+    for k in range(3):  # prev_action
+        _obs_put(obs, i, o + k, st[i, S_PREV + k], lo, hi)
+    o += 3
     if prm[P_RES] > 0.5:
-        # The base action is the planner on the float32 OBSERVATION (not on the float64 internals), so
-        # that cc_rl.policies' `paper` policy fed the same observation reproduces it exactly.
+        # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
+        # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
+        # exactly (decode_observation: the same float operations).
         seen = ubuf[3 : 9 + 4 * K]  # scratch after the 3 planner outputs (no allocation per step)
+        g0 = 10 + 3 * len(OBS_PSP_XI)
+        s0 = g0 + 6
         for k in range(3):
-            seen[k] = obs[i, k]  # q_hat
-            seen[3 + k] = obs[i, 10 + 3 * n_psp + k]  # goal
-        o = 13 + 3 * n_psp
+            seen[k] = np.float64(obs[i, k]) * qh + qc  # q_hat
+            seen[3 + k] = np.float64(obs[i, g0 + k]) * POS_SCALE_M  # goal
         for j in range(K):
             for k in range(3):
-                seen[6 + 3 * j + k] = obs[i, o + 8 * j + k]  # tracked centre
-            seen[6 + 3 * K + j] = obs[i, o + 8 * j + 7]  # present flag
+                seen[6 + 3 * j + k] = np.float64(obs[i, s0 + OBSTACLE_SLOT * j + k]) * POS_SCALE_M  # tracked centre
+            seen[6 + 3 * K + j] = obs[i, s0 + OBSTACLE_SLOT * j + 7]  # present flag
         planner_point(
             seen[0:3], seen[3:6], seen[6 : 6 + 3 * K], seen[6 + 3 * K : 6 + 4 * K], K, prm, psp_xi, ubuf,
         )
         vmax = prm[P_VMAX]
         for k in range(3):
-            st[i, S_BASE + k] = ubuf[k] / vmax
+            b = ubuf[k] / vmax
+            st[i, S_BASE + k] = b
+            _obs_put(obs, i, o + k, b, lo, hi)
 
 
 @njit(**_JIT)
 def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
-    ubuf = np.zeros(9 + 4 * int(prm[P_K]))
+    ubuf = np.zeros(9 + 4 * int(prm[P_K]) + 3 * N_EST_BODY_POINTS)
     t[i] = 0
     coll = _measure(i, 0, prm, ep, es, st, info)[0]
     info[i, I_EVER] = 1.0 if coll else 0.0
     info[i, I_SUCC] = 0.0
     for k in range(9):
         info[i, I_ACT + k] = 0.0
-    _observe(i, 0, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf)
+    x = st[i, S_X : S_X + 3]
+    _observe(i, 0, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0))
     if prm[P_RES] > 0.5:
         for k in range(3):
             info[i, I_BASE + k] = st[i, S_BASE + k]
@@ -789,7 +887,7 @@ def run_tasks(tasks: Sequence[Callable[[], Any]], n_threads: int) -> None:
 
 def new_scratch(K: int) -> np.ndarray:
     """Per-thread float64 scratch of the step kernel (see :func:`_step_range`)."""
-    return np.zeros(9 + 4 * K)  # _observe's ubuf
+    return np.zeros(9 + 4 * K + 3 * N_EST_BODY_POINTS)  # _observe's ubuf
 
 
 @njit(**_JIT)
@@ -877,7 +975,8 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
         info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
         # 5. reward, flags, observation, next base
         tip_err = info[i, I_TIPERR]
-        rew[i] = -prm[P_WD] * tip_err - prm[P_WC] * (1.0 if coll else 0.0) - prm[P_WE] * (msq / 3.0)
+        cost = min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
+        rew[i] = -cost - prm[P_PEN] if coll else -cost
         term = coll and prm[P_TERM] > 0.5
         flags[i, 0] = term
         flags[i, 1] = (t1 >= T) and not term
@@ -951,15 +1050,16 @@ class BatchSim:
         prm[P_C], prm[P_ETA], prm[P_RHO0] = planner.attraction_gain_1_s, planner.repulsion_gain, planner.influence_distance_m
         prm[P_DAMP], prm[P_WHOLE], prm[P_NPSP] = planner.damping, float(planner.whole_body), planner.n_psp
         prm[P_TOL], prm[P_TERM] = task.goal_tolerance_m, float(task.terminate_on_collision)
-        prm[P_WD], prm[P_WC], prm[P_WE] = task.distance_weight_1_m, task.collision_penalty, task.effort_weight
+        prm[P_DSCALE], prm[P_PEN], prm[P_WE] = task.distance_scale_m, task.collision_penalty, task.effort_weight
+        prm[P_QC], prm[P_QH] = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
         prm[P_RES] = float(self.residual)
         prm[P_RESSCALE] = 0.0 if residual_scale is None else float(residual_scale)
         prm[P_T], prm[P_K], prm[P_NBODY] = T, K, self.n_body_points
         self._prm = prm
         self._psp_xi = np.asarray(planner.psp_xi, dtype=np.float64)
 
-        self.layout = obs_layout(planner.n_psp, K)
-        self.obs_low, self.obs_high = obs_bounds(planner.n_psp, K)
+        self.layout = obs_layout(K, self.residual)
+        self.obs_low, self.obs_high = obs_bounds(K, self.residual)
         self.obs_dim = int(self.obs_low.shape[0])
         self._lo = self.obs_low.astype(np.float64)
         self._hi = self.obs_high.astype(np.float64)

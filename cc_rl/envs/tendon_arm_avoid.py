@@ -1,18 +1,18 @@
-"""Safe control of a tendon-driven continuum arm among moving spheres (Ataka et al. 2016).
+"""Safe control of a tendon-driven continuum arm among moving spheres (Ataka et al. 2016), task v1.
 
 ## Description
 
-A single constant-curvature segment (model.md §1) is driven by three tendons. The agent commands
+A single constant-curvature segment (docs/model.md) is driven by three tendons. The agent commands
 normalised tendon speeds; it never sees the arm's true state, only what the paper's pipeline sees:
-the Extended Kalman Filter estimate (eq. 13) fed by a noisy electromagnetic tracker at the tip, the
-whole body estimated from that one sensor, and a tracker of the obstacles. The tip must reach a goal
-while the TRUE body (a polyline of ``n_body_points`` backbone points with radius ``arm.body_radius_m``)
-stays clear of the spheres. The true arm may differ from the model (``mismatch`` scenario).
-Everything advances in :mod:`cc_rl.envs.core` (the same step as the batched VectorEnv).
+the Extended Kalman Filter estimate fed by a noisy electromagnetic tracker at the tip, the whole body
+estimated from that one sensor, and a tracker of the obstacles. The tip must reach a goal while the
+TRUE body (a polyline of ``n_body_points`` backbone points with radius ``arm.body_radius_m``) stays
+clear of the spheres. The true arm may differ from the model (``mismatch`` scenario). Everything
+advances in :mod:`cc_rl.envs.core` (the same step as the batched VectorEnv).
 
-Two ids: ``cc_rl/TendonArmAvoid-v0`` (the action is the command) and
-``cc_rl/TendonArmAvoidResidual-v0`` (the action is a residual on the paper's potential-field planner;
-a zero residual reproduces the planner exactly).
+Two ids: ``cc_rl/TendonArmAvoid-v1`` (the action is the command) and
+``cc_rl/TendonArmAvoidResidual-v1`` (the action is a residual on a base potential-field planner,
+``base_planner``, default ``"tuned"``; a zero residual reproduces the base exactly).
 
 ## Action Space
 
@@ -26,26 +26,31 @@ raise ``ValueError`` and leave the state untouched.
 | 2 | a3 | - | tendon 3 (330°) |
 
 Residual variant: applied ``a = clip(base + residual_scale * clip(r, -1, 1), -1, 1)`` with ``base``
-= the planner (``planner`` config) on the current observation's EKF estimate, goal and tracked
-obstacles, divided by the motor limit. Tendon speed ``u = a * max_tendon_speed_m_s``; each tendon
-stops at ``[tendon_min_m, tendon_max_m]``.
+= the base planner on the current observation's EKF estimate, goal and tracked obstacles, divided by
+the motor limit. The default ``residual_scale = 2`` gives the residual full authority: from any base
+in [-1, 1]^3, ``r = (target - base) / 2`` applies any target action. Tendon speed
+``u = a * max_tendon_speed_m_s``; each tendon stops at ``[tendon_min_m, tendon_max_m]``.
 
 ## Observation Space
 
-``Box(low, high, (16 + 3 n_psp + 8 max_obstacles,), float32)``; 49 entries with the defaults
-(``n_psp = 3``, ``max_obstacles = 3``). Values are clipped to the bounds. Layout:
-:func:`cc_rl.envs.core.obs_layout`.
+``Box(low, high, (16 + 12 K + 3 + 3 [residual],), float32)`` with ``K = max_obstacles``: 61 entries
+(direct) or 64 (residual) with the default ``K = 3``. Every entry is of order 1 through the FIXED scale
+below (no running statistics: the env is stationary and reproducible); values are clipped to the
+bounds. Layout: :func:`cc_rl.envs.core.obs_layout`; :func:`cc_rl.envs.core.decode_observation`
+turns an observation back into SI units.
 
-| index | name | unit | bounds | meaning |
-|-------|------|------|--------|---------|
-| 0-2 | q_hat | m | ±0.5 | EKF estimate of the tendon lengths |
-| 3-5 | q_std | m | [0, 10] | sqrt of the EKF covariance diagonal |
-| 6-8 | tip_reading | m | ±0.5 | latest tip tracker reading (zeros when missing, and at reset) |
+| index | name | scale | bounds | meaning |
+|-------|------|-------|--------|---------|
+| 0-2 | q_hat | ``(q - c) / h`` | ±2 | EKF estimate of the tendon lengths; ``c``, ``h`` = centre and half-width of ``[tendon_min_m, tendon_max_m]`` (the limits map to ±1) |
+| 3-5 | q_std_log | ``log10(std / 1 mm)`` | ±3 | standard deviation of the estimate (sqrt of the EKF covariance diagonal) |
+| 6-8 | tip_reading | / 0.1 m | ±5 | latest tip tracker reading (zeros when missing, and at reset) |
 | 9 | tip_reading_valid | - | [0, 1] | 1 if a reading arrived this step |
-| 10-18 | psp_hat | m | ±0.5 | estimated points subjected to potential at ``xi = 1, 2/3, 1/3`` (tip first) |
-| 19-21 | goal | m | ±0.5 | goal of the tip (base frame) |
-| 22-45 | obstacles | m, m/s | see right | per slot (8): tracked centre (3, ±0.5 m), tracked velocity (3, ±1 m/s), radius (1, [0, 0.5] m), present flag (1, [0, 1]); all zeros for an empty slot |
-| 46-48 | prev_action | - | ±1 | previous applied action |
+| 10-18 | psp_hat | / 0.1 m | ±5 | estimated points subjected to potential at ``xi = 1, 2/3, 1/3`` (tip first) |
+| 19-21 | goal | / 0.1 m | ±5 | goal of the tip (base frame) |
+| 22-24 | goal_error_hat | / 0.05 m | ±5 | goal minus the estimated tip |
+| 25-(25+12K) | obstacles | see right | see right | per slot (12): tracked centre (3, / 0.1 m, ±5), tracked velocity (3, / 0.05 m/s, ±20), radius (1, / 0.01 m, [0, 50]), present flag (1), estimated clearance between the ESTIMATED body (11 points on the EKF estimate, nominal model) and the tracked sphere (1, / 0.05 m, [-1, 4]), unit vector from the closest estimated body point to the tracked centre (3); an empty slot is zeros with clearance 4 |
+| next 3 | prev_action | - | ±1 | previous applied action |
+| last 3 | base_action | - | ±1 | residual variant only: the base planner's action for this step |
 
 No entry is computed from the hidden true state: the true tendon lengths, the true obstacle centres
 and the model mismatch only enter through the sensor readings and the tracker (which adds the
@@ -53,18 +58,32 @@ episode's tracker noise).
 
 ## Rewards
 
-Per step, on the TRUE arm (``task`` config):
-``r = -distance_weight_1_m * |p_tip - goal| - collision_penalty * collided - effort_weight * mean(a²)``
-with ``a`` the applied action (defaults 10, 10, 0.01).
+Per step, on the TRUE arm (``task`` config), with ``e`` the true tip-to-goal distance and ``a`` the
+applied action:
+
+``r = -min(e / distance_scale_m, 1) - effort_weight * mean(a²) - collision_penalty * collided``
+
+(defaults ``distance_scale_m = 0.1``, ``effort_weight = 0.05``). Each step costs at most
+``c_max = 1 + effort_weight``. ``task.reward_mode``:
+
+* ``"penalty"`` (default): a collision ends the episode and its step pays
+  ``collision_penalty = (max_episode_steps + 1) * c_max`` (= 421 by default). Every collision-free
+  episode returns at least ``-T c_max``, every collided one less than ``-(T + 1) c_max``: colliding
+  never pays, whatever happened before.
+* ``"constrained"``: collisions neither end the episode nor pay a penalty; ``info["cost"]`` (1.0 per
+  colliding step) is the constraint signal, Safety-Gymnasium style.
 
 ## Starting State
 
 Drawn by ``scenarios.sample_episode(self.np_random, ...)`` at ``reset(seed=...)``: true tendon lengths,
 initial EKF estimate (``P0 = ekf.p0_m2 I``), goal, obstacle paths and every noise sample of the episode.
+Every episode carries an avoidability certificate (``env.episode.certificate_q``, hidden truth): a
+tendon configuration such that moving each tendon towards it at the motor limit, then holding it,
+keeps the whole true body clear of every sphere for the whole episode.
 
 ## Episode End
 
-* ``terminated``: the true body collides (clearance < 0) and ``task.terminate_on_collision`` (default).
+* ``terminated``: the true body collides (clearance < 0) in ``"penalty"`` mode.
 * ``truncated``: ``task.max_episode_steps`` steps (default 400 = 10 s at 40 Hz) and not terminated.
   The env truncates itself; the registered ids set no ``max_episode_steps`` (no second TimeLimit).
   Note: ``gymnasium.make(id, max_episode_steps=N)`` is consumed by gymnasium itself (it adds its own
@@ -84,7 +103,7 @@ initial EKF estimate (``P0 = ekf.p0_m2 I``), goal, obstacle paths and every nois
 | est_tendon_error_m | float | ``|q_hat - q_true|`` (m) |
 | est_tip_error_m | float | estimated tip (model) to true tip (m) |
 | action | ndarray (3,) | applied action in [-1, 1] |
-| base_action, residual_action | ndarray (3,) | residual variant only: the planner's action, the clipped residual |
+| base_action, residual_action | ndarray (3,) | residual variant only: the base planner's action, the clipped residual |
 
 ## Scenarios
 
@@ -96,18 +115,24 @@ See :mod:`cc_rl.scenarios` and ``configs/scenarios/``.
 
 ## Arguments
 
-``gymnasium.make("cc_rl/TendonArmAvoid-v0", render_mode=None, config=None, **kwargs)``. The
+``gymnasium.make("cc_rl/TendonArmAvoid-v1", render_mode=None, config=None, **kwargs)``. The
 configuration starts from :func:`default_config`; ``config`` (nested by section, or flat field names)
 overrides it, then ``kwargs`` (same rules) override that. Any field of a section may be given flat,
-e.g. ``tip_noise_std_m=0.002``, ``max_episode_steps=200``, ``repulsion_gain=2e-6``. Unknown keys raise
-``ValueError`` naming them; invalid values raise the config dataclass's ``ValueError`` naming the field.
-Sensor precedence: ``SensorConfig`` defaults < the scenario's ``sensor:`` block < explicit values here.
+e.g. ``tip_noise_std_m=0.002``, ``max_episode_steps=200``, ``reward_mode="constrained"``,
+``repulsion_gain=2e-6``. Unknown keys raise ``ValueError`` naming them; invalid values raise the config
+dataclass's ``ValueError`` naming the field. Sensor precedence: ``SensorConfig`` defaults < the
+scenario's ``sensor:`` block < explicit values here. Planner precedence (residual variant): the
+``base_planner`` preset < explicit ``planner`` fields.
 
 ``reset(seed=None, options=None)``; ``options={"episode": EpisodeSpec}`` replays a given episode.
 
 ## Version History
 
-* v0: initial release.
+* v1: reward under which colliding never pays (``reward_mode``), residual with full authority on a
+  selectable base (``base_planner``, default ``tuned``; ``residual_scale = 2``), observations scaled to
+  order 1 with estimated clearance features and the base action, episodes certified avoidable under
+  the motor limit.
+* v0: initial release (removed: its reward made colliding cheaper than surviving).
 """
 
 from __future__ import annotations
@@ -121,13 +146,13 @@ import numpy as np
 from gymnasium import spaces
 
 from cc_rl import scenarios as _scenarios
-from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, from_dict
+from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs import core
 
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
 
 _SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
-_TOP = ("scenario", "max_obstacles", "n_body_points", "residual_scale")
+_TOP = ("scenario", "max_obstacles", "n_body_points", "residual_scale", "base_planner")
 # flat field name -> section (field names are unique across the sections)
 _FLAT: Dict[str, str] = {}
 for _sec, _cls in _SECTIONS.items():
@@ -143,18 +168,22 @@ def default_config() -> Dict[str, Any]:
     * ``max_obstacles`` (int): obstacle slots K in the observation (scenarios use up to 3).
     * ``n_body_points`` (int): backbone points of the true-body polyline for collision checks.
     * ``residual_scale`` (float or None): None = the action is the command; a number = residual
-      variant, ``a = clip(base + residual_scale * r, -1, 1)``.
+      variant, ``a = clip(base + residual_scale * r, -1, 1)`` (default 2: full authority).
+    * ``base_planner`` (str or mapping): the residual variant's base, ``"tuned"`` (default),
+      ``"paper"`` (Table I), ``"tip-only"``, or a mapping of PlannerConfig fields over Table I
+      (:func:`cc_rl.config.base_planner_config`).
     * ``arm`` (ArmConfig): segment, tendon limits, motor limit, body radius, dt.
     * ``sensor`` (SensorConfig): tip noise, missing readings, obstacle tracker noise. ``None`` values
       are inherited from the scenario's ``sensor:`` block, else from SensorConfig's defaults.
     * ``ekf`` (EKFConfig): P0, Q, R of eq. 13 (Table I).
-    * ``planner`` (PlannerConfig): potential field of the residual variant's base (Table I).
-    * ``task`` (TaskConfig): episode length, goal tolerance, termination, reward weights.
+    * ``planner`` (PlannerConfig): fields overriding the base planner's (``None`` = the preset's).
+    * ``task`` (TaskConfig): episode length, goal tolerance, reward mode and weights.
     """
-    cfg: Dict[str, Any] = {"scenario": "random", "max_obstacles": 3, "n_body_points": 33, "residual_scale": None}
+    cfg: Dict[str, Any] = {"scenario": "random", "max_obstacles": 3, "n_body_points": 33, "residual_scale": None, "base_planner": "tuned"}
     for sec, cls in _SECTIONS.items():
         cfg[sec] = dataclasses.asdict(cls())
     cfg["sensor"] = {k: None for k in cfg["sensor"]}
+    cfg["planner"] = {k: None for k in cfg["planner"]}
     return cfg
 
 
@@ -269,7 +298,8 @@ def build_sim(
     explicit_sensor = {k: v for k, v in cfg["sensor"].items() if v is not None}
     sensor = _scenarios.resolve_sensor(scenario, explicit_sensor)
     ekf = from_dict(EKFConfig, cfg["ekf"])
-    planner = from_dict(PlannerConfig, cfg["planner"])
+    explicit_planner = {k: v for k, v in cfg["planner"].items() if v is not None}
+    planner = dataclasses.replace(base_planner_config(cfg["base_planner"]), **explicit_planner)
     task = from_dict(TaskConfig, cfg["task"])
     sim = core.BatchSim(
         num_envs, arm, sensor, ekf, planner, task,
@@ -361,7 +391,7 @@ class TendonArmAvoidEnv(gym.Env):
         return self._renderer.render(
             q_true=sim.true_q[0].copy(),
             q_hat=sim.q_hat[0].copy(),
-            psp_hat=sim.obs[0, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64),
+            psp_hat=sim.obs[0, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64) * core.POS_SCALE_M,
             obstacle_pos=sim.true_obstacle_pos[0],
             obstacle_radius=sim.obstacle_radius[0].copy(),
             obstacle_present=sim.obstacle_present[0].copy(),
@@ -405,10 +435,11 @@ class TendonArmAvoidEnv(gym.Env):
 
 
 class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
-    """Residual variant: the action is a residual ``r`` on the paper's potential-field planner,
-    applied ``a = clip(base + residual_scale * r, -1, 1)`` (default ``residual_scale = 0.5``)."""
+    """Residual variant: the action is a residual ``r`` on the base potential-field planner
+    (``base_planner``), applied ``a = clip(base + residual_scale * r, -1, 1)`` (default
+    ``residual_scale = 2``: any action in [-1, 1]^3 is reachable from any base)."""
 
-    _default_residual_scale = 0.5
+    _default_residual_scale = 2.0
 
     @staticmethod
     def _check_variant(cfg: Dict[str, Any]) -> None:

@@ -1,6 +1,6 @@
 """Batched ``gymnasium.vector.VectorEnv`` of TendonArmAvoid over ONE :class:`~cc_rl.envs.core.BatchSim`.
 
-``gymnasium.make_vec("cc_rl/TendonArmAvoid-v0", num_envs=N, **env_kwargs)`` returns
+``gymnasium.make_vec("cc_rl/TendonArmAvoid-v1", num_envs=N, **env_kwargs)`` returns
 :class:`TendonArmAvoidVectorEnv` (``...Residual-v0`` -> :class:`TendonArmAvoidResidualVectorEnv`);
 they take exactly the single env's configuration (``config=...`` and flat/nested kwargs, resolved by
 the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
@@ -112,7 +112,7 @@ def info_arrays(sim: core.BatchSim, rows: Optional[np.ndarray] = None, mask: Opt
 
 
 class TendonArmAvoidVectorEnv(VectorEnv):
-    """N TendonArmAvoid-v0 envs simulated at once by one BatchSim (see the module docstring)."""
+    """N TendonArmAvoid-v1 envs simulated at once by one BatchSim (see the module docstring)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 40, "autoreset_mode": AutoresetMode.NEXT_STEP}
     _variant: type = TendonArmAvoidEnv
@@ -310,7 +310,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         return self._renderer.render(
             q_true=sim.true_q[i].copy(),
             q_hat=sim.q_hat[i].copy(),
-            psp_hat=sim.obs[i, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64),
+            psp_hat=sim.obs[i, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64) * core.POS_SCALE_M,
             obstacle_pos=sim._ep[i, row, : 3 * K].reshape(K, 3).copy(),
             obstacle_radius=sim.obstacle_radius[i].copy(),
             obstacle_present=sim.obstacle_present[i].copy(),
@@ -344,6 +344,6 @@ class TendonArmAvoidVectorEnv(VectorEnv):
 
 
 class TendonArmAvoidResidualVectorEnv(TendonArmAvoidVectorEnv):
-    """N TendonArmAvoidResidual-v0 envs (action = residual on the planner) at once."""
+    """N TendonArmAvoidResidual-v1 envs (action = residual on the planner) at once."""
 
     _variant = TendonArmAvoidResidualEnv

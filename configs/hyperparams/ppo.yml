@@ -14,6 +14,6 @@ default:
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, log_std_init: -0.5}
 
-cc_rl/TendonArmAvoidResidual-v0:
+cc_rl/TendonArmAvoidResidual-v1:
   zero_init_actor: true       # zero action_net: the untrained agent's mean residual is 0 (= planner)
   policy_kwargs: {net_arch: {pi: [256, 256], vf: [256, 256]}, log_std_init: -1.6}

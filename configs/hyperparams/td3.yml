@@ -15,11 +15,11 @@ default:
   noise_std: 0.1
   policy_kwargs: {net_arch: [256, 256]}
 
-cc_rl/TendonArmAvoidResidual-v0:
+cc_rl/TendonArmAvoidResidual-v1:
   learning_starts: 5000
   policy_warmup: true         # warm-up = policy (zero residual) + Gaussian action noise, not uniform
   zero_init_actor: true
   noise_std: 0.2
 
-cc_rl/TendonArmAvoid-v0:
+cc_rl/TendonArmAvoid-v1:
   learning_starts: 10000
