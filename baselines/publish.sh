@@ -1,45 +1,35 @@
 #!/usr/bin/env bash
-# The published comparison (README, baselines/results/) in one command, exactly as it was run:
-# residual SAC, TD3 and PPO with 3 training seeds each and direct SAC (the ablation) with one seed, all
-# trained on the `random` scenario, then every baseline and every model evaluated on every scenario
-# with held-out seeds.
+# The published v1 results (README, baselines/) in one command, exactly as they were run:
+#  1. the learnability benchmark: residual PPO on the `tuned` base, 3 seeds x 3M env steps on `random`
+#     (batched SB3 adapter, 64 envs), and one seed of each ablation (cc_rl.learnability.ABLATIONS);
+#  2. its reports copied to baselines/learnability/, the three validation-selected models to
+#     baselines/models/;
+#  3. every baseline and shipped model evaluated on every scenario with held-out test seeds.
 #
-#   baselines/publish.sh            # ~1.5 h on 2 cores (JOBS=2 parallel runs, 1 torch thread each)
+#   baselines/publish.sh            # ~1.5 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
 # Rerunning resumes unfinished runs from their last checkpoint and skips finished ones.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-LOG=${LOG:-logs/publish}
-JOBS=${JOBS:-2}
-SEEDS="0 1 2"
-mkdir -p "$LOG"
+ROOT=${ROOT:-runs/learnability}
 
-run() {  # algo variant n_timesteps seed
-  local a=$1 v=$2 n=$3 k=$4 dir="$LOG/$1/random_$2_seed$4"
-  local flags=(--algo "$a" --scenario random --seed "$k" -n "$n" -f "$LOG" --num-threads 1 -v 0)
-  [ "$v" = direct ] && flags+=(--no-residual)
-  if [ -f "$dir/final_model.zip" ] && grep -q final_num_timesteps "$dir/config.json" 2>/dev/null; then
-    echo "[skip] $dir (finished)"; return 0
-  fi
-  [ -f "$dir/config.json" ] && flags+=(--resume)
-  echo "[train $(date +%H:%M:%S)] $dir"
-  "$PY" train.py "${flags[@]}" > "$LOG/$a-$v-seed$k.log" 2>&1 || { echo "[FAIL] $dir (see $LOG/$a-$v-seed$k.log)"; return 1; }
-  echo "[done  $(date +%H:%M:%S)] $dir"
-}
-export -f run
-export PY LOG
-{
-  echo "sac residual 60000 0"; echo "td3 residual 60000 0"; echo "sac direct 60000 0"
-  for k in 1 2; do echo "sac residual 60000 $k"; echo "td3 residual 60000 $k"; done
-  for k in $SEEDS; do echo "ppo residual 300000 $k"; done
-} | xargs -P "$JOBS" -L 1 bash -c 'run $0 $1 $2 $3'
+"$PY" -m cc_rl.learnability --root "$ROOT" --seeds 0 1 2 --parallel 2
+for a in no-penalty scale-0.5 base-paper small-std gsde raw-obs; do
+  "$PY" -m cc_rl.learnability --root "$ROOT" --ablation "$a" --seeds 0 --parallel 1
+done
 
-# Ship the final models (small zips + the metadata evaluate.py needs) and evaluate everything.
-for d in "$LOG"/*/random_*_seed*; do
-  name=$(basename "$(dirname "$d")")_$(basename "$d")
-  mkdir -p "baselines/models/$name"
-  cp "$d/final_model.zip" "baselines/models/$name/model.zip"
-  cp "$d/config.json" "baselines/models/$name/config.json"
+mkdir -p baselines/learnability
+for d in "$ROOT"/*/; do
+  name=$(basename "$d")
+  cp "$d/report.json" "baselines/learnability/$name.json"
+done
+"$PY" -m cc_rl.learnability --summarize baselines/learnability > baselines/learnability/summary.md
+for k in 0 1 2; do
+  d="$ROOT/residual-ppo-tuned/ppo/random_residual_seed$k"
+  mkdir -p "baselines/models/ppo_random_residual_tuned_seed$k"
+  cp "$d/best_model.zip" "baselines/models/ppo_random_residual_tuned_seed$k/model.zip"
+  cp "$d/config.json" "baselines/models/ppo_random_residual_tuned_seed$k/config.json"
+  cp "$d/evaluations.json" "baselines/models/ppo_random_residual_tuned_seed$k/evaluations.json"
 done
 "$PY" evaluate.py --out baselines/results

@@ -23,7 +23,7 @@ def main() -> int:
         steps = int(c.get("final_num_timesteps", 0))
         rates = [float(r) for r in c.get("throughput_steps_per_s", []) if r]
         rate = sum(rates) / len(rates) if rates else float("nan")
-        variant = "residual" if c["residual"] else "direct"
+        variant = f"residual on `{c.get('env_kwargs', {}).get('base_planner', 'tuned')}`" if c["residual"] else "direct"
         rows.append((cfg_path.parent.name, c["algo"].upper(), variant, c["scenario"], c["seed"], c["n_envs"], steps, rate, steps / rate / 60.0))
     if not rows:
         print("no shipped models under baselines/models/", file=sys.stderr)

@@ -1,7 +1,7 @@
 """One dataclass per concern, defaults from the paper's Table I, validated once at construction.
 
 Every physical knob of cc_rl is defined here exactly once, with its unit in the field name. Where the
-paper is silent (model.md §6) the value is a documented choice of this project.
+paper is silent (docs/model.md §2) the value is a documented choice of this project.
 
 * :class:`ArmConfig` — the segment, its limits and the motors.
 * :class:`SensorConfig` — the electromagnetic tip tracker and the obstacle tracker.
@@ -41,7 +41,7 @@ def _finite_nonneg(obj: Any, *fields: str) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class ArmConfig:
-    """The tendon-driven segment (model.md §1-2).
+    """The tendon-driven segment (docs/model.md §1-2).
 
     Tendon lengths are limited to ``[tendon_min_m, tendon_max_m]``: a tendon that would leave the range
     stops at the bound (the motor hits its end stop), the others keep moving. Tendon speeds are limited
@@ -138,15 +138,18 @@ class TaskConfig:
 
     Per step, with ``e`` the true tip-to-goal distance and ``a`` the applied action in [-1, 1]^3:
 
-    ``cost_t = min(e / distance_scale_m, 1) + effort_weight * mean(a^2)``, in ``[0, c_max]`` with
-    ``c_max = 1 + effort_weight``; the reward is ``r_t = -cost_t``.
+    ``cost_t = distance_weight * min(e / distance_scale_m, 1) + goal_weight * [e >= goal_tolerance_m]
+    + effort_weight * mean(a^2)``, in ``[0, c_max]`` with ``c_max = distance_weight + goal_weight +
+    effort_weight``; the reward is ``r_t = -cost_t``. The indicator pays for what success asks (the tip
+    within tolerance), the distance term leads there from afar.
 
     ``reward_mode``:
 
     * ``"penalty"`` (default): a collision ends the episode (``terminated``) and its step also pays
       :attr:`collision_penalty` ``= (max_episode_steps + 1) * c_max``. Every collision-free episode
       returns at least ``-max_episode_steps * c_max``, every collided one at most
-      ``-(max_episode_steps + 1) * c_max``: colliding never pays, whatever the history.
+      ``-(max_episode_steps + 1) * c_max``: colliding never pays, whatever the history (for
+      undiscounted returns; a discounting learner sees a collision far ahead discounted too).
     * ``"constrained"`` (Safety-Gymnasium style): collisions do not end the episode and pay no
       penalty; ``info["cost"]`` is 1.0 on every colliding step, for a constrained learner.
 
@@ -157,7 +160,9 @@ class TaskConfig:
     max_episode_steps: int = 400  # 10 s at 40 Hz
     goal_tolerance_m: float = 0.01
     reward_mode: str = "penalty"
-    distance_scale_m: float = 0.1  # tip error at which the distance cost saturates at 1 (~ the arm's length)
+    distance_scale_m: float = 0.1  # tip error at which the distance term saturates (~ the arm's length)
+    distance_weight: float = 0.5
+    goal_weight: float = 0.5
     effort_weight: float = 0.05
 
     def __post_init__(self) -> None:
@@ -165,8 +170,10 @@ class TaskConfig:
         m = self.max_episode_steps
         _require(n, "max_episode_steps", isinstance(m, int) and not isinstance(m, bool) and m >= 1, "must be an int >= 1", m)
         _finite_positive(self, "goal_tolerance_m", "distance_scale_m")
-        _finite_nonneg(self, "effort_weight")
+        _finite_nonneg(self, "distance_weight", "goal_weight", "effort_weight")
         _require(n, "reward_mode", self.reward_mode in REWARD_MODES, f"must be one of {list(REWARD_MODES)}", self.reward_mode)
+        if self.reward_mode == "penalty":  # a zero step cost would make the penalty zero: nothing would rank collisions
+            _require(n, "distance_weight", self.max_step_cost > 0, "+ goal_weight + effort_weight must be > 0 in 'penalty' mode", self.distance_weight)
 
     @property
     def terminate_on_collision(self) -> bool:
@@ -175,8 +182,8 @@ class TaskConfig:
 
     @property
     def max_step_cost(self) -> float:
-        """``c_max``: the largest cost one step can incur (``1 + effort_weight``)."""
-        return 1.0 + self.effort_weight
+        """``c_max``: the largest cost one step can incur."""
+        return self.distance_weight + self.goal_weight + self.effort_weight
 
     @property
     def collision_penalty(self) -> float:

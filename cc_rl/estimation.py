@@ -1,6 +1,6 @@
 """The paper's Extended Kalman Filter on tendon lengths (eq. 13) and its observability (eqs. 7-12).
 
-Model (model.md §2-4)
+Model (docs/model.md §2-4)
 ---------------------
 * State ``x = q`` (tendon lengths, m), input ``u`` (tendon speeds, m/s): ``x+ = x + dt u`` (A = I).
 * Measurement: the tip position ``h(x) = kinematics.position(x, 1)`` (m), Jacobian

@@ -1,4 +1,4 @@
-"""Constant-curvature kinematics of a single tendon-driven segment (model.md §1; paper eqs. 1, 9-11).
+"""Constant-curvature kinematics of a single tendon-driven segment (docs/model.md §1; paper eqs. 1, 9-11).
 
 Spaces and units
 ----------------

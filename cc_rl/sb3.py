@@ -197,3 +197,76 @@ class BenchmarkEvalCallback(BaseCallback):
             for e in self.envs:
                 e.close()
             self.envs = None
+
+
+def behaviour_clone(
+    model: Any,
+    make_env: Callable[[], Any],
+    planner: str = "tuned",
+    n_steps: int = 51_200,
+    epochs: int = 10,
+    learning_rate: float = 1e-3,
+    batch_size: int = 256,
+    seed: int = 0,
+) -> Dict[str, float]:
+    """Warm start: pre-train the actor of a PPO/SAC/TD3 ``model`` (DIRECT variant) to imitate a planner.
+
+    ``make_env()`` gives a cc_rl VecEnv of the direct id (e.g. :func:`cc_rl.sb3_vec_env.make_sb3_vec_env`);
+    the planner (:func:`cc_rl.policies.make_policy` name) drives it for ``n_steps`` env steps, then the
+    actor's deterministic action is fitted to the planner's by mean squared error (Adam,
+    ``learning_rate``, ``epochs`` passes in minibatches of ``batch_size``). PPO: the Gaussian mean;
+    SAC/TD3: the tanh-squashed action. Returns the MSE on the data before and after.
+    """
+    from cc_rl.policies import make_policy
+
+    if n_steps < 1 or epochs < 1 or batch_size < 1 or not learning_rate > 0:
+        raise ValueError(f"behaviour cloning needs n_steps, epochs, batch_size >= 1 and learning_rate > 0, got {n_steps}, {epochs}, {batch_size}, {learning_rate}")
+    venv = make_env()
+    if getattr(getattr(venv, "sim", None), "residual", False):
+        raise ValueError("behaviour cloning imitates a planner with the DIRECT env; the residual env's untrained agent already is its base")
+    pol = make_policy(planner, venv.venv if hasattr(venv, "venv") else venv)
+    obs = venv.reset()
+    X, Y = [], []
+    for _ in range(max(1, n_steps // venv.num_envs)):
+        a, _ = pol.predict(obs)
+        X.append(np.array(obs, dtype=np.float32))
+        Y.append(np.asarray(a, dtype=np.float32))
+        obs, _, _, _ = venv.step(a)
+    venv.close()
+    x = th.as_tensor(np.concatenate(X), device=model.device)
+    y = th.as_tensor(np.concatenate(Y), device=model.device)
+    p = model.policy
+    if hasattr(p, "action_net"):  # PPO / A2C
+
+        def act(o: th.Tensor) -> th.Tensor:
+            return p.get_distribution(o).distribution.mean
+
+        params = list(p.mlp_extractor.policy_net.parameters()) + list(p.action_net.parameters())
+        if getattr(p, "features_extractor", None) is not None:
+            params += list(p.pi_features_extractor.parameters())
+    else:  # SAC / TD3: the actor's squashed deterministic action
+        y = y.clamp(-0.999, 0.999)
+
+        def act(o: th.Tensor) -> th.Tensor:
+            return p.actor(o, deterministic=True) if "deterministic" in p.actor.forward.__code__.co_varnames else p.actor(o)
+
+        params = list(p.actor.parameters())
+    opt = th.optim.Adam(params, lr=learning_rate)
+    gen = th.Generator().manual_seed(int(seed))
+
+    def mse() -> float:
+        with th.no_grad():
+            return float(th.mean((act(x) - y) ** 2))
+
+    before = mse()
+    for _ in range(epochs):
+        perm = th.randperm(len(x), generator=gen)
+        for k in range(0, len(x), batch_size):
+            idx = perm[k : k + batch_size]
+            loss = th.mean((act(x[idx]) - y[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    if hasattr(p, "actor_target"):  # TD3: the target actor starts from the cloned one
+        p.actor_target.load_state_dict(p.actor.state_dict())
+    return {"mse_before": before, "mse_after": mse(), "samples": int(len(x))}

@@ -86,8 +86,8 @@ SCENARIOS: Tuple[str, ...] = ("paper-tip", "paper-body", "random", "transient", 
 PARKED_POSITION_M = np.array([0.0, 0.0, -1.0])
 #: Backbone points used for collision/avoidability checks (polyline, base first).
 N_BODY_POINTS = 21
-#: Coarser polyline for the avoidability search: 10 mm chords, whose sagitta (kappa L^2 / 8 <= 0.2 mm)
-#: is far below the margin.
+#: Coarser polyline for the avoidability search: 10 mm chords, whose sagitta (kappa L^2 / 8: 0.2 mm on
+#: the nominal arm, 0.26 mm on the most mismatched one) the 3 mm margin of the bundled scenarios covers.
 N_AVOID_POINTS = 11
 
 
@@ -727,7 +727,7 @@ def _polyline_check_nb(points, c, sphere, px, py, pz, t, guard):
     if ex * ex + ey * ey + ez * ez >= far * far:
         return 1
     d2 = polyline_dist2_point(points, c, px, py, pz)
-    if d2 < (t - guard) * (t - guard):
+    if t > guard and d2 < (t - guard) * (t - guard):  # (a guard beyond t decides nothing surely)
         return -1
     if d2 < (t + guard) * (t + guard):
         return 0
@@ -764,13 +764,11 @@ def _certify_nb(obs_pos, present, radius, stride, margin_hold, margin, q0, grid,
             if present[k]:
                 px, py, pz = obs_pos[i, k, 0], obs_pos[i, k, 1], obs_pos[i, k, 2]
                 e = math.sqrt(px * px + py * py + pz * pz) - radius[k]
-                if e < cut - guard:
+                if e < cut + guard:  # keep what may be near (the cut only saves work; it is no threshold)
                     centres[m, 0], centres[m, 1], centres[m, 2] = px, py, pz
                     thr[m] = radius[k] + body_radius + margin_hold
                     when[m] = i
                     m += 1
-                elif e < cut + guard:
-                    return 0, -1
     q0 = q0.copy()  # one array layout for the candidate targets below
     body0 = _body_of_nb(q0, d, scale, xi)
     sphere0 = _spheres_nb(body0)
@@ -880,7 +878,7 @@ def _certify_spec(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples:
     return _certify_nb(
         pos, present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64), stride, float(margin_hold), float(margin_m),
         np.ascontiguousarray(spec.q_true0, dtype=np.float64), np.ascontiguousarray(_candidates(arm, n_samples)), d, s,
-        _xi(N_AVOID_POINTS), *_grid_bodies(arm, d, s, n_samples), arm.tendon_max_m * s, arm.body_radius_m,
+        _xi(N_AVOID_POINTS), *_grid_bodies(arm, d, s, n_samples), max(arm.tendon_max_m, float(np.max(spec.q_true0))) * s, arm.body_radius_m,
         arm.max_tendon_speed_m_s * arm.dt_s, _GUARD_M,
     )
 
@@ -1148,6 +1146,8 @@ def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid
                         bodies = np.empty(grid_bodies.shape)
                         _true_points_nb(grid, xi_avoid, d_true, scale, bodies)
                         spheres = _spheres_nb(bodies)
+                    else:
+                        bodies, spheres = grid_bodies, grid_spheres
                     dec, ci = _certify_nb(pos, present, radius, stride, margin, sp[_SP_MARGIN], q0, grid, d_true, scale,
                                           xi_avoid, bodies, spheres, sp[_SP_QHI] * scale, sp[_SP_BODY_R], sp[_SP_VSTEP], guard)
                     if dec == -1:
@@ -1326,3 +1326,42 @@ def sample_episode(
     redrawn up to ``scenario.max_retries`` times, then RuntimeError.
     """
     return sample_episode_with_stats(rng, scenario, arm, sensor, ekf, max_steps, max_obstacles)[0]
+
+
+# --------------------------------------------------------------------------------------------------
+# What the motor limit changes: python -m cc_rl.scenarios
+# --------------------------------------------------------------------------------------------------
+def motor_limit_effect(scenario: Scenario, arm: ArmConfig, episodes: int = 200, seed: int = 0, T: int = 400, K: int = 3) -> Dict[str, Any]:
+    """Draw ``episodes`` episodes of ``scenario`` as if the motors were 1000 times faster (the
+    certificate then only asks for a safe configuration, nearly v0's static check) and count how many
+    of them have no certificate under the real motor limit: episodes a static check accepts but no
+    speed-limited move-and-hold can keep clear."""
+    fast = dataclasses.replace(arm, max_tendon_speed_m_s=1000.0 * arm.max_tendon_speed_m_s)
+    sampler = EpisodeSampler(scenario, fast, resolve_sensor(scenario), T, K)
+    rng = np.random.default_rng(seed)
+    specs = [sampler.sample(rng) for _ in range(episodes)]
+    failing = sum(avoidance_certificate(s, arm, margin_m=scenario.avoid_margin_m) is None for s in specs)
+    return {"scenario": scenario.name, "episodes": episodes, "seed": seed, "no_motor_limited_certificate": int(failing)}
+
+
+def _main(argv: Optional[Any] = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.scenarios", description="How many statically avoidable episodes the motor limit makes unavoidable.")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    arm = ArmConfig()
+    cases = [(n, load_scenario(n)) for n in SCENARIOS]
+    cases.append(("random, spheres at 0.2-0.3 m/s", load_scenario("random", {"obstacles.speed_m_s": [0.2, 0.3], "obstacles.crossing_time_s": [0.3, 2.0]})))
+    print(f"| scenario | episodes a static check accepts | without a motor-limited certificate |\n|---|---|---|")
+    for label, sc in cases:
+        r = motor_limit_effect(sc, arm, args.episodes, args.seed)
+        print(f"| {label} | {r['episodes']} | {r['no_motor_limited_certificate']} ({100 * r['no_motor_limited_certificate'] / r['episodes']:.1f} %) |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_main())

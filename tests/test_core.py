@@ -341,22 +341,23 @@ def test_reward_formula(mode):
         tip = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale)
         err = np.linalg.norm(tip - spec.goal)
         applied = np.clip(a, -1, 1)
-        expect = -min(err / task.distance_scale_m, 1.0) - task.effort_weight * np.mean(applied**2)
+        expect = -(task.distance_weight * min(err / task.distance_scale_m, 1.0) + task.goal_weight * (err >= task.goal_tolerance_m)
+                   + task.effort_weight * np.mean(applied**2))
         if mode == "penalty":
-            expect -= (task.max_episode_steps + 1) * (1.0 + task.effort_weight) * sim.collided[0]
+            expect -= (task.max_episode_steps + 1) * (task.distance_weight + task.goal_weight + task.effort_weight) * sim.collided[0]
         np.testing.assert_allclose(sim.reward[0], expect, atol=1e-12)
         np.testing.assert_allclose(sim.tip_error_m[0], err, atol=1e-12)
-        assert -1.0 - task.effort_weight <= expect + (task.collision_penalty * sim.collided[0]) <= 0.0
+        assert -task.max_step_cost <= expect + (task.collision_penalty * sim.collided[0]) <= 0.0
         if sim.terminated[0]:
             break
 
 
 def test_penalty_exceeds_the_worst_collision_free_episode():
     for T, w in ((400, 0.05), (1, 0.0), (37, 2.0)):
-        task = TaskConfig(max_episode_steps=T, effort_weight=w)
-        worst_free = -T * (1.0 + w)  # every step at the largest cost
+        task = TaskConfig(max_episode_steps=T, effort_weight=w, goal_weight=0.3)
+        worst_free = -T * (0.5 + 0.3 + w)  # every step at the largest cost
         best_collided = -task.collision_penalty  # a collision on the first step at zero cost
-        assert best_collided < worst_free and task.max_step_cost == 1.0 + w
+        assert best_collided < worst_free and task.max_step_cost == 0.5 + 0.3 + w
     assert TaskConfig(reward_mode="constrained").collision_penalty == 0.0
     with pytest.raises(ValueError, match="reward_mode"):
         TaskConfig(reward_mode="lagrangian")

@@ -392,9 +392,9 @@ def test_collision_terminates_and_pays_the_penalty_only_in_penalty_mode(mode):
     assert info["collided"] and info["ever_collided"] and info["cost"] == 1.0 and info["clearance_m"] < 0
     assert te is (mode == "penalty") and tr is False
     if mode == "penalty":
-        assert r <= -env.task.collision_penalty == -(env.task.max_episode_steps + 1) * (1 + env.task.effort_weight)
+        assert r <= -env.task.collision_penalty == -(env.task.max_episode_steps + 1) * env.task.max_step_cost
     else:
-        assert -1.0 - env.task.effort_weight <= r <= 0.0
+        assert -env.task.max_step_cost <= r <= 0.0
 
 
 def test_info_keys_and_python_types():
@@ -473,3 +473,88 @@ def test_subproc_vec_env_steps_like_dummy_vec_env():
     finally:
         sub.close()
         dummy.close()
+
+
+# ------------------------------------------------------------------------------- v1: the task is learnable and fair
+class _RandomPolicy:
+    def __init__(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def predict(self, obs, deterministic=True):
+        return self.rng.uniform(-1, 1, (len(obs), 3)).astype(np.float32), None
+
+
+def _rollout_records(scenario, policy_name, seeds, env_id=ENV_ID):
+    from cc_rl.metrics import run_episodes
+    from cc_rl.policies import ZeroPolicy, make_policy
+
+    envs = [gym.make(env_id, scenario=scenario) for _ in range(len(seeds))]
+    if policy_name == "random":
+        pol = _RandomPolicy(seeds[0])
+    elif policy_name == "zero":
+        pol = ZeroPolicy(envs[0].observation_space.shape[0])
+    else:
+        pol = make_policy(policy_name, envs[0])
+    return run_episodes(envs, pol, seeds)
+
+
+def test_every_collided_episode_returns_less_than_every_collision_free_one():
+    """The v1 reward: whatever the policy and the scenario, colliding never pays."""
+    collided, free = [], []
+    for k, scenario in enumerate(SCENARIOS):
+        for j, name in enumerate(("zero", "paper", "tuned", "random")):
+            recs = _rollout_records(scenario, name, [1000 * k + 10 * j + i for i in range(4)])
+            collided += [r["return"] for r in recs if r["collided"]]
+            free += [r["return"] for r in recs if not r["collided"]]
+    assert len(collided) >= 10 and len(free) >= 10  # both kinds occur, so the comparison means something
+    assert max(collided) < min(free), (max(collided), min(free))
+    T, c_max = 400, TendonArmAvoidEnv().task.max_step_cost
+    assert min(free) >= -T * c_max and max(collided) < -(T + 1) * c_max + 1e-9
+
+
+def test_every_observation_entry_has_a_typical_magnitude_of_order_one(capsys):
+    """Per-entry RMS over rollouts of the tuned planner and of random actions, every scenario, both ids
+    (an obstacle slot's entries over the steps where it holds a sphere): flags aside, every entry lies
+    in [0.01, 10] (printed, so a failure shows which)."""
+    from cc_rl.envs.core import obs_layout
+
+    rows = {}
+    for env_id in (ENV_ID, RES_ID):
+        obs = []
+        for k, scenario in enumerate(SCENARIOS):
+            env = gym.make(env_id, scenario=scenario, reward_mode="constrained")
+            rng = np.random.default_rng(k)
+            pol = None if env_id == RES_ID else __import__("cc_rl.policies", fromlist=["make_policy"]).make_policy("tuned", env)
+            for ep in range(4):
+                o, _ = env.reset(seed=100 * k + ep)
+                for t in range(400):
+                    obs.append(o)
+                    if ep % 2:
+                        a = rng.uniform(-1, 1, 3)
+                    else:
+                        a = np.zeros(3) if pol is None else pol.predict(o)[0]
+                    o, _, te, tr, _ = env.step(a)
+                    if te or tr:
+                        break
+        obs = np.asarray(obs, dtype=np.float64)
+        lay = obs_layout(3, residual=env_id == RES_ID)
+        flags = {lay["tip_reading_valid"].start} | {lay["obstacles"].start + 12 * j + 7 for j in range(3)}
+        rms = np.sqrt(np.mean(obs**2, axis=0))
+        o0 = lay["obstacles"].start
+        for j in range(3):  # a slot's entries over the steps where that slot holds a sphere
+            used = obs[:, o0 + 12 * j + 7] > 0.5
+            assert used.sum() > 100
+            rms[o0 + 12 * j : o0 + 12 * j + 12] = np.sqrt(np.mean(obs[used, o0 + 12 * j : o0 + 12 * j + 12] ** 2, axis=0))
+        names = [(n, i - s.start) for n, s in lay.items() for i in range(s.start, s.stop)]
+        for i, (name, j) in enumerate(names):
+            if i not in flags:
+                rows[(env_id, name, j)] = rms[i]
+    with capsys.disabled():
+        print("\nobservation entry RMS (min, max per block):")
+        for env_id in (ENV_ID, RES_ID):
+            for name in obs_layout(3, residual=env_id == RES_ID):
+                v = [x for (e, n, _), x in rows.items() if e == env_id and n == name]
+                if v:
+                    print(f"  {env_id:32s} {name:18s} {min(v):8.3f} {max(v):8.3f}")
+    bad = {k: v for k, v in rows.items() if not 0.01 <= v <= 10}
+    assert not bad, bad

@@ -21,7 +21,7 @@ def fd_jac(q: np.ndarray, xi: float, h: float = 1e-7) -> np.ndarray:
 
 
 def paper_jacobian(q: np.ndarray, xi: float) -> np.ndarray:
-    """Literal Jk(kappa, phi, xi s) diag(1, 1, xi) Jq(q) from model.md §1 (second implementation)."""
+    """Literal Jk(kappa, phi, xi s) diag(1, 1, xi) Jq(q) from docs/model.md §1 (second implementation)."""
     l1, l2, l3 = q
     lp = l1 + l2 + l3
     ls = np.sqrt(l1**2 + l2**2 + l3**2 - l1 * l2 - l1 * l3 - l2 * l3)

@@ -141,3 +141,39 @@ def test_training_envs_use_the_batched_adapter_for_several_envs():
     assert isinstance(one, DummyVecEnv) and one.num_envs == 1
     # the first env of the batch sees the same episode as the single training env (both seeded 3)
     np.testing.assert_allclose(many.reset()[0], one.reset()[0], rtol=0, atol=0)
+
+
+def test_behaviour_cloning_warm_start_makes_the_direct_agent_imitate_the_planner():
+    """bc_warmstart: the untrained direct PPO actor is far from the tuned planner, the cloned one close
+    to it on fresh observations (not those it was fitted on)."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    from cc_rl import ENV_ID
+    from cc_rl.policies import make_policy
+    from cc_rl.sb3 import behaviour_clone
+    from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+    make = lambda seed: make_sb3_vec_env(ENV_ID, n_envs=8, seed=seed, scenario="random")  # noqa: E731
+    model = PPO("MlpPolicy", make(0), seed=0, policy_kwargs={"net_arch": [64, 64]}, device="cpu")
+    env = gym.make(ENV_ID, scenario="random")
+    planner = make_policy("tuned", env)
+    obs = []
+    o, _ = env.reset(seed=777)
+    for t in range(300):
+        obs.append(o)
+        o, _, te, tr, _ = env.step(planner.predict(o)[0])
+        if te or tr:
+            o, _ = env.reset(seed=778 + t)
+    obs = np.array(obs)
+    target = planner.predict(obs)[0]
+
+    def gap():
+        return float(np.mean((model.predict(obs, deterministic=True)[0] - target) ** 2))
+
+    before = gap()
+    res = behaviour_clone(model, lambda: make(1), planner="tuned", n_steps=8000, epochs=15, seed=0)
+    assert res["mse_after"] < 0.2 * res["mse_before"]
+    assert gap() < 0.25 * before and gap() < 0.05
+    with pytest.raises(ValueError, match="DIRECT"):
+        behaviour_clone(model, lambda: make_sb3_vec_env("cc_rl/TendonArmAvoidResidual-v1", n_envs=2, seed=0), n_steps=10)

@@ -4,10 +4,10 @@ The single env (:mod:`cc_rl.envs.tendon_arm_avoid`) and the batched VectorEnv bo
 :class:`BatchSim`; nothing else in the project advances an arm. The maths mirrors the readable numpy
 references, and ``tests/test_core.py`` holds every kernel equal to them:
 
-* kinematics (model.md §1) -> :mod:`cc_rl.kinematics` (the stable bending-vector form ``u, v``,
+* kinematics (docs/model.md §1) -> :mod:`cc_rl.kinematics` (the stable bending-vector form ``u, v``,
   even functions ``g1, g2`` with a series below ``w < 1e-2``), to 1e-12;
-* EKF step (model.md §4, eq. 13) -> :mod:`cc_rl.estimation`, to 1e-9 over whole trajectories;
-* potential-field planner (model.md §5) -> :mod:`cc_rl.planner`, to 1e-9.
+* EKF step (docs/model.md §4, eq. 13) -> :mod:`cc_rl.estimation`, to 1e-9 over whole trajectories;
+* potential-field planner (docs/model.md §5) -> :mod:`cc_rl.planner`, to 1e-9.
 
 Kernels are ``@njit(cache=True)`` with fastmath OFF (results match numpy to ~1e-12) and
 ``error_model="numpy"`` (a division by zero gives inf/nan like numpy instead of raising). Nothing is
@@ -36,11 +36,13 @@ Step semantics (docs/architecture.md), for each arm ``i`` at step ``t -> t+1``:
 5. Observation (float32, clipped to :attr:`BatchSim.obs_low`/``obs_high``), reward, flags, info;
    the residual variant computes the next ``base``.
 
-Reward (TaskConfig): ``r = -distance_weight_1_m * |p_tip_true - goal| - collision_penalty * collided
-- effort_weight * mean(a^2)`` with ``a`` the applied action. ``is_success`` is evaluated at every step
-as (no collision so far in the episode) and (true tip error < goal_tolerance_m); it is meaningful at
-the episode's last step. ``terminated = collided and terminate_on_collision``; ``truncated`` = the step
-count reached ``max_episode_steps`` and not terminated. Stepping an arm past its last step keeps the
+Reward (TaskConfig): ``r = -(w_d min(e / distance_scale_m, 1) + w_g [e >= goal_tolerance_m] +
+effort_weight mean(a^2)) - collision_penalty * collided`` with ``e`` the true tip error and ``a`` the
+applied action; ``collision_penalty`` is ``(T + 1) c_max`` in ``"penalty"`` mode, 0 in
+``"constrained"`` mode. ``is_success`` is evaluated at every step as (no collision so far in the
+episode) and (true tip error < goal_tolerance_m); it is meaningful at the episode's last step.
+``terminated = collided`` in ``"penalty"`` mode; ``truncated`` = the step count reached
+``max_episode_steps`` and not terminated. Stepping an arm past its last step keeps the
 last obstacle/noise row (no out-of-bounds read); auto-reset is the caller's job (``load_episode``).
 """
 
@@ -86,7 +88,8 @@ P_C, P_ETA, P_RHO0, P_DAMP, P_WHOLE, P_NPSP = 8, 9, 10, 11, 12, 13
 P_TOL, P_TERM, P_DSCALE, P_PEN, P_WE = 14, 15, 16, 17, 18
 P_RES, P_RESSCALE, P_T, P_K, P_NBODY, P_P0 = 19, 20, 21, 22, 23, 24
 P_QC, P_QH = 25, 26  # centre and half-width of the tendon range (the q_hat scale)
-N_PARAMS = 27
+P_WD, P_WG = 27, 28  # distance and goal weights of the step cost
+N_PARAMS = 29
 # state (N, S) float64
 S_Q, S_X, S_P, S_PREV, S_BASE, S_Y, S_YVALID = 0, 3, 6, 15, 18, 21, 24
 N_STATE = 25
@@ -189,7 +192,8 @@ def decode_observation(obs: np.ndarray, arm: ArmConfig, max_obstacles: int, resi
     """The physical quantities (SI units, float64) a planner reads from observations ``obs`` (n, dim):
     ``q_hat`` (n, 3) m, ``goal`` (n, 3) m, ``obstacle_pos`` (n, K, 3) m, ``obstacle_present`` (n, K)
     bool, ``obstacle_vel`` (n, K, 3) m/s, ``obstacle_radius`` (n, K) m, ``q_std`` (n, 3) m. The same
-    float operations as the step kernel's base planner, so a planner on them reproduces its base."""
+    float operations as the step kernel's base planner, so a planner on them reproduces its base (to
+    ~1e-9: the two planners' 3x3 solves differ in rounding)."""
     o = np.asarray(obs, dtype=np.float64)
     lay = obs_layout(max_obstacles, residual)
     centre, half = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
@@ -699,7 +703,7 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
     if prm[P_RES] > 0.5:
         # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
         # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
-        # exactly (decode_observation: the same float operations).
+        # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).
         seen = ubuf[3 : 9 + 4 * K]  # scratch after the 3 planner outputs (no allocation per step)
         g0 = 10 + 3 * len(OBS_PSP_XI)
         s0 = g0 + 6
@@ -975,7 +979,9 @@ def _step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, f
         info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
         # 5. reward, flags, observation, next base
         tip_err = info[i, I_TIPERR]
-        cost = min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
+        cost = prm[P_WD] * min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
+        if not tip_err < prm[P_TOL]:
+            cost += prm[P_WG]
         rew[i] = -cost - prm[P_PEN] if coll else -cost
         term = coll and prm[P_TERM] > 0.5
         flags[i, 0] = term
@@ -1051,6 +1057,7 @@ class BatchSim:
         prm[P_DAMP], prm[P_WHOLE], prm[P_NPSP] = planner.damping, float(planner.whole_body), planner.n_psp
         prm[P_TOL], prm[P_TERM] = task.goal_tolerance_m, float(task.terminate_on_collision)
         prm[P_DSCALE], prm[P_PEN], prm[P_WE] = task.distance_scale_m, task.collision_penalty, task.effort_weight
+        prm[P_WD], prm[P_WG] = task.distance_weight, task.goal_weight
         prm[P_QC], prm[P_QH] = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
         prm[P_RES] = float(self.residual)
         prm[P_RESSCALE] = 0.0 if residual_scale is None else float(residual_scale)

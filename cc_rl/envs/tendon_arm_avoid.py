@@ -33,8 +33,8 @@ in [-1, 1]^3, ``r = (target - base) / 2`` applies any target action. Tendon spee
 
 ## Observation Space
 
-``Box(low, high, (16 + 12 K + 3 + 3 [residual],), float32)`` with ``K = max_obstacles``: 61 entries
-(direct) or 64 (residual) with the default ``K = 3``. Every entry is of order 1 through the FIXED scale
+``Box(low, high, (28 + 12 K [+ 3 residual],), float32)`` with ``K = max_obstacles``: 64 entries
+(direct) or 67 (residual) with the default ``K = 3``. Every entry is of order 1 through the FIXED scale
 below (no running statistics: the env is stationary and reproducible); values are clipped to the
 bounds. Layout: :func:`cc_rl.envs.core.obs_layout`; :func:`cc_rl.envs.core.decode_observation`
 turns an observation back into SI units.
@@ -48,7 +48,7 @@ turns an observation back into SI units.
 | 10-18 | psp_hat | / 0.1 m | ±5 | estimated points subjected to potential at ``xi = 1, 2/3, 1/3`` (tip first) |
 | 19-21 | goal | / 0.1 m | ±5 | goal of the tip (base frame) |
 | 22-24 | goal_error_hat | / 0.05 m | ±5 | goal minus the estimated tip |
-| 25-(25+12K) | obstacles | see right | see right | per slot (12): tracked centre (3, / 0.1 m, ±5), tracked velocity (3, / 0.05 m/s, ±20), radius (1, / 0.01 m, [0, 50]), present flag (1), estimated clearance between the ESTIMATED body (11 points on the EKF estimate, nominal model) and the tracked sphere (1, / 0.05 m, [-1, 4]), unit vector from the closest estimated body point to the tracked centre (3); an empty slot is zeros with clearance 4 |
+| 25-(24+12K) | obstacles | see right | see right | per slot (12): tracked centre (3, / 0.1 m, ±5), tracked velocity (3, / 0.05 m/s, ±20), radius (1, / 0.01 m, [0, 50]), present flag (1), estimated clearance between the ESTIMATED body (11 points on the EKF estimate, nominal model) and the tracked sphere (1, / 0.05 m, [-1, 4]), unit vector from the closest estimated body point to the tracked centre (3); an empty slot is zeros with clearance 4 |
 | next 3 | prev_action | - | ±1 | previous applied action |
 | last 3 | base_action | - | ±1 | residual variant only: the base planner's action for this step |
 
@@ -61,15 +61,17 @@ episode's tracker noise).
 Per step, on the TRUE arm (``task`` config), with ``e`` the true tip-to-goal distance and ``a`` the
 applied action:
 
-``r = -min(e / distance_scale_m, 1) - effort_weight * mean(a²) - collision_penalty * collided``
+``r = -distance_weight min(e / distance_scale_m, 1) - goal_weight [e >= goal_tolerance_m]
+- effort_weight mean(a²) - collision_penalty * collided``
 
-(defaults ``distance_scale_m = 0.1``, ``effort_weight = 0.05``). Each step costs at most
-``c_max = 1 + effort_weight``. ``task.reward_mode``:
+(defaults 0.5, 0.1 m, 0.5, 10 mm, 0.05): the distance term leads the tip to the goal from afar, the
+indicator pays for what success asks. Each step costs at most
+``c_max = distance_weight + goal_weight + effort_weight`` (1.05). ``task.reward_mode``:
 
 * ``"penalty"`` (default): a collision ends the episode and its step pays
-  ``collision_penalty = (max_episode_steps + 1) * c_max`` (= 421 by default). Every collision-free
-  episode returns at least ``-T c_max``, every collided one less than ``-(T + 1) c_max``: colliding
-  never pays, whatever happened before.
+  ``collision_penalty = (max_episode_steps + 1) * c_max`` (= 421.05 by default). Every collision-free
+  episode returns at least ``-T c_max``, every collided one at most ``-(T + 1) c_max``: colliding
+  never pays, whatever happened before (undiscounted returns).
 * ``"constrained"``: collisions neither end the episode nor pay a penalty; ``info["cost"]`` (1.0 per
   colliding step) is the constraint signal, Safety-Gymnasium style.
 

@@ -1,7 +1,7 @@
 """Batched ``gymnasium.vector.VectorEnv`` of TendonArmAvoid over ONE :class:`~cc_rl.envs.core.BatchSim`.
 
 ``gymnasium.make_vec("cc_rl/TendonArmAvoid-v1", num_envs=N, **env_kwargs)`` returns
-:class:`TendonArmAvoidVectorEnv` (``...Residual-v0`` -> :class:`TendonArmAvoidResidualVectorEnv`);
+:class:`TendonArmAvoidVectorEnv` (``...Residual-v1`` -> :class:`TendonArmAvoidResidualVectorEnv`);
 they take exactly the single env's configuration (``config=...`` and flat/nested kwargs, resolved by
 the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
 

@@ -1,0 +1,493 @@
+"""Train SB3 agents (SAC, TD3, PPO) on the cc_rl benchmark, rl-baselines3-zoo style.
+
+    python train.py --algo sac --scenario paper-body --seed 0 -n 300000 --progress
+    python train.py --algo sac --scenario paper-body --seed 0 --resume        # continue the same run
+
+Each run writes ``<log-folder>/<algo>/<scenario>_<residual|direct>_seed<k>/``:
+
+* ``config.json`` — resolved hyperparameters, env id/kwargs, seeds, command line(s), versions; it is
+  the metadata ``evaluate.py`` uses to rebuild the env a model was trained on;
+* ``final_model.zip`` (end of training), ``best_model.zip`` (best periodic validation:
+  success rate - collision rate, then return), ``evaluations.json`` (the validation curve);
+* ``checkpoints/rl_model_<steps>_steps.zip`` (+ ``rl_model_replay_buffer_<steps>_steps.pkl`` for
+  SAC/TD3), also written on Ctrl-C / SIGTERM; ``--resume`` continues from the newest readable one;
+* ``tb/`` — tensorboard: SB3's own scalars plus ``eval/success_rate``, ``eval/collision_rate``,
+  ``eval/mean_min_clearance_m`` from validation episodes on held-out seeds.
+
+Seeds: ``--seed k`` (0 <= k < 1e6) seeds SB3 and the training envs (env i: reset seed k + i, then its own
+rng); validation uses reset seeds 5_000_000 + 10_000 (k % 500) + i; ``evaluate.py`` uses
+10_000_000 + 100_000 seed + i. The three ranges never meet (asserted in ``cc_rl.policies``).
+
+Residual learning (default, env ``cc_rl/TendonArmAvoidResidual-v1``): the agent outputs a residual
+``r`` and the env applies ``clip(planner + residual_scale * r)``. Two traps are handled by the YAML
+defaults (``configs/hyperparams/*.yml``, key ``cc_rl/TendonArmAvoidResidual-v1``):
+``zero_init_actor: true`` zeroes the actor's output layer, so the untrained agent IS the planner; and
+``policy_warmup: true`` makes SAC/TD3 use the policy's own (near-zero + noise) actions during the
+``learning_starts`` warm-up instead of uniform random actions, which would swamp the planner and
+fill the replay buffer with collisions. SAC's initial exploration std is set by ``actor_log_std_init``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+from cc_rl import ENV_ID as ENV_DIRECT
+from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
+from cc_rl.cli import UserError, run_cli
+
+from cc_rl.resources import config_dir  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
+DEFAULT_CONF_DIR = config_dir() / "hyperparams"
+ALGOS = ("sac", "td3", "ppo")
+#: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
+SPECIAL_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std", "env_kwargs", "zero_init_actor", "actor_log_std_init",
+                "policy_warmup", "normalize_reward", "bc_warmstart", "obs_ablation")
+
+
+def env_id_for(residual: bool) -> str:
+    """The registered env id of the residual or direct variant."""
+    return ENV_RESIDUAL if residual else ENV_DIRECT
+
+
+def run_dir_for(log_folder: str | Path, algo: str, scenario: str, residual: bool, seed: int) -> Path:
+    """``<log-folder>/<algo>/<scenario>_<residual|direct>_seed<k>``."""
+    return Path(log_folder) / algo / f"{scenario}_{'residual' if residual else 'direct'}_seed{seed}"
+
+
+def parse_kv(items: Optional[Sequence[str]], what: str) -> Dict[str, Any]:
+    """Zoo-style ``key:value`` pairs; values parsed as YAML scalars/flow collections."""
+    import yaml
+
+    out: Dict[str, Any] = {}
+    for it in items or []:
+        if ":" not in it:
+            raise UserError(f"{what} expects key:value pairs, got {it!r}")
+        k, v = it.split(":", 1)
+        if not k:
+            raise UserError(f"{what} has an empty key in {it!r}")
+        try:
+            out[k] = yaml.safe_load(v)
+        except yaml.YAMLError:
+            raise UserError(f"{what}: cannot parse value of {k!r}: {v!r}") from None
+    return out
+
+
+def load_hyperparams(conf_file: str | Path, algo: str, scenario: str, residual: bool) -> Dict[str, Any]:
+    """Merge the YAML sections ``default`` < env id < scenario (zoo convention: keyed by env id)."""
+    import yaml
+
+    p = Path(conf_file)
+    if not p.is_file():
+        raise UserError(f"hyperparameter file {p} not found")
+    try:
+        data = yaml.safe_load(p.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise UserError(f"hyperparameter file {p} is not valid YAML: {str(e).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise UserError(f"hyperparameter file {p} must be a mapping of sections")
+    hp: Dict[str, Any] = {}
+    for key in ("default", env_id_for(residual), scenario):
+        sec = data.get(key) or {}
+        if not isinstance(sec, dict):
+            raise UserError(f"section {key!r} of {p} must be a mapping")
+        for k, v in sec.items():
+            if k == "env_kwargs":
+                hp.setdefault("env_kwargs", {}).update(v or {})
+            else:
+                hp[k] = v
+    return hp
+
+
+def _policy_kwargs(v: Any) -> Dict[str, Any]:
+    """policy_kwargs from YAML: a mapping, or a zoo-style ``"dict(...)"`` string (nn.* allowed)."""
+    import torch as th
+
+    if isinstance(v, dict):
+        out = dict(v)
+    elif isinstance(v, str):
+        try:
+            out = eval(v, {"__builtins__": {}}, {"dict": dict, "nn": th.nn})  # noqa: S307 - trusted config file
+        except Exception as e:  # noqa: BLE001
+            raise UserError(f"cannot parse policy_kwargs {v!r}: {e}") from None
+    else:
+        raise UserError(f"policy_kwargs must be a mapping, got {v!r}")
+    if isinstance(out.get("activation_fn"), str):
+        name = out["activation_fn"]
+        fn = getattr(th.nn, name, None)
+        if fn is None:
+            raise UserError(f"unknown activation_fn {name!r} in policy_kwargs")
+        out["activation_fn"] = fn
+    return out
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (str, int, float, bool)) or x is None:
+        return x
+    if isinstance(x, type):
+        return f"{x.__module__}.{x.__qualname__}"
+    return repr(x)
+
+
+def make_env_fn(env_id: str, scenario: str, env_kwargs: Dict[str, Any], obs_ablation: Optional[str] = None):
+    """A zero-argument constructor of one env (for SB3's make_vec_env and the evaluators);
+    ``obs_ablation`` (:mod:`cc_rl.ablation`) wraps it in the ablation's observation."""
+    import gymnasium as gym
+
+    import cc_rl  # noqa: F401  (registers the env ids)
+
+    def _make() -> Any:
+        env = gym.make(env_id, scenario=scenario, **env_kwargs)
+        if obs_ablation is not None:
+            from cc_rl.ablation import RawObservation
+
+            env = RawObservation(env)
+        return env
+
+    return _make
+
+
+def make_training_vec_env(cfg: Dict[str, Any], env_fn: Any) -> Any:
+    """SB3 VecEnv of the training envs: ``n_envs > 1`` -> one batched simulator
+    (:class:`cc_rl.sb3_vec_env.CCRLVecEnv`, the same episodes as DummyVecEnv over single envs seeded
+    ``seed + i``, with VecMonitor-style episode statistics); ``n_envs == 1`` -> DummyVecEnv + Monitor."""
+    if cfg["n_envs"] > 1:
+        from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+        return make_sb3_vec_env(cfg["env_id"], n_envs=cfg["n_envs"], seed=cfg["seed"], scenario=cfg["scenario"], **cfg["env_kwargs"])
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    return make_vec_env(env_fn, n_envs=1, seed=cfg["seed"], vec_env_cls=DummyVecEnv)
+
+
+def latest_checkpoint(ckpt_dir: Path) -> List[Tuple[int, Path]]:
+    """Checkpoints ``rl_model_<N>_steps.zip`` in ``ckpt_dir``, newest first."""
+    out = []
+    for p in ckpt_dir.glob("rl_model_*_steps.zip"):
+        m = re.fullmatch(r"rl_model_(\d+)_steps\.zip", p.name)
+        if m:
+            out.append((int(m.group(1)), p))
+    return sorted(out, reverse=True)
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=5).stdout.strip() or "unknown"
+    except Exception:  # noqa: BLE001
+        return "unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description="Train SB3 agents on cc_rl (rl-baselines3-zoo style flags).")
+    ap.add_argument("--algo", required=True, help=f"one of {list(ALGOS)}")
+    ap.add_argument("--scenario", default="paper-body", help="scenario name (cc_rl.scenarios.SCENARIOS)")
+    ap.add_argument("--residual", dest="residual", action="store_true", default=True, help="residual on the planner (default)")
+    ap.add_argument("--no-residual", dest="residual", action="store_false", help="direct control (no planner)")
+    ap.add_argument("-n", "--n-timesteps", type=int, default=-1, help="total env steps (default: YAML n_timesteps)")
+    ap.add_argument("--seed", type=int, default=0, help="training seed, 0 <= seed < 1e6")
+    ap.add_argument("-f", "--log-folder", default="logs", help="root of the run folders")
+    ap.add_argument("-conf", "--conf-file", default=None, help="hyperparameter YAML (default configs/hyperparams/<algo>.yml)")
+    ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override hyperparameters")
+    ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="extra gym.make kwargs")
+    ap.add_argument("--n-envs", type=int, default=-1, help="training envs (default: YAML n_envs or 1)")
+    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of this run")
+    ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
+    ap.add_argument("--eval-episodes", type=int, default=20, help="validation episodes")
+    ap.add_argument("--save-freq", type=int, default=50_000, help="checkpoint every N env steps (<= 0: only at exit)")
+    ap.add_argument("--progress", action="store_true", help="SB3 progress bar (tqdm + rich)")
+    ap.add_argument("--num-threads", type=int, default=1, help="torch threads (1 lets seeds run in parallel)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--log-interval", type=int, default=-1, help="SB3 log interval (episodes / PPO iterations)")
+    ap.add_argument("-v", "--verbose", type=int, default=1)
+    return ap
+
+
+def resolve(args: argparse.Namespace) -> Dict[str, Any]:
+    """Validate the arguments and resolve the full run configuration (json-able except policy_kwargs)."""
+    from cc_rl.policies import check_train_seed
+    from cc_rl.scenarios import SCENARIOS
+
+    algo = args.algo.lower()
+    if algo not in ALGOS:
+        raise UserError(f"unknown algo {args.algo!r}; valid: {list(ALGOS)}")
+    if args.scenario not in SCENARIOS:
+        raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")
+    try:
+        check_train_seed(args.seed)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    conf = Path(args.conf_file) if args.conf_file else DEFAULT_CONF_DIR / f"{algo}.yml"
+    hp = load_hyperparams(conf, algo, args.scenario, args.residual)
+    over = parse_kv(args.hyperparams, "--hyperparams")
+    if "env_kwargs" in over:
+        hp.setdefault("env_kwargs", {}).update(over.pop("env_kwargs") or {})
+    hp.update(over)
+    env_kwargs = dict(hp.pop("env_kwargs", {}) or {})
+    env_kwargs.update(parse_kv(args.env_kwargs, "--env-kwargs"))
+    n_timesteps = int(args.n_timesteps if args.n_timesteps > 0 else hp.pop("n_timesteps", 100_000))
+    hp.pop("n_timesteps", None)
+    n_envs = int(args.n_envs if args.n_envs > 0 else hp.pop("n_envs", 1))
+    hp.pop("n_envs", None)
+    if n_timesteps < 1 or n_envs < 1:
+        raise UserError("n_timesteps and n_envs must be >= 1")
+    if args.eval_episodes < 1 and args.eval_freq > 0:
+        raise UserError("--eval-episodes must be >= 1")
+    return {
+        "algo": algo,
+        "scenario": args.scenario,
+        "residual": bool(args.residual),
+        "env_id": env_id_for(args.residual),
+        "env_kwargs": env_kwargs,
+        "seed": int(args.seed),
+        "n_timesteps": n_timesteps,
+        "n_envs": n_envs,
+        "hyperparams": hp,
+        "conf_file": str(conf),
+        "eval_freq": int(args.eval_freq),
+        "eval_episodes": int(args.eval_episodes),
+        "save_freq": int(args.save_freq),
+        "device": args.device,
+        "num_threads": int(args.num_threads),
+    }
+
+
+def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> Any:
+    """Construct a fresh SB3 model from the resolved config (including the residual-learning inits)."""
+    import numpy as np
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    from cc_rl.sb3 import WarmupSAC, WarmupTD3, zero_init_actor
+
+    hp = dict(cfg["hyperparams"])
+    policy = hp.pop("policy", "MlpPolicy")
+    noise_type = hp.pop("noise_type", None)
+    noise_std = float(hp.pop("noise_std", 0.1))
+    zero_init = bool(hp.pop("zero_init_actor", False))
+    log_std0 = hp.pop("actor_log_std_init", None)
+    warmup = bool(hp.pop("policy_warmup", False))
+    hp.pop("normalize_reward", None)  # applied to the training VecEnv (see _run)
+    hp.pop("obs_ablation", None)  # applied to the envs (see _run)
+    bc = hp.pop("bc_warmstart", None)
+    if "policy_kwargs" in hp:
+        hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
+    n_act = env.action_space.shape[0]
+    if noise_type == "normal":
+        hp["action_noise"] = NormalActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
+    elif noise_type == "ornstein-uhlenbeck":
+        hp["action_noise"] = OrnsteinUhlenbeckActionNoise(np.zeros(n_act), noise_std * np.ones(n_act))
+    elif noise_type is not None:
+        raise UserError(f"unknown noise_type {noise_type!r}; valid: ['normal', 'ornstein-uhlenbeck']")
+    algo = cfg["algo"]
+    cls = {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO}[algo]
+    if algo != "ppo":
+        hp["policy_warmup"] = warmup
+    elif warmup:
+        raise UserError("policy_warmup applies to sac/td3 only (PPO has no random warm-up)")
+    try:
+        model = cls(policy, env, seed=cfg["seed"], tensorboard_log=str(tb_dir), device=cfg["device"], verbose=verbose, **hp)
+    except TypeError as e:
+        raise UserError(f"bad hyperparameter for {algo}: {e}") from None
+    if zero_init:
+        zero_init_actor(model, log_std=None if log_std0 is None else float(log_std0))
+    if bc:
+        if cfg["residual"]:
+            raise UserError("bc_warmstart is for the direct variant (--no-residual); the residual agent starts as its base")
+        if not isinstance(bc, dict):
+            raise UserError(f"bc_warmstart must be a mapping (planner, steps, epochs, learning_rate, batch_size), got {bc!r}")
+        from cc_rl.sb3 import behaviour_clone
+        from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+        known = {"planner", "steps", "epochs", "learning_rate", "batch_size"}
+        if set(bc) - known:
+            raise UserError(f"unknown bc_warmstart key(s) {sorted(set(bc) - known)}; valid: {sorted(known)}")
+        bc_seed = (cfg["seed"] + 500_000) % 1_000_000  # training seeds, away from the training envs' own
+        res = behaviour_clone(
+            model, lambda: make_sb3_vec_env(cfg["env_id"], n_envs=16, seed=bc_seed, scenario=cfg["scenario"], **cfg["env_kwargs"]),
+            planner=str(bc.get("planner", "tuned")), n_steps=int(bc.get("steps", 51_200)), epochs=int(bc.get("epochs", 10)),
+            learning_rate=float(bc.get("learning_rate", 1e-3)), batch_size=int(bc.get("batch_size", 256)), seed=cfg["seed"],
+        )
+        cfg["bc_warmstart_result"] = res
+        if verbose:
+            print(f"behaviour cloning of {bc.get('planner', 'tuned')}: MSE {res['mse_before']:.4f} -> {res['mse_after']:.4f} on {res['samples']} samples")
+    return model
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    return run_cli(build_parser(), _run, argv)
+
+
+def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    cfg = resolve(args)
+    import numpy as np
+    import torch as th
+    import stable_baselines3
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from cc_rl.policies import validation_seeds
+    from cc_rl.sb3 import BenchmarkEvalCallback, WarmupSAC, WarmupTD3, save_atomic, write_json_atomic
+
+    th.set_num_threads(max(1, cfg["num_threads"]))
+    run_dir = run_dir_for(args.log_folder, cfg["algo"], cfg["scenario"], cfg["residual"], cfg["seed"])
+    ckpt_dir, tb_dir = run_dir / "checkpoints", run_dir / "tb"
+    cfg_path = run_dir / "config.json"
+    command = "python train.py " + " ".join(argv)
+
+    if args.resume:
+        if not cfg_path.is_file():
+            raise UserError(f"--resume: no run to resume at {run_dir} (config.json missing)")
+        try:
+            saved = json.loads(cfg_path.read_text())
+        except ValueError:
+            raise UserError(f"--resume: {cfg_path} is corrupt") from None
+        # The run's identity and hyperparameters come from the saved config; only the length may grow.
+        n_req = cfg["n_timesteps"] if args.n_timesteps > 0 else saved["n_timesteps"]
+        saved["commands"] = saved.get("commands", []) + [command]
+        saved["n_timesteps"] = int(n_req)
+        for k in ("eval_freq", "eval_episodes", "save_freq", "device", "num_threads"):
+            saved[k] = cfg[k]
+        cfg = saved
+    else:
+        if cfg_path.exists() or latest_checkpoint(ckpt_dir):
+            raise UserError(f"run folder {run_dir} already exists; use --resume, another --seed or -f")
+        cfg["commands"] = [command]
+
+    obs_ablation = cfg["hyperparams"].get("obs_ablation")
+    if obs_ablation is not None:
+        from cc_rl.ablation import check
+
+        try:
+            check(obs_ablation)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    try:
+        env_fn = make_env_fn(cfg["env_id"], cfg["scenario"], cfg["env_kwargs"], obs_ablation)
+        probe = env_fn()
+    except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
+        raise UserError(f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    cfg["observation_shape"] = list(probe.observation_space.shape)
+    cfg["action_shape"] = list(probe.action_space.shape)
+    probe.close()
+    vec = make_training_vec_env(cfg, env_fn)
+    if obs_ablation is not None and cfg["n_envs"] > 1:  # the batched adapter: wrap it (single envs are wrapped by env_fn)
+        from cc_rl.ablation import RawObservationVecEnv
+
+        vec = RawObservationVecEnv(vec)
+    if cfg["hyperparams"].get("normalize_reward"):
+        # Only the reward is scaled (by the running std of the discounted return), for the value
+        # loss; observations are already of order 1 by the env's fixed scales and stay as they are.
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        vec = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=float(cfg["hyperparams"].get("gamma", 0.99)))
+
+    algo_cls = {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO}[cfg["algo"]]
+    model = None
+    if args.resume:
+        for steps, path in latest_checkpoint(ckpt_dir):
+            try:
+                model = algo_cls.load(str(path), env=vec, device=cfg["device"], tensorboard_log=str(tb_dir))
+            except Exception as e:  # noqa: BLE001 - a truncated checkpoint: fall back to the previous one
+                print(f"warning: cannot load checkpoint {path.name} ({type(e).__name__}); trying an older one", file=sys.stderr)
+                continue
+            rb = ckpt_dir / f"rl_model_replay_buffer_{steps}_steps.pkl"
+            if cfg["algo"] != "ppo":
+                if rb.is_file():
+                    model.load_replay_buffer(str(rb))
+                else:
+                    print(f"warning: no replay buffer for checkpoint {path.name}; resuming with an empty buffer", file=sys.stderr)
+            print(f"resuming {run_dir} from {path.name} (num_timesteps={model.num_timesteps})")
+            break
+        if model is None:
+            raise UserError(f"--resume: no readable checkpoint in {ckpt_dir}")
+    else:
+        model = build_model(cfg, vec, tb_dir, args.verbose)
+
+    cfg["versions"] = {"stable_baselines3": stable_baselines3.__version__, "torch": th.__version__, "numpy": np.__version__, "python": sys.version.split()[0]}
+    cfg["git_commit"] = _git_commit()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(cfg_path, _jsonable(cfg))
+
+    callbacks = []
+    save_freq = cfg["save_freq"]
+    if save_freq > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(1, save_freq // cfg["n_envs"]),
+                save_path=str(ckpt_dir),
+                name_prefix="rl_model",
+                save_replay_buffer=cfg["algo"] != "ppo",
+                verbose=0,
+            )
+        )
+    if cfg["eval_freq"] > 0:
+        n_eval_envs = min(8, cfg["eval_episodes"])
+        callbacks.append(
+            BenchmarkEvalCallback(
+                lambda: [env_fn() for _ in range(n_eval_envs)],
+                validation_seeds(cfg["seed"], cfg["eval_episodes"]),
+                eval_freq=cfg["eval_freq"],
+                best_model_save_path=str(run_dir),
+                log_path=str(run_dir),
+                verbose=args.verbose,
+            )
+        )
+
+    remaining = cfg["n_timesteps"] - model.num_timesteps
+    interrupted: Dict[str, Any] = {}
+
+    def _on_sigterm(signum: int, frame: Any) -> None:
+        interrupted["signal"] = signum
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    t0, n0 = time.time(), model.num_timesteps
+    try:
+        if remaining > 0:
+            kw: Dict[str, Any] = {}
+            if args.log_interval > 0:
+                kw["log_interval"] = args.log_interval
+            model.learn(
+                total_timesteps=remaining,
+                callback=CallbackList(callbacks),
+                reset_num_timesteps=False,
+                tb_log_name=cfg["algo"].upper(),
+                progress_bar=args.progress,
+                **kw,
+            )
+    except KeyboardInterrupt:
+        n = model.num_timesteps
+        save_atomic(model, ckpt_dir / f"rl_model_{n}_steps.zip", ckpt_dir / f"rl_model_replay_buffer_{n}_steps.pkl" if cfg["algo"] != "ppo" else None)
+        print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
+        return 143 if interrupted.get("signal") == signal.SIGTERM else 130
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        vec.close()
+    dt = max(time.time() - t0, 1e-9)
+    sps = (model.num_timesteps - n0) / dt
+    save_atomic(model, run_dir / "final_model.zip")
+    n = model.num_timesteps
+    save_atomic(model, ckpt_dir / f"rl_model_{n}_steps.zip", ckpt_dir / f"rl_model_replay_buffer_{n}_steps.pkl" if cfg["algo"] != "ppo" else None)
+    cfg["final_num_timesteps"] = int(n)
+    cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))
+    write_json_atomic(cfg_path, _jsonable(cfg))
+    print(f"done: {run_dir} num_timesteps={n} ({sps:.0f} steps/s this session)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""cc_rl.learnability: the benchmark script end to end on a tiny budget, its verdict and its errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cc_rl import learnability as L
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _stat(mean):
+    return {"mean": mean, "ci_low": mean - 0.05, "ci_high": mean + 0.05, "n": 100}
+
+
+def _report(base, agent):
+    return {"base": {"success_rate": _stat(base[0]), "collision_rate": _stat(base[1])},
+            "pooled_best": {"success_rate": _stat(agent[0]), "collision_rate": _stat(agent[1])}, "agents": {"seed0_best": {}}}
+
+
+def test_verdict_needs_a_quarter_fewer_collisions_at_equal_or_better_success():
+    assert L.verdict(_report((0.2, 0.8), (0.2, 0.6)))["reached"]  # exactly a quarter, same success
+    assert not L.verdict(_report((0.2, 0.8), (0.2, 0.61)))["reached"]  # just short of a quarter
+    v = L.verdict(_report((0.2, 0.8), (0.19, 0.2)))
+    assert not v["reached"] and not v["success_not_worse"] and v["relative_collision_cut"] == pytest.approx(0.75)
+    assert not L.verdict({"base": _report((0.2, 0.8), (0, 0))["base"]})["reached"]  # no model
+
+
+def test_summary_table_lists_the_default_first_then_the_ablations(tmp_path):
+    for name, agent in (("ablation-gsde", (0.1, 0.7)), ("residual-ppo-tuned", (0.3, 0.4))):
+        r = _report((0.2, 0.8), agent)
+        r["verdict_best"] = L.verdict(r)
+        (tmp_path / f"{name}.json").write_text(json.dumps(r))
+    rows = L.summarize(tmp_path).splitlines()
+    assert rows[2].startswith("| `residual-ppo-tuned`") and "reached" in rows[2] and "50 %" in rows[2]
+    assert rows[3].startswith("| `ablation-gsde`") and "gSDE" in rows[3] and "not reached" in rows[3]
+
+
+def _cli(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "cc_rl.learnability", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_tiny_run_trains_evaluates_and_reports(tmp_path):
+    out = _cli("--root", str(tmp_path), "--name", "tiny", "--steps", "1024", "--seeds", "0", "--n-envs", "8",
+               "--episodes", "4", "--eval-freq", "512", "--eval-episodes", "2", "-params", "n_steps:64", "batch_size:128", "n_epochs:1")
+    assert out.returncode == 0, out.stderr + out.stdout
+    rep = json.loads((tmp_path / "tiny" / "report.json").read_text())
+    assert rep["base"]["episodes"] == 4 and {"seed0_best", "seed0_final"} <= set(rep["agents"])
+    assert "verdict_best" in rep and ("NOT reached" in out.stdout or "REACHED" in out.stdout)
+    assert (tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "best_model.zip").is_file()
+    again = _cli("--root", str(tmp_path), "--name", "tiny", "--steps", "1024", "--seeds", "0", "--n-envs", "8", "--episodes", "4")
+    assert again.returncode == 0 and "finished run found, not retrained" in again.stdout
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--base", "lqr"], "unknown base planner 'lqr'"),
+    (["--ablation", "nope"], "unknown ablation 'nope'"),
+    (["--residual-scale", "0"], "--residual-scale must be"),
+    (["--steps", "0"], "--steps must be >= 1"),
+    (["--scenario", "moon"], "unknown scenario 'moon'"),
+])
+def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg):
+    out = _cli("--root", str(tmp_path), *args, timeout=60)
+    assert out.returncode == 2 and msg in out.stderr and "Traceback" not in out.stderr
+    assert not any(tmp_path.iterdir())
