@@ -790,12 +790,9 @@ def _certify_nb(obs_pos, present, radius, stride, margin_hold, margin, q0, grid,
         for r in range(m):  # holding the target
             if when[r] < n_arr - stride:
                 continue
-            v = _polyline_check_nb(pts, pc, sph, centres[r, 0], centres[r, 1], centres[r, 2], thr[r], guard)
-            if v == -1:
-                verdict = -1
+            verdict = min(verdict, _polyline_check_nb(pts, pc, sph, centres[r, 0], centres[r, 1], centres[r, 2], thr[r], guard))
+            if verdict == -1:  # -1 (surely blocked) outranks 0 (undecided), which outranks 1 (surely clear)
                 break
-            if v == 0:
-                verdict = 0
         if verdict == -1:
             continue
         for t in range(min(n_arr, n)):  # moving towards it, every step
@@ -805,13 +802,10 @@ def _certify_nb(obs_pos, present, radius, stride, margin_hold, margin, q0, grid,
             _true_points_nb(qt, xi, d, scale, moving)
             for k in range(K):
                 if present[k]:
-                    v = _polyline_check_nb(moving, 0, msphere, obs_pos[t, k, 0], obs_pos[t, k, 1], obs_pos[t, k, 2],
-                                           radius[k] + body_radius + margin, guard)
-                    if v == -1:
-                        verdict = -1
+                    verdict = min(verdict, _polyline_check_nb(moving, 0, msphere, obs_pos[t, k, 0], obs_pos[t, k, 1], obs_pos[t, k, 2],
+                                                              radius[k] + body_radius + margin, guard))
+                    if verdict == -1:
                         break
-                    if v == 0:
-                        verdict = 0
             if verdict == -1:
                 break
         if verdict == -1:

@@ -328,6 +328,16 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     return model
 
 
+def _save_vecnormalize(vec: Any, path: Path) -> None:
+    """The reward normaliser's statistics (if ``vec`` is a VecNormalize), via a temporary file."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(vec, VecNormalize):
+        tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+        vec.save(str(tmp))
+        os.replace(tmp, path)
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     return run_cli(build_parser(), _run, argv)
 
@@ -410,6 +420,14 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
                     model.load_replay_buffer(str(rb))
                 else:
                     print(f"warning: no replay buffer for checkpoint {path.name}; resuming with an empty buffer", file=sys.stderr)
+            vn = ckpt_dir / f"rl_model_vecnormalize_{steps}_steps.pkl"
+            from stable_baselines3.common.vec_env import VecNormalize
+
+            if isinstance(vec, VecNormalize) and vn.is_file():  # the reward scale goes on where it was
+                vec = VecNormalize.load(str(vn), vec.venv)
+                model.set_env(vec)
+            elif isinstance(vec, VecNormalize):
+                print(f"warning: no reward normaliser saved with {path.name}; its statistics start afresh", file=sys.stderr)
             print(f"resuming {run_dir} from {path.name} (num_timesteps={model.num_timesteps})")
             break
         if model is None:
@@ -431,6 +449,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
                 save_path=str(ckpt_dir),
                 name_prefix="rl_model",
                 save_replay_buffer=cfg["algo"] != "ppo",
+                save_vecnormalize=True,  # the reward normaliser's statistics, when there is one
                 verbose=0,
             )
         )
@@ -472,6 +491,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     except KeyboardInterrupt:
         n = model.num_timesteps
         save_atomic(model, ckpt_dir / f"rl_model_{n}_steps.zip", ckpt_dir / f"rl_model_replay_buffer_{n}_steps.pkl" if cfg["algo"] != "ppo" else None)
+        _save_vecnormalize(vec, ckpt_dir / f"rl_model_vecnormalize_{n}_steps.pkl")
         print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
         return 143 if interrupted.get("signal") == signal.SIGTERM else 130
     finally:
@@ -482,6 +502,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     save_atomic(model, run_dir / "final_model.zip")
     n = model.num_timesteps
     save_atomic(model, ckpt_dir / f"rl_model_{n}_steps.zip", ckpt_dir / f"rl_model_replay_buffer_{n}_steps.pkl" if cfg["algo"] != "ppo" else None)
+    _save_vecnormalize(vec, ckpt_dir / f"rl_model_vecnormalize_{n}_steps.pkl")
     cfg["final_num_timesteps"] = int(n)
     cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))
     write_json_atomic(cfg_path, _jsonable(cfg))

@@ -231,11 +231,11 @@ def test_config_precedence_default_config_kwargs():
 
 
 # ------------------------------------------------------------------------------- residual == planner
-def _planner_on_obs(obs, env):
-    """The env's base planner called directly on what the observation shows (SI units decoded)."""
+def _planner_on_obs(obs, env, pl=None):
+    """A planner (default: the env's base) called directly on what the observation shows (SI units decoded)."""
     u = env.unwrapped
     seen = decode_observation(np.asarray(obs)[None], u.arm, u.sim.max_obstacles, u.sim.residual)
-    return planner.planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], u.planner, u.arm)
+    return planner.planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], pl or u.planner, u.arm)
 
 
 @pytest.mark.parametrize("base", ["tuned", "paper"])
@@ -265,7 +265,7 @@ def test_zero_residual_env_equals_plain_env_driven_by_the_planner():
     vmax = plain.arm.max_tendon_speed_m_s
     direct = plain.sim.layout["prev_action"].stop
     for t in range(plain.task.max_episode_steps):
-        u = _planner_on_obs(o2, plain)
+        u = _planner_on_obs(o2, plain, res.planner)  # the direct env has no base: drive it by the residual env's
         o1, r1, _, tr1, i1 = res.step(np.zeros(3))
         o2, r2, _, tr2, i2 = plain.step(u / vmax)
         np.testing.assert_allclose(o1[:direct], o2, atol=1e-6)  # the residual obs adds the next base action

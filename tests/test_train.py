@@ -172,8 +172,25 @@ def test_behaviour_cloning_warm_start_makes_the_direct_agent_imitate_the_planner
         return float(np.mean((model.predict(obs, deterministic=True)[0] - target) ** 2))
 
     before = gap()
-    res = behaviour_clone(model, lambda: make(1), planner="tuned", n_steps=8000, epochs=15, seed=0)
+    res = behaviour_clone(model, lambda: make(1), planner="tuned", n_steps=16000, epochs=20, seed=0)
     assert res["mse_after"] < 0.2 * res["mse_before"]
-    assert gap() < 0.25 * before and gap() < 0.05
+    assert gap() < 0.5 * before and gap() < 0.04
     with pytest.raises(ValueError, match="DIRECT"):
         behaviour_clone(model, lambda: make_sb3_vec_env("cc_rl/TendonArmAvoidResidual-v1", n_envs=2, seed=0), n_steps=10)
+
+
+def test_ppo_resume_restores_the_reward_normaliser(tmp_path, capsys):
+    """normalize_reward (the PPO default): its statistics are saved with every checkpoint and a resume
+    continues from them instead of starting afresh."""
+    import pickle
+
+    assert _train(tmp_path, "ppo", 256) == 0
+    ckpt = tmp_path / "ppo" / "paper-tip_residual_seed1" / "checkpoints"
+    first = sorted(ckpt.glob("rl_model_vecnormalize_*_steps.pkl"))
+    assert first, list(ckpt.iterdir())
+    n_first = pickle.loads(first[-1].read_bytes()).ret_rms.count
+    capsys.readouterr()
+    assert _train(tmp_path, "ppo", 512, resume=True) == 0
+    assert "start afresh" not in capsys.readouterr().err
+    last = max(ckpt.glob("rl_model_vecnormalize_*_steps.pkl"), key=lambda p: int(p.name.split("_")[3]))
+    assert pickle.loads(last.read_bytes()).ret_rms.count > n_first + 200  # continued, not restarted

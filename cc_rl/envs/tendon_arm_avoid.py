@@ -148,7 +148,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cc_rl import scenarios as _scenarios
-from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
+from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs import core
 
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
@@ -173,7 +173,8 @@ def default_config() -> Dict[str, Any]:
       variant, ``a = clip(base + residual_scale * r, -1, 1)`` (default 2: full authority).
     * ``base_planner`` (str or mapping): the residual variant's base, ``"tuned"`` (default),
       ``"paper"`` (Table I), ``"tip-only"``, or a mapping of PlannerConfig fields over Table I
-      (:func:`cc_rl.config.base_planner_config`).
+      (:func:`cc_rl.config.base_planner_config`). The direct variant has no base: a name is only
+      checked (its ``planner`` is Table I with the explicit ``planner`` fields, unused by the step).
     * ``arm`` (ArmConfig): segment, tendon limits, motor limit, body radius, dt.
     * ``sensor`` (SensorConfig): tip noise, missing readings, obstacle tracker noise. ``None`` values
       are inherited from the scenario's ``sensor:`` block, else from SensorConfig's defaults.
@@ -301,7 +302,13 @@ def build_sim(
     sensor = _scenarios.resolve_sensor(scenario, explicit_sensor)
     ekf = from_dict(EKFConfig, cfg["ekf"])
     explicit_planner = {k: v for k, v in cfg["planner"].items() if v is not None}
-    planner = dataclasses.replace(base_planner_config(cfg["base_planner"]), **explicit_planner)
+    base = cfg["base_planner"]
+    if cfg["residual_scale"] is None and isinstance(base, str):
+        # the direct variant has no base: the name is checked, its file (tuned) not needed
+        if base not in BASE_PLANNERS:
+            base_planner_config(base)  # the error naming the value and the choices
+        base = PlannerConfig()
+    planner = dataclasses.replace(base_planner_config(base), **explicit_planner)
     task = from_dict(TaskConfig, cfg["task"])
     sim = core.BatchSim(
         num_envs, arm, sensor, ekf, planner, task,
