@@ -198,13 +198,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", default="paper-body", help="scenario name (cc_rl.scenarios.SCENARIOS)")
     ap.add_argument("--residual", dest="residual", action="store_true", default=True, help="residual on the planner (default)")
     ap.add_argument("--no-residual", dest="residual", action="store_false", help="direct control (no planner)")
-    ap.add_argument("-n", "--n-timesteps", type=int, default=-1, help="total env steps (default: YAML n_timesteps)")
+    ap.add_argument("-n", "--n-timesteps", type=int, default=None, help="total env steps, >= 1 (default: YAML n_timesteps)")
     ap.add_argument("--seed", type=int, default=0, help="training seed, 0 <= seed < 1e6")
     ap.add_argument("-f", "--log-folder", default="logs", help="root of the run folders")
     ap.add_argument("-conf", "--conf-file", default=None, help="hyperparameter YAML (default configs/hyperparams/<algo>.yml)")
     ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override hyperparameters")
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="extra gym.make kwargs")
-    ap.add_argument("--n-envs", type=int, default=-1, help="training envs (default: YAML n_envs or 1)")
+    ap.add_argument("--n-envs", type=int, default=None, help="training envs, >= 1 (default: YAML n_envs or 1)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of this run")
     ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="validation episodes")
@@ -239,12 +239,15 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
     hp.update(over)
     env_kwargs = dict(hp.pop("env_kwargs", {}) or {})
     env_kwargs.update(parse_kv(args.env_kwargs, "--env-kwargs"))
-    n_timesteps = int(args.n_timesteps if args.n_timesteps > 0 else hp.pop("n_timesteps", 100_000))
+    for flag, v in (("-n/--n-timesteps", args.n_timesteps), ("--n-envs", args.n_envs)):
+        if v is not None and v < 1:  # never silently the YAML default
+            raise UserError(f"{flag} must be >= 1, got {v}")
+    n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else hp.pop("n_timesteps", 100_000))
     hp.pop("n_timesteps", None)
-    n_envs = int(args.n_envs if args.n_envs > 0 else hp.pop("n_envs", 1))
+    n_envs = int(args.n_envs if args.n_envs is not None else hp.pop("n_envs", 1))
     hp.pop("n_envs", None)
     if n_timesteps < 1 or n_envs < 1:
-        raise UserError("n_timesteps and n_envs must be >= 1")
+        raise UserError(f"n_timesteps and n_envs (YAML) must be >= 1, got {n_timesteps}, {n_envs}")
     if args.eval_episodes < 1 and args.eval_freq > 0:
         raise UserError("--eval-episodes must be >= 1")
     return {
@@ -366,7 +369,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         except ValueError:
             raise UserError(f"--resume: {cfg_path} is corrupt") from None
         # The run's identity and hyperparameters come from the saved config; only the length may grow.
-        n_req = cfg["n_timesteps"] if args.n_timesteps > 0 else saved["n_timesteps"]
+        n_req = cfg["n_timesteps"] if args.n_timesteps is not None else saved["n_timesteps"]
         saved["commands"] = saved.get("commands", []) + [command]
         saved["n_timesteps"] = int(n_req)
         for k in ("eval_freq", "eval_episodes", "save_freq", "device", "num_threads"):

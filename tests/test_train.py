@@ -119,6 +119,11 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
         (["--algo", "sac", "-conf", "/nonexistent.yml"], "not found"),
         (["--algo", "sac", "-params", "learning_startz"], "key:value"),
         (["--algo", "sac", "--resume", "-f", "/tmp/cc_rl_no_such_run"], "no run to resume"),
+        (["--algo", "ppo", "-n", "0"], "-n/--n-timesteps must be >= 1, got 0"),  # not silently the YAML's 3M
+        (["--algo", "ppo", "-n", "-5"], "-n/--n-timesteps must be >= 1, got -5"),
+        (["--algo", "ppo", "--n-envs", "0"], "--n-envs must be >= 1, got 0"),
+        (["--algo", "ppo", "-params", "obs_ablation:nope"], "obs_ablation must be one of ['raw']"),
+        (["--algo", "ppo", "--no-residual", "-params", "bc_warmstart:{planner: tuned, stepz: 3}"], "unknown bc_warmstart key(s) ['stepz']"),
     ],
 )
 def test_cli_bad_input_one_line(args, needle):

@@ -289,3 +289,16 @@ def _child_steps(kw):
     for _ in range(45):  # through resets
         total += float(vec.step(np.zeros((8, 3)))[1].sum())
     return total
+
+
+def test_step_before_reset_is_refused_like_the_single_env():
+    from gymnasium.error import ResetNeeded
+
+    vec = TendonArmAvoidVectorEnv(num_envs=3, scenario="random")
+    with pytest.raises(ResetNeeded, match=r"\[0, 1, 2\] were never reset"):
+        vec.step(np.zeros((3, 3)))
+    vec.reset(seed=0, options={"reset_mask": np.array([True, False, True])})
+    with pytest.raises(ResetNeeded, match=r"\[1\] were never reset"):
+        vec.step(np.zeros((3, 3)))
+    vec.reset(seed=0)
+    vec.step(np.zeros((3, 3)))  # now it steps

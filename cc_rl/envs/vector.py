@@ -63,6 +63,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -162,6 +163,8 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._episode_src: List[Any] = [None] * N
         self._autoreset = np.zeros(N, dtype=bool)
         self._any_autoreset = False
+        self._ready = np.zeros(self.num_envs, dtype=bool)  # reset at least once (step refuses before)
+        self._all_ready = False
         self._abuf = np.zeros((N, 3))
         self._renderer: Any = None
         self.render_env_indices: Optional[Sequence[int]] = None
@@ -251,6 +254,8 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._reset_indices(drawn)
         self._autoreset[mask] = False
         self._any_autoreset = bool(self._autoreset.any())
+        self._ready[mask] = True
+        self._all_ready = bool(self._ready.all())
         self._np_random = self._rngs[0]  # VectorEnv.np_random: env 0's generator
         sim = self.sim
         obs = sim.obs.copy() if self.copy else sim.obs
@@ -258,6 +263,8 @@ class TendonArmAvoidVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------ step
     def step(self, actions: Any) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
+        if not self._all_ready:  # as gymnasium.make's envs: no phantom arm before the first reset
+            raise ResetNeeded(f"env(s) {np.flatnonzero(~self._ready).tolist()[:8]} were never reset: call reset() before step()")
         sim = self.sim
         a = actions
         if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
