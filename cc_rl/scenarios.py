@@ -1302,6 +1302,12 @@ def _check_sampler_args(scenario: Any, arm: Any, sensor: Any, max_steps: Any, ma
         raise ValueError(f"max_obstacles must be an int >= 0, got {max_obstacles!r}")
     if scenario.obstacles.count[1] > max_obstacles:
         raise ValueError(f"scenario {scenario.name!r} obstacles.count max {scenario.obstacles.count[1]} exceeds max_obstacles={max_obstacles}")
+    lo, hi = arm.tendon_min_m, arm.tendon_max_m
+    for field, spec in (("start", scenario.start), ("goal", scenario.goal)):
+        # a fixed configuration outside the limits would be clipped silently (a file in mm puts start
+        # and goal at the same clipped corner): refuse it, naming the field, the value and the limits
+        if spec.mode == "fixed" and not all(lo <= v <= hi for v in spec.q_m):
+            raise ValueError(f"scenario {scenario.name!r} field {field}.q_m = {list(spec.q_m)} lies outside the arm's tendon limits [{lo}, {hi}] m")
     sensor = resolve_sensor(scenario) if sensor is None else sensor
     if not isinstance(sensor, SensorConfig):
         raise ValueError(f"sensor must be a SensorConfig or None, got {type(sensor).__name__}")

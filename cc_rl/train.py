@@ -96,6 +96,12 @@ def load_hyperparams(conf_file: str | Path, algo: str, scenario: str, residual: 
         raise UserError(f"hyperparameter file {p} is not valid YAML: {str(e).splitlines()[0]}") from None
     if not isinstance(data, dict):
         raise UserError(f"hyperparameter file {p} must be a mapping of sections")
+    from cc_rl.scenarios import SCENARIOS
+
+    known = ["default", ENV_DIRECT, ENV_RESIDUAL, *SCENARIOS]
+    unknown = [k for k in data if k not in known]
+    if unknown:  # a typo would silently drop the section (zero_init_actor and all)
+        raise UserError(f"unknown section(s) {unknown} in {p}; valid: {known}")
     hp: Dict[str, Any] = {}
     for key in ("default", env_id_for(residual), scenario):
         sec = data.get(key) or {}
@@ -302,10 +308,25 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
         hp["policy_warmup"] = warmup
     elif warmup:
         raise UserError("policy_warmup applies to sac/td3 only (PPO has no random warm-up)")
+    import inspect
+
+    params: Dict[str, Any] = {}
+    for c in cls.__mro__:  # WarmupSAC(*args, **kwargs) -> SAC's named parameters
+        if "__init__" in vars(c) and c is not object:
+            for n, prm in inspect.signature(c.__init__).parameters.items():
+                if prm.kind not in (prm.VAR_POSITIONAL, prm.VAR_KEYWORD):
+                    params.setdefault(n, prm)
+    unknown = sorted(k for k in hp if k not in params)
+    if unknown:
+        raise UserError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(set(params) - {'self', 'policy', 'env'} | set(SPECIAL_KEYS))}")
+    for k, v in hp.items():  # a number where SB3 expects one (else its bare assertion, with no name)
+        d = params[k].default
+        if isinstance(d, (int, float)) and not isinstance(d, bool) and not isinstance(v, (int, float)) and not (k in ("learning_rate", "clip_range") and callable(v)):
+            raise UserError(f"hyperparameter {k} must be a number for {algo}, got {v!r}")
     try:
         model = cls(policy, env, seed=cfg["seed"], tensorboard_log=str(tb_dir), device=cfg["device"], verbose=verbose, **hp)
-    except TypeError as e:
-        raise UserError(f"bad hyperparameter for {algo}: {e}") from None
+    except (TypeError, ValueError, AssertionError) as e:
+        raise UserError(f"bad hyperparameter for {algo}: {e or type(e).__name__}") from None
     if zero_init:
         zero_init_actor(model, log_std=None if log_std0 is None else float(log_std0))
     if bc:

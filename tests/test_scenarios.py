@@ -328,3 +328,13 @@ def test_undecided_draws_fall_back_to_the_reference(name, monkeypatch):
         for f in dataclasses.fields(EpisodeSpec):
             assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
         assert _same_certificate(_S.avoidance_certificate(a, ARM), _S._certificate_reference(a, ARM))
+
+
+def test_fixed_tendon_lengths_outside_the_arm_limits_are_refused_not_clipped():
+    sc = load_scenario("paper-tip", {"start.q_m": [100.0, 108.12, 91.88]})  # written in mm by mistake
+    with pytest.raises(ValueError, match=r"start\.q_m = \[100\.0, 108\.12, 91\.88\] lies outside the arm's tendon limits \[0\.085, 0\.115\] m"):
+        sample_episode(np.random.default_rng(0), sc, ARM, max_steps=50)
+    sc = load_scenario("paper-body", {"goal.q_m": [0.09, 0.1, 0.2]})
+    with pytest.raises(ValueError, match=r"goal\.q_m"):
+        _S.EpisodeSampler(sc, ARM, None, 50)
+    sample_episode(np.random.default_rng(0), load_scenario("paper-tip"), ARM, max_steps=50)  # the bundled ones are inside

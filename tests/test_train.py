@@ -123,6 +123,8 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
         (["--algo", "ppo", "-n", "-5"], "-n/--n-timesteps must be >= 1, got -5"),
         (["--algo", "ppo", "--n-envs", "0"], "--n-envs must be >= 1, got 0"),
         (["--algo", "ppo", "-params", "obs_ablation:nope"], "obs_ablation must be one of ['raw']"),
+        (["--algo", "ppo", "-params", "learning_rate:abc"], "hyperparameter learning_rate must be a number for ppo, got 'abc'"),
+        (["--algo", "ppo", "-params", "learnin_rate:0.1"], "unknown hyperparameter(s) ['learnin_rate'] for ppo"),
         (["--algo", "ppo", "--no-residual", "-params", "bc_warmstart:{planner: tuned, stepz: 3}"], "unknown bc_warmstart key(s) ['stepz']"),
     ],
 )
@@ -199,3 +201,10 @@ def test_ppo_resume_restores_the_reward_normaliser(tmp_path, capsys):
     assert "start afresh" not in capsys.readouterr().err
     last = max(ckpt.glob("rl_model_vecnormalize_*_steps.pkl"), key=lambda p: int(p.name.split("_")[3]))
     assert pickle.loads(last.read_bytes()).ret_rms.count > n_first + 200  # continued, not restarted
+
+
+def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path):
+    conf = tmp_path / "ppo.yml"
+    conf.write_text((ROOT / "configs" / "hyperparams" / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:"))
+    r = _cli("--algo", "ppo", "-conf", str(conf))
+    assert r.returncode == 2 and "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in r.stderr and "Traceback" not in r.stderr
