@@ -143,12 +143,14 @@ class BenchmarkEvalCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         self.envs = self.make_eval_envs()
-        # On resume, continue the schedule and keep the best score from the previous run.
-        self.last_eval_step = self.num_timesteps - (self.num_timesteps % self.eval_freq)
+        # On resume, continue the schedule and keep the history and best score of the previous run.
+        # (BaseCallback.num_timesteps is still 0 here: the model's own count is the resumed one.)
+        done = int(self.model.num_timesteps)
+        self.last_eval_step = done - (done % self.eval_freq)
         if self.log_path and Path(self.log_path, "evaluations.json").is_file():
             try:
                 self.history = json.loads(Path(self.log_path, "evaluations.json").read_text())
-                self.history = [h for h in self.history if h["timesteps"] <= self.num_timesteps]
+                self.history = [h for h in self.history if h["timesteps"] <= done]
                 if self.history:
                     self.best_score = max((h["success_rate"] - h["collision_rate"], h["mean_reward"]) for h in self.history)
             except (ValueError, KeyError, TypeError):

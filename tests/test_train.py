@@ -208,3 +208,27 @@ def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path):
     conf.write_text((ROOT / "configs" / "hyperparams" / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:"))
     r = _cli("--algo", "ppo", "-conf", str(conf))
     assert r.returncode == 2 and "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_resume_keeps_the_validation_history_and_the_best_score(tmp_path):
+    """Issue: a resume erased evaluations.json and could replace best_model.zip with a worse model."""
+    from cc_rl.sb3 import BenchmarkEvalCallback
+
+    assert _train(tmp_path, "ppo", 256) == 0
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    before = json.loads((run / "evaluations.json").read_text())
+    assert [h["timesteps"] for h in before] == [128, 256]
+    assert _train(tmp_path, "ppo", 512, resume=True) == 0
+    after = json.loads((run / "evaluations.json").read_text())
+    assert after[: len(before)] == before  # the history is kept as it was
+    assert [h["timesteps"] for h in after] == [128, 256, 384, 512]  # the schedule continues: no evaluation at once
+
+    # the best score of the earlier history survives: a worse evaluation after the resume saves nothing
+    class Model:
+        num_timesteps = 256
+
+    cb = BenchmarkEvalCallback(lambda: [], [0], eval_freq=128, best_model_save_path=str(tmp_path / "b"), log_path=str(run))
+    cb.model = Model()
+    cb._init_callback()
+    best = max((h["success_rate"] - h["collision_rate"], h["mean_reward"]) for h in before)
+    assert cb.best_score == best and cb.last_eval_step == 256 and len(cb.history) == 2
