@@ -401,6 +401,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return run_cli(build_parser(), _run, argv)
 
 
+def check_writable(folder: Path) -> None:
+    """Create ``folder`` if needed and check that a file can be written in it; UserError otherwise."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write_test_{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"output folder {folder} is not writable: {e.strerror or type(e).__name__}") from None
+
+
 def _run(args: argparse.Namespace, argv: List[str]) -> int:
     if args.episodes < 1 or args.episodes > 100_000:
         raise UserError(f"--episodes must be in [1, 100000], got {args.episodes}")
@@ -414,7 +425,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     scenarios = parse_scenarios(args.scenario)
     specs = parse_policies(args.policy)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable(out)  # before the evaluation, not after it (nothing lost to a read-only folder)
     t0 = time.time()
     rows, trajs = evaluate(specs, scenarios, args.episodes, args.seed, args.n_envs)
     labels = [s.label for s in specs]

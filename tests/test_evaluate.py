@@ -117,3 +117,11 @@ def test_cli_bad_inputs_one_line(tmp_path):
         assert r.returncode != 0, args
         assert needle in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+
+
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    r = _cli("--policy", "paper", "--scenario", "paper-tip", "--episodes", "2", "--out", str(blocker / "results"))
+    assert r.returncode == 2 and "is not writable" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert "success=" not in r.stderr  # refused before evaluating anything
