@@ -11,7 +11,7 @@ training VecEnv (:class:`RawObservationVecEnv`) and the single envs of validatio
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -20,11 +20,11 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 OBS_ABLATIONS = ("raw",)
 
 
-def _scales(env: Any) -> np.ndarray:
-    """Per-entry factors from the v1 observation back to SI units, 0 for the derived entries."""
+def _transform(sim: Any) -> Tuple[np.ndarray, slice]:
+    """Per-entry factors from the v1 observation of ``sim``'s envs back to SI units (0 for the derived
+    entries), and the slice of ``q_std_log`` (turned back into a standard deviation in m)."""
     from cc_rl.envs import core
 
-    sim = env.unwrapped.sim if hasattr(env, "unwrapped") and hasattr(env.unwrapped, "sim") else env.sim
     lay = core.obs_layout(sim.max_obstacles, sim.residual)
     f = np.ones(max(s.stop for s in lay.values()), dtype=np.float32)
     f[lay["q_hat"]] = 0.5 * (sim.arm.tendon_max_m - sim.arm.tendon_min_m)  # the offset is left out: v0 showed q, this shows q - centre
@@ -39,7 +39,7 @@ def _scales(env: Any) -> np.ndarray:
         f[b + 8 : b + 12] = 0.0
     if "base_action" in lay:
         f[lay["base_action"]] = 0.0
-    return f
+    return f, lay["q_std_log"]
 
 
 def _raw(obs: np.ndarray, f: np.ndarray, std: slice) -> np.ndarray:
@@ -52,12 +52,8 @@ class RawObservation(gym.ObservationWrapper):
     """A single cc_rl env seen through the ``raw`` observation ablation (see the module docstring)."""
 
     def __init__(self, env: gym.Env) -> None:
-        from cc_rl.envs import core
-
         super().__init__(env)
-        self._f = _scales(env)
-        sim = env.unwrapped.sim
-        self._std = core.obs_layout(sim.max_obstacles, sim.residual)["q_std_log"]
+        self._f, self._std = _transform(env.unwrapped.sim)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, env.observation_space.shape, np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
@@ -68,12 +64,8 @@ class RawObservationVecEnv(VecEnvWrapper):
     """The batched SB3 adapter seen through the ``raw`` observation ablation."""
 
     def __init__(self, venv: Any) -> None:
-        from cc_rl.envs import core
-
-        sim = venv.sim
         super().__init__(venv, observation_space=gym.spaces.Box(-np.inf, np.inf, venv.observation_space.shape, np.float32))
-        self._f = _scales(venv)
-        self._std = core.obs_layout(sim.max_obstacles, sim.residual)["q_std_log"]
+        self._f, self._std = _transform(venv.sim)
 
     def reset(self) -> np.ndarray:
         return _raw(self.venv.reset(), self._f, self._std)

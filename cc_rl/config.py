@@ -196,6 +196,13 @@ class TaskConfig:
 BASE_PLANNERS = ("paper", "tuned", "tip-only")
 
 
+def tuned_planner_path() -> Any:
+    """``configs/tuned_planner.yaml``: the tuned planner's parameters (written by ``python -m cc_rl.policies tune``)."""
+    from cc_rl.resources import config_dir
+
+    return config_dir() / "tuned_planner.yaml"
+
+
 def load_tuned_planner(path: Any = None) -> "PlannerConfig":
     """PlannerConfig from the ``planner:`` mapping of the tuned-planner YAML (default
     ``configs/tuned_planner.yaml``); ValueError naming the file if it is absent or invalid."""
@@ -203,9 +210,7 @@ def load_tuned_planner(path: Any = None) -> "PlannerConfig":
 
     import yaml
 
-    from cc_rl.resources import config_dir
-
-    p = Path(config_dir() / "tuned_planner.yaml" if path is None else path)
+    p = Path(tuned_planner_path() if path is None else path)
     if not p.is_file():
         raise ValueError(f"tuned planner file {p} not found; run: python -m cc_rl.policies tune")
     try:

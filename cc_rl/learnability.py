@@ -91,14 +91,16 @@ def _train_command(args: argparse.Namespace, seed: int, root: Path) -> List[str]
     return cmd
 
 
-def train_all(args: argparse.Namespace, root: Path) -> List[Run]:
-    """Train (or resume, or skip) every seed, ``--parallel`` at a time, with a progress line per run."""
+def runs_of(args: argparse.Namespace, root: Path) -> List[Run]:
+    """The run of every seed: its train.py folder under ``root`` and its log."""
     from cc_rl.train import run_dir_for
 
-    runs = []
-    for s in args.seeds:
-        rd = run_dir_for(root, "ppo", args.scenario, True, s)
-        runs.append(Run(s, rd, root / f"train_seed{s}.log"))
+    return [Run(s, run_dir_for(root, "ppo", args.scenario, True, s), root / f"train_seed{s}.log") for s in args.seeds]
+
+
+def train_all(args: argparse.Namespace, root: Path) -> List[Run]:
+    """Train (or resume, or skip) every seed, ``--parallel`` at a time, with a progress line per run."""
+    runs = runs_of(args, root)
     pending = [r for r in runs if not (r.run_dir / "final_model.zip").is_file()]
     for r in runs:
         if r not in pending:
@@ -270,11 +272,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         if v < 1:
             raise UserError(f"{name} must be >= 1, got {v}")
     root = Path(args.root) / args.name
-    runs = [Run(s, Path(), Path()) for s in args.seeds] if args.eval_only else train_all(args, root)
-    if args.eval_only:
-        from cc_rl.train import run_dir_for
-
-        runs = [Run(s, run_dir_for(root, "ppo", args.scenario, True, s), Path()) for s in args.seeds]
+    runs = runs_of(args, root) if args.eval_only else train_all(args, root)
     report = evaluate_all(args, runs)
     for w in ("best", "final"):
         if f"pooled_{w}" in report:

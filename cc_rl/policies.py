@@ -37,11 +37,10 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, base_planner_config, from_dict, load_tuned_planner
-from cc_rl.resources import config_dir
+from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, base_planner_config, from_dict, load_tuned_planner, tuned_planner_path
 
 #: The tuned planner's parameters.
-TUNED_PLANNER_PATH = config_dir() / "tuned_planner.yaml"
+TUNED_PLANNER_PATH = tuned_planner_path()
 
 #: Training-seed range (episode reset seeds) used by tuning and training; evaluation seeds are
 #: >= EVAL_SEED_BASE, validation seeds (periodic eval during training) in [VALID_SEED_BASE, EVAL_SEED_BASE).
