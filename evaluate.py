@@ -36,7 +36,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import UserError, run_cli
+from cc_rl.cli import UserError, check_writable, run_cli
 
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
@@ -399,17 +399,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     return run_cli(build_parser(), _run, argv)
-
-
-def check_writable(folder: Path) -> None:
-    """Create ``folder`` if needed and check that a file can be written in it; UserError otherwise."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / f".write_test_{os.getpid()}"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"output folder {folder} is not writable: {e.strerror or type(e).__name__}") from None
 
 
 def _run(args: argparse.Namespace, argv: List[str]) -> int:

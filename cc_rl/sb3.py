@@ -5,7 +5,8 @@
   from training and test seeds) and logs the benchmark's metrics to the SB3 logger / tensorboard:
   ``eval/success_rate``, ``eval/collision_rate``, ``eval/mean_min_clearance_m``, ``eval/mean_reward``,
   ``eval/mean_cost``, ``eval/mean_ep_length``. Saves ``best_model.zip`` on the best
-  (success rate - collision rate, then mean return) and appends to ``evaluations.json``.
+  (success rate - collision rate, then mean return), its validation summary in ``best_model_score.json``
+  (a resume keeps both), and appends to ``evaluations.json``.
 * :class:`WarmupSAC`, :class:`WarmupTD3` — SAC / TD3 whose warm-up (``learning_starts``) steps use the
   policy's own exploratory actions instead of uniform random ones when ``policy_warmup=True``.
   On the residual env uniform actions in [-1, 1] would swamp the planner for the whole warm-up; with a
@@ -109,6 +110,11 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
+def _score(summary: Dict[str, float]) -> tuple:
+    """Model selection: success rate - collision rate, then the mean return."""
+    return (summary["success_rate"] - summary["collision_rate"], summary["mean_reward"])
+
+
 class BenchmarkEvalCallback(BaseCallback):
     """Periodic evaluation on held-out validation seeds with the benchmark's metrics (see module doc).
 
@@ -152,9 +158,18 @@ class BenchmarkEvalCallback(BaseCallback):
                 self.history = json.loads(Path(self.log_path, "evaluations.json").read_text())
                 self.history = [h for h in self.history if h["timesteps"] <= done]
                 if self.history:
-                    self.best_score = max((h["success_rate"] - h["collision_rate"], h["mean_reward"]) for h in self.history)
+                    self.best_score = max(_score(h) for h in self.history)
             except (ValueError, KeyError, TypeError):
                 self.history = []
+        # best_model.zip may come from an evaluation after the checkpoint resumed from (a kill between
+        # the two): its score, saved beside it, still bars a worse model from replacing it.
+        meta = Path(self.best_model_save_path, "best_model_score.json") if self.best_model_save_path else None
+        if meta is not None and meta.is_file() and Path(self.best_model_save_path, "best_model.zip").is_file():
+            try:
+                s = _score(json.loads(meta.read_text()))
+                self.best_score = s if self.best_score is None else max(self.best_score, s)
+            except (ValueError, KeyError, TypeError):
+                pass
 
     def evaluate(self) -> Dict[str, float]:
         """Run the validation episodes now and return the summary (also logged)."""
@@ -177,11 +192,12 @@ class BenchmarkEvalCallback(BaseCallback):
         for k in ("success_rate", "collision_rate", "mean_min_clearance_m", "mean_reward", "mean_cost", "mean_ep_length"):
             self.logger.record(f"eval/{k}", s[k])
         self.history.append(s)
-        score = (s["success_rate"] - s["collision_rate"], s["mean_reward"])
+        score = _score(s)
         if self.best_score is None or score > self.best_score:
             self.best_score = score
             if self.best_model_save_path:
                 save_atomic(self.model, Path(self.best_model_save_path) / "best_model.zip")
+                write_json_atomic(Path(self.best_model_save_path) / "best_model_score.json", s)
                 self.logger.record("eval/best_saved", 1.0)
         if self.log_path:
             write_json_atomic(Path(self.log_path) / "evaluations.json", self.history)

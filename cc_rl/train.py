@@ -10,7 +10,10 @@ Each run writes ``<log-folder>/<algo>/<scenario>_<residual|direct>_seed<k>/``:
 * ``final_model.zip`` (end of training), ``best_model.zip`` (best periodic validation:
   success rate - collision rate, then return), ``evaluations.json`` (the validation curve);
 * ``checkpoints/rl_model_<steps>_steps.zip`` (+ ``rl_model_replay_buffer_<steps>_steps.pkl`` for
-  SAC/TD3), also written on Ctrl-C / SIGTERM; ``--resume`` continues from the newest readable one;
+  SAC/TD3, ``rl_model_vecnormalize_<steps>_steps.pkl`` with ``normalize_reward``), every
+  ``--save-freq`` steps and on Ctrl-C / SIGTERM, each file written atomically, the newest
+  ``--keep-checkpoints`` kept (:mod:`cc_rl.checkpoints`); ``--resume`` continues from the newest
+  complete one and says which (a ``kill -9`` mid-write loses at most one checkpoint interval);
 * ``tb/`` — tensorboard: SB3's own scalars plus ``eval/success_rate``, ``eval/collision_rate``,
   ``eval/mean_min_clearance_m`` from validation episodes on held-out seeds.
 
@@ -43,7 +46,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import UserError, run_cli
+from cc_rl.cli import UserError, check_writable, run_cli
 
 from cc_rl.resources import config_dir  # noqa: E402
 
@@ -181,16 +184,6 @@ def make_training_vec_env(cfg: Dict[str, Any], env_fn: Any) -> Any:
     return make_vec_env(env_fn, n_envs=1, seed=cfg["seed"], vec_env_cls=DummyVecEnv)
 
 
-def latest_checkpoint(ckpt_dir: Path) -> List[Tuple[int, Path]]:
-    """Checkpoints ``rl_model_<N>_steps.zip`` in ``ckpt_dir``, newest first."""
-    out = []
-    for p in ckpt_dir.glob("rl_model_*_steps.zip"):
-        m = re.fullmatch(r"rl_model_(\d+)_steps\.zip", p.name)
-        if m:
-            out.append((int(m.group(1)), p))
-    return sorted(out, reverse=True)
-
-
 def _git_commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=5).stdout.strip() or "unknown"
@@ -215,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="validation episodes")
     ap.add_argument("--save-freq", type=int, default=50_000, help="checkpoint every N env steps (<= 0: only at exit)")
+    ap.add_argument("--keep-checkpoints", type=int, default=3, metavar="K", help="keep the newest K checkpoints (0: all)")
     ap.add_argument("--progress", action="store_true", help="SB3 progress bar (tqdm + rich)")
     ap.add_argument("--num-threads", type=int, default=1, help="torch threads (1 lets seeds run in parallel)")
     ap.add_argument("--device", default="cpu")
@@ -256,6 +250,8 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         raise UserError(f"n_timesteps and n_envs (YAML) must be >= 1, got {n_timesteps}, {n_envs}")
     if args.eval_episodes < 1 and args.eval_freq > 0:
         raise UserError("--eval-episodes must be >= 1")
+    if args.keep_checkpoints < 0:
+        raise UserError(f"--keep-checkpoints must be >= 0 (0 keeps all), got {args.keep_checkpoints}")
     return {
         "algo": algo,
         "scenario": args.scenario,
@@ -270,6 +266,7 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         "eval_freq": int(args.eval_freq),
         "eval_episodes": int(args.eval_episodes),
         "save_freq": int(args.save_freq),
+        "keep_checkpoints": int(args.keep_checkpoints),
         "device": args.device,
         "num_threads": int(args.num_threads),
     }
@@ -352,16 +349,6 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     return model
 
 
-def _save_vecnormalize(vec: Any, path: Path) -> None:
-    """The reward normaliser's statistics (if ``vec`` is a VecNormalize), via a temporary file."""
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    if isinstance(vec, VecNormalize):
-        tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-        vec.save(str(tmp))
-        os.replace(tmp, path)
-
-
 def main(argv: Optional[Sequence[str]] = None) -> int:
     return run_cli(build_parser(), _run, argv)
 
@@ -372,7 +359,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import torch as th
     import stable_baselines3
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
+    from cc_rl.checkpoints import AtomicCheckpointCallback, checkpoints, model_path, prune, save_checkpoint
     from cc_rl.policies import validation_seeds
     from cc_rl.sb3 import BenchmarkEvalCallback, WarmupSAC, WarmupTD3, save_atomic, write_json_atomic
 
@@ -381,6 +369,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     ckpt_dir, tb_dir = run_dir / "checkpoints", run_dir / "tb"
     cfg_path = run_dir / "config.json"
     command = "python train.py " + " ".join(argv)
+    check_writable(Path(args.log_folder))  # before any training, not at the first checkpoint
 
     if args.resume:
         if not cfg_path.is_file():
@@ -393,11 +382,11 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         n_req = cfg["n_timesteps"] if args.n_timesteps is not None else saved["n_timesteps"]
         saved["commands"] = saved.get("commands", []) + [command]
         saved["n_timesteps"] = int(n_req)
-        for k in ("eval_freq", "eval_episodes", "save_freq", "device", "num_threads"):
+        for k in ("eval_freq", "eval_episodes", "save_freq", "keep_checkpoints", "device", "num_threads"):
             saved[k] = cfg[k]
         cfg = saved
     else:
-        if cfg_path.exists() or latest_checkpoint(ckpt_dir):
+        if cfg_path.exists() or checkpoints(ckpt_dir):
             raise UserError(f"run folder {run_dir} already exists; use --resume, another --seed or -f")
         cfg["commands"] = [command]
 
@@ -432,30 +421,18 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     algo_cls = {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO}[cfg["algo"]]
     model = None
     if args.resume:
-        for steps, path in latest_checkpoint(ckpt_dir):
-            try:
-                model = algo_cls.load(str(path), env=vec, device=cfg["device"], tensorboard_log=str(tb_dir))
-            except Exception as e:  # noqa: BLE001 - a truncated checkpoint: fall back to the previous one
-                print(f"warning: cannot load checkpoint {path.name} ({type(e).__name__}); trying an older one", file=sys.stderr)
-                continue
-            rb = ckpt_dir / f"rl_model_replay_buffer_{steps}_steps.pkl"
-            if cfg["algo"] != "ppo":
-                if rb.is_file():
-                    model.load_replay_buffer(str(rb))
-                else:
-                    print(f"warning: no replay buffer for checkpoint {path.name}; resuming with an empty buffer", file=sys.stderr)
-            vn = ckpt_dir / f"rl_model_vecnormalize_{steps}_steps.pkl"
-            from stable_baselines3.common.vec_env import VecNormalize
+        from cc_rl.checkpoints import clean_stale, load_newest, report_skipped
 
-            if isinstance(vec, VecNormalize) and vn.is_file():  # the reward scale goes on where it was
-                vec = VecNormalize.load(str(vn), vec.venv)
-                model.set_env(vec)
-            elif isinstance(vec, VecNormalize):
-                print(f"warning: no reward normaliser saved with {path.name}; its statistics start afresh", file=sys.stderr)
-            print(f"resuming {run_dir} from {path.name} (num_timesteps={model.num_timesteps})")
-            break
-        if model is None:
-            raise UserError(f"--resume: no readable checkpoint in {ckpt_dir}")
+        for f in clean_stale(ckpt_dir):
+            print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
+        try:
+            model, vec, steps, skipped = load_newest(algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] != "ppo",
+                                                     device=cfg["device"], tensorboard_log=str(tb_dir))
+        except FileNotFoundError as e:
+            raise UserError(f"--resume: {e}") from None
+        report_skipped(skipped)
+        newest = "the newest complete checkpoint" + (f", {len(skipped)} newer one(s) skipped" if skipped else "")
+        print(f"resuming {run_dir} from {model_path(ckpt_dir, steps).name} ({newest}; num_timesteps={steps})")
     else:
         model = build_model(cfg, vec, tb_dir, args.verbose)
 
@@ -467,16 +444,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     callbacks = []
     save_freq = cfg["save_freq"]
     if save_freq > 0:
-        callbacks.append(
-            CheckpointCallback(
-                save_freq=max(1, save_freq // cfg["n_envs"]),
-                save_path=str(ckpt_dir),
-                name_prefix="rl_model",
-                save_replay_buffer=cfg["algo"] != "ppo",
-                save_vecnormalize=True,  # the reward normaliser's statistics, when there is one
-                verbose=0,
-            )
-        )
+        callbacks.append(AtomicCheckpointCallback(max(1, save_freq // cfg["n_envs"]), ckpt_dir, keep=cfg["keep_checkpoints"],
+                                                  replay_buffer=cfg["algo"] != "ppo"))
     if cfg["eval_freq"] > 0:
         n_eval_envs = min(8, cfg["eval_episodes"])
         callbacks.append(
@@ -514,8 +483,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             )
     except KeyboardInterrupt:
         n = model.num_timesteps
-        save_atomic(model, ckpt_dir / f"rl_model_{n}_steps.zip", ckpt_dir / f"rl_model_replay_buffer_{n}_steps.pkl" if cfg["algo"] != "ppo" else None)
-        _save_vecnormalize(vec, ckpt_dir / f"rl_model_vecnormalize_{n}_steps.pkl")
+        save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] != "ppo")
+        prune(ckpt_dir, cfg["keep_checkpoints"])
         print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
         return 143 if interrupted.get("signal") == signal.SIGTERM else 130
     finally:
@@ -525,8 +494,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     sps = (model.num_timesteps - n0) / dt
     save_atomic(model, run_dir / "final_model.zip")
     n = model.num_timesteps
-    save_atomic(model, ckpt_dir / f"rl_model_{n}_steps.zip", ckpt_dir / f"rl_model_replay_buffer_{n}_steps.pkl" if cfg["algo"] != "ppo" else None)
-    _save_vecnormalize(vec, ckpt_dir / f"rl_model_vecnormalize_{n}_steps.pkl")
+    save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] != "ppo")
+    prune(ckpt_dir, cfg["keep_checkpoints"])
     cfg["final_num_timesteps"] = int(n)
     cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))
     write_json_atomic(cfg_path, _jsonable(cfg))

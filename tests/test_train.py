@@ -232,3 +232,89 @@ def test_resume_keeps_the_validation_history_and_the_best_score(tmp_path):
     cb._init_callback()
     best = max((h["success_rate"] - h["collision_rate"], h["mean_reward"]) for h in before)
     assert cb.best_score == best and cb.last_eval_step == 256 and len(cb.history) == 2
+
+
+# A trainer that is killed (SIGKILL) half-way through writing the replay buffer of its k-th checkpoint:
+# the first half of the file is on disk, then the process dies, as on a crash or an OOM kill.
+_KILLED_MID_CHECKPOINT = """
+import os, signal, sys
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from cc_rl.train import main
+
+k, calls, save = int(sys.argv[1]), [], OffPolicyAlgorithm.save_replay_buffer
+def dying_save(self, path):
+    calls.append(path)
+    save(self, path)
+    if len(calls) == k:
+        os.truncate(path, os.path.getsize(path) // 2)
+        os.kill(os.getpid(), signal.SIGKILL)
+OffPolicyAlgorithm.save_replay_buffer = dying_save
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one(tmp_path):
+    """Issue: a truncated replay buffer broke every --resume (UnpicklingError), and nothing was pruned."""
+    import hashlib
+
+    argv = ["--algo", "sac", "--scenario", "paper-tip", "-n", "640", "--seed", "1", "-f", str(tmp_path), "--eval-freq", "128",
+            "--eval-episodes", "2", "--save-freq", "128", "--keep-checkpoints", "2", "--env-kwargs", "max_episode_steps:100",
+            "-v", "0", "-params", *FAST["sac"]]
+    killed = subprocess.run([sys.executable, "-c", _KILLED_MID_CHECKPOINT, "3", *argv], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert killed.returncode == -9, killed.stderr[-2000:]
+    ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"
+    run = ckpt.parent
+    assert sorted(p.name for p in ckpt.glob("rl_model_*_steps.zip")) == ["rl_model_128_steps.zip", "rl_model_256_steps.zip"]
+    assert list(ckpt.glob(".tmp*")), "the interrupted write left its temporary file (and nothing under the final name)"
+    history = json.loads((run / "evaluations.json").read_text())
+    best = hashlib.sha256((run / "best_model.zip").read_bytes()).hexdigest()
+    best_score = json.loads((run / "best_model_score.json").read_text())
+    assert [h["timesteps"] for h in history] == [128, 256]
+
+    r = _cli(*argv, "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "from rl_model_256_steps.zip (the newest complete checkpoint" in r.stdout  # says which
+    assert "removed .tmp" in r.stderr and not list(ckpt.glob(".tmp*"))
+    assert json.loads((run / "config.json").read_text())["final_num_timesteps"] == 640  # 384 - 256 = one interval redone
+    after = json.loads((run / "evaluations.json").read_text())
+    assert after[:2] == history and [h["timesteps"] for h in after] == [128, 256, 384, 512, 640]
+    new_score = json.loads((run / "best_model_score.json").read_text())
+    if new_score == best_score:  # not beaten after the resume: the very same file
+        assert hashlib.sha256((run / "best_model.zip").read_bytes()).hexdigest() == best
+    else:  # replaced only by a better validation score
+        s = lambda h: (h["success_rate"] - h["collision_rate"], h["mean_reward"])  # noqa: E731
+        assert s(new_score) > s(best_score) and new_score in after[2:]
+    # the newest K=2 complete checkpoints are kept, companions included
+    assert sorted(p.name for p in ckpt.iterdir()) == [
+        "rl_model_512_steps.zip", "rl_model_640_steps.zip", "rl_model_replay_buffer_512_steps.pkl", "rl_model_replay_buffer_640_steps.pkl"]
+
+
+def test_resume_skips_a_damaged_checkpoint_and_says_why(tmp_path):
+    from cc_rl.checkpoints import load_newest
+    from stable_baselines3 import SAC
+
+    assert _train(tmp_path, "sac", 256) == 0
+    ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"
+    rb = ckpt / "rl_model_replay_buffer_256_steps.pkl"
+    rb.write_bytes(rb.read_bytes()[:1000])  # cut short some other way than a kill (e.g. a full disk)
+    model, _, steps, skipped = load_newest(SAC, ckpt, None, off_policy=True, device="cpu")
+    assert steps == 128 and model.num_timesteps == 128
+    assert len(skipped) == 1 and skipped[0].startswith("rl_model_256_steps.zip: ")
+
+
+@pytest.mark.parametrize("folder", ["file", "readonly"])
+def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder):
+    import os
+
+    if folder == "file":
+        (tmp_path / "f").write_text("")
+        target = tmp_path / "f" / "logs"  # cannot be created: its parent is a file
+    else:
+        target = tmp_path / "ro"
+        target.mkdir()
+        os.chmod(target, 0o555)
+        if os.access(target, os.W_OK):
+            pytest.skip("running as a user who can write anywhere (root)")
+    r = _cli("--algo", "ppo", "-f", str(target), "-n", "64")
+    assert r.returncode == 2 and r.stderr.startswith(f"error: output folder {target} is not writable") and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

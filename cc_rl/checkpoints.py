@@ -1,0 +1,151 @@
+"""Training checkpoints that survive a crash: written atomically, pruned, resumed from the newest complete one.
+
+A checkpoint of ``num_timesteps = N`` is a set of files in the run's ``checkpoints/`` folder (SB3's
+names, so SB3 tools read them):
+
+=====================================  ===================================================
+``rl_model_replay_buffer_N_steps.pkl``  SAC/TD3's replay buffer (off-policy algorithms only)
+``rl_model_vecnormalize_N_steps.pkl``   the reward normaliser's statistics (when there is one)
+``rl_model_N_steps.zip``                the model (weights, optimiser, step count, and any
+                                        extra state of the algorithm, e.g. a Lagrange multiplier)
+=====================================  ===================================================
+
+Each file is written under a temporary name (``.tmp<pid>_<name>``) and renamed, and the model's zip
+comes last: the zip's presence marks the set complete. A ``kill -9`` at any moment therefore leaves
+either the complete new checkpoint or only a stray temporary file, which :func:`clean_stale` removes.
+:func:`load_newest` still checks that every file of a set loads, and falls back to the next older set
+(saying why) should one be damaged some other way (a full disk, a copy cut short).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any, List, Optional, Tuple
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+_MODEL_RE = re.compile(r"rl_model_(\d+)_steps\.zip")
+
+
+def model_path(ckpt_dir: Path, steps: int) -> Path:
+    return Path(ckpt_dir) / f"rl_model_{steps}_steps.zip"
+
+
+def replay_buffer_path(ckpt_dir: Path, steps: int) -> Path:
+    return Path(ckpt_dir) / f"rl_model_replay_buffer_{steps}_steps.pkl"
+
+
+def vecnormalize_path(ckpt_dir: Path, steps: int) -> Path:
+    return Path(ckpt_dir) / f"rl_model_vecnormalize_{steps}_steps.pkl"
+
+
+def checkpoints(ckpt_dir: Path) -> List[Tuple[int, Path]]:
+    """The checkpoints in ``ckpt_dir`` whose model zip exists, as ``(num_timesteps, zip path)``, newest first."""
+    out = []
+    for p in Path(ckpt_dir).glob("rl_model_*_steps.zip"):
+        m = _MODEL_RE.fullmatch(p.name)
+        if m:
+            out.append((int(m.group(1)), p))
+    return sorted(out, reverse=True)
+
+
+def _write(path: Path, save: Any) -> None:
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    save(str(tmp))
+    os.replace(tmp, path)
+
+
+def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True) -> Path:
+    """Write the checkpoint of ``model`` at its ``num_timesteps``: replay buffer (if ``replay_buffer``
+    and the model has one), reward normaliser (if the model's env is a VecNormalize), model zip last.
+    Returns the zip's path."""
+    ckpt_dir = Path(ckpt_dir)
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    n = int(model.num_timesteps)
+    if replay_buffer and getattr(model, "replay_buffer", None) is not None:
+        _write(replay_buffer_path(ckpt_dir, n), model.save_replay_buffer)
+    vn = model.get_vec_normalize_env()
+    if vn is not None:
+        _write(vecnormalize_path(ckpt_dir, n), vn.save)
+    path = model_path(ckpt_dir, n)
+    _write(path, model.save)
+    return path
+
+
+def prune(ckpt_dir: Path, keep: int) -> List[int]:
+    """Delete all but the newest ``keep`` checkpoints (``keep <= 0``: keep all), companions included;
+    returns the step counts deleted. The model zip goes first, so a set is never left looking complete."""
+    if keep <= 0:
+        return []
+    gone = []
+    for n, p in checkpoints(ckpt_dir)[keep:]:
+        for f in (p, replay_buffer_path(ckpt_dir, n), vecnormalize_path(ckpt_dir, n)):
+            f.unlink(missing_ok=True)
+        gone.append(n)
+    return gone
+
+
+def clean_stale(ckpt_dir: Path) -> List[Path]:
+    """Remove the temporary files left by writers that were killed; returns them."""
+    stale = sorted(Path(ckpt_dir).glob(".tmp*")) if Path(ckpt_dir).is_dir() else []
+    for f in stale:
+        f.unlink(missing_ok=True)
+    return stale
+
+
+class AtomicCheckpointCallback(BaseCallback):
+    """SB3 callback: :func:`save_checkpoint` every ``save_freq`` calls (env steps / n_envs), then
+    :func:`prune` to the newest ``keep``. Replaces SB3's ``CheckpointCallback``, whose writes are not
+    atomic (a kill during the write of a replay buffer left a truncated file that broke every resume)."""
+
+    def __init__(self, save_freq: int, ckpt_dir: str | Path, keep: int = 3, replay_buffer: bool = True, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if save_freq < 1:
+            raise ValueError(f"save_freq must be >= 1 (calls between checkpoints), got {save_freq}")
+        self.save_freq, self.ckpt_dir, self.keep, self.replay_buffer = int(save_freq), Path(ckpt_dir), int(keep), replay_buffer
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            path = save_checkpoint(self.model, self.ckpt_dir, self.replay_buffer)
+            prune(self.ckpt_dir, self.keep)
+            if self.verbose:
+                print(f"checkpoint {path}")
+        return True
+
+
+def load_newest(algo_cls: Any, ckpt_dir: Path, env: Any, off_policy: bool, **load_kwargs: Any) -> Tuple[Any, Any, int, List[str]]:
+    """Load the newest checkpoint of ``ckpt_dir`` that loads whole, onto ``env``.
+
+    ``env`` may be a VecNormalize, whose statistics are then restored from the checkpoint's. Returns
+    ``(model, env, num_timesteps, skipped)`` where ``skipped`` says, per newer checkpoint passed over,
+    why; raises ``FileNotFoundError`` if none loads.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    skipped: List[str] = []
+    for n, path in checkpoints(ckpt_dir):
+        rb, vn = replay_buffer_path(ckpt_dir, n), vecnormalize_path(ckpt_dir, n)
+        if off_policy and not rb.is_file():
+            skipped.append(f"{path.name}: no replay buffer {rb.name}")
+            continue
+        if isinstance(env, VecNormalize) and not vn.is_file():
+            skipped.append(f"{path.name}: no reward normaliser {vn.name}")
+            continue
+        try:
+            venv = VecNormalize.load(str(vn), env.venv) if isinstance(env, VecNormalize) else env
+            model = algo_cls.load(str(path), env=venv, **load_kwargs)
+            if off_policy:
+                model.load_replay_buffer(str(rb))
+        except Exception as e:  # noqa: BLE001 - any damaged file: fall back to the previous checkpoint
+            skipped.append(f"{path.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}".rstrip(": "))
+            continue
+        return model, venv, int(model.num_timesteps), skipped
+    raise FileNotFoundError(f"no complete checkpoint in {ckpt_dir}" + (f" ({'; '.join(skipped)})" if skipped else ""))
+
+
+def report_skipped(skipped: List[str], file: Optional[Any] = None) -> None:
+    for s in skipped:
+        print(f"warning: skipped checkpoint {s}", file=file or sys.stderr)
