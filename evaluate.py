@@ -36,7 +36,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import UserError, check_writable, run_cli
+from cc_rl.cli import StagedOutput, UserError, run_cli
 
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
@@ -401,6 +401,41 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return run_cli(build_parser(), _run, argv)
 
 
+def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[str], scenarios: List[str], specs: List[PolicySpec]) -> str:
+    """Run the evaluation and write every part of the results into ``staged``; returns the table."""
+    t0 = time.time()
+    rows, trajs = evaluate(specs, scenarios, args.episodes, args.seed, args.n_envs)
+    labels = [s.label for s in specs]
+    agg = aggregate_rows(rows, labels, scenarios, args.bootstrap, args.seed)
+    write_csv(staged.path("episodes.csv"), rows)
+    staged.finished("episodes.csv")
+    meta = {
+        "command": "python evaluate.py " + " ".join(argv),
+        "episodes": args.episodes,
+        "eval_seed": args.seed,
+        "reset_seeds": [10_000_000 + 100_000 * args.seed, 10_000_000 + 100_000 * args.seed + args.episodes - 1],
+        "bootstrap_resamples": args.bootstrap,
+        "confidence": 0.95,
+        "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})} for s in specs},
+        "scenarios": scenarios,
+        "wall_time_s": round(time.time() - t0, 1),
+    }
+    _atomic_text(staged.path("aggregate.json"), json.dumps({"meta": meta, "results": agg}, indent=1, default=float))
+    staged.finished("aggregate.json")
+    table = markdown_table(agg, scenarios, args.episodes, args.seed)
+    _atomic_text(staged.path("results.md"), table)
+    staged.finished("results.md")
+    _atomic_text(staged.path("summary.md"), summary_table(agg, scenarios, args.episodes))
+    staged.finished("summary.md")
+    if not args.no_plots:
+        write_plots(staged.stage, rows, agg, trajs, scenarios)
+        staged.finished("plots")
+    if args.video:
+        write_videos(staged.stage, specs, scenarios[0], args.seed)
+        staged.finished("videos")
+    return table
+
+
 def _run(args: argparse.Namespace, argv: List[str]) -> int:
     if args.episodes < 1 or args.episodes > 100_000:
         raise UserError(f"--episodes must be in [1, 100000], got {args.episodes}")
@@ -413,32 +448,16 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     th.set_num_threads(1)
     scenarios = parse_scenarios(args.scenario)
     specs = parse_policies(args.policy)
-    out = Path(args.out)
-    check_writable(out)  # before the evaluation, not after it (nothing lost to a read-only folder)
-    t0 = time.time()
-    rows, trajs = evaluate(specs, scenarios, args.episodes, args.seed, args.n_envs)
-    labels = [s.label for s in specs]
-    agg = aggregate_rows(rows, labels, scenarios, args.bootstrap, args.seed)
-    write_csv(out / "episodes.csv", rows)
-    meta = {
-        "command": "python evaluate.py " + " ".join(argv),
-        "episodes": args.episodes,
-        "eval_seed": args.seed,
-        "reset_seeds": [10_000_000 + 100_000 * args.seed, 10_000_000 + 100_000 * args.seed + args.episodes - 1],
-        "bootstrap_resamples": args.bootstrap,
-        "confidence": 0.95,
-        "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})} for s in specs},
-        "scenarios": scenarios,
-        "wall_time_s": round(time.time() - t0, 1),
-    }
-    _atomic_text(out / "aggregate.json", json.dumps({"meta": meta, "results": agg}, indent=1, default=float))
-    table = markdown_table(agg, scenarios, args.episodes, args.seed)
-    _atomic_text(out / "results.md", table)
-    _atomic_text(out / "summary.md", summary_table(agg, scenarios, args.episodes))
-    if not args.no_plots:
-        write_plots(out, rows, agg, trajs, scenarios)
-    if args.video:
-        write_videos(out, specs, scenarios[0], args.seed)
+    out, t0 = Path(args.out), time.time()
+    parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else [])
+    # created (and checked writable) before the evaluation, so that nothing is lost at the end
+    staged = StagedOutput(out, parts, "python evaluate.py " + " ".join(argv))
+    try:
+        table = _evaluate_into(staged, args, argv, scenarios, specs)
+    except UserError:
+        staged.discard()  # bad input found on the way (e.g. a model's layout): no result files
+        raise
+    staged.commit()
     print(table)
     print(f"wrote {out}/episodes.csv, aggregate.json, results.md{'' if args.no_plots else ', *.png'} in {time.time() - t0:.0f}s", file=sys.stderr)
     return 0

@@ -35,3 +35,67 @@ def check_writable(folder: Path) -> None:
         probe.unlink()
     except OSError as e:
         raise UserError(f"output folder {folder} is not writable: {e.strerror or type(e).__name__}") from None
+
+
+class StagedOutput:
+    """A results folder written whole or not at all.
+
+    Files go to ``<out>.incomplete/`` while the work runs; :meth:`commit` renames that folder to
+    ``out`` (the previous ``out`` is moved aside first and deleted after). Until then the staging
+    folder holds ``INCOMPLETE.txt``, naming the command, the parts written and the parts missing. A run
+    killed at any point therefore leaves ``out`` as it was (the previous complete results, or nothing)
+    and a staging folder that says what it lacks; the next run replaces that folder.
+    """
+
+    MARKER = "INCOMPLETE.txt"
+
+    def __init__(self, out: Path, parts: List[str], command: str) -> None:
+        import shutil
+
+        self.out = Path(out)
+        if self.out.exists() and not self.out.is_dir():
+            raise UserError(f"output folder {self.out} exists and is not a folder")
+        self.stage = self.out.with_name(self.out.name + ".incomplete")
+        check_writable(self.out.parent)  # the renames happen there
+        if self.stage.exists():
+            print(f"removing {self.stage} (left by an evaluation that did not finish)", file=sys.stderr)
+            shutil.rmtree(self.stage)
+        check_writable(self.stage)
+        self.parts, self.done, self.command = list(parts), [], command
+        self._mark()
+
+    def path(self, name: str) -> Path:
+        """Where to write the file ``name`` of the results."""
+        return self.stage / name
+
+    def finished(self, part: str) -> None:
+        """Record that ``part`` (one of ``parts``) is written."""
+        self.done.append(part)
+        self._mark()
+
+    def _mark(self) -> None:
+        missing = [p for p in self.parts if p not in self.done]
+        text = (f"This folder is the unfinished output of: {self.command}\n"
+                f"written: {', '.join(self.done) or 'nothing yet'}\nmissing: {', '.join(missing) or 'nothing'}\n")
+        tmp = self.stage / f".tmp{os.getpid()}_{self.MARKER}"
+        tmp.write_text(text)
+        os.replace(tmp, self.stage / self.MARKER)
+
+    def discard(self) -> None:
+        """Remove the staging folder (the run stopped on bad input: no results, and nothing to finish)."""
+        import shutil
+
+        shutil.rmtree(self.stage, ignore_errors=True)
+
+    def commit(self) -> Path:
+        """Replace ``out`` by the finished results; returns ``out``."""
+        import shutil
+
+        (self.stage / self.MARKER).unlink()
+        old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
+        if self.out.exists():
+            os.rename(self.out, old)
+        os.rename(self.stage, self.out)
+        if old.exists():
+            shutil.rmtree(old)
+        return self.out

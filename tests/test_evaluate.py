@@ -125,3 +125,47 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_
     r = _cli("--policy", "paper", "--scenario", "paper-tip", "--episodes", "2", "--out", str(blocker / "results"))
     assert r.returncode == 2 and "is not writable" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert "success=" not in r.stderr  # refused before evaluating anything
+
+
+# evaluate.py killed (SIGKILL) in the middle of its plots: after the first figure is on disk.
+_KILLED_WHILE_PLOTTING = """
+import os, signal, sys
+sys.path.insert(0, sys.argv[1])
+import evaluate
+savefig = evaluate._savefig
+def dying_savefig(fig, path):
+    savefig(fig, path)
+    os.kill(os.getpid(), signal.SIGKILL)
+evaluate._savefig = dying_savefig
+sys.exit(evaluate.main(sys.argv[2:]))
+"""
+
+
+def test_a_kill_while_plotting_leaves_the_previous_results_and_a_marker_of_what_is_missing(tmp_path):
+    """Issue: a kill during plotting mixed the new CSV/JSON with the old plots, and nothing said so."""
+    out = tmp_path / "results"
+    args = ["--policy", "paper", "--scenario", "paper-tip", "--episodes", "2", "--bootstrap", "50", "--out", str(out)]
+    assert evaluate.main([*args, "--n-envs", "2"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"episodes.csv", "aggregate.json", "summary.md", "trajectory.png"} <= set(before)
+
+    # a second run, other numbers (one more episode), killed after its first figure
+    r = subprocess.run([sys.executable, "-c", _KILLED_WHILE_PLOTTING, str(ROOT), *args[:-4], "--episodes", "3", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == -9, r.stderr[-2000:]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the previous complete results, untouched
+    marker = (tmp_path / "results.incomplete" / "INCOMPLETE.txt").read_text()
+    assert "written: episodes.csv, aggregate.json, results.md, summary.md" in marker and "missing: plots" in marker
+
+    # the next complete run replaces both
+    assert evaluate.main([*args[:-4], "--episodes", "3", "--out", str(out), "--n-envs", "2"]) == 0
+    assert not (tmp_path / "results.incomplete").exists() and not list(tmp_path.glob(".results.old-*"))
+    assert len(list(csv.DictReader((out / "episodes.csv").open()))) == 3 and not (out / "INCOMPLETE.txt").exists()
+
+
+def test_bad_input_found_during_the_evaluation_leaves_no_result_files(tmp_path):
+    bad = _bad_models(tmp_path)
+    out = tmp_path / "o"
+    r = _cli("--policy", str(bad["wrong"]), "--scenario", "paper-tip", "--episodes", "1", "--out", str(out))
+    assert r.returncode == 2 and "incompatible" in r.stderr
+    assert not out.exists() and not (tmp_path / "o.incomplete").exists()
