@@ -208,16 +208,16 @@ def load_tuned_planner(path: Any = None) -> "PlannerConfig":
     ``configs/tuned_planner.yaml``); ValueError naming the file if it is absent or invalid."""
     from pathlib import Path
 
-    import yaml
+    from cc_rl.resources import read_yaml
 
     p = Path(tuned_planner_path() if path is None else path)
     if not p.is_file():
         raise ValueError(f"tuned planner file {p} not found; run: python -m cc_rl.policies tune")
+    data = read_yaml(p, "tuned planner file")
     try:
-        data = yaml.safe_load(p.read_text())
         return from_dict(PlannerConfig, data["planner"])
     except Exception as e:  # noqa: BLE001 - one line for the user
-        raise ValueError(f"tuned planner file {p} is invalid: {e}") from None
+        raise ValueError(f"tuned planner file {p} is invalid: {' '.join(str(e).split())}") from None
 
 
 def base_planner_config(spec: Any) -> "PlannerConfig":

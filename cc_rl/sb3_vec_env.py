@@ -169,7 +169,10 @@ class CCRLVecEnv(VecEnv):
         if getattr(actions, "shape", None) == self._actions.shape:
             self._actions[:] = actions  # float32 (N, 3) from SB3's policies: one converting copy
             return
-        a = np.asarray(actions, dtype=np.float64)
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be a ({self.num_envs}, 3) array of real numbers, got {actions!r:.200}") from None
         if a.size != self._actions.size:
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         self._actions[:] = a.reshape(self._actions.shape)

@@ -24,7 +24,9 @@ moves ~2 cm sideways) while an arm that ignores the obstacle collides or comes c
 Every episode is re-drawn (bounded, deterministic under the rng) until: the initial true body's
 clearance to each obstacle lies in ``obstacles.initial_clearance_m``; no obstacle comes within
 ``radius + body_radius + avoid_margin_m`` of the base column (origin to ``z = base_keepout_m``); and
-:func:`is_avoidable` holds.
+:func:`is_avoidable` holds. ``max_retries`` (default 200, at most :data:`MAX_RETRIES_LIMIT` = 10,000)
+bounds the draws per episode; past it the sampler raises ``RuntimeError`` with the count of each
+rejection reason, and a sampler that has drawn for more than 2 s prints its progress on the way.
 
 Precedence of sensor settings
 -----------------------------
@@ -48,6 +50,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import sys
+import time
 from pathlib import Path as FsPath
 from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
@@ -57,7 +61,7 @@ from numba import njit
 
 from cc_rl import _numba_cache, _pcg64, kinematics
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig, from_dict
-from cc_rl.resources import config_dir
+from cc_rl.resources import config_dir, read_yaml
 from cc_rl.obstacles import BouncePath, LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance, trajectory
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
@@ -289,8 +293,9 @@ class Scenario:
         _num("avoid_margin_m", self.avoid_margin_m, 0.0, 0.05)
         _num("base_keepout_m", self.base_keepout_m, 0.0, 0.1)
         m = self.max_retries
-        if isinstance(m, bool) or not isinstance(m, int) or m < 1:
-            _fail("max_retries", "must be an int >= 1", m)
+        if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= MAX_RETRIES_LIMIT:
+            _fail("max_retries", f"must be an int in [1, {MAX_RETRIES_LIMIT}] (a scenario that needs more draws per episode is "
+                  "all but impossible: widen its ranges instead)", m)
         lo = self.obstacles.initial_clearance_m[0]
         if lo < self.avoid_margin_m and self.obstacles.count[1] > 0:
             _fail("obstacles.initial_clearance_m", "min must be >= avoid_margin_m (the initial body must be clear)", self.obstacles.initial_clearance_m)
@@ -341,8 +346,7 @@ def load_scenario(name_or_path: Union[str, FsPath], overrides: Optional[Mapping[
         path = FsPath(s)
     else:
         raise ValueError(f"unknown scenario {s!r}; valid names: {list(SCENARIOS)} (or a path to a .yaml file)")
-    with open(path, "r", encoding="utf-8") as fh:
-        data = yaml.safe_load(fh)
+    data = read_yaml(path, "scenario file")
     if not isinstance(data, Mapping):
         raise ValueError(f"scenario file {path} must hold a mapping, got {type(data).__name__}")
     sc = Scenario.from_dict(data)
@@ -911,6 +915,12 @@ def _certificate_fast(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samp
 _N_SP = 61
 _ESTIMATE_MODES = ("random", "true", "offset")
 #: Rejection reasons, in the order of the kernel's counts.
+#: Upper bound of ``max_retries``: about 0.05-0.5 ms a draw, so an impossible scenario fails within seconds.
+MAX_RETRIES_LIMIT = 10_000
+#: Draws per kernel call when ``max_retries`` is larger: between calls the sampler reports its progress.
+_RETRY_CHUNK = 1_000
+_PROGRESS_AFTER_S = 2.0
+
 _REASONS = ("bounce_start_outside_box", "initial_clearance", "base_keepout", "not_avoidable")
 #: Kernel status: accepted / a value within the guard of its threshold (the reference must judge) /
 #: max_retries exhausted / a bouncing sphere larger than its box.
@@ -1239,9 +1249,27 @@ class EpisodeSampler:
         return out[0], out[1:]
 
     def sample_with_stats(self, rng: np.random.Generator) -> Tuple[EpisodeSpec, Dict[str, Any]]:
-        """As :func:`sample_episode_with_stats`."""
-        state = rng.bit_generator.state
-        status, (f, pos, vel, tn, miss, pn, vn, counts) = self.draw(rng)
+        """As :func:`sample_episode_with_stats`. With more than ``_RETRY_CHUNK`` retries the draws run in
+        chunks (the same stream: a chunk goes on where the last one stopped), and after
+        ``_PROGRESS_AFTER_S`` seconds each failed chunk prints a progress line to stderr."""
+        total = self.scenario.max_retries
+        done, counts_sum, t0 = 0, np.zeros(len(_REASONS), dtype=np.int64), time.monotonic()
+        sp = self.params
+        try:
+            while True:
+                chunk = min(_RETRY_CHUNK, total - done)
+                sp[_SP_RETRIES] = chunk
+                state = rng.bit_generator.state
+                status, (f, pos, vel, tn, miss, pn, vn, counts) = self.draw(rng)
+                if status != _EXHAUSTED or done + chunk >= total:
+                    break
+                done, counts_sum = done + chunk, counts_sum + counts
+                if time.monotonic() - t0 > _PROGRESS_AFTER_S:
+                    print(f"cc_rl: scenario {self.scenario.name!r}: {done}/{total} draws rejected so far "
+                          f"({dict(zip(_REASONS, counts_sum.tolist()))})", file=sys.stderr, flush=True)
+        finally:
+            sp[_SP_RETRIES] = total
+        counts = counts + counts_sum
         rejections = {_REASONS[j]: int(c) for j, c in enumerate(counts) if c}
         if status == _OK:
             K = self.K
@@ -1256,10 +1284,15 @@ class EpisodeSampler:
         if status == _BOX_TOO_SMALL:
             ob = self.scenario.obstacles
             raise ValueError(f"bounce box {ob.box_min_m}..{ob.box_max_m} is too small for radius up to {ob.radius_m[1]} m")
-        if status == _UNDECIDED:  # rare: replay this episode's draws with the reference code
+        if status == _UNDECIDED:  # rare: replay this chunk's draws with the reference code
             rng.bit_generator.state = state
-            return _reference_sample(rng, self.scenario, self.arm, self.sensor, self.T, self.K)
-        raise RuntimeError(f"scenario {self.scenario.name!r}: no acceptable episode in {self.scenario.max_retries} draws; rejections {rejections}")
+            sc = dataclasses.replace(self.scenario, max_retries=total - done) if done else self.scenario
+            spec, extras = _reference_sample(rng, sc, self.arm, self.sensor, self.T, self.K)
+            for j, c in enumerate(counts_sum.tolist()):
+                if c:
+                    extras["rejections"][_REASONS[j]] = extras["rejections"].get(_REASONS[j], 0) + c
+            return spec, extras
+        raise RuntimeError(f"scenario {self.scenario.name!r}: no acceptable episode in {total} draws; rejections {rejections}")
 
     def sample(self, rng: np.random.Generator) -> EpisodeSpec:
         return self.sample_with_stats(rng)[0]

@@ -48,7 +48,7 @@ from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, check_writable, run_cli
 
-from cc_rl.resources import config_dir  # noqa: E402
+from cc_rl.resources import config_dir, read_yaml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
@@ -88,15 +88,13 @@ def parse_kv(items: Optional[Sequence[str]], what: str) -> Dict[str, Any]:
 
 def load_hyperparams(conf_file: str | Path, algo: str, scenario: str, residual: bool) -> Dict[str, Any]:
     """Merge the YAML sections ``default`` < env id < scenario (zoo convention: keyed by env id)."""
-    import yaml
-
     p = Path(conf_file)
     if not p.is_file():
         raise UserError(f"hyperparameter file {p} not found")
     try:
-        data = yaml.safe_load(p.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise UserError(f"hyperparameter file {p} is not valid YAML: {str(e).splitlines()[0]}") from None
+        data = read_yaml(p, "hyperparameter file") or {}
+    except ValueError as e:
+        raise UserError(str(e)) from None
     if not isinstance(data, dict):
         raise UserError(f"hyperparameter file {p} must be a mapping of sections")
     from cc_rl.scenarios import SCENARIOS

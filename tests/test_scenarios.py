@@ -1,12 +1,15 @@
 """Scenario loading/validation and sample_episode against the EpisodeSpec contract."""
 
 import dataclasses
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from numba import njit
 
-from cc_rl import kinematics
+from cc_rl import kinematics, scenarios
 from cc_rl.config import ArmConfig, SensorConfig
 from cc_rl.scenarios import (
     SCENARIOS,
@@ -19,6 +22,7 @@ from cc_rl.scenarios import (
     true_position,
 )
 
+ROOT = Path(__file__).resolve().parent.parent
 ARM = ArmConfig()
 T, K = 120, 3
 CONTRACT = {
@@ -338,3 +342,46 @@ def test_fixed_tendon_lengths_outside_the_arm_limits_are_refused_not_clipped():
     with pytest.raises(ValueError, match=r"goal\.q_m"):
         _S.EpisodeSampler(sc, ARM, None, 50)
     sample_episode(np.random.default_rng(0), load_scenario("paper-tip"), ARM, max_steps=50)  # the bundled ones are inside
+
+
+def _impossible(max_retries):
+    """random with obstacles that start at 30-31 mm and always miss by 0: no draw is ever accepted."""
+    d = yaml.safe_load((ROOT / "configs" / "scenarios" / "random.yaml").read_text())
+    d["obstacles"].update(radius_m=[0.008, 0.008], initial_clearance_m=[0.03, 0.031], offset_m=[0.0, 0.0])
+    d["max_retries"] = max_retries
+    return scenarios.Scenario.from_dict(d)
+
+
+def test_max_retries_has_a_documented_upper_bound():
+    for bad in (0, scenarios.MAX_RETRIES_LIMIT + 1, 100_000_000, 2.5, True):
+        with pytest.raises(ValueError, match=r"max_retries.*\[1, 10000\]"):
+            _impossible(bad)
+
+
+def test_a_slow_sampler_reports_progress_and_counts_every_rejection(capsys, monkeypatch):
+    monkeypatch.setattr(scenarios, "_PROGRESS_AFTER_S", 0.0)
+    arm = ArmConfig()
+    sampler = scenarios.EpisodeSampler(_impossible(2_500), arm, None, 400)
+    with pytest.raises(RuntimeError, match=r"no acceptable episode in 2500 draws") as e:
+        sampler.sample(np.random.default_rng(0))
+    counts = [int(c) for c in re.findall(r"'\w+': (\d+)", str(e.value))]
+    assert sum(counts) == 2_500  # the chunks' rejections add up to every draw
+    err = capsys.readouterr().err
+    assert "1000/2500 draws rejected so far" in err and "2000/2500 draws rejected so far" in err
+
+
+def test_chunked_draws_are_the_same_stream_as_one_call(monkeypatch):
+    """Draws one kernel call at a time give the same episodes, rejections and generator state as one call."""
+    arm = ArmConfig()
+    sc = dataclasses.replace(scenarios.load_scenario("random"), max_retries=200)
+    whole = scenarios.EpisodeSampler(sc, arm, None, 400)
+    r1 = np.random.default_rng(5)
+    a = [whole.sample_with_stats(r1) for _ in range(20)]
+    monkeypatch.setattr(scenarios, "_RETRY_CHUNK", 1)
+    r2 = np.random.default_rng(5)
+    b = [whole.sample_with_stats(r2) for _ in range(20)]
+    assert r1.bit_generator.state == r2.bit_generator.state
+    for (sa, ea), (sb, eb) in zip(a, b):
+        assert np.array_equal(sa.obstacle_pos, sb.obstacle_pos) and np.array_equal(sa.q_true0, sb.q_true0)
+        assert ea["rejections"] == eb["rejections"]
+    assert any(e["rejections"] for _, e in a)  # some episodes needed several draws: the chunks were exercised

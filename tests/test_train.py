@@ -318,3 +318,24 @@ def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder):
     r = _cli("--algo", "ppo", "-f", str(target), "-n", "64")
     assert r.returncode == 2 and r.stderr.startswith(f"error: output folder {target} is not writable") and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("content, needle", [
+    (bytes(range(128, 256)) * 8, "is not a text file (not UTF-8); expected YAML"),
+    (b"default: [1, 2\n", "is not valid YAML: while parsing a flow sequence"),
+])
+def test_a_hyperparameter_file_that_is_not_yaml_is_one_line(tmp_path, content, needle):
+    conf = tmp_path / "ppo.yml"
+    conf.write_bytes(content)
+    r = _cli("--algo", "ppo", "-conf", str(conf), "-f", str(tmp_path / "logs"))
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "logs" / "ppo").exists()
+
+
+def test_a_scenario_file_that_is_not_yaml_is_a_value_error_naming_it(tmp_path):
+    from cc_rl.scenarios import load_scenario
+
+    f = tmp_path / "s.yaml"
+    f.write_bytes(bytes(range(128, 256)))
+    with pytest.raises(ValueError, match=r"scenario file .*s\.yaml is not a text file"):
+        load_scenario(f)

@@ -302,3 +302,37 @@ def test_step_before_reset_is_refused_like_the_single_env():
         vec.step(np.zeros((3, 3)))
     vec.reset(seed=0)
     vec.step(np.zeros((3, 3)))  # now it steps
+
+
+def test_odd_inputs_are_value_errors_that_name_the_problem_and_change_nothing():
+    import gymnasium as gym
+
+    import cc_rl
+    from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+    env = gym.make(cc_rl.ENV_ID, scenario="random").unwrapped  # no passive checker in between
+    obs0, _ = env.reset(seed=0)
+    for options, needle in (({"episode": 3}, r"options\['episode'\] must be an EpisodeSpec .* got int 3"),
+                            ({"episodes": None}, r"unknown reset option\(s\) \['episodes'\]; valid: \['episode'\]"),
+                            ("all", "options must be a dict or None, got str")):
+        with pytest.raises(ValueError, match=needle):
+            env.reset(seed=1, options=options)
+    for action in ({"a": 1}, "up", [[0.1, 0.0], [0.0]]):
+        with pytest.raises(ValueError, match="action must be 3 real numbers"):
+            env.step(action)
+    np.testing.assert_array_equal(env.sim.obs[0], obs0)  # nothing was reset or stepped
+
+    vec = TendonArmAvoidVectorEnv(num_envs=2, scenario="random")
+    obs0, _ = vec.reset(seed=0)
+    for options, needle in (({"episodes": 3}, r"options\['episodes'\] must be a list of 2 EpisodeSpec"),
+                            ({"episodes": [3, None]}, r"options\['episodes'\] must be a list of 2 EpisodeSpec")):
+        with pytest.raises(ValueError, match=needle):
+            vec.reset(seed=1, options=options)
+    with pytest.raises(ValueError, match=r"actions must be a \(2, 3\) array of real numbers"):
+        vec.step({"a": 1})
+    np.testing.assert_array_equal(vec.sim.obs, obs0)
+
+    sb3 = make_sb3_vec_env(cc_rl.RESIDUAL_ENV_ID, n_envs=2)
+    sb3.reset()
+    with pytest.raises(ValueError, match=r"actions must be a \(2, 3\) array of real numbers"):
+        sb3.step({"a": 1})

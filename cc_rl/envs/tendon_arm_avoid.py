@@ -360,8 +360,8 @@ class TendonArmAvoidEnv(gym.Env):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
+        spec = _episode_option(options)
         super().reset(seed=seed)
-        spec = (options or {}).get("episode")
         if spec is None:
             self._episode_src = self._setup.draw_into_sim(0, self.np_random)
         else:
@@ -372,7 +372,10 @@ class TendonArmAvoidEnv(gym.Env):
         return self.sim.obs[0].copy(), self.sim.info_dict(0)
 
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
-        a = action if type(action) is np.ndarray else np.asarray(action, dtype=np.float64)
+        try:
+            a = action if type(action) is np.ndarray else np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be 3 real numbers, got {action!r}") from None
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,), got shape {a.shape}")
         buf = self._abuf
@@ -455,3 +458,18 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
         if cfg["residual_scale"] is None:
             raise ValueError("residual_scale must be a finite number > 0 for the residual variant, got None")
         TendonArmAvoidEnv._check_variant(cfg)
+
+
+def _episode_option(options: Optional[Dict[str, Any]]) -> Optional[_scenarios.EpisodeSpec]:
+    """The ``EpisodeSpec`` of ``reset(options={"episode": spec})``, or None; ValueError for anything else."""
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options) - {"episode"})
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; valid: ['episode']")
+    spec = options.get("episode")
+    if spec is not None and not isinstance(spec, _scenarios.EpisodeSpec):
+        raise ValueError(f"options['episode'] must be an EpisodeSpec (e.g. from cc_rl.scenarios.EpisodeSampler), got {type(spec).__name__} {spec!r}")
+    return spec

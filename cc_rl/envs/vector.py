@@ -70,6 +70,7 @@ from gymnasium.vector.utils import batch_space
 from numba import typed
 
 from cc_rl.envs import core
+from cc_rl.scenarios import EpisodeSpec
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
 
 __all__ = ["TendonArmAvoidVectorEnv", "TendonArmAvoidResidualVectorEnv", "info_arrays"]
@@ -228,6 +229,8 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             seeds = list(seed)
             if len(seeds) != N:
                 raise ValueError(f"seed must be None, an int or a sequence of {N} seeds, got {len(seeds)} seeds")
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         episodes = options.pop("episodes", None)
@@ -239,8 +242,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             mask = np.asarray(mask)
             if mask.shape != (N,) or mask.dtype != bool:
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
-        if episodes is not None and len(episodes) != N:
-            raise ValueError(f"options['episodes'] must hold {N} EpisodeSpec (or None) entries, got {len(episodes)}")
+        if episodes is not None and (not isinstance(episodes, (list, tuple)) or len(episodes) != N
+                                     or not all(e is None or isinstance(e, EpisodeSpec) for e in episodes)):
+            raise ValueError(f"options['episodes'] must be a list of {N} EpisodeSpec (or None) entries, got {episodes!r:.200}")
         drawn, new_rng = [], []
         for i in np.flatnonzero(mask).tolist():
             if seeds[i] is not None or self._rngs[i] is None:
@@ -268,7 +272,10 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         sim = self.sim
         a = actions
         if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
-            a = np.ascontiguousarray(a, dtype=np.float64)
+            try:
+                a = np.ascontiguousarray(a, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"actions must be a ({self.num_envs}, 3) array of real numbers, got {actions!r:.200}") from None
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         if self._any_autoreset:
