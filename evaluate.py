@@ -37,6 +37,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import StagedOutput, UserError, run_cli
+from cc_rl.sb3 import algo_classes
 
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
@@ -78,8 +79,8 @@ def model_spec(path_str: str) -> PolicySpec:
         algo, residual = str(meta["algo"]).lower(), bool(meta["residual"])
     except (ValueError, KeyError, TypeError):
         raise UserError(f"model metadata {mp} is corrupt or lacks algo/residual") from None
-    if algo not in ("sac", "td3", "ppo"):
-        raise UserError(f"model metadata {mp}: unknown algo {algo!r}")
+    if algo not in algo_classes():
+        raise UserError(f"model metadata {mp}: unknown algo {algo!r}; valid: {list(algo_classes())}")
     env_id = meta.get("env_id") or (ENV_RESIDUAL if residual else ENV_DIRECT)
     label = f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},s{meta.get('seed', '?')},{p.stem}]"
     return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
@@ -87,9 +88,7 @@ def model_spec(path_str: str) -> PolicySpec:
 
 def load_model(spec: PolicySpec) -> Any:
     """Load the SB3 model of ``spec`` (CPU); UserError on a corrupt or foreign file."""
-    from stable_baselines3 import PPO, SAC, TD3
-
-    cls = {"sac": SAC, "td3": TD3, "ppo": PPO}[spec.name]
+    cls = algo_classes()[spec.name]
     try:
         return cls.load(str(spec.path), device="cpu")
     except Exception as e:  # noqa: BLE001 - one line for the user

@@ -58,6 +58,20 @@ class WarmupTD3(_PolicyWarmup, TD3):
         super().__init__(*args, **kwargs)
 
 
+#: Off-policy algorithms (replay buffer, random warm-up).
+OFF_POLICY = ("sac", "td3")
+
+
+def algo_classes() -> Dict[str, Any]:
+    """``--algo`` name -> SB3 class: ``sac``/``td3`` (with ``policy_warmup``), ``ppo``, ``ppo-lag``
+    (:class:`cc_rl.lagrangian.PPOLagrangian`). Models saved by any of them load with the same class."""
+    from stable_baselines3 import PPO
+
+    from cc_rl.lagrangian import PPOLagrangian
+
+    return {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO, "ppo-lag": PPOLagrangian}
+
+
 def zero_init_actor(model: Any, log_std: Optional[float] = None) -> None:
     """Zero the output layer of the actor of a SAC/TD3/PPO ``model`` (mean action 0).
 

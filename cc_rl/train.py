@@ -52,7 +52,7 @@ from cc_rl.resources import config_dir, read_yaml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
-ALGOS = ("sac", "td3", "ppo")
+ALGOS = ("sac", "td3", "ppo", "ppo-lag")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std", "env_kwargs", "zero_init_actor", "actor_log_std_init",
                 "policy_warmup", "normalize_reward", "bc_warmstart", "obs_ablation")
@@ -202,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override hyperparameters")
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="extra gym.make kwargs")
     ap.add_argument("--n-envs", type=int, default=None, help="training envs, >= 1 (default: YAML n_envs or 1)")
+    ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed, colliding steps (default: YAML cost_limit)")
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of this run")
     ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="validation episodes")
@@ -248,6 +249,17 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         raise UserError(f"n_timesteps and n_envs (YAML) must be >= 1, got {n_timesteps}, {n_envs}")
     if args.eval_episodes < 1 and args.eval_freq > 0:
         raise UserError("--eval-episodes must be >= 1")
+    if args.cost_limit is not None:
+        if algo != "ppo-lag":
+            raise UserError(f"--cost-limit applies to --algo ppo-lag only, not {algo}")
+        hp["cost_limit"] = args.cost_limit
+    if algo == "ppo-lag":
+        from cc_rl.lagrangian import check_cost_limit
+
+        try:
+            hp["cost_limit"] = check_cost_limit(hp.get("cost_limit", 25.0))
+        except ValueError as e:
+            raise UserError(str(e)) from None
     if args.keep_checkpoints < 0:
         raise UserError(f"--keep-checkpoints must be >= 0 (0 keeps all), got {args.keep_checkpoints}")
     return {
@@ -273,10 +285,9 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
 def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> Any:
     """Construct a fresh SB3 model from the resolved config (including the residual-learning inits)."""
     import numpy as np
-    from stable_baselines3 import PPO
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-    from cc_rl.sb3 import WarmupSAC, WarmupTD3, zero_init_actor
+    from cc_rl.sb3 import OFF_POLICY, algo_classes, zero_init_actor
 
     hp = dict(cfg["hyperparams"])
     policy = hp.pop("policy", "MlpPolicy")
@@ -298,8 +309,8 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     elif noise_type is not None:
         raise UserError(f"unknown noise_type {noise_type!r}; valid: ['normal', 'ornstein-uhlenbeck']")
     algo = cfg["algo"]
-    cls = {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO}[algo]
-    if algo != "ppo":
+    cls = algo_classes()[algo]
+    if algo in OFF_POLICY:
         hp["policy_warmup"] = warmup
     elif warmup:
         raise UserError("policy_warmup applies to sac/td3 only (PPO has no random warm-up)")
@@ -356,11 +367,10 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import numpy as np
     import torch as th
     import stable_baselines3
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList
     from cc_rl.checkpoints import AtomicCheckpointCallback, checkpoints, model_path, prune, save_checkpoint
     from cc_rl.policies import validation_seeds
-    from cc_rl.sb3 import BenchmarkEvalCallback, WarmupSAC, WarmupTD3, save_atomic, write_json_atomic
+    from cc_rl.sb3 import OFF_POLICY, BenchmarkEvalCallback, algo_classes, save_atomic, write_json_atomic
 
     th.set_num_threads(max(1, cfg["num_threads"]))
     run_dir = run_dir_for(args.log_folder, cfg["algo"], cfg["scenario"], cfg["residual"], cfg["seed"])
@@ -401,6 +411,11 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         probe = env_fn()
     except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
         raise UserError(f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
+        probe.reset(seed=0)
+        info = probe.step(np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype))[4]
+        if "cost" not in info:
+            raise UserError(f"ppo-lag needs info['cost'] on every step; {cfg['env_id']} gives none (info keys: {sorted(info)})")
     cfg["observation_shape"] = list(probe.observation_space.shape)
     cfg["action_shape"] = list(probe.action_space.shape)
     probe.close()
@@ -409,6 +424,10 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         from cc_rl.ablation import RawObservationVecEnv
 
         vec = RawObservationVecEnv(vec)
+    if cfg["algo"] == "ppo-lag":  # r - lambda c, inside the reward normaliser (one scale for both terms)
+        from cc_rl.lagrangian import CostShapedVecEnv
+
+        vec = CostShapedVecEnv(vec)
     if cfg["hyperparams"].get("normalize_reward"):
         # Only the reward is scaled (by the running std of the discounted return), for the value
         # loss; observations are already of order 1 by the env's fixed scales and stay as they are.
@@ -416,7 +435,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
 
         vec = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=float(cfg["hyperparams"].get("gamma", 0.99)))
 
-    algo_cls = {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO}[cfg["algo"]]
+    algo_cls = algo_classes()[cfg["algo"]]
     model = None
     if args.resume:
         from cc_rl.checkpoints import clean_stale, load_newest, report_skipped
@@ -424,7 +443,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         for f in clean_stale(ckpt_dir):
             print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
         try:
-            model, vec, steps, skipped = load_newest(algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] != "ppo",
+            model, vec, steps, skipped = load_newest(algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] in OFF_POLICY,
                                                      device=cfg["device"], tensorboard_log=str(tb_dir))
         except FileNotFoundError as e:
             raise UserError(f"--resume: {e}") from None
@@ -443,7 +462,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     save_freq = cfg["save_freq"]
     if save_freq > 0:
         callbacks.append(AtomicCheckpointCallback(max(1, save_freq // cfg["n_envs"]), ckpt_dir, keep=cfg["keep_checkpoints"],
-                                                  replay_buffer=cfg["algo"] != "ppo"))
+                                                  replay_buffer=cfg["algo"] in OFF_POLICY))
     if cfg["eval_freq"] > 0:
         n_eval_envs = min(8, cfg["eval_episodes"])
         callbacks.append(
@@ -481,7 +500,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             )
     except KeyboardInterrupt:
         n = model.num_timesteps
-        save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] != "ppo")
+        save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY)
         prune(ckpt_dir, cfg["keep_checkpoints"])
         print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
         return 143 if interrupted.get("signal") == signal.SIGTERM else 130
@@ -492,7 +511,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     sps = (model.num_timesteps - n0) / dt
     save_atomic(model, run_dir / "final_model.zip")
     n = model.num_timesteps
-    save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] != "ppo")
+    save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY)
     prune(ckpt_dir, cfg["keep_checkpoints"])
     cfg["final_num_timesteps"] = int(n)
     cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))

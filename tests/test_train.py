@@ -17,12 +17,13 @@ FAST = {
     "td3": ["learning_starts:64", "batch_size:32", "buffer_size:2000", "policy_kwargs:{net_arch: [32, 32]}"],
     "ppo": ["n_steps:64", "batch_size:64", "n_epochs:2", "policy_kwargs:{net_arch: [32, 32], log_std_init: -1.6}"],
 }
+FAST["ppo-lag"] = FAST["ppo"]
 
 
 def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False) -> int:
     argv = ["--algo", algo, "--scenario", "paper-tip", "-n", str(n), "--seed", "1", "-f", str(tmp), "--eval-freq", "128",
             "--eval-episodes", "2", "--save-freq", "128", "--env-kwargs", "max_episode_steps:100", "-v", "0", *extra]
-    if algo == "ppo":
+    if algo in ("ppo", "ppo-lag"):
         argv += ["--n-envs", "2"]
     argv += ["-params", *FAST[algo]]
     if resume:
@@ -30,14 +31,14 @@ def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False) -> i
     return train.main(argv)
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "ppo-lag"])
 def test_smoke_train_writes_artifacts(tmp_path, algo):
     assert _train(tmp_path, algo, 256) == 0
     run = tmp_path / algo / "paper-tip_residual_seed1"
     for f in ("final_model.zip", "best_model.zip", "config.json", "evaluations.json"):
         assert (run / f).is_file(), f
     assert any(run.glob("checkpoints/rl_model_*_steps.zip"))
-    if algo != "ppo":
+    if algo in ("sac", "td3"):
         assert any(run.glob("checkpoints/rl_model_replay_buffer_*_steps.pkl"))
     assert list(run.glob("tb/*/events.out.tfevents.*"))
     cfg = json.loads((run / "config.json").read_text())

@@ -1,0 +1,235 @@
+"""The Safety-Gymnasium step API (cc_rl.safety) and PPO-Lagrangian (cc_rl.lagrangian)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import cc_rl
+from cc_rl import safety
+from cc_rl.lagrangian import CostShapedVecEnv, DualAscent, PPOLagrangian
+
+ROOT = Path(__file__).resolve().parent.parent
+SHORT = {"config": {"task": {"max_episode_steps": 60}}}  # several autoresets within a short test
+
+
+def _actions(rng, n, shape):
+    return [rng.uniform(-1, 1, size=shape) for _ in range(n)]
+
+
+def test_the_six_tuple_equals_the_five_tuple_step_for_step_across_resets():
+    plain = gym.make(cc_rl.RESIDUAL_ENV_ID, scenario="transient", reward_mode="constrained", **SHORT)
+    safe = safety.make(cc_rl.RESIDUAL_ENV_ID, scenario="transient", **SHORT)
+    assert safe.unwrapped.config["task"]["reward_mode"] == "constrained"  # the default of the safe-RL API
+    o1, _ = plain.reset(seed=3)
+    o2, _ = safe.reset(seed=3)
+    total_cost, resets = 0.0, 0
+    for a in _actions(np.random.default_rng(0), 300, 3):
+        a = 0.3 * a  # near the planner, which collides early in transient episodes (a sphere near the body at the start)
+        o1, r1, te1, tr1, i1 = plain.step(a)
+        o2, r2, c2, te2, tr2, i2 = safe.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        assert (r1, te1, tr1) == (r2, te2, tr2) and type(c2) is float and c2 == i1["cost"] == i2["cost"]
+        total_cost += c2
+        if te1 or tr1:
+            resets += 1
+            o1, _ = plain.reset()
+            o2, _ = safe.reset()
+    assert resets >= 4 and total_cost > 0  # the comparison went through resets and colliding steps
+
+
+def test_the_batched_six_tuple_equals_the_five_tuple_across_autoresets():
+    plain = gym.make_vec(cc_rl.RESIDUAL_ENV_ID, num_envs=4, scenario="transient", reward_mode="constrained", **SHORT)
+    safe = safety.make_vec(cc_rl.RESIDUAL_ENV_ID, num_envs=4, scenario="transient", **SHORT)
+    plain.reset(seed=5)
+    safe.reset(seed=5)
+    total_cost, ends = 0.0, 0
+    for a in _actions(np.random.default_rng(1), 150, (4, 3)):
+        o1, r1, te1, tr1, i1 = plain.step(0.3 * a)
+        o2, r2, c2, te2, tr2, i2 = safe.step(0.3 * a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(te1 | tr1, te2 | tr2)
+        assert c2.shape == (4,) and c2.dtype == np.float64
+        np.testing.assert_array_equal(c2, i1["cost"])
+        total_cost += c2.sum()
+        ends += int((te1 | tr1).sum())
+    assert ends >= 8 and total_cost > 0
+
+
+def test_the_inverse_wrappers_round_trip():
+    base = gym.make(cc_rl.ENV_ID, scenario="paper-tip", reward_mode="constrained", **SHORT)
+    twice = safety.SafetyGymnasium2Gymnasium(safety.make(cc_rl.ENV_ID, scenario="paper-tip", **SHORT))
+    base.reset(seed=2)
+    twice.reset(seed=2)
+    for a in _actions(np.random.default_rng(2), 80, 3):
+        s1, s2 = base.step(a), twice.step(a)
+        np.testing.assert_array_equal(s1[0], s2[0])
+        assert s1[1:4] == s2[1:4] and s1[4]["cost"] == s2[4]["cost"]
+        if s1[2] or s1[3]:
+            base.reset()
+            twice.reset()
+    vbase = gym.make_vec(cc_rl.ENV_ID, num_envs=3, scenario="paper-tip", reward_mode="constrained", **SHORT)
+    vtwice = safety.SafetyGymnasium2GymnasiumVector(safety.make_vec(cc_rl.ENV_ID, num_envs=3, scenario="paper-tip", **SHORT))
+    vbase.reset(seed=2)
+    vtwice.reset(seed=2)
+    for a in _actions(np.random.default_rng(3), 80, (3, 3)):
+        s1, s2 = vbase.step(a), vtwice.step(a)
+        for x, y in zip(s1[:4], s2[:4]):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(s1[4]["cost"], s2[4]["cost"])
+
+
+def test_an_explicit_reward_mode_is_kept_and_an_env_without_cost_is_refused():
+    assert safety.make(cc_rl.ENV_ID, reward_mode="penalty").unwrapped.config["task"]["reward_mode"] == "penalty"
+    assert safety.make(cc_rl.ENV_ID, config={"task": {"reward_mode": "penalty"}}).unwrapped.config["task"]["reward_mode"] == "penalty"
+    env = safety.Gymnasium2SafetyGymnasium(gym.make("Pendulum-v1"))
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"no info\['cost'\]"):
+        env.step(np.zeros(1, dtype=np.float32))
+
+
+# ---------------------------------------------------------------------------------- dual ascent
+def test_sgd_dual_ascent_is_the_projected_gradient_step():
+    d = DualAscent(cost_limit=10.0, value=0.5, lr=0.01, optimizer="sgd")
+    assert d.update(30.0) == pytest.approx(0.5 + 0.01 * 20)
+    assert d.update(10.0) == pytest.approx(0.7)  # at the limit: no change
+    assert d.update(0.0) == pytest.approx(0.6)
+    assert d.update(-1000.0) == 0.0  # projected onto lambda >= 0
+
+
+def test_adam_dual_ascent_equals_torch_adam_on_the_dual_loss_and_returns_to_zero():
+    """An independent implementation: torch.optim.Adam on loss = -lambda (J_c - d), then clamp at 0."""
+    costs = [40.0] * 30 + [5.0] * 200  # above the limit, then below it
+    ours = DualAscent(cost_limit=25.0)  # OmniSafe's defaults: lambda 0.001, lr 0.035, Adam
+    lam = th.nn.Parameter(th.tensor(0.001, dtype=th.float64))
+    opt = th.optim.Adam([lam], lr=0.035)
+    trace = []
+    for jc in costs:
+        opt.zero_grad()
+        (-lam * (jc - 25.0)).backward()
+        opt.step()
+        with th.no_grad():
+            lam.clamp_(min=0.0)
+        trace.append(ours.update(jc))
+        assert trace[-1] == pytest.approx(lam.item(), abs=1e-12)
+    assert trace[29] == pytest.approx(0.001 + 30 * 0.035, rel=1e-6)  # a constant sign: lr per step
+    assert max(trace) == pytest.approx(trace[29] + 0.1, abs=0.2) and trace[-1] == 0.0  # rises, then back to 0
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), "25", True])
+def test_a_cost_limit_must_be_a_finite_number_at_least_zero(bad):
+    with pytest.raises(ValueError, match="cost_limit must be a finite number >= 0"):
+        DualAscent(cost_limit=bad)
+
+
+# ---------------------------------------------------------------------------------- PPO-Lagrangian
+def _sb3_env(n=8, **kw):
+    from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+    return make_sb3_vec_env(cc_rl.RESIDUAL_ENV_ID, n_envs=n, seed=0, scenario="transient", reward_mode="constrained",
+                            config={"task": {"max_episode_steps": 40}}, **kw)
+
+
+def test_the_shaped_reward_is_reward_minus_lambda_cost_and_episode_costs_are_summed():
+    plain, shaped = _sb3_env(), CostShapedVecEnv(_sb3_env(), lagrange_multiplier=2.5)
+    plain.reset()
+    shaped.reset()
+    sums = np.zeros(8)
+    ended = []
+    for a in _actions(np.random.default_rng(4), 100, (8, 3)):
+        _, r1, d1, i1 = plain.step(0.3 * a)
+        _, r2, d2, _ = shaped.step(0.3 * a)
+        c = np.array([i["cost"] for i in i1])
+        np.testing.assert_allclose(r2, r1 - 2.5 * c, rtol=0, atol=1e-6)
+        sums += c
+        ended += sums[d1].tolist()
+        sums[d1] = 0.0
+    assert ended == shaped.pop_episode_costs() and sum(ended) > 0 and shaped.pop_episode_costs() == []
+
+
+@pytest.mark.parametrize("cost_limit, direction", [(0.0, "up"), (400.0, "down")])
+def test_a_short_run_moves_lambda_the_right_way(cost_limit, direction):
+    model = PPOLagrangian("MlpPolicy", _sb3_env(), cost_limit=cost_limit, lambda_init=0.5, n_steps=40, batch_size=80, n_epochs=1,
+                          policy_kwargs={"net_arch": [16]}, seed=0, device="cpu")
+    model.learn(4 * 8 * 40)
+    lam = model.lagrange.value
+    # the planner collides early in transient: a mean episode cost > 0 binds a limit of 0; nothing reaches 400
+    assert (lam > 0.5 + 3 * 0.035 * 0.9) if direction == "up" else (lam < 0.5 - 3 * 0.035 * 0.9)
+    assert model.lagrange.t == 4 and find_lambda(model) == lam
+
+
+def find_lambda(model):
+    from cc_rl.lagrangian import find_cost_wrapper
+
+    return find_cost_wrapper(model.env).lagrange_multiplier
+
+
+def test_ppo_lag_needs_a_cost_in_info():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    model = PPOLagrangian("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), n_steps=16, batch_size=32, device="cpu")
+    with pytest.raises(ValueError, match=r"ppo-lag needs info\['cost'\] on every step"):
+        model.learn(32)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=300, cwd=ROOT)
+
+
+def _lag_args(tmp, n):
+    return ["--algo", "ppo-lag", "--scenario", "transient", "-n", str(n), "--seed", "0", "-f", str(tmp), "--n-envs", "8",
+            "--eval-freq", "640", "--eval-episodes", "2", "--save-freq", "640", "--cost-limit", "0", "-v", "0",
+            "--env-kwargs", "max_episode_steps:40", "-params", "n_steps:40", "batch_size:80", "n_epochs:1",
+            "policy_kwargs:{net_arch: [16]}", "lambda_init:0.5"]
+
+
+def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
+    """The lambda logged across both sessions equals a replay of the dual ascent on the logged costs."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    assert _cli(*_lag_args(tmp_path, 640)).returncode == 0
+    run = tmp_path / "ppo-lag" / "transient_residual_seed0"
+    m = PPOLagrangian.load(str(run / "final_model.zip"), device="cpu")
+    assert m.lagrange.t == 2 and m.lagrange.cost_limit == 0.0  # 640 steps = 2 rollouts of 8 x 40
+    r = _cli(*_lag_args(tmp_path, 1600), "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    m2 = PPOLagrangian.load(str(run / "final_model.zip"), device="cpu")
+    assert m2.lagrange.t == 5  # 2 + 3 more rollouts: the count went on from the saved state
+    lam, cost = [], []
+    for ev in sorted((run / "tb").glob("*/events.out.tfevents.*")):
+        acc = EventAccumulator(str(ev))
+        acc.Reload()
+        lam += [e.value for e in acc.Scalars("lagrangian/lambda")]
+        cost += [e.value for e in acc.Scalars("lagrangian/episode_cost")]
+    replay = DualAscent(cost_limit=0.0, value=0.5)
+    assert len(lam) == len(cost) == m2.lagrange.t
+    for jc, logged in zip(cost, lam):
+        assert replay.update(jc) == pytest.approx(logged, rel=1e-6)  # float32 in tensorboard
+    assert replay.value == m2.lagrange.value
+
+    sys.path.insert(0, str(ROOT))
+    import evaluate
+
+    out = tmp_path / "ev"  # evaluate.py loads a ppo-lag model like the others
+    assert evaluate.main(["--policy", str(run / "final_model.zip"), "--scenario", "transient", "--episodes", "2", "--no-plots",
+                          "--bootstrap", "20", "--out", str(out)]) == 0
+    agg = json.loads((out / "aggregate.json").read_text())
+    assert [k for k in agg["results"] if k.startswith("ppo-lag-residual")]
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--algo", "ppo-lag", "--cost-limit", "-1"], "cost_limit must be a finite number >= 0"),
+    (["--algo", "ppo-lag", "--cost-limit", "nan"], "cost_limit must be a finite number >= 0"),
+    (["--algo", "ppo", "--cost-limit", "5"], "--cost-limit applies to --algo ppo-lag only"),
+    (["--algo", "ppo-lag", "-params", "lambda_optimizer:rmsprop"], "lambda_optimizer must be one of ['adam', 'sgd']"),
+])
+def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle):
+    r = _cli(*args, "-n", "64", "-f", str(tmp_path))
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
+    assert len(r.stderr.strip().splitlines()) == 1
