@@ -3,6 +3,7 @@
     python -m cc_rl.learnability                                  # residual PPO on `tuned`, 3 seeds x 3M steps
     python -m cc_rl.learnability --base paper --name base-paper   # an ablation: another base
     python -m cc_rl.learnability --steps 200000 --seeds 0 --episodes 50   # a quick look
+    python -m cc_rl.learnability --algo ppo-lag --cost-limit 2 --name ppo-lag-limit2   # PPO-Lagrangian
 
 Each seed is one ``python -m cc_rl.train`` run (the same code path as ``train.py``: its YAML
 hyperparameters from ``configs/hyperparams/ppo.yml``, its checkpoints, ``--resume`` when a run was
@@ -63,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.learnability", description=__doc__.split("\n")[0])
     ap.add_argument("--name", default="residual-ppo-tuned", help="sub-folder of --root for this configuration")
     ap.add_argument("--root", default="runs/learnability", help="results root")
+    ap.add_argument("--algo", default="ppo", choices=["ppo", "ppo-lag"], help="ppo, or ppo-lag (PPO-Lagrangian, trained on the constrained task)")
+    ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--base", default="tuned", help="base planner: paper, tuned or tip-only")
     ap.add_argument("--residual-scale", type=float, default=2.0)
@@ -83,9 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _train_command(args: argparse.Namespace, seed: int, root: Path) -> List[str]:
     env_kwargs = [f"base_planner:{args.base}", f"residual_scale:{args.residual_scale}"] + list(args.env_kwargs or [])
-    cmd = [sys.executable, "-m", "cc_rl.train", "--algo", "ppo", "--scenario", args.scenario, "--seed", str(seed),
+    cmd = [sys.executable, "-m", "cc_rl.train", "--algo", args.algo, "--scenario", args.scenario, "--seed", str(seed),
            "-n", str(args.steps), "-f", str(root), "--n-envs", str(args.n_envs), "--eval-freq", str(args.eval_freq),
            "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.eval_freq), "--env-kwargs", *env_kwargs]
+    if args.cost_limit is not None:
+        cmd += ["--cost-limit", str(args.cost_limit)]
     if args.hyperparams:
         cmd += ["-params", *args.hyperparams]
     return cmd
@@ -95,7 +100,7 @@ def runs_of(args: argparse.Namespace, root: Path) -> List[Run]:
     """The run of every seed: its train.py folder under ``root`` and its log."""
     from cc_rl.train import run_dir_for
 
-    return [Run(s, run_dir_for(root, "ppo", args.scenario, True, s), root / f"train_seed{s}.log") for s in args.seeds]
+    return [Run(s, run_dir_for(root, args.algo, args.scenario, True, s), root / f"train_seed{s}.log") for s in args.seeds]
 
 
 def train_all(args: argparse.Namespace, root: Path) -> List[Run]:
@@ -144,11 +149,11 @@ def _rates(recs: Sequence[Dict[str, Any]], seed: int = 0) -> Dict[str, Any]:
 def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
     """The base planner and every seed's best/final model on the same test episodes."""
     import gymnasium as gym
-    from stable_baselines3 import PPO
 
     import cc_rl
     from cc_rl.metrics import run_episodes
     from cc_rl.policies import ZeroPolicy, eval_seeds
+    from cc_rl.sb3 import algo_classes
 
     seeds = eval_seeds(0, args.episodes)
     kw = dict(scenario=args.scenario, base_planner=args.base, residual_scale=args.residual_scale)
@@ -172,7 +177,7 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
             p = r.run_dir / f"{which}_model.zip"
             if not p.is_file():
                 continue
-            model = PPO.load(str(p), device="cpu")
+            model = algo_classes()[args.algo].load(str(p), device="cpu")
             if model.observation_space.shape != envs[0].observation_space.shape:
                 raise UserError(f"{p} expects observations of shape {model.observation_space.shape}, the env gives {envs[0].observation_space.shape}")
             recs = run_episodes(run_envs, model, seeds)
@@ -264,6 +269,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
 
     if args.scenario not in SCENARIOS:
         raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")
+    if args.cost_limit is not None and args.algo != "ppo-lag":
+        raise UserError("--cost-limit applies to --algo ppo-lag only")
     if args.base not in BASE_PLANNERS:
         raise UserError(f"unknown base planner {args.base!r}; valid: {list(BASE_PLANNERS)}")
     if not (args.residual_scale > 0 and np.isfinite(args.residual_scale)):
