@@ -18,7 +18,12 @@ scenario, episode, seed and the fields of :mod:`cc_rl.metrics`), ``aggregate.jso
 scenario, every aggregate metric as mean / 95 % bootstrap CI / n, plus the run's metadata),
 ``results.md`` (the comparison table, also printed), ``summary.md`` (success / collision per
 policy and scenario, training seeds of an agent pooled), ``success_collision.png``, ``clearance.png``,
-``trajectory.png`` (episode 0 of each policy on one scenario) and, with ``--video``, one MP4 per policy.
+``trajectory.png`` (episode 0 of each policy on one scenario) and, with ``--video``, one MP4 per policy;
+with ``--reward-mode constrained`` (every policy in the constrained task, whatever it was trained on),
+``safety.md``: episode return and cost (colliding steps) per policy and scenario, the safe-RL view.
+The folder is written whole or not at all: the files go to ``<out>.incomplete/`` (whose
+``INCOMPLETE.txt`` names what is written and what is missing) and that folder is renamed to ``<out>``
+at the end, so an interrupted run leaves the previous results as they were.
 """
 
 from __future__ import annotations
@@ -244,8 +249,9 @@ TABLE_COLUMNS = [
 ]
 
 
-def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes: int) -> str:
-    """Success and collision rates per policy and scenario, with the seeds of a trained agent pooled
+def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes: int,
+                  metrics: Tuple[str, ...] = ("success_rate", "collision_rate"), fmt: str = ".2f", what: str = "Success / collision rate") -> str:
+    """``metrics`` (joined by " / ") per policy and scenario, with the seeds of a trained agent pooled
     into one row: the mean over seeds and, in brackets, the lowest and highest seed."""
     import re
 
@@ -253,7 +259,7 @@ def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes
     for lab in agg:
         groups.setdefault(re.sub(r",s\d+(?=[,\]])", "", lab), []).append(lab)
     lines = [
-        f"Success / collision rate per scenario ({episodes} evaluation episodes per policy and scenario). "
+        f"{what} per scenario ({episodes} evaluation episodes per policy and scenario). "
         "Baselines: mean [95% bootstrap CI]. Trained agents: mean over training seeds [lowest, highest seed].",
         "",
         "| policy | seeds | " + " | ".join(scenarios) + " |",
@@ -263,13 +269,13 @@ def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes
         cells = []
         for sc in scenarios:
             parts = []
-            for metric in ("success_rate", "collision_rate"):
+            for metric in metrics:
                 vals = [agg[lab][sc][metric]["mean"] for lab in labs]
                 if len(labs) == 1:
                     a = agg[labs[0]][sc][metric]
-                    parts.append(f"{a['mean']:.2f} [{a['ci_low']:.2f}, {a['ci_high']:.2f}]")
+                    parts.append(f"{a['mean']:{fmt}} [{a['ci_low']:{fmt}}, {a['ci_high']:{fmt}}]")
                 else:
-                    parts.append(f"{sum(vals) / len(vals):.2f} [{min(vals):.2f}, {max(vals):.2f}]")
+                    parts.append(f"{sum(vals) / len(vals):{fmt}} [{min(vals):{fmt}}, {max(vals):{fmt}}]")
             cells.append(" / ".join(parts))
         lines.append(f"| {name} | {len(labs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -393,6 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-envs", type=int, default=8, help="envs stepped in lockstep per (policy, scenario)")
     ap.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--reward-mode", default="as-trained", choices=["as-trained", "penalty", "constrained"],
+                    help="the task every policy runs in: as trained (default), or one for all; 'constrained' (no episode "
+                         "end at a collision) makes the episode cost the number of colliding steps, and adds safety.md")
     return ap
 
 
@@ -412,6 +421,7 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         "command": "python evaluate.py " + " ".join(argv),
         "episodes": args.episodes,
         "eval_seed": args.seed,
+        "reward_mode": args.reward_mode,
         "reset_seeds": [10_000_000 + 100_000 * args.seed, 10_000_000 + 100_000 * args.seed + args.episodes - 1],
         "bootstrap_resamples": args.bootstrap,
         "confidence": 0.95,
@@ -426,6 +436,10 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
     staged.finished("results.md")
     _atomic_text(staged.path("summary.md"), summary_table(agg, scenarios, args.episodes))
     staged.finished("summary.md")
+    if args.reward_mode == "constrained":
+        _atomic_text(staged.path("safety.md"), summary_table(agg, scenarios, args.episodes, ("return", "cost"), ".1f",
+                                                             "Episode return / episode cost (colliding steps), constrained task,"))
+        staged.finished("safety.md")
     if not args.no_plots:
         write_plots(staged.stage, rows, agg, trajs, scenarios)
         staged.finished("plots")
@@ -447,8 +461,11 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     th.set_num_threads(1)
     scenarios = parse_scenarios(args.scenario)
     specs = parse_policies(args.policy)
+    if args.reward_mode != "as-trained":  # success and collision do not depend on it; return and cost do
+        for sp in specs:
+            sp.env_kwargs = {**sp.env_kwargs, "reward_mode": args.reward_mode}
     out, t0 = Path(args.out), time.time()
-    parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else [])
+    parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + (["safety.md"] if args.reward_mode == "constrained" else []) + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else [])
     # created (and checked writable) before the evaluation, so that nothing is lost at the end
     staged = StagedOutput(out, parts, "python evaluate.py " + " ".join(argv))
     try:

@@ -169,3 +169,20 @@ def test_bad_input_found_during_the_evaluation_leaves_no_result_files(tmp_path):
     r = _cli("--policy", str(bad["wrong"]), "--scenario", "paper-tip", "--episodes", "1", "--out", str(out))
     assert r.returncode == 2 and "incompatible" in r.stderr
     assert not out.exists() and not (tmp_path / "o.incomplete").exists()
+
+
+def test_the_constrained_task_keeps_success_and_collision_and_counts_colliding_steps(tmp_path):
+    """Until a collision the two reward modes see the same episode; after it only the cost goes on."""
+    args = ["--policy", "paper", "--scenario", "paper-body,transient", "--episodes", "6", "--no-plots", "--bootstrap", "50", "--n-envs", "3"]
+    assert evaluate.main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert evaluate.main([*args, "--out", str(tmp_path / "c"), "--reward-mode", "constrained"]) == 0
+    rows = {m: list(csv.DictReader((tmp_path / m / "episodes.csv").open())) for m in ("a", "c")}
+    for ra, rc in zip(rows["a"], rows["c"]):
+        assert (ra["seed"], ra["success"], ra["collided"]) == (rc["seed"], rc["success"], rc["collided"])
+        assert float(ra["cost"]) == float(ra["collided"])  # penalty mode: the episode ends at the colliding step
+        assert float(rc["cost"]) >= float(rc["collided"]) and float(rc["length"]) == 400  # constrained: every step
+    assert any(float(r["cost"]) > 1 for r in rows["c"])
+    table = (tmp_path / "c" / "safety.md").read_text()
+    assert "Episode return / episode cost (colliding steps)" in table and "| paper | 1 |" in table
+    assert not (tmp_path / "a" / "safety.md").exists()
+    assert json.loads((tmp_path / "c" / "aggregate.json").read_text())["meta"]["reward_mode"] == "constrained"
