@@ -296,6 +296,30 @@ def bench_sb3(
 
 
 # --------------------------------------------------------------------------------------- main
+def bench_mpc(name: str, n_decisions: int, scenario: str = "random") -> Dict[str, float]:
+    """Wall time of one decision of MPC policy ``name`` for one arm (ms: median, 95th percentile),
+    over ``n_decisions`` steps of consecutive ``scenario`` episodes (their resets not timed)."""
+    import gymnasium as gym
+
+    from cc_rl.policies import make_policy
+
+    env = gym.make(ENV_ID, scenario=scenario)
+    obs, _ = env.reset(seed=0)
+    pol = make_policy(name, env)
+    pol.predict(obs, episode_start=np.array([True]))  # compiled on the first call
+    times, start, seed = [], True, 0
+    for _ in range(n_decisions):
+        t0 = time.perf_counter()
+        a, _ = pol.predict(obs, episode_start=np.array([start]))
+        times.append(time.perf_counter() - t0)
+        obs, _, term, trunc, _ = env.step(a)
+        start = bool(term or trunc)
+        if start:
+            seed += 1
+            obs, _ = env.reset(seed=seed)
+    return {"median_ms": 1e3 * float(np.median(times)), "p95_ms": 1e3 * float(np.percentile(times, 95))}
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter timings, N <= 1024 (smoke test)")
@@ -393,6 +417,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
           f"with resets (a): {ad:.1f}x of at most {bound:.1f}x")
     results.append((f"SB3 adapter steps >= 10x faster than DummyVecEnv at n_envs={sb3_n}", ad_b >= 10,
                     f"{ad_b:.1f}x (with resets {ad:.1f}x, at most {bound:.1f}x possible)"))
+    print()
+    n_dec = 20 if args.tiny else 200 if args.quick else 1000
+    print(f"5. planner with a horizon (cc_rl.mpc): wall time of one decision for one arm, {n_dec} decisions, random "
+          "scenario, one core (real time at 40 Hz: < 25 ms)")
+    for name in ("mpc", "mpc-oracle"):
+        m = bench_mpc(name, n_dec)
+        ok = m["p95_ms"] < 25.0
+        print(f"   {name:11s} median {m['median_ms']:6.2f} ms, 95th percentile {m['p95_ms']:6.2f} ms  {'PASS' if ok else 'MISS'}")
+        results.append((f"{name} decision < 25 ms (95th percentile)", ok, f"{m['p95_ms']:.2f} ms (median {m['median_ms']:.2f} ms)"))
     print()
     print("targets")
     for name, ok, val in results:

@@ -250,8 +250,10 @@ def run_episodes(
         tj = trajectory_for - start if trajectory_for is not None and start <= trajectory_for < start + m else None
         if tj is not None:
             traj.update(action=[], tip_error_m=[], clearance_m=[], reward=[])
+        starts = np.ones(m, dtype=bool)  # SB3's episode_start: stateful policies (the MPC) reset their state
         while not done.all():
-            actions, _ = policy.predict(obs, deterministic=deterministic)
+            actions, _ = policy.predict(obs, episode_start=starts, deterministic=deterministic)
+            starts = np.zeros(m, dtype=bool)
             actions = np.asarray(actions)
             for i in np.flatnonzero(~done):
                 o, r, term, trunc, inf = envs[i].step(actions[i])

@@ -16,10 +16,17 @@ tuned       no          the same planner with parameters from ``configs/tuned_pl
 oracle      YES         the paper planner on the TRUE tendon lengths and TRUE obstacle centres,
                         read through the env's privileged accessor; an upper reference, not a
                         deployable controller
+mpc         no          a planner with a horizon: sampling MPC (cross-entropy method) over 2 s of
+                        tendon speeds on the EKF estimate, the tracked obstacles extrapolated at
+                        constant velocity, a margin growing with the EKF covariance (:mod:`cc_rl.mpc`)
+mpc-oracle  YES         the same MPC on the TRUE state, TRUE arm and TRUE future obstacle paths
+                        (:func:`cc_rl.mpc.privileged_state`); an upper reference
 zero        no          all-zero action (the arm stays put): a floor for the metrics
 ==========  ==========  ==========================================================================
 
 ``make_policy(name, env=None)`` builds one; unknown names raise ``ValueError`` listing valid names.
+The MPCs keep a warm start per batch row: give ``predict`` SB3's ``episode_start`` flags (as
+:func:`cc_rl.metrics.run_episodes` does).
 ``python -m cc_rl.policies tune ...`` reruns the search and rewrites the YAML.
 """
 
@@ -215,7 +222,7 @@ class ZeroPolicy:
 # Tuned planner parameters
 
 
-BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "zero")
+BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mpc-oracle", "zero")
 #: Baselines evaluated by default (``zero`` is only a floor, available on request).
 DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle")
 
@@ -240,8 +247,16 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
         return PlannerPolicy(base_planner_config(name), arm, k, residual, name)
     if name == "zero":
         return ZeroPolicy(dim)
+    if name == "mpc":
+        from cc_rl.mpc import MPCConfig, MPCPolicy
+
+        return MPCPolicy(MPCConfig(), arm, k, residual)
     if env is None and not envs:
-        raise ValueError("policy 'oracle' is privileged and needs the env it controls: make_policy('oracle', env)")
+        raise ValueError(f"policy {name!r} is privileged and needs the env it controls: make_policy({name!r}, env)")
+    if name == "mpc-oracle":
+        from cc_rl.mpc import MPCConfig, MPCPolicy
+
+        return MPCPolicy(MPCConfig(), arm, k, residual, privileged=True, envs=list(envs) if envs else [env])
     return OraclePolicy(list(envs) if envs else [env], PlannerConfig(), arm, k, residual, name)
 
 

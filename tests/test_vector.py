@@ -217,7 +217,11 @@ def test_bench_quick_runs(capsys):
     bench = pytest.importorskip("cc_rl.bench")
     bench.main(["--quick", "--tiny"])
     out = capsys.readouterr().out
-    assert "batched" in out and "PASS" in out or "MISS" in out
+    assert "batched" in out and ("PASS" in out or "MISS" in out)
+    import re
+
+    for name in ("mpc", "mpc-oracle"):  # the decision time of the planners with a horizon is printed
+        assert re.search(rf"{name} +median +\d+\.\d+ ms, 95th percentile +\d+\.\d+ ms", out), out[-800:]
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])

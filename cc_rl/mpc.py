@@ -1,0 +1,260 @@
+"""A planner with a horizon: sampling MPC (cross-entropy method) over tendon-speed sequences.
+
+The potential field reacts to where the obstacles are; this planner looks ``horizon_steps`` ahead
+(default 80 steps = 2 s) at where they will be. Every control step it searches the tendon-speed
+sequence ``a_1..a_H`` in ``[-1, 1]^3`` (piecewise constant over ``blocks`` blocks) that minimises, on the
+nominal kinematic model ``q_{h+1} = clip(q_h + v_max dt a_h, q_min, q_max)``,
+
+``sum_h  goal_weight |p_tip(q_h) - goal| / 0.1 m
+       + near_weight (1 - c_h / near_distance_m)^2 [0 <= c_h < near_distance_m]
+       + collision_weight (1 + |c_h| / 0.01 m) [c_h < 0]
+       + effort_weight mean(a_h^2)
+  + terminal_weight |p_tip(q_H) - goal| / 0.1 m``
+
+where ``c_h`` is the clearance of the whole body (a polyline through ``n_body`` backbone points) to the
+predicted spheres minus a margin. The search is the cross-entropy method: ``samples`` sequences drawn
+around the current mean, the ``elites`` best refit the mean and std, ``iterations`` times; the mean
+starts from the last plan shifted by one step, and the candidates always include holding the
+potential-field planner's action (``tuned``), standing still and the 26 full-speed directions. The first action of the best sequence
+found is applied. All rollouts of one decision run in one compiled call.
+
+==============  ===========  =================================================================
+policy          privileged   state, model and obstacle prediction
+==============  ===========  =================================================================
+``mpc``         no           EKF estimate ``q_hat``, nominal ``d`` and length; the tracked obstacles
+                             at constant velocity; margin ``margin_m + sigma_gain * sigma_tip`` with
+                             ``sigma_tip`` the tip position std implied by the EKF covariance
+``mpc-oracle``  YES          TRUE tendon lengths, TRUE ``d`` and length scale, the TRUE future obstacle
+                             paths (bounces included), read through :func:`privileged_state`;
+                             margin ``margin_m``. An upper reference, not a deployable controller.
+==============  ===========  =================================================================
+
+Both are stateful (the warm start): pass ``episode_start`` to ``predict`` as SB3's evaluators do for
+recurrent policies (:func:`cc_rl.metrics.run_episodes` does); an episode start also reseeds the row's
+sampler from the first observation, so the same episode gets the same actions in any batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import zlib
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+from numba import njit
+
+from cc_rl import _numba_cache
+from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config
+from cc_rl.envs.core import body_clearance, jacobian_tuple, position_point
+
+_numba_cache.install()
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Knobs of :class:`MPCPolicy` (module docstring). Weights are per step; lengths in m."""
+
+    horizon_steps: int = 80
+    blocks: int = 8
+    samples: int = 96
+    iterations: int = 3
+    elites: int = 12
+    init_std: float = 0.6
+    min_std: float = 0.05
+    margin_m: float = 0.004
+    sigma_gain: float = 2.0
+    near_distance_m: float = 0.012
+    goal_weight: float = 1.0
+    near_weight: float = 4.0
+    collision_weight: float = 60.0
+    effort_weight: float = 0.05
+    terminal_weight: float = 10.0
+    n_body: int = 11
+    base_planner: str = "tuned"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        ints = ("horizon_steps", "blocks", "samples", "iterations", "elites", "n_body")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name in ints:
+                if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                    raise ValueError(f"MPCConfig.{f.name} must be an int >= 1, got {v!r}")
+            elif f.name not in ("base_planner", "seed"):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                    raise ValueError(f"MPCConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.horizon_steps % self.blocks:
+            raise ValueError(f"MPCConfig.horizon_steps ({self.horizon_steps}) must be a multiple of blocks ({self.blocks})")
+        if self.elites > self.samples or self.n_body < 2:
+            raise ValueError(f"MPCConfig needs elites <= samples and n_body >= 2, got {self.elites}, {self.samples}, {self.n_body}")
+
+
+# rollout parameters, packed for the kernel
+_R_D, _R_SCALE, _R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT, _R_MARGIN = range(14)
+_N_R = 14
+
+
+@njit(**_JIT)
+def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
+    """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, 3) from ``q0`` (3,), each
+    block held for H / B steps; ``opath`` (H, K, 3) the predicted obstacle centres after each step,
+    ``radius``/``present`` (K,), ``rp`` the packed parameters. Writes ``out`` (N,)."""
+    N, B = blocks.shape[0], blocks.shape[1]
+    H, K = opath.shape[0], opath.shape[1]
+    per = H // B
+    d, scale, qmin, qmax, stp = rp[_R_D], rp[_R_SCALE], rp[_R_QMIN], rp[_R_QMAX], rp[_R_STEP]
+    body_r, n_body, margin = rp[_R_BODY], int(rp[_R_NBODY]), rp[_R_MARGIN]
+    wg, wn, near, wc, we, wt = rp[_R_WG], rp[_R_WN], rp[_R_NEAR], rp[_R_WC], rp[_R_WE], rp[_R_WT]
+    pres = np.empty(K)
+    for k in range(K):
+        pres[k] = 1.0 if present[k] else 0.0
+    flat = np.empty(3 * K)
+    for n in range(N):
+        q1, q2, q3 = q0[0], q0[1], q0[2]
+        c = 0.0
+        e = 0.0
+        for h in range(H):
+            b = h // per
+            a1, a2, a3 = blocks[n, b, 0], blocks[n, b, 1], blocks[n, b, 2]
+            q1 = min(max(q1 + stp * a1, qmin), qmax)
+            q2 = min(max(q2 + stp * a2, qmin), qmax)
+            q3 = min(max(q3 + stp * a3, qmin), qmax)
+            for k in range(K):
+                flat[3 * k], flat[3 * k + 1], flat[3 * k + 2] = opath[h, k, 0], opath[h, k, 1], opath[h, k, 2]
+            clr = body_clearance(q1, q2, q3, d, scale, n_body, flat, radius, pres, K, body_r) - margin
+            tx, ty, tz = position_point(q1, q2, q3, 1.0, d, scale)
+            e = math.sqrt((tx - goal[0]) ** 2 + (ty - goal[1]) ** 2 + (tz - goal[2]) ** 2)
+            c += wg * e / 0.1 + we * (a1 * a1 + a2 * a2 + a3 * a3) / 3.0
+            if clr < 0.0:
+                c += wc * (1.0 + (-clr) / 0.01)
+            elif clr < near:
+                r = 1.0 - clr / near
+                c += wn * r * r
+        out[n] = c + wt * e / 0.1
+
+
+def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
+    """Std (m) of the tip position implied by independent tendon-length stds ``q_std`` (3,) at ``q``:
+    ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)`` with ``J = dp_tip/dq``."""
+    J = np.array(jacobian_tuple(float(q[0]), float(q[1]), float(q[2]), 1.0, float(d))).reshape(3, 3)
+    return float(np.sqrt(np.sum((J * np.asarray(q_std)[None, :]) ** 2)))
+
+
+def privileged_state(env: Any) -> Dict[str, Any]:
+    """PRIVILEGED, the documented path to the hidden truth of a single cc_rl env: ``q_true`` (3,),
+    ``tendon_distance_m`` and ``length_scale`` of the true arm, ``step`` (int), and
+    ``obstacle_path`` (T+1, K, 3), the true obstacle centres of the whole episode."""
+    u = getattr(env, "unwrapped", env)
+    sim, spec = getattr(u, "sim", None), getattr(u, "episode", None)
+    if sim is None or spec is None or getattr(sim, "num_envs", 1) != 1:
+        raise ValueError("the privileged MPC needs single cc_rl envs (cc_rl/TendonArmAvoid-v1) after reset()")
+    return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "tendon_distance_m": float(sim.true_tendon_distance_m[0]),
+            "length_scale": float(sim.true_length_scale[0]), "step": int(sim.step_count[0]),
+            "obstacle_path": np.asarray(spec.obstacle_pos, dtype=np.float64)}
+
+
+class MPCPolicy:
+    """Sampling MPC with the SB3 ``predict`` interface (module docstring). ``envs``: the envs it controls,
+    one per batch row (needed by the privileged twin only)."""
+
+    def __init__(self, config: MPCConfig = MPCConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False,
+                 privileged: bool = False, envs: Optional[Sequence[Any]] = None, name: Optional[str] = None) -> None:
+        from cc_rl.envs.core import obs_layout
+        from cc_rl.policies import PlannerPolicy
+
+        if residual:
+            raise ValueError("the MPC is a direct controller: use it on cc_rl/TendonArmAvoid-v1, not the residual env")
+        self.config, self.arm, self.max_obstacles, self.residual = config, arm, max_obstacles, residual
+        self.privileged = privileged
+        self.name = name or ("mpc-oracle" if privileged else "mpc")
+        self.envs = list(envs) if envs is not None else []
+        if privileged:
+            if not self.envs:
+                raise ValueError("policy 'mpc-oracle' is privileged and needs the envs it controls")
+        self.obs_dim = max(s.stop for s in obs_layout(max_obstacles, residual).values())
+        self._field = PlannerPolicy(base_planner_config(config.base_planner), arm, max_obstacles, residual)
+        self._plans: List[Optional[np.ndarray]] = []
+        self._rngs: List[Optional[np.random.Generator]] = []
+        c = config
+        self._rp = np.zeros(_N_R)
+        self._rp[[_R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY]] = (arm.tendon_min_m, arm.tendon_max_m, arm.max_tendon_speed_m_s * arm.dt_s,
+                                                                   arm.body_radius_m, c.n_body)
+        self._rp[[_R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT]] = (c.goal_weight, c.near_weight, c.near_distance_m, c.collision_weight,
+                                                                 c.effort_weight, c.terminal_weight)
+        # the 26 full-speed directions {-1, 0, 1}^3 \ 0, each held for the whole horizon: coarse escapes the
+        # local search around the field's action and the last plan would not find
+        dirs = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
+        self._directions = np.repeat(dirs[np.any(dirs != 0, axis=1)][:, None, :], c.blocks, axis=1)
+        self._costs = np.empty(c.samples + 3 + len(self._directions))
+
+    # ------------------------------------------------------------------ one decision
+    def plan(self, q: np.ndarray, goal: np.ndarray, opath: np.ndarray, radius: np.ndarray, present: np.ndarray, d: float, scale: float,
+             margin: float, field_action: np.ndarray, warm: Optional[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+        """The best block sequence (B, 3) for one arm (cross-entropy method, module docstring)."""
+        c = self.config
+        B = c.blocks
+        rp = self._rp
+        rp[_R_D], rp[_R_SCALE], rp[_R_MARGIN] = d, scale, margin
+        fixed = np.concatenate([np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])),
+                                self._directions])
+        mean = warm.copy() if warm is not None else np.broadcast_to(field_action, (B, 3)).copy()
+        std = np.full((B, 3), c.init_std)
+        best, best_cost = fixed[0], np.inf
+        costs = self._costs
+        for it in range(c.iterations):
+            cand = np.clip(mean + std * rng.standard_normal((c.samples, B, 3)), -1.0, 1.0)
+            if it == 0:
+                cand = np.concatenate([fixed, cand])
+            out = costs[: len(cand)]
+            rollout_costs(q, cand, goal, opath, radius, present, rp, out)
+            order = np.argsort(out, kind="stable")
+            if out[order[0]] < best_cost:
+                best, best_cost = cand[order[0]].copy(), float(out[order[0]])
+            el = cand[order[: c.elites]]
+            mean, std = el.mean(axis=0), np.maximum(el.std(axis=0), c.min_std)
+        return best
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+        """Actions in [-1, 1]^3 for one observation or a batch (rows: the envs, in order)."""
+        from cc_rl.envs.core import decode_observation
+        from cc_rl.policies import _as_batch
+
+        o, single = _as_batch(observation, self.obs_dim)
+        n = len(o)
+        if len(self._plans) < n:
+            self._plans += [None] * (n - len(self._plans))
+            self._rngs += [None] * (n - len(self._rngs))
+        starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n)
+        if self.privileged and n > len(self.envs):
+            raise ValueError(f"mpc-oracle got {n} observations but controls {len(self.envs)} env(s)")
+        dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
+        field, _ = self._field.predict(o)
+        field = np.atleast_2d(field).astype(np.float64)
+        H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
+        steps = (np.arange(1, H + 1) * dt)[:, None, None]
+        acts = np.empty((n, 3), dtype=np.float32)
+        for i in range(n):
+            if starts[i] or self._rngs[i] is None:
+                self._plans[i] = None
+                self._rngs[i] = np.random.default_rng([c.seed, zlib.crc32(np.ascontiguousarray(o[i]).tobytes())])
+            present = dec["obstacle_present"][i]
+            radius = dec["obstacle_radius"][i].copy()
+            if self.privileged:
+                st = privileged_state(self.envs[i])
+                q, d, scale = st["q_true"], st["tendon_distance_m"], st["length_scale"]
+                path = st["obstacle_path"]
+                rows = np.minimum(st["step"] + np.arange(1, H + 1), len(path) - 1)
+                opath = np.ascontiguousarray(path[rows].reshape(H, -1, 3)[:, : self.max_obstacles])
+                margin = c.margin_m
+            else:
+                q, d, scale = dec["q_hat"][i], self.arm.tendon_distance_m, 1.0
+                opath = np.ascontiguousarray(dec["obstacle_pos"][i][None] + steps * dec["obstacle_vel"][i][None])
+                margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][i], d)
+            # warm start: the last plan as it was (receding horizon; its blocks stay H / B steps long)
+            best = self.plan(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(dec["goal"][i]), opath, radius, present,
+                             d, scale, margin, field[i], self._plans[i], self._rngs[i])
+            self._plans[i] = best
+            acts[i] = best[0]
+        return (acts[0] if single else acts), None

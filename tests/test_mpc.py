@@ -1,0 +1,168 @@
+"""The sampling MPC (cc_rl.mpc): its rollout cost against numpy, its margin, a dodge, its privileged path."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cc_rl
+from cc_rl import kinematics, mpc
+from cc_rl.config import ArmConfig
+from cc_rl.obstacles import polyline_distance
+from cc_rl.policies import make_policy
+from cc_rl.scenarios import EpisodeSpec, avoidance_certificate
+
+ARM = ArmConfig()
+T, K = 400, 3
+Q0, QG = np.array([0.1, 0.1, 0.1]), np.array([0.094, 0.103, 0.103])
+
+
+def _crossing_episode(speed=0.04, crossing_s=1.5, radius=0.008):
+    """Straight start; the goal bends the tip 22 mm towards +y; one sphere moving along +x passes
+    through the goal configuration's body (at 70 % of its length) ``crossing_s`` into the episode."""
+    through = kinematics.position(QG, 0.7)
+    t = np.arange(T + 1)[:, None] * ARM.dt_s
+    pos, vel = np.full((T + 1, K, 3), 10.0), np.zeros((T + 1, K, 3))
+    pos[:, 0] = through - np.array([speed * crossing_s, 0.0, 0.0]) + t * np.array([speed, 0.0, 0.0])
+    vel[:, 0] = (speed, 0.0, 0.0)
+    return EpisodeSpec(q_true0=Q0.copy(), q_hat0=Q0.copy(), goal=kinematics.position(QG, 1.0), obstacle_radius=np.array([radius, 0, 0]),
+                       obstacle_present=np.array([True, False, False]), obstacle_pos=pos, obstacle_vel=vel, tip_noise=np.zeros((T, 3)),
+                       reading_missing=np.zeros(T, bool), obstacle_pos_noise=np.zeros((T + 1, K, 3)), obstacle_vel_noise=np.zeros((T + 1, K, 3)),
+                       true_tendon_distance_m=ARM.tendon_distance_m, true_length_scale=1.0)
+
+
+def _run(spec, act):
+    env = gym.make(cc_rl.ENV_ID, scenario="paper-body")
+    obs, _ = env.reset(seed=0, options={"episode": spec})
+    pol = act(env)
+    min_clear, info, start = np.inf, {}, True
+    for _ in range(T):
+        a = pol(obs, start)
+        start = False
+        obs, _, term, trunc, info = env.step(a)
+        min_clear = min(min_clear, info["clearance_m"])
+        if term or trunc:
+            break
+    return min_clear, info
+
+
+def _straight(env):
+    """Each tendon straight to its goal length at the motor limit (what ignoring the sphere does)."""
+    step = ARM.max_tendon_speed_m_s * ARM.dt_s
+    return lambda obs, start: np.clip((QG - env.unwrapped.sim.true_q[0]) / step, -1, 1)
+
+
+def _policy(name):
+    def make(env):
+        p = make_policy(name, env)
+        return lambda obs, start: p.predict(obs, episode_start=np.array([start]))[0]
+
+    return make
+
+
+def test_where_the_straight_approach_collides_and_a_dodge_exists_both_mpcs_avoid():
+    spec = _crossing_episode()
+    assert avoidance_certificate(spec, ARM) is not None  # a dodge exists (move to a safe shape and hold it)
+    clear, info = _run(spec, _straight)
+    assert clear < 0 and info["ever_collided"]
+    for name in ("mpc", "mpc-oracle"):
+        clear, info = _run(spec, _policy(name))
+        assert clear > 0.002 and not info["ever_collided"], name
+        assert info["tip_error_m"] < 0.01, name  # and it still reaches the goal once the sphere has passed
+
+
+def _numpy_cost(q0, blocks, goal, opath, radius, present, cfg, d, margin, n_body):
+    """A second implementation of the rollout cost (module docstring of cc_rl.mpc) in plain numpy."""
+    H, B = opath.shape[0], blocks.shape[0]
+    q, c, e = q0.copy(), 0.0, 0.0
+    step = ARM.max_tendon_speed_m_s * ARM.dt_s
+    for h in range(H):
+        a = blocks[h // (H // B)]
+        q = np.clip(q + step * a, ARM.tendon_min_m, ARM.tendon_max_m)
+        body = kinematics.position(q, np.linspace(0, 1, n_body), d)
+        dist = polyline_distance(body[None], opath[h][present])[0]
+        clr = np.min(dist - radius[present] - ARM.body_radius_m) - margin if present.any() else 1.0
+        e = np.linalg.norm(kinematics.position(q, 1.0, d) - goal)
+        c += cfg.goal_weight * e / 0.1 + cfg.effort_weight * np.mean(a * a)
+        if clr < 0:
+            c += cfg.collision_weight * (1 + (-clr) / 0.01)
+        elif clr < cfg.near_distance_m:
+            c += cfg.near_weight * (1 - clr / cfg.near_distance_m) ** 2
+    return c + cfg.terminal_weight * e / 0.1
+
+
+def test_the_compiled_rollout_cost_equals_a_numpy_implementation():
+    rng = np.random.default_rng(0)
+    cfg = mpc.MPCConfig(horizon_steps=24, blocks=4)
+    pol = mpc.MPCPolicy(cfg, ARM, max_obstacles=3)
+    rp = pol._rp.copy()
+    rp[mpc._R_D], rp[mpc._R_SCALE], rp[mpc._R_MARGIN] = ARM.tendon_distance_m, 1.0, 0.004
+    for trial in range(5):
+        q0 = rng.uniform(0.088, 0.112, 3)
+        goal = kinematics.position(rng.uniform(0.088, 0.112, 3), 1.0)
+        blocks = rng.uniform(-1, 1, (16, 4, 3))
+        present = np.array([True, trial % 2 == 0, False])
+        radius = rng.uniform(0.003, 0.008, 3)
+        start = kinematics.position(q0, 0.6) + rng.normal(0, 0.02, (3, 3))
+        opath = np.ascontiguousarray(start[None] + np.arange(1, 25)[:, None, None] * 0.025 * rng.normal(0, 0.05, (1, 3, 3)))
+        out = np.empty(16)
+        mpc.rollout_costs(q0, blocks, goal, opath, radius, present, rp, out)
+        ref = [_numpy_cost(q0, b, goal, opath, radius, present, cfg, ARM.tendon_distance_m, 0.004, cfg.n_body) for b in blocks]
+        np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_the_margin_grows_with_the_tip_std_of_the_ekf_covariance():
+    q, std = np.array([0.095, 0.105, 0.1]), np.array([0.002, 0.001, 0.003])
+    eps = 1e-7
+    J = np.stack([(kinematics.position(q + eps * np.eye(3)[j], 1.0) - kinematics.position(q - eps * np.eye(3)[j], 1.0)) / (2 * eps)
+                  for j in range(3)], axis=1)  # finite differences
+    expect = np.sqrt(np.sum((J * std[None]) ** 2))
+    assert mpc.tip_position_std(q, std, ARM.tendon_distance_m) == pytest.approx(expect, rel=1e-6)
+    assert mpc.tip_position_std(q, 2 * std, ARM.tendon_distance_m) == pytest.approx(2 * expect, rel=1e-9)
+
+
+def test_the_privileged_mpc_reads_the_truth_only_through_privileged_state(monkeypatch):
+    spec = _crossing_episode()
+    env = gym.make(cc_rl.ENV_ID, scenario="paper-body")
+    obs, _ = env.reset(seed=0, options={"episode": spec})
+    calls = []
+    real = mpc.privileged_state
+
+    def spy(e):
+        calls.append(e)
+        return real(e)
+
+    monkeypatch.setattr(mpc, "privileged_state", spy)
+    oracle, plain = make_policy("mpc-oracle", env), make_policy("mpc", env)
+    a_oracle = oracle.predict(obs, episode_start=np.array([True]))[0]
+    assert len(calls) == 1 and calls[0] is env
+    plain.predict(obs, episode_start=np.array([True]))
+    assert len(calls) == 1  # the deployable MPC never asks
+
+    def lying(e):  # the truth moved: the sphere sits on the body's path towards the goal, now
+        st = real(e)
+        st["obstacle_path"] = np.repeat(kinematics.position(0.5 * (Q0 + QG), 0.7)[None, None], len(st["obstacle_path"]), axis=0)
+        st["obstacle_path"] = np.broadcast_to(st["obstacle_path"], (len(st["obstacle_path"]), K, 3)).copy()
+        return st
+
+    monkeypatch.setattr(mpc, "privileged_state", lying)
+    b_oracle = make_policy("mpc-oracle", env).predict(obs, episode_start=np.array([True]))[0]
+    assert not np.allclose(a_oracle, b_oracle)  # its decisions come from what that path says
+
+
+def test_the_same_episode_gets_the_same_actions_in_any_batch():
+    envs = [gym.make(cc_rl.ENV_ID, scenario="random") for _ in range(3)]
+    obs = np.stack([e.reset(seed=100 + i)[0] for i, e in enumerate(envs)])
+    together = make_policy("mpc", envs[0]).predict(obs, episode_start=np.ones(3, bool))[0]
+    alone = make_policy("mpc", envs[0]).predict(obs[2], episode_start=np.array([True]))[0]
+    np.testing.assert_array_equal(together[2], alone)
+
+
+@pytest.mark.parametrize("field, value", [("samples", 0), ("elites", 200), ("horizon_steps", 50), ("margin_m", -0.1), ("near_weight", float("nan"))])
+def test_bad_mpc_settings_are_refused(field, value):
+    with pytest.raises(ValueError, match="MPCConfig"):
+        mpc.MPCConfig(**{field: value})
+
+
+def test_the_mpc_is_a_direct_controller():
+    with pytest.raises(ValueError, match="direct controller"):
+        make_policy("mpc", gym.make(cc_rl.RESIDUAL_ENV_ID))
