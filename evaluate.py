@@ -46,7 +46,9 @@ from cc_rl.sb3 import algo_classes
 
 ROOT = Path(__file__).resolve().parent
 MODELS_DIR = ROOT / "baselines" / "models"
-DEFAULT_OUT = ROOT / "baselines" / "results"
+PUBLISHED = ROOT / "baselines" / "results"
+#: Where a run without --out writes: a fresh folder per run, never over the published results.
+RUNS_DIR = ROOT / "runs" / "evaluate"
 DEFAULT_EPISODES = 100
 
 
@@ -169,31 +171,99 @@ def policy_for(spec: PolicySpec, envs: List[Any]) -> Any:
     return spec.model
 
 
-def evaluate(specs: List[PolicySpec], scenarios: List[str], episodes: int, seed: int, n_envs: int = 8, verbose: bool = True) -> Tuple[List[Dict[str, Any]], Dict[str, Dict[str, Any]]]:
-    """Run every (policy, scenario); return the per-episode rows and example trajectories."""
+def _evaluate_cell(spec: PolicySpec, scenario: str, episodes: int, seed: int, n_envs: int) -> Tuple[List[Dict[str, Any]], float]:
+    """The records of ``spec`` on ``scenario`` (the first holds the trajectory) and the wall time."""
     from cc_rl.metrics import run_episodes
     from cc_rl.policies import eval_seeds
 
-    seeds = eval_seeds(seed, episodes)
+    t0 = time.time()
+    envs = make_envs(spec, scenario, min(n_envs, episodes))
+    pol = policy_for(spec, envs)
+    recs = run_episodes(envs, pol, eval_seeds(seed, episodes), deterministic=True, trajectory_for=0)
+    for e in envs:
+        e.close()
+    return recs, time.time() - t0
+
+
+def evaluate(specs: List[PolicySpec], scenarios: List[str], episodes: int, seed: int, n_envs: int = 8, verbose: bool = True,
+             workers: int = 1) -> Tuple[List[Dict[str, Any]], Dict[str, Dict[str, Any]]]:
+    """Run every (policy, scenario); return the per-episode rows and example trajectories.
+
+    ``workers > 1`` runs the cells in that many processes (forked: the compiled kernels come along);
+    each cell is seeded by its episodes alone, so the rows are the same as with one worker."""
+    cells = [(sc, spec) for sc in scenarios for spec in specs]
+    results: List[Any] = [None] * len(cells)
+
+    def report(i: int) -> None:
+        (sc, spec), (recs, dt) = cells[i], results[i]
+        if verbose:
+            sr = sum(r["success"] for r in recs) / len(recs)
+            cr = sum(r["collided"] for r in recs) / len(recs)
+            done = sum(r is not None for r in results)
+            print(f"[{done:>3}/{len(cells)}] [{sc:>10}] {spec.label:<40} success={sr:.2f} collision={cr:.2f} ({dt:.1f}s)", file=sys.stderr, flush=True)
+
+    if workers <= 1 or len(cells) == 1:
+        for i, (sc, spec) in enumerate(cells):
+            results[i] = _evaluate_cell(spec, sc, episodes, seed, n_envs)
+            report(i)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # The slow cells (the MPCs) first, so that no worker is left alone with one at the end.
+        order = sorted(range(len(cells)), key=lambda i: (not cells[i][1].name.startswith("mpc"), i))
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
+            futs = {pool.submit(_evaluate_cell, cells[i][1], cells[i][0], episodes, seed, n_envs): i for i in order}
+            for f in as_completed(futs):
+                i = futs[f]
+                try:
+                    results[i] = f.result()
+                except UserError:
+                    for g in futs:
+                        g.cancel()
+                    raise
+                report(i)
     rows: List[Dict[str, Any]] = []
     trajs: Dict[str, Dict[str, Any]] = {}
-    for sc in scenarios:
-        for spec in specs:
-            t0 = time.time()
-            envs = make_envs(spec, sc, min(n_envs, episodes))
-            pol = policy_for(spec, envs)
-            recs = run_episodes(envs, pol, seeds, deterministic=True, trajectory_for=0)
-            for e in envs:
-                e.close()
-            for i, r in enumerate(recs):
-                if "trajectory" in r:
-                    trajs[f"{spec.label}|{sc}"] = r.pop("trajectory")
-                rows.append({"policy": spec.label, "scenario": sc, "episode": i, **r})
-            if verbose:
-                sr = sum(r["success"] for r in recs) / len(recs)
-                cr = sum(r["collided"] for r in recs) / len(recs)
-                print(f"[{sc:>10}] {spec.label:<40} success={sr:.2f} collision={cr:.2f} ({time.time() - t0:.1f}s)", file=sys.stderr, flush=True)
+    for (sc, spec), (recs, _) in zip(cells, results):
+        for i, r in enumerate(recs):
+            if "trajectory" in r:
+                trajs[f"{spec.label}|{sc}"] = r.pop("trajectory")
+            rows.append({"policy": spec.label, "scenario": sc, "episode": i, **r})
     return rows, trajs
+
+
+def match_report(new_csv: Path, ref_csv: Path) -> Tuple[bool, str]:
+    """Compare two ``episodes.csv`` row by row (every field, as written): ``(equal, Markdown report)``."""
+    import csv
+
+    def load(p: Path) -> Dict[Tuple[str, str, str], Dict[str, str]]:
+        with open(p, newline="") as f:
+            return {(r["policy"], r["scenario"], r["episode"]): r for r in csv.DictReader(f)}
+
+    new, ref = load(new_csv), load(ref_csv)
+    missing, extra = sorted(set(ref) - set(new)), sorted(set(new) - set(ref))
+    differ = [(k, [f for f in ref[k] if new[k].get(f) != ref[k][f]]) for k in sorted(set(new) & set(ref))]
+    differ = [(k, fs) for k, fs in differ if fs]
+    equal = not (missing or extra or differ)
+    lines = [f"# Match report: `{_display_path(new_csv)}` against `{_display_path(ref_csv)}`", ""]
+    if equal:
+        lines.append(f"MATCH: all {len(new)} episodes equal the reference, every field.")
+    else:
+        lines.append(f"DIFFERENT: {len(differ)} of {len(set(new) & set(ref))} shared episodes differ; {len(missing)} reference episodes "
+                     f"missing here, {len(extra)} episodes not in the reference.")
+        cells: Dict[Tuple[str, str], int] = {}
+        for (pol, sc, _), _fs in differ:
+            cells[(pol, sc)] = cells.get((pol, sc), 0) + 1
+        if cells:
+            lines += ["", "| policy | scenario | episodes that differ |", "|---|---|---|"]
+            lines += [f"| {pol} | {sc} | {n} |" for (pol, sc), n in sorted(cells.items())]
+        for (pol, sc, ep), fs in differ[:5]:
+            lines.append(f"- {pol} / {sc} / episode {ep}: " + ", ".join(f"{f} {ref[(pol, sc, ep)][f]} -> {new[(pol, sc, ep)][f]}" for f in fs[:4]))
+        for name, keys in (("missing", missing), ("not in the reference", extra)):
+            if keys:
+                lines.append(f"- {name}: " + ", ".join("/".join(k) for k in keys[:5]) + (" ..." if len(keys) > 5 else ""))
+    return equal, "\n".join(lines) + "\n"
 
 
 # --------------------------------------------------------------------------------------------------
@@ -394,7 +464,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per policy and scenario")
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed (reset seeds 10_000_000 + 100_000 seed + i)")
-    ap.add_argument("--out", default=str(DEFAULT_OUT), help="output folder")
+    ap.add_argument("--out", default=None, help=f"output folder (default: a fresh runs/evaluate/<time>/; --out baselines/results republishes)")
+    ap.add_argument("--compare", default=None, metavar="DIR", help="compare episodes.csv with DIR's (default: the published "
+                    "baselines/results when --policy, --scenario, --episodes and --seed are the defaults); 'none': no comparison")
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes evaluating (policy, scenario) cells")
+    ap.add_argument("--poi-bootstrap", type=int, default=0, help="bootstrap replications for the CIs of the probability of "
+                    "improvement (0: point estimates; ~0.4 s per replication and cell)")
     ap.add_argument("--video", action="store_true", help="also record episode 0 of each policy (first scenario) as MP4")
     ap.add_argument("--n-envs", type=int, default=8, help="envs stepped in lockstep per (policy, scenario)")
     ap.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs")
@@ -412,9 +487,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[str], scenarios: List[str], specs: List[PolicySpec]) -> str:
     """Run the evaluation and write every part of the results into ``staged``; returns the table."""
     t0 = time.time()
-    rows, trajs = evaluate(specs, scenarios, args.episodes, args.seed, args.n_envs)
+    rows, trajs = evaluate(specs, scenarios, args.episodes, args.seed, args.n_envs, workers=args.workers)
     labels = [s.label for s in specs]
     agg = aggregate_rows(rows, labels, scenarios, args.bootstrap, args.seed)
+    from cc_rl.stats import rliable_summary
+
+    rl = rliable_summary(rows, labels, scenarios, reps=args.bootstrap, poi_reps=args.poi_bootstrap, seed=args.seed)
     write_csv(staged.path("episodes.csv"), rows)
     staged.finished("episodes.csv")
     meta = {
@@ -424,12 +502,13 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         "reward_mode": args.reward_mode,
         "reset_seeds": [10_000_000 + 100_000 * args.seed, 10_000_000 + 100_000 * args.seed + args.episodes - 1],
         "bootstrap_resamples": args.bootstrap,
+        "probability_of_improvement_bootstrap_resamples": args.poi_bootstrap,
         "confidence": 0.95,
         "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})} for s in specs},
         "scenarios": scenarios,
         "wall_time_s": round(time.time() - t0, 1),
     }
-    _atomic_text(staged.path("aggregate.json"), json.dumps({"meta": meta, "results": agg}, indent=1, default=float))
+    _atomic_text(staged.path("aggregate.json"), json.dumps({"meta": meta, "results": agg, "rliable": rl}, indent=1, default=float))
     staged.finished("aggregate.json")
     table = markdown_table(agg, scenarios, args.episodes, args.seed)
     _atomic_text(staged.path("results.md"), table)
@@ -446,6 +525,11 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
     if args.video:
         write_videos(staged.stage, specs, scenarios[0], args.seed)
         staged.finished("videos")
+    if args.compare_to is not None:
+        equal, text = match_report(staged.path("episodes.csv"), args.compare_to)
+        _atomic_text(staged.path("match.md"), text)
+        staged.finished("match.md")
+        args.match_verdict = text.splitlines()[2]
     return table
 
 
@@ -454,8 +538,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         raise UserError(f"--episodes must be in [1, 100000], got {args.episodes}")
     if args.seed < 0:
         raise UserError(f"--seed must be >= 0, got {args.seed}")
-    if args.n_envs < 1 or args.bootstrap < 1:
-        raise UserError("--n-envs and --bootstrap must be >= 1")
+    if args.n_envs < 1 or args.bootstrap < 1 or args.workers < 1 or args.poi_bootstrap < 0:
+        raise UserError("--n-envs, --bootstrap and --workers must be >= 1, --poi-bootstrap >= 0")
     import torch as th
 
     th.set_num_threads(1)
@@ -464,8 +548,19 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     if args.reward_mode != "as-trained":  # success and collision do not depend on it; return and cost do
         for sp in specs:
             sp.env_kwargs = {**sp.env_kwargs, "reward_mode": args.reward_mode}
-    out, t0 = Path(args.out), time.time()
-    parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + (["safety.md"] if args.reward_mode == "constrained" else []) + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else [])
+    t0 = time.time()
+    out = Path(args.out) if args.out else RUNS_DIR / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    default_run = args.policy is None and args.scenario == "all" and args.episodes == DEFAULT_EPISODES and args.seed == 0 and args.reward_mode == "as-trained"
+    if args.compare is None:
+        args.compare_to = PUBLISHED / "episodes.csv" if default_run and (PUBLISHED / "episodes.csv").is_file() else None
+    elif args.compare == "none":
+        args.compare_to = None
+    else:
+        args.compare_to = Path(args.compare) / "episodes.csv" if Path(args.compare).is_dir() else Path(args.compare)
+        if not args.compare_to.is_file():
+            raise UserError(f"--compare: no episodes.csv at {args.compare}")
+    args.match_verdict = None
+    parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + (["safety.md"] if args.reward_mode == "constrained" else []) + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else []) + (["match.md"] if args.compare_to else [])
     # created (and checked writable) before the evaluation, so that nothing is lost at the end
     staged = StagedOutput(out, parts, "python evaluate.py " + " ".join(argv))
     try:
@@ -476,6 +571,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     staged.commit()
     print(table)
     print(f"wrote {out}/episodes.csv, aggregate.json, results.md{'' if args.no_plots else ', *.png'} in {time.time() - t0:.0f}s", file=sys.stderr)
+    if args.match_verdict:
+        print(f"{args.match_verdict} ({_display_path(args.compare_to)}; details in {out}/match.md)")
     return 0
 
 

@@ -232,10 +232,16 @@ def run_episodes(
     ``trajectory_for = i`` the record of ``seeds[i]`` also holds ``trajectory``: per-step arrays of
     the observation, action, tip error and clearance. ``progress(n_done)`` is called per episode.
     """
+    import inspect
+
     from cc_rl.policies import env_info
 
     if len(envs) == 0:
         raise ValueError("run_episodes needs at least one env")
+    try:  # SB3's episode_start, for the policies that take it (stateful ones, e.g. the MPC, need it)
+        with_starts = "episode_start" in inspect.signature(policy.predict).parameters
+    except (TypeError, ValueError):
+        with_starts = False
     info0 = env_info(envs[0])
     dt, tol = info0.arm.dt_s, info0.task.goal_tolerance_m
     out: List[Dict[str, Any]] = []
@@ -250,9 +256,10 @@ def run_episodes(
         tj = trajectory_for - start if trajectory_for is not None and start <= trajectory_for < start + m else None
         if tj is not None:
             traj.update(action=[], tip_error_m=[], clearance_m=[], reward=[])
-        starts = np.ones(m, dtype=bool)  # SB3's episode_start: stateful policies (the MPC) reset their state
+        starts = np.ones(m, dtype=bool)
         while not done.all():
-            actions, _ = policy.predict(obs, episode_start=starts, deterministic=deterministic)
+            kw = {"episode_start": starts} if with_starts else {}
+            actions, _ = policy.predict(obs, deterministic=deterministic, **kw)
             starts = np.zeros(m, dtype=bool)
             actions = np.asarray(actions)
             for i in np.flatnonzero(~done):

@@ -186,3 +186,50 @@ def test_the_constrained_task_keeps_success_and_collision_and_counts_colliding_s
     assert "Episode return / episode cost (colliding steps)" in table and "| paper | 1 |" in table
     assert not (tmp_path / "a" / "safety.md").exists()
     assert json.loads((tmp_path / "c" / "aggregate.json").read_text())["meta"]["reward_mode"] == "constrained"
+
+
+def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixture(tmp_path):
+    model = ROOT / "baselines" / "models" / "ppo_random_residual_tuned_seed0" / "model.zip"
+    args = ["--policy", f"tuned,{model}", "--scenario", "paper-tip", "--episodes", "2", "--no-plots", "--bootstrap", "50"]
+    fixture = tmp_path / "fixture"
+    assert evaluate.main([*args, "--out", str(fixture), "--compare", "none"]) == 0
+    assert not (fixture / "match.md").exists()
+
+    r = _cli(*args, "--out", str(tmp_path / "again"), "--compare", str(fixture))
+    assert r.returncode == 0, r.stderr[-1000:]
+    assert r.stdout.strip().splitlines()[-1].startswith("MATCH: all 4 episodes equal the reference, every field.")
+
+    rows = list(csv.DictReader((fixture / "episodes.csv").open()))
+    rows[3]["min_clearance_m"] = "0.5"  # the fixture now disagrees in one field of one episode
+    with (fixture / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    r = _cli(*args, "--out", str(tmp_path / "third"), "--compare", str(fixture))
+    assert r.returncode == 0
+    assert r.stdout.strip().splitlines()[-1].startswith("DIFFERENT: 1 of 4 shared episodes differ")
+    report = (tmp_path / "third" / "match.md").read_text()
+    assert f"| {rows[3]['policy']} | paper-tip | 1 |" in report and "min_clearance_m 0.5 -> " in report
+
+    agg = json.loads((tmp_path / "third" / "aggregate.json").read_text())["rliable"]
+    agent = next(g for g in agg if g.startswith("ppo-residual"))
+    cell = agg[agent]["paper-tip"]
+    assert cell["episodes"] == 2 and len(cell["seeds"]) == 1
+    assert set(cell["success"]) == {"mean", "iqm"} and set(cell["success"]["mean"]) == {"value", "ci_low", "ci_high"}
+    assert 0.0 <= cell["probability_of_improvement_over_tuned"]["collision_free"]["value"] <= 1.0
+    assert "probability_of_improvement_over_tuned" not in agg["tuned"]["paper-tip"]
+
+
+def test_without_out_a_run_writes_a_fresh_folder_not_the_published_results(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(evaluate, "RUNS_DIR", tmp_path / "runs")
+    published = (ROOT / "baselines" / "results" / "episodes.csv").read_bytes()
+    assert evaluate.main(["--policy", "zero", "--scenario", "paper-tip", "--episodes", "1", "--no-plots", "--bootstrap", "20"]) == 0
+    (run,) = list((tmp_path / "runs").iterdir())
+    assert (run / "episodes.csv").is_file() and (ROOT / "baselines" / "results" / "episodes.csv").read_bytes() == published
+
+
+def test_parallel_workers_give_the_same_rows_as_one(tmp_path):
+    args = ["--policy", "tuned,mpc", "--scenario", "paper-tip,transient", "--episodes", "2", "--no-plots", "--bootstrap", "20", "--compare", "none"]
+    assert evaluate.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"]) == 0
+    assert evaluate.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"]) == 0
+    assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()

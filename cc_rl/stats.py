@@ -1,0 +1,109 @@
+"""Statistics in the rliable standard (Agarwal et al. 2021), computed with the ``rliable`` package.
+
+A policy's result on one scenario is a score matrix ``(runs, tasks)``: one row per training seed of an
+agent (a planner has one row: it has no training seed) and one column per test episode (the same reset
+seeds for every policy, so column ``m`` is the same episode everywhere). Scores per episode:
+
+==================  ===========================================================
+``success``         1 if the episode ended within the goal tolerance without collision
+``collision_free``  1 if the true body never touched a sphere (1 - collided)
+``min_clearance_m`` the smallest body-to-sphere clearance of the episode (m)
+==================  ===========================================================
+
+:func:`rliable_summary` gives, per policy group and scenario, the mean and the IQM (interquartile mean,
+25 % trimmed, over all seed-episode pairs) with stratified-bootstrap CIs that resample seeds within each
+episode and the episodes themselves (``task_bootstrap=True``), and the probability of improvement
+``P(X > Y)`` of each policy over a reference (default ``tuned``), averaged over episodes, with its
+bootstrap CI. On binary scores the IQM is the mean of the middle half of the sorted 0/1 values, i.e.
+a coarse rate; the mean is the rate itself.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+SCORES = ("success", "collision_free", "min_clearance_m")
+#: Scores whose probability of improvement is reported (higher is better for each).
+POI_SCORES = ("success", "collision_free")
+
+
+def group_of(label: str) -> str:
+    """The policy group of an evaluation label: a trained agent's seeds share one (``,s<k>`` removed)."""
+    return re.sub(r",s\d+(?=[,\]])", "", label)
+
+
+def score_matrix(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenario: str, score: str) -> np.ndarray:
+    """``(len(labels), episodes)`` scores of ``labels`` (one row each) on ``scenario``, columns by episode."""
+    out = []
+    for lab in labels:
+        recs = sorted((r for r in rows if r["policy"] == lab and r["scenario"] == scenario), key=lambda r: int(r["episode"]))
+        if score == "collision_free":
+            out.append([1.0 - float(r["collided"]) for r in recs])
+        else:
+            out.append([float(r[score]) for r in recs])
+    m = np.array(out, dtype=np.float64)
+    if m.ndim != 2 or m.shape[1] == 0:
+        raise ValueError(f"no episodes of {list(labels)} on {scenario}")
+    return m
+
+
+def _ci(point: float, interval: np.ndarray) -> Dict[str, float]:
+    return {"value": float(point), "ci_low": float(interval[0]), "ci_high": float(interval[1])}
+
+
+def rliable_summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenarios: Sequence[str], reps: int = 2000,
+                    poi_reps: int = 0, reference: Optional[str] = "tuned", seed: int = 0) -> Dict[str, Dict[str, Any]]:
+    """Per policy group and scenario: ``{score: {"mean": {value, ci_low, ci_high}, "iqm": {...}}}``,
+    ``probability_of_improvement_over_<reference>`` per :data:`POI_SCORES` (absent for the reference
+    itself or when it was not evaluated), ``seeds`` (the labels behind the row) and ``episodes``.
+    95 % percentile CIs; ``reps`` / ``poi_reps`` bootstrap replications, seeded by ``seed``. The
+    probability of improvement costs one Mann-Whitney U test per episode per replication (~40 ms per 100
+    episodes): ``poi_reps=0`` (default) gives its point estimate alone, with ``ci_low``/``ci_high`` None."""
+    import warnings
+
+    from rliable import library as rly
+    from rliable import metrics as rm
+
+    with warnings.catch_warnings():  # rliable 1.2 hands arch a RandomState through an argument arch deprecates
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        return _summary(rows, labels, scenarios, reps, poi_reps, reference, seed, rly, rm)
+
+
+def _summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenarios: Sequence[str], reps: int, poi_reps: int,
+             reference: Optional[str], seed: int, rly: Any, rm: Any) -> Dict[str, Dict[str, Any]]:
+
+    def mean_iqm(x: np.ndarray) -> np.ndarray:
+        return np.array([rm.aggregate_mean(x), rm.aggregate_iqm(x)])
+
+    groups: Dict[str, List[str]] = {}
+    for lab in labels:
+        groups.setdefault(group_of(lab), []).append(lab)
+    ref = reference if reference in groups else None
+    out: Dict[str, Dict[str, Any]] = {}
+    for gi, (g, labs) in enumerate(groups.items()):
+        out[g] = {}
+        for si, sc in enumerate(scenarios):
+            cell: Dict[str, Any] = {"seeds": list(labs)}
+            for ki, score in enumerate(SCORES):
+                m = score_matrix(rows, labs, sc, score)
+                cell["episodes"] = int(m.shape[1])
+                rs = np.random.RandomState(seed + 1000 * gi + 10 * si + ki)
+                point, interval = rly.get_interval_estimates({g: m}, mean_iqm, reps=reps, task_bootstrap=True, random_state=rs)
+                cell[score] = {"mean": _ci(point[g][0], interval[g][:, 0]), "iqm": _ci(point[g][1], interval[g][:, 1])}
+            if ref is not None and g != ref:
+                poi = {}
+                for ki, score in enumerate(POI_SCORES):
+                    x, y = score_matrix(rows, labs, sc, score), score_matrix(rows, groups[ref], sc, score)
+                    if poi_reps > 0:
+                        rs = np.random.RandomState(seed + 1000 * gi + 10 * si + 5 + ki)
+                        point, interval = rly.get_interval_estimates(
+                            {g: [x, y]}, lambda a, b: np.array([rm.probability_of_improvement(a, b)]), reps=poi_reps, random_state=rs)
+                        poi[score] = _ci(point[g][0], interval[g][:, 0])
+                    else:
+                        poi[score] = {"value": float(rm.probability_of_improvement(x, y)), "ci_low": None, "ci_high": None}
+                cell[f"probability_of_improvement_over_{ref}"] = poi
+            out[g][sc] = cell
+    return out

@@ -1,0 +1,51 @@
+"""cc_rl.stats: the rliable summary against closed forms on made-up episodes."""
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from cc_rl.stats import group_of, rliable_summary, score_matrix
+
+
+def _rows(rng, label, p_success, p_collide, n=40):
+    out = []
+    for ep in range(n):
+        col = rng.random() < p_collide
+        out.append({"policy": label, "scenario": "random", "episode": ep, "success": float(not col and rng.random() < p_success),
+                    "collided": float(col), "min_clearance_m": float(rng.normal(0.005, 0.003))})
+    return out
+
+
+def test_groups_pool_the_seeds_of_an_agent_and_nothing_else():
+    assert group_of("ppo-residual[random,s2,model]") == "ppo-residual[random,model]"
+    assert group_of("tuned") == "tuned" and group_of("mpc-oracle") == "mpc-oracle"
+
+
+def test_mean_iqm_and_probability_of_improvement_equal_their_closed_forms():
+    rng = np.random.default_rng(0)
+    labels = ["tuned"] + [f"ppo-residual[random,s{k},model]" for k in range(3)]
+    rows = _rows(rng, "tuned", 0.3, 0.6) + sum((_rows(rng, lab, 0.5, 0.3) for lab in labels[1:]), [])
+    s = rliable_summary(rows, labels, ["random"], reps=300, seed=1)
+    agent = s["ppo-residual[random,model]"]["random"]
+    x = score_matrix(rows, labels[1:], "random", "collision_free")
+    y = score_matrix(rows, ["tuned"], "random", "collision_free")
+    assert x.shape == (3, 40) and agent["episodes"] == 40 and agent["seeds"] == labels[1:]
+    assert agent["collision_free"]["mean"]["value"] == pytest.approx(x.mean())
+    c = score_matrix(rows, labels[1:], "random", "min_clearance_m")
+    assert agent["min_clearance_m"]["iqm"]["value"] == pytest.approx(sps.trim_mean(c.ravel(), 0.25))
+    # one planner run per episode: P(X > Y) = mean over seeds and episodes of [x > y] + [x == y] / 2
+    closed = np.mean((x > y) + 0.5 * (x == y))
+    assert agent["probability_of_improvement_over_tuned"]["collision_free"]["value"] == pytest.approx(closed)
+    for score in ("success", "collision_free", "min_clearance_m"):
+        for stat in ("mean", "iqm"):
+            v = agent[score][stat]
+            assert v["ci_low"] <= v["value"] <= v["ci_high"]
+    assert "probability_of_improvement_over_tuned" not in s["tuned"]["random"]
+
+
+def test_the_poi_bootstrap_gives_an_interval_around_the_estimate():
+    rng = np.random.default_rng(3)
+    rows = _rows(rng, "tuned", 0.3, 0.6, 20) + _rows(rng, "mpc", 0.6, 0.1, 20)
+    poi = rliable_summary(rows, ["tuned", "mpc"], ["random"], reps=100, poi_reps=30)["mpc"]["random"]["probability_of_improvement_over_tuned"]
+    for v in poi.values():
+        assert v["ci_low"] <= v["value"] <= v["ci_high"] and v["value"] > 0.5
