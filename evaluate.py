@@ -30,12 +30,15 @@ from __future__ import annotations
 
 import argparse
 import csv
+import inspect
 import io
 import json
 import math
 import os
 import sys
 import time
+
+import numpy as np
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -458,6 +461,60 @@ def write_videos(out: Path, specs: List[PolicySpec], scenario: str, seed: int) -
         env.close()
 
 
+def side_by_side_episode(rows: List[Dict[str, Any]], a: str, b: str, scenario: str) -> Tuple[int, str]:
+    """The test episode to show ``a`` beside ``b``: the first where ``a`` collides and ``b`` does not
+    (else where their outcomes differ, else episode 0), and why it was chosen."""
+    out = {(r["policy"], int(r["episode"])): r for r in rows if r["scenario"] == scenario}
+    eps = sorted(e for (p, e) in out if p == a and (b, e) in out)
+    for test, why in ((lambda x, y: x["collided"] and not y["collided"], f"the first test episode in which {a} collides and {b} does not"),
+                      (lambda x, y: x["success"] != y["success"], f"the first test episode in which {a} and {b} differ in success")):
+        for e in eps:
+            if test(out[(a, e)], out[(b, e)]):
+                return e, why
+    return 0, "test episode 0"
+
+
+def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, episode: int, seed: int, caption: str, every: int = 2) -> None:
+    """An animated GIF of ``specs`` side by side on one test episode (the env's own frames, with its
+    legend and readout, and the policy's name above each), every ``every``-th step, in real time."""
+    from PIL import Image, ImageDraw
+
+    from cc_rl.policies import eval_seeds
+
+    envs = [make_envs(sp, scenario, 1, render_mode="rgb_array")[0] for sp in specs]
+    pols = [policy_for(sp, [e]) for sp, e in zip(specs, envs)]
+    s = eval_seeds(seed, episode + 1)[episode]
+    obs = [e.reset(seed=s)[0] for e in envs]
+    done = [False] * len(envs)
+    frames, last = [], [e.render() for e in envs]
+    t = 0
+    while not all(done):
+        for i, (e, p) in enumerate(zip(envs, pols)):
+            if done[i]:
+                continue
+            kw = {"episode_start": np.array([t == 0])} if "episode_start" in inspect.signature(p.predict).parameters else {}
+            a, _ = p.predict(obs[i], deterministic=True, **kw)
+            obs[i], _, term, trunc, _ = e.step(a)
+            done[i] = bool(term or trunc)
+            last[i] = e.render()
+        if t % every == 0 or all(done):
+            w, h = 320, 320
+            canvas = Image.new("RGB", (w * len(envs), h + 34), "white")
+            draw = ImageDraw.Draw(canvas)
+            for i, (sp, fr) in enumerate(zip(specs, last)):
+                canvas.paste(Image.fromarray(fr).resize((w, h), Image.LANCZOS), (i * w, 34))
+                draw.text((i * w + 6, 2), sp.label[:48], fill="black")
+            draw.text((6, 18), f"{scenario}: {caption} (reset seed {s})", fill="#555555")
+            frames.append(canvas.convert("P", palette=Image.ADAPTIVE, colors=64))
+        t += 1
+    for e in envs:
+        e.close()
+    dt_ms = int(round(1000 * every * envs[0].unwrapped.arm.dt_s))
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=dt_ms, loop=0, optimize=True)
+    os.replace(tmp, path)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="Evaluate cc_rl baselines and trained models (no arguments: the shipped comparison).")
     ap.add_argument("--policy", action="append", default=None, help="baseline name or model .zip; repeatable or comma list")
@@ -524,6 +581,13 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         staged.finished("plots")
     if args.video:
         write_videos(staged.stage, specs, scenarios[0], args.seed)
+        by_label = {sp.label: sp for sp in specs}
+        agents = [sp for sp in specs if sp.kind == "model"]
+        if "tuned" in by_label and agents:  # the planner beside the agent that collides least on the first scenario
+            sc = scenarios[0]
+            best = min(agents, key=lambda sp: (agg[sp.label][sc]["collision_rate"]["mean"], -agg[sp.label][sc]["success_rate"]["mean"]))
+            ep, why = side_by_side_episode(rows, "tuned", best.label, sc)
+            write_side_by_side(staged.path(f"side_by_side_{sc}.gif"), [by_label["tuned"], best], sc, ep, args.seed, why)
         staged.finished("videos")
     if args.compare_to is not None:
         equal, text = match_report(staged.path("episodes.csv"), args.compare_to)

@@ -92,15 +92,35 @@ class MPCConfig:
 
 
 # rollout parameters, packed for the kernel
-_R_D, _R_SCALE, _R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT, _R_MARGIN = range(14)
-_N_R = 14
+_R_D, _R_SCALE, _R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT, _R_MARGIN, _R_VBODY = range(15)
+_N_R = 15
+
+
+def body_step_bound(arm: ArmConfig, safety: float = 1.5) -> float:
+    """An upper bound (m) on how far any backbone point moves in one step at the motor limit:
+    ``safety * max ||J(q, xi)||_2 * sqrt(3) * v_max dt`` over a grid of configurations within the
+    limits and of xi (``safety`` covers the grid's gaps and a model mismatch of the true arm)."""
+    g = np.linspace(arm.tendon_min_m, arm.tendon_max_m, 7)
+    worst = 0.0
+    for l1 in g:
+        for l2 in g:
+            for l3 in g:
+                for xi in (0.25, 0.5, 0.75, 1.0):
+                    J = np.array(jacobian_tuple(l1, l2, l3, xi, arm.tendon_distance_m)).reshape(3, 3)
+                    worst = max(worst, float(np.linalg.norm(J, 2)))
+    return safety * worst * math.sqrt(3.0) * arm.max_tendon_speed_m_s * arm.dt_s
 
 
 @njit(**_JIT)
 def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
     """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, 3) from ``q0`` (3,), each
     block held for H / B steps; ``opath`` (H, K, 3) the predicted obstacle centres after each step,
-    ``radius``/``present`` (K,), ``rp`` the packed parameters. Writes ``out`` (N,)."""
+    ``radius``/``present`` (K,), ``rp`` the packed parameters. Writes ``out`` (N,).
+
+    The clearance is only computed when it could be below ``near_distance_m``: after a clearance ``c``
+    at step h, no point of the body moves more than ``rp[_R_VBODY]`` per step nor any sphere more than
+    its largest step in ``opath``, so the next ``floor((c - near) / (v_body + v_sphere))`` steps are
+    clear of the near zone and cost nothing there (the same costs as computing every step)."""
     N, B = blocks.shape[0], blocks.shape[1]
     H, K = opath.shape[0], opath.shape[1]
     per = H // B
@@ -110,20 +130,35 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
     pres = np.empty(K)
     for k in range(K):
         pres[k] = 1.0 if present[k] else 0.0
-    flat = np.empty(3 * K)
+    flat = np.empty(3 * K * H)
+    for h in range(H):
+        for k in range(K):
+            for j in range(3):
+                flat[3 * K * h + 3 * k + j] = opath[h, k, j]
+    v_sphere = 0.0
+    for h in range(1, H):
+        for k in range(K):
+            if present[k]:
+                dx, dy, dz = opath[h, k, 0] - opath[h - 1, k, 0], opath[h, k, 1] - opath[h - 1, k, 1], opath[h, k, 2] - opath[h - 1, k, 2]
+                v_sphere = max(v_sphere, math.sqrt(dx * dx + dy * dy + dz * dz))
+    v_close = rp[_R_VBODY] + v_sphere  # the most the clearance can fall per step
     for n in range(N):
         q1, q2, q3 = q0[0], q0[1], q0[2]
         c = 0.0
         e = 0.0
+        next_check = 0
         for h in range(H):
             b = h // per
             a1, a2, a3 = blocks[n, b, 0], blocks[n, b, 1], blocks[n, b, 2]
             q1 = min(max(q1 + stp * a1, qmin), qmax)
             q2 = min(max(q2 + stp * a2, qmin), qmax)
             q3 = min(max(q3 + stp * a3, qmin), qmax)
-            for k in range(K):
-                flat[3 * k], flat[3 * k + 1], flat[3 * k + 2] = opath[h, k, 0], opath[h, k, 1], opath[h, k, 2]
-            clr = body_clearance(q1, q2, q3, d, scale, n_body, flat, radius, pres, K, body_r) - margin
+            clr = near  # no cost unless computed below it
+            if h >= next_check:
+                clr = body_clearance(q1, q2, q3, d, scale, n_body, flat[3 * K * h : 3 * K * (h + 1)], radius, pres, K, body_r) - margin
+                next_check = h + 1
+                if clr > near and v_close > 0.0:
+                    next_check += int(min((clr - near) / v_close, H))
             tx, ty, tz = position_point(q1, q2, q3, 1.0, d, scale)
             e = math.sqrt((tx - goal[0]) ** 2 + (ty - goal[1]) ** 2 + (tz - goal[2]) ** 2)
             c += wg * e / 0.1 + we * (a1 * a1 + a2 * a2 + a3 * a3) / 3.0
@@ -179,8 +214,8 @@ class MPCPolicy:
         self._rngs: List[Optional[np.random.Generator]] = []
         c = config
         self._rp = np.zeros(_N_R)
-        self._rp[[_R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY]] = (arm.tendon_min_m, arm.tendon_max_m, arm.max_tendon_speed_m_s * arm.dt_s,
-                                                                   arm.body_radius_m, c.n_body)
+        self._rp[[_R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_VBODY]] = (
+            arm.tendon_min_m, arm.tendon_max_m, arm.max_tendon_speed_m_s * arm.dt_s, arm.body_radius_m, c.n_body, body_step_bound(arm))
         self._rp[[_R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT]] = (c.goal_weight, c.near_weight, c.near_distance_m, c.collision_weight,
                                                                  c.effort_weight, c.terminal_weight)
         # the 26 full-speed directions {-1, 0, 1}^3 \ 0, each held for the whole horizon: coarse escapes the

@@ -233,3 +233,17 @@ def test_parallel_workers_give_the_same_rows_as_one(tmp_path):
     assert evaluate.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"]) == 0
     assert evaluate.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"]) == 0
     assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()
+
+
+def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path):
+    from PIL import Image
+
+    rows = [{"policy": "tuned", "scenario": "paper-tip", "episode": e, "collided": c, "success": 0.0} for e, c in enumerate([0.0, 1.0, 1.0])]
+    rows += [{"policy": "zero", "scenario": "paper-tip", "episode": e, "collided": c, "success": 0.0} for e, c in enumerate([0.0, 1.0, 0.0])]
+    ep, why = evaluate.side_by_side_episode(rows, "tuned", "zero", "paper-tip")
+    assert ep == 2 and why == "the first test episode in which tuned collides and zero does not"
+    specs = evaluate.parse_policies(["tuned,zero"])
+    gif = tmp_path / "s.gif"
+    evaluate.write_side_by_side(gif, specs, "paper-tip", 0, 0, "a test", every=20)
+    im = Image.open(gif)
+    assert im.size == (640, 354) and im.n_frames >= 20  # two 320-px panels under a caption, 400 steps / 20

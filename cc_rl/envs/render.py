@@ -2,7 +2,9 @@
 
 Two orthographic views side by side: side (x-z) and top (x-y), base frame, metres. The true body is
 a solid thick line (its width is not to scale), the EKF estimate a dashed line, the PSPs (estimated)
-hollow markers, obstacles filled circles of their true radius (to scale), the goal a red dot.
+hollow markers, obstacles filled circles of their true radius (to scale), the goal a red dot; a legend
+names them, and an optional one-line readout (the env's: time, true clearance, tip error) sits at the
+bottom of the frame.
 
 :class:`Renderer` keeps one figure and updates artists between calls (a few ms per frame);
 :func:`render_frame` is a one-shot convenience. :class:`HumanViewer` shows frames in an interactive
@@ -17,6 +19,7 @@ from typing import Any, List, Optional
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
 from cc_rl import kinematics
@@ -67,6 +70,11 @@ class Renderer:
             self._lines[id(ax)] = (true_line, est_line, psp, goal)
             self._xy[id(ax)] = (i, j)
         self._circles: List[List[Circle]] = [[], []]
+        true_line, est_line, psp, goal = self._lines[id(self._ax_side)]
+        marker = Line2D([], [], marker="o", ls="none", color=_OBS_COLOUR, alpha=0.85, ms=7)
+        self._fig.legend([true_line, est_line, psp, marker, goal], ["true body", "EKF estimate", "PSPs (estimated)", "obstacle", "goal"],
+                         loc="upper center", ncol=5, fontsize=6, frameon=False, handlelength=1.6, columnspacing=1.0)
+        self._readout = self._fig.text(0.5, 0.02, "", ha="center", va="bottom", fontsize=8, family="monospace")
 
     def _set_circles(self, view: int, ax: Any, centres: np.ndarray, radii: np.ndarray, coords: tuple) -> None:
         pool = self._circles[view]
@@ -93,8 +101,9 @@ class Renderer:
         goal: np.ndarray,
         true_tendon_distance_m: Optional[float] = None,
         true_length_scale: float = 1.0,
+        readout: str = "",
     ) -> np.ndarray:
-        """One frame, ``(height, width, 3)`` uint8.
+        """One frame, ``(height, width, 3)`` uint8; ``readout``: the text line at the bottom.
 
         ``q_true``, ``q_hat`` (3,) tendon lengths (m; ``q_hat`` None -> no estimate drawn), ``psp_hat``
         (n, 3) m or None, ``obstacle_pos`` (K, 3) m, ``obstacle_radius`` (K,) m, ``obstacle_present``
@@ -122,6 +131,7 @@ class Renderer:
             psp_m.set_data(*(([], []) if psp is None else (psp[:, i], psp[:, j])))
             goal_m.set_data([goal[i]], [goal[j]])
             self._set_circles(view, ax, obstacle_pos[present], obstacle_radius[present], (i, j))
+        self._readout.set_text(str(readout))
         self._canvas.draw()
         buf = np.asarray(self._canvas.buffer_rgba())
         frame = np.ascontiguousarray(buf[..., :3])

@@ -410,7 +410,16 @@ class TendonArmAvoidEnv(gym.Env):
             goal=sim.goal[0].copy(),
             true_tendon_distance_m=float(sim.true_tendon_distance_m[0]),
             true_length_scale=float(sim.true_length_scale[0]),
+            readout=self._readout(),
         )
+
+    def _readout(self) -> str:
+        """The frame's text: time, the true body's clearance (mm) and tip error (mm), collision so far."""
+        sim = self.sim
+        clear = float(sim.clearance_m[0])
+        clear_s = "   none" if clear >= 1.0 else f"{1000 * clear:5.1f} mm"
+        return (f"t = {int(sim.step_count[0]) * self.arm.dt_s:5.2f} s   clearance {clear_s}   tip error {1000 * float(sim.tip_error_m[0]):5.1f} mm"
+                + ("   COLLIDED" if bool(sim.ever_collided[0] > 0.5) else ""))
 
     def render(self) -> Optional[np.ndarray]:
         """``rgb_array``: the frame (H, W, 3) uint8 (true body, estimate, PSPs, true obstacles, goal);
