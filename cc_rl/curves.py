@@ -1,0 +1,128 @@
+"""Learning curves and training cost of configurations of training runs.
+
+    python -m cc_rl.curves runs/comparison/ppo-residual-tuned runs/comparison/ppo-lag-residual-tuned-limit2 --out baselines/curves
+
+A configuration is a folder holding ``train.py`` runs (``<folder>/<algo>/<scenario>_<variant>_seed<k>/``,
+as :mod:`cc_rl.learnability` writes them), one per seed. From each run's ``evaluations.json`` (the
+validation episodes, the same every evaluation) and ``config.json`` this writes into ``--out``:
+
+* ``learning_curves.png``: validation success and collision rate against env steps, per configuration
+  the mean over its seeds and, shaded, the lowest and highest seed;
+* ``training_cost.md``: per configuration the seeds, env steps per seed, throughput (steps/s, from
+  ``config.json``'s ``throughput_steps_per_s``), wall time per seed, and the validation rates at the
+  end and at the best point of the mean curve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from cc_rl.cli import UserError, check_writable, run_cli
+
+
+def load_configuration(folder: Path) -> Dict[str, Any]:
+    """The runs of one configuration: ``{"name", "runs": [{"seed", "steps", "success", "collision", "config"}]}``."""
+    folder = Path(folder)
+    runs = []
+    for ev in sorted(folder.glob("*/*_seed*/evaluations.json")):
+        try:
+            hist = json.loads(ev.read_text())
+            cfg = json.loads((ev.parent / "config.json").read_text())
+        except (OSError, ValueError) as e:
+            raise UserError(f"cannot read the run {ev.parent}: {e}") from None
+        if not hist:
+            continue
+        runs.append({"seed": int(cfg["seed"]), "steps": np.array([h["timesteps"] for h in hist], dtype=np.int64),
+                     "success": np.array([h["success_rate"] for h in hist]), "collision": np.array([h["collision_rate"] for h in hist]),
+                     "config": cfg})
+    if not runs:
+        raise UserError(f"no training runs with an evaluations.json under {folder}")
+    return {"name": folder.name, "runs": runs}
+
+
+def mean_curve(runs: List[Dict[str, Any]], key: str) -> Dict[str, np.ndarray]:
+    """Mean, min and max over seeds of ``key`` at the evaluation steps every seed reached."""
+    n = min(len(r["steps"]) for r in runs)
+    vals = np.stack([r[key][:n] for r in runs])
+    return {"steps": runs[0]["steps"][:n], "mean": vals.mean(axis=0), "lo": vals.min(axis=0), "hi": vals.max(axis=0)}
+
+
+def cost_table(confs: Sequence[Dict[str, Any]]) -> str:
+    lines = ["Training cost and validation curves per configuration (validation: the same held-out episodes at every "
+             "evaluation; mean over seeds). One run = one process with 1 torch thread; runs were launched two at a time "
+             "on a 2-core machine.", "",
+             "| configuration | algo | seeds | env steps per seed | steps/s (mean) | wall time per seed (min) | final success / collision | best mean curve point (steps: success / collision) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for c in confs:
+        runs = c["runs"]
+        steps = [int(r["config"].get("final_num_timesteps") or r["steps"][-1]) for r in runs]
+        rates = [float(x) for r in runs for x in r["config"].get("throughput_steps_per_s", []) if x]
+        rate = float(np.mean(rates)) if rates else float("nan")
+        s, k = mean_curve(runs, "success"), mean_curve(runs, "collision")
+        best = int(np.argmax(s["mean"] - k["mean"]))
+        lines.append(f"| {c['name']} | {runs[0]['config']['algo']} | {len(runs)} | {int(np.mean(steps)):,} | {rate:.0f} | "
+                     f"{np.mean(steps) / rate / 60.0:.1f} | {s['mean'][-1]:.2f} / {k['mean'][-1]:.2f} | "
+                     f"{int(s['steps'][best]):,}: {s['mean'][best]:.2f} / {k['mean'][best]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(confs: Sequence[Dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
+    for i, c in enumerate(confs):
+        colour = plt.get_cmap("tab10")(i % 10)
+        for ax, key in zip(axes, ("success", "collision")):
+            m = mean_curve(c["runs"], key)
+            x = m["steps"] / 1e6
+            ax.plot(x, m["mean"], color=colour, label=f"{c['name']} ({len(c['runs'])} seeds)")
+            ax.fill_between(x, m["lo"], m["hi"], color=colour, alpha=0.2, lw=0)
+    for ax, what in zip(axes, ("validation success rate", "validation collision rate")):
+        ax.set(xlabel="env steps (millions)", ylabel=what, ylim=(0, 1))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle("learning curves: mean over seeds, shaded lowest to highest seed", fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.curves", description=__doc__.split("\n")[0])
+    ap.add_argument("folders", nargs="+", help="configuration folders (each holding one train.py run per seed)")
+    ap.add_argument("--out", required=True, help="folder for learning_curves.png and training_cost.md")
+    return ap
+
+
+def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    confs = [load_configuration(Path(f)) for f in args.folders]
+    out = Path(args.out)
+    check_writable(out)
+    plot_curves(confs, out / "learning_curves.png")
+    table = cost_table(confs)
+    tmp = out / f".tmp{os.getpid()}_training_cost.md"
+    tmp.write_text(table)
+    os.replace(tmp, out / "training_cost.md")
+    print(table)
+    print(f"wrote {out / 'learning_curves.png'} and {out / 'training_cost.md'}", file=sys.stderr)
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    return run_cli(build_parser(), _run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,39 @@
+"""cc_rl.curves: learning curves (mean and spread over seeds) and the training-cost table."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cc_rl import curves
+from cc_rl.cli import UserError
+
+
+def _run(folder, seed, success, collision, sps):
+    d = folder / "ppo" / f"random_residual_seed{seed}"
+    d.mkdir(parents=True)
+    hist = [{"timesteps": 500_000 * (i + 1), "success_rate": s, "collision_rate": c} for i, (s, c) in enumerate(zip(success, collision))]
+    (d / "evaluations.json").write_text(json.dumps(hist))
+    (d / "config.json").write_text(json.dumps({"seed": seed, "algo": "ppo", "final_num_timesteps": 500_000 * len(success),
+                                               "throughput_steps_per_s": [sps]}))
+
+
+def test_curves_are_the_mean_and_range_over_seeds_and_the_table_says_the_cost(tmp_path):
+    conf = tmp_path / "cfg"
+    _run(conf, 0, [0.1, 0.3, 0.4], [0.7, 0.5, 0.4], 4000.0)
+    _run(conf, 1, [0.2, 0.5, 0.2], [0.6, 0.3, 0.5], 5000.0)
+    c = curves.load_configuration(conf)
+    m = curves.mean_curve(c["runs"], "success")
+    np.testing.assert_allclose(m["mean"], [0.15, 0.4, 0.3])
+    np.testing.assert_allclose(m["lo"], [0.1, 0.3, 0.2])
+    np.testing.assert_allclose(m["hi"], [0.2, 0.5, 0.4])
+    table = curves.cost_table([c])
+    # 1.5 M steps at 4500 steps/s = 5.6 min; the best mean point (success - collision) is at 1 M steps
+    assert "| cfg | ppo | 2 | 1,500,000 | 4500 | 5.6 | 0.30 / 0.45 | 1,000,000: 0.40 / 0.40 |" in table
+    assert curves.main([str(conf), "--out", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "learning_curves.png").stat().st_size > 0 and (tmp_path / "out" / "training_cost.md").is_file()
+
+
+def test_a_folder_without_runs_is_a_one_line_error(tmp_path):
+    with pytest.raises(UserError, match="no training runs"):
+        curves.load_configuration(tmp_path)
