@@ -92,6 +92,17 @@ def model_spec(path_str: str) -> PolicySpec:
     if algo not in algo_classes():
         raise UserError(f"model metadata {mp}: unknown algo {algo!r}; valid: {list(algo_classes())}")
     env_id = meta.get("env_id") or (ENV_RESIDUAL if residual else ENV_DIRECT)
+    if env_id not in (ENV_DIRECT, ENV_RESIDUAL):  # e.g. a v0 model: its observation no longer exists
+        raise UserError(f"model {p} was trained on {env_id}, which this cc_rl does not provide (it has {ENV_DIRECT} and "
+                        f"{ENV_RESIDUAL}): retrain it with train.py")
+    want = meta.get("observation_shape")
+    from cc_rl.envs.core import obs_layout
+
+    k = int((meta.get("env_kwargs") or {}).get("max_obstacles", 3))
+    have = [max(s.stop for s in obs_layout(k, env_id == ENV_RESIDUAL).values())]
+    if want is not None and list(want) != have and not (meta.get("hyperparams") or {}).get("obs_ablation"):
+        raise UserError(f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
+                        "(another observation layout): retrain it with train.py")
     label = f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},s{meta.get('seed', '?')},{p.stem}]"
     return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
 

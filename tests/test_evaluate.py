@@ -247,3 +247,21 @@ def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path
     evaluate.write_side_by_side(gif, specs, "paper-tip", 0, 0, "a test", every=20)
     im = Image.open(gif)
     assert im.size == (640, 354) and im.n_frames >= 20  # two 320-px panels under a caption, 400 steps / 20
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"env_id": "cc_rl/TendonArmAvoidResidual-v0"}, "was trained on cc_rl/TendonArmAvoidResidual-v0, which this cc_rl does not provide"),
+    ({"observation_shape": [60]}, "was trained on observations of shape (60,); cc_rl/TendonArmAvoidResidual-v1 now gives (67,) (another observation layout)"),
+])
+def test_a_model_of_another_env_version_or_layout_is_one_line_and_writes_nothing(tmp_path, change, needle):
+    import shutil
+
+    src = ROOT / "baselines" / "models" / "ppo_random_residual_tuned_seed0"
+    dst = tmp_path / "m"
+    shutil.copytree(src, dst)
+    cfg = json.loads((dst / "config.json").read_text())
+    cfg.update(change)
+    (dst / "config.json").write_text(json.dumps(cfg))
+    r = _cli("--policy", str(dst / "model.zip"), "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists() and not (tmp_path / "o.incomplete").exists()
