@@ -1,35 +1,63 @@
 #!/usr/bin/env bash
-# The published v1 results (README, baselines/) in one command, exactly as they were run:
-#  1. the learnability benchmark: residual PPO on the `tuned` base, 3 seeds x 3M env steps on `random`
-#     (batched SB3 adapter, 64 envs), and one seed of each ablation (cc_rl.learnability.ABLATIONS);
-#  2. its reports copied to baselines/learnability/, the three validation-selected models to
-#     baselines/models/;
-#  3. every baseline and shipped model evaluated on every scenario with held-out test seeds.
+# The published results (README, baselines/) in one command, exactly as they were run:
+#  1. the v1 learnability benchmark: residual PPO on the `tuned` base, 3 seeds x 3M env steps on
+#     `random` (batched SB3 adapter, 64 envs), and one seed of each ablation -> baselines/learnability/;
+#  2. the comparison v2 agents, trained to a plateau: residual PPO on `tuned`, 5 seeds x 10M steps;
+#     PPO-Lagrangian on the constrained task at a cost limit that binds (2 colliding steps per episode)
+#     and one that does not (25), 3 seeds x 2M steps each -> baselines/comparison/ (reports),
+#     baselines/curves/ (learning curves, training cost), baselines/models/ (validation-selected models);
+#  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
+#     seeds -> baselines/results/; the same in the constrained task (episode cost = colliding steps)
+#     -> baselines/results-constrained/.
 #
-#   baselines/publish.sh            # ~1.5 h on 2 cores (two training runs at a time, 1 torch thread each)
+#   baselines/publish.sh            # ~6 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
 # Rerunning resumes unfinished runs from their last checkpoint and skips finished ones.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 ROOT=${ROOT:-runs/learnability}
+CMP=${CMP:-runs/comparison}
 
+# 1. learnability (v1) and its ablations
 "$PY" -m cc_rl.learnability --root "$ROOT" --seeds 0 1 2 --parallel 2
 for a in no-penalty scale-0.5 base-paper small-std gsde raw-obs; do
   "$PY" -m cc_rl.learnability --root "$ROOT" --ablation "$a" --seeds 0 --parallel 1
 done
-
 mkdir -p baselines/learnability
 for d in "$ROOT"/*/; do
-  name=$(basename "$d")
-  cp "$d/report.json" "baselines/learnability/$name.json"
+  cp "$d/report.json" "baselines/learnability/$(basename "$d").json"
 done
 "$PY" -m cc_rl.learnability --summarize baselines/learnability > baselines/learnability/summary.md
-for k in 0 1 2; do
-  d="$ROOT/residual-ppo-tuned/ppo/random_residual_seed$k"
-  mkdir -p "baselines/models/ppo_random_residual_tuned_seed$k"
-  cp "$d/best_model.zip" "baselines/models/ppo_random_residual_tuned_seed$k/model.zip"
-  cp "$d/config.json" "baselines/models/ppo_random_residual_tuned_seed$k/config.json"
-  cp "$d/evaluations.json" "baselines/models/ppo_random_residual_tuned_seed$k/evaluations.json"
+
+# 2. comparison v2 agents
+"$PY" -m cc_rl.learnability --root "$CMP" --name ppo-residual-tuned --base tuned --steps 10000000 --seeds 0 1 2 3 4 --parallel 2
+for limit in 2 25; do
+  "$PY" -m cc_rl.learnability --root "$CMP" --algo ppo-lag --cost-limit "$limit" --name "ppo-lag-residual-tuned-limit$limit" \
+      --base tuned --steps 2000000 --seeds 0 1 2 --parallel 2
 done
+mkdir -p baselines/comparison
+for d in "$CMP"/*/; do
+  cp "$d/report.json" "baselines/comparison/$(basename "$d").json"
+done
+"$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" --out baselines/curves
+
+rm -rf baselines/models
+ship() {  # <run folder> <model name>
+  mkdir -p "baselines/models/$2"
+  cp "$1/best_model.zip" "baselines/models/$2/model.zip"
+  cp "$1/config.json" "$1/evaluations.json" "baselines/models/$2/"
+}
+for k in 0 1 2 3 4; do
+  ship "$CMP/ppo-residual-tuned/ppo/random_residual_seed$k" "ppo_random_residual_tuned_seed$k"
+done
+for limit in 2 25; do
+  for k in 0 1 2; do
+    ship "$CMP/ppo-lag-residual-tuned-limit$limit/ppo-lag/random_residual_seed$k" "ppolag${limit}_random_residual_tuned_seed$k"
+  done
+done
+"$PY" baselines/training_summary.py > baselines/training.md
+
+# 3. the comparison
 "$PY" evaluate.py --out baselines/results
+"$PY" evaluate.py --reward-mode constrained --out baselines/results-constrained

@@ -224,7 +224,7 @@ class ZeroPolicy:
 
 BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mpc-oracle", "zero")
 #: Baselines evaluated by default (``zero`` is only a floor, available on request).
-DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle")
+DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mpc-oracle")
 
 
 def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None) -> Any:
