@@ -233,3 +233,14 @@ def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle):
     r = _cli(*args, "-n", "64", "-f", str(tmp_path))
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_the_direct_variant_trains_too(tmp_path):
+    r = _cli("--algo", "ppo-lag", "--no-residual", "--scenario", "transient", "-n", "640", "--n-envs", "8", "-f", str(tmp_path),
+             "--eval-freq", "640", "--eval-episodes", "2", "-v", "0", "--env-kwargs", "max_episode_steps:40", "-params", "n_steps:40",
+             "batch_size:80", "n_epochs:1", "bc_warmstart:{planner: tuned, steps: 640, epochs: 1}")
+    assert r.returncode == 0, r.stderr[-1500:]
+    run = tmp_path / "ppo-lag" / "transient_direct_seed0"
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["residual"] is False and cfg["env_kwargs"]["reward_mode"] == "constrained" and cfg["hyperparams"]["cost_limit"] == 25.0
+    assert PPOLagrangian.load(str(run / "final_model.zip"), device="cpu").lagrange.t == 2
