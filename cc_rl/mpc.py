@@ -46,10 +46,11 @@ from numba import njit
 
 from cc_rl import _numba_cache
 from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config
-from cc_rl.envs.core import body_clearance, jacobian_tuple, position_point
+from cc_rl.envs.core import body_clearance, jacobian_tuple
 
 _numba_cache.install()
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_SQRT3 = math.sqrt(3.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,7 +160,19 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
                 next_check = h + 1
                 if clr > near and v_close > 0.0:
                     next_check += int(min((clr - near) / v_close, H))
-            tx, ty, tz = position_point(q1, q2, q3, 1.0, d, scale)
+            # the tip, in body_clearance's half-angle form (one sqrt, sin and cos; = position_point to rounding)
+            lp = q1 + q2 + q3
+            u = _SQRT3 * (q2 - q3) / (d * lp)
+            v = (q2 + q3 - 2.0 * q1) / (d * lp)
+            S = scale * lp / 3.0
+            k2 = u * u + v * v
+            if k2 > 1e-30:
+                k = math.sqrt(k2)
+                sp, cp = math.sin(0.5 * k * S), math.cos(0.5 * k * S)
+                lat = 2.0 * sp * sp / k2
+                tx, ty, tz = u * lat, v * lat, 2.0 * sp * cp / k
+            else:
+                tx, ty, tz = 0.0, 0.0, S
             e = math.sqrt((tx - goal[0]) ** 2 + (ty - goal[1]) ** 2 + (tz - goal[2]) ** 2)
             c += wg * e / 0.1 + we * (a1 * a1 + a2 * a2 + a3 * a3) / 3.0
             if clr < 0.0:
