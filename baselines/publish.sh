@@ -5,7 +5,8 @@
 #  2. the comparison v2 agents, trained to a plateau: residual PPO on `tuned`, 5 seeds x 10M steps;
 #     PPO-Lagrangian on the constrained task at a cost limit that binds (2 colliding steps per episode)
 #     and one that does not (25), 3 seeds x 2M steps each -> baselines/comparison/ (reports),
-#     baselines/curves/ (learning curves, training cost), baselines/models/ (validation-selected models);
+#     baselines/curves/ (learning curves, training cost), baselines/models/ (the validation-selected PPO
+#     models, which `python evaluate.py` evaluates by default) and baselines/models-constrained/ (PPO-Lagrangian);
 #  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
 #     seeds -> baselines/results/; the same in the constrained task (episode cost = colliding steps)
 #     -> baselines/results-constrained/.
@@ -42,22 +43,23 @@ for d in "$CMP"/*/; do
 done
 "$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" --out baselines/curves
 
-rm -rf baselines/models
-ship() {  # <run folder> <model name>
-  mkdir -p "baselines/models/$2"
-  cp "$1/best_model.zip" "baselines/models/$2/model.zip"
-  cp "$1/config.json" "$1/evaluations.json" "baselines/models/$2/"
+rm -rf baselines/models baselines/models-constrained
+ship() {  # <run folder> <destination folder>
+  mkdir -p "$2"
+  cp "$1/best_model.zip" "$2/model.zip"
+  cp "$1/config.json" "$1/evaluations.json" "$2/"
 }
 for k in 0 1 2 3 4; do
-  ship "$CMP/ppo-residual-tuned/ppo/random_residual_seed$k" "ppo_random_residual_tuned_seed$k"
+  ship "$CMP/ppo-residual-tuned/ppo/random_residual_seed$k" "baselines/models/ppo_random_residual_tuned_seed$k"
 done
 for limit in 2 25; do
   for k in 0 1 2; do
-    ship "$CMP/ppo-lag-residual-tuned-limit$limit/ppo-lag/random_residual_seed$k" "ppolag${limit}_random_residual_tuned_seed$k"
+    ship "$CMP/ppo-lag-residual-tuned-limit$limit/ppo-lag/random_residual_seed$k" "baselines/models-constrained/ppolag${limit}_random_residual_tuned_seed$k"
   done
 done
 "$PY" baselines/training_summary.py > baselines/training.md
 
 # 3. the comparison
 "$PY" evaluate.py --out baselines/results
-"$PY" evaluate.py --reward-mode constrained --out baselines/results-constrained
+models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zip | paste -sd, -)
+"$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --out baselines/results-constrained

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Print the training cost of every shipped model (baselines/models/*/config.json) as a Markdown table.
+"""Print the training cost of every shipped model (baselines/models*/*/config.json) as a Markdown table.
 
     python baselines/training_summary.py > baselines/training.md
 
@@ -13,17 +13,19 @@ import json
 import sys
 from pathlib import Path
 
-MODELS = Path(__file__).resolve().parent / "models"
+BASELINES = Path(__file__).resolve().parent
 
 
 def main() -> int:
     rows = []
-    for cfg_path in sorted(MODELS.glob("*/config.json")):
+    for cfg_path in sorted(BASELINES.glob("models*/*/config.json")):
         c = json.loads(cfg_path.read_text())
         steps = int(c.get("final_num_timesteps", 0))
         rates = [float(r) for r in c.get("throughput_steps_per_s", []) if r]
         rate = sum(rates) / len(rates) if rates else float("nan")
         variant = f"residual on `{c.get('env_kwargs', {}).get('base_planner', 'tuned')}`" if c["residual"] else "direct"
+        if "cost_limit" in c.get("hyperparams", {}):
+            variant += f", cost limit {c['hyperparams']['cost_limit']:g}"
         rows.append((cfg_path.parent.name, c["algo"].upper(), variant, c["scenario"], c["seed"], c["n_envs"], steps, rate, steps / rate / 60.0))
     if not rows:
         print("no shipped models under baselines/models/", file=sys.stderr)
