@@ -107,3 +107,64 @@ def _summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenarios
                 cell[f"probability_of_improvement_over_{ref}"] = poi
             out[g][sc] = cell
     return out
+
+
+def _fmt(stat: Mapping[str, Any], flip: bool = False) -> str:
+    v, lo, hi = stat["value"], stat["ci_low"], stat["ci_high"]
+    if flip:  # collision rate = 1 - collision-free rate
+        v, lo, hi = 1.0 - v, 1.0 - hi, 1.0 - lo
+    return f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def headline(rl: Mapping[str, Mapping[str, Any]], scenarios: Sequence[str] = ("random", "paper-body", "transient"),
+             classical: Sequence[str] = ("tuned", "mpc")) -> str:
+    """The benchmark's question as a Markdown table and verdicts, from ``aggregate.json``'s ``rliable``
+    section: per scenario, does a trained agent (a group with training seeds) collide less than every
+    ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success?"""
+    agents = [g for g in rl if "[" in g]
+    shown = [g for g in rl if g in classical or g in agents or g == "mpc-oracle"]
+    lines = ["| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | P(more success than tuned) |",
+             "|---|---|---|---|---|---|---|"]
+    verdicts = []
+    for sc in scenarios:
+        for g in shown:
+            if sc not in rl[g]:
+                continue
+            c = rl[g][sc]
+            poi = c.get("probability_of_improvement_over_tuned", {})
+            p = [f"{poi[k]['value']:.2f}" if k in poi else "-" for k in ("collision_free", "success")]
+            lines.append(f"| {sc} | {g} | {len(c['seeds'])} | {_fmt(c['success']['mean'])} | {_fmt(c['collision_free']['mean'], flip=True)} | {p[0]} | {p[1]} |")
+        best = None
+        for g in agents:
+            if sc not in rl[g] or any(k not in rl or sc not in rl[k] for k in classical):
+                continue
+            a = rl[g][sc]
+            a_coll_hi = 1.0 - a["collision_free"]["mean"]["ci_low"]
+            ok = all(a_coll_hi < 1.0 - rl[k][sc]["collision_free"]["mean"]["ci_high"]
+                     and a["success"]["mean"]["value"] >= rl[k][sc]["success"]["mean"]["value"] for k in classical)
+            best = best or (g if ok else None)
+        verdicts.append(f"- **{sc}**: " + (f"yes, {best}" if best else "no") + f" (against {', '.join(classical)})")
+    return "\n".join(lines) + "\n\nDoes a learned agent collide less than " + " and ".join(f"`{k}`" for k in classical) + \
+        ", with 95 % CIs that do not overlap, at equal or better success?\n\n" + "\n".join(verdicts) + "\n"
+
+
+def _main(argv: Optional[Sequence[str]] = None) -> int:
+    import argparse
+    import json
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.stats", description="the headline table from evaluate.py's aggregate.json")
+    ap.add_argument("aggregate", help="aggregate.json written by evaluate.py")
+    ap.add_argument("--scenarios", default="random,paper-body,transient")
+    args = ap.parse_args(argv)
+    try:
+        rl = json.loads(open(args.aggregate).read())["rliable"]
+    except (OSError, ValueError, KeyError) as e:
+        print(f"error: {args.aggregate} is not an aggregate.json with an rliable section ({type(e).__name__})", file=sys.stderr)
+        return 2
+    print(headline(rl, [s for s in args.scenarios.split(",") if s]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
