@@ -634,6 +634,13 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         args.compare_to = Path(args.compare) / "episodes.csv" if Path(args.compare).is_dir() else Path(args.compare)
         if not args.compare_to.is_file():
             raise UserError(f"--compare: no episodes.csv at {args.compare}")
+        try:  # checked now, not after the whole evaluation
+            with open(args.compare_to, newline="") as f:
+                header = next(csv.reader(f), [])
+        except (OSError, UnicodeDecodeError) as e:
+            raise UserError(f"--compare: cannot read {args.compare_to}: {e}") from None
+        if not {"policy", "scenario", "episode"} <= set(header):
+            raise UserError(f"--compare: {args.compare_to} is not an episodes.csv of evaluate.py (no policy/scenario/episode columns)")
     args.match_verdict = None
     parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + (["safety.md"] if args.reward_mode == "constrained" else []) + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else []) + (["match.md"] if args.compare_to else [])
     # created (and checked writable) before the evaluation, so that nothing is lost at the end

@@ -23,7 +23,7 @@ import os
 import re
 import sys
 from pathlib import Path
-from typing import Any, List, Optional, Tuple
+from typing import Any, List, Optional, Sequence, Tuple
 
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -75,25 +75,83 @@ def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True) -> P
     return path
 
 
+_COMPANION_RE = re.compile(r"rl_model_(?:replay_buffer|vecnormalize)_(\d+)_steps\.pkl")
+
+
 def prune(ckpt_dir: Path, keep: int) -> List[int]:
-    """Delete all but the newest ``keep`` checkpoints (``keep <= 0``: keep all), companions included;
-    returns the step counts deleted. The model zip goes first, so a set is never left looking complete."""
-    if keep <= 0:
-        return []
+    """Delete all but the newest ``keep`` checkpoints (``keep <= 0``: keep all), companions included,
+    and the companions of sets whose zip never arrived (a kill mid-checkpoint) older than the newest
+    zip; returns the step counts deleted. The model zip goes first, so a set never looks complete."""
+    sets = checkpoints(ckpt_dir)
     gone = []
-    for n, p in checkpoints(ckpt_dir)[keep:]:
-        for f in (p, replay_buffer_path(ckpt_dir, n), vecnormalize_path(ckpt_dir, n)):
-            f.unlink(missing_ok=True)
-        gone.append(n)
+    if keep > 0:
+        for n, p in sets[keep:]:
+            for f in (p, replay_buffer_path(ckpt_dir, n), vecnormalize_path(ckpt_dir, n)):
+                f.unlink(missing_ok=True)
+            gone.append(n)
+    if sets:
+        zips = {n for n, _ in sets}
+        for f in Path(ckpt_dir).glob("rl_model_*_steps.pkl"):
+            m = _COMPANION_RE.fullmatch(f.name)
+            if m and int(m.group(1)) not in zips and int(m.group(1)) < sets[0][0]:
+                f.unlink(missing_ok=True)
     return gone
 
 
+def set_aside(ckpt_dir: Path, steps: Sequence[int]) -> Path:
+    """Move the checkpoint sets of ``steps`` (passed over by a resume) into ``ckpt_dir/skipped/``, so
+    that they neither count among the kept ones nor get picked by a later resume; returns the folder."""
+    dest = Path(ckpt_dir) / "skipped"
+    for n in steps:
+        for f in (model_path(ckpt_dir, n), replay_buffer_path(ckpt_dir, n), vecnormalize_path(ckpt_dir, n)):
+            if f.exists():
+                dest.mkdir(exist_ok=True)
+                os.replace(f, dest / f.name)
+    return dest
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def clean_stale(ckpt_dir: Path) -> List[Path]:
-    """Remove the temporary files left by writers that were killed; returns them."""
-    stale = sorted(Path(ckpt_dir).glob(".tmp*")) if Path(ckpt_dir).is_dir() else []
-    for f in stale:
-        f.unlink(missing_ok=True)
+    """Remove the temporary files left by writers that were killed (their pid no longer runs); returns them."""
+    stale = []
+    for f in sorted(Path(ckpt_dir).glob(".tmp*")) if Path(ckpt_dir).is_dir() else []:
+        m = re.match(r"\.tmp(\d+)_", f.name)
+        if m is None or not _alive(int(m.group(1))) or int(m.group(1)) == os.getpid():
+            f.unlink(missing_ok=True)
+            stale.append(f)
     return stale
+
+
+class RunLock:
+    """An exclusive lock on a run folder for the life of this process (``fcntl.flock`` on
+    ``<run>/.lock``): a second trainer on the same run is refused instead of sharing its checkpoints."""
+
+    def __init__(self, run_dir: Path) -> None:
+        import fcntl
+
+        Path(run_dir).mkdir(parents=True, exist_ok=True)
+        self.path = Path(run_dir) / ".lock"
+        self._fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._fh.seek(0)
+            other = self._fh.read().strip() or "?"
+            self._fh.close()
+            raise RuntimeError(f"run folder {run_dir} is in use by another trainer (pid {other})") from None
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(str(os.getpid()))
+        self._fh.flush()
 
 
 class AtomicCheckpointCallback(BaseCallback):
@@ -139,6 +197,8 @@ def load_newest(algo_cls: Any, ckpt_dir: Path, env: Any, off_policy: bool, **loa
             model = algo_cls.load(str(path), env=venv, **load_kwargs)
             if off_policy:
                 model.load_replay_buffer(str(rb))
+        except (MemoryError, KeyboardInterrupt):
+            raise  # not a damaged file: the same set may load next time
         except Exception as e:  # noqa: BLE001 - any damaged file: fall back to the previous checkpoint
             skipped.append(f"{path.name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}".rstrip(": "))
             continue

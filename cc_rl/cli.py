@@ -48,15 +48,30 @@ class StagedOutput:
     """
 
     MARKER = "INCOMPLETE.txt"
+    #: Files that mark a folder as this tool's results (an existing ``out`` without any is refused).
+    OWN = ("episodes.csv", "aggregate.json")
 
     def __init__(self, out: Path, parts: List[str], command: str) -> None:
         import shutil
 
-        self.out = Path(out)
+        self.out = Path(out).resolve()  # ".", "..", a symlink: the real folder, with a name
         if self.out.exists() and not self.out.is_dir():
             raise UserError(f"output folder {self.out} exists and is not a folder")
+        if self.out == self.out.parent:
+            raise UserError(f"output folder {self.out} is a filesystem root: give a folder to write the results into")
+        if self.out.is_dir() and any(self.out.iterdir()) and not any((self.out / f).is_file() for f in self.OWN):
+            raise UserError(f"output folder {self.out} holds other files and no results of this tool; it would be replaced "
+                            "whole: give a new folder or a results folder")
         self.stage = self.out.with_name(self.out.name + ".incomplete")
         check_writable(self.out.parent)  # the renames happen there
+        for old in sorted(self.out.parent.glob(f".{self.out.name}.old-*")):
+            if not self.out.exists():  # a run died between its two renames: put the previous results back
+                os.rename(old, self.out)
+                print(f"restored {self.out} from {old.name} (left by a run that stopped while replacing it)", file=sys.stderr)
+            else:  # a run died after replacing them, before deleting the older ones
+                import shutil
+
+                shutil.rmtree(old, ignore_errors=True)
         if self.stage.exists():
             print(f"removing {self.stage} (left by an evaluation that did not finish)", file=sys.stderr)
             shutil.rmtree(self.stage)

@@ -35,13 +35,13 @@ def load_configuration(folder: Path) -> Dict[str, Any]:
         try:
             hist = json.loads(ev.read_text())
             cfg = json.loads((ev.parent / "config.json").read_text())
-        except (OSError, ValueError) as e:
-            raise UserError(f"cannot read the run {ev.parent}: {e}") from None
-        if not hist:
-            continue
-        runs.append({"seed": int(cfg["seed"]), "steps": np.array([h["timesteps"] for h in hist], dtype=np.int64),
-                     "success": np.array([h["success_rate"] for h in hist]), "collision": np.array([h["collision_rate"] for h in hist]),
-                     "config": cfg})
+            if not hist:
+                continue
+            runs.append({"seed": int(cfg["seed"]), "steps": np.array([h["timesteps"] for h in hist], dtype=np.int64),
+                         "success": np.array([h["success_rate"] for h in hist]), "collision": np.array([h["collision_rate"] for h in hist]),
+                         "config": cfg})
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise UserError(f"cannot read the run {ev.parent} (evaluations.json / config.json of train.py): {type(e).__name__}: {e}") from None
     if not runs:
         raise UserError(f"no training runs with an evaluations.json under {folder}")
     return {"name": folder.name, "runs": runs}

@@ -12,9 +12,12 @@ Lagrangian ``J_r - lambda (J_c - d)`` is maximised over the policy and minimised
   0.035), or plain ``lr (J_c - d)`` with ``lambda_optimizer="sgd"``. So lambda rises while the
   policy's episodes cost more than ``d`` and decays to 0 once they stay below it.
 
-lambda and its optimiser state are attributes of the model (:attr:`PPOLagrangian.lagrange`): saved in
-its zip and restored by ``PPOLagrangian.load``, so a resumed run continues with the same lambda. The
-shaped reward of a rollout uses the lambda of the end of the previous one. TensorBoard:
+lambda and its optimiser state are attributes of the model (:attr:`PPOLagrangian.lagrange`), saved in
+its zip as plain numbers (``lagrange_state``) and restored by ``PPOLagrangian.load``, so a resumed run
+continues with the same lambda. The shaped reward of a rollout uses the lambda of the end of the
+previous one (OmniSafe instead applies the new lambda to the rollout just collected, through separate
+reward and cost advantages scaled by ``1 / (1 + lambda)``; here one value function learns the shaped
+return). TensorBoard:
 ``lagrangian/lambda``, ``lagrangian/episode_cost`` (mean over the rollout's episodes) and
 ``lagrangian/cost_limit``.
 """
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 from stable_baselines3 import PPO
@@ -139,9 +142,24 @@ class PPOLagrangian(PPO):
     def __init__(self, policy: Any, env: Any, cost_limit: float = 25.0, lambda_init: float = 0.001, lambda_lr: float = 0.035,
                  lambda_optimizer: str = "adam", **kwargs: Any) -> None:
         self.lagrange = DualAscent(cost_limit=cost_limit, value=lambda_init, lr=lambda_lr, optimizer=lambda_optimizer)
+        self.lagrange_state = dataclasses.asdict(self.lagrange)  # what the zip holds (JSON), kept in step
         if isinstance(env, VecEnv) and find_cost_wrapper(env) is None:
             env = CostShapedVecEnv(env)
         super().__init__(policy, env, **kwargs)
+
+    def _excluded_save_params(self) -> List[str]:
+        return super()._excluded_save_params() + ["lagrange"]  # saved as plain numbers: lagrange_state
+
+    @classmethod
+    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Optional[Dict[str, Any]] = None,
+             print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> "PPOLagrangian":
+        model = super().load(path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info,
+                             force_reset=force_reset, **kwargs)
+        state = getattr(model, "lagrange_state", None)
+        if not isinstance(state, dict):
+            raise ValueError(f"{path} holds no Lagrange multiplier (lagrange_state): not a model saved by PPOLagrangian")
+        model.lagrange = DualAscent(**state)
+        return model
 
     def set_env(self, env: Any, force_reset: bool = True) -> None:
         if isinstance(env, VecEnv) and find_cost_wrapper(env) is None:
@@ -168,6 +186,7 @@ class PPOLagrangian(PPO):
         if costs:
             jc = float(np.mean(costs))
             self.lagrange.update(jc)
+            self.lagrange_state = dataclasses.asdict(self.lagrange)
             self.logger.record("lagrangian/episode_cost", jc)
         w.lagrange_multiplier = self.lagrange.value
         self.logger.record("lagrangian/lambda", self.lagrange.value)

@@ -14,7 +14,7 @@ nominal kinematic model ``q_{h+1} = clip(q_h + v_max dt a_h, q_min, q_max)``,
 where ``c_h`` is the clearance of the whole body (a polyline through ``n_body`` backbone points) to the
 predicted spheres minus a margin. The search is the cross-entropy method: ``samples`` sequences drawn
 around the current mean, the ``elites`` best refit the mean and std, ``iterations`` times; the mean
-starts from the last plan shifted by one step, and the candidates always include holding the
+starts from the last decision's plan (as it was: receding horizon), and the candidates always include holding the
 potential-field planner's action (``tuned``), standing still and the 26 full-speed directions. The first action of the best sequence
 found is applied. All rollouts of one decision run in one compiled call.
 
@@ -37,6 +37,7 @@ sampler from the first observation, so the same episode gets the same actions in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import zlib
 from typing import Any, Dict, List, Optional, Sequence, Tuple
@@ -97,17 +98,21 @@ _R_D, _R_SCALE, _R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_WG, _R_WN, _R_N
 _N_R = 15
 
 
-def body_step_bound(arm: ArmConfig, safety: float = 1.5) -> float:
-    """An upper bound (m) on how far any backbone point moves in one step at the motor limit:
-    ``safety * max ||J(q, xi)||_2 * sqrt(3) * v_max dt`` over a grid of configurations within the
-    limits and of xi (``safety`` covers the grid's gaps and a model mismatch of the true arm)."""
-    g = np.linspace(arm.tendon_min_m, arm.tendon_max_m, 7)
+@functools.lru_cache(maxsize=64)
+def body_step_bound(arm: ArmConfig, tendon_distance_m: Optional[float] = None, length_scale: float = 1.0, safety: float = 1.5) -> float:
+    """An upper bound (m) on how far any backbone point moves in one step at the motor limit, for the
+    arm with tendon distance ``tendon_distance_m`` (default the arm's) and arc-length scale
+    ``length_scale`` (``p = position(scale q, xi, d)``, so ``dp/dq = scale J(scale q)``):
+    ``safety * max ||dp/dq||_2 * sqrt(3) * v_max dt`` over a grid of configurations within the limits
+    and of xi (``safety`` covers the grid's gaps)."""
+    d = arm.tendon_distance_m if tendon_distance_m is None else float(tendon_distance_m)
+    g = np.linspace(arm.tendon_min_m, arm.tendon_max_m, 7) * length_scale
     worst = 0.0
     for l1 in g:
         for l2 in g:
             for l3 in g:
                 for xi in (0.25, 0.5, 0.75, 1.0):
-                    J = np.array(jacobian_tuple(l1, l2, l3, xi, arm.tendon_distance_m)).reshape(3, 3)
+                    J = length_scale * np.array(jacobian_tuple(l1, l2, l3, xi, d)).reshape(3, 3)
                     worst = max(worst, float(np.linalg.norm(J, 2)))
     return safety * worst * math.sqrt(3.0) * arm.max_tendon_speed_m_s * arm.dt_s
 
@@ -245,6 +250,7 @@ class MPCPolicy:
         B = c.blocks
         rp = self._rp
         rp[_R_D], rp[_R_SCALE], rp[_R_MARGIN] = d, scale, margin
+        rp[_R_VBODY] = body_step_bound(self.arm, round(float(d), 9), round(float(scale), 9))  # the arm the rollouts use
         fixed = np.concatenate([np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])),
                                 self._directions])
         mean = warm.copy() if warm is not None else np.broadcast_to(field_action, (B, 3)).copy()

@@ -124,6 +124,12 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def _score(summary: Dict[str, float]) -> tuple:
     """Model selection: success rate - collision rate, then the mean return."""
     return (summary["success_rate"] - summary["collision_rate"], summary["mean_reward"])
@@ -178,10 +184,13 @@ class BenchmarkEvalCallback(BaseCallback):
         # best_model.zip may come from an evaluation after the checkpoint resumed from (a kill between
         # the two): its score, saved beside it, still bars a worse model from replacing it.
         meta = Path(self.best_model_save_path, "best_model_score.json") if self.best_model_save_path else None
-        if meta is not None and meta.is_file() and Path(self.best_model_save_path, "best_model.zip").is_file():
+        zp = Path(self.best_model_save_path, "best_model.zip") if self.best_model_save_path else None
+        if meta is not None and meta.is_file() and zp is not None and zp.is_file():
             try:
-                s = _score(json.loads(meta.read_text()))
-                self.best_score = s if self.best_score is None else max(self.best_score, s)
+                rec = json.loads(meta.read_text())
+                if rec.get("best_model_sha256") == _sha256(zp):  # the score of this very file (not of an older one)
+                    s = _score(rec)
+                    self.best_score = s if self.best_score is None else max(self.best_score, s)
             except (ValueError, KeyError, TypeError):
                 pass
 
@@ -210,8 +219,9 @@ class BenchmarkEvalCallback(BaseCallback):
         if self.best_score is None or score > self.best_score:
             self.best_score = score
             if self.best_model_save_path:
-                save_atomic(self.model, Path(self.best_model_save_path) / "best_model.zip")
-                write_json_atomic(Path(self.best_model_save_path) / "best_model_score.json", s)
+                zp = Path(self.best_model_save_path) / "best_model.zip"
+                save_atomic(self.model, zp)
+                write_json_atomic(Path(self.best_model_save_path) / "best_model_score.json", {**s, "best_model_sha256": _sha256(zp)})
                 self.logger.record("eval/best_saved", 1.0)
         if self.log_path:
             write_json_atomic(Path(self.log_path) / "evaluations.json", self.history)

@@ -1287,7 +1287,11 @@ class EpisodeSampler:
         if status == _UNDECIDED:  # rare: replay this chunk's draws with the reference code
             rng.bit_generator.state = state
             sc = dataclasses.replace(self.scenario, max_retries=total - done) if done else self.scenario
-            spec, extras = _reference_sample(rng, sc, self.arm, self.sensor, self.T, self.K)
+            try:
+                spec, extras = _reference_sample(rng, sc, self.arm, self.sensor, self.T, self.K)
+            except RuntimeError as e:  # exhausted in the last chunk: say so for all the draws
+                raise RuntimeError(f"scenario {self.scenario.name!r}: no acceptable episode in {total} draws "
+                                   f"({done} in earlier chunks, rejections {dict(zip(_REASONS, counts_sum.tolist()))}); {e}") from None
             for j, c in enumerate(counts_sum.tolist()):
                 if c:
                     extras["rejections"][_REASONS[j]] = extras["rejections"].get(_REASONS[j], 0) + c

@@ -378,6 +378,12 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     cfg_path = run_dir / "config.json"
     command = "python train.py " + " ".join(argv)
     check_writable(Path(args.log_folder))  # before any training, not at the first checkpoint
+    from cc_rl.checkpoints import RunLock
+
+    try:
+        lock = RunLock(run_dir)  # noqa: F841 - held until the process ends
+    except RuntimeError as e:
+        raise UserError(str(e)) from None
 
     if args.resume:
         if not cfg_path.is_file():
@@ -386,6 +392,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             saved = json.loads(cfg_path.read_text())
         except ValueError:
             raise UserError(f"--resume: {cfg_path} is corrupt") from None
+        if args.cost_limit is not None and float(args.cost_limit) != float(saved.get("hyperparams", {}).get("cost_limit", float("nan"))):
+            raise UserError(f"--cost-limit cannot change on --resume: the run's is {saved.get('hyperparams', {}).get('cost_limit')}")
         # The run's identity and hyperparameters come from the saved config; only the length may grow.
         n_req = cfg["n_timesteps"] if args.n_timesteps is not None else saved["n_timesteps"]
         saved["commands"] = saved.get("commands", []) + [command]
@@ -438,7 +446,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     algo_cls = algo_classes()[cfg["algo"]]
     model = None
     if args.resume:
-        from cc_rl.checkpoints import clean_stale, load_newest, report_skipped
+        from cc_rl.checkpoints import clean_stale, load_newest, report_skipped, set_aside
 
         for f in clean_stale(ckpt_dir):
             print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
@@ -448,6 +456,9 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         except FileNotFoundError as e:
             raise UserError(f"--resume: {e}") from None
         report_skipped(skipped)
+        if skipped:  # out of the way: they must neither count among the kept sets nor be picked later
+            newer = [n for n, _ in checkpoints(ckpt_dir) if n > steps]
+            print(f"moved the {len(newer)} checkpoint(s) passed over to {set_aside(ckpt_dir, newer)}", file=sys.stderr)
         newest = "the newest complete checkpoint" + (f", {len(skipped)} newer one(s) skipped" if skipped else "")
         print(f"resuming {run_dir} from {model_path(ckpt_dir, steps).name} ({newest}; num_timesteps={steps})")
     else:

@@ -265,3 +265,29 @@ def test_a_model_of_another_env_version_or_layout_is_one_line_and_writes_nothing
     r = _cli("--policy", str(dst / "model.zip"), "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists() and not (tmp_path / "o.incomplete").exists()
+
+
+def test_an_out_folder_of_other_files_or_a_root_is_refused_and_a_half_replaced_one_is_restored(tmp_path):
+    from cc_rl.cli import StagedOutput, UserError
+
+    other = tmp_path / "runs_of_mine"
+    other.mkdir()
+    (other / "keep.txt").write_text("precious")
+    with pytest.raises(UserError, match="holds other files and no results of this tool"):
+        StagedOutput(other, ["episodes.csv"], "test")
+    with pytest.raises(UserError, match="is a filesystem root"):
+        StagedOutput(Path("/"), ["episodes.csv"], "test")
+    # a run that died between moving the previous results aside and renaming its own into place
+    old = tmp_path / ".res.old-12345"
+    old.mkdir()
+    (old / "episodes.csv").write_text("previous")
+    StagedOutput(tmp_path / "res", ["episodes.csv"], "test").discard()
+    assert (tmp_path / "res" / "episodes.csv").read_text() == "previous" and not old.exists()
+
+
+def test_a_compare_file_that_is_not_an_episodes_csv_is_refused_before_the_evaluation(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    r = _cli("--policy", "paper", "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"), "--compare", str(bad))
+    assert r.returncode == 2 and "is not an episodes.csv of evaluate.py" in r.stderr and "success=" not in r.stderr
+    assert not (tmp_path / "o").exists()

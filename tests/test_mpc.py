@@ -168,25 +168,29 @@ def test_the_mpc_is_a_direct_controller():
         make_policy("mpc", gym.make(cc_rl.RESIDUAL_ENV_ID))
 
 
-def test_skipping_far_clearances_changes_no_cost_and_the_body_bound_holds():
+@pytest.mark.parametrize("d_factor, scale", [(1.0, 1.0), (0.9, 1.1), (0.5, 1.5)])
+def test_skipping_far_clearances_changes_no_cost_and_the_body_bound_holds(d_factor, scale):
+    """Also for a mismatched true arm (the privileged twin's rollouts use the true d and length)."""
     rng = np.random.default_rng(1)
-    bound = mpc.body_step_bound(ARM, safety=1.0)
+    d = d_factor * ARM.tendon_distance_m
+    bound = mpc.body_step_bound(ARM, d, scale, safety=1.0)
     step = ARM.max_tendon_speed_m_s * ARM.dt_s
     for _ in range(300):  # the bound: no backbone point moves further in one step at the motor limit
         q = rng.uniform(ARM.tendon_min_m, ARM.tendon_max_m, 3)
         dq = step * rng.choice([-1.0, 1.0], 3)
         xi = np.linspace(0, 1, 11)
-        moved = np.linalg.norm(kinematics.position(q + dq, xi) - kinematics.position(q, xi), axis=-1).max()
+        moved = np.linalg.norm(kinematics.position(scale * (q + dq), xi, d) - kinematics.position(scale * q, xi, d), axis=-1).max()
         assert moved <= 1.02 * bound  # the grid's maximum, met within 2 % between its nodes
     pol = mpc.MPCPolicy(mpc.MPCConfig(horizon_steps=40, blocks=5), ARM, max_obstacles=3)
     lazy = pol._rp.copy()
-    lazy[mpc._R_D], lazy[mpc._R_SCALE], lazy[mpc._R_MARGIN] = ARM.tendon_distance_m, 1.0, 0.004
+    lazy[mpc._R_D], lazy[mpc._R_SCALE], lazy[mpc._R_MARGIN] = d, scale, 0.004
+    lazy[mpc._R_VBODY] = mpc.body_step_bound(ARM, d, scale)  # as plan() sets it
     eager = lazy.copy()
     eager[mpc._R_VBODY] = 1e9  # never skips
     for _ in range(10):
         q0 = rng.uniform(0.088, 0.112, 3)
         blocks = rng.uniform(-1, 1, (32, 5, 3))
-        start = kinematics.position(q0, 0.6) + rng.normal(0, 0.04, (3, 3))
+        start = kinematics.position(scale * q0, 0.6, d) + rng.normal(0, 0.04, (3, 3))
         opath = np.ascontiguousarray(start[None] + np.arange(1, 41)[:, None, None] * 0.025 * rng.normal(0, 0.06, (1, 3, 3)))
         a, b = np.empty(32), np.empty(32)
         args = (q0, blocks, kinematics.position(rng.uniform(0.088, 0.112, 3), 1.0), opath, np.full(3, 0.006), np.ones(3, bool))

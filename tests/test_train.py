@@ -284,7 +284,8 @@ def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one
         assert hashlib.sha256((run / "best_model.zip").read_bytes()).hexdigest() == best
     else:  # replaced only by a better validation score
         s = lambda h: (h["success_rate"] - h["collision_rate"], h["mean_reward"])  # noqa: E731
-        assert s(new_score) > s(best_score) and new_score in after[2:]
+        assert s(new_score) > s(best_score) and {k: v for k, v in new_score.items() if k != "best_model_sha256"} in after[2:]
+        assert new_score["best_model_sha256"] == hashlib.sha256((run / "best_model.zip").read_bytes()).hexdigest()
     # the newest K=2 complete checkpoints are kept, companions included
     assert sorted(p.name for p in ckpt.iterdir()) == [
         "rl_model_512_steps.zip", "rl_model_640_steps.zip", "rl_model_replay_buffer_512_steps.pkl", "rl_model_replay_buffer_640_steps.pkl"]
@@ -340,3 +341,31 @@ def test_a_scenario_file_that_is_not_yaml_is_a_value_error_naming_it(tmp_path):
     f.write_bytes(bytes(range(128, 256)))
     with pytest.raises(ValueError, match=r"scenario file .*s\.yaml is not a text file"):
         load_scenario(f)
+
+
+def test_a_second_trainer_on_the_same_run_is_refused_while_the_first_holds_it(tmp_path):
+    from cc_rl.checkpoints import RunLock
+
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    held = RunLock(run)  # this process plays the first trainer
+    r = _cli("--algo", "ppo", "--scenario", "paper-tip", "--seed", "1", "-n", "64", "-f", str(tmp_path))
+    assert r.returncode == 2 and f"run folder {run} is in use by another trainer (pid " in r.stderr and "Traceback" not in r.stderr
+    del held
+
+
+def test_a_resume_sets_aside_the_checkpoints_it_passed_over_and_prunes_orphans(tmp_path):
+    from cc_rl.checkpoints import prune
+
+    assert _train(tmp_path, "sac", 384) == 0
+    ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"
+    (ckpt / "rl_model_384_steps.zip").write_bytes(b"not a zip")  # damaged newest set
+    (ckpt / "rl_model_replay_buffer_100_steps.pkl").write_bytes(b"orphan")  # a companion whose zip never came
+    assert _train(tmp_path, "sac", 512, resume=True) == 0
+    assert (ckpt / "skipped" / "rl_model_384_steps.zip").read_bytes() == b"not a zip"
+    # resumed from 256, wrote a good 384 and 512; the newest 3 kept
+    assert sorted(p.name for p in ckpt.glob("rl_model_*_steps.zip")) == ["rl_model_256_steps.zip", "rl_model_384_steps.zip",
+                                                                         "rl_model_512_steps.zip"]
+    assert (ckpt / "rl_model_384_steps.zip").read_bytes() != b"not a zip"
+    prune(ckpt, 2)
+    names = sorted(p.name for p in ckpt.glob("rl_model_*"))
+    assert "rl_model_replay_buffer_100_steps.pkl" not in names and len([n for n in names if n.endswith(".zip")]) == 2
