@@ -533,8 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per policy and scenario")
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed (reset seeds 10_000_000 + 100_000 seed + i)")
     ap.add_argument("--out", default=None, help=f"output folder (default: a fresh runs/evaluate/<time>/; --out baselines/results republishes)")
-    ap.add_argument("--compare", default=None, metavar="DIR", help="compare episodes.csv with DIR's (default: the published "
-                    "baselines/results when --policy, --scenario, --episodes and --seed are the defaults); 'none': no comparison")
+    ap.add_argument("--compare", default=None, metavar="DIR", help="compare episodes.csv with DIR's (default, without --out and "
+                    "with the default policies, scenarios, episodes and seed: the published baselines/results); 'none': no comparison")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes evaluating (policy, scenario) cells")
     ap.add_argument("--poi-bootstrap", type=int, default=0, help="bootstrap replications for the CIs of the probability of "
                     "improvement (0: point estimates; ~0.4 s per replication and cell)")
@@ -625,7 +625,9 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             sp.env_kwargs = {**sp.env_kwargs, "reward_mode": args.reward_mode}
     t0 = time.time()
     out = Path(args.out) if args.out else RUNS_DIR / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    default_run = args.policy is None and args.scenario == "all" and args.episodes == DEFAULT_EPISODES and args.seed == 0 and args.reward_mode == "as-trained"
+    # the main job (no --out, the default set): check it against the published results
+    default_run = args.out is None and args.policy is None and args.scenario == "all" and args.episodes == DEFAULT_EPISODES \
+        and args.seed == 0 and args.reward_mode == "as-trained"
     if args.compare is None:
         args.compare_to = PUBLISHED / "episodes.csv" if default_run and (PUBLISHED / "episodes.csv").is_file() else None
     elif args.compare == "none":

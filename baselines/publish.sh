@@ -62,4 +62,4 @@ done
 # 3. the comparison
 "$PY" evaluate.py --out baselines/results
 models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zip | paste -sd, -)
-"$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --out baselines/results-constrained
+"$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained

@@ -156,13 +156,14 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.stats", description="the headline table from evaluate.py's aggregate.json")
     ap.add_argument("aggregate", help="aggregate.json written by evaluate.py")
     ap.add_argument("--scenarios", default="random,paper-body,transient")
+    ap.add_argument("--against", default="tuned,mpc", help="the classical planners a learned agent must beat (comma list)")
     args = ap.parse_args(argv)
     try:
         rl = json.loads(open(args.aggregate).read())["rliable"]
     except (OSError, ValueError, KeyError) as e:
         print(f"error: {args.aggregate} is not an aggregate.json with an rliable section ({type(e).__name__})", file=sys.stderr)
         return 2
-    print(headline(rl, [s for s in args.scenarios.split(",") if s]))
+    print(headline(rl, [s for s in args.scenarios.split(",") if s], [c for c in args.against.split(",") if c]))
     return 0
 
 
