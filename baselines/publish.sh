@@ -61,5 +61,6 @@ done
 
 # 3. the comparison
 "$PY" evaluate.py --out baselines/results
+"$PY" evaluate.py --policy "tuned,$(ls baselines/models/*/model.zip | paste -sd, -)" --scenario paper-body --video --no-plots --out baselines/video
 models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zip | paste -sd, -)
 "$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained
