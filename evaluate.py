@@ -103,7 +103,9 @@ def model_spec(path_str: str) -> PolicySpec:
     if want is not None and list(want) != have and not (meta.get("hyperparams") or {}).get("obs_ablation"):
         raise UserError(f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
                         "(another observation layout): retrain it with train.py")
-    label = f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},s{meta.get('seed', '?')},{p.stem}]"
+    limit = (meta.get("hyperparams") or {}).get("cost_limit")  # PPO-Lagrangian: one agent per cost limit
+    label = (f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},"
+             + (f"limit{float(limit):g}," if limit is not None else "") + f"s{meta.get('seed', '?')},{p.stem}]")
     return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
 
 

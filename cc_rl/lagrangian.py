@@ -141,8 +141,10 @@ class PPOLagrangian(PPO):
 
     def __init__(self, policy: Any, env: Any, cost_limit: float = 25.0, lambda_init: float = 0.001, lambda_lr: float = 0.035,
                  lambda_optimizer: str = "adam", **kwargs: Any) -> None:
-        self.lagrange = DualAscent(cost_limit=cost_limit, value=lambda_init, lr=lambda_lr, optimizer=lambda_optimizer)
-        self.lagrange_state = dataclasses.asdict(self.lagrange)  # what the zip holds (JSON), kept in step
+        self.lagrange: Optional[DualAscent] = DualAscent(cost_limit=cost_limit, value=lambda_init, lr=lambda_lr, optimizer=lambda_optimizer)
+        self.lagrange_state: Optional[Dict[str, Any]] = dataclasses.asdict(self.lagrange)  # what the zip holds (JSON), kept in step
+        if kwargs.get("_init_setup_model", True) is False:  # SB3's load: both come from the zip, not from these defaults
+            self.lagrange = self.lagrange_state = None
         if isinstance(env, VecEnv) and find_cost_wrapper(env) is None:
             env = CostShapedVecEnv(env)
         super().__init__(policy, env, **kwargs)
@@ -156,9 +158,12 @@ class PPOLagrangian(PPO):
         model = super().load(path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info,
                              force_reset=force_reset, **kwargs)
         state = getattr(model, "lagrange_state", None)
-        if not isinstance(state, dict):
+        if isinstance(state, dict):
+            model.lagrange = DualAscent(**state)
+        elif isinstance(getattr(model, "lagrange", None), DualAscent):  # saved before lagrange_state existed
+            model.lagrange_state = dataclasses.asdict(model.lagrange)
+        else:
             raise ValueError(f"{path} holds no Lagrange multiplier (lagrange_state): not a model saved by PPOLagrangian")
-        model.lagrange = DualAscent(**state)
         return model
 
     def set_env(self, env: Any, force_reset: bool = True) -> None:

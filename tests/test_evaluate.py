@@ -291,3 +291,16 @@ def test_a_compare_file_that_is_not_an_episodes_csv_is_refused_before_the_evalua
     r = _cli("--policy", "paper", "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"), "--compare", str(bad))
     assert r.returncode == 2 and "is not an episodes.csv of evaluate.py" in r.stderr and "success=" not in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_ppo_lagrangian_models_are_labelled_by_their_cost_limit(tmp_path):
+    import shutil
+
+    for limit in (2, 25):
+        d = tmp_path / f"m{limit}"
+        shutil.copytree(ROOT / "baselines" / "models" / "ppo_random_residual_tuned_seed0", d)
+        cfg = json.loads((d / "config.json").read_text())
+        cfg["algo"], cfg["hyperparams"]["cost_limit"] = "ppo-lag", float(limit)
+        (d / "config.json").write_text(json.dumps(cfg))
+    labels = [s.label for s in evaluate.parse_policies([f"{tmp_path / 'm2' / 'model.zip'},{tmp_path / 'm25' / 'model.zip'}"])]
+    assert labels == ["ppo-lag-residual[random,limit2,s0,model]", "ppo-lag-residual[random,limit25,s0,model]"]

@@ -244,3 +244,34 @@ def test_the_direct_variant_trains_too(tmp_path):
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["residual"] is False and cfg["env_kwargs"]["reward_mode"] == "constrained" and cfg["hyperparams"]["cost_limit"] == 25.0
     assert PPOLagrangian.load(str(run / "final_model.zip"), device="cpu").lagrange.t == 2
+
+
+def test_load_takes_the_multiplier_from_the_zip_in_either_format(tmp_path):
+    import zipfile
+
+    from stable_baselines3.common.save_util import data_to_json
+
+    model = PPOLagrangian("MlpPolicy", _sb3_env(), cost_limit=0.0, lambda_init=0.5, n_steps=40, batch_size=80, n_epochs=1,
+                          policy_kwargs={"net_arch": [16]}, seed=0, device="cpu")
+    model.learn(2 * 8 * 40)
+    model.save(tmp_path / "m.zip")
+    got = PPOLagrangian.load(tmp_path / "m.zip", device="cpu").lagrange
+    assert got == model.lagrange and got.t == 2  # not the constructor's defaults
+    # the first format kept only the pickled DualAscent ("lagrange"), no "lagrange_state"
+    with zipfile.ZipFile(tmp_path / "m.zip") as z:
+        parts = {n: z.read(n) for n in z.namelist()}
+    data = json.loads(parts["data"])
+    data.pop("lagrange_state")
+    data["lagrange"] = json.loads(data_to_json({"lagrange": model.lagrange}))["lagrange"]  # as SB3 writes an object
+    parts["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "old.zip", "w") as z:
+        for n, b in parts.items():
+            z.writestr(n, b)
+    assert PPOLagrangian.load(tmp_path / "old.zip", device="cpu").lagrange == model.lagrange
+    data.pop("lagrange")  # neither: not a PPOLagrangian zip
+    parts["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "none.zip", "w") as z:
+        for n, b in parts.items():
+            z.writestr(n, b)
+    with pytest.raises(ValueError, match="holds no Lagrange multiplier"):
+        PPOLagrangian.load(tmp_path / "none.zip", device="cpu")
