@@ -3,8 +3,8 @@
 #  1. the v1 learnability benchmark: residual PPO on the `tuned` base, 3 seeds x 3M env steps on
 #     `random` (batched SB3 adapter, 64 envs), and one seed of each ablation -> baselines/learnability/;
 #  2. the comparison v2 agents, trained to a plateau: residual PPO on `tuned`, 5 seeds x 10M steps;
-#     PPO-Lagrangian on the constrained task at a cost limit that binds (2 colliding steps per episode)
-#     and one that does not (25), 3 seeds x 2M steps each -> baselines/comparison/ (reports),
+#     PPO-Lagrangian on the constrained task at cost limits of 2, 25 (OmniSafe's default) and 100 colliding
+#     steps per episode, 3 seeds x 2M steps each -> baselines/comparison/ (reports),
 #     baselines/curves/ (learning curves, training cost), baselines/models/ (the validation-selected PPO
 #     models, which `python evaluate.py` evaluates by default) and baselines/models-constrained/ (PPO-Lagrangian);
 #  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
@@ -33,7 +33,7 @@ done
 
 # 2. comparison v2 agents
 "$PY" -m cc_rl.learnability --root "$CMP" --name ppo-residual-tuned --base tuned --steps 10000000 --seeds 0 1 2 3 4 --parallel 2
-for limit in 2 25; do
+for limit in 2 25 100; do
   "$PY" -m cc_rl.learnability --root "$CMP" --algo ppo-lag --cost-limit "$limit" --name "ppo-lag-residual-tuned-limit$limit" \
       --base tuned --steps 2000000 --seeds 0 1 2 --parallel 2
 done
@@ -41,7 +41,7 @@ mkdir -p baselines/comparison
 for d in "$CMP"/*/; do
   cp "$d/report.json" "baselines/comparison/$(basename "$d").json"
 done
-"$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" --out baselines/curves
+"$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" "$CMP/ppo-lag-residual-tuned-limit100" --out baselines/curves
 
 rm -rf baselines/models baselines/models-constrained
 ship() {  # <run folder> <destination folder>
@@ -52,7 +52,7 @@ ship() {  # <run folder> <destination folder>
 for k in 0 1 2 3 4; do
   ship "$CMP/ppo-residual-tuned/ppo/random_residual_seed$k" "baselines/models/ppo_random_residual_tuned_seed$k"
 done
-for limit in 2 25; do
+for limit in 2 25 100; do
   for k in 0 1 2; do
     ship "$CMP/ppo-lag-residual-tuned-limit$limit/ppo-lag/random_residual_seed$k" "baselines/models-constrained/ppolag${limit}_random_residual_tuned_seed$k"
   done
