@@ -44,7 +44,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import StagedOutput, UserError, run_cli
+from cc_rl.cli import StagedOutput, UserError, run_cli, write_atomic
 from cc_rl.sb3 import algo_classes
 
 ROOT = Path(__file__).resolve().parent
@@ -293,9 +293,7 @@ def _display_path(path: Path) -> str:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def write_csv(path: Path, rows: List[Dict[str, Any]]) -> None:
@@ -391,9 +389,7 @@ def markdown_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episode
 
 
 def _savefig(fig: Any, path: Path) -> None:
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
 
 
 def write_plots(out: Path, rows: List[Dict[str, Any]], agg: Dict[str, Dict[str, Any]], trajs: Dict[str, Dict[str, Any]], scenarios: List[str]) -> None:
@@ -523,9 +519,8 @@ def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, e
     for e in envs:
         e.close()
     dt_ms = int(round(1000 * every * envs[0].unwrapped.arm.dt_s))
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=dt_ms, loop=0, optimize=True)
-    os.replace(tmp, path)
+    write_atomic(path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=dt_ms,
+                                                 loop=0, optimize=True))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -534,7 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per policy and scenario")
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed (reset seeds 10_000_000 + 100_000 seed + i)")
-    ap.add_argument("--out", default=None, help=f"output folder (default: a fresh runs/evaluate/<time>/; --out baselines/results republishes)")
+    ap.add_argument("--out", default=None, help="output folder (default: a fresh runs/evaluate/<time>/; --out baselines/results republishes)")
     ap.add_argument("--compare", default=None, metavar="DIR", help="compare episodes.csv with DIR's (default, without --out and "
                     "with the default policies, scenarios, episodes and seed: the published baselines/results); 'none': no comparison")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes evaluating (policy, scenario) cells")

@@ -27,6 +27,8 @@ from typing import Any, List, Optional, Sequence, Tuple
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from cc_rl.cli import write_atomic
+
 _MODEL_RE = re.compile(r"rl_model_(\d+)_steps\.zip")
 
 
@@ -52,12 +54,6 @@ def checkpoints(ckpt_dir: Path) -> List[Tuple[int, Path]]:
     return sorted(out, reverse=True)
 
 
-def _write(path: Path, save: Any) -> None:
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    save(str(tmp))
-    os.replace(tmp, path)
-
-
 def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True) -> Path:
     """Write the checkpoint of ``model`` at its ``num_timesteps``: replay buffer (if ``replay_buffer``
     and the model has one), reward normaliser (if the model's env is a VecNormalize), model zip last.
@@ -66,12 +62,12 @@ def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True) -> P
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     n = int(model.num_timesteps)
     if replay_buffer and getattr(model, "replay_buffer", None) is not None:
-        _write(replay_buffer_path(ckpt_dir, n), model.save_replay_buffer)
+        write_atomic(replay_buffer_path(ckpt_dir, n), model.save_replay_buffer)
     vn = model.get_vec_normalize_env()
     if vn is not None:
-        _write(vecnormalize_path(ckpt_dir, n), vn.save)
+        write_atomic(vecnormalize_path(ckpt_dir, n), vn.save)
     path = model_path(ckpt_dir, n)
-    _write(path, model.save)
+    write_atomic(path, model.save)
     return path
 
 

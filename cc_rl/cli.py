@@ -6,7 +6,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import Callable, List, Optional, Sequence
+from typing import Any, Callable, List, Optional, Sequence
 
 
 class UserError(Exception):
@@ -22,6 +22,17 @@ def run_cli(parser: argparse.ArgumentParser, run: Callable[[argparse.Namespace, 
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+
+
+def write_atomic(path: Path, save: Callable[[str], Any]) -> Path:
+    """Write a file whole or not at all: ``save(tmp)`` writes it under a temporary name beside
+    ``path`` (``.tmp<pid>_<name>``, the name :func:`cc_rl.checkpoints.clean_stale` recognises), then
+    ``os.replace`` puts it in place. Returns ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
+    save(str(tmp))
+    os.replace(tmp, path)
+    return path
 
 
 def check_writable(folder: Path) -> None:
@@ -69,8 +80,6 @@ class StagedOutput:
                 os.rename(old, self.out)
                 print(f"restored {self.out} from {old.name} (left by a run that stopped while replacing it)", file=sys.stderr)
             else:  # a run died after replacing them, before deleting the older ones
-                import shutil
-
                 shutil.rmtree(old, ignore_errors=True)
         if self.stage.exists():
             print(f"removing {self.stage} (left by an evaluation that did not finish)", file=sys.stderr)
@@ -92,9 +101,7 @@ class StagedOutput:
         missing = [p for p in self.parts if p not in self.done]
         text = (f"This folder is the unfinished output of: {self.command}\n"
                 f"written: {', '.join(self.done) or 'nothing yet'}\nmissing: {', '.join(missing) or 'nothing'}\n")
-        tmp = self.stage / f".tmp{os.getpid()}_{self.MARKER}"
-        tmp.write_text(text)
-        os.replace(tmp, self.stage / self.MARKER)
+        write_atomic(self.stage / self.MARKER, lambda tmp: Path(tmp).write_text(text))
 
     def discard(self) -> None:
         """Remove the staging folder (the run stopped on bad input: no results, and nothing to finish)."""

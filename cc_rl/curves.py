@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from cc_rl.cli import UserError, check_writable, run_cli
+from cc_rl.cli import UserError, check_writable, run_cli, write_atomic
 
 
 def load_configuration(folder: Path) -> Dict[str, Any]:
@@ -93,10 +92,8 @@ def plot_curves(confs: Sequence[Dict[str, Any]], path: Path) -> None:
     axes[0].legend(fontsize=7, loc="lower right")
     fig.suptitle("learning curves: mean over seeds, shaded lowest to highest seed", fontsize=9)
     fig.tight_layout()
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    fig.savefig(tmp, format="png", dpi=110)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -112,9 +109,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     check_writable(out)
     plot_curves(confs, out / "learning_curves.png")
     table = cost_table(confs)
-    tmp = out / f".tmp{os.getpid()}_training_cost.md"
-    tmp.write_text(table)
-    os.replace(tmp, out / "training_cost.md")
+    write_atomic(out / "training_cost.md", lambda tmp: Path(tmp).write_text(table))
     print(table)
     print(f"wrote {out / 'learning_curves.png'} and {out / 'training_cost.md'}", file=sys.stderr)
     return 0

@@ -46,7 +46,7 @@ import numpy as np
 from numba import njit
 
 from cc_rl import _numba_cache
-from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config
+from cc_rl.config import ArmConfig, base_planner_config
 from cc_rl.envs.core import body_clearance, jacobian_tuple
 
 _numba_cache.install()

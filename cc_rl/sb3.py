@@ -21,7 +21,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -30,6 +29,7 @@ import torch as th
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 
+from cc_rl.cli import write_atomic
 from cc_rl.metrics import records_summary, run_episodes
 
 
@@ -105,23 +105,17 @@ def save_atomic(model: Any, path: str | Path, replay_buffer_path: str | Path | N
     """Save ``model`` to ``path`` (.zip) and optionally its replay buffer, each via tmp + os.replace."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    model.save(str(tmp))
-    os.replace(tmp, path)
+    write_atomic(path, model.save)
     if replay_buffer_path is not None and getattr(model, "replay_buffer", None) is not None:
-        rb = Path(replay_buffer_path)
-        tmp_rb = rb.with_name(f".tmp{os.getpid()}_{rb.name}")
-        model.save_replay_buffer(str(tmp_rb))
-        os.replace(tmp_rb, rb)
+        write_atomic(Path(replay_buffer_path), model.save_replay_buffer)
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
     """``json.dump`` to ``path`` via a temporary file and ``os.replace``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    tmp.write_text(json.dumps(data, indent=2, default=float))
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=2, default=float)
+    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def _sha256(path: Path) -> str:

@@ -56,7 +56,6 @@ from pathlib import Path as FsPath
 from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
 import numpy as np
-import yaml
 from numba import njit
 
 from cc_rl import _numba_cache, _pcg64, kinematics

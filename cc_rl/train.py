@@ -36,13 +36,12 @@ import argparse
 import dataclasses
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
