@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import inspect
 import io
 import json
 import math
@@ -337,11 +336,11 @@ def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes
                   metrics: Tuple[str, ...] = ("success_rate", "collision_rate"), fmt: str = ".2f", what: str = "Success / collision rate") -> str:
     """``metrics`` (joined by " / ") per policy and scenario, with the seeds of a trained agent pooled
     into one row: the mean over seeds and, in brackets, the lowest and highest seed."""
-    import re
+    from cc_rl.stats import group_of
 
     groups: Dict[str, List[str]] = {}
     for lab in agg:
-        groups.setdefault(re.sub(r",s\d+(?=[,\]])", "", lab), []).append(lab)
+        groups.setdefault(group_of(lab), []).append(lab)
     lines = [
         f"{what} per scenario ({episodes} evaluation episodes per policy and scenario). "
         "Baselines: mean [95% bootstrap CI]. Trained agents: mean over training seeds [lowest, highest seed].",
@@ -488,10 +487,12 @@ def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, e
     legend and readout, and the policy's name above each), every ``every``-th step, in real time."""
     from PIL import Image, ImageDraw
 
+    from cc_rl.metrics import takes_episode_start
     from cc_rl.policies import eval_seeds
 
     envs = [make_envs(sp, scenario, 1, render_mode="rgb_array")[0] for sp in specs]
     pols = [policy_for(sp, [e]) for sp, e in zip(specs, envs)]
+    stateful = [takes_episode_start(p) for p in pols]
     s = eval_seeds(seed, episode + 1)[episode]
     obs = [e.reset(seed=s)[0] for e in envs]
     done = [False] * len(envs)
@@ -501,7 +502,7 @@ def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, e
         for i, (e, p) in enumerate(zip(envs, pols)):
             if done[i]:
                 continue
-            kw = {"episode_start": np.array([t == 0])} if "episode_start" in inspect.signature(p.predict).parameters else {}
+            kw = {"episode_start": np.array([t == 0])} if stateful[i] else {}
             a, _ = p.predict(obs[i], deterministic=True, **kw)
             obs[i], _, term, trunc, _ = e.step(a)
             done[i] = bool(term or trunc)

@@ -54,10 +54,10 @@ def checkpoints(ckpt_dir: Path) -> List[Tuple[int, Path]]:
     return sorted(out, reverse=True)
 
 
-def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True) -> Path:
+def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True, keep: int = 0) -> Path:
     """Write the checkpoint of ``model`` at its ``num_timesteps``: replay buffer (if ``replay_buffer``
-    and the model has one), reward normaliser (if the model's env is a VecNormalize), model zip last.
-    Returns the zip's path."""
+    and the model has one), reward normaliser (if the model's env is a VecNormalize), model zip last;
+    then :func:`prune` to the newest ``keep`` (0: prune nothing). Returns the zip's path."""
     ckpt_dir = Path(ckpt_dir)
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     n = int(model.num_timesteps)
@@ -68,6 +68,7 @@ def save_checkpoint(model: Any, ckpt_dir: Path, replay_buffer: bool = True) -> P
         write_atomic(vecnormalize_path(ckpt_dir, n), vn.save)
     path = model_path(ckpt_dir, n)
     write_atomic(path, model.save)
+    prune(ckpt_dir, keep)
     return path
 
 
@@ -163,8 +164,7 @@ class AtomicCheckpointCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         if self.n_calls % self.save_freq == 0:
-            path = save_checkpoint(self.model, self.ckpt_dir, self.replay_buffer)
-            prune(self.ckpt_dir, self.keep)
+            path = save_checkpoint(self.model, self.ckpt_dir, self.replay_buffer, self.keep)
             if self.verbose:
                 print(f"checkpoint {path}")
         return True

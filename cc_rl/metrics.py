@@ -216,6 +216,16 @@ def records_summary(records: List[Mapping[str, float]]) -> Dict[str, float]:
     }
 
 
+def takes_episode_start(policy: Any) -> bool:
+    """Whether ``policy.predict`` takes SB3's ``episode_start`` (stateful policies, e.g. the MPC, need it)."""
+    import inspect
+
+    try:
+        return "episode_start" in inspect.signature(policy.predict).parameters
+    except (TypeError, ValueError):
+        return False
+
+
 def run_episodes(
     envs: Sequence[Any],
     policy: Any,
@@ -232,16 +242,11 @@ def run_episodes(
     ``trajectory_for = i`` the record of ``seeds[i]`` also holds ``trajectory``: per-step arrays of
     the observation, action, tip error and clearance. ``progress(n_done)`` is called per episode.
     """
-    import inspect
-
     from cc_rl.policies import env_info
 
     if len(envs) == 0:
         raise ValueError("run_episodes needs at least one env")
-    try:  # SB3's episode_start, for the policies that take it (stateful ones, e.g. the MPC, need it)
-        with_starts = "episode_start" in inspect.signature(policy.predict).parameters
-    except (TypeError, ValueError):
-        with_starts = False
+    with_starts = takes_episode_start(policy)
     info0 = env_info(envs[0])
     dt, tol = info0.arm.dt_s, info0.task.goal_tolerance_m
     out: List[Dict[str, Any]] = []

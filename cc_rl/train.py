@@ -367,7 +367,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import torch as th
     import stable_baselines3
     from stable_baselines3.common.callbacks import CallbackList
-    from cc_rl.checkpoints import AtomicCheckpointCallback, checkpoints, model_path, prune, save_checkpoint
+    from cc_rl.checkpoints import AtomicCheckpointCallback, RunLock, checkpoints, model_path, save_checkpoint
     from cc_rl.policies import validation_seeds
     from cc_rl.sb3 import OFF_POLICY, BenchmarkEvalCallback, algo_classes, save_atomic, write_json_atomic
 
@@ -377,8 +377,6 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     cfg_path = run_dir / "config.json"
     command = "python train.py " + " ".join(argv)
     check_writable(Path(args.log_folder))  # before any training, not at the first checkpoint
-    from cc_rl.checkpoints import RunLock
-
     try:
         lock = RunLock(run_dir)  # noqa: F841 - held until the process ends
     except RuntimeError as e:
@@ -510,8 +508,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             )
     except KeyboardInterrupt:
         n = model.num_timesteps
-        save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY)
-        prune(ckpt_dir, cfg["keep_checkpoints"])
+        save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY, keep=cfg["keep_checkpoints"])
         print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
         return 143 if interrupted.get("signal") == signal.SIGTERM else 130
     finally:
@@ -521,8 +518,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     sps = (model.num_timesteps - n0) / dt
     save_atomic(model, run_dir / "final_model.zip")
     n = model.num_timesteps
-    save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY)
-    prune(ckpt_dir, cfg["keep_checkpoints"])
+    save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY, keep=cfg["keep_checkpoints"])
     cfg["final_num_timesteps"] = int(n)
     cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))
     write_json_atomic(cfg_path, _jsonable(cfg))
