@@ -4,9 +4,10 @@
     python -m cc_rl.learnability --base paper --name base-paper   # an ablation: another base
     python -m cc_rl.learnability --steps 200000 --seeds 0 --episodes 50   # a quick look
     python -m cc_rl.learnability --algo ppo-lag --cost-limit 2 --name ppo-lag-limit2   # PPO-Lagrangian
+    python -m cc_rl.learnability --algo sac --n-envs 16 -params gradient_steps:1 --name sac   # SAC, batched
 
 Each seed is one ``python -m cc_rl.train`` run (the same code path as ``train.py``: its YAML
-hyperparameters from ``configs/hyperparams/ppo.yml``, its checkpoints, ``--resume`` when a run was
+hyperparameters from ``configs/hyperparams/<algo>.yml``, its checkpoints, ``--resume`` when a run was
 interrupted, skipped when finished), at most ``--parallel`` at a time, written under
 ``<root>/<name>/``. Then the validation-selected ``best_model.zip`` and the ``final_model.zip`` of
 every seed, and the base planner alone (the residual env with a zero residual: exactly the base), are
@@ -64,7 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.learnability", description=__doc__.split("\n")[0])
     ap.add_argument("--name", default="residual-ppo-tuned", help="sub-folder of --root for this configuration")
     ap.add_argument("--root", default="runs/learnability", help="results root")
-    ap.add_argument("--algo", default="ppo", choices=["ppo", "ppo-lag"], help="ppo, or ppo-lag (PPO-Lagrangian, trained on the constrained task)")
+    ap.add_argument("--algo", default="ppo", choices=["ppo", "ppo-lag", "sac", "td3"],
+                    help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), sac or td3 (their YAMLs; set --n-envs and gradient_steps for the batched adapter)")
     ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--base", default="tuned", help="base planner: paper, tuned or tip-only")
@@ -72,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=3_000_000, help="env steps per seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--n-envs", type=int, default=64, help="envs of the batched SB3 adapter")
-    ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="PPO overrides (train.py's -params)")
+    ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="hyperparameter overrides (train.py's -params)")
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="more env kwargs (e.g. reward_mode:constrained)")
     ap.add_argument("--eval-freq", type=int, default=500_000, help="validation every N env steps (model selection)")
     ap.add_argument("--eval-episodes", type=int, default=100, help="validation episodes")
