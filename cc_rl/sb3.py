@@ -146,6 +146,7 @@ class BenchmarkEvalCallback(BaseCallback):
         log_path: Optional[str] = None,
         deterministic: bool = True,
         verbose: int = 1,
+        on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None,
     ) -> None:
         super().__init__(verbose)
         if eval_freq <= 0:
@@ -156,6 +157,7 @@ class BenchmarkEvalCallback(BaseCallback):
         self.best_model_save_path = best_model_save_path
         self.log_path = log_path
         self.deterministic = deterministic
+        self.on_validation = on_validation
         self.envs: Optional[List[Any]] = None
         self.last_eval_step = 0
         self.best_score: Optional[tuple] = None
@@ -226,6 +228,8 @@ class BenchmarkEvalCallback(BaseCallback):
                 flush=True,
             )
         self.logger.dump(self.num_timesteps)
+        if self.on_validation is not None:  # e.g. a hyperparameter search's pruner; False stops training
+            return bool(self.on_validation(int(self.num_timesteps), s))
         return True
 
     def _on_training_end(self) -> None:

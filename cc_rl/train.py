@@ -41,7 +41,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
@@ -55,6 +55,25 @@ ALGOS = ("sac", "td3", "ppo", "ppo-lag")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std", "env_kwargs", "zero_init_actor", "actor_log_std_init",
                 "policy_warmup", "normalize_reward", "bc_warmstart", "obs_ablation")
+
+
+def check_hyperparameter_names(algo: str, hp: Dict[str, Any]) -> Dict[str, Any]:
+    """The constructor parameters of ``algo``'s SB3 class (name -> inspect.Parameter); UserError naming
+    every key of ``hp`` that is neither one of them nor one of :data:`SPECIAL_KEYS`."""
+    import inspect
+
+    from cc_rl.sb3 import algo_classes
+
+    params: Dict[str, Any] = {}
+    for c in algo_classes()[algo].__mro__:  # WarmupSAC(*args, **kwargs) -> SAC's named parameters
+        if "__init__" in vars(c) and c is not object:
+            for n, prm in inspect.signature(c.__init__).parameters.items():
+                if prm.kind not in (prm.VAR_POSITIONAL, prm.VAR_KEYWORD):
+                    params.setdefault(n, prm)
+    unknown = sorted(k for k in hp if k not in params and k not in SPECIAL_KEYS)
+    if unknown:
+        raise UserError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(set(params) - {'self', 'policy', 'env'} | set(SPECIAL_KEYS))}")
+    return params
 
 
 def env_id_for(residual: bool) -> str:
@@ -235,6 +254,7 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
     if "env_kwargs" in over:
         hp.setdefault("env_kwargs", {}).update(over.pop("env_kwargs") or {})
     hp.update(over)
+    check_hyperparameter_names(algo, hp)  # before any env or model is built (and before a sweep starts its runs)
     env_kwargs = dict(hp.pop("env_kwargs", {}) or {})
     env_kwargs.update(parse_kv(args.env_kwargs, "--env-kwargs"))
     for flag, v in (("-n/--n-timesteps", args.n_timesteps), ("--n-envs", args.n_envs)):
@@ -313,17 +333,7 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
         hp["policy_warmup"] = warmup
     elif warmup:
         raise UserError("policy_warmup applies to sac/td3 only (PPO has no random warm-up)")
-    import inspect
-
-    params: Dict[str, Any] = {}
-    for c in cls.__mro__:  # WarmupSAC(*args, **kwargs) -> SAC's named parameters
-        if "__init__" in vars(c) and c is not object:
-            for n, prm in inspect.signature(c.__init__).parameters.items():
-                if prm.kind not in (prm.VAR_POSITIONAL, prm.VAR_KEYWORD):
-                    params.setdefault(n, prm)
-    unknown = sorted(k for k in hp if k not in params)
-    if unknown:
-        raise UserError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(set(params) - {'self', 'policy', 'env'} | set(SPECIAL_KEYS))}")
+    params = check_hyperparameter_names(algo, hp)
     for k, v in hp.items():  # a number where SB3 expects one (else its bare assertion, with no name)
         d = params[k].default
         if isinstance(d, (int, float)) and not isinstance(d, bool) and not isinstance(v, (int, float)) and not (k in ("learning_rate", "clip_range") and callable(v)):
@@ -357,11 +367,14 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     return model
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    return run_cli(build_parser(), _run, argv)
+def main(argv: Optional[Sequence[str]] = None, on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None) -> int:
+    """train.py's command line (``argv``: its arguments, default ``sys.argv[1:]``); returns the exit code.
+    ``on_validation(num_timesteps, summary)`` is called after each validation (``summary``: success_rate,
+    collision_rate, ...); returning False ends training there, as a finished run (cc_rl.sweep's pruner)."""
+    return run_cli(build_parser(), lambda args, av: _run(args, av, on_validation), argv)
 
 
-def _run(args: argparse.Namespace, argv: List[str]) -> int:
+def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None) -> int:
     cfg = resolve(args)
     import numpy as np
     import torch as th
@@ -481,6 +494,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
                 best_model_save_path=str(run_dir),
                 log_path=str(run_dir),
                 verbose=args.verbose,
+                on_validation=on_validation,
             )
         )
 

@@ -1,0 +1,178 @@
+"""The sweep on Ray: joining or starting a cluster, the training and evaluation tasks, ``sweep.json``."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+from cc_rl.cli import UserError
+from cc_rl.sweep.spec import Run
+
+def _parse_address(address: str) -> Tuple[str, int]:
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise UserError(f"--address {address!r} is neither 'auto' nor HOST:PORT")
+    return host, int(port)
+
+
+def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
+    """Start an embedded local Ray (``address`` None) or join a running cluster; UserError when none answers."""
+    import ray
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if address is None:
+        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
+                 logging_level="WARNING")
+        return ray
+    if num_cpus is not None:
+        raise UserError("--num-cpus sizes the embedded Ray only; a cluster's CPUs are set by `ray start --num-cpus`")
+    if address != "auto":
+        host, port = _parse_address(address)
+        try:
+            with socket.create_connection((host, port), timeout=3.0):
+                pass
+        except OSError as e:
+            raise UserError(f"no Ray cluster answers at {address}: {e.strerror or type(e).__name__}") from None
+    try:
+        ray.init(address=address, log_to_driver=False, logging_level="WARNING")
+    except (ConnectionError, RuntimeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UserError(f"cannot join the Ray cluster at --address {address}: {first}") from None
+    return ray
+
+
+def _train_task(argv: List[str], log: str) -> Dict[str, Any]:
+    """Ray task: one train.py run in this worker process, its output appended to ``log``."""
+    import ray
+
+    import cc_rl.train
+
+    t0 = time.time()
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        print(f"[sweep] train.py {' '.join(argv)}  (pid {os.getpid()})", flush=True)
+        rc = cc_rl.train.main(argv)
+    return {"rc": int(rc), "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid(), "seconds": round(time.time() - t0, 1)}
+
+
+def _evaluate_task(argv: List[str], log: str) -> Dict[str, Any]:
+    """Ray task: one evaluate.py run in this worker process, its output written to ``log``."""
+    import ray
+
+    from cc_rl import evaluate
+
+    t0 = time.time()
+    with open(log, "w", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        rc = evaluate.main(argv)
+    return {"rc": int(rc), "node": ray.get_runtime_context().get_node_id(), "seconds": round(time.time() - t0, 1)}
+
+
+class Manifest:
+    """``<root>/sweep.json``: what the sweep did to each run, rewritten atomically after each event."""
+
+    def __init__(self, root: Path, spec_path: Path) -> None:
+        self.path = root / "sweep.json"
+        self.data: Dict[str, Any] = {"spec": str(spec_path), "runs": {}, "evaluation": None}
+        if self.path.is_file():
+            with contextlib.suppress(ValueError, OSError):
+                old = json.loads(self.path.read_text())
+                self.data["runs"] = dict(old.get("runs", {}))
+                self.data["evaluation"] = old.get("evaluation")
+
+    def record(self, key: str, **fields: Any) -> None:
+        self.data["runs"].setdefault(key, {}).update(fields)
+        self.save()
+
+    def save(self) -> None:
+        from cc_rl.sb3 import write_json_atomic
+
+        write_json_atomic(self.path, self.data)
+
+
+def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) -> List[Run]:
+    """Submit every unfinished run as a Ray task, wait for all, print a line per run; the failed runs."""
+    task = ray.remote(num_cpus=1, max_calls=1, max_retries=max_retries)(_train_task)
+    pending: Dict[Any, Tuple[Run, float]] = {}
+    todo = []
+    for r in runs:
+        st = r.state()
+        if st == "finished":
+            print(f"[sweep] {r.label}: finished, skipped", flush=True)
+            manifest.record(r.label, status="finished", run_dir=str(r.run_dir))
+            continue
+        todo.append(r)
+    for r in todo:
+        resume = r.state() == "interrupted"
+        ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(r.train_argv(resume), str(r.log))
+        pending[ref] = (r, time.time())
+        manifest.record(r.label, status="resuming" if resume else "submitted", run_dir=str(r.run_dir), log=str(r.log))
+    print(f"[sweep] {len(todo)} run(s) submitted, {len(runs) - len(todo)} finished before", flush=True)
+    failed: List[Run] = []
+    done = 0
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        r, t0 = pending.pop(ready[0])
+        done += 1
+        try:
+            out = ray.get(ready[0])
+        except Exception as e:  # the worker died (killed, out of memory) or the task raised
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            failed.append(r)
+            manifest.record(r.label, status="failed", error=first[:300])
+            print(f"[sweep] {done}/{len(todo)} {r.label}: FAILED ({type(e).__name__}); log {r.log}", flush=True)
+            continue
+        ok = out["rc"] == 0
+        manifest.record(r.label, status="finished" if ok else "failed", node=out["node"], pid=out["pid"],
+                        seconds=out["seconds"], rc=out["rc"])
+        if not ok:
+            failed.append(r)
+        verdict = "done" if ok else f"FAILED (exit {out['rc']})"
+        print(f"[sweep] {done}/{len(todo)} {r.label}: {verdict} in {out['seconds']:.0f} s on node {out['node'][:8]}", flush=True)
+    return failed
+
+
+def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[str]:
+    """evaluate.py's arguments for the spec's evaluation section over the runs' models."""
+    ev = {"scenarios": ["random"], "episodes": 100, "baselines": ["tuned"], "model": "best", "args": [], **(spec.get("evaluation") or {})}
+    if ev["model"] not in ("best", "final"):
+        raise UserError(f"evaluation.model must be 'best' or 'final', got {ev['model']!r}")
+    models = [str(r.run_dir / f"{ev['model']}_model.zip") for r in runs]
+    policies = [*map(str, ev["baselines"]), *models]
+    return ["--policy", ",".join(policies), "--scenario", ",".join(map(str, ev["scenarios"])), "--episodes", str(ev["episodes"]),
+            "--out", str(out), "--compare", "none", "--workers", "1", *map(str, ev["args"])]
+
+
+def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, manifest: Manifest) -> int:
+    """The evaluation task, skipped when ``<root>/evaluation/`` already holds this very evaluation."""
+    out = root / "evaluation"
+    argv = evaluation_argv(spec, runs, out)
+    stamp = {"argv": argv, "models": {a: os.stat(a).st_mtime_ns for a in argv[1].split(",") if a.endswith(".zip")}}
+    missing = [m for m in stamp["models"] if not Path(m).is_file()]
+    if missing:
+        raise UserError(f"evaluation: model {missing[0]} is missing")
+    stamp_path = root / "evaluation.json"
+    if (out / "episodes.csv").is_file() and stamp_path.is_file():
+        with contextlib.suppress(ValueError, OSError):
+            if json.loads(stamp_path.read_text()).get("stamp") == stamp:
+                print(f"[sweep] evaluation: up to date, skipped ({out})", flush=True)
+                return 0
+    cpus = int((spec.get("evaluation") or {}).get("cpus", 1))
+    print(f"[sweep] evaluation of {len(runs)} model(s): submitted -> {out}", flush=True)
+    task = ray.remote(num_cpus=cpus, max_calls=1)(_evaluate_task)
+    res = ray.get(task.remote(argv, str(root / "evaluation.log")))
+    from cc_rl.sb3 import write_json_atomic
+
+    if res["rc"] == 0:
+        write_json_atomic(stamp_path, {"stamp": stamp, "node": res["node"], "seconds": res["seconds"]})
+    manifest.data["evaluation"] = {"out": str(out), **res}
+    manifest.save()
+    verdict = "done" if res["rc"] == 0 else f"FAILED (exit {res['rc']})"
+    print(f"[sweep] evaluation: {verdict} in {res['seconds']:.0f} s -> {out}", flush=True)
+    return int(res["rc"])
+
+

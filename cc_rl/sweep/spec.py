@@ -1,0 +1,181 @@
+"""The sweep spec: its keys, its checks, and the runs it expands to (see :mod:`cc_rl.sweep`)."""
+
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+from pathlib import Path
+from typing import Any, Dict, List, Sequence
+
+from cc_rl.cli import UserError
+
+#: Run keys of a spec (train.py's flags; see the module docstring).
+RUN_KEYS = ("algo", "scenario", "base", "residual", "residual_scale", "steps", "n_envs", "seeds", "eval_freq",
+            "eval_episodes", "save_freq", "keep_checkpoints", "hyperparams", "env_kwargs", "cost_limit", "conf_file", "cpus")
+SPEC_KEYS = ("description", "root", "defaults", "groups", "evaluation", "optimize")
+GROUP_KEYS = RUN_KEYS + ("name", "grid")
+EVALUATION_KEYS = ("scenarios", "episodes", "baselines", "model", "cpus", "args")
+OPTIMIZE_KEYS = ("run", "params", "n_trials", "sampler_seed", "pruner")
+DEFAULT_RUN: Dict[str, Any] = {
+    "algo": "ppo", "scenario": "random", "base": "tuned", "residual": True, "residual_scale": 2.0, "steps": 3_000_000,
+    "n_envs": 64, "seeds": [0], "eval_freq": 500_000, "eval_episodes": 100, "save_freq": None, "keep_checkpoints": 3,
+    "hyperparams": {}, "env_kwargs": {}, "cost_limit": None, "conf_file": None, "cpus": 1,
+}
+
+
+@dataclasses.dataclass
+class Run:
+    """One training run of a sweep: its group, seed, train.py arguments and folders."""
+
+    group: str
+    seed: int
+    keys: Dict[str, Any]
+    run_dir: Path
+    log: Path
+
+    @property
+    def label(self) -> str:
+        return f"{self.group}/{self.run_dir.parent.name}/{self.run_dir.name}"
+
+    def train_argv(self, resume: bool) -> List[str]:
+        k = self.keys
+        argv = ["--algo", k["algo"], "--scenario", k["scenario"], "--seed", str(self.seed), "-n", str(k["steps"]),
+                "-f", str(self.run_dir.parent.parent), "--n-envs", str(k["n_envs"]), "--eval-freq", str(k["eval_freq"]),
+                "--eval-episodes", str(k["eval_episodes"]), "--save-freq", str(k["save_freq"] or k["eval_freq"]),
+                "--keep-checkpoints", str(k["keep_checkpoints"])]
+        if not k["residual"]:
+            argv.append("--no-residual")
+        env_kwargs = dict(k["env_kwargs"])
+        if k["residual"]:
+            env_kwargs = {"base_planner": k["base"], "residual_scale": k["residual_scale"], **env_kwargs}
+        if env_kwargs:
+            argv += ["--env-kwargs", *[f"{n}:{_yaml_scalar(v)}" for n, v in env_kwargs.items()]]
+        if k["hyperparams"]:
+            argv += ["-params", *[f"{n}:{_yaml_scalar(v)}" for n, v in k["hyperparams"].items()]]
+        if k["cost_limit"] is not None:
+            argv += ["--cost-limit", str(k["cost_limit"])]
+        if k["conf_file"]:
+            argv += ["-conf", str(Path(k["conf_file"]).resolve())]
+        if resume:
+            argv.append("--resume")
+        return argv
+
+    def state(self) -> str:
+        """``finished``, ``interrupted`` (a config.json but no final model: resume) or ``new``."""
+        if (self.run_dir / "final_model.zip").is_file():
+            return "finished"
+        return "interrupted" if (self.run_dir / "config.json").is_file() else "new"
+
+
+def _yaml_scalar(v: Any) -> str:
+    """A value as train.py's ``key:value`` parser (YAML flow) reads it back."""
+    import yaml
+
+    if isinstance(v, str):
+        return v
+    return yaml.safe_dump(v, default_flow_style=True, width=10_000).strip().removesuffix("...").strip()
+
+
+
+
+def check_keys(d: Any, allowed: Sequence[str], where: str) -> Dict[str, Any]:
+    if not isinstance(d, dict):
+        raise UserError(f"{where} must be a mapping, got {type(d).__name__}")
+    unknown = [k for k in d if k not in allowed]
+    if unknown:
+        raise UserError(f"{where}: unknown key {unknown[0]!r}; valid: {list(allowed)}")
+    return d
+
+
+def load_spec(path: str | Path) -> Dict[str, Any]:
+    """The spec in ``path``, its keys checked (UserError naming the first unknown key)."""
+    from cc_rl.resources import read_yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"sweep spec {path} does not exist")
+    try:
+        spec = read_yaml(path, "sweep spec")
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    spec = check_keys(spec if spec is not None else {}, SPEC_KEYS, f"sweep spec {path}")
+    check_keys(spec.get("defaults", {}) or {}, RUN_KEYS, f"{path}: defaults")
+    groups = spec.get("groups", []) or []
+    if not isinstance(groups, list):
+        raise UserError(f"{path}: groups must be a list")
+    for i, g in enumerate(groups):
+        check_keys(g, GROUP_KEYS, f"{path}: groups[{i}]")
+        if "grid" in g:
+            grid = check_keys(g["grid"], RUN_KEYS, f"{path}: groups[{i}].grid")
+            for k, v in grid.items():
+                if not isinstance(v, list) or not v:
+                    raise UserError(f"{path}: groups[{i}].grid.{k} must be a non-empty list")
+    if spec.get("evaluation") is not None:
+        check_keys(spec["evaluation"], EVALUATION_KEYS, f"{path}: evaluation")
+    if spec.get("optimize") is not None:
+        opt = check_keys(spec["optimize"], OPTIMIZE_KEYS, f"{path}: optimize")
+        check_keys(opt.get("run", {}) or {}, RUN_KEYS + ("seed",), f"{path}: optimize.run")
+    return spec
+
+
+def check_run(keys: Dict[str, Any], where: str) -> None:
+    """The values train.py would refuse, refused here before any run starts."""
+    from cc_rl.config import BASE_PLANNERS
+    from cc_rl.scenarios import SCENARIOS
+    from cc_rl.train import ALGOS
+
+    if keys["algo"] not in ALGOS:
+        raise UserError(f"{where}: unknown algo {keys['algo']!r}; valid: {list(ALGOS)}")
+    if keys["scenario"] not in SCENARIOS:
+        raise UserError(f"{where}: unknown scenario {keys['scenario']!r}; valid: {list(SCENARIOS)}")
+    if keys["residual"] and keys["base"] not in BASE_PLANNERS:
+        raise UserError(f"{where}: unknown base planner {keys['base']!r}; valid: {list(BASE_PLANNERS)}")
+    for k in ("steps", "n_envs", "eval_episodes", "cpus"):
+        if not isinstance(keys[k], int) or isinstance(keys[k], bool) or keys[k] < 1:
+            raise UserError(f"{where}: {k} must be an integer >= 1, got {keys[k]!r}")
+    seeds = keys["seeds"]
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
+        raise UserError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
+    for k in ("hyperparams", "env_kwargs"):
+        if not isinstance(keys[k], dict):
+            raise UserError(f"{where}: {k} must be a mapping, got {keys[k]!r}")
+
+
+def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
+    """Every run of the spec's groups (grid products x seeds), checked; UserError before anything runs."""
+    from cc_rl.train import build_parser, resolve, run_dir_for
+
+    base = {**copy.deepcopy(DEFAULT_RUN), **copy.deepcopy(spec.get("defaults", {}) or {})}
+    runs: List[Run] = []
+    seen: Dict[Path, str] = {}
+    for i, g in enumerate(spec.get("groups", []) or []):
+        grid = g.get("grid", {}) or {}
+        names = list(grid)
+        for combo in itertools.product(*(grid[n] for n in names)):
+            keys = {**base, **{k: copy.deepcopy(v) for k, v in g.items() if k not in ("name", "grid")}, **dict(zip(names, combo))}
+            try:
+                name = str(g.get("name", "{algo}-{scenario}")).format(**keys)
+            except (KeyError, IndexError, ValueError) as e:
+                raise UserError(f"groups[{i}].name {g.get('name')!r} cannot be filled: {e}") from None
+            where = f"groups[{i}] ({name})"
+            check_run(keys, where)
+            for seed in keys["seeds"]:
+                run_dir = run_dir_for(root / name, keys["algo"], keys["scenario"], keys["residual"], seed)
+                if run_dir in seen:
+                    raise UserError(f"{where}: seed {seed} writes {run_dir}, as does {seen[run_dir]}; give the groups distinct names")
+                seen[run_dir] = where
+                run = Run(name, seed, keys, run_dir, root / name / f"train_seed{seed}.log")
+                if run_dir.parent.name != keys["algo"]:  # pragma: no cover - run_dir_for's layout
+                    raise AssertionError(run_dir)
+                try:  # train.py's own checks (hyperparameter file, -params, env kwargs, seed range)
+                    resolve(build_parser().parse_args(run.train_argv(resume=False)))
+                except UserError as e:
+                    raise UserError(f"{where}: {e}") from None
+                except SystemExit:
+                    raise UserError(f"{where}: train.py refuses the arguments {run.train_argv(False)}") from None
+                runs.append(run)
+    return runs
+
+

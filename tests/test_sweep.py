@@ -1,0 +1,227 @@
+"""cc_rl.sweep: a grid of train.py runs and their evaluation as Ray tasks, on an embedded Ray and on a
+two-node cluster; interrupted runs resume; Optuna's search writes a file train.py reads; bad specs fail
+before anything starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ray = pytest.importorskip("ray")
+pytest.importorskip("optuna")
+
+from cc_rl.sweep.command import main as sweep_main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+TINY = {"algo": "ppo", "scenario": "random", "steps": 512, "n_envs": 4, "eval_freq": 256, "eval_episodes": 2,
+        "hyperparams": {"n_steps": 64, "batch_size": 128, "n_epochs": 1}}
+
+
+def write_spec(path: Path, root: Path, **sections) -> Path:
+    import yaml
+
+    path.write_text(yaml.safe_dump({"root": str(root), "defaults": TINY, **sections}, sort_keys=False))
+    return path
+
+
+GRID = {"groups": [{"name": "ppo-{base}", "grid": {"base": ["tuned", "paper"]}, "seeds": [0, 1]}],
+        "evaluation": {"scenarios": ["random"], "episodes": 2, "baselines": ["tuned"], "args": ["--no-plots"]}}
+GRID_DIRS = [f"ppo-{b}/ppo/random_residual_seed{k}" for b in ("tuned", "paper") for k in (0, 1)]
+
+
+def check_grid(root: Path) -> dict:
+    """Every model of the 2 x 2 grid, its config, and the evaluation table over all of them."""
+    for d in GRID_DIRS:
+        run = root / d
+        assert (run / "final_model.zip").is_file() and (run / "best_model.zip").is_file(), d
+        cfg = json.loads((run / "config.json").read_text())
+        assert cfg["algo"] == "ppo" and cfg["n_timesteps"] == 512 and cfg["final_num_timesteps"] >= 512
+        assert cfg["env_kwargs"]["base_planner"] == d.split("/")[0].removeprefix("ppo-")
+    rows = (root / "evaluation" / "episodes.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    pol = [r.split(",")[header.index("policy")] for r in rows[1:]]
+    assert len(rows) - 1 == 5 * 2  # tuned + 4 models, 2 episodes each
+    assert pol.count("tuned") == 2 and len(set(pol)) == 5
+    manifest = json.loads((root / "sweep.json").read_text())
+    assert {k: v["status"] for k, v in manifest["runs"].items()} == {d: "finished" for d in GRID_DIRS}
+    assert manifest["evaluation"]["rc"] == 0
+    return manifest
+
+
+def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished_work(tmp_path, capsys):
+    root = tmp_path / "grid"
+    spec = write_spec(tmp_path / "grid.yaml", root, **GRID)
+    assert sweep_main([str(spec), "--num-cpus", "2"]) == 0
+    check_grid(root)
+    out = capsys.readouterr().out
+    assert out.count(": done in ") == 4 and "evaluation: done" in out
+    stamps = {d: (root / d / "final_model.zip").stat().st_mtime_ns for d in GRID_DIRS}
+    csv = (root / "evaluation" / "episodes.csv").read_bytes()
+    assert sweep_main([str(spec), "--num-cpus", "2"]) == 0  # the same command again: nothing to do
+    out = capsys.readouterr().out
+    assert out.count("finished, skipped") == 4 and "evaluation: up to date, skipped" in out
+    assert {d: (root / d / "final_model.zip").stat().st_mtime_ns for d in GRID_DIRS} == stamps
+    assert (root / "evaluation" / "episodes.csv").read_bytes() == csv
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.2", 0))
+        return s.getsockname()[1]
+
+
+def _ray_cli() -> str:
+    return str(Path(PY).with_name("ray"))
+
+
+def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
+    """A head and a second node with its own CPU, both on loopback (127.0.0.2: Ray rewrites 127.0.0.1 to
+    the machine's address); the test stops both nodes itself."""
+    port = _free_port()
+    addr = f"127.0.0.2:{port}"
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN_PATH": str(tmp_path / "token"),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    (tmp_path / "token").write_text(os.urandom(32).hex())
+    common = ["--node-ip-address=127.0.0.2", "--num-cpus=1", "--block", "--disable-usage-stats"]
+    nodes = [subprocess.Popen([_ray_cli(), "start", "--head", f"--port={port}", "--include-dashboard=false",
+                               f"--temp-dir={tmp_path / 'ray'}", *common], env=env, start_new_session=True,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        for _ in range(120):
+            try:
+                socket.create_connection(("127.0.0.2", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.5)
+        nodes.append(subprocess.Popen([_ray_cli(), "start", f"--address={addr}", *common], env=env, start_new_session=True,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        root = tmp_path / "grid"
+        spec = write_spec(tmp_path / "grid.yaml", root, **GRID)
+        code = ("import ray, sys, time\n"
+                f"ray.init(address='{addr}', logging_level='ERROR')\n"
+                "for _ in range(120):\n"
+                "    if sum(n['Alive'] for n in ray.nodes()) >= 2: sys.exit(0)\n"
+                "    time.sleep(0.5)\n"
+                "sys.exit(1)\n")
+        assert subprocess.run([PY, "-c", code], env=env, timeout=120).returncode == 0, "the second node did not join"
+        r = subprocess.run([PY, "-m", "cc_rl.sweep", str(spec), "--address", addr], env=env, capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        manifest = check_grid(root)
+        assert len({v["node"] for v in manifest["runs"].values()}) == 2  # the runs went to both nodes
+    finally:
+        for p in nodes:
+            with_pg = p.poll() is None
+            if with_pg:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in nodes:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    with pytest.raises(OSError):  # both nodes are down
+        socket.create_connection(("127.0.0.2", port), timeout=2).close()
+
+
+def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouched(tmp_path):
+    root = tmp_path / "fault"
+    spec = write_spec(tmp_path / "fault.yaml", root, groups=[
+        {"name": "short", "seeds": [0]},
+        {"name": "long", "seeds": [0], "steps": 40_000, "eval_freq": 1_000_000, "save_freq": 1024}])
+    short = root / "short/ppo/random_residual_seed0"
+    long_ = root / "long/ppo/random_residual_seed0"
+    log = root / "long" / "train_seed0.log"
+    p = subprocess.Popen([PY, "-m", "cc_rl.sweep", str(spec), "--num-cpus", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        pid, newest = None, 0
+        deadline = time.time() + 600
+        while time.time() < deadline:
+            ckpts = sorted(int(f.name.split("_")[2]) for f in (long_ / "checkpoints").glob("rl_model_*_steps.zip")) if long_.exists() else []
+            if pid is None and log.is_file():
+                for line in log.read_text().splitlines():
+                    if line.startswith("[sweep] train.py") and "(pid " in line:
+                        pid = int(line.rsplit("(pid ", 1)[1].rstrip(")"))
+            if pid and ckpts and (short / "final_model.zip").is_file():
+                newest = ckpts[-1]
+                os.kill(pid, signal.SIGKILL)  # the run's Ray worker: the trainer itself
+                break
+            time.sleep(0.05)
+        assert newest > 0, "the long run never wrote a checkpoint"
+        out, _ = p.communicate(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1, out
+    assert "long/ppo/random_residual_seed0: FAILED" in out and "rerun the same command" in out
+    assert not (long_ / "final_model.zip").exists()
+    short_stamp = (short / "final_model.zip").stat().st_mtime_ns
+
+    r = subprocess.run([PY, "-m", "cc_rl.sweep", str(spec), "--num-cpus", "2"], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "short/ppo/random_residual_seed0: finished, skipped" in r.stdout
+    assert (short / "final_model.zip").stat().st_mtime_ns == short_stamp
+    resumed = [ln for ln in log.read_text().splitlines() if ln.startswith("resuming ")]
+    assert len(resumed) == 1
+    steps = int(resumed[0].split("num_timesteps=")[1].rstrip(")"))
+    assert steps >= newest  # lost at most what came after the last checkpoint: one interval
+    assert json.loads((long_ / "config.json").read_text())["final_num_timesteps"] >= 40_000
+
+
+def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path):
+    root = tmp_path / "search"
+    spec = write_spec(tmp_path / "search.yaml", root, optimize={
+        "run": {"steps": 512, "eval_freq": 256, "seed": 0}, "n_trials": 3, "sampler_seed": 0, "pruner": {"n_startup_trials": 1},
+        "params": {"learning_rate": {"low": 1e-5, "high": 1e-3, "log": True}, "n_epochs": {"low": 1, "high": 3, "type": "int"},
+                   "gamma": {"choices": [0.98, 0.99]}}})
+    assert sweep_main([str(spec), "--optimize", "--num-cpus", "2"]) == 0
+    best = json.loads((root / "optimize" / "best.json").read_text())
+    assert best["n_complete"] + best["n_pruned"] == 3 and set(best["params"]) == {"learning_rate", "n_epochs", "gamma"}
+    yml = root / "optimize" / "best_hyperparams.yml"
+    from cc_rl.train import build_parser, resolve
+
+    cfg = resolve(build_parser().parse_args(["--algo", "ppo", "--scenario", "random", "-conf", str(yml), "-f", str(tmp_path / "t")]))
+    for k, v in best["params"].items():
+        assert cfg["hyperparams"][k] == pytest.approx(v)
+    assert cfg["hyperparams"]["n_steps"] == 64  # the trials' fixed -params are in the file too
+    r = subprocess.run([PY, str(ROOT / "train.py"), "--algo", "ppo", "--scenario", "random", "-conf", str(yml), "-n", "256",
+                        "--n-envs", "4", "-params", "n_steps:64", "--eval-freq", "0", "-f", str(tmp_path / "t"), "-v", "0"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"groups": [{"name": "x", "algo": "dqn"}]}, "unknown algo 'dqn'"),
+    ({"groups": [{"name": "x", "scenario": "moon"}]}, "unknown scenario 'moon'"),
+    ({"groups": [{"name": "x", "learning_rate": 1e-3}]}, "unknown key 'learning_rate'"),
+    ({"groups": [{"name": "x", "grid": {"seeds": 3}}]}, "grid.seeds must be a non-empty list"),
+    ({"groups": [{"name": "x", "hyperparams": {"n_stepz": 1}}]}, "n_stepz"),
+    ({"groups": [{"name": "x"}], "evaluations": {}}, "unknown key 'evaluations'"),
+    ({"groups": [{"name": "same"}, {"name": "same"}]}, "give the groups distinct names"),
+])
+def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, change, message):
+    root = tmp_path / "root"
+    spec = write_spec(tmp_path / "bad.yaml", root, **change)
+    assert sweep_main([str(spec)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1, err
+    assert not root.exists()
+
+
+def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys):
+    root = tmp_path / "root"
+    spec = write_spec(tmp_path / "ok.yaml", root, groups=[{"name": "x"}])
+    assert sweep_main([str(spec), "--address", f"127.0.0.2:{_free_port()}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no Ray cluster answers at 127.0.0.2:" in err and len(err.splitlines()) == 1
+    assert sweep_main([str(spec), "--address", "nowhere"]) == 2
+    assert "neither 'auto' nor HOST:PORT" in capsys.readouterr().err
+    assert not (root / "x").exists()
