@@ -188,8 +188,8 @@ def policy_for(spec: PolicySpec, envs: List[Any]) -> Any:
 
 def _evaluate_cell(spec: PolicySpec, scenario: str, episodes: int, seed: int, n_envs: int) -> Tuple[List[Dict[str, Any]], float]:
     """The records of ``spec`` on ``scenario`` (the first holds the trajectory) and the wall time."""
-    from cc_rl.metrics import run_episodes
-    from cc_rl.policies import eval_seeds
+    from cc_rl.rollout import run_episodes
+    from cc_rl.seeds import eval_seeds
 
     t0 = time.time()
     envs = make_envs(spec, scenario, min(n_envs, episodes))
@@ -458,8 +458,8 @@ def write_videos(out: Path, specs: List[PolicySpec], scenario: str, seed: int) -
         raise UserError("--video needs moviepy (pip install 'cc_rl[video]')") from None
     from gymnasium.wrappers import RecordVideo
 
-    from cc_rl.metrics import run_episodes
-    from cc_rl.policies import eval_seeds
+    from cc_rl.rollout import run_episodes
+    from cc_rl.seeds import eval_seeds
 
     for spec in specs:
         env = make_envs(spec, scenario, 1, render_mode="rgb_array")[0]
@@ -487,8 +487,8 @@ def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, e
     legend and readout, and the policy's name above each), every ``every``-th step, in real time."""
     from PIL import Image, ImageDraw
 
-    from cc_rl.metrics import takes_episode_start
-    from cc_rl.policies import eval_seeds
+    from cc_rl.rollout import takes_episode_start
+    from cc_rl.seeds import eval_seeds
 
     envs = [make_envs(sp, scenario, 1, render_mode="rgb_array")[0] for sp in specs]
     pols = [policy_for(sp, [e]) for sp, e in zip(specs, envs)]

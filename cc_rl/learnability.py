@@ -11,7 +11,7 @@ hyperparameters from ``configs/hyperparams/<algo>.yml``, its checkpoints, ``--re
 interrupted, skipped when finished), at most ``--parallel`` at a time, written under
 ``<root>/<name>/``. Then the validation-selected ``best_model.zip`` and the ``final_model.zip`` of
 every seed, and the base planner alone (the residual env with a zero residual: exactly the base), are
-evaluated on the same held-out TEST episodes (reset seeds of :func:`cc_rl.policies.eval_seeds`, never
+evaluated on the same held-out TEST episodes (reset seeds of :func:`cc_rl.seeds.eval_seeds`, never
 used for training or model selection) of the default v1 task: ``--env-kwargs`` change what a
 configuration trains on, never what it is judged on. The report (printed, and ``<root>/<name>/report.json``,
 written atomically) gives success and collision rates with 95 % bootstrap CIs per seed and pooled,
@@ -153,9 +153,10 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
     import gymnasium as gym
 
     import cc_rl
-    from cc_rl.metrics import run_episodes
-    from cc_rl.policies import ZeroPolicy, eval_seeds
+    from cc_rl.policies import ZeroPolicy
+    from cc_rl.rollout import run_episodes
     from cc_rl.sb3 import algo_classes
+    from cc_rl.seeds import eval_seeds
 
     seeds = eval_seeds(0, args.episodes)
     kw = dict(scenario=args.scenario, base_planner=args.base, residual_scale=args.residual_scale)

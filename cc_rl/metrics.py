@@ -23,6 +23,9 @@ Aggregates (:func:`aggregate`): the mean of every field with a 95 % percentile-b
 (default 2000 resamples, seeded), plus ``min_clearance_cvar10_m``: the mean of the worst 10 % of the
 episodes' min clearances (CVaR_0.1, at least one episode), with its own bootstrap CI. ``time_to_goal_s``
 is averaged over the episodes that reached the goal (``n`` says how many).
+
+Pure statistics: the episodes are run by :func:`cc_rl.rollout.run_episodes`, and this module imports
+no other cc_rl module.
 """
 
 from __future__ import annotations
@@ -214,77 +217,3 @@ def records_summary(records: List[Mapping[str, float]]) -> Dict[str, float]:
         "collision_rate": float(np.mean([r["collided"] for r in records])),
         "mean_min_clearance_m": float(np.mean([r["min_clearance_m"] for r in records])),
     }
-
-
-def takes_episode_start(policy: Any) -> bool:
-    """Whether ``policy.predict`` takes SB3's ``episode_start`` (stateful policies, e.g. the MPC, need it)."""
-    import inspect
-
-    try:
-        return "episode_start" in inspect.signature(policy.predict).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-def run_episodes(
-    envs: Sequence[Any],
-    policy: Any,
-    seeds: Sequence[int],
-    deterministic: bool = True,
-    trajectory_for: Optional[int] = None,
-    progress: Optional[Any] = None,
-) -> List[Dict[str, Any]]:
-    """Run one episode per reset seed with ``policy`` (SB3-style ``predict``) and return the records.
-
-    ``envs``: single (non-vector) Gymnasium envs of the same kind, stepped in lockstep so that the
-    policy sees batches of up to ``len(envs)`` observations (row ``i`` belongs to ``envs[i]``, which
-    privileged policies rely on). Each record holds the metrics plus ``seed``; with
-    ``trajectory_for = i`` the record of ``seeds[i]`` also holds ``trajectory``: per-step arrays of
-    the observation, action, tip error and clearance. ``progress(n_done)`` is called per episode.
-    """
-    from cc_rl.policies import env_info
-
-    if len(envs) == 0:
-        raise ValueError("run_episodes needs at least one env")
-    with_starts = takes_episode_start(policy)
-    info0 = env_info(envs[0])
-    dt, tol = info0.arm.dt_s, info0.task.goal_tolerance_m
-    out: List[Dict[str, Any]] = []
-    nb = len(envs)
-    for start in range(0, len(seeds), nb):
-        chunk = list(seeds[start : start + nb])
-        m = len(chunk)
-        obs = np.stack([np.asarray(envs[i].reset(seed=int(chunk[i]))[0]) for i in range(m)])
-        accs = [EpisodeAccumulator(dt, tol) for _ in range(m)]
-        done = np.zeros(m, dtype=bool)
-        traj: Dict[str, list] = {"obs": [obs[trajectory_for - start].copy()] if trajectory_for is not None and start <= trajectory_for < start + m else []}
-        tj = trajectory_for - start if trajectory_for is not None and start <= trajectory_for < start + m else None
-        if tj is not None:
-            traj.update(action=[], tip_error_m=[], clearance_m=[], reward=[])
-        starts = np.ones(m, dtype=bool)
-        while not done.all():
-            kw = {"episode_start": starts} if with_starts else {}
-            actions, _ = policy.predict(obs, deterministic=deterministic, **kw)
-            starts = np.zeros(m, dtype=bool)
-            actions = np.asarray(actions)
-            for i in np.flatnonzero(~done):
-                o, r, term, trunc, inf = envs[i].step(actions[i])
-                accs[i].add(inf, float(r))
-                obs[i] = o
-                if i == tj:
-                    traj["obs"].append(np.asarray(o).copy())
-                    traj["action"].append(np.asarray(inf.get("action", actions[i]), dtype=np.float64))
-                    traj["tip_error_m"].append(float(inf["tip_error_m"]))
-                    traj["clearance_m"].append(float(inf["clearance_m"]))
-                    traj["reward"].append(float(r))
-                if term or trunc:
-                    done[i] = True
-                    if progress is not None:
-                        progress(len(out) + int(done.sum()))
-        for i in range(m):
-            rec: Dict[str, Any] = dict(accs[i].record())
-            rec["seed"] = int(chunk[i])
-            if i == tj:
-                rec["trajectory"] = {k: np.asarray(v) for k, v in traj.items()}
-            out.append(rec)
-    return out

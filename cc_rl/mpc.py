@@ -30,7 +30,7 @@ policy          privileged   state, model and obstacle prediction
 ==============  ===========  =================================================================
 
 Both are stateful (the warm start): pass ``episode_start`` to ``predict`` as SB3's evaluators do for
-recurrent policies (:func:`cc_rl.metrics.run_episodes` does); an episode start also reseeds the row's
+recurrent policies (:func:`cc_rl.rollout.run_episodes` does); an episode start also reseeds the row's
 sampler from the first observation, so the same episode gets the same actions in any batch.
 """
 
@@ -47,7 +47,9 @@ from numba import njit
 
 from cc_rl import _numba_cache
 from cc_rl.config import ArmConfig, base_planner_config
-from cc_rl.envs.core import body_clearance, jacobian_tuple
+from cc_rl.envs.core import body_clearance, decode_observation, jacobian_tuple
+from cc_rl.planner import normalized_action
+from cc_rl.rollout import as_batch, observation_size
 
 _numba_cache.install()
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -214,9 +216,6 @@ class MPCPolicy:
 
     def __init__(self, config: MPCConfig = MPCConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False,
                  privileged: bool = False, envs: Optional[Sequence[Any]] = None, name: Optional[str] = None) -> None:
-        from cc_rl.envs.core import obs_layout
-        from cc_rl.policies import PlannerPolicy
-
         if residual:
             raise ValueError("the MPC is a direct controller: use it on cc_rl/TendonArmAvoid-v1, not the residual env")
         self.config, self.arm, self.max_obstacles, self.residual = config, arm, max_obstacles, residual
@@ -226,8 +225,8 @@ class MPCPolicy:
         if privileged:
             if not self.envs:
                 raise ValueError("policy 'mpc-oracle' is privileged and needs the envs it controls")
-        self.obs_dim = max(s.stop for s in obs_layout(max_obstacles, residual).values())
-        self._field = PlannerPolicy(base_planner_config(config.base_planner), arm, max_obstacles, residual)
+        self.obs_dim = observation_size(max_obstacles, residual)
+        self._field_planner = base_planner_config(config.base_planner)  # the potential field whose action is always a candidate
         self._plans: List[Optional[np.ndarray]] = []
         self._rngs: List[Optional[np.random.Generator]] = []
         c = config
@@ -272,10 +271,7 @@ class MPCPolicy:
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
         """Actions in [-1, 1]^3 for one observation or a batch (rows: the envs, in order)."""
-        from cc_rl.envs.core import decode_observation
-        from cc_rl.policies import _as_batch
-
-        o, single = _as_batch(observation, self.obs_dim)
+        o, single = as_batch(observation, self.obs_dim)
         n = len(o)
         if len(self._plans) < n:
             self._plans += [None] * (n - len(self._plans))
@@ -284,8 +280,8 @@ class MPCPolicy:
         if self.privileged and n > len(self.envs):
             raise ValueError(f"mpc-oracle got {n} observations but controls {len(self.envs)} env(s)")
         dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
-        field, _ = self._field.predict(o)
-        field = np.atleast_2d(field).astype(np.float64)
+        # the field's action on the same decoded estimate (cc_rl.policies.PlannerPolicy on these rows)
+        field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm).astype(np.float64)
         H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
         steps = (np.arange(1, H + 1) * dt)[:, None, None]
         acts = np.empty((n, 3), dtype=np.float32)

@@ -135,3 +135,17 @@ def planner_action(
     m = np.max(np.abs(u), axis=-1, keepdims=True)
     vmax = arm.max_tendon_speed_m_s
     return np.where(m > vmax, u * (vmax / np.where(m > 0, m, 1.0)), u)
+
+
+def normalized_action(
+    q_hat: np.ndarray,
+    goal: np.ndarray,
+    obstacle_pos: np.ndarray,
+    obstacle_present: np.ndarray,
+    planner: PlannerConfig = PlannerConfig(),
+    arm: ArmConfig = ArmConfig(),
+) -> np.ndarray:
+    """The planner's tendon speeds as an env action (..., 3): :func:`planner_action` divided by
+    ``arm.max_tendon_speed_m_s``, clipped to [-1, 1], float32 like the action space (same inputs)."""
+    u = planner_action(q_hat, goal, obstacle_pos, obstacle_present, planner, arm)
+    return np.clip(u / arm.max_tendon_speed_m_s, -1.0, 1.0).astype(np.float32)

@@ -26,7 +26,7 @@ zero        no          all-zero action (the arm stays put): a floor for the met
 
 ``make_policy(name, env=None)`` builds one; unknown names raise ``ValueError`` listing valid names.
 The MPCs keep a warm start per batch row: give ``predict`` SB3's ``episode_start`` flags (as
-:func:`cc_rl.metrics.run_episodes` does).
+:func:`cc_rl.rollout.run_episodes` does).
 ``python -m cc_rl.policies tune ...`` reruns the search and rewrites the YAML.
 """
 
@@ -44,76 +44,19 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from cc_rl.config import ArmConfig, PlannerConfig, TaskConfig, base_planner_config, from_dict, load_tuned_planner, tuned_planner_path
+from cc_rl import ENV_ID
+from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, from_dict, load_tuned_planner, tuned_planner_path
+from cc_rl.planner import normalized_action
+from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
+# The seed ranges' home is cc_rl.seeds; re-exported here, where the policies' tests read them.
+from cc_rl.seeds import EVAL_SEED_BASE, TRAIN_SEED_LIMIT, VALID_SEED_BASE, check_train_seed, eval_seeds, tuning_seeds, validation_seeds  # noqa: F401
 
 #: The tuned planner's parameters.
 TUNED_PLANNER_PATH = tuned_planner_path()
 
-#: Training-seed range (episode reset seeds) used by tuning and training; evaluation seeds are
-#: >= EVAL_SEED_BASE, validation seeds (periodic eval during training) in [VALID_SEED_BASE, EVAL_SEED_BASE).
-TRAIN_SEED_LIMIT = 1_000_000
-VALID_SEED_BASE = 5_000_000
-EVAL_SEED_BASE = 10_000_000
-
-
-def eval_seeds(seed: int, n: int) -> List[int]:
-    """Reset seeds of the ``n`` test episodes of evaluation seed ``seed``: 10_000_000 + 100_000 seed + i."""
-    if not (0 <= seed and 0 <= n <= 100_000):
-        raise ValueError(f"evaluation needs seed >= 0 and 0 <= episodes <= 100000, got {seed}, {n}")
-    s = [EVAL_SEED_BASE + 100_000 * seed + i for i in range(n)]
-    assert all(x >= EVAL_SEED_BASE for x in s)
-    return s
-
-
-def validation_seeds(seed: int, n: int) -> List[int]:
-    """Reset seeds of periodic evaluation during training: 5_000_000 + 10_000 (seed % 500) + i."""
-    if not 0 <= n <= 10_000:
-        raise ValueError(f"validation episodes must be in [0, 10000], got {n}")
-    s = [VALID_SEED_BASE + 10_000 * (seed % 500) + i for i in range(n)]
-    assert all(VALID_SEED_BASE <= x < EVAL_SEED_BASE for x in s)
-    return s
-
-
-def check_train_seed(seed: int) -> int:
-    """Training / tuning seeds must lie in [0, TRAIN_SEED_LIMIT) so they never meet eval seeds."""
-    if not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < TRAIN_SEED_LIMIT:
-        raise ValueError(f"training seed must be an int in [0, {TRAIN_SEED_LIMIT}), got {seed!r}")
-    return int(seed)
-
 
 # --------------------------------------------------------------------------------------------------
-# What a policy needs to know about the env
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvInfo:
-    """The parts of an env a reference policy or the evaluator needs (read once from the env)."""
-
-    arm: ArmConfig
-    task: TaskConfig
-    max_obstacles: int
-    obs_dim: int
-    residual: bool
-
-
-def env_info(env: Any) -> EnvInfo:
-    """Read :class:`EnvInfo` from a cc_rl env (any wrapper depth); ValueError if it is not one."""
-    u = getattr(env, "unwrapped", env)
-    sim = getattr(u, "sim", None)
-    if sim is None or not hasattr(sim, "layout"):
-        raise ValueError(f"expected a cc_rl env (cc_rl/TendonArmAvoid-v1 or its residual variant), got {type(u).__name__}")
-    obs_dim = int(np.prod(env.observation_space.shape[-1:]))
-    return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=bool(sim.residual))
-
-
-def _as_batch(obs: np.ndarray, obs_dim: int) -> Tuple[np.ndarray, bool]:
-    o = np.asarray(obs, dtype=np.float64)
-    single = o.ndim == 1
-    if single:
-        o = o[None]
-    if o.ndim != 2 or o.shape[1] != obs_dim:
-        raise ValueError(f"observation must have shape ({obs_dim},) or (n, {obs_dim}), got {np.shape(obs)}")
-    return o, single
+# Policies on the observation (and the oracle on the hidden truth)
 
 
 class PlannerPolicy:
@@ -127,13 +70,11 @@ class PlannerPolicy:
     privileged = False
 
     def __init__(self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "planner") -> None:
-        from cc_rl.envs.core import obs_layout
-
         self.planner = planner
         self.arm = arm
         self.name = name
         self.residual = residual
-        self.obs_dim = max(s.stop for s in obs_layout(max_obstacles, residual).values())
+        self.obs_dim = observation_size(max_obstacles, residual)
         self.max_obstacles = max_obstacles
 
     def _parse(self, o: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -143,14 +84,11 @@ class PlannerPolicy:
         return d["q_hat"], d["goal"], d["obstacle_pos"], d["obstacle_present"]
 
     def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
-        from cc_rl.planner import planner_action
-
-        u = planner_action(q, goal, obs_pos, present, self.planner, self.arm)
-        return np.clip(u / self.arm.max_tendon_speed_m_s, -1.0, 1.0).astype(np.float32)
+        return normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
         """Actions in [-1, 1]^3 for one observation or a batch; SB3 signature (state is ignored)."""
-        o, single = _as_batch(observation, self.obs_dim)
+        o, single = as_batch(observation, self.obs_dim)
         a = self._act(*self._parse(o))
         return (a[0] if single else a), None
 
@@ -189,7 +127,7 @@ class OraclePolicy(PlannerPolicy):
             _privileged_state(e)  # fails early with a clear message
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
-        o, single = _as_batch(observation, self.obs_dim)
+        o, single = as_batch(observation, self.obs_dim)
         if len(o) > len(self.envs):
             raise ValueError(f"oracle got {len(o)} observations but controls {len(self.envs)} env(s)")
         _, goal, obs_pos, present = self._parse(o)
@@ -213,7 +151,7 @@ class ZeroPolicy:
         self.obs_dim = obs_dim
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
-        o, single = _as_batch(observation, self.obs_dim)
+        o, single = as_batch(observation, self.obs_dim)
         a = np.zeros((len(o), 3), dtype=np.float32)
         return (a[0] if single else a), None
 
@@ -239,10 +177,8 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
         info = env_info(env)
         arm, k, dim, residual = info.arm, info.max_obstacles, info.obs_dim, info.residual
     else:
-        from cc_rl.envs.core import obs_layout
-
         arm, k, residual = ArmConfig(), 1, False
-        dim = max(s.stop for s in obs_layout(k).values())
+        dim = observation_size(k, residual)
     if name in ("paper", "tip-only", "tuned"):
         return PlannerPolicy(base_planner_config(name), arm, k, residual, name)
     if name == "zero":
@@ -296,15 +232,9 @@ def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int
     """
     import gymnasium as gym
 
-    import cc_rl  # noqa: F401  (registers the envs)
-    from cc_rl.metrics import run_episodes
-
-    check_train_seed(seed)
-    seeds = [100_000 * (seed % 10) + i for i in range(episodes)]
-    for s in seeds:
-        check_train_seed(s)
+    seeds = tuning_seeds(seed, episodes)
     cands = sample_candidates(n_candidates, seed)
-    envs = {sc: [gym.make("cc_rl/TendonArmAvoid-v1", scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
+    envs = {sc: [gym.make(ENV_ID, scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
     board = []
     t0 = time.time()
     for ci, cand in enumerate(cands):

@@ -1,7 +1,7 @@
 """Stable-Baselines3 glue for cc_rl: the benchmark's evaluation callback, residual-learning helpers.
 
 * :class:`BenchmarkEvalCallback` — every ``eval_freq`` environment steps, runs ``n_eval_episodes``
-  held-out VALIDATION episodes (reset seeds from :func:`cc_rl.policies.validation_seeds`, disjoint
+  held-out VALIDATION episodes (reset seeds from :func:`cc_rl.seeds.validation_seeds`, disjoint
   from training and test seeds) and logs the benchmark's metrics to the SB3 logger / tensorboard:
   ``eval/success_rate``, ``eval/collision_rate``, ``eval/mean_min_clearance_m``, ``eval/mean_reward``,
   ``eval/mean_cost``, ``eval/mean_ep_length``. Saves ``best_model.zip`` on the best
@@ -30,7 +30,8 @@ from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 
 from cc_rl.cli import write_atomic
-from cc_rl.metrics import records_summary, run_episodes
+from cc_rl.metrics import records_summary
+from cc_rl.rollout import run_episodes
 
 
 class _PolicyWarmup:

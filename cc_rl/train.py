@@ -19,7 +19,7 @@ Each run writes ``<log-folder>/<algo>/<scenario>_<residual|direct>_seed<k>/``:
 
 Seeds: ``--seed k`` (0 <= k < 1e6) seeds SB3 and the training envs (env i: reset seed k + i, then its own
 rng); validation uses reset seeds 5_000_000 + 10_000 (k % 500) + i; ``evaluate.py`` uses
-10_000_000 + 100_000 seed + i. The three ranges never meet (asserted in ``cc_rl.policies``).
+10_000_000 + 100_000 seed + i. The three ranges never meet (asserted in :mod:`cc_rl.seeds`).
 
 Residual learning (default, env ``cc_rl/TendonArmAvoidResidual-v1``): the agent outputs a residual
 ``r`` and the env applies ``clip(planner + residual_scale * r)``. Two traps are handled by the YAML
@@ -217,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve(args: argparse.Namespace) -> Dict[str, Any]:
     """Validate the arguments and resolve the full run configuration (json-able except policy_kwargs)."""
-    from cc_rl.policies import check_train_seed
+    from cc_rl.seeds import check_train_seed
     from cc_rl.scenarios import SCENARIOS
 
     algo = args.algo.lower()
@@ -368,7 +368,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import stable_baselines3
     from stable_baselines3.common.callbacks import CallbackList
     from cc_rl.checkpoints import AtomicCheckpointCallback, RunLock, checkpoints, model_path, save_checkpoint
-    from cc_rl.policies import validation_seeds
+    from cc_rl.seeds import validation_seeds
     from cc_rl.sb3 import OFF_POLICY, BenchmarkEvalCallback, algo_classes, save_atomic, write_json_atomic
 
     th.set_num_threads(max(1, cfg["num_threads"]))

@@ -485,7 +485,7 @@ class _RandomPolicy:
 
 
 def _rollout_records(scenario, policy_name, seeds, env_id=ENV_ID):
-    from cc_rl.metrics import run_episodes
+    from cc_rl.rollout import run_episodes
     from cc_rl.policies import ZeroPolicy, make_policy
 
     envs = [gym.make(env_id, scenario=scenario) for _ in range(len(seeds))]
