@@ -10,11 +10,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-import evaluate  # noqa: E402
+import cc_rl.evaluate as evaluate
+from cc_rl import metrics, policies
 
-from cc_rl import metrics, policies  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_baseline_run_writes_documented_schema(tmp_path):
@@ -130,8 +129,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_
 # evaluate.py killed (SIGKILL) in the middle of its plots: after the first figure is on disk.
 _KILLED_WHILE_PLOTTING = """
 import os, signal, sys
-sys.path.insert(0, sys.argv[1])
-import evaluate
+import cc_rl.evaluate as evaluate
 savefig = evaluate._savefig
 def dying_savefig(fig, path):
     savefig(fig, path)

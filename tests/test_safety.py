@@ -213,8 +213,7 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
         assert replay.update(jc) == pytest.approx(logged, rel=1e-6)  # float32 in tensorboard
     assert replay.value == m2.lagrange.value
 
-    sys.path.insert(0, str(ROOT))
-    import evaluate
+    import cc_rl.evaluate as evaluate
 
     out = tmp_path / "ev"  # evaluate.py loads a ppo-lag model like the others
     assert evaluate.main(["--policy", str(run / "final_model.zip"), "--scenario", "transient", "--episodes", "2", "--no-plots",

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cc_rl.train as train
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-import train  # noqa: E402
 
 FAST = {
     "sac": ["learning_starts:64", "batch_size:32", "buffer_size:2000", "policy_kwargs:{net_arch: [32, 32]}"],
