@@ -45,7 +45,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 from numba import njit
 
-from cc_rl import _numba_cache
+from cc_rl import ENV_ID, _numba_cache
 from cc_rl.config import ArmConfig, base_planner_config
 from cc_rl.envs.core import body_clearance, decode_observation, jacobian_tuple
 from cc_rl.planner import normalized_action
@@ -204,7 +204,7 @@ def privileged_state(env: Any) -> Dict[str, Any]:
     u = getattr(env, "unwrapped", env)
     sim, spec = getattr(u, "sim", None), getattr(u, "episode", None)
     if sim is None or spec is None or getattr(sim, "num_envs", 1) != 1:
-        raise ValueError("the privileged MPC needs single cc_rl envs (cc_rl/TendonArmAvoid-v1) after reset()")
+        raise ValueError(f"the privileged MPC needs single cc_rl envs ({ENV_ID}) after reset()")
     return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "tendon_distance_m": float(sim.true_tendon_distance_m[0]),
             "length_scale": float(sim.true_length_scale[0]), "step": int(sim.step_count[0]),
             "obstacle_path": np.asarray(spec.obstacle_pos, dtype=np.float64)}
@@ -217,7 +217,7 @@ class MPCPolicy:
     def __init__(self, config: MPCConfig = MPCConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False,
                  privileged: bool = False, envs: Optional[Sequence[Any]] = None, name: Optional[str] = None) -> None:
         if residual:
-            raise ValueError("the MPC is a direct controller: use it on cc_rl/TendonArmAvoid-v1, not the residual env")
+            raise ValueError(f"the MPC is a direct controller: use it on {ENV_ID}, not the residual env")
         self.config, self.arm, self.max_obstacles, self.residual = config, arm, max_obstacles, residual
         self.privileged = privileged
         self.name = name or ("mpc-oracle" if privileged else "mpc")

@@ -106,7 +106,7 @@ def _privileged_state(env: Any) -> Dict[str, np.ndarray]:
         return {"q_true": np.asarray(st["q_true"], dtype=np.float64), "obstacle_pos": np.asarray(st["obstacle_pos"], dtype=np.float64)}
     sim = getattr(u, "sim", None)
     if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
-        raise ValueError("oracle policy needs single cc_rl envs exposing their hidden state (cc_rl/TendonArmAvoid-v1)")
+        raise ValueError(f"oracle policy needs single cc_rl envs exposing their hidden state ({ENV_ID})")
     return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "obstacle_pos": np.array(sim.true_obstacle_pos[0], dtype=np.float64)}
 
 

@@ -17,6 +17,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from cc_rl import ENV_ID
 from cc_rl.config import ArmConfig, TaskConfig
 from cc_rl.metrics import EpisodeAccumulator
 
@@ -37,7 +38,7 @@ def env_info(env: Any) -> EnvInfo:
     u = getattr(env, "unwrapped", env)
     sim = getattr(u, "sim", None)
     if sim is None or not hasattr(sim, "layout"):
-        raise ValueError(f"expected a cc_rl env (cc_rl/TendonArmAvoid-v1 or its residual variant), got {type(u).__name__}")
+        raise ValueError(f"expected a cc_rl env ({ENV_ID} or its residual variant), got {type(u).__name__}")
     # the size the policy is given (the outermost wrapper's, e.g. an observation ablation), not the layout's
     obs_dim = int(np.prod(env.observation_space.shape[-1:]))
     return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=bool(sim.residual))
