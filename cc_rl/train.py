@@ -217,8 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve(args: argparse.Namespace) -> Dict[str, Any]:
     """Validate the arguments and resolve the full run configuration (json-able except policy_kwargs)."""
-    from cc_rl.seeds import check_train_seed
     from cc_rl.scenarios import SCENARIOS
+    from cc_rl.seeds import check_train_seed
 
     algo = args.algo.lower()
     if algo not in ALGOS:
@@ -368,8 +368,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     import stable_baselines3
     from stable_baselines3.common.callbacks import CallbackList
     from cc_rl.checkpoints import AtomicCheckpointCallback, RunLock, checkpoints, model_path, save_checkpoint
-    from cc_rl.seeds import validation_seeds
     from cc_rl.sb3 import OFF_POLICY, BenchmarkEvalCallback, algo_classes, save_atomic, write_json_atomic
+    from cc_rl.seeds import validation_seeds
 
     th.set_num_threads(max(1, cfg["num_threads"]))
     run_dir = run_dir_for(args.log_folder, cfg["algo"], cfg["scenario"], cfg["residual"], cfg["seed"])
