@@ -12,7 +12,7 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
    and on threads), plus BatchSim buffer bytes per env (target >= 1,000,000 env-steps/s at N = 4096
    with autoreset; the kernel alone is reported beside it), one episode draw (the compiled sampler
    vs its numpy reference) and the ceiling both put on the autoreset rate;
-3. one EKF update (predict + update with a reading): ours (numba ``core.ekf_point`` in a compiled loop)
+3. one EKF update (predict + update with a reading): ours (numba ``cc_rl._nb.ekf.ekf_point`` in a compiled loop)
    vs filterpy's ``ExtendedKalmanFilter`` (:class:`cc_rl.estimation.PaperEKF`);
 4. stepping through SB3's ``VecEnv`` at ``n_envs`` = 16: :class:`cc_rl.sb3_vec_env.CCRLVecEnv` vs
    ``DummyVecEnv`` and ``SubprocVecEnv`` over single envs (``make_vec_env``, Monitor-wrapped), and
@@ -35,7 +35,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-ENV_ID = "cc_rl/TendonArmAvoid-v1"
+from cc_rl import ENV_ID
 
 
 def _rate(fn: Callable[[], int], min_time: float, min_calls: int = 3) -> float:
@@ -189,8 +189,8 @@ def bench_ekf(n_updates: int) -> Tuple[float, float]:
     from numba import njit
 
     from cc_rl import kinematics
+    from cc_rl._nb.ekf import ekf_point
     from cc_rl.config import ArmConfig, EKFConfig
-    from cc_rl.envs import core
     from cc_rl.estimation import PaperEKF
 
     arm, ekf = ArmConfig(), EKFConfig()
@@ -202,7 +202,7 @@ def bench_ekf(n_updates: int) -> Tuple[float, float]:
     @njit(cache=False)
     def loop(x, P, us, ys, dt, qq, r, d):  # pragma: no cover - compiled
         for t in range(us.shape[0]):
-            core.ekf_point(x, P, us[t, 0], us[t, 1], us[t, 2], True, ys[t, 0], ys[t, 1], ys[t, 2], dt, qq, r, d)
+            ekf_point(x, P, us[t, 0], us[t, 1], us[t, 2], True, ys[t, 0], ys[t, 1], ys[t, 2], dt, qq, r, d)
 
     def ours() -> float:
         x, P = q.copy(), np.eye(3) * ekf.p0_m2
@@ -335,7 +335,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import numba
 
     import cc_rl  # noqa: F401
-    from cc_rl.envs import core
+    from cc_rl.envs import threads
 
     results: List[Tuple[str, bool, str]] = []
     print(f"cc_rl.bench  ({'tiny' if args.tiny else 'quick' if args.quick else 'full'}; python {sys.version.split()[0]}, "
@@ -376,7 +376,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     # draw; split perfectly over the threads with no other overhead, the rate is n / (kernel + sampling).
     t_kernel = 1.0 / big["kernel_serial"]
     t_draw = 1e-3 * smp["ms_fast"] / big["ep_len"]
-    n_thr = core.available_cores() if nb >= core.AUTO_PARALLEL_MIN_ENVS else 1
+    n_thr = threads.available_cores() if nb >= threads.AUTO_PARALLEL_MIN_ENVS else 1
     print(f"   N={nb} autoreset ceiling: {1e6 * t_kernel:.2f} us kernel + {1e6 * t_draw:.2f} us sampling ({smp['ms_fast']:.3f} ms "
           f"per {big['ep_len']:.0f}-step episode) per env-step, on {n_thr} thread(s) with perfect scaling and no other "
           f"overhead: {n_thr / (t_kernel + t_draw) / 1e6:.2f} M env-steps/s (the kernel alone scaled "

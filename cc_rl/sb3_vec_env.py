@@ -38,7 +38,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 
 from cc_rl import _numba_cache
 from cc_rl import ENV_ID, RESIDUAL_ENV_ID
+from cc_rl._nb.layouts import I_COST, I_SUCC
 from cc_rl.envs import core
+from cc_rl.envs.layout import info_columns
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
@@ -46,22 +48,6 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 __all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
 
 _ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
-# key -> (column in BatchSim._info, width, as bool)
-_COLS = {
-    "cost": (core.I_COST, 1, False),
-    "is_success": (core.I_SUCC, 1, True),
-    "clearance_m": (core.I_CLEAR, 1, False),
-    "collided": (core.I_COLL, 1, True),
-    "ever_collided": (core.I_EVER, 1, True),
-    "tip_error_m": (core.I_TIPERR, 1, False),
-    "est_tendon_error_m": (core.I_ESTQ, 1, False),
-    "est_tip_error_m": (core.I_ESTTIP, 1, False),
-    "action": (core.I_ACT, 3, False),
-    "base_action": (core.I_BASE, 3, False),
-    "residual_action": (core.I_RESID, 3, False),
-}
-
-
 @njit(cache=True, nogil=True)
 def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
     """rews = float32(reward), dones = terminated | truncated, the episode return/length sums, and the
@@ -74,8 +60,8 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
         d = flags[i, 0] or flags[i, 1]
         dones[i] = d
         n_done += d
-        cost[i] = info[i, core.I_COST]
-        success[i] = info[i, core.I_SUCC] > 0.5
+        cost[i] = info[i, I_COST]
+        success[i] = info[i, I_SUCC] > 0.5
     return n_done
 
 
@@ -83,7 +69,7 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
 def _step_collect(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work,
                   ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
     """The serial step kernel then :func:`_after_step`, in one call: ``(bad action index or -1, n_done)``."""
-    bad = core._step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work)
+    bad = core.step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work)
     if bad >= 0:
         return bad, 0
     return -1, _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
@@ -129,7 +115,8 @@ class CCRLVecEnv(VecEnv):
             raise ValueError(f"venv must be a TendonArmAvoidVectorEnv, got {type(venv).__name__}")
         self.venv = venv
         self.sim = venv.sim
-        valid = [k for k in _COLS if self.sim.residual or k not in ("base_action", "residual_action")]
+        self._cols = {key: (c, w, as_bool) for key, c, w, as_bool in info_columns(self.sim.residual)}
+        valid = list(self._cols)
         keys = valid if info_keys == "all" else list(info_keys)
         bad = [k for k in keys if k not in valid]
         if bad:
@@ -147,7 +134,7 @@ class CCRLVecEnv(VecEnv):
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
         sim = self.sim  # the buffers live as long as the sim (pickling keeps them shared)
-        self._collect_args = (self._actions, *sim._bufs, sim._no_skip, sim._work,
+        self._collect_args = (self._actions, *sim.step_all_args(),
                               self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ)
         self._t0 = time.time()
         self._needs_reset = True
@@ -178,12 +165,12 @@ class CCRLVecEnv(VecEnv):
         self._actions[:] = a.reshape(self._actions.shape)
 
     def _infos(self, rows: Optional[np.ndarray] = None) -> List[Dict[str, Any]]:
-        info = self.sim._info if rows is None else self.sim._info[rows]
+        info = self.sim.info if rows is None else self.sim.info[rows]
         if self._default_keys:
-            return _cost_success_infos(info[:, core.I_COST], info[:, core.I_SUCC] > 0.5)
+            return _cost_success_infos(info[:, I_COST], info[:, I_SUCC] > 0.5)
         cols = []
         for k in self.info_keys:
-            c, w, as_bool = _COLS[k]
+            c, w, as_bool = self._cols[k]
             if w == 1:
                 cols.append((info[:, c] > 0.5).tolist() if as_bool else info[:, c].tolist())
             else:
@@ -195,7 +182,7 @@ class CCRLVecEnv(VecEnv):
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
         sim = self.sim
-        flags = sim._flags
+        flags = sim.flags
         rews, dones, cost, succ = self._rews, self._dones, self._cost, self._succ
         # step_async filled self._actions (float64, (N, 3)). Then: rewards as float32 (before any reset
         # zeroes an ended env's), dones, Monitor's sums, the default infos' values.
@@ -204,8 +191,8 @@ class CCRLVecEnv(VecEnv):
             if bad >= 0:
                 raise ValueError(f"action of env {bad} is not finite: {self._actions[bad].tolist()}")
         else:
-            sim._advance(self._actions)
-            n_done = _after_step(sim.reward, flags, sim._info, self._ep_ret, self._ep_len, rews, dones, cost, succ)
+            sim.advance(self._actions)
+            n_done = _after_step(sim.reward, flags, sim.info, self._ep_ret, self._ep_len, rews, dones, cost, succ)
         obs = sim.obs.copy()
         infos = _cost_success_infos(cost, succ) if self._default_keys else self._infos()
         rews, dones = rews.copy(), dones.copy()

@@ -67,7 +67,7 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 
 # How :func:`sample_episode` is fast (it returns exactly what the plain reference code
 # :func:`_sample_once` + :func:`_reject_reason` returns -- same specs bit for bit, same rng use):
-# * one compiled kernel, :func:`_sample_nb`, draws and judges every attempt; numba's Generator methods
+# * one compiled kernel, :func:`sample_nb`, draws and judges every attempt; numba's Generator methods
 #   are numpy's, so its rng calls (the reference's, in the same order) give the same numbers; the
 #   noise, last in each attempt, comes from :mod:`cc_rl._pcg64` (numpy's PCG64 and ziggurat, the same
 #   numbers) after the attempt is judged: a rejected attempt's noise is only counted;
@@ -1015,7 +1015,7 @@ def _skip_noise(rng, native, state_addr, T, K):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard, native_next64):
+def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard, native_next64):
     """Draw until accepted: the reference's rng calls and values (module note). Returns
     ``(status, f, pos, vel, tip_noise, reading_missing, pos_noise, vel_noise, counts)`` with ``f``
     laid out as _F_*, noises already scaled (absent slots zero), ``counts`` the rejections per
@@ -1241,9 +1241,22 @@ class EpisodeSampler:
         sp[_SP_VSTEP] = arm.max_tendon_speed_m_s * arm.dt_s  # as _certificate_reference's
         return sp
 
+    @property
+    def kernel_args(self) -> Tuple[Any, ...]:
+        """The arguments of the compiled sampler after ``(rng, ...)`` minus ``T, K``: ``(params, grid,
+        grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard, native_next64)`` (what
+        :func:`cc_rl.envs.core.sample_and_load` takes; the guard read now)."""
+        return (self.params, self.grid, self.grid_bodies, self.grid_spheres, self.xi_body, self.xi_avoid, self.t,
+                _GUARD_M, self.native_next64)
+
+    def draw_into(self, sim: Any, i: int, rng: Any) -> int:
+        """Draw arm ``i``'s next episode from ``rng`` straight into ``sim`` (a BatchSim for this T and K):
+        :meth:`cc_rl.envs.batch_sim.BatchSim.load_sampled`, whose status it returns."""
+        return sim.load_sampled(i, rng, self)
+
     def draw(self, rng: np.random.Generator) -> Tuple[int, Tuple[np.ndarray, ...]]:
         """The kernel's ``(status, (f, pos, vel, tip_noise, missing, pos_noise, vel_noise, counts))``."""
-        out = _sample_nb(rng, self.params, self.T, self.K, self.grid, self.grid_bodies, self.grid_spheres,
+        out = sample_nb(rng, self.params, self.T, self.K, self.grid, self.grid_bodies, self.grid_spheres,
                          self.xi_body, self.xi_avoid, self.t, _GUARD_M, self.native_next64)
         return out[0], out[1:]
 

@@ -36,7 +36,7 @@ in [-1, 1]^3, ``r = (target - base) / 2`` applies any target action. Tendon spee
 ``Box(low, high, (28 + 12 K [+ 3 residual],), float32)`` with ``K = max_obstacles``: 64 entries
 (direct) or 67 (residual) with the default ``K = 3``. Every entry is of order 1 through the FIXED scale
 below (no running statistics: the env is stationary and reproducible); values are clipped to the
-bounds. Layout: :func:`cc_rl.envs.core.obs_layout`; :func:`cc_rl.envs.core.decode_observation`
+bounds. Layout: :func:`cc_rl.envs.layout.obs_layout`; :func:`cc_rl.envs.layout.decode_observation`
 turns an observation back into SI units.
 
 | index | name | scale | bounds | meaning |
@@ -149,7 +149,7 @@ from gymnasium import spaces
 
 from cc_rl import scenarios as _scenarios
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
-from cc_rl.envs import core
+from cc_rl.envs.batch_sim import BatchSim
 
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
 
@@ -226,7 +226,7 @@ def resolve_config(config: Optional[Mapping[str, Any]] = None, **kwargs: Any) ->
 
 
 class SimSetup:
-    """A resolved configuration and the :class:`~cc_rl.envs.core.BatchSim` built from it.
+    """A resolved configuration and the :class:`~cc_rl.envs.batch_sim.BatchSim` built from it.
 
     The ONE config -> BatchSim builder shared by the single env and the batched VectorEnv
     (:func:`build_sim`). Attributes: ``config`` (resolved dict), ``scenario``, ``arm``, ``sensor``,
@@ -253,7 +253,7 @@ class SimSetup:
         exact fallback)."""
         bitgen = rng.bit_generator
         src = (type(bitgen), bitgen.state)
-        if self.sim.load_sampled(i, rng if rngs is None else rngs, self.sampler) == 0:
+        if self.sampler.draw_into(self.sim, i, rng if rngs is None else rngs) == 0:
             return src
         bitgen.state = src[1]  # the kernel could not decide alone: the sampler's exact fallback
         spec = self.sample_episode(rng)
@@ -288,7 +288,7 @@ def build_sim(
     """Resolve ``config`` then ``kwargs`` over :func:`default_config` (with the variant's default
     ``residual_scale``; ``variant`` = :class:`TendonArmAvoidEnv` (default) or
     :class:`TendonArmAvoidResidualEnv`), validate, and build a ``BatchSim(num_envs)``.
-    ``sim_kwargs`` go to :class:`~cc_rl.envs.core.BatchSim` (e.g. ``parallel``)."""
+    ``sim_kwargs`` go to :class:`~cc_rl.envs.batch_sim.BatchSim` (e.g. ``parallel``)."""
     variant = TendonArmAvoidEnv if variant is None else variant
     cfg = default_config()
     cfg["residual_scale"] = variant._default_residual_scale
@@ -310,7 +310,7 @@ def build_sim(
         base = PlannerConfig()
     planner = dataclasses.replace(base_planner_config(base), **explicit_planner)
     task = from_dict(TaskConfig, cfg["task"])
-    sim = core.BatchSim(
+    sim = BatchSim(
         num_envs, arm, sensor, ekf, planner, task,
         max_obstacles=cfg["max_obstacles"], n_body_points=cfg["n_body_points"], residual_scale=cfg["residual_scale"],
         **sim_kwargs,
@@ -390,7 +390,7 @@ class TendonArmAvoidEnv(gym.Env):
             raise ValueError(f"action must be finite, got {np.asarray(action).tolist()}; the state is unchanged") from None
         if self.render_mode == "human":
             self.render()
-        flags = sim._flags[0]
+        flags = sim.flags[0]
         return sim.obs[0].copy(), float(sim.reward[0]), bool(flags[0]), bool(flags[1]), sim.info_dict(0)
 
     # ------------------------------------------------------------------ rendering
@@ -399,19 +399,7 @@ class TendonArmAvoidEnv(gym.Env):
             from cc_rl.envs.render import Renderer  # lazy: matplotlib only when rendering
 
             self._renderer = Renderer(self.arm)
-        sim = self.sim
-        return self._renderer.render(
-            q_true=sim.true_q[0].copy(),
-            q_hat=sim.q_hat[0].copy(),
-            psp_hat=sim.obs[0, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64) * core.POS_SCALE_M,
-            obstacle_pos=sim.true_obstacle_pos[0],
-            obstacle_radius=sim.obstacle_radius[0].copy(),
-            obstacle_present=sim.obstacle_present[0].copy(),
-            goal=sim.goal[0].copy(),
-            true_tendon_distance_m=float(sim.true_tendon_distance_m[0]),
-            true_length_scale=float(sim.true_length_scale[0]),
-            readout=self._readout(),
-        )
+        return self._renderer.render(**self.sim.render_state(0), readout=self._readout())
 
     def _readout(self) -> str:
         """The frame's text: time, the true body's clearance (mm) and tip error (mm), collision so far."""

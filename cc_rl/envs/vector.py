@@ -1,4 +1,4 @@
-"""Batched ``gymnasium.vector.VectorEnv`` of TendonArmAvoid over ONE :class:`~cc_rl.envs.core.BatchSim`.
+"""Batched ``gymnasium.vector.VectorEnv`` of TendonArmAvoid over ONE :class:`~cc_rl.envs.batch_sim.BatchSim`.
 
 ``gymnasium.make_vec("cc_rl/TendonArmAvoid-v1", num_envs=N, **env_kwargs)`` returns
 :class:`TendonArmAvoidVectorEnv` (``...Residual-v1`` -> :class:`TendonArmAvoidResidualVectorEnv`);
@@ -14,8 +14,8 @@ the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
   not supported (reset ended envs yourself with ``reset(options={"reset_mask": mask})``);
 * ``copy`` (default True): return copies of the observation/reward/flag buffers; ``False`` returns the
   live BatchSim arrays (overwritten by the next step; faster);
-* ``parallel``: forwarded to :class:`~cc_rl.envs.core.BatchSim` (None = automatic: threads from
-  :data:`~cc_rl.envs.core.AUTO_PARALLEL_MIN_ENVS` envs on; True / False force threads / serial);
+* ``parallel``: forwarded to :class:`~cc_rl.envs.batch_sim.BatchSim` (None = automatic: threads from
+  :data:`~cc_rl.envs.threads.AUTO_PARALLEL_MIN_ENVS` envs on; True / False force threads / serial);
   the threads run the step kernel and share out the episode draws of ended envs; results are
   bit-identical either way.
 
@@ -24,7 +24,7 @@ residual variant, true-body collision check, reward, flags, info) - no Python lo
 the envs whose episode ends are reset: each draws its next episode from its own generator with the
 compiled sampler (:class:`cc_rl.scenarios.EpisodeSampler`, ~0.15 ms: rejection sampling for
 avoidability and ~9,000 noise values per attempt) straight into the BatchSim's buffers
-(:meth:`~cc_rl.envs.core.BatchSim.load_sampled`). At large N these draws cost about as much as the
+(:meth:`~cc_rl.envs.batch_sim.BatchSim.load_sampled`). At large N these draws cost about as much as the
 steps themselves (see ``python -m cc_rl.bench``).
 
 Autoreset (Gymnasium 1.x semantics, ``metadata["autoreset_mode"]``):
@@ -69,33 +69,20 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numba import typed
 
-from cc_rl.envs import core
+from cc_rl.envs import threads
+from cc_rl.envs.batch_sim import BatchSim
+from cc_rl.envs.layout import info_columns
 from cc_rl.scenarios import EpisodeSpec
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
 
 __all__ = ["TendonArmAvoidVectorEnv", "TendonArmAvoidResidualVectorEnv", "info_arrays"]
 
-# (key, first column in BatchSim._info, width, as bool)
-_INFO_COLS = (
-    ("cost", core.I_COST, 1, False),
-    ("is_success", core.I_SUCC, 1, True),
-    ("clearance_m", core.I_CLEAR, 1, False),
-    ("collided", core.I_COLL, 1, True),
-    ("ever_collided", core.I_EVER, 1, True),
-    ("tip_error_m", core.I_TIPERR, 1, False),
-    ("est_tendon_error_m", core.I_ESTQ, 1, False),
-    ("est_tip_error_m", core.I_ESTTIP, 1, False),
-    ("action", core.I_ACT, 3, False),
-)
-_RESIDUAL_COLS = (("base_action", core.I_BASE, 3, False), ("residual_action", core.I_RESID, 3, False))
-
-
-def info_arrays(sim: core.BatchSim, rows: Optional[np.ndarray] = None, mask: Optional[np.ndarray] = None) -> Dict[str, Any]:
+def info_arrays(sim: BatchSim, rows: Optional[np.ndarray] = None, mask: Optional[np.ndarray] = None) -> Dict[str, Any]:
     """Gymnasium vector infos (dict of arrays + ``_key`` masks) from ``sim``'s info buffer.
 
     ``rows``: env indices to take (default all); ``mask``: the ``_key`` mask (default all True; rows
     outside it are zero/False)."""
-    info = sim._info if rows is None else sim._info[rows]
+    info = sim.info if rows is None else sim.info[rows]
     n = info.shape[0]
     if mask is None:
         m = np.ones(n, dtype=bool)
@@ -103,8 +90,7 @@ def info_arrays(sim: core.BatchSim, rows: Optional[np.ndarray] = None, mask: Opt
         m = mask
         info = np.where(mask[:, None], info, 0.0)
     out: Dict[str, Any] = {}
-    cols = _INFO_COLS + (_RESIDUAL_COLS if sim.residual else ())
-    for key, c, w, as_bool in cols:
+    for key, c, w, as_bool in info_columns(sim.residual):
         if w == 1:
             out[key] = info[:, c] > 0.5 if as_bool else info[:, c].copy()
         else:
@@ -156,7 +142,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._rngs: List[Optional[np.random.Generator]] = [None] * N
         # From AUTO_PARALLEL_MIN_ENVS envs on (many resets per step), the same generators also in a
         # numba typed List once every env has one: the kernel takes it ~20x cheaper than a Generator
-        # per call (core._sample_and_load_listed), for ~0.5 s of numba compilation once per process.
+        # per call (core.sample_and_load_listed), for ~0.5 s of numba compilation once per process.
         # Main thread only.
         self._rng_list: Any = None
         # Per env: its current EpisodeSpec, or the (bit generator type, state) it was drawn from (the
@@ -198,7 +184,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
     def _sync_rng_list(self, changed: List[int]) -> None:
         """Keep :attr:`_rng_list` equal to :attr:`_rngs`: rebuilt (~10 us per env) when a generator
         changed, once all envs have one, from AUTO_PARALLEL_MIN_ENVS envs on (else None)."""
-        if self.num_envs < core.AUTO_PARALLEL_MIN_ENVS or any(r is None for r in self._rngs):
+        if self.num_envs < threads.AUTO_PARALLEL_MIN_ENVS or any(r is None for r in self._rngs):
             self._rng_list = None
         elif self._rng_list is None or changed:
             lst = typed.List()
@@ -215,7 +201,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             for i in idx:
                 self._reset_index(i)
         else:
-            core.run_tasks([functools.partial(self._reset_index, i) for i in idx], n)
+            threads.run_tasks([functools.partial(self._reset_index, i) for i in idx], n)
 
     def reset(
         self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None
@@ -285,10 +271,10 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             buf = self._abuf
             buf[:] = a
             buf[mask] = 0.0
-            sim._advance(buf, mask, [functools.partial(self._reset_index, i) for i in np.flatnonzero(mask).tolist()])
+            sim.advance(buf, mask, [functools.partial(self._reset_index, i) for i in np.flatnonzero(mask).tolist()])
         else:
             sim.step(a)
-        done = sim.terminated | sim.truncated  # (not _flags.any(axis=1): ~20x slower at N = 4096)
+        done = sim.terminated | sim.truncated  # (not flags.any(axis=1): ~20x slower at N = 4096)
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             obs, rew, term, trunc = sim.obs.copy(), sim.reward.copy(), sim.terminated.copy(), sim.truncated.copy()
             if done.any():
@@ -318,20 +304,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             from cc_rl.envs.render import Renderer  # lazy: matplotlib only when rendering
 
             self._renderer = Renderer(self.arm)
-        sim = self.sim
-        K = sim.max_obstacles
-        row = min(int(sim._t[i]), sim.max_episode_steps)
-        return self._renderer.render(
-            q_true=sim.true_q[i].copy(),
-            q_hat=sim.q_hat[i].copy(),
-            psp_hat=sim.obs[i, sim.layout["psp_hat"]].reshape(-1, 3).astype(np.float64) * core.POS_SCALE_M,
-            obstacle_pos=sim._ep[i, row, : 3 * K].reshape(K, 3).copy(),
-            obstacle_radius=sim.obstacle_radius[i].copy(),
-            obstacle_present=sim.obstacle_present[i].copy(),
-            goal=sim.goal[i].copy(),
-            true_tendon_distance_m=float(sim._es[i, core.E_TRUED]),
-            true_length_scale=float(sim._es[i, core.E_TRUES]),
-        )
+        return self._renderer.render(**self.sim.render_state(i))
 
     def render(self) -> Optional[Tuple[np.ndarray, ...]]:
         """``rgb_array``: a tuple of (H, W, 3) uint8 frames, one per env (or per ``render_env_indices``)."""

@@ -1,0 +1,142 @@
+"""Compiled distances: point to segment, and the body clearance of an arm to spheres."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from cc_rl import _numba_cache
+from cc_rl._nb.kinematics import SQRT3
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+#: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
+CLEARANCE_NO_OBSTACLE = 1.0
+
+
+@njit(**_JIT)
+def segment_distance2(ax, ay, az, bx, by, bz, px, py, pz):
+    """Squared distance (m^2) from point p to the segment [a, b]."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    wx, wy, wz = px - ax, py - ay, pz - az
+    dot = wx * ex + wy * ey + wz * ez
+    if dot <= 0.0:  # closest to a (also a degenerate segment)
+        return wx * wx + wy * wy + wz * wz
+    ee = ex * ex + ey * ey + ez * ez
+    if dot >= ee:  # closest to b
+        dx, dy, dz = wx - ex, wy - ey, wz - ez
+        return dx * dx + dy * dy + dz * dz
+    t = dot / ee  # interior: the only case that needs a division
+    dx, dy, dz = wx - t * ex, wy - t * ey, wz - t * ez
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(**_JIT)
+def segment_closest(ax, ay, az, bx, by, bz, px, py, pz):
+    """Squared distance (m^2) from point p to the segment [a, b] and the closest point of the segment."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    wx, wy, wz = px - ax, py - ay, pz - az
+    dot = wx * ex + wy * ey + wz * ez
+    ee = ex * ex + ey * ey + ez * ez
+    t = 0.0
+    if dot >= ee:
+        t = 1.0
+    elif dot > 0.0:
+        t = dot / ee
+    cx, cy, cz = ax + t * ex, ay + t * ey, az + t * ez
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    return dx * dx + dy * dy + dz * dz, cx, cy, cz
+
+
+@njit(**_JIT)
+def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
+    """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
+
+    The polyline joins ``n_body`` backbone points at ``xi = j / (n_body - 1)`` of the arm with tendon
+    distance ``d`` and arc length ``scale * mean(q)``. :data:`CLEARANCE_NO_OBSTACLE` if none present.
+
+    Its own fast form of the backbone points, kept on purpose (every step evaluates it, and the
+    recorded episodes depend on its rounding): the same points as
+    :func:`cc_rl._nb.kinematics.position_point` to rounding (~1e-17 m), but NOT the same float
+    operations, so it cannot call it without changing results. The form: with bending vector
+    ``(u, v)``, curvature ``k = |(u, v)|`` and half bend angle ``phi_j = k L_j / 2`` at point j,
+    ``p_j = (u, v) 2 sin^2(phi_j) / k^2, 2 sin(phi_j) cos(phi_j) / k``; ``phi_j = j phi_1``, so the
+    sines/cosines follow by complex multiplication (one sin/cos per call, not per point). Distances
+    are compared squared, one sqrt per obstacle (sqrt is monotone: the same minimum).
+    """
+    n_pres = 0
+    for j in range(K):
+        if present[j] > 0.5:
+            n_pres += 1
+    if n_pres == 0:
+        return CLEARANCE_NO_OBSTACLE
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    S = (scale * lp) / 3.0  # arc length
+    k2 = u * u + v * v
+    straight = not (k2 > 1e-30)
+    h = 0.0
+    ik = 0.0
+    ik2 = 0.0
+    if not straight:
+        k = math.sqrt(k2)
+        h = 0.5 * k * S / (n_body - 1)
+        ik = 2.0 / k
+        ik2 = 2.0 / k2
+    ch, sh = math.cos(h), math.sin(h)
+    inv = 1.0 / (n_body - 1)
+    best = np.inf
+    for g in range(0, K, 4):  # obstacles in groups of 4: each group walks the polyline once
+        p0 = present[g] > 0.5
+        p1 = g + 1 < K and present[g + 1] > 0.5
+        p2 = g + 2 < K and present[g + 2] > 0.5
+        p3 = g + 3 < K and present[g + 3] > 0.5
+        if not (p0 or p1 or p2 or p3):
+            continue
+        o0x, o0y, o0z = (opos[3 * g], opos[3 * g + 1], opos[3 * g + 2]) if p0 else (0.0, 0.0, 0.0)
+        o1x, o1y, o1z = (opos[3 * g + 3], opos[3 * g + 4], opos[3 * g + 5]) if p1 else (0.0, 0.0, 0.0)
+        o2x, o2y, o2z = (opos[3 * g + 6], opos[3 * g + 7], opos[3 * g + 8]) if p2 else (0.0, 0.0, 0.0)
+        o3x, o3y, o3z = (opos[3 * g + 9], opos[3 * g + 10], opos[3 * g + 11]) if p3 else (0.0, 0.0, 0.0)
+        d0 = d1 = d2 = d3 = np.inf
+        cm, sm = 1.0, 0.0
+        ax, ay, az = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
+        for m in range(1, n_body):
+            if straight:
+                bx, by, bz = 0.0, 0.0, S * (m * inv)
+            else:
+                c_new = cm * ch - sm * sh
+                sm = sm * ch + cm * sh
+                cm = c_new
+                lat = sm * sm * ik2
+                bx, by, bz = u * lat, v * lat, sm * cm * ik
+            if p0:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o0x, o0y, o0z)
+                if e < d0:
+                    d0 = e
+            if p1:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o1x, o1y, o1z)
+                if e < d1:
+                    d1 = e
+            if p2:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o2x, o2y, o2z)
+                if e < d2:
+                    d2 = e
+            if p3:
+                e = segment_distance2(ax, ay, az, bx, by, bz, o3x, o3y, o3z)
+                if e < d3:
+                    d3 = e
+            ax, ay, az = bx, by, bz
+        if p0:
+            best = min(best, math.sqrt(d0) - radius[g] - body_r)
+        if p1:
+            best = min(best, math.sqrt(d1) - radius[g + 1] - body_r)
+        if p2:
+            best = min(best, math.sqrt(d2) - radius[g + 2] - body_r)
+        if p3:
+            best = min(best, math.sqrt(d3) - radius[g + 3] - body_r)
+    return best

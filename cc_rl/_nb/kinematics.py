@@ -1,0 +1,135 @@
+"""Compiled backbone point and Jacobian (docs/model.md §1); the numpy reference is :mod:`cc_rl.kinematics`.
+
+Two compiled forms of ``p(q, xi)``, on purpose:
+
+* :func:`position_point` -- the one used by the step, the planner, the EKF and the sampler's
+  accept/reject decisions (:func:`true_points`); equal to the reference to rounding (~1e-16 m);
+* :func:`position_exact` -- the reference's float operations in its order (libm ``pow``, its
+  ``sin(y) / y`` forms), so bit for bit equal to ``kinematics.position``: the sampler STORES its
+  values (episode start lines, goals), which must be the numpy reference's exactly.
+
+(:func:`cc_rl._nb.geometry.body_clearance` has a third, faster form of the same points along a
+polyline; see there.)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from cc_rl import _numba_cache
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT_SAMPLER = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
+SQRT3 = math.sqrt(3.0)
+#: Below this ``w = theta^2`` the series of g1, g2 (as ``kinematics._SERIES_W``).
+SERIES_W = 1e-2
+_TWO_PI = 2.0 * np.pi
+
+
+@njit(**_JIT)
+def _g(w):
+    """g1 = (1 - cos th)/th^2, g2 = sin th/th and their w-derivatives, w = th^2 (as kinematics._g)."""
+    if w < SERIES_W:
+        g1 = 0.5 - w / 24.0 + w**2 / 720.0 - w**3 / 40320.0
+        g2 = 1.0 - w / 6.0 + w**2 / 120.0 - w**3 / 5040.0
+        dg1 = -1.0 / 24.0 + w / 360.0 - w**2 / 13440.0 + w**3 / 907200.0
+        dg2 = -1.0 / 6.0 + w / 60.0 - w**2 / 1680.0 + w**3 / 90720.0
+    else:
+        th = math.sqrt(w)
+        st, ct = math.sin(th), math.cos(th)
+        h = 0.5 * th
+        sh = math.sin(h) / h
+        g1 = 0.5 * sh * sh
+        g2 = st / th
+        dg1 = (th * st - 2.0 * (1.0 - ct)) / (2.0 * th**4)
+        dg2 = (th * ct - st) / (2.0 * th**3)
+    return g1, g2, dg1, dg2
+
+
+@njit(**_JIT)
+def position_point(l1, l2, l3, xi, d, scale):
+    """Backbone point ``p(q, xi)`` (m) of an arm with tendon distance ``d`` and arc length
+    ``scale * mean(q)``; equals ``kinematics.position(scale * q, xi, d)``."""
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = xi * (scale * lp) / 3.0
+    g1, g2, _, _ = _g((u * u + v * v) * L * L)
+    lat = L * L * g1
+    return u * lat, v * lat, L * g2
+
+
+@njit(**_JIT)
+def jacobian_tuple(l1, l2, l3, xi, d):
+    """``J(q, xi) = dp/dq`` as a row-major 9-tuple (kept in registers by callers); mirrors
+    ``kinematics.jacobian``."""
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = xi * lp / 3.0
+    k2 = u * u + v * v
+    g1, g2, dg1, dg2 = _g(k2 * L * L)
+    L2 = L * L
+    c_uv = 2.0 * L2 * L2 * dg1
+    a00 = L2 * g1 + u * u * c_uv
+    a10 = u * v * c_uv
+    a20 = 2.0 * u * L2 * L * dg2
+    a01 = u * v * c_uv
+    a11 = L2 * g1 + v * v * c_uv
+    a21 = 2.0 * v * L2 * L * dg2
+    lat_L = 2.0 * L * g1 + 2.0 * k2 * L2 * L * dg1
+    a02 = u * lat_L
+    a12 = v * lat_L
+    a22 = g2 + 2.0 * k2 * L2 * dg2
+    inv = 1.0 / lp
+    cu = (SQRT3 / d) * inv
+    cv = (1.0 / d) * inv
+    # rows of d(u, v, L)/dq
+    du0, du1, du2 = -u * inv, cu - u * inv, -cu - u * inv
+    dv0, dv1, dv2 = -2.0 * cv - v * inv, cv - v * inv, cv - v * inv
+    dL = xi / 3.0
+    return (
+        a00 * du0 + a01 * dv0 + a02 * dL, a00 * du1 + a01 * dv1 + a02 * dL, a00 * du2 + a01 * dv2 + a02 * dL,
+        a10 * du0 + a11 * dv0 + a12 * dL, a10 * du1 + a11 * dv1 + a12 * dL, a10 * du2 + a11 * dv2 + a12 * dL,
+        a20 * du0 + a21 * dv0 + a22 * dL, a20 * du1 + a21 * dv1 + a22 * dL, a20 * du2 + a21 * dv2 + a22 * dL,
+    )
+
+
+@njit(**_JIT_SAMPLER)
+def true_points(q, xi, d, scale, out):
+    """``out[c, m] = kinematics.position(scale * q[c], xi[m], d)`` (m) for configurations ``q`` (C, 3)
+    and backbone coordinates ``xi`` (M,), by :func:`position_point` (to ~1e-16 m; the sampler takes
+    decisions only from these, see :mod:`cc_rl.scenarios.compiled`)."""
+    for c in range(q.shape[0]):
+        l1, l2, l3 = q[c, 0] * scale, q[c, 1] * scale, q[c, 2] * scale
+        for m in range(xi.shape[0]):
+            out[c, m, 0], out[c, m, 1], out[c, m, 2] = position_point(l1, l2, l3, xi[m], d, 1.0)
+
+
+@njit(**_JIT_SAMPLER)
+def position_exact(l1, l2, l3, xi, d, two, three, out):
+    """``kinematics.position((l1, l2, l3), xi, d)`` for one configuration and a scalar xi, with the same
+    float operations as its numpy scalar path, so bit for bit; ``two, three`` = 2.0, 3.0 passed at run
+    time (numba folds ``pow(w, 2.0)`` into ``w * w``; numpy scalars call libm ``pow``, which differs in ~1e-3 of cases)."""
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = xi * lp / 3.0
+    w = (u * u + v * v) * L * L
+    if w < SERIES_W:
+        w2, w3 = math.pow(w, two), math.pow(w, three)
+        g1 = 0.5 - w / 24.0 + w2 / 720.0 - w3 / 40320.0
+        g2 = 1.0 - w / 6.0 + w2 / 120.0 - w3 / 5040.0
+    else:
+        ts = math.sqrt(w)
+        y = np.pi * (ts / _TWO_PI)
+        g1 = 0.5 * math.pow(math.sin(y) / y, two)
+        y = np.pi * (ts / np.pi)
+        g2 = math.sin(y) / y
+    lat = L * L * g1
+    out[0], out[1], out[2] = u * lat, v * lat, L * g2
