@@ -179,7 +179,7 @@ def bench_sampling(n_episodes: int, episode_steps: int, scenario: str = "random"
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
     for _ in range(m):
-        scenarios._reference_sample(rng, sc, arm, sensor, episode_steps, 3)
+        scenarios.reference_sample(rng, sc, arm, sensor, episode_steps, 3)
     t_ref = (time.perf_counter() - t0) / m
     return {"ms_fast": 1e3 * t_fast, "ms_ref": 1e3 * t_ref, "candidates": 1.0 + rejected / n_episodes}
 

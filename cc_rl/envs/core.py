@@ -60,8 +60,8 @@ from numba import njit
 
 from cc_rl import _compat, _numba_cache
 from cc_rl._nb.ekf import ekf_point
-from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance, segment_closest, segment_distance2
-from cc_rl._nb.kinematics import jacobian_tuple, position_point
+from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance, segment_closest, segment_distance2  # noqa: F401
+from cc_rl._nb.kinematics import jacobian_tuple, position_point  # noqa: F401
 from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     E_GOAL, E_RAD, E_TRUED, E_TRUES, I_ACT, I_BASE, I_CLEAR, I_COLL, I_COST, I_ESTQ, I_ESTTIP, I_EVER,
     I_RESID, I_SUCC, I_TIPERR, N_EPISODE_FIXED, N_INFO, N_PARAMS, N_STATE, P_BODY_R, P_C, P_D, P_DAMP,
@@ -70,7 +70,7 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     S_Y, S_YVALID,
 )
 from cc_rl._nb.layouts import F_D, F_GOAL, F_Q0, F_QHAT0, F_RAD, F_S
-from cc_rl._nb.linalg import dls_apply, inv3_tuple, mm, mm_t, solve3, transpose
+from cc_rl._nb.linalg import dls_apply, inv3_tuple, mm, mm_t, solve3, transpose  # noqa: F401
 from cc_rl._nb.planner import planner_point
 from cc_rl.envs import threads
 from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exported)
@@ -79,8 +79,8 @@ from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exporte
     RADIUS_SCALE_M, SLOT_CENTRE, SLOT_CLEARANCE, SLOT_DIRECTION, SLOT_PRESENT, SLOT_RADIUS, SLOT_VELOCITY, STD_REF_M,
     VEL_SCALE_M_S, decode_observation, obs_bounds, obs_layout,
 )
-from cc_rl.envs.threads import available_cores, prefetch, run_tasks, zeros_huge_pages
-from cc_rl.scenarios import sample_nb
+from cc_rl.envs.threads import available_cores, prefetch, run_tasks, zeros_huge_pages  # noqa: F401 (re-exported)
+from cc_rl.scenarios.compiled import sample_nb
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
