@@ -323,7 +323,7 @@ def test_fast_certificate_matches_the_reference_on_perturbed_specs():
 @pytest.mark.parametrize("name", ["random", "mismatch", "transient"])
 def test_undecided_draws_fall_back_to_the_reference(name, monkeypatch):
     # With a huge guard every compiled decision is 'undecided': the reference judges every draw.
-    monkeypatch.setattr(_S, "_GUARD_M", 0.05)
+    monkeypatch.setattr(_S.compiled, "GUARD_M", 0.05)
     sc = load_scenario(name)
     for seed in range(3):
         a, stats = _S.sample_episode_with_stats(np.random.default_rng(seed), sc, ARM, max_steps=200, max_obstacles=K)
@@ -359,7 +359,7 @@ def test_max_retries_has_a_documented_upper_bound():
 
 
 def test_a_slow_sampler_reports_progress_and_counts_every_rejection(capsys, monkeypatch):
-    monkeypatch.setattr(scenarios, "_PROGRESS_AFTER_S", 0.0)
+    monkeypatch.setattr(scenarios.sampler, "_PROGRESS_AFTER_S", 0.0)
     arm = ArmConfig()
     sampler = scenarios.EpisodeSampler(_impossible(2_500), arm, None, 400)
     with pytest.raises(RuntimeError, match=r"no acceptable episode in 2500 draws") as e:
@@ -377,7 +377,7 @@ def test_chunked_draws_are_the_same_stream_as_one_call(monkeypatch):
     whole = scenarios.EpisodeSampler(sc, arm, None, 400)
     r1 = np.random.default_rng(5)
     a = [whole.sample_with_stats(r1) for _ in range(20)]
-    monkeypatch.setattr(scenarios, "_RETRY_CHUNK", 1)
+    monkeypatch.setattr(scenarios.sampler, "_RETRY_CHUNK", 1)
     r2 = np.random.default_rng(5)
     b = [whole.sample_with_stats(r2) for _ in range(20)]
     assert r1.bit_generator.state == r2.bit_generator.state

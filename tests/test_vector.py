@@ -11,7 +11,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import cc_rl  # noqa: F401  (registers the ids)
 from cc_rl.config import EKFConfig
-from cc_rl.envs import core
+from cc_rl.envs import core, threads
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 from cc_rl.estimation import PaperEKF
 from cc_rl.scenarios import true_position
@@ -170,7 +170,7 @@ def test_batched_ekf_equals_filterpy_reference():
 
 
 def test_the_kernels_typed_list_of_generators_follows_every_reseed_and_unpickling(monkeypatch):
-    monkeypatch.setattr(core, "AUTO_PARALLEL_MIN_ENVS", 3)  # the list is kept from this many envs on
+    monkeypatch.setattr(threads, "AUTO_PARALLEL_MIN_ENVS", 3)  # the list is kept from this many envs on
     small = TendonArmAvoidVectorEnv(num_envs=2)
     small.reset(seed=5)
     assert small._rng_list is None  # fewer envs: the Generators themselves (no compilation)
@@ -253,7 +253,7 @@ def test_undecided_draws_fall_back_to_the_reference_inside_the_vector_env(monkey
     a.reset(seed=9)
     acts = np.random.default_rng(0).uniform(-1, 1, (70, 3, 3))
     ref = [a.step(x)[0] for x in acts]
-    monkeypatch.setattr(scenarios, "_GUARD_M", 0.05)
+    monkeypatch.setattr(scenarios.compiled, "GUARD_M", 0.05)
     b = TendonArmAvoidVectorEnv(num_envs=3, **kw)
     b.reset(seed=9)
     for x, o in zip(acts, ref):

@@ -58,7 +58,7 @@ import math
 import numpy as np
 from numba import njit
 
-from cc_rl import _compat, _numba_cache
+from cc_rl import _numba_cache
 from cc_rl._nb.ekf import ekf_point
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance, segment_closest, segment_distance2  # noqa: F401
 from cc_rl._nb.kinematics import jacobian_tuple, position_point  # noqa: F401
@@ -79,7 +79,7 @@ from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exporte
     RADIUS_SCALE_M, SLOT_CENTRE, SLOT_CLEARANCE, SLOT_DIRECTION, SLOT_PRESENT, SLOT_RADIUS, SLOT_VELOCITY, STD_REF_M,
     VEL_SCALE_M_S, decode_observation, obs_bounds, obs_layout,
 )
-from cc_rl.envs.threads import available_cores, prefetch, run_tasks, zeros_huge_pages  # noqa: F401 (re-exported)
+from cc_rl.envs.threads import AUTO_PARALLEL_MIN_ENVS, available_cores, prefetch, run_tasks, zeros_huge_pages  # noqa: F401 (re-exported)
 from cc_rl.scenarios.compiled import sample_nb
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
@@ -90,7 +90,6 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 # Names kept for callers of their old home (tests use the underscore ones).
 _mm, _mm_t, _t, _zeros_huge_pages = mm, mm_t, transpose, zeros_huge_pages
-_compat.forward(__name__, {"AUTO_PARALLEL_MIN_ENVS": (threads, "AUTO_PARALLEL_MIN_ENVS")})
 
 
 def __getattr__(name: str):  # BatchSim lives in cc_rl.envs.batch_sim, which imports this module

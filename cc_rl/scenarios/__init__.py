@@ -53,9 +53,8 @@ d_true)`` -- same curvature and bending plane as the nominal model with ``d_true
 
 from __future__ import annotations
 
-from cc_rl import _compat
 from cc_rl.scenarios import compiled, sampler
-from cc_rl.scenarios.compiled import sample_nb  # noqa: F401 (the kernel BatchSim loads through)
+from cc_rl.scenarios.compiled import GUARD_M, sample_nb  # noqa: F401 (the guard; the kernel BatchSim loads through)
 from cc_rl.scenarios.reference import (
     certificate_reference, move_and_hold, reference_sample, reject_reason, sample_once, true_position,
 )
@@ -77,11 +76,5 @@ __all__ = [
 
 # The old private names (tests and old callers): the reference's and the kernels' pieces ...
 _sample_once, _reject_reason, _certificate_reference, _reference_sample = sample_once, reject_reason, certificate_reference, reference_sample
-_true_points_nb, _position_exact_nb = true_points, position_exact
-# ... and the tunables, as views of their one home (setting them here, e.g. monkeypatch, reaches it).
-_compat.forward(__name__, {
-    "_GUARD_M": (compiled, "GUARD_M"),
-    "GUARD_M": (compiled, "GUARD_M"),
-    "_RETRY_CHUNK": (sampler, "_RETRY_CHUNK"),
-    "_PROGRESS_AFTER_S": (sampler, "_PROGRESS_AFTER_S"),
-})
+_true_points_nb, _position_exact_nb, _GUARD_M = true_points, position_exact, GUARD_M
+# The tunables live in their one home (patch them there): compiled.GUARD_M, sampler._RETRY_CHUNK, sampler._PROGRESS_AFTER_S.
