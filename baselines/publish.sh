@@ -11,7 +11,10 @@
 #     seeds -> baselines/results/; the same in the constrained task (episode cost = colliding steps)
 #     -> baselines/results-constrained/.
 #
-#   baselines/publish.sh            # ~6 h on 2 cores (two training runs at a time, 1 torch thread each)
+#   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
+#
+# Needs the sweep extra (pip install -c constraints.txt -e ".[sweep]"): the training runs are the sweeps
+# configs/sweeps/learnability.yaml and configs/sweeps/comparison.yaml.
 #
 # Rerunning resumes unfinished runs from their last checkpoint and skips finished ones.
 set -euo pipefail
@@ -20,10 +23,13 @@ PY=${PY:-.venv/bin/python}
 ROOT=${ROOT:-runs/learnability}
 CMP=${CMP:-runs/comparison}
 
-# 1. learnability (v1) and its ablations
-"$PY" -m cc_rl.learnability --root "$ROOT" --seeds 0 1 2 --parallel 2
+# 1-2. every training run, as two sweeps (cc_rl.sweep: an embedded Ray with this machine's CPUs, one run
+#      per CPU; add --address auto to run them on a Ray cluster), then the 500-episode test reports
+"$PY" -m cc_rl.sweep configs/sweeps/learnability.yaml --root "$ROOT" --no-evaluation
+"$PY" -m cc_rl.sweep configs/sweeps/comparison.yaml --root "$CMP" --no-evaluation
+"$PY" -m cc_rl.learnability --root "$ROOT" --seeds 0 1 2 --eval-only
 for a in no-penalty scale-0.5 base-paper small-std gsde raw-obs; do
-  "$PY" -m cc_rl.learnability --root "$ROOT" --ablation "$a" --seeds 0 --parallel 1
+  "$PY" -m cc_rl.learnability --root "$ROOT" --ablation "$a" --seeds 0 --eval-only
 done
 mkdir -p baselines/learnability
 for d in "$ROOT"/*/; do
@@ -31,11 +37,15 @@ for d in "$ROOT"/*/; do
 done
 "$PY" -m cc_rl.learnability --summarize baselines/learnability > baselines/learnability/summary.md
 
-# 2. comparison v2 agents
-"$PY" -m cc_rl.learnability --root "$CMP" --name ppo-residual-tuned --base tuned --steps 10000000 --seeds 0 1 2 3 4 --parallel 2
+"$PY" -m cc_rl.learnability --root "$CMP" --name ppo-residual-tuned --base tuned --seeds 0 1 2 3 4 --eval-only
 for limit in 2 25 100; do
   "$PY" -m cc_rl.learnability --root "$CMP" --algo ppo-lag --cost-limit "$limit" --name "ppo-lag-residual-tuned-limit$limit" \
-      --base tuned --steps 2000000 --seeds 0 1 2 --parallel 2
+      --base tuned --seeds 0 1 2 --eval-only
+done
+for algo in sac td3; do
+  for base in tuned paper; do
+    "$PY" -m cc_rl.learnability --root "$CMP" --algo "$algo" --name "$algo-residual-$base" --base "$base" --seeds 0 1 2 --eval-only
+  done
 done
 mkdir -p baselines/comparison
 for d in "$CMP"/*/; do

@@ -108,7 +108,9 @@ def model_spec(path_str: str) -> PolicySpec:
         raise UserError(f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
                         "(another observation layout): retrain it with train.py")
     limit = (meta.get("hyperparams") or {}).get("cost_limit")  # PPO-Lagrangian: one agent per cost limit
+    base = (meta.get("env_kwargs") or {}).get("base_planner", "tuned") if residual else "tuned"
     label = (f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},"
+             + (f"base-{base}," if isinstance(base, str) and base != "tuned" else "")  # the default base is not spelled out
              + (f"limit{float(limit):g}," if limit is not None else "") + f"s{meta.get('seed', '?')},{p.stem}]")
     return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
 
@@ -129,15 +131,25 @@ def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
 
     names: List[str] = []
     for it in items or []:
+        if "=" in it and it.strip().endswith(".zip"):  # LABEL=model.zip, taken whole: the label may hold commas
+            names.append(it.strip())
+            continue
         names += [s.strip() for s in it.split(",") if s.strip()]
     if not names:
         names = list(DEFAULT_BASELINES) + [str(p) for p in sorted(MODELS_DIR.glob("**/*.zip"))]
     specs = []
     for n in names:
+        label = None
+        if "=" in n and n.split("=", 1)[1].endswith(".zip"):  # LABEL=model.zip: the model under a label of the caller's
+            label, n = n.split("=", 1)
+            if not label or any(c in label for c in "|\n"):
+                raise UserError(f"--policy label {label!r} must be non-empty, without '|' or newlines")
         if n in BASELINES:
             specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
         elif n.endswith(".zip") or os.sep in n or "/" in n:
             specs.append(model_spec(n))
+            if label is not None:
+                specs[-1].label = label
         else:
             raise UserError(f"unknown policy {n!r}; valid: {list(BASELINES)} or a path to a model .zip saved by train.py")
     labels = [s.label for s in specs]
@@ -532,7 +544,7 @@ def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, e
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="Evaluate cc_rl baselines and trained models (no arguments: the shipped comparison).")
-    ap.add_argument("--policy", action="append", default=None, help="baseline name or model .zip; repeatable or comma list")
+    ap.add_argument("--policy", action="append", default=None, help="baseline name or model .zip (repeatable or comma list), or LABEL=model.zip (one per --policy)")
     ap.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per policy and scenario")
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed (reset seeds 10_000_000 + 100_000 seed + i)")

@@ -4,6 +4,7 @@ before anything starts."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -46,11 +47,10 @@ def check_grid(root: Path) -> dict:
         cfg = json.loads((run / "config.json").read_text())
         assert cfg["algo"] == "ppo" and cfg["n_timesteps"] == 512 and cfg["final_num_timesteps"] >= 512
         assert cfg["env_kwargs"]["base_planner"] == d.split("/")[0].removeprefix("ppo-")
-    rows = (root / "evaluation" / "episodes.csv").read_text().splitlines()
-    header = rows[0].split(",")
-    pol = [r.split(",")[header.index("policy")] for r in rows[1:]]
-    assert len(rows) - 1 == 5 * 2  # tuned + 4 models, 2 episodes each
-    assert pol.count("tuned") == 2 and len(set(pol)) == 5
+    with open(root / "evaluation" / "episodes.csv", newline="") as f:
+        pol = [r["policy"] for r in csv.DictReader(f)]
+    assert len(pol) == 5 * 2  # tuned + 4 models, 2 episodes each, each model under its group's name
+    assert sorted(set(pol)) == sorted(["tuned"] + [f"ppo-{b}[random,s{k},best]" for b in ("tuned", "paper") for k in (0, 1)])
     manifest = json.loads((root / "sweep.json").read_text())
     assert {k: v["status"] for k, v in manifest["runs"].items()} == {d: "finished" for d in GRID_DIRS}
     assert manifest["evaluation"]["rc"] == 0

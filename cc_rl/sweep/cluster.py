@@ -141,20 +141,25 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
     ev = {"scenarios": ["random"], "episodes": 100, "baselines": ["tuned"], "model": "best", "args": [], **(spec.get("evaluation") or {})}
     if ev["model"] not in ("best", "final"):
         raise UserError(f"evaluation.model must be 'best' or 'final', got {ev['model']!r}")
-    models = [str(r.run_dir / f"{ev['model']}_model.zip") for r in runs]
-    policies = [*map(str, ev["baselines"]), *models]
-    return ["--policy", ",".join(policies), "--scenario", ",".join(map(str, ev["scenarios"])), "--episodes", str(ev["episodes"]),
-            "--out", str(out), "--compare", "none", "--workers", "1", *map(str, ev["args"])]
+    # each model under its group's name (seeds grouped as evaluate.py groups them: ",s<k>"), so that two
+    # groups differing only in a setting evaluate.py does not spell out (an ablation) keep distinct labels
+    models = [f"{r.group}[{r.keys['scenario']},s{r.seed},{ev['model']}]=" + str(r.run_dir / f"{ev['model']}_model.zip") for r in runs]
+    policy_args = ["--policy", ",".join(map(str, ev["baselines"]))] if ev["baselines"] else []
+    for m in models:
+        policy_args += ["--policy", m]
+    return [*policy_args, "--scenario", ",".join(map(str, ev["scenarios"])), "--episodes", str(ev["episodes"]),
+            "--out", str(out), "--compare", "none", "--workers", str(ev.get("cpus", 1)), *map(str, ev["args"])]
 
 
 def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, manifest: Manifest) -> int:
     """The evaluation task, skipped when ``<root>/evaluation/`` already holds this very evaluation."""
     out = root / "evaluation"
     argv = evaluation_argv(spec, runs, out)
-    stamp = {"argv": argv, "models": {a: os.stat(a).st_mtime_ns for a in argv[1].split(",") if a.endswith(".zip")}}
-    missing = [m for m in stamp["models"] if not Path(m).is_file()]
+    paths = [a.split("=", 1)[1] for a in argv if "=" in a and a.endswith(".zip")]
+    missing = [m for m in paths if not Path(m).is_file()]
     if missing:
         raise UserError(f"evaluation: model {missing[0]} is missing")
+    stamp = {"argv": argv, "models": {m: os.stat(m).st_mtime_ns for m in paths}}
     stamp_path = root / "evaluation.json"
     if (out / "episodes.csv").is_file() and stamp_path.is_file():
         with contextlib.suppress(ValueError, OSError):
