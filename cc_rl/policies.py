@@ -97,7 +97,7 @@ def _privileged_state(env: Any) -> Dict[str, np.ndarray]:
     """PRIVILEGED: true tendon lengths (3,) and true obstacle centres (K, 3) of a single cc_rl env.
 
     Uses ``env.unwrapped.privileged_state()`` if the env defines it, else the read-only hidden-truth
-    properties of its :class:`cc_rl.envs.core.BatchSim` (``sim.true_q``, ``sim.true_obstacle_pos``).
+    properties of its :class:`cc_rl.envs.batch_sim.BatchSim` (``sim.true_q``, ``sim.true_obstacle_pos``).
     """
     u = getattr(env, "unwrapped", env)
     fn = getattr(u, "privileged_state", None)

@@ -10,6 +10,7 @@ import pytest
 from cc_rl import kinematics, planner
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
 from cc_rl.envs import core
+from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.estimation import PaperEKF
 from cc_rl.scenarios import EpisodeSampler, EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
 
@@ -123,7 +124,7 @@ def test_ekf_step_equals_paper_ekf_over_trajectory(missing_prob):
 
 # --------------------------------------------------------------------------------------- planner
 def _planner_kernel(q_hat, goal, opos, present, pl, arm):
-    prm = core.BatchSim(1, arm, SensorConfig(), EKFConfig(), pl, TaskConfig())._prm
+    prm = BatchSim(1, arm, SensorConfig(), EKFConfig(), pl, TaskConfig())._prm
     out = np.zeros(3)
     K = opos.shape[0]
     core.planner_point(
@@ -238,7 +239,7 @@ def make_spec(T, K=3, q_true0=(0.1, 0.095, 0.105), q_hat0=None, goal=(0.01, 0.0,
 
 
 def new_sim(n=1, task=TaskConfig(), pl=PlannerConfig(), residual_scale=None, **kw):
-    return core.BatchSim(n, ARM, SensorConfig(), EKFConfig(), pl, task, residual_scale=residual_scale, **kw)
+    return BatchSim(n, ARM, SensorConfig(), EKFConfig(), pl, task, residual_scale=residual_scale, **kw)
 
 
 def sampled_spec(rng, name="random", T=400):

@@ -92,14 +92,6 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _mm, _mm_t, _t, _zeros_huge_pages = mm, mm_t, transpose, zeros_huge_pages
 
 
-def __getattr__(name: str):  # BatchSim lives in cc_rl.envs.batch_sim, which imports this module
-    if name == "BatchSim":
-        from cc_rl.envs.batch_sim import BatchSim
-
-        return BatchSim
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 @njit(**_JIT)
 def _clip(v, lo, hi):
     if v != v:  # NaN -> 0 (then clipped); never reached in a healthy run

@@ -1,0 +1,98 @@
+"""The package's shape: no module uses another module's underscore names, and no two cc_rl modules
+import each other (directly or in function bodies). Read from the source with ``ast``, so an import
+hidden in a function counts as much as one at the top."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+from typing import Dict, List, Set, Tuple
+
+PACKAGE = Path(__file__).resolve().parent.parent / "cc_rl"
+
+
+def module_name(path: Path, package: Path = PACKAGE) -> str:
+    rel = path.relative_to(package.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def is_module(name: str, package: Path = PACKAGE) -> bool:
+    """``cc_rl.x.y`` names a module or package of cc_rl (not an attribute)."""
+    path = package.parent.joinpath(*name.split("."))
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def resolve_from(mod: str, is_pkg: bool, node: ast.ImportFrom) -> str:
+    if node.level == 0:
+        return node.module or ""
+    base = mod.split(".") if is_pkg else mod.split(".")[:-1]
+    base = base[: len(base) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
+def scan(package: Path = PACKAGE) -> Tuple[Dict[str, Set[str]], List[str]]:
+    """Each module's imported cc_rl modules, and every use of another module's underscore name."""
+    graph: Dict[str, Set[str]] = {}
+    private_uses: List[str] = []
+    for path in sorted(package.rglob("*.py")):
+        mod = module_name(path, package)
+        is_pkg = path.name == "__init__.py"
+        tree = ast.parse(path.read_text(), str(path))
+        deps: Set[str] = set()
+        aliases: Dict[str, str] = {}  # local name -> cc_rl module it is bound to
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.startswith("cc_rl"):
+                        deps.add(a.name)
+                        aliases[a.asname or a.name.split(".")[0]] = a.name if a.asname else a.name.split(".")[0]
+            elif isinstance(node, ast.ImportFrom):
+                src = resolve_from(mod, is_pkg, node)
+                if not src.startswith("cc_rl"):
+                    continue
+                for a in node.names:
+                    full = f"{src}.{a.name}"
+                    if is_module(full, package):  # a submodule: an edge to it (a private module is the package's own)
+                        deps.add(full)
+                        aliases[a.asname or a.name] = full
+                    else:
+                        deps.add(src)
+                        if a.name.startswith("_") and not a.name.startswith("__"):
+                            private_uses.append(f"{mod}: from {src} import {a.name}")
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+                if node.attr.startswith("_") and not node.attr.startswith("__") and not is_module(f"{aliases[node.value.id]}.{node.attr}", package):
+                    private_uses.append(f"{mod}: {node.value.id}.{node.attr} ({aliases[node.value.id]})")
+        deps.discard(mod)
+        graph[mod] = deps
+    return graph, private_uses
+
+
+def test_the_scan_catches_a_planted_circle_and_private_name_even_in_function_bodies(tmp_path):
+    pkg = tmp_path / "cc_rl"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("_secret = 1\n\ndef f():\n    from cc_rl.b import g\n    return g\n")
+    (pkg / "b.py").write_text("import cc_rl.a as A\n\ndef g():\n    return A._secret\n")
+    (pkg / "c.py").write_text("from cc_rl.a import _secret\n")
+    graph, private = scan(pkg)
+    assert graph["cc_rl.a"] == {"cc_rl.b"} and graph["cc_rl.b"] == {"cc_rl.a"}
+    assert sorted(private) == ["cc_rl.b: A._secret (cc_rl.a)", "cc_rl.c: from cc_rl.a import _secret"]
+    assert mutual_imports(graph) == [("cc_rl.a", "cc_rl.b")]
+
+
+def mutual_imports(graph: Dict[str, Set[str]]) -> List[Tuple[str, str]]:
+    return sorted({(min(a, b), max(a, b)) for a, ds in graph.items() for b in ds if b in graph and a in graph[b]})
+
+
+def test_no_module_uses_another_modules_underscore_names():
+    _, private = scan()
+    assert private == []
+
+
+def test_no_two_cc_rl_modules_import_each_other():
+    graph, _ = scan()
+    assert mutual_imports(graph) == []
