@@ -1,8 +1,9 @@
-"""Where the bundled YAML lives: ``configs/`` of a source checkout, or its copy inside an installed wheel.
+"""Where the bundled YAML lives: the data package ``cc_rl.configs``.
 
 The repository keeps user-facing YAML at the top level (``configs/scenarios``, ``configs/hyperparams``,
-``configs/tuned_planner.yaml``); ``pyproject.toml`` ships the same folder as ``cc_rl/_configs`` so that a
-plain ``pip install`` (not only an editable one) finds the scenarios.
+``configs/tuned_planner.yaml``); ``pyproject.toml`` maps that folder to the package ``cc_rl.configs``,
+so an editable install finds it in the checkout and a wheel install inside the installed package,
+both through the import system (:func:`config_dir`, the one place that locates it).
 """
 
 from __future__ import annotations
@@ -10,18 +11,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-_PACKAGE = Path(__file__).resolve().parent
-
 
 def config_dir() -> Path:
-    """The folder holding ``scenarios/``, ``hyperparams/`` and ``tuned_planner.yaml``."""
-    checkout = _PACKAGE.parent / "configs"
-    if (checkout / "scenarios").is_dir():
-        return checkout
-    installed = _PACKAGE / "_configs"
-    if (installed / "scenarios").is_dir():
-        return installed
-    raise FileNotFoundError(f"cc_rl's configs/ folder was found neither at {checkout} nor at {installed}: reinstall cc_rl")
+    """The folder holding ``scenarios/``, ``hyperparams/`` and ``tuned_planner.yaml``: the package
+    ``cc_rl.configs`` (the checkout's ``configs/`` in an editable install)."""
+    from importlib.resources import files
+
+    try:
+        return Path(str(files("cc_rl.configs")))
+    except ModuleNotFoundError:  # an install made before configs/ became cc_rl.configs, or no install
+        raise FileNotFoundError("cc_rl's configs (the package cc_rl.configs) are not installed: "
+                                "reinstall cc_rl (pip install -c constraints.txt -e .)") from None
 
 
 def read_yaml(path: Path, what: str) -> Any:
