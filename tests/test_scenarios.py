@@ -2,7 +2,6 @@
 
 import dataclasses
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +21,6 @@ from cc_rl.scenarios import (
     true_position,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
 ARM = ArmConfig()
 T, K = 120, 3
 CONTRACT = {
@@ -346,7 +344,7 @@ def test_fixed_tendon_lengths_outside_the_arm_limits_are_refused_not_clipped():
 
 def _impossible(max_retries):
     """random with obstacles that start at 30-31 mm and always miss by 0: no draw is ever accepted."""
-    d = yaml.safe_load((ROOT / "configs" / "scenarios" / "random.yaml").read_text())
+    d = yaml.safe_load((scenarios.SCENARIO_DIR / "random.yaml").read_text())
     d["obstacles"].update(radius_m=[0.008, 0.008], initial_clearance_m=[0.03, 0.031], offset_m=[0.0, 0.0])
     d["max_retries"] = max_retries
     return scenarios.Scenario.from_dict(d)

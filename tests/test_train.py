@@ -206,7 +206,7 @@ def test_ppo_resume_restores_the_reward_normaliser(tmp_path, capsys):
 
 def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path):
     conf = tmp_path / "ppo.yml"
-    conf.write_text((ROOT / "configs" / "hyperparams" / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:"))
+    conf.write_text((train.DEFAULT_CONF_DIR / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:"))
     r = _cli("--algo", "ppo", "-conf", str(conf))
     assert r.returncode == 2 and "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in r.stderr and "Traceback" not in r.stderr
 
