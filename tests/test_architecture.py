@@ -8,6 +8,8 @@ import ast
 from pathlib import Path
 from typing import Dict, List, Set, Tuple
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parent.parent / "cc_rl"
 
 
@@ -96,3 +98,14 @@ def test_no_module_uses_another_modules_underscore_names():
 def test_no_two_cc_rl_modules_import_each_other():
     graph, _ = scan()
     assert mutual_imports(graph) == []
+
+
+def test_every_package_of_cc_rl_is_listed_for_the_wheel():
+    """pyproject.toml lists the packages by hand (configs/ is mapped into cc_rl.configs): a new
+    subpackage missing from the list would be absent from a built wheel though every test here passes."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+    listed = set(tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {module_name(p.parent / "__init__.py") for p in PACKAGE.rglob("__init__.py")}
+    found |= {"cc_rl.configs." + p.parent.name for p in (PACKAGE.parent / "configs").glob("*/*.y*ml")} | {"cc_rl.configs"}
+    assert found == listed
