@@ -7,10 +7,13 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -63,7 +66,7 @@ def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished
     assert sweep_main([str(spec), "--num-cpus", "2"]) == 0
     check_grid(root)
     out = capsys.readouterr().out
-    assert out.count(": done in ") == 4 and "evaluation: done" in out
+    assert len(re.findall(r"random_residual_seed\d: done in ", out)) == 4 and "evaluation: done" in out
     stamps = {d: (root / d / "final_model.zip").stat().st_mtime_ns for d in GRID_DIRS}
     csv = (root / "evaluation" / "episodes.csv").read_bytes()
     assert sweep_main([str(spec), "--num-cpus", "2"]) == 0  # the same command again: nothing to do
@@ -91,28 +94,33 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN_PATH": str(tmp_path / "token"),
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     (tmp_path / "token").write_text(os.urandom(32).hex())
-    common = ["--node-ip-address=127.0.0.2", "--num-cpus=1", "--block", "--disable-usage-stats"]
-    nodes = [subprocess.Popen([_ray_cli(), "start", "--head", f"--port={port}", "--include-dashboard=false",
-                               f"--temp-dir={tmp_path / 'ray'}", *common], env=env, start_new_session=True,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    # Ray's sockets live in its temp dir: a short path, since a Unix socket path has at most 107 bytes
+    ray_tmp = Path(tempfile.mkdtemp(prefix="ccrl-ray-", dir="/tmp"))
+    common = ["--node-ip-address=127.0.0.2", "--num-cpus=1", "--block", "--disable-usage-stats", f"--temp-dir={ray_tmp}"]
+    logs = [open(tmp_path / f"node{i}.log", "w") for i in range(2)]
+    nodes = [subprocess.Popen([_ray_cli(), "start", "--head", f"--port={port}", "--include-dashboard=false", *common],
+                              env=env, start_new_session=True, stdout=logs[0], stderr=subprocess.STDOUT)]
     try:
-        for _ in range(120):
+        for _ in range(600):
             try:
                 socket.create_connection(("127.0.0.2", port), timeout=1).close()
                 break
             except OSError:
                 time.sleep(0.5)
+        assert nodes[0].poll() is None, (tmp_path / "node0.log").read_text()[-2000:]
         nodes.append(subprocess.Popen([_ray_cli(), "start", f"--address={addr}", *common], env=env, start_new_session=True,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                                      stdout=logs[1], stderr=subprocess.STDOUT))
         root = tmp_path / "grid"
         spec = write_spec(tmp_path / "grid.yaml", root, **GRID)
         code = ("import ray, sys, time\n"
                 f"ray.init(address='{addr}', logging_level='ERROR')\n"
-                "for _ in range(120):\n"
+                "for _ in range(600):\n"
                 "    if sum(n['Alive'] for n in ray.nodes()) >= 2: sys.exit(0)\n"
                 "    time.sleep(0.5)\n"
                 "sys.exit(1)\n")
-        assert subprocess.run([PY, "-c", code], env=env, timeout=120).returncode == 0, "the second node did not join"
+        # a loaded machine can take minutes to bring two raylets up: wait for both, generously
+        joined = subprocess.run([PY, "-c", code], env=env, timeout=420).returncode == 0
+        assert joined, "the second node did not join: " + (tmp_path / "node1.log").read_text()[-2000:]
         r = subprocess.run([PY, "-m", "cc_rl.sweep", str(spec), "--address", addr], env=env, capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         manifest = check_grid(root)
@@ -128,6 +136,9 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+        for f in logs:
+            f.close()
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     with pytest.raises(OSError):  # both nodes are down
         socket.create_connection(("127.0.0.2", port), timeout=2).close()
 
