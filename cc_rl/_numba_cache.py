@@ -88,8 +88,11 @@ def install() -> None:
     move it, cc_rl warns and keeps numba's per-file stamps."""
     classes = getattr(getattr(caching, "CacheImpl", None), "_locator_classes", None)
     if not isinstance(classes, list):
-        warnings.warn("cc_rl: this numba has no CacheImpl._locator_classes; cached kernels are checked "
-                      "against their own file only (delete __pycache__/*.nbi after editing cc_rl)", RuntimeWarning)
+        warnings.warn(
+            "cc_rl: this numba has no CacheImpl._locator_classes; cached kernels are checked "
+            "against their own file only (delete __pycache__/*.nbi after editing cc_rl)",
+            RuntimeWarning,
+        )
         return
     if PackageStampLocator not in classes:
         classes.insert(0, PackageStampLocator)

@@ -97,8 +97,12 @@ def bench_single(env_id: str, min_time: float, chunk: int = 500) -> Dict[str, fl
         if dt >= min_time:
             break
     env.close()
-    return {"with_resets": n / dt, "steps_only": n / (dt - acc["reset_s"]), "ep_len": n / max(1, acc["episodes"]),
-            "reset_ms": 1e3 * acc["reset_s"] / max(1, acc["episodes"])}
+    return {
+        "with_resets": n / dt,
+        "steps_only": n / (dt - acc["reset_s"]),
+        "ep_len": n / max(1, acc["episodes"]),
+        "reset_ms": 1e3 * acc["reset_s"] / max(1, acc["episodes"]),
+    }
 
 
 # --------------------------------------------------------------------------------------- 2. batched
@@ -244,7 +248,11 @@ def _sb3_vecs(n_envs: int, with_subproc: bool, env_kwargs: Dict[str, Any]) -> Li
 
 
 def bench_sb3(
-    n_envs: int, min_time: float, ppo_steps: int, with_subproc: bool, env_kwargs: Optional[Dict[str, Any]] = None,
+    n_envs: int,
+    min_time: float,
+    ppo_steps: int,
+    with_subproc: bool,
+    env_kwargs: Optional[Dict[str, Any]] = None,
     fixed_steps: Optional[Dict[str, int]] = None,
 ) -> List[Tuple[str, float, float]]:
     """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0).
@@ -338,8 +346,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from cc_rl.envs import threads
 
     results: List[Tuple[str, bool, str]] = []
-    print(f"cc_rl.bench  ({'tiny' if args.tiny else 'quick' if args.quick else 'full'}; python {sys.version.split()[0]}, "
-          f"numba {numba.__version__}, {os.cpu_count()} CPUs, numba threads {numba.get_num_threads()})")
+    print(
+        f"cc_rl.bench  ({'tiny' if args.tiny else 'quick' if args.quick else 'full'}; python {sys.version.split()[0]}, "
+        f"numba {numba.__version__}, {os.cpu_count()} CPUs, numba threads {numba.get_num_threads()})"
+    )
     print()
     print("1. single env through gymnasium.make (uniform random actions; resets included, and the steps alone)")
     ours = bench_single(ENV_ID, t_min)
@@ -349,7 +359,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print(f"   {'':24s} {'with resets':>12s} {'steps only':>11s} {'mean ep len':>12s} {'reset ms':>9s}")
     for name, r in (("cc_rl/TendonArmAvoid-v1", ours), ("Pendulum-v1", pend)):
         print(f"   {name:24s} {_fmt(r['with_resets']):>12s} {_fmt(r['steps_only']):>11s} {r['ep_len']:12.0f} {r['reset_ms']:9.3f}")
-    print(f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  {'PASS' if ratio >= 0.7 else 'MISS'}")
+    print(
+        f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  {'PASS' if ratio >= 0.7 else 'MISS'}"
+    )
     results.append(("single env >= 0.7x Pendulum-v1 (resets included)", ratio >= 0.7, f"{ratio:.2f}x (steps alone {ratio_s:.2f}x)"))
     print()
     print(f"2. batched VectorEnv ({ep_steps}-step episodes, random scenario, random actions), env-steps/s")
@@ -358,37 +370,52 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for n in sizes:
         b = bench_batched(n, ep_steps, t_min)
         big = b
-        print(f"   {n:5d} {_fmt(b['autoreset']):>12s} {_fmt(b['kernel_serial']):>14s} {_fmt(b['kernel_parallel']):>12s} "
-              f"{b['reset_ms_per_env']:13.2f} {b['bytes_per_env'] / 1024:14.1f}")
+        print(
+            f"   {n:5d} {_fmt(b['autoreset']):>12s} {_fmt(b['kernel_serial']):>14s} {_fmt(b['kernel_parallel']):>12s} "
+            f"{b['reset_ms_per_env']:13.2f} {b['bytes_per_env'] / 1024:14.1f}"
+        )
     nb = sizes[-1]
     best_kernel = max(big["kernel_serial"], big["kernel_parallel"])
     note = "" if nb == 4096 else f" (measured at N={nb}, not 4096)"
     for label, val in (("autoreset", big["autoreset"]), ("kernel alone", best_kernel)):
-        print(f"   N={nb} {label:13s} {val / 1e6:.2f} M env-steps/s = {val / 1e6:.2f}x target 1 M  {'PASS' if val >= 1e6 else 'MISS'}{note}")
+        print(
+            f"   N={nb} {label:13s} {val / 1e6:.2f} M env-steps/s = {val / 1e6:.2f}x target 1 M  {'PASS' if val >= 1e6 else 'MISS'}{note}"
+        )
     # The target is the env as users step it: with autoreset (every ended env draws its next episode)
     ok = big["autoreset"] >= 1e6
-    results.append(("batched >= 1M env-steps/s at N=4096, with autoreset", ok,
-                    f"{big['autoreset'] / 1e6:.2f}M{note} (the step kernel alone {best_kernel / 1e6:.2f}M)"))
+    results.append(
+        (
+            "batched >= 1M env-steps/s at N=4096, with autoreset",
+            ok,
+            f"{big['autoreset'] / 1e6:.2f}M{note} (the step kernel alone {best_kernel / 1e6:.2f}M)",
+        )
+    )
     smp = bench_sampling(20 if args.tiny else 300 if args.quick else 1000, ep_steps)
-    print(f"   episode sampling ({ep_steps} steps, random): compiled {smp['ms_fast']:.3f} ms/episode, numpy reference "
-          f"{smp['ms_ref']:.3f} ms -> {smp['ms_ref'] / smp['ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode")
+    print(
+        f"   episode sampling ({ep_steps} steps, random): compiled {smp['ms_fast']:.3f} ms/episode, numpy reference "
+        f"{smp['ms_ref']:.3f} ms -> {smp['ms_ref'] / smp['ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode"
+    )
     # The ceiling with autoreset: every env-step costs its kernel step plus its share of an episode
     # draw; split perfectly over the threads with no other overhead, the rate is n / (kernel + sampling).
     t_kernel = 1.0 / big["kernel_serial"]
     t_draw = 1e-3 * smp["ms_fast"] / big["ep_len"]
     n_thr = threads.available_cores() if nb >= threads.AUTO_PARALLEL_MIN_ENVS else 1
-    print(f"   N={nb} autoreset ceiling: {1e6 * t_kernel:.2f} us kernel + {1e6 * t_draw:.2f} us sampling ({smp['ms_fast']:.3f} ms "
-          f"per {big['ep_len']:.0f}-step episode) per env-step, on {n_thr} thread(s) with perfect scaling and no other "
-          f"overhead: {n_thr / (t_kernel + t_draw) / 1e6:.2f} M env-steps/s (the kernel alone scaled "
-          f"{big['kernel_parallel'] / big['kernel_serial']:.2f}x on threads here)")
+    print(
+        f"   N={nb} autoreset ceiling: {1e6 * t_kernel:.2f} us kernel + {1e6 * t_draw:.2f} us sampling ({smp['ms_fast']:.3f} ms "
+        f"per {big['ep_len']:.0f}-step episode) per env-step, on {n_thr} thread(s) with perfect scaling and no other "
+        f"overhead: {n_thr / (t_kernel + t_draw) / 1e6:.2f} M env-steps/s (the kernel alone scaled "
+        f"{big['kernel_parallel'] / big['kernel_serial']:.2f}x on threads here)"
+    )
     print()
     print("3. EKF update (predict + update with a reading)")
     t_ours, t_ref = bench_ekf(ekf_n)
     print(f"   ours (numba kernel)           {t_ours * 1e9:10.0f} ns")
     print(f"   filterpy ExtendedKalmanFilter {t_ref * 1e9:10.0f} ns   -> ours is {t_ref / t_ours:.0f}x faster")
     print()
-    print(f"4. SB3 VecEnv interface, n_envs = {sb3_n} (random actions; PPO MlpPolicy n_steps={max(8, 1024 // sb3_n)}, "
-          f"batch 256, 4 epochs, {ppo_steps} timesteps, CPU, 1 torch thread)")
+    print(
+        f"4. SB3 VecEnv interface, n_envs = {sb3_n} (random actions; PPO MlpPolicy n_steps={max(8, 1024 // sb3_n)}, "
+        f"batch 256, 4 epochs, {ppo_steps} timesteps, CPU, 1 torch thread)"
+    )
     print("   (a) default env: episodes end on collision or at 400 steps; resets (episode sampling) included")
     rows = bench_sb3(sb3_n, t_min, ppo_steps, subproc)
     dummy = next(r for r in rows if r[0] == "DummyVecEnv")
@@ -399,13 +426,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     # Both draw the same episodes with the same sampler: even at zero cost of its own per step, the
     # adapter could be at most (Dummy's time per env-step) / (sampling time per env-step) faster.
     bound = (1.0 / dummy[1]) / (1e-3 * ours["reset_ms"] / ours["ep_len"])
-    print(f"   (a) is bounded by the episode sampling both pay ({ours['reset_ms']:.3f} ms per {ours['ep_len']:.0f}-step episode, "
-          f"section 1): at most {bound:.1f}x even for a free adapter")
+    print(
+        f"   (a) is bounded by the episode sampling both pay ({ours['reset_ms']:.3f} ms per {ours['ep_len']:.0f}-step episode, "
+        f"section 1): at most {bound:.1f}x even for a free adapter"
+    )
     T_b = 40 if args.tiny else 4000
     long_ep = {"config": {"task": {"max_episode_steps": T_b, "reward_mode": "constrained"}}}
     k_b = {"CCRLVecEnv (batched)": T_b - 10, "DummyVecEnv": T_b - 10, "SubprocVecEnv": min(T_b - 10, 600)}
-    print(f"   (b) stepping alone: no episode ends while timing (reward_mode='constrained', {T_b}-step episodes; "
-          f"{k_b['DummyVecEnv']} steps timed in 3 chunks, the fastest kept; SubprocVecEnv {k_b['SubprocVecEnv']})")
+    print(
+        f"   (b) stepping alone: no episode ends while timing (reward_mode='constrained', {T_b}-step episodes; "
+        f"{k_b['DummyVecEnv']} steps timed in 3 chunks, the fastest kept; SubprocVecEnv {k_b['SubprocVecEnv']})"
+    )
     rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep, fixed_steps=k_b)
     dummy_b = next(r for r in rows_b if r[0] == "DummyVecEnv")
     for name, sr, _ in rows_b:
@@ -413,14 +444,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ad_b = rows_b[0][1] / dummy_b[1]
     # The target compares stepping, (b). With resets, (a), both sides spend most of their time in the
     # same episode draws, which no VecEnv can avoid: reported, with that ceiling, not judged.
-    print(f"   adapter / DummyVecEnv stepping (b): {ad_b:.1f}x (target >= 10x) {'PASS' if ad_b >= 10 else 'MISS'}; "
-          f"with resets (a): {ad:.1f}x of at most {bound:.1f}x")
-    results.append((f"SB3 adapter steps >= 10x faster than DummyVecEnv at n_envs={sb3_n}", ad_b >= 10,
-                    f"{ad_b:.1f}x (with resets {ad:.1f}x, at most {bound:.1f}x possible)"))
+    print(
+        f"   adapter / DummyVecEnv stepping (b): {ad_b:.1f}x (target >= 10x) {'PASS' if ad_b >= 10 else 'MISS'}; "
+        f"with resets (a): {ad:.1f}x of at most {bound:.1f}x"
+    )
+    results.append(
+        (
+            f"SB3 adapter steps >= 10x faster than DummyVecEnv at n_envs={sb3_n}",
+            ad_b >= 10,
+            f"{ad_b:.1f}x (with resets {ad:.1f}x, at most {bound:.1f}x possible)",
+        )
+    )
     print()
     n_dec = 20 if args.tiny else 200 if args.quick else 1000
-    print(f"5. planner with a horizon (cc_rl.mpc): wall time of one decision for one arm, {n_dec} decisions, random "
-          "scenario, one core (real time at 40 Hz: < 25 ms)")
+    print(
+        f"5. planner with a horizon (cc_rl.mpc): wall time of one decision for one arm, {n_dec} decisions, random "
+        "scenario, one core (real time at 40 Hz: < 25 ms)"
+    )
     for name in ("mpc", "mpc-oracle"):
         m = bench_mpc(name, n_dec)
         ok = m["p95_ms"] < 25.0

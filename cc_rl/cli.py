@@ -13,7 +13,9 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
-def run_cli(parser: argparse.ArgumentParser, run: Callable[[argparse.Namespace, List[str]], int], argv: Optional[Sequence[str]] = None) -> int:
+def run_cli(
+    parser: argparse.ArgumentParser, run: Callable[[argparse.Namespace, List[str]], int], argv: Optional[Sequence[str]] = None
+) -> int:
     """Parse ``argv`` (default: the command line) and call ``run(args, argv)``; a :class:`UserError`
     becomes ``error: <message>`` on stderr and exit code 2."""
     args = parser.parse_args(argv)
@@ -71,8 +73,10 @@ class StagedOutput:
         if self.out == self.out.parent:
             raise UserError(f"output folder {self.out} is a filesystem root: give a folder to write the results into")
         if self.out.is_dir() and any(self.out.iterdir()) and not any((self.out / f).is_file() for f in self.OWN):
-            raise UserError(f"output folder {self.out} holds other files and no results of this tool; it would be replaced "
-                            "whole: give a new folder or a results folder")
+            raise UserError(
+                f"output folder {self.out} holds other files and no results of this tool; it would be replaced "
+                "whole: give a new folder or a results folder"
+            )
         self.stage = self.out.with_name(self.out.name + ".incomplete")
         check_writable(self.out.parent)  # the renames happen there
         for old in sorted(self.out.parent.glob(f".{self.out.name}.old-*")):
@@ -99,8 +103,10 @@ class StagedOutput:
 
     def _mark(self) -> None:
         missing = [p for p in self.parts if p not in self.done]
-        text = (f"This folder is the unfinished output of: {self.command}\n"
-                f"written: {', '.join(self.done) or 'nothing yet'}\nmissing: {', '.join(missing) or 'nothing'}\n")
+        text = (
+            f"This folder is the unfinished output of: {self.command}\n"
+            f"written: {', '.join(self.done) or 'nothing yet'}\nmissing: {', '.join(missing) or 'nothing'}\n"
+        )
         write_atomic(self.stage / self.MARKER, lambda tmp: Path(tmp).write_text(text))
 
     def discard(self) -> None:

@@ -119,7 +119,13 @@ class PlannerConfig:
         _finite_positive(self, "attraction_gain_1_s", "influence_distance_m")
         _finite_nonneg(self, "repulsion_gain", "damping")
         n = type(self).__name__
-        _require(n, "n_psp", isinstance(self.n_psp, int) and not isinstance(self.n_psp, bool) and self.n_psp >= 1, "must be an int >= 1", self.n_psp)
+        _require(
+            n,
+            "n_psp",
+            isinstance(self.n_psp, int) and not isinstance(self.n_psp, bool) and self.n_psp >= 1,
+            "must be an int >= 1",
+            self.n_psp,
+        )
         _require(n, "whole_body", isinstance(self.whole_body, bool), "must be a bool", self.whole_body)
 
     @property
@@ -173,7 +179,13 @@ class TaskConfig:
         _finite_nonneg(self, "distance_weight", "goal_weight", "effort_weight")
         _require(n, "reward_mode", self.reward_mode in REWARD_MODES, f"must be one of {list(REWARD_MODES)}", self.reward_mode)
         if self.reward_mode == "penalty":  # a zero step cost would make the penalty zero: nothing would rank collisions
-            _require(n, "distance_weight", self.max_step_cost > 0, "+ goal_weight + effort_weight must be > 0 in 'penalty' mode", self.distance_weight)
+            _require(
+                n,
+                "distance_weight",
+                self.max_step_cost > 0,
+                "+ goal_weight + effort_weight must be > 0 in 'penalty' mode",
+                self.distance_weight,
+            )
 
     @property
     def terminate_on_collision(self) -> bool:

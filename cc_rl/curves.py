@@ -36,11 +36,19 @@ def load_configuration(folder: Path) -> Dict[str, Any]:
             cfg = json.loads((ev.parent / "config.json").read_text())
             if not hist:
                 continue
-            runs.append({"seed": int(cfg["seed"]), "steps": np.array([h["timesteps"] for h in hist], dtype=np.int64),
-                         "success": np.array([h["success_rate"] for h in hist]), "collision": np.array([h["collision_rate"] for h in hist]),
-                         "config": cfg})
+            runs.append(
+                {
+                    "seed": int(cfg["seed"]),
+                    "steps": np.array([h["timesteps"] for h in hist], dtype=np.int64),
+                    "success": np.array([h["success_rate"] for h in hist]),
+                    "collision": np.array([h["collision_rate"] for h in hist]),
+                    "config": cfg,
+                }
+            )
         except (OSError, ValueError, KeyError, TypeError) as e:
-            raise UserError(f"cannot read the run {ev.parent} (evaluations.json / config.json of train.py): {type(e).__name__}: {e}") from None
+            raise UserError(
+                f"cannot read the run {ev.parent} (evaluations.json / config.json of train.py): {type(e).__name__}: {e}"
+            ) from None
     if not runs:
         raise UserError(f"no training runs with an evaluations.json under {folder}")
     return {"name": folder.name, "runs": runs}
@@ -54,11 +62,14 @@ def mean_curve(runs: List[Dict[str, Any]], key: str) -> Dict[str, np.ndarray]:
 
 
 def cost_table(confs: Sequence[Dict[str, Any]]) -> str:
-    lines = ["Training cost and validation curves per configuration (validation: the same held-out episodes at every "
-             "evaluation; mean over seeds). One run = one process with 1 torch thread; runs were launched two at a time "
-             "on a 2-core machine.", "",
-             "| configuration | algo | seeds | env steps per seed | steps/s (mean) | wall time per seed (min) | final success / collision | best mean curve point (steps: success / collision) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "Training cost and validation curves per configuration (validation: the same held-out episodes at every "
+        "evaluation; mean over seeds). One run = one process with 1 torch thread; runs were launched two at a time "
+        "on a 2-core machine.",
+        "",
+        "| configuration | algo | seeds | env steps per seed | steps/s (mean) | wall time per seed (min) | final success / collision | best mean curve point (steps: success / collision) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for c in confs:
         runs = c["runs"]
         steps = [int(r["config"].get("final_num_timesteps") or r["steps"][-1]) for r in runs]
@@ -66,9 +77,11 @@ def cost_table(confs: Sequence[Dict[str, Any]]) -> str:
         rate = float(np.mean(rates)) if rates else float("nan")
         s, k = mean_curve(runs, "success"), mean_curve(runs, "collision")
         best = int(np.argmax(s["mean"] - k["mean"]))
-        lines.append(f"| {c['name']} | {runs[0]['config']['algo']} | {len(runs)} | {int(np.mean(steps)):,} | {rate:.0f} | "
-                     f"{np.mean(steps) / rate / 60.0:.1f} | {s['mean'][-1]:.2f} / {k['mean'][-1]:.2f} | "
-                     f"{int(s['steps'][best]):,}: {s['mean'][best]:.2f} / {k['mean'][best]:.2f} |")
+        lines.append(
+            f"| {c['name']} | {runs[0]['config']['algo']} | {len(runs)} | {int(np.mean(steps)):,} | {rate:.0f} | "
+            f"{np.mean(steps) / rate / 60.0:.1f} | {s['mean'][-1]:.2f} / {k['mean'][-1]:.2f} | "
+            f"{int(s['steps'][best]):,}: {s['mean'][best]:.2f} / {k['mean'][best]:.2f} |"
+        )
     return "\n".join(lines) + "\n"
 
 

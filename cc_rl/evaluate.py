@@ -66,7 +66,16 @@ DEFAULT_EPISODES = 100
 class PolicySpec:
     """A policy to evaluate: a baseline name or a saved model with the env it was trained on."""
 
-    def __init__(self, label: str, kind: str, env_id: str, env_kwargs: Dict[str, Any], name: str = "", path: Optional[Path] = None, meta: Optional[Dict[str, Any]] = None) -> None:
+    def __init__(
+        self,
+        label: str,
+        kind: str,
+        env_id: str,
+        env_kwargs: Dict[str, Any],
+        name: str = "",
+        path: Optional[Path] = None,
+        meta: Optional[Dict[str, Any]] = None,
+    ) -> None:
         self.label, self.kind, self.env_id, self.env_kwargs = label, kind, env_id, env_kwargs
         self.name, self.path, self.meta = name, path, meta or {}
         self.model: Any = None
@@ -97,21 +106,28 @@ def model_spec(path_str: str) -> PolicySpec:
         raise UserError(f"model metadata {mp}: unknown algo {algo!r}; valid: {list(algo_classes())}")
     env_id = meta.get("env_id") or (ENV_RESIDUAL if residual else ENV_DIRECT)
     if env_id not in (ENV_DIRECT, ENV_RESIDUAL):  # e.g. a v0 model: its observation no longer exists
-        raise UserError(f"model {p} was trained on {env_id}, which this cc_rl does not provide (it has {ENV_DIRECT} and "
-                        f"{ENV_RESIDUAL}): retrain it with train.py")
+        raise UserError(
+            f"model {p} was trained on {env_id}, which this cc_rl does not provide (it has {ENV_DIRECT} and "
+            f"{ENV_RESIDUAL}): retrain it with train.py"
+        )
     want = meta.get("observation_shape")
     from cc_rl.rollout import observation_size
 
     k = int((meta.get("env_kwargs") or {}).get("max_obstacles", 3))
     have = [observation_size(k, env_id == ENV_RESIDUAL)]
     if want is not None and list(want) != have and not (meta.get("hyperparams") or {}).get("obs_ablation"):
-        raise UserError(f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
-                        "(another observation layout): retrain it with train.py")
+        raise UserError(
+            f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
+            "(another observation layout): retrain it with train.py"
+        )
     limit = (meta.get("hyperparams") or {}).get("cost_limit")  # PPO-Lagrangian: one agent per cost limit
     base = (meta.get("env_kwargs") or {}).get("base_planner", "tuned") if residual else "tuned"
-    label = (f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},"
-             + (f"base-{base}," if isinstance(base, str) and base != "tuned" else "")  # the default base is not spelled out
-             + (f"limit{float(limit):g}," if limit is not None else "") + f"s{meta.get('seed', '?')},{p.stem}]")
+    label = (
+        f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},"
+        + (f"base-{base}," if isinstance(base, str) and base != "tuned" else "")  # the default base is not spelled out
+        + (f"limit{float(limit):g}," if limit is not None else "")
+        + f"s{meta.get('seed', '?')},{p.stem}]"
+    )
     return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
 
 
@@ -183,7 +199,9 @@ def make_envs(spec: PolicySpec, scenario: str, n: int, render_mode: Optional[str
     try:
         return [gym.make(spec.env_id, scenario=scenario, **kw) for _ in range(n)]
     except Exception as e:  # noqa: BLE001
-        raise UserError(f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+        raise UserError(
+            f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+        ) from None
 
 
 def policy_for(spec: PolicySpec, envs: List[Any]) -> Any:
@@ -217,8 +235,9 @@ def _evaluate_cell(spec: PolicySpec, scenario: str, episodes: int, seed: int, n_
     return recs, time.time() - t0
 
 
-def evaluate(specs: List[PolicySpec], scenarios: List[str], episodes: int, seed: int, n_envs: int = 8, verbose: bool = True,
-             workers: int = 1) -> Tuple[List[Dict[str, Any]], Dict[str, Dict[str, Any]]]:
+def evaluate(
+    specs: List[PolicySpec], scenarios: List[str], episodes: int, seed: int, n_envs: int = 8, verbose: bool = True, workers: int = 1
+) -> Tuple[List[Dict[str, Any]], Dict[str, Dict[str, Any]]]:
     """Run every (policy, scenario); return the per-episode rows and example trajectories.
 
     ``workers > 1`` runs the cells in that many processes (forked: the compiled kernels come along);
@@ -232,7 +251,11 @@ def evaluate(specs: List[PolicySpec], scenarios: List[str], episodes: int, seed:
             sr = sum(r["success"] for r in recs) / len(recs)
             cr = sum(r["collided"] for r in recs) / len(recs)
             done = sum(r is not None for r in results)
-            print(f"[{done:>3}/{len(cells)}] [{sc:>10}] {spec.label:<40} success={sr:.2f} collision={cr:.2f} ({dt:.1f}s)", file=sys.stderr, flush=True)
+            print(
+                f"[{done:>3}/{len(cells)}] [{sc:>10}] {spec.label:<40} success={sr:.2f} collision={cr:.2f} ({dt:.1f}s)",
+                file=sys.stderr,
+                flush=True,
+            )
 
     if workers <= 1 or len(cells) == 1:
         for i, (sc, spec) in enumerate(cells):
@@ -282,8 +305,10 @@ def match_report(new_csv: Path, ref_csv: Path) -> Tuple[bool, str]:
     if equal:
         lines.append(f"MATCH: all {len(new)} episodes equal the reference, every field.")
     else:
-        lines.append(f"DIFFERENT: {len(differ)} of {len(set(new) & set(ref))} shared episodes differ; {len(missing)} reference episodes "
-                     f"missing here, {len(extra)} episodes not in the reference.")
+        lines.append(
+            f"DIFFERENT: {len(differ)} of {len(set(new) & set(ref))} shared episodes differ; {len(missing)} reference episodes "
+            f"missing here, {len(extra)} episodes not in the reference."
+        )
         cells: Dict[Tuple[str, str], int] = {}
         for (pol, sc, _), _fs in differ:
             cells[(pol, sc)] = cells.get((pol, sc), 0) + 1
@@ -291,7 +316,9 @@ def match_report(new_csv: Path, ref_csv: Path) -> Tuple[bool, str]:
             lines += ["", "| policy | scenario | episodes that differ |", "|---|---|---|"]
             lines += [f"| {pol} | {sc} | {n} |" for (pol, sc), n in sorted(cells.items())]
         for (pol, sc, ep), fs in differ[:5]:
-            lines.append(f"- {pol} / {sc} / episode {ep}: " + ", ".join(f"{f} {ref[(pol, sc, ep)][f]} -> {new[(pol, sc, ep)][f]}" for f in fs[:4]))
+            lines.append(
+                f"- {pol} / {sc} / episode {ep}: " + ", ".join(f"{f} {ref[(pol, sc, ep)][f]} -> {new[(pol, sc, ep)][f]}" for f in fs[:4])
+            )
         for name, keys in (("missing", missing), ("not in the reference", extra)):
             if keys:
                 lines.append(f"- {name}: " + ", ".join("/".join(k) for k in keys[:5]) + (" ..." if len(keys) > 5 else ""))
@@ -324,7 +351,9 @@ def write_csv(path: Path, rows: List[Dict[str, Any]]) -> None:
     _atomic_text(path, buf.getvalue())
 
 
-def aggregate_rows(rows: List[Dict[str, Any]], labels: List[str], scenarios: List[str], n_resamples: int, seed: int) -> Dict[str, Dict[str, Any]]:
+def aggregate_rows(
+    rows: List[Dict[str, Any]], labels: List[str], scenarios: List[str], n_resamples: int, seed: int
+) -> Dict[str, Dict[str, Any]]:
     from cc_rl.metrics import aggregate
 
     out: Dict[str, Dict[str, Any]] = {}
@@ -349,8 +378,14 @@ TABLE_COLUMNS = [
 ]
 
 
-def summary_table(agg: Dict[str, Dict[str, Any]], scenarios: List[str], episodes: int,
-                  metrics: Tuple[str, ...] = ("success_rate", "collision_rate"), fmt: str = ".2f", what: str = "Success / collision rate") -> str:
+def summary_table(
+    agg: Dict[str, Dict[str, Any]],
+    scenarios: List[str],
+    episodes: int,
+    metrics: Tuple[str, ...] = ("success_rate", "collision_rate"),
+    fmt: str = ".2f",
+    what: str = "Success / collision rate",
+) -> str:
     """``metrics`` (joined by " / ") per policy and scenario, with the seeds of a trained agent pooled
     into one row: the mean over seeds and, in brackets, the lowest and highest seed."""
     from cc_rl.stats import group_of
@@ -409,7 +444,9 @@ def _savefig(fig: Any, path: Path) -> None:
     write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight"))
 
 
-def write_plots(out: Path, rows: List[Dict[str, Any]], agg: Dict[str, Dict[str, Any]], trajs: Dict[str, Dict[str, Any]], scenarios: List[str]) -> None:
+def write_plots(
+    out: Path, rows: List[Dict[str, Any]], agg: Dict[str, Dict[str, Any]], trajs: Dict[str, Dict[str, Any]], scenarios: List[str]
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -492,15 +529,19 @@ def side_by_side_episode(rows: List[Dict[str, Any]], a: str, b: str, scenario: s
     (else where their outcomes differ, else episode 0), and why it was chosen."""
     out = {(r["policy"], int(r["episode"])): r for r in rows if r["scenario"] == scenario}
     eps = sorted(e for (p, e) in out if p == a and (b, e) in out)
-    for test, why in ((lambda x, y: x["collided"] and not y["collided"], f"the first test episode in which {a} collides and {b} does not"),
-                      (lambda x, y: x["success"] != y["success"], f"the first test episode in which {a} and {b} differ in success")):
+    for test, why in (
+        (lambda x, y: x["collided"] and not y["collided"], f"the first test episode in which {a} collides and {b} does not"),
+        (lambda x, y: x["success"] != y["success"], f"the first test episode in which {a} and {b} differ in success"),
+    ):
         for e in eps:
             if test(out[(a, e)], out[(b, e)]):
                 return e, why
     return 0, "test episode 0"
 
 
-def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, episode: int, seed: int, caption: str, every: int = 2) -> None:
+def write_side_by_side(
+    path: Path, specs: Sequence[PolicySpec], scenario: str, episode: int, seed: int, caption: str, every: int = 2
+) -> None:
     """An animated GIF of ``specs`` side by side on one test episode (the env's own frames, with its
     legend and readout, and the policy's name above each), every ``every``-th step, in real time."""
     from PIL import Image, ImageDraw
@@ -538,29 +579,50 @@ def write_side_by_side(path: Path, specs: Sequence[PolicySpec], scenario: str, e
     for e in envs:
         e.close()
     dt_ms = int(round(1000 * every * envs[0].unwrapped.arm.dt_s))
-    write_atomic(path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=dt_ms,
-                                                 loop=0, optimize=True))
+    write_atomic(
+        path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=dt_ms, loop=0, optimize=True)
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="Evaluate cc_rl baselines and trained models (no arguments: the shipped comparison).")
-    ap.add_argument("--policy", action="append", default=None, help="baseline name or model .zip (repeatable or comma list), or LABEL=model.zip (one per --policy)")
+    ap.add_argument(
+        "--policy",
+        action="append",
+        default=None,
+        help="baseline name or model .zip (repeatable or comma list), or LABEL=model.zip (one per --policy)",
+    )
     ap.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="episodes per policy and scenario")
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed (reset seeds 10_000_000 + 100_000 seed + i)")
-    ap.add_argument("--out", default=None, help="output folder (default: a fresh runs/evaluate/<time>/; --out baselines/results republishes)")
-    ap.add_argument("--compare", default=None, metavar="DIR", help="compare episodes.csv with DIR's (default, without --out and "
-                    "with the default policies, scenarios, episodes and seed: the published baselines/results); 'none': no comparison")
+    ap.add_argument(
+        "--out", default=None, help="output folder (default: a fresh runs/evaluate/<time>/; --out baselines/results republishes)"
+    )
+    ap.add_argument(
+        "--compare",
+        default=None,
+        metavar="DIR",
+        help="compare episodes.csv with DIR's (default, without --out and "
+        "with the default policies, scenarios, episodes and seed: the published baselines/results); 'none': no comparison",
+    )
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="processes evaluating (policy, scenario) cells")
-    ap.add_argument("--poi-bootstrap", type=int, default=0, help="bootstrap replications for the CIs of the probability of "
-                    "improvement (0: point estimates; ~0.4 s per replication and cell)")
+    ap.add_argument(
+        "--poi-bootstrap",
+        type=int,
+        default=0,
+        help="bootstrap replications for the CIs of the probability of improvement (0: point estimates; ~0.4 s per replication and cell)",
+    )
     ap.add_argument("--video", action="store_true", help="also record episode 0 of each policy (first scenario) as MP4")
     ap.add_argument("--n-envs", type=int, default=8, help="envs stepped in lockstep per (policy, scenario)")
     ap.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs")
     ap.add_argument("--no-plots", action="store_true")
-    ap.add_argument("--reward-mode", default="as-trained", choices=["as-trained", "penalty", "constrained"],
-                    help="the task every policy runs in: as trained (default), or one for all; 'constrained' (no episode "
-                         "end at a collision) makes the episode cost the number of colliding steps, and adds safety.md")
+    ap.add_argument(
+        "--reward-mode",
+        default="as-trained",
+        choices=["as-trained", "penalty", "constrained"],
+        help="the task every policy runs in: as trained (default), or one for all; 'constrained' (no episode "
+        "end at a collision) makes the episode cost the number of colliding steps, and adds safety.md",
+    )
     return ap
 
 
@@ -589,7 +651,10 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         "bootstrap_resamples": args.bootstrap,
         "probability_of_improvement_bootstrap_resamples": args.poi_bootstrap,
         "confidence": 0.95,
-        "policies": {s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})} for s in specs},
+        "policies": {
+            s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})}
+            for s in specs
+        },
         "scenarios": scenarios,
         "wall_time_s": round(time.time() - t0, 1),
     }
@@ -601,8 +666,17 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
     _atomic_text(staged.path("summary.md"), summary_table(agg, scenarios, args.episodes))
     staged.finished("summary.md")
     if args.reward_mode == "constrained":
-        _atomic_text(staged.path("safety.md"), summary_table(agg, scenarios, args.episodes, ("return", "cost"), ".1f",
-                                                             "Episode return / episode cost (colliding steps), constrained task,"))
+        _atomic_text(
+            staged.path("safety.md"),
+            summary_table(
+                agg,
+                scenarios,
+                args.episodes,
+                ("return", "cost"),
+                ".1f",
+                "Episode return / episode cost (colliding steps), constrained task,",
+            ),
+        )
         staged.finished("safety.md")
     if not args.no_plots:
         write_plots(staged.stage, rows, agg, trajs, scenarios)
@@ -643,8 +717,14 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     t0 = time.time()
     out = Path(args.out) if args.out else RUNS_DIR / time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     # the main job (no --out, the default set): check it against the published results
-    default_run = args.out is None and args.policy is None and args.scenario == "all" and args.episodes == DEFAULT_EPISODES \
-        and args.seed == 0 and args.reward_mode == "as-trained"
+    default_run = (
+        args.out is None
+        and args.policy is None
+        and args.scenario == "all"
+        and args.episodes == DEFAULT_EPISODES
+        and args.seed == 0
+        and args.reward_mode == "as-trained"
+    )
     if args.compare is None:
         args.compare_to = PUBLISHED / "episodes.csv" if default_run and (PUBLISHED / "episodes.csv").is_file() else None
     elif args.compare == "none":
@@ -661,7 +741,13 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         if not {"policy", "scenario", "episode"} <= set(header):
             raise UserError(f"--compare: {args.compare_to} is not an episodes.csv of evaluate.py (no policy/scenario/episode columns)")
     args.match_verdict = None
-    parts = ["episodes.csv", "aggregate.json", "results.md", "summary.md"] + (["safety.md"] if args.reward_mode == "constrained" else []) + ([] if args.no_plots else ["plots"]) + (["videos"] if args.video else []) + (["match.md"] if args.compare_to else [])
+    parts = (
+        ["episodes.csv", "aggregate.json", "results.md", "summary.md"]
+        + (["safety.md"] if args.reward_mode == "constrained" else [])
+        + ([] if args.no_plots else ["plots"])
+        + (["videos"] if args.video else [])
+        + (["match.md"] if args.compare_to else [])
+    )
     # created (and checked writable) before the evaluation, so that nothing is lost at the end
     staged = StagedOutput(out, parts, "python evaluate.py " + " ".join(argv))
     try:
@@ -671,7 +757,10 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         raise
     staged.commit()
     print(table)
-    print(f"wrote {out}/episodes.csv, aggregate.json, results.md{'' if args.no_plots else ', *.png'} in {time.time() - t0:.0f}s", file=sys.stderr)
+    print(
+        f"wrote {out}/episodes.csv, aggregate.json, results.md{'' if args.no_plots else ', *.png'} in {time.time() - t0:.0f}s",
+        file=sys.stderr,
+    )
     if args.match_verdict:
         print(f"{args.match_verdict} ({_display_path(args.compare_to)}; details in {out}/match.md)")
     return 0

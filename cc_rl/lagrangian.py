@@ -66,7 +66,9 @@ class DualAscent:
         for name in ("value", "lr"):
             x = getattr(self, name)
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0 or (name == "lr" and x == 0):
-                raise ValueError(f"lambda {'init' if name == 'value' else 'lr'} must be a finite number {'>= 0' if name == 'value' else '> 0'}, got {x!r}")
+                raise ValueError(
+                    f"lambda {'init' if name == 'value' else 'lr'} must be a finite number {'>= 0' if name == 'value' else '> 0'}, got {x!r}"
+                )
 
     def update(self, episode_cost: float) -> float:
         """One step on the mean episode cost of the last rollout; returns the new ``value``."""
@@ -139,8 +141,16 @@ class PPOLagrangian(PPO):
     VecEnv without one is wrapped in one.
     """
 
-    def __init__(self, policy: Any, env: Any, cost_limit: float = 25.0, lambda_init: float = 0.001, lambda_lr: float = 0.035,
-                 lambda_optimizer: str = "adam", **kwargs: Any) -> None:
+    def __init__(
+        self,
+        policy: Any,
+        env: Any,
+        cost_limit: float = 25.0,
+        lambda_init: float = 0.001,
+        lambda_lr: float = 0.035,
+        lambda_optimizer: str = "adam",
+        **kwargs: Any,
+    ) -> None:
         self.lagrange: Optional[DualAscent] = DualAscent(cost_limit=cost_limit, value=lambda_init, lr=lambda_lr, optimizer=lambda_optimizer)
         self.lagrange_state: Optional[Dict[str, Any]] = dataclasses.asdict(self.lagrange)  # what the zip holds (JSON), kept in step
         if kwargs.get("_init_setup_model", True) is False:  # SB3's load: both come from the zip, not from these defaults
@@ -153,10 +163,25 @@ class PPOLagrangian(PPO):
         return super()._excluded_save_params() + ["lagrange"]  # saved as plain numbers: lagrange_state
 
     @classmethod
-    def load(cls, path: Any, env: Any = None, device: Any = "auto", custom_objects: Optional[Dict[str, Any]] = None,
-             print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> "PPOLagrangian":
-        model = super().load(path, env=env, device=device, custom_objects=custom_objects, print_system_info=print_system_info,
-                             force_reset=force_reset, **kwargs)
+    def load(
+        cls,
+        path: Any,
+        env: Any = None,
+        device: Any = "auto",
+        custom_objects: Optional[Dict[str, Any]] = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> "PPOLagrangian":
+        model = super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
         state = getattr(model, "lagrange_state", None)
         if isinstance(state, dict):
             model.lagrange = DualAscent(**state)

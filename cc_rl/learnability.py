@@ -40,16 +40,30 @@ TARGET_CUT = 0.25
 #: Ablations of the default configuration (``--ablation NAME``): each changes one ingredient of the v1
 #: task or of the agent and keeps the rest (name -> (what it tests, argument overrides)).
 ABLATIONS: Dict[str, tuple] = {
-    "no-penalty": ("reward: collisions neither end the episode nor pay (reward_mode constrained)",
-                   {"env_kwargs": ["reward_mode:constrained"]}),
+    "no-penalty": (
+        "reward: collisions neither end the episode nor pay (reward_mode constrained)",
+        {"env_kwargs": ["reward_mode:constrained"]},
+    ),
     "scale-0.5": ("authority: residual_scale 0.5 (v0's), the residual cannot reach every action", {"residual_scale": 0.5}),
     "base-paper": ("base: Table I's planner instead of the tuned one", {"base": "paper"}),
-    "small-std": ("exploration: v0's initial log-std -1.6 instead of -1.0",
-                  {"hyperparams": ["policy_kwargs:{net_arch: {pi: [256, 256], vf: [256, 256]}, log_std_init: -1.6}"]}),
-    "gsde": ("exploration: gSDE (state-dependent noise held for 16 steps) instead of Gaussian noise",
-             {"hyperparams": ["use_sde:True", "sde_sample_freq:16", "policy_kwargs:{net_arch: {pi: [256, 256], vf: [256, 256]}, log_std_init: -3.0}"]}),
-    "raw-obs": ("observation: v0-like, in SI units, without the features derived from the estimate (cc_rl.ablation)",
-                {"hyperparams": ["obs_ablation:raw"]}),
+    "small-std": (
+        "exploration: v0's initial log-std -1.6 instead of -1.0",
+        {"hyperparams": ["policy_kwargs:{net_arch: {pi: [256, 256], vf: [256, 256]}, log_std_init: -1.6}"]},
+    ),
+    "gsde": (
+        "exploration: gSDE (state-dependent noise held for 16 steps) instead of Gaussian noise",
+        {
+            "hyperparams": [
+                "use_sde:True",
+                "sde_sample_freq:16",
+                "policy_kwargs:{net_arch: {pi: [256, 256], vf: [256, 256]}, log_std_init: -3.0}",
+            ]
+        },
+    ),
+    "raw-obs": (
+        "observation: v0-like, in SI units, without the features derived from the estimate (cc_rl.ablation)",
+        {"hyperparams": ["obs_ablation:raw"]},
+    ),
 }
 
 
@@ -65,8 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.learnability", description=__doc__.split("\n")[0])
     ap.add_argument("--name", default="residual-ppo-tuned", help="sub-folder of --root for this configuration")
     ap.add_argument("--root", default="runs/learnability", help="results root")
-    ap.add_argument("--algo", default="ppo", choices=["ppo", "ppo-lag", "sac", "td3"],
-                    help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), sac or td3 (their YAMLs; set --n-envs and gradient_steps for the batched adapter)")
+    ap.add_argument(
+        "--algo",
+        default="ppo",
+        choices=["ppo", "ppo-lag", "sac", "td3"],
+        help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), sac or td3 (their YAMLs; set --n-envs and gradient_steps for the batched adapter)",
+    )
     ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--base", default="tuned", help="base planner: paper, tuned or tip-only")
@@ -74,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=3_000_000, help="env steps per seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--n-envs", type=int, default=64, help="envs of the batched SB3 adapter")
-    ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="hyperparameter overrides (train.py's -params)")
+    ap.add_argument(
+        "-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="hyperparameter overrides (train.py's -params)"
+    )
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="more env kwargs (e.g. reward_mode:constrained)")
     ap.add_argument("--eval-freq", type=int, default=500_000, help="validation every N env steps (model selection)")
     ap.add_argument("--eval-episodes", type=int, default=100, help="validation episodes")
@@ -82,15 +102,41 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--parallel", type=int, default=2, help="training runs at a time")
     ap.add_argument("--eval-only", action="store_true", help="do not train: evaluate what the runs hold")
     ap.add_argument("--summarize", default=None, metavar="DIR", help="print a Markdown table of the reports (*.json) in DIR and exit")
-    ap.add_argument("--ablation", default=None, help=f"one of {list(ABLATIONS)}: the default configuration with one ingredient changed (named after it unless --name is given)")
+    ap.add_argument(
+        "--ablation",
+        default=None,
+        help=f"one of {list(ABLATIONS)}: the default configuration with one ingredient changed (named after it unless --name is given)",
+    )
     return ap
 
 
 def _train_command(args: argparse.Namespace, seed: int, root: Path) -> List[str]:
     env_kwargs = [f"base_planner:{args.base}", f"residual_scale:{args.residual_scale}"] + list(args.env_kwargs or [])
-    cmd = [sys.executable, "-m", "cc_rl.train", "--algo", args.algo, "--scenario", args.scenario, "--seed", str(seed),
-           "-n", str(args.steps), "-f", str(root), "--n-envs", str(args.n_envs), "--eval-freq", str(args.eval_freq),
-           "--eval-episodes", str(args.eval_episodes), "--save-freq", str(args.eval_freq), "--env-kwargs", *env_kwargs]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cc_rl.train",
+        "--algo",
+        args.algo,
+        "--scenario",
+        args.scenario,
+        "--seed",
+        str(seed),
+        "-n",
+        str(args.steps),
+        "-f",
+        str(root),
+        "--n-envs",
+        str(args.n_envs),
+        "--eval-freq",
+        str(args.eval_freq),
+        "--eval-episodes",
+        str(args.eval_episodes),
+        "--save-freq",
+        str(args.eval_freq),
+        "--env-kwargs",
+        *env_kwargs,
+    ]
     if args.cost_limit is not None:
         cmd += ["--cost-limit", str(args.cost_limit)]
     if args.hyperparams:
@@ -122,7 +168,9 @@ def train_all(args: argparse.Namespace, root: Path) -> List[Run]:
                 cmd.append("--resume")
             root.mkdir(parents=True, exist_ok=True)
             r.proc = subprocess.Popen(cmd, stdout=open(r.log, "a"), stderr=subprocess.STDOUT)
-            print(f"[learnability] seed {r.seed}: {'resuming' if '--resume' in cmd else 'training'} -> {r.run_dir} (log {r.log})", flush=True)
+            print(
+                f"[learnability] seed {r.seed}: {'resuming' if '--resume' in cmd else 'training'} -> {r.run_dir} (log {r.log})", flush=True
+            )
             active.append(r)
         time.sleep(5.0)
         for r in list(active):
@@ -182,12 +230,17 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
                 continue
             model = algo_classes()[args.algo].load(str(p), device="cpu")
             if model.observation_space.shape != envs[0].observation_space.shape:
-                raise UserError(f"{p} expects observations of shape {model.observation_space.shape}, the env gives {envs[0].observation_space.shape}")
+                raise UserError(
+                    f"{p} expects observations of shape {model.observation_space.shape}, the env gives {envs[0].observation_space.shape}"
+                )
             recs = run_episodes(run_envs, model, seeds)
             pooled[which] += recs
             report["agents"][f"seed{r.seed}_{which}"] = _rates(recs)
-            print(f"[learnability] seed {r.seed} {which}: success {np.mean([x['success'] for x in recs]):.3f}, "
-                  f"collision {np.mean([x['collided'] for x in recs]):.3f}", flush=True)
+            print(
+                f"[learnability] seed {r.seed} {which}: success {np.mean([x['success'] for x in recs]):.3f}, "
+                f"collision {np.mean([x['collided'] for x in recs]):.3f}",
+                flush=True,
+            )
     for which, recs in pooled.items():
         if recs:
             report[f"pooled_{which}"] = _rates(recs)
@@ -212,8 +265,10 @@ def verdict(report: Dict[str, Any], which: str = "best") -> Dict[str, Any]:
 
 
 def print_report(args: argparse.Namespace, report: Dict[str, Any]) -> None:
-    print(f"\nscenario {args.scenario}, base {args.base}, residual_scale {args.residual_scale}, {args.steps} env steps per seed, "
-          f"{report['base']['episodes']} test episodes, 95 % bootstrap CIs")
+    print(
+        f"\nscenario {args.scenario}, base {args.base}, residual_scale {args.residual_scale}, {args.steps} env steps per seed, "
+        f"{report['base']['episodes']} test episodes, 95 % bootstrap CIs"
+    )
     print(f"| policy | success | collision | mean min clearance (mm) |\n|---|---|---|---|")
     rows = [(f"base `{args.base}` (zero residual)", report["base"])]
     rows += [(k, v) for k, v in report["agents"].items()]
@@ -223,8 +278,10 @@ def print_report(args: argparse.Namespace, report: Dict[str, Any]) -> None:
     for w in ("best", "final"):
         if f"pooled_{w}" in report:
             v = report[f"verdict_{w}"]
-            print(f"target ({w} models): collision cut {100 * v['relative_collision_cut']:.0f} % (needs >= {100 * TARGET_CUT:.0f} %), "
-                  f"success not worse: {v['success_not_worse']} -> {'REACHED' if v['reached'] else 'NOT reached'}")
+            print(
+                f"target ({w} models): collision cut {100 * v['relative_collision_cut']:.0f} % (needs >= {100 * TARGET_CUT:.0f} %), "
+                f"success not worse: {v['success_not_worse']} -> {'REACHED' if v['reached'] else 'NOT reached'}"
+            )
 
 
 def summarize(folder: Path) -> str:
@@ -239,18 +296,22 @@ def summarize(folder: Path) -> str:
     if not reps:
         raise UserError(f"no learnability report (*.json) in {folder}")
     reps.sort(key=lambda x: (x[0].startswith("ablation-"), x[0]))
-    lines = ["| configuration | what changes | seeds | base success | base collision | agent success | agent collision | collision cut | target |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| configuration | what changes | seeds | base success | base collision | agent success | agent collision | collision cut | target |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in reps:
-        ab = name[len("ablation-"):] if name.startswith("ablation-") else None
+        ab = name[len("ablation-") :] if name.startswith("ablation-") else None
         what = ABLATIONS[ab][0] if ab in ABLATIONS else "the default (residual PPO, `tuned` base, scale 2, log-std -1)"
         a, b, v = r.get("pooled_best"), r["base"], r.get("verdict_best", {})
         if a is None:
             continue
         n_seeds = len([k for k in r["agents"] if k.endswith("_best")])
-        lines.append(f"| `{name}` | {what} | {n_seeds} | {_fmt(b['success_rate'])} | {_fmt(b['collision_rate'])} | "
-                     f"{_fmt(a['success_rate'])} | {_fmt(a['collision_rate'])} | {100 * v.get('relative_collision_cut', 0):.0f} % | "
-                     f"{'reached' if v.get('reached') else 'not reached'} |")
+        lines.append(
+            f"| `{name}` | {what} | {n_seeds} | {_fmt(b['success_rate'])} | {_fmt(b['collision_rate'])} | "
+            f"{_fmt(a['success_rate'])} | {_fmt(a['collision_rate'])} | {100 * v.get('relative_collision_cut', 0):.0f} % | "
+            f"{'reached' if v.get('reached') else 'not reached'} |"
+        )
     return "\n".join(lines)
 
 
@@ -278,7 +339,12 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         raise UserError(f"unknown base planner {args.base!r}; valid: {list(BASE_PLANNERS)}")
     if not (args.residual_scale > 0 and np.isfinite(args.residual_scale)):
         raise UserError(f"--residual-scale must be a finite number > 0, got {args.residual_scale}")
-    for name, v in (("--steps", args.steps), ("--n-envs", args.n_envs), ("--episodes", args.episodes), ("--eval-episodes", args.eval_episodes)):
+    for name, v in (
+        ("--steps", args.steps),
+        ("--n-envs", args.n_envs),
+        ("--episodes", args.episodes),
+        ("--eval-episodes", args.eval_episodes),
+    ):
         if v < 1:
             raise UserError(f"{name} must be >= 1, got {v}")
     root = Path(args.root) / args.name

@@ -189,7 +189,9 @@ def bootstrap_ci(
     return {"mean": point, "ci_low": float(lo), "ci_high": float(hi), "n": n}
 
 
-def aggregate(records: Sequence[Mapping[str, float]], n_resamples: int = 2000, confidence: float = 0.95, seed: int = 0) -> Dict[str, Dict[str, float]]:
+def aggregate(
+    records: Sequence[Mapping[str, float]], n_resamples: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> Dict[str, Dict[str, float]]:
     """Aggregate episode records into ``{metric: {"mean", "ci_low", "ci_high", "n"}}`` (see module doc)."""
     out: Dict[str, Dict[str, float]] = {}
     for i, m in enumerate(AGGREGATE_METRICS):

@@ -205,17 +205,29 @@ def privileged_state(env: Any) -> Dict[str, Any]:
     sim, spec = getattr(u, "sim", None), getattr(u, "episode", None)
     if sim is None or spec is None or getattr(sim, "num_envs", 1) != 1:
         raise ValueError(f"the privileged MPC needs single cc_rl envs ({ENV_ID}) after reset()")
-    return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "tendon_distance_m": float(sim.true_tendon_distance_m[0]),
-            "length_scale": float(sim.true_length_scale[0]), "step": int(sim.step_count[0]),
-            "obstacle_path": np.asarray(spec.obstacle_pos, dtype=np.float64)}
+    return {
+        "q_true": np.array(sim.true_q[0], dtype=np.float64),
+        "tendon_distance_m": float(sim.true_tendon_distance_m[0]),
+        "length_scale": float(sim.true_length_scale[0]),
+        "step": int(sim.step_count[0]),
+        "obstacle_path": np.asarray(spec.obstacle_pos, dtype=np.float64),
+    }
 
 
 class MPCPolicy:
     """Sampling MPC with the SB3 ``predict`` interface (module docstring). ``envs``: the envs it controls,
     one per batch row (needed by the privileged twin only)."""
 
-    def __init__(self, config: MPCConfig = MPCConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False,
-                 privileged: bool = False, envs: Optional[Sequence[Any]] = None, name: Optional[str] = None) -> None:
+    def __init__(
+        self,
+        config: MPCConfig = MPCConfig(),
+        arm: ArmConfig = ArmConfig(),
+        max_obstacles: int = 1,
+        residual: bool = False,
+        privileged: bool = False,
+        envs: Optional[Sequence[Any]] = None,
+        name: Optional[str] = None,
+    ) -> None:
         if residual:
             raise ValueError(f"the MPC is a direct controller: use it on {ENV_ID}, not the residual env")
         self.config, self.arm, self.max_obstacles, self.residual = config, arm, max_obstacles, residual
@@ -232,9 +244,21 @@ class MPCPolicy:
         c = config
         self._rp = np.zeros(_N_R)
         self._rp[[_R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_VBODY]] = (
-            arm.tendon_min_m, arm.tendon_max_m, arm.max_tendon_speed_m_s * arm.dt_s, arm.body_radius_m, c.n_body, body_step_bound(arm))
-        self._rp[[_R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT]] = (c.goal_weight, c.near_weight, c.near_distance_m, c.collision_weight,
-                                                                 c.effort_weight, c.terminal_weight)
+            arm.tendon_min_m,
+            arm.tendon_max_m,
+            arm.max_tendon_speed_m_s * arm.dt_s,
+            arm.body_radius_m,
+            c.n_body,
+            body_step_bound(arm),
+        )
+        self._rp[[_R_WG, _R_WN, _R_NEAR, _R_WC, _R_WE, _R_WT]] = (
+            c.goal_weight,
+            c.near_weight,
+            c.near_distance_m,
+            c.collision_weight,
+            c.effort_weight,
+            c.terminal_weight,
+        )
         # the 26 full-speed directions {-1, 0, 1}^3 \ 0, each held for the whole horizon: coarse escapes the
         # local search around the field's action and the last plan would not find
         dirs = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
@@ -242,16 +266,29 @@ class MPCPolicy:
         self._costs = np.empty(c.samples + 3 + len(self._directions))
 
     # ------------------------------------------------------------------ one decision
-    def plan(self, q: np.ndarray, goal: np.ndarray, opath: np.ndarray, radius: np.ndarray, present: np.ndarray, d: float, scale: float,
-             margin: float, field_action: np.ndarray, warm: Optional[np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    def plan(
+        self,
+        q: np.ndarray,
+        goal: np.ndarray,
+        opath: np.ndarray,
+        radius: np.ndarray,
+        present: np.ndarray,
+        d: float,
+        scale: float,
+        margin: float,
+        field_action: np.ndarray,
+        warm: Optional[np.ndarray],
+        rng: np.random.Generator,
+    ) -> np.ndarray:
         """The best block sequence (B, 3) for one arm (cross-entropy method, module docstring)."""
         c = self.config
         B = c.blocks
         rp = self._rp
         rp[_R_D], rp[_R_SCALE], rp[_R_MARGIN] = d, scale, margin
         rp[_R_VBODY] = body_step_bound(self.arm, round(float(d), 9), round(float(scale), 9))  # the arm the rollouts use
-        fixed = np.concatenate([np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])),
-                                self._directions])
+        fixed = np.concatenate(
+            [np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])), self._directions]
+        )
         mean = warm.copy() if warm is not None else np.broadcast_to(field_action, (B, 3)).copy()
         std = np.full((B, 3), c.init_std)
         best, best_cost = fixed[0], np.inf
@@ -269,7 +306,9 @@ class MPCPolicy:
             mean, std = el.mean(axis=0), np.maximum(el.std(axis=0), c.min_std)
         return best
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         """Actions in [-1, 1]^3 for one observation or a batch (rows: the envs, in order)."""
         o, single = as_batch(observation, self.obs_dim)
         n = len(o)
@@ -281,7 +320,9 @@ class MPCPolicy:
             raise ValueError(f"mpc-oracle got {n} observations but controls {len(self.envs)} env(s)")
         dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
         # the field's action on the same decoded estimate (cc_rl.policies.PlannerPolicy on these rows)
-        field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm).astype(np.float64)
+        field = normalized_action(
+            dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm
+        ).astype(np.float64)
         H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
         steps = (np.arange(1, H + 1) * dt)[:, None, None]
         acts = np.empty((n, 3), dtype=np.float32)
@@ -303,8 +344,19 @@ class MPCPolicy:
                 opath = np.ascontiguousarray(dec["obstacle_pos"][i][None] + steps * dec["obstacle_vel"][i][None])
                 margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][i], d)
             # warm start: the last plan as it was (receding horizon; its blocks stay H / B steps long)
-            best = self.plan(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(dec["goal"][i]), opath, radius, present,
-                             d, scale, margin, field[i], self._plans[i], self._rngs[i])
+            best = self.plan(
+                np.ascontiguousarray(q, dtype=np.float64),
+                np.ascontiguousarray(dec["goal"][i]),
+                opath,
+                radius,
+                present,
+                d,
+                scale,
+                margin,
+                field[i],
+                self._plans[i],
+                self._rngs[i],
+            )
             self._plans[i] = best
             acts[i] = best[0]
         return (acts[0] if single else acts), None

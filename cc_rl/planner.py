@@ -100,9 +100,7 @@ def planner_action(
     if present.dtype != np.bool_:
         raise ValueError(f"obstacle_present must be a bool array, got dtype {present.dtype}")
     if present.ndim < 1 or present.shape[-1] != obstacle_pos.shape[-2]:
-        raise ValueError(
-            f"obstacle_present must have shape (..., K) with K = {obstacle_pos.shape[-2]}, got shape {present.shape}"
-        )
+        raise ValueError(f"obstacle_present must have shape (..., K) with K = {obstacle_pos.shape[-2]}, got shape {present.shape}")
     d = arm.tendon_distance_m
     batch = np.broadcast_shapes(q_hat.shape[:-1], goal.shape[:-1], obstacle_pos.shape[:-2], present.shape[:-1])
     q_hat = np.broadcast_to(q_hat, batch + (3,))

@@ -48,6 +48,7 @@ from cc_rl import ENV_ID
 from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, from_dict, load_tuned_planner, tuned_planner_path
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
+
 # The seed ranges' home is cc_rl.seeds; re-exported here, where the policies' tests read them.
 from cc_rl.seeds import EVAL_SEED_BASE, TRAIN_SEED_LIMIT, VALID_SEED_BASE, check_train_seed, eval_seeds, tuning_seeds, validation_seeds  # noqa: F401
 
@@ -69,7 +70,9 @@ class PlannerPolicy:
 
     privileged = False
 
-    def __init__(self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "planner") -> None:
+    def __init__(
+        self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "planner"
+    ) -> None:
         self.planner = planner
         self.arm = arm
         self.name = name
@@ -86,7 +89,9 @@ class PlannerPolicy:
     def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
         return normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         """Actions in [-1, 1]^3 for one observation or a batch; SB3 signature (state is ignored)."""
         o, single = as_batch(observation, self.obs_dim)
         a = self._act(*self._parse(o))
@@ -120,13 +125,23 @@ class OraclePolicy(PlannerPolicy):
 
     privileged = True
 
-    def __init__(self, envs: Union[Any, Sequence[Any]], planner: PlannerConfig = PlannerConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "oracle") -> None:
+    def __init__(
+        self,
+        envs: Union[Any, Sequence[Any]],
+        planner: PlannerConfig = PlannerConfig(),
+        arm: ArmConfig = ArmConfig(),
+        max_obstacles: int = 1,
+        residual: bool = False,
+        name: str = "oracle",
+    ) -> None:
         super().__init__(planner, arm, max_obstacles, residual, name)
         self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
         for e in self.envs:
             _privileged_state(e)  # fails early with a clear message
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         o, single = as_batch(observation, self.obs_dim)
         if len(o) > len(self.envs):
             raise ValueError(f"oracle got {len(o)} observations but controls {len(self.envs)} env(s)")
@@ -150,7 +165,9 @@ class ZeroPolicy:
     def __init__(self, obs_dim: int) -> None:
         self.obs_dim = obs_dim
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         o, single = as_batch(observation, self.obs_dim)
         a = np.zeros((len(o), 3), dtype=np.float32)
         return (a[0] if single else a), None
@@ -223,7 +240,9 @@ def sample_candidates(n: int, seed: int) -> List[PlannerConfig]:
     return out
 
 
-def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int = 16, seed: int = 0, n_envs: int = 8, verbose: bool = True) -> Dict[str, Any]:
+def tune_planner(
+    scenarios: Sequence[str], n_candidates: int = 24, episodes: int = 16, seed: int = 0, n_envs: int = 8, verbose: bool = True
+) -> Dict[str, Any]:
     """Seeded random search of planner parameters on TRAINING seeds (reset seeds 100_000 seed + i).
 
     Score of a candidate = mean over ``scenarios`` of (success rate - collision rate) over
@@ -252,7 +271,10 @@ def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int
         clear = float(np.mean([v["mean_min_clearance_m"] for v in per.values()]))
         board.append({"index": ci, "score": score, "mean_min_clearance_m": clear, "planner": dataclasses.asdict(cand), "per_scenario": per})
         if verbose:
-            print(f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} ({time.time() - t0:.0f}s)", flush=True)
+            print(
+                f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} ({time.time() - t0:.0f}s)",
+                flush=True,
+            )
     for es in envs.values():
         for e in es:
             e.close()

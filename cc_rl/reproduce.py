@@ -324,8 +324,10 @@ def plot_obstacle(runs: Dict[str, Dict[str, np.ndarray]], setup: ObstacleSetup, 
         ax.set_ylabel("surface clearance, true body (mm)")
         ax.set_title(f"{e} eta = {runs[f'c_whole_body_ekf|{e}']['eta']:.0e}")
         ax.legend(fontsize=8)
-    fig.suptitle(f"{setup.name}: obstacle r = 5 mm at 0.04 m/s, crossing at "
-                 f"{'tip' if setup.height_xi is None else 'mid-body'} height (blue: true arm at min clearance, cyan: EKF)")
+    fig.suptitle(
+        f"{setup.name}: obstacle r = 5 mm at 0.04 m/s, crossing at "
+        f"{'tip' if setup.height_xi is None else 'mid-body'} height (blue: true arm at min clearance, cyan: EKF)"
+    )
     fig.tight_layout()
     _atomic_savefig(fig, path)
 

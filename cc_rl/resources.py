@@ -20,8 +20,9 @@ def config_dir() -> Path:
     try:
         return Path(str(files("cc_rl.configs")))
     except ModuleNotFoundError:  # an install made before configs/ became cc_rl.configs, or no install
-        raise FileNotFoundError("cc_rl's configs (the package cc_rl.configs) are not installed: "
-                                "reinstall cc_rl (pip install -c constraints.txt -e .)") from None
+        raise FileNotFoundError(
+            "cc_rl's configs (the package cc_rl.configs) are not installed: reinstall cc_rl (pip install -c constraints.txt -e .)"
+        ) from None
 
 
 def read_yaml(path: Path, what: str) -> Any:

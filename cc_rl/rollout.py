@@ -101,7 +101,9 @@ def run_episodes(
         obs = np.stack([np.asarray(envs[i].reset(seed=int(chunk[i]))[0]) for i in range(m)])
         accs = [EpisodeAccumulator(dt, tol) for _ in range(m)]
         done = np.zeros(m, dtype=bool)
-        traj: Dict[str, list] = {"obs": [obs[trajectory_for - start].copy()] if trajectory_for is not None and start <= trajectory_for < start + m else []}
+        traj: Dict[str, list] = {
+            "obs": [obs[trajectory_for - start].copy()] if trajectory_for is not None and start <= trajectory_for < start + m else []
+        }
         tj = trajectory_for - start if trajectory_for is not None and start <= trajectory_for < start + m else None
         if tj is not None:
             traj.update(action=[], tip_error_m=[], clearance_m=[], reward=[])

@@ -31,8 +31,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import VectorEnv, VectorWrapper
 
-__all__ = ["Gymnasium2SafetyGymnasium", "SafetyGymnasium2Gymnasium", "Gymnasium2SafetyGymnasiumVector",
-           "SafetyGymnasium2GymnasiumVector", "make", "make_vec"]
+__all__ = [
+    "Gymnasium2SafetyGymnasium",
+    "SafetyGymnasium2Gymnasium",
+    "Gymnasium2SafetyGymnasiumVector",
+    "SafetyGymnasium2GymnasiumVector",
+    "make",
+    "make_vec",
+]
 
 
 def _cost_of(info: Mapping[str, Any]) -> Any:

@@ -261,7 +261,9 @@ def behaviour_clone(
     from cc_rl.policies import make_policy
 
     if n_steps < 1 or epochs < 1 or batch_size < 1 or not learning_rate > 0:
-        raise ValueError(f"behaviour cloning needs n_steps, epochs, batch_size >= 1 and learning_rate > 0, got {n_steps}, {epochs}, {batch_size}, {learning_rate}")
+        raise ValueError(
+            f"behaviour cloning needs n_steps, epochs, batch_size >= 1 and learning_rate > 0, got {n_steps}, {epochs}, {batch_size}, {learning_rate}"
+        )
     venv = make_env()
     if getattr(getattr(venv, "sim", None), "residual", False):
         raise ValueError("behaviour cloning imitates a planner with the DIRECT env; the residual env's untrained agent already is its base")

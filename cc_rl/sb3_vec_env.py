@@ -48,6 +48,8 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 __all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
 
 _ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
+
+
 @njit(cache=True, nogil=True)
 def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
     """rews = float32(reward), dones = terminated | truncated, the episode return/length sums, and the
@@ -66,8 +68,9 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
 
 
 @njit(cache=True, nogil=True)
-def _step_collect(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work,
-                  ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
+def _step_collect(
+    actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work, ep_ret, ep_len, rews, dones, cost, success
+):  # pragma: no cover - compiled
     """The serial step kernel then :func:`_after_step`, in one call: ``(bad action index or -1, n_done)``."""
     bad = core.step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work)
     if bad >= 0:
@@ -134,8 +137,16 @@ class CCRLVecEnv(VecEnv):
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
         sim = self.sim  # the buffers live as long as the sim (pickling keeps them shared)
-        self._collect_args = (self._actions, *sim.step_all_args(),
-                              self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ)
+        self._collect_args = (
+            self._actions,
+            *sim.step_all_args(),
+            self._ep_ret,
+            self._ep_len,
+            self._rews,
+            self._dones,
+            self._cost,
+            self._succ,
+        )
         self._t0 = time.time()
         self._needs_reset = True
 

@@ -54,8 +54,15 @@ def _ci(point: float, interval: np.ndarray) -> Dict[str, float]:
     return {"value": float(point), "ci_low": float(interval[0]), "ci_high": float(interval[1])}
 
 
-def rliable_summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenarios: Sequence[str], reps: int = 2000,
-                    poi_reps: int = 0, reference: Optional[str] = "tuned", seed: int = 0) -> Dict[str, Dict[str, Any]]:
+def rliable_summary(
+    rows: Sequence[Mapping[str, Any]],
+    labels: Sequence[str],
+    scenarios: Sequence[str],
+    reps: int = 2000,
+    poi_reps: int = 0,
+    reference: Optional[str] = "tuned",
+    seed: int = 0,
+) -> Dict[str, Dict[str, Any]]:
     """Per policy group and scenario: ``{score: {"mean": {value, ci_low, ci_high}, "iqm": {...}}}``,
     ``probability_of_improvement_over_<reference>`` per :data:`POI_SCORES` (absent for the reference
     itself or when it was not evaluated), ``seeds`` (the labels behind the row) and ``episodes``.
@@ -72,8 +79,17 @@ def rliable_summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], sc
         return _summary(rows, labels, scenarios, reps, poi_reps, reference, seed, rly, rm)
 
 
-def _summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenarios: Sequence[str], reps: int, poi_reps: int,
-             reference: Optional[str], seed: int, rly: Any, rm: Any) -> Dict[str, Dict[str, Any]]:
+def _summary(
+    rows: Sequence[Mapping[str, Any]],
+    labels: Sequence[str],
+    scenarios: Sequence[str],
+    reps: int,
+    poi_reps: int,
+    reference: Optional[str],
+    seed: int,
+    rly: Any,
+    rm: Any,
+) -> Dict[str, Dict[str, Any]]:
 
     def mean_iqm(x: np.ndarray) -> np.ndarray:
         return np.array([rm.aggregate_mean(x), rm.aggregate_iqm(x)])
@@ -100,7 +116,8 @@ def _summary(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scenarios
                     if poi_reps > 0:
                         rs = np.random.RandomState(seed + 1000 * gi + 10 * si + 5 + ki)
                         point, interval = rly.get_interval_estimates(
-                            {g: [x, y]}, lambda a, b: np.array([rm.probability_of_improvement(a, b)]), reps=poi_reps, random_state=rs)
+                            {g: [x, y]}, lambda a, b: np.array([rm.probability_of_improvement(a, b)]), reps=poi_reps, random_state=rs
+                        )
                         poi[score] = _ci(point[g][0], interval[g][:, 0])
                     else:
                         poi[score] = {"value": float(rm.probability_of_improvement(x, y)), "ci_low": None, "ci_high": None}
@@ -116,15 +133,20 @@ def _fmt(stat: Mapping[str, Any], flip: bool = False) -> str:
     return f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def headline(rl: Mapping[str, Mapping[str, Any]], scenarios: Sequence[str] = ("random", "paper-body", "transient"),
-             classical: Sequence[str] = ("tuned", "mpc")) -> str:
+def headline(
+    rl: Mapping[str, Mapping[str, Any]],
+    scenarios: Sequence[str] = ("random", "paper-body", "transient"),
+    classical: Sequence[str] = ("tuned", "mpc"),
+) -> str:
     """The benchmark's question as a Markdown table and verdicts, from ``aggregate.json``'s ``rliable``
     section: per scenario, does a trained agent (a group with training seeds) collide less than every
     ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success?"""
     agents = [g for g in rl if "[" in g]
     shown = [g for g in rl if g in classical or g in agents or g == "mpc-oracle"]
-    lines = ["| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | P(more success than tuned) |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | P(more success than tuned) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     verdicts = []
     for sc in scenarios:
         for g in shown:
@@ -133,19 +155,30 @@ def headline(rl: Mapping[str, Mapping[str, Any]], scenarios: Sequence[str] = ("r
             c = rl[g][sc]
             poi = c.get("probability_of_improvement_over_tuned", {})
             p = [f"{poi[k]['value']:.2f}" if k in poi else "-" for k in ("collision_free", "success")]
-            lines.append(f"| {sc} | {g} | {len(c['seeds'])} | {_fmt(c['success']['mean'])} | {_fmt(c['collision_free']['mean'], flip=True)} | {p[0]} | {p[1]} |")
+            lines.append(
+                f"| {sc} | {g} | {len(c['seeds'])} | {_fmt(c['success']['mean'])} | {_fmt(c['collision_free']['mean'], flip=True)} | {p[0]} | {p[1]} |"
+            )
         best = None
         for g in agents:
             if sc not in rl[g] or any(k not in rl or sc not in rl[k] for k in classical):
                 continue
             a = rl[g][sc]
             a_coll_hi = 1.0 - a["collision_free"]["mean"]["ci_low"]
-            ok = all(a_coll_hi < 1.0 - rl[k][sc]["collision_free"]["mean"]["ci_high"]
-                     and a["success"]["mean"]["value"] >= rl[k][sc]["success"]["mean"]["value"] for k in classical)
+            ok = all(
+                a_coll_hi < 1.0 - rl[k][sc]["collision_free"]["mean"]["ci_high"]
+                and a["success"]["mean"]["value"] >= rl[k][sc]["success"]["mean"]["value"]
+                for k in classical
+            )
             best = best or (g if ok else None)
         verdicts.append(f"- **{sc}**: " + (f"yes, {best}" if best else "no") + f" (against {', '.join(classical)})")
-    return "\n".join(lines) + "\n\nDoes a learned agent collide less than " + " and ".join(f"`{k}`" for k in classical) + \
-        ", with 95 % CIs that do not overlap, at equal or better success?\n\n" + "\n".join(verdicts) + "\n"
+    return (
+        "\n".join(lines)
+        + "\n\nDoes a learned agent collide less than "
+        + " and ".join(f"`{k}`" for k in classical)
+        + ", with 95 % CIs that do not overlap, at equal or better success?\n\n"
+        + "\n".join(verdicts)
+        + "\n"
+    )
 
 
 def _main(argv: Optional[Sequence[str]] = None) -> int:

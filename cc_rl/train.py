@@ -53,8 +53,20 @@ ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commi
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
 ALGOS = ("sac", "td3", "ppo", "ppo-lag")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
-SPECIAL_KEYS = ("n_timesteps", "policy", "n_envs", "noise_type", "noise_std", "env_kwargs", "zero_init_actor", "actor_log_std_init",
-                "policy_warmup", "normalize_reward", "bc_warmstart", "obs_ablation")
+SPECIAL_KEYS = (
+    "n_timesteps",
+    "policy",
+    "n_envs",
+    "noise_type",
+    "noise_std",
+    "env_kwargs",
+    "zero_init_actor",
+    "actor_log_std_init",
+    "policy_warmup",
+    "normalize_reward",
+    "bc_warmstart",
+    "obs_ablation",
+)
 
 
 def check_hyperparameter_names(algo: str, hp: Dict[str, Any]) -> Dict[str, Any]:
@@ -72,7 +84,9 @@ def check_hyperparameter_names(algo: str, hp: Dict[str, Any]) -> Dict[str, Any]:
                     params.setdefault(n, prm)
     unknown = sorted(k for k in hp if k not in params and k not in SPECIAL_KEYS)
     if unknown:
-        raise UserError(f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(set(params) - {'self', 'policy', 'env'} | set(SPECIAL_KEYS))}")
+        raise UserError(
+            f"unknown hyperparameter(s) {unknown} for {algo}; valid: {sorted(set(params) - {'self', 'policy', 'env'} | set(SPECIAL_KEYS))}"
+        )
     return params
 
 
@@ -220,7 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override hyperparameters")
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="extra gym.make kwargs")
     ap.add_argument("--n-envs", type=int, default=None, help="training envs, >= 1 (default: YAML n_envs or 1)")
-    ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed, colliding steps (default: YAML cost_limit)")
+    ap.add_argument(
+        "--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed, colliding steps (default: YAML cost_limit)"
+    )
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of this run")
     ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
     ap.add_argument("--eval-episodes", type=int, default=20, help="validation episodes")
@@ -336,7 +352,12 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     params = check_hyperparameter_names(algo, hp)
     for k, v in hp.items():  # a number where SB3 expects one (else its bare assertion, with no name)
         d = params[k].default
-        if isinstance(d, (int, float)) and not isinstance(d, bool) and not isinstance(v, (int, float)) and not (k in ("learning_rate", "clip_range") and callable(v)):
+        if (
+            isinstance(d, (int, float))
+            and not isinstance(d, bool)
+            and not isinstance(v, (int, float))
+            and not (k in ("learning_rate", "clip_range") and callable(v))
+        ):
             raise UserError(f"hyperparameter {k} must be a number for {algo}, got {v!r}")
     try:
         model = cls(policy, env, seed=cfg["seed"], tensorboard_log=str(tb_dir), device=cfg["device"], verbose=verbose, **hp)
@@ -357,13 +378,20 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
             raise UserError(f"unknown bc_warmstart key(s) {sorted(set(bc) - known)}; valid: {sorted(known)}")
         bc_seed = (cfg["seed"] + 500_000) % 1_000_000  # training seeds, away from the training envs' own
         res = behaviour_clone(
-            model, lambda: make_sb3_vec_env(cfg["env_id"], n_envs=16, seed=bc_seed, scenario=cfg["scenario"], **cfg["env_kwargs"]),
-            planner=str(bc.get("planner", "tuned")), n_steps=int(bc.get("steps", 51_200)), epochs=int(bc.get("epochs", 10)),
-            learning_rate=float(bc.get("learning_rate", 1e-3)), batch_size=int(bc.get("batch_size", 256)), seed=cfg["seed"],
+            model,
+            lambda: make_sb3_vec_env(cfg["env_id"], n_envs=16, seed=bc_seed, scenario=cfg["scenario"], **cfg["env_kwargs"]),
+            planner=str(bc.get("planner", "tuned")),
+            n_steps=int(bc.get("steps", 51_200)),
+            epochs=int(bc.get("epochs", 10)),
+            learning_rate=float(bc.get("learning_rate", 1e-3)),
+            batch_size=int(bc.get("batch_size", 256)),
+            seed=cfg["seed"],
         )
         cfg["bc_warmstart_result"] = res
         if verbose:
-            print(f"behaviour cloning of {bc.get('planner', 'tuned')}: MSE {res['mse_before']:.4f} -> {res['mse_after']:.4f} on {res['samples']} samples")
+            print(
+                f"behaviour cloning of {bc.get('planner', 'tuned')}: MSE {res['mse_before']:.4f} -> {res['mse_after']:.4f} on {res['samples']} samples"
+            )
     return model
 
 
@@ -428,7 +456,9 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         env_fn = make_env_fn(cfg["env_id"], cfg["scenario"], cfg["env_kwargs"], obs_ablation)
         probe = env_fn()
     except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
-        raise UserError(f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+        raise UserError(
+            f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+        ) from None
     if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
         probe.reset(seed=0)
         info = probe.step(np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype))[4]
@@ -461,8 +491,9 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         for f in clean_stale(ckpt_dir):
             print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
         try:
-            model, vec, steps, skipped = load_newest(algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] in OFF_POLICY,
-                                                     device=cfg["device"], tensorboard_log=str(tb_dir))
+            model, vec, steps, skipped = load_newest(
+                algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] in OFF_POLICY, device=cfg["device"], tensorboard_log=str(tb_dir)
+            )
         except FileNotFoundError as e:
             raise UserError(f"--resume: {e}") from None
         report_skipped(skipped)
@@ -474,7 +505,12 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
     else:
         model = build_model(cfg, vec, tb_dir, args.verbose)
 
-    cfg["versions"] = {"stable_baselines3": stable_baselines3.__version__, "torch": th.__version__, "numpy": np.__version__, "python": sys.version.split()[0]}
+    cfg["versions"] = {
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": th.__version__,
+        "numpy": np.__version__,
+        "python": sys.version.split()[0],
+    }
     cfg["git_commit"] = _git_commit()
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(cfg_path, _jsonable(cfg))
@@ -482,8 +518,11 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
     callbacks = []
     save_freq = cfg["save_freq"]
     if save_freq > 0:
-        callbacks.append(AtomicCheckpointCallback(max(1, save_freq // cfg["n_envs"]), ckpt_dir, keep=cfg["keep_checkpoints"],
-                                                  replay_buffer=cfg["algo"] in OFF_POLICY))
+        callbacks.append(
+            AtomicCheckpointCallback(
+                max(1, save_freq // cfg["n_envs"]), ckpt_dir, keep=cfg["keep_checkpoints"], replay_buffer=cfg["algo"] in OFF_POLICY
+            )
+        )
     if cfg["eval_freq"] > 0:
         n_eval_envs = min(8, cfg["eval_episodes"])
         callbacks.append(

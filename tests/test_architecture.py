@@ -66,7 +66,11 @@ def scan(package: Path = PACKAGE) -> Tuple[Dict[str, Set[str]], List[str]]:
                             private_uses.append(f"{mod}: from {src} import {a.name}")
         for node in ast.walk(tree):
             if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
-                if node.attr.startswith("_") and not node.attr.startswith("__") and not is_module(f"{aliases[node.value.id]}.{node.attr}", package):
+                if (
+                    node.attr.startswith("_")
+                    and not node.attr.startswith("__")
+                    and not is_module(f"{aliases[node.value.id]}.{node.attr}", package)
+                ):
                     private_uses.append(f"{mod}: {node.value.id}.{node.attr} ({aliases[node.value.id]})")
         deps.discard(mod)
         graph[mod] = deps

@@ -24,7 +24,17 @@ def random_q(rng, n, lo=ARM.tendon_min_m, hi=ARM.tendon_max_m):
 
 def test_obs_layout_matches_the_documented_table():
     lay = core.obs_layout(3)
-    assert list(lay) == ["q_hat", "q_std_log", "tip_reading", "tip_reading_valid", "psp_hat", "goal", "goal_error_hat", "obstacles", "prev_action"]
+    assert list(lay) == [
+        "q_hat",
+        "q_std_log",
+        "tip_reading",
+        "tip_reading_valid",
+        "psp_hat",
+        "goal",
+        "goal_error_hat",
+        "obstacles",
+        "prev_action",
+    ]
     assert [s.stop - s.start for s in lay.values()] == [3, 3, 3, 1, 9, 3, 3, 36, 3]
     assert lay["q_hat"].start == 0 and lay["prev_action"].stop == 64
     res = core.obs_layout(3, residual=True)
@@ -128,8 +138,14 @@ def _planner_kernel(q_hat, goal, opos, present, pl, arm):
     out = np.zeros(3)
     K = opos.shape[0]
     core.planner_point(
-        np.asarray(q_hat, float), np.asarray(goal, float), opos.reshape(-1).copy(), present.astype(float), K, prm,
-        np.asarray(pl.psp_xi, float), out,
+        np.asarray(q_hat, float),
+        np.asarray(goal, float),
+        opos.reshape(-1).copy(),
+        present.astype(float),
+        K,
+        prm,
+        np.asarray(pl.psp_xi, float),
+        out,
     )
     return out
 
@@ -211,7 +227,9 @@ def test_no_obstacle_clearance_is_documented_constant():
 
 
 # ------------------------------------------------------------------------------------- BatchSim
-def make_spec(T, K=3, q_true0=(0.1, 0.095, 0.105), q_hat0=None, goal=(0.01, 0.0, 0.09), obstacles=(), d_true=D, scale=1.0, missing=None, noise=None):
+def make_spec(
+    T, K=3, q_true0=(0.1, 0.095, 0.105), q_hat0=None, goal=(0.01, 0.0, 0.09), obstacles=(), d_true=D, scale=1.0, missing=None, noise=None
+):
     """obstacles: list of (pos (3,), radius) static spheres."""
     opos = np.zeros((T + 1, K, 3))
     rad = np.zeros(K)
@@ -342,8 +360,11 @@ def test_reward_formula(mode):
         tip = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale)
         err = np.linalg.norm(tip - spec.goal)
         applied = np.clip(a, -1, 1)
-        expect = -(task.distance_weight * min(err / task.distance_scale_m, 1.0) + task.goal_weight * (err >= task.goal_tolerance_m)
-                   + task.effort_weight * np.mean(applied**2))
+        expect = -(
+            task.distance_weight * min(err / task.distance_scale_m, 1.0)
+            + task.goal_weight * (err >= task.goal_tolerance_m)
+            + task.effort_weight * np.mean(applied**2)
+        )
         if mode == "penalty":
             expect -= (task.max_episode_steps + 1) * (task.distance_weight + task.goal_weight + task.effort_weight) * sim.collided[0]
         np.testing.assert_allclose(sim.reward[0], expect, atol=1e-12)
@@ -504,7 +525,13 @@ def test_load_sampled_equals_sampling_a_spec_then_loading_it():
         assert fused.load_sampled(i, ra, sampler) == 0
         plain.load_episode(i, sampler.sample(rb))
         assert ra.bit_generator.state == rb.bit_generator.state
-    for a, b in ((fused._ep, plain._ep), (fused._es, plain._es), (fused._st, plain._st), (fused.obs, plain.obs), (fused._info, plain._info)):
+    for a, b in (
+        (fused._ep, plain._ep),
+        (fused._es, plain._es),
+        (fused._st, plain._st),
+        (fused.obs, plain.obs),
+        (fused._info, plain._info),
+    ):
         np.testing.assert_array_equal(a, b)
 
 
@@ -516,8 +543,11 @@ def test_load_sampled_and_load_episode_refuse_what_would_overrun_the_buffers():
     with pytest.raises(ValueError, match="T=50"):
         sim.load_sampled(0, np.random.default_rng(0), EpisodeSampler(sc, ARM, None, 50, 3))
     spec = sampled_spec(np.random.default_rng(0))
-    for field, bad in (("obstacle_vel", spec.obstacle_vel[:10]), ("obstacle_pos_noise", spec.obstacle_pos_noise[:, :2]),
-                       ("reading_missing", spec.reading_missing[:5])):
+    for field, bad in (
+        ("obstacle_vel", spec.obstacle_vel[:10]),
+        ("obstacle_pos_noise", spec.obstacle_pos_noise[:, :2]),
+        ("reading_missing", spec.reading_missing[:5]),
+    ):
         with pytest.raises(ValueError, match=field):
             sim.load_episode(0, dataclasses.replace(spec, **{field: bad}))
 

@@ -14,8 +14,9 @@ def _run(folder, seed, success, collision, sps):
     d.mkdir(parents=True)
     hist = [{"timesteps": 500_000 * (i + 1), "success_rate": s, "collision_rate": c} for i, (s, c) in enumerate(zip(success, collision))]
     (d / "evaluations.json").write_text(json.dumps(hist))
-    (d / "config.json").write_text(json.dumps({"seed": seed, "algo": "ppo", "final_num_timesteps": 500_000 * len(success),
-                                               "throughput_steps_per_s": [sps]}))
+    (d / "config.json").write_text(
+        json.dumps({"seed": seed, "algo": "ppo", "final_num_timesteps": 500_000 * len(success), "throughput_steps_per_s": [sps]})
+    )
 
 
 def test_curves_are_the_mean_and_range_over_seeds_and_the_table_says_the_cost(tmp_path):

@@ -209,7 +209,18 @@ def test_unknown_config_keys_are_named():
 
 def test_config_precedence_default_config_kwargs():
     cfg = default_config()
-    assert set(cfg) == {"scenario", "max_obstacles", "n_body_points", "residual_scale", "base_planner", "arm", "sensor", "ekf", "planner", "task"}
+    assert set(cfg) == {
+        "scenario",
+        "max_obstacles",
+        "n_body_points",
+        "residual_scale",
+        "base_planner",
+        "arm",
+        "sensor",
+        "ekf",
+        "planner",
+        "task",
+    }
     env = TendonArmAvoidEnv(config={"task": {"max_episode_steps": 50}, "tip_noise_std_m": 0.004}, max_episode_steps=60)
     assert env.task.max_episode_steps == 60 and env.sensor.tip_noise_std_m == 0.004
     # scenario's sensor block applies unless the user sets the field explicitly
@@ -235,7 +246,9 @@ def _planner_on_obs(obs, env, pl=None):
     """A planner (default: the env's base) called directly on what the observation shows (SI units decoded)."""
     u = env.unwrapped
     seen = decode_observation(np.asarray(obs)[None], u.arm, u.sim.max_obstacles, u.sim.residual)
-    return planner.planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], pl or u.planner, u.arm)
+    return planner.planner_action(
+        seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], pl or u.planner, u.arm
+    )
 
 
 @pytest.mark.parametrize("base", ["tuned", "paper"])
@@ -402,7 +415,17 @@ def test_info_keys_and_python_types():
         env = cls()
         obs, info = env.reset(seed=0)
         obs, r, te, tr, info2 = env.step(env.action_space.sample())
-        keys = {"cost", "is_success", "clearance_m", "collided", "ever_collided", "tip_error_m", "est_tendon_error_m", "est_tip_error_m", "action"} | extra
+        keys = {
+            "cost",
+            "is_success",
+            "clearance_m",
+            "collided",
+            "ever_collided",
+            "tip_error_m",
+            "est_tendon_error_m",
+            "est_tip_error_m",
+            "action",
+        } | extra
         for inf in (info, info2):
             assert set(inf) == keys
             for k in ("cost", "clearance_m", "tip_error_m", "est_tendon_error_m", "est_tip_error_m"):

@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_baseline_run_writes_documented_schema(tmp_path):
     out = tmp_path / "ev"
-    rc = evaluate.main(["--policy", "paper,zero", "--scenario", "paper-tip,transient", "--episodes", "3", "--out", str(out), "--bootstrap", "200"])
+    rc = evaluate.main(
+        ["--policy", "paper,zero", "--scenario", "paper-tip,transient", "--episodes", "3", "--out", str(out), "--bootstrap", "200"]
+    )
     assert rc == 0
     for f in ("episodes.csv", "aggregate.json", "results.md", "success_collision.png", "clearance.png", "trajectory.png"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
@@ -40,8 +42,10 @@ def test_baseline_run_writes_documented_schema(tmp_path):
 
 def test_summary_pools_training_seeds_into_one_row():
     def cell(success, collision):
-        return {"success_rate": {"mean": success, "ci_low": 0.0, "ci_high": 1.0, "n": 10},
-                "collision_rate": {"mean": collision, "ci_low": 0.0, "ci_high": 1.0, "n": 10}}
+        return {
+            "success_rate": {"mean": success, "ci_low": 0.0, "ci_high": 1.0, "n": 10},
+            "collision_rate": {"mean": collision, "ci_low": 0.0, "ci_high": 1.0, "n": 10},
+        }
 
     agg = {
         "paper": {"s1": cell(0.1, 0.9)},
@@ -58,7 +62,12 @@ def test_summary_pools_training_seeds_into_one_row():
 def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for o in (a, b):
-        assert evaluate.main(["--policy", "paper", "--scenario", "paper-body", "--episodes", "2", "--out", str(o), "--no-plots", "--n-envs", "2"]) == 0
+        assert (
+            evaluate.main(
+                ["--policy", "paper", "--scenario", "paper-body", "--episodes", "2", "--out", str(o), "--no-plots", "--n-envs", "2"]
+            )
+            == 0
+        )
     assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
     assert json.loads((a / "aggregate.json").read_text())["results"] == json.loads((b / "aggregate.json").read_text())["results"]
     # episode 1 by hand with a single env: same record
@@ -148,8 +157,13 @@ def test_a_kill_while_plotting_leaves_the_previous_results_and_a_marker_of_what_
     assert {"episodes.csv", "aggregate.json", "summary.md", "trajectory.png"} <= set(before)
 
     # a second run, other numbers (one more episode), killed after its first figure
-    r = subprocess.run([sys.executable, "-c", _KILLED_WHILE_PLOTTING, str(ROOT), *args[:-4], "--episodes", "3", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    r = subprocess.run(
+        [sys.executable, "-c", _KILLED_WHILE_PLOTTING, str(ROOT), *args[:-4], "--episodes", "3", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert r.returncode == -9, r.stderr[-2000:]
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the previous complete results, untouched
     marker = (tmp_path / "results.incomplete" / "INCOMPLETE.txt").read_text()
@@ -171,7 +185,19 @@ def test_bad_input_found_during_the_evaluation_leaves_no_result_files(tmp_path):
 
 def test_the_constrained_task_keeps_success_and_collision_and_counts_colliding_steps(tmp_path):
     """Until a collision the two reward modes see the same episode; after it only the cost goes on."""
-    args = ["--policy", "paper", "--scenario", "paper-body,transient", "--episodes", "6", "--no-plots", "--bootstrap", "50", "--n-envs", "3"]
+    args = [
+        "--policy",
+        "paper",
+        "--scenario",
+        "paper-body,transient",
+        "--episodes",
+        "6",
+        "--no-plots",
+        "--bootstrap",
+        "50",
+        "--n-envs",
+        "3",
+    ]
     assert evaluate.main([*args, "--out", str(tmp_path / "a")]) == 0
     assert evaluate.main([*args, "--out", str(tmp_path / "c"), "--reward-mode", "constrained"]) == 0
     rows = {m: list(csv.DictReader((tmp_path / m / "episodes.csv").open())) for m in ("a", "c")}
@@ -227,7 +253,19 @@ def test_without_out_a_run_writes_a_fresh_folder_not_the_published_results(tmp_p
 
 
 def test_parallel_workers_give_the_same_rows_as_one(tmp_path):
-    args = ["--policy", "tuned,mpc", "--scenario", "paper-tip,transient", "--episodes", "2", "--no-plots", "--bootstrap", "20", "--compare", "none"]
+    args = [
+        "--policy",
+        "tuned,mpc",
+        "--scenario",
+        "paper-tip,transient",
+        "--episodes",
+        "2",
+        "--no-plots",
+        "--bootstrap",
+        "20",
+        "--compare",
+        "none",
+    ]
     assert evaluate.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"]) == 0
     assert evaluate.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"]) == 0
     assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()
@@ -236,8 +274,12 @@ def test_parallel_workers_give_the_same_rows_as_one(tmp_path):
 def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path):
     from PIL import Image
 
-    rows = [{"policy": "tuned", "scenario": "paper-tip", "episode": e, "collided": c, "success": 0.0} for e, c in enumerate([0.0, 1.0, 1.0])]
-    rows += [{"policy": "zero", "scenario": "paper-tip", "episode": e, "collided": c, "success": 0.0} for e, c in enumerate([0.0, 1.0, 0.0])]
+    rows = [
+        {"policy": "tuned", "scenario": "paper-tip", "episode": e, "collided": c, "success": 0.0} for e, c in enumerate([0.0, 1.0, 1.0])
+    ]
+    rows += [
+        {"policy": "zero", "scenario": "paper-tip", "episode": e, "collided": c, "success": 0.0} for e, c in enumerate([0.0, 1.0, 0.0])
+    ]
     ep, why = evaluate.side_by_side_episode(rows, "tuned", "zero", "paper-tip")
     assert ep == 2 and why == "the first test episode in which tuned collides and zero does not"
     specs = evaluate.parse_policies(["tuned,zero"])
@@ -247,10 +289,19 @@ def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path
     assert im.size == (640, 354) and im.n_frames >= 20  # two 320-px panels under a caption, 400 steps / 20
 
 
-@pytest.mark.parametrize("change, needle", [
-    ({"env_id": "cc_rl/TendonArmAvoidResidual-v0"}, "was trained on cc_rl/TendonArmAvoidResidual-v0, which this cc_rl does not provide"),
-    ({"observation_shape": [60]}, "was trained on observations of shape (60,); cc_rl/TendonArmAvoidResidual-v1 now gives (67,) (another observation layout)"),
-])
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        (
+            {"env_id": "cc_rl/TendonArmAvoidResidual-v0"},
+            "was trained on cc_rl/TendonArmAvoidResidual-v0, which this cc_rl does not provide",
+        ),
+        (
+            {"observation_shape": [60]},
+            "was trained on observations of shape (60,); cc_rl/TendonArmAvoidResidual-v1 now gives (67,) (another observation layout)",
+        ),
+    ],
+)
 def test_a_model_of_another_env_version_or_layout_is_one_line_and_writes_nothing(tmp_path, change, needle):
     import shutil
 

@@ -37,8 +37,10 @@ def paper_jacobian(q: np.ndarray, xi: float) -> np.ndarray:
             [(ks * np.cos(ks) - np.sin(ks)) / kappa**2, 0.0, np.cos(ks)],
         ]
     )
-    dk = 3 / (D * lp**2 * ls) * np.array(
-        [l1 * l2 + l1 * l3 - l2**2 - l3**2, l2 * l1 + l2 * l3 - l1**2 - l3**2, l3 * l1 + l3 * l2 - l1**2 - l2**2]
+    dk = (
+        3
+        / (D * lp**2 * ls)
+        * np.array([l1 * l2 + l1 * l3 - l2**2 - l3**2, l2 * l1 + l2 * l3 - l1**2 - l3**2, l3 * l1 + l3 * l2 - l1**2 - l2**2])
     )
     dphi = np.sqrt(3) / (2 * ls**2) * np.array([l3 - l2, l1 - l3, l2 - l1])
     Jq = np.vstack([dk, dphi, np.full(3, 1 / 3)])

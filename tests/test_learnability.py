@@ -17,8 +17,11 @@ def _stat(mean):
 
 
 def _report(base, agent):
-    return {"base": {"success_rate": _stat(base[0]), "collision_rate": _stat(base[1])},
-            "pooled_best": {"success_rate": _stat(agent[0]), "collision_rate": _stat(agent[1])}, "agents": {"seed0_best": {}}}
+    return {
+        "base": {"success_rate": _stat(base[0]), "collision_rate": _stat(base[1])},
+        "pooled_best": {"success_rate": _stat(agent[0]), "collision_rate": _stat(agent[1])},
+        "agents": {"seed0_best": {}},
+    }
 
 
 def test_verdict_needs_a_quarter_fewer_collisions_at_equal_or_better_success():
@@ -44,8 +47,28 @@ def _cli(*args, timeout=600):
 
 
 def test_tiny_run_trains_evaluates_and_reports(tmp_path):
-    out = _cli("--root", str(tmp_path), "--name", "tiny", "--steps", "1024", "--seeds", "0", "--n-envs", "8",
-               "--episodes", "4", "--eval-freq", "512", "--eval-episodes", "2", "-params", "n_steps:64", "batch_size:128", "n_epochs:1")
+    out = _cli(
+        "--root",
+        str(tmp_path),
+        "--name",
+        "tiny",
+        "--steps",
+        "1024",
+        "--seeds",
+        "0",
+        "--n-envs",
+        "8",
+        "--episodes",
+        "4",
+        "--eval-freq",
+        "512",
+        "--eval-episodes",
+        "2",
+        "-params",
+        "n_steps:64",
+        "batch_size:128",
+        "n_epochs:1",
+    )
     assert out.returncode == 0, out.stderr + out.stdout
     rep = json.loads((tmp_path / "tiny" / "report.json").read_text())
     assert rep["base"]["episodes"] == 4 and {"seed0_best", "seed0_final"} <= set(rep["agents"])
@@ -55,13 +78,16 @@ def test_tiny_run_trains_evaluates_and_reports(tmp_path):
     assert again.returncode == 0 and "finished run found, not retrained" in again.stdout
 
 
-@pytest.mark.parametrize("args,msg", [
-    (["--base", "lqr"], "unknown base planner 'lqr'"),
-    (["--ablation", "nope"], "unknown ablation 'nope'"),
-    (["--residual-scale", "0"], "--residual-scale must be"),
-    (["--steps", "0"], "--steps must be >= 1"),
-    (["--scenario", "moon"], "unknown scenario 'moon'"),
-])
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--base", "lqr"], "unknown base planner 'lqr'"),
+        (["--ablation", "nope"], "unknown ablation 'nope'"),
+        (["--residual-scale", "0"], "--residual-scale must be"),
+        (["--steps", "0"], "--steps must be >= 1"),
+        (["--scenario", "moon"], "unknown scenario 'moon'"),
+    ],
+)
 def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg):
     out = _cli("--root", str(tmp_path), *args, timeout=60)
     assert out.returncode == 2 and msg in out.stderr and "Traceback" not in out.stderr

@@ -24,10 +24,21 @@ def _crossing_episode(speed=0.04, crossing_s=1.5, radius=0.008):
     pos, vel = np.full((T + 1, K, 3), 10.0), np.zeros((T + 1, K, 3))
     pos[:, 0] = through - np.array([speed * crossing_s, 0.0, 0.0]) + t * np.array([speed, 0.0, 0.0])
     vel[:, 0] = (speed, 0.0, 0.0)
-    return EpisodeSpec(q_true0=Q0.copy(), q_hat0=Q0.copy(), goal=kinematics.position(QG, 1.0), obstacle_radius=np.array([radius, 0, 0]),
-                       obstacle_present=np.array([True, False, False]), obstacle_pos=pos, obstacle_vel=vel, tip_noise=np.zeros((T, 3)),
-                       reading_missing=np.zeros(T, bool), obstacle_pos_noise=np.zeros((T + 1, K, 3)), obstacle_vel_noise=np.zeros((T + 1, K, 3)),
-                       true_tendon_distance_m=ARM.tendon_distance_m, true_length_scale=1.0)
+    return EpisodeSpec(
+        q_true0=Q0.copy(),
+        q_hat0=Q0.copy(),
+        goal=kinematics.position(QG, 1.0),
+        obstacle_radius=np.array([radius, 0, 0]),
+        obstacle_present=np.array([True, False, False]),
+        obstacle_pos=pos,
+        obstacle_vel=vel,
+        tip_noise=np.zeros((T, 3)),
+        reading_missing=np.zeros(T, bool),
+        obstacle_pos_noise=np.zeros((T + 1, K, 3)),
+        obstacle_vel_noise=np.zeros((T + 1, K, 3)),
+        true_tendon_distance_m=ARM.tendon_distance_m,
+        true_length_scale=1.0,
+    )
 
 
 def _run(spec, act):
@@ -113,8 +124,13 @@ def test_the_compiled_rollout_cost_equals_a_numpy_implementation():
 def test_the_margin_grows_with_the_tip_std_of_the_ekf_covariance():
     q, std = np.array([0.095, 0.105, 0.1]), np.array([0.002, 0.001, 0.003])
     eps = 1e-7
-    J = np.stack([(kinematics.position(q + eps * np.eye(3)[j], 1.0) - kinematics.position(q - eps * np.eye(3)[j], 1.0)) / (2 * eps)
-                  for j in range(3)], axis=1)  # finite differences
+    J = np.stack(
+        [
+            (kinematics.position(q + eps * np.eye(3)[j], 1.0) - kinematics.position(q - eps * np.eye(3)[j], 1.0)) / (2 * eps)
+            for j in range(3)
+        ],
+        axis=1,
+    )  # finite differences
     expect = np.sqrt(np.sum((J * std[None]) ** 2))
     assert mpc.tip_position_std(q, std, ARM.tendon_distance_m) == pytest.approx(expect, rel=1e-6)
     assert mpc.tip_position_std(q, 2 * std, ARM.tendon_distance_m) == pytest.approx(2 * expect, rel=1e-9)
@@ -157,7 +173,9 @@ def test_the_same_episode_gets_the_same_actions_in_any_batch():
     np.testing.assert_array_equal(together[2], alone)
 
 
-@pytest.mark.parametrize("field, value", [("samples", 0), ("elites", 200), ("horizon_steps", 50), ("margin_m", -0.1), ("near_weight", float("nan"))])
+@pytest.mark.parametrize(
+    "field, value", [("samples", 0), ("elites", 200), ("horizon_steps", 50), ("margin_m", -0.1), ("near_weight", float("nan"))]
+)
 def test_bad_mpc_settings_are_refused(field, value):
     with pytest.raises(ValueError, match="MPCConfig"):
         mpc.MPCConfig(**{field: value})

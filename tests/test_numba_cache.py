@@ -11,7 +11,9 @@ from cc_rl.envs import core
 
 def test_every_cached_kernel_of_the_package_uses_the_package_stamp():
     kernels = [
-        f for m in (obstacles, scenarios, core, sb3_vec_env) for f in vars(m).values()
+        f
+        for m in (obstacles, scenarios, core, sb3_vec_env)
+        for f in vars(m).values()
         if getattr(f, "_cache", None) is not None and type(f._cache).__name__ == "FunctionCache"
     ]
     assert len(kernels) > 20  # the step, the loaders, the sampler, the SB3 collector, ...

@@ -39,7 +39,9 @@ def test_paper_matches_planner_on_parsed_observation(env):
         assert state is None and a.shape == (3,) and a.dtype == np.float32
         assert np.all(np.abs(a) <= 1.0)
         seen = decode_observation(obs[None], env.unwrapped.arm, K)
-        u = planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], PlannerConfig(), env.unwrapped.arm)
+        u = planner_action(
+            seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], PlannerConfig(), env.unwrapped.arm
+        )
         np.testing.assert_allclose(a, np.clip(u / env.unwrapped.arm.max_tendon_speed_m_s, -1, 1), atol=1e-6)
         obs, _, term, trunc, _ = env.step(a)
         if term or trunc:
@@ -80,7 +82,9 @@ def test_oracle_uses_true_state(env):
     sim = env.unwrapped.sim
     a, _ = pol.predict(obs)
     seen = decode_observation(obs[None], env.unwrapped.arm, sim.max_obstacles)
-    u = planner_action(sim.true_q[0], seen["goal"][0], sim.true_obstacle_pos[0], seen["obstacle_present"][0], PlannerConfig(), env.unwrapped.arm)
+    u = planner_action(
+        sim.true_q[0], seen["goal"][0], sim.true_obstacle_pos[0], seen["obstacle_present"][0], PlannerConfig(), env.unwrapped.arm
+    )
     np.testing.assert_allclose(a, np.clip(u / env.unwrapped.arm.max_tendon_speed_m_s, -1, 1), atol=1e-6)
     # differs from the estimate-based planner when the estimate is off
     assert not np.allclose(a, policies.make_policy("paper", env).predict(obs)[0])

@@ -132,8 +132,15 @@ def test_a_cost_limit_must_be_a_finite_number_at_least_zero(bad):
 def _sb3_env(n=8, **kw):
     from cc_rl.sb3_vec_env import make_sb3_vec_env
 
-    return make_sb3_vec_env(cc_rl.RESIDUAL_ENV_ID, n_envs=n, seed=0, scenario="transient", reward_mode="constrained",
-                            config={"task": {"max_episode_steps": 40}}, **kw)
+    return make_sb3_vec_env(
+        cc_rl.RESIDUAL_ENV_ID,
+        n_envs=n,
+        seed=0,
+        scenario="transient",
+        reward_mode="constrained",
+        config={"task": {"max_episode_steps": 40}},
+        **kw,
+    )
 
 
 def test_the_shaped_reward_is_reward_minus_lambda_cost_and_episode_costs_are_summed():
@@ -155,8 +162,18 @@ def test_the_shaped_reward_is_reward_minus_lambda_cost_and_episode_costs_are_sum
 
 @pytest.mark.parametrize("cost_limit, direction", [(0.0, "up"), (400.0, "down")])
 def test_a_short_run_moves_lambda_the_right_way(cost_limit, direction):
-    model = PPOLagrangian("MlpPolicy", _sb3_env(), cost_limit=cost_limit, lambda_init=0.5, n_steps=40, batch_size=80, n_epochs=1,
-                          policy_kwargs={"net_arch": [16]}, seed=0, device="cpu")
+    model = PPOLagrangian(
+        "MlpPolicy",
+        _sb3_env(),
+        cost_limit=cost_limit,
+        lambda_init=0.5,
+        n_steps=40,
+        batch_size=80,
+        n_epochs=1,
+        policy_kwargs={"net_arch": [16]},
+        seed=0,
+        device="cpu",
+    )
     model.learn(4 * 8 * 40)
     lam = model.lagrange.value
     # the planner collides early in transient: a mean episode cost > 0 binds a limit of 0; nothing reaches 400
@@ -183,10 +200,38 @@ def _cli(*args):
 
 
 def _lag_args(tmp, n):
-    return ["--algo", "ppo-lag", "--scenario", "transient", "-n", str(n), "--seed", "0", "-f", str(tmp), "--n-envs", "8",
-            "--eval-freq", "640", "--eval-episodes", "2", "--save-freq", "640", "--cost-limit", "0", "-v", "0",
-            "--env-kwargs", "max_episode_steps:40", "-params", "n_steps:40", "batch_size:80", "n_epochs:1",
-            "policy_kwargs:{net_arch: [16]}", "lambda_init:0.5"]
+    return [
+        "--algo",
+        "ppo-lag",
+        "--scenario",
+        "transient",
+        "-n",
+        str(n),
+        "--seed",
+        "0",
+        "-f",
+        str(tmp),
+        "--n-envs",
+        "8",
+        "--eval-freq",
+        "640",
+        "--eval-episodes",
+        "2",
+        "--save-freq",
+        "640",
+        "--cost-limit",
+        "0",
+        "-v",
+        "0",
+        "--env-kwargs",
+        "max_episode_steps:40",
+        "-params",
+        "n_steps:40",
+        "batch_size:80",
+        "n_epochs:1",
+        "policy_kwargs:{net_arch: [16]}",
+        "lambda_init:0.5",
+    ]
 
 
 def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
@@ -216,18 +261,37 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
     import cc_rl.evaluate as evaluate
 
     out = tmp_path / "ev"  # evaluate.py loads a ppo-lag model like the others
-    assert evaluate.main(["--policy", str(run / "final_model.zip"), "--scenario", "transient", "--episodes", "2", "--no-plots",
-                          "--bootstrap", "20", "--out", str(out)]) == 0
+    assert (
+        evaluate.main(
+            [
+                "--policy",
+                str(run / "final_model.zip"),
+                "--scenario",
+                "transient",
+                "--episodes",
+                "2",
+                "--no-plots",
+                "--bootstrap",
+                "20",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     agg = json.loads((out / "aggregate.json").read_text())
     assert [k for k in agg["results"] if k.startswith("ppo-lag-residual")]
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--algo", "ppo-lag", "--cost-limit", "-1"], "cost_limit must be a finite number >= 0"),
-    (["--algo", "ppo-lag", "--cost-limit", "nan"], "cost_limit must be a finite number >= 0"),
-    (["--algo", "ppo", "--cost-limit", "5"], "--cost-limit applies to --algo ppo-lag only"),
-    (["--algo", "ppo-lag", "-params", "lambda_optimizer:rmsprop"], "lambda_optimizer must be one of ['adam', 'sgd']"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--algo", "ppo-lag", "--cost-limit", "-1"], "cost_limit must be a finite number >= 0"),
+        (["--algo", "ppo-lag", "--cost-limit", "nan"], "cost_limit must be a finite number >= 0"),
+        (["--algo", "ppo", "--cost-limit", "5"], "--cost-limit applies to --algo ppo-lag only"),
+        (["--algo", "ppo-lag", "-params", "lambda_optimizer:rmsprop"], "lambda_optimizer must be one of ['adam', 'sgd']"),
+    ],
+)
 def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle):
     r = _cli(*args, "-n", "64", "-f", str(tmp_path))
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
@@ -235,9 +299,32 @@ def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle):
 
 
 def test_the_direct_variant_trains_too(tmp_path):
-    r = _cli("--algo", "ppo-lag", "--no-residual", "--scenario", "transient", "-n", "640", "--n-envs", "8", "-f", str(tmp_path),
-             "--eval-freq", "640", "--eval-episodes", "2", "-v", "0", "--env-kwargs", "max_episode_steps:40", "-params", "n_steps:40",
-             "batch_size:80", "n_epochs:1", "bc_warmstart:{planner: tuned, steps: 640, epochs: 1}")
+    r = _cli(
+        "--algo",
+        "ppo-lag",
+        "--no-residual",
+        "--scenario",
+        "transient",
+        "-n",
+        "640",
+        "--n-envs",
+        "8",
+        "-f",
+        str(tmp_path),
+        "--eval-freq",
+        "640",
+        "--eval-episodes",
+        "2",
+        "-v",
+        "0",
+        "--env-kwargs",
+        "max_episode_steps:40",
+        "-params",
+        "n_steps:40",
+        "batch_size:80",
+        "n_epochs:1",
+        "bc_warmstart:{planner: tuned, steps: 640, epochs: 1}",
+    )
     assert r.returncode == 0, r.stderr[-1500:]
     run = tmp_path / "ppo-lag" / "transient_direct_seed0"
     cfg = json.loads((run / "config.json").read_text())
@@ -250,8 +337,18 @@ def test_load_takes_the_multiplier_from_the_zip_in_either_format(tmp_path):
 
     from stable_baselines3.common.save_util import data_to_json
 
-    model = PPOLagrangian("MlpPolicy", _sb3_env(), cost_limit=0.0, lambda_init=0.5, n_steps=40, batch_size=80, n_epochs=1,
-                          policy_kwargs={"net_arch": [16]}, seed=0, device="cpu")
+    model = PPOLagrangian(
+        "MlpPolicy",
+        _sb3_env(),
+        cost_limit=0.0,
+        lambda_init=0.5,
+        n_steps=40,
+        batch_size=80,
+        n_epochs=1,
+        policy_kwargs={"net_arch": [16]},
+        seed=0,
+        device="cpu",
+    )
     model.learn(2 * 8 * 40)
     model.save(tmp_path / "m.zip")
     got = PPOLagrangian.load(tmp_path / "m.zip", device="cpu").lagrange

@@ -271,9 +271,22 @@ def test_numba_generator_draws_are_numpys():
     # The compiled sampler rests on this: numba's Generator methods give numpy's numbers, in order.
     ra, rb = np.random.default_rng(11), np.random.default_rng(11)
     got = _numba_draws(ra, 3000)
-    want = np.array([[rb.uniform(0.2, 0.7), rb.integers(0, 2), rb.integers(1, 2), rb.integers(1, 4), rb.random(),
-                      *rb.uniform(-1e-3, 1e-3, 3), *rb.integers(0, 2, 3)[:2], rb.standard_normal((2, 1))[1, 0],
-                      rb.uniform(0.0, 0.0)] for _ in range(3000)])
+    want = np.array(
+        [
+            [
+                rb.uniform(0.2, 0.7),
+                rb.integers(0, 2),
+                rb.integers(1, 2),
+                rb.integers(1, 4),
+                rb.random(),
+                *rb.uniform(-1e-3, 1e-3, 3),
+                *rb.integers(0, 2, 3)[:2],
+                rb.standard_normal((2, 1))[1, 0],
+                rb.uniform(0.0, 0.0),
+            ]
+            for _ in range(3000)
+        ]
+    )
     assert np.array_equal(got, want)
     assert ra.bit_generator.state == rb.bit_generator.state
 
@@ -334,7 +347,9 @@ def test_undecided_draws_fall_back_to_the_reference(name, monkeypatch):
 
 def test_fixed_tendon_lengths_outside_the_arm_limits_are_refused_not_clipped():
     sc = load_scenario("paper-tip", {"start.q_m": [100.0, 108.12, 91.88]})  # written in mm by mistake
-    with pytest.raises(ValueError, match=r"start\.q_m = \[100\.0, 108\.12, 91\.88\] lies outside the arm's tendon limits \[0\.085, 0\.115\] m"):
+    with pytest.raises(
+        ValueError, match=r"start\.q_m = \[100\.0, 108\.12, 91\.88\] lies outside the arm's tendon limits \[0\.085, 0\.115\] m"
+    ):
         sample_episode(np.random.default_rng(0), sc, ARM, max_steps=50)
     sc = load_scenario("paper-body", {"goal.q_m": [0.09, 0.1, 0.2]})
     with pytest.raises(ValueError, match=r"goal\.q_m"):

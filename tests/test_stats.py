@@ -11,8 +11,16 @@ def _rows(rng, label, p_success, p_collide, n=40):
     out = []
     for ep in range(n):
         col = rng.random() < p_collide
-        out.append({"policy": label, "scenario": "random", "episode": ep, "success": float(not col and rng.random() < p_success),
-                    "collided": float(col), "min_clearance_m": float(rng.normal(0.005, 0.003))})
+        out.append(
+            {
+                "policy": label,
+                "scenario": "random",
+                "episode": ep,
+                "success": float(not col and rng.random() < p_success),
+                "collided": float(col),
+                "min_clearance_m": float(rng.normal(0.005, 0.003)),
+            }
+        )
     return out
 
 
@@ -46,7 +54,9 @@ def test_mean_iqm_and_probability_of_improvement_equal_their_closed_forms():
 def test_the_poi_bootstrap_gives_an_interval_around_the_estimate():
     rng = np.random.default_rng(3)
     rows = _rows(rng, "tuned", 0.3, 0.6, 20) + _rows(rng, "mpc", 0.6, 0.1, 20)
-    poi = rliable_summary(rows, ["tuned", "mpc"], ["random"], reps=100, poi_reps=30)["mpc"]["random"]["probability_of_improvement_over_tuned"]
+    poi = rliable_summary(rows, ["tuned", "mpc"], ["random"], reps=100, poi_reps=30)["mpc"]["random"][
+        "probability_of_improvement_over_tuned"
+    ]
     for v in poi.values():
         assert v["ci_low"] <= v["value"] <= v["ci_high"] and v["value"] > 0.5
 
@@ -55,12 +65,17 @@ def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success
     from cc_rl.stats import headline
 
     def cell(success, collision, seeds=1, half=0.03):
-        return {"seeds": ["x"] * seeds, "success": {"mean": {"value": success, "ci_low": success - half, "ci_high": success + half}},
-                "collision_free": {"mean": {"value": 1 - collision, "ci_low": 1 - collision - half, "ci_high": 1 - collision + half}}}
+        return {
+            "seeds": ["x"] * seeds,
+            "success": {"mean": {"value": success, "ci_low": success - half, "ci_high": success + half}},
+            "collision_free": {"mean": {"value": 1 - collision, "ci_low": 1 - collision - half, "ci_high": 1 - collision + half}},
+        }
 
-    rl = {"tuned": {"random": cell(0.2, 0.7), "paper-body": cell(0.2, 0.7)},
-          "mpc": {"random": cell(0.5, 0.10), "paper-body": cell(0.5, 0.10)},
-          "ppo-residual[random,model]": {"random": cell(0.6, 0.02, 5, 0.01), "paper-body": cell(0.6, 0.09, 5, 0.01)}}
+    rl = {
+        "tuned": {"random": cell(0.2, 0.7), "paper-body": cell(0.2, 0.7)},
+        "mpc": {"random": cell(0.5, 0.10), "paper-body": cell(0.5, 0.10)},
+        "ppo-residual[random,model]": {"random": cell(0.6, 0.02, 5, 0.01), "paper-body": cell(0.6, 0.09, 5, 0.01)},
+    }
     text = headline(rl, ["random", "paper-body"])
     assert "- **random**: yes, ppo-residual[random,model]" in text  # 0.03 < 0.07: the CIs do not overlap
     assert "- **paper-body**: no" in text  # 0.10 > 0.07: they overlap with the MPC's

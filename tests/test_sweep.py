@@ -23,8 +23,15 @@ from cc_rl.sweep.command import main as sweep_main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
-TINY = {"algo": "ppo", "scenario": "random", "steps": 512, "n_envs": 4, "eval_freq": 256, "eval_episodes": 2,
-        "hyperparams": {"n_steps": 64, "batch_size": 128, "n_epochs": 1}}
+TINY = {
+    "algo": "ppo",
+    "scenario": "random",
+    "steps": 512,
+    "n_envs": 4,
+    "eval_freq": 256,
+    "eval_episodes": 2,
+    "hyperparams": {"n_steps": 64, "batch_size": 128, "n_epochs": 1},
+}
 
 
 def write_spec(path: Path, root: Path, **sections) -> Path:
@@ -34,8 +41,10 @@ def write_spec(path: Path, root: Path, **sections) -> Path:
     return path
 
 
-GRID = {"groups": [{"name": "ppo-{base}", "grid": {"base": ["tuned", "paper"]}, "seeds": [0, 1]}],
-        "evaluation": {"scenarios": ["random"], "episodes": 2, "baselines": ["tuned"], "args": ["--no-plots"]}}
+GRID = {
+    "groups": [{"name": "ppo-{base}", "grid": {"base": ["tuned", "paper"]}, "seeds": [0, 1]}],
+    "evaluation": {"scenarios": ["random"], "episodes": 2, "baselines": ["tuned"], "args": ["--no-plots"]},
+}
 GRID_DIRS = [f"ppo-{b}/ppo/random_residual_seed{k}" for b in ("tuned", "paper") for k in (0, 1)]
 
 
@@ -88,13 +97,23 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
     the machine's address); the test stops both nodes itself."""
     port = _free_port()
     addr = f"127.0.0.2:{port}"
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN_PATH": str(tmp_path / "token"),
-           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "RAY_AUTH_TOKEN_PATH": str(tmp_path / "token"),
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
     (tmp_path / "token").write_text(os.urandom(32).hex())
     common = ["--node-ip-address=127.0.0.2", "--num-cpus=1", "--block", "--disable-usage-stats"]
-    nodes = [subprocess.Popen([_ray_cli(), "start", "--head", f"--port={port}", "--include-dashboard=false",
-                               f"--temp-dir={tmp_path / 'ray'}", *common], env=env, start_new_session=True,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    nodes = [
+        subprocess.Popen(
+            [_ray_cli(), "start", "--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={tmp_path / 'ray'}", *common],
+            env=env,
+            start_new_session=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    ]
     try:
         for _ in range(120):
             try:
@@ -102,16 +121,25 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
                 break
             except OSError:
                 time.sleep(0.5)
-        nodes.append(subprocess.Popen([_ray_cli(), "start", f"--address={addr}", *common], env=env, start_new_session=True,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        nodes.append(
+            subprocess.Popen(
+                [_ray_cli(), "start", f"--address={addr}", *common],
+                env=env,
+                start_new_session=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         root = tmp_path / "grid"
         spec = write_spec(tmp_path / "grid.yaml", root, **GRID)
-        code = ("import ray, sys, time\n"
-                f"ray.init(address='{addr}', logging_level='ERROR')\n"
-                "for _ in range(120):\n"
-                "    if sum(n['Alive'] for n in ray.nodes()) >= 2: sys.exit(0)\n"
-                "    time.sleep(0.5)\n"
-                "sys.exit(1)\n")
+        code = (
+            "import ray, sys, time\n"
+            f"ray.init(address='{addr}', logging_level='ERROR')\n"
+            "for _ in range(120):\n"
+            "    if sum(n['Alive'] for n in ray.nodes()) >= 2: sys.exit(0)\n"
+            "    time.sleep(0.5)\n"
+            "sys.exit(1)\n"
+        )
         assert subprocess.run([PY, "-c", code], env=env, timeout=120).returncode == 0, "the second node did not join"
         r = subprocess.run([PY, "-m", "cc_rl.sweep", str(spec), "--address", addr], env=env, capture_output=True, text=True, timeout=900)
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
@@ -134,18 +162,27 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
 
 def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouched(tmp_path):
     root = tmp_path / "fault"
-    spec = write_spec(tmp_path / "fault.yaml", root, groups=[
-        {"name": "short", "seeds": [0]},
-        {"name": "long", "seeds": [0], "steps": 40_000, "eval_freq": 1_000_000, "save_freq": 1024}])
+    spec = write_spec(
+        tmp_path / "fault.yaml",
+        root,
+        groups=[
+            {"name": "short", "seeds": [0]},
+            {"name": "long", "seeds": [0], "steps": 40_000, "eval_freq": 1_000_000, "save_freq": 1024},
+        ],
+    )
     short = root / "short/ppo/random_residual_seed0"
     long_ = root / "long/ppo/random_residual_seed0"
     log = root / "long" / "train_seed0.log"
-    p = subprocess.Popen([PY, "-m", "cc_rl.sweep", str(spec), "--num-cpus", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        [PY, "-m", "cc_rl.sweep", str(spec), "--num-cpus", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     try:
         pid, newest = None, 0
         deadline = time.time() + 600
         while time.time() < deadline:
-            ckpts = sorted(int(f.name.split("_")[2]) for f in (long_ / "checkpoints").glob("rl_model_*_steps.zip")) if long_.exists() else []
+            ckpts = (
+                sorted(int(f.name.split("_")[2]) for f in (long_ / "checkpoints").glob("rl_model_*_steps.zip")) if long_.exists() else []
+            )
             if pid is None and log.is_file():
                 for line in log.read_text().splitlines():
                     if line.startswith("[sweep] train.py") and "(pid " in line:
@@ -178,10 +215,21 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouch
 
 def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path):
     root = tmp_path / "search"
-    spec = write_spec(tmp_path / "search.yaml", root, optimize={
-        "run": {"steps": 512, "eval_freq": 256, "seed": 0}, "n_trials": 3, "sampler_seed": 0, "pruner": {"n_startup_trials": 1},
-        "params": {"learning_rate": {"low": 1e-5, "high": 1e-3, "log": True}, "n_epochs": {"low": 1, "high": 3, "type": "int"},
-                   "gamma": {"choices": [0.98, 0.99]}}})
+    spec = write_spec(
+        tmp_path / "search.yaml",
+        root,
+        optimize={
+            "run": {"steps": 512, "eval_freq": 256, "seed": 0},
+            "n_trials": 3,
+            "sampler_seed": 0,
+            "pruner": {"n_startup_trials": 1},
+            "params": {
+                "learning_rate": {"low": 1e-5, "high": 1e-3, "log": True},
+                "n_epochs": {"low": 1, "high": 3, "type": "int"},
+                "gamma": {"choices": [0.98, 0.99]},
+            },
+        },
+    )
     assert sweep_main([str(spec), "--optimize", "--num-cpus", "2"]) == 0
     best = json.loads((root / "optimize" / "best.json").read_text())
     assert best["n_complete"] + best["n_pruned"] == 3 and set(best["params"]) == {"learning_rate", "n_epochs", "gamma"}
@@ -192,21 +240,48 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
     for k, v in best["params"].items():
         assert cfg["hyperparams"][k] == pytest.approx(v)
     assert cfg["hyperparams"]["n_steps"] == 64  # the trials' fixed -params are in the file too
-    r = subprocess.run([PY, str(ROOT / "train.py"), "--algo", "ppo", "--scenario", "random", "-conf", str(yml), "-n", "256",
-                        "--n-envs", "4", "-params", "n_steps:64", "--eval-freq", "0", "-f", str(tmp_path / "t"), "-v", "0"],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            PY,
+            str(ROOT / "train.py"),
+            "--algo",
+            "ppo",
+            "--scenario",
+            "random",
+            "-conf",
+            str(yml),
+            "-n",
+            "256",
+            "--n-envs",
+            "4",
+            "-params",
+            "n_steps:64",
+            "--eval-freq",
+            "0",
+            "-f",
+            str(tmp_path / "t"),
+            "-v",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"groups": [{"name": "x", "algo": "dqn"}]}, "unknown algo 'dqn'"),
-    ({"groups": [{"name": "x", "scenario": "moon"}]}, "unknown scenario 'moon'"),
-    ({"groups": [{"name": "x", "learning_rate": 1e-3}]}, "unknown key 'learning_rate'"),
-    ({"groups": [{"name": "x", "grid": {"seeds": 3}}]}, "grid.seeds must be a non-empty list"),
-    ({"groups": [{"name": "x", "hyperparams": {"n_stepz": 1}}]}, "n_stepz"),
-    ({"groups": [{"name": "x"}], "evaluations": {}}, "unknown key 'evaluations'"),
-    ({"groups": [{"name": "same"}, {"name": "same"}]}, "give the groups distinct names"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"groups": [{"name": "x", "algo": "dqn"}]}, "unknown algo 'dqn'"),
+        ({"groups": [{"name": "x", "scenario": "moon"}]}, "unknown scenario 'moon'"),
+        ({"groups": [{"name": "x", "learning_rate": 1e-3}]}, "unknown key 'learning_rate'"),
+        ({"groups": [{"name": "x", "grid": {"seeds": 3}}]}, "grid.seeds must be a non-empty list"),
+        ({"groups": [{"name": "x", "hyperparams": {"n_stepz": 1}}]}, "n_stepz"),
+        ({"groups": [{"name": "x"}], "evaluations": {}}, "unknown key 'evaluations'"),
+        ({"groups": [{"name": "same"}, {"name": "same"}]}, "give the groups distinct names"),
+    ],
+)
 def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, change, message):
     root = tmp_path / "root"
     spec = write_spec(tmp_path / "bad.yaml", root, **change)

@@ -21,8 +21,29 @@ FAST["ppo-lag"] = FAST["ppo"]
 
 
 def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False) -> int:
-    argv = ["--algo", algo, "--scenario", "paper-tip", "-n", str(n), "--seed", "1", "-f", str(tmp), "--eval-freq", "128",
-            "--eval-episodes", "2", "--save-freq", "128", "--env-kwargs", "max_episode_steps:100", "-v", "0", *extra]
+    argv = [
+        "--algo",
+        algo,
+        "--scenario",
+        "paper-tip",
+        "-n",
+        str(n),
+        "--seed",
+        "1",
+        "-f",
+        str(tmp),
+        "--eval-freq",
+        "128",
+        "--eval-episodes",
+        "2",
+        "--save-freq",
+        "128",
+        "--env-kwargs",
+        "max_episode_steps:100",
+        "-v",
+        "0",
+        *extra,
+    ]
     if algo in ("ppo", "ppo-lag"):
         argv += ["--n-envs", "2"]
     argv += ["-params", *FAST[algo]]
@@ -206,7 +227,9 @@ def test_ppo_resume_restores_the_reward_normaliser(tmp_path, capsys):
 
 def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path):
     conf = tmp_path / "ppo.yml"
-    conf.write_text((train.DEFAULT_CONF_DIR / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:"))
+    conf.write_text(
+        (train.DEFAULT_CONF_DIR / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:")
+    )
     r = _cli("--algo", "ppo", "-conf", str(conf))
     assert r.returncode == 2 and "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in r.stderr and "Traceback" not in r.stderr
 
@@ -258,10 +281,35 @@ def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one
     """Issue: a truncated replay buffer broke every --resume (UnpicklingError), and nothing was pruned."""
     import hashlib
 
-    argv = ["--algo", "sac", "--scenario", "paper-tip", "-n", "640", "--seed", "1", "-f", str(tmp_path), "--eval-freq", "128",
-            "--eval-episodes", "2", "--save-freq", "128", "--keep-checkpoints", "2", "--env-kwargs", "max_episode_steps:100",
-            "-v", "0", "-params", *FAST["sac"]]
-    killed = subprocess.run([sys.executable, "-c", _KILLED_MID_CHECKPOINT, "3", *argv], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    argv = [
+        "--algo",
+        "sac",
+        "--scenario",
+        "paper-tip",
+        "-n",
+        "640",
+        "--seed",
+        "1",
+        "-f",
+        str(tmp_path),
+        "--eval-freq",
+        "128",
+        "--eval-episodes",
+        "2",
+        "--save-freq",
+        "128",
+        "--keep-checkpoints",
+        "2",
+        "--env-kwargs",
+        "max_episode_steps:100",
+        "-v",
+        "0",
+        "-params",
+        *FAST["sac"],
+    ]
+    killed = subprocess.run(
+        [sys.executable, "-c", _KILLED_MID_CHECKPOINT, "3", *argv], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert killed.returncode == -9, killed.stderr[-2000:]
     ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"
     run = ckpt.parent
@@ -288,7 +336,11 @@ def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one
         assert new_score["best_model_sha256"] == hashlib.sha256((run / "best_model.zip").read_bytes()).hexdigest()
     # the newest K=2 complete checkpoints are kept, companions included
     assert sorted(p.name for p in ckpt.iterdir()) == [
-        "rl_model_512_steps.zip", "rl_model_640_steps.zip", "rl_model_replay_buffer_512_steps.pkl", "rl_model_replay_buffer_640_steps.pkl"]
+        "rl_model_512_steps.zip",
+        "rl_model_640_steps.zip",
+        "rl_model_replay_buffer_512_steps.pkl",
+        "rl_model_replay_buffer_640_steps.pkl",
+    ]
 
 
 def test_resume_skips_a_damaged_checkpoint_and_says_why(tmp_path):
@@ -322,10 +374,13 @@ def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("content, needle", [
-    (bytes(range(128, 256)) * 8, "is not a text file (not UTF-8); expected YAML"),
-    (b"default: [1, 2\n", "is not valid YAML: while parsing a flow sequence"),
-])
+@pytest.mark.parametrize(
+    "content, needle",
+    [
+        (bytes(range(128, 256)) * 8, "is not a text file (not UTF-8); expected YAML"),
+        (b"default: [1, 2\n", "is not valid YAML: while parsing a flow sequence"),
+    ],
+)
 def test_a_hyperparameter_file_that_is_not_yaml_is_one_line(tmp_path, content, needle):
     conf = tmp_path / "ppo.yml"
     conf.write_bytes(content)
@@ -363,8 +418,11 @@ def test_a_resume_sets_aside_the_checkpoints_it_passed_over_and_prunes_orphans(t
     assert _train(tmp_path, "sac", 512, resume=True) == 0
     assert (ckpt / "skipped" / "rl_model_384_steps.zip").read_bytes() == b"not a zip"
     # resumed from 256, wrote a good 384 and 512; the newest 3 kept
-    assert sorted(p.name for p in ckpt.glob("rl_model_*_steps.zip")) == ["rl_model_256_steps.zip", "rl_model_384_steps.zip",
-                                                                         "rl_model_512_steps.zip"]
+    assert sorted(p.name for p in ckpt.glob("rl_model_*_steps.zip")) == [
+        "rl_model_256_steps.zip",
+        "rl_model_384_steps.zip",
+        "rl_model_512_steps.zip",
+    ]
     assert (ckpt / "rl_model_384_steps.zip").read_bytes() != b"not a zip"
     prune(ckpt, 2)
     names = sorted(p.name for p in ckpt.glob("rl_model_*"))

@@ -78,7 +78,9 @@ def test_batched_equals_single_envs_over_episodes_and_autoresets(env_id, mode):
 
 @pytest.mark.parametrize("scenario", ["transient", "mismatch"])
 def test_batched_equals_single_envs_collisions_and_mismatch(scenario):
-    n_term, n_trunc = _compare(ENV_ID, 4, 90, AutoresetMode.NEXT_STEP, seed=3, scenario=scenario, config={"task": {"max_episode_steps": 30}}, scale=3.0)
+    n_term, n_trunc = _compare(
+        ENV_ID, 4, 90, AutoresetMode.NEXT_STEP, seed=3, scenario=scenario, config={"task": {"max_episode_steps": 30}}, scale=3.0
+    )
     assert n_term + n_trunc >= 8
 
 
@@ -316,9 +318,11 @@ def test_odd_inputs_are_value_errors_that_name_the_problem_and_change_nothing():
 
     env = gym.make(cc_rl.ENV_ID, scenario="random").unwrapped  # no passive checker in between
     obs0, _ = env.reset(seed=0)
-    for options, needle in (({"episode": 3}, r"options\['episode'\] must be an EpisodeSpec .* got int 3"),
-                            ({"episodes": None}, r"unknown reset option\(s\) \['episodes'\]; valid: \['episode'\]"),
-                            ("all", "options must be a dict or None, got str")):
+    for options, needle in (
+        ({"episode": 3}, r"options\['episode'\] must be an EpisodeSpec .* got int 3"),
+        ({"episodes": None}, r"unknown reset option\(s\) \['episodes'\]; valid: \['episode'\]"),
+        ("all", "options must be a dict or None, got str"),
+    ):
         with pytest.raises(ValueError, match=needle):
             env.reset(seed=1, options=options)
     for action in ({"a": 1}, "up", [[0.1, 0.0], [0.0]]):
@@ -328,8 +332,10 @@ def test_odd_inputs_are_value_errors_that_name_the_problem_and_change_nothing():
 
     vec = TendonArmAvoidVectorEnv(num_envs=2, scenario="random")
     obs0, _ = vec.reset(seed=0)
-    for options, needle in (({"episodes": 3}, r"options\['episodes'\] must be a list of 2 EpisodeSpec"),
-                            ({"episodes": [3, None]}, r"options\['episodes'\] must be a list of 2 EpisodeSpec")):
+    for options, needle in (
+        ({"episodes": 3}, r"options\['episodes'\] must be a list of 2 EpisodeSpec"),
+        ({"episodes": [3, None]}, r"options\['episodes'\] must be a list of 2 EpisodeSpec"),
+    ):
         with pytest.raises(ValueError, match=needle):
             vec.reset(seed=1, options=options)
     with pytest.raises(ValueError, match=r"actions must be a \(2, 3\) array of real numbers"):

@@ -94,9 +94,15 @@ def jacobian_tuple(l1, l2, l3, xi, d):
     dv0, dv1, dv2 = -2.0 * cv - v * inv, cv - v * inv, cv - v * inv
     dL = xi / 3.0
     return (
-        a00 * du0 + a01 * dv0 + a02 * dL, a00 * du1 + a01 * dv1 + a02 * dL, a00 * du2 + a01 * dv2 + a02 * dL,
-        a10 * du0 + a11 * dv0 + a12 * dL, a10 * du1 + a11 * dv1 + a12 * dL, a10 * du2 + a11 * dv2 + a12 * dL,
-        a20 * du0 + a21 * dv0 + a22 * dL, a20 * du1 + a21 * dv1 + a22 * dL, a20 * du2 + a21 * dv2 + a22 * dL,
+        a00 * du0 + a01 * dv0 + a02 * dL,
+        a00 * du1 + a01 * dv1 + a02 * dL,
+        a00 * du2 + a01 * dv2 + a02 * dL,
+        a10 * du0 + a11 * dv0 + a12 * dL,
+        a10 * du1 + a11 * dv1 + a12 * dL,
+        a10 * du2 + a11 * dv2 + a12 * dL,
+        a20 * du0 + a21 * dv0 + a22 * dL,
+        a20 * du1 + a21 * dv1 + a22 * dL,
+        a20 * du2 + a21 * dv2 + a22 * dL,
     )
 
 

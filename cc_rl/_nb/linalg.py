@@ -19,9 +19,15 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def mm(A, B):
     """A @ B."""
     return (
-        A[0] * B[0] + A[1] * B[3] + A[2] * B[6], A[0] * B[1] + A[1] * B[4] + A[2] * B[7], A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
-        A[3] * B[0] + A[4] * B[3] + A[5] * B[6], A[3] * B[1] + A[4] * B[4] + A[5] * B[7], A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
-        A[6] * B[0] + A[7] * B[3] + A[8] * B[6], A[6] * B[1] + A[7] * B[4] + A[8] * B[7], A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
+        A[0] * B[0] + A[1] * B[3] + A[2] * B[6],
+        A[0] * B[1] + A[1] * B[4] + A[2] * B[7],
+        A[0] * B[2] + A[1] * B[5] + A[2] * B[8],
+        A[3] * B[0] + A[4] * B[3] + A[5] * B[6],
+        A[3] * B[1] + A[4] * B[4] + A[5] * B[7],
+        A[3] * B[2] + A[4] * B[5] + A[5] * B[8],
+        A[6] * B[0] + A[7] * B[3] + A[8] * B[6],
+        A[6] * B[1] + A[7] * B[4] + A[8] * B[7],
+        A[6] * B[2] + A[7] * B[5] + A[8] * B[8],
     )
 
 
@@ -47,9 +53,15 @@ def inv3_tuple(A):
     c02 = d * h - e * g
     idet = 1.0 / (a * c00 + b * c01 + c * c02)
     return (
-        c00 * idet, (c * h - b * k) * idet, (b * f - c * e) * idet,
-        c01 * idet, (a * k - c * g) * idet, (c * d - a * f) * idet,
-        c02 * idet, (b * g - a * h) * idet, (a * e - b * d) * idet,
+        c00 * idet,
+        (c * h - b * k) * idet,
+        (b * f - c * e) * idet,
+        c01 * idet,
+        (a * k - c * g) * idet,
+        (c * d - a * f) * idet,
+        c02 * idet,
+        (b * g - a * h) * idet,
+        (a * e - b * d) * idet,
     )
 
 

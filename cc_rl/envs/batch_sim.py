@@ -11,10 +11,58 @@ import numpy as np
 from numba import typed
 
 from cc_rl._nb.layouts import (
-    E_GOAL, E_RAD, E_TRUED, E_TRUES, I_ACT, I_BASE, I_CLEAR, I_COLL, I_COST, I_ESTQ, I_ESTTIP, I_EVER, I_RESID,
-    I_SUCC, I_TIPERR, N_EPISODE_FIXED, N_INFO, N_PARAMS, N_STATE, P_BODY_R, P_C, P_D, P_DAMP, P_DSCALE, P_DT,
-    P_ETA, P_K, P_NBODY, P_NPSP, P_P0, P_PEN, P_Q, P_QC, P_QH, P_QMAX, P_QMIN, P_R, P_RES, P_RESSCALE, P_RHO0,
-    P_T, P_TERM, P_TOL, P_VMAX, P_WD, P_WE, P_WG, P_WHOLE, S_BASE, S_P, S_Q, S_X,
+    E_GOAL,
+    E_RAD,
+    E_TRUED,
+    E_TRUES,
+    I_ACT,
+    I_BASE,
+    I_CLEAR,
+    I_COLL,
+    I_COST,
+    I_ESTQ,
+    I_ESTTIP,
+    I_EVER,
+    I_RESID,
+    I_SUCC,
+    I_TIPERR,
+    N_EPISODE_FIXED,
+    N_INFO,
+    N_PARAMS,
+    N_STATE,
+    P_BODY_R,
+    P_C,
+    P_D,
+    P_DAMP,
+    P_DSCALE,
+    P_DT,
+    P_ETA,
+    P_K,
+    P_NBODY,
+    P_NPSP,
+    P_P0,
+    P_PEN,
+    P_Q,
+    P_QC,
+    P_QH,
+    P_QMAX,
+    P_QMIN,
+    P_R,
+    P_RES,
+    P_RESSCALE,
+    P_RHO0,
+    P_T,
+    P_TERM,
+    P_TOL,
+    P_VMAX,
+    P_WD,
+    P_WE,
+    P_WG,
+    P_WHOLE,
+    S_BASE,
+    S_P,
+    S_Q,
+    S_X,
 )
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
 from cc_rl.envs import core, threads
@@ -127,9 +175,29 @@ class BatchSim:
 
     # Views alias the packed buffers; pickling keeps only the buffers and rebuilds the views.
     _VIEW_NAMES = (
-        "terminated", "truncated", "step_count", "clearance_m", "collided", "ever_collided", "cost", "is_success",
-        "tip_error_m", "est_tendon_error_m", "est_tip_error_m", "action", "base_action", "residual_action", "q_hat",
-        "P", "goal", "obstacle_radius", "_true_q", "_pending_base", "_bufs", "flags", "info",
+        "terminated",
+        "truncated",
+        "step_count",
+        "clearance_m",
+        "collided",
+        "ever_collided",
+        "cost",
+        "is_success",
+        "tip_error_m",
+        "est_tendon_error_m",
+        "est_tip_error_m",
+        "action",
+        "base_action",
+        "residual_action",
+        "q_hat",
+        "P",
+        "goal",
+        "obstacle_radius",
+        "_true_q",
+        "_pending_base",
+        "_bufs",
+        "flags",
+        "info",
     )
 
     def __getstate__(self) -> Dict[str, Any]:
@@ -142,8 +210,20 @@ class BatchSim:
     def _make_views(self) -> None:
         N, K = self.num_envs, self.max_obstacles
         # The buffers every kernel takes, in its argument order (prm ... info)
-        self._bufs = (self._prm, self._psp_xi, self._ep, self._es, self._st, self._t, self.obs, self._lo, self._hi,
-                      self.reward, self._flags, self._info)
+        self._bufs = (
+            self._prm,
+            self._psp_xi,
+            self._ep,
+            self._es,
+            self._st,
+            self._t,
+            self.obs,
+            self._lo,
+            self._hi,
+            self.reward,
+            self._flags,
+            self._info,
+        )
         self.terminated = self._flags[:, 0]
         self.truncated = self._flags[:, 1]
         self.flags = self._ro(self._flags)
@@ -247,8 +327,23 @@ class BatchSim:
         if miss.shape[0] < T:
             raise ValueError(f"EpisodeSpec.reading_missing must have shape ({T},), got {miss.shape}")
 
-        core.load_arrays(i, q0, x0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m)),
-                         float(getattr(spec, "true_length_scale", 1.0)), *self._bufs)
+        core.load_arrays(
+            i,
+            q0,
+            x0,
+            goal,
+            rad,
+            pres,
+            opos,
+            ovel,
+            pn,
+            vn,
+            tn,
+            miss,
+            float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m)),
+            float(getattr(spec, "true_length_scale", 1.0)),
+            *self._bufs,
+        )
         self._loaded[i] = True
 
     def load_sampled(self, i: int, rng: Any, sampler: Any) -> int:
@@ -261,9 +356,12 @@ class BatchSim:
         if not 0 <= i < self.num_envs:
             raise IndexError(f"env index {i} out of range [0, {self.num_envs})")
         if sampler.T != self.max_episode_steps or sampler.K != self.max_obstacles:
-            raise ValueError(f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}")
+            raise ValueError(
+                f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}"
+            )
         status = (core.sample_and_load_listed if isinstance(rng, typed.List) else core.sample_and_load)(
-            rng, i, *sampler.kernel_args, *self._bufs)
+            rng, i, *sampler.kernel_args, *self._bufs
+        )
         if status == 0:
             self._loaded[i] = True
         return status

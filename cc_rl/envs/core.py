@@ -63,21 +63,94 @@ from cc_rl._nb.ekf import ekf_point
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance, segment_closest, segment_distance2  # noqa: F401
 from cc_rl._nb.kinematics import jacobian_tuple, position_point  # noqa: F401
 from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
-    E_GOAL, E_RAD, E_TRUED, E_TRUES, I_ACT, I_BASE, I_CLEAR, I_COLL, I_COST, I_ESTQ, I_ESTTIP, I_EVER,
-    I_RESID, I_SUCC, I_TIPERR, N_EPISODE_FIXED, N_INFO, N_PARAMS, N_STATE, P_BODY_R, P_C, P_D, P_DAMP,
-    P_DSCALE, P_DT, P_ETA, P_K, P_NBODY, P_NPSP, P_P0, P_PEN, P_Q, P_QC, P_QH, P_QMAX, P_QMIN, P_R, P_RES,
-    P_RESSCALE, P_RHO0, P_T, P_TERM, P_TOL, P_VMAX, P_WD, P_WE, P_WG, P_WHOLE, S_BASE, S_P, S_PREV, S_Q, S_X,
-    S_Y, S_YVALID,
+    E_GOAL,
+    E_RAD,
+    E_TRUED,
+    E_TRUES,
+    I_ACT,
+    I_BASE,
+    I_CLEAR,
+    I_COLL,
+    I_COST,
+    I_ESTQ,
+    I_ESTTIP,
+    I_EVER,
+    I_RESID,
+    I_SUCC,
+    I_TIPERR,
+    N_EPISODE_FIXED,
+    N_INFO,
+    N_PARAMS,
+    N_STATE,
+    P_BODY_R,
+    P_C,
+    P_D,
+    P_DAMP,
+    P_DSCALE,
+    P_DT,
+    P_ETA,
+    P_K,
+    P_NBODY,
+    P_NPSP,
+    P_P0,
+    P_PEN,
+    P_Q,
+    P_QC,
+    P_QH,
+    P_QMAX,
+    P_QMIN,
+    P_R,
+    P_RES,
+    P_RESSCALE,
+    P_RHO0,
+    P_T,
+    P_TERM,
+    P_TOL,
+    P_VMAX,
+    P_WD,
+    P_WE,
+    P_WG,
+    P_WHOLE,
+    S_BASE,
+    S_P,
+    S_PREV,
+    S_Q,
+    S_X,
+    S_Y,
+    S_YVALID,
 )
 from cc_rl._nb.layouts import F_D, F_GOAL, F_Q0, F_QHAT0, F_RAD, F_S
 from cc_rl._nb.linalg import dls_apply, inv3_tuple, mm, mm_t, solve3, transpose  # noqa: F401
 from cc_rl._nb.planner import planner_point
 from cc_rl.envs import threads
 from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exported)
-    CLEARANCE_OBS_MAX, CLEARANCE_SCALE_M, GOAL_ERROR_SCALE_M, INFO_KEYS, N_EST_BODY_POINTS, OBS_GOAL, OBS_OBSTACLES,
-    OBS_PSP_HAT, OBS_PSP_XI, OBS_Q_HAT, OBS_Q_STD_LOG, OBS_TIP_READING, OBS_TIP_VALID, OBSTACLE_SLOT, POS_SCALE_M,
-    RADIUS_SCALE_M, SLOT_CENTRE, SLOT_CLEARANCE, SLOT_DIRECTION, SLOT_PRESENT, SLOT_RADIUS, SLOT_VELOCITY, STD_REF_M,
-    VEL_SCALE_M_S, decode_observation, obs_bounds, obs_layout,
+    CLEARANCE_OBS_MAX,
+    CLEARANCE_SCALE_M,
+    GOAL_ERROR_SCALE_M,
+    INFO_KEYS,
+    N_EST_BODY_POINTS,
+    OBS_GOAL,
+    OBS_OBSTACLES,
+    OBS_PSP_HAT,
+    OBS_PSP_XI,
+    OBS_Q_HAT,
+    OBS_Q_STD_LOG,
+    OBS_TIP_READING,
+    OBS_TIP_VALID,
+    OBSTACLE_SLOT,
+    POS_SCALE_M,
+    RADIUS_SCALE_M,
+    SLOT_CENTRE,
+    SLOT_CLEARANCE,
+    SLOT_DIRECTION,
+    SLOT_PRESENT,
+    SLOT_RADIUS,
+    SLOT_VELOCITY,
+    STD_REF_M,
+    VEL_SCALE_M_S,
+    decode_observation,
+    obs_bounds,
+    obs_layout,
 )
 from cc_rl.envs.threads import AUTO_PARALLEL_MIN_ENVS, available_cores, prefetch, run_tasks, zeros_huge_pages  # noqa: F401 (re-exported)
 from cc_rl.scenarios.compiled import sample_nb
@@ -194,8 +267,9 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
             obs[i, o + SLOT_PRESENT] = 1.0
             best, cx, cy, cz = np.inf, 0.0, 0.0, 0.0
             for m in range(nb - 1):
-                e2, qx, qy, qz = segment_closest(body[3 * m], body[3 * m + 1], body[3 * m + 2],
-                                                 body[3 * m + 3], body[3 * m + 4], body[3 * m + 5], ox, oy, oz)
+                e2, qx, qy, qz = segment_closest(
+                    body[3 * m], body[3 * m + 1], body[3 * m + 2], body[3 * m + 3], body[3 * m + 4], body[3 * m + 5], ox, oy, oz
+                )
                 if e2 < best:
                     best, cx, cy, cz = e2, qx, qy, qz
             dist = math.sqrt(best)
@@ -226,7 +300,14 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
                 seen[6 + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
             seen[6 + 3 * K + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
         planner_point(
-            seen[0:3], seen[3:6], seen[6 : 6 + 3 * K], seen[6 + 3 * K : 6 + 4 * K], K, prm, psp_xi, ubuf,
+            seen[0:3],
+            seen[3:6],
+            seen[6 : 6 + 3 * K],
+            seen[6 + 3 * K : 6 + 4 * K],
+            K,
+            prm,
+            psp_xi,
+            ubuf,
         )
         vmax = prm[P_VMAX]
         for k in range(3):
@@ -253,7 +334,9 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
 
 
 @njit(**_JIT)
-def load_arrays(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
+def load_arrays(
+    i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info
+):
     """Write arm ``i``'s episode (the fields of an EpisodeSpec, ``k <= K`` slots, at least T+1 rows)
     into the buffers and compute its first observation (:meth:`BatchSim.load_episode`)."""
     K, T = int(prm[P_K]), int(prm[P_T])
@@ -294,29 +377,124 @@ def load_arrays(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_tru
 
 
 @njit(**_JIT)
-def sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64,
-                     prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
+def sample_and_load(
+    rng,
+    i,
+    sp,
+    grid,
+    grid_bodies,
+    grid_spheres,
+    xi_body,
+    xi_avoid,
+    times,
+    guard,
+    native_next64,
+    prm,
+    psp_xi,
+    ep,
+    es,
+    st,
+    t,
+    obs,
+    lo,
+    hi,
+    reward,
+    flags,
+    info,
+):
     """Draw arm ``i``'s next episode from its generator with the compiled sampler (``sp ... native_next64``
     = :attr:`cc_rl.scenarios.EpisodeSampler.kernel_args`) and load it, in one compiled call without the
     GIL. Returns the sampler's status (0 = loaded)."""
     K, T = int(prm[P_K]), int(prm[P_T])
     status, f, pos, vel, tn, miss, pn, vn, _ = sample_nb(
-        rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64)
+        rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64
+    )
     if status != 0:
         return status
-    load_arrays(i, f[F_Q0 : F_Q0 + 3], f[F_QHAT0 : F_QHAT0 + 3], f[F_GOAL : F_GOAL + 3],
-                f[F_RAD : F_RAD + K], f[F_RAD + K : F_RAD + 2 * K] > 0.5, pos, vel, pn, vn, tn, miss,
-                f[F_D], f[F_S], prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info)
+    load_arrays(
+        i,
+        f[F_Q0 : F_Q0 + 3],
+        f[F_QHAT0 : F_QHAT0 + 3],
+        f[F_GOAL : F_GOAL + 3],
+        f[F_RAD : F_RAD + K],
+        f[F_RAD + K : F_RAD + 2 * K] > 0.5,
+        pos,
+        vel,
+        pn,
+        vn,
+        tn,
+        miss,
+        f[F_D],
+        f[F_S],
+        prm,
+        psp_xi,
+        ep,
+        es,
+        st,
+        t,
+        obs,
+        lo,
+        hi,
+        reward,
+        flags,
+        info,
+    )
     return 0
 
 
 @njit(**_JIT)
-def sample_and_load_listed(rngs, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64,
-                            prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info):
+def sample_and_load_listed(
+    rngs,
+    i,
+    sp,
+    grid,
+    grid_bodies,
+    grid_spheres,
+    xi_body,
+    xi_avoid,
+    times,
+    guard,
+    native_next64,
+    prm,
+    psp_xi,
+    ep,
+    es,
+    st,
+    t,
+    obs,
+    lo,
+    hi,
+    reward,
+    flags,
+    info,
+):
     """:func:`sample_and_load` with arm ``i``'s generator ``rngs[i]`` from a numba typed List (passing
     a numpy Generator to numba costs ~20 us of typing and unboxing per call; a typed List ~1 us)."""
-    return sample_and_load(rngs[i], i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64,
-                            prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info)
+    return sample_and_load(
+        rngs[i],
+        i,
+        sp,
+        grid,
+        grid_bodies,
+        grid_spheres,
+        xi_body,
+        xi_avoid,
+        times,
+        guard,
+        native_next64,
+        prm,
+        psp_xi,
+        ep,
+        es,
+        st,
+        t,
+        obs,
+        lo,
+        hi,
+        reward,
+        flags,
+        info,
+    )
 
 
 @njit(**_JIT)
@@ -407,10 +585,19 @@ def step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, fl
             st[i, S_YVALID] = 1.0
         P = st[i, S_P : S_P + 9].reshape((3, 3))
         ekf_point(
-            st[i, S_X : S_X + 3], P,
-            info[i, I_ACT] * vmax, info[i, I_ACT + 1] * vmax, info[i, I_ACT + 2] * vmax,
-            not missing, st[i, S_Y], st[i, S_Y + 1], st[i, S_Y + 2],
-            dt, prm[P_Q], prm[P_R], prm[P_D],
+            st[i, S_X : S_X + 3],
+            P,
+            info[i, I_ACT] * vmax,
+            info[i, I_ACT + 1] * vmax,
+            info[i, I_ACT + 2] * vmax,
+            not missing,
+            st[i, S_Y],
+            st[i, S_Y + 1],
+            st[i, S_Y + 2],
+            dt,
+            prm[P_Q],
+            prm[P_R],
+            prm[P_D],
         )
         # estimate errors after the EKF update
         x = st[i, S_X : S_X + 3]

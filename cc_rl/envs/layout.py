@@ -60,8 +60,7 @@ _SLOT_BLOCKS = (
 _SLOT = offsets("", [(name, n) for name, n, _, _ in _SLOT_BLOCKS], "width")
 #: Entries per obstacle slot, and each entry's offset inside a slot.
 OBSTACLE_SLOT = _SLOT["width"]
-SLOT_CENTRE, SLOT_VELOCITY, SLOT_RADIUS, SLOT_PRESENT, SLOT_CLEARANCE, SLOT_DIRECTION = (
-    _SLOT[name] for name, _, _, _ in _SLOT_BLOCKS)
+SLOT_CENTRE, SLOT_VELOCITY, SLOT_RADIUS, SLOT_PRESENT, SLOT_CLEARANCE, SLOT_DIRECTION = (_SLOT[name] for name, _, _, _ in _SLOT_BLOCKS)
 
 
 def obs_layout(max_obstacles: int, residual: bool = False) -> Dict[str, slice]:
@@ -151,5 +150,4 @@ def info_dict(row: np.ndarray, residual: bool) -> Dict[str, Any]:
     """One arm's info from its packed info ``row`` (N_INFO,): Python floats and bools, 3-float numpy
     arrays for actions."""
     v = row.tolist()
-    return {key: ((v[c] > 0.5 if as_bool else v[c]) if w == 1 else np.array(v[c : c + w]))
-            for key, c, w, as_bool in info_columns(residual)}
+    return {key: ((v[c] > 0.5 if as_bool else v[c]) if w == 1 else np.array(v[c : c + w])) for key, c, w, as_bool in info_columns(residual)}

@@ -62,18 +62,26 @@ class Renderer:
             ax.set_yticks([])
             ax.title.set_fontsize(8)
             ax.axhline(0.0, color="#bbbbbb", lw=0.8, zorder=0) if ax is self._ax_side else None
-            true_line, = ax.plot([], [], "-", color=_TRUE_COLOUR, lw=6, solid_capstyle="round", zorder=2)
-            est_line, = ax.plot([], [], "--", color=_EST_COLOUR, lw=2, zorder=3)
-            psp, = ax.plot([], [], "o", mfc="none", mec=_EST_COLOUR, ms=6, mew=1.5, zorder=4)
-            goal, = ax.plot([], [], "o", color="red", ms=7, zorder=5)
+            (true_line,) = ax.plot([], [], "-", color=_TRUE_COLOUR, lw=6, solid_capstyle="round", zorder=2)
+            (est_line,) = ax.plot([], [], "--", color=_EST_COLOUR, lw=2, zorder=3)
+            (psp,) = ax.plot([], [], "o", mfc="none", mec=_EST_COLOUR, ms=6, mew=1.5, zorder=4)
+            (goal,) = ax.plot([], [], "o", color="red", ms=7, zorder=5)
             ax.plot([0.0], [0.0], "ks", ms=6, zorder=1)  # the fixed base
             self._lines[id(ax)] = (true_line, est_line, psp, goal)
             self._xy[id(ax)] = (i, j)
         self._circles: List[List[Circle]] = [[], []]
         true_line, est_line, psp, goal = self._lines[id(self._ax_side)]
         marker = Line2D([], [], marker="o", ls="none", color=_OBS_COLOUR, alpha=0.85, ms=7)
-        self._fig.legend([true_line, est_line, psp, marker, goal], ["true body", "EKF estimate", "PSPs (estimated)", "obstacle", "goal"],
-                         loc="upper center", ncol=5, fontsize=6, frameon=False, handlelength=1.6, columnspacing=1.0)
+        self._fig.legend(
+            [true_line, est_line, psp, marker, goal],
+            ["true body", "EKF estimate", "PSPs (estimated)", "obstacle", "goal"],
+            loc="upper center",
+            ncol=5,
+            fontsize=6,
+            frameon=False,
+            handlelength=1.6,
+            columnspacing=1.0,
+        )
         self._readout = self._fig.text(0.5, 0.02, "", ha="center", va="bottom", fontsize=8, family="monospace")
 
     def _set_circles(self, view: int, ax: Any, centres: np.ndarray, radii: np.ndarray, coords: tuple) -> None:

@@ -311,8 +311,15 @@ def build_sim(
     planner = dataclasses.replace(base_planner_config(base), **explicit_planner)
     task = from_dict(TaskConfig, cfg["task"])
     sim = BatchSim(
-        num_envs, arm, sensor, ekf, planner, task,
-        max_obstacles=cfg["max_obstacles"], n_body_points=cfg["n_body_points"], residual_scale=cfg["residual_scale"],
+        num_envs,
+        arm,
+        sensor,
+        ekf,
+        planner,
+        task,
+        max_obstacles=cfg["max_obstacles"],
+        n_body_points=cfg["n_body_points"],
+        residual_scale=cfg["residual_scale"],
         **sim_kwargs,
     )
     return SimSetup(cfg, scenario, arm, sensor, ekf, planner, task, sim)
@@ -406,8 +413,10 @@ class TendonArmAvoidEnv(gym.Env):
         sim = self.sim
         clear = float(sim.clearance_m[0])
         clear_s = "   none" if clear >= 1.0 else f"{1000 * clear:5.1f} mm"
-        return (f"t = {int(sim.step_count[0]) * self.arm.dt_s:5.2f} s   clearance {clear_s}   tip error {1000 * float(sim.tip_error_m[0]):5.1f} mm"
-                + ("   COLLIDED" if bool(sim.ever_collided[0] > 0.5) else ""))
+        return (
+            f"t = {int(sim.step_count[0]) * self.arm.dt_s:5.2f} s   clearance {clear_s}   tip error {1000 * float(sim.tip_error_m[0]):5.1f} mm"
+            + ("   COLLIDED" if bool(sim.ever_collided[0] > 0.5) else "")
+        )
 
     def render(self) -> Optional[np.ndarray]:
         """``rgb_array``: the frame (H, W, 3) uint8 (true body, estimate, PSPs, true obstacles, goal);
@@ -468,5 +477,7 @@ def _episode_option(options: Optional[Dict[str, Any]]) -> Optional[_scenarios.Ep
         raise ValueError(f"unknown reset option(s) {unknown}; valid: ['episode']")
     spec = options.get("episode")
     if spec is not None and not isinstance(spec, _scenarios.EpisodeSpec):
-        raise ValueError(f"options['episode'] must be an EpisodeSpec (e.g. from cc_rl.scenarios.EpisodeSampler), got {type(spec).__name__} {spec!r}")
+        raise ValueError(
+            f"options['episode'] must be an EpisodeSpec (e.g. from cc_rl.scenarios.EpisodeSampler), got {type(spec).__name__} {spec!r}"
+        )
     return spec

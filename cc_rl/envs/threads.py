@@ -22,6 +22,7 @@ __all__ = ["AUTO_PARALLEL_MIN_ENVS", "available_cores", "zeros_huge_pages", "run
 @intrinsic
 def prefetch(typingctx, addr):
     """LLVM's prefetch (read, keep in all cache levels) of the byte at address ``addr``."""
+
     def codegen(context, builder, signature, args):
         i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
         fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]), "llvm.prefetch.p0")

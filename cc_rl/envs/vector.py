@@ -77,6 +77,7 @@ from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidua
 
 __all__ = ["TendonArmAvoidVectorEnv", "TendonArmAvoidResidualVectorEnv", "info_arrays"]
 
+
 def info_arrays(sim: BatchSim, rows: Optional[np.ndarray] = None, mask: Optional[np.ndarray] = None) -> Dict[str, Any]:
     """Gymnasium vector infos (dict of arrays + ``_key`` masks) from ``sim``'s info buffer.
 
@@ -228,8 +229,11 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             mask = np.asarray(mask)
             if mask.shape != (N,) or mask.dtype != bool:
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
-        if episodes is not None and (not isinstance(episodes, (list, tuple)) or len(episodes) != N
-                                     or not all(e is None or isinstance(e, EpisodeSpec) for e in episodes)):
+        if episodes is not None and (
+            not isinstance(episodes, (list, tuple))
+            or len(episodes) != N
+            or not all(e is None or isinstance(e, EpisodeSpec) for e in episodes)
+        ):
             raise ValueError(f"options['episodes'] must be a list of {N} EpisodeSpec (or None) entries, got {episodes!r:.200}")
         drawn, new_rng = [], []
         for i in np.flatnonzero(mask).tolist():

@@ -56,25 +56,72 @@ from __future__ import annotations
 from cc_rl.scenarios import compiled, sampler
 from cc_rl.scenarios.compiled import GUARD_M, sample_nb  # noqa: F401 (the guard; the kernel BatchSim loads through)
 from cc_rl.scenarios.reference import (
-    certificate_reference, move_and_hold, reference_sample, reject_reason, sample_once, true_position,
+    certificate_reference,
+    move_and_hold,
+    reference_sample,
+    reject_reason,
+    sample_once,
+    true_position,
 )
 from cc_rl.scenarios.sampler import (
-    EpisodeSampler, avoidance_certificate, is_avoidable, motor_limit_effect, sample_episode, sample_episode_with_stats,
+    EpisodeSampler,
+    avoidance_certificate,
+    is_avoidable,
+    motor_limit_effect,
+    sample_episode,
+    sample_episode_with_stats,
 )
 from cc_rl.scenarios.schema import (
-    MAX_RETRIES_LIMIT, N_AVOID_POINTS, N_BODY_POINTS, PARKED_POSITION_M, SCENARIO_DIR, SCENARIOS, EpisodeSpec,
-    EstimateSpec, GoalSpec, MismatchSpec, ObstacleSpec, Scenario, StartSpec, load_scenario, resolve_sensor,
+    MAX_RETRIES_LIMIT,
+    N_AVOID_POINTS,
+    N_BODY_POINTS,
+    PARKED_POSITION_M,
+    SCENARIO_DIR,
+    SCENARIOS,
+    EpisodeSpec,
+    EstimateSpec,
+    GoalSpec,
+    MismatchSpec,
+    ObstacleSpec,
+    Scenario,
+    StartSpec,
+    load_scenario,
+    resolve_sensor,
 )
 from cc_rl._nb.kinematics import position_exact, true_points  # noqa: E402
 
 __all__ = [
-    "SCENARIOS", "SCENARIO_DIR", "Scenario", "StartSpec", "GoalSpec", "EstimateSpec", "ObstacleSpec", "MismatchSpec",
-    "EpisodeSpec", "EpisodeSampler", "load_scenario", "resolve_sensor", "sample_episode", "sample_episode_with_stats",
-    "avoidance_certificate", "is_avoidable", "true_position", "move_and_hold", "motor_limit_effect",
-    "MAX_RETRIES_LIMIT", "N_BODY_POINTS", "N_AVOID_POINTS", "PARKED_POSITION_M",
+    "SCENARIOS",
+    "SCENARIO_DIR",
+    "Scenario",
+    "StartSpec",
+    "GoalSpec",
+    "EstimateSpec",
+    "ObstacleSpec",
+    "MismatchSpec",
+    "EpisodeSpec",
+    "EpisodeSampler",
+    "load_scenario",
+    "resolve_sensor",
+    "sample_episode",
+    "sample_episode_with_stats",
+    "avoidance_certificate",
+    "is_avoidable",
+    "true_position",
+    "move_and_hold",
+    "motor_limit_effect",
+    "MAX_RETRIES_LIMIT",
+    "N_BODY_POINTS",
+    "N_AVOID_POINTS",
+    "PARKED_POSITION_M",
 ]
 
 # The old private names (tests and old callers): the reference's and the kernels' pieces ...
-_sample_once, _reject_reason, _certificate_reference, _reference_sample = sample_once, reject_reason, certificate_reference, reference_sample
+_sample_once, _reject_reason, _certificate_reference, _reference_sample = (
+    sample_once,
+    reject_reason,
+    certificate_reference,
+    reference_sample,
+)
 _true_points_nb, _position_exact_nb, _GUARD_M = true_points, position_exact, GUARD_M
 # The tunables live in their one home (patch them there): compiled.GUARD_M, sampler._RETRY_CHUNK, sampler._PROGRESS_AFTER_S.

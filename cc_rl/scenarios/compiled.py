@@ -12,12 +12,66 @@ from numba import njit
 from cc_rl import _numba_cache, _pcg64
 from cc_rl._nb.kinematics import position_exact, true_points
 from cc_rl._nb.layouts import (
-    F_D, F_GOAL, F_Q0, F_QGOAL, F_QHAT0, F_RAD, F_S,
-    SP_BODY_R, SP_BOUNCE, SP_BOX_HI, SP_BOX_LO, SP_D, SP_DS0, SP_DS1, SP_EL0, SP_EL1, SP_ES_MODE, SP_ES_OFF0, SP_ES_OFF1,
-    SP_GO_FIXED, SP_GO_JIT, SP_GO_MIN, SP_GO_Q, SP_GRID_D, SP_GRID_S, SP_IC_HI, SP_IC_LO, SP_KEEPOUT_TOP, SP_LAM0, SP_LAM1,
-    SP_LS0, SP_LS1, SP_MARGIN, SP_MISS_P, SP_N0, SP_N1, SP_OFF0, SP_OFF1, SP_OPOS_STD, SP_OVEL_STD, SP_QHI, SP_QLO, SP_R0,
-    SP_R1, SP_RETRIES, SP_SPACING, SP_SPD0, SP_SPD1, SP_ST_FIXED, SP_ST_JIT, SP_ST_MARGIN, SP_ST_Q, SP_TC0, SP_TC1,
-    SP_THREE, SP_TIP_STD, SP_TWO, SP_VSTEP, SP_XI0, SP_XI1,
+    F_D,
+    F_GOAL,
+    F_Q0,
+    F_QGOAL,
+    F_QHAT0,
+    F_RAD,
+    F_S,
+    SP_BODY_R,
+    SP_BOUNCE,
+    SP_BOX_HI,
+    SP_BOX_LO,
+    SP_D,
+    SP_DS0,
+    SP_DS1,
+    SP_EL0,
+    SP_EL1,
+    SP_ES_MODE,
+    SP_ES_OFF0,
+    SP_ES_OFF1,
+    SP_GO_FIXED,
+    SP_GO_JIT,
+    SP_GO_MIN,
+    SP_GO_Q,
+    SP_GRID_D,
+    SP_GRID_S,
+    SP_IC_HI,
+    SP_IC_LO,
+    SP_KEEPOUT_TOP,
+    SP_LAM0,
+    SP_LAM1,
+    SP_LS0,
+    SP_LS1,
+    SP_MARGIN,
+    SP_MISS_P,
+    SP_N0,
+    SP_N1,
+    SP_OFF0,
+    SP_OFF1,
+    SP_OPOS_STD,
+    SP_OVEL_STD,
+    SP_QHI,
+    SP_QLO,
+    SP_R0,
+    SP_R1,
+    SP_RETRIES,
+    SP_SPACING,
+    SP_SPD0,
+    SP_SPD1,
+    SP_ST_FIXED,
+    SP_ST_JIT,
+    SP_ST_MARGIN,
+    SP_ST_Q,
+    SP_TC0,
+    SP_TC1,
+    SP_THREE,
+    SP_TIP_STD,
+    SP_TWO,
+    SP_VSTEP,
+    SP_XI0,
+    SP_XI1,
 )
 from cc_rl.config import ArmConfig
 from cc_rl.obstacles import polyline_dist2_point
@@ -42,7 +96,6 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 #   whole episode is redrawn by the reference code from the rng's saved state. So decisions are those
 #   of the reference code exactly.
 GUARD_M = 1e-10
-
 
 
 # --------------------------------------------------------------------------------------------------
@@ -138,8 +191,25 @@ def _polyline_check_nb(points, c, sphere, px, py, pz, t, guard):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _certify_nb(obs_pos, present, radius, stride, margin_hold, margin, q0, grid, d, scale, xi, grid_bodies, grid_spheres,
-                s_max, body_radius, vstep, guard):
+def _certify_nb(
+    obs_pos,
+    present,
+    radius,
+    stride,
+    margin_hold,
+    margin,
+    q0,
+    grid,
+    d,
+    scale,
+    xi,
+    grid_bodies,
+    grid_spheres,
+    s_max,
+    body_radius,
+    vstep,
+    guard,
+):
     """:func:`certificate_reference` after its stride/margin computation, compiled: returns
     ``(status, c)`` with status 1 = candidate ``c`` (0 = q0, else grid row c - 1) is the first whose
     move-and-hold trajectory is clear, -1 = none is, 0 = undecided (a value within ``guard`` of its
@@ -205,8 +275,19 @@ def _certify_nb(obs_pos, present, radius, stride, margin_hold, margin, q0, grid,
             true_points(qt, xi, d, scale, moving)
             for k in range(K):
                 if present[k]:
-                    verdict = min(verdict, _polyline_check_nb(moving, 0, msphere, obs_pos[t, k, 0], obs_pos[t, k, 1], obs_pos[t, k, 2],
-                                                              radius[k] + body_radius + margin, guard))
+                    verdict = min(
+                        verdict,
+                        _polyline_check_nb(
+                            moving,
+                            0,
+                            msphere,
+                            obs_pos[t, k, 0],
+                            obs_pos[t, k, 1],
+                            obs_pos[t, k, 2],
+                            radius[k] + body_radius + margin,
+                            guard,
+                        ),
+                    )
                     if verdict == -1:
                         break
             if verdict == -1:
@@ -273,10 +354,22 @@ def _certify_spec(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples:
     stride, margin_hold = _stride_margin_nb(pos, present, spacing_m, margin_m)
     d, s = spec.true_tendon_distance_m, spec.true_length_scale
     return _certify_nb(
-        pos, present, np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64), stride, float(margin_hold), float(margin_m),
-        np.ascontiguousarray(spec.q_true0, dtype=np.float64), np.ascontiguousarray(candidate_grid(arm, n_samples)), d, s,
-        xi_grid(N_AVOID_POINTS), *candidate_bodies(arm, d, s, n_samples), max(arm.tendon_max_m, float(np.max(spec.q_true0))) * s, arm.body_radius_m,
-        arm.max_tendon_speed_m_s * arm.dt_s, GUARD_M,
+        pos,
+        present,
+        np.ascontiguousarray(spec.obstacle_radius, dtype=np.float64),
+        stride,
+        float(margin_hold),
+        float(margin_m),
+        np.ascontiguousarray(spec.q_true0, dtype=np.float64),
+        np.ascontiguousarray(candidate_grid(arm, n_samples)),
+        d,
+        s,
+        xi_grid(N_AVOID_POINTS),
+        *candidate_bodies(arm, d, s, n_samples),
+        max(arm.tendon_max_m, float(np.max(spec.q_true0))) * s,
+        arm.body_radius_m,
+        arm.max_tendon_speed_m_s * arm.dt_s,
+        GUARD_M,
     )
 
 
@@ -358,8 +451,7 @@ def _draw_noise(rng, native, state_addr, T, K):
     buf = np.empty(n_tip + T + 2 * n_obs)
     _noise_fill(state_addr, buf, T, K, False)
     o = n_tip + T
-    return (buf[:n_tip].reshape((T, 3)), buf[n_tip:o], buf[o : o + n_obs].reshape((T + 1, K, 3)),
-            buf[o + n_obs :].reshape((T + 1, K, 3)))
+    return (buf[:n_tip].reshape((T, 3)), buf[n_tip:o], buf[o : o + n_obs].reshape((T + 1, K, 3)), buf[o + n_obs :].reshape((T + 1, K, 3)))
 
 
 @njit(cache=True, fastmath=False, nogil=True)
@@ -446,8 +538,16 @@ def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid,
             bounce = rng.random() < sp[SP_BOUNCE]
             if k >= n_obs:
                 continue
-            position_exact(((1.0 - lam) * q0[0] + lam * qg[0]) * scale, ((1.0 - lam) * q0[1] + lam * qg[1]) * scale,
-                               ((1.0 - lam) * q0[2] + lam * qg[2]) * scale, xi, d_true, two, three, ref)
+            position_exact(
+                ((1.0 - lam) * q0[0] + lam * qg[0]) * scale,
+                ((1.0 - lam) * q0[1] + lam * qg[1]) * scale,
+                ((1.0 - lam) * q0[2] + lam * qg[2]) * scale,
+                xi,
+                d_true,
+                two,
+                three,
+                ref,
+            )
             ce, cp, sps = math.cos(elev), math.cos(psi), math.sin(psi)
             direction = (ce * cp, ce * sps, math.sin(elev))
             normal = (side * -sps, side * cp, side * 0.0)
@@ -509,8 +609,25 @@ def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid,
                         spheres = _spheres_nb(bodies)
                     else:
                         bodies, spheres = grid_bodies, grid_spheres
-                    dec, ci = _certify_nb(pos, present, radius, stride, margin, sp[SP_MARGIN], q0, grid, d_true, scale,
-                                          xi_avoid, bodies, spheres, sp[SP_QHI] * scale, sp[SP_BODY_R], sp[SP_VSTEP], guard)
+                    dec, ci = _certify_nb(
+                        pos,
+                        present,
+                        radius,
+                        stride,
+                        margin,
+                        sp[SP_MARGIN],
+                        q0,
+                        grid,
+                        d_true,
+                        scale,
+                        xi_avoid,
+                        bodies,
+                        spheres,
+                        sp[SP_QHI] * scale,
+                        sp[SP_BODY_R],
+                        sp[SP_VSTEP],
+                        guard,
+                    )
                     if dec == -1:
                         reason = 3
                     elif dec == 1 and ci == 0:

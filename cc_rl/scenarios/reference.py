@@ -190,9 +190,19 @@ def sample_once(
     pn[:, ~present] = 0.0
     vn[:, ~present] = 0.0
     spec = EpisodeSpec(
-        q_true0=q0, q_hat0=q_hat0, goal=goal, obstacle_radius=radius, obstacle_present=present,
-        obstacle_pos=pos, obstacle_vel=vel, tip_noise=tip_noise, reading_missing=missing,
-        obstacle_pos_noise=pn, obstacle_vel_noise=vn, true_tendon_distance_m=float(d_true), true_length_scale=scale,
+        q_true0=q0,
+        q_hat0=q_hat0,
+        goal=goal,
+        obstacle_radius=radius,
+        obstacle_present=present,
+        obstacle_pos=pos,
+        obstacle_vel=vel,
+        tip_noise=tip_noise,
+        reading_missing=missing,
+        obstacle_pos_noise=pn,
+        obstacle_vel_noise=vn,
+        true_tendon_distance_m=float(d_true),
+        true_length_scale=scale,
     )
     return spec, {"q_goal": qg, "bad_bounce": bad_bounce}
 
@@ -223,7 +233,9 @@ def reject_reason(spec: EpisodeSpec, sc: Scenario, arm: ArmConfig, extras: Dict[
     return None
 
 
-def reference_sample(rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: SensorConfig, T: int, K: int) -> Tuple[EpisodeSpec, Dict[str, Any]]:
+def reference_sample(
+    rng: np.random.Generator, sc: Scenario, arm: ArmConfig, sensor: SensorConfig, T: int, K: int
+) -> Tuple[EpisodeSpec, Dict[str, Any]]:
     """The plain numpy definition of sample_episode_with_stats (what the kernel reproduces)."""
     rejections: Dict[str, int] = {}
     for _ in range(sc.max_retries):

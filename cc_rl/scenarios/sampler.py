@@ -12,16 +12,82 @@ import numpy as np
 
 from cc_rl import _pcg64
 from cc_rl._nb.layouts import (
-    F_D, F_GOAL, F_Q0, F_QGOAL, F_QHAT0, F_RAD, F_S, N_SP,
-    SP_BODY_R, SP_BOUNCE, SP_BOX_HI, SP_BOX_LO, SP_D, SP_DS0, SP_DS1, SP_EL0, SP_EL1, SP_ES_MODE, SP_ES_OFF0, SP_ES_OFF1,
-    SP_GO_FIXED, SP_GO_JIT, SP_GO_MIN, SP_GO_Q, SP_GRID_D, SP_GRID_S, SP_IC_HI, SP_IC_LO, SP_KEEPOUT_TOP, SP_LAM0, SP_LAM1,
-    SP_LS0, SP_LS1, SP_MARGIN, SP_MISS_P, SP_N0, SP_N1, SP_OFF0, SP_OFF1, SP_OPOS_STD, SP_OVEL_STD, SP_QHI, SP_QLO, SP_R0,
-    SP_R1, SP_RETRIES, SP_SPACING, SP_SPD0, SP_SPD1, SP_ST_FIXED, SP_ST_JIT, SP_ST_MARGIN, SP_ST_Q, SP_TC0, SP_TC1,
-    SP_THREE, SP_TIP_STD, SP_TWO, SP_VSTEP, SP_XI0, SP_XI1,
+    F_D,
+    F_GOAL,
+    F_Q0,
+    F_QGOAL,
+    F_QHAT0,
+    F_RAD,
+    F_S,
+    N_SP,
+    SP_BODY_R,
+    SP_BOUNCE,
+    SP_BOX_HI,
+    SP_BOX_LO,
+    SP_D,
+    SP_DS0,
+    SP_DS1,
+    SP_EL0,
+    SP_EL1,
+    SP_ES_MODE,
+    SP_ES_OFF0,
+    SP_ES_OFF1,
+    SP_GO_FIXED,
+    SP_GO_JIT,
+    SP_GO_MIN,
+    SP_GO_Q,
+    SP_GRID_D,
+    SP_GRID_S,
+    SP_IC_HI,
+    SP_IC_LO,
+    SP_KEEPOUT_TOP,
+    SP_LAM0,
+    SP_LAM1,
+    SP_LS0,
+    SP_LS1,
+    SP_MARGIN,
+    SP_MISS_P,
+    SP_N0,
+    SP_N1,
+    SP_OFF0,
+    SP_OFF1,
+    SP_OPOS_STD,
+    SP_OVEL_STD,
+    SP_QHI,
+    SP_QLO,
+    SP_R0,
+    SP_R1,
+    SP_RETRIES,
+    SP_SPACING,
+    SP_SPD0,
+    SP_SPD1,
+    SP_ST_FIXED,
+    SP_ST_JIT,
+    SP_ST_MARGIN,
+    SP_ST_Q,
+    SP_TC0,
+    SP_TC1,
+    SP_THREE,
+    SP_TIP_STD,
+    SP_TWO,
+    SP_VSTEP,
+    SP_XI0,
+    SP_XI1,
 )
 from cc_rl.config import ArmConfig, EKFConfig, SensorConfig
 from cc_rl.scenarios import compiled
-from cc_rl.scenarios.compiled import BOX_TOO_SMALL, EXHAUSTED, OK, REASONS, UNDECIDED, UNDECIDED_CERT, candidate_bodies, certificate_fast, sample_nb, xi_grid
+from cc_rl.scenarios.compiled import (
+    BOX_TOO_SMALL,
+    EXHAUSTED,
+    OK,
+    REASONS,
+    UNDECIDED,
+    UNDECIDED_CERT,
+    candidate_bodies,
+    certificate_fast,
+    sample_nb,
+    xi_grid,
+)
 from cc_rl.scenarios.reference import candidate_grid, certificate_reference, reference_sample
 from cc_rl.scenarios.schema import N_AVOID_POINTS, N_BODY_POINTS, SCENARIOS, EpisodeSpec, Scenario, load_scenario, resolve_sensor
 
@@ -89,8 +155,17 @@ class EpisodeSampler:
         """The arguments of the compiled sampler after ``(rng, ...)`` minus ``T, K``: ``(params, grid,
         grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard, native_next64)`` (what
         :func:`cc_rl.envs.core.sample_and_load` takes; the guard read now)."""
-        return (self.params, self.grid, self.grid_bodies, self.grid_spheres, self.xi_body, self.xi_avoid, self.t,
-                compiled.GUARD_M, self.native_next64)
+        return (
+            self.params,
+            self.grid,
+            self.grid_bodies,
+            self.grid_spheres,
+            self.xi_body,
+            self.xi_avoid,
+            self.t,
+            compiled.GUARD_M,
+            self.native_next64,
+        )
 
     def draw_into(self, sim: Any, i: int, rng: Any) -> int:
         """Draw arm ``i``'s next episode from ``rng`` straight into ``sim`` (a BatchSim for this T and K):
@@ -99,8 +174,20 @@ class EpisodeSampler:
 
     def draw(self, rng: np.random.Generator) -> Tuple[int, Tuple[np.ndarray, ...]]:
         """The kernel's ``(status, (f, pos, vel, tip_noise, missing, pos_noise, vel_noise, counts))``."""
-        out = sample_nb(rng, self.params, self.T, self.K, self.grid, self.grid_bodies, self.grid_spheres,
-                         self.xi_body, self.xi_avoid, self.t, compiled.GUARD_M, self.native_next64)
+        out = sample_nb(
+            rng,
+            self.params,
+            self.T,
+            self.K,
+            self.grid,
+            self.grid_bodies,
+            self.grid_spheres,
+            self.xi_body,
+            self.xi_avoid,
+            self.t,
+            compiled.GUARD_M,
+            self.native_next64,
+        )
         return out[0], out[1:]
 
     def sample_with_stats(self, rng: np.random.Generator) -> Tuple[EpisodeSpec, Dict[str, Any]]:
@@ -120,8 +207,12 @@ class EpisodeSampler:
                     break
                 done, counts_sum = done + chunk, counts_sum + counts
                 if time.monotonic() - t0 > _PROGRESS_AFTER_S:
-                    print(f"cc_rl: scenario {self.scenario.name!r}: {done}/{total} draws rejected so far "
-                          f"({dict(zip(REASONS, counts_sum.tolist()))})", file=sys.stderr, flush=True)
+                    print(
+                        f"cc_rl: scenario {self.scenario.name!r}: {done}/{total} draws rejected so far "
+                        f"({dict(zip(REASONS, counts_sum.tolist()))})",
+                        file=sys.stderr,
+                        flush=True,
+                    )
         finally:
             sp[SP_RETRIES] = total
         counts = counts + counts_sum
@@ -129,10 +220,19 @@ class EpisodeSampler:
         if status == OK:
             K = self.K
             spec = EpisodeSpec(
-                q_true0=f[F_Q0 : F_Q0 + 3].copy(), q_hat0=f[F_QHAT0 : F_QHAT0 + 3].copy(), goal=f[F_GOAL : F_GOAL + 3].copy(),
-                obstacle_radius=f[F_RAD : F_RAD + K].copy(), obstacle_present=f[F_RAD + K : F_RAD + 2 * K] > 0.5,
-                obstacle_pos=pos, obstacle_vel=vel, tip_noise=tn, reading_missing=miss, obstacle_pos_noise=pn,
-                obstacle_vel_noise=vn, true_tendon_distance_m=float(f[F_D]), true_length_scale=float(f[F_S]),
+                q_true0=f[F_Q0 : F_Q0 + 3].copy(),
+                q_hat0=f[F_QHAT0 : F_QHAT0 + 3].copy(),
+                goal=f[F_GOAL : F_GOAL + 3].copy(),
+                obstacle_radius=f[F_RAD : F_RAD + K].copy(),
+                obstacle_present=f[F_RAD + K : F_RAD + 2 * K] > 0.5,
+                obstacle_pos=pos,
+                obstacle_vel=vel,
+                tip_noise=tn,
+                reading_missing=miss,
+                obstacle_pos_noise=pn,
+                obstacle_vel_noise=vn,
+                true_tendon_distance_m=float(f[F_D]),
+                true_length_scale=float(f[F_S]),
                 certificate_q=f[F_RAD + 2 * K : F_RAD + 2 * K + 3].copy(),
             )
             return spec, {"rejections": rejections, "q_goal": f[F_QGOAL : F_QGOAL + 3].copy()}
@@ -145,8 +245,10 @@ class EpisodeSampler:
             try:
                 spec, extras = reference_sample(rng, sc, self.arm, self.sensor, self.T, self.K)
             except RuntimeError as e:  # exhausted in the last chunk: say so for all the draws
-                raise RuntimeError(f"scenario {self.scenario.name!r}: no acceptable episode in {total} draws "
-                                   f"({done} in earlier chunks, rejections {dict(zip(REASONS, counts_sum.tolist()))}); {e}") from None
+                raise RuntimeError(
+                    f"scenario {self.scenario.name!r}: no acceptable episode in {total} draws "
+                    f"({done} in earlier chunks, rejections {dict(zip(REASONS, counts_sum.tolist()))}); {e}"
+                ) from None
             for j, c in enumerate(counts_sum.tolist()):
                 if c:
                     extras["rejections"][REASONS[j]] = extras["rejections"].get(REASONS[j], 0) + c
@@ -158,8 +260,13 @@ class EpisodeSampler:
 
 
 def sample_episode_with_stats(
-    rng: np.random.Generator, scenario: Scenario, arm: ArmConfig, sensor: Optional[SensorConfig] = None,
-    ekf: Optional[EKFConfig] = None, max_steps: Optional[int] = None, max_obstacles: int = 3,
+    rng: np.random.Generator,
+    scenario: Scenario,
+    arm: ArmConfig,
+    sensor: Optional[SensorConfig] = None,
+    ekf: Optional[EKFConfig] = None,
+    max_steps: Optional[int] = None,
+    max_obstacles: int = 3,
 ) -> Tuple[EpisodeSpec, Dict[str, Any]]:
     """As :func:`sample_episode`, also returning ``{"rejections": {reason: count}, "q_goal": (3,)}``."""
     if not isinstance(rng, np.random.Generator):
@@ -180,13 +287,17 @@ def _check_sampler_args(scenario: Any, arm: Any, sensor: Any, max_steps: Any, ma
     if isinstance(max_obstacles, bool) or not isinstance(max_obstacles, (int, np.integer)) or max_obstacles < 0:
         raise ValueError(f"max_obstacles must be an int >= 0, got {max_obstacles!r}")
     if scenario.obstacles.count[1] > max_obstacles:
-        raise ValueError(f"scenario {scenario.name!r} obstacles.count max {scenario.obstacles.count[1]} exceeds max_obstacles={max_obstacles}")
+        raise ValueError(
+            f"scenario {scenario.name!r} obstacles.count max {scenario.obstacles.count[1]} exceeds max_obstacles={max_obstacles}"
+        )
     lo, hi = arm.tendon_min_m, arm.tendon_max_m
     for field, spec in (("start", scenario.start), ("goal", scenario.goal)):
         # a fixed configuration outside the limits would be clipped silently (a file in mm puts start
         # and goal at the same clipped corner): refuse it, naming the field, the value and the limits
         if spec.mode == "fixed" and not all(lo <= v <= hi for v in spec.q_m):
-            raise ValueError(f"scenario {scenario.name!r} field {field}.q_m = {list(spec.q_m)} lies outside the arm's tendon limits [{lo}, {hi}] m")
+            raise ValueError(
+                f"scenario {scenario.name!r} field {field}.q_m = {list(spec.q_m)} lies outside the arm's tendon limits [{lo}, {hi}] m"
+            )
     sensor = resolve_sensor(scenario) if sensor is None else sensor
     if not isinstance(sensor, SensorConfig):
         raise ValueError(f"sensor must be a SensorConfig or None, got {type(sensor).__name__}")
@@ -194,8 +305,13 @@ def _check_sampler_args(scenario: Any, arm: Any, sensor: Any, max_steps: Any, ma
 
 
 def sample_episode(
-    rng: np.random.Generator, scenario: Scenario, arm: ArmConfig, sensor: Optional[SensorConfig] = None,
-    ekf: Optional[EKFConfig] = None, max_steps: Optional[int] = None, max_obstacles: int = 3,
+    rng: np.random.Generator,
+    scenario: Scenario,
+    arm: ArmConfig,
+    sensor: Optional[SensorConfig] = None,
+    ekf: Optional[EKFConfig] = None,
+    max_steps: Optional[int] = None,
+    max_obstacles: int = 3,
 ) -> EpisodeSpec:
     """Draw one episode from ``rng`` (all randomness; deterministic) -> :class:`EpisodeSpec`.
 
@@ -216,15 +332,16 @@ def avoidance_certificate(
     return fast
 
 
-avoidance_certificate.__doc__ = (certificate_reference.__doc__ or "") + """
+avoidance_certificate.__doc__ = (
+    (certificate_reference.__doc__ or "")
+    + """
     Evaluated with compiled kernels; a value within 1e-10 m of a threshold falls back to the plain
     numpy reference, so the answer is the reference's exactly.
     """
+)
 
 
-def is_avoidable(
-    spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002
-) -> bool:
+def is_avoidable(spec: EpisodeSpec, arm: ArmConfig, n_samples: int = 125, margin_m: float = 0.003, spacing_m: float = 0.002) -> bool:
     """True if ``spec`` has an avoidability certificate (:func:`avoidance_certificate`)."""
     return avoidance_certificate(spec, arm, n_samples, margin_m, spacing_m) is not None
 
@@ -248,15 +365,25 @@ def motor_limit_effect(scenario: Scenario, arm: ArmConfig, episodes: int = 200, 
 def main(argv: Optional[Any] = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m cc_rl.scenarios", description="How many statically avoidable episodes the motor limit makes unavoidable.")
+    ap = argparse.ArgumentParser(
+        prog="python -m cc_rl.scenarios", description="How many statically avoidable episodes the motor limit makes unavoidable."
+    )
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     arm = ArmConfig()
     cases = [(n, load_scenario(n)) for n in SCENARIOS]
-    cases.append(("random, spheres at 0.2-0.3 m/s", load_scenario("random", {"obstacles.speed_m_s": [0.2, 0.3], "obstacles.crossing_time_s": [0.3, 2.0]})))
+    cases.append(
+        (
+            "random, spheres at 0.2-0.3 m/s",
+            load_scenario("random", {"obstacles.speed_m_s": [0.2, 0.3], "obstacles.crossing_time_s": [0.3, 2.0]}),
+        )
+    )
     print(f"| scenario | episodes a static check accepts | without a motor-limited certificate |\n|---|---|---|")
     for label, sc in cases:
         r = motor_limit_effect(sc, arm, args.episodes, args.seed)
-        print(f"| {label} | {r['episodes']} | {r['no_motor_limited_certificate']} ({100 * r['no_motor_limited_certificate'] / r['episodes']:.1f} %) |", flush=True)
+        print(
+            f"| {label} | {r['episodes']} | {r['no_motor_limited_certificate']} ({100 * r['no_motor_limited_certificate'] / r['episodes']:.1f} %) |",
+            flush=True,
+        )
     return 0

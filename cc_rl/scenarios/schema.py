@@ -149,7 +149,12 @@ class ObstacleSpec:
 
     def __post_init__(self) -> None:
         c = self.count
-        if not isinstance(c, (list, tuple)) or len(c) != 2 or any(isinstance(x, bool) or not isinstance(x, int) for x in c) or not 0 <= c[0] <= c[1]:
+        if (
+            not isinstance(c, (list, tuple))
+            or len(c) != 2
+            or any(isinstance(x, bool) or not isinstance(x, int) for x in c)
+            or not 0 <= c[0] <= c[1]
+        ):
             _fail("obstacles.count", "must be a [min, max] pair of ints with 0 <= min <= max", c)
         object.__setattr__(self, "count", (int(c[0]), int(c[1])))
         object.__setattr__(self, "radius_m", _range("obstacles.radius_m", self.radius_m, 1e-4, 0.05))
@@ -209,7 +214,13 @@ class Scenario:
             _fail("name", "must be a non-empty string", self.name)
         if not isinstance(self.description, str):
             _fail("description", "must be a string", self.description)
-        for f, cls in (("start", StartSpec), ("goal", GoalSpec), ("estimate", EstimateSpec), ("obstacles", ObstacleSpec), ("mismatch", MismatchSpec)):
+        for f, cls in (
+            ("start", StartSpec),
+            ("goal", GoalSpec),
+            ("estimate", EstimateSpec),
+            ("obstacles", ObstacleSpec),
+            ("mismatch", MismatchSpec),
+        ):
             v = getattr(self, f)
             if not isinstance(v, cls):
                 object.__setattr__(self, f, _build(cls, f, v))
@@ -217,7 +228,9 @@ class Scenario:
             _fail("sensor", "must be a mapping of SensorConfig fields", self.sensor)
         unknown = sorted(set(self.sensor) - set(_SENSOR_FIELDS))
         if unknown:
-            raise ValueError(f"unknown scenario field(s) {[f'sensor.{u}' for u in unknown]}; valid fields of sensor: {sorted(_SENSOR_FIELDS)}")
+            raise ValueError(
+                f"unknown scenario field(s) {[f'sensor.{u}' for u in unknown]}; valid fields of sensor: {sorted(_SENSOR_FIELDS)}"
+            )
         try:
             from_dict(SensorConfig, self.sensor)
         except ValueError as e:
@@ -227,11 +240,19 @@ class Scenario:
         _num("base_keepout_m", self.base_keepout_m, 0.0, 0.1)
         m = self.max_retries
         if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= MAX_RETRIES_LIMIT:
-            _fail("max_retries", f"must be an int in [1, {MAX_RETRIES_LIMIT}] (a scenario that needs more draws per episode is "
-                  "all but impossible: widen its ranges instead)", m)
+            _fail(
+                "max_retries",
+                f"must be an int in [1, {MAX_RETRIES_LIMIT}] (a scenario that needs more draws per episode is "
+                "all but impossible: widen its ranges instead)",
+                m,
+            )
         lo = self.obstacles.initial_clearance_m[0]
         if lo < self.avoid_margin_m and self.obstacles.count[1] > 0:
-            _fail("obstacles.initial_clearance_m", "min must be >= avoid_margin_m (the initial body must be clear)", self.obstacles.initial_clearance_m)
+            _fail(
+                "obstacles.initial_clearance_m",
+                "min must be >= avoid_margin_m (the initial body must be clear)",
+                self.obstacles.initial_clearance_m,
+            )
 
     # -- construction ----------------------------------------------------------------------------
     @classmethod
@@ -254,7 +275,9 @@ class Scenario:
             tgt = d
             for p in parts[:-1]:
                 if not isinstance(tgt.get(p), dict):
-                    raise ValueError(f"unknown scenario field {key!r}: {p!r} is not a section; sections: {sorted(k for k, v in d.items() if isinstance(v, dict))}")
+                    raise ValueError(
+                        f"unknown scenario field {key!r}: {p!r} is not a section; sections: {sorted(k for k, v in d.items() if isinstance(v, dict))}"
+                    )
                 tgt = tgt[p]
             if isinstance(val, Mapping) and isinstance(tgt.get(parts[-1]), dict):
                 tgt[parts[-1]] = _deep_merge(tgt[parts[-1]], val)
@@ -319,5 +342,3 @@ class EpisodeSpec:
     #: towards it at the motor limit, then holding it, keeps the whole true body clear of every sphere
     #: for the whole episode. None for hand-made specs.
     certificate_q: Optional[np.ndarray] = None
-
-

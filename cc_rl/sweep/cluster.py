@@ -13,6 +13,7 @@ from typing import Any, Dict, List, Optional, Tuple
 from cc_rl.cli import UserError
 from cc_rl.sweep.spec import Run
 
+
 def _parse_address(address: str) -> Tuple[str, int]:
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit():
@@ -26,8 +27,7 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address is None:
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
-                 logging_level="WARNING")
+        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
         return ray
     if num_cpus is not None:
         raise UserError("--num-cpus sizes the embedded Ray only; a cluster's CPUs are set by `ray start --num-cpus`")
@@ -127,8 +127,9 @@ def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) 
             print(f"[sweep] {done}/{len(todo)} {r.label}: FAILED ({type(e).__name__}); log {r.log}", flush=True)
             continue
         ok = out["rc"] == 0
-        manifest.record(r.label, status="finished" if ok else "failed", node=out["node"], pid=out["pid"],
-                        seconds=out["seconds"], rc=out["rc"])
+        manifest.record(
+            r.label, status="finished" if ok else "failed", node=out["node"], pid=out["pid"], seconds=out["seconds"], rc=out["rc"]
+        )
         if not ok:
             failed.append(r)
         verdict = "done" if ok else f"FAILED (exit {out['rc']})"
@@ -147,8 +148,20 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
     policy_args = ["--policy", ",".join(map(str, ev["baselines"]))] if ev["baselines"] else []
     for m in models:
         policy_args += ["--policy", m]
-    return [*policy_args, "--scenario", ",".join(map(str, ev["scenarios"])), "--episodes", str(ev["episodes"]),
-            "--out", str(out), "--compare", "none", "--workers", str(ev.get("cpus", 1)), *map(str, ev["args"])]
+    return [
+        *policy_args,
+        "--scenario",
+        ",".join(map(str, ev["scenarios"])),
+        "--episodes",
+        str(ev["episodes"]),
+        "--out",
+        str(out),
+        "--compare",
+        "none",
+        "--workers",
+        str(ev.get("cpus", 1)),
+        *map(str, ev["args"]),
+    ]
 
 
 def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, manifest: Manifest) -> int:
@@ -179,5 +192,3 @@ def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, 
     verdict = "done" if res["rc"] == 0 else f"FAILED (exit {res['rc']})"
     print(f"[sweep] evaluation: {verdict} in {res['seconds']:.0f} s -> {out}", flush=True)
     return int(res["rc"])
-
-

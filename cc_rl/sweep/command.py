@@ -12,8 +12,11 @@ from cc_rl.cli import UserError, run_cli
 from cc_rl.sweep.cluster import Manifest, connect, evaluation_argv, run_evaluation, train_runs
 from cc_rl.sweep.spec import expand, load_spec
 
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m cc_rl.sweep", description="Sweeps on Ray: every training run of a grid, then the evaluation, as Ray tasks.")
+    ap = argparse.ArgumentParser(
+        prog="python -m cc_rl.sweep", description="Sweeps on Ray: every training run of a grid, then the evaluation, as Ray tasks."
+    )
     ap.add_argument("spec", help="sweep spec (YAML), e.g. configs/sweeps/comparison.yaml")
     ap.add_argument("--root", default=None, help="results root (default: the spec's root)")
     ap.add_argument("--address", default=None, help="Ray cluster: 'auto' or HOST:PORT (default: start an embedded local Ray)")

@@ -97,8 +97,14 @@ def _trial_task(argv: List[str], log: str, journal: str, trial_id: int) -> Dict[
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
         rc = cc_rl.train.main(argv, on_validation=on_validation)
-    return {"rc": int(rc), "scores": scores, "pruned_at": pruned["at"], "node": ray.get_runtime_context().get_node_id(),
-            "pid": os.getpid(), "seconds": round(time.time() - t0, 1)}
+    return {
+        "rc": int(rc),
+        "scores": scores,
+        "pruned_at": pruned["at"],
+        "node": ray.get_runtime_context().get_node_id(),
+        "pid": os.getpid(),
+        "seconds": round(time.time() - t0, 1),
+    }
 
 
 def best_yaml(algo: str, env_id: str, params: Dict[str, Any], conf_file: Any, header: str) -> str:
@@ -143,8 +149,13 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
         keys = copy.deepcopy(run_keys)
         keys["hyperparams"] = {**keys["hyperparams"], **values}
         name = f"trial_{number:04d}"
-        return Run(name, seed, keys, run_dir_for(out_dir / name, keys["algo"], keys["scenario"], keys["residual"], seed),
-                   out_dir / name / "train.log")
+        return Run(
+            name,
+            seed,
+            keys,
+            run_dir_for(out_dir / name, keys["algo"], keys["scenario"], keys["residual"], seed),
+            out_dir / name / "train.log",
+        )
 
     # train.py's own checks on a trial with the ranges' lower ends, before anything starts
     probe = {n: (d.choices[0] if hasattr(d, "choices") else d.low) for n, d in dists.items()}
@@ -155,10 +166,16 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     check_writable(out_dir)
     journal = out_dir / "study.journal"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(study_name=STUDY_NAME, storage=_storage(journal), direction="maximize", load_if_exists=True,
-                                sampler=optuna.samplers.TPESampler(seed=int(opt.get("sampler_seed", 0))),
-                                pruner=optuna.pruners.MedianPruner(n_startup_trials=int(pr.get("n_startup_trials", 3)),
-                                                                   n_warmup_steps=int(pr.get("n_warmup_steps", 0))))
+    study = optuna.create_study(
+        study_name=STUDY_NAME,
+        storage=_storage(journal),
+        direction="maximize",
+        load_if_exists=True,
+        sampler=optuna.samplers.TPESampler(seed=int(opt.get("sampler_seed", 0))),
+        pruner=optuna.pruners.MedianPruner(
+            n_startup_trials=int(pr.get("n_startup_trials", 3)), n_warmup_steps=int(pr.get("n_warmup_steps", 0))
+        ),
+    )
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.WAITING)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)  # left by a killed search: its run is not resumed
         print(f"[optimize] trial {t.number}: left unfinished by an earlier search, marked failed", flush=True)
@@ -176,7 +193,9 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
             while have + asked < n_trials and len(pending) < slots:
                 trial = study.ask(dists)
                 run = trial_run(trial.number, dict(trial.params))
-                ref = task.options(scheduling_strategy="SPREAD").remote(run.train_argv(resume=False), str(run.log), str(journal), trial._trial_id)
+                ref = task.options(scheduling_strategy="SPREAD").remote(
+                    run.train_argv(resume=False), str(run.log), str(journal), trial._trial_id
+                )
                 pending[ref] = (trial, run)
                 asked += 1
             ready, _ = ray.wait(list(pending), num_returns=1)
@@ -206,15 +225,22 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
         raise UserError(f"no trial completed (all failed or pruned); logs under {out_dir}")
     best = study.best_trial
     env_id = env_id_for(run_keys["residual"])
-    header = (f"Best of {len(complete)} completed trial(s) of `python -m cc_rl.sweep {spec_path} --optimize` (Optuna TPE, seed "
-              f"{int(opt.get('sampler_seed', 0))}):\ntrial {best.number}, best validation score (success - collision) "
-              f"{best.value:+.3f}, on {run_keys['scenario']}, {run_keys['steps']} steps.\n"
-              f"Use: train.py --algo {run_keys['algo']} -conf <this file> (n_timesteps is the YAML's, not the trials' budget)")
+    header = (
+        f"Best of {len(complete)} completed trial(s) of `python -m cc_rl.sweep {spec_path} --optimize` (Optuna TPE, seed "
+        f"{int(opt.get('sampler_seed', 0))}):\ntrial {best.number}, best validation score (success - collision) "
+        f"{best.value:+.3f}, on {run_keys['scenario']}, {run_keys['steps']} steps.\n"
+        f"Use: train.py --algo {run_keys['algo']} -conf <this file> (n_timesteps is the YAML's, not the trials' budget)"
+    )
     # the trial's fixed -params too, so that the file reproduces the best trial's configuration
     text = best_yaml(run_keys["algo"], env_id, {**run_keys["hyperparams"], **best.params}, run_keys["conf_file"], header)
     path = write_atomic(out_dir / "best_hyperparams.yml", lambda tmp: Path(tmp).write_text(text))
-    summary = {"best_trial": best.number, "value": best.value, "params": best.params, "n_complete": len(complete),
-               "n_pruned": len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.PRUNED,)))}
+    summary = {
+        "best_trial": best.number,
+        "value": best.value,
+        "params": best.params,
+        "n_complete": len(complete),
+        "n_pruned": len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.PRUNED,))),
+    }
     write_atomic(out_dir / "best.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
     print(f"[optimize] best: trial {best.number} {best.params} (value {best.value:+.3f}) -> {path}", flush=True)
     return 0

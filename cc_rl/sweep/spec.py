@@ -1,6 +1,5 @@
 """The sweep spec: its keys, its checks, and the runs it expands to (see :mod:`cc_rl.sweep`)."""
 
-
 from __future__ import annotations
 
 import copy
@@ -12,16 +11,47 @@ from typing import Any, Dict, List, Sequence
 from cc_rl.cli import UserError
 
 #: Run keys of a spec (train.py's flags; see the module docstring).
-RUN_KEYS = ("algo", "scenario", "base", "residual", "residual_scale", "steps", "n_envs", "seeds", "eval_freq",
-            "eval_episodes", "save_freq", "keep_checkpoints", "hyperparams", "env_kwargs", "cost_limit", "conf_file", "cpus")
+RUN_KEYS = (
+    "algo",
+    "scenario",
+    "base",
+    "residual",
+    "residual_scale",
+    "steps",
+    "n_envs",
+    "seeds",
+    "eval_freq",
+    "eval_episodes",
+    "save_freq",
+    "keep_checkpoints",
+    "hyperparams",
+    "env_kwargs",
+    "cost_limit",
+    "conf_file",
+    "cpus",
+)
 SPEC_KEYS = ("description", "root", "defaults", "groups", "evaluation", "optimize")
 GROUP_KEYS = RUN_KEYS + ("name", "grid")
 EVALUATION_KEYS = ("scenarios", "episodes", "baselines", "model", "cpus", "args")
 OPTIMIZE_KEYS = ("run", "params", "n_trials", "sampler_seed", "pruner")
 DEFAULT_RUN: Dict[str, Any] = {
-    "algo": "ppo", "scenario": "random", "base": "tuned", "residual": True, "residual_scale": 2.0, "steps": 3_000_000,
-    "n_envs": 64, "seeds": [0], "eval_freq": 500_000, "eval_episodes": 100, "save_freq": None, "keep_checkpoints": 3,
-    "hyperparams": {}, "env_kwargs": {}, "cost_limit": None, "conf_file": None, "cpus": 1,
+    "algo": "ppo",
+    "scenario": "random",
+    "base": "tuned",
+    "residual": True,
+    "residual_scale": 2.0,
+    "steps": 3_000_000,
+    "n_envs": 64,
+    "seeds": [0],
+    "eval_freq": 500_000,
+    "eval_episodes": 100,
+    "save_freq": None,
+    "keep_checkpoints": 3,
+    "hyperparams": {},
+    "env_kwargs": {},
+    "cost_limit": None,
+    "conf_file": None,
+    "cpus": 1,
 }
 
 
@@ -41,10 +71,28 @@ class Run:
 
     def train_argv(self, resume: bool) -> List[str]:
         k = self.keys
-        argv = ["--algo", k["algo"], "--scenario", k["scenario"], "--seed", str(self.seed), "-n", str(k["steps"]),
-                "-f", str(self.run_dir.parent.parent), "--n-envs", str(k["n_envs"]), "--eval-freq", str(k["eval_freq"]),
-                "--eval-episodes", str(k["eval_episodes"]), "--save-freq", str(k["save_freq"] or k["eval_freq"]),
-                "--keep-checkpoints", str(k["keep_checkpoints"])]
+        argv = [
+            "--algo",
+            k["algo"],
+            "--scenario",
+            k["scenario"],
+            "--seed",
+            str(self.seed),
+            "-n",
+            str(k["steps"]),
+            "-f",
+            str(self.run_dir.parent.parent),
+            "--n-envs",
+            str(k["n_envs"]),
+            "--eval-freq",
+            str(k["eval_freq"]),
+            "--eval-episodes",
+            str(k["eval_episodes"]),
+            "--save-freq",
+            str(k["save_freq"] or k["eval_freq"]),
+            "--keep-checkpoints",
+            str(k["keep_checkpoints"]),
+        ]
         if not k["residual"]:
             argv.append("--no-residual")
         env_kwargs = dict(k["env_kwargs"])
@@ -76,8 +124,6 @@ def _yaml_scalar(v: Any) -> str:
     if isinstance(v, str):
         return v
     return yaml.safe_dump(v, default_flow_style=True, width=10_000).strip().removesuffix("...").strip()
-
-
 
 
 def check_keys(d: Any, allowed: Sequence[str], where: str) -> Dict[str, Any]:
@@ -177,5 +223,3 @@ def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
                     raise UserError(f"{where}: train.py refuses the arguments {run.train_argv(False)}") from None
                 runs.append(run)
     return runs
-
-
