@@ -92,6 +92,7 @@ def install() -> None:
             "cc_rl: this numba has no CacheImpl._locator_classes; cached kernels are checked "
             "against their own file only (delete __pycache__/*.nbi after editing cc_rl)",
             RuntimeWarning,
+            stacklevel=1,
         )
         return
     if PackageStampLocator not in classes:

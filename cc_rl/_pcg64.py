@@ -224,5 +224,7 @@ def native_next64_address() -> int:
             raise RuntimeError("numbers or state differ from numpy's")
         return fn
     except Exception as e:  # noqa: BLE001 - any failure means: use numba's own (slower, same) path
-        warnings.warn(f"cc_rl: compiled PCG64 noise disabled ({e}); episodes are the same, sampling is slower", RuntimeWarning)
+        warnings.warn(
+            f"cc_rl: compiled PCG64 noise disabled ({e}); episodes are the same, sampling is slower", RuntimeWarning, stacklevel=1
+        )
         return 0

@@ -272,7 +272,7 @@ def bench_sb3(
 
         def run() -> int:
             for a in acts:
-                vec.step(a)
+                vec.step(a)  # noqa: B023 (run is called in this iteration only, on this iteration's vec)
             return 16 * n_envs
 
         if fixed_steps is not None:
@@ -280,7 +280,7 @@ def bench_sb3(
             a0 = acts[0]
             vec.step(a0)
             step_rate = 0.0
-            for c in range(3):  # the best of three chunks of k // 3 steps (least disturbed by other load)
+            for _ in range(3):  # the best of three chunks of k // 3 steps (least disturbed by other load)
                 t0 = time.perf_counter()
                 for j in range(k // 3):
                     vec.step(acts[j & 15])
@@ -360,7 +360,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for name, r in (("cc_rl/TendonArmAvoid-v1", ours), ("Pendulum-v1", pend)):
         print(f"   {name:24s} {_fmt(r['with_resets']):>12s} {_fmt(r['steps_only']):>11s} {r['ep_len']:12.0f} {r['reset_ms']:9.3f}")
     print(
-        f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  {'PASS' if ratio >= 0.7 else 'MISS'}"
+        f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  "
+        f"{'PASS' if ratio >= 0.7 else 'MISS'}"
     )
     results.append(("single env >= 0.7x Pendulum-v1 (resets included)", ratio >= 0.7, f"{ratio:.2f}x (steps alone {ratio_s:.2f}x)"))
     print()

@@ -67,7 +67,8 @@ def cost_table(confs: Sequence[Dict[str, Any]]) -> str:
         "evaluation; mean over seeds). One run = one process with 1 torch thread; runs were launched two at a time "
         "on a 2-core machine.",
         "",
-        "| configuration | algo | seeds | env steps per seed | steps/s (mean) | wall time per seed (min) | final success / collision | best mean curve point (steps: success / collision) |",
+        "| configuration | algo | seeds | env steps per seed | steps/s (mean) | wall time per seed (min) | final success / "
+        "collision | best mean curve point (steps: success / collision) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for c in confs:

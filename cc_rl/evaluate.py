@@ -34,14 +34,13 @@ import argparse
 import csv
 import io
 import json
-import math
 import os
 import sys
 import time
-
-import numpy as np
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
@@ -200,7 +199,8 @@ def make_envs(spec: PolicySpec, scenario: str, n: int, render_mode: Optional[str
         return [gym.make(spec.env_id, scenario=scenario, **kw) for _ in range(n)]
     except Exception as e:  # noqa: BLE001
         raise UserError(
-            f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: "
+            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
         ) from None
 
 

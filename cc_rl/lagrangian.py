@@ -67,7 +67,8 @@ class DualAscent:
             x = getattr(self, name)
             if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0 or (name == "lr" and x == 0):
                 raise ValueError(
-                    f"lambda {'init' if name == 'value' else 'lr'} must be a finite number {'>= 0' if name == 'value' else '> 0'}, got {x!r}"
+                    f"lambda {'init' if name == 'value' else 'lr'} must be a finite number "
+                    f"{'>= 0' if name == 'value' else '> 0'}, got {x!r}"
                 )
 
     def update(self, episode_cost: float) -> float:

@@ -83,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--algo",
         default="ppo",
         choices=["ppo", "ppo-lag", "sac", "td3"],
-        help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), sac or td3 (their YAMLs; set --n-envs and gradient_steps for the batched adapter)",
+        help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), sac or td3 (their YAMLs; set --n-envs and "
+        "gradient_steps for the batched adapter)",
     )
     ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
@@ -269,7 +270,7 @@ def print_report(args: argparse.Namespace, report: Dict[str, Any]) -> None:
         f"\nscenario {args.scenario}, base {args.base}, residual_scale {args.residual_scale}, {args.steps} env steps per seed, "
         f"{report['base']['episodes']} test episodes, 95 % bootstrap CIs"
     )
-    print(f"| policy | success | collision | mean min clearance (mm) |\n|---|---|---|---|")
+    print("| policy | success | collision | mean min clearance (mm) |\n|---|---|---|---|")
     rows = [(f"base `{args.base}` (zero residual)", report["base"])]
     rows += [(k, v) for k, v in report["agents"].items()]
     rows += [(f"all seeds, {w}", report[f"pooled_{w}"]) for w in ("best", "final") if f"pooled_{w}" in report]
@@ -297,7 +298,8 @@ def summarize(folder: Path) -> str:
         raise UserError(f"no learnability report (*.json) in {folder}")
     reps.sort(key=lambda x: (x[0].startswith("ablation-"), x[0]))
     lines = [
-        "| configuration | what changes | seeds | base success | base collision | agent success | agent collision | collision cut | target |",
+        "| configuration | what changes | seeds | base success | base collision | agent success | agent collision | collision "
+        "cut | target |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in reps:

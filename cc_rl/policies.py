@@ -1,9 +1,9 @@
 """Reference policies of the cc_rl benchmark with the Stable-Baselines3 ``predict`` interface.
 
 Every policy maps an observation (``(obs_dim,)`` or a batch ``(n, obs_dim)``, layout
-:func:`cc_rl.envs.core.obs_layout`, decoded by :func:`cc_rl.envs.core.decode_observation`) to actions in ``[-1, 1]^3`` = planner tendon speeds (m/s) divided
-by ``ArmConfig.max_tendon_speed_m_s``. Use them on the DIRECT env ``cc_rl/TendonArmAvoid-v1`` (on the
-residual env their output would be a residual on top of the planner).
+:func:`cc_rl.envs.core.obs_layout`, decoded by :func:`cc_rl.envs.core.decode_observation`) to actions in
+``[-1, 1]^3`` = planner tendon speeds (m/s) divided by ``ArmConfig.max_tendon_speed_m_s``. Use them on
+the DIRECT env ``cc_rl/TendonArmAvoid-v1`` (on the residual env their output would be a residual on top of the planner).
 
 ==========  ==========  ==========================================================================
 name        privileged  what it is
@@ -45,7 +45,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from cc_rl import ENV_ID
-from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, from_dict, load_tuned_planner, tuned_planner_path
+from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, load_tuned_planner, tuned_planner_path  # noqa: F401 (load_tuned_planner re-exported)
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
 
@@ -272,7 +272,8 @@ def tune_planner(
         board.append({"index": ci, "score": score, "mean_min_clearance_m": clear, "planner": dataclasses.asdict(cand), "per_scenario": per})
         if verbose:
             print(
-                f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} ({time.time() - t0:.0f}s)",
+                f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} "
+                f"({time.time() - t0:.0f}s)",
                 flush=True,
             )
     for es in envs.values():

@@ -403,7 +403,8 @@ def _results_markdown(s4: Dict[str, float], s5: Dict[str, float], table: Dict[st
         "",
         "## EKF (figs. 4, 5)",
         "",
-        "| experiment | initial tendon error (mm) | rise time 10% (s) | rise time 2 mm (s) | tendon RMSE (mm) | tip RMSE (mm) | raw sensor RMSE (mm) |",
+        "| experiment | initial tendon error (mm) | rise time 10% (s) | rise time 2 mm (s) | tendon RMSE (mm) | tip RMSE (mm) | "
+        "raw sensor RMSE (mm) |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, s in (("fig4 zero input", s4), ("fig5 circle", s5)):
@@ -424,7 +425,8 @@ def _results_markdown(s4: Dict[str, float], s5: Dict[str, float], table: Dict[st
         f"obstacle radius ({OBSTACLE_RADIUS_M * 1e3:.0f} mm) - body radius ({ARM.body_radius_m * 1e3:.0f} mm); "
         "negative = collision. Centre distance: min distance from the obstacle centre to the backbone line.",
         "",
-        "| set-up | variant | eta (m^3/s) | min clearance (mm) | min centre distance (mm) | final tip-goal error (mm) | steps at tendon limit |",
+        "| set-up | variant | eta (m^3/s) | min clearance (mm) | min centre distance (mm) | final tip-goal error (mm) | steps "
+        "at tendon limit |",
         "|---|---|---|---|---|---|---|",
     ]
     for setup, rows in table.items():

@@ -262,7 +262,8 @@ def behaviour_clone(
 
     if n_steps < 1 or epochs < 1 or batch_size < 1 or not learning_rate > 0:
         raise ValueError(
-            f"behaviour cloning needs n_steps, epochs, batch_size >= 1 and learning_rate > 0, got {n_steps}, {epochs}, {batch_size}, {learning_rate}"
+            f"behaviour cloning needs n_steps, epochs, batch_size >= 1 and learning_rate > 0, got {n_steps}, {epochs}, "
+            f"{batch_size}, {learning_rate}"
         )
     venv = make_env()
     if getattr(getattr(venv, "sim", None), "residual", False):

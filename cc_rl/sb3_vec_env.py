@@ -36,8 +36,7 @@ import numpy as np
 from numba import njit
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from cc_rl import _numba_cache
-from cc_rl import ENV_ID, RESIDUAL_ENV_ID
+from cc_rl import ENV_ID, RESIDUAL_ENV_ID, _numba_cache
 from cc_rl._nb.layouts import I_COST, I_SUCC
 from cc_rl.envs import core
 from cc_rl.envs.layout import info_columns

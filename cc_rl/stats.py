@@ -144,7 +144,8 @@ def headline(
     agents = [g for g in rl if "[" in g]
     shown = [g for g in rl if g in classical or g in agents or g == "mpc-oracle"]
     lines = [
-        "| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | P(more success than tuned) |",
+        "| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | "
+        "P(more success than tuned) |",
         "|---|---|---|---|---|---|---|",
     ]
     verdicts = []
@@ -156,7 +157,8 @@ def headline(
             poi = c.get("probability_of_improvement_over_tuned", {})
             p = [f"{poi[k]['value']:.2f}" if k in poi else "-" for k in ("collision_free", "success")]
             lines.append(
-                f"| {sc} | {g} | {len(c['seeds'])} | {_fmt(c['success']['mean'])} | {_fmt(c['collision_free']['mean'], flip=True)} | {p[0]} | {p[1]} |"
+                f"| {sc} | {g} | {len(c['seeds'])} | {_fmt(c['success']['mean'])} | "
+                f"{_fmt(c['collision_free']['mean'], flip=True)} | {p[0]} | {p[1]} |"
             )
         best = None
         for g in agents:

@@ -33,9 +33,7 @@ fill the replay buffer with collisions. SAC's initial exploration std is set by 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -46,8 +44,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, check_writable, run_cli
-
-from cc_rl.resources import config_dir, read_yaml  # noqa: E402
+from cc_rl.resources import config_dir, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
@@ -390,7 +387,8 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
         cfg["bc_warmstart_result"] = res
         if verbose:
             print(
-                f"behaviour cloning of {bc.get('planner', 'tuned')}: MSE {res['mse_before']:.4f} -> {res['mse_after']:.4f} on {res['samples']} samples"
+                f"behaviour cloning of {bc.get('planner', 'tuned')}: MSE {res['mse_before']:.4f} -> {res['mse_after']:.4f} on "
+                f"{res['samples']} samples"
             )
     return model
 
@@ -405,9 +403,10 @@ def main(argv: Optional[Sequence[str]] = None, on_validation: Optional[Callable[
 def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None) -> int:
     cfg = resolve(args)
     import numpy as np
-    import torch as th
     import stable_baselines3
+    import torch as th
     from stable_baselines3.common.callbacks import CallbackList
+
     from cc_rl.checkpoints import AtomicCheckpointCallback, RunLock, checkpoints, model_path, save_checkpoint
     from cc_rl.sb3 import OFF_POLICY, BenchmarkEvalCallback, algo_classes, save_atomic, write_json_atomic
     from cc_rl.seeds import validation_seeds
@@ -457,7 +456,8 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         probe = env_fn()
     except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
         raise UserError(
-            f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): "
+            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
         ) from None
     if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
         probe.reset(seed=0)

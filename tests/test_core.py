@@ -164,7 +164,7 @@ def test_planner_equals_reference(pl):
     rng = np.random.default_rng(5)
     n_active = 0
     n_sat = 0
-    for trial in range(300):
+    for _trial in range(300):
         q = random_q(rng, 1)[0]
         goal = kinematics.position(random_q(rng, 1)[0], 1.0)
         K = 3
@@ -188,7 +188,7 @@ def test_planner_equals_reference(pl):
 def test_clearance_equals_brute_force_on_dense_points():
     rng = np.random.default_rng(6)
     r_body = ARM.body_radius_m
-    for trial in range(60):
+    for _trial in range(60):
         q = random_q(rng, 1)[0]
         d_true, scale = rng.uniform(0.012, 0.015), rng.uniform(0.9, 1.1)
         K = 3
@@ -206,7 +206,7 @@ def test_clearance_equals_brute_force_on_dense_points():
         dense_arc = true_position(q, np.linspace(0, 1, 10001), d_true, scale)
 
         def brute(pts):
-            c = [np.linalg.norm(pts - pos[j], axis=1).min() - rad[j] - r_body for j in range(K) if present[j] > 0.5]
+            c = [np.linalg.norm(pts - pos[j], axis=1).min() - rad[j] - r_body for j in range(K) if present[j] > 0.5]  # noqa: B023 (called in this iteration only)
             return min(c)
 
         got33 = core.body_clearance(q[0], q[1], q[2], d_true, scale, 33, pos.reshape(-1), rad, present, K, r_body)
@@ -270,7 +270,7 @@ def test_tendon_limits_hold_under_saturating_actions():
     sim = new_sim(4, task=TaskConfig(reward_mode="constrained"))
     for i in range(4):
         sim.load_episode(i, make_spec(400))
-    for t in range(400):
+    for _t in range(400):
         a = np.sign(rng.normal(size=(4, 3))) * rng.uniform(0.5, 3.0, size=(4, 3))  # out-of-range too
         sim.step(a)
         assert np.all(sim.true_q >= ARM.tendon_min_m) and np.all(sim.true_q <= ARM.tendon_max_m)
@@ -333,7 +333,7 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     tip = kinematics.position(q, 1.0)
     sim = new_sim(task=TaskConfig(max_episode_steps=T, reward_mode="constrained"))
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip, obstacles=[(np.array([0.0, 0.0, 0.05]), 0.005)]))
-    for t in range(T):
+    for _t in range(T):
         sim.step(np.zeros((1, 3)))
         assert not sim.terminated[0] and sim.collided[0] == 1.0
         assert sim.is_success[0] == 0.0  # at the goal, but collided
@@ -342,7 +342,7 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     assert sim.truncated[0] and sim.step_count[0] == T
     # no obstacle: at the goal -> success at the last step
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip))
-    for t in range(T):
+    for _t in range(T):
         sim.step(np.zeros((1, 3)))
     assert sim.is_success[0] == 1.0 and sim.clearance_m[0] == core.CLEARANCE_NO_OBSTACLE
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import cc_rl  # noqa: F401  (registers the ids)
-from cc_rl import kinematics, planner
+from cc_rl import planner
 from cc_rl.config import PlannerConfig, load_tuned_planner
 from cc_rl.envs.core import decode_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, default_config, resolve_config
@@ -277,7 +277,7 @@ def test_zero_residual_env_equals_plain_env_driven_by_the_planner():
     o2, _ = plain.reset(seed=4)
     vmax = plain.arm.max_tendon_speed_m_s
     direct = plain.sim.layout["prev_action"].stop
-    for t in range(plain.task.max_episode_steps):
+    for _t in range(plain.task.max_episode_steps):
         u = _planner_on_obs(o2, plain, res.planner)  # the direct env has no base: drive it by the residual env's
         o1, r1, _, tr1, i1 = res.step(np.zeros(3))
         o2, r2, _, tr2, i2 = plain.step(u / vmax)
@@ -508,8 +508,8 @@ class _RandomPolicy:
 
 
 def _rollout_records(scenario, policy_name, seeds, env_id=ENV_ID):
-    from cc_rl.rollout import run_episodes
     from cc_rl.policies import ZeroPolicy, make_policy
+    from cc_rl.rollout import run_episodes
 
     envs = [gym.make(env_id, scenario=scenario) for _ in range(len(seeds))]
     if policy_name == "random":
@@ -550,7 +550,7 @@ def test_every_observation_entry_has_a_typical_magnitude_of_order_one(capsys):
             pol = None if env_id == RES_ID else __import__("cc_rl.policies", fromlist=["make_policy"]).make_policy("tuned", env)
             for ep in range(4):
                 o, _ = env.reset(seed=100 * k + ep)
-                for t in range(400):
+                for _t in range(400):
                     obs.append(o)
                     if ep % 2:
                         a = rng.uniform(-1, 1, 3)

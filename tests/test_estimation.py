@@ -34,10 +34,10 @@ def fd_jacobian(q: np.ndarray, h: float = 1e-7) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 def test_observability_matrix_is_stacked_jacobian() -> None:
     q = np.array([0.1, 0.105, 0.095])
-    O = observability_matrix(q, D)
+    obs = observability_matrix(q, D)
     J = kin.jacobian(q, 1.0, D)
-    assert O.shape == (9, 3)
-    np.testing.assert_array_equal(O, np.vstack([J, J, J]))
+    assert obs.shape == (9, 3)
+    np.testing.assert_array_equal(obs, np.vstack([J, J, J]))
 
 
 def test_observability_full_rank_on_random_bent_arms() -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import shutil
 
-from cc_rl import _numba_cache, obstacles, scenarios, sb3_vec_env
+from cc_rl import _numba_cache, obstacles, sb3_vec_env, scenarios
 from cc_rl.envs import core
 
 

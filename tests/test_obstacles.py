@@ -119,7 +119,7 @@ def test_first_clear_polyline_matches_the_numpy_reference():
     from cc_rl.obstacles import first_clear_polyline
 
     rng = np.random.default_rng(7)
-    for trial in range(200):
+    for _trial in range(200):
         C, M, N = rng.integers(1, 12), rng.integers(2, 9), rng.integers(1, 15)
         points = np.cumsum(rng.normal(0, 0.01, (C, M, 3)), axis=1)
         centres = rng.normal(0, 0.03, (N, 3))

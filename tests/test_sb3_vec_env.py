@@ -26,7 +26,7 @@ def test_adapter_equals_dummy_vec_env_over_monitored_single_envs(env_id):
     np.testing.assert_allclose(o1, o2, rtol=0, atol=1e-9)
     rng = np.random.default_rng(0)
     n_done = n_term = 0
-    for t in range(200):
+    for _t in range(200):
         a = rng.uniform(-1.2, 1.2, (n, 3)).astype(np.float32)
         r1, r2 = ref.step(a), vec.step(a)
         np.testing.assert_allclose(r1[0], r2[0], rtol=0, atol=1e-9)

@@ -344,8 +344,9 @@ def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one
 
 
 def test_resume_skips_a_damaged_checkpoint_and_says_why(tmp_path):
-    from cc_rl.checkpoints import load_newest
     from stable_baselines3 import SAC
+
+    from cc_rl.checkpoints import load_newest
 
     assert _train(tmp_path, "sac", 256) == 0
     ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"

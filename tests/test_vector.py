@@ -11,7 +11,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import cc_rl  # noqa: F401  (registers the ids)
 from cc_rl.config import EKFConfig
-from cc_rl.envs import core, threads
+from cc_rl.envs import threads
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 from cc_rl.estimation import PaperEKF
 from cc_rl.scenarios import true_position
@@ -102,7 +102,7 @@ def test_make_vec_returns_batched_env_with_spaces_and_mode():
 def test_next_step_autoreset_semantics():
     vec = TendonArmAvoidVectorEnv(num_envs=3, max_episode_steps=5)
     obs, _ = vec.reset(seed=0)
-    for t in range(5):
+    for _t in range(5):
         obs, rew, term, trunc, info = vec.step(np.zeros((3, 3)))
     assert trunc.all() and not term.any()
     last = obs.copy()
@@ -120,7 +120,7 @@ def test_next_step_autoreset_semantics():
 def test_same_step_autoreset_semantics():
     vec = TendonArmAvoidVectorEnv(num_envs=2, max_episode_steps=4, autoreset_mode=AutoresetMode.SAME_STEP)
     vec.reset(seed=1)
-    for t in range(3):
+    for _t in range(3):
         vec.step(np.zeros((2, 3)))
     before = vec.sim.obs.copy()
     obs, rew, term, trunc, info = vec.step(np.zeros((2, 3)))
@@ -234,7 +234,7 @@ def test_parallel_kernel_is_bit_identical_to_serial(env_id):
     ser.reset(seed=4)
     par.reset(seed=4)
     rng = np.random.default_rng(1)
-    for t in range(120):
+    for _t in range(120):
         a = rng.uniform(-1.2, 1.2, (37, 3))
         r1, r2 = ser.step(a), par.step(a)
         for x, y in zip(r1[:4], r2[:4]):
@@ -313,7 +313,6 @@ def test_step_before_reset_is_refused_like_the_single_env():
 def test_odd_inputs_are_value_errors_that_name_the_problem_and_change_nothing():
     import gymnasium as gym
 
-    import cc_rl
     from cc_rl.sb3_vec_env import make_sb3_vec_env
 
     env = gym.make(cc_rl.ENV_ID, scenario="random").unwrapped  # no passive checker in between

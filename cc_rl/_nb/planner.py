@@ -21,8 +21,8 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
     """The potential-field command ``u`` (m/s), written into ``out`` (3,); mirrors planner.planner_action.
 
-    ``x`` (3,) EKF estimate, ``goal`` (3,), ``opos`` (3K,) tracked centres, ``present`` (K,) 0/1; ``prm`` the packed params (:mod:`cc_rl._nb.layouts`),
-    ``psp_xi`` the planner's PSP coordinates.
+    ``x`` (3,) EKF estimate, ``goal`` (3,), ``opos`` (3K,) tracked centres, ``present`` (K,) 0/1; ``prm`` the
+    packed params (:mod:`cc_rl._nb.layouts`), ``psp_xi`` the planner's PSP coordinates.
     """
     d = prm[P_D]
     c = prm[P_C]

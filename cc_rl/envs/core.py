@@ -67,6 +67,12 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     E_RAD,
     E_TRUED,
     E_TRUES,
+    F_D,
+    F_GOAL,
+    F_Q0,
+    F_QHAT0,
+    F_RAD,
+    F_S,
     I_ACT,
     I_BASE,
     I_CLEAR,
@@ -119,10 +125,8 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     S_Y,
     S_YVALID,
 )
-from cc_rl._nb.layouts import F_D, F_GOAL, F_Q0, F_QHAT0, F_RAD, F_S
 from cc_rl._nb.linalg import dls_apply, inv3_tuple, mm, mm_t, solve3, transpose  # noqa: F401
 from cc_rl._nb.planner import planner_point
-from cc_rl.envs import threads
 from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exported)
     CLEARANCE_OBS_MAX,
     CLEARANCE_SCALE_M,
@@ -157,7 +161,7 @@ from cc_rl.scenarios.compiled import sample_nb
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-__all__ = ["BatchSim", "obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
+__all__ = ["obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 

@@ -135,11 +135,10 @@ scenario's ``sensor:`` block < explicit values here. Planner precedence (residua
   order 1 with estimated clearance features and the base action, episodes certified avoidable under
   the motor limit.
 * v0: initial release (removed: its reward made colliding cheaper than surviving).
-"""
+"""  # noqa: E501 (the observation table's rows are longer)
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from typing import Any, Dict, Mapping, Optional, Tuple
 
@@ -414,8 +413,8 @@ class TendonArmAvoidEnv(gym.Env):
         clear = float(sim.clearance_m[0])
         clear_s = "   none" if clear >= 1.0 else f"{1000 * clear:5.1f} mm"
         return (
-            f"t = {int(sim.step_count[0]) * self.arm.dt_s:5.2f} s   clearance {clear_s}   tip error {1000 * float(sim.tip_error_m[0]):5.1f} mm"
-            + ("   COLLIDED" if bool(sim.ever_collided[0] > 0.5) else "")
+            f"t = {int(sim.step_count[0]) * self.arm.dt_s:5.2f} s   clearance {clear_s}   tip error "
+            f"{1000 * float(sim.tip_error_m[0]):5.1f} mm" + ("   COLLIDED" if bool(sim.ever_collided[0] > 0.5) else "")
         )
 
     def render(self) -> Optional[np.ndarray]:

@@ -72,8 +72,8 @@ from numba import typed
 from cc_rl.envs import threads
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import info_columns
-from cc_rl.scenarios import EpisodeSpec
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
+from cc_rl.scenarios import EpisodeSpec
 
 __all__ = ["TendonArmAvoidVectorEnv", "TendonArmAvoidResidualVectorEnv", "info_arrays"]
 

@@ -53,7 +53,8 @@ d_true)`` -- same curvature and bending plane as the nominal model with ``d_true
 
 from __future__ import annotations
 
-from cc_rl.scenarios import compiled, sampler
+from cc_rl._nb.kinematics import position_exact, true_points
+from cc_rl.scenarios import compiled, sampler  # noqa: F401 (the submodules, where their tunables are patched)
 from cc_rl.scenarios.compiled import GUARD_M, sample_nb  # noqa: F401 (the guard; the kernel BatchSim loads through)
 from cc_rl.scenarios.reference import (
     certificate_reference,
@@ -88,7 +89,6 @@ from cc_rl.scenarios.schema import (
     load_scenario,
     resolve_sensor,
 )
-from cc_rl._nb.kinematics import position_exact, true_points  # noqa: E402
 
 __all__ = [
     "SCENARIOS",

@@ -379,11 +379,12 @@ def main(argv: Optional[Any] = None) -> int:
             load_scenario("random", {"obstacles.speed_m_s": [0.2, 0.3], "obstacles.crossing_time_s": [0.3, 2.0]}),
         )
     )
-    print(f"| scenario | episodes a static check accepts | without a motor-limited certificate |\n|---|---|---|")
+    print("| scenario | episodes a static check accepts | without a motor-limited certificate |\n|---|---|---|")
     for label, sc in cases:
         r = motor_limit_effect(sc, arm, args.episodes, args.seed)
         print(
-            f"| {label} | {r['episodes']} | {r['no_motor_limited_certificate']} ({100 * r['no_motor_limited_certificate'] / r['episodes']:.1f} %) |",
+            f"| {label} | {r['episodes']} | {r['no_motor_limited_certificate']} "
+            f"({100 * r['no_motor_limited_certificate'] / r['episodes']:.1f} %) |",
             flush=True,
         )
     return 0

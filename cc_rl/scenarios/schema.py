@@ -161,7 +161,7 @@ class ObstacleSpec:
         object.__setattr__(self, "speed_m_s", _range("obstacles.speed_m_s", self.speed_m_s, 0.0, 1.0))
         _num("obstacles.bounce_prob", self.bounce_prob, 0.0, 1.0)
         lo, hi = _vec("obstacles.box_min_m", self.box_min_m), _vec("obstacles.box_max_m", self.box_max_m)
-        if any(h <= l for l, h in zip(lo, hi)):
+        if any(h <= low for low, h in zip(lo, hi)):
             _fail("obstacles.box_max_m", "must exceed obstacles.box_min_m on every axis", hi)
         object.__setattr__(self, "box_min_m", lo)
         object.__setattr__(self, "box_max_m", hi)
@@ -276,7 +276,8 @@ class Scenario:
             for p in parts[:-1]:
                 if not isinstance(tgt.get(p), dict):
                     raise ValueError(
-                        f"unknown scenario field {key!r}: {p!r} is not a section; sections: {sorted(k for k, v in d.items() if isinstance(v, dict))}"
+                        f"unknown scenario field {key!r}: {p!r} is not a section; sections: "
+                        f"{sorted(k for k, v in d.items() if isinstance(v, dict))}"
                     )
                 tgt = tgt[p]
             if isinstance(val, Mapping) and isinstance(tgt.get(parts[-1]), dict):
