@@ -76,7 +76,7 @@ class PackageStampLocator(caching._CacheLocator):
             return None
         for other in caching.CacheImpl._locator_classes:
             if other is not cls:
-                inner = other.from_function(py_func, py_file)
+                inner = other.from_function(py_func, py_file)  # type: ignore[attr-defined]  # numba types the list as list[type[object]]
                 if inner is not None:
                     return cls(inner)
         return None

@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import warnings
+from typing import Any
 
 import numpy as np
 from llvmlite import ir
@@ -33,7 +34,7 @@ from cc_rl import _numba_cache
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)
 _MULT_HI, _MULT_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF645)  # a = PCG_DEFAULT_MULTIPLIER_128
 _MULT2_HI, _MULT2_LO = np.uint64(0x17BCE35BDF69743C), np.uint64(0x529ED9EB20E0AE99)  # a^2 mod 2^128
 _MULT_P1_HI, _MULT_P1_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF646)  # a + 1
@@ -95,7 +96,7 @@ def bitgen_pointers(typingctx, bitgen):
 @njit(inline="always", **_JIT)
 def _lcg(s_hi, s_lo, m_hi, m_lo, c_hi, c_lo):
     """``m s + c`` mod 2^128."""
-    h, lo = _mul128_lo_hi(s_hi, s_lo, m_hi, m_lo)
+    h, lo = _mul128_lo_hi(s_hi, s_lo, m_hi, m_lo)  # type: ignore[call-arg, var-annotated]  # numba intrinsic: called in jit code without its typing context
     lo2 = lo + c_lo
     return h + c_hi + (_U1 if lo2 < lo else np.uint64(0)), lo2
 
@@ -167,7 +168,7 @@ def fill(state_addr, out, n_normal, n_uniform, count_only):
     generator, ``count_only``: then no value is computed in the common case)."""
     if n_normal + n_uniform == 0:
         return
-    p = _load_u64(state_addr)  # pcg64_random_t *
+    p = _load_u64(state_addr)  # type: ignore[call-arg, var-annotated]  # numba intrinsic, called without its typing context; pcg64_random_t *
     s_lo, s_hi, i_lo, i_hi = _load_u64(p), _load_u64(p + 8), _load_u64(p + 16), _load_u64(p + 24)
     c2_hi, c2_lo = _lcg(i_hi, i_lo, _MULT_P1_HI, _MULT_P1_LO, np.uint64(0), np.uint64(0))  # (a + 1) c
     a_hi, a_lo = _lcg(s_hi, s_lo, _MULT_HI, _MULT_LO, i_hi, i_lo)
@@ -196,12 +197,12 @@ def fill(state_addr, out, n_normal, n_uniform, count_only):
 @njit(**_JIT)
 def _fill_rng(rng, out, n_normal, n_uniform, count_only):
     """:func:`fill` on a numba Generator (its state pointer)."""
-    fill(bitgen_pointers(rng.bit_generator)[0], out, n_normal, n_uniform, count_only)
+    fill(bitgen_pointers(rng.bit_generator)[0], out, n_normal, n_uniform, count_only)  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
 
 
 @njit(**_JIT)
 def _next64_of(rng):
-    return bitgen_pointers(rng.bit_generator)[1]
+    return bitgen_pointers(rng.bit_generator)[1]  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
 
 
 @functools.lru_cache(maxsize=1)

@@ -42,7 +42,7 @@ def _transform(sim: Any) -> Tuple[np.ndarray, slice]:
     return f, lay["q_std_log"]
 
 
-def _raw(obs: np.ndarray, f: np.ndarray, std: slice) -> np.ndarray:
+def _raw(obs: Any, f: np.ndarray, std: slice) -> np.ndarray:
     out = np.asarray(obs, dtype=np.float32) * f
     out[..., std] = (1e-3 * 10.0 ** np.asarray(obs, dtype=np.float64)[..., std]).astype(np.float32)
     return out
@@ -53,7 +53,7 @@ class RawObservation(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        self._f, self._std = _transform(env.unwrapped.sim)
+        self._f, self._std = _transform(env.unwrapped.sim)  # type: ignore[attr-defined]  # a cc_rl env (has .sim)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, env.observation_space.shape, np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:

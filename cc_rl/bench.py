@@ -68,8 +68,9 @@ def bench_single(env_id: str, min_time: float, chunk: int = 500) -> Dict[str, fl
     env = gym.make(env_id)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    lo, hi = env.action_space.low, env.action_space.high
-    acts = rng.uniform(lo, hi, (chunk,) + env.action_space.shape).astype(env.action_space.dtype)
+    space: Any = env.action_space  # a Box
+    lo, hi = space.low, space.high
+    acts = rng.uniform(lo, hi, (chunk,) + space.shape).astype(space.dtype)
     acc = {"reset_s": 0.0, "episodes": 0}
     clock = time.perf_counter
 
@@ -469,8 +470,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         results.append((f"{name} decision < 25 ms (95th percentile)", ok, f"{m['p95_ms']:.2f} ms (median {m['median_ms']:.2f} ms)"))
     print()
     print("targets")
-    for name, ok, val in results:
-        print(f"   {'PASS' if ok else 'MISS'}  {name}: {val}")
+    for name, ok, shown in results:
+        print(f"   {'PASS' if ok else 'MISS'}  {name}: {shown}")
     return 0
 
 

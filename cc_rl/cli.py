@@ -89,7 +89,8 @@ class StagedOutput:
             print(f"removing {self.stage} (left by an evaluation that did not finish)", file=sys.stderr)
             shutil.rmtree(self.stage)
         check_writable(self.stage)
-        self.parts, self.done, self.command = list(parts), [], command
+        self.done: List[str] = []
+        self.parts, self.command = list(parts), command
         self._mark()
 
     def path(self, name: str) -> Path:

@@ -256,4 +256,4 @@ def from_dict(cls: Type[T], values: Mapping[str, Any] | None = None) -> T:
     unknown = sorted(set(values) - names)
     if unknown:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; valid fields: {sorted(names)}")
-    return cls(**values)  # type: ignore[call-arg]
+    return cls(**values)

@@ -571,10 +571,10 @@ def write_side_by_side(
             canvas = Image.new("RGB", (w * len(envs), h + 34), "white")
             draw = ImageDraw.Draw(canvas)
             for i, (sp, fr) in enumerate(zip(specs, last)):
-                canvas.paste(Image.fromarray(fr).resize((w, h), Image.LANCZOS), (i * w, 34))
+                canvas.paste(Image.fromarray(fr).resize((w, h), Image.Resampling.LANCZOS), (i * w, 34))
                 draw.text((i * w + 6, 2), sp.label[:48], fill="black")
             draw.text((6, 18), f"{scenario}: {caption} (reset seed {s})", fill="#555555")
-            frames.append(canvas.convert("P", palette=Image.ADAPTIVE, colors=64))
+            frames.append(canvas.convert("P", palette=Image.Palette.ADAPTIVE, colors=64))
         t += 1
     for e in envs:
         e.close()

@@ -186,8 +186,8 @@ class PPOLagrangian(PPO):
         state = getattr(model, "lagrange_state", None)
         if isinstance(state, dict):
             model.lagrange = DualAscent(**state)
-        elif isinstance(getattr(model, "lagrange", None), DualAscent):  # saved before lagrange_state existed
-            model.lagrange_state = dataclasses.asdict(model.lagrange)
+        elif isinstance(lag := getattr(model, "lagrange", None), DualAscent):  # saved before lagrange_state existed
+            model.lagrange_state = dataclasses.asdict(lag)
         else:
             raise ValueError(f"{path} holds no Lagrange multiplier (lagrange_state): not a model saved by PPOLagrangian")
         return model
@@ -206,6 +206,7 @@ class PPOLagrangian(PPO):
     def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
         out = super()._setup_learn(*args, **kwargs)
         w = self._cost_wrapper()
+        assert self.lagrange is not None  # set by __init__ or load
         w.lagrange_multiplier = self.lagrange.value  # e.g. after load: the saved multiplier shapes the next rollout
         return out
 
@@ -214,6 +215,7 @@ class PPOLagrangian(PPO):
         ok = super().collect_rollouts(*args, **kwargs)
         w = self._cost_wrapper()
         costs = w.pop_episode_costs()
+        assert self.lagrange is not None  # set by __init__ or load
         if costs:
             jc = float(np.mean(costs))
             self.lagrange.update(jc)

@@ -210,7 +210,9 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
     seeds = eval_seeds(0, args.episodes)
     kw = dict(scenario=args.scenario, base_planner=args.base, residual_scale=args.residual_scale)
     envs = [gym.make(cc_rl.RESIDUAL_ENV_ID, **kw) for _ in range(16)]
-    dim = envs[0].observation_space.shape[0]
+    shape = envs[0].observation_space.shape
+    assert shape is not None  # a Box
+    dim = shape[0]
     t0 = time.time()
     base = run_episodes(envs, ZeroPolicy(dim), seeds)  # a zero residual is exactly the base planner
     report: Dict[str, Any] = {"base": _rates(base), "agents": {}}
@@ -222,7 +224,7 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
         if ablation is not None:  # the model was trained on the ablation's observation: test it on the same
             from cc_rl.ablation import RawObservation
 
-            run_envs = [RawObservation(e) for e in envs]
+            run_envs: List[Any] = [RawObservation(e) for e in envs]
         else:
             run_envs = envs
         for which in ("best", "final"):

@@ -31,7 +31,7 @@ no other cc_rl module.
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
+from typing import Any, Dict, Iterable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -210,7 +210,7 @@ def format_ci(stat: Mapping[str, float], fmt: str = "{:.3f}", scale: float = 1.0
     return f"{fmt.format(stat['mean'] * scale)} [{fmt.format(stat['ci_low'] * scale)}, {fmt.format(stat['ci_high'] * scale)}]"
 
 
-def records_summary(records: List[Mapping[str, float]]) -> Dict[str, float]:
+def records_summary(records: Sequence[Mapping[str, Any]]) -> Dict[str, float]:
     """Plain means (no CI) of success, collision and min clearance: cheap, for training logs."""
     if not records:
         return {"success_rate": float("nan"), "collision_rate": float("nan"), "mean_min_clearance_m": float("nan")}

@@ -52,7 +52,7 @@ from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
 
 _numba_cache.install()
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _SQRT3 = math.sqrt(3.0)
 
 
@@ -174,7 +174,7 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
             S = scale * lp / 3.0
             k2 = u * u + v * v
             if k2 > 1e-30:
-                k = math.sqrt(k2)
+                k = math.sqrt(k2)  # type: ignore[assignment]  # numba kernel: k was a loop index above; numba types each
                 sp, cp = math.sin(0.5 * k * S), math.cos(0.5 * k * S)
                 lat = 2.0 * sp * sp / k2
                 tx, ty, tz = u * lat, v * lat, 2.0 * sp * cp / k
@@ -343,6 +343,8 @@ class MPCPolicy:
                 q, d, scale = dec["q_hat"][i], self.arm.tendon_distance_m, 1.0
                 opath = np.ascontiguousarray(dec["obstacle_pos"][i][None] + steps * dec["obstacle_vel"][i][None])
                 margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][i], d)
+            rng_i = self._rngs[i]
+            assert rng_i is not None  # drawn above at the episode's start
             # warm start: the last plan as it was (receding horizon; its blocks stay H / B steps long)
             best = self.plan(
                 np.ascontiguousarray(q, dtype=np.float64),
@@ -355,7 +357,7 @@ class MPCPolicy:
                 margin,
                 field[i],
                 self._plans[i],
-                self._rngs[i],
+                rng_i,
             )
             self._plans[i] = best
             acts[i] = best[0]

@@ -235,7 +235,7 @@ def sample_candidates(n: int, seed: int) -> List[PlannerConfig]:
         eta = float(10 ** rng.uniform(math.log10(lo), math.log10(hi)))
         rho0 = float(rng.uniform(*SEARCH_SPACE["influence_distance_m"]))
         c = float(rng.uniform(*SEARCH_SPACE["attraction_gain_1_s"]))
-        n_psp = int(rng.integers(SEARCH_SPACE["n_psp"][0], SEARCH_SPACE["n_psp"][1] + 1))
+        n_psp = int(rng.integers(int(SEARCH_SPACE["n_psp"][0]), int(SEARCH_SPACE["n_psp"][1]) + 1))
         out.append(PlannerConfig(attraction_gain_1_s=c, repulsion_gain=eta, influence_distance_m=rho0, n_psp=n_psp))
     return out
 
@@ -254,7 +254,7 @@ def tune_planner(
     seeds = tuning_seeds(seed, episodes)
     cands = sample_candidates(n_candidates, seed)
     envs = {sc: [gym.make(ENV_ID, scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
-    board = []
+    board: List[Dict[str, Any]] = []
     t0 = time.time()
     for ci, cand in enumerate(cands):
         per = {}

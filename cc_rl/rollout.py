@@ -113,7 +113,7 @@ def run_episodes(
             actions, _ = policy.predict(obs, deterministic=deterministic, **kw)
             starts = np.zeros(m, dtype=bool)
             actions = np.asarray(actions)
-            for i in np.flatnonzero(~done):
+            for i in np.flatnonzero(~done).tolist():
                 o, r, term, trunc, inf = envs[i].step(actions[i])
                 accs[i].add(inf, float(r))
                 obs[i] = o

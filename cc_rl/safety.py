@@ -25,7 +25,7 @@ steps, at most ``max_episode_steps``)::
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, SupportsFloat, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -51,7 +51,7 @@ class Gymnasium2SafetyGymnasium(gym.Wrapper):
     """``step`` returns ``(obs, reward, cost, terminated, truncated, info)`` with ``cost = float(info["cost"])``
     (``info`` keeps its ``"cost"`` too)."""
 
-    def step(self, action: Any) -> Tuple[Any, float, float, bool, bool, Dict[str, Any]]:  # type: ignore[override]
+    def step(self, action: Any) -> Tuple[Any, SupportsFloat, float, bool, bool, Dict[str, Any]]:  # type: ignore[override]
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, float(_cost_of(info)), terminated, truncated, info
 
@@ -60,7 +60,7 @@ class SafetyGymnasium2Gymnasium(gym.Wrapper):
     """The inverse: a 6-tuple env seen through the Gymnasium 5-tuple, its cost in ``info["cost"]``."""
 
     def step(self, action: Any) -> Tuple[Any, float, bool, bool, Dict[str, Any]]:
-        obs, reward, cost, terminated, truncated, info = self.env.step(action)
+        obs, reward, cost, terminated, truncated, info = self.env.step(action)  # type: ignore[misc]  # a 6-tuple env, unlike gym.Env's type
         info = dict(info)
         info["cost"] = float(cost)
         return obs, reward, terminated, truncated, info

@@ -246,7 +246,9 @@ class CCRLVecEnv(VecEnv):
     def get_images(self) -> Sequence[Optional[np.ndarray]]:
         if self.venv.render_mode != "rgb_array":
             return [None] * self.num_envs
-        return list(self.venv.render())
+        frames = self.venv.render()
+        assert frames is not None  # rgb_array mode renders frames
+        return list(frames)
 
     def __getstate__(self) -> Dict[str, Any]:
         return self.__dict__.copy()

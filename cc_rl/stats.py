@@ -110,7 +110,7 @@ def _summary(
                 point, interval = rly.get_interval_estimates({g: m}, mean_iqm, reps=reps, task_bootstrap=True, random_state=rs)
                 cell[score] = {"mean": _ci(point[g][0], interval[g][:, 0]), "iqm": _ci(point[g][1], interval[g][:, 1])}
             if ref is not None and g != ref:
-                poi = {}
+                poi: Dict[str, Mapping[str, Optional[float]]] = {}
                 for ki, score in enumerate(POI_SCORES):
                     x, y = score_matrix(rows, labs, sc, score), score_matrix(rows, groups[ref], sc, score)
                     if poi_reps > 0:

@@ -405,7 +405,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
     import numpy as np
     import stable_baselines3
     import torch as th
-    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     from cc_rl.checkpoints import AtomicCheckpointCallback, RunLock, checkpoints, model_path, save_checkpoint
     from cc_rl.sb3 import OFF_POLICY, BenchmarkEvalCallback, algo_classes, save_atomic, write_json_atomic
@@ -515,7 +515,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(cfg_path, _jsonable(cfg))
 
-    callbacks = []
+    callbacks: List[BaseCallback] = []
     save_freq = cfg["save_freq"]
     if save_freq > 0:
         callbacks.append(

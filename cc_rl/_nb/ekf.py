@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from numba import njit
 
 from cc_rl import _numba_cache
@@ -10,7 +12,7 @@ from cc_rl._nb.linalg import inv3_tuple, mm, mm_t
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 
 @njit(**_JIT)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -12,7 +13,7 @@ from cc_rl._nb.kinematics import SQRT3
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
 CLEARANCE_NO_OBSTACLE = 1.0

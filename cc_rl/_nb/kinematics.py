@@ -15,6 +15,7 @@ polyline; see there.)
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -23,8 +24,8 @@ from cc_rl import _numba_cache
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-_JIT_SAMPLER = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT_SAMPLER: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
 SQRT3 = math.sqrt(3.0)
 #: Below this ``w = theta^2`` the series of g1, g2 (as ``kinematics._SERIES_W``).
 SERIES_W = 1e-2

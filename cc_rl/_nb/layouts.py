@@ -8,7 +8,7 @@ depends on K).
 
 from __future__ import annotations
 
-from typing import Dict, Sequence, Tuple
+from typing import TYPE_CHECKING, Dict, Sequence, Tuple
 
 Fields = Sequence[Tuple[str, int]]
 
@@ -145,4 +145,9 @@ _CONSTANTS: Dict[str, int] = {
     **offsets("SP_", SCENARIO, "N_SP"),
 }
 globals().update(_CONSTANTS)
+if TYPE_CHECKING:  # the generated constants, for type checkers (mypy cannot see globals().update)
+
+    def __getattr__(name: str) -> int: ...
+
+
 __all__ = ["offsets", "PARAMS", "STATE", "INFO", "EPISODE", "SAMPLED", "SCENARIO", *_CONSTANTS]

@@ -6,13 +6,15 @@ scalars stay in registers (array scratch made every store a possible alias).
 
 from __future__ import annotations
 
+from typing import Any
+
 from numba import njit
 
 from cc_rl import _numba_cache
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 
 @njit(**_JIT)

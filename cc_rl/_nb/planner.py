@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -14,7 +15,7 @@ from cc_rl._nb.linalg import dls_apply
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 
 @njit(**_JIT)

@@ -54,6 +54,7 @@ last obstacle/noise row (no out-of-bounds read); auto-reset is the caller's job 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -163,7 +164,7 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 
 __all__ = ["obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 # Names kept for callers of their old home (tests use the underscore ones).
 _mm, _mm_t, _t, _zeros_huge_pages = mm, mm_t, transpose, zeros_huge_pages
@@ -549,7 +550,7 @@ def step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, fl
             rp = t[ip] + 1
             addr = ep_addr + ((ip * (T + 1) + (rp if rp <= T else T)) * W) * 8
             for off in range(0, W * 8 + 63, 64):
-                prefetch(addr + min(off, W * 8 - 1))
+                prefetch(addr + min(off, W * 8 - 1))  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
         if skipping and skip[i]:
             continue
         # 1. action

@@ -281,7 +281,7 @@ def build_sim(
     config: Optional[Mapping[str, Any]] = None,
     kwargs: Optional[Mapping[str, Any]] = None,
     *,
-    variant: Optional[type] = None,
+    variant: Optional[type[TendonArmAvoidEnv]] = None,
     **sim_kwargs: Any,
 ) -> SimSetup:
     """Resolve ``config`` then ``kwargs`` over :func:`default_config` (with the variant's default

@@ -58,7 +58,7 @@ Render (``render_mode="rgb_array"``): a tuple of one frame per env (like SyncVec
 from __future__ import annotations
 
 import functools
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union, cast
 
 import gymnasium as gym
 import numpy as np
@@ -177,7 +177,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only.
         :meth:`reset` gives every env it resets a generator first, so every later reset has one."""
         if spec is None:
-            self._episode_src[i] = self._setup.draw_into_sim(i, self._rngs[i], self._rng_list)
+            rng = self._rngs[i]
+            assert rng is not None  # reset gives every env it resets a generator first
+            self._episode_src[i] = self._setup.draw_into_sim(i, rng, self._rng_list)
             return
         self.sim.load_episode(i, spec)
         self._episode_src[i] = spec
@@ -213,7 +215,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(N)]
         else:
-            seeds = list(seed)
+            seeds = list(cast(Sequence[Optional[int]], seed))
             if len(seeds) != N:
                 raise ValueError(f"seed must be None, an int or a sequence of {N} seeds, got {len(seeds)} seeds")
         if options is not None and not isinstance(options, dict):

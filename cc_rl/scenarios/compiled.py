@@ -474,7 +474,7 @@ def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid,
 
     A candidate's noise follows its obstacles in the stream, as in the reference, but is drawn after
     the decisions, which do not use it: a rejected candidate's is only skipped (the same stream)."""
-    state_addr, next64 = _pcg64.bitgen_pointers(rng.bit_generator)
+    state_addr, next64 = _pcg64.bitgen_pointers(rng.bit_generator)  # type: ignore[call-arg, var-annotated]  # numba intrinsic: called in jit code without its typing context
     native = native_next64 != 0 and next64 == native_next64
     lo, hi, two, three = sp[SP_QLO], sp[SP_QHI], sp[SP_TWO], sp[SP_THREE]
     f = np.zeros(F_RAD + 2 * K + 3)

@@ -177,7 +177,7 @@ def sample_once(
             if np.any(start < blo) or np.any(start > bhi):
                 bad_bounce = True
                 continue
-            path: Any = BouncePath(start, v, ob.box_min_m, ob.box_max_m)
+            path: Any = BouncePath(start, v, np.asarray(ob.box_min_m), np.asarray(ob.box_max_m))
         else:
             path = LinearPath(start, v)
         pos[:, k], vel[:, k] = trajectory(path, r, T, arm.dt_s)

@@ -273,7 +273,7 @@ def sample_episode_with_stats(
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if ekf is not None and not isinstance(ekf, EKFConfig):
         raise ValueError(f"ekf must be an EKFConfig or None (pass max_steps by keyword), got {type(ekf).__name__}")
-    return EpisodeSampler(scenario, arm, sensor, max_steps, max_obstacles).sample_with_stats(rng)
+    return EpisodeSampler(scenario, arm, sensor, max_steps, max_obstacles).sample_with_stats(rng)  # type: ignore[arg-type]  # None: refused there, named
 
 
 def _check_sampler_args(scenario: Any, arm: Any, sensor: Any, max_steps: Any, max_obstacles: Any) -> SensorConfig:
@@ -294,7 +294,7 @@ def _check_sampler_args(scenario: Any, arm: Any, sensor: Any, max_steps: Any, ma
     for field, spec in (("start", scenario.start), ("goal", scenario.goal)):
         # a fixed configuration outside the limits would be clipped silently (a file in mm puts start
         # and goal at the same clipped corner): refuse it, naming the field, the value and the limits
-        if spec.mode == "fixed" and not all(lo <= v <= hi for v in spec.q_m):
+        if spec.mode == "fixed" and spec.q_m is not None and not all(lo <= v <= hi for v in spec.q_m):  # (fixed: q_m is set)
             raise ValueError(
                 f"scenario {scenario.name!r} field {field}.q_m = {list(spec.q_m)} lies outside the arm's tendon limits [{lo}, {hi}] m"
             )

@@ -27,7 +27,7 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address is None:
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False, logging_level="WARNING")  # type: ignore[arg-type]  # ray takes level names too
         return ray
     if num_cpus is not None:
         raise UserError("--num-cpus sizes the embedded Ray only; a cluster's CPUs are set by `ray start --num-cpus`")
@@ -39,7 +39,7 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
         except OSError as e:
             raise UserError(f"no Ray cluster answers at {address}: {e.strerror or type(e).__name__}") from None
     try:
-        ray.init(address=address, log_to_driver=False, logging_level="WARNING")
+        ray.init(address=address, log_to_driver=False, logging_level="WARNING")  # type: ignore[arg-type]  # ray takes level names too
     except (ConnectionError, RuntimeError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise UserError(f"cannot join the Ray cluster at --address {address}: {first}") from None

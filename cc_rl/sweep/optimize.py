@@ -23,7 +23,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 from cc_rl.cli import UserError
 from cc_rl.sweep.cluster import connect
@@ -82,7 +82,7 @@ def _trial_task(argv: List[str], log: str, journal: str, trial_id: int) -> Dict[
     study = optuna.load_study(study_name=STUDY_NAME, storage=_storage(Path(journal)))
     trial = optuna.trial.Trial(study, trial_id)
     scores: List[float] = []
-    pruned = {"at": None}
+    pruned: Dict[str, Optional[int]] = {"at": None}
 
     def on_validation(step: int, summary: Dict[str, float]) -> bool:
         score = float(summary["success_rate"] - summary["collision_rate"])
