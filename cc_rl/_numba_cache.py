@@ -76,7 +76,7 @@ class PackageStampLocator(caching._CacheLocator):
             return None
         for other in caching.CacheImpl._locator_classes:
             if other is not cls:
-                inner = other.from_function(py_func, py_file)
+                inner = other.from_function(py_func, py_file)  # type: ignore[attr-defined]  # numba types the list as list[type[object]]
                 if inner is not None:
                     return cls(inner)
         return None
@@ -88,8 +88,12 @@ def install() -> None:
     move it, cc_rl warns and keeps numba's per-file stamps."""
     classes = getattr(getattr(caching, "CacheImpl", None), "_locator_classes", None)
     if not isinstance(classes, list):
-        warnings.warn("cc_rl: this numba has no CacheImpl._locator_classes; cached kernels are checked "
-                      "against their own file only (delete __pycache__/*.nbi after editing cc_rl)", RuntimeWarning)
+        warnings.warn(
+            "cc_rl: this numba has no CacheImpl._locator_classes; cached kernels are checked "
+            "against their own file only (delete __pycache__/*.nbi after editing cc_rl)",
+            RuntimeWarning,
+            stacklevel=1,
+        )
         return
     if PackageStampLocator not in classes:
         classes.insert(0, PackageStampLocator)

@@ -1,9 +1,9 @@
 """Reference policies of the cc_rl benchmark with the Stable-Baselines3 ``predict`` interface.
 
 Every policy maps an observation (``(obs_dim,)`` or a batch ``(n, obs_dim)``, layout
-:func:`cc_rl.envs.core.obs_layout`, decoded by :func:`cc_rl.envs.core.decode_observation`) to actions in ``[-1, 1]^3`` = planner tendon speeds (m/s) divided
-by ``ArmConfig.max_tendon_speed_m_s``. Use them on the DIRECT env ``cc_rl/TendonArmAvoid-v1`` (on the
-residual env their output would be a residual on top of the planner).
+:func:`cc_rl.envs.core.obs_layout`, decoded by :func:`cc_rl.envs.core.decode_observation`) to actions in
+``[-1, 1]^3`` = planner tendon speeds (m/s) divided by ``ArmConfig.max_tendon_speed_m_s``. Use them on
+the DIRECT env ``cc_rl/TendonArmAvoid-v1`` (on the residual env their output would be a residual on top of the planner).
 
 ==========  ==========  ==========================================================================
 name        privileged  what it is
@@ -45,9 +45,10 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from cc_rl import ENV_ID
-from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, from_dict, load_tuned_planner, tuned_planner_path
+from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, load_tuned_planner, tuned_planner_path  # noqa: F401 (load_tuned_planner re-exported)
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
+
 # The seed ranges' home is cc_rl.seeds; re-exported here, where the policies' tests read them.
 from cc_rl.seeds import EVAL_SEED_BASE, TRAIN_SEED_LIMIT, VALID_SEED_BASE, check_train_seed, eval_seeds, tuning_seeds, validation_seeds  # noqa: F401
 
@@ -69,7 +70,9 @@ class PlannerPolicy:
 
     privileged = False
 
-    def __init__(self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "planner") -> None:
+    def __init__(
+        self, planner: PlannerConfig, arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "planner"
+    ) -> None:
         self.planner = planner
         self.arm = arm
         self.name = name
@@ -86,7 +89,9 @@ class PlannerPolicy:
     def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
         return normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         """Actions in [-1, 1]^3 for one observation or a batch; SB3 signature (state is ignored)."""
         o, single = as_batch(observation, self.obs_dim)
         a = self._act(*self._parse(o))
@@ -120,13 +125,23 @@ class OraclePolicy(PlannerPolicy):
 
     privileged = True
 
-    def __init__(self, envs: Union[Any, Sequence[Any]], planner: PlannerConfig = PlannerConfig(), arm: ArmConfig = ArmConfig(), max_obstacles: int = 1, residual: bool = False, name: str = "oracle") -> None:
+    def __init__(
+        self,
+        envs: Union[Any, Sequence[Any]],
+        planner: PlannerConfig = PlannerConfig(),
+        arm: ArmConfig = ArmConfig(),
+        max_obstacles: int = 1,
+        residual: bool = False,
+        name: str = "oracle",
+    ) -> None:
         super().__init__(planner, arm, max_obstacles, residual, name)
         self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
         for e in self.envs:
             _privileged_state(e)  # fails early with a clear message
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         o, single = as_batch(observation, self.obs_dim)
         if len(o) > len(self.envs):
             raise ValueError(f"oracle got {len(o)} observations but controls {len(self.envs)} env(s)")
@@ -150,7 +165,9 @@ class ZeroPolicy:
     def __init__(self, obs_dim: int) -> None:
         self.obs_dim = obs_dim
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Tuple[np.ndarray, None]:
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
         o, single = as_batch(observation, self.obs_dim)
         a = np.zeros((len(o), 3), dtype=np.float32)
         return (a[0] if single else a), None
@@ -218,12 +235,14 @@ def sample_candidates(n: int, seed: int) -> List[PlannerConfig]:
         eta = float(10 ** rng.uniform(math.log10(lo), math.log10(hi)))
         rho0 = float(rng.uniform(*SEARCH_SPACE["influence_distance_m"]))
         c = float(rng.uniform(*SEARCH_SPACE["attraction_gain_1_s"]))
-        n_psp = int(rng.integers(SEARCH_SPACE["n_psp"][0], SEARCH_SPACE["n_psp"][1] + 1))
+        n_psp = int(rng.integers(int(SEARCH_SPACE["n_psp"][0]), int(SEARCH_SPACE["n_psp"][1]) + 1))
         out.append(PlannerConfig(attraction_gain_1_s=c, repulsion_gain=eta, influence_distance_m=rho0, n_psp=n_psp))
     return out
 
 
-def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int = 16, seed: int = 0, n_envs: int = 8, verbose: bool = True) -> Dict[str, Any]:
+def tune_planner(
+    scenarios: Sequence[str], n_candidates: int = 24, episodes: int = 16, seed: int = 0, n_envs: int = 8, verbose: bool = True
+) -> Dict[str, Any]:
     """Seeded random search of planner parameters on TRAINING seeds (reset seeds 100_000 seed + i).
 
     Score of a candidate = mean over ``scenarios`` of (success rate - collision rate) over
@@ -235,7 +254,7 @@ def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int
     seeds = tuning_seeds(seed, episodes)
     cands = sample_candidates(n_candidates, seed)
     envs = {sc: [gym.make(ENV_ID, scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
-    board = []
+    board: List[Dict[str, Any]] = []
     t0 = time.time()
     for ci, cand in enumerate(cands):
         per = {}
@@ -252,7 +271,11 @@ def tune_planner(scenarios: Sequence[str], n_candidates: int = 24, episodes: int
         clear = float(np.mean([v["mean_min_clearance_m"] for v in per.values()]))
         board.append({"index": ci, "score": score, "mean_min_clearance_m": clear, "planner": dataclasses.asdict(cand), "per_scenario": per})
         if verbose:
-            print(f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} ({time.time() - t0:.0f}s)", flush=True)
+            print(
+                f"[tune] {ci + 1}/{len(cands)} score={score:+.3f} clearance={clear * 1000:.1f}mm {dataclasses.asdict(cand)} "
+                f"({time.time() - t0:.0f}s)",
+                flush=True,
+            )
     for es in envs.values():
         for e in es:
             e.close()

@@ -324,8 +324,10 @@ def plot_obstacle(runs: Dict[str, Dict[str, np.ndarray]], setup: ObstacleSetup, 
         ax.set_ylabel("surface clearance, true body (mm)")
         ax.set_title(f"{e} eta = {runs[f'c_whole_body_ekf|{e}']['eta']:.0e}")
         ax.legend(fontsize=8)
-    fig.suptitle(f"{setup.name}: obstacle r = 5 mm at 0.04 m/s, crossing at "
-                 f"{'tip' if setup.height_xi is None else 'mid-body'} height (blue: true arm at min clearance, cyan: EKF)")
+    fig.suptitle(
+        f"{setup.name}: obstacle r = 5 mm at 0.04 m/s, crossing at "
+        f"{'tip' if setup.height_xi is None else 'mid-body'} height (blue: true arm at min clearance, cyan: EKF)"
+    )
     fig.tight_layout()
     _atomic_savefig(fig, path)
 
@@ -401,7 +403,8 @@ def _results_markdown(s4: Dict[str, float], s5: Dict[str, float], table: Dict[st
         "",
         "## EKF (figs. 4, 5)",
         "",
-        "| experiment | initial tendon error (mm) | rise time 10% (s) | rise time 2 mm (s) | tendon RMSE (mm) | tip RMSE (mm) | raw sensor RMSE (mm) |",
+        "| experiment | initial tendon error (mm) | rise time 10% (s) | rise time 2 mm (s) | tendon RMSE (mm) | tip RMSE (mm) | "
+        "raw sensor RMSE (mm) |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, s in (("fig4 zero input", s4), ("fig5 circle", s5)):
@@ -422,7 +425,8 @@ def _results_markdown(s4: Dict[str, float], s5: Dict[str, float], table: Dict[st
         f"obstacle radius ({OBSTACLE_RADIUS_M * 1e3:.0f} mm) - body radius ({ARM.body_radius_m * 1e3:.0f} mm); "
         "negative = collision. Centre distance: min distance from the obstacle centre to the backbone line.",
         "",
-        "| set-up | variant | eta (m^3/s) | min clearance (mm) | min centre distance (mm) | final tip-goal error (mm) | steps at tendon limit |",
+        "| set-up | variant | eta (m^3/s) | min clearance (mm) | min centre distance (mm) | final tip-goal error (mm) | steps "
+        "at tendon limit |",
         "|---|---|---|---|---|---|---|",
     ]
     for setup, rows in table.items():

@@ -36,8 +36,7 @@ import numpy as np
 from numba import njit
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from cc_rl import _numba_cache
-from cc_rl import ENV_ID, RESIDUAL_ENV_ID
+from cc_rl import ENV_ID, RESIDUAL_ENV_ID, _numba_cache
 from cc_rl._nb.layouts import I_COST, I_SUCC
 from cc_rl.envs import core
 from cc_rl.envs.layout import info_columns
@@ -48,6 +47,8 @@ _numba_cache.install()  # caches stamped with the whole package (see there)
 __all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
 
 _ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
+
+
 @njit(cache=True, nogil=True)
 def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
     """rews = float32(reward), dones = terminated | truncated, the episode return/length sums, and the
@@ -66,8 +67,9 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
 
 
 @njit(cache=True, nogil=True)
-def _step_collect(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work,
-                  ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
+def _step_collect(
+    actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work, ep_ret, ep_len, rews, dones, cost, success
+):  # pragma: no cover - compiled
     """The serial step kernel then :func:`_after_step`, in one call: ``(bad action index or -1, n_done)``."""
     bad = core.step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work)
     if bad >= 0:
@@ -134,8 +136,16 @@ class CCRLVecEnv(VecEnv):
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
         sim = self.sim  # the buffers live as long as the sim (pickling keeps them shared)
-        self._collect_args = (self._actions, *sim.step_all_args(),
-                              self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ)
+        self._collect_args = (
+            self._actions,
+            *sim.step_all_args(),
+            self._ep_ret,
+            self._ep_len,
+            self._rews,
+            self._dones,
+            self._cost,
+            self._succ,
+        )
         self._t0 = time.time()
         self._needs_reset = True
 
@@ -236,7 +246,9 @@ class CCRLVecEnv(VecEnv):
     def get_images(self) -> Sequence[Optional[np.ndarray]]:
         if self.venv.render_mode != "rgb_array":
             return [None] * self.num_envs
-        return list(self.venv.render())
+        frames = self.venv.render()
+        assert frames is not None  # rgb_array mode renders frames
+        return list(frames)
 
     def __getstate__(self) -> Dict[str, Any]:
         return self.__dict__.copy()

@@ -24,7 +24,17 @@ def random_q(rng, n, lo=ARM.tendon_min_m, hi=ARM.tendon_max_m):
 
 def test_obs_layout_matches_the_documented_table():
     lay = core.obs_layout(3)
-    assert list(lay) == ["q_hat", "q_std_log", "tip_reading", "tip_reading_valid", "psp_hat", "goal", "goal_error_hat", "obstacles", "prev_action"]
+    assert list(lay) == [
+        "q_hat",
+        "q_std_log",
+        "tip_reading",
+        "tip_reading_valid",
+        "psp_hat",
+        "goal",
+        "goal_error_hat",
+        "obstacles",
+        "prev_action",
+    ]
     assert [s.stop - s.start for s in lay.values()] == [3, 3, 3, 1, 9, 3, 3, 36, 3]
     assert lay["q_hat"].start == 0 and lay["prev_action"].stop == 64
     res = core.obs_layout(3, residual=True)
@@ -128,8 +138,14 @@ def _planner_kernel(q_hat, goal, opos, present, pl, arm):
     out = np.zeros(3)
     K = opos.shape[0]
     core.planner_point(
-        np.asarray(q_hat, float), np.asarray(goal, float), opos.reshape(-1).copy(), present.astype(float), K, prm,
-        np.asarray(pl.psp_xi, float), out,
+        np.asarray(q_hat, float),
+        np.asarray(goal, float),
+        opos.reshape(-1).copy(),
+        present.astype(float),
+        K,
+        prm,
+        np.asarray(pl.psp_xi, float),
+        out,
     )
     return out
 
@@ -148,7 +164,7 @@ def test_planner_equals_reference(pl):
     rng = np.random.default_rng(5)
     n_active = 0
     n_sat = 0
-    for trial in range(300):
+    for _trial in range(300):
         q = random_q(rng, 1)[0]
         goal = kinematics.position(random_q(rng, 1)[0], 1.0)
         K = 3
@@ -172,7 +188,7 @@ def test_planner_equals_reference(pl):
 def test_clearance_equals_brute_force_on_dense_points():
     rng = np.random.default_rng(6)
     r_body = ARM.body_radius_m
-    for trial in range(60):
+    for _trial in range(60):
         q = random_q(rng, 1)[0]
         d_true, scale = rng.uniform(0.012, 0.015), rng.uniform(0.9, 1.1)
         K = 3
@@ -190,7 +206,7 @@ def test_clearance_equals_brute_force_on_dense_points():
         dense_arc = true_position(q, np.linspace(0, 1, 10001), d_true, scale)
 
         def brute(pts):
-            c = [np.linalg.norm(pts - pos[j], axis=1).min() - rad[j] - r_body for j in range(K) if present[j] > 0.5]
+            c = [np.linalg.norm(pts - pos[j], axis=1).min() - rad[j] - r_body for j in range(K) if present[j] > 0.5]  # noqa: B023 (called in this iteration only)
             return min(c)
 
         got33 = core.body_clearance(q[0], q[1], q[2], d_true, scale, 33, pos.reshape(-1), rad, present, K, r_body)
@@ -211,7 +227,9 @@ def test_no_obstacle_clearance_is_documented_constant():
 
 
 # ------------------------------------------------------------------------------------- BatchSim
-def make_spec(T, K=3, q_true0=(0.1, 0.095, 0.105), q_hat0=None, goal=(0.01, 0.0, 0.09), obstacles=(), d_true=D, scale=1.0, missing=None, noise=None):
+def make_spec(
+    T, K=3, q_true0=(0.1, 0.095, 0.105), q_hat0=None, goal=(0.01, 0.0, 0.09), obstacles=(), d_true=D, scale=1.0, missing=None, noise=None
+):
     """obstacles: list of (pos (3,), radius) static spheres."""
     opos = np.zeros((T + 1, K, 3))
     rad = np.zeros(K)
@@ -252,7 +270,7 @@ def test_tendon_limits_hold_under_saturating_actions():
     sim = new_sim(4, task=TaskConfig(reward_mode="constrained"))
     for i in range(4):
         sim.load_episode(i, make_spec(400))
-    for t in range(400):
+    for _t in range(400):
         a = np.sign(rng.normal(size=(4, 3))) * rng.uniform(0.5, 3.0, size=(4, 3))  # out-of-range too
         sim.step(a)
         assert np.all(sim.true_q >= ARM.tendon_min_m) and np.all(sim.true_q <= ARM.tendon_max_m)
@@ -315,7 +333,7 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     tip = kinematics.position(q, 1.0)
     sim = new_sim(task=TaskConfig(max_episode_steps=T, reward_mode="constrained"))
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip, obstacles=[(np.array([0.0, 0.0, 0.05]), 0.005)]))
-    for t in range(T):
+    for _t in range(T):
         sim.step(np.zeros((1, 3)))
         assert not sim.terminated[0] and sim.collided[0] == 1.0
         assert sim.is_success[0] == 0.0  # at the goal, but collided
@@ -324,7 +342,7 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     assert sim.truncated[0] and sim.step_count[0] == T
     # no obstacle: at the goal -> success at the last step
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip))
-    for t in range(T):
+    for _t in range(T):
         sim.step(np.zeros((1, 3)))
     assert sim.is_success[0] == 1.0 and sim.clearance_m[0] == core.CLEARANCE_NO_OBSTACLE
 
@@ -342,8 +360,11 @@ def test_reward_formula(mode):
         tip = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale)
         err = np.linalg.norm(tip - spec.goal)
         applied = np.clip(a, -1, 1)
-        expect = -(task.distance_weight * min(err / task.distance_scale_m, 1.0) + task.goal_weight * (err >= task.goal_tolerance_m)
-                   + task.effort_weight * np.mean(applied**2))
+        expect = -(
+            task.distance_weight * min(err / task.distance_scale_m, 1.0)
+            + task.goal_weight * (err >= task.goal_tolerance_m)
+            + task.effort_weight * np.mean(applied**2)
+        )
         if mode == "penalty":
             expect -= (task.max_episode_steps + 1) * (task.distance_weight + task.goal_weight + task.effort_weight) * sim.collided[0]
         np.testing.assert_allclose(sim.reward[0], expect, atol=1e-12)
@@ -504,7 +525,13 @@ def test_load_sampled_equals_sampling_a_spec_then_loading_it():
         assert fused.load_sampled(i, ra, sampler) == 0
         plain.load_episode(i, sampler.sample(rb))
         assert ra.bit_generator.state == rb.bit_generator.state
-    for a, b in ((fused._ep, plain._ep), (fused._es, plain._es), (fused._st, plain._st), (fused.obs, plain.obs), (fused._info, plain._info)):
+    for a, b in (
+        (fused._ep, plain._ep),
+        (fused._es, plain._es),
+        (fused._st, plain._st),
+        (fused.obs, plain.obs),
+        (fused._info, plain._info),
+    ):
         np.testing.assert_array_equal(a, b)
 
 
@@ -516,8 +543,11 @@ def test_load_sampled_and_load_episode_refuse_what_would_overrun_the_buffers():
     with pytest.raises(ValueError, match="T=50"):
         sim.load_sampled(0, np.random.default_rng(0), EpisodeSampler(sc, ARM, None, 50, 3))
     spec = sampled_spec(np.random.default_rng(0))
-    for field, bad in (("obstacle_vel", spec.obstacle_vel[:10]), ("obstacle_pos_noise", spec.obstacle_pos_noise[:, :2]),
-                       ("reading_missing", spec.reading_missing[:5])):
+    for field, bad in (
+        ("obstacle_vel", spec.obstacle_vel[:10]),
+        ("obstacle_pos_noise", spec.obstacle_pos_noise[:, :2]),
+        ("reading_missing", spec.reading_missing[:5]),
+    ):
         with pytest.raises(ValueError, match=field):
             sim.load_episode(0, dataclasses.replace(spec, **{field: bad}))
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import cc_rl  # noqa: F401  (registers the ids)
-from cc_rl import kinematics, planner
+from cc_rl import planner
 from cc_rl.config import PlannerConfig, load_tuned_planner
 from cc_rl.envs.core import decode_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, default_config, resolve_config
@@ -209,7 +209,18 @@ def test_unknown_config_keys_are_named():
 
 def test_config_precedence_default_config_kwargs():
     cfg = default_config()
-    assert set(cfg) == {"scenario", "max_obstacles", "n_body_points", "residual_scale", "base_planner", "arm", "sensor", "ekf", "planner", "task"}
+    assert set(cfg) == {
+        "scenario",
+        "max_obstacles",
+        "n_body_points",
+        "residual_scale",
+        "base_planner",
+        "arm",
+        "sensor",
+        "ekf",
+        "planner",
+        "task",
+    }
     env = TendonArmAvoidEnv(config={"task": {"max_episode_steps": 50}, "tip_noise_std_m": 0.004}, max_episode_steps=60)
     assert env.task.max_episode_steps == 60 and env.sensor.tip_noise_std_m == 0.004
     # scenario's sensor block applies unless the user sets the field explicitly
@@ -235,7 +246,9 @@ def _planner_on_obs(obs, env, pl=None):
     """A planner (default: the env's base) called directly on what the observation shows (SI units decoded)."""
     u = env.unwrapped
     seen = decode_observation(np.asarray(obs)[None], u.arm, u.sim.max_obstacles, u.sim.residual)
-    return planner.planner_action(seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], pl or u.planner, u.arm)
+    return planner.planner_action(
+        seen["q_hat"][0], seen["goal"][0], seen["obstacle_pos"][0], seen["obstacle_present"][0], pl or u.planner, u.arm
+    )
 
 
 @pytest.mark.parametrize("base", ["tuned", "paper"])
@@ -264,7 +277,7 @@ def test_zero_residual_env_equals_plain_env_driven_by_the_planner():
     o2, _ = plain.reset(seed=4)
     vmax = plain.arm.max_tendon_speed_m_s
     direct = plain.sim.layout["prev_action"].stop
-    for t in range(plain.task.max_episode_steps):
+    for _t in range(plain.task.max_episode_steps):
         u = _planner_on_obs(o2, plain, res.planner)  # the direct env has no base: drive it by the residual env's
         o1, r1, _, tr1, i1 = res.step(np.zeros(3))
         o2, r2, _, tr2, i2 = plain.step(u / vmax)
@@ -402,7 +415,17 @@ def test_info_keys_and_python_types():
         env = cls()
         obs, info = env.reset(seed=0)
         obs, r, te, tr, info2 = env.step(env.action_space.sample())
-        keys = {"cost", "is_success", "clearance_m", "collided", "ever_collided", "tip_error_m", "est_tendon_error_m", "est_tip_error_m", "action"} | extra
+        keys = {
+            "cost",
+            "is_success",
+            "clearance_m",
+            "collided",
+            "ever_collided",
+            "tip_error_m",
+            "est_tendon_error_m",
+            "est_tip_error_m",
+            "action",
+        } | extra
         for inf in (info, info2):
             assert set(inf) == keys
             for k in ("cost", "clearance_m", "tip_error_m", "est_tendon_error_m", "est_tip_error_m"):
@@ -485,8 +508,8 @@ class _RandomPolicy:
 
 
 def _rollout_records(scenario, policy_name, seeds, env_id=ENV_ID):
-    from cc_rl.rollout import run_episodes
     from cc_rl.policies import ZeroPolicy, make_policy
+    from cc_rl.rollout import run_episodes
 
     envs = [gym.make(env_id, scenario=scenario) for _ in range(len(seeds))]
     if policy_name == "random":
@@ -527,7 +550,7 @@ def test_every_observation_entry_has_a_typical_magnitude_of_order_one(capsys):
             pol = None if env_id == RES_ID else __import__("cc_rl.policies", fromlist=["make_policy"]).make_policy("tuned", env)
             for ep in range(4):
                 o, _ = env.reset(seed=100 * k + ep)
-                for t in range(400):
+                for _t in range(400):
                     obs.append(o)
                     if ep % 2:
                         a = rng.uniform(-1, 1, 3)

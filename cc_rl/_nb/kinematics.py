@@ -15,6 +15,7 @@ polyline; see there.)
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -23,8 +24,8 @@ from cc_rl import _numba_cache
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-_JIT_SAMPLER = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT_SAMPLER: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
 SQRT3 = math.sqrt(3.0)
 #: Below this ``w = theta^2`` the series of g1, g2 (as ``kinematics._SERIES_W``).
 SERIES_W = 1e-2
@@ -94,9 +95,15 @@ def jacobian_tuple(l1, l2, l3, xi, d):
     dv0, dv1, dv2 = -2.0 * cv - v * inv, cv - v * inv, cv - v * inv
     dL = xi / 3.0
     return (
-        a00 * du0 + a01 * dv0 + a02 * dL, a00 * du1 + a01 * dv1 + a02 * dL, a00 * du2 + a01 * dv2 + a02 * dL,
-        a10 * du0 + a11 * dv0 + a12 * dL, a10 * du1 + a11 * dv1 + a12 * dL, a10 * du2 + a11 * dv2 + a12 * dL,
-        a20 * du0 + a21 * dv0 + a22 * dL, a20 * du1 + a21 * dv1 + a22 * dL, a20 * du2 + a21 * dv2 + a22 * dL,
+        a00 * du0 + a01 * dv0 + a02 * dL,
+        a00 * du1 + a01 * dv1 + a02 * dL,
+        a00 * du2 + a01 * dv2 + a02 * dL,
+        a10 * du0 + a11 * dv0 + a12 * dL,
+        a10 * du1 + a11 * dv1 + a12 * dL,
+        a10 * du2 + a11 * dv2 + a12 * dL,
+        a20 * du0 + a21 * dv0 + a22 * dL,
+        a20 * du1 + a21 * dv1 + a22 * dL,
+        a20 * du2 + a21 * dv2 + a22 * dL,
     )
 
 

@@ -58,7 +58,7 @@ Render (``render_mode="rgb_array"``): a tuple of one frame per env (like SyncVec
 from __future__ import annotations
 
 import functools
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union, cast
 
 import gymnasium as gym
 import numpy as np
@@ -72,10 +72,11 @@ from numba import typed
 from cc_rl.envs import threads
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import info_columns
-from cc_rl.scenarios import EpisodeSpec
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
+from cc_rl.scenarios import EpisodeSpec
 
 __all__ = ["TendonArmAvoidVectorEnv", "TendonArmAvoidResidualVectorEnv", "info_arrays"]
+
 
 def info_arrays(sim: BatchSim, rows: Optional[np.ndarray] = None, mask: Optional[np.ndarray] = None) -> Dict[str, Any]:
     """Gymnasium vector infos (dict of arrays + ``_key`` masks) from ``sim``'s info buffer.
@@ -176,7 +177,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only.
         :meth:`reset` gives every env it resets a generator first, so every later reset has one."""
         if spec is None:
-            self._episode_src[i] = self._setup.draw_into_sim(i, self._rngs[i], self._rng_list)
+            rng = self._rngs[i]
+            assert rng is not None  # reset gives every env it resets a generator first
+            self._episode_src[i] = self._setup.draw_into_sim(i, rng, self._rng_list)
             return
         self.sim.load_episode(i, spec)
         self._episode_src[i] = spec
@@ -212,7 +215,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [int(seed) + i for i in range(N)]
         else:
-            seeds = list(seed)
+            seeds = list(cast(Sequence[Optional[int]], seed))
             if len(seeds) != N:
                 raise ValueError(f"seed must be None, an int or a sequence of {N} seeds, got {len(seeds)} seeds")
         if options is not None and not isinstance(options, dict):
@@ -228,8 +231,11 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             mask = np.asarray(mask)
             if mask.shape != (N,) or mask.dtype != bool:
                 raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
-        if episodes is not None and (not isinstance(episodes, (list, tuple)) or len(episodes) != N
-                                     or not all(e is None or isinstance(e, EpisodeSpec) for e in episodes)):
+        if episodes is not None and (
+            not isinstance(episodes, (list, tuple))
+            or len(episodes) != N
+            or not all(e is None or isinstance(e, EpisodeSpec) for e in episodes)
+        ):
             raise ValueError(f"options['episodes'] must be a list of {N} EpisodeSpec (or None) entries, got {episodes!r:.200}")
         drawn, new_rng = [], []
         for i in np.flatnonzero(mask).tolist():
