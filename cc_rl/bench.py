@@ -358,7 +358,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ratio = ours["with_resets"] / pend["with_resets"]
     ratio_s = ours["steps_only"] / pend["steps_only"]
     print(f"   {'':24s} {'with resets':>12s} {'steps only':>11s} {'mean ep len':>12s} {'reset ms':>9s}")
-    for name, r in (("cc_rl/TendonArmAvoid-v1", ours), ("Pendulum-v1", pend)):
+    for name, r in ((ENV_ID, ours), ("Pendulum-v1", pend)):
         print(f"   {name:24s} {_fmt(r['with_resets']):>12s} {_fmt(r['steps_only']):>11s} {r['ep_len']:12.0f} {r['reset_ms']:9.3f}")
     print(
         f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  "
