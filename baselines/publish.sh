@@ -4,7 +4,8 @@
 #     `random` (batched SB3 adapter, 64 envs), and one seed of each ablation -> baselines/learnability/;
 #  2. the comparison v2 agents, trained to a plateau: residual PPO on `tuned`, 5 seeds x 10M steps;
 #     PPO-Lagrangian on the constrained task at cost limits of 2, 25 (OmniSafe's default) and 100 colliding
-#     steps per episode, 3 seeds x 2M steps each -> baselines/comparison/ (reports),
+#     steps per episode, 3 seeds x 2M steps each; residual SAC and TD3 (16 batched envs, one gradient step
+#     per 16 env steps), 3 seeds x 600k steps on each base -> baselines/comparison/ (reports),
 #     baselines/curves/ (learning curves, training cost), baselines/models/ (the validation-selected PPO
 #     models, which `python evaluate.py` evaluates by default) and baselines/models-constrained/ (PPO-Lagrangian);
 #  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
@@ -51,7 +52,8 @@ mkdir -p baselines/comparison
 for d in "$CMP"/*/; do
   cp "$d/report.json" "baselines/comparison/$(basename "$d").json"
 done
-"$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" "$CMP/ppo-lag-residual-tuned-limit100" --out baselines/curves
+"$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" "$CMP/ppo-lag-residual-tuned-limit100" \
+    "$CMP/sac-residual-tuned" "$CMP/td3-residual-tuned" --out baselines/curves
 
 rm -rf baselines/models baselines/models-constrained
 ship() {  # <run folder> <destination folder>
