@@ -35,15 +35,18 @@ from typing import Tuple, Union
 
 import numpy as np
 
+from cc_rl.config import ArmConfig
+
 ArrayLike = Union[float, np.ndarray]
 
-#: Distance between the backbone and each tendon (m), paper Table I.
-TENDON_DISTANCE_M = 0.0134
+#: Distance between the backbone and each tendon (m), paper Table I: the default of the one knob,
+#: :attr:`cc_rl.config.ArmConfig.tendon_distance_m`.
+TENDON_DISTANCE_M: float = ArmConfig.tendon_distance_m
 #: Angular positions of the three tendons around the backbone (rad).
 TENDON_ANGLES_RAD = np.deg2rad(np.array([90.0, 210.0, 330.0]))
 _SQRT3 = float(np.sqrt(3.0))
 # Below this value of w = (kappa * arc length)^2 the closed forms lose digits to cancellation.
-_SERIES_W = 1e-2
+SERIES_W = 1e-2
 
 
 # --------------------------------------------------------------------------------------------------
@@ -82,7 +85,7 @@ def _check_xi(xi: ArrayLike) -> np.ndarray:
 def _g(w: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``g1, g2`` and ``dg1/dw, dg2/dw`` for ``g1 = (1 - cos th)/th²``, ``g2 = sin th / th``, ``w = th²``."""
     th = np.sqrt(w)
-    small = w < _SERIES_W
+    small = w < SERIES_W
     # Closed forms, evaluated with a safe angle where the series takes over.
     ts = np.where(small, 1.0, th)
     sin_t, cos_t = np.sin(ts), np.cos(ts)

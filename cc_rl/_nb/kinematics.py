@@ -21,14 +21,13 @@ import numpy as np
 from numba import njit
 
 from cc_rl import _numba_cache
+from cc_rl.kinematics import SERIES_W  # below this w = theta^2 the series of g1, g2 (the numpy reference's value)
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
 _JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _JIT_SAMPLER: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
 SQRT3 = math.sqrt(3.0)
-#: Below this ``w = theta^2`` the series of g1, g2 (as ``kinematics._SERIES_W``).
-SERIES_W = 1e-2
 _TWO_PI = 2.0 * np.pi
 
 
