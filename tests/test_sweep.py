@@ -312,3 +312,13 @@ def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys):
     assert sweep_main([str(spec), "--address", "nowhere"]) == 2
     assert "neither 'auto' nor HOST:PORT" in capsys.readouterr().err
     assert not (root / "x").exists()
+
+
+def test_the_embedded_ray_is_our_own_even_when_another_cluster_is_named(tmp_path, monkeypatch, capsys):
+    """Without --address the sweep starts its own Ray: a RAY_ADDRESS left in the environment (or a
+    `ray start` cluster on the machine) is neither joined nor waited for."""
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.2:{_free_port()}")  # nobody answers there
+    spec = write_spec(tmp_path / "one.yaml", tmp_path / "root", groups=[{"name": "one"}])
+    assert sweep_main([str(spec), "--num-cpus", "1"]) == 0
+    assert (tmp_path / "root/one/ppo/random_residual_seed0/final_model.zip").is_file()
+    assert "1/1 one/ppo/random_residual_seed0: done" in capsys.readouterr().out

@@ -27,7 +27,11 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if address is None:
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False, logging_level="WARNING")  # type: ignore[arg-type]  # ray takes level names too
+        # "local": a new instance of our own, even where RAY_ADDRESS or a `ray start` cluster exists (ray.init()
+        # without an address would join those, with their CPUs, not --num-cpus)
+        cpus = num_cpus or os.cpu_count() or 1
+        level: Any = "WARNING"  # ray takes level names too (its annotation says int)
+        ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False, logging_level=level)
         return ray
     if num_cpus is not None:
         raise UserError("--num-cpus sizes the embedded Ray only; a cluster's CPUs are set by `ray start --num-cpus`")
