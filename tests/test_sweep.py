@@ -59,11 +59,11 @@ def check_grid(root: Path) -> dict:
         cfg = json.loads((run / "config.json").read_text())
         assert cfg["algo"] == "ppo" and cfg["n_timesteps"] == 512 and cfg["final_num_timesteps"] >= 512
         assert cfg["env_kwargs"]["base_planner"] == d.split("/")[0].removeprefix("ppo-")
-    with open(root / "evaluation" / "episodes.csv", newline="") as f:
+    with open(root / "evaluation-grid" / "episodes.csv", newline="") as f:
         pol = [r["policy"] for r in csv.DictReader(f)]
     assert len(pol) == 5 * 2  # tuned + 4 models, 2 episodes each, each model under its group's name
     assert sorted(set(pol)) == sorted(["tuned"] + [f"ppo-{b}[random,s{k},best]" for b in ("tuned", "paper") for k in (0, 1)])
-    manifest = json.loads((root / "sweep.json").read_text())
+    manifest = json.loads((root / "sweep-grid.json").read_text())
     assert {k: v["status"] for k, v in manifest["runs"].items()} == {d: "finished" for d in GRID_DIRS}
     assert manifest["evaluation"]["rc"] == 0
     return manifest
@@ -77,12 +77,12 @@ def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished
     out = capsys.readouterr().out
     assert len(re.findall(r"random_residual_seed\d: done in ", out)) == 4 and "evaluation: done" in out
     stamps = {d: (root / d / "final_model.zip").stat().st_mtime_ns for d in GRID_DIRS}
-    csv = (root / "evaluation" / "episodes.csv").read_bytes()
+    csv = (root / "evaluation-grid" / "episodes.csv").read_bytes()
     assert sweep_main([str(spec), "--num-cpus", "2"]) == 0  # the same command again: nothing to do
     out = capsys.readouterr().out
     assert out.count("finished, skipped") == 4 and "evaluation: up to date, skipped" in out
     assert {d: (root / d / "final_model.zip").stat().st_mtime_ns for d in GRID_DIRS} == stamps
-    assert (root / "evaluation" / "episodes.csv").read_bytes() == csv
+    assert (root / "evaluation-grid" / "episodes.csv").read_bytes() == csv
 
 
 def _free_port() -> int:
@@ -291,7 +291,13 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
         ({"groups": [{"name": "x", "grid": {"seeds": 3}}]}, "grid.seeds must be a non-empty list"),
         ({"groups": [{"name": "x", "hyperparams": {"n_stepz": 1}}]}, "n_stepz"),
         ({"groups": [{"name": "x"}], "evaluations": {}}, "unknown key 'evaluations'"),
-        ({"groups": [{"name": "same"}, {"name": "same"}]}, "give the groups distinct names"),
+        ({"groups": [{"name": "same"}, {"name": "same"}]}, "give the groups"),
+        ({"groups": [{"name": "x", "grid": {"algo": ["ppo", "td3"]}}]}, "give the groups"),  # one log for two runs
+        ({"groups": [{"name": "../escape"}]}, "a group name is one folder name"),
+        ({"groups": [{"name": "x", "residual": "false"}]}, "residual must be true or false"),
+        ({"groups": [{"name": "x"}], "evaluation": {"scenarios": ["moon"]}}, "evaluation.scenarios must be a list of"),
+        ({"groups": [{"name": "x"}], "evaluation": {"baselines": "tuned"}}, "evaluation.baselines must be a list of"),
+        ({"groups": [{"name": "x", "eval_freq": 10**9}], "evaluation": {}}, "has no best_model.zip"),
     ],
 )
 def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, change, message):
@@ -311,7 +317,7 @@ def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys):
     assert "no Ray cluster answers at 127.0.0.2:" in err and len(err.splitlines()) == 1
     assert sweep_main([str(spec), "--address", "nowhere"]) == 2
     assert "neither 'auto' nor HOST:PORT" in capsys.readouterr().err
-    assert not (root / "x").exists()
+    assert not root.exists()  # the address is checked before any folder is made
 
 
 def test_the_embedded_ray_is_our_own_even_when_another_cluster_is_named(tmp_path, monkeypatch, capsys):
@@ -322,3 +328,29 @@ def test_the_embedded_ray_is_our_own_even_when_another_cluster_is_named(tmp_path
     assert sweep_main([str(spec), "--num-cpus", "1"]) == 0
     assert (tmp_path / "root/one/ppo/random_residual_seed0/final_model.zip").is_file()
     assert "1/1 one/ppo/random_residual_seed0: done" in capsys.readouterr().out
+
+
+def test_a_run_left_before_its_first_checkpoint_is_set_aside_and_started_afresh(tmp_path, capsys):
+    """A trainer killed before its first checkpoint leaves a folder --resume cannot use: the next sweep
+    moves it aside (kept, not deleted) instead of failing on it forever."""
+    spec = write_spec(tmp_path / "one.yaml", tmp_path / "root", groups=[{"name": "one"}])
+    run = tmp_path / "root/one/ppo/random_residual_seed0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text("{}")
+    assert sweep_main([str(spec), "--dry-run"]) == 0
+    assert "abandoned   one/ppo/random_residual_seed0" in capsys.readouterr().out
+    assert sweep_main([str(spec), "--num-cpus", "1"]) == 0
+    assert (run / "final_model.zip").is_file()
+    assert (run.parent / "random_residual_seed0.abandoned-1" / "config.json").read_text() == "{}"
+
+
+def test_optimize_dry_run_lists_the_search_and_writes_nothing(tmp_path, capsys):
+    root = tmp_path / "search"
+    spec = write_spec(
+        tmp_path / "search.yaml",
+        root,
+        optimize={"run": {"steps": 512, "eval_freq": 256}, "n_trials": 2, "params": {"gamma": {"choices": [0.98, 0.99]}}},
+    )
+    assert sweep_main([str(spec), "--optimize", "--dry-run"]) == 0
+    assert "gamma" in capsys.readouterr().out
+    assert not root.exists()

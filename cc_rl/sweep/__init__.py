@@ -22,7 +22,7 @@ Needs the ``sweep`` extra (``pip install -c constraints.txt -e .[sweep]``: Ray a
     names evaluated beside the models, default ``[tuned]``), ``model`` (``best``: the
     validation-selected ``best_model.zip``, default; or ``final``), ``cpus`` (default 1), ``args``
     (more ``evaluate.py`` arguments). One ``evaluate.py`` run over every model of the grid, written to
-    ``<root>/evaluation/``.
+    ``<root>/evaluation-<spec>/`` (a spec's own files carry its name, so specs may share a root).
 ``optimize`` (optional; used with ``--optimize``)
     ``run`` (run keys of the configuration searched, over ``defaults``; one seed: ``seed``),
     ``params`` (name -> ``{low, high[, log][, type: int]}`` or ``{choices: [...]}``), ``n_trials``,
@@ -37,8 +37,10 @@ env), ``residual`` (bool), ``residual_scale``, ``steps``, ``n_envs``, ``seeds`` 
 Each run is ``cc_rl.train.main`` (the code path of ``train.py``) in a Ray worker process of its own,
 writing ``<root>/<name>/<algo>/<scenario>_<residual|direct>_seed<k>/`` (the layout of train.py and
 ``cc_rl.learnability``) and its log beside it (``train_seed<k>.log``). A finished run
-(``final_model.zip``) is skipped; an interrupted one resumes from its newest checkpoint; a run whose
-worker dies is reported, the others go on, and the same command resumes it. ``<root>/sweep.json``
+(``final_model.zip``) is skipped; an interrupted one resumes from its newest checkpoint (decided when
+its task starts, so a Ray retry resumes too; a folder left before the first checkpoint is moved aside
+as ``<run>.abandoned-<n>`` and the run starts afresh); a run whose
+worker dies is reported, the others go on, and the same command resumes it. ``<root>/sweep-<spec>.json``
 (written atomically after each run) records every run's status, node, wall time and exit code.
 
 A Ray cluster must see the same ``--root`` on every node (a shared file system) and have cc_rl installed.

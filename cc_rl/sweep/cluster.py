@@ -1,4 +1,4 @@
-"""The sweep on Ray: joining or starting a cluster, the training and evaluation tasks, ``sweep.json``."""
+"""The sweep on Ray: joining or starting a cluster, the training and evaluation tasks, ``sweep-<spec>.json``."""
 
 from __future__ import annotations
 
@@ -16,9 +16,33 @@ from cc_rl.sweep.spec import Run
 
 def _parse_address(address: str) -> Tuple[str, int]:
     host, sep, port = address.rpartition(":")
-    if not sep or not host or not port.isdigit():
-        raise UserError(f"--address {address!r} is neither 'auto' nor HOST:PORT")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UserError(f"--address {address!r} is neither 'auto' nor HOST:PORT (port 1-65535)")
     return host, int(port)
+
+
+def check_address(address: Optional[str], num_cpus: Optional[int]) -> None:
+    """UserError unless ``address`` is None, ``auto`` or a HOST:PORT where something answers (before any
+    folder is made or Ray is started)."""
+    if address is None:
+        return
+    if num_cpus is not None:
+        raise UserError("--num-cpus sizes the embedded Ray only; a cluster's CPUs are set by `ray start --num-cpus`")
+    if address == "auto":
+        return
+    host, port = _parse_address(address)
+    try:
+        with socket.create_connection((host, port), timeout=3.0):
+            pass
+    except OSError as e:
+        raise UserError(f"no Ray cluster answers at {address}: {e.strerror or type(e).__name__}") from None
+
+
+def check_cpus(ray: Any, cpus: int) -> None:
+    """UserError when a run asks for more CPUs than the whole cluster has (its task would wait forever)."""
+    have = int(ray.cluster_resources().get("CPU", 0))
+    if cpus > have:
+        raise UserError(f"a run asks for cpus: {cpus}, but the Ray cluster has {have} CPU(s) in all")
 
 
 def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
@@ -33,15 +57,7 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
         level: Any = "WARNING"  # ray takes level names too (its annotation says int)
         ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False, logging_level=level)
         return ray
-    if num_cpus is not None:
-        raise UserError("--num-cpus sizes the embedded Ray only; a cluster's CPUs are set by `ray start --num-cpus`")
-    if address != "auto":
-        host, port = _parse_address(address)
-        try:
-            with socket.create_connection((host, port), timeout=3.0):
-                pass
-        except OSError as e:
-            raise UserError(f"no Ray cluster answers at {address}: {e.strerror or type(e).__name__}") from None
+    check_address(address, num_cpus)
     try:
         ray.init(address=address, log_to_driver=False, logging_level="WARNING")  # type: ignore[arg-type]  # ray takes level names too
     except (ConnectionError, RuntimeError) as e:
@@ -50,18 +66,34 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
     return ray
 
 
-def _train_task(argv: List[str], log: str) -> Dict[str, Any]:
-    """Ray task: one train.py run in this worker process, its output appended to ``log``."""
+def _train_task(argv: List[str], run_dir: str, log: str) -> Dict[str, Any]:
+    """Ray task: one train.py run in this worker process, its output appended to ``log``. Whether to
+    resume is decided here, when the task starts (so a Ray retry of a run that died resumes it too):
+    from the newest checkpoint if there is one; a folder a run left before its first checkpoint is
+    set aside (``<run>.abandoned-<n>``) and the run starts afresh."""
     import ray
 
     import cc_rl.train
+    from cc_rl.checkpoints import checkpoints
 
     t0 = time.time()
+    out: Dict[str, Any] = {"node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
+    run = Path(run_dir)
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        if (run / "final_model.zip").is_file():
+            return {**out, "rc": 0, "seconds": 0.0}
+        if checkpoints(run / "checkpoints"):
+            argv = [*argv, "--resume"]
+        elif run.exists():
+            n = 1
+            while run.with_name(f"{run.name}.abandoned-{n}").exists():
+                n += 1
+            run.rename(run.with_name(f"{run.name}.abandoned-{n}"))
+            print(f"[sweep] {run} had no checkpoint: set aside as {run.name}.abandoned-{n}, starting afresh", flush=True)
         print(f"[sweep] train.py {' '.join(argv)}  (pid {os.getpid()})", flush=True)
         rc = cc_rl.train.main(argv)
-    return {"rc": int(rc), "node": ray.get_runtime_context().get_node_id(), "pid": os.getpid(), "seconds": round(time.time() - t0, 1)}
+    return {**out, "rc": int(rc), "seconds": round(time.time() - t0, 1)}
 
 
 def _evaluate_task(argv: List[str], log: str) -> Dict[str, Any]:
@@ -76,11 +108,23 @@ def _evaluate_task(argv: List[str], log: str) -> Dict[str, Any]:
     return {"rc": int(rc), "node": ray.get_runtime_context().get_node_id(), "seconds": round(time.time() - t0, 1)}
 
 
+def outputs(root: Path, spec_path: Path) -> Dict[str, Path]:
+    """The sweep's own files in ``root``, named after the spec (``sweep-<spec>.json``,
+    ``evaluation-<spec>/``, its stamp and log), so that specs sharing a root keep their own."""
+    stem = Path(spec_path).stem
+    return {
+        "manifest": root / f"sweep-{stem}.json",
+        "evaluation": root / f"evaluation-{stem}",
+        "stamp": root / f"evaluation-{stem}.json",
+        "log": root / f"evaluation-{stem}.log",
+    }
+
+
 class Manifest:
-    """``<root>/sweep.json``: what the sweep did to each run, rewritten atomically after each event."""
+    """``<root>/sweep-<spec>.json``: what the sweep did to each run, rewritten atomically after each event."""
 
     def __init__(self, root: Path, spec_path: Path) -> None:
-        self.path = root / "sweep.json"
+        self.path = outputs(root, spec_path)["manifest"]
         self.data: Dict[str, Any] = {"spec": str(spec_path), "runs": {}, "evaluation": None}
         if self.path.is_file():
             with contextlib.suppress(ValueError, OSError):
@@ -89,7 +133,7 @@ class Manifest:
                 self.data["evaluation"] = old.get("evaluation")
 
     def record(self, key: str, **fields: Any) -> None:
-        self.data["runs"].setdefault(key, {}).update(fields)
+        self.data["runs"][key] = fields  # this event's fields only: no stale error beside a later success
         self.save()
 
     def save(self) -> None:
@@ -112,7 +156,9 @@ def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) 
         todo.append(r)
     for r in todo:
         resume = r.state() == "interrupted"
-        ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(r.train_argv(resume), str(r.log))
+        ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(
+            r.train_argv(resume=False), str(r.run_dir), str(r.log)
+        )
         pending[ref] = (r, time.time())
         manifest.record(r.label, status="resuming" if resume else "submitted", run_dir=str(r.run_dir), log=str(r.log))
     print(f"[sweep] {len(todo)} run(s) submitted, {len(runs) - len(todo)} finished before", flush=True)
@@ -143,9 +189,36 @@ def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) 
 
 def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[str]:
     """evaluate.py's arguments for the spec's evaluation section over the runs' models."""
-    ev = {"scenarios": ["random"], "episodes": 100, "baselines": ["tuned"], "model": "best", "args": [], **(spec.get("evaluation") or {})}
+    from cc_rl.policies import BASELINES
+    from cc_rl.scenarios import SCENARIOS
+
+    ev = {
+        "scenarios": ["random"],
+        "episodes": 100,
+        "baselines": ["tuned"],
+        "model": "best",
+        "args": [],
+        "cpus": 1,
+        **(spec.get("evaluation") or {}),
+    }
     if ev["model"] not in ("best", "final"):
         raise UserError(f"evaluation.model must be 'best' or 'final', got {ev['model']!r}")
+    for key, known in (("scenarios", SCENARIOS), ("baselines", BASELINES)):
+        if not isinstance(ev[key], list) or any(x not in known for x in ev[key]):
+            raise UserError(f"evaluation.{key} must be a list of {list(known)}, got {ev[key]!r}")
+    if not ev["scenarios"]:
+        raise UserError("evaluation.scenarios is empty")
+    for key in ("episodes", "cpus"):
+        if not isinstance(ev[key], int) or isinstance(ev[key], bool) or ev[key] < 1:
+            raise UserError(f"evaluation.{key} must be an integer >= 1, got {ev[key]!r}")
+    if not isinstance(ev["args"], list):
+        raise UserError(f"evaluation.args must be a list of evaluate.py arguments, got {ev['args']!r}")
+    for r in runs:
+        if ev["model"] == "best" and not 0 < r.keys["eval_freq"] <= r.keys["steps"]:
+            raise UserError(
+                f"evaluation.model best: {r.label} never validates (eval_freq {r.keys['eval_freq']}, steps "
+                f"{r.keys['steps']}), so it has no best_model.zip; use model: final"
+            )
     # each model under its group's name (seeds grouped as evaluate.py groups them: ",s<k>"), so that two
     # groups differing only in a setting evaluate.py does not spell out (an ablation) keep distinct labels
     models = [f"{r.group}[{r.keys['scenario']},s{r.seed},{ev['model']}]=" + str(r.run_dir / f"{ev['model']}_model.zip") for r in runs]
@@ -163,30 +236,36 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
         "--compare",
         "none",
         "--workers",
-        str(ev.get("cpus", 1)),
+        str(ev["cpus"]),
         *map(str, ev["args"]),
     ]
 
 
-def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, manifest: Manifest) -> int:
-    """The evaluation task, skipped when ``<root>/evaluation/`` already holds this very evaluation."""
-    out = root / "evaluation"
+def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, manifest: Manifest, spec_path: Path) -> int:
+    """The evaluation task, skipped when ``<root>/evaluation-<spec>/`` already holds this very evaluation."""
+    files = outputs(root, spec_path)
+    out = files["evaluation"]
     argv = evaluation_argv(spec, runs, out)
     paths = [a.split("=", 1)[1] for a in argv if "=" in a and a.endswith(".zip")]
     missing = [m for m in paths if not Path(m).is_file()]
     if missing:
         raise UserError(f"evaluation: model {missing[0]} is missing")
     stamp = {"argv": argv, "models": {m: os.stat(m).st_mtime_ns for m in paths}}
-    stamp_path = root / "evaluation.json"
+    stamp_path = files["stamp"]
     if (out / "episodes.csv").is_file() and stamp_path.is_file():
         with contextlib.suppress(ValueError, OSError):
             if json.loads(stamp_path.read_text()).get("stamp") == stamp:
                 print(f"[sweep] evaluation: up to date, skipped ({out})", flush=True)
                 return 0
     cpus = int((spec.get("evaluation") or {}).get("cpus", 1))
+    check_cpus(ray, cpus)
     print(f"[sweep] evaluation of {len(runs)} model(s): submitted -> {out}", flush=True)
     task = ray.remote(num_cpus=cpus, max_calls=1)(_evaluate_task)
-    res = ray.get(task.remote(argv, str(root / "evaluation.log")))
+    try:
+        res = ray.get(task.remote(argv, str(files["log"])))
+    except Exception as e:  # the worker died
+        print(f"[sweep] evaluation: FAILED ({type(e).__name__}); log {files['log']}", flush=True)
+        return 1
     from cc_rl.sb3 import write_json_atomic
 
     if res["rc"] == 0:

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import List, Optional, Sequence
 
 from cc_rl.cli import UserError, run_cli
-from cc_rl.sweep.cluster import Manifest, connect, evaluation_argv, run_evaluation, train_runs
+from cc_rl.sweep.cluster import Manifest, check_address, check_cpus, connect, evaluation_argv, outputs, run_evaluation, train_runs
 from cc_rl.sweep.spec import expand, load_spec
 
 
@@ -44,20 +44,24 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         from cc_rl.sweep.optimize import optimize
 
         return optimize(spec, spec_path, root, args)
+    if args.n_trials is not None:
+        raise UserError("--n-trials is for --optimize")
     runs = expand(spec, root)
     if not runs:
         raise UserError(f"{spec_path} has no runs (groups is empty)")
     if spec.get("evaluation") is not None and not args.no_evaluation:
-        evaluation_argv(spec, runs, root / "evaluation")  # its errors now, not after hours of training
+        evaluation_argv(spec, runs, outputs(root, spec_path)["evaluation"])  # its errors now, not after hours of training
     if args.dry_run:
         for r in runs:
             print(f"{r.state():11s} {r.label}")
         return 0
     from cc_rl.cli import check_writable
 
+    check_address(args.address, args.num_cpus)  # before any folder is made
     check_writable(root)
     ray = connect(args.address, args.num_cpus)
     try:
+        check_cpus(ray, max(r.keys["cpus"] for r in runs))
         manifest = Manifest(root, spec_path)
         t0 = time.time()
         failed = train_runs(ray, runs, manifest, args.max_retries)
@@ -68,7 +72,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             print("[sweep] rerun the same command to resume the failed runs from their checkpoints", file=sys.stderr)
             return 1
         if spec.get("evaluation") is not None and not args.no_evaluation:
-            return run_evaluation(ray, spec, runs, root, manifest)
+            return run_evaluation(ray, spec, runs, root, manifest, spec_path)
         return 0
     finally:
         ray.shutdown()

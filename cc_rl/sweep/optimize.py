@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 from cc_rl.cli import UserError
-from cc_rl.sweep.cluster import connect
+from cc_rl.sweep.cluster import check_address, check_cpus, connect
 from cc_rl.sweep.spec import DEFAULT_RUN, Run, check_keys, check_run
 
 STUDY_NAME = "cc_rl"
@@ -55,10 +55,15 @@ def _distributions(params: Dict[str, Any]) -> Dict[str, Any]:
         low, high = p["low"], p["high"]
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (low, high)) or low >= high:
             raise UserError(f"{where}: low and high must be finite numbers with low < high, got {low!r}, {high!r}")
-        if kind == "int":
-            out[name] = optuna.distributions.IntDistribution(int(low), int(high), log=bool(p.get("log", False)))
-        else:
-            out[name] = optuna.distributions.FloatDistribution(float(low), float(high), log=bool(p.get("log", False)))
+        if kind == "int" and not (float(low).is_integer() and float(high).is_integer()):
+            raise UserError(f"{where}: type int needs integer low and high, got {low!r}, {high!r}")
+        try:
+            if kind == "int":
+                out[name] = optuna.distributions.IntDistribution(int(low), int(high), log=bool(p.get("log", False)))
+            else:
+                out[name] = optuna.distributions.FloatDistribution(float(low), float(high), log=bool(p.get("log", False)))
+        except ValueError as e:  # e.g. log: true with low <= 0
+            raise UserError(f"{where}: {e}") from None
     return out
 
 
@@ -69,7 +74,14 @@ def _storage(path: Path) -> Any:
     return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
 
 
-def _trial_task(argv: List[str], log: str, journal: str, trial_id: int) -> Dict[str, Any]:
+def make_pruner(pr: Dict[str, Any]) -> Any:
+    """The spec's median pruner (the driver's and every worker's: a worker decides the pruning)."""
+    import optuna
+
+    return optuna.pruners.MedianPruner(n_startup_trials=int(pr.get("n_startup_trials", 3)), n_warmup_steps=int(pr.get("n_warmup_steps", 0)))
+
+
+def _trial_task(argv: List[str], log: str, journal: str, trial_id: int, pruner_spec: Dict[str, Any]) -> Dict[str, Any]:
     """Ray task: one trial's train.py run; reports each validation score to the study and stops when pruned."""
     import contextlib
     import os
@@ -79,7 +91,7 @@ def _trial_task(argv: List[str], log: str, journal: str, trial_id: int) -> Dict[
 
     import cc_rl.train
 
-    study = optuna.load_study(study_name=STUDY_NAME, storage=_storage(Path(journal)))
+    study = optuna.load_study(study_name=STUDY_NAME, storage=_storage(Path(journal)), pruner=make_pruner(pruner_spec))
     trial = optuna.trial.Trial(study, trial_id)
     scores: List[float] = []
     pruned: Dict[str, Optional[int]] = {"at": None}
@@ -137,7 +149,9 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     run_keys["seeds"] = [seed]
     check_run(run_keys, "optimize.run")
     dists = _distributions(opt.get("params"))
-    n_trials = int(args.n_trials if args.n_trials is not None else opt.get("n_trials", 20))
+    n_trials = args.n_trials if args.n_trials is not None else opt.get("n_trials", 20)
+    if not isinstance(n_trials, int) or isinstance(n_trials, bool):
+        raise UserError(f"n_trials must be an integer, got {n_trials!r}")
     if n_trials < 1:
         raise UserError(f"n_trials must be >= 1, got {n_trials}")
     if run_keys["eval_freq"] <= 0 or run_keys["eval_freq"] > run_keys["steps"]:
@@ -163,7 +177,27 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
         resolve(build_parser().parse_args(trial_run(0, probe).train_argv(resume=False)))
     except UserError as e:
         raise UserError(f"optimize.run: {e}") from None
+    for key in ("n_startup_trials", "n_warmup_steps"):
+        if not isinstance(pr.get(key, 0), int) or isinstance(pr.get(key, 0), bool) or pr.get(key, 0) < 0:
+            raise UserError(f"optimize.pruner.{key} must be an integer >= 0, got {pr[key]!r}")
+    if not isinstance(opt.get("sampler_seed", 0), int):
+        raise UserError(f"optimize.sampler_seed must be an integer, got {opt['sampler_seed']!r}")
+    if args.dry_run:
+        print(
+            f"[optimize] {n_trials} trial(s) of {run_keys['algo']} on {run_keys['scenario']}, {run_keys['steps']} steps each, "
+            f"in {out_dir}; searching:"
+        )
+        for n, d in dists.items():
+            print(f"  {n}: {d}")
+        return 0
+    check_address(args.address, args.num_cpus)  # before any folder is made
     check_writable(out_dir)
+    from cc_rl.checkpoints import RunLock
+
+    try:
+        _lock = RunLock(out_dir)  # held until the search ends: one search per study: a second would fail the first's running trials
+    except RuntimeError as e:
+        raise UserError(f"--optimize: {e}") from None
     journal = out_dir / "study.journal"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
@@ -171,10 +205,9 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
         storage=_storage(journal),
         direction="maximize",
         load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=int(opt.get("sampler_seed", 0))),
-        pruner=optuna.pruners.MedianPruner(
-            n_startup_trials=int(pr.get("n_startup_trials", 3)), n_warmup_steps=int(pr.get("n_warmup_steps", 0))
-        ),
+        # constant_liar: trials running in parallel are not all sent to the same point
+        sampler=optuna.samplers.TPESampler(seed=int(opt.get("sampler_seed", 0)), constant_liar=True),
+        pruner=make_pruner(pr),
     )
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.WAITING)):
         study.tell(t.number, state=optuna.trial.TrialState.FAIL)  # left by a killed search: its run is not resumed
@@ -183,6 +216,7 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     have = len(study.get_trials(deepcopy=False, states=counted))
     ray = connect(args.address, args.num_cpus)
     try:
+        check_cpus(ray, run_keys["cpus"])
         slots = max(1, int(ray.available_resources().get("CPU", 1) // run_keys["cpus"]))
         task = ray.remote(num_cpus=run_keys["cpus"], max_calls=1, max_retries=0)(_trial_task)
         pending: Dict[Any, Any] = {}
@@ -194,7 +228,7 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
                 trial = study.ask(dists)
                 run = trial_run(trial.number, dict(trial.params))
                 ref = task.options(scheduling_strategy="SPREAD").remote(
-                    run.train_argv(resume=False), str(run.log), str(journal), trial._trial_id
+                    run.train_argv(resume=False), str(run.log), str(journal), trial._trial_id, dict(pr)
                 )
                 pending[ref] = (trial, run)
                 asked += 1

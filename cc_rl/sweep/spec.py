@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
+import re
 from pathlib import Path
 from typing import Any, Dict, List, Sequence
 
@@ -111,10 +112,15 @@ class Run:
         return argv
 
     def state(self) -> str:
-        """``finished``, ``interrupted`` (a config.json but no final model: resume) or ``new``."""
+        """``finished`` (a final model), ``interrupted`` (a checkpoint to resume from), ``abandoned`` (a
+        folder left before its first checkpoint: set aside and started afresh) or ``new``."""
+        from cc_rl.checkpoints import checkpoints
+
         if (self.run_dir / "final_model.zip").is_file():
             return "finished"
-        return "interrupted" if (self.run_dir / "config.json").is_file() else "new"
+        if checkpoints(self.run_dir / "checkpoints"):
+            return "interrupted"
+        return "abandoned" if self.run_dir.exists() else "new"
 
 
 def _yaml_scalar(v: Any) -> str:
@@ -176,6 +182,8 @@ def check_run(keys: Dict[str, Any], where: str) -> None:
         raise UserError(f"{where}: unknown algo {keys['algo']!r}; valid: {list(ALGOS)}")
     if keys["scenario"] not in SCENARIOS:
         raise UserError(f"{where}: unknown scenario {keys['scenario']!r}; valid: {list(SCENARIOS)}")
+    if not isinstance(keys["residual"], bool):
+        raise UserError(f"{where}: residual must be true or false, got {keys['residual']!r}")
     if keys["residual"] and keys["base"] not in BASE_PLANNERS:
         raise UserError(f"{where}: unknown base planner {keys['base']!r}; valid: {list(BASE_PLANNERS)}")
     for k in ("steps", "n_envs", "eval_episodes", "cpus"):
@@ -201,18 +209,31 @@ def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
         names = list(grid)
         for combo in itertools.product(*(grid[n] for n in names)):
             keys = {**base, **{k: copy.deepcopy(v) for k, v in g.items() if k not in ("name", "grid")}, **dict(zip(names, combo))}
+            template = g.get("name", "{algo}-{scenario}")
+            if not isinstance(template, str):
+                raise UserError(f"groups[{i}].name must be a string, got {template!r}")
             try:
-                name = str(g.get("name", "{algo}-{scenario}")).format(**keys)
-            except (KeyError, IndexError, ValueError) as e:
-                raise UserError(f"groups[{i}].name {g.get('name')!r} cannot be filled: {e}") from None
+                name = template.format(**keys)
+            except (KeyError, IndexError, ValueError, AttributeError) as e:
+                raise UserError(f"groups[{i}].name {template!r} cannot be filled: {e}") from None
+            if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", name) or ".." in name:
+                raise UserError(
+                    f"groups[{i}].name {template!r} gives {name!r}: a group name is one folder name "
+                    "(letters, digits, '.', '_', '-'; no '/', '..', ',', '=', '|', brackets)"
+                )
             where = f"groups[{i}] ({name})"
             check_run(keys, where)
             for seed in keys["seeds"]:
                 run_dir = run_dir_for(root / name, keys["algo"], keys["scenario"], keys["residual"], seed)
-                if run_dir in seen:
-                    raise UserError(f"{where}: seed {seed} writes {run_dir}, as does {seen[run_dir]}; give the groups distinct names")
-                seen[run_dir] = where
-                run = Run(name, seed, keys, run_dir, root / name / f"train_seed{seed}.log")
+                log = root / name / f"train_seed{seed}.log"
+                for out in (run_dir, log):  # a grid must show in the name what it varies: one folder and log per run
+                    if out in seen:
+                        raise UserError(
+                            f"{where}: seed {seed} writes {out}, as does {seen[out]}; give the groups (or the "
+                            "grid's configurations, e.g. with {algo} in the name) distinct names, and each seed once"
+                        )
+                    seen[out] = where
+                run = Run(name, seed, keys, run_dir, log)
                 if run_dir.parent.name != keys["algo"]:  # pragma: no cover - run_dir_for's layout
                     raise AssertionError(run_dir)
                 try:  # train.py's own checks (hyperparameter file, -params, env kwargs, seed range)
