@@ -53,7 +53,7 @@ for d in "$CMP"/*/; do
   cp "$d/report.json" "baselines/comparison/$(basename "$d").json"
 done
 "$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" "$CMP/ppo-lag-residual-tuned-limit100" \
-    "$CMP/sac-residual-tuned" "$CMP/td3-residual-tuned" --out baselines/curves
+    "$CMP/sac-residual-tuned" "$CMP/td3-residual-tuned" "$CMP/td3-residual-paper" --out baselines/curves
 
 rm -rf baselines/models baselines/models-constrained
 ship() {  # <run folder> <destination folder>
