@@ -26,6 +26,13 @@ def run_cli(
         return 2
 
 
+def first_line(e: BaseException) -> str:
+    """The first line of ``e``'s message (surrounding blank lines dropped), or its type's name when it has
+    none: an error from a library, reported in one line."""
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
+
+
 def write_atomic(path: Path, save: Callable[[str], Any]) -> Path:
     """Write a file whole or not at all: ``save(tmp)`` writes it under a temporary name beside
     ``path`` (``.tmp<pid>_<name>``, the name :func:`cc_rl.checkpoints.clean_stale` recognises), then

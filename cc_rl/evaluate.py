@@ -44,7 +44,7 @@ import numpy as np
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import StagedOutput, UserError, run_cli, write_atomic
+from cc_rl.cli import StagedOutput, UserError, first_line, run_cli, write_atomic
 from cc_rl.sb3 import algo_classes
 
 _CHECKOUT = Path(__file__).resolve().parent.parent  # this file is <checkout>/cc_rl/evaluate.py
@@ -136,8 +136,7 @@ def load_model(spec: PolicySpec) -> Any:
     try:
         return cls.load(str(spec.path), device="cpu")
     except Exception as e:  # noqa: BLE001 - one line for the user
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise UserError(f"cannot load model {spec.path} as {spec.name.upper()}: {msg[:200]}") from None
+        raise UserError(f"cannot load model {spec.path} as {spec.name.upper()}: {first_line(e)[:200]}") from None
 
 
 def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
@@ -199,8 +198,7 @@ def make_envs(spec: PolicySpec, scenario: str, n: int, render_mode: Optional[str
         return [gym.make(spec.env_id, scenario=scenario, **kw) for _ in range(n)]
     except Exception as e:  # noqa: BLE001
         raise UserError(
-            f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: "
-            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: {first_line(e)}"
         ) from None
 
 

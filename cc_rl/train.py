@@ -43,7 +43,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import UserError, check_writable, run_cli
+from cc_rl.cli import UserError, check_writable, first_line, run_cli
 from cc_rl.resources import config_dir, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
@@ -456,8 +456,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         probe = env_fn()
     except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
         raise UserError(
-            f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): "
-            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {first_line(e)}"
         ) from None
     if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
         probe.reset(seed=0)

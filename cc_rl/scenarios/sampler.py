@@ -174,20 +174,8 @@ class EpisodeSampler:
 
     def draw(self, rng: np.random.Generator) -> Tuple[int, Tuple[np.ndarray, ...]]:
         """The kernel's ``(status, (f, pos, vel, tip_noise, missing, pos_noise, vel_noise, counts))``."""
-        out = sample_nb(
-            rng,
-            self.params,
-            self.T,
-            self.K,
-            self.grid,
-            self.grid_bodies,
-            self.grid_spheres,
-            self.xi_body,
-            self.xi_avoid,
-            self.t,
-            compiled.GUARD_M,
-            self.native_next64,
-        )
+        params, *rest = self.kernel_args
+        out = sample_nb(rng, params, self.T, self.K, *rest)
         return out[0], out[1:]
 
     def sample_with_stats(self, rng: np.random.Generator) -> Tuple[EpisodeSpec, Dict[str, Any]]:

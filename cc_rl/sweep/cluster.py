@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-from cc_rl.cli import UserError
+from cc_rl.cli import UserError, first_line
 from cc_rl.sweep.spec import Run
 
 
@@ -61,8 +61,7 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
     try:
         ray.init(address=address, log_to_driver=False, logging_level="WARNING")  # type: ignore[arg-type]  # ray takes level names too
     except (ConnectionError, RuntimeError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise UserError(f"cannot join the Ray cluster at --address {address}: {first}") from None
+        raise UserError(f"cannot join the Ray cluster at --address {address}: {first_line(e)}") from None
     return ray
 
 
@@ -145,33 +144,30 @@ class Manifest:
 def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) -> List[Run]:
     """Submit every unfinished run as a Ray task, wait for all, print a line per run; the failed runs."""
     task = ray.remote(num_cpus=1, max_calls=1, max_retries=max_retries)(_train_task)
-    pending: Dict[Any, Tuple[Run, float]] = {}
-    todo = []
+    pending: Dict[Any, Run] = {}
     for r in runs:
         st = r.state()
         if st == "finished":
             print(f"[sweep] {r.label}: finished, skipped", flush=True)
             manifest.record(r.label, status="finished", run_dir=str(r.run_dir))
             continue
-        todo.append(r)
-    for r in todo:
-        resume = r.state() == "interrupted"
         ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(
             r.train_argv(resume=False), str(r.run_dir), str(r.log)
         )
-        pending[ref] = (r, time.time())
-        manifest.record(r.label, status="resuming" if resume else "submitted", run_dir=str(r.run_dir), log=str(r.log))
+        pending[ref] = r
+        manifest.record(r.label, status="resuming" if st == "interrupted" else "submitted", run_dir=str(r.run_dir), log=str(r.log))
+    todo = list(pending.values())
     print(f"[sweep] {len(todo)} run(s) submitted, {len(runs) - len(todo)} finished before", flush=True)
     failed: List[Run] = []
     done = 0
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
-        r, t0 = pending.pop(ready[0])
+        r = pending.pop(ready[0])
         done += 1
         try:
             out = ray.get(ready[0])
         except Exception as e:  # the worker died (killed, out of memory) or the task raised
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            first = first_line(e)
             failed.append(r)
             manifest.record(r.label, status="failed", error=first[:300])
             print(f"[sweep] {done}/{len(todo)} {r.label}: FAILED ({type(e).__name__}); log {r.log}", flush=True)
