@@ -84,6 +84,25 @@ def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished
     assert {d: (root / d / "final_model.zip").stat().st_mtime_ns for d in GRID_DIRS} == stamps
     assert (root / "evaluation-grid" / "episodes.csv").read_bytes() == csv
 
+    # the spec now asks more steps of one group: its runs continue from their checkpoints, the others stay
+    longer = {
+        **GRID,
+        "groups": [{**GRID["groups"][0], "grid": {"base": ["tuned"]}, "steps": 768}, {**GRID["groups"][0], "grid": {"base": ["paper"]}}],
+    }
+    spec = write_spec(tmp_path / "grid.yaml", root, **longer)
+    history = {d: len(json.loads((root / d / "evaluations.json").read_text())) for d in GRID_DIRS}
+    assert sweep_main([str(spec), "--dry-run"]) == 0
+    assert re.findall(r"^(\w+) +ppo-(\w+)/", capsys.readouterr().out, re.M) == [("extend", "tuned")] * 2 + [("finished", "paper")] * 2
+    assert sweep_main([str(spec), "--num-cpus", "2"]) == 0
+    for d in GRID_DIRS:
+        cfg = json.loads((root / d / "config.json").read_text())
+        grown = len(json.loads((root / d / "evaluations.json").read_text())) - history[d]
+        if d.startswith("ppo-tuned"):  # the same run, 256 steps longer: one more validation, two commands
+            assert cfg["final_num_timesteps"] >= 768 and grown == 1 and cfg["commands"][-1].endswith("--resume")
+        else:
+            assert cfg["final_num_timesteps"] < 768 and grown == 0
+            assert (root / d / "final_model.zip").stat().st_mtime_ns == stamps[d]
+
 
 def _free_port() -> int:
     with socket.socket() as s:

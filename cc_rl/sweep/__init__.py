@@ -37,7 +37,9 @@ env), ``residual`` (bool), ``residual_scale``, ``steps``, ``n_envs``, ``seeds`` 
 Each run is ``cc_rl.train.main`` (the code path of ``train.py``) in a Ray worker process of its own,
 writing ``<root>/<name>/<algo>/<scenario>_<residual|direct>_seed<k>/`` (the layout of train.py and
 ``cc_rl.learnability``) and its log beside it (``train_seed<k>.log``). A finished run
-(``final_model.zip``) is skipped; an interrupted one resumes from its newest checkpoint (decided when
+(``final_model.zip``) is skipped, unless the spec now asks more ``steps`` than it was trained for: it
+is then continued from its newest checkpoint to the new length (the same model, its replay buffer and
+its validation history; shown as ``extend`` by ``--dry-run``). An interrupted run resumes from its newest checkpoint (decided when
 its task starts, so a Ray retry resumes too; a folder left before the first checkpoint is moved aside
 as ``<run>.abandoned-<n>`` and the run starts afresh); a run whose
 worker dies is reported, the others go on, and the same command resumes it. ``<root>/sweep-<spec>.json``

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
 from cc_rl.cli import UserError, first_line
-from cc_rl.sweep.spec import Run
+from cc_rl.sweep.spec import Run, run_state
 
 
 def _parse_address(address: str) -> Tuple[str, int]:
@@ -65,24 +65,25 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
     return ray
 
 
-def _train_task(argv: List[str], run_dir: str, log: str) -> Dict[str, Any]:
-    """Ray task: one train.py run in this worker process, its output appended to ``log``. Whether to
-    resume is decided here, when the task starts (so a Ray retry of a run that died resumes it too):
-    from the newest checkpoint if there is one; a folder a run left before its first checkpoint is
-    set aside (``<run>.abandoned-<n>``) and the run starts afresh."""
+def _train_task(argv: List[str], run_dir: str, log: str, steps: int) -> Dict[str, Any]:
+    """Ray task: one train.py run of ``steps`` env steps in this worker process, its output appended to
+    ``log``. Whether to resume is decided here, when the task starts (so a Ray retry of a run that died
+    resumes it too): from the newest checkpoint if there is one (a finished run of fewer steps is
+    continued to ``steps``); a folder a run left before its first checkpoint is set aside
+    (``<run>.abandoned-<n>``) and the run starts afresh."""
     import ray
 
     import cc_rl.train
-    from cc_rl.checkpoints import checkpoints
 
     t0 = time.time()
     out: Dict[str, Any] = {"node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
     run = Path(run_dir)
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        if (run / "final_model.zip").is_file():
+        state = run_state(run, steps)
+        if state == "finished":
             return {**out, "rc": 0, "seconds": 0.0}
-        if checkpoints(run / "checkpoints"):
+        if state in ("interrupted", "extend"):
             argv = [*argv, "--resume"]
         elif run.exists():
             n = 1
@@ -152,10 +153,11 @@ def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) 
             manifest.record(r.label, status="finished", run_dir=str(r.run_dir))
             continue
         ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(
-            r.train_argv(resume=False), str(r.run_dir), str(r.log)
+            r.train_argv(resume=False), str(r.run_dir), str(r.log), int(r.keys["steps"])
         )
         pending[ref] = r
-        manifest.record(r.label, status="resuming" if st == "interrupted" else "submitted", run_dir=str(r.run_dir), log=str(r.log))
+        status = {"interrupted": "resuming", "extend": "extending"}.get(st, "submitted")
+        manifest.record(r.label, status=status, run_dir=str(r.run_dir), log=str(r.log))
     todo = list(pending.values())
     print(f"[sweep] {len(todo)} run(s) submitted, {len(runs) - len(todo)} finished before", flush=True)
     failed: List[Run] = []

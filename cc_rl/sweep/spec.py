@@ -5,9 +5,10 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
+import json
 import re
 from pathlib import Path
-from typing import Any, Dict, List, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 from cc_rl.cli import UserError
 
@@ -112,15 +113,37 @@ class Run:
         return argv
 
     def state(self) -> str:
-        """``finished`` (a final model), ``interrupted`` (a checkpoint to resume from), ``abandoned`` (a
-        folder left before its first checkpoint: set aside and started afresh) or ``new``."""
-        from cc_rl.checkpoints import checkpoints
+        """``finished`` (a final model of at least the spec's ``steps``), ``extend`` (a final model of
+        fewer steps than the spec now asks, and a checkpoint to continue from), ``interrupted`` (a
+        checkpoint to resume from), ``abandoned`` (a folder left before its first checkpoint: set aside
+        and started afresh) or ``new``."""
+        return run_state(self.run_dir, int(self.keys["steps"]))
 
-        if (self.run_dir / "final_model.zip").is_file():
-            return "finished"
-        if checkpoints(self.run_dir / "checkpoints"):
-            return "interrupted"
-        return "abandoned" if self.run_dir.exists() else "new"
+
+def trained_steps(run_dir: Path) -> Optional[int]:
+    """Env steps of the final model of a train.py run (``config.json``'s ``final_num_timesteps``); None
+    without a final model or a readable count."""
+    if not (run_dir / "final_model.zip").is_file():
+        return None
+    try:
+        cfg = json.loads((run_dir / "config.json").read_text())
+        return int(cfg.get("final_num_timesteps", cfg["n_timesteps"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def run_state(run_dir: Path, steps: int) -> str:
+    """:meth:`Run.state` of the run in ``run_dir`` asked for ``steps`` env steps."""
+    from cc_rl.checkpoints import checkpoints
+
+    has_checkpoint = bool(checkpoints(run_dir / "checkpoints"))
+    if (run_dir / "final_model.zip").is_file():
+        done = trained_steps(run_dir)
+        # a final model of unknown length, or one with nothing to continue from, stays as it is
+        return "extend" if done is not None and done < steps and has_checkpoint else "finished"
+    if has_checkpoint:
+        return "interrupted"
+    return "abandoned" if run_dir.exists() else "new"
 
 
 def _yaml_scalar(v: Any) -> str:
