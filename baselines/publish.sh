@@ -5,7 +5,7 @@
 #  2. the comparison v2 agents, trained to a plateau: residual PPO on `tuned`, 5 seeds x 10M steps;
 #     PPO-Lagrangian on the constrained task at cost limits of 2, 25 (OmniSafe's default) and 100 colliding
 #     steps per episode, 3 seeds x 2M steps each; residual SAC and TD3 (16 batched envs, one gradient step
-#     per 16 env steps), 3 seeds x 600k steps on each base -> baselines/comparison/ (reports),
+#     per 16 env steps), 3 seeds on each base, 600k steps (TD3) and 1.2M (SAC) -> baselines/comparison/ (reports),
 #     baselines/curves/ (learning curves, training cost), baselines/models/ (the validation-selected PPO
 #     models, which `python evaluate.py` evaluates by default) and baselines/models-constrained/ (PPO-Lagrangian);
 #  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
@@ -52,8 +52,16 @@ mkdir -p baselines/comparison
 for d in "$CMP"/*/; do
   cp "$d/report.json" "baselines/comparison/$(basename "$d").json"
 done
+# the ablations, each a sweep whose evaluation (the published test seeds) is the published table:
+# the best configuration trained per scenario, and direct control (PPO and SAC, behaviour-cloned from tuned)
+for s in per-scenario direct; do
+  "$PY" -m cc_rl.sweep "configs/sweeps/$s.yaml" --root "$CMP"
+  mkdir -p "baselines/comparison/$s"
+  cp "$CMP/evaluation-$s"/{aggregate.json,episodes.csv,results.md,summary.md} "baselines/comparison/$s/"
+done
 "$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" "$CMP/ppo-lag-residual-tuned-limit100" \
-    "$CMP/sac-residual-tuned" "$CMP/td3-residual-tuned" "$CMP/td3-residual-paper" --out baselines/curves
+    "$CMP/sac-residual-tuned" "$CMP/sac-residual-paper" "$CMP/td3-residual-tuned" "$CMP/td3-residual-paper" \
+    "$CMP/ppo-residual-tuned-paper-body" "$CMP/ppo-residual-tuned-transient" "$CMP/ppo-direct" "$CMP/sac-direct" --out baselines/curves
 
 rm -rf baselines/models baselines/models-constrained
 ship() {  # <run folder> <destination folder>

@@ -23,8 +23,16 @@ groups:
     steps: 2000000
     seeds: [0, 1, 2]
   - name: "{algo}-residual-{base}"      # off-policy agents: 16 batched envs, one gradient step per 16 env steps
-    grid: {algo: [sac, td3], base: [tuned, paper]}
+    grid: {algo: [td3], base: [tuned, paper]}
     steps: 600000
+    n_envs: 16
+    eval_freq: 100000
+    eval_episodes: 50
+    hyperparams: {gradient_steps: 1}
+    seeds: [0, 1, 2]
+  - name: "{algo}-residual-{base}"      # SAC: the same, twice as long (first trained to 600k, then continued)
+    grid: {algo: [sac], base: [tuned, paper]}
+    steps: 1200000
     n_envs: 16
     eval_freq: 100000
     eval_episodes: 50
