@@ -304,10 +304,11 @@ def bench_sb3(
     return rows
 
 
-# --------------------------------------------------------------------------------------- main
 def bench_mpc(name: str, n_decisions: int, scenario: str = "random") -> Dict[str, float]:
-    """Wall time of one decision of MPC policy ``name`` for one arm (ms: median, 95th percentile),
-    over ``n_decisions`` steps of consecutive ``scenario`` episodes (their resets not timed)."""
+    """Wall time of MPC policy ``name`` for one arm over ``n_decisions`` control steps of consecutive
+    ``scenario`` episodes (their resets not timed): ``median_ms``/``p95_ms`` of the steps that searched
+    a plan (the real-time bound: every ``replan_every``-th step searches, the others hold its action)
+    and ``mean_step_ms``, the mean over all steps (the compute per control step)."""
     import gymnasium as gym
 
     from cc_rl.policies import make_policy
@@ -316,19 +317,28 @@ def bench_mpc(name: str, n_decisions: int, scenario: str = "random") -> Dict[str
     obs, _ = env.reset(seed=0)
     pol = make_policy(name, env)
     pol.predict(obs, episode_start=np.array([True]))  # compiled on the first call
-    times, start, seed = [], True, 0
+    searches, steps, start, seed = [], [], True, 0
     for _ in range(n_decisions):
+        before = pol.searches
         t0 = time.perf_counter()
         a, _ = pol.predict(obs, episode_start=np.array([start]))
-        times.append(time.perf_counter() - t0)
+        dt = time.perf_counter() - t0
+        steps.append(dt)
+        if pol.searches > before:
+            searches.append(dt)
         obs, _, term, trunc, _ = env.step(a)
         start = bool(term or trunc)
         if start:
             seed += 1
             obs, _ = env.reset(seed=seed)
-    return {"median_ms": 1e3 * float(np.median(times)), "p95_ms": 1e3 * float(np.percentile(times, 95))}
+    return {
+        "median_ms": 1e3 * float(np.median(searches)),
+        "p95_ms": 1e3 * float(np.percentile(searches, 95)),
+        "mean_step_ms": 1e3 * float(np.mean(steps)),
+    }
 
 
+# --------------------------------------------------------------------------------------- main
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter timings, N <= 1024 (smoke test)")
@@ -460,13 +470,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     print()
     n_dec = 20 if args.tiny else 200 if args.quick else 1000
     print(
-        f"5. planner with a horizon (cc_rl.mpc): wall time of one decision for one arm, {n_dec} decisions, random "
-        "scenario, one core (real time at 40 Hz: < 25 ms)"
+        f"5. planner with a horizon (cc_rl.mpc): wall time of one search for one arm, over {n_dec} control steps of the "
+        "random scenario, one core (real time at 40 Hz: < 25 ms); per step: the mean over all steps (searches and holds)"
     )
     for name in ("mpc", "mpc-oracle"):
         m = bench_mpc(name, n_dec)
         ok = m["p95_ms"] < 25.0
-        print(f"   {name:11s} median {m['median_ms']:6.2f} ms, 95th percentile {m['p95_ms']:6.2f} ms  {'PASS' if ok else 'MISS'}")
+        print(
+            f"   {name:11s} search: median {m['median_ms']:6.2f} ms, 95th percentile {m['p95_ms']:6.2f} ms; "
+            f"per step {m['mean_step_ms']:6.2f} ms  {'PASS' if ok else 'MISS'}"
+        )
         results.append((f"{name} decision < 25 ms (95th percentile)", ok, f"{m['p95_ms']:.2f} ms (median {m['median_ms']:.2f} ms)"))
     print()
     print("targets")

@@ -7,7 +7,8 @@ The code of the top-level ``evaluate.py`` (a thin entry point over this module, 
     python evaluate.py --policy paper,tuned --scenario paper-body --episodes 200 --seed 0 --out results/x
     python evaluate.py --policy logs/sac/paper-body_residual_seed0/best_model.zip --scenario all
 
-``--policy``: a baseline name (``cc_rl.policies.BASELINES``) or the path of a model saved by
+``--policy``: a baseline name (``cc_rl.policies.BASELINES``; an MPC with other settings as
+``mpc:KEY=VALUE...``, e.g. ``mpc:horizon_steps=8:blocks=4``) or the path of a model saved by
 ``train.py`` (repeatable or comma list). A model runs on the env variant it was trained on (residual
 or direct, and its env kwargs), read from ``<model>.json`` or ``config.json`` beside it (or one folder
 up, for checkpoints). Baselines run on the direct env.
@@ -160,12 +161,20 @@ def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
                 raise UserError(f"--policy label {label!r} must be non-empty, without '|' or newlines")
         if n in BASELINES:
             specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
+        elif n.split(":", 1)[0] in ("mpc", "mpc-oracle"):  # an MPC with other settings, e.g. mpc:horizon_steps=8:blocks=4
+            from cc_rl.mpc import config_from_name
+
+            try:
+                config_from_name(n)
+            except ValueError as e:
+                raise UserError(str(e)) from None
+            specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
         elif n.endswith(".zip") or os.sep in n or "/" in n:
             specs.append(model_spec(n))
             if label is not None:
                 specs[-1].label = label
         else:
-            raise UserError(f"unknown policy {n!r}; valid: {list(BASELINES)} or a path to a model .zip saved by train.py")
+            raise UserError(f"unknown policy {n!r}; valid: {list(BASELINES)}, mpc:KEY=VALUE... or a path to a model .zip saved by train.py")
     labels = [s.label for s in specs]
     if len(set(labels)) != len(labels):
         raise UserError(f"duplicate policies in --policy: {labels}")
@@ -286,7 +295,7 @@ def evaluate(
     return rows, trajs
 
 
-def match_report(new_csv: Path, ref_csv: Path) -> Tuple[bool, str]:
+def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None) -> Tuple[bool, str]:
     """Compare two ``episodes.csv`` row by row (every field, as written): ``(equal, Markdown report)``."""
     import csv
 
@@ -299,7 +308,7 @@ def match_report(new_csv: Path, ref_csv: Path) -> Tuple[bool, str]:
     differ = [(k, [f for f in ref[k] if new[k].get(f) != ref[k][f]]) for k in sorted(set(new) & set(ref))]
     differ = [(k, fs) for k, fs in differ if fs]
     equal = not (missing or extra or differ)
-    lines = [f"# Match report: `{_display_path(new_csv)}` against `{_display_path(ref_csv)}`", ""]
+    lines = [f"# Match report: `{_display_path(new_name or new_csv)}` against `{_display_path(ref_csv)}`", ""]
     if equal:
         lines.append(f"MATCH: all {len(new)} episodes equal the reference, every field.")
     else:
@@ -690,7 +699,8 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
             write_side_by_side(staged.path(f"side_by_side_{sc}.gif"), [by_label["tuned"], best], sc, ep, args.seed, why)
         staged.finished("videos")
     if args.compare_to is not None:
-        equal, text = match_report(staged.path("episodes.csv"), args.compare_to)
+        # named where it will be once the staged folder is renamed, not where it is being written
+        equal, text = match_report(staged.path("episodes.csv"), args.compare_to, new_name=staged.out / "episodes.csv")
         _atomic_text(staged.path("match.md"), text)
         staged.finished("match.md")
         args.match_verdict = text.splitlines()[2]

@@ -218,9 +218,13 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
     report: Dict[str, Any] = {"base": _rates(base), "agents": {}}
     print(f"[learnability] base {args.base}: evaluated {len(seeds)} test episodes ({time.time() - t0:.0f} s)", flush=True)
     pooled: Dict[str, List[Dict[str, Any]]] = {"best": [], "final": []}
+    report["env_steps"] = {}  # per seed, what its final model was trained for (not --steps: --eval-only trains nothing)
     for r in runs:
         cfg_path = r.run_dir / "config.json"
-        ablation = json.loads(cfg_path.read_text()).get("hyperparams", {}).get("obs_ablation") if cfg_path.is_file() else None
+        cfg = json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
+        ablation = cfg.get("hyperparams", {}).get("obs_ablation")
+        if "final_num_timesteps" in cfg:
+            report["env_steps"][f"seed{r.seed}"] = int(cfg["final_num_timesteps"])
         if ablation is not None:  # the model was trained on the ablation's observation: test it on the same
             from cc_rl.ablation import RawObservation
 
@@ -268,8 +272,10 @@ def verdict(report: Dict[str, Any], which: str = "best") -> Dict[str, Any]:
 
 
 def print_report(args: argparse.Namespace, report: Dict[str, Any]) -> None:
+    trained = sorted(set(report.get("env_steps", {}).values()))
+    steps = "-".join(f"{n:,}" for n in (trained[:1] + trained[-1:] if len(trained) > 1 else trained)) or "?"
     print(
-        f"\nscenario {args.scenario}, base {args.base}, residual_scale {args.residual_scale}, {args.steps} env steps per seed, "
+        f"\nscenario {args.scenario}, base {args.base}, residual_scale {args.residual_scale}, {steps} env steps per seed, "
         f"{report['base']['episodes']} test episodes, 95 % bootstrap CIs"
     )
     print("| policy | success | collision | mean min clearance (mm) |\n|---|---|---|---|")

@@ -1,7 +1,8 @@
 """A planner with a horizon: sampling MPC (cross-entropy method) over tendon-speed sequences.
 
 The potential field reacts to where the obstacles are; this planner looks ``horizon_steps`` ahead
-(default 80 steps = 2 s) at where they will be. Every control step it searches the tendon-speed
+(default 80 steps = 2 s) at where they will be. Every ``replan_every`` control steps (default 2: it
+replans at 20 Hz and holds the plan's first action for the step between) it searches the tendon-speed
 sequence ``a_1..a_H`` in ``[-1, 1]^3`` (piecewise constant over ``blocks`` blocks) that minimises, on the
 nominal kinematic model ``q_{h+1} = clip(q_h + v_max dt a_h, q_min, q_max)``,
 
@@ -78,9 +79,13 @@ class MPCConfig:
     n_body: int = 11
     base_planner: str = "tuned"
     seed: int = 0
+    #: control steps between two searches (the plan's first action is held in between): 2 halves the
+    #: compute of a decision at the same success and collision rates as replanning every step (measured
+    #: on 40 test episodes per scenario of random, paper-body and transient; README "Speed")
+    replan_every: int = 2
 
     def __post_init__(self) -> None:
-        ints = ("horizon_steps", "blocks", "samples", "iterations", "elites", "n_body")
+        ints = ("horizon_steps", "blocks", "samples", "iterations", "elites", "n_body", "replan_every")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name in ints:
@@ -93,6 +98,32 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.horizon_steps ({self.horizon_steps}) must be a multiple of blocks ({self.blocks})")
         if self.elites > self.samples or self.n_body < 2:
             raise ValueError(f"MPCConfig needs elites <= samples and n_body >= 2, got {self.elites}, {self.samples}, {self.n_body}")
+        if self.replan_every > self.horizon_steps // self.blocks:
+            raise ValueError(
+                f"MPCConfig.replan_every ({self.replan_every}) must be at most one block, horizon_steps / blocks = "
+                f"{self.horizon_steps // self.blocks} steps (the held action is the plan's first block)"
+            )
+
+
+def config_from_name(name: str) -> Tuple[str, MPCConfig]:
+    """``(base, config)`` of an MPC policy name: ``mpc`` or ``mpc-oracle``, optionally followed by
+    ``:KEY=VALUE`` overrides of :class:`MPCConfig` fields, e.g. ``mpc:horizon_steps=8:blocks=4`` (a
+    0.2 s horizon). ValueError naming the bad part."""
+    base, *parts = name.split(":")
+    if base not in ("mpc", "mpc-oracle"):
+        raise ValueError(f"{name!r} is not an MPC policy name (mpc or mpc-oracle, then optional :KEY=VALUE)")
+    fields = {f.name: f for f in dataclasses.fields(MPCConfig)}
+    kw: Dict[str, Any] = {}
+    for part in parts:
+        key, eq, raw = part.partition("=")
+        if not eq or key not in fields or key == "seed":
+            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {[k for k in fields if k != 'seed']}")
+        kind = type(getattr(MPCConfig(), key))
+        try:
+            kw[key] = raw if kind is str else int(raw) if kind is int else float(raw)
+        except ValueError:
+            raise ValueError(f"{name!r}: {key} must be {kind.__name__}, got {raw!r}") from None
+    return base, MPCConfig(**kw)
 
 
 # rollout parameters, packed for the kernel
@@ -241,6 +272,8 @@ class MPCPolicy:
         self._field_planner = base_planner_config(config.base_planner)  # the potential field whose action is always a candidate
         self._plans: List[Optional[np.ndarray]] = []
         self._rngs: List[Optional[np.random.Generator]] = []
+        self._held = np.zeros(0, dtype=np.int64)  # per row: steps the current plan's first action has been applied
+        self.searches = 0  #: plans searched so far (one per row and replan; the other steps hold)
         c = config
         self._rp = np.zeros(_N_R)
         self._rp[[_R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_VBODY]] = (
@@ -315,50 +348,63 @@ class MPCPolicy:
         if len(self._plans) < n:
             self._plans += [None] * (n - len(self._plans))
             self._rngs += [None] * (n - len(self._rngs))
+            self._held = np.concatenate([self._held, np.zeros(n - len(self._held), dtype=np.int64)])
         starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n)
         if self.privileged and n > len(self.envs):
             raise ValueError(f"mpc-oracle got {n} observations but controls {len(self.envs)} env(s)")
-        dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
+        H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
+        acts = np.empty((n, 3), dtype=np.float32)
+        # a row replans at its episode's start and every replan_every steps; in between it holds the
+        # first action of its plan (the plan's first block lasts H / blocks >= replan_every steps)
+        held = self._held[:n]
+        hold = ~starts & (held < c.replan_every) & np.array([p is not None for p in self._plans[:n]])
+        for i in np.flatnonzero(hold):
+            acts[i] = self._plans[i][0]  # type: ignore[index]  # not None: checked in hold
+        held[hold] += 1
+        rows = np.flatnonzero(~hold)
+        if len(rows) == 0:
+            return (acts[0] if single else acts), None
+        held[rows] = 1
+        dec = decode_observation(o[rows], self.arm, self.max_obstacles, self.residual)
         # the field's action on the same decoded estimate (cc_rl.policies.PlannerPolicy on these rows)
         field = normalized_action(
             dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm
         ).astype(np.float64)
-        H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
         steps = (np.arange(1, H + 1) * dt)[:, None, None]
-        acts = np.empty((n, 3), dtype=np.float32)
-        for i in range(n):
+        for r, i in enumerate(rows):
             if starts[i] or self._rngs[i] is None:
                 self._plans[i] = None
                 self._rngs[i] = np.random.default_rng([c.seed, zlib.crc32(np.ascontiguousarray(o[i]).tobytes())])
-            present = dec["obstacle_present"][i]
-            radius = dec["obstacle_radius"][i].copy()
+            present = dec["obstacle_present"][r]
+            radius = dec["obstacle_radius"][r].copy()
             if self.privileged:
                 st = privileged_state(self.envs[i])
                 q, d, scale = st["q_true"], st["tendon_distance_m"], st["length_scale"]
                 path = st["obstacle_path"]
-                rows = np.minimum(st["step"] + np.arange(1, H + 1), len(path) - 1)
-                opath = np.ascontiguousarray(path[rows].reshape(H, -1, 3)[:, : self.max_obstacles])
+                ahead = np.minimum(st["step"] + np.arange(1, H + 1), len(path) - 1)
+                opath = np.ascontiguousarray(path[ahead].reshape(H, -1, 3)[:, : self.max_obstacles])
                 margin = c.margin_m
             else:
-                q, d, scale = dec["q_hat"][i], self.arm.tendon_distance_m, 1.0
-                opath = np.ascontiguousarray(dec["obstacle_pos"][i][None] + steps * dec["obstacle_vel"][i][None])
-                margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][i], d)
+                q, d, scale = dec["q_hat"][r], self.arm.tendon_distance_m, 1.0
+                opath = np.ascontiguousarray(dec["obstacle_pos"][r][None] + steps * dec["obstacle_vel"][r][None])
+                margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][r], d)
             rng_i = self._rngs[i]
             assert rng_i is not None  # drawn above at the episode's start
             # warm start: the last plan as it was (receding horizon; its blocks stay H / B steps long)
             best = self.plan(
                 np.ascontiguousarray(q, dtype=np.float64),
-                np.ascontiguousarray(dec["goal"][i]),
+                np.ascontiguousarray(dec["goal"][r]),
                 opath,
                 radius,
                 present,
                 d,
                 scale,
                 margin,
-                field[i],
+                field[r],
                 self._plans[i],
                 rng_i,
             )
             self._plans[i] = best
+            self.searches += 1
             acts[i] = best[0]
         return (acts[0] if single else acts), None

@@ -25,6 +25,8 @@ zero        no          all-zero action (the arm stays put): a floor for the met
 ==========  ==========  ==========================================================================
 
 ``make_policy(name, env=None)`` builds one; unknown names raise ``ValueError`` listing valid names.
+An MPC with other settings is ``mpc`` or ``mpc-oracle`` followed by ``:KEY=VALUE`` overrides of
+:class:`cc_rl.mpc.MPCConfig` (``mpc:horizon_steps=8:blocks=4``: a 0.2 s horizon).
 The MPCs keep a warm start per batch row: give ``predict`` SB3's ``episode_start`` flags (as
 :func:`cc_rl.rollout.run_episodes` does).
 ``python -m cc_rl.policies tune ...`` reruns the search and rewrites the YAML.
@@ -188,8 +190,13 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
     ``envs`` (optional): the batch of envs an oracle controls row by row (defaults to ``[env]``).
     Without an env the defaults (ArmConfig(), 3 PSPs, 1 obstacle slot) are assumed.
     """
+    label, mpc_config = name, None
+    if name.split(":", 1)[0] in ("mpc", "mpc-oracle") and ":" in name:  # an MPC with other settings
+        from cc_rl.mpc import config_from_name
+
+        name, mpc_config = config_from_name(name)
     if name not in BASELINES:
-        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)}")
+        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)} (MPCs also as mpc:KEY=VALUE...)")
     if env is not None:
         info = env_info(env)
         arm, k, dim, residual = info.arm, info.max_obstacles, info.obs_dim, info.residual
@@ -203,13 +210,13 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
     if name == "mpc":
         from cc_rl.mpc import MPCConfig, MPCPolicy
 
-        return MPCPolicy(MPCConfig(), arm, k, residual)
+        return MPCPolicy(mpc_config or MPCConfig(), arm, k, residual, name=label)
     if env is None and not envs:
         raise ValueError(f"policy {name!r} is privileged and needs the env it controls: make_policy({name!r}, env)")
     if name == "mpc-oracle":
         from cc_rl.mpc import MPCConfig, MPCPolicy
 
-        return MPCPolicy(MPCConfig(), arm, k, residual, privileged=True, envs=list(envs) if envs else [env])
+        return MPCPolicy(mpc_config or MPCConfig(), arm, k, residual, privileged=True, envs=list(envs) if envs else [env], name=label)
     return OraclePolicy(list(envs) if envs else [env], PlannerConfig(), arm, k, residual, name)
 
 

@@ -112,6 +112,7 @@ def test_cli_bad_inputs_one_line(tmp_path):
     bad = _bad_models(tmp_path)
     cases = [
         (["--policy", "nope"], "unknown policy"),
+        (["--policy", "mpc:horizon_steps=12"], "multiple of blocks"),
         (["--scenario", "moon", "--policy", "paper"], "unknown scenario"),
         (["--policy", str(tmp_path / "missing.zip")], "not found"),
         (["--policy", str(bad["nometa"]), "--scenario", "paper-tip"], "no metadata"),
@@ -233,6 +234,7 @@ def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixtu
     assert r.stdout.strip().splitlines()[-1].startswith("DIFFERENT: 1 of 4 shared episodes differ")
     report = (tmp_path / "third" / "match.md").read_text()
     assert f"| {rows[3]['policy']} | paper-tip | 1 |" in report and "min_clearance_m 0.5 -> " in report
+    assert report.splitlines()[0].startswith("# Match report: `") and "third/episodes.csv` against" in report  # not .incomplete/
 
     agg = json.loads((tmp_path / "third" / "aggregate.json").read_text())["rliable"]
     agent = next(g for g in agg if g.startswith("ppo-residual"))

@@ -76,6 +76,11 @@ def test_tiny_run_trains_evaluates_and_reports(tmp_path):
     assert (tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "best_model.zip").is_file()
     again = _cli("--root", str(tmp_path), "--name", "tiny", "--steps", "1024", "--seeds", "0", "--n-envs", "8", "--episodes", "4")
     assert again.returncode == 0 and "finished run found, not retrained" in again.stdout
+    # --eval-only reports what the models were trained for, whatever --steps says
+    only = _cli("--root", str(tmp_path), "--name", "tiny", "--seeds", "0", "--n-envs", "8", "--episodes", "4", "--eval-only")
+    trained = json.loads((tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "config.json").read_text())["final_num_timesteps"]
+    assert only.returncode == 0 and f", {trained:,} env steps per seed," in only.stdout, only.stdout
+    assert json.loads((tmp_path / "tiny" / "report.json").read_text())["env_steps"] == {"seed0": trained}
 
 
 @pytest.mark.parametrize(

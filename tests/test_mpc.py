@@ -1,5 +1,7 @@
 """The sampling MPC (cc_rl.mpc): its rollout cost against numpy, its margin, a dodge, its privileged path."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -8,7 +10,7 @@ import cc_rl
 from cc_rl import kinematics, mpc
 from cc_rl.config import ArmConfig
 from cc_rl.obstacles import polyline_distance
-from cc_rl.policies import make_policy
+from cc_rl.policies import env_info, make_policy
 from cc_rl.scenarios import EpisodeSpec, avoidance_certificate
 
 ARM = ArmConfig()
@@ -174,11 +176,45 @@ def test_the_same_episode_gets_the_same_actions_in_any_batch():
 
 
 @pytest.mark.parametrize(
-    "field, value", [("samples", 0), ("elites", 200), ("horizon_steps", 50), ("margin_m", -0.1), ("near_weight", float("nan"))]
+    "field, value",
+    [
+        ("samples", 0),
+        ("elites", 200),
+        ("horizon_steps", 50),
+        ("margin_m", -0.1),
+        ("near_weight", float("nan")),
+        ("replan_every", 0),
+        ("replan_every", 11),  # longer than one block (80 / 8 steps): the held action would outlive its block
+    ],
 )
 def test_bad_mpc_settings_are_refused(field, value):
     with pytest.raises(ValueError, match="MPCConfig"):
         mpc.MPCConfig(**{field: value})
+
+
+def test_between_replans_the_mpc_holds_its_first_action_and_an_episode_start_replans(monkeypatch):
+    env = gym.make(cc_rl.ENV_ID, scenario="random")
+    obs, _ = env.reset(seed=3)
+    k = env_info(env).max_obstacles
+    pol = mpc.MPCPolicy(dataclasses.replace(mpc.MPCConfig(), replan_every=3), ARM, k)
+    every_step = mpc.MPCPolicy(dataclasses.replace(mpc.MPCConfig(), replan_every=1), ARM, k)
+    planned = []
+    plan = pol.plan
+    monkeypatch.setattr(pol, "plan", lambda *a: planned.append(len(acts)) or plan(*a))
+    acts, start = [], True
+    for t in range(8):
+        if t == 4:  # a new episode in the middle of a hold: its first action is planned afresh
+            obs, _ = env.reset(seed=4)
+            start = True
+        a = pol.predict(obs, episode_start=np.array([start]))[0]
+        if start:
+            np.testing.assert_array_equal(a, every_step.predict(obs, episode_start=np.array([True]))[0])
+        acts.append(a)
+        start = False
+        obs, *_ = env.step(a)
+    assert planned == [0, 3, 4, 7] and pol.searches == 4
+    for held, planned_at in ((1, 0), (2, 0), (5, 4), (6, 4)):
+        np.testing.assert_array_equal(acts[held], acts[planned_at])
 
 
 def test_the_mpc_is_a_direct_controller():
@@ -215,3 +251,23 @@ def test_skipping_far_clearances_changes_no_cost_and_the_body_bound_holds(d_fact
         mpc.rollout_costs(*args, lazy, a)
         mpc.rollout_costs(*args, eager, b)
         np.testing.assert_array_equal(a, b)
+
+
+def test_an_mpc_with_other_settings_is_named_by_its_overrides():
+    env = gym.make(cc_rl.ENV_ID, scenario="random")
+    p = make_policy("mpc:horizon_steps=8:blocks=4:margin_m=0.006", env)
+    assert (p.config.horizon_steps, p.config.blocks, p.config.margin_m, p.name) == (
+        8,
+        4,
+        0.006,
+        "mpc:horizon_steps=8:blocks=4:margin_m=0.006",
+    )
+    assert p.config.samples == mpc.MPCConfig().samples and not p.privileged
+    assert make_policy("mpc-oracle:samples=32", env).privileged
+    for bad, why in (
+        ("mpc:horizon=8", "not KEY=VALUE"),
+        ("mpc:blocks=four", "blocks must be int"),
+        ("mpc:horizon_steps=12", "multiple of blocks"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            make_policy(bad, env)
