@@ -32,7 +32,9 @@ policy          privileged   state, model and obstacle prediction
 
 Both are stateful (the warm start): pass ``episode_start`` to ``predict`` as SB3's evaluators do for
 recurrent policies (:func:`cc_rl.rollout.run_episodes` does); an episode start also reseeds the row's
-sampler from the first observation, so the same episode gets the same actions in any batch.
+sampler from the first observation, so the same episode gets the same actions in any batch. Without
+``episode_start`` a row cannot tell a new episode from its last one, so it searches every step (a
+held action would cross into the next episode; a warning says so once).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 import zlib
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -79,29 +82,40 @@ class MPCConfig:
     n_body: int = 11
     base_planner: str = "tuned"
     seed: int = 0
-    #: control steps between two searches (the plan's first action is held in between): 2 halves the
-    #: compute of a decision at the same success and collision rates as replanning every step (measured
-    #: on 40 test episodes per scenario of random, paper-body and transient; README "Speed")
-    replan_every: int = 2
+    #: control steps between two searches (the plan's first action is held in between, so at most one
+    #: block); None: 2, or 1 where a block is a single step. 2 halves the compute per control step; on
+    #: the published test episodes it cost the 2 s MPC 0.08 of success on random and 0.04 on transient
+    #: (README, the horizon table; ``mpc:replan_every=1`` searches every step)
+    replan_every: Optional[int] = None
 
     def __post_init__(self) -> None:
+        if self.replan_every is None:
+            object.__setattr__(self, "replan_every", min(2, max(1, self.horizon_steps // max(1, self.blocks))))
         ints = ("horizon_steps", "blocks", "samples", "iterations", "elites", "n_body", "replan_every")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name in ints:
                 if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                     raise ValueError(f"MPCConfig.{f.name} must be an int >= 1, got {v!r}")
-            elif f.name not in ("base_planner", "seed"):
+            elif f.name == "seed":
+                if isinstance(v, bool) or not isinstance(v, int):
+                    raise ValueError(f"MPCConfig.seed must be an int, got {v!r}")
+            elif f.name != "base_planner":
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                     raise ValueError(f"MPCConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        try:
+            base_planner_config(self.base_planner)
+        except ValueError as e:
+            raise ValueError(f"MPCConfig.base_planner: {e}") from None
         if self.horizon_steps % self.blocks:
             raise ValueError(f"MPCConfig.horizon_steps ({self.horizon_steps}) must be a multiple of blocks ({self.blocks})")
         if self.elites > self.samples or self.n_body < 2:
             raise ValueError(f"MPCConfig needs elites <= samples and n_body >= 2, got {self.elites}, {self.samples}, {self.n_body}")
-        if self.replan_every > self.horizon_steps // self.blocks:
+        if self.replan_every > self.horizon_steps // self.blocks:  # type: ignore[operator]  # an int: set above
             raise ValueError(
                 f"MPCConfig.replan_every ({self.replan_every}) must be at most one block, horizon_steps / blocks = "
-                f"{self.horizon_steps // self.blocks} steps (the held action is the plan's first block)"
+                f"{self.horizon_steps // self.blocks} steps (the held action is the plan's first block): "
+                "lower replan_every or use fewer blocks"
             )
 
 
@@ -112,18 +126,23 @@ def config_from_name(name: str) -> Tuple[str, MPCConfig]:
     base, *parts = name.split(":")
     if base not in ("mpc", "mpc-oracle"):
         raise ValueError(f"{name!r} is not an MPC policy name (mpc or mpc-oracle, then optional :KEY=VALUE)")
-    fields = {f.name: f for f in dataclasses.fields(MPCConfig)}
+    fields = [f.name for f in dataclasses.fields(MPCConfig)]
     kw: Dict[str, Any] = {}
     for part in parts:
         key, eq, raw = part.partition("=")
-        if not eq or key not in fields or key == "seed":
-            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {[k for k in fields if k != 'seed']}")
+        if not eq or key not in fields:
+            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {fields}")
+        if key in kw:
+            raise ValueError(f"{name!r}: {key} is given twice")
         kind = type(getattr(MPCConfig(), key))
         try:
             kw[key] = raw if kind is str else int(raw) if kind is int else float(raw)
         except ValueError:
             raise ValueError(f"{name!r}: {key} must be {kind.__name__}, got {raw!r}") from None
-    return base, MPCConfig(**kw)
+    try:
+        return base, MPCConfig(**kw)
+    except ValueError as e:
+        raise ValueError(f"{name!r}: {e}") from None
 
 
 # rollout parameters, packed for the kernel
@@ -274,6 +293,7 @@ class MPCPolicy:
         self._rngs: List[Optional[np.random.Generator]] = []
         self._held = np.zeros(0, dtype=np.int64)  # per row: steps the current plan's first action has been applied
         self.searches = 0  #: plans searched so far (one per row and replan; the other steps hold)
+        self._warned_no_starts = False
         c = config
         self._rp = np.zeros(_N_R)
         self._rp[[_R_QMIN, _R_QMAX, _R_STEP, _R_BODY, _R_NBODY, _R_VBODY]] = (
@@ -350,6 +370,15 @@ class MPCPolicy:
             self._rngs += [None] * (n - len(self._rngs))
             self._held = np.concatenate([self._held, np.zeros(n - len(self._held), dtype=np.int64)])
         starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n)
+        c_every = int(self.config.replan_every)  # type: ignore[arg-type]  # an int after __post_init__
+        if episode_start is None and c_every > 1 and not self._warned_no_starts:
+            warnings.warn(
+                f"{self.name}.predict without episode_start cannot tell a new episode from the last one: it searches "
+                "every step (pass episode_start, as SB3's evaluate_policy and cc_rl.rollout do, to replan every "
+                f"{c_every} steps)",
+                stacklevel=2,
+            )
+            self._warned_no_starts = True
         if self.privileged and n > len(self.envs):
             raise ValueError(f"mpc-oracle got {n} observations but controls {len(self.envs)} env(s)")
         H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
@@ -357,7 +386,8 @@ class MPCPolicy:
         # a row replans at its episode's start and every replan_every steps; in between it holds the
         # first action of its plan (the plan's first block lasts H / blocks >= replan_every steps)
         held = self._held[:n]
-        hold = ~starts & (held < c.replan_every) & np.array([p is not None for p in self._plans[:n]])
+        every = 1 if episode_start is None else c_every  # without episode starts, a held action could cross episodes
+        hold = ~starts & (held < every) & np.array([p is not None for p in self._plans[:n]])
         for i in np.flatnonzero(hold):
             acts[i] = self._plans[i][0]  # type: ignore[index]  # not None: checked in hold
         held[hold] += 1

@@ -185,6 +185,8 @@ def test_the_same_episode_gets_the_same_actions_in_any_batch():
         ("near_weight", float("nan")),
         ("replan_every", 0),
         ("replan_every", 11),  # longer than one block (80 / 8 steps): the held action would outlive its block
+        ("base_planner", "nope"),
+        ("seed", 0.5),
     ],
 )
 def test_bad_mpc_settings_are_refused(field, value):
@@ -264,10 +266,27 @@ def test_an_mpc_with_other_settings_is_named_by_its_overrides():
     )
     assert p.config.samples == mpc.MPCConfig().samples and not p.privileged
     assert make_policy("mpc-oracle:samples=32", env).privileged
+    assert make_policy("mpc:seed=7", env).config.seed == 7
+    # a block of one step cannot hold an action for two: the default then searches every step
+    assert make_policy("mpc:horizon_steps=8", env).config.replan_every == 1 and mpc.MPCConfig().replan_every == 2
     for bad, why in (
         ("mpc:horizon=8", "not KEY=VALUE"),
         ("mpc:blocks=four", "blocks must be int"),
         ("mpc:horizon_steps=12", "multiple of blocks"),
+        ("mpc:horizon_steps=8:replan_every=2", "lower replan_every or use fewer blocks"),
+        ("mpc:blocks=4:blocks=8", "blocks is given twice"),
+        ("mpc:base_planner=nope", "base_planner"),
     ):
-        with pytest.raises(ValueError, match=why):
+        with pytest.raises(ValueError, match=why) as e:
             make_policy(bad, env)
+        assert str(e.value).startswith(repr(bad))  # the message names the policy it is about
+
+
+def test_without_episode_starts_the_mpc_searches_every_step_and_says_so_once():
+    env = gym.make(cc_rl.ENV_ID, scenario="random")
+    obs, _ = env.reset(seed=5)
+    pol = make_policy("mpc", env)
+    with pytest.warns(UserWarning, match="without episode_start") as record:
+        for _ in range(4):
+            obs, *_ = env.step(pol.predict(obs)[0])
+    assert pol.searches == 4 and len(record) == 1

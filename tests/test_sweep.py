@@ -92,7 +92,9 @@ def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished
     spec = write_spec(tmp_path / "grid.yaml", root, **longer)
     history = {d: len(json.loads((root / d / "evaluations.json").read_text())) for d in GRID_DIRS}
     assert sweep_main([str(spec), "--dry-run"]) == 0
-    assert re.findall(r"^(\w+) +ppo-(\w+)/", capsys.readouterr().out, re.M) == [("extend", "tuned")] * 2 + [("finished", "paper")] * 2
+    out = capsys.readouterr().out
+    assert re.findall(r"^(\w+)[^\n]*? ppo-(\w+)/", out, re.M) == [("extend", "tuned")] * 2 + [("finished", "paper")] * 2
+    assert out.count("extend 512 -> 768 ") == 2
     assert sweep_main([str(spec), "--num-cpus", "2"]) == 0
     for d in GRID_DIRS:
         cfg = json.loads((root / d / "config.json").read_text())
@@ -102,6 +104,34 @@ def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished
         else:
             assert cfg["final_num_timesteps"] < 768 and grown == 0
             assert (root / d / "final_model.zip").stat().st_mtime_ns == stamps[d]
+
+
+def test_the_state_of_a_run_folder_decides_what_the_sweep_does_with_it(tmp_path):
+    from cc_rl.sweep.spec import run_state
+
+    def run(name, config=None, final=False, saved=()):
+        d = tmp_path / name
+        (d / "checkpoints").mkdir(parents=True)
+        if config is not None:
+            (d / "config.json").write_text(config if isinstance(config, str) else json.dumps(config))
+        if final:
+            (d / "final_model.zip").write_bytes(b"PK")
+        for n in saved:
+            (d / "checkpoints" / f"rl_model_{n}_steps.zip").write_bytes(b"PK")
+        return d
+
+    trained = {"n_timesteps": 600, "final_num_timesteps": 608}
+    assert run_state(tmp_path / "nothing", 600) == "new"
+    assert run_state(run("empty"), 600) == "abandoned"
+    assert run_state(run("cut", trained, saved=[300]), 600) == "interrupted"
+    done = run("done", trained, final=True, saved=[500, 608])
+    assert [run_state(done, n) for n in (600, 608, 1200)] == ["finished", "finished", "extend"]
+    # a longer run that cannot be continued from its final model's length is left alone, and named so
+    assert run_state(run("older", trained, final=True, saved=[300]), 1200) == "short"
+    assert run_state(run("none", trained, final=True), 1200) == "short"
+    for i, bad in enumerate(("[]", "null", "{not json", {"final_num_timesteps": "many"})):
+        assert run_state(run(f"bad{i}", bad, final=True, saved=[600]), 1200) == "short"
+    assert run_state(run("only-final", {"final_num_timesteps": 608}, final=True, saved=[608]), 1200) == "extend"
 
 
 def _free_port() -> int:

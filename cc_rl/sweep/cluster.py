@@ -81,7 +81,7 @@ def _train_task(argv: List[str], run_dir: str, log: str, steps: int) -> Dict[str
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
         state = run_state(run, steps)
-        if state == "finished":
+        if state in ("finished", "short"):
             return {**out, "rc": 0, "seconds": 0.0}
         if state in ("interrupted", "extend"):
             argv = [*argv, "--resume"]
@@ -151,6 +151,14 @@ def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) 
         if st == "finished":
             print(f"[sweep] {r.label}: finished, skipped", flush=True)
             manifest.record(r.label, status="finished", run_dir=str(r.run_dir))
+            continue
+        if st == "short":  # a final model shorter than the spec asks, with nothing to continue it from
+            print(
+                f"[sweep] {r.label}: {r.describe()} env steps, but no checkpoint at its final model's length to continue "
+                "from: left as it is (move the folder aside to train it afresh)",
+                flush=True,
+            )
+            manifest.record(r.label, status="short", run_dir=str(r.run_dir))
             continue
         ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(
             r.train_argv(resume=False), str(r.run_dir), str(r.log), int(r.keys["steps"])

@@ -53,7 +53,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         evaluation_argv(spec, runs, outputs(root, spec_path)["evaluation"])  # its errors now, not after hours of training
     if args.dry_run:
         for r in runs:
-            print(f"{r.state():11s} {r.label}")
+            print(f"{r.describe():11s} {r.label}")
         return 0
     from cc_rl.cli import check_writable
 

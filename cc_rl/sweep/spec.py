@@ -114,10 +114,20 @@ class Run:
 
     def state(self) -> str:
         """``finished`` (a final model of at least the spec's ``steps``), ``extend`` (a final model of
-        fewer steps than the spec now asks, and a checkpoint to continue from), ``interrupted`` (a
-        checkpoint to resume from), ``abandoned`` (a folder left before its first checkpoint: set aside
-        and started afresh) or ``new``."""
+        fewer steps than the spec now asks, continued from its newest checkpoint), ``short`` (a final
+        model of fewer steps, or of an unknown count, that cannot be continued: no checkpoint at its
+        length; left as it is, and said so), ``interrupted`` (a checkpoint to resume from),
+        ``abandoned`` (a folder left before its first checkpoint: set aside and started afresh) or
+        ``new``."""
         return run_state(self.run_dir, int(self.keys["steps"]))
+
+    def describe(self) -> str:
+        """The state, with the steps trained and asked where they differ (``extend 600000 -> 1200000``)."""
+        st = self.state()
+        if st in ("extend", "short"):
+            done = trained_steps(self.run_dir)
+            return f"{st} {'?' if done is None else done} -> {self.keys['steps']}"
+        return st
 
 
 def trained_steps(run_dir: Path) -> Optional[int]:
@@ -127,8 +137,8 @@ def trained_steps(run_dir: Path) -> Optional[int]:
         return None
     try:
         cfg = json.loads((run_dir / "config.json").read_text())
-        return int(cfg.get("final_num_timesteps", cfg["n_timesteps"]))
-    except (OSError, ValueError, KeyError, TypeError):
+        return int(cfg["final_num_timesteps"] if "final_num_timesteps" in cfg else cfg["n_timesteps"])
+    except (OSError, ValueError, KeyError, TypeError):  # unreadable, not a mapping, no count
         return None
 
 
@@ -136,12 +146,14 @@ def run_state(run_dir: Path, steps: int) -> str:
     """:meth:`Run.state` of the run in ``run_dir`` asked for ``steps`` env steps."""
     from cc_rl.checkpoints import checkpoints
 
-    has_checkpoint = bool(checkpoints(run_dir / "checkpoints"))
+    saved = [n for n, _ in checkpoints(run_dir / "checkpoints")]
     if (run_dir / "final_model.zip").is_file():
         done = trained_steps(run_dir)
-        # a final model of unknown length, or one with nothing to continue from, stays as it is
-        return "extend" if done is not None and done < steps and has_checkpoint else "finished"
-    if has_checkpoint:
+        if done is not None and done >= steps:
+            return "finished"
+        # continued only from a checkpoint at the final model's length: an older one would throw steps away
+        return "extend" if done is not None and saved and max(saved) >= done else "short"
+    if saved:
         return "interrupted"
     return "abandoned" if run_dir.exists() else "new"
 
