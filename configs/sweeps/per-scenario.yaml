@@ -3,7 +3,7 @@
 #   python -m cc_rl.sweep configs/sweeps/per-scenario.yaml --root runs/comparison
 # Its evaluation uses the published table's test seeds (evaluate.py --seed 0), so each row compares
 # directly with the random-trained agents' rows in baselines/results/.
-description: residual PPO on tuned, trained per scenario (paper-body, transient), 3 seeds x 2M steps
+description: residual PPO on tuned, trained per scenario (paper-body, transient), 3 seeds x 4M steps (2M, then continued)
 root: runs/comparison
 defaults:
   algo: ppo
@@ -14,7 +14,7 @@ defaults:
 groups:
   - name: "ppo-residual-tuned-{scenario}"
     grid: {scenario: [paper-body, transient]}
-    steps: 2000000
+    steps: 4000000                      # first 2M; the validation curves were still rising, so continued
     seeds: [0, 1, 2]
 evaluation:
   scenarios: [paper-body, transient]
