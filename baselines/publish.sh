@@ -60,8 +60,9 @@ for s in per-scenario direct; do
   cp "$CMP/evaluation-$s"/{aggregate.json,episodes.csv,results.md,summary.md} "baselines/comparison/$s/"
 done
 "$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned" "$CMP/ppo-lag-residual-tuned-limit2" "$CMP/ppo-lag-residual-tuned-limit25" "$CMP/ppo-lag-residual-tuned-limit100" \
-    "$CMP/sac-residual-tuned" "$CMP/sac-residual-paper" "$CMP/td3-residual-tuned" "$CMP/td3-residual-paper" \
-    "$CMP/ppo-residual-tuned-paper-body" "$CMP/ppo-residual-tuned-transient" "$CMP/ppo-direct" "$CMP/sac-direct" --out baselines/curves
+    "$CMP/sac-residual-tuned" "$CMP/sac-residual-paper" "$CMP/td3-residual-tuned" "$CMP/td3-residual-paper" --out baselines/curves
+"$PY" -m cc_rl.curves "$CMP/ppo-residual-tuned-paper-body" "$CMP/ppo-residual-tuned-transient" "$CMP/ppo-direct" "$CMP/sac-direct" \
+    --out baselines/curves/ablations
 
 rm -rf baselines/models baselines/models-constrained
 ship() {  # <run folder> <destination folder>

@@ -93,19 +93,28 @@ def plot_curves(confs: Sequence[Dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
+    cmap = plt.get_cmap("tab10" if len(confs) <= 10 else "tab20")
+    budgets = [max(int(r["steps"][-1]) for r in c["runs"]) for c in confs]
     for i, c in enumerate(confs):
-        colour = plt.get_cmap("tab10")(i % 10)
+        colour = cmap(i % cmap.N)
         for ax, key in zip(axes, ("success", "collision")):
             m = mean_curve(c["runs"], key)
             x = m["steps"] / 1e6
             ax.plot(x, m["mean"], color=colour, label=f"{c['name']} ({len(c['runs'])} seeds)")
             ax.fill_between(x, m["lo"], m["hi"], color=colour, alpha=0.2, lw=0)
+    log_x = max(budgets) > 4 * min(budgets)  # budgets this far apart: short runs would be squeezed to the left
     for ax, what in zip(axes, ("validation success rate", "validation collision rate")):
-        ax.set(xlabel="env steps (millions)", ylabel=what, ylim=(0, 1))
+        ax.set(xlabel="env steps (millions" + (", log scale)" if log_x else ")"), ylabel=what, ylim=(0, 1))
+        if log_x:
+            ax.set_xscale("log")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="lower right")
+    handles, labels = axes[0].get_legend_handles_labels()
+    ncol = min(4, len(confs))
+    rows = -(-len(confs) // ncol)
+    fig.set_size_inches(10, 3.8 + 0.25 * rows)
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7, frameon=False)  # below: the curves stay visible
     fig.suptitle("learning curves: mean over seeds, shaded lowest to highest seed", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.06 * rows, 1, 1))
     write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
 
