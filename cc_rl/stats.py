@@ -20,8 +20,9 @@ a coarse rate; the mean is the rate itself.
 
 from __future__ import annotations
 
+import contextlib
 import re
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -48,6 +49,21 @@ def score_matrix(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scena
     if m.ndim != 2 or m.shape[1] == 0:
         raise ValueError(f"no episodes of {list(labels)} on {scenario}")
     return m
+
+
+@contextlib.contextmanager
+def _global_numpy_seed(seed: int) -> Iterator[None]:
+    """numpy's global generator seeded with ``seed`` inside, the caller's state restored after.
+
+    rliable 1.2's stratified bootstraps draw their indices from ``np.random`` itself and ignore the
+    ``random_state`` they are given, so without this their CIs change with whatever used numpy's
+    global generator before (measured: a tuned-planner CI moved by 0.01 between two runs)."""
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(saved)
 
 
 def _ci(point: float, interval: np.ndarray) -> Dict[str, float]:
@@ -106,18 +122,25 @@ def _summary(
             for ki, score in enumerate(SCORES):
                 m = score_matrix(rows, labs, sc, score)
                 cell["episodes"] = int(m.shape[1])
-                rs = np.random.RandomState(seed + 1000 * gi + 10 * si + ki)
-                point, interval = rly.get_interval_estimates({g: m}, mean_iqm, reps=reps, task_bootstrap=True, random_state=rs)
+                cell_seed = seed + 1000 * gi + 10 * si + ki
+                with _global_numpy_seed(cell_seed):
+                    point, interval = rly.get_interval_estimates(
+                        {g: m}, mean_iqm, reps=reps, task_bootstrap=True, random_state=np.random.RandomState(cell_seed)
+                    )
                 cell[score] = {"mean": _ci(point[g][0], interval[g][:, 0]), "iqm": _ci(point[g][1], interval[g][:, 1])}
             if ref is not None and g != ref:
                 poi: Dict[str, Mapping[str, Optional[float]]] = {}
                 for ki, score in enumerate(POI_SCORES):
                     x, y = score_matrix(rows, labs, sc, score), score_matrix(rows, groups[ref], sc, score)
                     if poi_reps > 0:
-                        rs = np.random.RandomState(seed + 1000 * gi + 10 * si + 5 + ki)
-                        point, interval = rly.get_interval_estimates(
-                            {g: [x, y]}, lambda a, b: np.array([rm.probability_of_improvement(a, b)]), reps=poi_reps, random_state=rs
-                        )
+                        cell_seed = seed + 1000 * gi + 10 * si + 5 + ki
+                        with _global_numpy_seed(cell_seed):
+                            point, interval = rly.get_interval_estimates(
+                                {g: [x, y]},
+                                lambda a, b: np.array([rm.probability_of_improvement(a, b)]),
+                                reps=poi_reps,
+                                random_state=np.random.RandomState(cell_seed),
+                            )
                         poi[score] = _ci(point[g][0], interval[g][:, 0])
                     else:
                         poi[score] = {"value": float(rm.probability_of_improvement(x, y)), "ci_low": None, "ci_high": None}
@@ -183,6 +206,33 @@ def headline(
     )
 
 
+def recompute(aggregate_path: str) -> Dict[str, Dict[str, Any]]:
+    """The ``rliable`` section of an ``aggregate.json`` recomputed from the ``episodes.csv`` beside it,
+    with the policies, scenarios, seed and bootstrap sizes its ``meta`` records; the file is rewritten
+    (atomically) with it. The episodes are not rerun."""
+    import csv
+    import json
+    from pathlib import Path
+
+    from cc_rl.cli import write_atomic
+
+    path = Path(aggregate_path)
+    agg = json.loads(path.read_text())
+    meta = agg["meta"]
+    with open(path.with_name("episodes.csv"), newline="") as f:
+        rows = list(csv.DictReader(f))
+    agg["rliable"] = rliable_summary(
+        rows,
+        list(meta["policies"]),
+        list(meta["scenarios"]),
+        reps=int(meta["bootstrap_resamples"]),
+        poi_reps=int(meta.get("probability_of_improvement_bootstrap_resamples", 0)),
+        seed=int(meta["eval_seed"]),
+    )
+    write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(agg, indent=1, default=float)))
+    return agg["rliable"]
+
+
 def _main(argv: Optional[Sequence[str]] = None) -> int:
     import argparse
     import json
@@ -192,11 +242,21 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("aggregate", help="aggregate.json written by evaluate.py")
     ap.add_argument("--scenarios", default="random,paper-body,transient")
     ap.add_argument("--against", default="tuned,mpc", help="the classical planners a learned agent must beat (comma list)")
+    ap.add_argument(
+        "--recompute",
+        action="store_true",
+        help="first recompute its rliable statistics from the episodes.csv beside it (no episode is rerun) and rewrite it",
+    )
     args = ap.parse_args(argv)
     try:
-        rl = json.loads(open(args.aggregate).read())["rliable"]
-    except (OSError, ValueError, KeyError) as e:
-        print(f"error: {args.aggregate} is not an aggregate.json with an rliable section ({type(e).__name__})", file=sys.stderr)
+        rl = recompute(args.aggregate) if args.recompute else json.loads(open(args.aggregate).read())["rliable"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        what = (
+            "an aggregate.json with its meta and an episodes.csv beside it"
+            if args.recompute
+            else "an aggregate.json with an rliable section"
+        )
+        print(f"error: {args.aggregate} is not {what} ({type(e).__name__}: {e})", file=sys.stderr)
         return 2
     print(headline(rl, [s for s in args.scenarios.split(",") if s], [c for c in args.against.split(",") if c]))
     return 0

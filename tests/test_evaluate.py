@@ -354,3 +354,14 @@ def test_ppo_lagrangian_models_are_labelled_by_their_cost_limit(tmp_path):
         (d / "config.json").write_text(json.dumps(cfg))
     labels = [s.label for s in evaluate.parse_policies([f"{tmp_path / 'm2' / 'model.zip'},{tmp_path / 'm25' / 'model.zip'}"])]
     assert labels == ["ppo-lag-residual[random,limit2,s0,model]", "ppo-lag-residual[random,limit25,s0,model]"]
+
+
+def test_the_rliable_statistics_recomputed_from_episodes_csv_equal_the_run_s_own(tmp_path):
+    from cc_rl.stats import recompute
+
+    out = tmp_path / "run"
+    args = ["--policy", "paper,tuned", "--scenario", "paper-tip", "--episodes", "3", "--no-plots", "--bootstrap", "60"]
+    assert evaluate.main([*args, "--poi-bootstrap", "5", "--out", str(out), "--compare", "none"]) == 0
+    written = json.loads((out / "aggregate.json").read_text())
+    assert recompute(str(out / "aggregate.json")) == written["rliable"]
+    assert json.loads((out / "aggregate.json").read_text()) == written  # rewritten as it was

@@ -61,6 +61,20 @@ def test_the_poi_bootstrap_gives_an_interval_around_the_estimate():
         assert v["ci_low"] <= v["value"] <= v["ci_high"] and v["value"] > 0.5
 
 
+def test_the_cis_depend_on_the_seed_alone_not_on_numpys_global_generator():
+    rng = np.random.default_rng(5)
+    labels = ["tuned", "mpc"]
+    rows = _rows(rng, "tuned", 0.3, 0.6, 30) + _rows(rng, "mpc", 0.6, 0.1, 30)
+    runs = []
+    for state in (1, 2):
+        np.random.seed(state)  # whatever ran before in the caller's process
+        before = np.random.get_state()[1].copy()
+        runs.append(rliable_summary(rows, labels, ["random"], reps=200, poi_reps=20, seed=4))
+        assert np.array_equal(np.random.get_state()[1], before)  # and the caller's generator is left as it was
+    assert runs[0] == runs[1]
+    assert runs[0] != rliable_summary(rows, labels, ["random"], reps=200, poi_reps=20, seed=5)
+
+
 def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success():
     from cc_rl.stats import headline
 
