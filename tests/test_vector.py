@@ -222,8 +222,9 @@ def test_bench_quick_runs(capsys):
     assert "batched" in out and ("PASS" in out or "MISS" in out)
     import re
 
-    for name in ("mpc", "mpc-oracle"):  # the decision time of the planners with a horizon is printed
-        assert re.search(rf"{name} +median +\d+\.\d+ ms, 95th percentile +\d+\.\d+ ms", out), out[-800:]
+    for name in ("mpc", "mpc-oracle"):  # the search time of the planners with a horizon, and their compute per step
+        pattern = rf"{name} +search: median +\d+\.\d+ ms, 95th percentile +\d+\.\d+ ms; per step +\d+\.\d+ ms"
+        assert re.search(pattern, out), out[-800:]
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])
