@@ -142,7 +142,7 @@ def load_model(spec: PolicySpec) -> Any:
 
 def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
     """Specs for ``--policy`` values (comma lists allowed); default baselines + shipped models."""
-    from cc_rl.policies import BASELINES, DEFAULT_BASELINES
+    from cc_rl.policies import BASELINES, DEFAULT_BASELINES, mpc_variant
 
     names: List[str] = []
     for it in items or []:
@@ -159,15 +159,11 @@ def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
             label, n = n.split("=", 1)
             if not label or any(c in label for c in "|\n"):
                 raise UserError(f"--policy label {label!r} must be non-empty, without '|' or newlines")
-        if n in BASELINES:
-            specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
-        elif n.split(":", 1)[0] in ("mpc", "mpc-oracle"):  # an MPC with other settings, e.g. mpc:horizon_steps=8:blocks=4
-            from cc_rl.mpc import config_from_name
-
-            try:
-                config_from_name(n)
-            except ValueError as e:
-                raise UserError(str(e)) from None
+        try:
+            variant = mpc_variant(n)  # an MPC with other settings, e.g. mpc:horizon_steps=8:blocks=4
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        if n in BASELINES or variant is not None:
             specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
         elif n.endswith(".zip") or os.sep in n or "/" in n:
             specs.append(model_spec(n))

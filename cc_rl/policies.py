@@ -184,17 +184,25 @@ BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mp
 DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mpc-oracle")
 
 
+def mpc_variant(name: str) -> Optional[Tuple[str, Any]]:
+    """``(base, MPCConfig)`` when ``name`` is an MPC with other settings (``mpc:KEY=VALUE...``, see
+    :func:`cc_rl.mpc.config_from_name`, whose ValueError names a bad part), else None."""
+    if ":" not in name or name.split(":", 1)[0] not in ("mpc", "mpc-oracle"):
+        return None
+    from cc_rl.mpc import config_from_name
+
+    return config_from_name(name)
+
+
 def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None) -> Any:
     """Build baseline ``name`` for ``env`` (its observation layout and arm); ``oracle`` needs ``env``.
 
     ``envs`` (optional): the batch of envs an oracle controls row by row (defaults to ``[env]``).
     Without an env the defaults (ArmConfig(), 3 PSPs, 1 obstacle slot) are assumed.
     """
-    label, mpc_config = name, None
-    if name.split(":", 1)[0] in ("mpc", "mpc-oracle") and ":" in name:  # an MPC with other settings
-        from cc_rl.mpc import config_from_name
-
-        name, mpc_config = config_from_name(name)
+    label, mpc_config, variant = name, None, mpc_variant(name)
+    if variant is not None:
+        name, mpc_config = variant
     if name not in BASELINES:
         raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)} (MPCs also as mpc:KEY=VALUE...)")
     if env is not None:

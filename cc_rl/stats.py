@@ -55,9 +55,9 @@ def score_matrix(rows: Sequence[Mapping[str, Any]], labels: Sequence[str], scena
 def _global_numpy_seed(seed: int) -> Iterator[None]:
     """numpy's global generator seeded with ``seed`` inside, the caller's state restored after.
 
-    rliable 1.2's stratified bootstraps draw their indices from ``np.random`` itself and ignore the
-    ``random_state`` they are given, so without this their CIs change with whatever used numpy's
-    global generator before (measured: a tuned-planner CI moved by 0.01 between two runs)."""
+    rliable 1.2's stratified bootstraps draw their indices from ``np.random`` itself, whatever
+    ``random_state`` they are given (so none is given), and without this their CIs change with whatever
+    used numpy's global generator before (measured: a tuned-planner CI moved by 0.01 between two runs)."""
     saved = np.random.get_state()
     np.random.seed(seed)
     try:
@@ -85,14 +85,10 @@ def rliable_summary(
     95 % percentile CIs; ``reps`` / ``poi_reps`` bootstrap replications, seeded by ``seed``. The
     probability of improvement costs one Mann-Whitney U test per episode per replication (~40 ms per 100
     episodes): ``poi_reps=0`` (default) gives its point estimate alone, with ``ci_low``/``ci_high`` None."""
-    import warnings
-
     from rliable import library as rly
     from rliable import metrics as rm
 
-    with warnings.catch_warnings():  # rliable 1.2 hands arch a RandomState through an argument arch deprecates
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-        return _summary(rows, labels, scenarios, reps, poi_reps, reference, seed, rly, rm)
+    return _summary(rows, labels, scenarios, reps, poi_reps, reference, seed, rly, rm)
 
 
 def _summary(
@@ -122,24 +118,17 @@ def _summary(
             for ki, score in enumerate(SCORES):
                 m = score_matrix(rows, labs, sc, score)
                 cell["episodes"] = int(m.shape[1])
-                cell_seed = seed + 1000 * gi + 10 * si + ki
-                with _global_numpy_seed(cell_seed):
-                    point, interval = rly.get_interval_estimates(
-                        {g: m}, mean_iqm, reps=reps, task_bootstrap=True, random_state=np.random.RandomState(cell_seed)
-                    )
+                with _global_numpy_seed(seed + 1000 * gi + 10 * si + ki):  # what rliable's bootstrap draws from
+                    point, interval = rly.get_interval_estimates({g: m}, mean_iqm, reps=reps, task_bootstrap=True)
                 cell[score] = {"mean": _ci(point[g][0], interval[g][:, 0]), "iqm": _ci(point[g][1], interval[g][:, 1])}
             if ref is not None and g != ref:
                 poi: Dict[str, Mapping[str, Optional[float]]] = {}
                 for ki, score in enumerate(POI_SCORES):
                     x, y = score_matrix(rows, labs, sc, score), score_matrix(rows, groups[ref], sc, score)
                     if poi_reps > 0:
-                        cell_seed = seed + 1000 * gi + 10 * si + 5 + ki
-                        with _global_numpy_seed(cell_seed):
+                        with _global_numpy_seed(seed + 1000 * gi + 10 * si + 5 + ki):
                             point, interval = rly.get_interval_estimates(
-                                {g: [x, y]},
-                                lambda a, b: np.array([rm.probability_of_improvement(a, b)]),
-                                reps=poi_reps,
-                                random_state=np.random.RandomState(cell_seed),
+                                {g: [x, y]}, lambda a, b: np.array([rm.probability_of_improvement(a, b)]), reps=poi_reps
                             )
                         poi[score] = _ci(point[g][0], interval[g][:, 0])
                     else:
