@@ -48,6 +48,16 @@ def package_stamp(root: str = PACKAGE_DIR) -> str:
     return _hash(root, _sources(root))
 
 
+#: The environment variable of the poisoned debug build (:mod:`cc_rl._nb.alloc`), read once at import.
+POISON_ENV = "CC_RL_POISON_EMPTY"
+POISONS = ("nan", "inf", "-inf")
+_mode = os.environ.get(POISON_ENV, "").strip().lower()
+if _mode and _mode not in POISONS:
+    raise ValueError(f"{POISON_ENV}={os.environ[POISON_ENV]!r}: expected one of {', '.join(map(repr, POISONS))} or unset")
+#: '' (the normal build) or the poison every compiled scratch buffer starts with.
+POISON_MODE: str = _mode
+
+
 class PackageStampLocator(caching._CacheLocator):
     """numba's own locator for a cc_rl function (same directory), with :func:`package_stamp` as the
     source stamp; functions outside the package are left to numba."""
@@ -65,10 +75,11 @@ class PackageStampLocator(caching._CacheLocator):
         return self._inner.get_cache_path()
 
     def get_source_stamp(self) -> Any:
-        return ("cc_rl package", package_stamp())
+        return ("cc_rl package", package_stamp(), POISON_MODE)
 
     def get_disambiguator(self) -> str:
-        return self._inner.get_disambiguator()
+        # a poisoned build (cc_rl._nb.alloc) caches in files of its own: it never evicts the normal build's
+        return self._inner.get_disambiguator() + (f"-poison{POISON_MODE}" if POISON_MODE else "")
 
     @classmethod
     def from_function(cls, py_func: Any, py_file: str) -> Optional["PackageStampLocator"]:

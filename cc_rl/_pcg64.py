@@ -31,6 +31,7 @@ from numba.extending import intrinsic
 from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
 
 from cc_rl import _numba_cache
+from cc_rl._nb.alloc import empty
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
@@ -216,7 +217,7 @@ def native_next64_address() -> int:
         if fn != ctypes.cast(ref.bit_generator.ctypes.next_uint64, ctypes.c_void_p).value:
             raise RuntimeError("numba does not see numpy's PCG64 next_uint64")
         g1, g2 = np.random.Generator(np.random.PCG64(20261213)), np.random.Generator(np.random.PCG64(20261213))
-        out = np.empty(201_000)
+        out = empty(201_000)
         _fill_rng(g1, out, 200_000, 1_000, False)
         _fill_rng(g2, out[:0], 200_000, 1_000, True)
         want = np.concatenate([ref.standard_normal(200_000), ref.random(1_000)])

@@ -50,6 +50,7 @@ import numpy as np
 from numba import njit
 
 from cc_rl import ENV_ID, _numba_cache
+from cc_rl._nb.alloc import empty
 from cc_rl.config import ArmConfig, base_planner_config
 from cc_rl.envs.core import body_clearance, decode_observation, jacobian_tuple
 from cc_rl.planner import normalized_action
@@ -185,10 +186,10 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
     d, scale, qmin, qmax, stp = rp[_R_D], rp[_R_SCALE], rp[_R_QMIN], rp[_R_QMAX], rp[_R_STEP]
     body_r, n_body, margin = rp[_R_BODY], int(rp[_R_NBODY]), rp[_R_MARGIN]
     wg, wn, near, wc, we, wt = rp[_R_WG], rp[_R_WN], rp[_R_NEAR], rp[_R_WC], rp[_R_WE], rp[_R_WT]
-    pres = np.empty(K)
+    pres = empty(K)
     for k in range(K):
         pres[k] = 1.0 if present[k] else 0.0
-    flat = np.empty(3 * K * H)
+    flat = empty(3 * K * H)
     for h in range(H):
         for k in range(K):
             for j in range(3):
@@ -316,7 +317,7 @@ class MPCPolicy:
         # local search around the field's action and the last plan would not find
         dirs = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
         self._directions = np.repeat(dirs[np.any(dirs != 0, axis=1)][:, None, :], c.blocks, axis=1)
-        self._costs = np.empty(c.samples + 3 + len(self._directions))
+        self._costs = empty(c.samples + 3 + len(self._directions))
 
     # ------------------------------------------------------------------ one decision
     def plan(

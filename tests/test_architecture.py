@@ -113,3 +113,35 @@ def test_every_package_of_cc_rl_is_listed_for_the_wheel():
     found = {module_name(p.parent / "__init__.py") for p in PACKAGE.rglob("__init__.py")}
     found |= {"cc_rl.configs." + p.parent.name for p in (PACKAGE.parent / "configs").glob("*/*.y*ml")} | {"cc_rl.configs"}
     assert found == listed
+
+
+def raw_empties_in_compiled_code(package: Path = PACKAGE) -> List[str]:
+    """Every ``np.empty``/``np.empty_like`` call inside an ``@njit`` function: compiled code takes its
+    scratch from :mod:`cc_rl._nb.alloc`, whose poisoned build the tests compare with the normal one."""
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        for fn in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(fn, ast.FunctionDef):
+                continue
+            jitted = any("jit" in ast.unparse(d.func if isinstance(d, ast.Call) else d) for d in fn.decorator_list)
+            if path.name == "alloc.py" or not jitted:  # (alloc's own njit functions are the allocator)
+                continue
+            for node in ast.walk(fn):
+                f = node.func if isinstance(node, ast.Call) else None
+                if isinstance(f, ast.Attribute) and f.attr in ("empty", "empty_like") and isinstance(f.value, ast.Name):
+                    found.append(f"{module_name(path, package)}.{fn.name}: {f.value.id}.{f.attr}")
+    return found
+
+
+def test_the_scan_catches_a_raw_empty_in_a_planted_kernel(tmp_path):
+    pkg = tmp_path / "cc_rl"
+    pkg.mkdir()
+    (pkg / "k.py").write_text(
+        "import numpy as np\nfrom numba import njit\n\n@njit(cache=True)\ndef kernel(n):\n    return np.empty(n)\n\n"
+        "def python_side(n):\n    return np.empty(n)\n"
+    )
+    assert raw_empties_in_compiled_code(pkg) == ["cc_rl.k.kernel: np.empty"]
+
+
+def test_compiled_code_allocates_scratch_only_through_the_poisonable_allocator():
+    assert raw_empties_in_compiled_code() == []

@@ -20,7 +20,9 @@ def test_every_cached_kernel_of_the_package_uses_the_package_stamp():
     for f in kernels:
         loc = f._cache._impl.locator
         assert isinstance(loc, _numba_cache.PackageStampLocator), f
-        assert loc.get_source_stamp() == ("cc_rl package", _numba_cache.package_stamp())
+        # the poisoned debug build (cc_rl._nb.alloc) is part of the stamp and of the cache files' names
+        assert loc.get_source_stamp() == ("cc_rl package", _numba_cache.package_stamp(), _numba_cache.POISON_MODE)
+        assert ("poison" in loc.get_disambiguator()) == bool(_numba_cache.POISON_MODE)
 
 
 def test_stamp_changes_with_any_package_file_and_only_with_content(tmp_path):

@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit
 
 from cc_rl import _numba_cache, _pcg64
+from cc_rl._nb.alloc import empty, empty_bool, empty_int
 from cc_rl._nb.kinematics import position_exact, true_points
 from cc_rl._nb.layouts import (
     F_D,
@@ -123,7 +124,7 @@ def _clearance_check_nb(points, centres, offsets, lo, hi, guard):
 def _spheres_nb(points):
     """Bounding spheres (C, 4) = (centre xyz, radius) of the polylines ``points`` (C, M, 3)."""
     C, M = points.shape[0], points.shape[1]
-    out = np.empty((C, 4))
+    out = empty((C, 4))
     for c in range(C):
         ox, oy, oz = 0.0, 0.0, 0.0
         for m in range(M):
@@ -142,7 +143,7 @@ def _spheres_nb(points):
 @njit(cache=True, fastmath=False, nogil=True)
 def _body_of_nb(q0, d, scale, xi):
     """The true body (1, len(xi), 3) of the one configuration q0 (:func:`true_points`)."""
-    body = np.empty((1, xi.shape[0], 3))
+    body = empty((1, xi.shape[0], 3))
     true_points(q0.reshape(1, 3), xi, d, scale, body)
     return body
 
@@ -222,9 +223,9 @@ def _certify_nb(
     n_idx = (n + stride - 1) // stride
     last_extra = (n_idx - 1) * stride != n - 1
     m_max = (n_idx + 1) * K
-    centres = np.empty((m_max, 3))
-    thr = np.empty(m_max)
-    when = np.empty(m_max, dtype=np.int64)
+    centres = empty((m_max, 3))
+    thr = empty(m_max)
+    when = empty_int(m_max)
     m = 0
     for j in range(n_idx + 1):
         if j < n_idx:
@@ -245,10 +246,12 @@ def _certify_nb(
     q0 = q0.copy()  # one array layout for the candidate targets below
     body0 = _body_of_nb(q0, d, scale, xi)
     sphere0 = _spheres_nb(body0)
-    moving = np.empty((1, xi.shape[0], 3))
-    qt = np.empty((1, 3))
-    msphere = np.empty(4)
-    msphere[3] = np.inf  # no bounding sphere for the moving body: always measure
+    moving = empty((1, xi.shape[0], 3))
+    qt = empty((1, 3))
+    # no bounding sphere for the moving body: an infinite radius about any finite centre, so every
+    # step is measured (the centre must be set: inf - garbage could read as "far outside")
+    msphere = np.zeros(4)
+    msphere[3] = np.inf
     C = grid.shape[0] + 1
     for c in range(C):
         if c == 0:
@@ -303,9 +306,9 @@ def _goal_ok_nb(q0, qgs, d, scale, min_dist, guard):
     """Index of the first goal configuration whose true tip is >= min_dist from q0's true tip (0 if
     none, as argmax of an all-False mask), or -1 if undecided within ``guard``."""
     xi = np.ones(1)
-    t0 = np.empty((1, 1, 3))
+    t0 = empty((1, 1, 3))
     true_points(q0.reshape(1, 3), xi, d, scale, t0)
-    tips = np.empty((qgs.shape[0], 1, 3))
+    tips = empty((qgs.shape[0], 1, 3))
     true_points(qgs, xi, d, scale, tips)
     for i in range(qgs.shape[0]):
         dx, dy, dz = tips[i, 0, 0] - t0[0, 0, 0], tips[i, 0, 1] - t0[0, 0, 1], tips[i, 0, 2] - t0[0, 0, 2]
@@ -335,7 +338,7 @@ def candidate_bodies(arm: ArmConfig, d_true: float, scale: float, n_samples: int
     key = (d_true, scale, arm.tendon_min_m, arm.tendon_max_m, float(grid.shape[0]))
     b = _BODY_CACHE.get(key)
     if b is None:
-        bodies = np.empty((grid.shape[0], N_AVOID_POINTS, 3))
+        bodies = empty((grid.shape[0], N_AVOID_POINTS, 3))
         true_points(grid, xi_grid(N_AVOID_POINTS), d_true, scale, bodies)
         b = (bodies, _spheres_nb(bodies))
         if len(_BODY_CACHE) >= 16:  # mismatch scenarios draw a new (d_true, scale) every episode
@@ -448,7 +451,7 @@ def _draw_noise(rng, native, state_addr, T, K):
     if not native:
         return rng.standard_normal((T, 3)), rng.random(T), rng.standard_normal((T + 1, K, 3)), rng.standard_normal((T + 1, K, 3))
     n_tip, n_obs = 3 * T, 3 * (T + 1) * K
-    buf = np.empty(n_tip + T + 2 * n_obs)
+    buf = empty(n_tip + T + 2 * n_obs)
     _noise_fill(state_addr, buf, T, K, False)
     o = n_tip + T
     return (buf[:n_tip].reshape((T, 3)), buf[n_tip:o], buf[o : o + n_obs].reshape((T + 1, K, 3)), buf[o + n_obs :].reshape((T + 1, K, 3)))
@@ -459,7 +462,7 @@ def _skip_noise(rng, native, state_addr, T, K):
     """Advance ``rng`` past one candidate's noise exactly as :func:`_draw_noise` would (natively: counted,
     not computed)."""
     if native:
-        _noise_fill(state_addr, np.empty(0), T, K, True)
+        _noise_fill(state_addr, empty(0), T, K, True)
     else:
         _draw_noise(rng, False, state_addr, T, K)
 
@@ -479,13 +482,13 @@ def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid,
     lo, hi, two, three = sp[SP_QLO], sp[SP_QHI], sp[SP_TWO], sp[SP_THREE]
     f = np.zeros(F_RAD + 2 * K + 3)
     cert = f[F_RAD + 2 * K : F_RAD + 2 * K + 3]
-    q0, qg, qh, ref = f[F_Q0 : F_Q0 + 3], f[F_QGOAL : F_QGOAL + 3], f[F_QHAT0 : F_QHAT0 + 3], np.empty(3)
+    q0, qg, qh, ref = f[F_Q0 : F_Q0 + 3], f[F_QGOAL : F_QGOAL + 3], f[F_QHAT0 : F_QHAT0 + 3], empty(3)
     radius, present = np.zeros(K), np.zeros(K, dtype=np.bool_)
-    pos, vel = np.empty((T + 1, K, 3)), np.empty((T + 1, K, 3))
+    pos, vel = empty((T + 1, K, 3)), empty((T + 1, K, 3))
     counts = np.zeros(4, dtype=np.int64)
     bodies, spheres = grid_bodies, grid_spheres
-    start, v = np.empty(3), np.empty(3)
-    e1, e2, e3 = np.empty(0, dtype=np.bool_), np.empty((0, 3)), np.empty((0, K, 3))  # returned on failure
+    start, v = empty(3), empty(3)
+    e1, e2, e3 = empty_bool(0), empty((0, 3)), empty((0, K, 3))  # returned on failure
     for _ in range(int(sp[SP_RETRIES])):
         d_true = sp[SP_D] * rng.uniform(sp[SP_DS0], sp[SP_DS1])
         scale = rng.uniform(sp[SP_LS0], sp[SP_LS1])
@@ -587,7 +590,7 @@ def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid,
         elif n_present == 0:
             cert[:] = q0
         else:
-            centres, offsets = np.empty((n_present, 3)), np.empty(n_present)
+            centres, offsets = empty((n_present, 3)), empty(n_present)
             m = 0
             for k in range(K):
                 if present[k]:
@@ -604,7 +607,7 @@ def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid,
                 elif dec == -1:
                     stride, margin = _stride_margin_nb(pos, present, sp[SP_SPACING], sp[SP_MARGIN])
                     if d_true != sp[SP_GRID_D] or scale != sp[SP_GRID_S]:  # mismatch: this draw's own bodies
-                        bodies = np.empty(grid_bodies.shape)
+                        bodies = empty(grid_bodies.shape)
                         true_points(grid, xi_avoid, d_true, scale, bodies)
                         spheres = _spheres_nb(bodies)
                     else:
