@@ -35,6 +35,7 @@ import argparse
 import csv
 import io
 import json
+import math
 import os
 import sys
 import time
@@ -79,6 +80,9 @@ class PolicySpec:
         self.label, self.kind, self.env_id, self.env_kwargs = label, kind, env_id, env_kwargs
         self.name, self.path, self.meta = name, path, meta or {}
         self.model: Any = None
+        #: how a model's network is run: "fixed" (cc_rl.inference, the same on every x86-64 CPU) or
+        #: "torch" (SB3's predict, float32, CPU-dependent in the last bits); "torch" where fixed cannot run it
+        self.inference = "fixed"
 
 
 def find_metadata(zip_path: Path) -> Optional[Path]:
@@ -221,7 +225,29 @@ def policy_for(spec: PolicySpec, envs: List[Any]) -> Any:
     wa, ga = tuple(spec.model.action_space.shape), tuple(envs[0].action_space.shape)
     if wa != ga:
         raise UserError(f"model {spec.path} has actions of shape {wa} but {spec.env_id} expects {ga}: incompatible model")
+    if spec.inference == "fixed":
+        from cc_rl.inference import FixedOrderPolicy
+
+        return FixedOrderPolicy(spec.model)
     return spec.model
+
+
+def choose_inference(specs: Sequence[PolicySpec], inference: str) -> None:
+    """Set each model's ``inference``: ``inference``, or "torch" (said on stderr) for a model the
+    fixed-order pass cannot run. Loads the models (once, before the workers fork)."""
+    from cc_rl.inference import supports
+
+    for spec in specs:
+        if spec.kind != "model":
+            continue
+        spec.inference = inference
+        if inference == "fixed":
+            if spec.model is None:
+                spec.model = load_model(spec)
+            why = supports(spec.model)
+            if why is not None:
+                print(f"cc_rl: {spec.label}: torch inference (the fixed-order pass cannot run it: {why})", file=sys.stderr)
+                spec.inference = "torch"
 
 
 def _evaluate_cell(spec: PolicySpec, scenario: str, episodes: int, seed: int, n_envs: int) -> Tuple[List[Dict[str, Any]], float]:
@@ -291,8 +317,32 @@ def evaluate(
     return rows, trajs
 
 
-def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None) -> Tuple[bool, str]:
-    """Compare two ``episodes.csv`` row by row (every field, as written): ``(equal, Markdown report)``."""
+#: ``episodes.csv`` columns that say what happened (and which episode): equal, or the runs differ.
+OUTCOME_FIELDS = ("policy", "scenario", "episode", "seed", "success", "collided", "length", "cost")
+#: The float fields' tolerance of the WITHIN TOLERANCE verdict: ``|a - b| <= ATOL + RTOL * max(|a|, |b|)``.
+#: (Observed across CPUs with torch inference: at most 2.4e-4 relative, in clearances near zero.)
+MATCH_RTOL, MATCH_ATOL = 1e-3, 1e-6
+
+
+def _float_gap(a: str, b: str) -> Optional[Tuple[float, float]]:
+    """``(absolute, relative)`` difference of two float cells, or None if either is not a number."""
+    try:
+        x, y = float(a), float(b)
+    except ValueError:
+        return None
+    if x == y or (math.isnan(x) and math.isnan(y)):
+        return 0.0, 0.0
+    d = abs(x - y)
+    return d, d / max(abs(x), abs(y))
+
+
+def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None, learned: Sequence[str] = ()) -> Tuple[bool, str]:
+    """Compare two ``episodes.csv`` row by row (every field, as written): ``(equal, Markdown report)``.
+
+    The report's third line is the verdict: ``MATCH`` (every field equal), ``MATCH WITHIN TOLERANCE``
+    (the same episodes with the same outcomes, :data:`OUTCOME_FIELDS`, and every float field within
+    :data:`MATCH_RTOL` / :data:`MATCH_ATOL`; it names the fields, the largest difference and, when only
+    the ``learned`` policies' rows differ, why: their networks), or ``DIFFERENT``."""
     import csv
 
     def load(p: Path) -> Dict[Tuple[str, str, str], Dict[str, str]]:
@@ -304,14 +354,49 @@ def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None) 
     differ = [(k, [f for f in ref[k] if new[k].get(f) != ref[k][f]]) for k in sorted(set(new) & set(ref))]
     differ = [(k, fs) for k, fs in differ if fs]
     equal = not (missing or extra or differ)
+    # within tolerance: no outcome differs and every differing float is close
+    worst: Dict[str, Tuple[float, float]] = {}
+    close = not (missing or extra)
+    for k, fs in differ:
+        for f in fs:
+            gap = None if f in OUTCOME_FIELDS else _float_gap(ref[k][f], new[k].get(f, ""))
+            # (written so that a NaN gap, one side NaN, is no match)
+            if gap is None or not gap[0] <= MATCH_ATOL + MATCH_RTOL * max(abs(float(ref[k][f])), abs(float(new[k][f]))):
+                close = False
+                continue
+            w = worst.get(f, (0.0, 0.0))
+            worst[f] = (max(w[0], gap[0]), max(w[1], gap[1]))
     lines = [f"# Match report: `{_display_path(new_name or new_csv)}` against `{_display_path(ref_csv)}`", ""]
+    n_shared = len(set(new) & set(ref))
     if equal:
         lines.append(f"MATCH: all {len(new)} episodes equal the reference, every field.")
+    elif close:
+        pols = sorted({k[0] for k, _ in differ})
+        lines.append(
+            f"MATCH WITHIN TOLERANCE: all {len(new)} episodes have the reference's outcomes ({', '.join(OUTCOME_FIELDS[4:])}); "
+            f"{len(differ)} differ in float fields, each within {MATCH_RTOL:g} relative or {MATCH_ATOL:g} absolute "
+            f"(largest: " + ", ".join(f"{f} {a:.2g} ({r:.2g} relative)" for f, (a, r) in sorted(worst.items())) + ")."
+        )
+        lines.append("")
+        if set(pols) <= set(learned):
+            lines.append(
+                "Only learned policies' episodes differ (" + ", ".join(pols) + "): their actions come from a network, and "
+                "torch's float32 inference rounds differently on different CPUs (AVX2, AVX-512, MKL or oneDNN kernels); in "
+                "closed loop those last bits reach every float of an episode. `--inference fixed` (the default) runs the "
+                "networks in a fixed-order float64 pass that gives the same actions on any x86-64 CPU; a reference made "
+                "with torch inference matches only within tolerance."
+            )
+        else:
+            lines.append(
+                "Episodes of policies computed by cc_rl's compiled code differ (" + ", ".join(pols) + "): not expected "
+                "from the CPU alone; compare the package versions with constraints.txt."
+            )
     else:
         lines.append(
-            f"DIFFERENT: {len(differ)} of {len(set(new) & set(ref))} shared episodes differ; {len(missing)} reference episodes "
+            f"DIFFERENT: {len(differ)} of {n_shared} shared episodes differ; {len(missing)} reference episodes "
             f"missing here, {len(extra)} episodes not in the reference."
         )
+    if not equal:
         cells: Dict[Tuple[str, str], int] = {}
         for (pol, sc, _), _fs in differ:
             cells[(pol, sc)] = cells.get((pol, sc), 0) + 1
@@ -618,6 +703,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--video", action="store_true", help="also record episode 0 of each policy (first scenario) as MP4")
     ap.add_argument("--n-envs", type=int, default=8, help="envs stepped in lockstep per (policy, scenario)")
     ap.add_argument("--bootstrap", type=int, default=2000, help="bootstrap resamples for the CIs")
+    ap.add_argument(
+        "--inference",
+        default="fixed",
+        choices=["fixed", "torch"],
+        help="how models' networks run: 'fixed' (default), a fixed-order float64 pass that gives the same actions on "
+        "every x86-64 CPU; 'torch', SB3's float32 predict, whose last bits depend on the CPU",
+    )
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument(
         "--reward-mode",
@@ -655,7 +747,12 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         "probability_of_improvement_bootstrap_resamples": args.poi_bootstrap,
         "confidence": 0.95,
         "policies": {
-            s.label: {"kind": s.kind, "env_id": s.env_id, "env_kwargs": s.env_kwargs, **({"path": _display_path(s.path)} if s.path else {})}
+            s.label: {
+                "kind": s.kind,
+                "env_id": s.env_id,
+                "env_kwargs": s.env_kwargs,
+                **({"path": _display_path(s.path), "inference": s.inference} if s.path else {}),
+            }
             for s in specs
         },
         "scenarios": scenarios,
@@ -696,7 +793,8 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         staged.finished("videos")
     if args.compare_to is not None:
         # named where it will be once the staged folder is renamed, not where it is being written
-        equal, text = match_report(staged.path("episodes.csv"), args.compare_to, new_name=staged.out / "episodes.csv")
+        learned = [sp.label for sp in specs if sp.kind == "model"]
+        equal, text = match_report(staged.path("episodes.csv"), args.compare_to, new_name=staged.out / "episodes.csv", learned=learned)
         _atomic_text(staged.path("match.md"), text)
         staged.finished("match.md")
         args.match_verdict = text.splitlines()[2]
@@ -715,6 +813,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     th.set_num_threads(1)
     scenarios = parse_scenarios(args.scenario)
     specs = parse_policies(args.policy)
+    choose_inference(specs, args.inference)
     if args.reward_mode != "as-trained":  # success and collision do not depend on it; return and cost do
         for sp in specs:
             sp.env_kwargs = {**sp.env_kwargs, "reward_mode": args.reward_mode}
@@ -728,6 +827,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         and args.episodes == DEFAULT_EPISODES
         and args.seed == 0
         and args.reward_mode == "as-trained"
+        and args.inference == "fixed"
     )
     if args.compare is None:
         args.compare_to = PUBLISHED / "episodes.csv" if default_run and (PUBLISHED / "episodes.csv").is_file() else None

@@ -365,3 +365,78 @@ def test_the_rliable_statistics_recomputed_from_episodes_csv_equal_the_run_s_own
     written = json.loads((out / "aggregate.json").read_text())
     assert recompute(str(out / "aggregate.json")) == written["rliable"]
     assert json.loads((out / "aggregate.json").read_text()) == written  # rewritten as it was
+
+
+def _episodes_csv(path, rows):
+    fields = ["policy", "scenario", "episode", "seed", "success", "collided", "length", "cost", "min_clearance_m", "return"]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow(dict(zip(fields, r)))
+    return path
+
+
+_REF = [
+    ("tuned", "random", 0, 10, 0.0, 1.0, 120, 1.0, -0.0007702802886490612, -451.2828472399194),
+    ("ppo-residual[x]", "random", 0, 10, 1.0, 0.0, 200, 0.0, 0.0041, -90.25),
+    ("ppo-residual[x]", "random", 1, 11, 0.0, 1.0, 77, 1.0, 0.0, -300.5),
+]
+
+
+def _verdict(tmp_path, rows, learned=("ppo-residual[x]",)):
+    ref = _episodes_csv(tmp_path / "ref.csv", _REF)
+    new = _episodes_csv(tmp_path / "new.csv", rows)
+    equal, text = evaluate.match_report(new, ref, learned=learned)
+    return equal, text.splitlines()[2], text
+
+
+def test_match_report_says_match_only_when_every_field_is_equal(tmp_path):
+    equal, verdict, _ = _verdict(tmp_path, _REF)
+    assert equal and verdict == "MATCH: all 3 episodes equal the reference, every field."
+
+
+def test_match_report_names_float_differences_of_learned_policies_within_tolerance_and_why(tmp_path):
+    rows = [list(r) for r in _REF]
+    rows[1][8] = 0.0041 * (1 + 2.4e-4)  # the size seen across CPUs with torch inference
+    rows[2][9] = -300.5 * (1 - 1e-7)
+    rows[2][8] = 3e-7  # near zero: within the absolute tolerance
+    equal, verdict, text = _verdict(tmp_path, rows)
+    assert not equal
+    assert verdict.startswith(
+        "MATCH WITHIN TOLERANCE: all 3 episodes have the reference's outcomes (success, collided, length, cost); 2 differ"
+    )
+    assert "min_clearance_m 9.8e-07" in verdict and "return 3e-05" in verdict
+    assert "Only learned policies' episodes differ (ppo-residual[x])" in text and "--inference fixed" in text
+    assert "| ppo-residual[x] | random | 2 |" in text
+
+
+def test_match_report_within_tolerance_for_a_planner_says_it_is_not_expected(tmp_path):
+    rows = [list(r) for r in _REF]
+    rows[0][9] = -451.2828472399194 * (1 + 1e-9)
+    equal, verdict, text = _verdict(tmp_path, rows)
+    assert verdict.startswith("MATCH WITHIN TOLERANCE") and "not expected from the CPU alone" in text and "(tuned)" in text
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        (1, 4, 0.0),  # an outcome: success
+        (2, 6, 78),  # the episode length
+        (2, 7, 2.0),  # the cost
+        (1, 8, 0.0041 * 1.01),  # a float beyond the tolerance
+        (1, 9, "nan"),  # a number that became NaN
+    ],
+)
+def test_match_report_says_different_when_an_outcome_differs_or_a_float_is_beyond_tolerance(tmp_path, change):
+    rows = [list(r) for r in _REF]
+    i, j, v = change
+    rows[i][j] = v
+    equal, verdict, _ = _verdict(tmp_path, rows)
+    assert not equal and verdict.startswith("DIFFERENT: 1 of 3 shared episodes differ; 0 reference episodes missing here")
+
+
+def test_match_report_says_different_when_episodes_are_missing(tmp_path):
+    equal, verdict, text = _verdict(tmp_path, _REF[:2])
+    assert not equal and verdict.startswith("DIFFERENT: 0 of 2 shared episodes differ; 1 reference episodes missing here")
+    assert "- missing: ppo-residual[x]/random/1" in text

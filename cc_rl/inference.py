@@ -1,0 +1,186 @@
+"""A policy network's deterministic action in a fixed-order float64 pass, the same on every x86-64 CPU.
+
+torch runs an SB3 policy in float32 with kernels chosen for the CPU it finds (AVX2, AVX-512, MKL or
+oneDNN paths), so the same model on the same observation gives actions that differ in the last bits
+from one CPU to another; in closed loop those bits reach every float of an episode. The evaluation
+therefore runs the network itself: :class:`FixedOrderPolicy` copies the weights of the deterministic
+path of an SB3 MLP policy (float32 values, exact in float64) into one compiled kernel that evaluates
+every layer as ``sum_k w[o, k] * x[k]`` in order of ``k``, then ``+ b[o]``, in float64, with numba's
+fastmath off (no reassociation, no fused multiply-add), then applies the head as SB3's ``predict``
+does. ``tests/test_inference.py`` holds it to SB3's own ``predict`` within float32 rounding.
+
+Supported (what ``train.py`` saves): PPO and PPO-Lagrangian ``MlpPolicy`` (``action_net`` of the
+policy branch; actions clipped to the action space), SAC (``tanh`` of ``mu``, unscaled to the
+action space) and TD3 (``mu``, unscaled), with ``Flatten`` features and MLPs of ``Linear``, ``Tanh``
+and ``ReLU`` layers; ``tanh`` is libm's, as in the compiled env. :func:`supports` says whether a model qualifies; anything else (images,
+recurrent policies, other activations, gSDE with squashing) is refused with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, List, Optional, Tuple
+
+import numpy as np
+from numba import njit
+
+from cc_rl import _numba_cache
+from cc_rl._nb.alloc import empty
+
+_numba_cache.install()  # caches stamped with the whole package (see there)
+
+#: Activation codes of the layer table.
+IDENTITY, TANH, RELU = 0, 1, 2
+#: Heads: what follows the network as in SB3's predict: clip to the bounds, or unscale from [-1, 1].
+HEAD_CLIP, HEAD_UNSCALE = 0, 1
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def mlp_forward(x, weights, table, width, out):
+    """Rows ``x`` (n, d_in) float64 through the layers of ``table`` (L, 5): ``(d_in, d_out, activation,
+    weight offset, bias offset)`` into ``weights`` (row-major ``(d_out, d_in)`` blocks); writes
+    ``out`` (n, d_out of the last layer). ``width``: the widest layer."""
+    n, L = x.shape[0], table.shape[0]
+    a, b = empty(width), empty(width)
+    for i in range(n):
+        for k in range(x.shape[1]):
+            a[k] = x[i, k]
+        for layer in range(L):
+            din, dout, act, wo, bo = table[layer, 0], table[layer, 1], table[layer, 2], table[layer, 3], table[layer, 4]
+            for o in range(dout):
+                s = 0.0
+                row = wo + o * din
+                for k in range(din):
+                    s += weights[row + k] * a[k]
+                s += weights[bo + o]
+                if act == TANH:
+                    s = math.tanh(s)
+                elif act == RELU:
+                    s = max(s, 0.0)
+                b[o] = s
+            a, b = b, a
+        for j in range(out.shape[1]):
+            out[i, j] = a[j]
+
+
+def _layers(seq: Any) -> List[Tuple[np.ndarray, np.ndarray, int]]:
+    """``(W, b, activation)`` of an ``nn.Sequential`` of Linear / Tanh / ReLU (activation after its Linear)."""
+    from torch import nn
+
+    out: List[Tuple[np.ndarray, np.ndarray, int]] = []
+    for m in seq if isinstance(seq, nn.Sequential) else [seq]:
+        if isinstance(m, nn.Linear):
+            bias = m.bias.detach().numpy() if m.bias is not None else np.zeros(m.out_features, dtype=np.float32)
+            out.append((m.weight.detach().numpy().astype(np.float64), bias.astype(np.float64), IDENTITY))
+        elif isinstance(m, (nn.Tanh, nn.ReLU)) and out and out[-1][2] == IDENTITY:
+            out[-1] = (out[-1][0], out[-1][1], TANH if isinstance(m, nn.Tanh) else RELU)
+        elif isinstance(m, nn.Identity):
+            continue
+        else:
+            raise ValueError(f"layer {type(m).__name__} is not supported by the fixed-order pass (Linear, Tanh, ReLU only)")
+    return out
+
+
+def _plan(model: Any) -> Tuple[List[Tuple[np.ndarray, np.ndarray, int]], int]:
+    """The layers of ``model``'s deterministic action and its head, or ValueError naming why not."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+    from stable_baselines3.sac.policies import SACPolicy
+    from stable_baselines3.td3.policies import TD3Policy
+
+    policy = getattr(model, "policy", None)
+    space = getattr(model, "action_space", None)
+    if space is None or getattr(space, "shape", None) is None or len(space.shape) != 1 or not hasattr(space, "low"):
+        raise ValueError("only Box action spaces are supported by the fixed-order pass")
+    obs_space = getattr(model, "observation_space", None)
+    if obs_space is None or len(getattr(obs_space, "shape", ()) or ()) != 1:
+        raise ValueError("only flat Box observations are supported by the fixed-order pass")
+    if isinstance(policy, ActorCriticPolicy):
+        if not isinstance(policy.pi_features_extractor, FlattenExtractor):
+            raise ValueError(f"features extractor {type(policy.pi_features_extractor).__name__} is not supported (Flatten only)")
+        if policy.squash_output:
+            raise ValueError("squashed ActorCriticPolicy outputs (gSDE with squash_output) are not supported")
+        if type(policy.mlp_extractor).__name__ != "MlpExtractor":
+            raise ValueError(f"mlp extractor {type(policy.mlp_extractor).__name__} is not supported")
+        return _layers(policy.mlp_extractor.policy_net) + _layers(policy.action_net), HEAD_CLIP
+    if isinstance(policy, SACPolicy):
+        actor = policy.actor
+        if not isinstance(actor.features_extractor, FlattenExtractor) or actor.use_sde:
+            raise ValueError("SAC actors with a non-flat features extractor or gSDE are not supported")
+        layers = _layers(actor.latent_pi) + _layers(actor.mu)
+        if layers[-1][2] != IDENTITY:
+            raise ValueError("SAC actor whose mu ends in an activation is not supported")
+        layers[-1] = (layers[-1][0], layers[-1][1], TANH)  # the squashed Gaussian's mode: tanh(mu)
+        return layers, HEAD_UNSCALE
+    if isinstance(policy, TD3Policy):
+        from torch import nn
+
+        td3_actor = policy.actor
+        if not isinstance(td3_actor.features_extractor, FlattenExtractor):
+            raise ValueError("TD3 actors with a non-flat features extractor are not supported")
+        mods = list(td3_actor.mu) if isinstance(td3_actor.mu, nn.Sequential) else [td3_actor.mu]
+
+        if not mods or not isinstance(mods[-1], nn.Tanh):
+            raise ValueError("TD3 actor without its final Tanh is not supported")
+        layers = _layers(nn.Sequential(*mods[:-1]))
+        layers[-1] = (layers[-1][0], layers[-1][1], TANH)
+        return layers, HEAD_UNSCALE
+    raise ValueError(f"policy class {type(policy).__name__} is not supported by the fixed-order pass")
+
+
+def supports(model: Any) -> Optional[str]:
+    """None if :class:`FixedOrderPolicy` can run ``model``, else the reason it cannot."""
+    try:
+        _plan(model)
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+class FixedOrderPolicy:
+    """``predict`` of an SB3 model's deterministic action, computed by :func:`mlp_forward` (module doc).
+
+    Takes one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)`` and returns float32 actions of the
+    same batch shape, as SB3's ``predict(obs, deterministic=True)``. Stochastic actions are not
+    offered: ``deterministic=False`` raises."""
+
+    def __init__(self, model: Any) -> None:
+        layers, head = _plan(model)
+        self.observation_space, self.action_space = model.observation_space, model.action_space
+        self.obs_dim = int(model.observation_space.shape[0])
+        if layers[0][0].shape[1] != self.obs_dim:
+            raise ValueError(f"the network takes {layers[0][0].shape[1]} inputs but the observation has {self.obs_dim}")
+        self.act_dim = int(layers[-1][0].shape[0])
+        if self.act_dim != int(model.action_space.shape[0]):
+            raise ValueError(f"the network gives {self.act_dim} outputs but the action space has {model.action_space.shape[0]}")
+        blocks, table, off = [], [], 0
+        for w, b, act in layers:
+            dout, din = w.shape
+            table.append((din, dout, act, off, off + w.size))
+            blocks += [w.ravel(), b]
+            off += w.size + b.size
+        self.weights = np.ascontiguousarray(np.concatenate(blocks), dtype=np.float64)
+        self.table = np.asarray(table, dtype=np.int64)
+        self.width = int(max(max(w.shape) for w, _, _ in layers))
+        self.head = head
+        self.low = np.asarray(model.action_space.low, dtype=np.float32)
+        self.high = np.asarray(model.action_space.high, dtype=np.float32)
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
+        if not deterministic:
+            raise ValueError("FixedOrderPolicy gives deterministic actions only (deterministic=True)")
+        o = np.asarray(observation)
+        single = o.ndim == 1
+        o2 = o.reshape(1, -1) if single else o
+        if o2.ndim != 2 or o2.shape[1] != self.obs_dim:
+            raise ValueError(f"observation must have shape ({self.obs_dim},) or (n, {self.obs_dim}), got {o.shape}")
+        # float32 first, as SB3 feeds the network (its tensors are float32), then exactly to float64
+        x = np.ascontiguousarray(o2.astype(np.float32), dtype=np.float64)
+        out = np.zeros((len(x), self.act_dim))
+        mlp_forward(x, self.weights, self.table, self.width, out)
+        a = out.astype(np.float32)
+        # elementwise float32 as SB3's (IEEE operations: the same result on any CPU)
+        a = np.clip(a, self.low, self.high) if self.head == HEAD_CLIP else self.low + 0.5 * (a + 1.0) * (self.high - self.low)
+        return (a[0] if single else a), None

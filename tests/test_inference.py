@@ -1,0 +1,93 @@
+"""The fixed-order float64 pass gives SB3's deterministic actions (within float32 rounding), for every
+algorithm train.py saves, and refuses what it cannot run by name."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO, SAC, TD3
+
+from cc_rl.inference import FixedOrderPolicy, mlp_forward, supports
+from cc_rl.lagrangian import PPOLagrangian
+
+SHIPPED = sorted((Path(__file__).resolve().parent.parent / "baselines" / "models").glob("*/model.zip"))
+ENV_ID = "cc_rl:cc_rl/TendonArmAvoidResidual-v1"
+
+
+def _observations(n=256, seed=0):
+    """Observations the policies meet: a rollout of the env under random residuals, many episodes."""
+    env = gym.make(ENV_ID, scenario="random")
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    for _ in range(n):
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(rng.uniform(-0.5, 0.5, 3).astype(np.float32))
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.array(out, dtype=np.float32), env
+
+
+def test_the_kernel_is_a_plain_mlp_on_a_hand_computed_case():
+    # two inputs -> tanh layer of two -> relu layer of one
+    w1, b1 = np.array([[1.0, -2.0], [0.5, 0.25]]), np.array([0.1, -0.3])
+    w2, b2 = np.array([[2.0, -1.0]]), np.array([0.05])
+    weights = np.concatenate([w1.ravel(), b1, w2.ravel(), b2])
+    table = np.array([[2, 2, 1, 0, 4], [2, 1, 2, 6, 8]], dtype=np.int64)
+    x = np.array([[0.3, -0.7], [-1.0, 2.0]])
+    out = np.zeros((2, 1))
+    mlp_forward(x, weights, table, 2, out)
+    h = np.tanh(x @ w1.T + b1)
+    np.testing.assert_allclose(out, np.maximum(h @ w2.T + b2, 0.0), rtol=1e-15, atol=1e-15)
+    assert out[1, 0] == 0.0  # the ReLU clipped this one
+
+
+@pytest.mark.skipif(not SHIPPED, reason="no shipped models")
+def test_a_shipped_ppo_model_gives_sb3s_actions_within_float32_rounding():
+    model = PPO.load(str(SHIPPED[0]), device="cpu")
+    obs, _ = _observations()
+    want, _ = model.predict(obs, deterministic=True)
+    got, _ = FixedOrderPolicy(model).predict(obs)
+    assert got.dtype == want.dtype == np.float32 and got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-6)
+    one, _ = FixedOrderPolicy(model).predict(obs[3])
+    assert one.shape == (3,) and np.array_equal(one, got[3])
+
+
+@pytest.mark.parametrize("cls", [PPO, PPOLagrangian, SAC, TD3])
+def test_every_algorithm_train_py_saves_is_reproduced(cls, tmp_path):
+    obs, env = _observations(128, seed=1)
+    th.manual_seed(0)
+    kw = dict(policy_kwargs=dict(net_arch=[32, 16]), device="cpu", seed=0)
+    model = cls("MlpPolicy", env, **kw)
+    with th.no_grad():  # weights large enough that the tanh squash and the action clip both act
+        for p in model.policy.parameters():
+            p.mul_(4.0)
+        if hasattr(model.policy, "action_net"):  # PPO's is initialised at gain 0.01
+            model.policy.action_net.weight.mul_(300.0)
+    model.save(tmp_path / "m.zip")
+    model = cls.load(tmp_path / "m.zip", device="cpu")
+    assert supports(model) is None
+    want, _ = model.predict(obs, deterministic=True)
+    got, _ = FixedOrderPolicy(model).predict(obs)
+    # scaled-up weights magnify float32's rounding in torch: pre-activations of ~1e2 round at ~1e-5
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-5)
+    assert np.abs(want).max() > 0.99  # the clip / squash was exercised
+
+
+def test_what_it_cannot_run_is_refused_with_the_reason():
+    env = gym.make(ENV_ID, scenario="random")
+    model = PPO("MlpPolicy", env, policy_kwargs=dict(net_arch=[8], activation_fn=th.nn.ELU), device="cpu")
+    assert "ELU" in supports(model)
+    with pytest.raises(ValueError, match="ELU"):
+        FixedOrderPolicy(model)
+    model = PPO("MlpPolicy", env, policy_kwargs=dict(net_arch=[8]), device="cpu")
+    pol = FixedOrderPolicy(model)
+    with pytest.raises(ValueError, match="deterministic"):
+        pol.predict(np.zeros(pol.obs_dim, dtype=np.float32), deterministic=False)
+    with pytest.raises(ValueError, match=r"shape \(67,\)"):
+        pol.predict(np.zeros(5, dtype=np.float32))
