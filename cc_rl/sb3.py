@@ -65,12 +65,13 @@ OFF_POLICY = ("sac", "td3")
 
 def algo_classes() -> Dict[str, Any]:
     """``--algo`` name -> SB3 class: ``sac``/``td3`` (with ``policy_warmup``), ``ppo``, ``ppo-lag``
-    (:class:`cc_rl.lagrangian.PPOLagrangian`). Models saved by any of them load with the same class."""
+    (:class:`cc_rl.lagrangian.PPOLagrangian`), ``dagger`` (:mod:`cc_rl.dagger`'s students are PPO
+    models). Models saved by any of them load with the same class."""
     from stable_baselines3 import PPO
 
     from cc_rl.lagrangian import PPOLagrangian
 
-    return {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO, "ppo-lag": PPOLagrangian}
+    return {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO, "ppo-lag": PPOLagrangian, "dagger": PPO}
 
 
 def zero_init_actor(model: Any, log_std: Optional[float] = None) -> None:

@@ -220,7 +220,7 @@ def _git_commit() -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description="Train SB3 agents on cc_rl (rl-baselines3-zoo style flags).")
-    ap.add_argument("--algo", required=True, help=f"one of {list(ALGOS)}")
+    ap.add_argument("--algo", required=True, help=f"one of {list(ALGOS)}, or dagger (cc_rl.dagger: train.py --algo dagger --help)")
     ap.add_argument("--scenario", default="paper-body", help="scenario name (cc_rl.scenarios.SCENARIOS)")
     ap.add_argument("--residual", dest="residual", action="store_true", default=True, help="residual on the planner (default)")
     ap.add_argument("--no-residual", dest="residual", action="store_false", help="direct control (no planner)")
@@ -396,7 +396,16 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
 def main(argv: Optional[Sequence[str]] = None, on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None) -> int:
     """train.py's command line (``argv``: its arguments, default ``sys.argv[1:]``); returns the exit code.
     ``on_validation(num_timesteps, summary)`` is called after each validation (``summary``: success_rate,
-    collision_rate, ...); returning False ends training there, as a finished run (cc_rl.sweep's pruner)."""
+    collision_rate, ...); returning False ends training there, as a finished run (cc_rl.sweep's pruner).
+
+    ``--algo dagger`` hands the other arguments to :mod:`cc_rl.dagger` (imitation of a teacher, its own
+    flags: ``train.py --algo dagger --help``)."""
+    av = list(sys.argv[1:] if argv is None else argv)
+    for i, a in enumerate(av):
+        if (a == "--algo" and av[i + 1 : i + 2] == ["dagger"]) or a == "--algo=dagger":
+            from cc_rl import dagger
+
+            return dagger.main(av[:i] + av[i + (1 if "=" in a else 2) :])
     return run_cli(build_parser(), lambda args, av: _run(args, av, on_validation), argv)
 
 

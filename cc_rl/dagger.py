@@ -1,0 +1,380 @@
+"""DAgger (Ross, Gordon and Bagnell 2011): distil a teacher from :mod:`cc_rl.policies` into a student that
+sees only the benchmark's observation.
+
+Iteration ``i`` runs ``episodes`` training episodes on single envs stepped in lockstep. At every step the
+teacher labels the state the rollout is in, and the env executes the teacher's action with probability
+``beta_i = beta0 * beta_decay ** i`` (per row and step), else the student's: iteration 0 with
+``beta0 = 1`` is behaviour cloning on the teacher's own states, and later iterations visit the states
+the student's mistakes lead to, each labelled by the teacher. Every label is kept (the aggregated data
+set) and the student is refitted on all of it (mean-squared error of its mean action, Adam), then
+validated on the validation seeds; the best iteration (success rate - collision rate, then return, as
+train.py's ``best_model.zip``) is ``best_model.zip``.
+
+The student is an SB3 ``PPO`` ``MlpPolicy`` on the direct env (``cc_rl/TendonArmAvoid-v1``), saved as an
+SB3 zip with a train.py ``config.json`` (``algo: dagger``), so ``evaluate.py``, the sweep and RL
+fine-tuning (``PPO.load``) take it as they take any model. A privileged teacher (``mpc-oracle``,
+``oracle``) reads the hidden truth only through :func:`cc_rl.mpc.privileged_state`, row ``i`` from env
+``i`` of the rollout; the student never does.
+
+    python -m cc_rl.dagger --teacher mpc-oracle --scenario random --seed 0 --iterations 8 -f logs
+    python -m cc_rl.dagger ... --resume        # continue after the last finished iteration
+
+Run folder ``<log-folder>/dagger/<scenario>_direct_seed<k>/``: ``config.json``, ``dataset.npz`` (the
+aggregated observations and labels), ``state.json`` (iterations done, validation history, generator
+state), ``student.zip`` (after the last iteration done), ``best_model.zip``, ``evaluations.json``,
+``final_model.zip`` at the end; every file written atomically after each iteration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from cc_rl import ENV_ID
+from cc_rl.cli import UserError, run_cli, write_atomic
+
+
+@dataclasses.dataclass(frozen=True)
+class DAggerConfig:
+    """One DAgger run. Units: episodes, label counts, steps of Adam."""
+
+    teacher: str = "mpc-oracle"  #: a cc_rl.policies name (any ``mpc:KEY=VALUE`` variant too)
+    scenario: str = "random"
+    seed: int = 0  #: training reset seeds ``seed * 10_000 + j``; SB3 / torch seed
+    iterations: int = 8
+    episodes: int = 32  #: training episodes per iteration
+    n_envs: int = 16  #: envs stepped in lockstep (the teacher's batch)
+    beta0: float = 1.0
+    beta_decay: float = 0.5
+    epochs: int = 10  #: passes over the aggregated data per iteration
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    net_arch: Tuple[int, ...] = (256, 256)
+    validation_episodes: int = 50
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "episodes", "n_envs", "epochs", "batch_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 100:
+            raise ValueError(f"seed must be an int in [0, 100) (training seeds seed * 10_000 + j), got {self.seed!r}")
+        if not (0.0 <= self.beta0 <= 1.0 and 0.0 <= self.beta_decay <= 1.0):
+            raise ValueError(f"beta0 and beta_decay must lie in [0, 1], got {self.beta0}, {self.beta_decay}")
+        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be a finite number > 0, got {self.learning_rate!r}")
+        if not self.net_arch or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in self.net_arch):
+            raise ValueError(f"net_arch must be layer widths >= 1, got {self.net_arch!r}")
+        if isinstance(self.validation_episodes, bool) or not isinstance(self.validation_episodes, int) or self.validation_episodes < 0:
+            raise ValueError(f"validation_episodes must be an int >= 0, got {self.validation_episodes!r}")
+
+    def beta(self, iteration: int) -> float:
+        """The probability that the teacher's action is executed in ``iteration``."""
+        return float(self.beta0 * self.beta_decay**iteration)
+
+    def train_seeds(self, iteration: int) -> List[int]:
+        """Reset seeds of ``iteration``'s episodes (in the training range, none shared between iterations)."""
+        base = self.seed * 10_000 + iteration * self.episodes
+        if base + self.episodes > (self.seed + 1) * 10_000:
+            raise ValueError(f"iterations x episodes must stay below 10,000 per seed, got {self.iterations} x {self.episodes}")
+        return list(range(base, base + self.episodes))
+
+
+# --------------------------------------------------------------------------------------------------
+# The three steps: label the student's rollouts, refit, validate
+
+
+def make_teacher(name: str, envs: Sequence[Any]) -> Any:
+    """The teacher ``name`` for the rollout envs (one row per env); ValueError naming what is wrong."""
+    from cc_rl.policies import make_policy
+
+    return make_policy(name, env=envs[0], envs=list(envs))
+
+
+def collect(
+    envs: Sequence[Any], student: Any, teacher: Any, seeds: Sequence[int], beta: float, rng: np.random.Generator
+) -> Tuple[np.ndarray, np.ndarray, Dict[str, float]]:
+    """Roll out the mixture of ``teacher`` (probability ``beta``) and ``student`` from each reset seed;
+    returns the visited observations (n, obs_dim) float32, the teacher's labels there (n, 3) float32,
+    and counts (labels, teacher steps, the teacher's seconds of CPU)."""
+    from cc_rl.rollout import takes_episode_start
+
+    t_kw = takes_episode_start(teacher)
+    s_kw = takes_episode_start(student)
+    obs_out: List[np.ndarray] = []
+    lab_out: List[np.ndarray] = []
+    teacher_cpu, teacher_steps = 0.0, 0
+    nb = len(envs)
+    for start in range(0, len(seeds), nb):
+        chunk = list(seeds[start : start + nb])
+        m = len(chunk)
+        obs = np.stack([np.asarray(envs[i].reset(seed=int(chunk[i]))[0]) for i in range(m)])
+        done = np.zeros(m, dtype=bool)
+        starts = np.ones(m, dtype=bool)
+        while not done.all():
+            c0 = time.process_time()
+            labels, _ = teacher.predict(obs, deterministic=True, **({"episode_start": starts} if t_kw else {}))
+            teacher_cpu += time.process_time() - c0
+            acts, _ = student.predict(obs, deterministic=True, **({"episode_start": starts} if s_kw else {}))
+            labels, acts = np.asarray(labels, dtype=np.float32).reshape(m, -1), np.asarray(acts, dtype=np.float32).reshape(m, -1)
+            use_teacher = rng.random(m) < beta
+            starts = np.zeros(m, dtype=bool)
+            for i in np.flatnonzero(~done).tolist():
+                obs_out.append(obs[i].astype(np.float32))
+                lab_out.append(labels[i])
+                teacher_steps += int(use_teacher[i])
+                o, _, term, trunc, _ = envs[i].step(labels[i] if use_teacher[i] else acts[i])
+                obs[i] = o
+                if term or trunc:
+                    done[i] = True
+    n = len(obs_out)
+    stats = {"labels": float(n), "teacher_steps": float(teacher_steps), "teacher_cpu_s": teacher_cpu}
+    return np.array(obs_out, dtype=np.float32).reshape(n, -1), np.array(lab_out, dtype=np.float32).reshape(n, -1), stats
+
+
+def student_mean(policy: Any, obs: Any) -> Any:
+    """The mean action (torch, before SB3's clip) of an ActorCriticPolicy on an observation tensor."""
+    features = policy.extract_features(obs, policy.pi_features_extractor)
+    return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+
+def fit(policy: Any, obs: np.ndarray, labels: np.ndarray, epochs: int, batch_size: int, lr: float, rng: np.random.Generator) -> float:
+    """Minimise the mean-squared error between the student's mean action and the labels (Adam, a fresh
+    optimiser per call); returns the last epoch's mean loss."""
+    import torch as th
+
+    opt = th.optim.Adam(policy.parameters(), lr=lr)
+    x, y = th.as_tensor(obs), th.as_tensor(labels)
+    n = len(x)
+    last = float("nan")
+    policy.set_training_mode(True)
+    for _ in range(epochs):
+        perm = th.as_tensor(rng.permutation(n))
+        total = 0.0
+        for b in range(0, n, batch_size):
+            idx = perm[b : b + batch_size]
+            loss = th.nn.functional.mse_loss(student_mean(policy, x[idx]), y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+        last = total / n
+    policy.set_training_mode(False)
+    return last
+
+
+def validate(envs: Sequence[Any], student: Any, seeds: Sequence[int]) -> Dict[str, float]:
+    """The student on the validation seeds: success and collision rates, mean return."""
+    from cc_rl.rollout import run_episodes
+
+    recs = run_episodes(envs, student, seeds, deterministic=True)
+    return {
+        "success_rate": float(np.mean([r["success"] for r in recs])),
+        "collision_rate": float(np.mean([r["collided"] for r in recs])),
+        "mean_return": float(np.mean([r["return"] for r in recs])),
+        "episodes": float(len(recs)),
+    }
+
+
+def score(summary: Dict[str, float]) -> Tuple[float, float]:
+    """What the best iteration maximises (train.py's rule): success - collision, then return."""
+    return (summary["success_rate"] - summary["collision_rate"], summary["mean_return"])
+
+
+# --------------------------------------------------------------------------------------------------
+# A run: folder, resume, CLI
+
+
+def run_dir_for(log_folder: str | Path, cfg: DAggerConfig) -> Path:
+    return Path(log_folder) / "dagger" / f"{cfg.scenario}_direct_seed{cfg.seed}"
+
+
+def _save_model(model: Any, path: Path) -> None:
+    write_atomic(path, lambda tmp: model.save(tmp))
+
+
+def _savez(path: str, obs: np.ndarray, labels: np.ndarray) -> None:
+    with open(path, "wb") as f:  # (a file object: np.savez would append .npz to the temporary name)
+        np.savez(f, obs=obs, labels=labels)
+
+
+def _config_json(cfg: DAggerConfig, argv: Sequence[str], obs_shape: Sequence[int]) -> Dict[str, Any]:
+    """train.py's config.json schema (what evaluate.py and the sweep read), with the DAgger settings."""
+    return {
+        "algo": "dagger",
+        "scenario": cfg.scenario,
+        "residual": False,
+        "env_id": ENV_ID,
+        "env_kwargs": {},
+        "observation_shape": list(obs_shape),
+        "seed": cfg.seed,
+        "dagger": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
+        "command": "python -m cc_rl.dagger " + " ".join(argv),
+    }
+
+
+def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence[str] = (), log: Any = print) -> Dict[str, Any]:
+    """Run (or, with ``resume``, continue) DAgger into ``run_dir``; returns the final state."""
+    import gymnasium as gym
+    import torch as th
+    from stable_baselines3 import PPO
+
+    import cc_rl  # noqa: F401  (registers the env ids)
+    from cc_rl.seeds import validation_seeds
+
+    state_path = run_dir / "state.json"
+    if resume:
+        if not state_path.is_file():
+            raise UserError(f"--resume: no DAgger run in {run_dir} (no state.json)")
+        state = json.loads(state_path.read_text())
+        saved = json.loads((run_dir / "config.json").read_text())["dagger"]
+        for k in ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch"):
+            if saved[k] != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
+                raise UserError(f"--resume: {k} was {saved[k]!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations may change")
+    elif run_dir.exists() and any(run_dir.iterdir()):
+        raise UserError(f"{run_dir} already holds a run: pass --resume to continue it, or another -f / --seed")
+    try:
+        envs = [gym.make(ENV_ID, scenario=cfg.scenario) for _ in range(cfg.n_envs)]
+        teacher = make_teacher(cfg.teacher, envs)
+    except ValueError as e:
+        raise UserError(f"teacher {cfg.teacher!r}: {e}") from None
+    val_envs = [gym.make(ENV_ID, scenario=cfg.scenario) for _ in range(min(cfg.n_envs, max(1, cfg.validation_episodes)))]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    th.manual_seed(cfg.seed)
+    if resume:
+        student = PPO.load(str(run_dir / "student.zip"), env=envs[0], device="cpu")
+        data = np.load(run_dir / "dataset.npz")
+        obs_all, lab_all = data["obs"], data["labels"]
+        rng = np.random.default_rng()
+        rng.bit_generator.state = state["rng_state"]
+        log(f"dagger: resuming {run_dir} after iteration {state['iterations_done']} ({len(obs_all)} labels)")
+    else:
+        kw = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), log_std_init=-1.0)
+        student = PPO("MlpPolicy", envs[0], policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0)
+        obs_all = np.zeros((0, int(np.prod(envs[0].observation_space.shape or ()))), dtype=np.float32)
+        lab_all = np.zeros((0, 3), dtype=np.float32)
+        rng = np.random.default_rng(cfg.seed)
+        state = {"iterations_done": 0, "history": [], "best": None}
+        write_atomic(
+            run_dir / "config.json",
+            lambda tmp: Path(tmp).write_text(json.dumps(_config_json(cfg, argv, tuple(envs[0].observation_space.shape or ())), indent=1)),
+        )
+    vseeds = validation_seeds(cfg.seed, cfg.validation_episodes)
+    for it in range(state["iterations_done"], cfg.iterations):
+        c0, w0 = time.process_time(), time.time()
+        obs, lab, stats = collect(envs, student, teacher, cfg.train_seeds(it), cfg.beta(it), rng)
+        obs_all, lab_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab])
+        loss = fit(student.policy, obs_all, lab_all, cfg.epochs, cfg.batch_size, cfg.learning_rate, rng)
+        summary = validate(val_envs, student, vseeds) if vseeds else {}
+        rec = {
+            "iteration": it,
+            "beta": cfg.beta(it),
+            "labels": int(len(obs_all)),
+            "new_labels": int(stats["labels"]),
+            "teacher_labels_per_cpu_s": stats["labels"] / max(stats["teacher_cpu_s"], 1e-9),
+            "loss": loss,
+            "cpu_s": time.process_time() - c0,
+            "wall_s": time.time() - w0,
+            **summary,
+        }
+        state["history"].append(rec)
+        state["iterations_done"] = it + 1
+        # the data first, then the student, then the state that points at both: a kill leaves a resumable run
+        write_atomic(run_dir / "dataset.npz", functools.partial(_savez, obs=obs_all, labels=lab_all))
+        _save_model(student, run_dir / "student.zip")
+        if summary and (state["best"] is None or score(summary) > tuple(state["best"]["score"])):
+            _save_model(student, run_dir / "best_model.zip")
+            state["best"] = {"iteration": it, "score": list(score(summary))}
+        state["rng_state"] = rng.bit_generator.state
+        write_atomic(run_dir / "evaluations.json", lambda tmp: Path(tmp).write_text(json.dumps(state["history"], indent=1)))
+        write_atomic(state_path, lambda tmp: Path(tmp).write_text(json.dumps(state, indent=1, default=int)))
+        log(
+            f"dagger: iteration {it + 1}/{cfg.iterations} beta={rec['beta']:.3f} labels={rec['labels']} loss={loss:.4f}"
+            + (f" validation success={summary['success_rate']:.2f} collision={summary['collision_rate']:.2f}" if summary else "")
+            + f" ({rec['cpu_s']:.0f} s CPU, {rec['teacher_labels_per_cpu_s']:.0f} teacher labels/s)"
+        )
+    _save_model(student, run_dir / "final_model.zip")
+    for env in envs + val_envs:
+        env.close()
+    return state
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = DAggerConfig()
+    ap = argparse.ArgumentParser(
+        prog="python -m cc_rl.dagger",
+        description="Distil a teacher policy into an observation-only student with DAgger.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument("--teacher", default=d.teacher, help="a cc_rl.policies name (mpc-oracle, mpc, tuned, mpc:KEY=VALUE...)")
+    ap.add_argument("--scenario", default=d.scenario)
+    ap.add_argument("--seed", type=int, default=d.seed)
+    ap.add_argument("--iterations", type=int, default=d.iterations)
+    ap.add_argument("--episodes", type=int, default=d.episodes, help="training episodes per iteration")
+    ap.add_argument("--n-envs", type=int, default=d.n_envs)
+    ap.add_argument("--beta0", type=float, default=d.beta0)
+    ap.add_argument("--beta-decay", type=float, default=d.beta_decay)
+    ap.add_argument("--epochs", type=int, default=d.epochs)
+    ap.add_argument("--batch-size", type=int, default=d.batch_size)
+    ap.add_argument("--learning-rate", type=float, default=d.learning_rate)
+    ap.add_argument("--net-arch", type=int, nargs="+", default=list(d.net_arch))
+    ap.add_argument("--validation-episodes", type=int, default=d.validation_episodes)
+    ap.add_argument("-f", "--log-folder", default="logs")
+    ap.add_argument("--resume", action="store_true")
+    return ap
+
+
+def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    import torch as th
+
+    th.set_num_threads(1)
+    try:
+        cfg = DAggerConfig(
+            teacher=args.teacher,
+            scenario=args.scenario,
+            seed=args.seed,
+            iterations=args.iterations,
+            episodes=args.episodes,
+            n_envs=args.n_envs,
+            beta0=args.beta0,
+            beta_decay=args.beta_decay,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            learning_rate=args.learning_rate,
+            net_arch=tuple(args.net_arch),
+            validation_episodes=args.validation_episodes,
+        )
+        cfg.train_seeds(cfg.iterations - 1)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    from cc_rl.policies import BASELINES, mpc_variant
+    from cc_rl.scenarios import SCENARIOS
+
+    try:
+        known = cfg.teacher in BASELINES or mpc_variant(cfg.teacher) is not None
+    except ValueError as e:
+        raise UserError(f"--teacher: {e}") from None
+    if not known:
+        raise UserError(f"--teacher: unknown policy {cfg.teacher!r}; valid: {list(BASELINES)} or mpc:KEY=VALUE...")
+    if cfg.scenario not in SCENARIOS:
+        raise UserError(f"--scenario: unknown scenario {cfg.scenario!r}; valid: {list(SCENARIOS)}")
+    run_dir = run_dir_for(args.log_folder, cfg)
+    train(cfg, run_dir, resume=args.resume, argv=argv)
+    print(f"dagger: done: {run_dir}/best_model.zip, final_model.zip", file=sys.stderr)
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    return run_cli(build_parser(), _run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

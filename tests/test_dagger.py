@@ -1,0 +1,197 @@
+"""DAgger: the student recovers a known teacher, the aggregated data are the states the rollout visits
+labelled by the teacher, only a privileged teacher reads the hidden truth, and a run resumes."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+
+from cc_rl import ENV_ID, dagger, mpc, policies
+from cc_rl.dagger import DAggerConfig, collect, fit
+
+
+class LinearTeacher:
+    """a = clip(W obs[:k] + b): depends on the state (the first observation entries, the tendon estimate)."""
+
+    def __init__(self, k=6, scale=2.0):
+        rng = np.random.default_rng(3)
+        self.W, self.b, self.k = rng.uniform(-scale, scale, (3, k)), rng.uniform(-0.3, 0.3, 3), k
+
+    def predict(self, obs, deterministic=True):
+        o = np.asarray(obs, dtype=np.float64).reshape(-1, np.shape(obs)[-1])
+        return np.clip(o[:, : self.k] @ self.W.T + self.b, -1, 1).astype(np.float32), None
+
+
+class ConstantStudent:
+    def predict(self, obs, deterministic=True):
+        return np.tile(np.array([0.3, -0.2, 0.1], dtype=np.float32), (np.shape(obs)[0], 1)), None
+
+
+def _envs(n, scenario="paper-body"):
+    return [gym.make(ENV_ID, scenario=scenario) for _ in range(n)]
+
+
+def _rollout(envs, policy, seeds):
+    """The observations a policy alone visits (reference for collect)."""
+    out = []
+    for i, s in enumerate(seeds):
+        env = envs[i % len(envs)]
+        o, _ = env.reset(seed=s)
+        while True:
+            out.append(o)
+            a, _ = policy.predict(o[None])
+            o, _, term, trunc, _ = env.step(a[0])
+            if term or trunc:
+                break
+    return np.array(out, dtype=np.float32)
+
+
+@pytest.mark.parametrize("beta,who", [(0.0, "student"), (1.0, "teacher")])
+def test_aggregation_labels_exactly_the_states_the_executed_policy_visits(beta, who):
+    teacher, student, seeds = LinearTeacher(), ConstantStudent(), [11, 12, 13]
+    envs = _envs(2)
+    obs, labels, stats = collect(envs, student, teacher, seeds, beta, np.random.default_rng(0))
+    # the states are those of the executed policy's own rollout, episode after episode in the lockstep order
+    want = _rollout(_envs(1), student if who == "student" else teacher, seeds)
+    assert len(obs) == len(want) == stats["labels"]
+    assert {o.tobytes() for o in obs} == {o.tobytes() for o in want}
+    # every state carries the teacher's label there (the teacher depends on the state: labels vary)
+    np.testing.assert_array_equal(labels, teacher.predict(obs)[0])
+    assert np.unique(labels, axis=0).shape[0] > len(labels) // 2
+    assert stats["teacher_steps"] == (len(obs) if beta == 1.0 else 0)
+
+
+def test_a_student_distilled_from_a_linear_teacher_recovers_it():
+    th.set_num_threads(1)
+    teacher = LinearTeacher(k=3, scale=0.3)
+    envs = _envs(4, "random")
+    th.manual_seed(0)
+    model = PPO("MlpPolicy", envs[0], policy_kwargs=dict(net_arch=[64, 64]), seed=0, device="cpu")
+    rng = np.random.default_rng(0)
+    obs, labels, _ = collect(envs, model, teacher, list(range(16)), 1.0, rng)
+    assert np.mean(np.abs(labels) >= 1.0) < 0.05  # the teacher acts in its linear range
+    idx = rng.permutation(len(obs))
+    train, held_out = idx[: int(0.8 * len(obs))], idx[int(0.8 * len(obs)) :]
+    before = np.abs(model.predict(obs[held_out], deterministic=True)[0] - labels[held_out]).mean()
+    fit(model.policy, obs[train], labels[train], epochs=40, batch_size=128, lr=1e-3, rng=rng)
+    got, _ = model.predict(obs[held_out], deterministic=True)
+    err = np.abs(got - labels[held_out]).mean()
+    assert err < 0.01 and before > 0.1, (before, err)  # states it did not train on (labels of size ~0.3)
+
+
+def test_only_a_privileged_teacher_reads_the_hidden_truth_and_only_through_the_documented_path(monkeypatch):
+    calls = {"mpc": 0, "policies": 0}
+    real_mpc, real_pol = mpc.privileged_state, policies._privileged_state
+
+    def spy(which, real):
+        def f(env):
+            calls[which] += 1
+            return real(env)
+
+        return f
+
+    monkeypatch.setattr(mpc, "privileged_state", spy("mpc", real_mpc))
+    monkeypatch.setattr(policies, "_privileged_state", spy("policies", real_pol))
+    envs = _envs(2)
+    for name, reads in (
+        ("tuned", False),
+        ("oracle", True),
+        ("mpc:horizon_steps=8:blocks=4", False),
+        ("mpc-oracle:horizon_steps=8:blocks=4", True),
+    ):
+        calls.update(mpc=0, policies=0)
+        teacher = dagger.make_teacher(name, envs)
+        assert bool(getattr(teacher, "privileged", False)) == reads
+        collect(envs, ConstantStudent(), teacher, [5, 6], 0.5, np.random.default_rng(0))
+        assert (calls["mpc"] + calls["policies"] > 0) == reads, (name, calls)
+
+
+def test_config_refuses_bad_settings_by_name():
+    for kw, msg in (
+        (dict(iterations=0), "iterations"),
+        (dict(beta0=1.5), "beta0"),
+        (dict(learning_rate=float("nan")), "learning_rate"),
+        (dict(net_arch=(0,)), "net_arch"),
+        (dict(seed=-1), "seed"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            DAggerConfig(**kw)
+    assert DAggerConfig(beta0=1.0, beta_decay=0.5).beta(2) == 0.25
+
+
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
+    for args, msg in (
+        (["--teacher", "nope"], "--teacher: unknown policy 'nope'"),
+        (["--teacher", "mpc:bogus=1"], "--teacher"),
+        (["--scenario", "moon"], "--scenario: unknown scenario 'moon'"),
+        (["--iterations", "0"], "iterations must be an int >= 1"),
+    ):
+        assert dagger.main([*args, "-f", str(tmp_path / "logs")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error: ") and msg in err and "\n" not in err
+    assert not (tmp_path / "logs").exists()
+
+
+def test_a_short_run_writes_an_sb3_student_that_evaluate_loads_and_resumes(tmp_path, capsys):
+    from cc_rl import evaluate
+
+    common = ["--teacher", "tuned", "--scenario", "paper-body", "--episodes", "3", "--n-envs", "3", "--epochs", "2"]
+    common += ["--validation-episodes", "2", "--net-arch", "16", "-f", str(tmp_path)]
+    assert dagger.main([*common, "--iterations", "1"]) == 0
+    run = tmp_path / "dagger" / "paper-body_direct_seed0"
+    assert {p.name for p in run.iterdir()} >= {
+        "config.json",
+        "dataset.npz",
+        "state.json",
+        "student.zip",
+        "best_model.zip",
+        "final_model.zip",
+    }
+    n1 = len(np.load(run / "dataset.npz")["obs"])
+    assert dagger.main([*common, "--iterations", "2", "--resume"]) == 0
+    assert "resuming" in capsys.readouterr().out
+    state = json.loads((run / "state.json").read_text())
+    assert state["iterations_done"] == 2 and [h["iteration"] for h in state["history"]] == [0, 1]
+    assert len(np.load(run / "dataset.npz")["obs"]) == state["history"][1]["labels"] > n1  # aggregated, not replaced
+    assert state["history"][1]["beta"] == 0.5
+    # a changed setting on resume is refused by name; a fresh start on a used folder too
+    assert dagger.main([*common, "--iterations", "3", "--resume", "--beta0", "0.5"]) == 2
+    assert "beta0 was 1.0" in capsys.readouterr().err
+    assert dagger.main([*common, "--iterations", "1"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    spec = evaluate.model_spec(str(run / "best_model.zip"))
+    assert spec.name == "dagger" and spec.env_id == ENV_ID
+    assert (
+        evaluate.main(
+            [
+                "--policy",
+                str(run / "best_model.zip"),
+                "--scenario",
+                "paper-body",
+                "--episodes",
+                "2",
+                "--no-plots",
+                "--bootstrap",
+                "20",
+                "--out",
+                str(tmp_path / "ev"),
+                "--compare",
+                "none",
+            ]
+        )
+        == 0
+    )
+
+
+def test_train_py_hands_algo_dagger_to_the_dagger_cli(tmp_path, capsys):
+    from cc_rl import train
+
+    assert train.main(["--algo", "dagger", "--teacher", "nope", "-f", str(tmp_path)]) == 2
+    assert "--teacher: unknown policy 'nope'" in capsys.readouterr().err
+    assert train.main(["--algo=dagger", "--scenario", "moon", "-f", str(tmp_path)]) == 2
+    assert "unknown scenario 'moon'" in capsys.readouterr().err
