@@ -338,6 +338,75 @@ def bench_mpc(name: str, n_decisions: int, scenario: str = "random") -> Dict[str
     }
 
 
+def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[str, float, float, float]]:
+    """Time per decision for one arm on one core: ``(name, mean CPU us, median CPU us, median wall us)``
+    (CPU: ``time.process_time``; the mean counts an MPC's held steps and searches alike) for
+    ``tuned``, ``mpc`` and ``mpc-oracle`` (each on its own rollout of consecutive ``scenario``
+    episodes, episode starts passed as in an evaluation) and for the network of the first shipped
+    model, in the fixed-order pass and in torch (on the ``tuned`` rollout's observations, with a zero
+    base action appended: the model is residual)."""
+    import gymnasium as gym
+
+    from cc_rl.policies import make_policy
+
+    def summary(cpu: List[float], wall: List[float]) -> Tuple[float, float, float]:
+        return 1e6 * float(np.mean(cpu)), 1e6 * float(np.median(cpu)), 1e6 * float(np.median(wall))
+
+    def timed(decide: Callable[[np.ndarray, bool], np.ndarray], env: Any) -> Tuple[Tuple[float, float, float], List[np.ndarray]]:
+        obs, _ = env.reset(seed=0)
+        decide(obs, True)  # compiled / warmed up
+        obs, _ = env.reset(seed=0)
+        cpu, wall, seen, start, seed = [], [], [], True, 0
+        for _ in range(n_decisions):
+            seen.append(obs)
+            c0, w0 = time.process_time(), time.perf_counter()
+            a = decide(obs, start)
+            cpu.append(time.process_time() - c0)
+            wall.append(time.perf_counter() - w0)
+            obs, _, term, trunc, _ = env.step(a)
+            start = bool(term or trunc)
+            if start:
+                seed += 1
+                obs, _ = env.reset(seed=seed)
+        return summary(cpu, wall), seen
+
+    rows: List[Tuple[str, float, float, float]] = []
+    seen: List[np.ndarray] = []
+    for name in ("tuned", "mpc", "mpc-oracle"):
+        env = gym.make(ENV_ID, scenario=scenario)
+        pol = make_policy(name, env)
+
+        def decide(o: np.ndarray, st: bool, p: Any = pol, stateful: bool = name != "tuned") -> np.ndarray:
+            return p.predict(o, episode_start=np.array([st]))[0] if stateful else p.predict(o)[0]
+
+        t, obs_seen = timed(decide, env)
+        seen = obs_seen if name == "tuned" else seen
+        rows.append((name, *t))
+    from cc_rl.evaluate import MODELS_DIR
+
+    models = sorted(MODELS_DIR.glob("*/model.zip"))
+    if models:
+        from stable_baselines3 import PPO
+
+        from cc_rl.inference import FixedOrderPolicy
+
+        model = PPO.load(str(models[0]), device="cpu")
+        xs = [np.concatenate([o, np.zeros(3, np.float32)]) for o in seen]
+        for name, predict in (
+            ("network, fixed-order pass", FixedOrderPolicy(model).predict),
+            ("network, torch (SB3 predict)", lambda x: model.predict(x, deterministic=True)),
+        ):
+            predict(xs[0])
+            cpu_t, wall_t = [], []
+            for x in xs:
+                c0, w0 = time.process_time(), time.perf_counter()
+                predict(x)
+                cpu_t.append(time.process_time() - c0)
+                wall_t.append(time.perf_counter() - w0)
+            rows.append((name, *summary(cpu_t, wall_t)))
+    return rows
+
+
 # --------------------------------------------------------------------------------------- main
 def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.bench", description=__doc__.split("\n\n")[0])
@@ -481,6 +550,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             f"per step {m['mean_step_ms']:6.2f} ms  {'PASS' if ok else 'MISS'}"
         )
         results.append((f"{name} decision < 25 ms (95th percentile)", ok, f"{m['p95_ms']:.2f} ms (median {m['median_ms']:.2f} ms)"))
+    print()
+    n_dec6 = 20 if args.tiny else 200 if args.quick else 1000
+    print(
+        f"6. time per decision, one arm, one core, over {n_dec6} control steps of the random scenario: CPU mean and "
+        "median, wall median; the ratio is of mean CPU, measured in this run"
+    )
+    rows6 = bench_decisions(n_dec6)
+    ref_cpu = {r[0]: r[1] for r in rows6}.get("mpc")
+    for name, mean_us, med_us, wall_us in rows6:
+        vs = f"   mpc / this {ref_cpu / mean_us:7.1f}x" if ref_cpu and name != "mpc" else ""
+        print(f"   {name:30s} CPU mean {mean_us:9.1f} us, median {med_us:9.1f} us; wall median {wall_us:9.1f} us{vs}")
     print()
     print("targets")
     for name, ok, shown in results:

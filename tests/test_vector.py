@@ -225,6 +225,10 @@ def test_bench_quick_runs(capsys):
     for name in ("mpc", "mpc-oracle"):  # the search time of the planners with a horizon, and their compute per step
         pattern = rf"{name} +search: median +\d+\.\d+ ms, 95th percentile +\d+\.\d+ ms; per step +\d+\.\d+ ms"
         assert re.search(pattern, out), out[-800:]
+    # time per decision of every kind of policy, the network's against the MPC's measured in the same run
+    for name in ("tuned", "mpc-oracle", "network, fixed-order pass", "network, torch \\(SB3 predict\\)"):
+        pattern = rf"{name} +CPU mean +\d+\.\d+ us, median +\d+\.\d+ us; wall median +\d+\.\d+ us +mpc / this +\d+\.\dx"
+        assert re.search(pattern, out), (name, out[-1200:])
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])
