@@ -59,9 +59,10 @@ class DAggerConfig:
     learning_rate: float = 1e-3
     net_arch: Tuple[int, ...] = (256, 256)
     validation_episodes: int = 50
+    history: int = 1  #: the student sees the last ``history`` observations (cc_rl.history); the teacher the newest
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "episodes", "n_envs", "epochs", "batch_size"):
+        for name in ("iterations", "episodes", "n_envs", "epochs", "batch_size", "history"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
@@ -93,10 +94,28 @@ class DAggerConfig:
 
 
 def make_teacher(name: str, envs: Sequence[Any]) -> Any:
-    """The teacher ``name`` for the rollout envs (one row per env); ValueError naming what is wrong."""
+    """The teacher ``name`` for the rollout envs (one row per env); ValueError naming what is wrong.
+    Envs with an observation history give the teacher only their newest observation."""
+    from cc_rl.history import ObservationHistory
     from cc_rl.policies import make_policy
 
+    if isinstance(envs[0], ObservationHistory):
+        inner = [e.env for e in envs]
+        return NewestObservation(make_policy(name, env=inner[0], envs=inner), envs[0].obs_dim)
     return make_policy(name, env=envs[0], envs=list(envs))
+
+
+class NewestObservation:
+    """A policy fed the newest ``obs_dim`` entries of stacked observations (cc_rl.history)."""
+
+    def __init__(self, policy: Any, obs_dim: int) -> None:
+        self.policy, self.obs_dim = policy, obs_dim
+        self.privileged = bool(getattr(policy, "privileged", False))
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> Any:
+        o = np.asarray(observation)[..., -self.obs_dim :]
+        kw = {"episode_start": episode_start} if episode_start is not None else {}
+        return self.policy.predict(o, deterministic=deterministic, **kw)
 
 
 def collect(
@@ -194,7 +213,7 @@ def score(summary: Dict[str, float]) -> Tuple[float, float]:
 
 
 def run_dir_for(log_folder: str | Path, cfg: DAggerConfig) -> Path:
-    return Path(log_folder) / "dagger" / f"{cfg.scenario}_direct_seed{cfg.seed}"
+    return Path(log_folder) / "dagger" / f"{cfg.scenario}_direct{f'_history{cfg.history}' if cfg.history > 1 else ''}_seed{cfg.seed}"
 
 
 def _save_model(model: Any, path: Path) -> None:
@@ -215,6 +234,7 @@ def _config_json(cfg: DAggerConfig, argv: Sequence[str], obs_shape: Sequence[int
         "env_id": ENV_ID,
         "env_kwargs": {},
         "observation_shape": list(obs_shape),
+        "history": cfg.history,
         "seed": cfg.seed,
         "dagger": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
         "command": "python -m cc_rl.dagger " + " ".join(argv),
@@ -236,17 +256,23 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
             raise UserError(f"--resume: no DAgger run in {run_dir} (no state.json)")
         state = json.loads(state_path.read_text())
         saved = json.loads((run_dir / "config.json").read_text())["dagger"]
-        for k in ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch"):
-            if saved[k] != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
+        for k in ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch", "history"):
+            if saved.get(k, 1 if k == "history" else None) != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
                 raise UserError(f"--resume: {k} was {saved[k]!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations may change")
     elif run_dir.exists() and any(run_dir.iterdir()):
         raise UserError(f"{run_dir} already holds a run: pass --resume to continue it, or another -f / --seed")
+    from cc_rl.history import ObservationHistory
+
+    def make() -> Any:
+        env = gym.make(ENV_ID, scenario=cfg.scenario)
+        return ObservationHistory(env, cfg.history) if cfg.history > 1 else env
+
     try:
-        envs = [gym.make(ENV_ID, scenario=cfg.scenario) for _ in range(cfg.n_envs)]
+        envs = [make() for _ in range(cfg.n_envs)]
         teacher = make_teacher(cfg.teacher, envs)
     except ValueError as e:
         raise UserError(f"teacher {cfg.teacher!r}: {e}") from None
-    val_envs = [gym.make(ENV_ID, scenario=cfg.scenario) for _ in range(min(cfg.n_envs, max(1, cfg.validation_episodes)))]
+    val_envs = [make() for _ in range(min(cfg.n_envs, max(1, cfg.validation_episodes)))]
     run_dir.mkdir(parents=True, exist_ok=True)
     th.manual_seed(cfg.seed)
     if resume:
@@ -327,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--learning-rate", type=float, default=d.learning_rate)
     ap.add_argument("--net-arch", type=int, nargs="+", default=list(d.net_arch))
     ap.add_argument("--validation-episodes", type=int, default=d.validation_episodes)
+    ap.add_argument("--history", type=int, default=d.history, help="observations the student sees (the newest last; 1: the current one)")
     ap.add_argument("-f", "--log-folder", default="logs")
     ap.add_argument("--resume", action="store_true")
     return ap
@@ -351,6 +378,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             learning_rate=args.learning_rate,
             net_arch=tuple(args.net_arch),
             validation_episodes=args.validation_episodes,
+            history=args.history,
         )
         cfg.train_seeds(cfg.iterations - 1)
     except ValueError as e:

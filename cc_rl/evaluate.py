@@ -118,7 +118,10 @@ def model_spec(path_str: str) -> PolicySpec:
     from cc_rl.rollout import observation_size
 
     k = int((meta.get("env_kwargs") or {}).get("max_obstacles", 3))
-    have = [observation_size(k, env_id == ENV_RESIDUAL)]
+    history = meta.get("history", 1)
+    if isinstance(history, bool) or not isinstance(history, int) or history < 1:
+        raise UserError(f"model metadata {mp}: history must be an int >= 1, got {history!r}")
+    have = [observation_size(k, env_id == ENV_RESIDUAL) * history]
     if want is not None and list(want) != have and not (meta.get("hyperparams") or {}).get("obs_ablation"):
         raise UserError(
             f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
@@ -203,8 +206,14 @@ def make_envs(spec: PolicySpec, scenario: str, n: int, render_mode: Optional[str
     kw = dict(spec.env_kwargs)
     if render_mode:
         kw["render_mode"] = render_mode
+    history = int(spec.meta.get("history", 1))  # a model that sees its last observations (cc_rl.history)
     try:
-        return [gym.make(spec.env_id, scenario=scenario, **kw) for _ in range(n)]
+        envs = [gym.make(spec.env_id, scenario=scenario, **kw) for _ in range(n)]
+        if history > 1:
+            from cc_rl.history import ObservationHistory
+
+            envs = [ObservationHistory(e, history) for e in envs]
+        return envs
     except Exception as e:  # noqa: BLE001
         raise UserError(
             f"cannot make env {spec.env_id} (scenario {scenario}, kwargs {spec.env_kwargs}) for {spec.label}: {first_line(e)}"

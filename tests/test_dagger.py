@@ -195,3 +195,26 @@ def test_train_py_hands_algo_dagger_to_the_dagger_cli(tmp_path, capsys):
     assert "--teacher: unknown policy 'nope'" in capsys.readouterr().err
     assert train.main(["--algo=dagger", "--scenario", "moon", "-f", str(tmp_path)]) == 2
     assert "unknown scenario 'moon'" in capsys.readouterr().err
+
+
+def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluate_rebuilds_them(tmp_path):
+    from cc_rl import evaluate
+    from cc_rl.history import ObservationHistory
+
+    envs = [ObservationHistory(gym.make(ENV_ID, scenario="paper-body"), 3) for _ in range(2)]
+    teacher = dagger.make_teacher("tuned", envs)
+    raw = policies.make_policy("tuned", gym.make(ENV_ID, scenario="paper-body"))
+    obs, labels, _ = collect(envs, ConstantStudent(), teacher, [1, 2], 0.0, np.random.default_rng(0))
+    assert obs.shape[1] == 3 * 64
+    np.testing.assert_array_equal(labels, raw.predict(obs[:, -64:])[0])  # the teacher's input: the newest frame
+
+    common = ["--teacher", "tuned", "--scenario", "paper-body", "--episodes", "2", "--n-envs", "2", "--epochs", "1"]
+    assert (
+        dagger.main([*common, "--validation-episodes", "2", "--net-arch", "8", "--history", "3", "-f", str(tmp_path), "--iterations", "1"])
+        == 0
+    )
+    run = tmp_path / "dagger" / "paper-body_direct_history3_seed0"
+    assert json.loads((run / "config.json").read_text())["history"] == 3
+    assert PPO.load(str(run / "best_model.zip"), device="cpu").observation_space.shape == (192,)
+    ev = ["--policy", str(run / "best_model.zip"), "--scenario", "paper-body", "--episodes", "2", "--no-plots", "--bootstrap", "20"]
+    assert evaluate.main([*ev, "--out", str(tmp_path / "ev"), "--compare", "none"]) == 0
