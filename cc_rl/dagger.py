@@ -281,6 +281,10 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         obs_all, lab_all = data["obs"], data["labels"]
         rng = np.random.default_rng()
         rng.bit_generator.state = state["rng_state"]
+        meta_now = json.loads((run_dir / "config.json").read_text())
+        meta_now.setdefault("resumed", []).append("python -m cc_rl.dagger " + " ".join(argv))  # (the epochs etc. may change)
+        text = json.dumps(meta_now, indent=1)
+        write_atomic(run_dir / "config.json", lambda tmp: Path(tmp).write_text(text))
         log(f"dagger: resuming {run_dir} after iteration {state['iterations_done']} ({len(obs_all)} labels)")
     else:
         kw = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), log_std_init=-1.0)
@@ -307,6 +311,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
             "new_labels": int(stats["labels"]),
             "teacher_labels_per_cpu_s": stats["labels"] / max(stats["teacher_cpu_s"], 1e-9),
             "loss": loss,
+            "epochs": cfg.epochs,
             "cpu_s": time.process_time() - c0,
             "wall_s": time.time() - w0,
             **summary,

@@ -158,7 +158,8 @@ def test_a_short_run_writes_an_sb3_student_that_evaluate_loads_and_resumes(tmp_p
     state = json.loads((run / "state.json").read_text())
     assert state["iterations_done"] == 2 and [h["iteration"] for h in state["history"]] == [0, 1]
     assert len(np.load(run / "dataset.npz")["obs"]) == state["history"][1]["labels"] > n1  # aggregated, not replaced
-    assert state["history"][1]["beta"] == 0.5
+    assert state["history"][1]["beta"] == 0.5 and state["history"][1]["epochs"] == 2
+    assert json.loads((run / "config.json").read_text())["resumed"][0].endswith("--iterations 2 --resume")
     # a changed setting on resume is refused by name; a fresh start on a used folder too
     assert dagger.main([*common, "--iterations", "3", "--resume", "--beta0", "0.5"]) == 2
     assert "beta0 was 1.0" in capsys.readouterr().err
