@@ -10,7 +10,9 @@
 #     models, which `python evaluate.py` evaluates by default) and baselines/models-constrained/ (PPO-Lagrangian);
 #  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
 #     seeds -> baselines/results/; the same in the constrained task (episode cost = colliding steps)
-#     -> baselines/results-constrained/.
+#     -> baselines/results-constrained/;
+#  4. DAgger students of the MPCs (cc_rl.dagger) -> baselines/models-dagger/, and their evaluation on
+#     the test seeds of random, paper-body and transient -> baselines/comparison/dagger/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -88,3 +90,26 @@ models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zi
 # the MPC's look-ahead, the ablation that shows what the learned agents lack
 "$PY" evaluate.py --policy "tuned,mpc:horizon_steps=8:blocks=4,mpc:horizon_steps=20:blocks=4,mpc:horizon_steps=40,mpc,mpc:replan_every=1,mpc-oracle:horizon_steps=8:blocks=4,mpc-oracle" \
     --scenario random,paper-body,transient --out baselines/comparison/mpc-horizon
+
+# 4. learning to anticipate (first results): DAgger students of the MPCs, direct control on `random`
+#    (python -m cc_rl.dagger; ~10-20 min per run on one core, most of it the teacher's labels)
+D="--scenario random --iterations 10 --episodes 64 --n-envs 16 --validation-episodes 100"
+"$PY" -m cc_rl.dagger --teacher mpc-oracle --seed 0 $D -f runs/dagger
+"$PY" -m cc_rl.dagger --teacher mpc-oracle --seed 0 $D -f runs/dagger --iterations 13 --epochs 30 --resume
+"$PY" -m cc_rl.dagger --teacher mpc-oracle --seed 0 $D -f runs/dagger --history 4
+for s in 0 1 2; do
+  "$PY" -m cc_rl.dagger --teacher mpc --seed "$s" $D -f runs/dagger-mpc
+done
+rm -rf baselines/models-dagger
+ship runs/dagger/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-oracle_random_seed0
+ship runs/dagger/dagger/random_direct_history4_seed0 baselines/models-dagger/dagger-mpc-oracle-history4_random_seed0
+for s in 0 1 2; do
+  ship "runs/dagger-mpc/dagger/random_direct_seed$s" "baselines/models-dagger/dagger-mpc_random_seed$s"
+done
+M=baselines/models-dagger
+"$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/dagger \
+    --policy "dagger[teacher mpc-oracle,random,s0]=$M/dagger-mpc-oracle_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc-oracle,history 4,random,s0]=$M/dagger-mpc-oracle-history4_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,random,s1]=$M/dagger-mpc_random_seed1/model.zip" \
+    --policy "dagger[teacher mpc,random,s2]=$M/dagger-mpc_random_seed2/model.zip"
