@@ -36,6 +36,14 @@ def _envs(n, scenario="paper-body"):
     return [gym.make(ENV_ID, scenario=scenario) for _ in range(n)]
 
 
+def _evaluate_briefly(model_zip, out):
+    """evaluate.py on 2 paper-body test episodes of one model: its exit code."""
+    from cc_rl import evaluate
+
+    args = ["--policy", str(model_zip), "--scenario", "paper-body", "--episodes", "2", "--no-plots", "--bootstrap", "20"]
+    return evaluate.main([*args, "--out", str(out), "--compare", "none"])
+
+
 def _rollout(envs, policy, seeds):
     """The observations a policy alone visits (reference for collect)."""
     out = []
@@ -167,26 +175,7 @@ def test_a_short_run_writes_an_sb3_student_that_evaluate_loads_and_resumes(tmp_p
     assert "already holds a run" in capsys.readouterr().err
     spec = evaluate.model_spec(str(run / "best_model.zip"))
     assert spec.name == "dagger" and spec.env_id == ENV_ID
-    assert (
-        evaluate.main(
-            [
-                "--policy",
-                str(run / "best_model.zip"),
-                "--scenario",
-                "paper-body",
-                "--episodes",
-                "2",
-                "--no-plots",
-                "--bootstrap",
-                "20",
-                "--out",
-                str(tmp_path / "ev"),
-                "--compare",
-                "none",
-            ]
-        )
-        == 0
-    )
+    assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
 
 
 def test_train_py_hands_algo_dagger_to_the_dagger_cli(tmp_path, capsys):
@@ -199,7 +188,6 @@ def test_train_py_hands_algo_dagger_to_the_dagger_cli(tmp_path, capsys):
 
 
 def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluate_rebuilds_them(tmp_path):
-    from cc_rl import evaluate
     from cc_rl.history import ObservationHistory
 
     envs = [ObservationHistory(gym.make(ENV_ID, scenario="paper-body"), 3) for _ in range(2)]
@@ -217,5 +205,4 @@ def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluat
     run = tmp_path / "dagger" / "paper-body_direct_history3_seed0"
     assert json.loads((run / "config.json").read_text())["history"] == 3
     assert PPO.load(str(run / "best_model.zip"), device="cpu").observation_space.shape == (192,)
-    ev = ["--policy", str(run / "best_model.zip"), "--scenario", "paper-body", "--episodes", "2", "--no-plots", "--bootstrap", "20"]
-    assert evaluate.main([*ev, "--out", str(tmp_path / "ev"), "--compare", "none"]) == 0
+    assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
