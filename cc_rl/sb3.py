@@ -74,6 +74,37 @@ def algo_classes() -> Dict[str, Any]:
     return {"sac": WarmupSAC, "td3": WarmupTD3, "ppo": PPO, "ppo-lag": PPOLagrangian, "dagger": PPO}
 
 
+def copy_actor(model: Any, zip_path: str) -> None:
+    """Start PPO ``model``'s actor as the actor of the PPO model saved at ``zip_path`` (e.g. a
+    :mod:`cc_rl.dagger` student): its policy network and action layer are copied, the value network
+    and the exploration noise (``log_std``, or gSDE's) stay ``model``'s own. ValueError naming what does
+    not fit (file, observation or action shape, a layer's shape)."""
+    from pathlib import Path
+
+    from stable_baselines3 import PPO
+
+    if not Path(zip_path).is_file():
+        raise ValueError("no such file")
+    try:
+        src = PPO.load(zip_path, device="cpu")
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        raise ValueError(f"cannot load it as a PPO model: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    for what, a, b in (
+        ("observation", src.observation_space.shape, model.observation_space.shape),
+        ("action", src.action_space.shape, model.action_space.shape),
+    ):
+        if a != b:
+            raise ValueError(f"its {what} shape is {a}, this env's is {b}")
+    for name in ("mlp_extractor.policy_net", "action_net"):
+        s_mod, d_mod = src.policy.get_submodule(name), model.policy.get_submodule(name)
+        s_sd, d_sd = s_mod.state_dict(), d_mod.state_dict()
+        shapes_s = {k: tuple(v.shape) for k, v in s_sd.items()}
+        shapes_d = {k: tuple(v.shape) for k, v in d_sd.items()}
+        if shapes_s != shapes_d:
+            raise ValueError(f"its {name} has layers {shapes_s}, this model's {shapes_d} (use the same net_arch)")
+        d_mod.load_state_dict(s_sd)
+
+
 def zero_init_actor(model: Any, log_std: Optional[float] = None) -> None:
     """Zero the output layer of the actor of a SAC/TD3/PPO ``model`` (mean action 0).
 

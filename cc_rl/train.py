@@ -63,6 +63,7 @@ SPECIAL_KEYS = (
     "normalize_reward",
     "bc_warmstart",
     "obs_ablation",
+    "init_policy",
 )
 
 
@@ -331,6 +332,15 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     hp.pop("normalize_reward", None)  # applied to the training VecEnv (see _run)
     hp.pop("obs_ablation", None)  # applied to the envs (see _run)
     bc = hp.pop("bc_warmstart", None)
+    init_policy = hp.pop("init_policy", None)
+    if init_policy is not None:
+        if not isinstance(init_policy, str) or not init_policy.endswith(".zip"):
+            raise UserError(f"init_policy must be the path of a PPO model .zip (e.g. a cc_rl.dagger student), got {init_policy!r}")
+        if cfg["algo"] not in ("ppo", "ppo-lag"):
+            raise UserError(f"init_policy starts a PPO actor from a saved one; --algo {cfg['algo']} has no such actor")
+        if bc and verbose:
+            print("init_policy replaces bc_warmstart: the actor starts as the given policy")
+        bc = None
     if "policy_kwargs" in hp:
         hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
     n_act = env.action_space.shape[0]
@@ -362,6 +372,15 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
         raise UserError(f"bad hyperparameter for {algo}: {e or type(e).__name__}") from None
     if zero_init:
         zero_init_actor(model, log_std=None if log_std0 is None else float(log_std0))
+    if init_policy is not None:
+        from cc_rl.sb3 import copy_actor
+
+        try:
+            copy_actor(model, init_policy)
+        except ValueError as e:
+            raise UserError(f"init_policy {init_policy}: {e}") from None
+        if verbose:
+            print(f"actor initialised from {init_policy}")
     if bc:
         if cfg["residual"]:
             raise UserError("bc_warmstart is for the direct variant (--no-residual); the residual agent starts as its base")

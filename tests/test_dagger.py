@@ -12,6 +12,7 @@ import torch as th
 from stable_baselines3 import PPO
 
 from cc_rl import ENV_ID, dagger, mpc, policies
+from cc_rl.cli import UserError
 from cc_rl.dagger import DAggerConfig, collect, fit
 
 
@@ -206,3 +207,45 @@ def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluat
     assert json.loads((run / "config.json").read_text())["history"] == 3
     assert PPO.load(str(run / "best_model.zip"), device="cpu").observation_space.shape == (192,)
     assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
+
+
+def _ppo_model_for(tmp_path, *params):
+    """train.py's model for direct PPO with ``-params`` (built, not trained)."""
+    from cc_rl import train
+
+    args = train.build_parser().parse_args(
+        ["--algo", "ppo", "--no-residual", "--scenario", "paper-body", "-f", str(tmp_path), "-params", *params]
+    )
+    cfg = train.resolve(args)
+    return train.build_model(cfg, gym.make(ENV_ID, scenario="paper-body"), tmp_path / "tb", verbose=0)
+
+
+def test_ppo_fine_tuning_starts_as_the_student_and_refuses_one_that_does_not_fit(tmp_path):
+    th.manual_seed(1)
+    student = PPO("MlpPolicy", gym.make(ENV_ID), policy_kwargs=dict(net_arch=dict(pi=[256, 256], vf=[256, 256])), device="cpu")
+    student.save(tmp_path / "student.zip")
+    model = _ppo_model_for(tmp_path, f"init_policy:{tmp_path / 'student.zip'}")
+    obs, _ = _observations_of("paper-body")
+    want, _ = student.predict(obs, deterministic=True)
+    got, _ = model.predict(obs, deterministic=True)  # (direct PPO explores with gSDE; its mean is the student's)
+    np.testing.assert_array_equal(got, want)
+    assert np.abs(want).mean() > 1e-3  # the student is not the zero policy a fresh PPO might resemble
+
+    small = PPO("MlpPolicy", gym.make(ENV_ID), policy_kwargs=dict(net_arch=[8]), device="cpu")
+    small.save(tmp_path / "small.zip")
+    with pytest.raises(UserError, match="use the same net_arch"):
+        _ppo_model_for(tmp_path, f"init_policy:{tmp_path / 'small.zip'}")
+    with pytest.raises(UserError, match="no such file"):
+        _ppo_model_for(tmp_path, f"init_policy:{tmp_path / 'missing.zip'}")
+
+
+def _observations_of(scenario, n=64):
+    env = gym.make(ENV_ID, scenario=scenario)
+    obs, _ = env.reset(seed=0)
+    out = []
+    for _ in range(n):
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.array(out), env
