@@ -113,3 +113,10 @@ M=baselines/models-dagger
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,random,s1]=$M/dagger-mpc_random_seed1/model.zip" \
     --policy "dagger[teacher mpc,random,s2]=$M/dagger-mpc_random_seed2/model.zip"
+# fine-tuning the mpc students by direct PPO (validation curves -> baselines/comparison/dagger/finetune/)
+for s in 0 1; do
+  "$PY" train.py --algo ppo --no-residual --scenario random --seed "$s" -n 2000000 --eval-freq 200000 --eval-episodes 100 \
+      --save-freq 500000 -params "init_policy:$M/dagger-mpc_random_seed$s/model.zip" -f runs/finetune
+  mkdir -p baselines/comparison/dagger/finetune
+  cp "runs/finetune/ppo/random_direct_seed$s/evaluations.json" "baselines/comparison/dagger/finetune/ppo-from-dagger-mpc_seed$s.evaluations.json"
+done
