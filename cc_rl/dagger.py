@@ -216,10 +216,6 @@ def run_dir_for(log_folder: str | Path, cfg: DAggerConfig) -> Path:
     return Path(log_folder) / "dagger" / f"{cfg.scenario}_direct{f'_history{cfg.history}' if cfg.history > 1 else ''}_seed{cfg.seed}"
 
 
-def _save_model(model: Any, path: Path) -> None:
-    write_atomic(path, lambda tmp: model.save(tmp))
-
-
 def _savez(path: str, obs: np.ndarray, labels: np.ndarray) -> None:
     with open(path, "wb") as f:  # (a file object: np.savez would append .npz to the temporary name)
         np.savez(f, obs=obs, labels=labels)
@@ -248,6 +244,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
     from stable_baselines3 import PPO
 
     import cc_rl  # noqa: F401  (registers the env ids)
+    from cc_rl.sb3 import save_atomic, write_json_atomic
     from cc_rl.seeds import validation_seeds
 
     state_path = run_dir / "state.json"
@@ -257,8 +254,9 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         state = json.loads(state_path.read_text())
         saved = json.loads((run_dir / "config.json").read_text())["dagger"]
         for k in ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch", "history"):
-            if saved.get(k, 1 if k == "history" else None) != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
-                raise UserError(f"--resume: {k} was {saved[k]!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations may change")
+            was = saved.get(k, 1 if k == "history" else None)  # (runs from before the history option saw 1 frame)
+            if was != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
+                raise UserError(f"--resume: {k} was {was!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations may change")
     elif run_dir.exists() and any(run_dir.iterdir()):
         raise UserError(f"{run_dir} already holds a run: pass --resume to continue it, or another -f / --seed")
     from cc_rl.history import ObservationHistory
@@ -283,8 +281,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         rng.bit_generator.state = state["rng_state"]
         meta_now = json.loads((run_dir / "config.json").read_text())
         meta_now.setdefault("resumed", []).append("python -m cc_rl.dagger " + " ".join(argv))  # (the epochs etc. may change)
-        text = json.dumps(meta_now, indent=1)
-        write_atomic(run_dir / "config.json", lambda tmp: Path(tmp).write_text(text))
+        write_json_atomic(run_dir / "config.json", meta_now)
         log(f"dagger: resuming {run_dir} after iteration {state['iterations_done']} ({len(obs_all)} labels)")
     else:
         kw = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), log_std_init=-1.0)
@@ -293,10 +290,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         lab_all = np.zeros((0, 3), dtype=np.float32)
         rng = np.random.default_rng(cfg.seed)
         state = {"iterations_done": 0, "history": [], "best": None}
-        write_atomic(
-            run_dir / "config.json",
-            lambda tmp: Path(tmp).write_text(json.dumps(_config_json(cfg, argv, tuple(envs[0].observation_space.shape or ())), indent=1)),
-        )
+        write_json_atomic(run_dir / "config.json", _config_json(cfg, argv, tuple(envs[0].observation_space.shape or ())))
     vseeds = validation_seeds(cfg.seed, cfg.validation_episodes)
     for it in range(state["iterations_done"], cfg.iterations):
         c0, w0 = time.process_time(), time.time()
@@ -320,19 +314,19 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         state["iterations_done"] = it + 1
         # the data first, then the student, then the state that points at both: a kill leaves a resumable run
         write_atomic(run_dir / "dataset.npz", functools.partial(_savez, obs=obs_all, labels=lab_all))
-        _save_model(student, run_dir / "student.zip")
+        save_atomic(student, run_dir / "student.zip")
         if summary and (state["best"] is None or score(summary) > tuple(state["best"]["score"])):
-            _save_model(student, run_dir / "best_model.zip")
+            save_atomic(student, run_dir / "best_model.zip")
             state["best"] = {"iteration": it, "score": list(score(summary))}
         state["rng_state"] = rng.bit_generator.state
-        write_atomic(run_dir / "evaluations.json", lambda tmp: Path(tmp).write_text(json.dumps(state["history"], indent=1)))
-        write_atomic(state_path, lambda tmp: Path(tmp).write_text(json.dumps(state, indent=1, default=int)))
+        write_json_atomic(run_dir / "evaluations.json", state["history"])
+        write_json_atomic(state_path, state)
         log(
             f"dagger: iteration {it + 1}/{cfg.iterations} beta={rec['beta']:.3f} labels={rec['labels']} loss={loss:.4f}"
             + (f" validation success={summary['success_rate']:.2f} collision={summary['collision_rate']:.2f}" if summary else "")
             + f" ({rec['cpu_s']:.0f} s CPU, {rec['teacher_labels_per_cpu_s']:.0f} teacher labels/s)"
         )
-    _save_model(student, run_dir / "final_model.zip")
+    save_atomic(student, run_dir / "final_model.zip")
     for env in envs + val_envs:
         env.close()
     return state

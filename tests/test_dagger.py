@@ -174,6 +174,12 @@ def test_a_short_run_writes_an_sb3_student_that_evaluate_loads_and_resumes(tmp_p
     assert "beta0 was 1.0" in capsys.readouterr().err
     assert dagger.main([*common, "--iterations", "1"]) == 2
     assert "already holds a run" in capsys.readouterr().err
+    meta = json.loads((run / "config.json").read_text())
+    del meta["dagger"]["history"]  # a run from before the history option: it saw one frame
+    (run / "config.json").write_text(json.dumps(meta))
+    cfg = DAggerConfig(teacher="tuned", scenario="paper-body", episodes=3, n_envs=3, net_arch=(16,), history=2, iterations=3)
+    with pytest.raises(UserError, match="history was 1"):  # (the CLI puts another history in another folder)
+        dagger.train(cfg, run, resume=True)
     spec = evaluate.model_spec(str(run / "best_model.zip"))
     assert spec.name == "dagger" and spec.env_id == ENV_ID
     assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
