@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
-    ap.add_argument("--base", default="tuned", help="base planner: paper, tuned or tip-only")
+    ap.add_argument("--base", default="tuned", help="base planner: paper, tuned, tip-only, mpc, mpc:KEY=VALUE... or a direct model .zip")
     ap.add_argument("--residual-scale", type=float, default=2.0)
     ap.add_argument("--steps", type=int, default=3_000_000, help="env steps per seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -345,8 +345,17 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")
     if args.cost_limit is not None and args.algo != "ppo-lag":
         raise UserError("--cost-limit applies to --algo ppo-lag only")
-    if args.base not in BASE_PLANNERS:
-        raise UserError(f"unknown base planner {args.base!r}; valid: {list(BASE_PLANNERS)}")
+    from cc_rl.envs.policy_base import check_policy_base, is_policy_base
+
+    if is_policy_base(args.base):
+        try:
+            check_policy_base(args.base)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    elif args.base not in BASE_PLANNERS:
+        raise UserError(
+            f"unknown base planner {args.base!r}; valid: {list(BASE_PLANNERS)}, 'mpc', 'mpc:KEY=VALUE...' or a direct model .zip"
+        )
     if not (args.residual_scale > 0 and np.isfinite(args.residual_scale)):
         raise UserError(f"--residual-scale must be a finite number > 0, got {args.residual_scale}")
     for name, v in (

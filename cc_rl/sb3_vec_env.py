@@ -33,8 +33,9 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, Union
 
 import numpy as np
+from gymnasium import spaces
 from numba import njit
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn, VecEnvWrapper
 
 from cc_rl import ENV_ID, RESIDUAL_ENV_ID, _numba_cache
 from cc_rl._nb.layouts import I_COST, I_SUCC
@@ -44,7 +45,7 @@ from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVec
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
 
-__all__ = ["CCRLVecEnv", "make_sb3_vec_env"]
+__all__ = ["CCRLVecEnv", "PolicyBaseVecEnv", "make_sb3_vec_env"]
 
 _ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
 
@@ -97,11 +98,70 @@ def make_sb3_vec_env(
     key = env_id.split(":", 1)[1] if env_id.startswith("cc_rl:") else env_id
     if key not in _ENV_IDS:
         raise ValueError(f"env_id must be one of {sorted(_ENV_IDS)}, got {env_id!r}")
-    venv = _ENV_IDS[key](num_envs=n_envs, **env_kwargs)
-    vec = CCRLVecEnv(venv, info_keys=info_keys, monitor=monitor)
+    venv = (_PolicyBaseVectorEnv if key == RESIDUAL_ENV_ID else _ENV_IDS[key])(num_envs=n_envs, **env_kwargs)
+    vec: Any = CCRLVecEnv(venv, info_keys=info_keys, monitor=monitor)
+    if venv._setup.policy_base is not None:
+        vec = PolicyBaseVecEnv(vec, venv._setup.policy_base, float(venv.config["residual_scale"]))
     if seed is not None:
         vec.seed(seed)
     return vec
+
+
+class _PolicyBaseVectorEnv(TendonArmAvoidResidualVectorEnv):
+    """The residual VectorEnv that may hold a policy base's direct sim (:class:`PolicyBaseVecEnv` composes)."""
+
+    _composes_policy_base = True
+
+
+class PolicyBaseVecEnv(VecEnvWrapper):
+    """The residual env on a policy base (:mod:`cc_rl.envs.policy_base`) over a direct
+    :class:`CCRLVecEnv`: actions are residuals, observations carry the base action last, as the single
+    ``TendonArmAvoidResidual-v1`` with the same ``base_planner`` (tested)."""
+
+    def __init__(self, venv: "CCRLVecEnv", base_planner: str, residual_scale: float) -> None:
+        from cc_rl.envs.layout import obs_bounds
+        from cc_rl.envs.policy_base import PolicyBase
+
+        sim = venv.sim
+        low, high = obs_bounds(sim.max_obstacles, True)
+        super().__init__(venv, observation_space=spaces.Box(low, high, dtype=np.float32))
+        self.base = PolicyBase(base_planner, sim.arm, sim.max_obstacles, venv.num_envs)
+        self.residual_scale = residual_scale
+        self._applied = np.zeros((venv.num_envs, 3))
+
+    def reset(self) -> VecEnvObs:
+        from cc_rl.envs.policy_base import with_base
+
+        obs = np.asarray(self.venv.reset())  # a flat Box: an array
+        base = self.base.update(obs, np.ones(self.num_envs, dtype=bool))
+        return with_base(obs, base)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        from cc_rl.envs.policy_base import compose
+
+        try:
+            r = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be a ({self.num_envs}, 3) array of real numbers, got {actions!r:.200}") from None
+        if r.size != self._applied.size:
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {r.shape}")
+        r = r.reshape(self._applied.shape)
+        bad = np.flatnonzero(~np.isfinite(r).all(axis=1))
+        if len(bad):
+            raise ValueError(f"action of env {int(bad[0])} is not finite: {r[bad[0]].tolist()}")
+        self._applied[:] = compose(self.base.action, r, self.residual_scale)[0]
+        self.venv.step_async(self._applied)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        from cc_rl.envs.policy_base import with_base
+
+        out, rews, dones, infos = self.venv.step_wait()
+        obs = np.asarray(out)
+        for i in np.flatnonzero(dones).tolist():
+            last = infos[i]["terminal_observation"]
+            infos[i]["terminal_observation"] = with_base(last, self.base.final(last)[0])
+        base = self.base.update(obs, dones)
+        return with_base(obs, base), rews, dones, infos
 
 
 class CCRLVecEnv(VecEnv):

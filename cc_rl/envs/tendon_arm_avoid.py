@@ -11,8 +11,9 @@ clear of the spheres. The true arm may differ from the model (``mismatch`` scena
 advances in :mod:`cc_rl.envs.core` (the same step as the batched VectorEnv).
 
 Two ids: ``cc_rl/TendonArmAvoid-v1`` (the action is the command) and
-``cc_rl/TendonArmAvoidResidual-v1`` (the action is a residual on a base potential-field planner,
-``base_planner``, default ``"tuned"``; a zero residual reproduces the base exactly).
+``cc_rl/TendonArmAvoidResidual-v1`` (the action is a residual on a base planner, ``base_planner``:
+a potential field, default ``"tuned"``, or a policy: the MPC, a saved model; a zero residual
+reproduces the base exactly).
 
 ## Action Space
 
@@ -149,6 +150,8 @@ from gymnasium import spaces
 from cc_rl import scenarios as _scenarios
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs.batch_sim import BatchSim
+from cc_rl.envs.layout import obs_bounds
+from cc_rl.envs.policy_base import check_policy_base, compose, is_policy_base
 
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
 
@@ -172,8 +175,11 @@ def default_config() -> Dict[str, Any]:
       variant, ``a = clip(base + residual_scale * r, -1, 1)`` (default 2: full authority).
     * ``base_planner`` (str or mapping): the residual variant's base, ``"tuned"`` (default),
       ``"paper"`` (Table I), ``"tip-only"``, or a mapping of PlannerConfig fields over Table I
-      (:func:`cc_rl.config.base_planner_config`). The direct variant has no base: a name is only
-      checked (its ``planner`` is Table I with the explicit ``planner`` fields, unused by the step).
+      (:func:`cc_rl.config.base_planner_config`); or a policy run beside the step
+      (:mod:`cc_rl.envs.policy_base`): ``"mpc"``, an ``"mpc:KEY=VALUE..."`` variant, or the path of a
+      direct model ``.zip`` (e.g. a DAgger student). Privileged bases are refused. The direct variant
+      has no base: a name is only checked (its ``planner`` is Table I with the explicit ``planner``
+      fields, unused by the step).
     * ``arm`` (ArmConfig): segment, tendon limits, motor limit, body radius, dt.
     * ``sensor`` (SensorConfig): tip noise, missing readings, obstacle tracker noise. ``None`` values
       are inherited from the scenario's ``sensor:`` block, else from SensorConfig's defaults.
@@ -232,9 +238,12 @@ class SimSetup:
     ``ekf``, ``planner``, ``task``, ``sim``.
     """
 
-    __slots__ = ("config", "scenario", "arm", "sensor", "ekf", "planner", "task", "sim", "sampler")
+    __slots__ = ("config", "scenario", "arm", "sensor", "ekf", "planner", "task", "sim", "sampler", "policy_base")
 
-    def __init__(self, config, scenario, arm, sensor, ekf, planner, task, sim) -> None:
+    def __init__(self, config, scenario, arm, sensor, ekf, planner, task, sim, policy_base=None) -> None:
+        #: the residual variant's base when it is a policy (an MPC name or a model zip, see
+        #: cc_rl.envs.policy_base): then ``sim`` is a direct sim and the env composes the action
+        self.policy_base: Optional[str] = policy_base
         self.config, self.scenario, self.arm, self.sensor = config, scenario, arm, sensor
         self.ekf, self.planner, self.task, self.sim = ekf, planner, task, sim
         self.sampler = _scenarios.EpisodeSampler(scenario, arm, sensor, task.max_episode_steps, sim.max_obstacles)
@@ -302,7 +311,13 @@ def build_sim(
     ekf = from_dict(EKFConfig, cfg["ekf"])
     explicit_planner = {k: v for k, v in cfg["planner"].items() if v is not None}
     base = cfg["base_planner"]
-    if cfg["residual_scale"] is None and isinstance(base, str):
+    policy_base = None
+    if is_policy_base(base):
+        # an MPC or a model zip: it runs outside the compiled step (cc_rl.envs.policy_base), on a direct sim
+        check_policy_base(base)
+        policy_base = None if cfg["residual_scale"] is None else str(base)
+        base = PlannerConfig()
+    elif cfg["residual_scale"] is None and isinstance(base, str):
         # the direct variant has no base: the name is checked, its file (tuned) not needed
         if base not in BASE_PLANNERS:
             base_planner_config(base)  # the error naming the value and the choices
@@ -318,10 +333,10 @@ def build_sim(
         task,
         max_obstacles=cfg["max_obstacles"],
         n_body_points=cfg["n_body_points"],
-        residual_scale=cfg["residual_scale"],
+        residual_scale=None if policy_base is not None else cfg["residual_scale"],
         **sim_kwargs,
     )
-    return SimSetup(cfg, scenario, arm, sensor, ekf, planner, task, sim)
+    return SimSetup(cfg, scenario, arm, sensor, ekf, planner, task, sim, policy_base)
 
 
 class TendonArmAvoidEnv(gym.Env):
@@ -332,6 +347,8 @@ class TendonArmAvoidEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 40}
     _default_residual_scale: Optional[float] = None
+    #: the observation has the residual layout (the base action last)
+    residual = False
 
     def __init__(self, render_mode: Optional[str] = None, config: Optional[Mapping[str, Any]] = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -458,11 +475,53 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
 
     _default_residual_scale = 2.0
 
+    def __init__(self, render_mode: Optional[str] = None, config: Optional[Mapping[str, Any]] = None, **kwargs: Any) -> None:
+        super().__init__(render_mode, config, **kwargs)
+        #: the base when it is a policy (an MPC by name or a model zip, cc_rl.envs.policy_base), else None
+        self.policy_base: Optional[Any] = None
+        if self._setup.policy_base is not None:
+            from cc_rl.envs.policy_base import PolicyBase
+
+            self.policy_base = PolicyBase(self._setup.policy_base, self.arm, self.sim.max_obstacles, 1)
+            low, high = obs_bounds(self.sim.max_obstacles, True)
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
+
+    residual = True
+
     @staticmethod
     def _check_variant(cfg: Dict[str, Any]) -> None:
         if cfg["residual_scale"] is None:
             raise ValueError("residual_scale must be a finite number > 0 for the residual variant, got None")
         TendonArmAvoidEnv._check_variant(cfg)
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
+        obs, info = super().reset(seed=seed, options=options)
+        pb = self.policy_base
+        if pb is None:
+            return obs, info
+        base = pb.update(obs[None], np.ones(1, dtype=bool))[0]
+        info["base_action"], info["residual_action"] = base.copy(), np.zeros(3)
+        return np.concatenate([obs, base.astype(np.float32)]), info
+
+    def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        pb = self.policy_base
+        if pb is None:
+            return super().step(action)
+        try:
+            r = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be 3 real numbers, got {action!r}") from None
+        if r.shape != (3,):
+            raise ValueError(f"action must have shape (3,), got shape {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ValueError(f"action must be finite, got {r.tolist()}; the state is unchanged")
+        base = pb.action[0]
+        applied, clipped = compose(base, r, float(self.config["residual_scale"]))
+        obs, reward, terminated, truncated, info = super().step(applied)
+        info["base_action"], info["residual_action"] = base.copy(), clipped
+        # the base of the next step; on the episode's final observation a fresh instance's (module doc)
+        nxt = pb.final(obs)[0] if (terminated or truncated) else pb.update(obs[None], np.zeros(1, dtype=bool))[0]
+        return np.concatenate([obs, nxt.astype(np.float32)]), reward, terminated, truncated, info
 
 
 def _episode_option(options: Optional[Dict[str, Any]]) -> Optional[_scenarios.EpisodeSpec]:

@@ -105,6 +105,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 40, "autoreset_mode": AutoresetMode.NEXT_STEP}
     _variant: type = TendonArmAvoidEnv
+    _composes_policy_base = False  # True in cc_rl.sb3_vec_env, whose wrapper composes a policy base
 
     def __init__(
         self,
@@ -132,6 +133,11 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self.copy = bool(copy)
         self.num_envs = N = int(num_envs)
         setup = build_sim(N, config, kwargs, variant=self._variant, parallel=parallel)
+        if setup.policy_base is not None and not self._composes_policy_base:
+            raise ValueError(
+                f"base_planner {setup.policy_base!r} is a policy (cc_rl.envs.policy_base), which this VectorEnv does not "
+                "run; use the single env, gymnasium's SyncVectorEnv over it, or cc_rl.sb3_vec_env.make_sb3_vec_env"
+            )
         self._setup = setup
         self.config = setup.config
         self.scenario, self.arm, self.sensor, self.ekf = setup.scenario, setup.arm, setup.sensor, setup.ekf

@@ -1,0 +1,148 @@
+"""Residual on a policy: the base of ``TendonArmAvoidResidual-v1`` as a controller outside the step.
+
+The potential-field bases (``tuned``, ``paper``, ``tip-only``) run inside the compiled step. A base that
+plans or is learned runs here, on the DIRECT observation, each step:
+
+* an MPC by name: ``"mpc"`` or any variant ``"mpc:KEY=VALUE..."`` (:mod:`cc_rl.mpc`, on the EKF
+  estimate and the tracked obstacles, as the ``mpc`` baseline);
+* a learned policy: the path of a model ``.zip`` saved by ``train.py`` or ``cc_rl.dagger`` for the
+  DIRECT env, one observation per step (no history), e.g. a DAgger student. Its network runs in the
+  fixed-order pass (:mod:`cc_rl.inference`), so the base is the same on every CPU.
+
+Privileged bases (``mpc-oracle``, ``oracle``) are refused: their action would carry the hidden truth
+into the residual agent's observation.
+
+The env is the direct env plus a composition: the observation is the direct observation with the
+base action appended (the residual layout of :func:`cc_rl.envs.core.obs_layout`), the applied action
+is ``clip(base + residual_scale * clip(r, -1, 1), -1, 1)``, as in the compiled residual step. A
+stateful base (the MPC keeps its last plan per row) starts afresh at every episode start. The base on
+an episode's final observation (``terminal_observation`` of SB3, the last observation of the single
+env) comes from a second instance started afresh there, so that neither the next episode's base nor
+the batch depends on it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional, Tuple
+
+import numpy as np
+
+#: Names of the bases that run inside the compiled step (cc_rl.config.BASE_PLANNERS).
+_FIELD_BASES = ("paper", "tuned", "tip-only")
+
+
+def is_policy_base(spec: Any) -> bool:
+    """Whether ``base_planner = spec`` names a base of this module (an MPC name or a model zip)."""
+    if not isinstance(spec, (str, Path)) or str(spec) in _FIELD_BASES:
+        return False
+    s = str(spec)
+    return s == "mpc" or s.startswith("mpc:") or s in ("mpc-oracle", "oracle") or s.startswith("mpc-oracle:") or s.endswith(".zip")
+
+
+def check_policy_base(spec: Any) -> None:
+    """ValueError naming the problem when ``spec`` is a policy base that cannot be one."""
+    s = str(spec)
+    if s in ("mpc-oracle", "oracle") or s.startswith("mpc-oracle:"):
+        raise ValueError(
+            f"base_planner {s!r} is privileged (it reads the hidden true state): its action in the observation would "
+            "leak the truth to the agent; use 'mpc', an 'mpc:KEY=VALUE' variant, a potential field or a model zip"
+        )
+    if s.startswith("mpc:"):
+        from cc_rl.mpc import config_from_name
+
+        config_from_name(s)  # a ValueError naming the bad part
+    if s.endswith(".zip") and not Path(s).is_file():
+        raise ValueError(f"base_planner model {s} not found")
+
+
+class _ZipBase:
+    """A saved model's deterministic action on the direct observation (fixed-order pass)."""
+
+    def __init__(self, path: str, max_obstacles: int) -> None:
+        from cc_rl import ENV_ID
+        from cc_rl.cli import UserError
+        from cc_rl.evaluate import load_model, model_spec
+        from cc_rl.inference import FixedOrderPolicy, supports
+        from cc_rl.rollout import observation_size
+
+        try:
+            spec = model_spec(path)
+        except UserError as e:
+            raise ValueError(f"base_planner model: {e}") from None
+        if spec.env_id != ENV_ID:
+            raise ValueError(f"base_planner model {path} acts on {spec.env_id}; a base must be a policy of the direct env {ENV_ID}")
+        if int(spec.meta.get("history", 1)) != 1:
+            raise ValueError(f"base_planner model {path} reads a history of {spec.meta['history']} observations; a base sees one")
+        try:
+            model = load_model(spec)
+        except UserError as e:
+            raise ValueError(f"base_planner model: {e}") from None
+        want = observation_size(max_obstacles, False)
+        got = tuple(model.observation_space.shape)
+        if got != (want,):
+            raise ValueError(
+                f"base_planner model {path} expects observations of shape {got}; the direct env with max_obstacles="
+                f"{max_obstacles} gives ({want},): another observation layout"
+            )
+        why = supports(model)
+        if why is not None:
+            raise ValueError(f"base_planner model {path} cannot run as a base: {why}")
+        self._net = FixedOrderPolicy(model)
+        self.name = str(path)
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
+        return self._net.predict(observation)
+
+
+def make_base_policy(spec: Any, arm: Any, max_obstacles: int) -> Any:
+    """The base ``spec`` (checked by :func:`check_policy_base`) for a direct observation of
+    ``max_obstacles`` slots and the arm model ``arm``: an object with SB3's ``predict``."""
+    check_policy_base(spec)
+    s = str(spec)
+    if s.endswith(".zip"):
+        return _ZipBase(s, max_obstacles)
+    from cc_rl.mpc import MPCConfig, MPCPolicy, config_from_name
+
+    config = config_from_name(s)[1] if ":" in s else MPCConfig()
+    return MPCPolicy(config, arm, max_obstacles, residual=False, name=s)
+
+
+class PolicyBase:
+    """Per batch row, the base action on the current direct observation (float64 (n, 3)).
+
+    ``start(obs, rows_starting)`` after a reset or a step computes the bases of all rows (the rows
+    flagged in ``rows_starting`` begin an episode); ``final(obs_rows)`` is the base on final
+    observations, from a fresh instance."""
+
+    def __init__(self, spec: Any, arm: Any, max_obstacles: int, n: int) -> None:
+        self.spec = str(spec)
+        self._policy = make_base_policy(spec, arm, max_obstacles)
+        self._final: Optional[Any] = None
+        self._arm, self._k = arm, max_obstacles
+        self.action = np.zeros((n, 3))
+
+    def update(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+        a, _ = self._policy.predict(obs, episode_start=episode_start, deterministic=True)
+        self.action[:] = np.asarray(a, dtype=np.float64).reshape(self.action.shape)
+        return self.action
+
+    def final(self, obs_rows: np.ndarray) -> np.ndarray:
+        if self._final is None:
+            self._final = make_base_policy(self.spec, self._arm, self._k)
+        o = np.atleast_2d(obs_rows)
+        a, _ = self._final.predict(o, episode_start=np.ones(len(o), dtype=bool), deterministic=True)
+        return np.asarray(a, dtype=np.float64).reshape(len(o), 3)
+
+
+def compose(base: np.ndarray, residual: np.ndarray, scale: float) -> Tuple[np.ndarray, np.ndarray]:
+    """``(applied, clipped residual)``: ``clip(base + scale * clip(r, -1, 1), -1, 1)`` as the compiled step."""
+    r = np.clip(residual, -1.0, 1.0)
+    return np.clip(base + scale * r, -1.0, 1.0), r
+
+
+def with_base(obs: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """The residual-layout observation: ``obs`` (…, D) float32 with the base action (…, 3) appended."""
+    return np.concatenate([obs, base.astype(np.float32)], axis=-1)
