@@ -96,6 +96,8 @@ def _plan(model: Any) -> Tuple[List[Tuple[np.ndarray, np.ndarray, int]], int]:
     if obs_space is None or len(getattr(obs_space, "shape", ()) or ()) != 1:
         raise ValueError("only flat Box observations are supported by the fixed-order pass")
     if isinstance(policy, ActorCriticPolicy):
+        if hasattr(policy, "lstm_actor"):  # sb3-contrib's RecurrentActorCriticPolicy: state between steps
+            raise ValueError("recurrent policies (an LSTM between the features and the heads) are not supported")
         if not isinstance(policy.pi_features_extractor, FlattenExtractor):
             raise ValueError(f"features extractor {type(policy.pi_features_extractor).__name__} is not supported (Flatten only)")
         if policy.squash_output:

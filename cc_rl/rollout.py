@@ -6,7 +6,8 @@ batch, and the episode runner of the evaluator, the training callback and the tu
   (:func:`cc_rl.envs.core.obs_layout`);
 * :func:`as_batch`: one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)`` as a batch, for ``predict``;
 * :func:`run_episodes`: one episode per reset seed, envs stepped in lockstep, records of
-  :mod:`cc_rl.metrics`; stateful policies (:func:`takes_episode_start`) get SB3's ``episode_start``.
+  :mod:`cc_rl.metrics`; stateful policies (:func:`takes_episode_start`) get SB3's ``episode_start``,
+  and a recurrent policy its hidden state back (the ``state`` its ``predict`` returned).
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ def env_info(env: Any) -> EnvInfo:
         raise ValueError(f"expected a cc_rl env ({ENV_ID} or its residual variant), got {type(u).__name__}")
     # the size the policy is given (the outermost wrapper's, e.g. an observation ablation), not the layout's
     obs_dim = int(np.prod(env.observation_space.shape[-1:]))
-    return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=bool(sim.residual))
+    # the env's layout flag: a residual env on a policy base runs a direct sim (cc_rl.envs.policy_base)
+    residual = bool(getattr(u, "residual", sim.residual))
+    return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=residual)
 
 
 def observation_size(max_obstacles: int, residual: bool = False) -> int:
@@ -108,9 +111,12 @@ def run_episodes(
         if tj is not None:
             traj.update(action=[], tip_error_m=[], clearance_m=[], reward=[])
         starts = np.ones(m, dtype=bool)
+        state = None  # a recurrent policy's hidden state (SB3's predict returns it; None for the others)
         while not done.all():
             kw = {"episode_start": starts} if with_starts else {}
-            actions, _ = policy.predict(obs, deterministic=deterministic, **kw)
+            if state is not None:
+                kw["state"] = state
+            actions, state = policy.predict(obs, deterministic=deterministic, **kw)
             starts = np.zeros(m, dtype=bool)
             actions = np.asarray(actions)
             for i in np.flatnonzero(~done).tolist():

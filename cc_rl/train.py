@@ -1,4 +1,4 @@
-"""Train SB3 agents (SAC, TD3, PPO) on the cc_rl benchmark, rl-baselines3-zoo style.
+"""Train SB3 agents (SAC, TD3, PPO, PPO-Lagrangian, recurrent PPO) on the cc_rl benchmark, rl-baselines3-zoo style.
 
     python train.py --algo sac --scenario paper-body --seed 0 -n 300000 --progress
     python train.py --algo sac --scenario paper-body --seed 0 --resume        # continue the same run
@@ -28,6 +28,12 @@ defaults (``configs/hyperparams/*.yml``, key ``cc_rl/TendonArmAvoidResidual-v1``
 ``policy_warmup: true`` makes SAC/TD3 use the policy's own (near-zero + noise) actions during the
 ``learning_starts`` warm-up instead of uniform random actions, which would swamp the planner and
 fill the replay buffer with collisions. SAC's initial exploration std is set by ``actor_log_std_init``.
+
+Memory: ``--algo ppo-lstm`` is sb3-contrib's ``RecurrentPPO`` (``configs/hyperparams/ppo-lstm.yml``);
+the hyperparameter ``history: K`` gives any algorithm the last K observations instead (SB3's
+``VecFrameStack`` on the batched envs, :class:`cc_rl.history.ObservationHistory` on single ones; saved
+as ``history`` in config.json, which ``evaluate.py`` rebuilds). A residual on another base:
+``--env-kwargs base_planner:mpc`` (or ``mpc:KEY=VALUE``, or a direct model zip).
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ from cc_rl.resources import config_dir, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
-ALGOS = ("sac", "td3", "ppo", "ppo-lag")
+ALGOS = ("sac", "td3", "ppo", "ppo-lag", "ppo-lstm")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = (
     "n_timesteps",
@@ -64,6 +70,7 @@ SPECIAL_KEYS = (
     "bc_warmstart",
     "obs_ablation",
     "init_policy",
+    "history",
 )
 
 
@@ -180,9 +187,10 @@ def _jsonable(x: Any) -> Any:
     return repr(x)
 
 
-def make_env_fn(env_id: str, scenario: str, env_kwargs: Dict[str, Any], obs_ablation: Optional[str] = None):
+def make_env_fn(env_id: str, scenario: str, env_kwargs: Dict[str, Any], obs_ablation: Optional[str] = None, history: int = 1):
     """A zero-argument constructor of one env (for SB3's make_vec_env and the evaluators);
-    ``obs_ablation`` (:mod:`cc_rl.ablation`) wraps it in the ablation's observation."""
+    ``obs_ablation`` (:mod:`cc_rl.ablation`) wraps it in the ablation's observation, ``history > 1``
+    in :class:`cc_rl.history.ObservationHistory` (the last ``history`` observations)."""
     import gymnasium as gym
 
     import cc_rl  # noqa: F401  (registers the env ids)
@@ -193,6 +201,10 @@ def make_env_fn(env_id: str, scenario: str, env_kwargs: Dict[str, Any], obs_abla
             from cc_rl.ablation import RawObservation
 
             env = RawObservation(env)
+        if history > 1:
+            from cc_rl.history import ObservationHistory
+
+            env = ObservationHistory(env, history)
         return env
 
     return _make
@@ -205,7 +217,12 @@ def make_training_vec_env(cfg: Dict[str, Any], env_fn: Any) -> Any:
     if cfg["n_envs"] > 1:
         from cc_rl.sb3_vec_env import make_sb3_vec_env
 
-        return make_sb3_vec_env(cfg["env_id"], n_envs=cfg["n_envs"], seed=cfg["seed"], scenario=cfg["scenario"], **cfg["env_kwargs"])
+        vec: Any = make_sb3_vec_env(cfg["env_id"], n_envs=cfg["n_envs"], seed=cfg["seed"], scenario=cfg["scenario"], **cfg["env_kwargs"])
+        if cfg.get("history", 1) > 1:  # SB3's frame stack: the convention of cc_rl.history (tested equal)
+            from stable_baselines3.common.vec_env import VecFrameStack
+
+            vec = VecFrameStack(vec, cfg["history"])
+        return vec
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -295,6 +312,11 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
             raise UserError(str(e)) from None
     if args.keep_checkpoints < 0:
         raise UserError(f"--keep-checkpoints must be >= 0 (0 keeps all), got {args.keep_checkpoints}")
+    history = hp.pop("history", 1)
+    if isinstance(history, bool) or not isinstance(history, int) or history < 1:
+        raise UserError(f"hyperparameter history (observations the agent sees, cc_rl.history) must be an int >= 1, got {history!r}")
+    if history > 1 and hp.get("obs_ablation") is not None:
+        raise UserError("history and obs_ablation cannot be combined")
     return {
         "algo": algo,
         "scenario": args.scenario,
@@ -305,6 +327,7 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         "n_timesteps": n_timesteps,
         "n_envs": n_envs,
         "hyperparams": hp,
+        "history": history,
         "conf_file": str(conf),
         "eval_freq": int(args.eval_freq),
         "eval_episodes": int(args.eval_episodes),
@@ -336,7 +359,7 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     if init_policy is not None:
         if not isinstance(init_policy, str) or not init_policy.endswith(".zip"):
             raise UserError(f"init_policy must be the path of a PPO model .zip (e.g. a cc_rl.dagger student), got {init_policy!r}")
-        if cfg["algo"] not in ("ppo", "ppo-lag"):
+        if cfg["algo"] not in ("ppo", "ppo-lag"):  # (a recurrent actor has no feed-forward twin to copy)
             raise UserError(f"init_policy starts a PPO actor from a saved one; --algo {cfg['algo']} has no such actor")
         if bc and verbose:
             print("init_policy replaces bc_warmstart: the actor starts as the given policy")
@@ -382,6 +405,8 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
         if verbose:
             print(f"actor initialised from {init_policy}")
     if bc:
+        if algo == "ppo-lstm":
+            raise UserError("bc_warmstart clones into a feed-forward actor; --algo ppo-lstm has a recurrent one (drop bc_warmstart)")
         if cfg["residual"]:
             raise UserError("bc_warmstart is for the direct variant (--no-residual); the residual agent starts as its base")
         if not isinstance(bc, dict):
@@ -480,7 +505,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         except ValueError as e:
             raise UserError(str(e)) from None
     try:
-        env_fn = make_env_fn(cfg["env_id"], cfg["scenario"], cfg["env_kwargs"], obs_ablation)
+        env_fn = make_env_fn(cfg["env_id"], cfg["scenario"], cfg["env_kwargs"], obs_ablation, int(cfg.get("history", 1)))
         probe = env_fn()
     except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
         raise UserError(

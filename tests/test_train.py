@@ -18,9 +18,10 @@ FAST = {
     "ppo": ["n_steps:64", "batch_size:64", "n_epochs:2", "policy_kwargs:{net_arch: [32, 32], log_std_init: -1.6}"],
 }
 FAST["ppo-lag"] = FAST["ppo"]
+FAST["ppo-lstm"] = ["n_steps:64", "batch_size:64", "n_epochs:2", "policy_kwargs:{net_arch: [32], lstm_hidden_size: 16, log_std_init: -1.6}"]
 
 
-def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False) -> int:
+def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False, params: tuple = ()) -> int:
     argv = [
         "--algo",
         algo,
@@ -44,15 +45,15 @@ def _train(tmp: Path, algo: str, n: int, *extra: str, resume: bool = False) -> i
         "0",
         *extra,
     ]
-    if algo in ("ppo", "ppo-lag"):
+    if algo in ("ppo", "ppo-lag", "ppo-lstm"):
         argv += ["--n-envs", "2"]
-    argv += ["-params", *FAST[algo]]
+    argv += ["-params", *FAST[algo], *params]
     if resume:
         argv.append("--resume")
     return train.main(argv)
 
 
-@pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "ppo-lag"])
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "ppo-lag", "ppo-lstm"])
 def test_smoke_train_writes_artifacts(tmp_path, algo):
     assert _train(tmp_path, algo, 256) == 0
     run = tmp_path / algo / "paper-tip_residual_seed1"
@@ -428,3 +429,56 @@ def test_a_resume_sets_aside_the_checkpoints_it_passed_over_and_prunes_orphans(t
     prune(ckpt, 2)
     names = sorted(p.name for p in ckpt.glob("rl_model_*"))
     assert "rl_model_replay_buffer_100_steps.pkl" not in names and len([n for n in names if n.endswith(".zip")]) == 2
+
+
+def test_a_recurrent_agent_is_evaluated_with_its_hidden_state_carried_and_reset_per_episode(tmp_path):
+    """run_episodes hands RecurrentPPO its state back each step and restarts it at each episode: the
+    records equal a hand loop doing so, and differ from one that forgets the state every step."""
+    import gymnasium as gym
+    from sb3_contrib import RecurrentPPO
+
+    from cc_rl import RESIDUAL_ENV_ID
+    from cc_rl.metrics import EpisodeAccumulator
+    from cc_rl.rollout import run_episodes
+
+    assert _train(tmp_path, "ppo-lstm", 128) == 0
+    model = RecurrentPPO.load(str(tmp_path / "ppo-lstm" / "paper-tip_residual_seed1" / "final_model.zip"), device="cpu")
+    kw = dict(scenario="paper-body", max_episode_steps=60)
+    envs = [gym.make(RESIDUAL_ENV_ID, **kw) for _ in range(2)]
+    seeds = [10, 11, 12]
+    recs = run_episodes(envs, model, seeds)
+
+    def by_hand(seed, keep_state):
+        env = gym.make(RESIDUAL_ENV_ID, **kw)
+        o, _ = env.reset(seed=seed)
+        acc, state, start = EpisodeAccumulator(env.unwrapped.arm.dt_s, env.unwrapped.task.goal_tolerance_m), None, True
+        while True:
+            a, new = model.predict(o[None], state=state, episode_start=np.array([start]), deterministic=True)
+            state, start = (new if keep_state else None), not keep_state
+            o, r, term, trunc, info = env.step(a[0])
+            acc.add(info, float(r))
+            if term or trunc:
+                return acc.record()
+
+    for rec, seed in zip(recs, seeds):
+        want = by_hand(seed, keep_state=True)
+        assert rec["return"] == want["return"] and rec["min_clearance_m"] == want["min_clearance_m"]
+    forgetful = [by_hand(s, keep_state=False)["return"] for s in seeds]
+    assert forgetful != [r["return"] for r in recs]  # the state matters, so carrying it is tested
+
+
+def test_the_history_hyperparameter_trains_on_stacked_observations_and_evaluates(tmp_path):
+    from cc_rl import evaluate
+
+    assert _train(tmp_path, "ppo", 128, params=("history:3",)) == 0
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["history"] == 3 and cfg["observation_shape"] == [3 * 67]
+    args = ["--policy", str(run / "final_model.zip"), "--scenario", "paper-body", "--episodes", "2", "--no-plots", "--bootstrap", "20"]
+    assert evaluate.main([*args, "--out", str(tmp_path / "ev"), "--compare", "none"]) == 0
+
+
+@pytest.mark.parametrize("value", ["0", "2.5", "true"])
+def test_a_history_below_one_or_not_an_int_is_refused_before_training(tmp_path, value):
+    assert _train(tmp_path, "ppo", 128, params=(f"history:{value}",)) == 2
+    assert not (tmp_path / "ppo").exists()
