@@ -38,8 +38,13 @@ HEAD_CLIP, HEAD_UNSCALE = 0, 1
 @njit(cache=True, fastmath=False, nogil=True)
 def mlp_forward(x, weights, table, width, out):
     """Rows ``x`` (n, d_in) float64 through the layers of ``table`` (L, 5): ``(d_in, d_out, activation,
-    weight offset, bias offset)`` into ``weights`` (row-major ``(d_out, d_in)`` blocks); writes
-    ``out`` (n, d_out of the last layer). ``width``: the widest layer."""
+    weight offset, bias offset)`` into ``weights`` (column-major blocks: the weight of input ``k`` to
+    output ``o`` at ``offset + k * d_out + o``); writes ``out`` (n, d_out of the last layer).
+    ``width``: the widest layer.
+
+    Each output is ``((0 + w[o, 0] x[0]) + w[o, 1] x[1]) + ...`` in order of ``k``, then ``+ b[o]``:
+    the loop runs over ``k`` outside and over the outputs inside, so the compiler may compute
+    several outputs at once (SIMD lanes across ``o``) without reordering any output's sum."""
     n, L = x.shape[0], table.shape[0]
     a, b = empty(width), empty(width)
     for i in range(n):
@@ -48,11 +53,14 @@ def mlp_forward(x, weights, table, width, out):
         for layer in range(L):
             din, dout, act, wo, bo = table[layer, 0], table[layer, 1], table[layer, 2], table[layer, 3], table[layer, 4]
             for o in range(dout):
-                s = 0.0
-                row = wo + o * din
-                for k in range(din):
-                    s += weights[row + k] * a[k]
-                s += weights[bo + o]
+                b[o] = 0.0
+            for k in range(din):
+                ak = a[k]
+                col = weights[wo + k * dout : wo + (k + 1) * dout]
+                for o in range(dout):
+                    b[o] += col[o] * ak
+            for o in range(dout):
+                s = b[o] + weights[bo + o]
                 if act == TANH:
                     s = math.tanh(s)
                 elif act == RELU:
@@ -159,12 +167,13 @@ class FixedOrderPolicy:
         for w, b, act in layers:
             dout, din = w.shape
             table.append((din, dout, act, off, off + w.size))
-            blocks += [w.ravel(), b]
+            blocks += [w.T.ravel(), b]  # column-major: see mlp_forward
             off += w.size + b.size
         self.weights = np.ascontiguousarray(np.concatenate(blocks), dtype=np.float64)
         self.table = np.asarray(table, dtype=np.int64)
         self.width = int(max(max(w.shape) for w, _, _ in layers))
         self.head = head
+        self._out1 = np.zeros((1, self.act_dim))  # one observation's output (overwritten by every call)
         self.low = np.asarray(model.action_space.low, dtype=np.float32)
         self.high = np.asarray(model.action_space.high, dtype=np.float32)
 
@@ -179,10 +188,13 @@ class FixedOrderPolicy:
         if o2.ndim != 2 or o2.shape[1] != self.obs_dim:
             raise ValueError(f"observation must have shape ({self.obs_dim},) or (n, {self.obs_dim}), got {o.shape}")
         # float32 first, as SB3 feeds the network (its tensors are float32), then exactly to float64
-        x = np.ascontiguousarray(o2.astype(np.float32), dtype=np.float64)
-        out = np.zeros((len(x), self.act_dim))
+        x = (o2 if o2.dtype == np.float32 else o2.astype(np.float32)).astype(np.float64)
+        out = self._out1 if len(x) == 1 else np.zeros((len(x), self.act_dim))
         mlp_forward(x, self.weights, self.table, self.width, out)
         a = out.astype(np.float32)
         # elementwise float32 as SB3's (IEEE operations: the same result on any CPU)
-        a = np.clip(a, self.low, self.high) if self.head == HEAD_CLIP else self.low + 0.5 * (a + 1.0) * (self.high - self.low)
+        if self.head == HEAD_CLIP:
+            a = np.minimum(np.maximum(a, self.low), self.high)  # np.clip's result, without its overhead
+        else:
+            a = self.low + 0.5 * (a + 1.0) * (self.high - self.low)
         return (a[0] if single else a), None

@@ -36,7 +36,7 @@ def test_the_kernel_is_a_plain_mlp_on_a_hand_computed_case():
     # two inputs -> tanh layer of two -> relu layer of one
     w1, b1 = np.array([[1.0, -2.0], [0.5, 0.25]]), np.array([0.1, -0.3])
     w2, b2 = np.array([[2.0, -1.0]]), np.array([0.05])
-    weights = np.concatenate([w1.ravel(), b1, w2.ravel(), b2])
+    weights = np.concatenate([w1.T.ravel(), b1, w2.T.ravel(), b2])  # column-major blocks
     table = np.array([[2, 2, 1, 0, 4], [2, 1, 2, 6, 8]], dtype=np.int64)
     x = np.array([[0.3, -0.7], [-1.0, 2.0]])
     out = np.zeros((2, 1))
@@ -44,6 +44,37 @@ def test_the_kernel_is_a_plain_mlp_on_a_hand_computed_case():
     h = np.tanh(x @ w1.T + b1)
     np.testing.assert_allclose(out, np.maximum(h @ w2.T + b2, 0.0), rtol=1e-15, atol=1e-15)
     assert out[1, 0] == 0.0  # the ReLU clipped this one
+
+
+def _sequential_reference(policy, x):
+    """The fixed order by its definition, in Python floats (IEEE doubles, one rounding per operation):
+    each output ``((0 + w[o,0] x[0]) + w[o,1] x[1]) + ... + b[o]``, then the activation."""
+    import math
+
+    a = [float(v) for v in np.float32(x)]
+    for din, dout, act, wo, bo in policy.table.tolist():
+        w = policy.weights
+        nxt = []
+        for o in range(dout):
+            s = 0.0
+            for k in range(din):
+                s += float(w[wo + k * dout + o]) * a[k]
+            s += float(w[bo + o])
+            nxt.append(math.tanh(s) if act == 1 else max(s, 0.0) if act == 2 else s)
+        a = nxt
+    return np.array(a)
+
+
+def test_the_pass_sums_every_output_in_input_order_bit_for_bit():
+    """Whatever the compiler does with the loops (SIMD across outputs), no sum is reordered."""
+    obs, env = _observations(4, seed=2)
+    model = PPO("MlpPolicy", env, policy_kwargs=dict(net_arch=[256, 256]), device="cpu", seed=0)
+    pol = FixedOrderPolicy(model)
+    x = np.ascontiguousarray(obs.astype(np.float32), dtype=np.float64)
+    out = np.zeros((len(x), 3))
+    mlp_forward(x, pol.weights, pol.table, pol.width, out)
+    for i in range(len(x)):
+        assert np.array_equal(out[i], _sequential_reference(pol, obs[i]))
 
 
 @pytest.mark.skipif(not SHIPPED, reason="no shipped models")
