@@ -31,6 +31,7 @@ import argparse
 import os
 import sys
 import time
+from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -338,15 +339,51 @@ def bench_mpc(name: str, n_decisions: int, scenario: str = "random") -> Dict[str
     }
 
 
+#: Keys of :func:`bench_decisions`' rows, in order: the planners, then the networks.
+DECISION_KEYS = ("tuned", "tuned-python", "mpc", "mpc-oracle", "network", "network-torch", "lstm-torch")
+
+
+def _compiled_planner_seconds(
+    xs: np.ndarray, goals: np.ndarray, opos: np.ndarray, present: np.ndarray, prm: np.ndarray, psp_xi: np.ndarray, reps: int
+) -> float:
+    """CPU seconds of ``reps`` passes of the compiled potential field (the residual env's base, inside
+    its step) over the decoded observations."""
+    from numba import njit
+
+    from cc_rl._nb.planner import planner_point
+
+    @njit(cache=False, nogil=True)
+    def loop(xs, goals, opos, present, prm, psp_xi, reps, out):  # pragma: no cover - compiled
+        acc = 0.0
+        K = present.shape[1]
+        for _ in range(reps):
+            for i in range(xs.shape[0]):
+                planner_point(xs[i], goals[i], opos[i], present[i], K, prm, psp_xi, out)
+                acc += out[0]
+        return acc
+
+    out = np.zeros(3)
+    loop(xs[:1], goals[:1], opos[:1], present[:1], prm, psp_xi, 1, out)  # compiled before timing
+    c0 = time.process_time()
+    loop(xs, goals, opos, present, prm, psp_xi, reps, out)
+    return time.process_time() - c0
+
+
 def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[str, float, float, float]]:
-    """Time per decision for one arm on one core: ``(name, mean CPU us, median CPU us, median wall us)``
+    """Time per decision for one arm on one core: ``(key, mean CPU us, median CPU us, median wall us)``
     (CPU: ``time.process_time``; the mean counts an MPC's held steps and searches alike) for
-    ``tuned``, ``mpc`` and ``mpc-oracle`` (each on its own rollout of consecutive ``scenario``
-    episodes, episode starts passed as in an evaluation) and for the network of the first shipped
-    model, in the fixed-order pass and in torch (on the ``tuned`` rollout's observations, with a zero
-    base action appended: the model is residual)."""
+    ``tuned`` (the compiled potential field, as the env's step runs it for a residual agent's base:
+    one timing of many calls), ``tuned-python`` (the same planner as ``cc_rl.policies`` runs it,
+    numpy per call), ``mpc`` and ``mpc-oracle`` (each on its own rollout of consecutive ``scenario``
+    episodes, episode starts passed as in an evaluation), and on the ``tuned`` rollout's observations
+    (a zero base action appended: residual agents) for the networks of ``configs/hyperparams``'
+    residual agents, freshly initialised (the time does not depend on the weights): ``network``, the
+    PPO ``MlpPolicy`` 256x256 in the fixed-order pass the evaluation runs (:mod:`cc_rl.inference`; the
+    DAgger students have the same network), ``network-torch``, the same in SB3's ``predict``, and
+    ``lstm-torch``, ``--algo ppo-lstm``'s recurrent policy in SB3's ``predict``, its state carried."""
     import gymnasium as gym
 
+    from cc_rl import RESIDUAL_ENV_ID
     from cc_rl.policies import make_policy
 
     def summary(cpu: List[float], wall: List[float]) -> Tuple[float, float, float]:
@@ -381,30 +418,88 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
 
         t, obs_seen = timed(decide, env)
         seen = obs_seen if name == "tuned" else seen
-        rows.append((name, *t))
-    from cc_rl.evaluate import MODELS_DIR
+        if name == "tuned":  # the potential field as the residual env runs it (compiled, in its step)
+            from cc_rl.envs.core import decode_observation
 
-    models = sorted(MODELS_DIR.glob("*/model.zip"))
-    if models:
-        from stable_baselines3 import PPO
+            renv0: Any = gym.make(RESIDUAL_ENV_ID, scenario=scenario).unwrapped
+            sim = renv0.sim
+            d = decode_observation(np.asarray(seen), sim.arm, sim.max_obstacles, False)
+            args6 = (
+                np.ascontiguousarray(d["q_hat"], dtype=np.float64),
+                np.ascontiguousarray(d["goal"], dtype=np.float64),
+                np.ascontiguousarray(d["obstacle_pos"].reshape(len(seen), -1), dtype=np.float64),
+                np.ascontiguousarray(d["obstacle_present"], dtype=np.float64),
+                sim._prm,
+                sim._psp_xi,
+            )
+            reps = max(1, 20000 // len(seen))
+            us = 1e6 * _compiled_planner_seconds(*args6, reps) / (reps * len(seen))
+            rows.append(("tuned", us, us, us))  # one timing of many calls: its mean stands for all three
+            rows.append(("tuned-python", *t))
+        else:
+            rows.append((name, *t))
 
-        from cc_rl.inference import FixedOrderPolicy
+    import torch as th
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import PPO
 
-        model = PPO.load(str(models[0]), device="cpu")
-        xs = [np.concatenate([o, np.zeros(3, np.float32)]) for o in seen]
-        for name, predict in (
-            ("network, fixed-order pass", FixedOrderPolicy(model).predict),
-            ("network, torch (SB3 predict)", lambda x: model.predict(x, deterministic=True)),
-        ):
-            predict(xs[0])
-            cpu_t, wall_t = [], []
-            for x in xs:
-                c0, w0 = time.process_time(), time.perf_counter()
-                predict(x)
-                cpu_t.append(time.process_time() - c0)
-                wall_t.append(time.perf_counter() - w0)
-            rows.append((name, *summary(cpu_t, wall_t)))
+    from cc_rl.inference import FixedOrderPolicy
+
+    th.set_num_threads(1)  # one core
+    renv = gym.make(RESIDUAL_ENV_ID, scenario=scenario)
+    mlp = PPO("MlpPolicy", renv, policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}}, device="cpu", seed=0)
+    lstm_kwargs = {"net_arch": {"pi": [256], "vf": [256]}, "lstm_hidden_size": 128}  # configs/hyperparams/ppo-lstm.yml
+    lstm = RecurrentPPO("MlpLstmPolicy", renv, policy_kwargs=lstm_kwargs, device="cpu", seed=0)
+    xs = [np.concatenate([o, np.zeros(3, np.float32)]) for o in seen]
+    lstm_state: List[Any] = [None]
+
+    def lstm_predict(x: np.ndarray) -> Any:
+        a, lstm_state[0] = lstm.predict(x, state=lstm_state[0], episode_start=np.array([lstm_state[0] is None]), deterministic=True)
+        return a
+
+    for name, predict in (
+        ("network", FixedOrderPolicy(mlp).predict),
+        ("network-torch", lambda x: mlp.predict(x, deterministic=True)),
+        ("lstm-torch", lstm_predict),
+    ):
+        predict(xs[0])
+        cpu_t, wall_t = [], []
+        for x in xs:
+            c0, w0 = time.process_time(), time.perf_counter()
+            predict(x)
+            cpu_t.append(time.process_time() - c0)
+            wall_t.append(time.perf_counter() - w0)
+        rows.append((name, *summary(cpu_t, wall_t)))
     return rows
+
+
+def decision_times_json(rows: Sequence[Tuple[str, float, float, float]], n_decisions: int) -> Dict[str, Any]:
+    """The file ``cc_rl.stats --decision-times`` reads: per key, median and mean CPU us per decision,
+    and decisions per CPU-second (for an MPC teacher in DAgger: its labels per second, one core)."""
+    import platform
+
+    return {
+        "meta": {
+            "command": "python -m cc_rl.bench --decisions-only --json PATH",
+            "n_decisions": int(n_decisions),
+            "machine": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count(),
+            "clock": "time.process_time (CPU), one process, one torch thread",
+        },
+        "median_cpu_us": {k: round(med, 3) for k, _, med, _ in rows},
+        "mean_cpu_us": {k: round(mean, 3) for k, mean, _, _ in rows},
+        "decisions_per_cpu_s": {k: round(1e6 / mean, 1) for k, mean, _, _ in rows},
+    }
+
+
+def print_decisions(rows: Sequence[Tuple[str, float, float, float]]) -> None:
+    ref_cpu = {r[0]: r[1] for r in rows}.get("mpc")
+    for name, mean_us, med_us, wall_us in rows:
+        vs = f"   mpc / this {ref_cpu / mean_us:7.1f}x" if ref_cpu and name != "mpc" else ""
+        print(
+            f"   {name:14s} CPU mean {mean_us:9.1f} us, median {med_us:9.1f} us; wall median {wall_us:9.1f} us; "
+            f"{1e6 / mean_us:9.0f} decisions (teacher labels) per CPU-s{vs}"
+        )
 
 
 # --------------------------------------------------------------------------------------- main
@@ -412,7 +507,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="shorter timings, N <= 1024 (smoke test)")
     ap.add_argument("--tiny", action="store_true", help="tiny sizes: only checks that the script runs")
+    ap.add_argument("--decisions-only", action="store_true", help="only section 6, the time per decision (planners, MPCs, networks)")
+    ap.add_argument("--json", default=None, metavar="PATH", help="with --decisions-only: also write them (cc_rl.stats --decision-times)")
     args = ap.parse_args(argv)
+    if args.json and not args.decisions_only:
+        ap.error("--json needs --decisions-only")
+    if args.decisions_only:
+        n = 20 if args.tiny else 200 if args.quick else 2000
+        print(f"time per decision, one arm, one core, over {n} control steps of the random scenario")
+        dec_rows = bench_decisions(n)
+        print_decisions(dec_rows)
+        if args.json:
+            import json
+
+            from cc_rl.cli import write_atomic
+
+            data = decision_times_json(dec_rows, n)
+            write_atomic(Path(args.json), lambda tmp: Path(tmp).write_text(json.dumps(data, indent=1) + "\n"))
+            print(f"wrote {args.json}")
+        return 0
     if args.tiny:
         t_min, sizes, ep_steps, ekf_n, sb3_n, ppo_steps, subproc = 0.05, [1, 8], 20, 200, 4, 256, False
     elif args.quick:
@@ -557,10 +670,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         "median, wall median; the ratio is of mean CPU, measured in this run"
     )
     rows6 = bench_decisions(n_dec6)
-    ref_cpu = {r[0]: r[1] for r in rows6}.get("mpc")
-    for name, mean_us, med_us, wall_us in rows6:
-        vs = f"   mpc / this {ref_cpu / mean_us:7.1f}x" if ref_cpu and name != "mpc" else ""
-        print(f"   {name:30s} CPU mean {mean_us:9.1f} us, median {med_us:9.1f} us; wall median {wall_us:9.1f} us{vs}")
+    print_decisions(rows6)
+    means = {r[0]: r[1] for r in rows6}
+    ratio = means["mpc"] / means["network"]
+    results.append(("network decision <= 1/50 of the mpc's (mean CPU)", ratio >= 50.0, f"{ratio:.1f}x"))
     print()
     print("targets")
     for name, ok, shown in results:

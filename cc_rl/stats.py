@@ -21,7 +21,10 @@ a coarse rate; the mean is the rate itself.
 from __future__ import annotations
 
 import contextlib
+import json
 import re
+import sys
+from pathlib import Path
 from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
 import numpy as np
@@ -145,20 +148,57 @@ def _fmt(stat: Mapping[str, Any], flip: bool = False) -> str:
     return f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+#: Policies whose decision is the potential field (the same computation, other parameters or inputs).
+_FIELD_PLANNERS = ("tuned", "paper", "tip-only", "oracle")
+
+
+def decision_time_us(group: str, times: Mapping[str, float]) -> Optional[float]:
+    """Median CPU microseconds per decision on one core of a headline ``group``, from the
+    ``median_cpu_us`` of ``python -m cc_rl.bench --decisions-only --json`` (``times``), or None when
+    the bench has no figure for it. Planners: their own key (the potential fields: the compiled
+    field's, as the residual env's step runs it; MPC variants other than ``mpc``/``mpc-oracle`` have
+    none). Learned agents (labels ``algo-residual[...]``, ``algo-direct[...]``, or a label of the caller
+    naming ``dagger``): the network (``lstm-torch`` for ``ppo-lstm``, else the fixed-order MLP pass
+    the evaluation runs), plus their base for a residual (``base-mpc`` in the label: the MPC, else
+    the compiled ``tuned`` field): the sum of the parts' medians."""
+    if group in times:
+        return float(times[group])
+    if group in _FIELD_PLANNERS:
+        return float(times["tuned"]) if "tuned" in times else None
+    if "[" not in group:
+        return None
+    algo, inside = group.split("[", 1)
+    net = times.get("lstm-torch" if algo.startswith("ppo-lstm") else "network")
+    if net is None:
+        return None
+    if algo.endswith("-residual"):
+        base = "mpc" if "base-mpc," in inside or "base-mpc]" in inside else "tuned"
+        return float(net) + float(times[base]) if base in times else None
+    return float(net)
+
+
+def _fmt_us(us: Optional[float]) -> str:
+    if us is None:
+        return "-"
+    return f"{us:,.0f}" if us >= 10 else f"{us:.1f}"
+
+
 def headline(
     rl: Mapping[str, Mapping[str, Any]],
     scenarios: Sequence[str] = ("random", "paper-body", "transient"),
     classical: Sequence[str] = ("tuned", "mpc"),
+    times: Optional[Mapping[str, float]] = None,
 ) -> str:
     """The benchmark's question as a Markdown table and verdicts, from ``aggregate.json``'s ``rliable``
     section: per scenario, does a trained agent (a group with training seeds) collide less than every
-    ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success?"""
+    ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success?
+    ``times`` (the bench's median CPU us per decision, see :func:`decision_time_us`) adds a column."""
     agents = [g for g in rl if "[" in g]
     shown = [g for g in rl if g in classical or g in agents or g == "mpc-oracle"]
     lines = [
         "| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | "
-        "P(more success than tuned) |",
-        "|---|---|---|---|---|---|---|",
+        "P(more success than tuned) |" + (" time per decision (median CPU us, one core) |" if times is not None else ""),
+        "|---|---|---|---|---|---|---|" + ("---|" if times is not None else ""),
     ]
     verdicts = []
     for sc in scenarios:
@@ -171,6 +211,7 @@ def headline(
             lines.append(
                 f"| {sc} | {g} | {len(c['seeds'])} | {_fmt(c['success']['mean'])} | "
                 f"{_fmt(c['collision_free']['mean'], flip=True)} | {p[0]} | {p[1]} |"
+                + (f" {_fmt_us(decision_time_us(g, times))} |" if times is not None else "")
             )
         best = None
         for g in agents:
@@ -195,12 +236,47 @@ def headline(
     )
 
 
+def safety_compute_plot(rl: Mapping[str, Mapping[str, Any]], times: Mapping[str, float], scenarios: Sequence[str], path: str) -> List[str]:
+    """The safety-compute front: per scenario, each policy's collision rate (mean, 95 % CI) against its
+    time per decision (:func:`decision_time_us`, log scale), written to ``path`` (PNG, atomically).
+    Returns the policies left out (no time per decision)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cc_rl.cli import write_atomic
+
+    left_out = sorted({g for g in rl if decision_time_us(g, times) is None})
+    groups = [g for g in rl if g not in left_out]
+    fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.8), squeeze=False, sharey=True)
+    markers = "osD^v<>pPXh*"
+    for ax, sc in zip(axes[0], scenarios):
+        for j, g in enumerate(groups):
+            if sc not in rl[g]:
+                continue
+            m = rl[g][sc]["collision_free"]["mean"]
+            y, lo, hi = 1.0 - m["value"], 1.0 - m["ci_high"], 1.0 - m["ci_low"]
+            x = decision_time_us(g, times)
+            ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], fmt=markers[j % len(markers)], capsize=3, label=g)
+        ax.set_xscale("log")
+        ax.set_title(sc)
+        ax.set_xlabel("time per decision, median CPU us (one core)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("collision rate (95 % CI)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(3, max(1, len(labels))), fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.08 + 0.03 * ((len(labels) - 1) // 3), 1, 1))
+    write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return left_out
+
+
 def recompute(aggregate_path: str) -> Dict[str, Dict[str, Any]]:
     """The ``rliable`` section of an ``aggregate.json`` recomputed from the ``episodes.csv`` beside it,
     with the policies, scenarios, seed and bootstrap sizes its ``meta`` records; the file is rewritten
     (atomically) with it. The episodes are not rerun."""
     import csv
-    import json
     from pathlib import Path
 
     from cc_rl.cli import write_atomic
@@ -224,8 +300,6 @@ def recompute(aggregate_path: str) -> Dict[str, Dict[str, Any]]:
 
 def _main(argv: Optional[Sequence[str]] = None) -> int:
     import argparse
-    import json
-    import sys
 
     ap = argparse.ArgumentParser(prog="python -m cc_rl.stats", description="the headline table from evaluate.py's aggregate.json")
     ap.add_argument("aggregate", help="aggregate.json written by evaluate.py")
@@ -236,7 +310,25 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         action="store_true",
         help="first recompute its rliable statistics from the episodes.csv beside it (no episode is rerun) and rewrite it",
     )
+    ap.add_argument(
+        "--decision-times",
+        default=None,
+        metavar="JSON",
+        help="python -m cc_rl.bench --decisions-only --json's file: adds the time per decision to the table",
+    )
+    ap.add_argument(
+        "--front", default=None, metavar="PNG", help="with --decision-times: also plot collision rate against time per decision"
+    )
     args = ap.parse_args(argv)
+    times = None
+    if args.front and not args.decision_times:
+        ap.error("--front needs --decision-times")
+    if args.decision_times:
+        try:
+            times = {str(k): float(v) for k, v in json.loads(open(args.decision_times).read())["median_cpu_us"].items()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            print(f"error: {args.decision_times} is not a decision-times file of cc_rl.bench ({type(e).__name__}: {e})", file=sys.stderr)
+            return 2
     try:
         rl = recompute(args.aggregate) if args.recompute else json.loads(open(args.aggregate).read())["rliable"]
     except (OSError, ValueError, KeyError, TypeError) as e:
@@ -247,7 +339,11 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         )
         print(f"error: {args.aggregate} is not {what} ({type(e).__name__}: {e})", file=sys.stderr)
         return 2
-    print(headline(rl, [s for s in args.scenarios.split(",") if s], [c for c in args.against.split(",") if c]))
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    print(headline(rl, scenarios, [c for c in args.against.split(",") if c], times))
+    if args.front and times is not None:
+        left = safety_compute_plot(rl, times, scenarios, args.front)
+        print(f"wrote {args.front}" + (f" (no time per decision, left out: {', '.join(left)})" if left else ""))
     return 0
 
 

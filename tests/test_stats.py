@@ -94,3 +94,62 @@ def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success
     assert "- **random**: yes, ppo-residual[random,model]" in text  # 0.03 < 0.07: the CIs do not overlap
     assert "- **paper-body**: no" in text  # 0.10 > 0.07: they overlap with the MPC's
     assert "| random | ppo-residual[random,model] | 5 | 0.60 [0.59, 0.61] | 0.02 [0.01, 0.03] |" in text
+
+
+TIMES = {"tuned": 0.5, "mpc": 2500.0, "mpc-oracle": 2400.0, "network": 40.0, "lstm-torch": 700.0}
+
+
+@pytest.mark.parametrize(
+    "group, want",
+    [
+        ("tuned", 0.5),
+        ("paper", 0.5),  # the same potential field, other parameters
+        ("mpc", 2500.0),
+        ("mpc:horizon_steps=8:blocks=4", None),  # not measured by the bench: no figure rather than a wrong one
+        ("ppo-residual[random,model]", 40.5),  # the network plus its base, the compiled field
+        ("ppo-residual[random,base-mpc,model]", 2540.0),  # the network plus the MPC it sits on
+        ("dagger-direct[random,model]", 40.0),
+        ("ppo-lstm-residual[random,model]", 700.5),
+    ],
+)
+def test_a_policys_time_per_decision_is_its_parts(group, want):
+    from cc_rl.stats import decision_time_us
+
+    assert decision_time_us(group, TIMES) == want
+
+
+def test_the_headline_gains_the_time_column_and_the_front_is_drawn(tmp_path):
+    import json
+
+    from cc_rl.stats import _main
+
+    def cell(success, collision):
+        return {
+            "seeds": ["x"],
+            "success": {"mean": {"value": success, "ci_low": success - 0.05, "ci_high": success + 0.05}},
+            "collision_free": {"mean": {"value": 1 - collision, "ci_low": 0.9 - collision, "ci_high": 1.0 - collision}},
+        }
+
+    rl = {g: {"random": cell(0.5, 0.2)} for g in ("tuned", "mpc", "ppo-residual[random,base-mpc,model]", "mpc:horizon_steps=8:blocks=4")}
+    agg, times = tmp_path / "aggregate.json", tmp_path / "times.json"
+    agg.write_text(json.dumps({"rliable": rl}))
+    times.write_text(json.dumps({"median_cpu_us": TIMES}))
+    png = tmp_path / "front.png"
+    assert _main([str(agg), "--scenarios", "random", "--decision-times", str(times), "--front", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    times.write_text("[1, 2]")
+    assert _main([str(agg), "--decision-times", str(times)]) == 2
+
+
+def test_the_bench_writes_what_the_time_column_reads(tmp_path, capsys):
+    import json
+
+    from cc_rl import bench
+
+    out = tmp_path / "decisions.json"
+    assert bench.main(["--decisions-only", "--tiny", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert list(data["median_cpu_us"]) == list(bench.DECISION_KEYS)
+    for k, mean in data["mean_cpu_us"].items():
+        assert data["decisions_per_cpu_s"][k] == pytest.approx(1e6 / mean, rel=5e-3)  # (mean rounded to 1 ns)
+    assert "teacher labels" in capsys.readouterr().out
