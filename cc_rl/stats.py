@@ -153,14 +153,16 @@ _FIELD_PLANNERS = ("tuned", "paper", "tip-only", "oracle")
 
 
 def decision_time_us(group: str, times: Mapping[str, float]) -> Optional[float]:
-    """Median CPU microseconds per decision on one core of a headline ``group``, from the
-    ``median_cpu_us`` of ``python -m cc_rl.bench --decisions-only --json`` (``times``), or None when
-    the bench has no figure for it. Planners: their own key (the potential fields: the compiled
+    """CPU microseconds per decision on one core of a headline ``group``, from the ``mean_cpu_us``
+    of ``python -m cc_rl.bench --decisions-only --json`` (``times``), or None when the bench has no
+    figure for it. The mean per control step, not the median: the MPC searches every second step
+    and holds its plan in between, and the median of that two-valued mix falls anywhere between the
+    two. Planners: their own key (the potential fields: the compiled
     field's, as the residual env's step runs it; MPC variants other than ``mpc``/``mpc-oracle`` have
     none). Learned agents (labels ``algo-residual[...]``, ``algo-direct[...]``, or a label of the caller
     naming ``dagger``): the network (``lstm-torch`` for ``ppo-lstm``, else the fixed-order MLP pass
     the evaluation runs), plus their base for a residual (``base-mpc`` in the label: the MPC, else
-    the compiled ``tuned`` field): the sum of the parts' medians."""
+    the compiled ``tuned`` field): the sum of the parts' means."""
     if group in times:
         return float(times[group])
     if group in _FIELD_PLANNERS:
@@ -192,12 +194,12 @@ def headline(
     """The benchmark's question as a Markdown table and verdicts, from ``aggregate.json``'s ``rliable``
     section: per scenario, does a trained agent (a group with training seeds) collide less than every
     ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success?
-    ``times`` (the bench's median CPU us per decision, see :func:`decision_time_us`) adds a column."""
+    ``times`` (the bench's mean CPU us per decision, see :func:`decision_time_us`) adds a column."""
     agents = [g for g in rl if "[" in g]
     shown = [g for g in rl if g in classical or g in agents or g == "mpc-oracle"]
     lines = [
         "| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | "
-        "P(more success than tuned) |" + (" time per decision (median CPU us, one core) |" if times is not None else ""),
+        "P(more success than tuned) |" + (" time per decision (mean CPU us, one core) |" if times is not None else ""),
         "|---|---|---|---|---|---|---|" + ("---|" if times is not None else ""),
     ]
     verdicts = []
@@ -261,7 +263,7 @@ def safety_compute_plot(rl: Mapping[str, Mapping[str, Any]], times: Mapping[str,
             ax.errorbar([x], [y], yerr=[[y - lo], [hi - y]], fmt=markers[j % len(markers)], capsize=3, label=g)
         ax.set_xscale("log")
         ax.set_title(sc)
-        ax.set_xlabel("time per decision, median CPU us (one core)")
+        ax.set_xlabel("time per decision, mean CPU us (one core)")
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("collision rate (95 % CI)")
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -325,7 +327,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         ap.error("--front needs --decision-times")
     if args.decision_times:
         try:
-            times = {str(k): float(v) for k, v in json.loads(open(args.decision_times).read())["median_cpu_us"].items()}
+            times = {str(k): float(v) for k, v in json.loads(open(args.decision_times).read())["mean_cpu_us"].items()}
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             print(f"error: {args.decision_times} is not a decision-times file of cc_rl.bench ({type(e).__name__}: {e})", file=sys.stderr)
             return 2

@@ -133,7 +133,7 @@ def test_the_headline_gains_the_time_column_and_the_front_is_drawn(tmp_path):
     rl = {g: {"random": cell(0.5, 0.2)} for g in ("tuned", "mpc", "ppo-residual[random,base-mpc,model]", "mpc:horizon_steps=8:blocks=4")}
     agg, times = tmp_path / "aggregate.json", tmp_path / "times.json"
     agg.write_text(json.dumps({"rliable": rl}))
-    times.write_text(json.dumps({"median_cpu_us": TIMES}))
+    times.write_text(json.dumps({"mean_cpu_us": TIMES}))
     png = tmp_path / "front.png"
     assert _main([str(agg), "--scenarios", "random", "--decision-times", str(times), "--front", str(png)]) == 0
     assert png.read_bytes()[:4] == b"\x89PNG"
@@ -149,7 +149,7 @@ def test_the_bench_writes_what_the_time_column_reads(tmp_path, capsys):
     out = tmp_path / "decisions.json"
     assert bench.main(["--decisions-only", "--tiny", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    assert list(data["median_cpu_us"]) == list(bench.DECISION_KEYS)
+    assert list(data["mean_cpu_us"]) == list(data["median_cpu_us"]) == list(bench.DECISION_KEYS)
     for k, mean in data["mean_cpu_us"].items():
         assert data["decisions_per_cpu_s"][k] == pytest.approx(1e6 / mean, rel=5e-3)  # (mean rounded to 1 ns)
     assert "teacher labels" in capsys.readouterr().out
