@@ -129,8 +129,8 @@ def clean_stale(ckpt_dir: Path) -> List[Path]:
 
 
 class RunLock:
-    """An exclusive lock on a run folder for the life of this process (``fcntl.flock`` on
-    ``<run>/.lock``): a second trainer on the same run is refused instead of sharing its checkpoints."""
+    """An exclusive lock on a run folder (``fcntl.flock`` on ``<run>/.lock``) until :meth:`release` or
+    the end of the process: a second trainer on the same run is refused instead of sharing its checkpoints."""
 
     def __init__(self, run_dir: Path) -> None:
         import fcntl
@@ -149,6 +149,16 @@ class RunLock:
         self._fh.truncate()
         self._fh.write(str(os.getpid()))
         self._fh.flush()
+
+    def release(self) -> None:
+        """Unlock and remove the lock file (a finished run leaves none); idempotent."""
+        if self._fh.closed:
+            return
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        self._fh.close()  # closing releases the flock
 
 
 class AtomicCheckpointCallback(BaseCallback):

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -236,10 +237,23 @@ def _git_commit() -> str:
         return "unknown"
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """``--help`` with each option's default, where it has one and its help does not already say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
+        if "default" not in text and action.default is not None and action.default is not argparse.SUPPRESS and not flag:
+            text += " (default: %(default)s)"
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description="Train SB3 agents on cc_rl (rl-baselines3-zoo style flags).")
+    ap = argparse.ArgumentParser(
+        description="Train SB3 agents on cc_rl (rl-baselines3-zoo style flags).", formatter_class=_DefaultsFormatter
+    )
     ap.add_argument("--algo", required=True, help=f"one of {list(ALGOS)}, or dagger (cc_rl.dagger: train.py --algo dagger --help)")
-    ap.add_argument("--scenario", default="paper-body", help="scenario name (cc_rl.scenarios.SCENARIOS)")
+    ap.add_argument("--scenario", default="random", help="scenario name (cc_rl.scenarios.SCENARIOS)")
     ap.add_argument("--residual", dest="residual", action="store_true", default=True, help="residual on the planner (default)")
     ap.add_argument("--no-residual", dest="residual", action="store_false", help="direct control (no planner)")
     ap.add_argument("-n", "--n-timesteps", type=int, default=None, help="total env steps, >= 1 (default: YAML n_timesteps)")
@@ -259,9 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--keep-checkpoints", type=int, default=3, metavar="K", help="keep the newest K checkpoints (0: all)")
     ap.add_argument("--progress", action="store_true", help="SB3 progress bar (tqdm + rich)")
     ap.add_argument("--num-threads", type=int, default=1, help="torch threads (1 lets seeds run in parallel)")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default="cpu", help="torch device")
     ap.add_argument("--log-interval", type=int, default=-1, help="SB3 log interval (episodes / PPO iterations)")
-    ap.add_argument("-v", "--verbose", type=int, default=1)
+    ap.add_argument("-v", "--verbose", type=int, default=1, help="0: quiet, 1: SB3's progress tables")
     return ap
 
 
@@ -469,166 +483,190 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
     ckpt_dir, tb_dir = run_dir / "checkpoints", run_dir / "tb"
     cfg_path = run_dir / "config.json"
     command = "python train.py " + " ".join(argv)
+    # the folders this start creates (a failed start removes them again, if empty)
+    new_dirs = [p for p in [run_dir, *run_dir.parents] if not p.exists()]
+    fresh = bool(new_dirs) and new_dirs[0] == run_dir
     check_writable(Path(args.log_folder))  # before any training, not at the first checkpoint
     try:
-        lock = RunLock(run_dir)  # noqa: F841 - held until the process ends
+        lock = RunLock(run_dir)
     except RuntimeError as e:
         raise UserError(str(e)) from None
-
-    if args.resume:
-        if not cfg_path.is_file():
-            raise UserError(f"--resume: no run to resume at {run_dir} (config.json missing)")
-        try:
-            saved = json.loads(cfg_path.read_text())
-        except ValueError:
-            raise UserError(f"--resume: {cfg_path} is corrupt") from None
-        if args.cost_limit is not None and float(args.cost_limit) != float(saved.get("hyperparams", {}).get("cost_limit", float("nan"))):
-            raise UserError(f"--cost-limit cannot change on --resume: the run's is {saved.get('hyperparams', {}).get('cost_limit')}")
-        # The run's identity and hyperparameters come from the saved config; only the length may grow.
-        n_req = cfg["n_timesteps"] if args.n_timesteps is not None else saved["n_timesteps"]
-        saved["commands"] = saved.get("commands", []) + [command]
-        saved["n_timesteps"] = int(n_req)
-        for k in ("eval_freq", "eval_episodes", "save_freq", "keep_checkpoints", "device", "num_threads"):
-            saved[k] = cfg[k]
-        cfg = saved
-    else:
-        if cfg_path.exists() or checkpoints(ckpt_dir):
-            raise UserError(f"run folder {run_dir} already exists; use --resume, another --seed or -f")
-        cfg["commands"] = [command]
-
-    obs_ablation = cfg["hyperparams"].get("obs_ablation")
-    if obs_ablation is not None:
-        from cc_rl.ablation import check
-
-        try:
-            check(obs_ablation)
-        except ValueError as e:
-            raise UserError(str(e)) from None
     try:
-        env_fn = make_env_fn(cfg["env_id"], cfg["scenario"], cfg["env_kwargs"], obs_ablation, int(cfg.get("history", 1)))
-        probe = env_fn()
-    except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
-        raise UserError(
-            f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {first_line(e)}"
-        ) from None
-    if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
-        probe.reset(seed=0)
-        info = probe.step(np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype))[4]
-        if "cost" not in info:
-            raise UserError(f"ppo-lag needs info['cost'] on every step; {cfg['env_id']} gives none (info keys: {sorted(info)})")
-    cfg["observation_shape"] = list(probe.observation_space.shape)
-    cfg["action_shape"] = list(probe.action_space.shape)
-    probe.close()
-    vec = make_training_vec_env(cfg, env_fn)
-    if obs_ablation is not None and cfg["n_envs"] > 1:  # the batched adapter: wrap it (single envs are wrapped by env_fn)
-        from cc_rl.ablation import RawObservationVecEnv
+        if args.resume:
+            if not cfg_path.is_file():
+                raise UserError(f"--resume: no run to resume at {run_dir} (config.json missing)")
+            try:
+                saved = json.loads(cfg_path.read_text())
+            except ValueError:
+                raise UserError(f"--resume: {cfg_path} is corrupt") from None
+            saved_limit = saved.get("hyperparams", {}).get("cost_limit", float("nan"))
+            if args.cost_limit is not None and float(args.cost_limit) != float(saved_limit):
+                raise UserError(f"--cost-limit cannot change on --resume: the run's is {saved.get('hyperparams', {}).get('cost_limit')}")
+            # The run's identity and hyperparameters come from the saved config; only the length may grow.
+            n_req = cfg["n_timesteps"] if args.n_timesteps is not None else saved["n_timesteps"]
+            saved["commands"] = saved.get("commands", []) + [command]
+            saved["n_timesteps"] = int(n_req)
+            for k in ("eval_freq", "eval_episodes", "save_freq", "keep_checkpoints", "device", "num_threads"):
+                saved[k] = cfg[k]
+            cfg = saved
+        else:
+            if cfg_path.exists() or checkpoints(ckpt_dir):
+                raise UserError(f"run folder {run_dir} already exists; use --resume, another --seed or -f")
+            cfg["commands"] = [command]
 
-        vec = RawObservationVecEnv(vec)
-    if cfg["algo"] == "ppo-lag":  # r - lambda c, inside the reward normaliser (one scale for both terms)
-        from cc_rl.lagrangian import CostShapedVecEnv
+        obs_ablation = cfg["hyperparams"].get("obs_ablation")
+        if obs_ablation is not None:
+            from cc_rl.ablation import check
 
-        vec = CostShapedVecEnv(vec)
-    if cfg["hyperparams"].get("normalize_reward"):
-        # Only the reward is scaled (by the running std of the discounted return), for the value
-        # loss; observations are already of order 1 by the env's fixed scales and stay as they are.
-        from stable_baselines3.common.vec_env import VecNormalize
-
-        vec = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=float(cfg["hyperparams"].get("gamma", 0.99)))
-
-    algo_cls = algo_classes()[cfg["algo"]]
-    model = None
-    if args.resume:
-        from cc_rl.checkpoints import clean_stale, load_newest, report_skipped, set_aside
-
-        for f in clean_stale(ckpt_dir):
-            print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
+            try:
+                check(obs_ablation)
+            except ValueError as e:
+                raise UserError(str(e)) from None
         try:
-            model, vec, steps, skipped = load_newest(
-                algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] in OFF_POLICY, device=cfg["device"], tensorboard_log=str(tb_dir)
+            env_fn = make_env_fn(cfg["env_id"], cfg["scenario"], cfg["env_kwargs"], obs_ablation, int(cfg.get("history", 1)))
+            probe = env_fn()
+        except Exception as e:  # noqa: BLE001 - env construction errors are user errors here (bad kwargs)
+            raise UserError(
+                f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {first_line(e)}"
+            ) from None
+        if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
+            probe.reset(seed=0)
+            info = probe.step(np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype))[4]
+            if "cost" not in info:
+                raise UserError(f"ppo-lag needs info['cost'] on every step; {cfg['env_id']} gives none (info keys: {sorted(info)})")
+        cfg["observation_shape"] = list(probe.observation_space.shape)
+        cfg["action_shape"] = list(probe.action_space.shape)
+        probe.close()
+        vec = make_training_vec_env(cfg, env_fn)
+        if obs_ablation is not None and cfg["n_envs"] > 1:  # the batched adapter: wrap it (single envs are wrapped by env_fn)
+            from cc_rl.ablation import RawObservationVecEnv
+
+            vec = RawObservationVecEnv(vec)
+        if cfg["algo"] == "ppo-lag":  # r - lambda c, inside the reward normaliser (one scale for both terms)
+            from cc_rl.lagrangian import CostShapedVecEnv
+
+            vec = CostShapedVecEnv(vec)
+        if cfg["hyperparams"].get("normalize_reward"):
+            # Only the reward is scaled (by the running std of the discounted return), for the value
+            # loss; observations are already of order 1 by the env's fixed scales and stay as they are.
+            from stable_baselines3.common.vec_env import VecNormalize
+
+            vec = VecNormalize(vec, norm_obs=False, norm_reward=True, gamma=float(cfg["hyperparams"].get("gamma", 0.99)))
+
+        algo_cls = algo_classes()[cfg["algo"]]
+        model = None
+        if args.resume:
+            from cc_rl.checkpoints import clean_stale, load_newest, report_skipped, set_aside
+
+            for f in clean_stale(ckpt_dir):
+                print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
+            try:
+                model, vec, steps, skipped = load_newest(
+                    algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] in OFF_POLICY, device=cfg["device"], tensorboard_log=str(tb_dir)
+                )
+            except FileNotFoundError as e:
+                raise UserError(f"--resume: {e}") from None
+            report_skipped(skipped)
+            if skipped:  # out of the way: they must neither count among the kept sets nor be picked later
+                newer = [n for n, _ in checkpoints(ckpt_dir) if n > steps]
+                print(f"moved the {len(newer)} checkpoint(s) passed over to {set_aside(ckpt_dir, newer)}", file=sys.stderr)
+            newest = "the newest complete checkpoint" + (f", {len(skipped)} newer one(s) skipped" if skipped else "")
+            print(f"resuming {run_dir} from {model_path(ckpt_dir, steps).name} ({newest}; num_timesteps={steps})")
+        else:
+            model = build_model(cfg, vec, tb_dir, args.verbose)
+
+        cfg["versions"] = {
+            "stable_baselines3": stable_baselines3.__version__,
+            "torch": th.__version__,
+            "numpy": np.__version__,
+            "python": sys.version.split()[0],
+        }
+        cfg["git_commit"] = _git_commit()
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(cfg_path, _jsonable(cfg))
+
+        callbacks: List[BaseCallback] = []
+        save_freq = cfg["save_freq"]
+        if save_freq > 0:
+            callbacks.append(
+                AtomicCheckpointCallback(
+                    max(1, save_freq // cfg["n_envs"]), ckpt_dir, keep=cfg["keep_checkpoints"], replay_buffer=cfg["algo"] in OFF_POLICY
+                )
             )
-        except FileNotFoundError as e:
-            raise UserError(f"--resume: {e}") from None
-        report_skipped(skipped)
-        if skipped:  # out of the way: they must neither count among the kept sets nor be picked later
-            newer = [n for n, _ in checkpoints(ckpt_dir) if n > steps]
-            print(f"moved the {len(newer)} checkpoint(s) passed over to {set_aside(ckpt_dir, newer)}", file=sys.stderr)
-        newest = "the newest complete checkpoint" + (f", {len(skipped)} newer one(s) skipped" if skipped else "")
-        print(f"resuming {run_dir} from {model_path(ckpt_dir, steps).name} ({newest}; num_timesteps={steps})")
-    else:
-        model = build_model(cfg, vec, tb_dir, args.verbose)
-
-    cfg["versions"] = {
-        "stable_baselines3": stable_baselines3.__version__,
-        "torch": th.__version__,
-        "numpy": np.__version__,
-        "python": sys.version.split()[0],
-    }
-    cfg["git_commit"] = _git_commit()
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(cfg_path, _jsonable(cfg))
-
-    callbacks: List[BaseCallback] = []
-    save_freq = cfg["save_freq"]
-    if save_freq > 0:
-        callbacks.append(
-            AtomicCheckpointCallback(
-                max(1, save_freq // cfg["n_envs"]), ckpt_dir, keep=cfg["keep_checkpoints"], replay_buffer=cfg["algo"] in OFF_POLICY
+        if cfg["eval_freq"] > 0:
+            n_eval_envs = min(8, cfg["eval_episodes"])
+            callbacks.append(
+                BenchmarkEvalCallback(
+                    lambda: [env_fn() for _ in range(n_eval_envs)],
+                    validation_seeds(cfg["seed"], cfg["eval_episodes"]),
+                    eval_freq=cfg["eval_freq"],
+                    best_model_save_path=str(run_dir),
+                    log_path=str(run_dir),
+                    verbose=args.verbose,
+                    on_validation=on_validation,
+                )
             )
-        )
-    if cfg["eval_freq"] > 0:
-        n_eval_envs = min(8, cfg["eval_episodes"])
-        callbacks.append(
-            BenchmarkEvalCallback(
-                lambda: [env_fn() for _ in range(n_eval_envs)],
-                validation_seeds(cfg["seed"], cfg["eval_episodes"]),
-                eval_freq=cfg["eval_freq"],
-                best_model_save_path=str(run_dir),
-                log_path=str(run_dir),
-                verbose=args.verbose,
-                on_validation=on_validation,
+
+        remaining = cfg["n_timesteps"] - model.num_timesteps
+        rollout = int(getattr(model, "n_steps", 0)) * int(getattr(model, "n_envs", 1) or 1)  # on-policy: steps per update
+        if rollout and remaining > 0 and remaining % rollout:
+            print(
+                f"note: {cfg['algo']} trains in whole rollouts of n_envs x n_steps = {rollout:,} env steps, so the "
+                f"{remaining:,} steps asked for become {-(-remaining // rollout) * rollout:,} (SB3 finishes the rollout it started)",
+                file=sys.stderr,
             )
-        )
+        interrupted: Dict[str, Any] = {}
 
-    remaining = cfg["n_timesteps"] - model.num_timesteps
-    interrupted: Dict[str, Any] = {}
+        def _on_sigterm(signum: int, frame: Any) -> None:
+            interrupted["signal"] = signum
+            raise KeyboardInterrupt
 
-    def _on_sigterm(signum: int, frame: Any) -> None:
-        interrupted["signal"] = signum
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, _on_sigterm)
-    t0, n0 = time.time(), model.num_timesteps
-    try:
-        if remaining > 0:
-            kw: Dict[str, Any] = {}
-            if args.log_interval > 0:
-                kw["log_interval"] = args.log_interval
-            model.learn(
-                total_timesteps=remaining,
-                callback=CallbackList(callbacks),
-                reset_num_timesteps=False,
-                tb_log_name=cfg["algo"].upper(),
-                progress_bar=args.progress,
-                **kw,
-            )
-    except KeyboardInterrupt:
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
+        t0, n0 = time.time(), model.num_timesteps
+        try:
+            if remaining > 0:
+                kw: Dict[str, Any] = {}
+                if args.log_interval > 0:
+                    kw["log_interval"] = args.log_interval
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=CallbackList(callbacks),
+                    reset_num_timesteps=False,
+                    tb_log_name=cfg["algo"].upper(),
+                    progress_bar=args.progress,
+                    **kw,
+                )
+        except KeyboardInterrupt:
+            n = model.num_timesteps
+            save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY, keep=cfg["keep_checkpoints"])
+            print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
+            return 143 if interrupted.get("signal") == signal.SIGTERM else 130
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            vec.close()
+        dt = max(time.time() - t0, 1e-9)
+        sps = (model.num_timesteps - n0) / dt
+        save_atomic(model, run_dir / "final_model.zip")
         n = model.num_timesteps
         save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY, keep=cfg["keep_checkpoints"])
-        print(f"interrupted at num_timesteps={n}: checkpoint saved to {ckpt_dir}; continue with --resume", file=sys.stderr)
-        return 143 if interrupted.get("signal") == signal.SIGTERM else 130
+        cfg["final_num_timesteps"] = int(n)
+        cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))
+        write_json_atomic(cfg_path, _jsonable(cfg))
+        print(f"done: {run_dir} num_timesteps={n} ({sps:.0f} steps/s this session)")
+        return 0
+
+    except BaseException:
+        if fresh and not cfg_path.is_file():  # a start that failed leaves no folder behind
+            lock.release()
+            shutil.rmtree(run_dir, ignore_errors=True)  # ours alone: we held its lock
+            for d in new_dirs[1:]:  # the parents it created, unless another run is in them now
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+        raise
     finally:
-        signal.signal(signal.SIGTERM, old)
-        vec.close()
-    dt = max(time.time() - t0, 1e-9)
-    sps = (model.num_timesteps - n0) / dt
-    save_atomic(model, run_dir / "final_model.zip")
-    n = model.num_timesteps
-    save_checkpoint(model, ckpt_dir, replay_buffer=cfg["algo"] in OFF_POLICY, keep=cfg["keep_checkpoints"])
-    cfg["final_num_timesteps"] = int(n)
-    cfg.setdefault("throughput_steps_per_s", []).append(round(sps, 1))
-    write_json_atomic(cfg_path, _jsonable(cfg))
-    print(f"done: {run_dir} num_timesteps={n} ({sps:.0f} steps/s this session)")
-    return 0
+        lock.release()
 
 
 if __name__ == "__main__":

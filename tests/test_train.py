@@ -129,8 +129,8 @@ def test_residual_traps_zero_init_and_policy_warmup():
     vec.close()
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=120, cwd=ROOT)
+def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=120, cwd=cwd)
 
 
 @pytest.mark.parametrize(
@@ -151,11 +151,25 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
         (["--algo", "ppo", "--no-residual", "-params", "bc_warmstart:{planner: tuned, stepz: 3}"], "unknown bc_warmstart key(s) ['stepz']"),
     ],
 )
-def test_cli_bad_input_one_line(args, needle):
-    r = _cli(*args)
+def test_cli_bad_input_one_line(args, needle, tmp_path):
+    r = _cli(*args, cwd=tmp_path)  # (the default -f logs is relative: under the test's own folder)
     assert r.returncode != 0
     assert needle in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert list(tmp_path.iterdir()) == []  # a start that fails leaves no folder behind
+
+
+def test_a_failed_start_inside_an_existing_log_folder_removes_only_its_own_run(tmp_path):
+    other = tmp_path / "ppo" / "random_residual_seed7"
+    other.mkdir(parents=True)
+    assert _train(tmp_path, "ppo", 128, params=("learning_rate:abc",)) == 2  # refused after the lock was taken
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == ["ppo", "ppo/random_residual_seed7"]
+
+
+def test_a_finished_run_leaves_no_lock(tmp_path):
+    assert _train(tmp_path, "ppo", 128) == 0
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    assert (run / "final_model.zip").is_file() and not (run / ".lock").exists()
 
 
 def test_training_envs_use_the_batched_adapter_for_several_envs():
@@ -460,11 +474,14 @@ def test_a_recurrent_agent_is_evaluated_with_its_hidden_state_carried_and_reset_
             if term or trunc:
                 return acc.record()
 
+    # (torch runs a batch of 2 and a batch of 1 in other float orders: equal to float32 rounding)
     for rec, seed in zip(recs, seeds):
         want = by_hand(seed, keep_state=True)
-        assert rec["return"] == want["return"] and rec["min_clearance_m"] == want["min_clearance_m"]
+        assert rec["return"] == pytest.approx(want["return"], rel=1e-6)
+        assert rec["min_clearance_m"] == pytest.approx(want["min_clearance_m"], rel=1e-6, abs=1e-9)
     forgetful = [by_hand(s, keep_state=False)["return"] for s in seeds]
-    assert forgetful != [r["return"] for r in recs]  # the state matters, so carrying it is tested
+    # the state matters (far beyond that rounding), so carrying it is tested
+    assert max(abs(f - r["return"]) for f, r in zip(forgetful, recs)) > 1e-3
 
 
 def test_the_history_hyperparameter_trains_on_stacked_observations_and_evaluates(tmp_path):
@@ -482,3 +499,17 @@ def test_the_history_hyperparameter_trains_on_stacked_observations_and_evaluates
 def test_a_history_below_one_or_not_an_int_is_refused_before_training(tmp_path, value):
     assert _train(tmp_path, "ppo", 128, params=(f"history:{value}",)) == 2
     assert not (tmp_path / "ppo").exists()
+
+
+def test_help_shows_the_defaults():
+    out = _cli("--help").stdout
+    for want in ("(default: random)", "(default: logs)", "(default: 0)", "(default: cpu)"):
+        assert want in " ".join(out.split()), want
+
+
+def test_a_step_count_that_is_not_whole_rollouts_is_said_to_be_rounded(tmp_path, capsys):
+    assert _train(tmp_path, "ppo", 100) == 0  # 2 envs x 64 steps per rollout
+    err = " ".join(capsys.readouterr().err.split())
+    assert "n_envs x n_steps = 128 env steps, so the 100 steps asked for become 128" in err
+    cfg = json.loads((tmp_path / "ppo" / "paper-tip_residual_seed1" / "config.json").read_text())
+    assert cfg["final_num_timesteps"] == 128
