@@ -314,11 +314,16 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("tune", help="seeded random search of planner parameters on training seeds")
     t.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
-    t.add_argument("--candidates", type=int, default=24)
+    t.add_argument("--candidates", type=int, default=24, help="planner parameter sets tried (Table I first)")
     t.add_argument("--episodes", type=int, default=16, help="training episodes per scenario and candidate")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--n-envs", type=int, default=8)
-    t.add_argument("--out", default=str(TUNED_PLANNER_PATH))
+    t.add_argument("--seed", type=int, default=0, help="seed of the draws and of the training episodes")
+    t.add_argument("--n-envs", type=int, default=8, help="envs stepped in lockstep")
+    t.add_argument(
+        "--out",
+        default="runs/tuned_planner.yaml",
+        help="the YAML written; the 'tuned' baseline reads configs/tuned_planner.yaml: pass that path to replace it",
+    )
+    t.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     args = ap.parse_args(argv)
     try:
         from cc_rl.scenarios import SCENARIOS
@@ -348,6 +353,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         },
         "leaderboard_top5": res["leaderboard"][:5],
     }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_yaml_atomic(args.out, data, header="# Tuned potential-field planner (the 'tuned' baseline). Generated; do not edit by hand.\n")
     print(f"wrote {args.out}: {res['planner']} score={res['score']:+.3f}")
     return 0

@@ -340,9 +340,11 @@ def _mm(x: float) -> str:
 
 
 def main(argv: Optional[List[str]] = None) -> Dict[str, object]:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default="docs/reproduction")
-    ap.add_argument("--seed", type=int, default=0)
+    ap = argparse.ArgumentParser(
+        prog="python -m cc_rl.reproduce", description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    ap.add_argument("--out", default="runs/reproduction", help="folder of the report and figures (the published copy: docs/reproduction)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the episodes")
     ap.add_argument("--steps-scale", type=float, default=1.0, help="shorten runs (smoke tests)")
     args = ap.parse_args(argv)
     if not np.isfinite(args.steps_scale) or args.steps_scale <= 0:
