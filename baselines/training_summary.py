@@ -16,7 +16,10 @@ from pathlib import Path
 BASELINES = Path(__file__).resolve().parent
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0] + " (to stdout).").parse_args(argv)
     rows = []
     for cfg_path in sorted(BASELINES.glob("models*/*/config.json")):
         c = json.loads(cfg_path.read_text())

@@ -152,6 +152,8 @@ class PPOLagrangian(PPO):
         lambda_optimizer: str = "adam",
         **kwargs: Any,
     ) -> None:
+        #: the dual state: ``.value`` is the multiplier lambda, ``.cost_limit`` the episode cost allowed
+        #: (:attr:`lagrange_multiplier` is the number alone)
         self.lagrange: Optional[DualAscent] = DualAscent(cost_limit=cost_limit, value=lambda_init, lr=lambda_lr, optimizer=lambda_optimizer)
         self.lagrange_state: Optional[Dict[str, Any]] = dataclasses.asdict(self.lagrange)  # what the zip holds (JSON), kept in step
         if kwargs.get("_init_setup_model", True) is False:  # SB3's load: both come from the zip, not from these defaults
@@ -162,6 +164,12 @@ class PPOLagrangian(PPO):
 
     def _excluded_save_params(self) -> List[str]:
         return super()._excluded_save_params() + ["lagrange"]  # saved as plain numbers: lagrange_state
+
+    @property
+    def lagrange_multiplier(self) -> float:
+        """The Lagrange multiplier lambda now (``self.lagrange.value``), e.g. of a loaded model."""
+        assert self.lagrange is not None  # set by __init__ or load
+        return float(self.lagrange.value)
 
     @classmethod
     def load(

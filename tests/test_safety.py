@@ -257,6 +257,7 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
     for jc, logged in zip(cost, lam):
         assert replay.update(jc) == pytest.approx(logged, rel=1e-6)  # float32 in tensorboard
     assert replay.value == m2.lagrange.value
+    assert m2.lagrange_multiplier == m2.lagrange.value and isinstance(m2.lagrange_multiplier, float)
 
     import cc_rl.evaluate as evaluate
 
