@@ -96,7 +96,16 @@ def decode_observation(obs: np.ndarray, arm: ArmConfig, max_obstacles: int, resi
     ``q_hat`` (n, 3) m, ``goal`` (n, 3) m, ``obstacle_pos`` (n, K, 3) m, ``obstacle_present`` (n, K)
     bool, ``obstacle_vel`` (n, K, 3) m/s, ``obstacle_radius`` (n, K) m, ``q_std`` (n, 3) m. The same
     float operations as the step kernel's base planner, so a planner on them reproduces its base (to
-    ~1e-9: the two planners' 3x3 solves differ in rounding)."""
+    ~1e-9: the two planners' 3x3 solves differ in rounding).
+
+    Example (one observation of the direct env; the residual env: ``residual=True``)::
+
+        env = gymnasium.make("cc_rl/TendonArmAvoid-v1")
+        obs, _ = env.reset(seed=0)
+        d = decode_observation(obs[None], env.unwrapped.arm, env.unwrapped.sim.max_obstacles)
+        d["q_hat"][0]            # the EKF's tendon lengths, m (3,)
+        d["obstacle_pos"][0, 0]  # the first tracked sphere's centre, m (3,)
+    """
     o = np.asarray(obs, dtype=np.float64)
     lay = obs_layout(max_obstacles, residual)
     centre, half = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
