@@ -684,7 +684,13 @@ def write_side_by_side(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description="Evaluate cc_rl baselines and trained models (no arguments: the shipped comparison).")
+    ap = argparse.ArgumentParser(
+        description="Evaluate cc_rl baselines and trained models (no arguments: the shipped comparison).",
+        epilog="A model .zip is code as well as weights: SB3 unpickles parts of it when it loads (and checkpoint .pkl "
+        "files are pickles), so a crafted file runs what it likes. Evaluate models from sources you trust; cc_rl reads "
+        "the metadata beside a zip (config.json or <model>.json) and refuses a foreign env or observation layout "
+        "before loading it, which does not make an untrusted file safe.",
+    )
     ap.add_argument(
         "--policy",
         action="append",

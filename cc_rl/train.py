@@ -154,23 +154,62 @@ def load_hyperparams(conf_file: str | Path, algo: str, scenario: str, residual: 
     return hp
 
 
+def _literal(node: Any, text: str) -> Any:
+    """The value of one node of a zoo-style ``policy_kwargs`` string: literals, lists, tuples, dicts,
+    ``dict(key=...)`` and ``nn.<Name>`` (a class of ``torch.nn``). Anything else (a call of another
+    name, an attribute of anything but ``nn``, an operator) is refused: the string is data, never run."""
+    import ast
+
+    import torch as th
+
+    if isinstance(node, ast.Constant):
+        return node.value
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub) and isinstance(node.operand, ast.Constant):
+        v = node.operand.value
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return -v
+    if isinstance(node, (ast.List, ast.Tuple)):
+        items = [_literal(e, text) for e in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Dict) and all(k is not None for k in node.keys):
+        return {_literal(k, text): _literal(v, text) for k, v in zip(node.keys, node.values)}
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
+        if all(kw.arg is not None for kw in node.keywords):
+            return {kw.arg: _literal(kw.value, text) for kw in node.keywords}
+    if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "nn":
+        cls = getattr(th.nn, node.attr, None)
+        if isinstance(cls, type) and issubclass(cls, th.nn.Module):
+            return cls
+        raise UserError(f"policy_kwargs {text!r}: nn.{node.attr} is not a torch.nn module class")
+    raise UserError(
+        f"policy_kwargs {text!r}: {ast.unparse(node)!r} is not data (allowed: numbers, strings, True/False/None, lists, "
+        "tuples, dicts, dict(key=...), nn.<Module>); hyperparameters are read, never run"
+    )
+
+
 def _policy_kwargs(v: Any) -> Dict[str, Any]:
-    """policy_kwargs from YAML: a mapping, or a zoo-style ``"dict(...)"`` string (nn.* allowed)."""
+    """policy_kwargs from YAML: a mapping, or a zoo-style ``"dict(...)"`` string read as data by
+    :func:`_literal` (never evaluated); ``activation_fn`` may name a ``torch.nn`` class."""
+    import ast
+
     import torch as th
 
     if isinstance(v, dict):
         out = dict(v)
     elif isinstance(v, str):
         try:
-            out = eval(v, {"__builtins__": {}}, {"dict": dict, "nn": th.nn})  # noqa: S307 - trusted config file
-        except Exception as e:  # noqa: BLE001
-            raise UserError(f"cannot parse policy_kwargs {v!r}: {e}") from None
+            tree = ast.parse(v.strip(), mode="eval")
+        except SyntaxError as e:
+            raise UserError(f"cannot parse policy_kwargs {v!r}: {e.msg}") from None
+        out = _literal(tree.body, v)
+        if not isinstance(out, dict):
+            raise UserError(f"policy_kwargs must be a mapping, got {v!r}")
     else:
         raise UserError(f"policy_kwargs must be a mapping, got {v!r}")
     if isinstance(out.get("activation_fn"), str):
-        name = out["activation_fn"]
+        name = out["activation_fn"].removeprefix("nn.")
         fn = getattr(th.nn, name, None)
-        if fn is None:
+        if not (isinstance(fn, type) and issubclass(fn, th.nn.Module)):
             raise UserError(f"unknown activation_fn {name!r} in policy_kwargs")
         out["activation_fn"] = fn
     return out

@@ -513,3 +513,28 @@ def test_a_step_count_that_is_not_whole_rollouts_is_said_to_be_rounded(tmp_path,
     assert "n_envs x n_steps = 128 env steps, so the 100 steps asked for become 128" in err
     cfg = json.loads((tmp_path / "ppo" / "paper-tip_residual_seed1" / "config.json").read_text())
     assert cfg["final_num_timesteps"] == 128
+
+
+def test_zoo_style_policy_kwargs_strings_are_read_as_data():
+    import torch as th
+
+    got = train._policy_kwargs("dict(net_arch=dict(pi=[64, 64], vf=[32]), activation_fn=nn.ReLU, log_std_init=-1.5, ortho_init=False)")
+    assert got == {"net_arch": {"pi": [64, 64], "vf": [32]}, "activation_fn": th.nn.ReLU, "log_std_init": -1.5, "ortho_init": False}
+    assert train._policy_kwargs({"activation_fn": "Tanh"})["activation_fn"] is th.nn.Tanh
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "__import__('os').system('touch {marker}')",
+        "dict(a=().__class__.__base__.__subclasses__())",
+        "dict(net_arch=[64] * 2)",
+        "dict(activation_fn=nn.functional.relu)",
+        "dict(x=open('{marker}', 'w'))",
+    ],
+)
+def test_a_policy_kwargs_string_that_is_code_is_refused_and_never_run(text, tmp_path):
+    marker = tmp_path / "ran"
+    with pytest.raises(train.UserError, match="policy_kwargs"):
+        train._policy_kwargs(text.format(marker=marker))
+    assert not marker.exists()
