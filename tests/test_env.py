@@ -581,3 +581,35 @@ def test_every_observation_entry_has_a_typical_magnitude_of_order_one(capsys):
                     print(f"  {env_id:32s} {name:18s} {min(v):8.3f} {max(v):8.3f}")
     bad = {k: v for k, v in rows.items() if not 0.01 <= v <= 10}
     assert not bad, bad
+
+
+def _nan_at(a, idx):
+    b = np.array(a, dtype=np.float64, copy=True)
+    b[idx] = np.nan
+    return b
+
+
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda s: {"true_tendon_distance_m": 0.0}, "true_tendon_distance_m must be a finite number > 0"),
+        (lambda s: {"true_length_scale": float("inf")}, "true_length_scale must be a finite number > 0"),
+        (lambda s: {"true_length_scale": True}, "true_length_scale must be a finite number > 0"),
+        (lambda s: {"obstacle_pos": _nan_at(s.obstacle_pos, (5, 0, 1))}, "obstacle_pos must be finite"),
+        (lambda s: {"obstacle_vel": _nan_at(s.obstacle_vel, (0, 0, 0))}, "obstacle_vel must be finite"),
+        (lambda s: {"obstacle_pos_noise": _nan_at(s.obstacle_pos_noise, (9, 0, 2))}, "obstacle_pos_noise must be finite"),
+        (lambda s: {"tip_noise": _nan_at(s.tip_noise, (3, 1))}, "tip_noise must be finite"),
+        (lambda s: {"obstacle_radius": _nan_at(s.obstacle_radius, 0)}, "obstacle_radius must be finite"),
+        (lambda s: {"obstacle_radius": np.where(s.obstacle_present, 0.0, s.obstacle_radius)}, "> 0 where present"),
+    ],
+)
+def test_a_hand_made_episode_with_a_nan_inf_or_zero_field_is_refused_and_the_env_kept(change, words):
+    from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv
+
+    env = TendonArmAvoidEnv(scenario="random")
+    env.reset(seed=4)
+    spec = env.episode
+    before = env.sim.obs[0].copy()
+    with pytest.raises(ValueError, match=words):
+        env.reset(options={"episode": dataclasses.replace(spec, **change(spec))})
+    np.testing.assert_array_equal(env.sim.obs[0], before)  # nothing was loaded

@@ -326,6 +326,19 @@ class BatchSim:
         miss = np.asarray(_get(spec, "reading_missing", (T,), dtype=bool), dtype=bool).reshape(-1)
         if miss.shape[0] < T:
             raise ValueError(f"EpisodeSpec.reading_missing must have shape ({T},), got {miss.shape}")
+        # a NaN centre would never be hit (clearance inf), a zero tendon distance gives NaN rewards:
+        # every number the episode reads is finite, and the lengths are positive
+        for name, a in (("obstacle_pos", opos), ("obstacle_vel", ovel), ("obstacle_pos_noise", pn), ("obstacle_vel_noise", vn)):
+            if not np.all(np.isfinite(a[: T + 1])):
+                raise ValueError(f"EpisodeSpec.{name} must be finite; it holds {int(np.sum(~np.isfinite(a[: T + 1])))} NaN/inf entries")
+        if not np.all(np.isfinite(tn[:T])):
+            raise ValueError("EpisodeSpec.tip_noise must be finite")
+        if not (np.all(np.isfinite(rad)) and np.all(rad >= 0.0) and np.all(rad[pres] > 0.0)):
+            raise ValueError(f"EpisodeSpec.obstacle_radius must be finite, >= 0 and > 0 where present, got {rad.tolist()}")
+        for name, default in (("true_tendon_distance_m", self.arm.tendon_distance_m), ("true_length_scale", 1.0)):
+            v = getattr(spec, name, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"EpisodeSpec.{name} must be a finite number > 0, got {v!r}")
 
         core.load_arrays(
             i,
