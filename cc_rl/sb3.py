@@ -21,6 +21,8 @@
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
 
@@ -203,14 +205,26 @@ class BenchmarkEvalCallback(BaseCallback):
         # (BaseCallback.num_timesteps is still 0 here: the model's own count is the resumed one.)
         done = int(self.model.num_timesteps)
         self.last_eval_step = done - (done % self.eval_freq)
-        if self.log_path and Path(self.log_path, "evaluations.json").is_file():
+        path = Path(self.log_path, "evaluations.json") if self.log_path else None
+        if path is not None and path.is_file():
             try:
-                self.history = json.loads(Path(self.log_path, "evaluations.json").read_text())
-                self.history = [h for h in self.history if h["timesteps"] <= done]
+                hist = json.loads(path.read_text())
+                if not isinstance(hist, list) or not all(isinstance(h, dict) and "timesteps" in h for h in hist):
+                    raise ValueError("not a list of validations")
+                self.history = [h for h in hist if h["timesteps"] <= done]
                 if self.history:
                     self.best_score = max(_score(h) for h in self.history)
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError) as e:
+                # kept aside, never overwritten by the next validation's write
+                n = 1 + sum(1 for _ in path.parent.glob("evaluations.json.damaged-*"))
+                aside = path.with_name(f"evaluations.json.damaged-{n}")
+                os.replace(path, aside)
+                print(f"warning: {path} is damaged ({e}); moved to {aside.name}, the validation history starts again", file=sys.stderr)
                 self.history = []
+        if self.last_eval_step > 0 and not any(h["timesteps"] >= self.last_eval_step for h in self.history):
+            # The checkpoint resumed from was written at a validation step whose validation never ended
+            # (a kill during it): validate again at once instead of leaving a gap in the curve.
+            self.last_eval_step -= self.eval_freq
         # best_model.zip may come from an evaluation after the checkpoint resumed from (a kill between
         # the two): its score, saved beside it, still bars a worse model from replacing it.
         meta = Path(self.best_model_save_path, "best_model_score.json") if self.best_model_save_path else None

@@ -273,6 +273,29 @@ def test_resume_keeps_the_validation_history_and_the_best_score(tmp_path):
     assert cb.best_score == best and cb.last_eval_step == 256 and len(cb.history) == 2
 
 
+def test_a_validation_lost_to_a_kill_is_run_again_on_resume(tmp_path):
+    """Issue: a kill during the validation at a checkpoint step left that step unvalidated for good
+    (the checkpoint callback runs first, and the resumed step counted as validated)."""
+    assert _train(tmp_path, "ppo", 256) == 0
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    hist = json.loads((run / "evaluations.json").read_text())
+    (run / "evaluations.json").write_text(json.dumps(hist[:1]))  # as after a kill during the validation at 256
+    assert _train(tmp_path, "ppo", 512, resume=True) == 0
+    steps = [h["timesteps"] for h in json.loads((run / "evaluations.json").read_text())]
+    assert steps[0] == 128 and 256 <= steps[1] < 384 and steps[2:] == [384, 512]
+
+
+@pytest.mark.parametrize("damage", ["{}", '[{"timesteps": 1', "[1, 2]"])
+def test_a_damaged_validation_history_is_kept_aside_and_said_not_overwritten(tmp_path, capsys, damage):
+    assert _train(tmp_path, "ppo", 256) == 0
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    (run / "evaluations.json").write_text(damage)
+    assert _train(tmp_path, "ppo", 384, resume=True) == 0
+    assert (run / "evaluations.json.damaged-1").read_text() == damage
+    assert "evaluations.json is damaged" in capsys.readouterr().err
+    assert [h["timesteps"] for h in json.loads((run / "evaluations.json").read_text())][-1] == 384
+
+
 # A trainer that is killed (SIGKILL) half-way through writing the replay buffer of its k-th checkpoint:
 # the first half of the file is on disk, then the process dies, as on a crash or an OOM kill.
 _KILLED_MID_CHECKPOINT = """
