@@ -86,6 +86,7 @@ class StagedOutput:
             )
         self.stage = self.out.with_name(self.out.name + ".incomplete")
         check_writable(self.out.parent)  # the renames happen there
+        self._lock_output()  # before anything is moved or removed: the staging folder may be another run's
         for old in sorted(self.out.parent.glob(f".{self.out.name}.old-*")):
             if not self.out.exists():  # a run died between its two renames: put the previous results back
                 os.rename(old, self.out)
@@ -99,6 +100,36 @@ class StagedOutput:
         self.done: List[str] = []
         self.parts, self.command = list(parts), command
         self._mark()
+
+    def _lock_output(self) -> None:
+        """Hold ``.<out>.lock`` beside ``out`` (``fcntl.flock``) until :meth:`commit` or :meth:`discard`:
+        a second run writing the same ``out`` is refused instead of deleting this one's staging folder."""
+        import fcntl
+
+        self._lock_path = self.out.with_name(f".{self.out.name}.lock")
+        fh = open(self._lock_path, "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            other = fh.read().strip() or "?"
+            fh.close()
+            raise UserError(
+                f"output folder {self.out} is being written by another run (pid {other}); wait for it or give another --out"
+            ) from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        self._lock_fh = fh
+
+    def _unlock_output(self) -> None:
+        if not self._lock_fh.closed:
+            try:
+                self._lock_path.unlink()
+            except FileNotFoundError:
+                pass
+            self._lock_fh.close()
 
     def path(self, name: str) -> Path:
         """Where to write the file ``name`` of the results."""
@@ -122,6 +153,7 @@ class StagedOutput:
         import shutil
 
         shutil.rmtree(self.stage, ignore_errors=True)
+        self._unlock_output()
 
     def commit(self) -> Path:
         """Replace ``out`` by the finished results; returns ``out``."""
@@ -134,4 +166,5 @@ class StagedOutput:
         os.rename(self.stage, self.out)
         if old.exists():
             shutil.rmtree(old)
+        self._unlock_output()
         return self.out

@@ -440,3 +440,19 @@ def test_match_report_says_different_when_episodes_are_missing(tmp_path):
     equal, verdict, text = _verdict(tmp_path, _REF[:2])
     assert not equal and verdict.startswith("DIFFERENT: 0 of 2 shared episodes differ; 1 reference episodes missing here")
     assert "- missing: ppo-residual[x]/random/1" in text
+
+
+def test_a_second_run_on_the_same_out_is_refused_and_the_first_finishes_intact(tmp_path):
+    """Issue: the second deleted the first's live staging folder as 'left by an evaluation that did not finish'."""
+    from cc_rl.cli import StagedOutput, UserError
+
+    out = tmp_path / "res"
+    first = StagedOutput(out, ["episodes.csv"], "first")
+    first.path("episodes.csv").write_text("first's")
+    with pytest.raises(UserError, match="being written by another run"):
+        StagedOutput(out, ["episodes.csv"], "second")
+    assert first.path("episodes.csv").read_text() == "first's"  # untouched
+    first.finished("episodes.csv")
+    first.commit()
+    assert (out / "episodes.csv").read_text() == "first's" and not list(tmp_path.glob(".res.lock"))
+    StagedOutput(out, ["episodes.csv"], "third").discard()  # free again once the first is done
