@@ -150,14 +150,15 @@ class RunLock:
         self._fh.write(str(os.getpid()))
         self._fh.flush()
 
-    def release(self) -> None:
-        """Unlock and remove the lock file (a finished run leaves none); idempotent."""
+    def release(self, remove: bool = True) -> None:
+        """Unlock and (``remove``) delete the lock file (a finished run leaves none); idempotent."""
         if self._fh.closed:
             return
-        try:
-            self.path.unlink()
-        except FileNotFoundError:
-            pass
+        if remove:
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
         self._fh.close()  # closing releases the flock
 
 

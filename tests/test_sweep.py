@@ -403,3 +403,19 @@ def test_optimize_dry_run_lists_the_search_and_writes_nothing(tmp_path, capsys):
     assert sweep_main([str(spec), "--optimize", "--dry-run"]) == 0
     assert "gamma" in capsys.readouterr().out
     assert not root.exists()
+
+
+def test_a_run_folder_whose_trainer_is_alive_is_never_moved_aside(tmp_path):
+    """Issue: the sweep renamed a live trainer's folder (no checkpoint yet) and started a second one there."""
+    from cc_rl.checkpoints import RunLock
+    from cc_rl.sweep.cluster import set_aside
+
+    run = tmp_path / "ppo" / "random_residual_seed0"
+    live = RunLock(run)  # a trainer that has started and not yet checkpointed
+    (run / "config.json").write_text("{}")
+    why = set_aside(run)
+    assert why is not None and "in use by another trainer" in why
+    assert (run / "config.json").is_file() and not list(tmp_path.glob("ppo/*.abandoned-*"))
+    live.release()
+    assert set_aside(run) is None  # once it is gone, the folder is set aside as before
+    assert (tmp_path / "ppo" / "random_residual_seed0.abandoned-1" / "config.json").read_text() == "{}"

@@ -65,6 +65,25 @@ def connect(address: Optional[str], num_cpus: Optional[int]) -> Any:
     return ray
 
 
+def set_aside(run: Path) -> Optional[str]:
+    """Move a run folder left before its first checkpoint to ``<run>.abandoned-<n>`` (kept, not
+    deleted) and return None; or, when a trainer holds the folder's lock (it is running there, before
+    its first checkpoint), leave it alone and return why."""
+    from cc_rl.checkpoints import RunLock
+
+    try:
+        lock = RunLock(run)
+    except RuntimeError as e:
+        return f"no checkpoint yet, and {e}: left alone"
+    n = 1
+    while run.with_name(f"{run.name}.abandoned-{n}").exists():
+        n += 1
+    run.rename(run.with_name(f"{run.name}.abandoned-{n}"))  # moved while locked: no trainer starts there meanwhile
+    lock.release(remove=False)
+    print(f"[sweep] {run} had no checkpoint: set aside as {run.name}.abandoned-{n}, starting afresh", flush=True)
+    return None
+
+
 def _train_task(argv: List[str], run_dir: str, log: str, steps: int) -> Dict[str, Any]:
     """Ray task: one train.py run of ``steps`` env steps in this worker process, its output appended to
     ``log``. Whether to resume is decided here, when the task starts (so a Ray retry of a run that died
@@ -86,11 +105,10 @@ def _train_task(argv: List[str], run_dir: str, log: str, steps: int) -> Dict[str
         if state in ("interrupted", "extend"):
             argv = [*argv, "--resume"]
         elif run.exists():
-            n = 1
-            while run.with_name(f"{run.name}.abandoned-{n}").exists():
-                n += 1
-            run.rename(run.with_name(f"{run.name}.abandoned-{n}"))
-            print(f"[sweep] {run} had no checkpoint: set aside as {run.name}.abandoned-{n}, starting afresh", flush=True)
+            why = set_aside(run)
+            if why is not None:
+                print(f"[sweep] {run}: {why}", flush=True)
+                return {**out, "rc": 3, "seconds": round(time.time() - t0, 1)}
         print(f"[sweep] train.py {' '.join(argv)}  (pid {os.getpid()})", flush=True)
         rc = cc_rl.train.main(argv)
     return {**out, "rc": int(rc), "seconds": round(time.time() - t0, 1)}
