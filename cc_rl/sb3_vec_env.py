@@ -40,7 +40,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from cc_rl import ENV_ID, RESIDUAL_ENV_ID, _numba_cache
 from cc_rl._nb.layouts import I_COST, I_SUCC
 from cc_rl.envs import core
-from cc_rl.envs.layout import info_columns
+from cc_rl.envs.layout import as_real_array, info_columns
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 
 _numba_cache.install()  # caches stamped with the whole package (see there)
@@ -139,10 +139,7 @@ class PolicyBaseVecEnv(VecEnvWrapper):
     def step_async(self, actions: np.ndarray) -> None:
         from cc_rl.envs.policy_base import compose
 
-        try:
-            r = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions must be a ({self.num_envs}, 3) array of real numbers, got {actions!r:.200}") from None
+        r = as_real_array(actions, f"actions must be a ({self.num_envs}, 3) array of real numbers").astype(np.float64)
         if r.size != self._applied.size:
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {r.shape}")
         r = r.reshape(self._applied.shape)
@@ -223,13 +220,10 @@ class CCRLVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        if getattr(actions, "shape", None) == self._actions.shape:
+        if getattr(actions, "shape", None) == self._actions.shape and actions.dtype.kind in "fiu":
             self._actions[:] = actions  # float32 (N, 3) from SB3's policies: one converting copy
             return
-        try:
-            a = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions must be a ({self.num_envs}, 3) array of real numbers, got {actions!r:.200}") from None
+        a = as_real_array(actions, f"actions must be a ({self.num_envs}, 3) array of real numbers").astype(np.float64)
         if a.size != self._actions.size:
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         self._actions[:] = a.reshape(self._actions.shape)

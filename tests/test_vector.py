@@ -226,9 +226,13 @@ def test_bench_quick_runs(capsys):
         pattern = rf"{name} +search: median +\d+\.\d+ ms, 95th percentile +\d+\.\d+ ms; per step +\d+\.\d+ ms"
         assert re.search(pattern, out), out[-800:]
     # time per decision of every kind of policy, the network's against the MPC's measured in the same run
-    for name in ("tuned", "mpc-oracle", "network, fixed-order pass", "network, torch \\(SB3 predict\\)"):
-        pattern = rf"{name} +CPU mean +\d+\.\d+ us, median +\d+\.\d+ us; wall median +\d+\.\d+ us +mpc / this +\d+\.\dx"
+    for name in ("tuned", "tuned-python", "mpc-oracle", "network", "network-torch", "lstm-torch"):
+        pattern = (
+            rf"{name} +CPU mean +\d+\.\d+ us, median +\d+\.\d+ us; wall median +\d+\.\d+ us; +\d+ decisions \(teacher "
+            rf"labels\) per CPU-s +mpc / this +\d+\.\dx"
+        )
         assert re.search(pattern, out), (name, out[-1200:])
+    assert re.search(r"(PASS|MISS)  network decision <= 1/50 of the mpc's \(mean CPU\): \d+\.\dx", out)
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])
@@ -350,3 +354,34 @@ def test_odd_inputs_are_value_errors_that_name_the_problem_and_change_nothing():
     sb3.reset()
     with pytest.raises(ValueError, match=r"actions must be a \(2, 3\) array of real numbers"):
         sb3.step({"a": 1})
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.array(["0.1", "0", "0"]),
+        np.array([True, False, True]),
+        np.array([0.1 + 1j, 0, 0]),
+        np.array(["2020-01-01"] * 3, dtype="datetime64[D]"),
+        np.array([0.1, None, 0.0], dtype=object),
+        ["1", "2", "3"],
+    ],
+)
+def test_an_action_that_is_not_real_numbers_is_refused_in_every_interface(bad):
+    """Issue: numpy turned '1' and True into 1.0, a datetime into an integer, and dropped imaginary parts."""
+    import gymnasium as gym
+
+    from cc_rl.sb3_vec_env import make_sb3_vec_env
+
+    env = gym.make(cc_rl.ENV_ID)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be 3 real numbers"):
+        env.step(bad)
+    vec = TendonArmAvoidVectorEnv(num_envs=2, scenario="random")
+    vec.reset(seed=0)
+    sb3 = make_sb3_vec_env(cc_rl.ENV_ID, n_envs=2)
+    sb3.reset()
+    batch = np.stack([np.asarray(bad)] * 2)
+    for target in (vec.step, sb3.step):
+        with pytest.raises(ValueError, match=r"actions must be a \(2, 3\) array of real numbers"):
+            target(batch)

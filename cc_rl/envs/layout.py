@@ -160,3 +160,16 @@ def info_dict(row: np.ndarray, residual: bool) -> Dict[str, Any]:
     arrays for actions."""
     v = row.tolist()
     return {key: ((v[c] > 0.5 if as_bool else v[c]) if w == 1 else np.array(v[c : c + w])) for key, c, w, as_bool in info_columns(residual)}
+
+
+def as_real_array(x: Any, what: str = "action must be 3 real numbers") -> np.ndarray:
+    """``x`` as a numpy array of real numbers (int, uint or float dtype), or ``ValueError(what, got
+    x)``: a string, bool, complex, datetime or object array is not an action (numpy would turn
+    ``"1"`` into 1.0, ``True`` into 1.0, a datetime into its integer, and drop an imaginary part)."""
+    try:
+        a = x if type(x) is np.ndarray else np.asarray(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}, got {x!r:.200}") from None
+    if a.dtype.kind not in "fiu":
+        raise ValueError(f"{what}, got {x!r:.200} (dtype {a.dtype})")
+    return a

@@ -150,7 +150,7 @@ from gymnasium import spaces
 from cc_rl import scenarios as _scenarios
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs.batch_sim import BatchSim
-from cc_rl.envs.layout import obs_bounds
+from cc_rl.envs.layout import as_real_array, obs_bounds
 from cc_rl.envs.policy_base import check_policy_base, compose, is_policy_base
 
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
@@ -395,10 +395,7 @@ class TendonArmAvoidEnv(gym.Env):
         return self.sim.obs[0].copy(), self.sim.info_dict(0)
 
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
-        try:
-            a = action if type(action) is np.ndarray else np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be 3 real numbers, got {action!r}") from None
+        a = as_real_array(action)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,), got shape {a.shape}")
         buf = self._abuf
@@ -507,10 +504,7 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
         pb = self.policy_base
         if pb is None:
             return super().step(action)
-        try:
-            r = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"action must be 3 real numbers, got {action!r}") from None
+        r = as_real_array(action).astype(np.float64)
         if r.shape != (3,):
             raise ValueError(f"action must have shape (3,), got shape {r.shape}")
         if not np.all(np.isfinite(r)):

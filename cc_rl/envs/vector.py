@@ -71,7 +71,7 @@ from numba import typed
 
 from cc_rl.envs import threads
 from cc_rl.envs.batch_sim import BatchSim
-from cc_rl.envs.layout import info_columns
+from cc_rl.envs.layout import as_real_array, info_columns
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
 from cc_rl.scenarios import EpisodeSpec
 
@@ -270,10 +270,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         sim = self.sim
         a = actions
         if not (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous):
-            try:
-                a = np.ascontiguousarray(a, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"actions must be a ({self.num_envs}, 3) array of real numbers, got {actions!r:.200}") from None
+            a = np.ascontiguousarray(as_real_array(a, f"actions must be a ({self.num_envs}, 3) array of real numbers"), dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
         if self._any_autoreset:
