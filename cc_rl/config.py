@@ -27,16 +27,45 @@ def _require(cls_name: str, field: str, ok: bool, what: str, value: Any) -> None
         raise ValueError(f"{cls_name}.{field} {what}, got {value!r}")
 
 
+#: Upper bounds of the physical knobs, in their units: a value beyond one is a typo or a unit slip (mm
+#: given as m), not a continuum arm of this family. The one place they are written; the configs here
+#: refuse values beyond them, naming the bound.
+PHYSICAL_LIMITS = {
+    "tendon_distance_m": 0.1,  # the tendons' distance from the backbone
+    "rest_length_m": 2.0,
+    "tendon_min_m": 2.0,
+    "tendon_max_m": 2.0,
+    "max_tendon_speed_m_s": 10.0,  # (tests use a 2 m/s arm as a motor that outruns any sphere)
+    "body_radius_m": 0.2,
+    "dt_s": 0.1,  # at least 10 Hz: the model and the EKF are integrated with one Euler step per dt
+    "tip_noise_std_m": 0.1,
+    "obstacle_position_noise_std_m": 0.1,
+    "obstacle_velocity_noise_std_m_s": 1.0,
+}
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)  # True is an int to Python, not a length
+
+
+def _within_limit(obj: Any, f: str, v: Any) -> None:
+    top = PHYSICAL_LIMITS.get(f)
+    if top is not None:
+        _require(type(obj).__name__, f, v <= top, f"must be at most {top:g} (cc_rl.config.PHYSICAL_LIMITS)", v)
+
+
 def _finite_positive(obj: Any, *fields: str) -> None:
     for f in fields:
         v = getattr(obj, f)
-        _require(type(obj).__name__, f, isinstance(v, (int, float)) and math.isfinite(v) and v > 0, "must be a finite number > 0", v)
+        _require(type(obj).__name__, f, _number(v) and math.isfinite(v) and v > 0, "must be a finite number > 0", v)
+        _within_limit(obj, f, v)
 
 
 def _finite_nonneg(obj: Any, *fields: str) -> None:
     for f in fields:
         v = getattr(obj, f)
-        _require(type(obj).__name__, f, isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, "must be a finite number >= 0", v)
+        _require(type(obj).__name__, f, _number(v) and math.isfinite(v) and v >= 0, "must be a finite number >= 0", v)
+        _within_limit(obj, f, v)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,7 +112,7 @@ class SensorConfig:
         _finite_nonneg(self, "tip_noise_std_m", "obstacle_position_noise_std_m", "obstacle_velocity_noise_std_m_s")
         n = type(self).__name__
         p = self.missing_reading_prob
-        _require(n, "missing_reading_prob", isinstance(p, (int, float)) and 0.0 <= p < 1.0, "must lie in [0, 1)", p)
+        _require(n, "missing_reading_prob", _number(p) and 0.0 <= p < 1.0, "must lie in [0, 1)", p)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -613,3 +613,19 @@ def test_a_hand_made_episode_with_a_nan_inf_or_zero_field_is_refused_and_the_env
     with pytest.raises(ValueError, match=words):
         env.reset(options={"episode": dataclasses.replace(spec, **change(spec))})
     np.testing.assert_array_equal(env.sim.obs[0], before)  # nothing was loaded
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"dt_s": True}, "ArmConfig.dt_s must be a finite number > 0"),  # True is an int to Python
+        ({"dt_s": 10.0}, "ArmConfig.dt_s must be at most 0.1"),
+        ({"tendon_max_m": 1e30}, "ArmConfig.tendon_max_m must be at most 2"),
+        ({"max_tendon_speed_m_s": 100.0}, "ArmConfig.max_tendon_speed_m_s must be at most 10"),
+        ({"tip_noise_std_m": 1e6}, "SensorConfig.tip_noise_std_m must be at most 0.1"),
+        ({"missing_reading_prob": False}, "SensorConfig.missing_reading_prob must lie in"),
+    ],
+)
+def test_a_physically_absurd_or_boolean_config_value_is_refused_naming_the_field(kwargs, words):
+    with pytest.raises(ValueError, match=words):
+        gym.make(cc_rl.ENV_ID, **kwargs)
