@@ -11,6 +11,9 @@ validation episodes, the same every evaluation) and ``config.json`` this writes 
 * ``training_cost.md``: per configuration the seeds, env steps per seed, throughput (steps/s, from
   ``config.json``'s ``throughput_steps_per_s``), wall time per seed, and the validation rates at the
   end and at the best point of the mean curve.
+
+``--labels``: the folders are DAgger runs; ``label_curves.png`` / ``.md`` give their validation
+against the teacher labels aggregated (the learning curve in labels).
 """
 
 from __future__ import annotations
@@ -119,14 +122,81 @@ def plot_curves(confs: Sequence[Dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def load_dagger_run(folder: Path) -> Dict[str, Any]:
+    """One DAgger run (a ``cc_rl.dagger`` run folder, or a shipped copy): its teacher, seed and per
+    iteration the labels aggregated so far and the validation rates."""
+    ev, cf = Path(folder) / "evaluations.json", Path(folder) / "config.json"
+    try:
+        hist, cfg = json.loads(ev.read_text()), json.loads(cf.read_text())
+        d = cfg["dagger"]
+        return {
+            "teacher": str(d["teacher"]) + (f", history {d['history']}" if int(d.get("history", 1)) > 1 else ""),
+            "seed": int(d["seed"]),
+            "labels": np.array([h["labels"] for h in hist], dtype=float),
+            "success": np.array([h["success_rate"] for h in hist], dtype=float),
+            "collision": np.array([h["collision_rate"] for h in hist], dtype=float),
+        }
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UserError(f"{folder} is not a DAgger run (evaluations.json with labels, config.json with dagger): {e}") from None
+
+
+def plot_label_curves(runs: Sequence[Dict[str, Any]], path: Path) -> str:
+    """Validation success and collision rate against teacher labels, one line per run (colour: the
+    teacher); returns a Markdown table of the same numbers per teacher (mean over its seeds per iteration)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    teachers = sorted({r["teacher"] for r in runs})
+    cmap = plt.get_cmap("tab10")
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
+    lines = ["| teacher | seeds | iteration | labels (mean) | validation success | validation collision |", "|---|---|---|---|---|---|"]
+    for i, t in enumerate(teachers):
+        mine = [r for r in runs if r["teacher"] == t]
+        for j, r in enumerate(mine):
+            for ax, key in zip(axes, ("success", "collision")):
+                name = t if j == 0 and key == "success" else None  # one legend entry per teacher
+                ax.plot(r["labels"] / 1e3, r[key], color=cmap(i), alpha=0.8, marker=".", label=name)
+        n = min(len(r["labels"]) for r in mine)
+        for k in range(n):
+            lab = np.mean([r["labels"][k] for r in mine])
+            su, co = np.mean([r["success"][k] for r in mine]), np.mean([r["collision"][k] for r in mine])
+            lines.append(f"| {t} | {len(mine)} | {k} | {lab:,.0f} | {su:.2f} | {co:.2f} |")
+    for ax, what in zip(axes, ("validation success rate", "validation collision rate")):
+        ax.set(xlabel="teacher labels (thousands)", ylabel=what, ylim=(0, 1))
+        ax.grid(alpha=0.3)
+    fig.legend(loc="lower center", ncol=max(1, len(teachers)), fontsize=8, frameon=False)
+    fig.suptitle("DAgger: validation against teacher labels (one line per seed)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    plt.close(fig)
+    return "\n".join(lines) + "\n"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m cc_rl.curves", description=__doc__.split("\n")[0])
     ap.add_argument("folders", nargs="+", help="configuration folders (each holding one train.py run per seed)")
     ap.add_argument("--out", required=True, help="folder for learning_curves.png and training_cost.md")
+    ap.add_argument(
+        "--labels",
+        action="store_true",
+        help="the folders are DAgger runs (cc_rl.dagger): plot validation against teacher labels "
+        "(label_curves.png, label_curves.md) instead",
+    )
     return ap
 
 
 def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    if args.labels:
+        runs = [load_dagger_run(Path(f)) for f in args.folders]
+        out = Path(args.out)
+        check_writable(out)
+        table = plot_label_curves(runs, out / "label_curves.png")
+        write_atomic(out / "label_curves.md", lambda tmp: Path(tmp).write_text(table))
+        print(table)
+        print(f"wrote {out / 'label_curves.png'} and {out / 'label_curves.md'}", file=sys.stderr)
+        return 0
     confs = [load_configuration(Path(f)) for f in args.folders]
     out = Path(args.out)
     check_writable(out)
