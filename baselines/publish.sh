@@ -12,7 +12,9 @@
 #     seeds -> baselines/results/; the same in the constrained task (episode cost = colliding steps)
 #     -> baselines/results-constrained/;
 #  4. DAgger students of the MPCs (cc_rl.dagger) -> baselines/models-dagger/, and their evaluation on
-#     the test seeds of random, paper-body and transient -> baselines/comparison/dagger/.
+#     the test seeds of random, paper-body and transient -> baselines/comparison/dagger/;
+#  5. residual PPO on the MPC and on a DAgger student -> baselines/comparison/residual/;
+#  6. the time per decision (baselines/decision_time.json) and the safety-compute front.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -83,7 +85,7 @@ done
 "$PY" baselines/training_summary.py > baselines/training.md
 
 # 3. the comparison
-"$PY" evaluate.py --out baselines/results
+# (the main job's own republish, baselines/results, comes after step 4: its rows include the DAgger students)
 "$PY" evaluate.py --policy "tuned,$(ls baselines/models/*/model.zip | paste -sd, -)" --scenario paper-body --video --no-plots --out baselines/video
 models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zip | paste -sd, -)
 "$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained
@@ -97,13 +99,13 @@ D="--scenario random --iterations 10 --episodes 64 --n-envs 16 --validation-epis
 "$PY" -m cc_rl.dagger --teacher mpc-oracle --seed 0 $D -f runs/dagger
 "$PY" -m cc_rl.dagger --teacher mpc-oracle --seed 0 $D -f runs/dagger --iterations 13 --epochs 30 --resume
 "$PY" -m cc_rl.dagger --teacher mpc-oracle --seed 0 $D -f runs/dagger --history 4
-for s in 0 1 2; do
+for s in 0 1 2 3 4; do
   "$PY" -m cc_rl.dagger --teacher mpc --seed "$s" $D -f runs/dagger-mpc
 done
 rm -rf baselines/models-dagger
 ship runs/dagger/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-oracle_random_seed0
 ship runs/dagger/dagger/random_direct_history4_seed0 baselines/models-dagger/dagger-mpc-oracle-history4_random_seed0
-for s in 0 1 2; do
+for s in 0 1 2 3 4; do  # the five mpc students are also rows of the main job (cc_rl.evaluate.DEFAULT_MODEL_GLOBS)
   ship "runs/dagger-mpc/dagger/random_direct_seed$s" "baselines/models-dagger/dagger-mpc_random_seed$s"
 done
 M=baselines/models-dagger
@@ -112,7 +114,13 @@ M=baselines/models-dagger
     --policy "dagger[teacher mpc-oracle,history 4,random,s0]=$M/dagger-mpc-oracle-history4_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,random,s1]=$M/dagger-mpc_random_seed1/model.zip" \
-    --policy "dagger[teacher mpc,random,s2]=$M/dagger-mpc_random_seed2/model.zip"
+    --policy "dagger[teacher mpc,random,s2]=$M/dagger-mpc_random_seed2/model.zip" \
+    --policy "dagger[teacher mpc,random,s3]=$M/dagger-mpc_random_seed3/model.zip" \
+    --policy "dagger[teacher mpc,random,s4]=$M/dagger-mpc_random_seed4/model.zip"
+# the main job, republished: every baseline and the shipped models (residual PPO, the mpc students) on every scenario
+"$PY" evaluate.py --out baselines/results
+# the learning curve in teacher labels (validation per DAgger iteration)
+"$PY" -m cc_rl.curves --labels $M/dagger-mpc_random_seed{0,1,2,3,4} $M/dagger-mpc-oracle_random_seed0 --out baselines/comparison/dagger/labels
 # fine-tuning the mpc students by direct PPO (validation curves -> baselines/comparison/dagger/finetune/)
 for s in 0 1; do
   "$PY" train.py --algo ppo --no-residual --scenario random --seed "$s" -n 2000000 --eval-freq 200000 --eval-episodes 100 \
@@ -120,3 +128,20 @@ for s in 0 1; do
   mkdir -p baselines/comparison/dagger/finetune
   cp "runs/finetune/ppo/random_direct_seed$s/evaluations.json" "baselines/comparison/dagger/finetune/ppo-from-dagger-mpc_seed$s.evaluations.json"
 done
+
+# 5. residual PPO on the MPC (3 seeds x 1M steps: the MPC costs ~2 ms of a core per step, so 1M steps are
+#    ~1 h per seed here) and on a DAgger student (1 seed x 2M), judged on the test seeds of random,
+#    paper-body and transient beside the MPC and the student alone -> baselines/comparison/residual/
+"$PY" -m cc_rl.learnability --root runs/residual-mpc --name residual-ppo-mpc --base mpc --steps 1000000 --seeds 0 1 2 \
+    --parallel 2 --eval-freq 250000 --eval-episodes 50 --episodes 100
+"$PY" -m cc_rl.learnability --root runs/residual-student --name residual-ppo-student --base "$M/dagger-mpc_random_seed0/model.zip" \
+    --steps 2000000 --seeds 0 --eval-freq 500000 --eval-episodes 100 --episodes 200
+R=runs/residual-mpc/residual-ppo-mpc/ppo
+"$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/residual \
+    --policy mpc --policy "$R/random_residual_seed0/best_model.zip,$R/random_residual_seed1/best_model.zip,$R/random_residual_seed2/best_model.zip" \
+    --policy "runs/residual-student/residual-ppo-student/ppo/random_residual_seed0/best_model.zip" \
+    --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip"
+# 6. the time per decision of every kind of policy (one core), the headline table with it, and the
+#    safety-compute front (collision rate against time per decision)
+"$PY" -m cc_rl.bench --decisions-only --json baselines/decision_time.json
+"$PY" -m cc_rl.stats baselines/results/aggregate.json --decision-times baselines/decision_time.json --front baselines/safety_compute.png
