@@ -141,7 +141,7 @@ def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
         (["--algo", "sac", "--seed", "20000000"], "training seed"),
         (["--algo", "sac", "-conf", "/nonexistent.yml"], "not found"),
         (["--algo", "sac", "-params", "learning_startz"], "key:value"),
-        (["--algo", "sac", "--resume", "-f", "/tmp/cc_rl_no_such_run"], "no run to resume"),
+        (["--algo", "sac", "--resume", "-f", "no_such_run"], "no run to resume"),
         (["--algo", "ppo", "-n", "0"], "-n/--n-timesteps must be >= 1, got 0"),  # not silently the YAML's 3M
         (["--algo", "ppo", "-n", "-5"], "-n/--n-timesteps must be >= 1, got -5"),
         (["--algo", "ppo", "--n-envs", "0"], "--n-envs must be >= 1, got 0"),
@@ -151,12 +151,19 @@ def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
         (["--algo", "ppo", "--no-residual", "-params", "bc_warmstart:{planner: tuned, stepz: 3}"], "unknown bc_warmstart key(s) ['stepz']"),
     ],
 )
-def test_cli_bad_input_one_line(args, needle, tmp_path):
-    r = _cli(*args, cwd=tmp_path)  # (the default -f logs is relative: under the test's own folder)
-    assert r.returncode != 0
-    assert needle in r.stderr and "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+def test_cli_bad_input_one_line(args, needle, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)  # (the default -f logs is relative: under the test's own folder)
+    assert train.main(args) != 0  # in this process: train.py's main, as the entry point runs it (below)
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
     assert list(tmp_path.iterdir()) == []  # a start that fails leaves no folder behind
+
+
+def test_the_train_py_entry_point_reports_bad_input_in_one_line(tmp_path):
+    r = _cli("--algo", "ppo", "-params", "learning_rate:abc", cwd=tmp_path)
+    assert r.returncode == 2 and "hyperparameter learning_rate must be a number" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and list(tmp_path.iterdir()) == []
 
 
 def test_a_failed_start_inside_an_existing_log_folder_removes_only_its_own_run(tmp_path):
