@@ -629,3 +629,16 @@ def test_a_hand_made_episode_with_a_nan_inf_or_zero_field_is_refused_and_the_env
 def test_a_physically_absurd_or_boolean_config_value_is_refused_naming_the_field(kwargs, words):
     with pytest.raises(ValueError, match=words):
         gym.make(cc_rl.ENV_ID, **kwargs)
+
+
+@pytest.mark.parametrize("base", [None, "mpc:horizon_steps=16:blocks=4:samples=24:iterations=2:elites=4"])
+def test_the_raw_env_class_refuses_to_step_before_reset(base):
+    from gymnasium.error import ResetNeeded
+
+    from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv
+
+    env = TendonArmAvoidEnv() if base is None else TendonArmAvoidResidualEnv(base_planner=base)
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.step(np.zeros(3))
+    env.reset(seed=0)
+    env.step(np.zeros(3))

@@ -395,6 +395,8 @@ class TendonArmAvoidEnv(gym.Env):
         return self.sim.obs[0].copy(), self.sim.info_dict(0)
 
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        if self._episode_src is None:  # as gymnasium.make's envs (its order checker): no phantom arm before reset
+            raise gym.error.ResetNeeded("call reset() before step()")
         a = as_real_array(action)
         if a.shape != (3,):
             raise ValueError(f"action must have shape (3,), got shape {a.shape}")
@@ -502,7 +504,7 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
 
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         pb = self.policy_base
-        if pb is None:
+        if pb is None or self._episode_src is None:
             return super().step(action)
         r = as_real_array(action).astype(np.float64)
         if r.shape != (3,):
