@@ -103,7 +103,11 @@ def model_spec(path_str: str) -> PolicySpec:
         raise UserError(f"model {p} has no metadata ({p.with_suffix('.json').name} or config.json beside it); was it saved by train.py?")
     try:
         meta = json.loads(mp.read_text())
+        if not isinstance(meta, dict):
+            raise TypeError("not a mapping")
         algo, residual = str(meta["algo"]).lower(), bool(meta["residual"])
+        if not isinstance(meta.get("env_kwargs") or {}, dict) or not isinstance(meta.get("hyperparams") or {}, dict):
+            raise TypeError("env_kwargs and hyperparams must be mappings")
     except (ValueError, KeyError, TypeError):
         raise UserError(f"model metadata {mp} is corrupt or lacks algo/residual") from None
     if algo not in algo_classes():

@@ -538,6 +538,10 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
                 saved = json.loads(cfg_path.read_text())
             except ValueError:
                 raise UserError(f"--resume: {cfg_path} is corrupt") from None
+            need = ("algo", "scenario", "residual", "env_id", "env_kwargs", "seed", "n_timesteps", "n_envs", "hyperparams")
+            if not isinstance(saved, dict) or any(k not in saved for k in need):
+                missing = [k for k in need if k not in saved] if isinstance(saved, dict) else "not a mapping"
+                raise UserError(f"--resume: {cfg_path} is not a train.py run configuration (missing: {missing})")
             saved_limit = saved.get("hyperparams", {}).get("cost_limit", float("nan"))
             if args.cost_limit is not None and float(args.cost_limit) != float(saved_limit):
                 raise UserError(f"--cost-limit cannot change on --resume: the run's is {saved.get('hyperparams', {}).get('cost_limit')}")

@@ -456,3 +456,14 @@ def test_a_second_run_on_the_same_out_is_refused_and_the_first_finishes_intact(t
     first.commit()
     assert (out / "episodes.csv").read_text() == "first's" and not list(tmp_path.glob(".res.lock"))
     StagedOutput(out, ["episodes.csv"], "third").discard()  # free again once the first is done
+
+
+@pytest.mark.parametrize("meta", ["[]", "{}", '{"algo": "ppo", "residual": true, "env_kwargs": [1]}'])
+def test_model_metadata_that_is_not_a_run_configuration_is_one_line(tmp_path, meta):
+    from cc_rl.cli import UserError
+    from cc_rl.evaluate import model_spec
+
+    (tmp_path / "m.zip").write_bytes(b"PK")
+    (tmp_path / "m.json").write_text(meta)
+    with pytest.raises(UserError, match="is corrupt or lacks algo/residual"):
+        model_spec(str(tmp_path / "m.zip"))

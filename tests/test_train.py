@@ -568,3 +568,13 @@ def test_a_policy_kwargs_string_that_is_code_is_refused_and_never_run(text, tmp_
     with pytest.raises(train.UserError, match="policy_kwargs"):
         train._policy_kwargs(text.format(marker=marker))
     assert not marker.exists()
+
+
+@pytest.mark.parametrize("content", ["{}", "[1, 2]", '{"algo": "ppo"}'])
+def test_resume_of_a_config_that_is_not_a_run_is_one_line(tmp_path, content, capsys):
+    run = tmp_path / "ppo" / "paper-tip_residual_seed1"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(content)
+    assert _train(tmp_path, "ppo", 128, resume=True) == 2
+    assert "is not a train.py run configuration" in capsys.readouterr().err
+    assert (run / "config.json").read_text() == content  # nothing rewritten
