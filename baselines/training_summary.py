@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for cfg_path in sorted(BASELINES.glob("models*/*/config.json")):
         c = json.loads(cfg_path.read_text())
+        if "dagger" in c:  # a DAgger student: labels, not env steps (its cost is in its evaluations.json)
+            continue
         steps = int(c.get("final_num_timesteps", 0))
         rates = [float(r) for r in c.get("throughput_steps_per_s", []) if r]
         rate = sum(rates) / len(rates) if rates else float("nan")
