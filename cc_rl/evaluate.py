@@ -3,7 +3,7 @@
 The code of the top-level ``evaluate.py`` (a thin entry point over this module, also installed as the
 ``cc-rl-evaluate`` command):
 
-    python evaluate.py                                   # shipped baselines + baselines/models/**/*.zip, all scenarios
+    python evaluate.py                                   # shipped baselines + models (DEFAULT_MODEL_GLOBS), all scenarios
     python evaluate.py --policy paper,tuned --scenario paper-body --episodes 200 --seed 0 --out results/x
     python evaluate.py --policy logs/sac/paper-body_residual_seed0/best_model.zip --scenario all
 
@@ -54,6 +54,9 @@ _CHECKOUT = Path(__file__).resolve().parent.parent  # this file is <checkout>/cc
 #: results are relative to (an installed, non-editable cc_rl has none: the current folder then).
 ROOT = _CHECKOUT if (_CHECKOUT / "baselines").is_dir() else Path.cwd().resolve()
 MODELS_DIR = ROOT / "baselines" / "models"
+#: The shipped models the main job evaluates beside the baselines: the residual PPO agents, and the
+#: DAgger students of the ``mpc`` (the students of the privileged teacher are an ablation, not here).
+DEFAULT_MODEL_GLOBS = (MODELS_DIR, "**/*.zip"), (ROOT / "baselines" / "models-dagger", "dagger-mpc_random_seed*/model.zip")
 PUBLISHED = ROOT / "baselines" / "results"
 #: Where a run without --out writes: a fresh folder per run, never over the published results.
 RUNS_DIR = ROOT / "runs" / "evaluate"
@@ -164,7 +167,7 @@ def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
             continue
         names += [s.strip() for s in it.split(",") if s.strip()]
     if not names:
-        names = list(DEFAULT_BASELINES) + [str(p) for p in sorted(MODELS_DIR.glob("**/*.zip"))]
+        names = list(DEFAULT_BASELINES) + [str(p) for d, pattern in DEFAULT_MODEL_GLOBS for p in sorted(d.glob(pattern))]
     specs = []
     for n in names:
         label = None
