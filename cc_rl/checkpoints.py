@@ -27,7 +27,7 @@ from typing import Any, List, Optional, Sequence, Tuple
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from cc_rl.cli import write_atomic
+from cc_rl.cli import FileLock, write_atomic
 
 _MODEL_RE = re.compile(r"rl_model_(\d+)_steps\.zip")
 
@@ -128,38 +128,14 @@ def clean_stale(ckpt_dir: Path) -> List[Path]:
     return stale
 
 
-class RunLock:
-    """An exclusive lock on a run folder (``fcntl.flock`` on ``<run>/.lock``) until :meth:`release` or
-    the end of the process: a second trainer on the same run is refused instead of sharing its checkpoints."""
+class RunLock(FileLock):
+    """An exclusive lock on a run folder (``<run>/.lock``, :class:`cc_rl.cli.FileLock`) until
+    :meth:`release` or the end of the process: a second trainer on the same run is refused instead of
+    sharing its checkpoints (RuntimeError naming the folder and the other trainer's pid)."""
 
     def __init__(self, run_dir: Path) -> None:
-        import fcntl
-
         Path(run_dir).mkdir(parents=True, exist_ok=True)
-        self.path = Path(run_dir) / ".lock"
-        self._fh = open(self.path, "a+")
-        try:
-            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self._fh.seek(0)
-            other = self._fh.read().strip() or "?"
-            self._fh.close()
-            raise RuntimeError(f"run folder {run_dir} is in use by another trainer (pid {other})") from None
-        self._fh.seek(0)
-        self._fh.truncate()
-        self._fh.write(str(os.getpid()))
-        self._fh.flush()
-
-    def release(self, remove: bool = True) -> None:
-        """Unlock and (``remove``) delete the lock file (a finished run leaves none); idempotent."""
-        if self._fh.closed:
-            return
-        if remove:
-            try:
-                self.path.unlink()
-            except FileNotFoundError:
-                pass
-        self._fh.close()  # closing releases the flock
+        super().__init__(Path(run_dir) / ".lock", f"run folder {run_dir} is in use by another trainer")
 
 
 class AtomicCheckpointCallback(BaseCallback):

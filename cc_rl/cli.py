@@ -57,6 +57,40 @@ def check_writable(folder: Path) -> None:
         raise UserError(f"output folder {folder} is not writable: {e.strerror or type(e).__name__}") from None
 
 
+class FileLock:
+    """An exclusive ``fcntl.flock`` on the file ``path`` (created; it holds this process's pid) until
+    :meth:`release` or the end of the process. ``busy``: the message when another process holds it
+    (RuntimeError, with that process's pid)."""
+
+    def __init__(self, path: Path, busy: str) -> None:
+        import fcntl
+
+        self.path = Path(path)
+        self._fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._fh.seek(0)
+            other = self._fh.read().strip() or "?"
+            self._fh.close()
+            raise RuntimeError(f"{busy} (pid {other})") from None
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(str(os.getpid()))
+        self._fh.flush()
+
+    def release(self, remove: bool = True) -> None:
+        """Unlock and (``remove``) delete the lock file; idempotent."""
+        if self._fh.closed:
+            return
+        if remove:
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
+        self._fh.close()  # closing releases the flock
+
+
 class StagedOutput:
     """A results folder written whole or not at all.
 
@@ -102,34 +136,15 @@ class StagedOutput:
         self._mark()
 
     def _lock_output(self) -> None:
-        """Hold ``.<out>.lock`` beside ``out`` (``fcntl.flock``) until :meth:`commit` or :meth:`discard`:
-        a second run writing the same ``out`` is refused instead of deleting this one's staging folder."""
-        import fcntl
-
-        self._lock_path = self.out.with_name(f".{self.out.name}.lock")
-        fh = open(self._lock_path, "a+")
+        """Hold ``.<out>.lock`` beside ``out`` until :meth:`commit` or :meth:`discard`: a second run
+        writing the same ``out`` is refused instead of deleting this one's staging folder."""
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            other = fh.read().strip() or "?"
-            fh.close()
-            raise UserError(
-                f"output folder {self.out} is being written by another run (pid {other}); wait for it or give another --out"
-            ) from None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(str(os.getpid()))
-        fh.flush()
-        self._lock_fh = fh
+            self._lock = FileLock(self.out.with_name(f".{self.out.name}.lock"), f"output folder {self.out} is being written by another run")
+        except RuntimeError as e:
+            raise UserError(f"{e}; wait for it or give another --out") from None
 
     def _unlock_output(self) -> None:
-        if not self._lock_fh.closed:
-            try:
-                self._lock_path.unlink()
-            except FileNotFoundError:
-                pass
-            self._lock_fh.close()
+        self._lock.release()
 
     def path(self, name: str) -> Path:
         """Where to write the file ``name`` of the results."""
