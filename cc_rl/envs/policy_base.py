@@ -113,9 +113,9 @@ def make_base_policy(spec: Any, arm: Any, max_obstacles: int) -> Any:
 class PolicyBase:
     """Per batch row, the base action on the current direct observation (float64 (n, 3)).
 
-    ``start(obs, rows_starting)`` after a reset or a step computes the bases of all rows (the rows
-    flagged in ``rows_starting`` begin an episode); ``final(obs_rows)`` is the base on final
-    observations, from a fresh instance."""
+    ``update(obs, episode_start)`` after a reset or a step computes the bases of all rows (the rows
+    flagged in ``episode_start`` begin an episode) into :attr:`action`; ``final(obs_rows)`` is the
+    base on final observations, from a fresh instance."""
 
     def __init__(self, spec: Any, arm: Any, max_obstacles: int, n: int) -> None:
         self.spec = str(spec)

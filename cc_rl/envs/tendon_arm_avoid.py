@@ -151,7 +151,7 @@ from cc_rl import scenarios as _scenarios
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import as_real_array, obs_bounds
-from cc_rl.envs.policy_base import check_policy_base, compose, is_policy_base
+from cc_rl.envs.policy_base import check_policy_base, compose, is_policy_base, with_base
 
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
 
@@ -500,7 +500,7 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
             return obs, info
         base = pb.update(obs[None], np.ones(1, dtype=bool))[0]
         info["base_action"], info["residual_action"] = base.copy(), np.zeros(3)
-        return np.concatenate([obs, base.astype(np.float32)]), info
+        return with_base(obs, base), info
 
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         pb = self.policy_base
@@ -517,7 +517,7 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
         info["base_action"], info["residual_action"] = base.copy(), clipped
         # the base of the next step; on the episode's final observation a fresh instance's (module doc)
         nxt = pb.final(obs)[0] if (terminated or truncated) else pb.update(obs[None], np.zeros(1, dtype=bool))[0]
-        return np.concatenate([obs, nxt.astype(np.float32)]), reward, terminated, truncated, info
+        return with_base(obs, nxt), reward, terminated, truncated, info
 
 
 def _episode_option(options: Optional[Dict[str, Any]]) -> Optional[_scenarios.EpisodeSpec]:
