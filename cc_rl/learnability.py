@@ -82,9 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--algo",
         default="ppo",
-        choices=["ppo", "ppo-lag", "sac", "td3"],
-        help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), sac or td3 (their YAMLs; set --n-envs and "
-        "gradient_steps for the batched adapter)",
+        choices=["ppo", "ppo-lag", "ppo-lstm", "sac", "td3"],
+        help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), ppo-lstm (recurrent PPO), sac or td3 (their "
+        "YAMLs; set --n-envs and gradient_steps for the batched adapter)",
     )
     ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
@@ -223,23 +223,26 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
         cfg_path = r.run_dir / "config.json"
         cfg = json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
         ablation = cfg.get("hyperparams", {}).get("obs_ablation")
+        history = int(cfg.get("history", 1))
         if "final_num_timesteps" in cfg:
             report["env_steps"][f"seed{r.seed}"] = int(cfg["final_num_timesteps"])
+        run_envs: List[Any] = list(envs)
         if ablation is not None:  # the model was trained on the ablation's observation: test it on the same
             from cc_rl.ablation import RawObservation
 
-            run_envs: List[Any] = [RawObservation(e) for e in envs]
-        else:
-            run_envs = envs
+            run_envs = [RawObservation(e) for e in envs]
+        if history > 1:  # the model sees its last observations (train.py's history), built as evaluate.py does
+            from cc_rl.history import ObservationHistory
+
+            run_envs = [ObservationHistory(e, history) for e in run_envs]
         for which in ("best", "final"):
             p = r.run_dir / f"{which}_model.zip"
             if not p.is_file():
                 continue
             model = algo_classes()[args.algo].load(str(p), device="cpu")
-            if model.observation_space.shape != envs[0].observation_space.shape:
-                raise UserError(
-                    f"{p} expects observations of shape {model.observation_space.shape}, the env gives {envs[0].observation_space.shape}"
-                )
+            if model.observation_space.shape != run_envs[0].observation_space.shape:
+                want, have = model.observation_space.shape, run_envs[0].observation_space.shape
+                raise UserError(f"{p} expects observations of shape {want}, the env gives {have}")
             recs = run_episodes(run_envs, model, seeds)
             pooled[which] += recs
             report["agents"][f"seed{r.seed}_{which}"] = _rates(recs)
