@@ -473,6 +473,76 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
     return rows
 
 
+def bench_teacher_labels(n_labels: int, batch: int = 16, scenario: str = "random") -> Dict[str, float]:
+    """What DAgger pays for teacher labels, CPU time on one core:
+
+    * ``mpc_batch_us``: CPU us per label when ``batch`` arms of ``scenario`` are labelled by one
+      ``mpc.predict`` call per control step (one compiled search call for every arm that replans;
+      the others hold), over about ``n_labels`` labels;
+    * ``search_us`` and ``search_numpy_us``: CPU us of one search, compiled (:meth:`MPCPolicy.plan`,
+      pruned rollouts) and in the numpy reference (:func:`cc_rl.mpc.reference_plan`, every rollout in
+      full), on the same searches (the first observations of those episodes), each checked equal."""
+    import gymnasium as gym
+
+    from cc_rl.envs.core import decode_observation
+    from cc_rl.mpc import reference_plan, tip_position_std
+    from cc_rl.planner import normalized_action
+    from cc_rl.policies import make_policy
+
+    envs = [gym.make(ENV_ID, scenario=scenario) for _ in range(batch)]
+    pol = make_policy("mpc", envs[0])
+    obs = np.stack([e.reset(seed=i)[0] for i, e in enumerate(envs)])
+    first = obs.copy()
+    pol.predict(obs, episode_start=np.ones(batch, bool))  # compiled / warmed up
+    starts, seed = np.ones(batch, bool), batch
+    steps = max(2, n_labels // batch)
+    c0 = time.process_time()
+    for _ in range(steps):
+        acts, _ = pol.predict(obs, episode_start=starts)
+        starts = np.zeros(batch, bool)
+        for i, e in enumerate(envs):
+            o, _, term, trunc, _ = e.step(acts[i])
+            if term or trunc:
+                o, _ = e.reset(seed=seed)
+                seed += 1
+                starts[i] = True
+            obs[i] = o
+    batch_us = 1e6 * (time.process_time() - c0) / (steps * batch)
+
+    arm, c = pol.arm, pol.config
+    dec = decode_observation(first, arm, pol.max_obstacles, False)
+    field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], pol._field_planner, arm)
+    ahead = (np.arange(1, c.horizon_steps + 1) * arm.dt_s)[:, None, None]  # s after each step of the horizon
+    t_fast = t_ref = 0.0
+    for r in range(batch):
+        q = dec["q_hat"][r]
+        opath = np.ascontiguousarray(dec["obstacle_pos"][r][None] + ahead * dec["obstacle_vel"][r][None])
+        margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][r], arm.tendon_distance_m)
+        args = (q, dec["goal"][r], opath, dec["obstacle_radius"][r], dec["obstacle_present"][r], arm.tendon_distance_m, 1.0, margin)
+        f = field[r].astype(np.float64)
+        c0 = time.process_time()
+        got = pol.plan(*args, f, None, np.random.default_rng(r))
+        c1 = time.process_time()
+        want = reference_plan(pol, *args, f, None, np.random.default_rng(r))
+        t_fast, t_ref = t_fast + c1 - c0, t_ref + time.process_time() - c1
+        if not np.array_equal(got, want):
+            raise AssertionError("the compiled MPC search differs from its numpy reference (cc_rl.mpc.reference_plan)")
+    for e in envs:
+        e.close()
+    return {"mpc_batch_us": batch_us, "search_us": 1e6 * t_fast / batch, "search_numpy_us": 1e6 * t_ref / batch, "batch": float(batch)}
+
+
+def print_teacher_labels(t: Dict[str, float]) -> None:
+    print(
+        f"   mpc labels, {int(t['batch'])} arms per call: CPU {t['mpc_batch_us']:8.1f} us per label, "
+        f"{1e6 / t['mpc_batch_us']:6.0f} teacher labels per CPU-s"
+    )
+    print(
+        f"   one search: compiled {t['search_us']:8.1f} us, numpy reference {t['search_numpy_us']:8.1f} us "
+        f"(the same plans): {t['search_numpy_us'] / t['search_us']:.2f}x"
+    )
+
+
 def decision_times_json(rows: Sequence[Tuple[str, float, float, float]], n_decisions: int) -> Dict[str, Any]:
     """The file ``cc_rl.stats --decision-times`` reads: per key, median and mean CPU us per decision,
     and decisions per CPU-second (for an MPC teacher in DAgger: its labels per second, one core)."""
@@ -517,12 +587,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"time per decision, one arm, one core, over {n} control steps of the random scenario")
         dec_rows = bench_decisions(n)
         print_decisions(dec_rows)
+        labels = bench_teacher_labels(n)
+        print_teacher_labels(labels)
         if args.json:
             import json
 
             from cc_rl.cli import write_atomic
 
             data = decision_times_json(dec_rows, n)
+            data["teacher_labels_cpu_us"] = {k: round(v, 3) for k, v in labels.items()}
             write_atomic(Path(args.json), lambda tmp: Path(tmp).write_text(json.dumps(data, indent=1) + "\n"))
             print(f"wrote {args.json}")
         return 0
@@ -671,6 +744,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     )
     rows6 = bench_decisions(n_dec6)
     print_decisions(rows6)
+    print_teacher_labels(bench_teacher_labels(n_dec6))
     means = {r[0]: r[1] for r in rows6}
     ratio = means["mpc"] / means["network"]
     results.append(("network decision <= 1/50 of the mpc's (mean CPU)", ratio >= 50.0, f"{ratio:.1f}x"))

@@ -17,7 +17,9 @@ predicted spheres minus a margin. The search is the cross-entropy method: ``samp
 around the current mean, the ``elites`` best refit the mean and std, ``iterations`` times; the mean
 starts from the last decision's plan (as it was: receding horizon), and the candidates always include holding the
 potential-field planner's action (``tuned``), standing still and the 26 full-speed directions. The first action of the best sequence
-found is applied. All rollouts of one decision run in one compiled call.
+found is applied. The searches of every row that replans in a ``predict`` call run in one compiled call
+(:func:`cem_search`), and a rollout stops as soon as it cannot be an elite (:func:`rollout_costs`' ``keep``):
+the plans are bit for bit those of the plain numpy search, :func:`reference_plan`.
 
 ==============  ===========  =================================================================
 policy          privileged   state, model and obstacle prediction
@@ -171,10 +173,16 @@ def body_step_bound(arm: ArmConfig, tendon_distance_m: Optional[float] = None, l
 
 
 @njit(**_JIT)
-def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
+def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
     """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, 3) from ``q0`` (3,), each
     block held for H / B steps; ``opath`` (H, K, 3) the predicted obstacle centres after each step,
     ``radius``/``present`` (K,), ``rp`` the packed parameters. Writes ``out`` (N,).
+
+    ``keep > 0`` asks only for the ``keep`` cheapest sequences' costs (the CEM's elites): every term of
+    the cost is >= 0, so a running sum only grows (rounding is monotone too), and a rollout whose
+    running sum already exceeds the ``keep``-th smallest complete cost so far stops there, with that
+    running sum (a lower bound, above every one of the ``keep`` cheapest) in ``out``. The ``keep``
+    cheapest, their costs and their stable order are those of the full computation.
 
     The clearance is only computed when it could be below ``near_distance_m``: after a clearance ``c``
     at step h, no point of the body moves more than ``rp[_R_VBODY]`` per step nor any sphere more than
@@ -201,12 +209,20 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
                 dx, dy, dz = opath[h, k, 0] - opath[h - 1, k, 0], opath[h, k, 1] - opath[h - 1, k, 1], opath[h, k, 2] - opath[h - 1, k, 2]
                 v_sphere = max(v_sphere, math.sqrt(dx * dx + dy * dy + dz * dz))
     v_close = rp[_R_VBODY] + v_sphere  # the most the clearance can fall per step
+    # the keep smallest complete costs so far, ascending; bound = the largest of them once there are keep
+    kept = empty(max(keep, 1))
+    n_kept = 0
+    bound = np.inf
     for n in range(N):
         q1, q2, q3 = q0[0], q0[1], q0[2]
         c = 0.0
         e = 0.0
         next_check = 0
+        pruned = False
         for h in range(H):
+            if c > bound:
+                pruned = True
+                break
             b = h // per
             a1, a2, a3 = blocks[n, b, 0], blocks[n, b, 1], blocks[n, b, 2]
             q1 = min(max(q1 + stp * a1, qmin), qmax)
@@ -238,7 +254,110 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out):
             elif clr < near:
                 r = 1.0 - clr / near
                 c += wn * r * r
-        out[n] = c + wt * e / 0.1
+        if pruned:
+            out[n] = c
+            continue
+        c = c + wt * e / 0.1
+        out[n] = c
+        if keep > 0 and (n_kept < keep or c < bound):
+            # insert c into the ascending list, dropping its largest entry once it holds keep
+            m = n_kept if n_kept < keep else keep - 1
+            while m > 0 and kept[m - 1] > c:
+                kept[m] = kept[m - 1]
+                m -= 1
+            kept[m] = c
+            if n_kept < keep:
+                n_kept += 1
+            if n_kept == keep:
+                bound = kept[keep - 1]
+
+
+@njit(**_JIT)
+def cem_search(q, goal, opath, radius, present, rows_rp, field, warm, has_warm, normals, directions, elites, init_std, min_std, best):
+    """The cross-entropy search (module docstring) of R arms in one call: writes the best block
+    sequence of arm ``r`` into ``best[r]`` (B, 3).
+
+    Per arm: ``q``/``goal`` (R, 3), ``opath`` (R, H, K, 3), ``radius``/``present`` (R, K), ``rows_rp``
+    (R, N_R) the packed rollout parameters, ``field`` (R, 3) the potential field's action, ``warm``
+    (R, B, 3) the last plan where ``has_warm[r]``, ``normals`` (R, iterations, samples, B, 3) the
+    standard normal draws of its sampler, in the order it draws them. ``directions`` (D, B, 3) the
+    fixed full-speed candidates.
+
+    The arithmetic is numpy's, step for step, so a search gives the same plan as the numpy loop it
+    replaces (tests/test_mpc.py holds that loop): the candidates ``clip(mean + std z)``; the fixed ones
+    first in iteration 0 (the field's action held, standing still, the last plan, the directions); a
+    stable sort of the costs; the elites' mean and std summed in row order and divided by their count,
+    as ``ndarray.mean``/``std`` over the first axis do."""
+    R = q.shape[0]
+    iters, S, B = normals.shape[1], normals.shape[2], normals.shape[3]
+    D = directions.shape[0]
+    cand = empty((3 + D + S, B, 3))
+    costs = empty(3 + D + S)
+    mean = empty((B, 3))
+    std = empty((B, 3))
+    acc = empty((B, 3))
+    for r in range(R):
+        nf = 0
+        for b in range(B):
+            for j in range(3):
+                cand[0, b, j] = field[r, j]
+                cand[1, b, j] = 0.0
+                mean[b, j] = warm[r, b, j] if has_warm[r] else field[r, j]
+                std[b, j] = init_std
+        nf = 2
+        if has_warm[r]:
+            for b in range(B):
+                for j in range(3):
+                    cand[2, b, j] = warm[r, b, j]
+            nf = 3
+        for m in range(D):
+            for b in range(B):
+                for j in range(3):
+                    cand[nf + m, b, j] = directions[m, b, j]
+        nf += D
+        best_cost = np.inf
+        for b in range(B):
+            for j in range(3):
+                best[r, b, j] = cand[0, b, j]
+        for it in range(iters):
+            off = nf if it == 0 else 0
+            n = off + S
+            for s in range(S):
+                for b in range(B):
+                    for j in range(3):
+                        x = mean[b, j] + std[b, j] * normals[r, it, s, b, j]
+                        cand[off + s, b, j] = min(max(x, -1.0), 1.0)
+            out = costs[:n]
+            rollout_costs(q[r], cand[:n], goal[r], opath[r], radius[r], present[r], rows_rp[r], out, elites)
+            order = np.argsort(out, kind="mergesort")  # stable, as numpy's kind="stable"
+            if out[order[0]] < best_cost:
+                best_cost = out[order[0]]
+                for b in range(B):
+                    for j in range(3):
+                        best[r, b, j] = cand[order[0], b, j]
+            # the elites' mean and std: ndarray.mean / std over axis 0 (sums in row order)
+            for b in range(B):
+                for j in range(3):
+                    acc[b, j] = cand[order[0], b, j]
+            for e in range(1, elites):
+                for b in range(B):
+                    for j in range(3):
+                        acc[b, j] = acc[b, j] + cand[order[e], b, j]
+            for b in range(B):
+                for j in range(3):
+                    mean[b, j] = acc[b, j] / elites
+            for b in range(B):
+                for j in range(3):
+                    x = cand[order[0], b, j] - mean[b, j]
+                    acc[b, j] = x * x
+            for e in range(1, elites):
+                for b in range(B):
+                    for j in range(3):
+                        x = cand[order[e], b, j] - mean[b, j]
+                        acc[b, j] = acc[b, j] + x * x
+            for b in range(B):
+                for j in range(3):
+                    std[b, j] = max(math.sqrt(acc[b, j] / elites), min_std)
 
 
 def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
@@ -246,6 +365,47 @@ def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
     ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)`` with ``J = dp_tip/dq``."""
     J = np.array(jacobian_tuple(float(q[0]), float(q[1]), float(q[2]), 1.0, float(d))).reshape(3, 3)
     return float(np.sqrt(np.sum((J * np.asarray(q_std)[None, :]) ** 2)))
+
+
+def reference_plan(
+    policy: "MPCPolicy",
+    q: np.ndarray,
+    goal: np.ndarray,
+    opath: np.ndarray,
+    radius: np.ndarray,
+    present: np.ndarray,
+    d: float,
+    scale: float,
+    margin: float,
+    field_action: np.ndarray,
+    warm: Optional[np.ndarray],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The search of :meth:`MPCPolicy.plan` written plainly in numpy, every rollout costed in full: the
+    reference that the compiled :func:`cem_search` is tested against (bit for bit) and timed beside in
+    the bench. Arguments as :meth:`MPCPolicy.plan`."""
+    c = policy.config
+    B = c.blocks
+    rp = policy._row_params(d, scale, margin)
+    fixed = np.concatenate(
+        [np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])), policy._directions]
+    )
+    mean = warm.copy() if warm is not None else np.broadcast_to(field_action, (B, 3)).copy()
+    std = np.full((B, 3), c.init_std)
+    best, best_cost = fixed[0], np.inf
+    costs = np.empty(len(policy._directions) + 3 + c.samples)
+    for it in range(c.iterations):
+        cand = np.clip(mean + std * rng.standard_normal((c.samples, B, 3)), -1.0, 1.0)
+        if it == 0:
+            cand = np.concatenate([fixed, cand])
+        out = costs[: len(cand)]
+        rollout_costs(q, cand, goal, opath, radius, present, rp, out)
+        order = np.argsort(out, kind="stable")
+        if out[order[0]] < best_cost:
+            best, best_cost = cand[order[0]].copy(), float(out[order[0]])
+        el = cand[order[: c.elites]]
+        mean, std = el.mean(axis=0), np.maximum(el.std(axis=0), c.min_std)
+    return best
 
 
 def privileged_state(env: Any) -> Dict[str, Any]:
@@ -316,10 +476,15 @@ class MPCPolicy:
         # the 26 full-speed directions {-1, 0, 1}^3 \ 0, each held for the whole horizon: coarse escapes the
         # local search around the field's action and the last plan would not find
         dirs = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
-        self._directions = np.repeat(dirs[np.any(dirs != 0, axis=1)][:, None, :], c.blocks, axis=1)
-        self._costs = empty(c.samples + 3 + len(self._directions))
+        self._directions = np.ascontiguousarray(np.repeat(dirs[np.any(dirs != 0, axis=1)][:, None, :], c.blocks, axis=1))
 
     # ------------------------------------------------------------------ one decision
+    def _row_params(self, d: float, scale: float, margin: float) -> np.ndarray:
+        rp = self._rp.copy()
+        rp[_R_D], rp[_R_SCALE], rp[_R_MARGIN] = d, scale, margin
+        rp[_R_VBODY] = body_step_bound(self.arm, round(float(d), 9), round(float(scale), 9))  # the arm the rollouts use
+        return rp
+
     def plan(
         self,
         q: np.ndarray,
@@ -334,31 +499,32 @@ class MPCPolicy:
         warm: Optional[np.ndarray],
         rng: np.random.Generator,
     ) -> np.ndarray:
-        """The best block sequence (B, 3) for one arm (cross-entropy method, module docstring)."""
+        """The best block sequence (B, 3) for one arm (cross-entropy method, module docstring): ``q``
+        (3,) tendon lengths, ``goal`` (3,), ``opath`` (H, K, 3) the predicted sphere centres after each
+        step, ``radius``/``present`` (K,), the arm's ``d`` and length ``scale``, the clearance
+        ``margin`` (m), the field's action (3,), the last plan or None, and the arm's sampler.
+        :meth:`predict` searches all its rows in one compiled call instead (:func:`cem_search`)."""
         c = self.config
         B = c.blocks
-        rp = self._rp
-        rp[_R_D], rp[_R_SCALE], rp[_R_MARGIN] = d, scale, margin
-        rp[_R_VBODY] = body_step_bound(self.arm, round(float(d), 9), round(float(scale), 9))  # the arm the rollouts use
-        fixed = np.concatenate(
-            [np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])), self._directions]
+        best = empty((1, B, 3))
+        cem_search(
+            np.ascontiguousarray(q, dtype=np.float64)[None],
+            np.ascontiguousarray(goal, dtype=np.float64)[None],
+            np.ascontiguousarray(opath, dtype=np.float64)[None],
+            np.ascontiguousarray(radius, dtype=np.float64)[None],
+            np.ascontiguousarray(present, dtype=np.bool_)[None],
+            self._row_params(d, scale, margin)[None],
+            np.ascontiguousarray(field_action, dtype=np.float64)[None],
+            (np.zeros((B, 3)) if warm is None else np.ascontiguousarray(warm, dtype=np.float64))[None],
+            np.array([warm is not None]),
+            rng.standard_normal((1, c.iterations, c.samples, B, 3)),
+            self._directions,
+            c.elites,
+            float(c.init_std),
+            float(c.min_std),
+            best,
         )
-        mean = warm.copy() if warm is not None else np.broadcast_to(field_action, (B, 3)).copy()
-        std = np.full((B, 3), c.init_std)
-        best, best_cost = fixed[0], np.inf
-        costs = self._costs
-        for it in range(c.iterations):
-            cand = np.clip(mean + std * rng.standard_normal((c.samples, B, 3)), -1.0, 1.0)
-            if it == 0:
-                cand = np.concatenate([fixed, cand])
-            out = costs[: len(cand)]
-            rollout_costs(q, cand, goal, opath, radius, present, rp, out)
-            order = np.argsort(out, kind="stable")
-            if out[order[0]] < best_cost:
-                best, best_cost = cand[order[0]].copy(), float(out[order[0]])
-            el = cand[order[: c.elites]]
-            mean, std = el.mean(axis=0), np.maximum(el.std(axis=0), c.min_std)
-        return best
+        return best[0]
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
@@ -402,40 +568,53 @@ class MPCPolicy:
             dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm
         ).astype(np.float64)
         steps = (np.arange(1, H + 1) * dt)[:, None, None]
+        R, B, K = len(rows), c.blocks, self.max_obstacles
+        q_rows, opath_rows, rp_rows = empty((R, 3)), empty((R, H, K, 3)), empty((R, _N_R))
+        warm, has_warm = np.zeros((R, B, 3)), np.zeros(R, dtype=np.bool_)
+        normals = empty((R, c.iterations, c.samples, B, 3))
         for r, i in enumerate(rows):
             if starts[i] or self._rngs[i] is None:
                 self._plans[i] = None
                 self._rngs[i] = np.random.default_rng([c.seed, zlib.crc32(np.ascontiguousarray(o[i]).tobytes())])
-            present = dec["obstacle_present"][r]
-            radius = dec["obstacle_radius"][r].copy()
             if self.privileged:
                 st = privileged_state(self.envs[i])
                 q, d, scale = st["q_true"], st["tendon_distance_m"], st["length_scale"]
                 path = st["obstacle_path"]
                 ahead = np.minimum(st["step"] + np.arange(1, H + 1), len(path) - 1)
-                opath = np.ascontiguousarray(path[ahead].reshape(H, -1, 3)[:, : self.max_obstacles])
+                opath_rows[r] = path[ahead].reshape(H, -1, 3)[:, :K]
                 margin = c.margin_m
             else:
                 q, d, scale = dec["q_hat"][r], self.arm.tendon_distance_m, 1.0
-                opath = np.ascontiguousarray(dec["obstacle_pos"][r][None] + steps * dec["obstacle_vel"][r][None])
+                opath_rows[r] = dec["obstacle_pos"][r][None] + steps * dec["obstacle_vel"][r][None]
                 margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][r], d)
+            q_rows[r] = q
+            rp_rows[r] = self._row_params(d, scale, margin)
+            plan_i = self._plans[i]
+            if plan_i is not None:  # warm start: the last plan as it was (receding horizon; blocks stay H / B steps)
+                warm[r], has_warm[r] = plan_i, True
             rng_i = self._rngs[i]
             assert rng_i is not None  # drawn above at the episode's start
-            # warm start: the last plan as it was (receding horizon; its blocks stay H / B steps long)
-            best = self.plan(
-                np.ascontiguousarray(q, dtype=np.float64),
-                np.ascontiguousarray(dec["goal"][r]),
-                opath,
-                radius,
-                present,
-                d,
-                scale,
-                margin,
-                field[r],
-                self._plans[i],
-                rng_i,
-            )
-            self._plans[i] = best
-            self.searches += 1
-            acts[i] = best[0]
+            normals[r] = rng_i.standard_normal((c.iterations, c.samples, B, 3))  # the draws plan() makes, in its order
+        best = empty((R, B, 3))
+        cem_search(
+            q_rows,
+            np.ascontiguousarray(dec["goal"], dtype=np.float64),
+            opath_rows,
+            np.ascontiguousarray(dec["obstacle_radius"], dtype=np.float64),
+            np.ascontiguousarray(dec["obstacle_present"], dtype=np.bool_),
+            rp_rows,
+            field,
+            warm,
+            has_warm,
+            normals,
+            self._directions,
+            c.elites,
+            float(c.init_std),
+            float(c.min_std),
+            best,
+        )
+        for r, i in enumerate(rows):
+            self._plans[i] = best[r].copy()
+            acts[i] = best[r, 0]
+        self.searches += R
         return (acts[0] if single else acts), None

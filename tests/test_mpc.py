@@ -123,6 +123,61 @@ def test_the_compiled_rollout_cost_equals_a_numpy_implementation():
         np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-9)
 
 
+def _search_case(rng, K=3, H=80):
+    """A random search problem: a start, a goal, K spheres on straight paths near the body."""
+    q0 = rng.uniform(0.088, 0.112, 3)
+    goal = kinematics.position(rng.uniform(0.088, 0.112, 3), 1.0)
+    present = rng.uniform(size=K) < 0.7
+    present[0] = True
+    radius = rng.uniform(0.003, 0.008, K)
+    start = kinematics.position(q0, rng.uniform(0.3, 1.0, K)) + rng.normal(0, 0.02, (K, 3))
+    opath = np.ascontiguousarray(start[None] + np.arange(1, H + 1)[:, None, None] * 0.025 * rng.normal(0, 0.05, (1, K, 3)))
+    return q0, goal, opath, radius, present
+
+
+@pytest.mark.parametrize("cfg", [mpc.MPCConfig(), mpc.MPCConfig(horizon_steps=24, blocks=4, samples=20, elites=20, iterations=2)])
+def test_the_compiled_search_equals_the_numpy_reference_bit_for_bit(cfg):
+    """MPCPolicy.plan (one compiled call: candidates, pruned rollouts, stable sort, elite refits) against
+    mpc.reference_plan (the same search in numpy with every rollout costed in full), warm or cold, on the
+    nominal and on a mismatched arm, with the same sampler."""
+    rng = np.random.default_rng(7)
+    pol = mpc.MPCPolicy(cfg, ARM, max_obstacles=3)
+    for trial in range(40):
+        q0, goal, opath, radius, present = _search_case(rng, H=cfg.horizon_steps)
+        field = rng.uniform(-1, 1, 3).astype(np.float32).astype(np.float64)
+        warm = rng.uniform(-1, 1, (cfg.blocks, 3)) if trial % 2 else None
+        d, scale = (ARM.tendon_distance_m, 1.0) if trial % 3 else (0.9 * ARM.tendon_distance_m, 1.1)
+        args = (q0, goal, opath, radius, present, d, scale, rng.uniform(0.002, 0.01), field, warm)
+        got = pol.plan(*args, np.random.default_rng(trial))
+        want = mpc.reference_plan(pol, *args, np.random.default_rng(trial))
+        np.testing.assert_array_equal(got, want)
+
+
+def test_pruned_rollouts_keep_the_cheapest_costs_and_their_stable_order():
+    """rollout_costs(keep=E) stops a rollout once it cannot be among the E cheapest: those E, their costs
+    and their order (ties by index: duplicated sequences) are the full computation's; every stopped one
+    reports a lower bound above them."""
+    rng = np.random.default_rng(3)
+    cfg = mpc.MPCConfig()
+    pol = mpc.MPCPolicy(cfg, ARM, max_obstacles=3)
+    rp = pol._row_params(ARM.tendon_distance_m, 1.0, 0.004)
+    stopped = 0
+    for _ in range(20):
+        q0, goal, opath, radius, present = _search_case(rng)
+        blocks = np.clip(rng.normal(0, 0.6, (60, cfg.blocks, 3)), -1, 1)
+        blocks[40:50] = blocks[5:15]  # ties: the same sequence twice
+        full, pruned = np.empty(60), np.empty(60)
+        mpc.rollout_costs(q0, blocks, goal, opath, radius, present, rp, full)
+        mpc.rollout_costs(q0, blocks, goal, opath, radius, present, rp, pruned, 12)
+        a, b = np.argsort(full, kind="stable")[:12], np.argsort(pruned, kind="stable")[:12]
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(full[a], pruned[b])
+        rest = np.setdiff1d(np.arange(60), a)
+        assert np.all(pruned[rest] <= full[rest]) and np.all(pruned[rest] >= full[a].max())
+        stopped += int(np.sum(pruned[rest] < full[rest]))
+    assert stopped > 100  # the pruning does stop rollouts
+
+
 def test_the_margin_grows_with_the_tip_std_of_the_ekf_covariance():
     q, std = np.array([0.095, 0.105, 0.1]), np.array([0.002, 0.001, 0.003])
     eps = 1e-7
@@ -201,14 +256,15 @@ def test_between_replans_the_mpc_holds_its_first_action_and_an_episode_start_rep
     pol = mpc.MPCPolicy(dataclasses.replace(mpc.MPCConfig(), replan_every=3), ARM, k)
     every_step = mpc.MPCPolicy(dataclasses.replace(mpc.MPCConfig(), replan_every=1), ARM, k)
     planned = []
-    plan = pol.plan
-    monkeypatch.setattr(pol, "plan", lambda *a: planned.append(len(acts)) or plan(*a))
     acts, start = [], True
     for t in range(8):
         if t == 4:  # a new episode in the middle of a hold: its first action is planned afresh
             obs, _ = env.reset(seed=4)
             start = True
+        searches = pol.searches
         a = pol.predict(obs, episode_start=np.array([start]))[0]
+        if pol.searches > searches:
+            planned.append(t)
         if start:
             np.testing.assert_array_equal(a, every_step.predict(obs, episode_start=np.array([True]))[0])
         acts.append(a)
