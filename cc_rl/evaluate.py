@@ -825,17 +825,23 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
     return table
 
 
-def _run(args: argparse.Namespace, argv: List[str]) -> int:
+def check_args(args: argparse.Namespace) -> List[str]:
+    """The checks of evaluate.py's arguments that need no model (the sweep runs them before any
+    training): UserError naming the first bad one; returns the scenarios."""
     if args.episodes < 1 or args.episodes > 100_000:
         raise UserError(f"--episodes must be in [1, 100000], got {args.episodes}")
     if args.seed < 0:
         raise UserError(f"--seed must be >= 0, got {args.seed}")
     if args.n_envs < 1 or args.bootstrap < 1 or args.workers < 1 or args.poi_bootstrap < 0:
         raise UserError("--n-envs, --bootstrap and --workers must be >= 1, --poi-bootstrap >= 0")
+    return parse_scenarios(args.scenario)
+
+
+def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    scenarios = check_args(args)
     import torch as th
 
     th.set_num_threads(1)
-    scenarios = parse_scenarios(args.scenario)
     specs = parse_policies(args.policy)
     choose_inference(specs, args.inference)
     if args.reward_mode != "as-trained":  # success and collision do not depend on it; return and cost do

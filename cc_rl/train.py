@@ -96,6 +96,95 @@ def check_hyperparameter_names(algo: str, hp: Dict[str, Any]) -> Dict[str, Any]:
     return params
 
 
+#: Ranges of the SB3 hyperparameters that SB3 accepts out of range (or refuses deep inside training):
+#: name -> (kind, low, high, low included, high included); ``None``: unbounded. Checked by
+#: :func:`check_hyperparameter_values` before a run folder is written (and by the sweep before any run).
+HYPERPARAMETER_RANGES: Dict[str, tuple] = {
+    "learning_rate": ("number", 0.0, None, False, False),
+    "gamma": ("number", 0.0, 1.0, False, True),
+    "gae_lambda": ("number", 0.0, 1.0, True, True),
+    "clip_range": ("number", 0.0, None, False, False),
+    "vf_coef": ("number", 0.0, None, True, False),
+    "max_grad_norm": ("number", 0.0, None, False, False),
+    "tau": ("number", 0.0, 1.0, False, True),
+    "target_policy_noise": ("number", 0.0, None, True, False),
+    "target_noise_clip": ("number", 0.0, None, True, False),
+    "noise_std": ("number", 0.0, None, True, False),
+    "n_epochs": ("int", 1, None, True, False),
+    "n_steps": ("int", 1, None, True, False),
+    "batch_size": ("int", 1, None, True, False),
+    "buffer_size": ("int", 1, None, True, False),
+    "learning_starts": ("int", 0, None, True, False),
+    "policy_delay": ("int", 1, None, True, False),
+    "train_freq": ("int", 1, None, True, False),
+}
+
+
+def check_hyperparameter_values(algo: str, hp: Dict[str, Any]) -> None:
+    """UserError naming the first hyperparameter of ``hp`` outside :data:`HYPERPARAMETER_RANGES` (or
+    of the wrong kind: a bool, a string, a non-integral number where a count is meant); also
+    ``ent_coef`` (a number >= 0, or SAC's ``auto`` / ``auto_<init>``) and ``gradient_steps`` (an
+    integer >= 1, or -1: as many as env steps)."""
+    import math
+
+    for k, v in hp.items():
+        if k in HYPERPARAMETER_RANGES:
+            kind, lo, hi, lo_in, hi_in = HYPERPARAMETER_RANGES[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise UserError(f"hyperparameter {k} must be a finite {'integer' if kind == 'int' else 'number'}, got {v!r}")
+            if kind == "int" and v != int(v):
+                raise UserError(f"hyperparameter {k} must be an integer, got {v!r}")
+            below = v < lo or (v == lo and not lo_in)
+            above = hi is not None and (v > hi or (v == hi and not hi_in))
+            if below or above:
+                span = f"{'[' if lo_in else '('}{lo}, {hi if hi is not None else 'inf'}{']' if hi_in else ')'}"
+                raise UserError(f"hyperparameter {k} must be in {span}, got {v!r}")
+        elif k == "ent_coef":
+            ok = (isinstance(v, str) and (v == "auto" or v.startswith("auto_")) and algo in ("sac",)) or (
+                not isinstance(v, (bool, str)) and isinstance(v, (int, float)) and math.isfinite(v) and v >= 0
+            )
+            if not ok:
+                extra = " (or 'auto' / 'auto_<initial value>' for sac)" if algo == "sac" else ""
+                raise UserError(f"hyperparameter ent_coef must be a number >= 0{extra}, got {v!r}")
+        elif k == "gradient_steps":
+            if isinstance(v, bool) or not isinstance(v, int) or not (v >= 1 or v == -1):
+                raise UserError(f"hyperparameter gradient_steps must be an integer >= 1, or -1 (one per env step), got {v!r}")
+
+
+def check_device(device: Any) -> str:
+    """``device`` as torch reads it, refused in one line when torch cannot parse it or this machine
+    does not have it (before a run folder is written)."""
+    import torch as th
+
+    if device == "auto":  # SB3's choice: cuda when there is one
+        return device
+    try:
+        dev = th.device(device)
+    except (RuntimeError, TypeError, ValueError) as e:
+        raise UserError(f"--device {device!r} is not a torch device ({first_line(e)}); e.g. cpu, cuda, cuda:0, mps") from None
+    if dev.type == "cuda" and not th.cuda.is_available():
+        raise UserError(f"--device {device}: no CUDA device on this machine (torch {th.__version__}); use --device cpu")
+    if dev.type == "mps" and not th.backends.mps.is_available():
+        raise UserError(f"--device {device}: no MPS device on this machine; use --device cpu")
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise UserError(f"--device {device}: SB3 trains on cpu, cuda or mps, not {dev.type}")
+    return str(device)
+
+
+def check_env_config(env_id: str, scenario: str, env_kwargs: Dict[str, Any]) -> None:
+    """The env's own validation of ``env_kwargs`` on ``scenario`` (names, values, physical limits, the
+    base planner or policy base), without building an env: UserError naming the problem."""
+    from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
+
+    if "scenario" in env_kwargs:
+        raise UserError("give the scenario with --scenario, not in the env kwargs")
+    variant = TendonArmAvoidResidualEnv if env_id == ENV_RESIDUAL else TendonArmAvoidEnv
+    try:
+        build_sim(1, {"scenario": scenario}, env_kwargs, variant=variant)
+    except (ValueError, TypeError, KeyError, FileNotFoundError) as e:
+        raise UserError(f"env kwargs {env_kwargs}: {first_line(e)}") from None
+
+
 def env_id_for(residual: bool) -> str:
     """The registered env id of the residual or direct variant."""
     return ENV_RESIDUAL if residual else ENV_DIRECT
@@ -339,6 +428,9 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         hp.setdefault("env_kwargs", {}).update(over.pop("env_kwargs") or {})
     hp.update(over)
     check_hyperparameter_names(algo, hp)  # before any env or model is built (and before a sweep starts its runs)
+    check_hyperparameter_values(algo, hp)
+    if "policy_kwargs" in hp:
+        _policy_kwargs(hp["policy_kwargs"])  # parsed now for its errors; build_model parses it again
     env_kwargs = dict(hp.pop("env_kwargs", {}) or {})
     env_kwargs.update(parse_kv(args.env_kwargs, "--env-kwargs"))
     for flag, v in (("-n/--n-timesteps", args.n_timesteps), ("--n-envs", args.n_envs)):
@@ -370,6 +462,8 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         raise UserError(f"hyperparameter history (observations the agent sees, cc_rl.history) must be an int >= 1, got {history!r}")
     if history > 1 and hp.get("obs_ablation") is not None:
         raise UserError("history and obs_ablation cannot be combined")
+    check_env_config(env_id_for(args.residual), args.scenario, env_kwargs)
+    device = check_device(args.device)
     return {
         "algo": algo,
         "scenario": args.scenario,
@@ -386,7 +480,7 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
         "eval_episodes": int(args.eval_episodes),
         "save_freq": int(args.save_freq),
         "keep_checkpoints": int(args.keep_checkpoints),
-        "device": args.device,
+        "device": device,
         "num_threads": int(args.num_threads),
     }
 

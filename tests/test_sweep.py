@@ -347,6 +347,17 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
         ({"groups": [{"name": "x"}], "evaluation": {"scenarios": ["moon"]}}, "evaluation.scenarios must be a list of"),
         ({"groups": [{"name": "x"}], "evaluation": {"baselines": "tuned"}}, "evaluation.baselines must be a list of"),
         ({"groups": [{"name": "x", "eval_freq": 10**9}], "evaluation": {}}, "has no best_model.zip"),
+        # values train.py and evaluate.py refuse, found before any worker starts (not in every worker)
+        ({"groups": [{"name": "x", "env_kwargs": {"tip_noise_std": 0.1}}]}, "unknown config key(s) ['tip_noise_std']"),
+        ({"groups": [{"name": "x", "residual_scale": 0}]}, "residual_scale must be"),
+        ({"groups": [{"name": "x", "residual_scale": "big"}]}, "residual_scale must be"),
+        ({"groups": [{"name": "x", "hyperparams": {"learning_rate": "abc"}}]}, "learning_rate must be a finite number"),
+        ({"groups": [{"name": "x", "hyperparams": {"n_epochs": -5}}]}, "n_epochs must be in [1, inf)"),
+        ({"groups": [{"name": "x", "hyperparams": {"gamma": 5}}]}, "gamma must be in (0.0, 1.0]"),
+        ({"groups": [{"name": "x", "hyperparams": {"batch_size": 0}}]}, "batch_size must be in [1, inf)"),
+        ({"groups": [{"name": "x", "hyperparams": {"policy_kwargs": "dict(net_arch=["}}]}, "cannot parse policy_kwargs"),
+        ({"groups": [{"name": "x"}], "evaluation": {"args": ["--frobnicate"]}}, "unrecognized arguments: --frobnicate"),
+        ({"groups": [{"name": "x"}], "evaluation": {"args": ["--n-envs", "0"]}}, "--n-envs, --bootstrap and --workers must be >= 1"),
     ],
 )
 def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, change, message):

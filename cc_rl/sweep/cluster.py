@@ -249,7 +249,7 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
     policy_args = ["--policy", ",".join(map(str, ev["baselines"]))] if ev["baselines"] else []
     for m in models:
         policy_args += ["--policy", m]
-    return [
+    argv = [
         *policy_args,
         "--scenario",
         ",".join(map(str, ev["scenarios"])),
@@ -263,6 +263,23 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
         str(ev["cpus"]),
         *map(str, ev["args"]),
     ]
+    # evaluate.py's own parser and checks, now rather than after the training
+    import io
+
+    from cc_rl.evaluate import build_parser, check_args
+
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            parsed = build_parser().parse_args(argv)
+    except SystemExit:
+        msg = err.getvalue().strip().splitlines()
+        raise UserError(f"evaluation.args {ev['args']!r}: {msg[-1] if msg else 'evaluate.py refuses them'}") from None
+    try:
+        check_args(parsed)
+    except UserError as e:
+        raise UserError(f"evaluation: {e}") from None
+    return argv
 
 
 def run_evaluation(ray: Any, spec: Dict[str, Any], runs: List[Run], root: Path, manifest: Manifest, spec_path: Path) -> int:
