@@ -95,15 +95,19 @@ def prune(ckpt_dir: Path, keep: int) -> List[int]:
     return gone
 
 
-def set_aside(ckpt_dir: Path, steps: Sequence[int]) -> Path:
+def set_aside(ckpt_dir: Path, steps: Sequence[int], keep: int = 3) -> Path:
     """Move the checkpoint sets of ``steps`` (passed over by a resume) into ``ckpt_dir/skipped/``, so
-    that they neither count among the kept ones nor get picked by a later resume; returns the folder."""
+    that they neither count among the kept ones nor get picked by a later resume, and prune that
+    folder to its newest ``keep`` sets (``keep <= 0``: all; kills that repeat do not fill the disk);
+    returns the folder."""
     dest = Path(ckpt_dir) / "skipped"
     for n in steps:
         for f in (model_path(ckpt_dir, n), replay_buffer_path(ckpt_dir, n), vecnormalize_path(ckpt_dir, n)):
             if f.exists():
                 dest.mkdir(exist_ok=True)
                 os.replace(f, dest / f.name)
+    if dest.is_dir():
+        prune(dest, keep)
     return dest
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -11,6 +12,10 @@ from typing import Any, Callable, List, Optional, Sequence
 
 class UserError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
+
+
+#: errnos of a full, over-quota or read-only disk: one line from :func:`run_cli`, not a traceback
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
 
 
 def run_cli(
@@ -23,6 +28,16 @@ def run_cli(
         return run(args, list(sys.argv[1:] if argv is None else argv))
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if e.errno not in DISK_ERRNOS:
+            raise  # anything else is a bug to see whole
+        where = f"{e.filename}: " if e.filename else ""
+        print(
+            f"error: {where}{e.strerror or e} (files are written whole or not at all: what was complete before is kept; "
+            "free the space and rerun, or --resume a training run)",
+            file=sys.stderr,
+        )
         return 2
 
 
@@ -39,8 +54,12 @@ def write_atomic(path: Path, save: Callable[[str], Any]) -> Path:
     ``os.replace`` puts it in place. Returns ``path``."""
     path = Path(path)
     tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")
-    save(str(tmp))
-    os.replace(tmp, path)
+    try:
+        save(str(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a partial file (a full disk, an interrupt) is not left behind
+        raise
     return path
 
 

@@ -695,8 +695,8 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         if args.resume:
             from cc_rl.checkpoints import clean_stale, load_newest, report_skipped, set_aside
 
-            for f in clean_stale(ckpt_dir):
-                print(f"removed {f.name} (a checkpoint write that did not finish)", file=sys.stderr)
+            for f in clean_stale(ckpt_dir) + clean_stale(run_dir):  # (the run folder's: best model, evaluations)
+                print(f"removed {f.name} (a write that did not finish)", file=sys.stderr)
             try:
                 model, vec, steps, skipped = load_newest(
                     algo_cls, ckpt_dir, vec, off_policy=cfg["algo"] in OFF_POLICY, device=cfg["device"], tensorboard_log=str(tb_dir)
@@ -706,7 +706,8 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
             report_skipped(skipped)
             if skipped:  # out of the way: they must neither count among the kept sets nor be picked later
                 newer = [n for n, _ in checkpoints(ckpt_dir) if n > steps]
-                print(f"moved the {len(newer)} checkpoint(s) passed over to {set_aside(ckpt_dir, newer)}", file=sys.stderr)
+                moved = set_aside(ckpt_dir, newer, cfg["keep_checkpoints"])
+                print(f"moved the {len(newer)} checkpoint(s) passed over to {moved}", file=sys.stderr)
             newest = "the newest complete checkpoint" + (f", {len(skipped)} newer one(s) skipped" if skipped else "")
             print(f"resuming {run_dir} from {model_path(ckpt_dir, steps).name} ({newest}; num_timesteps={steps})")
         else:
