@@ -369,7 +369,7 @@ def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, chang
     assert not root.exists()
 
 
-def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys):
+def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys, monkeypatch):
     root = tmp_path / "root"
     spec = write_spec(tmp_path / "ok.yaml", root, groups=[{"name": "x"}])
     assert sweep_main([str(spec), "--address", f"127.0.0.2:{_free_port()}"]) == 2
@@ -377,6 +377,9 @@ def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys):
     assert "no Ray cluster answers at 127.0.0.2:" in err and len(err.splitlines()) == 1
     assert sweep_main([str(spec), "--address", "nowhere"]) == 2
     assert "neither 'auto' nor HOST:PORT" in capsys.readouterr().err
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert sweep_main([str(spec), "--address", "auto"]) == 2  # no cluster runs on this machine
+    assert "cannot join the Ray cluster at --address auto" in capsys.readouterr().err
     assert not root.exists()  # the address is checked before any folder is made
 
 

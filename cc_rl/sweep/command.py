@@ -58,9 +58,9 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     from cc_rl.cli import check_writable
 
     check_address(args.address, args.num_cpus)  # before any folder is made
-    check_writable(root)
-    ray = connect(args.address, args.num_cpus)
+    ray = connect(args.address, args.num_cpus)  # so is joining the cluster (--address auto finds none: no folder)
     try:
+        check_writable(root)
         check_cpus(ray, max(r.keys["cpus"] for r in runs))
         manifest = Manifest(root, spec_path)
         t0 = time.time()
