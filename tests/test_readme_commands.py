@@ -1,6 +1,7 @@
 """Every cc_rl command the READMEs show is one its parser accepts, as written.
 
-The commands are read from the code blocks and the inline code of README.md and baselines/README.md
+The commands are read from the code blocks and the inline code of README.md, baselines/README.md and
+docs/results.md
 (``python ...``, ``.venv/bin/python ...``): each is handed to the argument parser of the module it
 names, in this process, and stopped right after parsing (nothing trains or writes). Commands that are
 cheap to run whole (``--dry-run``, ``--help``) run whole, in a subprocess. A flag renamed, a required
@@ -21,7 +22,7 @@ from typing import Iterator, List, Tuple
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-READMES = [ROOT / "README.md", ROOT / "baselines" / "README.md"]
+READMES = [ROOT / "README.md", ROOT / "baselines" / "README.md", ROOT / "docs" / "results.md"]
 SCRIPTS = {"train.py": "cc_rl.train", "evaluate.py": "cc_rl.evaluate"}
 
 
