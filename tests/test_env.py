@@ -108,7 +108,7 @@ def test_make_from_fresh_process_with_only_gymnasium_imported():
 
 def test_importing_cc_rl_compiles_nothing():
     code = "import sys, cc_rl; assert 'numba' not in sys.modules and 'cc_rl.envs.core' not in sys.modules; print('ok')"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
 
 

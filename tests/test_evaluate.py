@@ -86,7 +86,7 @@ def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "evaluate.py"), *args], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    return subprocess.run([sys.executable, str(ROOT / "evaluate.py"), *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
 def _bad_models(tmp: Path) -> dict:

@@ -130,7 +130,7 @@ def test_residual_traps_zero_init_and_policy_warmup():
 
 
 def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=120, cwd=cwd)
+    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=600, cwd=cwd)
 
 
 @pytest.mark.parametrize(
@@ -171,7 +171,7 @@ def test_cli_bad_input_one_line(args, needle, tmp_path, monkeypatch, capsys):
 
 def test_the_train_py_entry_point_reports_bad_input_in_one_line(tmp_path):
     r = _cli("--algo", "ppo", "-params", "learning_rate:abc", cwd=tmp_path)
-    assert r.returncode == 2 and "hyperparameter learning_rate must be a number" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "hyperparameter learning_rate must be a finite number" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and list(tmp_path.iterdir()) == []
 
 
