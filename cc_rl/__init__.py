@@ -17,8 +17,6 @@ to its own sync/async vectorisation.
 
 from __future__ import annotations
 
-import os as _os
-
 __version__ = "1.0.0"
 
 #: The registered ids, defined here once: the direct task and its residual variant.
@@ -39,14 +37,13 @@ VECTOR_ENTRY_POINTS = {
 def _register() -> None:
     from gymnasium.envs.registration import register, registry
 
-    has_vector = _os.path.isfile(_os.path.join(_os.path.dirname(__file__), "envs", "vector.py"))
     for env_id, entry in ENTRY_POINTS.items():
         if env_id in registry:
             continue
         register(
             id=env_id,
             entry_point=entry,
-            vector_entry_point=VECTOR_ENTRY_POINTS[env_id] if has_vector else None,
+            vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
             max_episode_steps=None,  # the env truncates itself (task.max_episode_steps)
         )
 

@@ -1,7 +1,7 @@
 """Reference policies of the cc_rl benchmark with the Stable-Baselines3 ``predict`` interface.
 
 Every policy maps an observation (``(obs_dim,)`` or a batch ``(n, obs_dim)``, layout
-:func:`cc_rl.envs.core.obs_layout`, decoded by :func:`cc_rl.envs.core.decode_observation`) to actions in
+:func:`cc_rl.envs.layout.obs_layout`, decoded by :func:`cc_rl.envs.layout.decode_observation`) to actions in
 ``[-1, 1]^3`` = planner tendon speeds (m/s) divided by ``ArmConfig.max_tendon_speed_m_s``. Use them on
 the DIRECT env ``cc_rl/TendonArmAvoid-v1`` (on the residual env their output would be a residual on top of the planner).
 

@@ -285,15 +285,6 @@ class BatchSim:
         """Residual variant: the planner's action (in [-1, 1]) for the next step, from the current obs."""
         return self._pending_base
 
-    def true_body_points(self, i: int, n: int | None = None) -> np.ndarray:
-        """TRUE backbone points (n, 3) of arm ``i`` (m), for rendering; hidden truth."""
-        from cc_rl import kinematics
-
-        n = self.n_body_points if n is None else n
-        xi = np.linspace(0.0, 1.0, n)
-        q = self._es[i, E_TRUES] * self._st[i, S_Q : S_Q + 3]
-        return kinematics.position(q[None, :], xi, self._es[i, E_TRUED])
-
     # ------------------------------------------------------------------ episodes
     def load_episode(self, i: int, spec: Any) -> None:
         """Write arm ``i``'s episode from an ``EpisodeSpec`` and compute its first observation (and,
