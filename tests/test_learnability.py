@@ -97,3 +97,28 @@ def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg):
     out = _cli("--root", str(tmp_path), *args, timeout=60)
     assert out.returncode == 2 and msg in out.stderr and "Traceback" not in out.stderr
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("algo, history", [("ppo", 4), ("ppo-lstm", 1)])
+def test_memory_runs_are_tested_as_they_were_trained(tmp_path, algo, history):
+    """A run trained with history:K sees its last K observations at test time too (before, its
+    best model was refused for its observation shape), and a recurrent run carries its state."""
+    import gymnasium as gym
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import PPO
+
+    import cc_rl
+    from cc_rl.history import ObservationHistory
+
+    env = gym.make(cc_rl.RESIDUAL_ENV_ID, scenario="random")
+    if history > 1:
+        env = ObservationHistory(env, history)
+    cls, policy = (PPO, "MlpPolicy") if algo == "ppo" else (RecurrentPPO, "MlpLstmPolicy")
+    model = cls(policy, env, n_steps=16, batch_size=16, seed=0, device="cpu")
+    run_dir = tmp_path / algo / "random_residual_seed0"
+    run_dir.mkdir(parents=True)
+    model.save(run_dir / "best_model.zip")
+    (run_dir / "config.json").write_text(json.dumps({"history": history, "hyperparams": {}}))
+    args = L.build_parser().parse_args(["--algo", algo, "--seeds", "0", "--episodes", "3"])
+    report = L.evaluate_all(args, [L.Run(0, run_dir, tmp_path / "log")])
+    assert report["agents"]["seed0_best"]["episodes"] == 3 and report["base"]["episodes"] == 3
