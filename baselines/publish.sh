@@ -14,7 +14,10 @@
 #  4. DAgger students of the MPCs (cc_rl.dagger) -> baselines/models-dagger/, and their evaluation on
 #     the test seeds of random, paper-body and transient -> baselines/comparison/dagger/;
 #  5. residual PPO on the MPC and on a DAgger student -> baselines/comparison/residual/;
-#  6. the time per decision (baselines/decision_time.json) and the safety-compute front.
+#  6. the time per decision (baselines/decision_time.json) and the safety-compute front;
+#  7. memory: residual PPO with 4 observations of history and recurrent PPO (LSTM) on `tuned`, and the
+#     DAgger ablations of the mpc student (4 observations of history; a 512x512x512 network with 30
+#     epochs) -> baselines/comparison/memory/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -145,3 +148,23 @@ R=runs/residual-mpc/residual-ppo-mpc/ppo
 #    safety-compute front (collision rate against time per decision)
 "$PY" -m cc_rl.bench --decisions-only --json baselines/decision_time.json
 "$PY" -m cc_rl.stats baselines/results/aggregate.json --decision-times baselines/decision_time.json --front baselines/safety_compute.png
+
+# 7. memory for RL alone (residual PPO on `tuned`, the v1 learnability recipe: 3M steps, 500 test
+#    episodes) with the last 4 observations (2 seeds) and recurrent PPO (1 seed x 1M: RecurrentPPO
+#    trains at ~200 env steps/s here), and the mpc student's ablations (history 4; a bigger network)
+"$PY" -m cc_rl.learnability --root runs/memory --name residual-ppo-history4-tuned --algo ppo -params history:4 \
+    --steps 3000000 --seeds 0 1 --episodes 500
+"$PY" -m cc_rl.learnability --root runs/memory --name residual-ppo-lstm-tuned --algo ppo-lstm --steps 1000000 --seeds 0 \
+    --parallel 1 --episodes 500
+mkdir -p baselines/comparison/memory
+for n in residual-ppo-history4-tuned residual-ppo-lstm-tuned; do
+  cp "runs/memory/$n/report.json" "baselines/comparison/memory/$n.json"
+done
+"$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc --history 4
+"$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-big --net-arch 512 512 512 --epochs 30
+ship runs/dagger-mpc/dagger/random_direct_history4_seed0 baselines/models-dagger/dagger-mpc-history4_random_seed0
+ship runs/dagger-mpc-big/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-512x3_random_seed0
+"$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
+    --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,history 4,random,s0]=$M/dagger-mpc-history4_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,512x3,random,s0]=$M/dagger-mpc-512x3_random_seed0/model.zip"
