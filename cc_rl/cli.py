@@ -110,6 +110,19 @@ class FileLock:
         self._fh.close()  # closing releases the flock
 
 
+def exchange_paths(a: Path, b: Path) -> bool:
+    """Swap two existing paths in one atomic step (Linux ``renameat2(RENAME_EXCHANGE)``); False, with
+    nothing changed, where the system or file system has no such call."""
+    import ctypes
+
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(str(a)), at_fdcwd, os.fsencode(str(b)), rename_exchange) == 0
+
+
 class StagedOutput:
     """A results folder written whole or not at all.
 
@@ -194,11 +207,16 @@ class StagedOutput:
         import shutil
 
         (self.stage / self.MARKER).unlink()
-        old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
-        if self.out.exists():
-            os.rename(self.out, old)
-        os.rename(self.stage, self.out)
-        if old.exists():
-            shutil.rmtree(old)
+        if self.out.exists() and exchange_paths(self.stage, self.out):
+            # one atomic swap: ``out`` is never missing; the staging name now holds the old results
+            # (a kill before they are removed leaves them there, and the next run removes them)
+            shutil.rmtree(self.stage)
+        else:  # no atomic exchange here: two renames, undone by the next run if a kill falls between
+            old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
+            if self.out.exists():
+                os.rename(self.out, old)
+            os.rename(self.stage, self.out)
+            if old.exists():
+                shutil.rmtree(old)
         self._unlock_output()
         return self.out
