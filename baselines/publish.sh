@@ -161,7 +161,7 @@ for n in residual-ppo-history4-tuned residual-ppo-lstm-tuned; do
   cp "runs/memory/$n/report.json" "baselines/comparison/memory/$n.json"
 done
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc --history 4
-"$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-big --net-arch 512 512 512 --epochs 30
+"$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-big --net-arch 512 512 512 --epochs 30  # (stopped after 8 iterations)
 ship runs/dagger-mpc/dagger/random_direct_history4_seed0 baselines/models-dagger/dagger-mpc-history4_random_seed0
 ship runs/dagger-mpc-big/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-512x3_random_seed0
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
