@@ -284,7 +284,7 @@ def cem_search(q, goal, opath, radius, present, rows_rp, field, warm, has_warm, 
     fixed full-speed candidates.
 
     The arithmetic is numpy's, step for step, so a search gives the same plan as the numpy loop it
-    replaces (tests/test_mpc.py holds that loop): the candidates ``clip(mean + std z)``; the fixed ones
+    replaces (:func:`reference_plan`, tested bit for bit): the candidates ``clip(mean + std z)``; the fixed ones
     first in iteration 0 (the field's action held, standing still, the last plan, the directions); a
     stable sort of the costs; the elites' mean and std summed in row order and divided by their count,
     as ``ndarray.mean``/``std`` over the first axis do."""
@@ -297,7 +297,6 @@ def cem_search(q, goal, opath, radius, present, rows_rp, field, warm, has_warm, 
     std = empty((B, 3))
     acc = empty((B, 3))
     for r in range(R):
-        nf = 0
         for b in range(B):
             for j in range(3):
                 cand[0, b, j] = field[r, j]

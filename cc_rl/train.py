@@ -173,7 +173,8 @@ def check_device(device: Any) -> str:
 
 def check_env_config(env_id: str, scenario: str, env_kwargs: Dict[str, Any]) -> None:
     """The env's own validation of ``env_kwargs`` on ``scenario`` (names, values, physical limits, the
-    base planner or policy base), without building an env: UserError naming the problem."""
+    base planner or policy base): the one-arm simulation the env would build, without an env or an
+    episode; UserError naming the problem."""
     from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, build_sim
 
     if "scenario" in env_kwargs:
