@@ -485,8 +485,7 @@ def bench_teacher_labels(n_labels: int, batch: int = 16, scenario: str = "random
     import gymnasium as gym
 
     from cc_rl.envs.core import decode_observation
-    from cc_rl.mpc import reference_plan, tip_position_std
-    from cc_rl.planner import normalized_action
+    from cc_rl.mpc import reference_plan
     from cc_rl.policies import make_policy
 
     envs = [gym.make(ENV_ID, scenario=scenario) for _ in range(batch)]
@@ -509,17 +508,13 @@ def bench_teacher_labels(n_labels: int, batch: int = 16, scenario: str = "random
             obs[i] = o
     batch_us = 1e6 * (time.process_time() - c0) / (steps * batch)
 
-    arm, c = pol.arm, pol.config
-    dec = decode_observation(first, arm, pol.max_obstacles, False)
-    field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], pol._field_planner, arm)
-    ahead = (np.arange(1, c.horizon_steps + 1) * arm.dt_s)[:, None, None]  # s after each step of the horizon
+    dec = decode_observation(first, pol.arm, pol.max_obstacles, False)
+    field = pol.field_actions(dec)
     t_fast = t_ref = 0.0
     for r in range(batch):
-        q = dec["q_hat"][r]
-        opath = np.ascontiguousarray(dec["obstacle_pos"][r][None] + ahead * dec["obstacle_vel"][r][None])
-        margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][r], arm.tendon_distance_m)
-        args = (q, dec["goal"][r], opath, dec["obstacle_radius"][r], dec["obstacle_present"][r], arm.tendon_distance_m, 1.0, margin)
-        f = field[r].astype(np.float64)
+        q, d, scale, opath, margin = pol.estimated_inputs(dec, r)  # as predict plans on row r
+        args = (q, dec["goal"][r], opath, dec["obstacle_radius"][r], dec["obstacle_present"][r], d, scale, margin)
+        f = field[r]
         c0 = time.process_time()
         got = pol.plan(*args, f, None, np.random.default_rng(r))
         c1 = time.process_time()

@@ -449,6 +449,7 @@ class MPCPolicy:
                 raise ValueError("policy 'mpc-oracle' is privileged and needs the envs it controls")
         self.obs_dim = observation_size(max_obstacles, residual)
         self._field_planner = base_planner_config(config.base_planner)  # the potential field whose action is always a candidate
+        self._ahead_s = (np.arange(1, config.horizon_steps + 1) * arm.dt_s)[:, None, None]  # s after each step of the horizon
         self._plans: List[Optional[np.ndarray]] = []
         self._rngs: List[Optional[np.random.Generator]] = []
         self._held = np.zeros(0, dtype=np.int64)  # per row: steps the current plan's first action has been applied
@@ -478,6 +479,22 @@ class MPCPolicy:
         self._directions = np.ascontiguousarray(np.repeat(dirs[np.any(dirs != 0, axis=1)][:, None, :], c.blocks, axis=1))
 
     # ------------------------------------------------------------------ one decision
+    def field_actions(self, dec: Dict[str, np.ndarray]) -> np.ndarray:
+        """The potential field's actions (R, 3) float64 on the decoded observations ``dec``
+        (:func:`cc_rl.envs.layout.decode_observation`): one fixed candidate of every search (as
+        :class:`cc_rl.policies.PlannerPolicy` on the same rows)."""
+        return normalized_action(
+            dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm
+        ).astype(np.float64)
+
+    def estimated_inputs(self, dec: Dict[str, np.ndarray], r: int) -> Tuple[np.ndarray, float, float, np.ndarray, float]:
+        """What the non-privileged search of row ``r`` of ``dec`` plans on: ``(q, d, scale, opath,
+        margin)``, the EKF estimate on the nominal arm, the tracked spheres at constant velocity over
+        the horizon (H, K, 3), and ``margin_m + sigma_gain * sigma_tip`` (module docstring)."""
+        c, q, d = self.config, dec["q_hat"][r], self.arm.tendon_distance_m
+        opath = dec["obstacle_pos"][r][None] + self._ahead_s * dec["obstacle_vel"][r][None]
+        return q, d, 1.0, opath, c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][r], d)
+
     def _row_params(self, d: float, scale: float, margin: float) -> np.ndarray:
         rp = self._rp.copy()
         rp[_R_D], rp[_R_SCALE], rp[_R_MARGIN] = d, scale, margin
@@ -547,7 +564,7 @@ class MPCPolicy:
             self._warned_no_starts = True
         if self.privileged and n > len(self.envs):
             raise ValueError(f"mpc-oracle got {n} observations but controls {len(self.envs)} env(s)")
-        H, dt, c = self.config.horizon_steps, self.arm.dt_s, self.config
+        H, c = self.config.horizon_steps, self.config
         acts = np.empty((n, 3), dtype=np.float32)
         # a row replans at its episode's start and every replan_every steps; in between it holds the
         # first action of its plan (the plan's first block lasts H / blocks >= replan_every steps)
@@ -562,11 +579,7 @@ class MPCPolicy:
             return (acts[0] if single else acts), None
         held[rows] = 1
         dec = decode_observation(o[rows], self.arm, self.max_obstacles, self.residual)
-        # the field's action on the same decoded estimate (cc_rl.policies.PlannerPolicy on these rows)
-        field = normalized_action(
-            dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm
-        ).astype(np.float64)
-        steps = (np.arange(1, H + 1) * dt)[:, None, None]
+        field = self.field_actions(dec)
         R, B, K = len(rows), c.blocks, self.max_obstacles
         q_rows, opath_rows, rp_rows = empty((R, 3)), empty((R, H, K, 3)), empty((R, _N_R))
         warm, has_warm = np.zeros((R, B, 3)), np.zeros(R, dtype=np.bool_)
@@ -583,9 +596,7 @@ class MPCPolicy:
                 opath_rows[r] = path[ahead].reshape(H, -1, 3)[:, :K]
                 margin = c.margin_m
             else:
-                q, d, scale = dec["q_hat"][r], self.arm.tendon_distance_m, 1.0
-                opath_rows[r] = dec["obstacle_pos"][r][None] + steps * dec["obstacle_vel"][r][None]
-                margin = c.margin_m + c.sigma_gain * tip_position_std(q, dec["q_std"][r], d)
+                q, d, scale, opath_rows[r], margin = self.estimated_inputs(dec, r)
             q_rows[r] = q
             rp_rows[r] = self._row_params(d, scale, margin)
             plan_i = self._plans[i]
