@@ -510,15 +510,22 @@ def bench_teacher_labels(n_labels: int, batch: int = 16, scenario: str = "random
 
     dec = decode_observation(first, pol.arm, pol.max_obstacles, False)
     field = pol.field_actions(dec)
+
+    Search = Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float, float, np.ndarray]
+
+    def search(i: int) -> Search:  # row i's search, as predict plans it, the field's action last
+        q, d, scale, opath, margin = pol.estimated_inputs(dec, i)
+        return q, dec["goal"][i], opath, dec["obstacle_radius"][i], dec["obstacle_present"][i], d, scale, margin, field[i]
+
+    pol.plan(*search(0), None, np.random.default_rng(0))  # both compiled (or loaded from the cache) before timing
+    reference_plan(pol, *search(0), None, np.random.default_rng(0))
     t_fast = t_ref = 0.0
     for r in range(batch):
-        q, d, scale, opath, margin = pol.estimated_inputs(dec, r)  # as predict plans on row r
-        args = (q, dec["goal"][r], opath, dec["obstacle_radius"][r], dec["obstacle_present"][r], d, scale, margin)
-        f = field[r]
+        args = search(r)
         c0 = time.process_time()
-        got = pol.plan(*args, f, None, np.random.default_rng(r))
+        got = pol.plan(*args, None, np.random.default_rng(r))
         c1 = time.process_time()
-        want = reference_plan(pol, *args, f, None, np.random.default_rng(r))
+        want = reference_plan(pol, *args, None, np.random.default_rng(r))
         t_fast, t_ref = t_fast + c1 - c0, t_ref + time.process_time() - c1
         if not np.array_equal(got, want):
             raise AssertionError("the compiled MPC search differs from its numpy reference (cc_rl.mpc.reference_plan)")
