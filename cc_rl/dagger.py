@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import inspect
 import json
 import sys
 import time
@@ -60,9 +61,12 @@ class DAggerConfig:
     net_arch: Tuple[int, ...] = (256, 256)
     validation_episodes: int = 50
     history: int = 1  #: the student sees the last ``history`` observations (cc_rl.history); the teacher the newest
+    recurrent: bool = False  #: an LSTM student (sb3-contrib's ``MlpLstmPolicy``), fitted on whole episodes
+    lstm_hidden_size: int = 128  #: units of the recurrent student's LSTM
+    sequences: int = 16  #: episodes per gradient step of the recurrent student (``batch_size`` is the MLP's)
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "episodes", "n_envs", "epochs", "batch_size", "history"):
+        for name in ("iterations", "episodes", "n_envs", "epochs", "batch_size", "history", "lstm_hidden_size", "sequences"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
@@ -74,6 +78,8 @@ class DAggerConfig:
             raise ValueError(f"learning_rate must be a finite number > 0, got {self.learning_rate!r}")
         if not self.net_arch or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in self.net_arch):
             raise ValueError(f"net_arch must be layer widths >= 1, got {self.net_arch!r}")
+        if not isinstance(self.recurrent, bool):
+            raise ValueError(f"recurrent must be a bool, got {self.recurrent!r}")
         if isinstance(self.validation_episodes, bool) or not isinstance(self.validation_episodes, int) or self.validation_episodes < 0:
             raise ValueError(f"validation_episodes must be an int >= 0, got {self.validation_episodes!r}")
 
@@ -120,16 +126,20 @@ class NewestObservation:
 
 def collect(
     envs: Sequence[Any], student: Any, teacher: Any, seeds: Sequence[int], beta: float, rng: np.random.Generator
-) -> Tuple[np.ndarray, np.ndarray, Dict[str, float]]:
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray, Dict[str, float]]:
     """Roll out the mixture of ``teacher`` (probability ``beta``) and ``student`` from each reset seed;
     returns the visited observations (n, obs_dim) float32, the teacher's labels there (n, 3) float32,
-    and counts (labels, teacher steps, the teacher's seconds of CPU)."""
+    the index into ``seeds`` of each label's episode (n,) int64 (each episode's labels in time order),
+    and counts (labels, teacher steps, the teacher's seconds of CPU). A recurrent student (SB3's
+    ``predict`` returning a state) carries its state through the episode on the states it visits."""
     from cc_rl.rollout import takes_episode_start
 
     t_kw = takes_episode_start(teacher)
     s_kw = takes_episode_start(student)
+    s_state_kw = s_kw and "state" in inspect.signature(student.predict).parameters
     obs_out: List[np.ndarray] = []
     lab_out: List[np.ndarray] = []
+    ep_out: List[int] = []
     teacher_cpu, teacher_steps = 0.0, 0
     nb = len(envs)
     for start in range(0, len(seeds), nb):
@@ -138,17 +148,20 @@ def collect(
         obs = np.stack([np.asarray(envs[i].reset(seed=int(chunk[i]))[0]) for i in range(m)])
         done = np.zeros(m, dtype=bool)
         starts = np.ones(m, dtype=bool)
+        s_state: Any = None
         while not done.all():
             c0 = time.process_time()
             labels, _ = teacher.predict(obs, deterministic=True, **({"episode_start": starts} if t_kw else {}))
             teacher_cpu += time.process_time() - c0
-            acts, _ = student.predict(obs, deterministic=True, **({"episode_start": starts} if s_kw else {}))
+            kw = {"episode_start": starts, **({"state": s_state} if s_state_kw else {})} if s_kw else {}
+            acts, s_state = student.predict(obs, deterministic=True, **kw)
             labels, acts = np.asarray(labels, dtype=np.float32).reshape(m, -1), np.asarray(acts, dtype=np.float32).reshape(m, -1)
             use_teacher = rng.random(m) < beta
             starts = np.zeros(m, dtype=bool)
             for i in np.flatnonzero(~done).tolist():
                 obs_out.append(obs[i].astype(np.float32))
                 lab_out.append(labels[i])
+                ep_out.append(start + i)
                 teacher_steps += int(use_teacher[i])
                 o, _, term, trunc, _ = envs[i].step(labels[i] if use_teacher[i] else acts[i])
                 obs[i] = o
@@ -156,7 +169,12 @@ def collect(
                     done[i] = True
     n = len(obs_out)
     stats = {"labels": float(n), "teacher_steps": float(teacher_steps), "teacher_cpu_s": teacher_cpu}
-    return np.array(obs_out, dtype=np.float32).reshape(n, -1), np.array(lab_out, dtype=np.float32).reshape(n, -1), stats
+    return (
+        np.array(obs_out, dtype=np.float32).reshape(n, -1),
+        np.array(lab_out, dtype=np.float32).reshape(n, -1),
+        np.array(ep_out, dtype=np.int64),
+        stats,
+    )
 
 
 def student_mean(policy: Any, obs: Any) -> Any:
@@ -190,6 +208,65 @@ def fit(policy: Any, obs: np.ndarray, labels: np.ndarray, epochs: int, batch_siz
     return last
 
 
+def recurrent_student_means(policy: Any, obs: Any) -> Any:
+    """The mean actions (torch, before SB3's clip) of a recurrent SB3 policy (sb3-contrib's
+    ``RecurrentActorCriticPolicy``) along whole episodes: ``obs`` (T, B, obs_dim) -> (T, B, 3), the LSTM
+    starting from zeros at ``t = 0`` as SB3's ``predict`` does at an episode start."""
+    from stable_baselines3.common.policies import BaseModel
+
+    T, B = obs.shape[:2]
+    features = BaseModel.extract_features(policy, obs.reshape(T * B, -1), policy.pi_features_extractor)
+    latent, _ = policy.lstm_actor(features.reshape(T, B, -1))
+    return policy.action_net(policy.mlp_extractor.forward_actor(latent.reshape(T * B, -1))).reshape(T, B, -1)
+
+
+def episode_rows(episode: np.ndarray) -> List[np.ndarray]:
+    """The rows of each episode of a data set, in the data set's order (labels of the envs stepped in
+    lockstep interleave; within an episode they are in time order): one index array per episode id."""
+    order = np.argsort(episode, kind="stable")
+    cut = np.flatnonzero(np.diff(episode[order])) + 1
+    return [r for r in np.split(order, cut) if len(r)]
+
+
+def fit_sequences(
+    policy: Any, obs: np.ndarray, labels: np.ndarray, episode: np.ndarray, epochs: int, sequences: int, lr: float, rng: np.random.Generator
+) -> float:
+    """:func:`fit` for a recurrent student: the mean-squared error of its mean action along whole
+    episodes (backpropagation through the episode; ``sequences`` episodes, zero-padded, per step of
+    Adam, the padding masked out); returns the last epoch's mean loss per label."""
+    import torch as th
+
+    opt = th.optim.Adam(policy.parameters(), lr=lr)
+    if len(episode) and episode.min() < 0:
+        raise ValueError("a recurrent student needs the episode of every label (a data set from before the episode ids)")
+    eps = episode_rows(episode)
+    x, y = th.as_tensor(obs), th.as_tensor(labels)
+    last = float("nan")
+    policy.set_training_mode(True)
+    for _ in range(epochs):
+        total, count = 0.0, 0
+        order = rng.permutation(len(eps))
+        for b in range(0, len(eps), sequences):
+            batch = [eps[j] for j in order[b : b + sequences]]
+            T = max(len(r) for r in batch)
+            xb = th.zeros((T, len(batch), x.shape[1]))
+            yb = th.zeros((T, len(batch), y.shape[1]))
+            mask = th.zeros((T, len(batch), 1))
+            for j, rows in enumerate(batch):
+                n, idx = len(rows), th.as_tensor(rows)
+                xb[:n, j], yb[:n, j], mask[:n, j] = x[idx], y[idx], 1.0
+            n_lab = float(mask.sum())
+            loss = (((recurrent_student_means(policy, xb) - yb) ** 2) * mask).sum() / (n_lab * y.shape[1])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * n_lab
+            count += int(n_lab)
+        last = total / max(count, 1)
+    policy.set_training_mode(False)
+    return last
+
+
 def validate(envs: Sequence[Any], student: Any, seeds: Sequence[int]) -> Dict[str, float]:
     """The student on the validation seeds: success and collision rates, mean return."""
     from cc_rl.rollout import run_episodes
@@ -213,18 +290,19 @@ def score(summary: Dict[str, float]) -> Tuple[float, float]:
 
 
 def run_dir_for(log_folder: str | Path, cfg: DAggerConfig) -> Path:
-    return Path(log_folder) / "dagger" / f"{cfg.scenario}_direct{f'_history{cfg.history}' if cfg.history > 1 else ''}_seed{cfg.seed}"
+    tag = (f"_history{cfg.history}" if cfg.history > 1 else "") + ("_lstm" if cfg.recurrent else "")
+    return Path(log_folder) / "dagger" / f"{cfg.scenario}_direct{tag}_seed{cfg.seed}"
 
 
-def _savez(path: str, obs: np.ndarray, labels: np.ndarray) -> None:
+def _savez(path: str, obs: np.ndarray, labels: np.ndarray, episode: np.ndarray) -> None:
     with open(path, "wb") as f:  # (a file object: np.savez would append .npz to the temporary name)
-        np.savez(f, obs=obs, labels=labels)
+        np.savez(f, obs=obs, labels=labels, episode=episode)
 
 
 def _config_json(cfg: DAggerConfig, argv: Sequence[str], obs_shape: Sequence[int]) -> Dict[str, Any]:
     """train.py's config.json schema (what evaluate.py and the sweep read), with the DAgger settings."""
     return {
-        "algo": "dagger",
+        "algo": "dagger-lstm" if cfg.recurrent else "dagger",
         "scenario": cfg.scenario,
         "residual": False,
         "env_id": ENV_ID,
@@ -241,6 +319,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
     """Run (or, with ``resume``, continue) DAgger into ``run_dir``; returns the final state."""
     import gymnasium as gym
     import torch as th
+    from sb3_contrib import RecurrentPPO
     from stable_baselines3 import PPO
 
     import cc_rl  # noqa: F401  (registers the env ids)
@@ -253,8 +332,10 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
             raise UserError(f"--resume: no DAgger run in {run_dir} (no state.json)")
         state = json.loads(state_path.read_text())
         saved = json.loads((run_dir / "config.json").read_text())["dagger"]
-        for k in ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch", "history"):
-            was = saved.get(k, 1 if k == "history" else None)  # (runs from before the history option saw 1 frame)
+        old = {"history": 1, "recurrent": False, "lstm_hidden_size": 128}  # (what runs from before these options had)
+        fixed = ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch", "history", "recurrent")
+        for k in (*fixed, "lstm_hidden_size"):
+            was = saved.get(k, old.get(k))
             if was != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
                 raise UserError(f"--resume: {k} was {was!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations may change")
     elif run_dir.exists() and any(run_dir.iterdir()):
@@ -274,9 +355,11 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
     run_dir.mkdir(parents=True, exist_ok=True)
     th.manual_seed(cfg.seed)
     if resume:
-        student = PPO.load(str(run_dir / "student.zip"), env=envs[0], device="cpu")
+        student = (RecurrentPPO if cfg.recurrent else PPO).load(str(run_dir / "student.zip"), env=envs[0], device="cpu")
         data = np.load(run_dir / "dataset.npz")
         obs_all, lab_all = data["obs"], data["labels"]
+        # (data sets from before the episode ids: the MLP's fit does not need them)
+        ep_all = data["episode"] if "episode" in data.files else np.full(len(obs_all), -1, dtype=np.int64)
         rng = np.random.default_rng()
         rng.bit_generator.state = state["rng_state"]
         meta_now = json.loads((run_dir / "config.json").read_text())
@@ -284,19 +367,29 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         write_json_atomic(run_dir / "config.json", meta_now)
         log(f"dagger: resuming {run_dir} after iteration {state['iterations_done']} ({len(obs_all)} labels)")
     else:
-        kw = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), log_std_init=-1.0)
-        student = PPO("MlpPolicy", envs[0], policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0)
+        kw: Dict[str, Any] = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), log_std_init=-1.0)
+        if cfg.recurrent:
+            kw["lstm_hidden_size"] = cfg.lstm_hidden_size
+            student = RecurrentPPO("MlpLstmPolicy", envs[0], policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0)
+        else:
+            student = PPO("MlpPolicy", envs[0], policy_kwargs=kw, seed=cfg.seed, device="cpu", verbose=0)
         obs_all = np.zeros((0, int(np.prod(envs[0].observation_space.shape or ()))), dtype=np.float32)
         lab_all = np.zeros((0, 3), dtype=np.float32)
+        ep_all = np.zeros(0, dtype=np.int64)
         rng = np.random.default_rng(cfg.seed)
         state = {"iterations_done": 0, "history": [], "best": None}
         write_json_atomic(run_dir / "config.json", _config_json(cfg, argv, tuple(envs[0].observation_space.shape or ())))
     vseeds = validation_seeds(cfg.seed, cfg.validation_episodes)
     for it in range(state["iterations_done"], cfg.iterations):
         c0, w0 = time.process_time(), time.time()
-        obs, lab, stats = collect(envs, student, teacher, cfg.train_seeds(it), cfg.beta(it), rng)
-        obs_all, lab_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab])
-        loss = fit(student.policy, obs_all, lab_all, cfg.epochs, cfg.batch_size, cfg.learning_rate, rng)
+        seeds = cfg.train_seeds(it)
+        obs, lab, ep, stats = collect(envs, student, teacher, seeds, cfg.beta(it), rng)
+        ep = np.asarray(seeds, dtype=np.int64)[ep]  # an episode's id: its reset seed, unique in the run
+        obs_all, lab_all, ep_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab]), np.concatenate([ep_all, ep])
+        if cfg.recurrent:
+            loss = fit_sequences(student.policy, obs_all, lab_all, ep_all, cfg.epochs, cfg.sequences, cfg.learning_rate, rng)
+        else:
+            loss = fit(student.policy, obs_all, lab_all, cfg.epochs, cfg.batch_size, cfg.learning_rate, rng)
         summary = validate(val_envs, student, vseeds) if vseeds else {}
         rec = {
             "iteration": it,
@@ -313,7 +406,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         state["history"].append(rec)
         state["iterations_done"] = it + 1
         # the data first, then the student, then the state that points at both: a kill leaves a resumable run
-        write_atomic(run_dir / "dataset.npz", functools.partial(_savez, obs=obs_all, labels=lab_all))
+        write_atomic(run_dir / "dataset.npz", functools.partial(_savez, obs=obs_all, labels=lab_all, episode=ep_all))
         save_atomic(student, run_dir / "student.zip")
         if summary and (state["best"] is None or score(summary) > tuple(state["best"]["score"])):
             save_atomic(student, run_dir / "best_model.zip")
@@ -353,6 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--net-arch", type=int, nargs="+", default=list(d.net_arch))
     ap.add_argument("--validation-episodes", type=int, default=d.validation_episodes)
     ap.add_argument("--history", type=int, default=d.history, help="observations the student sees (the newest last; 1: the current one)")
+    ap.add_argument("--recurrent", action="store_true", help="an LSTM student (sb3-contrib's MlpLstmPolicy), fitted on whole episodes")
+    ap.add_argument("--lstm-hidden-size", type=int, default=d.lstm_hidden_size)
+    ap.add_argument("--sequences", type=int, default=d.sequences, help="episodes per gradient step of the recurrent student")
     ap.add_argument("-f", "--log-folder", default="logs")
     ap.add_argument("--resume", action="store_true")
     return ap
@@ -378,6 +474,9 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
             net_arch=tuple(args.net_arch),
             validation_episodes=args.validation_episodes,
             history=args.history,
+            recurrent=args.recurrent,
+            lstm_hidden_size=args.lstm_hidden_size,
+            sequences=args.sequences,
         )
         cfg.train_seeds(cfg.iterations - 1)
     except ValueError as e:

@@ -136,7 +136,7 @@ def model_spec(path_str: str) -> PolicySpec:
         )
     limit = (meta.get("hyperparams") or {}).get("cost_limit")  # PPO-Lagrangian: one agent per cost limit
     base = (meta.get("env_kwargs") or {}).get("base_planner", "tuned") if residual else "tuned"
-    teacher = (meta.get("dagger") or {}).get("teacher") if algo == "dagger" else None
+    teacher = (meta.get("dagger") or {}).get("teacher") if algo.startswith("dagger") else None
     label = (
         f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},"
         + (f"teacher-{teacher}," if teacher else "")  # a DAgger student: whom it imitates

@@ -160,7 +160,7 @@ def decision_time_us(group: str, times: Mapping[str, float]) -> Optional[float]:
     two. Planners: their own key (the potential fields: the compiled
     field's, as the residual env's step runs it; MPC variants other than ``mpc``/``mpc-oracle`` have
     none). Learned agents (labels ``algo-residual[...]``, ``algo-direct[...]``, or a label of the caller
-    naming ``dagger``): the network (``lstm-torch`` for ``ppo-lstm``, else the fixed-order MLP pass
+    naming ``dagger``): the network (``lstm-torch`` for ``ppo-lstm`` and ``dagger-lstm``, else the fixed-order MLP pass
     the evaluation runs), plus their base for a residual (``base-mpc`` in the label: the MPC, else
     the compiled ``tuned`` field): the sum of the parts' means."""
     if group in times:
@@ -170,7 +170,7 @@ def decision_time_us(group: str, times: Mapping[str, float]) -> Optional[float]:
     if "[" not in group:
         return None
     algo, inside = group.split("[", 1)
-    net = times.get("lstm-torch" if algo.startswith("ppo-lstm") else "network")
+    net = times.get("lstm-torch" if algo.startswith(("ppo-lstm", "dagger-lstm")) else "network")
     if net is None:
         return None
     if algo.endswith("-residual"):

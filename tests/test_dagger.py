@@ -64,7 +64,7 @@ def _rollout(envs, policy, seeds):
 def test_aggregation_labels_exactly_the_states_the_executed_policy_visits(beta, who):
     teacher, student, seeds = LinearTeacher(), ConstantStudent(), [11, 12, 13]
     envs = _envs(2)
-    obs, labels, stats = collect(envs, student, teacher, seeds, beta, np.random.default_rng(0))
+    obs, labels, episode, stats = collect(envs, student, teacher, seeds, beta, np.random.default_rng(0))
     # the states are those of the executed policy's own rollout, episode after episode in the lockstep order
     want = _rollout(_envs(1), student if who == "student" else teacher, seeds)
     assert len(obs) == len(want) == stats["labels"]
@@ -73,6 +73,9 @@ def test_aggregation_labels_exactly_the_states_the_executed_policy_visits(beta, 
     np.testing.assert_array_equal(labels, teacher.predict(obs)[0])
     assert np.unique(labels, axis=0).shape[0] > len(labels) // 2
     assert stats["teacher_steps"] == (len(obs) if beta == 1.0 else 0)
+    # each label names its episode (the index of its seed), and an episode's labels are its states in time order
+    for k in range(len(seeds)):
+        np.testing.assert_array_equal(obs[episode == k], _rollout(_envs(1), student if who == "student" else teacher, [seeds[k]]))
 
 
 def test_a_student_distilled_from_a_linear_teacher_recovers_it():
@@ -82,7 +85,7 @@ def test_a_student_distilled_from_a_linear_teacher_recovers_it():
     th.manual_seed(0)
     model = PPO("MlpPolicy", envs[0], policy_kwargs=dict(net_arch=[64, 64]), seed=0, device="cpu")
     rng = np.random.default_rng(0)
-    obs, labels, _ = collect(envs, model, teacher, list(range(16)), 1.0, rng)
+    obs, labels, _, _ = collect(envs, model, teacher, list(range(16)), 1.0, rng)
     assert np.mean(np.abs(labels) >= 1.0) < 0.05  # the teacher acts in its linear range
     idx = rng.permutation(len(obs))
     train, held_out = idx[: int(0.8 * len(obs))], idx[int(0.8 * len(obs)) :]
@@ -200,7 +203,7 @@ def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluat
     envs = [ObservationHistory(gym.make(ENV_ID, scenario="paper-body"), 3) for _ in range(2)]
     teacher = dagger.make_teacher("tuned", envs)
     raw = policies.make_policy("tuned", gym.make(ENV_ID, scenario="paper-body"))
-    obs, labels, _ = collect(envs, ConstantStudent(), teacher, [1, 2], 0.0, np.random.default_rng(0))
+    obs, labels, _, _ = collect(envs, ConstantStudent(), teacher, [1, 2], 0.0, np.random.default_rng(0))
     assert obs.shape[1] == 3 * 64
     np.testing.assert_array_equal(labels, raw.predict(obs[:, -64:])[0])  # the teacher's input: the newest frame
 
@@ -255,3 +258,98 @@ def _observations_of(scenario, n=64):
         if term or trunc:
             obs, _ = env.reset()
     return np.array(out), env
+
+
+def _recurrent_student(env, hidden=16):
+    from sb3_contrib import RecurrentPPO
+
+    th.manual_seed(0)
+    kw = dict(net_arch=dict(pi=[16], vf=[16]), lstm_hidden_size=hidden, log_std_init=-1.0)
+    return RecurrentPPO("MlpLstmPolicy", env, policy_kwargs=kw, seed=0, device="cpu")
+
+
+def test_the_recurrent_fit_reads_an_episode_as_sb3s_predict_steps_through_it():
+    from cc_rl.dagger import recurrent_student_means
+
+    envs = _envs(2)
+    model = _recurrent_student(envs[0])
+    obs, _, episode, _ = collect(envs, ConstantStudent(), LinearTeacher(), [3, 4], 1.0, np.random.default_rng(0))
+    seqs = [obs[episode == k] for k in (0, 1)]
+    T = max(len(x) for x in seqs)
+    batch = np.zeros((T, 2, obs.shape[1]), dtype=np.float32)
+    for j, x in enumerate(seqs):
+        batch[: len(x), j] = x
+    with th.no_grad():
+        means = recurrent_student_means(model.policy, th.as_tensor(batch)).numpy()
+    for j, x in enumerate(seqs):  # SB3's predict, one step at a time with its state carried, from an episode start
+        state, got = None, []
+        for t, o in enumerate(x):
+            a, state = model.predict(o[None], state=state, episode_start=np.array([t == 0]), deterministic=True)
+            got.append(a[0])
+        np.testing.assert_allclose(np.clip(means[: len(x), j], -1, 1), np.array(got), atol=1e-5)
+        assert np.ptp(np.array(got), axis=0).max() > 1e-3  # the actions vary along the episode
+
+
+def test_a_recurrent_student_rolls_out_with_its_state_carried_and_fits_a_teacher_on_whole_episodes():
+    from cc_rl.dagger import fit_sequences
+
+    th.set_num_threads(1)
+    envs = _envs(2, "random")
+    model = _recurrent_student(envs[0], hidden=32)
+    # beta 0: the states visited are the recurrent student's own, its state carried through each episode
+    obs, _, episode, _ = collect(envs, model, LinearTeacher(k=3, scale=0.3), [21, 22], 0.0, np.random.default_rng(0))
+
+    def alone(seed, carry):
+        env, out, state = envs[0], [], None
+        o, _ = env.reset(seed=seed)
+        while True:
+            out.append(o)
+            a, state = model.predict(o[None], state=state if carry else None, episode_start=np.array([len(out) == 1]), deterministic=True)
+            o, _, term, trunc, _ = env.step(a[0])
+            if term or trunc:
+                return np.array(out, dtype=np.float32)
+
+    for k, s in enumerate((21, 22)):  # (a batch of 2 rounds the LSTM's products unlike a batch of 1: 1e-7)
+        np.testing.assert_allclose(obs[episode == k], alone(s, carry=True), rtol=0, atol=1e-5)
+    forgetful = alone(21, carry=False)  # the check can fail: without its state the student goes elsewhere
+    assert len(forgetful) != (episode == 0).sum() or np.abs(forgetful - obs[episode == 0]).max() > 1e-3
+    teacher = LinearTeacher(k=3, scale=1.0)
+    obs, labels, episode, _ = collect(envs, model, teacher, list(range(8)), 1.0, np.random.default_rng(0))
+
+    def stepped_error():  # the student stepped through SB3's predict along the episodes it is fitted on
+        got = []
+        for k in range(8):
+            state = None
+            for t, o in enumerate(obs[episode == k]):
+                a, state = model.predict(o[None], state=state, episode_start=np.array([t == 0]), deterministic=True)
+                got.append(a[0])
+        return np.abs(np.array(got) - np.concatenate([labels[episode == k] for k in range(8)])).mean()
+
+    before = stepped_error()
+    first = fit_sequences(model.policy, obs, labels, episode, 1, 4, 3e-3, np.random.default_rng(0))
+    last = fit_sequences(model.policy, obs, labels, episode, 30, 4, 3e-3, np.random.default_rng(1))
+    err = stepped_error()
+    assert last < first / 10 and err < before / 5, (first, last, before, err)
+    with pytest.raises(ValueError, match="episode of every label"):
+        fit_sequences(model.policy, obs, labels, np.full(len(obs), -1), 1, 4, 1e-3, np.random.default_rng(0))
+
+
+def test_a_short_recurrent_run_writes_a_recurrent_sb3_student_that_evaluate_loads(tmp_path):
+    from sb3_contrib import RecurrentPPO
+
+    from cc_rl import evaluate
+
+    common = ["--teacher", "tuned", "--scenario", "paper-body", "--episodes", "2", "--n-envs", "2", "--epochs", "1"]
+    common += ["--validation-episodes", "2", "--net-arch", "8", "--recurrent", "--lstm-hidden-size", "8", "-f", str(tmp_path)]
+    assert dagger.main([*common, "--iterations", "1"]) == 0
+    run = tmp_path / "dagger" / "paper-body_direct_lstm_seed0"
+    data = np.load(run / "dataset.npz")
+    assert set(np.unique(data["episode"]).tolist()) == set(DAggerConfig(episodes=2).train_seeds(0))
+    assert json.loads((run / "config.json").read_text())["algo"] == "dagger-lstm"
+    assert RecurrentPPO.load(str(run / "best_model.zip"), device="cpu").policy.lstm_actor.hidden_size == 8
+    assert dagger.main([*common, "--iterations", "2", "--resume"]) == 0
+    assert json.loads((run / "state.json").read_text())["iterations_done"] == 2
+    assert dagger.main([*[a for a in common if a != "--recurrent"], "--iterations", "3", "--resume"]) == 2  # another folder: no run there
+    spec = evaluate.model_spec(str(run / "best_model.zip"))
+    assert spec.name == "dagger-lstm" and "teacher-tuned" in spec.label
+    assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
