@@ -454,10 +454,59 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _run(args: argparse.Namespace, argv: List[str]) -> int:
-    import torch as th
+#: DAggerConfig fields a sweep's ``dagger:`` mapping may set (the run keys give scenario and seed).
+SWEEP_OPTIONS = tuple(f.name for f in dataclasses.fields(DAggerConfig) if f.name not in ("scenario", "seed"))
 
-    th.set_num_threads(1)
+
+def sweep_argv(options: Dict[str, Any], scenario: str, seed: int, log_folder: str | Path) -> List[str]:
+    """The ``python -m cc_rl.dagger`` arguments of a sweep run: its ``dagger:`` mapping (DAggerConfig
+    field names) as flags; UserError naming an unknown option."""
+    if not isinstance(options, dict):
+        raise UserError(f"dagger must be a mapping of {list(SWEEP_OPTIONS)}, got {options!r}")
+    argv = ["--scenario", str(scenario), "--seed", str(seed), "-f", str(log_folder)]
+    for k, v in options.items():
+        if k not in SWEEP_OPTIONS:
+            raise UserError(f"dagger: unknown option {k!r}; valid: {list(SWEEP_OPTIONS)}")
+        flag = "--" + k.replace("_", "-")
+        if k == "recurrent":
+            if not isinstance(v, bool):
+                raise UserError(f"dagger: recurrent must be true or false, got {v!r}")
+            argv += [flag] if v else []
+        elif k == "net_arch":
+            argv += [flag, *map(str, v if isinstance(v, (list, tuple)) else [v])]
+        else:
+            argv += [flag, str(v)]
+    return argv
+
+
+def checked_config(argv: Sequence[str]) -> DAggerConfig:
+    """The run of ``python -m cc_rl.dagger argv`` (the sweep's check before any run starts); UserError
+    naming what it would refuse."""
+    try:
+        args = build_parser().parse_args(list(argv))
+    except SystemExit:
+        raise UserError(f"python -m cc_rl.dagger refuses the arguments {list(argv)}") from None
+    return _config(args)
+
+
+def run_state(run_dir: Path, iterations: int) -> str:
+    """A DAgger run's state for the sweep (as :meth:`cc_rl.sweep.spec.Run.state`): ``finished`` (a final
+    model after ``iterations`` or more), ``extend`` (a final model after fewer: ``--resume`` continues it),
+    ``interrupted`` (a ``state.json`` to resume from), ``abandoned`` (a folder without one) or ``new``."""
+    state = run_dir / "state.json"
+    if state.is_file():
+        try:
+            done = int(json.loads(state.read_text())["iterations_done"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return "abandoned"
+        if (run_dir / "final_model.zip").is_file():
+            return "finished" if done >= iterations else "extend"
+        return "interrupted"
+    return "abandoned" if run_dir.exists() else "new"
+
+
+def _config(args: argparse.Namespace) -> DAggerConfig:
+    """The checked run of parsed arguments; UserError naming what is wrong."""
     try:
         cfg = DAggerConfig(
             teacher=args.teacher,
@@ -492,6 +541,14 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         raise UserError(f"--teacher: unknown policy {cfg.teacher!r}; valid: {list(BASELINES)} or mpc:KEY=VALUE...")
     if cfg.scenario not in SCENARIOS:
         raise UserError(f"--scenario: unknown scenario {cfg.scenario!r}; valid: {list(SCENARIOS)}")
+    return cfg
+
+
+def _run(args: argparse.Namespace, argv: List[str]) -> int:
+    import torch as th
+
+    th.set_num_threads(1)
+    cfg = _config(args)
     run_dir = run_dir_for(args.log_folder, cfg)
     train(cfg, run_dir, resume=args.resume, argv=argv)
     print(f"dagger: done: {run_dir}/best_model.zip, final_model.zip", file=sys.stderr)

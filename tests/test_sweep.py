@@ -358,6 +358,17 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
         ({"groups": [{"name": "x", "hyperparams": {"policy_kwargs": "dict(net_arch=["}}]}, "cannot parse policy_kwargs"),
         ({"groups": [{"name": "x"}], "evaluation": {"args": ["--frobnicate"]}}, "unrecognized arguments: --frobnicate"),
         ({"groups": [{"name": "x"}], "evaluation": {"args": ["--n-envs", "0"]}}, "--n-envs, --bootstrap and --workers must be >= 1"),
+        # a DAgger group: cc_rl.dagger's own checks
+        ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"teacherz": "mpc"}}]}, "dagger: unknown option 'teacherz'"),
+        ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"teacher": "nope"}}]}, "--teacher: unknown policy 'nope'"),
+        ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"iterations": 0}}]}, "iterations must be an int >= 1"),
+        ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"recurrent": "yes"}}]}, "recurrent must be true or false"),
+        ({"groups": [{"name": "x", "algo": "dagger", "dagger": [1]}]}, "dagger must be a mapping"),
+        ({"groups": [{"name": "x", "dagger": {"teacher": "mpc"}}]}, "dagger options are for algo dagger, not 'ppo'"),
+        (
+            {"groups": [{"name": "x", "algo": "dagger", "dagger": {"validation_episodes": 0}}], "evaluation": {}},
+            "never validates (dagger validation_episodes 0)",
+        ),
     ],
 )
 def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, change, message):
@@ -433,3 +444,54 @@ def test_a_run_folder_whose_trainer_is_alive_is_never_moved_aside(tmp_path):
     live.release()
     assert set_aside(run) is None  # once it is gone, the folder is set aside as before
     assert (tmp_path / "ppo" / "random_residual_seed0.abandoned-1" / "config.json").read_text() == "{}"
+
+
+def test_the_dagger_spec_is_the_published_students_settings():
+    """configs/sweeps/dagger.yaml expands to cc_rl.dagger runs whose settings are those of the shipped
+    students (baselines/models-dagger/<group>_random_seed<k>/config.json)."""
+    import dataclasses
+
+    from cc_rl import dagger
+    from cc_rl.sweep.spec import expand, load_spec
+
+    runs = expand(load_spec(ROOT / "configs/sweeps/dagger.yaml"), Path("/nonexistent/root"))
+    shipped = 0
+    for r in runs:
+        assert r.is_dagger and r.train_argv(False)[:2] == ["--algo", "dagger"]
+        cfg = dagger.checked_config(r.train_argv(False)[2:])
+        assert r.run_dir == dagger.run_dir_for(r.run_dir.parent.parent, cfg) and r.length == cfg.iterations
+        ship = ROOT / "baselines/models-dagger" / f"{r.group}_random_seed{r.seed}" / "config.json"
+        if ship.is_file():
+            shipped += 1
+            want = json.loads(ship.read_text())["dagger"]
+            got = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items() if k in want}
+            assert got == want, r.label
+    assert shipped >= 9
+
+
+def test_a_dagger_group_trains_on_ray_is_continued_to_more_iterations_and_evaluated(tmp_path, capsys):
+    from cc_rl import dagger
+
+    opts = {"teacher": "tuned", "iterations": 1, "episodes": 2, "n_envs": 2, "epochs": 1, "validation_episodes": 2, "net_arch": [8]}
+    groups = [{"name": "student", "algo": "dagger", "scenario": "paper-body", "seeds": [0], "dagger": opts}]
+    evaluation = {"scenarios": ["paper-body"], "episodes": 2, "baselines": ["tuned"], "args": ["--no-plots"]}
+    root = tmp_path / "root"
+    spec = write_spec(tmp_path / "d.yaml", root, groups=groups, evaluation=evaluation)
+    assert sweep_main([str(spec), "--num-cpus", "1"]) == 0
+    run = root / "student" / "dagger" / "paper-body_direct_seed0"
+    assert dagger.run_state(run, 1) == "finished" and (run / "best_model.zip").is_file()
+    with open(root / "evaluation-d" / "episodes.csv", newline="") as f:
+        assert sorted({r["policy"] for r in csv.DictReader(f)}) == ["student[paper-body,s0,best]", "tuned"]
+    capsys.readouterr()
+    groups[0]["dagger"] = {**opts, "iterations": 2}  # more iterations: the same run continues
+    spec = write_spec(tmp_path / "d.yaml", root, groups=groups, evaluation=evaluation)
+    assert sweep_main([str(spec), "--dry-run"]) == 0
+    assert "extend 1 -> 2 " in capsys.readouterr().out
+    assert sweep_main([str(spec), "--num-cpus", "1", "--no-evaluation"]) == 0
+    state = json.loads((run / "state.json").read_text())
+    assert state["iterations_done"] == 2 and state["history"][1]["labels"] > state["history"][0]["labels"]
+    assert dagger.run_state(run, 2) == "finished"
+    (run / "final_model.zip").unlink()
+    assert dagger.run_state(run, 2) == "interrupted"
+    (run / "state.json").unlink()
+    assert dagger.run_state(run, 2) == "abandoned" and dagger.run_state(tmp_path / "none", 2) == "new"

@@ -34,6 +34,14 @@ env), ``residual`` (bool), ``residual_scale``, ``steps``, ``n_envs``, ``seeds`` 
 (mapping, train.py's ``-params``), ``env_kwargs`` (mapping), ``cost_limit``, ``conf_file``, and
 ``cpus`` (CPUs a run reserves on the cluster, default 1).
 
+``algo: dagger`` runs :mod:`cc_rl.dagger` (``train.py --algo dagger``) instead: its options are the
+mapping ``dagger`` (``DAggerConfig`` field names: ``teacher``, ``iterations``, ``episodes``, ``n_envs``,
+``history``, ``recurrent``, ``net_arch``, ``validation_episodes``, ...); of the other run keys only
+``scenario``, ``seeds`` and ``cpus`` apply (the student is direct; its length is ``iterations``, and a
+finished run asked for more iterations is continued). Its folder is cc_rl.dagger's,
+``<root>/<name>/dagger/<scenario>_direct[_history<K>][_lstm]_seed<k>/``. ``configs/sweeps/dagger.yaml``
+holds the published students.
+
 Each run is ``cc_rl.train.main`` (the code path of ``train.py``) in a Ray worker process of its own,
 writing ``<root>/<name>/<algo>/<scenario>_<residual|direct>_seed<k>/`` (the layout of train.py and
 ``cc_rl.learnability``) and its log beside it (``train_seed<k>.log``). A finished run

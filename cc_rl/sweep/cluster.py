@@ -84,7 +84,7 @@ def set_aside(run: Path) -> Optional[str]:
     return None
 
 
-def _train_task(argv: List[str], run_dir: str, log: str, steps: int) -> Dict[str, Any]:
+def _train_task(argv: List[str], run_dir: str, log: str, steps: int, algo: str = "ppo") -> Dict[str, Any]:
     """Ray task: one train.py run of ``steps`` env steps in this worker process, its output appended to
     ``log``. Whether to resume is decided here, when the task starts (so a Ray retry of a run that died
     resumes it too): from the newest checkpoint if there is one (a finished run of fewer steps is
@@ -99,7 +99,7 @@ def _train_task(argv: List[str], run_dir: str, log: str, steps: int) -> Dict[str
     run = Path(run_dir)
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a", buffering=1) as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        state = run_state(run, steps)
+        state = run_state(run, steps, algo)
         if state in ("finished", "short"):
             return {**out, "rc": 0, "seconds": 0.0}
         if state in ("interrupted", "extend"):
@@ -179,7 +179,7 @@ def train_runs(ray: Any, runs: List[Run], manifest: Manifest, max_retries: int) 
             manifest.record(r.label, status="short", run_dir=str(r.run_dir))
             continue
         ref = task.options(num_cpus=r.keys["cpus"], scheduling_strategy="SPREAD").remote(
-            r.train_argv(resume=False), str(r.run_dir), str(r.log), int(r.keys["steps"])
+            r.train_argv(resume=False), str(r.run_dir), str(r.log), r.length, str(r.keys["algo"])
         )
         pending[ref] = r
         status = {"interrupted": "resuming", "extend": "extending"}.get(st, "submitted")
@@ -238,7 +238,10 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
     if not isinstance(ev["args"], list):
         raise UserError(f"evaluation.args must be a list of evaluate.py arguments, got {ev['args']!r}")
     for r in runs:
-        if ev["model"] == "best" and not 0 < r.keys["eval_freq"] <= r.keys["steps"]:
+        if r.is_dagger:
+            if ev["model"] == "best" and r.keys["dagger"].get("validation_episodes", 1) == 0:
+                raise UserError(f"evaluation.model best: {r.label} never validates (dagger validation_episodes 0); use model: final")
+        elif ev["model"] == "best" and not 0 < r.keys["eval_freq"] <= r.keys["steps"]:
             raise UserError(
                 f"evaluation.model best: {r.label} never validates (eval_freq {r.keys['eval_freq']}, steps "
                 f"{r.keys['steps']}), so it has no best_model.zip; use model: final"

@@ -31,6 +31,7 @@ RUN_KEYS = (
     "cost_limit",
     "conf_file",
     "cpus",
+    "dagger",
 )
 SPEC_KEYS = ("description", "root", "defaults", "groups", "evaluation", "optimize")
 GROUP_KEYS = RUN_KEYS + ("name", "grid")
@@ -54,6 +55,7 @@ DEFAULT_RUN: Dict[str, Any] = {
     "cost_limit": None,
     "conf_file": None,
     "cpus": 1,
+    "dagger": {},
 }
 
 
@@ -71,8 +73,23 @@ class Run:
     def label(self) -> str:
         return f"{self.group}/{self.run_dir.parent.name}/{self.run_dir.name}"
 
+    @property
+    def is_dagger(self) -> bool:
+        return self.keys["algo"] == "dagger"
+
+    @property
+    def length(self) -> int:
+        """What the run trains for: env steps, or a DAgger run's iterations."""
+        return int(self.keys["dagger"].get("iterations", _dagger_default("iterations")) if self.is_dagger else self.keys["steps"])
+
     def train_argv(self, resume: bool) -> List[str]:
         k = self.keys
+        if self.is_dagger:  # train.py hands --algo dagger to cc_rl.dagger, whose flags these are
+            from cc_rl.dagger import sweep_argv
+
+            return ["--algo", "dagger", *sweep_argv(k["dagger"], k["scenario"], self.seed, self.run_dir.parent.parent)] + (
+                ["--resume"] if resume else []
+            )
         argv = [
             "--algo",
             k["algo"],
@@ -119,15 +136,29 @@ class Run:
         length; left as it is, and said so), ``interrupted`` (a checkpoint to resume from),
         ``abandoned`` (a folder left before its first checkpoint: set aside and started afresh) or
         ``new``."""
-        return run_state(self.run_dir, int(self.keys["steps"]))
+        return run_state(self.run_dir, self.length, self.keys["algo"])
 
     def describe(self) -> str:
-        """The state, with the steps trained and asked where they differ (``extend 600000 -> 1200000``)."""
+        """The state, with the steps (iterations, for DAgger) trained and asked where they differ
+        (``extend 600000 -> 1200000``)."""
         st = self.state()
         if st in ("extend", "short"):
-            done = trained_steps(self.run_dir)
-            return f"{st} {'?' if done is None else done} -> {self.keys['steps']}"
+            done = _dagger_iterations(self.run_dir) if self.is_dagger else trained_steps(self.run_dir)
+            return f"{st} {'?' if done is None else done} -> {self.length}"
         return st
+
+
+def _dagger_default(name: str) -> Any:
+    from cc_rl.dagger import DAggerConfig
+
+    return getattr(DAggerConfig(), name)
+
+
+def _dagger_iterations(run_dir: Path) -> Optional[int]:
+    try:
+        return int(json.loads((run_dir / "state.json").read_text())["iterations_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def trained_steps(run_dir: Path) -> Optional[int]:
@@ -142,9 +173,15 @@ def trained_steps(run_dir: Path) -> Optional[int]:
         return None
 
 
-def run_state(run_dir: Path, steps: int) -> str:
-    """:meth:`Run.state` of the run in ``run_dir`` asked for ``steps`` env steps."""
+def run_state(run_dir: Path, steps: int, algo: str = "ppo") -> str:
+    """:meth:`Run.state` of the run in ``run_dir`` asked for ``steps`` env steps (for ``algo`` dagger,
+    iterations: :func:`cc_rl.dagger.run_state`)."""
     from cc_rl.checkpoints import checkpoints
+
+    if algo == "dagger":
+        from cc_rl import dagger
+
+        return dagger.run_state(run_dir, steps)
 
     saved = [n for n, _ in checkpoints(run_dir / "checkpoints")]
     if (run_dir / "final_model.zip").is_file():
@@ -213,8 +250,8 @@ def check_run(keys: Dict[str, Any], where: str) -> None:
     from cc_rl.scenarios import SCENARIOS
     from cc_rl.train import ALGOS
 
-    if keys["algo"] not in ALGOS:
-        raise UserError(f"{where}: unknown algo {keys['algo']!r}; valid: {list(ALGOS)}")
+    if keys["algo"] not in (*ALGOS, "dagger"):
+        raise UserError(f"{where}: unknown algo {keys['algo']!r}; valid: {[*ALGOS, 'dagger']}")
     if keys["scenario"] not in SCENARIOS:
         raise UserError(f"{where}: unknown scenario {keys['scenario']!r}; valid: {list(SCENARIOS)}")
     if not isinstance(keys["residual"], bool):
@@ -227,9 +264,11 @@ def check_run(keys: Dict[str, Any], where: str) -> None:
     seeds = keys["seeds"]
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
         raise UserError(f"{where}: seeds must be a non-empty list of integers, got {seeds!r}")
-    for k in ("hyperparams", "env_kwargs"):
+    for k in ("hyperparams", "env_kwargs", "dagger"):
         if not isinstance(keys[k], dict):
             raise UserError(f"{where}: {k} must be a mapping, got {keys[k]!r}")
+    if keys["dagger"] and keys["algo"] != "dagger":
+        raise UserError(f"{where}: dagger options are for algo dagger, not {keys['algo']!r}")
 
 
 def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
@@ -259,7 +298,16 @@ def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
             where = f"groups[{i}] ({name})"
             check_run(keys, where)
             for seed in keys["seeds"]:
-                run_dir = run_dir_for(root / name, keys["algo"], keys["scenario"], keys["residual"], seed)
+                if keys["algo"] == "dagger":
+                    from cc_rl import dagger
+
+                    try:
+                        cfg = dagger.checked_config(dagger.sweep_argv(keys["dagger"], keys["scenario"], seed, root / name))
+                    except UserError as e:
+                        raise UserError(f"{where}: {e}") from None
+                    run_dir = dagger.run_dir_for(root / name, cfg)
+                else:
+                    run_dir = run_dir_for(root / name, keys["algo"], keys["scenario"], keys["residual"], seed)
                 log = root / name / f"train_seed{seed}.log"
                 for out in (run_dir, log):  # a grid must show in the name what it varies: one folder and log per run
                     if out in seen:
@@ -272,7 +320,8 @@ def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
                 if run_dir.parent.name != keys["algo"]:  # pragma: no cover - run_dir_for's layout
                     raise AssertionError(run_dir)
                 try:  # train.py's own checks (hyperparameter file, -params, env kwargs, seed range)
-                    resolve(build_parser().parse_args(run.train_argv(resume=False)))
+                    if not run.is_dagger:  # (a DAgger run's were made above)
+                        resolve(build_parser().parse_args(run.train_argv(resume=False)))
                 except UserError as e:
                     raise UserError(f"{where}: {e}") from None
                 except SystemExit:
