@@ -64,6 +64,9 @@ class DAggerConfig:
     recurrent: bool = False  #: an LSTM student (sb3-contrib's ``MlpLstmPolicy``), fitted on whole episodes
     lstm_hidden_size: int = 128  #: units of the recurrent student's LSTM
     sequences: int = 16  #: episodes per gradient step of the recurrent student (``batch_size`` is the MLP's)
+    #: weight in the fit of labels whose estimated clearance (the observation's) is below ``near_clearance_m``
+    near_weight: float = 1.0
+    near_clearance_m: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("iterations", "episodes", "n_envs", "epochs", "batch_size", "history", "lstm_hidden_size", "sequences"):
@@ -74,6 +77,10 @@ class DAggerConfig:
             raise ValueError(f"seed must be an int in [0, 100) (training seeds seed * 10_000 + j), got {self.seed!r}")
         if not (0.0 <= self.beta0 <= 1.0 and 0.0 <= self.beta_decay <= 1.0):
             raise ValueError(f"beta0 and beta_decay must lie in [0, 1], got {self.beta0}, {self.beta_decay}")
+        for name in ("near_weight", "near_clearance_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError(f"learning_rate must be a finite number > 0, got {self.learning_rate!r}")
         if not self.net_arch or any(isinstance(w, bool) or not isinstance(w, int) or w < 1 for w in self.net_arch):
@@ -183,27 +190,53 @@ def student_mean(policy: Any, obs: Any) -> Any:
     return policy.action_net(policy.mlp_extractor.forward_actor(features))
 
 
-def fit(policy: Any, obs: np.ndarray, labels: np.ndarray, epochs: int, batch_size: int, lr: float, rng: np.random.Generator) -> float:
-    """Minimise the mean-squared error between the student's mean action and the labels (Adam, a fresh
-    optimiser per call); returns the last epoch's mean loss."""
+def label_weights(obs: np.ndarray, cfg: DAggerConfig, obs_dim: int, max_obstacles: int) -> np.ndarray:
+    """Each label's weight in the fit (n,) float32: ``cfg.near_weight`` where the estimated clearance
+    of the newest observation (of ``obs_dim`` entries, the last of a history) is below
+    ``cfg.near_clearance_m``, else 1."""
+    from cc_rl.envs.layout import estimated_clearance_m
+
+    near = estimated_clearance_m(np.asarray(obs)[:, -obs_dim:], max_obstacles) < cfg.near_clearance_m
+    return np.where(near, np.float32(cfg.near_weight), np.float32(1.0)).astype(np.float32)
+
+
+def fit(
+    policy: Any,
+    obs: np.ndarray,
+    labels: np.ndarray,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    rng: np.random.Generator,
+    weights: Optional[np.ndarray] = None,
+) -> float:
+    """Minimise the mean-squared error between the student's mean action and the labels, each label's
+    squared error times its weight (``weights`` (n,), default 1; Adam, a fresh optimiser per call);
+    returns the last epoch's weighted mean loss."""
     import torch as th
 
     opt = th.optim.Adam(policy.parameters(), lr=lr)
     x, y = th.as_tensor(obs), th.as_tensor(labels)
+    w = th.as_tensor(np.ones(len(x), dtype=np.float32) if weights is None else np.asarray(weights, dtype=np.float32))
     n = len(x)
     last = float("nan")
     policy.set_training_mode(True)
     for _ in range(epochs):
         perm = th.as_tensor(rng.permutation(n))
-        total = 0.0
+        total, total_w = 0.0, 0.0
         for b in range(0, n, batch_size):
             idx = perm[b : b + batch_size]
-            loss = th.nn.functional.mse_loss(student_mean(policy, x[idx]), y[idx])
+            wb = w[idx]
+            if weights is None:  # (the unweighted loss exactly as before weights existed: runs stay reproducible)
+                loss = th.nn.functional.mse_loss(student_mean(policy, x[idx]), y[idx])
+            else:
+                loss = (((student_mean(policy, x[idx]) - y[idx]) ** 2).mean(dim=1) * wb).sum() / wb.sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss.detach()) * len(idx)
-        last = total / n
+            total += float(loss.detach()) * float(wb.sum())
+            total_w += float(wb.sum())
+        last = total / total_w
     policy.set_training_mode(False)
     return last
 
@@ -229,11 +262,19 @@ def episode_rows(episode: np.ndarray) -> List[np.ndarray]:
 
 
 def fit_sequences(
-    policy: Any, obs: np.ndarray, labels: np.ndarray, episode: np.ndarray, epochs: int, sequences: int, lr: float, rng: np.random.Generator
+    policy: Any,
+    obs: np.ndarray,
+    labels: np.ndarray,
+    episode: np.ndarray,
+    epochs: int,
+    sequences: int,
+    lr: float,
+    rng: np.random.Generator,
+    weights: Optional[np.ndarray] = None,
 ) -> float:
-    """:func:`fit` for a recurrent student: the mean-squared error of its mean action along whole
-    episodes (backpropagation through the episode; ``sequences`` episodes, zero-padded, per step of
-    Adam, the padding masked out); returns the last epoch's mean loss per label."""
+    """:func:`fit` for a recurrent student: the (weighted) mean-squared error of its mean action along
+    whole episodes (backpropagation through the episode; ``sequences`` episodes, zero-padded, per step
+    of Adam, the padding masked out); returns the last epoch's weighted mean loss per label."""
     import torch as th
 
     opt = th.optim.Adam(policy.parameters(), lr=lr)
@@ -241,30 +282,54 @@ def fit_sequences(
         raise ValueError("a recurrent student needs the episode of every label (a data set from before the episode ids)")
     eps = episode_rows(episode)
     x, y = th.as_tensor(obs), th.as_tensor(labels)
+    w = th.as_tensor(np.ones(len(x), dtype=np.float32) if weights is None else np.asarray(weights, dtype=np.float32))
     last = float("nan")
     policy.set_training_mode(True)
     for _ in range(epochs):
-        total, count = 0.0, 0
+        total, count = 0.0, 0.0
         order = rng.permutation(len(eps))
         for b in range(0, len(eps), sequences):
             batch = [eps[j] for j in order[b : b + sequences]]
             T = max(len(r) for r in batch)
             xb = th.zeros((T, len(batch), x.shape[1]))
             yb = th.zeros((T, len(batch), y.shape[1]))
-            mask = th.zeros((T, len(batch), 1))
+            mask = th.zeros((T, len(batch)))  # the label's weight; 0 on the padding
             for j, rows in enumerate(batch):
                 n, idx = len(rows), th.as_tensor(rows)
-                xb[:n, j], yb[:n, j], mask[:n, j] = x[idx], y[idx], 1.0
+                xb[:n, j], yb[:n, j], mask[:n, j] = x[idx], y[idx], w[idx]
             n_lab = float(mask.sum())
-            loss = (((recurrent_student_means(policy, xb) - yb) ** 2) * mask).sum() / (n_lab * y.shape[1])
+            loss = (((recurrent_student_means(policy, xb) - yb) ** 2).mean(dim=2) * mask).sum() / n_lab
             opt.zero_grad()
             loss.backward()
             opt.step()
             total += float(loss.detach()) * n_lab
-            count += int(n_lab)
-        last = total / max(count, 1)
+            count += n_lab
+        last = total / max(count, 1e-12)
     policy.set_training_mode(False)
     return last
+
+
+def fresh_label_errors(student: Any, obs: np.ndarray, labels: np.ndarray, episode: np.ndarray, near: np.ndarray) -> Dict[str, float]:
+    """The student's mean-squared error on an iteration's new labels before it is refitted on them:
+    states of episodes it has not been fitted on, the generalisation error on its own visits.
+    ``fresh_loss`` over all, ``fresh_loss_near`` where ``near`` (the estimated clearance below the
+    near threshold; NaN where there is none) and ``near_fraction``. A recurrent student steps through
+    each episode with its state carried."""
+    pred = np.zeros_like(labels)
+    if hasattr(getattr(student, "policy", None), "lstm_actor"):
+        for rows in episode_rows(episode):
+            state = None
+            for j, r in enumerate(rows.tolist()):
+                a, state = student.predict(obs[r : r + 1], state=state, episode_start=np.array([j == 0]), deterministic=True)
+                pred[r] = a[0]
+    else:
+        pred = np.asarray(student.predict(obs, deterministic=True)[0], dtype=np.float32).reshape(labels.shape)
+    err = ((pred - labels) ** 2).mean(axis=1)
+    return {
+        "fresh_loss": float(err.mean()) if len(err) else float("nan"),
+        "fresh_loss_near": float(err[near].mean()) if near.any() else float("nan"),
+        "near_fraction": float(near.mean()) if len(near) else float("nan"),
+    }
 
 
 def validate(envs: Sequence[Any], student: Any, seeds: Sequence[int]) -> Dict[str, float]:
@@ -323,6 +388,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
     from stable_baselines3 import PPO
 
     import cc_rl  # noqa: F401  (registers the env ids)
+    from cc_rl.rollout import observation_size
     from cc_rl.sb3 import save_atomic, write_json_atomic
     from cc_rl.seeds import validation_seeds
 
@@ -380,16 +446,20 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         state = {"iterations_done": 0, "history": [], "best": None}
         write_json_atomic(run_dir / "config.json", _config_json(cfg, argv, tuple(envs[0].observation_space.shape or ())))
     vseeds = validation_seeds(cfg.seed, cfg.validation_episodes)
+    k = int(envs[0].unwrapped.sim.max_obstacles)
+    dim = observation_size(k, False)
     for it in range(state["iterations_done"], cfg.iterations):
         c0, w0 = time.process_time(), time.time()
         seeds = cfg.train_seeds(it)
         obs, lab, ep, stats = collect(envs, student, teacher, seeds, cfg.beta(it), rng)
         ep = np.asarray(seeds, dtype=np.int64)[ep]  # an episode's id: its reset seed, unique in the run
         obs_all, lab_all, ep_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab]), np.concatenate([ep_all, ep])
+        fresh = fresh_label_errors(student, obs, lab, ep, near=label_weights(obs, dataclasses.replace(cfg, near_weight=2.0), dim, k) > 1)
+        wts = label_weights(obs_all, cfg, dim, k) if cfg.near_weight != 1.0 else None
         if cfg.recurrent:
-            loss = fit_sequences(student.policy, obs_all, lab_all, ep_all, cfg.epochs, cfg.sequences, cfg.learning_rate, rng)
+            loss = fit_sequences(student.policy, obs_all, lab_all, ep_all, cfg.epochs, cfg.sequences, cfg.learning_rate, rng, wts)
         else:
-            loss = fit(student.policy, obs_all, lab_all, cfg.epochs, cfg.batch_size, cfg.learning_rate, rng)
+            loss = fit(student.policy, obs_all, lab_all, cfg.epochs, cfg.batch_size, cfg.learning_rate, rng, wts)
         summary = validate(val_envs, student, vseeds) if vseeds else {}
         rec = {
             "iteration": it,
@@ -398,6 +468,7 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
             "new_labels": int(stats["labels"]),
             "teacher_labels_per_cpu_s": stats["labels"] / max(stats["teacher_cpu_s"], 1e-9),
             "loss": loss,
+            **fresh,
             "epochs": cfg.epochs,
             "cpu_s": time.process_time() - c0,
             "wall_s": time.time() - w0,
@@ -446,6 +517,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--net-arch", type=int, nargs="+", default=list(d.net_arch))
     ap.add_argument("--validation-episodes", type=int, default=d.validation_episodes)
     ap.add_argument("--history", type=int, default=d.history, help="observations the student sees (the newest last; 1: the current one)")
+    ap.add_argument("--near-weight", type=float, default=d.near_weight, help="weight of labels near a sphere (below --near-clearance-m)")
+    ap.add_argument("--near-clearance-m", type=float, default=d.near_clearance_m, help="estimated clearance (m) of a near label")
     ap.add_argument("--recurrent", action="store_true", help="an LSTM student (sb3-contrib's MlpLstmPolicy), fitted on whole episodes")
     ap.add_argument("--lstm-hidden-size", type=int, default=d.lstm_hidden_size)
     ap.add_argument("--sequences", type=int, default=d.sequences, help="episodes per gradient step of the recurrent student")
@@ -526,6 +599,8 @@ def _config(args: argparse.Namespace) -> DAggerConfig:
             recurrent=args.recurrent,
             lstm_hidden_size=args.lstm_hidden_size,
             sequences=args.sequences,
+            near_weight=args.near_weight,
+            near_clearance_m=args.near_clearance_m,
         )
         cfg.train_seeds(cfg.iterations - 1)
     except ValueError as e:

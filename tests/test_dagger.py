@@ -353,3 +353,49 @@ def test_a_short_recurrent_run_writes_a_recurrent_sb3_student_that_evaluate_load
     spec = evaluate.model_spec(str(run / "best_model.zip"))
     assert spec.name == "dagger-lstm" and "teacher-tuned" in spec.label
     assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
+
+
+def test_weighted_labels_pull_the_fit_to_their_weighted_mean():
+    """Conflicting labels on one state: +0.5 with weight 9, -0.5 with weight 1. The weighted least
+    squares optimum is 0.4 (0.5 without weights: 0.0), for the MLP fit and for the episode fit."""
+    from cc_rl.dagger import fit_sequences
+
+    th.set_num_threads(1)
+    env = gym.make(ENV_ID)
+    x0 = env.reset(seed=0)[0]
+    obs = np.tile(x0, (200, 1)).astype(np.float32)
+    labels = np.where(np.arange(200)[:, None] < 100, 0.5, -0.5).astype(np.float32).repeat(3, axis=1)
+    weights = np.where(np.arange(200) < 100, 9.0, 1.0).astype(np.float32)
+    th.manual_seed(0)
+    mlp = PPO("MlpPolicy", env, policy_kwargs=dict(net_arch=[16]), seed=0, device="cpu")
+    fit(mlp.policy, obs, labels, 300, 200, 3e-3, np.random.default_rng(0), weights)  # (full batches: no last-batch bias)
+    np.testing.assert_allclose(mlp.predict(x0[None], deterministic=True)[0][0], 0.4, atol=0.02)
+    fit(mlp.policy, obs, labels, 300, 200, 3e-3, np.random.default_rng(0))
+    np.testing.assert_allclose(mlp.predict(x0[None], deterministic=True)[0][0], 0.0, atol=0.02)
+    lstm = _recurrent_student(env)
+    episode = np.arange(200) // 20  # ten episodes of 20 steps, each all +0.5 or all -0.5
+    fit_sequences(lstm.policy, obs, labels, episode, 400, 10, 3e-3, np.random.default_rng(0), weights)  # (full batches)
+    a, _ = lstm.predict(x0[None], state=None, episode_start=np.array([True]), deterministic=True)
+    np.testing.assert_allclose(a[0], 0.4, atol=0.03)
+
+
+def test_near_labels_are_those_whose_newest_observation_has_a_sphere_within_the_threshold():
+    from cc_rl.dagger import fresh_label_errors, label_weights
+    from cc_rl.envs.layout import estimated_clearance_m
+
+    obs, env = _observations_of("paper-body", 200)
+    k = env.unwrapped.sim.max_obstacles
+    c = estimated_clearance_m(obs, k)
+    cut = float(np.median(c))
+    cfg = DAggerConfig(near_weight=5.0, near_clearance_m=cut)
+    w = label_weights(obs, cfg, 64, k)
+    np.testing.assert_array_equal(w, np.where(c < cut, 5.0, 1.0))
+    assert 0 < (w > 1).sum() < len(w)
+    stacked = np.concatenate([np.zeros_like(obs), obs], axis=1)  # a history of 2: the newest frame decides
+    np.testing.assert_array_equal(label_weights(stacked, cfg, 64, k), w)
+    with pytest.raises(ValueError, match="near_weight"):
+        DAggerConfig(near_weight=0.0)
+    # the student's error on fresh labels: ConstantStudent against zero labels
+    e = fresh_label_errors(ConstantStudent(), obs, np.zeros((len(obs), 3), np.float32), np.zeros(len(obs), np.int64), w > 1)
+    assert e["fresh_loss"] == pytest.approx((0.09 + 0.04 + 0.01) / 3) == e["fresh_loss_near"]
+    assert e["near_fraction"] == pytest.approx(np.mean(w > 1))

@@ -642,3 +642,37 @@ def test_the_raw_env_class_refuses_to_step_before_reset(base):
         env.step(np.zeros(3))
     env.reset(seed=0)
     env.step(np.zeros(3))
+
+
+def test_the_estimated_clearance_of_an_observation_is_the_estimated_bodys_distance_to_the_spheres():
+    """cc_rl.envs.layout.estimated_clearance_m against the estimated arc (201 points of the numpy
+    kinematics at the EKF's tendon lengths) and the tracked spheres decoded from the same observation."""
+    from cc_rl import kinematics
+    from cc_rl.envs.layout import estimated_clearance_m, obs_layout
+
+    env = gym.make("cc_rl/TendonArmAvoid-v1", scenario="random")
+    arm, k = env.unwrapped.arm, env.unwrapped.sim.max_obstacles
+    obs_all = []
+    for seed in range(4):
+        o, _ = env.reset(seed=seed)
+        for _ in range(60):
+            obs_all.append(o)
+            o, _, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                break
+    obs = np.array(obs_all)
+    got = estimated_clearance_m(obs, k)
+    d = decode_observation(obs, arm, k)
+    xi = np.linspace(0.0, 1.0, 201)
+    want = np.full(len(obs), 0.2)
+    for i in range(len(obs)):
+        body = kinematics.position(d["q_hat"][i], xi, arm.tendon_distance_m)
+        for j in np.flatnonzero(d["obstacle_present"][i]):
+            gap = np.linalg.norm(body - d["obstacle_pos"][i, j], axis=-1).min() - d["obstacle_radius"][i, j] - arm.body_radius_m
+            want[i] = min(want[i], gap)
+    want = np.clip(want, -0.05, 0.2)
+    np.testing.assert_allclose(got, want, atol=5e-4)  # (the observation's body is a 10 mm polyline)
+    assert got.min() < 0.05 and np.ptp(got) > 0.05  # near and far spheres both checked
+    empty = obs[:1].copy()
+    empty[:, obs_layout(k)["obstacles"]] = 0.0  # no sphere tracked
+    assert estimated_clearance_m(empty, k)[0] == pytest.approx(0.2)

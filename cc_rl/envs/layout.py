@@ -121,6 +121,16 @@ def decode_observation(obs: np.ndarray, arm: ArmConfig, max_obstacles: int, resi
     }
 
 
+def estimated_clearance_m(obs: np.ndarray, max_obstacles: int, residual: bool = False) -> np.ndarray:
+    """The smallest estimated body-to-sphere clearance (m) over the tracked spheres of observations
+    ``obs`` (n, dim), as the observation carries it (clipped to [-0.05, 0.2] m); 0.2 m where no sphere
+    is tracked. It is the EKF estimate's, not the true body's (that is ``info["clearance_m"]``)."""
+    o = np.asarray(obs, dtype=np.float64)
+    slots = o[:, obs_layout(max_obstacles, residual)["obstacles"]].reshape(len(o), max_obstacles, OBSTACLE_SLOT)
+    c = np.where(slots[..., SLOT_PRESENT] > 0.5, slots[..., SLOT_CLEARANCE], CLEARANCE_OBS_MAX)
+    return (c.min(axis=1) if max_obstacles else np.full(len(o), CLEARANCE_OBS_MAX)) * CLEARANCE_SCALE_M
+
+
 # Offsets of the blocks before the obstacle slots (they do not depend on K or the variant), for the
 # step kernel's writes; the blocks after the slots start at OBS_OBSTACLES + OBSTACLE_SLOT * K.
 _AT = {name: s.start for name, s in obs_layout(0).items()}
