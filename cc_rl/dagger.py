@@ -446,16 +446,16 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         state = {"iterations_done": 0, "history": [], "best": None}
         write_json_atomic(run_dir / "config.json", _config_json(cfg, argv, tuple(envs[0].observation_space.shape or ())))
     vseeds = validation_seeds(cfg.seed, cfg.validation_episodes)
-    k = int(envs[0].unwrapped.sim.max_obstacles)
-    dim = observation_size(k, False)
+    n_obstacles = int(envs[0].unwrapped.sim.max_obstacles)
+    dim = observation_size(n_obstacles, False)
     for it in range(state["iterations_done"], cfg.iterations):
         c0, w0 = time.process_time(), time.time()
         seeds = cfg.train_seeds(it)
         obs, lab, ep, stats = collect(envs, student, teacher, seeds, cfg.beta(it), rng)
         ep = np.asarray(seeds, dtype=np.int64)[ep]  # an episode's id: its reset seed, unique in the run
         obs_all, lab_all, ep_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab]), np.concatenate([ep_all, ep])
-        fresh = fresh_label_errors(student, obs, lab, ep, near=label_weights(obs, dataclasses.replace(cfg, near_weight=2.0), dim, k) > 1)
-        wts = label_weights(obs_all, cfg, dim, k) if cfg.near_weight != 1.0 else None
+        fresh = fresh_label_errors(student, obs, lab, ep, near=label_weights(obs, dataclasses.replace(cfg, near_weight=2.0), dim, n_obstacles) > 1)
+        wts = label_weights(obs_all, cfg, dim, n_obstacles) if cfg.near_weight != 1.0 else None
         if cfg.recurrent:
             loss = fit_sequences(student.policy, obs_all, lab_all, ep_all, cfg.epochs, cfg.sequences, cfg.learning_rate, rng, wts)
         else:
