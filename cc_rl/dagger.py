@@ -454,7 +454,8 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
         obs, lab, ep, stats = collect(envs, student, teacher, seeds, cfg.beta(it), rng)
         ep = np.asarray(seeds, dtype=np.int64)[ep]  # an episode's id: its reset seed, unique in the run
         obs_all, lab_all, ep_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab]), np.concatenate([ep_all, ep])
-        fresh = fresh_label_errors(student, obs, lab, ep, near=label_weights(obs, dataclasses.replace(cfg, near_weight=2.0), dim, n_obstacles) > 1)
+        near = label_weights(obs, dataclasses.replace(cfg, near_weight=2.0), dim, n_obstacles) > 1
+        fresh = fresh_label_errors(student, obs, lab, ep, near)
         wts = label_weights(obs_all, cfg, dim, n_obstacles) if cfg.near_weight != 1.0 else None
         if cfg.recurrent:
             loss = fit_sequences(student.policy, obs_all, lab_all, ep_all, cfg.epochs, cfg.sequences, cfg.learning_rate, rng, wts)
