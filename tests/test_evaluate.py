@@ -85,10 +85,6 @@ def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
         assert float(row[k]) == pytest.approx(rec[k], nan_ok=True), k
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "evaluate.py"), *args], capture_output=True, text=True, timeout=600, cwd=ROOT)
-
-
 def _bad_models(tmp: Path) -> dict:
     """A corrupt zip with valid metadata, a model without metadata, a model with the wrong obs space."""
     from stable_baselines3 import SAC
@@ -108,7 +104,7 @@ def _bad_models(tmp: Path) -> dict:
     return {"corrupt": corrupt, "nometa": nometa, "wrong": wrong}
 
 
-def test_cli_bad_inputs_one_line(tmp_path):
+def test_cli_bad_inputs_one_line(tmp_path, cli):
     bad = _bad_models(tmp_path)
     cases = [
         (["--policy", "nope"], "unknown policy"),
@@ -121,16 +117,16 @@ def test_cli_bad_inputs_one_line(tmp_path):
         (["--policy", "paper", "--episodes", "0"], "--episodes"),
     ]
     for args, needle in cases:
-        r = _cli(*args, "--out", str(tmp_path / "o"))
+        r = cli("evaluate.py", *args, "--out", str(tmp_path / "o"))
         assert r.returncode != 0, args
         assert needle in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
 
 
-def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_path):
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_path, cli):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    r = _cli("--policy", "paper", "--scenario", "paper-tip", "--episodes", "2", "--out", str(blocker / "results"))
+    r = cli("evaluate.py", "--policy", "paper", "--scenario", "paper-tip", "--episodes", "2", "--out", str(blocker / "results"))
     assert r.returncode == 2 and "is not writable" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert "success=" not in r.stderr  # refused before evaluating anything
 
@@ -175,10 +171,10 @@ def test_a_kill_while_plotting_leaves_the_previous_results_and_a_marker_of_what_
     assert len(list(csv.DictReader((out / "episodes.csv").open()))) == 3 and not (out / "INCOMPLETE.txt").exists()
 
 
-def test_bad_input_found_during_the_evaluation_leaves_no_result_files(tmp_path):
+def test_bad_input_found_during_the_evaluation_leaves_no_result_files(tmp_path, cli):
     bad = _bad_models(tmp_path)
     out = tmp_path / "o"
-    r = _cli("--policy", str(bad["wrong"]), "--scenario", "paper-tip", "--episodes", "1", "--out", str(out))
+    r = cli("evaluate.py", "--policy", str(bad["wrong"]), "--scenario", "paper-tip", "--episodes", "1", "--out", str(out))
     assert r.returncode == 2 and "incompatible" in r.stderr
     assert not out.exists() and not (tmp_path / "o.incomplete").exists()
 
@@ -212,14 +208,14 @@ def test_the_constrained_task_keeps_success_and_collision_and_counts_colliding_s
     assert json.loads((tmp_path / "c" / "aggregate.json").read_text())["meta"]["reward_mode"] == "constrained"
 
 
-def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixture(tmp_path):
+def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixture(tmp_path, cli):
     model = ROOT / "baselines" / "models" / "ppo_random_residual_tuned_seed0" / "model.zip"
     args = ["--policy", f"tuned,{model}", "--scenario", "paper-tip", "--episodes", "2", "--no-plots", "--bootstrap", "50"]
     fixture = tmp_path / "fixture"
     assert evaluate.main([*args, "--out", str(fixture), "--compare", "none"]) == 0
     assert not (fixture / "match.md").exists()
 
-    r = _cli(*args, "--out", str(tmp_path / "again"), "--compare", str(fixture))
+    r = cli("evaluate.py", *args, "--out", str(tmp_path / "again"), "--compare", str(fixture))
     assert r.returncode == 0, r.stderr[-1000:]
     assert r.stdout.strip().splitlines()[-1].startswith("MATCH: all 4 episodes equal the reference, every field.")
 
@@ -229,7 +225,7 @@ def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixtu
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    r = _cli(*args, "--out", str(tmp_path / "third"), "--compare", str(fixture))
+    r = cli("evaluate.py", *args, "--out", str(tmp_path / "third"), "--compare", str(fixture))
     assert r.returncode == 0
     assert r.stdout.strip().splitlines()[-1].startswith("DIFFERENT: 1 of 4 shared episodes differ")
     report = (tmp_path / "third" / "match.md").read_text()
@@ -303,7 +299,7 @@ def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path
         ),
     ],
 )
-def test_a_model_of_another_env_version_or_layout_is_one_line_and_writes_nothing(tmp_path, change, needle):
+def test_a_model_of_another_env_version_or_layout_is_one_line_and_writes_nothing(tmp_path, change, needle, cli):
     import shutil
 
     src = ROOT / "baselines" / "models" / "ppo_random_residual_tuned_seed0"
@@ -312,7 +308,7 @@ def test_a_model_of_another_env_version_or_layout_is_one_line_and_writes_nothing
     cfg = json.loads((dst / "config.json").read_text())
     cfg.update(change)
     (dst / "config.json").write_text(json.dumps(cfg))
-    r = _cli("--policy", str(dst / "model.zip"), "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"))
+    r = cli("evaluate.py", "--policy", str(dst / "model.zip"), "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists() and not (tmp_path / "o.incomplete").exists()
 
@@ -335,10 +331,22 @@ def test_an_out_folder_of_other_files_or_a_root_is_refused_and_a_half_replaced_o
     assert (tmp_path / "res" / "episodes.csv").read_text() == "previous" and not old.exists()
 
 
-def test_a_compare_file_that_is_not_an_episodes_csv_is_refused_before_the_evaluation(tmp_path):
+def test_a_compare_file_that_is_not_an_episodes_csv_is_refused_before_the_evaluation(tmp_path, cli):
     bad = tmp_path / "bad.csv"
     bad.write_text("a,b\n1,2\n")
-    r = _cli("--policy", "paper", "--scenario", "paper-tip", "--episodes", "1", "--out", str(tmp_path / "o"), "--compare", str(bad))
+    r = cli(
+        "evaluate.py",
+        "--policy",
+        "paper",
+        "--scenario",
+        "paper-tip",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "o"),
+        "--compare",
+        str(bad),
+    )
     assert r.returncode == 2 and "is not an episodes.csv of evaluate.py" in r.stderr and "success=" not in r.stderr
     assert not (tmp_path / "o").exists()
 

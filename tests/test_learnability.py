@@ -1,8 +1,6 @@
 """cc_rl.learnability: the benchmark script end to end on a tiny budget, its verdict and its errors."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -42,12 +40,10 @@ def test_summary_table_lists_the_default_first_then_the_ablations(tmp_path):
     assert rows[3].startswith("| `ablation-gsde`") and "gSDE" in rows[3] and "not reached" in rows[3]
 
 
-def _cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "cc_rl.learnability", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
-
-
-def test_tiny_run_trains_evaluates_and_reports(tmp_path):
-    out = _cli(
+def test_tiny_run_trains_evaluates_and_reports(tmp_path, cli):
+    out = cli(
+        "-m",
+        "cc_rl.learnability",
         "--root",
         str(tmp_path),
         "--name",
@@ -74,10 +70,39 @@ def test_tiny_run_trains_evaluates_and_reports(tmp_path):
     assert rep["base"]["episodes"] == 4 and {"seed0_best", "seed0_final"} <= set(rep["agents"])
     assert "verdict_best" in rep and ("NOT reached" in out.stdout or "REACHED" in out.stdout)
     assert (tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "best_model.zip").is_file()
-    again = _cli("--root", str(tmp_path), "--name", "tiny", "--steps", "1024", "--seeds", "0", "--n-envs", "8", "--episodes", "4")
+    again = cli(
+        "-m",
+        "cc_rl.learnability",
+        "--root",
+        str(tmp_path),
+        "--name",
+        "tiny",
+        "--steps",
+        "1024",
+        "--seeds",
+        "0",
+        "--n-envs",
+        "8",
+        "--episodes",
+        "4",
+    )
     assert again.returncode == 0 and "finished run found, not retrained" in again.stdout
     # --eval-only reports what the models were trained for, whatever --steps says
-    only = _cli("--root", str(tmp_path), "--name", "tiny", "--seeds", "0", "--n-envs", "8", "--episodes", "4", "--eval-only")
+    only = cli(
+        "-m",
+        "cc_rl.learnability",
+        "--root",
+        str(tmp_path),
+        "--name",
+        "tiny",
+        "--seeds",
+        "0",
+        "--n-envs",
+        "8",
+        "--episodes",
+        "4",
+        "--eval-only",
+    )
     trained = json.loads((tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "config.json").read_text())["final_num_timesteps"]
     assert only.returncode == 0 and f", {trained:,} env steps per seed," in only.stdout, only.stdout
     assert json.loads((tmp_path / "tiny" / "report.json").read_text())["env_steps"] == {"seed0": trained}
@@ -93,8 +118,8 @@ def test_tiny_run_trains_evaluates_and_reports(tmp_path):
         (["--scenario", "moon"], "unknown scenario 'moon'"),
     ],
 )
-def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg):
-    out = _cli("--root", str(tmp_path), *args, timeout=60)
+def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg, cli):
+    out = cli("-m", "cc_rl.learnability", "--root", str(tmp_path), *args, timeout=60)
     assert out.returncode == 2 and msg in out.stderr and "Traceback" not in out.stderr
     assert not any(tmp_path.iterdir())
 

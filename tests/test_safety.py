@@ -1,8 +1,6 @@
 """The Safety-Gymnasium step API (cc_rl.safety) and PPO-Lagrangian (cc_rl.lagrangian)."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -195,10 +193,6 @@ def test_ppo_lag_needs_a_cost_in_info():
         model.learn(32)
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=300, cwd=ROOT)
-
-
 def _lag_args(tmp, n):
     return [
         "--algo",
@@ -234,15 +228,15 @@ def _lag_args(tmp, n):
     ]
 
 
-def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
+def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
     """The lambda logged across both sessions equals a replay of the dual ascent on the logged costs."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    assert _cli(*_lag_args(tmp_path, 640)).returncode == 0
+    assert cli("train.py", *_lag_args(tmp_path, 640)).returncode == 0
     run = tmp_path / "ppo-lag" / "transient_residual_seed0"
     m = PPOLagrangian.load(str(run / "final_model.zip"), device="cpu")
     assert m.lagrange.t == 2 and m.lagrange.cost_limit == 0.0  # 640 steps = 2 rollouts of 8 x 40
-    r = _cli(*_lag_args(tmp_path, 1600), "--resume")
+    r = cli("train.py", *_lag_args(tmp_path, 1600), "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
     m2 = PPOLagrangian.load(str(run / "final_model.zip"), device="cpu")
     assert m2.lagrange.t == 5  # 2 + 3 more rollouts: the count went on from the saved state
@@ -293,14 +287,15 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path):
         (["--algo", "ppo-lag", "-params", "lambda_optimizer:rmsprop"], "lambda_optimizer must be one of ['adam', 'sgd']"),
     ],
 )
-def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle):
-    r = _cli(*args, "-n", "64", "-f", str(tmp_path))
+def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle, cli):
+    r = cli("train.py", *args, "-n", "64", "-f", str(tmp_path))
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-def test_the_direct_variant_trains_too(tmp_path):
-    r = _cli(
+def test_the_direct_variant_trains_too(tmp_path, cli):
+    r = cli(
+        "train.py",
         "--algo",
         "ppo-lag",
         "--no-residual",

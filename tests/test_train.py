@@ -129,10 +129,6 @@ def test_residual_traps_zero_init_and_policy_warmup():
     vec.close()
 
 
-def _cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, timeout=600, cwd=cwd)
-
-
 @pytest.mark.parametrize(
     "args,needle",
     [
@@ -169,8 +165,8 @@ def test_cli_bad_input_one_line(args, needle, tmp_path, monkeypatch, capsys):
     assert list(tmp_path.iterdir()) == []  # a start that fails leaves no folder behind
 
 
-def test_the_train_py_entry_point_reports_bad_input_in_one_line(tmp_path):
-    r = _cli("--algo", "ppo", "-params", "learning_rate:abc", cwd=tmp_path)
+def test_the_train_py_entry_point_reports_bad_input_in_one_line(tmp_path, cli):
+    r = cli("train.py", "--algo", "ppo", "-params", "learning_rate:abc", cwd=tmp_path)
     assert r.returncode == 2 and "hyperparameter learning_rate must be a finite number" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and list(tmp_path.iterdir()) == []
 
@@ -256,12 +252,12 @@ def test_ppo_resume_restores_the_reward_normaliser(tmp_path, capsys):
     assert pickle.loads(last.read_bytes()).ret_rms.count > n_first + 200  # continued, not restarted
 
 
-def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path):
+def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path, cli):
     conf = tmp_path / "ppo.yml"
     conf.write_text(
         (train.DEFAULT_CONF_DIR / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:")
     )
-    r = _cli("--algo", "ppo", "-conf", str(conf))
+    r = cli("train.py", "--algo", "ppo", "-conf", str(conf))
     assert r.returncode == 2 and "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -331,7 +327,7 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
-def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one(tmp_path):
+def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one(tmp_path, cli):
     """Issue: a truncated replay buffer broke every --resume (UnpicklingError), and nothing was pruned."""
     import hashlib
 
@@ -374,7 +370,7 @@ def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one
     best_score = json.loads((run / "best_model_score.json").read_text())
     assert [h["timesteps"] for h in history] == [128, 256]
 
-    r = _cli(*argv, "--resume")
+    r = cli("train.py", *argv, "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "from rl_model_256_steps.zip (the newest complete checkpoint" in r.stdout  # says which
     assert "removed .tmp" in r.stderr and not list(ckpt.glob(".tmp*"))
@@ -412,7 +408,7 @@ def test_resume_skips_a_damaged_checkpoint_and_says_why(tmp_path):
 
 
 @pytest.mark.parametrize("folder", ["file", "readonly"])
-def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder):
+def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder, cli):
     import os
 
     if folder == "file":
@@ -424,7 +420,7 @@ def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder):
         os.chmod(target, 0o555)
         if os.access(target, os.W_OK):
             pytest.skip("running as a user who can write anywhere (root)")
-    r = _cli("--algo", "ppo", "-f", str(target), "-n", "64")
+    r = cli("train.py", "--algo", "ppo", "-f", str(target), "-n", "64")
     assert r.returncode == 2 and r.stderr.startswith(f"error: output folder {target} is not writable") and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
@@ -436,10 +432,10 @@ def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder):
         (b"default: [1, 2\n", "is not valid YAML: while parsing a flow sequence"),
     ],
 )
-def test_a_hyperparameter_file_that_is_not_yaml_is_one_line(tmp_path, content, needle):
+def test_a_hyperparameter_file_that_is_not_yaml_is_one_line(tmp_path, content, needle, cli):
     conf = tmp_path / "ppo.yml"
     conf.write_bytes(content)
-    r = _cli("--algo", "ppo", "-conf", str(conf), "-f", str(tmp_path / "logs"))
+    r = cli("train.py", "--algo", "ppo", "-conf", str(conf), "-f", str(tmp_path / "logs"))
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "logs" / "ppo").exists()
 
@@ -453,12 +449,12 @@ def test_a_scenario_file_that_is_not_yaml_is_a_value_error_naming_it(tmp_path):
         load_scenario(f)
 
 
-def test_a_second_trainer_on_the_same_run_is_refused_while_the_first_holds_it(tmp_path):
+def test_a_second_trainer_on_the_same_run_is_refused_while_the_first_holds_it(tmp_path, cli):
     from cc_rl.checkpoints import RunLock
 
     run = tmp_path / "ppo" / "paper-tip_residual_seed1"
     held = RunLock(run)  # this process plays the first trainer
-    r = _cli("--algo", "ppo", "--scenario", "paper-tip", "--seed", "1", "-n", "64", "-f", str(tmp_path))
+    r = cli("train.py", "--algo", "ppo", "--scenario", "paper-tip", "--seed", "1", "-n", "64", "-f", str(tmp_path))
     assert r.returncode == 2 and f"run folder {run} is in use by another trainer (pid " in r.stderr and "Traceback" not in r.stderr
     del held
 
@@ -540,8 +536,8 @@ def test_a_history_below_one_or_not_an_int_is_refused_before_training(tmp_path, 
     assert not (tmp_path / "ppo").exists()
 
 
-def test_help_shows_the_defaults():
-    out = _cli("--help").stdout
+def test_help_shows_the_defaults(cli):
+    out = cli("train.py", "--help").stdout
     for want in ("(default: random)", "(default: logs)", "(default: 0)", "(default: cpu)"):
         assert want in " ".join(out.split()), want
 
