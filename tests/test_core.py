@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cc_rl import kinematics, planner
-from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
+from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.estimation import PaperEKF
@@ -134,7 +134,7 @@ def test_ekf_step_equals_paper_ekf_over_trajectory(missing_prob):
 
 # --------------------------------------------------------------------------------------- planner
 def _planner_kernel(q_hat, goal, opos, present, pl, arm):
-    prm = BatchSim(1, arm, SensorConfig(), EKFConfig(), pl, TaskConfig())._prm
+    prm = BatchSim(1, arm, EKFConfig(), pl, TaskConfig())._prm
     out = np.zeros(3)
     K = opos.shape[0]
     core.planner_point(
@@ -257,7 +257,7 @@ def make_spec(
 
 
 def new_sim(n=1, task=TaskConfig(), pl=PlannerConfig(), residual_scale=None, **kw):
-    return BatchSim(n, ARM, SensorConfig(), EKFConfig(), pl, task, residual_scale=residual_scale, **kw)
+    return BatchSim(n, ARM, EKFConfig(), pl, task, residual_scale=residual_scale, **kw)
 
 
 def sampled_spec(rng, name="random", T=400):

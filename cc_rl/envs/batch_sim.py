@@ -64,7 +64,7 @@ from cc_rl._nb.layouts import (
     S_Q,
     S_X,
 )
-from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig
+from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core, threads
 from cc_rl.envs.layout import POS_SCALE_M, info_dict, obs_bounds, obs_layout
 from cc_rl.envs.threads import zeros_huge_pages
@@ -100,7 +100,6 @@ class BatchSim:
         self,
         num_envs: int,
         arm: ArmConfig,
-        sensor: SensorConfig,
         ekf: EKFConfig,
         planner: PlannerConfig,
         task: TaskConfig,
@@ -121,7 +120,7 @@ class BatchSim:
         if parallel is not None and not isinstance(parallel, (bool, np.bool_)):
             raise ValueError(f"parallel must be None, True or False, got {parallel!r}")
         self.parallel = parallel
-        self.arm, self.sensor, self.ekf, self.planner, self.task = arm, sensor, ekf, planner, task
+        self.arm, self.ekf, self.planner, self.task = arm, ekf, planner, task  # (the sensor's noise is per episode: EpisodeSpec)
         self.max_obstacles = K = int(max_obstacles)
         self.n_body_points = int(n_body_points)
         self.residual_scale = residual_scale

@@ -327,7 +327,6 @@ def build_sim(
     sim = BatchSim(
         num_envs,
         arm,
-        sensor,
         ekf,
         planner,
         task,

@@ -74,7 +74,7 @@ from cc_rl._nb.layouts import (
     SP_XI0,
     SP_XI1,
 )
-from cc_rl.config import ArmConfig, EKFConfig, SensorConfig
+from cc_rl.config import ArmConfig, SensorConfig
 from cc_rl.scenarios import compiled
 from cc_rl.scenarios.compiled import (
     BOX_TOO_SMALL,
@@ -252,15 +252,12 @@ def sample_episode_with_stats(
     scenario: Scenario,
     arm: ArmConfig,
     sensor: Optional[SensorConfig] = None,
-    ekf: Optional[EKFConfig] = None,
     max_steps: Optional[int] = None,
     max_obstacles: int = 3,
 ) -> Tuple[EpisodeSpec, Dict[str, Any]]:
     """As :func:`sample_episode`, also returning ``{"rejections": {reason: count}, "q_goal": (3,)}``."""
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    if ekf is not None and not isinstance(ekf, EKFConfig):
-        raise ValueError(f"ekf must be an EKFConfig or None (pass max_steps by keyword), got {type(ekf).__name__}")
     return EpisodeSampler(scenario, arm, sensor, max_steps, max_obstacles).sample_with_stats(rng)  # type: ignore[arg-type]  # None: refused there, named
 
 
@@ -297,18 +294,17 @@ def sample_episode(
     scenario: Scenario,
     arm: ArmConfig,
     sensor: Optional[SensorConfig] = None,
-    ekf: Optional[EKFConfig] = None,
     max_steps: Optional[int] = None,
     max_obstacles: int = 3,
 ) -> EpisodeSpec:
     """Draw one episode from ``rng`` (all randomness; deterministic) -> :class:`EpisodeSpec`.
 
-    ``sensor`` is used verbatim (build it with :func:`resolve_sensor`; None -> the scenario's);
-    ``ekf`` is accepted for the contract but unused (the initial estimate follows ``scenario.estimate``);
-    ``max_steps`` = T (required, pass by keyword), ``max_obstacles`` = K slots. Rejected draws are
+    ``sensor`` is used verbatim (build it with :func:`resolve_sensor`; None -> the scenario's; the
+    initial estimate follows ``scenario.estimate``, so no EKF config is needed); ``max_steps`` = T
+    (required, pass by keyword), ``max_obstacles`` = K slots. Rejected draws are
     redrawn up to ``scenario.max_retries`` times, then RuntimeError.
     """
-    return sample_episode_with_stats(rng, scenario, arm, sensor, ekf, max_steps, max_obstacles)[0]
+    return sample_episode_with_stats(rng, scenario, arm, sensor, max_steps, max_obstacles)[0]
 
 
 def avoidance_certificate(
