@@ -17,7 +17,9 @@
 #  6. the time per decision (baselines/decision_time.json) and the safety-compute front;
 #  7. memory: residual PPO with 4 observations of history and recurrent PPO (LSTM) on `tuned`, and the
 #     DAgger ablations of the mpc student (4 observations of history; a 512x512x512 network with 30
-#     epochs) -> baselines/comparison/memory/.
+#     epochs) -> baselines/comparison/memory/;
+#  8. what limits the student: an LSTM student, near labels weighted, more seeds of history, and
+#     python -m cc_rl.distill_limits -> baselines/comparison/memory/dagger/, baselines/comparison/dagger/limits/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -164,7 +166,25 @@ done
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-big --net-arch 512 512 512 --epochs 30  # (stopped after 8 iterations)
 ship runs/dagger-mpc/dagger/random_direct_history4_seed0 baselines/models-dagger/dagger-mpc-history4_random_seed0
 ship runs/dagger-mpc-big/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-512x3_random_seed0
+
+# 8. what limits the student: a recurrent (LSTM) student, labels near a sphere weighted 10x, two more seeds
+#    of the 4-observation student; the ablations judged on the test seeds (-> baselines/comparison/memory/dagger);
+#    and cc_rl.distill_limits on the shipped seed-0 student and its run's data set (-> baselines/comparison/dagger/limits)
+"$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc --recurrent
+"$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-near10 --near-weight 10
+for s in 1 2; do
+  "$PY" -m cc_rl.dagger --teacher mpc --seed "$s" $D -f runs/dagger-mpc --history 4
+  ship "runs/dagger-mpc/dagger/random_direct_history4_seed$s" "baselines/models-dagger/dagger-mpc-history4_random_seed$s"
+done
+ship runs/dagger-mpc/dagger/random_direct_lstm_seed0 baselines/models-dagger/dagger-mpc-lstm_random_seed0
+ship runs/dagger-mpc-near10/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-near10_random_seed0
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,history 4,random,s0]=$M/dagger-mpc-history4_random_seed0/model.zip" \
-    --policy "dagger[teacher mpc,512x3,random,s0]=$M/dagger-mpc-512x3_random_seed0/model.zip"
+    --policy "dagger[teacher mpc,history 4,random,s1]=$M/dagger-mpc-history4_random_seed1/model.zip" \
+    --policy "dagger[teacher mpc,history 4,random,s2]=$M/dagger-mpc-history4_random_seed2/model.zip" \
+    --policy "dagger[teacher mpc,512x3,random,s0]=$M/dagger-mpc-512x3_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,lstm,random,s0]=$M/dagger-mpc-lstm_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,near x10,random,s0]=$M/dagger-mpc-near10_random_seed0/model.zip"
+"$PY" -m cc_rl.distill_limits --student $M/dagger-mpc_random_seed0/model.zip \
+    --dataset runs/dagger-mpc/dagger/random_direct_seed0/dataset.npz --out baselines/comparison/dagger/limits

@@ -12,7 +12,12 @@ train.py's ``best_model.zip``) is ``best_model.zip``.
 
 The student is an SB3 ``PPO`` ``MlpPolicy`` on the direct env (``cc_rl/TendonArmAvoid-v1``), saved as an
 SB3 zip with a train.py ``config.json`` (``algo: dagger``), so ``evaluate.py``, the sweep and RL
-fine-tuning (``PPO.load``) take it as they take any model. A privileged teacher (``mpc-oracle``,
+fine-tuning (``PPO.load``) take it as they take any model. With ``--recurrent`` it is sb3-contrib's
+``RecurrentPPO`` ``MlpLstmPolicy`` (``algo: dagger-lstm``), fitted on whole episodes of the aggregated
+data, its state carried through its own rollouts. ``--near-weight W`` multiplies the weight in the fit
+of labels whose estimated clearance (the observation's) is below ``--near-clearance-m``. Before each
+refit the student's error on the iteration's fresh labels (states it has not been fitted on) is
+recorded as ``fresh_loss`` (``fresh_loss_near``: near a sphere), beside the fit's ``loss``. A privileged teacher (``mpc-oracle``,
 ``oracle``) reads the hidden truth only through :func:`cc_rl.mpc.privileged_state`, row ``i`` from env
 ``i`` of the rollout; the student never does.
 

@@ -295,7 +295,12 @@ class CCRLVecEnv(VecEnv):
         return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> List[bool]:
-        return [False] * self._n(indices)
+        """True for SB3's ``Monitor`` when this adapter monitors (``monitor=True``: ``info["episode"]``
+        as ``Monitor`` writes it, so ``evaluate_policy`` reads its returns without a warning); False
+        for any other wrapper (the envs are arms of one batched sim, not wrapped Gymnasium envs)."""
+        from stable_baselines3.common.monitor import Monitor
+
+        return [bool(self.monitor and wrapper_class is Monitor)] * self._n(indices)
 
     def get_images(self) -> Sequence[Optional[np.ndarray]]:
         if self.venv.render_mode != "rgb_array":

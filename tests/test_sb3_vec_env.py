@@ -74,6 +74,11 @@ def test_minimal_vec_env_api():
     obs = vec.reset()
     assert obs.shape == (3, vec.observation_space.shape[0])
     assert vec.env_is_wrapped(gym.Wrapper) == [False] * 3
+    # it monitors (info["episode"]) as SB3's Monitor does, so evaluate_policy need not warn; without monitor it does not
+    from stable_baselines3.common.monitor import Monitor
+
+    assert vec.env_is_wrapped(Monitor) == [True] * 3 and vec.env_is_wrapped(Monitor, indices=[2]) == [True]
+    assert make_sb3_vec_env(RES_ID, n_envs=2, monitor=False, **KW).env_is_wrapped(Monitor) == [False, False]
     assert vec.get_attr("num_envs") == [3, 3, 3]
     assert vec.get_attr("render_mode", indices=[0]) == [None]
     vec.set_attr("render_env_indices", [0])
@@ -108,3 +113,18 @@ def test_pickled_adapter_steps_like_the_original_on_its_own_buffers():
         b.step(np.full((3, 3), np.nan, dtype=np.float32))
     with pytest.raises(ValueError, match="shape"):
         b.step(np.zeros((2, 3), dtype=np.float32))
+
+
+def test_sb3_evaluate_policy_reads_the_adapters_episodes_without_a_warning():
+    import warnings
+
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from cc_rl.policies import make_policy
+
+    vec = make_sb3_vec_env(ENV_ID, n_envs=2, seed=0, **KW)
+    tuned = make_policy("tuned", gym.make(ENV_ID, **KW))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3 warns when it cannot find a Monitor
+        returns, lengths = evaluate_policy(tuned, vec, n_eval_episodes=2, return_episode_rewards=True)
+    assert len(returns) == 2 and all(0 < n <= 60 for n in lengths)
