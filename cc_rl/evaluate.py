@@ -47,7 +47,6 @@ import numpy as np
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import StagedOutput, UserError, first_line, run_cli, write_atomic
-from cc_rl.sb3 import algo_classes
 
 _CHECKOUT = Path(__file__).resolve().parent.parent  # this file is <checkout>/cc_rl/evaluate.py
 #: The checkout: where the shipped models and the published results are, and what the paths in the
@@ -113,6 +112,8 @@ def model_spec(path_str: str) -> PolicySpec:
             raise TypeError("env_kwargs and hyperparams must be mappings")
     except (ValueError, KeyError, TypeError):
         raise UserError(f"model metadata {mp} is corrupt or lacks algo/residual") from None
+    from cc_rl.sb3 import algo_classes  # (torch and SB3: only once a model is named)
+
     if algo not in algo_classes():
         raise UserError(f"model metadata {mp}: unknown algo {algo!r}; valid: {list(algo_classes())}")
     env_id = meta.get("env_id") or (ENV_RESIDUAL if residual else ENV_DIRECT)
@@ -149,6 +150,8 @@ def model_spec(path_str: str) -> PolicySpec:
 
 def load_model(spec: PolicySpec) -> Any:
     """Load the SB3 model of ``spec`` (CPU); UserError on a corrupt or foreign file."""
+    from cc_rl.sb3 import algo_classes
+
     cls = algo_classes()[spec.name]
     try:
         return cls.load(str(spec.path), device="cpu")
@@ -839,10 +842,10 @@ def check_args(args: argparse.Namespace) -> List[str]:
 
 def _run(args: argparse.Namespace, argv: List[str]) -> int:
     scenarios = check_args(args)
+    specs = parse_policies(args.policy)  # (before torch is imported: a bad name is said at once)
     import torch as th
 
-    th.set_num_threads(1)
-    specs = parse_policies(args.policy)
+    th.set_num_threads(1)  # before any model is loaded or run
     choose_inference(specs, args.inference)
     if args.reward_mode != "as-trained":  # success and collision do not depend on it; return and cost do
         for sp in specs:

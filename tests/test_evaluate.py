@@ -475,3 +475,14 @@ def test_model_metadata_that_is_not_a_run_configuration_is_one_line(tmp_path, me
     (tmp_path / "m.json").write_text(meta)
     with pytest.raises(UserError, match="is corrupt or lacks algo/residual"):
         model_spec(str(tmp_path / "m.zip"))
+
+
+def test_a_bad_policy_name_is_said_before_torch_is_imported(cli):
+    """evaluate.py --policy nope answers in well under a second: torch and SB3 load only once a model is named."""
+    code = (
+        "import sys\nfrom cc_rl import evaluate\nrc = evaluate.main(['--policy', 'nope'])\n"
+        "print('torch' in sys.modules, 'stable_baselines3' in sys.modules, rc)"
+    )
+    r = cli("-c", code)
+    assert r.stdout.split() == ["False", "False", "2"], r.stdout + r.stderr
+    assert "unknown policy 'nope'" in r.stderr
