@@ -676,3 +676,17 @@ def test_the_estimated_clearance_of_an_observation_is_the_estimated_bodys_distan
     empty = obs[:1].copy()
     empty[:, obs_layout(k)["obstacles"]] = 0.0  # no sphere tracked
     assert estimated_clearance_m(empty, k)[0] == pytest.approx(0.2)
+
+
+def test_an_unknown_keyword_is_pythons_type_error_and_our_value_error():
+    """Libraries that pass an optional keyword and drop it when the env refuses it in Python's usual
+    way (TorchRL's GymEnv tries frameskip=) meet the TypeError they expect; the message still names
+    the valid keys, and the error is the ValueError every bad config is."""
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'frameskip'") as e:
+        gym.make("cc_rl/TendonArmAvoid-v1", frameskip=4)
+    assert isinstance(e.value, ValueError) and "unknown config key(s) ['frameskip']" in str(e.value)
+    with pytest.raises(ValueError, match=r"unknown config key\(s\) \['nope'\] in config") as e2:
+        TendonArmAvoidEnv(config={"nope": 1})  # a config mapping is not a keyword: Python's phrase is not claimed
+    assert "unexpected keyword argument" not in str(e2.value)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):
+        gym.make_vec("cc_rl/TendonArmAvoid-v1", num_envs=2, vectorization_mode="vector_entry_point", frameskip=4)

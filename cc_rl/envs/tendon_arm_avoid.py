@@ -195,6 +195,13 @@ def default_config() -> Dict[str, Any]:
     return cfg
 
 
+class UnknownConfigKeyError(TypeError, ValueError):
+    """An unknown config key. A ValueError, as every bad config is here, and, for keyword arguments, a
+    TypeError that begins with Python's own message (``... got an unexpected keyword argument 'x'``), so
+    that libraries that pass optional keywords and drop them when the env refuses them in Python's usual
+    way (TorchRL's ``GymEnv`` passes ``frameskip``) work unchanged."""
+
+
 def _merge(cfg: Dict[str, Any], over: Optional[Mapping[str, Any]], where: str) -> None:
     if over is None:
         return
@@ -216,9 +223,11 @@ def _merge(cfg: Dict[str, Any], over: Optional[Mapping[str, Any]], where: str) -
         else:
             unknown.append(k)
     if unknown:
-        raise ValueError(
+        top = [k for k in unknown if "." not in k]
+        python_says = f" (__init__() got an unexpected keyword argument {top[0]!r})" if top and where == "keyword arguments" else ""
+        raise UnknownConfigKeyError(
             f"unknown config key(s) {sorted(unknown)} in {where}; valid keys: {list(_TOP) + list(_SECTIONS)} "
-            f"or any field name of those sections (e.g. tip_noise_std_m, max_episode_steps)"
+            f"or any field name of those sections (e.g. tip_noise_std_m, max_episode_steps){python_says}"
         )
 
 
