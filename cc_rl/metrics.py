@@ -106,7 +106,7 @@ class EpisodeAccumulator:
         tip_err = _get(info, "tip_error_m")
         if self.first_goal_step is None and tip_err <= self.goal_tolerance_m:
             self.first_goal_step = self.length
-        a = np.asarray(info.get("action", np.zeros(3)), dtype=np.float64)
+        a = np.asarray(info.get("applied_action", np.zeros(3)), dtype=np.float64)
         self.effort_sum += float(np.mean(a * a))
         self.est_q_sum += _get(info, "est_tendon_error_m")
         self.est_tip_sum += _get(info, "est_tip_error_m")

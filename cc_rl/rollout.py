@@ -125,7 +125,7 @@ def run_episodes(
                 obs[i] = o
                 if i == tj:
                     traj["obs"].append(np.asarray(o).copy())
-                    traj["action"].append(np.asarray(inf.get("action", actions[i]), dtype=np.float64))
+                    traj["action"].append(np.asarray(inf.get("applied_action", actions[i]), dtype=np.float64))
                     traj["tip_error_m"].append(float(inf["tip_error_m"]))
                     traj["clearance_m"].append(float(inf["clearance_m"]))
                     traj["reward"].append(float(r))

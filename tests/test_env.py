@@ -172,7 +172,7 @@ def test_out_of_range_finite_actions_are_clipped():
     env = TendonArmAvoidEnv(scenario="random")
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([5.0, -7.0, 0.5]))
-    np.testing.assert_array_equal(info["action"], [1.0, -1.0, 0.5])
+    np.testing.assert_array_equal(info["applied_action"], [1.0, -1.0, 0.5])
 
 
 def test_unknown_scenario_lists_valid_names():
@@ -262,7 +262,7 @@ def test_zero_residual_reproduces_the_planner_over_an_episode(base):
         np.testing.assert_allclose(obs[env.unwrapped.sim.layout["base_action"]], u_obs / vmax, atol=1e-6)
         obs, r, te, tr, info = env.step(np.zeros(3, np.float32))
         np.testing.assert_allclose(info["base_action"], u_obs / vmax, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(info["action"], u_obs / vmax, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(info["applied_action"], u_obs / vmax, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(info["residual_action"], 0.0)
         n += 1
         if te or tr:
@@ -302,7 +302,7 @@ def test_the_residual_reaches_any_target_action_from_any_base(base):
         r = (target - b) / env.sim.residual_scale
         assert np.all(np.abs(r) <= 1.0)
         obs, _, te, tr, info = env.step(r)
-        np.testing.assert_allclose(info["action"], target, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["applied_action"], target, rtol=0, atol=1e-12)
         np.testing.assert_allclose(info["base_action"], b, rtol=0, atol=0)
         corners += bool(np.all(np.abs(target) == 1.0) and np.any(np.sign(target) != np.sign(b)))
         if te or tr:
@@ -424,15 +424,16 @@ def test_info_keys_and_python_types():
             "tip_error_m",
             "est_tendon_error_m",
             "est_tip_error_m",
-            "action",
+            "applied_action",  # (not "action": TorchRL's own key for the agent's action)
         } | extra
         for inf in (info, info2):
             assert set(inf) == keys
+            # numpy scalars of fixed dtype (readers type info values by dtype); np.float64 is a Python float too
             for k in ("cost", "clearance_m", "tip_error_m", "est_tendon_error_m", "est_tip_error_m"):
-                assert type(inf[k]) is float
-            for k in ("is_success", "collided", "ever_collided"):
-                assert type(inf[k]) is bool
-            for k in {"action"} | extra:
+                assert type(inf[k]) is np.float64 and isinstance(inf[k], float)
+            for k in ("is_success", "collided", "ever_collided"):  # 0-d bool arrays: SyncVectorEnv stacks them as bool
+                assert type(inf[k]) is np.ndarray and inf[k].shape == () and inf[k].dtype == np.bool_
+            for k in {"applied_action"} | extra:
                 assert inf[k].shape == (3,) and inf[k].dtype == np.float64
         assert type(r) is float and type(te) is bool and type(tr) is bool
         assert obs.dtype == np.float32 and env.observation_space.contains(obs)

@@ -12,7 +12,7 @@ def _info(tip, clear, action, coll=False, ever=False, succ=False, cost=0.0, eq=0
     return {
         "tip_error_m": tip,
         "clearance_m": clear,
-        "action": np.asarray(action, dtype=float),
+        "applied_action": np.asarray(action, dtype=float),
         "collided": coll,
         "ever_collided": ever,
         "is_success": succ,

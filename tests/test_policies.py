@@ -69,7 +69,7 @@ def test_zero_residual_reproduces_paper_policy():
         obs, _, term, trunc, info = e.step(np.zeros(3, dtype=np.float32))
         # the env plans on the same float32 observation the policy sees
         np.testing.assert_allclose(info["base_action"], expect, atol=1e-6)  # expect is float32
-        np.testing.assert_allclose(info["action"], info["base_action"], atol=1e-12)
+        np.testing.assert_allclose(info["applied_action"], info["base_action"], atol=1e-12)
         if term or trunc:
             break
     e.close()

@@ -46,7 +46,7 @@ def _zero_residual_matches_base(base_name, policy, scenario="paper-body", seed=3
         o, r, term, trunc, info = res.step(np.zeros(3))
         od, rd, termd, truncd, infod = direct.step(a[0])
         assert (r, term, trunc) == (rd, termd, truncd)
-        np.testing.assert_array_equal(info["action"], infod["action"])
+        np.testing.assert_array_equal(info["applied_action"], infod["applied_action"])
         np.testing.assert_array_equal(info["base_action"], np.asarray(a[0], dtype=np.float64))
         if term or trunc:
             break
@@ -68,7 +68,7 @@ def test_the_residual_moves_the_applied_action_from_the_base():
     base = o[-3:].astype(np.float64)
     r = np.array([0.1, -0.2, 5.0])  # the last entry is clipped to 1
     _, _, _, _, info = env.step(r)
-    np.testing.assert_allclose(info["action"], np.clip(base + 2.0 * np.clip(r, -1, 1), -1, 1))
+    np.testing.assert_allclose(info["applied_action"], np.clip(base + 2.0 * np.clip(r, -1, 1), -1, 1))
     np.testing.assert_array_equal(info["residual_action"], np.clip(r, -1, 1))
 
 

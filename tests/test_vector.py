@@ -96,7 +96,7 @@ def test_make_vec_returns_batched_env_with_spaces_and_mode():
     res = gym.make_vec(RES_ID, num_envs=2, autoreset_mode="SameStep")
     assert type(res) is TendonArmAvoidResidualVectorEnv and res.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     obs, info = vec.reset(seed=0)
-    assert vec.observation_space.contains(obs) and "_cost" in info and info["action"].shape == (7, 3)
+    assert vec.observation_space.contains(obs) and "_cost" in info and info["applied_action"].shape == (7, 3)
 
 
 def test_next_step_autoreset_semantics():
@@ -110,7 +110,7 @@ def test_next_step_autoreset_semantics():
     obs, rew, term, trunc, info = vec.step(np.full((3, 3), np.nan))
     assert not (term.any() or trunc.any()) and np.all(rew == 0.0)
     assert np.all(vec.sim.step_count == 0) and not np.array_equal(obs, last)
-    np.testing.assert_array_equal(info["action"], 0.0)
+    np.testing.assert_array_equal(info["applied_action"], 0.0)
     obs, rew, term, trunc, info = vec.step(np.zeros((3, 3)))
     assert np.all(vec.sim.step_count == 1) and np.all(rew < 0)
     with pytest.raises(ValueError):
@@ -129,7 +129,7 @@ def test_same_step_autoreset_semantics():
     assert np.all(vec.sim.step_count == 0)  # already reset: obs is the new episode's first obs
     np.testing.assert_array_equal(obs, vec.sim.obs)
     assert not np.array_equal(info["final_obs"][0], before[0])  # the last obs of the old episode
-    assert info["final_info"]["action"].shape == (2, 3)
+    assert info["final_info"]["applied_action"].shape == (2, 3)
 
 
 def test_seeding_conventions_and_reset_mask():

@@ -152,7 +152,7 @@ INFO_COLUMNS: Tuple[Tuple[str, int, int, bool, bool], ...] = (
     ("tip_error_m", I_TIPERR, 1, False, False),
     ("est_tendon_error_m", I_ESTQ, 1, False, False),
     ("est_tip_error_m", I_ESTTIP, 1, False, False),
-    ("action", I_ACT, 3, False, False),
+    ("applied_action", I_ACT, 3, False, False),  # (named so that no RL library's own "action" key meets it)
     ("base_action", I_BASE, 3, False, True),
     ("residual_action", I_RESID, 3, False, True),
 )
@@ -166,10 +166,14 @@ def info_columns(residual: bool) -> Tuple[Tuple[str, int, int, bool], ...]:
 
 
 def info_dict(row: np.ndarray, residual: bool) -> Dict[str, Any]:
-    """One arm's info from its packed info ``row`` (N_INFO,): Python floats and bools, 3-float numpy
-    arrays for actions."""
-    v = row.tolist()
-    return {key: ((v[c] > 0.5 if as_bool else v[c]) if w == 1 else np.array(v[c : c + w])) for key, c, w, as_bool in info_columns(residual)}
+    """One arm's info from its packed info ``row`` (N_INFO,), every value of a fixed numpy dtype, so
+    that readers which type info values by their dtype (TorchRL's) can: ``np.float64`` scalars (also
+    Python floats), bools as 0-d ``bool`` arrays (Gymnasium's vector envs stack those into bool
+    arrays; ``np.bool_`` scalars they would stack into object arrays), float64 arrays (3,) for actions."""
+    return {
+        key: ((np.array(row[c] > 0.5) if as_bool else np.float64(row[c])) if w == 1 else np.array(row[c : c + w], dtype=np.float64))
+        for key, c, w, as_bool in info_columns(residual)
+    }
 
 
 def as_real_array(x: Any, what: str = "action must be 3 real numbers") -> np.ndarray:

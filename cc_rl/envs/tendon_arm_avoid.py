@@ -95,6 +95,9 @@ keeps the whole true body clear of every sphere for the whole episode.
 
 ## Info
 
+Single env: every value of a fixed numpy dtype: ``np.float64`` scalars (Python floats too), bools as
+0-d ``bool`` arrays, float64 arrays (3,); the batched env: one array per key, one row per env.
+
 | key | type | meaning |
 |-----|------|---------|
 | cost | float | 1.0 in collision this step, else 0.0 (safe-RL cost) |
@@ -105,7 +108,7 @@ keeps the whole true body clear of every sphere for the whole episode.
 | tip_error_m | float | true tip to goal (m) |
 | est_tendon_error_m | float | ``|q_hat - q_true|`` (m) |
 | est_tip_error_m | float | estimated tip (model) to true tip (m) |
-| action | ndarray (3,) | applied action in [-1, 1] |
+| applied_action | ndarray (3,) | applied action in [-1, 1] (``action`` before 2.0.0) |
 | base_action, residual_action | ndarray (3,) | residual variant only: the base planner's action, the clipped residual |
 
 ## Scenarios
