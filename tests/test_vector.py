@@ -76,6 +76,41 @@ def test_batched_equals_single_envs_over_episodes_and_autoresets(env_id, mode):
     assert n_term >= 1 and n_trunc >= 5  # autoresets after both kinds of episode end
 
 
+@pytest.mark.parametrize("env_id", [ENV_ID, RES_ID])
+def test_autoreset_disabled_is_gymnasiums_ended_envs_wait_for_a_masked_reset(env_id):
+    """AutoresetMode.DISABLED against SyncVectorEnv's: ended envs stay ended; the user resets them with
+    reset_mask and the episodes go on as N single envs' do; a step before that is refused, changing nothing."""
+    n, kw = 4, dict(scenario="random", config={"task": {"max_episode_steps": 60}})
+    ref = _singles(env_id, n, AutoresetMode.DISABLED, **kw)
+    vec = gym.make_vec(env_id, num_envs=n, autoreset_mode="Disabled", **kw)
+    assert vec.metadata["autoreset_mode"] is AutoresetMode.DISABLED
+    o1, _ = ref.reset(seed=3)
+    o2, _ = vec.reset(seed=3)
+    rng, resets = np.random.default_rng(0), 0
+    for t in range(200):
+        a = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+        r1, r2 = ref.step(a), vec.step(a)
+        for k, name in enumerate(("obs", "reward", "terminated", "truncated")):
+            np.testing.assert_allclose(r1[k], r2[k], rtol=0, atol=TOL, err_msg=f"step {t} {name}")
+        _assert_infos_equal(r1[4], r2[4], f"step {t}")
+        done = r1[2] | r1[3]
+        if done.any():
+            if resets == 0:  # once: stepping an ended env is refused and leaves every env as it was
+                before = vec.unwrapped.sim.obs.copy()
+                with pytest.raises(gym.error.ResetNeeded, match=r"ended and autoreset_mode is DISABLED"):
+                    vec.step(a)
+                np.testing.assert_array_equal(vec.unwrapped.sim.obs, before)
+            o1, i1 = ref.reset(options={"reset_mask": done})
+            o2, i2 = vec.reset(options={"reset_mask": done})
+            np.testing.assert_allclose(o1, o2, rtol=0, atol=TOL, err_msg=f"reset after step {t}")
+            for k in ("clearance_m", "tip_error_m", "applied_action"):  # the reset envs' infos
+                np.testing.assert_allclose(np.asarray(i1[k])[done], np.asarray(i2[k])[done], rtol=0, atol=TOL)
+            resets += int(done.sum())
+    assert resets >= 2 * n  # episodes ended and were reset in every env, more than once
+    ref.close()
+    vec.close()
+
+
 @pytest.mark.parametrize("scenario", ["transient", "mismatch"])
 def test_batched_equals_single_envs_collisions_and_mismatch(scenario):
     n_term, n_trunc = _compare(
@@ -193,8 +228,8 @@ def test_the_kernels_typed_list_of_generators_follows_every_reseed_and_unpicklin
 def test_bad_arguments_and_pickle():
     with pytest.raises(ValueError):
         TendonArmAvoidVectorEnv(num_envs=0)
-    with pytest.raises(ValueError):
-        TendonArmAvoidVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED)
+    with pytest.raises(ValueError, match="autoreset_mode must be an AutoresetMode"):
+        TendonArmAvoidVectorEnv(num_envs=2, autoreset_mode="Sometimes")
     with pytest.raises(ValueError, match="unknown config"):
         TendonArmAvoidVectorEnv(num_envs=2, bogus_key=1)
     vec = TendonArmAvoidVectorEnv(num_envs=2)

@@ -10,8 +10,8 @@ the same :func:`cc_rl.envs.tendon_arm_avoid.build_sim`), plus:
   (the episode length T), whereas ``gymnasium.make(id, max_episode_steps=T)`` is consumed by
   gymnasium's own TimeLimit; ``config={"task": {"max_episode_steps": T}}`` means T for both;
 * ``autoreset_mode``: :attr:`gymnasium.vector.AutoresetMode.NEXT_STEP` (default, Gymnasium 1.x's
-  default) or ``SAME_STEP`` (or their string values ``"NextStep"`` / ``"SameStep"``). ``DISABLED`` is
-  not supported (reset ended envs yourself with ``reset(options={"reset_mask": mask})``);
+  default), ``SAME_STEP`` or ``DISABLED`` (or their string values ``"NextStep"`` / ``"SameStep"`` /
+  ``"Disabled"``);
 * ``copy`` (default True): return copies of the observation/reward/flag buffers; ``False`` returns the
   live BatchSim arrays (overwritten by the next step; faster);
 * ``parallel``: forwarded to :class:`~cc_rl.envs.batch_sim.BatchSim` (None = automatic: threads from
@@ -35,6 +35,9 @@ Autoreset (Gymnasium 1.x semantics, ``metadata["autoreset_mode"]``):
 * ``SAME_STEP``: the ending step resets env i at once and returns the new first observation; the last
   observation/info are in ``infos["final_obs"]`` (object array) and ``infos["final_info"]`` (dict of
   arrays), masked by ``infos["_final_obs"]`` / ``infos["_final_info"]`` (as SyncVectorEnv).
+* ``DISABLED``: an ended env stays ended until ``reset(options={"reset_mask": mask})`` resets it; a
+  ``step`` while one is ended raises :class:`ResetNeeded` naming it (SyncVectorEnv asserts), and
+  changes nothing.
 
 Seeding (as SyncVectorEnv): ``reset(seed=s)`` seeds env i with ``s + i``; a list gives one seed per
 env; ``None`` keeps each env's generator (creating an unseeded one the first time). Each env has its
@@ -124,9 +127,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
-            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}") from None
-        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {mode}")
+            raise ValueError(f"autoreset_mode must be an AutoresetMode (NEXT_STEP, SAME_STEP, DISABLED), got {autoreset_mode!r}") from None
         self.metadata = dict(self.metadata, autoreset_mode=mode)
         self.autoreset_mode = mode
         self.render_mode = render_mode
@@ -273,6 +274,12 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             a = np.ascontiguousarray(as_real_array(a, f"actions must be a ({self.num_envs}, 3) array of real numbers"), dtype=np.float64)
         if a.shape != (self.num_envs, 3):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {a.shape}")
+        if self._any_autoreset and self.autoreset_mode is AutoresetMode.DISABLED:
+            ended = np.flatnonzero(self._autoreset).tolist()
+            raise ResetNeeded(
+                f"env(s) {ended[:8]} ended and autoreset_mode is DISABLED: reset them with "
+                "reset(options={'reset_mask': mask}) before the next step"
+            )
         if self._any_autoreset:
             # NEXT_STEP: these envs ended last step; their actions are ignored (may even be NaN). The
             # step skips them and their resets run beside it (on the step's threads, if it has any).
