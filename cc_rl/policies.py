@@ -38,7 +38,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -299,14 +298,15 @@ def tune_planner(
 
 
 def write_yaml_atomic(path: Union[str, Path], data: Mapping[str, Any], header: str = "") -> None:
-    """Write ``data`` as YAML to ``path`` via a temporary file and ``os.replace``."""
+    """Write ``data`` as YAML to ``path``, whole or not at all (:func:`cc_rl.cli.write_atomic`)."""
     import yaml
+
+    from cc_rl.cli import write_atomic
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + f".tmp{os.getpid()}")
-    tmp.write_text(header + yaml.safe_dump(json.loads(json.dumps(data)), sort_keys=False))
-    os.replace(tmp, p)
+    text = header + yaml.safe_dump(json.loads(json.dumps(data)), sort_keys=False)
+    write_atomic(p, lambda tmp: Path(tmp).write_text(text))
 
 
 def _main(argv: Optional[Sequence[str]] = None) -> int:

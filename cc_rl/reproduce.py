@@ -42,7 +42,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import tempfile
+from pathlib import Path
 from typing import Callable, Dict, List, Optional, Tuple
 
 import matplotlib
@@ -52,6 +52,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cc_rl import kinematics as kin  # noqa: E402
+from cc_rl.cli import write_atomic  # noqa: E402
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig  # noqa: E402
 from cc_rl.estimation import PaperEKF, config_jacobian, observability_rank  # noqa: E402
 from cc_rl.planner import dls_solve, planner_action  # noqa: E402
@@ -72,20 +73,12 @@ D = ARM.tendon_distance_m
 # IO helpers
 # --------------------------------------------------------------------------------------------------
 def _atomic_write_text(path: str, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)  # mkstemp creates 0600; outputs are meant to be shared
-    os.replace(tmp, path)
+    write_atomic(Path(path), lambda tmp: Path(tmp).write_text(text))
 
 
 def _atomic_savefig(fig: plt.Figure, path: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, dpi=110, format="png")
+    write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ def test_short_run_writes_figures_and_table(tmp_path: Path) -> None:
     names = ["fig4_zero_input.png", "fig5_circle.png", "fig6_obstacle_tip.png", "fig7_obstacle_mid.png", "results.md"]
     for n in names:
         assert (tmp_path / n).stat().st_size > 1000, n
-    assert not list(tmp_path.glob("*.tmp"))  # atomic writes leave no temporaries
+    assert not list(tmp_path.glob(".tmp*")) and not list(tmp_path.glob("*.tmp"))  # atomic writes leave no temporaries
     md = (tmp_path / "results.md").read_text()
     rows = [r for r in md.splitlines() if r.startswith("| fig")]
     assert len(rows) == 2 + 2 * 8
