@@ -33,6 +33,7 @@ state), ``student.zip`` (after the last iteration done), ``best_model.zip``, ``e
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import functools
 import inspect
@@ -214,10 +215,12 @@ def fit(
     lr: float,
     rng: np.random.Generator,
     weights: Optional[np.ndarray] = None,
+    on_epoch: Optional[Any] = None,
 ) -> float:
     """Minimise the mean-squared error between the student's mean action and the labels, each label's
     squared error times its weight (``weights`` (n,), default 1; Adam, a fresh optimiser per call);
-    returns the last epoch's weighted mean loss."""
+    returns the last epoch's weighted mean loss. ``on_epoch(epoch)`` (1-based) is called after each
+    epoch, the policy in evaluation mode."""
     import torch as th
 
     opt = th.optim.Adam(policy.parameters(), lr=lr)
@@ -226,7 +229,7 @@ def fit(
     n = len(x)
     last = float("nan")
     policy.set_training_mode(True)
-    for _ in range(epochs):
+    for epoch in range(epochs):
         perm = th.as_tensor(rng.permutation(n))
         total, total_w = 0.0, 0.0
         for b in range(0, n, batch_size):
@@ -242,6 +245,10 @@ def fit(
             total += float(loss.detach()) * float(wb.sum())
             total_w += float(wb.sum())
         last = total / total_w
+        if on_epoch is not None:
+            policy.set_training_mode(False)
+            on_epoch(epoch + 1)
+            policy.set_training_mode(True)
     policy.set_training_mode(False)
     return last
 
@@ -386,7 +393,41 @@ def _config_json(cfg: DAggerConfig, argv: Sequence[str], obs_shape: Sequence[int
 
 
 def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence[str] = (), log: Any = print) -> Dict[str, Any]:
-    """Run (or, with ``resume``, continue) DAgger into ``run_dir``; returns the final state."""
+    """Run (or, with ``resume``, continue) DAgger into ``run_dir``, holding its lock; returns the final state."""
+    state_path = run_dir / "state.json"
+    if resume:
+        if not state_path.is_file():
+            raise UserError(f"--resume: no DAgger run in {run_dir} (no state.json)")
+        saved = json.loads((run_dir / "config.json").read_text())["dagger"]
+        # (what runs from before these options had)
+        old = {"history": 1, "recurrent": False, "lstm_hidden_size": 128, "sequences": 16, "near_weight": 1.0, "near_clearance_m": 0.01}
+        fixed = ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch", "history", "recurrent")
+        for k in (*fixed, "lstm_hidden_size", "sequences", "near_weight", "near_clearance_m"):
+            was = saved.get(k, old.get(k))
+            if was != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
+                raise UserError(
+                    f"--resume: {k} was {was!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations and the fit's "
+                    "--epochs, --batch-size and --learning-rate may change (each iteration records its own)"
+                )
+    elif run_dir.exists() and any(p.name != ".lock" for p in run_dir.iterdir()):
+        raise UserError(f"{run_dir} already holds a run: pass --resume to continue it, or another -f / --seed")
+    from cc_rl.checkpoints import RunLock
+
+    new_dirs = [p for p in [run_dir, *run_dir.parents] if not p.exists()]  # deepest first
+    try:  # one process per run folder (a sweep never moves a live run aside; two resumes do not mix)
+        lock = RunLock(run_dir)
+    except RuntimeError as e:
+        raise UserError(str(e)) from None
+    try:
+        return _train_locked(cfg, run_dir, resume, argv, log, state_path)
+    finally:
+        lock.release()
+        for d in new_dirs:  # a start that failed before writing anything leaves no folder behind
+            with contextlib.suppress(OSError):
+                d.rmdir()
+
+
+def _train_locked(cfg: DAggerConfig, run_dir: Path, resume: bool, argv: Sequence[str], log: Any, state_path: Path) -> Dict[str, Any]:
     import gymnasium as gym
     import torch as th
     from sb3_contrib import RecurrentPPO
@@ -397,20 +438,8 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
     from cc_rl.sb3 import save_atomic, write_json_atomic
     from cc_rl.seeds import validation_seeds
 
-    state_path = run_dir / "state.json"
     if resume:
-        if not state_path.is_file():
-            raise UserError(f"--resume: no DAgger run in {run_dir} (no state.json)")
         state = json.loads(state_path.read_text())
-        saved = json.loads((run_dir / "config.json").read_text())["dagger"]
-        old = {"history": 1, "recurrent": False, "lstm_hidden_size": 128}  # (what runs from before these options had)
-        fixed = ("teacher", "scenario", "seed", "episodes", "n_envs", "beta0", "beta_decay", "net_arch", "history", "recurrent")
-        for k in (*fixed, "lstm_hidden_size"):
-            was = saved.get(k, old.get(k))
-            if was != (list(getattr(cfg, k)) if k == "net_arch" else getattr(cfg, k)):
-                raise UserError(f"--resume: {k} was {was!r} in {run_dir}, now {getattr(cfg, k)!r}; only --iterations may change")
-    elif run_dir.exists() and any(run_dir.iterdir()):
-        raise UserError(f"{run_dir} already holds a run: pass --resume to continue it, or another -f / --seed")
     from cc_rl.history import ObservationHistory
 
     def make() -> Any:
@@ -476,6 +505,8 @@ def train(cfg: DAggerConfig, run_dir: Path, resume: bool = False, argv: Sequence
             "loss": loss,
             **fresh,
             "epochs": cfg.epochs,
+            "batch_size": cfg.batch_size,
+            "learning_rate": cfg.learning_rate,
             "cpu_s": time.process_time() - c0,
             "wall_s": time.time() - w0,
             **summary,
@@ -561,10 +592,15 @@ def sweep_argv(options: Dict[str, Any], scenario: str, seed: int, log_folder: st
 def checked_config(argv: Sequence[str]) -> DAggerConfig:
     """The run of ``python -m cc_rl.dagger argv`` (the sweep's check before any run starts); UserError
     naming what it would refuse."""
+    import io
+
+    err = io.StringIO()
     try:
-        args = build_parser().parse_args(list(argv))
+        with contextlib.redirect_stderr(err):
+            args = build_parser().parse_args(list(argv))
     except SystemExit:
-        raise UserError(f"python -m cc_rl.dagger refuses the arguments {list(argv)}") from None
+        why = err.getvalue().strip().splitlines()
+        raise UserError(f"python -m cc_rl.dagger refuses the arguments {list(argv)}: {why[-1] if why else 'see --help'}") from None
     return _config(args)
 
 

@@ -146,6 +146,8 @@ def held_out_fit(
         obs, labels, episode = data["obs"], data["labels"], data["episode"]
     except (OSError, KeyError, ValueError) as e:
         raise UserError(f"--dataset {dataset}: not a DAgger data set with episode ids (obs, labels, episode): {e}") from None
+    if len(episode) and episode.min() < 0:
+        raise UserError(f"--dataset {dataset}: labels without an episode id (a data set from before the ids): rerun its DAgger command")
     rng = np.random.default_rng(seed)
     eps = np.unique(episode)
     if len(eps) < 5:
@@ -164,10 +166,18 @@ def held_out_fit(
             m = th.clamp(student_mean(model.policy, th.as_tensor(obs[mask])), -1.0, 1.0)
             return float(((m - th.as_tensor(labels[mask])) ** 2).mean())
 
-    curve = []
-    for epoch in range(epochs):
-        fit(model.policy, obs[~test], labels[~test], 1, batch_size, lr, rng)
-        curve.append({"epoch": epoch + 1, "train": mse(~test), "held_out": mse(test)})
+    curve: List[Dict[str, float]] = []
+    # one fit of ``epochs`` epochs, as cc_rl.dagger fits (one Adam throughout), scored after each
+    fit(
+        model.policy,
+        obs[~test],
+        labels[~test],
+        epochs,
+        batch_size,
+        lr,
+        rng,
+        on_epoch=lambda e: curve.append({"epoch": e, "train": mse(~test), "held_out": mse(test)}),
+    )
     return {
         "dataset": str(dataset),
         "labels": int(len(obs)),
@@ -267,8 +277,11 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         from cc_rl.evaluate import load_model, model_spec
 
         spec = model_spec(args.student)
-        if spec.name != "dagger" or spec.env_id != ENV_ID:
-            raise UserError(f"--student {args.student}: a feed-forward cc_rl.dagger student on {ENV_ID} is needed, got {spec.name}")
+        if spec.name != "dagger" or spec.env_id != ENV_ID or int(spec.meta.get("history", 1)) != 1:
+            raise UserError(
+                f"--student {args.student}: a feed-forward cc_rl.dagger student of one observation on {ENV_ID} is needed, "
+                f"got {spec.name} with history {spec.meta.get('history', 1)}"
+            )
         student = load_model(spec)
     if args.dataset is not None and not Path(args.dataset).is_file():
         raise UserError(f"--dataset {args.dataset}: no such file")

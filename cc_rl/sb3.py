@@ -101,6 +101,8 @@ def copy_actor(model: Any, zip_path: str) -> None:
         src = PPO.load(zip_path, device="cpu")
     except Exception as e:  # noqa: BLE001 - one line for the user
         raise ValueError(f"cannot load it as a PPO model: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    if hasattr(src.policy, "lstm_actor"):  # its policy_net reads the LSTM's outputs, not observations
+        raise ValueError("it is a recurrent (LSTM) policy, e.g. a dagger --recurrent student; init_policy copies a feed-forward actor")
     for what, a, b in (
         ("observation", src.observation_space.shape, model.observation_space.shape),
         ("action", src.action_space.shape, model.action_space.shape),

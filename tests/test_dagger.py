@@ -353,6 +353,32 @@ def test_a_short_recurrent_run_writes_a_recurrent_sb3_student_that_evaluate_load
     spec = evaluate.model_spec(str(run / "best_model.zip"))
     assert spec.name == "dagger-lstm" and "teacher-tuned" in spec.label
     assert _evaluate_briefly(run / "best_model.zip", tmp_path / "ev") == 0
+    # the fit's weighting is part of the run: a resume that changes it is refused by name
+    assert dagger.main([*common, "--iterations", "3", "--resume", "--near-weight", "5"]) == 2
+    # a recurrent student cannot seed a feed-forward PPO actor (its layers read the LSTM's outputs)
+    with pytest.raises(UserError, match="recurrent"):
+        _ppo_model_for(tmp_path / "ft", f"init_policy:{run / 'best_model.zip'}")
+
+
+def test_one_process_per_run_folder_and_a_failed_start_leaves_no_folder(tmp_path, capsys, monkeypatch):
+    from cc_rl.checkpoints import RunLock
+
+    run = tmp_path / "logs" / "dagger" / "paper-body_direct_seed0"
+    lock = RunLock(run)  # another trainer holds the run
+    args = ["--teacher", "tuned", "--scenario", "paper-body", "--episodes", "1", "--n-envs", "1", "-f", str(tmp_path / "logs")]
+    assert dagger.main(args) == 2
+    assert "in use by another trainer" in capsys.readouterr().err
+    lock.release()
+    assert not any(p.name != ".lock" for p in run.iterdir())  # it wrote nothing there
+
+    def refuse(name, envs):
+        raise ValueError("cannot teach these envs")
+
+    monkeypatch.setattr(dagger, "make_teacher", refuse)  # a start that fails inside the run, after its lock
+    fresh = tmp_path / "other"
+    with pytest.raises(UserError, match="teacher 'tuned': cannot teach these envs"):
+        dagger.train(DAggerConfig(teacher="tuned", scenario="paper-body", episodes=1, n_envs=1), fresh / "run")
+    assert not fresh.exists()
 
 
 def test_weighted_labels_pull_the_fit_to_their_weighted_mean():

@@ -120,3 +120,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.startswith("error: ") and msg in err and "\n" not in err, err
     assert not (tmp_path / "out").exists()
+    old = tmp_path / "old.npz"
+    np.savez(old, obs=np.zeros((10, 64), np.float32), labels=np.zeros((10, 3), np.float32), episode=np.full(10, -1))
+    with pytest.raises(distill_limits.UserError, match="without an episode id"):
+        held_out_fit(old, [8], 1)

@@ -365,6 +365,8 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
         ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"recurrent": "yes"}}]}, "recurrent must be true or false"),
         ({"groups": [{"name": "x", "algo": "dagger", "dagger": [1]}]}, "dagger must be a mapping"),
         ({"groups": [{"name": "x", "dagger": {"teacher": "mpc"}}]}, "dagger options are for algo dagger, not 'ppo'"),
+        ({"groups": [{"name": "x", "algo": "dagger", "steps": 100}]}, "['steps'] are train.py keys, which algo dagger does not read"),
+        ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"net_arch": ["wide"]}}]}, "invalid int value: 'wide'"),
         (
             {"groups": [{"name": "x", "algo": "dagger", "dagger": {"validation_episodes": 0}}], "evaluation": {}},
             "never validates (dagger validation_episodes 0)",

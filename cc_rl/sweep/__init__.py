@@ -38,7 +38,8 @@ env), ``residual`` (bool), ``residual_scale``, ``steps``, ``n_envs``, ``seeds`` 
 mapping ``dagger`` (``DAggerConfig`` field names: ``teacher``, ``iterations``, ``episodes``, ``n_envs``,
 ``history``, ``recurrent``, ``net_arch``, ``validation_episodes``, ...); of the other run keys only
 ``scenario``, ``seeds`` and ``cpus`` apply (the student is direct; its length is ``iterations``, and a
-finished run asked for more iterations is continued). Its folder is cc_rl.dagger's,
+finished run asked for more iterations is continued). A DAgger group that sets a train.py key itself
+(``steps``, ``hyperparams``, ...) is refused; those in ``defaults`` do not reach it. Its folder is cc_rl.dagger's,
 ``<root>/<name>/dagger/<scenario>_direct[_history<K>][_lstm]_seed<k>/``. ``configs/sweeps/dagger.yaml``
 holds the published students.
 

@@ -148,6 +148,10 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     seed = int(run_keys.pop("seed", 0))
     run_keys["seeds"] = [seed]
     check_run(run_keys, "optimize.run")
+    if run_keys["algo"] == "dagger":
+        raise UserError(
+            "optimize.run: algo dagger is not searched by --optimize (its trials are train.py runs); use a grid of dagger options"
+        )
     dists = _distributions(opt.get("params"))
     n_trials = args.n_trials if args.n_trials is not None else opt.get("n_trials", 20)
     if not isinstance(n_trials, int) or isinstance(n_trials, bool):

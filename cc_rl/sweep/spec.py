@@ -8,7 +8,7 @@ import itertools
 import json
 import re
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl.cli import UserError
 
@@ -35,6 +35,9 @@ RUN_KEYS = (
 )
 SPEC_KEYS = ("description", "root", "defaults", "groups", "evaluation", "optimize")
 GROUP_KEYS = RUN_KEYS + ("name", "grid")
+#: Run keys that only train.py reads (a DAgger run takes scenario, seeds, cpus and its dagger: options).
+_NOT_DAGGER: Tuple[str, ...] = ("base", "residual_scale", "steps", "n_envs", "eval_freq", "eval_episodes", "save_freq")
+_NOT_DAGGER += ("keep_checkpoints", "hyperparams", "env_kwargs", "cost_limit", "conf_file")
 EVALUATION_KEYS = ("scenarios", "episodes", "baselines", "model", "cpus", "args")
 OPTIMIZE_KEYS = ("run", "params", "n_trials", "sampler_seed", "pruner")
 DEFAULT_RUN: Dict[str, Any] = {
@@ -297,6 +300,9 @@ def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
                 )
             where = f"groups[{i}] ({name})"
             check_run(keys, where)
+            unused = [k for k in _NOT_DAGGER if k in g or k in grid]
+            if keys["algo"] == "dagger" and unused:  # a group's own train.py keys would not reach cc_rl.dagger: refused, not dropped
+                raise UserError(f"{where}: {unused} are train.py keys, which algo dagger does not read; set its options in dagger:")
             for seed in keys["seeds"]:
                 if keys["algo"] == "dagger":
                     from cc_rl import dagger
