@@ -3,11 +3,11 @@
 # ~10-25 min per run here):
 #   python -m cc_rl.sweep configs/sweeps/dagger.yaml --root runs/dagger-sweep
 # The run folders are cc_rl.dagger's, <root>/<group>/dagger/random_direct[_history4][_lstm]_seed<k>/.
-# The shipped copies in baselines/models-dagger/ were run by baselines/publish.sh (steps 4 and 7) with
-# the same settings; two of them were also changed while they ran, which a spec cannot say: the
-# mpc-oracle student's iterations 11-13 were resumed with 30 epochs, and the 512x512x512 student was
-# stopped after 8 of its 10 iterations.
-description: DAgger students of mpc (5 seeds) and of mpc-oracle, with 4 observations of history, an LSTM, a bigger network
+# The shipped copies in baselines/models-dagger/ were run by baselines/publish.sh (steps 4, 7 and 8) with
+# the same settings; three were also changed while they ran, which a spec cannot say: the
+# mpc-oracle student's iterations 11-13 were resumed with 30 epochs, and the 512x512x512 student and
+# the 10x-episodes student were stopped before their 10 iterations.
+description: DAgger students of mpc (5 seeds) and of mpc-oracle; ablations (history, an LSTM, near labels weighted, 10x episodes, a bigger network)
 root: runs/dagger-sweep
 defaults:
   algo: dagger
@@ -27,6 +27,12 @@ groups:
     seeds: [0]
   - name: dagger-mpc-lstm
     dagger: {teacher: mpc, iterations: 10, episodes: 64, n_envs: 16, validation_episodes: 100, recurrent: true}
+    seeds: [0]
+  - name: dagger-mpc-near10    # labels within 1 cm of estimated clearance weighted 10x in the fit
+    dagger: {teacher: mpc, iterations: 10, episodes: 64, n_envs: 16, validation_episodes: 100, near_weight: 10.0}
+    seeds: [0]
+  - name: dagger-mpc-x10       # 10x the episodes per iteration (stopped early: see its evaluations.json)
+    dagger: {teacher: mpc, iterations: 10, episodes: 640, n_envs: 16, validation_episodes: 100}
     seeds: [0]
   - name: dagger-mpc-512x3
     dagger: {teacher: mpc, iterations: 10, episodes: 64, n_envs: 16, validation_episodes: 100, net_arch: [512, 512, 512], epochs: 30}
