@@ -12,6 +12,7 @@ torchrl = pytest.importorskip("torchrl")
 ENV_ID = "cc_rl/TendonArmAvoid-v1"
 
 
+@pytest.mark.slow
 def test_torchrl_gymenv_builds_steps_and_reads_the_info_dict_by_id():
     import torch
     from torchrl.envs import GymEnv

@@ -68,6 +68,7 @@ def test_gymnasium_env_checker_with_rgb_array_render():
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cls", [TendonArmAvoidEnv, TendonArmAvoidResidualEnv])
 def test_sb3_env_checker_passes_without_warnings(cls):
     from stable_baselines3.common.env_checker import check_env

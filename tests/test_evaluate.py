@@ -104,6 +104,7 @@ def _bad_models(tmp: Path) -> dict:
     return {"corrupt": corrupt, "nometa": nometa, "wrong": wrong}
 
 
+@pytest.mark.slow
 def test_cli_bad_inputs_one_line(tmp_path, cli):
     bad = _bad_models(tmp_path)
     cases = [
@@ -144,6 +145,7 @@ sys.exit(evaluate.main(sys.argv[2:]))
 """
 
 
+@pytest.mark.slow
 def test_a_kill_while_plotting_leaves_the_previous_results_and_a_marker_of_what_is_missing(tmp_path):
     """Issue: a kill during plotting mixed the new CSV/JSON with the old plots, and nothing said so."""
     out = tmp_path / "results"
@@ -208,6 +210,7 @@ def test_the_constrained_task_keeps_success_and_collision_and_counts_colliding_s
     assert json.loads((tmp_path / "c" / "aggregate.json").read_text())["meta"]["reward_mode"] == "constrained"
 
 
+@pytest.mark.slow
 def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixture(tmp_path, cli):
     model = ROOT / "baselines" / "models" / "ppo_random_residual_tuned_seed0" / "model.zip"
     args = ["--policy", f"tuned,{model}", "--scenario", "paper-tip", "--episodes", "2", "--no-plots", "--bootstrap", "50"]
@@ -268,6 +271,7 @@ def test_parallel_workers_give_the_same_rows_as_one(tmp_path):
     assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path):
     from PIL import Image
 

@@ -55,6 +55,7 @@ def _fresh(jobs):
         return list(pool.map(lambda j: _run("fresh_draw.py", *j), jobs))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which,seed", [("fast", 0), ("transient", 2)])
 def test_the_first_episode_of_a_fresh_process_is_the_same_in_every_process_and_equals_the_reference(which, seed, fast_spheres):
     scenario = fast_spheres if which == "fast" else which
@@ -79,6 +80,7 @@ def test_single_env_batched_env_and_reference_agree_on_the_first_reset_of_a_fres
     assert single["replay_clearance_m"] >= single["margin_m"] - POLYLINE_TOLERANCE_M
 
 
+@pytest.mark.slow
 def test_poisoned_scratch_buffers_change_nothing(fast_spheres, tmp_path):
     """Every compiled buffer from cc_rl._nb.alloc starts as NaN, or as inf (NaN alone hides reads that a
     comparison then sends the safe way: the old moving-body bound was such a read), and every episode,

@@ -40,6 +40,7 @@ def test_summary_table_lists_the_default_first_then_the_ablations(tmp_path):
     assert rows[3].startswith("| `ablation-gsde`") and "gSDE" in rows[3] and "not reached" in rows[3]
 
 
+@pytest.mark.slow
 def test_tiny_run_trains_evaluates_and_reports(tmp_path, cli):
     out = cli(
         "-m",

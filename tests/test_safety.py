@@ -228,6 +228,7 @@ def _lag_args(tmp, n):
     ]
 
 
+@pytest.mark.slow
 def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
     """The lambda logged across both sessions equals a replay of the dual ascent on the logged costs."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

@@ -69,6 +69,7 @@ def check_grid(root: Path) -> dict:
     return manifest
 
 
+@pytest.mark.slow
 def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished_work(tmp_path, capsys):
     root = tmp_path / "grid"
     spec = write_spec(tmp_path / "grid.yaml", root, **GRID)
@@ -144,6 +145,8 @@ def _ray_cli() -> str:
     return str(Path(PY).with_name("ray"))
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("ray-cluster")  # a real cluster on this machine: `--address auto` would find it
 def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
     """A head and a second node with its own CPU, both on loopback (127.0.0.2: Ray rewrites 127.0.0.1 to
     the machine's address); the test stops both nodes itself."""
@@ -221,6 +224,7 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
         socket.create_connection(("127.0.0.2", port), timeout=2).close()
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouched(tmp_path):
     root = tmp_path / "fault"
     spec = write_spec(
@@ -274,6 +278,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouch
     assert json.loads((long_ / "config.json").read_text())["final_num_timesteps"] >= 40_000
 
 
+@pytest.mark.slow
 def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path):
     root = tmp_path / "search"
     spec = write_spec(
@@ -382,6 +387,8 @@ def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, chang
     assert not root.exists()
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("ray-cluster")  # a real cluster on this machine: `--address auto` would find it
 def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys, monkeypatch):
     root = tmp_path / "root"
     spec = write_spec(tmp_path / "ok.yaml", root, groups=[{"name": "x"}])
@@ -396,6 +403,8 @@ def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys, mon
     assert not root.exists()  # the address is checked before any folder is made
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("ray-cluster")  # a real cluster on this machine: `--address auto` would find it
 def test_the_embedded_ray_is_our_own_even_when_another_cluster_is_named(tmp_path, monkeypatch, capsys):
     """Without --address the sweep starts its own Ray: a RAY_ADDRESS left in the environment (or a
     `ray start` cluster on the machine) is neither joined nor waited for."""
@@ -471,6 +480,7 @@ def test_the_dagger_spec_is_the_published_students_settings():
     assert shipped >= 9
 
 
+@pytest.mark.slow
 def test_a_dagger_group_trains_on_ray_is_continued_to_more_iterations_and_evaluated(tmp_path, capsys):
     from cc_rl import dagger
 
