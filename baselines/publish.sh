@@ -172,12 +172,16 @@ ship runs/dagger-mpc-big/dagger/random_direct_seed0 baselines/models-dagger/dagg
 #    and cc_rl.distill_limits on the shipped seed-0 student and its run's data set (-> baselines/comparison/dagger/limits)
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc --recurrent
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-near10 --near-weight 10
+# 10x the episodes per iteration (640; ~10 min of a core per iteration here: stopped after 8 iterations; its best, the 7th, is shipped)
+"$PY" -m cc_rl.dagger --teacher mpc --seed 0 --scenario random --iterations 10 --episodes 640 --n-envs 16 \
+    --validation-episodes 100 -f runs/dagger-mpc-x10
 for s in 1 2; do
   "$PY" -m cc_rl.dagger --teacher mpc --seed "$s" $D -f runs/dagger-mpc --history 4
   ship "runs/dagger-mpc/dagger/random_direct_history4_seed$s" "baselines/models-dagger/dagger-mpc-history4_random_seed$s"
 done
 ship runs/dagger-mpc/dagger/random_direct_lstm_seed0 baselines/models-dagger/dagger-mpc-lstm_random_seed0
 ship runs/dagger-mpc-near10/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-near10_random_seed0
+ship runs/dagger-mpc-x10/dagger/random_direct_seed0 baselines/models-dagger/dagger-mpc-x10_random_seed0
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,history 4,random,s0]=$M/dagger-mpc-history4_random_seed0/model.zip" \
@@ -185,6 +189,7 @@ ship runs/dagger-mpc-near10/dagger/random_direct_seed0 baselines/models-dagger/d
     --policy "dagger[teacher mpc,history 4,random,s2]=$M/dagger-mpc-history4_random_seed2/model.zip" \
     --policy "dagger[teacher mpc,512x3,random,s0]=$M/dagger-mpc-512x3_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,lstm,random,s0]=$M/dagger-mpc-lstm_random_seed0/model.zip" \
-    --policy "dagger[teacher mpc,near x10,random,s0]=$M/dagger-mpc-near10_random_seed0/model.zip"
+    --policy "dagger[teacher mpc,near x10,random,s0]=$M/dagger-mpc-near10_random_seed0/model.zip" \
+    --policy "dagger[teacher mpc,10x episodes,random,s0]=$M/dagger-mpc-x10_random_seed0/model.zip"
 "$PY" -m cc_rl.distill_limits --student $M/dagger-mpc_random_seed0/model.zip \
     --dataset runs/dagger-mpc/dagger/random_direct_seed0/dataset.npz --out baselines/comparison/dagger/limits
