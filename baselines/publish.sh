@@ -172,7 +172,8 @@ ship runs/dagger-mpc-big/dagger/random_direct_seed0 baselines/models-dagger/dagg
 #    and cc_rl.distill_limits on the shipped seed-0 student and its run's data set (-> baselines/comparison/dagger/limits)
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc --recurrent
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 $D -f runs/dagger-mpc-near10 --near-weight 10
-# 10x the episodes per iteration (640; ~10 min of a core per iteration here: stopped after 8 iterations; its best, the 7th, is shipped)
+# 10x the episodes per iteration (640; ~10 min of a core per iteration here). The published run was stopped after 8
+# iterations; --iterations 8 reproduces it (an iteration's beta and seeds do not depend on the total). Its best, the 7th, is shipped
 "$PY" -m cc_rl.dagger --teacher mpc --seed 0 --scenario random --iterations 10 --episodes 640 --n-envs 16 \
     --validation-episodes 100 -f runs/dagger-mpc-x10
 for s in 1 2; do
