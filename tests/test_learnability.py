@@ -42,68 +42,21 @@ def test_summary_table_lists_the_default_first_then_the_ablations(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_run_trains_evaluates_and_reports(tmp_path, cli):
-    out = cli(
-        "-m",
-        "cc_rl.learnability",
-        "--root",
-        str(tmp_path),
-        "--name",
-        "tiny",
-        "--steps",
-        "1024",
-        "--seeds",
-        "0",
-        "--n-envs",
-        "8",
-        "--episodes",
-        "4",
-        "--eval-freq",
-        "512",
-        "--eval-episodes",
-        "2",
-        "-params",
-        "n_steps:64",
-        "batch_size:128",
-        "n_epochs:1",
-    )
+    def learnability(*args):  # the tiny configuration: one seed, 8 envs, 4 test episodes
+        tiny = ("--root", str(tmp_path), "--name", "tiny", "--seeds", "0", "--n-envs", "8", "--episodes", "4")
+        return cli("-m", "cc_rl.learnability", *tiny, *args)
+
+    ppo = ("-params", "n_steps:64", "batch_size:128", "n_epochs:1")
+    out = learnability("--steps", "1024", "--eval-freq", "512", "--eval-episodes", "2", *ppo)
     assert out.returncode == 0, out.stderr + out.stdout
     rep = json.loads((tmp_path / "tiny" / "report.json").read_text())
     assert rep["base"]["episodes"] == 4 and {"seed0_best", "seed0_final"} <= set(rep["agents"])
     assert "verdict_best" in rep and ("NOT reached" in out.stdout or "REACHED" in out.stdout)
     assert (tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "best_model.zip").is_file()
-    again = cli(
-        "-m",
-        "cc_rl.learnability",
-        "--root",
-        str(tmp_path),
-        "--name",
-        "tiny",
-        "--steps",
-        "1024",
-        "--seeds",
-        "0",
-        "--n-envs",
-        "8",
-        "--episodes",
-        "4",
-    )
+    again = learnability("--steps", "1024")
     assert again.returncode == 0 and "finished run found, not retrained" in again.stdout
     # --eval-only reports what the models were trained for, whatever --steps says
-    only = cli(
-        "-m",
-        "cc_rl.learnability",
-        "--root",
-        str(tmp_path),
-        "--name",
-        "tiny",
-        "--seeds",
-        "0",
-        "--n-envs",
-        "8",
-        "--episodes",
-        "4",
-        "--eval-only",
-    )
+    only = learnability("--eval-only")
     trained = json.loads((tmp_path / "tiny" / "ppo" / "random_residual_seed0" / "config.json").read_text())["final_num_timesteps"]
     assert only.returncode == 0 and f", {trained:,} env steps per seed," in only.stdout, only.stdout
     assert json.loads((tmp_path / "tiny" / "report.json").read_text())["env_steps"] == {"seed0": trained}
