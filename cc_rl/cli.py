@@ -41,6 +41,22 @@ def run_cli(
         return 2
 
 
+def parse_args_or_error(parser: argparse.ArgumentParser, argv: Sequence[str], what: str, fallback: str) -> argparse.Namespace:
+    """``parser.parse_args(argv)`` for a check made on another command's behalf (the sweep's, before any
+    run starts): argparse's usage text is kept off stderr, and a refusal is a UserError
+    ``"<what>: <argparse's reason>"`` (``fallback`` when it gave none)."""
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            return parser.parse_args(list(argv))
+    except SystemExit:
+        why = err.getvalue().strip().splitlines()
+        raise UserError(f"{what}: {why[-1] if why else fallback}") from None
+
+
 def first_line(e: BaseException) -> str:
     """The first line of ``e``'s message (surrounding blank lines dropped), or its type's name when it has
     none: an error from a library, reported in one line."""

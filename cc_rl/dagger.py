@@ -196,13 +196,17 @@ def student_mean(policy: Any, obs: Any) -> Any:
     return policy.action_net(policy.mlp_extractor.forward_actor(features))
 
 
-def label_weights(obs: np.ndarray, cfg: DAggerConfig, obs_dim: int, max_obstacles: int) -> np.ndarray:
-    """Each label's weight in the fit (n,) float32: ``cfg.near_weight`` where the estimated clearance
-    of the newest observation (of ``obs_dim`` entries, the last of a history) is below
-    ``cfg.near_clearance_m``, else 1."""
+def near_labels(obs: np.ndarray, cfg: DAggerConfig, obs_dim: int, max_obstacles: int) -> np.ndarray:
+    """Which labels are near a sphere (n,) bool: the estimated clearance of the newest observation (of
+    ``obs_dim`` entries, the last of a history) below ``cfg.near_clearance_m``."""
     from cc_rl.envs.layout import estimated_clearance_m
 
-    near = estimated_clearance_m(np.asarray(obs)[:, -obs_dim:], max_obstacles) < cfg.near_clearance_m
+    return estimated_clearance_m(np.asarray(obs)[:, -obs_dim:], max_obstacles) < cfg.near_clearance_m
+
+
+def label_weights(obs: np.ndarray, cfg: DAggerConfig, obs_dim: int, max_obstacles: int) -> np.ndarray:
+    """Each label's weight in the fit (n,) float32: ``cfg.near_weight`` for the :func:`near_labels`, else 1."""
+    near = near_labels(obs, cfg, obs_dim, max_obstacles)
     return np.where(near, np.float32(cfg.near_weight), np.float32(1.0)).astype(np.float32)
 
 
@@ -434,13 +438,10 @@ def _train_locked(cfg: DAggerConfig, run_dir: Path, resume: bool, argv: Sequence
     from stable_baselines3 import PPO
 
     import cc_rl  # noqa: F401  (registers the env ids)
+    from cc_rl.history import ObservationHistory
     from cc_rl.rollout import observation_size
     from cc_rl.sb3 import save_atomic, write_json_atomic
     from cc_rl.seeds import validation_seeds
-
-    if resume:
-        state = json.loads(state_path.read_text())
-    from cc_rl.history import ObservationHistory
 
     def make() -> Any:
         env = gym.make(ENV_ID, scenario=cfg.scenario)
@@ -452,9 +453,9 @@ def _train_locked(cfg: DAggerConfig, run_dir: Path, resume: bool, argv: Sequence
     except ValueError as e:
         raise UserError(f"teacher {cfg.teacher!r}: {e}") from None
     val_envs = [make() for _ in range(min(cfg.n_envs, max(1, cfg.validation_episodes)))]
-    run_dir.mkdir(parents=True, exist_ok=True)
-    th.manual_seed(cfg.seed)
+    th.manual_seed(cfg.seed)  # (the run folder exists: train() made it with its lock)
     if resume:
+        state = json.loads(state_path.read_text())
         student = (RecurrentPPO if cfg.recurrent else PPO).load(str(run_dir / "student.zip"), env=envs[0], device="cpu")
         data = np.load(run_dir / "dataset.npz")
         obs_all, lab_all = data["obs"], data["labels"]
@@ -488,8 +489,7 @@ def _train_locked(cfg: DAggerConfig, run_dir: Path, resume: bool, argv: Sequence
         obs, lab, ep, stats = collect(envs, student, teacher, seeds, cfg.beta(it), rng)
         ep = np.asarray(seeds, dtype=np.int64)[ep]  # an episode's id: its reset seed, unique in the run
         obs_all, lab_all, ep_all = np.concatenate([obs_all, obs]), np.concatenate([lab_all, lab]), np.concatenate([ep_all, ep])
-        near = label_weights(obs, dataclasses.replace(cfg, near_weight=2.0), dim, n_obstacles) > 1
-        fresh = fresh_label_errors(student, obs, lab, ep, near)
+        fresh = fresh_label_errors(student, obs, lab, ep, near_labels(obs, cfg, dim, n_obstacles))
         wts = label_weights(obs_all, cfg, dim, n_obstacles) if cfg.near_weight != 1.0 else None
         if cfg.recurrent:
             loss = fit_sequences(student.policy, obs_all, lab_all, ep_all, cfg.epochs, cfg.sequences, cfg.learning_rate, rng, wts)
@@ -592,32 +592,31 @@ def sweep_argv(options: Dict[str, Any], scenario: str, seed: int, log_folder: st
 def checked_config(argv: Sequence[str]) -> DAggerConfig:
     """The run of ``python -m cc_rl.dagger argv`` (the sweep's check before any run starts); UserError
     naming what it would refuse."""
-    import io
+    from cc_rl.cli import parse_args_or_error
 
-    err = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err):
-            args = build_parser().parse_args(list(argv))
-    except SystemExit:
-        why = err.getvalue().strip().splitlines()
-        raise UserError(f"python -m cc_rl.dagger refuses the arguments {list(argv)}: {why[-1] if why else 'see --help'}") from None
-    return _config(args)
+    return _config(parse_args_or_error(build_parser(), argv, f"python -m cc_rl.dagger refuses the arguments {list(argv)}", "see --help"))
 
 
 def run_state(run_dir: Path, iterations: int) -> str:
     """A DAgger run's state for the sweep (as :meth:`cc_rl.sweep.spec.Run.state`): ``finished`` (a final
     model after ``iterations`` or more), ``extend`` (a final model after fewer: ``--resume`` continues it),
     ``interrupted`` (a ``state.json`` to resume from), ``abandoned`` (a folder without one) or ``new``."""
-    state = run_dir / "state.json"
-    if state.is_file():
-        try:
-            done = int(json.loads(state.read_text())["iterations_done"])
-        except (OSError, ValueError, KeyError, TypeError):
+    if (run_dir / "state.json").is_file():
+        done = iterations_done(run_dir)
+        if done is None:
             return "abandoned"
         if (run_dir / "final_model.zip").is_file():
             return "finished" if done >= iterations else "extend"
         return "interrupted"
     return "abandoned" if run_dir.exists() else "new"
+
+
+def iterations_done(run_dir: Path) -> Optional[int]:
+    """The iterations a DAgger run has finished (its ``state.json``), or None when it has no readable one."""
+    try:
+        return int(json.loads((run_dir / "state.json").read_text())["iterations_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _config(args: argparse.Namespace) -> DAggerConfig:

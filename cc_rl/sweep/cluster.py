@@ -267,17 +267,10 @@ def evaluation_argv(spec: Dict[str, Any], runs: List[Run], out: Path) -> List[st
         *map(str, ev["args"]),
     ]
     # evaluate.py's own parser and checks, now rather than after the training
-    import io
-
+    from cc_rl.cli import parse_args_or_error
     from cc_rl.evaluate import build_parser, check_args
 
-    err = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(err):
-            parsed = build_parser().parse_args(argv)
-    except SystemExit:
-        msg = err.getvalue().strip().splitlines()
-        raise UserError(f"evaluation.args {ev['args']!r}: {msg[-1] if msg else 'evaluate.py refuses them'}") from None
+    parsed = parse_args_or_error(build_parser(), argv, f"evaluation.args {ev['args']!r}", "evaluate.py refuses them")
     try:
         check_args(parsed)
     except UserError as e:

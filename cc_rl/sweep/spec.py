@@ -146,7 +146,12 @@ class Run:
         (``extend 600000 -> 1200000``)."""
         st = self.state()
         if st in ("extend", "short"):
-            done = _dagger_iterations(self.run_dir) if self.is_dagger else trained_steps(self.run_dir)
+            if self.is_dagger:
+                from cc_rl.dagger import iterations_done
+
+                done = iterations_done(self.run_dir)
+            else:
+                done = trained_steps(self.run_dir)
             return f"{st} {'?' if done is None else done} -> {self.length}"
         return st
 
@@ -155,13 +160,6 @@ def _dagger_default(name: str) -> Any:
     from cc_rl.dagger import DAggerConfig
 
     return getattr(DAggerConfig(), name)
-
-
-def _dagger_iterations(run_dir: Path) -> Optional[int]:
-    try:
-        return int(json.loads((run_dir / "state.json").read_text())["iterations_done"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
 
 
 def trained_steps(run_dir: Path) -> Optional[int]:
