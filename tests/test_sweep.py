@@ -146,7 +146,6 @@ def _ray_cli() -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("ray-cluster")  # a real cluster on this machine: `--address auto` would find it
 def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
     """A head and a second node with its own CPU, both on loopback (127.0.0.2: Ray rewrites 127.0.0.1 to
     the machine's address); the test stops both nodes itself."""
@@ -388,7 +387,6 @@ def test_a_bad_spec_is_one_line_naming_it_before_any_run(tmp_path, capsys, chang
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("ray-cluster")  # a real cluster on this machine: `--address auto` would find it
 def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys, monkeypatch):
     root = tmp_path / "root"
     spec = write_spec(tmp_path / "ok.yaml", root, groups=[{"name": "x"}])
@@ -397,14 +395,24 @@ def test_an_unreachable_address_is_one_line_before_any_run(tmp_path, capsys, mon
     assert "no Ray cluster answers at 127.0.0.2:" in err and len(err.splitlines()) == 1
     assert sweep_main([str(spec), "--address", "nowhere"]) == 2
     assert "neither 'auto' nor HOST:PORT" in capsys.readouterr().err
+    # `auto` is Ray's own discovery (the processes on the machine, then /tmp/ray's last cluster), which
+    # finds any Ray another test or user has running here: show it a machine with none
+    from ray._private import services
+
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    assert sweep_main([str(spec), "--address", "auto"]) == 2  # no cluster runs on this machine
+
+    def no_gcs() -> list:
+        return []
+
+    no_gcs.cache_clear = lambda: None  # type: ignore[attr-defined]  # Ray clears its discovery cache so
+    monkeypatch.setattr(services, "find_gcs_addresses", no_gcs)
+    monkeypatch.setattr(services, "find_bootstrap_address", lambda temp_dir: None)
+    assert sweep_main([str(spec), "--address", "auto"]) == 2
     assert "cannot join the Ray cluster at --address auto" in capsys.readouterr().err
     assert not root.exists()  # the address is checked before any folder is made
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("ray-cluster")  # a real cluster on this machine: `--address auto` would find it
 def test_the_embedded_ray_is_our_own_even_when_another_cluster_is_named(tmp_path, monkeypatch, capsys):
     """Without --address the sweep starts its own Ray: a RAY_ADDRESS left in the environment (or a
     `ray start` cluster on the machine) is neither joined nor waited for."""
