@@ -8,7 +8,7 @@
 #     per 16 env steps), 3 seeds on each base, 600k steps (TD3) and 1.2M (SAC) -> baselines/comparison/ (reports),
 #     baselines/curves/ (learning curves, training cost), baselines/models/ (the validation-selected PPO
 #     models, which `python evaluate.py` evaluates by default) and baselines/models-constrained/ (PPO-Lagrangian);
-#  3. every baseline (the planners, the MPCs) and shipped model on every scenario with held-out test
+#  3. every baseline (the planners, the safety filter, the MPCs) and shipped model on every scenario with held-out test
 #     seeds -> baselines/results/; the same in the constrained task (episode cost = colliding steps)
 #     -> baselines/results-constrained/;
 #  4. DAgger students of the MPCs (cc_rl.dagger) -> baselines/models-dagger/, and their evaluation on
@@ -91,9 +91,11 @@ done
 
 # 3. the comparison
 # (the main job's own republish, baselines/results, comes after step 4: its rows include the DAgger students)
+# the safety filter's grid on training seeds (its defaults in cc_rl.cbf.CBFConfig are the best point; a test holds them so)
+"$PY" -m cc_rl.cbf tune --episodes 64 --out baselines/comparison/cbf/tuning.json
 "$PY" evaluate.py --policy "tuned,$(ls baselines/models/*/model.zip | paste -sd, -)" --scenario paper-body --video --no-plots --out baselines/video
 models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zip | paste -sd, -)
-"$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained
+"$PY" evaluate.py --reward-mode constrained --policy "tuned,tuned+cbf,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained
 # the MPC's look-ahead, the ablation that shows what the learned agents lack
 "$PY" evaluate.py --policy "tuned,mpc:horizon_steps=8:blocks=4,mpc:horizon_steps=20:blocks=4,mpc:horizon_steps=40,mpc,mpc:replan_every=1,mpc-oracle:horizon_steps=8:blocks=4,mpc-oracle" \
     --scenario random,paper-body,transient --out baselines/comparison/mpc-horizon

@@ -340,7 +340,7 @@ def bench_mpc(name: str, n_decisions: int, scenario: str = "random") -> Dict[str
 
 
 #: Keys of :func:`bench_decisions`' rows, in order: the planners, then the networks.
-DECISION_KEYS = ("tuned", "tuned-python", "mpc", "mpc-oracle", "network", "network-torch", "lstm-torch")
+DECISION_KEYS = ("tuned", "tuned-python", "tuned+cbf", "mpc", "mpc-oracle", "network", "network-torch", "lstm-torch")
 
 
 def _compiled_planner_seconds(
@@ -374,7 +374,8 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
     (CPU: ``time.process_time``; the mean counts an MPC's held steps and searches alike) for
     ``tuned`` (the compiled potential field, as the env's step runs it for a residual agent's base:
     one timing of many calls), ``tuned-python`` (the same planner as ``cc_rl.policies`` runs it,
-    numpy per call), ``mpc`` and ``mpc-oracle`` (each on its own rollout of consecutive ``scenario``
+    numpy per call), ``tuned+cbf`` (the field with its safety filter, :mod:`cc_rl.cbf`), ``mpc`` and
+    ``mpc-oracle`` (each on its own rollout of consecutive ``scenario``
     episodes, episode starts passed as in an evaluation), and on the ``tuned`` rollout's observations
     (a zero base action appended: residual agents) for the networks of ``configs/hyperparams``'
     residual agents, freshly initialised (the time does not depend on the weights): ``network``, the
@@ -409,11 +410,11 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
 
     rows: List[Tuple[str, float, float, float]] = []
     seen: List[np.ndarray] = []
-    for name in ("tuned", "mpc", "mpc-oracle"):
+    for name in ("tuned", "tuned+cbf", "mpc", "mpc-oracle"):
         env = gym.make(ENV_ID, scenario=scenario)
         pol = make_policy(name, env)
 
-        def decide(o: np.ndarray, st: bool, p: Any = pol, stateful: bool = name != "tuned") -> np.ndarray:
+        def decide(o: np.ndarray, st: bool, p: Any = pol, stateful: bool = name.startswith("mpc")) -> np.ndarray:
             return p.predict(o, episode_start=np.array([st]))[0] if stateful else p.predict(o)[0]
 
         t, obs_seen = timed(decide, env)

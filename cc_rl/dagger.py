@@ -646,11 +646,11 @@ def _config(args: argparse.Namespace) -> DAggerConfig:
         cfg.train_seeds(cfg.iterations - 1)
     except ValueError as e:
         raise UserError(str(e)) from None
-    from cc_rl.policies import BASELINES, mpc_variant
+    from cc_rl.policies import BASELINES, is_baseline
     from cc_rl.scenarios import SCENARIOS
 
     try:
-        known = cfg.teacher in BASELINES or mpc_variant(cfg.teacher) is not None
+        known = is_baseline(cfg.teacher)
     except ValueError as e:
         raise UserError(f"--teacher: {e}") from None
     if not known:
@@ -666,7 +666,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     th.set_num_threads(1)
     cfg = _config(args)
     run_dir = run_dir_for(args.log_folder, cfg)
-    train(cfg, run_dir, resume=args.resume, argv=argv)
+    # flushed: a run's log is mostly a file (nohup, a sweep's train log), where print would hold it until the end
+    train(cfg, run_dir, resume=args.resume, argv=argv, log=functools.partial(print, flush=True))
     print(f"dagger: done: {run_dir}/best_model.zip, final_model.zip", file=sys.stderr)
     return 0
 

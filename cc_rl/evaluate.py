@@ -161,7 +161,7 @@ def load_model(spec: PolicySpec) -> Any:
 
 def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
     """Specs for ``--policy`` values (comma lists allowed); default baselines + shipped models."""
-    from cc_rl.policies import BASELINES, DEFAULT_BASELINES, mpc_variant
+    from cc_rl.policies import BASELINES, DEFAULT_BASELINES, is_baseline
 
     names: List[str] = []
     for it in items or []:
@@ -179,17 +179,20 @@ def parse_policies(items: Optional[Sequence[str]]) -> List[PolicySpec]:
             if not label or any(c in label for c in "|\n"):
                 raise UserError(f"--policy label {label!r} must be non-empty, without '|' or newlines")
         try:
-            variant = mpc_variant(n)  # an MPC with other settings, e.g. mpc:horizon_steps=8:blocks=4
+            baseline = is_baseline(n)  # or an MPC or filter with other settings, e.g. mpc:horizon_steps=8:blocks=4
         except ValueError as e:
             raise UserError(str(e)) from None
-        if n in BASELINES or variant is not None:
+        if baseline:
             specs.append(PolicySpec(n, "baseline", ENV_DIRECT, {}, name=n))
         elif n.endswith(".zip") or os.sep in n or "/" in n:
             specs.append(model_spec(n))
             if label is not None:
                 specs[-1].label = label
         else:
-            raise UserError(f"unknown policy {n!r}; valid: {list(BASELINES)}, mpc:KEY=VALUE... or a path to a model .zip saved by train.py")
+            raise UserError(
+                f"unknown policy {n!r}; valid: {list(BASELINES)}, mpc:KEY=VALUE..., tuned+cbf:KEY=VALUE... or a path to a model "
+                ".zip saved by train.py"
+            )
     labels = [s.label for s in specs]
     if len(set(labels)) != len(labels):
         raise UserError(f"duplicate policies in --policy: {labels}")

@@ -21,12 +21,17 @@ mpc         no          a planner with a horizon: sampling MPC (cross-entropy me
                         constant velocity, a margin growing with the EKF covariance (:mod:`cc_rl.mpc`)
 mpc-oracle  YES         the same MPC on the TRUE state, TRUE arm and TRUE future obstacle paths
                         (:func:`cc_rl.mpc.privileged_state`); an upper reference
+tuned+cbf   no          ``tuned`` with a control-barrier-function safety filter: the applied tendon
+                        speed is the nearest to the field's that keeps every tracked sphere's
+                        barrier condition on the estimate, with a margin growing with the EKF
+                        covariance (:mod:`cc_rl.cbf`); ``paper+cbf`` is the same on ``paper``
 zero        no          all-zero action (the arm stays put): a floor for the metrics
 ==========  ==========  ==========================================================================
 
 ``make_policy(name, env=None)`` builds one; unknown names raise ``ValueError`` listing valid names.
 An MPC with other settings is ``mpc`` or ``mpc-oracle`` followed by ``:KEY=VALUE`` overrides of
-:class:`cc_rl.mpc.MPCConfig` (``mpc:horizon_steps=8:blocks=4``: a 0.2 s horizon).
+:class:`cc_rl.mpc.MPCConfig` (``mpc:horizon_steps=8:blocks=4``: a 0.2 s horizon); a filter with other settings is ``tuned+cbf``
+followed by ``:KEY=VALUE`` overrides of :class:`cc_rl.cbf.CBFConfig` (``tuned+cbf:barrier_rate_1_s=8``).
 The MPCs keep a warm start per batch row: give ``predict`` SB3's ``episode_start`` flags (as
 :func:`cc_rl.rollout.run_episodes` does).
 ``python -m cc_rl.policies tune ...`` reruns the search and rewrites the YAML.
@@ -178,9 +183,9 @@ class ZeroPolicy:
 # Tuned planner parameters
 
 
-BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mpc-oracle", "zero")
-#: Baselines evaluated by default (``zero`` is only a floor, available on request).
-DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "oracle", "mpc", "mpc-oracle")
+BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "tuned+cbf", "paper+cbf", "oracle", "mpc", "mpc-oracle", "zero")
+#: Baselines evaluated by default (``zero`` is only a floor, ``paper+cbf`` a variant: both on request).
+DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "tuned+cbf", "oracle", "mpc", "mpc-oracle")
 
 
 def mpc_variant(name: str) -> Optional[Tuple[str, Any]]:
@@ -193,6 +198,22 @@ def mpc_variant(name: str) -> Optional[Tuple[str, Any]]:
     return config_from_name(name)
 
 
+def cbf_variant(name: str) -> Optional[Tuple[str, Any]]:
+    """``(planner, CBFConfig)`` when ``name`` is a safety filter (``tuned+cbf``, ``paper+cbf``, or
+    either with ``:KEY=VALUE...``, see :func:`cc_rl.cbf.config_from_name`), else None."""
+    if not name.split(":", 1)[0].endswith("+cbf"):
+        return None
+    from cc_rl.cbf import config_from_name
+
+    return config_from_name(name)
+
+
+def is_baseline(name: str) -> bool:
+    """Whether ``name`` names a policy :func:`make_policy` builds: one of :data:`BASELINES` or an MPC or
+    safety filter with other settings (a malformed ``mpc:...`` or ``...+cbf:...`` raises its ValueError)."""
+    return name in BASELINES or mpc_variant(name) is not None or cbf_variant(name) is not None
+
+
 def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None) -> Any:
     """Build baseline ``name`` for ``env`` (its observation layout and arm); ``oracle`` needs ``env``.
 
@@ -202,14 +223,19 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
     label, mpc_config, variant = name, None, mpc_variant(name)
     if variant is not None:
         name, mpc_config = variant
-    if name not in BASELINES:
-        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)} (MPCs also as mpc:KEY=VALUE...)")
+    cbf = cbf_variant(name)
+    if cbf is None and name not in BASELINES:
+        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)} (also mpc:KEY=VALUE... and tuned+cbf:KEY=VALUE...)")
     if env is not None:
         info = env_info(env)
         arm, k, dim, residual = info.arm, info.max_obstacles, info.obs_dim, info.residual
     else:
         arm, k, residual = ArmConfig(), 1, False
         dim = observation_size(k, residual)
+    if cbf is not None:
+        from cc_rl.cbf import CBFPolicy
+
+        return CBFPolicy(cbf[0], cbf[1], arm, k, residual, name=label)
     if name in ("paper", "tip-only", "tuned"):
         return PlannerPolicy(base_planner_config(name), arm, k, residual, name)
     if name == "zero":

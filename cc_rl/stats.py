@@ -185,6 +185,11 @@ def _fmt_us(us: Optional[float]) -> str:
     return f"{us:,.0f}" if us >= 10 else f"{us:.1f}"
 
 
+#: Rows the headline table shows beside the question's planners and the agents: the safety filter (a
+#: classical baseline the question does not name) and the privileged MPC (an upper reference).
+_REFERENCE_ROWS = ("tuned+cbf", "mpc-oracle")
+
+
 def headline(
     rl: Mapping[str, Mapping[str, Any]],
     scenarios: Sequence[str] = ("random", "paper-body", "transient"),
@@ -193,10 +198,11 @@ def headline(
 ) -> str:
     """The benchmark's question as a Markdown table and verdicts, from ``aggregate.json``'s ``rliable``
     section: per scenario, does a trained agent (a group with training seeds) collide less than every
-    ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success?
-    ``times`` (the bench's mean CPU us per decision, see :func:`decision_time_us`) adds a column."""
+    ``classical`` planner with 95 % CIs that do not overlap, at equal or better mean success? The table
+    also shows :data:`_REFERENCE_ROWS` where evaluated. ``times`` (the bench's mean CPU us per
+    decision, see :func:`decision_time_us`) adds a column."""
     agents = [g for g in rl if "[" in g]
-    shown = [g for g in rl if g in classical or g in agents or g == "mpc-oracle"]
+    shown = [g for g in rl if g in classical or g in agents or g in _REFERENCE_ROWS]
     lines = [
         "| scenario | policy | seeds | success (mean [95% CI]) | collision (mean [95% CI]) | P(fewer collisions than tuned) | "
         "P(more success than tuned) |" + (" time per decision (mean CPU us, one core) |" if times is not None else ""),

@@ -57,6 +57,10 @@ def test_a_zero_residual_on_the_mpc_is_the_mpc_baseline():
     _zero_residual_matches_base(FAST_MPC, make_policy(FAST_MPC, env=gym.make(ENV_ID)))
 
 
+def test_a_zero_residual_on_the_safety_filter_is_the_filter_baseline():
+    _zero_residual_matches_base("tuned+cbf", make_policy("tuned+cbf", env=gym.make(ENV_ID)), scenario="random", seed=5)
+
+
 def test_a_zero_residual_on_a_saved_direct_model_is_that_model(tmp_path):
     path, model = _direct_model(tmp_path)
     _zero_residual_matches_base(str(path), FixedOrderPolicy(model), steps=40)
@@ -110,6 +114,8 @@ def test_check_env_passes_on_a_policy_base(tmp_path):
         ("oracle", "privileged"),
         ("mpc:horizon=3", "horizon"),
         ("missing_student.zip", "not found"),
+        ("tuned+cbf:rate=3", "is not KEY=VALUE"),
+        ("zero+cbf", "not a safety filter's name"),
     ],
 )
 def test_bad_bases_are_one_line_errors(base, words):

@@ -90,8 +90,11 @@ def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success
         "mpc": {"random": cell(0.5, 0.10), "paper-body": cell(0.5, 0.10)},
         "ppo-residual[random,model]": {"random": cell(0.6, 0.02, 5, 0.01), "paper-body": cell(0.6, 0.09, 5, 0.01)},
     }
+    rl["tuned+cbf"] = {"random": cell(0.8, 0.01)}  # a classical baseline the question does not name: shown, not judged against
+    rl["mpc:horizon_steps=8:blocks=4"] = {"random": cell(0.3, 0.3)}  # an ablation: not in the headline table
     text = headline(rl, ["random", "paper-body"])
     assert "- **random**: yes, ppo-residual[random,model]" in text  # 0.03 < 0.07: the CIs do not overlap
+    assert "| random | tuned+cbf | 1 | 0.80" in text and "horizon_steps" not in text
     assert "- **paper-body**: no" in text  # 0.10 > 0.07: they overlap with the MPC's
     assert "| random | ppo-residual[random,model] | 5 | 0.60 [0.59, 0.61] | 0.02 [0.01, 0.03] |" in text
 

@@ -5,6 +5,8 @@ plans or is learned runs here, on the DIRECT observation, each step:
 
 * an MPC by name: ``"mpc"`` or any variant ``"mpc:KEY=VALUE..."`` (:mod:`cc_rl.mpc`, on the EKF
   estimate and the tracked obstacles, as the ``mpc`` baseline);
+* a safety filter by name: ``"tuned+cbf"``, ``"paper+cbf"`` or a variant ``"tuned+cbf:KEY=VALUE..."``
+  (:mod:`cc_rl.cbf`, the field with its barrier filter, as the baseline of that name);
 * a learned policy: the path of a model ``.zip`` saved by ``train.py`` or ``cc_rl.dagger`` for the
   DIRECT env, one observation per step (no history), e.g. a DAgger student. Its network runs in the
   fixed-order pass (:mod:`cc_rl.inference`), so the base is the same on every CPU.
@@ -37,7 +39,14 @@ def is_policy_base(spec: Any) -> bool:
     if not isinstance(spec, (str, Path)) or str(spec) in _FIELD_BASES:
         return False
     s = str(spec)
-    return s == "mpc" or s.startswith("mpc:") or s in ("mpc-oracle", "oracle") or s.startswith("mpc-oracle:") or s.endswith(".zip")
+    return (
+        s == "mpc"
+        or s.startswith("mpc:")
+        or s in ("mpc-oracle", "oracle")
+        or s.startswith("mpc-oracle:")
+        or s.split(":", 1)[0].endswith("+cbf")
+        or s.endswith(".zip")
+    )
 
 
 def check_policy_base(spec: Any) -> None:
@@ -52,6 +61,10 @@ def check_policy_base(spec: Any) -> None:
         from cc_rl.mpc import config_from_name
 
         config_from_name(s)  # a ValueError naming the bad part
+    if s.split(":", 1)[0].endswith("+cbf"):
+        from cc_rl.cbf import config_from_name as cbf_config
+
+        cbf_config(s)  # a ValueError naming the bad part
     if s.endswith(".zip") and not Path(s).is_file():
         raise ValueError(f"base_planner model {s} not found")
 
@@ -104,6 +117,12 @@ def make_base_policy(spec: Any, arm: Any, max_obstacles: int) -> Any:
     s = str(spec)
     if s.endswith(".zip"):
         return _ZipBase(s, max_obstacles)
+    if s.split(":", 1)[0].endswith("+cbf"):
+        from cc_rl.cbf import CBFPolicy
+        from cc_rl.cbf import config_from_name as cbf_config
+
+        planner, cfg = cbf_config(s)
+        return CBFPolicy(planner, cfg, arm, max_obstacles, residual=False, name=s)
     from cc_rl.mpc import MPCConfig, MPCPolicy, config_from_name
 
     config = config_from_name(s)[1] if ":" in s else MPCConfig()

@@ -179,7 +179,8 @@ def default_config() -> Dict[str, Any]:
     * ``base_planner`` (str or mapping): the residual variant's base, ``"tuned"`` (default),
       ``"paper"`` (Table I), ``"tip-only"``, or a mapping of PlannerConfig fields over Table I
       (:func:`cc_rl.config.base_planner_config`); or a policy run beside the step
-      (:mod:`cc_rl.envs.policy_base`): ``"mpc"``, an ``"mpc:KEY=VALUE..."`` variant, or the path of a
+      (:mod:`cc_rl.envs.policy_base`): ``"mpc"``, an ``"mpc:KEY=VALUE..."`` variant, the safety filter
+      ``"tuned+cbf"`` (or ``"paper+cbf"``, ``"tuned+cbf:KEY=VALUE..."``), or the path of a
       direct model ``.zip`` (e.g. a DAgger student). Privileged bases are refused. The direct variant
       has no base: a name is only checked (its ``planner`` is Table I with the explicit ``planner``
       fields, unused by the step).

@@ -1,0 +1,494 @@
+"""A classical safety filter: the potential field's action, corrected by a control barrier function.
+
+``tuned+cbf`` applies the tendon speed nearest to the ``tuned`` field's that keeps, for every tracked
+sphere ``j``, the discrete-time barrier condition on the EKF estimate
+
+``h_j(t+1) >= (1 - gamma) h_j(t)``,  ``gamma = min(1, barrier_rate_1_s dt)``,
+
+with the barrier the estimated clearance of the whole body minus a margin that grows with the EKF
+covariance,
+
+``h_j = min_{tau, xi} |p(q_hat, xi) - (c_j + tau w_j)| - r_j - body_radius_m - (margin_m + sigma_gain sigma_tip)``,
+
+the estimated clearance of the backbone (``n_body`` evenly spaced points ``xi``) to where the sphere
+will be within ``lookahead_s`` (times ``tau = 0, lookahead_step_s, ...``) at its tracked velocity
+``w_j`` from its tracked centre ``c_j``; ``r_j`` is its radius, ``(tau*, xi*)`` the nearest pair and
+``sigma_tip = min(sigma_max_m, sqrt(sum_i |J(q_hat, 1)[:, i]|^2 q_std_i^2))`` the tip position std
+implied by the EKF's tendon-length stds, capped (the MPC's margin; the std of the nearest point itself would jump whenever the
+nearest point does, and the barrier with it). The lookahead is what makes the filter work here: with ``lookahead_s = 0``
+(the clearance to where the sphere is) the arm, whose body moves about as fast as a sphere, is let
+into states from which no action within the motor limit escapes, and the filter removes only half of
+the field's collisions (``python -m cc_rl.cbf tune``). Linearised over one step (``q_{t+1} = q_t +
+v_max dt a``, the sphere moving on at ``w_j``), the condition on the normalised action ``a`` is one
+half-space per sphere,
+
+``v_max dt n_j^T J(q_hat, xi*) a  >=  dt n_j^T w_j - gamma h_j``,  ``n_j = (p - c_j - tau* w_j) / |...|``,
+
+and the filter solves the quadratic programme
+
+``min |a - a_field|^2  s.t.  those half-spaces,  lo <= a <= hi``,
+
+with ``[lo, hi]`` the motor limit ``[-1, 1]`` narrowed to the speeds that keep each estimated tendon
+length inside its end stops over the step (the true tendon stops there and the EKF's prediction does
+not: a condition met by pushing a tendon past its stop would hold on the estimate only),
+
+exactly (:func:`project_action`: three unknowns, so the optimum's active set has at most three
+constraints, and the enumeration of those sets finds the unique KKT point). Where the field's action
+already meets every condition it is applied unchanged, bit for bit. Where no action within the motor
+limit meets them all (a sphere approaches faster than the nearest body point can retreat), every
+condition is relaxed by the same, smallest amount (in normalised action, found by bisection) that
+makes the programme feasible: the filter then does the best the motor allows against the worst sphere.
+
+This is the answer the safe-control literature (Ames et al. 2017; safe-control-gym) gives to "keep a
+nominal controller safe": it reacts to where the spheres are and where they are heading in the next
+step, with no horizon, unlike the MPC (:mod:`cc_rl.mpc`). It is not privileged: it reads the observation only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+from numba import njit
+
+from cc_rl import _numba_cache, kinematics
+from cc_rl.config import ArmConfig, base_planner_config
+from cc_rl.planner import normalized_action
+from cc_rl.rollout import as_batch, observation_size
+
+_numba_cache.install()
+_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+#: Planners the filter can sit on (``<planner>+cbf``).
+FIELD_PLANNERS: Tuple[str, ...] = ("paper", "tip-only", "tuned")
+#: Feasibility tolerance of the projection, in normalised action (rows are scaled to unit norm).
+FEASIBILITY_TOL = 1e-9
+#: Bisection steps for the smallest common relaxation of an infeasible programme.
+RELAX_STEPS = 40
+#: A lookahead time's barrier this far (m) above its sphere's minimum gets no condition: one step
+#: moves a barrier by at most the body's and the sphere's speeds times dt, a few mm.
+BAND_M = 0.01
+
+#: ``status`` of a row after :func:`project_action`.
+UNCHANGED, PROJECTED, RELAXED = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class CBFConfig:
+    """Knobs of :class:`CBFPolicy` (module docstring). Lengths in m, rates in 1/s."""
+
+    #: how fast the barrier may fall towards 0: ``dh/dt >= -barrier_rate_1_s h`` (larger: closer, later)
+    barrier_rate_1_s: float = 4.0
+    #: fixed part of the margin subtracted from the estimated clearance (the MPC's default)
+    margin_m: float = 0.004
+    #: stds of the tip position added to the margin (the MPC's default)
+    sigma_gain: float = 2.0
+    #: the tip std counted at most (m): the EKF starts from a prior of about a metre, under which every
+    #: barrier would be negative and the filter would throw the arm about at full speed for nothing
+    sigma_max_m: float = 0.005
+    #: backbone points searched for the point nearest to each sphere (0 to 1 of the arc, evenly spaced)
+    n_body: int = 21
+    #: the barrier is the clearance to where each sphere will be within this much time at its tracked
+    #: velocity (the minimum over times 0, ``lookahead_step_s``, ... up to it), not only to where it is
+    lookahead_s: float = 1.0
+    lookahead_step_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "n_body":
+                if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+                    raise ValueError(f"CBFConfig.n_body must be an int >= 2, got {v!r}")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"CBFConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        if not self.lookahead_step_s > 0:
+            raise ValueError(f"CBFConfig.lookahead_step_s must be > 0, got {self.lookahead_step_s!r}")
+
+    @property
+    def lookahead_times_s(self) -> np.ndarray:
+        """The times (s) at which the barrier looks at the spheres' extrapolated centres: 0, step, ... <= lookahead_s."""
+        return self.lookahead_step_s * np.arange(int(math.floor(self.lookahead_s / self.lookahead_step_s + 1e-9)) + 1)
+
+
+def config_from_name(name: str) -> Tuple[str, CBFConfig]:
+    """``(planner, config)`` of a filter's policy name: ``<planner>+cbf`` (planner one of
+    :data:`FIELD_PLANNERS`), optionally followed by ``:KEY=VALUE`` overrides of :class:`CBFConfig`
+    fields, e.g. ``tuned+cbf:barrier_rate_1_s=8``. ValueError naming the bad part."""
+    base, *parts = name.split(":")
+    planner, plus, tail = base.partition("+")
+    if not plus or tail != "cbf" or planner not in FIELD_PLANNERS:
+        raise ValueError(f"{name!r} is not a safety filter's name (<planner>+cbf with planner one of {list(FIELD_PLANNERS)})")
+    fields = [f.name for f in dataclasses.fields(CBFConfig)]
+    kw: Dict[str, Any] = {}
+    for part in parts:
+        key, eq, raw = part.partition("=")
+        if not eq or key not in fields:
+            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {fields}")
+        if key in kw:
+            raise ValueError(f"{name!r}: {key} is given twice")
+        kind = type(getattr(CBFConfig(), key))
+        try:
+            kw[key] = int(raw) if kind is int else float(raw)
+        except ValueError:
+            raise ValueError(f"{name!r}: {key} must be {kind.__name__}, got {raw!r}") from None
+    try:
+        return planner, CBFConfig(**kw)
+    except ValueError as e:
+        raise ValueError(f"{name!r}: {e}") from None
+
+
+# --------------------------------------------------------------------------------------------------
+# The projection: min |a - a0|^2 s.t. G a >= g (m rows of unit norm), exact for 3 unknowns
+
+
+@njit(**_JIT)
+def _solve_small(M, r, s, x):
+    """Solve the ``s`` x ``s`` system ``M[:s, :s] x = r[:s]`` (s <= 3) by Gaussian elimination with
+    partial pivoting, in place of M and r; False when it is singular (a pivot below 1e-12)."""
+    for c in range(s):
+        p = c
+        for i in range(c + 1, s):
+            if abs(M[i, c]) > abs(M[p, c]):
+                p = i
+        if abs(M[p, c]) < 1e-12:
+            return False
+        if p != c:
+            for j in range(s):
+                t = M[c, j]
+                M[c, j] = M[p, j]
+                M[p, j] = t
+            t = r[c]
+            r[c] = r[p]
+            r[p] = t
+        for i in range(c + 1, s):
+            f = M[i, c] / M[c, c]
+            for j in range(c, s):
+                M[i, j] -= f * M[c, j]
+            r[i] -= f * r[c]
+    for c in range(s - 1, -1, -1):
+        acc = r[c]
+        for j in range(c + 1, s):
+            acc -= M[c, j] * x[j]
+        x[c] = acc / M[c, c]
+    return True
+
+
+@njit(**_JIT)
+def _try_active_set(a0, G, g, m, idx, s, M, r, lam, out):
+    """The projection of ``a0`` onto ``{G[idx] a = g[idx]}``; True (``out`` set) when it is the KKT
+    point of the whole programme: multipliers >= 0 and every row of ``G a >= g`` met."""
+    for i in range(s):
+        for j in range(s):
+            acc = 0.0
+            for k in range(3):
+                acc += G[idx[i], k] * G[idx[j], k]
+            M[i, j] = acc
+        acc = g[idx[i]]
+        for k in range(3):
+            acc -= G[idx[i], k] * a0[k]
+        r[i] = acc
+    if not _solve_small(M, r, s, lam):
+        return False
+    for i in range(s):
+        if lam[i] < -FEASIBILITY_TOL:
+            return False
+    for k in range(3):
+        acc = a0[k]
+        for i in range(s):
+            acc += G[idx[i], k] * lam[i]
+        out[k] = acc
+    for i in range(m):
+        acc = 0.0
+        for k in range(3):
+            acc += G[i, k] * out[k]
+        if acc < g[i] - FEASIBILITY_TOL:
+            return False
+    return True
+
+
+@njit(**_JIT)
+def _project(a0, G, g, m, out):
+    """``argmin |a - a0|^2`` over ``G[:m] a >= g[:m]`` into ``out``; False when the set is empty."""
+    idx = np.zeros(3, np.int64)
+    M = np.zeros((3, 3))
+    r = np.zeros(3)
+    lam = np.zeros(3)
+    if _try_active_set(a0, G, g, m, idx, 0, M, r, lam, out):
+        return True
+    for i in range(m):
+        idx[0] = i
+        if _try_active_set(a0, G, g, m, idx, 1, M, r, lam, out):
+            return True
+    for i in range(m):
+        for j in range(i + 1, m):
+            idx[0], idx[1] = i, j
+            if _try_active_set(a0, G, g, m, idx, 2, M, r, lam, out):
+                return True
+    for i in range(m):
+        for j in range(i + 1, m):
+            for k in range(j + 1, m):
+                idx[0], idx[1], idx[2] = i, j, k
+                if _try_active_set(a0, G, g, m, idx, 3, M, r, lam, out):
+                    return True
+    return False
+
+
+@njit(**_JIT)
+def project_action(a0, A, b, lo, hi, out, status):
+    """The filter's programme for a batch: for each row ``n``, ``out[n] = argmin |a - a0[n]|^2`` over
+    ``A[n] a >= b[n]`` (K half-spaces, rows of any norm; an all-zero row is dropped) and
+    ``lo[n] <= a <= hi[n]``; where that set is empty, the half-spaces are relaxed by the smallest common
+    distance that makes it feasible (module docstring). ``status[n]``: :data:`UNCHANGED` (``a0`` met
+    every condition and is copied bit for bit), :data:`PROJECTED` or :data:`RELAXED`.
+
+    a0 (n, 3); A (n, K, 3); b (n, K); lo, hi (n, 3) with lo <= hi; out (n, 3); status (n,) int64.
+    """
+    n, K = A.shape[0], A.shape[1]
+    G = np.zeros((K + 6, 3))
+    g = np.zeros(K + 6)
+    gr = np.zeros(K + 6)
+    clipped = np.zeros(3)
+    for row in range(n):
+        m = 0
+        for j in range(K):
+            norm = math.sqrt(A[row, j, 0] ** 2 + A[row, j, 1] ** 2 + A[row, j, 2] ** 2)
+            if norm < 1e-12:  # no action moves this barrier (e.g. its nearest point is the fixed base)
+                continue
+            for k in range(3):
+                G[m, k] = A[row, j, k] / norm
+            g[m] = b[row, j] / norm
+            m += 1
+        n_cbf = m
+        inside = True
+        for k in range(3):  # the box: a_k >= lo_k and -a_k >= -hi_k
+            for sign in (1.0, -1.0):
+                for c in range(3):
+                    G[m, c] = 0.0
+                G[m, k] = sign
+                g[m] = lo[row, k] if sign > 0 else -hi[row, k]
+                m += 1
+            inside = inside and lo[row, k] <= a0[row, k] <= hi[row, k]
+        # the relaxation starts where a point of the box meets every relaxed half-space: a0 clipped to the box
+        for k in range(3):
+            clipped[k] = min(hi[row, k], max(lo[row, k], a0[row, k]))
+        worst = 0.0
+        for i in range(n_cbf):
+            acc = 0.0
+            for k in range(3):
+                acc += G[i, k] * clipped[k]
+            worst = max(worst, g[i] - acc)
+        if worst <= 0.0 and inside:
+            for k in range(3):
+                out[row, k] = a0[row, k]
+            status[row] = UNCHANGED
+            continue
+        if _project(a0[row], G, g, m, out[row]):
+            status[row] = PROJECTED
+            continue
+        low, high = 0.0, worst  # infeasible at low; the clipped a0 meets every half-space relaxed by high
+        for _ in range(RELAX_STEPS):
+            mid = 0.5 * (low + high)
+            for i in range(m):
+                gr[i] = g[i] - mid if i < n_cbf else g[i]
+            if _project(a0[row], G, gr, m, out[row]):
+                high = mid
+            else:
+                low = mid
+        for i in range(m):
+            gr[i] = g[i] - high if i < n_cbf else g[i]
+        if not _project(a0[row], G, gr, m, out[row]):  # only by rounding at high: the clipped a0 is feasible there
+            for k in range(3):
+                out[row, k] = clipped[k]
+        status[row] = RELAXED
+
+
+# --------------------------------------------------------------------------------------------------
+# Barriers of the estimate and the policy
+
+
+def barrier_constraints(dec: Dict[str, np.ndarray], arm: ArmConfig, config: CBFConfig) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(h, A, b)``: the barriers ``h`` (n, K) in m and their one-step conditions ``A a >= b`` on the
+    normalised action, one per sphere and lookahead time (A (n, K T, 3), b (n, K T), sphere-major), from
+    decoded observations ``dec`` (:func:`cc_rl.envs.layout.decode_observation`).
+
+    The barrier of a sphere is a minimum over lookahead times, which is not differentiable where the
+    nearest time changes; so each time's barrier ``h_jk`` (differentiable: its nearest body point moves
+    smoothly) gets its own condition ``h_jk(t+1) >= (1 - gamma) h_jk(t)``, which keeps the minimum's.
+    A time whose barrier exceeds its sphere's minimum by more than :data:`BAND_M` cannot become the
+    minimum within one step and gets an all-zero row (dropped), as do absent spheres (``h = inf``)."""
+    q, q_std = dec["q_hat"], dec["q_std"]
+    centre, vel, radius, present = dec["obstacle_pos"], dec["obstacle_vel"], dec["obstacle_radius"], dec["obstacle_present"]
+    d, dt, v_max = arm.tendon_distance_m, arm.dt_s, arm.max_tendon_speed_m_s
+    n, K = centre.shape[:2]
+    xi = np.linspace(0.0, 1.0, config.n_body)
+    tau = config.lookahead_times_s
+    body = kinematics.position(q[:, None, :], xi, d)  # (n, M, 3)
+    ahead = centre[:, :, None, :] + tau[None, None, :, None] * vel[:, :, None, :]  # (n, K, T, 3)
+    diff = body[:, None, None, :, :] - ahead[:, :, :, None, :]  # (n, K, T, M, 3)
+    dist = np.linalg.norm(diff, axis=-1)
+    near = np.argmin(dist, axis=-1)  # (n, K, T): each time's nearest body point, first on ties
+    rho = np.take_along_axis(dist, near[..., None], axis=-1)[..., 0]
+    normal = np.take_along_axis(diff, near[..., None, None], axis=-2)[..., 0, :] / np.maximum(rho, 1e-12)[..., None]
+    J = kinematics.jacobian(q[:, None, None, :], xi[near], d)  # (n, K, T, 3, 3)
+    # the tip's std, as the MPC's margin: the nearest point's own would jump as the nearest point does
+    sigma = np.sqrt(np.sum((kinematics.jacobian(q, 1.0, d) * q_std[:, None, :]) ** 2, axis=(-2, -1)))  # (n,)
+    sigma = np.minimum(sigma, config.sigma_max_m)
+    h_k = rho - radius[..., None] - arm.body_radius_m - (config.margin_m + config.sigma_gain * sigma)[:, None, None]  # (n, K, T)
+    h = h_k.min(axis=-1)
+    gamma = min(1.0, config.barrier_rate_1_s * dt)
+    A = v_max * dt * np.einsum("nkti,nktij->nktj", normal, J)
+    b = dt * np.einsum("nkti,nki->nkt", normal, vel) - gamma * h_k
+    keep = present[..., None] & (h_k <= h[..., None] + BAND_M)
+    A = np.where(keep[..., None], A, 0.0).reshape(n, K * len(tau), 3)
+    b = np.where(keep, b, -1.0).reshape(n, K * len(tau))
+    return np.where(present, h, np.inf), A, b
+
+
+def tendon_speed_box(q_hat: np.ndarray, arm: ArmConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` (n, 3): the normalised actions within the motor limit that keep the estimated tendon
+    lengths ``q_hat`` (n, 3) m inside ``[tendon_min_m, tendon_max_m]`` over one step; a length already
+    outside may only move back (the bound at 0 on that side)."""
+    step = arm.max_tendon_speed_m_s * arm.dt_s
+    lo = np.clip((arm.tendon_min_m - q_hat) / step, -1.0, 0.0)
+    hi = np.clip((arm.tendon_max_m - q_hat) / step, 0.0, 1.0)
+    return lo, hi
+
+
+class CBFPolicy:
+    """The field planner ``planner`` (``paper``, ``tip-only`` or ``tuned``) with the barrier filter of
+    the module docstring on top; not privileged, stateless. ``last_status`` holds the last ``predict``
+    call's :data:`UNCHANGED` / :data:`PROJECTED` / :data:`RELAXED` per row."""
+
+    privileged = False
+
+    def __init__(
+        self,
+        planner: str = "tuned",
+        config: CBFConfig = CBFConfig(),
+        arm: ArmConfig = ArmConfig(),
+        max_obstacles: int = 1,
+        residual: bool = False,
+        name: Optional[str] = None,
+    ) -> None:
+        if planner not in FIELD_PLANNERS:
+            raise ValueError(f"unknown field planner {planner!r} for the safety filter; valid: {list(FIELD_PLANNERS)}")
+        if not isinstance(config, CBFConfig):
+            raise ValueError(f"config must be a CBFConfig, got {type(config).__name__}")
+        self.planner = base_planner_config(planner)
+        self.config, self.arm = config, arm
+        self.max_obstacles, self.residual = max_obstacles, residual
+        self.obs_dim = observation_size(max_obstacles, residual)
+        self.name = name or f"{planner}+cbf"
+        self.last_status = np.zeros(0, np.int64)
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]:
+        """Actions in [-1, 1]^3 (float32) for one observation or a batch; SB3 signature (state is ignored)."""
+        from cc_rl.envs.layout import decode_observation
+
+        o, single = as_batch(observation, self.obs_dim)
+        dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
+        field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
+        _, A, b = barrier_constraints(dec, self.arm, self.config)
+        lo, hi = tendon_speed_box(dec["q_hat"], self.arm)
+        out = np.empty((len(o), 3))
+        status = np.zeros(len(o), np.int64)
+        project_action(field.astype(np.float64), A, b, lo, hi, out, status)
+        self.last_status = status
+        # a projection may sit outside the box by the tolerance; an unchanged row is the field's float32 action, exactly
+        a = np.clip(out, -1.0, 1.0).astype(np.float32)
+        return (a[0] if single else a), None
+
+
+# --------------------------------------------------------------------------------------------------
+# Tuning: a grid on training seeds
+
+#: The grid of :func:`tune_filter` (every other knob at its default).
+TUNING_GRID: Dict[str, Tuple[float, ...]] = {"lookahead_s": (0.0, 0.5, 1.0, 1.5, 2.0), "barrier_rate_1_s": (2.0, 4.0, 8.0)}
+
+
+def tune_filter(scenarios: Sequence[str], episodes: int = 64, seed: int = 0, n_envs: int = 16, log: Any = print) -> Dict[str, Any]:
+    """Score every :data:`TUNING_GRID` point of ``tuned+cbf`` on TRAINING seeds (those of
+    :func:`cc_rl.seeds.tuning_seeds`, as the field's own tuning): mean over ``scenarios`` of success rate
+    minus collision rate over ``episodes`` episodes each; ties by the first grid point. Returns the best
+    point and the board."""
+    import itertools
+    import time
+
+    import gymnasium as gym
+
+    from cc_rl import ENV_ID
+    from cc_rl.rollout import env_info, run_episodes
+    from cc_rl.seeds import tuning_seeds
+
+    seeds = tuning_seeds(seed, episodes)
+    envs = {sc: [gym.make(ENV_ID, scenario=sc) for _ in range(min(n_envs, episodes))] for sc in scenarios}
+    keys = list(TUNING_GRID)
+    points: List[Dict[str, Any]] = [dict(zip(keys, values)) for values in itertools.product(*(TUNING_GRID[k] for k in keys))]
+    board: List[Dict[str, Any]] = []
+    t0, c0 = time.time(), time.process_time()
+    for i, point in enumerate(points):
+        per = {}
+        for sc in scenarios:
+            info = env_info(envs[sc][0])
+            pol = CBFPolicy("tuned", dataclasses.replace(CBFConfig(), **point), info.arm, info.max_obstacles, info.residual)
+            recs = run_episodes(envs[sc], pol, seeds)
+            per[sc] = {
+                "success_rate": float(np.mean([r["success"] for r in recs])),
+                "collision_rate": float(np.mean([r["collided"] for r in recs])),
+            }
+        score = float(np.mean([v["success_rate"] - v["collision_rate"] for v in per.values()]))
+        board.append({"index": i, "config": point, "score": score, "per_scenario": per})
+        log(f"[cbf tune] {i + 1}/{len(points)} {point} score={score:+.3f} ({time.time() - t0:.0f} s, {time.process_time() - c0:.0f} s CPU)")
+    for es in envs.values():
+        for e in es:
+            e.close()
+    best = max(board, key=lambda b: (b["score"], -b["index"]))
+    return {"best": best["config"], "score": best["score"], "board": board}
+
+
+def _main(argv: Optional[Sequence[str]] = None) -> int:
+    import argparse
+    import json
+    import sys
+
+    from cc_rl.cli import write_atomic
+
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.cbf", description="The tuned+cbf safety filter: its tuning grid.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("tune", help="score the TUNING_GRID on training seeds", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    t.add_argument("--scenario", default="all", help="scenario name, comma list or 'all'")
+    t.add_argument("--episodes", type=int, default=64, help="training episodes per scenario and grid point")
+    t.add_argument("--seed", type=int, default=0, help="seed of the training episodes")
+    t.add_argument("--n-envs", type=int, default=16, help="envs stepped in lockstep")
+    t.add_argument("--out", default="runs/cbf_tuning.json", help="the JSON written (the grid, every score, the best point)")
+    args = ap.parse_args(argv)
+    from cc_rl.scenarios import SCENARIOS
+
+    names = list(SCENARIOS) if args.scenario == "all" else [s for s in args.scenario.split(",") if s]
+    bad = [s for s in names if s not in SCENARIOS]
+    if bad or args.episodes < 1:
+        print(f"error: unknown scenario(s) {bad}; valid: {list(SCENARIOS)}" if bad else "error: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    res = tune_filter(names, args.episodes, args.seed, args.n_envs, log=lambda m: print(m, flush=True))
+    res = {
+        "command": "python -m cc_rl.cbf " + " ".join(sys.argv[1:] if argv is None else argv),
+        "grid": {k: list(v) for k, v in TUNING_GRID.items()},
+        "scenarios": names,
+        "episodes_per_scenario": args.episodes,
+        "score": "mean over scenarios of success_rate - collision_rate, training seeds (cc_rl.seeds.tuning_seeds)",
+        **res,
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(out, lambda tmp: Path(tmp).write_text(json.dumps(res, indent=1) + "\n"))
+    print(f"wrote {out}: best {res['best']} score={res['score']:+.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

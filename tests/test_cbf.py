@@ -1,0 +1,231 @@
+"""The tuned+cbf safety filter (cc_rl.cbf): its programme against scipy, its barrier against finite
+differences, a hand-built dodge, the field's action untouched where no sphere is near, and bad names."""
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.optimize import linprog, minimize
+
+import cc_rl
+from cc_rl import cbf, kinematics
+from cc_rl.config import ArmConfig
+from cc_rl.envs.layout import decode_observation
+from cc_rl.policies import make_policy
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_mpc import T, _crossing_episode  # noqa: E402  (the MPC's hand-built crossing: a dodge exists)
+
+ARM = ArmConfig()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _programme(rng, K, scale=1.0):
+    a0 = rng.uniform(-1, 1, (1, 3))
+    A = rng.normal(size=(1, K, 3)) * rng.uniform(0.1, 3.0, (1, K, 1))
+    b = rng.normal(scale=scale, size=(1, K))
+    lo = rng.uniform(-1, -0.2, (1, 3))
+    hi = rng.uniform(0.2, 1, (1, 3))
+    return a0, A, b, lo, hi
+
+
+def _solve(a0, A, b, lo, hi):
+    out, status = np.empty((1, 3)), np.zeros(1, np.int64)
+    cbf.project_action(a0, A, b, lo, hi, out, status)
+    return out[0], int(status[0])
+
+
+def _scipy_projection(a0, A, b, lo, hi):
+    """The same programme by scipy's SLSQP: the independent implementation."""
+    return minimize(
+        lambda x: np.sum((x - a0) ** 2),
+        np.clip(a0, lo, hi),
+        jac=lambda x: 2 * (x - a0),
+        constraints=[{"type": "ineq", "fun": lambda x: A @ x - b, "jac": lambda x: A}],
+        bounds=list(zip(lo, hi)),
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+
+
+def test_the_projection_is_the_quadratic_programmes_optimum_found_by_scipy():
+    rng = np.random.default_rng(0)
+    checked = 0
+    for trial in range(300):
+        a0, A, b, lo, hi = _programme(rng, K=int(rng.integers(1, 5)))
+        feas = linprog(np.zeros(3), A_ub=-A[0], b_ub=-b[0], bounds=list(zip(lo[0], hi[0])))
+        if feas.status != 0:
+            continue
+        a, status = _solve(a0, A, b, lo, hi)
+        ref = _scipy_projection(a0[0], A[0], b[0], lo[0], hi[0])
+        assert ref.success, trial
+        assert status in (cbf.UNCHANGED, cbf.PROJECTED), trial
+        assert np.all(A[0] @ a >= b[0] - 1e-8) and np.all(a >= lo[0] - 1e-9) and np.all(a <= hi[0] + 1e-9), trial
+        assert np.sum((a - a0[0]) ** 2) <= ref.fun + 1e-9, trial  # no feasible point is nearer
+        np.testing.assert_allclose(a, ref.x, atol=1e-5, err_msg=str(trial))
+        checked += 1
+    assert checked > 100  # most random programmes are feasible: the comparison ran
+
+
+def test_an_infeasible_programme_is_relaxed_by_the_smallest_common_amount_scipy_finds():
+    rng = np.random.default_rng(1)
+    checked = 0
+    for trial in range(300):
+        a0, A, b, lo, hi = _programme(rng, K=int(rng.integers(2, 5)), scale=4.0)
+        G = A[0] / np.linalg.norm(A[0], axis=1, keepdims=True)
+        g = b[0] / np.linalg.norm(A[0], axis=1)
+        if linprog(np.zeros(3), A_ub=-G, b_ub=-g, bounds=list(zip(lo[0], hi[0]))).status == 0:
+            continue
+        # the smallest delta with G a >= g - delta for some a in the box: an LP in (a, delta)
+        lp = linprog([0, 0, 0, 1], A_ub=np.hstack([-G, -np.ones((len(g), 1))]), b_ub=-g, bounds=list(zip(lo[0], hi[0])) + [(0, None)])
+        assert lp.status == 0
+        a, status = _solve(a0, A, b, lo, hi)
+        assert status == cbf.RELAXED, trial
+        assert np.all(a >= lo[0] - 1e-9) and np.all(a <= hi[0] + 1e-9), trial
+        assert np.min(G @ a - g) >= -lp.fun - 1e-6, trial  # relaxed by no more than the smallest amount
+        checked += 1
+    assert checked > 30
+
+
+def test_an_action_that_meets_every_condition_is_returned_bit_for_bit():
+    a0 = np.array([[0.123456789, -0.5, 1.0]])
+    A = np.array([[[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])  # the second row moves nothing: dropped
+    b = np.array([[0.1, 5.0]])
+    a, status = _solve(a0, A, b, -np.ones((1, 3)), np.ones((1, 3)))
+    assert status == cbf.UNCHANGED and a.tobytes() == a0[0].tobytes()
+
+
+def _decoded(q, centre, vel, radius=0.005, q_std=0.0):
+    return {
+        "q_hat": np.asarray(q, float)[None],
+        "q_std": np.full((1, 3), q_std),
+        "obstacle_pos": np.asarray(centre, float)[None, None],
+        "obstacle_vel": np.asarray(vel, float)[None, None],
+        "obstacle_radius": np.array([[radius]]),
+        "obstacle_present": np.array([[True]]),
+    }
+
+
+def test_the_barriers_condition_is_its_finite_difference_derivative_along_the_step():
+    """``A a - b`` is the one-step change of the barrier, ``h(q + v dt a, c + dt w) - (1 - gamma) h``, to
+    first order: checked by finite differences of h along random actions, a still and a moving sphere."""
+    cfg = cbf.CBFConfig(lookahead_s=0.0, n_body=401)  # a fine body: h is smooth between points
+    rng = np.random.default_rng(2)
+    q = np.array([0.094, 0.103, 0.106])
+    gamma = cfg.barrier_rate_1_s * ARM.dt_s
+    for w in (np.zeros(3), np.array([0.0, -0.03, 0.01])):
+        centre = kinematics.position(q, 0.6) + np.array([0.01, 0.02, 0.0])
+        h0, A, b = cbf.barrier_constraints(_decoded(q, centre, w), ARM, cfg)
+        for _ in range(5):
+            a = rng.uniform(-1, 1, 3)
+            eps = 1e-3  # a thousandth of a step
+            step = ARM.max_tendon_speed_m_s * ARM.dt_s * eps
+            hp, _, _ = cbf.barrier_constraints(_decoded(q + step * a, centre + eps * ARM.dt_s * w, w), ARM, cfg)
+            hm, _, _ = cbf.barrier_constraints(_decoded(q - step * a, centre - eps * ARM.dt_s * w, w), ARM, cfg)
+            dh = (hp - hm)[0, 0] / (2 * eps)  # the change over one step, to first order
+            assert dh + gamma * h0[0, 0] == pytest.approx(A[0, 0] @ a - b[0, 0], abs=2e-7)
+
+
+def test_the_margin_grows_with_the_ekf_std_and_the_barrier_looks_ahead_along_the_tracked_velocity():
+    q = np.array([0.1, 0.1, 0.1])
+    centre = kinematics.position(q, 0.5) + np.array([0.04, 0.0, 0.0])  # 40 mm beside the middle of the body
+    cfg = cbf.CBFConfig()
+    still, _, _ = cbf.barrier_constraints(_decoded(q, centre, np.zeros(3)), ARM, cfg)
+    assert still[0, 0] == pytest.approx(0.04 - 0.005 - ARM.body_radius_m - cfg.margin_m, abs=1e-9)
+    unsure, _, _ = cbf.barrier_constraints(_decoded(q, centre, np.zeros(3), q_std=1e-3), ARM, cfg)
+    sigma = np.sqrt(np.sum(kinematics.jacobian(q, 1.0) ** 2)) * 1e-3  # the tip's std, whichever point is nearest
+    assert unsure[0, 0] == pytest.approx(still[0, 0] - cfg.sigma_gain * sigma, abs=1e-9)
+    prior, _, _ = cbf.barrier_constraints(_decoded(q, centre, np.zeros(3), q_std=1.0), ARM, cfg)  # the EKF's start
+    assert prior[0, 0] == pytest.approx(still[0, 0] - cfg.sigma_gain * cfg.sigma_max_m, abs=1e-9)
+    coming = np.array([-0.02, 0.0, 0.0])  # reaches the body 20 mm later, within the 1 s lookahead
+    ahead, _, _ = cbf.barrier_constraints(_decoded(q, centre, coming), ARM, cfg)
+    assert ahead[0, 0] == pytest.approx(still[0, 0] - 0.02 * cfg.lookahead_s, abs=1e-9)
+    now, _, _ = cbf.barrier_constraints(_decoded(q, centre, coming), ARM, dataclasses.replace(cfg, lookahead_s=0.0))
+    assert now[0, 0] == pytest.approx(still[0, 0], abs=1e-12)
+
+
+def _run(spec, name):
+    env = gym.make(cc_rl.ENV_ID, scenario="paper-body")
+    obs, _ = env.reset(seed=0, options={"episode": spec})
+    pol = make_policy(name, env)
+    steps = []
+    for _ in range(T):
+        a, _ = pol.predict(obs)
+        steps.append((obs.copy(), a, int(getattr(pol, "last_status", [0])[0])))
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    return steps, info, pol
+
+
+def test_where_the_field_collides_and_a_dodge_exists_the_filter_keeps_the_barrier_condition_and_avoids():
+    spec = _crossing_episode(speed=0.02)
+    _, info, _ = _run(spec, "tuned")
+    assert info["ever_collided"]
+    steps, info, pol = _run(spec, "tuned+cbf")
+    assert not info["ever_collided"] and info["tip_error_m"] < 0.01
+    gamma = min(1.0, pol.config.barrier_rate_1_s * ARM.dt_s)
+    barriers = []
+    for obs, a, status in steps:
+        dec = decode_observation(obs[None].astype(np.float64), ARM, 1)
+        h, A, b = cbf.barrier_constraints(dec, ARM, pol.config)
+        barriers.append(h[0, 0])
+        if status == cbf.RELAXED:
+            # infeasible only outside the safe set: at the start, while the EKF's wide std widens the margin
+            assert h[0, 0] < 0
+            continue
+        assert np.all(A[0] @ a >= b[0] - 1e-7)  # the linearised conditions, as solved
+        # and the barrier of the estimate's one-step prediction (the model the filter assumes)
+        step = ARM.max_tendon_speed_m_s * ARM.dt_s * a
+        nxt = dict(dec, q_hat=dec["q_hat"] + step, obstacle_pos=dec["obstacle_pos"] + ARM.dt_s * dec["obstacle_vel"])
+        h1, _, _ = cbf.barrier_constraints(nxt, ARM, pol.config)
+        assert h1[0, 0] >= (1 - gamma) * h[0, 0] - 2e-5  # to the linearisation's second order (a step moves <= 0.9 mm)
+    barriers = np.array(barriers)
+    inside = int(np.argmax(barriers >= 0))
+    assert 0 < inside < len(barriers) // 2  # the safe set is reached early
+    assert barriers[inside:].min() > -1e-4  # and the estimate stays in it (to the EKF's corrections)
+
+
+def test_with_no_sphere_near_the_filter_applies_the_fields_action_exactly():
+    spec = _crossing_episode(speed=0.02)
+    far = dataclasses.replace(spec, obstacle_pos=spec.obstacle_pos + np.array([1.0, 1.0, 0.0]))
+    env = gym.make(cc_rl.ENV_ID, scenario="paper-body")
+    obs, _ = env.reset(seed=0, options={"episode": far})
+    field, filt = make_policy("tuned", env), make_policy("tuned+cbf", env)
+    for _ in range(60):
+        a, _ = filt.predict(obs)
+        assert a.dtype == np.float32 and a.tobytes() == field.predict(obs)[0].tobytes()
+        obs, *_ = env.step(a)
+    batch = np.stack([obs, obs])
+    assert filt.predict(batch)[0].shape == (2, 3) and list(filt.last_status) == [cbf.UNCHANGED] * 2
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("zero+cbf", "not a safety filter's name"),
+        ("tuned+cbf:speed=1", "is not KEY=VALUE with KEY one of"),
+        ("tuned+cbf:margin_m=-1", "margin_m must be a finite number >= 0"),
+        ("tuned+cbf:n_body=1", "n_body must be an int >= 2"),
+        ("tuned+cbf:lookahead_step_s=0", "lookahead_step_s must be > 0"),
+        ("tuned+cbf:n_body=x", "n_body must be int, got 'x'"),
+        ("tuned+cbf:lookahead_s=1:lookahead_s=2", "lookahead_s is given twice"),
+    ],
+)
+def test_a_bad_filter_name_is_refused_naming_the_part(name, message):
+    with pytest.raises(ValueError) as ei:
+        make_policy(name)
+    assert message in str(ei.value) and name in str(ei.value)
+
+
+def test_the_filters_defaults_are_the_best_point_of_its_published_tuning():
+    res = json.loads((ROOT / "baselines/comparison/cbf/tuning.json").read_text())
+    assert res["grid"] == {k: list(v) for k, v in cbf.TUNING_GRID.items()}
+    best = max(res["board"], key=lambda b: (b["score"], -b["index"]))
+    assert best["config"] == res["best"]
+    defaults = cbf.CBFConfig()
+    assert {k: getattr(defaults, k) for k in res["best"]} == res["best"]
