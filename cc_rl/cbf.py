@@ -35,9 +35,11 @@ not: a condition met by pushing a tendon past its stop would hold on the estimat
 exactly (:func:`project_action`: three unknowns, so the optimum's active set has at most three
 constraints, and the enumeration of those sets finds the unique KKT point). Where the field's action
 already meets every condition it is applied unchanged, bit for bit. Where no action within the motor
-limit meets them all (a sphere approaches faster than the nearest body point can retreat), every
-condition is relaxed by the same, smallest amount (in normalised action, found by bisection) that
-makes the programme feasible: the filter then does the best the motor allows against the worst sphere.
+limit meets them all, a condition no action in the box meets (a sphere approaches faster than the
+nearest body point can retreat) is replaced by the best the box does on it, so that one hopeless
+sphere does not switch off the others; if they still cannot all be met together, every condition is
+relaxed by the same, smallest amount (in normalised action, found by bisection) that makes the
+programme feasible.
 
 This is the answer the safe-control literature (Ames et al. 2017; safe-control-gym) gives to "keep a
 nominal controller safe": it reacts to where the spheres are and where they are heading in the next
@@ -72,6 +74,9 @@ RELAX_STEPS = 40
 #: moves a barrier by at most the body's and the sphere's speeds times dt, a few mm.
 BAND_M = 0.01
 
+#: The most look-ahead times a filter may use.
+MAX_LOOKAHEAD_TIMES = 50
+
 #: ``status`` of a row after :func:`project_action`.
 UNCHANGED, PROJECTED, RELAXED = 0, 1, 2
 
@@ -100,12 +105,17 @@ class CBFConfig:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if f.name == "n_body":
-                if isinstance(v, bool) or not isinstance(v, int) or v < 2:
-                    raise ValueError(f"CBFConfig.n_body must be an int >= 2, got {v!r}")
+                if isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= 1000:
+                    raise ValueError(f"CBFConfig.n_body must be an int in [2, 1000], got {v!r}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"CBFConfig.{f.name} must be a finite number >= 0, got {v!r}")
         if not self.lookahead_step_s > 0:
             raise ValueError(f"CBFConfig.lookahead_step_s must be > 0, got {self.lookahead_step_s!r}")
+        if len(self.lookahead_times_s) > MAX_LOOKAHEAD_TIMES:
+            raise ValueError(
+                f"CBFConfig: lookahead_s / lookahead_step_s gives {len(self.lookahead_times_s)} look-ahead times, more than "
+                f"{MAX_LOOKAHEAD_TIMES} (each is a condition per sphere in a programme solved every step)"
+            )
 
     @property
     def lookahead_times_s(self) -> np.ndarray:
@@ -236,21 +246,43 @@ def _project(a0, G, g, m, out):
     return False
 
 
-@njit(**_JIT)
-def project_action(a0, A, b, lo, hi, out, status):
-    """The filter's programme for a batch: for each row ``n``, ``out[n] = argmin |a - a0[n]|^2`` over
-    ``A[n] a >= b[n]`` (K half-spaces, rows of any norm; an all-zero row is dropped) and
-    ``lo[n] <= a <= hi[n]``; where that set is empty, the half-spaces are relaxed by the smallest common
-    distance that makes it feasible (module docstring). ``status[n]``: :data:`UNCHANGED` (``a0`` met
-    every condition and is copied bit for bit), :data:`PROJECTED` or :data:`RELAXED`.
+def project_action(a0: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """``(out, status)``: the filter's programme for a batch. For each row ``n``, ``out[n] = argmin
+    |a - a0[n]|^2`` over ``A[n] a >= b[n]`` (K half-spaces, rows of any norm; an all-zero row is
+    dropped) and ``lo[n] <= a <= hi[n]``. Where that set is empty, a half-space no point of the box
+    meets is replaced by the best the box does on it, and if the set is still empty every half-space
+    is relaxed by the smallest common distance that makes it feasible (module docstring).
+    ``status[n]``: :data:`UNCHANGED` (``a0`` met every condition and is copied bit for bit),
+    :data:`PROJECTED` or :data:`RELAXED`.
 
-    a0 (n, 3); A (n, K, 3); b (n, K); lo, hi (n, 3) with lo <= hi; out (n, 3); status (n,) int64.
+    a0, lo, hi (n, 3) with lo <= hi; A (n, K, 3); b (n, K); out (n, 3) float64; status (n,) int64.
+    ValueError naming the argument for other shapes or non-finite values.
     """
+    arrays = {name: np.ascontiguousarray(x, dtype=np.float64) for name, x in (("a0", a0), ("A", A), ("b", b), ("lo", lo), ("hi", hi))}
+    n = arrays["a0"].shape[0] if arrays["a0"].ndim == 2 else -1
+    K = arrays["A"].shape[1] if arrays["A"].ndim == 3 else -1
+    want = {"a0": (n, 3), "A": (n, K, 3), "b": (n, K), "lo": (n, 3), "hi": (n, 3)}
+    for name, x in arrays.items():
+        if n < 0 or K < 0 or x.shape != want[name]:
+            raise ValueError(f"project_action: {name} must have shape {want[name]} (a0 (n, 3), A (n, K, 3)), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"project_action: {name} contains non-finite values (NaN or inf)")
+    if np.any(arrays["lo"] > arrays["hi"]):
+        raise ValueError("project_action: lo must be <= hi in every entry")
+    out, status = np.empty((n, 3)), np.empty(n, np.int64)
+    _project_rows(arrays["a0"], arrays["A"], arrays["b"], arrays["lo"], arrays["hi"], out, status)
+    return out, status
+
+
+@njit(**_JIT)
+def _project_rows(a0, A, b, lo, hi, out, status):
+    """:func:`project_action` on checked arrays: writes every entry of ``out`` and ``status``."""
     n, K = A.shape[0], A.shape[1]
     G = np.zeros((K + 6, 3))
     g = np.zeros(K + 6)
     gr = np.zeros(K + 6)
     clipped = np.zeros(3)
+    best = np.zeros(3)
     for row in range(n):
         m = 0
         for j in range(K):
@@ -285,23 +317,41 @@ def project_action(a0, A, b, lo, hi, out, status):
                 out[row, k] = a0[row, k]
             status[row] = UNCHANGED
             continue
+        # a condition no action in the box meets is asked for what the box can do at best on it, so that
+        # one hopeless sphere (it approaches faster than the body can retreat) does not relax the others
+        capped = False
+        for i in range(n_cbf):
+            reach = 0.0
+            for k in range(3):
+                reach += max(G[i, k] * lo[row, k], G[i, k] * hi[row, k])
+            if g[i] > reach:
+                g[i] = reach
+                capped = True
         if _project(a0[row], G, g, m, out[row]):
-            status[row] = PROJECTED
+            status[row] = RELAXED if capped else PROJECTED
             continue
-        low, high = 0.0, worst  # infeasible at low; the clipped a0 meets every half-space relaxed by high
+        # still empty together: relax every condition by the same, smallest amount
+        worst = 0.0
+        for i in range(n_cbf):
+            acc = 0.0
+            for k in range(3):
+                acc += G[i, k] * clipped[k]
+            worst = max(worst, g[i] - acc)
+        low, high = 0.0, worst  # infeasible at low; the clipped a0 meets every condition relaxed by high
+        for k in range(3):
+            best[k] = clipped[k]
         for _ in range(RELAX_STEPS):
             mid = 0.5 * (low + high)
             for i in range(m):
                 gr[i] = g[i] - mid if i < n_cbf else g[i]
             if _project(a0[row], G, gr, m, out[row]):
                 high = mid
+                for k in range(3):
+                    best[k] = out[row, k]
             else:
                 low = mid
-        for i in range(m):
-            gr[i] = g[i] - high if i < n_cbf else g[i]
-        if not _project(a0[row], G, gr, m, out[row]):  # only by rounding at high: the clipped a0 is feasible there
-            for k in range(3):
-                out[row, k] = clipped[k]
+        for k in range(3):  # the projection at the last feasible relaxation (the clipped a0 if none was tried)
+            out[row, k] = best[k]
         status[row] = RELAXED
 
 
@@ -323,6 +373,13 @@ def barrier_constraints(dec: Dict[str, np.ndarray], arm: ArmConfig, config: CBFC
     centre, vel, radius, present = dec["obstacle_pos"], dec["obstacle_vel"], dec["obstacle_radius"], dec["obstacle_present"]
     d, dt, v_max = arm.tendon_distance_m, arm.dt_s, arm.max_tendon_speed_m_s
     n, K = centre.shape[:2]
+    # a NaN barrier would fail the band test below and silently drop its sphere's conditions
+    for name, x in (("q_hat", q), ("q_std", q_std)):
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"barrier_constraints: {name} contains non-finite values (NaN or inf)")
+    for name, x in (("obstacle_pos", centre), ("obstacle_vel", vel), ("obstacle_radius", radius[..., None])):
+        if not np.all(np.isfinite(x[present])):
+            raise ValueError(f"barrier_constraints: {name} of a present sphere contains non-finite values (NaN or inf)")
     xi = np.linspace(0.0, 1.0, config.n_body)
     tau = config.lookahead_times_s
     body = kinematics.position(q[:, None, :], xi, d)  # (n, M, 3)
@@ -391,13 +448,13 @@ class CBFPolicy:
         from cc_rl.envs.layout import decode_observation
 
         o, single = as_batch(observation, self.obs_dim)
+        if not np.all(np.isfinite(o)):
+            raise ValueError("observation contains non-finite values (NaN or inf): the filter's barriers would drop their conditions")
         dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
         field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
         _, A, b = barrier_constraints(dec, self.arm, self.config)
         lo, hi = tendon_speed_box(dec["q_hat"], self.arm)
-        out = np.empty((len(o), 3))
-        status = np.zeros(len(o), np.int64)
-        project_action(field.astype(np.float64), A, b, lo, hi, out, status)
+        out, status = project_action(field.astype(np.float64), A, b, lo, hi)
         self.last_status = status
         # a projection may sit outside the box by the tolerance; an unchanged row is the field's float32 action, exactly
         a = np.clip(out, -1.0, 1.0).astype(np.float32)
@@ -408,7 +465,7 @@ class CBFPolicy:
 # Tuning: a grid on training seeds
 
 #: The grid of :func:`tune_filter` (every other knob at its default).
-TUNING_GRID: Dict[str, Tuple[float, ...]] = {"lookahead_s": (0.0, 0.5, 1.0, 1.5, 2.0), "barrier_rate_1_s": (2.0, 4.0, 8.0)}
+TUNING_GRID: Dict[str, Tuple[float, ...]] = {"lookahead_s": (0.0, 0.5, 1.0, 1.5), "barrier_rate_1_s": (4.0, 8.0, 16.0)}
 
 
 def tune_filter(scenarios: Sequence[str], episodes: int = 64, seed: int = 0, n_envs: int = 16, log: Any = print) -> Dict[str, Any]:

@@ -654,7 +654,7 @@ def _config(args: argparse.Namespace) -> DAggerConfig:
     except ValueError as e:
         raise UserError(f"--teacher: {e}") from None
     if not known:
-        raise UserError(f"--teacher: unknown policy {cfg.teacher!r}; valid: {list(BASELINES)} or mpc:KEY=VALUE...")
+        raise UserError(f"--teacher: unknown policy {cfg.teacher!r}; valid: {list(BASELINES)}, mpc:KEY=VALUE... or tuned+cbf:KEY=VALUE...")
     if cfg.scenario not in SCENARIOS:
         raise UserError(f"--scenario: unknown scenario {cfg.scenario!r}; valid: {list(SCENARIOS)}")
     return cfg

@@ -3,6 +3,7 @@ differences, a hand-built dodge, the field's action untouched where no sphere is
 
 import dataclasses
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -34,8 +35,7 @@ def _programme(rng, K, scale=1.0):
 
 
 def _solve(a0, A, b, lo, hi):
-    out, status = np.empty((1, 3)), np.zeros(1, np.int64)
-    cbf.project_action(a0, A, b, lo, hi, out, status)
+    out, status = cbf.project_action(a0, A, b, lo, hi)
     return out[0], int(status[0])
 
 
@@ -71,24 +71,63 @@ def test_the_projection_is_the_quadratic_programmes_optimum_found_by_scipy():
     assert checked > 100  # most random programmes are feasible: the comparison ran
 
 
-def test_an_infeasible_programme_is_relaxed_by_the_smallest_common_amount_scipy_finds():
+def test_an_infeasible_programme_asks_the_box_best_then_relaxes_by_the_smallest_common_amount_scipy_finds():
     rng = np.random.default_rng(1)
-    checked = 0
+    capped_only = relaxed = 0
     for trial in range(300):
         a0, A, b, lo, hi = _programme(rng, K=int(rng.integers(2, 5)), scale=4.0)
         G = A[0] / np.linalg.norm(A[0], axis=1, keepdims=True)
         g = b[0] / np.linalg.norm(A[0], axis=1)
-        if linprog(np.zeros(3), A_ub=-G, b_ub=-g, bounds=list(zip(lo[0], hi[0]))).status == 0:
+        box = list(zip(lo[0], hi[0]))
+        if linprog(np.zeros(3), A_ub=-G, b_ub=-g, bounds=box).status == 0:
             continue
-        # the smallest delta with G a >= g - delta for some a in the box: an LP in (a, delta)
-        lp = linprog([0, 0, 0, 1], A_ub=np.hstack([-G, -np.ones((len(g), 1))]), b_ub=-g, bounds=list(zip(lo[0], hi[0])) + [(0, None)])
-        assert lp.status == 0
         a, status = _solve(a0, A, b, lo, hi)
         assert status == cbf.RELAXED, trial
         assert np.all(a >= lo[0] - 1e-9) and np.all(a <= hi[0] + 1e-9), trial
+        g = np.minimum(g, np.maximum(G * lo[0], G * hi[0]).sum(axis=1))  # each condition at most what the box can do
+        if linprog(np.zeros(3), A_ub=-G, b_ub=-g, bounds=box).status == 0:
+            ref = _scipy_projection(a0[0], G, g, lo[0], hi[0])  # then the projection onto those, as when feasible
+            assert np.all(G @ a >= g - 1e-8), trial
+            np.testing.assert_allclose(a, ref.x, atol=1e-5, err_msg=str(trial))
+            capped_only += 1
+            continue
+        # else the smallest delta with G a >= g - delta for some a in the box: an LP in (a, delta)
+        lp = linprog([0, 0, 0, 1], A_ub=np.hstack([-G, -np.ones((len(g), 1))]), b_ub=-g, bounds=box + [(0, None)])
+        assert lp.status == 0
         assert np.min(G @ a - g) >= -lp.fun - 1e-6, trial  # relaxed by no more than the smallest amount
-        checked += 1
-    assert checked > 30
+        ref = _scipy_projection(a0[0], G, g - lp.fun - 1e-9, lo[0], hi[0])
+        np.testing.assert_allclose(a, ref.x, atol=1e-4, err_msg=str(trial))  # and the nearest such point
+        relaxed += 1
+    assert capped_only > 10 and relaxed > 10
+
+
+def test_one_hopeless_sphere_does_not_switch_off_the_others():
+    """Sphere 1 asks for more than full speed along x; sphere 2 asks for a_y >= 0.5: the first gets the
+    box's best (a_x = 1), the second its own condition, and the rest stays the field's."""
+    a, status = _solve(
+        np.array([[0.0, -1.0, 0.0]]),
+        np.array([[[5e-5, 0, 0], [0, 5e-4, 0]]]),
+        np.array([[1e-3, 2.5e-4]]),
+        -np.ones((1, 3)),
+        np.ones((1, 3)),
+    )
+    assert status == cbf.RELAXED
+    np.testing.assert_allclose(a, [1.0, 0.5, 0.0], atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"b": np.zeros((1, 1))}, "b must have shape (1, 2)"),
+        ({"a0": np.zeros((2, 3))}, "A must have shape (2, 2, 3)"),
+        ({"A": np.full((1, 2, 3), np.nan)}, "A contains non-finite values"),
+        ({"lo": np.ones((1, 3)), "hi": -np.ones((1, 3))}, "lo must be <= hi"),
+    ],
+)
+def test_the_programme_refuses_bad_arrays_naming_them(change, message):
+    args = {"a0": np.zeros((1, 3)), "A": np.ones((1, 2, 3)), "b": np.zeros((1, 2)), "lo": -np.ones((1, 3)), "hi": np.ones((1, 3))}
+    with pytest.raises(ValueError, match=re.escape(message)):
+        cbf.project_action(**{**args, **change})
 
 
 def test_an_action_that_meets_every_condition_is_returned_bit_for_bit():
@@ -171,7 +210,7 @@ def test_where_the_field_collides_and_a_dodge_exists_the_filter_keeps_the_barrie
     gamma = min(1.0, pol.config.barrier_rate_1_s * ARM.dt_s)
     barriers = []
     for obs, a, status in steps:
-        dec = decode_observation(obs[None].astype(np.float64), ARM, 1)
+        dec = decode_observation(obs[None].astype(np.float64), ARM, pol.max_obstacles)
         h, A, b = cbf.barrier_constraints(dec, ARM, pol.config)
         barriers.append(h[0, 0])
         if status == cbf.RELAXED:
@@ -204,13 +243,29 @@ def test_with_no_sphere_near_the_filter_applies_the_fields_action_exactly():
     assert filt.predict(batch)[0].shape == (2, 3) and list(filt.last_status) == [cbf.UNCHANGED] * 2
 
 
+def test_a_non_finite_observation_is_refused_not_filtered_away():
+    env = gym.make(cc_rl.ENV_ID, scenario="random")
+    obs, _ = env.reset(seed=0)
+    filt = make_policy("tuned+cbf", env)
+    bad = obs.copy()
+    bad[3] = np.nan  # an EKF std: its barrier would be NaN and its conditions dropped
+    with pytest.raises(ValueError, match="non-finite"):
+        filt.predict(bad)
+    dec = decode_observation(obs[None].astype(np.float64), ARM, env.unwrapped.sim.max_obstacles)
+    dec["obstacle_vel"][0, 0, 1] = np.inf
+    dec["obstacle_present"][0, 0] = True
+    with pytest.raises(ValueError, match="obstacle_vel of a present sphere"):
+        cbf.barrier_constraints(dec, ARM, cbf.CBFConfig())
+
+
 @pytest.mark.parametrize(
     "name, message",
     [
         ("zero+cbf", "not a safety filter's name"),
         ("tuned+cbf:speed=1", "is not KEY=VALUE with KEY one of"),
         ("tuned+cbf:margin_m=-1", "margin_m must be a finite number >= 0"),
-        ("tuned+cbf:n_body=1", "n_body must be an int >= 2"),
+        ("tuned+cbf:n_body=1", "n_body must be an int in [2, 1000]"),
+        ("tuned+cbf:lookahead_step_s=0.001", "more than 50"),
         ("tuned+cbf:lookahead_step_s=0", "lookahead_step_s must be > 0"),
         ("tuned+cbf:n_body=x", "n_body must be int, got 'x'"),
         ("tuned+cbf:lookahead_s=1:lookahead_s=2", "lookahead_s is given twice"),
