@@ -169,6 +169,31 @@ def test_the_barriers_condition_is_its_finite_difference_derivative_along_the_st
             assert dh + gamma * h0[0, 0] == pytest.approx(A[0, 0] @ a - b[0, 0], abs=2e-7)
 
 
+def test_each_look_ahead_condition_is_the_condition_on_the_sphere_moved_on_by_its_time():
+    """Row k of a sphere is the no-look-ahead condition (checked by finite differences above) on the
+    sphere placed where it will be at time tau_k, still moving at its velocity; rows farther than the
+    band above the sphere's minimum are dropped (all zero)."""
+    q = np.array([0.097, 0.104, 0.101])
+    w = np.array([-0.02, 0.01, 0.0])
+    centre = kinematics.position(q, 0.8) + np.array([0.03, -0.01, 0.0])
+    cfg = cbf.CBFConfig(lookahead_s=1.5)
+    h, A, b = cbf.barrier_constraints(_decoded(q, centre, w, q_std=5e-4), ARM, cfg)
+    times = cfg.lookahead_times_s
+    assert A.shape == (1, len(times), 3)
+    now = dataclasses.replace(cfg, lookahead_s=0.0)
+    h_k = []
+    for k, tau in enumerate(times):
+        hk, Ak, bk = cbf.barrier_constraints(_decoded(q, centre + tau * w, w, q_std=5e-4), ARM, now)
+        h_k.append(hk[0, 0])
+        if hk[0, 0] <= h[0, 0] + cbf.BAND_M:
+            np.testing.assert_allclose(A[0, k], Ak[0, 0], rtol=1e-12, atol=1e-18)
+            assert b[0, k] == pytest.approx(bk[0, 0], rel=1e-12, abs=1e-15)
+        else:
+            assert not A[0, k].any() and b[0, k] == -1.0
+    assert h[0, 0] == pytest.approx(min(h_k), abs=1e-15)
+    assert max(h_k) > h[0, 0] + cbf.BAND_M  # the case has dropped rows too
+
+
 def test_the_margin_grows_with_the_ekf_std_and_the_barrier_looks_ahead_along_the_tracked_velocity():
     q = np.array([0.1, 0.1, 0.1])
     centre = kinematics.position(q, 0.5) + np.array([0.04, 0.0, 0.0])  # 40 mm beside the middle of the body
