@@ -85,8 +85,9 @@ UNCHANGED, PROJECTED, RELAXED = 0, 1, 2
 class CBFConfig:
     """Knobs of :class:`CBFPolicy` (module docstring). Lengths in m, rates in 1/s."""
 
-    #: how fast the barrier may fall towards 0: ``dh/dt >= -barrier_rate_1_s h`` (larger: closer, later)
-    barrier_rate_1_s: float = 4.0
+    #: how fast the barrier may fall towards 0: ``dh/dt >= -barrier_rate_1_s h`` (larger: closer, later).
+    #: This and ``lookahead_s`` are the best point of ``python -m cc_rl.cbf tune`` (a corner of its grid)
+    barrier_rate_1_s: float = 16.0
     #: fixed part of the margin subtracted from the estimated clearance (the MPC's default)
     margin_m: float = 0.004
     #: stds of the tip position added to the margin (the MPC's default)
@@ -98,7 +99,7 @@ class CBFConfig:
     n_body: int = 21
     #: the barrier is the clearance to where each sphere will be within this much time at its tracked
     #: velocity (the minimum over times 0, ``lookahead_step_s``, ... up to it), not only to where it is
-    lookahead_s: float = 1.0
+    lookahead_s: float = 1.5
     lookahead_step_s: float = 0.1
 
     def __post_init__(self) -> None:
