@@ -95,7 +95,9 @@ done
 "$PY" -m cc_rl.cbf tune --episodes 64 --out baselines/comparison/cbf/tuning.json
 "$PY" evaluate.py --policy "tuned,$(ls baselines/models/*/model.zip | paste -sd, -)" --scenario paper-body --video --no-plots --out baselines/video
 models=$(ls baselines/models/*/model.zip baselines/models-constrained/*/model.zip | paste -sd, -)
-"$PY" evaluate.py --reward-mode constrained --policy "tuned,tuned+cbf,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained
+"$PY" evaluate.py --reward-mode constrained --policy "tuned,mpc,$models" --scenario random,paper-body,transient --out baselines/results-constrained
+# the safety filter in the constrained task (its row of the constrained table, evaluated on its own)
+"$PY" evaluate.py --reward-mode constrained --policy tuned+cbf --scenario random,paper-body,transient --no-plots --out baselines/comparison/cbf/constrained
 # the MPC's look-ahead, the ablation that shows what the learned agents lack
 "$PY" evaluate.py --policy "tuned,mpc:horizon_steps=8:blocks=4,mpc:horizon_steps=20:blocks=4,mpc:horizon_steps=40,mpc,mpc:replan_every=1,mpc-oracle:horizon_steps=8:blocks=4,mpc-oracle" \
     --scenario random,paper-body,transient --out baselines/comparison/mpc-horizon
