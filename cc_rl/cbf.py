@@ -57,7 +57,7 @@ import numpy as np
 from numba import njit
 
 from cc_rl import _numba_cache, kinematics
-from cc_rl.config import ArmConfig, base_planner_config
+from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
 
@@ -132,23 +132,7 @@ def config_from_name(name: str) -> Tuple[str, CBFConfig]:
     planner, plus, tail = base.partition("+")
     if not plus or tail != "cbf" or planner not in FIELD_PLANNERS:
         raise ValueError(f"{name!r} is not a safety filter's name (<planner>+cbf with planner one of {list(FIELD_PLANNERS)})")
-    fields = [f.name for f in dataclasses.fields(CBFConfig)]
-    kw: Dict[str, Any] = {}
-    for part in parts:
-        key, eq, raw = part.partition("=")
-        if not eq or key not in fields:
-            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {fields}")
-        if key in kw:
-            raise ValueError(f"{name!r}: {key} is given twice")
-        kind = type(getattr(CBFConfig(), key))
-        try:
-            kw[key] = int(raw) if kind is int else float(raw)
-        except ValueError:
-            raise ValueError(f"{name!r}: {key} must be {kind.__name__}, got {raw!r}") from None
-    try:
-        return planner, CBFConfig(**kw)
-    except ValueError as e:
-        raise ValueError(f"{name!r}: {e}") from None
+    return planner, config_with_overrides(CBFConfig, name, parts)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -247,6 +231,18 @@ def _project(a0, G, g, m, out):
     return False
 
 
+@njit(**_JIT)
+def _worst_shortfall(G, g, n, x):
+    """``max(0, max_i g[i] - G[i] x)`` over the first ``n`` rows: how far ``x`` is from meeting them all."""
+    worst = 0.0
+    for i in range(n):
+        acc = 0.0
+        for k in range(3):
+            acc += G[i, k] * x[k]
+        worst = max(worst, g[i] - acc)
+    return worst
+
+
 def project_action(a0: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     """``(out, status)``: the filter's programme for a batch. For each row ``n``, ``out[n] = argmin
     |a - a0[n]|^2`` over ``A[n] a >= b[n]`` (K half-spaces, rows of any norm; an all-zero row is
@@ -307,12 +303,7 @@ def _project_rows(a0, A, b, lo, hi, out, status):
         # the relaxation starts where a point of the box meets every relaxed half-space: a0 clipped to the box
         for k in range(3):
             clipped[k] = min(hi[row, k], max(lo[row, k], a0[row, k]))
-        worst = 0.0
-        for i in range(n_cbf):
-            acc = 0.0
-            for k in range(3):
-                acc += G[i, k] * clipped[k]
-            worst = max(worst, g[i] - acc)
+        worst = _worst_shortfall(G, g, n_cbf, clipped)
         if worst <= 0.0 and inside:
             for k in range(3):
                 out[row, k] = a0[row, k]
@@ -332,12 +323,7 @@ def _project_rows(a0, A, b, lo, hi, out, status):
             status[row] = RELAXED if capped else PROJECTED
             continue
         # still empty together: relax every condition by the same, smallest amount
-        worst = 0.0
-        for i in range(n_cbf):
-            acc = 0.0
-            for k in range(3):
-                acc += G[i, k] * clipped[k]
-            worst = max(worst, g[i] - acc)
+        worst = _worst_shortfall(G, g, n_cbf, clipped)
         low, high = 0.0, worst  # infeasible at low; the clipped a0 meets every condition relaxed by high
         for k in range(3):
             best[k] = clipped[k]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Type, TypeVar
+from typing import Any, Mapping, Sequence, Type, TypeVar
 
 T = TypeVar("T")
 
@@ -286,3 +286,27 @@ def from_dict(cls: Type[T], values: Mapping[str, Any] | None = None) -> T:
     if unknown:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; valid fields: {sorted(names)}")
     return cls(**values)
+
+
+def config_with_overrides(cls: Type[T], name: str, parts: Sequence[str]) -> T:
+    """``cls(**overrides)`` from the ``KEY=VALUE`` ``parts`` of a policy name (``mpc:horizon_steps=8``,
+    ``tuned+cbf:barrier_rate_1_s=8``): each value parsed as its field default's type (str, int or
+    float). ValueError naming ``name`` and the bad part: not KEY=VALUE, an unknown or repeated key, a
+    value of the wrong type, or the dataclass's own refusal."""
+    fields = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    kw: dict[str, Any] = {}
+    for part in parts:
+        key, eq, raw = part.partition("=")
+        if not eq or key not in fields:
+            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {fields}")
+        if key in kw:
+            raise ValueError(f"{name!r}: {key} is given twice")
+        kind = type(getattr(cls(), key))
+        try:
+            kw[key] = raw if kind is str else int(raw) if kind is int else float(raw)
+        except ValueError:
+            raise ValueError(f"{name!r}: {key} must be {kind.__name__}, got {raw!r}") from None
+    try:
+        return cls(**kw)
+    except ValueError as e:
+        raise ValueError(f"{name!r}: {e}") from None

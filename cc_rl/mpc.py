@@ -53,7 +53,7 @@ from numba import njit
 
 from cc_rl import ENV_ID, _numba_cache
 from cc_rl._nb.alloc import empty
-from cc_rl.config import ArmConfig, base_planner_config
+from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.envs.core import body_clearance, decode_observation, jacobian_tuple
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
@@ -129,23 +129,7 @@ def config_from_name(name: str) -> Tuple[str, MPCConfig]:
     base, *parts = name.split(":")
     if base not in ("mpc", "mpc-oracle"):
         raise ValueError(f"{name!r} is not an MPC policy name (mpc or mpc-oracle, then optional :KEY=VALUE)")
-    fields = [f.name for f in dataclasses.fields(MPCConfig)]
-    kw: Dict[str, Any] = {}
-    for part in parts:
-        key, eq, raw = part.partition("=")
-        if not eq or key not in fields:
-            raise ValueError(f"{name!r}: {part!r} is not KEY=VALUE with KEY one of {fields}")
-        if key in kw:
-            raise ValueError(f"{name!r}: {key} is given twice")
-        kind = type(getattr(MPCConfig(), key))
-        try:
-            kw[key] = raw if kind is str else int(raw) if kind is int else float(raw)
-        except ValueError:
-            raise ValueError(f"{name!r}: {key} must be {kind.__name__}, got {raw!r}") from None
-    try:
-        return base, MPCConfig(**kw)
-    except ValueError as e:
-        raise ValueError(f"{name!r}: {e}") from None
+    return base, config_with_overrides(MPCConfig, name, parts)
 
 
 # rollout parameters, packed for the kernel

@@ -34,6 +34,11 @@ import numpy as np
 _FIELD_BASES = ("paper", "tuned", "tip-only")
 
 
+def _is_filter(name: str) -> bool:
+    """Whether ``name`` names a safety filter (``<planner>+cbf``, optionally ``:KEY=VALUE...``)."""
+    return name.split(":", 1)[0].endswith("+cbf")
+
+
 def is_policy_base(spec: Any) -> bool:
     """Whether ``base_planner = spec`` names a base of this module (an MPC name or a model zip)."""
     if not isinstance(spec, (str, Path)) or str(spec) in _FIELD_BASES:
@@ -44,7 +49,7 @@ def is_policy_base(spec: Any) -> bool:
         or s.startswith("mpc:")
         or s in ("mpc-oracle", "oracle")
         or s.startswith("mpc-oracle:")
-        or s.split(":", 1)[0].endswith("+cbf")
+        or _is_filter(s)
         or s.endswith(".zip")
     )
 
@@ -61,7 +66,7 @@ def check_policy_base(spec: Any) -> None:
         from cc_rl.mpc import config_from_name
 
         config_from_name(s)  # a ValueError naming the bad part
-    if s.split(":", 1)[0].endswith("+cbf"):
+    if _is_filter(s):
         from cc_rl.cbf import config_from_name as cbf_config
 
         cbf_config(s)  # a ValueError naming the bad part
@@ -117,7 +122,7 @@ def make_base_policy(spec: Any, arm: Any, max_obstacles: int) -> Any:
     s = str(spec)
     if s.endswith(".zip"):
         return _ZipBase(s, max_obstacles)
-    if s.split(":", 1)[0].endswith("+cbf"):
+    if _is_filter(s):
         from cc_rl.cbf import CBFPolicy
         from cc_rl.cbf import config_from_name as cbf_config
 
