@@ -24,6 +24,7 @@ import contextlib
 import json
 import re
 import sys
+import zlib
 from pathlib import Path
 from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
@@ -67,6 +68,14 @@ def _global_numpy_seed(seed: int) -> Iterator[None]:
         yield
     finally:
         np.random.set_state(saved)
+
+
+def _cell_seed(seed: int, group: str, scenario: str, score: str) -> int:
+    """The bootstrap seed of one statistic: a function of ``seed`` and the cell's names alone, so that a
+    cell's CI does not move when other policies or scenarios join the evaluation (it did when the
+    seed was the cell's position)."""
+    key = zlib.crc32(f"{group}\x00{scenario}\x00{score}".encode())
+    return int(np.random.SeedSequence([seed, key]).generate_state(1)[0])
 
 
 def _ci(point: float, interval: np.ndarray) -> Dict[str, float]:
@@ -114,22 +123,22 @@ def _summary(
         groups.setdefault(group_of(lab), []).append(lab)
     ref = reference if reference in groups else None
     out: Dict[str, Dict[str, Any]] = {}
-    for gi, (g, labs) in enumerate(groups.items()):
+    for g, labs in groups.items():
         out[g] = {}
-        for si, sc in enumerate(scenarios):
+        for sc in scenarios:
             cell: Dict[str, Any] = {"seeds": list(labs)}
-            for ki, score in enumerate(SCORES):
+            for score in SCORES:
                 m = score_matrix(rows, labs, sc, score)
                 cell["episodes"] = int(m.shape[1])
-                with _global_numpy_seed(seed + 1000 * gi + 10 * si + ki):  # what rliable's bootstrap draws from
+                with _global_numpy_seed(_cell_seed(seed, g, sc, score)):  # what rliable's bootstrap draws from
                     point, interval = rly.get_interval_estimates({g: m}, mean_iqm, reps=reps, task_bootstrap=True)
                 cell[score] = {"mean": _ci(point[g][0], interval[g][:, 0]), "iqm": _ci(point[g][1], interval[g][:, 1])}
             if ref is not None and g != ref:
                 poi: Dict[str, Mapping[str, Optional[float]]] = {}
-                for ki, score in enumerate(POI_SCORES):
+                for score in POI_SCORES:
                     x, y = score_matrix(rows, labs, sc, score), score_matrix(rows, groups[ref], sc, score)
                     if poi_reps > 0:
-                        with _global_numpy_seed(seed + 1000 * gi + 10 * si + 5 + ki):
+                        with _global_numpy_seed(_cell_seed(seed, g, sc, f"poi:{score}")):
                             point, interval = rly.get_interval_estimates(
                                 {g: [x, y]}, lambda a, b: np.array([rm.probability_of_improvement(a, b)]), reps=poi_reps
                             )

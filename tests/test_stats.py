@@ -75,6 +75,21 @@ def test_the_cis_depend_on_the_seed_alone_not_on_numpys_global_generator():
     assert runs[0] != rliable_summary(rows, labels, ["random"], reps=200, poi_reps=20, seed=5)
 
 
+def test_a_cells_cis_do_not_move_when_other_policies_or_scenarios_join():
+    rng = np.random.default_rng(6)
+    rows = _rows(rng, "tuned", 0.3, 0.6, 30) + _rows(rng, "mpc", 0.6, 0.1, 30)
+    rows += [dict(r, scenario="transient") for r in _rows(rng, "tuned", 0.5, 0.3, 30)]
+    rows += [dict(r, scenario="transient") for r in _rows(rng, "mpc", 0.7, 0.1, 30)]
+    alone = rliable_summary(rows, ["mpc", "tuned"], ["random"], reps=200, poi_reps=20, seed=4)
+    more = rliable_summary(
+        rows + [dict(r, scenario=sc) for sc in ("random", "transient") for r in _rows(rng, "ppo[random,s0]", 0.4, 0.4, 30)],
+        ["ppo[random,s0]", "tuned", "mpc"], ["transient", "random"],
+        reps=200, poi_reps=20, seed=4,
+    )  # fmt: skip
+    assert more["mpc"]["random"] == alone["mpc"]["random"] and more["tuned"]["random"] == alone["tuned"]["random"]
+    assert more["mpc"]["transient"]["success"] != more["mpc"]["random"]["success"]  # each cell has its own draws
+
+
 def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success():
     from cc_rl.stats import headline
 
