@@ -38,7 +38,7 @@ already meets every condition it is applied unchanged, bit for bit. Where no act
 limit meets them all, a condition no action in the box meets (a sphere approaches faster than the
 nearest body point can retreat) is replaced by the best the box does on it, so that one hopeless
 sphere does not switch off the others; if they still cannot all be met together, every condition is
-relaxed by the same, smallest amount (in normalised action, found by bisection) that makes the
+relaxed by the same, smallest amount (in normalised action, an exact LP) that makes the
 programme feasible.
 
 This is the answer the safe-control literature (Ames et al. 2017; safe-control-gym) gives to "keep a
@@ -68,8 +68,8 @@ _JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nog
 FIELD_PLANNERS: Tuple[str, ...] = ("paper", "tip-only", "tuned")
 #: Feasibility tolerance of the projection, in normalised action (rows are scaled to unit norm).
 FEASIBILITY_TOL = 1e-9
-#: Bisection steps for the smallest common relaxation of an infeasible programme.
-RELAX_STEPS = 40
+#: Projections tried at the smallest common relaxation, widened by 1, 10, 100, ... x FEASIBILITY_TOL.
+RELAX_RETRIES = 8
 #: A lookahead time's barrier this far (m) above its sphere's minimum gets no condition: one step
 #: moves a barrier by at most the body's and the sphere's speeds times dt, a few mm.
 BAND_M = 0.01
@@ -141,7 +141,7 @@ def config_from_name(name: str) -> Tuple[str, CBFConfig]:
 
 @njit(**_JIT)
 def _solve_small(M, r, s, x):
-    """Solve the ``s`` x ``s`` system ``M[:s, :s] x = r[:s]`` (s <= 3) by Gaussian elimination with
+    """Solve the ``s`` x ``s`` system ``M[:s, :s] x = r[:s]`` (s <= 4) by Gaussian elimination with
     partial pivoting, in place of M and r; False when it is singular (a pivot below 1e-12)."""
     for c in range(s):
         p = c
@@ -272,6 +272,52 @@ def project_action(a0: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray,
 
 
 @njit(**_JIT)
+def _min_common_relaxation(G, g, n_cbf, m, start):
+    """The smallest ``t >= 0`` for which some ``a`` meets ``G[i] a >= g[i] - t`` for the first ``n_cbf``
+    rows and ``G[i] a >= g[i]`` for the rest (the box, rows ``n_cbf..m-1``): an LP in ``(a, t)``, solved
+    exactly by enumerating its vertices (four tight constraints; ``t >= 0`` is the last). ``start``, a
+    point of the box, bounds it from above by its own shortfall."""
+    best = _worst_shortfall(G, g, n_cbf, start)
+    total = m + 1  # row m is t >= 0
+    M = np.zeros((4, 4))
+    r = np.zeros(4)
+    x = np.zeros(4)
+    idx = np.zeros(4, np.int64)
+    for i0 in range(total):
+        for i1 in range(i0 + 1, total):
+            for i2 in range(i1 + 1, total):
+                for i3 in range(i2 + 1, total):
+                    idx[0], idx[1], idx[2], idx[3] = i0, i1, i2, i3
+                    for a in range(4):
+                        i = idx[a]
+                        if i == m:
+                            M[a, 0] = M[a, 1] = M[a, 2] = 0.0
+                            M[a, 3] = 1.0
+                            r[a] = 0.0
+                        else:
+                            for k in range(3):
+                                M[a, k] = G[i, k]
+                            M[a, 3] = 1.0 if i < n_cbf else 0.0
+                            r[a] = g[i]
+                    if not _solve_small(M, r, 4, x):
+                        continue
+                    t = x[3]
+                    if t < -FEASIBILITY_TOL or t >= best:
+                        continue
+                    ok = True
+                    for i in range(m):
+                        acc = x[0] * G[i, 0] + x[1] * G[i, 1] + x[2] * G[i, 2]
+                        if i < n_cbf:
+                            acc += t
+                        if acc < g[i] - FEASIBILITY_TOL:
+                            ok = False
+                            break
+                    if ok:
+                        best = t
+    return max(best, 0.0)
+
+
+@njit(**_JIT)
 def _project_rows(a0, A, b, lo, hi, out, status):
     """:func:`project_action` on checked arrays: writes every entry of ``out`` and ``status``."""
     n, K = A.shape[0], A.shape[1]
@@ -279,7 +325,6 @@ def _project_rows(a0, A, b, lo, hi, out, status):
     g = np.zeros(K + 6)
     gr = np.zeros(K + 6)
     clipped = np.zeros(3)
-    best = np.zeros(3)
     for row in range(n):
         m = 0
         for j in range(K):
@@ -322,23 +367,21 @@ def _project_rows(a0, A, b, lo, hi, out, status):
         if _project(a0[row], G, g, m, out[row]):
             status[row] = RELAXED if capped else PROJECTED
             continue
-        # still empty together: relax every condition by the same, smallest amount
-        worst = _worst_shortfall(G, g, n_cbf, clipped)
-        low, high = 0.0, worst  # infeasible at low; the clipped a0 meets every condition relaxed by high
-        for k in range(3):
-            best[k] = clipped[k]
-        for _ in range(RELAX_STEPS):
-            mid = 0.5 * (low + high)
+        # still empty together: relax every condition by the same, smallest amount (an exact LP), then
+        # project onto the relaxed set; rounding can leave that set empty by a hair, so widen by tolerances
+        relax = _min_common_relaxation(G, g, n_cbf, m, clipped)
+        found = False
+        extra = 0.0
+        for _ in range(RELAX_RETRIES):
             for i in range(m):
-                gr[i] = g[i] - mid if i < n_cbf else g[i]
+                gr[i] = g[i] - (relax + extra) if i < n_cbf else g[i]
             if _project(a0[row], G, gr, m, out[row]):
-                high = mid
-                for k in range(3):
-                    best[k] = out[row, k]
-            else:
-                low = mid
-        for k in range(3):  # the projection at the last feasible relaxation (the clipped a0 if none was tried)
-            out[row, k] = best[k]
+                found = True
+                break
+            extra = FEASIBILITY_TOL if extra == 0.0 else 10.0 * extra
+        if not found:  # the clipped a0 meets every condition relaxed by its own shortfall
+            for k in range(3):
+                out[row, k] = clipped[k]
         status[row] = RELAXED
 
 

@@ -75,7 +75,7 @@ def test_an_infeasible_programme_asks_the_box_best_then_relaxes_by_the_smallest_
     rng = np.random.default_rng(1)
     capped_only = relaxed = 0
     for trial in range(300):
-        a0, A, b, lo, hi = _programme(rng, K=int(rng.integers(2, 5)), scale=4.0)
+        a0, A, b, lo, hi = _programme(rng, K=int(rng.integers(2, 12)), scale=4.0)
         G = A[0] / np.linalg.norm(A[0], axis=1, keepdims=True)
         g = b[0] / np.linalg.norm(A[0], axis=1)
         box = list(zip(lo[0], hi[0]))
@@ -94,9 +94,9 @@ def test_an_infeasible_programme_asks_the_box_best_then_relaxes_by_the_smallest_
         # else the smallest delta with G a >= g - delta for some a in the box: an LP in (a, delta)
         lp = linprog([0, 0, 0, 1], A_ub=np.hstack([-G, -np.ones((len(g), 1))]), b_ub=-g, bounds=box + [(0, None)])
         assert lp.status == 0
-        assert np.min(G @ a - g) >= -lp.fun - 1e-6, trial  # relaxed by no more than the smallest amount
+        assert np.min(G @ a - g) >= -lp.fun - 1e-8, trial  # relaxed by no more than the smallest amount
         ref = _scipy_projection(a0[0], G, g - lp.fun - 1e-9, lo[0], hi[0])
-        np.testing.assert_allclose(a, ref.x, atol=1e-4, err_msg=str(trial))  # and the nearest such point
+        np.testing.assert_allclose(a, ref.x, atol=1e-5, err_msg=str(trial))  # and the nearest such point
         relaxed += 1
     assert capped_only > 10 and relaxed > 10
 
