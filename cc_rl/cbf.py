@@ -495,7 +495,8 @@ class CBFPolicy:
 # Tuning: a grid on training seeds
 
 #: The grid of :func:`tune_filter` (every other knob at its default).
-TUNING_GRID: Dict[str, Tuple[float, ...]] = {"lookahead_s": (0.0, 0.5, 1.0, 1.5), "barrier_rate_1_s": (4.0, 8.0, 16.0)}
+#: A rate of 40/s is ``gamma = 1`` at the benchmark's 40 Hz: only ``h(t+1) >= 0`` is asked.
+TUNING_GRID: Dict[str, Tuple[float, ...]] = {"lookahead_s": (0.0, 0.5, 1.0, 1.5, 2.0, 3.0), "barrier_rate_1_s": (4.0, 8.0, 16.0, 40.0)}
 
 
 def tune_filter(scenarios: Sequence[str], episodes: int = 64, seed: int = 0, n_envs: int = 16, log: Any = print) -> Dict[str, Any]:

@@ -82,11 +82,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--algo",
         default="ppo",
-        choices=["ppo", "ppo-lag", "ppo-lstm", "sac", "td3"],
-        help="ppo, ppo-lag (PPO-Lagrangian, trained on the constrained task), ppo-lstm (recurrent PPO), sac or td3 (their "
+        choices=["ppo", "ppo-lag", "ppo-pid", "ppo-lstm", "sac", "td3"],
+        help="ppo, ppo-lag / ppo-pid (PPO-Lagrangian, dual ascent / PID, trained on the constrained task), "
+        "ppo-lstm (recurrent PPO), sac or td3 (their "
         "YAMLs; set --n-envs and gradient_steps for the batched adapter)",
     )
-    ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed (default: its YAML's)")
+    ap.add_argument("--cost-limit", type=float, default=None, help="ppo-lag, ppo-pid: episode cost allowed (default: its YAML's)")
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--base", default="tuned", help="base planner: paper, tuned, tip-only, mpc, mpc:KEY=VALUE... or a direct model .zip")
     ap.add_argument("--residual-scale", type=float, default=2.0)
@@ -346,8 +347,8 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
 
     if args.scenario not in SCENARIOS:
         raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")
-    if args.cost_limit is not None and args.algo != "ppo-lag":
-        raise UserError("--cost-limit applies to --algo ppo-lag only")
+    if args.cost_limit is not None and args.algo not in ("ppo-lag", "ppo-pid"):
+        raise UserError("--cost-limit applies to --algo ppo-lag and ppo-pid only")
     from cc_rl.envs.policy_base import check_policy_base, is_policy_base
 
     if is_policy_base(args.base):

@@ -67,19 +67,21 @@ OFF_POLICY = ("sac", "td3")
 
 def algo_classes() -> Dict[str, Any]:
     """``--algo`` name -> SB3 class: ``sac``/``td3`` (with ``policy_warmup``), ``ppo``, ``ppo-lag``
-    (:class:`cc_rl.lagrangian.PPOLagrangian`), ``ppo-lstm`` (sb3-contrib's ``RecurrentPPO``), ``dagger``
+    (:class:`cc_rl.lagrangian.PPOLagrangian`), ``ppo-pid`` (:class:`cc_rl.lagrangian.PPOPIDLagrangian`),
+    ``ppo-lstm`` (sb3-contrib's ``RecurrentPPO``), ``dagger``
     (:mod:`cc_rl.dagger`'s students are PPO models; ``dagger-lstm``, its recurrent students, RecurrentPPO).
     Models saved by any of them load with the same class."""
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import PPO
 
-    from cc_rl.lagrangian import PPOLagrangian
+    from cc_rl.lagrangian import PPOLagrangian, PPOPIDLagrangian
 
     return {
         "sac": WarmupSAC,
         "td3": WarmupTD3,
         "ppo": PPO,
         "ppo-lag": PPOLagrangian,
+        "ppo-pid": PPOPIDLagrangian,
         "ppo-lstm": RecurrentPPO,
         "dagger": PPO,
         "dagger-lstm": RecurrentPPO,

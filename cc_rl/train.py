@@ -55,7 +55,9 @@ from cc_rl.resources import config_dir, read_yaml
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
-ALGOS = ("sac", "td3", "ppo", "ppo-lag", "ppo-lstm")
+ALGOS = ("sac", "td3", "ppo", "ppo-lag", "ppo-pid", "ppo-lstm")
+#: The constrained agents (PPO on r - lambda cost; lambda by dual ascent or by a PID controller).
+LAGRANGIAN_ALGOS = ("ppo-lag", "ppo-pid")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = (
     "n_timesteps",
@@ -393,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="extra gym.make kwargs")
     ap.add_argument("--n-envs", type=int, default=None, help="training envs, >= 1 (default: YAML n_envs or 1)")
     ap.add_argument(
-        "--cost-limit", type=float, default=None, help="ppo-lag: episode cost allowed, colliding steps (default: YAML cost_limit)"
+        "--cost-limit", type=float, default=None, help="ppo-lag, ppo-pid: episode cost allowed, colliding steps (default: YAML cost_limit)"
     )
     ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of this run")
     ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
@@ -446,14 +448,14 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
     if args.eval_episodes < 1 and args.eval_freq > 0:
         raise UserError("--eval-episodes must be >= 1")
     if args.cost_limit is not None:
-        if algo != "ppo-lag":
-            raise UserError(f"--cost-limit applies to --algo ppo-lag only, not {algo}")
+        if algo not in LAGRANGIAN_ALGOS:
+            raise UserError(f"--cost-limit applies to --algo {' and '.join(LAGRANGIAN_ALGOS)} only, not {algo}")
         hp["cost_limit"] = args.cost_limit
-    if algo == "ppo-lag":
-        from cc_rl.lagrangian import check_cost_limit
+    if algo in LAGRANGIAN_ALGOS:
+        from cc_rl.lagrangian import check_dual_hyperparameters
 
         try:
-            hp["cost_limit"] = check_cost_limit(hp.get("cost_limit", 25.0))
+            hp["cost_limit"] = check_dual_hyperparameters(algo, hp)
         except ValueError as e:
             raise UserError(str(e)) from None
     if args.keep_checkpoints < 0:
@@ -507,7 +509,7 @@ def build_model(cfg: Dict[str, Any], env: Any, tb_dir: Path, verbose: int) -> An
     if init_policy is not None:
         if not isinstance(init_policy, str) or not init_policy.endswith(".zip"):
             raise UserError(f"init_policy must be the path of a PPO model .zip (e.g. a cc_rl.dagger student), got {init_policy!r}")
-        if cfg["algo"] not in ("ppo", "ppo-lag"):  # (a recurrent actor has no feed-forward twin to copy)
+        if cfg["algo"] not in ("ppo", *LAGRANGIAN_ALGOS):  # (a recurrent actor has no feed-forward twin to copy)
             raise UserError(f"init_policy starts a PPO actor from a saved one; --algo {cfg['algo']} has no such actor")
         if bc and verbose:
             print("init_policy replaces bc_warmstart: the actor starts as the given policy")
@@ -667,11 +669,11 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
             raise UserError(
                 f"cannot make env {cfg['env_id']} (scenario {cfg['scenario']}, kwargs {cfg['env_kwargs']}): {first_line(e)}"
             ) from None
-        if cfg["algo"] == "ppo-lag":  # the cost must be there before any training, not at the first rollout
+        if cfg["algo"] in LAGRANGIAN_ALGOS:  # the cost must be there before any training, not at the first rollout
             probe.reset(seed=0)
             info = probe.step(np.zeros(probe.action_space.shape, dtype=probe.action_space.dtype))[4]
             if "cost" not in info:
-                raise UserError(f"ppo-lag needs info['cost'] on every step; {cfg['env_id']} gives none (info keys: {sorted(info)})")
+                raise UserError(f"{cfg['algo']} needs info['cost'] on every step; {cfg['env_id']} gives none (info keys: {sorted(info)})")
         cfg["observation_shape"] = list(probe.observation_space.shape)
         cfg["action_shape"] = list(probe.action_space.shape)
         probe.close()
@@ -680,7 +682,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
             from cc_rl.ablation import RawObservationVecEnv
 
             vec = RawObservationVecEnv(vec)
-        if cfg["algo"] == "ppo-lag":  # r - lambda c, inside the reward normaliser (one scale for both terms)
+        if cfg["algo"] in LAGRANGIAN_ALGOS:  # r - lambda c, inside the reward normaliser (one scale for both terms)
             from cc_rl.lagrangian import CostShapedVecEnv
 
             vec = CostShapedVecEnv(vec)

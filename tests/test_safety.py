@@ -284,7 +284,7 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
     [
         (["--algo", "ppo-lag", "--cost-limit", "-1"], "cost_limit must be a finite number >= 0"),
         (["--algo", "ppo-lag", "--cost-limit", "nan"], "cost_limit must be a finite number >= 0"),
-        (["--algo", "ppo", "--cost-limit", "5"], "--cost-limit applies to --algo ppo-lag only"),
+        (["--algo", "ppo", "--cost-limit", "5"], "--cost-limit applies to --algo ppo-lag and ppo-pid only"),
         (["--algo", "ppo-lag", "-params", "lambda_optimizer:rmsprop"], "lambda_optimizer must be one of ['adam', 'sgd']"),
     ],
 )
