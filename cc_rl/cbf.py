@@ -559,8 +559,15 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
 
     names = list(SCENARIOS) if args.scenario == "all" else [s for s in args.scenario.split(",") if s]
     bad = [s for s in names if s not in SCENARIOS]
-    if bad or args.episodes < 1:
-        print(f"error: unknown scenario(s) {bad}; valid: {list(SCENARIOS)}" if bad else "error: --episodes must be >= 1", file=sys.stderr)
+    problem = (
+        f"unknown scenario(s) {bad}; valid: {list(SCENARIOS)}"
+        if bad
+        else next(
+            (f"{flag} must be >= 1, got {v}" for flag, v in (("--episodes", args.episodes), ("--n-envs", args.n_envs)) if v < 1), None
+        )
+    )
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     res = tune_filter(names, args.episodes, args.seed, args.n_envs, log=lambda m: print(m, flush=True))
     res = {

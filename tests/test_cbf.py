@@ -309,3 +309,17 @@ def test_the_filters_defaults_are_the_best_point_of_its_published_tuning():
     assert best["config"] == res["best"]
     defaults = cbf.CBFConfig()
     assert {k: getattr(defaults, k) for k in res["best"]} == res["best"]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--scenario", "nowhere"], "unknown scenario(s) ['nowhere']"),
+        (["--episodes", "0"], "--episodes must be >= 1, got 0"),
+        (["--n-envs", "0"], "--n-envs must be >= 1, got 0"),
+    ],
+)
+def test_bad_tuning_arguments_are_one_line_and_nothing_is_written(tmp_path, capsys, args, message):
+    assert cbf._main(["tune", *args, "--out", str(tmp_path / "t.json")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "t.json").exists()
