@@ -431,6 +431,10 @@ class MPCPolicy:
         if privileged:
             if not self.envs:
                 raise ValueError("policy 'mpc-oracle' is privileged and needs the envs it controls")
+            for e in self.envs:  # now, not at the first predict: the episode itself exists only after reset()
+                sim = getattr(getattr(e, "unwrapped", e), "sim", None)
+                if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
+                    raise ValueError(f"the privileged MPC needs single cc_rl envs ({ENV_ID}), one per row; got {type(e).__name__}")
         self.obs_dim = observation_size(max_obstacles, residual)
         self._field_planner = base_planner_config(config.base_planner)  # the potential field whose action is always a candidate
         self._ahead_s = (np.arange(1, config.horizon_steps + 1) * arm.dt_s)[:, None, None]  # s after each step of the horizon

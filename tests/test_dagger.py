@@ -142,6 +142,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
         (["--teacher", "mpc:bogus=1"], "--teacher"),
         (["--scenario", "moon"], "--scenario: unknown scenario 'moon'"),
         (["--iterations", "0"], "iterations must be an int >= 1"),
+        (["--history", "0"], "history must be an int >= 1"),
     ):
         assert dagger.main([*args, "-f", str(tmp_path / "logs")]) == 2
         err = capsys.readouterr().err.strip()
@@ -425,3 +426,17 @@ def test_near_labels_are_those_whose_newest_observation_has_a_sphere_within_the_
     e = fresh_label_errors(ConstantStudent(), obs, np.zeros((len(obs), 3), np.float32), np.zeros(len(obs), np.int64), w > 1)
     assert e["fresh_loss"] == pytest.approx((0.09 + 0.04 + 0.01) / 3) == e["fresh_loss_near"]
     assert e["near_fraction"] == pytest.approx(np.mean(w > 1))
+
+
+@pytest.mark.parametrize("teacher", ["mpc-oracle", "oracle"])
+def test_a_privileged_teacher_on_envs_that_cannot_give_the_truth_is_refused_when_built(teacher):
+    import gymnasium as gym
+
+    import cc_rl
+
+    batched = gym.make_vec(cc_rl.ENV_ID, num_envs=2)  # one object for two rows: no single env to read
+    with pytest.raises(ValueError, match="single cc_rl envs"):
+        dagger.make_teacher(teacher, [batched])
+    with pytest.raises(ValueError, match="expected a cc_rl env"):
+        dagger.make_teacher(teacher, [gym.make("Pendulum-v1")])
+    assert dagger.make_teacher(teacher, [gym.make(cc_rl.ENV_ID)]).privileged  # (before any reset)
