@@ -86,6 +86,14 @@ class PolicySpec:
         #: "torch" (SB3's predict, float32, CPU-dependent in the last bits); "torch" where fixed cannot run it
         self.inference = "fixed"
 
+    def __getstate__(self) -> Dict[str, Any]:
+        # What a worker process receives (ProcessPoolExecutor pickles every argument, fork or not): the
+        # spec without its loaded model, which the worker loads from ``path`` again. A model trained with
+        # gSDE holds a non-leaf tensor that torch refuses to pickle (and every model cost a copy per cell).
+        state = dict(self.__dict__)
+        state["model"] = None
+        return state
+
 
 def find_metadata(zip_path: Path) -> Optional[Path]:
     """``<model>.json``, else ``config.json`` in the model's folder or its parent."""
@@ -258,7 +266,7 @@ def policy_for(spec: PolicySpec, envs: List[Any]) -> Any:
 
 def choose_inference(specs: Sequence[PolicySpec], inference: str) -> None:
     """Set each model's ``inference``: ``inference``, or "torch" (said on stderr) for a model the
-    fixed-order pass cannot run. Loads the models (once, before the workers fork)."""
+    fixed-order pass cannot run. Loads the models (a worker process loads its own copy again)."""
     from cc_rl.inference import supports
 
     for spec in specs:
@@ -318,8 +326,8 @@ def evaluate(
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        # The slow cells (the MPCs) first, so that no worker is left alone with one at the end.
-        order = sorted(range(len(cells)), key=lambda i: (not cells[i][1].name.startswith("mpc"), i))
+        # The slow cells (the MPCs, then the safety filters) first, so that no worker is left alone with one at the end.
+        order = sorted(range(len(cells)), key=lambda i: (_cell_cost_rank(cells[i][1].name), i))
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
             futs = {pool.submit(_evaluate_cell, cells[i][1], cells[i][0], episodes, seed, n_envs): i for i in order}
             for f in as_completed(futs):
@@ -339,6 +347,14 @@ def evaluate(
                 trajs[f"{spec.label}|{sc}"] = r.pop("trajectory")
             rows.append({"policy": spec.label, "scenario": sc, "episode": i, **r})
     return rows, trajs
+
+
+def _cell_cost_rank(name: str) -> int:
+    """0 for the policies whose cells take longest (an MPC: a search per decision), 1 for a safety
+    filter (a programme per decision), 2 for the rest: the order the worker pool starts them in."""
+    if name.startswith("mpc"):
+        return 0
+    return 1 if name.split(":", 1)[0].endswith("+cbf") else 2
 
 
 #: ``episodes.csv`` columns that say what happened (and which episode): equal, or the runs differ.

@@ -271,6 +271,18 @@ def test_parallel_workers_give_the_same_rows_as_one(tmp_path):
     assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()
 
 
+def test_parallel_workers_take_a_gsde_model_and_give_the_same_rows_as_one(tmp_path):
+    """A model trained with gSDE (here the shipped PPO fine-tuned from a DAgger student) holds a
+    non-leaf tensor that torch will not pickle: the workers load their own copy from its path."""
+    model = ROOT / "baselines/models-dagger/ppo-from-dagger-mpc_random_seed0/model.zip"
+    assert json.loads((model.parent / "config.json").read_text())["hyperparams"].get("use_sde") is True
+    args = ["--policy", f"{model},tuned", "--scenario", "transient,paper-tip", "--episodes", "2", "--no-plots"]
+    args += ["--bootstrap", "20", "--compare", "none"]
+    assert evaluate.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"]) == 0
+    assert evaluate.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"]) == 0
+    assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()
+
+
 @pytest.mark.slow
 def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path):
     from PIL import Image
