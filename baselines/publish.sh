@@ -136,7 +136,13 @@ for s in 0 1; do
       --save-freq 500000 -params "init_policy:$M/dagger-mpc_random_seed$s/model.zip" -f runs/finetune
   mkdir -p baselines/comparison/dagger/finetune
   cp "runs/finetune/ppo/random_direct_seed$s/evaluations.json" "baselines/comparison/dagger/finetune/ppo-from-dagger-mpc_seed$s.evaluations.json"
+  ship "runs/finetune/ppo/random_direct_seed$s" "$M/ppo-from-dagger-mpc_random_seed$s"
 done
+# ... and judged on the test episodes beside their students (-> baselines/comparison/dagger/finetune-test)
+"$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/dagger/finetune-test \
+    --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" --policy "dagger[teacher mpc,random,s1]=$M/dagger-mpc_random_seed1/model.zip" \
+    --policy "dagger+ppo[teacher mpc,random,s0]=$M/ppo-from-dagger-mpc_random_seed0/model.zip" \
+    --policy "dagger+ppo[teacher mpc,random,s1]=$M/ppo-from-dagger-mpc_random_seed1/model.zip"
 
 # 5. residual PPO on the MPC (3 seeds x 1M steps: the MPC costs ~2 ms of a core per step, so 1M steps are
 #    ~1 h per seed here) and on a DAgger student (1 seed x 2M), judged on the test seeds of random,
@@ -146,6 +152,9 @@ done
 "$PY" -m cc_rl.learnability --root runs/residual-student --name residual-ppo-student --base "$M/dagger-mpc_random_seed0/model.zip" \
     --steps 2000000 --seeds 0 --eval-freq 500000 --eval-episodes 100 --episodes 200
 R=runs/residual-mpc/residual-ppo-mpc/ppo
+# (shipped too, so that the comparison can be evaluated again from a clone; the published one was run on the run folders)
+for s in 0 1 2; do ship "$R/random_residual_seed$s" "baselines/models-residual/ppo-residual-mpc_random_seed$s"; done
+ship runs/residual-student/residual-ppo-student/ppo/random_residual_seed0 baselines/models-residual/ppo-residual-student_random_seed0
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/residual \
     --policy mpc --policy "$R/random_residual_seed0/best_model.zip,$R/random_residual_seed1/best_model.zip,$R/random_residual_seed2/best_model.zip" \
     --policy "runs/residual-student/residual-ppo-student/ppo/random_residual_seed0/best_model.zip" \
