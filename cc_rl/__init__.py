@@ -17,7 +17,7 @@ to its own sync/async vectorisation.
 
 from __future__ import annotations
 
-__version__ = "2.1.0"
+__version__ = "2.2.0"
 
 #: The registered ids, defined here once: the direct task and its residual variant.
 ENV_ID = "cc_rl/TendonArmAvoid-v1"

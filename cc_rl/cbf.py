@@ -86,7 +86,7 @@ class CBFConfig:
     """Knobs of :class:`CBFPolicy` (module docstring). Lengths in m, rates in 1/s."""
 
     #: how fast the barrier may fall towards 0: ``dh/dt >= -barrier_rate_1_s h`` (larger: closer, later).
-    #: This and ``lookahead_s`` are the best point of ``python -m cc_rl.cbf tune`` (a corner of its grid)
+    #: This and ``lookahead_s`` are the best point of ``python -m cc_rl.cbf tune`` (the grid's longest look-ahead)
     barrier_rate_1_s: float = 16.0
     #: fixed part of the margin subtracted from the estimated clearance (the MPC's default)
     margin_m: float = 0.004
@@ -99,7 +99,7 @@ class CBFConfig:
     n_body: int = 21
     #: the barrier is the clearance to where each sphere will be within this much time at its tracked
     #: velocity (the minimum over times 0, ``lookahead_step_s``, ... up to it), not only to where it is
-    lookahead_s: float = 1.5
+    lookahead_s: float = 3.0
     lookahead_step_s: float = 0.1
 
     def __post_init__(self) -> None:

@@ -205,9 +205,10 @@ def test_the_margin_grows_with_the_ekf_std_and_the_barrier_looks_ahead_along_the
     assert unsure[0, 0] == pytest.approx(still[0, 0] - cfg.sigma_gain * sigma, abs=1e-9)
     prior, _, _ = cbf.barrier_constraints(_decoded(q, centre, np.zeros(3), q_std=1.0), ARM, cfg)  # the EKF's start
     assert prior[0, 0] == pytest.approx(still[0, 0] - cfg.sigma_gain * cfg.sigma_max_m, abs=1e-9)
-    coming = np.array([-0.02, 0.0, 0.0])  # reaches the body 20 mm later, within the 1 s lookahead
-    ahead, _, _ = cbf.barrier_constraints(_decoded(q, centre, coming), ARM, cfg)
-    assert ahead[0, 0] == pytest.approx(still[0, 0] - 0.02 * cfg.lookahead_s, abs=1e-9)
+    coming = np.array([-0.02, 0.0, 0.0])  # 20 mm/s towards the body: 20 mm nearer within a 1 s lookahead
+    one_s = dataclasses.replace(cfg, lookahead_s=1.0)
+    ahead, _, _ = cbf.barrier_constraints(_decoded(q, centre, coming), ARM, one_s)
+    assert ahead[0, 0] == pytest.approx(still[0, 0] - 0.02 * one_s.lookahead_s, abs=1e-9)
     now, _, _ = cbf.barrier_constraints(_decoded(q, centre, coming), ARM, dataclasses.replace(cfg, lookahead_s=0.0))
     assert now[0, 0] == pytest.approx(still[0, 0], abs=1e-12)
 
