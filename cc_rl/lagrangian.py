@@ -158,11 +158,18 @@ class PIDLagrange:
 
     def __post_init__(self) -> None:
         self.cost_limit = check_cost_limit(self.cost_limit)
-        for name in ("kp", "ki", "kd", "integral", "value"):
-            setattr(self, name, _check_number(f"pid {name}" if name in ("kp", "ki", "kd") else f"lambda {name}", getattr(self, name)))
+        for name in ("kp", "ki", "kd"):
+            setattr(self, name, _check_number(f"pid {name}", getattr(self, name)))
+        for name in ("integral", "value"):  # both start at the user's lambda_init
+            setattr(self, name, _check_number(f"lambda_init ({name})", getattr(self, name)))
         for name in ("delta_p_ema_alpha", "delta_d_ema_alpha"):
-            setattr(self, name, _check_number(f"pid {name}", getattr(self, name), high=1.0 - 1e-12))
+            a = getattr(self, name)
+            if isinstance(a, bool) or not isinstance(a, (int, float)) or not 0.0 <= a < 1.0:
+                raise ValueError(f"pid {name} must be a number >= 0 and < 1 (an EMA's weight of the past), got {a!r}")
+            setattr(self, name, float(a))
         self.penalty_max = _check_number("penalty_max", self.penalty_max, low_open=True)
+        if self.value > self.penalty_max:
+            raise ValueError(f"lambda_init ({self.value:g}) must not exceed penalty_max ({self.penalty_max:g})")
         d = self.d_delay
         if isinstance(d, bool) or not isinstance(d, int) or d < 1:
             raise ValueError(f"pid d_delay must be an integer >= 1 (rollouts), got {d!r}")

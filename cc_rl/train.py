@@ -87,9 +87,12 @@ def check_hyperparameter_names(algo: str, hp: Dict[str, Any]) -> Dict[str, Any]:
     params: Dict[str, Any] = {}
     for c in algo_classes()[algo].__mro__:  # WarmupSAC(*args, **kwargs) -> SAC's named parameters
         if "__init__" in vars(c) and c is not object:
-            for n, prm in inspect.signature(c.__init__).parameters.items():
-                if prm.kind not in (prm.VAR_POSITIONAL, prm.VAR_KEYWORD):
+            sig = inspect.signature(c.__init__).parameters
+            for n, prm in sig.items():
+                if prm.kind not in (prm.VAR_POSITIONAL, prm.VAR_KEYWORD) and not n.startswith("_"):
                     params.setdefault(n, prm)
+            if not any(prm.kind == prm.VAR_KEYWORD for prm in sig.values()):
+                break  # its bases' parameters (e.g. OnPolicyAlgorithm's monitor_wrapper) cannot be passed through it
     unknown = sorted(k for k in hp if k not in params and k not in SPECIAL_KEYS)
     if unknown:
         raise UserError(

@@ -59,6 +59,11 @@ def test_bad_gains_are_refused_by_name(field, value):
         PIDLagrange(cost_limit=1.0, **{field: value})
 
 
+def test_a_start_above_the_cap_is_refused():
+    with pytest.raises(ValueError, match=r"lambda_init \(500\) must not exceed penalty_max \(100\)"):
+        PIDLagrange(cost_limit=1.0, value=500.0, integral=500.0)
+
+
 def _pid_args(tmp, n, limit="0", extra=()):
     return [
         "--algo", "ppo-pid", "--scenario", "transient", "-n", str(n), "--seed", "0", "-f", str(tmp),
@@ -104,11 +109,16 @@ def test_the_pid_state_survives_resume_and_the_logged_lambda_is_a_replay_of_the_
 
 
 @pytest.mark.slow
-def test_below_the_limit_a_short_run_lowers_lambda_to_zero(tmp_path, cli):
-    r = cli("train.py", *_pid_args(tmp_path, 960, limit="1000", extra=("pid_ki:0.01",)))
+def test_below_the_limit_a_short_run_lowers_lambda_step_by_step(tmp_path, cli):
+    # cost limit 100 colliding steps, far above a 40-step episode's cost: each update moves the integral
+    # by ki * (cost - 100), about -0.07 from the start of 0.5 (P and D off, so lambda is the integral)
+    extra = ("pid_ki:0.001", "pid_kp:0", "pid_kd:0")
+    r = cli("train.py", *_pid_args(tmp_path, 960, limit="100", extra=extra))
     assert r.returncode == 0, r.stderr[-2000:]
-    lam = _logged(tmp_path / "ppo-pid" / "transient_residual_seed0", "lagrangian/lambda")["lagrangian/lambda"]
-    assert len(lam) == 3 and lam[-1] == 0.0 and np.all(np.diff(lam) <= 0)
+    logs = _logged(tmp_path / "ppo-pid" / "transient_residual_seed0", "lagrangian/lambda", "lagrangian/episode_cost")
+    lam, cost = logs["lagrangian/lambda"], logs["lagrangian/episode_cost"]
+    assert len(lam) == 3 and np.all(np.diff([0.5, *lam]) < 0) and lam[-1] > 0
+    assert lam == pytest.approx(0.5 + 0.001 * np.cumsum(np.subtract(cost, 100.0)), rel=1e-5)
 
 
 @pytest.mark.parametrize(
@@ -121,6 +131,11 @@ def test_below_the_limit_a_short_run_lowers_lambda_to_zero(tmp_path, cli):
         (["--algo", "ppo", "-params", "pid_kp:0.1"], "unknown hyperparameter(s) ['pid_kp'] for ppo"),
         (["--algo", "ppo-pid", "-params", "lambda_lr:0.1"], "unknown hyperparameter(s) ['lambda_lr'] for ppo-pid"),
         (["--algo", "ppo-lag", "-params", "pid_kd:0.1"], "unknown hyperparameter(s) ['pid_kd'] for ppo-lag"),
+        (["--algo", "ppo-pid", "-params", "pid_delta_p_ema_alpha:1.0"], "pid delta_p_ema_alpha must be a number >= 0 and < 1"),
+        (["--algo", "ppo-pid", "-params", "lambda_init:-1"], "lambda_init (integral) must be a finite number >= 0, got -1"),
+        # a base class's parameter PPO's own constructor does not take, and SB3's private load switch
+        (["--algo", "ppo-pid", "-params", "monitor_wrapper:false"], "unknown hyperparameter(s) ['monitor_wrapper'] for ppo-pid"),
+        (["--algo", "ppo", "-params", "_init_setup_model:false"], "unknown hyperparameter(s) ['_init_setup_model'] for ppo"),
     ],
 )
 def test_bad_pid_input_is_one_line_and_nothing_is_written(tmp_path, args, needle, cli):

@@ -87,7 +87,11 @@ def test_a_cells_cis_do_not_move_when_other_policies_or_scenarios_join():
         reps=200, poi_reps=20, seed=4,
     )  # fmt: skip
     assert more["mpc"]["random"] == alone["mpc"]["random"] and more["tuned"]["random"] == alone["tuned"]["random"]
-    assert more["mpc"]["transient"]["success"] != more["mpc"]["random"]["success"]  # each cell has its own draws
+    # each cell has its own draws: the same episodes under another scenario's name get other CIs
+    twin = rows + [dict(r, scenario="twin") for r in rows if r["scenario"] == "random"]
+    both = rliable_summary(twin, ["mpc", "tuned"], ["random", "twin"], reps=200, poi_reps=20, seed=4)
+    assert both["tuned"]["twin"]["success"]["mean"]["value"] == both["tuned"]["random"]["success"]["mean"]["value"]
+    assert both["tuned"]["twin"]["success"] != both["tuned"]["random"]["success"]
 
 
 def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success():
