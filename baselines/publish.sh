@@ -19,7 +19,8 @@
 #     DAgger ablations of the mpc student (4 observations of history; a 512x512x512 network with 30
 #     epochs) -> baselines/comparison/memory/;
 #  8. what limits the student: an LSTM student, near labels weighted, more seeds of history, and
-#     python -m cc_rl.distill_limits -> baselines/comparison/memory/dagger/, baselines/comparison/dagger/limits/.
+#     python -m cc_rl.distill_limits -> baselines/comparison/memory/dagger/, baselines/comparison/dagger/limits/;
+#  9. PID-Lagrangian PPO at cost limit 1 on `tuned` and on `tuned+cbf` -> baselines/comparison/pid/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -212,3 +213,15 @@ ship runs/dagger-mpc-x10/dagger/random_direct_seed1 baselines/models-dagger/dagg
     --policy "dagger[teacher mpc,10x episodes,random,s1]=$M/dagger-mpc-x10_random_seed1/model.zip"
 "$PY" -m cc_rl.distill_limits --student $M/dagger-mpc_random_seed0/model.zip \
     --dataset runs/dagger-mpc/dagger/random_direct_seed0/dataset.npz --out baselines/comparison/dagger/limits
+
+# 9. PID-Lagrangian PPO at cost limit 1 (OmniSafe's CPPOPID gains; one seed each, first runs, not tuned yet),
+#    residual on `tuned` and on the safety filter `tuned+cbf`, judged in the constrained task on the test
+#    seeds (-> baselines/comparison/pid; models in baselines/models-pid/)
+"$PY" train.py --algo ppo-pid --scenario random --seed 0 --cost-limit 1 -n 2000000 --n-envs 64 --eval-freq 500000 \
+    --eval-episodes 100 -f runs/pid/defaults
+"$PY" train.py --algo ppo-pid --scenario random --seed 0 --cost-limit 1 -n 2000000 --n-envs 64 --eval-freq 500000 \
+    --eval-episodes 100 --env-kwargs base_planner:tuned+cbf -f runs/pid/cbf-base
+ship runs/pid/defaults/ppo-pid/random_residual_seed0 baselines/models-pid/ppopid1_random_residual_tuned_seed0
+ship runs/pid/cbf-base/ppo-pid/random_residual_seed0 baselines/models-pid/ppopid1_random_residual_tunedcbf_seed0
+"$PY" evaluate.py --reward-mode constrained --scenario random,paper-body,transient --no-plots --out baselines/comparison/pid \
+    --policy baselines/models-pid/ppopid1_random_residual_tuned_seed0/model.zip,baselines/models-pid/ppopid1_random_residual_tunedcbf_seed0/model.zip
