@@ -327,7 +327,7 @@ def evaluate(
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         # The slow cells (the MPCs, then the safety filters) first, so that no worker is left alone with one at the end.
-        order = sorted(range(len(cells)), key=lambda i: (_cell_cost_rank(cells[i][1].name), i))
+        order = sorted(range(len(cells)), key=lambda i: (_cell_cost_rank(cells[i][1]), i))
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
             futs = {pool.submit(_evaluate_cell, cells[i][1], cells[i][0], episodes, seed, n_envs): i for i in order}
             for f in as_completed(futs):
@@ -349,12 +349,15 @@ def evaluate(
     return rows, trajs
 
 
-def _cell_cost_rank(name: str) -> int:
-    """0 for the policies whose cells take longest (an MPC: a search per decision), 1 for a safety
-    filter (a programme per decision), 2 for the rest: the order the worker pool starts them in."""
-    if name.startswith("mpc"):
+def _cell_cost_rank(spec: PolicySpec) -> int:
+    """0 for the policies whose cells take longest (an MPC: a search per decision, also as a residual
+    agent's base), 1 for a safety filter (a programme per decision, also as a base), 2 for the rest:
+    the order the worker pool starts them in."""
+    base = spec.env_kwargs.get("base_planner") if spec.kind == "model" else None
+    names = [spec.name] + ([base] if isinstance(base, str) else [])
+    if any(n.startswith("mpc") for n in names):
         return 0
-    return 1 if name.split(":", 1)[0].endswith("+cbf") else 2
+    return 1 if any(n.split(":", 1)[0].endswith("+cbf") for n in names) else 2
 
 
 #: ``episodes.csv`` columns that say what happened (and which episode): equal, or the runs differ.

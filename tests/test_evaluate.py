@@ -283,6 +283,13 @@ def test_parallel_workers_take_a_gsde_model_and_give_the_same_rows_as_one(tmp_pa
     assert (tmp_path / "one" / "episodes.csv").read_bytes() == (tmp_path / "two" / "episodes.csv").read_bytes()
 
 
+def test_the_pool_starts_the_slowest_cells_first_a_residual_on_an_mpc_or_a_filter_included():
+    rank = evaluate._cell_cost_rank
+    assert [rank(s) for s in evaluate.parse_policies(["mpc:horizon_steps=8", "tuned+cbf", "tuned"])] == [0, 1, 2]
+    on = {b: evaluate.PolicySpec("x", "model", "residual-env", {"base_planner": b}, name="ppo") for b in ("mpc", "tuned+cbf", "tuned")}
+    assert [rank(on["mpc"]), rank(on["tuned+cbf"]), rank(on["tuned"])] == [0, 1, 2]
+
+
 @pytest.mark.slow
 def test_the_side_by_side_gif_shows_both_policies_on_the_chosen_episode(tmp_path):
     from PIL import Image
