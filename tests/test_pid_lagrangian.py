@@ -101,7 +101,9 @@ def test_the_pid_state_survives_resume_and_the_logged_lambda_is_a_replay_of_the_
     assert len(logs["lagrangian/lambda"]) == len(logs["lagrangian/episode_cost"]) == 5
     for jc, lam, i in zip(logs["lagrangian/episode_cost"], logs["lagrangian/lambda"], logs["lagrangian/pid_i"]):
         assert replay.update(jc) == pytest.approx(lam, rel=1e-6) and replay.integral == pytest.approx(i, rel=1e-6)
-    assert replay.value == m2.lagrange.value and replay.cost_history == m2.lagrange.cost_history
+    # (the replay reads float32 costs from tensorboard: equal to the run's float64 ones to float32 precision)
+    assert replay.value == pytest.approx(m2.lagrange.value, rel=1e-6)
+    assert replay.cost_history == pytest.approx(m2.lagrange.cost_history, rel=1e-6)
     # above the limit (every transient episode collides at the start) lambda has risen from its start
     assert m2.lagrange.value > 0.5 and min(logs["lagrangian/episode_cost"]) > 0
     with pytest.raises(ValueError, match=r"load it with PPOPIDLagrangian \(--algo ppo-pid\)"):

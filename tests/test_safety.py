@@ -251,7 +251,7 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
     assert len(lam) == len(cost) == m2.lagrange.t
     for jc, logged in zip(cost, lam):
         assert replay.update(jc) == pytest.approx(logged, rel=1e-6)  # float32 in tensorboard
-    assert replay.value == m2.lagrange.value
+    assert replay.value == pytest.approx(m2.lagrange.value, rel=1e-6)  # (float32 costs from tensorboard)
     assert m2.lagrange_multiplier == m2.lagrange.value and isinstance(m2.lagrange_multiplier, float)
 
     import cc_rl.evaluate as evaluate
