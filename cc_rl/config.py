@@ -310,3 +310,8 @@ def config_with_overrides(cls: Type[T], name: str, parts: Sequence[str]) -> T:
         return cls(**kw)
     except ValueError as e:
         raise ValueError(f"{name!r}: {e}") from None
+
+
+def is_filter_name(name: str) -> bool:
+    """Whether ``name`` names a safety filter (``<planner>+cbf``, optionally ``:KEY=VALUE...``; cc_rl.cbf)."""
+    return name.split(":", 1)[0].endswith("+cbf")

@@ -357,7 +357,9 @@ def _cell_cost_rank(spec: PolicySpec) -> int:
     names = [spec.name] + ([base] if isinstance(base, str) else [])
     if any(n.startswith("mpc") for n in names):
         return 0
-    return 1 if any(n.split(":", 1)[0].endswith("+cbf") for n in names) else 2
+    from cc_rl.config import is_filter_name
+
+    return 1 if any(is_filter_name(n) for n in names) else 2
 
 
 #: ``episodes.csv`` columns that say what happened (and which episode): equal, or the runs differ.

@@ -201,7 +201,9 @@ def mpc_variant(name: str) -> Optional[Tuple[str, Any]]:
 def cbf_variant(name: str) -> Optional[Tuple[str, Any]]:
     """``(planner, CBFConfig)`` when ``name`` is a safety filter (``tuned+cbf``, ``paper+cbf``, or
     either with ``:KEY=VALUE...``, see :func:`cc_rl.cbf.config_from_name`), else None."""
-    if not name.split(":", 1)[0].endswith("+cbf"):
+    from cc_rl.config import is_filter_name
+
+    if not is_filter_name(name):
         return None
     from cc_rl.cbf import config_from_name
 

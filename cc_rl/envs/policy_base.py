@@ -30,13 +30,10 @@ from typing import Any, Optional, Tuple
 
 import numpy as np
 
+from cc_rl.config import is_filter_name
+
 #: Names of the bases that run inside the compiled step (cc_rl.config.BASE_PLANNERS).
 _FIELD_BASES = ("paper", "tuned", "tip-only")
-
-
-def _is_filter(name: str) -> bool:
-    """Whether ``name`` names a safety filter (``<planner>+cbf``, optionally ``:KEY=VALUE...``)."""
-    return name.split(":", 1)[0].endswith("+cbf")
 
 
 def is_policy_base(spec: Any) -> bool:
@@ -49,7 +46,7 @@ def is_policy_base(spec: Any) -> bool:
         or s.startswith("mpc:")
         or s in ("mpc-oracle", "oracle")
         or s.startswith("mpc-oracle:")
-        or _is_filter(s)
+        or is_filter_name(s)
         or s.endswith(".zip")
     )
 
@@ -66,7 +63,7 @@ def check_policy_base(spec: Any) -> None:
         from cc_rl.mpc import config_from_name
 
         config_from_name(s)  # a ValueError naming the bad part
-    if _is_filter(s):
+    if is_filter_name(s):
         from cc_rl.cbf import config_from_name as cbf_config
 
         cbf_config(s)  # a ValueError naming the bad part
@@ -122,7 +119,7 @@ def make_base_policy(spec: Any, arm: Any, max_obstacles: int) -> Any:
     s = str(spec)
     if s.endswith(".zip"):
         return _ZipBase(s, max_obstacles)
-    if _is_filter(s):
+    if is_filter_name(s):
         from cc_rl.cbf import CBFPolicy
         from cc_rl.cbf import config_from_name as cbf_config
 
