@@ -70,6 +70,11 @@ FIELD_PLANNERS: Tuple[str, ...] = ("paper", "tip-only", "tuned")
 FEASIBILITY_TOL = 1e-9
 #: Projections tried at the smallest common relaxation, widened by 1, 10, 100, ... x FEASIBILITY_TOL.
 RELAX_RETRIES = 8
+#: A condition is dropped from the projection when another asks more than it by at least this much
+#: (normalised action) everywhere in the box (:func:`_drop_dominated_conditions`); it is far above the
+#: feasibility tolerance and the few 1e-9 a candidate may sit outside the box, which is what makes the
+#: dropping exact, and far below any condition's size, so that it still drops most of them.
+DOMINANCE_MARGIN = 1e-6
 #: A lookahead time's barrier this far (m) above its sphere's minimum gets no condition: one step
 #: moves a barrier by at most the body's and the sphere's speeds times dt, a few mm.
 BAND_M = 0.01
@@ -318,12 +323,50 @@ def _min_common_relaxation(G, g, n_cbf, m, start):
 
 
 @njit(**_JIT)
-def _project_rows(a0, A, b, lo, hi, out, status):
-    """:func:`project_action` on checked arrays: writes every entry of ``out`` and ``status``."""
+def _drop_dominated_conditions(G, g, n_cbf, m, lo, hi, dominated):
+    """Remove from ``G a >= g`` (rows ``0..n_cbf-1`` conditions, ``n_cbf..m-1`` the box) every condition
+    another condition dominates on the box by more than :data:`DOMINANCE_MARGIN`, keeping the order of
+    the rest; returns the number of conditions kept.
+
+    Row ``j`` is dominated by row ``i`` when ``g_j - G_j a < g_i - G_i a - margin`` for every ``a`` of
+    the box (closed form: ``g_j - g_i + sum_k max(D_k lo_k, D_k hi_k) < -margin``, ``D = G_i - G_j``).
+    Then wherever row ``i`` is met to the tolerance, so is row ``j``, and wherever row ``j`` is tight, row
+    ``i`` is broken by more than the tolerance: the enumerations of :func:`_project` and
+    :func:`_min_common_relaxation` accept exactly the same candidates with or without row ``j``, and so
+    return the same floats bit for bit, from C(m, 3) and C(m + 1, 4) fewer candidates."""
+    for j in range(n_cbf):
+        dominated[j] = False
+        for i in range(n_cbf):
+            if i == j:
+                continue
+            worst = g[j] - g[i]
+            for k in range(3):
+                d = G[i, k] - G[j, k]
+                worst += max(d * lo[k], d * hi[k])
+            if worst < -DOMINANCE_MARGIN:
+                dominated[j] = True
+                break
+    w = 0
+    for i in range(m):
+        if i < n_cbf and dominated[i]:
+            continue
+        if w != i:
+            for k in range(3):
+                G[w, k] = G[i, k]
+            g[w] = g[i]
+        w += 1
+    return n_cbf - (m - w)
+
+
+@njit(**_JIT)
+def _project_rows(a0, A, b, lo, hi, out, status, drop_dominated=True):
+    """:func:`project_action` on checked arrays: writes every entry of ``out`` and ``status``.
+    ``drop_dominated=False`` enumerates every condition (the reference the tests compare with)."""
     n, K = A.shape[0], A.shape[1]
     G = np.zeros((K + 6, 3))
     g = np.zeros(K + 6)
     gr = np.zeros(K + 6)
+    dominated = np.zeros(K, np.bool_)
     clipped = np.zeros(3)
     for row in range(n):
         m = 0
@@ -364,6 +407,10 @@ def _project_rows(a0, A, b, lo, hi, out, status):
             if g[i] > reach:
                 g[i] = reach
                 capped = True
+        if drop_dominated:
+            n_kept = _drop_dominated_conditions(G, g, n_cbf, m, lo[row], hi[row], dominated)
+            m -= n_cbf - n_kept
+            n_cbf = n_kept
         if _project(a0[row], G, g, m, out[row]):
             status[row] = RELAXED if capped else PROJECTED
             continue
@@ -413,25 +460,87 @@ def barrier_constraints(dec: Dict[str, np.ndarray], arm: ArmConfig, config: CBFC
     xi = np.linspace(0.0, 1.0, config.n_body)
     tau = config.lookahead_times_s
     body = kinematics.position(q[:, None, :], xi, d)  # (n, M, 3)
-    ahead = centre[:, :, None, :] + tau[None, None, :, None] * vel[:, :, None, :]  # (n, K, T, 3)
-    diff = body[:, None, None, :, :] - ahead[:, :, :, None, :]  # (n, K, T, M, 3)
-    dist = np.linalg.norm(diff, axis=-1)
-    near = np.argmin(dist, axis=-1)  # (n, K, T): each time's nearest body point, first on ties
-    rho = np.take_along_axis(dist, near[..., None], axis=-1)[..., 0]
-    normal = np.take_along_axis(diff, near[..., None, None], axis=-2)[..., 0, :] / np.maximum(rho, 1e-12)[..., None]
-    J = kinematics.jacobian(q[:, None, None, :], xi[near], d)  # (n, K, T, 3, 3)
+    J = kinematics.jacobian(q[:, None, :], xi, d)  # (n, M, 3, 3)
     # the tip's std, as the MPC's margin: the nearest point's own would jump as the nearest point does
     sigma = np.sqrt(np.sum((kinematics.jacobian(q, 1.0, d) * q_std[:, None, :]) ** 2, axis=(-2, -1)))  # (n,)
     sigma = np.minimum(sigma, config.sigma_max_m)
-    h_k = rho - radius[..., None] - arm.body_radius_m - (config.margin_m + config.sigma_gain * sigma)[:, None, None]  # (n, K, T)
-    h = h_k.min(axis=-1)
+    margin = config.margin_m + config.sigma_gain * sigma  # (n,)
     gamma = min(1.0, config.barrier_rate_1_s * dt)
-    A = v_max * dt * np.einsum("nkti,nktij->nktj", normal, J)
-    b = dt * np.einsum("nkti,nki->nkt", normal, vel) - gamma * h_k
-    keep = present[..., None] & (h_k <= h[..., None] + BAND_M)
-    A = np.where(keep[..., None], A, 0.0).reshape(n, K * len(tau), 3)
-    b = np.where(keep, b, -1.0).reshape(n, K * len(tau))
-    return np.where(present, h, np.inf), A, b
+    T = len(tau)
+    h, A, b = np.empty((n, K)), np.empty((n, K * T, 3)), np.empty((n, K * T))
+    f64 = np.float64
+    _barrier_rows(
+        np.ascontiguousarray(body),
+        np.ascontiguousarray(J),
+        np.ascontiguousarray(centre, f64),
+        np.ascontiguousarray(vel, f64),
+        np.ascontiguousarray(radius, f64),
+        np.ascontiguousarray(present, np.bool_),
+        tau,
+        margin,
+        float(arm.body_radius_m),
+        float(v_max * dt),
+        float(dt),
+        float(gamma),
+        h,
+        A,
+        b,
+    )
+    return h, A, b
+
+
+@njit(**_JIT)
+def _barrier_rows(body, J, centre, vel, radius, present, tau, margin, body_radius, v_dt, dt, gamma, h, A, b):
+    """The loops of :func:`barrier_constraints` on its backbone points ``body`` (n, M, 3) and their
+    Jacobians ``J`` (n, M, 3, 3), per row the margin ``margin`` (n,); writes every entry of ``h`` (n, K),
+    ``A`` (n, K T, 3) and ``b`` (n, K T). Each float is computed in the order numpy's broadcast formula
+    computes it (``tests/test_cbf.py`` holds that formula and asks for equality, bit for bit)."""
+    n, M = body.shape[0], body.shape[1]
+    K, T = centre.shape[1], tau.shape[0]
+    h_k = np.empty(T)
+    near = np.empty(T, np.int64)
+    rho = np.empty(T)
+    diff = np.empty(3)
+    ahead = np.empty(3)
+    for row in range(n):
+        for j in range(K):
+            h_min = np.inf
+            for t in range(T):
+                for c in range(3):
+                    ahead[c] = centre[row, j, c] + tau[t] * vel[row, j, c]
+                best, arg = np.inf, 0
+                for p in range(M):
+                    acc = 0.0
+                    for c in range(3):
+                        x = body[row, p, c] - ahead[c]
+                        acc += x * x
+                    dist = math.sqrt(acc)
+                    if dist < best:  # the first minimum on ties, as argmin
+                        best, arg = dist, p
+                near[t], rho[t] = arg, best
+                h_k[t] = rho[t] - radius[row, j] - body_radius - margin[row]
+                h_min = min(h_min, h_k[t])
+            h[row, j] = h_min if present[row, j] else np.inf
+            for t in range(T):
+                i = j * T + t
+                if not (present[row, j] and h_k[t] <= h_min + BAND_M):
+                    A[row, i, 0] = A[row, i, 1] = A[row, i, 2] = 0.0
+                    b[row, i] = -1.0
+                    continue
+                for c in range(3):
+                    ahead[c] = centre[row, j, c] + tau[t] * vel[row, j, c]
+                    diff[c] = body[row, near[t], c] - ahead[c]
+                scale = max(rho[t], 1e-12)
+                for c in range(3):
+                    diff[c] = diff[c] / scale
+                # summed (0 + 2) + 1: the order in which numpy's einsum of the broadcast formula sums it
+                wv = (diff[0] * vel[row, j, 0] + diff[2] * vel[row, j, 2]) + diff[1] * vel[row, j, 1]
+                for c in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += diff[k] * J[row, near[t], k, c]
+                    A[row, i, c] = v_dt * acc
+                b[row, i] = dt * wv - gamma * h_k[t]
 
 
 def tendon_speed_box(q_hat: np.ndarray, arm: ArmConfig) -> Tuple[np.ndarray, np.ndarray]:

@@ -269,6 +269,108 @@ def test_with_no_sphere_near_the_filter_applies_the_fields_action_exactly():
     assert filt.predict(batch)[0].shape == (2, 3) and list(filt.last_status) == [cbf.UNCHANGED] * 2
 
 
+def _broadcast_barriers(dec, arm, config):
+    """The barriers and conditions of ``cbf.barrier_constraints`` as one numpy broadcast over
+    (row, sphere, look-ahead time, body point): the formula the compiled loops replaced."""
+    q, q_std = dec["q_hat"], dec["q_std"]
+    centre, vel, radius, present = dec["obstacle_pos"], dec["obstacle_vel"], dec["obstacle_radius"], dec["obstacle_present"]
+    d, dt, v_max = arm.tendon_distance_m, arm.dt_s, arm.max_tendon_speed_m_s
+    n, K = centre.shape[:2]
+    xi, tau = np.linspace(0.0, 1.0, config.n_body), config.lookahead_times_s
+    body = kinematics.position(q[:, None, :], xi, d)
+    ahead = centre[:, :, None, :] + tau[None, None, :, None] * vel[:, :, None, :]
+    diff = body[:, None, None, :, :] - ahead[:, :, :, None, :]
+    dist = np.linalg.norm(diff, axis=-1)
+    near = np.argmin(dist, axis=-1)
+    rho = np.take_along_axis(dist, near[..., None], axis=-1)[..., 0]
+    normal = np.take_along_axis(diff, near[..., None, None], axis=-2)[..., 0, :] / np.maximum(rho, 1e-12)[..., None]
+    J = kinematics.jacobian(q[:, None, None, :], xi[near], d)
+    sigma = np.sqrt(np.sum((kinematics.jacobian(q, 1.0, d) * q_std[:, None, :]) ** 2, axis=(-2, -1)))
+    sigma = np.minimum(sigma, config.sigma_max_m)
+    h_k = rho - radius[..., None] - arm.body_radius_m - (config.margin_m + config.sigma_gain * sigma)[:, None, None]
+    h = h_k.min(axis=-1)
+    gamma = min(1.0, config.barrier_rate_1_s * dt)
+    A = v_max * dt * np.einsum("nkti,nktij->nktj", normal, J)
+    b = dt * np.einsum("nkti,nki->nkt", normal, vel) - gamma * h_k
+    keep = present[..., None] & (h_k <= h[..., None] + cbf.BAND_M)
+    A = np.where(keep[..., None], A, 0.0).reshape(n, K * len(tau), 3)
+    b = np.where(keep, b, -1.0).reshape(n, K * len(tau))
+    return np.where(present, h, np.inf), A, b
+
+
+def _filter_observations(scenario, episodes, steps=400):
+    """Decoded observations the filter meets on a scenario's episodes (the filter driving)."""
+    env = gym.make(cc_rl.ENV_ID, scenario=scenario)
+    pol = make_policy("tuned+cbf", env)
+    seen = []
+    for seed in range(episodes):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(steps):
+            seen.append(obs)
+            obs, _, term, trunc, _ = env.step(pol.predict(obs)[0])
+            if term or trunc:
+                break
+    sim = env.unwrapped.sim
+    return decode_observation(np.stack(seen).astype(np.float64), sim.arm, sim.max_obstacles), pol
+
+
+@pytest.mark.parametrize("scenario", ["random", "paper-body"])
+def test_the_compiled_barriers_equal_the_broadcast_formula_bit_for_bit(scenario):
+    dec, pol = _filter_observations(scenario, episodes=3)
+    for config in (pol.config, dataclasses.replace(pol.config, lookahead_s=0.0, n_body=7)):
+        got, want = cbf.barrier_constraints(dec, pol.arm, config), _broadcast_barriers(dec, pol.arm, config)
+        for g, w in zip(got, want):
+            assert g.shape == w.shape and g.tobytes() == w.tobytes()
+    # spheres the episodes do not bring near: moved and spread by hand, some absent
+    rng = np.random.default_rng(4)
+    wild = dict(dec, obstacle_pos=dec["obstacle_pos"] + rng.normal(scale=0.03, size=dec["obstacle_pos"].shape))
+    wild["obstacle_present"] = dec["obstacle_present"] & (rng.uniform(size=dec["obstacle_present"].shape) < 0.7)
+    for g, w in zip(cbf.barrier_constraints(wild, pol.arm, pol.config), _broadcast_barriers(wild, pol.arm, pol.config)):
+        assert g.tobytes() == w.tobytes()
+
+
+def _rows(a0, A, b, lo, hi, drop_dominated):
+    out, status = np.empty((len(a0), 3)), np.empty(len(a0), np.int64)
+    cbf._project_rows(a0, A, b, lo, hi, out, status, drop_dominated)
+    return out, status
+
+
+def test_dropping_dominated_conditions_changes_no_projection_bit_for_bit():
+    """Every projection, relaxed or not, equals the full enumeration's, on the programmes the filter
+    builds on its own episodes (many conditions from one sphere's look-ahead times, often infeasible)
+    and on random ones with weakened copies of their rows."""
+    dec, pol = _filter_observations("random", episodes=4)
+    _, A, b = cbf.barrier_constraints(dec, pol.arm, pol.config)
+    lo, hi = cbf.tendon_speed_box(dec["q_hat"], pol.arm)
+    a0 = np.random.default_rng(0).uniform(-1, 1, (len(A), 3))
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        ra0, rA, rb, rlo, rhi = _programme(rng, 6, scale=rng.choice([0.3, 3.0]))
+        weaker = rb - rng.uniform(0.0, 0.5, rb.shape)  # the same normals asking less: dominated copies
+        a0 = np.vstack([a0, ra0])
+        A = np.vstack([A, np.pad(np.concatenate([rA, rA], 1), ((0, 0), (0, A.shape[1] - 12), (0, 0)))])
+        b = np.vstack([b, np.pad(np.concatenate([rb, weaker], 1), ((0, 0), (0, b.shape[1] - 12)), constant_values=-1.0)])
+        lo, hi = np.vstack([lo, rlo]), np.vstack([hi, rhi])
+    fast, full = _rows(a0, A, b, lo, hi, True), _rows(a0, A, b, lo, hi, False)
+    assert fast[0].tobytes() == full[0].tobytes() and fast[1].tobytes() == full[1].tobytes()
+    assert np.sum(full[1] == cbf.RELAXED) > 50 and np.sum(full[1] == cbf.PROJECTED) > 50  # both paths were exercised
+
+
+def test_a_condition_another_asks_more_than_everywhere_in_the_box_is_dropped_and_equal_ones_kept():
+    lo, hi = -np.ones(3), np.ones(3)
+    G = np.zeros((8, 3))
+    g = np.zeros(8)
+    G[:4] = [[1, 0, 0], [1, 0, 0], [1, 0, 0], [0.6, 0.8, 0]]
+    g[:4] = [0.5, 0.2, 0.5, 0.2]  # row 1 asks less than row 0 by 0.3 everywhere; rows 0 and 2 are equal
+    # row 3: a - b for rows 0 and 3 is 0.3 + 0.4 x - 0.8 y, which is positive somewhere in the box: kept
+    for k in range(3):
+        G[4 + k] = np.eye(3)[k]
+    kept = cbf._drop_dominated_conditions(G, g, 4, 7, lo, hi, np.zeros(4, np.bool_))
+    assert kept == 3
+    np.testing.assert_array_equal(g[:3], [0.5, 0.5, 0.2])
+    np.testing.assert_array_equal(G[:6], [[1, 0, 0], [1, 0, 0], [0.6, 0.8, 0], *np.eye(3)])
+
+
 def test_a_non_finite_observation_is_refused_not_filtered_away():
     env = gym.make(cc_rl.ENV_ID, scenario="random")
     obs, _ = env.reset(seed=0)
