@@ -78,6 +78,23 @@ def _cell_seed(seed: int, group: str, scenario: str, score: str) -> int:
     return int(np.random.SeedSequence([seed, key]).generate_state(1)[0])
 
 
+def interquartile_mean(scores: np.ndarray) -> float:
+    """rliable's ``aggregate_iqm`` (scipy's ``trim_mean(scores, 0.25, axis=None)``), the same float:
+    the same partition of the raveled scores and the same mean of its middle half, without scipy's
+    array-API wrapper, which cost about 0.4 ms a call, most of the main job's statistics (2,000
+    bootstrap replications per cell and score)."""
+    a = np.ravel(np.asarray(scores))
+    n = a.shape[0]
+    if n == 0:
+        return float("nan")
+    lowercut = int(0.25 * n)
+    uppercut = n - lowercut
+    middle = np.partition(a, (lowercut, uppercut - 1))[lowercut:uppercut]
+    if not np.issubdtype(middle.dtype, np.floating):
+        middle = middle.astype(np.float64)
+    return np.mean(middle)
+
+
 def _ci(point: float, interval: np.ndarray) -> Dict[str, float]:
     return {"value": float(point), "ci_low": float(interval[0]), "ci_high": float(interval[1])}
 
@@ -116,7 +133,7 @@ def _summary(
 ) -> Dict[str, Dict[str, Any]]:
 
     def mean_iqm(x: np.ndarray) -> np.ndarray:
-        return np.array([rm.aggregate_mean(x), rm.aggregate_iqm(x)])
+        return np.array([rm.aggregate_mean(x), interquartile_mean(x)])
 
     groups: Dict[str, List[str]] = {}
     for lab in labels:

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from cc_rl.stats import group_of, rliable_summary, score_matrix
+from cc_rl import stats
+from cc_rl.stats import group_of, interquartile_mean, rliable_summary, score_matrix
 
 
 def _rows(rng, label, p_success, p_collide, n=40):
@@ -49,6 +50,32 @@ def test_mean_iqm_and_probability_of_improvement_equal_their_closed_forms():
             v = agent[score][stat]
             assert v["ci_low"] <= v["value"] <= v["ci_high"]
     assert "probability_of_improvement_over_tuned" not in s["tuned"]["random"]
+
+
+def test_the_interquartile_mean_is_rliables_float_for_float():
+    from rliable import metrics as rm
+
+    rng = np.random.default_rng(7)
+    for shape in [(1, 1), (1, 3), (1, 100), (3, 7), (5, 100), (2, 501)]:
+        for x in (
+            rng.normal(size=shape),
+            rng.integers(0, 2, size=shape).astype(float),  # success: two values, many ties
+            rng.integers(-3, 4, size=shape),  # integers are promoted as scipy promotes them
+            np.round(rng.normal(size=shape), 1).astype(np.float32),
+        ):
+            want = rm.aggregate_iqm(x)
+            assert np.asarray(interquartile_mean(x)).tobytes() == np.asarray(want).tobytes()
+
+
+def test_the_published_intervals_are_those_of_rliables_own_iqm(monkeypatch):
+    rng = np.random.default_rng(2)
+    labels = ["tuned"] + [f"ppo-residual[random,s{k},model]" for k in range(2)]
+    rows = _rows(rng, "tuned", 0.3, 0.6, 30) + sum((_rows(rng, lab, 0.5, 0.3, 30) for lab in labels[1:]), [])
+    fast = rliable_summary(rows, labels, ["random"], reps=200, seed=3)
+    from rliable import metrics as rm
+
+    monkeypatch.setattr(stats, "interquartile_mean", rm.aggregate_iqm)
+    assert rliable_summary(rows, labels, ["random"], reps=200, seed=3) == fast
 
 
 def test_the_poi_bootstrap_gives_an_interval_around_the_estimate():
