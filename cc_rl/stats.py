@@ -78,7 +78,7 @@ def _cell_seed(seed: int, group: str, scenario: str, score: str) -> int:
     return int(np.random.SeedSequence([seed, key]).generate_state(1)[0])
 
 
-def interquartile_mean(scores: np.ndarray) -> float:
+def interquartile_mean(scores: np.ndarray) -> "np.floating[Any]":
     """rliable's ``aggregate_iqm`` (scipy's ``trim_mean(scores, 0.25, axis=None)``), the same float:
     the same partition of the raveled scores and the same mean of its middle half, without scipy's
     array-API wrapper, which cost about 0.4 ms a call, most of the main job's statistics (2,000
@@ -86,7 +86,7 @@ def interquartile_mean(scores: np.ndarray) -> float:
     a = np.ravel(np.asarray(scores))
     n = a.shape[0]
     if n == 0:
-        return float("nan")
+        return np.float64(np.nan)
     lowercut = int(0.25 * n)
     uppercut = n - lowercut
     middle = np.partition(a, (lowercut, uppercut - 1))[lowercut:uppercut]
