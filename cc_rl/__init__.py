@@ -5,6 +5,8 @@ at the first env creation):
 
 * ``cc_rl/TendonArmAvoid-v1`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidEnv`
 * ``cc_rl/TendonArmAvoidResidual-v1`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidResidualEnv`
+* ``cc_rl/TendonArmAvoidGoal-v1``, ``cc_rl/TendonArmAvoidGoalResidual-v1`` -> their goal-conditioned
+  variants for HER, :mod:`cc_rl.envs.goal`
 
 ``gymnasium.make("cc_rl:cc_rl/TendonArmAvoid-v1", scenario="random")`` works from a fresh process.
 The envs truncate themselves at ``task.max_episode_steps`` (configurable), so the registry sets no
@@ -17,7 +19,7 @@ to its own sync/async vectorisation.
 
 from __future__ import annotations
 
-__version__ = "2.2.0"
+__version__ = "2.3.0"
 
 #: The registered ids, defined here once: the direct task and its residual variant.
 ENV_ID = "cc_rl/TendonArmAvoid-v1"
@@ -26,6 +28,13 @@ RESIDUAL_ENV_ID = "cc_rl/TendonArmAvoidResidual-v1"
 ENTRY_POINTS = {
     ENV_ID: "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidEnv",
     RESIDUAL_ENV_ID: "cc_rl.envs.tendon_arm_avoid:TendonArmAvoidResidualEnv",
+}
+#: The goal-conditioned variants for HER (Dict observations; cc_rl/envs/goal.py), without a batched env.
+GOAL_ENV_ID = "cc_rl/TendonArmAvoidGoal-v1"
+GOAL_RESIDUAL_ENV_ID = "cc_rl/TendonArmAvoidGoalResidual-v1"
+GOAL_ENTRY_POINTS = {
+    GOAL_ENV_ID: "cc_rl.envs.goal:TendonArmAvoidGoalEnv",
+    GOAL_RESIDUAL_ENV_ID: "cc_rl.envs.goal:TendonArmAvoidGoalResidualEnv",
 }
 #: Entry points of the batched VectorEnv (cc_rl/envs/vector.py, added separately).
 VECTOR_ENTRY_POINTS = {
@@ -46,6 +55,9 @@ def _register() -> None:
             vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
             max_episode_steps=None,  # the env truncates itself (task.max_episode_steps)
         )
+    for env_id, entry in GOAL_ENTRY_POINTS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry, max_episode_steps=None)
 
 
 _register()
