@@ -57,6 +57,7 @@ import numpy as np
 from numba import njit
 
 from cc_rl import _numba_cache, kinematics
+from cc_rl._nb.alloc import empty, empty_int
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
@@ -497,11 +498,11 @@ def _barrier_rows(body, J, centre, vel, radius, present, tau, margin, body_radiu
     computes it (``tests/test_cbf.py`` holds that formula and asks for equality, bit for bit)."""
     n, M = body.shape[0], body.shape[1]
     K, T = centre.shape[1], tau.shape[0]
-    h_k = np.empty(T)
-    near = np.empty(T, np.int64)
-    rho = np.empty(T)
-    diff = np.empty(3)
-    ahead = np.empty(3)
+    h_k = empty(T)
+    near = empty_int(T)
+    rho = empty(T)
+    diff = empty(3)
+    ahead = empty(3)
     for row in range(n):
         for j in range(K):
             h_min = np.inf
