@@ -12,6 +12,11 @@ own wrapper names:
                                     the same for vector envs (``cost`` of shape ``(num_envs,)``)
 ==================================  ==========================================================
 
+A CleanRL-style safe-RL loop on :func:`make_vec` needs no other Safety-Gymnasium wrapper: the batched
+env autoresets, truncates itself, takes actions in [-1, 1] and scales its observations by fixed
+constants; :class:`SafeNormalizeReward` and :class:`SafeNormalizeCost` are the two normalisers
+(Gymnasium's ``NormalizeReward`` on the 6-tuple's reward or cost).
+
 :func:`make` and :func:`make_vec` build a cc_rl id with the 6-tuple step and, unless told otherwise,
 ``reward_mode="constrained"``: a collision neither ends the episode nor pays a penalty, so the cost
 is the only safety signal (each colliding step costs 1; an episode's cost is its number of colliding
@@ -36,6 +41,8 @@ __all__ = [
     "SafetyGymnasium2Gymnasium",
     "Gymnasium2SafetyGymnasiumVector",
     "SafetyGymnasium2GymnasiumVector",
+    "SafeNormalizeReward",
+    "SafeNormalizeCost",
     "make",
     "make_vec",
 ]
@@ -87,6 +94,62 @@ class SafetyGymnasium2GymnasiumVector(VectorWrapper):
         infos["cost"] = np.asarray(costs, dtype=np.float64)
         infos["_cost"] = np.ones(self.num_envs, dtype=bool)
         return obs, rewards, terminations, truncations, infos
+
+
+class _SafeNormalize(VectorWrapper):
+    """Gymnasium's ``NormalizeReward`` for one signal of the 6-tuple vector step (``_signal`` 1: the
+    reward, 2: the cost): it is divided by the running std of its discounted sum, step for step as
+    Gymnasium computes it (the autoreset step after a done under NEXT_STEP / DISABLED is skipped)."""
+
+    _signal = 1
+
+    def __init__(self, env: VectorEnv, gamma: float = 0.99, epsilon: float = 1e-8) -> None:
+        from gymnasium.vector import AutoresetMode
+        from gymnasium.wrappers.utils import RunningMeanStd
+
+        if not (isinstance(gamma, (int, float)) and 0 <= gamma <= 1):
+            raise ValueError(f"gamma must be in [0, 1], got {gamma!r}")
+        if not (isinstance(epsilon, (int, float)) and epsilon > 0):
+            raise ValueError(f"epsilon must be > 0, got {epsilon!r}")
+        super().__init__(env)
+        self.return_rms = RunningMeanStd(shape=())
+        self.accumulated = np.zeros((self.num_envs,), dtype=np.float32)
+        self.gamma, self.epsilon = gamma, epsilon
+        self.update_running_mean = True
+        self._prev_dones = np.zeros((self.num_envs,), dtype=np.float32)
+        self._same_step = self.env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP) == AutoresetMode.SAME_STEP
+
+    def reset(self, *, seed: Any = None, options: Optional[Dict[str, Any]] = None) -> Tuple[Any, Dict[str, Any]]:
+        self.accumulated[:] = 0
+        self._prev_dones[:] = 0
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, actions: Any) -> Tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:  # type: ignore[override]
+        out = list(self.env.step(actions))  # a 6-tuple env
+        x, terminated, truncated = np.asarray(out[self._signal]), out[3], out[4]
+        active = np.ones((self.num_envs,), dtype=bool) if self._same_step else ~self._prev_dones.astype(bool)
+        self.accumulated[active] = self.accumulated[active] * self.gamma * (1 - terminated[active]) + x[active]
+        if self.update_running_mean and np.any(active):
+            self.return_rms.update(self.accumulated[active])
+        self._prev_dones = np.logical_or(terminated, truncated).astype(np.float32)
+        if self._same_step:
+            self.accumulated[self._prev_dones.astype(bool)] = 0
+        out[self._signal] = x / np.sqrt(self.return_rms.var + self.epsilon)
+        return tuple(out)
+
+
+class SafeNormalizeReward(_SafeNormalize):
+    """6-tuple vector env: rewards normalised as Gymnasium's ``NormalizeReward`` does; costs untouched."""
+
+    _signal = 1
+
+
+class SafeNormalizeCost(_SafeNormalize):
+    """6-tuple vector env: costs normalised as Gymnasium's ``NormalizeReward`` normalises rewards
+    (OmniSafe's ``cost_normalize``); rewards untouched. A Lagrangian's cost limit is in raw cost:
+    compare it with ``infos["cost"]``, which keeps the raw value."""
+
+    _signal = 2
 
 
 def _constrained_by_default(kwargs: Dict[str, Any]) -> Dict[str, Any]:

@@ -368,3 +368,55 @@ def test_load_takes_the_multiplier_from_the_zip_in_either_format(tmp_path):
             z.writestr(n, b)
     with pytest.raises(ValueError, match="holds no Lagrange multiplier"):
         PPOLagrangian.load(tmp_path / "none.zip", device="cpu")
+
+
+class _Replay(gym.vector.VectorEnv):
+    """A vector env that replays a recorded (signal, terminated, truncated) stream as its reward."""
+
+    def __init__(self, like, signal, terminated, truncated):
+        self.num_envs, self.metadata = like.num_envs, dict(like.metadata)
+        self.single_observation_space, self.single_action_space = like.single_observation_space, like.single_action_space
+        self.observation_space, self.action_space = like.observation_space, like.action_space
+        self._stream, self._t = list(zip(signal, terminated, truncated)), 0
+
+    def reset(self, *, seed=None, options=None):
+        self._t = 0
+        return np.zeros(self.observation_space.shape, np.float32), {}
+
+    def step(self, actions):
+        x, term, trunc = self._stream[self._t]
+        self._t += 1
+        return np.zeros(self.observation_space.shape, np.float32), x, term, trunc, {}
+
+
+def test_the_safe_normalisers_are_gymnasiums_normalize_reward_on_the_reward_or_the_cost():
+    from gymnasium.wrappers.vector import NormalizeReward
+
+    from cc_rl.policies import make_policy
+
+    def make():  # short episodes: several autoresets inside the stream
+        return safety.make_vec(cc_rl.ENV_ID, num_envs=4, scenario="paper-tip", config={"task": {"max_episode_steps": 150}})
+
+    raw, by_reward, by_cost = make(), safety.SafeNormalizeReward(make(), gamma=0.9), safety.SafeNormalizeCost(make(), gamma=0.9)
+    field = make_policy("paper", gym.make(cc_rl.ENV_ID, scenario="paper-tip"))  # it collides on paper-tip: costs
+    obs = [env.reset(seed=3)[0] for env in (raw, by_reward, by_cost)][0]
+    actions, streams = [], [[], [], []]
+    for _ in range(400):
+        actions.append(field.predict(obs)[0])
+        for stream, env in zip(streams, (raw, by_reward, by_cost)):
+            stream.append(env.step(actions[-1]))
+        obs = streams[0][-1][0]
+    rewards, costs = np.array([s[1] for s in streams[0]]), np.array([s[2] for s in streams[0]])
+    terms, truncs = np.array([s[3] for s in streams[0]]), np.array([s[4] for s in streams[0]])
+    assert costs.sum() > 0 and truncs.any() and terms.sum() == 0  # constrained: collisions cost and do not end episodes
+    for k, wrapped, other in ((1, streams[1], 2), (2, streams[2], 1)):
+        signal = rewards if k == 1 else costs
+        ref = NormalizeReward(_Replay(raw, signal, terms, truncs), gamma=0.9)
+        ref.reset()
+        want = np.array([ref.step(a)[1] for a in actions])
+        got = np.array([s[k] for s in wrapped])
+        assert got.tobytes() == want.tobytes() and not np.array_equal(got, signal)
+        assert np.array_equal(np.array([s[other] for s in wrapped]), rewards if other == 1 else costs)  # the other is untouched
+    assert np.array_equal(np.array([s[5]["cost"] for s in streams[2]]), costs)  # infos keep the raw cost
+    with pytest.raises(ValueError, match="gamma must be in"):
+        safety.SafeNormalizeCost(make(), gamma=1.5)
