@@ -5,7 +5,8 @@ numba keeps a cached kernel while ITS OWN file is unchanged, but cc_rl's kernels
 changes only a callee's file, the caller's cache would still hold the old callee, and run it without
 a word. :class:`PackageStampLocator` keeps numba's choice of cache directory but stamps every cc_rl
 function with the hash of all of the package's ``.py`` files, so any change recompiles them all
-(~4 s once). Every module with ``@njit(cache=True)`` calls :func:`install` before its first kernel.
+(~4 s once). :mod:`cc_rl._nb.jit`, whose decorators every compiled function of cc_rl uses, calls
+:func:`install` when it is imported, before any kernel is compiled.
 """
 
 from __future__ import annotations

@@ -21,21 +21,17 @@ from __future__ import annotations
 import ctypes
 import functools
 import warnings
-from typing import Any
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.random._constants import fi_double, ki_double, wi_double, ziggurat_nor_inv_r, ziggurat_nor_r
 
-from cc_rl import _numba_cache
 from cc_rl._nb.alloc import empty
+from cc_rl._nb.jit import jit, jit_kernel_py
 
-_numba_cache.install()  # caches stamped with the whole package (see there)
-
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)
 _MULT_HI, _MULT_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF645)  # a = PCG_DEFAULT_MULTIPLIER_128
 _MULT2_HI, _MULT2_LO = np.uint64(0x17BCE35BDF69743C), np.uint64(0x529ED9EB20E0AE99)  # a^2 mod 2^128
 _MULT_P1_HI, _MULT_P1_LO = np.uint64(0x2360ED051FC65DA4), np.uint64(0x4385DF649FCCF646)  # a + 1
@@ -94,7 +90,7 @@ def bitgen_pointers(typingctx, bitgen):
     return sig, codegen
 
 
-@njit(inline="always", **_JIT)
+@jit(python_errors=True, inline="always")
 def _lcg(s_hi, s_lo, m_hi, m_lo, c_hi, c_lo):
     """``m s + c`` mod 2^128."""
     h, lo = _mul128_lo_hi(s_hi, s_lo, m_hi, m_lo)  # type: ignore[call-arg, var-annotated]  # numba intrinsic: called in jit code without its typing context
@@ -102,7 +98,7 @@ def _lcg(s_hi, s_lo, m_hi, m_lo, c_hi, c_lo):
     return h + c_hi + (_U1 if lo2 < lo else np.uint64(0)), lo2
 
 
-@njit(inline="always", **_JIT)
+@jit(python_errors=True, inline="always")
 def _output(s_hi, s_lo):
     """PCG64's XSL-RR output of a state."""
     x = s_hi ^ s_lo
@@ -115,7 +111,7 @@ def _output(s_hi, s_lo):
 # (a + 1) c), so the two 128-bit multiplications of a pair run side by side instead of one after the
 # other. ``g = (A hi, A lo, B hi, B lo, phase)``: phase 0 = A's output is next, 1 = B's, 2 = both
 # lanes must advance, then A's.
-@njit(inline="always", **_JIT)
+@jit(python_errors=True, inline="always")
 def _next(g, c2_hi, c2_lo):
     a_hi, a_lo, b_hi, b_lo, phase = g
     if phase == 1:
@@ -126,7 +122,7 @@ def _next(g, c2_hi, c2_lo):
     return (a_hi, a_lo, b_hi, b_lo, 1), _output(a_hi, a_lo)
 
 
-@njit(**_JIT)
+@jit_kernel_py
 def _normal_slow(g, c2_hi, c2_lo, idx, rabs, x):
     """The ziggurat's rare cases (~1 % of draws) after the first 64 bits ``(idx, rabs, x)`` missed the
     fast test; returns ``(done, x, g)``: not done = numpy draws a fresh 64 bits and starts over."""
@@ -143,7 +139,7 @@ def _normal_slow(g, c2_hi, c2_lo, idx, rabs, x):
     return ok, x, g
 
 
-@njit(inline="always", **_JIT)
+@jit(python_errors=True, inline="always")
 def _normal(g, c2_hi, c2_lo):
     """numpy's ziggurat: ``(g, x)``."""
     while True:
@@ -161,7 +157,7 @@ def _normal(g, c2_hi, c2_lo):
             return g, x
 
 
-@njit(**_JIT)
+@jit_kernel_py
 def fill(state_addr, out, n_normal, n_uniform, count_only):
     """Draw ``n_normal`` standard normals then ``n_uniform`` uniforms in [0, 1) from the PCG64 whose
     ``pcg64_state`` is at ``state_addr``, as ``rng.standard_normal(n_normal)`` then
@@ -195,13 +191,13 @@ def fill(state_addr, out, n_normal, n_uniform, count_only):
         _store_u64(p + 8, g[2])
 
 
-@njit(**_JIT)
+@jit_kernel_py
 def _fill_rng(rng, out, n_normal, n_uniform, count_only):
     """:func:`fill` on a numba Generator (its state pointer)."""
     fill(bitgen_pointers(rng.bit_generator)[0], out, n_normal, n_uniform, count_only)  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
 
 
-@njit(**_JIT)
+@jit_kernel_py
 def _next64_of(rng):
     return bitgen_pointers(rng.bit_generator)[1]  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
 

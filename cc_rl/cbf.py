@@ -54,16 +54,13 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache, kinematics
+from cc_rl import kinematics
 from cc_rl._nb.alloc import empty, empty_int
+from cc_rl._nb.jit import jit_kernel
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
-
-_numba_cache.install()
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 #: Planners the filter can sit on (``<planner>+cbf``).
 FIELD_PLANNERS: Tuple[str, ...] = ("paper", "tip-only", "tuned")
@@ -145,7 +142,7 @@ def config_from_name(name: str) -> Tuple[str, CBFConfig]:
 # The projection: min |a - a0|^2 s.t. G a >= g (m rows of unit norm), exact for 3 unknowns
 
 
-@njit(**_JIT)
+@jit_kernel
 def _solve_small(M, r, s, x):
     """Solve the ``s`` x ``s`` system ``M[:s, :s] x = r[:s]`` (s <= 4) by Gaussian elimination with
     partial pivoting, in place of M and r; False when it is singular (a pivot below 1e-12)."""
@@ -177,7 +174,7 @@ def _solve_small(M, r, s, x):
     return True
 
 
-@njit(**_JIT)
+@jit_kernel
 def _try_active_set(a0, G, g, m, idx, s, M, r, lam, out):
     """The projection of ``a0`` onto ``{G[idx] a = g[idx]}``; True (``out`` set) when it is the KKT
     point of the whole programme: multipliers >= 0 and every row of ``G a >= g`` met."""
@@ -210,7 +207,7 @@ def _try_active_set(a0, G, g, m, idx, s, M, r, lam, out):
     return True
 
 
-@njit(**_JIT)
+@jit_kernel
 def _project(a0, G, g, m, out):
     """``argmin |a - a0|^2`` over ``G[:m] a >= g[:m]`` into ``out``; False when the set is empty."""
     idx = np.zeros(3, np.int64)
@@ -237,7 +234,7 @@ def _project(a0, G, g, m, out):
     return False
 
 
-@njit(**_JIT)
+@jit_kernel
 def _worst_shortfall(G, g, n, x):
     """``max(0, max_i g[i] - G[i] x)`` over the first ``n`` rows: how far ``x`` is from meeting them all."""
     worst = 0.0
@@ -277,7 +274,7 @@ def project_action(a0: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray,
     return out, status
 
 
-@njit(**_JIT)
+@jit_kernel
 def _min_common_relaxation(G, g, n_cbf, m, start):
     """The smallest ``t >= 0`` for which some ``a`` meets ``G[i] a >= g[i] - t`` for the first ``n_cbf``
     rows and ``G[i] a >= g[i]`` for the rest (the box, rows ``n_cbf..m-1``): an LP in ``(a, t)``, solved
@@ -323,7 +320,7 @@ def _min_common_relaxation(G, g, n_cbf, m, start):
     return max(best, 0.0)
 
 
-@njit(**_JIT)
+@jit_kernel
 def _drop_dominated_conditions(G, g, n_cbf, m, lo, hi, dominated):
     """Remove from ``G a >= g`` (rows ``0..n_cbf-1`` conditions, ``n_cbf..m-1`` the box) every condition
     another condition dominates on the box by more than :data:`DOMINANCE_MARGIN`, keeping the order of
@@ -359,7 +356,7 @@ def _drop_dominated_conditions(G, g, n_cbf, m, lo, hi, dominated):
     return n_cbf - (m - w)
 
 
-@njit(**_JIT)
+@jit_kernel
 def _project_rows(a0, A, b, lo, hi, out, status, drop_dominated=True):
     """:func:`project_action` on checked arrays: writes every entry of ``out`` and ``status``.
     ``drop_dominated=False`` enumerates every condition (the reference the tests compare with)."""
@@ -490,7 +487,7 @@ def barrier_constraints(dec: Dict[str, np.ndarray], arm: ArmConfig, config: CBFC
     return h, A, b
 
 
-@njit(**_JIT)
+@jit_kernel
 def _barrier_rows(body, J, centre, vel, radius, present, tau, margin, body_radius, v_dt, dt, gamma, h, A, b):
     """The loops of :func:`barrier_constraints` on its backbone points ``body`` (n, M, 3) and their
     Jacobians ``J`` (n, M, 3, 3), per row the margin ``margin`` (n,); writes every entry of ``h`` (n, K),

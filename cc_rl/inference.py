@@ -22,12 +22,9 @@ import math
 from typing import Any, List, Optional, Tuple
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache
 from cc_rl._nb.alloc import empty
-
-_numba_cache.install()  # caches stamped with the whole package (see there)
+from cc_rl._nb.jit import jit_kernel_py
 
 #: Activation codes of the layer table.
 IDENTITY, TANH, RELU = 0, 1, 2
@@ -35,7 +32,7 @@ IDENTITY, TANH, RELU = 0, 1, 2
 HEAD_CLIP, HEAD_UNSCALE = 0, 1
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def mlp_forward(x, weights, table, width, out):
     """Rows ``x`` (n, d_in) float64 through the layers of ``table`` (L, 5): ``(d_in, d_out, activation,
     weight offset, bias offset)`` into ``weights`` (column-major blocks: the weight of input ``k`` to

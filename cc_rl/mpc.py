@@ -49,17 +49,15 @@ import zlib
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-from numba import njit
 
-from cc_rl import ENV_ID, _numba_cache
+from cc_rl import ENV_ID
 from cc_rl._nb.alloc import empty
+from cc_rl._nb.jit import jit_kernel
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.envs.core import body_clearance, decode_observation, jacobian_tuple
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
 
-_numba_cache.install()
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _SQRT3 = math.sqrt(3.0)
 
 
@@ -156,7 +154,7 @@ def body_step_bound(arm: ArmConfig, tendon_distance_m: Optional[float] = None, l
     return safety * worst * math.sqrt(3.0) * arm.max_tendon_speed_m_s * arm.dt_s
 
 
-@njit(**_JIT)
+@jit_kernel
 def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
     """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, 3) from ``q0`` (3,), each
     block held for H / B steps; ``opath`` (H, K, 3) the predicted obstacle centres after each step,
@@ -256,7 +254,7 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
                 bound = kept[keep - 1]
 
 
-@njit(**_JIT)
+@jit_kernel
 def cem_search(q, goal, opath, radius, present, rows_rp, field, warm, has_warm, normals, directions, elites, init_std, min_std, best):
     """The cross-entropy search (module docstring) of R arms in one call: writes the best block
     sequence of arm ``r`` into ``best[r]`` (B, 3).

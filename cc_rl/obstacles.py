@@ -23,11 +23,8 @@ import dataclasses
 from typing import Any, Mapping, Tuple, Union
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache
-
-_numba_cache.install()  # caches stamped with the whole package (see there)
+from cc_rl._nb.jit import jit_kernel_py
 
 PATH_TYPES: Tuple[str, ...] = ("linear", "bounce", "waypoints")
 
@@ -191,7 +188,7 @@ def polyline_distance(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     return np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=1))
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def polyline_dist2_point(points: np.ndarray, c: int, px: float, py: float, pz: float) -> float:
     """Squared distance (m^2) from point p to polyline ``points[c]`` (compiled; the operations of
     :func:`polyline_distance`)."""
@@ -209,7 +206,7 @@ def polyline_dist2_point(points: np.ndarray, c: int, px: float, py: float, pz: f
     return best
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _first_clear_polyline(points: np.ndarray, centres: np.ndarray, thresholds: np.ndarray) -> int:
     for c in range(points.shape[0]):
         clear = True

@@ -34,23 +34,21 @@ from typing import Any, Dict, List, Optional, Sequence, Union
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvObs, VecEnvStepReturn, VecEnvWrapper
 
-from cc_rl import ENV_ID, RESIDUAL_ENV_ID, _numba_cache
+from cc_rl import ENV_ID, RESIDUAL_ENV_ID
+from cc_rl._nb.jit import jit_kernel_py
 from cc_rl._nb.layouts import I_COST, I_SUCC
 from cc_rl.envs import core
 from cc_rl.envs.layout import as_real_array, info_columns
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
-
-_numba_cache.install()  # caches stamped with the whole package (see there)
 
 __all__ = ["CCRLVecEnv", "PolicyBaseVecEnv", "make_sb3_vec_env"]
 
 _ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
 
 
-@njit(cache=True, nogil=True)
+@jit_kernel_py
 def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
     """rews = float32(reward), dones = terminated | truncated, the episode return/length sums, and the
     default info values (cost, is_success) in contiguous buffers; returns the number of envs done."""
@@ -67,7 +65,7 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
     return n_done
 
 
-@njit(cache=True, nogil=True)
+@jit_kernel_py
 def _step_collect(
     actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work, ep_ret, ep_len, rews, dones, cost, success
 ):  # pragma: no cover - compiled

@@ -7,7 +7,7 @@ and the compiled episode sampler (:mod:`cc_rl.scenarios.compiled`):
 * :mod:`~cc_rl._nb.ekf` -- one EKF step; :mod:`~cc_rl._nb.planner` -- the potential-field command;
 * :mod:`~cc_rl._nb.geometry` -- point-to-segment distances and the body clearance.
 
-Kernels are ``@njit(cache=True)`` with fastmath OFF; nothing is compiled at import. Each mirrors a
+Kernels are ``@jit_kernel`` (:mod:`cc_rl._nb.jit`: cached, fastmath OFF); nothing is compiled at import. Each mirrors a
 readable numpy reference (:mod:`cc_rl.kinematics`, :mod:`cc_rl.estimation`, :mod:`cc_rl.planner`),
 held equal to it by ``tests/test_core.py``.
 """

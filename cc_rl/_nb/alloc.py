@@ -1,7 +1,7 @@
 """Uninitialised buffers for compiled code, with a debug mode that poisons them.
 
 Compiled kernels allocate scratch with :func:`empty` (float64), :func:`empty_int` (int64) and
-:func:`empty_bool` instead of ``np.empty``; ``tests/test_architecture.py`` holds every ``@njit`` module
+:func:`empty_bool` instead of ``np.empty``; ``tests/test_architecture.py`` holds every compiled module
 to that. Normally they are ``np.empty``. With the environment variable ``CC_RL_POISON_EMPTY`` set to
 ``nan``, ``inf`` or ``-inf`` when cc_rl is imported, every such buffer starts filled with that value
 (int64 buffers with ``POISON_INT``, bool buffers with True), so a kernel that reads an entry before
@@ -15,14 +15,10 @@ names, so a poisoned build never reuses normal kernels from the cache or leaves 
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from numba import njit
 
 from cc_rl import _numba_cache
-
-_numba_cache.install()  # caches stamped with the whole package (see there)
+from cc_rl._nb.jit import jit
 
 #: '' (the normal build) or the poison's name, from the environment variable ``POISON_ENV``.
 MODE: str = _numba_cache.POISON_MODE
@@ -30,21 +26,20 @@ POISON_ENV = _numba_cache.POISON_ENV
 #: What poisoned int64 buffers hold: far outside any index or count, so a read shows.
 POISON_INT = -(2**62)
 
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True, inline="always")
 
 if MODE == "":
 
-    @njit(**_JIT)
+    @jit(python_errors=True, inline="always")
     def empty(shape):
         """``np.empty(shape)`` (float64)."""
         return np.empty(shape)
 
-    @njit(**_JIT)
+    @jit(python_errors=True, inline="always")
     def empty_int(shape):
         """``np.empty(shape, np.int64)``."""
         return np.empty(shape, dtype=np.int64)
 
-    @njit(**_JIT)
+    @jit(python_errors=True, inline="always")
     def empty_bool(shape):
         """``np.empty(shape, np.bool_)``."""
         return np.empty(shape, dtype=np.bool_)
@@ -52,17 +47,17 @@ if MODE == "":
 else:
     _FILL = float(MODE)  # 'nan', 'inf' and '-inf' are float literals
 
-    @njit(**_JIT)
+    @jit(python_errors=True, inline="always")
     def empty(shape):
         """A float64 buffer filled with the poison."""
         return np.full(shape, _FILL)
 
-    @njit(**_JIT)
+    @jit(python_errors=True, inline="always")
     def empty_int(shape):
         """An int64 buffer filled with :data:`POISON_INT`."""
         return np.full(shape, POISON_INT, dtype=np.int64)
 
-    @njit(**_JIT)
+    @jit(python_errors=True, inline="always")
     def empty_bool(shape):
         """A bool buffer filled with True."""
         return np.full(shape, True, dtype=np.bool_)

@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-from numba import njit
-
-from cc_rl import _numba_cache
+from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import jacobian_tuple, position_point
 from cc_rl._nb.linalg import inv3_tuple, mm, mm_t
 
-_numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-
-
-@njit(**_JIT)
+@jit_kernel
 def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d):
     """One EKF step (eq. 13) in place on ``x`` (3,) and ``P`` (3, 3); predict only if not ``has_y``.
 

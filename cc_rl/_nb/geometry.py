@@ -3,23 +3,17 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache
+from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import SQRT3
-
-_numba_cache.install()  # caches stamped with the whole package (see there)
-
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
 CLEARANCE_NO_OBSTACLE = 1.0
 
 
-@njit(**_JIT)
+@jit_kernel
 def segment_distance2(ax, ay, az, bx, by, bz, px, py, pz):
     """Squared distance (m^2) from point p to the segment [a, b]."""
     ex, ey, ez = bx - ax, by - ay, bz - az
@@ -36,7 +30,7 @@ def segment_distance2(ax, ay, az, bx, by, bz, px, py, pz):
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(**_JIT)
+@jit_kernel
 def segment_closest(ax, ay, az, bx, by, bz, px, py, pz):
     """Squared distance (m^2) from point p to the segment [a, b] and the closest point of the segment."""
     ex, ey, ez = bx - ax, by - ay, bz - az
@@ -53,7 +47,7 @@ def segment_closest(ax, ay, az, bx, by, bz, px, py, pz):
     return dx * dx + dy * dy + dz * dz, cx, cy, cz
 
 
-@njit(**_JIT)
+@jit_kernel
 def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
 

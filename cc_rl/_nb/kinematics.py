@@ -15,23 +15,17 @@ polyline; see there.)
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache
+from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl.kinematics import SERIES_W  # below this w = theta^2 the series of g1, g2 (the numpy reference's value)
 
-_numba_cache.install()  # caches stamped with the whole package (see there)
-
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-_JIT_SAMPLER: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)  # the compiled sampler's options (python error model)
 SQRT3 = math.sqrt(3.0)
 _TWO_PI = 2.0 * np.pi
 
 
-@njit(**_JIT)
+@jit_kernel
 def _g(w):
     """g1 = (1 - cos th)/th^2, g2 = sin th/th and their w-derivatives, w = th^2 (as kinematics._g)."""
     if w < SERIES_W:
@@ -51,7 +45,7 @@ def _g(w):
     return g1, g2, dg1, dg2
 
 
-@njit(**_JIT)
+@jit_kernel
 def position_point(l1, l2, l3, xi, d, scale):
     """Backbone point ``p(q, xi)`` (m) of an arm with tendon distance ``d`` and arc length
     ``scale * mean(q)``; equals ``kinematics.position(scale * q, xi, d)``."""
@@ -64,7 +58,7 @@ def position_point(l1, l2, l3, xi, d, scale):
     return u * lat, v * lat, L * g2
 
 
-@njit(**_JIT)
+@jit_kernel
 def jacobian_tuple(l1, l2, l3, xi, d):
     """``J(q, xi) = dp/dq`` as a row-major 9-tuple (kept in registers by callers); mirrors
     ``kinematics.jacobian``."""
@@ -106,7 +100,7 @@ def jacobian_tuple(l1, l2, l3, xi, d):
     )
 
 
-@njit(**_JIT_SAMPLER)
+@jit_kernel_py
 def true_points(q, xi, d, scale, out):
     """``out[c, m] = kinematics.position(scale * q[c], xi[m], d)`` (m) for configurations ``q`` (C, 3)
     and backbone coordinates ``xi`` (M,), by :func:`position_point` (to ~1e-16 m; the sampler takes
@@ -117,7 +111,7 @@ def true_points(q, xi, d, scale, out):
             out[c, m, 0], out[c, m, 1], out[c, m, 2] = position_point(l1, l2, l3, xi[m], d, 1.0)
 
 
-@njit(**_JIT_SAMPLER)
+@jit_kernel_py
 def position_exact(l1, l2, l3, xi, d, two, three, out):
     """``kinematics.position((l1, l2, l3), xi, d)`` for one configuration and a scalar xi, with the same
     float operations as its numpy scalar path, so bit for bit; ``two, three`` = 2.0, 3.0 passed at run

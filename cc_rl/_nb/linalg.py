@@ -6,18 +6,10 @@ scalars stay in registers (array scratch made every store a possible alias).
 
 from __future__ import annotations
 
-from typing import Any
-
-from numba import njit
-
-from cc_rl import _numba_cache
-
-_numba_cache.install()  # caches stamped with the whole package (see there)
-
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+from cc_rl._nb.jit import jit_kernel
 
 
-@njit(**_JIT)
+@jit_kernel
 def mm(A, B):
     """A @ B."""
     return (
@@ -33,19 +25,19 @@ def mm(A, B):
     )
 
 
-@njit(**_JIT)
+@jit_kernel
 def transpose(A):
     """A^T."""
     return A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8]
 
 
-@njit(**_JIT)
+@jit_kernel
 def mm_t(A, B):
     """A @ B^T (the same sums as mm: entry (r, c) = (A[r,0] B[c,0] + A[r,1] B[c,1]) + A[r,2] B[c,2])."""
     return mm(A, transpose(B))
 
 
-@njit(**_JIT)
+@jit_kernel
 def inv3_tuple(A):
     """``A^-1`` of a row-major 9-tuple by the adjugate (closed form; used for the EKF's innovation
     covariance ``S = C P C^T + r I``, symmetric positive definite with eigenvalues >= r > 0)."""
@@ -67,7 +59,7 @@ def inv3_tuple(A):
     )
 
 
-@njit(**_JIT)
+@jit_kernel
 def solve3(M, b0, b1, b2):
     """Solve ``M x = b`` for a 3x3 ``M`` (row-major 9-tuple) by LU with partial pivoting (as LAPACK
     gesv: the largest pivot, the first one on ties); returns ``x`` as 3 floats."""
@@ -95,7 +87,7 @@ def solve3(M, b0, b1, b2):
     return x0, x1, x2
 
 
-@njit(**_JIT)
+@jit_kernel
 def dls_apply(J, lam2, vx, vy, vz):
     """Damped least squares ``J^T (J J^T + lam2 I)^-1 v`` for ``J`` a row-major 9-tuple; 3 floats."""
     M = mm_t(J, J)

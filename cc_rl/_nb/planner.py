@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache
+from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import jacobian_tuple, position_point
 from cc_rl._nb.layouts import P_C, P_D, P_DAMP, P_ETA, P_RHO0, P_VMAX, P_WHOLE
 from cc_rl._nb.linalg import dls_apply
 
-_numba_cache.install()  # caches stamped with the whole package (see there)
 
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-
-
-@njit(**_JIT)
+@jit_kernel
 def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
     """The potential-field command ``u`` (m/s), written into ``out`` (3,); mirrors planner.planner_action.
 

@@ -14,7 +14,7 @@ every kernel equal to them:
 The observation and info tables are :mod:`cc_rl.envs.layout`; the threads :mod:`cc_rl.envs.threads`.
 This module re-exports the names callers imported from it before they got their own homes.
 
-Kernels are ``@njit(cache=True)`` with fastmath OFF (results match numpy to ~1e-12) and
+Kernels are ``@jit_kernel`` (:mod:`cc_rl._nb.jit`: fastmath OFF, results match numpy to ~1e-12) and
 ``error_model="numpy"`` (a division by zero gives inf/nan like numpy instead of raising). Nothing is
 compiled at import: numba compiles (or loads its on-disk cache) at the first call, i.e. when the
 first :class:`BatchSim` is built.
@@ -54,14 +54,12 @@ last obstacle/noise row (no out-of-bounds read); auto-reset is the caller's job 
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache
 from cc_rl._nb.ekf import ekf_point
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance, segment_closest, segment_distance2  # noqa: F401
+from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import jacobian_tuple, position_point  # noqa: F401
 from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     E_GOAL,
@@ -160,17 +158,14 @@ from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exporte
 from cc_rl.envs.threads import AUTO_PARALLEL_MIN_ENVS, available_cores, prefetch, run_tasks, zeros_huge_pages  # noqa: F401 (re-exported)
 from cc_rl.scenarios.compiled import sample_nb
 
-_numba_cache.install()  # caches stamped with the whole package (see there)
-
 __all__ = ["obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
 
-_JIT: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 # Names kept for callers of their old home (tests use the underscore ones).
 _mm, _mm_t, _t, _zeros_huge_pages = mm, mm_t, transpose, zeros_huge_pages
 
 
-@njit(**_JIT)
+@jit_kernel
 def _clip(v, lo, hi):
     if v != v:  # NaN -> 0 (then clipped); never reached in a healthy run
         v = 0.0
@@ -184,7 +179,7 @@ def _clip(v, lo, hi):
 # ==================================================================================================
 # Per-arm step and batch loop
 # ==================================================================================================
-@njit(**_JIT)
+@jit_kernel
 def _measure(i, row, prm, ep, es, st, info, with_est=True):
     """Clearance, collision flags and error metrics of arm ``i`` at episode row ``row`` (the estimate
     errors only ``with_est``: the step computes them after its EKF update). Returns ``(collided,
@@ -211,12 +206,12 @@ def _measure(i, row, prm, ep, es, st, info, with_est=True):
     return coll, tx, ty, tz
 
 
-@njit(**_JIT)
+@jit_kernel
 def _obs_put(obs, i, o, v, lo, hi):
     obs[i, o] = _clip(v, lo[o], hi[o])
 
 
-@njit(**_JIT)
+@jit_kernel
 def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
     """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only.
 
@@ -321,7 +316,7 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
             _obs_put(obs, i, o + k, b, lo, hi)
 
 
-@njit(**_JIT)
+@jit_kernel
 def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
     ubuf = np.zeros(9 + 4 * int(prm[P_K]) + 3 * N_EST_BODY_POINTS)
@@ -338,7 +333,7 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
             info[i, I_BASE + k] = st[i, S_BASE + k]
 
 
-@njit(**_JIT)
+@jit_kernel
 def load_arrays(
     i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info
 ):
@@ -381,7 +376,7 @@ def load_arrays(
     _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info)
 
 
-@njit(**_JIT)
+@jit_kernel
 def sample_and_load(
     rng,
     i,
@@ -447,7 +442,7 @@ def sample_and_load(
     return 0
 
 
-@njit(**_JIT)
+@jit_kernel
 def sample_and_load_listed(
     rngs,
     i,
@@ -502,7 +497,7 @@ def sample_and_load_listed(
     )
 
 
-@njit(**_JIT)
+@jit_kernel
 def first_bad(actions):
     """Index of the first arm whose action is not finite, or -1."""
     for i in range(actions.shape[0]):
@@ -517,7 +512,7 @@ def new_scratch(K: int) -> np.ndarray:
     return np.zeros(9 + 4 * K + 3 * N_EST_BODY_POINTS)  # _observe's ubuf
 
 
-@njit(**_JIT)
+@jit_kernel
 def step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
     """Advance all N arms one step (serial; ``work`` = :func:`new_scratch`, reused: no allocation).
     Returns -1, or the index of the first arm whose action is not finite (then nothing at all was
@@ -529,7 +524,7 @@ def step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info,
     return -1
 
 
-@njit(**_JIT)
+@jit_kernel
 def step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
     """Advance arms ``a0 .. a1-1`` one step (actions already checked finite), except those with
     ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""

@@ -7,10 +7,10 @@ import math
 from typing import Any, Dict, Tuple
 
 import numpy as np
-from numba import njit
 
-from cc_rl import _numba_cache, _pcg64
+from cc_rl import _pcg64
 from cc_rl._nb.alloc import empty, empty_bool, empty_int
+from cc_rl._nb.jit import jit_kernel_py
 from cc_rl._nb.kinematics import position_exact, true_points
 from cc_rl._nb.layouts import (
     F_D,
@@ -79,8 +79,6 @@ from cc_rl.obstacles import polyline_dist2_point
 from cc_rl.scenarios.reference import candidate_grid
 from cc_rl.scenarios.schema import N_AVOID_POINTS, PARKED_POSITION_M, EpisodeSpec
 
-_numba_cache.install()  # caches stamped with the whole package (see there)
-
 # How :func:`sample_episode` is fast (it returns exactly what the plain reference code
 # :func:`sample_once` + :func:`reject_reason` returns -- same specs bit for bit, same rng use):
 # * one compiled kernel, :func:`sample_nb`, draws and judges every attempt; numba's Generator methods
@@ -105,7 +103,7 @@ GUARD_M = 1e-10
 _TWO_PI = 2.0 * np.pi
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _clearance_check_nb(points, centres, offsets, lo, hi, guard):
     """Decision ``any(dist(points[0], centres[n]) - offsets[n] < lo or > hi)`` for one polyline:
     1 = surely yes, -1 = surely no, 0 = undecided (no sure 'yes' and some value within ``guard`` of
@@ -120,7 +118,7 @@ def _clearance_check_nb(points, centres, offsets, lo, hi, guard):
     return 0 if undecided else -1
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _spheres_nb(points):
     """Bounding spheres (C, 4) = (centre xyz, radius) of the polylines ``points`` (C, M, 3)."""
     C, M = points.shape[0], points.shape[1]
@@ -140,7 +138,7 @@ def _spheres_nb(points):
     return out
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _body_of_nb(q0, d, scale, xi):
     """The true body (1, len(xi), 3) of the one configuration q0 (:func:`true_points`)."""
     body = empty((1, xi.shape[0], 3))
@@ -148,13 +146,13 @@ def _body_of_nb(q0, d, scale, xi):
     return body
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _initial_check_nb(q0, d, scale, xi, centres, offsets, lo, hi, guard):
     """_clearance_check_nb on the true body of q0 at backbone points xi."""
     return _clearance_check_nb(_body_of_nb(q0, d, scale, xi), centres, offsets, lo, hi, guard)
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
     """Does some present obstacle, at some step, have clearance (centre distance to the segment
     (0,0,0)-(0,0,top), minus radius, minus body_radius) < margin? 1 / -1 / 0 as _clearance_check_nb."""
@@ -174,7 +172,7 @@ def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
     return 0 if undecided else -1
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _polyline_check_nb(points, c, sphere, px, py, pz, t, guard):
     """Is centre p at least ``t`` from polyline ``points[c]`` (bounding sphere ``sphere`` = centre xyz,
     radius)? 1 = surely, -1 = surely not, 0 = within ``guard`` of ``t``. A centre at least
@@ -191,7 +189,7 @@ def _polyline_check_nb(points, c, sphere, px, py, pz, t, guard):
     return 1
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _certify_nb(
     obs_pos,
     present,
@@ -301,7 +299,7 @@ def _certify_nb(
     return -1, -1
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _goal_ok_nb(q0, qgs, d, scale, min_dist, guard):
     """Index of the first goal configuration whose true tip is >= min_dist from q0's true tip (0 if
     none, as argmax of an all-False mask), or -1 if undecided within ``guard``."""
@@ -407,7 +405,7 @@ OK, UNDECIDED, EXHAUSTED, BOX_TOO_SMALL = 0, 1, 2, 3
 #: The kernel's float output is laid out as :data:`cc_rl._nb.layouts.SAMPLED` (F_* indices).
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _stride_margin_nb(pos, present, spacing, margin):
     """Stride and raised margin of :func:`certificate_reference` (the same float operations: the
     norm as numpy's ``(x0^2 + x1^2) + x2^2``, ``//`` as numpy's floor_divide)."""
@@ -422,19 +420,19 @@ def _stride_margin_nb(pos, present, spacing, margin):
     return stride, (margin + 0.5 * step * stride if stride > 1 else margin)
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _clip3(a, lo, hi, out):
     for j in range(3):
         out[j] = min(max(a[j], lo), hi)
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _sign_of(i):
     """``rng.choice([-1.0, 1.0])`` given its draw ``i = rng.integers(0, 2)``."""
     return 1.0 if i == 1 else -1.0
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _noise_fill(state_addr, buf, T, K, count_only):
     """:func:`cc_rl._pcg64.fill` in the reference's order of one candidate's noise: tip (T, 3)
     normals, T uniforms (missing readings), obstacle position then velocity (T+1, K, 3) normals, into
@@ -444,7 +442,7 @@ def _noise_fill(state_addr, buf, T, K, count_only):
     _pcg64.fill(state_addr, buf if count_only else buf[n_tip + T :], 2 * n_obs, 0, count_only)
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _draw_noise(rng, native, state_addr, T, K):
     """One candidate's noise as the reference draws it (see :func:`_noise_fill`); ``native``: by
     :mod:`cc_rl._pcg64` from the PCG64 state at ``state_addr`` (the same numbers)."""
@@ -457,7 +455,7 @@ def _draw_noise(rng, native, state_addr, T, K):
     return (buf[:n_tip].reshape((T, 3)), buf[n_tip:o], buf[o : o + n_obs].reshape((T + 1, K, 3)), buf[o + n_obs :].reshape((T + 1, K, 3)))
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def _skip_noise(rng, native, state_addr, T, K):
     """Advance ``rng`` past one candidate's noise exactly as :func:`_draw_noise` would (natively: counted,
     not computed)."""
@@ -467,7 +465,7 @@ def _skip_noise(rng, native, state_addr, T, K):
         _draw_noise(rng, False, state_addr, T, K)
 
 
-@njit(cache=True, fastmath=False, nogil=True)
+@jit_kernel_py
 def sample_nb(rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, t, guard, native_next64):
     """Draw until accepted: the reference's rng calls and values (module note). Returns
     ``(status, f, pos, vel, tip_noise, reading_missing, pos_noise, vel_noise, counts)`` with ``f``

@@ -1,0 +1,37 @@
+"""The one place for cc_rl's numba options and its on-disk cache.
+
+Every compiled function of cc_rl is decorated with one of these (importing this module installs the
+cache locator, :func:`cc_rl._numba_cache.install`, before any kernel is compiled):
+
+``@jit_kernel``       cached, no fast-math (the floats of the numpy references, operation for
+                      operation), numpy's error model (a division by zero gives inf or nan, as numpy
+                      does, instead of raising), the GIL released (threads step arms in parallel)
+``@jit_kernel_py``    the same with Python's error model: a division by zero raises (the sampler and
+                      the generator, whose code must never divide by zero)
+``jit(**options)``    either, with numba options added or changed (the allocator's ``inline``)
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from numba import njit
+
+from cc_rl import _numba_cache
+
+_numba_cache.install()
+
+#: The options of :data:`jit_kernel`.
+KERNEL_OPTIONS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+#: The options of :data:`jit_kernel_py` (numba's default error model, "python").
+KERNEL_PY_OPTIONS: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)
+
+
+def jit(python_errors: bool = False, **options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """numba's ``njit`` with cc_rl's options (:data:`KERNEL_PY_OPTIONS` if ``python_errors``, else
+    :data:`KERNEL_OPTIONS`), updated by ``options``."""
+    return njit(**{**(KERNEL_PY_OPTIONS if python_errors else KERNEL_OPTIONS), **options})
+
+
+jit_kernel = jit()
+jit_kernel_py = jit(python_errors=True)
