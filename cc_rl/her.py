@@ -46,17 +46,29 @@ class GoalPolicy:
         return self.model.predict(self._split(np.asarray(observation, dtype=np.float32)), deterministic=deterministic)
 
 
-def train_variant(variant: str, scenario: str, seed: int, steps: int, folder: Path) -> Path:
-    """Train one arm of the comparison into ``folder/model.zip`` (written atomically); returns its path."""
+def train_variant(variant: str, scenario: str, seed: int, steps: int, folder: Path, log: Any = print) -> Path:
+    """Train one arm of the comparison into ``folder/model.zip`` (written atomically); returns its path.
+    ``log`` gets a progress line every 10 % of ``steps``."""
     import gymnasium as gym
     from stable_baselines3 import SAC, HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Progress(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.every, self.c0 = max(1, steps // 10), time.process_time()
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps % self.every == 0:
+                log(f"[her] {variant} seed {seed}: {self.num_timesteps}/{steps} steps ({time.process_time() - self.c0:.0f} s CPU)")
+            return True
 
     from cc_rl.seeds import check_train_seed
 
     env = gym.make(GOAL_ENV_ID, scenario=scenario)
     her: Dict[str, Any] = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(HER_KWARGS)) if variant == "sac+her" else {}
     model = SAC("MultiInputPolicy", env, seed=check_train_seed(seed), verbose=0, **SAC_KWARGS, **her)
-    model.learn(steps)
+    model.learn(steps, callback=Progress())
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "model.zip"
     write_atomic(path, lambda tmp: model.save(tmp))
@@ -128,7 +140,7 @@ def compare(scenario: str, seeds: Sequence[int], steps: int, episodes: int, out:
             else:
                 c0, t0 = time.process_time(), time.time()
                 log(f"[her] {variant} seed {seed}: training {steps} steps on {scenario} ...")
-                path = train_variant(variant, scenario, seed, steps, folder)
+                path = train_variant(variant, scenario, seed, steps, folder, log)
                 cpu = time.process_time() - c0
                 run = {
                     "variant": variant,

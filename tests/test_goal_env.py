@@ -165,7 +165,9 @@ def test_the_her_comparison_writes_both_arms_keeps_finished_runs_and_refuses_bad
     from cc_rl import her
 
     out = tmp_path / "her"
-    rep = her.compare("paper-tip", [0], 300, 2, out, "test", log=lambda m: None)  # learning starts after: plumbing only
+    first = []
+    rep = her.compare("paper-tip", [0], 300, 2, out, "test", log=first.append)  # learning starts after: plumbing only
+    assert sum("/300 steps" in m for m in first) == 2 * 10  # progress every 10 % of each run
     assert [(r["variant"], r["seed"]) for r in rep["runs"]] == [("sac+her", 0), ("sac", 0)]
     assert all(0 <= r["success_rate"] <= 1 and r["episodes"] == 2 for r in rep["runs"])
     assert (out / "sac+her_seed0" / "model.zip").exists() and "| sac+her | 0 |" in (out / "report.md").read_text()
