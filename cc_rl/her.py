@@ -178,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--steps", type=int, default=20_000, help="env steps per run")
     ap.add_argument("--episodes", type=int, default=100, help="test episodes per run")
     ap.add_argument("--out", default="runs/her", help="folder of the runs and the report")
+    ap.add_argument("--torch-threads", type=int, default=1, help="torch threads (1: SAC's small updates gain nothing from more)")
     return ap
 
 
@@ -196,6 +197,11 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     for flag, v in (("--steps", args.steps), ("--episodes", args.episodes)):
         if v < 1:
             raise UserError(f"{flag} must be >= 1, got {v}")
+    if args.torch_threads < 1:
+        raise UserError(f"--torch-threads must be >= 1, got {args.torch_threads}")
+    import torch
+
+    torch.set_num_threads(args.torch_threads)
     command = "python -m cc_rl.her " + " ".join(argv)
     compare(args.scenario, seeds, args.steps, args.episodes, Path(args.out), command, log=lambda m: print(m, flush=True))
     print(f"wrote {Path(args.out) / 'report.md'}")

@@ -178,6 +178,7 @@ def test_the_her_comparison_writes_both_arms_keeps_finished_runs_and_refuses_bad
         (["--scenario", "nope"], "unknown scenario 'nope'"),
         (["--seeds", "a"], "--seeds must be a comma list of ints"),
         (["--steps", "0"], "--steps must be >= 1"),
+        (["--torch-threads", "0"], "--torch-threads must be >= 1"),
     ]:
         assert her.main([*argv, "--out", str(tmp_path / "bad")]) == 2
         assert message in capsys.readouterr().err and not (tmp_path / "bad").exists()
