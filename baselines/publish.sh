@@ -201,6 +201,10 @@ ship runs/dagger-mpc-x10/dagger/random_direct_seed0 baselines/models-dagger/dagg
 "$PY" -m cc_rl.dagger --teacher mpc --seed 1 --scenario random --iterations 8 --episodes 640 --n-envs 16 \
     --validation-episodes 100 -f runs/dagger-mpc-x10
 ship runs/dagger-mpc-x10/dagger/random_direct_seed1 baselines/models-dagger/dagger-mpc-x10_random_seed1
+# its third seed, all 8 iterations
+"$PY" -m cc_rl.dagger --teacher mpc --seed 2 --scenario random --iterations 8 --episodes 640 --n-envs 16 \
+    --validation-episodes 100 -f runs/dagger-mpc-x10
+ship runs/dagger-mpc-x10/dagger/random_direct_seed2 baselines/models-dagger/dagger-mpc-x10_random_seed2
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,history 4,random,s0]=$M/dagger-mpc-history4_random_seed0/model.zip" \
@@ -210,7 +214,8 @@ ship runs/dagger-mpc-x10/dagger/random_direct_seed1 baselines/models-dagger/dagg
     --policy "dagger[teacher mpc,lstm,random,s0]=$M/dagger-mpc-lstm_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,near x10,random,s0]=$M/dagger-mpc-near10_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,10x episodes,random,s0]=$M/dagger-mpc-x10_random_seed0/model.zip" \
-    --policy "dagger[teacher mpc,10x episodes,random,s1]=$M/dagger-mpc-x10_random_seed1/model.zip"
+    --policy "dagger[teacher mpc,10x episodes,random,s1]=$M/dagger-mpc-x10_random_seed1/model.zip" \
+    --policy "dagger[teacher mpc,10x episodes,random,s2]=$M/dagger-mpc-x10_random_seed2/model.zip"
 "$PY" -m cc_rl.distill_limits --student $M/dagger-mpc_random_seed0/model.zip \
     --dataset runs/dagger-mpc/dagger/random_direct_seed0/dataset.npz --out baselines/comparison/dagger/limits
 
