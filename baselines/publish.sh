@@ -20,7 +20,8 @@
 #     epochs) -> baselines/comparison/memory/;
 #  8. what limits the student: an LSTM student, near labels weighted, more seeds of history, and
 #     python -m cc_rl.distill_limits -> baselines/comparison/memory/dagger/, baselines/comparison/dagger/limits/;
-#  9. PID-Lagrangian PPO at cost limit 1 on `tuned` and on `tuned+cbf` -> baselines/comparison/pid/.
+#  9. PID-Lagrangian PPO at cost limit 1 on `tuned` and on `tuned+cbf` -> baselines/comparison/pid/;
+# 10. SAC with and without HER on the goal-conditioned task (python -m cc_rl.her) -> baselines/comparison/her/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -230,3 +231,8 @@ ship runs/pid/defaults/ppo-pid/random_residual_seed0 baselines/models-pid/ppopid
 ship runs/pid/cbf-base/ppo-pid/random_residual_seed0 baselines/models-pid/ppopid1_random_residual_tunedcbf_seed0
 "$PY" evaluate.py --reward-mode constrained --scenario random,paper-body,transient --no-plots --out baselines/comparison/pid \
     --policy baselines/models-pid/ppopid1_random_residual_tuned_seed0/model.zip,baselines/models-pid/ppopid1_random_residual_tunedcbf_seed0/model.zip
+
+# 10. HER on the goal-conditioned task: SAC with and without SB3's HerReplayBuffer, one seed x 30,000 env
+#     steps each (~12 and ~11 min of one core), judged on 100 test episodes of paper-tip (-> baselines/comparison/her)
+"$PY" -m cc_rl.her --scenario paper-tip --seeds 0 --steps 30000 --episodes 100 --out runs/her
+cp runs/her/report.json runs/her/report.md baselines/comparison/her/
