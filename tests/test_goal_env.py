@@ -122,6 +122,7 @@ def test_the_achieved_goal_is_the_estimated_tip_not_the_hidden_true_one():
         ((np.zeros((2, 3)), np.zeros((2, 3)), [{"collided": False}]), "one info dict per row"),
         ((np.zeros(3), np.zeros(3), {"collided": False}), "needs 'applied_action' and 'collided'"),
         ((np.zeros((2, 3)), np.zeros((2, 3)), [{}, {}]), "copy_info_dict=True"),  # SB3's HER buffer by default
+        ((np.full(3, np.nan), np.zeros(3), {"collided": False, "applied_action": np.zeros(3)}), "must be finite"),
     ],
 )
 def test_compute_reward_refuses_bad_input_naming_it(args, message):

@@ -114,6 +114,8 @@ class TendonArmAvoidGoalEnv(gym.Env):
                 f"compute_reward: achieved_goal {np.shape(achieved_goal)} and desired_goal {np.shape(desired_goal)} must both be "
                 f"(3,) or (n, 3), with one info dict per row (got {len(infos)})"
             )
+        if not (np.all(np.isfinite(ag)) and np.all(np.isfinite(dg))):
+            raise ValueError("compute_reward: achieved_goal and desired_goal must be finite (NaN or inf given)")
         try:
             applied = np.array([np.asarray(i["applied_action"], dtype=np.float64) for i in infos]).reshape(-1, 3)
             collided = np.array([bool(i["collided"]) for i in infos], dtype=np.float64)
