@@ -36,14 +36,14 @@ class GoalPolicy:
     from the observation as the goal env builds it (SB3 ``predict`` signature, batches or one)."""
 
     def __init__(self, model: Any) -> None:
-        from cc_rl.envs.goal import TendonArmAvoidGoalEnv
-
-        self.model, self._split = model, TendonArmAvoidGoalEnv._split
+        self.model = model
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> Tuple[np.ndarray, Any]:
-        return self.model.predict(self._split(np.asarray(observation, dtype=np.float32)), deterministic=deterministic)
+        from cc_rl.envs.goal import goal_observation
+
+        return self.model.predict(goal_observation(np.asarray(observation, dtype=np.float32)), deterministic=deterministic)
 
 
 def train_variant(variant: str, scenario: str, seed: int, steps: int, folder: Path, log: Any = print) -> Path:

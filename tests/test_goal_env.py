@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cc_rl import GOAL_ENV_ID, GOAL_RESIDUAL_ENV_ID, kinematics
-from cc_rl.envs.goal import GOAL_OBS_KEYS, TendonArmAvoidGoalEnv, TendonArmAvoidGoalResidualEnv
+from cc_rl.envs.goal import GOAL_OBS_KEYS, TendonArmAvoidGoalEnv, TendonArmAvoidGoalResidualEnv, goal_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv
 from cc_rl.policies import make_policy
 
@@ -67,6 +67,7 @@ def test_the_episodes_are_the_tasks_and_its_reward_is_in_the_info(goal_cls, task
         g_obs, _, g_term, g_trunc, g_info = goal.step(a)
         t_obs, t_r, t_term, t_trunc, t_info = task.step(a)
         assert g_obs["observation"].tobytes() == t_obs.tobytes() and (g_term, g_trunc) == (t_term, t_trunc)
+        assert all(v.tobytes() == g_obs[k].tobytes() for k, v in goal_observation(t_obs).items())  # a task policy's view
         assert g_info["task_reward"] == t_r and g_info["tip_error_m"] == t_info["tip_error_m"]
         if t_term or t_trunc:
             break

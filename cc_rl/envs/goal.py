@@ -56,6 +56,17 @@ GOAL_OBS_KEYS = ("observation", "achieved_goal", "desired_goal")
 _POS_BOUND_M = 5.0 * POS_SCALE_M
 
 
+def goal_observation(obs: np.ndarray) -> Dict[str, np.ndarray]:
+    """The goal env's dict observation of task observations ``obs`` (..., dim) float32: the goal pair
+    from their own entries (``psp_hat``'s tip and ``goal``, in m). A policy trained on the goal env runs
+    on the task env through it."""
+    return {
+        "observation": obs,
+        "achieved_goal": obs[..., OBS_PSP_HAT : OBS_PSP_HAT + 3] * np.float32(POS_SCALE_M),
+        "desired_goal": obs[..., OBS_GOAL : OBS_GOAL + 3] * np.float32(POS_SCALE_M),
+    }
+
+
 class TendonArmAvoidGoalEnv(gym.Env):
     """The direct task with a goal-conditioned ``Dict`` observation and a goal-relabellable reward
     (module docstring). Arguments are the task's: ``render_mode``, ``config``, ``**kwargs``; the task
@@ -76,25 +87,16 @@ class TendonArmAvoidGoalEnv(gym.Env):
             {"observation": self.task_env.observation_space, "achieved_goal": goal_box, "desired_goal": goal_box}
         )
 
-    @staticmethod
-    def _split(obs: np.ndarray) -> Dict[str, np.ndarray]:
-        """The dict observation of a task observation (..., dim): the goal pair from its own float32 entries."""
-        return {
-            "observation": obs,
-            "achieved_goal": obs[..., OBS_PSP_HAT : OBS_PSP_HAT + 3] * np.float32(POS_SCALE_M),
-            "desired_goal": obs[..., OBS_GOAL : OBS_GOAL + 3] * np.float32(POS_SCALE_M),
-        }
-
     def reset(
         self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None
     ) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
         super().reset(seed=seed)
         obs, info = self.task_env.reset(seed=seed, options=options)  # the task's episode for this seed
-        return self._split(obs), info
+        return goal_observation(obs), info
 
     def step(self, action: Any) -> Tuple[Dict[str, np.ndarray], float, bool, bool, Dict[str, Any]]:
         obs, task_reward, terminated, truncated, info = self.task_env.step(action)
-        out = self._split(obs)
+        out = goal_observation(obs)
         info["task_reward"] = np.float64(task_reward)
         reward = self.compute_reward(out["achieved_goal"], out["desired_goal"], info)
         return out, float(reward), terminated, truncated, info
