@@ -83,21 +83,16 @@ def judge(model_path: Path, scenario: str, episodes: int, eval_seed: int = 0) ->
     from stable_baselines3 import SAC
 
     from cc_rl import ENV_ID
-    from cc_rl.rollout import run_episodes
+    from cc_rl.dagger import validate
     from cc_rl.seeds import eval_seeds
 
     goal_env = gym.make(GOAL_ENV_ID, scenario=scenario)  # SB3 loads a HER model only with its env
     model = SAC.load(str(model_path), env=goal_env, device="cpu")
     envs = [gym.make(ENV_ID, scenario=scenario) for _ in range(min(8, episodes))]
-    recs = run_episodes(envs, GoalPolicy(model), eval_seeds(eval_seed, episodes))
+    summary = validate(envs, GoalPolicy(model), eval_seeds(eval_seed, episodes))
     for e in [goal_env, *envs]:
         e.close()
-    return {
-        "success_rate": float(np.mean([r["success"] for r in recs])),
-        "collision_rate": float(np.mean([r["collided"] for r in recs])),
-        "mean_return": float(np.mean([r["return"] for r in recs])),
-        "episodes": len(recs),
-    }
+    return {**summary, "episodes": int(summary["episodes"])}
 
 
 def _report_md(rep: Dict[str, Any]) -> str:
