@@ -499,18 +499,18 @@ def _barrier_rows(body, J, centre, vel, radius, present, tau, margin, body_radiu
     near = empty_int(T)
     rho = empty(T)
     diff = empty(3)
-    ahead = empty(3)
+    ahead = empty((T, 3))  # each look-ahead time's sphere centre, kept for the conditions
     for row in range(n):
         for j in range(K):
             h_min = np.inf
             for t in range(T):
                 for c in range(3):
-                    ahead[c] = centre[row, j, c] + tau[t] * vel[row, j, c]
+                    ahead[t, c] = centre[row, j, c] + tau[t] * vel[row, j, c]
                 best, arg = np.inf, 0
                 for p in range(M):
                     acc = 0.0
                     for c in range(3):
-                        x = body[row, p, c] - ahead[c]
+                        x = body[row, p, c] - ahead[t, c]
                         acc += x * x
                     dist = math.sqrt(acc)
                     if dist < best:  # the first minimum on ties, as argmin
@@ -526,8 +526,7 @@ def _barrier_rows(body, J, centre, vel, radius, present, tau, margin, body_radiu
                     b[row, i] = -1.0
                     continue
                 for c in range(3):
-                    ahead[c] = centre[row, j, c] + tau[t] * vel[row, j, c]
-                    diff[c] = body[row, near[t], c] - ahead[c]
+                    diff[c] = body[row, near[t], c] - ahead[t, c]
                 scale = max(rho[t], 1e-12)
                 for c in range(3):
                     diff[c] = diff[c] / scale
