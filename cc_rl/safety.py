@@ -99,7 +99,8 @@ class SafetyGymnasium2GymnasiumVector(VectorWrapper):
 class _SafeNormalize(VectorWrapper):
     """Gymnasium's ``NormalizeReward`` for one signal of the 6-tuple vector step (``_signal`` 1: the
     reward, 2: the cost): it is divided by the running std of its discounted sum, step for step as
-    Gymnasium computes it (the autoreset step after a done under NEXT_STEP / DISABLED is skipped)."""
+    Gymnasium 1.4 computes it (the autoreset step after a done under NEXT_STEP / DISABLED is skipped;
+    Gymnasium 1.2's wrapper counted it), whichever Gymnasium is installed."""
 
     _signal = 1
 

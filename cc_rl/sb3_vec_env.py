@@ -23,8 +23,8 @@ Semantics (as SB3's ``DummyVecEnv`` over ``Monitor``-wrapped single envs):
   ``s + i`` - the same episodes as ``make_vec_env(env_fn, n_envs, seed=s)`` over single envs.
 * ``get_attr``/``set_attr``/``env_method`` act on the underlying vector env (one object shared by all
   indices): ``get_attr(name)`` returns ``[value] * len(indices)``; ``env_method`` calls it once per
-  index. ``env_is_wrapped`` is always False. ``render`` / ``get_images`` give rgb frames (with
-  ``render_mode="rgb_array"``).
+  index. ``env_is_wrapped(Monitor)`` is True when the adapter monitors, False for any other
+  wrapper. ``render`` / ``get_images`` give rgb frames (with ``render_mode="rgb_array"``).
 """
 
 from __future__ import annotations

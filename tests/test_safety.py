@@ -389,6 +389,10 @@ class _Replay(gym.vector.VectorEnv):
         return np.zeros(self.observation_space.shape, np.float32), x, term, trunc, {}
 
 
+@pytest.mark.skipif(
+    tuple(int(v) for v in gym.__version__.split(".")[:2]) < (1, 4),
+    reason="the reference is Gymnasium 1.4's NormalizeReward; before 1.4 it also counted the autoreset step after a done",
+)
 def test_the_safe_normalisers_are_gymnasiums_normalize_reward_on_the_reward_or_the_cost():
     from gymnasium.wrappers.vector import NormalizeReward
 

@@ -120,6 +120,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         parallel: Optional[bool] = None,
         **kwargs: Any,
     ) -> None:
+        self._renderer: Any = None  # first: Gymnasium 1.2's VectorEnv.__del__ closes an env whose __init__ raised
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -161,7 +162,6 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._ready = np.zeros(self.num_envs, dtype=bool)  # reset at least once (step refuses before)
         self._all_ready = False
         self._abuf = np.zeros((N, 3))
-        self._renderer: Any = None
         self.render_env_indices: Optional[Sequence[int]] = None
 
     # ------------------------------------------------------------------ seeding / resets
