@@ -226,3 +226,49 @@ def jacobian(q: ArrayLike, xi: ArrayLike = 1.0, d: float = TENDON_DISTANCE_M) ->
     duvL_dq[..., 1, :] = (1.0 / d) * inv[..., None] * np.array([-2.0, 1.0, 1.0]) - (v * inv)[..., None]
     duvL_dq[..., 2, :] = (xi / 3.0)[..., None]
     return dp_duvL @ duvL_dq
+
+
+def transform_jacobian(q: ArrayLike, xi: ArrayLike = 1.0, d: float = TENDON_DISTANCE_M) -> np.ndarray:
+    """Analytic ``dT(q, xi)/dq`` of :func:`transform`, shape ``(..., 4, 4, 3)``: ``[..., :, :, k]`` is
+    the derivative of the pose against tendon length ``l_(k+1)`` (1/m for the rotation, m/m for the
+    translation, whose columns are :func:`jacobian`). Finite at the straight arm, as the pose is
+    analytic there. A segment of a longer arm needs it: moving its tendons moves and turns every
+    segment after it (:mod:`cc_rl.multi_segment`)."""
+    q, xi, d = _check_q(q), _check_xi(xi), _check_d(d)
+    u, v, lp = _bending(q, d)
+    L = xi * lp / 3.0
+    k2 = u * u + v * v
+    w = k2 * L * L
+    g1, g2, dg1, dg2 = _g(w)
+    u, v, lp, L, k2, w, g1, g2, dg1, dg2, xi = np.broadcast_arrays(u, v, lp, L, k2, w, g1, g2, dg1, dg2, xi)
+    L2 = L * L
+    a, b = L2 * g1, L * g2  # (1 - cos th) / kappa^2 and sin th / kappa
+    # Partials against (u, v, L), stacked on a last axis of 3.
+    da = np.stack([2.0 * u * L2 * L2 * dg1, 2.0 * v * L2 * L2 * dg1, 2.0 * L * g1 + 2.0 * k2 * L2 * L * dg1], axis=-1)
+    db = np.stack([2.0 * u * L2 * L * dg2, 2.0 * v * L2 * L * dg2, g2 + 2.0 * k2 * L2 * dg2], axis=-1)
+    dw = np.stack([2.0 * u * L2, 2.0 * v * L2, 2.0 * k2 * L], axis=-1)
+    du = np.zeros(u.shape + (3,))
+    du[..., 0] = 1.0
+    dv = np.zeros(u.shape + (3,))
+    dv[..., 1] = 1.0
+    u_, v_, a_, b_ = u[..., None], v[..., None], a[..., None], b[..., None]
+    dT = np.zeros(u.shape + (4, 4, 3))
+    dT[..., 0, 0, :] = -2.0 * u_ * a_ * du - u_ * u_ * da
+    dT[..., 0, 1, :] = -(v_ * du + u_ * dv) * a_ - u_ * v_ * da
+    dT[..., 1, 0, :] = dT[..., 0, 1, :]
+    dT[..., 0, 2, :] = b_ * du + u_ * db
+    dT[..., 1, 1, :] = -2.0 * v_ * a_ * dv - v_ * v_ * da
+    dT[..., 1, 2, :] = b_ * dv + v_ * db
+    dT[..., 2, 0, :] = -dT[..., 0, 2, :]
+    dT[..., 2, 1, :] = -dT[..., 1, 2, :]
+    dT[..., 2, 2, :] = -(g1 + w * dg1)[..., None] * dw
+    dT[..., 0, 3, :] = a_ * du + u_ * da
+    dT[..., 1, 3, :] = a_ * dv + v_ * da
+    dT[..., 2, 3, :] = db
+    # d(u, v, L)/dq as in :func:`jacobian`.
+    duvL_dq = np.empty(u.shape + (3, 3))
+    inv = 1.0 / lp
+    duvL_dq[..., 0, :] = (_SQRT3 / d) * inv[..., None] * np.array([0.0, 1.0, -1.0]) - (u * inv)[..., None]
+    duvL_dq[..., 1, :] = (1.0 / d) * inv[..., None] * np.array([-2.0, 1.0, 1.0]) - (v * inv)[..., None]
+    duvL_dq[..., 2, :] = (xi / 3.0)[..., None]
+    return dT @ duvL_dq[..., None, :, :]

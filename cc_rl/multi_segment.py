@@ -1,0 +1,137 @@
+"""Piecewise-constant-curvature kinematics of an arm of S tendon-driven segments (docs/model.md §7).
+
+Segment ``j`` (0 at the base) is the single segment of :mod:`cc_rl.kinematics`: three tendons at
+distance ``d_j`` from its backbone, at 90°, 210° and 330° in its own base frame, a constant-curvature
+arc given by its three tendon lengths. Its base frame is the tip frame of segment ``j - 1`` (the
+torsion-free frame of the arc, so there is no twist between segments), and the arm's pose at a
+point is the product of the segments' transforms before it with the part of its own arc up to it.
+
+* Actuator space: ``q`` of shape ``(..., S, 3)``, row ``j`` the tendon lengths of segment ``j`` (m),
+  measured along that segment only. (In a real arm the tendons of a distal segment run through the
+  proximal ones; mapping motor displacements to these per-segment lengths is the actuation's
+  concern, not the kinematics'.)
+* A body point is ``(segment j, xi)``, ``xi`` in [0, 1] along segment ``j``.
+* Jacobians are against all ``3 S`` tendon lengths in that order: ``(..., 3, 3 S)``. A point on
+  segment ``j`` does not move with the tendons of segments after ``j``.
+
+With ``S = 1`` every function returns the single segment's numbers bit for bit: the arm of
+:mod:`cc_rl.kinematics`, which the one-segment envs use.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence, Union
+
+import numpy as np
+
+from cc_rl import kinematics as kin
+
+ArrayLike = Union[float, np.ndarray]
+
+
+def _check_q(q: ArrayLike) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim < 2 or q.shape[-1] != 3 or q.shape[-2] < 1:
+        raise ValueError(f"q must have shape (..., S, 3) (S >= 1 segments of three tendon lengths in m), got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("q contains non-finite values (NaN or inf)")
+    if np.any(q <= 0.0):
+        raise ValueError(f"q must hold positive tendon lengths (m), got min {q.min():.6g}")
+    return q
+
+
+def _distances(d: Union[float, Sequence[float], np.ndarray], n_segments: int) -> np.ndarray:
+    dd = np.broadcast_to(np.asarray(d, dtype=np.float64), (n_segments,)) if np.ndim(d) == 0 else np.asarray(d, dtype=np.float64)
+    if dd.shape != (n_segments,):
+        raise ValueError(f"d must be one tendon distance (m) or one per segment ({n_segments}), got shape {dd.shape}")
+    if not np.all(np.isfinite(dd)) or np.any(dd <= 0.0):
+        raise ValueError(f"d (tendon distance from the backbone, m) must be finite and > 0 for every segment, got {dd.tolist()}")
+    return dd
+
+
+def _check_segment(segment: int, n_segments: int) -> int:
+    if isinstance(segment, bool) or not isinstance(segment, (int, np.integer)) or not 0 <= segment < n_segments:
+        raise ValueError(f"segment must be an int in [0, {n_segments - 1}] (0 at the base), got {segment!r}")
+    return int(segment)
+
+
+def _compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A @ B`` for homogeneous transforms ``(..., 4, 4)`` that broadcast."""
+    return np.matmul(A, B)
+
+
+def base_transforms(q: ArrayLike, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+    """Pose of each segment's base in the arm's base frame, shape ``(..., S, 4, 4)`` (the first is the
+    identity; segment ``j``'s is the product of the full transforms of segments ``0 .. j - 1``)."""
+    q = _check_q(q)
+    S = q.shape[-2]
+    dd = _distances(d, S)
+    out = np.empty(q.shape[:-2] + (S, 4, 4))
+    out[..., 0, :, :] = np.eye(4)
+    for j in range(1, S):
+        out[..., j, :, :] = _compose(out[..., j - 1, :, :], kin.transform(q[..., j - 1, :], 1.0, dd[j - 1]))
+    return out
+
+
+def transform(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+    """Pose at point ``xi`` of segment ``segment`` in SE(3), shape ``broadcast(q.shape[:-2], xi.shape) + (4, 4)``."""
+    q = _check_q(q)
+    j = _check_segment(segment, q.shape[-2])
+    dd = _distances(d, q.shape[-2])
+    local = kin.transform(q[..., j, :], xi, dd[j])
+    if j == 0:
+        return local
+    return _compose(base_transforms(q[..., : j + 1, :], dd[: j + 1])[..., j, :, :], local)
+
+
+def position(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+    """Backbone point ``(segment, xi)`` (m), shape ``broadcast(q.shape[:-2], xi.shape) + (3,)``. To
+    evaluate M points of N arms, pass ``q[:, None]`` (N, 1, S, 3) and ``xi`` of shape (M,)."""
+    q = _check_q(q)
+    j = _check_segment(segment, q.shape[-2])
+    dd = _distances(d, q.shape[-2])
+    local = kin.position(q[..., j, :], xi, dd[j])
+    if j == 0:
+        return local
+    base = base_transforms(q[..., : j + 1, :], dd[: j + 1])[..., j, :, :]
+    return np.matmul(base[..., :3, :3], local[..., None])[..., 0] + base[..., :3, 3]
+
+
+def tip_position(q: ArrayLike, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+    """The arm's tip (the last segment's ``xi = 1``), shape ``q.shape[:-2] + (3,)`` (m)."""
+    q = _check_q(q)
+    return position(q, q.shape[-2] - 1, 1.0, d)
+
+
+def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+    """Analytic ``dp/dq`` of the point ``(segment, xi)`` against all ``3 S`` tendon lengths (m/m),
+    shape ``broadcast(q.shape[:-2], xi.shape) + (3, 3 S)``; the columns of segments after
+    ``segment`` are zero.
+
+    For ``i < j = segment``: ``dp/dq_i = R_(0,i) dT_i/dq_i [P_i; 1]``, with ``R_(0,i)`` the rotation
+    of segment ``i``'s base and ``P_i`` the point in segment ``i``'s tip frame; for ``i = j``:
+    ``R_(0,j) J_j(q_j, xi)`` (:func:`cc_rl.kinematics.jacobian`)."""
+    q = _check_q(q)
+    S = q.shape[-2]
+    j = _check_segment(segment, S)
+    dd = _distances(d, S)
+    local = kin.jacobian(q[..., j, :], xi, dd[j])  # (B, 3, 3)
+    B = local.shape[:-2]
+    J = np.zeros(B + (3, 3 * S))
+    if j == 0:
+        J[..., :, 0:3] = local
+        return J
+    bases = base_transforms(q[..., : j + 1, :], dd[: j + 1])  # (batch, j + 1, 4, 4)
+    J[..., :, 3 * j : 3 * j + 3] = np.matmul(bases[..., j, :3, :3], local)
+    # The point in the tip frame of segment i, from segment j - 1 down to 0: P_(j-1) is the point in
+    # segment j's base frame, and P_(i-1) = T_i P_i.
+    P = np.concatenate([kin.position(q[..., j, :], xi, dd[j]), np.ones(B + (1,))], axis=-1)  # homogeneous (B, 4)
+    for i in range(j - 1, -1, -1):
+        dT = kin.transform_jacobian(q[..., i, :], 1.0, dd[i])  # (batch, 4, 4, 3)
+        dP = np.einsum("...rck,...c->...rk", dT[..., :3, :, :], P)  # the point's motion in segment i's base frame
+        J[..., :, 3 * i : 3 * i + 3] = np.matmul(bases[..., i, :3, :3], dP)
+        P = np.matmul(kin.transform(q[..., i, :], 1.0, dd[i]), P[..., None])[..., 0]
+    return J
+
+
+__all__ = ["base_transforms", "transform", "position", "tip_position", "jacobian"]

@@ -1,0 +1,149 @@
+"""Kinematics of an arm of S constant-curvature segments (cc_rl.multi_segment), against independent
+references: a product of matrix exponentials of each segment's twist, central finite differences, and
+the one-segment module itself for S = 1 (bit for bit)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from cc_rl import kinematics as kin
+from cc_rl import multi_segment as ms
+
+D = kin.TENDON_DISTANCE_M
+XIS = (0.0, 0.3, 0.75, 1.0)
+
+
+def _twist_exp(q_j: np.ndarray, xi: float, d: float) -> np.ndarray:
+    """Segment pose at ``xi`` as ``expm(xi s X)``: the arc moves along its z axis and turns with
+    angular velocity ``(-v, u, 0)`` per unit arc length, ``(u, v)`` the bending vector of the tendons."""
+    l1, l2, l3 = q_j
+    lp = l1 + l2 + l3
+    u, v = np.sqrt(3.0) * (l2 - l3) / (d * lp), (l2 + l3 - 2.0 * l1) / (d * lp)
+    wx, wy, wz = -v, u, 0.0
+    X = np.zeros((4, 4))
+    X[:3, :3] = [[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]
+    X[2, 3] = 1.0
+    return expm(xi * (lp / 3.0) * X)
+
+
+def _poe(q: np.ndarray, segment: int, xi: float, d) -> np.ndarray:
+    dd = np.broadcast_to(np.asarray(d, dtype=float), (q.shape[0],))
+    T = np.eye(4)
+    for i in range(segment):
+        T = T @ _twist_exp(q[i], 1.0, dd[i])
+    return T @ _twist_exp(q[segment], xi, dd[segment])
+
+
+def _arms(rng: np.random.Generator, S: int):
+    """Bent arms and arms with straight segments (l1 = l2 = l3), where the paper's parametrisation is singular."""
+    bent = rng.uniform(0.17, 0.23, (S, 3))
+    straight = bent.copy()
+    straight[::2] = straight[::2, :1]  # every other segment straight
+    return [bent, straight, np.full((S, 3), 0.2)]
+
+
+@pytest.mark.parametrize("S", [1, 2, 3])
+def test_poses_and_points_equal_a_product_of_exponentials_of_the_segments_twists(S):
+    rng = np.random.default_rng(S)
+    for q in _arms(rng, S):
+        for j in range(S):
+            for xi in XIS:
+                ref = _poe(q, j, xi, D)
+                np.testing.assert_allclose(ms.transform(q, j, xi), ref, atol=1e-14)
+                np.testing.assert_allclose(ms.position(q, j, xi), ref[:3, 3], atol=1e-14)
+    np.testing.assert_allclose(ms.tip_position(q), _poe(q, S - 1, 1.0, D)[:3, 3], atol=1e-14)
+
+
+def test_each_segment_can_have_its_own_tendon_distance():
+    q, d = np.random.default_rng(7).uniform(0.17, 0.23, (3, 3)), [0.0134, 0.010, 0.008]
+    for j in range(3):
+        np.testing.assert_allclose(ms.position(q, j, 0.6, d), _poe(q, j, 0.6, d)[:3, 3], atol=1e-14)
+        h = 1e-7
+        fd = np.stack(
+            [(ms.position(q + e.reshape(3, 3), j, 0.6, d) - ms.position(q - e.reshape(3, 3), j, 0.6, d)) / (2 * h) for e in h * np.eye(9)],
+            -1,
+        )
+        np.testing.assert_allclose(ms.jacobian(q, j, 0.6, d), fd, atol=1e-7)
+
+
+@pytest.mark.parametrize("S", [1, 2, 3])
+def test_the_jacobian_against_all_3S_tendons_is_the_central_difference_also_with_straight_segments(S):
+    rng, h = np.random.default_rng(10 + S), 1e-7
+    for q in _arms(rng, S):
+        for j in range(S):
+            for xi in XIS:
+                J = ms.jacobian(q, j, xi)
+                assert J.shape == (3, 3 * S) and np.all(np.isfinite(J))
+                fd = np.stack(
+                    [
+                        (ms.position(q + e.reshape(S, 3), j, xi) - ms.position(q - e.reshape(S, 3), j, xi)) / (2 * h)
+                        for e in h * np.eye(3 * S)
+                    ],
+                    -1,
+                )
+                np.testing.assert_allclose(J, fd, atol=2e-7)  # entries of order 1; the difference's error ~1e-9
+                assert np.all(J[:, 3 * (j + 1) :] == 0.0)  # a point does not move with the segments after it
+
+
+def test_the_pose_derivative_of_one_segment_is_the_central_difference_and_its_translation_is_the_jacobian():
+    rng, h = np.random.default_rng(3), 1e-7
+    for q in (rng.uniform(0.17, 0.23, 3), np.full(3, 0.2), np.array([0.2, 0.2, 0.2 + 1e-7])):
+        for xi in XIS:
+            dT = kin.transform_jacobian(q, xi)
+            fd = np.stack([(kin.transform(q + e, xi) - kin.transform(q - e, xi)) / (2 * h) for e in h * np.eye(3)], -1)
+            assert dT.shape == (4, 4, 3) and np.all(np.isfinite(dT))
+            np.testing.assert_allclose(dT, fd, atol=1e-7)
+            np.testing.assert_allclose(dT[:3, 3, :], kin.jacobian(q, xi), atol=1e-15)
+            assert np.all(dT[3] == 0.0)
+
+
+def test_one_segment_is_todays_arm_bit_for_bit():
+    rng = np.random.default_rng(0)
+    q = rng.uniform(0.17, 0.23, (6, 3))
+    q[0] = 0.2  # straight
+    xi = np.linspace(0.0, 1.0, 11)
+    one = q[:, None, None, :]  # (6, 1, S=1, 3): six arms, broadcast over the 11 points
+    assert np.array_equal(ms.position(one, 0, xi), kin.position(q[:, None, :], xi))
+    assert np.array_equal(ms.transform(one, 0, xi), kin.transform(q[:, None, :], xi))
+    assert np.array_equal(ms.jacobian(one, 0, xi), kin.jacobian(q[:, None, :], xi))
+    assert np.array_equal(ms.tip_position(q[:, None, :]), kin.position(q, 1.0))
+
+
+def test_batches_broadcast_like_the_one_segment_module():
+    rng = np.random.default_rng(5)
+    q, xi = rng.uniform(0.17, 0.23, (4, 2, 3)), np.array([0.0, 0.5, 1.0])
+    P, J = ms.position(q[:, None], 1, xi), ms.jacobian(q[:, None], 1, xi)
+    assert P.shape == (4, 3, 3) and J.shape == (4, 3, 3, 6)
+    for n in range(4):
+        for m in range(3):
+            np.testing.assert_array_equal(P[n, m], ms.position(q[n], 1, xi[m]))
+            np.testing.assert_allclose(J[n, m], ms.jacobian(q[n], 1, xi[m]), atol=1e-15)
+
+
+def test_the_body_is_continuous_across_segment_joints():
+    q = np.random.default_rng(9).uniform(0.17, 0.23, (3, 3))
+    for j in range(2):
+        np.testing.assert_allclose(ms.transform(q, j, 1.0), ms.transform(q, j + 1, 0.0), atol=1e-15)
+    np.testing.assert_array_equal(ms.base_transforms(q)[:, :3, 3][0], np.zeros(3))
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda: ms.position(np.full(3, 0.2), 0), r"shape \(\.\.\., S, 3\)"),
+        (lambda: ms.position(np.full((2, 4), 0.2), 0), r"shape \(\.\.\., S, 3\)"),
+        (lambda: ms.position(np.full((2, 3), 0.2), 2), r"segment must be an int in \[0, 1\]"),
+        (lambda: ms.jacobian(np.full((2, 3), 0.2), -1), "segment must be an int"),
+        (lambda: ms.position(np.full((2, 3), 0.2), True), "segment must be an int"),
+        (lambda: ms.position(np.array([[0.2, 0.2, 0.2], [0.2, np.nan, 0.2]]), 0), "non-finite"),
+        (lambda: ms.position(np.array([[0.2, 0.2, 0.2], [0.2, -0.1, 0.2]]), 0), "positive tendon lengths"),
+        (lambda: ms.position(np.full((2, 3), 0.2), 1, d=[0.01, 0.01, 0.01]), "one per segment"),
+        (lambda: ms.position(np.full((2, 3), 0.2), 1, d=[0.01, 0.0]), "finite and > 0"),
+        (lambda: ms.position(np.full((2, 3), 0.2), 1, xi=1.5), r"xi must lie in \[0, 1\]"),
+    ],
+)
+def test_bad_input_is_a_value_error_naming_the_problem(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
