@@ -27,6 +27,8 @@ import numpy as np
 from cc_rl import kinematics as kin
 
 ArrayLike = Union[float, np.ndarray]
+#: One tendon distance from the backbone (m) for every segment, or one per segment.
+Distances = Union[float, Sequence[float], np.ndarray]
 
 
 def _check_q(q: ArrayLike) -> np.ndarray:
@@ -40,7 +42,7 @@ def _check_q(q: ArrayLike) -> np.ndarray:
     return q
 
 
-def _distances(d: Union[float, Sequence[float], np.ndarray], n_segments: int) -> np.ndarray:
+def _distances(d: Distances, n_segments: int) -> np.ndarray:
     dd = np.broadcast_to(np.asarray(d, dtype=np.float64), (n_segments,)) if np.ndim(d) == 0 else np.asarray(d, dtype=np.float64)
     if dd.shape != (n_segments,):
         raise ValueError(f"d must be one tendon distance (m) or one per segment ({n_segments}), got shape {dd.shape}")
@@ -60,7 +62,7 @@ def _compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     return np.matmul(A, B)
 
 
-def base_transforms(q: ArrayLike, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+def base_transforms(q: ArrayLike, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Pose of each segment's base in the arm's base frame, shape ``(..., S, 4, 4)`` (the first is the
     identity; segment ``j``'s is the product of the full transforms of segments ``0 .. j - 1``)."""
     q = _check_q(q)
@@ -73,7 +75,7 @@ def base_transforms(q: ArrayLike, d: Union[float, Sequence[float]] = kin.TENDON_
     return out
 
 
-def transform(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+def transform(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Pose at point ``xi`` of segment ``segment`` in SE(3), shape ``broadcast(q.shape[:-2], xi.shape) + (4, 4)``."""
     q = _check_q(q)
     j = _check_segment(segment, q.shape[-2])
@@ -84,7 +86,7 @@ def transform(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, S
     return _compose(base_transforms(q[..., : j + 1, :], dd[: j + 1])[..., j, :, :], local)
 
 
-def position(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+def position(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Backbone point ``(segment, xi)`` (m), shape ``broadcast(q.shape[:-2], xi.shape) + (3,)``. To
     evaluate M points of N arms, pass ``q[:, None]`` (N, 1, S, 3) and ``xi`` of shape (M,)."""
     q = _check_q(q)
@@ -97,13 +99,13 @@ def position(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Se
     return np.matmul(base[..., :3, :3], local[..., None])[..., 0] + base[..., :3, 3]
 
 
-def tip_position(q: ArrayLike, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+def tip_position(q: ArrayLike, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """The arm's tip (the last segment's ``xi = 1``), shape ``q.shape[:-2] + (3,)`` (m)."""
     q = _check_q(q)
     return position(q, q.shape[-2] - 1, 1.0, d)
 
 
-def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Union[float, Sequence[float]] = kin.TENDON_DISTANCE_M) -> np.ndarray:
+def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Analytic ``dp/dq`` of the point ``(segment, xi)`` against all ``3 S`` tendon lengths (m/m),
     shape ``broadcast(q.shape[:-2], xi.shape) + (3, 3 S)``; the columns of segments after
     ``segment`` are zero.

@@ -147,3 +147,101 @@ def test_the_body_is_continuous_across_segment_joints():
 def test_bad_input_is_a_value_error_naming_the_problem(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+# --------------------------------------------------------------------------------------------------
+# The estimator: an EKF over the 3S tendon lengths with a tracker at segment ends
+
+
+def _simulate(f, x, rng, steps, umax, q_m2, r_m2):
+    """The true arm (process noise of the filter's own Q), readings at the filter's trackers; returns the final true state."""
+    for _ in range(steps):
+        u = rng.uniform(-umax, umax, x.shape)
+        x = x + f.dt_s * u + rng.normal(0.0, np.sqrt(q_m2), x.shape)
+        f.predict(u)
+        f.update([ms.position(x, j, 1.0) + rng.normal(0.0, np.sqrt(r_m2), 3) for j in f.trackers])
+    return x
+
+
+def test_the_ekf_is_filterpys_on_two_segments_also_when_a_tracker_misses_a_reading():
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from cc_rl.config import EKFConfig
+    from cc_rl.multi_segment_ekf import MultiSegmentEKF, measurement, measurement_jacobian
+
+    rng, cfg, r = np.random.default_rng(4), EKFConfig(p0_m2=1e-5, q_m2=1e-9, r_m2=1e-6), np.array([4e-6, 1e-6])
+    x = rng.uniform(0.18, 0.22, (2, 3))
+    mine = MultiSegmentEKF(x + 0.002, trackers=(0, 1), ekf=cfg, dt_s=0.05, tracker_r_m2=r)
+    ref = ExtendedKalmanFilter(dim_x=6, dim_z=6, dim_u=6)
+    ref.x, ref.F, ref.B = (x + 0.002).reshape(6, 1), np.eye(6), 0.05 * np.eye(6)
+    ref.P, ref.Q = cfg.p0_m2 * np.eye(6), cfg.q_m2 * np.eye(6)
+    for t in range(40):
+        u = rng.uniform(-0.01, 0.01, (2, 3))
+        x = x + 0.05 * u
+        mine.predict(u)
+        ref.predict(u=u.reshape(6, 1))
+        ys = [ms.position(x, j, 1.0) + rng.normal(0.0, np.sqrt(r[k]), 3) for k, j in enumerate((0, 1))]
+        seen = [k for k in (0, 1) if not (t % 7 == 3 and k == 0) and t % 11 != 5]  # tracker 0 drops some, both drop others
+        mine.update([ys[k] if k in seen else None for k in (0, 1)])
+        if seen:
+            tracked = [(0, 1)[k] for k in seen]
+            ref.update(
+                np.concatenate([ys[k] for k in seen]).reshape(-1, 1),
+                lambda s, tr=tracked: measurement_jacobian(s.reshape(2, 3), tr),
+                lambda s, tr=tracked: measurement(s.reshape(2, 3), tr).reshape(-1, 1),
+                R=np.diag(np.repeat(r[seen], 3)),
+            )
+        np.testing.assert_allclose(mine.x.reshape(6), ref.x.reshape(6), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(mine.P, ref.P, rtol=1e-9, atol=1e-20)
+
+
+def test_observability_is_full_with_a_tracker_per_segment_end_and_never_with_fewer():
+    from cc_rl.multi_segment_ekf import observability_rank
+
+    rng = np.random.default_rng(8)
+    for S in (1, 2, 3):
+        for q in _arms(rng, S):
+            assert observability_rank(q) == 3 * S  # the straight arm included (Proposition 1 is the parametrisation's)
+            for m in range(1, S):  # trackers at fewer segment ends than S: rank 3m < 3S at every configuration
+                assert observability_rank(q, trackers=tuple(range(S - m, S))) == 3 * m
+
+
+@pytest.mark.slow
+def test_with_a_tracker_at_every_segment_end_the_ekf_is_consistent_by_nees():
+    from scipy.stats import chi2
+
+    from cc_rl.config import EKFConfig
+    from cc_rl.multi_segment_ekf import MultiSegmentEKF
+
+    cfg, runs, rng = EKFConfig(p0_m2=1e-6, q_m2=1e-10, r_m2=1e-6), 30, np.random.default_rng(11)
+    nees = []
+    for _ in range(runs):
+        x = rng.uniform(0.18, 0.22, (2, 3))
+        f = MultiSegmentEKF(x + rng.normal(0.0, np.sqrt(cfg.p0_m2), (2, 3)), trackers=(0, 1), ekf=cfg)
+        x = _simulate(f, x, rng, 100, 0.01, cfg.q_m2, cfg.r_m2)
+        e = (x - f.x).reshape(6)
+        nees.append(e @ np.linalg.solve(f.P, e))
+    lo, hi = chi2.ppf([0.005, 0.995], 6 * runs) / runs  # the mean of `runs` independent chi2(6)
+    assert lo < np.mean(nees) < hi, (np.mean(nees), lo, hi)
+
+
+@pytest.mark.slow
+def test_with_the_tip_tracked_only_the_middle_is_known_only_through_motion():
+    """Two segments, one tracker at the tip: at rest three directions of the state gain no information
+    (the covariance keeps its prior there: the linearised rank is 3 of 6); moving the arm turns the
+    unobserved directions, and the nonlinear measurement then shrinks them too."""
+    from cc_rl.config import EKFConfig
+    from cc_rl.multi_segment_ekf import MultiSegmentEKF
+
+    cfg = EKFConfig(p0_m2=1e-6, q_m2=1e-10, r_m2=1e-6)
+    spread = {}
+    for umax in (0.0, 0.02):
+        rng, eig = np.random.default_rng(12), []
+        for _ in range(6):
+            x = rng.uniform(0.18, 0.22, (2, 3))
+            f = MultiSegmentEKF(x + rng.normal(0.0, 1e-3, (2, 3)), trackers=(1,), ekf=cfg)
+            _simulate(f, x, rng, 200, umax, cfg.q_m2, cfg.r_m2)
+            eig.append(np.sort(np.linalg.eigvalsh(f.P)) / cfg.p0_m2)
+        spread[umax] = np.median(eig, axis=0)
+    assert np.all(spread[0.0][:3] < 0.02) and np.all(spread[0.0][3:] > 0.99)  # three directions learnt, three not at all
+    assert spread[0.02][3] < 0.5 * spread[0.0][3] and spread[0.02][3:].sum() < 0.8 * spread[0.0][3:].sum()
