@@ -38,11 +38,12 @@ def _finite(a: object, name: str, last: int | None = 3) -> np.ndarray:
 
 
 def dls_solve(J: np.ndarray, v: np.ndarray, damping: float) -> np.ndarray:
-    """Damped least squares ``J^T (J J^T + damping² I)^-1 v``; J (..., 3, 3), v (..., 3) -> (..., 3)."""
-    J = _finite(J, "J")
+    """Damped least squares ``J^T (J J^T + damping² I)^-1 v``; J (..., 3, n), v (..., 3) -> (..., n)
+    (n = 3 for one segment, 3 S for an arm of S segments: the damped minimum-norm solution)."""
+    J = _finite(J, "J", last=None)
     v = _finite(v, "v")
-    if J.ndim < 2 or J.shape[-2] != 3:
-        raise ValueError(f"J must have shape (..., 3, 3), got shape {J.shape}")
+    if J.ndim < 2 or J.shape[-2] != 3 or J.shape[-1] < 1:
+        raise ValueError(f"J must have shape (..., 3, n), got shape {J.shape}")
     damping = float(damping)
     if not np.isfinite(damping) or damping < 0.0:
         raise ValueError(f"damping must be finite and >= 0, got {damping}")

@@ -245,3 +245,81 @@ def test_with_the_tip_tracked_only_the_middle_is_known_only_through_motion():
         spread[umax] = np.median(eig, axis=0)
     assert np.all(spread[0.0][:3] < 0.02) and np.all(spread[0.0][3:] > 0.99)  # three directions learnt, three not at all
     assert spread[0.02][3] < 0.5 * spread[0.0][3] and spread[0.02][3:].sum() < 0.8 * spread[0.0][3:].sum()
+
+
+# --------------------------------------------------------------------------------------------------
+# The whole-body potential field on S segments
+
+
+def _field_inputs(rng, n, S):
+    q = rng.uniform(0.18, 0.22, (n, S, 3))
+    goal = ms.tip_position(q) + rng.normal(0.0, 0.03, (n, 3))
+    obs = ms.position(q[:, None], 0, rng.uniform(0.3, 1.0, n)[:, None])[:, 0, None, :] + rng.normal(0.0, 0.02, (n, 2, 3))
+    return q, goal, obs, rng.random((n, 2)) < 0.8
+
+
+def test_the_field_on_one_segment_is_the_one_segment_planner_bit_for_bit():
+    from cc_rl.config import PlannerConfig
+    from cc_rl.multi_segment_planner import planner_action
+    from cc_rl.planner import planner_action as one_segment
+
+    q, goal, obs, present = _field_inputs(np.random.default_rng(20), 300, 1)
+    for planner in (PlannerConfig(), PlannerConfig(repulsion_gain=2e-6), PlannerConfig(repulsion_gain=2e-6, whole_body=False)):
+        assert np.array_equal(planner_action(q, goal, obs, present, planner)[:, 0], one_segment(q[:, 0], goal, obs, present, planner))
+
+
+def test_psps_run_along_every_segment_from_the_tip_down():
+    from cc_rl.config import PlannerConfig
+    from cc_rl.multi_segment_planner import psp_points
+
+    assert psp_points(2, PlannerConfig(n_psp=3)) == [(1, 1.0), (1, 2 / 3), (1, 1 / 3), (0, 1.0), (0, 2 / 3), (0, 1 / 3)]
+    assert psp_points(3, PlannerConfig(whole_body=False)) == [(2, 1.0)]
+
+
+def test_on_two_segments_the_tip_moves_with_the_attraction_by_the_smallest_tendon_speeds():
+    from cc_rl.config import ArmConfig, PlannerConfig
+    from cc_rl.multi_segment_planner import planner_action
+
+    rng, planner = np.random.default_rng(21), PlannerConfig(damping=0.0, attraction_gain_1_s=0.05)
+    q, goal, obs, _ = _field_inputs(rng, 50, 2)
+    u = planner_action(q, goal, obs, np.zeros((50, 2), bool), planner, ArmConfig(max_tendon_speed_m_s=10.0))  # no saturation
+    J = ms.jacobian(q, 1, 1.0)  # (50, 3, 6)
+    v_att = -planner.attraction_gain_1_s * (ms.tip_position(q) - goal)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", J, u.reshape(50, 6)), v_att, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        u.reshape(50, 6), np.einsum("nij,ni->nj", J, np.linalg.solve(J @ J.transpose(0, 2, 1), v_att[..., None])[..., 0]), atol=1e-14
+    )
+
+
+def test_on_two_segments_a_sphere_near_the_first_segment_pushes_its_nearest_psp_away_through_all_six_tendons():
+    from cc_rl.config import ArmConfig, PlannerConfig
+    from cc_rl.multi_segment_planner import planner_action
+
+    q = np.array([[0.19, 0.205, 0.21], [0.2, 0.195, 0.2]])
+    p_mid = ms.position(q, 0, 2 / 3)
+    sphere = p_mid + np.array([0.01, 0.0, 0.0])
+    planner = PlannerConfig(damping=0.0, repulsion_gain=1e-7)  # the goal at the tip: no attraction, repulsion alone
+    u = planner_action(q, ms.tip_position(q), sphere[None], np.array([True]), planner, ArmConfig(max_tendon_speed_m_s=10.0)).reshape(6)
+    J = ms.jacobian(q, 0, 2 / 3)
+    away = (p_mid - sphere) / np.linalg.norm(p_mid - sphere)
+    v = J @ u
+    np.testing.assert_allclose(v / np.linalg.norm(v), away, atol=1e-12)  # the PSP moves straight away from the centre
+    assert np.all(
+        u.reshape(2, 3)[1] == 0.0
+    )  # a point on segment 0 moves with segment 0's tendons only: the minimum norm leaves the rest still
+
+
+def test_the_field_saturates_all_tendons_together_and_refuses_bad_input():
+    from cc_rl.config import PlannerConfig
+    from cc_rl.multi_segment_planner import planner_action
+
+    q, goal, obs, present = _field_inputs(np.random.default_rng(22), 40, 3)
+    far = goal + 1.0  # a far goal: every command saturates
+    u = planner_action(q, far, obs, present, PlannerConfig())
+    assert u.shape == (40, 3, 3) and np.allclose(np.abs(u).reshape(40, 9).max(axis=1), 0.02)
+    with pytest.raises(ValueError, match=r"shape \(\.\.\., S, 3\)"):
+        planner_action(q[:, 0, :1], goal, obs, present)
+    with pytest.raises(ValueError, match="obstacle_present"):
+        planner_action(q, goal, obs, present.astype(int))
+    with pytest.raises(ValueError, match="goal must be finite"):
+        planner_action(q, np.full((40, 3), np.nan), obs, present)
