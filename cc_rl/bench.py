@@ -595,11 +595,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.json:
             import json
 
-            from cc_rl.cli import write_atomic
+            from cc_rl.cli import write_text_atomic
 
             data = decision_times_json(dec_rows, n)
             data["teacher_labels_cpu_us"] = {k: round(v, 3) for k, v in labels.items()}
-            write_atomic(Path(args.json), lambda tmp: Path(tmp).write_text(json.dumps(data, indent=1) + "\n"))
+            write_text_atomic(Path(args.json), json.dumps(data, indent=1) + "\n")
             print(f"wrote {args.json}")
         return 0
     if args.tiny:

@@ -650,7 +650,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     import json
     import sys
 
-    from cc_rl.cli import write_atomic
+    from cc_rl.cli import write_text_atomic
 
     ap = argparse.ArgumentParser(prog="python -m cc_rl.cbf", description="The tuned+cbf safety filter: its tuning grid.")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -686,7 +686,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(out, lambda tmp: Path(tmp).write_text(json.dumps(res, indent=1) + "\n"))
+    write_text_atomic(out, json.dumps(res, indent=1) + "\n")
     print(f"wrote {out}: best {res['best']} score={res['score']:+.3f}")
     return 0
 

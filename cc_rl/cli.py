@@ -7,7 +7,7 @@ import errno
 import os
 import sys
 from pathlib import Path
-from typing import Any, Callable, List, Optional, Sequence
+from typing import Any, Callable, List, Optional, Sequence, Union
 
 
 class UserError(Exception):
@@ -77,6 +77,11 @@ def write_atomic(path: Path, save: Callable[[str], Any]) -> Path:
         tmp.unlink(missing_ok=True)  # a partial file (a full disk, an interrupt) is not left behind
         raise
     return path
+
+
+def write_text_atomic(path: Union[str, Path], text: str) -> Path:
+    """Write ``text`` to ``path`` whole or not at all (:func:`write_atomic`). Returns ``path``."""
+    return write_atomic(Path(path), lambda tmp: Path(tmp).write_text(text))
 
 
 def check_writable(folder: Path) -> None:
@@ -209,7 +214,7 @@ class StagedOutput:
             f"This folder is the unfinished output of: {self.command}\n"
             f"written: {', '.join(self.done) or 'nothing yet'}\nmissing: {', '.join(missing) or 'nothing'}\n"
         )
-        write_atomic(self.stage / self.MARKER, lambda tmp: Path(tmp).write_text(text))
+        write_text_atomic(self.stage / self.MARKER, text)
 
     def discard(self) -> None:
         """Remove the staging folder (the run stopped on bad input: no results, and nothing to finish)."""

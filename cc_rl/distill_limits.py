@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from cc_rl import ENV_ID
-from cc_rl.cli import UserError, run_cli, write_atomic
+from cc_rl.cli import UserError, run_cli, write_text_atomic
 
 #: Bands of the estimated clearance (m) the label measurements are split into.
 CLEARANCE_BANDS_M = (-np.inf, 0.0, 0.01, 0.02, 0.05, 0.1, np.inf)
@@ -308,7 +308,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
 
     write_json_atomic(out / "limits.json", res)
     md = report_markdown(res)
-    write_atomic(out / "limits.md", lambda tmp: Path(tmp).write_text(md))
+    write_text_atomic(out / "limits.md", md)
     print(md)
     return 0
 

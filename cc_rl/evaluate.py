@@ -46,7 +46,7 @@ import numpy as np
 
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
-from cc_rl.cli import StagedOutput, UserError, first_line, run_cli, write_atomic
+from cc_rl.cli import StagedOutput, UserError, first_line, run_cli, write_atomic, write_text_atomic
 
 _CHECKOUT = Path(__file__).resolve().parent.parent  # this file is <checkout>/cc_rl/evaluate.py
 #: The checkout: where the shipped models and the published results are, and what the paths in the
@@ -468,10 +468,6 @@ def _display_path(path: Path) -> str:
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
-
-
 def write_csv(path: Path, rows: List[Dict[str, Any]]) -> None:
     from cc_rl.metrics import EPISODE_FIELDS
 
@@ -481,7 +477,7 @@ def write_csv(path: Path, rows: List[Dict[str, Any]]) -> None:
     w.writeheader()
     for r in rows:
         w.writerow({k: (repr(float(r[k])) if isinstance(r[k], float) else r[k]) for k in cols})
-    _atomic_text(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue())
 
 
 def aggregate_rows(
@@ -809,15 +805,15 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         "scenarios": scenarios,
         "wall_time_s": round(time.time() - t0, 1),
     }
-    _atomic_text(staged.path("aggregate.json"), json.dumps({"meta": meta, "results": agg, "rliable": rl}, indent=1, default=float))
+    write_text_atomic(staged.path("aggregate.json"), json.dumps({"meta": meta, "results": agg, "rliable": rl}, indent=1, default=float))
     staged.finished("aggregate.json")
     table = markdown_table(agg, scenarios, args.episodes, args.seed)
-    _atomic_text(staged.path("results.md"), table)
+    write_text_atomic(staged.path("results.md"), table)
     staged.finished("results.md")
-    _atomic_text(staged.path("summary.md"), summary_table(agg, scenarios, args.episodes))
+    write_text_atomic(staged.path("summary.md"), summary_table(agg, scenarios, args.episodes))
     staged.finished("summary.md")
     if args.reward_mode == "constrained":
-        _atomic_text(
+        write_text_atomic(
             staged.path("safety.md"),
             summary_table(
                 agg,
@@ -846,7 +842,7 @@ def _evaluate_into(staged: StagedOutput, args: argparse.Namespace, argv: List[st
         # named where it will be once the staged folder is renamed, not where it is being written
         learned = [sp.label for sp in specs if sp.kind == "model"]
         equal, text = match_report(staged.path("episodes.csv"), args.compare_to, new_name=staged.out / "episodes.csv", learned=learned)
-        _atomic_text(staged.path("match.md"), text)
+        write_text_atomic(staged.path("match.md"), text)
         staged.finished("match.md")
         args.match_verdict = text.splitlines()[2]
     return table

@@ -21,7 +21,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from cc_rl import GOAL_ENV_ID
-from cc_rl.cli import UserError, run_cli, write_atomic
+from cc_rl.cli import UserError, run_cli, write_atomic, write_text_atomic
 
 #: SAC's settings in both arms of the comparison (SB3's defaults otherwise); learning starts after a
 #: few whole episodes, as HER's buffer samples only from finished ones.
@@ -159,8 +159,8 @@ def compare(scenario: str, seeds: Sequence[int], steps: int, episodes: int, out:
                 for v in VARIANTS
                 if any(r["variant"] == v for r in runs)
             }
-            write_atomic(old, lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=1) + "\n"))
-            write_atomic(out / "report.md", lambda tmp: Path(tmp).write_text(_report_md(rep)))
+            write_text_atomic(old, json.dumps(rep, indent=1) + "\n")
+            write_text_atomic(out / "report.md", _report_md(rep))
     return rep
 
 

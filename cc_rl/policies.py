@@ -329,12 +329,12 @@ def write_yaml_atomic(path: Union[str, Path], data: Mapping[str, Any], header: s
     """Write ``data`` as YAML to ``path``, whole or not at all (:func:`cc_rl.cli.write_atomic`)."""
     import yaml
 
-    from cc_rl.cli import write_atomic
+    from cc_rl.cli import write_text_atomic
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     text = header + yaml.safe_dump(json.loads(json.dumps(data)), sort_keys=False)
-    write_atomic(p, lambda tmp: Path(tmp).write_text(text))
+    write_text_atomic(p, text)
 
 
 def _main(argv: Optional[Sequence[str]] = None) -> int:

@@ -52,7 +52,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cc_rl import kinematics as kin  # noqa: E402
-from cc_rl.cli import write_atomic  # noqa: E402
+from cc_rl.cli import write_atomic, write_text_atomic  # noqa: E402
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, SensorConfig  # noqa: E402
 from cc_rl.estimation import PaperEKF, config_jacobian, observability_rank  # noqa: E402
 from cc_rl.planner import dls_solve, planner_action  # noqa: E402
@@ -72,10 +72,6 @@ D = ARM.tendon_distance_m
 # --------------------------------------------------------------------------------------------------
 # IO helpers
 # --------------------------------------------------------------------------------------------------
-def _atomic_write_text(path: str, text: str) -> None:
-    write_atomic(Path(path), lambda tmp: Path(tmp).write_text(text))
-
-
 def _atomic_savefig(fig: plt.Figure, path: str) -> None:
     write_atomic(Path(path), lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
@@ -384,7 +380,7 @@ def main(argv: Optional[List[str]] = None) -> Dict[str, object]:
         plot_obstacle(runs, setup, os.path.join(args.out, f"{setup.name}_obstacle_{'tip' if setup.height_xi is None else 'mid'}.png"))
 
     md = _results_markdown(s4, s5, table, args.seed)
-    _atomic_write_text(os.path.join(args.out, "results.md"), md)
+    write_text_atomic(os.path.join(args.out, "results.md"), md)
     print(md)
     return {"fig4": s4, "fig5": s5, "obstacles": table}
 

@@ -31,7 +31,7 @@ import torch as th
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 
-from cc_rl.cli import write_atomic
+from cc_rl.cli import write_atomic, write_text_atomic
 from cc_rl.metrics import records_summary
 from cc_rl.rollout import run_episodes
 
@@ -164,7 +164,7 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(data, indent=2, default=float)
-    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
+    write_text_atomic(path, text)
 
 
 def _sha256(path: Path) -> str:

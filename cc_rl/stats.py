@@ -313,7 +313,7 @@ def recompute(aggregate_path: str) -> Dict[str, Dict[str, Any]]:
     import csv
     from pathlib import Path
 
-    from cc_rl.cli import write_atomic
+    from cc_rl.cli import write_text_atomic
 
     path = Path(aggregate_path)
     agg = json.loads(path.read_text())
@@ -328,7 +328,7 @@ def recompute(aggregate_path: str) -> Dict[str, Dict[str, Any]]:
         poi_reps=int(meta.get("probability_of_improvement_bootstrap_resamples", 0)),
         seed=int(meta["eval_seed"]),
     )
-    write_atomic(path, lambda tmp: Path(tmp).write_text(json.dumps(agg, indent=1, default=float)))
+    write_text_atomic(path, json.dumps(agg, indent=1, default=float))
     return agg["rliable"]
 
 

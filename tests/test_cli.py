@@ -5,7 +5,7 @@ import errno
 
 import pytest
 
-from cc_rl.cli import UserError, run_cli, write_atomic
+from cc_rl.cli import UserError, run_cli, write_atomic, write_text_atomic
 
 
 def _parser():
@@ -51,6 +51,8 @@ def test_a_write_that_fails_leaves_the_old_file_and_no_partial_one(tmp_path):
     assert target.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
     write_atomic(target, lambda tmp: open(tmp, "w").write("new"))
     assert target.read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
+    assert write_text_atomic(str(target), "newer") == target  # the text writer every result file goes through
+    assert target.read_text() == "newer" and sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
 
 
 def _staged(out, text):

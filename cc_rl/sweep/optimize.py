@@ -138,7 +138,7 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     """Run the spec's search; write ``best_hyperparams.yml``. Returns the exit code."""
     import optuna
 
-    from cc_rl.cli import check_writable, write_atomic
+    from cc_rl.cli import check_writable, write_text_atomic
     from cc_rl.train import build_parser, env_id_for, resolve, run_dir_for
 
     opt = spec.get("optimize")
@@ -271,7 +271,7 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     )
     # the trial's fixed -params too, so that the file reproduces the best trial's configuration
     text = best_yaml(run_keys["algo"], env_id, {**run_keys["hyperparams"], **best.params}, run_keys["conf_file"], header)
-    path = write_atomic(out_dir / "best_hyperparams.yml", lambda tmp: Path(tmp).write_text(text))
+    path = write_text_atomic(out_dir / "best_hyperparams.yml", text)
     summary = {
         "best_trial": best.number,
         "value": best.value,
@@ -279,6 +279,6 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
         "n_complete": len(complete),
         "n_pruned": len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.PRUNED,))),
     }
-    write_atomic(out_dir / "best.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
+    write_text_atomic(out_dir / "best.json", json.dumps(summary, indent=2))
     print(f"[optimize] best: trial {best.number} {best.params} (value {best.value:+.3f}) -> {path}", flush=True)
     return 0
