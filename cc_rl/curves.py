@@ -26,7 +26,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from cc_rl.cli import UserError, check_writable, run_cli, write_atomic
+from cc_rl.cli import UserError, check_writable, run_cli, write_atomic, write_text_atomic
 
 
 def load_configuration(folder: Path) -> Dict[str, Any]:
@@ -130,7 +130,10 @@ def load_dagger_run(folder: Path) -> Dict[str, Any]:
         hist, cfg = json.loads(ev.read_text()), json.loads(cf.read_text())
         d = cfg["dagger"]
         return {
-            "teacher": str(d["teacher"]) + (f", history {d['history']}" if int(d.get("history", 1)) > 1 else ""),
+            # runs are grouped by what sets a curve's shape: the teacher, the history, the episodes per iteration
+            "teacher": str(d["teacher"])
+            + (f", history {d['history']}" if int(d.get("history") or 1) > 1 else "")
+            + f", {int(d['episodes'])} episodes/iteration",
             "seed": int(d["seed"]),
             "labels": np.array([h["labels"] for h in hist], dtype=float),
             "success": np.array([h["success_rate"] for h in hist], dtype=float),
@@ -193,7 +196,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
         out = Path(args.out)
         check_writable(out)
         table = plot_label_curves(runs, out / "label_curves.png")
-        write_atomic(out / "label_curves.md", lambda tmp: Path(tmp).write_text(table))
+        write_text_atomic(out / "label_curves.md", table)
         print(table)
         print(f"wrote {out / 'label_curves.png'} and {out / 'label_curves.md'}", file=sys.stderr)
         return 0
@@ -202,7 +205,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     check_writable(out)
     plot_curves(confs, out / "learning_curves.png")
     table = cost_table(confs)
-    write_atomic(out / "training_cost.md", lambda tmp: Path(tmp).write_text(table))
+    write_text_atomic(out / "training_cost.md", table)
     print(table)
     print(f"wrote {out / 'learning_curves.png'} and {out / 'training_cost.md'}", file=sys.stderr)
     return 0

@@ -40,21 +40,23 @@ def test_a_folder_without_runs_is_a_one_line_error(tmp_path):
         curves.load_configuration(tmp_path)
 
 
-def _dagger_run(folder, teacher, seed, labels, success, collision):
+def _dagger_run(folder, teacher, seed, labels, success, collision, episodes=64):
     folder.mkdir(parents=True)
     hist = [{"labels": n, "success_rate": s, "collision_rate": c} for n, s, c in zip(labels, success, collision)]
     (folder / "evaluations.json").write_text(json.dumps(hist))
-    (folder / "config.json").write_text(json.dumps({"dagger": {"teacher": teacher, "seed": seed, "history": 1}}))
+    (folder / "config.json").write_text(json.dumps({"dagger": {"teacher": teacher, "seed": seed, "history": 1, "episodes": episodes}}))
 
 
 def test_the_label_curve_is_the_mean_over_a_teachers_seeds_per_iteration(tmp_path):
     _dagger_run(tmp_path / "a", "mpc", 0, [100, 200], [0.1, 0.3], [0.6, 0.4])
     _dagger_run(tmp_path / "b", "mpc", 1, [110, 210], [0.2, 0.5], [0.5, 0.2])
     _dagger_run(tmp_path / "c", "mpc-oracle", 0, [90, 190], [0.0, 0.1], [0.9, 0.7])
+    _dagger_run(tmp_path / "d", "mpc", 0, [1000], [0.7], [0.1], episodes=640)  # more episodes per iteration: its own curve
     out = tmp_path / "out"
-    assert curves.main([str(tmp_path / d) for d in "abc"] + ["--labels", "--out", str(out)]) == 0
+    assert curves.main([str(tmp_path / d) for d in "abcd"] + ["--labels", "--out", str(out)]) == 0
     table = (out / "label_curves.md").read_text()
-    assert "| mpc | 2 | 1 | 205 | 0.40 | 0.30 |" in table  # (200 + 210) / 2, (0.3 + 0.5) / 2, (0.4 + 0.2) / 2
-    assert "| mpc-oracle | 1 | 0 | 90 | 0.00 | 0.90 |" in table
+    assert "| mpc, 64 episodes/iteration | 2 | 1 | 205 | 0.40 | 0.30 |" in table  # (200 + 210) / 2, (0.3 + 0.5) / 2, (0.4 + 0.2) / 2
+    assert "| mpc-oracle, 64 episodes/iteration | 1 | 0 | 90 | 0.00 | 0.90 |" in table
+    assert "| mpc, 640 episodes/iteration | 1 | 0 | 1,000 | 0.70 | 0.10 |" in table
     assert (out / "label_curves.png").read_bytes()[:4] == b"\x89PNG"
     assert curves.main([str(tmp_path), "--labels", "--out", str(out)]) == 2  # not a DAgger run: one line
