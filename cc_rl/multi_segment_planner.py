@@ -19,7 +19,7 @@ import numpy as np
 
 from cc_rl import multi_segment as ms
 from cc_rl.config import ArmConfig, PlannerConfig
-from cc_rl.planner import dls_solve, repulsive_velocity
+from cc_rl.planner import field_action
 
 
 def _psp_layout(n_segments: int, planner: PlannerConfig) -> tuple[list[int], np.ndarray]:
@@ -68,30 +68,18 @@ def planner_action(
     obstacle_pos = np.broadcast_to(obstacle_pos, batch + obstacle_pos.shape[-2:])
     present = np.broadcast_to(present, batch + present.shape[-1:])
 
-    # Attraction at the tip (eq. 15), by the DLS inverse of the tip's Jacobian against all tendons.
-    p_tip = ms.position(q_hat, S - 1, 1.0, d)
-    u = dls_solve(ms.jacobian(q_hat, S - 1, 1.0, d), -planner.attraction_gain_1_s * (p_tip - goal), planner.damping)
-
-    # The PSPs of each segment, in the field's order: (..., M, 3) and (..., M, 3, 3 S).
     segs, xis = _psp_layout(S, planner)
-    psp = np.concatenate([ms.position(q_hat[..., None, :, :], j, xis, d) for j in segs], axis=-2)
-    J_psp = np.concatenate([ms.jacobian(q_hat[..., None, :, :], j, xis, d) for j in segs], axis=-3)
-    # Each obstacle repels its nearest PSP (eq. 16-18); argmin returns the first minimum on ties.
-    diff = psp[..., None, :, :] - obstacle_pos[..., :, None, :]
-    rho_all = np.linalg.norm(diff, axis=-1)
-    k_star = np.argmin(rho_all, axis=-1)  # (..., K)
-    p_near = np.take_along_axis(psp[..., None, :, :], k_star[..., None, None], axis=-2)[..., 0, :]
-    J_near = np.take_along_axis(J_psp[..., None, :, :, :], k_star[..., None, None, None], axis=-3)[..., 0, :, :]
-    rho = np.linalg.norm(p_near - obstacle_pos, axis=-1)
-    active = present & (rho < planner.influence_distance_m)
-    p_near = np.where(active[..., None], p_near, obstacle_pos + planner.influence_distance_m)  # finite where inactive
-    v_rep = repulsive_velocity(p_near, obstacle_pos, planner.repulsion_gain, planner.influence_distance_m)
-    v_rep = np.where(active[..., None], v_rep, 0.0)
-    u = u + dls_solve(J_near, v_rep, planner.damping).sum(axis=-2)
-
-    m = np.max(np.abs(u), axis=-1, keepdims=True)
-    vmax = arm.max_tendon_speed_m_s
-    u = np.where(m > vmax, u * (vmax / np.where(m > 0, m, 1.0)), u)
+    u = field_action(
+        ms.position(q_hat, S - 1, 1.0, d),
+        ms.jacobian(q_hat, S - 1, 1.0, d),
+        goal,
+        np.concatenate([ms.position(q_hat[..., None, :, :], j, xis, d) for j in segs], axis=-2),
+        np.concatenate([ms.jacobian(q_hat[..., None, :, :], j, xis, d) for j in segs], axis=-3),
+        obstacle_pos,
+        present,
+        planner,
+        arm,
+    )
     return u.reshape(batch + (S, 3))
 
 

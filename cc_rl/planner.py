@@ -109,13 +109,39 @@ def planner_action(
     obstacle_pos = np.broadcast_to(obstacle_pos, batch + obstacle_pos.shape[-2:])
     present = np.broadcast_to(present, batch + present.shape[-1:])
 
-    # Attraction at the tip (eq. 15), mapped by the DLS inverse of the tip Jacobian.
-    p_tip = kinematics.position(q_hat, 1.0, d)
-    u = dls_solve(kinematics.jacobian(q_hat, 1.0, d), -planner.attraction_gain_1_s * (p_tip - goal), planner.damping)
-
     xi = np.asarray(planner.psp_xi if planner.whole_body else (1.0,), dtype=np.float64)  # (M,)
-    psp = kinematics.position(q_hat[..., None, :], xi, d)  # (..., M, 3)
-    J_psp = kinematics.jacobian(q_hat[..., None, :], xi, d)  # (..., M, 3, 3)
+    return field_action(
+        kinematics.position(q_hat, 1.0, d),
+        kinematics.jacobian(q_hat, 1.0, d),
+        goal,
+        kinematics.position(q_hat[..., None, :], xi, d),
+        kinematics.jacobian(q_hat[..., None, :], xi, d),
+        obstacle_pos,
+        present,
+        planner,
+        arm,
+    )
+
+
+def field_action(
+    p_tip: np.ndarray,
+    J_tip: np.ndarray,
+    goal: np.ndarray,
+    psp: np.ndarray,
+    J_psp: np.ndarray,
+    obstacle_pos: np.ndarray,
+    present: np.ndarray,
+    planner: PlannerConfig,
+    arm: ArmConfig,
+) -> np.ndarray:
+    """Steps 2-4 of the module docstring on given poses: the tip ``p_tip`` (..., 3) and its Jacobian
+    ``J_tip`` (..., 3, n), the PSPs ``psp`` (..., M, 3) in the field's order and their Jacobians
+    ``J_psp`` (..., M, 3, n); inputs broadcast to one batch shape. Returns the ``n`` tendon speeds
+    (m/s). :func:`planner_action` gives it one segment's poses, :mod:`cc_rl.multi_segment_planner`
+    those of a chain."""
+    # Attraction at the tip (eq. 15), mapped by the DLS inverse of the tip Jacobian.
+    u = dls_solve(J_tip, -planner.attraction_gain_1_s * (p_tip - goal), planner.damping)
+
     # Distances PSP -> obstacle centre: (..., K, M); argmin returns the first minimum on ties.
     diff = psp[..., None, :, :] - obstacle_pos[..., :, None, :]
     rho_all = np.linalg.norm(diff, axis=-1)
