@@ -420,7 +420,7 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
         t, obs_seen = timed(decide, env)
         seen = obs_seen if name == "tuned" else seen
         if name == "tuned":  # the potential field as the residual env runs it (compiled, in its step)
-            from cc_rl.envs.core import decode_observation
+            from cc_rl.envs.layout import decode_observation
 
             renv0: Any = gym.make(RESIDUAL_ENV_ID, scenario=scenario).unwrapped
             sim = renv0.sim
@@ -485,7 +485,7 @@ def bench_teacher_labels(n_labels: int, batch: int = 16, scenario: str = "random
       full), on the same searches (the first observations of those episodes), each checked equal."""
     import gymnasium as gym
 
-    from cc_rl.envs.core import decode_observation
+    from cc_rl.envs.layout import decode_observation
     from cc_rl.mpc import reference_plan
     from cc_rl.policies import make_policy
 

@@ -54,7 +54,8 @@ from cc_rl import ENV_ID
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
-from cc_rl.envs.core import body_clearance, decode_observation, jacobian_tuple
+from cc_rl.envs.core import body_clearance, jacobian_tuple
+from cc_rl.envs.layout import decode_observation
 from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
 

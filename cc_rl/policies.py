@@ -87,7 +87,7 @@ class PlannerPolicy:
         self.max_obstacles = max_obstacles
 
     def _parse(self, o: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        from cc_rl.envs.core import decode_observation
+        from cc_rl.envs.layout import decode_observation
 
         d = decode_observation(o, self.arm, self.max_obstacles, self.residual)
         return d["q_hat"], d["goal"], d["obstacle_pos"], d["obstacle_present"]

@@ -3,7 +3,7 @@ batch, and the episode runner of the evaluator, the training callback and the tu
 
 * :func:`env_info` -> :class:`EnvInfo`: the arm, task and observation layout of an env (any wrapper depth);
 * :func:`observation_size`: the length of the observation vector of a layout
-  (:func:`cc_rl.envs.core.obs_layout`);
+  (:func:`cc_rl.envs.layout.obs_layout`);
 * :func:`as_batch`: one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)`` as a batch, for ``predict``;
 * :func:`run_episodes`: one episode per reset seed, envs stepped in lockstep, records of
   :mod:`cc_rl.metrics`; stateful policies (:func:`takes_episode_start`) get SB3's ``episode_start``,
@@ -49,8 +49,8 @@ def env_info(env: Any) -> EnvInfo:
 
 def observation_size(max_obstacles: int, residual: bool = False) -> int:
     """Length of the observation vector with ``max_obstacles`` obstacle slots (the residual variant
-    also carries the base action): the end of the last block of :func:`cc_rl.envs.core.obs_layout`."""
-    from cc_rl.envs.core import obs_layout  # lazy: the env module loads numba
+    also carries the base action): the end of the last block of :func:`cc_rl.envs.layout.obs_layout`."""
+    from cc_rl.envs.layout import obs_layout
 
     return max(s.stop for s in obs_layout(max_obstacles, residual).values())
 

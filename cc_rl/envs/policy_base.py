@@ -15,7 +15,7 @@ Privileged bases (``mpc-oracle``, ``oracle``) are refused: their action would ca
 into the residual agent's observation.
 
 The env is the direct env plus a composition: the observation is the direct observation with the
-base action appended (the residual layout of :func:`cc_rl.envs.core.obs_layout`), the applied action
+base action appended (the residual layout of :func:`cc_rl.envs.layout.obs_layout`), the applied action
 is ``clip(base + residual_scale * clip(r, -1, 1), -1, 1)``, as in the compiled residual step. A
 stateful base (the MPC keeps its last plan per row) starts afresh at every episode start. The base on
 an episode's final observation (``terminal_observation`` of SB3, the last observation of the single
