@@ -130,8 +130,6 @@ M=baselines/models-dagger
     --policy "dagger[teacher mpc,random,s4]=$M/dagger-mpc_random_seed4/model.zip"
 # the main job, republished: every baseline and the shipped models (residual PPO, the mpc students) on every scenario
 "$PY" evaluate.py --out baselines/results
-# the learning curve in teacher labels (validation per DAgger iteration)
-"$PY" -m cc_rl.curves --labels $M/dagger-mpc_random_seed{0,1,2,3,4} $M/dagger-mpc-oracle_random_seed0 --out baselines/comparison/dagger/labels
 # fine-tuning the mpc students by direct PPO (validation curves -> baselines/comparison/dagger/finetune/)
 for s in 0 1; do
   "$PY" train.py --algo ppo --no-residual --scenario random --seed "$s" -n 2000000 --eval-freq 200000 --eval-episodes 100 \
@@ -206,6 +204,15 @@ ship runs/dagger-mpc-x10/dagger/random_direct_seed1 baselines/models-dagger/dagg
 "$PY" -m cc_rl.dagger --teacher mpc --seed 2 --scenario random --iterations 8 --episodes 640 --n-envs 16 \
     --validation-episodes 100 -f runs/dagger-mpc-x10
 ship runs/dagger-mpc-x10/dagger/random_direct_seed2 baselines/models-dagger/dagger-mpc-x10_random_seed2
+# its fourth and fifth seeds, all 8 iterations (the headline recipe's 5 seeds)
+for s in 3 4; do
+  "$PY" -m cc_rl.dagger --teacher mpc --seed "$s" --scenario random --iterations 8 --episodes 640 --n-envs 16 \
+      --validation-episodes 100 -f runs/dagger-mpc-x10
+  ship "runs/dagger-mpc-x10/dagger/random_direct_seed$s" "baselines/models-dagger/dagger-mpc-x10_random_seed$s"
+done
+# the learning curve in teacher labels (validation per DAgger iteration), 64 and 640 episodes per iteration
+"$PY" -m cc_rl.curves --labels $M/dagger-mpc_random_seed{0,1,2,3,4} $M/dagger-mpc-oracle_random_seed0 \
+    $M/dagger-mpc-x10_random_seed{0,1,2,3,4} --out baselines/comparison/dagger/labels
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,history 4,random,s0]=$M/dagger-mpc-history4_random_seed0/model.zip" \
@@ -216,7 +223,9 @@ ship runs/dagger-mpc-x10/dagger/random_direct_seed2 baselines/models-dagger/dagg
     --policy "dagger[teacher mpc,near x10,random,s0]=$M/dagger-mpc-near10_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,10x episodes,random,s0]=$M/dagger-mpc-x10_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,10x episodes,random,s1]=$M/dagger-mpc-x10_random_seed1/model.zip" \
-    --policy "dagger[teacher mpc,10x episodes,random,s2]=$M/dagger-mpc-x10_random_seed2/model.zip"
+    --policy "dagger[teacher mpc,10x episodes,random,s2]=$M/dagger-mpc-x10_random_seed2/model.zip" \
+    --policy "dagger[teacher mpc,10x episodes,random,s3]=$M/dagger-mpc-x10_random_seed3/model.zip" \
+    --policy "dagger[teacher mpc,10x episodes,random,s4]=$M/dagger-mpc-x10_random_seed4/model.zip"
 "$PY" -m cc_rl.distill_limits --student $M/dagger-mpc_random_seed0/model.zip \
     --dataset runs/dagger-mpc/dagger/random_direct_seed0/dataset.npz --out baselines/comparison/dagger/limits
 
