@@ -115,6 +115,17 @@ def _bending(q: np.ndarray, d: float) -> Tuple[np.ndarray, np.ndarray, np.ndarra
     return u, v, lp
 
 
+def _duvL_dq(u: np.ndarray, v: np.ndarray, lp: np.ndarray, xi: np.ndarray, d: float) -> np.ndarray:
+    """``d(u, v, L)/dq`` (rows u, v, L = xi l+ / 3; columns l1, l2, l3), shape ``(..., 3, 3)``, for
+    ``u, v, lp, xi`` already broadcast to one shape."""
+    out = np.empty(u.shape + (3, 3))
+    inv = 1.0 / lp
+    out[..., 0, :] = (_SQRT3 / d) * inv[..., None] * np.array([0.0, 1.0, -1.0]) - (u * inv)[..., None]
+    out[..., 1, :] = (1.0 / d) * inv[..., None] * np.array([-2.0, 1.0, 1.0]) - (v * inv)[..., None]
+    out[..., 2, :] = (xi / 3.0)[..., None]
+    return out
+
+
 # --------------------------------------------------------------------------------------------------
 # Public API
 # --------------------------------------------------------------------------------------------------
@@ -219,13 +230,7 @@ def jacobian(q: ArrayLike, xi: ArrayLike = 1.0, d: float = TENDON_DISTANCE_M) ->
     dp_duvL[..., 0, 2] = u * lat_L
     dp_duvL[..., 1, 2] = v * lat_L
     dp_duvL[..., 2, 2] = g2 + 2.0 * k2 * L2 * dg2
-    # d(u, v, L) / dq: rows.
-    duvL_dq = np.empty(u.shape + (3, 3))
-    inv = 1.0 / lp
-    duvL_dq[..., 0, :] = (_SQRT3 / d) * inv[..., None] * np.array([0.0, 1.0, -1.0]) - (u * inv)[..., None]
-    duvL_dq[..., 1, :] = (1.0 / d) * inv[..., None] * np.array([-2.0, 1.0, 1.0]) - (v * inv)[..., None]
-    duvL_dq[..., 2, :] = (xi / 3.0)[..., None]
-    return dp_duvL @ duvL_dq
+    return dp_duvL @ _duvL_dq(u, v, lp, xi, d)
 
 
 def transform_jacobian(q: ArrayLike, xi: ArrayLike = 1.0, d: float = TENDON_DISTANCE_M) -> np.ndarray:
@@ -265,10 +270,4 @@ def transform_jacobian(q: ArrayLike, xi: ArrayLike = 1.0, d: float = TENDON_DIST
     dT[..., 0, 3, :] = a_ * du + u_ * da
     dT[..., 1, 3, :] = a_ * dv + v_ * da
     dT[..., 2, 3, :] = db
-    # d(u, v, L)/dq as in :func:`jacobian`.
-    duvL_dq = np.empty(u.shape + (3, 3))
-    inv = 1.0 / lp
-    duvL_dq[..., 0, :] = (_SQRT3 / d) * inv[..., None] * np.array([0.0, 1.0, -1.0]) - (u * inv)[..., None]
-    duvL_dq[..., 1, :] = (1.0 / d) * inv[..., None] * np.array([-2.0, 1.0, 1.0]) - (v * inv)[..., None]
-    duvL_dq[..., 2, :] = (xi / 3.0)[..., None]
-    return dT @ duvL_dq[..., None, :, :]
+    return dT @ _duvL_dq(u, v, lp, xi, d)[..., None, :, :]
