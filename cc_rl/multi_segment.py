@@ -57,45 +57,58 @@ def _check_segment(segment: int, n_segments: int) -> int:
     return int(segment)
 
 
-def _compose(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """``A @ B`` for homogeneous transforms ``(..., 4, 4)`` that broadcast."""
-    return np.matmul(A, B)
+def check_arm(q: ArrayLike, d: Distances = kin.TENDON_DISTANCE_M) -> tuple[np.ndarray, np.ndarray]:
+    """``q`` as a float64 array of shape (..., S, 3) and ``d`` as one tendon distance per segment (S,);
+    ValueError naming the problem (a shape, a non-finite or non-positive length or distance)."""
+    q = _check_q(q)
+    return q, _distances(d, q.shape[-2])
+
+
+def _segment_transforms(q: np.ndarray, dd: np.ndarray, n: int) -> list[np.ndarray]:
+    """The full transforms ``T_i(q_i, 1)`` of segments ``0 .. n - 1``, each ``(batch, 4, 4)``."""
+    return [kin.transform(q[..., i, :], 1.0, dd[i]) for i in range(n)]
+
+
+def _bases(segments: list[np.ndarray], batch: tuple[int, ...]) -> np.ndarray:
+    """Each segment's base pose from the transforms of the segments before it: ``(batch, n + 1, 4, 4)``
+    for ``n`` transforms (the first is the identity, the last the end of segment ``n - 1``)."""
+    out = np.empty(batch + (len(segments) + 1, 4, 4))
+    out[..., 0, :, :] = np.eye(4)
+    for j, T in enumerate(segments, start=1):
+        out[..., j, :, :] = np.matmul(out[..., j - 1, :, :], T)
+    return out
 
 
 def base_transforms(q: ArrayLike, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Pose of each segment's base in the arm's base frame, shape ``(..., S, 4, 4)`` (the first is the
     identity; segment ``j``'s is the product of the full transforms of segments ``0 .. j - 1``)."""
-    q = _check_q(q)
+    q, dd = check_arm(q, d)
     S = q.shape[-2]
-    dd = _distances(d, S)
-    out = np.empty(q.shape[:-2] + (S, 4, 4))
-    out[..., 0, :, :] = np.eye(4)
-    for j in range(1, S):
-        out[..., j, :, :] = _compose(out[..., j - 1, :, :], kin.transform(q[..., j - 1, :], 1.0, dd[j - 1]))
-    return out
+    return _bases(_segment_transforms(q, dd, S - 1), q.shape[:-2])
+
+
+def _point_args(q: ArrayLike, segment: int, d: Distances) -> tuple[np.ndarray, np.ndarray, int]:
+    q, dd = check_arm(q, d)
+    return q, dd, _check_segment(segment, q.shape[-2])
 
 
 def transform(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Pose at point ``xi`` of segment ``segment`` in SE(3), shape ``broadcast(q.shape[:-2], xi.shape) + (4, 4)``."""
-    q = _check_q(q)
-    j = _check_segment(segment, q.shape[-2])
-    dd = _distances(d, q.shape[-2])
+    q, dd, j = _point_args(q, segment, d)
     local = kin.transform(q[..., j, :], xi, dd[j])
     if j == 0:
         return local
-    return _compose(base_transforms(q[..., : j + 1, :], dd[: j + 1])[..., j, :, :], local)
+    return np.matmul(_bases(_segment_transforms(q, dd, j), q.shape[:-2])[..., j, :, :], local)
 
 
 def position(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin.TENDON_DISTANCE_M) -> np.ndarray:
     """Backbone point ``(segment, xi)`` (m), shape ``broadcast(q.shape[:-2], xi.shape) + (3,)``. To
     evaluate M points of N arms, pass ``q[:, None]`` (N, 1, S, 3) and ``xi`` of shape (M,)."""
-    q = _check_q(q)
-    j = _check_segment(segment, q.shape[-2])
-    dd = _distances(d, q.shape[-2])
+    q, dd, j = _point_args(q, segment, d)
     local = kin.position(q[..., j, :], xi, dd[j])
     if j == 0:
         return local
-    base = base_transforms(q[..., : j + 1, :], dd[: j + 1])[..., j, :, :]
+    base = _bases(_segment_transforms(q, dd, j), q.shape[:-2])[..., j, :, :]
     return np.matmul(base[..., :3, :3], local[..., None])[..., 0] + base[..., :3, 3]
 
 
@@ -113,17 +126,16 @@ def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin
     For ``i < j = segment``: ``dp/dq_i = R_(0,i) dT_i/dq_i [P_i; 1]``, with ``R_(0,i)`` the rotation
     of segment ``i``'s base and ``P_i`` the point in segment ``i``'s tip frame; for ``i = j``:
     ``R_(0,j) J_j(q_j, xi)`` (:func:`cc_rl.kinematics.jacobian`)."""
-    q = _check_q(q)
+    q, dd, j = _point_args(q, segment, d)
     S = q.shape[-2]
-    j = _check_segment(segment, S)
-    dd = _distances(d, S)
     local = kin.jacobian(q[..., j, :], xi, dd[j])  # (B, 3, 3)
     B = local.shape[:-2]
     J = np.zeros(B + (3, 3 * S))
     if j == 0:
         J[..., :, 0:3] = local
         return J
-    bases = base_transforms(q[..., : j + 1, :], dd[: j + 1])  # (batch, j + 1, 4, 4)
+    segments = _segment_transforms(q, dd, j)
+    bases = _bases(segments, q.shape[:-2])  # (batch, j + 1, 4, 4)
     J[..., :, 3 * j : 3 * j + 3] = np.matmul(bases[..., j, :3, :3], local)
     # The point in the tip frame of segment i, from segment j - 1 down to 0: P_(j-1) is the point in
     # segment j's base frame, and P_(i-1) = T_i P_i.
@@ -132,8 +144,8 @@ def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin
         dT = kin.transform_jacobian(q[..., i, :], 1.0, dd[i])  # (batch, 4, 4, 3)
         dP = np.einsum("...rck,...c->...rk", dT[..., :3, :, :], P)  # the point's motion in segment i's base frame
         J[..., :, 3 * i : 3 * i + 3] = np.matmul(bases[..., i, :3, :3], dP)
-        P = np.matmul(kin.transform(q[..., i, :], 1.0, dd[i]), P[..., None])[..., 0]
+        P = np.matmul(segments[i], P[..., None])[..., 0]
     return J
 
 
-__all__ = ["base_transforms", "transform", "position", "tip_position", "jacobian"]
+__all__ = ["check_arm", "base_transforms", "transform", "position", "tip_position", "jacobian"]

@@ -90,7 +90,7 @@ class MultiSegmentEKF:
         x0 = np.array(x0, dtype=np.float64)
         if x0.ndim != 2 or x0.shape[1] != 3:
             raise ValueError(f"x0 must have shape (S, 3) (three tendon lengths per segment, m), got shape {x0.shape}")
-        ms.position(x0, 0, 0.0, tendon_distance_m)  # a ValueError naming a bad q or d
+        ms.check_arm(x0, tendon_distance_m)
         if not isinstance(ekf, EKFConfig):
             raise ValueError(f"ekf must be an EKFConfig, got {type(ekf).__name__}")
         dt_s = float(dt_s)
