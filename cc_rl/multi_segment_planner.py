@@ -19,7 +19,7 @@ import numpy as np
 
 from cc_rl import multi_segment as ms
 from cc_rl.config import ArmConfig, PlannerConfig
-from cc_rl.planner import field_action
+from cc_rl.planner import field_action, field_inputs
 
 
 def _psp_layout(n_segments: int, planner: PlannerConfig) -> tuple[list[int], np.ndarray]:
@@ -49,24 +49,11 @@ def planner_action(
         raise ValueError(f"planner must be a PlannerConfig, got {type(planner).__name__}")
     if not isinstance(arm, ArmConfig):
         raise ValueError(f"arm must be an ArmConfig, got {type(arm).__name__}")
-    q_hat = np.asarray(q_hat, dtype=np.float64)
-    ms.position(q_hat, 0, 0.0)  # a ValueError naming a bad shape or value of q_hat
+    q_hat, _ = ms.check_arm(q_hat)
     S = q_hat.shape[-2]
-    goal = np.asarray(goal, dtype=np.float64)
-    obstacle_pos = np.asarray(obstacle_pos, dtype=np.float64)
-    present = np.asarray(obstacle_present)
-    if goal.ndim < 1 or goal.shape[-1] != 3 or not np.all(np.isfinite(goal)):
-        raise ValueError(f"goal must be finite, of shape (..., 3), got shape {goal.shape}")
-    if obstacle_pos.ndim < 2 or obstacle_pos.shape[-1] != 3 or not np.all(np.isfinite(obstacle_pos)):
-        raise ValueError(f"obstacle_pos must be finite, of shape (..., K, 3), got shape {obstacle_pos.shape}")
-    if present.dtype != np.bool_ or present.ndim < 1 or present.shape[-1] != obstacle_pos.shape[-2]:
-        raise ValueError(f"obstacle_present must be a bool array of shape (..., K) with K = {obstacle_pos.shape[-2]}")
-    d = arm.tendon_distance_m
-    batch = np.broadcast_shapes(q_hat.shape[:-2], goal.shape[:-1], obstacle_pos.shape[:-2], present.shape[:-1])
+    batch, goal, obstacle_pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q_hat.shape[:-2])
     q_hat = np.broadcast_to(q_hat, batch + (S, 3))
-    goal = np.broadcast_to(goal, batch + (3,))
-    obstacle_pos = np.broadcast_to(obstacle_pos, batch + obstacle_pos.shape[-2:])
-    present = np.broadcast_to(present, batch + present.shape[-1:])
+    d = arm.tendon_distance_m
 
     segs, xis = _psp_layout(S, planner)
     u = field_action(

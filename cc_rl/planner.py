@@ -22,6 +22,8 @@ All poses come from the estimate ``q_hat``.
 
 from __future__ import annotations
 
+from typing import Tuple
+
 import numpy as np
 
 from cc_rl import kinematics
@@ -93,21 +95,9 @@ def planner_action(
     q_hat = _finite(q_hat, "q_hat")
     if np.any(q_hat <= 0.0):
         raise ValueError("q_hat must hold positive tendon lengths (m)")
-    goal = _finite(goal, "goal")
-    obstacle_pos = _finite(obstacle_pos, "obstacle_pos")
-    if obstacle_pos.ndim < 2:
-        raise ValueError(f"obstacle_pos must have shape (..., K, 3), got shape {obstacle_pos.shape}")
-    present = np.asarray(obstacle_present)
-    if present.dtype != np.bool_:
-        raise ValueError(f"obstacle_present must be a bool array, got dtype {present.dtype}")
-    if present.ndim < 1 or present.shape[-1] != obstacle_pos.shape[-2]:
-        raise ValueError(f"obstacle_present must have shape (..., K) with K = {obstacle_pos.shape[-2]}, got shape {present.shape}")
-    d = arm.tendon_distance_m
-    batch = np.broadcast_shapes(q_hat.shape[:-1], goal.shape[:-1], obstacle_pos.shape[:-2], present.shape[:-1])
+    batch, goal, obstacle_pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q_hat.shape[:-1])
     q_hat = np.broadcast_to(q_hat, batch + (3,))
-    goal = np.broadcast_to(goal, batch + (3,))
-    obstacle_pos = np.broadcast_to(obstacle_pos, batch + obstacle_pos.shape[-2:])
-    present = np.broadcast_to(present, batch + present.shape[-1:])
+    d = arm.tendon_distance_m
 
     xi = np.asarray(planner.psp_xi if planner.whole_body else (1.0,), dtype=np.float64)  # (M,)
     return field_action(
@@ -121,6 +111,28 @@ def planner_action(
         planner,
         arm,
     )
+
+
+def field_inputs(
+    goal: np.ndarray, obstacle_pos: np.ndarray, obstacle_present: np.ndarray, q_batch: Tuple[int, ...]
+) -> Tuple[Tuple[int, ...], np.ndarray, np.ndarray, np.ndarray]:
+    """The goal (..., 3) m, the tracked obstacles (..., K, 3) m and their flags (..., K) bool of a
+    field's command, checked (ValueError naming the input) and broadcast against each other and the
+    estimate's batch shape ``q_batch``; returns ``(batch, goal, obstacle_pos, present)``."""
+    goal = _finite(goal, "goal")
+    obstacle_pos = _finite(obstacle_pos, "obstacle_pos")
+    if obstacle_pos.ndim < 2:
+        raise ValueError(f"obstacle_pos must have shape (..., K, 3), got shape {obstacle_pos.shape}")
+    present = np.asarray(obstacle_present)
+    if present.dtype != np.bool_:
+        raise ValueError(f"obstacle_present must be a bool array, got dtype {present.dtype}")
+    if present.ndim < 1 or present.shape[-1] != obstacle_pos.shape[-2]:
+        raise ValueError(f"obstacle_present must have shape (..., K) with K = {obstacle_pos.shape[-2]}, got shape {present.shape}")
+    batch = np.broadcast_shapes(q_batch, goal.shape[:-1], obstacle_pos.shape[:-2], present.shape[:-1])
+    goal = np.broadcast_to(goal, batch + (3,))
+    obstacle_pos = np.broadcast_to(obstacle_pos, batch + obstacle_pos.shape[-2:])
+    present = np.broadcast_to(present, batch + present.shape[-1:])
+    return batch, goal, obstacle_pos, present
 
 
 def field_action(

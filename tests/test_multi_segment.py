@@ -321,5 +321,5 @@ def test_the_field_saturates_all_tendons_together_and_refuses_bad_input():
         planner_action(q[:, 0, :1], goal, obs, present)
     with pytest.raises(ValueError, match="obstacle_present"):
         planner_action(q, goal, obs, present.astype(int))
-    with pytest.raises(ValueError, match="goal must be finite"):
+    with pytest.raises(ValueError, match="goal contains non-finite"):
         planner_action(q, np.full((40, 3), np.nan), obs, present)
