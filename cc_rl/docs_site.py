@@ -280,10 +280,12 @@ def scenario_page(name: str) -> str:
 
 def source_hash() -> str:
     """A hash of cc_rl's source and configs: a cached clip is reused only while both are unchanged."""
-    h = hashlib.sha256(repr((CLIP_POLICY, CLIP_SEED, CLIP_EPISODE, CLIP_EVERY)).encode())
-    for root, pattern in ((Path(cc_rl.__file__).parent, "*.py"), (config_dir(), "*.y*ml")):
-        for p in sorted(root.rglob(pattern)):
-            h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes())
+    from cc_rl._numba_cache import package_stamp  # the hash of cc_rl's source the compiled kernels are keyed by
+
+    h = hashlib.sha256(repr((CLIP_POLICY, CLIP_SEED, CLIP_EPISODE, CLIP_EVERY, package_stamp())).encode())
+    root = config_dir()
+    for p in sorted(root.rglob("*.y*ml")):
+        h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes())
     return h.hexdigest()[:16]
 
 
