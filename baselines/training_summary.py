@@ -9,9 +9,10 @@ config.json (``throughput_steps_per_s``, one entry per session of a resumed run)
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
+
+from cc_rl.run import SavedRun
 
 BASELINES = Path(__file__).resolve().parent
 
@@ -22,16 +23,27 @@ def main(argv: list[str] | None = None) -> int:
     argparse.ArgumentParser(description=__doc__.split("\n\n")[0] + " (to stdout).").parse_args(argv)
     rows = []
     for cfg_path in sorted(BASELINES.glob("models*/*/config.json")):
-        c = json.loads(cfg_path.read_text())
-        if "dagger" in c:  # a DAgger student: labels, not env steps (its cost is in its evaluations.json)
+        run = SavedRun.read(cfg_path, require=("algo", "residual", "scenario", "seed"))
+        if run.is_dagger:  # a DAgger student: labels, not env steps (its cost is in its evaluations.json)
             continue
-        steps = int(c.get("final_num_timesteps", 0))
-        rates = [float(r) for r in c.get("throughput_steps_per_s", []) if r]
+        steps = run.final_num_timesteps or 0
+        rates = [float(r) for r in run.data.get("throughput_steps_per_s", []) if r]
         rate = sum(rates) / len(rates) if rates else float("nan")
-        variant = f"residual on `{c.get('env_kwargs', {}).get('base_planner', 'tuned')}`" if c["residual"] else "direct"
-        if "cost_limit" in c.get("hyperparams", {}):
-            variant += f", cost limit {c['hyperparams']['cost_limit']:g}"
-        rows.append((cfg_path.parent.name, c["algo"].upper(), variant, c["scenario"], c["seed"], c["n_envs"], steps, rate, steps / rate / 60.0))
+        variant = f"residual on `{run.env_kwargs.get('base_planner', 'tuned')}`" if run.residual else "direct"
+        if "cost_limit" in run.hyperparams:
+            variant += f", cost limit {run.hyperparams['cost_limit']:g}"
+        row = (
+            cfg_path.parent.name,
+            str(run.algo).upper(),
+            variant,
+            run.scenario,
+            run.seed,
+            run.data["n_envs"],
+            steps,
+            rate,
+            steps / rate / 60.0,
+        )
+        rows.append(row)
     if not rows:
         print("no shipped models under baselines/models/", file=sys.stderr)
         return 1

@@ -27,6 +27,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from cc_rl.cli import UserError, check_writable, run_cli, write_atomic, write_text_atomic
+from cc_rl.run import SavedRun
 
 
 def load_configuration(folder: Path) -> Dict[str, Any]:
@@ -36,16 +37,18 @@ def load_configuration(folder: Path) -> Dict[str, Any]:
     for ev in sorted(folder.glob("*/*_seed*/evaluations.json")):
         try:
             hist = json.loads(ev.read_text())
-            cfg = json.loads((ev.parent / "config.json").read_text())
+            saved = SavedRun.read(ev.parent / "config.json")
+            if saved.seed is None:
+                raise KeyError("seed")
             if not hist:
                 continue
             runs.append(
                 {
-                    "seed": int(cfg["seed"]),
+                    "seed": saved.seed,
                     "steps": np.array([h["timesteps"] for h in hist], dtype=np.int64),
                     "success": np.array([h["success_rate"] for h in hist]),
                     "collision": np.array([h["collision_rate"] for h in hist]),
-                    "config": cfg,
+                    "config": saved.data,
                 }
             )
         except (OSError, ValueError, KeyError, TypeError) as e:
@@ -127,8 +130,9 @@ def load_dagger_run(folder: Path) -> Dict[str, Any]:
     iteration the labels aggregated so far and the validation rates."""
     ev, cf = Path(folder) / "evaluations.json", Path(folder) / "config.json"
     try:
-        hist, cfg = json.loads(ev.read_text()), json.loads(cf.read_text())
-        d = cfg["dagger"]
+        hist, d = json.loads(ev.read_text()), SavedRun.read(cf).dagger
+        if d is None:
+            raise KeyError("dagger")
         return {
             # runs are grouped by what sets a curve's shape: the teacher, the history, the episodes per iteration
             "teacher": str(d["teacher"])

@@ -47,6 +47,7 @@ import numpy as np
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import StagedOutput, UserError, first_line, run_cli, write_atomic, write_text_atomic
+from cc_rl.run import SavedRun
 
 _CHECKOUT = Path(__file__).resolve().parent.parent  # this file is <checkout>/cc_rl/evaluate.py
 #: The checkout: where the shipped models and the published results are, and what the paths in the
@@ -111,49 +112,39 @@ def model_spec(path_str: str) -> PolicySpec:
     mp = find_metadata(p)
     if mp is None:
         raise UserError(f"model {p} has no metadata ({p.with_suffix('.json').name} or config.json beside it); was it saved by train.py?")
-    try:
-        meta = json.loads(mp.read_text())
-        if not isinstance(meta, dict):
-            raise TypeError("not a mapping")
-        algo, residual = str(meta["algo"]).lower(), bool(meta["residual"])
-        if not isinstance(meta.get("env_kwargs") or {}, dict) or not isinstance(meta.get("hyperparams") or {}, dict):
-            raise TypeError("env_kwargs and hyperparams must be mappings")
-    except (ValueError, KeyError, TypeError):
-        raise UserError(f"model metadata {mp} is corrupt or lacks algo/residual") from None
+    saved = SavedRun.read(mp, require=("algo", "residual"))
+    algo, residual = str(saved.algo), bool(saved.residual)
     from cc_rl.sb3 import algo_classes  # (torch and SB3: only once a model is named)
 
     if algo not in algo_classes():
         raise UserError(f"model metadata {mp}: unknown algo {algo!r}; valid: {list(algo_classes())}")
-    env_id = meta.get("env_id") or (ENV_RESIDUAL if residual else ENV_DIRECT)
+    env_id = saved.env_id or (ENV_RESIDUAL if residual else ENV_DIRECT)
     if env_id not in (ENV_DIRECT, ENV_RESIDUAL):  # e.g. a v0 model: its observation no longer exists
         raise UserError(
             f"model {p} was trained on {env_id}, which this cc_rl does not provide (it has {ENV_DIRECT} and "
             f"{ENV_RESIDUAL}): retrain it with train.py"
         )
-    want = meta.get("observation_shape")
     from cc_rl.rollout import observation_size
 
-    k = int((meta.get("env_kwargs") or {}).get("max_obstacles", 3))
-    history = meta.get("history", 1)
-    if isinstance(history, bool) or not isinstance(history, int) or history < 1:
-        raise UserError(f"model metadata {mp}: history must be an int >= 1, got {history!r}")
-    have = [observation_size(k, env_id == ENV_RESIDUAL) * history]
-    if want is not None and list(want) != have and not (meta.get("hyperparams") or {}).get("obs_ablation"):
+    k = int(saved.env_kwargs.get("max_obstacles", 3))
+    have = (observation_size(k, env_id == ENV_RESIDUAL) * saved.history,)
+    want = saved.observation_shape
+    if want is not None and want != have and not saved.hyperparams.get("obs_ablation"):
         raise UserError(
-            f"model {p} was trained on observations of shape {tuple(want)}; {env_id} now gives {tuple(have)} "
+            f"model {p} was trained on observations of shape {want}; {env_id} now gives {have} "
             "(another observation layout): retrain it with train.py"
         )
-    limit = (meta.get("hyperparams") or {}).get("cost_limit")  # PPO-Lagrangian: one agent per cost limit
-    base = (meta.get("env_kwargs") or {}).get("base_planner", "tuned") if residual else "tuned"
-    teacher = (meta.get("dagger") or {}).get("teacher") if algo.startswith("dagger") else None
+    limit = saved.hyperparams.get("cost_limit")  # PPO-Lagrangian: one agent per cost limit
+    base = saved.env_kwargs.get("base_planner", "tuned") if residual else "tuned"
+    teacher = (saved.dagger or {}).get("teacher") if algo.startswith("dagger") else None
     label = (
-        f"{algo}-{'residual' if residual else 'direct'}[{meta.get('scenario', '?')},"
+        f"{algo}-{'residual' if residual else 'direct'}[{saved.scenario},"
         + (f"teacher-{teacher}," if teacher else "")  # a DAgger student: whom it imitates
         + (f"base-{base}," if isinstance(base, str) and base != "tuned" else "")  # the default base is not spelled out
         + (f"limit{float(limit):g}," if limit is not None else "")
-        + f"s{meta.get('seed', '?')},{p.stem}]"
+        + f"s{'?' if saved.seed is None else saved.seed},{p.stem}]"
     )
-    return PolicySpec(label, "model", env_id, dict(meta.get("env_kwargs") or {}), name=algo, path=p, meta=meta)
+    return PolicySpec(label, "model", env_id, saved.env_kwargs, name=algo, path=p, meta=saved.data)
 
 
 def load_model(spec: PolicySpec) -> Any:

@@ -33,6 +33,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from cc_rl.cli import UserError, run_cli
+from cc_rl.run import BENCHMARK, SavedRun, TrainRun, parse_kv
 
 #: Relative cut of the base's collision rate the target asks for.
 TARGET_CUT = 0.25
@@ -91,15 +92,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", default="random")
     ap.add_argument("--base", default="tuned", help="base planner: paper, tuned, tip-only, mpc, mpc:KEY=VALUE... or a direct model .zip")
     ap.add_argument("--residual-scale", type=float, default=2.0)
-    ap.add_argument("--steps", type=int, default=3_000_000, help="env steps per seed")
+    ap.add_argument("--steps", type=int, default=BENCHMARK.n_timesteps, help="env steps per seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--n-envs", type=int, default=64, help="envs of the batched SB3 adapter")
+    ap.add_argument("--n-envs", type=int, default=BENCHMARK.n_envs, help="envs of the batched SB3 adapter")
     ap.add_argument(
         "-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="hyperparameter overrides (train.py's -params)"
     )
     ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="more env kwargs (e.g. reward_mode:constrained)")
-    ap.add_argument("--eval-freq", type=int, default=500_000, help="validation every N env steps (model selection)")
-    ap.add_argument("--eval-episodes", type=int, default=100, help="validation episodes")
+    ap.add_argument("--eval-freq", type=int, default=BENCHMARK.eval_freq, help="validation every N env steps (model selection)")
+    ap.add_argument("--eval-episodes", type=int, default=BENCHMARK.eval_episodes, help="validation episodes")
     ap.add_argument("--episodes", type=int, default=500, help="test episodes of the final comparison")
     ap.add_argument("--parallel", type=int, default=2, help="training runs at a time")
     ap.add_argument("--eval-only", action="store_true", help="do not train: evaluate what the runs hold")
@@ -112,45 +113,29 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _train_command(args: argparse.Namespace, seed: int, root: Path) -> List[str]:
-    env_kwargs = [f"base_planner:{args.base}", f"residual_scale:{args.residual_scale}"] + list(args.env_kwargs or [])
-    cmd = [
-        sys.executable,
-        "-m",
-        "cc_rl.train",
-        "--algo",
-        args.algo,
-        "--scenario",
-        args.scenario,
-        "--seed",
-        str(seed),
-        "-n",
-        str(args.steps),
-        "-f",
-        str(root),
-        "--n-envs",
-        str(args.n_envs),
-        "--eval-freq",
-        str(args.eval_freq),
-        "--eval-episodes",
-        str(args.eval_episodes),
-        "--save-freq",
-        str(args.eval_freq),
-        "--env-kwargs",
-        *env_kwargs,
-    ]
-    if args.cost_limit is not None:
-        cmd += ["--cost-limit", str(args.cost_limit)]
-    if args.hyperparams:
-        cmd += ["-params", *args.hyperparams]
-    return cmd
+def train_run(args: argparse.Namespace, seed: int, root: Path, resume: bool = False) -> TrainRun:
+    """The train.py run of ``seed``: residual on ``--base`` at ``--residual-scale``, a checkpoint at every validation."""
+    env_kwargs = {"base_planner": args.base, "residual_scale": args.residual_scale, **parse_kv(args.env_kwargs, "--env-kwargs")}
+    return TrainRun(
+        algo=args.algo,
+        scenario=args.scenario,
+        seed=seed,
+        n_timesteps=args.steps,
+        log_folder=str(root),
+        n_envs=args.n_envs,
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        save_freq=args.eval_freq,
+        env_kwargs=env_kwargs,
+        hyperparams=parse_kv(args.hyperparams, "-params"),
+        cost_limit=args.cost_limit,
+        resume=resume,
+    )
 
 
 def runs_of(args: argparse.Namespace, root: Path) -> List[Run]:
     """The run of every seed: its train.py folder under ``root`` and its log."""
-    from cc_rl.train import run_dir_for
-
-    return [Run(s, run_dir_for(root, args.algo, args.scenario, True, s), root / f"train_seed{s}.log") for s in args.seeds]
+    return [Run(s, train_run(args, s, root).run_dir, root / f"train_seed{s}.log") for s in args.seeds]
 
 
 def train_all(args: argparse.Namespace, root: Path) -> List[Run]:
@@ -165,9 +150,8 @@ def train_all(args: argparse.Namespace, root: Path) -> List[Run]:
     while pending or active:
         while pending and len(active) < max(1, args.parallel):
             r = pending.pop(0)
-            cmd = _train_command(args, r.seed, root)
-            if (r.run_dir / "config.json").is_file():
-                cmd.append("--resume")
+            run = train_run(args, r.seed, root, resume=(r.run_dir / "config.json").is_file())
+            cmd = [sys.executable, "-m", "cc_rl.train", *run.to_flags()]
             root.mkdir(parents=True, exist_ok=True)
             r.proc = subprocess.Popen(cmd, stdout=open(r.log, "a"), stderr=subprocess.STDOUT)
             print(
@@ -222,11 +206,11 @@ def evaluate_all(args: argparse.Namespace, runs: List[Run]) -> Dict[str, Any]:
     report["env_steps"] = {}  # per seed, what its final model was trained for (not --steps: --eval-only trains nothing)
     for r in runs:
         cfg_path = r.run_dir / "config.json"
-        cfg = json.loads(cfg_path.read_text()) if cfg_path.is_file() else {}
-        ablation = cfg.get("hyperparams", {}).get("obs_ablation")
-        history = int(cfg.get("history", 1))
-        if "final_num_timesteps" in cfg:
-            report["env_steps"][f"seed{r.seed}"] = int(cfg["final_num_timesteps"])
+        saved = SavedRun.read(cfg_path) if cfg_path.is_file() else None
+        ablation = saved.hyperparams.get("obs_ablation") if saved else None
+        history = saved.history if saved else 1
+        if saved and saved.final_num_timesteps is not None:
+            report["env_steps"][f"seed{r.seed}"] = saved.final_num_timesteps
         run_envs: List[Any] = list(envs)
         if ablation is not None:  # the model was trained on the ablation's observation: test it on the same
             from cc_rl.ablation import RawObservation

@@ -52,10 +52,11 @@ from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, check_writable, first_line, run_cli
 from cc_rl.resources import config_dir, read_yaml
+from cc_rl.run import ALGOS, TrainRun, run_dir_for
+from cc_rl.run import build_parser as run_parser
 
 ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
-ALGOS = ("sac", "td3", "ppo", "ppo-lag", "ppo-pid", "ppo-lstm")
 #: The constrained agents (PPO on r - lambda cost; lambda by dual ascent or by a PID controller).
 LAGRANGIAN_ALGOS = ("ppo-lag", "ppo-pid")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
@@ -194,29 +195,6 @@ def check_env_config(env_id: str, scenario: str, env_kwargs: Dict[str, Any]) -> 
 def env_id_for(residual: bool) -> str:
     """The registered env id of the residual or direct variant."""
     return ENV_RESIDUAL if residual else ENV_DIRECT
-
-
-def run_dir_for(log_folder: str | Path, algo: str, scenario: str, residual: bool, seed: int) -> Path:
-    """``<log-folder>/<algo>/<scenario>_<residual|direct>_seed<k>``."""
-    return Path(log_folder) / algo / f"{scenario}_{'residual' if residual else 'direct'}_seed{seed}"
-
-
-def parse_kv(items: Optional[Sequence[str]], what: str) -> Dict[str, Any]:
-    """Zoo-style ``key:value`` pairs; values parsed as YAML scalars/flow collections."""
-    import yaml
-
-    out: Dict[str, Any] = {}
-    for it in items or []:
-        if ":" not in it:
-            raise UserError(f"{what} expects key:value pairs, got {it!r}")
-        k, v = it.split(":", 1)
-        if not k:
-            raise UserError(f"{what} has an empty key in {it!r}")
-        try:
-            out[k] = yaml.safe_load(v)
-        except yaml.YAMLError:
-            raise UserError(f"{what}: cannot parse value of {k!r}: {v!r}") from None
-    return out
 
 
 def load_hyperparams(conf_file: str | Path, algo: str, scenario: str, residual: bool) -> Dict[str, Any]:
@@ -371,65 +349,28 @@ def _git_commit() -> str:
         return "unknown"
 
 
-class _DefaultsFormatter(argparse.HelpFormatter):
-    """``--help`` with each option's default, where it has one and its help does not already say it."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        text = action.help or ""
-        flag = isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))
-        if "default" not in text and action.default is not None and action.default is not argparse.SUPPRESS and not flag:
-            text += " (default: %(default)s)"
-        return text
-
-
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        description="Train SB3 agents on cc_rl (rl-baselines3-zoo style flags).", formatter_class=_DefaultsFormatter
-    )
-    ap.add_argument("--algo", required=True, help=f"one of {list(ALGOS)}, or dagger (cc_rl.dagger: train.py --algo dagger --help)")
-    ap.add_argument("--scenario", default="random", help="scenario name (cc_rl.scenarios.SCENARIOS)")
-    ap.add_argument("--residual", dest="residual", action="store_true", default=True, help="residual on the planner (default)")
-    ap.add_argument("--no-residual", dest="residual", action="store_false", help="direct control (no planner)")
-    ap.add_argument("-n", "--n-timesteps", type=int, default=None, help="total env steps, >= 1 (default: YAML n_timesteps)")
-    ap.add_argument("--seed", type=int, default=0, help="training seed, 0 <= seed < 1e6")
-    ap.add_argument("-f", "--log-folder", default="logs", help="root of the run folders")
-    ap.add_argument("-conf", "--conf-file", default=None, help="hyperparameter YAML (default configs/hyperparams/<algo>.yml)")
-    ap.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE", help="override hyperparameters")
-    ap.add_argument("--env-kwargs", nargs="+", default=None, metavar="KEY:VALUE", help="extra gym.make kwargs")
-    ap.add_argument("--n-envs", type=int, default=None, help="training envs, >= 1 (default: YAML n_envs or 1)")
-    ap.add_argument(
-        "--cost-limit", type=float, default=None, help="ppo-lag, ppo-pid: episode cost allowed, colliding steps (default: YAML cost_limit)"
-    )
-    ap.add_argument("--resume", action="store_true", help="continue from the newest checkpoint of this run")
-    ap.add_argument("--eval-freq", type=int, default=10_000, help="validation every N env steps (<= 0: off)")
-    ap.add_argument("--eval-episodes", type=int, default=20, help="validation episodes")
-    ap.add_argument("--save-freq", type=int, default=50_000, help="checkpoint every N env steps (<= 0: only at exit)")
-    ap.add_argument("--keep-checkpoints", type=int, default=3, metavar="K", help="keep the newest K checkpoints (0: all)")
-    ap.add_argument("--progress", action="store_true", help="SB3 progress bar (tqdm + rich)")
-    ap.add_argument("--num-threads", type=int, default=1, help="torch threads (1 lets seeds run in parallel)")
-    ap.add_argument("--device", default="cpu", help="torch device")
-    ap.add_argument("--log-interval", type=int, default=-1, help="SB3 log interval (episodes / PPO iterations)")
-    ap.add_argument("-v", "--verbose", type=int, default=1, help="0: quiet, 1: SB3's progress tables")
-    return ap
+    """train.py's parser: one option per :class:`cc_rl.run.TrainRun` field."""
+    return run_parser()
 
 
-def resolve(args: argparse.Namespace) -> Dict[str, Any]:
-    """Validate the arguments and resolve the full run configuration (json-able except policy_kwargs)."""
+def resolve(run: TrainRun) -> Dict[str, Any]:
+    """Validate ``run`` and resolve its full configuration, the ``config.json`` schema (json-able except policy_kwargs)."""
     from cc_rl.scenarios import SCENARIOS
     from cc_rl.seeds import check_train_seed
 
-    algo = args.algo.lower()
+    algo = run.algo.lower()
     if algo not in ALGOS:
-        raise UserError(f"unknown algo {args.algo!r}; valid: {list(ALGOS)}")
-    if args.scenario not in SCENARIOS:
-        raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")
+        raise UserError(f"unknown algo {run.algo!r}; valid: {list(ALGOS)}")
+    if run.scenario not in SCENARIOS:
+        raise UserError(f"unknown scenario {run.scenario!r}; valid: {list(SCENARIOS)}")
     try:
-        check_train_seed(args.seed)
+        check_train_seed(run.seed)
     except ValueError as e:
         raise UserError(str(e)) from None
-    conf = Path(args.conf_file) if args.conf_file else DEFAULT_CONF_DIR / f"{algo}.yml"
-    hp = load_hyperparams(conf, algo, args.scenario, args.residual)
-    over = parse_kv(args.hyperparams, "--hyperparams")
+    conf = Path(run.conf_file) if run.conf_file else DEFAULT_CONF_DIR / f"{algo}.yml"
+    hp = load_hyperparams(conf, algo, run.scenario, run.residual)
+    over = dict(run.hyperparams)
     if "env_kwargs" in over:
         hp.setdefault("env_kwargs", {}).update(over.pop("env_kwargs") or {})
     hp.update(over)
@@ -438,22 +379,22 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
     if "policy_kwargs" in hp:
         _policy_kwargs(hp["policy_kwargs"])  # parsed now for its errors; build_model parses it again
     env_kwargs = dict(hp.pop("env_kwargs", {}) or {})
-    env_kwargs.update(parse_kv(args.env_kwargs, "--env-kwargs"))
-    for flag, v in (("-n/--n-timesteps", args.n_timesteps), ("--n-envs", args.n_envs)):
+    env_kwargs.update(run.env_kwargs)
+    for flag, v in (("-n/--n-timesteps", run.n_timesteps), ("--n-envs", run.n_envs)):
         if v is not None and v < 1:  # never silently the YAML default
             raise UserError(f"{flag} must be >= 1, got {v}")
-    n_timesteps = int(args.n_timesteps if args.n_timesteps is not None else hp.pop("n_timesteps", 100_000))
+    n_timesteps = int(run.n_timesteps if run.n_timesteps is not None else hp.pop("n_timesteps", 100_000))
     hp.pop("n_timesteps", None)
-    n_envs = int(args.n_envs if args.n_envs is not None else hp.pop("n_envs", 1))
+    n_envs = int(run.n_envs if run.n_envs is not None else hp.pop("n_envs", 1))
     hp.pop("n_envs", None)
     if n_timesteps < 1 or n_envs < 1:
         raise UserError(f"n_timesteps and n_envs (YAML) must be >= 1, got {n_timesteps}, {n_envs}")
-    if args.eval_episodes < 1 and args.eval_freq > 0:
+    if run.eval_episodes < 1 and run.eval_freq > 0:
         raise UserError("--eval-episodes must be >= 1")
-    if args.cost_limit is not None:
+    if run.cost_limit is not None:
         if algo not in LAGRANGIAN_ALGOS:
             raise UserError(f"--cost-limit applies to --algo {' and '.join(LAGRANGIAN_ALGOS)} only, not {algo}")
-        hp["cost_limit"] = args.cost_limit
+        hp["cost_limit"] = run.cost_limit
     if algo in LAGRANGIAN_ALGOS:
         from cc_rl.lagrangian import check_dual_hyperparameters
 
@@ -461,33 +402,33 @@ def resolve(args: argparse.Namespace) -> Dict[str, Any]:
             hp["cost_limit"] = check_dual_hyperparameters(algo, hp)
         except ValueError as e:
             raise UserError(str(e)) from None
-    if args.keep_checkpoints < 0:
-        raise UserError(f"--keep-checkpoints must be >= 0 (0 keeps all), got {args.keep_checkpoints}")
+    if run.keep_checkpoints < 0:
+        raise UserError(f"--keep-checkpoints must be >= 0 (0 keeps all), got {run.keep_checkpoints}")
     history = hp.pop("history", 1)
     if isinstance(history, bool) or not isinstance(history, int) or history < 1:
         raise UserError(f"hyperparameter history (observations the agent sees, cc_rl.history) must be an int >= 1, got {history!r}")
     if history > 1 and hp.get("obs_ablation") is not None:
         raise UserError("history and obs_ablation cannot be combined")
-    check_env_config(env_id_for(args.residual), args.scenario, env_kwargs)
-    device = check_device(args.device)
+    check_env_config(env_id_for(run.residual), run.scenario, env_kwargs)
+    device = check_device(run.device)
     return {
         "algo": algo,
-        "scenario": args.scenario,
-        "residual": bool(args.residual),
-        "env_id": env_id_for(args.residual),
+        "scenario": run.scenario,
+        "residual": bool(run.residual),
+        "env_id": env_id_for(run.residual),
         "env_kwargs": env_kwargs,
-        "seed": int(args.seed),
+        "seed": int(run.seed),
         "n_timesteps": n_timesteps,
         "n_envs": n_envs,
         "hyperparams": hp,
         "history": history,
         "conf_file": str(conf),
-        "eval_freq": int(args.eval_freq),
-        "eval_episodes": int(args.eval_episodes),
-        "save_freq": int(args.save_freq),
-        "keep_checkpoints": int(args.keep_checkpoints),
+        "eval_freq": int(run.eval_freq),
+        "eval_episodes": int(run.eval_episodes),
+        "save_freq": int(run.save_freq),
+        "keep_checkpoints": int(run.keep_checkpoints),
         "device": device,
-        "num_threads": int(args.num_threads),
+        "num_threads": int(run.num_threads),
     }
 
 
@@ -603,11 +544,17 @@ def main(argv: Optional[Sequence[str]] = None, on_validation: Optional[Callable[
             from cc_rl import dagger
 
             return dagger.main(av[:i] + av[i + (1 if "=" in a else 2) :])
-    return run_cli(build_parser(), lambda args, av: _run(args, av, on_validation), argv)
+    return run_cli(build_parser(), lambda args, av: train(TrainRun.from_namespace(args), on_validation, av), argv)
 
 
-def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None) -> int:
-    cfg = resolve(args)
+def train(
+    run: TrainRun, on_validation: Optional[Callable[[int, Dict[str, float]], bool]] = None, argv: Optional[Sequence[str]] = None
+) -> int:
+    """Train (or, with ``run.resume``, continue) ``run`` into its folder; returns 0 when it finished
+    (130 / 143 when interrupted by Ctrl-C / SIGTERM, a checkpoint saved), raises UserError on bad input
+    before anything is written. ``on_validation`` as :func:`main`'s; ``argv`` is the command line recorded in
+    ``config.json`` (default: ``run.to_flags()``)."""
+    cfg = resolve(run)
     import numpy as np
     import stable_baselines3
     import torch as th
@@ -618,20 +565,20 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
     from cc_rl.seeds import validation_seeds
 
     th.set_num_threads(max(1, cfg["num_threads"]))
-    run_dir = run_dir_for(args.log_folder, cfg["algo"], cfg["scenario"], cfg["residual"], cfg["seed"])
+    run_dir = run_dir_for(run.log_folder, cfg["algo"], cfg["scenario"], cfg["residual"], cfg["seed"])
     ckpt_dir, tb_dir = run_dir / "checkpoints", run_dir / "tb"
     cfg_path = run_dir / "config.json"
-    command = "python train.py " + " ".join(argv)
+    command = "python train.py " + " ".join(run.to_flags() if argv is None else argv)
     # the folders this start creates (a failed start removes them again, if empty)
     new_dirs = [p for p in [run_dir, *run_dir.parents] if not p.exists()]
     fresh = bool(new_dirs) and new_dirs[0] == run_dir
-    check_writable(Path(args.log_folder))  # before any training, not at the first checkpoint
+    check_writable(Path(run.log_folder))  # before any training, not at the first checkpoint
     try:
         lock = RunLock(run_dir)
     except RuntimeError as e:
         raise UserError(str(e)) from None
     try:
-        if args.resume:
+        if run.resume:
             if not cfg_path.is_file():
                 raise UserError(f"--resume: no run to resume at {run_dir} (config.json missing)")
             try:
@@ -643,10 +590,10 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
                 missing = [k for k in need if k not in saved] if isinstance(saved, dict) else "not a mapping"
                 raise UserError(f"--resume: {cfg_path} is not a train.py run configuration (missing: {missing})")
             saved_limit = saved.get("hyperparams", {}).get("cost_limit", float("nan"))
-            if args.cost_limit is not None and float(args.cost_limit) != float(saved_limit):
+            if run.cost_limit is not None and float(run.cost_limit) != float(saved_limit):
                 raise UserError(f"--cost-limit cannot change on --resume: the run's is {saved.get('hyperparams', {}).get('cost_limit')}")
             # The run's identity and hyperparameters come from the saved config; only the length may grow.
-            n_req = cfg["n_timesteps"] if args.n_timesteps is not None else saved["n_timesteps"]
+            n_req = cfg["n_timesteps"] if run.n_timesteps is not None else saved["n_timesteps"]
             saved["commands"] = saved.get("commands", []) + [command]
             saved["n_timesteps"] = int(n_req)
             for k in ("eval_freq", "eval_episodes", "save_freq", "keep_checkpoints", "device", "num_threads"):
@@ -698,7 +645,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
 
         algo_cls = algo_classes()[cfg["algo"]]
         model = None
-        if args.resume:
+        if run.resume:
             from cc_rl.checkpoints import clean_stale, load_newest, report_skipped, set_aside
 
             for f in clean_stale(ckpt_dir) + clean_stale(run_dir):  # (the run folder's: best model, evaluations)
@@ -717,7 +664,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
             newest = "the newest complete checkpoint" + (f", {len(skipped)} newer one(s) skipped" if skipped else "")
             print(f"resuming {run_dir} from {model_path(ckpt_dir, steps).name} ({newest}; num_timesteps={steps})")
         else:
-            model = build_model(cfg, vec, tb_dir, args.verbose)
+            model = build_model(cfg, vec, tb_dir, run.verbose)
 
         cfg["versions"] = {
             "stable_baselines3": stable_baselines3.__version__,
@@ -746,7 +693,7 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
                     eval_freq=cfg["eval_freq"],
                     best_model_save_path=str(run_dir),
                     log_path=str(run_dir),
-                    verbose=args.verbose,
+                    verbose=run.verbose,
                     on_validation=on_validation,
                 )
             )
@@ -770,14 +717,14 @@ def _run(args: argparse.Namespace, argv: List[str], on_validation: Optional[Call
         try:
             if remaining > 0:
                 kw: Dict[str, Any] = {}
-                if args.log_interval > 0:
-                    kw["log_interval"] = args.log_interval
+                if run.log_interval > 0:
+                    kw["log_interval"] = run.log_interval
                 model.learn(
                     total_timesteps=remaining,
                     callback=CallbackList(callbacks),
                     reset_num_timesteps=False,
                     tb_log_name=cfg["algo"].upper(),
-                    progress_bar=args.progress,
+                    progress_bar=run.progress,
                     **kw,
                 )
         except KeyboardInterrupt:

@@ -222,11 +222,10 @@ def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluat
 def _ppo_model_for(tmp_path, *params):
     """train.py's model for direct PPO with ``-params`` (built, not trained)."""
     from cc_rl import train
+    from cc_rl.run import TrainRun
 
-    args = train.build_parser().parse_args(
-        ["--algo", "ppo", "--no-residual", "--scenario", "paper-body", "-f", str(tmp_path), "-params", *params]
-    )
-    cfg = train.resolve(args)
+    run = TrainRun.from_flags(["--algo", "ppo", "--no-residual", "--scenario", "paper-body", "-f", str(tmp_path), "-params", *params])
+    cfg = train.resolve(run)
     return train.build_model(cfg, gym.make(ENV_ID, scenario="paper-body"), tmp_path / "tb", verbose=0)
 
 

@@ -489,15 +489,23 @@ def test_a_second_run_on_the_same_out_is_refused_and_the_first_finishes_intact(t
     StagedOutput(out, ["episodes.csv"], "third").discard()  # free again once the first is done
 
 
-@pytest.mark.parametrize("meta", ["[]", "{}", '{"algo": "ppo", "residual": true, "env_kwargs": [1]}'])
-def test_model_metadata_that_is_not_a_run_configuration_is_one_line(tmp_path, meta):
+@pytest.mark.parametrize(
+    "meta, why",
+    [
+        ("[]", "is corrupt or lacks algo/residual"),
+        ("{}", "is corrupt or lacks algo/residual"),
+        ('{"algo": "ppo", "residual": true, "env_kwargs": [1]}', "env_kwargs must be a mapping"),
+    ],
+)
+def test_model_metadata_that_is_not_a_run_configuration_is_one_line(tmp_path, meta, why):
     from cc_rl.cli import UserError
     from cc_rl.evaluate import model_spec
 
     (tmp_path / "m.zip").write_bytes(b"PK")
     (tmp_path / "m.json").write_text(meta)
-    with pytest.raises(UserError, match="is corrupt or lacks algo/residual"):
+    with pytest.raises(UserError, match=why) as e:
         model_spec(str(tmp_path / "m.zip"))
+    assert str(tmp_path / "m.json") in str(e.value) and "\n" not in str(e.value)
 
 
 def test_a_bad_policy_name_is_said_before_torch_is_imported(cli):

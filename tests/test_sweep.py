@@ -299,9 +299,10 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
     best = json.loads((root / "optimize" / "best.json").read_text())
     assert best["n_complete"] + best["n_pruned"] == 3 and set(best["params"]) == {"learning_rate", "n_epochs", "gamma"}
     yml = root / "optimize" / "best_hyperparams.yml"
-    from cc_rl.train import build_parser, resolve
+    from cc_rl.run import TrainRun
+    from cc_rl.train import resolve
 
-    cfg = resolve(build_parser().parse_args(["--algo", "ppo", "--scenario", "random", "-conf", str(yml), "-f", str(tmp_path / "t")]))
+    cfg = resolve(TrainRun.from_flags(["--algo", "ppo", "--scenario", "random", "-conf", str(yml), "-f", str(tmp_path / "t")]))
     for k, v in best["params"].items():
         assert cfg["hyperparams"][k] == pytest.approx(v)
     assert cfg["hyperparams"]["n_steps"] == 64  # the trials' fixed -params are in the file too

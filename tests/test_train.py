@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import cc_rl.train as train
+from cc_rl.run import TrainRun
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -115,8 +116,7 @@ def test_residual_traps_zero_init_and_policy_warmup():
     """Untrained residual agent = planner (zero residual); warm-up actions are small, not uniform."""
     from stable_baselines3.common.env_util import make_vec_env
 
-    args = train.build_parser().parse_args(["--algo", "sac", "--scenario", "paper-tip"])
-    cfg = train.resolve(args)
+    cfg = train.resolve(TrainRun(algo="sac", scenario="paper-tip"))
     cfg["hyperparams"].update(buffer_size=1000)
     vec = make_vec_env(train.make_env_fn(cfg["env_id"], "paper-tip", {}), n_envs=1, seed=0)
     model = train.build_model(cfg, vec, Path("/tmp/unused_tb"), 0)

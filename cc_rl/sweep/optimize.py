@@ -139,7 +139,8 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     import optuna
 
     from cc_rl.cli import check_writable, write_text_atomic
-    from cc_rl.train import build_parser, env_id_for, resolve, run_dir_for
+    from cc_rl.run import run_dir_for
+    from cc_rl.train import env_id_for, resolve
 
     opt = spec.get("optimize")
     if not opt:
@@ -178,7 +179,7 @@ def optimize(spec: Dict[str, Any], spec_path: Path, root: Path, args: argparse.N
     # train.py's own checks on a trial with the ranges' lower ends, before anything starts
     probe = {n: (d.choices[0] if hasattr(d, "choices") else d.low) for n, d in dists.items()}
     try:
-        resolve(build_parser().parse_args(trial_run(0, probe).train_argv(resume=False)))
+        resolve(trial_run(0, probe).train_run())
     except UserError as e:
         raise UserError(f"optimize.run: {e}") from None
     for key in ("n_startup_trials", "n_warmup_steps"):

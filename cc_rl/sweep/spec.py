@@ -5,12 +5,12 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
-import json
 import re
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl.cli import UserError
+from cc_rl.run import BENCHMARK, SavedRun, TrainRun, run_dir_for
 
 #: Run keys of a spec (train.py's flags; see the module docstring).
 RUN_KEYS = (
@@ -40,19 +40,20 @@ _NOT_DAGGER: Tuple[str, ...] = ("base", "residual_scale", "steps", "n_envs", "ev
 _NOT_DAGGER += ("keep_checkpoints", "hyperparams", "env_kwargs", "cost_limit", "conf_file")
 EVALUATION_KEYS = ("scenarios", "episodes", "baselines", "model", "cpus", "args")
 OPTIMIZE_KEYS = ("run", "params", "n_trials", "sampler_seed", "pruner")
+#: A spec's defaults: the published runs' (:data:`cc_rl.run.BENCHMARK`).
 DEFAULT_RUN: Dict[str, Any] = {
-    "algo": "ppo",
-    "scenario": "random",
+    "algo": BENCHMARK.algo,
+    "scenario": BENCHMARK.scenario,
     "base": "tuned",
-    "residual": True,
+    "residual": BENCHMARK.residual,
     "residual_scale": 2.0,
-    "steps": 3_000_000,
-    "n_envs": 64,
+    "steps": BENCHMARK.n_timesteps,
+    "n_envs": BENCHMARK.n_envs,
     "seeds": [0],
-    "eval_freq": 500_000,
-    "eval_episodes": 100,
+    "eval_freq": BENCHMARK.eval_freq,
+    "eval_episodes": BENCHMARK.eval_episodes,
     "save_freq": None,
-    "keep_checkpoints": 3,
+    "keep_checkpoints": BENCHMARK.keep_checkpoints,
     "hyperparams": {},
     "env_kwargs": {},
     "cost_limit": None,
@@ -93,44 +94,33 @@ class Run:
             return ["--algo", "dagger", *sweep_argv(k["dagger"], k["scenario"], self.seed, self.run_dir.parent.parent)] + (
                 ["--resume"] if resume else []
             )
-        argv = [
-            "--algo",
-            k["algo"],
-            "--scenario",
-            k["scenario"],
-            "--seed",
-            str(self.seed),
-            "-n",
-            str(k["steps"]),
-            "-f",
-            str(self.run_dir.parent.parent),
-            "--n-envs",
-            str(k["n_envs"]),
-            "--eval-freq",
-            str(k["eval_freq"]),
-            "--eval-episodes",
-            str(k["eval_episodes"]),
-            "--save-freq",
-            str(k["save_freq"] or k["eval_freq"]),
-            "--keep-checkpoints",
-            str(k["keep_checkpoints"]),
-        ]
-        if not k["residual"]:
-            argv.append("--no-residual")
+        return self.train_run(resume).to_flags()
+
+    def train_run(self, resume: bool = False) -> TrainRun:
+        """The train.py run of a non-DAgger run (the base planner and its scale as env kwargs before the
+        spec's own; a checkpoint at every validation unless ``save_freq`` says otherwise)."""
+        k = self.keys
         env_kwargs = dict(k["env_kwargs"])
         if k["residual"]:
             env_kwargs = {"base_planner": k["base"], "residual_scale": k["residual_scale"], **env_kwargs}
-        if env_kwargs:
-            argv += ["--env-kwargs", *[f"{n}:{_yaml_scalar(v)}" for n, v in env_kwargs.items()]]
-        if k["hyperparams"]:
-            argv += ["-params", *[f"{n}:{_yaml_scalar(v)}" for n, v in k["hyperparams"].items()]]
-        if k["cost_limit"] is not None:
-            argv += ["--cost-limit", str(k["cost_limit"])]
-        if k["conf_file"]:
-            argv += ["-conf", str(Path(k["conf_file"]).resolve())]
-        if resume:
-            argv.append("--resume")
-        return argv
+        return TrainRun(
+            algo=k["algo"],
+            scenario=k["scenario"],
+            residual=k["residual"],
+            seed=self.seed,
+            n_timesteps=k["steps"],
+            log_folder=str(self.run_dir.parent.parent),
+            n_envs=k["n_envs"],
+            eval_freq=k["eval_freq"],
+            eval_episodes=k["eval_episodes"],
+            save_freq=k["save_freq"] or k["eval_freq"],
+            keep_checkpoints=k["keep_checkpoints"],
+            env_kwargs=env_kwargs,
+            hyperparams=k["hyperparams"],
+            cost_limit=None if k["cost_limit"] is None else float(k["cost_limit"]),
+            conf_file=str(Path(k["conf_file"]).resolve()) if k["conf_file"] else None,
+            resume=resume,
+        )
 
     def state(self) -> str:
         """``finished`` (a final model of at least the spec's ``steps``), ``extend`` (a final model of
@@ -168,9 +158,8 @@ def trained_steps(run_dir: Path) -> Optional[int]:
     if not (run_dir / "final_model.zip").is_file():
         return None
     try:
-        cfg = json.loads((run_dir / "config.json").read_text())
-        return int(cfg["final_num_timesteps"] if "final_num_timesteps" in cfg else cfg["n_timesteps"])
-    except (OSError, ValueError, KeyError, TypeError):  # unreadable, not a mapping, no count
+        return SavedRun.read(run_dir / "config.json").trained_steps
+    except UserError:  # unreadable, not a run's configuration, no count
         return None
 
 
@@ -194,15 +183,6 @@ def run_state(run_dir: Path, steps: int, algo: str = "ppo") -> str:
     if saved:
         return "interrupted"
     return "abandoned" if run_dir.exists() else "new"
-
-
-def _yaml_scalar(v: Any) -> str:
-    """A value as train.py's ``key:value`` parser (YAML flow) reads it back."""
-    import yaml
-
-    if isinstance(v, str):
-        return v
-    return yaml.safe_dump(v, default_flow_style=True, width=10_000).strip().removesuffix("...").strip()
 
 
 def check_keys(d: Any, allowed: Sequence[str], where: str) -> Dict[str, Any]:
@@ -274,7 +254,7 @@ def check_run(keys: Dict[str, Any], where: str) -> None:
 
 def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
     """Every run of the spec's groups (grid products x seeds), checked; UserError before anything runs."""
-    from cc_rl.train import build_parser, resolve, run_dir_for
+    from cc_rl.train import resolve
 
     base = {**copy.deepcopy(DEFAULT_RUN), **copy.deepcopy(spec.get("defaults", {}) or {})}
     runs: List[Run] = []
@@ -325,10 +305,8 @@ def expand(spec: Dict[str, Any], root: Path) -> List[Run]:
                     raise AssertionError(run_dir)
                 try:  # train.py's own checks (hyperparameter file, -params, env kwargs, seed range)
                     if not run.is_dagger:  # (a DAgger run's were made above)
-                        resolve(build_parser().parse_args(run.train_argv(resume=False)))
+                        resolve(run.train_run())
                 except UserError as e:
                     raise UserError(f"{where}: {e}") from None
-                except SystemExit:
-                    raise UserError(f"{where}: train.py refuses the arguments {run.train_argv(False)}") from None
                 runs.append(run)
     return runs
