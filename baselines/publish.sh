@@ -89,7 +89,6 @@ for limit in 2 25 100; do
     ship "$CMP/ppo-lag-residual-tuned-limit$limit/ppo-lag/random_residual_seed$k" "baselines/models-constrained/ppolag${limit}_random_residual_tuned_seed$k"
   done
 done
-"$PY" baselines/training_summary.py > baselines/training.md
 
 # 3. the comparison
 # (the main job's own republish, baselines/results, comes after step 4: its rows include the DAgger students)
@@ -245,3 +244,6 @@ ship runs/pid/cbf-base/ppo-pid/random_residual_seed0 baselines/models-pid/ppopid
 #     steps each (~12 and ~11 min of one core), judged on 100 test episodes of paper-tip (-> baselines/comparison/her)
 "$PY" -m cc_rl.her --scenario paper-tip --seeds 0 --steps 30000 --episodes 100 --out runs/her
 cp runs/her/report.json runs/her/report.md baselines/comparison/her/
+
+# the training cost of every shipped model (last: steps 4-9 ship models too)
+"$PY" baselines/training_summary.py > baselines/training.md
