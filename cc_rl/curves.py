@@ -149,7 +149,8 @@ def load_dagger_run(folder: Path) -> Dict[str, Any]:
 
 def plot_label_curves(runs: Sequence[Dict[str, Any]], path: Path) -> str:
     """Validation success and collision rate against teacher labels, one line per run (colour: the
-    teacher); returns a Markdown table of the same numbers per teacher (mean over its seeds per iteration)."""
+    teacher); returns a Markdown table of the same numbers per teacher (mean over its seeds per iteration; where
+    some seeds ran more iterations, over those that did, the ``seeds`` column says how many)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -165,11 +166,11 @@ def plot_label_curves(runs: Sequence[Dict[str, Any]], path: Path) -> str:
             for ax, key in zip(axes, ("success", "collision")):
                 name = t if j == 0 and key == "success" else None  # one legend entry per teacher
                 ax.plot(r["labels"] / 1e3, r[key], color=cmap(i), alpha=0.8, marker=".", label=name)
-        n = min(len(r["labels"]) for r in mine)
-        for k in range(n):
-            lab = np.mean([r["labels"][k] for r in mine])
-            su, co = np.mean([r["success"][k] for r in mine]), np.mean([r["collision"][k] for r in mine])
-            lines.append(f"| {t} | {len(mine)} | {k} | {lab:,.0f} | {su:.2f} | {co:.2f} |")
+        for k in range(max(len(r["labels"]) for r in mine)):  # past the shortest run: the seeds that went on
+            on = [r for r in mine if len(r["labels"]) > k]
+            lab = np.mean([r["labels"][k] for r in on])
+            su, co = np.mean([r["success"][k] for r in on]), np.mean([r["collision"][k] for r in on])
+            lines.append(f"| {t} | {len(on)} | {k} | {lab:,.0f} | {su:.2f} | {co:.2f} |")
     for ax, what in zip(axes, ("validation success rate", "validation collision rate")):
         ax.set(xlabel="teacher labels (thousands)", ylabel=what, ylim=(0, 1))
         ax.grid(alpha=0.3)

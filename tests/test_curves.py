@@ -60,3 +60,13 @@ def test_the_label_curve_is_the_mean_over_a_teachers_seeds_per_iteration(tmp_pat
     assert "| mpc, 640 episodes/iteration | 1 | 0 | 1,000 | 0.70 | 0.10 |" in table
     assert (out / "label_curves.png").read_bytes()[:4] == b"\x89PNG"
     assert curves.main([str(tmp_path), "--labels", "--out", str(out)]) == 2  # not a DAgger run: one line
+
+
+def test_iterations_that_only_some_seeds_ran_are_the_mean_of_those_seeds(tmp_path):
+    _dagger_run(tmp_path / "a", "mpc", 0, [100, 200], [0.1, 0.3], [0.6, 0.4])
+    _dagger_run(tmp_path / "b", "mpc", 1, [110, 210, 310], [0.2, 0.5, 0.6], [0.5, 0.2, 0.1])  # resumed for one more
+    out = tmp_path / "out"
+    assert curves.main([str(tmp_path / d) for d in "ab"] + ["--labels", "--out", str(out)]) == 0
+    table = (out / "label_curves.md").read_text()
+    assert "| mpc, 64 episodes/iteration | 2 | 1 | 205 | 0.40 | 0.30 |" in table
+    assert "| mpc, 64 episodes/iteration | 1 | 2 | 310 | 0.60 | 0.10 |" in table
