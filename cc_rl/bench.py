@@ -373,10 +373,10 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
     """Time per decision for one arm on one core: ``(key, mean CPU us, median CPU us, median wall us)``
     (CPU: ``time.process_time``; the mean counts an MPC's held steps and searches alike) for
     ``tuned`` (the compiled potential field, as the env's step runs it for a residual agent's base:
-    one timing of many calls), ``tuned-python`` (the same planner as ``cc_rl.policies`` runs it,
-    numpy per call), ``tuned+cbf`` (the field with its safety filter, :mod:`cc_rl.cbf`), ``mpc`` and
-    ``mpc-oracle`` (each on its own rollout of consecutive ``scenario``
-    episodes, episode starts passed as in an evaluation), and on the ``tuned`` rollout's observations
+    one timing of many calls), ``tuned-python`` (the same planner as ``cc_rl.policies`` runs it:
+    the observation decoded and checked in Python, then the compiled field, per call), ``tuned+cbf``
+    (the field with its safety filter, :mod:`cc_rl.cbf`), ``mpc`` and ``mpc-oracle`` (each on its own
+    rollout of consecutive ``scenario`` episodes, episode starts passed as in an evaluation), and on the ``tuned`` rollout's observations
     (a zero base action appended: residual agents) for the networks of ``configs/hyperparams``'
     residual agents, freshly initialised (the time does not depend on the weights): ``network``, the
     PPO ``MlpPolicy`` 256x256 in the fixed-order pass the evaluation runs (:mod:`cc_rl.inference`; the

@@ -58,8 +58,8 @@ import numpy as np
 from cc_rl import kinematics
 from cc_rl._nb.alloc import empty, empty_int
 from cc_rl._nb.jit import jit_kernel
+from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
-from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
 
 #: Planners the filter can sit on (``<planner>+cbf``).
@@ -587,7 +587,7 @@ class CBFPolicy:
         if not np.all(np.isfinite(o)):
             raise ValueError("observation contains non-finite values (NaN or inf): the filter's barriers would drop their conditions")
         dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
-        field = normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
+        field = compiled_normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
         _, A, b = barrier_constraints(dec, self.arm, self.config)
         lo, hi = tendon_speed_box(dec["q_hat"], self.arm)
         out, status = project_action(field.astype(np.float64), A, b, lo, hi)

@@ -53,10 +53,10 @@ import numpy as np
 from cc_rl import ENV_ID
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel
+from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.envs.core import body_clearance, jacobian_tuple
 from cc_rl.envs.layout import decode_observation
-from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, observation_size
 
 _SQRT3 = math.sqrt(3.0)
@@ -470,7 +470,7 @@ class MPCPolicy:
         """The potential field's actions (R, 3) float64 on the decoded observations ``dec``
         (:func:`cc_rl.envs.layout.decode_observation`): one fixed candidate of every search (as
         :class:`cc_rl.policies.PlannerPolicy` on the same rows)."""
-        return normalized_action(
+        return compiled_normalized_action(
             dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self._field_planner, self.arm
         ).astype(np.float64)
 

@@ -51,8 +51,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from cc_rl import ENV_ID
+from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, load_tuned_planner, tuned_planner_path  # noqa: F401 (load_tuned_planner re-exported)
-from cc_rl.planner import normalized_action
 from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
 
 # The seed ranges' home is cc_rl.seeds; re-exported here, where the policies' tests read them.
@@ -93,7 +93,8 @@ class PlannerPolicy:
         return d["q_hat"], d["goal"], d["obstacle_pos"], d["obstacle_present"]
 
     def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
-        return normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
+        # compiled: planner.normalized_action's float32 actions, ~1,000x faster per call
+        return compiled_normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True

@@ -169,3 +169,42 @@ def test_bad_input_errors() -> None:
         dls_solve(np.eye(3), np.ones(3), -1.0)
     with pytest.raises(ValueError, match="rho0"):
         repulsive_velocity(np.zeros(3), np.ones(3), 1.0, 0.0)
+
+
+@pytest.mark.parametrize("name", ["tuned", "paper", "tip-only"])
+def test_the_compiled_field_gives_the_references_float32_actions(name: str) -> None:
+    """The policies and the MPC act with the compiled field: every action equals normalized_action's."""
+    from cc_rl._nb.planner import compiled_normalized_action
+    from cc_rl.config import base_planner_config
+    from cc_rl.planner import normalized_action
+
+    planner, arm = base_planner_config(name), ArmConfig()
+    rng = np.random.default_rng(0)
+    R, K = 200_000, 3
+    q = rng.uniform(arm.tendon_min_m, arm.tendon_max_m, (R, 3))
+    q[:1000] = arm.rest_length_m  # straight arms, where the bending direction is undefined
+    goal = rng.normal(0, 0.05, (R, 3)) + [0, 0, 0.08]
+    pos = rng.normal(0, 0.06, (R, K, 3)) + [0, 0, 0.08]
+    present = rng.random((R, K)) < 0.7
+    want = normalized_action(q, goal, pos, present, planner, arm)
+    got = compiled_normalized_action(q, goal, pos, present, planner, arm)
+    assert got.dtype == np.float32 and got.shape == (R, 3)
+    np.testing.assert_array_equal(got, want)
+    assert np.abs(want).max() == 1.0  # saturated rows are among them
+
+
+def test_the_compiled_field_refuses_what_the_reference_refuses() -> None:
+    from cc_rl._nb.planner import compiled_normalized_action
+
+    P, arm = PlannerConfig(), ArmConfig()
+    q, goal, pos, present = np.full((2, 3), 0.1), np.zeros((2, 3)), np.zeros((2, 1, 3)), np.ones((2, 1), dtype=bool)
+    for bad, message in [
+        (dict(q_hat=np.full((2, 3), np.nan)), "q_hat contains non-finite"),
+        (dict(q_hat=np.zeros((2, 3))), "positive tendon lengths"),
+        (dict(q_hat=np.full((2, 4), 0.1)), r"q_hat must have shape \(R, 3\)"),
+        (dict(goal=np.full((2, 3), np.inf)), "goal"),
+        (dict(obstacle_present=np.ones((2, 1))), "must be a bool array"),
+    ]:
+        kw = {**dict(q_hat=q, goal=goal, obstacle_pos=pos, obstacle_present=present), **bad}
+        with pytest.raises(ValueError, match=message):
+            compiled_normalized_action(kw["q_hat"], kw["goal"], kw["obstacle_pos"], kw["obstacle_present"], P, arm)

@@ -2,14 +2,74 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import Any
 
 import numpy as np
 
+from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import jacobian_tuple, position_point
-from cc_rl._nb.layouts import P_C, P_D, P_DAMP, P_ETA, P_RHO0, P_VMAX, P_WHOLE
+from cc_rl._nb.layouts import N_PARAMS, P_C, P_D, P_DAMP, P_ETA, P_NPSP, P_RHO0, P_VMAX, P_WHOLE
 from cc_rl._nb.linalg import dls_apply
+
+
+def fill_field_params(prm: np.ndarray, arm: Any, planner: Any) -> None:
+    """Write the slots of the packed params that :func:`planner_point` reads (the arm's tendon distance
+    and speed limit, the planner's gains) from an ``ArmConfig`` and a ``PlannerConfig``."""
+    prm[P_D], prm[P_VMAX] = arm.tendon_distance_m, arm.max_tendon_speed_m_s
+    prm[P_C], prm[P_ETA], prm[P_RHO0] = planner.attraction_gain_1_s, planner.repulsion_gain, planner.influence_distance_m
+    prm[P_DAMP], prm[P_WHOLE], prm[P_NPSP] = planner.damping, float(planner.whole_body), planner.n_psp
+
+
+@functools.lru_cache(maxsize=32)
+def field_params(arm: Any, planner: Any) -> np.ndarray:
+    """The packed params of :func:`field_actions` (N_PARAMS,), the slots it does not read zero (one
+    read-only array per arm and planner)."""
+    prm = np.zeros(N_PARAMS)
+    fill_field_params(prm, arm, planner)
+    prm.flags.writeable = False
+    return prm
+
+
+@functools.lru_cache(maxsize=32)
+def _psp_xi(planner: Any) -> np.ndarray:
+    xi = np.asarray(planner.psp_xi, dtype=np.float64)
+    xi.flags.writeable = False
+    return xi
+
+
+def compiled_normalized_action(
+    q_hat: np.ndarray, goal: np.ndarray, obstacle_pos: np.ndarray, obstacle_present: np.ndarray, planner: Any, arm: Any
+) -> np.ndarray:
+    """:func:`cc_rl.planner.normalized_action` of a batch, compiled: the same float32 actions (R, 3)
+    from ``q_hat``/``goal`` (R, 3) m, ``obstacle_pos`` (R, K, 3) m and ``obstacle_present`` (R, K) bool,
+    checked as the reference checks them. The float64 commands differ from numpy's in the last bits
+    (~1e-14 of the speed limit) and round to the same float32 (tests/test_planner.py: every action of
+    600,000 random rows)."""
+    from cc_rl.planner import field_inputs
+
+    q = np.asarray(q_hat, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3:
+        raise ValueError(f"q_hat must have shape (R, 3), got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("q_hat contains non-finite values (NaN or inf)")
+    if np.any(q <= 0.0):
+        raise ValueError("q_hat must hold positive tendon lengths (m)")
+    _, goal, pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q.shape[:-1])
+    R, K = q.shape[0], pos.shape[-2]
+    out = np.zeros((R, 3))
+    field_actions(
+        np.ascontiguousarray(q),
+        np.ascontiguousarray(goal, dtype=np.float64),
+        np.ascontiguousarray(pos, dtype=np.float64).reshape(R, 3 * K),
+        np.ascontiguousarray(present),
+        field_params(arm, planner),
+        _psp_xi(planner),
+        out,
+    )
+    return out.astype(np.float32)
 
 
 @jit_kernel
@@ -63,3 +123,20 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
         u1 *= s
         u2 *= s
     out[0], out[1], out[2] = u0, u1, u2
+
+
+@jit_kernel
+def field_actions(q, goal, opos, present, prm, psp_xi, out):
+    """The field's commands of R arms as env actions, ``clip(u / v_max, -1, 1)``, written into ``out``
+    (R, 3): :func:`cc_rl.planner.normalized_action` before its float32 cast. ``q``/``goal`` (R, 3),
+    ``opos`` (R, 3K) the tracked centres, ``present`` (R, K) bool; ``prm`` from :func:`field_params`."""
+    R, K = q.shape[0], present.shape[1]
+    vmax = prm[P_VMAX]
+    u = empty(3)
+    pres = empty(max(K, 1))
+    for r in range(R):
+        for k in range(K):
+            pres[k] = 1.0 if present[r, k] else 0.0
+        planner_point(q[r], goal[r], opos[r], pres, K, prm, psp_xi, u)
+        for j in range(3):
+            out[r, j] = min(max(u[j] / vmax, -1.0), 1.0)

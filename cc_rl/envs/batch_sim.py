@@ -31,15 +31,10 @@ from cc_rl._nb.layouts import (
     N_PARAMS,
     N_STATE,
     P_BODY_R,
-    P_C,
-    P_D,
-    P_DAMP,
     P_DSCALE,
     P_DT,
-    P_ETA,
     P_K,
     P_NBODY,
-    P_NPSP,
     P_P0,
     P_PEN,
     P_Q,
@@ -50,20 +45,18 @@ from cc_rl._nb.layouts import (
     P_R,
     P_RES,
     P_RESSCALE,
-    P_RHO0,
     P_T,
     P_TERM,
     P_TOL,
-    P_VMAX,
     P_WD,
     P_WE,
     P_WG,
-    P_WHOLE,
     S_BASE,
     S_P,
     S_Q,
     S_X,
 )
+from cc_rl._nb.planner import fill_field_params
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core, threads
 from cc_rl.envs.layout import POS_SCALE_M, info_dict, obs_bounds, obs_layout
@@ -129,12 +122,11 @@ class BatchSim:
         self.max_episode_steps = T
 
         prm = np.zeros(N_PARAMS)
-        prm[P_D], prm[P_DT] = arm.tendon_distance_m, arm.dt_s
-        prm[P_QMIN], prm[P_QMAX], prm[P_VMAX] = arm.tendon_min_m, arm.tendon_max_m, arm.max_tendon_speed_m_s
+        fill_field_params(prm, arm, planner)  # the tendon distance, the speed limit, the field's gains
+        prm[P_DT] = arm.dt_s
+        prm[P_QMIN], prm[P_QMAX] = arm.tendon_min_m, arm.tendon_max_m
         prm[P_BODY_R] = arm.body_radius_m
         prm[P_P0], prm[P_Q], prm[P_R] = ekf.p0_m2, ekf.q_m2, ekf.r_m2
-        prm[P_C], prm[P_ETA], prm[P_RHO0] = planner.attraction_gain_1_s, planner.repulsion_gain, planner.influence_distance_m
-        prm[P_DAMP], prm[P_WHOLE], prm[P_NPSP] = planner.damping, float(planner.whole_body), planner.n_psp
         prm[P_TOL], prm[P_TERM] = task.goal_tolerance_m, float(task.terminate_on_collision)
         prm[P_DSCALE], prm[P_PEN], prm[P_WE] = task.distance_scale_m, task.collision_penalty, task.effort_weight
         prm[P_WD], prm[P_WG] = task.distance_weight, task.goal_weight
