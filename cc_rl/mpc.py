@@ -46,7 +46,7 @@ import functools
 import math
 import warnings
 import zlib
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -373,15 +373,32 @@ def reference_plan(
         [np.stack([np.broadcast_to(field_action, (B, 3)), np.zeros((B, 3))] + ([warm] if warm is not None else [])), policy._directions]
     )
     mean = warm.copy() if warm is not None else np.broadcast_to(field_action, (B, 3)).copy()
-    std = np.full((B, 3), c.init_std)
+
+    def costs_of(cand: np.ndarray) -> np.ndarray:
+        out = np.empty(len(cand))
+        rollout_costs(q, cand, goal, opath, radius, present, rp, out)
+        return out
+
+    return cross_entropy(costs_of, fixed, mean, c, rng)
+
+
+def cross_entropy(
+    costs_of: Callable[[np.ndarray], np.ndarray], fixed: np.ndarray, mean: np.ndarray, config: MPCConfig, rng: np.random.Generator
+) -> np.ndarray:
+    """The cross-entropy method written plainly, for sequences of any shape ``mean.shape``: in every
+    iteration ``samples`` candidates ``clip(mean + std z, -1, 1)`` (``z`` standard normal from ``rng``,
+    ``std`` from ``init_std``), the ``fixed`` ones (F, ...) before them in the first, all costed by
+    ``costs_of`` (N, ...) -> (N,); a stable sort, the ``elites`` cheapest refit the mean and std (floored
+    at ``min_std``). Returns the cheapest candidate costed. The one-segment reference
+    (:func:`reference_plan`) and the multi-segment one (:func:`cc_rl.multi_segment_mpc.plan`)."""
+    c = config
+    std = np.full(mean.shape, c.init_std)
     best, best_cost = fixed[0], np.inf
-    costs = np.empty(len(policy._directions) + 3 + c.samples)
     for it in range(c.iterations):
-        cand = np.clip(mean + std * rng.standard_normal((c.samples, B, 3)), -1.0, 1.0)
+        cand = np.clip(mean + std * rng.standard_normal((c.samples,) + mean.shape), -1.0, 1.0)
         if it == 0:
             cand = np.concatenate([fixed, cand])
-        out = costs[: len(cand)]
-        rollout_costs(q, cand, goal, opath, radius, present, rp, out)
+        out = costs_of(cand)
         order = np.argsort(out, kind="stable")
         if out[order[0]] < best_cost:
             best, best_cost = cand[order[0]].copy(), float(out[order[0]])

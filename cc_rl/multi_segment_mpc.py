@@ -29,7 +29,7 @@ import numpy as np
 from cc_rl import multi_segment as ms
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl.config import ArmConfig
-from cc_rl.mpc import MPCConfig
+from cc_rl.mpc import MPCConfig, cross_entropy
 
 #: Segments the reference supports (the paper's future work: two or three sections).
 MAX_SEGMENTS = 3
@@ -146,19 +146,7 @@ def plan(
     )
     fixed_all = np.concatenate([np.stack(fixed), directions(S, B)])
     mean = np.array(warm, dtype=np.float64) if warm is not None else np.broadcast_to(field_action, (B, S, 3)).copy()
-    std = np.full((B, S, 3), c.init_std)
-    best, best_cost = fixed_all[0], np.inf
-    for it in range(c.iterations):
-        cand = np.clip(mean + std * rng.standard_normal((c.samples, B, S, 3)), -1.0, 1.0)
-        if it == 0:
-            cand = np.concatenate([fixed_all, cand])
-        costs = rollout_costs(q, cand, goal, opath, radius, present, margin_m, c, arm)
-        order = np.argsort(costs, kind="stable")
-        if costs[order[0]] < best_cost:
-            best, best_cost = cand[order[0]].copy(), float(costs[order[0]])
-        el = cand[order[: c.elites]]
-        mean, std = el.mean(axis=0), np.maximum(el.std(axis=0), c.min_std)
-    return best
+    return cross_entropy(lambda cand: rollout_costs(q, cand, goal, opath, radius, present, margin_m, c, arm), fixed_all, mean, c, rng)
 
 
 __all__ = ["MAX_SEGMENTS", "body_points", "polyline_clearance", "rollout_costs", "directions", "plan"]
