@@ -30,6 +30,7 @@ from cc_rl import multi_segment as ms
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl.config import ArmConfig
 from cc_rl.mpc import MPCConfig, cross_entropy
+from cc_rl.obstacles import polyline_distance
 
 #: Segments the reference supports (the paper's future work: two or three sections).
 MAX_SEGMENTS = 3
@@ -48,16 +49,14 @@ def body_points(q: np.ndarray, n_body: int, d: float) -> np.ndarray:
 def polyline_clearance(
     points: np.ndarray, centres: np.ndarray, radius: np.ndarray, present: np.ndarray, body_radius_m: float
 ) -> np.ndarray:
-    """Min over present spheres of the distance from its centre to the polyline ``points`` (..., P, 3),
-    less its radius and ``body_radius_m`` (m); ``centres`` (..., K, 3), ``radius``/``present`` (K,).
-    :data:`CLEARANCE_NO_OBSTACLE` where no sphere is present."""
-    a, b = points[..., :-1, None, :], points[..., 1:, None, :]  # (..., P-1, 1, 3)
-    c = centres[..., None, :, :]  # (..., 1, K, 3)
-    ab = b - a
-    t = np.clip(np.sum((c - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300), 0.0, 1.0)
-    dist = np.linalg.norm(a + t[..., None] * ab - c, axis=-1).min(axis=-2)  # (..., K)
-    clr = np.where(present, dist - radius - body_radius_m, np.inf).min(axis=-1)
-    return np.where(np.any(present), clr, CLEARANCE_NO_OBSTACLE)
+    """Min over present spheres of the distance from its centre to the polyline ``points`` (..., P, 3)
+    (:func:`cc_rl.obstacles.polyline_distance`), less its radius and ``body_radius_m`` (m); ``centres``
+    (K, 3), ``radius``/``present`` (K,). :data:`CLEARANCE_NO_OBSTACLE` where no sphere is present."""
+    lead = points.shape[:-2]
+    if not np.any(present):
+        return np.full(lead, CLEARANCE_NO_OBSTACLE)
+    dist = polyline_distance(points.reshape((-1,) + points.shape[-2:]), centres).reshape(lead + (len(radius),))
+    return np.where(present, dist - radius - body_radius_m, np.inf).min(axis=-1)
 
 
 def _check(q: np.ndarray, arm: ArmConfig) -> np.ndarray:
@@ -96,7 +95,7 @@ def rollout_costs(
     for h in range(H):
         a = blocks[:, h // (H // B)]
         q = np.clip(q + step * a, arm.tendon_min_m, arm.tendon_max_m)
-        clr = polyline_clearance(body_points(q, c.n_body, d), opath[h][None], radius, present, arm.body_radius_m) - margin_m
+        clr = polyline_clearance(body_points(q, c.n_body, d), opath[h], radius, present, arm.body_radius_m) - margin_m
         e = np.linalg.norm(ms.tip_position(q, d) - goal, axis=-1)
         cost += c.goal_weight * e / 0.1 + c.effort_weight * np.mean(a * a, axis=(-2, -1))
         near = np.clip(1.0 - clr / c.near_distance_m, 0.0, None) ** 2 if c.near_distance_m > 0 else np.zeros_like(clr)
