@@ -18,7 +18,7 @@ data, its state carried through its own rollouts. ``--near-weight W`` multiplies
 of labels whose estimated clearance (the observation's) is below ``--near-clearance-m``. Before each
 refit the student's error on the iteration's fresh labels (states it has not been fitted on) is
 recorded as ``fresh_loss`` (``fresh_loss_near``: near a sphere), beside the fit's ``loss``. A privileged teacher (``mpc-oracle``,
-``oracle``) reads the hidden truth only through :func:`cc_rl.mpc.privileged_state`, row ``i`` from env
+``oracle``) reads the hidden truth only through :func:`cc_rl.rollout.privileged_state`, row ``i`` from env
 ``i`` of the rollout; the student never does.
 
     python -m cc_rl.dagger --teacher mpc-oracle --scenario random --seed 0 --iterations 8 -f logs

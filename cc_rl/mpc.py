@@ -28,7 +28,7 @@ policy          privileged   state, model and obstacle prediction
                              at constant velocity; margin ``margin_m + sigma_gain * sigma_tip`` with
                              ``sigma_tip`` the tip position std implied by the EKF covariance
 ``mpc-oracle``  YES          TRUE tendon lengths, TRUE ``d`` and length scale, the TRUE future obstacle
-                             paths (bounces included), read through :func:`privileged_state`;
+                             paths (bounces included), read through :func:`cc_rl.rollout.privileged_state`;
                              margin ``margin_m``. An upper reference, not a deployable controller.
 ==============  ===========  =================================================================
 
@@ -50,7 +50,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from cc_rl import ENV_ID
+from cc_rl import ENV_ID, rollout
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.planner import compiled_normalized_action
@@ -407,23 +407,6 @@ def cross_entropy(
     return best
 
 
-def privileged_state(env: Any) -> Dict[str, Any]:
-    """PRIVILEGED, the documented path to the hidden truth of a single cc_rl env: ``q_true`` (3,),
-    ``tendon_distance_m`` and ``length_scale`` of the true arm, ``step`` (int), and
-    ``obstacle_path`` (T+1, K, 3), the true obstacle centres of the whole episode."""
-    u = getattr(env, "unwrapped", env)
-    sim, spec = getattr(u, "sim", None), getattr(u, "episode", None)
-    if sim is None or spec is None or getattr(sim, "num_envs", 1) != 1:
-        raise ValueError(f"the privileged MPC needs single cc_rl envs ({ENV_ID}) after reset()")
-    return {
-        "q_true": np.array(sim.true_q[0], dtype=np.float64),
-        "tendon_distance_m": float(sim.true_tendon_distance_m[0]),
-        "length_scale": float(sim.true_length_scale[0]),
-        "step": int(sim.step_count[0]),
-        "obstacle_path": np.asarray(spec.obstacle_pos, dtype=np.float64),
-    }
-
-
 class MPCPolicy:
     """Sampling MPC with the SB3 ``predict`` interface (module docstring). ``envs``: the envs it controls,
     one per batch row (needed by the privileged twin only)."""
@@ -448,9 +431,7 @@ class MPCPolicy:
             if not self.envs:
                 raise ValueError("policy 'mpc-oracle' is privileged and needs the envs it controls")
             for e in self.envs:  # now, not at the first predict: the episode itself exists only after reset()
-                sim = getattr(getattr(e, "unwrapped", e), "sim", None)
-                if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
-                    raise ValueError(f"the privileged MPC needs single cc_rl envs ({ENV_ID}), one per row; got {type(e).__name__}")
+                rollout.check_privileged_env(e, "policy 'mpc-oracle'")
         self.obs_dim = observation_size(max_obstacles, residual)
         self._field_planner = base_planner_config(config.base_planner)  # the potential field whose action is always a candidate
         self._ahead_s = (np.arange(1, config.horizon_steps + 1) * arm.dt_s)[:, None, None]  # s after each step of the horizon
@@ -593,7 +574,7 @@ class MPCPolicy:
                 self._plans[i] = None
                 self._rngs[i] = np.random.default_rng([c.seed, zlib.crc32(np.ascontiguousarray(o[i]).tobytes())])
             if self.privileged:
-                st = privileged_state(self.envs[i])
+                st = rollout.privileged_state(self.envs[i])
                 q, d, scale = st["q_true"], st["tendon_distance_m"], st["length_scale"]
                 path = st["obstacle_path"]
                 ahead = np.minimum(st["step"] + np.arange(1, H + 1), len(path) - 1)

@@ -20,7 +20,7 @@ mpc         no          a planner with a horizon: sampling MPC (cross-entropy me
                         tendon speeds on the EKF estimate, the tracked obstacles extrapolated at
                         constant velocity, a margin growing with the EKF covariance (:mod:`cc_rl.mpc`)
 mpc-oracle  YES         the same MPC on the TRUE state, TRUE arm and TRUE future obstacle paths
-                        (:func:`cc_rl.mpc.privileged_state`); an upper reference
+                        (:func:`cc_rl.rollout.privileged_state`); an upper reference
 tuned+cbf   no          ``tuned`` with a control-barrier-function safety filter: the applied tendon
                         speed is the nearest to the field's that keeps every tracked sphere's
                         barrier condition on the estimate, with a margin growing with the EKF
@@ -50,7 +50,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from cc_rl import ENV_ID
+from cc_rl import ENV_ID, rollout
 from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, load_tuned_planner, tuned_planner_path  # noqa: F401 (load_tuned_planner re-exported)
 from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
@@ -105,28 +105,11 @@ class PlannerPolicy:
         return (a[0] if single else a), None
 
 
-def _privileged_state(env: Any) -> Dict[str, np.ndarray]:
-    """PRIVILEGED: true tendon lengths (3,) and true obstacle centres (K, 3) of a single cc_rl env.
-
-    Uses ``env.unwrapped.privileged_state()`` if the env defines it, else the read-only hidden-truth
-    properties of its :class:`cc_rl.envs.batch_sim.BatchSim` (``sim.true_q``, ``sim.true_obstacle_pos``).
-    """
-    u = getattr(env, "unwrapped", env)
-    fn = getattr(u, "privileged_state", None)
-    if callable(fn):
-        st = fn()
-        return {"q_true": np.asarray(st["q_true"], dtype=np.float64), "obstacle_pos": np.asarray(st["obstacle_pos"], dtype=np.float64)}
-    sim = getattr(u, "sim", None)
-    if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
-        raise ValueError(f"oracle policy needs single cc_rl envs exposing their hidden state ({ENV_ID})")
-    return {"q_true": np.array(sim.true_q[0], dtype=np.float64), "obstacle_pos": np.array(sim.true_obstacle_pos[0], dtype=np.float64)}
-
-
 class OraclePolicy(PlannerPolicy):
     """PRIVILEGED: the planner on the TRUE tendon lengths and TRUE obstacle centres.
 
     Constructed with the env(s) it controls (a single env or a list, one per batch row, any wrapper
-    depth); reads the hidden truth through :func:`_privileged_state` each step. Goal and obstacle presence come from
+    depth); reads the hidden truth through :func:`cc_rl.rollout.privileged_state` each step. Goal and obstacle presence come from
     the observation. Uses the nominal arm model (under model mismatch only the state is exact).
     """
 
@@ -144,7 +127,7 @@ class OraclePolicy(PlannerPolicy):
         super().__init__(planner, arm, max_obstacles, residual, name)
         self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
         for e in self.envs:
-            _privileged_state(e)  # fails early with a clear message
+            rollout.check_privileged_env(e, f"policy {name!r}")  # fails early with a clear message
 
     def predict(
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
@@ -156,7 +139,7 @@ class OraclePolicy(PlannerPolicy):
         q = np.empty((len(o), 3))
         pos = obs_pos.copy()
         for i in range(len(o)):
-            st = _privileged_state(self.envs[i])
+            st = rollout.privileged_state(self.envs[i])
             q[i] = st["q_true"]
             pos[i] = np.asarray(st["obstacle_pos"], dtype=np.float64).reshape(self.max_obstacles, 3)
         a = self._act(q, goal, pos, present)

@@ -67,6 +67,41 @@ def as_batch(obs: np.ndarray, obs_dim: int) -> Tuple[np.ndarray, bool]:
     return o, single
 
 
+def check_privileged_env(env: Any, who: str) -> None:
+    """ValueError unless :func:`privileged_state` can read ``env``: a single cc_rl env (any wrapper
+    depth), or an env that defines ``privileged_state()`` itself. ``who`` names the policy asking."""
+    u = getattr(env, "unwrapped", env)
+    if callable(getattr(u, "privileged_state", None)):
+        return
+    sim = getattr(u, "sim", None)
+    if sim is None or not hasattr(sim, "true_q") or getattr(sim, "num_envs", 1) != 1:
+        raise ValueError(f"{who} is privileged and needs single cc_rl envs ({ENV_ID}), one per batch row; got {type(env).__name__}")
+
+
+def privileged_state(env: Any) -> Dict[str, Any]:
+    """PRIVILEGED, the one documented path to the hidden truth of a single cc_rl env after ``reset()``:
+    ``q_true`` (3,) the true tendon lengths, ``obstacle_pos`` (K, 3) the true sphere centres now,
+    ``tendon_distance_m`` and ``length_scale`` of the true arm, ``step`` (int), and ``obstacle_path``
+    (T+1, K, 3) the true centres of the whole episode. An env of another kind may define
+    ``privileged_state()`` returning the same keys (the oracle reads ``q_true`` and ``obstacle_pos``)."""
+    u = getattr(env, "unwrapped", env)
+    fn = getattr(u, "privileged_state", None)
+    if callable(fn):
+        return dict(fn())
+    check_privileged_env(env, "a privileged policy")
+    sim, spec = u.sim, getattr(u, "episode", None)
+    if spec is None:
+        raise ValueError(f"the hidden truth of {type(env).__name__} exists only after reset()")
+    return {
+        "q_true": np.array(sim.true_q[0], dtype=np.float64),
+        "obstacle_pos": np.array(sim.true_obstacle_pos[0], dtype=np.float64),
+        "tendon_distance_m": float(sim.true_tendon_distance_m[0]),
+        "length_scale": float(sim.true_length_scale[0]),
+        "step": int(sim.step_count[0]),
+        "obstacle_path": np.asarray(spec.obstacle_pos, dtype=np.float64),
+    }
+
+
 def takes_episode_start(policy: Any) -> bool:
     """Whether ``policy.predict`` takes SB3's ``episode_start`` (stateful policies, e.g. the MPC, need it)."""
     try:

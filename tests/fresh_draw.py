@@ -31,7 +31,7 @@ def digest(spec):
 def replay_certificate(scenario, seed, cert):
     """Steps a new env on the same episode towards the certificate ``cert`` at the motor limit (and holds it there), reading the
     truth through the documented privileged path; returns the lowest ``info['clearance_m']``."""
-    from cc_rl.mpc import privileged_state
+    from cc_rl.rollout import privileged_state
 
     env = gym.make(ENV_ID, scenario=scenario)
     env.reset(seed=seed)

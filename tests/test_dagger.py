@@ -11,7 +11,7 @@ import pytest
 import torch as th
 from stable_baselines3 import PPO
 
-from cc_rl import ENV_ID, dagger, mpc, policies
+from cc_rl import ENV_ID, dagger, policies, rollout
 from cc_rl.cli import UserError
 from cc_rl.dagger import DAggerConfig, collect, fit
 
@@ -97,18 +97,14 @@ def test_a_student_distilled_from_a_linear_teacher_recovers_it():
 
 
 def test_only_a_privileged_teacher_reads_the_hidden_truth_and_only_through_the_documented_path(monkeypatch):
-    calls = {"mpc": 0, "policies": 0}
-    real_mpc, real_pol = mpc.privileged_state, policies._privileged_state
+    calls = {"reads": 0}
+    real = rollout.privileged_state
 
-    def spy(which, real):
-        def f(env):
-            calls[which] += 1
-            return real(env)
+    def spy(env):
+        calls["reads"] += 1
+        return real(env)
 
-        return f
-
-    monkeypatch.setattr(mpc, "privileged_state", spy("mpc", real_mpc))
-    monkeypatch.setattr(policies, "_privileged_state", spy("policies", real_pol))
+    monkeypatch.setattr(rollout, "privileged_state", spy)
     envs = _envs(2)
     for name, reads in (
         ("tuned", False),
@@ -116,11 +112,11 @@ def test_only_a_privileged_teacher_reads_the_hidden_truth_and_only_through_the_d
         ("mpc:horizon_steps=8:blocks=4", False),
         ("mpc-oracle:horizon_steps=8:blocks=4", True),
     ):
-        calls.update(mpc=0, policies=0)
+        calls.update(reads=0)
         teacher = dagger.make_teacher(name, envs)
         assert bool(getattr(teacher, "privileged", False)) == reads
         collect(envs, ConstantStudent(), teacher, [5, 6], 0.5, np.random.default_rng(0))
-        assert (calls["mpc"] + calls["policies"] > 0) == reads, (name, calls)
+        assert (calls["reads"] > 0) == reads, (name, calls)
 
 
 def test_config_refuses_bad_settings_by_name():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import cc_rl
-from cc_rl import kinematics, mpc
+from cc_rl import kinematics, mpc, rollout
 from cc_rl.config import ArmConfig
 from cc_rl.obstacles import polyline_distance
 from cc_rl.policies import env_info, make_policy
@@ -198,13 +198,13 @@ def test_the_privileged_mpc_reads_the_truth_only_through_privileged_state(monkey
     env = gym.make(cc_rl.ENV_ID, scenario="paper-body")
     obs, _ = env.reset(seed=0, options={"episode": spec})
     calls = []
-    real = mpc.privileged_state
+    real = rollout.privileged_state
 
     def spy(e):
         calls.append(e)
         return real(e)
 
-    monkeypatch.setattr(mpc, "privileged_state", spy)
+    monkeypatch.setattr(rollout, "privileged_state", spy)
     oracle, plain = make_policy("mpc-oracle", env), make_policy("mpc", env)
     a_oracle = oracle.predict(obs, episode_start=np.array([True]))[0]
     assert len(calls) == 1 and calls[0] is env
@@ -217,7 +217,7 @@ def test_the_privileged_mpc_reads_the_truth_only_through_privileged_state(monkey
         st["obstacle_path"] = np.broadcast_to(st["obstacle_path"], (len(st["obstacle_path"]), K, 3)).copy()
         return st
 
-    monkeypatch.setattr(mpc, "privileged_state", lying)
+    monkeypatch.setattr(rollout, "privileged_state", lying)
     b_oracle = make_policy("mpc-oracle", env).predict(obs, episode_start=np.array([True]))[0]
     assert not np.allclose(a_oracle, b_oracle)  # its decisions come from what that path says
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import cc_rl  # noqa: F401
-from cc_rl import policies
+from cc_rl import ENV_ID, policies
 from cc_rl.config import PlannerConfig
 from cc_rl.envs.core import decode_observation
 from cc_rl.planner import planner_action
@@ -123,3 +123,33 @@ def test_candidates_seeded_and_include_table1():
     a, b = policies.sample_candidates(5, 1), policies.sample_candidates(5, 1)
     assert a == b and a[0] == PlannerConfig()
     assert policies.sample_candidates(5, 2)[1:] != a[1:]
+
+
+def test_the_hidden_truth_has_one_accessor_for_every_privileged_policy():
+    """cc_rl.rollout.privileged_state: the true state after reset, refused before it and for other envs;
+    an env of another kind can offer its own ``privileged_state()``."""
+    from cc_rl import rollout
+
+    env = gym.make(ENV_ID, scenario="paper-body")
+    with pytest.raises(ValueError, match="only after reset"):
+        rollout.privileged_state(env)
+    env.reset(seed=3)
+    st = rollout.privileged_state(env)
+    sim = env.unwrapped.sim
+    np.testing.assert_array_equal(st["q_true"], sim.true_q[0])
+    np.testing.assert_array_equal(st["obstacle_pos"], sim.true_obstacle_pos[0])
+    assert st["step"] == 0 and st["obstacle_path"].shape[1:] == st["obstacle_pos"].shape
+    present = env.unwrapped.episode.obstacle_present
+    np.testing.assert_array_equal(st["obstacle_path"][0][present], st["obstacle_pos"][present])  # the path starts where they are
+    with pytest.raises(ValueError, match="privileged"):
+        rollout.check_privileged_env(gym.make("CartPole-v1"), "policy 'oracle'")
+
+    from gymnasium.envs.classic_control import CartPoleEnv
+
+    class OwnTruth(CartPoleEnv):
+        def privileged_state(self):
+            return {"q_true": np.full(3, 0.1), "obstacle_pos": np.zeros((1, 3))}
+
+    mine = gym.wrappers.TimeLimit(OwnTruth(), 10)
+    rollout.check_privileged_env(mine, "policy 'oracle'")
+    assert rollout.privileged_state(mine)["q_true"].tolist() == [0.1, 0.1, 0.1]
