@@ -158,3 +158,27 @@ def test_a_reader_asks_only_for_what_it_uses(tmp_path):
     p.write_text('{"seed": 3, "final_num_timesteps": 600}')
     saved = SavedRun.read(p)
     assert (saved.algo, saved.residual, saved.seed, saved.trained_steps) == (None, None, 3, 600)
+
+
+def test_a_run_trains_from_python_and_records_its_flags(tmp_path):
+    from cc_rl.train import train
+
+    run = TrainRun(
+        algo="ppo",
+        scenario="paper-body",
+        n_timesteps=64,
+        n_envs=1,
+        eval_freq=0,
+        save_freq=0,
+        log_folder=str(tmp_path),
+        verbose=0,
+        hyperparams={"n_steps": 32, "batch_size": 32, "n_epochs": 1},
+    )
+    assert train(run) == 0
+    saved = SavedRun.read(run.run_dir / "config.json", require=("algo", "residual"))
+    assert saved.final_num_timesteps == 64 and saved.data["commands"] == ["python train.py " + " ".join(run.to_flags())]
+    assert TrainRun.from_flags(saved.data["commands"][0].split()[2:]) == run
+    with pytest.raises(UserError, match="already exists"):
+        train(run)  # the same run again: refused, its folder untouched
+    assert train(run.replace(resume=True, n_timesteps=96)) == 0
+    assert SavedRun.read(run.run_dir / "config.json").final_num_timesteps == 96
