@@ -96,16 +96,21 @@ def test_the_vectorised_costs_are_the_plain_loops(S):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
 
 
+def _one_segment_case(rng, c):
+    """An arm, two spheres near it and a goal: ``(q (1, 3), opath, radius, goal)``."""
+    q = _random_q(rng, 1)
+    opath, radius = _spheres_near(rng, q, c.horizon_steps)
+    return q, opath, radius, ms.tip_position(_random_q(rng, 1))
+
+
 def test_one_segment_costs_are_the_compiled_mpcs():
     rng = np.random.default_rng(7)
     c = MPCConfig()
     policy = MPCPolicy(c, ARM, max_obstacles=2)
     for _ in range(10):
-        q = _random_q(rng, 1)
-        opath, radius = _spheres_near(rng, q, c.horizon_steps)
+        q, opath, radius, goal = _one_segment_case(rng, c)
         present = np.array([True, rng.random() < 0.5])
         blocks = rng.uniform(-1, 1, size=(40, c.blocks, 1, 3))
-        goal = ms.tip_position(_random_q(rng, 1))
         want = np.empty(len(blocks))
         rp = policy._row_params(ARM.tendon_distance_m, 1.0, 0.004)
         compiled_rollout_costs(q[0], np.ascontiguousarray(blocks[:, :, 0]), goal, opath, radius, present, rp, want)
@@ -118,10 +123,8 @@ def test_one_segment_plans_are_the_mpcs_plans():
     c = MPCConfig()
     policy = MPCPolicy(c, ARM, max_obstacles=2)
     for _ in range(4):
-        q = _random_q(rng, 1)
-        opath, radius = _spheres_near(rng, q, c.horizon_steps)
+        q, opath, radius, goal = _one_segment_case(rng, c)
         present = np.array([True, True])
-        goal = ms.tip_position(_random_q(rng, 1))
         field = rng.uniform(-1, 1, size=3)
         warm = rng.uniform(-1, 1, size=(c.blocks, 3)) if rng.random() < 0.5 else None
         want = reference_plan(
