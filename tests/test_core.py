@@ -11,6 +11,7 @@ from cc_rl import kinematics, planner
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core
 from cc_rl.envs.batch_sim import BatchSim
+from cc_rl.envs.layout import decode_observation
 from cc_rl.estimation import PaperEKF
 from cc_rl.scenarios import EpisodeSampler, EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
 
@@ -413,7 +414,7 @@ def test_residual_zero_reproduces_planner_from_observed_quantities():
     lay = sim.layout
     for t in range(400):
         # the obs shows the estimate and the TRACKED obstacles (true + tracker noise) ...
-        seen = core.decode_observation(sim.obs[:1], ARM, 3, residual=True)
+        seen = decode_observation(sim.obs[:1], ARM, 3, residual=True)
         opos = spec.obstacle_pos[t] + spec.obstacle_pos_noise[t]
         np.testing.assert_allclose(seen["obstacle_pos"][0, spec.obstacle_present], opos[spec.obstacle_present], atol=1e-8)
         np.testing.assert_allclose(seen["q_hat"][0], sim.q_hat[0], atol=1e-8)

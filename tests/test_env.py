@@ -15,7 +15,7 @@ import pytest
 import cc_rl  # noqa: F401  (registers the ids)
 from cc_rl import planner
 from cc_rl.config import PlannerConfig, load_tuned_planner
-from cc_rl.envs.core import decode_observation
+from cc_rl.envs.layout import decode_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, default_config, resolve_config
 from cc_rl.scenarios import SCENARIOS, true_position
 

@@ -7,7 +7,7 @@ import pytest
 import cc_rl  # noqa: F401
 from cc_rl import ENV_ID, policies
 from cc_rl.config import PlannerConfig
-from cc_rl.envs.core import decode_observation
+from cc_rl.envs.layout import decode_observation
 from cc_rl.planner import planner_action
 
 
