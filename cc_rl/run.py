@@ -35,6 +35,8 @@ ALGOS = ("sac", "td3", "ppo", "ppo-lag", "ppo-pid", "ppo-lstm")
 
 
 def _flag(*names: str, help: str, **kw: Any) -> Any:
+    if kw.get("required"):  # no default: a run names it
+        return dataclasses.field(metadata={"flags": names, "help": help, **kw})
     return dataclasses.field(default=kw.pop("default", None), metadata={"flags": names, "help": help, **kw})
 
 
@@ -68,6 +70,8 @@ class TrainRun:
     verbose: int = _flag("-v", "--verbose", default=1, type=int, help="0: quiet, 1: SB3's progress tables")
 
     def __post_init__(self) -> None:
+        if not isinstance(self.algo, str):
+            raise UserError(f"a run's algo must be one of {list(ALGOS)} (a string), got {self.algo!r}")
         # the key:value overrides as plain dicts (None, the flag's absence, is no override)
         object.__setattr__(self, "hyperparams", dict(self.hyperparams or {}))
         object.__setattr__(self, "env_kwargs", dict(self.env_kwargs or {}))
@@ -142,7 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
             ap.add_argument(*flags, dest=f.name, nargs="+", default=None, metavar="KEY:VALUE", help=m["help"])
         else:
             extra = {k: m[k] for k in ("type", "metavar", "required") if k in m}
-            ap.add_argument(*flags, dest=f.name, default=f.default, help=m["help"], **extra)
+            default = None if f.default is dataclasses.MISSING else f.default
+            ap.add_argument(*flags, dest=f.name, default=default, help=m["help"], **extra)
     return ap
 
 

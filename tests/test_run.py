@@ -74,6 +74,13 @@ def test_key_value_flags_are_refused_in_one_line():
         TrainRun.from_flags(["--algo", "ppo", "--env-kwargs", ":3"])
 
 
+def test_a_run_names_its_algorithm():
+    with pytest.raises(TypeError, match="algo"):
+        TrainRun()  # type: ignore[call-arg]
+    with pytest.raises(UserError, match="algo must be one of"):
+        TrainRun(algo=None)  # type: ignore[arg-type]
+
+
 def test_the_run_folder_is_train_py_layout():
     run = TrainRun(algo="PPO", scenario="transient", residual=False, seed=7, log_folder="out")
     assert run.run_dir == Path("out/ppo/transient_direct_seed7")
