@@ -482,7 +482,9 @@ def bench_teacher_labels(n_labels: int, batch: int = 16, scenario: str = "random
       the others hold), over about ``n_labels`` labels;
     * ``search_us`` and ``search_numpy_us``: CPU us of one search, compiled (:meth:`MPCPolicy.plan`,
       pruned rollouts) and in the numpy reference (:func:`cc_rl.mpc.reference_plan`, every rollout in
-      full), on the same searches (the first observations of those episodes), each checked equal."""
+      full), on the same searches (the first observations of those episodes: cold searches, without
+      the last plan's warm start that most searches of an episode have, so slower than their mean),
+      each checked equal."""
     import gymnasium as gym
 
     from cc_rl.envs.layout import decode_observation
@@ -541,8 +543,8 @@ def print_teacher_labels(t: Dict[str, float]) -> None:
         f"{1e6 / t['mpc_batch_us']:6.0f} teacher labels per CPU-s"
     )
     print(
-        f"   one search: compiled {t['search_us']:8.1f} us, numpy reference {t['search_numpy_us']:8.1f} us "
-        f"(the same plans): {t['search_numpy_us'] / t['search_us']:.2f}x"
+        f"   one cold search (an episode's first observation, no warm start): compiled {t['search_us']:8.1f} us, "
+        f"numpy reference {t['search_numpy_us']:8.1f} us (the same plans): {t['search_numpy_us'] / t['search_us']:.2f}x"
     )
 
 
