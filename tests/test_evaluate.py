@@ -105,7 +105,8 @@ def _bad_models(tmp: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_cli_bad_inputs_one_line(tmp_path, cli):
+def test_cli_bad_inputs_one_line(tmp_path, capsys):
+    """In process (evaluate.main, what the script calls): the error is one line, nothing is written."""
     bad = _bad_models(tmp_path)
     cases = [
         (["--policy", "nope"], "unknown policy"),
@@ -118,10 +119,11 @@ def test_cli_bad_inputs_one_line(tmp_path, cli):
         (["--policy", "paper", "--episodes", "0"], "--episodes"),
     ]
     for args, needle in cases:
-        r = cli("evaluate.py", *args, "--out", str(tmp_path / "o"))
-        assert r.returncode != 0, args
-        assert needle in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
-        assert len(r.stderr.strip().splitlines()) == 1, (args, r.stderr)
+        capsys.readouterr()
+        assert evaluate.main([*args, "--out", str(tmp_path / "o")]) == 2, args
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1, (args, err)
+        assert not (tmp_path / "o").exists(), args
 
 
 def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_path, cli):
