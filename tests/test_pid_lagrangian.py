@@ -140,10 +140,12 @@ def test_below_the_limit_a_short_run_lowers_lambda_step_by_step(tmp_path, cli):
         (["--algo", "ppo", "-params", "_init_setup_model:false"], "unknown hyperparameter(s) ['_init_setup_model'] for ppo"),
     ],
 )
-def test_bad_pid_input_is_one_line_and_nothing_is_written(tmp_path, args, needle, cli):
-    r = cli("train.py", *args, "-n", "64", "-f", str(tmp_path / "runs"))
-    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
-    assert len(r.stderr.strip().splitlines()) == 1
+def test_bad_pid_input_is_one_line_and_nothing_is_written(tmp_path, args, needle, capsys):
+    from cc_rl.train import main
+
+    assert main([*args, "-n", "64", "-f", str(tmp_path / "runs")]) == 2  # in process: train.py's own entry
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err[-500:]
     assert not (tmp_path / "runs").exists()
 
 
