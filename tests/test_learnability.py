@@ -72,9 +72,12 @@ def test_tiny_run_trains_evaluates_and_reports(tmp_path, cli):
         (["--scenario", "moon"], "unknown scenario 'moon'"),
     ],
 )
-def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg, cli):
-    out = cli("-m", "cc_rl.learnability", "--root", str(tmp_path), *args, timeout=60)
-    assert out.returncode == 2 and msg in out.stderr and "Traceback" not in out.stderr
+def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg, capsys):
+    from cc_rl.learnability import main
+
+    assert main(["--root", str(tmp_path), *args]) == 2  # in process: python -m cc_rl.learnability's entry
+    err = capsys.readouterr().err
+    assert msg in err and len(err.strip().splitlines()) == 1, err
     assert not any(tmp_path.iterdir())
 
 

@@ -288,10 +288,13 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
         (["--algo", "ppo-lag", "-params", "lambda_optimizer:rmsprop"], "lambda_optimizer must be one of ['adam', 'sgd']"),
     ],
 )
-def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle, cli):
-    r = cli("train.py", *args, "-n", "64", "-f", str(tmp_path))
-    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr[-500:]
-    assert len(r.stderr.strip().splitlines()) == 1
+def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle, capsys):
+    from cc_rl.train import main
+
+    assert main([*args, "-n", "64", "-f", str(tmp_path / "runs")]) == 2  # in process: train.py's own entry
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1, err[-500:]
+    assert not (tmp_path / "runs").exists()
 
 
 def test_the_direct_variant_trains_too(tmp_path, cli):
