@@ -252,13 +252,14 @@ def test_ppo_resume_restores_the_reward_normaliser(tmp_path, capsys):
     assert pickle.loads(last.read_bytes()).ret_rms.count > n_first + 200  # continued, not restarted
 
 
-def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path, cli):
+def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path, capsys):
     conf = tmp_path / "ppo.yml"
     conf.write_text(
         (train.DEFAULT_CONF_DIR / "ppo.yml").read_text().replace("cc_rl/TendonArmAvoidResidual-v1:", "cc_rl/TendonArmAvoidResidual-v2:")
     )
-    r = cli("train.py", "--algo", "ppo", "-conf", str(conf))
-    assert r.returncode == 2 and "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in r.stderr and "Traceback" not in r.stderr
+    assert train.main(["--algo", "ppo", "-conf", str(conf), "-f", str(tmp_path / "logs")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown section(s) ['cc_rl/TendonArmAvoidResidual-v2']" in err and len(err.strip().splitlines()) == 1
 
 
 def test_resume_keeps_the_validation_history_and_the_best_score(tmp_path):
@@ -432,12 +433,12 @@ def test_an_unwritable_log_folder_is_refused_before_training(tmp_path, folder, c
         (b"default: [1, 2\n", "is not valid YAML: while parsing a flow sequence"),
     ],
 )
-def test_a_hyperparameter_file_that_is_not_yaml_is_one_line(tmp_path, content, needle, cli):
+def test_a_hyperparameter_file_that_is_not_yaml_is_one_line(tmp_path, content, needle, capsys):
     conf = tmp_path / "ppo.yml"
     conf.write_bytes(content)
-    r = cli("train.py", "--algo", "ppo", "-conf", str(conf), "-f", str(tmp_path / "logs"))
-    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "logs" / "ppo").exists()
+    assert train.main(["--algo", "ppo", "-conf", str(conf), "-f", str(tmp_path / "logs")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "logs" / "ppo").exists()
 
 
 def test_a_scenario_file_that_is_not_yaml_is_a_value_error_naming_it(tmp_path):
