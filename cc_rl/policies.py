@@ -93,7 +93,7 @@ class PlannerPolicy:
         return d["q_hat"], d["goal"], d["obstacle_pos"], d["obstacle_present"]
 
     def _act(self, q: np.ndarray, goal: np.ndarray, obs_pos: np.ndarray, present: np.ndarray) -> np.ndarray:
-        # compiled: planner.normalized_action's float32 actions, ~1,000x faster per call
+        # compiled: planner.normalized_action's float32 actions, the field itself ~1,000x faster (decoding stays in Python)
         return compiled_normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
 
     def predict(
