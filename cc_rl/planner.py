@@ -39,6 +39,15 @@ def _finite(a: object, name: str, last: int | None = 3) -> np.ndarray:
     return arr
 
 
+def check_estimate(q_hat: object) -> np.ndarray:
+    """The estimate ``q_hat`` (..., 3) of a field's command as float64; ValueError naming a wrong last
+    axis, a non-finite entry or a tendon length that is not positive (m)."""
+    q = _finite(q_hat, "q_hat")
+    if np.any(q <= 0.0):
+        raise ValueError("q_hat must hold positive tendon lengths (m)")
+    return q
+
+
 def dls_solve(J: np.ndarray, v: np.ndarray, damping: float) -> np.ndarray:
     """Damped least squares ``J^T (J J^T + damping² I)^-1 v``; J (..., 3, n), v (..., 3) -> (..., n)
     (n = 3 for one segment, 3 S for an arm of S segments: the damped minimum-norm solution)."""
@@ -92,9 +101,7 @@ def planner_action(
         raise ValueError(f"planner must be a PlannerConfig, got {type(planner).__name__}")
     if not isinstance(arm, ArmConfig):
         raise ValueError(f"arm must be an ArmConfig, got {type(arm).__name__}")
-    q_hat = _finite(q_hat, "q_hat")
-    if np.any(q_hat <= 0.0):
-        raise ValueError("q_hat must hold positive tendon lengths (m)")
+    q_hat = check_estimate(q_hat)
     batch, goal, obstacle_pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q_hat.shape[:-1])
     q_hat = np.broadcast_to(q_hat, batch + (3,))
     d = arm.tendon_distance_m

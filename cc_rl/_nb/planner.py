@@ -48,15 +48,11 @@ def compiled_normalized_action(
     checked as the reference checks them. The float64 commands differ from numpy's in the last bits
     (~1e-14 of the speed limit) and round to the same float32 (tests/test_planner.py: every action of
     600,000 random rows)."""
-    from cc_rl.planner import field_inputs
+    from cc_rl.planner import check_estimate, field_inputs
 
-    q = np.asarray(q_hat, dtype=np.float64)
-    if q.ndim != 2 or q.shape[1] != 3:
-        raise ValueError(f"q_hat must have shape (R, 3), got shape {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise ValueError("q_hat contains non-finite values (NaN or inf)")
-    if np.any(q <= 0.0):
-        raise ValueError("q_hat must hold positive tendon lengths (m)")
+    if np.ndim(q_hat) != 2 or np.shape(q_hat)[1] != 3:
+        raise ValueError(f"q_hat must have shape (R, 3), got shape {np.shape(q_hat)}")
+    q = check_estimate(q_hat)
     _, goal, pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q.shape[:-1])
     R, K = q.shape[0], pos.shape[-2]
     out = np.zeros((R, 3))
