@@ -342,6 +342,13 @@ def cem_search(q, goal, opath, radius, present, rows_rp, field, warm, has_warm, 
                     std[b, j] = max(math.sqrt(acc[b, j] / elites), min_std)
 
 
+def full_speed_directions() -> np.ndarray:
+    """The 26 tendon-speed directions ``{-1, 0, 1}^3 \\ 0`` (26, 3), in meshgrid order: the MPC's fixed
+    full-speed candidates."""
+    g = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
+    return g[np.any(g != 0, axis=1)]
+
+
 def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
     """Std (m) of the tip position implied by independent tendon-length stds ``q_std`` (3,) at ``q``:
     ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)`` with ``J = dp_tip/dq``."""
@@ -460,8 +467,7 @@ class MPCPolicy:
         )
         # the 26 full-speed directions {-1, 0, 1}^3 \ 0, each held for the whole horizon: coarse escapes the
         # local search around the field's action and the last plan would not find
-        dirs = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
-        self._directions = np.ascontiguousarray(np.repeat(dirs[np.any(dirs != 0, axis=1)][:, None, :], c.blocks, axis=1))
+        self._directions = np.ascontiguousarray(np.repeat(full_speed_directions()[:, None, :], c.blocks, axis=1))
 
     # ------------------------------------------------------------------ one decision
     def field_actions(self, dec: Dict[str, np.ndarray]) -> np.ndarray:

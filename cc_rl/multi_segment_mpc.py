@@ -29,7 +29,7 @@ import numpy as np
 from cc_rl import multi_segment as ms
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl.config import ArmConfig
-from cc_rl.mpc import MPCConfig, cross_entropy
+from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions
 from cc_rl.obstacles import polyline_distance
 
 #: Segments the reference supports (the paper's future work: two or three sections).
@@ -105,8 +105,7 @@ def rollout_costs(
 
 def directions(n_segments: int, blocks: int) -> np.ndarray:
     """The full-speed candidates (module docstring), each held for the whole horizon: (D, blocks, S, 3)."""
-    g = np.array(np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")).reshape(3, -1).T
-    g = g[np.any(g != 0, axis=1)]  # (26, 3)
+    g = full_speed_directions()  # (26, 3)
     out = []
     for j in range(n_segments):
         one = np.zeros((len(g), n_segments, 3))
