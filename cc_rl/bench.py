@@ -166,7 +166,8 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
 
 def bench_sampling(n_episodes: int, episode_steps: int, scenario: str = "random") -> Dict[str, float]:
     """The compiled episode sampler vs the plain numpy reference it reproduces (same seeds, same
-    episodes): ms per episode of each, and candidate episodes drawn per accepted one."""
+    episodes): ms per accepted episode of each, in wall (``ms_*``) and CPU time (``cpu_ms_*``), and
+    candidate episodes drawn per accepted one."""
     from cc_rl import scenarios
     from cc_rl.config import ArmConfig
 
@@ -177,17 +178,23 @@ def bench_sampling(n_episodes: int, episode_steps: int, scenario: str = "random"
     sampler.sample(np.random.default_rng(12345))  # warm-up (numba cache load)
     rng = np.random.default_rng(0)
     rejected = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n_episodes):
         rejected += sum(sampler.sample_with_stats(rng)[1]["rejections"].values())
-    t_fast = (time.perf_counter() - t0) / n_episodes
+    t_fast, c_fast = (time.perf_counter() - t0) / n_episodes, (time.process_time() - c0) / n_episodes
     m = max(1, n_episodes // 10)
     rng = np.random.default_rng(0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(m):
         scenarios.reference_sample(rng, sc, arm, sensor, episode_steps, 3)
-    t_ref = (time.perf_counter() - t0) / m
-    return {"ms_fast": 1e3 * t_fast, "ms_ref": 1e3 * t_ref, "candidates": 1.0 + rejected / n_episodes}
+    t_ref, c_ref = (time.perf_counter() - t0) / m, (time.process_time() - c0) / m
+    return {
+        "ms_fast": 1e3 * t_fast,
+        "ms_ref": 1e3 * t_ref,
+        "cpu_ms_fast": 1e3 * c_fast,
+        "cpu_ms_ref": 1e3 * c_ref,
+        "candidates": 1.0 + rejected / n_episodes,
+    }
 
 
 # --------------------------------------------------------------------------------------- 3. EKF
@@ -664,8 +671,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     )
     smp = bench_sampling(20 if args.tiny else 300 if args.quick else 1000, ep_steps)
     print(
-        f"   episode sampling ({ep_steps} steps, random): compiled {smp['ms_fast']:.3f} ms/episode, numpy reference "
-        f"{smp['ms_ref']:.3f} ms -> {smp['ms_ref'] / smp['ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode"
+        f"   episode sampling ({ep_steps} steps, random), per accepted episode: compiled {smp['cpu_ms_fast']:.3f} ms CPU "
+        f"({smp['ms_fast']:.3f} wall), numpy reference {smp['cpu_ms_ref']:.3f} ms CPU ({smp['ms_ref']:.3f} wall) -> "
+        f"{smp['cpu_ms_ref'] / smp['cpu_ms_fast']:.1f}x; {smp['candidates']:.2f} candidates drawn per accepted episode"
+    )
+    results.append(
+        ("episode sampling (random) <= 0.25 ms of CPU per accepted episode", smp["cpu_ms_fast"] <= 0.25, f"{smp['cpu_ms_fast']:.3f} ms")
     )
     # The ceiling with autoreset: every env-step costs its kernel step plus its share of an episode
     # draw; split perfectly over the threads with no other overhead, the rate is n / (kernel + sampling).

@@ -331,6 +331,30 @@ def test_fast_certificate_matches_the_reference_on_perturbed_specs():
     assert n_false > 0
 
 
+#: Spheres fast enough that every step of the held phase is checked (stride 1: 5-10 mm per step).
+FAST_SPHERES = {"obstacles.speed_m_s": [0.2, 0.4]}
+
+
+@pytest.mark.parametrize("name, overrides", [(n, None) for n in SCENARIOS] + [("random", FAST_SPHERES)])
+def test_certificate_from_the_last_blocker_decides_as_the_scan_in_time_order(name, overrides):
+    # The compiled certificate checks a held target first against the centre that blocked the last
+    # target. A verdict is a minimum over all centres, so every answer (first clear target, none, or
+    # undecided) must be the plain time-order scan's: on 2,000 candidates, drawn episodes with their
+    # spheres pulled towards the base by a random factor (many then not avoidable).
+    rng = np.random.default_rng(3)
+    sc = load_scenario(name, overrides)
+    sampler = scenarios.EpisodeSampler(sc, ARM, resolve_sensor(sc), 400, K)
+    answers = []
+    while len(answers) < 2000:
+        spec = sampler.sample(rng)
+        for _ in range(4):
+            pulled = dataclasses.replace(spec, obstacle_pos=spec.obstacle_pos * rng.uniform(0.2, 1.0) + rng.normal(0, 0.01, 3))
+            fast = _S.compiled._certify_spec(pulled, ARM, sc.avoid_margin_m, 125, 0.002)
+            assert fast == _S.compiled._certify_spec(pulled, ARM, sc.avoid_margin_m, 125, 0.002, from_last_blocker=False)
+            answers.append(fast[0])
+    assert answers.count(-1) >= 100 and answers.count(1) >= 100  # both answers are exercised
+
+
 @pytest.mark.parametrize("name", ["random", "mismatch", "transient"])
 def test_undecided_draws_fall_back_to_the_reference(name, monkeypatch):
     # With a huge guard every compiled decision is 'undecided': the reference judges every draw.

@@ -208,6 +208,7 @@ def _certify_nb(
     body_radius,
     vstep,
     guard,
+    from_last_blocker=True,
 ):
     """:func:`certificate_reference` after its stride/margin computation, compiled: returns
     ``(status, c)`` with status 1 = candidate ``c`` (0 = q0, else grid row c - 1) is the first whose
@@ -215,7 +216,9 @@ def _certify_nb(
     threshold before the first sure answer: the reference must judge).
 
     Speed-ups that do not change the answer: held-phase centres farther from the base than any body
-    point can reach are dropped; a centre well outside a polyline's bounding sphere is clear."""
+    point can reach are dropped; a centre well outside a polyline's bounding sphere is clear; with
+    ``from_last_blocker``, a target's held body is checked first against the centre that blocked the
+    last target (``False``: in time order, the plain loop the tests compare with)."""
     n, K = obs_pos.shape[0], obs_pos.shape[1]
     cut = s_max + body_radius + margin_hold
     n_idx = (n + stride - 1) // stride
@@ -251,6 +254,7 @@ def _certify_nb(
     msphere = np.zeros(4)
     msphere[3] = np.inf
     C = grid.shape[0] + 1
+    first = 0
     for c in range(C):
         if c == 0:
             pts, pc, sph, target = body0, 0, sphere0[0], q0
@@ -261,11 +265,16 @@ def _certify_nb(
             dq_max = max(dq_max, abs(target[j] - q0[j]))
         n_arr = int(math.ceil(dq_max / vstep))
         verdict = 1
-        for r in range(m):  # holding the target
+        # holding the target: the scan starts at the centre that blocked the last target (neighbouring
+        # targets are mostly blocked by the same sphere at about the same time); a verdict is the
+        # minimum over all centres, so the order changes no verdict
+        for i in range(m):
+            r = first + i if first + i < m else first + i - m
             if when[r] < n_arr - stride:
                 continue
             verdict = min(verdict, _polyline_check_nb(pts, pc, sph, centres[r, 0], centres[r, 1], centres[r, 2], thr[r], guard))
             if verdict == -1:  # -1 (surely blocked) outranks 0 (undecided), which outranks 1 (surely clear)
+                first = r if from_last_blocker else 0
                 break
         if verdict == -1:
             continue
@@ -348,7 +357,9 @@ def candidate_bodies(arm: ArmConfig, d_true: float, scale: float, n_samples: int
 UNDECIDED_CERT = object()  # certificate_fast's "the reference must judge"
 
 
-def _certify_spec(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples: int, spacing_m: float) -> Tuple[int, int]:
+def _certify_spec(
+    spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples: int, spacing_m: float, from_last_blocker: bool = True
+) -> Tuple[int, int]:
     """:func:`_certify_nb` on an EpisodeSpec (its own true bodies)."""
     present = np.asarray(spec.obstacle_present, dtype=bool)
     pos = np.ascontiguousarray(spec.obstacle_pos, dtype=np.float64)
@@ -371,6 +382,7 @@ def _certify_spec(spec: EpisodeSpec, arm: ArmConfig, margin_m: float, n_samples:
         arm.body_radius_m,
         arm.max_tendon_speed_m_s * arm.dt_s,
         GUARD_M,
+        from_last_blocker,
     )
 
 
