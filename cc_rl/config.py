@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping, Sequence, Type, TypeVar
+from typing import Any, Mapping, Optional, Sequence, Type, TypeVar
 
 T = TypeVar("T")
 
@@ -315,3 +315,22 @@ def config_with_overrides(cls: Type[T], name: str, parts: Sequence[str]) -> T:
 def is_filter_name(name: str) -> bool:
     """Whether ``name`` names a safety filter (``<planner>+cbf``, optionally ``:KEY=VALUE...``; cc_rl.cbf)."""
     return name.split(":", 1)[0].endswith("+cbf")
+
+
+#: Baseline policies that read the hidden truth (:func:`cc_rl.rollout.privileged_state`).
+PRIVILEGED_POLICIES = ("oracle", "mpc-oracle")
+
+
+def policy_kind(name: str) -> Optional[str]:
+    """What a baseline policy's name names, by its form alone (its ``:KEY=VALUE`` overrides are read
+    by :func:`cc_rl.policies.parse_policy_name`): ``"field"`` (one of :data:`BASE_PLANNERS`),
+    ``"filter"`` (``<planner>+cbf``), ``"mpc"`` (``mpc`` or ``mpc-oracle``), ``"oracle"`` or
+    ``"zero"``; None for any other name."""
+    head = name.split(":", 1)[0]
+    if head in ("mpc", "mpc-oracle"):
+        return "mpc"
+    if is_filter_name(name):
+        return "filter"
+    if name in BASE_PLANNERS:
+        return "field"
+    return name if name in ("oracle", "zero") else None

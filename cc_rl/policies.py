@@ -46,13 +46,21 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from cc_rl import ENV_ID, rollout
 from cc_rl._nb.planner import compiled_normalized_action
-from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config, load_tuned_planner, tuned_planner_path  # noqa: F401 (load_tuned_planner re-exported)
+from cc_rl.config import (  # noqa: F401 (load_tuned_planner re-exported)
+    PRIVILEGED_POLICIES,
+    ArmConfig,
+    PlannerConfig,
+    base_planner_config,
+    load_tuned_planner,
+    policy_kind,
+    tuned_planner_path,
+)
 from cc_rl.rollout import as_batch, env_info, observation_size, run_episodes
 
 # The seed ranges' home is cc_rl.seeds; re-exported here, where the policies' tests read them.
@@ -172,32 +180,95 @@ BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "tuned+cbf", "paper+
 DEFAULT_BASELINES: Tuple[str, ...] = ("paper", "tip-only", "tuned", "tuned+cbf", "oracle", "mpc", "mpc-oracle")
 
 
-def mpc_variant(name: str) -> Optional[Tuple[str, Any]]:
-    """``(base, MPCConfig)`` when ``name`` is an MPC with other settings (``mpc:KEY=VALUE...``, see
-    :func:`cc_rl.mpc.config_from_name`, whose ValueError names a bad part), else None."""
-    if ":" not in name or name.split(":", 1)[0] not in ("mpc", "mpc-oracle"):
-        return None
-    from cc_rl.mpc import config_from_name
+@dataclasses.dataclass(frozen=True)
+class PolicyName:
+    """A baseline policy's name, read: ``kind`` (:func:`cc_rl.config.policy_kind`), ``base`` (the field
+    planner of a field or a filter, ``mpc`` or ``mpc-oracle`` for an MPC, else the name), ``config``
+    (the :class:`cc_rl.mpc.MPCConfig` or :class:`cc_rl.cbf.CBFConfig` with the name's overrides; None
+    for the others) and ``label``, the name as given."""
 
-    return config_from_name(name)
+    label: str
+    kind: str
+    base: str
+    config: Any = None
+
+    @property
+    def privileged(self) -> bool:
+        """Whether the policy reads the hidden truth of the env it controls."""
+        return self.base in PRIVILEGED_POLICIES
 
 
-def cbf_variant(name: str) -> Optional[Tuple[str, Any]]:
-    """``(planner, CBFConfig)`` when ``name`` is a safety filter (``tuned+cbf``, ``paper+cbf``, or
-    either with ``:KEY=VALUE...``, see :func:`cc_rl.cbf.config_from_name`), else None."""
-    from cc_rl.config import is_filter_name
+def parse_policy_name(name: str) -> PolicyName:
+    """The one reading of a baseline's name, wherever one is given (``evaluate.py --policy``, a DAgger
+    teacher, a residual env's ``base_planner``): one of :data:`BASELINES`, or an MPC or a filter with
+    ``:KEY=VALUE`` overrides. ValueError naming the problem (an unknown name, a bad override)."""
+    kind = policy_kind(name)
+    if kind == "mpc":
+        from cc_rl.mpc import config_from_name
 
-    if not is_filter_name(name):
-        return None
-    from cc_rl.cbf import config_from_name
+        return PolicyName(name, kind, *config_from_name(name))
+    if kind == "filter":
+        from cc_rl.cbf import config_from_name as filter_config_from_name
 
-    return config_from_name(name)
+        return PolicyName(name, kind, *filter_config_from_name(name))
+    if kind is None:
+        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)} (also mpc:KEY=VALUE... and tuned+cbf:KEY=VALUE...)")
+    return PolicyName(name, kind, name)
 
 
 def is_baseline(name: str) -> bool:
     """Whether ``name`` names a policy :func:`make_policy` builds: one of :data:`BASELINES` or an MPC or
     safety filter with other settings (a malformed ``mpc:...`` or ``...+cbf:...`` raises its ValueError)."""
-    return name in BASELINES or mpc_variant(name) is not None or cbf_variant(name) is not None
+    if policy_kind(name) is None:
+        return False
+    parse_policy_name(name)
+    return True
+
+
+def _field_policy(p: PolicyName, arm: ArmConfig, k: int, residual: bool, envs: Sequence[Any], obs_dim: int) -> Any:
+    return PlannerPolicy(base_planner_config(p.base), arm, k, residual, p.label)
+
+
+def _filter_policy(p: PolicyName, arm: ArmConfig, k: int, residual: bool, envs: Sequence[Any], obs_dim: int) -> Any:
+    from cc_rl.cbf import CBFPolicy
+
+    return CBFPolicy(p.base, p.config, arm, k, residual, name=p.label)
+
+
+def _mpc_policy(p: PolicyName, arm: ArmConfig, k: int, residual: bool, envs: Sequence[Any], obs_dim: int) -> Any:
+    from cc_rl.mpc import MPCPolicy
+
+    return MPCPolicy(p.config, arm, k, residual, privileged=p.privileged, envs=list(envs) if p.privileged else None, name=p.label)
+
+
+def _oracle_policy(p: PolicyName, arm: ArmConfig, k: int, residual: bool, envs: Sequence[Any], obs_dim: int) -> Any:
+    return OraclePolicy(list(envs), PlannerConfig(), arm, k, residual, p.label)
+
+
+def _zero_policy(p: PolicyName, arm: ArmConfig, k: int, residual: bool, envs: Sequence[Any], obs_dim: int) -> Any:
+    return ZeroPolicy(obs_dim)
+
+
+#: The factory of each kind of policy name.
+POLICY_FACTORIES: Dict[str, Callable[..., Any]] = {
+    "field": _field_policy,
+    "filter": _filter_policy,
+    "mpc": _mpc_policy,
+    "oracle": _oracle_policy,
+    "zero": _zero_policy,
+}
+
+
+def build_policy(
+    p: PolicyName, arm: ArmConfig, max_obstacles: int, residual: bool = False, envs: Sequence[Any] = (), obs_dim: Optional[int] = None
+) -> Any:
+    """The policy ``p`` for observations with ``max_obstacles`` slots (``residual``: the residual
+    layout; ``obs_dim`` their size, by default the layout's) acting on the arm model ``arm``; a
+    privileged policy reads the truth of ``envs``, the batch it controls row by row."""
+    if p.privileged and not envs:
+        raise ValueError(f"policy {p.base!r} is privileged and needs the env it controls: make_policy({p.base!r}, env)")
+    dim = observation_size(max_obstacles, residual) if obs_dim is None else obs_dim
+    return POLICY_FACTORIES[p.kind](p, arm, max_obstacles, residual, envs, dim)
 
 
 def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None) -> Any:
@@ -206,37 +277,11 @@ def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None
     ``envs`` (optional): the batch of envs an oracle controls row by row (defaults to ``[env]``).
     Without an env the defaults (ArmConfig(), 3 PSPs, 1 obstacle slot) are assumed.
     """
-    label, mpc_config, variant = name, None, mpc_variant(name)
-    if variant is not None:
-        name, mpc_config = variant
-    cbf = cbf_variant(name)
-    if cbf is None and name not in BASELINES:
-        raise ValueError(f"unknown policy {name!r}; valid names: {list(BASELINES)} (also mpc:KEY=VALUE... and tuned+cbf:KEY=VALUE...)")
-    if env is not None:
-        info = env_info(env)
-        arm, k, dim, residual = info.arm, info.max_obstacles, info.obs_dim, info.residual
-    else:
-        arm, k, residual = ArmConfig(), 1, False
-        dim = observation_size(k, residual)
-    if cbf is not None:
-        from cc_rl.cbf import CBFPolicy
-
-        return CBFPolicy(cbf[0], cbf[1], arm, k, residual, name=label)
-    if name in ("paper", "tip-only", "tuned"):
-        return PlannerPolicy(base_planner_config(name), arm, k, residual, name)
-    if name == "zero":
-        return ZeroPolicy(dim)
-    if name == "mpc":
-        from cc_rl.mpc import MPCConfig, MPCPolicy
-
-        return MPCPolicy(mpc_config or MPCConfig(), arm, k, residual, name=label)
-    if env is None and not envs:
-        raise ValueError(f"policy {name!r} is privileged and needs the env it controls: make_policy({name!r}, env)")
-    if name == "mpc-oracle":
-        from cc_rl.mpc import MPCConfig, MPCPolicy
-
-        return MPCPolicy(mpc_config or MPCConfig(), arm, k, residual, privileged=True, envs=list(envs) if envs else [env], name=label)
-    return OraclePolicy(list(envs) if envs else [env], PlannerConfig(), arm, k, residual, name)
+    p = parse_policy_name(name)
+    if env is None:
+        return build_policy(p, ArmConfig(), 1, False, list(envs or ()))
+    info = env_info(env)
+    return build_policy(p, info.arm, info.max_obstacles, info.residual, list(envs) if envs else [env], info.obs_dim)
 
 
 # --------------------------------------------------------------------------------------------------

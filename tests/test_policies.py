@@ -25,6 +25,48 @@ def test_unknown_name_lists_valid_names():
         assert n in str(ei.value)
 
 
+def test_every_policy_name_is_read_by_one_parser():
+    from cc_rl.cbf import CBFConfig
+    from cc_rl.mpc import MPCConfig
+
+    kinds = {"paper": "field", "tip-only": "field", "tuned": "field", "oracle": "oracle", "zero": "zero"}
+    kinds.update({"tuned+cbf": "filter", "paper+cbf": "filter", "mpc": "mpc", "mpc-oracle": "mpc"})
+    assert set(kinds) == set(policies.BASELINES)
+    for name, kind in kinds.items():
+        p = policies.parse_policy_name(name)
+        assert (p.label, p.kind) == (name, kind) and policies.is_baseline(name)
+        assert p.privileged == (name in ("oracle", "mpc-oracle"))
+    assert policies.parse_policy_name("mpc").config == MPCConfig()
+    p = policies.parse_policy_name("mpc-oracle:horizon_steps=8:blocks=4")
+    assert (p.base, p.privileged, p.config) == ("mpc-oracle", True, MPCConfig(horizon_steps=8, blocks=4))
+    p = policies.parse_policy_name("paper+cbf:barrier_rate_1_s=8")
+    assert (p.kind, p.base, p.config) == ("filter", "paper", CBFConfig(barrier_rate_1_s=8.0))
+    assert not policies.is_baseline("nope") and not policies.is_baseline("mpcx") and not policies.is_baseline("zero:x")
+    for bad, why in (("mpc:horizon=8", "not KEY=VALUE"), ("mpc:blocks=x", "blocks must be int"), ("nope+cbf", "not a safety filter")):
+        with pytest.raises(ValueError, match=why):
+            policies.parse_policy_name(bad)
+        with pytest.raises(ValueError, match=why):
+            policies.is_baseline(bad)  # a malformed variant is an error, not an unknown name
+
+
+def test_a_base_by_name_is_the_policy_of_that_name():
+    # The residual env's bases and evaluate's baselines come from the same factories.
+    from cc_rl.config import ArmConfig
+    from cc_rl.envs.policy_base import check_policy_base, is_policy_base, make_base_policy
+
+    arm = ArmConfig()
+    for name in ("mpc", "mpc:horizon_steps=8:blocks=4", "tuned+cbf", "paper+cbf:barrier_rate_1_s=8"):
+        assert is_policy_base(name)
+        base, direct = make_base_policy(name, arm, 3), policies.make_policy(name, gym.make(ENV_ID, max_obstacles=3))
+        assert type(base) is type(direct) and base.name == direct.name == name and base.config == direct.config
+    for name in ("tuned", "paper", "tip-only", "zero", "nope", {"repulsion_gain": 1e-6}):
+        assert not is_policy_base(name)
+    for name in ("oracle", "mpc-oracle", "mpc-oracle:horizon_steps=8"):
+        assert is_policy_base(name)
+        with pytest.raises(ValueError, match="privileged"):
+            check_policy_base(name)
+
+
 def test_oracle_needs_env():
     with pytest.raises(ValueError, match="privileged"):
         policies.make_policy("oracle")

@@ -30,45 +30,32 @@ from typing import Any, Optional, Tuple
 
 import numpy as np
 
-from cc_rl.config import is_filter_name
-
-#: Names of the bases that run inside the compiled step (cc_rl.config.BASE_PLANNERS).
-_FIELD_BASES = ("paper", "tuned", "tip-only")
+from cc_rl.config import PRIVILEGED_POLICIES, policy_kind
 
 
 def is_policy_base(spec: Any) -> bool:
-    """Whether ``base_planner = spec`` names a base of this module (an MPC name or a model zip)."""
-    if not isinstance(spec, (str, Path)) or str(spec) in _FIELD_BASES:
+    """Whether ``base_planner = spec`` names a base of this module (an MPC or filter name, or a model zip)."""
+    if not isinstance(spec, (str, Path)):
         return False
     s = str(spec)
-    return (
-        s == "mpc"
-        or s.startswith("mpc:")
-        or s in ("mpc-oracle", "oracle")
-        or s.startswith("mpc-oracle:")
-        or is_filter_name(s)
-        or s.endswith(".zip")
-    )
+    return s.endswith(".zip") or policy_kind(s) in ("mpc", "filter", "oracle")
 
 
 def check_policy_base(spec: Any) -> None:
     """ValueError naming the problem when ``spec`` is a policy base that cannot be one."""
     s = str(spec)
-    if s in ("mpc-oracle", "oracle") or s.startswith("mpc-oracle:"):
+    if s.split(":", 1)[0] in PRIVILEGED_POLICIES:
         raise ValueError(
             f"base_planner {s!r} is privileged (it reads the hidden true state): its action in the observation would "
             "leak the truth to the agent; use 'mpc', an 'mpc:KEY=VALUE' variant, a potential field or a model zip"
         )
-    if s.startswith("mpc:"):
-        from cc_rl.mpc import config_from_name
+    if s.endswith(".zip"):
+        if not Path(s).is_file():
+            raise ValueError(f"base_planner model {s} not found")
+        return
+    from cc_rl.policies import parse_policy_name
 
-        config_from_name(s)  # a ValueError naming the bad part
-    if is_filter_name(s):
-        from cc_rl.cbf import config_from_name as cbf_config
-
-        cbf_config(s)  # a ValueError naming the bad part
-    if s.endswith(".zip") and not Path(s).is_file():
-        raise ValueError(f"base_planner model {s} not found")
+    parse_policy_name(s)  # a ValueError naming the bad part
 
 
 class _ZipBase:
@@ -119,16 +106,9 @@ def make_base_policy(spec: Any, arm: Any, max_obstacles: int) -> Any:
     s = str(spec)
     if s.endswith(".zip"):
         return _ZipBase(s, max_obstacles)
-    if is_filter_name(s):
-        from cc_rl.cbf import CBFPolicy
-        from cc_rl.cbf import config_from_name as cbf_config
+    from cc_rl.policies import build_policy, parse_policy_name
 
-        planner, cfg = cbf_config(s)
-        return CBFPolicy(planner, cfg, arm, max_obstacles, residual=False, name=s)
-    from cc_rl.mpc import MPCConfig, MPCPolicy, config_from_name
-
-    config = config_from_name(s)[1] if ":" in s else MPCConfig()
-    return MPCPolicy(config, arm, max_obstacles, residual=False, name=s)
+    return build_policy(parse_policy_name(s), arm, max_obstacles)
 
 
 class PolicyBase:
