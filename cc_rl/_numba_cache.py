@@ -1,12 +1,19 @@
-"""numba's on-disk cache for cc_rl, stamped with the whole package's source.
+"""numba's on-disk cache for cc_rl, stamped with the source of every file compiled code can depend on.
 
 numba keeps a cached kernel while ITS OWN file is unchanged, but cc_rl's kernels call across files
 (``sb3_vec_env`` -> ``envs/core`` -> ``scenarios`` -> ``obstacles``): after an edit or an upgrade that
 changes only a callee's file, the caller's cache would still hold the old callee, and run it without
 a word. :class:`PackageStampLocator` keeps numba's choice of cache directory but stamps every cc_rl
-function with the hash of all of the package's ``.py`` files, so any change recompiles them all
-(~4 s once). :mod:`cc_rl._nb.jit`, whose decorators every compiled function of cc_rl uses, calls
-:func:`install` when it is imported, before any kernel is compiled.
+function with one hash over the files its compiled code can see (:func:`stamped_files`), so any
+change there recompiles them all. :mod:`cc_rl._nb.jit`, whose decorators every compiled function of
+cc_rl uses, calls :func:`install` when it is imported, before any kernel is compiled.
+
+The files: each module with compiled code (it imports numba or ``cc_rl._nb.jit`` at top level), and
+what it imports at top level, transitively, with their packages' ``__init__``. A kernel sees only its
+module's globals, which top-level statements bind, so an edit anywhere else (``train``, ``evaluate``,
+the policies, the sweep, ...) cannot change a kernel and keeps the cache. The scan reads top-level
+``import`` lines with a regular expression (a process pays it once, ~1 ms); ``tests/test_numba_cache.py``
+holds it to the same closure read with ``ast``.
 """
 
 from __future__ import annotations
@@ -14,8 +21,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import re
 import warnings
-from typing import Any, Optional, Tuple
+from typing import Any, List, Optional, Set, Tuple
 
 from numba.core import caching
 
@@ -34,10 +42,54 @@ def _sources(root: str) -> Tuple[Tuple[str, float, int], ...]:
     return tuple(out)
 
 
+#: A top-level (unindented) import: ``from X import names`` (a parenthesised list may span lines) or
+#: ``import X, Y``.
+_TOP_IMPORT = re.compile(r"^(?:from[ \t]+([\w.]+)[ \t]+import[ \t]+(\([^)]*\)|[^\n]*)|import[ \t]+([^\n]*))", re.M)
+
+
+def _module_name(root: str, path: str) -> str:
+    rel = os.path.relpath(path, os.path.dirname(root))[: -len(".py")].split(os.sep)
+    return ".".join(rel[:-1] if rel[-1] == "__init__" else rel)
+
+
+def top_level_imports(text: str, modules: Set[str]) -> Set[str]:
+    """The modules a source's top-level ``import`` lines name (``from P import m`` names ``P.m`` when
+    that is one of ``modules``, else ``P``)."""
+    out: Set[str] = set()
+    for src, names, plain in _TOP_IMPORT.findall(text):
+        if plain:
+            out.update(n.split(" as ")[0].strip() for n in plain.split("#")[0].split(","))
+            continue
+        out.add(src)
+        for n in names.split("#")[0].strip("()").replace("\n", ",").split(","):
+            n = n.split("#")[0].split(" as ")[0].strip()
+            if n and f"{src}.{n}" in modules:
+                out.add(f"{src}.{n}")
+    out.discard("")
+    return out
+
+
+def stamped_files(root: str = PACKAGE_DIR) -> List[str]:
+    """The files of the package under ``root`` whose source is in the stamp (module docstring), sorted."""
+    paths = {_module_name(root, p): p for p, _, _ in _sources(root)}
+    texts = {m: open(p, encoding="utf-8").read() for m, p in paths.items()}
+    deps = {m: top_level_imports(t, set(paths)) for m, t in texts.items()}
+    todo = [m for m, d in deps.items() if any(x == "numba" or x.startswith("numba.") or x.endswith("._nb.jit") for x in d)]
+    seen: Set[str] = set()
+    while todo:
+        m = todo.pop()
+        if m in seen or m not in paths:
+            continue
+        seen.add(m)
+        parts = m.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))] + sorted(deps[m])
+    return sorted(paths[m] for m in seen)
+
+
 @functools.lru_cache(maxsize=8)
 def _hash(root: str, sources: Tuple[Tuple[str, float, int], ...]) -> str:
     h = hashlib.sha256()
-    for p, _, _ in sources:  # (mtime, size) only key the memo: the stamp is the content
+    for p in stamped_files(root):  # (mtime, size) of every file only key the memo: the stamp is the content
         h.update(os.path.relpath(p, root).encode())
         with open(p, "rb") as f:
             h.update(hashlib.sha256(f.read()).digest())
@@ -45,7 +97,7 @@ def _hash(root: str, sources: Tuple[Tuple[str, float, int], ...]) -> str:
 
 
 def package_stamp(root: str = PACKAGE_DIR) -> str:
-    """SHA-256 over the relative paths and contents of every ``.py`` file under ``root``."""
+    """SHA-256 over the relative paths and contents of the :func:`stamped_files` under ``root``."""
     return _hash(root, _sources(root))
 
 

@@ -1,8 +1,11 @@
-"""numba's on-disk cache is stamped with the whole package: editing any cc_rl file invalidates every
-cc_rl kernel (numba alone checks only the kernel's own file, and cc_rl's kernels call across files)."""
+"""numba's on-disk cache is stamped with every file compiled code can see: editing one invalidates
+every cc_rl kernel (numba alone checks only the kernel's own file, and cc_rl's kernels call across
+files); editing any other file keeps the cache."""
 
 from __future__ import annotations
 
+import ast
+import os
 import shutil
 
 from cc_rl import _numba_cache, obstacles, sb3_vec_env, scenarios
@@ -25,20 +28,72 @@ def test_every_cached_kernel_of_the_package_uses_the_package_stamp():
         assert ("poison" in loc.get_disambiguator()) == bool(_numba_cache.POISON_MODE)
 
 
-def test_stamp_changes_with_any_package_file_and_only_with_content(tmp_path):
+def _closure_read_with_ast(root):
+    """The modules with compiled code and their top-level imports, transitively, with their packages:
+    what :func:`cc_rl._numba_cache.stamped_files` finds with a regular expression, read with ``ast``
+    (an import in a top-level ``if`` or ``try`` counts; one in a function or class does not)."""
+    paths = {}
+    for d, _, files in os.walk(root):
+        for f in files:
+            if f.endswith(".py") and "__pycache__" not in d:
+                rel = os.path.relpath(os.path.join(d, f), os.path.dirname(root))[:-3].split(os.sep)
+                paths[".".join(rel[:-1] if rel[-1] == "__init__" else rel)] = os.path.join(d, f)
+    deps = {}
+    for mod, path in paths.items():
+        found = set()
+        for node in ast.parse(open(path).read()).body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                continue
+            for sub in ast.walk(node):
+                if isinstance(sub, ast.Import):
+                    found.update(a.name for a in sub.names)
+                elif isinstance(sub, ast.ImportFrom):
+                    assert sub.level == 0, f"{mod}: a relative import (the stamp's scan reads absolute ones)"
+                    found.add(sub.module)
+                    found.update(f"{sub.module}.{a.name}" for a in sub.names if f"{sub.module}.{a.name}" in paths)
+        deps[mod] = found
+    todo = [m for m, d in deps.items() if any(x.split(".")[0] == "numba" or x == "cc_rl._nb.jit" for x in d)]
+    seen = set()
+    while todo:
+        m = todo.pop()
+        if m in paths and m not in seen:
+            seen.add(m)
+            todo += [".".join(m.split(".")[:i]) for i in range(1, m.count(".") + 1)] + sorted(deps[m])
+    return sorted(paths[m] for m in seen)
+
+
+def test_the_stamp_covers_exactly_what_compiled_code_can_see():
+    files = _numba_cache.stamped_files()
+    assert files == _closure_read_with_ast(_numba_cache.PACKAGE_DIR)
+    rel = {os.path.relpath(p, _numba_cache.PACKAGE_DIR) for p in files}
+    assert {"envs/core.py", "obstacles.py", "scenarios/schema.py", "_nb/layouts.py", "config.py", "__init__.py"} <= rel
+    assert not rel & {"train.py", "evaluate.py", "policies.py", "dagger.py", "run.py", "sweep/spec.py"}
+
+
+def test_stamp_changes_with_what_compiled_code_can_see_and_only_with_content(tmp_path):
     root = tmp_path / "cc_rl"
     shutil.copytree(_numba_cache.PACKAGE_DIR, root, ignore=shutil.ignore_patterns("__pycache__"))
     base = _numba_cache.package_stamp(str(root))
     assert base == _numba_cache.package_stamp(str(root))
-    for rel in ("obstacles.py", "envs/core.py"):  # a callee, a caller
+    for rel in ("obstacles.py", "envs/core.py", "scenarios/schema.py"):  # a callee, a caller, constants a kernel reads
         p = root / rel
         text = p.read_text()
         p.write_text(text + "\n# edited\n")
         assert _numba_cache.package_stamp(str(root)) != base, rel
         p.write_text(text)  # same content again (new mtime): the same stamp
         assert _numba_cache.package_stamp(str(root)) == base, rel
-    (root / "extra.py").write_text("X = 1\n")
+    for rel in ("evaluate.py", "policies.py", "train.py"):  # no kernel can see them
+        p = root / rel
+        p.write_text(p.read_text() + "\n# edited\n")
+        assert _numba_cache.package_stamp(str(root)) == base, rel
+    (root / "extra.py").write_text("X = 1\n")  # imported by nothing compiled
+    assert _numba_cache.package_stamp(str(root)) == base
+    (root / "kernels.py").write_text("from cc_rl._nb.jit import jit_kernel\n")  # new compiled code
     assert _numba_cache.package_stamp(str(root)) != base
+    (root / "kernels.py").write_text("from cc_rl._nb.jit import jit_kernel\nfrom cc_rl import extra\n")
+    with_extra = _numba_cache.package_stamp(str(root))
+    (root / "extra.py").write_text("X = 2\n")  # now seen by compiled code
+    assert _numba_cache.package_stamp(str(root)) != with_extra
 
 
 def test_functions_outside_the_package_are_left_to_numba(tmp_path):
