@@ -229,11 +229,10 @@ def env_pages() -> Dict[str, str]:
 
 
 def scenario_names() -> List[str]:
-    """The scenario files' names (``configs/scenarios/*.yaml``), in :data:`cc_rl.scenarios.SCENARIOS`'s order, others after."""
+    """The bundled scenarios' names (``configs/scenarios/*.yaml``, :data:`cc_rl.scenarios.SCENARIOS`)."""
     from cc_rl.scenarios import SCENARIOS
 
-    names = sorted(p.stem for p in (config_dir() / "scenarios").glob("*.yaml"))
-    return sorted(names, key=lambda n: (SCENARIOS.index(n) if n in SCENARIOS else len(SCENARIOS), n))
+    return list(SCENARIOS)
 
 
 def _flatten(data: Mapping[str, Any], prefix: str = "") -> List[Tuple[str, Any]]:

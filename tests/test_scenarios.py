@@ -43,6 +43,15 @@ def _spec(name, seed, T=T):
     return sample_episode(np.random.default_rng(seed), load_scenario(name), ARM, max_steps=T, max_obstacles=K)
 
 
+def test_the_bundled_scenarios_are_the_files_of_the_scenario_folder(tmp_path):
+    assert sorted(SCENARIOS) == sorted(p.stem for p in scenarios.SCENARIO_DIR.glob("*.yaml"))
+    assert SCENARIOS[:2] == ("paper-tip", "paper-body")  # the paper's set-ups lead every table
+    for name in ("random", "zz-new", "a-new", "paper-tip"):
+        (tmp_path / f"{name}.yaml").write_text("name: x\n")
+    (tmp_path / "notes.txt").write_text("not a scenario\n")
+    assert scenarios.schema.bundled_scenarios(tmp_path) == ("paper-tip", "random", "a-new", "zz-new")
+
+
 def test_fields_exactly_the_contract():
     names = {f.name for f in dataclasses.fields(EpisodeSpec)}
     assert names == set(CONTRACT) | {"true_tendon_distance_m", "true_length_scale"}

@@ -17,8 +17,19 @@ from cc_rl.resources import config_dir, read_yaml
 #: Upper bound of ``max_retries``: about 0.05-0.5 ms a draw, so an impossible scenario fails within seconds.
 MAX_RETRIES_LIMIT = 10_000
 SCENARIO_DIR = config_dir() / "scenarios"
-#: Names of the bundled scenarios (files ``configs/scenarios/<name>.yaml``).
-SCENARIOS: Tuple[str, ...] = ("paper-tip", "paper-body", "random", "transient", "mismatch")
+#: The paper's set-ups, then the benchmark's first three: the order of tables and of ``--scenario all``.
+_FIRST = ("paper-tip", "paper-body", "random", "transient", "mismatch")
+
+
+def bundled_scenarios(folder: Any = SCENARIO_DIR) -> Tuple[str, ...]:
+    """The names of the scenarios in ``folder`` (one ``<name>.yaml`` each): the paper's and the first
+    three benchmark scenarios in their order, any other after them, alphabetically."""
+    names = sorted(p.stem for p in folder.glob("*.yaml"))
+    return tuple(sorted(names, key=lambda n: (_FIRST.index(n) if n in _FIRST else len(_FIRST), n)))
+
+
+#: Names of the bundled scenarios: the files ``configs/scenarios/<name>.yaml`` (:func:`bundled_scenarios`).
+SCENARIOS: Tuple[str, ...] = bundled_scenarios()
 #: Where empty obstacle slots are parked (m): 1 m below the base, beyond any influence distance.
 PARKED_POSITION_M = np.array([0.0, 0.0, -1.0])
 #: Backbone points used for collision/avoidability checks (polyline, base first).
