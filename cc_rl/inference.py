@@ -33,39 +33,77 @@ HEAD_CLIP, HEAD_UNSCALE = 0, 1
 
 
 @jit_kernel_py
+def _layers_pass(a, b, weights, table):
+    """The layers of ``table`` on the input in ``a`` (float64, length >= d_in), with ``b`` as the other
+    buffer (both of the widest layer's length): returns the one of the two that holds the outputs.
+
+    Each output is ``((0 + w[o, 0] x[0]) + w[o, 1] x[1]) + ...`` in order of ``k``, then ``+ b[o]``:
+    the loops run over ``k`` outside and over the outputs inside, so the compiler may compute several
+    outputs at once (SIMD lanes across ``o``) without reordering any output's sum; four inputs are
+    added per pass over the outputs (fewer loads and stores of the sums, the same additions in the
+    same order)."""
+    for layer in range(table.shape[0]):
+        din, dout, act, wo, bo = table[layer, 0], table[layer, 1], table[layer, 2], table[layer, 3], table[layer, 4]
+        for o in range(dout):
+            b[o] = 0.0
+        k = 0
+        while k + 4 <= din:
+            a0, a1, a2, a3 = a[k], a[k + 1], a[k + 2], a[k + 3]
+            c0 = weights[wo + k * dout : wo + (k + 1) * dout]
+            c1 = weights[wo + (k + 1) * dout : wo + (k + 2) * dout]
+            c2 = weights[wo + (k + 2) * dout : wo + (k + 3) * dout]
+            c3 = weights[wo + (k + 3) * dout : wo + (k + 4) * dout]
+            for o in range(dout):
+                b[o] = (((b[o] + c0[o] * a0) + c1[o] * a1) + c2[o] * a2) + c3[o] * a3
+            k += 4
+        while k < din:
+            ak = a[k]
+            col = weights[wo + k * dout : wo + (k + 1) * dout]
+            for o in range(dout):
+                b[o] += col[o] * ak
+            k += 1
+        for o in range(dout):
+            s = b[o] + weights[bo + o]
+            if act == TANH:
+                s = math.tanh(s)
+            elif act == RELU:
+                s = max(s, 0.0)
+            b[o] = s
+        a, b = b, a
+    return a
+
+
+@jit_kernel_py
 def mlp_forward(x, weights, table, width, out):
     """Rows ``x`` (n, d_in) float64 through the layers of ``table`` (L, 5): ``(d_in, d_out, activation,
     weight offset, bias offset)`` into ``weights`` (column-major blocks: the weight of input ``k`` to
     output ``o`` at ``offset + k * d_out + o``); writes ``out`` (n, d_out of the last layer).
-    ``width``: the widest layer.
-
-    Each output is ``((0 + w[o, 0] x[0]) + w[o, 1] x[1]) + ...`` in order of ``k``, then ``+ b[o]``:
-    the loop runs over ``k`` outside and over the outputs inside, so the compiler may compute
-    several outputs at once (SIMD lanes across ``o``) without reordering any output's sum."""
-    n, L = x.shape[0], table.shape[0]
+    ``width``: the widest layer. The order of every sum: :func:`_layers_pass`."""
     a, b = empty(width), empty(width)
-    for i in range(n):
+    for i in range(x.shape[0]):
         for k in range(x.shape[1]):
             a[k] = x[i, k]
-        for layer in range(L):
-            din, dout, act, wo, bo = table[layer, 0], table[layer, 1], table[layer, 2], table[layer, 3], table[layer, 4]
-            for o in range(dout):
-                b[o] = 0.0
-            for k in range(din):
-                ak = a[k]
-                col = weights[wo + k * dout : wo + (k + 1) * dout]
-                for o in range(dout):
-                    b[o] += col[o] * ak
-            for o in range(dout):
-                s = b[o] + weights[bo + o]
-                if act == TANH:
-                    s = math.tanh(s)
-                elif act == RELU:
-                    s = max(s, 0.0)
-                b[o] = s
-            a, b = b, a
+        last = _layers_pass(a, b, weights, table)
         for j in range(out.shape[1]):
-            out[i, j] = a[j]
+            out[i, j] = last[j]
+
+
+@jit_kernel_py
+def mlp_action(obs, weights, table, width, head, low, high, out):
+    """One float32 observation ``obs`` (d_in,) to its float32 action ``out`` (d_out,): the pass of
+    :func:`mlp_forward`, then the head in float32 as :meth:`FixedOrderPolicy.predict` applies it to a
+    batch (the same IEEE operations: clip to ``[low, high]``, or unscale from [-1, 1])."""
+    a, b = empty(width), empty(width)
+    for k in range(obs.shape[0]):
+        a[k] = obs[k]  # float32 to float64: exact
+    last = _layers_pass(a, b, weights, table)
+    for j in range(out.shape[0]):
+        v = np.float32(last[j])
+        if head == HEAD_CLIP:
+            v = min(max(v, low[j]), high[j])
+        else:
+            v = low[j] + np.float32(0.5) * (v + np.float32(1.0)) * (high[j] - low[j])
+        out[j] = v
 
 
 def _layers(seq: Any) -> List[Tuple[np.ndarray, np.ndarray, int]]:
@@ -170,7 +208,6 @@ class FixedOrderPolicy:
         self.table = np.asarray(table, dtype=np.int64)
         self.width = int(max(max(w.shape) for w, _, _ in layers))
         self.head = head
-        self._out1 = np.zeros((1, self.act_dim))  # one observation's output (overwritten by every call)
         self.low = np.asarray(model.action_space.low, dtype=np.float32)
         self.high = np.asarray(model.action_space.high, dtype=np.float32)
 
@@ -180,13 +217,26 @@ class FixedOrderPolicy:
         if not deterministic:
             raise ValueError("FixedOrderPolicy gives deterministic actions only (deterministic=True)")
         o = np.asarray(observation)
+        if o.ndim == 1 and o.shape[0] == self.obs_dim:  # one observation, as a closed loop gives it: one compiled call
+            out1 = np.empty(self.act_dim, dtype=np.float32)
+            mlp_action(
+                o if o.dtype == np.float32 else o.astype(np.float32),
+                self.weights,
+                self.table,
+                self.width,
+                self.head,
+                self.low,
+                self.high,
+                out1,
+            )
+            return out1, None
         single = o.ndim == 1
         o2 = o.reshape(1, -1) if single else o
         if o2.ndim != 2 or o2.shape[1] != self.obs_dim:
             raise ValueError(f"observation must have shape ({self.obs_dim},) or (n, {self.obs_dim}), got {o.shape}")
         # float32 first, as SB3 feeds the network (its tensors are float32), then exactly to float64
         x = (o2 if o2.dtype == np.float32 else o2.astype(np.float32)).astype(np.float64)
-        out = self._out1 if len(x) == 1 else np.zeros((len(x), self.act_dim))
+        out = np.zeros((len(x), self.act_dim))
         mlp_forward(x, self.weights, self.table, self.width, out)
         a = out.astype(np.float32)
         # elementwise float32 as SB3's (IEEE operations: the same result on any CPU)

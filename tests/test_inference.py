@@ -104,10 +104,15 @@ def test_every_algorithm_train_py_saves_is_reproduced(cls, tmp_path):
     model = cls.load(tmp_path / "m.zip", device="cpu")
     assert supports(model) is None
     want, _ = model.predict(obs, deterministic=True)
-    got, _ = FixedOrderPolicy(model).predict(obs)
+    pol = FixedOrderPolicy(model)
+    got, _ = pol.predict(obs)
     # scaled-up weights magnify float32's rounding in torch: pre-activations of ~1e2 round at ~1e-5
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-5)
     assert np.abs(want).max() > 0.99  # the clip / squash was exercised
+    for i in range(0, len(obs), 9):  # one observation (one compiled call, the head in it) = its row of the batch
+        one, _ = pol.predict(obs[i])
+        assert one.dtype == np.float32 and one.shape == (3,) and np.array_equal(one, got[i])
+        assert np.array_equal(pol.predict(obs[i].astype(np.float64))[0], one)  # rounded to float32 first, as SB3 does
 
 
 def test_what_it_cannot_run_is_refused_with_the_reason():
