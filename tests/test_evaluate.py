@@ -138,11 +138,12 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_
 _KILLED_WHILE_PLOTTING = """
 import os, signal, sys
 import cc_rl.evaluate as evaluate
-savefig = evaluate._savefig
+from cc_rl.evaluate import media
+savefig = media._savefig
 def dying_savefig(fig, path):
     savefig(fig, path)
     os.kill(os.getpid(), signal.SIGKILL)
-evaluate._savefig = dying_savefig
+media._savefig = dying_savefig
 sys.exit(evaluate.main(sys.argv[2:]))
 """
 
@@ -247,7 +248,7 @@ def test_end_to_end_on_a_shipped_model_with_a_match_report_against_its_own_fixtu
 
 
 def test_without_out_a_run_writes_a_fresh_folder_not_the_published_results(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(evaluate, "RUNS_DIR", tmp_path / "runs")
+    monkeypatch.setattr(evaluate.specs, "RUNS_DIR", tmp_path / "runs")
     published = (ROOT / "baselines" / "results" / "episodes.csv").read_bytes()
     assert evaluate.main(["--policy", "zero", "--scenario", "paper-tip", "--episodes", "1", "--no-plots", "--bootstrap", "20"]) == 0
     (run,) = list((tmp_path / "runs").iterdir())
@@ -286,7 +287,7 @@ def test_parallel_workers_take_a_gsde_model_and_give_the_same_rows_as_one(tmp_pa
 
 
 def test_the_pool_starts_the_slowest_cells_first_a_residual_on_an_mpc_or_a_filter_included():
-    rank = evaluate._cell_cost_rank
+    rank = evaluate.cell_cost_rank
     assert [rank(s) for s in evaluate.parse_policies(["mpc:horizon_steps=8", "tuned+cbf", "tuned"])] == [0, 1, 2]
     on = {b: evaluate.PolicySpec("x", "model", "residual-env", {"base_planner": b}, name="ppo") for b in ("mpc", "tuned+cbf", "tuned")}
     assert [rank(on["mpc"]), rank(on["tuned+cbf"]), rank(on["tuned"])] == [0, 1, 2]
