@@ -18,19 +18,28 @@ standing still, the last plan, and the full-speed directions: ``{-1, 0, 1}^3 \\ 
 the others still (``26 S``) and for all segments together (26). For ``S = 1`` those are the 26 of
 :mod:`cc_rl.mpc`, and the costs are its compiled rollouts' to rounding (tested): the one-segment MPC is
 this search with the same draws.
+
+:func:`compiled_rollout_costs` is the same cost in one numba kernel (the body chained segment by
+segment from each one's end pose, ``cc_rl._nb.kinematics.segment_end``): equal to the numpy costs to
+~1e-15 relative (tested), about 30x faster (two segments: 12 ms of CPU for the first iteration's 177
+rollouts of 2 s, against 340 ms); :func:`plan` searches with it.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numpy as np
 
 from cc_rl import multi_segment as ms
+from cc_rl._nb.alloc import empty
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
+from cc_rl._nb.jit import jit_kernel
+from cc_rl._nb.kinematics import position_point, segment_end
 from cc_rl.config import ArmConfig
 from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions
-from cc_rl.obstacles import polyline_distance
+from cc_rl.obstacles import polyline_dist2_point, polyline_distance
 
 #: Segments the reference supports (the paper's future work: two or three sections).
 MAX_SEGMENTS = 3
@@ -103,6 +112,136 @@ def rollout_costs(
     return cost + c.terminal_weight * e / 0.1
 
 
+# The compiled rollouts: rollout_costs's operations per sequence and step, one arm of S segments at a time.
+# Parameters packed for the kernel:
+_P_D, _P_STEP, _P_QMIN, _P_QMAX, _P_BODY, _P_MARGIN, _P_WG, _P_WN, _P_NEAR, _P_WC, _P_WE, _P_WT = range(12)
+
+
+@jit_kernel
+def _chain_points(q, xi, d, pts):
+    """The body polyline of the arm ``q`` (S, 3) into ``pts`` (S (M - 1) + 1, 3) for backbone
+    coordinates ``xi`` (M,): :func:`body_points`, each segment's points turned and moved by the pose
+    of its base (the product of the full transforms of the segments before it)."""
+    S, M = q.shape[0], xi.shape[0]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px, py, pz = 0.0, 0.0, 0.0
+    i = 0
+    for j in range(S):
+        l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
+        for m in range(0 if j == 0 else 1, M):
+            x, y, z = position_point(l1, l2, l3, xi[m], d, 1.0)
+            pts[i, 0] = r00 * x + r01 * y + r02 * z + px
+            pts[i, 1] = r10 * x + r11 * y + r12 * z + py
+            pts[i, 2] = r20 * x + r21 * y + r22 * z + pz
+            i += 1
+        if j + 1 < S:  # the next segment's base: this one's end
+            t00, t01, t02, t10, t11, t12, t20, t21, t22, tx, ty, tz = segment_end(l1, l2, l3, d)
+            px, py, pz = r00 * tx + r01 * ty + r02 * tz + px, r10 * tx + r11 * ty + r12 * tz + py, r20 * tx + r21 * ty + r22 * tz + pz
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+                r00 * t00 + r01 * t10 + r02 * t20,
+                r00 * t01 + r01 * t11 + r02 * t21,
+                r00 * t02 + r01 * t12 + r02 * t22,
+                r10 * t00 + r11 * t10 + r12 * t20,
+                r10 * t01 + r11 * t11 + r12 * t21,
+                r10 * t02 + r11 * t12 + r12 * t22,
+                r20 * t00 + r21 * t10 + r22 * t20,
+                r20 * t01 + r21 * t11 + r22 * t21,
+                r20 * t02 + r21 * t12 + r22 * t22,
+            )
+
+
+@jit_kernel
+def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, prm, out):
+    """:func:`rollout_costs` compiled: ``out`` (N,) the costs of ``blocks`` (N, B, S, 3) from ``q0``
+    (S, 3); ``xi`` (n_body,) the backbone coordinates of every segment's points, ``prm`` the packed
+    parameters (``_P_*``)."""
+    N, B, S = blocks.shape[0], blocks.shape[1], blocks.shape[2]
+    H, K = opath.shape[0], opath.shape[1]
+    per = H // B
+    d, stp, qmin, qmax = prm[_P_D], prm[_P_STEP], prm[_P_QMIN], prm[_P_QMAX]
+    body_r, margin, near = prm[_P_BODY], prm[_P_MARGIN], prm[_P_NEAR]
+    wg, wn, wc, we, wt = prm[_P_WG], prm[_P_WN], prm[_P_WC], prm[_P_WE], prm[_P_WT]
+    any_present = False
+    for k in range(K):
+        any_present = any_present or present[k]
+    q = empty((S, 3))  # (set from q0 for every sequence)
+    pts = empty((1, S * (xi.shape[0] - 1) + 1, 3))  # (the whole body written at every step before it is read)
+    P = pts.shape[1]
+    for n in range(N):
+        for j in range(S):
+            for t in range(3):
+                q[j, t] = q0[j, t]
+        c, e = 0.0, 0.0
+        for h in range(H):
+            blk = h // per
+            effort = 0.0
+            for j in range(S):
+                for t in range(3):
+                    a = blocks[n, blk, j, t]
+                    q[j, t] = min(max(q[j, t] + stp * a, qmin), qmax)
+                    effort += a * a
+            _chain_points(q, xi, d, pts[0])
+            clr = CLEARANCE_NO_OBSTACLE
+            if any_present:
+                clr = np.inf
+                for k in range(K):
+                    if present[k]:
+                        dist = math.sqrt(polyline_dist2_point(pts, 0, opath[h, k, 0], opath[h, k, 1], opath[h, k, 2]))
+                        clr = min(clr, dist - radius[k] - body_r)
+            clr -= margin
+            dx, dy, dz = pts[0, P - 1, 0] - goal[0], pts[0, P - 1, 1] - goal[1], pts[0, P - 1, 2] - goal[2]
+            e = math.sqrt(dx * dx + dy * dy + dz * dz)
+            c += wg * e / 0.1 + we * effort / (3 * S)
+            if clr < 0.0:
+                c += wc * (1.0 + -clr / 0.01)
+            elif clr < near:
+                r = 1.0 - clr / near
+                c += wn * r * r
+        out[n] = c + wt * e / 0.1
+
+
+def compiled_rollout_costs(
+    q0: np.ndarray,
+    blocks: np.ndarray,
+    goal: np.ndarray,
+    opath: np.ndarray,
+    radius: np.ndarray,
+    present: np.ndarray,
+    margin_m: float,
+    config: MPCConfig = _DEFAULT_MPC,
+    arm: ArmConfig = ArmConfig(),
+) -> np.ndarray:
+    """:func:`rollout_costs` in one compiled call (the same arguments and checks; the same costs to
+    ~1e-12 relative, tested): what :func:`plan` searches with."""
+    q0 = _check(q0, arm)
+    S = q0.shape[0]
+    blocks = np.ascontiguousarray(blocks, dtype=np.float64)
+    H, B, c = config.horizon_steps, config.blocks, config
+    if blocks.ndim != 4 or blocks.shape[1:] != (B, S, 3):
+        raise ValueError(f"blocks must have shape (N, {B}, {S}, 3) (N sequences of {B} blocks of 3S speeds), got {blocks.shape}")
+    opath = np.ascontiguousarray(opath, dtype=np.float64)
+    if opath.ndim != 3 or opath.shape[0] != H or opath.shape[2] != 3:
+        raise ValueError(f"opath must have shape ({H}, K, 3), got {opath.shape}")
+    prm = np.zeros(12)
+    prm[_P_D], prm[_P_STEP] = arm.tendon_distance_m, arm.max_tendon_speed_m_s * arm.dt_s
+    prm[_P_QMIN], prm[_P_QMAX], prm[_P_BODY], prm[_P_MARGIN] = arm.tendon_min_m, arm.tendon_max_m, arm.body_radius_m, margin_m
+    prm[_P_WG], prm[_P_WN], prm[_P_NEAR], prm[_P_WC] = c.goal_weight, c.near_weight, c.near_distance_m, c.collision_weight
+    prm[_P_WE], prm[_P_WT] = c.effort_weight, c.terminal_weight
+    out = np.empty(len(blocks))
+    _rollout_costs_nb(
+        q0,
+        blocks,
+        np.ascontiguousarray(goal, dtype=np.float64),
+        opath,
+        np.ascontiguousarray(radius, dtype=np.float64),
+        np.ascontiguousarray(present, dtype=np.bool_),
+        np.linspace(0.0, 1.0, c.n_body),
+        prm,
+        out,
+    )
+    return out
+
+
 def directions(n_segments: int, blocks: int) -> np.ndarray:
     """The full-speed candidates (module docstring), each held for the whole horizon: (D, blocks, S, 3)."""
     g = full_speed_directions()  # (26, 3)
@@ -128,11 +267,14 @@ def plan(
     rng: np.random.Generator,
     config: MPCConfig = _DEFAULT_MPC,
     arm: ArmConfig = ArmConfig(),
+    reference: bool = False,
 ) -> np.ndarray:
     """The best block sequence (B, S, 3) in [-1, 1] for one arm: the cross-entropy search of
     :func:`cc_rl.mpc.reference_plan` over ``3 S`` speeds. ``q`` (S, 3) tendon lengths (m), ``field_action``
     (S, 3) the field's normalised action, ``warm`` the last plan or None, ``rng`` the arm's sampler
-    (``iterations`` draws of ``(samples, B, S, 3)`` normals); the rest as :func:`rollout_costs`."""
+    (``iterations`` draws of ``(samples, B, S, 3)`` normals); the rest as :func:`rollout_costs`.
+    Candidates are costed by :func:`compiled_rollout_costs` (``reference=True``: by the numpy
+    :func:`rollout_costs`, about 30x slower)."""
     q = _check(q, arm)
     S, c = q.shape[0], config
     B = c.blocks
@@ -144,7 +286,8 @@ def plan(
     )
     fixed_all = np.concatenate([np.stack(fixed), directions(S, B)])
     mean = np.array(warm, dtype=np.float64) if warm is not None else np.broadcast_to(field_action, (B, S, 3)).copy()
-    return cross_entropy(lambda cand: rollout_costs(q, cand, goal, opath, radius, present, margin_m, c, arm), fixed_all, mean, c, rng)
+    costs = rollout_costs if reference else compiled_rollout_costs
+    return cross_entropy(lambda cand: costs(q, cand, goal, opath, radius, present, margin_m, c, arm), fixed_all, mean, c, rng)
 
 
-__all__ = ["MAX_SEGMENTS", "body_points", "polyline_clearance", "rollout_costs", "directions", "plan"]
+__all__ = ["MAX_SEGMENTS", "body_points", "polyline_clearance", "rollout_costs", "compiled_rollout_costs", "directions", "plan"]

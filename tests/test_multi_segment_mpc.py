@@ -96,6 +96,52 @@ def test_the_vectorised_costs_are_the_plain_loops(S):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.parametrize("S", [1, 2, 3])
+def test_the_compiled_costs_are_the_numpy_costs(S):
+    rng = np.random.default_rng(10 + S)
+    c = MPCConfig()
+    touched = []
+    for trial in range(8):
+        q = np.full((S, 3), ARM.rest_length_m) if trial == 0 else _random_q(rng, S)  # trial 0: straight
+        opath, radius = _spheres_near(rng, q, c.horizon_steps, K=3)
+        if trial in (0, 4):
+            opath = opath + rng.uniform(0.03, 0.1, 3)  # farther away
+        present = np.array([trial != 1, trial % 2 == 0, False])  # trial 1: no sphere at all
+        blocks = rng.uniform(-1, 1, size=(30, c.blocks, S, 3))
+        goal = ms.tip_position(_random_q(rng, S))
+        want = msm.rollout_costs(q, blocks, goal, opath, radius, present, 0.004, c, ARM)
+        got = msm.compiled_rollout_costs(q, blocks, goal, opath, radius, present, 0.004, c, ARM)
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+        free = msm.rollout_costs(q, blocks, goal, opath, radius, np.zeros(3, dtype=bool), 0.004, c, ARM)
+        touched += list(want > free)  # the spheres cost this candidate something
+    assert any(touched) and not all(touched)
+    # closed form: a straight arm standing still beside a sphere whose clearance beyond the margin is
+    # 5 mm (the near term, every step) or -3 mm (a collision, every step)
+    q, radius = np.full((S, 3), ARM.rest_length_m), np.array([0.01])
+    still, goal = np.zeros((1, c.blocks, S, 3)), ms.tip_position(q)
+    for clr, per_step in ((0.005, c.near_weight * (1 - 0.005 / c.near_distance_m) ** 2), (-0.003, c.collision_weight * 1.3)):
+        opath = np.tile([radius[0] + ARM.body_radius_m + 0.004 + clr, 0.0, 0.05], (c.horizon_steps, 1, 1))
+        costs = [
+            f(q, still, goal, opath, radius, np.array([p]), 0.004, c, ARM)[0]
+            for f in (msm.compiled_rollout_costs, msm.rollout_costs)
+            for p in (True, False)
+        ]
+        assert costs[0] - costs[1] == pytest.approx(c.horizon_steps * per_step, rel=1e-9)
+        assert costs[0] == pytest.approx(costs[2], rel=1e-12) and costs[1] == pytest.approx(costs[3], rel=1e-12)
+
+
+def test_two_segment_plans_with_the_compiled_costs_are_the_numpy_plans():
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        q = _random_q(rng, 2)
+        opath, radius = _spheres_near(rng, q, SMALL.horizon_steps)
+        goal, present, field = ms.tip_position(_random_q(rng, 2)), np.array([True, True]), rng.uniform(-1, 1, size=(2, 3))
+        args = (q, goal, opath, radius, present, 0.004, field, None)
+        fast = msm.plan(*args, np.random.default_rng(1), SMALL, ARM)
+        ref = msm.plan(*args, np.random.default_rng(1), SMALL, ARM, reference=True)
+        np.testing.assert_array_equal(fast, ref)
+
+
 def _one_segment_case(rng, c):
     """An arm, two spheres near it and a goal: ``(q (1, 3), opath, radius, goal)``."""
     q = _random_q(rng, 1)
@@ -195,5 +241,10 @@ def test_the_full_speed_candidates_per_segment_and_together():
 )
 def test_bad_input_is_one_line(q, blocks, message):
     opath = np.zeros((SMALL.horizon_steps, 1, 3))
-    with pytest.raises(ValueError, match=message):
-        msm.rollout_costs(q, blocks, np.zeros(3), opath, np.array([0.01]), np.array([True]), 0.0, SMALL, ARM)
+    for costs in (msm.rollout_costs, msm.compiled_rollout_costs):
+        with pytest.raises(ValueError, match=message):
+            costs(q, blocks, np.zeros(3), opath, np.array([0.01]), np.array([True]), 0.0, SMALL, ARM)
+    with pytest.raises(ValueError, match="opath must have shape"):
+        msm.compiled_rollout_costs(
+            np.full((2, 3), 0.1), np.zeros((1, 4, 2, 3)), np.zeros(3), opath[:3], np.array([0.01]), np.array([True]), 0.0, SMALL, ARM
+        )

@@ -59,6 +59,20 @@ def position_point(l1, l2, l3, xi, d, scale):
 
 
 @jit_kernel
+def segment_end(l1, l2, l3, d):
+    """The pose of a segment's end in its base frame, ``kinematics.transform(q, 1.0, d)``: the rotation's
+    rows ``(r00, r01, r02, r10, r11, r12, r20, r21, r22)`` then the translation ``(tx, ty, tz)`` (m)."""
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = lp / 3.0
+    w = (u * u + v * v) * L * L
+    g1, g2, _, _ = _g(w)
+    a, b = L * L * g1, L * g2
+    return (1.0 - u * u * a, -u * v * a, u * b, -u * v * a, 1.0 - v * v * a, v * b, -u * b, -v * b, 1.0 - w * g1, u * a, v * a, b)
+
+
+@jit_kernel
 def jacobian_tuple(l1, l2, l3, xi, d):
     """``J(q, xi) = dp/dq`` as a row-major 9-tuple (kept in registers by callers); mirrors
     ``kinematics.jacobian``."""
