@@ -75,6 +75,21 @@ def _check(q: np.ndarray, arm: ArmConfig) -> np.ndarray:
     return q
 
 
+def _checked(
+    q0: np.ndarray, blocks: np.ndarray, opath: np.ndarray, config: MPCConfig, arm: ArmConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rollouts' arm, sequences and sphere paths as float64 arrays, or ValueError naming the bad one."""
+    q0 = _check(q0, arm)
+    S, H, B = q0.shape[0], config.horizon_steps, config.blocks
+    blocks = np.ascontiguousarray(blocks, dtype=np.float64)
+    if blocks.ndim != 4 or blocks.shape[1:] != (B, S, 3):
+        raise ValueError(f"blocks must have shape (N, {B}, {S}, 3) (N sequences of {B} blocks of 3S speeds), got {blocks.shape}")
+    opath = np.ascontiguousarray(opath, dtype=np.float64)
+    if opath.ndim != 3 or opath.shape[0] != H or opath.shape[2] != 3:
+        raise ValueError(f"opath must have shape ({H}, K, 3), got {opath.shape}")
+    return q0, blocks, opath
+
+
 def rollout_costs(
     q0: np.ndarray,
     blocks: np.ndarray,
@@ -89,14 +104,8 @@ def rollout_costs(
     """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, S, 3) in [-1, 1] from the
     tendon lengths ``q0`` (S, 3) m, each block held for H / B steps; ``goal`` (3,) m, ``opath`` (H, K, 3)
     the predicted sphere centres after each step, ``radius``/``present`` (K,). Returns (N,)."""
-    q0 = _check(q0, arm)
-    S = q0.shape[0]
-    blocks = np.asarray(blocks, dtype=np.float64)
-    H, B = config.horizon_steps, config.blocks
-    if blocks.ndim != 4 or blocks.shape[1:] != (B, S, 3):
-        raise ValueError(f"blocks must have shape (N, {B}, {S}, 3) (N sequences of {B} blocks of 3S speeds), got {blocks.shape}")
-    if np.asarray(opath).shape[:1] != (H,) or np.asarray(opath).shape[-1:] != (3,):
-        raise ValueError(f"opath must have shape ({H}, K, 3), got {np.asarray(opath).shape}")
+    q0, blocks, opath = _checked(q0, blocks, opath, config, arm)
+    S, H, B = q0.shape[0], config.horizon_steps, config.blocks
     c, d, step = config, arm.tendon_distance_m, arm.max_tendon_speed_m_s * arm.dt_s
     q = np.broadcast_to(q0, (len(blocks), S, 3)).copy()
     cost = np.zeros(len(blocks))
@@ -213,15 +222,8 @@ def compiled_rollout_costs(
 ) -> np.ndarray:
     """:func:`rollout_costs` in one compiled call (the same arguments and checks; the same costs to
     ~1e-12 relative, tested): what :func:`plan` searches with."""
-    q0 = _check(q0, arm)
-    S = q0.shape[0]
-    blocks = np.ascontiguousarray(blocks, dtype=np.float64)
-    H, B, c = config.horizon_steps, config.blocks, config
-    if blocks.ndim != 4 or blocks.shape[1:] != (B, S, 3):
-        raise ValueError(f"blocks must have shape (N, {B}, {S}, 3) (N sequences of {B} blocks of 3S speeds), got {blocks.shape}")
-    opath = np.ascontiguousarray(opath, dtype=np.float64)
-    if opath.ndim != 3 or opath.shape[0] != H or opath.shape[2] != 3:
-        raise ValueError(f"opath must have shape ({H}, K, 3), got {opath.shape}")
+    q0, blocks, opath = _checked(q0, blocks, opath, config, arm)
+    c = config
     prm = np.zeros(12)
     prm[_P_D], prm[_P_STEP] = arm.tendon_distance_m, arm.max_tendon_speed_m_s * arm.dt_s
     prm[_P_QMIN], prm[_P_QMAX], prm[_P_BODY], prm[_P_MARGIN] = arm.tendon_min_m, arm.tendon_max_m, arm.body_radius_m, margin_m
