@@ -54,16 +54,16 @@ def _layers_pass(a, b, weights, table):
             c2 = weights[wo + (k + 2) * dout : wo + (k + 3) * dout]
             c3 = weights[wo + (k + 3) * dout : wo + (k + 4) * dout]
             for o in range(dout):
-                b[o] = (((b[o] + c0[o] * a0) + c1[o] * a1) + c2[o] * a2) + c3[o] * a3
+                b[o] = (((b[o] + np.float64(c0[o]) * a0) + np.float64(c1[o]) * a1) + np.float64(c2[o]) * a2) + np.float64(c3[o]) * a3
             k += 4
         while k < din:
             ak = a[k]
             col = weights[wo + k * dout : wo + (k + 1) * dout]
             for o in range(dout):
-                b[o] += col[o] * ak
+                b[o] += np.float64(col[o]) * ak
             k += 1
         for o in range(dout):
-            s = b[o] + weights[bo + o]
+            s = b[o] + np.float64(weights[bo + o])
             if act == TANH:
                 s = math.tanh(s)
             elif act == RELU:
@@ -204,7 +204,11 @@ class FixedOrderPolicy:
             table.append((din, dout, act, off, off + w.size))
             blocks += [w.T.ravel(), b]  # column-major: see mlp_forward
             off += w.size + b.size
-        self.weights = np.ascontiguousarray(np.concatenate(blocks), dtype=np.float64)
+        # float32, as the model holds them (every product is taken in float64: exact conversions), so that
+        # half the bytes stream through the cache at every decision; float64 if a weight is not a float32
+        w = np.concatenate(blocks)
+        w32 = w.astype(np.float32)
+        self.weights = np.ascontiguousarray(w32 if np.array_equal(w32, w) else w)
         self.table = np.asarray(table, dtype=np.int64)
         self.width = int(max(max(w.shape) for w, _, _ in layers))
         self.head = head

@@ -77,6 +77,22 @@ def test_the_pass_sums_every_output_in_input_order_bit_for_bit():
         assert np.array_equal(out[i], _sequential_reference(pol, obs[i]))
 
 
+def test_weights_are_kept_as_float32_only_where_that_is_exact():
+    obs, env = _observations(8, seed=3)
+    model = PPO("MlpPolicy", env, policy_kwargs=dict(net_arch=[16]), device="cpu", seed=0)
+    assert FixedOrderPolicy(model).weights.dtype == np.float32  # SB3's weights are float32: exact
+    model.policy.double()
+    with th.no_grad():
+        model.policy.action_net.weight[0, 0] = 0.1  # no float32 is 0.1
+    pol = FixedOrderPolicy(model)
+    assert pol.weights.dtype == np.float64 and 0.1 in pol.weights
+    x = np.ascontiguousarray(obs.astype(np.float32), dtype=np.float64)
+    out = np.zeros((len(x), 3))
+    mlp_forward(x, pol.weights, pol.table, pol.width, out)
+    for i in range(len(x)):
+        assert np.array_equal(out[i], _sequential_reference(pol, obs[i]))
+
+
 @pytest.mark.skipif(not SHIPPED, reason="no shipped models")
 def test_a_shipped_ppo_model_gives_sb3s_actions_within_float32_rounding():
     model = PPO.load(str(SHIPPED[0]), device="cpu")
