@@ -216,17 +216,26 @@ for s in 2 3 4; do
       --validation-episodes 100 -f runs/dagger-mpc-x10 --resume
   ship "runs/dagger-mpc-x10/dagger/random_direct_seed$s" "baselines/models-dagger/dagger-mpc-x10-it12_random_seed$s"
 done
+# and to 15 (the 10,000-episode cap of the aggregated data at 640 episodes per iteration)
+for s in 2 3 4; do
+  "$PY" -m cc_rl.dagger --teacher mpc --seed "$s" --scenario random --iterations 15 --episodes 640 --n-envs 16 \
+      --validation-episodes 100 -f runs/dagger-mpc-x10 --resume
+  ship "runs/dagger-mpc-x10/dagger/random_direct_seed$s" "baselines/models-dagger/dagger-mpc-x10-it15_random_seed$s"
+done
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/dagger/iterations \
     --policy "dagger[10x episodes,8 iterations,s2]=$M/dagger-mpc-x10_random_seed2/model.zip" \
     --policy "dagger[10x episodes,12 iterations,s2]=$M/dagger-mpc-x10-it12_random_seed2/model.zip" \
+    --policy "dagger[10x episodes,15 iterations,s2]=$M/dagger-mpc-x10-it15_random_seed2/model.zip" \
     --policy "dagger[10x episodes,8 iterations,s3]=$M/dagger-mpc-x10_random_seed3/model.zip" \
     --policy "dagger[10x episodes,12 iterations,s3]=$M/dagger-mpc-x10-it12_random_seed3/model.zip" \
+    --policy "dagger[10x episodes,15 iterations,s3]=$M/dagger-mpc-x10-it15_random_seed3/model.zip" \
     --policy "dagger[10x episodes,8 iterations,s4]=$M/dagger-mpc-x10_random_seed4/model.zip" \
-    --policy "dagger[10x episodes,12 iterations,s4]=$M/dagger-mpc-x10-it12_random_seed4/model.zip"
+    --policy "dagger[10x episodes,12 iterations,s4]=$M/dagger-mpc-x10-it12_random_seed4/model.zip" \
+    --policy "dagger[10x episodes,15 iterations,s4]=$M/dagger-mpc-x10-it15_random_seed4/model.zip"
 # the learning curve in teacher labels (validation per DAgger iteration), 64 and 640 episodes per iteration
-# (seeds 2-4 of the 640-episode recipe: their 12 iterations)
+# (seeds 2-4 of the 640-episode recipe: their 15 iterations)
 "$PY" -m cc_rl.curves --labels $M/dagger-mpc_random_seed{0,1,2,3,4} $M/dagger-mpc-oracle_random_seed0 \
-    $M/dagger-mpc-x10_random_seed{0,1} $M/dagger-mpc-x10-it12_random_seed{2,3,4} --out baselines/comparison/dagger/labels
+    $M/dagger-mpc-x10_random_seed{0,1} $M/dagger-mpc-x10-it15_random_seed{2,3,4} --out baselines/comparison/dagger/labels
 "$PY" evaluate.py --scenario random,paper-body,transient --no-plots --out baselines/comparison/memory/dagger \
     --policy "dagger[teacher mpc,random,s0]=$M/dagger-mpc_random_seed0/model.zip" \
     --policy "dagger[teacher mpc,history 4,random,s0]=$M/dagger-mpc-history4_random_seed0/model.zip" \

@@ -4,7 +4,7 @@ Everything is measured in the same run, on this machine, in one process (except 
 workers), wall-clock, after a warm-up (numba compiled/loaded from cache before timing):
 
 1. single env through ``gymnasium.make`` (random actions, resets included) vs Gymnasium's
-   ``Pendulum-v1`` stepped the same way -> ratio (target >= 0.7);
+   ``Pendulum-v1`` stepped the same way -> ratio (target >= 0.7, CPU time);
 2. the batched VectorEnv at N = 1, 64, 1024, 4096: env-steps/s over a whole episode cycle WITH
    autoreset (best of two cycles after a warm-up cycle; every ended env draws its next episode: the
    compiled sampler included; default
@@ -16,9 +16,13 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
    vs filterpy's ``ExtendedKalmanFilter`` (:class:`cc_rl.estimation.PaperEKF`);
 4. stepping through SB3's ``VecEnv`` at ``n_envs`` = 16: :class:`cc_rl.sb3_vec_env.CCRLVecEnv` vs
    ``DummyVecEnv`` and ``SubprocVecEnv`` over single envs (``make_vec_env``, Monitor-wrapped), and
-   SB3 PPO's whole training throughput (timesteps/s) with each (target: the adapter steps >= 10x
-   faster than DummyVecEnv, timed with no episode ending; with resets both draw the same episodes,
-   which caps that ratio: reported with its ceiling).
+   SB3 PPO's whole training throughput (timesteps/s) with each (target: the adapter steps >= 12x
+   faster than DummyVecEnv in CPU time, timed with no episode ending; with resets both draw the same
+   episodes, which caps that ratio: reported with its ceiling).
+
+Ratios that are targets are taken in CPU time (``time.process_time``) of figures measured in the
+same run, beside the wall-time ones: other load on a shared machine slows Python more than compiled
+code, so wall-time ratios move with it.
 
 ``--quick``: shorter timings and N up to 1024 (a smoke test; figures are noisier). ``--tiny``: tiny
 sizes, only to check that the script runs (used by the tests; no figure means anything).
@@ -61,7 +65,8 @@ def _fmt(x: float) -> str:
 
 # --------------------------------------------------------------------------------------- 1. single
 def bench_single(env_id: str, min_time: float, chunk: int = 500) -> Dict[str, float]:
-    """steps/s with resets included, steps/s of the steps alone (reset time taken out), mean episode length."""
+    """steps/s with resets included (wall and CPU time), steps/s of the steps alone (reset time taken
+    out), mean episode length."""
     import gymnasium as gym
 
     import cc_rl  # noqa: F401
@@ -92,15 +97,17 @@ def bench_single(env_id: str, min_time: float, chunk: int = 500) -> Dict[str, fl
     run()  # warm-up
     acc["reset_s"], acc["episodes"] = 0.0, 0
     n = 0
-    t0 = clock()
+    t0, c0 = clock(), time.process_time()
     while True:
         n += run()
         dt = clock() - t0
         if dt >= min_time:
             break
+    cpu = time.process_time() - c0
     env.close()
     return {
         "with_resets": n / dt,
+        "cpu_with_resets": n / max(cpu, 1e-9),
         "steps_only": n / (dt - acc["reset_s"]),
         "ep_len": n / max(1, acc["episodes"]),
         "reset_ms": 1e3 * acc["reset_s"] / max(1, acc["episodes"]),
@@ -263,11 +270,12 @@ def bench_sb3(
     with_subproc: bool,
     env_kwargs: Optional[Dict[str, Any]] = None,
     fixed_steps: Optional[Dict[str, int]] = None,
-) -> List[Tuple[str, float, float]]:
-    """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0).
+) -> List[Tuple[str, float, float, float]]:
+    """(name, env-steps/s through VecEnv.step, PPO timesteps/s or nan when ppo_steps == 0, env-steps
+    per CPU-second of this process or nan).
 
     ``fixed_steps`` {name: k}: after one warm-up call, time k ``step`` calls in three chunks and keep the
-    fastest chunk (instead of >= min_time)."""
+    fastest chunk, in wall and in CPU time (instead of >= min_time of wall time)."""
     import torch as th
     from stable_baselines3 import PPO
 
@@ -288,18 +296,19 @@ def bench_sb3(
             k = fixed_steps[name]
             a0 = acts[0]
             vec.step(a0)
-            step_rate = 0.0
+            step_rate = cpu_rate = 0.0
             for _ in range(3):  # the best of three chunks of k // 3 steps (least disturbed by other load)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for j in range(k // 3):
                     vec.step(acts[j & 15])
                 step_rate = max(step_rate, (k // 3) * n_envs / (time.perf_counter() - t0))
+                cpu_rate = max(cpu_rate, (k // 3) * n_envs / max(time.process_time() - c0, 1e-9))
         else:
             run()
-            step_rate = _rate(run, min_time)
+            step_rate, cpu_rate = _rate(run, min_time), float("nan")
         if ppo_steps <= 0:
             vec.close()
-            rows.append((name, step_rate, float("nan")))
+            rows.append((name, step_rate, float("nan"), cpu_rate))
             continue
         th.manual_seed(0)
         model = PPO("MlpPolicy", vec, n_steps=max(8, 1024 // n_envs), batch_size=256, n_epochs=4, seed=0, device="cpu", verbose=0)
@@ -308,7 +317,7 @@ def bench_sb3(
         model.learn(total_timesteps=ppo_steps, reset_num_timesteps=True)
         ppo_rate = model.num_timesteps / (time.perf_counter() - t0)
         vec.close()
-        rows.append((name, step_rate, ppo_rate))
+        rows.append((name, step_rate, ppo_rate, cpu_rate))
     return rows
 
 
@@ -634,14 +643,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     pend = bench_single("Pendulum-v1", t_min)
     ratio = ours["with_resets"] / pend["with_resets"]
     ratio_s = ours["steps_only"] / pend["steps_only"]
+    ratio_cpu = ours["cpu_with_resets"] / pend["cpu_with_resets"]
     print(f"   {'':24s} {'with resets':>12s} {'steps only':>11s} {'mean ep len':>12s} {'reset ms':>9s}")
     for name, r in ((ENV_ID, ours), ("Pendulum-v1", pend)):
         print(f"   {name:24s} {_fmt(r['with_resets']):>12s} {_fmt(r['steps_only']):>11s} {r['ep_len']:12.0f} {r['reset_ms']:9.3f}")
     print(
-        f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (target >= 0.7x, resets included)  "
-        f"{'PASS' if ratio >= 0.7 else 'MISS'}"
+        f"   ratio ours / Pendulum-v1 {ratio:11.2f}x {ratio_s:10.2f}x   (resets included: {ratio_cpu:.2f}x in CPU time, target "
+        f">= 0.7x)  {'PASS' if ratio_cpu >= 0.7 else 'MISS'}"
     )
-    results.append(("single env >= 0.7x Pendulum-v1 (resets included)", ratio >= 0.7, f"{ratio:.2f}x (steps alone {ratio_s:.2f}x)"))
+    results.append(
+        (
+            "single env >= 0.7x Pendulum-v1 (resets included, CPU time)",
+            ratio_cpu >= 0.7,
+            f"{ratio_cpu:.2f}x (wall {ratio:.2f}x, steps alone {ratio_s:.2f}x)",
+        )
+    )
     print()
     print(f"2. batched VectorEnv ({ep_steps}-step episodes, random scenario, random actions), env-steps/s")
     print(f"   {'N':>5s} {'autoreset':>12s} {'kernel serial':>14s} {'kernel thr.':>12s} {'reset ms/env':>13s} {'buffer KB/env':>14s}")
@@ -703,7 +719,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     rows = bench_sb3(sb3_n, t_min, ppo_steps, subproc)
     dummy = next(r for r in rows if r[0] == "DummyVecEnv")
     print(f"   {'VecEnv':24s} {'env-steps/s':>12s} {'vs Dummy':>9s} {'PPO timesteps/s':>16s} {'vs Dummy':>9s} {'PPO time in env':>16s}")
-    for name, sr, pr in rows:
+    for name, sr, pr, _ in rows:
         print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy[1]:8.1f}x {_fmt(pr):>16s} {pr / dummy[2]:8.2f}x {100 * pr / sr:15.0f}%")
     ad = rows[0][1] / dummy[1]
     # Both draw the same episodes with the same sampler: even at zero cost of its own per step, the
@@ -722,20 +738,24 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     )
     rows_b = bench_sb3(sb3_n, t_min, 0, subproc, long_ep, fixed_steps=k_b)
     dummy_b = next(r for r in rows_b if r[0] == "DummyVecEnv")
-    for name, sr, _ in rows_b:
-        print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy_b[1]:8.1f}x")
-    ad_b = rows_b[0][1] / dummy_b[1]
-    # The target compares stepping, (b). With resets, (a), both sides spend most of their time in the
-    # same episode draws, which no VecEnv can avoid: reported, with that ceiling, not judged.
+    print(f"   {'VecEnv':24s} {'env-steps/s':>12s} {'vs Dummy':>9s} {'per CPU-s':>12s} {'vs Dummy':>9s}")
+    for name, sr, _, cr in rows_b:
+        # SubprocVecEnv's workers are other processes: this process's CPU time does not count them
+        cpu = "n/a (other processes)" if name.startswith("Subproc") else f"{_fmt(cr):>12s} {cr / dummy_b[3]:8.1f}x"
+        print(f"   {name:24s} {_fmt(sr):>12s} {sr / dummy_b[1]:8.1f}x {cpu}")
+    ad_b, ad_cpu = rows_b[0][1] / dummy_b[1], rows_b[0][3] / dummy_b[3]
+    # The target compares stepping, (b), in CPU time (other load on the machine slows Python more
+    # than compiled code, so wall-time ratios move with it). With resets, (a), both sides spend most
+    # of their time in the same episode draws, which no VecEnv can avoid: reported, with that ceiling, not judged.
     print(
-        f"   adapter / DummyVecEnv stepping (b): {ad_b:.1f}x (target >= 10x) {'PASS' if ad_b >= 10 else 'MISS'}; "
-        f"with resets (a): {ad:.1f}x of at most {bound:.1f}x"
+        f"   adapter / DummyVecEnv stepping (b): {ad_cpu:.1f}x in CPU time (target >= 12x) {'PASS' if ad_cpu >= 12 else 'MISS'}, "
+        f"{ad_b:.1f}x in wall time; with resets (a): {ad:.1f}x of at most {bound:.1f}x"
     )
     results.append(
         (
-            f"SB3 adapter steps >= 10x faster than DummyVecEnv at n_envs={sb3_n}",
-            ad_b >= 10,
-            f"{ad_b:.1f}x (with resets {ad:.1f}x, at most {bound:.1f}x possible)",
+            f"SB3 adapter steps >= 12x faster than DummyVecEnv at n_envs={sb3_n} (CPU time)",
+            ad_cpu >= 12,
+            f"{ad_cpu:.1f}x ({ad_b:.1f}x in wall time; with resets {ad:.1f}x, at most {bound:.1f}x possible)",
         )
     )
     print()
