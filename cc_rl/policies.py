@@ -46,7 +46,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple, Union, runtime_checkable
 
 import numpy as np
 
@@ -72,6 +72,22 @@ TUNED_PLANNER_PATH = tuned_planner_path()
 
 # --------------------------------------------------------------------------------------------------
 # Policies on the observation (and the oracle on the hidden truth)
+
+
+@runtime_checkable
+class BaselinePolicy(Protocol):
+    """What every policy :func:`make_policy` builds offers: SB3's ``predict`` on one observation
+    ``(obs_dim,)`` or a batch ``(n, obs_dim)`` (unwrapped by :func:`cc_rl.rollout.as_batch`), float32
+    actions in [-1, 1]^3 of the same batch shape; its ``name``; whether it is ``privileged`` (reads the
+    hidden truth of the envs it controls, through :func:`cc_rl.rollout.privileged_state`); ``obs_dim``."""
+
+    name: str
+    privileged: bool
+    obs_dim: int
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Tuple[np.ndarray, None]: ...
 
 
 class PlannerPolicy:
@@ -262,7 +278,7 @@ POLICY_FACTORIES: Dict[str, Callable[..., Any]] = {
 def build_policy(
     p: PolicyName, arm: ArmConfig, max_obstacles: int, residual: bool = False, envs: Sequence[Any] = (), obs_dim: Optional[int] = None
 ) -> Any:
-    """The policy ``p`` for observations with ``max_obstacles`` slots (``residual``: the residual
+    """The policy ``p`` (a :class:`BaselinePolicy`) for observations with ``max_obstacles`` slots (``residual``: the residual
     layout; ``obs_dim`` their size, by default the layout's) acting on the arm model ``arm``; a
     privileged policy reads the truth of ``envs``, the batch it controls row by row."""
     if p.privileged and not envs:
@@ -272,7 +288,8 @@ def build_policy(
 
 
 def make_policy(name: str, env: Any = None, envs: Optional[Sequence[Any]] = None) -> Any:
-    """Build baseline ``name`` for ``env`` (its observation layout and arm); ``oracle`` needs ``env``.
+    """Build baseline ``name`` (a :class:`BaselinePolicy`) for ``env`` (its observation layout and arm);
+    ``oracle`` needs ``env``.
 
     ``envs`` (optional): the batch of envs an oracle controls row by row (defaults to ``[env]``).
     Without an env the defaults (ArmConfig(), 3 PSPs, 1 obstacle slot) are assumed.

@@ -49,6 +49,20 @@ def test_every_policy_name_is_read_by_one_parser():
             policies.is_baseline(bad)  # a malformed variant is an error, not an unknown name
 
 
+def test_every_baseline_offers_the_one_interface(env):
+    obs, _ = env.reset(seed=1)
+    batch = np.stack([obs, obs])
+    for name in policies.BASELINES:
+        pol = policies.make_policy(name, env)
+        assert isinstance(pol, policies.BaselinePolicy), name
+        assert pol.privileged == policies.parse_policy_name(name).privileged and pol.obs_dim == obs.shape[0]
+        one, _ = pol.predict(obs, episode_start=np.array([True]))
+        assert one.shape == (3,) and one.dtype == np.float32 and np.all(np.abs(one) <= 1.0), name
+        if not pol.privileged:  # (a privileged policy's batch is one row per env it controls: one here)
+            two, _ = policies.make_policy(name, env).predict(batch, episode_start=np.array([True, True]))
+            assert two.shape == (2, 3) and two.dtype == np.float32 and np.array_equal(two[0], one), name
+
+
 def test_a_base_by_name_is_the_policy_of_that_name():
     # The residual env's bases and evaluate's baselines come from the same factories.
     from cc_rl.config import ArmConfig
