@@ -67,7 +67,7 @@ def test_the_stamp_covers_exactly_what_compiled_code_can_see():
     assert files == _closure_read_with_ast(_numba_cache.PACKAGE_DIR)
     rel = {os.path.relpath(p, _numba_cache.PACKAGE_DIR) for p in files}
     assert {"envs/core.py", "obstacles.py", "scenarios/schema.py", "_nb/layouts.py", "config.py", "__init__.py"} <= rel
-    assert not rel & {"train.py", "evaluate.py", "policies.py", "dagger.py", "run.py", "sweep/spec.py"}
+    assert not rel & {"train.py", "evaluate/command.py", "policies.py", "dagger.py", "run.py", "sweep/spec.py"}
 
 
 def test_stamp_changes_with_what_compiled_code_can_see_and_only_with_content(tmp_path):
@@ -82,7 +82,7 @@ def test_stamp_changes_with_what_compiled_code_can_see_and_only_with_content(tmp
         assert _numba_cache.package_stamp(str(root)) != base, rel
         p.write_text(text)  # same content again (new mtime): the same stamp
         assert _numba_cache.package_stamp(str(root)) == base, rel
-    for rel in ("evaluate.py", "policies.py", "train.py"):  # no kernel can see them
+    for rel in ("evaluate/command.py", "policies.py", "train.py"):  # no kernel can see them
         p = root / rel
         p.write_text(p.read_text() + "\n# edited\n")
         assert _numba_cache.package_stamp(str(root)) == base, rel
