@@ -424,6 +424,7 @@ def test_the_embedded_ray_is_our_own_even_when_another_cluster_is_named(tmp_path
     assert "1/1 one/ppo/random_residual_seed0: done" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # a training run on an embedded Ray, 40-110 s: the full suite's, not the quick loop's
 def test_a_run_left_before_its_first_checkpoint_is_set_aside_and_started_afresh(tmp_path, capsys):
     """A trainer killed before its first checkpoint leaves a folder --resume cannot use: the next sweep
     moves it aside (kept, not deleted) instead of failing on it forever."""
