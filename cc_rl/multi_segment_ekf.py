@@ -76,6 +76,11 @@ class MultiSegmentEKF:
     ``predict(u)`` applies ``x+ = x + dt u``, ``P+ = P + Q``; ``update(readings)`` fuses one reading
     per tracker (in the order of ``trackers``; shape (3,) in m, or ``None`` when it is missing).
     ``tracker_r_m2``: each tracker's noise variance (m²; default ``ekf.r_m2`` for all).
+    ``bounds``: ``(low, high)`` tendon lengths (m) the estimate is projected onto after each update,
+    or None (the plain EKF). The env passes the tendon limits: the true lengths lie in that box, so the
+    projection never moves the estimate away from them, and it keeps the first updates from
+    ``P0 = 1 m²`` (which solve the linearised measurement almost exactly) from overshooting to lengths
+    at which the arm has no shape (zero or negative).
     """
 
     def __init__(
@@ -86,6 +91,7 @@ class MultiSegmentEKF:
         dt_s: float = _DEFAULT_ARM.dt_s,
         tendon_distance_m: ms.Distances = _DEFAULT_ARM.tendon_distance_m,
         tracker_r_m2: Optional[Sequence[float]] = None,
+        bounds: Optional[tuple[float, float]] = None,
     ) -> None:
         x0 = np.array(x0, dtype=np.float64)
         if x0.ndim != 2 or x0.shape[1] != 3:
@@ -102,6 +108,12 @@ class MultiSegmentEKF:
         if r.shape != (len(self.trackers),) or not np.all(np.isfinite(r)) or np.any(r <= 0.0):
             raise ValueError(f"tracker_r_m2 must hold one finite variance > 0 (m²) per tracker ({len(self.trackers)}), got {r.tolist()}")
         self.tracker_r_m2 = r
+        if bounds is not None:
+            lo, hi = (float(b) for b in bounds)
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo < hi):
+                raise ValueError(f"bounds must be (low, high) tendon lengths with 0 < low < high (m), got {bounds!r}")
+            bounds = (lo, hi)
+        self.bounds = bounds
         self.dt_s, self.tendon_distance_m, self.config = dt_s, tendon_distance_m, ekf
         self._x = x0.reshape(3 * S)
         self._P = ekf.p0_m2 * np.eye(3 * S)
@@ -134,6 +146,8 @@ class MultiSegmentEKF:
         self._x = self._x + K @ (np.concatenate(ys) - measurement(q, tracked, self.tendon_distance_m))
         I_KH = np.eye(len(self._x)) - K @ H
         self._P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        if self.bounds is not None:
+            self._x = np.clip(self._x, self.bounds[0], self.bounds[1])
 
     @property
     def x(self) -> np.ndarray:

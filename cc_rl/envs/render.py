@@ -130,6 +130,21 @@ class Renderer:
         d_true = self.arm.tendon_distance_m if true_tendon_distance_m is None else float(true_tendon_distance_m)
         body = kinematics.position(q_true * true_length_scale, xi, d_true)
         est = None if q_hat is None else kinematics.position(_vec("q_hat", q_hat, (3,)), xi, self.arm.tendon_distance_m)
+        return self.render_polylines(body, est, psp_hat, obstacle_pos, obstacle_radius, present, goal, readout)
+
+    def render_polylines(
+        self,
+        body: np.ndarray,
+        est: Optional[np.ndarray],
+        psp_hat: Optional[np.ndarray],
+        obstacle_pos: np.ndarray,
+        obstacle_radius: np.ndarray,
+        present: np.ndarray,
+        goal: np.ndarray,
+        readout: str = "",
+    ) -> np.ndarray:
+        """One frame from the backbones already computed: ``body`` (M, 3) the true one, ``est`` (M', 3)
+        the estimated one or None (m), the rest as :meth:`render` (any arm: the multi-segment env's too)."""
         psp = None if psp_hat is None else np.asarray(psp_hat, dtype=np.float64).reshape(-1, 3)
         for view, ax in enumerate((self._ax_side, self._ax_top)):
             i, j = self._xy[id(ax)]

@@ -206,33 +206,49 @@ class UnknownConfigKeyError(TypeError, ValueError):
     way (TorchRL's ``GymEnv`` passes ``frameskip``) work unchanged."""
 
 
-def _merge(cfg: Dict[str, Any], over: Optional[Mapping[str, Any]], where: str) -> None:
+def merge_config(
+    cfg: Dict[str, Any],
+    over: Optional[Mapping[str, Any]],
+    where: str,
+    top: Tuple[str, ...],
+    sections: Mapping[str, type],
+    flat: Mapping[str, str],
+) -> None:
+    """Update ``cfg`` (a ``default_config()``) in place with ``over``: a ``top`` key, a section (a
+    mapping of that section's fields), or a flat field name (``flat``: field -> its section).
+    :class:`UnknownConfigKeyError` naming every unknown key; ``where`` names the source in messages."""
     if over is None:
         return
     if not isinstance(over, Mapping):
         raise ValueError(f"{where} must be a mapping, got {type(over).__name__}")
     unknown = []
     for k, v in over.items():
-        if k in _TOP:
+        if k in top:
             cfg[k] = v
-        elif k in _SECTIONS:
+        elif k in sections:
             if not isinstance(v, Mapping):
-                raise ValueError(f"{where}[{k!r}] must be a mapping of {_SECTIONS[k].__name__} fields, got {type(v).__name__}")
+                raise ValueError(f"{where}[{k!r}] must be a mapping of {sections[k].__name__} fields, got {type(v).__name__}")
             bad = sorted(set(v) - set(cfg[k]))
             if bad:
                 unknown += [f"{k}.{b}" for b in bad]
             cfg[k].update({kk: vv for kk, vv in v.items() if kk in cfg[k]})
-        elif k in _FLAT:
-            cfg[_FLAT[k]][k] = v
+        elif k in flat:
+            cfg[flat[k]][k] = v
         else:
             unknown.append(k)
     if unknown:
-        top = [k for k in unknown if "." not in k]
-        python_says = f" (__init__() got an unexpected keyword argument {top[0]!r})" if top and where == "keyword arguments" else ""
+        first_top = [k for k in unknown if "." not in k]
+        python_says = (
+            f" (__init__() got an unexpected keyword argument {first_top[0]!r})" if first_top and where == "keyword arguments" else ""
+        )
         raise UnknownConfigKeyError(
-            f"unknown config key(s) {sorted(unknown)} in {where}; valid keys: {list(_TOP) + list(_SECTIONS)} "
+            f"unknown config key(s) {sorted(unknown)} in {where}; valid keys: {list(top) + list(sections)} "
             f"or any field name of those sections (e.g. tip_noise_std_m, max_episode_steps){python_says}"
         )
+
+
+def _merge(cfg: Dict[str, Any], over: Optional[Mapping[str, Any]], where: str) -> None:
+    merge_config(cfg, over, where, _TOP, _SECTIONS, _FLAT)
 
 
 def resolve_config(config: Optional[Mapping[str, Any]] = None, **kwargs: Any) -> Dict[str, Any]:
