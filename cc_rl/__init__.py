@@ -7,6 +7,8 @@ at the first env creation):
 * ``cc_rl/TendonArmAvoidResidual-v1`` -> :class:`cc_rl.envs.tendon_arm_avoid.TendonArmAvoidResidualEnv`
 * ``cc_rl/TendonArmAvoidGoal-v1``, ``cc_rl/TendonArmAvoidGoalResidual-v1`` -> their goal-conditioned
   variants for HER, :mod:`cc_rl.envs.goal`
+* ``cc_rl/MultiSegmentArmAvoid-v1``, ``cc_rl/MultiSegmentArmAvoidResidual-v1`` -> the arm of 2 or 3
+  segments with a tracker per segment (``segments=``), :mod:`cc_rl.envs.multi_segment_arm`
 
 ``gymnasium.make("cc_rl:cc_rl/TendonArmAvoid-v1", scenario="random")`` works from a fresh process.
 The envs truncate themselves at ``task.max_episode_steps`` (configurable), so the registry sets no
@@ -36,6 +38,15 @@ GOAL_ENTRY_POINTS = {
     GOAL_ENV_ID: "cc_rl.envs.goal:TendonArmAvoidGoalEnv",
     GOAL_RESIDUAL_ENV_ID: "cc_rl.envs.goal:TendonArmAvoidGoalResidualEnv",
 }
+#: The arm of 2 or 3 segments (numpy; cc_rl/envs/multi_segment_arm.py), without a batched env. An id of
+#: its own rather than ``segments=`` on the ids above: those are the one-segment task whose spaces,
+#: batched env and published results keep their meaning; ``segments=1`` here is refused with a pointer to them.
+MULTI_SEGMENT_ENV_ID = "cc_rl/MultiSegmentArmAvoid-v1"
+MULTI_SEGMENT_RESIDUAL_ENV_ID = "cc_rl/MultiSegmentArmAvoidResidual-v1"
+MULTI_SEGMENT_ENTRY_POINTS = {
+    MULTI_SEGMENT_ENV_ID: "cc_rl.envs.multi_segment_arm:MultiSegmentArmAvoidEnv",
+    MULTI_SEGMENT_RESIDUAL_ENV_ID: "cc_rl.envs.multi_segment_arm:MultiSegmentArmAvoidResidualEnv",
+}
 #: Entry points of the batched VectorEnv (cc_rl/envs/vector.py, added separately).
 VECTOR_ENTRY_POINTS = {
     ENV_ID: "cc_rl.envs.vector:TendonArmAvoidVectorEnv",
@@ -55,7 +66,7 @@ def _register() -> None:
             vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
             max_episode_steps=None,  # the env truncates itself (task.max_episode_steps)
         )
-    for env_id, entry in GOAL_ENTRY_POINTS.items():
+    for env_id, entry in {**GOAL_ENTRY_POINTS, **MULTI_SEGMENT_ENTRY_POINTS}.items():
         if env_id not in registry:
             register(id=env_id, entry_point=entry, max_episode_steps=None)
 

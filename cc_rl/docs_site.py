@@ -119,9 +119,11 @@ def field_comments(cls: type) -> Dict[str, str]:
     }
 
 
-def top_level_knobs() -> Dict[str, Tuple[str, str]]:
-    """``name -> (type, documentation)`` from :func:`default_config`'s docstring list."""
-    from cc_rl.envs.tendon_arm_avoid import default_config
+def top_level_knobs(default_config: Any = None) -> Dict[str, Tuple[str, str]]:
+    """``name -> (type, documentation)`` from a ``default_config``'s docstring list (default: the
+    one-segment env's, :func:`cc_rl.envs.tendon_arm_avoid.default_config`)."""
+    if default_config is None:
+        from cc_rl.envs.tendon_arm_avoid import default_config
 
     out: Dict[str, Tuple[str, str]] = {}
     last = ""
@@ -152,9 +154,10 @@ def _space(space: Any) -> str:
     return f"`Box(low, high, {space.shape}, {space.dtype})` (bounds per entry: the table below)"
 
 
-def config_tables(config: Mapping[str, Any]) -> List[str]:
-    """The knobs of an env's resolved ``config``: the top-level ones, then one table per section."""
-    knobs = top_level_knobs()
+def config_tables(config: Mapping[str, Any], default_config: Any = None) -> List[str]:
+    """The knobs of an env's resolved ``config`` (documented by ``default_config``'s docstring, see
+    :func:`top_level_knobs`): the top-level ones, then one table per section."""
+    knobs = top_level_knobs(default_config)
     lines = ["## Configuration knobs", ""]
     lines += [
         "Every knob of `default_config()` with the default of this id. Give any of them in `config` (nested by "
@@ -212,7 +215,7 @@ def env_page(env_id: str, entry_point: str) -> str:
                 f"Action space, starting state, episode end and info: as the task, [`{task_id}`]({env_slug(task_id)}.md).",
                 "",
             ]
-        lines += config_tables(task.config)
+        lines += config_tables(task.config, getattr(importlib.import_module(type(task).__module__), "default_config", None))
         return "\n".join(lines)
     finally:
         env.close()
@@ -220,7 +223,7 @@ def env_page(env_id: str, entry_point: str) -> str:
 
 def env_pages() -> Dict[str, str]:
     """``envs/<slug>.md -> page`` for every registered id."""
-    entries = {**cc_rl.ENTRY_POINTS, **cc_rl.GOAL_ENTRY_POINTS}
+    entries = {**cc_rl.ENTRY_POINTS, **cc_rl.GOAL_ENTRY_POINTS, **cc_rl.MULTI_SEGMENT_ENTRY_POINTS}
     return {f"envs/{env_slug(i)}.md": env_page(i, e) for i, e in entries.items()}
 
 

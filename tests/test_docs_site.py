@@ -62,11 +62,13 @@ def _scenarios() -> list:
 
 def test_every_env_id_has_its_page_with_the_code_s_tables(site: Path) -> None:
     import cc_rl
-    from cc_rl.envs.tendon_arm_avoid import default_config
+    from cc_rl.envs import multi_segment_arm, tendon_arm_avoid
 
-    for env_id in (cc_rl.ENV_ID, cc_rl.RESIDUAL_ENV_ID, cc_rl.GOAL_ENV_ID, cc_rl.GOAL_RESIDUAL_ENV_ID):
+    one = (cc_rl.ENV_ID, cc_rl.RESIDUAL_ENV_ID, cc_rl.GOAL_ENV_ID, cc_rl.GOAL_RESIDUAL_ENV_ID)
+    for env_id in one + tuple(cc_rl.MULTI_SEGMENT_ENTRY_POINTS):
         html = (site / "envs" / env_id.split("/")[-1] / "index.html").read_text()
         assert env_id in html and html.count("<table>") >= 7, env_id  # spaces, the docstring's tables, the knobs
+        default_config = tendon_arm_avoid.default_config if env_id in one else multi_segment_arm.default_config
         for section, fields in default_config().items():
             for field in fields if isinstance(fields, dict) else [section]:
                 assert (f"{section}.{field}" if isinstance(fields, dict) else field) in html, (env_id, section, field)

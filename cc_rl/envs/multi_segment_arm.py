@@ -1,0 +1,529 @@
+"""Safe control of a continuum arm of S tendon-driven segments among moving spheres, with a position
+tracker per segment: the paper's future work (docs/model.md §7).
+
+## Description
+
+``S`` constant-curvature segments (2 or 3) are stacked, each driven by its own three tendons
+(:mod:`cc_rl.multi_segment`). The agent commands the ``3 S`` normalised tendon speeds; it sees what a
+real controller would see: the Extended Kalman Filter estimate of all ``3 S`` tendon lengths fed by
+noisy position trackers at segment ends (by default one at the end of every segment, the tip being
+the last; :mod:`cc_rl.multi_segment_ekf`), the whole body estimated from them, and a tracker of the
+spheres. The tip must reach a goal while the TRUE body (a polyline of ``n_body_points`` backbone
+points per segment, radius ``arm.body_radius_m``) stays clear of the spheres. Every segment has the
+arm of ``arm`` (tendon distance, limits, motor limit). This env is plain numpy; the one-segment arm is
+``cc_rl/TendonArmAvoid-v1`` (compiled, batched).
+
+Two ids: ``cc_rl/MultiSegmentArmAvoid-v1`` (the action is the command) and
+``cc_rl/MultiSegmentArmAvoidResidual-v1`` (the action is a residual on the whole-body potential field
+of :mod:`cc_rl.multi_segment_planner`, ``base_planner`` one of ``tuned`` (default; its gains were
+tuned on one segment), ``paper`` or ``tip-only``; a zero residual reproduces the field exactly).
+
+## Action Space
+
+``Box(-1, 1, (3 S,), float32)``: entry ``3 j + i`` is the speed of tendon ``i`` (at 90°, 210°, 330°)
+of segment ``j`` (0 at the base) as a fraction of ``arm.max_tendon_speed_m_s``. Finite values outside
+[-1, 1] are clipped; NaN/inf or a wrong shape raise ``ValueError`` and leave the state untouched.
+Residual variant: applied ``a = clip(base + residual_scale * clip(r, -1, 1), -1, 1)``.
+
+## Observation Space
+
+``Box(low, high, (D,), float32)``, ``D = 18 S + 4 m + 12 K + 6`` (``+ 3 S`` residual) for ``S``
+segments, ``m`` trackers and ``K = max_obstacles`` slots: 86 entries (direct) or 92 (residual) with
+``S = 2``, ``m = 2``, ``K = 3``. The scales are the one-segment env's; :func:`obs_layout` gives the
+slices. No entry is computed from the hidden true state.
+
+| name | size | scale | bounds | meaning |
+|------|------|-------|--------|---------|
+| q_hat | 3S | ``(q - c) / h`` | ±2 | EKF estimate of the tendon lengths (segment by segment); ``c``, ``h`` = centre and half-width of the tendon limits |
+| q_std_log | 3S | ``log10(std / 1 mm)`` | ±3 | standard deviation of the estimate (sqrt of the EKF covariance diagonal) |
+| tracker_reading | 3m | / 0.1 m | ±5 | latest reading of each tracker (zeros when missing, and at reset), in the order of ``trackers`` |
+| tracker_valid | m | - | [0, 1] | 1 if that tracker's reading arrived this step |
+| psp_hat | 9S | / 0.1 m | ±5 | estimated points subjected to potential, ``xi = 1, 2/3, 1/3`` of every segment, tip segment first |
+| goal | 3 | / 0.1 m | ±5 | goal of the tip (base frame) |
+| goal_error_hat | 3 | / 0.05 m | ±5 | goal minus the estimated tip |
+| obstacles | 12K | as one segment | as one segment | per slot: tracked centre (3, / 0.1 m), tracked velocity (3, / 0.05 m/s), radius (1, / 0.01 m), present flag (1), estimated clearance of the ESTIMATED body (``10 S + 1`` points) to the tracked sphere (1, / 0.05 m, [-1, 4]), unit vector from its closest point to the tracked centre (3); an empty slot is zeros with clearance 4 |
+| prev_action | 3S | - | ±1 | previous applied action |
+| base_action | 3S | - | ±1 | residual variant only: the base field's action for this step |
+
+## Rewards
+
+The one-segment task's (``task`` config, :class:`cc_rl.config.TaskConfig`), on the TRUE arm:
+``r = -distance_weight min(e / distance_scale_m, 1) - goal_weight [e >= goal_tolerance_m]
+- effort_weight mean(a²) - collision_penalty * collided``, with ``reward_mode`` ``"penalty"`` (a
+collision ends the episode and pays ``(T + 1) c_max``) or ``"constrained"`` (``info["cost"]`` only).
+
+## Starting State
+
+Drawn by :func:`cc_rl.multi_segment_scenarios.sample_episode` at ``reset(seed=...)``: true tendon
+lengths, initial EKF estimate (``P0 = ekf.p0_m2 I``), goal, sphere paths and every noise sample.
+Every episode carries an avoidability certificate (``env.episode.certificate_q``, hidden truth): a
+configuration of all ``3 S`` tendons such that moving towards it at the motor limit, then holding it,
+keeps the whole true body clear of every sphere for the whole episode.
+
+## Episode End
+
+``terminated``: the true body collides in ``"penalty"`` mode; ``truncated``: ``task.max_episode_steps``.
+
+## Info
+
+As the one-segment env: ``cost``, ``is_success``, ``clearance_m``, ``collided``, ``ever_collided``,
+``tip_error_m``, ``est_tendon_error_m``, ``est_tip_error_m``, ``applied_action`` (3S), and in the
+residual variant ``base_action`` and ``residual_action`` (3S).
+
+## Scenarios
+
+``scenario`` = one of :data:`cc_rl.multi_segment_scenarios.SCENARIOS`: ``random`` (1-3 spheres
+crossing near the body), ``middle-crossing`` (a sphere crossing the middle of the arm),
+``opposite-bends`` (a C-shaped goal whose proximal segment a slow sphere blocks).
+
+## Arguments
+
+``gymnasium.make("cc_rl/MultiSegmentArmAvoid-v1", segments=2, render_mode=None, config=None, **kwargs)``:
+:func:`default_config` overridden by ``config`` then by ``kwargs`` (nested by section or flat field
+names, as the one-segment env). ``reset(seed=None, options=None)``; ``options={"episode": ep}``
+replays a :class:`~cc_rl.multi_segment_scenarios.MultiSegmentEpisode`.
+
+## Version History
+
+* v1: initial release (the one-segment task v1's reward, observation scales and certificate).
+"""  # noqa: E501 (the observation table's rows are longer)
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from cc_rl import multi_segment_scenarios as mss
+from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
+from cc_rl.envs.layout import as_real_array
+from cc_rl.envs.tendon_arm_avoid import merge_config
+from cc_rl.multi_segment_ekf import MultiSegmentEKF
+from cc_rl.multi_segment_mpc import MAX_SEGMENTS, _chain_points
+from cc_rl.multi_segment_planner import planner_action, psp_points
+
+__all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout"]
+
+_SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
+_TOP = ("segments", "scenario", "max_obstacles", "n_body_points", "trackers", "tracker_noise_std_m", "residual_scale", "base_planner")
+_FLAT = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
+
+POS_SCALE_M, VEL_SCALE_M_S, GOAL_ERR_SCALE_M, RADIUS_SCALE_M, CLEARANCE_SCALE_M = 0.1, 0.05, 0.05, 0.01, 0.05
+#: Backbone points per segment of the ESTIMATED body behind the clearance features (as one segment).
+N_EST_POINTS = 11
+#: The clearance feature of an empty slot (scaled), as on one segment.
+EMPTY_CLEARANCE = 4.0
+
+
+def chain_points(q: np.ndarray, xi: np.ndarray, d: float) -> np.ndarray:
+    """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) at ``xi`` (M,) of every segment,
+    base first, the joints once (``xi[0] = 0``, ``xi[-1] = 1``): :func:`cc_rl.multi_segment_mpc.body_points`
+    in one compiled call (equal to it to rounding, tested)."""
+    pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
+    _chain_points(np.ascontiguousarray(q, dtype=np.float64), xi, d, pts)
+    return pts
+
+
+def default_config() -> Dict[str, Any]:
+    """Every knob of the env, once (units in the names; the sections are :mod:`cc_rl.config`'s).
+
+    * ``segments`` (int): ``S``, 2 or 3 (one segment is ``cc_rl/TendonArmAvoid-v1``).
+    * ``scenario`` (str): :data:`cc_rl.multi_segment_scenarios.SCENARIOS`.
+    * ``max_obstacles`` (int): sphere slots K of the observation (the scenarios use up to 3).
+    * ``n_body_points`` (int): backbone points per segment of the true body's polyline (the joints
+      counted once).
+    * ``trackers`` (list of int or None): the segments whose END carries a position tracker, distinct,
+      in [0, S - 1] (None: every segment's; the tip is segment S - 1's end).
+    * ``tracker_noise_std_m`` (list of float or None): each tracker's noise std (m; None: the sensor's
+      ``tip_noise_std_m`` for every one). The EKF assumes ``ekf.r_m2`` for every tracker.
+    * ``residual_scale`` (float or None): None = the action is the command; a number = residual variant.
+    * ``base_planner`` (str): the residual variant's base field, one of ``tuned``, ``paper``, ``tip-only``.
+    * ``arm`` (ArmConfig): every segment's tendon distance, tendon limits, motor limit; body radius, dt.
+    * ``sensor`` (SensorConfig): ``tip_noise_std_m`` is every tracker's noise unless ``tracker_noise_std_m``
+      is given, ``missing_reading_prob`` every tracker's; the sphere tracker's noise.
+    * ``ekf`` (EKFConfig): P0, Q, R (R for every tracker).
+    * ``planner`` (PlannerConfig): fields overriding the base field's preset (``None`` = the preset's).
+    * ``task`` (TaskConfig): episode length, goal tolerance, reward mode and weights.
+    """
+    cfg: Dict[str, Any] = {
+        "segments": 2,
+        "scenario": "random",
+        "max_obstacles": 3,
+        "n_body_points": mss.N_POINTS_PER_SEGMENT,
+        "trackers": None,
+        "tracker_noise_std_m": None,
+        "residual_scale": None,
+        "base_planner": "tuned",
+    }
+    for sec, cls in _SECTIONS.items():
+        cfg[sec] = dataclasses.asdict(cls())
+    cfg["planner"] = {k: None for k in cfg["planner"]}
+    return cfg
+
+
+def obs_layout(n_segments: int, n_trackers: int, max_obstacles: int, residual: bool) -> Dict[str, slice]:
+    """The observation's named slices (module docstring's table, in order)."""
+    S, m, K = n_segments, n_trackers, max_obstacles
+    sizes = [
+        ("q_hat", 3 * S),
+        ("q_std_log", 3 * S),
+        ("tracker_reading", 3 * m),
+        ("tracker_valid", m),
+        ("psp_hat", 9 * S),
+        ("goal", 3),
+        ("goal_error_hat", 3),
+        ("obstacles", 12 * K),
+        ("prev_action", 3 * S),
+    ] + ([("base_action", 3 * S)] if residual else [])
+    out, at = {}, 0
+    for name, n in sizes:
+        out[name] = slice(at, at + n)
+        at += n
+    return out
+
+
+def _bounds(layout: Dict[str, slice], K: int) -> Tuple[np.ndarray, np.ndarray]:
+    n = max(s.stop for s in layout.values())
+    lo, hi = np.empty(n, np.float32), np.empty(n, np.float32)
+    for name, b in (("q_hat", 2.0), ("q_std_log", 3.0), ("tracker_reading", 5.0), ("psp_hat", 5.0), ("goal", 5.0), ("goal_error_hat", 5.0)):
+        lo[layout[name]], hi[layout[name]] = -b, b
+    lo[layout["tracker_valid"]], hi[layout["tracker_valid"]] = 0.0, 1.0
+    lo[layout["prev_action"]], hi[layout["prev_action"]] = -1.0, 1.0
+    if "base_action" in layout:
+        lo[layout["base_action"]], hi[layout["base_action"]] = -1.0, 1.0
+    slot_lo = np.array([-5, -5, -5, -20, -20, -20, 0, 0, -1, -1, -1, -1], np.float32)
+    slot_hi = np.array([5, 5, 5, 20, 20, 20, 50, 1, EMPTY_CLEARANCE, 1, 1, 1], np.float32)
+    lo[layout["obstacles"]], hi[layout["obstacles"]] = np.tile(slot_lo, K), np.tile(slot_hi, K)
+    return lo, hi
+
+
+def _check_config(cfg: Dict[str, Any]) -> Tuple[int, Tuple[int, ...], np.ndarray]:
+    S = cfg["segments"]
+    if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= MAX_SEGMENTS:
+        hint = " (one segment is cc_rl/TendonArmAvoid-v1)" if S == 1 else ""
+        raise ValueError(f"segments must be an int in [2, {MAX_SEGMENTS}]{hint}, got {S!r}")
+    S = int(S)
+    trackers = tuple(range(S)) if cfg["trackers"] is None else cfg["trackers"]
+    if (
+        isinstance(trackers, (str, bytes))
+        or not hasattr(trackers, "__len__")
+        or not trackers
+        or any(isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < S for t in trackers)
+        or len(set(trackers)) != len(trackers)
+    ):
+        raise ValueError(
+            f"trackers must be a non-empty list of distinct segment indices in [0, {S - 1}] "
+            f"(a tracker at each one's end), got {cfg['trackers']!r}"
+        )
+    trackers = tuple(int(t) for t in trackers)
+    std = cfg["tracker_noise_std_m"]
+    if std is None:
+        std = [cfg["sensor"]["tip_noise_std_m"]] * len(trackers)
+    try:
+        std_a = np.asarray(std, dtype=np.float64)
+    except (TypeError, ValueError):
+        std_a = np.full(0, np.nan)
+    if std_a.shape != (len(trackers),) or not np.all(np.isfinite(std_a)) or np.any(std_a < 0):
+        raise ValueError(
+            f"tracker_noise_std_m must hold one finite std >= 0 (m) per tracker ({len(trackers)}: {list(trackers)}), got {std!r}"
+        )
+    K, n = cfg["max_obstacles"], cfg["n_body_points"]
+    for name, v, low in (("max_obstacles", K, 1), ("n_body_points", n, 2)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
+    if cfg["base_planner"] not in BASE_PLANNERS:
+        raise ValueError(f"base_planner must be one of {list(BASE_PLANNERS)} on a multi-segment arm, got {cfg['base_planner']!r}")
+    return S, trackers, std_a
+
+
+class MultiSegmentArmAvoidEnv(gym.Env):
+    """An arm of S tendon-driven segments reaching a goal among moving spheres, from EKF estimates of
+    trackers at the segment ends. See the module docstring for spaces, reward, info and scenarios."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 40}
+    _default_residual_scale: Optional[float] = None
+    residual = False
+
+    def __init__(self, render_mode: Optional[str] = None, config: Optional[Mapping[str, Any]] = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        cfg = default_config()
+        cfg["residual_scale"] = self._default_residual_scale
+        merge_config(cfg, config, "config", _TOP, _SECTIONS, _FLAT)
+        merge_config(cfg, kwargs, "keyword arguments", _TOP, _SECTIONS, _FLAT)
+        rs = cfg["residual_scale"]
+        if self.residual and (isinstance(rs, bool) or not isinstance(rs, (int, float)) or not np.isfinite(rs) or rs <= 0):
+            raise ValueError(f"residual_scale must be a finite number > 0 for the residual variant, got {rs!r}")
+        self.n_segments, self.trackers, self.tracker_noise_std_m = _check_config(cfg)
+        self.config = cfg
+        self.scenario = mss.scenario_by_name(cfg["scenario"])
+        self.arm = from_dict(ArmConfig, cfg["arm"])
+        self.sensor = from_dict(SensorConfig, cfg["sensor"])
+        self.ekf_config = from_dict(EKFConfig, cfg["ekf"])
+        self.task = from_dict(TaskConfig, cfg["task"])
+        self.planner = dataclasses.replace(
+            base_planner_config(cfg["base_planner"]), **{k: v for k, v in cfg["planner"].items() if v is not None}
+        )
+        self.max_obstacles, self.n_body_points = int(cfg["max_obstacles"]), int(cfg["n_body_points"])
+        self.layout = obs_layout(self.n_segments, len(self.trackers), self.max_obstacles, self.residual)
+        self._obs_low, self._obs_high = _bounds(self.layout, self.max_obstacles)
+        self.observation_space = spaces.Box(self._obs_low, self._obs_high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (3 * self.n_segments,), dtype=np.float32)
+        # the observation's PSPs are the paper's (xi = 1, 2/3, 1/3 of every segment), whatever the base field uses
+        self._psp = psp_points(self.n_segments, PlannerConfig())
+        S = self.n_segments
+        self._xi_body = np.linspace(0.0, 1.0, self.n_body_points)
+        self._xi_est = np.linspace(0.0, 1.0, N_EST_POINTS)
+        # the PSPs and the segment ends as rows of one chain at xi = 0, 1/3, 2/3, 1
+        self._xi_thirds = np.linspace(0.0, 1.0, 4)
+        self._psp_rows = np.array([1 + 3 * j + int(round(3 * xi)) - 1 for j, xi in self._psp])
+        self._tracker_rows = np.array([3 * (j + 1) for j in self.trackers])
+        assert self._psp_rows.max() < 3 * S + 1
+        self.episode: Optional[mss.MultiSegmentEpisode] = None
+        self._renderer: Any = None
+
+    # ------------------------------------------------------------------ the pipeline, step by step
+    def _tracked(self, t: int) -> Tuple[np.ndarray, np.ndarray]:
+        ep = self.episode
+        assert ep is not None
+        return ep.obstacle_pos[t] + ep.obstacle_pos_noise[t], ep.obstacle_vel[t] + ep.obstacle_vel_noise[t]
+
+    def _true_clearance(self) -> float:
+        ep = self.episode
+        assert ep is not None
+        p = ep.obstacle_present
+        if not p.any():
+            return 1.0
+        body = chain_points(self._q, self._xi_body, self.arm.tendon_distance_m)
+        clr = mss.paired_clearance(body[None], ep.obstacle_pos[self._t, p][None], ep.obstacle_radius[p], self.arm.body_radius_m)
+        return float(clr.min())
+
+    def _base_action(self) -> np.ndarray:
+        """The base field's normalised action on the current estimate and tracked spheres (3S,)."""
+        ep = self.episode
+        assert ep is not None
+        centres, _ = self._tracked(self._t)
+        u = planner_action(self._ekf.x, ep.goal, centres, ep.obstacle_present, self.planner, self.arm)
+        return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s, -1.0, 1.0)
+
+    def _observation(self) -> np.ndarray:
+        ep, arm, L = self.episode, self.arm, self.layout
+        assert ep is not None
+        d = arm.tendon_distance_m
+        q_hat = self._ekf.x
+        o = np.zeros(self._obs_low.shape, np.float64)
+        c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
+        o[L["q_hat"]] = (q_hat.reshape(-1) - c) / h
+        o[L["q_std_log"]] = np.log10(np.sqrt(np.maximum(np.diag(self._ekf.P), 1e-300)) / 1e-3)
+        o[L["tracker_reading"]] = self._readings.reshape(-1) / POS_SCALE_M
+        o[L["tracker_valid"]] = self._valid
+        thirds = chain_points(q_hat, self._xi_thirds, d)
+        o[L["psp_hat"]] = thirds[self._psp_rows].reshape(-1) / POS_SCALE_M
+        tip_hat = thirds[-1]
+        o[L["goal"]] = ep.goal / POS_SCALE_M
+        o[L["goal_error_hat"]] = (ep.goal - tip_hat) / GOAL_ERR_SCALE_M
+        centres, vels = self._tracked(self._t)
+        est = chain_points(q_hat, self._xi_est, d)  # (10 S + 1, 3)
+        slots = o[L["obstacles"]].reshape(self.max_obstacles, 12)
+        for k in range(self.max_obstacles):
+            if not ep.obstacle_present[k]:
+                slots[k, 8] = EMPTY_CLEARANCE
+                continue
+            diff = centres[k] - est
+            dist = np.linalg.norm(diff, axis=1)
+            i = int(np.argmin(dist))
+            slots[k, 0:3] = centres[k] / POS_SCALE_M
+            slots[k, 3:6] = vels[k] / VEL_SCALE_M_S
+            slots[k, 6] = ep.obstacle_radius[k] / RADIUS_SCALE_M
+            slots[k, 7] = 1.0
+            slots[k, 8] = (dist[i] - ep.obstacle_radius[k] - arm.body_radius_m) / CLEARANCE_SCALE_M
+            slots[k, 9:12] = diff[i] / max(dist[i], 1e-12)
+        o[L["obstacles"]] = slots.reshape(-1)
+        o[L["prev_action"]] = self._prev_action
+        if self.residual:
+            o[L["base_action"]] = self._base
+        return np.clip(o, self._obs_low, self._obs_high).astype(np.float32)
+
+    def _info(self, collided: bool, cost: float) -> Dict[str, Any]:
+        ep, d = self.episode, self.arm.tendon_distance_m
+        assert ep is not None
+        tip = chain_points(self._q, self._xi_thirds[[0, -1]], d)[-1]
+        e = float(np.linalg.norm(tip - ep.goal))
+        info: Dict[str, Any] = {
+            "cost": np.float64(cost),
+            "is_success": np.array(not self._ever_collided and e < self.task.goal_tolerance_m),
+            "clearance_m": np.float64(self._clearance),
+            "collided": np.array(collided),
+            "ever_collided": np.array(self._ever_collided),
+            "tip_error_m": np.float64(e),
+            "est_tendon_error_m": np.float64(np.linalg.norm(self._ekf.x - self._q)),
+            "est_tip_error_m": np.float64(np.linalg.norm(chain_points(self._ekf.x, self._xi_thirds[[0, -1]], d)[-1] - tip)),
+            "applied_action": self._prev_action.copy(),
+        }
+        return info
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
+        super().reset(seed=seed)
+        episode = _episode_option(options, self)
+        if episode is None:
+            episode, _ = mss.sample_episode(
+                self.np_random,
+                self.scenario,
+                self.n_segments,
+                self.arm,
+                self.tracker_noise_std_m,
+                self.sensor.missing_reading_prob,
+                (self.sensor.obstacle_position_noise_std_m, self.sensor.obstacle_velocity_noise_std_m_s),
+                self.task.max_episode_steps,
+                self.max_obstacles,
+            )
+        self.episode = episode
+        self._t = 0
+        self._q = episode.q_true0.copy()
+        self._ekf = MultiSegmentEKF(
+            episode.q_hat0,
+            self.trackers,
+            self.ekf_config,
+            self.arm.dt_s,
+            self.arm.tendon_distance_m,
+            bounds=(self.arm.tendon_min_m, self.arm.tendon_max_m),
+        )
+        self._readings = np.zeros((len(self.trackers), 3))
+        self._valid = np.zeros(len(self.trackers))
+        self._prev_action = np.zeros(3 * self.n_segments)
+        self._ever_collided = False
+        self._clearance = self._true_clearance()
+        self._base = self._base_action() if self.residual else np.zeros(3 * self.n_segments)
+        return self._observation(), self._info(False, 0.0)
+
+    def _apply(self, a: np.ndarray) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        ep, arm, task = self.episode, self.arm, self.task
+        assert ep is not None
+        S = self.n_segments
+        u = (a * arm.max_tendon_speed_m_s).reshape(S, 3)
+        self._q = np.clip(self._q + arm.dt_s * u, arm.tendon_min_m, arm.tendon_max_m)
+        self._ekf.predict(u)  # the filter knows the command, not the end stops
+        t = self._t
+        ends = chain_points(self._q, self._xi_thirds, arm.tendon_distance_m)
+        seen = ~ep.reading_missing[t]
+        self._valid = seen.astype(np.float64)
+        self._readings = np.where(seen[:, None], ends[self._tracker_rows] + ep.tracker_noise[t], 0.0)
+        self._ekf.update([self._readings[k].copy() if self._valid[k] else None for k in range(len(self.trackers))])
+        self._t = t + 1
+        self._prev_action = a
+        self._clearance = self._true_clearance()
+        collided = self._clearance < 0.0
+        self._ever_collided = self._ever_collided or collided
+        e = float(np.linalg.norm(ends[-1] - ep.goal))
+        reward = -(
+            task.distance_weight * min(e / task.distance_scale_m, 1.0)
+            + task.goal_weight * float(e >= task.goal_tolerance_m)
+            + task.effort_weight * float(np.mean(a * a))
+        ) - (task.collision_penalty if collided else 0.0)
+        terminated = bool(collided and task.terminate_on_collision)
+        truncated = bool(not terminated and self._t >= task.max_episode_steps)
+        info = self._info(collided, 1.0 if collided else 0.0)
+        return self._observation_after(), float(reward), terminated, truncated, info
+
+    def _observation_after(self) -> np.ndarray:
+        return self._observation()
+
+    def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        if self.episode is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = _checked_action(action, self.n_segments)
+        return self._apply(np.clip(a, -1.0, 1.0))
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> Optional[np.ndarray]:
+        """``rgb_array``: the frame (H, W, 3) uint8 (true body, estimate, PSPs, true spheres, goal)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called with render_mode=None; pass render_mode='rgb_array' to make()")
+            return None
+        ep = self.episode
+        if ep is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        if self._renderer is None:
+            from cc_rl.envs.render import Renderer
+
+            self._renderer = Renderer(self.arm, extent_m=0.1 * self.n_segments)
+        d = self.arm.tendon_distance_m
+        psp = chain_points(self._ekf.x, self._xi_thirds, d)[self._psp_rows]
+        readout = f"t = {self._t * self.arm.dt_s:5.2f} s   clearance {1000 * self._clearance:6.1f} mm" + (
+            "   COLLIDED" if self._ever_collided else ""
+        )
+        return self._renderer.render_polylines(
+            chain_points(self._q, self._xi_body, d),
+            chain_points(self._ekf.x, self._xi_body, d),
+            psp,
+            ep.obstacle_pos[self._t],
+            ep.obstacle_radius,
+            ep.obstacle_present,
+            ep.goal,
+            readout,
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class MultiSegmentArmAvoidResidualEnv(MultiSegmentArmAvoidEnv):
+    """Residual variant: the action is a residual ``r`` on the whole-body field (``base_planner``),
+    applied ``a = clip(base + residual_scale * clip(r, -1, 1), -1, 1)`` (default scale 2: any action
+    is reachable from any base)."""
+
+    _default_residual_scale = 2.0
+    residual = True
+
+    def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        if self.episode is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        r = np.clip(_checked_action(action, self.n_segments), -1.0, 1.0)
+        base = self._base
+        applied = np.clip(base + float(self.config["residual_scale"]) * r, -1.0, 1.0)
+        obs, reward, terminated, truncated, info = self._apply(applied)
+        info["base_action"], info["residual_action"] = base.copy(), r
+        return obs, reward, terminated, truncated, info
+
+    def _observation_after(self) -> np.ndarray:
+        self._base = self._base_action()  # the next step's base, on the new estimate
+        return self._observation()
+
+
+def _checked_action(action: Any, n_segments: int) -> np.ndarray:
+    a = as_real_array(action, f"action must be {3 * n_segments} real numbers (three tendon speeds per segment)")
+    if a.shape != (3 * n_segments,):
+        raise ValueError(f"action must have shape ({3 * n_segments},) (three tendon speeds per segment), got shape {a.shape}")
+    a = a.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action must be finite, got {a.tolist()}; the state is unchanged")
+    return a
+
+
+def _episode_option(options: Optional[Dict[str, Any]], env: MultiSegmentArmAvoidEnv) -> Optional[mss.MultiSegmentEpisode]:
+    if options is None:
+        return None
+    if not isinstance(options, dict):
+        raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options) - {"episode"})
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {unknown}; valid: ['episode']")
+    ep = options.get("episode")
+    if ep is None:
+        return None
+    if not isinstance(ep, mss.MultiSegmentEpisode):
+        raise ValueError(f"options['episode'] must be a MultiSegmentEpisode, got {type(ep).__name__}")
+    S, m, K, T = env.n_segments, len(env.trackers), env.max_obstacles, env.task.max_episode_steps
+    if ep.q_true0.shape != (S, 3) or ep.tracker_noise.shape != (T, m, 3) or ep.obstacle_pos.shape != (T + 1, K, 3):
+        raise ValueError(
+            f"options['episode'] is of another arm: q {ep.q_true0.shape}, tracker noise {ep.tracker_noise.shape}, spheres "
+            f"{ep.obstacle_pos.shape}; this env has {S} segments, {m} trackers, {K} slots, {T} steps"
+        )
+    return ep

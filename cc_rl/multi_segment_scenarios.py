@@ -1,0 +1,363 @@
+"""Episodes of the multi-segment arm (:mod:`cc_rl.envs.multi_segment_arm`): their scenarios, their
+sampler and the avoidability certificate, in numpy.
+
+An episode is drawn as on one segment (:mod:`cc_rl.scenarios`): a start and a goal configuration of
+all ``3 S`` tendons within their limits (the goal is the tip of the goal configuration), an initial
+EKF estimate, spheres on straight lines that pass near a reference point of the body, and every noise
+sample of the episode. A sphere's reference point is the backbone point at arc fraction ``ref_s``
+(0 at the base, 1 at the tip; segment ``j`` covers ``[j / S, (j + 1) / S]``) of the configuration
+``(1 - lambda) q_start + lambda q_goal``; the sphere passes it ``offset_m`` to one side, closest at
+``crossing_time_s``.
+
+Every accepted episode is **certified avoidable under the motor limit**: some configuration of the
+fixed candidate set (:func:`candidate_targets`: stay, the goal configuration, then 256 fixed
+configurations within the limits) is such that moving every tendon towards it at the motor limit and
+then holding it keeps the whole true body (the polyline through ``n_points`` backbone points per
+segment, with ``arm.body_radius_m``) at least ``avoid_margin_m`` from every sphere at every step. A
+draw without one is rejected and drawn again (at most ``max_retries`` times).
+
+Scenarios (:data:`SCENARIOS`):
+
+==================  ===================================================================================
+``random``          random start and goal, 1-3 spheres (3-8 mm, 0.02-0.08 m/s) crossing near any part of
+                    the body along the start-goal motion
+``middle-crossing`` one 5 mm sphere at 0.04 m/s crossing the middle of the arm (arc fraction 0.4-0.6:
+                    the joint of two segments, the middle segment of three) beside the goal
+                    configuration, where repulsion at the tip does not help
+``opposite-bends``  the goal configuration bends every segment the same way (a C), and a slow sphere
+                    (0.01-0.02 m/s) lingers on the inside of the proximal segment's upper half: the C
+                    runs into it, so reaching the goal asks the proximal segment to bend less or the
+                    other way than the distal ones (an S)
+==================  ===================================================================================
+
+The true arm is the model (no parameter mismatch on several segments).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+
+from cc_rl import kinematics as kin
+from cc_rl import multi_segment as ms
+from cc_rl.config import ArmConfig
+from cc_rl.multi_segment_mpc import MAX_SEGMENTS, body_points
+from cc_rl.obstacles import LinearPath, first_clear_polyline, trajectory
+
+#: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
+N_POINTS_PER_SEGMENT = 17
+#: Where an absent sphere slot's centre is kept (m), as on one segment: far below the base.
+PARKED_POSITION_M = np.array([0.0, 0.0, -1.0])
+#: Fixed candidate configurations of the certificate beyond "stay" and "the goal configuration".
+N_CANDIDATES = 256
+#: The seed of that fixed set (it never depends on an episode's generator).
+CANDIDATE_SEED = 20161
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiSegmentScenario:
+    """How one family of episodes is drawn (module docstring); ranges are ``(low, high)``."""
+
+    name: str
+    description: str
+    goal_min_distance_m: float = 0.02
+    #: "random": every tendon uniform in its limits; "c-shape": every segment bent the same way
+    goal_mode: str = "random"
+    #: "c-shape" goal: the bend ``kappa d`` of every segment (the tendons' relative length change)
+    goal_bend: Tuple[float, float] = (0.06, 0.1)
+    start_limit_margin_m: float = 0.002
+    count: Tuple[int, int] = (1, 3)
+    radius_m: Tuple[float, float] = (0.003, 0.008)
+    speed_m_s: Tuple[float, float] = (0.02, 0.08)
+    ref_lambda: Tuple[float, float] = (0.0, 1.0)
+    ref_s: Tuple[float, float] = (0.2, 1.0)
+    offset_m: Tuple[float, float] = (0.0, 0.015)
+    #: "random": either side of the motion; "inside": towards the bend's centre (the goal's side)
+    side: str = "random"
+    elevation_rad: Tuple[float, float] = (0.0, 0.3)
+    crossing_time_s: Tuple[float, float] = (1.5, 8.0)
+    initial_clearance_m: float = 0.03
+    avoid_margin_m: float = 0.003
+    base_keepout_m: float = 0.02
+    max_retries: int = 200
+
+    def __post_init__(self) -> None:
+        if self.goal_mode not in ("random", "c-shape"):
+            raise ValueError(f"goal_mode must be 'random' or 'c-shape', got {self.goal_mode!r}")
+        if self.side not in ("random", "inside"):
+            raise ValueError(f"side must be 'random' or 'inside', got {self.side!r}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, tuple) and not (len(v) == 2 and v[0] <= v[1]):
+                raise ValueError(f"{f.name} must be a (low, high) range with low <= high, got {v!r}")
+        if not 0.0 <= self.ref_s[0] and self.ref_s[1] <= 1.0:
+            raise ValueError(f"ref_s must lie in [0, 1] (arc fraction from base to tip), got {self.ref_s!r}")
+
+
+SCENARIOS: Dict[str, MultiSegmentScenario] = {
+    s.name: s
+    for s in (
+        MultiSegmentScenario("random", "random start/goal, 1-3 spheres (3-8 mm, 0.02-0.08 m/s) crossing near the body"),
+        MultiSegmentScenario(
+            "middle-crossing",
+            "one 5 mm sphere at 0.04 m/s crossing the middle of the arm beside the goal configuration",
+            goal_min_distance_m=0.03,
+            count=(1, 1),
+            radius_m=(0.005, 0.005),
+            speed_m_s=(0.04, 0.04),
+            ref_lambda=(0.85, 1.0),
+            ref_s=(0.4, 0.6),
+            offset_m=(0.006, 0.012),
+            elevation_rad=(0.0, 0.0),
+            crossing_time_s=(3.0, 4.0),
+            initial_clearance_m=0.04,
+        ),
+        MultiSegmentScenario(
+            "opposite-bends",
+            "a C-shaped goal configuration with a slow sphere on the inside of the proximal segment",
+            goal_mode="c-shape",
+            count=(1, 1),
+            radius_m=(0.005, 0.008),
+            speed_m_s=(0.01, 0.02),
+            ref_lambda=(1.0, 1.0),
+            ref_s=(0.3, 0.45),
+            offset_m=(0.0, 0.006),
+            side="inside",
+            elevation_rad=(0.0, 0.0),
+            crossing_time_s=(2.0, 4.0),
+        ),
+    )
+}
+
+
+def scenario_by_name(name: str) -> MultiSegmentScenario:
+    """The bundled scenario ``name``; ValueError naming the choices."""
+    if isinstance(name, MultiSegmentScenario):
+        return name
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown multi-segment scenario {name!r}; valid: {list(SCENARIOS)}")
+    return SCENARIOS[name]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MultiSegmentEpisode:
+    """Everything random in one episode of ``S`` segments, ``m`` trackers, ``K`` slots, ``T`` steps (float64)."""
+
+    q_true0: np.ndarray  # (S, 3) m
+    q_hat0: np.ndarray  # (S, 3) m
+    q_goal: np.ndarray  # (S, 3) m, the configuration whose tip is the goal (hidden)
+    goal: np.ndarray  # (3,) m
+    obstacle_radius: np.ndarray  # (K,) m, 0 where absent
+    obstacle_present: np.ndarray  # (K,) bool
+    obstacle_pos: np.ndarray  # (T+1, K, 3) m
+    obstacle_vel: np.ndarray  # (T+1, K, 3) m/s
+    tracker_noise: np.ndarray  # (T, m, 3) m, steps 1..T
+    reading_missing: np.ndarray  # (T, m) bool
+    obstacle_pos_noise: np.ndarray  # (T+1, K, 3) m
+    obstacle_vel_noise: np.ndarray  # (T+1, K, 3) m/s
+    #: (S, 3) m: the certified target (module docstring)
+    certificate_q: np.ndarray
+
+
+_CANDIDATES: Dict[Tuple[int, float, float], np.ndarray] = {}
+
+
+def candidate_targets(n_segments: int, arm: ArmConfig) -> np.ndarray:
+    """The certificate's fixed candidates ``(N_CANDIDATES, S, 3)`` within the tendon limits: the same
+    for every episode (drawn once from :data:`CANDIDATE_SEED`)."""
+    key = (n_segments, arm.tendon_min_m, arm.tendon_max_m)
+    if key not in _CANDIDATES:
+        g = np.random.default_rng([CANDIDATE_SEED, n_segments])
+        _CANDIDATES[key] = g.uniform(arm.tendon_min_m, arm.tendon_max_m, (N_CANDIDATES, n_segments, 3))
+    return _CANDIDATES[key]
+
+
+def move_and_hold(q0: np.ndarray, target: np.ndarray, arm: ArmConfig, T: int) -> np.ndarray:
+    """Tendon lengths ``(T + 1, S, 3)`` at steps 0..T when every tendon moves from ``q0`` towards
+    ``target`` at the motor limit (``max_tendon_speed_m_s dt_s`` per step), then holds it."""
+    lim = (arm.max_tendon_speed_m_s * arm.dt_s) * np.arange(T + 1, dtype=np.float64)[:, None, None]
+    return q0 + np.clip(target - q0, -lim, lim)
+
+
+def paired_clearance(bodies: np.ndarray, centres: np.ndarray, radius: np.ndarray, body_radius_m: float) -> np.ndarray:
+    """Clearance (m) of body ``t`` (polyline ``bodies[t]``, (T, P, 3)) to the spheres of step ``t``
+    (``centres`` (T, K, 3), ``radius`` (K,)): shape (T, K)."""
+    a = bodies[:, :-1, None, :]  # (T, P-1, 1, 3)
+    ab = (bodies[:, 1:] - bodies[:, :-1])[:, :, None, :]
+    ap = centres[:, None, :, :] - a  # (T, P-1, K, 3)
+    h = np.clip(np.sum(ap * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300), 0.0, 1.0)
+    diff = ap - h[..., None] * ab
+    return np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=1)) - radius - body_radius_m
+
+
+def certificate(
+    q0: np.ndarray,
+    q_goal: np.ndarray,
+    obstacle_pos: np.ndarray,
+    radius: np.ndarray,
+    arm: ArmConfig,
+    margin_m: float,
+    n_points: int = N_POINTS_PER_SEGMENT,
+) -> Optional[np.ndarray]:
+    """The first candidate (stay, the goal configuration, then :func:`candidate_targets`) whose
+    :func:`move_and_hold` keeps the true body at least ``margin_m`` from the present spheres
+    (``obstacle_pos`` (T+1, K', 3), ``radius`` (K',)) at every step 0..T, or None."""
+    S = q0.shape[0]
+    T = obstacle_pos.shape[0] - 1
+    d = arm.tendon_distance_m
+    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, arm)])
+    held_bodies = body_points(cands, n_points, d)  # (C, P, 3)
+    vstep = arm.max_tendon_speed_m_s * arm.dt_s
+    arrival = np.ceil(np.max(np.abs(cands - q0), axis=(1, 2)) / vstep).astype(int)
+    threshold = radius + arm.body_radius_m + margin_m
+    for c in range(len(cands)):
+        n_move = min(int(arrival[c]), T + 1)  # steps 0 .. n_move - 1 are spent moving
+        held = obstacle_pos[n_move:].reshape(-1, 3)
+        if held.size and first_clear_polyline(held_bodies[c : c + 1], held, np.tile(threshold, T + 1 - n_move)) != 0:
+            continue
+        if n_move > 0:
+            moving = body_points(move_and_hold(q0, cands[c], arm, n_move - 1), n_points, d)
+            if np.any(paired_clearance(moving, obstacle_pos[:n_move], radius, arm.body_radius_m) < margin_m):
+                continue
+        return cands[c].copy()
+    return None
+
+
+def _u(rng: np.random.Generator, r: Tuple[float, float]) -> float:
+    return float(rng.uniform(r[0], r[1]))
+
+
+def _goal_configuration(rng: np.random.Generator, sc: MultiSegmentScenario, q0: np.ndarray, arm: ArmConfig) -> np.ndarray:
+    S, lo, hi, d = q0.shape[0], arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
+    if sc.goal_mode == "c-shape":
+        phi = rng.uniform(0.0, 2.0 * np.pi)
+        bend = rng.uniform(sc.goal_bend[0], sc.goal_bend[1], S)  # kappa d of each segment
+        s = arm.rest_length_m
+        return np.clip(kin.config_to_tendons(bend / d, np.full(S, phi), np.full(S, s), d), lo, hi)
+    tip0 = ms.tip_position(q0, d)
+    qgs = rng.uniform(lo, hi, (64, S, 3))  # 64 draws always consumed: the stream does not depend on the answer
+    ok = np.linalg.norm(ms.tip_position(qgs, d) - tip0, axis=-1) >= sc.goal_min_distance_m
+    return qgs[int(np.argmax(ok))]
+
+
+def sample_once(
+    rng: np.random.Generator,
+    sc: MultiSegmentScenario,
+    n_segments: int,
+    arm: ArmConfig,
+    tracker_noise_std_m: np.ndarray,
+    missing_reading_prob: float,
+    obstacle_noise_std: Tuple[float, float],
+    T: int,
+    K: int,
+) -> Tuple[MultiSegmentEpisode, Optional[str]]:
+    """One draw and why it is rejected (None: accepted, with its certificate)."""
+    S, lo, hi, d = n_segments, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
+    q0 = rng.uniform(lo + sc.start_limit_margin_m, hi - sc.start_limit_margin_m, (S, 3))
+    qg = _goal_configuration(rng, sc, q0, arm)
+    goal = ms.tip_position(qg, d)
+    q_hat0 = rng.uniform(lo, hi, (S, 3))
+    n_obs = int(rng.integers(sc.count[0], sc.count[1] + 1))
+    radius, present = np.zeros(K), np.zeros(K, dtype=bool)
+    pos = np.tile(PARKED_POSITION_M, (T + 1, K, 1))
+    vel = np.zeros((T + 1, K, 3))
+    for k in range(K):
+        # every slot's parameters are drawn, used or not: the stream does not depend on n_obs
+        lam, s_ref = _u(rng, sc.ref_lambda), _u(rng, sc.ref_s)
+        psi = rng.uniform(0.0, 2.0 * np.pi)
+        elev = _u(rng, sc.elevation_rad) * rng.choice([-1.0, 1.0])
+        side = rng.choice([-1.0, 1.0])
+        offset, speed, tc, r = _u(rng, sc.offset_m), _u(rng, sc.speed_m_s), _u(rng, sc.crossing_time_s), _u(rng, sc.radius_m)
+        if k >= n_obs:
+            continue
+        q_ref = (1.0 - lam) * q0 + lam * qg
+        j = min(int(s_ref * S), S - 1)
+        ref = ms.position(q_ref, j, s_ref * S - j, d)
+        direction = np.array([np.cos(elev) * np.cos(psi), np.cos(elev) * np.sin(psi), np.sin(elev)])
+        if sc.side == "inside":  # towards the bend's centre: the horizontal direction of the goal tip
+            lateral = np.array([goal[0], goal[1], 0.0])
+            normal = lateral / max(np.linalg.norm(lateral), 1e-12)
+            direction = np.array([-normal[1], normal[0], 0.0])  # passing across it, horizontally
+        else:
+            normal = side * np.array([-np.sin(psi), np.cos(psi), 0.0])
+        closest = ref + offset * normal
+        pos[:, k], vel[:, k] = trajectory(LinearPath(closest - direction * speed * tc, direction * speed), r, T, arm.dt_s)
+        radius[k], present[k] = r, True
+    m = len(tracker_noise_std_m)
+    tracker_noise = rng.standard_normal((T, m, 3)) * np.asarray(tracker_noise_std_m)[None, :, None]
+    missing = rng.random((T, m)) < missing_reading_prob
+    pn = rng.standard_normal((T + 1, K, 3)) * obstacle_noise_std[0]
+    vn = rng.standard_normal((T + 1, K, 3)) * obstacle_noise_std[1]
+    pn[:, ~present] = 0.0
+    vn[:, ~present] = 0.0
+    ep = dict(
+        q_true0=q0,
+        q_hat0=q_hat0,
+        q_goal=qg,
+        goal=goal,
+        obstacle_radius=radius,
+        obstacle_present=present,
+        obstacle_pos=pos,
+        obstacle_vel=vel,
+        tracker_noise=tracker_noise,
+        reading_missing=missing,
+        obstacle_pos_noise=pn,
+        obstacle_vel_noise=vn,
+    )
+    if not present.any():
+        return MultiSegmentEpisode(**ep, certificate_q=q0.copy()), None
+    p_pos, p_rad = pos[:, present], radius[present]
+    body0 = body_points(q0, N_POINTS_PER_SEGMENT, d)
+    c0 = paired_clearance(body0[None], p_pos[:1], p_rad, arm.body_radius_m)[0]
+    if np.any(c0 < sc.initial_clearance_m):
+        return MultiSegmentEpisode(**ep, certificate_q=q0), "initial_clearance"
+    column = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, sc.base_keepout_m + 1e-12]]])
+    keep = np.tile(p_rad + arm.body_radius_m + sc.avoid_margin_m, T + 1)
+    if first_clear_polyline(column, p_pos.reshape(-1, 3), keep) != 0:
+        return MultiSegmentEpisode(**ep, certificate_q=q0), "base_keepout"
+    cert = certificate(q0, qg, p_pos, p_rad, arm, sc.avoid_margin_m)
+    if cert is None:
+        return MultiSegmentEpisode(**ep, certificate_q=q0), "not_avoidable"
+    return MultiSegmentEpisode(**ep, certificate_q=cert), None
+
+
+def sample_episode(
+    rng: np.random.Generator,
+    scenario: MultiSegmentScenario,
+    n_segments: int,
+    arm: ArmConfig,
+    tracker_noise_std_m: np.ndarray,
+    missing_reading_prob: float = 0.0,
+    obstacle_noise_std: Tuple[float, float] = (0.0, 0.0),
+    T: int = 400,
+    K: int = 3,
+) -> Tuple[MultiSegmentEpisode, Dict[str, int]]:
+    """Draws until one is accepted (certified avoidable); ``(episode, rejections by reason)``.
+    RuntimeError after ``scenario.max_retries`` rejected draws."""
+    if not 2 <= n_segments <= MAX_SEGMENTS:
+        raise ValueError(f"n_segments must be 2 to {MAX_SEGMENTS} (one segment is cc_rl/TendonArmAvoid-v1), got {n_segments!r}")
+    rejections: Dict[str, int] = {}
+    for _ in range(scenario.max_retries):
+        ep, reason = sample_once(rng, scenario, n_segments, arm, tracker_noise_std_m, missing_reading_prob, obstacle_noise_std, T, K)
+        if reason is None:
+            return ep, rejections
+        rejections[reason] = rejections.get(reason, 0) + 1
+    raise RuntimeError(
+        f"multi-segment scenario {scenario.name!r}: no acceptable episode in {scenario.max_retries} draws; rejections {rejections}"
+    )
+
+
+__all__ = [
+    "SCENARIOS",
+    "MultiSegmentScenario",
+    "MultiSegmentEpisode",
+    "scenario_by_name",
+    "candidate_targets",
+    "move_and_hold",
+    "paired_clearance",
+    "certificate",
+    "sample_once",
+    "sample_episode",
+]

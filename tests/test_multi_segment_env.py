@@ -1,0 +1,237 @@
+"""The multi-segment arm as a Gymnasium env: it follows the API, its observation is the table of its
+docstring (checked against the numpy references), its episodes are certified avoidable, its dynamics
+and reward are the one-segment task's on 3S tendons, a zero residual is the whole-body field, and bad
+input is one line."""
+
+from __future__ import annotations
+
+import re
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import cc_rl
+from cc_rl import kinematics
+from cc_rl import multi_segment as ms
+from cc_rl import multi_segment_scenarios as mss
+from cc_rl.config import ArmConfig, base_planner_config
+from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, chain_points, obs_layout
+from cc_rl.multi_segment_mpc import body_points
+from cc_rl.multi_segment_planner import planner_action
+from cc_rl.obstacles import polyline_distance
+
+DIRECT, RESIDUAL = cc_rl.MULTI_SEGMENT_ENV_ID, cc_rl.MULTI_SEGMENT_RESIDUAL_ENV_ID
+
+
+@pytest.mark.parametrize("env_id", [DIRECT, RESIDUAL])
+@pytest.mark.parametrize("segments", [2, 3])
+def test_both_checkers_pass_and_the_spaces_have_the_documented_sizes(env_id, segments):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id, segments=segments, max_episode_steps=30)
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+    S, m, K = segments, segments, 3
+    assert env.action_space.shape == (3 * S,) and env.action_space.dtype == np.float32
+    assert env.observation_space.shape == (18 * S + 4 * m + 12 * K + 6 + (3 * S if env_id == RESIDUAL else 0),)
+    assert env.observation_space.dtype == np.float32
+
+
+def test_the_chain_points_are_the_numpy_reference_body():
+    rng = np.random.default_rng(0)
+    arm = ArmConfig()
+    for S in (2, 3):
+        q = rng.uniform(arm.tendon_min_m, arm.tendon_max_m, (S, 3))
+        xi = np.linspace(0.0, 1.0, 9)
+        np.testing.assert_allclose(chain_points(q, xi, arm.tendon_distance_m), body_points(q, 9, arm.tendon_distance_m), rtol=0, atol=1e-15)
+
+
+def test_the_observation_is_the_table_of_the_docstring():
+    env = MultiSegmentArmAvoidEnv(segments=2, scenario="middle-crossing")
+    arm, d = env.arm, env.arm.tendon_distance_m
+    obs, _ = env.reset(seed=3)
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+    L = obs_layout(2, 2, 3, residual=False)
+    q_hat, ep = env._ekf.x, env.episode
+    c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
+    np.testing.assert_allclose(obs[L["q_hat"]], (q_hat.reshape(-1) - c) / h, rtol=1e-6)
+    np.testing.assert_allclose(obs[L["q_std_log"]], np.log10(np.sqrt(np.diag(env._ekf.P)) / 1e-3), rtol=1e-6)
+    psp = [ms.position(q_hat, j, xi, d) for j in (1, 0) for xi in (1.0, 2.0 / 3.0, 1.0 / 3.0)]
+    np.testing.assert_allclose(obs[L["psp_hat"]], np.concatenate(psp) / 0.1, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(obs[L["goal"]], ep.goal / 0.1, rtol=1e-6)
+    np.testing.assert_allclose(obs[L["goal_error_hat"]], (ep.goal - ms.tip_position(q_hat, d)) / 0.05, rtol=1e-5, atol=1e-6)
+    # the tracker readings are the true segment ends plus this step's noise
+    t = env._t
+    ends = np.concatenate([ms.position(env._q, j, 1.0, d) + ep.tracker_noise[t - 1, j] for j in (0, 1)])
+    np.testing.assert_allclose(obs[L["tracker_reading"]], ends / 0.1, rtol=1e-5, atol=1e-7)
+    assert obs[L["tracker_valid"]].tolist() == [1.0, 1.0]
+    slot = obs[L["obstacles"]].reshape(3, 12)[0]
+    centre = ep.obstacle_pos[t, 0] + ep.obstacle_pos_noise[t, 0]
+    est = body_points(q_hat, 11, d)
+    dist = np.linalg.norm(centre - est, axis=1)
+    np.testing.assert_allclose(slot[8], (dist.min() - ep.obstacle_radius[0] - arm.body_radius_m) / 0.05, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(slot[9:12], (centre - est[dist.argmin()]) / dist.min(), rtol=1e-5, atol=1e-6)
+    assert slot[7] == 1.0 and obs[L["obstacles"]].reshape(3, 12)[1, 8] == 4.0  # one sphere, two empty slots
+
+
+def test_the_true_arm_moves_at_the_commanded_speed_and_stops_at_its_limits_and_the_reward_is_the_task_s():
+    env = MultiSegmentArmAvoidEnv(segments=2, scenario="random")
+    env.reset(seed=5)
+    arm, task = env.arm, env.task
+    a = np.array([1.0, -1.0, 0.5, 0.0, 0.25, -0.5], np.float32)
+    a64 = a.astype(np.float64)  # (a float32 array times a Python float stays float32)
+    for _ in range(80):  # long enough for two tendons to reach their stops
+        q0 = env._q.copy()
+        _, reward, terminated, truncated, info = env.step(a)
+        expected_q = np.clip(q0 + arm.dt_s * (a64.reshape(2, 3) * arm.max_tendon_speed_m_s), arm.tendon_min_m, arm.tendon_max_m)
+        np.testing.assert_array_equal(env._q, expected_q)
+        e = np.linalg.norm(ms.tip_position(env._q, arm.tendon_distance_m) - env.episode.goal)
+        cost = task.distance_weight * min(e / task.distance_scale_m, 1.0) + task.goal_weight * (e >= task.goal_tolerance_m)
+        cost += task.effort_weight * np.mean(a64**2)
+        assert reward == pytest.approx(-cost - (task.collision_penalty if info["collided"] else 0.0), rel=1e-12)
+        assert float(info["tip_error_m"]) == pytest.approx(e, rel=1e-12)
+        if terminated or truncated:
+            break
+    assert env._q[0, 0] == arm.tendon_max_m and env._q[0, 1] == arm.tendon_min_m
+
+
+@pytest.mark.parametrize("scenario", list(mss.SCENARIOS))
+@pytest.mark.parametrize("segments", [2, 3])
+def test_every_episode_is_certified_avoidable_by_moving_to_its_certificate_and_holding(scenario, segments):
+    arm = ArmConfig()
+    rng = np.random.default_rng(11)
+    sc = mss.SCENARIOS[scenario]
+    for _ in range(12):
+        ep, _ = mss.sample_episode(rng, sc, segments, arm, np.full(segments, 0.005))
+        p = ep.obstacle_present
+        assert p.any()
+        # an independent replay: the motor limit per step, then hold; dense backbone points by the numpy kinematics
+        vstep = arm.max_tendon_speed_m_s * arm.dt_s
+        q = ep.q_true0.copy()
+        xi = np.linspace(0.0, 1.0, mss.N_POINTS_PER_SEGMENT)
+        for t in range(ep.obstacle_pos.shape[0]):
+            pts = np.concatenate([ms.position(q, j, xi if j == 0 else xi[1:], arm.tendon_distance_m) for j in range(segments)])
+            clr = polyline_distance(pts[None], ep.obstacle_pos[t, p])[0] - ep.obstacle_radius[p] - arm.body_radius_m
+            assert clr.min() >= sc.avoid_margin_m - 1e-12, (scenario, t)
+            q = q + np.clip(ep.certificate_q - q, -vstep, vstep)
+        assert np.all((ep.certificate_q >= arm.tendon_min_m) & (ep.certificate_q <= arm.tendon_max_m))
+
+
+def test_the_scenarios_put_the_sphere_where_they_say():
+    arm = ArmConfig()
+    rng = np.random.default_rng(2)
+    blocked = 0
+    for _ in range(20):
+        ep, _ = mss.sample_episode(rng, mss.SCENARIOS["opposite-bends"], 2, arm, np.full(2, 0.005))
+        # the goal configuration bends both segments the same way: the same tendon pattern in both
+        _, phi, _ = kinematics.tendons_to_config(ep.q_goal)
+        assert abs(np.angle(np.exp(1j * (phi[0] - phi[1])))) < 1e-9
+        traj = mss.move_and_hold(ep.q_true0, ep.q_goal, arm, 400)
+        clr = mss.paired_clearance(
+            body_points(traj, 17, arm.tendon_distance_m), ep.obstacle_pos[:, :1], ep.obstacle_radius[:1], arm.body_radius_m
+        )
+        blocked += clr.min() < 0.0
+    assert blocked >= 18  # the straight way to the C runs into the sphere
+
+
+def test_a_zero_residual_applies_the_whole_body_field_on_the_estimate():
+    env = gym.make(RESIDUAL, segments=2, scenario="middle-crossing").unwrapped
+    obs, _ = env.reset(seed=1)
+    L = obs_layout(2, 2, 3, residual=True)
+    for _ in range(20):
+        ep = env.episode
+        centres = ep.obstacle_pos[env._t] + ep.obstacle_pos_noise[env._t]
+        field = planner_action(env._ekf.x, ep.goal, centres, ep.obstacle_present, base_planner_config("tuned"), env.arm)
+        expected = np.clip(field.reshape(-1) / env.arm.max_tendon_speed_m_s, -1.0, 1.0)
+        np.testing.assert_allclose(obs[L["base_action"]], expected, rtol=1e-6, atol=1e-7)
+        obs, _, _, _, info = env.step(np.zeros(6, np.float32))
+        np.testing.assert_array_equal(info["applied_action"], expected)
+        np.testing.assert_array_equal(info["base_action"], expected)
+
+
+def test_reset_depends_on_the_seed_alone_and_an_episode_replays():
+    a, b = MultiSegmentArmAvoidEnv(segments=3), MultiSegmentArmAvoidEnv(segments=3)
+    b.reset(seed=99)
+    b.step(b.action_space.sample())
+    oa, _ = a.reset(seed=4)
+    ob, _ = b.reset(seed=4)
+    np.testing.assert_array_equal(oa, ob)
+    assert not np.array_equal(oa, a.reset(seed=5)[0])
+    a.reset(seed=4)
+    replay = MultiSegmentArmAvoidEnv(segments=3)
+    replay.reset(options={"episode": a.episode})
+    act = np.linspace(-1, 1, 9).astype(np.float32)
+    for _ in range(10):
+        np.testing.assert_array_equal(a.step(act)[0], replay.step(act)[0])
+
+
+def test_the_constrained_task_charges_cost_and_does_not_end_on_collision():
+    env = MultiSegmentArmAvoidEnv(segments=2, scenario="middle-crossing", reward_mode="constrained", max_episode_steps=200)
+    hit = 0
+    for seed in range(6):
+        env.reset(seed=seed)
+        costs, collided = [], []
+        while True:
+            _, _, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+            costs.append(float(info["cost"]))
+            collided.append(bool(info["collided"]))
+            assert not terminated
+            if truncated:
+                break
+        assert len(costs) == 200 and costs == [1.0 if c else 0.0 for c in collided]
+        hit += any(collided)
+    assert hit >= 2  # standing still, the crossing sphere hits some of them
+
+
+def test_fewer_trackers_than_segments_shrink_the_observation_and_the_filter():
+    env = MultiSegmentArmAvoidEnv(segments=3, trackers=[2], tracker_noise_std_m=[0.002])
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (18 * 3 + 4 * 1 + 36 + 6,) and env._ekf.trackers == (2,)
+    assert env.episode.tracker_noise.shape == (400, 1, 3)
+
+
+def test_a_frame_is_rendered():
+    env = MultiSegmentArmAvoidEnv(segments=2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (480, 480, 3) and frame.dtype == np.uint8 and frame.min() < 128
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"segments": 1}, "one segment is cc_rl/TendonArmAvoid-v1"),
+        ({"segments": 4}, "segments must be an int in [2, 3]"),
+        ({"segments": 2, "trackers": [0, 2]}, "trackers must be a non-empty list of distinct segment indices in [0, 1]"),
+        ({"segments": 2, "trackers": [1, 1]}, "distinct"),
+        ({"segments": 2, "trackers": []}, "non-empty"),
+        ({"segments": 2, "tracker_noise_std_m": [0.001]}, "one finite std >= 0 (m) per tracker (2"),
+        ({"segments": 2, "tracker_noise_std_m": [0.001, float("nan")]}, "one finite std"),
+        ({"segments": 2, "scenario": "paper-body"}, "unknown multi-segment scenario 'paper-body'"),
+        ({"segments": 2, "base_planner": "mpc"}, "base_planner must be one of"),
+        ({"segments": 2, "wheels": 3}, "unknown config key(s) ['wheels']"),
+        ({"segments": 2, "tendon_min_m": 0.2}, "tendon"),
+    ],
+)
+def test_bad_configurations_are_one_line_naming_the_problem(kwargs, message):
+    with pytest.raises(ValueError) as e:
+        MultiSegmentArmAvoidEnv(**kwargs)
+    assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_bad_action_is_refused_and_leaves_the_state_untouched():
+    env = MultiSegmentArmAvoidEnv(segments=2)
+    env.reset(seed=0)
+    q, x, t = env._q.copy(), env._ekf.x, env._t
+    for bad, message in (([0.0] * 3, "shape (6,)"), ([0.0] * 5 + [np.nan], "finite"), (["a"] * 6, "action must be 6 real numbers")):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            env.step(bad)
+    np.testing.assert_array_equal(env._q, q)
+    np.testing.assert_array_equal(env._ekf.x, x)
+    assert env._t == t
+    with pytest.raises(gym.error.ResetNeeded):
+        MultiSegmentArmAvoidEnv(segments=2).step(np.zeros(6))
