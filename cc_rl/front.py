@@ -29,9 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
-import numpy as np
-
-from cc_rl.stats import _cell_seed, _ci, _global_numpy_seed, group_of, score_matrix
+from cc_rl.stats import group_of, mean_ci, score_matrix
 
 #: The scores of the front: episode cost (colliding steps), episode return, success (0/1).
 FRONT_SCORES = ("cost", "return", "success")
@@ -108,9 +106,6 @@ def front_table(
     """Per policy group and scenario: ``{score: {value, ci_low, ci_high}}`` for :data:`FRONT_SCORES`
     (means, 95 % stratified-bootstrap CIs), ``seeds``, ``episodes``, and for a group with a cost
     limit ``limit`` and ``verdict``."""
-    from rliable import library as rly
-    from rliable import metrics as rm
-
     groups: Dict[str, List[str]] = {}
     for lab in labels:
         groups.setdefault(group_of(lab), []).append(lab)
@@ -123,11 +118,7 @@ def front_table(
             for score in FRONT_SCORES:
                 m = score_matrix(rows, labs, sc, score)
                 cell["episodes"] = int(m.shape[1])
-                with _global_numpy_seed(_cell_seed(seed, g, sc, f"front:{score}")):
-                    point, interval = rly.get_interval_estimates(
-                        {g: m}, lambda x: np.array([rm.aggregate_mean(x)]), reps=reps, task_bootstrap=True
-                    )
-                cell[score] = _ci(point[g][0], interval[g][:, 0])
+                cell[score] = mean_ci(m, g, sc, f"front:{score}", reps, seed)
             if limit is not None:
                 cell["limit"] = limit
                 cell["verdict"] = verdict(cell["cost"]["ci_low"], cell["cost"]["ci_high"], limit)

@@ -159,6 +159,15 @@ def _chain_points(q, xi, d, pts):
             )
 
 
+def chain_points(q: np.ndarray, xi: np.ndarray, d: float) -> np.ndarray:
+    """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) at ``xi`` (M,) of every segment,
+    base first, the joints once (``xi[0] = 0``, ``xi[-1] = 1``): :func:`body_points` for one arm in one
+    compiled call (equal to it to rounding, tested); what the multi-segment env computes its bodies with."""
+    pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
+    _chain_points(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(xi, dtype=np.float64), float(d), pts)
+    return pts
+
+
 @jit_kernel
 def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, prm, out):
     """:func:`rollout_costs` compiled: ``out`` (N,) the costs of ``blocks`` (N, B, S, 3) from ``q0``
@@ -292,4 +301,13 @@ def plan(
     return cross_entropy(lambda cand: costs(q, cand, goal, opath, radius, present, margin_m, c, arm), fixed_all, mean, c, rng)
 
 
-__all__ = ["MAX_SEGMENTS", "body_points", "polyline_clearance", "rollout_costs", "compiled_rollout_costs", "directions", "plan"]
+__all__ = [
+    "MAX_SEGMENTS",
+    "body_points",
+    "chain_points",
+    "polyline_clearance",
+    "rollout_costs",
+    "compiled_rollout_costs",
+    "directions",
+    "plan",
+]

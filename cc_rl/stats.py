@@ -99,6 +99,20 @@ def _ci(point: float, interval: np.ndarray) -> Dict[str, float]:
     return {"value": float(point), "ci_low": float(interval[0]), "ci_high": float(interval[1])}
 
 
+def mean_ci(scores: np.ndarray, group: str, scenario: str, score: str, reps: int = 2000, seed: int = 0) -> Dict[str, float]:
+    """``{value, ci_low, ci_high}``: the mean of a ``(runs, episodes)`` score matrix with its 95 %
+    stratified-bootstrap CI (rliable, ``task_bootstrap=True``), seeded per cell as every statistic
+    here (by ``seed`` and the cell's names)."""
+    from rliable import library as rly
+    from rliable import metrics as rm
+
+    with _global_numpy_seed(_cell_seed(seed, group, scenario, score)):
+        point, interval = rly.get_interval_estimates(
+            {group: scores}, lambda x: np.array([rm.aggregate_mean(x)]), reps=reps, task_bootstrap=True
+        )
+    return _ci(point[group][0], interval[group][:, 0])
+
+
 def rliable_summary(
     rows: Sequence[Mapping[str, Any]],
     labels: Sequence[str],

@@ -16,8 +16,8 @@ from cc_rl import kinematics
 from cc_rl import multi_segment as ms
 from cc_rl import multi_segment_scenarios as mss
 from cc_rl.config import ArmConfig, base_planner_config
-from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, chain_points, obs_layout
-from cc_rl.multi_segment_mpc import body_points
+from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, obs_layout
+from cc_rl.multi_segment_mpc import body_points, chain_points
 from cc_rl.multi_segment_planner import planner_action
 from cc_rl.obstacles import polyline_distance
 
@@ -235,3 +235,82 @@ def test_a_bad_action_is_refused_and_leaves_the_state_untouched():
     assert env._t == t
     with pytest.raises(gym.error.ResetNeeded):
         MultiSegmentArmAvoidEnv(segments=2).step(np.zeros(6))
+
+
+def test_the_planners_decode_the_observation_they_are_given_and_the_field_policy_is_the_residual_base():
+    from cc_rl.envs.multi_segment_arm import decode_observation
+    from cc_rl.multi_segment_policies import make_policy
+
+    direct = MultiSegmentArmAvoidEnv(segments=2, scenario="middle-crossing")
+    residual = gym.make(RESIDUAL, segments=2, scenario="middle-crossing").unwrapped
+    o_d, _ = direct.reset(seed=7)
+    o_r, _ = residual.reset(seed=7)
+    dec = decode_observation(o_d, direct.layout, 2, 3, direct.arm)
+    np.testing.assert_allclose(dec["q_hat"], direct._ekf.x, atol=2e-8)  # float32 rounding of order-1 entries
+    np.testing.assert_allclose(dec["goal"], direct.episode.goal, atol=1e-8)
+    assert dec["obstacle_present"].tolist() == direct.episode.obstacle_present.tolist()
+    field = make_policy("tuned", direct)
+    for _ in range(15):
+        a, _ = field.predict(o_d)
+        # the field on the decoded (float32) observation is the base the residual env computes in float64
+        np.testing.assert_allclose(a, o_r[obs_layout(2, 2, 3, True)["base_action"]], atol=1e-4)
+        o_d, *_ = direct.step(a)
+        o_r, *_ = residual.step(np.zeros(6, np.float32))
+    assert make_policy("still", direct).predict(o_d)[0].tolist() == [0.0] * 6
+    with pytest.raises(ValueError, match="unknown multi-segment policy 'mpc-oracle'"):
+        make_policy("mpc-oracle", direct)
+    with pytest.raises(ValueError, match="direct controller"):
+        make_policy("mpc", residual)
+    with pytest.raises(ValueError, match="observation must be finite, of shape"):
+        field.predict(np.zeros(5))
+
+
+def test_the_mpc_replans_every_other_step_and_dodges_a_sphere_that_hits_the_still_arm():
+    from cc_rl.multi_segment_policies import make_policy
+
+    env = MultiSegmentArmAvoidEnv(segments=2, scenario="middle-crossing")
+    still_hits = []
+    for seed in range(20):
+        env.reset(seed=seed)
+        for _ in range(400):
+            *_, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+            if terminated or truncated:
+                break
+        still_hits.append(bool(info["ever_collided"]))
+    seed = still_hits.index(True)
+    obs, _ = env.reset(seed=seed)
+    mpc = make_policy("mpc", env)
+    start = True
+    for t in range(400):  # noqa: B007 (t counts the steps taken, read after the loop)
+        a, _ = mpc.predict(obs, episode_start=np.array([start]))
+        start = False
+        obs, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
+            break
+    assert not bool(info["ever_collided"])
+    assert mpc.searches == (t + 2) // 2  # a search at the start and every other step
+
+
+def test_the_planner_evaluation_writes_one_row_per_episode_and_the_rates_they_give(tmp_path, capsys):
+    import csv
+
+    from cc_rl.multi_segment_eval import _main, run_cell
+    from cc_rl.seeds import eval_seeds
+
+    out = tmp_path / "ms"
+    assert (
+        _main(["--segments", "2", "--policies", "still,tuned", "--scenarios", "middle-crossing", "--episodes", "3", "--out", str(out)]) == 0
+    )
+    rows = list(csv.DictReader(open(out / "episodes.csv")))
+    assert [(r["policy"], int(r["seed"])) for r in rows] == [(p, s) for p in ("still", "tuned") for s in eval_seeds(0, 3)]
+    again = run_cell("tuned", "middle-crossing", 2, eval_seeds(0, 3))
+    assert [float(r["return"]) for r in rows[3:]] == [r["return"] for r in again]  # seeded: a rerun is the same
+    md = (out / "summary.md").read_text()
+    for p in ("still", "tuned"):
+        got = [r for r in rows if r["policy"] == p]
+        success = np.mean([float(r["success"]) for r in got])
+        assert f"| {p} | {success:.2f} [" in md
+    bad = tmp_path / "bad"
+    with pytest.raises(SystemExit):
+        _main(["--policies", "nope", "--out", str(bad)])
+    assert "unknown policy or scenario ['nope']" in capsys.readouterr().err and not bad.exists()

@@ -102,10 +102,10 @@ from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, Sen
 from cc_rl.envs.layout import as_real_array
 from cc_rl.envs.tendon_arm_avoid import merge_config
 from cc_rl.multi_segment_ekf import MultiSegmentEKF
-from cc_rl.multi_segment_mpc import MAX_SEGMENTS, _chain_points
+from cc_rl.multi_segment_mpc import MAX_SEGMENTS, chain_points
 from cc_rl.multi_segment_planner import planner_action, psp_points
 
-__all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout"]
+__all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout", "decode_observation"]
 
 _SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
 _TOP = ("segments", "scenario", "max_obstacles", "n_body_points", "trackers", "tracker_noise_std_m", "residual_scale", "base_planner")
@@ -116,15 +116,6 @@ POS_SCALE_M, VEL_SCALE_M_S, GOAL_ERR_SCALE_M, RADIUS_SCALE_M, CLEARANCE_SCALE_M 
 N_EST_POINTS = 11
 #: The clearance feature of an empty slot (scaled), as on one segment.
 EMPTY_CLEARANCE = 4.0
-
-
-def chain_points(q: np.ndarray, xi: np.ndarray, d: float) -> np.ndarray:
-    """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) at ``xi`` (M,) of every segment,
-    base first, the joints once (``xi[0] = 0``, ``xi[-1] = 1``): :func:`cc_rl.multi_segment_mpc.body_points`
-    in one compiled call (equal to it to rounding, tested)."""
-    pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
-    _chain_points(np.ascontiguousarray(q, dtype=np.float64), xi, d, pts)
-    return pts
 
 
 def default_config() -> Dict[str, Any]:
@@ -182,6 +173,32 @@ def obs_layout(n_segments: int, n_trackers: int, max_obstacles: int, residual: b
     for name, n in sizes:
         out[name] = slice(at, at + n)
         at += n
+    return out
+
+
+def decode_observation(
+    obs: np.ndarray, layout: Dict[str, slice], n_segments: int, max_obstacles: int, arm: ArmConfig
+) -> Dict[str, np.ndarray]:
+    """One observation (D,) back in SI units (float64): ``q_hat`` (S, 3) and ``q_std`` (3S,) m, ``goal``
+    (3,) m, ``obstacle_pos`` (K, 3) m, ``obstacle_vel`` (K, 3) m/s, ``obstacle_radius`` (K,) m,
+    ``obstacle_present`` (K,) bool; ``base_action`` (3S,) in the residual layout. Exact up to the
+    float32 rounding and the bounds' clipping."""
+    o = np.asarray(obs, dtype=np.float64)
+    if o.shape != (max(s.stop for s in layout.values()),):
+        raise ValueError(f"observation must have shape ({max(s.stop for s in layout.values())},), got {o.shape}")
+    c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
+    slots = o[layout["obstacles"]].reshape(max_obstacles, 12)
+    out = {
+        "q_hat": (o[layout["q_hat"]] * h + c).reshape(n_segments, 3),
+        "q_std": 1e-3 * 10.0 ** o[layout["q_std_log"]],
+        "goal": o[layout["goal"]] * POS_SCALE_M,
+        "obstacle_pos": slots[:, 0:3] * POS_SCALE_M,
+        "obstacle_vel": slots[:, 3:6] * VEL_SCALE_M_S,
+        "obstacle_radius": slots[:, 6] * RADIUS_SCALE_M,
+        "obstacle_present": slots[:, 7] > 0.5,
+    }
+    if "base_action" in layout:
+        out["base_action"] = o[layout["base_action"]]
     return out
 
 

@@ -1,0 +1,156 @@
+"""The planners of the multi-segment arm on its test episodes: one row per episode, the rliable summary.
+
+``python -m cc_rl.multi_segment_eval --segments 2 --out DIR`` runs every policy of
+:data:`cc_rl.multi_segment_policies.POLICIES` on the test episodes (the reset seeds of
+:func:`cc_rl.seeds.eval_seeds`) of every multi-segment scenario, judged on the true body, and writes
+``DIR/episodes.csv`` (one row per episode) and ``DIR/summary.md`` (success and collision rates with
+95 % CIs, rliable's stratified bootstrap), each atomically. Cells (policy x scenario) run in
+``--workers`` processes; each prints a line when it is done.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+#: The columns of episodes.csv (those cc_rl.stats reads, and the episode's return, cost and errors).
+COLUMNS = (
+    "policy",
+    "scenario",
+    "episode",
+    "seed",
+    "success",
+    "collided",
+    "min_clearance_m",
+    "return",
+    "cost",
+    "length",
+    "final_tip_error_m",
+)
+
+
+def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], reward_mode: str = "penalty") -> List[Dict[str, Any]]:
+    """The episodes of one policy on one scenario: a row per reset seed (:data:`COLUMNS`)."""
+    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv
+    from cc_rl.multi_segment_policies import make_policy
+
+    env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, reward_mode=reward_mode)
+    pol = make_policy(policy, env)
+    rows = []
+    for i, seed in enumerate(seeds):
+        obs, info = env.reset(seed=int(seed))
+        ret, cost, n, start, min_clr = 0.0, 0.0, 0, True, float(info["clearance_m"])
+        while True:
+            action, _ = pol.predict(obs, episode_start=np.array([start]))
+            start = False
+            obs, reward, terminated, truncated, info = env.step(action)
+            ret, cost, n = ret + reward, cost + float(info["cost"]), n + 1
+            min_clr = min(min_clr, float(info["clearance_m"]))
+            if terminated or truncated:
+                break
+        rows.append(
+            {
+                "policy": policy,
+                "scenario": scenario,
+                "episode": i,
+                "seed": int(seed),
+                "success": float(bool(info["is_success"])),
+                "collided": float(bool(info["ever_collided"])),
+                "min_clearance_m": min_clr,
+                "return": ret,
+                "cost": cost,
+                "length": n,
+                "final_tip_error_m": float(info["tip_error_m"]),
+            }
+        )
+    return rows
+
+
+def _cell(args: tuple) -> tuple:
+    t0, c0 = time.perf_counter(), time.process_time()
+    rows = run_cell(*args)
+    return args[0], args[1], rows, time.perf_counter() - t0, time.process_time() - c0
+
+
+def summary_markdown(rows: Sequence[Dict[str, Any]], policies: Sequence[str], scenarios: Sequence[str], segments: int, seed: int) -> str:
+    """Success / collision rates with rliable CIs, one row per policy and a column per scenario."""
+    from cc_rl.stats import rliable_summary
+
+    rl = rliable_summary([{k: str(v) for k, v in r.items()} for r in rows], list(policies), list(scenarios), reps=2000, seed=seed)
+    n = len(rows) // max(1, len(policies) * len(scenarios))
+    lines = [
+        f"Success / collision rate on the {segments}-segment arm (cc_rl/MultiSegmentArmAvoid-v1, a tracker at every "
+        f"segment end), {n} test episodes per policy and scenario: mean [95 % CI] (rliable, stratified bootstrap).",
+        "",
+        "| policy | " + " | ".join(scenarios) + " |",
+        "|---|" + "---|" * len(scenarios),
+    ]
+    for p in policies:
+        cells = []
+        for sc in scenarios:
+            s, c = rl[p][sc]["success"]["mean"], rl[p][sc]["collision_free"]["mean"]
+            cells.append(
+                f"{s['value']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}] / "
+                f"{1 - c['value']:.2f} [{1 - c['ci_high']:.2f}, {1 - c['ci_low']:.2f}]"
+            )
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _main(argv: Optional[Sequence[str]] = None) -> int:
+    import argparse
+
+    from cc_rl.cli import write_text_atomic
+    from cc_rl.multi_segment_policies import POLICIES
+    from cc_rl.multi_segment_scenarios import SCENARIOS
+    from cc_rl.seeds import eval_seeds
+
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.multi_segment_eval", description=__doc__.split("\n")[0])
+    ap.add_argument("--segments", type=int, default=2)
+    ap.add_argument("--policies", default=",".join(POLICIES))
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0, help="evaluation seed: the test episodes' reset seeds")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    policies = [p for p in args.policies.split(",") if p]
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    bad = [p for p in policies if p not in POLICIES] + [s for s in scenarios if s not in SCENARIOS]
+    if bad or not policies or not scenarios:
+        ap.error(f"unknown policy or scenario {bad}; policies: {list(POLICIES)}, scenarios: {list(SCENARIOS)}")
+    if not 2 <= args.segments <= 3:
+        ap.error(f"--segments must be 2 or 3, got {args.segments}")
+    if args.episodes < 1 or args.workers < 1:
+        ap.error("--episodes and --workers must be >= 1")
+    seeds = eval_seeds(args.seed, args.episodes)
+    cells = [(p, s, args.segments, seeds) for p in policies for s in scenarios]
+    done: Dict[tuple, List[Dict[str, Any]]] = {}
+    with ProcessPoolExecutor(args.workers) as pool:
+        for p, s, rows, wall, cpu in pool.map(_cell, cells):
+            done[(p, s)] = rows
+            print(f"[{len(done)}/{len(cells)}] {p} on {s}: {len(rows)} episodes in {wall:.0f} s ({cpu:.0f} s CPU)", flush=True)
+    rows = [r for c in cells for r in done[(c[0], c[1])]]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, COLUMNS, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    write_text_atomic(out / "episodes.csv", buf.getvalue())
+    md = summary_markdown(rows, policies, scenarios, args.segments, args.seed)
+    write_text_atomic(out / "summary.md", md)
+    print(md)
+    print(f"wrote {out}/episodes.csv, summary.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main())
