@@ -23,7 +23,7 @@ prior; tests/test_multi_segment.py measures what the EKF's consistency (NEES) sa
 
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -81,6 +81,9 @@ class MultiSegmentEKF:
     projection never moves the estimate away from them, and it keeps the first updates from
     ``P0 = 1 m²`` (which solve the linearised measurement almost exactly) from overshooting to lengths
     at which the arm has no shape (zero or negative).
+    ``measure``: ``(q (S, 3), tracked segments) -> (measurement (3 m,), its Jacobian (3 m, 3 S))``, or
+    None for :func:`measurement` and :func:`measurement_jacobian` (the env passes the same two from one
+    compiled call, :func:`cc_rl._nb.chain.points_jacobians`).
     """
 
     def __init__(
@@ -92,6 +95,7 @@ class MultiSegmentEKF:
         tendon_distance_m: ms.Distances = _DEFAULT_ARM.tendon_distance_m,
         tracker_r_m2: Optional[Sequence[float]] = None,
         bounds: Optional[tuple[float, float]] = None,
+        measure: Optional[Callable[[np.ndarray, Sequence[int]], Tuple[np.ndarray, np.ndarray]]] = None,
     ) -> None:
         x0 = np.array(x0, dtype=np.float64)
         if x0.ndim != 2 or x0.shape[1] != 3:
@@ -114,6 +118,7 @@ class MultiSegmentEKF:
                 raise ValueError(f"bounds must be (low, high) tendon lengths with 0 < low < high (m), got {bounds!r}")
             bounds = (lo, hi)
         self.bounds = bounds
+        self._measure = measure
         self.dt_s, self.tendon_distance_m, self.config = dt_s, tendon_distance_m, ekf
         self._x = x0.reshape(3 * S)
         self._P = ekf.p0_m2 * np.eye(3 * S)
@@ -139,11 +144,14 @@ class MultiSegmentEKF:
             raise ValueError("each reading must be a finite position of shape (3,) (m) or None")
         tracked = [self.trackers[k] for k in seen]
         q = self._x.reshape(self.n_segments, 3)
-        H = measurement_jacobian(q, tracked, self.tendon_distance_m)
+        if self._measure is None:
+            h, H = measurement(q, tracked, self.tendon_distance_m), measurement_jacobian(q, tracked, self.tendon_distance_m)
+        else:
+            h, H = self._measure(q, tracked)
         R = np.diag(np.repeat(self.tracker_r_m2[seen], 3))
         P = self._P
         K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
-        self._x = self._x + K @ (np.concatenate(ys) - measurement(q, tracked, self.tendon_distance_m))
+        self._x = self._x + K @ (np.concatenate(ys) - h)
         I_KH = np.eye(len(self._x)) - K @ H
         self._P = I_KH @ P @ I_KH.T + K @ R @ K.T
         if self.bounds is not None:

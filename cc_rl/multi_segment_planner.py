@@ -10,7 +10,10 @@ every segment, each mapped to all ``3 S`` tendon speeds through the Jacobian of 
   the smallest.
 * Saturation scales the whole ``3 S`` vector so that no tendon exceeds the motor limit.
 
-With ``S = 1`` this is :func:`cc_rl.planner.planner_action` bit for bit.
+With ``S = 1`` this is :func:`cc_rl.planner.planner_action` bit for bit. :func:`planner_action_one`
+is the same field for one arm with its points and Jacobians from one compiled call
+(:func:`cc_rl._nb.chain.points_jacobians`), equal to :func:`planner_action` to ~1e-12 relative
+(tested); the multi-segment env and its field policy use it.
 """
 
 from __future__ import annotations
@@ -70,4 +73,28 @@ def planner_action(
     return u.reshape(batch + (S, 3))
 
 
-__all__ = ["psp_points", "planner_action"]
+def planner_action_one(
+    q_hat: np.ndarray,
+    goal: np.ndarray,
+    obstacle_pos: np.ndarray,
+    obstacle_present: np.ndarray,
+    planner: PlannerConfig = PlannerConfig(),
+    arm: ArmConfig = ArmConfig(),
+) -> np.ndarray:
+    """:func:`planner_action` of one arm, ``q_hat`` (S, 3), goal (3,), obstacle_pos (K, 3),
+    obstacle_present (K,): the tendon speeds (S, 3) m/s, the tip's and PSPs' poses compiled."""
+    from cc_rl._nb.chain import points_jacobians
+
+    S = q_hat.shape[0]
+    segs, xis = _psp_layout(S, planner)
+    seg = np.concatenate([[S - 1], np.repeat(segs, len(xis))])
+    xi = np.concatenate([[1.0], np.tile(xis, len(segs))])
+    pos, J = points_jacobians(q_hat, seg, xi, arm.tendon_distance_m)
+    present = np.asarray(obstacle_present, dtype=bool)
+    u = field_action(
+        pos[0], J[0], np.asarray(goal, dtype=np.float64), pos[1:], J[1:], np.asarray(obstacle_pos, dtype=np.float64), present, planner, arm
+    )
+    return u.reshape(S, 3)
+
+
+__all__ = ["psp_points", "planner_action", "planner_action_one"]

@@ -26,7 +26,7 @@ from cc_rl.config import base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, decode_observation
 from cc_rl.mpc import MPCConfig
 from cc_rl.multi_segment_mpc import plan
-from cc_rl.multi_segment_planner import planner_action
+from cc_rl.multi_segment_planner import planner_action_one
 
 #: The policies :func:`make_policy` builds.
 POLICIES = ("still", "paper", "tuned", "mpc")
@@ -88,7 +88,7 @@ class MultiSegmentField(_Decoding):
 
     def _act(self, o: np.ndarray, row: int, start: bool) -> np.ndarray:
         dec = self._decode(o)
-        u = planner_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
+        u = planner_action_one(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
         return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s, -1.0, 1.0)
 
 

@@ -148,8 +148,9 @@ def test_a_zero_residual_applies_the_whole_body_field_on_the_estimate():
         expected = np.clip(field.reshape(-1) / env.arm.max_tendon_speed_m_s, -1.0, 1.0)
         np.testing.assert_allclose(obs[L["base_action"]], expected, rtol=1e-6, atol=1e-7)
         obs, _, _, _, info = env.step(np.zeros(6, np.float32))
-        np.testing.assert_array_equal(info["applied_action"], expected)
-        np.testing.assert_array_equal(info["base_action"], expected)
+        # the env's field is the numpy reference's with compiled poses (to ~1e-12), applied unchanged
+        np.testing.assert_allclose(info["base_action"], expected, rtol=1e-10, atol=1e-14)
+        np.testing.assert_array_equal(info["applied_action"], info["base_action"])
 
 
 def test_reset_depends_on_the_seed_alone_and_an_episode_replays():
@@ -314,3 +315,58 @@ def test_the_planner_evaluation_writes_one_row_per_episode_and_the_rates_they_gi
     with pytest.raises(SystemExit):
         _main(["--policies", "nope", "--out", str(bad)])
     assert "unknown policy or scenario ['nope']" in capsys.readouterr().err and not bad.exists()
+
+
+def test_the_compiled_chain_gives_the_reference_points_and_jacobians_also_with_straight_segments():
+    from cc_rl._nb.chain import points_jacobians
+
+    arm, rng = ArmConfig(), np.random.default_rng(8)
+    d = arm.tendon_distance_m
+    for S in (1, 2, 3):
+        for trial in range(20):
+            q = rng.uniform(arm.tendon_min_m, arm.tendon_max_m, (S, 3))
+            if trial % 4 == 0:
+                q[trial % S] = 0.1  # a straight segment: the series branch of the closed forms
+            seg, xi = np.repeat(np.arange(S), 4), np.tile([0.0, 0.3, 2.0 / 3.0, 1.0], S)
+            pos, J = points_jacobians(q, seg, xi, d)
+            for p in range(len(seg)):
+                np.testing.assert_allclose(pos[p], ms.position(q, int(seg[p]), xi[p], d), rtol=0, atol=1e-15)
+                np.testing.assert_allclose(J[p], ms.jacobian(q, int(seg[p]), xi[p], d), rtol=0, atol=1e-12)
+    # and against central differences of the reference positions, an independent check of the chain rule
+    q, h = rng.uniform(arm.tendon_min_m, arm.tendon_max_m, (3, 3)), 1e-7
+    _, J = points_jacobians(q, np.array([2]), np.array([0.7]), d)
+    fd = np.empty((3, 9))
+    for k in range(9):
+        dq = np.zeros(9)
+        dq[k] = h
+        fd[:, k] = (ms.position(q + dq.reshape(3, 3), 2, 0.7, d) - ms.position(q - dq.reshape(3, 3), 2, 0.7, d)) / (2 * h)
+    np.testing.assert_allclose(J[0], fd, rtol=0, atol=1e-7)
+
+
+def test_the_compiled_field_and_filter_are_the_numpy_references():
+    from cc_rl.multi_segment_ekf import MultiSegmentEKF
+    from cc_rl.multi_segment_planner import planner_action_one
+
+    env = MultiSegmentArmAvoidEnv(segments=3, scenario="random")
+    rng = np.random.default_rng(4)
+    for name in ("tuned", "paper"):
+        planner = base_planner_config(name)
+        for _ in range(30):
+            q = rng.uniform(env.arm.tendon_min_m, env.arm.tendon_max_m, (3, 3))
+            goal, centres = rng.uniform(-0.1, 0.2, 3), rng.uniform(-0.1, 0.25, (3, 3))
+            present = rng.random(3) < 0.7
+            ref = planner_action(q, goal, centres, present, planner, env.arm)
+            np.testing.assert_allclose(planner_action_one(q, goal, centres, present, planner, env.arm), ref, rtol=1e-10, atol=1e-15)
+    lo, hi = env.arm.tendon_min_m, env.arm.tendon_max_m
+    x0, q = rng.uniform(lo, hi, (3, 3)), rng.uniform(lo, hi, (3, 3))
+    plain = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi))
+    fast = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi), measure=env._measure)
+    for t in range(40):
+        u = rng.uniform(-0.02, 0.02, (3, 3))
+        q = np.clip(q + env.arm.dt_s * u, lo, hi)
+        ys = [ms.position(q, j, 1.0, env.arm.tendon_distance_m) + rng.normal(0, 0.005, 3) if t % 5 else None for j in range(3)]
+        for f in (plain, fast):
+            f.predict(u)
+            f.update(ys)
+        np.testing.assert_allclose(fast.x, plain.x, rtol=1e-11)
+        np.testing.assert_allclose(fast.P, plain.P, rtol=1e-9, atol=1e-20)

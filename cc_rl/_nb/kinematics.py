@@ -73,6 +73,57 @@ def segment_end(l1, l2, l3, d):
 
 
 @jit_kernel
+def segment_end_jacobian(l1, l2, l3, d, dR, de):
+    """The derivatives of a segment's end pose against its three tendon lengths: ``dR[r, c, k]``
+    (3, 3, 3) of the rotation, ``de[r, k]`` (3, 3) of the translation (m/m); both fully written."""
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    L = lp / 3.0
+    k2 = u * u + v * v
+    L2 = L * L
+    w = k2 * L2
+    g1, g2, dg1, dg2 = _g(w)
+    a, b = L2 * g1, L * g2
+    wu, wv, wL = 2.0 * u * L2, 2.0 * v * L2, 2.0 * k2 * L
+    au, av, aL = L2 * dg1 * wu, L2 * dg1 * wv, 2.0 * L * g1 + L2 * dg1 * wL
+    bu, bv, bL = L * dg2 * wu, L * dg2 * wv, g2 + L * dg2 * wL
+    c22 = -(g1 + w * dg1)
+    # d/d(u, v, L) of every entry: the rotation (1 - u²a, -uva, ub; -uva, 1 - v²a, vb; -ub, -vb, 1 - w g1)
+    # and the translation (u a, v a, b)
+    Xu = (
+        -2.0 * u * a - u * u * au, -v * a - u * v * au, b + u * bu,
+        -v * a - u * v * au, -v * v * au, v * bu,
+        -(b + u * bu), -v * bu, c22 * wu,
+        a + u * au, v * au, bu,
+    )  # fmt: skip
+    Xv = (
+        -u * u * av, -u * a - u * v * av, u * bv,
+        -u * a - u * v * av, -2.0 * v * a - v * v * av, b + v * bv,
+        -u * bv, -(b + v * bv), c22 * wv,
+        u * av, a + v * av, bv,
+    )  # fmt: skip
+    XL = (
+        -u * u * aL, -u * v * aL, u * bL,
+        -u * v * aL, -v * v * aL, v * bL,
+        -u * bL, -v * bL, c22 * wL,
+        u * aL, v * aL, bL,
+    )  # fmt: skip
+    inv = 1.0 / lp
+    cu, cv = (SQRT3 / d) * inv, (1.0 / d) * inv
+    du = (-u * inv, cu - u * inv, -cu - u * inv)
+    dv = (-2.0 * cv - v * inv, cv - v * inv, cv - v * inv)
+    for k in range(3):
+        dLk = 1.0 / 3.0
+        for e in range(12):
+            val = Xu[e] * du[k] + Xv[e] * dv[k] + XL[e] * dLk
+            if e < 9:
+                dR[e // 3, e % 3, k] = val
+            else:
+                de[e - 9, k] = val
+
+
+@jit_kernel
 def jacobian_tuple(l1, l2, l3, xi, d):
     """``J(q, xi) = dp/dq`` as a row-major 9-tuple (kept in registers by callers); mirrors
     ``kinematics.jacobian``."""

@@ -91,19 +91,20 @@ replays a :class:`~cc_rl.multi_segment_scenarios.MultiSegmentEpisode`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from cc_rl import multi_segment_scenarios as mss
+from cc_rl._nb.chain import points_jacobians
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs.layout import as_real_array
 from cc_rl.envs.tendon_arm_avoid import merge_config
 from cc_rl.multi_segment_ekf import MultiSegmentEKF
 from cc_rl.multi_segment_mpc import MAX_SEGMENTS, chain_points
-from cc_rl.multi_segment_planner import planner_action, psp_points
+from cc_rl.multi_segment_planner import planner_action_one, psp_points
 
 __all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout", "decode_observation"]
 
@@ -304,6 +305,11 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._renderer: Any = None
 
     # ------------------------------------------------------------------ the pipeline, step by step
+    def _measure(self, q: np.ndarray, tracked: Sequence[int]) -> Tuple[np.ndarray, np.ndarray]:
+        """The EKF's measurement of the tracked segment ends and its Jacobian, compiled."""
+        pos, J = points_jacobians(q, np.asarray(tracked), np.ones(len(tracked)), self.arm.tendon_distance_m)
+        return pos.reshape(-1), J.reshape(-1, 3 * self.n_segments)
+
     def _tracked(self, t: int) -> Tuple[np.ndarray, np.ndarray]:
         ep = self.episode
         assert ep is not None
@@ -324,7 +330,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         ep = self.episode
         assert ep is not None
         centres, _ = self._tracked(self._t)
-        u = planner_action(self._ekf.x, ep.goal, centres, ep.obstacle_present, self.planner, self.arm)
+        u = planner_action_one(self._ekf.x, ep.goal, centres, ep.obstacle_present, self.planner, self.arm)
         return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s, -1.0, 1.0)
 
     def _observation(self) -> np.ndarray:
@@ -409,6 +415,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             self.arm.dt_s,
             self.arm.tendon_distance_m,
             bounds=(self.arm.tendon_min_m, self.arm.tendon_max_m),
+            measure=self._measure,
         )
         self._readings = np.zeros((len(self.trackers), 3))
         self._valid = np.zeros(len(self.trackers))
