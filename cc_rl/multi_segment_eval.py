@@ -4,7 +4,8 @@
 :data:`cc_rl.multi_segment_policies.POLICIES` on the test episodes (the reset seeds of
 :func:`cc_rl.seeds.eval_seeds`) of every multi-segment scenario, judged on the true body, and writes
 ``DIR/episodes.csv`` (one row per episode) and ``DIR/summary.md`` (success and collision rates with
-95 % CIs, rliable's stratified bootstrap), each atomically. Cells (policy x scenario) run in
+95 % CIs, rliable's stratified bootstrap), each atomically. ``--models`` adds trained residual agents
+(:mod:`cc_rl.multi_segment_train`'s zips; the seeds of one configuration pool into one row). Cells (policy x scenario) run in
 ``--workers`` processes; each prints a line when it is done.
 """
 
@@ -36,19 +37,48 @@ COLUMNS = (
 )
 
 
+def model_label(path: str) -> str:
+    """The label of a trained agent's zip: ``ppo-residual[<training scenario>,s<seed>,<zip stem>]``
+    (:func:`cc_rl.stats.group_of` pools its seeds); ValueError if the folder has no config.json of
+    :mod:`cc_rl.multi_segment_train`."""
+    import json
+
+    p = Path(path)
+    try:
+        cfg = json.loads((p.parent / "config.json").read_text())
+        return f"ppo-residual[{cfg['scenario']},s{int(cfg['seed'])},{p.stem}]"
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a model of cc_rl.multi_segment_train (its config.json: {type(e).__name__}: {e})") from None
+
+
 def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], reward_mode: str = "penalty") -> List[Dict[str, Any]]:
-    """The episodes of one policy on one scenario: a row per reset seed (:data:`COLUMNS`)."""
-    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv
+    """The episodes of one policy (a name of :data:`cc_rl.multi_segment_policies.POLICIES`, or
+    ``model:<zip>``) on one scenario: a row per reset seed (:data:`COLUMNS`)."""
+    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
     from cc_rl.multi_segment_policies import make_policy
 
-    env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, reward_mode=reward_mode)
-    pol = make_policy(policy, env)
+    pol: Any
+    if policy.startswith("model:"):
+        from stable_baselines3 import PPO
+
+        path = policy[len("model:") :]
+        label = model_label(path)
+        env: Any = MultiSegmentArmAvoidResidualEnv(segments=segments, scenario=scenario, reward_mode=reward_mode)
+        pol = PPO.load(path, device="cpu")
+        if pol.observation_space.shape != env.observation_space.shape:
+            raise ValueError(
+                f"{path} expects observations of shape {pol.observation_space.shape}; this arm gives {env.observation_space.shape}"
+            )
+    else:
+        label = policy
+        env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, reward_mode=reward_mode)
+        pol = make_policy(policy, env)
     rows = []
     for i, seed in enumerate(seeds):
         obs, info = env.reset(seed=int(seed))
         ret, cost, n, start, min_clr = 0.0, 0.0, 0, True, float(info["clearance_m"])
         while True:
-            action, _ = pol.predict(obs, episode_start=np.array([start]))
+            action, _ = pol.predict(obs, episode_start=np.array([start]), deterministic=True)
             start = False
             obs, reward, terminated, truncated, info = env.step(action)
             ret, cost, n = ret + reward, cost + float(info["cost"]), n + 1
@@ -57,7 +87,7 @@ def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], re
                 break
         rows.append(
             {
-                "policy": policy,
+                "policy": label,
                 "scenario": scenario,
                 "episode": i,
                 "seed": int(seed),
@@ -79,20 +109,22 @@ def _cell(args: tuple) -> tuple:
     return args[0], args[1], rows, time.perf_counter() - t0, time.process_time() - c0
 
 
-def summary_markdown(rows: Sequence[Dict[str, Any]], policies: Sequence[str], scenarios: Sequence[str], segments: int, seed: int) -> str:
-    """Success / collision rates with rliable CIs, one row per policy and a column per scenario."""
+def summary_markdown(rows: Sequence[Dict[str, Any]], scenarios: Sequence[str], segments: int, seed: int) -> str:
+    """Success / collision rates with rliable CIs, one row per policy group (a trained agent's seeds
+    pooled) and a column per scenario."""
     from cc_rl.stats import rliable_summary
 
-    rl = rliable_summary([{k: str(v) for k, v in r.items()} for r in rows], list(policies), list(scenarios), reps=2000, seed=seed)
-    n = len(rows) // max(1, len(policies) * len(scenarios))
+    labels = list(dict.fromkeys(r["policy"] for r in rows))
+    rl = rliable_summary([{k: str(v) for k, v in r.items()} for r in rows], labels, list(scenarios), reps=2000, seed=seed)
+    n = len(rows) // max(1, len(labels) * len(scenarios))
     lines = [
         f"Success / collision rate on the {segments}-segment arm (cc_rl/MultiSegmentArmAvoid-v1, a tracker at every "
         f"segment end), {n} test episodes per policy and scenario: mean [95 % CI] (rliable, stratified bootstrap).",
         "",
-        "| policy | " + " | ".join(scenarios) + " |",
-        "|---|" + "---|" * len(scenarios),
+        "| policy | seeds | " + " | ".join(scenarios) + " |",
+        "|---|---|" + "---|" * len(scenarios),
     ]
-    for p in policies:
+    for p in rl:
         cells = []
         for sc in scenarios:
             s, c = rl[p][sc]["success"]["mean"], rl[p][sc]["collision_free"]["mean"]
@@ -100,7 +132,7 @@ def summary_markdown(rows: Sequence[Dict[str, Any]], policies: Sequence[str], sc
                 f"{s['value']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}] / "
                 f"{1 - c['value']:.2f} [{1 - c['ci_high']:.2f}, {1 - c['ci_low']:.2f}]"
             )
-        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+        lines.append(f"| {p} | {len(rl[p][scenarios[0]]['seeds'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -114,7 +146,8 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m cc_rl.multi_segment_eval", description=__doc__.split("\n")[0])
     ap.add_argument("--segments", type=int, default=2)
-    ap.add_argument("--policies", default=",".join(POLICIES))
+    ap.add_argument("--policies", default=",".join(POLICIES), help="planners (comma list); '' for none")
+    ap.add_argument("--models", default="", help="trained residual agents' zips (comma list)")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed: the test episodes' reset seeds")
@@ -123,15 +156,23 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     args = ap.parse_args(argv)
     policies = [p for p in args.policies.split(",") if p]
     scenarios = [s for s in args.scenarios.split(",") if s]
+    models = [m for m in args.models.split(",") if m]
     bad = [p for p in policies if p not in POLICIES] + [s for s in scenarios if s not in SCENARIOS]
-    if bad or not policies or not scenarios:
+    if bad or not (policies or models) or not scenarios:
         ap.error(f"unknown policy or scenario {bad}; policies: {list(POLICIES)}, scenarios: {list(SCENARIOS)}")
     if not 2 <= args.segments <= 3:
         ap.error(f"--segments must be 2 or 3, got {args.segments}")
     if args.episodes < 1 or args.workers < 1:
         ap.error("--episodes and --workers must be >= 1")
+    for m in models:
+        if not Path(m).is_file():
+            ap.error(f"model {m} not found")
+        try:
+            model_label(m)
+        except ValueError as e:
+            ap.error(str(e))
     seeds = eval_seeds(args.seed, args.episodes)
-    cells = [(p, s, args.segments, seeds) for p in policies for s in scenarios]
+    cells = [(p, s, args.segments, seeds) for p in policies + [f"model:{m}" for m in models] for s in scenarios]
     done: Dict[tuple, List[Dict[str, Any]]] = {}
     with ProcessPoolExecutor(args.workers) as pool:
         for p, s, rows, wall, cpu in pool.map(_cell, cells):
@@ -145,7 +186,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     w.writeheader()
     w.writerows(rows)
     write_text_atomic(out / "episodes.csv", buf.getvalue())
-    md = summary_markdown(rows, policies, scenarios, args.segments, args.seed)
+    md = summary_markdown(rows, scenarios, args.segments, args.seed)
     write_text_atomic(out / "summary.md", md)
     print(md)
     print(f"wrote {out}/episodes.csv, summary.md")

@@ -310,7 +310,7 @@ def test_the_planner_evaluation_writes_one_row_per_episode_and_the_rates_they_gi
     for p in ("still", "tuned"):
         got = [r for r in rows if r["policy"] == p]
         success = np.mean([float(r["success"]) for r in got])
-        assert f"| {p} | {success:.2f} [" in md
+        assert f"| {p} | 1 | {success:.2f} [" in md
     bad = tmp_path / "bad"
     with pytest.raises(SystemExit):
         _main(["--policies", "nope", "--out", str(bad)])
@@ -370,3 +370,29 @@ def test_the_compiled_field_and_filter_are_the_numpy_references():
             f.update(ys)
         np.testing.assert_allclose(fast.x, plain.x, rtol=1e-11)
         np.testing.assert_allclose(fast.P, plain.P, rtol=1e-9, atol=1e-20)
+
+
+def test_residual_ppo_trains_on_the_arm_validates_resumes_and_is_evaluated(tmp_path, capsys):
+    import json
+
+    from stable_baselines3 import PPO
+
+    from cc_rl.multi_segment_eval import _main as evaluate
+    from cc_rl.multi_segment_train import _main as train
+
+    out = tmp_path / "run"
+    args = ["--segments", "2", "--n-envs", "2", "--eval-freq", "1024", "--eval-episodes", "2", "--save-freq", "1024", "--out", str(out)]
+    assert train(["--steps", "1024", *args]) == 0
+    assert train(["--steps", "1024", *args]) == 2  # a finished run is not overwritten
+    assert "holds a finished run" in capsys.readouterr().err
+    assert train(["--steps", "2048", "--resume", *args]) == 0
+    assert PPO.load(out / "model.zip").num_timesteps == 2048
+    assert [e["timesteps"] for e in json.loads((out / "evaluations.json").read_text())] == [1024, 2048]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["segments"] == 2 and cfg["hyperparams"]["zero_init_actor"] is True
+    ev = tmp_path / "ev"
+    assert (
+        evaluate(["--policies", "", "--models", str(out / "best_model.zip"), "--scenarios", "random", "--episodes", "2", "--out", str(ev)])
+        == 0
+    )
+    assert "| ppo-residual[random,best_model] | 1 |" in (ev / "summary.md").read_text()
