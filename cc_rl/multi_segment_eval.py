@@ -103,6 +103,46 @@ def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], re
     return rows
 
 
+def write_clip(path: Path, policies: Sequence[str], segments: int, scenario: str, episode: int, seed: int = 0, every: int = 2) -> None:
+    """A GIF of ``policies`` (names or ``model:<zip>``) side by side on test episode ``episode`` of
+    ``scenario`` (the env's frames: true body, estimate, PSPs, spheres, goal), every ``every``-th step."""
+    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
+    from cc_rl.evaluate.media import save_gif, side_by_side_frame
+    from cc_rl.multi_segment_policies import make_policy
+    from cc_rl.seeds import eval_seeds
+
+    envs: List[Any] = []
+    pols: List[Any] = []
+    labels: List[str] = []
+    for p in policies:
+        if p.startswith("model:"):
+            from stable_baselines3 import PPO
+
+            env: Any = MultiSegmentArmAvoidResidualEnv(segments=segments, scenario=scenario, render_mode="rgb_array")
+            pols.append(PPO.load(p[len("model:") :], device="cpu"))
+            labels.append(model_label(p[len("model:") :]))
+        else:
+            env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, render_mode="rgb_array")
+            pols.append(make_policy(p, env))
+            labels.append(p)
+        envs.append(env)
+    s = eval_seeds(seed, episode + 1)[episode]
+    obs = [e.reset(seed=s)[0] for e in envs]
+    done, last, frames, t = [False] * len(envs), [e.render() for e in envs], [], 0
+    while not all(done):
+        for i, (e, pol) in enumerate(zip(envs, pols)):
+            if not done[i]:
+                a, _ = pol.predict(obs[i], episode_start=np.array([t == 0]), deterministic=True)
+                obs[i], _, term, trunc, _ = e.step(a)
+                done[i], last[i] = bool(term or trunc), e.render()
+        if t % every == 0 or all(done):
+            frames.append(side_by_side_frame(last, labels, f"{segments} segments, {scenario} (reset seed {s})"))
+        t += 1
+    for e in envs:
+        e.close()
+    save_gif(path, frames, int(round(1000 * every * envs[0].arm.dt_s)))
+
+
 def _cell(args: tuple) -> tuple:
     t0, c0 = time.perf_counter(), time.process_time()
     rows = run_cell(*args)
@@ -152,6 +192,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0, help="evaluation seed: the test episodes' reset seeds")
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--clip", default=None, metavar="SCENARIO:EPISODE", help="also a GIF of every policy side by side on that test episode")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     policies = [p for p in args.policies.split(",") if p]
@@ -164,6 +205,10 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         ap.error(f"--segments must be 2 or 3, got {args.segments}")
     if args.episodes < 1 or args.workers < 1:
         ap.error("--episodes and --workers must be >= 1")
+    if args.clip:
+        sc, _, ep = args.clip.partition(":")
+        if sc not in SCENARIOS or not (ep or "0").isdigit():
+            ap.error(f"--clip must be SCENARIO:EPISODE with a scenario of {list(SCENARIOS)}, got {args.clip!r}")
     for m in models:
         if not Path(m).is_file():
             ap.error(f"model {m} not found")
@@ -189,7 +234,10 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     md = summary_markdown(rows, scenarios, args.segments, args.seed)
     write_text_atomic(out / "summary.md", md)
     print(md)
-    print(f"wrote {out}/episodes.csv, summary.md")
+    if args.clip:
+        sc, _, ep = args.clip.partition(":")
+        write_clip(out / f"clip_{sc}.gif", policies + [f"model:{m}" for m in models], args.segments, sc, int(ep or 0), args.seed)
+    print(f"wrote {out}/episodes.csv, summary.md" + (", the clip" if args.clip else ""))
     return 0
 
 

@@ -396,3 +396,14 @@ def test_residual_ppo_trains_on_the_arm_validates_resumes_and_is_evaluated(tmp_p
         == 0
     )
     assert "| ppo-residual[random,best_model] | 1 |" in (ev / "summary.md").read_text()
+
+
+def test_a_clip_shows_the_policies_side_by_side_on_one_test_episode(tmp_path):
+    from PIL import Image
+
+    from cc_rl.multi_segment_eval import write_clip
+
+    path = tmp_path / "clip.gif"
+    write_clip(path, ["still", "tuned"], 2, "middle-crossing", 0, every=8)
+    im = Image.open(path)
+    assert im.size == (640, 354) and im.n_frames >= 2  # two frames of 320 px and the caption lines

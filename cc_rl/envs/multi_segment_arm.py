@@ -475,7 +475,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         if self._renderer is None:
             from cc_rl.envs.render import Renderer
 
-            self._renderer = Renderer(self.arm, extent_m=0.1 * self.n_segments)
+            self._renderer = Renderer(self.arm, extent_m=0.065 * self.n_segments)  # the arm is ~0.1 m per segment
         d = self.arm.tendon_distance_m
         psp = chain_points(self._ekf.x, self._xi_thirds, d)[self._psp_rows]
         readout = f"t = {self._t * self.arm.dt_s:5.2f} s   clearance {1000 * self._clearance:6.1f} mm" + (

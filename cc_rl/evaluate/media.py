@@ -117,8 +117,6 @@ def write_side_by_side(
 ) -> None:
     """An animated GIF of ``specs`` side by side on one test episode (the env's own frames, with its
     legend and readout, and the policy's name above each), every ``every``-th step, in real time."""
-    from PIL import Image, ImageDraw
-
     from cc_rl.rollout import takes_episode_start
     from cc_rl.seeds import eval_seeds
 
@@ -140,18 +138,31 @@ def write_side_by_side(
             done[i] = bool(term or trunc)
             last[i] = e.render()
         if t % every == 0 or all(done):
-            w, h = 320, 320
-            canvas = Image.new("RGB", (w * len(envs), h + 34), "white")
-            draw = ImageDraw.Draw(canvas)
-            for i, (sp, fr) in enumerate(zip(specs, last)):
-                canvas.paste(Image.fromarray(fr).resize((w, h), Image.Resampling.LANCZOS), (i * w, 34))
-                draw.text((i * w + 6, 2), sp.label[:48], fill="black")
-            draw.text((6, 18), f"{scenario}: {caption} (reset seed {s})", fill="#555555")
-            frames.append(canvas.convert("P", palette=Image.Palette.ADAPTIVE, colors=64))
+            frames.append(side_by_side_frame(last, [sp.label for sp in specs], f"{scenario}: {caption} (reset seed {s})"))
         t += 1
     for e in envs:
         e.close()
-    dt_ms = int(round(1000 * every * envs[0].unwrapped.arm.dt_s))
+    save_gif(path, frames, int(round(1000 * every * envs[0].unwrapped.arm.dt_s)))
+
+
+def side_by_side_frame(frames: Sequence[np.ndarray], labels: Sequence[str], caption: str, size: int = 320) -> Any:
+    """One GIF frame (a 64-colour PIL image): the env frames ``frames`` side by side, each resized to
+    ``size`` pixels square under its label, and ``caption`` on a line above them."""
+    from PIL import Image, ImageDraw
+
+    canvas = Image.new("RGB", (size * len(frames), size + 34), "white")
+    draw = ImageDraw.Draw(canvas)
+    for i, (label, fr) in enumerate(zip(labels, frames)):
+        canvas.paste(Image.fromarray(fr).resize((size, size), Image.Resampling.LANCZOS), (i * size, 34))
+        draw.text((i * size + 6, 2), label[:48], fill="black")
+    draw.text((6, 18), caption, fill="#555555")
+    return canvas.convert("P", palette=Image.Palette.ADAPTIVE, colors=64)
+
+
+def save_gif(path: Path, frames: Sequence[Any], frame_ms: int) -> None:
+    """``frames`` (PIL images) as a looping GIF at ``frame_ms`` per frame, written atomically."""
+    rest = list(frames[1:])
     write_atomic(
-        path, lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=dt_ms, loop=0, optimize=True)
+        Path(path),
+        lambda tmp: frames[0].save(tmp, format="GIF", save_all=True, append_images=rest, duration=frame_ms, loop=0, optimize=True),
     )
