@@ -55,17 +55,17 @@ def test_the_observation_is_the_table_of_the_docstring():
     for _ in range(5):
         obs, *_ = env.step(env.action_space.sample())
     L = obs_layout(2, 2, 3, residual=False)
-    q_hat, ep = env._ekf.x, env.episode
+    q_hat, ep = env.ekf.x, env.episode
     c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
     np.testing.assert_allclose(obs[L["q_hat"]], (q_hat.reshape(-1) - c) / h, rtol=1e-6)
-    np.testing.assert_allclose(obs[L["q_std_log"]], np.log10(np.sqrt(np.diag(env._ekf.P)) / 1e-3), rtol=1e-6)
+    np.testing.assert_allclose(obs[L["q_std_log"]], np.log10(np.sqrt(np.diag(env.ekf.P)) / 1e-3), rtol=1e-6)
     psp = [ms.position(q_hat, j, xi, d) for j in (1, 0) for xi in (1.0, 2.0 / 3.0, 1.0 / 3.0)]
     np.testing.assert_allclose(obs[L["psp_hat"]], np.concatenate(psp) / 0.1, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(obs[L["goal"]], ep.goal / 0.1, rtol=1e-6)
     np.testing.assert_allclose(obs[L["goal_error_hat"]], (ep.goal - ms.tip_position(q_hat, d)) / 0.05, rtol=1e-5, atol=1e-6)
     # the tracker readings are the true segment ends plus this step's noise
-    t = env._t
-    ends = np.concatenate([ms.position(env._q, j, 1.0, d) + ep.tracker_noise[t - 1, j] for j in (0, 1)])
+    t = env.elapsed_steps
+    ends = np.concatenate([ms.position(env.true_tendon_lengths, j, 1.0, d) + ep.tracker_noise[t - 1, j] for j in (0, 1)])
     np.testing.assert_allclose(obs[L["tracker_reading"]], ends / 0.1, rtol=1e-5, atol=1e-7)
     assert obs[L["tracker_valid"]].tolist() == [1.0, 1.0]
     slot = obs[L["obstacles"]].reshape(3, 12)[0]
@@ -84,18 +84,18 @@ def test_the_true_arm_moves_at_the_commanded_speed_and_stops_at_its_limits_and_t
     a = np.array([1.0, -1.0, 0.5, 0.0, 0.25, -0.5], np.float32)
     a64 = a.astype(np.float64)  # (a float32 array times a Python float stays float32)
     for _ in range(80):  # long enough for two tendons to reach their stops
-        q0 = env._q.copy()
+        q0 = env.true_tendon_lengths
         _, reward, terminated, truncated, info = env.step(a)
         expected_q = np.clip(q0 + arm.dt_s * (a64.reshape(2, 3) * arm.max_tendon_speed_m_s), arm.tendon_min_m, arm.tendon_max_m)
-        np.testing.assert_array_equal(env._q, expected_q)
-        e = np.linalg.norm(ms.tip_position(env._q, arm.tendon_distance_m) - env.episode.goal)
+        np.testing.assert_array_equal(env.true_tendon_lengths, expected_q)
+        e = np.linalg.norm(ms.tip_position(env.true_tendon_lengths, arm.tendon_distance_m) - env.episode.goal)
         cost = task.distance_weight * min(e / task.distance_scale_m, 1.0) + task.goal_weight * (e >= task.goal_tolerance_m)
         cost += task.effort_weight * np.mean(a64**2)
         assert reward == pytest.approx(-cost - (task.collision_penalty if info["collided"] else 0.0), rel=1e-12)
         assert float(info["tip_error_m"]) == pytest.approx(e, rel=1e-12)
         if terminated or truncated:
             break
-    assert env._q[0, 0] == arm.tendon_max_m and env._q[0, 1] == arm.tendon_min_m
+    assert env.true_tendon_lengths[0, 0] == arm.tendon_max_m and env.true_tendon_lengths[0, 1] == arm.tendon_min_m
 
 
 @pytest.mark.parametrize("scenario", list(mss.SCENARIOS))
@@ -143,8 +143,8 @@ def test_a_zero_residual_applies_the_whole_body_field_on_the_estimate():
     L = obs_layout(2, 2, 3, residual=True)
     for _ in range(20):
         ep = env.episode
-        centres = ep.obstacle_pos[env._t] + ep.obstacle_pos_noise[env._t]
-        field = planner_action(env._ekf.x, ep.goal, centres, ep.obstacle_present, base_planner_config("tuned"), env.arm)
+        centres = ep.obstacle_pos[env.elapsed_steps] + ep.obstacle_pos_noise[env.elapsed_steps]
+        field = planner_action(env.ekf.x, ep.goal, centres, ep.obstacle_present, base_planner_config("tuned"), env.arm)
         expected = np.clip(field.reshape(-1) / env.arm.max_tendon_speed_m_s, -1.0, 1.0)
         np.testing.assert_allclose(obs[L["base_action"]], expected, rtol=1e-6, atol=1e-7)
         obs, _, _, _, info = env.step(np.zeros(6, np.float32))
@@ -190,7 +190,7 @@ def test_the_constrained_task_charges_cost_and_does_not_end_on_collision():
 def test_fewer_trackers_than_segments_shrink_the_observation_and_the_filter():
     env = MultiSegmentArmAvoidEnv(segments=3, trackers=[2], tracker_noise_std_m=[0.002])
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (18 * 3 + 4 * 1 + 36 + 6,) and env._ekf.trackers == (2,)
+    assert obs.shape == (18 * 3 + 4 * 1 + 36 + 6,) and env.ekf.trackers == (2,)
     assert env.episode.tracker_noise.shape == (400, 1, 3)
 
 
@@ -227,13 +227,13 @@ def test_bad_configurations_are_one_line_naming_the_problem(kwargs, message):
 def test_a_bad_action_is_refused_and_leaves_the_state_untouched():
     env = MultiSegmentArmAvoidEnv(segments=2)
     env.reset(seed=0)
-    q, x, t = env._q.copy(), env._ekf.x, env._t
+    q, x, t = env.true_tendon_lengths, env.ekf.x, env.elapsed_steps
     for bad, message in (([0.0] * 3, "shape (6,)"), ([0.0] * 5 + [np.nan], "finite"), (["a"] * 6, "action must be 6 real numbers")):
         with pytest.raises(ValueError, match=re.escape(message)):
             env.step(bad)
-    np.testing.assert_array_equal(env._q, q)
-    np.testing.assert_array_equal(env._ekf.x, x)
-    assert env._t == t
+    np.testing.assert_array_equal(env.true_tendon_lengths, q)
+    np.testing.assert_array_equal(env.ekf.x, x)
+    assert env.elapsed_steps == t
     with pytest.raises(gym.error.ResetNeeded):
         MultiSegmentArmAvoidEnv(segments=2).step(np.zeros(6))
 
@@ -247,7 +247,7 @@ def test_the_planners_decode_the_observation_they_are_given_and_the_field_policy
     o_d, _ = direct.reset(seed=7)
     o_r, _ = residual.reset(seed=7)
     dec = decode_observation(o_d, direct.layout, 2, 3, direct.arm)
-    np.testing.assert_allclose(dec["q_hat"], direct._ekf.x, atol=2e-8)  # float32 rounding of order-1 entries
+    np.testing.assert_allclose(dec["q_hat"], direct.ekf.x, atol=2e-8)  # float32 rounding of order-1 entries
     np.testing.assert_allclose(dec["goal"], direct.episode.goal, atol=1e-8)
     assert dec["obstacle_present"].tolist() == direct.episode.obstacle_present.tolist()
     field = make_policy("tuned", direct)
@@ -360,7 +360,7 @@ def test_the_compiled_field_and_filter_are_the_numpy_references():
     lo, hi = env.arm.tendon_min_m, env.arm.tendon_max_m
     x0, q = rng.uniform(lo, hi, (3, 3)), rng.uniform(lo, hi, (3, 3))
     plain = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi))
-    fast = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi), measure=env._measure)
+    fast = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi), measure=env.measure)
     for t in range(40):
         u = rng.uniform(-0.02, 0.02, (3, 3))
         q = np.clip(q + env.arm.dt_s * u, lo, hi)

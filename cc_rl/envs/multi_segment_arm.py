@@ -304,12 +304,29 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self.episode: Optional[mss.MultiSegmentEpisode] = None
         self._renderer: Any = None
 
-    # ------------------------------------------------------------------ the pipeline, step by step
-    def _measure(self, q: np.ndarray, tracked: Sequence[int]) -> Tuple[np.ndarray, np.ndarray]:
-        """The EKF's measurement of the tracked segment ends and its Jacobian, compiled."""
+    # ------------------------------------------------------------------ what tests and analysis read
+    @property
+    def true_tendon_lengths(self) -> np.ndarray:
+        """The true tendon lengths (S, 3) m (a copy; hidden truth: for oracles and analysis only)."""
+        return self._q.copy()
+
+    @property
+    def ekf(self) -> MultiSegmentEKF:
+        """The EKF of the current episode (its ``x``, ``P`` and ``trackers``)."""
+        return self._ekf
+
+    @property
+    def elapsed_steps(self) -> int:
+        """Steps taken in the current episode."""
+        return self._t
+
+    def measure(self, q: np.ndarray, tracked: Sequence[int]) -> Tuple[np.ndarray, np.ndarray]:
+        """The EKF's measurement of the tracked segment ends at ``q`` (S, 3) and its Jacobian,
+        ``((3 m,), (3 m, 3 S))``, in one compiled call (:func:`cc_rl._nb.chain.points_jacobians`)."""
         pos, J = points_jacobians(q, np.asarray(tracked), np.ones(len(tracked)), self.arm.tendon_distance_m)
         return pos.reshape(-1), J.reshape(-1, 3 * self.n_segments)
 
+    # ------------------------------------------------------------------ the pipeline, step by step
     def _tracked(self, t: int) -> Tuple[np.ndarray, np.ndarray]:
         ep = self.episode
         assert ep is not None
@@ -415,7 +432,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             self.arm.dt_s,
             self.arm.tendon_distance_m,
             bounds=(self.arm.tendon_min_m, self.arm.tendon_max_m),
-            measure=self._measure,
+            measure=self.measure,
         )
         self._readings = np.zeros((len(self.trackers), 3))
         self._valid = np.zeros(len(self.trackers))
