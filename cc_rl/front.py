@@ -114,6 +114,8 @@ def front_table(
         limit = cost_limit_of(g)
         out[g] = {}
         for sc in scenarios:
+            if not any(r["policy"] in labs and r["scenario"] == sc for r in rows):
+                continue  # not evaluated on this scenario: no point (the table and the plot skip it)
             cell: Dict[str, Any] = {"seeds": list(labs)}
             for score in FRONT_SCORES:
                 m = score_matrix(rows, labs, sc, score)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -198,8 +199,10 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     policies = [p for p in args.policies.split(",") if p]
     scenarios = [s for s in args.scenarios.split(",") if s]
     models = [m for m in args.models.split(",") if m]
+    if not (policies or models):
+        ap.error("nothing to evaluate: give --policies, --models or both")
     bad = [p for p in policies if p not in POLICIES] + [s for s in scenarios if s not in SCENARIOS]
-    if bad or not (policies or models) or not scenarios:
+    if bad or not scenarios:
         ap.error(f"unknown policy or scenario {bad}; policies: {list(POLICIES)}, scenarios: {list(SCENARIOS)}")
     if not 2 <= args.segments <= 3:
         ap.error(f"--segments must be 2 or 3, got {args.segments}")
@@ -214,8 +217,11 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
             ap.error(f"model {m} not found")
         try:
             model_label(m)
-        except ValueError as e:
+            trained = int(json.loads((Path(m).parent / "config.json").read_text())["segments"])
+        except (ValueError, KeyError, TypeError) as e:
             ap.error(str(e))
+        if trained != args.segments:
+            ap.error(f"model {m} was trained on an arm of {trained} segments, not {args.segments}")
     seeds = eval_seeds(args.seed, args.episodes)
     cells = [(p, s, args.segments, seeds) for p in policies + [f"model:{m}" for m in models] for s in scenarios]
     done: Dict[tuple, List[Dict[str, Any]]] = {}

@@ -25,7 +25,7 @@ Scenarios (:data:`SCENARIOS`):
                     the joint of two segments, the middle segment of three) beside the goal
                     configuration, where repulsion at the tip does not help
 ``opposite-bends``  the goal configuration bends every segment the same way (a C), and a slow sphere
-                    (0.01-0.02 m/s) lingers on the inside of the proximal segment's upper half: the C
+                    (0.01-0.02 m/s) lingers on the inside of the proximal segment (``xi`` 0.6-0.9): the C
                     runs into it, so reaching the goal asks the proximal segment to bend less or the
                     other way than the distal ones (an S)
 ==================  ===================================================================================
@@ -44,7 +44,7 @@ from cc_rl import kinematics as kin
 from cc_rl import multi_segment as ms
 from cc_rl.config import ArmConfig
 from cc_rl.multi_segment_mpc import MAX_SEGMENTS, body_points
-from cc_rl.obstacles import LinearPath, first_clear_polyline, trajectory
+from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_distance_paired, trajectory
 
 #: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
 N_POINTS_PER_SEGMENT = 17
@@ -73,6 +73,9 @@ class MultiSegmentScenario:
     speed_m_s: Tuple[float, float] = (0.02, 0.08)
     ref_lambda: Tuple[float, float] = (0.0, 1.0)
     ref_s: Tuple[float, float] = (0.2, 1.0)
+    #: the reference point on this segment at ``xi = ref_s`` (its own backbone coordinate) instead of the
+    #: whole arm's arc fraction (None)
+    ref_segment: Optional[int] = None
     offset_m: Tuple[float, float] = (0.0, 0.015)
     #: "random": either side of the motion; "inside": towards the bend's centre (the goal's side)
     side: str = "random"
@@ -92,8 +95,10 @@ class MultiSegmentScenario:
             v = getattr(self, f.name)
             if isinstance(v, tuple) and not (len(v) == 2 and v[0] <= v[1]):
                 raise ValueError(f"{f.name} must be a (low, high) range with low <= high, got {v!r}")
-        if not 0.0 <= self.ref_s[0] and self.ref_s[1] <= 1.0:
+        if not (0.0 <= self.ref_s[0] and self.ref_s[1] <= 1.0):
             raise ValueError(f"ref_s must lie in [0, 1] (arc fraction from base to tip), got {self.ref_s!r}")
+        if self.ref_segment is not None and not (isinstance(self.ref_segment, int) and self.ref_segment >= 0):
+            raise ValueError(f"ref_segment must be None or a segment index >= 0, got {self.ref_segment!r}")
 
 
 SCENARIOS: Dict[str, MultiSegmentScenario] = {
@@ -122,7 +127,8 @@ SCENARIOS: Dict[str, MultiSegmentScenario] = {
             radius_m=(0.005, 0.008),
             speed_m_s=(0.01, 0.02),
             ref_lambda=(1.0, 1.0),
-            ref_s=(0.3, 0.45),
+            ref_segment=0,
+            ref_s=(0.6, 0.9),
             offset_m=(0.0, 0.006),
             side="inside",
             elevation_rad=(0.0, 0.0),
@@ -184,12 +190,7 @@ def move_and_hold(q0: np.ndarray, target: np.ndarray, arm: ArmConfig, T: int) ->
 def paired_clearance(bodies: np.ndarray, centres: np.ndarray, radius: np.ndarray, body_radius_m: float) -> np.ndarray:
     """Clearance (m) of body ``t`` (polyline ``bodies[t]``, (T, P, 3)) to the spheres of step ``t``
     (``centres`` (T, K, 3), ``radius`` (K,)): shape (T, K)."""
-    a = bodies[:, :-1, None, :]  # (T, P-1, 1, 3)
-    ab = (bodies[:, 1:] - bodies[:, :-1])[:, :, None, :]
-    ap = centres[:, None, :, :] - a  # (T, P-1, K, 3)
-    h = np.clip(np.sum(ap * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300), 0.0, 1.0)
-    diff = ap - h[..., None] * ab
-    return np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=1)) - radius - body_radius_m
+    return polyline_distance_paired(bodies, centres) - radius - body_radius_m
 
 
 def certificate(
@@ -252,8 +253,10 @@ def sample_once(
     obstacle_noise_std: Tuple[float, float],
     T: int,
     K: int,
+    n_points: int = N_POINTS_PER_SEGMENT,
 ) -> Tuple[MultiSegmentEpisode, Optional[str]]:
-    """One draw and why it is rejected (None: accepted, with its certificate)."""
+    """One draw and why it is rejected (None: accepted, with its certificate for a body of ``n_points``
+    backbone points per segment)."""
     S, lo, hi, d = n_segments, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     q0 = rng.uniform(lo + sc.start_limit_margin_m, hi - sc.start_limit_margin_m, (S, 3))
     qg = _goal_configuration(rng, sc, q0, arm)
@@ -273,8 +276,12 @@ def sample_once(
         if k >= n_obs:
             continue
         q_ref = (1.0 - lam) * q0 + lam * qg
-        j = min(int(s_ref * S), S - 1)
-        ref = ms.position(q_ref, j, s_ref * S - j, d)
+        if sc.ref_segment is not None:  # that segment's own coordinate
+            j, xi = min(sc.ref_segment, S - 1), s_ref
+        else:  # the arc fraction of the whole arm
+            j = min(int(s_ref * S), S - 1)
+            xi = s_ref * S - j
+        ref = ms.position(q_ref, j, xi, d)
         direction = np.array([np.cos(elev) * np.cos(psi), np.cos(elev) * np.sin(psi), np.sin(elev)])
         if sc.side == "inside":  # towards the bend's centre: the horizontal direction of the goal tip
             lateral = np.array([goal[0], goal[1], 0.0])
@@ -309,7 +316,7 @@ def sample_once(
     if not present.any():
         return MultiSegmentEpisode(**ep, certificate_q=q0.copy()), None
     p_pos, p_rad = pos[:, present], radius[present]
-    body0 = body_points(q0, N_POINTS_PER_SEGMENT, d)
+    body0 = body_points(q0, n_points, d)
     c0 = paired_clearance(body0[None], p_pos[:1], p_rad, arm.body_radius_m)[0]
     if np.any(c0 < sc.initial_clearance_m):
         return MultiSegmentEpisode(**ep, certificate_q=q0), "initial_clearance"
@@ -317,7 +324,7 @@ def sample_once(
     keep = np.tile(p_rad + arm.body_radius_m + sc.avoid_margin_m, T + 1)
     if first_clear_polyline(column, p_pos.reshape(-1, 3), keep) != 0:
         return MultiSegmentEpisode(**ep, certificate_q=q0), "base_keepout"
-    cert = certificate(q0, qg, p_pos, p_rad, arm, sc.avoid_margin_m)
+    cert = certificate(q0, qg, p_pos, p_rad, arm, sc.avoid_margin_m, n_points)
     if cert is None:
         return MultiSegmentEpisode(**ep, certificate_q=q0), "not_avoidable"
     return MultiSegmentEpisode(**ep, certificate_q=cert), None
@@ -333,14 +340,18 @@ def sample_episode(
     obstacle_noise_std: Tuple[float, float] = (0.0, 0.0),
     T: int = 400,
     K: int = 3,
+    n_points: int = N_POINTS_PER_SEGMENT,
 ) -> Tuple[MultiSegmentEpisode, Dict[str, int]]:
-    """Draws until one is accepted (certified avoidable); ``(episode, rejections by reason)``.
-    RuntimeError after ``scenario.max_retries`` rejected draws."""
+    """Draws until one is accepted (certified avoidable with the body of ``n_points`` backbone points
+    per segment, the env's ``n_body_points``); ``(episode, rejections by reason)``. RuntimeError after
+    ``scenario.max_retries`` rejected draws."""
     if not 2 <= n_segments <= MAX_SEGMENTS:
         raise ValueError(f"n_segments must be 2 to {MAX_SEGMENTS} (one segment is cc_rl/TendonArmAvoid-v1), got {n_segments!r}")
     rejections: Dict[str, int] = {}
     for _ in range(scenario.max_retries):
-        ep, reason = sample_once(rng, scenario, n_segments, arm, tracker_noise_std_m, missing_reading_prob, obstacle_noise_std, T, K)
+        ep, reason = sample_once(
+            rng, scenario, n_segments, arm, tracker_noise_std_m, missing_reading_prob, obstacle_noise_std, T, K, n_points
+        )
         if reason is None:
             return ep, rejections
         rejections[reason] = rejections.get(reason, 0) + 1

@@ -180,8 +180,24 @@ def polyline_distance(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """
     points, centres = _check_polylines(points, centres)
     a = points[:, :-1, None, :]  # (C, S, 1, 3)
-    ab = (points[:, 1:] - points[:, :-1])[:, :, None, :]
-    ap = centres[None, None, :, :] - a  # (C, S, N, 3)
+    return _chord_distance((points[:, 1:] - points[:, :-1])[:, :, None, :], centres[None, None, :, :] - a)
+
+
+def polyline_distance_paired(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """:func:`polyline_distance` with the polylines and the centres paired: ``points`` (T, M, 3),
+    ``centres`` (T, N, 3), the distance of ``centres[t]`` to polyline ``t``: (T, N) (m). The same
+    arithmetic (e.g. a moving body against where each sphere is at each step)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    if points.ndim != 3 or points.shape[1] < 2 or points.shape[2] != 3 or centres.ndim != 3 or centres.shape[::2] != (points.shape[0], 3):
+        raise ValueError(f"points must have shape (T, M>=2, 3) and centres (T, N, 3), got {points.shape} and {centres.shape}")
+    a = points[:, :-1, None, :]  # (T, S, 1, 3)
+    return _chord_distance((points[:, 1:] - points[:, :-1])[:, :, None, :], centres[:, None, :, :] - a)
+
+
+def _chord_distance(ab: np.ndarray, ap: np.ndarray) -> np.ndarray:
+    """The distance of each centre to the nearest chord: chords ``ab`` (X, S, 1, 3), centres relative to
+    the chords' starts ``ap`` (X, S, N, 3); (X, N)."""
     denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
     h = np.clip(np.sum(ap * ab, axis=-1) / denom, 0.0, 1.0)
     diff = ap - h[..., None] * ab

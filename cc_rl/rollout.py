@@ -37,13 +37,14 @@ class EnvInfo:
 def env_info(env: Any) -> EnvInfo:
     """Read :class:`EnvInfo` from a cc_rl env (any wrapper depth); ValueError if it is not one."""
     u = getattr(env, "unwrapped", env)
-    obs_dim = int(np.prod(env.observation_space.shape[-1:])) if hasattr(env, "observation_space") else 0
-    if hasattr(u, "n_segments") and hasattr(u, "layout"):  # the multi-segment env: no BatchSim, the same task and arm
-        return EnvInfo(arm=u.arm, task=u.task, max_obstacles=int(u.max_obstacles), obs_dim=obs_dim, residual=bool(u.residual))
+    multi = hasattr(u, "n_segments") and hasattr(u, "layout")  # the multi-segment env: no BatchSim, the same task and arm
     sim = getattr(u, "sim", None)
-    if sim is None or not hasattr(sim, "layout"):
+    if not multi and (sim is None or not hasattr(sim, "layout")):
         raise ValueError(f"expected a cc_rl env ({ENV_ID} or its residual variant), got {type(u).__name__}")
-    # (obs_dim: the size the policy is given, the outermost wrapper's, e.g. an observation ablation, not the layout's)
+    # the size the policy is given (the outermost wrapper's, e.g. an observation ablation), not the layout's
+    obs_dim = int(np.prod(env.observation_space.shape[-1:]))
+    if multi:
+        return EnvInfo(arm=u.arm, task=u.task, max_obstacles=int(u.max_obstacles), obs_dim=obs_dim, residual=bool(u.residual))
     # the env's layout flag: a residual env on a policy base runs a direct sim (cc_rl.envs.policy_base)
     residual = bool(getattr(u, "residual", sim.residual))
     return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=residual)

@@ -128,3 +128,13 @@ def test_the_command_writes_the_table_json_and_plot(tmp_path, capsys):
     assert order == ["ppo-pid-residual[random,limit1,best_model]", "ppo-pid-residual[random,limit5,best_model]", "tuned"]
     assert (out / "front.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "wrote" in capsys.readouterr().out
+
+
+def test_a_policy_not_evaluated_on_a_scenario_has_no_point_there(tmp_path, capsys):
+    rows = _rows("tuned", [1.0, 2.0], [-1.0, -2.0], [0.0, 1.0]) + _rows("tuned", [0.0, 0.0], [-1.0, -1.0], [1.0, 1.0], scenario="transient")
+    rows += _rows("mpc", [0.0, 0.0], [-3.0, -3.0], [1.0, 1.0])
+    ev = _folder(tmp_path / "ev", rows, episodes=2)
+    out = tmp_path / "front"
+    assert _main([str(ev), "--out", str(out), "--scenarios", "random,transient", "--bootstrap", "100"]) == 0
+    front = json.loads((out / "front.json").read_text())["front"]
+    assert set(front["mpc"]) == {"random"} and set(front["tuned"]) == {"random", "transient"}

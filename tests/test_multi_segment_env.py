@@ -19,7 +19,7 @@ from cc_rl.config import ArmConfig, base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, obs_layout
 from cc_rl.multi_segment_mpc import body_points, chain_points
 from cc_rl.multi_segment_planner import planner_action
-from cc_rl.obstacles import polyline_distance
+from cc_rl.obstacles import polyline_distance, polyline_distance_paired
 
 DIRECT, RESIDUAL = cc_rl.MULTI_SEGMENT_ENV_ID, cc_rl.MULTI_SEGMENT_RESIDUAL_ENV_ID
 
@@ -70,10 +70,12 @@ def test_the_observation_is_the_table_of_the_docstring():
     assert obs[L["tracker_valid"]].tolist() == [1.0, 1.0]
     slot = obs[L["obstacles"]].reshape(3, 12)[0]
     centre = ep.obstacle_pos[t, 0] + ep.obstacle_pos_noise[t, 0]
-    est = body_points(q_hat, 11, d)
-    dist = np.linalg.norm(centre - est, axis=1)
-    np.testing.assert_allclose(slot[8], (dist.min() - ep.obstacle_radius[0] - arm.body_radius_m) / 0.05, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(slot[9:12], (centre - est[dist.argmin()]) / dist.min(), rtol=1e-5, atol=1e-6)
+    est = body_points(q_hat, 11, d)  # the estimated body: a polyline of 10 chords per segment
+    dist = polyline_distance(est[None], centre[None])[0, 0]
+    np.testing.assert_allclose(slot[8], (dist - ep.obstacle_radius[0] - arm.body_radius_m) / 0.05, rtol=1e-5, atol=1e-6)
+    # the unit vector points from the body's nearest point to the centre: stepping back along it by the distance lands on the body
+    foot = centre - dist * slot[9:12].astype(np.float64)
+    assert polyline_distance(est[None], foot[None])[0, 0] < 1e-6 and abs(np.linalg.norm(slot[9:12]) - 1.0) < 1e-6
     assert slot[7] == 1.0 and obs[L["obstacles"]].reshape(3, 12)[1, 8] == 4.0  # one sphere, two empty slots
 
 
@@ -146,10 +148,9 @@ def test_a_zero_residual_applies_the_whole_body_field_on_the_estimate():
         centres = ep.obstacle_pos[env.elapsed_steps] + ep.obstacle_pos_noise[env.elapsed_steps]
         field = planner_action(env.ekf.x, ep.goal, centres, ep.obstacle_present, base_planner_config("tuned"), env.arm)
         expected = np.clip(field.reshape(-1) / env.arm.max_tendon_speed_m_s, -1.0, 1.0)
-        np.testing.assert_allclose(obs[L["base_action"]], expected, rtol=1e-6, atol=1e-7)
+        # on the observation's (float32) estimate: the float64 field to the observation's rounding
+        np.testing.assert_allclose(obs[L["base_action"]], expected, rtol=1e-5, atol=1e-6)
         obs, _, _, _, info = env.step(np.zeros(6, np.float32))
-        # the env's field is the numpy reference's with compiled poses (to ~1e-12), applied unchanged
-        np.testing.assert_allclose(info["base_action"], expected, rtol=1e-10, atol=1e-14)
         np.testing.assert_array_equal(info["applied_action"], info["base_action"])
 
 
@@ -251,11 +252,13 @@ def test_the_planners_decode_the_observation_they_are_given_and_the_field_policy
     np.testing.assert_allclose(dec["goal"], direct.episode.goal, atol=1e-8)
     assert dec["obstacle_present"].tolist() == direct.episode.obstacle_present.tolist()
     field = make_policy("tuned", direct)
+    base = obs_layout(2, 2, 3, True)["base_action"]
     for _ in range(15):
-        a, _ = field.predict(o_d)
-        # the field on the decoded (float32) observation is the base the residual env computes in float64
-        np.testing.assert_allclose(a, o_r[obs_layout(2, 2, 3, True)["base_action"]], atol=1e-4)
-        o_d, *_ = direct.step(a)
+        # the residual layout is the direct one with the base last: the field policy on that observation
+        # is the residual env's base, exactly (the env computes it from the observation it returns)
+        a, _ = field.predict(o_r[: base.start])
+        np.testing.assert_array_equal(a, o_r[base])
+        o_d, *_ = direct.step(field.predict(o_d)[0])
         o_r, *_ = residual.step(np.zeros(6, np.float32))
     assert make_policy("still", direct).predict(o_d)[0].tolist() == [0.0] * 6
     with pytest.raises(ValueError, match="unknown multi-segment policy 'mpc-oracle'"):
@@ -407,3 +410,64 @@ def test_a_clip_shows_the_policies_side_by_side_on_one_test_episode(tmp_path):
     write_clip(path, ["still", "tuned"], 2, "middle-crossing", 0, every=8)
     im = Image.open(path)
     assert im.size == (640, 354) and im.n_frames >= 2  # two frames of 320 px and the caption lines
+
+
+def test_an_ended_episode_asks_for_a_reset_and_nothing_moves():
+    env = MultiSegmentArmAvoidEnv(segments=2, config={"task": {"max_episode_steps": 3}})
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, truncated, _ = env.step(np.zeros(6, np.float32))
+    assert truncated
+    q = env.true_tendon_lengths
+    with pytest.raises(gym.error.ResetNeeded, match="the episode has ended"):
+        env.step(np.zeros(6, np.float32))
+    np.testing.assert_array_equal(env.true_tendon_lengths, q)
+    env.reset(seed=1)
+    env.step(np.zeros(6, np.float32))  # a new episode steps again
+
+
+def test_the_residual_env_s_first_info_has_its_base_and_residual():
+    env = gym.make(RESIDUAL, segments=2).unwrapped
+    obs, info = env.reset(seed=3)
+    np.testing.assert_array_equal(info["base_action"].astype(np.float32), obs[obs_layout(2, 2, 3, True)["base_action"]])
+    assert info["residual_action"].tolist() == [0.0] * 6
+    _, _, _, _, step_info = env.step(np.zeros(6, np.float32))
+    assert set(info) == set(step_info)
+
+
+def test_the_paired_distance_is_the_distance_of_each_step_s_centres_to_that_step_s_polyline():
+    rng = np.random.default_rng(1)
+    points, centres = rng.normal(size=(5, 7, 3)), rng.normal(size=(5, 2, 3))
+    paired = polyline_distance_paired(points, centres)
+    np.testing.assert_array_equal(paired, np.stack([polyline_distance(points[t : t + 1], centres[t])[0] for t in range(5)]))
+    with pytest.raises(ValueError, match="points must have shape"):
+        polyline_distance_paired(points, centres[:4])
+
+
+def test_bad_chain_points_and_scenario_ranges_are_refused():
+    from cc_rl._nb.chain import points_jacobians
+
+    q = np.full((2, 3), 0.1)
+    with pytest.raises(ValueError, match="one segment index in \\[0, 1\\]"):
+        points_jacobians(q, np.array([5]), np.array([1.0]), 0.0134)
+    with pytest.raises(ValueError, match="one finite xi per point"):
+        points_jacobians(q, np.array([0, 1]), np.array([1.0]), 0.0134)
+    with pytest.raises(ValueError, match="ref_s must lie in \\[0, 1\\]"):
+        mss.MultiSegmentScenario("x", "x", ref_s=(0.2, 1.5))
+
+
+def test_the_evaluation_refuses_a_model_of_another_arm_before_it_starts(tmp_path, capsys):
+    import json
+
+    from cc_rl.multi_segment_eval import _main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best_model.zip").write_bytes(b"not read")
+    (run / "config.json").write_text(json.dumps({"scenario": "random", "seed": 0, "segments": 3}))
+    with pytest.raises(SystemExit):
+        _main(["--segments", "2", "--models", str(run / "best_model.zip"), "--out", str(tmp_path / "out")])
+    assert "trained on an arm of 3 segments, not 2" in capsys.readouterr().err and not (tmp_path / "out").exists()
+    with pytest.raises(SystemExit):
+        _main(["--policies", "", "--out", str(tmp_path / "out")])
+    assert "nothing to evaluate" in capsys.readouterr().err

@@ -24,7 +24,7 @@ def chain_jacobians(q, seg, xi, d, pos, J):
     """Points ``(seg[p], xi[p])`` of the arm ``q`` (S, 3) into ``pos`` (P, 3) and their Jacobians against
     all ``3 S`` tendon lengths into ``J`` (P, 3, 3 S) (module docstring); both fully written."""
     S = q.shape[0]
-    Rb = np.zeros((S + 1, 3, 3))  # each segment's base rotation; every entry set below before it is read
+    Rb = np.zeros((S + 1, 3, 3))  # each segment's base pose: zeros then the identity at the base, the rest set below
     tb = np.zeros((S + 1, 3))
     dR = np.zeros((S, 3, 3, 3))
     de = np.zeros((S, 3, 3))
@@ -73,6 +73,12 @@ def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: float) -
     q = np.ascontiguousarray(q, dtype=np.float64)
     seg = np.ascontiguousarray(seg, dtype=np.int64)
     xi = np.ascontiguousarray(xi, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 3 or q.shape[0] < 1 or not np.all(np.isfinite(q)) or np.any(q <= 0.0):
+        raise ValueError(f"q must be finite positive tendon lengths of shape (S, 3), got shape {q.shape}")
+    if seg.ndim != 1 or xi.shape != seg.shape or np.any(seg < 0) or np.any(seg >= q.shape[0]) or not np.all(np.isfinite(xi)):
+        raise ValueError(
+            f"seg and xi must be one segment index in [0, {q.shape[0] - 1}] and one finite xi per point, got {seg.tolist()}, {xi.tolist()}"
+        )
     pos = np.empty((len(seg), 3))  # fully written by the kernel
     J = np.empty((len(seg), 3, 3 * q.shape[0]))  # fully written by the kernel
     chain_jacobians(q, seg, xi, float(d), pos, J)

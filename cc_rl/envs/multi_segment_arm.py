@@ -16,7 +16,8 @@ arm of ``arm`` (tendon distance, limits, motor limit). This env is plain numpy; 
 Two ids: ``cc_rl/MultiSegmentArmAvoid-v1`` (the action is the command) and
 ``cc_rl/MultiSegmentArmAvoidResidual-v1`` (the action is a residual on the whole-body potential field
 of :mod:`cc_rl.multi_segment_planner`, ``base_planner`` one of ``tuned`` (default; its gains were
-tuned on one segment), ``paper`` or ``tip-only``; a zero residual reproduces the field exactly).
+tuned on one segment), ``paper`` or ``tip-only``, computed on the observation as a policy reads it;
+a zero residual reproduces the field exactly).
 
 ## Action Space
 
@@ -100,11 +101,34 @@ from gymnasium import spaces
 from cc_rl import multi_segment_scenarios as mss
 from cc_rl._nb.chain import points_jacobians
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
-from cc_rl.envs.layout import as_real_array
+from cc_rl.envs.layout import (
+    CLEARANCE_OBS_MAX,
+    CLEARANCE_SCALE_M,
+    GOAL_ERROR_SCALE_M,
+    N_EST_BODY_POINTS,
+    OBS_PSP_XI,
+    OBSTACLE_SLOT,
+    POS_SCALE_M,
+    RADIUS_SCALE_M,
+    SLOT_CENTRE,
+    SLOT_CLEARANCE,
+    SLOT_DIRECTION,
+    SLOT_PRESENT,
+    SLOT_RADIUS,
+    SLOT_VELOCITY,
+    STD_REF_M,
+    VEL_SCALE_M_S,
+    as_real_array,
+    obs_bounds,
+)
+from cc_rl.envs.layout import (
+    obs_layout as one_segment_layout,
+)
 from cc_rl.envs.tendon_arm_avoid import merge_config
 from cc_rl.multi_segment_ekf import MultiSegmentEKF
 from cc_rl.multi_segment_mpc import MAX_SEGMENTS, chain_points
-from cc_rl.multi_segment_planner import planner_action_one, psp_points
+from cc_rl.multi_segment_planner import planner_action_one
+from cc_rl.obstacles import polyline_distance
 
 __all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout", "decode_observation"]
 
@@ -112,11 +136,17 @@ _SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planne
 _TOP = ("segments", "scenario", "max_obstacles", "n_body_points", "trackers", "tracker_noise_std_m", "residual_scale", "base_planner")
 _FLAT = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
 
-POS_SCALE_M, VEL_SCALE_M_S, GOAL_ERR_SCALE_M, RADIUS_SCALE_M, CLEARANCE_SCALE_M = 0.1, 0.05, 0.05, 0.01, 0.05
-#: Backbone points per segment of the ESTIMATED body behind the clearance features (as one segment).
-N_EST_POINTS = 11
-#: The clearance feature of an empty slot (scaled), as on one segment.
-EMPTY_CLEARANCE = 4.0
+#: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
+CLEARANCE_NO_SPHERE_M = 1.0
+
+
+def closest_point_on_polyline(points: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """The point of the polyline ``points`` (M, 3) nearest ``centre`` (3,) (m): on its nearest chord, as
+    the one-segment step's clearance feature (``_nb.geometry.segment_closest`` over the chords)."""
+    a, ab = points[:-1], points[1:] - points[:-1]
+    h = np.clip(np.sum((centre - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-300), 0.0, 1.0)
+    closest = a + h[:, None] * ab
+    return closest[int(np.argmin(np.sum((centre - closest) ** 2, axis=1)))]
 
 
 def default_config() -> Dict[str, Any]:
@@ -167,7 +197,7 @@ def obs_layout(n_segments: int, n_trackers: int, max_obstacles: int, residual: b
         ("psp_hat", 9 * S),
         ("goal", 3),
         ("goal_error_hat", 3),
-        ("obstacles", 12 * K),
+        ("obstacles", OBSTACLE_SLOT * K),
         ("prev_action", 3 * S),
     ] + ([("base_action", 3 * S)] if residual else [])
     out, at = {}, 0
@@ -188,15 +218,15 @@ def decode_observation(
     if o.shape != (max(s.stop for s in layout.values()),):
         raise ValueError(f"observation must have shape ({max(s.stop for s in layout.values())},), got {o.shape}")
     c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
-    slots = o[layout["obstacles"]].reshape(max_obstacles, 12)
+    slots = o[layout["obstacles"]].reshape(max_obstacles, OBSTACLE_SLOT)
     out = {
         "q_hat": (o[layout["q_hat"]] * h + c).reshape(n_segments, 3),
-        "q_std": 1e-3 * 10.0 ** o[layout["q_std_log"]],
+        "q_std": STD_REF_M * 10.0 ** o[layout["q_std_log"]],
         "goal": o[layout["goal"]] * POS_SCALE_M,
-        "obstacle_pos": slots[:, 0:3] * POS_SCALE_M,
-        "obstacle_vel": slots[:, 3:6] * VEL_SCALE_M_S,
-        "obstacle_radius": slots[:, 6] * RADIUS_SCALE_M,
-        "obstacle_present": slots[:, 7] > 0.5,
+        "obstacle_pos": slots[:, SLOT_CENTRE : SLOT_CENTRE + 3] * POS_SCALE_M,
+        "obstacle_vel": slots[:, SLOT_VELOCITY : SLOT_VELOCITY + 3] * VEL_SCALE_M_S,
+        "obstacle_radius": slots[:, SLOT_RADIUS] * RADIUS_SCALE_M,
+        "obstacle_present": slots[:, SLOT_PRESENT] > 0.5,
     }
     if "base_action" in layout:
         out["base_action"] = o[layout["base_action"]]
@@ -212,8 +242,9 @@ def _bounds(layout: Dict[str, slice], K: int) -> Tuple[np.ndarray, np.ndarray]:
     lo[layout["prev_action"]], hi[layout["prev_action"]] = -1.0, 1.0
     if "base_action" in layout:
         lo[layout["base_action"]], hi[layout["base_action"]] = -1.0, 1.0
-    slot_lo = np.array([-5, -5, -5, -20, -20, -20, 0, 0, -1, -1, -1, -1], np.float32)
-    slot_hi = np.array([5, 5, 5, 20, 20, 20, 50, 1, EMPTY_CLEARANCE, 1, 1, 1], np.float32)
+    one_lo, one_hi = obs_bounds(1)  # one obstacle slot of the one-segment table: the same entries and bounds
+    slot = one_segment_layout(1)["obstacles"]
+    slot_lo, slot_hi = one_lo[slot], one_hi[slot]
     lo[layout["obstacles"]], hi[layout["obstacles"]] = np.tile(slot_lo, K), np.tile(slot_hi, K)
     return lo, hi
 
@@ -291,16 +322,15 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._obs_low, self._obs_high = _bounds(self.layout, self.max_obstacles)
         self.observation_space = spaces.Box(self._obs_low, self._obs_high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (3 * self.n_segments,), dtype=np.float32)
-        # the observation's PSPs are the paper's (xi = 1, 2/3, 1/3 of every segment), whatever the base field uses
-        self._psp = psp_points(self.n_segments, PlannerConfig())
         S = self.n_segments
+        # the observation's PSPs are the paper's (OBS_PSP_XI of every segment, tip segment first), whatever the base uses
+        self._psp_seg = np.repeat(np.arange(S - 1, -1, -1), len(OBS_PSP_XI))
+        self._psp_xi = np.tile(np.asarray(OBS_PSP_XI), S)
+        self._tracker_seg, self._ends_xi = np.asarray(self.trackers), np.ones(len(self.trackers))
+        self._tip_seg, self._tip_xi = np.array([S - 1]), np.ones(1)
         self._xi_body = np.linspace(0.0, 1.0, self.n_body_points)
-        self._xi_est = np.linspace(0.0, 1.0, N_EST_POINTS)
-        # the PSPs and the segment ends as rows of one chain at xi = 0, 1/3, 2/3, 1
-        self._xi_thirds = np.linspace(0.0, 1.0, 4)
-        self._psp_rows = np.array([1 + 3 * j + int(round(3 * xi)) - 1 for j, xi in self._psp])
-        self._tracker_rows = np.array([3 * (j + 1) for j in self.trackers])
-        assert self._psp_rows.max() < 3 * S + 1
+        self._xi_est = np.linspace(0.0, 1.0, N_EST_BODY_POINTS)
+        self._done = True  # no episode until reset
         self.episode: Optional[mss.MultiSegmentEpisode] = None
         self._renderer: Any = None
 
@@ -332,22 +362,24 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         assert ep is not None
         return ep.obstacle_pos[t] + ep.obstacle_pos_noise[t], ep.obstacle_vel[t] + ep.obstacle_vel_noise[t]
 
+    def _points(self, q: np.ndarray, seg: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        return points_jacobians(q, seg, xi, self.arm.tendon_distance_m)[0]
+
     def _true_clearance(self) -> float:
         ep = self.episode
         assert ep is not None
         p = ep.obstacle_present
         if not p.any():
-            return 1.0
+            return CLEARANCE_NO_SPHERE_M
         body = chain_points(self._q, self._xi_body, self.arm.tendon_distance_m)
-        clr = mss.paired_clearance(body[None], ep.obstacle_pos[self._t, p][None], ep.obstacle_radius[p], self.arm.body_radius_m)
-        return float(clr.min())
+        dist = polyline_distance(body[None], ep.obstacle_pos[self._t, p])[0]
+        return float(np.min(dist - ep.obstacle_radius[p] - self.arm.body_radius_m))
 
-    def _base_action(self) -> np.ndarray:
-        """The base field's normalised action on the current estimate and tracked spheres (3S,)."""
-        ep = self.episode
-        assert ep is not None
-        centres, _ = self._tracked(self._t)
-        u = planner_action_one(self._ekf.x, ep.goal, centres, ep.obstacle_present, self.planner, self.arm)
+    def _base_action(self, obs: np.ndarray) -> np.ndarray:
+        """The base field's normalised action (3S,) on the observation ``obs`` (its estimate and tracked
+        spheres as a policy reads them: the field policy on the same observation gives the same action)."""
+        dec = decode_observation(obs, self.layout, self.n_segments, self.max_obstacles, self.arm)
+        u = planner_action_one(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
         return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s, -1.0, 1.0)
 
     def _observation(self) -> np.ndarray:
@@ -361,37 +393,38 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         o[L["q_std_log"]] = np.log10(np.sqrt(np.maximum(np.diag(self._ekf.P), 1e-300)) / 1e-3)
         o[L["tracker_reading"]] = self._readings.reshape(-1) / POS_SCALE_M
         o[L["tracker_valid"]] = self._valid
-        thirds = chain_points(q_hat, self._xi_thirds, d)
-        o[L["psp_hat"]] = thirds[self._psp_rows].reshape(-1) / POS_SCALE_M
-        tip_hat = thirds[-1]
+        o[L["psp_hat"]] = self._points(q_hat, self._psp_seg, self._psp_xi).reshape(-1) / POS_SCALE_M
+        tip_hat = self._points(q_hat, self._tip_seg, self._tip_xi)[0]
         o[L["goal"]] = ep.goal / POS_SCALE_M
-        o[L["goal_error_hat"]] = (ep.goal - tip_hat) / GOAL_ERR_SCALE_M
+        o[L["goal_error_hat"]] = (ep.goal - tip_hat) / GOAL_ERROR_SCALE_M
         centres, vels = self._tracked(self._t)
-        est = chain_points(q_hat, self._xi_est, d)  # (10 S + 1, 3)
-        slots = o[L["obstacles"]].reshape(self.max_obstacles, 12)
+        est = chain_points(q_hat, self._xi_est, d)  # the estimated body's polyline, (10 S + 1, 3)
+        slots = o[L["obstacles"]].reshape(self.max_obstacles, OBSTACLE_SLOT)
         for k in range(self.max_obstacles):
             if not ep.obstacle_present[k]:
-                slots[k, 8] = EMPTY_CLEARANCE
+                slots[k, SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
                 continue
-            diff = centres[k] - est
-            dist = np.linalg.norm(diff, axis=1)
-            i = int(np.argmin(dist))
-            slots[k, 0:3] = centres[k] / POS_SCALE_M
-            slots[k, 3:6] = vels[k] / VEL_SCALE_M_S
-            slots[k, 6] = ep.obstacle_radius[k] / RADIUS_SCALE_M
-            slots[k, 7] = 1.0
-            slots[k, 8] = (dist[i] - ep.obstacle_radius[k] - arm.body_radius_m) / CLEARANCE_SCALE_M
-            slots[k, 9:12] = diff[i] / max(dist[i], 1e-12)
+            closest = closest_point_on_polyline(est, centres[k])
+            diff = centres[k] - closest
+            dist = float(np.linalg.norm(diff))
+            slots[k, SLOT_CENTRE : SLOT_CENTRE + 3] = centres[k] / POS_SCALE_M
+            slots[k, SLOT_VELOCITY : SLOT_VELOCITY + 3] = vels[k] / VEL_SCALE_M_S
+            slots[k, SLOT_RADIUS] = ep.obstacle_radius[k] / RADIUS_SCALE_M
+            slots[k, SLOT_PRESENT] = 1.0
+            slots[k, SLOT_CLEARANCE] = (dist - ep.obstacle_radius[k] - arm.body_radius_m) / CLEARANCE_SCALE_M
+            slots[k, SLOT_DIRECTION : SLOT_DIRECTION + 3] = diff / dist if dist > 0.0 else 0.0
         o[L["obstacles"]] = slots.reshape(-1)
         o[L["prev_action"]] = self._prev_action
-        if self.residual:
-            o[L["base_action"]] = self._base
-        return np.clip(o, self._obs_low, self._obs_high).astype(np.float32)
+        out = np.clip(o, self._obs_low, self._obs_high).astype(np.float32)
+        if self.residual:  # the base of this step, on the observation as the agent reads it
+            self._base = self._base_action(out)
+            out[L["base_action"]] = self._base
+        return out
 
     def _info(self, collided: bool, cost: float) -> Dict[str, Any]:
-        ep, d = self.episode, self.arm.tendon_distance_m
+        ep = self.episode
         assert ep is not None
-        tip = chain_points(self._q, self._xi_thirds[[0, -1]], d)[-1]
+        tip = self._points(self._q, self._tip_seg, self._tip_xi)[0]
         e = float(np.linalg.norm(tip - ep.goal))
         info: Dict[str, Any] = {
             "cost": np.float64(cost),
@@ -401,7 +434,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             "ever_collided": np.array(self._ever_collided),
             "tip_error_m": np.float64(e),
             "est_tendon_error_m": np.float64(np.linalg.norm(self._ekf.x - self._q)),
-            "est_tip_error_m": np.float64(np.linalg.norm(chain_points(self._ekf.x, self._xi_thirds[[0, -1]], d)[-1] - tip)),
+            "est_tip_error_m": np.float64(np.linalg.norm(self._points(self._ekf.x, self._tip_seg, self._tip_xi)[0] - tip)),
             "applied_action": self._prev_action.copy(),
         }
         return info
@@ -421,6 +454,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
                 (self.sensor.obstacle_position_noise_std_m, self.sensor.obstacle_velocity_noise_std_m_s),
                 self.task.max_episode_steps,
                 self.max_obstacles,
+                self.n_body_points,
             )
         self.episode = episode
         self._t = 0
@@ -439,8 +473,12 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._prev_action = np.zeros(3 * self.n_segments)
         self._ever_collided = False
         self._clearance = self._true_clearance()
-        self._base = self._base_action() if self.residual else np.zeros(3 * self.n_segments)
-        return self._observation(), self._info(False, 0.0)
+        self._base = np.zeros(3 * self.n_segments)
+        self._done = False
+        obs, info = self._observation(), self._info(False, 0.0)
+        if self.residual:  # the residual env's info has its base and residual from the first one, as on one segment
+            info["base_action"], info["residual_action"] = self._base.copy(), np.zeros(3 * self.n_segments)
+        return obs, info
 
     def _apply(self, a: np.ndarray) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         ep, arm, task = self.episode, self.arm, self.task
@@ -450,17 +488,17 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._q = np.clip(self._q + arm.dt_s * u, arm.tendon_min_m, arm.tendon_max_m)
         self._ekf.predict(u)  # the filter knows the command, not the end stops
         t = self._t
-        ends = chain_points(self._q, self._xi_thirds, arm.tendon_distance_m)
+        ends = self._points(self._q, self._tracker_seg, self._ends_xi)
         seen = ~ep.reading_missing[t]
         self._valid = seen.astype(np.float64)
-        self._readings = np.where(seen[:, None], ends[self._tracker_rows] + ep.tracker_noise[t], 0.0)
+        self._readings = np.where(seen[:, None], ends + ep.tracker_noise[t], 0.0)
         self._ekf.update([self._readings[k].copy() if self._valid[k] else None for k in range(len(self.trackers))])
         self._t = t + 1
         self._prev_action = a
         self._clearance = self._true_clearance()
         collided = self._clearance < 0.0
         self._ever_collided = self._ever_collided or collided
-        e = float(np.linalg.norm(ends[-1] - ep.goal))
+        e = float(np.linalg.norm(self._points(self._q, self._tip_seg, self._tip_xi)[0] - ep.goal))
         reward = -(
             task.distance_weight * min(e / task.distance_scale_m, 1.0)
             + task.goal_weight * float(e >= task.goal_tolerance_m)
@@ -468,15 +506,18 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         ) - (task.collision_penalty if collided else 0.0)
         terminated = bool(collided and task.terminate_on_collision)
         truncated = bool(not terminated and self._t >= task.max_episode_steps)
+        self._done = terminated or truncated
         info = self._info(collided, 1.0 if collided else 0.0)
-        return self._observation_after(), float(reward), terminated, truncated, info
+        return self._observation(), float(reward), terminated, truncated, info
 
-    def _observation_after(self) -> np.ndarray:
-        return self._observation()
-
-    def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+    def _check_running(self) -> None:
         if self.episode is None:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if self._done:  # the episode's sphere paths and noise end here; nothing has moved
+            raise gym.error.ResetNeeded("the episode has ended (terminated or truncated): call reset() before step()")
+
+    def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        self._check_running()
         a = _checked_action(action, self.n_segments)
         return self._apply(np.clip(a, -1.0, 1.0))
 
@@ -494,7 +535,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
 
             self._renderer = Renderer(self.arm, extent_m=0.065 * self.n_segments)  # the arm is ~0.1 m per segment
         d = self.arm.tendon_distance_m
-        psp = chain_points(self._ekf.x, self._xi_thirds, d)[self._psp_rows]
+        psp = self._points(self._ekf.x, self._psp_seg, self._psp_xi)
         readout = f"t = {self._t * self.arm.dt_s:5.2f} s   clearance {1000 * self._clearance:6.1f} mm" + (
             "   COLLIDED" if self._ever_collided else ""
         )
@@ -524,18 +565,13 @@ class MultiSegmentArmAvoidResidualEnv(MultiSegmentArmAvoidEnv):
     residual = True
 
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
-        if self.episode is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+        self._check_running()
         r = np.clip(_checked_action(action, self.n_segments), -1.0, 1.0)
         base = self._base
         applied = np.clip(base + float(self.config["residual_scale"]) * r, -1.0, 1.0)
         obs, reward, terminated, truncated, info = self._apply(applied)
         info["base_action"], info["residual_action"] = base.copy(), r
         return obs, reward, terminated, truncated, info
-
-    def _observation_after(self) -> np.ndarray:
-        self._base = self._base_action()  # the next step's base, on the new estimate
-        return self._observation()
 
 
 def _checked_action(action: Any, n_segments: int) -> np.ndarray:
