@@ -21,7 +21,11 @@
 #  8. what limits the student: an LSTM student, near labels weighted, more seeds of history, and
 #     python -m cc_rl.distill_limits -> baselines/comparison/memory/dagger/, baselines/comparison/dagger/limits/;
 #  9. PID-Lagrangian PPO at cost limit 1 on `tuned` and on `tuned+cbf` -> baselines/comparison/pid/;
-# 10. SAC with and without HER on the goal-conditioned task (python -m cc_rl.her) -> baselines/comparison/her/.
+# 10. SAC with and without HER on the goal-conditioned task (python -m cc_rl.her) -> baselines/comparison/her/;
+# 11. the cost-return front: the PID-Lagrangian's gains on validation seeds (configs/sweeps/pid-gains.yaml),
+#     then residual PPO-PID on `tuned` at cost limits 0, 1, 5, 25 and on the MPC at limit 1, 3 seeds each
+#     (configs/sweeps/pid-front.yaml) -> baselines/comparison/pid-front/, baselines/results-constrained/front/;
+# 12. the multi-segment arm: its planners and residual PPO (3 seeds) on two segments -> baselines/multi-segment/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
 #
@@ -269,5 +273,27 @@ ship runs/pid/cbf-base/ppo-pid/random_residual_seed0 baselines/models-pid/ppopid
 "$PY" -m cc_rl.her --scenario paper-tip --seeds 0 --steps 30000 --episodes 100 --out runs/her
 cp runs/her/report.json runs/her/report.md baselines/comparison/her/
 
-# the training cost of every shipped model (last: steps 4-9 ship models too)
+# 11. the cost-return front (~70 min on 2 cores for the gains, ~70 for the front and its evaluation)
+"$PY" -m cc_rl.sweep configs/sweeps/pid-gains.yaml --root runs/pid-gains --no-evaluation
+"$PY" -m cc_rl.sweep configs/sweeps/pid-front.yaml --root runs/pid-front
+mkdir -p baselines/comparison/pid-front
+cp runs/pid-front/evaluation-pid-front/{aggregate.json,episodes.csv,results.md,summary.md,safety.md} baselines/comparison/pid-front/
+for k in 0 1 2; do
+  for limit in 0 1 5 25; do
+    ship "runs/pid-front/ppo-pid-residual-tuned-limit$limit/ppo-pid/random_residual_seed$k" "baselines/models-pid/ppopid${limit}_random_residual_tuned_seed$k"
+  done
+  ship "runs/pid-front/ppo-pid-residual-mpc-limit1/ppo-pid/random_residual_seed$k" "baselines/models-pid/ppopid1_random_residual_mpc_seed$k"
+done
+"$PY" -m cc_rl.front baselines/comparison/pid-front baselines/results-constrained --out baselines/results-constrained/front
+
+# 12. the multi-segment arm (two segments): residual PPO, 3 seeds x 1 M steps on `random` (~10 min of a
+#     core each), then the planners and the agents on 100 test episodes of each of its scenarios, and a clip
+for k in 0 1 2; do
+  "$PY" -m cc_rl.multi_segment_train --segments 2 --scenario random --seed $k --steps 1000000 --out runs/multi-segment/ppo-residual-s2-seed$k --resume
+  ship runs/multi-segment/ppo-residual-s2-seed$k baselines/multi-segment/models/ppo-residual-s2-seed$k
+done
+"$PY" -m cc_rl.multi_segment_eval --segments 2 --episodes 100 --workers 2 --clip middle-crossing:0 --out baselines/multi-segment/two-segments \
+    --models baselines/multi-segment/models/ppo-residual-s2-seed0/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed1/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed2/model.zip
+
+# the training cost of every shipped model (last: steps 4-12 ship models too)
 "$PY" baselines/training_summary.py > baselines/training.md
