@@ -45,6 +45,7 @@ def env_info(env: Any) -> EnvInfo:
     obs_dim = int(np.prod(env.observation_space.shape[-1:]))
     if multi:
         return EnvInfo(arm=u.arm, task=u.task, max_obstacles=int(u.max_obstacles), obs_dim=obs_dim, residual=bool(u.residual))
+    assert sim is not None  # (checked above)
     # the env's layout flag: a residual env on a policy base runs a direct sim (cc_rl.envs.policy_base)
     residual = bool(getattr(u, "residual", sim.residual))
     return EnvInfo(arm=sim.arm, task=sim.task, max_obstacles=int(sim.max_obstacles), obs_dim=obs_dim, residual=residual)

@@ -124,7 +124,7 @@ from cc_rl.envs.layout import (
 from cc_rl.envs.layout import (
     obs_layout as one_segment_layout,
 )
-from cc_rl.envs.tendon_arm_avoid import merge_config
+from cc_rl.envs.tendon_arm_avoid import episode_option, merge_config
 from cc_rl.multi_segment_ekf import MultiSegmentEKF
 from cc_rl.multi_segment_mpc import MAX_SEGMENTS, chain_points
 from cc_rl.multi_segment_planner import planner_action_one
@@ -585,18 +585,10 @@ def _checked_action(action: Any, n_segments: int) -> np.ndarray:
 
 
 def _episode_option(options: Optional[Dict[str, Any]], env: MultiSegmentArmAvoidEnv) -> Optional[mss.MultiSegmentEpisode]:
-    if options is None:
-        return None
-    if not isinstance(options, dict):
-        raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
-    unknown = sorted(set(options) - {"episode"})
-    if unknown:
-        raise ValueError(f"unknown reset option(s) {unknown}; valid: ['episode']")
-    ep = options.get("episode")
+    """The episode of ``reset(options={"episode": ep})`` if it is one of this arm, or None."""
+    ep = episode_option(options, mss.MultiSegmentEpisode, "a MultiSegmentEpisode (e.g. env.episode of this env)")
     if ep is None:
         return None
-    if not isinstance(ep, mss.MultiSegmentEpisode):
-        raise ValueError(f"options['episode'] must be a MultiSegmentEpisode, got {type(ep).__name__}")
     S, m, K, T = env.n_segments, len(env.trackers), env.max_obstacles, env.task.max_episode_steps
     if ep.q_true0.shape != (S, 3) or ep.tracker_noise.shape != (T, m, 3) or ep.obstacle_pos.shape != (T + 1, K, 3):
         raise ValueError(

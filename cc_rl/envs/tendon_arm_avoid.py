@@ -550,6 +550,12 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
 
 def _episode_option(options: Optional[Dict[str, Any]]) -> Optional[_scenarios.EpisodeSpec]:
     """The ``EpisodeSpec`` of ``reset(options={"episode": spec})``, or None; ValueError for anything else."""
+    return episode_option(options, _scenarios.EpisodeSpec, "an EpisodeSpec (e.g. from cc_rl.scenarios.EpisodeSampler)")
+
+
+def episode_option(options: Optional[Dict[str, Any]], episode_type: type, what: str) -> Any:
+    """The episode of ``reset(options={"episode": ep})`` (an instance of ``episode_type``, described as
+    ``what`` in the error), or None; ValueError naming the problem for any other option or value."""
     if options is None:
         return None
     if not isinstance(options, dict):
@@ -557,9 +563,7 @@ def _episode_option(options: Optional[Dict[str, Any]]) -> Optional[_scenarios.Ep
     unknown = sorted(set(options) - {"episode"})
     if unknown:
         raise ValueError(f"unknown reset option(s) {unknown}; valid: ['episode']")
-    spec = options.get("episode")
-    if spec is not None and not isinstance(spec, _scenarios.EpisodeSpec):
-        raise ValueError(
-            f"options['episode'] must be an EpisodeSpec (e.g. from cc_rl.scenarios.EpisodeSampler), got {type(spec).__name__} {spec!r}"
-        )
-    return spec
+    ep = options.get("episode")
+    if ep is not None and not isinstance(ep, episode_type):
+        raise ValueError(f"options['episode'] must be {what}, got {type(ep).__name__} {ep!r:.200}")
+    return ep
