@@ -581,20 +581,37 @@ class CBFPolicy:
         self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> Tuple[np.ndarray, None]:
         """Actions in [-1, 1]^3 (float32) for one observation or a batch; SB3 signature (state is ignored)."""
+        dec, single = self._decode(observation)
+        field = compiled_normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
+        # an unchanged row is the field's float32 action, exactly
+        a = self._project(dec, field.astype(np.float64)).astype(np.float32)
+        return (a[0] if single else a), None
+
+    def project(self, observation: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+        """The filter applied to any ``nominal`` action (n, 3) in [-1, 1] instead of the field's, on the
+        observations (n, D) (float64 (n, 3)): the nearest action that keeps the barrier conditions, the
+        nominal itself where it already keeps them. A shield on a residual agent's action
+        (``shield=True`` of the residual env) is this on ``base + residual``."""
+        dec, _ = self._decode(observation)
+        a = np.array(nominal, dtype=np.float64).reshape(len(dec["q_hat"]), 3)  # a copy: the caller keeps its array
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"nominal actions must be finite, got {a.tolist()}")
+        return self._project(dec, a)
+
+    def _decode(self, observation: np.ndarray) -> Tuple[Dict[str, np.ndarray], bool]:
         from cc_rl.envs.layout import decode_observation
 
         o, single = as_batch(observation, self.obs_dim)
         if not np.all(np.isfinite(o)):
             raise ValueError("observation contains non-finite values (NaN or inf): the filter's barriers would drop their conditions")
-        dec = decode_observation(o, self.arm, self.max_obstacles, self.residual)
-        field = compiled_normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
+        return decode_observation(o, self.arm, self.max_obstacles, self.residual), single
+
+    def _project(self, dec: Dict[str, np.ndarray], nominal: np.ndarray) -> np.ndarray:
         _, A, b = barrier_constraints(dec, self.arm, self.config)
         lo, hi = tendon_speed_box(dec["q_hat"], self.arm)
-        out, status = project_action(field.astype(np.float64), A, b, lo, hi)
+        out, status = project_action(nominal, A, b, lo, hi)
         self.last_status = status
-        # a projection may sit outside the box by the tolerance; an unchanged row is the field's float32 action, exactly
-        a = np.clip(out, -1.0, 1.0).astype(np.float32)
-        return (a[0] if single else a), None
+        return np.clip(out, -1.0, 1.0)  # a projection may sit outside the box by the tolerance
 
 
 # --------------------------------------------------------------------------------------------------

@@ -99,7 +99,7 @@ def make_sb3_vec_env(
     venv = (_PolicyBaseVectorEnv if key == RESIDUAL_ENV_ID else _ENV_IDS[key])(num_envs=n_envs, **env_kwargs)
     vec: Any = CCRLVecEnv(venv, info_keys=info_keys, monitor=monitor)
     if venv._setup.policy_base is not None:
-        vec = PolicyBaseVecEnv(vec, venv._setup.policy_base, float(venv.config["residual_scale"]))
+        vec = PolicyBaseVecEnv(vec, venv._setup.policy_base, float(venv.config["residual_scale"]), bool(venv.config["shield"]))
     if seed is not None:
         vec.seed(seed)
     return vec
@@ -116,14 +116,14 @@ class PolicyBaseVecEnv(VecEnvWrapper):
     :class:`CCRLVecEnv`: actions are residuals, observations carry the base action last, as the single
     ``TendonArmAvoidResidual-v1`` with the same ``base_planner`` (tested)."""
 
-    def __init__(self, venv: "CCRLVecEnv", base_planner: str, residual_scale: float) -> None:
+    def __init__(self, venv: "CCRLVecEnv", base_planner: str, residual_scale: float, shield: bool = False) -> None:
         from cc_rl.envs.layout import obs_bounds
         from cc_rl.envs.policy_base import PolicyBase
 
         sim = venv.sim
         low, high = obs_bounds(sim.max_obstacles, True)
         super().__init__(venv, observation_space=spaces.Box(low, high, dtype=np.float32))
-        self.base = PolicyBase(base_planner, sim.arm, sim.max_obstacles, venv.num_envs)
+        self.base = PolicyBase(base_planner, sim.arm, sim.max_obstacles, venv.num_envs, shield=shield)
         self.residual_scale = residual_scale
         self._applied = np.zeros((venv.num_envs, 3))
 
@@ -145,6 +145,8 @@ class PolicyBaseVecEnv(VecEnvWrapper):
         if len(bad):
             raise ValueError(f"action of env {int(bad[0])} is not finite: {r[bad[0]].tolist()}")
         self._applied[:] = compose(self.base.action, r, self.residual_scale)[0]
+        if self.base.shielded:
+            self._applied[:] = self.base.shield(self._applied)
         self.venv.step_async(self._applied)
 
     def step_wait(self) -> VecEnvStepReturn:

@@ -216,6 +216,7 @@ def test_config_precedence_default_config_kwargs():
         "n_body_points",
         "residual_scale",
         "base_planner",
+        "shield",
         "arm",
         "sensor",
         "ekf",

@@ -76,18 +76,19 @@ def test_the_residual_moves_the_applied_action_from_the_base():
     np.testing.assert_array_equal(info["residual_action"], np.clip(r, -1, 1))
 
 
-def test_the_sb3_adapter_on_a_policy_base_equals_single_envs_across_autoresets():
+@pytest.mark.parametrize("base, extra", [(FAST_MPC, {}), ("tuned+cbf", {"shield": True})], ids=["mpc", "shielded-filter"])
+def test_the_sb3_adapter_on_a_policy_base_equals_single_envs_across_autoresets(base, extra):
     n, seed = 3, 11
-    vec = make_sb3_vec_env(RESIDUAL_ENV_ID, n_envs=n, seed=seed, scenario="random", base_planner=FAST_MPC, config=SHORT)
-    assert isinstance(vec, PolicyBaseVecEnv)
-    singles = [gym.make(RESIDUAL_ENV_ID, base_planner=FAST_MPC, scenario="random", config=SHORT) for _ in range(n)]
+    vec = make_sb3_vec_env(RESIDUAL_ENV_ID, n_envs=n, seed=seed, scenario="random", base_planner=base, config=SHORT, **extra)
+    assert isinstance(vec, PolicyBaseVecEnv) and vec.base.shielded == bool(extra)
+    singles = [gym.make(RESIDUAL_ENV_ID, base_planner=base, scenario="random", config=SHORT, **extra) for _ in range(n)]
     obs = vec.reset()
     ref = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)])
     np.testing.assert_array_equal(obs, ref)
     rng = np.random.default_rng(0)
     ended = 0
     for _ in range(70):  # episodes of 30 steps: two autoresets per env
-        r = rng.uniform(-0.3, 0.3, (n, 3))
+        r = rng.uniform(-0.3, 0.3, (n, 3)) * (3.0 if extra else 1.0)  # (large residuals: the shield acts)
         obs, rew, done, infos = vec.step(r)
         for i, e in enumerate(singles):
             o, ri, term, trunc, _ = e.step(r[i])
@@ -157,3 +158,48 @@ def test_a_non_finite_residual_leaves_the_state_untouched():
     ref = gym.make(RESIDUAL_ENV_ID, base_planner=FAST_MPC)
     ref.reset(seed=0)
     np.testing.assert_array_equal(o2, ref.step(np.zeros(3))[0])
+
+
+def test_a_shield_projects_the_agents_action_onto_the_filters_safe_set_and_a_zero_residual_is_the_filter():
+    from cc_rl.cbf import RELAXED, barrier_constraints
+    from cc_rl.envs.layout import decode_observation
+    from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidResidualEnv
+
+    kw = dict(scenario="paper-body", base_planner="tuned+cbf", reward_mode="constrained")
+    plain, shielded = TendonArmAvoidResidualEnv(**kw), TendonArmAvoidResidualEnv(shield=True, **kw)
+    o_p, _ = plain.reset(seed=3)
+    o_s, _ = shielded.reset(seed=3)
+    push, acted = np.zeros(3), 0
+    for t in range(120):
+        # a zero residual: the shield changes nothing (the filter's action already keeps its conditions)
+        if t < 40:
+            _, _, _, _, ip = plain.step(np.zeros(3, np.float32))
+            o_s, _, _, _, info = shielded.step(np.zeros(3, np.float32))
+            np.testing.assert_allclose(info["applied_action"], ip["applied_action"], atol=1e-9)
+            continue
+        # then a residual that drives the arm hard: the applied action keeps the barrier condition of the
+        # observation it was chosen on, as the filter's own action does
+        dec = decode_observation(o_s[None, :-3], shielded.arm, shielded.sim.max_obstacles)
+        _, A, b = barrier_constraints(dec, shielded.arm, shielded.policy_base.policy.config)
+        push = np.array([1.0, -1.0, -1.0]) if t % 40 < 20 else np.array([-1.0, 1.0, 1.0])
+        o_s, _, terminated, truncated, info = shielded.step(push.astype(np.float32))
+        a = info["applied_action"]
+        acted += not np.allclose(a, np.clip(info["base_action"] + 2.0 * push, -1.0, 1.0))
+        if shielded.policy_base.policy.last_status[0] != RELAXED:  # a step where no action keeps them all is relaxed
+            assert np.all(A[0] @ a >= b[0] - 1e-9)
+        if terminated or truncated:
+            break
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"shield": True, "base_planner": "tuned"}, "safety-filter base"),
+        ({"shield": "yes", "base_planner": "tuned+cbf"}, "shield must be True or False"),
+    ],
+)
+def test_a_shield_needs_a_filter_base_and_a_bool(kwargs, message):
+    from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidResidualEnv
+
+    with pytest.raises(ValueError, match=message):
+        TendonArmAvoidResidualEnv(**kwargs)

@@ -16,7 +16,10 @@ into the residual agent's observation.
 
 The env is the direct env plus a composition: the observation is the direct observation with the
 base action appended (the residual layout of :func:`cc_rl.envs.layout.obs_layout`), the applied action
-is ``clip(base + residual_scale * clip(r, -1, 1), -1, 1)``, as in the compiled residual step. A
+is ``clip(base + residual_scale * clip(r, -1, 1), -1, 1)``, as in the compiled residual step. With
+``shield=True`` and a filter base (``tuned+cbf``...), that composed action is then projected by the
+same filter (:meth:`cc_rl.cbf.CBFPolicy.project`) on the same observation: the agent's action cannot
+leave the filter's safe set (a shield), where without it the residual is added after the filter. A
 stateful base (the MPC keeps its last plan per row) starts afresh at every episode start. The base on
 an episode's final observation (``terminal_observation`` of SB3, the last observation of the single
 env) comes from a second instance started afresh there, so that neither the next episode's base nor
@@ -118,17 +121,33 @@ class PolicyBase:
     flagged in ``episode_start`` begin an episode) into :attr:`action`; ``final(obs_rows)`` is the
     base on final observations, from a fresh instance."""
 
-    def __init__(self, spec: Any, arm: Any, max_obstacles: int, n: int) -> None:
+    def __init__(self, spec: Any, arm: Any, max_obstacles: int, n: int, shield: bool = False) -> None:
         self.spec = str(spec)
         self._policy = make_base_policy(spec, arm, max_obstacles)
+        if shield and not hasattr(self._policy, "project"):
+            raise ValueError(f"shield=True needs a safety-filter base (e.g. 'tuned+cbf'), got base_planner {self.spec!r}")
+        self.shielded = bool(shield)
         self._final: Optional[Any] = None
         self._arm, self._k = arm, max_obstacles
         self.action = np.zeros((n, 3))
+        self._obs: Optional[np.ndarray] = None  # the observations the current bases were computed on
 
     def update(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         a, _ = self._policy.predict(obs, episode_start=episode_start, deterministic=True)
         self.action[:] = np.asarray(a, dtype=np.float64).reshape(self.action.shape)
+        self._obs = np.array(obs, copy=True)
         return self.action
+
+    @property
+    def policy(self) -> Any:
+        """The base policy (an object with SB3's ``predict``)."""
+        return self._policy
+
+    def shield(self, applied: np.ndarray) -> np.ndarray:
+        """The composed actions (n, 3) projected by the filter base on the observations of the current
+        bases (:attr:`shielded` envs only)."""
+        assert self.shielded and self._obs is not None, "shield() needs shield=True and a base computed first"
+        return self._policy.project(self._obs, applied)
 
     def final(self, obs_rows: np.ndarray) -> np.ndarray:
         if self._final is None:

@@ -151,7 +151,17 @@ import numpy as np
 from gymnasium import spaces
 
 from cc_rl import scenarios as _scenarios
-from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
+from cc_rl.config import (
+    BASE_PLANNERS,
+    ArmConfig,
+    EKFConfig,
+    PlannerConfig,
+    SensorConfig,
+    TaskConfig,
+    base_planner_config,
+    from_dict,
+    policy_kind,
+)
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import as_real_array, obs_bounds
 from cc_rl.envs.policy_base import check_policy_base, compose, is_policy_base, with_base
@@ -159,7 +169,7 @@ from cc_rl.envs.policy_base import check_policy_base, compose, is_policy_base, w
 __all__ = ["TendonArmAvoidEnv", "TendonArmAvoidResidualEnv", "default_config", "resolve_config", "build_sim", "SimSetup"]
 
 _SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
-_TOP = ("scenario", "max_obstacles", "n_body_points", "residual_scale", "base_planner")
+_TOP = ("scenario", "max_obstacles", "n_body_points", "residual_scale", "base_planner", "shield")
 # flat field name -> section (field names are unique across the sections)
 _FLAT: Dict[str, str] = {}
 for _sec, _cls in _SECTIONS.items():
@@ -184,6 +194,9 @@ def default_config() -> Dict[str, Any]:
       direct model ``.zip`` (e.g. a DAgger student). Privileged bases are refused. The direct variant
       has no base: a name is only checked (its ``planner`` is Table I with the explicit ``planner``
       fields, unused by the step).
+    * ``shield`` (bool): residual variant on a safety-filter base only: the filter also projects the
+      applied action ``base + residual_scale * r``, so that the agent cannot leave its safe set
+      (:mod:`cc_rl.envs.policy_base`); default False (the residual is added after the filter).
     * ``arm`` (ArmConfig): segment, tendon limits, motor limit, body radius, dt.
     * ``sensor`` (SensorConfig): tip noise, missing readings, obstacle tracker noise. ``None`` values
       are inherited from the scenario's ``sensor:`` block, else from SensorConfig's defaults.
@@ -191,7 +204,14 @@ def default_config() -> Dict[str, Any]:
     * ``planner`` (PlannerConfig): fields overriding the base planner's (``None`` = the preset's).
     * ``task`` (TaskConfig): episode length, goal tolerance, reward mode and weights.
     """
-    cfg: Dict[str, Any] = {"scenario": "random", "max_obstacles": 3, "n_body_points": 33, "residual_scale": None, "base_planner": "tuned"}
+    cfg: Dict[str, Any] = {
+        "scenario": "random",
+        "max_obstacles": 3,
+        "n_body_points": 33,
+        "residual_scale": None,
+        "base_planner": "tuned",
+        "shield": False,
+    }
     for sec, cls in _SECTIONS.items():
         cfg[sec] = dataclasses.asdict(cls())
     cfg["sensor"] = {k: None for k in cfg["sensor"]}
@@ -341,6 +361,10 @@ def build_sim(
     explicit_planner = {k: v for k, v in cfg["planner"].items() if v is not None}
     base = cfg["base_planner"]
     policy_base = None
+    if not isinstance(cfg["shield"], bool):
+        raise ValueError(f"shield must be True or False, got {cfg['shield']!r}")
+    if cfg["shield"] and (cfg["residual_scale"] is None or not isinstance(base, str) or policy_kind(base) != "filter"):
+        raise ValueError(f"shield=True needs the residual variant on a safety-filter base (e.g. base_planner='tuned+cbf'), got {base!r}")
     if is_policy_base(base):
         # an MPC or a model zip: it runs outside the compiled step (cc_rl.envs.policy_base), on a direct sim
         check_policy_base(base)
@@ -509,7 +533,7 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
         if self._setup.policy_base is not None:
             from cc_rl.envs.policy_base import PolicyBase
 
-            self.policy_base = PolicyBase(self._setup.policy_base, self.arm, self.sim.max_obstacles, 1)
+            self.policy_base = PolicyBase(self._setup.policy_base, self.arm, self.sim.max_obstacles, 1, shield=self.config["shield"])
             low, high = obs_bounds(self.sim.max_obstacles, True)
             self.observation_space = spaces.Box(low, high, dtype=np.float32)
 
@@ -541,6 +565,8 @@ class TendonArmAvoidResidualEnv(TendonArmAvoidEnv):
             raise ValueError(f"action must be finite, got {r.tolist()}; the state is unchanged")
         base = pb.action[0]
         applied, clipped = compose(base, r, float(self.config["residual_scale"]))
+        if pb.shielded:
+            applied = pb.shield(applied[None])[0]
         obs, reward, terminated, truncated, info = super().step(applied)
         info["base_action"], info["residual_action"] = base.copy(), clipped
         # the base of the next step; on the episode's final observation a fresh instance's (module doc)
