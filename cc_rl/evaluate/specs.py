@@ -100,6 +100,7 @@ def model_spec(path_str: str) -> PolicySpec:
         f"{algo}-{'residual' if residual else 'direct'}[{saved.scenario},"
         + (f"teacher-{teacher}," if teacher else "")  # a DAgger student: whom it imitates
         + (f"base-{base}," if isinstance(base, str) and base != "tuned" else "")  # the default base is not spelled out
+        + ("shield," if residual and saved.env_kwargs.get("shield") else "")  # the filter also projects the agent's action
         + (f"limit{float(limit):g}," if limit is not None else "")
         + f"s{'?' if saved.seed is None else saved.seed},{p.stem}]"
     )
