@@ -284,15 +284,23 @@ for k in 0 1 2; do
   done
   ship "runs/pid-front/ppo-pid-residual-mpc-limit1/ppo-pid/random_residual_seed$k" "baselines/models-pid/ppopid1_random_residual_mpc_seed$k"
 done
-"$PY" -m cc_rl.front baselines/comparison/pid-front baselines/results-constrained --out baselines/results-constrained/front
+# ... and under a shield (the filter also projects the agent's action; configs/sweeps/pid-shield.yaml)
+"$PY" -m cc_rl.sweep configs/sweeps/pid-shield.yaml --root runs/pid-shield
+mkdir -p baselines/comparison/pid-shield
+cp runs/pid-shield/evaluation-pid-shield/{aggregate.json,episodes.csv,results.md,summary.md,safety.md} baselines/comparison/pid-shield/
+for k in 0 1 2; do
+  ship "runs/pid-shield/ppo-pid-residual-shield-limit1/ppo-pid/random_residual_seed$k" "baselines/models-pid/ppopid1_random_residual_tunedcbf_shield_seed$k"
+done
+"$PY" -m cc_rl.front baselines/comparison/pid-front baselines/comparison/pid-shield baselines/comparison/pid baselines/results-constrained \
+    --out baselines/results-constrained/front
 
 # 12. the multi-segment arm (two segments): residual PPO, 3 seeds x 1 M steps on `random` (~10 min of a
-#     core each), then the planners and the agents on 100 test episodes of each of its scenarios, and a clip
+#     core each), then the planners and the agents on 50 test episodes of each of its scenarios, and a clip
 for k in 0 1 2; do
   "$PY" -m cc_rl.multi_segment_train --segments 2 --scenario random --seed $k --steps 1000000 --out runs/multi-segment/ppo-residual-s2-seed$k --resume
   ship runs/multi-segment/ppo-residual-s2-seed$k baselines/multi-segment/models/ppo-residual-s2-seed$k
 done
-"$PY" -m cc_rl.multi_segment_eval --segments 2 --episodes 100 --workers 2 --clip middle-crossing:0 --out baselines/multi-segment/two-segments \
+"$PY" -m cc_rl.multi_segment_eval --segments 2 --episodes 50 --workers 2 --clip middle-crossing:0 --out baselines/multi-segment/two-segments \
     --models baselines/multi-segment/models/ppo-residual-s2-seed0/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed1/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed2/model.zip
 
 # the training cost of every shipped model (last: steps 4-12 ship models too)
