@@ -10,7 +10,7 @@ planners. Statistics are the rliable ones of :mod:`cc_rl.stats`: a policy group'
 bootstrap over seeds within each episode and over the episodes themselves, seeded per cell.
 
 A group whose label names a cost limit (``limit<L>``, as :mod:`cc_rl.evaluate` labels a Lagrangian
-agent) is judged against it: ``met`` when the upper end of its cost CI is at most ``L`` (the mean is
+agent and a sweep names its groups) is judged against it: ``met`` when the upper end of its cost CI is at most ``L`` (the mean is
 shown to be within the limit), ``missed`` when the lower end is above it (shown to exceed it), and
 ``undecided`` otherwise.
 
@@ -34,13 +34,15 @@ from cc_rl.stats import group_of, mean_ci, score_matrix
 #: The scores of the front: episode cost (colliding steps), episode return, success (0/1).
 FRONT_SCORES = ("cost", "return", "success")
 
-_LIMIT = re.compile(r"[\[,]limit([0-9][0-9.eE+-]*)[,\]]")
+#: ``limit<L>`` after ``[``, ``,`` or ``-`` and before ``,``, ``]`` or ``[``: evaluate.py's labels
+#: (``...[random,limit5,s0,model]``) and a sweep's group names (``ppo-pid-residual-tuned-limit5[random,best]``).
+_LIMIT = re.compile(r"([\[,\-])limit(\d+(?:\.\d+)?)(?=[,\]\[])")
 
 
 def cost_limit_of(group: str) -> Optional[float]:
     """The cost limit a group's label names (``...,limit5,...`` -> 5.0), or None."""
     m = _LIMIT.search(group)
-    return float(m.group(1)) if m else None
+    return float(m.group(2)) if m else None
 
 
 def verdict(cost_ci_low: float, cost_ci_high: float, limit: float) -> str:
@@ -166,7 +168,7 @@ def front_plot(table: Mapping[str, Mapping[str, Any]], scenarios: Sequence[str],
     for g in table:
         lim = cost_limit_of(g)
         if lim is not None:
-            families.setdefault(_LIMIT.sub(lambda m: m.group(0)[0] + "limit*" + m.group(0)[-1], g), []).append((lim, g))
+            families.setdefault(_LIMIT.sub(r"\1limit*", g), []).append((lim, g))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     singles = [g for g in table if cost_limit_of(g) is None]
     fam_colour = {name: colours[(len(singles) + j) % len(colours)] for j, name in enumerate(families)}

@@ -46,6 +46,7 @@ def test_the_cost_limit_is_read_from_a_lagrangian_label_and_nowhere_else():
     assert cost_limit_of("ppo-pid-residual[random,limit1,best_model]") == 1.0
     assert cost_limit_of("ppo-lag-residual[random,limit2.5,s0,model]") == 2.5
     assert cost_limit_of("ppo-pid-residual[random,limit0,best_model]") == 0.0
+    assert cost_limit_of("ppo-pid-residual-tuned-limit25[random,best]") == 25.0  # a sweep's group name
     assert cost_limit_of("tuned") is None
     assert cost_limit_of("ppo-residual[random,unlimited,model]") is None
 
