@@ -18,7 +18,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -38,42 +38,51 @@ COLUMNS = (
 )
 
 
-def model_label(path: str) -> str:
-    """The label of a trained agent's zip: ``ppo-residual[<training scenario>,s<seed>,<zip stem>]``
-    (:func:`cc_rl.stats.group_of` pools its seeds); ValueError if the folder has no config.json of
-    :mod:`cc_rl.multi_segment_train`."""
-    import json
-
-    p = Path(path)
+def model_config(path: str) -> Dict[str, Any]:
+    """The ``config.json`` beside a trained agent's zip (its ``scenario``, ``seed`` and ``segments``
+    checked); ValueError if it is not one of :mod:`cc_rl.multi_segment_train`."""
     try:
-        cfg = json.loads((p.parent / "config.json").read_text())
-        return f"ppo-residual[{cfg['scenario']},s{int(cfg['seed'])},{p.stem}]"
+        cfg = json.loads((Path(path).parent / "config.json").read_text())
+        cfg["seed"], cfg["segments"], cfg["scenario"] = int(cfg["seed"]), int(cfg["segments"]), str(cfg["scenario"])
+        return cfg
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: not a model of cc_rl.multi_segment_train (its config.json: {type(e).__name__}: {e})") from None
+
+
+def model_label(path: str) -> str:
+    """The label of a trained agent's zip: ``ppo-residual[<training scenario>,s<seed>,<zip stem>]``
+    (:func:`cc_rl.stats.group_of` pools its seeds); ValueError as :func:`model_config`."""
+    cfg = model_config(path)
+    return f"ppo-residual[{cfg['scenario']},s{cfg['seed']},{Path(path).stem}]"
+
+
+def make_env_policy(policy: str, segments: int, scenario: str, **env_kwargs: Any) -> Tuple[Any, Any, str]:
+    """``(env, policy, label)`` for a policy name (:data:`cc_rl.multi_segment_policies.POLICIES`, on
+    the direct env) or ``model:<zip>`` (a trained agent, on the residual env; ValueError if it expects
+    another observation)."""
+    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
+    from cc_rl.multi_segment_policies import make_policy
+
+    if not policy.startswith("model:"):
+        env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, **env_kwargs)
+        return env, make_policy(policy, env), policy
+    from stable_baselines3 import PPO
+
+    path = policy[len("model:") :]
+    label = model_label(path)
+    renv = MultiSegmentArmAvoidResidualEnv(segments=segments, scenario=scenario, **env_kwargs)
+    pol = PPO.load(path, device="cpu")
+    if pol.observation_space.shape != renv.observation_space.shape:
+        raise ValueError(
+            f"{path} expects observations of shape {pol.observation_space.shape}; this arm gives {renv.observation_space.shape}"
+        )
+    return renv, pol, label
 
 
 def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], reward_mode: str = "penalty") -> List[Dict[str, Any]]:
     """The episodes of one policy (a name of :data:`cc_rl.multi_segment_policies.POLICIES`, or
     ``model:<zip>``) on one scenario: a row per reset seed (:data:`COLUMNS`)."""
-    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
-    from cc_rl.multi_segment_policies import make_policy
-
-    pol: Any
-    if policy.startswith("model:"):
-        from stable_baselines3 import PPO
-
-        path = policy[len("model:") :]
-        label = model_label(path)
-        env: Any = MultiSegmentArmAvoidResidualEnv(segments=segments, scenario=scenario, reward_mode=reward_mode)
-        pol = PPO.load(path, device="cpu")
-        if pol.observation_space.shape != env.observation_space.shape:
-            raise ValueError(
-                f"{path} expects observations of shape {pol.observation_space.shape}; this arm gives {env.observation_space.shape}"
-            )
-    else:
-        label = policy
-        env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, reward_mode=reward_mode)
-        pol = make_policy(policy, env)
+    env, pol, label = make_env_policy(policy, segments, scenario, reward_mode=reward_mode)
     rows = []
     for i, seed in enumerate(seeds):
         obs, info = env.reset(seed=int(seed))
@@ -107,26 +116,10 @@ def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], re
 def write_clip(path: Path, policies: Sequence[str], segments: int, scenario: str, episode: int, seed: int = 0, every: int = 2) -> None:
     """A GIF of ``policies`` (names or ``model:<zip>``) side by side on test episode ``episode`` of
     ``scenario`` (the env's frames: true body, estimate, PSPs, spheres, goal), every ``every``-th step."""
-    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
     from cc_rl.evaluate.media import save_gif, side_by_side_frame
-    from cc_rl.multi_segment_policies import make_policy
     from cc_rl.seeds import eval_seeds
 
-    envs: List[Any] = []
-    pols: List[Any] = []
-    labels: List[str] = []
-    for p in policies:
-        if p.startswith("model:"):
-            from stable_baselines3 import PPO
-
-            env: Any = MultiSegmentArmAvoidResidualEnv(segments=segments, scenario=scenario, render_mode="rgb_array")
-            pols.append(PPO.load(p[len("model:") :], device="cpu"))
-            labels.append(model_label(p[len("model:") :]))
-        else:
-            env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, render_mode="rgb_array")
-            pols.append(make_policy(p, env))
-            labels.append(p)
-        envs.append(env)
+    envs, pols, labels = (list(x) for x in zip(*[make_env_policy(p, segments, scenario, render_mode="rgb_array") for p in policies]))
     s = eval_seeds(seed, episode + 1)[episode]
     obs = [e.reset(seed=s)[0] for e in envs]
     done, last, frames, t = [False] * len(envs), [e.render() for e in envs], [], 0
@@ -216,9 +209,8 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         if not Path(m).is_file():
             ap.error(f"model {m} not found")
         try:
-            model_label(m)
-            trained = int(json.loads((Path(m).parent / "config.json").read_text())["segments"])
-        except (ValueError, KeyError, TypeError) as e:
+            trained = model_config(m)["segments"]
+        except ValueError as e:
             ap.error(str(e))
         if trained != args.segments:
             ap.error(f"model {m} was trained on an arm of {trained} segments, not {args.segments}")
