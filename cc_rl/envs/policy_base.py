@@ -135,7 +135,8 @@ class PolicyBase:
     def update(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         a, _ = self._policy.predict(obs, episode_start=episode_start, deterministic=True)
         self.action[:] = np.asarray(a, dtype=np.float64).reshape(self.action.shape)
-        self._obs = np.array(obs, copy=True)
+        if self.shielded:  # only a shield reads them again
+            self._obs = np.array(obs, copy=True)
         return self.action
 
     @property
