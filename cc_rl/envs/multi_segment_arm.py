@@ -421,10 +421,13 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             out[L["base_action"]] = self._base
         return out
 
-    def _info(self, collided: bool, cost: float) -> Dict[str, Any]:
+    def _true_tip(self) -> np.ndarray:
+        return self._points(self._q, self._tip_seg, self._tip_xi)[0]
+
+    def _info(self, collided: bool, cost: float, tip: np.ndarray) -> Dict[str, Any]:
+        """The step's info (module docstring); ``tip``: the true tip now (m)."""
         ep = self.episode
         assert ep is not None
-        tip = self._points(self._q, self._tip_seg, self._tip_xi)[0]
         e = float(np.linalg.norm(tip - ep.goal))
         info: Dict[str, Any] = {
             "cost": np.float64(cost),
@@ -475,7 +478,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._clearance = self._true_clearance()
         self._base = np.zeros(3 * self.n_segments)
         self._done = False
-        obs, info = self._observation(), self._info(False, 0.0)
+        obs, info = self._observation(), self._info(False, 0.0, self._true_tip())
         if self.residual:  # the residual env's info has its base and residual from the first one, as on one segment
             info["base_action"], info["residual_action"] = self._base.copy(), np.zeros(3 * self.n_segments)
         return obs, info
@@ -498,7 +501,8 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._clearance = self._true_clearance()
         collided = self._clearance < 0.0
         self._ever_collided = self._ever_collided or collided
-        e = float(np.linalg.norm(self._points(self._q, self._tip_seg, self._tip_xi)[0] - ep.goal))
+        tip = self._true_tip()
+        e = float(np.linalg.norm(tip - ep.goal))
         reward = -(
             task.distance_weight * min(e / task.distance_scale_m, 1.0)
             + task.goal_weight * float(e >= task.goal_tolerance_m)
@@ -507,7 +511,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         terminated = bool(collided and task.terminate_on_collision)
         truncated = bool(not terminated and self._t >= task.max_episode_steps)
         self._done = terminated or truncated
-        info = self._info(collided, 1.0 if collided else 0.0)
+        info = self._info(collided, 1.0 if collided else 0.0, tip)
         return self._observation(), float(reward), terminated, truncated, info
 
     def _check_running(self) -> None:
