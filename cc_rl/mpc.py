@@ -352,7 +352,12 @@ def full_speed_directions() -> np.ndarray:
 def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
     """Std (m) of the tip position implied by independent tendon-length stds ``q_std`` (3,) at ``q``:
     ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)`` with ``J = dp_tip/dq``."""
-    J = np.array(jacobian_tuple(float(q[0]), float(q[1]), float(q[2]), 1.0, float(d))).reshape(3, 3)
+    return position_std(np.array(jacobian_tuple(float(q[0]), float(q[1]), float(q[2]), 1.0, float(d))).reshape(3, 3), q_std)
+
+
+def position_std(J: np.ndarray, q_std: np.ndarray) -> float:
+    """Std (m) of a point with Jacobian ``J`` (3, n) against tendon lengths of independent stds
+    ``q_std`` (n,): ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)``."""
     return float(np.sqrt(np.sum((J * np.asarray(q_std)[None, :]) ** 2)))
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from cc_rl import multi_segment as ms
 from cc_rl.config import base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, decode_observation
-from cc_rl.mpc import MPCConfig
+from cc_rl.mpc import MPCConfig, position_std
 from cc_rl.multi_segment_mpc import plan
 from cc_rl.multi_segment_planner import planner_action_one
 
@@ -95,8 +95,7 @@ class MultiSegmentField(_Decoding):
 def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
     """Std (m) of the tip implied by independent tendon-length stds ``q_std`` (3S,) at ``q`` (S, 3):
     ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)`` with ``J`` the tip's ``3 x 3 S`` Jacobian."""
-    J = ms.jacobian(q, q.shape[0] - 1, 1.0, d)
-    return float(np.sqrt(np.sum((J * np.asarray(q_std)[None, :]) ** 2)))
+    return position_std(ms.jacobian(q, q.shape[0] - 1, 1.0, d), q_std)
 
 
 class MultiSegmentMPC(_Decoding):
