@@ -20,15 +20,122 @@ With ``S = 1`` every function returns the single segment's numbers bit for bit: 
 
 from __future__ import annotations
 
-from typing import Sequence, Union
+import dataclasses
+from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from cc_rl import kinematics as kin
+from cc_rl.config import ArmConfig
 
 ArrayLike = Union[float, np.ndarray]
 #: One tendon distance from the backbone (m) for every segment, or one per segment.
 Distances = Union[float, Sequence[float], np.ndarray]
+
+
+#: The :class:`~cc_rl.config.ArmConfig` fields a segment may set for itself (``segment_arms``); the
+#: others (``body_radius_m``, ``dt_s``) belong to the whole arm.
+SEGMENT_FIELDS: Tuple[str, ...] = ("tendon_distance_m", "rest_length_m", "tendon_min_m", "tendon_max_m", "max_tendon_speed_m_s")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SegmentedArm:
+    """The arm of ``S`` segments, one :class:`~cc_rl.config.ArmConfig` per segment (0 at the base).
+
+    Each segment has its own tendon distance, rest length, tendon limits and motor limit
+    (:data:`SEGMENT_FIELDS`); ``body_radius_m`` and ``dt_s`` are the arm's and must agree. The
+    per-segment values are read as arrays that broadcast against tendon lengths ``(..., S, 3)``:
+    ``tendon_distance_m`` and ``rest_length_m`` (S,), ``tendon_min_m``, ``tendon_max_m`` and
+    ``max_tendon_speed_m_s`` (S, 3), one entry per tendon (read-only). An arm whose segments are all
+    the same is :func:`segmented` of one ``ArmConfig``, and every multi-segment function takes either.
+    """
+
+    segments: Tuple[ArmConfig, ...]
+    #: (S,) m: each segment's tendon distance from its backbone
+    tendon_distance_m: np.ndarray = dataclasses.field(init=False, repr=False)
+    #: (S,) m: each segment's backbone length when straight
+    rest_length_m: np.ndarray = dataclasses.field(init=False, repr=False)
+    #: (S, 3) m: the lower end stop of each tendon
+    tendon_min_m: np.ndarray = dataclasses.field(init=False, repr=False)
+    #: (S, 3) m: the upper end stop of each tendon
+    tendon_max_m: np.ndarray = dataclasses.field(init=False, repr=False)
+    #: (S, 3) m/s: the motor limit of each tendon
+    max_tendon_speed_m_s: np.ndarray = dataclasses.field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        segs = tuple(self.segments)
+        if not segs or any(not isinstance(a, ArmConfig) for a in segs):
+            raise ValueError(f"segments must be a non-empty sequence of ArmConfig, got {self.segments!r}")
+        for name in ("body_radius_m", "dt_s"):
+            values = [getattr(a, name) for a in segs]
+            if any(v != values[0] for v in values):
+                raise ValueError(f"{name} belongs to the whole arm: every segment must have the same, got {values}")
+        object.__setattr__(self, "segments", segs)
+        for name in SEGMENT_FIELDS:
+            v = np.array([getattr(a, name) for a in segs], dtype=np.float64)
+            if name not in ("tendon_distance_m", "rest_length_m"):
+                v = np.repeat(v[:, None], 3, axis=1)  # one entry per tendon
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.segments)
+
+    @property
+    def uniform(self) -> bool:
+        """Whether every segment is the same arm (the results of one ``ArmConfig``, float for float)."""
+        return all(a == self.segments[0] for a in self.segments)
+
+    @property
+    def body_radius_m(self) -> float:
+        return self.segments[0].body_radius_m
+
+    @property
+    def dt_s(self) -> float:
+        return self.segments[0].dt_s
+
+    @classmethod
+    def from_overrides(cls, arm: ArmConfig, n_segments: int, overrides: Optional[Sequence[Optional[Mapping[str, Any]]]]) -> "SegmentedArm":
+        """``n_segments`` segments of ``arm``, segment ``j`` with the fields of ``overrides[j]`` (a dict
+        of :data:`SEGMENT_FIELDS`, or None for ``arm`` itself); ``overrides`` None: every segment is
+        ``arm``. ValueError naming the segment and the problem (a wrong count, an unknown or shared
+        field, an invalid value)."""
+        if overrides is None:
+            return cls((arm,) * n_segments)
+        if isinstance(overrides, (str, bytes, Mapping)) or not hasattr(overrides, "__len__") or len(overrides) != n_segments:
+            raise ValueError(
+                f"segment_arms must be a list of one dict (or None) per segment ({n_segments}), base segment first, got {overrides!r}"
+            )
+        segs = []
+        for j, o in enumerate(overrides):
+            if o is None:
+                segs.append(arm)
+                continue
+            if not isinstance(o, Mapping):
+                raise ValueError(f"segment_arms[{j}] must be a dict of {list(SEGMENT_FIELDS)} or None, got {o!r}")
+            bad = [k for k in o if k not in SEGMENT_FIELDS]
+            if bad:
+                shared = [k for k in bad if k in ("body_radius_m", "dt_s")]
+                why = f"{shared} belong to the whole arm (set them in the arm section)" if shared else f"unknown field(s) {bad}"
+                raise ValueError(f"segment_arms[{j}]: {why}; a segment may set {list(SEGMENT_FIELDS)}")
+            try:
+                segs.append(dataclasses.replace(arm, **dict(o)))
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"segment_arms[{j}]: {e}") from None
+        return cls(tuple(segs))
+
+
+def segmented(arm: Union[ArmConfig, SegmentedArm], n_segments: int) -> SegmentedArm:
+    """``arm`` as the arm of ``n_segments`` segments: a :class:`SegmentedArm` of that many segments
+    as it is, or an ``ArmConfig`` repeated for every segment. ValueError on another count or type."""
+    if isinstance(arm, ArmConfig):
+        return SegmentedArm((arm,) * n_segments)
+    if not isinstance(arm, SegmentedArm):
+        raise ValueError(f"arm must be an ArmConfig or a SegmentedArm, got {type(arm).__name__}")
+    if arm.n_segments != n_segments:
+        raise ValueError(f"the arm has {arm.n_segments} segments, the tendon lengths {n_segments}")
+    return arm
 
 
 def _check_q(q: ArrayLike) -> np.ndarray:
@@ -148,4 +255,14 @@ def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin
     return J
 
 
-__all__ = ["check_arm", "base_transforms", "transform", "position", "tip_position", "jacobian"]
+__all__ = [
+    "SEGMENT_FIELDS",
+    "SegmentedArm",
+    "segmented",
+    "check_arm",
+    "base_transforms",
+    "transform",
+    "position",
+    "tip_position",
+    "jacobian",
+]

@@ -23,7 +23,7 @@ prior; tests/test_multi_segment.py measures what the EKF's consistency (NEES) sa
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Tuple
+from typing import Any, Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -76,8 +76,9 @@ class MultiSegmentEKF:
     ``predict(u)`` applies ``x+ = x + dt u``, ``P+ = P + Q``; ``update(readings)`` fuses one reading
     per tracker (in the order of ``trackers``; shape (3,) in m, or ``None`` when it is missing).
     ``tracker_r_m2``: each tracker's noise variance (m²; default ``ekf.r_m2`` for all).
-    ``bounds``: ``(low, high)`` tendon lengths (m) the estimate is projected onto after each update,
-    or None (the plain EKF). The env passes the tendon limits: the true lengths lie in that box, so the
+    ``bounds``: ``(low, high)`` tendon lengths (m; numbers, or arrays of shape (S, 3), one end stop per
+    tendon) the estimate is projected onto after each update, or None (the plain EKF). The env passes
+    the tendon limits: the true lengths lie in that box, so the
     projection never moves the estimate away from them, and it keeps the first updates from
     ``P0 = 1 m²`` (which solve the linearised measurement almost exactly) from overshooting to lengths
     at which the arm has no shape (zero or negative).
@@ -94,7 +95,7 @@ class MultiSegmentEKF:
         dt_s: float = _DEFAULT_ARM.dt_s,
         tendon_distance_m: ms.Distances = _DEFAULT_ARM.tendon_distance_m,
         tracker_r_m2: Optional[Sequence[float]] = None,
-        bounds: Optional[tuple[float, float]] = None,
+        bounds: Optional[tuple[Any, Any]] = None,
         measure: Optional[Callable[[np.ndarray, Sequence[int]], Tuple[np.ndarray, np.ndarray]]] = None,
     ) -> None:
         x0 = np.array(x0, dtype=np.float64)
@@ -112,12 +113,17 @@ class MultiSegmentEKF:
         if r.shape != (len(self.trackers),) or not np.all(np.isfinite(r)) or np.any(r <= 0.0):
             raise ValueError(f"tracker_r_m2 must hold one finite variance > 0 (m²) per tracker ({len(self.trackers)}), got {r.tolist()}")
         self.tracker_r_m2 = r
+        self.bounds: Optional[tuple[np.ndarray, np.ndarray]] = None
         if bounds is not None:
-            lo, hi = (float(b) for b in bounds)
-            if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo < hi):
-                raise ValueError(f"bounds must be (low, high) tendon lengths with 0 < low < high (m), got {bounds!r}")
-            bounds = (lo, hi)
-        self.bounds = bounds
+            try:
+                lo, hi = (np.broadcast_to(np.asarray(b, dtype=np.float64), (S, 3)).reshape(3 * S) for b in bounds)
+            except (TypeError, ValueError):
+                lo = hi = np.full(3 * S, np.nan)
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(0.0 < lo) and np.all(lo < hi)):
+                raise ValueError(
+                    f"bounds must be (low, high) tendon lengths with 0 < low < high (m), numbers or of shape ({S}, 3), got {bounds!r}"
+                )
+            self.bounds = (lo, hi)
         self._measure = measure
         self.dt_s, self.tendon_distance_m, self.config = dt_s, tendon_distance_m, ekf
         self._x = x0.reshape(3 * S)

@@ -28,12 +28,13 @@ rollouts of 2 s, against 340 ms); :func:`plan` searches with it.
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
 from cc_rl import multi_segment as ms
 from cc_rl._nb.alloc import empty
+from cc_rl._nb.chain import tendon_distances
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point, segment_end
@@ -44,9 +45,11 @@ from cc_rl.obstacles import polyline_dist2_point, polyline_distance
 #: Segments the reference supports (the paper's future work: two or three sections).
 MAX_SEGMENTS = 3
 _DEFAULT_MPC = MPCConfig()
+#: An arm of S segments: one ArmConfig for all, or a SegmentedArm (:mod:`cc_rl.multi_segment`).
+Arm = Union[ArmConfig, ms.SegmentedArm]
 
 
-def body_points(q: np.ndarray, n_body: int, d: float) -> np.ndarray:
+def body_points(q: np.ndarray, n_body: int, d: ms.Distances) -> np.ndarray:
     """The body polyline of arms ``q`` (..., S, 3): ``(..., S (n_body - 1) + 1, 3)`` backbone points (m),
     base first."""
     S = q.shape[-2]
@@ -68,18 +71,21 @@ def polyline_clearance(
     return np.where(present, dist - radius - body_radius_m, np.inf).min(axis=-1)
 
 
-def _check(q: np.ndarray, arm: ArmConfig) -> np.ndarray:
-    q, _ = ms.check_arm(q, arm.tendon_distance_m)
+def _check(q: np.ndarray, arm: Arm) -> tuple[np.ndarray, ms.SegmentedArm]:
+    q = np.asarray(q, dtype=np.float64)
     if q.ndim != 2 or not 1 <= q.shape[0] <= MAX_SEGMENTS:
         raise ValueError(f"q must be one arm of 1 to {MAX_SEGMENTS} segments, shape (S, 3), got shape {q.shape}")
-    return q
+    arm = ms.segmented(arm, q.shape[0])
+    q, _ = ms.check_arm(q, arm.tendon_distance_m)
+    return q, arm
 
 
 def _checked(
-    q0: np.ndarray, blocks: np.ndarray, opath: np.ndarray, config: MPCConfig, arm: ArmConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rollouts' arm, sequences and sphere paths as float64 arrays, or ValueError naming the bad one."""
-    q0 = _check(q0, arm)
+    q0: np.ndarray, blocks: np.ndarray, opath: np.ndarray, config: MPCConfig, arm: Arm
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, ms.SegmentedArm]:
+    """The rollouts' arm, sequences and sphere paths as float64 arrays and the arm per segment, or
+    ValueError naming the bad one."""
+    q0, arm = _check(q0, arm)
     S, H, B = q0.shape[0], config.horizon_steps, config.blocks
     blocks = np.ascontiguousarray(blocks, dtype=np.float64)
     if blocks.ndim != 4 or blocks.shape[1:] != (B, S, 3):
@@ -87,7 +93,7 @@ def _checked(
     opath = np.ascontiguousarray(opath, dtype=np.float64)
     if opath.ndim != 3 or opath.shape[0] != H or opath.shape[2] != 3:
         raise ValueError(f"opath must have shape ({H}, K, 3), got {opath.shape}")
-    return q0, blocks, opath
+    return q0, blocks, opath, arm
 
 
 def rollout_costs(
@@ -99,12 +105,13 @@ def rollout_costs(
     present: np.ndarray,
     margin_m: float,
     config: MPCConfig = _DEFAULT_MPC,
-    arm: ArmConfig = ArmConfig(),
+    arm: Arm = ArmConfig(),
 ) -> np.ndarray:
     """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, S, 3) in [-1, 1] from the
     tendon lengths ``q0`` (S, 3) m, each block held for H / B steps; ``goal`` (3,) m, ``opath`` (H, K, 3)
-    the predicted sphere centres after each step, ``radius``/``present`` (K,). Returns (N,)."""
-    q0, blocks, opath = _checked(q0, blocks, opath, config, arm)
+    the predicted sphere centres after each step, ``radius``/``present`` (K,); ``arm`` one ArmConfig
+    for every segment or a SegmentedArm. Returns (N,)."""
+    q0, blocks, opath, arm = _checked(q0, blocks, opath, config, arm)
     S, H, B = q0.shape[0], config.horizon_steps, config.blocks
     c, d, step = config, arm.tendon_distance_m, arm.max_tendon_speed_m_s * arm.dt_s
     q = np.broadcast_to(q0, (len(blocks), S, 3)).copy()
@@ -122,15 +129,16 @@ def rollout_costs(
 
 
 # The compiled rollouts: rollout_costs's operations per sequence and step, one arm of S segments at a time.
-# Parameters packed for the kernel:
-_P_D, _P_STEP, _P_QMIN, _P_QMAX, _P_BODY, _P_MARGIN, _P_WG, _P_WN, _P_NEAR, _P_WC, _P_WE, _P_WT = range(12)
+# Parameters packed for the kernel (the per-tendon step and limits are arrays of their own):
+_P_BODY, _P_MARGIN, _P_WG, _P_WN, _P_NEAR, _P_WC, _P_WE, _P_WT = range(8)
 
 
 @jit_kernel
 def _chain_points(q, xi, d, pts):
-    """The body polyline of the arm ``q`` (S, 3) into ``pts`` (S (M - 1) + 1, 3) for backbone
-    coordinates ``xi`` (M,): :func:`body_points`, each segment's points turned and moved by the pose
-    of its base (the product of the full transforms of the segments before it)."""
+    """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
+    (S (M - 1) + 1, 3) for backbone coordinates ``xi`` (M,): :func:`body_points`, each segment's points
+    turned and moved by the pose of its base (the product of the full transforms of the segments
+    before it)."""
     S, M = q.shape[0], xi.shape[0]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px, py, pz = 0.0, 0.0, 0.0
@@ -138,13 +146,13 @@ def _chain_points(q, xi, d, pts):
     for j in range(S):
         l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
         for m in range(0 if j == 0 else 1, M):
-            x, y, z = position_point(l1, l2, l3, xi[m], d, 1.0)
+            x, y, z = position_point(l1, l2, l3, xi[m], d[j], 1.0)
             pts[i, 0] = r00 * x + r01 * y + r02 * z + px
             pts[i, 1] = r10 * x + r11 * y + r12 * z + py
             pts[i, 2] = r20 * x + r21 * y + r22 * z + pz
             i += 1
         if j + 1 < S:  # the next segment's base: this one's end
-            t00, t01, t02, t10, t11, t12, t20, t21, t22, tx, ty, tz = segment_end(l1, l2, l3, d)
+            t00, t01, t02, t10, t11, t12, t20, t21, t22, tx, ty, tz = segment_end(l1, l2, l3, d[j])
             px, py, pz = r00 * tx + r01 * ty + r02 * tz + px, r10 * tx + r11 * ty + r12 * tz + py, r20 * tx + r21 * ty + r22 * tz + pz
             r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
                 r00 * t00 + r01 * t10 + r02 * t20,
@@ -159,24 +167,26 @@ def _chain_points(q, xi, d, pts):
             )
 
 
-def chain_points(q: np.ndarray, xi: np.ndarray, d: float) -> np.ndarray:
-    """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) at ``xi`` (M,) of every segment,
+def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
+    """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) with tendon distance ``d``
+    (m; one, or one per segment) at ``xi`` (M,) of every segment,
     base first, the joints once (``xi[0] = 0``, ``xi[-1] = 1``): :func:`body_points` for one arm in one
     compiled call (equal to it to rounding, tested); what the multi-segment env computes its bodies with."""
     pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
-    _chain_points(np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(xi, dtype=np.float64), float(d), pts)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    _chain_points(q, np.ascontiguousarray(xi, dtype=np.float64), tendon_distances(d, q.shape[0]), pts)
     return pts
 
 
 @jit_kernel
-def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, prm, out):
+def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, d, step, qmin, qmax, prm, out):
     """:func:`rollout_costs` compiled: ``out`` (N,) the costs of ``blocks`` (N, B, S, 3) from ``q0``
-    (S, 3); ``xi`` (n_body,) the backbone coordinates of every segment's points, ``prm`` the packed
-    parameters (``_P_*``)."""
+    (S, 3); ``xi`` (n_body,) the backbone coordinates of every segment's points, ``d`` (S,) the tendon
+    distances, ``step``, ``qmin``, ``qmax`` (S, 3) each tendon's full-speed step and end stops, ``prm``
+    the packed parameters (``_P_*``)."""
     N, B, S = blocks.shape[0], blocks.shape[1], blocks.shape[2]
     H, K = opath.shape[0], opath.shape[1]
     per = H // B
-    d, stp, qmin, qmax = prm[_P_D], prm[_P_STEP], prm[_P_QMIN], prm[_P_QMAX]
     body_r, margin, near = prm[_P_BODY], prm[_P_MARGIN], prm[_P_NEAR]
     wg, wn, wc, we, wt = prm[_P_WG], prm[_P_WN], prm[_P_WC], prm[_P_WE], prm[_P_WT]
     any_present = False
@@ -196,7 +206,7 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, prm, out):
             for j in range(S):
                 for t in range(3):
                     a = blocks[n, blk, j, t]
-                    q[j, t] = min(max(q[j, t] + stp * a, qmin), qmax)
+                    q[j, t] = min(max(q[j, t] + step[j, t] * a, qmin[j, t]), qmax[j, t])
                     effort += a * a
             _chain_points(q, xi, d, pts[0])
             clr = CLEARANCE_NO_OBSTACLE
@@ -227,15 +237,14 @@ def compiled_rollout_costs(
     present: np.ndarray,
     margin_m: float,
     config: MPCConfig = _DEFAULT_MPC,
-    arm: ArmConfig = ArmConfig(),
+    arm: Arm = ArmConfig(),
 ) -> np.ndarray:
     """:func:`rollout_costs` in one compiled call (the same arguments and checks; the same costs to
     ~1e-12 relative, tested): what :func:`plan` searches with."""
-    q0, blocks, opath = _checked(q0, blocks, opath, config, arm)
+    q0, blocks, opath, arm = _checked(q0, blocks, opath, config, arm)
     c = config
-    prm = np.zeros(12)
-    prm[_P_D], prm[_P_STEP] = arm.tendon_distance_m, arm.max_tendon_speed_m_s * arm.dt_s
-    prm[_P_QMIN], prm[_P_QMAX], prm[_P_BODY], prm[_P_MARGIN] = arm.tendon_min_m, arm.tendon_max_m, arm.body_radius_m, margin_m
+    prm = np.zeros(8)
+    prm[_P_BODY], prm[_P_MARGIN] = arm.body_radius_m, margin_m
     prm[_P_WG], prm[_P_WN], prm[_P_NEAR], prm[_P_WC] = c.goal_weight, c.near_weight, c.near_distance_m, c.collision_weight
     prm[_P_WE], prm[_P_WT] = c.effort_weight, c.terminal_weight
     out = np.empty(len(blocks))
@@ -247,6 +256,10 @@ def compiled_rollout_costs(
         np.ascontiguousarray(radius, dtype=np.float64),
         np.ascontiguousarray(present, dtype=np.bool_),
         np.linspace(0.0, 1.0, c.n_body),
+        arm.tendon_distance_m,
+        arm.max_tendon_speed_m_s * arm.dt_s,
+        arm.tendon_min_m,
+        arm.tendon_max_m,
         prm,
         out,
     )
@@ -277,7 +290,7 @@ def plan(
     warm: Optional[np.ndarray],
     rng: np.random.Generator,
     config: MPCConfig = _DEFAULT_MPC,
-    arm: ArmConfig = ArmConfig(),
+    arm: Arm = ArmConfig(),
     reference: bool = False,
 ) -> np.ndarray:
     """The best block sequence (B, S, 3) in [-1, 1] for one arm: the cross-entropy search of
@@ -286,7 +299,7 @@ def plan(
     (``iterations`` draws of ``(samples, B, S, 3)`` normals); the rest as :func:`rollout_costs`.
     Candidates are costed by :func:`compiled_rollout_costs` (``reference=True``: by the numpy
     :func:`rollout_costs`, about 30x slower)."""
-    q = _check(q, arm)
+    q, arm = _check(q, arm)
     S, c = q.shape[0], config
     B = c.blocks
     field_action = np.asarray(field_action, dtype=np.float64)

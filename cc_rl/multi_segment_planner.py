@@ -8,7 +8,8 @@ every segment, each mapped to all ``3 S`` tendon speeds through the Jacobian of 
 * The DLS inverse of a ``3 x 3 S`` Jacobian is the damped minimum-norm solution
   (:func:`cc_rl.planner.dls_solve`): of all tendon speeds that give a point the field's velocity,
   the smallest.
-* Saturation scales the whole ``3 S`` vector so that no tendon exceeds the motor limit.
+* Saturation scales the whole ``3 S`` vector so that no tendon exceeds its motor limit (each
+  segment's own, on a :class:`~cc_rl.multi_segment.SegmentedArm`).
 
 With ``S = 1`` this is :func:`cc_rl.planner.planner_action` bit for bit. :func:`planner_action_one`
 is the same field for one arm with its points and Jacobians from one compiled call
@@ -18,11 +19,15 @@ is the same field for one arm with its points and Jacobians from one compiled ca
 
 from __future__ import annotations
 
+from typing import Optional, Tuple, Union
+
 import numpy as np
 
 from cc_rl import multi_segment as ms
 from cc_rl.config import ArmConfig, PlannerConfig
 from cc_rl.planner import field_action, field_inputs
+
+Arm = Union[ArmConfig, ms.SegmentedArm]
 
 
 def _psp_layout(n_segments: int, planner: PlannerConfig) -> tuple[list[int], np.ndarray]:
@@ -30,6 +35,14 @@ def _psp_layout(n_segments: int, planner: PlannerConfig) -> tuple[list[int], np.
     if not planner.whole_body:
         return [n_segments - 1], np.array([1.0])
     return list(range(n_segments - 1, -1, -1)), np.asarray(planner.psp_xi, dtype=np.float64)
+
+
+def _speed_limits(arm: Arm, n_segments: int) -> Tuple[ArmConfig, Optional[np.ndarray]]:
+    """The field's saturation for ``arm``: ``(an ArmConfig, None)`` when every tendon has the same
+    motor limit (the one-segment saturation), else ``(the first segment's, the 3 S limits)``."""
+    sa = ms.segmented(arm, n_segments)
+    same = bool(np.all(sa.max_tendon_speed_m_s == sa.max_tendon_speed_m_s.flat[0]))
+    return sa.segments[0], (None if same else sa.max_tendon_speed_m_s.reshape(-1))
 
 
 def psp_points(n_segments: int, planner: PlannerConfig = PlannerConfig()) -> list[tuple[int, float]]:
@@ -44,19 +57,19 @@ def planner_action(
     obstacle_pos: np.ndarray,
     obstacle_present: np.ndarray,
     planner: PlannerConfig = PlannerConfig(),
-    arm: ArmConfig = ArmConfig(),
+    arm: Arm = ArmConfig(),
 ) -> np.ndarray:
     """Tendon speeds ``u`` (m/s), shape (..., S, 3), from the field on the estimate ``q_hat``
-    (..., S, 3) m; goal (..., 3) m; obstacle_pos (..., K, 3) m; obstacle_present (..., K) bool."""
+    (..., S, 3) m; goal (..., 3) m; obstacle_pos (..., K, 3) m; obstacle_present (..., K) bool;
+    ``arm`` one ArmConfig for every segment or a SegmentedArm."""
     if not isinstance(planner, PlannerConfig):
         raise ValueError(f"planner must be a PlannerConfig, got {type(planner).__name__}")
-    if not isinstance(arm, ArmConfig):
-        raise ValueError(f"arm must be an ArmConfig, got {type(arm).__name__}")
     q_hat, _ = ms.check_arm(q_hat)
     S = q_hat.shape[-2]
+    one, vmax = _speed_limits(arm, S)
     batch, goal, obstacle_pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q_hat.shape[:-2])
     q_hat = np.broadcast_to(q_hat, batch + (S, 3))
-    d = arm.tendon_distance_m
+    d = ms.segmented(arm, S).tendon_distance_m
 
     segs, xis = _psp_layout(S, planner)
     u = field_action(
@@ -68,7 +81,8 @@ def planner_action(
         obstacle_pos,
         present,
         planner,
-        arm,
+        one,
+        vmax,
     )
     return u.reshape(batch + (S, 3))
 
@@ -79,21 +93,21 @@ def planner_action_one(
     obstacle_pos: np.ndarray,
     obstacle_present: np.ndarray,
     planner: PlannerConfig = PlannerConfig(),
-    arm: ArmConfig = ArmConfig(),
+    arm: Arm = ArmConfig(),
 ) -> np.ndarray:
     """:func:`planner_action` of one arm, ``q_hat`` (S, 3), goal (3,), obstacle_pos (K, 3),
     obstacle_present (K,): the tendon speeds (S, 3) m/s, the tip's and PSPs' poses compiled."""
     from cc_rl._nb.chain import points_jacobians
 
     S = q_hat.shape[0]
+    one, vmax = _speed_limits(arm, S)
     segs, xis = _psp_layout(S, planner)
     seg = np.concatenate([[S - 1], np.repeat(segs, len(xis))])
     xi = np.concatenate([[1.0], np.tile(xis, len(segs))])
-    pos, J = points_jacobians(q_hat, seg, xi, arm.tendon_distance_m)
+    pos, J = points_jacobians(q_hat, seg, xi, ms.segmented(arm, S).tendon_distance_m)
     present = np.asarray(obstacle_present, dtype=bool)
-    u = field_action(
-        pos[0], J[0], np.asarray(goal, dtype=np.float64), pos[1:], J[1:], np.asarray(obstacle_pos, dtype=np.float64), present, planner, arm
-    )
+    goal_a, opos = np.asarray(goal, dtype=np.float64), np.asarray(obstacle_pos, dtype=np.float64)
+    u = field_action(pos[0], J[0], goal_a, pos[1:], J[1:], opos, present, planner, one, vmax)
     return u.reshape(S, 3)
 
 

@@ -89,10 +89,10 @@ class MultiSegmentField(_Decoding):
     def _act(self, o: np.ndarray, row: int, start: bool) -> np.ndarray:
         dec = self._decode(o)
         u = planner_action_one(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
-        return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s, -1.0, 1.0)
+        return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s.reshape(-1), -1.0, 1.0)
 
 
-def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: float) -> float:
+def tip_position_std(q: np.ndarray, q_std: np.ndarray, d: ms.Distances) -> float:
     """Std (m) of the tip implied by independent tendon-length stds ``q_std`` (3S,) at ``q`` (S, 3):
     ``sqrt(sum_j |J[:, j]|^2 q_std_j^2)`` with ``J`` the tip's ``3 x 3 S`` Jacobian."""
     return position_std(ms.jacobian(q, q.shape[0] - 1, 1.0, d), q_std)

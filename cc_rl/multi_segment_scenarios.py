@@ -42,8 +42,7 @@ import numpy as np
 
 from cc_rl import kinematics as kin
 from cc_rl import multi_segment as ms
-from cc_rl.config import ArmConfig
-from cc_rl.multi_segment_mpc import MAX_SEGMENTS, body_points
+from cc_rl.multi_segment_mpc import MAX_SEGMENTS, Arm, body_points
 from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_distance_paired, trajectory
 
 #: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
@@ -167,23 +166,25 @@ class MultiSegmentEpisode:
     certificate_q: np.ndarray
 
 
-_CANDIDATES: Dict[Tuple[int, float, float], np.ndarray] = {}
+_CANDIDATES: Dict[Tuple[int, bytes, bytes], np.ndarray] = {}
 
 
-def candidate_targets(n_segments: int, arm: ArmConfig) -> np.ndarray:
-    """The certificate's fixed candidates ``(N_CANDIDATES, S, 3)`` within the tendon limits: the same
-    for every episode (drawn once from :data:`CANDIDATE_SEED`)."""
-    key = (n_segments, arm.tendon_min_m, arm.tendon_max_m)
+def candidate_targets(n_segments: int, arm: Arm) -> np.ndarray:
+    """The certificate's fixed candidates ``(N_CANDIDATES, S, 3)`` within each tendon's limits: the
+    same for every episode (drawn once from :data:`CANDIDATE_SEED`)."""
+    sa = ms.segmented(arm, n_segments)
+    key = (n_segments, sa.tendon_min_m.tobytes(), sa.tendon_max_m.tobytes())
     if key not in _CANDIDATES:
         g = np.random.default_rng([CANDIDATE_SEED, n_segments])
-        _CANDIDATES[key] = g.uniform(arm.tendon_min_m, arm.tendon_max_m, (N_CANDIDATES, n_segments, 3))
+        _CANDIDATES[key] = g.uniform(sa.tendon_min_m, sa.tendon_max_m, (N_CANDIDATES, n_segments, 3))
     return _CANDIDATES[key]
 
 
-def move_and_hold(q0: np.ndarray, target: np.ndarray, arm: ArmConfig, T: int) -> np.ndarray:
+def move_and_hold(q0: np.ndarray, target: np.ndarray, arm: Arm, T: int) -> np.ndarray:
     """Tendon lengths ``(T + 1, S, 3)`` at steps 0..T when every tendon moves from ``q0`` towards
-    ``target`` at the motor limit (``max_tendon_speed_m_s dt_s`` per step), then holds it."""
-    lim = (arm.max_tendon_speed_m_s * arm.dt_s) * np.arange(T + 1, dtype=np.float64)[:, None, None]
+    ``target`` at its motor limit (``max_tendon_speed_m_s dt_s`` per step), then holds it."""
+    sa = ms.segmented(arm, q0.shape[0])
+    lim = (sa.max_tendon_speed_m_s * sa.dt_s) * np.arange(T + 1, dtype=np.float64)[:, None, None]
     return q0 + np.clip(target - q0, -lim, lim)
 
 
@@ -198,7 +199,7 @@ def certificate(
     q_goal: np.ndarray,
     obstacle_pos: np.ndarray,
     radius: np.ndarray,
-    arm: ArmConfig,
+    arm: Arm,
     margin_m: float,
     n_points: int = N_POINTS_PER_SEGMENT,
 ) -> Optional[np.ndarray]:
@@ -206,12 +207,14 @@ def certificate(
     :func:`move_and_hold` keeps the true body at least ``margin_m`` from the present spheres
     (``obstacle_pos`` (T+1, K', 3), ``radius`` (K',)) at every step 0..T, or None."""
     S = q0.shape[0]
+    arm = ms.segmented(arm, S)
     T = obstacle_pos.shape[0] - 1
     d = arm.tendon_distance_m
     cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, arm)])
     held_bodies = body_points(cands, n_points, d)  # (C, P, 3)
     vstep = arm.max_tendon_speed_m_s * arm.dt_s
-    arrival = np.ceil(np.max(np.abs(cands - q0), axis=(1, 2)) / vstep).astype(int)
+    # the slowest tendon's steps; fl(x / v) grows with x, so with equal limits this is max |x| / v exactly
+    arrival = np.ceil(np.max(np.abs(cands - q0) / vstep, axis=(1, 2))).astype(int)
     threshold = radius + arm.body_radius_m + margin_m
     for c in range(len(cands)):
         n_move = min(int(arrival[c]), T + 1)  # steps 0 .. n_move - 1 are spent moving
@@ -230,13 +233,17 @@ def _u(rng: np.random.Generator, r: Tuple[float, float]) -> float:
     return float(rng.uniform(r[0], r[1]))
 
 
-def _goal_configuration(rng: np.random.Generator, sc: MultiSegmentScenario, q0: np.ndarray, arm: ArmConfig) -> np.ndarray:
+def _goal_configuration(rng: np.random.Generator, sc: MultiSegmentScenario, q0: np.ndarray, arm: ms.SegmentedArm) -> np.ndarray:
     S, lo, hi, d = q0.shape[0], arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     if sc.goal_mode == "c-shape":
         phi = rng.uniform(0.0, 2.0 * np.pi)
         bend = rng.uniform(sc.goal_bend[0], sc.goal_bend[1], S)  # kappa d of each segment
-        s = arm.rest_length_m
-        return np.clip(kin.config_to_tendons(bend / d, np.full(S, phi), np.full(S, s), d), lo, hi)
+        if arm.uniform:  # one call on all segments: the arrays (and their trigonometry) of one ArmConfig
+            one = arm.segments[0]
+            q = kin.config_to_tendons(bend / one.tendon_distance_m, np.full(S, phi), np.full(S, one.rest_length_m), one.tendon_distance_m)
+        else:
+            q = np.stack([kin.config_to_tendons(np.asarray(bend)[j] / d[j], phi, arm.rest_length_m[j], d[j]) for j in range(S)])
+        return np.clip(q, lo, hi)
     tip0 = ms.tip_position(q0, d)
     qgs = rng.uniform(lo, hi, (64, S, 3))  # 64 draws always consumed: the stream does not depend on the answer
     ok = np.linalg.norm(ms.tip_position(qgs, d) - tip0, axis=-1) >= sc.goal_min_distance_m
@@ -247,7 +254,7 @@ def sample_once(
     rng: np.random.Generator,
     sc: MultiSegmentScenario,
     n_segments: int,
-    arm: ArmConfig,
+    arm: Arm,
     tracker_noise_std_m: np.ndarray,
     missing_reading_prob: float,
     obstacle_noise_std: Tuple[float, float],
@@ -257,6 +264,7 @@ def sample_once(
 ) -> Tuple[MultiSegmentEpisode, Optional[str]]:
     """One draw and why it is rejected (None: accepted, with its certificate for a body of ``n_points``
     backbone points per segment)."""
+    arm = ms.segmented(arm, n_segments)
     S, lo, hi, d = n_segments, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     q0 = rng.uniform(lo + sc.start_limit_margin_m, hi - sc.start_limit_margin_m, (S, 3))
     qg = _goal_configuration(rng, sc, q0, arm)
@@ -334,7 +342,7 @@ def sample_episode(
     rng: np.random.Generator,
     scenario: MultiSegmentScenario,
     n_segments: int,
-    arm: ArmConfig,
+    arm: Arm,
     tracker_noise_std_m: np.ndarray,
     missing_reading_prob: float = 0.0,
     obstacle_noise_std: Tuple[float, float] = (0.0, 0.0),

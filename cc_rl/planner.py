@@ -22,7 +22,7 @@ All poses come from the estimate ``q_hat``.
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -152,12 +152,15 @@ def field_action(
     present: np.ndarray,
     planner: PlannerConfig,
     arm: ArmConfig,
+    max_speed_m_s: Optional[np.ndarray] = None,
 ) -> np.ndarray:
     """Steps 2-4 of the module docstring on given poses: the tip ``p_tip`` (..., 3) and its Jacobian
     ``J_tip`` (..., 3, n), the PSPs ``psp`` (..., M, 3) in the field's order and their Jacobians
     ``J_psp`` (..., M, 3, n); inputs broadcast to one batch shape. Returns the ``n`` tendon speeds
-    (m/s). :func:`planner_action` gives it one segment's poses, :mod:`cc_rl.multi_segment_planner`
-    those of a chain."""
+    (m/s), saturated at ``arm.max_tendon_speed_m_s``, or at ``max_speed_m_s`` (n,), one motor limit per
+    tendon, if given: the whole vector scaled by the largest ``|u_i| / v_i`` above 1, which with equal
+    limits is the same float operations. :func:`planner_action` gives it one segment's poses,
+    :mod:`cc_rl.multi_segment_planner` those of a chain."""
     # Attraction at the tip (eq. 15), mapped by the DLS inverse of the tip Jacobian.
     u = dls_solve(J_tip, -planner.attraction_gain_1_s * (p_tip - goal), planner.damping)
 
@@ -176,6 +179,12 @@ def field_action(
     u = u + dls_solve(J_near, v_rep, planner.damping).sum(axis=-2)
 
     # Saturate by scaling the whole vector (direction preserved).
+    if max_speed_m_s is not None:
+        # the largest fraction of its own limit any tendon asks for; vmax / |u_i| falls as |u_i| grows,
+        # so with equal limits the smallest quotient is vmax / max |u_i|, float for float
+        a = np.abs(u)
+        factor = np.min(np.where(a > 0, max_speed_m_s / np.where(a > 0, a, 1.0), np.inf), axis=-1, keepdims=True)
+        return np.where(factor < 1.0, u * factor, u)
     m = np.max(np.abs(u), axis=-1, keepdims=True)
     vmax = arm.max_tendon_speed_m_s
     return np.where(m > vmax, u * (vmax / np.where(m > 0, m, 1.0)), u)

@@ -57,7 +57,7 @@ def test_the_observation_is_the_table_of_the_docstring():
     L = obs_layout(2, 2, 3, residual=False)
     q_hat, ep = env.ekf.x, env.episode
     c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
-    np.testing.assert_allclose(obs[L["q_hat"]], (q_hat.reshape(-1) - c) / h, rtol=1e-6)
+    np.testing.assert_allclose(obs[L["q_hat"]], ((q_hat - c) / h).reshape(-1), rtol=1e-6)
     np.testing.assert_allclose(obs[L["q_std_log"]], np.log10(np.sqrt(np.diag(env.ekf.P)) / 1e-3), rtol=1e-6)
     psp = [ms.position(q_hat, j, xi, d) for j in (1, 0) for xi in (1.0, 2.0 / 3.0, 1.0 / 3.0)]
     np.testing.assert_allclose(obs[L["psp_hat"]], np.concatenate(psp) / 0.1, rtol=1e-5, atol=1e-7)
@@ -97,7 +97,7 @@ def test_the_true_arm_moves_at_the_commanded_speed_and_stops_at_its_limits_and_t
         assert float(info["tip_error_m"]) == pytest.approx(e, rel=1e-12)
         if terminated or truncated:
             break
-    assert env.true_tendon_lengths[0, 0] == arm.tendon_max_m and env.true_tendon_lengths[0, 1] == arm.tendon_min_m
+    assert env.true_tendon_lengths[0, 0] == arm.tendon_max_m[0, 0] and env.true_tendon_lengths[0, 1] == arm.tendon_min_m[0, 1]
 
 
 @pytest.mark.parametrize("scenario", list(mss.SCENARIOS))
@@ -147,7 +147,7 @@ def test_a_zero_residual_applies_the_whole_body_field_on_the_estimate():
         ep = env.episode
         centres = ep.obstacle_pos[env.elapsed_steps] + ep.obstacle_pos_noise[env.elapsed_steps]
         field = planner_action(env.ekf.x, ep.goal, centres, ep.obstacle_present, base_planner_config("tuned"), env.arm)
-        expected = np.clip(field.reshape(-1) / env.arm.max_tendon_speed_m_s, -1.0, 1.0)
+        expected = np.clip((field / env.arm.max_tendon_speed_m_s).reshape(-1), -1.0, 1.0)
         # on the observation's (float32) estimate: the float64 field to the observation's rounding
         np.testing.assert_allclose(obs[L["base_action"]], expected, rtol=1e-5, atol=1e-6)
         obs, _, _, _, info = env.step(np.zeros(6, np.float32))

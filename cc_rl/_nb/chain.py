@@ -21,8 +21,9 @@ from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, se
 
 @jit_kernel_py
 def chain_jacobians(q, seg, xi, d, pos, J):
-    """Points ``(seg[p], xi[p])`` of the arm ``q`` (S, 3) into ``pos`` (P, 3) and their Jacobians against
-    all ``3 S`` tendon lengths into ``J`` (P, 3, 3 S) (module docstring); both fully written."""
+    """Points ``(seg[p], xi[p])`` of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pos``
+    (P, 3) and their Jacobians against all ``3 S`` tendon lengths into ``J`` (P, 3, 3 S) (module
+    docstring); both fully written."""
     S = q.shape[0]
     Rb = np.zeros((S + 1, 3, 3))  # each segment's base pose: zeros then the identity at the base, the rest set below
     tb = np.zeros((S + 1, 3))
@@ -31,22 +32,22 @@ def chain_jacobians(q, seg, xi, d, pos, J):
     for r in range(3):
         Rb[0, r, r] = 1.0
     for i in range(S):
-        E = segment_end(q[i, 0], q[i, 1], q[i, 2], d)
+        E = segment_end(q[i, 0], q[i, 1], q[i, 2], d[i])
         for r in range(3):
             tb[i + 1, r] = tb[i, r] + Rb[i, r, 0] * E[9] + Rb[i, r, 1] * E[10] + Rb[i, r, 2] * E[11]
             for c in range(3):
                 Rb[i + 1, r, c] = Rb[i, r, 0] * E[c] + Rb[i, r, 1] * E[3 + c] + Rb[i, r, 2] * E[6 + c]
-        segment_end_jacobian(q[i, 0], q[i, 1], q[i, 2], d, dR[i], de[i])
+        segment_end_jacobian(q[i, 0], q[i, 1], q[i, 2], d[i], dR[i], de[i])
     for p in range(seg.shape[0]):
         j = seg[p]
         l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
-        x, y, z = position_point(l1, l2, l3, xi[p], d, 1.0)
+        x, y, z = position_point(l1, l2, l3, xi[p], d[j], 1.0)
         for r in range(3):
             pos[p, r] = tb[j, r] + Rb[j, r, 0] * x + Rb[j, r, 1] * y + Rb[j, r, 2] * z
         for r in range(3):
             for c in range(3 * S):
                 J[p, r, c] = 0.0
-        Jl = jacobian_tuple(l1, l2, l3, xi[p], d)
+        Jl = jacobian_tuple(l1, l2, l3, xi[p], d[j])
         for r in range(3):
             for k in range(3):
                 J[p, r, 3 * j + k] = Rb[j, r, 0] * Jl[k] + Rb[j, r, 1] * Jl[3 + k] + Rb[j, r, 2] * Jl[6 + k]
@@ -66,10 +67,21 @@ def chain_jacobians(q, seg, xi, d, pos, J):
                     J[p, r, 3 * i + k] = Rb[i, r, 0] * m0 + Rb[i, r, 1] * m1 + Rb[i, r, 2] * m2
 
 
-def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
+def tendon_distances(d: object, n_segments: int) -> np.ndarray:
+    """``d`` (one tendon distance in m, or one per segment) as a float64 array (S,); ValueError if it
+    is not finite and > 0 or has another length."""
+    dd = np.asarray(d, dtype=np.float64)
+    dd = np.full(n_segments, float(dd)) if dd.ndim == 0 else np.ascontiguousarray(dd)
+    if dd.shape != (n_segments,) or not np.all(np.isfinite(dd)) or np.any(dd <= 0.0):
+        raise ValueError(f"d must be one finite tendon distance > 0 (m) or one per segment ({n_segments}), got {np.asarray(d).tolist()}")
+    return dd
+
+
+def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: object) -> tuple[np.ndarray, np.ndarray]:
     """``(positions (P, 3) m, Jacobians (P, 3, 3 S) m/m)`` of the points ``(seg[p], xi[p])`` of the arm
-    ``q`` (S, 3): :func:`cc_rl.multi_segment.position` and :func:`~cc_rl.multi_segment.jacobian` of
-    every point, in one compiled call."""
+    ``q`` (S, 3) with tendon distance ``d`` (m; one, or one per segment):
+    :func:`cc_rl.multi_segment.position` and :func:`~cc_rl.multi_segment.jacobian` of every point, in
+    one compiled call."""
     q = np.ascontiguousarray(q, dtype=np.float64)
     seg = np.ascontiguousarray(seg, dtype=np.int64)
     xi = np.ascontiguousarray(xi, dtype=np.float64)
@@ -81,5 +93,5 @@ def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: float) -
         )
     pos = np.empty((len(seg), 3))  # fully written by the kernel
     J = np.empty((len(seg), 3, 3 * q.shape[0]))  # fully written by the kernel
-    chain_jacobians(q, seg, xi, float(d), pos, J)
+    chain_jacobians(q, seg, xi, tendon_distances(d, q.shape[0]), pos, J)
     return pos, J

@@ -10,7 +10,9 @@ noisy position trackers at segment ends (by default one at the end of every segm
 the last; :mod:`cc_rl.multi_segment_ekf`), the whole body estimated from them, and a tracker of the
 spheres. The tip must reach a goal while the TRUE body (a polyline of ``n_body_points`` backbone
 points per segment, radius ``arm.body_radius_m``) stays clear of the spheres. Every segment has the
-arm of ``arm`` (tendon distance, limits, motor limit). This env is plain numpy; the one-segment arm is
+arm of ``arm`` (tendon distance, rest length, tendon limits, motor limit) unless ``segment_arms``
+gives it its own (a shorter, stiffer distal section is the common design); ``env.arm`` is the
+:class:`~cc_rl.multi_segment.SegmentedArm`. This env is plain numpy; the one-segment arm is
 ``cc_rl/TendonArmAvoid-v1`` (compiled, batched).
 
 Two ids: ``cc_rl/MultiSegmentArmAvoid-v1`` (the action is the command) and
@@ -22,7 +24,7 @@ a zero residual reproduces the field exactly).
 ## Action Space
 
 ``Box(-1, 1, (3 S,), float32)``: entry ``3 j + i`` is the speed of tendon ``i`` (at 90°, 210°, 330°)
-of segment ``j`` (0 at the base) as a fraction of ``arm.max_tendon_speed_m_s``. Finite values outside
+of segment ``j`` (0 at the base) as a fraction of that segment's ``max_tendon_speed_m_s``. Finite values outside
 [-1, 1] are clipped; NaN/inf or a wrong shape raise ``ValueError`` and leave the state untouched.
 Residual variant: applied ``a = clip(base + residual_scale * clip(r, -1, 1), -1, 1)``.
 
@@ -35,7 +37,7 @@ slices. No entry is computed from the hidden true state.
 
 | name | size | scale | bounds | meaning |
 |------|------|-------|--------|---------|
-| q_hat | 3S | ``(q - c) / h`` | ±2 | EKF estimate of the tendon lengths (segment by segment); ``c``, ``h`` = centre and half-width of the tendon limits |
+| q_hat | 3S | ``(q - c) / h`` | ±2 | EKF estimate of the tendon lengths (segment by segment); ``c``, ``h`` = centre and half-width of each segment's tendon limits |
 | q_std_log | 3S | ``log10(std / 1 mm)`` | ±3 | standard deviation of the estimate (sqrt of the EKF covariance diagonal) |
 | tracker_reading | 3m | / 0.1 m | ±5 | latest reading of each tracker (zeros when missing, and at reset), in the order of ``trackers`` |
 | tracker_valid | m | - | [0, 1] | 1 if that tracker's reading arrived this step |
@@ -92,12 +94,13 @@ replays a :class:`~cc_rl.multi_segment_scenarios.MultiSegmentEpisode`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from cc_rl import multi_segment as ms
 from cc_rl import multi_segment_scenarios as mss
 from cc_rl._nb.chain import points_jacobians
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
@@ -133,7 +136,17 @@ from cc_rl.obstacles import polyline_distance
 __all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout", "decode_observation"]
 
 _SECTIONS = {"arm": ArmConfig, "sensor": SensorConfig, "ekf": EKFConfig, "planner": PlannerConfig, "task": TaskConfig}
-_TOP = ("segments", "scenario", "max_obstacles", "n_body_points", "trackers", "tracker_noise_std_m", "residual_scale", "base_planner")
+_TOP = (
+    "segments",
+    "segment_arms",
+    "scenario",
+    "max_obstacles",
+    "n_body_points",
+    "trackers",
+    "tracker_noise_std_m",
+    "residual_scale",
+    "base_planner",
+)
 _FLAT = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
 
 #: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
@@ -153,6 +166,10 @@ def default_config() -> Dict[str, Any]:
     """Every knob of the env, once (units in the names; the sections are :mod:`cc_rl.config`'s).
 
     * ``segments`` (int): ``S``, 2 or 3 (one segment is ``cc_rl/TendonArmAvoid-v1``).
+    * ``segment_arms`` (list or None): None, every segment is ``arm``; else one entry per segment,
+      base first: a dict of the :data:`cc_rl.multi_segment.SEGMENT_FIELDS` that segment sets for
+      itself over ``arm`` (``tendon_distance_m``, ``rest_length_m``, ``tendon_min_m``, ``tendon_max_m``,
+      ``max_tendon_speed_m_s``), or None. ``body_radius_m`` and ``dt_s`` are the whole arm's.
     * ``scenario`` (str): :data:`cc_rl.multi_segment_scenarios.SCENARIOS`.
     * ``max_obstacles`` (int): sphere slots K of the observation (the scenarios use up to 3).
     * ``n_body_points`` (int): backbone points per segment of the true body's polyline (the joints
@@ -163,7 +180,8 @@ def default_config() -> Dict[str, Any]:
       ``tip_noise_std_m`` for every one). The EKF assumes ``ekf.r_m2`` for every tracker.
     * ``residual_scale`` (float or None): None = the action is the command; a number = residual variant.
     * ``base_planner`` (str): the residual variant's base field, one of ``tuned``, ``paper``, ``tip-only``.
-    * ``arm`` (ArmConfig): every segment's tendon distance, tendon limits, motor limit; body radius, dt.
+    * ``arm`` (ArmConfig): every segment's tendon distance, tendon limits, motor limit (unless
+      ``segment_arms`` sets them); the body radius and dt of the whole arm.
     * ``sensor`` (SensorConfig): ``tip_noise_std_m`` is every tracker's noise unless ``tracker_noise_std_m``
       is given, ``missing_reading_prob`` every tracker's; the sphere tracker's noise.
     * ``ekf`` (EKFConfig): P0, Q, R (R for every tracker).
@@ -172,6 +190,7 @@ def default_config() -> Dict[str, Any]:
     """
     cfg: Dict[str, Any] = {
         "segments": 2,
+        "segment_arms": None,
         "scenario": "random",
         "max_obstacles": 3,
         "n_body_points": mss.N_POINTS_PER_SEGMENT,
@@ -208,7 +227,7 @@ def obs_layout(n_segments: int, n_trackers: int, max_obstacles: int, residual: b
 
 
 def decode_observation(
-    obs: np.ndarray, layout: Dict[str, slice], n_segments: int, max_obstacles: int, arm: ArmConfig
+    obs: np.ndarray, layout: Dict[str, slice], n_segments: int, max_obstacles: int, arm: Union[ArmConfig, ms.SegmentedArm]
 ) -> Dict[str, np.ndarray]:
     """One observation (D,) back in SI units (float64): ``q_hat`` (S, 3) and ``q_std`` (3S,) m, ``goal``
     (3,) m, ``obstacle_pos`` (K, 3) m, ``obstacle_vel`` (K, 3) m/s, ``obstacle_radius`` (K,) m,
@@ -217,7 +236,7 @@ def decode_observation(
     o = np.asarray(obs, dtype=np.float64)
     if o.shape != (max(s.stop for s in layout.values()),):
         raise ValueError(f"observation must have shape ({max(s.stop for s in layout.values())},), got {o.shape}")
-    c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
+    c, h = _tendon_scales(ms.segmented(arm, n_segments))
     slots = o[layout["obstacles"]].reshape(max_obstacles, OBSTACLE_SLOT)
     out = {
         "q_hat": (o[layout["q_hat"]] * h + c).reshape(n_segments, 3),
@@ -231,6 +250,12 @@ def decode_observation(
     if "base_action" in layout:
         out["base_action"] = o[layout["base_action"]]
     return out
+
+
+def _tendon_scales(arm: ms.SegmentedArm) -> Tuple[np.ndarray, np.ndarray]:
+    """The centre ``c`` and half-width ``h`` (3S,) of every tendon's limits: ``q_hat``'s scaling."""
+    lo, hi = arm.tendon_min_m.reshape(-1), arm.tendon_max_m.reshape(-1)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
 
 
 def _bounds(layout: Dict[str, slice], K: int) -> Tuple[np.ndarray, np.ndarray]:
@@ -249,7 +274,7 @@ def _bounds(layout: Dict[str, slice], K: int) -> Tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _check_config(cfg: Dict[str, Any]) -> Tuple[int, Tuple[int, ...], np.ndarray]:
+def _check_config(cfg: Dict[str, Any]) -> Tuple[int, Tuple[int, ...], np.ndarray, ms.SegmentedArm]:
     S = cfg["segments"]
     if isinstance(S, bool) or not isinstance(S, (int, np.integer)) or not 2 <= S <= MAX_SEGMENTS:
         hint = " (one segment is cc_rl/TendonArmAvoid-v1)" if S == 1 else ""
@@ -285,7 +310,7 @@ def _check_config(cfg: Dict[str, Any]) -> Tuple[int, Tuple[int, ...], np.ndarray
             raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
     if cfg["base_planner"] not in BASE_PLANNERS:
         raise ValueError(f"base_planner must be one of {list(BASE_PLANNERS)} on a multi-segment arm, got {cfg['base_planner']!r}")
-    return S, trackers, std_a
+    return S, trackers, std_a, ms.SegmentedArm.from_overrides(from_dict(ArmConfig, cfg["arm"]), S, cfg["segment_arms"])
 
 
 class MultiSegmentArmAvoidEnv(gym.Env):
@@ -307,10 +332,9 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         rs = cfg["residual_scale"]
         if self.residual and (isinstance(rs, bool) or not isinstance(rs, (int, float)) or not np.isfinite(rs) or rs <= 0):
             raise ValueError(f"residual_scale must be a finite number > 0 for the residual variant, got {rs!r}")
-        self.n_segments, self.trackers, self.tracker_noise_std_m = _check_config(cfg)
+        self.n_segments, self.trackers, self.tracker_noise_std_m, self.arm = _check_config(cfg)
         self.config = cfg
         self.scenario = mss.scenario_by_name(cfg["scenario"])
-        self.arm = from_dict(ArmConfig, cfg["arm"])
         self.sensor = from_dict(SensorConfig, cfg["sensor"])
         self.ekf_config = from_dict(EKFConfig, cfg["ekf"])
         self.task = from_dict(TaskConfig, cfg["task"])
@@ -380,7 +404,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         spheres as a policy reads them: the field policy on the same observation gives the same action)."""
         dec = decode_observation(obs, self.layout, self.n_segments, self.max_obstacles, self.arm)
         u = planner_action_one(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
-        return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s, -1.0, 1.0)
+        return np.clip(u.reshape(-1) / self.arm.max_tendon_speed_m_s.reshape(-1), -1.0, 1.0)
 
     def _observation(self) -> np.ndarray:
         ep, arm, L = self.episode, self.arm, self.layout
@@ -388,7 +412,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         d = arm.tendon_distance_m
         q_hat = self._ekf.x
         o = np.zeros(self._obs_low.shape, np.float64)
-        c, h = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
+        c, h = _tendon_scales(arm)
         o[L["q_hat"]] = (q_hat.reshape(-1) - c) / h
         o[L["q_std_log"]] = np.log10(np.sqrt(np.maximum(np.diag(self._ekf.P), 1e-300)) / 1e-3)
         o[L["tracker_reading"]] = self._readings.reshape(-1) / POS_SCALE_M
@@ -487,7 +511,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         ep, arm, task = self.episode, self.arm, self.task
         assert ep is not None
         S = self.n_segments
-        u = (a * arm.max_tendon_speed_m_s).reshape(S, 3)
+        u = a.reshape(S, 3) * arm.max_tendon_speed_m_s
         self._q = np.clip(self._q + arm.dt_s * u, arm.tendon_min_m, arm.tendon_max_m)
         self._ekf.predict(u)  # the filter knows the command, not the end stops
         t = self._t
@@ -537,7 +561,8 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         if self._renderer is None:
             from cc_rl.envs.render import Renderer
 
-            self._renderer = Renderer(self.arm, extent_m=0.065 * self.n_segments)  # the arm is ~0.1 m per segment
+            extent_m = 0.65 * float(np.sum(self.arm.rest_length_m))  # about the arm's reach
+            self._renderer = Renderer(self.arm.segments[0], extent_m=extent_m)
         d = self.arm.tendon_distance_m
         psp = self._points(self._ekf.x, self._psp_seg, self._psp_xi)
         readout = f"t = {self._t * self.arm.dt_s:5.2f} s   clearance {1000 * self._clearance:6.1f} mm" + (
