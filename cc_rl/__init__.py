@@ -38,7 +38,8 @@ GOAL_ENTRY_POINTS = {
     GOAL_ENV_ID: "cc_rl.envs.goal:TendonArmAvoidGoalEnv",
     GOAL_RESIDUAL_ENV_ID: "cc_rl.envs.goal:TendonArmAvoidGoalResidualEnv",
 }
-#: The arm of 2 or 3 segments (numpy; cc_rl/envs/multi_segment_arm.py), without a batched env. An id of
+#: The arm of 2 or 3 segments (numpy; cc_rl/envs/multi_segment_arm.py; batched in
+#: cc_rl/envs/multi_segment_vector.py). An id of
 #: its own rather than ``segments=`` on the ids above: those are the one-segment task whose spaces,
 #: batched env and published results keep their meaning; ``segments=1`` here is refused with a pointer to them.
 MULTI_SEGMENT_ENV_ID = "cc_rl/MultiSegmentArmAvoid-v1"
@@ -47,10 +48,13 @@ MULTI_SEGMENT_ENTRY_POINTS = {
     MULTI_SEGMENT_ENV_ID: "cc_rl.envs.multi_segment_arm:MultiSegmentArmAvoidEnv",
     MULTI_SEGMENT_RESIDUAL_ENV_ID: "cc_rl.envs.multi_segment_arm:MultiSegmentArmAvoidResidualEnv",
 }
-#: Entry points of the batched VectorEnv (cc_rl/envs/vector.py, added separately).
+#: Entry points of the batched VectorEnvs (``gymnasium.make_vec``): cc_rl/envs/vector.py for one
+#: segment, cc_rl/envs/multi_segment_vector.py for several.
 VECTOR_ENTRY_POINTS = {
     ENV_ID: "cc_rl.envs.vector:TendonArmAvoidVectorEnv",
     RESIDUAL_ENV_ID: "cc_rl.envs.vector:TendonArmAvoidResidualVectorEnv",
+    MULTI_SEGMENT_ENV_ID: "cc_rl.envs.multi_segment_vector:MultiSegmentArmAvoidVectorEnv",
+    MULTI_SEGMENT_RESIDUAL_ENV_ID: "cc_rl.envs.multi_segment_vector:MultiSegmentArmAvoidResidualVectorEnv",
 }
 
 
@@ -66,7 +70,10 @@ def _register() -> None:
             vector_entry_point=VECTOR_ENTRY_POINTS[env_id],
             max_episode_steps=None,  # the env truncates itself (task.max_episode_steps)
         )
-    for env_id, entry in {**GOAL_ENTRY_POINTS, **MULTI_SEGMENT_ENTRY_POINTS}.items():
+    for env_id, entry in MULTI_SEGMENT_ENTRY_POINTS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=entry, vector_entry_point=VECTOR_ENTRY_POINTS[env_id], max_episode_steps=None)
+    for env_id, entry in GOAL_ENTRY_POINTS.items():
         if env_id not in registry:
             register(id=env_id, entry_point=entry, max_episode_steps=None)
 

@@ -564,6 +564,36 @@ def print_teacher_labels(t: Dict[str, float]) -> None:
     )
 
 
+def bench_multi_segment(n_envs: Sequence[int], n_steps: int, segments: int = 2) -> List[Tuple[int, float, float]]:
+    """The residual multi-segment arm: ``(N, CPU us per env-step, wall us per env-step)`` of
+    ``n_steps`` zero-residual steps of N arms, resets included; N = 1 is the single env, the others
+    the batched env (:mod:`cc_rl.envs.multi_segment_vector`). The same seeds for every N."""
+    from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidResidualEnv
+    from cc_rl.envs.multi_segment_vector import MultiSegmentArmAvoidResidualVectorEnv
+
+    out = []
+    for n in n_envs:
+        if n == 1:
+            env = MultiSegmentArmAvoidResidualEnv(segments=segments)
+            env.reset(seed=0)
+            a = np.zeros(3 * segments, np.float32)
+            c0, w0 = time.process_time(), time.perf_counter()
+            for _ in range(n_steps):
+                _, _, term, trunc, _ = env.step(a)
+                if term or trunc:
+                    env.reset()
+        else:
+            venv = MultiSegmentArmAvoidResidualVectorEnv(n, segments=segments)
+            venv.reset(seed=0)
+            a = np.zeros((n, 3 * segments), np.float32)
+            c0, w0 = time.process_time(), time.perf_counter()
+            for _ in range(max(1, n_steps // n)):
+                venv.step(a)
+        steps = n_steps if n == 1 else max(1, n_steps // n) * n
+        out.append((n, 1e6 * (time.process_time() - c0) / steps, 1e6 * (time.perf_counter() - w0) / steps))
+    return out
+
+
 def decision_times_json(rows: Sequence[Tuple[str, float, float, float]], n_decisions: int) -> Dict[str, Any]:
     """The file ``cc_rl.stats --decision-times`` reads: per key, median and mean CPU us per decision,
     and decisions per CPU-second (for an MPC teacher in DAgger: its labels per second, one core)."""
@@ -784,6 +814,29 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     means = {r[0]: r[1] for r in rows6}
     ratio = means["mpc"] / means["network"]
     results.append(("network decision <= 1/50 of the mpc's (mean CPU)", ratio >= 50.0, f"{ratio:.1f}x"))
+    print()
+    n_ms = 100 if args.tiny else 2000 if args.quick else 20000
+    print(f"7. the residual arm of two segments, {n_ms} zero-residual env-steps, resets included: single env and batched (CPU and wall)")
+    ms_rows = bench_multi_segment([1, 16, 64], n_ms)
+    single_cpu = ms_rows[0][1]
+    for n, cpu_us, wall_us in ms_rows:
+        what = "single env" if n == 1 else f"batched N={n}"
+        print(
+            f"   {what:16s} {cpu_us:8.1f} us CPU per env-step ({wall_us:8.1f} wall)  {single_cpu / cpu_us:5.1f}x the single env in CPU time"
+        )
+    per_tendon = ms_rows[-1][1] / 6.0
+    one_seg_per_tendon = 1e6 / big["autoreset"] / 3.0
+    print(
+        f"   per tendon at N={ms_rows[-1][0]}: {per_tendon:.2f} us CPU against the one-segment batched env's {one_seg_per_tendon:.2f} us "
+        f"(N={nb}, section 2, wall): {per_tendon / one_seg_per_tendon:.0f}x slower"
+    )
+    results.append(
+        (
+            "multi-segment batched env at the one-segment speed per tendon",
+            per_tendon <= one_seg_per_tendon,
+            f"{per_tendon:.2f} us vs {one_seg_per_tendon:.2f} us per tendon-step",
+        )
+    )
     print()
     print("targets")
     for name, ok, shown in results:

@@ -179,6 +179,21 @@ def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
 
 
 @jit_kernel
+def _chain_points_batch(q, xi, d, pts):
+    for n in range(q.shape[0]):
+        _chain_points(q[n], xi, d, pts[n])
+
+
+def chain_points_batch(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
+    """:func:`chain_points` of N arms ``q`` (N, S, 3): ``(N, S (M - 1) + 1, 3)``, each arm's the same
+    floats as its own call."""
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    pts = np.empty((q.shape[0], q.shape[1] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
+    _chain_points_batch(q, np.ascontiguousarray(xi, dtype=np.float64), tendon_distances(d, q.shape[1]), pts)
+    return pts
+
+
+@jit_kernel
 def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, d, step, qmin, qmax, prm, out):
     """:func:`rollout_costs` compiled: ``out`` (N,) the costs of ``blocks`` (N, B, S, 3) from ``q0``
     (S, 3); ``xi`` (n_body,) the backbone coordinates of every segment's points, ``d`` (S,) the tendon
@@ -318,6 +333,7 @@ __all__ = [
     "MAX_SEGMENTS",
     "body_points",
     "chain_points",
+    "chain_points_batch",
     "polyline_clearance",
     "rollout_costs",
     "compiled_rollout_costs",

@@ -30,14 +30,14 @@ from cc_rl.planner import field_action, field_inputs
 Arm = Union[ArmConfig, ms.SegmentedArm]
 
 
-def _psp_layout(n_segments: int, planner: PlannerConfig) -> tuple[list[int], np.ndarray]:
+def psp_layout(n_segments: int, planner: PlannerConfig) -> tuple[list[int], np.ndarray]:
     """The segments that carry PSPs (tip first) and the PSPs' ``xi`` on each."""
     if not planner.whole_body:
         return [n_segments - 1], np.array([1.0])
     return list(range(n_segments - 1, -1, -1)), np.asarray(planner.psp_xi, dtype=np.float64)
 
 
-def _speed_limits(arm: Arm, n_segments: int) -> Tuple[ArmConfig, Optional[np.ndarray]]:
+def speed_limits(arm: Arm, n_segments: int) -> Tuple[ArmConfig, Optional[np.ndarray]]:
     """The field's saturation for ``arm``: ``(an ArmConfig, None)`` when every tendon has the same
     motor limit (the one-segment saturation), else ``(the first segment's, the 3 S limits)``."""
     sa = ms.segmented(arm, n_segments)
@@ -47,7 +47,7 @@ def _speed_limits(arm: Arm, n_segments: int) -> Tuple[ArmConfig, Optional[np.nda
 
 def psp_points(n_segments: int, planner: PlannerConfig = PlannerConfig()) -> list[tuple[int, float]]:
     """The PSPs ``(segment, xi)`` of an arm of ``n_segments``, in the field's order (tip first)."""
-    segs, xis = _psp_layout(n_segments, planner)
+    segs, xis = psp_layout(n_segments, planner)
     return [(j, float(xi)) for j in segs for xi in xis]
 
 
@@ -66,12 +66,12 @@ def planner_action(
         raise ValueError(f"planner must be a PlannerConfig, got {type(planner).__name__}")
     q_hat, _ = ms.check_arm(q_hat)
     S = q_hat.shape[-2]
-    one, vmax = _speed_limits(arm, S)
+    one, vmax = speed_limits(arm, S)
     batch, goal, obstacle_pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q_hat.shape[:-2])
     q_hat = np.broadcast_to(q_hat, batch + (S, 3))
     d = ms.segmented(arm, S).tendon_distance_m
 
-    segs, xis = _psp_layout(S, planner)
+    segs, xis = psp_layout(S, planner)
     u = field_action(
         ms.position(q_hat, S - 1, 1.0, d),
         ms.jacobian(q_hat, S - 1, 1.0, d),
@@ -100,8 +100,8 @@ def planner_action_one(
     from cc_rl._nb.chain import points_jacobians
 
     S = q_hat.shape[0]
-    one, vmax = _speed_limits(arm, S)
-    segs, xis = _psp_layout(S, planner)
+    one, vmax = speed_limits(arm, S)
+    segs, xis = psp_layout(S, planner)
     seg = np.concatenate([[S - 1], np.repeat(segs, len(xis))])
     xi = np.concatenate([[1.0], np.tile(xis, len(segs))])
     pos, J = points_jacobians(q_hat, seg, xi, ms.segmented(arm, S).tendon_distance_m)

@@ -3,7 +3,9 @@
 zero-initialised actor and the reward normaliser) on ``cc_rl/MultiSegmentArmAvoidResidual-v1``.
 
 ``python -m cc_rl.multi_segment_train --segments 2 --scenario random --seed 0 --steps 1000000 --out DIR``
-trains in ``--n-envs`` numpy envs (SB3's DummyVecEnv; training envs reset from seeds ``seed + i``),
+trains in ``--n-envs`` arms stepped together (``--vec-env batch``, the default:
+:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv`; ``dummy``: SB3's DummyVecEnv over single envs, the same
+observations, rewards and episodes, about 10x slower; training envs reset from seeds ``seed + i``),
 validates every ``--eval-freq`` env steps on the validation seeds (:func:`cc_rl.seeds.validation_seeds`)
 and keeps the best model (``best_model.zip``: success rate minus collision rate, then return, as
 train.py), checkpoints atomically every ``--save-freq`` steps, and writes ``config.json`` and
@@ -42,7 +44,7 @@ def make_env(segments: int, scenario: str, **kwargs: Any) -> Any:
 
 def train(
     out: Path, segments: int, scenario: str, seed: int, steps: int, n_envs: int = 16, eval_freq: int = 100_000,
-    eval_episodes: int = 50, save_freq: int = 100_000, resume: bool = False, command: str = "",
+    eval_episodes: int = 50, save_freq: int = 100_000, resume: bool = False, command: str = "", vec_env: str = "batch",
 ) -> Path:  # fmt: skip
     """Train (module docstring); returns the run folder."""
     import torch
@@ -62,7 +64,14 @@ def train(
     try:
         if (out / "model.zip").is_file() and not resume:
             raise FileExistsError(f"{out} holds a finished run (model.zip); give another --out or --resume")
-        venv: Any = DummyVecEnv([functools.partial(make_env, segments, scenario)] * n_envs)
+        if vec_env == "batch":
+            from cc_rl.sb3_vec_env import MultiSegmentVecEnv
+
+            venv: Any = MultiSegmentVecEnv(n_envs, residual=True, monitor=False, segments=segments, scenario=scenario)
+        elif vec_env == "dummy":
+            venv = DummyVecEnv([functools.partial(make_env, segments, scenario)] * n_envs)
+        else:
+            raise ValueError(f"vec_env must be 'batch' or 'dummy', got {vec_env!r}")
         venv.seed(seed)
         if hp.get("normalize_reward"):
             venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=float(hp.get("gamma", 0.99)))
@@ -84,6 +93,7 @@ def train(
                     "seed": seed,
                     "n_timesteps": steps,
                     "n_envs": n_envs,
+                    "vec_env": vec_env,
                     "hyperparams": hp,
                     "command": command,
                 },
@@ -120,6 +130,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--save-freq", type=int, default=100_000)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--vec-env", default="batch", choices=["batch", "dummy"], help="the arms stepped together, or DummyVecEnv")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     if not 2 <= args.segments <= 3:
@@ -131,6 +142,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
         out = train(
             Path(args.out), args.segments, args.scenario, args.seed, args.steps, args.n_envs, args.eval_freq,
             args.eval_episodes, args.save_freq, args.resume, "python -m cc_rl.multi_segment_train " + " ".join(argv or sys.argv[1:]),
+            args.vec_env,
         )  # fmt: skip
     except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)

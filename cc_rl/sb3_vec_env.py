@@ -43,7 +43,7 @@ from cc_rl.envs import core
 from cc_rl.envs.layout import as_real_array, info_columns
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
 
-__all__ = ["CCRLVecEnv", "PolicyBaseVecEnv", "make_sb3_vec_env"]
+__all__ = ["CCRLVecEnv", "MultiSegmentVecEnv", "PolicyBaseVecEnv", "make_sb3_vec_env"]
 
 _ENV_IDS = {ENV_ID: TendonArmAvoidVectorEnv, RESIDUAL_ENV_ID: TendonArmAvoidResidualVectorEnv}
 
@@ -314,3 +314,80 @@ class CCRLVecEnv(VecEnv):
 
     def __setstate__(self, state: Dict[str, Any]) -> None:
         self.__dict__.update(state)
+
+
+class MultiSegmentVecEnv(VecEnv):
+    """SB3 ``VecEnv`` over the batched multi-segment arm
+    (:class:`cc_rl.envs.multi_segment_vector.MultiSegmentArmAvoidVectorEnv`, same-step autoreset), with
+    :class:`CCRLVecEnv`'s semantics: ``infos[i]`` holds ``cost`` (float) and ``is_success`` (bool),
+    ``terminal_observation`` and ``TimeLimit.truncated`` at an episode's end, and ``episode`` (``r``,
+    ``l``, ``t``) with ``monitor=True``; ``seed(s)`` makes the next ``reset()`` seed env i with ``s + i``,
+    the episodes of ``DummyVecEnv`` over single envs seeded so. ``residual`` picks
+    ``cc_rl/MultiSegmentArmAvoidResidual-v1`` (default) or the direct id; ``env_kwargs`` are the single
+    env's (``segments``, ``scenario``, ...)."""
+
+    def __init__(self, n_envs: int, residual: bool = True, monitor: bool = True, **env_kwargs: Any) -> None:
+        from gymnasium.vector import AutoresetMode
+
+        from cc_rl.envs.multi_segment_vector import MultiSegmentArmAvoidResidualVectorEnv, MultiSegmentArmAvoidVectorEnv
+
+        cls = MultiSegmentArmAvoidResidualVectorEnv if residual else MultiSegmentArmAvoidVectorEnv
+        self.venv = cls(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
+        self.render_mode = None
+        super().__init__(n_envs, self.venv.single_observation_space, self.venv.single_action_space)
+        self.monitor = bool(monitor)
+        self._actions: Optional[np.ndarray] = None
+        self._ep_ret, self._ep_len = np.zeros(n_envs), np.zeros(n_envs, dtype=np.int64)
+        self._t0 = time.time()
+
+    def reset(self) -> VecEnvObs:
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        obs, _ = self.venv.reset(seed=seeds)
+        self._reset_seeds()
+        self._ep_ret[:], self._ep_len[:] = 0.0, 0
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        assert self._actions is not None, "step_async before step_wait"
+        obs, reward, terminated, truncated, inf = self.venv.step(self._actions)
+        dones = terminated | truncated
+        self._ep_ret += reward
+        self._ep_len += 1
+        cost, success = inf["cost"], inf["is_success"]
+        if dones.any():  # an ended env's last info is in final_info (this step's own is its reset's)
+            cost, success = np.where(dones, inf["final_info"]["cost"], cost), np.where(dones, inf["final_info"]["is_success"], success)
+        infos: List[Dict[str, Any]] = [{"cost": float(c), "is_success": bool(s)} for c, s in zip(cost.tolist(), success.tolist())]
+        for i in np.flatnonzero(dones).tolist():
+            infos[i]["terminal_observation"] = inf["final_obs"][i]
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            if self.monitor:
+                infos[i]["episode"] = {"r": float(self._ep_ret[i]), "l": int(self._ep_len[i]), "t": round(time.time() - self._t0, 6)}
+            self._ep_ret[i], self._ep_len[i] = 0.0, 0
+        return obs, reward.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def _n(self, indices: VecEnvIndices) -> int:
+        return len(list(self._get_indices(indices)))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> List[Any]:
+        return [getattr(self.venv, attr_name)] * self._n(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> List[Any]:
+        fn = getattr(self.venv, method_name)
+        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> List[bool]:
+        from stable_baselines3.common.monitor import Monitor
+
+        return [bool(self.monitor and wrapper_class is Monitor)] * self._n(indices)
+
+    def get_images(self) -> Sequence[Optional[np.ndarray]]:
+        return [None] * self.num_envs

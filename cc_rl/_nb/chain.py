@@ -95,3 +95,28 @@ def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: object) 
     J = np.empty((len(seg), 3, 3 * q.shape[0]))  # fully written by the kernel
     chain_jacobians(q, seg, xi, tendon_distances(d, q.shape[0]), pos, J)
     return pos, J
+
+
+@jit_kernel_py
+def chain_jacobians_batch(q, seg, xi, d, pos, J):
+    """:func:`chain_jacobians` of each arm ``q[n]`` (N, S, 3) into ``pos[n]`` (N, P, 3) and ``J[n]``
+    (N, P, 3, 3 S): the same operations, arm by arm, in one call."""
+    for n in range(q.shape[0]):
+        chain_jacobians(q[n], seg, xi, d, pos[n], J[n])
+
+
+def points_jacobians_batch(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: object) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`points_jacobians` of N arms ``q`` (N, S, 3) at the same points: ``(positions (N, P, 3),
+    Jacobians (N, P, 3, 3 S))``, each arm's the same floats as its own call."""
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    if q.ndim != 3 or q.shape[2] != 3 or q.shape[1] < 1 or not np.all(np.isfinite(q)) or np.any(q <= 0.0):
+        raise ValueError(f"q must be finite positive tendon lengths of shape (N, S, 3), got shape {q.shape}")
+    seg = np.ascontiguousarray(seg, dtype=np.int64)
+    xi = np.ascontiguousarray(xi, dtype=np.float64)
+    if seg.ndim != 1 or xi.shape != seg.shape or np.any(seg < 0) or np.any(seg >= q.shape[1]) or not np.all(np.isfinite(xi)):
+        raise ValueError(f"seg and xi must be one segment index in [0, {q.shape[1] - 1}] and one finite xi per point")
+    N, S = q.shape[0], q.shape[1]
+    pos = np.empty((N, len(seg), 3))  # fully written by the kernel
+    J = np.empty((N, len(seg), 3, 3 * S))  # fully written by the kernel
+    chain_jacobians_batch(q, seg, xi, tendon_distances(d, S), pos, J)
+    return pos, J

@@ -236,7 +236,7 @@ def decode_observation(
     o = np.asarray(obs, dtype=np.float64)
     if o.shape != (max(s.stop for s in layout.values()),):
         raise ValueError(f"observation must have shape ({max(s.stop for s in layout.values())},), got {o.shape}")
-    c, h = _tendon_scales(ms.segmented(arm, n_segments))
+    c, h = tendon_scales(ms.segmented(arm, n_segments))
     slots = o[layout["obstacles"]].reshape(max_obstacles, OBSTACLE_SLOT)
     out = {
         "q_hat": (o[layout["q_hat"]] * h + c).reshape(n_segments, 3),
@@ -252,7 +252,13 @@ def decode_observation(
     return out
 
 
-def _tendon_scales(arm: ms.SegmentedArm) -> Tuple[np.ndarray, np.ndarray]:
+def observed_psps(n_segments: int) -> Tuple[np.ndarray, np.ndarray]:
+    """The observation's PSPs ``(segment (9 S / 3,) int, xi)``: the paper's (``OBS_PSP_XI`` of every
+    segment, tip segment first), whatever the base uses."""
+    return np.repeat(np.arange(n_segments - 1, -1, -1), len(OBS_PSP_XI)), np.tile(np.asarray(OBS_PSP_XI, dtype=np.float64), n_segments)
+
+
+def tendon_scales(arm: ms.SegmentedArm) -> Tuple[np.ndarray, np.ndarray]:
     """The centre ``c`` and half-width ``h`` (3S,) of every tendon's limits: ``q_hat``'s scaling."""
     lo, hi = arm.tendon_min_m.reshape(-1), arm.tendon_max_m.reshape(-1)
     return 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -347,9 +353,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self.observation_space = spaces.Box(self._obs_low, self._obs_high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (3 * self.n_segments,), dtype=np.float32)
         S = self.n_segments
-        # the observation's PSPs are the paper's (OBS_PSP_XI of every segment, tip segment first), whatever the base uses
-        self._psp_seg = np.repeat(np.arange(S - 1, -1, -1), len(OBS_PSP_XI))
-        self._psp_xi = np.tile(np.asarray(OBS_PSP_XI), S)
+        self._psp_seg, self._psp_xi = observed_psps(S)
         self._tracker_seg, self._ends_xi = np.asarray(self.trackers), np.ones(len(self.trackers))
         self._tip_seg, self._tip_xi = np.array([S - 1]), np.ones(1)
         self._xi_body = np.linspace(0.0, 1.0, self.n_body_points)
@@ -412,7 +416,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         d = arm.tendon_distance_m
         q_hat = self._ekf.x
         o = np.zeros(self._obs_low.shape, np.float64)
-        c, h = _tendon_scales(arm)
+        c, h = tendon_scales(arm)
         o[L["q_hat"]] = (q_hat.reshape(-1) - c) / h
         o[L["q_std_log"]] = np.log10(np.sqrt(np.maximum(np.diag(self._ekf.P), 1e-300)) / 1e-3)
         o[L["tracker_reading"]] = self._readings.reshape(-1) / POS_SCALE_M
@@ -469,7 +473,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: Optional[int] = None, options: Optional[Dict[str, Any]] = None) -> Tuple[np.ndarray, Dict[str, Any]]:
         super().reset(seed=seed)
-        episode = _episode_option(options, self)
+        episode = episode_from_options(options, self)
         if episode is None:
             episode, _ = mss.sample_episode(
                 self.np_random,
@@ -613,7 +617,7 @@ def _checked_action(action: Any, n_segments: int) -> np.ndarray:
     return a
 
 
-def _episode_option(options: Optional[Dict[str, Any]], env: MultiSegmentArmAvoidEnv) -> Optional[mss.MultiSegmentEpisode]:
+def episode_from_options(options: Optional[Dict[str, Any]], env: MultiSegmentArmAvoidEnv) -> Optional[mss.MultiSegmentEpisode]:
     """The episode of ``reset(options={"episode": ep})`` if it is one of this arm, or None."""
     ep = episode_option(options, mss.MultiSegmentEpisode, "a MultiSegmentEpisode (e.g. env.episode of this env)")
     if ep is None:

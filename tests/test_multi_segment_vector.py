@@ -1,0 +1,178 @@
+"""The batched multi-segment arm: N arms stepped together are N single envs seeded ``s + i`` (the true
+arm, rewards and flags the same floats; the estimate and observation too, to the last bits of stacked
+matrix products), across autoresets, missing readings and a mixed arm; the SB3 adapter is DummyVecEnv
+over single envs; bad input is one line and changes nothing."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.error import ResetNeeded
+from gymnasium.vector import AutoresetMode
+
+import cc_rl
+from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
+from cc_rl.envs.multi_segment_vector import MultiSegmentArmAvoidResidualVectorEnv, MultiSegmentArmAvoidVectorEnv
+
+DISTAL = {"tendon_distance_m": 0.010, "rest_length_m": 0.07, "tendon_min_m": 0.06, "tendon_max_m": 0.08, "max_tendon_speed_m_s": 0.012}
+CASES = [
+    (MultiSegmentArmAvoidVectorEnv, MultiSegmentArmAvoidEnv, {"segments": 2, "scenario": "random"}),
+    (MultiSegmentArmAvoidResidualVectorEnv, MultiSegmentArmAvoidResidualEnv, {"segments": 2, "scenario": "middle-crossing"}),
+    (MultiSegmentArmAvoidVectorEnv, MultiSegmentArmAvoidEnv, {"segments": 3, "scenario": "opposite-bends", "missing_reading_prob": 0.3}),
+    (
+        MultiSegmentArmAvoidResidualVectorEnv,
+        MultiSegmentArmAvoidResidualEnv,
+        {"segments": 2, "segment_arms": [None, DISTAL], "trackers": [1]},
+    ),
+]
+
+
+def _assert_info(vinfo, i, sinfo):
+    for k, v in sinfo.items():
+        np.testing.assert_allclose(
+            np.asarray(vinfo[k][i], dtype=np.float64), np.asarray(v, dtype=np.float64), rtol=1e-12, atol=1e-15, err_msg=k
+        )
+        assert vinfo["_" + k][i]
+
+
+@pytest.mark.parametrize("vec_cls, env_cls, kwargs", CASES)
+def test_n_batched_arms_are_n_single_envs_seeded_s_plus_i_across_autoresets(vec_cls, env_cls, kwargs):
+    N, S = 5, kwargs["segments"]
+    kw = dict(kwargs, max_episode_steps=40)  # short episodes: several autoresets
+    venv, envs = vec_cls(N, **kw), [env_cls(**kw) for _ in range(N)]
+    obs, info = venv.reset(seed=7)
+    for i, e in enumerate(envs):
+        o, si = e.reset(seed=7 + i)
+        np.testing.assert_array_equal(obs[i], o)
+        _assert_info(info, i, si)
+    rng, ended, resets = np.random.default_rng(1), np.zeros(N, bool), 0
+    for _ in range(130):
+        a = rng.uniform(-1.3, 1.3, (N, 3 * S)).astype(np.float32)
+        obs, rew, term, trunc, info = venv.step(a)
+        for i, e in enumerate(envs):
+            if ended[i]:  # NEXT_STEP: this step resets env i and ignores its action
+                o, si = e.reset()
+                r, te, tr = 0.0, False, False
+                resets += 1
+            else:
+                o, r, te, tr, si = e.step(a[i])
+            assert (float(rew[i]), bool(term[i]), bool(trunc[i])) == (r, te, tr)
+            np.testing.assert_array_equal(venv.batch.q[i], e.true_tendon_lengths)
+            np.testing.assert_allclose(obs[i], o, rtol=1e-6, atol=1e-6)
+            _assert_info(info, i, si)
+        ended = term | trunc
+    assert resets >= N and isinstance(rew, np.ndarray) and rew.dtype == np.float64 and obs.dtype == np.float32
+
+
+def test_make_vec_builds_the_batched_env_and_its_spaces_are_the_single_envs():
+    venv = gym.make_vec(cc_rl.MULTI_SEGMENT_RESIDUAL_ENV_ID, num_envs=3, segments=3)
+    assert isinstance(venv, MultiSegmentArmAvoidResidualVectorEnv)
+    single = MultiSegmentArmAvoidResidualEnv(segments=3)
+    assert venv.single_observation_space == single.observation_space and venv.single_action_space == single.action_space
+    assert venv.observation_space.shape == (3,) + single.observation_space.shape
+    obs, _ = venv.reset(seed=0)
+    assert venv.observation_space.contains(obs)
+
+
+def test_same_step_autoreset_returns_the_last_observation_in_final_obs_and_the_first_of_the_next_episode():
+    N = 3
+    venv = MultiSegmentArmAvoidVectorEnv(N, autoreset_mode="SameStep", segments=2, max_episode_steps=15)
+    envs = [MultiSegmentArmAvoidEnv(segments=2, max_episode_steps=15) for _ in range(N)]
+    venv.reset(seed=3)
+    for i, e in enumerate(envs):
+        e.reset(seed=3 + i)
+    a = np.zeros((N, 6), np.float32)
+    for _ in range(15):
+        obs, rew, term, trunc, info = venv.step(a)
+        last = [e.step(a[i]) for i, e in enumerate(envs)]
+    assert trunc.all() and info["_final_obs"].all()
+    for i, e in enumerate(envs):
+        np.testing.assert_allclose(info["final_obs"][i], last[i][0], rtol=1e-6, atol=1e-6)
+        assert info["final_info"]["tip_error_m"][i] == pytest.approx(float(last[i][4]["tip_error_m"]), rel=1e-12)
+        np.testing.assert_allclose(obs[i], e.reset()[0], rtol=1e-6, atol=1e-6)
+
+
+def test_a_reset_mask_resets_only_those_envs_and_an_episode_can_be_replayed():
+    venv = MultiSegmentArmAvoidVectorEnv(3, segments=2)
+    obs0, _ = venv.reset(seed=0)
+    for _ in range(5):
+        venv.step(np.zeros((3, 6), np.float32))
+    q_before = venv.batch.q.copy()
+    ep1 = venv.episodes[1]
+    obs, _ = venv.reset(options={"reset_mask": np.array([False, True, False])})
+    np.testing.assert_array_equal(venv.batch.q[[0, 2]], q_before[[0, 2]])
+    assert venv.episodes[1] is not ep1 and venv.batch.t.tolist() == [5, 0, 5]
+    obs, _ = venv.reset(options={"episodes": [ep1, None, None], "reset_mask": np.array([True, False, False])})
+    np.testing.assert_array_equal(obs[0], obs0[1])  # env 1's first episode, replayed in env 0
+
+
+def test_the_sb3_adapter_is_dummyvecenv_over_single_envs():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from cc_rl.sb3_vec_env import MultiSegmentVecEnv
+
+    N, kw = 4, {"segments": 2, "scenario": "random", "max_episode_steps": 30}
+    fast = MultiSegmentVecEnv(N, **kw)
+    slow = make_vec_env(lambda: MultiSegmentArmAvoidResidualEnv(**kw), n_envs=N, seed=5)
+    fast.seed(5)
+    np.testing.assert_allclose(fast.reset(), slow.reset(), rtol=1e-6, atol=1e-6)
+    rng, episodes = np.random.default_rng(2), 0
+    for _ in range(70):
+        a = rng.uniform(-1, 1, (N, 6)).astype(np.float32)
+        fo, fr, fd, fi = fast.step(a)
+        so, sr, sd, si = slow.step(a)
+        np.testing.assert_array_equal(fd, sd)
+        np.testing.assert_allclose(fr, sr, rtol=1e-6)
+        np.testing.assert_allclose(fo, so, rtol=1e-6, atol=1e-6)
+        for i in np.flatnonzero(fd):
+            np.testing.assert_allclose(fi[i]["terminal_observation"], si[i]["terminal_observation"], rtol=1e-6, atol=1e-6)
+            assert fi[i]["TimeLimit.truncated"] == si[i]["TimeLimit.truncated"]
+            assert fi[i]["episode"]["l"] == si[i]["episode"]["l"] and fi[i]["episode"]["r"] == pytest.approx(
+                si[i]["episode"]["r"], rel=1e-5
+            )
+            episodes += 1
+        for f, s in zip(fi, si):
+            assert f["cost"] == float(s["cost"]) and f["is_success"] == bool(s["is_success"])
+    assert episodes >= N
+
+
+def test_bad_input_is_one_line_and_changes_nothing():
+    with pytest.raises(ValueError, match="num_envs must be an int >= 1"):
+        MultiSegmentArmAvoidVectorEnv(0, segments=2)
+    with pytest.raises(ValueError, match="autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP"):
+        MultiSegmentArmAvoidVectorEnv(2, autoreset_mode=AutoresetMode.DISABLED, segments=2)
+    with pytest.raises(ValueError, match="segments must be an int in"):
+        MultiSegmentArmAvoidVectorEnv(2, segments=1)
+    venv = MultiSegmentArmAvoidVectorEnv(2, segments=2)
+    with pytest.raises(ResetNeeded, match="never reset"):
+        venv.step(np.zeros((2, 6)))
+    venv.reset(seed=0)
+    q, x = venv.batch.q.copy(), venv.batch.x.copy()
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 6\)"):
+        venv.step(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="actions must be finite"):
+        venv.step(np.array([[0, 0, 0, 0, 0, 0], [0, np.nan, 0, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="reset_mask"):
+        venv.reset(options={"reset_mask": [True]})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        venv.reset(options={"episode": None})
+    other = MultiSegmentArmAvoidEnv(segments=3)
+    other.reset(seed=0)
+    with pytest.raises(ValueError, match="of another arm"):
+        venv.reset(options={"episodes": [other.episode, None]})
+    np.testing.assert_array_equal(venv.batch.q, q)
+    np.testing.assert_array_equal(venv.batch.x, x)
+
+
+def test_residual_ppo_trains_to_the_same_parameters_on_the_batched_arms_as_on_dummyvecenv(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    from cc_rl.multi_segment_train import train
+
+    for v in ("batch", "dummy"):
+        train(tmp_path / v, 2, "random", 0, 2048, n_envs=4, eval_freq=10**9, save_freq=10**9, vec_env=v)
+    a, b = (PPO.load(tmp_path / v / "model.zip").policy.state_dict() for v in ("batch", "dummy"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], PPO.load(tmp_path / "batch" / "model.zip").policy.state_dict()[k] * 0) for k in a)
