@@ -446,8 +446,8 @@ def bench_decisions(n_decisions: int, scenario: str = "random") -> List[Tuple[st
                 np.ascontiguousarray(d["goal"], dtype=np.float64),
                 np.ascontiguousarray(d["obstacle_pos"].reshape(len(seen), -1), dtype=np.float64),
                 np.ascontiguousarray(d["obstacle_present"], dtype=np.float64),
-                sim._prm,
-                sim._psp_xi,
+                sim.planner_params[0],
+                sim.planner_params[1],
             )
             reps = max(1, 20000 // len(seen))
             us = 1e6 * _compiled_planner_seconds(*args6, reps) / (reps * len(seen))

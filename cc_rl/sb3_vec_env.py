@@ -98,8 +98,8 @@ def make_sb3_vec_env(
         raise ValueError(f"env_id must be one of {sorted(_ENV_IDS)}, got {env_id!r}")
     venv = (_PolicyBaseVectorEnv if key == RESIDUAL_ENV_ID else _ENV_IDS[key])(num_envs=n_envs, **env_kwargs)
     vec: Any = CCRLVecEnv(venv, info_keys=info_keys, monitor=monitor)
-    if venv._setup.policy_base is not None:
-        vec = PolicyBaseVecEnv(vec, venv._setup.policy_base, float(venv.config["residual_scale"]), bool(venv.config["shield"]))
+    if venv.policy_base is not None:
+        vec = PolicyBaseVecEnv(vec, venv.policy_base, float(venv.config["residual_scale"]), bool(venv.config["shield"]))
     if seed is not None:
         vec.seed(seed)
     return vec
@@ -271,7 +271,7 @@ class CCRLVecEnv(VecEnv):
                     info["episode"] = {"r": float(self._ep_ret[i]), "l": int(self._ep_len[i]), "t": round(time.time() - self._t0, 6)}
                 self._ep_ret[i] = 0.0
                 self._ep_len[i] = 0
-                venv._reset_index(i)
+                venv.reset_index(i)
                 obs[i] = sim.obs[i]
         return obs, rews, dones, infos
 

@@ -90,6 +90,56 @@ def test_the_scan_catches_a_planted_circle_and_private_name_even_in_function_bod
     assert mutual_imports(graph) == [("cc_rl.a", "cc_rl.b")]
 
 
+#: Private names of other libraries that cc_rl reaches for, each for a reason of its own.
+FOREIGN_PRIVATE = {
+    "caching._CacheLocator": "numba: the cache locator class cc_rl's on-disk cache subclasses",
+    "caching.CacheImpl._locator_classes": "numba: where a cache locator is installed",
+    "argparse._StoreTrueAction": "argparse: telling boolean flags apart when a run is read back into flags",
+    "argparse._StoreFalseAction": "argparse: as above",
+    "trial._trial_id": "optuna: the trial's number in its study, for the run folder",
+}
+
+
+def instance_private_uses(package: Path = PACKAGE) -> List[str]:
+    """Every ``obj._name`` read in a module that does not itself define ``_name`` (a method, a class
+    attribute, or an attribute it assigns), other than through ``self``, ``cls`` or ``super()``, and
+    not in :data:`FOREIGN_PRIVATE`: private state of an object reached from outside its class's module."""
+    out = []
+    for path in sorted(package.rglob("*.py")):
+        tree = ast.parse(path.read_text(), str(path))
+        own: Set[str] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                own.add(node.name)
+            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+                own.add(node.id)
+            elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
+                own.add(node.attr)
+        for node in ast.walk(tree):
+            if not (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")):
+                continue
+            v = node.value
+            if (isinstance(v, ast.Name) and v.id in ("self", "cls")) or (isinstance(v, ast.Call) and ast.unparse(v.func) == "super"):
+                continue
+            if node.attr in own or ast.unparse(node) in FOREIGN_PRIVATE:
+                continue
+            out.append(f"{module_name(path, package)}:{node.lineno}: {ast.unparse(node)}")
+    return out
+
+
+def test_the_instance_scan_catches_private_state_read_from_another_module(tmp_path):
+    pkg = tmp_path / "cc_rl"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("class A:\n    def __init__(self):\n        self._n = 1\n\ndef f(a):\n    return a._n\n")
+    (pkg / "b.py").write_text("def g(a):\n    return a._n + super()._m()\n")
+    assert instance_private_uses(pkg) == ["cc_rl.b:2: a._n"]
+
+
+def test_no_module_reads_private_state_of_another_modules_objects():
+    assert instance_private_uses() == []
+
+
 def mutual_imports(graph: Dict[str, Set[str]]) -> List[Tuple[str, str]]:
     return sorted({(min(a, b), max(a, b)) for a, ds in graph.items() for b in ds if b in graph and a in graph[b]})
 

@@ -82,7 +82,7 @@ def test_minimal_vec_env_api():
     assert vec.get_attr("num_envs") == [3, 3, 3]
     assert vec.get_attr("render_mode", indices=[0]) == [None]
     vec.set_attr("render_env_indices", [0])
-    assert vec.env_method("_reset_index", 1, indices=[1]) == [None]
+    assert vec.env_method("reset_index", 1, indices=[1]) == [None]
     _, _, _, infos = vec.step(np.zeros((3, 3)))
     assert {"base_action", "residual_action", "clearance_m"} <= set(infos[0])
     with pytest.raises(ValueError):

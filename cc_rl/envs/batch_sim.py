@@ -272,6 +272,12 @@ class BatchSim:
         return self._es[:, E_RAD + K : E_RAD + 2 * K] > 0.5
 
     @property
+    def planner_params(self) -> Tuple[np.ndarray, np.ndarray]:
+        """``(packed parameters, PSP xi)``: what the compiled field of the step reads (read-only
+        views), for timing or calling that field alone."""
+        return self._ro(self._prm), self._ro(self._psp_xi)
+
+    @property
     def next_base_action(self) -> np.ndarray:
         """Residual variant: the planner's action (in [-1, 1]) for the next step, from the current obs."""
         return self._pending_base

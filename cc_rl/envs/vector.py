@@ -164,6 +164,12 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self._abuf = np.zeros((N, 3))
         self.render_env_indices: Optional[Sequence[int]] = None
 
+    @property
+    def policy_base(self) -> Any:
+        """The residual variant's base when it is a policy (an MPC by name, a saved model: composed
+        by :class:`cc_rl.sb3_vec_env.PolicyBaseVecEnv`), else None (a field in the kernel)."""
+        return self._setup.policy_base
+
     # ------------------------------------------------------------------ seeding / resets
     @property
     def env_np_randoms(self) -> List[Optional[np.random.Generator]]:
@@ -180,8 +186,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
                 self._episode_src[i] = self._setup.episode_spec(src)
         return list(self._episode_src)
 
-    def _reset_index(self, i: int, spec: Any = None) -> None:
-        """Reset env ``i`` from its own generator (or with ``spec``); Python work per ended env only.
+    def reset_index(self, i: int, spec: Any = None) -> None:
+        """Reset env ``i`` now, from its own generator (or with ``spec``): what an adapter with
+        same-step autoreset calls for an env that ended; Python work per ended env only.
         :meth:`reset` gives every env it resets a generator first, so every later reset has one."""
         if spec is None:
             rng = self._rngs[i]
@@ -209,9 +216,9 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         n = min(len(idx), self.sim.n_threads())
         if n < 2:
             for i in idx:
-                self._reset_index(i)
+                self.reset_index(i)
         else:
-            threads.run_tasks([functools.partial(self._reset_index, i) for i in idx], n)
+            threads.run_tasks([functools.partial(self.reset_index, i) for i in idx], n)
 
     def reset(
         self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None
@@ -250,7 +257,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
                 self._rngs[i], _ = seeding.np_random(seeds[i])
                 new_rng.append(i)
             if episodes is not None and episodes[i] is not None:
-                self._reset_index(i, episodes[i])
+                self.reset_index(i, episodes[i])
             else:
                 drawn.append(i)
         self._sync_rng_list(new_rng)
@@ -287,7 +294,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
             buf = self._abuf
             buf[:] = a
             buf[mask] = 0.0
-            sim.advance(buf, mask, [functools.partial(self._reset_index, i) for i in np.flatnonzero(mask).tolist()])
+            sim.advance(buf, mask, [functools.partial(self.reset_index, i) for i in np.flatnonzero(mask).tolist()])
         else:
             sim.step(a)
         done = sim.terminated | sim.truncated  # (not flags.any(axis=1): ~20x slower at N = 4096)
