@@ -297,10 +297,10 @@ done
 # 12. the multi-segment arm (two segments): residual PPO, 3 seeds x 1 M steps on `random` (~10 min of a
 #     core each), then the planners and the agents on 50 test episodes of each of its scenarios, and a clip
 for k in 0 1 2; do
-  "$PY" -m cc_rl.multi_segment_train --segments 2 --scenario random --seed $k --steps 1000000 --out runs/multi-segment/ppo-residual-s2-seed$k --resume
+  "$PY" -m cc_rl.multi_segment.train --segments 2 --scenario random --seed $k --steps 1000000 --out runs/multi-segment/ppo-residual-s2-seed$k --resume
   ship runs/multi-segment/ppo-residual-s2-seed$k baselines/multi-segment/models/ppo-residual-s2-seed$k
 done
-"$PY" -m cc_rl.multi_segment_eval --segments 2 --episodes 50 --workers 2 --clip middle-crossing:0 --out baselines/multi-segment/two-segments \
+"$PY" -m cc_rl.multi_segment.eval --segments 2 --episodes 50 --workers 2 --clip middle-crossing:0 --out baselines/multi-segment/two-segments \
     --models baselines/multi-segment/models/ppo-residual-s2-seed0/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed1/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed2/model.zip
 
 # the training cost of every shipped model (last: steps 4-12 ship models too)

@@ -238,7 +238,7 @@ def transform_jacobian(q: ArrayLike, xi: ArrayLike = 1.0, d: float = TENDON_DIST
     the derivative of the pose against tendon length ``l_(k+1)`` (1/m for the rotation, m/m for the
     translation, whose columns are :func:`jacobian`). Finite at the straight arm, as the pose is
     analytic there. A segment of a longer arm needs it: moving its tendons moves and turns every
-    segment after it (:mod:`cc_rl.multi_segment`)."""
+    segment after it (:mod:`cc_rl.multi_segment.kinematics`)."""
     q, xi, d = _check_q(q), _check_xi(xi), _check_d(d)
     u, v, lp = _bending(q, d)
     L = xi * lp / 3.0

@@ -402,7 +402,7 @@ def cross_entropy(
     ``std`` from ``init_std``), the ``fixed`` ones (F, ...) before them in the first, all costed by
     ``costs_of`` (N, ...) -> (N,); a stable sort, the ``elites`` cheapest refit the mean and std (floored
     at ``min_std``). Returns the cheapest candidate costed. The one-segment reference
-    (:func:`reference_plan`) and the multi-segment one (:func:`cc_rl.multi_segment_mpc.plan`)."""
+    (:func:`reference_plan`) and the multi-segment one (:func:`cc_rl.multi_segment.mpc.plan`)."""
     c = config
     std = np.full(mean.shape, c.init_std)
     best, best_cost = fixed[0], np.inf

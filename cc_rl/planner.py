@@ -160,7 +160,7 @@ def field_action(
     (m/s), saturated at ``arm.max_tendon_speed_m_s``, or at ``max_speed_m_s`` (n,), one motor limit per
     tendon, if given: the whole vector scaled by the largest ``|u_i| / v_i`` above 1, which with equal
     limits is the same float operations. :func:`planner_action` gives it one segment's poses,
-    :mod:`cc_rl.multi_segment_planner` those of a chain."""
+    :mod:`cc_rl.multi_segment.planner` those of a chain."""
     # Attraction at the tip (eq. 15), mapped by the DLS inverse of the tip Jacobian.
     u = dls_solve(J_tip, -planner.attraction_gain_1_s * (p_tip - goal), planner.damping)
 

@@ -1,4 +1,4 @@
-"""Kinematics of an arm of S constant-curvature segments (cc_rl.multi_segment), against independent
+"""Kinematics of an arm of S constant-curvature segments (cc_rl.multi_segment.kinematics), against independent
 references: a product of matrix exponentials of each segment's twist, central finite differences, and
 the one-segment module itself for S = 1 (bit for bit)."""
 
@@ -9,7 +9,7 @@ import pytest
 from scipy.linalg import expm
 
 from cc_rl import kinematics as kin
-from cc_rl import multi_segment as ms
+from cc_rl.multi_segment import kinematics as ms
 
 D = kin.TENDON_DISTANCE_M
 XIS = (0.0, 0.3, 0.75, 1.0)
@@ -167,7 +167,7 @@ def test_the_ekf_is_filterpys_on_two_segments_also_when_a_tracker_misses_a_readi
     from filterpy.kalman import ExtendedKalmanFilter
 
     from cc_rl.config import EKFConfig
-    from cc_rl.multi_segment_ekf import MultiSegmentEKF, measurement, measurement_jacobian
+    from cc_rl.multi_segment.ekf import MultiSegmentEKF, measurement, measurement_jacobian
 
     rng, cfg, r = np.random.default_rng(4), EKFConfig(p0_m2=1e-5, q_m2=1e-9, r_m2=1e-6), np.array([4e-6, 1e-6])
     x = rng.uniform(0.18, 0.22, (2, 3))
@@ -196,7 +196,7 @@ def test_the_ekf_is_filterpys_on_two_segments_also_when_a_tracker_misses_a_readi
 
 
 def test_observability_is_full_with_a_tracker_per_segment_end_and_never_with_fewer():
-    from cc_rl.multi_segment_ekf import observability_rank
+    from cc_rl.multi_segment.ekf import observability_rank
 
     rng = np.random.default_rng(8)
     for S in (1, 2, 3):
@@ -211,7 +211,7 @@ def test_with_a_tracker_at_every_segment_end_the_ekf_is_consistent_by_nees():
     from scipy.stats import chi2
 
     from cc_rl.config import EKFConfig
-    from cc_rl.multi_segment_ekf import MultiSegmentEKF
+    from cc_rl.multi_segment.ekf import MultiSegmentEKF
 
     cfg, runs, rng = EKFConfig(p0_m2=1e-6, q_m2=1e-10, r_m2=1e-6), 30, np.random.default_rng(11)
     nees = []
@@ -231,7 +231,7 @@ def test_with_the_tip_tracked_only_the_middle_is_known_only_through_motion():
     (the covariance keeps its prior there: the linearised rank is 3 of 6); moving the arm turns the
     unobserved directions, and the nonlinear measurement then shrinks them too."""
     from cc_rl.config import EKFConfig
-    from cc_rl.multi_segment_ekf import MultiSegmentEKF
+    from cc_rl.multi_segment.ekf import MultiSegmentEKF
 
     cfg = EKFConfig(p0_m2=1e-6, q_m2=1e-10, r_m2=1e-6)
     spread = {}
@@ -260,7 +260,7 @@ def _field_inputs(rng, n, S):
 
 def test_the_field_on_one_segment_is_the_one_segment_planner_bit_for_bit():
     from cc_rl.config import PlannerConfig
-    from cc_rl.multi_segment_planner import planner_action
+    from cc_rl.multi_segment.planner import planner_action
     from cc_rl.planner import planner_action as one_segment
 
     q, goal, obs, present = _field_inputs(np.random.default_rng(20), 300, 1)
@@ -270,7 +270,7 @@ def test_the_field_on_one_segment_is_the_one_segment_planner_bit_for_bit():
 
 def test_psps_run_along_every_segment_from_the_tip_down():
     from cc_rl.config import PlannerConfig
-    from cc_rl.multi_segment_planner import psp_points
+    from cc_rl.multi_segment.planner import psp_points
 
     assert psp_points(2, PlannerConfig(n_psp=3)) == [(1, 1.0), (1, 2 / 3), (1, 1 / 3), (0, 1.0), (0, 2 / 3), (0, 1 / 3)]
     assert psp_points(3, PlannerConfig(whole_body=False)) == [(2, 1.0)]
@@ -278,7 +278,7 @@ def test_psps_run_along_every_segment_from_the_tip_down():
 
 def test_on_two_segments_the_tip_moves_with_the_attraction_by_the_smallest_tendon_speeds():
     from cc_rl.config import ArmConfig, PlannerConfig
-    from cc_rl.multi_segment_planner import planner_action
+    from cc_rl.multi_segment.planner import planner_action
 
     rng, planner = np.random.default_rng(21), PlannerConfig(damping=0.0, attraction_gain_1_s=0.05)
     q, goal, obs, _ = _field_inputs(rng, 50, 2)
@@ -293,7 +293,7 @@ def test_on_two_segments_the_tip_moves_with_the_attraction_by_the_smallest_tendo
 
 def test_on_two_segments_a_sphere_near_the_first_segment_pushes_its_nearest_psp_away_through_all_six_tendons():
     from cc_rl.config import ArmConfig, PlannerConfig
-    from cc_rl.multi_segment_planner import planner_action
+    from cc_rl.multi_segment.planner import planner_action
 
     q = np.array([[0.19, 0.205, 0.21], [0.2, 0.195, 0.2]])
     p_mid = ms.position(q, 0, 2 / 3)
@@ -311,7 +311,7 @@ def test_on_two_segments_a_sphere_near_the_first_segment_pushes_its_nearest_psp_
 
 def test_the_field_saturates_all_tendons_together_and_refuses_bad_input():
     from cc_rl.config import PlannerConfig
-    from cc_rl.multi_segment_planner import planner_action
+    from cc_rl.multi_segment.planner import planner_action
 
     q, goal, obs, present = _field_inputs(np.random.default_rng(22), 40, 3)
     far = goal + 1.0  # a far goal: every command saturates

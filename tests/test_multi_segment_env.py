@@ -13,12 +13,12 @@ import pytest
 
 import cc_rl
 from cc_rl import kinematics
-from cc_rl import multi_segment as ms
-from cc_rl import multi_segment_scenarios as mss
 from cc_rl.config import ArmConfig, base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, obs_layout
-from cc_rl.multi_segment_mpc import body_points, chain_points
-from cc_rl.multi_segment_planner import planner_action
+from cc_rl.multi_segment import kinematics as ms
+from cc_rl.multi_segment import scenarios as mss
+from cc_rl.multi_segment.mpc import body_points, chain_points
+from cc_rl.multi_segment.planner import planner_action
 from cc_rl.obstacles import polyline_distance, polyline_distance_paired
 
 DIRECT, RESIDUAL = cc_rl.MULTI_SEGMENT_ENV_ID, cc_rl.MULTI_SEGMENT_RESIDUAL_ENV_ID
@@ -241,7 +241,7 @@ def test_a_bad_action_is_refused_and_leaves_the_state_untouched():
 
 def test_the_planners_decode_the_observation_they_are_given_and_the_field_policy_is_the_residual_base():
     from cc_rl.envs.multi_segment_arm import decode_observation
-    from cc_rl.multi_segment_policies import make_policy
+    from cc_rl.multi_segment.policies import make_policy
 
     direct = MultiSegmentArmAvoidEnv(segments=2, scenario="middle-crossing")
     residual = gym.make(RESIDUAL, segments=2, scenario="middle-crossing").unwrapped
@@ -270,7 +270,7 @@ def test_the_planners_decode_the_observation_they_are_given_and_the_field_policy
 
 
 def test_the_mpc_replans_every_other_step_and_dodges_a_sphere_that_hits_the_still_arm():
-    from cc_rl.multi_segment_policies import make_policy
+    from cc_rl.multi_segment.policies import make_policy
 
     env = MultiSegmentArmAvoidEnv(segments=2, scenario="middle-crossing")
     still_hits = []
@@ -298,7 +298,7 @@ def test_the_mpc_replans_every_other_step_and_dodges_a_sphere_that_hits_the_stil
 def test_the_planner_evaluation_writes_one_row_per_episode_and_the_rates_they_give(tmp_path, capsys):
     import csv
 
-    from cc_rl.multi_segment_eval import _main, run_cell
+    from cc_rl.multi_segment.eval import _main, run_cell
     from cc_rl.seeds import eval_seeds
 
     out = tmp_path / "ms"
@@ -347,8 +347,8 @@ def test_the_compiled_chain_gives_the_reference_points_and_jacobians_also_with_s
 
 
 def test_the_compiled_field_and_filter_are_the_numpy_references():
-    from cc_rl.multi_segment_ekf import MultiSegmentEKF
-    from cc_rl.multi_segment_planner import planner_action_one
+    from cc_rl.multi_segment.ekf import MultiSegmentEKF
+    from cc_rl.multi_segment.planner import planner_action_one
 
     env = MultiSegmentArmAvoidEnv(segments=3, scenario="random")
     rng = np.random.default_rng(4)
@@ -380,8 +380,8 @@ def test_residual_ppo_trains_on_the_arm_validates_resumes_and_is_evaluated(tmp_p
 
     from stable_baselines3 import PPO
 
-    from cc_rl.multi_segment_eval import _main as evaluate
-    from cc_rl.multi_segment_train import _main as train
+    from cc_rl.multi_segment.eval import _main as evaluate
+    from cc_rl.multi_segment.train import _main as train
 
     out = tmp_path / "run"
     args = ["--segments", "2", "--n-envs", "2", "--eval-freq", "1024", "--eval-episodes", "2", "--save-freq", "1024", "--out", str(out)]
@@ -404,7 +404,7 @@ def test_residual_ppo_trains_on_the_arm_validates_resumes_and_is_evaluated(tmp_p
 def test_a_clip_shows_the_policies_side_by_side_on_one_test_episode(tmp_path):
     from PIL import Image
 
-    from cc_rl.multi_segment_eval import write_clip
+    from cc_rl.multi_segment.eval import write_clip
 
     path = tmp_path / "clip.gif"
     write_clip(path, ["still", "tuned"], 2, "middle-crossing", 0, every=8)
@@ -459,7 +459,7 @@ def test_bad_chain_points_and_scenario_ranges_are_refused():
 def test_the_evaluation_refuses_a_model_of_another_arm_before_it_starts(tmp_path, capsys):
     import json
 
-    from cc_rl.multi_segment_eval import _main
+    from cc_rl.multi_segment.eval import _main
 
     run = tmp_path / "run"
     run.mkdir()

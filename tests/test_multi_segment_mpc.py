@@ -1,13 +1,13 @@
-"""The MPC over 3S tendon speeds (cc_rl.multi_segment_mpc): its costs, its search, its one-segment case."""
+"""The MPC over 3S tendon speeds (cc_rl.multi_segment.mpc): its costs, its search, its one-segment case."""
 
 import numpy as np
 import pytest
 
-from cc_rl import multi_segment as ms
-from cc_rl import multi_segment_mpc as msm
 from cc_rl.config import ArmConfig
 from cc_rl.mpc import MPCConfig, MPCPolicy, reference_plan
 from cc_rl.mpc import rollout_costs as compiled_rollout_costs
+from cc_rl.multi_segment import kinematics as ms
+from cc_rl.multi_segment import mpc as msm
 
 ARM = ArmConfig()
 SMALL = MPCConfig(horizon_steps=16, blocks=4, samples=24, iterations=2, elites=6)

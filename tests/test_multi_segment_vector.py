@@ -169,7 +169,7 @@ def test_residual_ppo_trains_to_the_same_parameters_on_the_batched_arms_as_on_du
     import torch
     from stable_baselines3 import PPO
 
-    from cc_rl.multi_segment_train import train
+    from cc_rl.multi_segment.train import train
 
     for v in ("batch", "dummy"):
         train(tmp_path / v, 2, "random", 0, 2048, n_envs=4, eval_freq=10**9, save_freq=10**9, vec_env=v)

@@ -1,5 +1,5 @@
 """Compiled points and Jacobians of an arm of S segments (docs/model.md §7); the numpy reference is
-:mod:`cc_rl.multi_segment` (``position``, ``jacobian``), which the tests hold these to (1e-12).
+:mod:`cc_rl.multi_segment.kinematics` (``position``, ``jacobian``), which the tests hold these to (1e-12).
 
 For a point ``(j, xi)``, with ``(R_i, t_i)`` the pose of segment ``i``'s base and ``(E_i, e_i)`` the
 pose of its end in that base frame (:func:`cc_rl._nb.kinematics.segment_end`):
@@ -80,7 +80,7 @@ def tendon_distances(d: object, n_segments: int) -> np.ndarray:
 def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: object) -> tuple[np.ndarray, np.ndarray]:
     """``(positions (P, 3) m, Jacobians (P, 3, 3 S) m/m)`` of the points ``(seg[p], xi[p])`` of the arm
     ``q`` (S, 3) with tendon distance ``d`` (m; one, or one per segment):
-    :func:`cc_rl.multi_segment.position` and :func:`~cc_rl.multi_segment.jacobian` of every point, in
+    :func:`cc_rl.multi_segment.kinematics.position` and :func:`~cc_rl.multi_segment.kinematics.jacobian` of every point, in
     one compiled call."""
     q = np.ascontiguousarray(q, dtype=np.float64)
     seg = np.ascontiguousarray(seg, dtype=np.int64)

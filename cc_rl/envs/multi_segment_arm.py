@@ -4,20 +4,20 @@ tracker per segment: the paper's future work (docs/model.md §7).
 ## Description
 
 ``S`` constant-curvature segments (2 or 3) are stacked, each driven by its own three tendons
-(:mod:`cc_rl.multi_segment`). The agent commands the ``3 S`` normalised tendon speeds; it sees what a
+(:mod:`cc_rl.multi_segment.kinematics`). The agent commands the ``3 S`` normalised tendon speeds; it sees what a
 real controller would see: the Extended Kalman Filter estimate of all ``3 S`` tendon lengths fed by
 noisy position trackers at segment ends (by default one at the end of every segment, the tip being
-the last; :mod:`cc_rl.multi_segment_ekf`), the whole body estimated from them, and a tracker of the
+the last; :mod:`cc_rl.multi_segment.ekf`), the whole body estimated from them, and a tracker of the
 spheres. The tip must reach a goal while the TRUE body (a polyline of ``n_body_points`` backbone
 points per segment, radius ``arm.body_radius_m``) stays clear of the spheres. Every segment has the
 arm of ``arm`` (tendon distance, rest length, tendon limits, motor limit) unless ``segment_arms``
 gives it its own (a shorter, stiffer distal section is the common design); ``env.arm`` is the
-:class:`~cc_rl.multi_segment.SegmentedArm`. This env is plain numpy; the one-segment arm is
+:class:`~cc_rl.multi_segment.kinematics.SegmentedArm`. This env is plain numpy; the one-segment arm is
 ``cc_rl/TendonArmAvoid-v1`` (compiled, batched).
 
 Two ids: ``cc_rl/MultiSegmentArmAvoid-v1`` (the action is the command) and
 ``cc_rl/MultiSegmentArmAvoidResidual-v1`` (the action is a residual on the whole-body potential field
-of :mod:`cc_rl.multi_segment_planner`, ``base_planner`` one of ``tuned`` (default; its gains were
+of :mod:`cc_rl.multi_segment.planner`, ``base_planner`` one of ``tuned`` (default; its gains were
 tuned on one segment), ``paper`` or ``tip-only``, computed on the observation as a policy reads it;
 a zero residual reproduces the field exactly).
 
@@ -57,7 +57,7 @@ collision ends the episode and pays ``(T + 1) c_max``) or ``"constrained"`` (``i
 
 ## Starting State
 
-Drawn by :func:`cc_rl.multi_segment_scenarios.sample_episode` at ``reset(seed=...)``: true tendon
+Drawn by :func:`cc_rl.multi_segment.scenarios.sample_episode` at ``reset(seed=...)``: true tendon
 lengths, initial EKF estimate (``P0 = ekf.p0_m2 I``), goal, sphere paths and every noise sample.
 Every episode carries an avoidability certificate (``env.episode.certificate_q``, hidden truth): a
 configuration of all ``3 S`` tendons such that moving towards it at the motor limit, then holding it,
@@ -75,7 +75,7 @@ residual variant ``base_action`` and ``residual_action`` (3S).
 
 ## Scenarios
 
-``scenario`` = one of :data:`cc_rl.multi_segment_scenarios.SCENARIOS`: ``random`` (1-3 spheres
+``scenario`` = one of :data:`cc_rl.multi_segment.scenarios.SCENARIOS`: ``random`` (1-3 spheres
 crossing near the body), ``middle-crossing`` (a sphere crossing the middle of the arm),
 ``opposite-bends`` (a C-shaped goal whose proximal segment a slow sphere blocks).
 
@@ -84,7 +84,7 @@ crossing near the body), ``middle-crossing`` (a sphere crossing the middle of th
 ``gymnasium.make("cc_rl/MultiSegmentArmAvoid-v1", segments=2, render_mode=None, config=None, **kwargs)``:
 :func:`default_config` overridden by ``config`` then by ``kwargs`` (nested by section or flat field
 names, as the one-segment env). ``reset(seed=None, options=None)``; ``options={"episode": ep}``
-replays a :class:`~cc_rl.multi_segment_scenarios.MultiSegmentEpisode`.
+replays a :class:`~cc_rl.multi_segment.scenarios.MultiSegmentEpisode`.
 
 ## Version History
 
@@ -100,8 +100,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from cc_rl import multi_segment as ms
-from cc_rl import multi_segment_scenarios as mss
 from cc_rl._nb.chain import points_jacobians
 from cc_rl.config import BASE_PLANNERS, ArmConfig, EKFConfig, PlannerConfig, SensorConfig, TaskConfig, base_planner_config, from_dict
 from cc_rl.envs.layout import (
@@ -128,9 +126,11 @@ from cc_rl.envs.layout import (
     obs_layout as one_segment_layout,
 )
 from cc_rl.envs.tendon_arm_avoid import episode_option, merge_config
-from cc_rl.multi_segment_ekf import MultiSegmentEKF
-from cc_rl.multi_segment_mpc import MAX_SEGMENTS, chain_points
-from cc_rl.multi_segment_planner import planner_action_one
+from cc_rl.multi_segment import kinematics as ms
+from cc_rl.multi_segment import scenarios as mss
+from cc_rl.multi_segment.ekf import MultiSegmentEKF
+from cc_rl.multi_segment.mpc import MAX_SEGMENTS, chain_points
+from cc_rl.multi_segment.planner import planner_action_one
 from cc_rl.obstacles import polyline_distance
 
 __all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout", "decode_observation"]
@@ -167,10 +167,10 @@ def default_config() -> Dict[str, Any]:
 
     * ``segments`` (int): ``S``, 2 or 3 (one segment is ``cc_rl/TendonArmAvoid-v1``).
     * ``segment_arms`` (list or None): None, every segment is ``arm``; else one entry per segment,
-      base first: a dict of the :data:`cc_rl.multi_segment.SEGMENT_FIELDS` that segment sets for
+      base first: a dict of the :data:`cc_rl.multi_segment.kinematics.SEGMENT_FIELDS` that segment sets for
       itself over ``arm`` (``tendon_distance_m``, ``rest_length_m``, ``tendon_min_m``, ``tendon_max_m``,
       ``max_tendon_speed_m_s``), or None. ``body_radius_m`` and ``dt_s`` are the whole arm's.
-    * ``scenario`` (str): :data:`cc_rl.multi_segment_scenarios.SCENARIOS`.
+    * ``scenario`` (str): :data:`cc_rl.multi_segment.scenarios.SCENARIOS`.
     * ``max_obstacles`` (int): sphere slots K of the observation (the scenarios use up to 3).
     * ``n_body_points`` (int): backbone points per segment of the true body's polyline (the joints
       counted once).

@@ -10,7 +10,7 @@ What is batched: :class:`MultiSegmentBatch` holds the N arms' state in arrays an
 env's step (:class:`~cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv`) on all of them at once: the
 dynamics and the reward elementwise, every body point and Jacobian (true body, trackers, PSPs,
 estimated body, the field's points) in one compiled call over the N arms
-(:func:`cc_rl._nb.chain.points_jacobians_batch`, :func:`cc_rl.multi_segment_mpc.chain_points_batch`),
+(:func:`cc_rl._nb.chain.points_jacobians_batch`, :func:`cc_rl.multi_segment.mpc.chain_points_batch`),
 the EKF update as stacked matrix products over the arms whose trackers all reported (the others by
 groups of the same missing readings), the nearest points of the estimated body to the spheres and the
 residual's field as broadcast numpy. Episodes are drawn by the single env's sampler, each env from its
@@ -40,7 +40,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from cc_rl import multi_segment_scenarios as mss
 from cc_rl._nb.chain import chain_jacobians_batch
 from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
@@ -67,8 +66,9 @@ from cc_rl.envs.multi_segment_arm import (
     observed_psps,
     tendon_scales,
 )
-from cc_rl.multi_segment_mpc import chain_points_batch
-from cc_rl.multi_segment_planner import psp_layout, speed_limits
+from cc_rl.multi_segment import scenarios as mss
+from cc_rl.multi_segment.mpc import chain_points_batch
+from cc_rl.multi_segment.planner import psp_layout, speed_limits
 from cc_rl.obstacles import polyline_distance_paired
 from cc_rl.planner import field_action
 
@@ -184,7 +184,7 @@ class MultiSegmentBatch:
         return out
 
     def _ekf_update(self, r: np.ndarray, seen: np.ndarray) -> None:
-        """The single env's EKF update (:meth:`cc_rl.multi_segment_ekf.MultiSegmentEKF.update`) of the
+        """The single env's EKF update (:meth:`cc_rl.multi_segment.ekf.MultiSegmentEKF.update`) of the
         envs ``r``, stacked over those whose trackers reported alike (``seen`` (n, m))."""
         S = self.S
         patterns, groups = np.unique(seen, axis=0, return_inverse=True)
@@ -402,7 +402,7 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
     ) -> Tuple[np.ndarray, Dict[str, Any]]:
         """Reset every env (or those of ``options["reset_mask"]``); ``seed=s`` seeds env i with
         ``s + i`` (a list: one seed per env), as SyncVectorEnv; ``options["episodes"]``: a list of N
-        :class:`~cc_rl.multi_segment_scenarios.MultiSegmentEpisode` (or None) to replay."""
+        :class:`~cc_rl.multi_segment.scenarios.MultiSegmentEpisode` (or None) to replay."""
         N = self.num_envs
         if seed is None:
             seeds: List[Optional[int]] = [None] * N

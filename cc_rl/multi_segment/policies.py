@@ -2,10 +2,10 @@
 ``predict`` signature, one observation or a batch of them), each reading the observation only:
 
 * :class:`MultiSegmentStill`: no motion (the floor every planner must beat);
-* :class:`MultiSegmentField`: the whole-body potential field (:mod:`cc_rl.multi_segment_planner`) on
+* :class:`MultiSegmentField`: the whole-body potential field (:mod:`cc_rl.multi_segment.planner`) on
   the EKF estimate and the tracked spheres, ``paper`` (Table I) or ``tuned`` (the one-segment tuning);
 * :class:`MultiSegmentMPC`: the cross-entropy MPC over the ``3 S`` tendon speeds
-  (:func:`cc_rl.multi_segment_mpc.plan`) on the estimate, the spheres at their tracked velocity over
+  (:func:`cc_rl.multi_segment.mpc.plan`) on the estimate, the spheres at their tracked velocity over
   the horizon, and the one-segment MPC's margin ``margin_m + sigma_gain * sigma_tip`` (``sigma_tip``
   from the EKF's stds through the tip's ``3 x 3 S`` Jacobian). It searches at an episode's start and
   every ``replan_every`` steps, holding its plan's first action in between, with the last plan as its
@@ -21,12 +21,12 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from cc_rl import multi_segment as ms
 from cc_rl.config import base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, decode_observation
 from cc_rl.mpc import MPCConfig, position_std
-from cc_rl.multi_segment_mpc import plan
-from cc_rl.multi_segment_planner import planner_action_one
+from cc_rl.multi_segment import kinematics as ms
+from cc_rl.multi_segment.mpc import plan
+from cc_rl.multi_segment.planner import planner_action_one
 
 #: The policies :func:`make_policy` builds.
 POLICIES = ("still", "paper", "tuned", "mpc")

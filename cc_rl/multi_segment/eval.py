@@ -1,11 +1,11 @@
 """The planners of the multi-segment arm on its test episodes: one row per episode, the rliable summary.
 
-``python -m cc_rl.multi_segment_eval --segments 2 --out DIR`` runs every policy of
-:data:`cc_rl.multi_segment_policies.POLICIES` on the test episodes (the reset seeds of
+``python -m cc_rl.multi_segment.eval --segments 2 --out DIR`` runs every policy of
+:data:`cc_rl.multi_segment.policies.POLICIES` on the test episodes (the reset seeds of
 :func:`cc_rl.seeds.eval_seeds`) of every multi-segment scenario, judged on the true body, and writes
 ``DIR/episodes.csv`` (one row per episode) and ``DIR/summary.md`` (success and collision rates with
 95 % CIs, rliable's stratified bootstrap), each atomically. ``--models`` adds trained residual agents
-(:mod:`cc_rl.multi_segment_train`'s zips; the seeds of one configuration pool into one row). Cells (policy x scenario) run in
+(:mod:`cc_rl.multi_segment.train`'s zips; the seeds of one configuration pool into one row). Cells (policy x scenario) run in
 ``--workers`` processes; each prints a line when it is done.
 """
 
@@ -40,13 +40,13 @@ COLUMNS = (
 
 def model_config(path: str) -> Dict[str, Any]:
     """The ``config.json`` beside a trained agent's zip (its ``scenario``, ``seed`` and ``segments``
-    checked); ValueError if it is not one of :mod:`cc_rl.multi_segment_train`."""
+    checked); ValueError if it is not one of :mod:`cc_rl.multi_segment.train`."""
     try:
         cfg = json.loads((Path(path).parent / "config.json").read_text())
         cfg["seed"], cfg["segments"], cfg["scenario"] = int(cfg["seed"]), int(cfg["segments"]), str(cfg["scenario"])
         return cfg
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{path}: not a model of cc_rl.multi_segment_train (its config.json: {type(e).__name__}: {e})") from None
+        raise ValueError(f"{path}: not a model of cc_rl.multi_segment.train (its config.json: {type(e).__name__}: {e})") from None
 
 
 def model_label(path: str) -> str:
@@ -57,11 +57,11 @@ def model_label(path: str) -> str:
 
 
 def make_env_policy(policy: str, segments: int, scenario: str, **env_kwargs: Any) -> Tuple[Any, Any, str]:
-    """``(env, policy, label)`` for a policy name (:data:`cc_rl.multi_segment_policies.POLICIES`, on
+    """``(env, policy, label)`` for a policy name (:data:`cc_rl.multi_segment.policies.POLICIES`, on
     the direct env) or ``model:<zip>`` (a trained agent, on the residual env; ValueError if it expects
     another observation)."""
     from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, MultiSegmentArmAvoidResidualEnv
-    from cc_rl.multi_segment_policies import make_policy
+    from cc_rl.multi_segment.policies import make_policy
 
     if not policy.startswith("model:"):
         env = MultiSegmentArmAvoidEnv(segments=segments, scenario=scenario, **env_kwargs)
@@ -80,7 +80,7 @@ def make_env_policy(policy: str, segments: int, scenario: str, **env_kwargs: Any
 
 
 def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], reward_mode: str = "penalty") -> List[Dict[str, Any]]:
-    """The episodes of one policy (a name of :data:`cc_rl.multi_segment_policies.POLICIES`, or
+    """The episodes of one policy (a name of :data:`cc_rl.multi_segment.policies.POLICIES`, or
     ``model:<zip>``) on one scenario: a row per reset seed (:data:`COLUMNS`)."""
     env, pol, label = make_env_policy(policy, segments, scenario, reward_mode=reward_mode)
     rows = []
@@ -174,11 +174,11 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     import argparse
 
     from cc_rl.cli import write_text_atomic
-    from cc_rl.multi_segment_policies import POLICIES
-    from cc_rl.multi_segment_scenarios import SCENARIOS
+    from cc_rl.multi_segment.policies import POLICIES
+    from cc_rl.multi_segment.scenarios import SCENARIOS
     from cc_rl.seeds import eval_seeds
 
-    ap = argparse.ArgumentParser(prog="python -m cc_rl.multi_segment_eval", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.multi_segment.eval", description=__doc__.split("\n")[0])
     ap.add_argument("--segments", type=int, default=2)
     ap.add_argument("--policies", default=",".join(POLICIES), help="planners (comma list); '' for none")
     ap.add_argument("--models", default="", help="trained residual agents' zips (comma list)")

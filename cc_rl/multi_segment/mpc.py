@@ -1,5 +1,5 @@
 """The planner with a horizon on an arm of S segments: :mod:`cc_rl.mpc`'s cross-entropy search over
-the ``3 S`` tendon speeds. A numpy reference (as :mod:`cc_rl.multi_segment_planner` is for the field):
+the ``3 S`` tendon speeds. A numpy reference (as :mod:`cc_rl.multi_segment.planner` is for the field):
 every candidate of an iteration is rolled out in one vectorised pass.
 
 The cost of a sequence is :mod:`cc_rl.mpc`'s, term for term (goal distance of the tip, near and
@@ -13,7 +13,7 @@ collision terms of the clearance, effort, terminal goal distance), on the nomina
   sphere present, as on one segment);
 * the effort the mean of ``a^2`` over all ``3 S`` speeds.
 
-The fixed candidates of the first iteration: the field's action held (:mod:`cc_rl.multi_segment_planner`),
+The fixed candidates of the first iteration: the field's action held (:mod:`cc_rl.multi_segment.planner`),
 standing still, the last plan, and the full-speed directions: ``{-1, 0, 1}^3 \\ 0`` for one segment with
 the others still (``26 S``) and for all segments together (26). For ``S = 1`` those are the 26 of
 :mod:`cc_rl.mpc`, and the costs are its compiled rollouts' to rounding (tested): the one-segment MPC is
@@ -32,7 +32,6 @@ from typing import Optional, Union
 
 import numpy as np
 
-from cc_rl import multi_segment as ms
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.chain import tendon_distances
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
@@ -40,12 +39,13 @@ from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point, segment_end
 from cc_rl.config import ArmConfig
 from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions
+from cc_rl.multi_segment import kinematics as ms
 from cc_rl.obstacles import polyline_dist2_point, polyline_distance
 
 #: Segments the reference supports (the paper's future work: two or three sections).
 MAX_SEGMENTS = 3
 _DEFAULT_MPC = MPCConfig()
-#: An arm of S segments: one ArmConfig for all, or a SegmentedArm (:mod:`cc_rl.multi_segment`).
+#: An arm of S segments: one ArmConfig for all, or a SegmentedArm (:mod:`cc_rl.multi_segment.kinematics`).
 Arm = Union[ArmConfig, ms.SegmentedArm]
 
 

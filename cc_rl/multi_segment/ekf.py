@@ -5,8 +5,8 @@
   in the covariance; input ``u`` of the same shape (m/s): ``x+ = x + dt u`` (``A = I``).
 * Trackers sit at the ends (``xi = 1``) of the segments listed in ``trackers`` (the arm's tip is
   segment ``S - 1``'s end); each has its own noise variance (m²) and may miss a reading (``None``).
-  The measurement stacks the tracked ends' positions (:func:`cc_rl.multi_segment.position`), its
-  Jacobian their rows of :func:`cc_rl.multi_segment.jacobian`.
+  The measurement stacks the tracked ends' positions (:func:`cc_rl.multi_segment.kinematics.position`), its
+  Jacobian their rows of :func:`cc_rl.multi_segment.kinematics.jacobian`.
 * ``P0 = p0 I``, ``Q = q I`` from :class:`cc_rl.config.EKFConfig`; a tracker's ``R = r_j I``.
 
 The update is filterpy's (the Joseph form of the covariance), written in numpy for any number of
@@ -27,8 +27,8 @@ from typing import Any, Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
-from cc_rl import multi_segment as ms
 from cc_rl.config import ArmConfig, EKFConfig
+from cc_rl.multi_segment import kinematics as ms
 
 _DEFAULT_ARM = ArmConfig()
 

@@ -2,7 +2,7 @@
 (``configs/hyperparams/ppo.yml``: its ``default`` and ``cc_rl/TendonArmAvoidResidual-v1`` sections, the
 zero-initialised actor and the reward normaliser) on ``cc_rl/MultiSegmentArmAvoidResidual-v1``.
 
-``python -m cc_rl.multi_segment_train --segments 2 --scenario random --seed 0 --steps 1000000 --out DIR``
+``python -m cc_rl.multi_segment.train --segments 2 --scenario random --seed 0 --steps 1000000 --out DIR``
 trains in ``--n-envs`` arms stepped together (``--vec-env batch``, the default:
 :class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv`; ``dummy``: SB3's DummyVecEnv over single envs, the same
 observations, rewards and episodes, about 10x slower; training envs reset from seeds ``seed + i``),
@@ -10,7 +10,7 @@ validates every ``--eval-freq`` env steps on the validation seeds (:func:`cc_rl.
 and keeps the best model (``best_model.zip``: success rate minus collision rate, then return, as
 train.py), checkpoints atomically every ``--save-freq`` steps, and writes ``config.json`` and
 ``model.zip``. ``--resume`` continues from the newest complete checkpoint. The models are evaluated
-by ``python -m cc_rl.multi_segment_eval --models DIR/best_model.zip``.
+by ``python -m cc_rl.multi_segment.eval --models DIR/best_model.zip``.
 """
 
 from __future__ import annotations
@@ -118,9 +118,9 @@ def train(
 def _main(argv: Optional[Sequence[str]] = None) -> int:
     import argparse
 
-    from cc_rl.multi_segment_scenarios import SCENARIOS
+    from cc_rl.multi_segment.scenarios import SCENARIOS
 
-    ap = argparse.ArgumentParser(prog="python -m cc_rl.multi_segment_train", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m cc_rl.multi_segment.train", description=__doc__.split("\n")[0])
     ap.add_argument("--segments", type=int, default=2)
     ap.add_argument("--scenario", default="random", choices=list(SCENARIOS))
     ap.add_argument("--seed", type=int, default=0)
@@ -141,7 +141,7 @@ def _main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         out = train(
             Path(args.out), args.segments, args.scenario, args.seed, args.steps, args.n_envs, args.eval_freq,
-            args.eval_episodes, args.save_freq, args.resume, "python -m cc_rl.multi_segment_train " + " ".join(argv or sys.argv[1:]),
+            args.eval_episodes, args.save_freq, args.resume, "python -m cc_rl.multi_segment.train " + " ".join(argv or sys.argv[1:]),
             args.vec_env,
         )  # fmt: skip
     except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as e:

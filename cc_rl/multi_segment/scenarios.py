@@ -41,8 +41,8 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 
 from cc_rl import kinematics as kin
-from cc_rl import multi_segment as ms
-from cc_rl.multi_segment_mpc import MAX_SEGMENTS, Arm, body_points
+from cc_rl.multi_segment import kinematics as ms
+from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
 from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_distance_paired, trajectory
 
 #: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
