@@ -161,7 +161,37 @@ class PolicyBaseVecEnv(VecEnvWrapper):
         return with_base(obs, base), rews, dones, infos
 
 
-class CCRLVecEnv(VecEnv):
+class _OneVectorEnvMethods:
+    """SB3 ``VecEnv`` methods of an adapter over ONE vector env (``self.venv``) that every index
+    shares: ``get_attr(name)`` is ``[value] * len(indices)``, ``env_method`` calls it once per index,
+    ``env_is_wrapped(Monitor)`` is True when the adapter monitors."""
+
+    venv: Any
+    monitor: bool
+
+    def _n(self, indices: VecEnvIndices) -> int:
+        return len(list(self._get_indices(indices)))  # type: ignore[attr-defined]  # VecEnv's
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> List[Any]:
+        return [getattr(self.venv, attr_name)] * self._n(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self.venv, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> List[Any]:
+        fn = getattr(self.venv, method_name)
+        return [fn(*method_args, **method_kwargs) for _ in range(self._n(indices))]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> List[bool]:
+        """True for SB3's ``Monitor`` when this adapter monitors (``monitor=True``: ``info["episode"]``
+        as ``Monitor`` writes it, so ``evaluate_policy`` reads its returns without a warning); False
+        for any other wrapper (the envs are arms of one batched env, not wrapped Gymnasium envs)."""
+        from stable_baselines3.common.monitor import Monitor
+
+        return [bool(self.monitor and wrapper_class is Monitor)] * self._n(indices)
+
+
+class CCRLVecEnv(_OneVectorEnvMethods, VecEnv):
     """SB3 ``VecEnv`` over a :class:`~cc_rl.envs.vector.TendonArmAvoidVectorEnv` (see module docstring)."""
 
     def __init__(
@@ -278,30 +308,6 @@ class CCRLVecEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    # ------------------------------------------------------------------ attributes / methods
-    def _n(self, indices: VecEnvIndices) -> int:
-        return len(list(self._get_indices(indices)))
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> List[Any]:
-        if attr_name == "render_mode":
-            return [self.venv.render_mode] * self._n(indices)
-        return [getattr(self.venv, attr_name)] * self._n(indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self.venv, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> List[Any]:
-        fn = getattr(self.venv, method_name)
-        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> List[bool]:
-        """True for SB3's ``Monitor`` when this adapter monitors (``monitor=True``: ``info["episode"]``
-        as ``Monitor`` writes it, so ``evaluate_policy`` reads its returns without a warning); False
-        for any other wrapper (the envs are arms of one batched sim, not wrapped Gymnasium envs)."""
-        from stable_baselines3.common.monitor import Monitor
-
-        return [bool(self.monitor and wrapper_class is Monitor)] * self._n(indices)
-
     def get_images(self) -> Sequence[Optional[np.ndarray]]:
         if self.venv.render_mode != "rgb_array":
             return [None] * self.num_envs
@@ -316,7 +322,13 @@ class CCRLVecEnv(VecEnv):
         self.__dict__.update(state)
 
 
-class MultiSegmentVecEnv(VecEnv):
+def _info_rows(inf: Dict[str, Any], rows: Any) -> List[Dict[str, Any]]:
+    """Per env of ``rows``, its entries of a VectorEnv's info dict of arrays (masks and final_* left out)."""
+    keys = [k for k in inf if not k.startswith("_") and not k.startswith("final_")]
+    return [{k: inf[k][i] for k in keys} for i in rows]
+
+
+class MultiSegmentVecEnv(_OneVectorEnvMethods, VecEnv):
     """SB3 ``VecEnv`` over the batched multi-segment arm
     (:class:`cc_rl.envs.multi_segment_vector.MultiSegmentArmAvoidVectorEnv`, same-step autoreset), with
     :class:`CCRLVecEnv`'s semantics: ``infos[i]`` holds ``cost`` (float) and ``is_success`` (bool),
@@ -341,9 +353,18 @@ class MultiSegmentVecEnv(VecEnv):
         self._t0 = time.time()
 
     def reset(self) -> VecEnvObs:
+        """Reset every env: with the seeds of :meth:`seed` and the options of :meth:`set_options`
+        (``{"episode": ep}`` replays an episode, as the single env's ``reset(options=)``), both then
+        forgotten, as DummyVecEnv."""
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, _ = self.venv.reset(seed=seeds)
+        bad = sorted({k for o in self._options for k in (o or {}) if k != "episode"})
+        if bad:
+            raise ValueError(f"unknown reset option(s) {bad}; valid: episode")
+        episodes = [(o or {}).get("episode") for o in self._options]
+        obs, inf = self.venv.reset(seed=seeds, options=None if all(e is None for e in episodes) else {"episodes": episodes})
         self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = _info_rows(inf, range(self.num_envs))
         self._ep_ret[:], self._ep_len[:] = 0.0, 0
         return obs
 
@@ -360,7 +381,10 @@ class MultiSegmentVecEnv(VecEnv):
         if dones.any():  # an ended env's last info is in final_info (this step's own is its reset's)
             cost, success = np.where(dones, inf["final_info"]["cost"], cost), np.where(dones, inf["final_info"]["is_success"], success)
         infos: List[Dict[str, Any]] = [{"cost": float(c), "is_success": bool(s)} for c, s in zip(cost.tolist(), success.tolist())]
-        for i in np.flatnonzero(dones).tolist():
+        ended = np.flatnonzero(dones).tolist()
+        for i, reset_info in zip(ended, _info_rows(inf, ended)):
+            self.reset_infos[i] = reset_info
+        for i in ended:
             infos[i]["terminal_observation"] = inf["final_obs"][i]
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
             if self.monitor:
@@ -370,24 +394,6 @@ class MultiSegmentVecEnv(VecEnv):
 
     def close(self) -> None:
         self.venv.close()
-
-    def _n(self, indices: VecEnvIndices) -> int:
-        return len(list(self._get_indices(indices)))
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> List[Any]:
-        return [getattr(self.venv, attr_name)] * self._n(indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self.venv, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> List[Any]:
-        fn = getattr(self.venv, method_name)
-        return [fn(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> List[bool]:
-        from stable_baselines3.common.monitor import Monitor
-
-        return [bool(self.monitor and wrapper_class is Monitor)] * self._n(indices)
 
     def get_images(self) -> Sequence[Optional[np.ndarray]]:
         return [None] * self.num_envs

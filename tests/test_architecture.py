@@ -111,10 +111,12 @@ def instance_private_uses(package: Path = PACKAGE) -> List[str]:
         for node in ast.walk(tree):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
                 own.add(node.name)
-            elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
-                own.add(node.id)
             elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store):
                 own.add(node.attr)
+        bodies = [tree.body] + [n.body for n in ast.walk(tree) if isinstance(n, ast.ClassDef)]
+        for stmt in (st for body in bodies for st in body):  # module and class attributes, not a function's locals
+            for target in stmt.targets if isinstance(stmt, ast.Assign) else [stmt.target] if isinstance(stmt, ast.AnnAssign) else []:
+                own.update(n.id for n in ast.walk(target) if isinstance(n, ast.Name))
         for node in ast.walk(tree):
             if not (isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__")):
                 continue
@@ -132,8 +134,8 @@ def test_the_instance_scan_catches_private_state_read_from_another_module(tmp_pa
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
     (pkg / "a.py").write_text("class A:\n    def __init__(self):\n        self._n = 1\n\ndef f(a):\n    return a._n\n")
-    (pkg / "b.py").write_text("def g(a):\n    return a._n + super()._m()\n")
-    assert instance_private_uses(pkg) == ["cc_rl.b:2: a._n"]
+    (pkg / "b.py").write_text("def g(a):\n    _n = 2\n    return a._n + super()._m()\n")
+    assert instance_private_uses(pkg) == ["cc_rl.b:3: a._n"]  # a local of the same name does not own it
 
 
 def test_no_module_reads_private_state_of_another_modules_objects():

@@ -76,21 +76,35 @@ def test_make_vec_builds_the_batched_env_and_its_spaces_are_the_single_envs():
 
 
 def test_same_step_autoreset_returns_the_last_observation_in_final_obs_and_the_first_of_the_next_episode():
-    N = 3
-    venv = MultiSegmentArmAvoidVectorEnv(N, autoreset_mode="SameStep", segments=2, max_episode_steps=15)
-    envs = [MultiSegmentArmAvoidEnv(segments=2, max_episode_steps=15) for _ in range(N)]
+    N, kw = 4, {"segments": 2, "scenario": "random", "max_episode_steps": 60}
+    venv = MultiSegmentArmAvoidResidualVectorEnv(N, autoreset_mode="SameStep", **kw)
+    envs = [MultiSegmentArmAvoidResidualEnv(**kw) for _ in range(N)]
     venv.reset(seed=3)
     for i, e in enumerate(envs):
         e.reset(seed=3 + i)
-    a = np.zeros((N, 6), np.float32)
-    for _ in range(15):
+    rng, partial = np.random.default_rng(4), 0
+    for t in range(150):
+        if t == 17:  # envs 0 and 2 start over: from now on they end on other steps than 1 and 3
+            venv.reset(options={"reset_mask": np.array([True, False, True, False])})
+            envs[0].reset()
+            envs[2].reset()
+        a = rng.uniform(-1, 1, (N, 6)).astype(np.float32)
         obs, rew, term, trunc, info = venv.step(a)
-        last = [e.step(a[i]) for i, e in enumerate(envs)]
-    assert trunc.all() and info["_final_obs"].all()
-    for i, e in enumerate(envs):
-        np.testing.assert_allclose(info["final_obs"][i], last[i][0], rtol=1e-6, atol=1e-6)
-        assert info["final_info"]["tip_error_m"][i] == pytest.approx(float(last[i][4]["tip_error_m"]), rel=1e-12)
-        np.testing.assert_allclose(obs[i], e.reset()[0], rtol=1e-6, atol=1e-6)
+        done = term | trunc
+        partial += int(0 < done.sum() < N)
+        if done.any():  # the ended envs, and only they, have a final observation and info
+            assert info["_final_obs"].tolist() == done.tolist() and info["final_info"]["_cost"].tolist() == done.tolist()
+        else:
+            assert "final_obs" not in info
+        for i, e in enumerate(envs):
+            o, r, te, tr, si = e.step(a[i])
+            assert (float(rew[i]), bool(term[i]), bool(trunc[i])) == (r, te, tr)
+            if te or tr:
+                np.testing.assert_allclose(info["final_obs"][i], o, rtol=1e-6, atol=1e-6)
+                _assert_info(info["final_info"], i, si)
+                o, _ = e.reset()
+            np.testing.assert_allclose(obs[i], o, rtol=1e-6, atol=1e-6)
+    assert partial > 0
 
 
 def test_a_reset_mask_resets_only_those_envs_and_an_episode_can_be_replayed():
@@ -100,9 +114,13 @@ def test_a_reset_mask_resets_only_those_envs_and_an_episode_can_be_replayed():
         venv.step(np.zeros((3, 6), np.float32))
     q_before = venv.batch.q.copy()
     ep1 = venv.episodes[1]
-    obs, _ = venv.reset(options={"reset_mask": np.array([False, True, False])})
+    obs, info = venv.reset(options={"reset_mask": np.array([False, True, False])})
     np.testing.assert_array_equal(venv.batch.q[[0, 2]], q_before[[0, 2]])
-    assert venv.episodes[1] is not ep1 and venv.batch.t.tolist() == [5, 0, 5]
+    assert not np.array_equal(venv.episodes[1].q_true0, ep1.q_true0) and venv.batch.t.tolist() == [5, 0, 5]
+    assert info["_cost"].tolist() == [False, True, False]  # only the env reset reports, as SyncVectorEnv
+    obs, info = venv.reset(options={"reset_mask": np.zeros(3, dtype=bool)})  # nothing to reset
+    np.testing.assert_array_equal(venv.batch.q[[0, 2]], q_before[[0, 2]])
+    assert venv.batch.t.tolist() == [5, 0, 5] and not info["_cost"].any()
     obs, _ = venv.reset(options={"episodes": [ep1, None, None], "reset_mask": np.array([True, False, False])})
     np.testing.assert_array_equal(obs[0], obs0[1])  # env 1's first episode, replayed in env 0
 
@@ -160,9 +178,17 @@ def test_bad_input_is_one_line_and_changes_nothing():
     other = MultiSegmentArmAvoidEnv(segments=3)
     other.reset(seed=0)
     with pytest.raises(ValueError, match="of another arm"):
-        venv.reset(options={"episodes": [other.episode, None]})
+        venv.reset(seed=123, options={"episodes": [other.episode, None]})
+    mixed = MultiSegmentArmAvoidEnv(segments=2, segment_arms=[None, DISTAL])
+    with pytest.raises(ValueError, match="leaves this arm's tendon limits"):
+        mixed.reset(options={"episode": venv.episodes[0]})
+    with pytest.raises(gym.error.Error, match="Seed must be greater or equal to zero"):
+        venv.reset(seed=[5, -1])  # gymnasium's own refusal, before env 0 is reseeded
     np.testing.assert_array_equal(venv.batch.q, q)
     np.testing.assert_array_equal(venv.batch.x, x)
+    twin = MultiSegmentArmAvoidVectorEnv(2, segments=2)
+    twin.reset(seed=0)
+    np.testing.assert_array_equal(venv.reset()[0], twin.reset()[0])  # the generators went on untouched
 
 
 def test_residual_ppo_trains_to_the_same_parameters_on_the_batched_arms_as_on_dummyvecenv(tmp_path):
@@ -171,8 +197,8 @@ def test_residual_ppo_trains_to_the_same_parameters_on_the_batched_arms_as_on_du
 
     from cc_rl.multi_segment.train import train
 
-    for v in ("batch", "dummy"):
-        train(tmp_path / v, 2, "random", 0, 2048, n_envs=4, eval_freq=10**9, save_freq=10**9, vec_env=v)
-    a, b = (PPO.load(tmp_path / v / "model.zip").policy.state_dict() for v in ("batch", "dummy"))
+    for v, steps in (("batch", 2048), ("dummy", 2048), ("untrained", 0)):
+        train(tmp_path / v, 2, "random", 0, steps, n_envs=4, eval_freq=10**9, save_freq=10**9, vec_env="dummy" if v == "untrained" else v)
+    a, b, init = (PPO.load(tmp_path / v / "model.zip").policy.state_dict() for v in ("batch", "dummy", "untrained"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert any(not torch.equal(a[k], PPO.load(tmp_path / "batch" / "model.zip").policy.state_dict()[k] * 0) for k in a)
+    assert any(not torch.equal(a[k], init[k]) for k in a)  # and they did learn something

@@ -292,3 +292,8 @@ def test_move_and_hold_moves_each_tendon_at_its_own_limit_until_it_arrives():
         n = int(arrive[j, 0])
         np.testing.assert_allclose(path[n, j], target[j], rtol=0, atol=1e-15)
         assert np.all(path[n - 1, j] < target[j])
+
+
+def test_a_segment_range_too_narrow_for_the_scenarios_start_is_one_line():
+    with pytest.raises(ValueError, match=r"segment 1's tendon range \(3.0 mm\) leaves no start configuration"):
+        MultiSegmentArmAvoidEnv(segments=2, segment_arms=[None, {"tendon_min_m": 0.0985, "tendon_max_m": 0.1015}])

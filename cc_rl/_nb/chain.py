@@ -17,6 +17,7 @@ import numpy as np
 
 from cc_rl._nb.jit import jit_kernel_py
 from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, segment_end_jacobian
+from cc_rl.multi_segment.kinematics import Distances, tendon_distances
 
 
 @jit_kernel_py
@@ -67,17 +68,7 @@ def chain_jacobians(q, seg, xi, d, pos, J):
                     J[p, r, 3 * i + k] = Rb[i, r, 0] * m0 + Rb[i, r, 1] * m1 + Rb[i, r, 2] * m2
 
 
-def tendon_distances(d: object, n_segments: int) -> np.ndarray:
-    """``d`` (one tendon distance in m, or one per segment) as a float64 array (S,); ValueError if it
-    is not finite and > 0 or has another length."""
-    dd = np.asarray(d, dtype=np.float64)
-    dd = np.full(n_segments, float(dd)) if dd.ndim == 0 else np.ascontiguousarray(dd)
-    if dd.shape != (n_segments,) or not np.all(np.isfinite(dd)) or np.any(dd <= 0.0):
-        raise ValueError(f"d must be one finite tendon distance > 0 (m) or one per segment ({n_segments}), got {np.asarray(d).tolist()}")
-    return dd
-
-
-def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: object) -> tuple[np.ndarray, np.ndarray]:
+def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: Distances) -> tuple[np.ndarray, np.ndarray]:
     """``(positions (P, 3) m, Jacobians (P, 3, 3 S) m/m)`` of the points ``(seg[p], xi[p])`` of the arm
     ``q`` (S, 3) with tendon distance ``d`` (m; one, or one per segment):
     :func:`cc_rl.multi_segment.kinematics.position` and :func:`~cc_rl.multi_segment.kinematics.jacobian` of every point, in
@@ -103,20 +94,3 @@ def chain_jacobians_batch(q, seg, xi, d, pos, J):
     (N, P, 3, 3 S): the same operations, arm by arm, in one call."""
     for n in range(q.shape[0]):
         chain_jacobians(q[n], seg, xi, d, pos[n], J[n])
-
-
-def points_jacobians_batch(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: object) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`points_jacobians` of N arms ``q`` (N, S, 3) at the same points: ``(positions (N, P, 3),
-    Jacobians (N, P, 3, 3 S))``, each arm's the same floats as its own call."""
-    q = np.ascontiguousarray(q, dtype=np.float64)
-    if q.ndim != 3 or q.shape[2] != 3 or q.shape[1] < 1 or not np.all(np.isfinite(q)) or np.any(q <= 0.0):
-        raise ValueError(f"q must be finite positive tendon lengths of shape (N, S, 3), got shape {q.shape}")
-    seg = np.ascontiguousarray(seg, dtype=np.int64)
-    xi = np.ascontiguousarray(xi, dtype=np.float64)
-    if seg.ndim != 1 or xi.shape != seg.shape or np.any(seg < 0) or np.any(seg >= q.shape[1]) or not np.all(np.isfinite(xi)):
-        raise ValueError(f"seg and xi must be one segment index in [0, {q.shape[1] - 1}] and one finite xi per point")
-    N, S = q.shape[0], q.shape[1]
-    pos = np.empty((N, len(seg), 3))  # fully written by the kernel
-    J = np.empty((N, len(seg), 3, 3 * S))  # fully written by the kernel
-    chain_jacobians_batch(q, seg, xi, tendon_distances(d, S), pos, J)
-    return pos, J

@@ -153,13 +153,16 @@ _FLAT = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fiel
 CLEARANCE_NO_SPHERE_M = 1.0
 
 
-def closest_point_on_polyline(points: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """The point of the polyline ``points`` (M, 3) nearest ``centre`` (3,) (m): on its nearest chord, as
-    the one-segment step's clearance feature (``_nb.geometry.segment_closest`` over the chords)."""
-    a, ab = points[:-1], points[1:] - points[:-1]
-    h = np.clip(np.sum((centre - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-300), 0.0, 1.0)
-    closest = a + h[:, None] * ab
-    return closest[int(np.argmin(np.sum((centre - closest) ** 2, axis=1)))]
+def closest_points_on_polylines(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """For each polyline ``points`` (n, M, 3) and each of its centres ``centres`` (n, K, 3), the
+    polyline's point nearest the centre (n, K, 3) (m): on its nearest chord, as the one-segment step's
+    clearance feature (``_nb.geometry.segment_closest`` over the chords)."""
+    a, ab = points[:, None, :-1], (points[:, 1:] - points[:, :-1])[:, None]  # (n, 1, C, 3)
+    c = centres[:, :, None, :]  # (n, K, 1, 3)
+    h = np.clip(np.sum((c - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300), 0.0, 1.0)
+    closest = a + h[..., None] * ab  # (n, K, C, 3)
+    best = np.argmin(np.sum((c - closest) ** 2, axis=-1), axis=-1)  # (n, K)
+    return np.take_along_axis(closest, best[:, :, None, None], axis=2)[:, :, 0]
 
 
 def default_config() -> Dict[str, Any]:
@@ -341,6 +344,13 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self.n_segments, self.trackers, self.tracker_noise_std_m, self.arm = _check_config(cfg)
         self.config = cfg
         self.scenario = mss.scenario_by_name(cfg["scenario"])
+        room = self.arm.tendon_max_m[:, 0] - self.arm.tendon_min_m[:, 0]
+        narrow = np.flatnonzero(room <= 2.0 * self.scenario.start_limit_margin_m)
+        if len(narrow):
+            raise ValueError(
+                f"segment {int(narrow[0])}'s tendon range ({1000 * room[narrow[0]]:.1f} mm) leaves no start configuration: "
+                f"scenario {self.scenario.name!r} starts every tendon {1000 * self.scenario.start_limit_margin_m:.1f} mm inside its limits"
+            )
         self.sensor = from_dict(SensorConfig, cfg["sensor"])
         self.ekf_config = from_dict(EKFConfig, cfg["ekf"])
         self.task = from_dict(TaskConfig, cfg["task"])
@@ -428,11 +438,12 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         centres, vels = self._tracked(self._t)
         est = chain_points(q_hat, self._xi_est, d)  # the estimated body's polyline, (10 S + 1, 3)
         slots = o[L["obstacles"]].reshape(self.max_obstacles, OBSTACLE_SLOT)
+        nearest = closest_points_on_polylines(est[None], centres[None])[0]
         for k in range(self.max_obstacles):
             if not ep.obstacle_present[k]:
                 slots[k, SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
                 continue
-            closest = closest_point_on_polyline(est, centres[k])
+            closest = nearest[k]
             diff = centres[k] - closest
             dist = float(np.linalg.norm(diff))
             slots[k, SLOT_CENTRE : SLOT_CENTRE + 3] = centres[k] / POS_SCALE_M
@@ -628,4 +639,9 @@ def episode_from_options(options: Optional[Dict[str, Any]], env: MultiSegmentArm
             f"options['episode'] is of another arm: q {ep.q_true0.shape}, tracker noise {ep.tracker_noise.shape}, spheres "
             f"{ep.obstacle_pos.shape}; this env has {S} segments, {m} trackers, {K} slots, {T} steps"
         )
+    lo, hi = env.arm.tendon_min_m, env.arm.tendon_max_m
+    for name in ("q_true0", "q_hat0", "q_goal", "certificate_q"):
+        q = getattr(ep, name)
+        if np.any(q < lo) or np.any(q > hi):
+            raise ValueError(f"options['episode'] is of another arm: its {name} leaves this arm's tendon limits (segment_arms)")
     return ep

@@ -10,7 +10,7 @@ What is batched: :class:`MultiSegmentBatch` holds the N arms' state in arrays an
 env's step (:class:`~cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv`) on all of them at once: the
 dynamics and the reward elementwise, every body point and Jacobian (true body, trackers, PSPs,
 estimated body, the field's points) in one compiled call over the N arms
-(:func:`cc_rl._nb.chain.points_jacobians_batch`, :func:`cc_rl.multi_segment.mpc.chain_points_batch`),
+(:func:`cc_rl._nb.chain.chain_jacobians_batch`, :func:`cc_rl.multi_segment.mpc.chain_points_batch`),
 the EKF update as stacked matrix products over the arms whose trackers all reported (the others by
 groups of the same missing readings), the nearest points of the estimated body to the spheres and the
 residual's field as broadcast numpy. Episodes are drawn by the single env's sampler, each env from its
@@ -26,7 +26,7 @@ resets it at once and puts the last observation and info in ``infos["final_obs"]
 ``infos["final_info"]`` (masks ``"_final_obs"``, ``"_final_info"``), as SyncVectorEnv.
 
 Infos: a dict of arrays, one row per env, with the single env's keys, each with its all-True mask.
-:class:`cc_rl.sb3_vec_env.MultiSegmentSB3VecEnv` is the same batch as a Stable-Baselines3 ``VecEnv``.
+:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv` is the same batch as a Stable-Baselines3 ``VecEnv``.
 """
 
 from __future__ import annotations
@@ -62,6 +62,7 @@ from cc_rl.envs.multi_segment_arm import (
     CLEARANCE_NO_SPHERE_M,
     MultiSegmentArmAvoidEnv,
     MultiSegmentArmAvoidResidualEnv,
+    closest_points_on_polylines,
     episode_from_options,
     observed_psps,
     tendon_scales,
@@ -160,8 +161,8 @@ class MultiSegmentBatch:
 
     # ------------------------------------------------------------------ the step's parts
     def _points_jacobians(self, q: np.ndarray, seg: np.ndarray, xi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """:func:`cc_rl._nb.chain.points_jacobians_batch` without its checks: ``q`` (n, S, 3) comes from
-        the tendon box, ``seg`` and ``xi`` from this env's layout."""
+        """:func:`cc_rl._nb.chain.points_jacobians` of every arm ``q`` (n, S, 3) in one call, without
+        its checks (``q`` comes from the tendon box, ``seg`` and ``xi`` from this env's layout)."""
         q = np.ascontiguousarray(q)
         pos = np.empty((len(q), len(seg), 3))  # fully written by the kernel
         J = np.empty((len(q), len(seg), 3, 3 * self.S))  # fully written by the kernel
@@ -224,7 +225,7 @@ class MultiSegmentBatch:
         t = self.t[r]
         centres, vels = self.tracked_pos[r, t], self.tracked_vel[r, t]  # (n, K, 3)
         est = chain_points_batch(q_hat, self._xi_est, self.arm.tendon_distance_m)  # (n, C + 1, 3)
-        closest = _closest_points(est, centres)  # (n, K, 3)
+        closest = closest_points_on_polylines(est, centres)  # (n, K, 3)
         diff = centres - closest
         dist = np.sqrt(np.sum(diff * diff, axis=-1))  # as np.linalg.norm of one vector
         present = self.present[r]
@@ -326,18 +327,6 @@ class MultiSegmentBatch:
         return info
 
 
-def _closest_points(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """For each arm's polyline ``points`` (n, M, 3) and each of its centres (n, K, 3), the polyline's
-    point nearest the centre (n, K, 3): :func:`cc_rl.envs.multi_segment_arm.closest_point_on_polyline`'s
-    operations, broadcast."""
-    a, ab = points[:, None, :-1], (points[:, 1:] - points[:, :-1])[:, None]  # (n, 1, C, 3)
-    c = centres[:, :, None, :]  # (n, K, 1, 3)
-    h = np.clip(np.sum((c - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300), 0.0, 1.0)
-    closest = a + h[..., None] * ab  # (n, K, C, 3)
-    best = np.argmin(np.sum((c - closest) ** 2, axis=-1), axis=-1)  # (n, K)
-    return np.take_along_axis(closest, best[:, :, None, None], axis=2)[:, :, 0]
-
-
 class MultiSegmentArmAvoidVectorEnv(VectorEnv):
     """N ``cc_rl/MultiSegmentArmAvoid-v1`` envs stepped at once by one :class:`MultiSegmentBatch`
     (module docstring)."""
@@ -386,10 +375,13 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
                 self._info[k] = np.zeros((self.num_envs,) + v.shape[1:], dtype=v.dtype)
             self._info[k][rows] = v
 
-    def _infos(self) -> Dict[str, Any]:
+    def _infos(self, mask: Optional[np.ndarray] = None) -> Dict[str, Any]:
+        """The info dict of arrays (every env's latest), each key's mask ``mask`` (default all): the
+        envs that report this call, as SyncVectorEnv marks them."""
+        m = np.ones(self.num_envs, dtype=bool) if mask is None else mask
         out: Dict[str, Any] = {}
         for k, v in self._info.items():
-            out[k], out["_" + k] = v.copy(), np.ones(self.num_envs, dtype=bool)
+            out[k], out["_" + k] = v.copy(), m.copy()
         return out
 
     def _reset_rows(self, rows: np.ndarray, episodes: Optional[Sequence[Any]] = None) -> None:
@@ -427,22 +419,24 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
         ):
             raise ValueError(f"options['episodes'] must be a list of {N} MultiSegmentEpisode (or None) entries")
         rows = np.flatnonzero(mask)
-        for i in rows.tolist():
-            if seeds[i] is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seeds[i])
         if episodes is not None:
-            tpl = self.batch.template
             for i in rows.tolist():
                 if episodes[i] is not None:
-                    episode_from_options({"episode": episodes[i]}, tpl)  # refuses an episode of another arm
-        self._reset_rows(rows, None if episodes is None else [episodes[i] for i in rows.tolist()])
+                    episode_from_options({"episode": episodes[i]}, self.batch.template)  # refuses an episode of another arm
+        # every generator is made before any is kept: a refused seed leaves the env as it was
+        new = {i: seeding.np_random(seeds[i])[0] for i in rows.tolist() if seeds[i] is not None or self._rngs[i] is None}
+        for i, g in new.items():
+            self._rngs[i] = g
+        if len(rows):
+            self._reset_rows(rows, None if episodes is None else [episodes[i] for i in rows.tolist()])
         self._autoreset[rows] = False
         self._ready[rows] = True
         self._np_random = self._rngs[0]
-        return self.batch.obs.copy(), self._infos()
+        return self.batch.obs.copy(), self._infos(mask)
 
     def _actions(self, actions: Any, live: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """The applied actions (n, 3S) of the envs ``live`` and what the agent gave for them (clipped)."""
+        """The applied actions (n, 3S) of the envs ``live`` and what the agent gave for them (clipped;
+        the same here, a residual and its applied action in the residual variant)."""
         S3 = 3 * self.batch.S
         a = as_real_array(actions, f"actions must be a ({self.num_envs}, {S3}) array of real numbers")
         if a.shape != (self.num_envs, S3):
@@ -476,7 +470,7 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
             final_obs = np.full(N, None, dtype=object)
             for i in idx.tolist():
                 final_obs[i] = b.obs[i].copy()
-            final_info = {k: v for k, v in self._infos().items()}
+            final_info = self._infos(done)
             self._reset_rows(idx)
             infos = self._infos()
             infos["final_obs"], infos["_final_obs"] = final_obs, done

@@ -149,8 +149,10 @@ def _check_q(q: ArrayLike) -> np.ndarray:
     return q
 
 
-def _distances(d: Distances, n_segments: int) -> np.ndarray:
-    dd = np.broadcast_to(np.asarray(d, dtype=np.float64), (n_segments,)) if np.ndim(d) == 0 else np.asarray(d, dtype=np.float64)
+def tendon_distances(d: Distances, n_segments: int) -> np.ndarray:
+    """``d`` (one tendon distance in m, or one per segment) as a contiguous float64 array (S,);
+    ValueError if it has another length or is not finite and > 0."""
+    dd = np.full(n_segments, float(np.asarray(d))) if np.ndim(d) == 0 else np.ascontiguousarray(d, dtype=np.float64)
     if dd.shape != (n_segments,):
         raise ValueError(f"d must be one tendon distance (m) or one per segment ({n_segments}), got shape {dd.shape}")
     if not np.all(np.isfinite(dd)) or np.any(dd <= 0.0):
@@ -168,7 +170,7 @@ def check_arm(q: ArrayLike, d: Distances = kin.TENDON_DISTANCE_M) -> tuple[np.nd
     """``q`` as a float64 array of shape (..., S, 3) and ``d`` as one tendon distance per segment (S,);
     ValueError naming the problem (a shape, a non-finite or non-positive length or distance)."""
     q = _check_q(q)
-    return q, _distances(d, q.shape[-2])
+    return q, tendon_distances(d, q.shape[-2])
 
 
 def _segment_transforms(q: np.ndarray, dd: np.ndarray, n: int) -> list[np.ndarray]:

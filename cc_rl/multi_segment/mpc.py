@@ -33,7 +33,6 @@ from typing import Optional, Union
 import numpy as np
 
 from cc_rl._nb.alloc import empty
-from cc_rl._nb.chain import tendon_distances
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point, segment_end
@@ -174,7 +173,7 @@ def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
     compiled call (equal to it to rounding, tested); what the multi-segment env computes its bodies with."""
     pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
     q = np.ascontiguousarray(q, dtype=np.float64)
-    _chain_points(q, np.ascontiguousarray(xi, dtype=np.float64), tendon_distances(d, q.shape[0]), pts)
+    _chain_points(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[0]), pts)
     return pts
 
 
@@ -189,7 +188,7 @@ def chain_points_batch(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.nda
     floats as its own call."""
     q = np.ascontiguousarray(q, dtype=np.float64)
     pts = np.empty((q.shape[0], q.shape[1] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
-    _chain_points_batch(q, np.ascontiguousarray(xi, dtype=np.float64), tendon_distances(d, q.shape[1]), pts)
+    _chain_points_batch(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[1]), pts)
     return pts
 
 
