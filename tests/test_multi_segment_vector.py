@@ -202,3 +202,19 @@ def test_residual_ppo_trains_to_the_same_parameters_on_the_batched_arms_as_on_du
     a, b, init = (PPO.load(tmp_path / v / "model.zip").policy.state_dict() for v in ("batch", "dummy", "untrained"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert any(not torch.equal(a[k], init[k]) for k in a)  # and they did learn something
+
+
+def test_the_sb3_adapter_replays_episodes_given_by_set_options_and_fills_reset_infos():
+    from cc_rl.sb3_vec_env import MultiSegmentVecEnv
+
+    vec = MultiSegmentVecEnv(2, segments=2, max_episode_steps=20)
+    vec.seed(0)
+    first = vec.reset()
+    ep = vec.venv.episodes[1]
+    assert set(vec.reset_infos[0]) >= {"cost", "tip_error_m", "base_action"}
+    vec.set_options([{"episode": ep}, {}])
+    again = vec.reset()
+    np.testing.assert_array_equal(again[0], first[1])  # env 1's episode, replayed in env 0
+    vec.set_options({"episodes": [ep, None]})
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['episodes'\]; valid: episode"):
+        vec.reset()
