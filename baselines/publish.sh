@@ -291,14 +291,25 @@ cp runs/pid-shield/evaluation-pid-shield/{aggregate.json,episodes.csv,results.md
 for k in 0 1 2; do
   ship "runs/pid-shield/ppo-pid-residual-shield-limit1/ppo-pid/random_residual_seed$k" "baselines/models-pid/ppopid1_random_residual_tunedcbf_shield_seed$k"
 done
-"$PY" -m cc_rl.front baselines/comparison/pid-front baselines/comparison/pid-shield baselines/comparison/pid baselines/results-constrained \
-    --out baselines/results-constrained/front
-
-# 12. the multi-segment arm (two segments): residual PPO, 3 seeds x 1 M steps on `random` (~10 min of a
-#     core each), then the planners and the agents on 50 test episodes of each of its scenarios, and a clip
+# ... and on the MPC with less authority (residual_scale 0.5 and 0.25; configs/sweeps/pid-mpc-authority.yaml, ~70 min on 2 cores)
+"$PY" -m cc_rl.sweep configs/sweeps/pid-mpc-authority.yaml --root runs/pid-mpc-authority
+mkdir -p baselines/comparison/pid-mpc-authority
+cp runs/pid-mpc-authority/evaluation-pid-mpc-authority/{aggregate.json,episodes.csv,results.md,summary.md,safety.md} baselines/comparison/pid-mpc-authority/
 for k in 0 1 2; do
-  "$PY" -m cc_rl.multi_segment.train --segments 2 --scenario random --seed $k --steps 1000000 --out runs/multi-segment/ppo-residual-s2-seed$k --resume
-  ship runs/multi-segment/ppo-residual-s2-seed$k baselines/multi-segment/models/ppo-residual-s2-seed$k
+  for scale in 0.5 0.25; do
+    ship "runs/pid-mpc-authority/ppo-pid-residual-mpc-scale$scale-limit1/ppo-pid/random_residual_seed$k" "baselines/models-pid/ppopid1_random_residual_mpc_scale${scale}_seed$k"
+  done
+done
+"$PY" -m cc_rl.front baselines/comparison/pid-front baselines/comparison/pid-shield baselines/comparison/pid-mpc-authority baselines/comparison/pid \
+    baselines/results-constrained --out baselines/results-constrained/front
+
+# 12. the multi-segment arm (two segments): residual PPO, 3 seeds x 4 M steps on `random` (~20 min of a
+#     core each on the batched arms), then the planners and the agents on 50 test episodes of each of its
+#     scenarios, and a clip
+for k in 0 1 2; do
+  "$PY" -m cc_rl.multi_segment.train --segments 2 --scenario random --seed $k --steps 4000000 --eval-freq 500000 --save-freq 500000 \
+      --out runs/multi-segment-4m/ppo-residual-s2-seed$k --resume
+  ship runs/multi-segment-4m/ppo-residual-s2-seed$k baselines/multi-segment/models/ppo-residual-s2-seed$k
 done
 "$PY" -m cc_rl.multi_segment.eval --segments 2 --episodes 50 --workers 2 --clip middle-crossing:0 --out baselines/multi-segment/two-segments \
     --models baselines/multi-segment/models/ppo-residual-s2-seed0/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed1/model.zip,baselines/multi-segment/models/ppo-residual-s2-seed2/model.zip
