@@ -24,7 +24,8 @@
 # 10. SAC with and without HER on the goal-conditioned task (python -m cc_rl.her) -> baselines/comparison/her/;
 # 11. the cost-return front: the PID-Lagrangian's gains on validation seeds (configs/sweeps/pid-gains.yaml),
 #     then residual PPO-PID on `tuned` at cost limits 0, 1, 5, 25 and on the MPC at limit 1, 3 seeds each
-#     (configs/sweeps/pid-front.yaml) -> baselines/comparison/pid-front/, baselines/results-constrained/front/;
+#     (configs/sweeps/pid-front.yaml), under a shield (pid-shield.yaml) and on the MPC with residual scales
+#     0.5 and 0.25 (pid-mpc-authority.yaml) -> baselines/comparison/pid-*/, baselines/results-constrained/front/;
 # 12. the multi-segment arm: its planners and residual PPO (3 seeds) on two segments -> baselines/multi-segment/.
 #
 #   baselines/publish.sh            # ~8 h on 2 cores (two training runs at a time, 1 torch thread each)
