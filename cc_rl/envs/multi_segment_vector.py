@@ -67,6 +67,7 @@ from cc_rl.envs.multi_segment_arm import (
     observed_psps,
     tendon_scales,
 )
+from cc_rl.envs.vector import reset_request
 from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.mpc import chain_points_batch
 from cc_rl.multi_segment.planner import psp_layout, speed_limits
@@ -296,14 +297,16 @@ class MultiSegmentBatch:
         ) - np.where(collided, task.collision_penalty, 0.0)
         terminated = collided & task.terminate_on_collision
         truncated = ~terminated & (self.t[r] >= task.max_episode_steps)
-        info = self.infos(r, collided, tip)
+        info = self.infos(r, collided, tip, e)
         obs = self._observation(r)
         self.obs[r] = obs
         return obs, reward, terminated, truncated, info
 
-    def infos(self, r: np.ndarray, collided: np.ndarray, tip: np.ndarray) -> Dict[str, np.ndarray]:
-        """The single env's info keys for the envs ``r`` as arrays (``tip``: their true tips, m)."""
-        e = np.sqrt(np.sum((tip - self.goal[r]) ** 2, axis=-1))
+    def infos(self, r: np.ndarray, collided: np.ndarray, tip: np.ndarray, e: Optional[np.ndarray] = None) -> Dict[str, np.ndarray]:
+        """The single env's info keys for the envs ``r`` as arrays (``tip``: their true tips, m; ``e``
+        their distances to the goal, m, if the caller has them)."""
+        if e is None:
+            e = np.sqrt(np.sum((tip - self.goal[r]) ** 2, axis=-1))
         n, S = len(r), self.S
         tip_hat = self._points(self.x[r].reshape(n, S, 3), self._tip_seg, self._tip_xi)[:, 0]
         return {
@@ -396,22 +399,7 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
         ``s + i`` (a list: one seed per env), as SyncVectorEnv; ``options["episodes"]``: a list of N
         :class:`~cc_rl.multi_segment.scenarios.MultiSegmentEpisode` (or None) to replay."""
         N = self.num_envs
-        if seed is None:
-            seeds: List[Optional[int]] = [None] * N
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(N)]
-        else:
-            seeds = list(cast(Sequence[Optional[int]], seed))
-            if len(seeds) != N:
-                raise ValueError(f"seed must be None, an int or a sequence of {N} seeds, got {len(seeds)} seeds")
-        opts = dict(options or {})
-        mask = opts.pop("reset_mask", None)
-        episodes = opts.pop("episodes", None)
-        if opts:
-            raise ValueError(f"unknown reset option(s) {sorted(opts)}; valid: reset_mask, episodes")
-        mask = np.ones(N, dtype=bool) if mask is None else np.asarray(mask)
-        if mask.shape != (N,) or mask.dtype != bool:
-            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
+        seeds, mask, episodes = reset_request(seed, options, N)
         if episodes is not None and (
             not isinstance(episodes, (list, tuple))
             or len(episodes) != N

@@ -103,6 +103,37 @@ def info_arrays(sim: BatchSim, rows: Optional[np.ndarray] = None, mask: Optional
     return out
 
 
+def reset_request(
+    seed: Optional[Union[int, Sequence[Optional[int]]]], options: Optional[Dict[str, Any]], n: int
+) -> Tuple[List[Optional[int]], np.ndarray, Any]:
+    """A batched env's ``reset(seed=, options=)`` read and checked: ``(one seed or None per env, the
+    (n,) bool mask of the envs to reset, options["episodes"] or None)``. ``seed=s`` seeds env i with
+    ``s + i`` and a list gives one per env, as SyncVectorEnv; the options are ``reset_mask`` and
+    ``episodes`` (each env's episode type is its env's to check). ValueError naming the problem."""
+    if seed is None:
+        seeds: List[Optional[int]] = [None] * n
+    elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        seeds = [int(seed) + i for i in range(n)]
+    else:
+        seeds = list(cast(Sequence[Optional[int]], seed))
+        if len(seeds) != n:
+            raise ValueError(f"seed must be None, an int or a sequence of {n} seeds, got {len(seeds)} seeds")
+    if options is not None and not isinstance(options, dict):
+        raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
+    opts = dict(options or {})
+    mask = opts.pop("reset_mask", None)
+    episodes = opts.pop("episodes", None)
+    if opts:
+        raise ValueError(f"unknown reset option(s) {sorted(opts)}; valid: reset_mask, episodes")
+    if mask is None:
+        mask = np.ones(n, dtype=bool)
+    else:
+        mask = np.asarray(mask)
+        if mask.shape != (n,) or mask.dtype != bool:
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},), got {mask!r}")
+    return seeds, mask, episodes
+
+
 class TendonArmAvoidVectorEnv(VectorEnv):
     """N TendonArmAvoid-v1 envs simulated at once by one BatchSim (see the module docstring)."""
 
@@ -224,27 +255,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None
     ) -> Tuple[np.ndarray, Dict[str, Any]]:
         N = self.num_envs
-        if seed is None:
-            seeds: List[Optional[int]] = [None] * N
-        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            seeds = [int(seed) + i for i in range(N)]
-        else:
-            seeds = list(cast(Sequence[Optional[int]], seed))
-            if len(seeds) != N:
-                raise ValueError(f"seed must be None, an int or a sequence of {N} seeds, got {len(seeds)} seeds")
-        if options is not None and not isinstance(options, dict):
-            raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
-        options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        episodes = options.pop("episodes", None)
-        if options:
-            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: reset_mask, episodes")
-        if mask is None:
-            mask = np.ones(N, dtype=bool)
-        else:
-            mask = np.asarray(mask)
-            if mask.shape != (N,) or mask.dtype != bool:
-                raise ValueError(f"options['reset_mask'] must be a bool array of shape ({N},), got {mask!r}")
+        seeds, mask, episodes = reset_request(seed, options, N)
         if episodes is not None and (
             not isinstance(episodes, (list, tuple))
             or len(episodes) != N
