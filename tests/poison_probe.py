@@ -1,7 +1,8 @@
 """Run as a script by tests/test_fresh_process.py, normally and with ``CC_RL_POISON_EMPTY`` set
 (:mod:`cc_rl._nb.alloc`): prints one JSON line of digests of what the compiled code computes -- the
 first episodes of every bundled scenario and of ``EXTRA_SCENARIO`` (a path, optional), single and
-batched, steps of the batched env through autoresets, and MPC decisions. A kernel that reads a buffer
+batched, steps of the batched env through autoresets, MPC decisions, and steps of the batched
+multi-segment arm. A kernel that reads a buffer
 entry before writing it prints other digests when the buffers start as NaN or inf."""
 
 from __future__ import annotations
@@ -55,6 +56,16 @@ def main(extra):
         acts.append(np.asarray(a))
         obs, *_ = env.step(a)
     out["mpc"] = h(*acts)
+    # the batched multi-segment arm: every tracker, then the tip's alone with readings missing
+    for name, kw in (("all", {}), ("tip", {"trackers": [1], "missing_reading_prob": 0.3})):
+        venv = gym.make_vec("cc_rl:cc_rl/MultiSegmentArmAvoidResidual-v1", num_envs=3, segments=2, **kw)
+        vobs, _ = venv.reset(seed=3)
+        rows = [h(vobs)]
+        rng = np.random.default_rng(0)
+        for _ in range(40):
+            vobs, rew, term, trunc, info = venv.step(rng.uniform(-1, 1, (3, 6)).astype(np.float32))
+            rows.append(h(vobs, rew, term, trunc, info["clearance_m"], info["est_tip_error_m"]))
+        out["multi-segment-" + name] = rows
     print(json.dumps(out))
 
 

@@ -5,6 +5,7 @@ input is one line."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import gymnasium as gym
@@ -120,6 +121,61 @@ def test_every_episode_is_certified_avoidable_by_moving_to_its_certificate_and_h
             assert clr.min() >= sc.avoid_margin_m - 1e-12, (scenario, t)
             q = q + np.clip(ep.certificate_q - q, -vstep, vstep)
         assert np.all((ep.certificate_q >= arm.tendon_min_m) & (ep.certificate_q <= arm.tendon_max_m))
+
+
+FAST_SPHERES = mss.MultiSegmentScenario(
+    "fast-spheres", "the tests' own: three fast spheres near the body", count=(3, 3), speed_m_s=(0.1, 0.2), offset_m=(0.0, 0.006)
+)
+
+
+@pytest.mark.parametrize("scenario", [*mss.SCENARIOS.values(), FAST_SPHERES], ids=lambda sc: sc.name)
+@pytest.mark.parametrize("guard_m", [mss.GUARD_M, 0.002])
+def test_the_compiled_certificate_decides_every_candidate_as_numpy(scenario, guard_m, monkeypatch):
+    # every candidate's verdict on draws that reach the certificate (accepted or not avoidable), the
+    # compiled scan against numpy candidate by candidate: at least 2,000 candidates, both verdicts seen;
+    # a 2 mm guard band sends many candidates to numpy, whose verdicts must come back unchanged
+    monkeypatch.setattr(mss, "GUARD_M", guard_m)
+    numpy_judged = []
+    reference_clear = mss._reference_clear
+    monkeypatch.setattr(mss, "_reference_clear", lambda c, *a: numpy_judged.append(c) or reference_clear(c, *a))
+    arm, S = ArmConfig(), 2
+    rng = np.random.default_rng(5)
+    judged = certified = sent = 0
+    while judged < 2000:
+        ep, reason = mss.sample_once(rng, scenario, S, arm, np.full(S, 0.005), 0.0, (0.0, 0.0), 400, 3)
+        p = ep.obstacle_present
+        if reason not in (None, "not_avoidable") or not p.any():
+            continue
+        args = (ep.q_true0, ep.q_goal, ep.obstacle_pos[:, p], ep.obstacle_radius[p], arm, scenario.avoid_margin_m)
+        want = mss.certified_candidates(*args, reference=True)
+        numpy_judged.clear()
+        np.testing.assert_array_equal(mss.certified_candidates(*args), want)
+        sent += len(numpy_judged)
+        got = mss.certificate(*args)
+        ref = mss.reference_certificate(*args)
+        assert (got is None) == (ref is None) and (got is None or np.array_equal(got, ref))
+        judged += 2 + mss.N_CANDIDATES
+        certified += len(want)
+    assert 0 < certified < judged
+    if guard_m == 0.002:
+        assert sent > 0  # the wide band reached numpy
+
+
+@pytest.mark.parametrize("scenario", list(mss.SCENARIOS))
+def test_the_sampler_draws_the_same_episodes_when_numpy_takes_every_close_decision(scenario, monkeypatch):
+    # the goal's distance, the start's clearance and the certificate are decided by compiled code and,
+    # within GUARD_M of a threshold, by numpy: widening the band to 2 mm hands numpy every close call
+    def draw():
+        rng = np.random.default_rng(8)
+        sc = mss.SCENARIOS[scenario]
+        return [mss.sample_episode(rng, sc, 2, ArmConfig(), np.full(2, 0.005), 0.05, (0.001, 0.002)) for _ in range(40)]
+
+    compiled = draw()
+    monkeypatch.setattr(mss, "GUARD_M", 0.002)
+    for (a, ra), (b, rb) in zip(compiled, draw()):
+        assert ra == rb
+        for f in dataclasses.fields(a):
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
 
 
 def test_the_scenarios_put_the_sphere_where_they_say():
@@ -363,16 +419,48 @@ def test_the_compiled_field_and_filter_are_the_numpy_references():
     lo, hi = env.arm.tendon_min_m, env.arm.tendon_max_m
     x0, q = rng.uniform(lo, hi, (3, 3)), rng.uniform(lo, hi, (3, 3))
     plain = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi))
-    fast = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi), measure=env.measure)
-    for t in range(40):
+    fast = MultiSegmentEKF(x0, (0, 1, 2), env.ekf_config, bounds=(lo, hi), compiled=True)
+    for t in range(60):
         u = rng.uniform(-0.02, 0.02, (3, 3))
         q = np.clip(q + env.arm.dt_s * u, lo, hi)
-        ys = [ms.position(q, j, 1.0, env.arm.tendon_distance_m) + rng.normal(0, 0.005, 3) if t % 5 else None for j in range(3)]
+        # every reading, some (each tracker missing at random) or none (every fifth step)
+        ys = [
+            ms.position(q, j, 1.0, env.arm.tendon_distance_m) + rng.normal(0, 0.005, 3) if t % 5 and rng.random() < 0.7 else None
+            for j in range(3)
+        ]
         for f in (plain, fast):
             f.predict(u)
             f.update(ys)
-        np.testing.assert_allclose(fast.x, plain.x, rtol=1e-11)
-        np.testing.assert_allclose(fast.P, plain.P, rtol=1e-9, atol=1e-20)
+        # the first updates from P0 = 1 m² are ill-conditioned (about 1e6): two orders of the same sums
+        # differ by about cond x eps, far below what a float32 observation shows
+        np.testing.assert_allclose(fast.x, plain.x, rtol=1e-9)
+        np.testing.assert_allclose(fast.P, plain.P, rtol=1e-8, atol=1e-20)
+
+
+@pytest.mark.parametrize("segments", [2, 3])
+def test_the_compiled_field_repels_as_the_numpy_field_with_spheres_beside_the_psps(segments):
+    from cc_rl.multi_segment.planner import planner_action_one, psp_points
+
+    env = MultiSegmentArmAvoidEnv(segments=segments)
+    rng = np.random.default_rng(11)
+    d = env.arm.tendon_distance_m
+    repelled = saturated = 0
+    for name in ("tuned", "paper", "tip-only"):
+        planner = base_planner_config(name)
+        psps = psp_points(segments, planner)
+        for _ in range(60):
+            q = rng.uniform(env.arm.tendon_min_m, env.arm.tendon_max_m, (segments, 3))
+            goal = rng.uniform(-0.1, 0.2, 3)
+            # spheres a few mm to a few cm from random PSPs: inside the influence distance or just outside it
+            picks = rng.integers(0, len(psps), 3)
+            centres = np.array([ms.position(q, psps[i][0], psps[i][1], d) for i in picks]) + rng.normal(0.0, 0.02, (3, 3))
+            present = rng.random(3) < 0.8
+            ref = planner_action(q, goal, centres, present, planner, env.arm)
+            no_spheres = planner_action(q, goal, centres, np.zeros(3, bool), planner, env.arm)
+            repelled += not np.allclose(ref, no_spheres, rtol=0, atol=1e-12)
+            saturated += bool(np.isclose(np.max(np.abs(ref)), env.arm.max_tendon_speed_m_s.flat[0], rtol=1e-12))
+            np.testing.assert_allclose(planner_action_one(q, goal, centres, present, planner, env.arm), ref, rtol=1e-10, atol=1e-15)
+    assert repelled > 60 and saturated > 10  # both branches were exercised
 
 
 def test_residual_ppo_trains_on_the_arm_validates_resumes_and_is_evaluated(tmp_path, capsys):

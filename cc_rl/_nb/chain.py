@@ -13,11 +13,85 @@ length ``L`` of :func:`segment_end`'s closed form.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from cc_rl._nb.jit import jit_kernel_py
+from cc_rl._nb.alloc import empty, empty_int
+from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, segment_end_jacobian
+from cc_rl._nb.linalg import solve3
 from cc_rl.multi_segment.kinematics import Distances, tendon_distances
+
+
+@jit_kernel_py
+def base_poses(q, d, Rb, tb):
+    """Each segment's base pose of the arm ``q`` (S, 3): rotation ``Rb[i]`` (S + 1, 3, 3) and position
+    ``tb[i]`` (S + 1, 3), the identity at the base and ``[S]`` the tip's frame; both fully written."""
+    S = q.shape[0]
+    for r in range(3):
+        tb[0, r] = 0.0
+        for c in range(3):
+            Rb[0, r, c] = 1.0 if r == c else 0.0
+    for i in range(S):
+        E = segment_end(q[i, 0], q[i, 1], q[i, 2], d[i])
+        for r in range(3):
+            tb[i + 1, r] = tb[i, r] + Rb[i, r, 0] * E[9] + Rb[i, r, 1] * E[10] + Rb[i, r, 2] * E[11]
+            for c in range(3):
+                Rb[i + 1, r, c] = Rb[i, r, 0] * E[c] + Rb[i, r, 1] * E[3 + c] + Rb[i, r, 2] * E[6 + c]
+
+
+@jit_kernel_py
+def _point_into(q, seg, xi, d, Rb, tb, p, pos):
+    j = seg[p]
+    x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], xi[p], d[j], 1.0)
+    for r in range(3):
+        pos[p, r] = tb[j, r] + Rb[j, r, 0] * x + Rb[j, r, 1] * y + Rb[j, r, 2] * z
+
+
+@jit_kernel_py
+def chain_positions(q, seg, xi, d, Rb, tb, pos):
+    """The positions of :func:`chain_jacobians` alone, the same floats, into ``pos`` (P, 3); ``Rb``
+    (S + 1, 3, 3) and ``tb`` (S + 1, 3) are scratch (:func:`base_poses`), so nothing is allocated."""
+    base_poses(q, d, Rb, tb)
+    for p in range(seg.shape[0]):
+        _point_into(q, seg, xi, d, Rb, tb, p, pos)
+
+
+@jit_kernel_py
+def end_jacobians(q, d, dR, de):
+    """Each segment's end-pose derivatives (:func:`cc_rl._nb.kinematics.segment_end_jacobian`) into
+    ``dR`` (S, 3, 3, 3) and ``de`` (S, 3, 3); both fully written."""
+    for i in range(q.shape[0]):
+        segment_end_jacobian(q[i, 0], q[i, 1], q[i, 2], d[i], dR[i], de[i])
+
+
+@jit_kernel_py
+def _jacobian_into(q, seg, xi, d, Rb, tb, dR, de, p, pos, J):
+    """``J[p]`` (3, 3 S) of the point ``p`` whose position ``pos[p]`` is set (module docstring)."""
+    S = q.shape[0]
+    j = seg[p]
+    for r in range(3):
+        for c in range(3 * S):
+            J[p, r, c] = 0.0
+    Jl = jacobian_tuple(q[j, 0], q[j, 1], q[j, 2], xi[p], d[j])
+    for r in range(3):
+        for k in range(3):
+            J[p, r, 3 * j + k] = Rb[j, r, 0] * Jl[k] + Rb[j, r, 1] * Jl[3 + k] + Rb[j, r, 2] * Jl[6 + k]
+    for i in range(j):
+        # the point in segment i's end frame: R_(i+1)^T (p - t_(i+1))
+        P0, P1, P2 = 0.0, 0.0, 0.0
+        for r in range(3):
+            dx = pos[p, r] - tb[i + 1, r]
+            P0 += Rb[i + 1, r, 0] * dx
+            P1 += Rb[i + 1, r, 1] * dx
+            P2 += Rb[i + 1, r, 2] * dx
+        for k in range(3):
+            m0 = de[i, 0, k] + dR[i, 0, 0, k] * P0 + dR[i, 0, 1, k] * P1 + dR[i, 0, 2, k] * P2
+            m1 = de[i, 1, k] + dR[i, 1, 0, k] * P0 + dR[i, 1, 1, k] * P1 + dR[i, 1, 2, k] * P2
+            m2 = de[i, 2, k] + dR[i, 2, 0, k] * P0 + dR[i, 2, 1, k] * P1 + dR[i, 2, 2, k] * P2
+            for r in range(3):
+                J[p, r, 3 * i + k] = Rb[i, r, 0] * m0 + Rb[i, r, 1] * m1 + Rb[i, r, 2] * m2
 
 
 @jit_kernel_py
@@ -26,46 +100,13 @@ def chain_jacobians(q, seg, xi, d, pos, J):
     (P, 3) and their Jacobians against all ``3 S`` tendon lengths into ``J`` (P, 3, 3 S) (module
     docstring); both fully written."""
     S = q.shape[0]
-    Rb = np.zeros((S + 1, 3, 3))  # each segment's base pose: zeros then the identity at the base, the rest set below
-    tb = np.zeros((S + 1, 3))
-    dR = np.zeros((S, 3, 3, 3))
-    de = np.zeros((S, 3, 3))
-    for r in range(3):
-        Rb[0, r, r] = 1.0
-    for i in range(S):
-        E = segment_end(q[i, 0], q[i, 1], q[i, 2], d[i])
-        for r in range(3):
-            tb[i + 1, r] = tb[i, r] + Rb[i, r, 0] * E[9] + Rb[i, r, 1] * E[10] + Rb[i, r, 2] * E[11]
-            for c in range(3):
-                Rb[i + 1, r, c] = Rb[i, r, 0] * E[c] + Rb[i, r, 1] * E[3 + c] + Rb[i, r, 2] * E[6 + c]
-        segment_end_jacobian(q[i, 0], q[i, 1], q[i, 2], d[i], dR[i], de[i])
+    Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # fully written by base_poses
+    dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # fully written by end_jacobians
+    base_poses(q, d, Rb, tb)
+    end_jacobians(q, d, dR, de)
     for p in range(seg.shape[0]):
-        j = seg[p]
-        l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
-        x, y, z = position_point(l1, l2, l3, xi[p], d[j], 1.0)
-        for r in range(3):
-            pos[p, r] = tb[j, r] + Rb[j, r, 0] * x + Rb[j, r, 1] * y + Rb[j, r, 2] * z
-        for r in range(3):
-            for c in range(3 * S):
-                J[p, r, c] = 0.0
-        Jl = jacobian_tuple(l1, l2, l3, xi[p], d[j])
-        for r in range(3):
-            for k in range(3):
-                J[p, r, 3 * j + k] = Rb[j, r, 0] * Jl[k] + Rb[j, r, 1] * Jl[3 + k] + Rb[j, r, 2] * Jl[6 + k]
-        for i in range(j):
-            # the point in segment i's end frame: R_(i+1)^T (p - t_(i+1))
-            P0, P1, P2 = 0.0, 0.0, 0.0
-            for r in range(3):
-                dx = pos[p, r] - tb[i + 1, r]
-                P0 += Rb[i + 1, r, 0] * dx
-                P1 += Rb[i + 1, r, 1] * dx
-                P2 += Rb[i + 1, r, 2] * dx
-            for k in range(3):
-                m0 = de[i, 0, k] + dR[i, 0, 0, k] * P0 + dR[i, 0, 1, k] * P1 + dR[i, 0, 2, k] * P2
-                m1 = de[i, 1, k] + dR[i, 1, 0, k] * P0 + dR[i, 1, 1, k] * P1 + dR[i, 1, 2, k] * P2
-                m2 = de[i, 2, k] + dR[i, 2, 0, k] * P0 + dR[i, 2, 1, k] * P1 + dR[i, 2, 2, k] * P2
-                for r in range(3):
-                    J[p, r, 3 * i + k] = Rb[i, r, 0] * m0 + Rb[i, r, 1] * m1 + Rb[i, r, 2] * m2
+        _point_into(q, seg, xi, d, Rb, tb, p, pos)
+        _jacobian_into(q, seg, xi, d, Rb, tb, dR, de, p, pos, J)
 
 
 def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: Distances) -> tuple[np.ndarray, np.ndarray]:
@@ -94,3 +135,166 @@ def chain_jacobians_batch(q, seg, xi, d, pos, J):
     (N, P, 3, 3 S): the same operations, arm by arm, in one call."""
     for n in range(q.shape[0]):
         chain_jacobians(q[n], seg, xi, d, pos[n], J[n])
+
+
+@jit_kernel
+def _dls_into(J, p, n, lam2, v0, v1, v2, out, add):
+    """``J[p]^T (J[p] J[p]^T + lam2 I)^-1 v`` (n,) for the point ``p``'s Jacobian ``J[p]`` (3, n):
+    written into ``out`` (``add`` False) or added to it."""
+    a00, a01, a02, a11, a12, a22 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for c in range(n):
+        j0, j1, j2 = J[p, 0, c], J[p, 1, c], J[p, 2, c]
+        a00 += j0 * j0
+        a01 += j0 * j1
+        a02 += j0 * j2
+        a11 += j1 * j1
+        a12 += j1 * j2
+        a22 += j2 * j2
+    w0, w1, w2 = solve3((a00 + lam2, a01, a02, a01, a11 + lam2, a12, a02, a12, a22 + lam2), v0, v1, v2)
+    for c in range(n):
+        s = J[p, 0, c] * w0 + J[p, 1, c] * w1 + J[p, 2, c] * w2
+        out[c] = out[c] + s if add else s
+
+
+@jit_kernel
+def chain_field(q, goal, centres, present, seg, xi, d, gains, vmax, Rb, tb, dR, de, pos, J, rep, u):
+    """The whole-body potential field of one arm (the operations of
+    :func:`cc_rl.multi_segment.planner.planner_action`, equal to it to ~1e-12 relative): its tendon
+    speeds (3 S,) m/s into ``u``. ``q`` (S, 3) the estimate, ``goal`` (3,), ``centres`` (K, 3) the
+    tracked spheres, ``present`` (K,) bool; the field's points ``(seg, xi)`` (P,) are the tip then the
+    PSPs in the field's order; ``gains`` = (attraction 1/s, repulsion gain, influence distance m,
+    damping), ``vmax`` (3 S,) each tendon's motor limit (m/s). ``Rb`` (S + 1, 3, 3), ``tb`` (S + 1, 3),
+    ``dR`` (S, 3, 3, 3), ``de`` (S, 3, 3), ``pos`` (P, 3), ``J`` (P, 3, 3 S) and ``rep`` (3 S,) are
+    scratch: the poses and every point are written first, a Jacobian only where it is read (the tip's,
+    and the nearest PSP's of each sphere that repels)."""
+    n = J.shape[2]
+    c, eta, rho0, lam = gains[0], gains[1], gains[2], gains[3]
+    lam2 = lam * lam
+    base_poses(q, d, Rb, tb)
+    end_jacobians(q, d, dR, de)
+    for p in range(seg.shape[0]):
+        _point_into(q, seg, xi, d, Rb, tb, p, pos)
+    # attraction at the tip (eq. 15) through the damped inverse of its Jacobian
+    _jacobian_into(q, seg, xi, d, Rb, tb, dR, de, 0, pos, J)
+    _dls_into(J, 0, n, lam2, -c * (pos[0, 0] - goal[0]), -c * (pos[0, 1] - goal[1]), -c * (pos[0, 2] - goal[2]), u, False)
+    for i in range(n):
+        rep[i] = 0.0
+    for k in range(centres.shape[0]):
+        if not present[k]:
+            continue
+        ox, oy, oz = centres[k, 0], centres[k, 1], centres[k, 2]
+        best, pb = np.inf, 1
+        for p in range(1, pos.shape[0]):  # the PSP nearest the sphere, the first on ties
+            dx, dy, dz = pos[p, 0] - ox, pos[p, 1] - oy, pos[p, 2] - oz
+            rho = math.sqrt(dx * dx + dy * dy + dz * dz)
+            if rho < best:
+                best, pb = rho, p
+        rho = best
+        if rho < rho0:  # repulsion (eq. 16) through the damped inverse of that PSP's Jacobian
+            f = eta * (1.0 / rho - 1.0 / rho0) / rho**3
+            _jacobian_into(q, seg, xi, d, Rb, tb, dR, de, pb, pos, J)
+            _dls_into(J, pb, n, lam2, f * (pos[pb, 0] - ox), f * (pos[pb, 1] - oy), f * (pos[pb, 2] - oz), rep, True)
+    # saturation: the whole vector scaled by the largest |u_i| / v_i above 1 (direction preserved)
+    factor = np.inf
+    for i in range(n):
+        u[i] = u[i] + rep[i]
+        a = abs(u[i])
+        if a > 0.0:
+            factor = min(factor, vmax[i] / a)
+    if factor < 1.0:
+        for i in range(n):
+            u[i] = u[i] * factor
+
+
+@jit_kernel
+def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
+    """The EKF's measurement update of an arm of S segments in place, compiled: the operations of
+    :meth:`cc_rl.multi_segment.ekf.MultiSegmentEKF.update` (equal to its numpy products to rounding,
+    tested). ``x`` (3 S,) and ``P`` (3 S, 3 S) the estimate and its covariance, ``readings`` (m, 3)
+    the trackers' readings (m), ``seen`` (m,) bool which arrived, ``tseg`` (m,) the segment whose end
+    each tracks, ``r_m2`` (m,) their noise variances; the estimate is then clipped to ``[lo, hi]``
+    (3 S,). No reading: nothing changes. The innovation covariance is inverted by its Cholesky
+    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances)."""
+    n, m = x.shape[0], tseg.shape[0]
+    S = n // 3
+    k = 0
+    for i in range(m):
+        if seen[i]:
+            k += 1
+    if k == 0:
+        return
+    seg, ones = empty_int(k), empty(k)
+    r = empty(3 * k)
+    y = empty(3 * k)
+    j = 0
+    for i in range(m):
+        if seen[i]:
+            seg[j], ones[j] = tseg[i], 1.0
+            for c in range(3):
+                r[3 * j + c], y[3 * j + c] = r_m2[i], readings[i, c]
+            j += 1
+    M = 3 * k
+    pos, J = empty((k, 3)), empty((k, 3, n))  # fully written by the chain
+    chain_jacobians(x.reshape((S, 3)), seg, ones, d, pos, J)
+    H = J.reshape((M, n))
+    PHt = empty((n, M))  # P H^T
+    for a in range(n):
+        for b in range(M):
+            s = 0.0
+            for c in range(n):
+                s += P[a, c] * H[b, c]
+            PHt[a, b] = s
+    L = empty((M, M))  # the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
+    for a in range(M):
+        for b in range(a + 1):
+            s = 0.0
+            for c in range(n):
+                s += H[a, c] * PHt[c, b]
+            if a == b:
+                s += r[a]
+            for c in range(b):
+                s -= L[a, c] * L[b, c]
+            L[a, b] = math.sqrt(s) if a == b else s / L[b, b]
+    K = empty((n, M))  # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
+    for a in range(n):
+        for b in range(M):
+            s = PHt[a, b]
+            for c in range(b):
+                s -= L[b, c] * K[a, c]
+            K[a, b] = s / L[b, b]
+        for b in range(M - 1, -1, -1):
+            s = K[a, b]
+            for c in range(b + 1, M):
+                s -= L[c, b] * K[a, c]
+            K[a, b] = s / L[b, b]
+    for b in range(M):
+        y[b] -= pos[b // 3, b % 3]  # the innovation
+    IKH = empty((n, n))
+    for a in range(n):
+        s = x[a]
+        for b in range(M):
+            s += K[a, b] * y[b]
+        x[a] = s
+        for c in range(n):
+            t = 1.0 if a == c else 0.0
+            for b in range(M):
+                t -= K[a, b] * H[b, c]
+            IKH[a, c] = t
+    T = empty((n, n))  # (I - K H) P
+    for a in range(n):
+        for c in range(n):
+            s = 0.0
+            for e in range(n):
+                s += IKH[a, e] * P[e, c]
+            T[a, c] = s
+    for a in range(n):  # the Joseph form (I - K H) P (I - K H)^T + K R K^T, symmetric by construction
+        for c in range(a + 1):
+            s = 0.0
+            for e in range(n):
+                s += T[a, e] * IKH[c, e]
+            for b in range(M):
+                s += K[a, b] * r[b] * K[c, b]
+            P[a, c] = s
+            P[c, a] = s
+    for a in range(n):
+        x[a] = min(max(x[a], lo[a]), hi[a])

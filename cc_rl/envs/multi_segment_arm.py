@@ -508,7 +508,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             self.arm.dt_s,
             self.arm.tendon_distance_m,
             bounds=(self.arm.tendon_min_m, self.arm.tendon_max_m),
-            measure=self.measure,
+            compiled=True,
         )
         self._readings = np.zeros((len(self.trackers), 3))
         self._valid = np.zeros(len(self.trackers))

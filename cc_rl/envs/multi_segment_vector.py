@@ -7,17 +7,13 @@ They take the single env's configuration (:func:`cc_rl.envs.multi_segment_arm.de
 ``num_envs`` and ``autoreset_mode`` (``NEXT_STEP``, Gymnasium 1.x's default, or ``SAME_STEP``).
 
 What is batched: :class:`MultiSegmentBatch` holds the N arms' state in arrays and runs the single
-env's step (:class:`~cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv`) on all of them at once: the
-dynamics and the reward elementwise, every body point and Jacobian (true body, trackers, PSPs,
-estimated body, the field's points) in one compiled call over the N arms
-(:func:`cc_rl._nb.chain.chain_jacobians_batch`, :func:`cc_rl.multi_segment.mpc.chain_points_batch`),
-the EKF update as stacked matrix products over the arms whose trackers all reported (the others by
-groups of the same missing readings), the nearest points of the estimated body to the spheres and the
-residual's field as broadcast numpy. Episodes are drawn by the single env's sampler, each env from its
-own generator, so N single envs seeded ``s + i`` and this env reset with ``seed=s`` give the same
-episodes; the true arm, the rewards, the flags and the true clearance are the same floats, and the
-estimate and observation agree to the rounding of stacked matrix products (about 1e-15 relative;
-``tests/test_multi_segment_vector.py``).
+env's step (:class:`~cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv`) on all of them in three
+compiled calls (:mod:`cc_rl.envs.multi_segment_core`): the motion, the trackers and the EKF; the true
+clearance, reward and info; the observation and the residual's base. Episodes are drawn by the single
+env's sampler, each env from its own generator, so N single envs seeded ``s + i`` and this env reset
+with ``seed=s`` give the same episodes; the true arm, the estimate, the rewards, the flags, the true
+clearance and the base action are the same floats (the same compiled EKF, chain and field), and the
+observation agrees to rounding before its float32 cast (``tests/test_multi_segment_vector.py``).
 
 Autoreset (``metadata["autoreset_mode"]``): ``NEXT_STEP``: the step on which env i ends returns its
 last observation with terminated/truncated; the next ``step`` ignores env i's action, resets it and
@@ -40,39 +36,34 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from cc_rl._nb.chain import chain_jacobians_batch
 from cc_rl.envs.layout import (
-    CLEARANCE_OBS_MAX,
-    CLEARANCE_SCALE_M,
-    GOAL_ERROR_SCALE_M,
     N_EST_BODY_POINTS,
-    OBSTACLE_SLOT,
-    POS_SCALE_M,
-    RADIUS_SCALE_M,
-    SLOT_CENTRE,
-    SLOT_CLEARANCE,
-    SLOT_DIRECTION,
-    SLOT_PRESENT,
-    SLOT_RADIUS,
-    SLOT_VELOCITY,
-    VEL_SCALE_M_S,
     as_real_array,
 )
 from cc_rl.envs.multi_segment_arm import (
-    CLEARANCE_NO_SPHERE_M,
     MultiSegmentArmAvoidEnv,
     MultiSegmentArmAvoidResidualEnv,
-    closest_points_on_polylines,
     episode_from_options,
     observed_psps,
     tendon_scales,
 )
+from cc_rl.envs.multi_segment_core import (
+    OBS_BLOCKS,
+    T_DSCALE,
+    T_DW,
+    T_EW,
+    T_GW,
+    T_PEN,
+    T_STEPS,
+    T_TERM,
+    T_TOL,
+    advance_rows,
+    finish_rows,
+    observe_rows,
+)
 from cc_rl.envs.vector import reset_request
 from cc_rl.multi_segment import scenarios as mss
-from cc_rl.multi_segment.mpc import chain_points_batch
-from cc_rl.multi_segment.planner import psp_layout, speed_limits
-from cc_rl.obstacles import polyline_distance_paired
-from cc_rl.planner import field_action
+from cc_rl.multi_segment.planner import field_gains, field_points
 
 __all__ = ["MultiSegmentBatch", "MultiSegmentArmAvoidVectorEnv", "MultiSegmentArmAvoidResidualVectorEnv"]
 
@@ -94,7 +85,7 @@ class MultiSegmentBatch:
         self._c, self._h = tendon_scales(env.arm)
         self._r_m2 = np.full(m, env.ekf_config.r_m2)  # the EKF's assumed noise of every tracker, as the single env's
         self._eye = np.eye(3 * S)
-        self._tracker_seg, self._ones_m = np.asarray(env.trackers, dtype=np.int64), np.ones(m)
+        self._tracker_seg = np.asarray(env.trackers, dtype=np.int64)
         self._d = np.ascontiguousarray(env.arm.tendon_distance_m)
         self._psp_seg, self._psp_xi = observed_psps(S)
         self._tip_seg, self._tip_xi = np.array([S - 1]), np.ones(1)
@@ -119,16 +110,26 @@ class MultiSegmentBatch:
         self.ever_collided = np.zeros(N, dtype=bool)
         self.clearance = np.zeros(N)
         self.obs = np.zeros((N, self.obs_dim), dtype=np.float32)
-        if self.residual:
-            self._field_one, self._field_vmax = speed_limits(env.arm, S)
-            segs, xis = psp_layout(S, env.planner)
-            self._field_seg = np.concatenate([[S - 1], np.repeat(segs, len(xis))]).astype(np.int64)
-            self._field_xi = np.concatenate([[1.0], np.tile(xis, len(segs))])
+        # what the compiled parts read (cc_rl.envs.multi_segment_core)
+        self._vmax_flat = np.ascontiguousarray(env.arm.max_tendon_speed_m_s.reshape(-1))
+        self._no_action = np.zeros((0, 3 * S))
+        self._lay = np.array([env.layout[b].start if b in env.layout else -1 for b in OBS_BLOCKS], dtype=np.int64)
+        task = env.task
+        self._task = np.zeros(8)
+        self._task[[T_DW, T_DSCALE, T_GW, T_TOL, T_EW, T_PEN, T_TERM, T_STEPS]] = (
+            task.distance_weight, task.distance_scale_m, task.goal_weight, task.goal_tolerance_m, task.effort_weight,
+            task.collision_penalty, float(task.terminate_on_collision), task.max_episode_steps,
+        )  # fmt: skip
+        self._field_seg, self._field_xi = field_points(S, env.planner)
+        self._gains = field_gains(env.planner)
 
     # ------------------------------------------------------------------ resets
-    def reset_rows(self, rows: Sequence[int], rngs: Sequence[np.random.Generator], episodes: Optional[Sequence[Any]] = None) -> None:
+    def reset_rows(
+        self, rows: Sequence[int], rngs: Sequence[np.random.Generator], episodes: Optional[Sequence[Any]] = None
+    ) -> Dict[str, np.ndarray]:
         """Start a new episode in each env of ``rows``: drawn from ``rngs[i]`` (that env's generator,
-        as the single env's ``np_random``), or ``episodes[i]`` if given and not None."""
+        as the single env's ``np_random``), or ``episodes[i]`` if given and not None; returns their
+        reset infos (the single env's reset info, as arrays)."""
         env = self.template
         for k, n in enumerate(rows):
             ep = episodes[k] if episodes is not None else None
@@ -157,112 +158,35 @@ class MultiSegmentBatch:
         r = np.asarray(rows, dtype=np.int64)
         self.readings[r], self.valid[r], self.prev_action[r], self.base[r] = 0.0, 0.0, 0.0, 0.0
         self.t[r], self.ever_collided[r] = 0, False
-        self.clearance[r] = self._true_clearance(r)
-        self.obs[r] = self._observation(r)
+        self._observe(r)
+        info = self._infos(r, self._finish(r, self._no_action, False))
+        if self.residual:
+            info["base_action"], info["residual_action"] = self.base[r].copy(), np.zeros((len(r), 3 * self.S))
+        return info
 
     # ------------------------------------------------------------------ the step's parts
-    def _points_jacobians(self, q: np.ndarray, seg: np.ndarray, xi: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
-        """:func:`cc_rl._nb.chain.points_jacobians` of every arm ``q`` (n, S, 3) in one call, without
-        its checks (``q`` comes from the tendon box, ``seg`` and ``xi`` from this env's layout)."""
-        q = np.ascontiguousarray(q)
-        pos = np.empty((len(q), len(seg), 3))  # fully written by the kernel
-        J = np.empty((len(q), len(seg), 3, 3 * self.S))  # fully written by the kernel
-        chain_jacobians_batch(q, seg, xi, self._d, pos, J)
-        return pos, J
-
-    def _points(self, q: np.ndarray, seg: np.ndarray, xi: np.ndarray) -> np.ndarray:
-        return self._points_jacobians(q, seg, xi)[0]
-
-    def _true_clearance(self, r: np.ndarray) -> np.ndarray:
-        out = np.full(len(r), CLEARANCE_NO_SPHERE_M)
-        if len(r) == 0:
-            return out
-        body = chain_points_batch(self.q[r], self._xi_body, self.arm.tendon_distance_m)
-        centres = self.obstacle_pos[r, self.t[r]]  # (n, K, 3)
-        dist = polyline_distance_paired(body, centres) - self.radius[r] - self.arm.body_radius_m
-        present = self.present[r]
-        has = present.any(axis=1)
-        out[has] = np.min(np.where(present, dist, np.inf), axis=1)[has]
+    def _finish(self, r: np.ndarray, a: np.ndarray, stepping: bool) -> np.ndarray:
+        """:func:`~cc_rl.envs.multi_segment_core.finish_rows` of the envs ``r``: (n, 8) clearance,
+        collided, reward, terminated, truncated, tip error, tendon and tip estimate errors; the true
+        clearance and ``ever_collided`` updated."""
+        out = np.empty((len(r), 8))  # every entry written by the kernel
+        arm = self.arm
+        finish_rows(
+            r, a, stepping, self.q, self.x, self.goal, self.radius, self.present, self.obstacle_pos, self.t,
+            self._xi_body, self._d, arm.body_radius_m, self._task, self.ever_collided, out,
+        )  # fmt: skip
+        self.clearance[r] = out[:, 0]
         return out
 
-    def _ekf_update(self, r: np.ndarray, seen: np.ndarray) -> None:
-        """The single env's EKF update (:meth:`cc_rl.multi_segment.ekf.MultiSegmentEKF.update`) of the
-        envs ``r``, stacked over those whose trackers reported alike (``seen`` (n, m))."""
-        S = self.S
-        patterns, groups = np.unique(seen, axis=0, return_inverse=True)
-        for g, pattern in enumerate(patterns):
-            if not pattern.any():
-                continue  # every reading missing: the prediction is the estimate
-            rows = r[groups.reshape(-1) == g]
-            k = np.flatnonzero(pattern)
-            pos, J = self._points_jacobians(self.x[rows].reshape(-1, S, 3), self._tracker_seg[k], self._ones_m[k])
-            h, H = pos.reshape(len(rows), -1), J.reshape(len(rows), -1, 3 * S)
-            y = self.readings[rows][:, k].reshape(len(rows), -1)
-            R = np.diag(np.repeat(self._r_m2[k], 3))
-            P = self.P[rows]
-            Ht = np.swapaxes(H, 1, 2)
-            K = P @ Ht @ np.linalg.inv(H @ P @ Ht + R)
-            x = self.x[rows] + (K @ (y - h)[:, :, None])[:, :, 0]
-            I_KH = self._eye - K @ H
-            self.P[rows] = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
-            self.x[rows] = np.clip(x, self.arm.tendon_min_m.reshape(-1), self.arm.tendon_max_m.reshape(-1))
-
-    def _observation(self, r: np.ndarray) -> np.ndarray:
-        """The observations (n, D) float32 of the envs ``r`` (the single env's ``_observation``); the
-        residual variant's base of this step into :attr:`base`."""
-        L, n = self.layout, len(r)
-        S, K = self.S, self.K
-        q_hat = self.x[r].reshape(n, S, 3)
-        o = np.zeros((n, self.obs_dim))
-        o[:, L["q_hat"]] = (self.x[r] - self._c) / self._h
-        o[:, L["q_std_log"]] = np.log10(np.sqrt(np.maximum(np.diagonal(self.P[r], axis1=1, axis2=2), 1e-300)) / 1e-3)
-        o[:, L["tracker_reading"]] = self.readings[r].reshape(n, -1) / POS_SCALE_M
-        o[:, L["tracker_valid"]] = self.valid[r]
-        o[:, L["psp_hat"]] = self._points(q_hat, self._psp_seg, self._psp_xi).reshape(n, -1) / POS_SCALE_M
-        tip_hat = self._points(q_hat, self._tip_seg, self._tip_xi)[:, 0]
-        goal = self.goal[r]
-        o[:, L["goal"]] = goal / POS_SCALE_M
-        o[:, L["goal_error_hat"]] = (goal - tip_hat) / GOAL_ERROR_SCALE_M
-        t = self.t[r]
-        centres, vels = self.tracked_pos[r, t], self.tracked_vel[r, t]  # (n, K, 3)
-        est = chain_points_batch(q_hat, self._xi_est, self.arm.tendon_distance_m)  # (n, C + 1, 3)
-        closest = closest_points_on_polylines(est, centres)  # (n, K, 3)
-        diff = centres - closest
-        dist = np.sqrt(np.sum(diff * diff, axis=-1))  # as np.linalg.norm of one vector
-        present = self.present[r]
-        slots = np.zeros((n, K, OBSTACLE_SLOT))
-        slots[..., SLOT_CENTRE : SLOT_CENTRE + 3] = centres / POS_SCALE_M
-        slots[..., SLOT_VELOCITY : SLOT_VELOCITY + 3] = vels / VEL_SCALE_M_S
-        slots[..., SLOT_RADIUS] = self.radius[r] / RADIUS_SCALE_M
-        slots[..., SLOT_PRESENT] = 1.0
-        slots[..., SLOT_CLEARANCE] = (dist - self.radius[r] - self.arm.body_radius_m) / CLEARANCE_SCALE_M
-        safe = np.where(dist > 0.0, dist, 1.0)
-        slots[..., SLOT_DIRECTION : SLOT_DIRECTION + 3] = np.where((dist > 0.0)[..., None], diff / safe[..., None], 0.0)
-        slots[~present] = 0.0
-        slots[~present, SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
-        o[:, L["obstacles"]] = slots.reshape(n, -1)
-        o[:, L["prev_action"]] = self.prev_action[r]
-        out = np.clip(o, self._obs_low, self._obs_high).astype(np.float32)
-        if self.residual:
-            self.base[r] = self._base_action(out)
-            out[:, L["base_action"]] = self.base[r]
-        return out
-
-    def _base_action(self, obs: np.ndarray) -> np.ndarray:
-        """The field's normalised action (n, 3S) on the observations ``obs`` (the single env's
-        ``_base_action``: decoded as a policy reads them)."""
-        L, n, S, K = self.layout, len(obs), self.S, self.K
-        o = obs.astype(np.float64)
-        q_hat = (o[:, L["q_hat"]] * self._h + self._c).reshape(n, S, 3)
-        goal = o[:, L["goal"]] * POS_SCALE_M
-        slots = o[:, L["obstacles"]].reshape(n, K, OBSTACLE_SLOT)
-        centres = slots[..., SLOT_CENTRE : SLOT_CENTRE + 3] * POS_SCALE_M
-        present = slots[..., SLOT_PRESENT] > 0.5
-        pos, J = self._points_jacobians(q_hat, self._field_seg, self._field_xi)
-        u = field_action(
-            pos[:, 0], J[:, 0], goal, pos[:, 1:], J[:, 1:], centres, present, self.template.planner, self._field_one, self._field_vmax
-        )
-        return np.clip(u / self.arm.max_tendon_speed_m_s.reshape(-1), -1.0, 1.0)
+    def _observe(self, r: np.ndarray) -> None:
+        """The observations of the envs ``r`` into :attr:`obs` (and the residual's base of this step
+        into :attr:`base`), by :func:`~cc_rl.envs.multi_segment_core.observe_rows`."""
+        observe_rows(
+            r, self.x, self.P, self.readings, self.valid, self.prev_action, self.goal, self.radius, self.present,
+            self.tracked_pos, self.tracked_vel, self.t, self._c, self._h, self._psp_seg, self._psp_xi, self._xi_est,
+            self._d, self.arm.body_radius_m, self._obs_low, self._obs_high, self._lay, self._field_seg, self._field_xi,
+            self._gains, self._vmax_flat, self.obs, self.base,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ step
     def step(
@@ -270,64 +194,36 @@ class MultiSegmentBatch:
     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
         """Apply the actions ``a`` (n, 3S) in [-1, 1] to the envs ``rows`` (default all); returns their
         observations, rewards, terminated, truncated and the info dict of arrays."""
-        r = np.arange(self.num_envs) if rows is None else rows
-        n, S, arm, task = len(r), self.S, self.arm, self.task
-        u = a.reshape(n, S, 3) * arm.max_tendon_speed_m_s
-        self.q[r] = np.clip(self.q[r] + arm.dt_s * u, arm.tendon_min_m, arm.tendon_max_m)
-        self.x[r] = self.x[r] + arm.dt_s * u.reshape(n, -1)  # the filter knows the command, not the end stops
-        self.P[r] = self.P[r] + self.template.ekf_config.q_m2 * self._eye
-        t = self.t[r]
-        ends = self._points(self.q[r], self._tracker_seg, self._ones_m)  # (n, m, 3)
-        seen = ~self.reading_missing[r, t]  # (n, m)
-        self.valid[r] = seen
-        self.readings[r] = np.where(seen[:, :, None], ends + self.tracker_noise[r, t], 0.0)
-        if n:
-            self._ekf_update(r, seen)
-        self.t[r] = t + 1
+        r = np.arange(self.num_envs) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        arm = self.arm
+        advance_rows(
+            r, a, arm.max_tendon_speed_m_s, arm.dt_s, arm.tendon_min_m, arm.tendon_max_m, self.template.ekf_config.q_m2,
+            self._r_m2, self._tracker_seg, self._d, self.tracker_noise, self.reading_missing, self.t, self.q, self.x, self.P,
+            self.readings, self.valid,
+        )  # fmt: skip
+        self.t[r] += 1
         self.prev_action[r] = a
-        self.clearance[r] = self._true_clearance(r)
-        collided = self.clearance[r] < 0.0
-        self.ever_collided[r] |= collided
-        tip = self._points(self.q[r], self._tip_seg, self._tip_xi)[:, 0]
-        e = np.sqrt(np.sum((tip - self.goal[r]) ** 2, axis=-1))
-        reward = -(
-            task.distance_weight * np.minimum(e / task.distance_scale_m, 1.0)
-            + task.goal_weight * (e >= task.goal_tolerance_m)
-            + task.effort_weight * np.mean(a * a, axis=1)
-        ) - np.where(collided, task.collision_penalty, 0.0)
-        terminated = collided & task.terminate_on_collision
-        truncated = ~terminated & (self.t[r] >= task.max_episode_steps)
-        info = self.infos(r, collided, tip, e)
-        obs = self._observation(r)
-        self.obs[r] = obs
-        return obs, reward, terminated, truncated, info
+        out = self._finish(r, a, True)
+        self._observe(r)
+        terminated, truncated = out[:, 3] > 0.5, out[:, 4] > 0.5
+        return self.obs[r], out[:, 2], terminated, truncated, self._infos(r, out)
 
-    def infos(self, r: np.ndarray, collided: np.ndarray, tip: np.ndarray, e: Optional[np.ndarray] = None) -> Dict[str, np.ndarray]:
-        """The single env's info keys for the envs ``r`` as arrays (``tip``: their true tips, m; ``e``
-        their distances to the goal, m, if the caller has them)."""
-        if e is None:
-            e = np.sqrt(np.sum((tip - self.goal[r]) ** 2, axis=-1))
-        n, S = len(r), self.S
-        tip_hat = self._points(self.x[r].reshape(n, S, 3), self._tip_seg, self._tip_xi)[:, 0]
+    def _infos(self, r: np.ndarray, out: np.ndarray) -> Dict[str, np.ndarray]:
+        """The single env's info keys for the envs ``r`` as arrays, from :meth:`_finish`'s ``out``."""
+        collided, e = out[:, 1] > 0.5, out[:, 5]
+        ever = self.ever_collided[r]
         return {
-            "cost": collided.astype(np.float64),
-            "is_success": ~self.ever_collided[r] & (e < self.task.goal_tolerance_m),
-            "clearance_m": self.clearance[r].copy(),
-            "collided": collided.copy(),
-            "ever_collided": self.ever_collided[r].copy(),
-            "tip_error_m": e,
-            "est_tendon_error_m": np.sqrt(np.sum((self.x[r] - self.q[r].reshape(n, -1)) ** 2, axis=-1)),
-            "est_tip_error_m": np.sqrt(np.sum((tip_hat - tip) ** 2, axis=-1)),
-            "applied_action": self.prev_action[r].copy(),
+            "cost": out[:, 1].copy(),
+            "is_success": ~ever & (e < self.task.goal_tolerance_m),
+            "clearance_m": out[:, 0].copy(),
+            "collided": collided,
+            "ever_collided": ever,
+            "tip_error_m": e.copy(),
+            "est_tendon_error_m": out[:, 6].copy(),
+            "est_tip_error_m": out[:, 7].copy(),
+            "applied_action": self.prev_action[r],
         }
-
-    def reset_infos(self, r: np.ndarray) -> Dict[str, np.ndarray]:
-        """The infos of envs ``r`` just reset (the single env's reset info)."""
-        tip = self._points(self.q[r], self._tip_seg, self._tip_xi)[:, 0]
-        info = self.infos(r, np.zeros(len(r), dtype=bool), tip)
-        if self.residual:
-            info["base_action"], info["residual_action"] = self.base[r].copy(), np.zeros((len(r), 3 * self.S))
-        return info
 
 
 class MultiSegmentArmAvoidVectorEnv(VectorEnv):
@@ -389,8 +285,7 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
 
     def _reset_rows(self, rows: np.ndarray, episodes: Optional[Sequence[Any]] = None) -> None:
         rngs = [cast(np.random.Generator, self._rngs[i]) for i in rows.tolist()]
-        self.batch.reset_rows(rows.tolist(), rngs, episodes)
-        self._store_info(rows, self.batch.reset_infos(rows))
+        self._store_info(rows, self.batch.reset_rows(rows.tolist(), rngs, episodes))
 
     def reset(
         self, *, seed: Optional[Union[int, Sequence[Optional[int]]]] = None, options: Optional[Dict[str, Any]] = None

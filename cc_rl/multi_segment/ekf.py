@@ -23,7 +23,7 @@ prior; tests/test_multi_segment.py measures what the EKF's consistency (NEES) sa
 
 from __future__ import annotations
 
-from typing import Any, Callable, Optional, Sequence, Tuple
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -82,9 +82,9 @@ class MultiSegmentEKF:
     projection never moves the estimate away from them, and it keeps the first updates from
     ``P0 = 1 m²`` (which solve the linearised measurement almost exactly) from overshooting to lengths
     at which the arm has no shape (zero or negative).
-    ``measure``: ``(q (S, 3), tracked segments) -> (measurement (3 m,), its Jacobian (3 m, 3 S))``, or
-    None for :func:`measurement` and :func:`measurement_jacobian` (the env passes the same two from one
-    compiled call, :func:`cc_rl._nb.chain.points_jacobians`).
+    ``compiled``: the update in one compiled call (:func:`cc_rl._nb.chain.chain_ekf_update`, equal to
+    the numpy products here to rounding, tested; what the multi-segment envs filter with), instead of
+    :func:`measurement`, :func:`measurement_jacobian` and numpy's products and inverse.
     """
 
     def __init__(
@@ -96,7 +96,7 @@ class MultiSegmentEKF:
         tendon_distance_m: ms.Distances = _DEFAULT_ARM.tendon_distance_m,
         tracker_r_m2: Optional[Sequence[float]] = None,
         bounds: Optional[tuple[Any, Any]] = None,
-        measure: Optional[Callable[[np.ndarray, Sequence[int]], Tuple[np.ndarray, np.ndarray]]] = None,
+        compiled: bool = False,
     ) -> None:
         x0 = np.array(x0, dtype=np.float64)
         if x0.ndim != 2 or x0.shape[1] != 3:
@@ -124,7 +124,8 @@ class MultiSegmentEKF:
                     f"bounds must be (low, high) tendon lengths with 0 < low < high (m), numbers or of shape ({S}, 3), got {bounds!r}"
                 )
             self.bounds = (lo, hi)
-        self._measure = measure
+        self._compiled = bool(compiled)
+        self._tracker_seg = np.asarray(self.trackers, dtype=np.int64)
         self.dt_s, self.tendon_distance_m, self.config = dt_s, tendon_distance_m, ekf
         self._x = x0.reshape(3 * S)
         self._P = ekf.p0_m2 * np.eye(3 * S)
@@ -148,12 +149,20 @@ class MultiSegmentEKF:
         ys = [np.asarray(readings[k], dtype=np.float64) for k in seen]
         if any(y.shape != (3,) or not np.all(np.isfinite(y)) for y in ys):
             raise ValueError("each reading must be a finite position of shape (3,) (m) or None")
+        if self._compiled:
+            from cc_rl._nb.chain import chain_ekf_update
+
+            y = np.zeros((len(self.trackers), 3))
+            y[seen] = ys
+            lo, hi = self.bounds if self.bounds is not None else (np.full(len(self._x), -np.inf), np.full(len(self._x), np.inf))
+            mask = np.zeros(len(self.trackers), dtype=bool)
+            mask[seen] = True
+            d = ms.tendon_distances(self.tendon_distance_m, self.n_segments)
+            chain_ekf_update(self._x, self._P, y, mask, self._tracker_seg, self.tracker_r_m2, d, lo, hi)
+            return
         tracked = [self.trackers[k] for k in seen]
         q = self._x.reshape(self.n_segments, 3)
-        if self._measure is None:
-            h, H = measurement(q, tracked, self.tendon_distance_m), measurement_jacobian(q, tracked, self.tendon_distance_m)
-        else:
-            h, H = self._measure(q, tracked)
+        h, H = measurement(q, tracked, self.tendon_distance_m), measurement_jacobian(q, tracked, self.tendon_distance_m)
         R = np.diag(np.repeat(self.tracker_r_m2[seen], 3))
         P = self._P
         K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)

@@ -133,7 +133,7 @@ _P_BODY, _P_MARGIN, _P_WG, _P_WN, _P_NEAR, _P_WC, _P_WE, _P_WT = range(8)
 
 
 @jit_kernel
-def _chain_points(q, xi, d, pts):
+def chain_points_into(q, xi, d, pts):
     """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
     (S (M - 1) + 1, 3) for backbone coordinates ``xi`` (M,): :func:`body_points`, each segment's points
     turned and moved by the pose of its base (the product of the full transforms of the segments
@@ -173,14 +173,14 @@ def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
     compiled call (equal to it to rounding, tested); what the multi-segment env computes its bodies with."""
     pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
     q = np.ascontiguousarray(q, dtype=np.float64)
-    _chain_points(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[0]), pts)
+    chain_points_into(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[0]), pts)
     return pts
 
 
 @jit_kernel
 def _chain_points_batch(q, xi, d, pts):
     for n in range(q.shape[0]):
-        _chain_points(q[n], xi, d, pts[n])
+        chain_points_into(q[n], xi, d, pts[n])
 
 
 def chain_points_batch(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
@@ -222,7 +222,7 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, d, step, qmi
                     a = blocks[n, blk, j, t]
                     q[j, t] = min(max(q[j, t] + step[j, t] * a, qmin[j, t]), qmax[j, t])
                     effort += a * a
-            _chain_points(q, xi, d, pts[0])
+            chain_points_into(q, xi, d, pts[0])
             clr = CLEARANCE_NO_OBSTACLE
             if any_present:
                 clr = np.inf

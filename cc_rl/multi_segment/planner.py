@@ -12,9 +12,8 @@ every segment, each mapped to all ``3 S`` tendon speeds through the Jacobian of 
   segment's own, on a :class:`~cc_rl.multi_segment.kinematics.SegmentedArm`).
 
 With ``S = 1`` this is :func:`cc_rl.planner.planner_action` bit for bit. :func:`planner_action_one`
-is the same field for one arm with its points and Jacobians from one compiled call
-(:func:`cc_rl._nb.chain.points_jacobians`), equal to :func:`planner_action` to ~1e-12 relative
-(tested); the multi-segment env and its field policy use it.
+is the same field for one arm in one compiled call (:func:`cc_rl._nb.chain.chain_field`), equal to
+:func:`planner_action` to ~1e-12 relative (tested); the multi-segment env and its field policy use it.
 """
 
 from __future__ import annotations
@@ -87,6 +86,20 @@ def planner_action(
     return u.reshape(batch + (S, 3))
 
 
+def field_points(n_segments: int, planner: PlannerConfig) -> Tuple[np.ndarray, np.ndarray]:
+    """The points the field reads, ``(segment (P,) int64, xi (P,))``: the tip, then the PSPs in the
+    field's order (:func:`psp_layout`)."""
+    segs, xis = psp_layout(n_segments, planner)
+    seg = np.concatenate([[n_segments - 1], np.repeat(segs, len(xis))]).astype(np.int64)
+    return seg, np.concatenate([[1.0], np.tile(xis, len(segs))])
+
+
+def field_gains(planner: PlannerConfig) -> np.ndarray:
+    """The field's gains as :func:`cc_rl._nb.chain.chain_field` reads them: (attraction 1/s,
+    repulsion gain, influence distance m, damping)."""
+    return np.array([planner.attraction_gain_1_s, planner.repulsion_gain, planner.influence_distance_m, planner.damping])
+
+
 def planner_action_one(
     q_hat: np.ndarray,
     goal: np.ndarray,
@@ -96,19 +109,37 @@ def planner_action_one(
     arm: Arm = ArmConfig(),
 ) -> np.ndarray:
     """:func:`planner_action` of one arm, ``q_hat`` (S, 3), goal (3,), obstacle_pos (K, 3),
-    obstacle_present (K,): the tendon speeds (S, 3) m/s, the tip's and PSPs' poses compiled."""
-    from cc_rl._nb.chain import points_jacobians
+    obstacle_present (K,): the tendon speeds (S, 3) m/s in one compiled call
+    (:func:`cc_rl._nb.chain.chain_field`, equal to the numpy field to ~1e-12 relative, tested); what
+    the multi-segment env's residual base, its batched env and its field policy command."""
+    from cc_rl._nb.chain import chain_field
 
-    S = q_hat.shape[0]
-    one, vmax = speed_limits(arm, S)
-    segs, xis = psp_layout(S, planner)
-    seg = np.concatenate([[S - 1], np.repeat(segs, len(xis))])
-    xi = np.concatenate([[1.0], np.tile(xis, len(segs))])
-    pos, J = points_jacobians(q_hat, seg, xi, ms.segmented(arm, S).tendon_distance_m)
-    present = np.asarray(obstacle_present, dtype=bool)
-    goal_a, opos = np.asarray(goal, dtype=np.float64), np.asarray(obstacle_pos, dtype=np.float64)
-    u = field_action(pos[0], J[0], goal_a, pos[1:], J[1:], opos, present, planner, one, vmax)
+    q = np.ascontiguousarray(q_hat, dtype=np.float64)
+    S = q.shape[0]
+    sa = ms.segmented(arm, S)
+    seg, xi = field_points(S, planner)
+    Rb, tb, dR, de = np.empty((S + 1, 3, 3)), np.empty((S + 1, 3)), np.empty((S, 3, 3, 3)), np.empty((S, 3, 3))  # the kernel's scratch
+    pos, J, rep, u = np.empty((len(seg), 3)), np.empty((len(seg), 3, 3 * S)), np.empty(3 * S), np.empty(3 * S)  # likewise
+    chain_field(
+        q,
+        np.ascontiguousarray(goal, dtype=np.float64),
+        np.ascontiguousarray(obstacle_pos, dtype=np.float64),
+        np.ascontiguousarray(obstacle_present, dtype=np.bool_),
+        seg,
+        xi,
+        sa.tendon_distance_m,
+        field_gains(planner),
+        np.ascontiguousarray(sa.max_tendon_speed_m_s.reshape(-1)),
+        Rb,
+        tb,
+        dR,
+        de,
+        pos,
+        J,
+        rep,
+        u,
+    )
     return u.reshape(S, 3)
 
 
-__all__ = ["psp_points", "planner_action", "planner_action_one"]
+__all__ = ["psp_points", "field_points", "field_gains", "planner_action", "planner_action_one"]

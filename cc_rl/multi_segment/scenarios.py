@@ -36,14 +36,18 @@ The true arm is the model (no parameter mismatch on several segments).
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Optional, Tuple
+import math
+from typing import Dict, Iterator, Optional, Tuple
 
 import numpy as np
 
 from cc_rl import kinematics as kin
+from cc_rl._nb.alloc import empty
+from cc_rl._nb.chain import chain_positions
+from cc_rl._nb.jit import jit_kernel
 from cc_rl.multi_segment import kinematics as ms
-from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
-from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_distance_paired, trajectory
+from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points, chain_points_into
+from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance_paired, trajectory
 
 #: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
 N_POINTS_PER_SEGMENT = 17
@@ -194,6 +198,152 @@ def paired_clearance(bodies: np.ndarray, centres: np.ndarray, radius: np.ndarray
     return polyline_distance_paired(bodies, centres) - radius - body_radius_m
 
 
+def _reference_clear(
+    c: int, q0: np.ndarray, cands: np.ndarray, held_bodies: np.ndarray, arrival: np.ndarray, obstacle_pos: np.ndarray,
+    threshold: np.ndarray, radius: np.ndarray, arm: ms.SegmentedArm, margin_m: float, n_points: int,
+) -> bool:  # fmt: skip
+    """The certificate's verdict on candidate ``c`` in numpy (the definition): the held body clear of
+    every sphere from its arrival on, and the moving body at least ``margin_m`` from them before."""
+    T = obstacle_pos.shape[0] - 1
+    n_move = min(int(arrival[c]), T + 1)  # steps 0 .. n_move - 1 are spent moving
+    held = obstacle_pos[n_move:].reshape(-1, 3)
+    if held.size and first_clear_polyline(held_bodies[c : c + 1], held, np.tile(threshold, T + 1 - n_move)) != 0:
+        return False
+    if n_move > 0:
+        moving = body_points(move_and_hold(q0, cands[c], arm, n_move - 1), n_points, arm.tendon_distance_m)
+        if np.any(paired_clearance(moving, obstacle_pos[:n_move], radius, arm.body_radius_m) < margin_m):
+            return False
+    return True
+
+
+def _certificate_inputs(
+    q0: np.ndarray, q_goal: np.ndarray, obstacle_pos: np.ndarray, radius: np.ndarray, arm: Arm, margin_m: float, n_points: int
+) -> Tuple[ms.SegmentedArm, np.ndarray, np.ndarray, np.ndarray]:
+    """The arm, the candidates (C, S, 3), their held bodies (numpy's) and their arrival steps."""
+    S = q0.shape[0]
+    arm = ms.segmented(arm, S)
+    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, arm)])
+    held_bodies = body_points(cands, n_points, arm.tendon_distance_m)  # (C, P, 3)
+    vstep = arm.max_tendon_speed_m_s * arm.dt_s
+    # the slowest tendon's steps; fl(x / v) grows with x, so with equal limits this is max |x| / v exactly
+    arrival = np.ceil(np.max(np.abs(cands - q0) / vstep, axis=(1, 2))).astype(int)
+    return arm, cands, held_bodies, arrival
+
+
+def reference_certificate(
+    q0: np.ndarray,
+    q_goal: np.ndarray,
+    obstacle_pos: np.ndarray,
+    radius: np.ndarray,
+    arm: Arm,
+    margin_m: float,
+    n_points: int = N_POINTS_PER_SEGMENT,
+) -> Optional[np.ndarray]:
+    """:func:`certificate` in numpy, candidate by candidate: the definition the compiled one is held to."""
+    arm, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)
+    threshold = radius + arm.body_radius_m + margin_m
+    for c in range(len(cands)):
+        if _reference_clear(c, q0, cands, held_bodies, arrival, obstacle_pos, threshold, radius, arm, margin_m, n_points):
+            return cands[c].copy()
+    return None
+
+
+#: How near a compiled distance may come to a decision's threshold (m) before numpy decides: the
+#: compiled body points differ from numpy's in the last bits (about 1e-17 m), far inside this band.
+GUARD_M = 1e-10
+
+
+@jit_kernel
+def _certify_from(start, q0, cands, arrival, obstacle_pos, radius, vstep, xi, d, body_r, margin, guard, blocker):
+    """The compiled scan of :func:`reference_certificate` from candidate ``start``: ``(c, 1)`` for the
+    first candidate clear by more than ``guard`` in every test, ``(c, 0)`` if a test of ``c`` falls
+    within ``guard`` of its threshold and no other fails it (numpy must judge), ``(-1, -1)`` if none
+    is. A held test that fails is remembered in ``blocker`` (2,) (step, sphere) and tried first on the
+    next candidate: a verdict is a minimum over every step and sphere, so the order moves no decision."""
+    C, S = cands.shape[0], q0.shape[0]
+    T, K = obstacle_pos.shape[0] - 1, obstacle_pos.shape[1]
+    P = S * (xi.shape[0] - 1) + 1
+    body = empty((1, P, 3))  # written by the chain before it is read
+    q = empty((S, 3))  # likewise
+    for c in range(start, C):
+        n_move = min(arrival[c], T + 1)
+        fail, near = False, False
+        if n_move <= T:
+            chain_points_into(cands[c], xi, d, body[0])
+            b0, b1 = blocker[0], blocker[1]
+            if n_move <= b0:  # the step and sphere that blocked the last candidate first
+                thr = radius[b1] + body_r + margin
+                d2 = polyline_dist2_point(body, 0, obstacle_pos[b0, b1, 0], obstacle_pos[b0, b1, 1], obstacle_pos[b0, b1, 2])
+                if d2 < (thr - guard) * (thr - guard):
+                    fail = True
+            if not fail:
+                for t in range(n_move, T + 1):
+                    for k in range(K):
+                        thr = radius[k] + body_r + margin
+                        d2 = polyline_dist2_point(body, 0, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2])
+                        if d2 < (thr - guard) * (thr - guard):
+                            fail = True
+                            blocker[0], blocker[1] = t, k
+                            break
+                        if d2 < (thr + guard) * (thr + guard):
+                            near = True
+                    if fail:
+                        break
+        if not fail:
+            for t in range(n_move):  # moving towards the candidate at the motor limit (move_and_hold)
+                for j in range(S):
+                    for e in range(3):
+                        lim = vstep[j, e] * float(t)
+                        q[j, e] = q0[j, e] + min(max(cands[c, j, e] - q0[j, e], -lim), lim)
+                chain_points_into(q, xi, d, body[0])
+                for k in range(K):
+                    clr = math.sqrt(polyline_dist2_point(body, 0, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2]))
+                    clr = clr - radius[k] - body_r
+                    if clr < margin - guard:
+                        fail = True
+                        break
+                    if clr < margin + guard:
+                        near = True
+                if fail:
+                    break
+        if not fail:
+            return c, 0 if near else 1
+    return -1, -1
+
+
+def _certified(
+    q0: np.ndarray, q_goal: np.ndarray, obstacle_pos: np.ndarray, radius: np.ndarray, arm: Arm, margin_m: float, n_points: int
+) -> Iterator[Tuple[int, np.ndarray]]:
+    """The candidates that certify, in order: ``(index, candidate)``, decided by the compiled scan
+    (:func:`_certify_from`) and, within :data:`GUARD_M` of a threshold, by numpy."""
+    S = q0.shape[0]
+    sa = ms.segmented(arm, S)
+    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, sa)])
+    vstep = sa.max_tendon_speed_m_s * sa.dt_s
+    arrival = np.ceil(np.max(np.abs(cands - q0) / vstep, axis=(1, 2))).astype(np.int64)  # as _certificate_inputs
+    opos = np.ascontiguousarray(obstacle_pos, dtype=np.float64)
+    rad = np.ascontiguousarray(radius, dtype=np.float64)
+    xi = np.linspace(0.0, 1.0, n_points)
+    blocker = np.zeros(2, dtype=np.int64)
+    held_bodies: Optional[np.ndarray] = None  # numpy's, made the first time numpy must judge
+    start = 0
+    while start < len(cands):
+        c, status = _certify_from(
+            start, q0, cands, arrival, opos, rad, vstep, xi, sa.tendon_distance_m, sa.body_radius_m, margin_m, GUARD_M, blocker
+        )
+        if c < 0:
+            return
+        if status == 0:
+            if held_bodies is None:
+                held_bodies = _certificate_inputs(q0, q_goal, opos, rad, sa, margin_m, n_points)[2]
+            thr = rad + sa.body_radius_m + margin_m
+            if _reference_clear(c, q0, cands, held_bodies, arrival, opos, thr, rad, sa, margin_m, n_points):
+                yield c, cands[c]
+        else:
+            yield c, cands[c]
+        start = c + 1
+
+
 def certificate(
     q0: np.ndarray,
     q_goal: np.ndarray,
@@ -205,28 +355,38 @@ def certificate(
 ) -> Optional[np.ndarray]:
     """The first candidate (stay, the goal configuration, then :func:`candidate_targets`) whose
     :func:`move_and_hold` keeps the true body at least ``margin_m`` from the present spheres
-    (``obstacle_pos`` (T+1, K', 3), ``radius`` (K',)) at every step 0..T, or None."""
-    S = q0.shape[0]
-    arm = ms.segmented(arm, S)
-    T = obstacle_pos.shape[0] - 1
-    d = arm.tendon_distance_m
-    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, arm)])
-    held_bodies = body_points(cands, n_points, d)  # (C, P, 3)
-    vstep = arm.max_tendon_speed_m_s * arm.dt_s
-    # the slowest tendon's steps; fl(x / v) grows with x, so with equal limits this is max |x| / v exactly
-    arrival = np.ceil(np.max(np.abs(cands - q0) / vstep, axis=(1, 2))).astype(int)
-    threshold = radius + arm.body_radius_m + margin_m
-    for c in range(len(cands)):
-        n_move = min(int(arrival[c]), T + 1)  # steps 0 .. n_move - 1 are spent moving
-        held = obstacle_pos[n_move:].reshape(-1, 3)
-        if held.size and first_clear_polyline(held_bodies[c : c + 1], held, np.tile(threshold, T + 1 - n_move)) != 0:
-            continue
-        if n_move > 0:
-            moving = body_points(move_and_hold(q0, cands[c], arm, n_move - 1), n_points, d)
-            if np.any(paired_clearance(moving, obstacle_pos[:n_move], radius, arm.body_radius_m) < margin_m):
-                continue
-        return cands[c].copy()
+    (``obstacle_pos`` (T+1, K', 3), ``radius`` (K',)) at every step 0..T, or None.
+
+    Compiled, with the decisions of :func:`reference_certificate`: a candidate whose distances all
+    clear their thresholds by more than :data:`GUARD_M` either way is decided by the compiled scan, one
+    within that band by numpy (:func:`certified_candidates` lists every candidate's verdict)."""
+    for _, cand in _certified(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points):
+        return cand.copy()
     return None
+
+
+def certified_candidates(
+    q0: np.ndarray,
+    q_goal: np.ndarray,
+    obstacle_pos: np.ndarray,
+    radius: np.ndarray,
+    arm: Arm,
+    margin_m: float,
+    n_points: int = N_POINTS_PER_SEGMENT,
+    reference: bool = False,
+) -> np.ndarray:
+    """The indices of every candidate of :func:`certificate` that certifies (its first is the
+    certificate), from the compiled scan, or from numpy candidate by candidate (``reference``)."""
+    if not reference:
+        return np.array([c for c, _ in _certified(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)], dtype=np.int64)
+    sa, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)
+    thr = radius + sa.body_radius_m + margin_m
+    ok = [
+        c
+        for c in range(len(cands))
+        if _reference_clear(c, q0, cands, held_bodies, arrival, obstacle_pos, thr, radius, sa, margin_m, n_points)
+    ]
+    return np.array(ok, dtype=np.int64)
 
 
 def _u(rng: np.random.Generator, r: Tuple[float, float]) -> float:
@@ -244,10 +404,49 @@ def _goal_configuration(rng: np.random.Generator, sc: MultiSegmentScenario, q0: 
         else:
             q = np.stack([kin.config_to_tendons(np.asarray(bend)[j] / d[j], phi, arm.rest_length_m[j], d[j]) for j in range(S)])
         return np.clip(q, lo, hi)
-    tip0 = ms.tip_position(q0, d)
     qgs = rng.uniform(lo, hi, (64, S, 3))  # 64 draws always consumed: the stream does not depend on the answer
-    ok = np.linalg.norm(ms.tip_position(qgs, d) - tip0, axis=-1) >= sc.goal_min_distance_m
-    return qgs[int(np.argmax(ok))]
+    i = _first_far_goal(q0, qgs, d, sc.goal_min_distance_m, GUARD_M)
+    if i < 0:  # a tip within the guard band of the distance: numpy decides (the definition)
+        ok = np.linalg.norm(ms.tip_position(qgs, d) - ms.tip_position(q0, d), axis=-1) >= sc.goal_min_distance_m
+        i = int(np.argmax(ok))
+    return qgs[i]
+
+
+@jit_kernel
+def _first_far_goal(q0, qgs, d, min_distance, guard):
+    """The first of the goal configurations ``qgs`` (G, S, 3) whose tip lies at least ``min_distance``
+    from the tip of ``q0`` (0 if none does), from compiled tips; -1 if a tip within ``guard`` of that
+    distance comes first (numpy must decide)."""
+    S = q0.shape[0]
+    seg, one = np.full(1, S - 1), np.ones(1)
+    Rb, tb, p0, p = empty((S + 1, 3, 3)), empty((S + 1, 3)), empty((1, 3)), empty((1, 3))  # written by the chain
+    chain_positions(q0, seg, one, d, Rb, tb, p0)
+    for g in range(qgs.shape[0]):
+        chain_positions(qgs[g], seg, one, d, Rb, tb, p)
+        dx, dy, dz = p[0, 0] - p0[0, 0], p[0, 1] - p0[0, 1], p[0, 2] - p0[0, 2]
+        e = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if abs(e - min_distance) <= guard:
+            return -1
+        if e > min_distance:
+            return g
+    return 0
+
+
+@jit_kernel
+def _initial_clearance_verdict(q0, centres, radius, xi, d, body_r, min_clearance, guard):
+    """1 if the body of ``q0`` clears every sphere (``centres`` (K', 3), ``radius`` (K',)) by at least
+    ``min_clearance`` (m), 0 if not, -1 if a clearance falls within ``guard`` of it (numpy must decide)."""
+    S = q0.shape[0]
+    body = empty((1, S * (xi.shape[0] - 1) + 1, 3))  # written by the chain before it is read
+    chain_points_into(q0, xi, d, body[0])
+    verdict = 1
+    for k in range(centres.shape[0]):
+        clr = math.sqrt(polyline_dist2_point(body, 0, centres[k, 0], centres[k, 1], centres[k, 2])) - radius[k] - body_r
+        if clr < min_clearance - guard:
+            return 0
+        if clr < min_clearance + guard:
+            verdict = -1
+    return verdict
 
 
 def sample_once(
@@ -324,9 +523,13 @@ def sample_once(
     if not present.any():
         return MultiSegmentEpisode(**ep, certificate_q=q0.copy()), None
     p_pos, p_rad = pos[:, present], radius[present]
-    body0 = body_points(q0, n_points, d)
-    c0 = paired_clearance(body0[None], p_pos[:1], p_rad, arm.body_radius_m)[0]
-    if np.any(c0 < sc.initial_clearance_m):
+    clear = _initial_clearance_verdict(
+        q0, np.ascontiguousarray(p_pos[0]), p_rad, np.linspace(0.0, 1.0, n_points), d, arm.body_radius_m, sc.initial_clearance_m, GUARD_M
+    )
+    if clear < 0:  # within the guard band: numpy decides (the definition)
+        body0 = body_points(q0, n_points, d)
+        clear = int(not np.any(paired_clearance(body0[None], p_pos[:1], p_rad, arm.body_radius_m)[0] < sc.initial_clearance_m))
+    if not clear:
         return MultiSegmentEpisode(**ep, certificate_q=q0), "initial_clearance"
     column = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, sc.base_keepout_m + 1e-12]]])
     keep = np.tile(p_rad + arm.body_radius_m + sc.avoid_margin_m, T + 1)
@@ -377,6 +580,8 @@ __all__ = [
     "move_and_hold",
     "paired_clearance",
     "certificate",
+    "reference_certificate",
+    "certified_candidates",
     "sample_once",
     "sample_episode",
 ]

@@ -1,0 +1,245 @@
+"""The compiled parts of the batched multi-segment step (:mod:`cc_rl.envs.multi_segment_vector`): each
+arm's motion and tracker readings, its true clearance, reward and info, and its observation with the
+residual's base action, for the rows of N arms, in the single env's operations
+(:class:`cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv`, the reference).
+
+The single env filters with the same compiled update (:func:`cc_rl._nb.chain.chain_ekf_update`) and
+commands its residual base with the same compiled field (:func:`cc_rl._nb.chain.chain_field`), and the
+true arm, the flags and the rewards come from the same compiled chain with the same sums in the same
+order: those are the single env's floats. The observation agrees with the single env's numpy to
+rounding before its float32 cast (the same float32 in every case tested).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cc_rl._nb.alloc import empty, empty_bool
+from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_positions
+from cc_rl._nb.jit import jit_kernel
+from cc_rl.envs.layout import (
+    CLEARANCE_OBS_MAX,
+    CLEARANCE_SCALE_M,
+    GOAL_ERROR_SCALE_M,
+    OBSTACLE_SLOT,
+    POS_SCALE_M,
+    RADIUS_SCALE_M,
+    SLOT_CENTRE,
+    SLOT_CLEARANCE,
+    SLOT_DIRECTION,
+    SLOT_PRESENT,
+    SLOT_RADIUS,
+    SLOT_VELOCITY,
+    VEL_SCALE_M_S,
+)
+from cc_rl.multi_segment.mpc import chain_points_into
+from cc_rl.obstacles import polyline_dist2_point
+
+#: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
+CLEARANCE_NO_SPHERE_M = 1.0
+
+#: The observation's blocks, in the order of ``lay`` (their first index; -1 where absent).
+OBS_BLOCKS = (
+    "q_hat",
+    "q_std_log",
+    "tracker_reading",
+    "tracker_valid",
+    "psp_hat",
+    "goal",
+    "goal_error_hat",
+    "obstacles",
+    "prev_action",
+    "base_action",
+)
+L_QHAT, L_QSTD, L_READ, L_VALID, L_PSP, L_GOAL, L_GERR, L_OBS, L_PREV, L_BASE = range(len(OBS_BLOCKS))
+
+#: The task's numbers in ``task`` (TaskConfig's fields).
+T_DW, T_DSCALE, T_GW, T_TOL, T_EW, T_PEN, T_TERM, T_STEPS = range(8)
+
+
+@jit_kernel
+def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise, missing, t, q, x, P, readings, valid):
+    """The step of the arms ``rows`` up to their new estimate, under the applied actions ``a`` (n, 3 S)
+    in [-1, 1]: ``q`` (N, S, 3) moves by ``dt vmax a`` within ``[qmin, qmax]``; the EKF predicts
+    (the estimate ``x`` (N, 3 S) by the same command without the end stops, ``P`` (N, 3 S, 3 S) by
+    ``q_m2 I``); the trackers at the ends of the segments ``seg_track`` (m,) read the true ends plus
+    the episode's ``noise`` (N, T, m, 3) at step ``t``, or nothing where ``missing`` (N, T, m), into
+    ``readings`` (N, m, 3) (0 where missing) and ``valid`` (N, m); and the EKF updates with them
+    (:func:`cc_rl._nb.chain.chain_ekf_update`, its noise ``r_m2`` (m,), clipped to the tendon box)."""
+    S = q.shape[1]
+    m = seg_track.shape[0]
+    ones = np.ones(m)
+    seen = empty_bool(m)
+    pos, Rb, tb = empty((m, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
+    lo, hi = qmin.reshape(3 * S), qmax.reshape(3 * S)
+    for i in range(rows.shape[0]):
+        n = rows[i]
+        for j in range(S):
+            for k in range(3):
+                u = a[i, 3 * j + k] * vmax[j, k]
+                q[n, j, k] = min(max(q[n, j, k] + dt * u, qmin[j, k]), qmax[j, k])
+                x[n, 3 * j + k] = x[n, 3 * j + k] + dt * u
+        for r in range(3 * S):
+            P[n, r, r] = P[n, r, r] + q_m2
+        chain_positions(q[n], seg_track, ones, d, Rb, tb, pos)
+        s = t[n]
+        for k in range(m):
+            seen[k] = not missing[n, s, k]
+            valid[n, k] = 1.0 if seen[k] else 0.0
+            for c in range(3):
+                readings[n, k, c] = pos[k, c] + noise[n, s, k, c] if seen[k] else 0.0
+        chain_ekf_update(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi)
+
+
+@jit_kernel
+def _tip(q, d, tip_seg, one, Rb, tb, pos):
+    chain_positions(q, tip_seg, one, d, Rb, tb, pos)
+    return pos[0, 0], pos[0, 1], pos[0, 2]
+
+
+@jit_kernel
+def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body, d, body_r, task, ever, out):
+    """The true clearance, reward and info of the arms ``rows`` after their step (``stepping``; at a
+    reset: no reward, ``ever`` untouched). ``out`` (n, 8): clearance m, collided, reward, terminated,
+    truncated, the true tip's distance to the goal m, the estimate's tendon error m and tip error m."""
+    S = q.shape[1]
+    pts = empty((1, S * (xi_body.shape[0] - 1) + 1, 3))  # the whole body written before it is read
+    tip_seg = np.full(1, S - 1)
+    one = np.ones(1)
+    pos, Rb, tb = empty((1, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
+    for i in range(rows.shape[0]):
+        n = rows[i]
+        clr = CLEARANCE_NO_SPHERE_M
+        anyp = False
+        for k in range(present.shape[1]):
+            anyp = anyp or present[n, k]
+        if anyp:
+            chain_points_into(q[n], xi_body, d, pts[0])
+            clr = np.inf
+            for k in range(present.shape[1]):
+                if present[n, k]:
+                    c = opos[n, t[n], k]
+                    dist = math.sqrt(polyline_dist2_point(pts, 0, c[0], c[1], c[2])) - radius[n, k] - body_r
+                    clr = min(clr, dist)
+        collided = clr < 0.0
+        tx, ty, tz = _tip(q[n], d, tip_seg, one, Rb, tb, pos)
+        dx, dy, dz = tx - goal[n, 0], ty - goal[n, 1], tz - goal[n, 2]
+        e = math.sqrt(dx * dx + dy * dy + dz * dz)
+        hx, hy, hz = _tip(x[n].reshape((S, 3)), d, tip_seg, one, Rb, tb, pos)
+        ex, ey, ez = hx - tx, hy - ty, hz - tz
+        eq = 0.0
+        for j in range(S):
+            for k in range(3):
+                w = x[n, 3 * j + k] - q[n, j, k]
+                eq += w * w
+        out[i, 0], out[i, 1], out[i, 5] = clr, 1.0 if (collided and stepping) else 0.0, e
+        out[i, 6], out[i, 7] = math.sqrt(eq), math.sqrt(ex * ex + ey * ey + ez * ez)
+        out[i, 2], out[i, 3], out[i, 4] = 0.0, 0.0, 0.0
+        if stepping:
+            effort = 0.0
+            for c in range(3 * S):
+                effort += a[i, c] * a[i, c]
+            miss = 1.0 if e >= task[T_TOL] else 0.0
+            reward = -(task[T_DW] * min(e / task[T_DSCALE], 1.0) + task[T_GW] * miss + task[T_EW] * (effort / (3 * S))) - (
+                task[T_PEN] if collided else 0.0
+            )
+            ever[n] = ever[n] or collided
+            terminated = collided and task[T_TERM] > 0.5
+            out[i, 2], out[i, 3] = reward, 1.0 if terminated else 0.0
+            out[i, 4] = 1.0 if (not terminated and t[n] >= task[T_STEPS]) else 0.0
+
+
+@jit_kernel
+def observe_rows(
+    rows, x, P, readings, valid, prev, goal, radius, present, tpos, tvel, t, c, h, psp_seg, psp_xi, xi_est, d, body_r, lo, hi, lay,
+    fseg, fxi, gains, vmax, obs, base,
+):  # fmt: skip
+    """The observations (float32) of the arms ``rows`` into ``obs`` (N, D), and with ``lay[L_BASE] >= 0``
+    the base field's normalised action on each (decoded from that float32 observation, as a policy
+    reads it) into ``base`` (N, 3 S) and the observation's base block. ``c``/``h`` (3 S,) the tendon
+    scales, ``lo``/``hi`` (D,) the bounds, ``lay`` the blocks' first indices (:data:`OBS_BLOCKS`); the
+    field's points ``(fseg, fxi)`` and ``gains`` as :func:`chain_field`'s, ``vmax`` (3 S,) the motor
+    limits the field saturates at and the action is normalised by."""
+    S = x.shape[1] // 3
+    m, K, D = valid.shape[1], present.shape[1], obs.shape[1]
+    o = empty(D)  # every entry written below before the cast
+    q = empty((S, 3))  # the estimate, written per arm
+    npsp = psp_seg.shape[0]
+    ppos, tpos1, Rb, tb = empty((npsp, 3)), empty((1, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain
+    dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # likewise
+    tip_seg, one = np.full(1, S - 1), np.ones(1)
+    est = empty((1, S * (xi_est.shape[0] - 1) + 1, 3))  # likewise
+    nf = fseg.shape[0]
+    fpos, fJ, rep, u = empty((nf, 3)), empty((nf, 3, 3 * S)), empty(3 * S), empty(3 * S)  # chain_field's scratch
+    qd, gd, cd, pd = empty((S, 3)), empty(3), empty((K, 3)), empty_bool(K)  # the decoded observation
+    residual = lay[L_BASE] >= 0
+    for i in range(rows.shape[0]):
+        n = rows[i]
+        s = t[n]
+        for j in range(3 * S):
+            q[j // 3, j % 3] = x[n, j]
+            o[lay[L_QHAT] + j] = (x[n, j] - c[j]) / h[j]
+            o[lay[L_QSTD] + j] = math.log10(math.sqrt(max(P[n, j, j], 1e-300)) / 1e-3)
+            o[lay[L_PREV] + j] = prev[n, j]
+            if residual:
+                o[lay[L_BASE] + j] = 0.0  # set below, from this observation
+        for k in range(m):
+            for r in range(3):
+                o[lay[L_READ] + 3 * k + r] = readings[n, k, r] / POS_SCALE_M
+            o[lay[L_VALID] + k] = valid[n, k]
+        chain_positions(q, psp_seg, psp_xi, d, Rb, tb, ppos)
+        for p in range(npsp):
+            for r in range(3):
+                o[lay[L_PSP] + 3 * p + r] = ppos[p, r] / POS_SCALE_M
+        chain_positions(q, tip_seg, one, d, Rb, tb, tpos1)
+        for r in range(3):
+            o[lay[L_GOAL] + r] = goal[n, r] / POS_SCALE_M
+            o[lay[L_GERR] + r] = (goal[n, r] - tpos1[0, r]) / GOAL_ERROR_SCALE_M
+        chain_points_into(q, xi_est, d, est[0])
+        for k in range(K):
+            b = lay[L_OBS] + OBSTACLE_SLOT * k
+            for e in range(OBSTACLE_SLOT):
+                o[b + e] = 0.0
+            if not present[n, k]:
+                o[b + SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
+                continue
+            cx, cy, cz = tpos[n, s, k, 0], tpos[n, s, k, 1], tpos[n, s, k, 2]
+            # the estimated body's point nearest the centre: on its nearest chord, the first on ties
+            best, bx, by, bz = np.inf, 0.0, 0.0, 0.0
+            for p in range(est.shape[1] - 1):
+                ax, ay, az = est[0, p, 0], est[0, p, 1], est[0, p, 2]
+                abx, aby, abz = est[0, p + 1, 0] - ax, est[0, p + 1, 1] - ay, est[0, p + 1, 2] - az
+                w = ((cx - ax) * abx + (cy - ay) * aby + (cz - az) * abz) / max(abx * abx + aby * aby + abz * abz, 1e-300)
+                w = min(max(w, 0.0), 1.0)
+                px, py, pz = ax + w * abx, ay + w * aby, az + w * abz
+                d2 = (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
+                if d2 < best:
+                    best, bx, by, bz = d2, px, py, pz
+            dx, dy, dz = cx - bx, cy - by, cz - bz
+            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            o[b + SLOT_CENTRE], o[b + SLOT_CENTRE + 1], o[b + SLOT_CENTRE + 2] = cx / POS_SCALE_M, cy / POS_SCALE_M, cz / POS_SCALE_M
+            for r in range(3):
+                o[b + SLOT_VELOCITY + r] = tvel[n, s, k, r] / VEL_SCALE_M_S
+            o[b + SLOT_RADIUS] = radius[n, k] / RADIUS_SCALE_M
+            o[b + SLOT_PRESENT] = 1.0
+            o[b + SLOT_CLEARANCE] = (dist - radius[n, k] - body_r) / CLEARANCE_SCALE_M
+            if dist > 0.0:
+                o[b + SLOT_DIRECTION], o[b + SLOT_DIRECTION + 1], o[b + SLOT_DIRECTION + 2] = dx / dist, dy / dist, dz / dist
+        for j in range(D):
+            obs[n, j] = np.float32(min(max(o[j], np.float64(lo[j])), np.float64(hi[j])))
+        if residual:
+            for j in range(3 * S):
+                qd[j // 3, j % 3] = np.float64(obs[n, lay[L_QHAT] + j]) * h[j] + c[j]
+            for r in range(3):
+                gd[r] = np.float64(obs[n, lay[L_GOAL] + r]) * POS_SCALE_M
+            for k in range(K):
+                b = lay[L_OBS] + OBSTACLE_SLOT * k
+                for r in range(3):
+                    cd[k, r] = np.float64(obs[n, b + SLOT_CENTRE + r]) * POS_SCALE_M
+                pd[k] = np.float64(obs[n, b + SLOT_PRESENT]) > 0.5
+            chain_field(qd, gd, cd, pd, fseg, fxi, d, gains, vmax, Rb, tb, dR, de, fpos, fJ, rep, u)
+            for j in range(3 * S):
+                base[n, j] = min(max(u[j] / vmax[j], -1.0), 1.0)
+                obs[n, lay[L_BASE] + j] = np.float32(base[n, j])
