@@ -18,7 +18,11 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
    ``DummyVecEnv`` and ``SubprocVecEnv`` over single envs (``make_vec_env``, Monitor-wrapped), and
    SB3 PPO's whole training throughput (timesteps/s) with each (target: the adapter steps >= 12x
    faster than DummyVecEnv in CPU time, timed with no episode ending; with resets both draw the same
-   episodes, which caps that ratio: reported with its ceiling).
+   episodes, which caps that ratio: reported with its ceiling);
+5.-6. the MPC's search and the time per decision of every planner and network, and teacher labels;
+7. the residual arm of two segments (single and batched, N = 16, 64, 256) beside the one-segment
+   residual arm batched in the same loop, zero residuals, resets included: CPU per env-step and per
+   tendon (target: the two-segment arm at the one-segment arm's CPU per tendon at N = 256).
 
 Ratios that are targets are taken in CPU time (``time.process_time``) of figures measured in the
 same run, beside the wall-time ones: other load on a shared machine slows Python more than compiled
@@ -564,36 +568,45 @@ def print_teacher_labels(t: Dict[str, float]) -> None:
     )
 
 
-def bench_multi_segment(n_envs: Sequence[int], n_steps: int, segments: int = 2) -> List[Tuple[int, float, float]]:
-    """The residual multi-segment arm: ``(N, CPU us per env-step, wall us per env-step)`` of
-    ``n_steps`` zero-residual steps of N arms, resets included; N = 1 is the single env, the others
-    the batched env (:mod:`cc_rl.envs.multi_segment_vector`). The same seeds for every N."""
+def bench_multi_segment(
+    n_envs: Sequence[int], single_steps: int, batch_steps: int, segments: int = 2
+) -> List[Tuple[str, int, float, float]]:
+    """The residual arm of ``segments`` segments and the one-segment residual arm, stepped alike with
+    zero residuals (the field alone), resets included: ``(what, N, CPU us per env-step, wall us per
+    env-step)``. N = 1 is the single multi-segment env (``single_steps`` steps); the others are the
+    batched envs (``batch_steps`` steps of all N: with ``batch_steps`` >= 2.5 x 400, every arm runs
+    through several episodes, so their draws are timed as often as the single env's). The same seeds
+    for every N."""
+    import gymnasium as gym
+
     from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidResidualEnv
     from cc_rl.envs.multi_segment_vector import MultiSegmentArmAvoidResidualVectorEnv
 
+    def batched(venv: Any, n: int, width: int) -> Tuple[float, float]:
+        venv.reset(seed=0)
+        a = np.zeros((n, width), np.float32)
+        steps, ended = 0, np.zeros(n, dtype=bool)
+        c0, w0 = time.process_time(), time.perf_counter()
+        for _ in range(batch_steps):
+            steps += int(n - ended.sum())  # a NEXT_STEP reset is a reset, not an env-step
+            _, _, v_term, v_trunc, _ = venv.step(a)
+            ended = v_term | v_trunc
+        return 1e6 * (time.process_time() - c0) / steps, 1e6 * (time.perf_counter() - w0) / steps
+
     out = []
+    env = MultiSegmentArmAvoidResidualEnv(segments=segments)
+    env.reset(seed=0)
+    a1 = np.zeros(3 * segments, np.float32)
+    c0, w0 = time.process_time(), time.perf_counter()
+    for _ in range(single_steps):
+        _, _, term, trunc, _ = env.step(a1)
+        if term or trunc:
+            env.reset()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    out.append((f"{segments} segments", 1, 1e6 * cpu / single_steps, 1e6 * wall / single_steps))
     for n in n_envs:
-        if n == 1:
-            env = MultiSegmentArmAvoidResidualEnv(segments=segments)
-            env.reset(seed=0)
-            a = np.zeros(3 * segments, np.float32)
-            steps = n_steps
-            c0, w0 = time.process_time(), time.perf_counter()
-            for _ in range(n_steps):
-                _, _, term, trunc, _ = env.step(a)
-                if term or trunc:
-                    env.reset()
-        else:
-            venv = MultiSegmentArmAvoidResidualVectorEnv(n, segments=segments)
-            venv.reset(seed=0)
-            a = np.zeros((n, 3 * segments), np.float32)
-            steps, ended = 0, np.zeros(n, dtype=bool)
-            c0, w0 = time.process_time(), time.perf_counter()
-            for _ in range(max(1, n_steps // n)):
-                steps += int(n - ended.sum())  # a NEXT_STEP reset is a reset, not an env-step
-                _, _, v_term, v_trunc, _ = venv.step(a)
-                ended = v_term | v_trunc
-        out.append((n, 1e6 * (time.process_time() - c0) / steps, 1e6 * (time.perf_counter() - w0) / steps))
+        out.append((f"{segments} segments", n, *batched(MultiSegmentArmAvoidResidualVectorEnv(n, segments=segments), n, 3 * segments)))
+        out.append(("1 segment", n, *batched(gym.make_vec("cc_rl/TendonArmAvoidResidual-v1", num_envs=n), n, 3)))
     return out
 
 
@@ -818,20 +831,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ratio = means["mpc"] / means["network"]
     results.append(("network decision <= 1/50 of the mpc's (mean CPU)", ratio >= 50.0, f"{ratio:.1f}x"))
     print()
-    n_ms = 100 if args.tiny else 2000 if args.quick else 20000
-    print(f"7. the residual arm of two segments, {n_ms} zero-residual env-steps, resets included: single env and batched (CPU and wall)")
-    ms_rows = bench_multi_segment([1, 16, 64], n_ms)
-    single_cpu = ms_rows[0][1]
-    for n, cpu_us, wall_us in ms_rows:
-        what = "single env" if n == 1 else f"batched N={n}"
-        print(
-            f"   {what:16s} {cpu_us:8.1f} us CPU per env-step ({wall_us:8.1f} wall)  {single_cpu / cpu_us:5.1f}x the single env in CPU time"
-        )
-    # not judged: the one-segment figure is threaded and wall-clock (section 2), this one serial CPU
-    per_tendon = ms_rows[-1][1] / (3 * 2)
+    single_ms, batch_ms = (100, 20) if args.tiny else (2000, 300) if args.quick else (10000, 1200)
     print(
-        f"   per tendon at N={ms_rows[-1][0]}: {per_tendon:.2f} us of CPU (the one-segment batched env: "
-        f"{1e6 / big['autoreset'] / 3.0:.2f} us of wall time per tendon at N={nb} on its threads, section 2)"
+        f"7. the residual arm of two segments beside the one-segment residual arm, zero residuals, resets included "
+        f"({batch_ms} steps of N arms: every arm through several episodes), CPU and wall"
+    )
+    ms_rows = bench_multi_segment([16, 64, 256], single_ms, batch_ms)
+    for what, n, cpu_us, wall_us in ms_rows:
+        label = f"{what}, {'single env' if n == 1 else f'N={n}'}"
+        tendons = 6 if what.startswith("2") else 3
+        print(f"   {label:24s} {cpu_us:8.2f} us CPU per env-step ({wall_us:8.2f} wall), {cpu_us / tendons:6.2f} us CPU per tendon")
+    per = {(w, n): c / (6 if w.startswith("2") else 3) for w, n, c, _ in ms_rows}
+    nb_ms = max(n for _, n, _, _ in ms_rows)
+    ratio_ms = per[("2 segments", nb_ms)] / per[("1 segment", nb_ms)]
+    results.append(
+        (
+            f"two segments batched at the one-segment speed per tendon (N={nb_ms}, CPU, resets included)",
+            ratio_ms <= 1.0,
+            f"{per[('2 segments', nb_ms)]:.2f} us against {per[('1 segment', nb_ms)]:.2f} us per tendon ({ratio_ms:.1f}x)",
+        )
     )
     print()
     print("targets")
