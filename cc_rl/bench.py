@@ -22,7 +22,8 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
 5.-6. the MPC's search and the time per decision of every planner and network, and teacher labels;
 7. the residual arm of two segments (single and batched, N = 16, 64, 256) beside the one-segment
    residual arm batched in the same loop, zero residuals, resets included: CPU per env-step and per
-   tendon (target: the two-segment arm at the one-segment arm's CPU per tendon at N = 256).
+   tendon, and both arms' SB3 adapters (target: the two-segment arm, batched and through SB3, at the
+   one-segment arm's CPU per tendon at N = 256).
 
 Ratios that are targets are taken in CPU time (``time.process_time``) of figures measured in the
 same run, beside the wall-time ones: other load on a shared machine slows Python more than compiled
@@ -575,12 +576,14 @@ def bench_multi_segment(
     zero residuals (the field alone), resets included: ``(what, N, CPU us per env-step, wall us per
     env-step)``. N = 1 is the single multi-segment env (``single_steps`` steps); the others are the
     batched envs (``batch_steps`` steps of all N: with ``batch_steps`` >= 2.5 x 400, every arm runs
-    through several episodes, so their draws are timed as often as the single env's). The same seeds
-    for every N."""
+    through several episodes, so their draws are timed as often as the single env's), and last both
+    arms' SB3 adapters at the largest N (:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv`, CCRLVecEnv).
+    The same seeds for every N."""
     import gymnasium as gym
 
     from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidResidualEnv
     from cc_rl.envs.multi_segment_vector import MultiSegmentArmAvoidResidualVectorEnv
+    from cc_rl.sb3_vec_env import MultiSegmentVecEnv, make_sb3_vec_env
 
     def batched(venv: Any, n: int, width: int) -> Tuple[float, float]:
         venv.reset(seed=0)
@@ -592,6 +595,15 @@ def bench_multi_segment(
             _, _, v_term, v_trunc, _ = venv.step(a)
             ended = v_term | v_trunc
         return 1e6 * (time.process_time() - c0) / steps, 1e6 * (time.perf_counter() - w0) / steps
+
+    def sb3(vec: Any, n: int, width: int) -> Tuple[float, float]:  # SAME_STEP: every step is an env-step
+        vec.seed(0)
+        vec.reset()
+        a = np.zeros((n, width), np.float32)
+        c0, w0 = time.process_time(), time.perf_counter()
+        for _ in range(batch_steps):
+            vec.step(a)
+        return 1e6 * (time.process_time() - c0) / (n * batch_steps), 1e6 * (time.perf_counter() - w0) / (n * batch_steps)
 
     out = []
     env = MultiSegmentArmAvoidResidualEnv(segments=segments)
@@ -607,6 +619,9 @@ def bench_multi_segment(
     for n in n_envs:
         out.append((f"{segments} segments", n, *batched(MultiSegmentArmAvoidResidualVectorEnv(n, segments=segments), n, 3 * segments)))
         out.append(("1 segment", n, *batched(gym.make_vec("cc_rl/TendonArmAvoidResidual-v1", num_envs=n), n, 3)))
+    n = max(n_envs)
+    out.append((f"{segments} segments, SB3", n, *sb3(MultiSegmentVecEnv(n, segments=segments), n, 3 * segments)))
+    out.append(("1 segment, SB3", n, *sb3(make_sb3_vec_env("cc_rl/TendonArmAvoidResidual-v1", n_envs=n), n, 3)))
     return out
 
 
@@ -838,17 +853,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     )
     ms_rows = bench_multi_segment([16, 64, 256], single_ms, batch_ms)
     for what, n, cpu_us, wall_us in ms_rows:
-        label = f"{what}, {'single env' if n == 1 else f'N={n}'}"
+        label = f"{what}, {'single env' if n == 1 else f'N={n}'}"  # e.g. "2 segments, SB3, N=256"
         tendons = 6 if what.startswith("2") else 3
         print(f"   {label:24s} {cpu_us:8.2f} us CPU per env-step ({wall_us:8.2f} wall), {cpu_us / tendons:6.2f} us CPU per tendon")
     per = {(w, n): c / (6 if w.startswith("2") else 3) for w, n, c, _ in ms_rows}
     nb_ms = max(n for _, n, _, _ in ms_rows)
     ratio_ms = per[("2 segments", nb_ms)] / per[("1 segment", nb_ms)]
+    ratio_sb3 = per[("2 segments, SB3", nb_ms)] / per[("1 segment, SB3", nb_ms)]
     results.append(
         (
             f"two segments batched at the one-segment speed per tendon (N={nb_ms}, CPU, resets included)",
-            ratio_ms <= 1.0,
-            f"{per[('2 segments', nb_ms)]:.2f} us against {per[('1 segment', nb_ms)]:.2f} us per tendon ({ratio_ms:.1f}x)",
+            max(ratio_ms, ratio_sb3) <= 1.0,
+            f"{per[('2 segments', nb_ms)]:.2f} us against {per[('1 segment', nb_ms)]:.2f} us per tendon ({ratio_ms:.1f}x); "
+            f"SB3 adapters {per[('2 segments, SB3', nb_ms)]:.2f} against {per[('1 segment, SB3', nb_ms)]:.2f} ({ratio_sb3:.1f}x)",
         )
     )
     print()

@@ -269,7 +269,7 @@ def test_bench_quick_runs(capsys):
         assert re.search(pattern, out), (name, out[-1200:])
     assert re.search(r"(PASS|MISS)  network decision <= 1/50 of the mpc's \(mean CPU\): \d+\.\dx", out)
     # the two-segment arm beside the one-segment arm in the same loop, per tendon, and its target
-    for what in ("2 segments, single env", "2 segments, N=256", "1 segment, N=256"):
+    for what in ("2 segments, single env", "2 segments, N=256", "1 segment, N=256", "2 segments, SB3, N=256", "1 segment, SB3, N=256"):
         assert re.search(rf"{what} +\d+\.\d+ us CPU per env-step \( *\d+\.\d+ wall\), +\d+\.\d+ us CPU per tendon", out), what
     assert re.search(r"(PASS|MISS)  two segments batched at the one-segment speed per tendon \(N=256, CPU, resets included\): ", out)
 
