@@ -12,8 +12,10 @@ spheres. The tip must reach a goal while the TRUE body (a polyline of ``n_body_p
 points per segment, radius ``arm.body_radius_m``) stays clear of the spheres. Every segment has the
 arm of ``arm`` (tendon distance, rest length, tendon limits, motor limit) unless ``segment_arms``
 gives it its own (a shorter, stiffer distal section is the common design); ``env.arm`` is the
-:class:`~cc_rl.multi_segment.kinematics.SegmentedArm`. This env is plain numpy; the one-segment arm is
-``cc_rl/TendonArmAvoid-v1`` (compiled, batched).
+:class:`~cc_rl.multi_segment.kinematics.SegmentedArm`. This env is numpy around compiled points, EKF
+update and field (:mod:`cc_rl._nb.chain`); N of them are batched by
+:mod:`cc_rl.envs.multi_segment_vector` (compiled over all N). The one-segment arm is
+``cc_rl/TendonArmAvoid-v1``.
 
 Two ids: ``cc_rl/MultiSegmentArmAvoid-v1`` (the action is the command) and
 ``cc_rl/MultiSegmentArmAvoidResidual-v1`` (the action is a residual on the whole-body potential field

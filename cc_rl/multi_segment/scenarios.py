@@ -1,5 +1,8 @@
 """Episodes of the multi-segment arm (:mod:`cc_rl.envs.multi_segment_arm`): their scenarios, their
-sampler and the avoidability certificate, in numpy.
+sampler and the avoidability certificate: numpy, with the decisions that scan many candidates
+compiled (the certificate, the goal's distance, the start's clearance) and any case within
+:data:`GUARD_M` of its threshold decided by numpy, so every draw is the numpy definition's
+(:func:`reference_certificate`).
 
 An episode is drawn as on one segment (:mod:`cc_rl.scenarios`): a start and a goal configuration of
 all ``3 S`` tendons within their limits (the goal is the tip of the goal configuration), an initial
