@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.alloc import empty, empty_int
+from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, segment_end_jacobian
 from cc_rl._nb.linalg import solve3
@@ -102,6 +102,13 @@ def chain_jacobians(q, seg, xi, d, pos, J):
     S = q.shape[0]
     Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # fully written by base_poses
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # fully written by end_jacobians
+    chain_jacobians_with(q, seg, xi, d, Rb, tb, dR, de, pos, J)
+
+
+@jit_kernel_py
+def chain_jacobians_with(q, seg, xi, d, Rb, tb, dR, de, pos, J):
+    """:func:`chain_jacobians` with its pose scratch given (``Rb`` (S + 1, 3, 3), ``tb`` (S + 1, 3),
+    ``dR`` (S, 3, 3, 3), ``de`` (S, 3, 3), all written here before they are read)."""
     base_poses(q, d, Rb, tb)
     end_jacobians(q, d, dR, de)
     for p in range(seg.shape[0]):
@@ -207,14 +214,16 @@ def chain_field(q, goal, centres, present, seg, xi, d, gains, vmax, Rb, tb, dR, 
 
 
 @jit_kernel
-def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
+def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
     """The EKF's measurement update of an arm of S segments in place, compiled: the operations of
     :meth:`cc_rl.multi_segment.ekf.MultiSegmentEKF.update` (equal to its numpy products to rounding,
     tested). ``x`` (3 S,) and ``P`` (3 S, 3 S) the estimate and its covariance, ``readings`` (m, 3)
     the trackers' readings (m), ``seen`` (m,) bool which arrived, ``tseg`` (m,) the segment whose end
     each tracks, ``r_m2`` (m,) their noise variances; the estimate is then clipped to ``[lo, hi]``
     (3 S,). No reading: nothing changes. The innovation covariance is inverted by its Cholesky
-    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances)."""
+    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances). ``work``
+    (at least :func:`ekf_work_size` floats) and ``iwork`` (m,) are scratch, each entry written before
+    it is read, so a batch of arms allocates them once."""
     n, m = x.shape[0], tseg.shape[0]
     S = n // 3
     k = 0
@@ -223,9 +232,23 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             k += 1
     if k == 0:
         return
-    seg, ones = empty_int(k), empty(k)
-    r = empty(3 * k)
-    y = empty(3 * k)
+    M = 3 * k
+    seg = iwork[:k]
+    o = 0
+    ones, o = work[o : o + k], o + k
+    r, o = work[o : o + M], o + M
+    y, o = work[o : o + M], o + M
+    pos, o = work[o : o + M].reshape((k, 3)), o + M
+    J, o = work[o : o + M * n].reshape((k, 3, n)), o + M * n
+    PHt, o = work[o : o + n * M].reshape((n, M)), o + n * M
+    L, o = work[o : o + M * M].reshape((M, M)), o + M * M
+    K, o = work[o : o + n * M].reshape((n, M)), o + n * M
+    IKH, o = work[o : o + n * n].reshape((n, n)), o + n * n
+    T, o = work[o : o + n * n].reshape((n, n)), o + n * n
+    Rb, o = work[o : o + 9 * (S + 1)].reshape((S + 1, 3, 3)), o + 9 * (S + 1)
+    tb, o = work[o : o + 3 * (S + 1)].reshape((S + 1, 3)), o + 3 * (S + 1)
+    dR, o = work[o : o + 27 * S].reshape((S, 3, 3, 3)), o + 27 * S
+    de = work[o : o + 9 * S].reshape((S, 3, 3))
     j = 0
     for i in range(m):
         if seen[i]:
@@ -233,18 +256,16 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             for c in range(3):
                 r[3 * j + c], y[3 * j + c] = r_m2[i], readings[i, c]
             j += 1
-    M = 3 * k
-    pos, J = empty((k, 3)), empty((k, 3, n))  # fully written by the chain
-    chain_jacobians(x.reshape((S, 3)), seg, ones, d, pos, J)
+    chain_jacobians_with(x.reshape((S, 3)), seg, ones, d, Rb, tb, dR, de, pos, J)
     H = J.reshape((M, n))
-    PHt = empty((n, M))  # P H^T
+    # P H^T
     for a in range(n):
         for b in range(M):
             s = 0.0
             for c in range(n):
                 s += P[a, c] * H[b, c]
             PHt[a, b] = s
-    L = empty((M, M))  # the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
+    # L: the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
     for a in range(M):
         for b in range(a + 1):
             s = 0.0
@@ -255,7 +276,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             for c in range(b):
                 s -= L[a, c] * L[b, c]
             L[a, b] = math.sqrt(s) if a == b else s / L[b, b]
-    K = empty((n, M))  # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
+    # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
     for a in range(n):
         for b in range(M):
             s = PHt[a, b]
@@ -269,7 +290,6 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             K[a, b] = s / L[b, b]
     for b in range(M):
         y[b] -= pos[b // 3, b % 3]  # the innovation
-    IKH = empty((n, n))
     for a in range(n):
         s = x[a]
         for b in range(M):
@@ -280,7 +300,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             for b in range(M):
                 t -= K[a, b] * H[b, c]
             IKH[a, c] = t
-    T = empty((n, n))  # (I - K H) P
+    # T = (I - K H) P
     for a in range(n):
         for c in range(n):
             s = 0.0
@@ -298,3 +318,10 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             P[c, a] = s
     for a in range(n):
         x[a] = min(max(x[a], lo[a]), hi[a])
+
+
+@jit_kernel
+def ekf_work_size(n_segments, n_trackers):
+    """The floats :func:`chain_ekf_update`'s ``work`` needs for ``n_segments`` and ``n_trackers``."""
+    n, M = 3 * n_segments, 3 * n_trackers
+    return n_trackers + 3 * M + 3 * M * n + M * M + 2 * n * n + 12 * (n_segments + 1) + 36 * n_segments

@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.alloc import empty, empty_bool
-from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_positions
+from cc_rl._nb.alloc import empty, empty_bool, empty_int
+from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_positions, ekf_work_size
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
@@ -74,6 +74,7 @@ def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise,
     seen = empty_bool(m)
     pos, Rb, tb = empty((m, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
     lo, hi = qmin.reshape(3 * S), qmax.reshape(3 * S)
+    work, iwork = empty(ekf_work_size(S, m)), empty_int(m)  # the EKF's scratch, for every arm
     for i in range(rows.shape[0]):
         n = rows[i]
         for j in range(S):
@@ -90,7 +91,7 @@ def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise,
             valid[n, k] = 1.0 if seen[k] else 0.0
             for c in range(3):
                 readings[n, k, c] = pos[k, c] + noise[n, s, k, c] if seen[k] else 0.0
-        chain_ekf_update(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi)
+        chain_ekf_update(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi, work, iwork)
 
 
 @jit_kernel

@@ -23,7 +23,7 @@ prior; tests/test_multi_segment.py measures what the EKF's consistency (NEES) sa
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence
+from typing import Any, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -125,6 +125,7 @@ class MultiSegmentEKF:
                 )
             self.bounds = (lo, hi)
         self._compiled = bool(compiled)
+        self._work: Optional[Tuple[np.ndarray, np.ndarray]] = None
         self._tracker_seg = np.asarray(self.trackers, dtype=np.int64)
         self.dt_s, self.tendon_distance_m, self.config = dt_s, tendon_distance_m, ekf
         self._x = x0.reshape(3 * S)
@@ -150,7 +151,10 @@ class MultiSegmentEKF:
         if any(y.shape != (3,) or not np.all(np.isfinite(y)) for y in ys):
             raise ValueError("each reading must be a finite position of shape (3,) (m) or None")
         if self._compiled:
-            from cc_rl._nb.chain import chain_ekf_update
+            from cc_rl._nb.chain import chain_ekf_update, ekf_work_size
+
+            if self._work is None:  # the kernel's scratch, once per filter
+                self._work = (np.empty(ekf_work_size(self.n_segments, len(self.trackers))), np.empty(len(self.trackers), dtype=np.int64))
 
             y = np.zeros((len(self.trackers), 3))
             y[seen] = ys
@@ -158,7 +162,7 @@ class MultiSegmentEKF:
             mask = np.zeros(len(self.trackers), dtype=bool)
             mask[seen] = True
             d = ms.tendon_distances(self.tendon_distance_m, self.n_segments)
-            chain_ekf_update(self._x, self._P, y, mask, self._tracker_seg, self.tracker_r_m2, d, lo, hi)
+            chain_ekf_update(self._x, self._P, y, mask, self._tracker_seg, self.tracker_r_m2, d, lo, hi, *self._work)
             return
         tracked = [self.trackers[k] for k in seen]
         q = self._x.reshape(self.n_segments, 3)
