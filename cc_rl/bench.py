@@ -571,14 +571,15 @@ def print_teacher_labels(t: Dict[str, float]) -> None:
 
 def bench_multi_segment(
     n_envs: Sequence[int], single_steps: int, batch_steps: int, segments: int = 2
-) -> List[Tuple[str, int, float, float]]:
+) -> List[Tuple[str, int, int, float, float]]:
     """The residual arm of ``segments`` segments and the one-segment residual arm, stepped alike with
-    zero residuals (the field alone), resets included: ``(what, N, CPU us per env-step, wall us per
-    env-step)``. N = 1 is the single multi-segment env (``single_steps`` steps); the others are the
-    batched envs (``batch_steps`` steps of all N: with ``batch_steps`` >= 2.5 x 400, every arm runs
-    through several episodes, so their draws are timed as often as the single env's), and last both
-    arms' SB3 adapters at the largest N (:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv`, CCRLVecEnv).
-    The same seeds for every N."""
+    zero residuals (the field alone), resets included: ``(what, N, tendons, CPU us per env-step, wall
+    us per env-step)``, each after a few untimed steps of its own kind (compiled code loaded). N = 1
+    is the single multi-segment env (``single_steps`` steps); the others are the batched envs
+    (``batch_steps`` steps of all N: with ``batch_steps`` >= 2.5 x 400, every arm runs through several
+    episodes, so their draws are timed as often as the single env's), and last both arms' SB3
+    adapters at the largest N (:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv`, CCRLVecEnv). The same
+    seeds for every N."""
     import gymnasium as gym
 
     from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidResidualEnv
@@ -586,8 +587,11 @@ def bench_multi_segment(
     from cc_rl.sb3_vec_env import MultiSegmentVecEnv, make_sb3_vec_env
 
     def batched(venv: Any, n: int, width: int) -> Tuple[float, float]:
-        venv.reset(seed=0)
+        venv.reset(seed=1)
         a = np.zeros((n, width), np.float32)
+        for _ in range(3):  # warm-up
+            venv.step(a)
+        venv.reset(seed=0)
         steps, ended = 0, np.zeros(n, dtype=bool)
         c0, w0 = time.process_time(), time.perf_counter()
         for _ in range(batch_steps):
@@ -597,31 +601,39 @@ def bench_multi_segment(
         return 1e6 * (time.process_time() - c0) / steps, 1e6 * (time.perf_counter() - w0) / steps
 
     def sb3(vec: Any, n: int, width: int) -> Tuple[float, float]:  # SAME_STEP: every step is an env-step
+        a = np.zeros((n, width), np.float32)
+        vec.reset()
+        for _ in range(3):  # warm-up
+            vec.step(a)
         vec.seed(0)
         vec.reset()
-        a = np.zeros((n, width), np.float32)
         c0, w0 = time.process_time(), time.perf_counter()
         for _ in range(batch_steps):
             vec.step(a)
         return 1e6 * (time.process_time() - c0) / (n * batch_steps), 1e6 * (time.perf_counter() - w0) / (n * batch_steps)
 
     out = []
+    S3 = 3 * segments
     env = MultiSegmentArmAvoidResidualEnv(segments=segments)
+    a1 = np.zeros(S3, np.float32)
+    env.reset(seed=1)
+    for _ in range(3):  # warm-up
+        env.step(a1)
     env.reset(seed=0)
-    a1 = np.zeros(3 * segments, np.float32)
     c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(single_steps):
         _, _, term, trunc, _ = env.step(a1)
         if term or trunc:
             env.reset()
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-    out.append((f"{segments} segments", 1, 1e6 * cpu / single_steps, 1e6 * wall / single_steps))
+    many = f"{segments} segments"
+    out.append((many, 1, S3, 1e6 * cpu / single_steps, 1e6 * wall / single_steps))
     for n in n_envs:
-        out.append((f"{segments} segments", n, *batched(MultiSegmentArmAvoidResidualVectorEnv(n, segments=segments), n, 3 * segments)))
-        out.append(("1 segment", n, *batched(gym.make_vec("cc_rl/TendonArmAvoidResidual-v1", num_envs=n), n, 3)))
+        out.append((many, n, S3, *batched(MultiSegmentArmAvoidResidualVectorEnv(n, segments=segments), n, S3)))
+        out.append(("1 segment", n, 3, *batched(gym.make_vec("cc_rl/TendonArmAvoidResidual-v1", num_envs=n), n, 3)))
     n = max(n_envs)
-    out.append((f"{segments} segments, SB3", n, *sb3(MultiSegmentVecEnv(n, segments=segments), n, 3 * segments)))
-    out.append(("1 segment, SB3", n, *sb3(make_sb3_vec_env("cc_rl/TendonArmAvoidResidual-v1", n_envs=n), n, 3)))
+    out.append((many + ", SB3", n, S3, *sb3(MultiSegmentVecEnv(n, segments=segments), n, S3)))
+    out.append(("1 segment, SB3", n, 3, *sb3(make_sb3_vec_env("cc_rl/TendonArmAvoidResidual-v1", n_envs=n), n, 3)))
     return out
 
 
@@ -849,15 +861,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     single_ms, batch_ms = (100, 20) if args.tiny else (2000, 300) if args.quick else (10000, 1200)
     print(
         f"7. the residual arm of two segments beside the one-segment residual arm, zero residuals, resets included "
-        f"({batch_ms} steps of N arms: every arm through several episodes), CPU and wall"
+        f"({batch_ms} steps of N arms: {'every arm through several episodes' if batch_ms >= 1000 else 'under an episode, few draws'}), "
+        "CPU and wall"
     )
     ms_rows = bench_multi_segment([16, 64, 256], single_ms, batch_ms)
-    for what, n, cpu_us, wall_us in ms_rows:
+    for what, n, tendons, cpu_us, wall_us in ms_rows:
         label = f"{what}, {'single env' if n == 1 else f'N={n}'}"  # e.g. "2 segments, SB3, N=256"
-        tendons = 6 if what.startswith("2") else 3
         print(f"   {label:24s} {cpu_us:8.2f} us CPU per env-step ({wall_us:8.2f} wall), {cpu_us / tendons:6.2f} us CPU per tendon")
-    per = {(w, n): c / (6 if w.startswith("2") else 3) for w, n, c, _ in ms_rows}
-    nb_ms = max(n for _, n, _, _ in ms_rows)
+    per = {(w, n): c / tendons for w, n, tendons, c, _ in ms_rows}
+    nb_ms = max(n for _, n, _, _, _ in ms_rows)
     ratio_ms = per[("2 segments", nb_ms)] / per[("1 segment", nb_ms)]
     ratio_sb3 = per[("2 segments, SB3", nb_ms)] / per[("1 segment, SB3", nb_ms)]
     results.append(

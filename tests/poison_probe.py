@@ -56,14 +56,19 @@ def main(extra):
         acts.append(np.asarray(a))
         obs, *_ = env.step(a)
     out["mpc"] = h(*acts)
-    # the batched multi-segment arm: every tracker, then the tip's alone with readings missing
-    for name, kw in (("all", {}), ("tip", {"trackers": [1], "missing_reading_prob": 0.3})):
-        venv = gym.make_vec("cc_rl:cc_rl/MultiSegmentArmAvoidResidual-v1", num_envs=3, segments=2, **kw)
+    # the batched multi-segment arm: every tracker, the tip's alone with readings missing, three segments
+    distal = {"rest_length_m": 0.07, "tendon_min_m": 0.06, "tendon_max_m": 0.08, "max_tendon_speed_m_s": 0.012}
+    for name, kw in (
+        ("all", {"segments": 2}),
+        ("tip", {"segments": 2, "trackers": [1], "missing_reading_prob": 0.3}),
+        ("three", {"segments": 3, "segment_arms": [None, None, distal], "max_obstacles": 1}),
+    ):
+        venv = gym.make_vec("cc_rl:cc_rl/MultiSegmentArmAvoidResidual-v1", num_envs=3, **kw)
         vobs, _ = venv.reset(seed=3)
         rows = [h(vobs)]
         rng = np.random.default_rng(0)
         for _ in range(40):
-            vobs, rew, term, trunc, info = venv.step(rng.uniform(-1, 1, (3, 6)).astype(np.float32))
+            vobs, rew, term, trunc, info = venv.step(rng.uniform(-1, 1, (3, 3 * kw["segments"])).astype(np.float32))
             rows.append(h(vobs, rew, term, trunc, info["clearance_m"], info["est_tip_error_m"]))
         out["multi-segment-" + name] = rows
     print(json.dumps(out))

@@ -129,11 +129,13 @@ FAST_SPHERES = mss.MultiSegmentScenario(
 
 
 @pytest.mark.parametrize("scenario", [*mss.SCENARIOS.values(), FAST_SPHERES], ids=lambda sc: sc.name)
-@pytest.mark.parametrize("guard_m", [mss.GUARD_M, 0.002])
-def test_the_compiled_certificate_decides_every_candidate_as_numpy(scenario, guard_m, monkeypatch):
+@pytest.mark.parametrize("guard_m", [mss.GUARD_M, 0.002, 1.0])
+@pytest.mark.parametrize("T", [400, 30])  # 30 steps: many candidates arrive after the episode's end
+def test_the_compiled_certificate_decides_every_candidate_as_numpy(scenario, guard_m, T, monkeypatch):
     # every candidate's verdict on draws that reach the certificate (accepted or not avoidable), the
     # compiled scan against numpy candidate by candidate: at least 2,000 candidates, both verdicts seen;
-    # a 2 mm guard band sends many candidates to numpy, whose verdicts must come back unchanged
+    # a 2 mm guard band sends many candidates to numpy, a 1 m band all of them, and their verdicts
+    # must come back unchanged
     monkeypatch.setattr(mss, "GUARD_M", guard_m)
     numpy_judged = []
     reference_clear = mss._reference_clear
@@ -142,7 +144,7 @@ def test_the_compiled_certificate_decides_every_candidate_as_numpy(scenario, gua
     rng = np.random.default_rng(5)
     judged = certified = sent = 0
     while judged < 2000:
-        ep, reason = mss.sample_once(rng, scenario, S, arm, np.full(S, 0.005), 0.0, (0.0, 0.0), 400, 3)
+        ep, reason = mss.sample_once(rng, scenario, S, arm, np.full(S, 0.005), 0.0, (0.0, 0.0), T, 3)
         p = ep.obstacle_present
         if reason not in (None, "not_avoidable") or not p.any():
             continue
@@ -157,25 +159,36 @@ def test_the_compiled_certificate_decides_every_candidate_as_numpy(scenario, gua
         judged += 2 + mss.N_CANDIDATES
         certified += len(want)
     assert 0 < certified < judged
-    if guard_m == 0.002:
-        assert sent > 0  # the wide band reached numpy
+    if guard_m == 1.0:
+        assert sent > 0  # a band wider than every threshold sends every candidate that is not refused outright
 
 
 @pytest.mark.parametrize("scenario", list(mss.SCENARIOS))
-def test_the_sampler_draws_the_same_episodes_when_numpy_takes_every_close_decision(scenario, monkeypatch):
+def test_the_sampler_draws_the_episodes_of_the_pure_numpy_sampler(scenario, monkeypatch):
     # the goal's distance, the start's clearance and the certificate are decided by compiled code and,
-    # within GUARD_M of a threshold, by numpy: widening the band to 2 mm hands numpy every close call
+    # within GUARD_M of a threshold, by numpy: with every compiled verdict replaced by "numpy must
+    # decide", the sampler is the numpy definition alone, and it must draw the same episodes
     def draw():
         rng = np.random.default_rng(8)
         sc = mss.SCENARIOS[scenario]
         return [mss.sample_episode(rng, sc, 2, ArmConfig(), np.full(2, 0.005), 0.05, (0.001, 0.002)) for _ in range(40)]
 
     compiled = draw()
-    monkeypatch.setattr(mss, "GUARD_M", 0.002)
+    monkeypatch.setattr(mss, "_first_far_goal", lambda *a: -1)
+    monkeypatch.setattr(mss, "_initial_clearance_verdict", lambda *a: -1)
+    monkeypatch.setattr(mss, "_certify_from", lambda start, *a: (start, 0))
     for (a, ra), (b, rb) in zip(compiled, draw()):
         assert ra == rb
         for f in dataclasses.fields(a):
             np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
+
+
+def test_the_certificate_without_spheres_certifies_staying_and_every_candidate():
+    arm, q0 = ArmConfig(), np.full((2, 3), 0.1)
+    none = (q0, q0 + 0.001, np.zeros((401, 0, 3)), np.zeros(0), arm, 0.003)
+    np.testing.assert_array_equal(mss.certificate(*none), q0)
+    np.testing.assert_array_equal(mss.certified_candidates(*none), mss.certified_candidates(*none, reference=True))
+    assert len(mss.certified_candidates(*none)) == 2 + mss.N_CANDIDATES
 
 
 def test_the_scenarios_put_the_sphere_where_they_say():
@@ -438,10 +451,12 @@ def test_the_compiled_field_and_filter_are_the_numpy_references():
 
 
 @pytest.mark.parametrize("segments", [2, 3])
-def test_the_compiled_field_repels_as_the_numpy_field_with_spheres_beside_the_psps(segments):
+@pytest.mark.parametrize("own_limit", [False, True])  # the distal segment's own, slower motor
+def test_the_compiled_field_repels_as_the_numpy_field_with_spheres_beside_the_psps(segments, own_limit):
     from cc_rl.multi_segment.planner import planner_action_one, psp_points
 
-    env = MultiSegmentArmAvoidEnv(segments=segments)
+    own = [None] * (segments - 1) + [{"max_tendon_speed_m_s": 0.008}] if own_limit else None
+    env = MultiSegmentArmAvoidEnv(segments=segments, segment_arms=own)
     rng = np.random.default_rng(11)
     d = env.arm.tendon_distance_m
     repelled = saturated = 0
@@ -458,7 +473,7 @@ def test_the_compiled_field_repels_as_the_numpy_field_with_spheres_beside_the_ps
             ref = planner_action(q, goal, centres, present, planner, env.arm)
             no_spheres = planner_action(q, goal, centres, np.zeros(3, bool), planner, env.arm)
             repelled += not np.allclose(ref, no_spheres, rtol=0, atol=1e-12)
-            saturated += bool(np.isclose(np.max(np.abs(ref)), env.arm.max_tendon_speed_m_s.flat[0], rtol=1e-12))
+            saturated += bool(np.isclose(np.max(np.abs(ref).reshape(-1) / env.arm.max_tendon_speed_m_s.reshape(-1)), 1.0, rtol=1e-12))
             np.testing.assert_allclose(planner_action_one(q, goal, centres, present, planner, env.arm), ref, rtol=1e-10, atol=1e-15)
     assert repelled > 60 and saturated > 10  # both branches were exercised
 

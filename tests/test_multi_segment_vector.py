@@ -1,7 +1,8 @@
 """The batched multi-segment arm: N arms stepped together are N single envs seeded ``s + i`` (the true
-arm, rewards and flags the same floats; the estimate and observation too, to the last bits of stacked
-matrix products), across autoresets, missing readings and a mixed arm; the SB3 adapter is DummyVecEnv
-over single envs; bad input is one line and changes nothing."""
+arm, the estimate, the rewards, the flags and the residual's base the same floats: the same compiled
+EKF, chain, reward and field; the observation agrees before its float32 cast), across autoresets,
+missing readings, a tracker subset, three segments and a mixed arm; the SB3 adapter is DummyVecEnv over
+single envs; bad input is one line and changes nothing."""
 
 from __future__ import annotations
 
@@ -36,8 +37,9 @@ def _assert_info(vinfo, i, sinfo):
         assert vinfo["_" + k][i]
 
 
+@pytest.mark.parametrize("seed", [1, 3])  # 3: three segments' nine-entry effort sums, where np.mean's order differs
 @pytest.mark.parametrize("vec_cls, env_cls, kwargs", CASES)
-def test_n_batched_arms_are_n_single_envs_seeded_s_plus_i_across_autoresets(vec_cls, env_cls, kwargs):
+def test_n_batched_arms_are_n_single_envs_seeded_s_plus_i_across_autoresets(vec_cls, env_cls, kwargs, seed):
     N, S = 5, kwargs["segments"]
     kw = dict(kwargs, max_episode_steps=40)  # short episodes: several autoresets
     venv, envs = vec_cls(N, **kw), [env_cls(**kw) for _ in range(N)]
@@ -46,7 +48,7 @@ def test_n_batched_arms_are_n_single_envs_seeded_s_plus_i_across_autoresets(vec_
         o, si = e.reset(seed=7 + i)
         np.testing.assert_array_equal(obs[i], o)
         _assert_info(info, i, si)
-    rng, ended, resets = np.random.default_rng(1), np.zeros(N, bool), 0
+    rng, ended, resets = np.random.default_rng(seed), np.zeros(N, bool), 0
     for _ in range(130):
         a = rng.uniform(-1.3, 1.3, (N, 3 * S)).astype(np.float32)
         obs, rew, term, trunc, info = venv.step(a)
@@ -59,8 +61,12 @@ def test_n_batched_arms_are_n_single_envs_seeded_s_plus_i_across_autoresets(vec_
                 o, r, te, tr, si = e.step(a[i])
             assert (float(rew[i]), bool(term[i]), bool(trunc[i])) == (r, te, tr)
             np.testing.assert_array_equal(venv.batch.q[i], e.true_tendon_lengths)
+            np.testing.assert_array_equal(venv.batch.x[i], e.ekf.x.reshape(-1))
+            np.testing.assert_array_equal(venv.batch.P[i], e.ekf.P)
             np.testing.assert_allclose(obs[i], o, rtol=1e-6, atol=1e-6)
             _assert_info(info, i, si)
+            if "base_action" in si:  # the base the residual was applied to, as a float64
+                np.testing.assert_array_equal(info["base_action"][i], si["base_action"])
         ended = term | trunc
     assert resets >= N and isinstance(rew, np.ndarray) and rew.dtype == np.float64 and obs.dtype == np.float32
 
@@ -218,3 +224,19 @@ def test_the_sb3_adapter_replays_episodes_given_by_set_options_and_fills_reset_i
     vec.set_options({"episodes": [ep, None]})
     with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['episodes'\]; valid: episode"):
         vec.reset()
+
+
+def test_the_batch_refuses_a_step_its_kernels_would_take_out_of_range():
+    venv = MultiSegmentArmAvoidResidualVectorEnv(2, segments=2, max_episode_steps=3)
+    venv.reset(seed=0)
+    b = venv.batch
+    with pytest.raises(ValueError, match=r"actions must have shape \(1, 6\)"):
+        b.step(np.zeros((2, 6)), np.array([0]))
+    with pytest.raises(ValueError, match="rows must be indices of the 2 envs"):
+        b.step(np.zeros((1, 6)), np.array([2]))
+    for _ in range(3):
+        b.step(np.zeros((2, 6)))
+    q = b.q.copy()
+    with pytest.raises(ValueError, match=r"env\(s\) \[0, 1\] ended their episode \(3 steps\)"):
+        b.step(np.zeros((2, 6)))
+    np.testing.assert_array_equal(b.q, q)

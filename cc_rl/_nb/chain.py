@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.alloc import empty
+from cc_rl._nb.alloc import empty, empty_int
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, segment_end_jacobian
 from cc_rl._nb.linalg import solve3
@@ -47,6 +47,55 @@ def _point_into(q, seg, xi, d, Rb, tb, p, pos):
     x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], xi[p], d[j], 1.0)
     for r in range(3):
         pos[p, r] = tb[j, r] + Rb[j, r, 0] * x + Rb[j, r, 1] * y + Rb[j, r, 2] * z
+
+
+@jit_kernel
+def chain_points_into(q, xi, d, pts):
+    """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
+    (S (M - 1) + 1, 3) for backbone coordinates ``xi`` (M,), base first, the joints once:
+    :func:`cc_rl.multi_segment.mpc.body_points` compiled, each segment's points turned and moved by
+    the pose of its base, kept in registers (the product of the full transforms of the segments before
+    it; the MPC's rollouts, the envs' bodies and the sampler's certificate use it)."""
+    S, M = q.shape[0], xi.shape[0]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px, py, pz = 0.0, 0.0, 0.0
+    i = 0
+    for j in range(S):
+        l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
+        for m in range(0 if j == 0 else 1, M):
+            x, y, z = position_point(l1, l2, l3, xi[m], d[j], 1.0)
+            pts[i, 0] = r00 * x + r01 * y + r02 * z + px
+            pts[i, 1] = r10 * x + r11 * y + r12 * z + py
+            pts[i, 2] = r20 * x + r21 * y + r22 * z + pz
+            i += 1
+        if j + 1 < S:  # the next segment's base: this one's end
+            t00, t01, t02, t10, t11, t12, t20, t21, t22, tx, ty, tz = segment_end(l1, l2, l3, d[j])
+            px, py, pz = r00 * tx + r01 * ty + r02 * tz + px, r10 * tx + r11 * ty + r12 * tz + py, r20 * tx + r21 * ty + r22 * tz + pz
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+                r00 * t00 + r01 * t10 + r02 * t20,
+                r00 * t01 + r01 * t11 + r02 * t21,
+                r00 * t02 + r01 * t12 + r02 * t22,
+                r10 * t00 + r11 * t10 + r12 * t20,
+                r10 * t01 + r11 * t11 + r12 * t21,
+                r10 * t02 + r11 * t12 + r12 * t22,
+                r20 * t00 + r21 * t10 + r22 * t20,
+                r20 * t01 + r21 * t11 + r22 * t21,
+                r20 * t02 + r21 * t12 + r22 * t22,
+            )
+
+
+@jit_kernel
+def chain_tip(q, d, Rb, tb):
+    """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3): :func:`chain_positions` of the point
+    ``(S - 1, 1)``, the same floats; ``Rb``/``tb`` its pose scratch."""
+    base_poses(q, d, Rb, tb)
+    j = q.shape[0] - 1
+    x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], 1.0, d[j], 1.0)
+    return (
+        tb[j, 0] + Rb[j, 0, 0] * x + Rb[j, 0, 1] * y + Rb[j, 0, 2] * z,
+        tb[j, 1] + Rb[j, 1, 0] * x + Rb[j, 1, 1] * y + Rb[j, 1, 2] * z,
+        tb[j, 2] + Rb[j, 2, 0] * x + Rb[j, 2, 1] * y + Rb[j, 2, 2] * z,
+    )
 
 
 @jit_kernel_py
@@ -102,13 +151,6 @@ def chain_jacobians(q, seg, xi, d, pos, J):
     S = q.shape[0]
     Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # fully written by base_poses
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # fully written by end_jacobians
-    chain_jacobians_with(q, seg, xi, d, Rb, tb, dR, de, pos, J)
-
-
-@jit_kernel_py
-def chain_jacobians_with(q, seg, xi, d, Rb, tb, dR, de, pos, J):
-    """:func:`chain_jacobians` with its pose scratch given (``Rb`` (S + 1, 3, 3), ``tb`` (S + 1, 3),
-    ``dR`` (S, 3, 3, 3), ``de`` (S, 3, 3), all written here before they are read)."""
     base_poses(q, d, Rb, tb)
     end_jacobians(q, d, dR, de)
     for p in range(seg.shape[0]):
@@ -134,14 +176,6 @@ def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: Distance
     J = np.empty((len(seg), 3, 3 * q.shape[0]))  # fully written by the kernel
     chain_jacobians(q, seg, xi, tendon_distances(d, q.shape[0]), pos, J)
     return pos, J
-
-
-@jit_kernel_py
-def chain_jacobians_batch(q, seg, xi, d, pos, J):
-    """:func:`chain_jacobians` of each arm ``q[n]`` (N, S, 3) into ``pos[n]`` (N, P, 3) and ``J[n]``
-    (N, P, 3, 3 S): the same operations, arm by arm, in one call."""
-    for n in range(q.shape[0]):
-        chain_jacobians(q[n], seg, xi, d, pos[n], J[n])
 
 
 @jit_kernel
@@ -214,16 +248,15 @@ def chain_field(q, goal, centres, present, seg, xi, d, gains, vmax, Rb, tb, dR, 
 
 
 @jit_kernel
-def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
+def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
     """The EKF's measurement update of an arm of S segments in place, compiled: the operations of
-    :meth:`cc_rl.multi_segment.ekf.MultiSegmentEKF.update` (equal to its numpy products to rounding,
-    tested). ``x`` (3 S,) and ``P`` (3 S, 3 S) the estimate and its covariance, ``readings`` (m, 3)
+    :meth:`cc_rl.multi_segment.ekf.MultiSegmentEKF.update` (equal to its numpy products to rounding
+    with a tracker on every segment end, tested; with fewer, the unobserved directions follow
+    rounding). ``x`` (3 S,) and ``P`` (3 S, 3 S) the estimate and its covariance, ``readings`` (m, 3)
     the trackers' readings (m), ``seen`` (m,) bool which arrived, ``tseg`` (m,) the segment whose end
     each tracks, ``r_m2`` (m,) their noise variances; the estimate is then clipped to ``[lo, hi]``
     (3 S,). No reading: nothing changes. The innovation covariance is inverted by its Cholesky
-    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances). ``work``
-    (at least :func:`ekf_work_size` floats) and ``iwork`` (m,) are scratch, each entry written before
-    it is read, so a batch of arms allocates them once."""
+    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances)."""
     n, m = x.shape[0], tseg.shape[0]
     S = n // 3
     k = 0
@@ -232,23 +265,9 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
             k += 1
     if k == 0:
         return
-    M = 3 * k
-    seg = iwork[:k]
-    o = 0
-    ones, o = work[o : o + k], o + k
-    r, o = work[o : o + M], o + M
-    y, o = work[o : o + M], o + M
-    pos, o = work[o : o + M].reshape((k, 3)), o + M
-    J, o = work[o : o + M * n].reshape((k, 3, n)), o + M * n
-    PHt, o = work[o : o + n * M].reshape((n, M)), o + n * M
-    L, o = work[o : o + M * M].reshape((M, M)), o + M * M
-    K, o = work[o : o + n * M].reshape((n, M)), o + n * M
-    IKH, o = work[o : o + n * n].reshape((n, n)), o + n * n
-    T, o = work[o : o + n * n].reshape((n, n)), o + n * n
-    Rb, o = work[o : o + 9 * (S + 1)].reshape((S + 1, 3, 3)), o + 9 * (S + 1)
-    tb, o = work[o : o + 3 * (S + 1)].reshape((S + 1, 3)), o + 3 * (S + 1)
-    dR, o = work[o : o + 27 * S].reshape((S, 3, 3, 3)), o + 27 * S
-    de = work[o : o + 9 * S].reshape((S, 3, 3))
+    seg, ones = empty_int(k), empty(k)
+    r = empty(3 * k)
+    y = empty(3 * k)
     j = 0
     for i in range(m):
         if seen[i]:
@@ -256,16 +275,18 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
             for c in range(3):
                 r[3 * j + c], y[3 * j + c] = r_m2[i], readings[i, c]
             j += 1
-    chain_jacobians_with(x.reshape((S, 3)), seg, ones, d, Rb, tb, dR, de, pos, J)
+    M = 3 * k
+    pos, J = empty((k, 3)), empty((k, 3, n))  # fully written by the chain
+    chain_jacobians(x.reshape((S, 3)), seg, ones, d, pos, J)
     H = J.reshape((M, n))
-    # P H^T
+    PHt = empty((n, M))  # P H^T
     for a in range(n):
         for b in range(M):
             s = 0.0
             for c in range(n):
                 s += P[a, c] * H[b, c]
             PHt[a, b] = s
-    # L: the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
+    L = empty((M, M))  # the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
     for a in range(M):
         for b in range(a + 1):
             s = 0.0
@@ -276,7 +297,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
             for c in range(b):
                 s -= L[a, c] * L[b, c]
             L[a, b] = math.sqrt(s) if a == b else s / L[b, b]
-    # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
+    K = empty((n, M))  # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
     for a in range(n):
         for b in range(M):
             s = PHt[a, b]
@@ -290,6 +311,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
             K[a, b] = s / L[b, b]
     for b in range(M):
         y[b] -= pos[b // 3, b % 3]  # the innovation
+    IKH = empty((n, n))
     for a in range(n):
         s = x[a]
         for b in range(M):
@@ -300,7 +322,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
             for b in range(M):
                 t -= K[a, b] * H[b, c]
             IKH[a, c] = t
-    # T = (I - K H) P
+    T = empty((n, n))  # (I - K H) P
     for a in range(n):
         for c in range(n):
             s = 0.0
@@ -318,10 +340,3 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi, work, iwork):
             P[c, a] = s
     for a in range(n):
         x[a] = min(max(x[a], lo[a]), hi[a])
-
-
-@jit_kernel
-def ekf_work_size(n_segments, n_trackers):
-    """The floats :func:`chain_ekf_update`'s ``work`` needs for ``n_segments`` and ``n_trackers``."""
-    n, M = 3 * n_segments, 3 * n_trackers
-    return n_trackers + 3 * M + 3 * M * n + M * M + 2 * n * n + 12 * (n_segments + 1) + 36 * n_segments

@@ -96,7 +96,7 @@ replays a :class:`~cc_rl.multi_segment.scenarios.MultiSegmentEpisode`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -127,6 +127,7 @@ from cc_rl.envs.layout import (
 from cc_rl.envs.layout import (
     obs_layout as one_segment_layout,
 )
+from cc_rl.envs.multi_segment_core import CLEARANCE_NO_SPHERE_M, step_reward, task_params
 from cc_rl.envs.tendon_arm_avoid import episode_option, merge_config
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import scenarios as mss
@@ -150,9 +151,6 @@ _TOP = (
     "base_planner",
 )
 _FLAT = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
-
-#: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
-CLEARANCE_NO_SPHERE_M = 1.0
 
 
 def closest_points_on_polylines(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
@@ -356,6 +354,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self.sensor = from_dict(SensorConfig, cfg["sensor"])
         self.ekf_config = from_dict(EKFConfig, cfg["ekf"])
         self.task = from_dict(TaskConfig, cfg["task"])
+        self._task_prm = task_params(self.task)
         self.planner = dataclasses.replace(
             base_planner_config(cfg["base_planner"]), **{k: v for k, v in cfg["planner"].items() if v is not None}
         )
@@ -389,12 +388,6 @@ class MultiSegmentArmAvoidEnv(gym.Env):
     def elapsed_steps(self) -> int:
         """Steps taken in the current episode."""
         return self._t
-
-    def measure(self, q: np.ndarray, tracked: Sequence[int]) -> Tuple[np.ndarray, np.ndarray]:
-        """The EKF's measurement of the tracked segment ends at ``q`` (S, 3) and its Jacobian,
-        ``((3 m,), (3 m, 3 S))``, in one compiled call (:func:`cc_rl._nb.chain.points_jacobians`)."""
-        pos, J = points_jacobians(q, np.asarray(tracked), np.ones(len(tracked)), self.arm.tendon_distance_m)
-        return pos.reshape(-1), J.reshape(-1, 3 * self.n_segments)
 
     # ------------------------------------------------------------------ the pipeline, step by step
     def _tracked(self, t: int) -> Tuple[np.ndarray, np.ndarray]:
@@ -544,11 +537,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._ever_collided = self._ever_collided or collided
         tip = self._true_tip()
         e = float(np.linalg.norm(tip - ep.goal))
-        reward = -(
-            task.distance_weight * min(e / task.distance_scale_m, 1.0)
-            + task.goal_weight * float(e >= task.goal_tolerance_m)
-            + task.effort_weight * float(np.mean(a * a))
-        ) - (task.collision_penalty if collided else 0.0)
+        reward = step_reward(e, a, collided, self._task_prm)  # the batched env's reward, the same function
         terminated = bool(collided and task.terminate_on_collision)
         truncated = bool(not terminated and self._t >= task.max_episode_steps)
         self._done = terminated or truncated

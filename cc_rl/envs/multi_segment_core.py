@@ -13,11 +13,13 @@ rounding before its float32 cast (the same float32 in every case tested).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
-from cc_rl._nb.alloc import empty, empty_bool, empty_int
-from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_positions, ekf_work_size
+from cc_rl._nb.alloc import empty, empty_bool
+from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_points_into, chain_positions, chain_tip
+from cc_rl._nb.geometry import segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
@@ -32,9 +34,9 @@ from cc_rl.envs.layout import (
     SLOT_PRESENT,
     SLOT_RADIUS,
     SLOT_VELOCITY,
+    STD_REF_M,
     VEL_SCALE_M_S,
 )
-from cc_rl.multi_segment.mpc import chain_points_into
 from cc_rl.obstacles import polyline_dist2_point
 
 #: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
@@ -74,7 +76,6 @@ def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise,
     seen = empty_bool(m)
     pos, Rb, tb = empty((m, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
     lo, hi = qmin.reshape(3 * S), qmax.reshape(3 * S)
-    work, iwork = empty(ekf_work_size(S, m)), empty_int(m)  # the EKF's scratch, for every arm
     for i in range(rows.shape[0]):
         n = rows[i]
         for j in range(S):
@@ -91,13 +92,31 @@ def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise,
             valid[n, k] = 1.0 if seen[k] else 0.0
             for c in range(3):
                 readings[n, k, c] = pos[k, c] + noise[n, s, k, c] if seen[k] else 0.0
-        chain_ekf_update(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi, work, iwork)
+        chain_ekf_update(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi)
+
+
+def task_params(task: Any) -> np.ndarray:
+    """A ``TaskConfig``'s numbers as :func:`step_reward` and :func:`finish_rows` read them (``T_*``)."""
+    prm = np.zeros(8)
+    prm[[T_DW, T_DSCALE, T_GW, T_TOL, T_EW, T_PEN, T_TERM, T_STEPS]] = (
+        task.distance_weight, task.distance_scale_m, task.goal_weight, task.goal_tolerance_m, task.effort_weight,
+        task.collision_penalty, float(task.terminate_on_collision), task.max_episode_steps,
+    )  # fmt: skip
+    return prm
 
 
 @jit_kernel
-def _tip(q, d, tip_seg, one, Rb, tb, pos):
-    chain_positions(q, tip_seg, one, d, Rb, tb, pos)
-    return pos[0, 0], pos[0, 1], pos[0, 2]
+def step_reward(e, a, collided, task):
+    """The step's reward (the one-segment task's) for the true tip ``e`` m from the goal, the applied
+    action ``a`` (3 S,) and a collision; ``task`` from :func:`task_params`. The single and the batched
+    env both reward through it (the effort's sum in one order)."""
+    effort = 0.0
+    for c in range(a.shape[0]):
+        effort += a[c] * a[c]
+    miss = 1.0 if e >= task[T_TOL] else 0.0
+    return -(task[T_DW] * min(e / task[T_DSCALE], 1.0) + task[T_GW] * miss + task[T_EW] * (effort / a.shape[0])) - (
+        task[T_PEN] if collided else 0.0
+    )
 
 
 @jit_kernel
@@ -107,9 +126,7 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body
     truncated, the true tip's distance to the goal m, the estimate's tendon error m and tip error m."""
     S = q.shape[1]
     pts = empty((1, S * (xi_body.shape[0] - 1) + 1, 3))  # the whole body written before it is read
-    tip_seg = np.full(1, S - 1)
-    one = np.ones(1)
-    pos, Rb, tb = empty((1, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
+    Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
     for i in range(rows.shape[0]):
         n = rows[i]
         clr = CLEARANCE_NO_SPHERE_M
@@ -125,10 +142,10 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body
                     dist = math.sqrt(polyline_dist2_point(pts, 0, c[0], c[1], c[2])) - radius[n, k] - body_r
                     clr = min(clr, dist)
         collided = clr < 0.0
-        tx, ty, tz = _tip(q[n], d, tip_seg, one, Rb, tb, pos)
+        tx, ty, tz = chain_tip(q[n], d, Rb, tb)
         dx, dy, dz = tx - goal[n, 0], ty - goal[n, 1], tz - goal[n, 2]
         e = math.sqrt(dx * dx + dy * dy + dz * dz)
-        hx, hy, hz = _tip(x[n].reshape((S, 3)), d, tip_seg, one, Rb, tb, pos)
+        hx, hy, hz = chain_tip(x[n].reshape((S, 3)), d, Rb, tb)
         ex, ey, ez = hx - tx, hy - ty, hz - tz
         eq = 0.0
         for j in range(S):
@@ -139,13 +156,7 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body
         out[i, 6], out[i, 7] = math.sqrt(eq), math.sqrt(ex * ex + ey * ey + ez * ez)
         out[i, 2], out[i, 3], out[i, 4] = 0.0, 0.0, 0.0
         if stepping:
-            effort = 0.0
-            for c in range(3 * S):
-                effort += a[i, c] * a[i, c]
-            miss = 1.0 if e >= task[T_TOL] else 0.0
-            reward = -(task[T_DW] * min(e / task[T_DSCALE], 1.0) + task[T_GW] * miss + task[T_EW] * (effort / (3 * S))) - (
-                task[T_PEN] if collided else 0.0
-            )
+            reward = step_reward(e, a[i], collided, task)
             ever[n] = ever[n] or collided
             terminated = collided and task[T_TERM] > 0.5
             out[i, 2], out[i, 3] = reward, 1.0 if terminated else 0.0
@@ -168,9 +179,8 @@ def observe_rows(
     o = empty(D)  # every entry written below before the cast
     q = empty((S, 3))  # the estimate, written per arm
     npsp = psp_seg.shape[0]
-    ppos, tpos1, Rb, tb = empty((npsp, 3)), empty((1, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain
+    ppos, Rb, tb = empty((npsp, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # likewise
-    tip_seg, one = np.full(1, S - 1), np.ones(1)
     est = empty((1, S * (xi_est.shape[0] - 1) + 1, 3))  # likewise
     nf = fseg.shape[0]
     fpos, fJ, rep, u = empty((nf, 3)), empty((nf, 3, 3 * S)), empty(3 * S), empty(3 * S)  # chain_field's scratch
@@ -182,7 +192,7 @@ def observe_rows(
         for j in range(3 * S):
             q[j // 3, j % 3] = x[n, j]
             o[lay[L_QHAT] + j] = (x[n, j] - c[j]) / h[j]
-            o[lay[L_QSTD] + j] = math.log10(math.sqrt(max(P[n, j, j], 1e-300)) / 1e-3)
+            o[lay[L_QSTD] + j] = math.log10(math.sqrt(max(P[n, j, j], 1e-300)) / STD_REF_M)
             o[lay[L_PREV] + j] = prev[n, j]
             if residual:
                 o[lay[L_BASE] + j] = 0.0  # set below, from this observation
@@ -194,10 +204,10 @@ def observe_rows(
         for p in range(npsp):
             for r in range(3):
                 o[lay[L_PSP] + 3 * p + r] = ppos[p, r] / POS_SCALE_M
-        chain_positions(q, tip_seg, one, d, Rb, tb, tpos1)
+        tip = chain_tip(q, d, Rb, tb)
         for r in range(3):
             o[lay[L_GOAL] + r] = goal[n, r] / POS_SCALE_M
-            o[lay[L_GERR] + r] = (goal[n, r] - tpos1[0, r]) / GOAL_ERROR_SCALE_M
+            o[lay[L_GERR] + r] = (goal[n, r] - tip[r]) / GOAL_ERROR_SCALE_M
         chain_points_into(q, xi_est, d, est[0])
         for k in range(K):
             b = lay[L_OBS] + OBSTACLE_SLOT * k
@@ -210,16 +220,13 @@ def observe_rows(
             # the estimated body's point nearest the centre: on its nearest chord, the first on ties
             best, bx, by, bz = np.inf, 0.0, 0.0, 0.0
             for p in range(est.shape[1] - 1):
-                ax, ay, az = est[0, p, 0], est[0, p, 1], est[0, p, 2]
-                abx, aby, abz = est[0, p + 1, 0] - ax, est[0, p + 1, 1] - ay, est[0, p + 1, 2] - az
-                w = ((cx - ax) * abx + (cy - ay) * aby + (cz - az) * abz) / max(abx * abx + aby * aby + abz * abz, 1e-300)
-                w = min(max(w, 0.0), 1.0)
-                px, py, pz = ax + w * abx, ay + w * aby, az + w * abz
-                d2 = (cx - px) ** 2 + (cy - py) ** 2 + (cz - pz) ** 2
+                d2, px, py, pz = segment_closest(
+                    est[0, p, 0], est[0, p, 1], est[0, p, 2], est[0, p + 1, 0], est[0, p + 1, 1], est[0, p + 1, 2], cx, cy, cz
+                )
                 if d2 < best:
                     best, bx, by, bz = d2, px, py, pz
             dx, dy, dz = cx - bx, cy - by, cz - bz
-            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            dist = math.sqrt(best)
             o[b + SLOT_CENTRE], o[b + SLOT_CENTRE + 1], o[b + SLOT_CENTRE + 2] = cx / POS_SCALE_M, cy / POS_SCALE_M, cz / POS_SCALE_M
             for r in range(3):
                 o[b + SLOT_VELOCITY + r] = tvel[n, s, k, r] / VEL_SCALE_M_S

@@ -36,10 +36,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from cc_rl.envs.layout import (
-    N_EST_BODY_POINTS,
-    as_real_array,
-)
+from cc_rl.envs.layout import N_EST_BODY_POINTS, as_real_array
 from cc_rl.envs.multi_segment_arm import (
     MultiSegmentArmAvoidEnv,
     MultiSegmentArmAvoidResidualEnv,
@@ -47,20 +44,7 @@ from cc_rl.envs.multi_segment_arm import (
     observed_psps,
     tendon_scales,
 )
-from cc_rl.envs.multi_segment_core import (
-    OBS_BLOCKS,
-    T_DSCALE,
-    T_DW,
-    T_EW,
-    T_GW,
-    T_PEN,
-    T_STEPS,
-    T_TERM,
-    T_TOL,
-    advance_rows,
-    finish_rows,
-    observe_rows,
-)
+from cc_rl.envs.multi_segment_core import OBS_BLOCKS, advance_rows, finish_rows, observe_rows, task_params
 from cc_rl.envs.vector import reset_request
 from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.planner import field_gains, field_points
@@ -88,7 +72,6 @@ class MultiSegmentBatch:
         self._tracker_seg = np.asarray(env.trackers, dtype=np.int64)
         self._d = np.ascontiguousarray(env.arm.tendon_distance_m)
         self._psp_seg, self._psp_xi = observed_psps(S)
-        self._tip_seg, self._tip_xi = np.array([S - 1]), np.ones(1)
         self._xi_body, self._xi_est = np.linspace(0.0, 1.0, env.n_body_points), np.linspace(0.0, 1.0, N_EST_BODY_POINTS)
         box = cast(spaces.Box, env.observation_space)
         self._obs_low, self._obs_high = box.low, box.high
@@ -108,18 +91,12 @@ class MultiSegmentBatch:
         self.base = np.zeros((N, 3 * S))
         self.t = np.zeros(N, dtype=np.int64)
         self.ever_collided = np.zeros(N, dtype=bool)
-        self.clearance = np.zeros(N)
         self.obs = np.zeros((N, self.obs_dim), dtype=np.float32)
         # what the compiled parts read (cc_rl.envs.multi_segment_core)
         self._vmax_flat = np.ascontiguousarray(env.arm.max_tendon_speed_m_s.reshape(-1))
         self._no_action = np.zeros((0, 3 * S))
         self._lay = np.array([env.layout[b].start if b in env.layout else -1 for b in OBS_BLOCKS], dtype=np.int64)
-        task = env.task
-        self._task = np.zeros(8)
-        self._task[[T_DW, T_DSCALE, T_GW, T_TOL, T_EW, T_PEN, T_TERM, T_STEPS]] = (
-            task.distance_weight, task.distance_scale_m, task.goal_weight, task.goal_tolerance_m, task.effort_weight,
-            task.collision_penalty, float(task.terminate_on_collision), task.max_episode_steps,
-        )  # fmt: skip
+        self._task = task_params(env.task)
         self._field_seg, self._field_xi = field_points(S, env.planner)
         self._gains = field_gains(env.planner)
 
@@ -167,15 +144,14 @@ class MultiSegmentBatch:
     # ------------------------------------------------------------------ the step's parts
     def _finish(self, r: np.ndarray, a: np.ndarray, stepping: bool) -> np.ndarray:
         """:func:`~cc_rl.envs.multi_segment_core.finish_rows` of the envs ``r``: (n, 8) clearance,
-        collided, reward, terminated, truncated, tip error, tendon and tip estimate errors; the true
-        clearance and ``ever_collided`` updated."""
+        collided, reward, terminated, truncated, tip error, tendon and tip estimate errors;
+        ``ever_collided`` updated."""
         out = np.empty((len(r), 8))  # every entry written by the kernel
         arm = self.arm
         finish_rows(
             r, a, stepping, self.q, self.x, self.goal, self.radius, self.present, self.obstacle_pos, self.t,
             self._xi_body, self._d, arm.body_radius_m, self._task, self.ever_collided, out,
         )  # fmt: skip
-        self.clearance[r] = out[:, 0]
         return out
 
     def _observe(self, r: np.ndarray) -> None:
@@ -196,6 +172,13 @@ class MultiSegmentBatch:
         observations, rewards, terminated, truncated and the info dict of arrays."""
         r = np.arange(self.num_envs) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
         a = np.ascontiguousarray(a, dtype=np.float64)
+        # the kernels index without bounds checks: what they would read out of range is refused here
+        if r.ndim != 1 or (len(r) and (r.min() < 0 or r.max() >= self.num_envs)):
+            raise ValueError(f"rows must be indices of the {self.num_envs} envs, got {r.tolist()[:8]}")
+        if a.shape != (len(r), 3 * self.S):
+            raise ValueError(f"actions must have shape ({len(r)}, {3 * self.S}) for these rows, got {a.shape}")
+        if np.any(self.t[r] >= self.T):
+            raise ValueError(f"env(s) {r[self.t[r] >= self.T].tolist()[:8]} ended their episode ({self.T} steps): reset them first")
         arm = self.arm
         advance_rows(
             r, a, arm.max_tendon_speed_m_s, arm.dt_s, arm.tendon_min_m, arm.tendon_max_m, self.template.ekf_config.q_m2,

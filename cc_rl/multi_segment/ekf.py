@@ -23,7 +23,7 @@ prior; tests/test_multi_segment.py measures what the EKF's consistency (NEES) sa
 
 from __future__ import annotations
 
-from typing import Any, Optional, Sequence, Tuple
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -82,9 +82,12 @@ class MultiSegmentEKF:
     projection never moves the estimate away from them, and it keeps the first updates from
     ``P0 = 1 m²`` (which solve the linearised measurement almost exactly) from overshooting to lengths
     at which the arm has no shape (zero or negative).
-    ``compiled``: the update in one compiled call (:func:`cc_rl._nb.chain.chain_ekf_update`, equal to
-    the numpy products here to rounding, tested; what the multi-segment envs filter with), instead of
-    :func:`measurement`, :func:`measurement_jacobian` and numpy's products and inverse.
+    ``compiled``: the update in one compiled call (:func:`cc_rl._nb.chain.chain_ekf_update`; what the
+    multi-segment envs filter with), instead of :func:`measurement`, :func:`measurement_jacobian` and
+    numpy's products and inverse. With a tracker on every segment end the two agree to about 1e-15
+    (tested); with fewer trackers than segments the unobserved directions follow rounding, and the two
+    estimates drift apart over an episode (about 1e-6 m over 400 steps with the tip's alone on two
+    segments), equally valid.
     """
 
     def __init__(
@@ -125,9 +128,11 @@ class MultiSegmentEKF:
                 )
             self.bounds = (lo, hi)
         self._compiled = bool(compiled)
-        self._work: Optional[Tuple[np.ndarray, np.ndarray]] = None
         self._tracker_seg = np.asarray(self.trackers, dtype=np.int64)
         self.dt_s, self.tendon_distance_m, self.config = dt_s, tendon_distance_m, ekf
+        # what the compiled update reads besides the readings: the tendon distances and the box
+        lo, hi = self.bounds if self.bounds is not None else (np.full(3 * S, -np.inf), np.full(3 * S, np.inf))
+        self._box = (ms.tendon_distances(tendon_distance_m, S), lo, hi)
         self._x = x0.reshape(3 * S)
         self._P = ekf.p0_m2 * np.eye(3 * S)
 
@@ -151,18 +156,13 @@ class MultiSegmentEKF:
         if any(y.shape != (3,) or not np.all(np.isfinite(y)) for y in ys):
             raise ValueError("each reading must be a finite position of shape (3,) (m) or None")
         if self._compiled:
-            from cc_rl._nb.chain import chain_ekf_update, ekf_work_size
-
-            if self._work is None:  # the kernel's scratch, once per filter
-                self._work = (np.empty(ekf_work_size(self.n_segments, len(self.trackers))), np.empty(len(self.trackers), dtype=np.int64))
+            from cc_rl._nb.chain import chain_ekf_update
 
             y = np.zeros((len(self.trackers), 3))
             y[seen] = ys
-            lo, hi = self.bounds if self.bounds is not None else (np.full(len(self._x), -np.inf), np.full(len(self._x), np.inf))
             mask = np.zeros(len(self.trackers), dtype=bool)
             mask[seen] = True
-            d = ms.tendon_distances(self.tendon_distance_m, self.n_segments)
-            chain_ekf_update(self._x, self._P, y, mask, self._tracker_seg, self.tracker_r_m2, d, lo, hi, *self._work)
+            chain_ekf_update(self._x, self._P, y, mask, self._tracker_seg, self.tracker_r_m2, *self._box)
             return
         tracked = [self.trackers[k] for k in seen]
         q = self._x.reshape(self.n_segments, 3)

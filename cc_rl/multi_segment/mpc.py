@@ -33,9 +33,9 @@ from typing import Optional, Union
 import numpy as np
 
 from cc_rl._nb.alloc import empty
+from cc_rl._nb.chain import chain_points_into
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl._nb.jit import jit_kernel
-from cc_rl._nb.kinematics import position_point, segment_end
 from cc_rl.config import ArmConfig
 from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions
 from cc_rl.multi_segment import kinematics as ms
@@ -132,40 +132,6 @@ def rollout_costs(
 _P_BODY, _P_MARGIN, _P_WG, _P_WN, _P_NEAR, _P_WC, _P_WE, _P_WT = range(8)
 
 
-@jit_kernel
-def chain_points_into(q, xi, d, pts):
-    """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
-    (S (M - 1) + 1, 3) for backbone coordinates ``xi`` (M,): :func:`body_points`, each segment's points
-    turned and moved by the pose of its base (the product of the full transforms of the segments
-    before it)."""
-    S, M = q.shape[0], xi.shape[0]
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    px, py, pz = 0.0, 0.0, 0.0
-    i = 0
-    for j in range(S):
-        l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
-        for m in range(0 if j == 0 else 1, M):
-            x, y, z = position_point(l1, l2, l3, xi[m], d[j], 1.0)
-            pts[i, 0] = r00 * x + r01 * y + r02 * z + px
-            pts[i, 1] = r10 * x + r11 * y + r12 * z + py
-            pts[i, 2] = r20 * x + r21 * y + r22 * z + pz
-            i += 1
-        if j + 1 < S:  # the next segment's base: this one's end
-            t00, t01, t02, t10, t11, t12, t20, t21, t22, tx, ty, tz = segment_end(l1, l2, l3, d[j])
-            px, py, pz = r00 * tx + r01 * ty + r02 * tz + px, r10 * tx + r11 * ty + r12 * tz + py, r20 * tx + r21 * ty + r22 * tz + pz
-            r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-                r00 * t00 + r01 * t10 + r02 * t20,
-                r00 * t01 + r01 * t11 + r02 * t21,
-                r00 * t02 + r01 * t12 + r02 * t22,
-                r10 * t00 + r11 * t10 + r12 * t20,
-                r10 * t01 + r11 * t11 + r12 * t21,
-                r10 * t02 + r11 * t12 + r12 * t22,
-                r20 * t00 + r21 * t10 + r22 * t20,
-                r20 * t01 + r21 * t11 + r22 * t21,
-                r20 * t02 + r21 * t12 + r22 * t22,
-            )
-
-
 def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
     """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) with tendon distance ``d``
     (m; one, or one per segment) at ``xi`` (M,) of every segment,
@@ -174,21 +140,6 @@ def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
     pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
     q = np.ascontiguousarray(q, dtype=np.float64)
     chain_points_into(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[0]), pts)
-    return pts
-
-
-@jit_kernel
-def _chain_points_batch(q, xi, d, pts):
-    for n in range(q.shape[0]):
-        chain_points_into(q[n], xi, d, pts[n])
-
-
-def chain_points_batch(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
-    """:func:`chain_points` of N arms ``q`` (N, S, 3): ``(N, S (M - 1) + 1, 3)``, each arm's the same
-    floats as its own call."""
-    q = np.ascontiguousarray(q, dtype=np.float64)
-    pts = np.empty((q.shape[0], q.shape[1] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
-    _chain_points_batch(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[1]), pts)
     return pts
 
 
@@ -332,7 +283,6 @@ __all__ = [
     "MAX_SEGMENTS",
     "body_points",
     "chain_points",
-    "chain_points_batch",
     "polyline_clearance",
     "rollout_costs",
     "compiled_rollout_costs",

@@ -46,10 +46,10 @@ import numpy as np
 
 from cc_rl import kinematics as kin
 from cc_rl._nb.alloc import empty
-from cc_rl._nb.chain import chain_positions
+from cc_rl._nb.chain import chain_points_into, chain_tip
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.multi_segment import kinematics as ms
-from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points, chain_points_into
+from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
 from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance_paired, trajectory
 
 #: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
@@ -223,14 +223,18 @@ def _certificate_inputs(
     q0: np.ndarray, q_goal: np.ndarray, obstacle_pos: np.ndarray, radius: np.ndarray, arm: Arm, margin_m: float, n_points: int
 ) -> Tuple[ms.SegmentedArm, np.ndarray, np.ndarray, np.ndarray]:
     """The arm, the candidates (C, S, 3), their held bodies (numpy's) and their arrival steps."""
+    arm, cands, arrival = _candidates(q0, q_goal, arm)
+    return arm, cands, body_points(cands, n_points, arm.tendon_distance_m), arrival
+
+
+def _candidates(q0: np.ndarray, q_goal: np.ndarray, arm: Arm) -> Tuple[ms.SegmentedArm, np.ndarray, np.ndarray]:
+    """The arm, the certificate's candidates (C, S, 3) from ``q0`` and their arrival steps (C,)."""
     S = q0.shape[0]
-    arm = ms.segmented(arm, S)
-    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, arm)])
-    held_bodies = body_points(cands, n_points, arm.tendon_distance_m)  # (C, P, 3)
-    vstep = arm.max_tendon_speed_m_s * arm.dt_s
+    sa = ms.segmented(arm, S)
+    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, sa)])
     # the slowest tendon's steps; fl(x / v) grows with x, so with equal limits this is max |x| / v exactly
-    arrival = np.ceil(np.max(np.abs(cands - q0) / vstep, axis=(1, 2))).astype(int)
-    return arm, cands, held_bodies, arrival
+    arrival = np.ceil(np.max(np.abs(cands - q0) / (sa.max_tendon_speed_m_s * sa.dt_s), axis=(1, 2))).astype(np.int64)
+    return sa, cands, arrival
 
 
 def reference_certificate(
@@ -274,17 +278,18 @@ def _certify_from(start, q0, cands, arrival, obstacle_pos, radius, vstep, xi, d,
         if n_move <= T:
             chain_points_into(cands[c], xi, d, body[0])
             b0, b1 = blocker[0], blocker[1]
-            if n_move <= b0:  # the step and sphere that blocked the last candidate first
-                thr = radius[b1] + body_r + margin
+            if K > 0 and n_move <= b0:  # the step and sphere that blocked the last candidate first
+                lo = max(radius[b1] + body_r + margin - guard, 0.0)
                 d2 = polyline_dist2_point(body, 0, obstacle_pos[b0, b1, 0], obstacle_pos[b0, b1, 1], obstacle_pos[b0, b1, 2])
-                if d2 < (thr - guard) * (thr - guard):
+                if d2 < lo * lo:
                     fail = True
             if not fail:
                 for t in range(n_move, T + 1):
                     for k in range(K):
                         thr = radius[k] + body_r + margin
+                        lo = max(thr - guard, 0.0)  # a fail below it, a close call up to thr + guard
                         d2 = polyline_dist2_point(body, 0, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2])
-                        if d2 < (thr - guard) * (thr - guard):
+                        if d2 < lo * lo:
                             fail = True
                             blocker[0], blocker[1] = t, k
                             break
@@ -319,11 +324,8 @@ def _certified(
 ) -> Iterator[Tuple[int, np.ndarray]]:
     """The candidates that certify, in order: ``(index, candidate)``, decided by the compiled scan
     (:func:`_certify_from`) and, within :data:`GUARD_M` of a threshold, by numpy."""
-    S = q0.shape[0]
-    sa = ms.segmented(arm, S)
-    cands = np.concatenate([q0[None], q_goal[None], candidate_targets(S, sa)])
+    sa, cands, arrival = _candidates(q0, q_goal, arm)
     vstep = sa.max_tendon_speed_m_s * sa.dt_s
-    arrival = np.ceil(np.max(np.abs(cands - q0) / vstep, axis=(1, 2))).astype(np.int64)  # as _certificate_inputs
     opos = np.ascontiguousarray(obstacle_pos, dtype=np.float64)
     rad = np.ascontiguousarray(radius, dtype=np.float64)
     xi = np.linspace(0.0, 1.0, n_points)
@@ -421,12 +423,11 @@ def _first_far_goal(q0, qgs, d, min_distance, guard):
     from the tip of ``q0`` (0 if none does), from compiled tips; -1 if a tip within ``guard`` of that
     distance comes first (numpy must decide)."""
     S = q0.shape[0]
-    seg, one = np.full(1, S - 1), np.ones(1)
-    Rb, tb, p0, p = empty((S + 1, 3, 3)), empty((S + 1, 3)), empty((1, 3)), empty((1, 3))  # written by the chain
-    chain_positions(q0, seg, one, d, Rb, tb, p0)
+    Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
+    x0, y0, z0 = chain_tip(q0, d, Rb, tb)
     for g in range(qgs.shape[0]):
-        chain_positions(qgs[g], seg, one, d, Rb, tb, p)
-        dx, dy, dz = p[0, 0] - p0[0, 0], p[0, 1] - p0[0, 1], p[0, 2] - p0[0, 2]
+        x, y, z = chain_tip(qgs[g], d, Rb, tb)
+        dx, dy, dz = x - x0, y - y0, z - z0
         e = math.sqrt(dx * dx + dy * dy + dz * dz)
         if abs(e - min_distance) <= guard:
             return -1
