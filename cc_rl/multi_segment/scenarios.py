@@ -261,12 +261,14 @@ GUARD_M = 1e-10
 
 
 @jit_kernel
-def _certify_from(start, q0, cands, arrival, obstacle_pos, radius, vstep, xi, d, body_r, margin, guard, blocker):
+def _certify_from(start, q0, cands, held_own, held_fixed, arrival, obstacle_pos, radius, vstep, xi, d, body_r, margin, guard, blocker):
     """The compiled scan of :func:`reference_certificate` from candidate ``start``: ``(c, 1)`` for the
     first candidate clear by more than ``guard`` in every test, ``(c, 0)`` if a test of ``c`` falls
     within ``guard`` of its threshold and no other fails it (numpy must judge), ``(-1, -1)`` if none
     is. A held test that fails is remembered in ``blocker`` (2,) (step, sphere) and tried first on the
-    next candidate: a verdict is a minimum over every step and sphere, so the order moves no decision."""
+    next candidate: a verdict is a minimum over every step and sphere, so the order moves no decision.
+    The held bodies (:func:`chain_points_into`) of stay and the goal configuration are ``held_own``
+    (2, P, 3), those of the fixed candidates ``held_fixed`` (C - 2, P, 3)."""
     C, S = cands.shape[0], q0.shape[0]
     T, K = obstacle_pos.shape[0] - 1, obstacle_pos.shape[1]
     P = S * (xi.shape[0] - 1) + 1
@@ -276,11 +278,11 @@ def _certify_from(start, q0, cands, arrival, obstacle_pos, radius, vstep, xi, d,
         n_move = min(arrival[c], T + 1)
         fail, near = False, False
         if n_move <= T:
-            chain_points_into(cands[c], xi, d, body[0])
+            held, h = (held_own, c) if c < 2 else (held_fixed, c - 2)
             b0, b1 = blocker[0], blocker[1]
             if K > 0 and n_move <= b0:  # the step and sphere that blocked the last candidate first
                 lo = max(radius[b1] + body_r + margin - guard, 0.0)
-                d2 = polyline_dist2_point(body, 0, obstacle_pos[b0, b1, 0], obstacle_pos[b0, b1, 1], obstacle_pos[b0, b1, 2])
+                d2 = polyline_dist2_point(held, h, obstacle_pos[b0, b1, 0], obstacle_pos[b0, b1, 1], obstacle_pos[b0, b1, 2])
                 if d2 < lo * lo:
                     fail = True
             if not fail:
@@ -288,7 +290,7 @@ def _certify_from(start, q0, cands, arrival, obstacle_pos, radius, vstep, xi, d,
                     for k in range(K):
                         thr = radius[k] + body_r + margin
                         lo = max(thr - guard, 0.0)  # a fail below it, a close call up to thr + guard
-                        d2 = polyline_dist2_point(body, 0, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2])
+                        d2 = polyline_dist2_point(held, h, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2])
                         if d2 < lo * lo:
                             fail = True
                             blocker[0], blocker[1] = t, k
@@ -319,6 +321,30 @@ def _certify_from(start, q0, cands, arrival, obstacle_pos, radius, vstep, xi, d,
     return -1, -1
 
 
+@jit_kernel
+def _held_bodies(qs, xi, d, out):
+    for c in range(qs.shape[0]):
+        chain_points_into(qs[c], xi, d, out[c])
+
+
+_HELD: Dict[Tuple[int, bytes, bytes, bytes, bytes], np.ndarray] = {}
+
+
+def _fixed_held_bodies(arm: ms.SegmentedArm, xi: np.ndarray) -> np.ndarray:
+    """The compiled bodies (N_CANDIDATES, P, 3) of the fixed candidates held, the same for every
+    episode of an arm: computed once per arm and body resolution (shared: never written after)."""
+    S = arm.tendon_distance_m.shape[0]
+    key = (S, arm.tendon_min_m.tobytes(), arm.tendon_max_m.tobytes(), arm.tendon_distance_m.tobytes(), xi.tobytes())
+    held = _HELD.get(key)
+    if held is None:
+        held = np.empty((N_CANDIDATES, S * (len(xi) - 1) + 1, 3))  # every row written by the chain
+        _held_bodies(candidate_targets(S, arm), xi, arm.tendon_distance_m, held)
+        if len(_HELD) >= 16:  # arms of their own per env: keep a few
+            _HELD.clear()
+        _HELD[key] = held
+    return held
+
+
 def _certified(
     q0: np.ndarray, q_goal: np.ndarray, obstacle_pos: np.ndarray, radius: np.ndarray, arm: Arm, margin_m: float, n_points: int
 ) -> Iterator[Tuple[int, np.ndarray]]:
@@ -329,13 +355,17 @@ def _certified(
     opos = np.ascontiguousarray(obstacle_pos, dtype=np.float64)
     rad = np.ascontiguousarray(radius, dtype=np.float64)
     xi = np.linspace(0.0, 1.0, n_points)
+    held_own = np.empty((2, q0.shape[0] * (n_points - 1) + 1, 3))  # both rows written by the chain
+    _held_bodies(cands[:2], xi, sa.tendon_distance_m, held_own)
+    held_fixed = _fixed_held_bodies(sa, xi)
     blocker = np.zeros(2, dtype=np.int64)
     held_bodies: Optional[np.ndarray] = None  # numpy's, made the first time numpy must judge
     start = 0
     while start < len(cands):
         c, status = _certify_from(
-            start, q0, cands, arrival, opos, rad, vstep, xi, sa.tendon_distance_m, sa.body_radius_m, margin_m, GUARD_M, blocker
-        )
+            start, q0, cands, held_own, held_fixed, arrival, opos, rad, vstep, xi, sa.tendon_distance_m, sa.body_radius_m, margin_m,
+            GUARD_M, blocker,
+        )  # fmt: skip
         if c < 0:
             return
         if status == 0:
