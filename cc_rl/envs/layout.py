@@ -160,9 +160,16 @@ INFO_COLUMNS: Tuple[Tuple[str, int, int, bool, bool], ...] = (
 INFO_KEYS = tuple(key for key, _, _, _, residual_only in INFO_COLUMNS if not residual_only)
 
 
+_VARIANT_COLUMNS = {
+    residual: tuple((key, c, w, as_bool) for key, c, w, as_bool, residual_only in INFO_COLUMNS if residual or not residual_only)
+    for residual in (False, True)
+}
+
+
 def info_columns(residual: bool) -> Tuple[Tuple[str, int, int, bool], ...]:
-    """``(key, column, width, as bool)`` of the info keys of one variant, in order."""
-    return tuple((key, c, w, as_bool) for key, c, w, as_bool, residual_only in INFO_COLUMNS if residual or not residual_only)
+    """``(key, column, width, as bool)`` of the info keys of one variant, in order (built once: every
+    single-env step reads them)."""
+    return _VARIANT_COLUMNS[bool(residual)]
 
 
 def info_dict(row: np.ndarray, residual: bool) -> Dict[str, Any]:
@@ -170,8 +177,9 @@ def info_dict(row: np.ndarray, residual: bool) -> Dict[str, Any]:
     that readers which type info values by their dtype (TorchRL's) can: ``np.float64`` scalars (also
     Python floats), bools as 0-d ``bool`` arrays (Gymnasium's vector envs stack those into bool
     arrays; ``np.bool_`` scalars they would stack into object arrays), float64 arrays (3,) for actions."""
+    vals = row.tolist()  # Python floats: one conversion, then scalars made directly
     return {
-        key: ((np.array(row[c] > 0.5) if as_bool else np.float64(row[c])) if w == 1 else np.array(row[c : c + w], dtype=np.float64))
+        key: ((np.array(vals[c] > 0.5) if as_bool else np.float64(vals[c])) if w == 1 else np.array(vals[c : c + w], dtype=np.float64))
         for key, c, w, as_bool in info_columns(residual)
     }
 
