@@ -220,7 +220,7 @@ def _reference_clear(
 
 
 def _certificate_inputs(
-    q0: np.ndarray, q_goal: np.ndarray, obstacle_pos: np.ndarray, radius: np.ndarray, arm: Arm, margin_m: float, n_points: int
+    q0: np.ndarray, q_goal: np.ndarray, arm: Arm, n_points: int
 ) -> Tuple[ms.SegmentedArm, np.ndarray, np.ndarray, np.ndarray]:
     """The arm, the candidates (C, S, 3), their held bodies (numpy's) and their arrival steps."""
     arm, cands, arrival = _candidates(q0, q_goal, arm)
@@ -247,7 +247,7 @@ def reference_certificate(
     n_points: int = N_POINTS_PER_SEGMENT,
 ) -> Optional[np.ndarray]:
     """:func:`certificate` in numpy, candidate by candidate: the definition the compiled one is held to."""
-    arm, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)
+    arm, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, arm, n_points)
     threshold = radius + arm.body_radius_m + margin_m
     for c in range(len(cands)):
         if _reference_clear(c, q0, cands, held_bodies, arrival, obstacle_pos, threshold, radius, arm, margin_m, n_points):
@@ -370,7 +370,7 @@ def _certified(
             return
         if status == 0:
             if held_bodies is None:
-                held_bodies = _certificate_inputs(q0, q_goal, opos, rad, sa, margin_m, n_points)[2]
+                held_bodies = _certificate_inputs(q0, q_goal, sa, n_points)[2]
             thr = rad + sa.body_radius_m + margin_m
             if _reference_clear(c, q0, cands, held_bodies, arrival, opos, thr, rad, sa, margin_m, n_points):
                 yield c, cands[c]
@@ -414,7 +414,7 @@ def certified_candidates(
     certificate), from the compiled scan, or from numpy candidate by candidate (``reference``)."""
     if not reference:
         return np.array([c for c, _ in _certified(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)], dtype=np.int64)
-    sa, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)
+    sa, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, arm, n_points)
     thr = radius + sa.body_radius_m + margin_m
     ok = [
         c
