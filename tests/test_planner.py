@@ -187,10 +187,19 @@ def test_the_compiled_field_gives_the_references_float32_actions(name: str) -> N
     pos = rng.normal(0, 0.06, (R, K, 3)) + [0, 0, 0.08]
     present = rng.random((R, K)) < 0.7
     want = normalized_action(q, goal, pos, present, planner, arm)
-    got = compiled_normalized_action(q, goal, pos, present, planner, arm)
+    got = compiled_normalized_action(q, goal, pos, present, planner, arm)  # float64 arrays: straight to the kernel
     assert got.dtype == np.float32 and got.shape == (R, 3)
     np.testing.assert_array_equal(got, want)
     assert np.abs(want).max() == 1.0  # saturated rows are among them
+    # inputs the checks convert and broadcast (lists, float32, one goal for every row) act the same
+    few = slice(0, 50)
+    checked = compiled_normalized_action(q[few].tolist(), goal[0].astype(np.float32), pos[few], present[few].tolist(), planner, arm)
+    np.testing.assert_array_equal(
+        checked,
+        compiled_normalized_action(
+            q[few], np.repeat(goal[:1].astype(np.float32).astype(np.float64), 50, 0), pos[few], present[few], planner, arm
+        ),
+    )
 
 
 def test_the_compiled_field_refuses_what_the_reference_refuses() -> None:

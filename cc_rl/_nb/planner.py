@@ -50,10 +50,13 @@ def compiled_normalized_action(
     600,000 random rows)."""
     from cc_rl.planner import check_estimate, field_inputs
 
-    if np.ndim(q_hat) != 2 or np.shape(q_hat)[1] != 3:
-        raise ValueError(f"q_hat must have shape (R, 3), got shape {np.shape(q_hat)}")
-    q = check_estimate(q_hat)
-    _, goal, pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q.shape[:-1])
+    if _ready(q_hat, goal, obstacle_pos, obstacle_present):
+        q, pos, present = q_hat, obstacle_pos, obstacle_present  # what the checks below would pass as they are
+    else:
+        if np.ndim(q_hat) != 2 or np.shape(q_hat)[1] != 3:
+            raise ValueError(f"q_hat must have shape (R, 3), got shape {np.shape(q_hat)}")
+        q = check_estimate(q_hat)
+        _, goal, pos, present = field_inputs(goal, obstacle_pos, obstacle_present, q.shape[:-1])
     R, K = q.shape[0], pos.shape[-2]
     out = np.zeros((R, 3))
     field_actions(
@@ -66,6 +69,34 @@ def compiled_normalized_action(
         out,
     )
     return out.astype(np.float32)
+
+
+def _ready(q: Any, goal: Any, pos: Any, present: Any) -> bool:
+    """True when the inputs of :func:`compiled_normalized_action` are already what its checks would
+    make of them (float64 arrays of one batch R, finite, positive tendon lengths; ``present`` bool
+    (R, K)): a decoded observation, on every planner and MPC decision. Anything else takes the checks,
+    which name the problem."""
+    return bool(
+        type(q) is np.ndarray
+        and type(goal) is np.ndarray
+        and type(pos) is np.ndarray
+        and type(present) is np.ndarray
+        and q.dtype == np.float64
+        and goal.dtype == np.float64
+        and pos.dtype == np.float64
+        and present.dtype == np.bool_
+        and q.ndim == 2
+        and q.shape[1] == 3
+        and goal.shape == q.shape
+        and pos.ndim == 3
+        and pos.shape[0] == q.shape[0]
+        and pos.shape[2] == 3
+        and present.shape == pos.shape[:2]
+        and np.isfinite(q).all()
+        and (q > 0.0).all()
+        and np.isfinite(goal).all()
+        and np.isfinite(pos).all()
+    )
 
 
 @jit_kernel
