@@ -42,11 +42,20 @@ def base_poses(q, d, Rb, tb):
 
 
 @jit_kernel_py
+def _in_base(Rb, tb, j, x, y, z):
+    """The point ``(x, y, z)`` of segment ``j``'s own frame in the arm's base frame."""
+    return (
+        tb[j, 0] + Rb[j, 0, 0] * x + Rb[j, 0, 1] * y + Rb[j, 0, 2] * z,
+        tb[j, 1] + Rb[j, 1, 0] * x + Rb[j, 1, 1] * y + Rb[j, 1, 2] * z,
+        tb[j, 2] + Rb[j, 2, 0] * x + Rb[j, 2, 1] * y + Rb[j, 2, 2] * z,
+    )
+
+
+@jit_kernel_py
 def _point_into(q, seg, xi, d, Rb, tb, p, pos):
     j = seg[p]
     x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], xi[p], d[j], 1.0)
-    for r in range(3):
-        pos[p, r] = tb[j, r] + Rb[j, r, 0] * x + Rb[j, r, 1] * y + Rb[j, r, 2] * z
+    pos[p, 0], pos[p, 1], pos[p, 2] = _in_base(Rb, tb, j, x, y, z)
 
 
 @jit_kernel
@@ -85,17 +94,20 @@ def chain_points_into(q, xi, d, pts):
 
 
 @jit_kernel
+def pose_tip(q, d, Rb, tb):
+    """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3) from its poses ``Rb``/``tb`` as
+    :func:`base_poses` wrote them (a caller that has them, e.g. after :func:`chain_positions`)."""
+    j = q.shape[0] - 1
+    x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], 1.0, d[j], 1.0)
+    return _in_base(Rb, tb, j, x, y, z)
+
+
+@jit_kernel
 def chain_tip(q, d, Rb, tb):
     """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3): :func:`chain_positions` of the point
     ``(S - 1, 1)``, the same floats; ``Rb``/``tb`` its pose scratch."""
     base_poses(q, d, Rb, tb)
-    j = q.shape[0] - 1
-    x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], 1.0, d[j], 1.0)
-    return (
-        tb[j, 0] + Rb[j, 0, 0] * x + Rb[j, 0, 1] * y + Rb[j, 0, 2] * z,
-        tb[j, 1] + Rb[j, 1, 0] * x + Rb[j, 1, 1] * y + Rb[j, 1, 2] * z,
-        tb[j, 2] + Rb[j, 2, 0] * x + Rb[j, 2, 1] * y + Rb[j, 2, 2] * z,
-    )
+    return pose_tip(q, d, Rb, tb)
 
 
 @jit_kernel_py

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cc_rl._nb.alloc import empty, empty_bool
-from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_points_into, chain_positions, chain_tip
+from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_points_into, chain_positions, chain_tip, pose_tip
 from cc_rl._nb.geometry import segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.envs.layout import (
@@ -204,7 +204,7 @@ def observe_rows(
         for p in range(npsp):
             for r in range(3):
                 o[lay[L_PSP] + 3 * p + r] = ppos[p, r] / POS_SCALE_M
-        tip = chain_tip(q, d, Rb, tb)
+        tip = pose_tip(q, d, Rb, tb)  # the estimate's poses, just written by the chain
         for r in range(3):
             o[lay[L_GOAL] + r] = goal[n, r] / POS_SCALE_M
             o[lay[L_GERR] + r] = (goal[n, r] - tip[r]) / GOAL_ERROR_SCALE_M

@@ -237,6 +237,17 @@ def _candidates(q0: np.ndarray, q_goal: np.ndarray, arm: Arm) -> Tuple[ms.Segmen
     return sa, cands, arrival
 
 
+def _reference_certified(
+    q0: np.ndarray, q_goal: np.ndarray, obstacle_pos: np.ndarray, radius: np.ndarray, arm: Arm, margin_m: float, n_points: int
+) -> Iterator[Tuple[int, np.ndarray]]:
+    """The candidates that certify, in order, ``(index, candidate)``, judged by numpy one by one."""
+    sa, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, arm, n_points)
+    threshold = radius + sa.body_radius_m + margin_m
+    for c in range(len(cands)):
+        if _reference_clear(c, q0, cands, held_bodies, arrival, obstacle_pos, threshold, radius, sa, margin_m, n_points):
+            yield c, cands[c]
+
+
 def reference_certificate(
     q0: np.ndarray,
     q_goal: np.ndarray,
@@ -247,11 +258,8 @@ def reference_certificate(
     n_points: int = N_POINTS_PER_SEGMENT,
 ) -> Optional[np.ndarray]:
     """:func:`certificate` in numpy, candidate by candidate: the definition the compiled one is held to."""
-    arm, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, arm, n_points)
-    threshold = radius + arm.body_radius_m + margin_m
-    for c in range(len(cands)):
-        if _reference_clear(c, q0, cands, held_bodies, arrival, obstacle_pos, threshold, radius, arm, margin_m, n_points):
-            return cands[c].copy()
+    for _, cand in _reference_certified(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points):
+        return cand.copy()
     return None
 
 
@@ -412,16 +420,8 @@ def certified_candidates(
 ) -> np.ndarray:
     """The indices of every candidate of :func:`certificate` that certifies (its first is the
     certificate), from the compiled scan, or from numpy candidate by candidate (``reference``)."""
-    if not reference:
-        return np.array([c for c, _ in _certified(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)], dtype=np.int64)
-    sa, cands, held_bodies, arrival = _certificate_inputs(q0, q_goal, arm, n_points)
-    thr = radius + sa.body_radius_m + margin_m
-    ok = [
-        c
-        for c in range(len(cands))
-        if _reference_clear(c, q0, cands, held_bodies, arrival, obstacle_pos, thr, radius, sa, margin_m, n_points)
-    ]
-    return np.array(ok, dtype=np.int64)
+    judged = _reference_certified if reference else _certified
+    return np.array([c for c, _ in judged(q0, q_goal, obstacle_pos, radius, arm, margin_m, n_points)], dtype=np.int64)
 
 
 def _u(rng: np.random.Generator, r: Tuple[float, float]) -> float:
