@@ -45,8 +45,7 @@ def test_the_chain_points_are_the_numpy_reference_body():
     arm = ArmConfig()
     for S in (2, 3):
         q = rng.uniform(arm.tendon_min_m, arm.tendon_max_m, (S, 3))
-        xi = np.linspace(0.0, 1.0, 9)
-        np.testing.assert_allclose(chain_points(q, xi, arm.tendon_distance_m), body_points(q, 9, arm.tendon_distance_m), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(chain_points(q, 9, arm.tendon_distance_m), body_points(q, 9, arm.tendon_distance_m), rtol=0, atol=1e-15)
 
 
 def test_the_observation_is_the_table_of_the_docstring():

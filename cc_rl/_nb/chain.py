@@ -19,7 +19,7 @@ import numpy as np
 
 from cc_rl._nb.alloc import empty, empty_int
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
-from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, segment_end_jacobian
+from cc_rl._nb.kinematics import SQRT3, jacobian_tuple, position_point, segment_end, segment_end_jacobian
 from cc_rl._nb.linalg import solve3
 from cc_rl.multi_segment.kinematics import Distances, tendon_distances
 
@@ -59,20 +59,47 @@ def _point_into(q, seg, xi, d, Rb, tb, p, pos):
 
 
 @jit_kernel
-def chain_points_into(q, xi, d, pts):
+def chain_points_into(q, n_points, d, pts):
     """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
-    (S (M - 1) + 1, 3) for backbone coordinates ``xi`` (M,), base first, the joints once:
-    :func:`cc_rl.multi_segment.mpc.body_points` compiled, each segment's points turned and moved by
-    the pose of its base, kept in registers (the product of the full transforms of the segments before
-    it; the MPC's rollouts, the envs' bodies and the sampler's certificate use it)."""
-    S, M = q.shape[0], xi.shape[0]
+    (S (n_points - 1) + 1, 3): ``n_points`` backbone points per segment at ``xi = m / (n_points - 1)``,
+    base first, the joints once (:func:`cc_rl.multi_segment.mpc.body_points` compiled, to rounding,
+    ~1e-16 m). The MPC's rollouts, the envs' bodies and the sampler's certificate use it.
+
+    Each segment's points come from one sine and cosine, not one per point, in the form of
+    :func:`cc_rl._nb.geometry.body_clearance`: with bending ``(u, v)``, curvature ``k = |(u, v)|`` and
+    half bend angle ``phi_m = m phi_1`` at point m, ``p_m = ((u, v) 2 sin^2(phi_m) / k^2,
+    2 sin(phi_m) cos(phi_m) / k)``, the angles advanced by complex multiplication; then turned and
+    moved by the pose of the segment's base, kept in registers (the product of the segments' end
+    transforms before it)."""
+    S = q.shape[0]
+    steps = n_points - 1
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px, py, pz = 0.0, 0.0, 0.0
-    i = 0
+    pts[0, 0], pts[0, 1], pts[0, 2] = 0.0, 0.0, 0.0
+    i = 1
     for j in range(S):
         l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
-        for m in range(0 if j == 0 else 1, M):
-            x, y, z = position_point(l1, l2, l3, xi[m], d[j], 1.0)
+        lp = l1 + l2 + l3
+        u = SQRT3 * (l2 - l3) / (d[j] * lp)
+        v = (l2 + l3 - 2.0 * l1) / (d[j] * lp)
+        arc = lp / 3.0
+        k2 = u * u + v * v
+        straight = not (k2 > 1e-30)
+        ch, sh, ik, ik2 = 1.0, 0.0, 0.0, 0.0
+        if not straight:
+            k = math.sqrt(k2)
+            h = 0.5 * k * arc / steps
+            ch, sh, ik, ik2 = math.cos(h), math.sin(h), 2.0 / k, 2.0 / k2
+        cm, sm = 1.0, 0.0
+        for m in range(1, n_points):
+            if straight:
+                x, y, z = 0.0, 0.0, arc * (m / steps)
+            else:
+                c_new = cm * ch - sm * sh
+                sm = sm * ch + cm * sh
+                cm = c_new
+                lat = sm * sm * ik2
+                x, y, z = u * lat, v * lat, sm * cm * ik
             pts[i, 0] = r00 * x + r01 * y + r02 * z + px
             pts[i, 1] = r10 * x + r11 * y + r12 * z + py
             pts[i, 2] = r20 * x + r21 * y + r22 * z + pz

@@ -367,8 +367,6 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._psp_seg, self._psp_xi = observed_psps(S)
         self._tracker_seg, self._ends_xi = np.asarray(self.trackers), np.ones(len(self.trackers))
         self._tip_seg, self._tip_xi = np.array([S - 1]), np.ones(1)
-        self._xi_body = np.linspace(0.0, 1.0, self.n_body_points)
-        self._xi_est = np.linspace(0.0, 1.0, N_EST_BODY_POINTS)
         self._done = True  # no episode until reset
         self.episode: Optional[mss.MultiSegmentEpisode] = None
         self._renderer: Any = None
@@ -404,7 +402,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         p = ep.obstacle_present
         if not p.any():
             return CLEARANCE_NO_SPHERE_M
-        body = chain_points(self._q, self._xi_body, self.arm.tendon_distance_m)
+        body = chain_points(self._q, self.n_body_points, self.arm.tendon_distance_m)
         dist = polyline_distance(body[None], ep.obstacle_pos[self._t, p])[0]
         return float(np.min(dist - ep.obstacle_radius[p] - self.arm.body_radius_m))
 
@@ -431,7 +429,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         o[L["goal"]] = ep.goal / POS_SCALE_M
         o[L["goal_error_hat"]] = (ep.goal - tip_hat) / GOAL_ERROR_SCALE_M
         centres, vels = self._tracked(self._t)
-        est = chain_points(q_hat, self._xi_est, d)  # the estimated body's polyline, (10 S + 1, 3)
+        est = chain_points(q_hat, N_EST_BODY_POINTS, d)  # the estimated body's polyline, (10 S + 1, 3)
         slots = o[L["obstacles"]].reshape(self.max_obstacles, OBSTACLE_SLOT)
         nearest = closest_points_on_polylines(est[None], centres[None])[0]
         for k in range(self.max_obstacles):
@@ -575,8 +573,8 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             "   COLLIDED" if self._ever_collided else ""
         )
         return self._renderer.render_polylines(
-            chain_points(self._q, self._xi_body, d),
-            chain_points(self._ekf.x, self._xi_body, d),
+            chain_points(self._q, self.n_body_points, d),
+            chain_points(self._ekf.x, self.n_body_points, d),
             psp,
             ep.obstacle_pos[self._t],
             ep.obstacle_radius,

@@ -120,12 +120,12 @@ def step_reward(e, a, collided, task):
 
 
 @jit_kernel
-def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body, d, body_r, task, ever, out):
+def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, n_body, d, body_r, task, ever, out):
     """The true clearance, reward and info of the arms ``rows`` after their step (``stepping``; at a
     reset: no reward, ``ever`` untouched). ``out`` (n, 8): clearance m, collided, reward, terminated,
     truncated, the true tip's distance to the goal m, the estimate's tendon error m and tip error m."""
     S = q.shape[1]
-    pts = empty((1, S * (xi_body.shape[0] - 1) + 1, 3))  # the whole body written before it is read
+    pts = empty((1, S * (n_body - 1) + 1, 3))  # the whole body written before it is read
     Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
     for i in range(rows.shape[0]):
         n = rows[i]
@@ -134,7 +134,7 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body
         for k in range(present.shape[1]):
             anyp = anyp or present[n, k]
         if anyp:
-            chain_points_into(q[n], xi_body, d, pts[0])
+            chain_points_into(q[n], n_body, d, pts[0])
             clr = np.inf
             for k in range(present.shape[1]):
                 if present[n, k]:
@@ -165,7 +165,7 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, xi_body
 
 @jit_kernel
 def observe_rows(
-    rows, x, P, readings, valid, prev, goal, radius, present, tpos, tvel, t, c, h, psp_seg, psp_xi, xi_est, d, body_r, lo, hi, lay,
+    rows, x, P, readings, valid, prev, goal, radius, present, tpos, tvel, t, c, h, psp_seg, psp_xi, n_est, d, body_r, lo, hi, lay,
     fseg, fxi, gains, vmax, obs, base,
 ):  # fmt: skip
     """The observations (float32) of the arms ``rows`` into ``obs`` (N, D), and with ``lay[L_BASE] >= 0``
@@ -181,7 +181,7 @@ def observe_rows(
     npsp = psp_seg.shape[0]
     ppos, Rb, tb = empty((npsp, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # likewise
-    est = empty((1, S * (xi_est.shape[0] - 1) + 1, 3))  # likewise
+    est = empty((1, S * (n_est - 1) + 1, 3))  # likewise
     nf = fseg.shape[0]
     fpos, fJ, rep, u = empty((nf, 3)), empty((nf, 3, 3 * S)), empty(3 * S), empty(3 * S)  # chain_field's scratch
     qd, gd, cd, pd = empty((S, 3)), empty(3), empty((K, 3)), empty_bool(K)  # the decoded observation
@@ -208,7 +208,7 @@ def observe_rows(
         for r in range(3):
             o[lay[L_GOAL] + r] = goal[n, r] / POS_SCALE_M
             o[lay[L_GERR] + r] = (goal[n, r] - tip[r]) / GOAL_ERROR_SCALE_M
-        chain_points_into(q, xi_est, d, est[0])
+        chain_points_into(q, n_est, d, est[0])
         for k in range(K):
             b = lay[L_OBS] + OBSTACLE_SLOT * k
             for e in range(OBSTACLE_SLOT):

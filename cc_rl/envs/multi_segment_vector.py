@@ -72,7 +72,6 @@ class MultiSegmentBatch:
         self._tracker_seg = np.asarray(env.trackers, dtype=np.int64)
         self._d = np.ascontiguousarray(env.arm.tendon_distance_m)
         self._psp_seg, self._psp_xi = observed_psps(S)
-        self._xi_body, self._xi_est = np.linspace(0.0, 1.0, env.n_body_points), np.linspace(0.0, 1.0, N_EST_BODY_POINTS)
         box = cast(spaces.Box, env.observation_space)
         self._obs_low, self._obs_high = box.low, box.high
         self._residual_scale = float(env.config["residual_scale"]) if self.residual else 0.0
@@ -150,7 +149,7 @@ class MultiSegmentBatch:
         arm = self.arm
         finish_rows(
             r, a, stepping, self.q, self.x, self.goal, self.radius, self.present, self.obstacle_pos, self.t,
-            self._xi_body, self._d, arm.body_radius_m, self._task, self.ever_collided, out,
+            self.template.n_body_points, self._d, arm.body_radius_m, self._task, self.ever_collided, out,
         )  # fmt: skip
         return out
 
@@ -159,7 +158,7 @@ class MultiSegmentBatch:
         into :attr:`base`), by :func:`~cc_rl.envs.multi_segment_core.observe_rows`."""
         observe_rows(
             r, self.x, self.P, self.readings, self.valid, self.prev_action, self.goal, self.radius, self.present,
-            self.tracked_pos, self.tracked_vel, self.t, self._c, self._h, self._psp_seg, self._psp_xi, self._xi_est,
+            self.tracked_pos, self.tracked_vel, self.t, self._c, self._h, self._psp_seg, self._psp_xi, N_EST_BODY_POINTS,
             self._d, self.arm.body_radius_m, self._obs_low, self._obs_high, self._lay, self._field_seg, self._field_xi,
             self._gains, self._vmax_flat, self.obs, self.base,
         )  # fmt: skip

@@ -132,21 +132,23 @@ def rollout_costs(
 _P_BODY, _P_MARGIN, _P_WG, _P_WN, _P_NEAR, _P_WC, _P_WE, _P_WT = range(8)
 
 
-def chain_points(q: np.ndarray, xi: np.ndarray, d: ms.Distances) -> np.ndarray:
-    """Backbone points ``(S (M - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) with tendon distance ``d``
-    (m; one, or one per segment) at ``xi`` (M,) of every segment,
-    base first, the joints once (``xi[0] = 0``, ``xi[-1] = 1``): :func:`body_points` for one arm in one
-    compiled call (equal to it to rounding, tested); what the multi-segment env computes its bodies with."""
-    pts = np.empty((q.shape[0] * (len(xi) - 1) + 1, 3))  # every row is written by the chain
+def chain_points(q: np.ndarray, n_body: int, d: ms.Distances) -> np.ndarray:
+    """Backbone points ``(S (n_body - 1) + 1, 3)`` (m) of the arm ``q`` (S, 3) with tendon distance
+    ``d`` (m; one, or one per segment), ``n_body`` per segment at ``xi = i / (n_body - 1)``, base
+    first, the joints once: :func:`body_points` for one arm in one compiled call (equal to it to
+    rounding, tested); what the multi-segment env computes its bodies with."""
+    if isinstance(n_body, bool) or not isinstance(n_body, (int, np.integer)) or n_body < 2:
+        raise ValueError(f"n_body must be an int >= 2 (points per segment, both ends included), got {n_body!r}")
     q = np.ascontiguousarray(q, dtype=np.float64)
-    chain_points_into(q, np.ascontiguousarray(xi, dtype=np.float64), ms.tendon_distances(d, q.shape[0]), pts)
+    pts = np.empty((q.shape[0] * (int(n_body) - 1) + 1, 3))  # every row is written by the chain
+    chain_points_into(q, int(n_body), ms.tendon_distances(d, q.shape[0]), pts)
     return pts
 
 
 @jit_kernel
-def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, d, step, qmin, qmax, prm, out):
+def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step, qmin, qmax, prm, out):
     """:func:`rollout_costs` compiled: ``out`` (N,) the costs of ``blocks`` (N, B, S, 3) from ``q0``
-    (S, 3); ``xi`` (n_body,) the backbone coordinates of every segment's points, ``d`` (S,) the tendon
+    (S, 3); ``n_body`` the backbone points of every segment, ``d`` (S,) the tendon
     distances, ``step``, ``qmin``, ``qmax`` (S, 3) each tendon's full-speed step and end stops, ``prm``
     the packed parameters (``_P_*``)."""
     N, B, S = blocks.shape[0], blocks.shape[1], blocks.shape[2]
@@ -158,7 +160,7 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, d, step, qmi
     for k in range(K):
         any_present = any_present or present[k]
     q = empty((S, 3))  # (set from q0 for every sequence)
-    pts = empty((1, S * (xi.shape[0] - 1) + 1, 3))  # (the whole body written at every step before it is read)
+    pts = empty((1, S * (n_body - 1) + 1, 3))  # (the whole body written at every step before it is read)
     P = pts.shape[1]
     for n in range(N):
         for j in range(S):
@@ -173,7 +175,7 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, xi, d, step, qmi
                     a = blocks[n, blk, j, t]
                     q[j, t] = min(max(q[j, t] + step[j, t] * a, qmin[j, t]), qmax[j, t])
                     effort += a * a
-            chain_points_into(q, xi, d, pts[0])
+            chain_points_into(q, n_body, d, pts[0])
             clr = CLEARANCE_NO_OBSTACLE
             if any_present:
                 clr = np.inf
@@ -220,7 +222,7 @@ def compiled_rollout_costs(
         opath,
         np.ascontiguousarray(radius, dtype=np.float64),
         np.ascontiguousarray(present, dtype=np.bool_),
-        np.linspace(0.0, 1.0, c.n_body),
+        int(c.n_body),
         arm.tendon_distance_m,
         arm.max_tendon_speed_m_s * arm.dt_s,
         arm.tendon_min_m,

@@ -269,7 +269,9 @@ GUARD_M = 1e-10
 
 
 @jit_kernel
-def _certify_from(start, q0, cands, held_own, held_fixed, arrival, obstacle_pos, radius, vstep, xi, d, body_r, margin, guard, blocker):
+def _certify_from(
+    start, q0, cands, held_own, held_fixed, arrival, obstacle_pos, radius, vstep, n_points, d, body_r, margin, guard, blocker
+):  # fmt: skip
     """The compiled scan of :func:`reference_certificate` from candidate ``start``: ``(c, 1)`` for the
     first candidate clear by more than ``guard`` in every test, ``(c, 0)`` if a test of ``c`` falls
     within ``guard`` of its threshold and no other fails it (numpy must judge), ``(-1, -1)`` if none
@@ -279,7 +281,7 @@ def _certify_from(start, q0, cands, held_own, held_fixed, arrival, obstacle_pos,
     (2, P, 3), those of the fixed candidates ``held_fixed`` (C - 2, P, 3)."""
     C, S = cands.shape[0], q0.shape[0]
     T, K = obstacle_pos.shape[0] - 1, obstacle_pos.shape[1]
-    P = S * (xi.shape[0] - 1) + 1
+    P = S * (n_points - 1) + 1
     body = empty((1, P, 3))  # written by the chain before it is read
     q = empty((S, 3))  # likewise
     for c in range(start, C):
@@ -313,7 +315,7 @@ def _certify_from(start, q0, cands, held_own, held_fixed, arrival, obstacle_pos,
                     for e in range(3):
                         lim = vstep[j, e] * float(t)
                         q[j, e] = q0[j, e] + min(max(cands[c, j, e] - q0[j, e], -lim), lim)
-                chain_points_into(q, xi, d, body[0])
+                chain_points_into(q, n_points, d, body[0])
                 for k in range(K):
                     clr = math.sqrt(polyline_dist2_point(body, 0, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2]))
                     clr = clr - radius[k] - body_r
@@ -330,23 +332,23 @@ def _certify_from(start, q0, cands, held_own, held_fixed, arrival, obstacle_pos,
 
 
 @jit_kernel
-def _held_bodies(qs, xi, d, out):
+def _held_bodies(qs, n_points, d, out):
     for c in range(qs.shape[0]):
-        chain_points_into(qs[c], xi, d, out[c])
+        chain_points_into(qs[c], n_points, d, out[c])
 
 
 _HELD: Dict[Tuple[int, bytes, bytes, bytes, bytes], np.ndarray] = {}
 
 
-def _fixed_held_bodies(arm: ms.SegmentedArm, xi: np.ndarray) -> np.ndarray:
+def _fixed_held_bodies(arm: ms.SegmentedArm, n_points: int) -> np.ndarray:
     """The compiled bodies (N_CANDIDATES, P, 3) of the fixed candidates held, the same for every
     episode of an arm: computed once per arm and body resolution (shared: never written after)."""
     S = arm.tendon_distance_m.shape[0]
-    key = (S, arm.tendon_min_m.tobytes(), arm.tendon_max_m.tobytes(), arm.tendon_distance_m.tobytes(), xi.tobytes())
+    key = (S, arm.tendon_min_m.tobytes(), arm.tendon_max_m.tobytes(), arm.tendon_distance_m.tobytes(), n_points)
     held = _HELD.get(key)
     if held is None:
-        held = np.empty((N_CANDIDATES, S * (len(xi) - 1) + 1, 3))  # every row written by the chain
-        _held_bodies(candidate_targets(S, arm), xi, arm.tendon_distance_m, held)
+        held = np.empty((N_CANDIDATES, S * (n_points - 1) + 1, 3))  # every row written by the chain
+        _held_bodies(candidate_targets(S, arm), n_points, arm.tendon_distance_m, held)
         if len(_HELD) >= 16:  # arms of their own per env: keep a few
             _HELD.clear()
         _HELD[key] = held
@@ -362,16 +364,15 @@ def _certified(
     vstep = sa.max_tendon_speed_m_s * sa.dt_s
     opos = np.ascontiguousarray(obstacle_pos, dtype=np.float64)
     rad = np.ascontiguousarray(radius, dtype=np.float64)
-    xi = np.linspace(0.0, 1.0, n_points)
     held_own = np.empty((2, q0.shape[0] * (n_points - 1) + 1, 3))  # both rows written by the chain
-    _held_bodies(cands[:2], xi, sa.tendon_distance_m, held_own)
-    held_fixed = _fixed_held_bodies(sa, xi)
+    _held_bodies(cands[:2], n_points, sa.tendon_distance_m, held_own)
+    held_fixed = _fixed_held_bodies(sa, n_points)
     blocker = np.zeros(2, dtype=np.int64)
     held_bodies: Optional[np.ndarray] = None  # numpy's, made the first time numpy must judge
     start = 0
     while start < len(cands):
         c, status = _certify_from(
-            start, q0, cands, held_own, held_fixed, arrival, opos, rad, vstep, xi, sa.tendon_distance_m, sa.body_radius_m, margin_m,
+            start, q0, cands, held_own, held_fixed, arrival, opos, rad, vstep, n_points, sa.tendon_distance_m, sa.body_radius_m, margin_m,
             GUARD_M, blocker,
         )  # fmt: skip
         if c < 0:
@@ -467,12 +468,12 @@ def _first_far_goal(q0, qgs, d, min_distance, guard):
 
 
 @jit_kernel
-def _initial_clearance_verdict(q0, centres, radius, xi, d, body_r, min_clearance, guard):
+def _initial_clearance_verdict(q0, centres, radius, n_points, d, body_r, min_clearance, guard):
     """1 if the body of ``q0`` clears every sphere (``centres`` (K', 3), ``radius`` (K',)) by at least
     ``min_clearance`` (m), 0 if not, -1 if a clearance falls within ``guard`` of it (numpy must decide)."""
     S = q0.shape[0]
-    body = empty((1, S * (xi.shape[0] - 1) + 1, 3))  # written by the chain before it is read
-    chain_points_into(q0, xi, d, body[0])
+    body = empty((1, S * (n_points - 1) + 1, 3))  # written by the chain before it is read
+    chain_points_into(q0, n_points, d, body[0])
     verdict = 1
     for k in range(centres.shape[0]):
         clr = math.sqrt(polyline_dist2_point(body, 0, centres[k, 0], centres[k, 1], centres[k, 2])) - radius[k] - body_r
@@ -558,7 +559,7 @@ def sample_once(
         return MultiSegmentEpisode(**ep, certificate_q=q0.copy()), None
     p_pos, p_rad = pos[:, present], radius[present]
     clear = _initial_clearance_verdict(
-        q0, np.ascontiguousarray(p_pos[0]), p_rad, np.linspace(0.0, 1.0, n_points), d, arm.body_radius_m, sc.initial_clearance_m, GUARD_M
+        q0, np.ascontiguousarray(p_pos[0]), p_rad, n_points, d, arm.body_radius_m, sc.initial_clearance_m, GUARD_M
     )
     if clear < 0:  # within the guard band: numpy decides (the definition)
         body0 = body_points(q0, n_points, d)
