@@ -130,6 +130,18 @@ def pose_tip(q, d, Rb, tb):
 
 
 @jit_kernel
+def chain_point(q, j, xi, d):
+    """The point ``(j, xi)`` ``(x, y, z)`` (m) of the arm ``q`` (S, 3): :func:`chain_positions` of that
+    one point, the same floats, callable from Python (:func:`cc_rl.multi_segment.kinematics.position`
+    compiled, to rounding)."""
+    S = q.shape[0]
+    Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # fully written by base_poses
+    base_poses(q, d, Rb, tb)
+    x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], xi, d[j], 1.0)
+    return _in_base(Rb, tb, j, x, y, z)
+
+
+@jit_kernel
 def chain_tip(q, d, Rb, tb):
     """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3): :func:`chain_positions` of the point
     ``(S - 1, 1)``, the same floats; ``Rb``/``tb`` its pose scratch."""

@@ -46,7 +46,7 @@ import numpy as np
 
 from cc_rl import kinematics as kin
 from cc_rl._nb.alloc import empty
-from cc_rl._nb.chain import chain_points_into, chain_tip
+from cc_rl._nb.chain import chain_point, chain_points_into, chain_tip
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
@@ -266,6 +266,9 @@ def reference_certificate(
 #: How near a compiled distance may come to a decision's threshold (m) before numpy decides: the
 #: compiled body points differ from numpy's in the last bits (about 1e-17 m), far inside this band.
 GUARD_M = 1e-10
+#: What the certificate's far-sphere cull adds to a held body's reach (m): far above the rounding of
+#: the distances it compares (~1e-16 m), so a culled sphere would have been neither a fail nor a close call.
+CULL_ROUNDING_M = 1e-9
 
 
 @jit_kernel
@@ -296,9 +299,24 @@ def _certify_from(
                 if d2 < lo * lo:
                     fail = True
             if not fail:
+                # the held body lies within ``reach`` of its centroid: a sphere centre farther than
+                # reach + thr + guard (and a rounding margin) is neither a fail nor a close call
+                mx, my, mz = 0.0, 0.0, 0.0
+                for p in range(P):
+                    mx, my, mz = mx + held[h, p, 0], my + held[h, p, 1], mz + held[h, p, 2]
+                mx, my, mz = mx / P, my / P, mz / P
+                reach2 = 0.0
+                for p in range(P):
+                    ex, ey, ez = held[h, p, 0] - mx, held[h, p, 1] - my, held[h, p, 2] - mz
+                    reach2 = max(reach2, ex * ex + ey * ey + ez * ez)
+                reach = math.sqrt(reach2) + CULL_ROUNDING_M
                 for t in range(n_move, T + 1):
                     for k in range(K):
                         thr = radius[k] + body_r + margin
+                        ex, ey, ez = obstacle_pos[t, k, 0] - mx, obstacle_pos[t, k, 1] - my, obstacle_pos[t, k, 2] - mz
+                        far = reach + thr + guard
+                        if ex * ex + ey * ey + ez * ez > far * far:
+                            continue
                         lo = max(thr - guard, 0.0)  # a fail below it, a close call up to thr + guard
                         d2 = polyline_dist2_point(held, h, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2])
                         if d2 < lo * lo:
@@ -502,7 +520,7 @@ def sample_once(
     S, lo, hi, d = n_segments, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     q0 = rng.uniform(lo + sc.start_limit_margin_m, hi - sc.start_limit_margin_m, (S, 3))
     qg = _goal_configuration(rng, sc, q0, arm)
-    goal = ms.tip_position(qg, d)
+    goal = np.array(chain_point(qg, S - 1, 1.0, d))
     q_hat0 = rng.uniform(lo, hi, (S, 3))
     n_obs = int(rng.integers(sc.count[0], sc.count[1] + 1))
     radius, present = np.zeros(K), np.zeros(K, dtype=bool)
@@ -523,7 +541,7 @@ def sample_once(
         else:  # the arc fraction of the whole arm
             j = min(int(s_ref * S), S - 1)
             xi = s_ref * S - j
-        ref = ms.position(q_ref, j, xi, d)
+        ref = np.array(chain_point(q_ref, j, float(xi), d))
         direction = np.array([np.cos(elev) * np.cos(psi), np.cos(elev) * np.sin(psi), np.sin(elev)])
         if sc.side == "inside":  # towards the bend's centre: the horizontal direction of the goal tip
             lateral = np.array([goal[0], goal[1], 0.0])
