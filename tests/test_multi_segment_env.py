@@ -79,6 +79,40 @@ def test_the_observation_is_the_table_of_the_docstring():
     assert slot[7] == 1.0 and obs[L["obstacles"]].reshape(3, 12)[1, 8] == 4.0  # one sphere, two empty slots
 
 
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        (DIRECT, {"segments": 2}),
+        (RESIDUAL, {"segments": 2, "scenario": "middle-crossing"}),
+        (RESIDUAL, {"segments": 3, "trackers": [2], "missing_reading_prob": 0.3, "max_episode_steps": 150}),
+    ],
+)
+def test_the_compiled_single_env_is_its_numpy_reference_step_for_step(env_id, kwargs):
+    fast, ref = gym.make(env_id, **kwargs).unwrapped, gym.make(env_id, compiled=False, **kwargs).unwrapped
+    rng, steps = np.random.default_rng(0), 0
+    for seed in (0, 1):
+        (o1, i1), (o2, i2) = fast.reset(seed=seed), ref.reset(seed=seed)
+        results = [((o1, 0.0, False, False, i1), (o2, 0.0, False, False, i2))]
+        done = False
+        while not done:
+            a = rng.uniform(-1.3, 1.3, fast.action_space.shape).astype(np.float32)
+            results.append((fast.step(a), ref.step(a)))
+            steps += 1
+            np.testing.assert_array_equal(fast.true_tendon_lengths, ref.true_tendon_lengths)
+            np.testing.assert_array_equal(fast.ekf.x, ref.ekf.x)
+            np.testing.assert_array_equal(fast.ekf.P, ref.ekf.P)
+            assert fast.elapsed_steps == ref.elapsed_steps
+            done = results[-1][0][2] or results[-1][0][3]
+        for (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) in results:
+            np.testing.assert_allclose(oa, ob, rtol=1e-6, atol=1e-6)  # the same float32 in every case seen
+            assert oa.dtype == np.float32 and (ra, ta, ua) == (rb, tb, ub) and type(ra) is float
+            assert list(ia) == list(ib)
+            for k in ia:  # the same values, types and dtypes
+                assert type(ia[k]) is type(ib[k]) and np.asarray(ia[k]).dtype == np.asarray(ib[k]).dtype, k
+                np.testing.assert_array_equal(ia[k], ib[k], err_msg=k)
+    assert steps > 150  # through a whole episode at least
+
+
 def test_the_true_arm_moves_at_the_commanded_speed_and_stops_at_its_limits_and_the_reward_is_the_task_s():
     env = MultiSegmentArmAvoidEnv(segments=2, scenario="random")
     env.reset(seed=5)

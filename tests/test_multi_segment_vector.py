@@ -1,4 +1,5 @@
-"""The batched multi-segment arm: N arms stepped together are N single envs seeded ``s + i`` (the true
+"""The batched multi-segment arm: N arms stepped together are N single envs seeded ``s + i`` (their
+numpy reference step, ``compiled=False``; the true
 arm, the estimate, the rewards, the flags and the residual's base the same floats: the same compiled
 EKF, chain, reward and field; the observation agrees before its float32 cast), across autoresets,
 missing readings, a tracker subset, three segments and a mixed arm; the SB3 adapter is DummyVecEnv over
@@ -42,7 +43,7 @@ def _assert_info(vinfo, i, sinfo):
 def test_n_batched_arms_are_n_single_envs_seeded_s_plus_i_across_autoresets(vec_cls, env_cls, kwargs, seed):
     N, S = 5, kwargs["segments"]
     kw = dict(kwargs, max_episode_steps=40)  # short episodes: several autoresets
-    venv, envs = vec_cls(N, **kw), [env_cls(**kw) for _ in range(N)]
+    venv, envs = vec_cls(N, **kw), [env_cls(compiled=False, **kw) for _ in range(N)]  # the numpy reference step
     obs, info = venv.reset(seed=7)
     for i, e in enumerate(envs):
         o, si = e.reset(seed=7 + i)
@@ -138,7 +139,7 @@ def test_the_sb3_adapter_is_dummyvecenv_over_single_envs():
 
     N, kw = 4, {"segments": 2, "scenario": "random", "max_episode_steps": 30}
     fast = MultiSegmentVecEnv(N, **kw)
-    slow = make_vec_env(lambda: MultiSegmentArmAvoidResidualEnv(**kw), n_envs=N, seed=5)
+    slow = make_vec_env(lambda: MultiSegmentArmAvoidResidualEnv(compiled=False, **kw), n_envs=N, seed=5)
     fast.seed(5)
     np.testing.assert_allclose(fast.reset(), slow.reset(), rtol=1e-6, atol=1e-6)
     rng, episodes = np.random.default_rng(2), 0

@@ -12,10 +12,11 @@ spheres. The tip must reach a goal while the TRUE body (a polyline of ``n_body_p
 points per segment, radius ``arm.body_radius_m``) stays clear of the spheres. Every segment has the
 arm of ``arm`` (tendon distance, rest length, tendon limits, motor limit) unless ``segment_arms``
 gives it its own (a shorter, stiffer distal section is the common design); ``env.arm`` is the
-:class:`~cc_rl.multi_segment.kinematics.SegmentedArm`. This env is numpy around compiled points, EKF
-update and field (:mod:`cc_rl._nb.chain`); N of them are batched by
-:mod:`cc_rl.envs.multi_segment_vector` (compiled over all N). The one-segment arm is
-``cc_rl/TendonArmAvoid-v1``.
+:class:`~cc_rl.multi_segment.kinematics.SegmentedArm`. The step runs in the batched env's compiled
+kernels over a batch of one (:class:`cc_rl.envs.multi_segment_core.MultiSegmentBatch`), so this env
+and :mod:`cc_rl.envs.multi_segment_vector` give the same numbers; ``compiled=False`` runs the numpy
+reference step (around the same compiled points, EKF update and field of :mod:`cc_rl._nb.chain`),
+which the tests hold both to. The one-segment arm is ``cc_rl/TendonArmAvoid-v1``.
 
 Two ids: ``cc_rl/MultiSegmentArmAvoid-v1`` (the action is the command) and
 ``cc_rl/MultiSegmentArmAvoidResidual-v1`` (the action is a residual on the whole-body potential field
@@ -109,7 +110,6 @@ from cc_rl.envs.layout import (
     CLEARANCE_SCALE_M,
     GOAL_ERROR_SCALE_M,
     N_EST_BODY_POINTS,
-    OBS_PSP_XI,
     OBSTACLE_SLOT,
     POS_SCALE_M,
     RADIUS_SCALE_M,
@@ -127,7 +127,7 @@ from cc_rl.envs.layout import (
 from cc_rl.envs.layout import (
     obs_layout as one_segment_layout,
 )
-from cc_rl.envs.multi_segment_core import CLEARANCE_NO_SPHERE_M, step_reward, task_params
+from cc_rl.envs.multi_segment_core import CLEARANCE_NO_SPHERE_M, MultiSegmentBatch, observed_psps, step_reward, task_params, tendon_scales
 from cc_rl.envs.tendon_arm_avoid import episode_option, merge_config
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import scenarios as mss
@@ -149,6 +149,7 @@ _TOP = (
     "tracker_noise_std_m",
     "residual_scale",
     "base_planner",
+    "compiled",
 )
 _FLAT = {f.name: sec for sec, cls in _SECTIONS.items() for f in dataclasses.fields(cls)}
 
@@ -183,6 +184,10 @@ def default_config() -> Dict[str, Any]:
       ``tip_noise_std_m`` for every one). The EKF assumes ``ekf.r_m2`` for every tracker.
     * ``residual_scale`` (float or None): None = the action is the command; a number = residual variant.
     * ``base_planner`` (str): the residual variant's base field, one of ``tuned``, ``paper``, ``tip-only``.
+    * ``compiled`` (bool): True, the step in compiled code (the batched env's kernels over a batch of
+      one, :class:`cc_rl.envs.multi_segment_core.MultiSegmentBatch`: the batched env's numbers); False,
+      the numpy reference step around the same compiled chain, EKF update and field, about 20x slower,
+      which the tests hold the compiled one to.
     * ``arm`` (ArmConfig): every segment's tendon distance, tendon limits, motor limit (unless
       ``segment_arms`` sets them); the body radius and dt of the whole arm.
     * ``sensor`` (SensorConfig): ``tip_noise_std_m`` is every tracker's noise unless ``tracker_noise_std_m``
@@ -201,6 +206,7 @@ def default_config() -> Dict[str, Any]:
         "tracker_noise_std_m": None,
         "residual_scale": None,
         "base_planner": "tuned",
+        "compiled": True,
     }
     for sec, cls in _SECTIONS.items():
         cfg[sec] = dataclasses.asdict(cls())
@@ -253,18 +259,6 @@ def decode_observation(
     if "base_action" in layout:
         out["base_action"] = o[layout["base_action"]]
     return out
-
-
-def observed_psps(n_segments: int) -> Tuple[np.ndarray, np.ndarray]:
-    """The observation's PSPs ``(segment (9 S / 3,) int, xi)``: the paper's (``OBS_PSP_XI`` of every
-    segment, tip segment first), whatever the base uses."""
-    return np.repeat(np.arange(n_segments - 1, -1, -1), len(OBS_PSP_XI)), np.tile(np.asarray(OBS_PSP_XI, dtype=np.float64), n_segments)
-
-
-def tendon_scales(arm: ms.SegmentedArm) -> Tuple[np.ndarray, np.ndarray]:
-    """The centre ``c`` and half-width ``h`` (3S,) of every tendon's limits: ``q_hat``'s scaling."""
-    lo, hi = arm.tendon_min_m.reshape(-1), arm.tendon_max_m.reshape(-1)
-    return 0.5 * (lo + hi), 0.5 * (hi - lo)
 
 
 def _bounds(layout: Dict[str, slice], K: int) -> Tuple[np.ndarray, np.ndarray]:
@@ -370,22 +364,33 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._done = True  # no episode until reset
         self.episode: Optional[mss.MultiSegmentEpisode] = None
         self._renderer: Any = None
+        if not isinstance(cfg["compiled"], (bool, np.bool_)):
+            raise ValueError(f"compiled must be True or False, got {cfg['compiled']!r}")
+        # the compiled step: this env's configuration over a batch of one (it reads the attributes above)
+        self._batch = MultiSegmentBatch(self, 1) if cfg["compiled"] else None
 
     # ------------------------------------------------------------------ what tests and analysis read
     @property
     def true_tendon_lengths(self) -> np.ndarray:
         """The true tendon lengths (S, 3) m (a copy; hidden truth: for oracles and analysis only)."""
-        return self._q.copy()
+        return self._batch.q[0].copy() if self._batch is not None else self._q.copy()
 
     @property
     def ekf(self) -> MultiSegmentEKF:
-        """The EKF of the current episode (its ``x``, ``P`` and ``trackers``)."""
-        return self._ekf
+        """The EKF of the current episode (its ``x``, ``P`` and ``trackers``); with ``compiled`` a
+        filter at its state (stepping it does not step the env)."""
+        b = self._batch
+        if b is None:
+            return self._ekf
+        return MultiSegmentEKF(
+            b.x[0].reshape(self.n_segments, 3), self.trackers, self.ekf_config, self.arm.dt_s, self.arm.tendon_distance_m,
+            bounds=(self.arm.tendon_min_m, self.arm.tendon_max_m), compiled=True, P0=b.P[0],
+        )  # fmt: skip
 
     @property
     def elapsed_steps(self) -> int:
         """Steps taken in the current episode."""
-        return self._t
+        return int(self._batch.t[0]) if self._batch is not None else self._t
 
     # ------------------------------------------------------------------ the pipeline, step by step
     def _tracked(self, t: int) -> Tuple[np.ndarray, np.ndarray]:
@@ -492,6 +497,11 @@ class MultiSegmentArmAvoidEnv(gym.Env):
                 self.n_body_points,
             )
         self.episode = episode
+        self._done = False
+        if self._batch is not None:
+            info = _row_info(self._batch.reset_rows([0], [self.np_random], [episode]))
+            self._clearance, self._ever_collided = float(info["clearance_m"]), False
+            return self._batch.obs[0].copy(), info
         self._t = 0
         self._q = episode.q_true0.copy()
         self._ekf = MultiSegmentEKF(
@@ -509,13 +519,19 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         self._ever_collided = False
         self._clearance = self._true_clearance()
         self._base = np.zeros(3 * self.n_segments)
-        self._done = False
         obs, info = self._observation(), self._info(False, 0.0, self._true_tip())
         if self.residual:  # the residual env's info has its base and residual from the first one, as on one segment
             info["base_action"], info["residual_action"] = self._base.copy(), np.zeros(3 * self.n_segments)
         return obs, info
 
     def _apply(self, a: np.ndarray) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        if self._batch is not None:
+            obs, reward, term, trunc, infos = self._batch.step(a[None])
+            info = _row_info(infos)
+            terminated, truncated = bool(term[0]), bool(trunc[0])
+            self._done = terminated or truncated
+            self._clearance, self._ever_collided = float(info["clearance_m"]), bool(info["ever_collided"])
+            return obs[0], float(reward[0]), terminated, truncated, info
         ep, arm, task = self.episode, self.arm, self.task
         assert ep is not None
         S = self.n_segments
@@ -568,15 +584,16 @@ class MultiSegmentArmAvoidEnv(gym.Env):
             extent_m = 0.65 * float(np.sum(self.arm.rest_length_m))  # about the arm's reach
             self._renderer = Renderer(self.arm.segments[0], extent_m=extent_m)
         d = self.arm.tendon_distance_m
-        psp = self._points(self._ekf.x, self._psp_seg, self._psp_xi)
-        readout = f"t = {self._t * self.arm.dt_s:5.2f} s   clearance {1000 * self._clearance:6.1f} mm" + (
+        q, x, t = self.true_tendon_lengths, self.ekf.x, self.elapsed_steps
+        psp = self._points(x, self._psp_seg, self._psp_xi)
+        readout = f"t = {t * self.arm.dt_s:5.2f} s   clearance {1000 * self._clearance:6.1f} mm" + (
             "   COLLIDED" if self._ever_collided else ""
         )
         return self._renderer.render_polylines(
-            chain_points(self._q, self.n_body_points, d),
-            chain_points(self._ekf.x, self.n_body_points, d),
+            chain_points(q, self.n_body_points, d),
+            chain_points(x, self.n_body_points, d),
             psp,
-            ep.obstacle_pos[self._t],
+            ep.obstacle_pos[t],
             ep.obstacle_radius,
             ep.obstacle_present,
             ep.goal,
@@ -600,11 +617,25 @@ class MultiSegmentArmAvoidResidualEnv(MultiSegmentArmAvoidEnv):
     def step(self, action: Any) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         self._check_running()
         r = np.clip(_checked_action(action, self.n_segments), -1.0, 1.0)
-        base = self._base
+        base = self._batch.base[0].copy() if self._batch is not None else self._base
         applied = np.clip(base + float(self.config["residual_scale"]) * r, -1.0, 1.0)
         obs, reward, terminated, truncated, info = self._apply(applied)
         info["base_action"], info["residual_action"] = base.copy(), r
         return obs, reward, terminated, truncated, info
+
+
+def _row_info(infos: Dict[str, np.ndarray]) -> Dict[str, Any]:
+    """The single env's info from a batch of one's info arrays: the same keys, in order, and types
+    (``np.float64`` numbers, 0-d bool arrays, float64 action arrays)."""
+    out: Dict[str, Any] = {}
+    for k, v in infos.items():
+        if v.dtype == bool:
+            out[k] = np.array(bool(v[0]))
+        elif v.ndim == 1:
+            out[k] = np.float64(v[0])
+        else:
+            out[k] = np.array(v[0], dtype=np.float64)
+    return out
 
 
 def _checked_action(action: Any, n_segments: int) -> np.ndarray:

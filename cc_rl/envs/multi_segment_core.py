@@ -1,21 +1,23 @@
-"""The compiled parts of the batched multi-segment step (:mod:`cc_rl.envs.multi_segment_vector`): each
-arm's motion and tracker readings, its true clearance, reward and info, and its observation with the
-residual's base action, for the rows of N arms, in the single env's operations
-(:class:`cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv`, the reference).
+"""The compiled multi-segment step and the batch that drives it (:class:`MultiSegmentBatch`, the state
+of N arms; the single env is a batch of one, :mod:`cc_rl.envs.multi_segment_vector` a batch of N):
+each arm's motion and tracker readings, its true clearance, reward and info, and its observation with
+the residual's base action, for the rows of N arms, in the operations of the single env's numpy
+reference step (:class:`cc_rl.envs.multi_segment_arm.MultiSegmentArmAvoidEnv` with ``compiled=False``).
 
-The single env filters with the same compiled update (:func:`cc_rl._nb.chain.chain_ekf_update`) and
+The reference filters with the same compiled update (:func:`cc_rl._nb.chain.chain_ekf_update`) and
 commands its residual base with the same compiled field (:func:`cc_rl._nb.chain.chain_field`), and the
 true arm, the flags and the rewards come from the same compiled chain with the same sums in the same
-order: those are the single env's floats. The observation agrees with the single env's numpy to
+order: those are the reference's floats. The observation agrees with the reference's numpy to
 rounding before its float32 cast (the same float32 in every case tested).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Dict, List, Optional, Sequence, Tuple, cast
 
 import numpy as np
+from gymnasium import spaces
 
 from cc_rl._nb.alloc import empty, empty_bool
 from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_points_into, chain_positions, chain_tip, pose_tip
@@ -25,6 +27,8 @@ from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
     CLEARANCE_SCALE_M,
     GOAL_ERROR_SCALE_M,
+    N_EST_BODY_POINTS,
+    OBS_PSP_XI,
     OBSTACLE_SLOT,
     POS_SCALE_M,
     RADIUS_SCALE_M,
@@ -37,6 +41,9 @@ from cc_rl.envs.layout import (
     STD_REF_M,
     VEL_SCALE_M_S,
 )
+from cc_rl.multi_segment import kinematics as ms
+from cc_rl.multi_segment import scenarios as mss
+from cc_rl.multi_segment.planner import field_gains, field_points
 from cc_rl.obstacles import polyline_dist2_point
 
 #: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
@@ -251,3 +258,171 @@ def observe_rows(
             for j in range(3 * S):
                 base[n, j] = min(max(u[j] / vmax[j], -1.0), 1.0)
                 obs[n, lay[L_BASE] + j] = np.float32(base[n, j])
+
+
+def observed_psps(n_segments: int) -> Tuple[np.ndarray, np.ndarray]:
+    """The observation's PSPs ``(segment (9 S / 3,) int, xi)``: the paper's (``OBS_PSP_XI`` of every
+    segment, tip segment first), whatever the base uses."""
+    return np.repeat(np.arange(n_segments - 1, -1, -1), len(OBS_PSP_XI)), np.tile(np.asarray(OBS_PSP_XI, dtype=np.float64), n_segments)
+
+
+def tendon_scales(arm: ms.SegmentedArm) -> Tuple[np.ndarray, np.ndarray]:
+    """The centre ``c`` and half-width ``h`` (3S,) of every tendon's limits: ``q_hat``'s scaling."""
+    lo, hi = arm.tendon_min_m.reshape(-1), arm.tendon_max_m.reshape(-1)
+    return 0.5 * (lo + hi), 0.5 * (hi - lo)
+
+
+class MultiSegmentBatch:
+    """The state of N arms of one configuration and the single env's step on all of them (module
+    docstring). ``template`` is a single env of that configuration: its spaces, layout, arm, EKF and
+    task settings are read from it, and :meth:`reset_rows` draws with its sampler."""
+
+    def __init__(self, template: Any, num_envs: int) -> None:
+        self.template = env = template
+        self.num_envs = N = int(num_envs)
+        self.residual = env.residual
+        self.S, self.m, self.K = env.n_segments, len(env.trackers), env.max_obstacles
+        S, m, K, T = self.S, self.m, self.K, env.task.max_episode_steps
+        self.T = T
+        self.arm, self.task, self.layout = env.arm, env.task, env.layout
+        self.obs_dim = max(sl.stop for sl in env.layout.values())
+        self._c, self._h = tendon_scales(env.arm)
+        self._r_m2 = np.full(m, env.ekf_config.r_m2)  # the EKF's assumed noise of every tracker, as the single env's
+        self._eye = np.eye(3 * S)
+        self._tracker_seg = np.asarray(env.trackers, dtype=np.int64)
+        self._d = np.ascontiguousarray(env.arm.tendon_distance_m)
+        self._psp_seg, self._psp_xi = observed_psps(S)
+        box = cast(spaces.Box, env.observation_space)
+        self._obs_low, self._obs_high = box.low, box.high
+        self.residual_scale = float(env.config["residual_scale"]) if self.residual else 0.0
+        # per arm: the episode (its arrays stacked) and the state
+        self.episodes: List[Optional[mss.MultiSegmentEpisode]] = [None] * N
+        self.goal = np.zeros((N, 3))
+        self.radius, self.present = np.zeros((N, K)), np.zeros((N, K), dtype=bool)
+        self.obstacle_pos = np.zeros((N, T + 1, K, 3))
+        self.tracked_pos, self.tracked_vel = np.zeros((N, T + 1, K, 3)), np.zeros((N, T + 1, K, 3))
+        self.tracker_noise, self.reading_missing = np.zeros((N, T, m, 3)), np.zeros((N, T, m), dtype=bool)
+        self.q = np.zeros((N, S, 3))
+        self.x = np.zeros((N, 3 * S))
+        self.P = np.zeros((N, 3 * S, 3 * S))
+        self.readings, self.valid = np.zeros((N, m, 3)), np.zeros((N, m))
+        self.prev_action = np.zeros((N, 3 * S))
+        self.base = np.zeros((N, 3 * S))
+        self.t = np.zeros(N, dtype=np.int64)
+        self.ever_collided = np.zeros(N, dtype=bool)
+        self.obs = np.zeros((N, self.obs_dim), dtype=np.float32)
+        # what the compiled parts read (cc_rl.envs.multi_segment_core)
+        self._vmax_flat = np.ascontiguousarray(env.arm.max_tendon_speed_m_s.reshape(-1))
+        self._no_action = np.zeros((0, 3 * S))
+        self._lay = np.array([env.layout[b].start if b in env.layout else -1 for b in OBS_BLOCKS], dtype=np.int64)
+        self._task = task_params(env.task)
+        self._field_seg, self._field_xi = field_points(S, env.planner)
+        self._gains = field_gains(env.planner)
+
+    # ------------------------------------------------------------------ resets
+    def reset_rows(
+        self, rows: Sequence[int], rngs: Sequence[np.random.Generator], episodes: Optional[Sequence[Any]] = None
+    ) -> Dict[str, np.ndarray]:
+        """Start a new episode in each env of ``rows``: drawn from ``rngs[i]`` (that env's generator,
+        as the single env's ``np_random``), or ``episodes[i]`` if given and not None; returns their
+        reset infos (the single env's reset info, as arrays)."""
+        env = self.template
+        for k, n in enumerate(rows):
+            ep = episodes[k] if episodes is not None else None
+            if ep is None:
+                ep, _ = mss.sample_episode(
+                    rngs[k],
+                    env.scenario,
+                    self.S,
+                    self.arm,
+                    env.tracker_noise_std_m,
+                    env.sensor.missing_reading_prob,
+                    (env.sensor.obstacle_position_noise_std_m, env.sensor.obstacle_velocity_noise_std_m_s),
+                    self.T,
+                    self.K,
+                    env.n_body_points,
+                )
+            self.episodes[n] = ep
+            self.goal[n], self.radius[n], self.present[n] = ep.goal, ep.obstacle_radius, ep.obstacle_present
+            self.obstacle_pos[n] = ep.obstacle_pos
+            self.tracked_pos[n] = ep.obstacle_pos + ep.obstacle_pos_noise
+            self.tracked_vel[n] = ep.obstacle_vel + ep.obstacle_vel_noise
+            self.tracker_noise[n], self.reading_missing[n] = ep.tracker_noise, ep.reading_missing
+            self.q[n] = ep.q_true0
+            self.x[n] = ep.q_hat0.reshape(-1)
+            self.P[n] = env.ekf_config.p0_m2 * self._eye
+        r = np.asarray(rows, dtype=np.int64)
+        self.readings[r], self.valid[r], self.prev_action[r], self.base[r] = 0.0, 0.0, 0.0, 0.0
+        self.t[r], self.ever_collided[r] = 0, False
+        self._observe(r)
+        info = self._infos(r, self._finish(r, self._no_action, False))
+        if self.residual:
+            info["base_action"], info["residual_action"] = self.base[r].copy(), np.zeros((len(r), 3 * self.S))
+        return info
+
+    # ------------------------------------------------------------------ the step's parts
+    def _finish(self, r: np.ndarray, a: np.ndarray, stepping: bool) -> np.ndarray:
+        """:func:`~cc_rl.envs.multi_segment_core.finish_rows` of the envs ``r``: (n, 8) clearance,
+        collided, reward, terminated, truncated, tip error, tendon and tip estimate errors;
+        ``ever_collided`` updated."""
+        out = np.empty((len(r), 8))  # every entry written by the kernel
+        arm = self.arm
+        finish_rows(
+            r, a, stepping, self.q, self.x, self.goal, self.radius, self.present, self.obstacle_pos, self.t,
+            self.template.n_body_points, self._d, arm.body_radius_m, self._task, self.ever_collided, out,
+        )  # fmt: skip
+        return out
+
+    def _observe(self, r: np.ndarray) -> None:
+        """The observations of the envs ``r`` into :attr:`obs` (and the residual's base of this step
+        into :attr:`base`), by :func:`~cc_rl.envs.multi_segment_core.observe_rows`."""
+        observe_rows(
+            r, self.x, self.P, self.readings, self.valid, self.prev_action, self.goal, self.radius, self.present,
+            self.tracked_pos, self.tracked_vel, self.t, self._c, self._h, self._psp_seg, self._psp_xi, N_EST_BODY_POINTS,
+            self._d, self.arm.body_radius_m, self._obs_low, self._obs_high, self._lay, self._field_seg, self._field_xi,
+            self._gains, self._vmax_flat, self.obs, self.base,
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ step
+    def step(
+        self, a: np.ndarray, rows: Optional[np.ndarray] = None
+    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
+        """Apply the actions ``a`` (n, 3S) in [-1, 1] to the envs ``rows`` (default all); returns their
+        observations, rewards, terminated, truncated and the info dict of arrays."""
+        r = np.arange(self.num_envs) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        # the kernels index without bounds checks: what they would read out of range is refused here
+        if r.ndim != 1 or (len(r) and (r.min() < 0 or r.max() >= self.num_envs)):
+            raise ValueError(f"rows must be indices of the {self.num_envs} envs, got {r.tolist()[:8]}")
+        if a.shape != (len(r), 3 * self.S):
+            raise ValueError(f"actions must have shape ({len(r)}, {3 * self.S}) for these rows, got {a.shape}")
+        if np.any(self.t[r] >= self.T):
+            raise ValueError(f"env(s) {r[self.t[r] >= self.T].tolist()[:8]} ended their episode ({self.T} steps): reset them first")
+        arm = self.arm
+        advance_rows(
+            r, a, arm.max_tendon_speed_m_s, arm.dt_s, arm.tendon_min_m, arm.tendon_max_m, self.template.ekf_config.q_m2,
+            self._r_m2, self._tracker_seg, self._d, self.tracker_noise, self.reading_missing, self.t, self.q, self.x, self.P,
+            self.readings, self.valid,
+        )  # fmt: skip
+        self.t[r] += 1
+        self.prev_action[r] = a
+        out = self._finish(r, a, True)
+        self._observe(r)
+        terminated, truncated = out[:, 3] > 0.5, out[:, 4] > 0.5
+        return self.obs[r], out[:, 2], terminated, truncated, self._infos(r, out)
+
+    def _infos(self, r: np.ndarray, out: np.ndarray) -> Dict[str, np.ndarray]:
+        """The single env's info keys for the envs ``r`` as arrays, from :meth:`_finish`'s ``out``."""
+        collided, e = out[:, 1] > 0.5, out[:, 5]
+        ever = self.ever_collided[r]
+        return {
+            "cost": out[:, 1].copy(),
+            "is_success": ~ever & (e < self.task.goal_tolerance_m),
+            "clearance_m": out[:, 0].copy(),
+            "collided": collided,
+            "ever_collided": ever,
+            "tip_error_m": e.copy(),
+            "est_tendon_error_m": out[:, 6].copy(),
+            "est_tip_error_m": out[:, 7].copy(),
+            "applied_action": self.prev_action[r],
+        }

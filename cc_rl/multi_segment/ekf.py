@@ -88,6 +88,8 @@ class MultiSegmentEKF:
     (tested); with fewer trackers than segments the unobserved directions follow rounding, and the two
     estimates drift apart over an episode (about 1e-6 m over 400 steps with the tip's alone on two
     segments), equally valid.
+    ``P0``: the initial covariance (3 S, 3 S) (m²; default ``ekf.p0_m2 I``), e.g. to continue a filter
+    from a saved state.
     """
 
     def __init__(
@@ -100,6 +102,7 @@ class MultiSegmentEKF:
         tracker_r_m2: Optional[Sequence[float]] = None,
         bounds: Optional[tuple[Any, Any]] = None,
         compiled: bool = False,
+        P0: Optional[np.ndarray] = None,
     ) -> None:
         x0 = np.array(x0, dtype=np.float64)
         if x0.ndim != 2 or x0.shape[1] != 3:
@@ -135,6 +138,11 @@ class MultiSegmentEKF:
         self._box = (ms.tendon_distances(tendon_distance_m, S), lo, hi)
         self._x = x0.reshape(3 * S)
         self._P = ekf.p0_m2 * np.eye(3 * S)
+        if P0 is not None:
+            P = np.array(P0, dtype=np.float64)
+            if P.shape != (3 * S, 3 * S) or not np.all(np.isfinite(P)) or not np.array_equal(P, P.T):
+                raise ValueError(f"P0 must be a finite symmetric covariance of shape ({3 * S}, {3 * S}) (m²), got shape {P.shape}")
+            self._P = P
 
     def predict(self, u: np.ndarray) -> None:
         """Time update with tendon speeds ``u`` (m/s), shape (S, 3)."""

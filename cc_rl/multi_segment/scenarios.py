@@ -355,7 +355,7 @@ def _held_bodies(qs, n_points, d, out):
         chain_points_into(qs[c], n_points, d, out[c])
 
 
-_HELD: Dict[Tuple[int, bytes, bytes, bytes, bytes], np.ndarray] = {}
+_HELD: Dict[Tuple[int, bytes, bytes, bytes, int], np.ndarray] = {}
 
 
 def _fixed_held_bodies(arm: ms.SegmentedArm, n_points: int) -> np.ndarray:
