@@ -206,6 +206,25 @@ def test_observability_is_full_with_a_tracker_per_segment_end_and_never_with_few
                 assert observability_rank(q, trackers=tuple(range(S - m, S))) == 3 * m
 
 
+def test_a_filter_continued_from_its_state_with_p0_updates_as_the_original():
+    from cc_rl.multi_segment.ekf import MultiSegmentEKF
+
+    rng = np.random.default_rng(4)
+    box = (0.15, 0.25)
+    f = MultiSegmentEKF(rng.uniform(0.18, 0.22, (2, 3)), compiled=True, bounds=box)
+    f.predict(rng.normal(0.0, 0.005, (2, 3)))
+    f.update([rng.normal(0.0, 0.1, 3), None])
+    g = MultiSegmentEKF(f.x, compiled=True, bounds=box, P0=f.P)
+    np.testing.assert_array_equal(g.P, f.P)
+    for h in (f, g):
+        h.update([np.array([0.01, 0.0, 0.2]), np.array([0.02, 0.01, 0.38])])
+    np.testing.assert_array_equal(g.x, f.x)
+    np.testing.assert_array_equal(g.P, f.P)
+    for bad in (np.eye(5), np.full((6, 6), np.nan), np.triu(np.ones((6, 6)))):
+        with pytest.raises(ValueError, match="P0 must be a finite symmetric covariance of shape \\(6, 6\\)"):
+            MultiSegmentEKF(f.x, P0=bad)
+
+
 @pytest.mark.slow
 def test_with_a_tracker_at_every_segment_end_the_ekf_is_consistent_by_nees():
     from scipy.stats import chi2

@@ -319,6 +319,7 @@ def test_a_frame_is_rendered():
         ({"segments": 2, "base_planner": "mpc"}, "base_planner must be one of"),
         ({"segments": 2, "wheels": 3}, "unknown config key(s) ['wheels']"),
         ({"segments": 2, "tendon_min_m": 0.2}, "tendon"),
+        ({"segments": 2, "compiled": "yes"}, "compiled must be True or False, got 'yes'"),
     ],
 )
 def test_bad_configurations_are_one_line_naming_the_problem(kwargs, message):
