@@ -197,23 +197,35 @@ def test_the_compiled_certificate_decides_every_candidate_as_numpy(scenario, gua
 
 
 @pytest.mark.parametrize("scenario", list(mss.SCENARIOS))
-def test_the_sampler_draws_the_episodes_of_the_pure_numpy_sampler(scenario, monkeypatch):
-    # the goal's distance, the start's clearance and the certificate are decided by compiled code and,
-    # within GUARD_M of a threshold, by numpy: with every compiled verdict replaced by "numpy must
-    # decide", the sampler is the numpy definition alone, and it must draw the same episodes
-    def draw():
+@pytest.mark.parametrize("segments", [2, 3])
+def test_the_sampler_draws_the_episodes_of_the_pure_numpy_sampler(scenario, segments, monkeypatch):
+    # the content after the start and goal configurations is drawn by one compiled call, and the goal's
+    # distance, the start's clearance and the certificate are decided by compiled code and, within
+    # GUARD_M of a threshold, by numpy: with the numpy content and every compiled verdict replaced by
+    # "numpy must decide", the sampler is the numpy definition alone, and it must draw the same
+    # episodes from the same stream (bit for bit on this machine; a libm whose trigonometry differs
+    # from numpy's in the last bit would move the spheres by ~1e-17 m)
+    def draw(reference):
         rng = np.random.default_rng(8)
         sc = mss.SCENARIOS[scenario]
-        return [mss.sample_episode(rng, sc, 2, ArmConfig(), np.full(2, 0.005), 0.05, (0.001, 0.002)) for _ in range(40)]
+        eps = [
+            mss.sample_episode(rng, sc, segments, ArmConfig(), np.full(segments, 0.005), 0.05, (0.001, 0.002), reference=reference)
+            for _ in range(30)
+        ]
+        return eps, rng.random()
 
-    compiled = draw()
+    compiled, after = draw(False)
     monkeypatch.setattr(mss, "_first_far_goal", lambda *a: -1)
     monkeypatch.setattr(mss, "_initial_clearance_verdict", lambda *a: -1)
     monkeypatch.setattr(mss, "_certify_from", lambda start, *a: (start, 0))
-    for (a, ra), (b, rb) in zip(compiled, draw()):
+    numpy_eps, numpy_after = draw(True)
+    assert after == numpy_after  # the generator left where numpy's draws leave it
+    for (a, ra), (b, rb) in zip(compiled, numpy_eps):
         assert ra == rb
         for f in dataclasses.fields(a):
-            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            assert x.dtype == y.dtype and x.shape == y.shape, f.name
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-15, err_msg=f.name)
 
 
 def test_the_certificate_without_spheres_certifies_staying_and_every_candidate():

@@ -44,10 +44,11 @@ from typing import Dict, Iterator, Optional, Tuple
 
 import numpy as np
 
+from cc_rl import _pcg64
 from cc_rl import kinematics as kin
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.chain import chain_point, chain_points_into, chain_tip
-from cc_rl._nb.jit import jit_kernel
+from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
 from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance_paired, trajectory
@@ -272,6 +273,22 @@ CULL_ROUNDING_M = 1e-9
 
 
 @jit_kernel
+def _reach(pts, h):
+    """The centroid ``(x, y, z)`` of the polyline ``pts[h]`` and a reach (m) no point of it exceeds
+    from there, :data:`CULL_ROUNDING_M` above its largest point distance (every segment lies within it)."""
+    P = pts.shape[1]
+    mx, my, mz = 0.0, 0.0, 0.0
+    for p in range(P):
+        mx, my, mz = mx + pts[h, p, 0], my + pts[h, p, 1], mz + pts[h, p, 2]
+    mx, my, mz = mx / P, my / P, mz / P
+    reach2 = 0.0
+    for p in range(P):
+        ex, ey, ez = pts[h, p, 0] - mx, pts[h, p, 1] - my, pts[h, p, 2] - mz
+        reach2 = max(reach2, ex * ex + ey * ey + ez * ez)
+    return mx, my, mz, math.sqrt(reach2) + CULL_ROUNDING_M
+
+
+@jit_kernel
 def _certify_from(
     start, q0, cands, held_own, held_fixed, arrival, obstacle_pos, radius, vstep, n_points, d, body_r, margin, guard, blocker
 ):  # fmt: skip
@@ -300,16 +317,8 @@ def _certify_from(
                     fail = True
             if not fail:
                 # the held body lies within ``reach`` of its centroid: a sphere centre farther than
-                # reach + thr + guard (and a rounding margin) is neither a fail nor a close call
-                mx, my, mz = 0.0, 0.0, 0.0
-                for p in range(P):
-                    mx, my, mz = mx + held[h, p, 0], my + held[h, p, 1], mz + held[h, p, 2]
-                mx, my, mz = mx / P, my / P, mz / P
-                reach2 = 0.0
-                for p in range(P):
-                    ex, ey, ez = held[h, p, 0] - mx, held[h, p, 1] - my, held[h, p, 2] - mz
-                    reach2 = max(reach2, ex * ex + ey * ey + ez * ez)
-                reach = math.sqrt(reach2) + CULL_ROUNDING_M
+                # reach + thr + guard is neither a fail nor a close call
+                mx, my, mz, reach = _reach(held, h)
                 for t in range(n_move, T + 1):
                     for k in range(K):
                         thr = radius[k] + body_r + margin
@@ -334,7 +343,12 @@ def _certify_from(
                         lim = vstep[j, e] * float(t)
                         q[j, e] = q0[j, e] + min(max(cands[c, j, e] - q0[j, e], -lim), lim)
                 chain_points_into(q, n_points, d, body[0])
+                mx, my, mz, reach = _reach(body, 0)
                 for k in range(K):
+                    ex, ey, ez = obstacle_pos[t, k, 0] - mx, obstacle_pos[t, k, 1] - my, obstacle_pos[t, k, 2] - mz
+                    far = reach + radius[k] + body_r + margin + guard
+                    if ex * ex + ey * ey + ez * ez > far * far:  # as the held test's cull
+                        continue
                     clr = math.sqrt(polyline_dist2_point(body, 0, obstacle_pos[t, k, 0], obstacle_pos[t, k, 1], obstacle_pos[t, k, 2]))
                     clr = clr - radius[k] - body_r
                     if clr < margin - guard:
@@ -513,13 +527,36 @@ def sample_once(
     T: int,
     K: int,
     n_points: int = N_POINTS_PER_SEGMENT,
+    reference: bool = False,
 ) -> Tuple[MultiSegmentEpisode, Optional[str]]:
     """One draw and why it is rejected (None: accepted, with its certificate for a body of ``n_points``
-    backbone points per segment)."""
+    backbone points per segment). Its content after the start and goal configurations (the goal, the
+    initial estimate, the spheres, every noise sample) comes from one compiled call, or from numpy
+    (``reference``): the same generator stream and decisions, the same floats to rounding (tested)."""
     arm = ms.segmented(arm, n_segments)
-    S, lo, hi, d = n_segments, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
+    S, lo, hi = n_segments, arm.tendon_min_m, arm.tendon_max_m
     q0 = rng.uniform(lo + sc.start_limit_margin_m, hi - sc.start_limit_margin_m, (S, 3))
     qg = _goal_configuration(rng, sc, q0, arm)
+    draw = _content_numpy if reference else _content_compiled
+    ep = draw(rng, sc, q0, qg, arm, np.asarray(tracker_noise_std_m, dtype=np.float64), missing_reading_prob, obstacle_noise_std, T, K)
+    return _judged(ep, sc, arm, n_points)
+
+
+def _content_numpy(
+    rng: np.random.Generator,
+    sc: MultiSegmentScenario,
+    q0: np.ndarray,
+    qg: np.ndarray,
+    arm: ms.SegmentedArm,
+    tracker_noise_std_m: np.ndarray,
+    missing_reading_prob: float,
+    obstacle_noise_std: Tuple[float, float],
+    T: int,
+    K: int,
+) -> Dict[str, np.ndarray]:
+    """The draw after the start and goal configurations, in numpy (the reference of
+    :func:`_content_compiled`): the goal, the initial estimate, the spheres and every noise sample."""
+    S, lo, hi, d = q0.shape[0], arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     goal = np.array(chain_point(qg, S - 1, 1.0, d))
     q_hat0 = rng.uniform(lo, hi, (S, 3))
     n_obs = int(rng.integers(sc.count[0], sc.count[1] + 1))
@@ -559,7 +596,7 @@ def sample_once(
     vn = rng.standard_normal((T + 1, K, 3)) * obstacle_noise_std[1]
     pn[:, ~present] = 0.0
     vn[:, ~present] = 0.0
-    ep = dict(
+    return dict(
         q_true0=q0,
         q_hat0=q_hat0,
         q_goal=qg,
@@ -573,6 +610,151 @@ def sample_once(
         obstacle_pos_noise=pn,
         obstacle_vel_noise=vn,
     )
+
+
+# the scenario's numbers as _content_nb reads them
+(_C_MARGIN, _C_N0, _C_N1, _C_LAM0, _C_LAM1, _C_S0, _C_S1, _C_EL0, _C_EL1, _C_OFF0, _C_OFF1, _C_SPD0, _C_SPD1, _C_TC0, _C_TC1,
+ _C_R0, _C_R1, _C_REFSEG, _C_INSIDE, _C_MISS, _C_PN, _C_VN, _C_DT, _C_N) = range(24)  # fmt: skip
+
+
+def _content_params(sc: MultiSegmentScenario, missing_prob: float, obstacle_noise_std: Tuple[float, float], dt: float) -> np.ndarray:
+    """The scenario's numbers of the draw, the readings' dropout and the sphere tracker's noise (``_C_*``)."""
+    c = np.zeros(_C_N)
+    c[[_C_N0, _C_N1]], c[[_C_LAM0, _C_LAM1]], c[[_C_S0, _C_S1]] = sc.count, sc.ref_lambda, sc.ref_s
+    c[[_C_EL0, _C_EL1]], c[[_C_OFF0, _C_OFF1]], c[[_C_SPD0, _C_SPD1]] = sc.elevation_rad, sc.offset_m, sc.speed_m_s
+    c[[_C_TC0, _C_TC1]], c[[_C_R0, _C_R1]] = sc.crossing_time_s, sc.radius_m
+    c[_C_REFSEG] = -1.0 if sc.ref_segment is None else sc.ref_segment
+    c[_C_INSIDE] = float(sc.side == "inside")
+    c[_C_MISS], c[_C_PN], c[_C_VN], c[_C_DT] = missing_prob, obstacle_noise_std[0], obstacle_noise_std[1], dt
+    return c
+
+
+def _content_compiled(
+    rng: np.random.Generator,
+    sc: MultiSegmentScenario,
+    q0: np.ndarray,
+    qg: np.ndarray,
+    arm: ms.SegmentedArm,
+    tracker_noise_std_m: np.ndarray,
+    missing_reading_prob: float,
+    obstacle_noise_std: Tuple[float, float],
+    T: int,
+    K: int,
+) -> Dict[str, np.ndarray]:
+    """:func:`_content_numpy` in one compiled call: the same generator calls in the same order (numba's
+    Generator methods and :mod:`cc_rl._pcg64`'s noise, numpy's numbers), the same formulas (to
+    rounding: numpy's vector trigonometry and norms are not libm's)."""
+    c = _content_params(sc, missing_reading_prob, obstacle_noise_std, arm.dt_s)
+    m = len(tracker_noise_std_m)
+    out = _content_nb(
+        rng, _pcg64.native_next64_address(), q0, qg, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m, c,
+        tracker_noise_std_m, PARKED_POSITION_M, T, K, m,
+    )  # fmt: skip
+    goal, q_hat0, radius, present, pos, vel, tracker_noise, missing, pn, vn = out
+    return dict(
+        q_true0=q0,
+        q_hat0=q_hat0,
+        q_goal=qg,
+        goal=goal,
+        obstacle_radius=radius,
+        obstacle_present=present,
+        obstacle_pos=pos,
+        obstacle_vel=vel,
+        tracker_noise=tracker_noise,
+        reading_missing=missing,
+        obstacle_pos_noise=pn,
+        obstacle_vel_noise=vn,
+    )
+
+
+@jit_kernel_py
+def _content_nb(rng, native_next64, q0, qg, lo, hi, d, c, std, parked, T, K, m):
+    """:func:`_content_compiled`'s kernel (``c`` from :func:`_content_params`)."""
+    S = q0.shape[0]
+    state_addr, next64 = _pcg64.bitgen_pointers(rng.bit_generator)  # type: ignore[call-arg, var-annotated]  # numba intrinsic
+    native = native_next64 != 0 and next64 == native_next64
+    gx, gy, gz = chain_point(qg, S - 1, 1.0, d)
+    goal = np.array([gx, gy, gz])
+    q_hat0 = empty((S, 3))
+    for j in range(S):
+        for e in range(3):  # rng.uniform(lo, hi, (S, 3)): low + (high - low) u, in C order
+            q_hat0[j, e] = lo[j, e] + (hi[j, e] - lo[j, e]) * rng.random()
+    n_obs = rng.integers(int(c[_C_N0]), int(c[_C_N1]) + 1)
+    radius, present = np.zeros(K), np.zeros(K, dtype=np.bool_)
+    pos, vel = empty((T + 1, K, 3)), np.zeros((T + 1, K, 3))
+    q_ref = empty((S, 3))
+    two_pi = 2.0 * np.pi
+    for k in range(K):
+        # every slot's parameters are drawn, used or not: the stream does not depend on n_obs
+        lam, s_ref = rng.uniform(c[_C_LAM0], c[_C_LAM1]), rng.uniform(c[_C_S0], c[_C_S1])
+        psi = rng.uniform(0.0, two_pi)
+        elev = rng.uniform(c[_C_EL0], c[_C_EL1]) * (1.0 if rng.integers(0, 2) == 1 else -1.0)  # rng.choice([-1.0, 1.0])
+        side = 1.0 if rng.integers(0, 2) == 1 else -1.0
+        offset, speed = rng.uniform(c[_C_OFF0], c[_C_OFF1]), rng.uniform(c[_C_SPD0], c[_C_SPD1])
+        tc, r = rng.uniform(c[_C_TC0], c[_C_TC1]), rng.uniform(c[_C_R0], c[_C_R1])
+        if k >= n_obs:
+            for t in range(T + 1):
+                for e in range(3):
+                    pos[t, k, e] = parked[e]
+            continue
+        for j in range(S):
+            for e in range(3):
+                q_ref[j, e] = (1.0 - lam) * q0[j, e] + lam * qg[j, e]
+        if c[_C_REFSEG] >= 0.0:  # that segment's own coordinate
+            j, xi = min(int(c[_C_REFSEG]), S - 1), s_ref
+        else:  # the arc fraction of the whole arm
+            j = min(int(s_ref * S), S - 1)
+            xi = s_ref * S - j
+        rx, ry, rz = chain_point(q_ref, j, xi, d)
+        ce = math.cos(elev)
+        dx, dy, dz = ce * math.cos(psi), ce * math.sin(psi), math.sin(elev)
+        if c[_C_INSIDE] > 0.5:  # towards the bend's centre: the horizontal direction of the goal tip
+            nrm = max(math.sqrt(goal[0] * goal[0] + goal[1] * goal[1]), 1e-12)
+            nx, ny, nz = goal[0] / nrm, goal[1] / nrm, 0.0
+            dx, dy, dz = -ny, nx, 0.0  # passing across it, horizontally
+        else:
+            nx, ny, nz = side * -math.sin(psi), side * math.cos(psi), 0.0
+        vx, vy, vz = dx * speed, dy * speed, dz * speed
+        sx, sy, sz = rx + offset * nx - vx * tc, ry + offset * ny - vy * tc, rz + offset * nz - vz * tc
+        for t in range(T + 1):
+            tt = t * c[_C_DT]
+            pos[t, k, 0], pos[t, k, 1], pos[t, k, 2] = sx + tt * vx, sy + tt * vy, sz + tt * vz
+            vel[t, k, 0], vel[t, k, 1], vel[t, k, 2] = vx, vy, vz
+        radius[k], present[k] = r, True
+    n_tr, n_ob = 3 * T * m, 3 * (T + 1) * K
+    if native:
+        buf = empty(n_tr + T * m + 2 * n_ob)
+        _pcg64.fill(state_addr, buf, n_tr, T * m, False)
+        _pcg64.fill(state_addr, buf[n_tr + T * m :], 2 * n_ob, 0, False)
+        tn, u = buf[:n_tr].reshape((T, m, 3)).copy(), buf[n_tr : n_tr + T * m].reshape((T, m))
+        pn = buf[n_tr + T * m : n_tr + T * m + n_ob].reshape((T + 1, K, 3)).copy()
+        vn = buf[n_tr + T * m + n_ob :].reshape((T + 1, K, 3)).copy()
+    else:
+        tn, u = rng.standard_normal((T, m, 3)), rng.random((T, m))
+        pn, vn = rng.standard_normal((T + 1, K, 3)), rng.standard_normal((T + 1, K, 3))
+    for t in range(T):
+        for i in range(m):
+            for e in range(3):
+                tn[t, i, e] = tn[t, i, e] * std[i]
+    missing = np.zeros((T, m), dtype=np.bool_)
+    for t in range(T):
+        for i in range(m):
+            missing[t, i] = u[t, i] < c[_C_MISS]
+    for t in range(T + 1):
+        for k in range(K):
+            for e in range(3):
+                pn[t, k, e] = pn[t, k, e] * c[_C_PN] if present[k] else 0.0
+                vn[t, k, e] = vn[t, k, e] * c[_C_VN] if present[k] else 0.0
+    return goal, q_hat0, radius, present, pos, vel, tn, missing, pn, vn
+
+
+def _judged(
+    ep: Dict[str, np.ndarray], sc: MultiSegmentScenario, arm: ms.SegmentedArm, n_points: int
+) -> Tuple[MultiSegmentEpisode, Optional[str]]:
+    """The draw ``ep`` as an episode and why it is rejected (None: accepted, with its certificate)."""
+    q0, qg, d = ep["q_true0"], ep["q_goal"], arm.tendon_distance_m
+    present, radius, pos = ep["obstacle_present"], ep["obstacle_radius"], ep["obstacle_pos"]
+    T = pos.shape[0] - 1
     if not present.any():
         return MultiSegmentEpisode(**ep, certificate_q=q0.copy()), None
     p_pos, p_rad = pos[:, present], radius[present]
@@ -605,16 +787,18 @@ def sample_episode(
     T: int = 400,
     K: int = 3,
     n_points: int = N_POINTS_PER_SEGMENT,
+    reference: bool = False,
 ) -> Tuple[MultiSegmentEpisode, Dict[str, int]]:
     """Draws until one is accepted (certified avoidable with the body of ``n_points`` backbone points
     per segment, the env's ``n_body_points``); ``(episode, rejections by reason)``. RuntimeError after
-    ``scenario.max_retries`` rejected draws."""
+    ``scenario.max_retries`` rejected draws. ``reference``: every draw's content in numpy
+    (:func:`sample_once`)."""
     if not 2 <= n_segments <= MAX_SEGMENTS:
         raise ValueError(f"n_segments must be 2 to {MAX_SEGMENTS} (one segment is cc_rl/TendonArmAvoid-v1), got {n_segments!r}")
     rejections: Dict[str, int] = {}
     for _ in range(scenario.max_retries):
         ep, reason = sample_once(
-            rng, scenario, n_segments, arm, tracker_noise_std_m, missing_reading_prob, obstacle_noise_std, T, K, n_points
+            rng, scenario, n_segments, arm, tracker_noise_std_m, missing_reading_prob, obstacle_noise_std, T, K, n_points, reference
         )
         if reason is None:
             return ep, rejections
