@@ -130,6 +130,27 @@ def test_the_compiled_costs_are_the_numpy_costs(S):
         assert costs[0] == pytest.approx(costs[2], rel=1e-12) and costs[1] == pytest.approx(costs[3], rel=1e-12)
 
 
+@pytest.mark.parametrize("S", [2, 3])
+def test_asking_for_the_elites_only_gives_the_elites_their_costs_and_their_order(S):
+    rng = np.random.default_rng(30 + S)
+    c = MPCConfig()
+    stopped = 0
+    for trial in range(6):
+        q = _random_q(rng, S)
+        opath, radius = _spheres_near(rng, q, c.horizon_steps, K=3)
+        present = np.array([True, trial % 2 == 0, trial % 3 == 0])
+        blocks = rng.uniform(-1, 1, size=(60, c.blocks, S, 3))
+        goal = ms.tip_position(_random_q(rng, S))
+        full = msm.compiled_rollout_costs(q, blocks, goal, opath, radius, present, 0.004, c, ARM)
+        some = msm.compiled_rollout_costs(q, blocks, goal, opath, radius, present, 0.004, c, ARM, keep=c.elites)
+        best_full, best_some = np.argsort(full, kind="stable")[: c.elites], np.argsort(some, kind="stable")[: c.elites]
+        np.testing.assert_array_equal(best_some, best_full)
+        np.testing.assert_array_equal(some[best_some], full[best_full])
+        assert np.all(some <= full)  # a stopped rollout reports its running sum, a lower bound
+        stopped += int(np.sum(some < full))
+    assert stopped > 0  # the pruning happened
+
+
 def test_two_segment_plans_with_the_compiled_costs_are_the_numpy_plans():
     rng = np.random.default_rng(4)
     for _ in range(3):

@@ -120,6 +120,29 @@ def chain_points_into(q, n_points, d, pts):
             )
 
 
+#: What :func:`polyline_reach` adds to a polyline's largest point distance (m): far above the rounding
+#: of the distances compared against it (~1e-16 m), so a sphere culled by it would have been tested clear.
+REACH_ROUNDING_M = 1e-9
+
+
+@jit_kernel
+def polyline_reach(pts, h):
+    """The centroid ``(x, y, z)`` of the polyline ``pts[h]`` (P, 3) and a reach (m) that no point of it
+    exceeds from there, :data:`REACH_ROUNDING_M` above its largest point distance (every chord lies
+    within it): a sphere whose centre is farther than reach + d is more than d from the polyline (the
+    certificate's and the MPC's far-sphere culls)."""
+    P = pts.shape[1]
+    mx, my, mz = 0.0, 0.0, 0.0
+    for p in range(P):
+        mx, my, mz = mx + pts[h, p, 0], my + pts[h, p, 1], mz + pts[h, p, 2]
+    mx, my, mz = mx / P, my / P, mz / P
+    reach2 = 0.0
+    for p in range(P):
+        ex, ey, ez = pts[h, p, 0] - mx, pts[h, p, 1] - my, pts[h, p, 2] - mz
+        reach2 = max(reach2, ex * ex + ey * ey + ez * ez)
+    return mx, my, mz, math.sqrt(reach2) + REACH_ROUNDING_M
+
+
 @jit_kernel
 def pose_tip(q, d, Rb, tb):
     """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3) from its poses ``Rb``/``tb`` as

@@ -33,7 +33,7 @@ from typing import Optional, Union
 import numpy as np
 
 from cc_rl._nb.alloc import empty
-from cc_rl._nb.chain import chain_points_into
+from cc_rl._nb.chain import chain_points_into, polyline_reach
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.config import ArmConfig
@@ -146,11 +146,15 @@ def chain_points(q: np.ndarray, n_body: int, d: ms.Distances) -> np.ndarray:
 
 
 @jit_kernel
-def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step, qmin, qmax, prm, out):
+def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step, qmin, qmax, prm, out, keep):
     """:func:`rollout_costs` compiled: ``out`` (N,) the costs of ``blocks`` (N, B, S, 3) from ``q0``
     (S, 3); ``n_body`` the backbone points of every segment, ``d`` (S,) the tendon
     distances, ``step``, ``qmin``, ``qmax`` (S, 3) each tendon's full-speed step and end stops, ``prm``
-    the packed parameters (``_P_*``)."""
+    the packed parameters (``_P_*``); ``keep`` as :func:`compiled_rollout_costs`'s.
+
+    A sphere whose centre lies beyond the body's reach from its centroid plus the distance at which it
+    would cost anything (:func:`cc_rl._nb.chain.polyline_reach`) is not measured: it costs nothing
+    either way (the same costs)."""
     N, B, S = blocks.shape[0], blocks.shape[1], blocks.shape[2]
     H, K = opath.shape[0], opath.shape[1]
     per = H // B
@@ -162,12 +166,21 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step,
     q = empty((S, 3))  # (set from q0 for every sequence)
     pts = empty((1, S * (n_body - 1) + 1, 3))  # (the whole body written at every step before it is read)
     P = pts.shape[1]
+    costly = margin + max(near, 0.0)  # a sphere farther than this from the body (plus its radii) costs nothing
+    # the keep smallest complete costs so far, ascending; bound = the largest of them once there are keep
+    kept = empty(max(keep, 1))
+    n_kept = 0
+    bound = np.inf
     for n in range(N):
         for j in range(S):
             for t in range(3):
                 q[j, t] = q0[j, t]
         c, e = 0.0, 0.0
+        pruned = False
         for h in range(H):
+            if c > bound:
+                pruned = True
+                break
             blk = h // per
             effort = 0.0
             for j in range(S):
@@ -179,9 +192,14 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step,
             clr = CLEARANCE_NO_OBSTACLE
             if any_present:
                 clr = np.inf
+                mx, my, mz, reach = polyline_reach(pts, 0)
                 for k in range(K):
                     if present[k]:
-                        dist = math.sqrt(polyline_dist2_point(pts, 0, opath[h, k, 0], opath[h, k, 1], opath[h, k, 2]))
+                        ox, oy, oz = opath[h, k, 0], opath[h, k, 1], opath[h, k, 2]
+                        far = reach + radius[k] + body_r + costly
+                        if (ox - mx) ** 2 + (oy - my) ** 2 + (oz - mz) ** 2 > far * far:
+                            continue
+                        dist = math.sqrt(polyline_dist2_point(pts, 0, ox, oy, oz))
                         clr = min(clr, dist - radius[k] - body_r)
             clr -= margin
             dx, dy, dz = pts[0, P - 1, 0] - goal[0], pts[0, P - 1, 1] - goal[1], pts[0, P - 1, 2] - goal[2]
@@ -192,7 +210,22 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step,
             elif clr < near:
                 r = 1.0 - clr / near
                 c += wn * r * r
-        out[n] = c + wt * e / 0.1
+        if pruned:
+            out[n] = c
+            continue
+        c = c + wt * e / 0.1
+        out[n] = c
+        if keep > 0 and (n_kept < keep or c < bound):
+            # insert c into the ascending list, dropping its largest entry once it holds keep
+            i = n_kept if n_kept < keep else keep - 1
+            while i > 0 and kept[i - 1] > c:
+                kept[i] = kept[i - 1]
+                i -= 1
+            kept[i] = c
+            if n_kept < keep:
+                n_kept += 1
+            if n_kept == keep:
+                bound = kept[keep - 1]
 
 
 def compiled_rollout_costs(
@@ -205,9 +238,16 @@ def compiled_rollout_costs(
     margin_m: float,
     config: MPCConfig = _DEFAULT_MPC,
     arm: Arm = ArmConfig(),
+    keep: int = 0,
 ) -> np.ndarray:
     """:func:`rollout_costs` in one compiled call (the same arguments and checks; the same costs to
-    ~1e-12 relative, tested): what :func:`plan` searches with."""
+    ~1e-12 relative, tested): what :func:`plan` searches with.
+
+    ``keep > 0`` asks only for the ``keep`` cheapest sequences' costs (the CEM's elites), as the
+    one-segment :func:`cc_rl.mpc.rollout_costs`: every term of the cost is >= 0, so a rollout whose
+    running sum already exceeds the ``keep``-th smallest complete cost so far stops there, with that
+    running sum (a lower bound, above every one of the ``keep`` cheapest) as its cost. The ``keep``
+    cheapest, their costs and their stable order are those of the full computation."""
     q0, blocks, opath, arm = _checked(q0, blocks, opath, config, arm)
     c = config
     prm = np.zeros(8)
@@ -229,6 +269,7 @@ def compiled_rollout_costs(
         arm.tendon_max_m,
         prm,
         out,
+        int(keep),
     )
     return out
 
@@ -277,8 +318,12 @@ def plan(
     )
     fixed_all = np.concatenate([np.stack(fixed), directions(S, B)])
     mean = np.array(warm, dtype=np.float64) if warm is not None else np.broadcast_to(field_action, (B, S, 3)).copy()
-    costs = rollout_costs if reference else compiled_rollout_costs
-    return cross_entropy(lambda cand: costs(q, cand, goal, opath, radius, present, margin_m, c, arm), fixed_all, mean, c, rng)
+    if reference:
+        return cross_entropy(lambda cand: rollout_costs(q, cand, goal, opath, radius, present, margin_m, c, arm), fixed_all, mean, c, rng)
+    # only the elites' costs steer the search (and the best of them is returned): the rest may stop early
+    return cross_entropy(
+        lambda cand: compiled_rollout_costs(q, cand, goal, opath, radius, present, margin_m, c, arm, keep=c.elites), fixed_all, mean, c, rng
+    )
 
 
 __all__ = [

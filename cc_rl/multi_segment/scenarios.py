@@ -47,7 +47,7 @@ import numpy as np
 from cc_rl import _pcg64
 from cc_rl import kinematics as kin
 from cc_rl._nb.alloc import empty
-from cc_rl._nb.chain import chain_point, chain_points_into, chain_tip
+from cc_rl._nb.chain import chain_point, chain_points_into, chain_tip, polyline_reach
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
@@ -267,25 +267,6 @@ def reference_certificate(
 #: How near a compiled distance may come to a decision's threshold (m) before numpy decides: the
 #: compiled body points differ from numpy's in the last bits (about 1e-17 m), far inside this band.
 GUARD_M = 1e-10
-#: What the certificate's far-sphere cull adds to a held body's reach (m): far above the rounding of
-#: the distances it compares (~1e-16 m), so a culled sphere would have been neither a fail nor a close call.
-CULL_ROUNDING_M = 1e-9
-
-
-@jit_kernel
-def _reach(pts, h):
-    """The centroid ``(x, y, z)`` of the polyline ``pts[h]`` and a reach (m) no point of it exceeds
-    from there, :data:`CULL_ROUNDING_M` above its largest point distance (every segment lies within it)."""
-    P = pts.shape[1]
-    mx, my, mz = 0.0, 0.0, 0.0
-    for p in range(P):
-        mx, my, mz = mx + pts[h, p, 0], my + pts[h, p, 1], mz + pts[h, p, 2]
-    mx, my, mz = mx / P, my / P, mz / P
-    reach2 = 0.0
-    for p in range(P):
-        ex, ey, ez = pts[h, p, 0] - mx, pts[h, p, 1] - my, pts[h, p, 2] - mz
-        reach2 = max(reach2, ex * ex + ey * ey + ez * ez)
-    return mx, my, mz, math.sqrt(reach2) + CULL_ROUNDING_M
 
 
 @jit_kernel
@@ -318,7 +299,7 @@ def _certify_from(
             if not fail:
                 # the held body lies within ``reach`` of its centroid: a sphere centre farther than
                 # reach + thr + guard is neither a fail nor a close call
-                mx, my, mz, reach = _reach(held, h)
+                mx, my, mz, reach = polyline_reach(held, h)
                 for t in range(n_move, T + 1):
                     for k in range(K):
                         thr = radius[k] + body_r + margin
@@ -343,7 +324,7 @@ def _certify_from(
                         lim = vstep[j, e] * float(t)
                         q[j, e] = q0[j, e] + min(max(cands[c, j, e] - q0[j, e], -lim), lim)
                 chain_points_into(q, n_points, d, body[0])
-                mx, my, mz, reach = _reach(body, 0)
+                mx, my, mz, reach = polyline_reach(body, 0)
                 for k in range(K):
                     ex, ey, ez = obstacle_pos[t, k, 0] - mx, obstacle_pos[t, k, 1] - my, obstacle_pos[t, k, 2] - mz
                     far = reach + radius[k] + body_r + margin + guard
