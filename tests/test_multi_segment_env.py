@@ -45,7 +45,8 @@ def test_the_chain_points_are_the_numpy_reference_body():
     arm = ArmConfig()
     for S in (2, 3):
         q = rng.uniform(arm.tendon_min_m, arm.tendon_max_m, (S, 3))
-        np.testing.assert_allclose(chain_points(q, 9, arm.tendon_distance_m), body_points(q, 9, arm.tendon_distance_m), rtol=0, atol=1e-15)
+        # within a few 1e-15 m: numpy's series for a nearly straight segment is truncated (the recurrence is ~1e-16 m of exact)
+        np.testing.assert_allclose(chain_points(q, 9, arm.tendon_distance_m), body_points(q, 9, arm.tendon_distance_m), rtol=0, atol=5e-15)
 
 
 def test_the_observation_is_the_table_of_the_docstring():
@@ -104,7 +105,7 @@ def test_the_compiled_single_env_is_its_numpy_reference_step_for_step(env_id, kw
             assert fast.elapsed_steps == ref.elapsed_steps
             done = results[-1][0][2] or results[-1][0][3]
         for (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) in results:
-            np.testing.assert_allclose(oa, ob, rtol=1e-6, atol=1e-6)  # the same float32 in every case seen
+            np.testing.assert_array_equal(oa, ob)  # the same float32 (the float64s before the cast agree to rounding)
             assert oa.dtype == np.float32 and (ra, ta, ua) == (rb, tb, ub) and type(ra) is float
             assert list(ia) == list(ib)
             for k in ia:  # the same values, types and dtypes
@@ -226,6 +227,23 @@ def test_the_sampler_draws_the_episodes_of_the_pure_numpy_sampler(scenario, segm
             x, y = getattr(a, f.name), getattr(b, f.name)
             assert x.dtype == y.dtype and x.shape == y.shape, f.name
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-15, err_msg=f.name)
+
+
+def test_the_draw_is_the_same_without_the_native_generator_path(monkeypatch):
+    # the compiled content draws its noise through cc_rl._pcg64 when numpy's PCG64 layout is the one it
+    # knows, else through numba's Generator methods: the same numbers and the same stream either way
+    def draw():
+        rng = np.random.default_rng(21)
+        eps = [mss.sample_episode(rng, mss.SCENARIOS["random"], 2, ArmConfig(), np.full(2, 0.005), 0.05, (0.001, 0.002)) for _ in range(5)]
+        return eps, rng.random()
+
+    native, after = draw()
+    monkeypatch.setattr(mss._pcg64, "native_next64_address", lambda: 0)
+    generic, generic_after = draw()
+    assert after == generic_after
+    for (a, _), (b, _) in zip(native, generic):
+        for f in dataclasses.fields(a):
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name), err_msg=f.name)
 
 
 def test_the_certificate_without_spheres_certifies_staying_and_every_candidate():

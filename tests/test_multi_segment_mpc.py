@@ -269,3 +269,7 @@ def test_bad_input_is_one_line(q, blocks, message):
         msm.compiled_rollout_costs(
             np.full((2, 3), 0.1), np.zeros((1, 4, 2, 3)), np.zeros(3), opath[:3], np.array([0.01]), np.array([True]), 0.0, SMALL, ARM
         )
+    args = (np.full((2, 3), 0.1), np.zeros((1, 4, 2, 3)), np.zeros(3), opath, np.array([0.01]), np.array([True]), 0.0, SMALL, ARM)
+    for keep in (-1, True, 2.5):
+        with pytest.raises(ValueError, match="keep must be an int >= 0"):
+            msm.compiled_rollout_costs(*args, keep=keep)

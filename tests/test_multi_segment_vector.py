@@ -169,6 +169,8 @@ def test_bad_input_is_one_line_and_changes_nothing():
         MultiSegmentArmAvoidVectorEnv(2, autoreset_mode=AutoresetMode.DISABLED, segments=2)
     with pytest.raises(ValueError, match="segments must be an int in"):
         MultiSegmentArmAvoidVectorEnv(2, segments=1)
+    with pytest.raises(ValueError, match="compiled=False is the single env's numpy reference step"):
+        MultiSegmentArmAvoidVectorEnv(2, segments=2, compiled=False)
     venv = MultiSegmentArmAvoidVectorEnv(2, segments=2)
     with pytest.raises(ResetNeeded, match="never reset"):
         venv.step(np.zeros((2, 6)))

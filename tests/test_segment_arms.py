@@ -72,7 +72,7 @@ def test_the_compiled_chain_with_a_distance_per_segment_is_the_reference_and_the
         dq[k] = h
         fd[:, k] = (ms.position(q + dq.reshape(S, 3), S - 1, 1.0, d) - ms.position(q - dq.reshape(S, 3), S - 1, 1.0, d)) / (2 * h)
     np.testing.assert_allclose(points_jacobians(q, np.array([S - 1]), np.array([1.0]), d)[1][0], fd, rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(msm.chain_points(q, 5, d), msm.body_points(q, 5, d), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(msm.chain_points(q, 5, d), msm.body_points(q, 5, d), rtol=0, atol=5e-15)
 
 
 def test_per_tendon_saturation_with_equal_limits_is_the_one_limit_saturation_float_for_float():

@@ -62,8 +62,11 @@ def _point_into(q, seg, xi, d, Rb, tb, p, pos):
 def chain_points_into(q, n_points, d, pts):
     """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
     (S (n_points - 1) + 1, 3): ``n_points`` backbone points per segment at ``xi = m / (n_points - 1)``,
-    base first, the joints once (:func:`cc_rl.multi_segment.mpc.body_points` compiled, to rounding,
-    ~1e-16 m). The MPC's rollouts, the envs' bodies and the sampler's certificate use it.
+    base first, the joints once (:func:`cc_rl.multi_segment.mpc.body_points` compiled: within a few
+    1e-15 m of it, the error of numpy's truncated series for a nearly straight segment; ~1e-16 m of
+    the exact points). The MPC's rollouts, the envs' bodies and the sampler's certificate use it. A
+    joint is the recurrence's last point of one segment, the next one starts from ``segment_end``'s
+    pose: the two agree to the same few 1e-15 m.
 
     Each segment's points come from one sine and cosine, not one per point, in the form of
     :func:`cc_rl._nb.geometry.body_clearance`: with bending ``(u, v)``, curvature ``k = |(u, v)|`` and

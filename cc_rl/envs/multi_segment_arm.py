@@ -497,10 +497,10 @@ class MultiSegmentArmAvoidEnv(gym.Env):
                 self.n_body_points,
             )
         self.episode = episode
-        self._done = False
+        self._done = True  # until the new episode is set up: a reset that raises from here leaves nothing to step
         if self._batch is not None:
             info = _row_info(self._batch.reset_rows([0], [self.np_random], [episode]))
-            self._clearance, self._ever_collided = float(info["clearance_m"]), False
+            self._clearance, self._ever_collided, self._done = float(info["clearance_m"]), False, False
             return self._batch.obs[0].copy(), info
         self._t = 0
         self._q = episode.q_true0.copy()
@@ -522,6 +522,7 @@ class MultiSegmentArmAvoidEnv(gym.Env):
         obs, info = self._observation(), self._info(False, 0.0, self._true_tip())
         if self.residual:  # the residual env's info has its base and residual from the first one, as on one segment
             info["base_action"], info["residual_action"] = self._base.copy(), np.zeros(3 * self.n_segments)
+        self._done = False
         return obs, info
 
     def _apply(self, a: np.ndarray) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:

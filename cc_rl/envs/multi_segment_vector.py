@@ -72,6 +72,8 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
         self.autoreset_mode = mode
         self.num_envs = N = int(num_envs)
         template = self._variant(config=config, **kwargs)
+        if not template.config["compiled"]:
+            raise ValueError("compiled=False is the single env's numpy reference step; the batched env is always compiled")
         self.batch = MultiSegmentBatch(template, N)
         self.config = template.config
         self.single_observation_space = template.observation_space

@@ -22,7 +22,9 @@ this search with the same draws.
 :func:`compiled_rollout_costs` is the same cost in one numba kernel (the body chained segment by
 segment from each one's end pose, ``cc_rl._nb.kinematics.segment_end``): equal to the numpy costs to
 ~1e-15 relative (tested), about 30x faster (two segments: 12 ms of CPU for the first iteration's 177
-rollouts of 2 s, against 340 ms); :func:`plan` searches with it.
+rollouts of 2 s, against 340 ms); :func:`plan` searches with it, asking for the elites' costs only
+(``keep``: a rollout stops once it costs more than the elites so far) and skipping spheres too far
+from the body to cost anything, with the same plans (tested).
 """
 
 from __future__ import annotations
@@ -249,6 +251,8 @@ def compiled_rollout_costs(
     running sum (a lower bound, above every one of the ``keep`` cheapest) as its cost. The ``keep``
     cheapest, their costs and their stable order are those of the full computation."""
     q0, blocks, opath, arm = _checked(q0, blocks, opath, config, arm)
+    if isinstance(keep, bool) or not isinstance(keep, (int, np.integer)) or keep < 0:
+        raise ValueError(f"keep must be an int >= 0 (0: every sequence's full cost), got {keep!r}")
     c = config
     prm = np.zeros(8)
     prm[_P_BODY], prm[_P_MARGIN] = arm.body_radius_m, margin_m

@@ -1,8 +1,10 @@
 """Episodes of the multi-segment arm (:mod:`cc_rl.envs.multi_segment_arm`): their scenarios, their
-sampler and the avoidability certificate: numpy, with the decisions that scan many candidates
-compiled (the certificate, the goal's distance, the start's clearance) and any case within
-:data:`GUARD_M` of its threshold decided by numpy, so every draw is the numpy definition's
-(:func:`reference_certificate`).
+sampler and the avoidability certificate. A draw's content after its start and goal configurations
+comes from one compiled call that consumes numpy's generator stream as the numpy reference does
+(``reference=True``; the same floats to rounding, bit for bit where libm's trigonometry is numpy's);
+the decisions that scan many candidates are compiled (the certificate, the goal's distance, the
+start's clearance), any case within :data:`GUARD_M` of its threshold decided by numpy, so every
+draw's verdict is the numpy definition's (:func:`reference_certificate`).
 
 An episode is drawn as on one segment (:mod:`cc_rl.scenarios`): a start and a goal configuration of
 all ``3 S`` tendons within their limits (the goal is the tip of the goal configuration), an initial
@@ -265,7 +267,8 @@ def reference_certificate(
 
 
 #: How near a compiled distance may come to a decision's threshold (m) before numpy decides: the
-#: compiled body points differ from numpy's in the last bits (about 1e-17 m), far inside this band.
+#: compiled body points differ from numpy's by at most a few 1e-15 m (numpy's truncated series of a
+#: nearly straight segment), far inside this band.
 GUARD_M = 1e-10
 
 
@@ -535,8 +538,10 @@ def _content_numpy(
     T: int,
     K: int,
 ) -> Dict[str, np.ndarray]:
-    """The draw after the start and goal configurations, in numpy (the reference of
-    :func:`_content_compiled`): the goal, the initial estimate, the spheres and every noise sample."""
+    """The draw after the start and goal configurations, in numpy's generator calls and vector
+    arithmetic (the reference of :func:`_content_compiled`; the goal and reference points from the
+    compiled chain, as the envs compute their points): the goal, the initial estimate, the spheres and
+    every noise sample."""
     S, lo, hi, d = q0.shape[0], arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     goal = np.array(chain_point(qg, S - 1, 1.0, d))
     q_hat0 = rng.uniform(lo, hi, (S, 3))
@@ -594,8 +599,8 @@ def _content_numpy(
 
 
 # the scenario's numbers as _content_nb reads them
-(_C_MARGIN, _C_N0, _C_N1, _C_LAM0, _C_LAM1, _C_S0, _C_S1, _C_EL0, _C_EL1, _C_OFF0, _C_OFF1, _C_SPD0, _C_SPD1, _C_TC0, _C_TC1,
- _C_R0, _C_R1, _C_REFSEG, _C_INSIDE, _C_MISS, _C_PN, _C_VN, _C_DT, _C_N) = range(24)  # fmt: skip
+(_C_N0, _C_N1, _C_LAM0, _C_LAM1, _C_S0, _C_S1, _C_EL0, _C_EL1, _C_OFF0, _C_OFF1, _C_SPD0, _C_SPD1, _C_TC0, _C_TC1,
+ _C_R0, _C_R1, _C_REFSEG, _C_INSIDE, _C_MISS, _C_PN, _C_VN, _C_DT, _C_N) = range(23)  # fmt: skip
 
 
 def _content_params(sc: MultiSegmentScenario, missing_prob: float, obstacle_noise_std: Tuple[float, float], dt: float) -> np.ndarray:
