@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The published results (README, baselines/) in one command, exactly as they were run:
 #  1. the v1 learnability benchmark: residual PPO on the `tuned` base, 3 seeds x 3M env steps on
-#     `random` (batched SB3 adapter, 64 envs), and one seed of each ablation -> baselines/learnability/;
+#     `random` (batched SB3 adapter, 64 envs), one seed of each ablation and three of the 64x64 networks
+#     (`small-net`) -> baselines/learnability/;
 #  2. the comparison v2 agents, trained to a plateau: residual PPO on `tuned`, 5 seeds x 10M steps;
 #     PPO-Lagrangian on the constrained task at cost limits of 2, 25 (OmniSafe's default) and 100 colliding
 #     steps per episode, 3 seeds x 2M steps each; residual SAC and TD3 (16 batched envs, one gradient step
@@ -48,6 +49,7 @@ CMP=${CMP:-runs/comparison}
 for a in no-penalty scale-0.5 base-paper small-std gsde raw-obs; do
   "$PY" -m cc_rl.learnability --root "$ROOT" --ablation "$a" --seeds 0 --eval-only
 done
+"$PY" -m cc_rl.learnability --root "$ROOT" --ablation small-net --seeds 0 1 2 --eval-only  # three seeds: the recipe 5x faster
 mkdir -p baselines/learnability
 for d in "$ROOT"/*/; do
   cp "$d/report.json" "baselines/learnability/$(basename "$d").json"

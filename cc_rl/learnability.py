@@ -65,6 +65,10 @@ ABLATIONS: Dict[str, tuple] = {
         "observation: v0-like, in SI units, without the features derived from the estimate (cc_rl.ablation)",
         {"hyperparams": ["obs_ablation:raw"]},
     ),
+    "small-net": (
+        "networks: 64x64 (policy and value) instead of 256x256, about 5x the env steps per second",
+        {"hyperparams": ["policy_kwargs:{net_arch: {pi: [64, 64], vf: [64, 64]}, log_std_init: -1.0}"]},
+    ),
 }
 
 
@@ -313,6 +317,19 @@ def summarize(folder: Path) -> str:
     return "\n".join(lines)
 
 
+def apply_ablation(args: argparse.Namespace) -> None:
+    """``--ablation NAME``: the default configuration with that ingredient changed (:data:`ABLATIONS`),
+    named ``ablation-NAME`` unless ``--name`` is given; nothing without ``--ablation``."""
+    if args.ablation is None:
+        return
+    if args.ablation not in ABLATIONS:
+        raise UserError(f"unknown ablation {args.ablation!r}; valid: {list(ABLATIONS)}")
+    for k, v in ABLATIONS[args.ablation][1].items():
+        setattr(args, k, (getattr(args, k) or []) + v if isinstance(v, list) else v)
+    if args.name == build_parser().get_default("name"):
+        args.name = f"ablation-{args.ablation}"
+
+
 def _run(args: argparse.Namespace, argv: List[str]) -> int:
     from cc_rl.config import BASE_PLANNERS
     from cc_rl.sb3 import write_json_atomic
@@ -321,13 +338,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
     if args.summarize is not None:
         print(summarize(Path(args.summarize)))
         return 0
-    if args.ablation is not None:
-        if args.ablation not in ABLATIONS:
-            raise UserError(f"unknown ablation {args.ablation!r}; valid: {list(ABLATIONS)}")
-        for k, v in ABLATIONS[args.ablation][1].items():
-            setattr(args, k, (getattr(args, k) or []) + v if isinstance(v, list) else v)
-        if args.name == build_parser().get_default("name"):
-            args.name = f"ablation-{args.ablation}"
+    apply_ablation(args)
 
     if args.scenario not in SCENARIOS:
         raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")

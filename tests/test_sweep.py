@@ -467,6 +467,24 @@ def test_a_run_folder_whose_trainer_is_alive_is_never_moved_aside(tmp_path):
     assert (tmp_path / "ppo" / "random_residual_seed0.abandoned-1" / "config.json").read_text() == "{}"
 
 
+def test_the_learnability_spec_trains_what_the_learnability_benchmark_and_its_ablations_name():
+    """configs/sweeps/learnability.yaml (what baselines/publish.sh trains) expands to the very train.py
+    runs of ``python -m cc_rl.learnability [--ablation NAME] --seeds ...`` (what it then evaluates)."""
+    from cc_rl import learnability
+    from cc_rl.sweep.spec import expand, load_spec
+
+    root = Path("/nonexistent/root")
+    runs = expand(load_spec(ROOT / "configs/sweeps/learnability.yaml"), root)
+    groups = {r.group for r in runs}
+    assert {f"ablation-{a}" for a in learnability.ABLATIONS} | {"residual-ppo-tuned"} == groups
+    for r in runs:
+        argv = ["--root", str(root)] + (["--ablation", r.group[len("ablation-") :]] if r.group.startswith("ablation-") else [])
+        args = learnability.build_parser().parse_args(argv)
+        learnability.apply_ablation(args)
+        assert args.name == r.group
+        assert r.train_run() == learnability.train_run(args, r.seed, root / args.name), r.label
+
+
 def test_the_dagger_spec_is_the_published_students_settings():
     """configs/sweeps/dagger.yaml expands to cc_rl.dagger runs whose settings are those of the shipped
     students (baselines/models-dagger/<group>_random_seed<k>/config.json)."""
