@@ -452,6 +452,17 @@ def test_match_report_within_tolerance_for_a_planner_says_it_is_not_expected(tmp
     assert verdict.startswith("MATCH WITHIN TOLERANCE") and "not expected from the CPU alone" in text and "(tuned)" in text
 
 
+def test_match_report_within_tolerance_for_a_safety_filter_names_the_cpu_specific_numpy_kernels(tmp_path):
+    ref = [list(r) for r in _REF]
+    ref[0][0] = "tuned+cbf"
+    rows = [list(r) for r in ref]
+    rows[0][9] = -451.2828472399194 * (1 + 1e-13)
+    equal, text = evaluate.match_report(_episodes_csv(tmp_path / "new.csv", rows), _episodes_csv(tmp_path / "ref.csv", ref))
+    verdict = text.splitlines()[2]
+    assert not equal and verdict.startswith("MATCH WITHIN TOLERANCE") and "Only safety filters'" in text and "AVX-512" in text
+    assert "not expected from the CPU alone" not in text
+
+
 @pytest.mark.parametrize(
     "change",
     [

@@ -73,6 +73,7 @@ def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None, 
             f"(largest: " + ", ".join(f"{f} {a:.2g} ({r:.2g} relative)" for f, (a, r) in sorted(worst.items())) + ")."
         )
         lines.append("")
+        filters = [p for p in pols if p.split(":")[0].endswith("+cbf")]
         if set(pols) <= set(learned):
             lines.append(
                 "Only learned policies' episodes differ (" + ", ".join(pols) + "): their actions come from a network, and "
@@ -80,6 +81,15 @@ def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None, 
                 "closed loop those last bits reach every float of an episode. `--inference fixed` (the default) runs the "
                 "networks in a fixed-order float64 pass that gives the same actions on any x86-64 CPU; a reference made "
                 "with torch inference matches only within tolerance."
+            )
+        elif set(pols) <= set(learned) | set(filters):
+            lines.append(
+                "Only safety filters' (and learned policies') episodes differ (" + ", ".join(pols) + "): a filter builds "
+                "its barrier rows and margins with numpy's reductions and matrix products, whose kernels numpy and OpenBLAS "
+                "choose per CPU (AVX2, AVX-512), so their last bits can differ between CPUs, and in closed loop they reach "
+                "every float of an episode (seen: three tuned+cbf episodes within 6e-14 relative on an AVX-512 CPU, "
+                "against the reference of the same code). On the reference's CPU, compare the package versions with "
+                "constraints.txt."
             )
         else:
             lines.append(
