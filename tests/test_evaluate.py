@@ -452,15 +452,27 @@ def test_match_report_within_tolerance_for_a_planner_says_it_is_not_expected(tmp
     assert verdict.startswith("MATCH WITHIN TOLERANCE") and "not expected from the CPU alone" in text and "(tuned)" in text
 
 
-def test_match_report_within_tolerance_for_a_safety_filter_names_the_cpu_specific_numpy_kernels(tmp_path):
-    ref = [list(r) for r in _REF]
-    ref[0][0] = "tuned+cbf"
+@pytest.mark.parametrize(
+    "names, says",
+    [
+        (("tuned+cbf", "ppo-residual[x]", "ppo-residual[x]"), "Only safety filters' episodes differ"),
+        (("tuned+cbf:barrier_rate_1_s=8", "ppo-residual[x]", "ppo-residual[x]"), "Only safety filters' episodes differ"),
+        (("paper+cbf", "ppo-residual[x]", "ppo-residual[x]"), "Only safety filters' and learned policies' episodes"),
+        (("tuned+cbf", "tuned", "tuned"), "not expected from the CPU alone"),  # a planner differs too
+    ],
+)
+def test_match_report_within_tolerance_names_a_safety_filter_s_cpu_specific_numpy_inputs(tmp_path, names, says):
+    ref = [(name, *r[1:]) for name, r in zip(names, _REF)]
     rows = [list(r) for r in ref]
-    rows[0][9] = -451.2828472399194 * (1 + 1e-13)
-    equal, text = evaluate.match_report(_episodes_csv(tmp_path / "new.csv", rows), _episodes_csv(tmp_path / "ref.csv", ref))
-    verdict = text.splitlines()[2]
-    assert not equal and verdict.startswith("MATCH WITHIN TOLERANCE") and "Only safety filters'" in text and "AVX-512" in text
-    assert "not expected from the CPU alone" not in text
+    rows[0][9] = -451.2828472399194 * (1 + 1e-13)  # the filter's row
+    if "learned policies'" in says or names[1] == "tuned":
+        rows[1][9] = -90.25 * (1 + 1e-13)  # and one of the others
+    equal, text = evaluate.match_report(
+        _episodes_csv(tmp_path / "new.csv", rows), _episodes_csv(tmp_path / "ref.csv", ref), learned=("ppo-residual[x]",)
+    )
+    assert not equal and text.splitlines()[2].startswith("MATCH WITHIN TOLERANCE") and says in text
+    if "filters'" in says:
+        assert "compiled, but their inputs" in text and "not expected" not in text and "Only learned" not in text
 
 
 @pytest.mark.parametrize(

@@ -477,6 +477,10 @@ def test_the_learnability_spec_trains_what_the_learnability_benchmark_and_its_ab
     runs = expand(load_spec(ROOT / "configs/sweeps/learnability.yaml"), root)
     groups = {r.group for r in runs}
     assert {f"ablation-{a}" for a in learnability.ABLATIONS} | {"residual-ppo-tuned"} == groups
+    # the seeds baselines/publish.sh then evaluates (--seeds 0 1 2 for these two, 0 for the other ablations)
+    three = {"residual-ppo-tuned", "ablation-small-net"}
+    for g in groups:
+        assert {r.seed for r in runs if r.group == g} == ({0, 1, 2} if g in three else {0}), g
     for r in runs:
         argv = ["--root", str(root)] + (["--ablation", r.group[len("ablation-") :]] if r.group.startswith("ablation-") else [])
         args = learnability.build_parser().parse_args(argv)

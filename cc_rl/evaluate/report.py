@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from cc_rl.cli import write_text_atomic
+from cc_rl.config import is_filter_name
 from cc_rl.evaluate.specs import display_path
 
 #: ``episodes.csv`` columns that say what happened (and which episode): equal, or the runs differ.
@@ -37,7 +38,8 @@ def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None, 
     The report's third line is the verdict: ``MATCH`` (every field equal), ``MATCH WITHIN TOLERANCE``
     (the same episodes with the same outcomes, :data:`OUTCOME_FIELDS`, and every float field within
     :data:`MATCH_RTOL` / :data:`MATCH_ATOL`; it names the fields, the largest difference and, when only
-    the ``learned`` policies' rows differ, why: their networks), or ``DIFFERENT``."""
+    the ``learned`` policies' rows differ, why: their networks; when only safety filters' (and learned
+    policies') rows differ: the filters' numpy inputs), or ``DIFFERENT``."""
     import csv
 
     def load(p: Path) -> Dict[Tuple[str, str, str], Dict[str, str]]:
@@ -73,7 +75,7 @@ def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None, 
             f"(largest: " + ", ".join(f"{f} {a:.2g} ({r:.2g} relative)" for f, (a, r) in sorted(worst.items())) + ")."
         )
         lines.append("")
-        filters = [p for p in pols if p.split(":")[0].endswith("+cbf")]
+        filters = [p for p in pols if is_filter_name(p)]
         if set(pols) <= set(learned):
             lines.append(
                 "Only learned policies' episodes differ (" + ", ".join(pols) + "): their actions come from a network, and "
@@ -83,13 +85,14 @@ def match_report(new_csv: Path, ref_csv: Path, new_name: Optional[Path] = None, 
                 "with torch inference matches only within tolerance."
             )
         elif set(pols) <= set(learned) | set(filters):
+            who = "safety filters' and learned policies'" if set(pols) - set(filters) else "safety filters'"
             lines.append(
-                "Only safety filters' (and learned policies') episodes differ (" + ", ".join(pols) + "): a filter builds "
-                "its barrier rows and margins with numpy's reductions and matrix products, whose kernels numpy and OpenBLAS "
-                "choose per CPU (AVX2, AVX-512), so their last bits can differ between CPUs, and in closed loop they reach "
-                "every float of an episode (seen: three tuned+cbf episodes within 6e-14 relative on an AVX-512 CPU, "
-                "against the reference of the same code). On the reference's CPU, compare the package versions with "
-                "constraints.txt."
+                f"Only {who} episodes differ (" + ", ".join(pols) + "): a filter's barrier rows are compiled, but their "
+                "inputs (the estimated body, its Jacobians, the margin's reductions) come from numpy, whose vectorised "
+                "kernels numpy and OpenBLAS choose per CPU (AVX2, AVX-512), so their last bits can differ between CPUs, "
+                "and in closed loop they reach every float of an episode (seen: three tuned+cbf episodes within 6e-14 "
+                "relative on an AVX-512 CPU, against the reference of the same code). On the reference's CPU, compare "
+                "the package versions with constraints.txt."
             )
         else:
             lines.append(
