@@ -309,6 +309,7 @@ class MultiSegmentBatch:
         self.prev_action = np.zeros((N, 3 * S))
         self.base = np.zeros((N, 3 * S))
         self.t = np.zeros(N, dtype=np.int64)
+        self._all_rows = np.arange(N)
         self.ever_collided = np.zeros(N, dtype=bool)
         self.obs = np.zeros((N, self.obs_dim), dtype=np.float32)
         # what the compiled parts read (cc_rl.envs.multi_segment_core)
@@ -389,14 +390,16 @@ class MultiSegmentBatch:
     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, Dict[str, Any]]:
         """Apply the actions ``a`` (n, 3S) in [-1, 1] to the envs ``rows`` (default all); returns their
         observations, rewards, terminated, truncated and the info dict of arrays."""
-        r = np.arange(self.num_envs) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+        every = rows is None  # all rows, in order: slices where fancy indexing would copy
+        r = self._all_rows if every else np.ascontiguousarray(rows, dtype=np.int64)
         a = np.ascontiguousarray(a, dtype=np.float64)
         # the kernels index without bounds checks: what they would read out of range is refused here
-        if r.ndim != 1 or (len(r) and (r.min() < 0 or r.max() >= self.num_envs)):
+        if not every and (r.ndim != 1 or (len(r) and (r.min() < 0 or r.max() >= self.num_envs))):
             raise ValueError(f"rows must be indices of the {self.num_envs} envs, got {r.tolist()[:8]}")
         if a.shape != (len(r), 3 * self.S):
             raise ValueError(f"actions must have shape ({len(r)}, {3 * self.S}) for these rows, got {a.shape}")
-        if np.any(self.t[r] >= self.T):
+        sel = slice(None) if every else r
+        if self.t[sel].max(initial=0) >= self.T:
             raise ValueError(f"env(s) {r[self.t[r] >= self.T].tolist()[:8]} ended their episode ({self.T} steps): reset them first")
         arm = self.arm
         advance_rows(
@@ -404,17 +407,18 @@ class MultiSegmentBatch:
             self._r_m2, self._tracker_seg, self._d, self.tracker_noise, self.reading_missing, self.t, self.q, self.x, self.P,
             self.readings, self.valid,
         )  # fmt: skip
-        self.t[r] += 1
-        self.prev_action[r] = a
+        self.t[sel] += 1
+        self.prev_action[sel] = a
         out = self._finish(r, a, True)
         self._observe(r)
         terminated, truncated = out[:, 3] > 0.5, out[:, 4] > 0.5
-        return self.obs[r], out[:, 2], terminated, truncated, self._infos(r, out)
+        return self.obs[sel].copy() if every else self.obs[r], out[:, 2], terminated, truncated, self._infos(sel, out)
 
-    def _infos(self, r: np.ndarray, out: np.ndarray) -> Dict[str, np.ndarray]:
-        """The single env's info keys for the envs ``r`` as arrays, from :meth:`_finish`'s ``out``."""
+    def _infos(self, r: Any, out: np.ndarray) -> Dict[str, np.ndarray]:
+        """The single env's info keys for the envs ``r`` (indices, or a slice) as arrays, from
+        :meth:`_finish`'s ``out``."""
         collided, e = out[:, 1] > 0.5, out[:, 5]
-        ever = self.ever_collided[r]
+        ever = self.ever_collided[r].copy()
         return {
             "cost": out[:, 1].copy(),
             "is_success": ~ever & (e < self.task.goal_tolerance_m),
@@ -424,5 +428,5 @@ class MultiSegmentBatch:
             "tip_error_m": e.copy(),
             "est_tendon_error_m": out[:, 6].copy(),
             "est_tip_error_m": out[:, 7].copy(),
-            "applied_action": self.prev_action[r],
+            "applied_action": self.prev_action[r].copy(),
         }

@@ -163,7 +163,7 @@ class MultiSegmentArmAvoidVectorEnv(VectorEnv):
         terminated, truncated = np.zeros(N, dtype=bool), np.zeros(N, dtype=bool)
         if len(live):
             base = b.base[live].copy()
-            _, reward[live], terminated[live], truncated[live], info = b.step(applied, live)
+            _, reward[live], terminated[live], truncated[live], info = b.step(applied, None if len(live) == N else live)
             if b.residual:
                 info["base_action"], info["residual_action"] = base, given
             self._store_info(live, info)
