@@ -459,7 +459,7 @@ class TendonArmAvoidEnv(gym.Env):
             raise ValueError(f"action must be 3 real numbers, got {action!r}") from None
         sim = self.sim
         try:
-            sim.step(buf)
+            sim.advance(buf)  # buf: this env's own float64 (1, 3) buffer, what BatchSim.step would convert to
         except ValueError:
             raise ValueError(f"action must be finite, got {np.asarray(action).tolist()}; the state is unchanged") from None
         if self.render_mode == "human":
