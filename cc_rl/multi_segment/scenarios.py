@@ -522,8 +522,23 @@ def sample_once(
     q0 = rng.uniform(lo + sc.start_limit_margin_m, hi - sc.start_limit_margin_m, (S, 3))
     qg = _goal_configuration(rng, sc, q0, arm)
     draw = _content_numpy if reference else _content_compiled
-    ep = draw(rng, sc, q0, qg, arm, np.asarray(tracker_noise_std_m, dtype=np.float64), missing_reading_prob, obstacle_noise_std, T, K)
-    return _judged(ep, sc, arm, n_points)
+    content = draw(rng, sc, q0, qg, arm, np.asarray(tracker_noise_std_m, dtype=np.float64), missing_reading_prob, obstacle_noise_std, T, K)
+    return _judged(dict(q_true0=q0, q_goal=qg, **dict(zip(_CONTENT_FIELDS, content))), sc, arm, n_points)
+
+
+#: The episode's fields a draw's content holds, in the order both content functions return them.
+_CONTENT_FIELDS = (
+    "goal",
+    "q_hat0",
+    "obstacle_radius",
+    "obstacle_present",
+    "obstacle_pos",
+    "obstacle_vel",
+    "tracker_noise",
+    "reading_missing",
+    "obstacle_pos_noise",
+    "obstacle_vel_noise",
+)
 
 
 def _content_numpy(
@@ -537,11 +552,11 @@ def _content_numpy(
     obstacle_noise_std: Tuple[float, float],
     T: int,
     K: int,
-) -> Dict[str, np.ndarray]:
+) -> Tuple[np.ndarray, ...]:
     """The draw after the start and goal configurations, in numpy's generator calls and vector
     arithmetic (the reference of :func:`_content_compiled`; the goal and reference points from the
     compiled chain, as the envs compute their points): the goal, the initial estimate, the spheres and
-    every noise sample."""
+    every noise sample, in the order of :data:`_CONTENT_FIELDS`."""
     S, lo, hi, d = q0.shape[0], arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
     goal = np.array(chain_point(qg, S - 1, 1.0, d))
     q_hat0 = rng.uniform(lo, hi, (S, 3))
@@ -582,20 +597,7 @@ def _content_numpy(
     vn = rng.standard_normal((T + 1, K, 3)) * obstacle_noise_std[1]
     pn[:, ~present] = 0.0
     vn[:, ~present] = 0.0
-    return dict(
-        q_true0=q0,
-        q_hat0=q_hat0,
-        q_goal=qg,
-        goal=goal,
-        obstacle_radius=radius,
-        obstacle_present=present,
-        obstacle_pos=pos,
-        obstacle_vel=vel,
-        tracker_noise=tracker_noise,
-        reading_missing=missing,
-        obstacle_pos_noise=pn,
-        obstacle_vel_noise=vn,
-    )
+    return goal, q_hat0, radius, present, pos, vel, tracker_noise, missing, pn, vn
 
 
 # the scenario's numbers as _content_nb reads them
@@ -626,31 +628,15 @@ def _content_compiled(
     obstacle_noise_std: Tuple[float, float],
     T: int,
     K: int,
-) -> Dict[str, np.ndarray]:
+) -> Tuple[np.ndarray, ...]:
     """:func:`_content_numpy` in one compiled call: the same generator calls in the same order (numba's
-    Generator methods and :mod:`cc_rl._pcg64`'s noise, numpy's numbers), the same formulas (to
-    rounding: numpy's vector trigonometry and norms are not libm's)."""
+    Generator methods and :mod:`cc_rl._pcg64`'s noise, numpy's numbers) and the same formulas, so the
+    same floats where numpy's scalar trigonometry is libm's (tested)."""
     c = _content_params(sc, missing_reading_prob, obstacle_noise_std, arm.dt_s)
-    m = len(tracker_noise_std_m)
-    out = _content_nb(
+    return _content_nb(
         rng, _pcg64.native_next64_address(), q0, qg, arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m, c,
-        tracker_noise_std_m, PARKED_POSITION_M, T, K, m,
+        tracker_noise_std_m, PARKED_POSITION_M, T, K, len(tracker_noise_std_m),
     )  # fmt: skip
-    goal, q_hat0, radius, present, pos, vel, tracker_noise, missing, pn, vn = out
-    return dict(
-        q_true0=q0,
-        q_hat0=q_hat0,
-        q_goal=qg,
-        goal=goal,
-        obstacle_radius=radius,
-        obstacle_present=present,
-        obstacle_pos=pos,
-        obstacle_vel=vel,
-        tracker_noise=tracker_noise,
-        reading_missing=missing,
-        obstacle_pos_noise=pn,
-        obstacle_vel_noise=vn,
-    )
 
 
 @jit_kernel_py
