@@ -156,6 +156,25 @@ def body_step_bound(arm: ArmConfig, tendon_distance_m: Optional[float] = None, l
 
 
 @jit_kernel
+def keep_cheapest(kept, n_kept, keep, bound, c):
+    """The elite bound of the rollout kernels' ``keep`` pruning: a complete cost ``c`` below ``bound``
+    (or while fewer than ``keep`` are kept) goes into ``kept``, the ``keep`` smallest costs so far in
+    ascending order, its largest dropped once it holds ``keep``. Returns ``(n_kept, bound)``, the bound
+    the largest kept cost once there are ``keep`` (``inf`` before; nothing happens for ``keep == 0``)."""
+    if keep > 0 and (n_kept < keep or c < bound):
+        m = n_kept if n_kept < keep else keep - 1
+        while m > 0 and kept[m - 1] > c:
+            kept[m] = kept[m - 1]
+            m -= 1
+        kept[m] = c
+        if n_kept < keep:
+            n_kept += 1
+        if n_kept == keep:
+            bound = kept[keep - 1]
+    return n_kept, bound
+
+
+@jit_kernel
 def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
     """Cost (module docstring) of each of the N sequences ``blocks`` (N, B, 3) from ``q0`` (3,), each
     block held for H / B steps; ``opath`` (H, K, 3) the predicted obstacle centres after each step,
@@ -242,17 +261,7 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
             continue
         c = c + wt * e / 0.1
         out[n] = c
-        if keep > 0 and (n_kept < keep or c < bound):
-            # insert c into the ascending list, dropping its largest entry once it holds keep
-            m = n_kept if n_kept < keep else keep - 1
-            while m > 0 and kept[m - 1] > c:
-                kept[m] = kept[m - 1]
-                m -= 1
-            kept[m] = c
-            if n_kept < keep:
-                n_kept += 1
-            if n_kept == keep:
-                bound = kept[keep - 1]
+        n_kept, bound = keep_cheapest(kept, n_kept, keep, bound, c)
 
 
 @jit_kernel

@@ -39,7 +39,7 @@ from cc_rl._nb.chain import chain_points_into, polyline_reach
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.config import ArmConfig
-from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions
+from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions, keep_cheapest
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.obstacles import polyline_dist2_point, polyline_distance
 
@@ -217,17 +217,7 @@ def _rollout_costs_nb(q0, blocks, goal, opath, radius, present, n_body, d, step,
             continue
         c = c + wt * e / 0.1
         out[n] = c
-        if keep > 0 and (n_kept < keep or c < bound):
-            # insert c into the ascending list, dropping its largest entry once it holds keep
-            i = n_kept if n_kept < keep else keep - 1
-            while i > 0 and kept[i - 1] > c:
-                kept[i] = kept[i - 1]
-                i -= 1
-            kept[i] = c
-            if n_kept < keep:
-                n_kept += 1
-            if n_kept == keep:
-                bound = kept[keep - 1]
+        n_kept, bound = keep_cheapest(kept, n_kept, keep, bound, c)
 
 
 def compiled_rollout_costs(
