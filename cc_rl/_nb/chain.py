@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from cc_rl._nb.alloc import empty, empty_int
+from cc_rl._nb.geometry import half_angle_step
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl._nb.kinematics import SQRT3, jacobian_tuple, position_point, segment_end, segment_end_jacobian
 from cc_rl._nb.linalg import solve3
@@ -98,11 +99,7 @@ def chain_points_into(q, n_points, d, pts):
             if straight:
                 x, y, z = 0.0, 0.0, arc * (m / steps)
             else:
-                c_new = cm * ch - sm * sh
-                sm = sm * ch + cm * sh
-                cm = c_new
-                lat = sm * sm * ik2
-                x, y, z = u * lat, v * lat, sm * cm * ik
+                cm, sm, x, y, z = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
             pts[i, 0] = r00 * x + r01 * y + r02 * z + px
             pts[i, 1] = r10 * x + r11 * y + r12 * z + py
             pts[i, 2] = r20 * x + r21 * y + r22 * z + pz

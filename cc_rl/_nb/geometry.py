@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.jit import jit_kernel
+from cc_rl._nb.jit import jit, jit_kernel
 from cc_rl._nb.kinematics import SQRT3
 
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
@@ -45,6 +45,18 @@ def segment_closest(ax, ay, az, bx, by, bz, px, py, pz):
     cx, cy, cz = ax + t * ex, ay + t * ey, az + t * ez
     dx, dy, dz = px - cx, py - cy, pz - cz
     return dx * dx + dy * dy + dz * dz, cx, cy, cz
+
+
+@jit(inline="always")
+def half_angle_step(cm, sm, ch, sh, u, v, ik, ik2):
+    """One point further along a bent constant-curvature arc, in :func:`body_clearance`'s form: the
+    half angle's ``(cos, sin)`` ``(cm, sm)`` advanced by ``(ch, sh)`` (complex multiplication), then the
+    point ``((u, v) sm^2 ik2, sm cm ik)`` with ``ik = 2 / k``, ``ik2 = 2 / k^2``. Returns the new
+    ``(cm, sm, x, y, z)``; inlined, so its callers keep their floats and registers."""
+    c_new = cm * ch - sm * sh
+    sm = sm * ch + cm * sh
+    lat = sm * sm * ik2
+    return c_new, sm, u * lat, v * lat, sm * c_new * ik
 
 
 @jit_kernel
@@ -104,11 +116,7 @@ def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_
             if straight:
                 bx, by, bz = 0.0, 0.0, S * (m * inv)
             else:
-                c_new = cm * ch - sm * sh
-                sm = sm * ch + cm * sh
-                cm = c_new
-                lat = sm * sm * ik2
-                bx, by, bz = u * lat, v * lat, sm * cm * ik
+                cm, sm, bx, by, bz = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
             if p0:
                 e = segment_distance2(ax, ay, az, bx, by, bz, o0x, o0y, o0z)
                 if e < d0:
