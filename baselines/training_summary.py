@@ -12,7 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from cc_rl.run import SavedRun
+from cc_rl.experiments.run import SavedRun
 
 BASELINES = Path(__file__).resolve().parent
 

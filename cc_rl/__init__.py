@@ -79,3 +79,7 @@ def _register() -> None:
 
 
 _register()
+
+from cc_rl import _moved  # noqa: E402 (after the ids: the old module paths, cc_rl.mpc -> cc_rl.policies.mpc, ...)
+
+_moved.install()

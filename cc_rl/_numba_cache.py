@@ -23,6 +23,7 @@ import hashlib
 import os
 import re
 import warnings
+from pathlib import Path
 from typing import Any, List, Optional, Set, Tuple
 
 from numba.core import caching
@@ -72,7 +73,7 @@ def top_level_imports(text: str, modules: Set[str]) -> Set[str]:
 def stamped_files(root: str = PACKAGE_DIR) -> List[str]:
     """The files of the package under ``root`` whose source is in the stamp (module docstring), sorted."""
     paths = {_module_name(root, p): p for p, _, _ in _sources(root)}
-    texts = {m: open(p, encoding="utf-8").read() for m, p in paths.items()}
+    texts = {m: Path(p).read_text(encoding="utf-8") for m, p in paths.items()}
     deps = {m: top_level_imports(t, set(paths)) for m, t in texts.items()}
     todo = [m for m, d in deps.items() if any(x == "numba" or x.startswith("numba.") or x.endswith("._nb.jit") for x in d)]
     seen: Set[str] = set()

@@ -5,7 +5,7 @@ the generator stream, and hence every episode of a seed, stays what it is). Thro
 ``np.random.Generator`` each value costs an indirect call into numpy with the 128-bit state in memory;
 here the state is loaded once and stepped in registers by two interleaved LCG lanes (see ``_next``),
 then stored back, and a rejected candidate's noise is only counted (the generator advanced exactly as
-drawing it would), not computed. ``python -m cc_rl.bench`` times the whole episode draw.
+drawing it would), not computed. ``python -m cc_rl.experiments.bench`` times the whole episode draw.
 
 Bit for bit numpy's algorithms (``numpy/random/src``): PCG64 is the 128-bit LCG with XSL-RR output
 (``pcg64_next64``), ``next_double`` = ``(next64 >> 11) * 2**-53``, the normal is numpy's ziggurat

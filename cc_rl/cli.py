@@ -66,7 +66,7 @@ def first_line(e: BaseException) -> str:
 
 def write_atomic(path: Path, save: Callable[[str], Any]) -> Path:
     """Write a file whole or not at all: ``save(tmp)`` writes it under a temporary name beside
-    ``path`` (``.tmp<pid>_<name>``, the name :func:`cc_rl.checkpoints.clean_stale` recognises), then
+    ``path`` (``.tmp<pid>_<name>``, the name :func:`cc_rl.experiments.checkpoints.clean_stale` recognises), then
     ``os.replace`` puts it in place. Returns ``path``."""
     path = Path(path)
     tmp = path.with_name(f".tmp{os.getpid()}_{path.name}")

@@ -313,7 +313,7 @@ def config_with_overrides(cls: Type[T], name: str, parts: Sequence[str]) -> T:
 
 
 def is_filter_name(name: str) -> bool:
-    """Whether ``name`` names a safety filter (``<planner>+cbf``, optionally ``:KEY=VALUE...``; cc_rl.cbf)."""
+    """Whether ``name`` names a safety filter (``<planner>+cbf``, optionally ``:KEY=VALUE...``; cc_rl.policies.cbf)."""
     return name.split(":", 1)[0].endswith("+cbf")
 
 

@@ -7,7 +7,7 @@ Generated, never written by hand:
   env as ``gymnasium.make`` builds it, and every config knob with its default and its documentation
   (:func:`cc_rl.envs.tendon_arm_avoid.default_config`'s list, the config dataclasses' field comments);
 * one page per scenario file in ``configs/scenarios/`` with a clip of the ``tuned`` planner on test
-  episode 0 (:func:`cc_rl.evaluate.write_side_by_side`), the file's parameters and its text;
+  episode 0 (:func:`cc_rl.experiments.evaluate.write_side_by_side`), the file's parameters and its text;
 * the leaderboard from ``baselines/results/aggregate.json``: per scenario, every evaluated policy's
   success and collision rates with their bootstrap CIs;
 * the home page and the API reference page (mkdocstrings ``:::`` blocks of :data:`API_MODULES`).
@@ -48,17 +48,17 @@ API_MODULES: Tuple[str, ...] = (
     "cc_rl.envs.tendon_arm_avoid",
     "cc_rl.envs.goal",
     "cc_rl.envs.vector",
-    "cc_rl.sb3_vec_env",
+    "cc_rl.experiments.sb3_vec_env",
     "cc_rl.config",
     "cc_rl.scenarios",
     "cc_rl.policies",
     "cc_rl.safety",
-    "cc_rl.cbf",
-    "cc_rl.mpc",
-    "cc_rl.dagger",
-    "cc_rl.evaluate",
+    "cc_rl.policies.cbf",
+    "cc_rl.policies.mpc",
+    "cc_rl.experiments.dagger",
+    "cc_rl.experiments.evaluate",
     "cc_rl.metrics",
-    "cc_rl.stats",
+    "cc_rl.experiments.stats",
 )
 #: The config sections of the env and their dataclasses (the order of ``default_config()``).
 CONFIG_SECTIONS: Tuple[Tuple[str, type], ...] = (
@@ -292,9 +292,9 @@ def source_hash() -> str:
 
 
 def scenario_clip(name: str, cache: Path, key: str) -> bytes:
-    """The GIF of scenario ``name`` (rendered by :func:`cc_rl.evaluate.write_side_by_side`), cached in
+    """The GIF of scenario ``name`` (rendered by :func:`cc_rl.experiments.evaluate.write_side_by_side`), cached in
     ``cache`` under ``key`` (:func:`source_hash`)."""
-    from cc_rl.evaluate import parse_policies, write_side_by_side
+    from cc_rl.experiments.evaluate import parse_policies, write_side_by_side
 
     path = cache / f"{name}-{key}.gif"
     if not path.is_file():

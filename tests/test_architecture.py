@@ -197,3 +197,77 @@ def test_the_scan_catches_a_raw_empty_in_a_planted_kernel(tmp_path):
 
 def test_compiled_code_allocates_scratch_only_through_the_poisonable_allocator():
     assert raw_empties_in_compiled_code() == []
+
+
+#: The floors of the package, bottom first (docs/architecture.md draws them): a module imports only
+#: from its own floor or those below. Each floor is a list of module-name patterns (fnmatch); a module
+#: takes the first floor one of whose patterns it matches.
+FLOORS: List[Tuple[str, List[str]]] = [
+    (
+        "infrastructure",
+        ["cc_rl", "cc_rl._moved", "cc_rl._numba_cache", "cc_rl._nb", "cc_rl._nb.jit", "cc_rl._nb.alloc", "cc_rl._nb.layouts"]
+        + ["cc_rl._pcg64", "cc_rl.config", "cc_rl.resources", "cc_rl.seeds", "cc_rl.metrics", "cc_rl.cli", "cc_rl.safety"]
+        + ["cc_rl.envs.threads"],
+    ),
+    ("the numpy references", ["cc_rl.reference", "cc_rl.reference.*", "cc_rl.multi_segment", "cc_rl.multi_segment.kinematics"]),
+    ("compiled maths", ["cc_rl._nb.*"]),
+    (
+        "observations, scenarios and policies",
+        ["cc_rl.envs.layout", "cc_rl.rollout", "cc_rl.scenarios", "cc_rl.scenarios.*", "cc_rl.policies", "cc_rl.policies.*"]
+        + ["cc_rl.multi_segment.ekf", "cc_rl.multi_segment.planner", "cc_rl.multi_segment.mpc", "cc_rl.multi_segment.scenarios"],
+    ),
+    ("environments", ["cc_rl.envs", "cc_rl.envs.*"]),
+    ("experiment tools", ["cc_rl.experiments", "cc_rl.experiments.*", "cc_rl.multi_segment.*", "cc_rl.docs_site"]),
+]
+
+#: Imports that reach a floor above, each for a reason of its own (all in function bodies).
+UPWARD_IMPORTS = {
+    ("cc_rl.envs.policy_base", "cc_rl.experiments.evaluate"): "a residual env on a SAVED model reads it as evaluate.py does "
+    "(load_model, model_spec: the run's config.json, its algorithm and its observation), at construction",
+}
+
+
+def floor_of(module: str, floors: List[Tuple[str, List[str]]] = FLOORS) -> int:
+    """The index of ``module``'s floor in ``floors`` (ValueError for a module on none)."""
+    from fnmatch import fnmatchcase
+
+    for i, (_, patterns) in enumerate(floors):
+        if any(fnmatchcase(module, p) for p in patterns):
+            return i
+    raise ValueError(f"{module} is on no floor of tests/test_architecture.py's FLOORS")
+
+
+def upward_imports(graph: Dict[str, Set[str]], floors: List[Tuple[str, List[str]]] = FLOORS) -> List[str]:
+    return sorted(
+        f"{a} ({floors[floor_of(a, floors)][0]}) -> {b} ({floors[floor_of(b, floors)][0]})"
+        for a, ds in graph.items()
+        for b in ds
+        if b in graph and floor_of(b, floors) > floor_of(a, floors) and (a, b) not in UPWARD_IMPORTS
+    )
+
+
+def test_the_floor_scan_catches_a_planted_import_of_a_floor_above(tmp_path):
+    pkg = tmp_path / "cc_rl"
+    (pkg / "low").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "low" / "__init__.py").write_text("")
+    (pkg / "low" / "a.py").write_text("def f():\n    from cc_rl.high import g\n    return g\n")
+    (pkg / "high.py").write_text("from cc_rl.low import a\n\ndef g():\n    return a\n")
+    floors = [("low", ["cc_rl", "cc_rl.low", "cc_rl.low.*"]), ("high", ["cc_rl.high"])]
+    graph, _ = scan(pkg)
+    assert upward_imports(graph, floors) == ["cc_rl.low.a (low) -> cc_rl.high (high)"]
+    with pytest.raises(ValueError, match="cc_rl.elsewhere is on no floor"):
+        floor_of("cc_rl.elsewhere", floors)
+
+
+def test_every_module_is_on_a_floor_and_imports_only_from_its_floor_or_below():
+    graph, _ = scan()
+    for module in graph:
+        floor_of(module)
+    assert upward_imports(graph) == []
+
+
+def test_every_listed_upward_import_still_exists():
+    """A listed exception that the code no longer needs is removed from the list, not kept as a licence."""
+    graph, _ = scan()
+    assert [edge for edge in UPWARD_IMPORTS if edge[1] not in graph.get(edge[0], set())] == []

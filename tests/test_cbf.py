@@ -1,4 +1,4 @@
-"""The tuned+cbf safety filter (cc_rl.cbf): its programme against scipy, its barrier against finite
+"""The tuned+cbf safety filter (cc_rl.policies.cbf): its programme against scipy, its barrier against finite
 differences, a hand-built dodge, the field's action untouched where no sphere is near, and bad names."""
 
 import dataclasses
@@ -13,10 +13,10 @@ import pytest
 from scipy.optimize import linprog, minimize
 
 import cc_rl
-from cc_rl import cbf, kinematics
 from cc_rl.config import ArmConfig
 from cc_rl.envs.layout import decode_observation
-from cc_rl.policies import make_policy
+from cc_rl.policies import cbf, make_policy
+from cc_rl.reference import kinematics
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_mpc import T, _crossing_episode  # noqa: E402  (the MPC's hand-built crossing: a dodge exists)

@@ -1,9 +1,9 @@
-"""cc_rl.checkpoints: what a killed writer leaves behind is cleaned, and nothing grows without bound."""
+"""cc_rl.experiments.checkpoints: what a killed writer leaves behind is cleaned, and nothing grows without bound."""
 
 import subprocess
 import sys
 
-from cc_rl import checkpoints
+from cc_rl.experiments import checkpoints
 
 
 def _dead_pid():

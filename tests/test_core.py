@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cc_rl import kinematics, planner
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import decode_observation
-from cc_rl.estimation import PaperEKF
+from cc_rl.reference import kinematics, planner
+from cc_rl.reference.estimation import PaperEKF
 from cc_rl.scenarios import EpisodeSampler, EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
 
 ARM = ArmConfig()

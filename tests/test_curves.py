@@ -1,12 +1,12 @@
-"""cc_rl.curves: learning curves (mean and spread over seeds) and the training-cost table."""
+"""cc_rl.experiments.curves: learning curves (mean and spread over seeds) and the training-cost table."""
 
 import json
 
 import numpy as np
 import pytest
 
-from cc_rl import curves
 from cc_rl.cli import UserError
+from cc_rl.experiments import curves
 
 
 def _run(folder, seed, success, collision, sps):

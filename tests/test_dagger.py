@@ -11,9 +11,10 @@ import pytest
 import torch as th
 from stable_baselines3 import PPO
 
-from cc_rl import ENV_ID, dagger, policies, rollout
+from cc_rl import ENV_ID, policies, rollout
 from cc_rl.cli import UserError
-from cc_rl.dagger import DAggerConfig, collect, fit
+from cc_rl.experiments import dagger
+from cc_rl.experiments.dagger import DAggerConfig, collect, fit
 
 
 class LinearTeacher:
@@ -39,7 +40,7 @@ def _envs(n, scenario="paper-body"):
 
 def _evaluate_briefly(model_zip, out):
     """evaluate.py on 2 paper-body test episodes of one model: its exit code."""
-    from cc_rl import evaluate
+    from cc_rl.experiments import evaluate
 
     args = ["--policy", str(model_zip), "--scenario", "paper-body", "--episodes", "2", "--no-plots", "--bootstrap", "20"]
     return evaluate.main([*args, "--out", str(out), "--compare", "none"])
@@ -147,7 +148,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys):
 
 
 def test_a_short_run_writes_an_sb3_student_that_evaluate_loads_and_resumes(tmp_path, capsys):
-    from cc_rl import evaluate
+    from cc_rl.experiments import evaluate
 
     common = ["--teacher", "tuned", "--scenario", "paper-body", "--episodes", "3", "--n-envs", "3", "--epochs", "2"]
     common += ["--validation-episodes", "2", "--net-arch", "16", "-f", str(tmp_path)]
@@ -186,7 +187,7 @@ def test_a_short_run_writes_an_sb3_student_that_evaluate_loads_and_resumes(tmp_p
 
 
 def test_train_py_hands_algo_dagger_to_the_dagger_cli(tmp_path, capsys):
-    from cc_rl import train
+    from cc_rl.experiments import train
 
     assert train.main(["--algo", "dagger", "--teacher", "nope", "-f", str(tmp_path)]) == 2
     assert "--teacher: unknown policy 'nope'" in capsys.readouterr().err
@@ -195,7 +196,7 @@ def test_train_py_hands_algo_dagger_to_the_dagger_cli(tmp_path, capsys):
 
 
 def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluate_rebuilds_them(tmp_path):
-    from cc_rl.history import ObservationHistory
+    from cc_rl.experiments.history import ObservationHistory
 
     envs = [ObservationHistory(gym.make(ENV_ID, scenario="paper-body"), 3) for _ in range(2)]
     teacher = dagger.make_teacher("tuned", envs)
@@ -217,8 +218,8 @@ def test_a_student_with_history_sees_k_frames_the_teacher_the_newest_and_evaluat
 
 def _ppo_model_for(tmp_path, *params):
     """train.py's model for direct PPO with ``-params`` (built, not trained)."""
-    from cc_rl import train
-    from cc_rl.run import TrainRun
+    from cc_rl.experiments import train
+    from cc_rl.experiments.run import TrainRun
 
     run = TrainRun.from_flags(["--algo", "ppo", "--no-residual", "--scenario", "paper-body", "-f", str(tmp_path), "-params", *params])
     cfg = train.resolve(run)
@@ -265,7 +266,7 @@ def _recurrent_student(env, hidden=16):
 
 
 def test_the_recurrent_fit_reads_an_episode_as_sb3s_predict_steps_through_it():
-    from cc_rl.dagger import recurrent_student_means
+    from cc_rl.experiments.dagger import recurrent_student_means
 
     envs = _envs(2)
     model = _recurrent_student(envs[0])
@@ -287,7 +288,7 @@ def test_the_recurrent_fit_reads_an_episode_as_sb3s_predict_steps_through_it():
 
 
 def test_a_recurrent_student_rolls_out_with_its_state_carried_and_fits_a_teacher_on_whole_episodes():
-    from cc_rl.dagger import fit_sequences
+    from cc_rl.experiments.dagger import fit_sequences
 
     th.set_num_threads(1)
     envs = _envs(2, "random")
@@ -333,7 +334,7 @@ def test_a_recurrent_student_rolls_out_with_its_state_carried_and_fits_a_teacher
 def test_a_short_recurrent_run_writes_a_recurrent_sb3_student_that_evaluate_loads(tmp_path):
     from sb3_contrib import RecurrentPPO
 
-    from cc_rl import evaluate
+    from cc_rl.experiments import evaluate
 
     common = ["--teacher", "tuned", "--scenario", "paper-body", "--episodes", "2", "--n-envs", "2", "--epochs", "1"]
     common += ["--validation-episodes", "2", "--net-arch", "8", "--recurrent", "--lstm-hidden-size", "8", "-f", str(tmp_path)]
@@ -357,7 +358,7 @@ def test_a_short_recurrent_run_writes_a_recurrent_sb3_student_that_evaluate_load
 
 
 def test_one_process_per_run_folder_and_a_failed_start_leaves_no_folder(tmp_path, capsys, monkeypatch):
-    from cc_rl.checkpoints import RunLock
+    from cc_rl.experiments.checkpoints import RunLock
 
     run = tmp_path / "logs" / "dagger" / "paper-body_direct_seed0"
     lock = RunLock(run)  # another trainer holds the run
@@ -380,7 +381,7 @@ def test_one_process_per_run_folder_and_a_failed_start_leaves_no_folder(tmp_path
 def test_weighted_labels_pull_the_fit_to_their_weighted_mean():
     """Conflicting labels on one state: +0.5 with weight 9, -0.5 with weight 1. The weighted least
     squares optimum is 0.4 (0.5 without weights: 0.0), for the MLP fit and for the episode fit."""
-    from cc_rl.dagger import fit_sequences
+    from cc_rl.experiments.dagger import fit_sequences
 
     th.set_num_threads(1)
     env = gym.make(ENV_ID)
@@ -402,8 +403,8 @@ def test_weighted_labels_pull_the_fit_to_their_weighted_mean():
 
 
 def test_near_labels_are_those_whose_newest_observation_has_a_sphere_within_the_threshold():
-    from cc_rl.dagger import fresh_label_errors, label_weights
     from cc_rl.envs.layout import estimated_clearance_m
+    from cc_rl.experiments.dagger import fresh_label_errors, label_weights
 
     obs, env = _observations_of("paper-body", 200)
     k = env.unwrapped.sim.max_obstacles

@@ -8,8 +8,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from cc_rl import ENV_ID, distill_limits
-from cc_rl.distill_limits import MeanOfPolicies, held_out_fit, label_consistency, seeded_variants
+from cc_rl import ENV_ID
+from cc_rl.experiments import distill_limits
+from cc_rl.experiments.distill_limits import MeanOfPolicies, held_out_fit, label_consistency, seeded_variants
 
 
 class Linear:
@@ -85,7 +86,7 @@ def test_the_mean_of_policies_is_their_mean():
 
 
 def _dataset(tmp_path, labeller, name):
-    from cc_rl.dagger import collect
+    from cc_rl.experiments.dagger import collect
 
     envs = [gym.make(ENV_ID, scenario="random") for _ in range(4)]
     obs, _, episode, _ = collect(envs, Constant(), Linear(), list(range(40)), 1.0, np.random.default_rng(0))

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 import cc_rl  # noqa: F401  (registers the ids)
-from cc_rl import planner
 from cc_rl.config import PlannerConfig, load_tuned_planner
 from cc_rl.envs.layout import decode_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv, default_config, resolve_config
+from cc_rl.reference import planner
 from cc_rl.scenarios import SCENARIOS, true_position
 
 ENV_ID = "cc_rl/TendonArmAvoid-v1"
@@ -650,8 +650,8 @@ def test_the_raw_env_class_refuses_to_step_before_reset(base):
 def test_the_estimated_clearance_of_an_observation_is_the_estimated_bodys_distance_to_the_spheres():
     """cc_rl.envs.layout.estimated_clearance_m against the estimated arc (201 points of the numpy
     kinematics at the EKF's tendon lengths) and the tracked spheres decoded from the same observation."""
-    from cc_rl import kinematics
     from cc_rl.envs.layout import estimated_clearance_m, obs_layout
+    from cc_rl.reference import kinematics
 
     env = gym.make("cc_rl/TendonArmAvoid-v1", scenario="random")
     arm, k = env.unwrapped.arm, env.unwrapped.sim.max_obstacles

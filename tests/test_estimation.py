@@ -1,4 +1,4 @@
-"""Spec of cc_rl.estimation: the paper's EKF (eq. 13) and observability (eqs. 7-12)."""
+"""Spec of cc_rl.reference.estimation: the paper's EKF (eq. 13) and observability (eqs. 7-12)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from cc_rl import kinematics as kin
 from cc_rl.config import ArmConfig, EKFConfig
-from cc_rl.estimation import PaperEKF, config_jacobian, observability_matrix, observability_rank
+from cc_rl.reference import kinematics as kin
+from cc_rl.reference.estimation import PaperEKF, config_jacobian, observability_matrix, observability_rank
 
 ARM = ArmConfig()
 D = ARM.tendon_distance_m

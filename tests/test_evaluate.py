@@ -9,8 +9,8 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 
-import cc_rl.evaluate as evaluate
-from cc_rl import metrics, policies
+import cc_rl.experiments.evaluate as evaluate
+from cc_rl import metrics, policies, seeds
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -26,7 +26,7 @@ def test_baseline_run_writes_documented_schema(tmp_path):
     rows = list(csv.DictReader((out / "episodes.csv").open()))
     assert len(rows) == 2 * 2 * 3
     assert list(rows[0]) == ["policy", "scenario", "episode", "seed", *metrics.EPISODE_FIELDS]
-    assert {r["seed"] for r in rows} == {str(s) for s in policies.eval_seeds(0, 3)}
+    assert {r["seed"] for r in rows} == {str(s) for s in seeds.eval_seeds(0, 3)}
     agg = json.loads((out / "aggregate.json").read_text())
     assert set(agg["results"]) == {"paper", "zero"}
     cell = agg["results"]["paper"]["paper-tip"]
@@ -72,7 +72,7 @@ def test_same_command_same_numbers_and_matches_manual_rollout(tmp_path):
     # episode 1 by hand with a single env: same record
     env = gym.make("cc_rl/TendonArmAvoid-v1", scenario="paper-body")
     pol = policies.make_policy("paper", env)
-    obs, _ = env.reset(seed=policies.eval_seeds(0, 2)[1])
+    obs, _ = env.reset(seed=seeds.eval_seeds(0, 2)[1])
     infos, rews, done = [], [], False
     while not done:
         obs, r, term, trunc, info = env.step(pol.predict(obs)[0])
@@ -137,8 +137,8 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_work(tmp_
 # evaluate.py killed (SIGKILL) in the middle of its plots: after the first figure is on disk.
 _KILLED_WHILE_PLOTTING = """
 import os, signal, sys
-import cc_rl.evaluate as evaluate
-from cc_rl.evaluate import media
+import cc_rl.experiments.evaluate as evaluate
+from cc_rl.experiments.evaluate import media
 savefig = media._savefig
 def dying_savefig(fig, path):
     savefig(fig, path)
@@ -391,7 +391,7 @@ def test_ppo_lagrangian_models_are_labelled_by_their_cost_limit(tmp_path):
 
 
 def test_the_rliable_statistics_recomputed_from_episodes_csv_equal_the_run_s_own(tmp_path):
-    from cc_rl.stats import recompute
+    from cc_rl.experiments.stats import recompute
 
     out = tmp_path / "run"
     args = ["--policy", "paper,tuned", "--scenario", "paper-tip", "--episodes", "3", "--no-plots", "--bootstrap", "60"]
@@ -525,7 +525,7 @@ def test_a_second_run_on_the_same_out_is_refused_and_the_first_finishes_intact(t
 )
 def test_model_metadata_that_is_not_a_run_configuration_is_one_line(tmp_path, meta, why):
     from cc_rl.cli import UserError
-    from cc_rl.evaluate import model_spec
+    from cc_rl.experiments.evaluate import model_spec
 
     (tmp_path / "m.zip").write_bytes(b"PK")
     (tmp_path / "m.json").write_text(meta)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cc_rl.front import _main, cost_limit_of, front_table, load_evaluations, verdict
+from cc_rl.experiments.front import _main, cost_limit_of, front_table, load_evaluations, verdict
 
 COLUMNS = ["policy", "scenario", "episode", "seed", "success", "collided", "return", "cost"]
 

@@ -8,10 +8,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from cc_rl import GOAL_ENV_ID, GOAL_RESIDUAL_ENV_ID, kinematics
+from cc_rl import GOAL_ENV_ID, GOAL_RESIDUAL_ENV_ID
 from cc_rl.envs.goal import GOAL_OBS_KEYS, TendonArmAvoidGoalEnv, TendonArmAvoidGoalResidualEnv, goal_observation
 from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidEnv, TendonArmAvoidResidualEnv
 from cc_rl.policies import make_policy
+from cc_rl.reference import kinematics
 
 
 def _formula(task, e, applied, collided):
@@ -164,7 +165,7 @@ def test_sb3_her_with_sac_trains_and_its_relabelled_rewards_are_compute_rewards(
 
 
 def test_the_her_comparison_writes_both_arms_keeps_finished_runs_and_refuses_bad_input(tmp_path, capsys):
-    from cc_rl import her
+    from cc_rl.experiments import her
 
     out = tmp_path / "her"
     first = []

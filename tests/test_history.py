@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
 from cc_rl import ENV_ID
-from cc_rl.history import ObservationHistory, VectorObservationHistory
+from cc_rl.experiments.history import ObservationHistory, VectorObservationHistory
 
 K, STEPS = 4, 600
 

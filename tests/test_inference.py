@@ -11,8 +11,8 @@ import pytest
 import torch as th
 from stable_baselines3 import PPO, SAC, TD3
 
-from cc_rl.inference import FixedOrderPolicy, mlp_forward, supports
-from cc_rl.lagrangian import PPOLagrangian
+from cc_rl.experiments.lagrangian import PPOLagrangian
+from cc_rl.policies.inference import FixedOrderPolicy, mlp_forward, supports
 
 SHIPPED = sorted((Path(__file__).resolve().parent.parent / "baselines" / "models").glob("*/model.zip"))
 ENV_ID = "cc_rl:cc_rl/TendonArmAvoidResidual-v1"

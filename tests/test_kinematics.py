@@ -1,11 +1,11 @@
-"""Spec of cc_rl.kinematics against closed forms, finite differences and the paper's eqs. 9-11."""
+"""Spec of cc_rl.reference.kinematics against closed forms, finite differences and the paper's eqs. 9-11."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from cc_rl import kinematics as kin
+from cc_rl.reference import kinematics as kin
 
 D = kin.TENDON_DISTANCE_M
 XIS = (1.0, 2.0 / 3.0, 1.0 / 3.0)

@@ -1,11 +1,11 @@
-"""cc_rl.learnability: the benchmark script end to end on a tiny budget, its verdict and its errors."""
+"""cc_rl.experiments.learnability: the benchmark script end to end on a tiny budget, its verdict and its errors."""
 
 import json
 from pathlib import Path
 
 import pytest
 
-from cc_rl import learnability as L
+from cc_rl.experiments import learnability as L
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -44,7 +44,7 @@ def test_summary_table_lists_the_default_first_then_the_ablations(tmp_path):
 def test_tiny_run_trains_evaluates_and_reports(tmp_path, cli):
     def learnability(*args):  # the tiny configuration: one seed, 8 envs, 4 test episodes
         tiny = ("--root", str(tmp_path), "--name", "tiny", "--seeds", "0", "--n-envs", "8", "--episodes", "4")
-        return cli("-m", "cc_rl.learnability", *tiny, *args)
+        return cli("-m", "cc_rl.experiments.learnability", *tiny, *args)
 
     ppo = ("-params", "n_steps:64", "batch_size:128", "n_epochs:1")
     out = learnability("--steps", "1024", "--eval-freq", "512", "--eval-episodes", "2", *ppo)
@@ -73,9 +73,9 @@ def test_tiny_run_trains_evaluates_and_reports(tmp_path, cli):
     ],
 )
 def test_bad_input_is_one_line_and_nothing_runs(tmp_path, args, msg, capsys):
-    from cc_rl.learnability import main
+    from cc_rl.experiments.learnability import main
 
-    assert main(["--root", str(tmp_path), *args]) == 2  # in process: python -m cc_rl.learnability's entry
+    assert main(["--root", str(tmp_path), *args]) == 2  # in process: python -m cc_rl.experiments.learnability's entry
     err = capsys.readouterr().err
     assert msg in err and len(err.strip().splitlines()) == 1, err
     assert not any(tmp_path.iterdir())
@@ -90,7 +90,7 @@ def test_memory_runs_are_tested_as_they_were_trained(tmp_path, algo, history):
     from stable_baselines3 import PPO
 
     import cc_rl
-    from cc_rl.history import ObservationHistory
+    from cc_rl.experiments.history import ObservationHistory
 
     env = gym.make(cc_rl.RESIDUAL_ENV_ID, scenario="random")
     if history > 1:

@@ -1,4 +1,4 @@
-"""The sampling MPC (cc_rl.mpc): its rollout cost against numpy, its margin, a dodge, its privileged path."""
+"""The sampling MPC (cc_rl.policies.mpc): its rollout cost against numpy, its margin, a dodge, its privileged path."""
 
 import dataclasses
 
@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 import cc_rl
-from cc_rl import kinematics, mpc, rollout
+from cc_rl import rollout
 from cc_rl.config import ArmConfig
-from cc_rl.obstacles import polyline_distance
-from cc_rl.policies import env_info, make_policy
+from cc_rl.policies import make_policy, mpc
+from cc_rl.reference import kinematics
+from cc_rl.reference.obstacles import polyline_distance
+from cc_rl.rollout import env_info
 from cc_rl.scenarios import EpisodeSpec, avoidance_certificate
 
 ARM = ArmConfig()
@@ -84,7 +86,7 @@ def test_where_the_straight_approach_collides_and_a_dodge_exists_both_mpcs_avoid
 
 
 def _numpy_cost(q0, blocks, goal, opath, radius, present, cfg, d, margin, n_body):
-    """A second implementation of the rollout cost (module docstring of cc_rl.mpc) in plain numpy."""
+    """A second implementation of the rollout cost (module docstring of cc_rl.policies.mpc) in plain numpy."""
     H, B = opath.shape[0], blocks.shape[0]
     q, c, e = q0.copy(), 0.0, 0.0
     step = ARM.max_tendon_speed_m_s * ARM.dt_s

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from cc_rl import kinematics as kin
 from cc_rl.multi_segment import kinematics as ms
+from cc_rl.reference import kinematics as kin
 
 D = kin.TENDON_DISTANCE_M
 XIS = (0.0, 0.3, 0.75, 1.0)
@@ -280,7 +280,7 @@ def _field_inputs(rng, n, S):
 def test_the_field_on_one_segment_is_the_one_segment_planner_bit_for_bit():
     from cc_rl.config import PlannerConfig
     from cc_rl.multi_segment.planner import planner_action
-    from cc_rl.planner import planner_action as one_segment
+    from cc_rl.reference.planner import planner_action as one_segment
 
     q, goal, obs, present = _field_inputs(np.random.default_rng(20), 300, 1)
     for planner in (PlannerConfig(), PlannerConfig(repulsion_gain=2e-6), PlannerConfig(repulsion_gain=2e-6, whole_body=False)):

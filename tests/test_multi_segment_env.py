@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 import cc_rl
-from cc_rl import kinematics
 from cc_rl.config import ArmConfig, base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, obs_layout
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.mpc import body_points, chain_points
 from cc_rl.multi_segment.planner import planner_action
-from cc_rl.obstacles import polyline_distance, polyline_distance_paired
+from cc_rl.reference import kinematics
+from cc_rl.reference.obstacles import polyline_distance, polyline_distance_paired
 
 DIRECT, RESIDUAL = cc_rl.MULTI_SEGMENT_ENV_ID, cc_rl.MULTI_SEGMENT_RESIDUAL_ENV_ID
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from cc_rl.config import ArmConfig
-from cc_rl.mpc import MPCConfig, MPCPolicy, reference_plan
-from cc_rl.mpc import rollout_costs as compiled_rollout_costs
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import mpc as msm
+from cc_rl.policies.mpc import MPCConfig, MPCPolicy, reference_plan
+from cc_rl.policies.mpc import rollout_costs as compiled_rollout_costs
 
 ARM = ArmConfig()
 SMALL = MPCConfig(horizon_steps=16, blocks=4, samples=24, iterations=2, elites=6)

@@ -135,7 +135,7 @@ def test_a_reset_mask_resets_only_those_envs_and_an_episode_can_be_replayed():
 def test_the_sb3_adapter_is_dummyvecenv_over_single_envs():
     from stable_baselines3.common.env_util import make_vec_env
 
-    from cc_rl.sb3_vec_env import MultiSegmentVecEnv
+    from cc_rl.experiments.sb3_vec_env import MultiSegmentVecEnv
 
     N, kw = 4, {"segments": 2, "scenario": "random", "max_episode_steps": 30}
     fast = MultiSegmentVecEnv(N, **kw)
@@ -214,7 +214,7 @@ def test_residual_ppo_trains_to_the_same_parameters_on_the_batched_arms_as_on_du
 
 
 def test_the_sb3_adapter_replays_episodes_given_by_set_options_and_fills_reset_infos():
-    from cc_rl.sb3_vec_env import MultiSegmentVecEnv
+    from cc_rl.experiments.sb3_vec_env import MultiSegmentVecEnv
 
     vec = MultiSegmentVecEnv(2, segments=2, max_episode_steps=20)
     vec.seed(0)

@@ -8,8 +8,10 @@ import ast
 import os
 import shutil
 
-from cc_rl import _numba_cache, obstacles, sb3_vec_env, scenarios
+from cc_rl import _numba_cache, scenarios
 from cc_rl.envs import core
+from cc_rl.experiments import sb3_vec_env
+from cc_rl.reference import obstacles
 
 
 def test_every_cached_kernel_of_the_package_uses_the_package_stamp():
@@ -31,7 +33,7 @@ def test_every_cached_kernel_of_the_package_uses_the_package_stamp():
 def _closure_read_with_ast(root):
     """The modules with compiled code and their top-level imports, transitively, with their packages:
     what :func:`cc_rl._numba_cache.stamped_files` finds with a regular expression, read with ``ast``
-    (an import in a top-level ``if`` or ``try`` counts; one in a function or class does not)."""
+    (an import in a top-level ``if`` or ``try`` counts; one in a function or class, or under ``if TYPE_CHECKING``, does not)."""
     paths = {}
     for d, _, files in os.walk(root):
         for f in files:
@@ -44,6 +46,8 @@ def _closure_read_with_ast(root):
         for node in ast.parse(open(path).read()).body:
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
                 continue
+            if isinstance(node, ast.If) and ast.unparse(node.test) == "TYPE_CHECKING":
+                continue  # never runs: what a type checker reads, no kernel sees
             for sub in ast.walk(node):
                 if isinstance(sub, ast.Import):
                     found.update(a.name for a in sub.names)
@@ -66,8 +70,9 @@ def test_the_stamp_covers_exactly_what_compiled_code_can_see():
     files = _numba_cache.stamped_files()
     assert files == _closure_read_with_ast(_numba_cache.PACKAGE_DIR)
     rel = {os.path.relpath(p, _numba_cache.PACKAGE_DIR) for p in files}
-    assert {"envs/core.py", "obstacles.py", "scenarios/schema.py", "_nb/layouts.py", "config.py", "__init__.py"} <= rel
-    assert not rel & {"train.py", "evaluate/command.py", "policies.py", "dagger.py", "run.py", "sweep/spec.py"}
+    assert {"envs/core.py", "reference/obstacles.py", "scenarios/schema.py", "_nb/layouts.py", "config.py", "__init__.py"} <= rel
+    assert not rel & {"experiments/train.py", "experiments/evaluate/command.py", "policies/registry.py", "policies/tuner.py"}
+    assert not rel & {"experiments/dagger.py", "experiments/run.py", "experiments/sweep/spec.py"}
 
 
 def test_stamp_changes_with_what_compiled_code_can_see_and_only_with_content(tmp_path):
@@ -75,14 +80,14 @@ def test_stamp_changes_with_what_compiled_code_can_see_and_only_with_content(tmp
     shutil.copytree(_numba_cache.PACKAGE_DIR, root, ignore=shutil.ignore_patterns("__pycache__"))
     base = _numba_cache.package_stamp(str(root))
     assert base == _numba_cache.package_stamp(str(root))
-    for rel in ("obstacles.py", "envs/core.py", "scenarios/schema.py"):  # a callee, a caller, constants a kernel reads
+    for rel in ("reference/obstacles.py", "envs/core.py", "scenarios/schema.py"):  # a callee, a caller, constants a kernel reads
         p = root / rel
         text = p.read_text()
         p.write_text(text + "\n# edited\n")
         assert _numba_cache.package_stamp(str(root)) != base, rel
         p.write_text(text)  # same content again (new mtime): the same stamp
         assert _numba_cache.package_stamp(str(root)) == base, rel
-    for rel in ("evaluate/command.py", "policies.py", "train.py"):  # no kernel can see them
+    for rel in ("experiments/evaluate/command.py", "policies/registry.py", "experiments/train.py"):  # no kernel can see them
         p = root / rel
         p.write_text(p.read_text() + "\n# edited\n")
         assert _numba_cache.package_stamp(str(root)) == base, rel

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cc_rl.config import ArmConfig
-from cc_rl.obstacles import BouncePath, LinearPath, WaypointPath, path_from_dict, polyline_distance, trajectory
+from cc_rl.reference.obstacles import BouncePath, LinearPath, WaypointPath, path_from_dict, polyline_distance, trajectory
 
 DT = ArmConfig().dt_s
 
@@ -116,7 +116,7 @@ def test_polyline_distance_against_brute_force():
 
 def test_first_clear_polyline_matches_the_numpy_reference():
     """The compiled early-exit search picks exactly the first polyline the dense reference clears."""
-    from cc_rl.obstacles import first_clear_polyline
+    from cc_rl.reference.obstacles import first_clear_polyline
 
     rng = np.random.default_rng(7)
     for _trial in range(200):
@@ -130,7 +130,7 @@ def test_first_clear_polyline_matches_the_numpy_reference():
 
 
 def test_first_clear_polyline_rejects_bad_shapes():
-    from cc_rl.obstacles import first_clear_polyline
+    from cc_rl.reference.obstacles import first_clear_polyline
 
     with pytest.raises(ValueError, match="thresholds"):
         first_clear_polyline(np.zeros((2, 3, 3)), np.zeros((4, 3)), np.zeros(3))

@@ -1,4 +1,4 @@
-"""PID-Lagrangian PPO (cc_rl.lagrangian.PIDLagrange, PPOPIDLagrangian, train.py --algo ppo-pid): the
+"""PID-Lagrangian PPO (cc_rl.experiments.lagrangian.PIDLagrange, PPOPIDLagrangian, train.py --algo ppo-pid): the
 controller against closed forms, the multiplier through a run and its resume, and bad input."""
 
 import json
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cc_rl.lagrangian import DualAscent, PIDLagrange, PPOLagrangian, PPOPIDLagrangian
+from cc_rl.experiments.lagrangian import DualAscent, PIDLagrange, PPOLagrangian, PPOPIDLagrangian
 
 
 def _run(pid, costs):
@@ -141,7 +141,7 @@ def test_below_the_limit_a_short_run_lowers_lambda_step_by_step(tmp_path, cli):
     ],
 )
 def test_bad_pid_input_is_one_line_and_nothing_is_written(tmp_path, args, needle, capsys):
-    from cc_rl.train import main
+    from cc_rl.experiments.train import main
 
     assert main([*args, "-n", "64", "-f", str(tmp_path / "runs")]) == 2  # in process: train.py's own entry
     err = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""Spec of cc_rl.planner: the modified potential field (paper eqs. 14-18)."""
+"""Spec of cc_rl.reference.planner: the modified potential field (paper eqs. 14-18)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cc_rl import kinematics as kin
 from cc_rl.config import ArmConfig, PlannerConfig
-from cc_rl.planner import dls_solve, planner_action, repulsive_velocity
+from cc_rl.reference import kinematics as kin
+from cc_rl.reference.planner import dls_solve, planner_action, repulsive_velocity
 
 ARM = ArmConfig()
 FAST_ARM = dataclasses.replace(ARM, max_tendon_speed_m_s=10.0)  # no saturation
@@ -176,7 +176,7 @@ def test_the_compiled_field_gives_the_references_float32_actions(name: str) -> N
     """The policies and the MPC act with the compiled field: every action equals normalized_action's."""
     from cc_rl._nb.planner import compiled_normalized_action
     from cc_rl.config import base_planner_config
-    from cc_rl.planner import normalized_action
+    from cc_rl.reference.planner import normalized_action
 
     planner, arm = base_planner_config(name), ArmConfig()
     rng = np.random.default_rng(0)

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import cc_rl  # noqa: F401
-from cc_rl import ENV_ID, policies
+from cc_rl import ENV_ID, config, policies, seeds
 from cc_rl.config import PlannerConfig
 from cc_rl.envs.layout import decode_observation
-from cc_rl.planner import planner_action
+from cc_rl.reference.planner import planner_action
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +26,8 @@ def test_unknown_name_lists_valid_names():
 
 
 def test_every_policy_name_is_read_by_one_parser():
-    from cc_rl.cbf import CBFConfig
-    from cc_rl.mpc import MPCConfig
+    from cc_rl.policies.cbf import CBFConfig
+    from cc_rl.policies.mpc import MPCConfig
 
     kinds = {"paper": "field", "tip-only": "field", "tuned": "field", "oracle": "oracle", "zero": "zero"}
     kinds.update({"tuned+cbf": "filter", "paper+cbf": "filter", "mpc": "mpc", "mpc-oracle": "mpc"})
@@ -147,7 +147,7 @@ def test_oracle_uses_true_state(env):
 
 
 def test_tuned_config_loads_and_is_documented():
-    cfg = policies.load_tuned_planner()
+    cfg = config.load_tuned_planner()
     assert isinstance(cfg, PlannerConfig)
     import yaml
 
@@ -159,20 +159,20 @@ def test_tuned_bad_file(tmp_path):
     p = tmp_path / "t.yaml"
     p.write_text("planner: {bogus: 1}\n")
     with pytest.raises(ValueError, match="invalid"):
-        policies.load_tuned_planner(p)
+        config.load_tuned_planner(p)
     with pytest.raises(ValueError, match="not found"):
-        policies.load_tuned_planner(tmp_path / "missing.yaml")
+        config.load_tuned_planner(tmp_path / "missing.yaml")
 
 
 def test_seed_ranges_disjoint():
-    ev = policies.eval_seeds(0, 1000) + policies.eval_seeds(3, 10)
-    va = policies.validation_seeds(499, 10_000) + policies.validation_seeds(0, 10)
-    assert min(ev) >= policies.EVAL_SEED_BASE > max(va) and min(va) >= policies.VALID_SEED_BASE > policies.TRAIN_SEED_LIMIT
-    assert len(set(policies.eval_seeds(0, 100_000)) & set(policies.eval_seeds(1, 100_000))) == 0
+    ev = seeds.eval_seeds(0, 1000) + seeds.eval_seeds(3, 10)
+    va = seeds.validation_seeds(499, 10_000) + seeds.validation_seeds(0, 10)
+    assert min(ev) >= seeds.EVAL_SEED_BASE > max(va) and min(va) >= seeds.VALID_SEED_BASE > seeds.TRAIN_SEED_LIMIT
+    assert len(set(seeds.eval_seeds(0, 100_000)) & set(seeds.eval_seeds(1, 100_000))) == 0
     with pytest.raises(ValueError):
-        policies.check_train_seed(policies.TRAIN_SEED_LIMIT)
+        seeds.check_train_seed(seeds.TRAIN_SEED_LIMIT)
     with pytest.raises(ValueError):
-        policies.check_train_seed(-1)
+        seeds.check_train_seed(-1)
 
 
 def test_candidates_seeded_and_include_table1():

@@ -11,9 +11,9 @@ import pytest
 from stable_baselines3 import PPO
 
 from cc_rl import ENV_ID, RESIDUAL_ENV_ID
-from cc_rl.inference import FixedOrderPolicy
+from cc_rl.experiments.sb3_vec_env import PolicyBaseVecEnv, make_sb3_vec_env
 from cc_rl.policies import make_policy
-from cc_rl.sb3_vec_env import PolicyBaseVecEnv, make_sb3_vec_env
+from cc_rl.policies.inference import FixedOrderPolicy
 
 SHORT = {"task": {"max_episode_steps": 30}}
 FAST_MPC = "mpc:horizon_steps=16:blocks=4:samples=24:iterations=2:elites=4"
@@ -161,9 +161,9 @@ def test_a_non_finite_residual_leaves_the_state_untouched():
 
 
 def test_a_shield_projects_the_agents_action_onto_the_filters_safe_set_and_a_zero_residual_is_the_filter():
-    from cc_rl.cbf import RELAXED, barrier_constraints
     from cc_rl.envs.layout import decode_observation
     from cc_rl.envs.tendon_arm_avoid import TendonArmAvoidResidualEnv
+    from cc_rl.policies.cbf import RELAXED, barrier_constraints
 
     kw = dict(scenario="paper-body", base_planner="tuned+cbf", reward_mode="constrained")
     plain, shielded = TendonArmAvoidResidualEnv(**kw), TendonArmAvoidResidualEnv(shield=True, **kw)

@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 READMES = [ROOT / "README.md", ROOT / "baselines" / "README.md", ROOT / "docs" / "results.md"]
-SCRIPTS = {"train.py": "cc_rl.train", "evaluate.py": "cc_rl.evaluate"}
+SCRIPTS = {"train.py": "cc_rl.experiments.train", "evaluate.py": "cc_rl.experiments.evaluate"}
 
 
 def _python_commands(text: str) -> Iterator[List[str]]:

@@ -5,9 +5,9 @@ import warnings
 import numpy as np
 import pytest
 
-from cc_rl import kinematics
 from cc_rl.config import ArmConfig
 from cc_rl.envs.render import HumanViewer, Renderer, render_frame
+from cc_rl.reference import kinematics
 
 ARM = ArmConfig()
 Q_BENT = kinematics.config_to_tendons(7.0, 0.0, 0.1)

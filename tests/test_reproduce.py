@@ -1,4 +1,4 @@
-"""Smoke test of cc_rl.reproduce: a shortened run writes every figure and a parseable table."""
+"""Smoke test of cc_rl.experiments.reproduce: a shortened run writes every figure and a parseable table."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from cc_rl import reproduce
+from cc_rl.experiments import reproduce
 
 
 def test_short_run_writes_figures_and_table(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""A training run is typed once (cc_rl.run): its flags, its argv, its defaults and its config.json."""
+"""A training run is typed once (cc_rl.experiments.run): its flags, its argv, its defaults and its config.json."""
 
 import dataclasses
 import json
@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from cc_rl.cli import UserError
-from cc_rl.run import BENCHMARK, SavedRun, TrainRun, build_parser, parse_kv, yaml_flow
+from cc_rl.experiments.run import BENCHMARK, SavedRun, TrainRun, build_parser, parse_kv, yaml_flow
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -87,8 +87,8 @@ def test_the_run_folder_is_train_py_layout():
 
 
 def test_the_sweep_and_learnability_default_to_the_benchmark_runs():
-    from cc_rl import learnability
-    from cc_rl.sweep.spec import DEFAULT_RUN
+    from cc_rl.experiments import learnability
+    from cc_rl.experiments.sweep.spec import DEFAULT_RUN
 
     assert (DEFAULT_RUN["steps"], DEFAULT_RUN["n_envs"], DEFAULT_RUN["eval_freq"], DEFAULT_RUN["eval_episodes"]) == (
         BENCHMARK.n_timesteps,
@@ -106,7 +106,7 @@ def test_the_sweep_and_learnability_default_to_the_benchmark_runs():
 
 
 def test_a_sweep_run_is_a_train_run(tmp_path):
-    from cc_rl.sweep.spec import DEFAULT_RUN, Run
+    from cc_rl.experiments.sweep.spec import DEFAULT_RUN, Run
 
     keys = {**DEFAULT_RUN, "base": "mpc", "residual_scale": 1.0, "hyperparams": {"n_steps": 64}, "cost_limit": 1, "save_freq": None}
     run = Run("g", 2, keys, tmp_path / "ppo" / "random_residual_seed2", tmp_path / "log").train_run()
@@ -150,7 +150,7 @@ def test_a_broken_config_json_is_named_in_one_line(tmp_path, content, message):
 
 
 def test_train_writes_what_saved_run_reads(tmp_path):
-    from cc_rl.train import resolve
+    from cc_rl.experiments.train import resolve
 
     cfg = resolve(TrainRun(algo="ppo", scenario="paper-body", seed=5, n_timesteps=64, hyperparams={"history": 2}))
     p = tmp_path / "config.json"
@@ -168,7 +168,7 @@ def test_a_reader_asks_only_for_what_it_uses(tmp_path):
 
 
 def test_a_run_trains_from_python_and_records_its_flags(tmp_path):
-    from cc_rl.train import train
+    from cc_rl.experiments.train import train
 
     run = TrainRun(
         algo="ppo",

@@ -1,4 +1,4 @@
-"""The Safety-Gymnasium step API (cc_rl.safety) and PPO-Lagrangian (cc_rl.lagrangian)."""
+"""The Safety-Gymnasium step API (cc_rl.safety) and PPO-Lagrangian (cc_rl.experiments.lagrangian)."""
 
 import json
 from pathlib import Path
@@ -10,7 +10,7 @@ import torch as th
 
 import cc_rl
 from cc_rl import safety
-from cc_rl.lagrangian import CostShapedVecEnv, DualAscent, PPOLagrangian
+from cc_rl.experiments.lagrangian import CostShapedVecEnv, DualAscent, PPOLagrangian
 
 ROOT = Path(__file__).resolve().parent.parent
 SHORT = {"config": {"task": {"max_episode_steps": 60}}}  # several autoresets within a short test
@@ -128,7 +128,7 @@ def test_a_cost_limit_must_be_a_finite_number_at_least_zero(bad):
 
 # ---------------------------------------------------------------------------------- PPO-Lagrangian
 def _sb3_env(n=8, **kw):
-    from cc_rl.sb3_vec_env import make_sb3_vec_env
+    from cc_rl.experiments.sb3_vec_env import make_sb3_vec_env
 
     return make_sb3_vec_env(
         cc_rl.RESIDUAL_ENV_ID,
@@ -180,7 +180,7 @@ def test_a_short_run_moves_lambda_the_right_way(cost_limit, direction):
 
 
 def find_lambda(model):
-    from cc_rl.lagrangian import find_cost_wrapper
+    from cc_rl.experiments.lagrangian import find_cost_wrapper
 
     return find_cost_wrapper(model.env).lagrange_multiplier
 
@@ -254,7 +254,7 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
     assert replay.value == pytest.approx(m2.lagrange.value, rel=1e-6)  # (float32 costs from tensorboard)
     assert m2.lagrange_multiplier == m2.lagrange.value and isinstance(m2.lagrange_multiplier, float)
 
-    import cc_rl.evaluate as evaluate
+    import cc_rl.experiments.evaluate as evaluate
 
     out = tmp_path / "ev"  # evaluate.py loads a ppo-lag model like the others
     assert (
@@ -289,7 +289,7 @@ def test_resume_continues_with_the_same_lambda_exactly(tmp_path, cli):
     ],
 )
 def test_bad_lagrangian_input_is_one_line(tmp_path, args, needle, capsys):
-    from cc_rl.train import main
+    from cc_rl.experiments.train import main
 
     assert main([*args, "-n", "64", "-f", str(tmp_path / "runs")]) == 2  # in process: train.py's own entry
     err = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""cc_rl.sb3_vec_env: SB3 VecEnv over the batched env equals DummyVecEnv over single envs; PPO trains."""
+"""cc_rl.experiments.sb3_vec_env: SB3 VecEnv over the batched env equals DummyVecEnv over single envs; PPO trains."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import cc_rl  # noqa: F401
-from cc_rl.sb3_vec_env import CCRLVecEnv, make_sb3_vec_env
+from cc_rl.experiments.sb3_vec_env import CCRLVecEnv, make_sb3_vec_env
 
 ENV_ID = "cc_rl/TendonArmAvoid-v1"
 RES_ID = "cc_rl/TendonArmAvoidResidual-v1"

@@ -8,8 +8,9 @@ import pytest
 import yaml
 from numba import njit
 
-from cc_rl import kinematics, scenarios
+from cc_rl import scenarios
 from cc_rl.config import ArmConfig, SensorConfig
+from cc_rl.reference import kinematics
 from cc_rl.scenarios import (
     SCENARIOS,
     EpisodeSpec,
@@ -208,7 +209,7 @@ def test_overrides_work():
 # The fast sampling path equals the plain reference code (_sample_once + _reject_reason) bit for bit
 # --------------------------------------------------------------------------------------------------
 from cc_rl import scenarios as _S  # noqa: E402
-from cc_rl.obstacles import polyline_dist2_point, polyline_distance  # noqa: E402
+from cc_rl.reference.obstacles import polyline_dist2_point, polyline_distance  # noqa: E402
 
 
 def _reference_sample(rng, sc, arm, T, K):

@@ -13,14 +13,14 @@ import cc_rl
 from cc_rl._nb.chain import points_jacobians
 from cc_rl.config import ArmConfig, PlannerConfig, base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, decode_observation
-from cc_rl.mpc import MPCConfig
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import mpc as msm
 from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.planner import planner_action, planner_action_one
 from cc_rl.multi_segment.policies import make_policy
-from cc_rl.obstacles import polyline_distance_paired
-from cc_rl.planner import field_action
+from cc_rl.policies.mpc import MPCConfig
+from cc_rl.reference.obstacles import polyline_distance_paired
+from cc_rl.reference.planner import field_action
 
 ARM = ArmConfig()
 #: a shorter, thinner, slower distal segment on today's proximal one

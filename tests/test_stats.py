@@ -1,11 +1,11 @@
-"""cc_rl.stats: the rliable summary against closed forms on made-up episodes."""
+"""cc_rl.experiments.stats: the rliable summary against closed forms on made-up episodes."""
 
 import numpy as np
 import pytest
 from scipy import stats as sps
 
-from cc_rl import stats
-from cc_rl.stats import group_of, interquartile_mean, rliable_summary, score_matrix
+from cc_rl.experiments import stats
+from cc_rl.experiments.stats import group_of, interquartile_mean, rliable_summary, score_matrix
 
 
 def _rows(rng, label, p_success, p_collide, n=40):
@@ -122,7 +122,7 @@ def test_a_cells_cis_do_not_move_when_other_policies_or_scenarios_join():
 
 
 def test_the_headline_says_yes_only_with_non_overlapping_cis_and_no_less_success():
-    from cc_rl.stats import headline
+    from cc_rl.experiments.stats import headline
 
     def cell(success, collision, seeds=1, half=0.03):
         return {
@@ -162,7 +162,7 @@ TIMES = {"tuned": 0.5, "mpc": 2500.0, "mpc-oracle": 2400.0, "network": 40.0, "ls
     ],
 )
 def test_a_policys_time_per_decision_is_its_parts(group, want):
-    from cc_rl.stats import decision_time_us
+    from cc_rl.experiments.stats import decision_time_us
 
     assert decision_time_us(group, TIMES) == want
 
@@ -170,7 +170,7 @@ def test_a_policys_time_per_decision_is_its_parts(group, want):
 def test_the_headline_gains_the_time_column_and_the_front_is_drawn(tmp_path):
     import json
 
-    from cc_rl.stats import _main
+    from cc_rl.experiments.stats import _main
 
     def cell(success, collision):
         return {
@@ -193,7 +193,7 @@ def test_the_headline_gains_the_time_column_and_the_front_is_drawn(tmp_path):
 def test_the_bench_writes_what_the_time_column_reads(tmp_path, capsys):
     import json
 
-    from cc_rl import bench
+    from cc_rl.experiments import bench
 
     out = tmp_path / "decisions.json"
     assert bench.main(["--decisions-only", "--tiny", "--json", str(out)]) == 0

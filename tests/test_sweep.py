@@ -1,4 +1,4 @@
-"""cc_rl.sweep: a grid of train.py runs and their evaluation as Ray tasks, on an embedded Ray and on a
+"""cc_rl.experiments.sweep: a grid of train.py runs and their evaluation as Ray tasks, on an embedded Ray and on a
 two-node cluster; interrupted runs resume; Optuna's search writes a file train.py reads; bad specs fail
 before anything starts."""
 
@@ -22,7 +22,7 @@ import pytest
 ray = pytest.importorskip("ray")
 pytest.importorskip("optuna")
 
-from cc_rl.sweep.command import main as sweep_main  # noqa: E402
+from cc_rl.experiments.sweep.command import main as sweep_main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -108,7 +108,7 @@ def test_grid_on_embedded_ray_trains_every_run_then_evaluates_and_skips_finished
 
 
 def test_the_state_of_a_run_folder_decides_what_the_sweep_does_with_it(tmp_path):
-    from cc_rl.sweep.spec import run_state
+    from cc_rl.experiments.sweep.spec import run_state
 
     def run(name, config=None, final=False, saved=()):
         d = tmp_path / name
@@ -201,7 +201,9 @@ def test_same_grid_on_a_two_node_cluster_runs_tasks_on_both_nodes(tmp_path):
         # a loaded machine can take minutes to bring two raylets up: wait for both, generously
         joined = subprocess.run([PY, "-c", code], env=env, timeout=420).returncode == 0
         assert joined, "the second node did not join: " + (tmp_path / "node1.log").read_text()[-2000:]
-        r = subprocess.run([PY, "-m", "cc_rl.sweep", str(spec), "--address", addr], env=env, capture_output=True, text=True, timeout=900)
+        r = subprocess.run(
+            [PY, "-m", "cc_rl.experiments.sweep", str(spec), "--address", addr], env=env, capture_output=True, text=True, timeout=900
+        )
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         manifest = check_grid(root)
         assert len({v["node"] for v in manifest["runs"].values()}) == 2  # the runs went to both nodes
@@ -238,7 +240,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouch
     long_ = root / "long/ppo/random_residual_seed0"
     log = root / "long" / "train_seed0.log"
     p = subprocess.Popen(
-        [PY, "-m", "cc_rl.sweep", str(spec), "--num-cpus", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        [PY, "-m", "cc_rl.experiments.sweep", str(spec), "--num-cpus", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     try:
         pid, newest = None, 0
@@ -266,7 +268,7 @@ def test_a_killed_run_resumes_from_its_checkpoint_and_finished_runs_stay_untouch
     assert not (long_ / "final_model.zip").exists()
     short_stamp = (short / "final_model.zip").stat().st_mtime_ns
 
-    r = subprocess.run([PY, "-m", "cc_rl.sweep", str(spec), "--num-cpus", "2"], capture_output=True, text=True, timeout=900)
+    r = subprocess.run([PY, "-m", "cc_rl.experiments.sweep", str(spec), "--num-cpus", "2"], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "short/ppo/random_residual_seed0: finished, skipped" in r.stdout
     assert (short / "final_model.zip").stat().st_mtime_ns == short_stamp
@@ -299,8 +301,8 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
     best = json.loads((root / "optimize" / "best.json").read_text())
     assert best["n_complete"] + best["n_pruned"] == 3 and set(best["params"]) == {"learning_rate", "n_epochs", "gamma"}
     yml = root / "optimize" / "best_hyperparams.yml"
-    from cc_rl.run import TrainRun
-    from cc_rl.train import resolve
+    from cc_rl.experiments.run import TrainRun
+    from cc_rl.experiments.train import resolve
 
     cfg = resolve(TrainRun.from_flags(["--algo", "ppo", "--scenario", "random", "-conf", str(yml), "-f", str(tmp_path / "t")]))
     for k, v in best["params"].items():
@@ -363,7 +365,7 @@ def test_a_three_trial_optuna_search_writes_a_yaml_that_train_py_reads(tmp_path)
         ({"groups": [{"name": "x", "hyperparams": {"policy_kwargs": "dict(net_arch=["}}]}, "cannot parse policy_kwargs"),
         ({"groups": [{"name": "x"}], "evaluation": {"args": ["--frobnicate"]}}, "unrecognized arguments: --frobnicate"),
         ({"groups": [{"name": "x"}], "evaluation": {"args": ["--n-envs", "0"]}}, "--n-envs, --bootstrap and --workers must be >= 1"),
-        # a DAgger group: cc_rl.dagger's own checks
+        # a DAgger group: cc_rl.experiments.dagger's own checks
         ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"teacherz": "mpc"}}]}, "dagger: unknown option 'teacherz'"),
         ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"teacher": "nope"}}]}, "--teacher: unknown policy 'nope'"),
         ({"groups": [{"name": "x", "algo": "dagger", "dagger": {"iterations": 0}}]}, "iterations must be an int >= 1"),
@@ -453,8 +455,8 @@ def test_optimize_dry_run_lists_the_search_and_writes_nothing(tmp_path, capsys):
 
 def test_a_run_folder_whose_trainer_is_alive_is_never_moved_aside(tmp_path):
     """Issue: the sweep renamed a live trainer's folder (no checkpoint yet) and started a second one there."""
-    from cc_rl.checkpoints import RunLock
-    from cc_rl.sweep.cluster import set_aside
+    from cc_rl.experiments.checkpoints import RunLock
+    from cc_rl.experiments.sweep.cluster import set_aside
 
     run = tmp_path / "ppo" / "random_residual_seed0"
     live = RunLock(run)  # a trainer that has started and not yet checkpointed
@@ -469,9 +471,9 @@ def test_a_run_folder_whose_trainer_is_alive_is_never_moved_aside(tmp_path):
 
 def test_the_learnability_spec_trains_what_the_learnability_benchmark_and_its_ablations_name():
     """configs/sweeps/learnability.yaml (what baselines/publish.sh trains) expands to the very train.py
-    runs of ``python -m cc_rl.learnability [--ablation NAME] --seeds ...`` (what it then evaluates)."""
-    from cc_rl import learnability
-    from cc_rl.sweep.spec import expand, load_spec
+    runs of ``python -m cc_rl.experiments.learnability [--ablation NAME] --seeds ...`` (what it then evaluates)."""
+    from cc_rl.experiments import learnability
+    from cc_rl.experiments.sweep.spec import expand, load_spec
 
     root = Path("/nonexistent/root")
     runs = expand(load_spec(ROOT / "configs/sweeps/learnability.yaml"), root)
@@ -490,12 +492,12 @@ def test_the_learnability_spec_trains_what_the_learnability_benchmark_and_its_ab
 
 
 def test_the_dagger_spec_is_the_published_students_settings():
-    """configs/sweeps/dagger.yaml expands to cc_rl.dagger runs whose settings are those of the shipped
+    """configs/sweeps/dagger.yaml expands to cc_rl.experiments.dagger runs whose settings are those of the shipped
     students (baselines/models-dagger/<group>_random_seed<k>/config.json)."""
     import dataclasses
 
-    from cc_rl import dagger
-    from cc_rl.sweep.spec import expand, load_spec
+    from cc_rl.experiments import dagger
+    from cc_rl.experiments.sweep.spec import expand, load_spec
 
     runs = expand(load_spec(ROOT / "configs/sweeps/dagger.yaml"), Path("/nonexistent/root"))
     shipped = 0
@@ -514,7 +516,7 @@ def test_the_dagger_spec_is_the_published_students_settings():
 
 @pytest.mark.slow
 def test_a_dagger_group_trains_on_ray_is_continued_to_more_iterations_and_evaluated(tmp_path, capsys):
-    from cc_rl import dagger
+    from cc_rl.experiments import dagger
 
     opts = {"teacher": "tuned", "iterations": 1, "episodes": 2, "n_envs": 2, "epochs": 1, "validation_episodes": 2, "net_arch": [8]}
     groups = [{"name": "student", "algo": "dagger", "scenario": "paper-body", "seeds": [0], "dagger": opts}]

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import cc_rl.train as train
-from cc_rl.run import TrainRun
+import cc_rl.experiments.train as train
+from cc_rl.experiments.run import TrainRun
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -187,7 +187,7 @@ def test_a_finished_run_leaves_no_lock(tmp_path):
 def test_training_envs_use_the_batched_adapter_for_several_envs():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from cc_rl.sb3_vec_env import CCRLVecEnv
+    from cc_rl.experiments.sb3_vec_env import CCRLVecEnv
 
     cfg = {"env_id": train.ENV_RESIDUAL, "scenario": "paper-tip", "env_kwargs": {}, "seed": 3}
     fn = train.make_env_fn(cfg["env_id"], cfg["scenario"], {})
@@ -206,9 +206,9 @@ def test_behaviour_cloning_warm_start_makes_the_direct_agent_imitate_the_planner
     from stable_baselines3 import PPO
 
     from cc_rl import ENV_ID
+    from cc_rl.experiments.sb3 import behaviour_clone
+    from cc_rl.experiments.sb3_vec_env import make_sb3_vec_env
     from cc_rl.policies import make_policy
-    from cc_rl.sb3 import behaviour_clone
-    from cc_rl.sb3_vec_env import make_sb3_vec_env
 
     make = lambda seed: make_sb3_vec_env(ENV_ID, n_envs=8, seed=seed, scenario="random")  # noqa: E731
     model = PPO("MlpPolicy", make(0), seed=0, policy_kwargs={"net_arch": [64, 64]}, device="cpu")
@@ -264,7 +264,7 @@ def test_a_misspelt_hyperparameter_section_is_an_error_naming_it(tmp_path, capsy
 
 def test_resume_keeps_the_validation_history_and_the_best_score(tmp_path):
     """Issue: a resume erased evaluations.json and could replace best_model.zip with a worse model."""
-    from cc_rl.sb3 import BenchmarkEvalCallback
+    from cc_rl.experiments.sb3 import BenchmarkEvalCallback
 
     assert _train(tmp_path, "ppo", 256) == 0
     run = tmp_path / "ppo" / "paper-tip_residual_seed1"
@@ -314,7 +314,7 @@ def test_a_damaged_validation_history_is_kept_aside_and_said_not_overwritten(tmp
 _KILLED_MID_CHECKPOINT = """
 import os, signal, sys
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from cc_rl.train import main
+from cc_rl.experiments.train import main
 
 k, calls, save = int(sys.argv[1]), [], OffPolicyAlgorithm.save_replay_buffer
 def dying_save(self, path):
@@ -397,7 +397,7 @@ def test_a_kill_during_a_checkpoint_write_resumes_from_the_previous_complete_one
 def test_resume_skips_a_damaged_checkpoint_and_says_why(tmp_path):
     from stable_baselines3 import SAC
 
-    from cc_rl.checkpoints import load_newest
+    from cc_rl.experiments.checkpoints import load_newest
 
     assert _train(tmp_path, "sac", 256) == 0
     ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"
@@ -451,7 +451,7 @@ def test_a_scenario_file_that_is_not_yaml_is_a_value_error_naming_it(tmp_path):
 
 
 def test_a_second_trainer_on_the_same_run_is_refused_while_the_first_holds_it(tmp_path, cli):
-    from cc_rl.checkpoints import RunLock
+    from cc_rl.experiments.checkpoints import RunLock
 
     run = tmp_path / "ppo" / "paper-tip_residual_seed1"
     held = RunLock(run)  # this process plays the first trainer
@@ -461,7 +461,7 @@ def test_a_second_trainer_on_the_same_run_is_refused_while_the_first_holds_it(tm
 
 
 def test_a_resume_sets_aside_the_checkpoints_it_passed_over_and_prunes_orphans(tmp_path):
-    from cc_rl.checkpoints import prune
+    from cc_rl.experiments.checkpoints import prune
 
     assert _train(tmp_path, "sac", 384) == 0
     ckpt = tmp_path / "sac" / "paper-tip_residual_seed1" / "checkpoints"
@@ -521,7 +521,7 @@ def test_a_recurrent_agent_is_evaluated_with_its_hidden_state_carried_and_reset_
 
 
 def test_the_history_hyperparameter_trains_on_stacked_observations_and_evaluates(tmp_path):
-    from cc_rl import evaluate
+    from cc_rl.experiments import evaluate
 
     assert _train(tmp_path, "ppo", 128, params=("history:3",)) == 0
     run = tmp_path / "ppo" / "paper-tip_residual_seed1"

@@ -13,7 +13,7 @@ import cc_rl  # noqa: F401  (registers the ids)
 from cc_rl.config import EKFConfig
 from cc_rl.envs import threads
 from cc_rl.envs.vector import TendonArmAvoidResidualVectorEnv, TendonArmAvoidVectorEnv
-from cc_rl.estimation import PaperEKF
+from cc_rl.reference.estimation import PaperEKF
 from cc_rl.scenarios import true_position
 
 ENV_ID = "cc_rl/TendonArmAvoid-v1"
@@ -251,7 +251,7 @@ def test_render_rgb_array_one_frame_per_env():
 
 
 def test_bench_quick_runs(capsys):
-    bench = pytest.importorskip("cc_rl.bench")
+    bench = pytest.importorskip("cc_rl.experiments.bench")
     bench.main(["--quick", "--tiny"])
     out = capsys.readouterr().out
     assert "batched" in out and ("PASS" in out or "MISS" in out)
@@ -361,7 +361,7 @@ def test_step_before_reset_is_refused_like_the_single_env():
 def test_odd_inputs_are_value_errors_that_name_the_problem_and_change_nothing():
     import gymnasium as gym
 
-    from cc_rl.sb3_vec_env import make_sb3_vec_env
+    from cc_rl.experiments.sb3_vec_env import make_sb3_vec_env
 
     env = gym.make(cc_rl.ENV_ID, scenario="random").unwrapped  # no passive checker in between
     obs0, _ = env.reset(seed=0)
@@ -410,7 +410,7 @@ def test_an_action_that_is_not_real_numbers_is_refused_in_every_interface(bad):
     """Issue: numpy turned '1' and True into 1.0, a datetime into an integer, and dropped imaginary parts."""
     import gymnasium as gym
 
-    from cc_rl.sb3_vec_env import make_sb3_vec_env
+    from cc_rl.experiments.sb3_vec_env import make_sb3_vec_env
 
     env = gym.make(cc_rl.ENV_ID)
     env.reset(seed=0)

@@ -8,6 +8,6 @@ and the compiled episode sampler (:mod:`cc_rl.scenarios.compiled`):
 * :mod:`~cc_rl._nb.geometry` -- point-to-segment distances and the body clearance.
 
 Kernels are ``@jit_kernel`` (:mod:`cc_rl._nb.jit`: cached, fastmath OFF); nothing is compiled at import. Each mirrors a
-readable numpy reference (:mod:`cc_rl.kinematics`, :mod:`cc_rl.estimation`, :mod:`cc_rl.planner`),
+readable numpy reference (:mod:`cc_rl.reference.kinematics`, :mod:`cc_rl.reference.estimation`, :mod:`cc_rl.reference.planner`),
 held equal to it by ``tests/test_core.py``.
 """

@@ -1,4 +1,4 @@
-"""Compiled EKF step (docs/model.md §4, eq. 13); the reference is :class:`cc_rl.estimation.PaperEKF`."""
+"""Compiled EKF step (docs/model.md §4, eq. 13); the reference is :class:`cc_rl.reference.estimation.PaperEKF`."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def ekf_point(x, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d):
     Predict ``x- = x + dt u``, ``P- = P + q I``; update with ``C = J(x-, 1)``:
     ``K = P- C^T (C P- C^T + r I)^-1``, ``x = x- + K (y - p(x-, 1))``, ``P = (I - K C) P-``,
     the last evaluated in the algebraically equal Joseph form ``(I-KC) P- (I-KC)^T + K R K^T`` exactly
-    as filterpy (the reference :class:`cc_rl.estimation.PaperEKF`) does, which keeps P symmetric.
+    as filterpy (the reference :class:`cc_rl.reference.estimation.PaperEKF`) does, which keeps P symmetric.
     """
     x[0] += dt * u0
     x[1] += dt * u1

@@ -1,4 +1,4 @@
-"""Compiled backbone point and Jacobian (docs/model.md §1); the numpy reference is :mod:`cc_rl.kinematics`.
+"""Compiled backbone point and Jacobian (docs/model.md §1); the numpy reference is :mod:`cc_rl.reference.kinematics`.
 
 Two compiled forms of ``p(q, xi)``, on purpose:
 
@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
-from cc_rl.kinematics import SERIES_W  # below this w = theta^2 the series of g1, g2 (the numpy reference's value)
+from cc_rl.reference.kinematics import SERIES_W  # below this w = theta^2 the series of g1, g2 (the numpy reference's value)
 
 SQRT3 = math.sqrt(3.0)
 _TWO_PI = 2.0 * np.pi

@@ -1,4 +1,4 @@
-"""Compiled potential-field planner (docs/model.md §5); the reference is :func:`cc_rl.planner.planner_action`."""
+"""Compiled potential-field planner (docs/model.md §5); the reference is :func:`cc_rl.reference.planner.planner_action`."""
 
 from __future__ import annotations
 
@@ -43,12 +43,12 @@ def _psp_xi(planner: Any) -> np.ndarray:
 def compiled_normalized_action(
     q_hat: np.ndarray, goal: np.ndarray, obstacle_pos: np.ndarray, obstacle_present: np.ndarray, planner: Any, arm: Any
 ) -> np.ndarray:
-    """:func:`cc_rl.planner.normalized_action` of a batch, compiled: the same float32 actions (R, 3)
+    """:func:`cc_rl.reference.planner.normalized_action` of a batch, compiled: the same float32 actions (R, 3)
     from ``q_hat``/``goal`` (R, 3) m, ``obstacle_pos`` (R, K, 3) m and ``obstacle_present`` (R, K) bool,
     checked as the reference checks them. The float64 commands differ from numpy's in the last bits
     (~1e-14 of the speed limit) and round to the same float32 (tests/test_planner.py: every action of
     600,000 random rows)."""
-    from cc_rl.planner import check_estimate, field_inputs
+    from cc_rl.reference.planner import check_estimate, field_inputs
 
     if _ready(q_hat, goal, obstacle_pos, obstacle_present):
         q, pos, present = q_hat, obstacle_pos, obstacle_present  # what the checks below would pass as they are
@@ -155,7 +155,7 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
 @jit_kernel
 def field_actions(q, goal, opos, present, prm, psp_xi, out):
     """The field's commands of R arms as env actions, ``clip(u / v_max, -1, 1)``, written into ``out``
-    (R, 3): :func:`cc_rl.planner.normalized_action` before its float32 cast. ``q``/``goal`` (R, 3),
+    (R, 3): :func:`cc_rl.reference.planner.normalized_action` before its float32 cast. ``q``/``goal`` (R, 3),
     ``opos`` (R, 3K) the tracked centres, ``present`` (R, K) bool; ``prm`` from :func:`field_params`."""
     R, K = q.shape[0], present.shape[1]
     vmax = prm[P_VMAX]

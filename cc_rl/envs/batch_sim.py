@@ -86,7 +86,7 @@ class BatchSim:
     False = serial. Threads split the arms into contiguous chunks, one per usable core, each run by the
     compiled kernel without the GIL on its own rows: bit-identical results whatever the split (the
     batched VectorEnv also shares out its episode draws over them). Measure with
-    ``python -m cc_rl.bench``.
+    ``python -m cc_rl.experiments.bench``.
     """
 
     def __init__(

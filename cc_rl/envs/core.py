@@ -6,10 +6,10 @@ The single env (:mod:`cc_rl.envs.tendon_arm_avoid`) and the batched VectorEnv bo
 (the packed layouts too) and mirrors the readable numpy references; ``tests/test_core.py`` holds
 every kernel equal to them:
 
-* kinematics (docs/model.md §1) -> :mod:`cc_rl.kinematics` (the stable bending-vector form ``u, v``,
+* kinematics (docs/model.md §1) -> :mod:`cc_rl.reference.kinematics` (the stable bending-vector form ``u, v``,
   even functions ``g1, g2`` with a series below ``w < 1e-2``), to 1e-12;
-* EKF step (docs/model.md §4, eq. 13) -> :mod:`cc_rl.estimation`, to 1e-9 over whole trajectories;
-* potential-field planner (docs/model.md §5) -> :mod:`cc_rl.planner`, to 1e-9.
+* EKF step (docs/model.md §4, eq. 13) -> :mod:`cc_rl.reference.estimation`, to 1e-9 over whole trajectories;
+* potential-field planner (docs/model.md §5) -> :mod:`cc_rl.reference.planner`, to 1e-9.
 
 The observation and info tables are :mod:`cc_rl.envs.layout`; the threads :mod:`cc_rl.envs.threads`.
 This module re-exports the names callers imported from it before they got their own homes.

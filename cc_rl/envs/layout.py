@@ -1,6 +1,6 @@
 """The observation and info layouts of cc_rl's envs: one table each, read by the step kernel
 (:mod:`cc_rl.envs.core`), :class:`~cc_rl.envs.batch_sim.BatchSim`, the VectorEnv
-(:mod:`cc_rl.envs.vector`), the SB3 adapter (:mod:`cc_rl.sb3_vec_env`), the policies and the docs.
+(:mod:`cc_rl.envs.vector`), the SB3 adapter (:mod:`cc_rl.experiments.sb3_vec_env`), the policies and the docs.
 
 Observation (v1): every entry of order 1 through a FIXED scale (a registered env must be stationary:
 no running statistics).

@@ -134,7 +134,7 @@ from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.ekf import MultiSegmentEKF
 from cc_rl.multi_segment.mpc import MAX_SEGMENTS, chain_points
 from cc_rl.multi_segment.planner import planner_action_one
-from cc_rl.obstacles import polyline_distance
+from cc_rl.reference.obstacles import polyline_distance
 
 __all__ = ["MultiSegmentArmAvoidEnv", "MultiSegmentArmAvoidResidualEnv", "default_config", "obs_layout", "decode_observation"]
 

@@ -44,7 +44,7 @@ from cc_rl.envs.layout import (
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.planner import field_gains, field_points
-from cc_rl.obstacles import polyline_dist2_point
+from cc_rl.reference.obstacles import polyline_dist2_point
 
 #: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
 CLEARANCE_NO_SPHERE_M = 1.0

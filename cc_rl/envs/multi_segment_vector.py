@@ -24,7 +24,7 @@ resets it at once and puts the last observation and info in ``infos["final_obs"]
 ``infos["final_info"]`` (masks ``"_final_obs"``, ``"_final_info"``), as SyncVectorEnv.
 
 Infos: a dict of arrays, one row per env, with the single env's keys, each with its all-True mask.
-:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv` is the same batch as a Stable-Baselines3 ``VecEnv``.
+:class:`cc_rl.experiments.sb3_vec_env.MultiSegmentVecEnv` is the same batch as a Stable-Baselines3 ``VecEnv``.
 """
 
 from __future__ import annotations

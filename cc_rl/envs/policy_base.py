@@ -3,13 +3,13 @@
 The potential-field bases (``tuned``, ``paper``, ``tip-only``) run inside the compiled step. A base that
 plans or is learned runs here, on the DIRECT observation, each step:
 
-* an MPC by name: ``"mpc"`` or any variant ``"mpc:KEY=VALUE..."`` (:mod:`cc_rl.mpc`, on the EKF
+* an MPC by name: ``"mpc"`` or any variant ``"mpc:KEY=VALUE..."`` (:mod:`cc_rl.policies.mpc`, on the EKF
   estimate and the tracked obstacles, as the ``mpc`` baseline);
 * a safety filter by name: ``"tuned+cbf"``, ``"paper+cbf"`` or a variant ``"tuned+cbf:KEY=VALUE..."``
-  (:mod:`cc_rl.cbf`, the field with its barrier filter, as the baseline of that name);
-* a learned policy: the path of a model ``.zip`` saved by ``train.py`` or ``cc_rl.dagger`` for the
+  (:mod:`cc_rl.policies.cbf`, the field with its barrier filter, as the baseline of that name);
+* a learned policy: the path of a model ``.zip`` saved by ``train.py`` or ``cc_rl.experiments.dagger`` for the
   DIRECT env, one observation per step (no history), e.g. a DAgger student. Its network runs in the
-  fixed-order pass (:mod:`cc_rl.inference`), so the base is the same on every CPU.
+  fixed-order pass (:mod:`cc_rl.policies.inference`), so the base is the same on every CPU.
 
 Privileged bases (``mpc-oracle``, ``oracle``) are refused: their action would carry the hidden truth
 into the residual agent's observation.
@@ -18,7 +18,7 @@ The env is the direct env plus a composition: the observation is the direct obse
 base action appended (the residual layout of :func:`cc_rl.envs.layout.obs_layout`), the applied action
 is ``clip(base + residual_scale * clip(r, -1, 1), -1, 1)``, as in the compiled residual step. With
 ``shield=True`` and a filter base (``tuned+cbf``...), that composed action is then projected by the
-same filter (:meth:`cc_rl.cbf.CBFPolicy.project`) on the same observation: the agent's action cannot
+same filter (:meth:`cc_rl.policies.cbf.CBFPolicy.project`) on the same observation: the agent's action cannot
 leave the filter's safe set (a shield), where without it the residual is added after the filter. A
 stateful base (the MPC keeps its last plan per row) starts afresh at every episode start. The base on
 an episode's final observation (``terminal_observation`` of SB3, the last observation of the single
@@ -67,8 +67,8 @@ class _ZipBase:
     def __init__(self, path: str, max_obstacles: int) -> None:
         from cc_rl import ENV_ID
         from cc_rl.cli import UserError
-        from cc_rl.evaluate import load_model, model_spec
-        from cc_rl.inference import FixedOrderPolicy, supports
+        from cc_rl.experiments.evaluate import load_model, model_spec
+        from cc_rl.policies.inference import FixedOrderPolicy, supports
         from cc_rl.rollout import observation_size
 
         try:

@@ -22,8 +22,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
-from cc_rl import kinematics
 from cc_rl.config import ArmConfig
+from cc_rl.reference import kinematics
 
 _N_BACKBONE = 41
 _TRUE_COLOUR, _EST_COLOUR, _OBS_COLOUR = "#1f4e9c", "#f28e2b", "#333333"

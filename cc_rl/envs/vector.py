@@ -25,7 +25,7 @@ the envs whose episode ends are reset: each draws its next episode from its own 
 compiled sampler (:class:`cc_rl.scenarios.EpisodeSampler`, ~0.15 ms: rejection sampling for
 avoidability and ~9,000 noise values per attempt) straight into the BatchSim's buffers
 (:meth:`~cc_rl.envs.batch_sim.BatchSim.load_sampled`). At large N these draws cost about as much as the
-steps themselves (see ``python -m cc_rl.bench``).
+steps themselves (see ``python -m cc_rl.experiments.bench``).
 
 Autoreset (Gymnasium 1.x semantics, ``metadata["autoreset_mode"]``):
 
@@ -139,7 +139,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 40, "autoreset_mode": AutoresetMode.NEXT_STEP}
     _variant: type = TendonArmAvoidEnv
-    _composes_policy_base = False  # True in cc_rl.sb3_vec_env, whose wrapper composes a policy base
+    _composes_policy_base = False  # True in cc_rl.experiments.sb3_vec_env, whose wrapper composes a policy base
 
     def __init__(
         self,
@@ -169,7 +169,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
         if setup.policy_base is not None and not self._composes_policy_base:
             raise ValueError(
                 f"base_planner {setup.policy_base!r} is a policy (cc_rl.envs.policy_base), which this VectorEnv does not "
-                "run; use the single env, gymnasium's SyncVectorEnv over it, or cc_rl.sb3_vec_env.make_sb3_vec_env"
+                "run; use the single env, gymnasium's SyncVectorEnv over it, or cc_rl.experiments.sb3_vec_env.make_sb3_vec_env"
             )
         self._setup = setup
         self.config = setup.config
@@ -198,7 +198,7 @@ class TendonArmAvoidVectorEnv(VectorEnv):
     @property
     def policy_base(self) -> Any:
         """The residual variant's base when it is a policy (an MPC by name, a saved model: composed
-        by :class:`cc_rl.sb3_vec_env.PolicyBaseVecEnv`), else None (a field in the kernel)."""
+        by :class:`cc_rl.experiments.sb3_vec_env.PolicyBaseVecEnv`), else None (a field in the kernel)."""
         return self._setup.policy_base
 
     # ------------------------------------------------------------------ seeding / resets

@@ -1,5 +1,5 @@
 """The EKF of a multi-segment arm: 3S tendon lengths from position trackers at segment ends
-(docs/model.md §7; the one-segment filter is :mod:`cc_rl.estimation`).
+(docs/model.md §7; the one-segment filter is :mod:`cc_rl.reference.estimation`).
 
 * State ``x`` = the tendon lengths ``q`` of all segments, shape ``(S, 3)`` (m), flattened to ``3 S``
   in the covariance; input ``u`` of the same shape (m/s): ``x+ = x + dt u`` (``A = I``).

@@ -22,7 +22,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-#: The columns of episodes.csv (those cc_rl.stats reads, and the episode's return, cost and errors).
+#: The columns of episodes.csv (those cc_rl.experiments.stats reads, and the episode's return, cost and errors).
 COLUMNS = (
     "policy",
     "scenario",
@@ -51,7 +51,7 @@ def model_config(path: str) -> Dict[str, Any]:
 
 def model_label(path: str) -> str:
     """The label of a trained agent's zip: ``ppo-residual[<training scenario>,s<seed>,<zip stem>]``
-    (:func:`cc_rl.stats.group_of` pools its seeds); ValueError as :func:`model_config`."""
+    (:func:`cc_rl.experiments.stats.group_of` pools its seeds); ValueError as :func:`model_config`."""
     cfg = model_config(path)
     return f"ppo-residual[{cfg['scenario']},s{cfg['seed']},{Path(path).stem}]"
 
@@ -116,7 +116,7 @@ def run_cell(policy: str, scenario: str, segments: int, seeds: Sequence[int], re
 def write_clip(path: Path, policies: Sequence[str], segments: int, scenario: str, episode: int, seed: int = 0, every: int = 2) -> None:
     """A GIF of ``policies`` (names or ``model:<zip>``) side by side on test episode ``episode`` of
     ``scenario`` (the env's frames: true body, estimate, PSPs, spheres, goal), every ``every``-th step."""
-    from cc_rl.evaluate.media import save_gif, side_by_side_frame
+    from cc_rl.experiments.evaluate.media import save_gif, side_by_side_frame
     from cc_rl.seeds import eval_seeds
 
     envs, pols, labels = (list(x) for x in zip(*[make_env_policy(p, segments, scenario, render_mode="rgb_array") for p in policies]))
@@ -146,7 +146,7 @@ def _cell(args: tuple) -> tuple:
 def summary_markdown(rows: Sequence[Dict[str, Any]], scenarios: Sequence[str], segments: int, seed: int) -> str:
     """Success / collision rates with rliable CIs, one row per policy group (a trained agent's seeds
     pooled) and a column per scenario."""
-    from cc_rl.stats import rliable_summary
+    from cc_rl.experiments.stats import rliable_summary
 
     labels = list(dict.fromkeys(r["policy"] for r in rows))
     rl = rliable_summary([{k: str(v) for k, v in r.items()} for r in rows], labels, list(scenarios), reps=2000, seed=seed)

@@ -1,6 +1,6 @@
 """Piecewise-constant-curvature kinematics of an arm of S tendon-driven segments (docs/model.md §7).
 
-Segment ``j`` (0 at the base) is the single segment of :mod:`cc_rl.kinematics`: three tendons at
+Segment ``j`` (0 at the base) is the single segment of :mod:`cc_rl.reference.kinematics`: three tendons at
 distance ``d_j`` from its backbone, at 90°, 210° and 330° in its own base frame, a constant-curvature
 arc given by its three tendon lengths. Its base frame is the tip frame of segment ``j - 1`` (the
 torsion-free frame of the arc, so there is no twist between segments), and the arm's pose at a
@@ -15,7 +15,7 @@ point is the product of the segments' transforms before it with the part of its 
   segment ``j`` does not move with the tendons of segments after ``j``.
 
 With ``S = 1`` every function returns the single segment's numbers bit for bit: the arm of
-:mod:`cc_rl.kinematics`, which the one-segment envs use.
+:mod:`cc_rl.reference.kinematics`, which the one-segment envs use.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from cc_rl import kinematics as kin
 from cc_rl.config import ArmConfig
+from cc_rl.reference import kinematics as kin
 
 ArrayLike = Union[float, np.ndarray]
 #: One tendon distance from the backbone (m) for every segment, or one per segment.
@@ -234,7 +234,7 @@ def jacobian(q: ArrayLike, segment: int, xi: ArrayLike = 1.0, d: Distances = kin
 
     For ``i < j = segment``: ``dp/dq_i = R_(0,i) dT_i/dq_i [P_i; 1]``, with ``R_(0,i)`` the rotation
     of segment ``i``'s base and ``P_i`` the point in segment ``i``'s tip frame; for ``i = j``:
-    ``R_(0,j) J_j(q_j, xi)`` (:func:`cc_rl.kinematics.jacobian`)."""
+    ``R_(0,j) J_j(q_j, xi)`` (:func:`cc_rl.reference.kinematics.jacobian`)."""
     q, dd, j = _point_args(q, segment, d)
     S = q.shape[-2]
     local = kin.jacobian(q[..., j, :], xi, dd[j])  # (B, 3, 3)

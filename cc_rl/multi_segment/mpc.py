@@ -1,8 +1,8 @@
-"""The planner with a horizon on an arm of S segments: :mod:`cc_rl.mpc`'s cross-entropy search over
+"""The planner with a horizon on an arm of S segments: :mod:`cc_rl.policies.mpc`'s cross-entropy search over
 the ``3 S`` tendon speeds. A numpy reference (as :mod:`cc_rl.multi_segment.planner` is for the field):
 every candidate of an iteration is rolled out in one vectorised pass.
 
-The cost of a sequence is :mod:`cc_rl.mpc`'s, term for term (goal distance of the tip, near and
+The cost of a sequence is :mod:`cc_rl.policies.mpc`'s, term for term (goal distance of the tip, near and
 collision terms of the clearance, effort, terminal goal distance), on the nominal model
 ``q_{h+1} = clip(q_h + v_max dt a_h, q_min, q_max)`` of every tendon, with
 
@@ -16,7 +16,7 @@ collision terms of the clearance, effort, terminal goal distance), on the nomina
 The fixed candidates of the first iteration: the field's action held (:mod:`cc_rl.multi_segment.planner`),
 standing still, the last plan, and the full-speed directions: ``{-1, 0, 1}^3 \\ 0`` for one segment with
 the others still (``26 S``) and for all segments together (26). For ``S = 1`` those are the 26 of
-:mod:`cc_rl.mpc`, and the costs are its compiled rollouts' to rounding (tested): the one-segment MPC is
+:mod:`cc_rl.policies.mpc`, and the costs are its compiled rollouts' to rounding (tested): the one-segment MPC is
 this search with the same draws.
 
 :func:`compiled_rollout_costs` is the same cost in one numba kernel (the body chained segment by
@@ -39,9 +39,9 @@ from cc_rl._nb.chain import chain_points_into, polyline_reach
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.config import ArmConfig
-from cc_rl.mpc import MPCConfig, cross_entropy, full_speed_directions, keep_cheapest
 from cc_rl.multi_segment import kinematics as ms
-from cc_rl.obstacles import polyline_dist2_point, polyline_distance
+from cc_rl.policies.mpc import MPCConfig, cross_entropy, full_speed_directions, keep_cheapest
+from cc_rl.reference.obstacles import polyline_dist2_point, polyline_distance
 
 #: Segments the reference supports (the paper's future work: two or three sections).
 MAX_SEGMENTS = 3
@@ -63,7 +63,7 @@ def polyline_clearance(
     points: np.ndarray, centres: np.ndarray, radius: np.ndarray, present: np.ndarray, body_radius_m: float
 ) -> np.ndarray:
     """Min over present spheres of the distance from its centre to the polyline ``points`` (..., P, 3)
-    (:func:`cc_rl.obstacles.polyline_distance`), less its radius and ``body_radius_m`` (m); ``centres``
+    (:func:`cc_rl.reference.obstacles.polyline_distance`), less its radius and ``body_radius_m`` (m); ``centres``
     (K, 3), ``radius``/``present`` (K,). :data:`CLEARANCE_NO_OBSTACLE` where no sphere is present."""
     lead = points.shape[:-2]
     if not np.any(present):
@@ -236,7 +236,7 @@ def compiled_rollout_costs(
     ~1e-12 relative, tested): what :func:`plan` searches with.
 
     ``keep > 0`` asks only for the ``keep`` cheapest sequences' costs (the CEM's elites), as the
-    one-segment :func:`cc_rl.mpc.rollout_costs`: every term of the cost is >= 0, so a rollout whose
+    one-segment :func:`cc_rl.policies.mpc.rollout_costs`: every term of the cost is >= 0, so a rollout whose
     running sum already exceeds the ``keep``-th smallest complete cost so far stops there, with that
     running sum (a lower bound, above every one of the ``keep`` cheapest) as its cost. The ``keep``
     cheapest, their costs and their stable order are those of the full computation."""
@@ -296,7 +296,7 @@ def plan(
     reference: bool = False,
 ) -> np.ndarray:
     """The best block sequence (B, S, 3) in [-1, 1] for one arm: the cross-entropy search of
-    :func:`cc_rl.mpc.reference_plan` over ``3 S`` speeds. ``q`` (S, 3) tendon lengths (m), ``field_action``
+    :func:`cc_rl.policies.mpc.reference_plan` over ``3 S`` speeds. ``q`` (S, 3) tendon lengths (m), ``field_action``
     (S, 3) the field's normalised action, ``warm`` the last plan or None, ``rng`` the arm's sampler
     (``iterations`` draws of ``(samples, B, S, 3)`` normals); the rest as :func:`rollout_costs`.
     Candidates are costed by :func:`compiled_rollout_costs` (``reference=True``: by the numpy

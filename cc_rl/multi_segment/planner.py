@@ -1,17 +1,17 @@
 """The whole-body potential field (docs/model.md §5, eqs. 14-18) on an arm of S segments: PSPs along
 every segment, each mapped to all ``3 S`` tendon speeds through the Jacobian of the whole chain
-(:func:`cc_rl.multi_segment.kinematics.jacobian`). A numpy reference, as :mod:`cc_rl.planner` is for one segment.
+(:func:`cc_rl.multi_segment.kinematics.jacobian`). A numpy reference, as :mod:`cc_rl.reference.planner` is for one segment.
 
 * PSPs at ``planner.psp_xi`` of every segment, from the tip down: ``(S-1, 1), (S-1, 2/3), ...,
   (0, 1/3)`` for ``n_psp = 3`` (the first wins a tie of distances), or the tip alone when
   ``planner.whole_body`` is False.
 * The DLS inverse of a ``3 x 3 S`` Jacobian is the damped minimum-norm solution
-  (:func:`cc_rl.planner.dls_solve`): of all tendon speeds that give a point the field's velocity,
+  (:func:`cc_rl.reference.planner.dls_solve`): of all tendon speeds that give a point the field's velocity,
   the smallest.
 * Saturation scales the whole ``3 S`` vector so that no tendon exceeds its motor limit (each
   segment's own, on a :class:`~cc_rl.multi_segment.kinematics.SegmentedArm`).
 
-With ``S = 1`` this is :func:`cc_rl.planner.planner_action` bit for bit. :func:`planner_action_one`
+With ``S = 1`` this is :func:`cc_rl.reference.planner.planner_action` bit for bit. :func:`planner_action_one`
 is the same field for one arm in one compiled call (:func:`cc_rl._nb.chain.chain_field`), equal to
 :func:`planner_action` to ~1e-12 relative (tested); the multi-segment env and its field policy use it.
 """
@@ -24,7 +24,7 @@ import numpy as np
 
 from cc_rl.config import ArmConfig, PlannerConfig
 from cc_rl.multi_segment import kinematics as ms
-from cc_rl.planner import field_action, field_inputs
+from cc_rl.reference.planner import field_action, field_inputs
 
 Arm = Union[ArmConfig, ms.SegmentedArm]
 

@@ -23,10 +23,10 @@ import numpy as np
 
 from cc_rl.config import base_planner_config
 from cc_rl.envs.multi_segment_arm import MultiSegmentArmAvoidEnv, decode_observation
-from cc_rl.mpc import MPCConfig, position_std
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment.mpc import plan
 from cc_rl.multi_segment.planner import planner_action_one
+from cc_rl.policies.mpc import MPCConfig, position_std
 
 #: The policies :func:`make_policy` builds.
 POLICIES = ("still", "paper", "tuned", "mpc")

@@ -47,13 +47,13 @@ from typing import Dict, Iterator, Optional, Tuple
 import numpy as np
 
 from cc_rl import _pcg64
-from cc_rl import kinematics as kin
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.chain import chain_point, chain_points_into, chain_tip, polyline_reach
 from cc_rl._nb.jit import jit_kernel, jit_kernel_py
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment.mpc import MAX_SEGMENTS, Arm, body_points
-from cc_rl.obstacles import LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance_paired, trajectory
+from cc_rl.reference import kinematics as kin
+from cc_rl.reference.obstacles import LinearPath, first_clear_polyline, polyline_dist2_point, polyline_distance_paired, trajectory
 
 #: Backbone points per segment of the true body's polyline (the joint counted once: ``S (n - 1) + 1``).
 N_POINTS_PER_SEGMENT = 17

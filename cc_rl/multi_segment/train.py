@@ -4,7 +4,7 @@ zero-initialised actor and the reward normaliser) on ``cc_rl/MultiSegmentArmAvoi
 
 ``python -m cc_rl.multi_segment.train --segments 2 --scenario random --seed 0 --steps 1000000 --out DIR``
 trains in ``--n-envs`` arms stepped together (``--vec-env batch``, the default:
-:class:`cc_rl.sb3_vec_env.MultiSegmentVecEnv`; ``dummy``: SB3's DummyVecEnv over single envs, the same
+:class:`cc_rl.experiments.sb3_vec_env.MultiSegmentVecEnv`; ``dummy``: SB3's DummyVecEnv over single envs, the same
 observations, rewards and episodes, about 10x slower; training envs reset from seeds ``seed + i``),
 validates every ``--eval-freq`` env steps on the validation seeds (:func:`cc_rl.seeds.validation_seeds`)
 and keeps the best model (``best_model.zip``: success rate minus collision rate, then return, as
@@ -51,8 +51,8 @@ def train(
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from cc_rl.checkpoints import AtomicCheckpointCallback, RunLock, load_newest, report_skipped
-    from cc_rl.sb3 import BenchmarkEvalCallback, save_atomic, write_json_atomic, zero_init_actor
+    from cc_rl.experiments.checkpoints import AtomicCheckpointCallback, RunLock, load_newest, report_skipped
+    from cc_rl.experiments.sb3 import BenchmarkEvalCallback, save_atomic, write_json_atomic, zero_init_actor
     from cc_rl.seeds import check_train_seed, validation_seeds
 
     check_train_seed(seed)
@@ -65,7 +65,7 @@ def train(
         if (out / "model.zip").is_file() and not resume:
             raise FileExistsError(f"{out} holds a finished run (model.zip); give another --out or --resume")
         if vec_env == "batch":
-            from cc_rl.sb3_vec_env import MultiSegmentVecEnv
+            from cc_rl.experiments.sb3_vec_env import MultiSegmentVecEnv
 
             venv: Any = MultiSegmentVecEnv(n_envs, residual=True, monitor=False, segments=segments, scenario=scenario)
         elif vec_env == "dummy":

@@ -75,7 +75,7 @@ from cc_rl._nb.layouts import (
     SP_XI1,
 )
 from cc_rl.config import ArmConfig
-from cc_rl.obstacles import polyline_dist2_point
+from cc_rl.reference.obstacles import polyline_dist2_point
 from cc_rl.scenarios.reference import candidate_grid
 from cc_rl.scenarios.schema import N_AVOID_POINTS, PARKED_POSITION_M, EpisodeSpec
 

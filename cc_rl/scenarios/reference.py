@@ -10,9 +10,9 @@ from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
-from cc_rl import kinematics
 from cc_rl.config import ArmConfig, SensorConfig
-from cc_rl.obstacles import BouncePath, LinearPath, polyline_distance, trajectory
+from cc_rl.reference import kinematics
+from cc_rl.reference.obstacles import BouncePath, LinearPath, polyline_distance, trajectory
 from cc_rl.scenarios.schema import N_AVOID_POINTS, N_BODY_POINTS, PARKED_POSITION_M, EpisodeSpec, Scenario
 
 

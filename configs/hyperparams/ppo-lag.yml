@@ -1,4 +1,4 @@
-# PPO-Lagrangian (train.py --algo ppo-lag, cc_rl.lagrangian.PPOLagrangian): PPO on r - lambda * cost in the
+# PPO-Lagrangian (train.py --algo ppo-lag, cc_rl.experiments.lagrangian.PPOLagrangian): PPO on r - lambda * cost in the
 # constrained task (collisions do not end the episode; each colliding step costs 1), lambda by projected
 # dual ascent on the episode cost against cost_limit. The PPO part is ppo.yml's; merge order: see sac.yml.
 # Sized for the batched SB3 adapter: 64 envs x 256 steps = 16,384 env steps per update.

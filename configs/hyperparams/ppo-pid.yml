@@ -1,4 +1,4 @@
-# PID-Lagrangian PPO (train.py --algo ppo-pid, cc_rl.lagrangian.PPOPIDLagrangian): ppo-lag.yml's PPO on
+# PID-Lagrangian PPO (train.py --algo ppo-pid, cc_rl.experiments.lagrangian.PPOPIDLagrangian): ppo-lag.yml's PPO on
 # r - lambda * cost in the constrained task, lambda by a PID controller on the episode cost's excess over
 # cost_limit (Stooke, Achiam and Abbeel 2020) instead of dual ascent. Merge order: see sac.yml.
 # Sized for the batched SB3 adapter: 64 envs x 256 steps = 16,384 env steps per update.

@@ -1,9 +1,9 @@
 # The published comparison v2's agents (what baselines/publish.sh trains), as one sweep:
-#   python -m cc_rl.sweep configs/sweeps/comparison.yaml                # embedded Ray, every CPU of this machine
-#   python -m cc_rl.sweep configs/sweeps/comparison.yaml --address auto # a running Ray cluster
+#   python -m cc_rl.experiments.sweep configs/sweeps/comparison.yaml                # embedded Ray, every CPU of this machine
+#   python -m cc_rl.experiments.sweep configs/sweeps/comparison.yaml --address auto # a running Ray cluster
 # Each run is train.py on `random` with the batched SB3 adapter and validation on held-out seeds;
-# rerunning skips finished runs and resumes interrupted ones. Keys: see `python -m cc_rl.sweep --help`
-# and the docstring of cc_rl.sweep.
+# rerunning skips finished runs and resumes interrupted ones. Keys: see `python -m cc_rl.experiments.sweep --help`
+# and the docstring of cc_rl.experiments.sweep.
 description: comparison v2 agents (residual PPO, PPO-Lagrangian, SAC and TD3 on both bases)
 root: runs/comparison
 defaults:

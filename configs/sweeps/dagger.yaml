@@ -1,8 +1,8 @@
-# DAgger students of the MPC (cc_rl.dagger, train.py --algo dagger): the published runs and their
+# DAgger students of the MPC (cc_rl.experiments.dagger, train.py --algo dagger): the published runs and their
 # memory ablations, as one sweep (each run is one core; the teacher's labels are most of its cost,
 # ~10-25 min per run here):
-#   python -m cc_rl.sweep configs/sweeps/dagger.yaml --root runs/dagger-sweep
-# The run folders are cc_rl.dagger's, <root>/<group>/dagger/random_direct[_history4][_lstm]_seed<k>/.
+#   python -m cc_rl.experiments.sweep configs/sweeps/dagger.yaml --root runs/dagger-sweep
+# The run folders are cc_rl.experiments.dagger's, <root>/<group>/dagger/random_direct[_history4][_lstm]_seed<k>/.
 # The shipped copies in baselines/models-dagger/ were run by baselines/publish.sh (steps 4, 7 and 8) with
 # the same settings; three were also changed while they ran, which a spec cannot say: the
 # mpc-oracle student's iterations 11-13 were resumed with 30 epochs, and the 512x512x512 student and

@@ -1,7 +1,7 @@
 # The ablation of the residual: PPO and SAC in direct control of the tendon speeds (no planner under
 # it), started from a behaviour-cloned copy of the tuned planner (PPO: bc_warmstart in
 # configs/hyperparams/ppo.yml; SAC: below), on `random`, against the residual agents at the same budget:
-#   python -m cc_rl.sweep configs/sweeps/direct.yaml --root runs/comparison
+#   python -m cc_rl.experiments.sweep configs/sweeps/direct.yaml --root runs/comparison
 description: direct PPO (3 seeds x 2M) and SAC (3 seeds x 600k), behaviour-cloned from tuned, then RL
 root: runs/comparison
 defaults:

@@ -1,7 +1,7 @@
 # The v1 learnability benchmark and its ablations (baselines/learnability/), as one sweep:
-#   python -m cc_rl.sweep configs/sweeps/learnability.yaml --no-evaluation
-#   python -m cc_rl.learnability --root runs/learnability --eval-only ...   # the 500-episode reports
-# Each ablation changes one ingredient of the default (cc_rl.learnability.ABLATIONS says what it tests).
+#   python -m cc_rl.experiments.sweep configs/sweeps/learnability.yaml --no-evaluation
+#   python -m cc_rl.experiments.learnability --root runs/learnability --eval-only ...   # the 500-episode reports
+# Each ablation changes one ingredient of the default (cc_rl.experiments.learnability.ABLATIONS says what it tests).
 description: residual PPO on the tuned base, 3 seeds x 3M steps, one seed of each ablation (small-net three)
 root: runs/learnability
 defaults:

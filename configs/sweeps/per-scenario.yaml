@@ -1,6 +1,6 @@
 # Does training on the scenario an agent is judged on help? The best configuration of the comparison
 # (residual PPO on the tuned planner) trained on paper-body and on transient instead of random:
-#   python -m cc_rl.sweep configs/sweeps/per-scenario.yaml --root runs/comparison
+#   python -m cc_rl.experiments.sweep configs/sweeps/per-scenario.yaml --root runs/comparison
 # Its evaluation uses the published table's test seeds (evaluate.py --seed 0), so each row compares
 # directly with the random-trained agents' rows in baselines/results/.
 description: residual PPO on tuned, trained per scenario (paper-body, transient), 3 seeds x 4M steps (2M, then continued)

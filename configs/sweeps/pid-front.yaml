@@ -4,8 +4,8 @@
 # validation seeds (kp 1, ki 0.1, kd 0.1: ten times OmniSafe's; 64-step rollouts: 4x the dual updates);
 # and the same agent at limit 1 on the MPC (the planner that meets that limit alone), 1 M steps (the MPC
 # base costs about 1.5 ms of a core per env step).
-#   python -m cc_rl.sweep configs/sweeps/pid-front.yaml          # embedded Ray, every CPU of this machine
-#   python -m cc_rl.front runs/pid-front/evaluation-pid-front --out baselines/results-constrained/front
+#   python -m cc_rl.experiments.sweep configs/sweeps/pid-front.yaml          # embedded Ray, every CPU of this machine
+#   python -m cc_rl.experiments.front runs/pid-front/evaluation-pid-front --out baselines/results-constrained/front
 # A run on `tuned` is 2 M env steps (about 7 min of one core), on the MPC about 30 min; rerunning
 # skips finished runs and resumes interrupted ones. The evaluation judges every validation-selected model and the planners on the
 # constrained task's test episodes (episode cost = colliding steps of the true body).

@@ -1,8 +1,8 @@
 # Tuning the PID-Lagrangian on validation seeds (what Stooke et al. 2020 and OmniSafe tune: the gains,
 # and the rollout length, which sets the number of dual updates): seed 0, cost limit 1, residual on
 # `tuned`, 2 M env steps each; the default gains' run is baselines/models-pid/ppopid1_random_residual_tuned_seed0.
-#   python -m cc_rl.sweep configs/sweeps/pid-gains.yaml --no-evaluation
-#   python -m cc_rl.curves runs/pid-gains/* --out runs/pid-gains/curves     # the validation curves
+#   python -m cc_rl.experiments.sweep configs/sweeps/pid-gains.yaml --no-evaluation
+#   python -m cc_rl.experiments.curves runs/pid-gains/* --out runs/pid-gains/curves     # the validation curves
 # Selection (fixed before the runs): the lowest mean validation episode cost over the last two
 # validations (1.5 M and 2 M steps); configs/sweeps/pid-front.yaml trains the front with the winner.
 description: PID-Lagrangian gains and rollout length at cost limit 1, validation seeds only

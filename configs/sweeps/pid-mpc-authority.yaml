@@ -3,7 +3,7 @@
 # of the motor limit; configs/sweeps/pid-front.yaml's MPC group has full authority, 2, and spent the MPC's
 # margin: cost 2.7 against the MPC's 0.2), 3 seeds x 1 M env steps, the gains of
 # configs/sweeps/pid-gains.yaml; judged on the constrained task's test episodes.
-#   python -m cc_rl.sweep configs/sweeps/pid-mpc-authority.yaml
+#   python -m cc_rl.experiments.sweep configs/sweeps/pid-mpc-authority.yaml
 # About 25 min of one core per run (the MPC base: about 1.5 ms of a core per env step).
 description: PID-Lagrangian residual PPO at cost limit 1 on the MPC with residual scales 0.25 and 0.5
 root: runs/pid-mpc-authority

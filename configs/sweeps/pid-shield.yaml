@@ -2,7 +2,7 @@
 # whose projection also applies to the agent's action (shield=True: the applied action is the filter's
 # projection of base + residual, so that the agent cannot leave the filter's safe set), 3 seeds x 1 M
 # env steps, the gains of configs/sweeps/pid-gains.yaml; judged on the constrained task's test episodes.
-#   python -m cc_rl.sweep configs/sweeps/pid-shield.yaml
+#   python -m cc_rl.experiments.sweep configs/sweeps/pid-shield.yaml
 # About 10 min of one core per run (the filter projects twice per step: about 0.23 ms per env step).
 description: PID-Lagrangian residual PPO at cost limit 1 on tuned+cbf with the filter as a shield
 root: runs/pid-shield

@@ -1,5 +1,5 @@
 # A hyperparameter search for residual PPO on `random` (Optuna TPE + median pruning, trials on Ray):
-#   python -m cc_rl.sweep configs/sweeps/ppo-search.yaml --optimize
+#   python -m cc_rl.experiments.sweep configs/sweeps/ppo-search.yaml --optimize
 #   python train.py --algo ppo --scenario random -conf runs/ppo-search/optimize/best_hyperparams.yml
 # A trial's value is its best validation score (success rate - collision rate on 50 held-out episodes).
 description: residual PPO hyperparameter search, 24 trials x 1M steps
