@@ -59,6 +59,7 @@ from cc_rl._nb.alloc import empty, empty_int
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
+from cc_rl.policies.base import BatchPolicy
 from cc_rl.reference import kinematics
 from cc_rl.rollout import as_batch, observation_size
 
@@ -550,7 +551,7 @@ def tendon_speed_box(q_hat: np.ndarray, arm: ArmConfig) -> Tuple[np.ndarray, np.
     return lo, hi
 
 
-class CBFPolicy:
+class CBFPolicy(BatchPolicy):
     """The field planner ``planner`` (``paper``, ``tip-only`` or ``tuned``) with the barrier filter of
     the module docstring on top; not privileged, stateless. ``last_status`` holds the last ``predict``
     call's :data:`UNCHANGED` / :data:`PROJECTED` / :data:`RELAXED` per row."""
@@ -577,15 +578,11 @@ class CBFPolicy:
         self.name = name or f"{planner}+cbf"
         self.last_status = np.zeros(0, np.int64)
 
-    def predict(
-        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> Tuple[np.ndarray, None]:
-        """Actions in [-1, 1]^3 (float32) for one observation or a batch; SB3 signature (state is ignored)."""
-        dec, single = self._decode(observation)
+    def act(self, observations: np.ndarray, episode_start: Any) -> np.ndarray:
+        dec, _ = self._decode(observations)
         field = compiled_normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
         # an unchanged row is the field's float32 action, exactly
-        a = self._project(dec, field.astype(np.float64)).astype(np.float32)
-        return (a[0] if single else a), None
+        return self._project(dec, field.astype(np.float64)).astype(np.float32)
 
     def project(self, observation: np.ndarray, nominal: np.ndarray) -> np.ndarray:
         """The filter applied to any ``nominal`` action (n, 3) in [-1, 1] instead of the field's, on the

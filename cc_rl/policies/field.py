@@ -10,10 +10,11 @@ import numpy as np
 from cc_rl import rollout
 from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, PlannerConfig
-from cc_rl.rollout import as_batch, observation_size
+from cc_rl.policies.base import BatchPolicy
+from cc_rl.rollout import observation_size
 
 
-class PlannerPolicy:
+class PlannerPolicy(BatchPolicy):
     """The potential-field planner on the EKF estimate in the observation (not privileged).
 
     ``planner``/``arm``: the planner's parameters and the arm model it assumes; ``max_obstacles`` and
@@ -43,13 +44,8 @@ class PlannerPolicy:
         # compiled: planner.normalized_action's float32 actions, the field itself ~1,000x faster (decoding stays in Python)
         return compiled_normalized_action(q, goal, obs_pos, present, self.planner, self.arm)
 
-    def predict(
-        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> Tuple[np.ndarray, None]:
-        """Actions in [-1, 1]^3 for one observation or a batch; SB3 signature (state is ignored)."""
-        o, single = as_batch(observation, self.obs_dim)
-        a = self._act(*self._parse(o))
-        return (a[0] if single else a), None
+    def act(self, observations: np.ndarray, episode_start: Any) -> np.ndarray:
+        return self._act(*self._parse(observations))
 
 
 class OraclePolicy(PlannerPolicy):
@@ -76,10 +72,8 @@ class OraclePolicy(PlannerPolicy):
         for e in self.envs:
             rollout.check_privileged_env(e, f"policy {name!r}")  # fails early with a clear message
 
-    def predict(
-        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> Tuple[np.ndarray, None]:
-        o, single = as_batch(observation, self.obs_dim)
+    def act(self, observations: np.ndarray, episode_start: Any) -> np.ndarray:
+        o = observations
         if len(o) > len(self.envs):
             raise ValueError(f"oracle got {len(o)} observations but controls {len(self.envs)} env(s)")
         _, goal, obs_pos, present = self._parse(o)
@@ -89,11 +83,10 @@ class OraclePolicy(PlannerPolicy):
             st = rollout.privileged_state(self.envs[i])
             q[i] = st["q_true"]
             pos[i] = np.asarray(st["obstacle_pos"], dtype=np.float64).reshape(self.max_obstacles, 3)
-        a = self._act(q, goal, pos, present)
-        return (a[0] if single else a), None
+        return self._act(q, goal, pos, present)
 
 
-class ZeroPolicy:
+class ZeroPolicy(BatchPolicy):
     """All-zero action: the arm does not move."""
 
     privileged = False
@@ -102,9 +95,5 @@ class ZeroPolicy:
     def __init__(self, obs_dim: int) -> None:
         self.obs_dim = obs_dim
 
-    def predict(
-        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> Tuple[np.ndarray, None]:
-        o, single = as_batch(observation, self.obs_dim)
-        a = np.zeros((len(o), 3), dtype=np.float32)
-        return (a[0] if single else a), None
+    def act(self, observations: np.ndarray, episode_start: Any) -> np.ndarray:
+        return np.zeros((len(observations), 3), dtype=np.float32)

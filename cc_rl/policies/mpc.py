@@ -58,7 +58,8 @@ from cc_rl._nb.kinematics import jacobian_tuple
 from cc_rl._nb.planner import compiled_normalized_action
 from cc_rl.config import ArmConfig, base_planner_config, config_with_overrides
 from cc_rl.envs.layout import decode_observation
-from cc_rl.rollout import as_batch, observation_size
+from cc_rl.policies.base import BatchPolicy
+from cc_rl.rollout import observation_size
 
 _SQRT3 = math.sqrt(3.0)
 
@@ -429,7 +430,7 @@ def cross_entropy(
     return best
 
 
-class MPCPolicy:
+class MPCPolicy(BatchPolicy):
     """Sampling MPC with the SB3 ``predict`` interface (module docstring). ``envs``: the envs it controls,
     one per batch row (needed by the privileged twin only)."""
 
@@ -548,11 +549,8 @@ class MPCPolicy:
         )
         return best[0]
 
-    def predict(
-        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> Tuple[np.ndarray, None]:
-        """Actions in [-1, 1]^3 for one observation or a batch (rows: the envs, in order)."""
-        o, single = as_batch(observation, self.obs_dim)
+    def act(self, observations: np.ndarray, episode_start: Any) -> np.ndarray:
+        o = observations
         n = len(o)
         if len(self._plans) < n:
             self._plans += [None] * (n - len(self._plans))
@@ -565,7 +563,7 @@ class MPCPolicy:
                 f"{self.name}.predict without episode_start cannot tell a new episode from the last one: it searches "
                 "every step (pass episode_start, as SB3's evaluate_policy and cc_rl.rollout do, to replan every "
                 f"{c_every} steps)",
-                stacklevel=2,
+                stacklevel=3,  # predict's caller
             )
             self._warned_no_starts = True
         if self.privileged and n > len(self.envs):
@@ -582,7 +580,7 @@ class MPCPolicy:
         held[hold] += 1
         rows = np.flatnonzero(~hold)
         if len(rows) == 0:
-            return (acts[0] if single else acts), None
+            return acts
         held[rows] = 1
         dec = decode_observation(o[rows], self.arm, self.max_obstacles, self.residual)
         field = self.field_actions(dec)
@@ -633,4 +631,4 @@ class MPCPolicy:
             self._plans[i] = best[r].copy()
             acts[i] = best[r, 0]
         self.searches += R
-        return (acts[0] if single else acts), None
+        return acts
