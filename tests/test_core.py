@@ -588,3 +588,19 @@ def test_skipped_arms_are_untouched_and_the_others_step_as_usual():
         np.testing.assert_array_equal(y[skip], y0[skip])
     with pytest.raises(ValueError, match="skip"):
         b.step(act, skip=np.ones(3, dtype=bool))
+
+
+def test_the_kernel_state_refuses_a_buffer_the_kernels_could_not_write_in_place():
+    """ArmBatchState holds the sim's own arrays: a wrong dtype, dimension or a strided view (which numba
+    would see as another type, or copy) is refused with the field's name."""
+    from cc_rl._nb.state import FIELDS, arm_batch_state
+
+    good = [np.zeros((2,) * typ.ndim, dtype=str(typ.dtype)) for _, typ, _ in FIELDS]
+    arm_batch_state(*good)  # accepted
+    for k, bad in ((4, good[4][:, ::2]), (6, good[6].astype(np.float64)), (5, good[5][None])):
+        args = list(good)
+        args[k] = bad
+        with pytest.raises(ValueError, match=f"field {FIELDS[k][0]!r} must be a writable C-contiguous"):
+            arm_batch_state(*args)
+    with pytest.raises(ValueError, match="takes 12 arrays"):
+        arm_batch_state(*good[:-1])

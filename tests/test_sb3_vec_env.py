@@ -102,7 +102,8 @@ def test_pickled_adapter_steps_like_the_original_on_its_own_buffers():
     a.reset()
     a.step(np.zeros((3, 3), dtype=np.float32))
     b = pickle.loads(pickle.dumps(a))
-    assert b._collect_args[7] is b.sim.obs and b._collect_args[0] is b._actions  # not the original's
+    state = b.sim.step_all_args()[0]  # the kernels' state over b's own sim buffers, not the original's
+    assert b._collect_args[1] is state and state is not a.sim.step_all_args()[0] and b._collect_args[0] is b._actions
     rng = np.random.default_rng(0)
     for _ in range(40):  # through episode ends and resets
         act = rng.uniform(-1, 1, (3, 3)).astype(np.float32)

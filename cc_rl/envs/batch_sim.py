@@ -57,6 +57,7 @@ from cc_rl._nb.layouts import (
     S_X,
 )
 from cc_rl._nb.planner import fill_field_params
+from cc_rl._nb.state import arm_batch_state
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core, threads
 from cc_rl.envs.layout import POS_SCALE_M, info_dict, obs_bounds, obs_layout
@@ -186,7 +187,7 @@ class BatchSim:
         "obstacle_radius",
         "_true_q",
         "_pending_base",
-        "_bufs",
+        "_state",
         "flags",
         "info",
     )
@@ -200,8 +201,8 @@ class BatchSim:
 
     def _make_views(self) -> None:
         N, K = self.num_envs, self.max_obstacles
-        # The buffers every kernel takes, in its argument order (prm ... info)
-        self._bufs = (
+        # the buffers every kernel takes, as one object (rebuilt here: it does not pickle)
+        self._state = arm_batch_state(
             self._prm,
             self._psp_xi,
             self._ep,
@@ -343,7 +344,7 @@ class BatchSim:
             miss,
             float(getattr(spec, "true_tendon_distance_m", self.arm.tendon_distance_m)),
             float(getattr(spec, "true_length_scale", 1.0)),
-            *self._bufs,
+            self._state,
         )
         self._loaded[i] = True
 
@@ -361,7 +362,7 @@ class BatchSim:
                 f"sampler draws T={sampler.T}, K={sampler.K}; this BatchSim holds T={self.max_episode_steps}, K={self.max_obstacles}"
             )
         status = (core.sample_and_load_listed if isinstance(rng, typed.List) else core.sample_and_load)(
-            rng, i, *sampler.kernel_args, *self._bufs
+            rng, i, *sampler.kernel_args, self._state
         )
         if status == 0:
             self._loaded[i] = True
@@ -391,7 +392,7 @@ class BatchSim:
         sk = self._no_skip if skip is None else skip
         n = self.n_threads()
         if n < 2:
-            bad = core.step_all(a, *self._bufs, sk, self._work)
+            bad = core.step_all(a, self._state, sk, self._work)
             if bad >= 0:
                 raise ValueError(f"action of env {bad} is not finite: {a[bad].tolist()}")
             for task in extra:
@@ -407,7 +408,7 @@ class BatchSim:
         threads.run_tasks(chunks + list(extra), n)  # the long chunks first, the short extras fill in
 
     def _step_chunk(self, a0: int, a1: int, k: int, actions: np.ndarray, skip: np.ndarray) -> None:
-        core.step_range(a0, a1, actions, *self._bufs, skip, self._works[k])
+        core.step_range(a0, a1, actions, self._state, skip, self._works[k])
 
     def n_threads(self) -> int:
         """Threads a step uses (see ``parallel`` in the class docstring)."""
@@ -421,10 +422,10 @@ class BatchSim:
 
     # ------------------------------------------------------------------ for the faces (VectorEnv, SB3 adapter)
     def step_all_args(self) -> Tuple[Any, ...]:
-        """The arguments of :func:`cc_rl.envs.core.step_all` after the actions: the packed buffers, no
-        skip, the serial scratch (for a caller fusing the serial step into its own kernel; the buffers
-        live as long as the sim)."""
-        return (*self._bufs, self._no_skip, self._work)
+        """The arguments of :func:`cc_rl.envs.core.step_all` after the actions: the kernels' state (the
+        packed buffers, :class:`cc_rl._nb.state.ArmBatchState`), no skip, the serial scratch (for a
+        caller fusing the serial step into its own kernel; the buffers live as long as the sim)."""
+        return (self._state, self._no_skip, self._work)
 
     def render_state(self, i: int) -> Dict[str, Any]:
         """Arm ``i``'s frame inputs for :meth:`cc_rl.envs.render.Renderer.render` (copies; hidden truth

@@ -334,11 +334,12 @@ def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
 
 
 @jit_kernel
-def load_arrays(
-    i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info
-):
+def load_arrays(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_true, scale, sim):
     """Write arm ``i``'s episode (the fields of an EpisodeSpec, ``k <= K`` slots, at least T+1 rows)
-    into the buffers and compute its first observation (:meth:`BatchSim.load_episode`)."""
+    into the buffers of ``sim`` (an :class:`cc_rl._nb.state.ArmBatchState`) and compute its first
+    observation (:meth:`BatchSim.load_episode`)."""
+    prm, psp_xi, ep, es, st, t = sim.prm, sim.psp_xi, sim.ep, sim.es, sim.st, sim.t
+    obs, lo, hi, reward, flags, info = sim.obs, sim.lo, sim.hi, sim.reward, sim.flags, sim.info
     K, T = int(prm[P_K]), int(prm[P_T])
     k_in = rad.shape[0]
     for j in range(K):
@@ -377,34 +378,11 @@ def load_arrays(
 
 
 @jit_kernel
-def sample_and_load(
-    rng,
-    i,
-    sp,
-    grid,
-    grid_bodies,
-    grid_spheres,
-    xi_body,
-    xi_avoid,
-    times,
-    guard,
-    native_next64,
-    prm,
-    psp_xi,
-    ep,
-    es,
-    st,
-    t,
-    obs,
-    lo,
-    hi,
-    reward,
-    flags,
-    info,
-):
+def sample_and_load(rng, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64, sim):
     """Draw arm ``i``'s next episode from its generator with the compiled sampler (``sp ... native_next64``
-    = :attr:`cc_rl.scenarios.EpisodeSampler.kernel_args`) and load it, in one compiled call without the
-    GIL. Returns the sampler's status (0 = loaded)."""
+    = :attr:`cc_rl.scenarios.EpisodeSampler.kernel_args`) and load it into ``sim``, in one compiled call
+    without the GIL. Returns the sampler's status (0 = loaded)."""
+    prm = sim.prm
     K, T = int(prm[P_K]), int(prm[P_T])
     status, f, pos, vel, tn, miss, pn, vn, _ = sample_nb(
         rng, sp, T, K, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64
@@ -426,75 +404,16 @@ def sample_and_load(
         miss,
         f[F_D],
         f[F_S],
-        prm,
-        psp_xi,
-        ep,
-        es,
-        st,
-        t,
-        obs,
-        lo,
-        hi,
-        reward,
-        flags,
-        info,
+        sim,
     )
     return 0
 
 
 @jit_kernel
-def sample_and_load_listed(
-    rngs,
-    i,
-    sp,
-    grid,
-    grid_bodies,
-    grid_spheres,
-    xi_body,
-    xi_avoid,
-    times,
-    guard,
-    native_next64,
-    prm,
-    psp_xi,
-    ep,
-    es,
-    st,
-    t,
-    obs,
-    lo,
-    hi,
-    reward,
-    flags,
-    info,
-):
+def sample_and_load_listed(rngs, i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64, sim):
     """:func:`sample_and_load` with arm ``i``'s generator ``rngs[i]`` from a numba typed List (passing
     a numpy Generator to numba costs ~20 us of typing and unboxing per call; a typed List ~1 us)."""
-    return sample_and_load(
-        rngs[i],
-        i,
-        sp,
-        grid,
-        grid_bodies,
-        grid_spheres,
-        xi_body,
-        xi_avoid,
-        times,
-        guard,
-        native_next64,
-        prm,
-        psp_xi,
-        ep,
-        es,
-        st,
-        t,
-        obs,
-        lo,
-        hi,
-        reward,
-        flags,
-        info,
-    )
+    return sample_and_load(rngs[i], i, sp, grid, grid_bodies, grid_spheres, xi_body, xi_avoid, times, guard, native_next64, sim)
 
 
 @jit_kernel
@@ -513,21 +432,23 @@ def new_scratch(K: int) -> np.ndarray:
 
 
 @jit_kernel
-def step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
-    """Advance all N arms one step (serial; ``work`` = :func:`new_scratch`, reused: no allocation).
-    Returns -1, or the index of the first arm whose action is not finite (then nothing at all was
-    modified). ``flags`` (N, 2) bool: terminated, truncated."""
+def step_all(actions, sim, skip, work):
+    """Advance all N arms of ``sim`` (an :class:`cc_rl._nb.state.ArmBatchState`) one step (serial;
+    ``work`` = :func:`new_scratch`, reused: no allocation). Returns -1, or the index of the first arm
+    whose action is not finite (then nothing at all was modified)."""
     bad = first_bad(actions)
     if bad >= 0:
         return bad
-    step_range(0, actions.shape[0], actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work)
+    step_range(0, actions.shape[0], actions, sim, skip, work)
     return -1
 
 
 @jit_kernel
-def step_range(a0, a1, actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, rew, flags, info, skip, work):
-    """Advance arms ``a0 .. a1-1`` one step (actions already checked finite), except those with
-    ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""
+def step_range(a0, a1, actions, sim, skip, work):
+    """Advance arms ``a0 .. a1-1`` of ``sim`` one step (actions already checked finite), except those
+    with ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""
+    prm, psp_xi, ep, es, st, t = sim.prm, sim.psp_xi, sim.ep, sim.es, sim.st, sim.t
+    obs, lo, hi, rew, flags, info = sim.obs, sim.lo, sim.hi, sim.reward, sim.flags, sim.info
     ubuf = work
     T = int(prm[P_T])
     K = int(prm[P_K])

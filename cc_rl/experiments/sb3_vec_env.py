@@ -30,7 +30,7 @@ Semantics (as SB3's ``DummyVecEnv`` over ``Monitor``-wrapped single envs):
 from __future__ import annotations
 
 import time
-from typing import Any, Dict, List, Optional, Sequence, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from gymnasium import spaces
@@ -66,14 +66,13 @@ def _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
 
 
 @jit_kernel_py
-def _step_collect(
-    actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work, ep_ret, ep_len, rews, dones, cost, success
-):  # pragma: no cover - compiled
-    """The serial step kernel then :func:`_after_step`, in one call: ``(bad action index or -1, n_done)``."""
-    bad = core.step_all(actions, prm, psp_xi, ep, es, st, t, obs, lo, hi, reward, flags, info, skip, work)
+def _step_collect(actions, sim, skip, work, ep_ret, ep_len, rews, dones, cost, success):  # pragma: no cover - compiled
+    """The serial step kernel on ``sim`` (the sim's :class:`cc_rl._nb.state.ArmBatchState`) then
+    :func:`_after_step`, in one call: ``(bad action index or -1, n_done)``."""
+    bad = core.step_all(actions, sim, skip, work)
     if bad >= 0:
         return bad, 0
-    return -1, _after_step(reward, flags, info, ep_ret, ep_len, rews, dones, cost, success)
+    return -1, _after_step(sim.reward, sim.flags, sim.info, ep_ret, ep_len, rews, dones, cost, success)
 
 
 def _cost_success_infos(cost: np.ndarray, success: np.ndarray) -> List[Dict[str, Any]]:
@@ -222,17 +221,7 @@ class CCRLVecEnv(_OneVectorEnvMethods, VecEnv):
         self._succ = np.zeros(n, dtype=bool)
         self._ep_ret = np.zeros(n)
         self._ep_len = np.zeros(n, dtype=np.int64)
-        sim = self.sim  # the buffers live as long as the sim (pickling keeps them shared)
-        self._collect_args = (
-            self._actions,
-            *sim.step_all_args(),
-            self._ep_ret,
-            self._ep_len,
-            self._rews,
-            self._dones,
-            self._cost,
-            self._succ,
-        )
+        self._collect_args = self._make_collect_args()
         self._t0 = time.time()
         self._needs_reset = True
 
@@ -315,11 +304,19 @@ class CCRLVecEnv(_OneVectorEnvMethods, VecEnv):
         assert frames is not None  # rgb_array mode renders frames
         return list(frames)
 
+    def _make_collect_args(self) -> Tuple[Any, ...]:
+        """The arguments of the fused step kernel: this adapter's buffers and the sim's (which live as
+        long as the sim)."""
+        return (self._actions, *self.sim.step_all_args(), self._ep_ret, self._ep_len, self._rews, self._dones, self._cost, self._succ)
+
     def __getstate__(self) -> Dict[str, Any]:
-        return self.__dict__.copy()
+        state = self.__dict__.copy()
+        del state["_collect_args"]  # holds the sim's kernel state, which does not pickle: rebuilt
+        return state
 
     def __setstate__(self, state: Dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self._collect_args = self._make_collect_args()
 
 
 def _info_rows(inf: Dict[str, Any], rows: Any) -> List[Dict[str, Any]]:
