@@ -72,9 +72,9 @@ class _Alias(importlib.abc.Loader):
 
 
 def _running_as_main(name: str) -> bool:
-    """Whether ``name`` is being imported by ``python -m`` (runpy imports the parent, then reads the code)."""
-    main = sys.modules.get("__main__")
-    return main is not None and getattr(getattr(main, "__spec__", None), "name", None) in (name, name + ".__main__")
+    """Whether ``python -m name`` is locating ``name`` now (Python keeps ``sys.argv[0] == "-m"`` until it has)."""
+    argv = getattr(sys, "orig_argv", [])
+    return sys.argv[:1] == ["-m"] and any(a == "-m" and b == name for a, b in zip(argv, argv[1:]))
 
 
 class MovedModuleFinder(importlib.abc.MetaPathFinder):

@@ -220,7 +220,7 @@ FLOORS: List[Tuple[str, List[str]]] = [
     ("experiment tools", ["cc_rl.experiments", "cc_rl.experiments.*", "cc_rl.multi_segment.*", "cc_rl.docs_site"]),
 ]
 
-#: Imports that reach a floor above, each for a reason of its own (all in function bodies).
+#: Imports that reach a floor above, each for a reason of its own (today one, in a function body).
 UPWARD_IMPORTS = {
     ("cc_rl.envs.policy_base", "cc_rl.experiments.evaluate"): "a residual env on a SAVED model reads it as evaluate.py does "
     "(load_model, model_spec: the run's config.json, its algorithm and its observation), at construction",
@@ -265,6 +265,22 @@ def test_every_module_is_on_a_floor_and_imports_only_from_its_floor_or_below():
     for module in graph:
         floor_of(module)
     assert upward_imports(graph) == []
+
+
+def test_every_import_of_cc_rl_names_a_module_on_disk():
+    """An import through a 2.3 name (``cc_rl.learnability``, kept working by cc_rl/_moved.py) has no file,
+    so the floors above could not place it: the package itself imports every module by its own name."""
+    graph, _ = scan()
+    assert sorted(f"{a} -> {b}" for a, ds in graph.items() for b in ds if b not in graph) == []
+
+
+def test_the_module_scan_sees_an_import_through_an_old_name(tmp_path):
+    pkg = tmp_path / "cc_rl"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("def f():\n    from cc_rl.learnability import main\n    return main\n")
+    graph, _ = scan(pkg)
+    assert graph["cc_rl.a"] == {"cc_rl.learnability"} and "cc_rl.learnability" not in graph
 
 
 def test_every_listed_upward_import_still_exists():

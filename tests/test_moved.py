@@ -74,3 +74,27 @@ def test_the_old_command_names_still_run_with_python_dash_m(old, usage):
     assert r.returncode == 0, r.stderr[-2000:]
     assert usage in r.stdout
     assert "DeprecationWarning" not in r.stderr
+
+
+def test_the_policies_public_names_are_listed_once_and_the_2_3_re_exports_still_answer():
+    import cc_rl.policies as policies
+    from cc_rl import config, seeds
+
+    assert sorted(policies.__all__) == sorted(policies._HOMES)  # the literal list documentation tools read
+    for name in policies.__all__:
+        assert getattr(policies, name) is getattr(importlib.import_module(f"cc_rl.policies.{policies._HOMES[name]}"), name)
+    with pytest.warns(DeprecationWarning, match="cc_rl.policies.eval_seeds is cc_rl.seeds.eval_seeds"):
+        assert policies.eval_seeds is seeds.eval_seeds
+    with pytest.warns(DeprecationWarning, match="load_tuned_planner"):
+        assert policies.load_tuned_planner is config.load_tuned_planner
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = policies.nope
+
+
+@pytest.mark.parametrize("old", ["cc_rl.sweep", "cc_rl.evaluate"])
+def test_running_an_old_package_name_does_not_warn_even_when_warnings_are_errors(old):
+    r = subprocess.run(
+        [sys.executable, "-W", "error::DeprecationWarning", "-m", old, "--help"], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "usage:" in r.stdout

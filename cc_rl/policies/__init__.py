@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING, Any, Dict
 #: stamp (cc_rl/_numba_cache.py).
 _HOMES: Dict[str, str] = {
     "BaselinePolicy": "base",
+    "BatchPolicy": "base",
     "PlannerPolicy": "field",
     "OraclePolicy": "field",
     "ZeroPolicy": "field",
@@ -70,10 +71,42 @@ _HOMES: Dict[str, str] = {
     "TUNED_PLANNER_PATH": "tuner",
 }
 
-__all__ = list(_HOMES)
+#: Names the 2.3 module re-exported from their homes, kept for one more release (a DeprecationWarning).
+_FORWARDED: Dict[str, str] = {
+    "load_tuned_planner": "cc_rl.config",
+    "EVAL_SEED_BASE": "cc_rl.seeds",
+    "TRAIN_SEED_LIMIT": "cc_rl.seeds",
+    "VALID_SEED_BASE": "cc_rl.seeds",
+    "check_train_seed": "cc_rl.seeds",
+    "eval_seeds": "cc_rl.seeds",
+    "tuning_seeds": "cc_rl.seeds",
+    "validation_seeds": "cc_rl.seeds",
+}
+
+# a literal list (documentation tools read it without running the module); tests hold it to _HOMES
+__all__ = [
+    "BaselinePolicy",
+    "BatchPolicy",
+    "PlannerPolicy",
+    "OraclePolicy",
+    "ZeroPolicy",
+    "BASELINES",
+    "DEFAULT_BASELINES",
+    "POLICY_FACTORIES",
+    "PolicyName",
+    "parse_policy_name",
+    "is_baseline",
+    "build_policy",
+    "make_policy",
+    "SEARCH_SPACE",
+    "sample_candidates",
+    "tune_planner",
+    "write_yaml_atomic",
+    "TUNED_PLANNER_PATH",
+]
 
 if TYPE_CHECKING:  # the names for type checkers (ruff cannot read __all__ from _HOMES)
-    from cc_rl.policies.base import BaselinePolicy  # noqa: F401
+    from cc_rl.policies.base import BaselinePolicy, BatchPolicy  # noqa: F401
     from cc_rl.policies.field import OraclePolicy, PlannerPolicy, ZeroPolicy  # noqa: F401
     from cc_rl.policies.registry import (  # noqa: F401
         BASELINES,
@@ -89,12 +122,19 @@ if TYPE_CHECKING:  # the names for type checkers (ruff cannot read __all__ from 
 
 
 def __getattr__(name: str) -> Any:
-    home = _HOMES.get(name)
-    if home is None:
-        raise AttributeError(f"module 'cc_rl.policies' has no attribute {name!r}")
     import importlib
 
-    return getattr(importlib.import_module(f"cc_rl.policies.{home}"), name)
+    home = _HOMES.get(name)
+    if home is not None:
+        return getattr(importlib.import_module(f"cc_rl.policies.{home}"), name)
+    if name in _FORWARDED:
+        import warnings
+
+        warnings.warn(
+            f"cc_rl.policies.{name} is {_FORWARDED[name]}.{name}; the old name goes in cc_rl 3.0", DeprecationWarning, stacklevel=2
+        )
+        return getattr(importlib.import_module(_FORWARDED[name]), name)
+    raise AttributeError(f"module 'cc_rl.policies' has no attribute {name!r}")
 
 
 def __dir__() -> list:
