@@ -11,24 +11,19 @@ import numpy as np
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import jacobian_tuple, position_point
-from cc_rl._nb.layouts import N_PARAMS, P_C, P_D, P_DAMP, P_ETA, P_NPSP, P_RHO0, P_VMAX, P_WHOLE
+from cc_rl._nb.layouts import N_PARAMS, P_C, P_D, P_DAMP, P_ETA, P_RHO0, P_VMAX, P_WHOLE, PARAMS, pack_into
 from cc_rl._nb.linalg import dls_apply
 
-
-def fill_field_params(prm: np.ndarray, arm: Any, planner: Any) -> None:
-    """Write the slots of the packed params that :func:`planner_point` reads (the arm's tendon distance
-    and speed limit, the planner's gains) from an ``ArmConfig`` and a ``PlannerConfig``."""
-    prm[P_D], prm[P_VMAX] = arm.tendon_distance_m, arm.max_tendon_speed_m_s
-    prm[P_C], prm[P_ETA], prm[P_RHO0] = planner.attraction_gain_1_s, planner.repulsion_gain, planner.influence_distance_m
-    prm[P_DAMP], prm[P_WHOLE], prm[P_NPSP] = planner.damping, float(planner.whole_body), planner.n_psp
+#: The slots of the packed params that :func:`planner_point` reads (the arm's tendon distance and speed
+#: limit, the planner's gains): their sources are :data:`cc_rl._nb.layouts.PARAMS`'.
+FIELD_PARAMS = ("D", "VMAX", "C", "ETA", "RHO0", "DAMP", "WHOLE", "NPSP")
 
 
 @functools.lru_cache(maxsize=32)
 def field_params(arm: Any, planner: Any) -> np.ndarray:
     """The packed params of :func:`field_actions` (N_PARAMS,), the slots it does not read zero (one
     read-only array per arm and planner)."""
-    prm = np.zeros(N_PARAMS)
-    fill_field_params(prm, arm, planner)
+    prm = pack_into(np.zeros(N_PARAMS), PARAMS, {"arm": arm, "planner": planner}, names=FIELD_PARAMS)
     prm.flags.writeable = False
     return prm
 

@@ -29,34 +29,17 @@ from cc_rl._nb.layouts import (
     N_EPISODE_FIXED,
     N_INFO,
     N_PARAMS,
+    N_ROW_TAIL,
     N_STATE,
-    P_BODY_R,
-    P_DSCALE,
-    P_DT,
-    P_K,
-    P_NBODY,
-    P_P0,
-    P_PEN,
-    P_Q,
-    P_QC,
-    P_QH,
-    P_QMAX,
-    P_QMIN,
-    P_R,
-    P_RES,
-    P_RESSCALE,
-    P_T,
-    P_TERM,
-    P_TOL,
-    P_WD,
-    P_WE,
-    P_WG,
+    PARAMS,
+    R_CENTRE,
+    R_TAIL,
     S_BASE,
     S_P,
     S_Q,
     S_X,
+    pack_into,
 )
-from cc_rl._nb.planner import fill_field_params
 from cc_rl._nb.state import arm_batch_state
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core, threads
@@ -122,19 +105,7 @@ class BatchSim:
         T = task.max_episode_steps
         self.max_episode_steps = T
 
-        prm = np.zeros(N_PARAMS)
-        fill_field_params(prm, arm, planner)  # the tendon distance, the speed limit, the field's gains
-        prm[P_DT] = arm.dt_s
-        prm[P_QMIN], prm[P_QMAX] = arm.tendon_min_m, arm.tendon_max_m
-        prm[P_BODY_R] = arm.body_radius_m
-        prm[P_P0], prm[P_Q], prm[P_R] = ekf.p0_m2, ekf.q_m2, ekf.r_m2
-        prm[P_TOL], prm[P_TERM] = task.goal_tolerance_m, float(task.terminate_on_collision)
-        prm[P_DSCALE], prm[P_PEN], prm[P_WE] = task.distance_scale_m, task.collision_penalty, task.effort_weight
-        prm[P_WD], prm[P_WG] = task.distance_weight, task.goal_weight
-        prm[P_QC], prm[P_QH] = 0.5 * (arm.tendon_min_m + arm.tendon_max_m), 0.5 * (arm.tendon_max_m - arm.tendon_min_m)
-        prm[P_RES] = float(self.residual)
-        prm[P_RESSCALE] = 0.0 if residual_scale is None else float(residual_scale)
-        prm[P_T], prm[P_K], prm[P_NBODY] = T, K, self.n_body_points
+        prm = pack_into(np.zeros(N_PARAMS), PARAMS, {"arm": arm, "ekf": ekf, "planner": planner, "task": task, "sim": self})
         self._prm = prm
         self._psp_xi = np.asarray(planner.psp_xi, dtype=np.float64)
 
@@ -144,7 +115,7 @@ class BatchSim:
         self._lo = self.obs_low.astype(np.float64)
         self._hi = self.obs_high.astype(np.float64)
 
-        self._ep = zeros_huge_pages((N, T + 1, 9 * K + 4))
+        self._ep = zeros_huge_pages((N, T + 1, R_TAIL * K + N_ROW_TAIL))  # layout EPISODE_ROW
         self._es = np.zeros((N, N_EPISODE_FIXED + 2 * K))
         self._es[:, E_TRUED] = arm.tendon_distance_m
         self._es[:, E_TRUES] = 1.0
@@ -265,7 +236,7 @@ class BatchSim:
         """TRUE obstacle centres (N, K, 3) at each arm's current step (m); hidden, a copy."""
         K = self.max_obstacles
         rows = np.minimum(self._t, self.max_episode_steps)
-        return self._ep[np.arange(self.num_envs), rows, : 3 * K].reshape(self.num_envs, K, 3).copy()
+        return self._ep[np.arange(self.num_envs), rows, R_CENTRE * K : (R_CENTRE + 3) * K].reshape(self.num_envs, K, 3).copy()
 
     @property
     def obstacle_present(self) -> np.ndarray:
@@ -436,7 +407,7 @@ class BatchSim:
             q_true=self.true_q[i].copy(),
             q_hat=self.q_hat[i].copy(),
             psp_hat=self.obs[i, self.layout["psp_hat"]].reshape(-1, 3).astype(np.float64) * POS_SCALE_M,
-            obstacle_pos=self._ep[i, row, : 3 * K].reshape(K, 3).copy(),
+            obstacle_pos=self._ep[i, row, R_CENTRE * K : (R_CENTRE + 3) * K].reshape(K, 3).copy(),
             obstacle_radius=self.obstacle_radius[i].copy(),
             obstacle_present=self.obstacle_present[i].copy(),
             goal=self.goal[i].copy(),

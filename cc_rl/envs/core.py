@@ -86,6 +86,8 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     N_EPISODE_FIXED,
     N_INFO,
     N_PARAMS,
+    N_ROW_TAIL,
+    N_SCRATCH_SLOT,
     N_STATE,
     P_BODY_R,
     P_C,
@@ -116,6 +118,12 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     P_WE,
     P_WG,
     P_WHOLE,
+    R_CENTRE,
+    R_TAIL,
+    R_TRACKED,
+    R_TRACKED_VEL,
+    RT_MISSING,
+    RT_TIP_NOISE,
     S_BASE,
     S_P,
     S_PREV,
@@ -123,6 +131,11 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     S_X,
     S_Y,
     S_YVALID,
+    W_FIXED,
+    W_GOAL,
+    W_QHAT,
+    WS_CENTRES,
+    WS_PRESENT,
 )
 from cc_rl._nb.linalg import dls_apply, inv3_tuple, mm, mm_t, solve3, transpose  # noqa: F401
 from cc_rl._nb.planner import planner_point
@@ -189,7 +202,9 @@ def _measure(i, row, prm, ep, es, st, info, with_est=True):
     td, ts = es[i, E_TRUED], es[i, E_TRUES]
     rad = es[i, E_RAD : E_RAD + K]
     pres = es[i, E_RAD + K : E_RAD + 2 * K]
-    clear = body_clearance(q[0], q[1], q[2], td, ts, int(prm[P_NBODY]), ep[i, row, 0 : 3 * K], rad, pres, K, prm[P_BODY_R])
+    clear = body_clearance(
+        q[0], q[1], q[2], td, ts, int(prm[P_NBODY]), ep[i, row, R_CENTRE * K : (R_CENTRE + 3) * K], rad, pres, K, prm[P_BODY_R]
+    )
     info[i, I_CLEAR] = clear
     coll = clear < 0.0
     info[i, I_COLL] = 1.0 if coll else 0.0
@@ -217,8 +232,8 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
 
     The layout and scales are those of :func:`cc_rl.envs.layout.obs_layout` (its OBS_* / SLOT_*
     offsets; the running offset ``o`` walks its blocks in order).
-    ``ubuf`` is float64 scratch of :func:`new_scratch`'s length (planner output 3, the planner's
-    inputs 6 + 4 K, the estimated body 3 N_EST_BODY_POINTS). ``tip_hat``: the estimate's tip
+    ``ubuf`` is float64 scratch of :func:`new_scratch`'s length (layout SCRATCH: the planner's output
+    and inputs, then the estimated body). ``tip_hat``: the estimate's tip
     ``position_point(x, 1.0, d, 1.0)``, which the step has already computed."""
     K = int(prm[P_K])
     d = prm[P_D]
@@ -251,17 +266,19 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
     o += 3
     # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
     nb = N_EST_BODY_POINTS
-    body = ubuf[9 + 4 * K : 9 + 4 * K + 3 * nb]
+    b0 = W_FIXED + N_SCRATCH_SLOT * K
+    body = ubuf[b0 : b0 + 3 * nb]
     for m in range(nb):
         bx, by, bz = position_point(x[0], x[1], x[2], m / (nb - 1), d, 1.0)
         body[3 * m], body[3 * m + 1], body[3 * m + 2] = bx, by, bz
     body_r = prm[P_BODY_R]
     for j in range(K):  # obstacle slots
         if es[i, E_RAD + K + j] > 0.5:
-            ox, oy, oz = ep[i, row, 3 * K + 3 * j], ep[i, row, 3 * K + 3 * j + 1], ep[i, row, 3 * K + 3 * j + 2]
+            c0 = R_TRACKED * K + 3 * j
+            ox, oy, oz = ep[i, row, c0], ep[i, row, c0 + 1], ep[i, row, c0 + 2]
             for k in range(3):
-                _obs_put(obs, i, o + SLOT_CENTRE + k, ep[i, row, 3 * K + 3 * j + k] / POS_SCALE_M, lo, hi)
-                _obs_put(obs, i, o + SLOT_VELOCITY + k, ep[i, row, 6 * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
+                _obs_put(obs, i, o + SLOT_CENTRE + k, ep[i, row, c0 + k] / POS_SCALE_M, lo, hi)
+                _obs_put(obs, i, o + SLOT_VELOCITY + k, ep[i, row, R_TRACKED_VEL * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
             rad = es[i, E_RAD + j]
             _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
             obs[i, o + SLOT_PRESENT] = 1.0
@@ -290,20 +307,21 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
         # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
         # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
         # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).
-        seen = ubuf[3 : 9 + 4 * K]  # scratch after the 3 planner outputs (no allocation per step)
+        # the planner's inputs in the scratch after its 3 outputs (no allocation per step)
+        centres, present = W_FIXED + WS_CENTRES * K, W_FIXED + WS_PRESENT * K
         for k in range(3):
-            seen[k] = np.float64(obs[i, OBS_Q_HAT + k]) * qh + qc  # q_hat
-            seen[3 + k] = np.float64(obs[i, OBS_GOAL + k]) * POS_SCALE_M  # goal
+            ubuf[W_QHAT + k] = np.float64(obs[i, OBS_Q_HAT + k]) * qh + qc  # q_hat
+            ubuf[W_GOAL + k] = np.float64(obs[i, OBS_GOAL + k]) * POS_SCALE_M  # goal
         for j in range(K):
             s0 = OBS_OBSTACLES + OBSTACLE_SLOT * j
             for k in range(3):
-                seen[6 + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
-            seen[6 + 3 * K + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
+                ubuf[centres + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
+            ubuf[present + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
         planner_point(
-            seen[0:3],
-            seen[3:6],
-            seen[6 : 6 + 3 * K],
-            seen[6 + 3 * K : 6 + 4 * K],
+            ubuf[W_QHAT : W_QHAT + 3],
+            ubuf[W_GOAL : W_GOAL + 3],
+            ubuf[centres : centres + 3 * K],
+            ubuf[present : present + K],
             K,
             prm,
             psp_xi,
@@ -319,7 +337,7 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
 @jit_kernel
 def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
     """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
-    ubuf = np.zeros(9 + 4 * int(prm[P_K]) + 3 * N_EST_BODY_POINTS)
+    ubuf = np.zeros(W_FIXED + N_SCRATCH_SLOT * int(prm[P_K]) + 3 * N_EST_BODY_POINTS)
     t[i] = 0
     coll = _measure(i, 0, prm, ep, es, st, info)[0]
     info[i, I_EVER] = 1.0 if coll else 0.0
@@ -347,19 +365,20 @@ def load_arrays(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_tru
         for r in range(T + 1):
             for c in range(3):
                 if here:
-                    ep[i, r, 3 * j + c] = opos[r, j, c]
-                    ep[i, r, 3 * K + 3 * j + c] = opos[r, j, c] + pn[r, j, c]
-                    ep[i, r, 6 * K + 3 * j + c] = ovel[r, j, c] + vn[r, j, c]
+                    ep[i, r, R_CENTRE * K + 3 * j + c] = opos[r, j, c]
+                    ep[i, r, R_TRACKED * K + 3 * j + c] = opos[r, j, c] + pn[r, j, c]
+                    ep[i, r, R_TRACKED_VEL * K + 3 * j + c] = ovel[r, j, c] + vn[r, j, c]
                 else:
-                    ep[i, r, 3 * j + c] = 0.0
-                    ep[i, r, 3 * K + 3 * j + c] = 0.0
-                    ep[i, r, 6 * K + 3 * j + c] = 0.0
-    for c in range(4):
-        ep[i, 0, 9 * K + c] = 0.0
+                    ep[i, r, R_CENTRE * K + 3 * j + c] = 0.0
+                    ep[i, r, R_TRACKED * K + 3 * j + c] = 0.0
+                    ep[i, r, R_TRACKED_VEL * K + 3 * j + c] = 0.0
+    tail = R_TAIL * K
+    for c in range(N_ROW_TAIL):
+        ep[i, 0, tail + c] = 0.0
     for r in range(T):
         for c in range(3):
-            ep[i, r + 1, 9 * K + c] = tn[r, c]
-        ep[i, r + 1, 9 * K + 3] = 1.0 if miss[r] else 0.0
+            ep[i, r + 1, tail + RT_TIP_NOISE + c] = tn[r, c]
+        ep[i, r + 1, tail + RT_MISSING] = 1.0 if miss[r] else 0.0
     es[i, :] = 0.0
     for c in range(3):
         es[i, E_GOAL + c] = goal[c]
@@ -428,7 +447,7 @@ def first_bad(actions):
 
 def new_scratch(K: int) -> np.ndarray:
     """Per-thread float64 scratch of the step kernel (see :func:`step_range`)."""
-    return np.zeros(9 + 4 * K + 3 * N_EST_BODY_POINTS)  # _observe's ubuf
+    return np.zeros(W_FIXED + N_SCRATCH_SLOT * K + 3 * N_EST_BODY_POINTS)  # _observe's ubuf (layout SCRATCH)
 
 
 @jit_kernel
@@ -494,15 +513,16 @@ def step_range(a0, a1, actions, sim, skip, work):
         info[i, I_EVER] = 1.0 if ever else 0.0
         # 4. tip reading, EKF
         nrow = row if row >= 1 else 1
-        missing = ep[i, nrow, 9 * K + 3] > 0.5
+        tail = R_TAIL * K
+        missing = ep[i, nrow, tail + RT_MISSING] > 0.5
         q = st[i, S_Q : S_Q + 3]
         if missing:
             for k in range(4):
                 st[i, S_Y + k] = 0.0
         else:
-            st[i, S_Y] = tx + ep[i, nrow, 9 * K]
-            st[i, S_Y + 1] = ty + ep[i, nrow, 9 * K + 1]
-            st[i, S_Y + 2] = tz + ep[i, nrow, 9 * K + 2]
+            st[i, S_Y] = tx + ep[i, nrow, tail + RT_TIP_NOISE]
+            st[i, S_Y + 1] = ty + ep[i, nrow, tail + RT_TIP_NOISE + 1]
+            st[i, S_Y + 2] = tz + ep[i, nrow, tail + RT_TIP_NOISE + 2]
             st[i, S_YVALID] = 1.0
         P = st[i, S_P : S_P + 9].reshape((3, 3))
         ekf_point(

@@ -20,59 +20,9 @@ from cc_rl._nb.layouts import (
     F_RAD,
     F_S,
     N_SP,
-    SP_BODY_R,
-    SP_BOUNCE,
-    SP_BOX_HI,
-    SP_BOX_LO,
-    SP_D,
-    SP_DS0,
-    SP_DS1,
-    SP_EL0,
-    SP_EL1,
-    SP_ES_MODE,
-    SP_ES_OFF0,
-    SP_ES_OFF1,
-    SP_GO_FIXED,
-    SP_GO_JIT,
-    SP_GO_MIN,
-    SP_GO_Q,
-    SP_GRID_D,
-    SP_GRID_S,
-    SP_IC_HI,
-    SP_IC_LO,
-    SP_KEEPOUT_TOP,
-    SP_LAM0,
-    SP_LAM1,
-    SP_LS0,
-    SP_LS1,
-    SP_MARGIN,
-    SP_MISS_P,
-    SP_N0,
-    SP_N1,
-    SP_OFF0,
-    SP_OFF1,
-    SP_OPOS_STD,
-    SP_OVEL_STD,
-    SP_QHI,
-    SP_QLO,
-    SP_R0,
-    SP_R1,
+    SCENARIO,
     SP_RETRIES,
-    SP_SPACING,
-    SP_SPD0,
-    SP_SPD1,
-    SP_ST_FIXED,
-    SP_ST_JIT,
-    SP_ST_MARGIN,
-    SP_ST_Q,
-    SP_TC0,
-    SP_TC1,
-    SP_THREE,
-    SP_TIP_STD,
-    SP_TWO,
-    SP_VSTEP,
-    SP_XI0,
-    SP_XI1,
+    pack_into,
 )
 from cc_rl.config import ArmConfig, SensorConfig
 from cc_rl.scenarios import compiled
@@ -91,7 +41,6 @@ from cc_rl.scenarios.compiled import (
 from cc_rl.scenarios.reference import candidate_grid, certificate_reference, reference_sample
 from cc_rl.scenarios.schema import N_AVOID_POINTS, N_BODY_POINTS, SCENARIOS, EpisodeSpec, Scenario, load_scenario, resolve_sensor
 
-_ESTIMATE_MODES = ("random", "true", "offset")
 #: Draws per kernel call when ``max_retries`` is larger: between calls the sampler reports its progress.
 _RETRY_CHUNK = 1_000
 _PROGRESS_AFTER_S = 2.0
@@ -115,40 +64,7 @@ class EpisodeSampler:
         self.native_next64 = _pcg64.native_next64_address()  # 0: numba's own (same numbers, slower)
 
     def _params(self) -> np.ndarray:
-        sc, arm, sensor = self.scenario, self.arm, self.sensor
-        sp = np.zeros(N_SP)
-        st, gs, es, ob, mm = sc.start, sc.goal, sc.estimate, sc.obstacles, sc.mismatch
-        sp[SP_QLO], sp[SP_QHI], sp[SP_D] = arm.tendon_min_m, arm.tendon_max_m, arm.tendon_distance_m
-        sp[SP_DS0], sp[SP_DS1] = mm.tendon_distance_scale
-        sp[SP_LS0], sp[SP_LS1] = mm.length_scale
-        sp[SP_ST_FIXED], sp[SP_ST_JIT], sp[SP_ST_MARGIN] = st.mode == "fixed", st.jitter_m, st.limit_margin_m
-        if st.mode == "fixed":
-            sp[SP_ST_Q : SP_ST_Q + 3] = st.q_m
-        sp[SP_GO_FIXED], sp[SP_GO_JIT], sp[SP_GO_MIN] = gs.mode == "fixed", gs.jitter_m, gs.min_distance_m
-        if gs.mode == "fixed":
-            sp[SP_GO_Q : SP_GO_Q + 3] = gs.q_m
-        sp[SP_ES_MODE] = _ESTIMATE_MODES.index(es.mode)
-        sp[SP_ES_OFF0], sp[SP_ES_OFF1] = es.offset_m
-        sp[SP_N0], sp[SP_N1] = ob.count
-        sp[SP_LAM0], sp[SP_LAM1] = ob.ref_lambda
-        sp[SP_XI0], sp[SP_XI1] = ob.ref_xi
-        sp[SP_EL0], sp[SP_EL1] = ob.elevation_rad
-        sp[SP_OFF0], sp[SP_OFF1] = ob.offset_m
-        sp[SP_SPD0], sp[SP_SPD1] = ob.speed_m_s
-        sp[SP_TC0], sp[SP_TC1] = ob.crossing_time_s
-        sp[SP_R0], sp[SP_R1] = ob.radius_m
-        sp[SP_BOUNCE] = ob.bounce_prob
-        sp[SP_BOX_LO : SP_BOX_LO + 3], sp[SP_BOX_HI : SP_BOX_HI + 3] = ob.box_min_m, ob.box_max_m
-        sp[SP_TIP_STD], sp[SP_MISS_P] = sensor.tip_noise_std_m, sensor.missing_reading_prob
-        sp[SP_OPOS_STD], sp[SP_OVEL_STD] = sensor.obstacle_position_noise_std_m, sensor.obstacle_velocity_noise_std_m_s
-        lo, hi = ob.initial_clearance_m
-        sp[SP_IC_LO], sp[SP_IC_HI] = lo, np.inf if hi is None else hi
-        sp[SP_KEEPOUT_TOP] = sc.base_keepout_m + 1e-12  # as reject_reason's column
-        sp[SP_BODY_R], sp[SP_MARGIN], sp[SP_RETRIES] = arm.body_radius_m, sc.avoid_margin_m, sc.max_retries
-        sp[SP_GRID_D], sp[SP_GRID_S] = arm.tendon_distance_m, 1.0
-        sp[SP_SPACING], sp[SP_TWO], sp[SP_THREE] = 0.002, 2.0, 3.0  # certificate_reference's spacing_m
-        sp[SP_VSTEP] = arm.max_tendon_speed_m_s * arm.dt_s  # as certificate_reference's
-        return sp
+        return pack_into(np.zeros(N_SP), SCENARIO, {"scenario": self.scenario, "arm": self.arm, "sensor": self.sensor})
 
     @property
     def kernel_args(self) -> Tuple[Any, ...]:
