@@ -7,8 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from cc_rl._nb import ekf as nbekf
+from cc_rl._nb import geometry, layouts, linalg
+from cc_rl._nb import kinematics as nbk
+from cc_rl._nb import planner as nbplanner
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
-from cc_rl.envs import core
+from cc_rl.envs import layout, threads
 from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import decode_observation
 from cc_rl.reference import kinematics, planner
@@ -24,7 +28,7 @@ def random_q(rng, n, lo=ARM.tendon_min_m, hi=ARM.tendon_max_m):
 
 
 def test_obs_layout_matches_the_documented_table():
-    lay = core.obs_layout(3)
+    lay = layout.obs_layout(3)
     assert list(lay) == [
         "q_hat",
         "q_std_log",
@@ -38,12 +42,12 @@ def test_obs_layout_matches_the_documented_table():
     ]
     assert [s.stop - s.start for s in lay.values()] == [3, 3, 3, 1, 9, 3, 3, 36, 3]
     assert lay["q_hat"].start == 0 and lay["prev_action"].stop == 64
-    res = core.obs_layout(3, residual=True)
+    res = layout.obs_layout(3, residual=True)
     assert list(res)[-1] == "base_action" and res["base_action"] == slice(64, 67)
     for K, residual in ((0, False), (3, False), (3, True), (5, True)):
-        lo, hi = core.obs_bounds(K, residual)
+        lo, hi = layout.obs_bounds(K, residual)
         assert lo.dtype == hi.dtype == np.float32 and np.all(np.isfinite(lo)) and np.all(lo < hi)
-        assert lo.shape[0] == max(s.stop for s in core.obs_layout(K, residual).values()) == 28 + 12 * K + 3 * residual
+        assert lo.shape[0] == max(s.stop for s in layout.obs_layout(K, residual).values()) == 28 + 12 * K + 3 * residual
 
 
 # ------------------------------------------------------------------------------------- kinematics
@@ -60,9 +64,9 @@ def test_position_and_jacobian_equal_numpy(kind):
         qs = random_q(rng, 200, 0.06, 0.14)
     for q in qs:
         for xi in (0.0, 1.0 / 3.0, 0.5, 2.0 / 3.0, 1.0, rng.uniform()):
-            p = np.array(core.position_point(q[0], q[1], q[2], xi, D, 1.0))
+            p = np.array(nbk.position_point(q[0], q[1], q[2], xi, D, 1.0))
             np.testing.assert_allclose(p, kinematics.position(q, xi, D), rtol=0, atol=1e-12)
-            J = np.reshape(core.jacobian_tuple(q[0], q[1], q[2], xi, D), (3, 3))
+            J = np.reshape(nbk.jacobian_tuple(q[0], q[1], q[2], xi, D), (3, 3))
             np.testing.assert_allclose(J, kinematics.jacobian(q, xi, D), rtol=1e-12, atol=1e-12)
             assert np.all(np.isfinite(J))
 
@@ -71,7 +75,7 @@ def test_true_arm_position_is_scaled_tendons_with_true_d():
     rng = np.random.default_rng(2)
     for q in random_q(rng, 100):
         d_true, scale, xi = rng.uniform(0.012, 0.015), rng.uniform(0.9, 1.1), rng.uniform()
-        p = np.array(core.position_point(q[0], q[1], q[2], xi, d_true, scale))
+        p = np.array(nbk.position_point(q[0], q[1], q[2], xi, d_true, scale))
         np.testing.assert_allclose(p, true_position(q, xi, d_true, scale), rtol=0, atol=1e-12)
 
 
@@ -80,10 +84,10 @@ def test_3x3_tuple_products_and_inverse_equal_numpy():
     for _ in range(100):
         A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
         ta, tb = tuple(A.ravel()), tuple(B.ravel())
-        np.testing.assert_allclose(np.reshape(core._mm(ta, tb), (3, 3)), A @ B, rtol=1e-13, atol=1e-14)
-        np.testing.assert_allclose(np.reshape(core._mm_t(ta, tb), (3, 3)), A @ B.T, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(np.reshape(linalg.mm(ta, tb), (3, 3)), A @ B, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(np.reshape(linalg.mm_t(ta, tb), (3, 3)), A @ B.T, rtol=1e-13, atol=1e-14)
         S = A @ A.T + 0.1 * np.eye(3)  # the EKF's innovation covariance is SPD
-        np.testing.assert_allclose(np.reshape(core.inv3_tuple(tuple(S.ravel())), (3, 3)), np.linalg.inv(S), rtol=1e-9)
+        np.testing.assert_allclose(np.reshape(linalg.inv3_tuple(tuple(S.ravel())), (3, 3)), np.linalg.inv(S), rtol=1e-9)
 
 
 def test_solve3_equals_numpy_and_pivots():
@@ -95,7 +99,7 @@ def test_solve3_equals_numpy_and_pivots():
         if trial % 5 == 0:
             A[1, 1] = A[0, 1] * A[1, 0] / A[0, 0] if A[0, 0] else 0.0  # a zero second pivot without a swap
         b = rng.normal(size=3)
-        x = np.array(core.solve3(tuple(A.ravel()), *b))
+        x = np.array(linalg.solve3(tuple(A.ravel()), *b))
         np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-9)
 
 
@@ -106,7 +110,7 @@ def _ekf_kernel_run(x0, us, ys, ekf, arm):
     for u, y in zip(us, ys):
         has = y is not None
         yy = y if has else np.zeros(3)
-        core.ekf_point(x, P, u[0], u[1], u[2], has, yy[0], yy[1], yy[2], arm.dt_s, ekf.q_m2, ekf.r_m2, arm.tendon_distance_m)
+        nbekf.ekf_point(x, P, u[0], u[1], u[2], has, yy[0], yy[1], yy[2], arm.dt_s, ekf.q_m2, ekf.r_m2, arm.tendon_distance_m)
         out.append((x.copy(), P.copy()))
     return out
 
@@ -138,7 +142,7 @@ def _planner_kernel(q_hat, goal, opos, present, pl, arm):
     prm = BatchSim(1, arm, EKFConfig(), pl, TaskConfig())._prm
     out = np.zeros(3)
     K = opos.shape[0]
-    core.planner_point(
+    nbplanner.planner_point(
         np.asarray(q_hat, float),
         np.asarray(goal, float),
         opos.reshape(-1).copy(),
@@ -210,21 +214,21 @@ def test_clearance_equals_brute_force_on_dense_points():
             c = [np.linalg.norm(pts - pos[j], axis=1).min() - rad[j] - r_body for j in range(K) if present[j] > 0.5]  # noqa: B023 (called in this iteration only)
             return min(c)
 
-        got33 = core.body_clearance(q[0], q[1], q[2], d_true, scale, 33, pos.reshape(-1), rad, present, K, r_body)
+        got33 = geometry.body_clearance(q[0], q[1], q[2], d_true, scale, 33, pos.reshape(-1), rad, present, K, r_body)
         assert abs(got33 - brute(dense_poly)) < 1e-5
         # against the true arc the 33-point polyline is off by at most its sagitta (<= ~2e-5 m at max bend)
         kappa = kinematics.tendons_to_config(q * scale, d_true)[0]
         seg = scale * q.mean() / (n - 1)
         sagitta = (1 - np.cos(kappa * seg / 2)) / max(kappa, 1e-12)
         assert abs(got33 - brute(dense_arc)) <= sagitta + 1e-9
-        got129 = core.body_clearance(q[0], q[1], q[2], d_true, scale, 129, pos.reshape(-1), rad, present, K, r_body)
+        got129 = geometry.body_clearance(q[0], q[1], q[2], d_true, scale, 129, pos.reshape(-1), rad, present, K, r_body)
         assert abs(got129 - brute(dense_arc)) < 1e-5
 
 
 def test_no_obstacle_clearance_is_documented_constant():
     q = np.array([0.1, 0.1, 0.1])
-    c = core.body_clearance(q[0], q[1], q[2], D, 1.0, 33, np.zeros(9), np.zeros(3), np.zeros(3), 3, ARM.body_radius_m)
-    assert c == core.CLEARANCE_NO_OBSTACLE == 1.0
+    c = geometry.body_clearance(q[0], q[1], q[2], D, 1.0, 33, np.zeros(9), np.zeros(3), np.zeros(3), 3, ARM.body_radius_m)
+    assert c == geometry.CLEARANCE_NO_OBSTACLE == 1.0
 
 
 # ------------------------------------------------------------------------------------- BatchSim
@@ -295,7 +299,7 @@ def test_ekf_in_sim_equals_paper_ekf_with_commanded_speeds():
         else:
             y = true_position(sim.true_q[0], 1.0, spec.true_tendon_distance_m, spec.true_length_scale) + spec.tip_noise[t - 1]
             ref.update(y)
-            np.testing.assert_allclose(sim.obs[0, 6:9] * core.POS_SCALE_M, y, atol=1e-8)
+            np.testing.assert_allclose(sim.obs[0, 6:9] * layout.POS_SCALE_M, y, atol=1e-8)
         np.testing.assert_allclose(sim.q_hat[0], ref.x, rtol=0, atol=1e-9)
         if sim.truncated[0]:
             break
@@ -345,7 +349,7 @@ def test_collision_does_not_terminate_when_configured_and_success_needs_no_colli
     sim.load_episode(0, make_spec(T, q_true0=q, goal=tip))
     for _t in range(T):
         sim.step(np.zeros((1, 3)))
-    assert sim.is_success[0] == 1.0 and sim.clearance_m[0] == core.CLEARANCE_NO_OBSTACLE
+    assert sim.is_success[0] == 1.0 and sim.clearance_m[0] == geometry.CLEARANCE_NO_OBSTACLE
 
 
 @pytest.mark.parametrize("mode", ["penalty", "constrained"])
@@ -454,7 +458,7 @@ def test_observation_features_equal_a_numpy_computation_on_the_estimate():
         seg = seg.reshape(-1, 3)
         for j in range(3):
             if not spec.obstacle_present[j]:
-                assert np.all(slots[j, :8] == 0) and slots[j, 8] == core.CLEARANCE_OBS_MAX and np.all(slots[j, 9:] == 0)
+                assert np.all(slots[j, :8] == 0) and slots[j, 8] == layout.CLEARANCE_OBS_MAX and np.all(slots[j, 9:] == 0)
                 continue
             centre = spec.obstacle_pos[row, j] + spec.obstacle_pos_noise[row, j]
             np.testing.assert_allclose(slots[j, 0:3] * 0.1, centre, atol=1e-8)
@@ -512,7 +516,7 @@ def test_pickle_round_trip_keeps_views_live():
         sim2.step(a)
         np.testing.assert_array_equal(sim.obs, sim2.obs)
         np.testing.assert_array_equal(sim.clearance_m, sim2.clearance_m)
-        np.testing.assert_array_equal(sim2.clearance_m, sim2._info[:, core.I_CLEAR])
+        np.testing.assert_array_equal(sim2.clearance_m, sim2._info[:, layouts.I_CLEAR])
         np.testing.assert_array_equal(sim2.true_q, sim2._st[:, :3])
 
 
@@ -556,7 +560,7 @@ def test_load_sampled_and_load_episode_refuse_what_would_overrun_the_buffers():
 def test_episode_buffer_on_huge_pages_is_zeroed_writable_and_pickles():
     import pickle
 
-    a = core._zeros_huge_pages((64, 401, 31))  # 6 MB: the mmap path where the OS has it
+    a = threads.zeros_huge_pages((64, 401, 31))  # 6 MB: the mmap path where the OS has it
     assert a.shape == (64, 401, 31) and a.dtype == np.float64 and a.flags.writeable and not a.any()
     a[3, 4, 5] = 1.5
     b = pickle.loads(pickle.dumps(a))
@@ -564,9 +568,9 @@ def test_episode_buffer_on_huge_pages_is_zeroed_writable_and_pickles():
 
 
 def test_parallel_none_threads_only_large_batches():
-    assert new_sim(core.AUTO_PARALLEL_MIN_ENVS - 1).n_threads() == 1
-    assert new_sim(4, parallel=True).n_threads() == min(4, core.available_cores())
-    assert new_sim(core.AUTO_PARALLEL_MIN_ENVS, parallel=False).n_threads() == 1
+    assert new_sim(threads.AUTO_PARALLEL_MIN_ENVS - 1).n_threads() == 1
+    assert new_sim(4, parallel=True).n_threads() == min(4, threads.available_cores())
+    assert new_sim(threads.AUTO_PARALLEL_MIN_ENVS, parallel=False).n_threads() == 1
 
 
 def test_skipped_arms_are_untouched_and_the_others_step_as_usual():
@@ -604,3 +608,21 @@ def test_the_kernel_state_refuses_a_buffer_the_kernels_could_not_write_in_place(
             arm_batch_state(*args)
     with pytest.raises(ValueError, match="takes 12 arrays"):
         arm_batch_state(*good[:-1])
+
+
+def test_the_kernel_state_module_imports_without_docstrings_and_runs_without_the_jit():
+    """``python -OO`` strips docstrings (the state module appends its field table to its own), and
+    ``NUMBA_DISABLE_JIT=1`` runs the kernels as Python (the state is then a plain namespace)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\nfrom cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig\n"
+        "from cc_rl.envs.batch_sim import BatchSim\n"
+        "s = BatchSim(2, ArmConfig(), EKFConfig(), PlannerConfig(), TaskConfig(max_episode_steps=5), max_obstacles=1)\n"
+        "s.step(np.zeros((2, 3))); print(s.step_count.tolist())\n"
+    )
+    for flags, env in ((["-OO"], {}), ([], {"NUMBA_DISABLE_JIT": "1"})):
+        r = subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True, timeout=300, env={**os.environ, **env})
+        assert r.returncode == 0 and r.stdout.strip() == "[1, 1]", (flags, env, r.stderr[-1500:])

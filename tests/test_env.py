@@ -542,7 +542,7 @@ def test_every_observation_entry_has_a_typical_magnitude_of_order_one(capsys):
     """Per-entry RMS over rollouts of the tuned planner and of random actions, every scenario, both ids
     (an obstacle slot's entries over the steps where it holds a sphere): flags aside, every entry lies
     in [0.01, 10] (printed, so a failure shows which)."""
-    from cc_rl.envs.core import obs_layout
+    from cc_rl.envs.layout import obs_layout
 
     rows = {}
     for env_id in (ENV_ID, RES_ID):

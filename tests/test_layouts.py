@@ -84,3 +84,12 @@ def test_a_source_that_names_nothing_is_an_error_naming_the_slot():
         L.pack_into(np.zeros(2), fields, {"ekf": EKFConfig()})
     out = L.pack_into(np.zeros(2), fields, {"arm": dataclasses.replace(ArmConfig())}, names=["A"])
     assert out.tolist() == [ArmConfig().dt_s, 0.0]  # only the named slots
+
+
+def test_packing_refuses_an_array_of_another_width_and_a_name_the_layout_lacks():
+    fields = (("A", 1, "arm.dt_s"), ("B", 3, lambda s: (1.0, 2.0, 3.0)))
+    with pytest.raises(ValueError, match=r"shape \(3,\); the layout is \(4,\)"):
+        L.pack_into(np.zeros(3), fields, {"arm": ArmConfig()})
+    with pytest.raises(ValueError, match=r"no such fields to pack: \['AA'\]"):
+        L.pack_into(np.zeros(4), fields, {"arm": ArmConfig()}, names=["AA"])
+    assert L.pack_into(np.zeros(4), fields, {"arm": ArmConfig()}).tolist() == [ArmConfig().dt_s, 1.0, 2.0, 3.0]

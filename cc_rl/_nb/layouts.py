@@ -9,8 +9,10 @@ its source as a third entry, so that the packing is declared here once (:func:`p
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import TYPE_CHECKING, Any, Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
+import operator
+from typing import TYPE_CHECKING, Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -32,28 +34,48 @@ def offsets(prefix: str, fields: Fields, total: str) -> Dict[str, int]:
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _path_getter(path: str) -> Callable[[Sources], Any]:
+    """The function reading a dotted path (parsed once per path: packing runs per sampler and sim)."""
+    root, *steps = path.split(".")
+    getters: List[Callable[[Any], Any]] = []
+    for step in steps:
+        name, _, index = step.partition("[")
+        getters.append(operator.attrgetter(name))
+        if index:
+            getters.append(operator.itemgetter(int(index.rstrip("]"))))
+
+    def get(sources: Sources) -> Any:
+        value = sources[root]
+        for g in getters:
+            value = g(value)
+        return value
+
+    return get
+
+
 def source_value(source: Source, sources: Sources) -> Any:
     """The value ``source`` names in ``sources`` (KeyError or AttributeError naming what is missing)."""
-    if callable(source):
-        return source(sources)
-    root, *path = source.split(".")
-    value = sources[root]
-    for step in path:
-        name, _, index = step.partition("[")
-        value = getattr(value, name)
-        if index:
-            value = value[int(index.rstrip("]"))]
-    return value
+    return source(sources) if callable(source) else _path_getter(source)(sources)
 
 
 def pack_into(out: np.ndarray, fields: Fields, sources: Sources, names: Optional[Sequence[str]] = None) -> np.ndarray:
-    """Write each field of ``fields`` (or only those in ``names``) into ``out`` from its source in
-    ``sources``, at its offset; returns ``out``."""
+    """Write each field of ``fields`` (or only those in ``names``) into ``out`` (of the layout's total
+    width) from its source in ``sources``, at its offset; returns ``out``."""
+    total = sum(width for _, width, _ in fields)
+    if out.shape != (total,):
+        raise ValueError(f"packing into an array of shape {out.shape}; the layout is ({total},)")
+    if names is not None and not set(names) <= {name for name, _, _ in fields}:
+        raise ValueError(f"no such fields to pack: {sorted(set(names) - {name for name, _, _ in fields})}")
     i = 0
     for name, width, source in fields:
         if names is None or name in names:
             try:
-                out[i : i + width] = source_value(source, sources)
+                value = source_value(source, sources)
+                if width == 1:
+                    out[i] = value  # (a scalar item write: a fifth of a slice write's time)
+                else:
+                    out[i : i + width] = value
             except (KeyError, AttributeError, IndexError, TypeError, ValueError) as e:
                 raise ValueError(f"packing field {name!r} from {source!r}: {type(e).__name__}: {e}") from e
         i += width

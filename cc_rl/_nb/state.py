@@ -12,10 +12,11 @@ Its fields, in :data:`FIELDS` (name, numba type, what it holds; N arms, T steps,
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Any, Tuple
 
 import numpy as np
-from numba import types
+from numba import config, types
 from numba.experimental import structref
 
 from cc_rl._nb.jit import jit_kernel
@@ -35,7 +36,8 @@ FIELDS: Tuple[Tuple[str, Any, str], ...] = (
     ("flags", types.bool_[:, ::1], "(N, 2) terminated, truncated"),
     ("info", types.float64[:, ::1], "(N, M) per-step info: layout INFO"),
 )
-__doc__ += "\n".join(f"* ``{name}`` {what}" for name, _, what in FIELDS) + "\n"
+if __doc__:  # (python -OO strips docstrings)
+    __doc__ += "\n".join(f"* ``{name}`` {what}" for name, _, what in FIELDS) + "\n"
 
 
 @structref.register
@@ -74,5 +76,9 @@ def arm_batch_state(*arrays: np.ndarray) -> ArmBatchState:
         ok = isinstance(a, np.ndarray) and a.dtype == np.dtype(str(typ.dtype)) and a.ndim == typ.ndim
         if not (ok and a.flags.c_contiguous and a.flags.writeable):
             got = f"{getattr(a, 'dtype', type(a).__name__)} of shape {np.shape(a)}"
+            if isinstance(a, np.ndarray):
+                got += f" (C-contiguous {a.flags.c_contiguous}, writable {a.flags.writeable})"
             raise ValueError(f"ArmBatchState field {name!r} must be a writable C-contiguous {typ}, got {got}")
+    if getattr(config, "DISABLE_JIT", False):  # NUMBA_DISABLE_JIT=1: the kernels run as Python and read the same attributes
+        return SimpleNamespace(**{name: a for a, (name, _, _) in zip(arrays, FIELDS)})  # type: ignore[return-value]
     return _new_state(*arrays)

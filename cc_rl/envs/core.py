@@ -12,7 +12,6 @@ every kernel equal to them:
 * potential-field planner (docs/model.md §5) -> :mod:`cc_rl.reference.planner`, to 1e-9.
 
 The observation and info tables are :mod:`cc_rl.envs.layout`; the threads :mod:`cc_rl.envs.threads`.
-This module re-exports the names callers imported from it before they got their own homes.
 
 Kernels are ``@jit_kernel`` (:mod:`cc_rl._nb.jit`: fastmath OFF, results match numpy to ~1e-12) and
 ``error_model="numpy"`` (a division by zero gives inf/nan like numpy instead of raising). Nothing is
@@ -58,10 +57,10 @@ import math
 import numpy as np
 
 from cc_rl._nb.ekf import ekf_point
-from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance, segment_closest, segment_distance2  # noqa: F401
+from cc_rl._nb.geometry import body_clearance, segment_closest
 from cc_rl._nb.jit import jit_kernel
-from cc_rl._nb.kinematics import jacobian_tuple, position_point  # noqa: F401
-from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
+from cc_rl._nb.kinematics import position_point
+from cc_rl._nb.layouts import (
     E_GOAL,
     E_RAD,
     E_TRUED,
@@ -83,22 +82,14 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     I_RESID,
     I_SUCC,
     I_TIPERR,
-    N_EPISODE_FIXED,
-    N_INFO,
-    N_PARAMS,
     N_ROW_TAIL,
     N_SCRATCH_SLOT,
-    N_STATE,
     P_BODY_R,
-    P_C,
     P_D,
-    P_DAMP,
     P_DSCALE,
     P_DT,
-    P_ETA,
     P_K,
     P_NBODY,
-    P_NPSP,
     P_P0,
     P_PEN,
     P_Q,
@@ -109,7 +100,6 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     P_R,
     P_RES,
     P_RESSCALE,
-    P_RHO0,
     P_T,
     P_TERM,
     P_TOL,
@@ -117,7 +107,6 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     P_WD,
     P_WE,
     P_WG,
-    P_WHOLE,
     R_CENTRE,
     R_TAIL,
     R_TRACKED,
@@ -133,17 +122,16 @@ from cc_rl._nb.layouts import (  # noqa: F401 (the packed layouts, re-exported)
     S_YVALID,
     W_FIXED,
     W_GOAL,
+    W_OUT,
     W_QHAT,
     WS_CENTRES,
     WS_PRESENT,
 )
-from cc_rl._nb.linalg import dls_apply, inv3_tuple, mm, mm_t, solve3, transpose  # noqa: F401
 from cc_rl._nb.planner import planner_point
-from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exported)
+from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
     CLEARANCE_SCALE_M,
     GOAL_ERROR_SCALE_M,
-    INFO_KEYS,
     N_EST_BODY_POINTS,
     OBS_GOAL,
     OBS_OBSTACLES,
@@ -164,18 +152,11 @@ from cc_rl.envs.layout import (  # noqa: F401 (the observation table, re-exporte
     SLOT_VELOCITY,
     STD_REF_M,
     VEL_SCALE_M_S,
-    decode_observation,
-    obs_bounds,
-    obs_layout,
 )
-from cc_rl.envs.threads import AUTO_PARALLEL_MIN_ENVS, available_cores, prefetch, run_tasks, zeros_huge_pages  # noqa: F401 (re-exported)
+from cc_rl.envs.threads import prefetch
 from cc_rl.scenarios.compiled import sample_nb
 
-__all__ = ["obs_layout", "obs_bounds", "CLEARANCE_NO_OBSTACLE", "INFO_KEYS"]
-
-
-# Names kept for callers of their old home (tests use the underscore ones).
-_mm, _mm_t, _t, _zeros_huge_pages = mm, mm_t, transpose, zeros_huge_pages
+__all__ = ["load_arrays", "sample_and_load", "sample_and_load_listed", "step_all", "step_range", "first_bad", "new_scratch"]
 
 
 @jit_kernel
@@ -325,11 +306,11 @@ def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
             K,
             prm,
             psp_xi,
-            ubuf,
+            ubuf[W_OUT : W_OUT + 3],
         )
         vmax = prm[P_VMAX]
         for k in range(3):
-            b = ubuf[k] / vmax
+            b = ubuf[W_OUT + k] / vmax
             st[i, S_BASE + k] = b
             _obs_put(obs, i, o + k, b, lo, hi)
 
