@@ -396,15 +396,14 @@ def test_non_finite_action_raises_and_leaves_every_arm_untouched():
     for i in range(3):
         sim.load_episode(i, sampled_spec(rng))
     sim.step(rng.uniform(-1, 1, (3, 3)))
-    before = (sim._st.copy(), sim.obs.copy(), sim._info.copy(), sim._t.copy(), sim.reward.copy())
+    before = {k: v.copy() for k, v in sim.buffers().items()}
     for bad in (np.nan, np.inf, -np.inf):
         a = rng.uniform(-1, 1, (3, 3))
         a[2, 1] = bad
         with pytest.raises(ValueError, match="env 2"):
             sim.step(a)
-        after = (sim._st, sim.obs, sim._info, sim._t, sim.reward)
-        for x, y in zip(before, after):
-            np.testing.assert_array_equal(x, y)
+        for k, v in sim.buffers().items():  # every buffer of every arm untouched
+            np.testing.assert_array_equal(before[k], v, err_msg=k)
     with pytest.raises(ValueError, match="shape"):
         sim.step(np.zeros((2, 3)))
 
@@ -516,8 +515,8 @@ def test_pickle_round_trip_keeps_views_live():
         sim2.step(a)
         np.testing.assert_array_equal(sim.obs, sim2.obs)
         np.testing.assert_array_equal(sim.clearance_m, sim2.clearance_m)
-        np.testing.assert_array_equal(sim2.clearance_m, sim2._info[:, layouts.I_CLEAR])
-        np.testing.assert_array_equal(sim2.true_q, sim2._st[:, :3])
+        np.testing.assert_array_equal(sim2.clearance_m, sim2.buffers()["info"][:, layouts.I_CLEAR])
+        np.testing.assert_array_equal(sim2.true_q, sim2.buffers()["st"][:, layouts.S_Q : layouts.S_Q + 3])
 
 
 def test_load_sampled_equals_sampling_a_spec_then_loading_it():
@@ -581,13 +580,14 @@ def test_skipped_arms_are_untouched_and_the_others_step_as_usual():
         a.load_episode(i, s)
         b.load_episode(i, s)
     skip = np.array([False, True, False, True])
-    before = [x.copy() for x in (b._st, b._info, b.obs, b._t)]
+    keys = ("st", "info", "obs", "t")
+    before = [b.buffers()[k].copy() for k in keys]
     act = rng.uniform(-1, 1, (4, 3))
     act_nan = act.copy()
     act_nan[3] = np.nan  # a skipped arm's action is not read
     a.step(act)
     b.step(act_nan, skip=skip)
-    for x, y, y0 in zip((a._st, a._info, a.obs, a._t), (b._st, b._info, b.obs, b._t), before):
+    for x, y, y0 in zip((a.buffers()[k] for k in keys), (b.buffers()[k] for k in keys), before):
         np.testing.assert_array_equal(x[~skip], y[~skip])
         np.testing.assert_array_equal(y[skip], y0[skip])
     with pytest.raises(ValueError, match="skip"):
@@ -626,3 +626,16 @@ def test_the_kernel_state_module_imports_without_docstrings_and_runs_without_the
     for flags, env in ((["-OO"], {}), ([], {"NUMBA_DISABLE_JIT": "1"})):
         r = subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True, timeout=300, env={**os.environ, **env})
         assert r.returncode == 0 and r.stdout.strip() == "[1, 1]", (flags, env, r.stderr[-1500:])
+
+
+def test_the_buffers_are_read_only_views_of_the_kernels_state_by_its_field_names():
+    from cc_rl._nb.state import FIELDS
+
+    sim = new_sim(2)
+    bufs = sim.buffers()
+    assert list(bufs) == [name for name, _, _ in FIELDS]
+    assert bufs["obs"].base is not None and np.shares_memory(bufs["obs"], sim.obs)  # views, not copies
+    with pytest.raises(ValueError, match="read-only"):
+        bufs["st"][0, 0] = 1.0
+    sim.step(np.full((2, 3), 0.5))
+    assert sim.buffers()["t"].tolist() == [1, 1] and np.array_equal(bufs["t"], [1, 1])  # the live state

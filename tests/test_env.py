@@ -161,11 +161,11 @@ def test_bad_actions_raise_and_leave_state_untouched(bad):
     env.reset(seed=0)
     env.step(np.full(3, 0.3))
     sim = env.sim
-    before = [a.copy() for a in (sim._st, sim.obs, sim._info, sim._t, sim.reward, sim._flags)]
+    before = {k: v.copy() for k, v in sim.buffers().items()}
     with pytest.raises(ValueError):
         env.step(bad)
-    for x, y in zip(before, (sim._st, sim.obs, sim._info, sim._t, sim.reward, sim._flags)):
-        np.testing.assert_array_equal(x, y)
+    for k, v in sim.buffers().items():
+        np.testing.assert_array_equal(before[k], v, err_msg=k)
     env.step(np.zeros(3))  # still usable
 
 

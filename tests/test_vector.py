@@ -287,8 +287,8 @@ def test_parallel_kernel_is_bit_identical_to_serial(env_id):
         r1, r2 = ser.step(a), par.step(a)
         for x, y in zip(r1[:4], r2[:4]):
             np.testing.assert_array_equal(x, y)
-        np.testing.assert_array_equal(ser.sim._info, par.sim._info)
-        np.testing.assert_array_equal(ser.sim._st, par.sim._st)
+        for k, v in ser.sim.buffers().items():  # the whole state, not only what the step returns
+            np.testing.assert_array_equal(v, par.sim.buffers()[k], err_msg=k)
     with pytest.raises(ValueError):
         par.step(np.full((37, 3), np.inf))
 

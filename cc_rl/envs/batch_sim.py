@@ -40,6 +40,7 @@ from cc_rl._nb.layouts import (
     S_X,
     pack_into,
 )
+from cc_rl._nb.state import FIELDS as STATE_FIELDS
 from cc_rl._nb.state import arm_batch_state
 from cc_rl.config import ArmConfig, EKFConfig, PlannerConfig, TaskConfig
 from cc_rl.envs import core, threads
@@ -173,20 +174,7 @@ class BatchSim:
     def _make_views(self) -> None:
         N, K = self.num_envs, self.max_obstacles
         # the buffers every kernel takes, as one object (rebuilt here: it does not pickle)
-        self._state = arm_batch_state(
-            self._prm,
-            self._psp_xi,
-            self._ep,
-            self._es,
-            self._st,
-            self._t,
-            self.obs,
-            self._lo,
-            self._hi,
-            self.reward,
-            self._flags,
-            self._info,
-        )
+        self._state = arm_batch_state(*self._arrays())
         self.terminated = self._flags[:, 0]
         self.truncated = self._flags[:, 1]
         self.flags = self._ro(self._flags)
@@ -397,6 +385,29 @@ class BatchSim:
         packed buffers, :class:`cc_rl._nb.state.ArmBatchState`), no skip, the serial scratch (for a
         caller fusing the serial step into its own kernel; the buffers live as long as the sim)."""
         return (self._state, self._no_skip, self._work)
+
+    def _arrays(self) -> Tuple[np.ndarray, ...]:
+        # the buffers in the order of cc_rl._nb.state.FIELDS
+        return (
+            self._prm,
+            self._psp_xi,
+            self._ep,
+            self._es,
+            self._st,
+            self._t,
+            self.obs,
+            self._lo,
+            self._hi,
+            self.reward,
+            self._flags,
+            self._info,
+        )
+
+    def buffers(self) -> Dict[str, np.ndarray]:
+        """The kernels' state as read-only views, by the fields of :data:`cc_rl._nb.state.FIELDS`
+        (``prm``, ``psp_xi``, ``ep``, ``es``, ``st``, ``t``, ``obs``, ``lo``, ``hi``, ``reward``,
+        ``flags``, ``info``): everything a step reads or writes, e.g. to snapshot and compare."""
+        return {name: self._ro(a) for (name, _, _), a in zip(STATE_FIELDS, self._arrays())}
 
     def render_state(self, i: int) -> Dict[str, Any]:
         """Arm ``i``'s frame inputs for :meth:`cc_rl.envs.render.Renderer.render` (copies; hidden truth
