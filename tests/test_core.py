@@ -529,14 +529,8 @@ def test_load_sampled_equals_sampling_a_spec_then_loading_it():
         assert fused.load_sampled(i, ra, sampler) == 0
         plain.load_episode(i, sampler.sample(rb))
         assert ra.bit_generator.state == rb.bit_generator.state
-    for a, b in (
-        (fused._ep, plain._ep),
-        (fused._es, plain._es),
-        (fused._st, plain._st),
-        (fused.obs, plain.obs),
-        (fused._info, plain._info),
-    ):
-        np.testing.assert_array_equal(a, b)
+    for k, v in fused.buffers().items():  # the episode rows and statics, the arms, observations, infos
+        np.testing.assert_array_equal(v, plain.buffers()[k], err_msg=k)
 
 
 def test_load_sampled_and_load_episode_refuse_what_would_overrun_the_buffers():
