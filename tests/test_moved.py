@@ -98,3 +98,13 @@ def test_running_an_old_package_name_does_not_warn_even_when_warnings_are_errors
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "usage:" in r.stdout
+
+
+def test_the_moved_modules_still_find_the_checkout_from_any_working_directory(tmp_path):
+    """The evaluator reads baselines/ and the trainer records the git commit relative to their own files,
+    which moved one folder down: run from elsewhere, they must still name the checkout, not cc_rl/."""
+    code = "from cc_rl.experiments.evaluate import specs; from cc_rl.experiments import train; print(specs.ROOT); print(train.ROOT)"
+    env = {**__import__("os").environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == [str(ROOT), str(ROOT)]

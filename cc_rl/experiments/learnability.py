@@ -33,7 +33,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from cc_rl.cli import UserError, run_cli
-from cc_rl.experiments.run import BENCHMARK, SavedRun, TrainRun, parse_kv
+from cc_rl.experiments.run import ALGOS, BENCHMARK, LAGRANGIAN_ALGOS, SavedRun, TrainRun, parse_kv
 
 #: Relative cut of the base's collision rate the target asks for.
 TARGET_CUT = 0.25
@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--algo",
         default="ppo",
-        choices=["ppo", "ppo-lag", "ppo-pid", "ppo-lstm", "sac", "td3"],
+        choices=list(ALGOS),
         help="ppo, ppo-lag / ppo-pid (PPO-Lagrangian, dual ascent / PID, trained on the constrained task), "
         "ppo-lstm (recurrent PPO), sac or td3 (their "
         "YAMLs; set --n-envs and gradient_steps for the batched adapter)",
@@ -342,7 +342,7 @@ def _run(args: argparse.Namespace, argv: List[str]) -> int:
 
     if args.scenario not in SCENARIOS:
         raise UserError(f"unknown scenario {args.scenario!r}; valid: {list(SCENARIOS)}")
-    if args.cost_limit is not None and args.algo not in ("ppo-lag", "ppo-pid"):
+    if args.cost_limit is not None and args.algo not in LAGRANGIAN_ALGOS:
         raise UserError("--cost-limit applies to --algo ppo-lag and ppo-pid only")
     from cc_rl.envs.policy_base import check_policy_base, is_policy_base
 

@@ -32,6 +32,8 @@ from cc_rl.cli import UserError
 
 #: The SB3 algorithms of ``--algo`` (``dagger`` is cc_rl.experiments.dagger's, with flags of its own).
 ALGOS = ("sac", "td3", "ppo", "ppo-lag", "ppo-pid", "ppo-lstm")
+#: Those of :data:`ALGOS` that train on the constrained task with a cost limit (Lagrangian PPO).
+LAGRANGIAN_ALGOS = ("ppo-lag", "ppo-pid")
 
 
 def _flag(*names: str, help: str, **kw: Any) -> Any:

@@ -51,14 +51,12 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 from cc_rl import ENV_ID as ENV_DIRECT
 from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, check_writable, first_line, run_cli
-from cc_rl.experiments.run import ALGOS, TrainRun, run_dir_for
+from cc_rl.experiments.run import ALGOS, LAGRANGIAN_ALGOS, TrainRun, run_dir_for
 from cc_rl.experiments.run import build_parser as run_parser
 from cc_rl.resources import config_dir, read_yaml
 
-ROOT = Path(__file__).resolve().parent.parent  # the checkout (for the git commit in config.json)
+ROOT = Path(__file__).resolve().parents[2]  # the checkout: this file is <checkout>/cc_rl/experiments/train.py (for the git commit)
 DEFAULT_CONF_DIR = config_dir() / "hyperparams"
-#: The constrained agents (PPO on r - lambda cost; lambda by dual ascent or by a PID controller).
-LAGRANGIAN_ALGOS = ("ppo-lag", "ppo-pid")
 #: Keys of the hyperparameter YAML that are handled by train.py, not passed to the SB3 constructor.
 SPECIAL_KEYS = (
     "n_timesteps",

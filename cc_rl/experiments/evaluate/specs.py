@@ -12,7 +12,7 @@ from cc_rl import RESIDUAL_ENV_ID as ENV_RESIDUAL
 from cc_rl.cli import UserError, first_line
 from cc_rl.experiments.run import SavedRun
 
-_CHECKOUT = Path(__file__).resolve().parents[2]  # this file is <checkout>/cc_rl/experiments/evaluate/specs.py
+_CHECKOUT = Path(__file__).resolve().parents[3]  # this file is <checkout>/cc_rl/experiments/evaluate/specs.py
 #: The checkout: where the shipped models and the published results are, and what the paths in the
 #: results are relative to (an installed, non-editable cc_rl has none: the current folder then).
 ROOT = _CHECKOUT if (_CHECKOUT / "baselines").is_dir() else Path.cwd().resolve()
