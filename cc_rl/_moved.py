@@ -4,8 +4,9 @@
 ``cc_rl.lagrangian.DualAscent`` still work: the old name is bound to the SAME module object as the new
 one (``cc_rl.mpc is cc_rl.policies.mpc``), so there is one copy of every class and of every module's
 state. Importing an old name from code warns (DeprecationWarning, which Python shows for code run as
-``__main__`` and in tests); running one with ``-m`` does not, so that the commands recorded in
-published results keep reading as they were run. The old names go in 3.0.
+``__main__`` and in tests); running one with ``-m`` does not, so that a command recorded in a published
+result runs as written, quietly (what the tools record from now on names the new modules). The old
+names go in 3.0.
 """
 
 from __future__ import annotations

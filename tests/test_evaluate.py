@@ -537,7 +537,7 @@ def test_model_metadata_that_is_not_a_run_configuration_is_one_line(tmp_path, me
 def test_a_bad_policy_name_is_said_before_torch_is_imported(cli):
     """evaluate.py --policy nope answers in well under a second: torch and SB3 load only once a model is named."""
     code = (
-        "import sys\nfrom cc_rl import evaluate\nrc = evaluate.main(['--policy', 'nope'])\n"
+        "import sys\nfrom cc_rl.experiments import evaluate\nrc = evaluate.main(['--policy', 'nope'])\n"
         "print('torch' in sys.modules, 'stable_baselines3' in sys.modules, rc)"
     )
     r = cli("-c", code)
