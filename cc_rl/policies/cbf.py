@@ -579,7 +579,7 @@ class CBFPolicy(BatchPolicy):
         self.last_status = np.zeros(0, np.int64)
 
     def act(self, observations: np.ndarray, episode_start: Any) -> np.ndarray:
-        dec, _ = self._decode(observations)
+        dec = self._decode_rows(observations)
         field = compiled_normalized_action(dec["q_hat"], dec["goal"], dec["obstacle_pos"], dec["obstacle_present"], self.planner, self.arm)
         # an unchanged row is the field's float32 action, exactly
         return self._project(dec, field.astype(np.float64)).astype(np.float32)
@@ -589,19 +589,19 @@ class CBFPolicy(BatchPolicy):
         observations (n, D) (float64 (n, 3)): the nearest action that keeps the barrier conditions, the
         nominal itself where it already keeps them. A shield on a residual agent's action
         (``shield=True`` of the residual env) is this on ``base + residual``."""
-        dec, _ = self._decode(observation)
+        dec = self._decode_rows(as_batch(observation, self.obs_dim)[0])
         a = np.array(nominal, dtype=np.float64).reshape(len(dec["q_hat"]), 3)  # a copy: the caller keeps its array
         if not np.all(np.isfinite(a)):
             raise ValueError(f"nominal actions must be finite, got {a.tolist()}")
         return self._project(dec, a)
 
-    def _decode(self, observation: np.ndarray) -> Tuple[Dict[str, np.ndarray], bool]:
+    def _decode_rows(self, o: np.ndarray) -> Dict[str, np.ndarray]:
+        """The decoded observations of the rows ``o`` (n, obs_dim) float64, refused when not finite."""
         from cc_rl.envs.layout import decode_observation
 
-        o, single = as_batch(observation, self.obs_dim)
         if not np.all(np.isfinite(o)):
             raise ValueError("observation contains non-finite values (NaN or inf): the filter's barriers would drop their conditions")
-        return decode_observation(o, self.arm, self.max_obstacles, self.residual), single
+        return decode_observation(o, self.arm, self.max_obstacles, self.residual)
 
     def _project(self, dec: Dict[str, np.ndarray], nominal: np.ndarray) -> np.ndarray:
         _, A, b = barrier_constraints(dec, self.arm, self.config)
