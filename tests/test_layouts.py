@@ -19,7 +19,7 @@ def test_offsets_follow_the_widths_in_order():
     assert L.offsets("X_", (("A", 3), ("B", 0), ("C", 2)), "N_X") == {"X_A": 0, "X_B": 3, "X_C": 3, "N_X": 5}
     assert (L.R_CENTRE, L.R_TRACKED, L.R_TRACKED_VEL, L.R_TAIL) == (0, 3, 6, 9)  # blocks of K slots, 3 per slot
     assert (L.RT_TIP_NOISE, L.RT_MISSING, L.N_ROW_TAIL) == (0, 3, 4)
-    assert (L.W_FIXED, L.WS_PRESENT, L.N_SCRATCH_SLOT) == (9, 3, 4)
+    assert (L.WS_CENTRES, L.WS_PRESENT, L.N_SCRATCH_SLOT) == (0, 3, 4)
 
 
 def test_every_packed_slot_declares_its_source():

@@ -61,7 +61,18 @@ def half_angle_step(cm, sm, ch, sh, u, v, ik, ik2):
 
 @jit_kernel
 def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
+    """Min over present obstacles of (polyline distance to centre - radius - body_r), m: the obstacles'
+    centres ``opos`` (3K,), radii ``radius`` (K,) and flags ``present`` (K,); see :func:`body_clearance_at`."""
+    return body_clearance_at(l1, l2, l3, d, scale, n_body, opos, 0, radius, 0, present, 0, K, body_r)
+
+
+@jit_kernel
+def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, present, p0, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
+
+    Obstacle ``j``'s centre is ``opos[o0 + 3j : o0 + 3j + 3]``, its radius ``radius[r0 + j]`` and its flag
+    ``present[p0 + j]``: offsets into 1-D buffers instead of slices, because the step kernel calls this
+    for every arm and every array view costs an atomic reference count.
 
     The polyline joins ``n_body`` backbone points at ``xi = j / (n_body - 1)`` of the arm with tendon
     distance ``d`` and arc length ``scale * mean(q)``. :data:`CLEARANCE_NO_OBSTACLE` if none present.
@@ -77,7 +88,7 @@ def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_
     """
     n_pres = 0
     for j in range(K):
-        if present[j] > 0.5:
+        if present[p0 + j] > 0.5:
             n_pres += 1
     if n_pres == 0:
         return CLEARANCE_NO_OBSTACLE
@@ -99,16 +110,16 @@ def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_
     inv = 1.0 / (n_body - 1)
     best = np.inf
     for g in range(0, K, 4):  # obstacles in groups of 4: each group walks the polyline once
-        p0 = present[g] > 0.5
-        p1 = g + 1 < K and present[g + 1] > 0.5
-        p2 = g + 2 < K and present[g + 2] > 0.5
-        p3 = g + 3 < K and present[g + 3] > 0.5
-        if not (p0 or p1 or p2 or p3):
+        f0 = present[p0 + g] > 0.5
+        f1 = g + 1 < K and present[p0 + g + 1] > 0.5
+        f2 = g + 2 < K and present[p0 + g + 2] > 0.5
+        f3 = g + 3 < K and present[p0 + g + 3] > 0.5
+        if not (f0 or f1 or f2 or f3):
             continue
-        o0x, o0y, o0z = (opos[3 * g], opos[3 * g + 1], opos[3 * g + 2]) if p0 else (0.0, 0.0, 0.0)
-        o1x, o1y, o1z = (opos[3 * g + 3], opos[3 * g + 4], opos[3 * g + 5]) if p1 else (0.0, 0.0, 0.0)
-        o2x, o2y, o2z = (opos[3 * g + 6], opos[3 * g + 7], opos[3 * g + 8]) if p2 else (0.0, 0.0, 0.0)
-        o3x, o3y, o3z = (opos[3 * g + 9], opos[3 * g + 10], opos[3 * g + 11]) if p3 else (0.0, 0.0, 0.0)
+        o0x, o0y, o0z = (opos[o0 + 3 * g], opos[o0 + 3 * g + 1], opos[o0 + 3 * g + 2]) if f0 else (0.0, 0.0, 0.0)
+        o1x, o1y, o1z = (opos[o0 + 3 * g + 3], opos[o0 + 3 * g + 4], opos[o0 + 3 * g + 5]) if f1 else (0.0, 0.0, 0.0)
+        o2x, o2y, o2z = (opos[o0 + 3 * g + 6], opos[o0 + 3 * g + 7], opos[o0 + 3 * g + 8]) if f2 else (0.0, 0.0, 0.0)
+        o3x, o3y, o3z = (opos[o0 + 3 * g + 9], opos[o0 + 3 * g + 10], opos[o0 + 3 * g + 11]) if f3 else (0.0, 0.0, 0.0)
         d0 = d1 = d2 = d3 = np.inf
         cm, sm = 1.0, 0.0
         ax, ay, az = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
@@ -117,29 +128,29 @@ def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_
                 bx, by, bz = 0.0, 0.0, S * (m * inv)
             else:
                 cm, sm, bx, by, bz = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
-            if p0:
+            if f0:
                 e = segment_distance2(ax, ay, az, bx, by, bz, o0x, o0y, o0z)
                 if e < d0:
                     d0 = e
-            if p1:
+            if f1:
                 e = segment_distance2(ax, ay, az, bx, by, bz, o1x, o1y, o1z)
                 if e < d1:
                     d1 = e
-            if p2:
+            if f2:
                 e = segment_distance2(ax, ay, az, bx, by, bz, o2x, o2y, o2z)
                 if e < d2:
                     d2 = e
-            if p3:
+            if f3:
                 e = segment_distance2(ax, ay, az, bx, by, bz, o3x, o3y, o3z)
                 if e < d3:
                     d3 = e
             ax, ay, az = bx, by, bz
-        if p0:
-            best = min(best, math.sqrt(d0) - radius[g] - body_r)
-        if p1:
-            best = min(best, math.sqrt(d1) - radius[g + 1] - body_r)
-        if p2:
-            best = min(best, math.sqrt(d2) - radius[g + 2] - body_r)
-        if p3:
-            best = min(best, math.sqrt(d3) - radius[g + 3] - body_r)
+        if f0:
+            best = min(best, math.sqrt(d0) - radius[r0 + g] - body_r)
+        if f1:
+            best = min(best, math.sqrt(d1) - radius[r0 + g + 1] - body_r)
+        if f2:
+            best = min(best, math.sqrt(d2) - radius[r0 + g + 2] - body_r)
+        if f3:
+            best = min(best, math.sqrt(d3) - radius[r0 + g + 3] - body_r)
     return best

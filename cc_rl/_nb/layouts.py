@@ -143,11 +143,9 @@ EPISODE: Fields = (("GOAL", 3), ("TRUED", 1), ("TRUES", 1), ("RAD", 0))
 EPISODE_ROW: Fields = (("CENTRE", 3), ("TRACKED", 3), ("TRACKED_VEL", 3))
 #: ... then, from ``R_TAIL * K``, the tip sensor's noise at that step and whether its reading is missing (0/1).
 EPISODE_ROW_TAIL: Fields = (("TIP_NOISE", 3), ("MISSING", 1))
-#: The step kernel's per-thread float64 scratch (``_observe``'s): the planner's output and the
-#: observation's estimate and goal decoded for it, then in blocks of K slots the tracked centres (3
-#: per slot) and present flags (1 per slot, from ``W_FIXED + WS_PRESENT * K``), then from
-#: ``W_FIXED + N_SCRATCH_SLOT * K`` the estimated body (3 per point, N_EST_BODY_POINTS points).
-SCRATCH: Fields = (("OUT", 3), ("QHAT", 3), ("GOAL", 3))
+#: The step kernel's per-thread float64 scratch: in blocks of K slots the tracked centres (3 per
+#: slot) and present flags (1 per slot, from ``WS_PRESENT * K``) decoded from the observation for the
+#: planner, then from ``N_SCRATCH_SLOT * K`` the estimated body (3 per point, N_EST_BODY_POINTS points).
 SCRATCH_SLOT: Fields = (("CENTRES", 3), ("PRESENT", 1))
 #: The compiled sampler's float output: q_true0, q_hat0, q_goal, goal, d_true, scale, then radius (K),
 #: present (K, 0/1) and the certificate (3) from F_RAD.
@@ -234,7 +232,6 @@ _CONSTANTS: Dict[str, int] = {
     **offsets("E_", EPISODE, "N_EPISODE_FIXED"),
     **offsets("R_", EPISODE_ROW, "R_TAIL"),
     **offsets("RT_", EPISODE_ROW_TAIL, "N_ROW_TAIL"),
-    **offsets("W_", SCRATCH, "W_FIXED"),
     **offsets("WS_", SCRATCH_SLOT, "N_SCRATCH_SLOT"),
     **offsets("F_", SAMPLED, "N_SAMPLED_FIXED"),
     **offsets("SP_", SCENARIO, "N_SP"),
@@ -246,5 +243,5 @@ if TYPE_CHECKING:  # the generated constants, for type checkers (mypy cannot see
 
 
 __all__ = ["offsets", "pack_into", "source_value", "ESTIMATE_MODES"]
-__all__ += ["PARAMS", "STATE", "INFO", "EPISODE", "EPISODE_ROW", "EPISODE_ROW_TAIL", "SCRATCH", "SCRATCH_SLOT", "SAMPLED", "SCENARIO"]
+__all__ += ["PARAMS", "STATE", "INFO", "EPISODE", "EPISODE_ROW", "EPISODE_ROW_TAIL", "SCRATCH_SLOT", "SAMPLED", "SCENARIO"]
 __all__ += list(_CONSTANTS)

@@ -101,6 +101,15 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
     ``x`` (3,) EKF estimate, ``goal`` (3,), ``opos`` (3K,) tracked centres, ``present`` (K,) 0/1; ``prm`` the
     packed params (:mod:`cc_rl._nb.layouts`), ``psp_xi`` the planner's PSP coordinates.
     """
+    out[0], out[1], out[2] = planner_u(x[0], x[1], x[2], goal[0], goal[1], goal[2], opos, 0, present, 0, K, prm, psp_xi)
+
+
+@jit_kernel
+def planner_u(l1, l2, l3, gx, gy, gz, opos, o0, present, p0, K, prm, psp_xi):
+    """:func:`planner_point` on scalars: the estimate ``(l1, l2, l3)`` and goal ``(gx, gy, gz)`` (m),
+    obstacle ``j``'s tracked centre at ``opos[o0 + 3j]`` and flag at ``present[p0 + j]``; returns ``u``
+    (m/s). Offsets instead of slices: the step kernel calls it for every arm, and each array view
+    costs an atomic reference count."""
     d = prm[P_D]
     c = prm[P_C]
     eta = prm[P_ETA]
@@ -110,16 +119,15 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
     vmax = prm[P_VMAX]
     whole = prm[P_WHOLE] > 0.5
     n_psp = psp_xi.shape[0] if whole else 1
-    l1, l2, l3 = x[0], x[1], x[2]
     px, py, pz = position_point(l1, l2, l3, 1.0, d, 1.0)
-    vax = -c * (px - goal[0])
-    vay = -c * (py - goal[1])
-    vaz = -c * (pz - goal[2])
+    vax = -c * (px - gx)
+    vay = -c * (py - gy)
+    vaz = -c * (pz - gz)
     u0, u1, u2 = dls_apply(jacobian_tuple(l1, l2, l3, 1.0, d), lam2, vax, vay, vaz)
     for j in range(K):
-        if present[j] < 0.5:
+        if present[p0 + j] < 0.5:
             continue
-        ox, oy, oz = opos[3 * j], opos[3 * j + 1], opos[3 * j + 2]
+        ox, oy, oz = opos[o0 + 3 * j], opos[o0 + 3 * j + 1], opos[o0 + 3 * j + 2]
         best = np.inf
         kbest = 0
         bx, by, bz = 0.0, 0.0, 0.0
@@ -144,7 +152,7 @@ def planner_point(x, goal, opos, present, K, prm, psp_xi, out):
         u0 *= s
         u1 *= s
         u2 *= s
-    out[0], out[1], out[2] = u0, u1, u2
+    return u0, u1, u2
 
 
 @jit_kernel

@@ -56,8 +56,8 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.ekf import ekf_point
-from cc_rl._nb.geometry import body_clearance, segment_closest
+from cc_rl._nb.ekf import ekf_step
+from cc_rl._nb.geometry import body_clearance_at, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point
 from cc_rl._nb.layouts import (
@@ -120,14 +120,10 @@ from cc_rl._nb.layouts import (
     S_X,
     S_Y,
     S_YVALID,
-    W_FIXED,
-    W_GOAL,
-    W_OUT,
-    W_QHAT,
     WS_CENTRES,
     WS_PRESENT,
 )
-from cc_rl._nb.planner import planner_point
+from cc_rl._nb.planner import planner_u
 from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
     CLEARANCE_SCALE_M,
@@ -174,162 +170,8 @@ def _clip(v, lo, hi):
 # Per-arm step and batch loop
 # ==================================================================================================
 @jit_kernel
-def _measure(i, row, prm, ep, es, st, info, with_est=True):
-    """Clearance, collision flags and error metrics of arm ``i`` at episode row ``row`` (the estimate
-    errors only ``with_est``: the step computes them after its EKF update). Returns ``(collided,
-    true tip x, y, z)``."""
-    K = int(prm[P_K])
-    q = st[i, S_Q : S_Q + 3]
-    td, ts = es[i, E_TRUED], es[i, E_TRUES]
-    rad = es[i, E_RAD : E_RAD + K]
-    pres = es[i, E_RAD + K : E_RAD + 2 * K]
-    clear = body_clearance(
-        q[0], q[1], q[2], td, ts, int(prm[P_NBODY]), ep[i, row, R_CENTRE * K : (R_CENTRE + 3) * K], rad, pres, K, prm[P_BODY_R]
-    )
-    info[i, I_CLEAR] = clear
-    coll = clear < 0.0
-    info[i, I_COLL] = 1.0 if coll else 0.0
-    info[i, I_COST] = info[i, I_COLL]
-    tx, ty, tz = position_point(q[0], q[1], q[2], 1.0, td, ts)
-    g = es[i, E_GOAL : E_GOAL + 3]
-    info[i, I_TIPERR] = math.sqrt((tx - g[0]) ** 2 + (ty - g[1]) ** 2 + (tz - g[2]) ** 2)
-    if not with_est:
-        return coll, tx, ty, tz
-    x = st[i, S_X : S_X + 3]
-    info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
-    hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
-    info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
-    return coll, tx, ty, tz
-
-
-@jit_kernel
 def _obs_put(obs, i, o, v, lo, hi):
     obs[i, o] = _clip(v, lo[o], hi[o])
-
-
-@jit_kernel
-def _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, tip_hat):
-    """Write obs[i] (and, residual variant, the next base action) from EKF/sensor/tracker state only.
-
-    The layout and scales are those of :func:`cc_rl.envs.layout.obs_layout` (its OBS_* / SLOT_*
-    offsets; the running offset ``o`` walks its blocks in order).
-    ``ubuf`` is float64 scratch of :func:`new_scratch`'s length (layout SCRATCH: the planner's output
-    and inputs, then the estimated body). ``tip_hat``: the estimate's tip
-    ``position_point(x, 1.0, d, 1.0)``, which the step has already computed."""
-    K = int(prm[P_K])
-    d = prm[P_D]
-    qc, qh = prm[P_QC], prm[P_QH]
-    x = st[i, S_X : S_X + 3]
-    for k in range(3):  # q_hat
-        _obs_put(obs, i, OBS_Q_HAT + k, (x[k] - qc) / qh, lo, hi)
-    for k in range(3):  # q_std_log
-        pk = st[i, S_P + 4 * k]
-        sd = math.sqrt(pk) if pk > 1e-12 else 1e-6
-        _obs_put(obs, i, OBS_Q_STD_LOG + k, math.log10(sd / STD_REF_M), lo, hi)
-    for k in range(3):  # tip_reading
-        _obs_put(obs, i, OBS_TIP_READING + k, st[i, S_Y + k] / POS_SCALE_M, lo, hi)
-    _obs_put(obs, i, OBS_TIP_VALID, st[i, S_YVALID], lo, hi)
-    o = OBS_PSP_HAT
-    for k in range(len(OBS_PSP_XI)):  # psp_hat
-        if OBS_PSP_XI[k] == 1.0:
-            px, py, pz = tip_hat
-        else:
-            px, py, pz = position_point(x[0], x[1], x[2], OBS_PSP_XI[k], d, 1.0)
-        _obs_put(obs, i, o, px / POS_SCALE_M, lo, hi)
-        _obs_put(obs, i, o + 1, py / POS_SCALE_M, lo, hi)
-        _obs_put(obs, i, o + 2, pz / POS_SCALE_M, lo, hi)
-        o += 3
-    for k in range(3):  # goal
-        _obs_put(obs, i, o + k, es[i, E_GOAL + k] / POS_SCALE_M, lo, hi)
-    o += 3
-    for k in range(3):  # goal_error_hat
-        _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - tip_hat[k]) / GOAL_ERROR_SCALE_M, lo, hi)
-    o += 3
-    # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
-    nb = N_EST_BODY_POINTS
-    b0 = W_FIXED + N_SCRATCH_SLOT * K
-    body = ubuf[b0 : b0 + 3 * nb]
-    for m in range(nb):
-        bx, by, bz = position_point(x[0], x[1], x[2], m / (nb - 1), d, 1.0)
-        body[3 * m], body[3 * m + 1], body[3 * m + 2] = bx, by, bz
-    body_r = prm[P_BODY_R]
-    for j in range(K):  # obstacle slots
-        if es[i, E_RAD + K + j] > 0.5:
-            c0 = R_TRACKED * K + 3 * j
-            ox, oy, oz = ep[i, row, c0], ep[i, row, c0 + 1], ep[i, row, c0 + 2]
-            for k in range(3):
-                _obs_put(obs, i, o + SLOT_CENTRE + k, ep[i, row, c0 + k] / POS_SCALE_M, lo, hi)
-                _obs_put(obs, i, o + SLOT_VELOCITY + k, ep[i, row, R_TRACKED_VEL * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
-            rad = es[i, E_RAD + j]
-            _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
-            obs[i, o + SLOT_PRESENT] = 1.0
-            best, cx, cy, cz = np.inf, 0.0, 0.0, 0.0
-            for m in range(nb - 1):
-                e2, qx, qy, qz = segment_closest(
-                    body[3 * m], body[3 * m + 1], body[3 * m + 2], body[3 * m + 3], body[3 * m + 4], body[3 * m + 5], ox, oy, oz
-                )
-                if e2 < best:
-                    best, cx, cy, cz = e2, qx, qy, qz
-            dist = math.sqrt(best)
-            _obs_put(obs, i, o + SLOT_CLEARANCE, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
-            inv = 1.0 / dist if dist > 0.0 else 0.0
-            _obs_put(obs, i, o + SLOT_DIRECTION, (ox - cx) * inv, lo, hi)
-            _obs_put(obs, i, o + SLOT_DIRECTION + 1, (oy - cy) * inv, lo, hi)
-            _obs_put(obs, i, o + SLOT_DIRECTION + 2, (oz - cz) * inv, lo, hi)
-        else:
-            for k in range(OBSTACLE_SLOT):
-                obs[i, o + k] = 0.0
-            obs[i, o + SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
-        o += OBSTACLE_SLOT
-    for k in range(3):  # prev_action
-        _obs_put(obs, i, o + k, st[i, S_PREV + k], lo, hi)
-    o += 3
-    if prm[P_RES] > 0.5:
-        # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
-        # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
-        # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).
-        # the planner's inputs in the scratch after its 3 outputs (no allocation per step)
-        centres, present = W_FIXED + WS_CENTRES * K, W_FIXED + WS_PRESENT * K
-        for k in range(3):
-            ubuf[W_QHAT + k] = np.float64(obs[i, OBS_Q_HAT + k]) * qh + qc  # q_hat
-            ubuf[W_GOAL + k] = np.float64(obs[i, OBS_GOAL + k]) * POS_SCALE_M  # goal
-        for j in range(K):
-            s0 = OBS_OBSTACLES + OBSTACLE_SLOT * j
-            for k in range(3):
-                ubuf[centres + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
-            ubuf[present + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
-        planner_point(
-            ubuf[W_QHAT : W_QHAT + 3],
-            ubuf[W_GOAL : W_GOAL + 3],
-            ubuf[centres : centres + 3 * K],
-            ubuf[present : present + K],
-            K,
-            prm,
-            psp_xi,
-            ubuf[W_OUT : W_OUT + 3],
-        )
-        vmax = prm[P_VMAX]
-        for k in range(3):
-            b = ubuf[W_OUT + k] / vmax
-            st[i, S_BASE + k] = b
-            _obs_put(obs, i, o + k, b, lo, hi)
-
-
-@jit_kernel
-def _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info):
-    """After load_episode wrote arm i's buffers: first measurements, observation and base action."""
-    ubuf = np.zeros(W_FIXED + N_SCRATCH_SLOT * int(prm[P_K]) + 3 * N_EST_BODY_POINTS)
-    t[i] = 0
-    coll = _measure(i, 0, prm, ep, es, st, info)[0]
-    info[i, I_EVER] = 1.0 if coll else 0.0
-    info[i, I_SUCC] = 0.0
-    for k in range(9):
-        info[i, I_ACT + k] = 0.0
-    x = st[i, S_X : S_X + 3]
-    _observe(i, 0, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0))
-    if prm[P_RES] > 0.5:
-        for k in range(3):
-            info[i, I_BASE + k] = st[i, S_BASE + k]
 
 
 @jit_kernel
@@ -337,8 +179,8 @@ def load_arrays(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_tru
     """Write arm ``i``'s episode (the fields of an EpisodeSpec, ``k <= K`` slots, at least T+1 rows)
     into the buffers of ``sim`` (an :class:`cc_rl._nb.state.ArmBatchState`) and compute its first
     observation (:meth:`BatchSim.load_episode`)."""
-    prm, psp_xi, ep, es, st, t = sim.prm, sim.psp_xi, sim.ep, sim.es, sim.st, sim.t
-    obs, lo, hi, reward, flags, info = sim.obs, sim.lo, sim.hi, sim.reward, sim.flags, sim.info
+    ep, es, st, prm = sim.ep, sim.es, sim.st, sim.prm
+    reward, flags = sim.reward, sim.flags
     K, T = int(prm[P_K]), int(prm[P_T])
     k_in = rad.shape[0]
     for j in range(K):
@@ -374,7 +216,7 @@ def load_arrays(i, q0, qh0, goal, rad, pres, opos, ovel, pn, vn, tn, miss, d_tru
         st[i, S_P + 4 * c] = prm[P_P0]
     flags[i, 0], flags[i, 1] = False, False
     reward[i] = 0.0
-    _init_env(i, prm, psp_xi, ep, es, st, t, obs, lo, hi, info)
+    _arms(i, i + 1, np.zeros((0, 3)), sim, np.zeros(0, dtype=np.bool_), np.zeros(_scratch_len(K)), True)
 
 
 @jit_kernel
@@ -426,9 +268,16 @@ def first_bad(actions):
     return -1
 
 
+@jit_kernel
+def _scratch_len(K):
+    """The length of the step's float64 scratch per thread (layout SCRATCH_SLOT: the planner's tracked
+    centres and present flags, then the estimated body)."""
+    return N_SCRATCH_SLOT * K + 3 * N_EST_BODY_POINTS
+
+
 def new_scratch(K: int) -> np.ndarray:
     """Per-thread float64 scratch of the step kernel (see :func:`step_range`)."""
-    return np.zeros(W_FIXED + N_SCRATCH_SLOT * K + 3 * N_EST_BODY_POINTS)  # _observe's ubuf (layout SCRATCH)
+    return np.zeros(_scratch_len(K))
 
 
 @jit_kernel
@@ -447,6 +296,17 @@ def step_all(actions, sim, skip, work):
 def step_range(a0, a1, actions, sim, skip, work):
     """Advance arms ``a0 .. a1-1`` of ``sim`` one step (actions already checked finite), except those
     with ``skip[i]`` (``skip`` (N,) bool, or empty: none skipped); ``work`` scratch."""
+    _arms(a0, a1, actions, sim, skip, work, False)
+
+
+@jit_kernel
+def _arms(a0, a1, actions, sim, skip, work, init):
+    """The one per-arm loop: step arms ``a0 .. a1-1`` (:func:`step_range`), or, ``init``, give the arms
+    just loaded (:func:`load_arrays`) their first measurements, observation and base action.
+
+    Written as one loop body on purpose: a helper taking the buffers would bind each array argument
+    per arm, and every binding (like every array view) costs an atomic reference count, ~10 % of the
+    step when it had them."""
     prm, psp_xi, ep, es, st, t = sim.prm, sim.psp_xi, sim.ep, sim.es, sim.st, sim.t
     obs, lo, hi, rew, flags, info = sim.obs, sim.lo, sim.hi, sim.reward, sim.flags, sim.info
     ubuf = work
@@ -456,7 +316,12 @@ def step_range(a0, a1, actions, sim, skip, work):
     qmin, qmax = prm[P_QMIN], prm[P_QMAX]
     residual = prm[P_RES] > 0.5
     rs = prm[P_RESSCALE]
-    ep_addr, W = ep.ctypes.data, ep.shape[2]
+    d = prm[P_D]
+    qc, qh = prm[P_QC], prm[P_QH]
+    body_r = prm[P_BODY_R]
+    n_body = int(prm[P_NBODY])
+    ep_addr, W, E = ep.ctypes.data, ep.shape[2], es.shape[1]
+    epf, esf = ep.reshape(ep.size), es.reshape(es.size)  # offsets into these instead of views
     skipping = skip.shape[0] > 0
     for i in range(a0, a1):
         # The episode rows of successive arms lie ~100 KB apart, beyond the hardware prefetcher's
@@ -469,71 +334,208 @@ def step_range(a0, a1, actions, sim, skip, work):
                 prefetch(addr + min(off, W * 8 - 1))  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
         if skipping and skip[i]:
             continue
-        # 1. action
         msq = 0.0
-        for k in range(3):
-            ak = min(1.0, max(-1.0, actions[i, k]))
-            if residual:
-                bk = st[i, S_BASE + k]
-                info[i, I_BASE + k] = bk
-                info[i, I_RESID + k] = ak
-                ak = min(1.0, max(-1.0, bk + rs * ak))
-            info[i, I_ACT + k] = ak
-            st[i, S_PREV + k] = ak
-            msq += ak * ak
-        # 2. true arm, end stops
-        for k in range(3):
-            qk = st[i, S_Q + k] + dt * (info[i, I_ACT + k] * vmax)
-            st[i, S_Q + k] = min(qmax, max(qmin, qk))
-        # 3. obstacles at t+1, clearance on the true body
-        t1 = t[i] + 1
-        t[i] = t1
-        row = t1 if t1 <= T else T
-        coll, tx, ty, tz = _measure(i, row, prm, ep, es, st, info, False)  # also the true tip
-        ever = coll or info[i, I_EVER] > 0.5
-        info[i, I_EVER] = 1.0 if ever else 0.0
-        # 4. tip reading, EKF
-        nrow = row if row >= 1 else 1
-        tail = R_TAIL * K
-        missing = ep[i, nrow, tail + RT_MISSING] > 0.5
-        q = st[i, S_Q : S_Q + 3]
-        if missing:
-            for k in range(4):
-                st[i, S_Y + k] = 0.0
+        t1 = 0
+        if init:
+            t[i] = 0
+            row = 0
         else:
-            st[i, S_Y] = tx + ep[i, nrow, tail + RT_TIP_NOISE]
-            st[i, S_Y + 1] = ty + ep[i, nrow, tail + RT_TIP_NOISE + 1]
-            st[i, S_Y + 2] = tz + ep[i, nrow, tail + RT_TIP_NOISE + 2]
-            st[i, S_YVALID] = 1.0
-        P = st[i, S_P : S_P + 9].reshape((3, 3))
-        ekf_point(
-            st[i, S_X : S_X + 3],
-            P,
-            info[i, I_ACT] * vmax,
-            info[i, I_ACT + 1] * vmax,
-            info[i, I_ACT + 2] * vmax,
-            not missing,
-            st[i, S_Y],
-            st[i, S_Y + 1],
-            st[i, S_Y + 2],
-            dt,
-            prm[P_Q],
-            prm[P_R],
-            prm[P_D],
+            # 1. action
+            for k in range(3):
+                ak = min(1.0, max(-1.0, actions[i, k]))
+                if residual:
+                    bk = st[i, S_BASE + k]
+                    info[i, I_BASE + k] = bk
+                    info[i, I_RESID + k] = ak
+                    ak = min(1.0, max(-1.0, bk + rs * ak))
+                info[i, I_ACT + k] = ak
+                st[i, S_PREV + k] = ak
+                msq += ak * ak
+            # 2. true arm, end stops
+            for k in range(3):
+                qk = st[i, S_Q + k] + dt * (info[i, I_ACT + k] * vmax)
+                st[i, S_Q + k] = min(qmax, max(qmin, qk))
+            # 3. obstacles at t+1
+            t1 = t[i] + 1
+            t[i] = t1
+            row = t1 if t1 <= T else T
+        # clearance on the true body, the true tip
+        q0, q1, q2 = st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2]
+        td, ts = es[i, E_TRUED], es[i, E_TRUES]
+        e0 = i * E
+        clear = body_clearance_at(
+            q0, q1, q2, td, ts, n_body, epf, (i * (T + 1) + row) * W + R_CENTRE * K, esf, e0 + E_RAD, esf, e0 + E_RAD + K, K, body_r
         )
-        # estimate errors after the EKF update
-        x = st[i, S_X : S_X + 3]
-        info[i, I_ESTQ] = math.sqrt((x[0] - q[0]) ** 2 + (x[1] - q[1]) ** 2 + (x[2] - q[2]) ** 2)
-        hx, hy, hz = position_point(x[0], x[1], x[2], 1.0, prm[P_D], 1.0)
+        info[i, I_CLEAR] = clear
+        coll = clear < 0.0
+        info[i, I_COLL] = 1.0 if coll else 0.0
+        info[i, I_COST] = info[i, I_COLL]
+        tx, ty, tz = position_point(q0, q1, q2, 1.0, td, ts)
+        info[i, I_TIPERR] = math.sqrt((tx - es[i, E_GOAL]) ** 2 + (ty - es[i, E_GOAL + 1]) ** 2 + (tz - es[i, E_GOAL + 2]) ** 2)
+        ever = coll
+        if init:
+            info[i, I_EVER] = 1.0 if coll else 0.0
+            info[i, I_SUCC] = 0.0
+            for k in range(9):
+                info[i, I_ACT + k] = 0.0
+        else:
+            ever = coll or info[i, I_EVER] > 0.5
+            info[i, I_EVER] = 1.0 if ever else 0.0
+            # 4. tip reading, EKF
+            nrow = row if row >= 1 else 1
+            tail = R_TAIL * K
+            missing = ep[i, nrow, tail + RT_MISSING] > 0.5
+            if missing:
+                for k in range(4):
+                    st[i, S_Y + k] = 0.0
+            else:
+                st[i, S_Y] = tx + ep[i, nrow, tail + RT_TIP_NOISE]
+                st[i, S_Y + 1] = ty + ep[i, nrow, tail + RT_TIP_NOISE + 1]
+                st[i, S_Y + 2] = tz + ep[i, nrow, tail + RT_TIP_NOISE + 2]
+                st[i, S_YVALID] = 1.0
+            x0, x1, x2, Pn = ekf_step(
+                st[i, S_X],
+                st[i, S_X + 1],
+                st[i, S_X + 2],
+                (
+                    st[i, S_P],
+                    st[i, S_P + 1],
+                    st[i, S_P + 2],
+                    st[i, S_P + 3],
+                    st[i, S_P + 4],
+                    st[i, S_P + 5],
+                    st[i, S_P + 6],
+                    st[i, S_P + 7],
+                    st[i, S_P + 8],
+                ),
+                info[i, I_ACT] * vmax,
+                info[i, I_ACT + 1] * vmax,
+                info[i, I_ACT + 2] * vmax,
+                not missing,
+                st[i, S_Y],
+                st[i, S_Y + 1],
+                st[i, S_Y + 2],
+                dt,
+                prm[P_Q],
+                prm[P_R],
+                d,
+            )
+            st[i, S_X], st[i, S_X + 1], st[i, S_X + 2] = x0, x1, x2
+            for k in range(9):
+                st[i, S_P + k] = Pn[k]
+        # estimate errors (after the EKF update)
+        x0, x1, x2 = st[i, S_X], st[i, S_X + 1], st[i, S_X + 2]
+        info[i, I_ESTQ] = math.sqrt((x0 - q0) ** 2 + (x1 - q1) ** 2 + (x2 - q2) ** 2)
+        hx, hy, hz = position_point(x0, x1, x2, 1.0, d, 1.0)
         info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
-        # 5. reward, flags, observation, next base
-        tip_err = info[i, I_TIPERR]
-        cost = prm[P_WD] * min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
-        if not tip_err < prm[P_TOL]:
-            cost += prm[P_WG]
-        rew[i] = -cost - prm[P_PEN] if coll else -cost
-        term = coll and prm[P_TERM] > 0.5
-        flags[i, 0] = term
-        flags[i, 1] = (t1 >= T) and not term
-        info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
-        _observe(i, row, prm, psp_xi, ep, es, st, obs, lo, hi, ubuf, (hx, hy, hz))
+        if not init:
+            # 5. reward, flags
+            tip_err = info[i, I_TIPERR]
+            cost = prm[P_WD] * min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
+            if not tip_err < prm[P_TOL]:
+                cost += prm[P_WG]
+            rew[i] = -cost - prm[P_PEN] if coll else -cost
+            term = coll and prm[P_TERM] > 0.5
+            flags[i, 0] = term
+            flags[i, 1] = (t1 >= T) and not term
+            info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
+        # 6. the observation from EKF, sensor and tracker state only (its layout and scales are
+        # cc_rl.envs.layout.obs_layout's OBS_* / SLOT_* offsets; the running offset o walks its blocks
+        # in order), and the residual variant's next base action
+        for k in range(3):  # q_hat
+            _obs_put(obs, i, OBS_Q_HAT + k, (st[i, S_X + k] - qc) / qh, lo, hi)
+        for k in range(3):  # q_std_log
+            pk = st[i, S_P + 4 * k]
+            sd = math.sqrt(pk) if pk > 1e-12 else 1e-6
+            _obs_put(obs, i, OBS_Q_STD_LOG + k, math.log10(sd / STD_REF_M), lo, hi)
+        for k in range(3):  # tip_reading
+            _obs_put(obs, i, OBS_TIP_READING + k, st[i, S_Y + k] / POS_SCALE_M, lo, hi)
+        _obs_put(obs, i, OBS_TIP_VALID, st[i, S_YVALID], lo, hi)
+        o = OBS_PSP_HAT
+        for k in range(len(OBS_PSP_XI)):  # psp_hat
+            if OBS_PSP_XI[k] == 1.0:
+                px, py, pz = hx, hy, hz
+            else:
+                px, py, pz = position_point(x0, x1, x2, OBS_PSP_XI[k], d, 1.0)
+            _obs_put(obs, i, o, px / POS_SCALE_M, lo, hi)
+            _obs_put(obs, i, o + 1, py / POS_SCALE_M, lo, hi)
+            _obs_put(obs, i, o + 2, pz / POS_SCALE_M, lo, hi)
+            o += 3
+        for k in range(3):  # goal
+            _obs_put(obs, i, o + k, es[i, E_GOAL + k] / POS_SCALE_M, lo, hi)
+        o += 3
+        for k in range(3):  # goal_error_hat
+            _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - (hx, hy, hz)[k]) / GOAL_ERROR_SCALE_M, lo, hi)
+        o += 3
+        # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
+        nb = N_EST_BODY_POINTS
+        b0 = N_SCRATCH_SLOT * K  # ubuf[b0 + 3m : b0 + 3m + 3] is point m (indices, not a view)
+        for m in range(nb):
+            bx, by, bz = position_point(x0, x1, x2, m / (nb - 1), d, 1.0)
+            ubuf[b0 + 3 * m], ubuf[b0 + 3 * m + 1], ubuf[b0 + 3 * m + 2] = bx, by, bz
+        body_r = prm[P_BODY_R]
+        for j in range(K):  # obstacle slots
+            if es[i, E_RAD + K + j] > 0.5:
+                c0 = R_TRACKED * K + 3 * j
+                ox, oy, oz = ep[i, row, c0], ep[i, row, c0 + 1], ep[i, row, c0 + 2]
+                for k in range(3):
+                    _obs_put(obs, i, o + SLOT_CENTRE + k, ep[i, row, c0 + k] / POS_SCALE_M, lo, hi)
+                    _obs_put(obs, i, o + SLOT_VELOCITY + k, ep[i, row, R_TRACKED_VEL * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
+                rad = es[i, E_RAD + j]
+                _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
+                obs[i, o + SLOT_PRESENT] = 1.0
+                best, cx, cy, cz = np.inf, 0.0, 0.0, 0.0
+                for m in range(nb - 1):
+                    bm = b0 + 3 * m
+                    e2, qx, qy, qz = segment_closest(
+                        ubuf[bm], ubuf[bm + 1], ubuf[bm + 2], ubuf[bm + 3], ubuf[bm + 4], ubuf[bm + 5], ox, oy, oz
+                    )
+                    if e2 < best:
+                        best, cx, cy, cz = e2, qx, qy, qz
+                dist = math.sqrt(best)
+                _obs_put(obs, i, o + SLOT_CLEARANCE, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
+                inv = 1.0 / dist if dist > 0.0 else 0.0
+                _obs_put(obs, i, o + SLOT_DIRECTION, (ox - cx) * inv, lo, hi)
+                _obs_put(obs, i, o + SLOT_DIRECTION + 1, (oy - cy) * inv, lo, hi)
+                _obs_put(obs, i, o + SLOT_DIRECTION + 2, (oz - cz) * inv, lo, hi)
+            else:
+                for k in range(OBSTACLE_SLOT):
+                    obs[i, o + k] = 0.0
+                obs[i, o + SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
+            o += OBSTACLE_SLOT
+        for k in range(3):  # prev_action
+            _obs_put(obs, i, o + k, st[i, S_PREV + k], lo, hi)
+        o += 3
+        if prm[P_RES] > 0.5:
+            # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
+            # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
+            # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).
+            # the tracked centres and present flags in the scratch (no allocation per step)
+            centres, present = WS_CENTRES * K, WS_PRESENT * K
+            for j in range(K):
+                s0 = OBS_OBSTACLES + OBSTACLE_SLOT * j
+                for k in range(3):
+                    ubuf[centres + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
+                ubuf[present + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
+            u = planner_u(
+                np.float64(obs[i, OBS_Q_HAT]) * qh + qc,  # q_hat
+                np.float64(obs[i, OBS_Q_HAT + 1]) * qh + qc,
+                np.float64(obs[i, OBS_Q_HAT + 2]) * qh + qc,
+                np.float64(obs[i, OBS_GOAL]) * POS_SCALE_M,  # goal
+                np.float64(obs[i, OBS_GOAL + 1]) * POS_SCALE_M,
+                np.float64(obs[i, OBS_GOAL + 2]) * POS_SCALE_M,
+                ubuf,
+                centres,
+                ubuf,
+                present,
+                K,
+                prm,
+                psp_xi,
+            )
+            for k in range(3):
+                b = u[k] / vmax
+                st[i, S_BASE + k] = b
+                _obs_put(obs, i, o + k, b, lo, hi)
+        if init and residual:
+            for k in range(3):
+                info[i, I_BASE + k] = st[i, S_BASE + k]
