@@ -71,6 +71,17 @@ def test_position_and_jacobian_equal_numpy(kind):
             assert np.all(np.isfinite(J))
 
 
+def test_point_and_jacobian_are_position_point_and_jacobian_tuple_exactly():
+    """The EKF's update takes both at the tip from one evaluation; they must be the same floats."""
+    rng = np.random.default_rng(2)
+    qs = np.vstack([random_q(rng, 300, 0.06, 0.14), np.repeat(rng.uniform(0.085, 0.115, size=(20, 1)), 3, axis=1)])
+    for q in qs:
+        for xi in (1.0, 0.5, rng.uniform()):
+            px, py, pz, J = nbk.point_and_jacobian(q[0], q[1], q[2], xi, D)
+            assert (px, py, pz) == nbk.position_point(q[0], q[1], q[2], xi, D, 1.0)
+            assert J == nbk.jacobian_tuple(q[0], q[1], q[2], xi, D)
+
+
 def test_true_arm_position_is_scaled_tendons_with_true_d():
     rng = np.random.default_rng(2)
     for q in random_q(rng, 100):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from cc_rl._nb.jit import jit_kernel
-from cc_rl._nb.kinematics import jacobian_tuple, position_point
+from cc_rl._nb.kinematics import point_and_jacobian
 from cc_rl._nb.linalg import inv3_tuple, mm, mm_t
 
 
@@ -23,8 +23,7 @@ def ekf_step(x0, x1, x2, P, u0, u1, u2, has_y, y0, y1, y2, dt, q, r, d):
     Pm = (P[0] + q, P[1], P[2], P[3], P[4] + q, P[5], P[6], P[7], P[8] + q)
     if not has_y:
         return l1, l2, l3, Pm
-    hx, hy, hz = position_point(l1, l2, l3, 1.0, d, 1.0)
-    C = jacobian_tuple(l1, l2, l3, 1.0, d)
+    hx, hy, hz, C = point_and_jacobian(l1, l2, l3, 1.0, d)
     PHT = mm_t(Pm, C)  # P C^T
     S = mm(C, PHT)
     S = (S[0] + r, S[1], S[2], S[3], S[4] + r, S[5], S[6], S[7], S[8] + r)

@@ -127,13 +127,22 @@ def segment_end_jacobian(l1, l2, l3, d, dR, de):
 def jacobian_tuple(l1, l2, l3, xi, d):
     """``J(q, xi) = dp/dq`` as a row-major 9-tuple (kept in registers by callers); mirrors
     ``kinematics.jacobian``."""
+    return point_and_jacobian(l1, l2, l3, xi, d)[3]
+
+
+@jit_kernel
+def point_and_jacobian(l1, l2, l3, xi, d):
+    """``(px, py, pz, J)``: :func:`position_point` ``(q, xi, d, 1.0)`` and :func:`jacobian_tuple`, with
+    their float operations (so the same values), from one evaluation of their trigonometry (the EKF's
+    update needs both at the tip)."""
     lp = l1 + l2 + l3
     u = SQRT3 * (l2 - l3) / (d * lp)
     v = (l2 + l3 - 2.0 * l1) / (d * lp)
-    L = xi * lp / 3.0
+    L = xi * lp / 3.0  # = position_point's xi * (1.0 * lp) / 3.0
     k2 = u * u + v * v
     g1, g2, dg1, dg2 = _g(k2 * L * L)
     L2 = L * L
+    lat = L2 * g1
     c_uv = 2.0 * L2 * L2 * dg1
     a00 = L2 * g1 + u * u * c_uv
     a10 = u * v * c_uv
@@ -152,7 +161,7 @@ def jacobian_tuple(l1, l2, l3, xi, d):
     du0, du1, du2 = -u * inv, cu - u * inv, -cu - u * inv
     dv0, dv1, dv2 = -2.0 * cv - v * inv, cv - v * inv, cv - v * inv
     dL = xi / 3.0
-    return (
+    J = (
         a00 * du0 + a01 * dv0 + a02 * dL,
         a00 * du1 + a01 * dv1 + a02 * dL,
         a00 * du2 + a01 * dv2 + a02 * dL,
@@ -163,6 +172,7 @@ def jacobian_tuple(l1, l2, l3, xi, d):
         a20 * du1 + a21 * dv1 + a22 * dL,
         a20 * du2 + a21 * dv2 + a22 * dL,
     )
+    return u * lat, v * lat, L * g2, J
 
 
 @jit_kernel_py

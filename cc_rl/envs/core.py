@@ -470,9 +470,11 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
         nb = N_EST_BODY_POINTS
         b0 = N_SCRATCH_SLOT * K  # ubuf[b0 + 3m : b0 + 3m + 3] is point m (indices, not a view)
-        for m in range(nb):
+        for m in range(nb - 1):
             bx, by, bz = position_point(x0, x1, x2, m / (nb - 1), d, 1.0)
             ubuf[b0 + 3 * m], ubuf[b0 + 3 * m + 1], ubuf[b0 + 3 * m + 2] = bx, by, bz
+        bt = b0 + 3 * (nb - 1)  # the last point, xi = 1: the estimated tip
+        ubuf[bt], ubuf[bt + 1], ubuf[bt + 2] = hx, hy, hz
         body_r = prm[P_BODY_R]
         for j in range(K):  # obstacle slots
             if es[i, E_RAD + K + j] > 0.5:
