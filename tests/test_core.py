@@ -82,6 +82,23 @@ def test_point_and_jacobian_are_position_point_and_jacobian_tuple_exactly():
             assert J == nbk.jacobian_tuple(q[0], q[1], q[2], xi, D)
 
 
+def test_the_half_angle_walk_gives_the_backbone_points():
+    """The step's estimated body and the true body's clearance walk their points by complex
+    multiplication from one sin/cos (geometry.arc_steps, half_angle_step): the points of the reference."""
+    rng = np.random.default_rng(3)
+    qs = np.vstack([random_q(rng, 200, 0.06, 0.14), np.repeat(rng.uniform(0.085, 0.115, size=(5, 1)), 3, axis=1)])
+    for q in qs:
+        for scale, n in ((1.0, 11), (1.03, 21)):
+            u, v, S, straight, ch, sh, ik, ik2 = geometry.arc_steps(q[0], q[1], q[2], D, scale, n)
+            cm, sm = 1.0, 0.0
+            for m in range(1, n):
+                if straight:
+                    p = (0.0, 0.0, S * (m / (n - 1)))
+                else:
+                    cm, sm, *p = geometry.half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
+                np.testing.assert_allclose(p, kinematics.position(scale * q, m / (n - 1), D), rtol=0, atol=1e-15)
+
+
 def test_true_arm_position_is_scaled_tendons_with_true_d():
     rng = np.random.default_rng(2)
     for q in random_q(rng, 100):

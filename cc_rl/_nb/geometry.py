@@ -59,6 +59,30 @@ def half_angle_step(cm, sm, ch, sh, u, v, ik, ik2):
     return c_new, sm, u * lat, v * lat, sm * c_new * ik
 
 
+@jit(inline="always")
+def arc_steps(l1, l2, l3, d, scale, n):
+    """What :func:`half_angle_step` needs to walk ``n`` equally spaced backbone points (``xi = j / (n - 1)``)
+    of the arm with tendon distance ``d`` and arc length ``S = scale * mean(q)``: ``(u, v, S, straight,
+    cos h, sin h, ik, ik2)`` with bending vector ``(u, v)``, curvature ``k``, half-angle step
+    ``h = k S / (2 (n - 1))``, ``ik = 2 / k``, ``ik2 = 2 / k^2``; a straight arm (``k^2 <= 1e-30``) has its
+    points at ``(0, 0, S xi)``. Inlined, so its callers keep their floats."""
+    lp = l1 + l2 + l3
+    u = SQRT3 * (l2 - l3) / (d * lp)
+    v = (l2 + l3 - 2.0 * l1) / (d * lp)
+    S = (scale * lp) / 3.0  # arc length
+    k2 = u * u + v * v
+    straight = not (k2 > 1e-30)
+    h = 0.0
+    ik = 0.0
+    ik2 = 0.0
+    if not straight:
+        k = math.sqrt(k2)
+        h = 0.5 * k * S / (n - 1)
+        ik = 2.0 / k
+        ik2 = 2.0 / k2
+    return u, v, S, straight, math.cos(h), math.sin(h), ik, ik2
+
+
 @jit_kernel
 def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m: the obstacles'
@@ -92,21 +116,7 @@ def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, presen
             n_pres += 1
     if n_pres == 0:
         return CLEARANCE_NO_OBSTACLE
-    lp = l1 + l2 + l3
-    u = SQRT3 * (l2 - l3) / (d * lp)
-    v = (l2 + l3 - 2.0 * l1) / (d * lp)
-    S = (scale * lp) / 3.0  # arc length
-    k2 = u * u + v * v
-    straight = not (k2 > 1e-30)
-    h = 0.0
-    ik = 0.0
-    ik2 = 0.0
-    if not straight:
-        k = math.sqrt(k2)
-        h = 0.5 * k * S / (n_body - 1)
-        ik = 2.0 / k
-        ik2 = 2.0 / k2
-    ch, sh = math.cos(h), math.sin(h)
+    u, v, S, straight, ch, sh, ik, ik2 = arc_steps(l1, l2, l3, d, scale, n_body)
     inv = 1.0 / (n_body - 1)
     best = np.inf
     for g in range(0, K, 4):  # obstacles in groups of 4: each group walks the polyline once

@@ -57,7 +57,7 @@ import math
 import numpy as np
 
 from cc_rl._nb.ekf import ekf_step
-from cc_rl._nb.geometry import body_clearance_at, segment_closest
+from cc_rl._nb.geometry import arc_steps, body_clearance_at, half_angle_step, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point
 from cc_rl._nb.layouts import (
@@ -470,10 +470,19 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
         nb = N_EST_BODY_POINTS
         b0 = N_SCRATCH_SLOT * K  # ubuf[b0 + 3m : b0 + 3m + 3] is point m (indices, not a view)
-        for m in range(nb - 1):
-            bx, by, bz = position_point(x0, x1, x2, m / (nb - 1), d, 1.0)
+        # Its inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for
+        # all of them, not two sines each; the points agree with position_point to ~1e-17 m, and only
+        # the float32 clearance features read them), the base at the origin, the last the estimated tip.
+        bu, bv, bS, bstraight, bch, bsh, bik, bik2 = arc_steps(x0, x1, x2, d, 1.0, nb)
+        cm, sm = 1.0, 0.0
+        ubuf[b0], ubuf[b0 + 1], ubuf[b0 + 2] = 0.0, 0.0, 0.0
+        for m in range(1, nb - 1):
+            if bstraight:
+                bx, by, bz = 0.0, 0.0, bS * (m / (nb - 1))
+            else:
+                cm, sm, bx, by, bz = half_angle_step(cm, sm, bch, bsh, bu, bv, bik, bik2)
             ubuf[b0 + 3 * m], ubuf[b0 + 3 * m + 1], ubuf[b0 + 3 * m + 2] = bx, by, bz
-        bt = b0 + 3 * (nb - 1)  # the last point, xi = 1: the estimated tip
+        bt = b0 + 3 * (nb - 1)
         ubuf[bt], ubuf[bt + 1], ubuf[bt + 2] = hx, hy, hz
         body_r = prm[P_BODY_R]
         for j in range(K):  # obstacle slots
