@@ -107,3 +107,49 @@ def test_functions_outside_the_package_are_left_to_numba(tmp_path):
     ns: dict = {}
     exec(compile(src.read_text(), str(src), "exec"), ns)
     assert _numba_cache.PackageStampLocator.from_function(ns["f"], str(src)) is None
+
+
+def test_borrowing_kernels_count_no_references_and_return_no_arrays():
+    """cc_rl._nb.jit.jit_borrowing compiles without numba's reference counting (an atomic pair per
+    array argument and call): such a kernel must never hand back an array its caller would release.
+    Each is called here on a two-segment arm's buffers and its compiled return type read."""
+    import numpy as np
+    from numba import types
+
+    from cc_rl._nb import chain
+    from cc_rl._nb.jit import jit
+
+    S, P = 2, 3
+    q, d = np.array([[0.1, 0.102, 0.099], [0.098, 0.1, 0.103]]), np.full(S, 0.01)
+    seg, xi = np.array([1, 0, 1]), np.array([1.0, 0.5, 0.5])
+    Rb, tb, dR, de = np.zeros((S + 1, 3, 3)), np.zeros((S + 1, 3)), np.zeros((S, 3, 3, 3)), np.zeros((S, 3, 3))
+    pos, J, rep, u = np.zeros((P, 3)), np.zeros((P, 3, 3 * S)), np.zeros(3 * S), np.zeros(3 * S)
+    calls = {
+        "base_poses": (q, d, Rb, tb),
+        "_in_base": (Rb, tb, 1, 0.0, 0.0, 0.01),
+        "_point_into": (q, seg, xi, d, Rb, tb, 0, pos),
+        "chain_points_into": (q, 5, d, np.zeros((S * 4 + 1, 3))),
+        "pose_tip": (q, d, Rb, tb),
+        "chain_tip": (q, d, Rb, tb),
+        "chain_positions": (q, seg, xi, d, Rb, tb, pos),
+        "end_jacobians": (q, d, dR, de),
+        "_jacobian_into": (q, seg, xi, d, Rb, tb, dR, de, 0, pos, J),
+        "_dls_into": (J, 0, 3 * S, 1e-4, 0.1, 0.0, 0.0, u, False),
+        "chain_field": (q, np.zeros(3), np.full((1, 3), 0.05), np.ones(1, bool), seg, xi, d, np.ones(4), np.ones(3 * S), Rb, tb)
+        + (dR, de, pos, J, rep, u),
+    }
+    borrowing = {n: f for n, f in vars(chain).items() if getattr(f, "targetoptions", {}).get("_nrt") is False}
+    assert set(borrowing) == set(calls)
+    for name, f in borrowing.items():
+        f(*calls[name])
+        for sig in f.nopython_signatures:
+            ret = sig.return_type
+            inner = ret.types if isinstance(ret, types.BaseTuple) else (ret,)
+            assert not any(isinstance(t, types.Array) for t in inner), f"{name} returns an array: {ret}"
+    # the option does what it says: the same kernel compiled with and without it
+    ir = {}
+    for nrt in (True, False):
+        k = jit(python_errors=True, cache=False, _nrt=nrt)(chain.chain_positions.py_func)
+        k(q, seg, xi, d, Rb, tb, pos)
+        ir[nrt] = next(iter(k.inspect_llvm().values()))
+    assert "NRT_incref" in ir[True] and "NRT_incref" not in ir[False]

@@ -19,13 +19,13 @@ import numpy as np
 
 from cc_rl._nb.alloc import empty, empty_int
 from cc_rl._nb.geometry import half_angle_step
-from cc_rl._nb.jit import jit_kernel, jit_kernel_py
+from cc_rl._nb.jit import jit_borrowing, jit_borrowing_py, jit_kernel, jit_kernel_py
 from cc_rl._nb.kinematics import SQRT3, jacobian_tuple, position_point, segment_end, segment_end_jacobian
 from cc_rl._nb.linalg import solve3
 from cc_rl.multi_segment.kinematics import Distances, tendon_distances
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def base_poses(q, d, Rb, tb):
     """Each segment's base pose of the arm ``q`` (S, 3): rotation ``Rb[i]`` (S + 1, 3, 3) and position
     ``tb[i]`` (S + 1, 3), the identity at the base and ``[S]`` the tip's frame; both fully written."""
@@ -42,7 +42,7 @@ def base_poses(q, d, Rb, tb):
                 Rb[i + 1, r, c] = Rb[i, r, 0] * E[c] + Rb[i, r, 1] * E[3 + c] + Rb[i, r, 2] * E[6 + c]
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def _in_base(Rb, tb, j, x, y, z):
     """The point ``(x, y, z)`` of segment ``j``'s own frame in the arm's base frame."""
     return (
@@ -52,14 +52,14 @@ def _in_base(Rb, tb, j, x, y, z):
     )
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def _point_into(q, seg, xi, d, Rb, tb, p, pos):
     j = seg[p]
     x, y, z = position_point(q[j, 0], q[j, 1], q[j, 2], xi[p], d[j], 1.0)
     pos[p, 0], pos[p, 1], pos[p, 2] = _in_base(Rb, tb, j, x, y, z)
 
 
-@jit_kernel
+@jit_borrowing
 def chain_points_into(q, n_points, d, pts):
     """The body polyline of the arm ``q`` (S, 3) with tendon distances ``d`` (S,) into ``pts``
     (S (n_points - 1) + 1, 3): ``n_points`` backbone points per segment at ``xi = m / (n_points - 1)``,
@@ -143,7 +143,7 @@ def polyline_reach(pts, h):
     return mx, my, mz, math.sqrt(reach2) + REACH_ROUNDING_M
 
 
-@jit_kernel
+@jit_borrowing
 def pose_tip(q, d, Rb, tb):
     """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3) from its poses ``Rb``/``tb`` as
     :func:`base_poses` wrote them (a caller that has them, e.g. after :func:`chain_positions`)."""
@@ -164,7 +164,7 @@ def chain_point(q, j, xi, d):
     return _in_base(Rb, tb, j, x, y, z)
 
 
-@jit_kernel
+@jit_borrowing
 def chain_tip(q, d, Rb, tb):
     """The tip ``(x, y, z)`` (m) of the arm ``q`` (S, 3): :func:`chain_positions` of the point
     ``(S - 1, 1)``, the same floats; ``Rb``/``tb`` its pose scratch."""
@@ -172,7 +172,7 @@ def chain_tip(q, d, Rb, tb):
     return pose_tip(q, d, Rb, tb)
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def chain_positions(q, seg, xi, d, Rb, tb, pos):
     """The positions of :func:`chain_jacobians` alone, the same floats, into ``pos`` (P, 3); ``Rb``
     (S + 1, 3, 3) and ``tb`` (S + 1, 3) are scratch (:func:`base_poses`), so nothing is allocated."""
@@ -181,7 +181,7 @@ def chain_positions(q, seg, xi, d, Rb, tb, pos):
         _point_into(q, seg, xi, d, Rb, tb, p, pos)
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def end_jacobians(q, d, dR, de):
     """Each segment's end-pose derivatives (:func:`cc_rl._nb.kinematics.segment_end_jacobian`) into
     ``dR`` (S, 3, 3, 3) and ``de`` (S, 3, 3); both fully written."""
@@ -189,7 +189,7 @@ def end_jacobians(q, d, dR, de):
         segment_end_jacobian(q[i, 0], q[i, 1], q[i, 2], d[i], dR[i], de[i])
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def _jacobian_into(q, seg, xi, d, Rb, tb, dR, de, p, pos, J):
     """``J[p]`` (3, 3 S) of the point ``p`` whose position ``pos[p]`` is set (module docstring)."""
     S = q.shape[0]
@@ -252,7 +252,7 @@ def points_jacobians(q: np.ndarray, seg: np.ndarray, xi: np.ndarray, d: Distance
     return pos, J
 
 
-@jit_kernel
+@jit_borrowing
 def _dls_into(J, p, n, lam2, v0, v1, v2, out, add):
     """``J[p]^T (J[p] J[p]^T + lam2 I)^-1 v`` (n,) for the point ``p``'s Jacobian ``J[p]`` (3, n):
     written into ``out`` (``add`` False) or added to it."""
@@ -271,7 +271,7 @@ def _dls_into(J, p, n, lam2, v0, v1, v2, out, add):
         out[c] = out[c] + s if add else s
 
 
-@jit_kernel
+@jit_borrowing
 def chain_field(q, goal, centres, present, seg, xi, d, gains, vmax, Rb, tb, dR, de, pos, J, rep, u):
     """The whole-body potential field of one arm (the operations of
     :func:`cc_rl.multi_segment.planner.planner_action`, equal to it to ~1e-12 relative): its tendon

@@ -8,6 +8,12 @@ cache locator, :func:`cc_rl._numba_cache.install`, before any kernel is compiled
                       does, instead of raising), the GIL released (threads step arms in parallel)
 ``@jit_kernel_py``    the same with Python's error model: a division by zero raises (the sampler and
                       the generator, whose code must never divide by zero)
+``@jit_borrowing``    :data:`jit_kernel` without numba's reference counting (NRT): for kernels
+                      that only read and write buffers their caller owns and call per point or per
+                      segment. numba counts a reference per array argument at every call (an atomic
+                      increment and decrement); without NRT those cost nothing. Such a kernel must
+                      not allocate (numba refuses to compile it) and must not return an array.
+``@jit_borrowing_py`` the same with Python's error model (:data:`jit_kernel_py`'s)
 ``jit(**options)``    either, with numba options added or changed (the allocator's ``inline``)
 """
 
@@ -35,3 +41,7 @@ def jit(python_errors: bool = False, **options: Any) -> Callable[[Callable[..., 
 
 jit_kernel = jit()
 jit_kernel_py = jit(python_errors=True)
+#: numba's ``_nrt`` option is internal (its own tests use it); numba is pinned in constraints.txt, and
+#: tests/test_numba_cache.py holds these kernels free of reference counting.
+jit_borrowing = jit(_nrt=False)
+jit_borrowing_py = jit(python_errors=True, _nrt=False)
