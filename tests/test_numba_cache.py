@@ -116,7 +116,7 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
     import numpy as np
     from numba import types
 
-    from cc_rl._nb import chain
+    from cc_rl._nb import chain, geometry
     from cc_rl._nb.jit import jit
 
     S, P = 2, 3
@@ -137,8 +137,10 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         "_dls_into": (J, 0, 3 * S, 1e-4, 0.1, 0.0, 0.0, u, False),
         "chain_field": (q, np.zeros(3), np.full((1, 3), 0.05), np.ones(1, bool), seg, xi, d, np.ones(4), np.ones(3 * S), Rb, tb)
         + (dR, de, pos, J, rep, u),
+        "body_clearance": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(6, 0.03), np.full(2, 0.01), np.ones(2), 2, 0.005),
+        "body_clearance_at": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(9, 0.03), 3, np.full(2, 0.01), 0, np.ones(3), 1, 2, 0.005),
     }
-    borrowing = {n: f for n, f in vars(chain).items() if getattr(f, "targetoptions", {}).get("_nrt") is False}
+    borrowing = {n: f for m in (chain, geometry) for n, f in vars(m).items() if getattr(f, "targetoptions", {}).get("_nrt") is False}
     assert set(borrowing) == set(calls)
     for name, f in borrowing.items():
         f(*calls[name])

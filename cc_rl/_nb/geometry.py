@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.jit import jit, jit_kernel
+from cc_rl._nb.jit import jit, jit_borrowing, jit_kernel
 from cc_rl._nb.kinematics import SQRT3
 
 #: ``clearance_m`` reported when no obstacle is present (a finite "far away" value, in m).
@@ -83,14 +83,14 @@ def arc_steps(l1, l2, l3, d, scale, n):
     return u, v, S, straight, math.cos(h), math.sin(h), ik, ik2
 
 
-@jit_kernel
+@jit_borrowing
 def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m: the obstacles'
     centres ``opos`` (3K,), radii ``radius`` (K,) and flags ``present`` (K,); see :func:`body_clearance_at`."""
     return body_clearance_at(l1, l2, l3, d, scale, n_body, opos, 0, radius, 0, present, 0, K, body_r)
 
 
-@jit_kernel
+@jit_borrowing
 def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, present, p0, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
 

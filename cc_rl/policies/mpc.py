@@ -52,7 +52,7 @@ import numpy as np
 
 from cc_rl import ENV_ID, rollout
 from cc_rl._nb.alloc import empty
-from cc_rl._nb.geometry import body_clearance
+from cc_rl._nb.geometry import body_clearance_at
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import jacobian_tuple
 from cc_rl._nb.planner import compiled_normalized_action
@@ -234,7 +234,7 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
             q3 = min(max(q3 + stp * a3, qmin), qmax)
             clr = near  # no cost unless computed below it
             if h >= next_check:
-                clr = body_clearance(q1, q2, q3, d, scale, n_body, flat[3 * K * h : 3 * K * (h + 1)], radius, pres, K, body_r) - margin
+                clr = body_clearance_at(q1, q2, q3, d, scale, n_body, flat, 3 * K * h, radius, 0, pres, 0, K, body_r) - margin  # no view
                 next_check = h + 1
                 if clr > near and v_close > 0.0:
                     next_check += int(min((clr - near) / v_close, H))
