@@ -9,8 +9,9 @@ workers), wall-clock, after a warm-up (numba compiled/loaded from cache before t
    autoreset (best of two cycles after a warm-up cycle; every ended env draws its next episode: the
    compiled sampler included; default
    ``parallel``, i.e. threads from 1024 envs on) and the step kernel alone (``BatchSim.step``, serial
-   and on threads), plus BatchSim buffer bytes per env (target >= 1,000,000 env-steps/s at N = 4096
-   with autoreset; the kernel alone is reported beside it), one episode draw (the compiled sampler
+   and on threads), plus BatchSim buffer bytes per env (targets: >= 1 M env-steps/s at N = 4096 with
+   autoreset, v1's, and >= 1.5 M with the serial kernel at <= 0.5 us of CPU per env-step, speed
+   v2's; the kernel alone is reported beside them), one episode draw (the compiled sampler
    vs its numpy reference) and the ceiling both put on the autoreset rate;
 3. one EKF update (predict + update with a reading): ours (numba ``cc_rl._nb.ekf.ekf_point`` in a compiled loop)
    vs filterpy's ``ExtendedKalmanFilter`` (:class:`cc_rl.reference.estimation.PaperEKF`);
@@ -170,6 +171,13 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
         sim.parallel = par
         kern()
         out[name] = _rate(kern, min_time)
+    # the serial kernel in CPU time too, of the stepping thread alone (its target is per env-step of
+    # one core; the process's CPU time would count idle worker threads that spin after a parallel step)
+    sim.parallel = False
+    c0, steps = time.thread_time(), 0
+    while time.thread_time() - c0 < min_time or steps < 3 * 8 * n:
+        steps += kern()
+    out["kernel_serial_cpu_us"] = 1e6 * (time.thread_time() - c0) / steps
     sim.parallel = None
     out["bytes_per_env"] = sim_bytes(sim) / n
     venv.close()
@@ -751,15 +759,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(
             f"   N={nb} {label:13s} {val / 1e6:.2f} M env-steps/s = {val / 1e6:.2f}x target 1 M  {'PASS' if val >= 1e6 else 'MISS'}{note}"
         )
-    # The target is the env as users step it: with autoreset (every ended env draws its next episode)
-    ok = big["autoreset"] >= 1e6
-    results.append(
-        (
-            "batched >= 1M env-steps/s at N=4096, with autoreset",
-            ok,
-            f"{big['autoreset'] / 1e6:.2f}M{note} (the step kernel alone {best_kernel / 1e6:.2f}M)",
+    # The target is the env as users step it: with autoreset (every ended env draws its next episode).
+    # v1's 1 M, and speed v2's 1.5 M with the serial kernel at most 0.5 us of CPU per env-step.
+    cpu_us = big["kernel_serial_cpu_us"]
+    verdict = "PASS" if cpu_us <= 0.5 else "MISS"
+    print(f"   N={nb} kernel serial {cpu_us:.2f} us of CPU per env-step on one core, target <= 0.5 us  {verdict}{note}")
+    for target in (1e6, 1.5e6):
+        results.append(
+            (
+                f"batched >= {target / 1e6:g}M env-steps/s at N=4096, with autoreset",
+                big["autoreset"] >= target,
+                f"{big['autoreset'] / 1e6:.2f}M{note} (the step kernel alone {best_kernel / 1e6:.2f}M)",
+            )
         )
-    )
+    results.append(("step kernel <= 0.5 us of CPU per env-step at N=4096 on one core", cpu_us <= 0.5, f"{cpu_us:.2f} us{note}"))
     smp = bench_sampling(20 if args.tiny else 300 if args.quick else 1000, ep_steps)
     print(
         f"   episode sampling ({ep_steps} steps, random), per accepted episode: compiled {smp['cpu_ms_fast']:.3f} ms CPU "
