@@ -96,7 +96,8 @@ def test_the_half_angle_walk_gives_the_backbone_points():
                     p = (0.0, 0.0, S * (m / (n - 1)))
                 else:
                     cm, sm, *p = geometry.half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
-                np.testing.assert_allclose(p, kinematics.position(scale * q, m / (n - 1), D), rtol=0, atol=1e-15)
+                # position_point's (and numpy's) series below w = 1e-2 is off by up to ~3e-15 m there
+                np.testing.assert_allclose(p, kinematics.position(scale * q, m / (n - 1), D), rtol=0, atol=5e-15)
 
 
 def test_true_arm_position_is_scaled_tendons_with_true_d():

@@ -113,9 +113,14 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
     """cc_rl._nb.jit.jit_borrowing compiles without numba's reference counting (an atomic pair per
     array argument and call): such a kernel must never hand back an array its caller would release.
     Each is called here on a two-segment arm's buffers and its compiled return type read."""
+    import importlib
+    import pkgutil
+    import sys
+
     import numpy as np
     from numba import types
 
+    import cc_rl
     from cc_rl._nb import chain, geometry
     from cc_rl._nb.jit import jit
 
@@ -140,8 +145,18 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         "body_clearance": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(6, 0.03), np.full(2, 0.01), np.ones(2), 2, 0.005),
         "body_clearance_at": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(9, 0.03), 3, np.full(2, 0.01), 0, np.ones(3), 1, 2, 0.005),
     }
-    borrowing = {n: f for m in (chain, geometry) for n, f in vars(m).items() if getattr(f, "targetoptions", {}).get("_nrt") is False}
+    for info in pkgutil.walk_packages(cc_rl.__path__, "cc_rl."):  # every kernel of the package, wherever it lives
+        if not info.name.endswith(".__main__"):  # (a command, run on import)
+            importlib.import_module(info.name)
+    borrowing = {
+        f.__name__: f
+        for m in list(sys.modules.values())
+        if getattr(m, "__name__", "").startswith("cc_rl.")
+        for f in vars(m).values()
+        if getattr(f, "targetoptions", {}).get("_nrt") is False and getattr(f, "__module__", None) == m.__name__
+    }
     assert set(borrowing) == set(calls)
+    assert {f.__module__ for f in borrowing.values()} == {chain.__name__, geometry.__name__}
     for name, f in borrowing.items():
         f(*calls[name])
         for sig in f.nopython_signatures:

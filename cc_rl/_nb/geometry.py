@@ -86,7 +86,8 @@ def arc_steps(l1, l2, l3, d, scale, n):
 @jit_borrowing
 def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m: the obstacles'
-    centres ``opos`` (3K,), radii ``radius`` (K,) and flags ``present`` (K,); see :func:`body_clearance_at`."""
+    centres ``opos`` (3K,), radii ``radius`` (K,) and flags ``present`` (K,); see :func:`body_clearance_at`
+    (which the step and the MPC call, on offsets into their buffers). The whole-array form, for tests."""
     return body_clearance_at(l1, l2, l3, d, scale, n_body, opos, 0, radius, 0, present, 0, K, body_r)
 
 
@@ -103,7 +104,8 @@ def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, presen
 
     Its own fast form of the backbone points, kept on purpose (every step evaluates it, and the
     recorded episodes depend on its rounding): the same points as
-    :func:`cc_rl._nb.kinematics.position_point` to rounding (~1e-17 m), but NOT the same float
+    :func:`cc_rl._nb.kinematics.position_point` to a few 1e-15 m (that function's series error near
+    its switch at ``w = 1e-2``; these are within ~2e-16 m of the exact points), but NOT the same float
     operations, so it cannot call it without changing results. The form: with bending vector
     ``(u, v)``, curvature ``k = |(u, v)|`` and half bend angle ``phi_j = k L_j / 2`` at point j,
     ``p_j = (u, v) 2 sin^2(phi_j) / k^2, 2 sin(phi_j) cos(phi_j) / k``; ``phi_j = j phi_1``, so the

@@ -27,10 +27,12 @@ from cc_rl import _numba_cache
 
 _numba_cache.install()
 
-#: The options of :data:`jit_kernel`.
-KERNEL_OPTIONS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
-#: The options of :data:`jit_kernel_py` (numba's default error model, "python").
-KERNEL_PY_OPTIONS: dict[str, Any] = dict(cache=True, fastmath=False, nogil=True)
+#: The options of :data:`jit_kernel`. The error model and reference counting (``_nrt``) are set
+#: explicitly: numba lets a kernel compiled first from inside another inherit the caller's unset
+#: options, so a helper's semantics would otherwise depend on which caller compiled it first.
+KERNEL_OPTIONS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="numpy", nogil=True, _nrt=True)
+#: The options of :data:`jit_kernel_py` (Python's error model).
+KERNEL_PY_OPTIONS: dict[str, Any] = dict(cache=True, fastmath=False, error_model="python", nogil=True, _nrt=True)
 
 
 def jit(python_errors: bool = False, **options: Any) -> Callable[[Callable[..., Any]], Any]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit_kernel
-from cc_rl._nb.kinematics import jacobian_tuple, position_point
+from cc_rl._nb.kinematics import jacobian_tuple, point_and_jacobian, position_point
 from cc_rl._nb.layouts import N_PARAMS, P_C, P_D, P_DAMP, P_ETA, P_RHO0, P_VMAX, P_WHOLE, PARAMS, pack_into
 from cc_rl._nb.linalg import dls_apply
 
@@ -119,11 +119,11 @@ def planner_u(l1, l2, l3, gx, gy, gz, opos, o0, present, p0, K, prm, psp_xi):
     vmax = prm[P_VMAX]
     whole = prm[P_WHOLE] > 0.5
     n_psp = psp_xi.shape[0] if whole else 1
-    px, py, pz = position_point(l1, l2, l3, 1.0, d, 1.0)
+    px, py, pz, Jtip = point_and_jacobian(l1, l2, l3, 1.0, d)  # position_point's and jacobian_tuple's floats
     vax = -c * (px - gx)
     vay = -c * (py - gy)
     vaz = -c * (pz - gz)
-    u0, u1, u2 = dls_apply(jacobian_tuple(l1, l2, l3, 1.0, d), lam2, vax, vay, vaz)
+    u0, u1, u2 = dls_apply(Jtip, lam2, vax, vay, vaz)
     for j in range(K):
         if present[p0 + j] < 0.5:
             continue

@@ -305,8 +305,9 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     just loaded (:func:`load_arrays`) their first measurements, observation and base action.
 
     Written as one loop body on purpose: a helper taking the buffers would bind each array argument
-    per arm, and every binding (like every array view) costs an atomic reference count, ~10 % of the
-    step when it had them."""
+    per arm, and every binding (like every array view) costs an atomic reference count. numba
+    compiles it twice, for ``init`` True and False (a literal at both call sites), so the step's
+    loop has no init branches."""
     prm, psp_xi, ep, es, st, t = sim.prm, sim.psp_xi, sim.ep, sim.es, sim.st, sim.t
     obs, lo, hi, rew, flags, info = sim.obs, sim.lo, sim.hi, sim.reward, sim.flags, sim.info
     ubuf = work
@@ -471,7 +472,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         nb = N_EST_BODY_POINTS
         b0 = N_SCRATCH_SLOT * K  # ubuf[b0 + 3m : b0 + 3m + 3] is point m (indices, not a view)
         # Its inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for
-        # all of them, not two sines each; the points agree with position_point to ~1e-17 m, and only
+        # all of them, not two sines each; the points agree with position_point to a few 1e-15 m, and only
         # the float32 clearance features read them), the base at the origin, the last the estimated tip.
         bu, bv, bS, bstraight, bch, bsh, bik, bik2 = arc_steps(x0, x1, x2, d, 1.0, nb)
         cm, sm = 1.0, 0.0
@@ -484,7 +485,6 @@ def _arms(a0, a1, actions, sim, skip, work, init):
             ubuf[b0 + 3 * m], ubuf[b0 + 3 * m + 1], ubuf[b0 + 3 * m + 2] = bx, by, bz
         bt = b0 + 3 * (nb - 1)
         ubuf[bt], ubuf[bt + 1], ubuf[bt + 2] = hx, hy, hz
-        body_r = prm[P_BODY_R]
         for j in range(K):  # obstacle slots
             if es[i, E_RAD + K + j] > 0.5:
                 c0 = R_TRACKED * K + 3 * j
@@ -517,7 +517,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         for k in range(3):  # prev_action
             _obs_put(obs, i, o + k, st[i, S_PREV + k], lo, hi)
         o += 3
-        if prm[P_RES] > 0.5:
+        if residual:
             # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
             # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
             # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).

@@ -167,17 +167,19 @@ def bench_batched(n: int, episode_steps: int, min_time: float, scenario: str = "
             sim.step(acts[k])
         return 8 * n
 
-    for name, par in (("kernel_serial", False), ("kernel_parallel", True)):
-        sim.parallel = par
-        kern()
-        out[name] = _rate(kern, min_time)
-    # the serial kernel in CPU time too, of the stepping thread alone (its target is per env-step of
-    # one core; the process's CPU time would count idle worker threads that spin after a parallel step)
     sim.parallel = False
+    kern()
+    out["kernel_serial"] = _rate(kern, min_time)
+    # the serial kernel in CPU time too, of the stepping thread alone (its target is per env-step of
+    # one core; the process's CPU time would count worker threads), before any parallel step (whose
+    # workers spin for a while after it, on the same two cores)
     c0, steps = time.thread_time(), 0
     while time.thread_time() - c0 < min_time or steps < 3 * 8 * n:
         steps += kern()
     out["kernel_serial_cpu_us"] = 1e6 * (time.thread_time() - c0) / steps
+    sim.parallel = True
+    kern()
+    out["kernel_parallel"] = _rate(kern, min_time)
     sim.parallel = None
     out["bytes_per_env"] = sim_bytes(sim) / n
     venv.close()
