@@ -18,9 +18,9 @@ import math
 import numpy as np
 
 from cc_rl._nb.alloc import empty, empty_int
-from cc_rl._nb.geometry import half_angle_step
+from cc_rl._nb.geometry import arc_steps, half_angle_step
 from cc_rl._nb.jit import jit_borrowing, jit_borrowing_py, jit_kernel, jit_kernel_py
-from cc_rl._nb.kinematics import SQRT3, jacobian_tuple, position_point, segment_end, segment_end_jacobian
+from cc_rl._nb.kinematics import jacobian_tuple, position_point, segment_end, segment_end_jacobian
 from cc_rl._nb.linalg import solve3
 from cc_rl.multi_segment.kinematics import Distances, tendon_distances
 
@@ -83,17 +83,7 @@ def chain_points_into(q, n_points, d, pts):
     i = 1
     for j in range(S):
         l1, l2, l3 = q[j, 0], q[j, 1], q[j, 2]
-        lp = l1 + l2 + l3
-        u = SQRT3 * (l2 - l3) / (d[j] * lp)
-        v = (l2 + l3 - 2.0 * l1) / (d[j] * lp)
-        arc = lp / 3.0
-        k2 = u * u + v * v
-        straight = not (k2 > 1e-30)
-        ch, sh, ik, ik2 = 1.0, 0.0, 0.0, 0.0
-        if not straight:
-            k = math.sqrt(k2)
-            h = 0.5 * k * arc / steps
-            ch, sh, ik, ik2 = math.cos(h), math.sin(h), 2.0 / k, 2.0 / k2
+        u, v, arc, straight, ch, sh, ik, ik2 = arc_steps(l1, l2, l3, d[j], 1.0, n_points)
         cm, sm = 1.0, 0.0
         for m in range(1, n_points):
             if straight:
