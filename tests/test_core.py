@@ -100,6 +100,33 @@ def test_the_half_angle_walk_gives_the_backbone_points():
                 np.testing.assert_allclose(p, kinematics.position(scale * q, m / (n - 1), D), rtol=0, atol=5e-15)
 
 
+def test_the_vectorised_chord_distances_are_the_scalar_segment_distances_exactly():
+    """chord_distances2 / chord_closest2 (branch-free loops that LLVM vectorises) give each chord the
+    floats of segment_distance2 / segment_closest, in every branch: before a chord's start, past its end,
+    inside it, on it, and on a degenerate chord; first_min is the first of equal minima."""
+    rng = np.random.default_rng(11)
+    n = 40
+    xs, ys, zs = (rng.normal(0.0, 0.03, n) for _ in range(3))
+    xs[7], ys[7], zs[7] = xs[6], ys[6], zs[6]  # a chord of zero length
+    points = list(rng.normal(0.0, 0.04, (300, 3)))
+    points += [(xs[3], ys[3], zs[3]), (0.5 * (xs[4] + xs[5]), 0.5 * (ys[4] + ys[5]), 0.5 * (zs[4] + zs[5]))]
+    seen = set()
+    for p in points:
+        d2, c2 = np.full(n, -1.0), np.full(n, -1.0)
+        geometry.chord_distances2(xs, ys, zs, n - 1, p[0], p[1], p[2], d2)
+        geometry.chord_closest2(xs, ys, zs, n - 1, p[0], p[1], p[2], c2)
+        assert d2[n - 1] == c2[n - 1] == -1.0, "nothing past the last chord is written"
+        for m in range(n - 1):
+            a, b = (xs[m], ys[m], zs[m]), (xs[m + 1], ys[m + 1], zs[m + 1])
+            assert d2[m] == geometry.segment_distance2(*a, *b, *p)
+            assert c2[m] == geometry.segment_closest(*a, *b, *p)[0]
+            dot = np.dot(np.subtract(p, a), np.subtract(b, a))
+            seen.add("before" if dot <= 0 else "after" if dot >= np.dot(np.subtract(b, a), np.subtract(b, a)) else "inside")
+    assert seen == {"before", "after", "inside"}
+    assert geometry.first_min(np.array([3.0, 1.0, 2.0, 1.0]), 4) == (1, 1.0)
+    assert geometry.first_min(np.array([np.nan, 2.0, 0.5]), 2) == (1, 2.0)
+
+
 def test_true_arm_position_is_scaled_tendons_with_true_d():
     rng = np.random.default_rng(2)
     for q in random_q(rng, 100):

@@ -142,8 +142,10 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         "_dls_into": (J, 0, 3 * S, 1e-4, 0.1, 0.0, 0.0, u, False),
         "chain_field": (q, np.zeros(3), np.full((1, 3), 0.05), np.ones(1, bool), seg, xi, d, np.ones(4), np.ones(3 * S), Rb, tb)
         + (dR, de, pos, J, rep, u),
-        "body_clearance": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(6, 0.03), np.full(2, 0.01), np.ones(2), 2, 0.005),
-        "body_clearance_at": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(9, 0.03), 3, np.full(2, 0.01), 0, np.ones(3), 1, 2, 0.005),
+        "body_clearance_at": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(9, 0.03), 3, np.full(2, 0.01), 0, np.ones(3), 1, 2, 0.005)
+        + (np.zeros((4, 11)),),
+        "chord_distances2": (np.arange(4.0), np.ones(4), np.zeros(4), 3, 0.5, 0.2, 0.1, np.zeros(3)),
+        "chord_closest2": (np.arange(4.0), np.ones(4), np.zeros(4), 3, 0.5, 0.2, 0.1, np.zeros(3)),
     }
     for info in pkgutil.walk_packages(cc_rl.__path__, "cc_rl."):  # every kernel of the package, wherever it lives
         if not info.name.endswith(".__main__"):  # (a command, run on import)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from cc_rl._nb.alloc import empty
 from cc_rl._nb.jit import jit, jit_borrowing, jit_kernel
 from cc_rl._nb.kinematics import SQRT3
 
@@ -84,20 +85,67 @@ def arc_steps(l1, l2, l3, d, scale, n):
 
 
 @jit_borrowing
-def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
-    """Min over present obstacles of (polyline distance to centre - radius - body_r), m: the obstacles'
-    centres ``opos`` (3K,), radii ``radius`` (K,) and flags ``present`` (K,); see :func:`body_clearance_at`
-    (which the step and the MPC call, on offsets into their buffers). The whole-array form, for tests."""
-    return body_clearance_at(l1, l2, l3, d, scale, n_body, opos, 0, radius, 0, present, 0, K, body_r)
+def chord_distances2(xs, ys, zs, n_chords, px, py, pz, out):
+    """Squared distances (m^2) from the point p to the chords ``[x_m, x_(m+1)]`` of the polyline
+    ``(xs, ys, zs)``, ``m < n_chords``, into ``out``: :func:`segment_distance2` of each chord, the same
+    floats (its three branches as selects: the ``t = 0`` and ``t = 1`` forms give its end-point
+    expressions exactly), in a loop without branches, which LLVM vectorises."""
+    for m in range(n_chords):
+        ax, ay, az = xs[m], ys[m], zs[m]
+        ex, ey, ez = xs[m + 1] - ax, ys[m + 1] - ay, zs[m + 1] - az
+        wx, wy, wz = px - ax, py - ay, pz - az
+        dot = wx * ex + wy * ey + wz * ez
+        ee = ex * ex + ey * ey + ez * ez
+        t = dot / ee
+        t = 0.0 if dot <= 0.0 else (1.0 if dot >= ee else t)
+        dx, dy, dz = wx - t * ex, wy - t * ey, wz - t * ez
+        out[m] = dx * dx + dy * dy + dz * dz
 
 
 @jit_borrowing
-def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, present, p0, K, body_r):
+def chord_closest2(xs, ys, zs, n_chords, px, py, pz, out):
+    """:func:`segment_closest`'s squared distance (m^2) from the point p to each chord of the polyline
+    ``(xs, ys, zs)`` into ``out`` (its float form, not :func:`chord_distances2`'s), branch-free like it."""
+    for m in range(n_chords):
+        ax, ay, az = xs[m], ys[m], zs[m]
+        ex, ey, ez = xs[m + 1] - ax, ys[m + 1] - ay, zs[m + 1] - az
+        wx, wy, wz = px - ax, py - ay, pz - az
+        dot = wx * ex + wy * ey + wz * ez
+        ee = ex * ex + ey * ey + ez * ez
+        t = dot / ee
+        t = 1.0 if dot >= ee else (t if dot > 0.0 else 0.0)
+        dx, dy, dz = px - (ax + t * ex), py - (ay + t * ey), pz - (az + t * ez)
+        out[m] = dx * dx + dy * dy + dz * dz
+
+
+@jit(inline="always")
+def first_min(a, n):
+    """``(index, value)`` of the smallest of ``a[:n]``, the first on ties (NaN never wins)."""
+    best, at = np.inf, 0
+    for m in range(n):
+        if a[m] < best:
+            best, at = a[m], m
+    return at, best
+
+
+@jit_kernel
+def body_clearance(l1, l2, l3, d, scale, n_body, opos, radius, present, K, body_r):
+    """Min over present obstacles of (polyline distance to centre - radius - body_r), m: the obstacles'
+    centres ``opos`` (3K,), radii ``radius`` (K,) and flags ``present`` (K,); see :func:`body_clearance_at`
+    (which the step and the MPC call, on offsets into their buffers and with their scratch). The
+    whole-array form, for tests."""
+    pts = empty((4, n_body))  # written before it is read
+    return body_clearance_at(l1, l2, l3, d, scale, n_body, opos, 0, radius, 0, present, 0, K, body_r, pts)
+
+
+@jit_borrowing
+def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, present, p0, K, body_r, pts):
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
 
     Obstacle ``j``'s centre is ``opos[o0 + 3j : o0 + 3j + 3]``, its radius ``radius[r0 + j]`` and its flag
     ``present[p0 + j]``: offsets into 1-D buffers instead of slices, because the step kernel calls this
-    for every arm and every array view costs an atomic reference count.
+    for every arm and every array view costs an atomic reference count. ``pts`` (4, >= n_body) is
+    scratch, written before it is read: the points' x, y and z rows, then the squared distances.
 
     The polyline joins ``n_body`` backbone points at ``xi = j / (n_body - 1)`` of the arm with tendon
     distance ``d`` and arc length ``scale * mean(q)``. :data:`CLEARANCE_NO_OBSTACLE` if none present.
@@ -109,8 +157,10 @@ def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, presen
     operations, so it cannot call it without changing results. The form: with bending vector
     ``(u, v)``, curvature ``k = |(u, v)|`` and half bend angle ``phi_j = k L_j / 2`` at point j,
     ``p_j = (u, v) 2 sin^2(phi_j) / k^2, 2 sin(phi_j) cos(phi_j) / k``; ``phi_j = j phi_1``, so the
-    sines/cosines follow by complex multiplication (one sin/cos per call, not per point). Distances
-    are compared squared, one sqrt per obstacle (sqrt is monotone: the same minimum).
+    sines/cosines follow by complex multiplication (one sin/cos per call, not per point). The points
+    are walked once, then each sphere's chord distances are one vectorised loop
+    (:func:`chord_distances2`), compared squared, one sqrt per obstacle (sqrt is monotone: the same
+    minimum).
     """
     n_pres = 0
     for j in range(K):
@@ -118,51 +168,20 @@ def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, presen
             n_pres += 1
     if n_pres == 0:
         return CLEARANCE_NO_OBSTACLE
+    xs, ys, zs, d2 = pts[0], pts[1], pts[2], pts[3]
     u, v, S, straight, ch, sh, ik, ik2 = arc_steps(l1, l2, l3, d, scale, n_body)
     inv = 1.0 / (n_body - 1)
+    cm, sm = 1.0, 0.0
+    xs[0], ys[0], zs[0] = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
+    for m in range(1, n_body):
+        if straight:
+            xs[m], ys[m], zs[m] = 0.0, 0.0, S * (m * inv)
+        else:
+            cm, sm, xs[m], ys[m], zs[m] = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
     best = np.inf
-    for g in range(0, K, 4):  # obstacles in groups of 4: each group walks the polyline once
-        f0 = present[p0 + g] > 0.5
-        f1 = g + 1 < K and present[p0 + g + 1] > 0.5
-        f2 = g + 2 < K and present[p0 + g + 2] > 0.5
-        f3 = g + 3 < K and present[p0 + g + 3] > 0.5
-        if not (f0 or f1 or f2 or f3):
-            continue
-        o0x, o0y, o0z = (opos[o0 + 3 * g], opos[o0 + 3 * g + 1], opos[o0 + 3 * g + 2]) if f0 else (0.0, 0.0, 0.0)
-        o1x, o1y, o1z = (opos[o0 + 3 * g + 3], opos[o0 + 3 * g + 4], opos[o0 + 3 * g + 5]) if f1 else (0.0, 0.0, 0.0)
-        o2x, o2y, o2z = (opos[o0 + 3 * g + 6], opos[o0 + 3 * g + 7], opos[o0 + 3 * g + 8]) if f2 else (0.0, 0.0, 0.0)
-        o3x, o3y, o3z = (opos[o0 + 3 * g + 9], opos[o0 + 3 * g + 10], opos[o0 + 3 * g + 11]) if f3 else (0.0, 0.0, 0.0)
-        d0 = d1 = d2 = d3 = np.inf
-        cm, sm = 1.0, 0.0
-        ax, ay, az = 0.0, 0.0, 0.0  # xi = 0 is the base, at the origin
-        for m in range(1, n_body):
-            if straight:
-                bx, by, bz = 0.0, 0.0, S * (m * inv)
-            else:
-                cm, sm, bx, by, bz = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
-            if f0:
-                e = segment_distance2(ax, ay, az, bx, by, bz, o0x, o0y, o0z)
-                if e < d0:
-                    d0 = e
-            if f1:
-                e = segment_distance2(ax, ay, az, bx, by, bz, o1x, o1y, o1z)
-                if e < d1:
-                    d1 = e
-            if f2:
-                e = segment_distance2(ax, ay, az, bx, by, bz, o2x, o2y, o2z)
-                if e < d2:
-                    d2 = e
-            if f3:
-                e = segment_distance2(ax, ay, az, bx, by, bz, o3x, o3y, o3z)
-                if e < d3:
-                    d3 = e
-            ax, ay, az = bx, by, bz
-        if f0:
-            best = min(best, math.sqrt(d0) - radius[r0 + g] - body_r)
-        if f1:
-            best = min(best, math.sqrt(d1) - radius[r0 + g + 1] - body_r)
-        if f2:
-            best = min(best, math.sqrt(d2) - radius[r0 + g + 2] - body_r)
-        if f3:
-            best = min(best, math.sqrt(d3) - radius[r0 + g + 3] - body_r)
+    for j in range(K):
+        if present[p0 + j] > 0.5:
+            c = o0 + 3 * j
+            chord_distances2(xs, ys, zs, n_body - 1, opos[c], opos[c + 1], opos[c + 2], d2)
+            best = min(best, math.sqrt(first_min(d2, n_body - 1)[1]) - radius[r0 + j] - body_r)
     return best

@@ -145,7 +145,7 @@ EPISODE_ROW: Fields = (("CENTRE", 3), ("TRACKED", 3), ("TRACKED_VEL", 3))
 EPISODE_ROW_TAIL: Fields = (("TIP_NOISE", 3), ("MISSING", 1))
 #: The step kernel's per-thread float64 scratch: in blocks of K slots the tracked centres (3 per
 #: slot) and present flags (1 per slot, from ``WS_PRESENT * K``) decoded from the observation for the
-#: planner, then from ``N_SCRATCH_SLOT * K`` the estimated body (3 per point, N_EST_BODY_POINTS points).
+#: planner (the polylines' scratch is one (4, points) array per call of the step, ``core._arms``).
 SCRATCH_SLOT: Fields = (("CENTRES", 3), ("PRESENT", 1))
 #: The compiled sampler's float output: q_true0, q_hat0, q_goal, goal, d_true, scale, then radius (K),
 #: present (K, 0/1) and the certificate (3) from F_RAD.

@@ -56,8 +56,9 @@ import math
 
 import numpy as np
 
+from cc_rl._nb.alloc import empty
 from cc_rl._nb.ekf import ekf_step
-from cc_rl._nb.geometry import arc_steps, body_clearance_at, half_angle_step, segment_closest
+from cc_rl._nb.geometry import arc_steps, body_clearance_at, chord_closest2, first_min, half_angle_step, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point
 from cc_rl._nb.layouts import (
@@ -271,8 +272,8 @@ def first_bad(actions):
 @jit_kernel
 def _scratch_len(K):
     """The length of the step's float64 scratch per thread (layout SCRATCH_SLOT: the planner's tracked
-    centres and present flags, then the estimated body)."""
-    return N_SCRATCH_SLOT * K + 3 * N_EST_BODY_POINTS
+    centres and present flags)."""
+    return N_SCRATCH_SLOT * K
 
 
 def new_scratch(K: int) -> np.ndarray:
@@ -323,6 +324,11 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     n_body = int(prm[P_NBODY])
     ep_addr, W, E = ep.ctypes.data, ep.shape[2], es.shape[1]
     epf, esf = ep.reshape(ep.size), es.reshape(es.size)  # offsets into these instead of views
+    nb = N_EST_BODY_POINTS
+    # the polylines' scratch (x, y, z rows, then squared chord distances), once per call: the true
+    # body's in body_clearance_at, then the estimated body's; written before it is read
+    pts = empty((4, max(n_body, nb)))
+    bxs, bys, bzs, bd2 = pts[0], pts[1], pts[2], pts[3]
     skipping = skip.shape[0] > 0
     for i in range(a0, a1):
         # The episode rows of successive arms lie ~100 KB apart, beyond the hardware prefetcher's
@@ -365,7 +371,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         td, ts = es[i, E_TRUED], es[i, E_TRUES]
         e0 = i * E
         clear = body_clearance_at(
-            q0, q1, q2, td, ts, n_body, epf, (i * (T + 1) + row) * W + R_CENTRE * K, esf, e0 + E_RAD, esf, e0 + E_RAD + K, K, body_r
+            q0, q1, q2, td, ts, n_body, epf, (i * (T + 1) + row) * W + R_CENTRE * K, esf, e0 + E_RAD, esf, e0 + E_RAD + K, K, body_r, pts
         )
         info[i, I_CLEAR] = clear
         coll = clear < 0.0
@@ -468,23 +474,19 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         for k in range(3):  # goal_error_hat
             _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - (hx, hy, hz)[k]) / GOAL_ERROR_SCALE_M, lo, hi)
         o += 3
-        # the estimated body (nominal model on the EKF estimate), base first, for the clearance features
-        nb = N_EST_BODY_POINTS
-        b0 = N_SCRATCH_SLOT * K  # ubuf[b0 + 3m : b0 + 3m + 3] is point m (indices, not a view)
+        # the estimated body (nominal model on the EKF estimate), base first, for the clearance features.
         # Its inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for
         # all of them, not two sines each; the points agree with position_point to a few 1e-15 m, and only
         # the float32 clearance features read them), the base at the origin, the last the estimated tip.
         bu, bv, bS, bstraight, bch, bsh, bik, bik2 = arc_steps(x0, x1, x2, d, 1.0, nb)
         cm, sm = 1.0, 0.0
-        ubuf[b0], ubuf[b0 + 1], ubuf[b0 + 2] = 0.0, 0.0, 0.0
+        bxs[0], bys[0], bzs[0] = 0.0, 0.0, 0.0
         for m in range(1, nb - 1):
             if bstraight:
-                bx, by, bz = 0.0, 0.0, bS * (m / (nb - 1))
+                bxs[m], bys[m], bzs[m] = 0.0, 0.0, bS * (m / (nb - 1))
             else:
-                cm, sm, bx, by, bz = half_angle_step(cm, sm, bch, bsh, bu, bv, bik, bik2)
-            ubuf[b0 + 3 * m], ubuf[b0 + 3 * m + 1], ubuf[b0 + 3 * m + 2] = bx, by, bz
-        bt = b0 + 3 * (nb - 1)
-        ubuf[bt], ubuf[bt + 1], ubuf[bt + 2] = hx, hy, hz
+                cm, sm, bxs[m], bys[m], bzs[m] = half_angle_step(cm, sm, bch, bsh, bu, bv, bik, bik2)
+        bxs[nb - 1], bys[nb - 1], bzs[nb - 1] = hx, hy, hz
         for j in range(K):  # obstacle slots
             if es[i, E_RAD + K + j] > 0.5:
                 c0 = R_TRACKED * K + 3 * j
@@ -495,14 +497,11 @@ def _arms(a0, a1, actions, sim, skip, work, init):
                 rad = es[i, E_RAD + j]
                 _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
                 obs[i, o + SLOT_PRESENT] = 1.0
-                best, cx, cy, cz = np.inf, 0.0, 0.0, 0.0
-                for m in range(nb - 1):
-                    bm = b0 + 3 * m
-                    e2, qx, qy, qz = segment_closest(
-                        ubuf[bm], ubuf[bm + 1], ubuf[bm + 2], ubuf[bm + 3], ubuf[bm + 4], ubuf[bm + 5], ox, oy, oz
-                    )
-                    if e2 < best:
-                        best, cx, cy, cz = e2, qx, qy, qz
+                # every chord's distance in one vectorised loop, then the closest point of the first nearest
+                # (segment_closest's floats, as a walk keeping the first strict minimum would give)
+                chord_closest2(bxs, bys, bzs, nb - 1, ox, oy, oz, bd2)
+                m, _ = first_min(bd2, nb - 1)
+                best, cx, cy, cz = segment_closest(bxs[m], bys[m], bzs[m], bxs[m + 1], bys[m + 1], bzs[m + 1], ox, oy, oz)
                 dist = math.sqrt(best)
                 _obs_put(obs, i, o + SLOT_CLEARANCE, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
                 inv = 1.0 / dist if dist > 0.0 else 0.0

@@ -202,6 +202,7 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
     for k in range(K):
         pres[k] = 1.0 if present[k] else 0.0
     flat = empty(3 * K * H)
+    pts = empty((4, n_body))  # the clearance's scratch, written before it is read
     for h in range(H):
         for k in range(K):
             for j in range(3):
@@ -234,7 +235,7 @@ def rollout_costs(q0, blocks, goal, opath, radius, present, rp, out, keep=0):
             q3 = min(max(q3 + stp * a3, qmin), qmax)
             clr = near  # no cost unless computed below it
             if h >= next_check:
-                clr = body_clearance_at(q1, q2, q3, d, scale, n_body, flat, 3 * K * h, radius, 0, pres, 0, K, body_r) - margin  # no view
+                clr = body_clearance_at(q1, q2, q3, d, scale, n_body, flat, 3 * K * h, radius, 0, pres, 0, K, body_r, pts) - margin
                 next_check = h + 1
                 if clr > near and v_close > 0.0:
                     next_check += int(min((clr - near) / v_close, H))
