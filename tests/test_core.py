@@ -17,6 +17,7 @@ from cc_rl.envs.batch_sim import BatchSim
 from cc_rl.envs.layout import decode_observation
 from cc_rl.reference import kinematics, planner
 from cc_rl.reference.estimation import PaperEKF
+from cc_rl.reference.obstacles import polyline_dist2_point
 from cc_rl.scenarios import EpisodeSampler, EpisodeSpec, load_scenario, resolve_sensor, sample_episode, true_position
 
 ARM = ArmConfig()
@@ -123,6 +124,11 @@ def test_the_vectorised_chord_distances_are_the_scalar_segment_distances_exactly
             dot = np.dot(np.subtract(p, a), np.subtract(b, a))
             seen.add("before" if dot <= 0 else "after" if dot >= np.dot(np.subtract(b, a), np.subtract(b, a)) else "inside")
     assert seen == {"before", "after", "inside"}
+    poly = np.stack([xs, ys, zs], axis=1)[None]
+    for p in points:  # and the polyline distance of the multi-segment body and the samplers
+        d2 = np.empty(n - 1)
+        geometry.chord_distances2(xs, ys, zs, n - 1, p[0], p[1], p[2], d2)
+        assert geometry.first_min(d2, n - 1)[1] == polyline_dist2_point(poly, 0, p[0], p[1], p[2])
     assert geometry.first_min(np.array([3.0, 1.0, 2.0, 1.0]), 4) == (1, 1.0)
     assert geometry.first_min(np.array([np.nan, 2.0, 0.5]), 2) == (1, 2.0)
 

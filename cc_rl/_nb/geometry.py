@@ -89,7 +89,9 @@ def chord_distances2(xs, ys, zs, n_chords, px, py, pz, out):
     """Squared distances (m^2) from the point p to the chords ``[x_m, x_(m+1)]`` of the polyline
     ``(xs, ys, zs)``, ``m < n_chords``, into ``out``: :func:`segment_distance2` of each chord, the same
     floats (its three branches as selects: the ``t = 0`` and ``t = 1`` forms give its end-point
-    expressions exactly), in a loop without branches, which LLVM vectorises."""
+    expressions exactly), in a loop without branches, which LLVM vectorises. Also the chords' floats of
+    :func:`cc_rl.reference.obstacles.polyline_dist2_point` (its ``max(ee, 1e-300)`` guard differs only on
+    a chord shorter than 1e-150 m, which no arm of positive tendon lengths has)."""
     for m in range(n_chords):
         ax, ay, az = xs[m], ys[m], zs[m]
         ex, ey, ez = xs[m + 1] - ax, ys[m + 1] - ay, zs[m + 1] - az

@@ -21,7 +21,7 @@ from gymnasium import spaces
 
 from cc_rl._nb.alloc import empty, empty_bool
 from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_points_into, chain_positions, chain_tip, pose_tip
-from cc_rl._nb.geometry import segment_closest
+from cc_rl._nb.geometry import chord_closest2, chord_distances2, first_min, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.envs.layout import (
     CLEARANCE_OBS_MAX,
@@ -44,7 +44,6 @@ from cc_rl.envs.layout import (
 from cc_rl.multi_segment import kinematics as ms
 from cc_rl.multi_segment import scenarios as mss
 from cc_rl.multi_segment.planner import field_gains, field_points
-from cc_rl.reference.obstacles import polyline_dist2_point
 
 #: ``info["clearance_m"]`` with no sphere present (m), as on one segment.
 CLEARANCE_NO_SPHERE_M = 1.0
@@ -132,7 +131,9 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, n_body,
     reset: no reward, ``ever`` untouched). ``out`` (n, 8): clearance m, collided, reward, terminated,
     truncated, the true tip's distance to the goal m, the estimate's tendon error m and tip error m."""
     S = q.shape[1]
-    pts = empty((1, S * (n_body - 1) + 1, 3))  # the whole body written before it is read
+    nc = S * (n_body - 1)  # the true body's chords
+    pts = empty((4, nc + 1))  # its points' x, y, z rows, then the chords' squared distances; written before read
+    body, xs, ys, zs, d2 = pts[:3].T, pts[0], pts[1], pts[2], pts[3]  # (chain_points_into writes (P, 3): the rows' transpose)
     Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
     for i in range(rows.shape[0]):
         n = rows[i]
@@ -141,12 +142,13 @@ def finish_rows(rows, a, stepping, q, x, goal, radius, present, opos, t, n_body,
         for k in range(present.shape[1]):
             anyp = anyp or present[n, k]
         if anyp:
-            chain_points_into(q[n], n_body, d, pts[0])
+            chain_points_into(q[n], n_body, d, body)
             clr = np.inf
             for k in range(present.shape[1]):
                 if present[n, k]:
                     c = opos[n, t[n], k]
-                    dist = math.sqrt(polyline_dist2_point(pts, 0, c[0], c[1], c[2])) - radius[n, k] - body_r
+                    chord_distances2(xs, ys, zs, nc, c[0], c[1], c[2], d2)  # polyline_dist2_point's floats, vectorised
+                    dist = math.sqrt(first_min(d2, nc)[1]) - radius[n, k] - body_r
                     clr = min(clr, dist)
         collided = clr < 0.0
         tx, ty, tz = chain_tip(q[n], d, Rb, tb)
@@ -188,7 +190,9 @@ def observe_rows(
     npsp = psp_seg.shape[0]
     ppos, Rb, tb = empty((npsp, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # likewise
-    est = empty((1, S * (n_est - 1) + 1, 3))  # likewise
+    ne = S * (n_est - 1)  # the estimated body's chords
+    est = empty((4, ne + 1))  # its points' x, y, z rows (written by the chain), then the chords' squared distances
+    est_body, ex_, ey_, ez_, ed2 = est[:3].T, est[0], est[1], est[2], est[3]
     nf = fseg.shape[0]
     fpos, fJ, rep, u = empty((nf, 3)), empty((nf, 3, 3 * S)), empty(3 * S), empty(3 * S)  # chain_field's scratch
     qd, gd, cd, pd = empty((S, 3)), empty(3), empty((K, 3)), empty_bool(K)  # the decoded observation
@@ -215,7 +219,7 @@ def observe_rows(
         for r in range(3):
             o[lay[L_GOAL] + r] = goal[n, r] / POS_SCALE_M
             o[lay[L_GERR] + r] = (goal[n, r] - tip[r]) / GOAL_ERROR_SCALE_M
-        chain_points_into(q, n_est, d, est[0])
+        chain_points_into(q, n_est, d, est_body)
         for k in range(K):
             b = lay[L_OBS] + OBSTACLE_SLOT * k
             for e in range(OBSTACLE_SLOT):
@@ -224,14 +228,11 @@ def observe_rows(
                 o[b + SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
                 continue
             cx, cy, cz = tpos[n, s, k, 0], tpos[n, s, k, 1], tpos[n, s, k, 2]
-            # the estimated body's point nearest the centre: on its nearest chord, the first on ties
-            best, bx, by, bz = np.inf, 0.0, 0.0, 0.0
-            for p in range(est.shape[1] - 1):
-                d2, px, py, pz = segment_closest(
-                    est[0, p, 0], est[0, p, 1], est[0, p, 2], est[0, p + 1, 0], est[0, p + 1, 1], est[0, p + 1, 2], cx, cy, cz
-                )
-                if d2 < best:
-                    best, bx, by, bz = d2, px, py, pz
+            # the estimated body's point nearest the centre: on its nearest chord, the first on ties (every
+            # chord's distance in one vectorised loop, then segment_closest on that chord: the same floats)
+            chord_closest2(ex_, ey_, ez_, ne, cx, cy, cz, ed2)
+            p, _ = first_min(ed2, ne)
+            best, bx, by, bz = segment_closest(ex_[p], ey_[p], ez_[p], ex_[p + 1], ey_[p + 1], ez_[p + 1], cx, cy, cz)
             dx, dy, dz = cx - bx, cy - by, cz - bz
             dist = math.sqrt(best)
             o[b + SLOT_CENTRE], o[b + SLOT_CENTRE + 1], o[b + SLOT_CENTRE + 2] = cx / POS_SCALE_M, cy / POS_SCALE_M, cz / POS_SCALE_M
