@@ -108,8 +108,11 @@ POISONS = ("nan", "inf", "-inf")
 _mode = os.environ.get(POISON_ENV, "").strip().lower()
 if _mode and _mode not in POISONS:
     raise ValueError(f"{POISON_ENV}={os.environ[POISON_ENV]!r}: expected one of {', '.join(map(repr, POISONS))} or unset")
-#: '' (the normal build) or the poison every compiled scratch buffer starts with.
+#: '' (the normal build) or the poison every compiled scratch buffer starts with. The poisoned build
+#: reads the value at run time (:mod:`cc_rl._nb.alloc`), so one poisoned cache serves every poison.
 POISON_MODE: str = _mode
+#: What the cache's stamp and file names carry: whether the build is poisoned, not with what.
+POISON_BUILD: str = "poison" if _mode else ""
 
 
 class PackageStampLocator(caching._CacheLocator):
@@ -129,11 +132,11 @@ class PackageStampLocator(caching._CacheLocator):
         return self._inner.get_cache_path()
 
     def get_source_stamp(self) -> Any:
-        return ("cc_rl package", package_stamp(), POISON_MODE)
+        return ("cc_rl package", package_stamp(), POISON_BUILD)
 
     def get_disambiguator(self) -> str:
         # a poisoned build (cc_rl._nb.alloc) caches in files of its own: it never evicts the normal build's
-        return self._inner.get_disambiguator() + (f"-poison{POISON_MODE}" if POISON_MODE else "")
+        return self._inner.get_disambiguator() + (f"-{POISON_BUILD}" if POISON_BUILD else "")
 
     @classmethod
     def from_function(cls, py_func: Any, py_file: str) -> Optional["PackageStampLocator"]:

@@ -26,7 +26,7 @@ def test_every_cached_kernel_of_the_package_uses_the_package_stamp():
         loc = f._cache._impl.locator
         assert isinstance(loc, _numba_cache.PackageStampLocator), f
         # the poisoned debug build (cc_rl._nb.alloc) is part of the stamp and of the cache files' names
-        assert loc.get_source_stamp() == ("cc_rl package", _numba_cache.package_stamp(), _numba_cache.POISON_MODE)
+        assert loc.get_source_stamp() == ("cc_rl package", _numba_cache.package_stamp(), _numba_cache.POISON_BUILD)
         assert ("poison" in loc.get_disambiguator()) == bool(_numba_cache.POISON_MODE)
 
 

@@ -9,8 +9,11 @@ writing it gives different episodes or steps than the normal build: the test sui
 NaN alone does not catch every such read (``nan >= x`` is False, and a distance test then takes the
 safe branch), hence the infinite poisons too.
 
-The mode is read and checked by :mod:`cc_rl._numba_cache`, and is part of its cache stamp and file
-names, so a poisoned build never reuses normal kernels from the cache or leaves its own for normal runs.
+The mode is read and checked by :mod:`cc_rl._numba_cache` at import; whether the build is poisoned is
+part of its cache stamp and file names, so a poisoned build never reuses normal kernels from the cache
+or leaves its own for normal runs. The float poison itself is not compiled in: each buffer reads the
+variable when it is made (``getenv``, resolved by name when the code is loaded), so one poisoned
+build, compiled once into one cache, runs with every poison (the test compiles it once, not per poison).
 """
 
 from __future__ import annotations
@@ -45,12 +48,33 @@ if MODE == "":
         return np.empty(shape, dtype=np.bool_)
 
 else:
-    _FILL = float(MODE)  # 'nan', 'inf' and '-inf' are float literals
+    from llvmlite import ir
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _poison_now(typingctx):
+        """``atof(getenv(POISON_ENV))`` at run time ('nan', 'inf' and '-inf' are what ``atof`` reads as
+        those floats), NaN if the variable is gone: read per buffer, so not part of the cached code."""
+
+        def codegen(context, builder, signature, args):
+            mod = builder.module
+            i8p = ir.IntType(8).as_pointer()
+            getenv = cgutils.get_or_insert_function(mod, ir.FunctionType(i8p, [i8p]), "getenv")
+            atof = cgutils.get_or_insert_function(mod, ir.FunctionType(ir.DoubleType(), [i8p]), "atof")
+            value = builder.call(getenv, [context.insert_const_string(mod, POISON_ENV)])
+            out = cgutils.alloca_once_value(builder, context.get_constant(types.float64, float("nan")))
+            with builder.if_then(cgutils.is_not_null(builder, value)):
+                builder.store(builder.call(atof, [value]), out)
+            return builder.load(out)
+
+        return types.float64(), codegen
 
     @jit(python_errors=True, inline="always")
     def empty(shape):
-        """A float64 buffer filled with the poison."""
-        return np.full(shape, _FILL)
+        """A float64 buffer filled with the poison ``POISON_ENV`` names now."""
+        return np.full(shape, _poison_now())  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
 
     @jit(python_errors=True, inline="always")
     def empty_int(shape):
