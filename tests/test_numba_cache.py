@@ -144,6 +144,8 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         + (dR, de, pos, J, rep, u),
         "body_clearance_at": (0.1, 0.102, 0.099, 0.01, 1.0, 11, np.full(9, 0.03), 3, np.full(2, 0.01), 0, np.ones(3), 1, 2, 0.005)
         + (np.zeros((4, 11)),),
+        "chain_ekf_update_into": (q.reshape(-1).copy(), np.eye(3 * S) * 1e-6, np.full((S, 3), 0.05), np.ones(S, bool), np.arange(S))
+        + (np.full(S, 1e-6), d, np.full(3 * S, 0.05), np.full(3 * S, 0.15), chain.ekf_scratch(S, S)),
         "chord_distances2": (np.arange(4.0), np.ones(4), np.zeros(4), 3, 0.5, 0.2, 0.1, np.zeros(3)),
         "chord_closest2": (np.arange(4.0), np.ones(4), np.zeros(4), 3, 0.5, 0.2, 0.1, np.zeros(3)),
     }

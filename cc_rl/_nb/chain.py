@@ -311,6 +311,18 @@ def chain_field(q, goal, centres, present, seg, xi, d, gains, vmax, Rb, tb, dR, 
             u[i] = u[i] * factor
 
 
+@jit_kernel_py
+def ekf_scratch(S, m):
+    """The scratch of :func:`chain_ekf_update_into` for an arm of ``S`` segments and ``m`` trackers: a
+    tuple of arrays, each entry written before it is read. Made once per batch call, not per arm."""
+    n, M = 3 * S, 3 * m
+    return (
+        empty_int(m), empty(m), empty(M), empty(M), empty((m, 3)), empty((m, 3, n)), empty((n, M)), empty((M, M)),
+        empty((n, M)), empty((n, n)), empty((n, n)), empty((S + 1, 3, 3)), empty((S + 1, 3)), empty((S, 3, 3, 3)),
+        empty((S, 3, 3)),
+    )  # fmt: skip
+
+
 @jit_kernel
 def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
     """The EKF's measurement update of an arm of S segments in place, compiled: the operations of
@@ -320,7 +332,15 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
     the trackers' readings (m), ``seen`` (m,) bool which arrived, ``tseg`` (m,) the segment whose end
     each tracks, ``r_m2`` (m,) their noise variances; the estimate is then clipped to ``[lo, hi]``
     (3 S,). No reading: nothing changes. The innovation covariance is inverted by its Cholesky
-    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances)."""
+    factor (it is symmetric positive definite: ``H P H^T`` plus the readings' variances).
+    :func:`chain_ekf_update_into` with scratch of its own."""
+    chain_ekf_update_into(x, P, readings, seen, tseg, r_m2, d, lo, hi, ekf_scratch(x.shape[0] // 3, tseg.shape[0]))
+
+
+@jit_borrowing
+def chain_ekf_update_into(x, P, readings, seen, tseg, r_m2, d, lo, hi, ws):
+    """:func:`chain_ekf_update` on the scratch ``ws`` (:func:`ekf_scratch`), allocating nothing (the
+    batched step calls it per arm): the same floats."""
     n, m = x.shape[0], tseg.shape[0]
     S = n // 3
     k = 0
@@ -329,9 +349,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             k += 1
     if k == 0:
         return
-    seg, ones = empty_int(k), empty(k)
-    r = empty(3 * k)
-    y = empty(3 * k)
+    seg, ones, r, y, pos, J, PHt, L, K, IKH, T, Rb, tb, dR, de = ws  # the first k (M = 3 k) of each used
     j = 0
     for i in range(m):
         if seen[i]:
@@ -340,17 +358,21 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
                 r[3 * j + c], y[3 * j + c] = r_m2[i], readings[i, c]
             j += 1
     M = 3 * k
-    pos, J = empty((k, 3)), empty((k, 3, n))  # fully written by the chain
-    chain_jacobians(x.reshape((S, 3)), seg, ones, d, pos, J)
-    H = J.reshape((M, n))
-    PHt = empty((n, M))  # P H^T
+    qs = x.reshape((S, 3))  # the seen trackers' points and Jacobians: chain_jacobians on the scratch
+    base_poses(qs, d, Rb, tb)
+    end_jacobians(qs, d, dR, de)
+    for p in range(k):
+        _point_into(qs, seg, ones, d, Rb, tb, p, pos)
+        _jacobian_into(qs, seg, ones, d, Rb, tb, dR, de, p, pos, J)
+    H = J.reshape((J.shape[0] * 3, n))  # rows < M
+    # PHt = P H^T
     for a in range(n):
         for b in range(M):
             s = 0.0
             for c in range(n):
                 s += P[a, c] * H[b, c]
             PHt[a, b] = s
-    L = empty((M, M))  # the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
+    # L: the Cholesky factor of H P H^T + R, lower triangle (the upper is never read)
     for a in range(M):
         for b in range(a + 1):
             s = 0.0
@@ -361,7 +383,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             for c in range(b):
                 s -= L[a, c] * L[b, c]
             L[a, b] = math.sqrt(s) if a == b else s / L[b, b]
-    K = empty((n, M))  # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
+    # K = P H^T (H P H^T + R)^-1: each row solves L L^T K[a]^T = PHt[a]^T
     for a in range(n):
         for b in range(M):
             s = PHt[a, b]
@@ -375,7 +397,6 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             K[a, b] = s / L[b, b]
     for b in range(M):
         y[b] -= pos[b // 3, b % 3]  # the innovation
-    IKH = empty((n, n))
     for a in range(n):
         s = x[a]
         for b in range(M):
@@ -386,7 +407,7 @@ def chain_ekf_update(x, P, readings, seen, tseg, r_m2, d, lo, hi):
             for b in range(M):
                 t -= K[a, b] * H[b, c]
             IKH[a, c] = t
-    T = empty((n, n))  # (I - K H) P
+    # T = (I - K H) P
     for a in range(n):
         for c in range(n):
             s = 0.0

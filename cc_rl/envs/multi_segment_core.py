@@ -20,7 +20,15 @@ import numpy as np
 from gymnasium import spaces
 
 from cc_rl._nb.alloc import empty, empty_bool
-from cc_rl._nb.chain import chain_ekf_update, chain_field, chain_points_into, chain_positions, chain_tip, pose_tip
+from cc_rl._nb.chain import (
+    chain_ekf_update_into,
+    chain_field,
+    chain_points_into,
+    chain_positions,
+    chain_tip,
+    ekf_scratch,
+    pose_tip,
+)
 from cc_rl._nb.geometry import chord_closest2, chord_distances2, first_min, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl.envs.layout import (
@@ -75,13 +83,14 @@ def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise,
     ``q_m2 I``); the trackers at the ends of the segments ``seg_track`` (m,) read the true ends plus
     the episode's ``noise`` (N, T, m, 3) at step ``t``, or nothing where ``missing`` (N, T, m), into
     ``readings`` (N, m, 3) (0 where missing) and ``valid`` (N, m); and the EKF updates with them
-    (:func:`cc_rl._nb.chain.chain_ekf_update`, its noise ``r_m2`` (m,), clipped to the tendon box)."""
+    (:func:`cc_rl._nb.chain.chain_ekf_update_into`, its noise ``r_m2`` (m,), clipped to the tendon box)."""
     S = q.shape[1]
     m = seg_track.shape[0]
     ones = np.ones(m)
     seen = empty_bool(m)
     pos, Rb, tb = empty((m, 3)), empty((S + 1, 3, 3)), empty((S + 1, 3))  # written by the chain before they are read
     lo, hi = qmin.reshape(3 * S), qmax.reshape(3 * S)
+    ws = ekf_scratch(S, m)  # the update's scratch, once per call
     for i in range(rows.shape[0]):
         n = rows[i]
         for j in range(S):
@@ -98,7 +107,7 @@ def advance_rows(rows, a, vmax, dt, qmin, qmax, q_m2, r_m2, seg_track, d, noise,
             valid[n, k] = 1.0 if seen[k] else 0.0
             for c in range(3):
                 readings[n, k, c] = pos[k, c] + noise[n, s, k, c] if seen[k] else 0.0
-        chain_ekf_update(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi)
+        chain_ekf_update_into(x[n], P[n], readings[n], seen, seg_track, r_m2, d, lo, hi, ws)
 
 
 def task_params(task: Any) -> np.ndarray:
