@@ -146,6 +146,9 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         + (np.zeros((4, 11)),),
         "chain_ekf_update_into": (q.reshape(-1).copy(), np.eye(3 * S) * 1e-6, np.full((S, 3), 0.05), np.ones(S, bool), np.arange(S))
         + (np.full(S, 1e-6), d, np.full(3 * S, 0.05), np.full(3 * S, 0.15), chain.ekf_scratch(S, S)),
+        "polyline_dist2_point": (np.zeros((1, 3, 3)), 0, 0.1, 0.0, 0.0),
+        "_polyline_check_nb": (np.zeros((1, 3, 3)), 0, np.array([0.0, 0.0, 0.0, 0.01]), 0.1, 0.0, 0.0, 0.02, 1e-10),
+        "true_points": (np.full((1, 3), 0.1), np.linspace(0.0, 1.0, 3), 0.01, 1.0, np.zeros((1, 3, 3))),
         "chord_distances2": (np.arange(4.0), np.ones(4), np.zeros(4), 3, 0.5, 0.2, 0.1, np.zeros(3)),
         "chord_closest2": (np.arange(4.0), np.ones(4), np.zeros(4), 3, 0.5, 0.2, 0.1, np.zeros(3)),
     }
@@ -160,7 +163,9 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         if getattr(f, "targetoptions", {}).get("_nrt") is False and getattr(f, "__module__", None) == m.__name__
     }
     assert set(borrowing) == set(calls)
-    assert {f.__module__ for f in borrowing.values()} == {chain.__name__, geometry.__name__}
+    assert {f.__module__ for f in borrowing.values()} == {
+        chain.__name__, geometry.__name__, "cc_rl._nb.kinematics", "cc_rl.reference.obstacles", "cc_rl.scenarios.compiled"
+    }  # fmt: skip
     for name, f in borrowing.items():
         f(*calls[name])
         for sig in f.nopython_signatures:

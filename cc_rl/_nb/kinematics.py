@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from cc_rl._nb.jit import jit_kernel, jit_kernel_py
+from cc_rl._nb.jit import jit_borrowing_py, jit_kernel, jit_kernel_py
 from cc_rl.reference.kinematics import SERIES_W  # below this w = theta^2 the series of g1, g2 (the numpy reference's value)
 
 SQRT3 = math.sqrt(3.0)
@@ -175,7 +175,7 @@ def point_and_jacobian(l1, l2, l3, xi, d):
     return u * lat, v * lat, L * g2, J
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def true_points(q, xi, d, scale, out):
     """``out[c, m] = kinematics.position(scale * q[c], xi[m], d)`` (m) for configurations ``q`` (C, 3)
     and backbone coordinates ``xi`` (M,), by :func:`position_point` (to ~1e-16 m; the sampler takes

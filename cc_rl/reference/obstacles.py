@@ -24,7 +24,7 @@ from typing import Any, Mapping, Tuple, Union
 
 import numpy as np
 
-from cc_rl._nb.jit import jit_kernel_py
+from cc_rl._nb.jit import jit_borrowing_py, jit_kernel_py
 
 PATH_TYPES: Tuple[str, ...] = ("linear", "bounce", "waypoints")
 
@@ -204,7 +204,7 @@ def _chord_distance(ab: np.ndarray, ap: np.ndarray) -> np.ndarray:
     return np.sqrt(np.min(np.sum(diff * diff, axis=-1), axis=1))
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def polyline_dist2_point(points: np.ndarray, c: int, px: float, py: float, pz: float) -> float:
     """Squared distance (m^2) from point p to polyline ``points[c]`` (compiled; the operations of
     :func:`polyline_distance`)."""

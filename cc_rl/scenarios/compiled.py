@@ -10,7 +10,7 @@ import numpy as np
 
 from cc_rl import _pcg64
 from cc_rl._nb.alloc import empty, empty_bool, empty_int
-from cc_rl._nb.jit import jit_kernel_py
+from cc_rl._nb.jit import jit_borrowing_py, jit_kernel_py
 from cc_rl._nb.kinematics import position_exact, true_points
 from cc_rl._nb.layouts import (
     F_D,
@@ -172,7 +172,7 @@ def _keepout_check_nb(pos, present, radius, top, body_radius, margin, guard):
     return 0 if undecided else -1
 
 
-@jit_kernel_py
+@jit_borrowing_py
 def _polyline_check_nb(points, c, sphere, px, py, pz, t, guard):
     """Is centre p at least ``t`` from polyline ``points[c]`` (bounding sphere ``sphere`` = centre xyz,
     radius)? 1 = surely, -1 = surely not, 0 = within ``guard`` of ``t``. A centre at least
