@@ -109,7 +109,7 @@ _mode = os.environ.get(POISON_ENV, "").strip().lower()
 if _mode and _mode not in POISONS:
     raise ValueError(f"{POISON_ENV}={os.environ[POISON_ENV]!r}: expected one of {', '.join(map(repr, POISONS))} or unset")
 #: '' (the normal build) or the poison every compiled scratch buffer starts with. The poisoned build
-#: reads the value at run time (:mod:`cc_rl._nb.alloc`), so one poisoned cache serves every poison.
+#: loads the value from a process global set from it at import (:mod:`cc_rl._nb.alloc`), so one poisoned cache serves every poison.
 POISON_MODE: str = _mode
 #: What the cache's stamp and file names carry: whether the build is poisoned, not with what.
 POISON_BUILD: str = "poison" if _mode else ""

@@ -71,12 +71,11 @@ def main(extra):
             vobs, rew, term, trunc, info = venv.step(rng.uniform(-1, 1, (3, 3 * kw["segments"])).astype(np.float32))
             rows.append(h(vobs, rew, term, trunc, info["clearance_m"], info["est_tip_error_m"]))
         out["multi-segment-" + name] = rows
-    from numba import njit
+    from cc_rl._nb import alloc
 
-    from cc_rl._nb.alloc import MODE, empty
-
-    if MODE:  # what a fresh float buffer holds: the poison of this run (read at run time, not compiled in)
-        out["fill"] = repr(float(njit(lambda: empty(1)[0])()))
+    if alloc.MODE:  # what a cached kernel's fresh buffer holds: this run's poison (not compiled in)
+        out["fill"] = repr(float(alloc.fresh_fill()))
+        out["fill_from_cache"] = sum(alloc.fresh_fill.stats.cache_hits.values()) > 0
     print(json.dumps(out))
 
 

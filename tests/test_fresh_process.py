@@ -82,10 +82,11 @@ def test_single_env_batched_env_and_reference_agree_on_the_first_reset_of_a_fres
 
 @pytest.mark.slow
 def test_poisoned_scratch_buffers_change_nothing(fast_spheres, tmp_path):
-    """Every compiled buffer from cc_rl._nb.alloc starts as NaN, or as inf (NaN alone hides reads that a
-    comparison then sends the safe way: the old moving-body bound was such a read), and every episode,
-    step and MPC decision is bit-identical to the normal build's. The poisoned build is compiled once,
-    into a cache of its own, and runs with each poison (it reads the value at run time)."""
+    """Every compiled buffer from cc_rl._nb.alloc starts as NaN, inf or -inf (NaN alone hides reads
+    that a comparison then sends the safe way: the old moving-body bound was such a read; NaN and inf
+    both hide a read that a minimum then ignores), and every episode, step and MPC decision is
+    bit-identical to the normal build's. The poisoned build is compiled once, into a cache of its
+    own, and the later poisons run from that cache (the value is not compiled in)."""
 
     def probe(mode):
         env = dict(os.environ)
@@ -94,10 +95,11 @@ def test_poisoned_scratch_buffers_change_nothing(fast_spheres, tmp_path):
             env["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-poisoned")  # its own cache, compiled from scratch
         return _run("poison_probe.py", fast_spheres, env=env)
 
-    poisoned = {mode: probe(mode) for mode in ("nan", "inf")}  # the second runs the first's compiled build
+    poisoned = {mode: probe(mode) for mode in ("nan", "inf", "-inf")}  # the later ones run the first's build
     normal = probe("")
     for mode, got in poisoned.items():
         assert got.pop("fill") == repr(float(mode)), f"{POISON_ENV}={mode}: the buffers hold another value"
+        assert got.pop("fill_from_cache") or mode == "nan", f"{POISON_ENV}={mode} did not run from the poisoned cache"
         for key, want in normal.items():
             assert got[key] == want, f"{POISON_ENV}={mode}: {key} differs from the normal build"
 

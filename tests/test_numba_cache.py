@@ -168,6 +168,12 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
     }  # fmt: skip
     for name, f in borrowing.items():
         f(*calls[name])
+    # the F-layout signature the multi-segment step compiles (a body through its rows' transpose); an update missing a tracker
+    chain.chain_points_into(q, 5, d, np.zeros((3, S * 4 + 1)).T)
+    args = list(calls["chain_ekf_update_into"])
+    args[3] = np.array([True, False])
+    chain.chain_ekf_update_into(*args)
+    for name, f in borrowing.items():
         for sig in f.nopython_signatures:
             ret = sig.return_type
             inner = ret.types if isinstance(ret, types.BaseTuple) else (ret,)

@@ -11,9 +11,10 @@ safe branch), hence the infinite poisons too.
 
 The mode is read and checked by :mod:`cc_rl._numba_cache` at import; whether the build is poisoned is
 part of its cache stamp and file names, so a poisoned build never reuses normal kernels from the cache
-or leaves its own for normal runs. The float poison itself is not compiled in: each buffer reads the
-variable when it is made (``getenv``, resolved by name when the code is loaded), so one poisoned
-build, compiled once into one cache, runs with every poison (the test compiles it once, not per poison).
+or leaves its own for normal runs. The float poison itself is not compiled in: the code loads it from
+a process global (``cc_rl_poison_fill``, set from the mode at import and resolved by name when the
+code is loaded), so one poisoned build, compiled once into one cache, runs with every poison (the test
+compiles it once, not per poison). :func:`fresh_fill` shows what a cached kernel's buffer holds.
 """
 
 from __future__ import annotations
@@ -48,33 +49,43 @@ if MODE == "":
         return np.empty(shape, dtype=np.bool_)
 
 else:
-    from llvmlite import ir
+    import ctypes
+
+    from llvmlite import binding, ir
     from numba import types
-    from numba.core import cgutils
     from numba.extending import intrinsic
 
+    #: The float poison, fixed at import (the mode :mod:`cc_rl._numba_cache` checked): a process
+    #: global the compiled code reads by its symbol's name, so the cached code does not hold the value.
+    _FILL = ctypes.c_double(float(MODE))  # 'nan', 'inf' and '-inf' are float literals
+    _FILL_SYMBOL = "cc_rl_poison_fill"
+    binding.add_symbol(_FILL_SYMBOL, ctypes.addressof(_FILL))
+
     @intrinsic
-    def _poison_now(typingctx):
-        """``atof(getenv(POISON_ENV))`` at run time ('nan', 'inf' and '-inf' are what ``atof`` reads as
-        those floats), NaN if the variable is gone: read per buffer, so not part of the cached code."""
+    def _poison(typingctx):
+        """The value of the global ``_FILL_SYMBOL`` (an external symbol, resolved when the code is loaded)."""
 
         def codegen(context, builder, signature, args):
             mod = builder.module
-            i8p = ir.IntType(8).as_pointer()
-            getenv = cgutils.get_or_insert_function(mod, ir.FunctionType(i8p, [i8p]), "getenv")
-            atof = cgutils.get_or_insert_function(mod, ir.FunctionType(ir.DoubleType(), [i8p]), "atof")
-            value = builder.call(getenv, [context.insert_const_string(mod, POISON_ENV)])
-            out = cgutils.alloca_once_value(builder, context.get_constant(types.float64, float("nan")))
-            with builder.if_then(cgutils.is_not_null(builder, value)):
-                builder.store(builder.call(atof, [value]), out)
-            return builder.load(out)
+            try:
+                fill = mod.get_global(_FILL_SYMBOL)
+            except KeyError:
+                fill = ir.GlobalVariable(mod, ir.DoubleType(), name=_FILL_SYMBOL)
+                fill.linkage = "external"
+            return builder.load(fill)
 
         return types.float64(), codegen
 
     @jit(python_errors=True, inline="always")
     def empty(shape):
-        """A float64 buffer filled with the poison ``POISON_ENV`` names now."""
-        return np.full(shape, _poison_now())  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
+        """A float64 buffer filled with the poison."""
+        return np.full(shape, _poison())  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
+
+    @jit()
+    def fresh_fill():
+        """What a float64 buffer of a cached kernel starts with: the poison of this process (the test
+        runs it from the cache a run with another poison wrote, so a poison compiled in would show)."""
+        return empty(1)[0]
 
     @jit(python_errors=True, inline="always")
     def empty_int(shape):

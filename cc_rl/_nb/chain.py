@@ -314,7 +314,8 @@ def chain_field(q, goal, centres, present, seg, xi, d, gains, vmax, Rb, tb, dR, 
 @jit_kernel_py
 def ekf_scratch(S, m):
     """The scratch of :func:`chain_ekf_update_into` for an arm of ``S`` segments and ``m`` trackers: a
-    tuple of arrays, each entry written before it is read. Made once per batch call, not per arm."""
+    tuple of arrays. Each call writes what it reads (entries past its seen trackers are never read, so
+    nothing leaks from one arm to the next). Made once per batch call, not per arm."""
     n, M = 3 * S, 3 * m
     return (
         empty_int(m), empty(m), empty(M), empty(M), empty((m, 3)), empty((m, 3, n)), empty((n, M)), empty((M, M)),
@@ -349,7 +350,7 @@ def chain_ekf_update_into(x, P, readings, seen, tseg, r_m2, d, lo, hi, ws):
             k += 1
     if k == 0:
         return
-    seg, ones, r, y, pos, J, PHt, L, K, IKH, T, Rb, tb, dR, de = ws  # the first k (M = 3 k) of each used
+    seg, ones, r, y, pos, J, PHt, L, K, IKH, T, Rb, tb, dR, de = ws  # per-tracker arrays: their first k (M = 3 k) rows
     j = 0
     for i in range(m):
         if seen[i]:

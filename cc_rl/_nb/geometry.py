@@ -16,7 +16,8 @@ CLEARANCE_NO_OBSTACLE = 1.0
 
 @jit_kernel
 def segment_distance2(ax, ay, az, bx, by, bz, px, py, pz):
-    """Squared distance (m^2) from point p to the segment [a, b]."""
+    """Squared distance (m^2) from point p to the segment [a, b]: the scalar form that
+    :func:`chord_distances2` computes for every chord at once (the tests hold the two equal)."""
     ex, ey, ez = bx - ax, by - ay, bz - az
     wx, wy, wz = px - ax, py - ay, pz - az
     dot = wx * ex + wy * ey + wz * ez
@@ -88,10 +89,12 @@ def arc_steps(l1, l2, l3, d, scale, n):
 def chord_distances2(xs, ys, zs, n_chords, px, py, pz, out):
     """Squared distances (m^2) from the point p to the chords ``[x_m, x_(m+1)]`` of the polyline
     ``(xs, ys, zs)``, ``m < n_chords``, into ``out``: :func:`segment_distance2` of each chord, the same
-    floats (its three branches as selects: the ``t = 0`` and ``t = 1`` forms give its end-point
-    expressions exactly), in a loop without branches, which LLVM vectorises. Also the chords' floats of
-    :func:`cc_rl.reference.obstacles.polyline_dist2_point` (its ``max(ee, 1e-300)`` guard differs only on
-    a chord shorter than 1e-150 m, which no arm of positive tendon lengths has)."""
+    floats for finite inputs (its three branches as selects: the ``t = 0`` and ``t = 1`` forms give its
+    end-point expressions exactly; an infinite coordinate would give NaN there), in a loop without
+    branches, which LLVM vectorises. Also the chords' floats of
+    :func:`cc_rl.reference.obstacles.polyline_dist2_point` for finite inputs whose squares do not
+    overflow (|x| < ~1e154 m), except on a chord shorter than 1e-150 m (its ``max(ee, 1e-300)`` guard):
+    no arm of positive tendon lengths has one."""
     for m in range(n_chords):
         ax, ay, az = xs[m], ys[m], zs[m]
         ex, ey, ez = xs[m + 1] - ax, ys[m + 1] - ay, zs[m + 1] - az

@@ -498,7 +498,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
                 _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
                 obs[i, o + SLOT_PRESENT] = 1.0
                 # every chord's distance in one vectorised loop, then the closest point of the first nearest
-                # (segment_closest's floats, as a walk keeping the first strict minimum would give)
+                # (segment_closest's floats, as a walk keeping the first strict minimum would give, for finite arms)
                 chord_closest2(bxs, bys, bzs, nb - 1, ox, oy, oz, bd2)
                 m, _ = first_min(bd2, nb - 1)
                 best, cx, cy, cz = segment_closest(bxs[m], bys[m], bzs[m], bxs[m + 1], bys[m + 1], bzs[m + 1], ox, oy, oz)

@@ -238,7 +238,7 @@ def observe_rows(
                 continue
             cx, cy, cz = tpos[n, s, k, 0], tpos[n, s, k, 1], tpos[n, s, k, 2]
             # the estimated body's point nearest the centre: on its nearest chord, the first on ties (every
-            # chord's distance in one vectorised loop, then segment_closest on that chord: the same floats)
+            # chord's distance in one vectorised loop, then segment_closest on that chord: the same floats for finite arms)
             chord_closest2(ex_, ey_, ez_, ne, cx, cy, cz, ed2)
             p, _ = first_min(ed2, ne)
             best, bx, by, bz = segment_closest(ex_[p], ey_[p], ez_[p], ex_[p + 1], ey_[p + 1], ez_[p + 1], cx, cy, cz)
