@@ -99,7 +99,8 @@ def test_poisoned_scratch_buffers_change_nothing(fast_spheres, tmp_path):
     normal = probe("")
     for mode, got in poisoned.items():
         assert got.pop("fill") == repr(float(mode)), f"{POISON_ENV}={mode}: the buffers hold another value"
-        assert got.pop("fill_from_cache") or mode == "nan", f"{POISON_ENV}={mode} did not run from the poisoned cache"
+        # the first compiles into the empty cache, the later ones load what it wrote
+        assert got.pop("fill_from_cache") == (mode != "nan"), f"{POISON_ENV}={mode}: not the cache use expected"
         for key, want in normal.items():
             assert got[key] == want, f"{POISON_ENV}={mode}: {key} differs from the normal build"
 
