@@ -139,6 +139,7 @@ def test_borrowing_kernels_count_no_references_and_return_no_arrays():
         "chain_positions": (q, seg, xi, d, Rb, tb, pos),
         "end_jacobians": (q, d, dR, de),
         "_jacobian_into": (q, seg, xi, d, Rb, tb, dR, de, 0, pos, J),
+        "chain_jacobians_into": (q, seg, xi, d, P, Rb, tb, dR, de, pos, J),
         "_dls_into": (J, 0, 3 * S, 1e-4, 0.1, 0.0, 0.0, u, False),
         "chain_field": (q, np.zeros(3), np.full((1, 3), 0.05), np.ones(1, bool), seg, xi, d, np.ones(4), np.ones(3 * S), Rb, tb)
         + (dR, de, pos, J, rep, u),

@@ -215,9 +215,16 @@ def chain_jacobians(q, seg, xi, d, pos, J):
     S = q.shape[0]
     Rb, tb = empty((S + 1, 3, 3)), empty((S + 1, 3))  # fully written by base_poses
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # fully written by end_jacobians
+    chain_jacobians_into(q, seg, xi, d, seg.shape[0], Rb, tb, dR, de, pos, J)
+
+
+@jit_borrowing_py
+def chain_jacobians_into(q, seg, xi, d, n_points, Rb, tb, dR, de, pos, J):
+    """:func:`chain_jacobians` of the first ``n_points`` points, on the pose scratch ``Rb``, ``tb``
+    (:func:`base_poses`) and ``dR``, ``de`` (:func:`end_jacobians`): the same floats, nothing allocated."""
     base_poses(q, d, Rb, tb)
     end_jacobians(q, d, dR, de)
-    for p in range(seg.shape[0]):
+    for p in range(n_points):
         _point_into(q, seg, xi, d, Rb, tb, p, pos)
         _jacobian_into(q, seg, xi, d, Rb, tb, dR, de, p, pos, J)
 
@@ -359,12 +366,7 @@ def chain_ekf_update_into(x, P, readings, seen, tseg, r_m2, d, lo, hi, ws):
                 r[3 * j + c], y[3 * j + c] = r_m2[i], readings[i, c]
             j += 1
     M = 3 * k
-    qs = x.reshape((S, 3))  # the seen trackers' points and Jacobians: chain_jacobians on the scratch
-    base_poses(qs, d, Rb, tb)
-    end_jacobians(qs, d, dR, de)
-    for p in range(k):
-        _point_into(qs, seg, ones, d, Rb, tb, p, pos)
-        _jacobian_into(qs, seg, ones, d, Rb, tb, dR, de, p, pos, J)
+    chain_jacobians_into(x.reshape((S, 3)), seg, ones, d, k, Rb, tb, dR, de, pos, J)  # the seen trackers' ends
     H = J.reshape((J.shape[0] * 3, n))  # rows < M
     # PHt = P H^T
     for a in range(n):

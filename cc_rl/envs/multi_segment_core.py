@@ -201,7 +201,7 @@ def observe_rows(
     dR, de = empty((S, 3, 3, 3)), empty((S, 3, 3))  # likewise
     ne = S * (n_est - 1)  # the estimated body's chords
     est = empty((4, ne + 1))  # its points' x, y, z rows (written by the chain), then the chords' squared distances
-    est_body, ex_, ey_, ez_, ed2 = est[:3].T, est[0], est[1], est[2], est[3]
+    est_body, exs, eys, ezs, ed2 = est[:3].T, est[0], est[1], est[2], est[3]
     nf = fseg.shape[0]
     fpos, fJ, rep, u = empty((nf, 3)), empty((nf, 3, 3 * S)), empty(3 * S), empty(3 * S)  # chain_field's scratch
     qd, gd, cd, pd = empty((S, 3)), empty(3), empty((K, 3)), empty_bool(K)  # the decoded observation
@@ -239,9 +239,9 @@ def observe_rows(
             cx, cy, cz = tpos[n, s, k, 0], tpos[n, s, k, 1], tpos[n, s, k, 2]
             # the estimated body's point nearest the centre: on its nearest chord, the first on ties (every
             # chord's distance in one vectorised loop, then segment_closest on that chord: the same floats for finite arms)
-            chord_closest2(ex_, ey_, ez_, ne, cx, cy, cz, ed2)
+            chord_closest2(exs, eys, ezs, ne, cx, cy, cz, ed2)
             p, _ = first_min(ed2, ne)
-            best, bx, by, bz = segment_closest(ex_[p], ey_[p], ez_[p], ex_[p + 1], ey_[p + 1], ez_[p + 1], cx, cy, cz)
+            best, bx, by, bz = segment_closest(exs[p], eys[p], ezs[p], exs[p + 1], eys[p + 1], ezs[p + 1], cx, cy, cz)
             dx, dy, dz = cx - bx, cy - by, cz - bz
             dist = math.sqrt(best)
             o[b + SLOT_CENTRE], o[b + SLOT_CENTRE + 1], o[b + SLOT_CENTRE + 2] = cx / POS_SCALE_M, cy / POS_SCALE_M, cz / POS_SCALE_M
