@@ -12,18 +12,19 @@ does. ``tests/test_inference.py`` holds it to SB3's own ``predict`` within float
 Supported (what ``train.py`` saves): PPO and PPO-Lagrangian ``MlpPolicy`` (``action_net`` of the
 policy branch; actions clipped to the action space), SAC (``tanh`` of ``mu``, unscaled to the
 action space) and TD3 (``mu``, unscaled), with ``Flatten`` features and MLPs of ``Linear``, ``Tanh``
-and ``ReLU`` layers; ``tanh`` is libm's, as in the compiled env. :func:`supports` says whether a model qualifies; anything else (images,
+and ``ReLU`` layers; ``tanh`` is glibc's, written out (:mod:`cc_rl._nb.fdlibm`: libm's floats, a layer in SIMD
+lanes, the same bits on CPUs whose libm would pick another build). :func:`supports` says whether a model qualifies; anything else (images,
 recurrent policies, other activations, gSDE with squashing) is refused with the reason.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any, List, Optional, Tuple
 
 import numpy as np
 
 from cc_rl._nb.alloc import empty
+from cc_rl._nb.fdlibm import tanh
 from cc_rl._nb.jit import jit_kernel_py
 
 #: Activation codes of the layer table.
@@ -63,12 +64,13 @@ def _layers_pass(a, b, weights, table):
                 b[o] += np.float64(col[o]) * ak
             k += 1
         for o in range(dout):
-            s = b[o] + np.float64(weights[bo + o])
-            if act == TANH:
-                s = math.tanh(s)
-            elif act == RELU:
-                s = max(s, 0.0)
-            b[o] = s
+            b[o] = b[o] + np.float64(weights[bo + o])
+        if act == TANH:  # libm's floats (FMA build), the whole layer in SIMD lanes: see cc_rl._nb.fdlibm
+            for o in range(dout):
+                b[o] = tanh(b[o])
+        elif act == RELU:
+            for o in range(dout):
+                b[o] = max(b[o], 0.0)
         a, b = b, a
     return a
 
