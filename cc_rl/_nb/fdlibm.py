@@ -11,9 +11,17 @@ in software), with its branches as selects, so that a loop of them compiles to S
 libm's ``tanh`` bit for bit wherever libm runs the FMA build (``tests/test_fdlibm.py`` holds it to it
 on millions of inputs and at every branch's edges), and it gives those same bits on every CPU.
 
-Derived from glibc 2.36's ``sysdeps/ieee754/dbl-64/s_tanh.c`` and ``s_expm1.c`` (Sun Microsystems'
-fdlibm: "Permission to use, copy, modify, and distribute this software is freely granted, provided
-that this notice is preserved"), read from the x86-64 machine code of the FMA build.
+The algorithms are fdlibm's ``s_tanh.c`` and ``s_expm1.c``, as glibc 2.36 ships them in
+``sysdeps/ieee754/dbl-64/`` (its rational approximation of ``expm1`` grouped in three terms); the order
+of operations and the fused products were read from the x86-64 machine code of glibc's FMA build.
+fdlibm's notice, which its licence asks to preserve::
+
+    Copyright (C) 1993 by Sun Microsystems, Inc. All rights reserved.
+
+    Developed at SunPro, a Sun Microsystems, Inc. business.
+    Permission to use, copy, modify, and distribute this
+    software is freely granted, provided that this notice
+    is preserved.
 """
 
 from __future__ import annotations
