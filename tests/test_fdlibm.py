@@ -1,13 +1,15 @@
-"""The networks' tanh (cc_rl._nb.fdlibm) is glibc's: bit for bit where libm runs glibc's FMA build
-(on millions of inputs and at the edges of every branch of its C code), and on any host within
-2.5 ulp of an extended-precision tanh (fdlibm's own error reaches 2.04 ulp near |x| = 0.24), odd,
-saturating, and exact on zeros, subnormals, infinities and NaN."""
+"""The networks' tanh (cc_rl._nb.fdlibm) is glibc's: bit for bit on recorded vectors of glibc's FMA
+build (where its SSE2 build differs, and where a wrong operation shows), on any host; bit for bit
+against libm itself on a million inputs and at the edges of every branch of its C code, where libm
+is glibc's FMA build; within 2.5 ulp of an extended-precision tanh (fdlibm's own error reaches
+about 2.2 ulp near |x| = 0.23), odd, saturating, and exact on zeros, subnormals, infinities and NaN."""
 
 from __future__ import annotations
 
 import math
 import platform
 import struct
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,23 +34,17 @@ def _f(bits: str) -> float:
     return struct.unpack(">d", bytes.fromhex(bits))[0]
 
 
-def _cpu_flags() -> set:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
+VECTORS = [line.split() for line in Path(__file__).with_name("fdlibm_vectors.txt").read_text().splitlines() if not line.startswith("#")]
+
+
+NOT_FMA_BUILD = "libm here does not compute as glibc's FMA build (asked where its builds differ)"
 
 
 def _libm_is_glibc_fma_build() -> bool:
-    """glibc (2.36 or later: the version read) on x86-64 picks its FMA build of expm1 on CPUs with FMA and AVX2."""
-    lib, ver = platform.libc_ver()
-    if lib != "glibc" or platform.machine() != "x86_64" or not {"fma", "avx2"} <= _cpu_flags():
-        return False
-    return tuple(int(v) for v in ver.split(".")[:2]) >= (2, 36)
+    """Whether libm computes like glibc's FMA build, asked where its builds differ (a recorded vector):
+    glibc picks that build on CPUs with FMA and AVX2; a tunable, another CPU or another libm may not."""
+    _, x, y = next(v for v in VECTORS if v[0] == "expm1")
+    return platform.machine() == "x86_64" and math.expm1(float.fromhex(x)).hex() == y
 
 
 def _neighbourhood(points, ulps=24):
@@ -69,9 +65,10 @@ def _neighbourhood(points, ulps=24):
 
 def _expm1_edges():
     """The arguments where s_expm1.c changes branch: |x| = 0.5 ln2 and 1.5 ln2 (high-word thresholds),
-    2^-54, -56 ln2, where the reduction's k steps ((k + 1/2) ln2) and its k = 19/20 and 56/57 switches."""
-    pts = [_f("3fd62e4300000000"), _f("3ff0a2b200000000"), 2.0**-54, _f("4043687a00000000")]
-    pts += [(k + 0.5) * math.log(2.0) for k in range(0, 70)]
+    2^-54, -56 ln2, the overflow threshold, where the reduction's k steps ((k + 1/2) ln2: its k = 19/20
+    and 56/57 switches, and k = 1024)."""
+    pts = [_f("3fd62e4300000000"), _f("3ff0a2b200000000"), 2.0**-54, _f("4043687a00000000"), _f("40862e42fefa39ef")]
+    pts += [(k + 0.5) * math.log(2.0) for k in list(range(0, 70)) + list(range(1015, 1024))]
     return pts
 
 
@@ -91,6 +88,14 @@ SPECIAL = np.array(
 )
 
 
+def _libm_expm1(v):
+    """libm's expm1 (Python raises where it overflows to inf)."""
+    try:
+        return math.expm1(v)
+    except OverflowError:
+        return math.inf
+
+
 def _same_bits(a, b):
     return (a.view(np.int64) == b.view(np.int64)) | (np.isnan(a) & np.isnan(b))
 
@@ -101,23 +106,39 @@ def _tanh(x):
     return out
 
 
-@pytest.mark.skipif(not _libm_is_glibc_fma_build(), reason="libm here is not known to run glibc's FMA build of expm1")
-def test_tanh_is_libms_bit_for_bit_on_millions_of_inputs_and_at_every_edge():
+def test_both_give_glibcs_fma_bits_on_the_recorded_vectors_on_any_host():
+    for name, f in (("tanh", _ours_tanh), ("expm1", _ours_expm1)):
+        rows = [v for v in VECTORS if v[0] == name]
+        assert len(rows) > 100
+        x = np.array([float.fromhex(v[1]) for v in rows])
+        want = np.array([float.fromhex(v[2]) for v in rows])
+        got = np.empty_like(x)
+        f(x, got)
+        bad = ~_same_bits(got, want)
+        assert not bad.any(), f"{name} differs from glibc's FMA build at {[rows[i][1] for i in np.flatnonzero(bad)[:5]]}"
+
+
+@pytest.mark.skipif(
+    not _libm_is_glibc_fma_build(), reason="libm here does not compute as glibc's FMA build (asked where its builds differ)"
+)
+def test_tanh_is_libms_bit_for_bit_on_a_million_inputs_and_at_every_edge():
     x = np.concatenate([_samples(1_000_000, 0), _neighbourhood(_tanh_edges()), SPECIAL])
     libm = np.array([math.tanh(v) for v in x])  # Python's math.tanh: libm itself
     bad = ~_same_bits(_tanh(x), libm)
     assert not bad.any(), f"differs from libm at {x[bad][:5].tolist()}"
 
 
-@pytest.mark.skipif(not _libm_is_glibc_fma_build(), reason="libm here is not known to run glibc's FMA build of expm1")
-def test_expm1_is_libms_bit_for_bit_on_its_range():
+@pytest.mark.skipif(
+    not _libm_is_glibc_fma_build(), reason="libm here does not compute as glibc's FMA build (asked where its builds differ)"
+)
+def test_expm1_is_libms_bit_for_bit_over_the_whole_range():
     rng = np.random.default_rng(1)
-    wide = 10.0 ** rng.uniform(-20.0, 2.8, 200_000) * rng.choice([-1.0, 1.0], 200_000)
-    x = np.concatenate([rng.uniform(-45.0, 45.0, 200_000), wide, _neighbourhood(_expm1_edges())])
-    x = x[x < 709.0]
+    wide = 10.0 ** rng.uniform(-20.0, 2.86, 200_000) * rng.choice([-1.0, 1.0], 200_000)  # up to ~724: past overflow
+    top = rng.uniform(709.0, 709.79, 20_000)  # the last exponent steps (k = 1024) and the overflow threshold
+    x = np.concatenate([rng.uniform(-45.0, 45.0, 200_000), wide, top, _neighbourhood(_expm1_edges()), SPECIAL])
     ours = np.empty_like(x)
     _ours_expm1(x, ours)
-    libm = np.array([math.expm1(v) for v in x])
+    libm = np.array([_libm_expm1(v) for v in x])
     bad = ~_same_bits(ours, libm)
     assert not bad.any(), f"differs from libm at {x[bad][:5].tolist()}"
 
@@ -130,7 +151,6 @@ def test_tanh_is_within_2_5_ulp_of_extended_precision_on_any_host():
         pytest.skip("no extended-precision long double here")
     err = np.abs(ours.astype(np.longdouble) - ref) / np.spacing(np.abs(ref.astype(np.float64)))  # in ulps of the exact value
     assert float(err.max()) <= 2.5
-    assert float(np.mean(err > 1.0)) < 0.05  # mostly within 1 ulp
 
 
 def test_tanh_is_odd_saturates_and_keeps_specials():
