@@ -11,7 +11,7 @@ in software), with its branches as selects, so that a loop of them compiles to S
 libm's ``tanh`` bit for bit wherever libm runs the FMA build (``tests/test_fdlibm.py`` holds it to it
 on a million inputs and at every branch's edges, and to recorded vectors of that build on any host),
 and it gives those same bits on every CPU (on one without FMA, ``llvm.fma`` is a call to libm's exact
-``fma`` and the loop is not vectorised: slower than libm's tanh there).
+``fma`` and the loop is not vectorised: expected to be slower than libm's tanh there, not measured).
 
 The algorithms are fdlibm's ``s_tanh.c`` and ``s_expm1.c``, as glibc 2.36 ships them in
 ``sysdeps/ieee754/dbl-64/`` (its ``s_expm1.c`` notes "Modified by Naohiko Shimizu/Tokai University,

@@ -12,8 +12,8 @@ does. ``tests/test_inference.py`` holds it to SB3's own ``predict`` within float
 Supported (what ``train.py`` saves): PPO and PPO-Lagrangian ``MlpPolicy`` (``action_net`` of the
 policy branch; actions clipped to the action space), SAC (``tanh`` of ``mu``, unscaled to the
 action space) and TD3 (``mu``, unscaled), with ``Flatten`` features and MLPs of ``Linear``, ``Tanh``
-and ``ReLU`` layers; ``tanh`` is glibc's, written out (:mod:`cc_rl._nb.fdlibm`: libm's floats, a layer in SIMD
-lanes, the same bits on CPUs whose libm would pick another build). :func:`supports` says whether a model qualifies; anything else (images,
+and ``ReLU`` layers; ``tanh`` is glibc's, written out (:mod:`cc_rl._nb.fdlibm`: the floats of glibc's FMA build, a
+layer in SIMD lanes, the same bits on every CPU). :func:`supports` says whether a model qualifies; anything else (images,
 recurrent policies, other activations, gSDE with squashing) is refused with the reason.
 """
 
