@@ -78,22 +78,9 @@ def _add_exponent_bits(typingctx, y, k):
     return types.float64(types.float64, types.int64), codegen
 
 
-@intrinsic
-def _pow2_bits(typingctx, k):
-    """``2.0 ** k`` for an int64 ``-1022 <= k <= 1023``, from its bits (no rounding, no call)."""
-
-    def codegen(context, builder, signature, args):
-        i64 = ir.IntType(64)
-        bits = builder.shl(builder.add(args[0], ir.Constant(i64, 1023)), ir.Constant(i64, 52))
-        return builder.bitcast(bits, ir.DoubleType())
-
-    return types.float64(types.int64), codegen
-
-
 # the intrinsics as the plain functions they are in jit code (mypy sees numba's typing signature otherwise)
 fma = cast(Callable[[float, float, float], float], _fma)
 _div = cast(Callable[[float, float], float], _fdiv)
-_pow2 = cast(Callable[[int], float], _pow2_bits)
 _add_exponent = cast(Callable[[float, int], float], _add_exponent_bits)
 
 # s_expm1.c's constants (their bits as glibc's machine code holds them)
@@ -149,7 +136,7 @@ def expm1(x):
     # 2^k applied as glibc does, by adding k to the exponent field (exact, also at k = 1024 where
     # 2^k is not a float: y < 1 there); 2^-k for the k (2 to 56) whose branches read it
     kk = min(max(k, -1024), 1024)
-    twomk = _pow2(-min(max(k, 1), 56))
+    twomk = _add_exponent(1.0, -min(max(k, 1), 56))
     far = _add_exponent(1.0 - (e - r), kk) - 1.0  # k <= -2 or k > 56
     near = _add_exponent((1.0 - twomk) - (e - r), kk)  # 2 <= k < 20
     mid = _add_exponent((r - (e + twomk)) + 1.0, kk)  # 20 <= k <= 56
