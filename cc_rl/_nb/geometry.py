@@ -148,8 +148,9 @@ def body_clearance_at(l1, l2, l3, d, scale, n_body, opos, o0, radius, r0, presen
     """Min over present obstacles of (polyline distance to centre - radius - body_r), m.
 
     Obstacle ``j``'s centre is ``opos[o0 + 3j : o0 + 3j + 3]``, its radius ``radius[r0 + j]`` and its flag
-    ``present[p0 + j]``: offsets into 1-D buffers instead of slices, because the step kernel calls this
-    for every arm and every array view costs an atomic reference count. ``pts`` (4, >= n_body) is
+    ``present[p0 + j]``: offsets into 1-D buffers instead of slices, because the MPC calls this for
+    every rollout step and every array view costs an atomic reference count (the step kernel computes
+    the same floats for 8 arms at once: :mod:`cc_rl._nb.lanes`). ``pts`` (4, >= n_body) is
     scratch, written before it is read: the points' x, y and z rows, then the squared distances.
 
     The polyline joins ``n_body`` backbone points at ``xi = j / (n_body - 1)`` of the arm with tendon

@@ -58,9 +58,10 @@ import numpy as np
 
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.ekf import ekf_step
-from cc_rl._nb.geometry import arc_steps, body_clearance_at, chord_closest2, first_min, half_angle_step, segment_closest
+from cc_rl._nb.geometry import arc_steps, chord_closest2, first_min, half_angle_step, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point
+from cc_rl._nb.lanes import L_CLEAR, LANES, block_clearance, block_len, set_arm, set_idle, set_obstacle
 from cc_rl._nb.layouts import (
     E_GOAL,
     E_RAD,
@@ -305,8 +306,11 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     """The one per-arm loop: step arms ``a0 .. a1-1`` (:func:`step_range`), or, ``init``, give the arms
     just loaded (:func:`load_arrays`) their first measurements, observation and base action.
 
-    Written as one loop body on purpose: a helper taking the buffers would bind each array argument
-    per arm, and every binding (like every array view) costs an atomic reference count. numba
+    The arms go in blocks of :data:`~cc_rl._nb.lanes.LANES`, so that their true bodies' clearances
+    are computed side by side in SIMD lanes (:mod:`cc_rl._nb.lanes`: the same floats as one arm at a
+    time); each arm's steps are otherwise in the order of the module docstring. The per-arm parts are
+    inline on purpose: a helper taking the buffers would bind each array argument per arm, and every
+    binding (like every array view) costs an atomic reference count. numba
     compiles it twice, for ``init`` True and False (a literal at both call sites), so the step's
     loop has no init branches."""
     prm, psp_xi, ep, es, st, t = sim.prm, sim.psp_xi, sim.ep, sim.es, sim.st, sim.t
@@ -322,230 +326,246 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     qc, qh = prm[P_QC], prm[P_QH]
     body_r = prm[P_BODY_R]
     n_body = int(prm[P_NBODY])
-    ep_addr, W, E = ep.ctypes.data, ep.shape[2], es.shape[1]
-    epf, esf = ep.reshape(ep.size), es.reshape(es.size)  # offsets into these instead of views
+    ep_addr, W = ep.ctypes.data, ep.shape[2]
+    epf = ep.reshape(ep.size)  # offsets into it instead of views
     nb = N_EST_BODY_POINTS
-    # the polylines' scratch (x, y, z rows, then squared chord distances), once per call: the true
-    # body's in body_clearance_at, then the estimated body's; written before it is read
-    pts = empty((4, max(n_body, nb)))
+    # the estimated body's polyline scratch (x, y, z rows, then squared chord distances), and the true
+    # bodies' block (cc_rl._nb.lanes), once per call; both written before they are read
+    pts = empty((4, nb))
     bxs, bys, bzs, bd2 = pts[0], pts[1], pts[2], pts[3]
+    lanes = empty(block_len(K, n_body))
     skipping = skip.shape[0] > 0
-    for i in range(a0, a1):
-        # The episode rows of successive arms lie ~100 KB apart, beyond the hardware prefetcher's
-        # reach: ask for arm i+3's row now (a hint, no effect on results; +25 % at N = 4096).
-        ip = i + 3
-        if ip < a1:
-            rp = t[ip] + 1
-            addr = ep_addr + ((ip * (T + 1) + (rp if rp <= T else T)) * W) * 8
-            for off in range(0, W * 8 + 63, 64):
-                prefetch(addr + min(off, W * 8 - 1))  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
-        if skipping and skip[i]:
-            continue
-        msq = 0.0
-        t1 = 0
-        if init:
-            t[i] = 0
-            row = 0
-        else:
-            # 1. action
-            for k in range(3):
-                ak = min(1.0, max(-1.0, actions[i, k]))
-                if residual:
-                    bk = st[i, S_BASE + k]
-                    info[i, I_BASE + k] = bk
-                    info[i, I_RESID + k] = ak
-                    ak = min(1.0, max(-1.0, bk + rs * ak))
-                info[i, I_ACT + k] = ak
-                st[i, S_PREV + k] = ak
-                msq += ak * ak
-            # 2. true arm, end stops
-            for k in range(3):
-                qk = st[i, S_Q + k] + dt * (info[i, I_ACT + k] * vmax)
-                st[i, S_Q + k] = min(qmax, max(qmin, qk))
-            # 3. obstacles at t+1
-            t1 = t[i] + 1
-            t[i] = t1
-            row = t1 if t1 <= T else T
-        # clearance on the true body, the true tip
-        q0, q1, q2 = st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2]
-        td, ts = es[i, E_TRUED], es[i, E_TRUES]
-        e0 = i * E
-        clear = body_clearance_at(
-            q0, q1, q2, td, ts, n_body, epf, (i * (T + 1) + row) * W + R_CENTRE * K, esf, e0 + E_RAD, esf, e0 + E_RAD + K, K, body_r, pts
-        )
-        info[i, I_CLEAR] = clear
-        coll = clear < 0.0
-        info[i, I_COLL] = 1.0 if coll else 0.0
-        info[i, I_COST] = info[i, I_COLL]
-        tx, ty, tz = position_point(q0, q1, q2, 1.0, td, ts)
-        info[i, I_TIPERR] = math.sqrt((tx - es[i, E_GOAL]) ** 2 + (ty - es[i, E_GOAL + 1]) ** 2 + (tz - es[i, E_GOAL + 2]) ** 2)
-        ever = coll
-        if init:
-            info[i, I_EVER] = 1.0 if coll else 0.0
-            info[i, I_SUCC] = 0.0
-            for k in range(9):
-                info[i, I_ACT + k] = 0.0
-        else:
-            ever = coll or info[i, I_EVER] > 0.5
-            info[i, I_EVER] = 1.0 if ever else 0.0
-            # 4. tip reading, EKF
-            nrow = row if row >= 1 else 1
-            tail = R_TAIL * K
-            missing = ep[i, nrow, tail + RT_MISSING] > 0.5
-            if missing:
-                for k in range(4):
-                    st[i, S_Y + k] = 0.0
+    # Blocks of LANES arms: 1-3 for each (action, true arm, step count), then every true body's
+    # clearance at once, one arm per SIMD lane (block_clearance), then the rest for each.
+    for b0 in range(a0, a1, LANES):
+        b1 = min(b0 + LANES, a1)
+        for i in range(b0, b0 + LANES):
+            lane = i - b0
+            if i >= b1 or (skipping and skip[i]):
+                set_idle(lanes, lane, K)
+                continue
+            if init:
+                t[i] = 0
+                row = 0
             else:
-                st[i, S_Y] = tx + ep[i, nrow, tail + RT_TIP_NOISE]
-                st[i, S_Y + 1] = ty + ep[i, nrow, tail + RT_TIP_NOISE + 1]
-                st[i, S_Y + 2] = tz + ep[i, nrow, tail + RT_TIP_NOISE + 2]
-                st[i, S_YVALID] = 1.0
-            x0, x1, x2, Pn = ekf_step(
-                st[i, S_X],
-                st[i, S_X + 1],
-                st[i, S_X + 2],
-                (
-                    st[i, S_P],
-                    st[i, S_P + 1],
-                    st[i, S_P + 2],
-                    st[i, S_P + 3],
-                    st[i, S_P + 4],
-                    st[i, S_P + 5],
-                    st[i, S_P + 6],
-                    st[i, S_P + 7],
-                    st[i, S_P + 8],
-                ),
-                info[i, I_ACT] * vmax,
-                info[i, I_ACT + 1] * vmax,
-                info[i, I_ACT + 2] * vmax,
-                not missing,
-                st[i, S_Y],
-                st[i, S_Y + 1],
-                st[i, S_Y + 2],
-                dt,
-                prm[P_Q],
-                prm[P_R],
-                d,
-            )
-            st[i, S_X], st[i, S_X + 1], st[i, S_X + 2] = x0, x1, x2
-            for k in range(9):
-                st[i, S_P + k] = Pn[k]
-        # estimate errors (after the EKF update)
-        x0, x1, x2 = st[i, S_X], st[i, S_X + 1], st[i, S_X + 2]
-        info[i, I_ESTQ] = math.sqrt((x0 - q0) ** 2 + (x1 - q1) ** 2 + (x2 - q2) ** 2)
-        hx, hy, hz = position_point(x0, x1, x2, 1.0, d, 1.0)
-        info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
-        if not init:
-            # 5. reward, flags
-            tip_err = info[i, I_TIPERR]
-            cost = prm[P_WD] * min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
-            if not tip_err < prm[P_TOL]:
-                cost += prm[P_WG]
-            rew[i] = -cost - prm[P_PEN] if coll else -cost
-            term = coll and prm[P_TERM] > 0.5
-            flags[i, 0] = term
-            flags[i, 1] = (t1 >= T) and not term
-            info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
-        # 6. the observation from EKF, sensor and tracker state only (its layout and scales are
-        # cc_rl.envs.layout.obs_layout's OBS_* / SLOT_* offsets; the running offset o walks its blocks
-        # in order), and the residual variant's next base action
-        for k in range(3):  # q_hat
-            _obs_put(obs, i, OBS_Q_HAT + k, (st[i, S_X + k] - qc) / qh, lo, hi)
-        for k in range(3):  # q_std_log
-            pk = st[i, S_P + 4 * k]
-            sd = math.sqrt(pk) if pk > 1e-12 else 1e-6
-            _obs_put(obs, i, OBS_Q_STD_LOG + k, math.log10(sd / STD_REF_M), lo, hi)
-        for k in range(3):  # tip_reading
-            _obs_put(obs, i, OBS_TIP_READING + k, st[i, S_Y + k] / POS_SCALE_M, lo, hi)
-        _obs_put(obs, i, OBS_TIP_VALID, st[i, S_YVALID], lo, hi)
-        o = OBS_PSP_HAT
-        for k in range(len(OBS_PSP_XI)):  # psp_hat
-            if OBS_PSP_XI[k] == 1.0:
-                px, py, pz = hx, hy, hz
-            else:
-                px, py, pz = position_point(x0, x1, x2, OBS_PSP_XI[k], d, 1.0)
-            _obs_put(obs, i, o, px / POS_SCALE_M, lo, hi)
-            _obs_put(obs, i, o + 1, py / POS_SCALE_M, lo, hi)
-            _obs_put(obs, i, o + 2, pz / POS_SCALE_M, lo, hi)
-            o += 3
-        for k in range(3):  # goal
-            _obs_put(obs, i, o + k, es[i, E_GOAL + k] / POS_SCALE_M, lo, hi)
-        o += 3
-        for k in range(3):  # goal_error_hat
-            _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - (hx, hy, hz)[k]) / GOAL_ERROR_SCALE_M, lo, hi)
-        o += 3
-        # the estimated body (nominal model on the EKF estimate), base first, for the clearance features.
-        # Its inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for
-        # all of them, not two sines each; the points agree with position_point to a few 1e-15 m, and only
-        # the float32 clearance features read them), the base at the origin, the last the estimated tip.
-        bu, bv, bS, bstraight, bch, bsh, bik, bik2 = arc_steps(x0, x1, x2, d, 1.0, nb)
-        cm, sm = 1.0, 0.0
-        bxs[0], bys[0], bzs[0] = 0.0, 0.0, 0.0
-        for m in range(1, nb - 1):
-            if bstraight:
-                bxs[m], bys[m], bzs[m] = 0.0, 0.0, bS * (m / (nb - 1))
-            else:
-                cm, sm, bxs[m], bys[m], bzs[m] = half_angle_step(cm, sm, bch, bsh, bu, bv, bik, bik2)
-        bxs[nb - 1], bys[nb - 1], bzs[nb - 1] = hx, hy, hz
-        for j in range(K):  # obstacle slots
-            if es[i, E_RAD + K + j] > 0.5:
-                c0 = R_TRACKED * K + 3 * j
-                ox, oy, oz = ep[i, row, c0], ep[i, row, c0 + 1], ep[i, row, c0 + 2]
+                # 1. action
                 for k in range(3):
-                    _obs_put(obs, i, o + SLOT_CENTRE + k, ep[i, row, c0 + k] / POS_SCALE_M, lo, hi)
-                    _obs_put(obs, i, o + SLOT_VELOCITY + k, ep[i, row, R_TRACKED_VEL * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
-                rad = es[i, E_RAD + j]
-                _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
-                obs[i, o + SLOT_PRESENT] = 1.0
-                # every chord's distance in one vectorised loop, then the closest point of the first nearest
-                # (segment_closest's floats, as a walk keeping the first strict minimum would give, for finite arms)
-                chord_closest2(bxs, bys, bzs, nb - 1, ox, oy, oz, bd2)
-                m, _ = first_min(bd2, nb - 1)
-                best, cx, cy, cz = segment_closest(bxs[m], bys[m], bzs[m], bxs[m + 1], bys[m + 1], bzs[m + 1], ox, oy, oz)
-                dist = math.sqrt(best)
-                _obs_put(obs, i, o + SLOT_CLEARANCE, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
-                inv = 1.0 / dist if dist > 0.0 else 0.0
-                _obs_put(obs, i, o + SLOT_DIRECTION, (ox - cx) * inv, lo, hi)
-                _obs_put(obs, i, o + SLOT_DIRECTION + 1, (oy - cy) * inv, lo, hi)
-                _obs_put(obs, i, o + SLOT_DIRECTION + 2, (oz - cz) * inv, lo, hi)
-            else:
-                for k in range(OBSTACLE_SLOT):
-                    obs[i, o + k] = 0.0
-                obs[i, o + SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
-            o += OBSTACLE_SLOT
-        for k in range(3):  # prev_action
-            _obs_put(obs, i, o + k, st[i, S_PREV + k], lo, hi)
-        o += 3
-        if residual:
-            # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
-            # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
-            # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).
-            # the tracked centres and present flags in the scratch (no allocation per step)
-            centres, present = WS_CENTRES * K, WS_PRESENT * K
+                    ak = min(1.0, max(-1.0, actions[i, k]))
+                    if residual:
+                        bk = st[i, S_BASE + k]
+                        info[i, I_BASE + k] = bk
+                        info[i, I_RESID + k] = ak
+                        ak = min(1.0, max(-1.0, bk + rs * ak))
+                    info[i, I_ACT + k] = ak
+                    st[i, S_PREV + k] = ak
+                # 2. true arm, end stops
+                for k in range(3):
+                    qk = st[i, S_Q + k] + dt * (info[i, I_ACT + k] * vmax)
+                    st[i, S_Q + k] = min(qmax, max(qmin, qk))
+                # 3. obstacles at t+1
+                t1 = t[i] + 1
+                t[i] = t1
+                row = t1 if t1 <= T else T
+            # the true body and the obstacles' true centres at t+1, into the block
+            set_arm(lanes, lane, st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2], es[i, E_TRUED], es[i, E_TRUES], n_body)
+            c0 = (i * (T + 1) + row) * W + R_CENTRE * K
             for j in range(K):
-                s0 = OBS_OBSTACLES + OBSTACLE_SLOT * j
+                c = c0 + 3 * j
+                set_obstacle(lanes, lane, j, epf[c], epf[c + 1], epf[c + 2], es[i, E_RAD + j], es[i, E_RAD + K + j] > 0.5)
+        block_clearance(lanes, n_body, K, body_r)
+        for i in range(b0, b1):
+            # The episode rows of successive arms lie ~100 KB apart, beyond the hardware prefetcher's
+            # reach: ask for the row of the next block's arm in this lane now (a hint, no effect on results).
+            ip = i + LANES
+            if ip < a1:
+                rp = t[ip] + 1
+                addr = ep_addr + ((ip * (T + 1) + (rp if rp <= T else T)) * W) * 8
+                for off in range(0, W * 8 + 63, 64):
+                    prefetch(addr + min(off, W * 8 - 1))  # type: ignore[call-arg]  # numba intrinsic: called in jit code without its typing context
+            if skipping and skip[i]:
+                continue
+            t1 = t[i]
+            row = t1 if t1 <= T else T
+            msq = 0.0  # the applied action's square sum, in the order the reward always summed it
+            if not init:
                 for k in range(3):
-                    ubuf[centres + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
-                ubuf[present + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
-            u = planner_u(
-                np.float64(obs[i, OBS_Q_HAT]) * qh + qc,  # q_hat
-                np.float64(obs[i, OBS_Q_HAT + 1]) * qh + qc,
-                np.float64(obs[i, OBS_Q_HAT + 2]) * qh + qc,
-                np.float64(obs[i, OBS_GOAL]) * POS_SCALE_M,  # goal
-                np.float64(obs[i, OBS_GOAL + 1]) * POS_SCALE_M,
-                np.float64(obs[i, OBS_GOAL + 2]) * POS_SCALE_M,
-                ubuf,
-                centres,
-                ubuf,
-                present,
-                K,
-                prm,
-                psp_xi,
-            )
-            for k in range(3):
-                b = u[k] / vmax
-                st[i, S_BASE + k] = b
-                _obs_put(obs, i, o + k, b, lo, hi)
-        if init and residual:
-            for k in range(3):
-                info[i, I_BASE + k] = st[i, S_BASE + k]
+                    msq += info[i, I_ACT + k] * info[i, I_ACT + k]
+            q0, q1, q2 = st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2]
+            td, ts = es[i, E_TRUED], es[i, E_TRUES]
+            clear = lanes[L_CLEAR * LANES + (i - b0)]
+            info[i, I_CLEAR] = clear
+            coll = clear < 0.0
+            info[i, I_COLL] = 1.0 if coll else 0.0
+            info[i, I_COST] = info[i, I_COLL]
+            tx, ty, tz = position_point(q0, q1, q2, 1.0, td, ts)
+            info[i, I_TIPERR] = math.sqrt((tx - es[i, E_GOAL]) ** 2 + (ty - es[i, E_GOAL + 1]) ** 2 + (tz - es[i, E_GOAL + 2]) ** 2)
+            ever = coll
+            if init:
+                info[i, I_EVER] = 1.0 if coll else 0.0
+                info[i, I_SUCC] = 0.0
+                for k in range(9):
+                    info[i, I_ACT + k] = 0.0
+            else:
+                ever = coll or info[i, I_EVER] > 0.5
+                info[i, I_EVER] = 1.0 if ever else 0.0
+                # 4. tip reading, EKF
+                nrow = row if row >= 1 else 1
+                tail = R_TAIL * K
+                missing = ep[i, nrow, tail + RT_MISSING] > 0.5
+                if missing:
+                    for k in range(4):
+                        st[i, S_Y + k] = 0.0
+                else:
+                    st[i, S_Y] = tx + ep[i, nrow, tail + RT_TIP_NOISE]
+                    st[i, S_Y + 1] = ty + ep[i, nrow, tail + RT_TIP_NOISE + 1]
+                    st[i, S_Y + 2] = tz + ep[i, nrow, tail + RT_TIP_NOISE + 2]
+                    st[i, S_YVALID] = 1.0
+                x0, x1, x2, Pn = ekf_step(
+                    st[i, S_X],
+                    st[i, S_X + 1],
+                    st[i, S_X + 2],
+                    (
+                        st[i, S_P],
+                        st[i, S_P + 1],
+                        st[i, S_P + 2],
+                        st[i, S_P + 3],
+                        st[i, S_P + 4],
+                        st[i, S_P + 5],
+                        st[i, S_P + 6],
+                        st[i, S_P + 7],
+                        st[i, S_P + 8],
+                    ),
+                    info[i, I_ACT] * vmax,
+                    info[i, I_ACT + 1] * vmax,
+                    info[i, I_ACT + 2] * vmax,
+                    not missing,
+                    st[i, S_Y],
+                    st[i, S_Y + 1],
+                    st[i, S_Y + 2],
+                    dt,
+                    prm[P_Q],
+                    prm[P_R],
+                    d,
+                )
+                st[i, S_X], st[i, S_X + 1], st[i, S_X + 2] = x0, x1, x2
+                for k in range(9):
+                    st[i, S_P + k] = Pn[k]
+            # estimate errors (after the EKF update)
+            x0, x1, x2 = st[i, S_X], st[i, S_X + 1], st[i, S_X + 2]
+            info[i, I_ESTQ] = math.sqrt((x0 - q0) ** 2 + (x1 - q1) ** 2 + (x2 - q2) ** 2)
+            hx, hy, hz = position_point(x0, x1, x2, 1.0, d, 1.0)
+            info[i, I_ESTTIP] = math.sqrt((hx - tx) ** 2 + (hy - ty) ** 2 + (hz - tz) ** 2)
+            if not init:
+                # 5. reward, flags
+                tip_err = info[i, I_TIPERR]
+                cost = prm[P_WD] * min(tip_err / prm[P_DSCALE], 1.0) + prm[P_WE] * (msq / 3.0)
+                if not tip_err < prm[P_TOL]:
+                    cost += prm[P_WG]
+                rew[i] = -cost - prm[P_PEN] if coll else -cost
+                term = coll and prm[P_TERM] > 0.5
+                flags[i, 0] = term
+                flags[i, 1] = (t1 >= T) and not term
+                info[i, I_SUCC] = 1.0 if ((not ever) and tip_err < prm[P_TOL]) else 0.0
+            # 6. the observation from EKF, sensor and tracker state only (its layout and scales are
+            # cc_rl.envs.layout.obs_layout's OBS_* / SLOT_* offsets; the running offset o walks its blocks
+            # in order), and the residual variant's next base action
+            for k in range(3):  # q_hat
+                _obs_put(obs, i, OBS_Q_HAT + k, (st[i, S_X + k] - qc) / qh, lo, hi)
+            for k in range(3):  # q_std_log
+                pk = st[i, S_P + 4 * k]
+                sd = math.sqrt(pk) if pk > 1e-12 else 1e-6
+                _obs_put(obs, i, OBS_Q_STD_LOG + k, math.log10(sd / STD_REF_M), lo, hi)
+            for k in range(3):  # tip_reading
+                _obs_put(obs, i, OBS_TIP_READING + k, st[i, S_Y + k] / POS_SCALE_M, lo, hi)
+            _obs_put(obs, i, OBS_TIP_VALID, st[i, S_YVALID], lo, hi)
+            o = OBS_PSP_HAT
+            for k in range(len(OBS_PSP_XI)):  # psp_hat
+                if OBS_PSP_XI[k] == 1.0:
+                    px, py, pz = hx, hy, hz
+                else:
+                    px, py, pz = position_point(x0, x1, x2, OBS_PSP_XI[k], d, 1.0)
+                _obs_put(obs, i, o, px / POS_SCALE_M, lo, hi)
+                _obs_put(obs, i, o + 1, py / POS_SCALE_M, lo, hi)
+                _obs_put(obs, i, o + 2, pz / POS_SCALE_M, lo, hi)
+                o += 3
+            for k in range(3):  # goal
+                _obs_put(obs, i, o + k, es[i, E_GOAL + k] / POS_SCALE_M, lo, hi)
+            o += 3
+            for k in range(3):  # goal_error_hat
+                _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - (hx, hy, hz)[k]) / GOAL_ERROR_SCALE_M, lo, hi)
+            o += 3
+            # the estimated body (nominal model on the EKF estimate), base first, for the clearance features.
+            # Its inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for
+            # all of them, not two sines each; the points agree with position_point to a few 1e-15 m, and only
+            # the float32 clearance features read them), the base at the origin, the last the estimated tip.
+            bu, bv, bS, bstraight, bch, bsh, bik, bik2 = arc_steps(x0, x1, x2, d, 1.0, nb)
+            cm, sm = 1.0, 0.0
+            bxs[0], bys[0], bzs[0] = 0.0, 0.0, 0.0
+            for m in range(1, nb - 1):
+                if bstraight:
+                    bxs[m], bys[m], bzs[m] = 0.0, 0.0, bS * (m / (nb - 1))
+                else:
+                    cm, sm, bxs[m], bys[m], bzs[m] = half_angle_step(cm, sm, bch, bsh, bu, bv, bik, bik2)
+            bxs[nb - 1], bys[nb - 1], bzs[nb - 1] = hx, hy, hz
+            for j in range(K):  # obstacle slots
+                if es[i, E_RAD + K + j] > 0.5:
+                    c0 = R_TRACKED * K + 3 * j
+                    ox, oy, oz = ep[i, row, c0], ep[i, row, c0 + 1], ep[i, row, c0 + 2]
+                    for k in range(3):
+                        _obs_put(obs, i, o + SLOT_CENTRE + k, ep[i, row, c0 + k] / POS_SCALE_M, lo, hi)
+                        _obs_put(obs, i, o + SLOT_VELOCITY + k, ep[i, row, R_TRACKED_VEL * K + 3 * j + k] / VEL_SCALE_M_S, lo, hi)
+                    rad = es[i, E_RAD + j]
+                    _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
+                    obs[i, o + SLOT_PRESENT] = 1.0
+                    # every chord's distance in one vectorised loop, then the closest point of the first nearest
+                    # (segment_closest's floats, as a walk keeping the first strict minimum would give, for finite arms)
+                    chord_closest2(bxs, bys, bzs, nb - 1, ox, oy, oz, bd2)
+                    m, _ = first_min(bd2, nb - 1)
+                    best, cx, cy, cz = segment_closest(bxs[m], bys[m], bzs[m], bxs[m + 1], bys[m + 1], bzs[m + 1], ox, oy, oz)
+                    dist = math.sqrt(best)
+                    _obs_put(obs, i, o + SLOT_CLEARANCE, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
+                    inv = 1.0 / dist if dist > 0.0 else 0.0
+                    _obs_put(obs, i, o + SLOT_DIRECTION, (ox - cx) * inv, lo, hi)
+                    _obs_put(obs, i, o + SLOT_DIRECTION + 1, (oy - cy) * inv, lo, hi)
+                    _obs_put(obs, i, o + SLOT_DIRECTION + 2, (oz - cz) * inv, lo, hi)
+                else:
+                    for k in range(OBSTACLE_SLOT):
+                        obs[i, o + k] = 0.0
+                    obs[i, o + SLOT_CLEARANCE] = CLEARANCE_OBS_MAX
+                o += OBSTACLE_SLOT
+            for k in range(3):  # prev_action
+                _obs_put(obs, i, o + k, st[i, S_PREV + k], lo, hi)
+            o += 3
+            if residual:
+                # The base action is the planner on the float32 OBSERVATION decoded to SI units (not on the
+                # float64 internals), so that cc_rl.policies' planner fed the same observation reproduces it
+                # (decode_observation: the same float operations; the planners' 3x3 solves agree to ~1e-9).
+                # the tracked centres and present flags in the scratch (no allocation per step)
+                centres, present = WS_CENTRES * K, WS_PRESENT * K
+                for j in range(K):
+                    s0 = OBS_OBSTACLES + OBSTACLE_SLOT * j
+                    for k in range(3):
+                        ubuf[centres + 3 * j + k] = np.float64(obs[i, s0 + SLOT_CENTRE + k]) * POS_SCALE_M  # tracked centre
+                    ubuf[present + j] = obs[i, s0 + SLOT_PRESENT]  # present flag
+                u = planner_u(
+                    np.float64(obs[i, OBS_Q_HAT]) * qh + qc,  # q_hat
+                    np.float64(obs[i, OBS_Q_HAT + 1]) * qh + qc,
+                    np.float64(obs[i, OBS_Q_HAT + 2]) * qh + qc,
+                    np.float64(obs[i, OBS_GOAL]) * POS_SCALE_M,  # goal
+                    np.float64(obs[i, OBS_GOAL + 1]) * POS_SCALE_M,
+                    np.float64(obs[i, OBS_GOAL + 2]) * POS_SCALE_M,
+                    ubuf,
+                    centres,
+                    ubuf,
+                    present,
+                    K,
+                    prm,
+                    psp_xi,
+                )
+                for k in range(3):
+                    b = u[k] / vmax
+                    st[i, S_BASE + k] = b
+                    _obs_put(obs, i, o + k, b, lo, hi)
+            if init and residual:
+                for k in range(3):
+                    info[i, I_BASE + k] = st[i, S_BASE + k]

@@ -1,0 +1,132 @@
+"""The true body's clearance of a block of arms in SIMD lanes (:mod:`cc_rl._nb.lanes`) is the one-arm
+form's (:func:`cc_rl._nb.geometry.body_clearance_at`), bit for bit, lane by lane."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cc_rl._nb import lanes
+from cc_rl._nb.alloc import empty
+from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance_at
+from cc_rl._nb.jit import jit
+from cc_rl.config import ArmConfig
+
+ARM = ArmConfig()
+
+
+@jit(cache=False)
+def _by_blocks(q, d, scale, n_body, centres, radius, present, body_r, out):
+    """Every arm's clearance by blocks of LANES arms (the last block's unused lanes idle)."""
+    N, K = q.shape[0], radius.shape[1]
+    buf = empty(lanes.block_len(K, n_body))
+    for b0 in range(0, N, lanes.LANES):
+        for lane in range(lanes.LANES):
+            i = b0 + lane
+            if i < N:
+                lanes.set_arm(buf, lane, q[i, 0], q[i, 1], q[i, 2], d[i], scale[i], n_body)
+                for j in range(K):
+                    c = centres[i, j]
+                    lanes.set_obstacle(buf, lane, j, c[0], c[1], c[2], radius[i, j], present[i, j] > 0.5)
+            else:
+                lanes.set_idle(buf, lane, K)
+        lanes.block_clearance(buf, n_body, K, body_r)
+        for lane in range(lanes.LANES):
+            if b0 + lane < N:
+                out[b0 + lane] = buf[lanes.L_CLEAR * lanes.LANES + lane]
+
+
+@jit(cache=False)
+def _one_by_one(q, d, scale, n_body, centres, radius, present, body_r, out):
+    K = radius.shape[1]
+    pts = empty((4, n_body))
+    for i in range(q.shape[0]):
+        flat = centres[i].reshape(3 * K)
+        out[i] = body_clearance_at(q[i, 0], q[i, 1], q[i, 2], d[i], scale[i], n_body, flat, 0, radius[i], 0, present[i], 0, K, body_r, pts)
+
+
+def _arms(rng, N, K):
+    """N arms over the whole tendon range, some exactly straight and some bent by less than the
+    straight test's threshold; spheres near and inside the bodies, each present or not."""
+    q = rng.uniform(ARM.tendon_min_m, ARM.tendon_max_m, (N, 3))
+    q[::7] = q[::7, :1]  # straight (k^2 = 0)
+    q[3::11, 1] = q[3::11, 0] * (1 + 1e-16)  # k^2 at or below 1e-30: the straight form too
+    d = rng.uniform(0.012, 0.015, N)
+    scale = rng.uniform(0.9, 1.1, N)
+    centres = rng.uniform(-0.08, 0.08, (N, K, 3)) + np.array([0.0, 0.0, 0.05])
+    radius = rng.uniform(0.002, 0.03, (N, K))
+    present = (rng.uniform(0, 1, (N, K)) < 0.6).astype(float)
+    present[::5] = 0.0  # arms with no sphere
+    return q, d, scale, centres, radius, present
+
+
+@pytest.mark.parametrize("N, K, n_body", [(8 * 250, 3, 33), (1001, 1, 33), (333, 4, 129), (77, 2, 2), (9, 3, 5), (5, 0, 33)])
+def test_block_clearance_is_the_one_arm_form_bit_for_bit(N, K, n_body):
+    rng = np.random.default_rng(N + 10 * K + n_body)
+    q, d, scale, centres, radius, present = _arms(rng, N, K)
+    expected, got = np.empty(N), np.full(N, np.nan)
+    _one_by_one(q, d, scale, n_body, centres, radius, present, ARM.body_radius_m, expected)
+    _by_blocks(q, d, scale, n_body, centres, radius, present, ARM.body_radius_m, got)
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+    if K:
+        assert (expected < 0).any() and (expected == CLEARANCE_NO_OBSTACLE).any() and (np.abs(expected) < 0.05).any()
+    else:
+        assert (expected == CLEARANCE_NO_OBSTACLE).all()
+
+
+def test_a_sphere_no_lane_has_is_skipped_without_changing_a_lane():
+    rng = np.random.default_rng(3)
+    q, d, scale, centres, radius, present = _arms(rng, 64, 3)
+    present[:, 1] = 0.0  # slot 1 absent in every arm of every block
+    present[:8, 2] = 0.0  # slot 2 absent in the first block only
+    expected, got = np.empty(64), np.empty(64)
+    _one_by_one(q, d, scale, 33, centres, radius, present, ARM.body_radius_m, expected)
+    _by_blocks(q, d, scale, 33, centres, radius, present, ARM.body_radius_m, got)
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+def test_an_idle_lane_reads_no_obstacle():
+    buf = np.full(lanes.block_len(2, 33), np.nan)  # every entry the block reads must be written
+    for lane in range(lanes.LANES):
+        _idle(buf, lane, 2)
+    _clearance(buf, 33, 2, ARM.body_radius_m)
+    assert (buf[lanes.L_CLEAR * lanes.LANES : (lanes.L_CLEAR + 1) * lanes.LANES] == CLEARANCE_NO_OBSTACLE).all()
+
+
+@jit(cache=False)
+def _idle(buf, lane, K):
+    lanes.set_idle(buf, lane, K)
+
+
+@jit(cache=False)
+def _clearance(buf, n_body, K, body_r):
+    lanes.block_clearance(buf, n_body, K, body_r)
+
+
+def test_the_python_form_for_numba_disable_jit_is_the_same_floats():
+    rng = np.random.default_rng(11)
+    N, K, n_body = 8 * 20, 3, 33
+    q, d, scale, centres, radius, present = _arms(rng, N, K)
+    expected = np.empty(N)
+    _one_by_one(q, d, scale, n_body, centres, radius, present, ARM.body_radius_m, expected)
+    got = np.empty(N)
+    for b0 in range(0, N, lanes.LANES):
+        buf = np.full(lanes.block_len(K, n_body), np.nan)
+        for lane in range(lanes.LANES):
+            i = b0 + lane
+            _set_arm(buf, lane, q[i, 0], q[i, 1], q[i, 2], d[i], scale[i], n_body)
+            for j in range(K):
+                _set_obstacle(buf, lane, j, *centres[i, j], radius[i, j], present[i, j] > 0.5)
+        lanes.lane_by_lane(buf, n_body, K, ARM.body_radius_m)
+        got[b0 : b0 + lanes.LANES] = buf[lanes.L_CLEAR * lanes.LANES : (lanes.L_CLEAR + 1) * lanes.LANES]
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+@jit(cache=False)
+def _set_arm(buf, lane, l1, l2, l3, d, scale, n_body):
+    lanes.set_arm(buf, lane, l1, l2, l3, d, scale, n_body)
+
+
+@jit(cache=False)
+def _set_obstacle(buf, lane, j, x, y, z, radius, present):
+    lanes.set_obstacle(buf, lane, j, x, y, z, radius, present)
