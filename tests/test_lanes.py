@@ -27,7 +27,7 @@ def _by_blocks(q, d, scale, n_body, centres, radius, present, body_r, out):
                 lanes.set_arm(buf, lane, q[i, 0], q[i, 1], q[i, 2], d[i], scale[i], n_body)
                 for j in range(K):
                     c = centres[i, j]
-                    lanes.set_obstacle(buf, lane, j, c[0], c[1], c[2], radius[i, j], present[i, j] > 0.5)
+                    lanes.set_obstacle(buf, lane, j, c[0], c[1], c[2], radius[i, j], present[i, j])
             else:
                 lanes.set_idle(buf, lane, K)
         lanes.block_clearance(buf, n_body, K, body_r)
@@ -60,7 +60,7 @@ def _arms(rng, N, K):
     return q, d, scale, centres, radius, present
 
 
-@pytest.mark.parametrize("N, K, n_body", [(8 * 250, 3, 33), (1001, 1, 33), (333, 4, 129), (77, 2, 2), (9, 3, 5), (5, 0, 33)])
+@pytest.mark.parametrize("N, K, n_body", [(8 * 250, 3, 33), (1001, 1, 33), (333, 4, 129), (77, 2, 2), (9, 3, 5), (5, 0, 33), (41, 6, 200)])
 def test_block_clearance_is_the_one_arm_form_bit_for_bit(N, K, n_body):
     rng = np.random.default_rng(N + 10 * K + n_body)
     q, d, scale, centres, radius, present = _arms(rng, N, K)
@@ -72,6 +72,31 @@ def test_block_clearance_is_the_one_arm_form_bit_for_bit(N, K, n_body):
         assert (expected < 0).any() and (expected == CLEARANCE_NO_OBSTACLE).any() and (np.abs(expected) < 0.05).any()
     else:
         assert (expected == CLEARANCE_NO_OBSTACLE).all()
+
+
+def test_non_finite_and_odd_inputs_give_the_one_arm_forms_floats_too():
+    """What a broken run could feed it: NaN and infinite centres, tendon lengths and scales, zero
+    radii, spheres centred on the body, present flags that are neither 0 nor 1."""
+    rng = np.random.default_rng(17)
+    N, K, n_body = 8 * 40, 4, 33
+    q, d, scale, centres, radius, present = _arms(rng, N, K)
+    odd = np.array([np.nan, np.inf, -np.inf, 1e200, -1e200, 0.0])
+    centres[::3, 0, rng.integers(0, 3)] = rng.choice(odd, len(centres[::3]))
+    q[5::13, rng.integers(0, 3)] = rng.choice(np.array([np.nan, np.inf, 0.0, 1e-310]), len(q[5::13]))
+    scale[7::17] = rng.choice(np.array([np.nan, 0.0, 1e300]), len(scale[7::17]))
+    radius[::4, 1] = 0.0
+    centres[2::9, 2] = 0.0  # on the base point
+    present[1::6, 3] = rng.choice(np.array([0.5, np.nextafter(0.5, 1.0), np.nan, 2.0, -1.0]), len(present[1::6]))
+    expected, got = np.empty(N), np.empty(N)
+    _one_by_one(q, d, scale, n_body, centres, radius, present, ARM.body_radius_m, expected)
+    _by_blocks(q, d, scale, n_body, centres, radius, present, ARM.body_radius_m, got)
+    assert not np.isfinite(expected).all()  # the probe reached the non-finite paths
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+def test_a_buffer_of_another_kind_is_refused_when_compiled():
+    with pytest.raises(Exception, match="(?i)typing|_block_clearance"):
+        _clearance(np.zeros((4, lanes.block_len(2, 33))), 33, 2, ARM.body_radius_m)
 
 
 def test_a_sphere_no_lane_has_is_skipped_without_changing_a_lane():
@@ -116,7 +141,7 @@ def test_the_python_form_for_numba_disable_jit_is_the_same_floats():
             i = b0 + lane
             _set_arm(buf, lane, q[i, 0], q[i, 1], q[i, 2], d[i], scale[i], n_body)
             for j in range(K):
-                _set_obstacle(buf, lane, j, *centres[i, j], radius[i, j], present[i, j] > 0.5)
+                _set_obstacle(buf, lane, j, *centres[i, j], radius[i, j], present[i, j])
         lanes.lane_by_lane(buf, n_body, K, ARM.body_radius_m)
         got[b0 : b0 + lanes.LANES] = buf[lanes.L_CLEAR * lanes.LANES : (lanes.L_CLEAR + 1) * lanes.LANES]
     assert np.array_equal(got.view(np.int64), expected.view(np.int64))

@@ -16,7 +16,7 @@ on every CPU (LLVM splits the vectors into what the CPU has); ``tests/test_lanes
 The block lives in a float64 scratch ``lanes`` of :func:`block_len` entries, rows of :data:`LANES`
 values (lane ``l`` of row ``r`` at ``r * LANES + l``). The caller writes, per lane, what
 :func:`~cc_rl._nb.geometry.arc_steps` gives (rows :data:`L_CH` ... :data:`L_STRAIGHT`) and each
-obstacle slot's centre, radius and present flag (:func:`obstacle_row`); :func:`block_clearance`
+obstacle slot's centre, radius and present flag (:func:`set_obstacle`); :func:`block_clearance`
 writes the points and, in row :data:`L_CLEAR`, each lane's clearance (m). A lane without a present
 obstacle reads :data:`~cc_rl._nb.geometry.CLEARANCE_NO_OBSTACLE`, as the scalar form returns.
 """
@@ -67,11 +67,13 @@ def set_arm(lanes, lane, l1, l2, l3, d, scale, n_body):
 
 @jit(inline="always")
 def set_obstacle(lanes, lane, j, x, y, z, radius, present):
-    """Put obstacle slot ``j`` of ``lane``: centre ``(x, y, z)`` (m), ``radius`` (m), ``present`` (bool)."""
+    """Put obstacle slot ``j`` of ``lane``: centre ``(x, y, z)`` (m), ``radius`` (m) and the present
+    flag as the scalar form reads it (a float, present if ``> 0.5``: stored as given, so that the
+    block tests it as that form does)."""
     r = (L_OBSTACLES + N_OBSTACLE_ROWS * j) * LANES + lane
     lanes[r], lanes[r + LANES], lanes[r + 2 * LANES] = x, y, z
     lanes[r + 3 * LANES] = radius
-    lanes[r + 4 * LANES] = 1.0 if present else 0.0
+    lanes[r + 4 * LANES] = present
 
 
 @jit(inline="always")
@@ -83,11 +85,13 @@ def set_idle(lanes, lane, K):
     lanes[L_CH * LANES + lane] = 1.0
     lanes[L_STRAIGHT * LANES + lane] = 1.0
     for j in range(K):
-        set_obstacle(lanes, lane, j, 0.0, 0.0, 0.0, 0.0, False)
+        set_obstacle(lanes, lane, j, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @intrinsic
 def _block_clearance(typingctx: Any, lanes: Any, n_body: Any, K: Any, body_r: Any) -> Any:
+    if not (isinstance(lanes, types.Array) and lanes.dtype == types.float64 and lanes.ndim == 1 and lanes.layout == "C"):
+        return None  # the code below reads rows of a contiguous float64 buffer: numba names the mismatch
     sig = types.void(lanes, types.intp, types.intp, types.float64)
 
     def codegen(context: Any, builder: ir.IRBuilder, signature: Any, args: Any) -> Any:

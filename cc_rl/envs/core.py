@@ -333,7 +333,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     # bodies' block (cc_rl._nb.lanes), once per call; both written before they are read
     pts = empty((4, nb))
     bxs, bys, bzs, bd2 = pts[0], pts[1], pts[2], pts[3]
-    lanes = empty(block_len(K, n_body))
+    blk = empty(block_len(K, n_body))
     skipping = skip.shape[0] > 0
     # Blocks of LANES arms: 1-3 for each (action, true arm, step count), then every true body's
     # clearance at once, one arm per SIMD lane (block_clearance), then the rest for each.
@@ -342,7 +342,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
         for i in range(b0, b0 + LANES):
             lane = i - b0
             if i >= b1 or (skipping and skip[i]):
-                set_idle(lanes, lane, K)
+                set_idle(blk, lane, K)
                 continue
             if init:
                 t[i] = 0
@@ -367,12 +367,12 @@ def _arms(a0, a1, actions, sim, skip, work, init):
                 t[i] = t1
                 row = t1 if t1 <= T else T
             # the true body and the obstacles' true centres at t+1, into the block
-            set_arm(lanes, lane, st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2], es[i, E_TRUED], es[i, E_TRUES], n_body)
+            set_arm(blk, lane, st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2], es[i, E_TRUED], es[i, E_TRUES], n_body)
             c0 = (i * (T + 1) + row) * W + R_CENTRE * K
             for j in range(K):
                 c = c0 + 3 * j
-                set_obstacle(lanes, lane, j, epf[c], epf[c + 1], epf[c + 2], es[i, E_RAD + j], es[i, E_RAD + K + j] > 0.5)
-        block_clearance(lanes, n_body, K, body_r)
+                set_obstacle(blk, lane, j, epf[c], epf[c + 1], epf[c + 2], es[i, E_RAD + j], es[i, E_RAD + K + j])
+        block_clearance(blk, n_body, K, body_r)
         for i in range(b0, b1):
             # The episode rows of successive arms lie ~100 KB apart, beyond the hardware prefetcher's
             # reach: ask for the row of the next block's arm in this lane now (a hint, no effect on results).
@@ -386,13 +386,15 @@ def _arms(a0, a1, actions, sim, skip, work, init):
                 continue
             t1 = t[i]
             row = t1 if t1 <= T else T
-            msq = 0.0  # the applied action's square sum, in the order the reward always summed it
+            # the applied action's square sum, in the order the reward always summed it (info is
+            # float64: the stored actions are the ones phase 1 applied, exactly)
+            msq = 0.0
             if not init:
                 for k in range(3):
                     msq += info[i, I_ACT + k] * info[i, I_ACT + k]
             q0, q1, q2 = st[i, S_Q], st[i, S_Q + 1], st[i, S_Q + 2]
             td, ts = es[i, E_TRUED], es[i, E_TRUES]
-            clear = lanes[L_CLEAR * LANES + (i - b0)]
+            clear = blk[L_CLEAR * LANES + (i - b0)]
             info[i, I_CLEAR] = clear
             coll = clear < 0.0
             info[i, I_COLL] = 1.0 if coll else 0.0
