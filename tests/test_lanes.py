@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cc_rl._nb import lanes
+from cc_rl._nb import geometry, lanes
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.geometry import CLEARANCE_NO_OBSTACLE, body_clearance_at
 from cc_rl._nb.jit import jit
 from cc_rl.config import ArmConfig
+from cc_rl.reference import kinematics
 
 ARM = ArmConfig()
 
@@ -57,10 +58,18 @@ def _arms(rng, N, K):
     radius = rng.uniform(0.002, 0.03, (N, K))
     present = (rng.uniform(0, 1, (N, K)) < 0.6).astype(float)
     present[::5] = 0.0  # arms with no sphere
+    if K:  # beside the straight arms' middles, where their inner points (S xi along z) are the nearest
+        centres[7::7, 0] = np.c_[np.full(len(q[7::7]), 0.02), np.zeros(len(q[7::7])), 0.33 * scale[7::7] * q[7::7].mean(axis=1)]
+        present[7::7, 0] = 1.0
+        if K > 1:  # and above their tips, where the last point (S (n - 1) / (n - 1) or its product form) is the nearest
+            centres[7::7, 1] = np.c_[np.full(len(q[7::7]), 1e-3), np.zeros(len(q[7::7])), scale[7::7] * q[7::7].mean(axis=1) + 0.02]
+            present[7::7, 1] = 1.0
     return q, d, scale, centres, radius, present
 
 
-@pytest.mark.parametrize("N, K, n_body", [(8 * 250, 3, 33), (1001, 1, 33), (333, 4, 129), (77, 2, 2), (9, 3, 5), (5, 0, 33), (41, 6, 200)])
+@pytest.mark.parametrize(
+    "N, K, n_body", [(8 * 250, 3, 33), (1001, 1, 33), (333, 4, 129), (77, 2, 2), (9, 3, 5), (5, 0, 33), (41, 6, 200), (43, 2, 50)]
+)
 def test_block_clearance_is_the_one_arm_form_bit_for_bit(N, K, n_body):
     rng = np.random.default_rng(N + 10 * K + n_body)
     q, d, scale, centres, radius, present = _arms(rng, N, K)
@@ -155,3 +164,115 @@ def _set_arm(buf, lane, l1, l2, l3, d, scale, n_body):
 @jit(cache=False)
 def _set_obstacle(buf, lane, j, x, y, z, radius, present):
     lanes.set_obstacle(buf, lane, j, x, y, z, radius, present)
+
+
+# ------------------------------------------------------------------ the estimated bodies' closest points
+@jit(cache=False)
+def _closest_one_by_one(q, d, n, tips, points, present, out):
+    """The step kernel's per-arm form: the polyline (base, walked inner points, given tip), then per
+    present slot chord_closest2, first_min and segment_closest."""
+    K = points.shape[1]
+    pts = empty((4, n))
+    xs, ys, zs, d2 = pts[0], pts[1], pts[2], pts[3]
+    for i in range(q.shape[0]):
+        u, v, S, straight, ch, sh, ik, ik2 = geometry.arc_steps(q[i, 0], q[i, 1], q[i, 2], d[i], 1.0, n)
+        cm, sm = 1.0, 0.0
+        xs[0], ys[0], zs[0] = 0.0, 0.0, 0.0
+        for m in range(1, n - 1):
+            if straight:
+                xs[m], ys[m], zs[m] = 0.0, 0.0, S * (m / (n - 1))
+            else:
+                cm, sm, xs[m], ys[m], zs[m] = geometry.half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
+        xs[n - 1], ys[n - 1], zs[n - 1] = tips[i, 0], tips[i, 1], tips[i, 2]
+        for j in range(K):
+            if present[i, j] > 0.5:
+                px, py, pz = points[i, j, 0], points[i, j, 1], points[i, j, 2]
+                geometry.chord_closest2(xs, ys, zs, n - 1, px, py, pz, d2)
+                m, _ = geometry.first_min(d2, n - 1)
+                out[i, j, 0], out[i, j, 1], out[i, j, 2], out[i, j, 3] = geometry.segment_closest(
+                    xs[m], ys[m], zs[m], xs[m + 1], ys[m + 1], zs[m + 1], px, py, pz
+                )
+
+
+@jit(cache=False)
+def _closest_by_blocks(q, d, n, tips, points, present, out):
+    N, K = q.shape[0], points.shape[1]
+    buf = empty(lanes.closest_len(K, n))
+    for b0 in range(0, N, lanes.LANES):
+        for lane in range(lanes.LANES):
+            i = b0 + lane
+            if i < N:
+                lanes.set_body(buf, lane, q[i, 0], q[i, 1], q[i, 2], d[i], n, tips[i, 0], tips[i, 1], tips[i, 2])
+                for j in range(K):
+                    lanes.set_point(buf, lane, j, points[i, j, 0], points[i, j, 1], points[i, j, 2], present[i, j])
+            else:
+                lanes.set_idle_body(buf, lane, K)
+        lanes.block_closest(buf, n, K)
+        for lane in range(lanes.LANES):
+            i = b0 + lane
+            if i < N:
+                for j in range(K):
+                    if present[i, j] > 0.5:
+                        out[i, j, 0], out[i, j, 1], out[i, j, 2], out[i, j, 3] = lanes.closest(buf, lane, j)
+
+
+def _bodies(rng, N, K, odd=False):
+    q, d, _scale, centres, _radius, present = _arms(rng, N, K)
+    tips = np.array([kinematics.position(qi, 1.0, di) for qi, di in zip(q, d)])  # the nominal tips
+    if odd:  # what a broken estimate could give
+        centres[::3, 0, 0] = rng.choice(np.array([np.nan, np.inf, -np.inf, 1e200, 0.0]), len(centres[::3]))
+        q[5::13, 1] = rng.choice(np.array([np.nan, np.inf, 1e-310]), len(q[5::13]))
+        tips[4::11, 2] = np.nan
+        present[1::6, -1] = rng.choice(np.array([0.5, np.nextafter(0.5, 1.0), np.nan, 2.0]), len(present[1::6]))
+    centres[6::10, 0] = tips[6::10]  # on the tip
+    return q, d, tips, centres, present
+
+
+@pytest.mark.parametrize(
+    "N, K, n, odd", [(8 * 200, 3, 11, False), (203, 1, 11, False), (77, 4, 2, False), (45, 6, 40, False), (8 * 40, 3, 11, True)]
+)
+def test_block_closest_is_the_steps_per_arm_form_bit_for_bit(N, K, n, odd):
+    rng = np.random.default_rng(N + K + n)
+    q, d, tips, points, present = _bodies(rng, N, K, odd)
+    expected, got = np.full((N, K, 4), 7.0), np.full((N, K, 4), 7.0)
+    _closest_one_by_one(q, d, n, tips, points, present, expected)
+    _closest_by_blocks(q, d, n, tips, points, present, got)
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+    assert (present > 0.5).any() and (odd == (not np.isfinite(expected).all()))
+
+
+def test_the_closest_points_python_form_is_the_same_floats():
+    rng = np.random.default_rng(21)
+    N, K, n = 8 * 10, 3, 11
+    q, d, tips, points, present = _bodies(rng, N, K, odd=True)
+    expected = np.full((N, K, 4), 7.0)
+    _closest_one_by_one(q, d, n, tips, points, present, expected)
+    got = np.full((N, K, 4), 7.0)
+    for b0 in range(0, N, lanes.LANES):
+        buf = np.full(lanes.closest_len(K, n), np.nan)
+        for lane in range(lanes.LANES):
+            i = b0 + lane
+            _set_body(buf, lane, *q[i], d[i], n, *tips[i])
+            for j in range(K):
+                _set_point(buf, lane, j, *points[i, j], present[i, j])
+        lanes.closest_lane_by_lane(buf, n, K)
+        for lane in range(lanes.LANES):
+            for j in range(K):
+                if present[b0 + lane, j] > 0.5:
+                    got[b0 + lane, j] = _closest(buf, lane, j)
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+@jit(cache=False)
+def _set_body(buf, lane, l1, l2, l3, d, n, tx, ty, tz):
+    lanes.set_body(buf, lane, l1, l2, l3, d, n, tx, ty, tz)
+
+
+@jit(cache=False)
+def _set_point(buf, lane, j, x, y, z, present):
+    lanes.set_point(buf, lane, j, x, y, z, present)
+
+
+@jit(cache=False)
+def _closest(buf, lane, j):
+    return lanes.closest(buf, lane, j)

@@ -58,10 +58,23 @@ import numpy as np
 
 from cc_rl._nb.alloc import empty
 from cc_rl._nb.ekf import ekf_step
-from cc_rl._nb.geometry import arc_steps, chord_closest2, first_min, half_angle_step, segment_closest
 from cc_rl._nb.jit import jit_kernel
 from cc_rl._nb.kinematics import position_point
-from cc_rl._nb.lanes import L_CLEAR, LANES, block_clearance, block_len, set_arm, set_idle, set_obstacle
+from cc_rl._nb.lanes import (
+    L_CLEAR,
+    LANES,
+    block_clearance,
+    block_closest,
+    block_len,
+    closest,
+    closest_len,
+    set_arm,
+    set_body,
+    set_idle,
+    set_idle_body,
+    set_obstacle,
+    set_point,
+)
 from cc_rl._nb.layouts import (
     E_GOAL,
     E_RAD,
@@ -329,11 +342,10 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     ep_addr, W = ep.ctypes.data, ep.shape[2]
     epf = ep.reshape(ep.size)  # offsets into it instead of views
     nb = N_EST_BODY_POINTS
-    # the estimated body's polyline scratch (x, y, z rows, then squared chord distances), and the true
-    # bodies' block (cc_rl._nb.lanes), once per call; both written before they are read
-    pts = empty((4, nb))
-    bxs, bys, bzs, bd2 = pts[0], pts[1], pts[2], pts[3]
+    # the blocks of the true bodies' clearances and of the estimated bodies' closest points
+    # (cc_rl._nb.lanes), once per call; written before they are read
     blk = empty(block_len(K, n_body))
+    cblk = empty(closest_len(K, nb))
     skipping = skip.shape[0] > 0
     # Blocks of LANES arms: 1-3 for each (action, true arm, step count), then every true body's
     # clearance at once, one arm per SIMD lane (block_clearance), then the rest for each.
@@ -495,20 +507,26 @@ def _arms(a0, a1, actions, sim, skip, work, init):
             o += 3
             for k in range(3):  # goal_error_hat
                 _obs_put(obs, i, o + k, (es[i, E_GOAL + k] - (hx, hy, hz)[k]) / GOAL_ERROR_SCALE_M, lo, hi)
-            o += 3
-            # the estimated body (nominal model on the EKF estimate), base first, for the clearance features.
-            # Its inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for
-            # all of them, not two sines each; the points agree with position_point to a few 1e-15 m, and only
-            # the float32 clearance features read them), the base at the origin, the last the estimated tip.
-            bu, bv, bS, bstraight, bch, bsh, bik, bik2 = arc_steps(x0, x1, x2, d, 1.0, nb)
-            cm, sm = 1.0, 0.0
-            bxs[0], bys[0], bzs[0] = 0.0, 0.0, 0.0
-            for m in range(1, nb - 1):
-                if bstraight:
-                    bxs[m], bys[m], bzs[m] = 0.0, 0.0, bS * (m / (nb - 1))
-                else:
-                    cm, sm, bxs[m], bys[m], bzs[m] = half_angle_step(cm, sm, bch, bsh, bu, bv, bik, bik2)
-            bxs[nb - 1], bys[nb - 1], bzs[nb - 1] = hx, hy, hz
+            # the estimated body (nominal model on the EKF estimate) and the tracked centres into the
+            # block (cc_rl._nb.lanes.block_closest), for the clearance features: the base at the origin,
+            # the inner points by the true body's recurrence (geometry.half_angle_step: one sin/cos for all
+            # of them, not two sines each; the points agree with position_point to a few 1e-15 m, and only
+            # the float32 clearance features read them), the last the estimated tip.
+            set_body(cblk, i - b0, x0, x1, x2, d, nb, hx, hy, hz)
+            for j in range(K):
+                c = R_TRACKED * K + 3 * j
+                set_point(cblk, i - b0, j, ep[i, row, c], ep[i, row, c + 1], ep[i, row, c + 2], es[i, E_RAD + K + j])
+        for i in range(b0, b0 + LANES):
+            if i >= b1 or (skipping and skip[i]):
+                set_idle_body(cblk, i - b0, K)
+        # every estimated body's first nearest chord and closest point per sphere, one arm per lane
+        block_closest(cblk, nb, K)
+        for i in range(b0, b1):
+            if skipping and skip[i]:
+                continue
+            t1 = t[i]
+            row = t1 if t1 <= T else T
+            o = OBS_OBSTACLES
             for j in range(K):  # obstacle slots
                 if es[i, E_RAD + K + j] > 0.5:
                     c0 = R_TRACKED * K + 3 * j
@@ -519,11 +537,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
                     rad = es[i, E_RAD + j]
                     _obs_put(obs, i, o + SLOT_RADIUS, rad / RADIUS_SCALE_M, lo, hi)
                     obs[i, o + SLOT_PRESENT] = 1.0
-                    # every chord's distance in one vectorised loop, then the closest point of the first nearest
-                    # (segment_closest's floats, as a walk keeping the first strict minimum would give, for finite arms)
-                    chord_closest2(bxs, bys, bzs, nb - 1, ox, oy, oz, bd2)
-                    m, _ = first_min(bd2, nb - 1)
-                    best, cx, cy, cz = segment_closest(bxs[m], bys[m], bzs[m], bxs[m + 1], bys[m + 1], bzs[m + 1], ox, oy, oz)
+                    best, cx, cy, cz = closest(cblk, i - b0, j)
                     dist = math.sqrt(best)
                     _obs_put(obs, i, o + SLOT_CLEARANCE, (dist - rad - body_r) / CLEARANCE_SCALE_M, lo, hi)
                     inv = 1.0 / dist if dist > 0.0 else 0.0
