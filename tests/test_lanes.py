@@ -1,5 +1,7 @@
-"""The true body's clearance of a block of arms in SIMD lanes (:mod:`cc_rl._nb.lanes`) is the one-arm
-form's (:func:`cc_rl._nb.geometry.body_clearance_at`), bit for bit, lane by lane."""
+"""The step's body geometry of a block of arms in SIMD lanes (:mod:`cc_rl._nb.lanes`) is the one-arm
+forms', bit for bit, lane by lane: the true bodies' clearances are
+:func:`cc_rl._nb.geometry.body_clearance_at`'s, the estimated bodies' closest points the step's
+former per-arm code's (``chord_closest2``, ``first_min``, ``segment_closest``)."""
 
 from __future__ import annotations
 
@@ -195,9 +197,9 @@ def _closest_one_by_one(q, d, n, tips, points, present, out):
 
 
 @jit(cache=False)
-def _closest_by_blocks(q, d, n, tips, points, present, out):
+def _closest_by_blocks(q, d, n, tips, points, present, out, buf):
+    """By blocks, in ``buf`` (:func:`lanes.closest_len` entries, any content)."""
     N, K = q.shape[0], points.shape[1]
-    buf = empty(lanes.closest_len(K, n))
     for b0 in range(0, N, lanes.LANES):
         for lane in range(lanes.LANES):
             i = b0 + lane
@@ -219,6 +221,10 @@ def _closest_by_blocks(q, d, n, tips, points, present, out):
 def _bodies(rng, N, K, odd=False):
     q, d, _scale, centres, _radius, present = _arms(rng, N, K)
     tips = np.array([kinematics.position(qi, 1.0, di) for qi, di in zip(q, d)])  # the nominal tips
+    if K > 1:  # on an inner point (the walk's m = 3 of n = 11: a vertex shared by two chords)
+        inner = np.array([kinematics.position(qi, 0.3, di) for qi, di in zip(q[8::10], d[8::10])])
+        centres[8::10, 1] = inner
+        present[8::10, 1] = 1.0
     if odd:  # what a broken estimate could give
         centres[::3, 0, 0] = rng.choice(np.array([np.nan, np.inf, -np.inf, 1e200, 0.0]), len(centres[::3]))
         q[5::13, 1] = rng.choice(np.array([np.nan, np.inf, 1e-310]), len(q[5::13]))
@@ -236,9 +242,32 @@ def test_block_closest_is_the_steps_per_arm_form_bit_for_bit(N, K, n, odd):
     q, d, tips, points, present = _bodies(rng, N, K, odd)
     expected, got = np.full((N, K, 4), 7.0), np.full((N, K, 4), 7.0)
     _closest_one_by_one(q, d, n, tips, points, present, expected)
-    _closest_by_blocks(q, d, n, tips, points, present, got)
+    buf = np.full(lanes.closest_len(K, n), np.nan)  # every entry the block reads must be written
+    _closest_by_blocks(q, d, n, tips, points, present, got, buf)
     assert np.array_equal(got.view(np.int64), expected.view(np.int64))
     assert (present > 0.5).any() and (odd == (not np.isfinite(expected).all()))
+
+
+def test_a_slot_no_lane_has_leaves_the_closest_points_of_the_others_alone():
+    rng = np.random.default_rng(5)
+    N, K, n = 8 * 6, 3, 11
+    q, d, tips, points, present = _bodies(rng, N, K)
+    present[:, 0] = 0.0  # absent in every lane of every block
+    present[:8, 2] = 0.0  # absent in the first block only
+    expected, got = np.full((N, K, 4), 7.0), np.full((N, K, 4), 7.0)
+    _closest_one_by_one(q, d, n, tips, points, present, expected)
+    _closest_by_blocks(q, d, n, tips, points, present, got, np.full(lanes.closest_len(K, n), np.inf))
+    assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+def test_a_closest_block_of_another_kind_is_refused_when_compiled():
+    with pytest.raises(Exception, match="(?i)typing|_block_closest"):
+        _closest_block(np.zeros((2, lanes.closest_len(2, 11))), 11, 2)
+
+
+@jit(cache=False)
+def _closest_block(buf, n, K):
+    lanes.block_closest(buf, n, K)
 
 
 def test_the_closest_points_python_form_is_the_same_floats():
