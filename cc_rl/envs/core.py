@@ -319,9 +319,10 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     """The one per-arm loop: step arms ``a0 .. a1-1`` (:func:`step_range`), or, ``init``, give the arms
     just loaded (:func:`load_arrays`) their first measurements, observation and base action.
 
-    The arms go in blocks of :data:`~cc_rl._nb.lanes.LANES`, so that their true bodies' clearances
-    are computed side by side in SIMD lanes (:mod:`cc_rl._nb.lanes`: the same floats as one arm at a
-    time); each arm's steps are otherwise in the order of the module docstring. The per-arm parts are
+    The arms go in blocks of :data:`~cc_rl._nb.lanes.LANES`, so that their bodies' geometry (the true
+    bodies' clearances, the estimated bodies' closest points) is computed side by side in SIMD lanes
+    (:mod:`cc_rl._nb.lanes`: the same floats as one arm at a time); each arm's steps are otherwise in
+    the order of the module docstring. The per-arm parts are
     inline on purpose: a helper taking the buffers would bind each array argument per arm, and every
     binding (like every array view) costs an atomic reference count. numba
     compiles it twice, for ``init`` True and False (a literal at both call sites), so the step's
@@ -347,8 +348,11 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     blk = empty(block_len(K, n_body))
     cblk = empty(closest_len(K, nb))
     skipping = skip.shape[0] > 0
-    # Blocks of LANES arms: 1-3 for each (action, true arm, step count), then every true body's
-    # clearance at once, one arm per SIMD lane (block_clearance), then the rest for each.
+    # Blocks of LANES arms, in five phases: 1-3 for each arm (action, true arm, step count); every
+    # true body's clearance at once, one arm per SIMD lane (block_clearance); for each arm the tip,
+    # reading, EKF, reward, flags and the observation up to the goal error; every estimated body's
+    # closest points at once (block_closest); for each arm the obstacle slots, the previous action and
+    # the residual variant's base action.
     for b0 in range(a0, a1, LANES):
         b1 = min(b0 + LANES, a1)
         for i in range(b0, b0 + LANES):
