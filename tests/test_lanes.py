@@ -22,7 +22,7 @@ ARM = ArmConfig()
 def _by_blocks(q, d, scale, n_body, centres, radius, present, body_r, out):
     """Every arm's clearance by blocks of LANES arms (the last block's unused lanes idle)."""
     N, K = q.shape[0], radius.shape[1]
-    buf = empty(lanes.block_len(K, n_body))
+    buf = empty(lanes.clearance_len(K, n_body))
     for b0 in range(0, N, lanes.LANES):
         for lane in range(lanes.LANES):
             i = b0 + lane
@@ -107,7 +107,7 @@ def test_non_finite_and_odd_inputs_give_the_one_arm_forms_floats_too():
 
 def test_a_buffer_of_another_kind_is_refused_when_compiled():
     with pytest.raises(Exception, match="(?i)typing|_block_clearance"):
-        _clearance(np.zeros((4, lanes.block_len(2, 33))), 33, 2, ARM.body_radius_m)
+        _clearance(np.zeros((4, lanes.clearance_len(2, 33))), 33, 2, ARM.body_radius_m)
 
 
 def test_a_sphere_no_lane_has_is_skipped_without_changing_a_lane():
@@ -122,7 +122,7 @@ def test_a_sphere_no_lane_has_is_skipped_without_changing_a_lane():
 
 
 def test_an_idle_lane_reads_no_obstacle():
-    buf = np.full(lanes.block_len(2, 33), np.nan)  # every entry the block reads must be written
+    buf = np.full(lanes.clearance_len(2, 33), np.nan)  # every entry the block reads must be written
     for lane in range(lanes.LANES):
         _idle(buf, lane, 2)
     _clearance(buf, 33, 2, ARM.body_radius_m)
@@ -147,7 +147,7 @@ def test_the_python_form_for_numba_disable_jit_is_the_same_floats():
     _one_by_one(q, d, scale, n_body, centres, radius, present, ARM.body_radius_m, expected)
     got = np.empty(N)
     for b0 in range(0, N, lanes.LANES):
-        buf = np.full(lanes.block_len(K, n_body), np.nan)
+        buf = np.full(lanes.clearance_len(K, n_body), np.nan)
         for lane in range(lanes.LANES):
             i = b0 + lane
             _set_arm(buf, lane, q[i, 0], q[i, 1], q[i, 2], d[i], scale[i], n_body)

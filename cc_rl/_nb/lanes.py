@@ -17,7 +17,7 @@ in its order, so each lane's floats are the scalar form's bit for bit on every C
 vectors into what the CPU has); ``tests/test_lanes.py`` holds both blocks to that.
 
 A block lives in a float64 scratch of rows of :data:`LANES` values (lane ``l`` of row ``r`` at
-``r * LANES + l``). For the clearances (:func:`block_len` entries) the caller writes, per lane, what
+``r * LANES + l``). For the clearances (:func:`clearance_len` entries) the caller writes, per lane, what
 :func:`~cc_rl._nb.geometry.arc_steps` gives (:func:`set_arm`: rows :data:`L_CH` ...
 :data:`L_STRAIGHT`) and each obstacle slot's centre, radius and present flag (:func:`set_obstacle`);
 :func:`block_clearance` writes the points and, in row :data:`L_CLEAR`, each lane's clearance (m). A
@@ -51,7 +51,7 @@ from cc_rl._nb.jit import jit
 
 __all__ = [
     "LANES",
-    "block_len",
+    "clearance_len",
     "set_arm",
     "set_obstacle",
     "set_idle",
@@ -80,7 +80,7 @@ N_CLOSEST_ROWS = 8
 
 
 @jit(inline="always")
-def block_len(K, n_body):
+def clearance_len(K, n_body):
     """The scratch's length (entries) for ``K`` obstacle slots and ``n_body`` backbone points: the rows
     above, then the points (the x, y, z rows of point ``m`` at row ``L_OBSTACLES + 5 K + 3 m``)."""
     return (L_OBSTACLES + N_OBSTACLE_ROWS * K + 3 * n_body) * LANES
@@ -353,21 +353,29 @@ def _block_closest(typingctx: Any, lanes: Any, n_points: Any, K: Any) -> Any:
     return sig, codegen
 
 
+def _walk_lane(lanes: Any, lane: int, n: int, divide: bool, tip: int | None, xs: Any, ys: Any, zs: Any) -> None:
+    """:func:`_walk` for one lane in Python, by the scalar forms' own step
+    (:func:`~cc_rl._nb.geometry.half_angle_step`), into ``xs, ys, zs`` (n,)."""
+    ch, sh, u, v, ik, ik2, S, straight = (lanes[r * LANES + lane] for r in range(L_CH, L_STRAIGHT + 1))
+    inv = 1.0 / (n - 1)
+    cm, sm = 1.0, 0.0
+    xs[0], ys[0], zs[0] = 0.0, 0.0, 0.0
+    for m in range(1, n if tip is None else n - 1):
+        if straight > 0.5:
+            xs[m], ys[m], zs[m] = 0.0, 0.0, S * (m / (n - 1) if divide else m * inv)
+        else:
+            cm, sm, xs[m], ys[m], zs[m] = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
+    if tip is not None:
+        xs[n - 1], ys[n - 1], zs[n - 1] = (lanes[(tip + c) * LANES + lane] for c in range(3))
+
+
 def lane_by_lane(lanes: Any, n_body: int, K: int, body_r: float) -> None:
     """:func:`block_clearance` one lane at a time in Python, by the one-arm form's functions (the
     kernels' path under ``NUMBA_DISABLE_JIT=1``, where the vector code does not exist; and a second
     implementation for the tests)."""
     xs, ys, zs, d2 = np.zeros((4, n_body))
-    inv = 1.0 / (n_body - 1)
     for lane in range(LANES):
-        ch, sh, u, v, ik, ik2, S, straight = (lanes[r * LANES + lane] for r in range(L_CH, L_STRAIGHT + 1))
-        cm, sm = 1.0, 0.0
-        xs[0], ys[0], zs[0] = 0.0, 0.0, 0.0
-        for m in range(1, n_body):
-            if straight > 0.5:
-                xs[m], ys[m], zs[m] = 0.0, 0.0, S * (m * inv)
-            else:
-                cm, sm, xs[m], ys[m], zs[m] = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
+        _walk_lane(lanes, lane, n_body, False, None, xs, ys, zs)
         best, anything = math.inf, False
         for j in range(K):
             r = (L_OBSTACLES + N_OBSTACLE_ROWS * j) * LANES + lane
@@ -383,15 +391,7 @@ def closest_lane_by_lane(lanes: Any, n_points: int, K: int) -> None:
     :func:`lane_by_lane`)."""
     xs, ys, zs, d2 = np.zeros((4, n_points))
     for lane in range(LANES):
-        ch, sh, u, v, ik, ik2, S, straight = (lanes[r * LANES + lane] for r in range(L_CH, L_STRAIGHT + 1))
-        cm, sm = 1.0, 0.0
-        xs[0], ys[0], zs[0] = 0.0, 0.0, 0.0
-        for m in range(1, n_points - 1):
-            if straight > 0.5:
-                xs[m], ys[m], zs[m] = 0.0, 0.0, S * (m / (n_points - 1))
-            else:
-                cm, sm, xs[m], ys[m], zs[m] = half_angle_step(cm, sm, ch, sh, u, v, ik, ik2)
-        xs[-1], ys[-1], zs[-1] = (lanes[(C_TIP + c) * LANES + lane] for c in range(3))
+        _walk_lane(lanes, lane, n_points, True, C_TIP, xs, ys, zs)
         for j in range(K):
             r = (C_OBSTACLES + N_CLOSEST_ROWS * j) * LANES + lane
             if lanes[r + 3 * LANES] > 0.5:
@@ -411,7 +411,7 @@ if getattr(config, "DISABLE_JIT", False):  # NUMBA_DISABLE_JIT=1: the kernels ru
 @jit(inline="always")
 def block_clearance(lanes, n_body, K, body_r):
     """Each lane's true-body clearance (m), written to row :data:`L_CLEAR` of ``lanes`` (a float64
-    scratch of :func:`block_len` ``(K, n_body)`` entries whose rows :data:`L_CH` ... :data:`L_STRAIGHT`
+    scratch of :func:`clearance_len` ``(K, n_body)`` entries whose rows :data:`L_CH` ... :data:`L_STRAIGHT`
     and obstacle rows the caller wrote, see the module): min over present spheres of the distance from
     the centre to the polyline of ``n_body >= 2`` backbone points, minus the radius, minus ``body_r``;
     :func:`~cc_rl._nb.geometry.body_clearance_at`'s floats, lane by lane."""

@@ -65,7 +65,7 @@ from cc_rl._nb.lanes import (
     LANES,
     block_clearance,
     block_closest,
-    block_len,
+    clearance_len,
     closest,
     closest_len,
     set_arm,
@@ -345,7 +345,7 @@ def _arms(a0, a1, actions, sim, skip, work, init):
     nb = N_EST_BODY_POINTS
     # the blocks of the true bodies' clearances and of the estimated bodies' closest points
     # (cc_rl._nb.lanes), once per call; written before they are read
-    blk = empty(block_len(K, n_body))
+    blk = empty(clearance_len(K, n_body))
     cblk = empty(closest_len(K, nb))
     skipping = skip.shape[0] > 0
     # Blocks of LANES arms, in five phases: 1-3 for each arm (action, true arm, step count); every
